@@ -31,7 +31,12 @@ pub struct Diagnostic {
 
 impl Diagnostic {
     pub fn new(loc: &Loc, message: impl Into<String>) -> Self {
-        Diagnostic { loc: loc.clone(), message: message.into(), hint: None, rule: None }
+        Diagnostic {
+            loc: loc.clone(),
+            message: message.into(),
+            hint: None,
+            rule: None,
+        }
     }
 
     pub fn hint(mut self, hint: impl Into<String>) -> Self {
@@ -83,7 +88,11 @@ impl Diagnostics {
     /// Sorted by file position, duplicates removed.
     pub fn sorted(mut self) -> Self {
         self.0.sort_by(|a, b| {
-            (a.loc.file.as_ref(), a.loc.line, a.loc.col).cmp(&(b.loc.file.as_ref(), b.loc.line, b.loc.col))
+            (a.loc.file.as_ref(), a.loc.line, a.loc.col).cmp(&(
+                b.loc.file.as_ref(),
+                b.loc.line,
+                b.loc.col,
+            ))
         });
         self.0.dedup();
         self
@@ -104,7 +113,10 @@ impl std::error::Error for Diagnostics {}
 /// The closest candidate to a misspelt name, if one is close enough to be a
 /// plausible typo: a match ignoring case first, then the fewest edits (at most
 /// a third of the name), then the best Jaro-Winkler similarity above 0.85.
-pub fn did_you_mean<'a>(name: &str, candidates: impl IntoIterator<Item = &'a str>) -> Option<&'a str> {
+pub fn did_you_mean<'a>(
+    name: &str,
+    candidates: impl IntoIterator<Item = &'a str>,
+) -> Option<&'a str> {
     let candidates: Vec<&'a str> = candidates.into_iter().collect();
     if let Some(c) = candidates.iter().find(|c| c.eq_ignore_ascii_case(name)) {
         return Some(c);

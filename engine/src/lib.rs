@@ -1,6 +1,20 @@
 //! sonotree-engine: the behaviour-tree procedure engine. It knows trees,
 //! units, blackboards, guards and time; it knows nothing about ultrasound.
 
+pub mod blackboard;
+pub mod builtins;
 pub mod diag;
+pub mod event;
+pub mod limits;
+pub mod load;
+pub mod run;
+pub mod skill;
+pub mod tree;
 pub mod units;
 pub mod value;
+pub mod yaml;
+
+pub use load::{LoadOptions, Procedure, load_file, load_str};
+pub use run::{Clock, MonotonicClock, Outcome, Runner, SimClock};
+pub use skill::{Context, Manifest, ParamSpec, Registry, Skill};
+pub use tree::Status;

@@ -10,7 +10,9 @@
 use std::fmt;
 
 /// Exponents of the base dimensions: kg, m, s, rad, px, frame.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize,
+)]
 pub struct Dim(pub [i8; 6]);
 
 const MASS: usize = 0;
@@ -178,7 +180,10 @@ impl Quantity {
     }
 
     pub const fn plain(v: f64) -> Self {
-        Quantity { si: v, dim: Dim::NONE }
+        Quantity {
+            si: v,
+            dim: Dim::NONE,
+        }
     }
 
     /// The value expressed in `unit`, or `None` when the unit is unknown or of
@@ -214,7 +219,10 @@ pub fn fmt_num(v: f64) -> String {
 pub enum UnitError {
     NotANumber,
     NonFinite,
-    UnknownUnit { unit: String, suggestion: Option<&'static str> },
+    UnknownUnit {
+        unit: String,
+        suggestion: Option<&'static str>,
+    },
 }
 
 impl fmt::Display for UnitError {
@@ -251,7 +259,10 @@ pub fn parse_unit(text: &str) -> Result<(Dim, f64), UnitError> {
             Some((s, p)) => (s.trim(), p.trim().parse::<i8>().map_err(|_| unknown(text))?),
             None => (token, 1),
         };
-        let &(_, d, f) = ATOMS.iter().find(|(s, _, _)| *s == sym).ok_or_else(|| unknown(text))?;
+        let &(_, d, f) = ATOMS
+            .iter()
+            .find(|(s, _, _)| *s == sym)
+            .ok_or_else(|| unknown(text))?;
         let e = pow.saturating_mul(sign);
         dim = dim.mul(d.powi(e));
         factor *= f.powi(e as i32);
@@ -281,7 +292,11 @@ pub fn parse_quantity(text: &str) -> Result<Quantity, UnitError> {
     let split = t
         .char_indices()
         .find(|&(i, c)| {
-            !(c.is_ascii_digit() || c == '.' || c == '+' || c == '-' || ((c == 'e' || c == 'E') && is_exponent(t, i)))
+            !(c.is_ascii_digit()
+                || c == '.'
+                || c == '+'
+                || c == '-'
+                || ((c == 'e' || c == 'E') && is_exponent(t, i)))
         })
         .map(|(i, _)| i)
         .unwrap_or(t.len());
@@ -342,9 +357,15 @@ mod tests {
         assert_eq!(parse_quantity("abc"), Err(UnitError::NotANumber));
         assert!(matches!(
             parse_quantity("5 nm"),
-            Err(UnitError::UnknownUnit { suggestion: Some(_), .. })
+            Err(UnitError::UnknownUnit {
+                suggestion: Some(_),
+                ..
+            })
         ));
-        assert!(matches!(parse_quantity("1e999 N"), Err(UnitError::NonFinite)));
+        assert!(matches!(
+            parse_quantity("1e999 N"),
+            Err(UnitError::NonFinite)
+        ));
     }
 
     #[test]

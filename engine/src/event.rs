@@ -1,0 +1,52 @@
+//! Events of a run: guard violations, timeouts, tick overruns, log lines.
+
+use crate::units::Quantity;
+
+/// What a guard condition measured against which limit.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Measurement {
+    pub measured: Quantity,
+    pub limit: Quantity,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum EventKind {
+    /// A guard's condition failed; `guard` is its node path.
+    GuardViolation {
+        guard: String,
+        /// The measurement as text in the unit a person reads ("9.2 N").
+        measured: Option<String>,
+        limit: Option<String>,
+        /// Raw SI values for tools.
+        measured_si: Option<f64>,
+        limit_si: Option<f64>,
+    },
+    Timeout {
+        after_s: f64,
+    },
+    /// A tick took longer than the period (monotonic clock only).
+    Overrun {
+        took_s: f64,
+        period_s: f64,
+    },
+    Log {
+        text: String,
+    },
+    /// A skill failed with a reason.
+    Failure {
+        reason: String,
+    },
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Event {
+    pub tick: u64,
+    /// Seconds since start.
+    pub t: f64,
+    /// Node id (index into the tree), when the event belongs to a node.
+    #[serde(skip)]
+    pub node: Option<u32>,
+    #[serde(flatten)]
+    pub kind: EventKind,
+}

@@ -1,0 +1,158 @@
+//! Site limits: the engineer-owned ceiling (e.g. `config/site.yaml`) that a
+//! procedure may tighten and never loosen.
+//!
+//! ```yaml
+//! site: default
+//! limits:
+//!   max_force: 10 N
+//!   max_speed: 20 mm/s
+//! ```
+//! A limit named `max_*` is an upper bound (a procedure may lower it), one
+//! named `min_*` a lower bound (a procedure may raise it).
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use crate::diag::{Diagnostic, Diagnostics, Loc};
+use crate::units::{Quantity, parse_quantity};
+use crate::yaml;
+
+#[derive(Debug, Clone)]
+pub struct Limit {
+    pub name: String,
+    pub value: Quantity,
+    pub loc: Loc,
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct SiteLimits {
+    pub site: String,
+    pub limits: Vec<Limit>,
+    pub file: Option<PathBuf>,
+}
+
+/// Whether a limit is a ceiling or a floor, from its name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Bound {
+    Upper,
+    Lower,
+}
+
+pub fn bound_of(name: &str) -> Option<Bound> {
+    if name.starts_with("max_") {
+        Some(Bound::Upper)
+    } else if name.starts_with("min_") {
+        Some(Bound::Lower)
+    } else {
+        None
+    }
+}
+
+impl SiteLimits {
+    pub fn get(&self, name: &str) -> Option<&Limit> {
+        self.limits.iter().find(|l| l.name == name)
+    }
+
+    pub fn parse(file: &str, text: &str) -> Result<SiteLimits, Diagnostics> {
+        let fname: Arc<str> = file.into();
+        let doc = yaml::parse(&fname, text).map_err(|d| Diagnostics(vec![d]))?;
+        let mut diags = Diagnostics::default();
+        let mut out = SiteLimits {
+            file: Some(PathBuf::from(file)),
+            ..Default::default()
+        };
+        let Some(map) = doc.as_map() else {
+            return Err(Diagnostics(vec![
+                Diagnostic::new(
+                    &doc.loc,
+                    "a site file is a mapping with `site:` and `limits:`",
+                )
+                .hint("site: default\nlimits:\n  max_force: 10 N"),
+            ]));
+        };
+        for (k, v) in map {
+            match k.name.as_str() {
+                "site" => out.site = v.scalar_text().unwrap_or_default(),
+                "limits" => match v.as_map() {
+                    Some(entries) => {
+                        for (lk, lv) in entries {
+                            if bound_of(&lk.name).is_none() {
+                                diags.push(
+                                    Diagnostic::new(
+                                        &lk.loc,
+                                        format!("limit '{}' is neither max_ nor min_", lk.name),
+                                    )
+                                    .hint("name upper bounds max_... and lower bounds min_..."),
+                                );
+                                continue;
+                            }
+                            match lv.scalar_text().map(|t| parse_quantity(&t)) {
+                                Some(Ok(q)) if !(lv.is_number() && !q.dim.is_none()) => {
+                                    out.limits.push(Limit {
+                                        name: lk.name.clone(),
+                                        value: q,
+                                        loc: lv.loc.clone(),
+                                    })
+                                }
+                                Some(Err(e)) => diags.push(Diagnostic::new(
+                                    &lv.loc,
+                                    format!("limit '{}': {e}", lk.name),
+                                )),
+                                _ => diags.push(Diagnostic::new(
+                                    &lv.loc,
+                                    format!("limit '{}' needs a value with a unit", lk.name),
+                                )),
+                            }
+                        }
+                    }
+                    None => diags.push(Diagnostic::new(
+                        &v.loc,
+                        "`limits:` is a mapping of name: value",
+                    )),
+                },
+                other => diags.push(
+                    Diagnostic::new(&k.loc, format!("unknown key '{other}' in a site file"))
+                        .hint("a site file has `site:` and `limits:`"),
+                ),
+            }
+        }
+        if diags.is_empty() {
+            Ok(out)
+        } else {
+            Err(diags)
+        }
+    }
+
+    pub fn read(path: &Path) -> Result<SiteLimits, Diagnostics> {
+        let name = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| {
+            Diagnostics(vec![Diagnostic::new(
+                &Loc {
+                    file: name.as_str().into(),
+                    line: 1,
+                    col: 1,
+                },
+                format!("cannot read site limits: {e}"),
+            )])
+        })?;
+        Self::parse(&name, &text)
+    }
+
+    /// `config/site.yaml` in `start` or the nearest directory above it.
+    pub fn find_from(start: &Path) -> Option<PathBuf> {
+        let start = start.canonicalize().ok()?;
+        let mut dir = if start.is_dir() {
+            Some(start.as_path())
+        } else {
+            start.parent()
+        };
+        while let Some(d) = dir {
+            let candidate = d.join("config").join("site.yaml");
+            if candidate.is_file() {
+                return Some(candidate);
+            }
+            dir = d.parent();
+        }
+        None
+    }
+}

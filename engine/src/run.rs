@@ -1,0 +1,300 @@
+//! Running a procedure: a fixed tick period, an injected clock, procedure
+//! guards evaluated before the tree every tick, reactions, and the events of
+//! the run.
+
+use std::time::{Duration, Instant};
+
+use crate::event::{Event, EventKind};
+use crate::load::Procedure;
+use crate::tree::{NodeStatus, Status, TickInput, guard_event};
+
+/// The time source of a run.
+pub trait Clock {
+    /// Called after each tick's work. Returns how long the work took when it
+    /// overran the period (a real-time clock), then waits for the next tick.
+    fn end_tick(&mut self, period: f64) -> Option<f64>;
+}
+
+/// Simulated time: ticks follow each other at once, time is `tick * period`.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct SimClock;
+
+impl Clock for SimClock {
+    fn end_tick(&mut self, _period: f64) -> Option<f64> {
+        None
+    }
+}
+
+/// Monotonic wall-clock time: sleeps to the next deadline and reports ticks
+/// whose work overran the period.
+#[derive(Debug, Clone)]
+pub struct MonotonicClock {
+    next_deadline: Option<Instant>,
+    tick_start: Instant,
+}
+
+impl Default for MonotonicClock {
+    fn default() -> Self {
+        MonotonicClock {
+            next_deadline: None,
+            tick_start: Instant::now(),
+        }
+    }
+}
+
+impl Clock for MonotonicClock {
+    fn end_tick(&mut self, period: f64) -> Option<f64> {
+        let now = Instant::now();
+        let took = now.duration_since(self.tick_start).as_secs_f64();
+        let deadline =
+            self.next_deadline.unwrap_or(self.tick_start) + Duration::from_secs_f64(period);
+        let overrun = (took > period).then_some(took);
+        let next = if deadline > now {
+            std::thread::sleep(deadline - now);
+            deadline
+        } else {
+            // Late: start the next period now rather than bursting to catch up.
+            now
+        };
+        self.next_deadline = Some(next);
+        self.tick_start = Instant::now();
+        overrun
+    }
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[serde(tag = "outcome", rename_all = "snake_case")]
+pub enum Outcome {
+    Success,
+    Failure,
+    /// A procedure guard fired; its reaction ran; the run stopped.
+    Aborted {
+        guard: String,
+    },
+    /// The run hit its time limit while the tree was still Running.
+    TimedOut,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+enum Phase {
+    Running,
+    /// Running the reaction of procedure guard `i`.
+    Reacting(usize),
+    /// The tree is done; halted `finally` cleanups are still running.
+    Finishing(Outcome),
+    Done(Outcome),
+}
+
+/// Drives a procedure tick by tick.
+pub struct Runner<W> {
+    pub procedure: Procedure<W>,
+    pub period: f64,
+    pub tick: u64,
+    pub events: Vec<Event>,
+    phase: Phase,
+}
+
+impl<W> Runner<W> {
+    pub fn new(procedure: Procedure<W>, period: f64) -> Self {
+        Runner {
+            procedure,
+            period,
+            tick: 0,
+            events: Vec::with_capacity(256),
+            phase: Phase::Running,
+        }
+    }
+
+    /// Seconds since the start (of the tick about to run).
+    pub fn now(&self) -> f64 {
+        self.tick as f64 * self.period
+    }
+
+    pub fn outcome(&self) -> Option<&Outcome> {
+        match &self.phase {
+            Phase::Done(o) => Some(o),
+            _ => None,
+        }
+    }
+
+    /// One tick: guards, then the tree (or the active reaction), then the
+    /// cleanups of halted `finally` nodes. Returns the outcome once the run
+    /// is over.
+    pub fn step(&mut self, world: &mut W, clock: &mut dyn Clock) -> Option<Outcome> {
+        if let Phase::Done(o) = &self.phase {
+            return Some(o.clone());
+        }
+        let now = self.now();
+        let (tick, period) = (self.tick, self.period);
+        let p = &mut self.procedure;
+        macro_rules! input {
+            () => {
+                TickInput {
+                    world: &mut *world,
+                    now,
+                    tick,
+                    period,
+                    events: &mut self.events,
+                }
+            };
+        }
+        match self.phase.clone() {
+            Phase::Running => {
+                let mut violated = None;
+                for (i, g) in p.guards.iter().enumerate() {
+                    let s = p.tree.tick(g.condition, input!());
+                    p.tree.halt(g.condition, input!());
+                    if s != Status::Success {
+                        let m = p.tree.take_measurement();
+                        self.events
+                            .push(guard_event(tick, now, g.condition, &g.name, m));
+                        violated = Some(i);
+                        break;
+                    }
+                }
+                match violated {
+                    Some(i) => {
+                        p.tree.halt(p.root, input!());
+                        self.phase = Phase::Reacting(i);
+                        self.react(i, world);
+                    }
+                    None => match p.tree.tick(p.root, input!()) {
+                        Status::Running => {}
+                        Status::Success => self.phase = Phase::Finishing(Outcome::Success),
+                        Status::Failure => self.phase = Phase::Finishing(Outcome::Failure),
+                    },
+                }
+            }
+            Phase::Reacting(i) => self.react(i, world),
+            Phase::Finishing(_) | Phase::Done(_) => {}
+        }
+        let p = &mut self.procedure;
+        p.tree.tick_cleanups(TickInput {
+            world: &mut *world,
+            now,
+            tick,
+            period,
+            events: &mut self.events,
+        });
+        if let Phase::Finishing(o) = &self.phase
+            && !p.tree.cleanups_pending()
+        {
+            self.phase = Phase::Done(o.clone());
+        }
+        if let Some(took) = clock.end_tick(period) {
+            self.events.push(Event {
+                tick,
+                t: now,
+                node: None,
+                kind: EventKind::Overrun {
+                    took_s: took,
+                    period_s: period,
+                },
+            });
+        }
+        self.tick += 1;
+        self.outcome().cloned()
+    }
+
+    fn react(&mut self, i: usize, world: &mut W) {
+        let (now, tick, period) = (self.now(), self.tick, self.period);
+        let p = &mut self.procedure;
+        let name = p.guards[i].name.clone();
+        let done = match p.guards[i].reaction {
+            Some(r) => {
+                let s = p.tree.tick(
+                    r,
+                    TickInput {
+                        world,
+                        now,
+                        tick,
+                        period,
+                        events: &mut self.events,
+                    },
+                );
+                if s != Status::Running {
+                    self.events.push(Event {
+                        tick,
+                        t: now,
+                        node: Some(r),
+                        kind: EventKind::Log {
+                            text: format!("reaction of guard {name} ended: {s:?}"),
+                        },
+                    });
+                }
+                s != Status::Running
+            }
+            None => true,
+        };
+        if done {
+            self.phase = Phase::Finishing(Outcome::Aborted { guard: name });
+        }
+    }
+
+    /// Stop the run now (e.g. the time limit): halts the tree; the outcome is
+    /// `outcome` once cleanups finish.
+    pub fn stop(&mut self, world: &mut W, outcome: Outcome) {
+        let (now, tick, period) = (self.now(), self.tick, self.period);
+        let p = &mut self.procedure;
+        p.tree.halt(
+            p.root,
+            TickInput {
+                world,
+                now,
+                tick,
+                period,
+                events: &mut self.events,
+            },
+        );
+        for g in &p.guards {
+            if let Some(r) = g.reaction {
+                p.tree.halt(
+                    r,
+                    TickInput {
+                        world,
+                        now,
+                        tick,
+                        period,
+                        events: &mut self.events,
+                    },
+                );
+            }
+        }
+        self.phase = if p.tree.cleanups_pending() {
+            Phase::Finishing(outcome)
+        } else {
+            Phase::Done(outcome)
+        };
+    }
+
+    /// The path of the deepest Running node (for progress lines).
+    pub fn active_path(&self) -> &str {
+        let t = &self.procedure.tree;
+        let mut id = match &self.phase {
+            Phase::Reacting(i) => match self.procedure.guards[*i].reaction {
+                Some(r) => r,
+                None => return "",
+            },
+            _ => self.procedure.root,
+        };
+        if t.status(id) != NodeStatus::Running {
+            return "";
+        }
+        while let Some(&c) = t
+            .children_of(id)
+            .iter()
+            .find(|&&c| t.status(c) == NodeStatus::Running)
+        {
+            id = c;
+        }
+        &t.meta[id as usize].path
+    }
+
+    /// Guard violations so far.
+    pub fn guard_events(&self) -> impl Iterator<Item = &Event> {
+        self.events
+            .iter()
+            .filter(|e| matches!(e.kind, EventKind::GuardViolation { .. }))
+    }
+}

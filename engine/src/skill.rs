@@ -1,0 +1,446 @@
+//! The skill contract: a skill is a Rust type registered once with its
+//! manifest (parameters with units, defaults and ranges; blackboard ports;
+//! driver capabilities; safety flags). The loader validates procedure files
+//! against the manifests, so a skill's factory only ever sees checked values.
+//!
+//! Lifecycle as BehaviorTree.CPP's stateful action: `start` on the first tick,
+//! `tick` while Running, `halt` when a parent stops ticking it (a halted skill
+//! must stop its motion).
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use crate::blackboard::{Blackboard, Slot};
+use crate::event::{Event, EventKind, Measurement};
+use crate::tree::Status;
+use crate::units::{Dim, Quantity, parse_quantity};
+use crate::value::ValueType;
+
+/// What a skill sees on each tick: the world `W` (the driver handles, for the
+/// skills crate), the blackboard, and the clock.
+pub struct Context<'a, W> {
+    pub world: &'a mut W,
+    pub bb: &'a mut Blackboard,
+    /// Seconds since the run started (simulated or monotonic).
+    pub now: f64,
+    pub tick: u64,
+    /// The fixed tick period in seconds.
+    pub period: f64,
+    pub(crate) events: &'a mut Vec<Event>,
+    pub(crate) node: u32,
+}
+
+impl<W> Context<'_, W> {
+    /// Put a line into the run's event log, attributed to the current node.
+    pub fn log(&mut self, text: impl Into<String>) {
+        self.events.push(Event {
+            tick: self.tick,
+            t: self.now,
+            node: Some(self.node),
+            kind: EventKind::Log { text: text.into() },
+        });
+    }
+}
+
+/// A skill instance in a tree. `W` is the world the skills act on.
+pub trait Skill<W> {
+    /// First tick after being idle. Defaults to `tick`.
+    fn start(&mut self, cx: &mut Context<W>) -> Status {
+        self.tick(cx)
+    }
+    fn tick(&mut self, cx: &mut Context<W>) -> Status;
+    /// The parent stopped ticking this skill while it was Running.
+    fn halt(&mut self, _cx: &mut Context<W>) {}
+    /// For conditions used as guards: what was measured against which limit,
+    /// reported in the violation event.
+    fn measurement(&self) -> Option<Measurement> {
+        None
+    }
+}
+
+/// The quantity kind of a parameter.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ParamKind {
+    Quantity(Dim),
+    /// A whole number (counts, attempts).
+    Count,
+    Bool,
+    /// One of a fixed set of words.
+    Choice(Vec<&'static str>),
+    Text,
+}
+
+/// One declared parameter of a skill.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ParamSpec {
+    pub name: &'static str,
+    pub doc: &'static str,
+    pub kind: ParamKind,
+    /// Default as written in a procedure file ("50 px"); `None` means required.
+    pub default: Option<&'static str>,
+    /// Inclusive range in SI (for counts: the count itself).
+    pub range: Option<(f64, f64)>,
+    /// A site limit (e.g. `max_force`) the value may not exceed.
+    pub capped_by: Option<&'static str>,
+}
+
+impl ParamSpec {
+    fn new(name: &'static str, kind: ParamKind, doc: &'static str) -> Self {
+        ParamSpec {
+            name,
+            doc,
+            kind,
+            default: None,
+            range: None,
+            capped_by: None,
+        }
+    }
+    pub fn quantity(name: &'static str, dim: Dim, doc: &'static str) -> Self {
+        Self::new(name, ParamKind::Quantity(dim), doc)
+    }
+    pub fn count(name: &'static str, doc: &'static str) -> Self {
+        Self::new(name, ParamKind::Count, doc)
+    }
+    pub fn flag(name: &'static str, doc: &'static str) -> Self {
+        Self::new(name, ParamKind::Bool, doc)
+    }
+    pub fn choice(name: &'static str, options: &[&'static str], doc: &'static str) -> Self {
+        Self::new(name, ParamKind::Choice(options.to_vec()), doc)
+    }
+    pub fn text(name: &'static str, doc: &'static str) -> Self {
+        Self::new(name, ParamKind::Text, doc)
+    }
+    pub fn default(mut self, literal: &'static str) -> Self {
+        self.default = Some(literal);
+        self
+    }
+    /// Range as written in a file ("1 px", "500 px"); checked when registered.
+    pub fn range(mut self, lo: &'static str, hi: &'static str) -> Self {
+        let si = |s: &str| parse_quantity(s).map(|q| q.si).unwrap_or(f64::NAN);
+        self.range = Some((si(lo), si(hi)));
+        self
+    }
+    pub fn capped_by(mut self, limit: &'static str) -> Self {
+        self.capped_by = Some(limit);
+        self
+    }
+    pub fn required(&self) -> bool {
+        self.default.is_none()
+    }
+}
+
+/// A blackboard entry a skill reads or writes.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct PortSpec {
+    pub name: &'static str,
+    pub ty: ValueType,
+    pub doc: &'static str,
+}
+
+/// A hazard a skill creates; the static safety lint demands a guard that
+/// covers it on the path from the root (or a procedure guard).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Hazard {
+    /// Moves the probe while it touches the patient: needs a force guard.
+    MovesInContact,
+    /// Advances a catheter: needs a catheter-visible guard.
+    AdvancesCatheter,
+}
+
+impl Hazard {
+    /// The lint rule that enforces the hazard's guard.
+    pub fn rule(self) -> &'static str {
+        match self {
+            Hazard::MovesInContact => "contact-needs-force-guard",
+            Hazard::AdvancesCatheter => "catheter-needs-visibility-guard",
+        }
+    }
+    pub fn describe(self) -> &'static str {
+        match self {
+            Hazard::MovesInContact => "moves the probe in contact but is not under a force guard",
+            Hazard::AdvancesCatheter => {
+                "advances the catheter but is not under a catheter-visible guard"
+            }
+        }
+    }
+    pub fn fix(self) -> &'static str {
+        match self {
+            Hazard::MovesInContact => {
+                "add a procedure guard such as `- force_below: { max: $max_force }` or wrap it in `guard: { while: { force_below: ... }, do: ... }`"
+            }
+            Hazard::AdvancesCatheter => {
+                "wrap it in `guard: { while: { catheter_visible: { lost_for_at_most: 5 frames } }, do: ..., on_violation: ... }`"
+            }
+        }
+    }
+}
+
+/// Creates a skill instance from checked parameters and bound ports.
+pub type Factory<W> = fn(&Params, &Ports) -> Result<Box<dyn Skill<W>>, String>;
+
+/// Everything the engine and the tools know about a skill.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Manifest {
+    pub name: &'static str,
+    pub doc: &'static str,
+    pub params: Vec<ParamSpec>,
+    pub reads: Vec<PortSpec>,
+    pub writes: Vec<PortSpec>,
+    pub needs: Vec<&'static str>,
+    pub hazards: Vec<Hazard>,
+    /// Hazards this skill, used as a guard condition, covers.
+    pub covers: Vec<Hazard>,
+    /// A condition decides at once (Success or Failure, never Running); only
+    /// conditions may be guards.
+    pub condition: bool,
+    /// Engine built-in (no driver needed).
+    pub builtin: bool,
+}
+
+impl Manifest {
+    pub fn new(name: &'static str, doc: &'static str) -> Self {
+        Manifest {
+            name,
+            doc,
+            params: vec![],
+            reads: vec![],
+            writes: vec![],
+            needs: vec![],
+            hazards: vec![],
+            covers: vec![],
+            condition: false,
+            builtin: false,
+        }
+    }
+    pub fn param(mut self, p: ParamSpec) -> Self {
+        self.params.push(p);
+        self
+    }
+    pub fn reads(mut self, name: &'static str, ty: ValueType, doc: &'static str) -> Self {
+        self.reads.push(PortSpec { name, ty, doc });
+        self
+    }
+    pub fn writes(mut self, name: &'static str, ty: ValueType, doc: &'static str) -> Self {
+        self.writes.push(PortSpec { name, ty, doc });
+        self
+    }
+    pub fn needs(mut self, capability: &'static str) -> Self {
+        self.needs.push(capability);
+        self
+    }
+    pub fn moves_in_contact(mut self) -> Self {
+        self.hazards.push(Hazard::MovesInContact);
+        self
+    }
+    pub fn advances_catheter(mut self) -> Self {
+        self.hazards.push(Hazard::AdvancesCatheter);
+        self
+    }
+    /// A condition that, as a guard, covers `hazard`.
+    pub fn guards_against(mut self, hazard: Hazard) -> Self {
+        self.covers.push(hazard);
+        self.condition = true;
+        self
+    }
+    pub fn condition(mut self) -> Self {
+        self.condition = true;
+        self
+    }
+
+    /// Checks that the manifest itself is sound: defaults parse, fit their
+    /// kind and their range. Run at registration, so a bad manifest is caught
+    /// by the first test rather than by a clinician.
+    pub fn check(&self) -> Result<(), String> {
+        for p in &self.params {
+            if let Some((lo, hi)) = p.range
+                && !(lo <= hi)
+            {
+                return Err(format!(
+                    "{}.{}: range does not parse or is empty",
+                    self.name, p.name
+                ));
+            }
+            if let Some(d) = p.default {
+                let v = ParamValue::from_literal(d, &p.kind)
+                    .map_err(|e| format!("{}.{}: default '{d}': {e}", self.name, p.name))?;
+                if let (Some((lo, hi)), Some(x)) = (p.range, v.as_f64())
+                    && !(lo..=hi).contains(&x)
+                {
+                    return Err(format!(
+                        "{}.{}: default '{d}' is out of range",
+                        self.name, p.name
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A checked parameter value.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ParamValue {
+    Quantity(Quantity),
+    Count(u64),
+    Bool(bool),
+    Text(Arc<str>),
+}
+
+impl ParamValue {
+    /// Parse a literal as written in a file for the given kind.
+    pub fn from_literal(text: &str, kind: &ParamKind) -> Result<ParamValue, String> {
+        match kind {
+            ParamKind::Quantity(dim) => {
+                let q = parse_quantity(text).map_err(|e| e.to_string())?;
+                if q.dim != *dim {
+                    return Err(format!("expected a {dim}, found a {}", q.dim));
+                }
+                Ok(ParamValue::Quantity(q))
+            }
+            ParamKind::Count => text
+                .trim()
+                .parse::<u64>()
+                .map(ParamValue::Count)
+                .map_err(|_| "expected a whole number".to_string()),
+            ParamKind::Bool => match text.trim() {
+                "true" => Ok(ParamValue::Bool(true)),
+                "false" => Ok(ParamValue::Bool(false)),
+                _ => Err("expected true or false".to_string()),
+            },
+            ParamKind::Choice(options) => {
+                if options.contains(&text) {
+                    Ok(ParamValue::Text(text.into()))
+                } else {
+                    Err(format!("expected one of {}", options.join(", ")))
+                }
+            }
+            ParamKind::Text => Ok(ParamValue::Text(text.into())),
+        }
+    }
+
+    pub fn as_f64(&self) -> Option<f64> {
+        match self {
+            ParamValue::Quantity(q) => Some(q.si),
+            ParamValue::Count(n) => Some(*n as f64),
+            _ => None,
+        }
+    }
+}
+
+/// The checked parameters of one node. Every declared parameter is present
+/// (given or defaulted) with the declared kind; the accessors still return
+/// errors rather than panic, so a factory can use `?`.
+#[derive(Debug, Clone, Default)]
+pub struct Params(pub BTreeMap<&'static str, ParamValue>);
+
+impl Params {
+    fn get(&self, name: &str) -> Result<&ParamValue, String> {
+        self.0
+            .get(name)
+            .ok_or_else(|| format!("parameter '{name}' missing"))
+    }
+    /// A quantity in SI units.
+    pub fn si(&self, name: &str) -> Result<f64, String> {
+        match self.get(name)? {
+            ParamValue::Quantity(q) => Ok(q.si),
+            _ => Err(format!("parameter '{name}' is not a quantity")),
+        }
+    }
+    pub fn quantity(&self, name: &str) -> Result<Quantity, String> {
+        match self.get(name)? {
+            ParamValue::Quantity(q) => Ok(*q),
+            _ => Err(format!("parameter '{name}' is not a quantity")),
+        }
+    }
+    pub fn count(&self, name: &str) -> Result<u64, String> {
+        match self.get(name)? {
+            ParamValue::Count(n) => Ok(*n),
+            _ => Err(format!("parameter '{name}' is not a count")),
+        }
+    }
+    pub fn flag(&self, name: &str) -> Result<bool, String> {
+        match self.get(name)? {
+            ParamValue::Bool(b) => Ok(*b),
+            _ => Err(format!("parameter '{name}' is not true/false")),
+        }
+    }
+    pub fn text(&self, name: &str) -> Result<&str, String> {
+        match self.get(name)? {
+            ParamValue::Text(t) => Ok(t),
+            _ => Err(format!("parameter '{name}' is not text")),
+        }
+    }
+}
+
+/// The blackboard slots bound to a node's declared ports.
+#[derive(Debug, Clone, Default)]
+pub struct Ports(pub BTreeMap<&'static str, Slot>);
+
+impl Ports {
+    pub fn slot(&self, port: &str) -> Result<Slot, String> {
+        self.0
+            .get(port)
+            .copied()
+            .ok_or_else(|| format!("port '{port}' not bound"))
+    }
+}
+
+/// A registered skill.
+pub struct SkillEntry<W> {
+    pub manifest: Manifest,
+    pub factory: Factory<W>,
+}
+
+/// The skills a procedure may use.
+pub struct Registry<W> {
+    entries: BTreeMap<&'static str, SkillEntry<W>>,
+}
+
+impl<W> Default for Registry<W> {
+    fn default() -> Self {
+        Registry {
+            entries: BTreeMap::new(),
+        }
+    }
+}
+
+impl<W> Registry<W> {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Register a skill; fails when the name is taken, is a tree keyword, or
+    /// the manifest is unsound.
+    pub fn register(&mut self, manifest: Manifest, factory: Factory<W>) -> Result<(), String> {
+        manifest.check()?;
+        if crate::load::RESERVED.contains(&manifest.name) {
+            return Err(format!(
+                "'{}' is a tree keyword, not a skill name",
+                manifest.name
+            ));
+        }
+        if self.entries.contains_key(manifest.name) {
+            return Err(format!("skill '{}' registered twice", manifest.name));
+        }
+        self.entries
+            .insert(manifest.name, SkillEntry { manifest, factory });
+        Ok(())
+    }
+
+    pub fn get(&self, name: &str) -> Option<&SkillEntry<W>> {
+        self.entries.get(name)
+    }
+
+    pub fn names(&self) -> impl Iterator<Item = &'static str> + '_ {
+        self.entries.keys().copied()
+    }
+
+    /// Manifests of the registered skills followed by the engine built-ins.
+    pub fn manifests(&self) -> Vec<Manifest> {
+        let mut all: Vec<Manifest> = self.entries.values().map(|e| e.manifest.clone()).collect();
+        all.extend(crate::builtins::manifests());
+        all
+    }
+}

@@ -1,0 +1,795 @@
+//! The tree model and its executor.
+//!
+//! Nodes live in one arena (`Vec<Node>`), children as index ranges into one
+//! flat list, per-node run state in a parallel vector: a tick walks indices,
+//! dispatches on an enum and allocates nothing.
+//!
+//! Semantics follow BehaviorTree.CPP v4: a Running node that its parent stops
+//! ticking is halted, and the halt reaches every Running descendant in the
+//! same tick. Where this engine differs it says so at the node.
+
+use crate::blackboard::Blackboard;
+use crate::builtins::Builtin;
+use crate::diag::Loc;
+use crate::event::{Event, EventKind, Measurement};
+use crate::skill::{Context, Skill};
+
+/// The result of ticking a node.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Status {
+    Success,
+    Failure,
+    Running,
+}
+
+/// A node's state between ticks: `Idle` before its first tick and after a
+/// halt or reset.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NodeStatus {
+    Idle,
+    Running,
+    Success,
+    Failure,
+}
+
+impl From<Status> for NodeStatus {
+    fn from(s: Status) -> Self {
+        match s {
+            Status::Success => NodeStatus::Success,
+            Status::Failure => NodeStatus::Failure,
+            Status::Running => NodeStatus::Running,
+        }
+    }
+}
+
+/// What `guard` does once its reaction has run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GuardThen {
+    /// Start the body again, at most this many times.
+    Retry(u32),
+    Fail,
+}
+
+/// A node kind with its fixed configuration.
+#[derive(Debug, Clone)]
+pub enum Kind {
+    Sequence,
+    ReactiveSequence,
+    Fallback,
+    ReactiveFallback,
+    /// Succeeds when `success` children succeeded, fails when `failure` failed.
+    Parallel {
+        success: u32,
+        failure: u32,
+    },
+    /// Re-runs a failing child, at most `times` attempts.
+    Retry {
+        times: u32,
+    },
+    /// Runs a succeeding child `times` times.
+    Repeat {
+        times: u32,
+    },
+    /// children: [condition, body]; `max` bounds the iterations.
+    RepeatUntil {
+        max: Option<u32>,
+    },
+    Timeout {
+        after_s: f64,
+    },
+    Invert,
+    ForceSuccess,
+    ForceFailure,
+    RunOnce,
+    /// children: [while, do, on_violation?]
+    Guard {
+        then: GuardThen,
+        has_reaction: bool,
+    },
+    /// children: [do, cleanup]
+    Finally,
+    Builtin(Builtin),
+    /// Index into the skill instances.
+    Skill(u32),
+}
+
+#[derive(Debug, Clone)]
+pub struct Node {
+    pub kind: Kind,
+    pub(crate) first: u32,
+    pub(crate) len: u32,
+}
+
+/// Where a node came from, for events and diagnostics.
+#[derive(Debug, Clone)]
+pub struct NodeMeta {
+    /// e.g. `tree/sequence[2]/repeat_until/do/advance`
+    pub path: String,
+    pub loc: Loc,
+    /// The keyword or skill name.
+    pub name: String,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct NodeState {
+    status: NodeStatus,
+    /// Current child or phase.
+    cursor: u32,
+    /// Attempts, iterations, or a stored result.
+    count: u32,
+    /// Time the node started (timeout, wait).
+    started: f64,
+    /// Tick at which the node was last ticked (detached cleanups).
+    last_tick: u64,
+}
+
+const FRESH: NodeState = NodeState {
+    status: NodeStatus::Idle,
+    cursor: 0,
+    count: 0,
+    started: 0.0,
+    last_tick: u64::MAX,
+};
+
+/// `finally` phases (in `cursor`).
+const FIN_BODY: u32 = 0;
+const FIN_CLEANUP: u32 = 1;
+const FIN_DETACHED: u32 = 2;
+
+/// A built tree, ready to tick.
+pub struct Tree<W> {
+    pub(crate) nodes: Vec<Node>,
+    pub(crate) children: Vec<u32>,
+    pub meta: Vec<NodeMeta>,
+    state: Vec<NodeState>,
+    skills: Vec<Box<dyn Skill<W>>>,
+    /// `finally` nodes whose cleanup runs on after they were halted.
+    detached: Vec<u32>,
+    last_measurement: Option<Measurement>,
+    pub bb: Blackboard,
+}
+
+/// Builds a tree bottom-up: children first, then their parent.
+pub struct TreeBuilder<W> {
+    tree: Tree<W>,
+}
+
+impl<W> Default for TreeBuilder<W> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<W> TreeBuilder<W> {
+    pub fn new() -> Self {
+        TreeBuilder {
+            tree: Tree {
+                nodes: vec![],
+                children: vec![],
+                meta: vec![],
+                state: vec![],
+                skills: vec![],
+                detached: vec![],
+                last_measurement: None,
+                bb: Blackboard::default(),
+            },
+        }
+    }
+
+    pub fn bb(&mut self) -> &mut Blackboard {
+        &mut self.tree.bb
+    }
+
+    /// Add a node over already-added children; returns its id.
+    pub fn node(&mut self, kind: Kind, children: &[u32], meta: NodeMeta) -> u32 {
+        let t = &mut self.tree;
+        let first = t.children.len() as u32;
+        t.children.extend_from_slice(children);
+        t.nodes.push(Node {
+            kind,
+            first,
+            len: children.len() as u32,
+        });
+        t.meta.push(meta);
+        t.state.push(FRESH);
+        t.nodes.len() as u32 - 1
+    }
+
+    pub fn skill(&mut self, skill: Box<dyn Skill<W>>, meta: NodeMeta) -> u32 {
+        let idx = self.tree.skills.len() as u32;
+        self.tree.skills.push(skill);
+        self.node(Kind::Skill(idx), &[], meta)
+    }
+
+    pub fn finish(mut self) -> Tree<W> {
+        let finals = self
+            .tree
+            .nodes
+            .iter()
+            .filter(|n| matches!(n.kind, Kind::Finally))
+            .count();
+        self.tree.detached.reserve(finals);
+        self.tree
+    }
+}
+
+/// The clock and the world a tick runs in.
+pub struct TickInput<'a, W> {
+    pub world: &'a mut W,
+    pub now: f64,
+    pub tick: u64,
+    pub period: f64,
+    pub events: &'a mut Vec<Event>,
+}
+
+impl<W> Tree<W> {
+    pub fn len(&self) -> usize {
+        self.nodes.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.nodes.is_empty()
+    }
+    pub fn status(&self, id: u32) -> NodeStatus {
+        self.state[id as usize].status
+    }
+    /// Statuses of every node, for tests and the recorder.
+    pub fn statuses(&self) -> impl Iterator<Item = NodeStatus> + '_ {
+        self.state.iter().map(|s| s.status)
+    }
+    pub fn children_of(&self, id: u32) -> &[u32] {
+        let n = &self.nodes[id as usize];
+        &self.children[n.first as usize..(n.first + n.len) as usize]
+    }
+    pub fn kind(&self, id: u32) -> &Kind {
+        &self.nodes[id as usize].kind
+    }
+    /// True while a halted `finally` still runs its cleanup.
+    pub fn cleanups_pending(&self) -> bool {
+        !self.detached.is_empty()
+    }
+    /// The most recent measurement of a failed condition (for guard events).
+    pub fn take_measurement(&mut self) -> Option<Measurement> {
+        self.last_measurement.take()
+    }
+
+    fn exec<'a>(&'a mut self, input: TickInput<'a, W>) -> Exec<'a, W> {
+        Exec {
+            nodes: &self.nodes,
+            children: &self.children,
+            meta: &self.meta,
+            st: &mut self.state,
+            skills: &mut self.skills,
+            detached: &mut self.detached,
+            last_measurement: &mut self.last_measurement,
+            bb: &mut self.bb,
+            world: input.world,
+            events: input.events,
+            now: input.now,
+            tick: input.tick,
+            period: input.period,
+        }
+    }
+
+    /// Tick the subtree rooted at `id`.
+    pub fn tick(&mut self, id: u32, input: TickInput<'_, W>) -> Status {
+        self.exec(input).tick(id)
+    }
+
+    /// Halt the subtree rooted at `id`; every Running descendant is halted in
+    /// this call. Halted `finally` nodes keep running their cleanup, ticked by
+    /// [`Tree::tick_cleanups`].
+    pub fn halt(&mut self, id: u32, input: TickInput<'_, W>) {
+        self.exec(input).halt(id)
+    }
+
+    /// Tick the cleanups of halted `finally` nodes that their parents did not
+    /// tick this tick.
+    pub fn tick_cleanups(&mut self, input: TickInput<'_, W>) {
+        if self.detached.is_empty() {
+            return;
+        }
+        let mut ex = self.exec(input);
+        let mut i = 0;
+        while i < ex.detached.len() {
+            let id = ex.detached[i];
+            let st = ex.st[id as usize];
+            if st.cursor != FIN_DETACHED || st.last_tick == ex.tick {
+                // Re-entered by its parent this tick, or finished there.
+                if st.cursor != FIN_DETACHED {
+                    ex.detached.swap_remove(i);
+                } else {
+                    i += 1;
+                }
+                continue;
+            }
+            let cleanup = ex.child(id, 1);
+            if ex.tick(cleanup) != Status::Running {
+                ex.reset(cleanup);
+                ex.st[id as usize] = FRESH;
+                ex.detached.swap_remove(i);
+            } else {
+                i += 1;
+            }
+        }
+    }
+}
+
+struct Exec<'a, W> {
+    nodes: &'a [Node],
+    children: &'a [u32],
+    meta: &'a [NodeMeta],
+    st: &'a mut [NodeState],
+    skills: &'a mut [Box<dyn Skill<W>>],
+    detached: &'a mut Vec<u32>,
+    last_measurement: &'a mut Option<Measurement>,
+    bb: &'a mut Blackboard,
+    world: &'a mut W,
+    events: &'a mut Vec<Event>,
+    now: f64,
+    tick: u64,
+    period: f64,
+}
+
+impl<W> Exec<'_, W> {
+    #[inline]
+    fn child(&self, id: u32, i: u32) -> u32 {
+        let n = &self.nodes[id as usize];
+        self.children[(n.first + i) as usize]
+    }
+
+    #[inline]
+    fn nchildren(&self, id: u32) -> u32 {
+        self.nodes[id as usize].len
+    }
+
+    fn tick(&mut self, id: u32) -> Status {
+        let i = id as usize;
+        let was_running = self.st[i].status == NodeStatus::Running;
+        if !was_running && self.st[i].status != NodeStatus::Idle {
+            // Ticking a completed node starts it afresh.
+            self.reset(id);
+        }
+        if !was_running {
+            self.st[i].started = self.now;
+        }
+        self.st[i].last_tick = self.tick;
+        let s = match &self.nodes[i].kind {
+            Kind::Sequence => self.sequence(id, Status::Success),
+            Kind::Fallback => self.sequence(id, Status::Failure),
+            Kind::ReactiveSequence => self.reactive(id, Status::Success),
+            Kind::ReactiveFallback => self.reactive(id, Status::Failure),
+            &Kind::Parallel { success, failure } => self.parallel(id, success, failure),
+            &Kind::Retry { times } => self.repeat(id, times, Status::Failure),
+            &Kind::Repeat { times } => self.repeat(id, times, Status::Success),
+            &Kind::RepeatUntil { max } => self.repeat_until(id, max),
+            &Kind::Timeout { after_s } => self.timeout(id, after_s),
+            Kind::Invert => match self.tick(self.child(id, 0)) {
+                Status::Success => Status::Failure,
+                Status::Failure => Status::Success,
+                Status::Running => Status::Running,
+            },
+            Kind::ForceSuccess => match self.tick(self.child(id, 0)) {
+                Status::Running => Status::Running,
+                _ => Status::Success,
+            },
+            Kind::ForceFailure => match self.tick(self.child(id, 0)) {
+                Status::Running => Status::Running,
+                _ => Status::Failure,
+            },
+            Kind::RunOnce => self.run_once(id),
+            &Kind::Guard { then, has_reaction } => self.guard(id, then, has_reaction),
+            Kind::Finally => self.finally(id),
+            Kind::Builtin(b) => {
+                let started = self.st[i].started;
+                let (s, m) = b.tick(self.bb, self.events, self.now, started, self.tick, id);
+                if s == Status::Failure && m.is_some() {
+                    *self.last_measurement = m;
+                }
+                s
+            }
+            &Kind::Skill(k) => {
+                let mut cx = Context {
+                    world: &mut *self.world,
+                    bb: &mut *self.bb,
+                    now: self.now,
+                    tick: self.tick,
+                    period: self.period,
+                    events: &mut *self.events,
+                    node: id,
+                };
+                let skill = &mut self.skills[k as usize];
+                let s = if was_running {
+                    skill.tick(&mut cx)
+                } else {
+                    skill.start(&mut cx)
+                };
+                if s == Status::Failure
+                    && let Some(m) = skill.measurement()
+                {
+                    *self.last_measurement = Some(m);
+                }
+                s
+            }
+        };
+        // A node may have reset itself (loops); keep what it returned.
+        self.st[i].status = s.into();
+        s
+    }
+
+    /// `sequence` (until = Success) and `fallback` (until = Failure), with
+    /// memory: a Running child is resumed, earlier children are not re-ticked.
+    fn sequence(&mut self, id: u32, until: Status) -> Status {
+        let n = self.nchildren(id);
+        let mut c = self.st[id as usize].cursor;
+        while c < n {
+            match self.tick(self.child(id, c)) {
+                Status::Running => {
+                    self.st[id as usize].cursor = c;
+                    return Status::Running;
+                }
+                s if s == until => c += 1,
+                s => {
+                    self.reset_children(id);
+                    return s;
+                }
+            }
+        }
+        self.reset_children(id);
+        until
+    }
+
+    /// `reactive_sequence` / `reactive_fallback`: every tick starts from the
+    /// first child; when child i is Running, Running children after it are
+    /// halted (BehaviorTree.CPP v4 ReactiveSequence).
+    fn reactive(&mut self, id: u32, until: Status) -> Status {
+        let n = self.nchildren(id);
+        for c in 0..n {
+            match self.tick(self.child(id, c)) {
+                Status::Running => {
+                    for j in c + 1..n {
+                        self.halt(self.child(id, j));
+                    }
+                    return Status::Running;
+                }
+                s if s == until => {}
+                s => {
+                    self.reset_children(id);
+                    return s;
+                }
+            }
+        }
+        self.reset_children(id);
+        until
+    }
+
+    fn parallel(&mut self, id: u32, need_success: u32, need_failure: u32) -> Status {
+        let n = self.nchildren(id);
+        let (mut ok, mut failed, mut running) = (0, 0, 0);
+        for c in 0..n {
+            let ch = self.child(id, c);
+            let s = match self.st[ch as usize].status {
+                NodeStatus::Success => Status::Success,
+                NodeStatus::Failure => Status::Failure,
+                _ => self.tick(ch),
+            };
+            match s {
+                Status::Success => ok += 1,
+                Status::Failure => failed += 1,
+                Status::Running => running += 1,
+            }
+        }
+        let done = if ok >= need_success {
+            Some(Status::Success)
+        } else if failed >= need_failure || running == 0 {
+            Some(Status::Failure)
+        } else {
+            None
+        };
+        match done {
+            Some(s) => {
+                self.reset_children(id);
+                s
+            }
+            None => Status::Running,
+        }
+    }
+
+    /// `retry` (again on Failure) and `repeat` (again on Success), at most
+    /// `times` runs; a child that completes at once is re-run in the same
+    /// tick, as BehaviorTree.CPP does (the count bounds it).
+    fn repeat(&mut self, id: u32, times: u32, again_on: Status) -> Status {
+        let child = self.child(id, 0);
+        loop {
+            match self.tick(child) {
+                Status::Running => return Status::Running,
+                s if s == again_on => {
+                    let st = &mut self.st[id as usize];
+                    st.count += 1;
+                    if st.count >= times {
+                        st.count = 0;
+                        self.reset(child);
+                        return s;
+                    }
+                    self.reset(child);
+                }
+                s => {
+                    self.st[id as usize].count = 0;
+                    self.reset(child);
+                    return s;
+                }
+            }
+        }
+    }
+
+    /// `repeat_until`: the condition is checked before each iteration; an
+    /// iteration that succeeds yields the tick (Running), so the loop never
+    /// stalls a tick however fast its body is. Fails when the body fails or
+    /// after `max` iterations.
+    fn repeat_until(&mut self, id: u32, max: Option<u32>) -> Status {
+        let (cond, body) = (self.child(id, 0), self.child(id, 1));
+        if self.st[id as usize].cursor == 0 {
+            match self.tick(cond) {
+                Status::Success => {
+                    self.reset_children(id);
+                    self.st[id as usize].count = 0;
+                    return Status::Success;
+                }
+                Status::Running => return Status::Running,
+                Status::Failure => self.st[id as usize].cursor = 1,
+            }
+        }
+        match self.tick(body) {
+            Status::Running => Status::Running,
+            Status::Failure => {
+                self.reset_children(id);
+                let st = &mut self.st[id as usize];
+                (st.cursor, st.count) = (0, 0);
+                Status::Failure
+            }
+            Status::Success => {
+                let st = &mut self.st[id as usize];
+                st.count += 1;
+                st.cursor = 0;
+                if max.is_some_and(|m| st.count >= m) {
+                    st.count = 0;
+                    self.reset_children(id);
+                    return Status::Failure;
+                }
+                self.reset(body);
+                Status::Running
+            }
+        }
+    }
+
+    fn timeout(&mut self, id: u32, after_s: f64) -> Status {
+        let child = self.child(id, 0);
+        if self.now - self.st[id as usize].started >= after_s {
+            self.halt(child);
+            self.events.push(Event {
+                tick: self.tick,
+                t: self.now,
+                node: Some(id),
+                kind: EventKind::Timeout { after_s },
+            });
+            return Status::Failure;
+        }
+        self.tick(child)
+    }
+
+    /// `run_once`: the first run's result is remembered (in `count`: 1
+    /// success, 2 failure) and returned from then on without ticking the child
+    /// again. The memory survives halts.
+    fn run_once(&mut self, id: u32) -> Status {
+        match self.st[id as usize].count {
+            1 => return Status::Success,
+            2 => return Status::Failure,
+            _ => {}
+        }
+        let s = self.tick(self.child(id, 0));
+        self.st[id as usize].count = match s {
+            Status::Success => 1,
+            Status::Failure => 2,
+            Status::Running => 0,
+        };
+        s
+    }
+
+    /// `guard`: the `while` condition is evaluated every tick before the body;
+    /// on violation the body is halted in the same tick, the event recorded,
+    /// the reaction run to completion, then `then` decides (retry or fail).
+    fn guard(&mut self, id: u32, then: GuardThen, has_reaction: bool) -> Status {
+        let (cond, body) = (self.child(id, 0), self.child(id, 1));
+        if self.st[id as usize].cursor == 0 {
+            *self.last_measurement = None;
+            let holds = self.tick(cond) == Status::Success;
+            self.reset(cond);
+            if holds {
+                return match self.tick(body) {
+                    Status::Running => Status::Running,
+                    s => {
+                        self.reset_children(id);
+                        self.st[id as usize].count = 0;
+                        s
+                    }
+                };
+            }
+            self.halt(body);
+            let m = self.last_measurement.take();
+            self.events.push(violation(
+                self.tick,
+                self.now,
+                id,
+                &self.meta[id as usize].path,
+                m,
+            ));
+            self.st[id as usize].cursor = 1;
+        }
+        if has_reaction {
+            let reaction = self.child(id, 2);
+            match self.tick(reaction) {
+                Status::Running => return Status::Running,
+                Status::Failure => {
+                    self.reset_children(id);
+                    let st = &mut self.st[id as usize];
+                    (st.cursor, st.count) = (0, 0);
+                    return Status::Failure;
+                }
+                Status::Success => self.reset(reaction),
+            }
+        }
+        let st = &mut self.st[id as usize];
+        st.cursor = 0;
+        match then {
+            GuardThen::Retry(max) if st.count < max => {
+                st.count += 1;
+                Status::Running
+            }
+            _ => {
+                st.count = 0;
+                Status::Failure
+            }
+        }
+    }
+
+    /// `finally`: the cleanup child runs after the body, whether the body
+    /// succeeded, failed or was halted (halted: the cleanup goes on as a
+    /// detached task, ticked after the tree each tick). Returns the body's
+    /// result, or Failure when the cleanup fails.
+    fn finally(&mut self, id: u32) -> Status {
+        let (body, cleanup) = (self.child(id, 0), self.child(id, 1));
+        let i = id as usize;
+        if self.st[i].cursor == FIN_DETACHED {
+            // Re-entered while the cleanup of a halted run is still going.
+            if self.tick(cleanup) == Status::Running {
+                return Status::Running;
+            }
+            self.reset(cleanup);
+            self.st[i].cursor = FIN_BODY;
+        }
+        if self.st[i].cursor == FIN_BODY {
+            match self.tick(body) {
+                Status::Running => return Status::Running,
+                s => {
+                    self.st[i].cursor = FIN_CLEANUP;
+                    self.st[i].count = (s == Status::Failure) as u32;
+                }
+            }
+        }
+        let c = self.tick(cleanup);
+        if c == Status::Running {
+            return Status::Running;
+        }
+        let body_failed = self.st[i].count == 1;
+        self.reset_children(id);
+        self.st[i].cursor = FIN_BODY;
+        self.st[i].count = 0;
+        if c == Status::Failure || body_failed {
+            Status::Failure
+        } else {
+            Status::Success
+        }
+    }
+
+    /// Halt a node if it is Running, then reset it; every Running
+    /// descendant is halted first.
+    fn halt(&mut self, id: u32) {
+        let i = id as usize;
+        if self.st[i].status == NodeStatus::Idle && self.st[i].cursor != FIN_DETACHED {
+            return;
+        }
+        if let Kind::Finally = self.nodes[i].kind {
+            self.halt_finally(id);
+            return;
+        }
+        if self.st[i].status == NodeStatus::Running
+            && let Kind::Skill(k) = self.nodes[i].kind
+        {
+            let mut cx = Context {
+                world: &mut *self.world,
+                bb: &mut *self.bb,
+                now: self.now,
+                tick: self.tick,
+                period: self.period,
+                events: &mut *self.events,
+                node: id,
+            };
+            self.skills[k as usize].halt(&mut cx);
+        }
+        for c in 0..self.nchildren(id) {
+            self.halt(self.child(id, c));
+        }
+        let keep_once = matches!(self.nodes[i].kind, Kind::RunOnce).then_some(self.st[i].count);
+        self.st[i] = FRESH;
+        if let Some(c) = keep_once {
+            self.st[i].count = c;
+        }
+    }
+
+    fn halt_finally(&mut self, id: u32) {
+        let i = id as usize;
+        let body = self.child(id, 0);
+        match (self.st[i].status, self.st[i].cursor) {
+            (NodeStatus::Running, FIN_BODY) => {
+                self.halt(body);
+                self.st[i].cursor = FIN_DETACHED;
+                self.st[i].status = NodeStatus::Idle;
+                if !self.detached.contains(&id) {
+                    self.detached.push(id);
+                }
+            }
+            (NodeStatus::Running, FIN_CLEANUP) => {
+                // The cleanup was already running: it goes on detached.
+                self.reset(body);
+                self.st[i].cursor = FIN_DETACHED;
+                self.st[i].status = NodeStatus::Idle;
+                if !self.detached.contains(&id) {
+                    self.detached.push(id);
+                }
+            }
+            (_, FIN_DETACHED) => {}
+            _ => {
+                self.reset_children(id);
+                self.st[i] = FRESH;
+            }
+        }
+    }
+
+    /// Return a completed subtree to Idle (halting anything still Running).
+    fn reset(&mut self, id: u32) {
+        self.halt(id);
+    }
+
+    fn reset_children(&mut self, id: u32) {
+        for c in 0..self.nchildren(id) {
+            self.halt(self.child(id, c));
+        }
+    }
+}
+
+fn violation(tick: u64, now: f64, id: u32, path: &str, m: Option<Measurement>) -> Event {
+    Event {
+        tick,
+        t: now,
+        node: Some(id),
+        kind: EventKind::GuardViolation {
+            guard: path.to_string(),
+            measured: m.map(|m| m.measured.to_string()),
+            limit: m.map(|m| m.limit.to_string()),
+            measured_si: m.map(|m| m.measured.si),
+            limit_si: m.map(|m| m.limit.si),
+        },
+    }
+}
+
+/// A guard-violation event for a procedure-level guard.
+pub(crate) fn guard_event(
+    tick: u64,
+    now: f64,
+    id: u32,
+    path: &str,
+    m: Option<Measurement>,
+) -> Event {
+    violation(tick, now, id, path, m)
+}
