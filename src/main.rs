@@ -1,1 +1,411 @@
-fn main() {}
+//! The sonotree command line: check, run, skills, schema, graph.
+
+mod graph;
+mod report;
+mod schema;
+
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use clap::{Parser, Subcommand, ValueEnum};
+use sonotree_engine::limits::SiteLimits;
+use sonotree_engine::run::{Clock, MonotonicClock, Outcome, Runner, SimClock};
+use sonotree_engine::units::{Dim, parse_quantity};
+use sonotree_engine::{LoadOptions, Procedure, load_file};
+use sonotree_skills::{NoDevices, Rig, registry};
+
+/// Exit codes of `sonotree run` (and `check`, which uses 0 and 1).
+const EXIT_OK: u8 = 0;
+const EXIT_FAILED: u8 = 1;
+const EXIT_INVALID: u8 = 2;
+const EXIT_GUARD: u8 = 3;
+
+#[derive(Parser)]
+#[command(
+    name = "sonotree",
+    version,
+    about = "Declarative behaviour-tree procedures for robotic ultrasound",
+    long_about = "sonotree runs clinical procedures written as YAML behaviour trees of skills \
+                  (couple, track, center, advance, ...) under safety guards, against a built-in \
+                  simulator or real drivers.\n\nStart with `sonotree skills` to see what a procedure \
+                  can use, `sonotree check FILE` to validate one, and `sonotree run FILE` to run it."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Validate procedure files: units, ranges, limits, blackboard types and the safety lint.
+    ///
+    /// Prints every problem as `file:line:col: message` with a hint, and exits 1 if any
+    /// file has one, 0 when all are valid.
+    ///
+    /// Example: sonotree check procedures/*.yaml
+    Check {
+        /// Procedure files.
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        /// Site limits file (default: config/site.yaml above the procedure).
+        #[arg(long)]
+        site: Option<PathBuf>,
+    },
+    /// Run a procedure against the simulator (or, with no devices needed, on the simulated clock).
+    ///
+    /// Exit codes: 0 success, 1 the procedure failed, 2 invalid input, 3 a guard aborted the run.
+    ///
+    /// Example: sonotree run procedures/demo_builtins.yaml --report out/report.json --set pause=2s
+    Run {
+        /// Procedure file.
+        file: PathBuf,
+        /// Scenario (simulated world) to run against; default: the procedure's `scenario:`.
+        #[arg(long)]
+        scenario: Option<String>,
+        /// Seed of every noise draw in the simulator.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Write the run report (JSON) here.
+        #[arg(long)]
+        report: Option<PathBuf>,
+        /// Override a procedure parameter, e.g. --set contact_force=4.5N (repeatable).
+        #[arg(long = "set", value_name = "NAME=VALUE")]
+        set: Vec<String>,
+        /// Tick period, with a unit.
+        #[arg(long, default_value = "1 ms")]
+        period: String,
+        /// Stop the run after this much (simulated) time.
+        #[arg(long, default_value = "3600 s")]
+        max_time: String,
+        /// Tick on the monotonic wall clock instead of simulated time.
+        #[arg(long)]
+        realtime: bool,
+        /// Site limits file (default: config/site.yaml above the procedure).
+        #[arg(long)]
+        site: Option<PathBuf>,
+        /// No progress line.
+        #[arg(long, short)]
+        quiet: bool,
+    },
+    /// List every skill with its parameters, units, defaults, ranges and docs.
+    ///
+    /// Example: sonotree skills --json > skills.json
+    Skills {
+        /// Machine-readable manifest (JSON).
+        #[arg(long)]
+        json: bool,
+    },
+    /// Print a JSON Schema of procedure files, for YAML editors.
+    ///
+    /// Example: sonotree schema > procedure.schema.json, then in VS Code's YAML extension map
+    /// procedures/*.yaml to it.
+    Schema,
+    /// Draw a procedure's tree as Graphviz dot or Mermaid.
+    ///
+    /// Example: sonotree graph procedures/demo_builtins.yaml --format dot | dot -Tsvg > tree.svg
+    Graph {
+        file: PathBuf,
+        #[arg(long, value_enum, default_value_t = GraphFormat::Dot)]
+        format: GraphFormat,
+        #[arg(long)]
+        site: Option<PathBuf>,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum GraphFormat {
+    Dot,
+    Mermaid,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let code = match cli.command {
+        Command::Check { files, site } => check(&files, site.as_deref()),
+        Command::Run { file, scenario, seed, report, set, period, max_time, realtime, site, quiet } => {
+            let args = RunArgs { scenario, seed, report, set, period, max_time, realtime, site, quiet };
+            run(&file, &args)
+        }
+        Command::Skills { json } => skills(json),
+        Command::Schema => {
+            println!("{}", schema::procedure_schema(&registry().manifests()));
+            EXIT_OK
+        }
+        Command::Graph { file, format, site } => match load(&file, site.as_deref(), vec![]) {
+            Ok(p) => {
+                let out = match format {
+                    GraphFormat::Dot => graph::dot(&p),
+                    GraphFormat::Mermaid => graph::mermaid(&p),
+                };
+                print!("{out}");
+                EXIT_OK
+            }
+            Err(code) => code,
+        },
+    };
+    ExitCode::from(code)
+}
+
+fn load_options(site: Option<&Path>, overrides: Vec<(String, String)>) -> Result<LoadOptions, u8> {
+    let site = match site {
+        Some(path) => match SiteLimits::read(path) {
+            Ok(s) => Some(s),
+            Err(d) => {
+                eprint!("{d}");
+                return Err(EXIT_INVALID);
+            }
+        },
+        None => None,
+    };
+    Ok(LoadOptions { site, overrides })
+}
+
+fn load(file: &Path, site: Option<&Path>, overrides: Vec<(String, String)>) -> Result<Procedure<Rig>, u8> {
+    let opts = load_options(site, overrides)?;
+    load_file(file, &registry(), &opts).map_err(|d| {
+        eprint!("{d}");
+        eprintln!("{}: {} problem(s)", file.display(), d.len());
+        EXIT_INVALID
+    })
+}
+
+fn check(files: &[PathBuf], site: Option<&Path>) -> u8 {
+    let Ok(opts) = load_options(site, vec![]) else { return EXIT_FAILED };
+    let reg = registry();
+    let mut bad = 0;
+    for f in files {
+        match load_file(f, &reg, &opts) {
+            Ok(p) => println!("{}: ok ({} nodes, {} guards)", f.display(), p.tree.len(), p.guards.len()),
+            Err(d) => {
+                bad += 1;
+                eprint!("{d}");
+            }
+        }
+    }
+    if bad > 0 {
+        eprintln!("{bad} of {} file(s) have problems", files.len());
+        EXIT_FAILED
+    } else {
+        EXIT_OK
+    }
+}
+
+fn skills(json: bool) -> u8 {
+    let manifests = registry().manifests();
+    if json {
+        match serde_json::to_string_pretty(&report::manifest_json(&manifests)) {
+            Ok(s) => println!("{s}"),
+            Err(e) => {
+                eprintln!("cannot encode the manifest: {e}");
+                return EXIT_FAILED;
+            }
+        }
+        return EXIT_OK;
+    }
+    print!("{}", report::manifest_text(&manifests));
+    EXIT_OK
+}
+
+struct RunArgs {
+    scenario: Option<String>,
+    seed: u64,
+    report: Option<PathBuf>,
+    set: Vec<String>,
+    period: String,
+    max_time: String,
+    realtime: bool,
+    site: Option<PathBuf>,
+    quiet: bool,
+}
+
+fn duration_arg(name: &str, text: &str) -> Result<f64, u8> {
+    match parse_quantity(text) {
+        Ok(q) if q.dim == Dim::TIME && q.si > 0.0 => Ok(q.si),
+        _ => {
+            eprintln!("--{name} {text}: expected a positive duration with a unit, e.g. 1 ms");
+            Err(EXIT_INVALID)
+        }
+    }
+}
+
+fn run(file: &Path, a: &RunArgs) -> u8 {
+    match run_inner(file, a) {
+        Ok(code) | Err(code) => code,
+    }
+}
+
+fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
+    let period = duration_arg("period", &a.period)?;
+    let max_time = duration_arg("max-time", &a.max_time)?;
+    let mut overrides = vec![];
+    for s in &a.set {
+        match s.split_once('=') {
+            Some((k, v)) => overrides.push((k.trim().to_string(), v.trim().to_string())),
+            None => {
+                eprintln!("--set {s}: expected NAME=VALUE, e.g. --set contact_force=5N");
+                return Err(EXIT_INVALID);
+            }
+        }
+    }
+    let procedure = load(file, a.site.as_deref(), overrides)?;
+    let scenario = a.scenario.clone().or_else(|| procedure.scenario.clone());
+    let mut rig = make_rig(scenario.as_deref(), a.seed)?;
+    let have = rig.drivers.capabilities();
+    let missing: Vec<&str> = procedure.requires.iter().map(String::as_str).filter(|r| !have.contains(r)).collect();
+    if !missing.is_empty() {
+        eprintln!(
+            "{}: the procedure requires {} but the rig{} provides {}",
+            file.display(),
+            missing.join(", "),
+            scenario.as_deref().map(|s| format!(" of scenario '{s}'")).unwrap_or_default(),
+            if have.is_empty() { "no devices".to_string() } else { have.join(", ") }
+        );
+        return Err(EXIT_INVALID);
+    }
+
+    let sha = report::sha256_hex(procedure.source.as_bytes());
+    let name = procedure.name.clone();
+    let params = procedure.params.clone();
+    let mut runner = Runner::new(procedure, period);
+    let mut clock: Box<dyn Clock> = if a.realtime { Box::new(MonotonicClock::default()) } else { Box::new(SimClock) };
+    let wall = Instant::now();
+    let mut progress = Progress::new(!a.quiet);
+    let outcome = loop {
+        rig.drivers.step(period);
+        if let Some(o) = runner.step(&mut rig, clock.as_mut()) {
+            break o;
+        }
+        if runner.now() >= max_time {
+            runner.stop(&mut rig, Outcome::TimedOut);
+            // Let halted cleanups (e.g. a retract in `finally`) finish.
+            let mut extra = 0;
+            let o = loop {
+                rig.drivers.step(period);
+                if let Some(o) = runner.step(&mut rig, clock.as_mut()) {
+                    break o;
+                }
+                extra += 1;
+                if extra > (60.0 / period) as u64 {
+                    break Outcome::TimedOut;
+                }
+            };
+            break o;
+        }
+        progress.show(&runner, wall);
+    };
+    progress.finish(&runner, &outcome);
+    let wall_s = wall.elapsed().as_secs_f64();
+
+    for e in runner.guard_events() {
+        eprintln!("guard event: {}", report::describe_event(e));
+    }
+    let rep = report::Report {
+        procedure: name,
+        procedure_file: file.display().to_string(),
+        procedure_sha256: sha,
+        scenario,
+        seed: a.seed,
+        outcome: outcome.clone(),
+        sim_time_s: runner.now(),
+        wall_time_s: wall_s,
+        ticks: runner.tick,
+        period_s: period,
+        params,
+        guard_events: runner.guard_events().cloned().collect(),
+        events: runner.events.clone(),
+        metrics: serde_json::Map::new(),
+    };
+    if let Some(path) = &a.report {
+        if let Err(e) = report::write(path, &rep) {
+            eprintln!("cannot write the report to {}: {e}", path.display());
+            return Err(EXIT_FAILED);
+        }
+        eprintln!("report written to {}", path.display());
+    }
+    Ok(match outcome {
+        Outcome::Success => EXIT_OK,
+        Outcome::Failure | Outcome::TimedOut => EXIT_FAILED,
+        Outcome::Aborted { .. } => EXIT_GUARD,
+    })
+}
+
+/// The rig for a scenario: none means no devices (built-in leaves only).
+fn make_rig(scenario: Option<&str>, _seed: u64) -> Result<Rig, u8> {
+    match scenario {
+        None => Ok(NoDevices::rig()),
+        Some(s) => {
+            eprintln!(
+                "scenario '{s}': the simulator is not wired into `run` yet; run procedures of built-in nodes without a scenario"
+            );
+            Err(EXIT_INVALID)
+        }
+    }
+}
+
+/// The progress line: simulated time, the running node, events so far.
+struct Progress {
+    enabled: bool,
+    tty: bool,
+    last: Option<Instant>,
+    last_sim_print: f64,
+}
+
+impl Progress {
+    fn new(enabled: bool) -> Self {
+        Progress { enabled, tty: std::io::stderr().is_terminal(), last: None, last_sim_print: 0.0 }
+    }
+
+    fn show(&mut self, r: &Runner<Rig>, wall: Instant) {
+        if !self.enabled {
+            return;
+        }
+        // On a terminal: redraw 5 times a second. In a log: a line every 10 s simulated.
+        let due = if self.tty {
+            self.last.is_none_or(|t| t.elapsed().as_secs_f64() > 0.2)
+        } else {
+            r.now() - self.last_sim_print >= 10.0
+        };
+        if !due {
+            return;
+        }
+        self.last = Some(Instant::now());
+        self.last_sim_print = r.now();
+        let speed = r.now() / wall.elapsed().as_secs_f64().max(1e-9);
+        let line = format!(
+            "t={:8.3} s  x{:<7.1} ticks={:<8} guard events={}  {}",
+            r.now(),
+            speed,
+            r.tick,
+            r.guard_events().count(),
+            r.active_path()
+        );
+        let mut err = std::io::stderr().lock();
+        if self.tty {
+            let _ = write!(err, "\r\x1b[K{}", truncate(&line, 160));
+        } else {
+            let _ = writeln!(err, "{line}");
+        }
+    }
+
+    fn finish(&self, r: &Runner<Rig>, o: &Outcome) {
+        if self.enabled && self.tty {
+            eprintln!();
+        }
+        let what = match o {
+            Outcome::Success => "succeeded".to_string(),
+            Outcome::Failure => "failed".to_string(),
+            Outcome::Aborted { guard } => format!("aborted by guard {guard}"),
+            Outcome::TimedOut => "stopped at the time limit".to_string(),
+        };
+        eprintln!("procedure {what} after {:.3} s simulated, {} ticks", r.now(), r.tick);
+    }
+}
+
+fn truncate(s: &str, n: usize) -> &str {
+    match s.char_indices().nth(n) {
+        Some((i, _)) => &s[..i],
+        None => s,
+    }
+}

@@ -33,10 +33,7 @@ impl Blackboard {
     }
 
     pub fn slot(&self, name: &str) -> Option<Slot> {
-        self.names
-            .iter()
-            .position(|n| &**n == name)
-            .map(|i| Slot(i as u32))
+        self.names.iter().position(|n| &**n == name).map(|i| Slot(i as u32))
     }
 
     pub fn get(&self, slot: Slot) -> Option<&Value> {
@@ -54,11 +51,7 @@ impl Blackboard {
                 self.writes += 1;
                 Ok(())
             }
-            Some(ty) => Err(format!(
-                "blackboard entry '{}' holds a {ty}, not a {}",
-                self.names[i],
-                value.value_type()
-            )),
+            Some(ty) => Err(format!("blackboard entry '{}' holds a {ty}, not a {}", self.names[i], value.value_type())),
             None => Err(format!("no blackboard slot {i}")),
         }
     }
@@ -75,9 +68,6 @@ impl Blackboard {
 
     /// All entries with a value, for reports and the recorder.
     pub fn entries(&self) -> impl Iterator<Item = (&str, &Value)> {
-        self.names
-            .iter()
-            .zip(&self.values)
-            .filter_map(|(n, v)| v.as_ref().map(|v| (&**n, v)))
+        self.names.iter().zip(&self.values).filter_map(|(n, v)| v.as_ref().map(|v| (&**n, v)))
     }
 }

@@ -20,12 +20,8 @@ pub enum Cmp {
 }
 
 impl Cmp {
-    pub const KEYS: [(&'static str, Cmp); 4] = [
-        ("at_least", Cmp::AtLeast),
-        ("at_most", Cmp::AtMost),
-        ("above", Cmp::Above),
-        ("below", Cmp::Below),
-    ];
+    pub const KEYS: [(&'static str, Cmp); 4] =
+        [("at_least", Cmp::AtLeast), ("at_most", Cmp::AtMost), ("above", Cmp::Above), ("below", Cmp::Below)];
 
     fn holds(self, v: f64, t: f64) -> bool {
         match self {
@@ -76,53 +72,25 @@ impl Builtin {
             Builtin::Wait { duration_s } => {
                 // Half a microsecond of slack absorbs the rounding of a clock
                 // that advances by summing periods.
-                if now - started + 5e-7 >= *duration_s {
-                    (Status::Success, None)
-                } else {
-                    (Status::Running, None)
-                }
+                if now - started + 5e-7 >= *duration_s { (Status::Success, None) } else { (Status::Running, None) }
             }
             Builtin::Set { slot, value } => match bb.set(*slot, value.clone()) {
                 Ok(()) => (Status::Success, None),
                 Err(reason) => {
-                    events.push(Event {
-                        tick,
-                        t: now,
-                        node: Some(id),
-                        kind: EventKind::Failure { reason },
-                    });
+                    events.push(Event { tick, t: now, node: Some(id), kind: EventKind::Failure { reason } });
                     (Status::Failure, None)
                 }
             },
-            Builtin::Check {
-                slot,
-                cmp,
-                threshold,
-            } => {
+            Builtin::Check { slot, cmp, threshold } => {
                 let measured = bb.get(*slot).and_then(Value::as_quantity);
                 match measured {
-                    Some(q) if q.si.is_finite() && cmp.holds(q.si, threshold.si) => {
-                        (Status::Success, None)
-                    }
-                    Some(q) => (
-                        Status::Failure,
-                        Some(Measurement {
-                            measured: q,
-                            limit: *threshold,
-                        }),
-                    ),
+                    Some(q) if q.si.is_finite() && cmp.holds(q.si, threshold.si) => (Status::Success, None),
+                    Some(q) => (Status::Failure, Some(Measurement { measured: q, limit: *threshold })),
                     None => (Status::Failure, None),
                 }
             }
             Builtin::Log { text } => {
-                events.push(Event {
-                    tick,
-                    t: now,
-                    node: Some(id),
-                    kind: EventKind::Log {
-                        text: text.to_string(),
-                    },
-                });
+                events.push(Event { tick, t: now, node: Some(id), kind: EventKind::Log { text: text.to_string() } });
                 (Status::Success, None)
             }
         }
@@ -137,41 +105,18 @@ pub fn manifests() -> Vec<Manifest> {
     vec![
         b(Manifest::new("succeed", "Succeed at once").condition()),
         b(Manifest::new("fail", "Fail at once").condition()),
-        b(
-            Manifest::new("wait", "Wait for a duration, then succeed").param(
-                ParamSpec::quantity("duration", Dim::TIME, "How long to wait")
-                    .range("0 s", "86400 s"),
-            ),
-        ),
+        b(Manifest::new("wait", "Wait for a duration, then succeed")
+            .param(ParamSpec::quantity("duration", Dim::TIME, "How long to wait").range("0 s", "86400 s"))),
         b(Manifest::new("set", "Write a value to the blackboard")
             .param(ParamSpec::text("key", "Blackboard entry to write"))
-            .param(ParamSpec::text(
-                "value",
-                "A quantity with its unit (e.g. 0 mm), true/false, or text",
-            ))),
-        b(Manifest::new(
-            "check",
-            "Compare a blackboard quantity with a threshold; succeed when the comparison holds",
-        )
-        .condition()
-        .param(ParamSpec::text("key", "Blackboard entry to read"))
-        .param(ParamSpec::text(
-            "at_least",
-            "Succeed when the entry is >= this quantity",
-        ))
-        .param(ParamSpec::text(
-            "at_most",
-            "Succeed when the entry is <= this quantity",
-        ))
-        .param(ParamSpec::text(
-            "above",
-            "Succeed when the entry is > this quantity",
-        ))
-        .param(ParamSpec::text(
-            "below",
-            "Succeed when the entry is < this quantity",
-        ))),
-        b(Manifest::new("log", "Write a line to the run's event log")
-            .param(ParamSpec::text("message", "The line"))),
+            .param(ParamSpec::text("value", "A quantity with its unit (e.g. 0 mm), true/false, or text"))),
+        b(Manifest::new("check", "Compare a blackboard quantity with a threshold; succeed when the comparison holds")
+            .condition()
+            .param(ParamSpec::text("key", "Blackboard entry to read"))
+            .param(ParamSpec::text("at_least", "Succeed when the entry is >= this quantity"))
+            .param(ParamSpec::text("at_most", "Succeed when the entry is <= this quantity"))
+            .param(ParamSpec::text("above", "Succeed when the entry is > this quantity"))
+            .param(ParamSpec::text("below", "Succeed when the entry is < this quantity"))),
+        b(Manifest::new("log", "Write a line to the run's event log").param(ParamSpec::text("message", "The line"))),
     ]
 }

@@ -15,6 +15,10 @@ pub struct Loc {
 
 impl fmt::Display for Loc {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.line == 0 {
+            // Not in a file (a command-line option): the name alone.
+            return write!(f, "{}", self.file);
+        }
         write!(f, "{}:{}:{}", self.file, self.line, self.col)
     }
 }
@@ -31,12 +35,7 @@ pub struct Diagnostic {
 
 impl Diagnostic {
     pub fn new(loc: &Loc, message: impl Into<String>) -> Self {
-        Diagnostic {
-            loc: loc.clone(),
-            message: message.into(),
-            hint: None,
-            rule: None,
-        }
+        Diagnostic { loc: loc.clone(), message: message.into(), hint: None, rule: None }
     }
 
     pub fn hint(mut self, hint: impl Into<String>) -> Self {
@@ -85,14 +84,16 @@ impl Diagnostics {
     pub fn iter(&self) -> std::slice::Iter<'_, Diagnostic> {
         self.0.iter()
     }
-    /// Sorted by file position, duplicates removed.
+    /// Sorted by file position, duplicates removed; a did-you-mean hint is
+    /// folded into its message, where a reader looks first.
     pub fn sorted(mut self) -> Self {
+        for d in &mut self.0 {
+            if let Some(h) = d.hint.take_if(|h| h.starts_with("did you mean")) {
+                d.message = format!("{} ({h})", d.message);
+            }
+        }
         self.0.sort_by(|a, b| {
-            (a.loc.file.as_ref(), a.loc.line, a.loc.col).cmp(&(
-                b.loc.file.as_ref(),
-                b.loc.line,
-                b.loc.col,
-            ))
+            (a.loc.file.as_ref(), a.loc.line, a.loc.col).cmp(&(b.loc.file.as_ref(), b.loc.line, b.loc.col))
         });
         self.0.dedup();
         self
@@ -113,10 +114,7 @@ impl std::error::Error for Diagnostics {}
 /// The closest candidate to a misspelt name, if one is close enough to be a
 /// plausible typo: a match ignoring case first, then the fewest edits (at most
 /// a third of the name), then the best Jaro-Winkler similarity above 0.85.
-pub fn did_you_mean<'a>(
-    name: &str,
-    candidates: impl IntoIterator<Item = &'a str>,
-) -> Option<&'a str> {
+pub fn did_you_mean<'a>(name: &str, candidates: impl IntoIterator<Item = &'a str>) -> Option<&'a str> {
     let candidates: Vec<&'a str> = candidates.into_iter().collect();
     if let Some(c) = candidates.iter().find(|c| c.eq_ignore_ascii_case(name)) {
         return Some(c);

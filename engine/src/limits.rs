@@ -57,17 +57,11 @@ impl SiteLimits {
         let fname: Arc<str> = file.into();
         let doc = yaml::parse(&fname, text).map_err(|d| Diagnostics(vec![d]))?;
         let mut diags = Diagnostics::default();
-        let mut out = SiteLimits {
-            file: Some(PathBuf::from(file)),
-            ..Default::default()
-        };
+        let mut out = SiteLimits { file: Some(PathBuf::from(file)), ..Default::default() };
         let Some(map) = doc.as_map() else {
             return Err(Diagnostics(vec![
-                Diagnostic::new(
-                    &doc.loc,
-                    "a site file is a mapping with `site:` and `limits:`",
-                )
-                .hint("site: default\nlimits:\n  max_force: 10 N"),
+                Diagnostic::new(&doc.loc, "a site file is a mapping with `site:` and `limits:`")
+                    .hint("site: default\nlimits:\n  max_force: 10 N"),
             ]));
         };
         for (k, v) in map {
@@ -78,26 +72,18 @@ impl SiteLimits {
                         for (lk, lv) in entries {
                             if bound_of(&lk.name).is_none() {
                                 diags.push(
-                                    Diagnostic::new(
-                                        &lk.loc,
-                                        format!("limit '{}' is neither max_ nor min_", lk.name),
-                                    )
-                                    .hint("name upper bounds max_... and lower bounds min_..."),
+                                    Diagnostic::new(&lk.loc, format!("limit '{}' is neither max_ nor min_", lk.name))
+                                        .hint("name upper bounds max_... and lower bounds min_..."),
                                 );
                                 continue;
                             }
                             match lv.scalar_text().map(|t| parse_quantity(&t)) {
                                 Some(Ok(q)) if !(lv.is_number() && !q.dim.is_none()) => {
-                                    out.limits.push(Limit {
-                                        name: lk.name.clone(),
-                                        value: q,
-                                        loc: lv.loc.clone(),
-                                    })
+                                    out.limits.push(Limit { name: lk.name.clone(), value: q, loc: lv.loc.clone() })
                                 }
-                                Some(Err(e)) => diags.push(Diagnostic::new(
-                                    &lv.loc,
-                                    format!("limit '{}': {e}", lk.name),
-                                )),
+                                Some(Err(e)) => {
+                                    diags.push(Diagnostic::new(&lv.loc, format!("limit '{}': {e}", lk.name)))
+                                }
                                 _ => diags.push(Diagnostic::new(
                                     &lv.loc,
                                     format!("limit '{}' needs a value with a unit", lk.name),
@@ -105,10 +91,7 @@ impl SiteLimits {
                             }
                         }
                     }
-                    None => diags.push(Diagnostic::new(
-                        &v.loc,
-                        "`limits:` is a mapping of name: value",
-                    )),
+                    None => diags.push(Diagnostic::new(&v.loc, "`limits:` is a mapping of name: value")),
                 },
                 other => diags.push(
                     Diagnostic::new(&k.loc, format!("unknown key '{other}' in a site file"))
@@ -116,22 +99,14 @@ impl SiteLimits {
                 ),
             }
         }
-        if diags.is_empty() {
-            Ok(out)
-        } else {
-            Err(diags)
-        }
+        if diags.is_empty() { Ok(out) } else { Err(diags) }
     }
 
     pub fn read(path: &Path) -> Result<SiteLimits, Diagnostics> {
         let name = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|e| {
             Diagnostics(vec![Diagnostic::new(
-                &Loc {
-                    file: name.as_str().into(),
-                    line: 1,
-                    col: 1,
-                },
+                &Loc { file: name.as_str().into(), line: 1, col: 1 },
                 format!("cannot read site limits: {e}"),
             )])
         })?;
@@ -141,11 +116,7 @@ impl SiteLimits {
     /// `config/site.yaml` in `start` or the nearest directory above it.
     pub fn find_from(start: &Path) -> Option<PathBuf> {
         let start = start.canonicalize().ok()?;
-        let mut dir = if start.is_dir() {
-            Some(start.as_path())
-        } else {
-            start.parent()
-        };
+        let mut dir = if start.is_dir() { Some(start.as_path()) } else { start.parent() };
         while let Some(d) = dir {
             let candidate = d.join("config").join("site.yaml");
             if candidate.is_file() {

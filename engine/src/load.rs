@@ -211,11 +211,7 @@ struct Loader<'r, W> {
 }
 
 /// Load and validate a procedure file.
-pub fn load_file<W>(
-    path: &Path,
-    reg: &Registry<W>,
-    opts: &LoadOptions,
-) -> Result<Procedure<W>, Diagnostics> {
+pub fn load_file<W>(path: &Path, reg: &Registry<W>, opts: &LoadOptions) -> Result<Procedure<W>, Diagnostics> {
     let name = path.display().to_string();
     let text = read_text(&name, path)?;
     let site = match &opts.site {
@@ -224,15 +220,8 @@ pub fn load_file<W>(
             Some(p) => SiteLimits::read(&p)?,
             None => {
                 return Err(Diagnostics(vec![
-                    Diagnostic::new(
-                        &Loc {
-                            file: name.as_str().into(),
-                            line: 1,
-                            col: 1,
-                        },
-                        "no site limits found",
-                    )
-                    .hint("create config/site.yaml above the procedure, or pass --site FILE"),
+                    Diagnostic::new(&Loc { file: name.as_str().into(), line: 1, col: 1 }, "no site limits found")
+                        .hint("create config/site.yaml above the procedure, or pass --site FILE"),
                 ]));
             }
         },
@@ -241,29 +230,24 @@ pub fn load_file<W>(
 }
 
 fn read_text(name: &str, path: &Path) -> Result<String, Diagnostics> {
-    let at = Loc {
-        file: name.into(),
-        line: 1,
-        col: 1,
-    };
-    let meta = std::fs::metadata(path)
-        .map_err(|e| Diagnostics(vec![Diagnostic::new(&at, format!("cannot read: {e}"))]))?;
+    let at = Loc { file: name.into(), line: 1, col: 1 };
+    let meta =
+        std::fs::metadata(path).map_err(|e| Diagnostics(vec![Diagnostic::new(&at, format!("cannot read: {e}"))]))?;
     if meta.len() as usize > yaml::MAX_FILE_BYTES {
         return Err(Diagnostics(vec![
             Diagnostic::new(
                 &at,
                 format!("file is {} bytes; procedure files are limited to {} bytes", meta.len(), yaml::MAX_FILE_BYTES),
             )
-            .hint("split it with `include:` of files under procedures/common/, or check that this is the file you meant"),
+            .hint(
+                "split it with `include:` of files under procedures/common/, or check that this is the file you meant",
+            ),
         ]));
     }
-    let bytes = std::fs::read(path)
-        .map_err(|e| Diagnostics(vec![Diagnostic::new(&at, format!("cannot read: {e}"))]))?;
-    String::from_utf8(bytes).map_err(|_| {
-        Diagnostics(vec![
-            Diagnostic::new(&at, "file is not UTF-8 text").hint("save it as UTF-8 YAML"),
-        ])
-    })
+    let bytes =
+        std::fs::read(path).map_err(|e| Diagnostics(vec![Diagnostic::new(&at, format!("cannot read: {e}"))]))?;
+    String::from_utf8(bytes)
+        .map_err(|_| Diagnostics(vec![Diagnostic::new(&at, "file is not UTF-8 text").hint("save it as UTF-8 YAML")]))
 }
 
 /// Load a procedure from text (`path` names it in messages and anchors includes).
@@ -275,24 +259,17 @@ pub fn load_str<W>(
     overrides: &[(String, String)],
 ) -> Result<Procedure<W>, Diagnostics> {
     let fname: Arc<str> = path.display().to_string().into();
-    let top = Loc {
-        file: fname.clone(),
-        line: 1,
-        col: 1,
-    };
+    let top = Loc { file: fname.clone(), line: 1, col: 1 };
     let doc = yaml::parse(&fname, text).map_err(|d| Diagnostics(vec![d]))?;
     let Some(map) = doc.as_map() else {
         let msg = if matches!(doc.value, Yaml::Null) {
             "file is empty".to_string()
         } else {
-            format!(
-                "a procedure file is a mapping of keys, found {}",
-                doc.describe()
-            )
+            format!("a procedure file is a mapping of keys, found {}", doc.describe())
         };
-        return Err(Diagnostics(vec![Diagnostic::new(&top, msg).hint(
-            "a procedure needs at least `procedure: <name>` and `tree: <node>`",
-        )]));
+        return Err(Diagnostics(vec![
+            Diagnostic::new(&top, msg).hint("a procedure needs at least `procedure: <name>` and `tree: <node>`"),
+        ]));
     };
 
     let mut ld = Loader {
@@ -304,11 +281,7 @@ pub fn load_str<W>(
         ports: vec![],
         requires: None,
         requires_loc: None,
-        limits: site
-            .limits
-            .iter()
-            .map(|l| (l.name.clone(), l.value))
-            .collect(),
+        limits: site.limits.iter().map(|l| (l.name.clone(), l.value)).collect(),
         files: vec![path.to_path_buf()],
         nodes: 0,
     };
@@ -317,11 +290,8 @@ pub fn load_str<W>(
         if !FILE_KEYS.contains(&k.name.as_str()) {
             let hint = did_you_mean(&k.name, FILE_KEYS.iter().copied())
                 .map(|s| format!("did you mean '{s}'?"))
-                .unwrap_or_else(|| {
-                    format!("a procedure file has the keys {}", FILE_KEYS.join(", "))
-                });
-            ld.diags
-                .push(Diagnostic::new(&k.loc, format!("unknown key '{}'", k.name)).hint(hint));
+                .unwrap_or_else(|| format!("a procedure file has the keys {}", FILE_KEYS.join(", ")));
+            ld.diags.push(Diagnostic::new(&k.loc, format!("unknown key '{}'", k.name)).hint(hint));
         }
     }
     let get = |k: &str| doc.get(k);
@@ -369,17 +339,8 @@ pub fn load_str<W>(
         .limits
         .iter()
         .map(|(n, q)| {
-            let loc = site
-                .get(n)
-                .map(|l| l.loc.clone())
-                .unwrap_or_else(|| top.clone());
-            (
-                n.clone(),
-                Bound_ {
-                    lit: Some(Lit::Quantity(*q)),
-                    loc,
-                },
-            )
+            let loc = site.get(n).map(|l| l.loc.clone()).unwrap_or_else(|| top.clone());
+            (n.clone(), Bound_ { lit: Some(Lit::Quantity(*q)), loc })
         })
         .collect();
     if let Some(lim) = get("limits").and_then(Node::as_map) {
@@ -394,20 +355,13 @@ pub fn load_str<W>(
     }
     let mut params_text = BTreeMap::new();
     for (k, v) in overrides {
-        let at = Loc {
-            file: "--set".into(),
-            line: 1,
-            col: 1,
-        };
+        let at = Loc { file: "--set".into(), line: 1, col: 1 };
         match scope.get(k) {
             None => {
                 let names: Vec<&str> = scope.keys().map(String::as_str).collect();
                 ld.diags.push(
-                    Diagnostic::new(
-                        &at,
-                        format!("--set {k}: the procedure has no parameter '{k}'"),
-                    )
-                    .maybe_hint(did_you_mean(k, names).map(|s| format!("did you mean '{s}'?"))),
+                    Diagnostic::new(&at, format!("--set {k}: the procedure has no parameter '{k}'"))
+                        .maybe_hint(did_you_mean(k, names).map(|s| format!("did you mean '{s}'?"))),
                 );
             }
             Some(old) => {
@@ -419,23 +373,14 @@ pub fn load_str<W>(
                 };
                 if !compatible {
                     let want = old.lit.as_ref().map(Lit::describe).unwrap_or_default();
-                    ld.diags.push(Diagnostic::new(
-                        &at,
-                        format!("--set {k}={v}: expected a value like {want}"),
-                    ));
+                    ld.diags.push(Diagnostic::new(&at, format!("--set {k}={v}: expected a value like {want}")));
                 } else {
                     if let (Some(bound), Lit::Quantity(q)) = (bound_of(k), &new)
                         && let Some(site_l) = site.get(k)
                     {
                         ld.check_tighten(k, *q, site_l.value, bound, &at);
                     }
-                    scope.insert(
-                        k.clone(),
-                        Bound_ {
-                            lit: Some(new),
-                            loc: at,
-                        },
-                    );
+                    scope.insert(k.clone(), Bound_ { lit: Some(new), loc: at });
                 }
             }
         }
@@ -464,9 +409,10 @@ pub fn load_str<W>(
     let root = match get("tree") {
         Some(t) => ld.node(t, &scope, "tree", &global_cover),
         None => {
-            ld.diags.push(Diagnostic::new(&top, "missing `tree:`").hint(
-                "add `tree:` with the procedure's steps, e.g. `tree: { sequence: [ ... ] }`",
-            ));
+            ld.diags.push(
+                Diagnostic::new(&top, "missing `tree:`")
+                    .hint("add `tree:` with the procedure's steps, e.g. `tree: { sequence: [ ... ] }`"),
+            );
             None
         }
     };
@@ -476,10 +422,7 @@ pub fn load_str<W>(
         return Err(ld.diags.sorted());
     }
     let Some(root) = root else {
-        return Err(Diagnostics(vec![Diagnostic::new(
-            &top,
-            "the tree could not be built",
-        )]));
+        return Err(Diagnostics(vec![Diagnostic::new(&top, "the tree could not be built")]));
     };
     Ok(Procedure {
         name,
@@ -501,10 +444,6 @@ fn canonical(p: &Path) -> PathBuf {
     p.canonicalize().unwrap_or_else(|_| p.to_path_buf())
 }
 
-fn scalar_or<'a>(n: &'a Node) -> Option<&'a str> {
-    n.as_str()
-}
-
 impl<W> Loader<'_, W> {
     fn err(&mut self, loc: &Loc, msg: impl Into<String>) -> &mut Diagnostic {
         self.diags.push(Diagnostic::new(loc, msg));
@@ -523,7 +462,7 @@ impl<W> Loader<'_, W> {
             }
         };
         for item in items {
-            let Some(rel) = scalar_or(item) else {
+            let Some(rel) = item.as_str() else {
                 self.err(&item.loc, "an include is a file path");
                 continue;
             };
@@ -533,17 +472,10 @@ impl<W> Loader<'_, W> {
                 let cycle: Vec<String> = chain[pos..]
                     .iter()
                     .chain(std::iter::once(&canon))
-                    .map(|p| {
-                        p.file_name()
-                            .map(|f| f.to_string_lossy().into_owned())
-                            .unwrap_or_default()
-                    })
+                    .map(|p| p.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default())
                     .collect();
-                self.err(&item.loc, format!("include cycle: {}", cycle.join(" -> ")))
-                    .hint = Some(
-                    "an included file must not include, directly or not, the file that includes it"
-                        .into(),
-                );
+                self.err(&item.loc, format!("include cycle: {}", cycle.join(" -> "))).hint =
+                    Some("an included file must not include, directly or not, the file that includes it".into());
                 continue;
             }
             if self.files.iter().any(|f| canonical(f) == canon) {
@@ -577,11 +509,7 @@ impl<W> Loader<'_, W> {
             };
             for (k, _) in map {
                 if k.name != "subtrees" && k.name != "include" {
-                    self.err(
-                        &k.loc,
-                        format!("unknown key '{}' in an included file", k.name),
-                    )
-                    .hint =
+                    self.err(&k.loc, format!("unknown key '{}' in an included file", k.name)).hint =
                         Some("an included file has `subtrees:` (and may `include:` others)".into());
                 }
             }
@@ -598,27 +526,18 @@ impl<W> Loader<'_, W> {
 
     fn subtree_defs(&mut self, st: &Node) {
         let Some(defs) = st.as_map() else {
-            self.err(
-                &st.loc,
-                "`subtrees:` is a mapping of name: { params, tree }",
-            );
+            self.err(&st.loc, "`subtrees:` is a mapping of name: { params, tree }");
             return;
         };
         for (k, def) in defs {
             if RESERVED.contains(&k.name.as_str()) || self.reg.get(&k.name).is_some() {
-                self.err(
-                    &k.loc,
-                    format!("subtree name '{}' is already a keyword or skill", k.name),
-                )
-                .hint = Some("choose another name".into());
+                self.err(&k.loc, format!("subtree name '{}' is already a keyword or skill", k.name)).hint =
+                    Some("choose another name".into());
                 continue;
             }
             if let Some(prev) = self.subtrees.get(&k.name) {
                 let at = prev.loc.clone();
-                self.err(
-                    &k.loc,
-                    format!("subtree '{}' is defined twice (also at {at})", k.name),
-                );
+                self.err(&k.loc, format!("subtree '{}' is defined twice (also at {at})", k.name));
                 continue;
             }
             let Some(tree) = def.get("tree") else {
@@ -627,11 +546,8 @@ impl<W> Loader<'_, W> {
             };
             for (dk, _) in def.as_map().unwrap_or(&[]) {
                 if !["params", "tree", "doc"].contains(&dk.name.as_str()) {
-                    self.err(
-                        &dk.loc,
-                        format!("unknown key '{}' in subtree '{}'", dk.name, k.name),
-                    )
-                    .hint = Some("a subtree has `doc:`, `params:` and `tree:`".into());
+                    self.err(&dk.loc, format!("unknown key '{}' in subtree '{}'", dk.name, k.name)).hint =
+                        Some("a subtree has `doc:`, `params:` and `tree:`".into());
                 }
             }
             let mut params = vec![];
@@ -639,64 +555,33 @@ impl<W> Loader<'_, W> {
                 match p.as_map() {
                     Some(entries) => {
                         for (pk, pv) in entries {
-                            let default = if pv.as_str() == Some("required") {
-                                None
-                            } else {
-                                Some(pv.clone())
-                            };
+                            let default = if pv.as_str() == Some("required") { None } else { Some(pv.clone()) };
                             params.push((pk.clone(), default));
                         }
                     }
                     None => {
-                        self.err(
-                            &p.loc,
-                            "subtree `params:` is a mapping of name: default (or `required`)",
-                        );
+                        self.err(&p.loc, "subtree `params:` is a mapping of name: default (or `required`)");
                     }
                 }
             }
-            self.subtrees.insert(
-                k.name.clone(),
-                SubtreeDef {
-                    params,
-                    tree: tree.clone(),
-                    loc: k.loc.clone(),
-                },
-            );
+            self.subtrees.insert(k.name.clone(), SubtreeDef { params, tree: tree.clone(), loc: k.loc.clone() });
         }
     }
 
-    fn check_tighten(
-        &mut self,
-        name: &str,
-        value: Quantity,
-        site: Quantity,
-        bound: Bound,
-        at: &Loc,
-    ) {
+    fn check_tighten(&mut self, name: &str, value: Quantity, site: Quantity, bound: Bound, at: &Loc) {
         if value.dim != site.dim {
-            self.err(
-                at,
-                format!("limit '{name}' is a {}, found a {}", site.dim, value.dim),
-            )
-            .hint = Some(format!(
-                "write it in {} (the site limit is {site})",
-                site.dim.preferred_unit()
-            ));
+            self.err(at, format!("limit '{name}' is a {}, found a {}", site.dim, value.dim)).hint =
+                Some(format!("write it in {} (the site limit is {site})", site.dim.preferred_unit()));
             return;
         }
         match bound {
             Bound::Upper if value.si > site.si => {
-                self.err(at, format!("{name} {value} exceeds the site limit {site}"))
-                    .hint = Some(format!(
-                    "a procedure may only tighten site limits: use at most {site}"
-                ));
+                self.err(at, format!("{name} {value} exceeds the site limit {site}")).hint =
+                    Some(format!("a procedure may only tighten site limits: use at most {site}"));
             }
             Bound::Lower if value.si < site.si => {
-                self.err(at, format!("{name} {value} is below the site limit {site}"))
-                    .hint = Some(format!(
-                    "a procedure may only tighten site limits: use at least {site}"
-                ));
+                self.err(at, format!("{name} {value} is below the site limit {site}")).hint =
+                    Some(format!("a procedure may only tighten site limits: use at least {site}"));
             }
             _ => {}
         }
@@ -704,8 +589,8 @@ impl<W> Loader<'_, W> {
 
     fn procedure_limits(&mut self, lim: &Node, site: &SiteLimits) {
         let Some(entries) = lim.as_map() else {
-            self.err(&lim.loc, "`limits:` is a mapping of name: value")
-                .hint = Some("limits: { max_force: 8 N }".into());
+            self.err(&lim.loc, "`limits:` is a mapping of name: value").hint =
+                Some("limits: { max_force: 8 N }".into());
             return;
         };
         for (k, v) in entries {
@@ -732,11 +617,8 @@ impl<W> Loader<'_, W> {
         match Lit::from_node(v) {
             Some(Lit::Quantity(q)) if q.dim == dim => Some(q),
             Some(Lit::Quantity(q)) => {
-                self.err(
-                    &v.loc,
-                    format!("'{name}' is a {dim}, found a {} ({q})", q.dim),
-                )
-                .hint = Some(format!("write it in {}", dim.preferred_unit()));
+                self.err(&v.loc, format!("'{name}' is a {dim}, found a {} ({q})", q.dim)).hint =
+                    Some(format!("write it in {}", dim.preferred_unit()));
                 None
             }
             Some(Lit::Number(n)) if dim.is_none() => Some(Quantity::plain(n)),
@@ -754,14 +636,8 @@ impl<W> Loader<'_, W> {
                 None
             }
             _ => {
-                self.err(
-                    &v.loc,
-                    format!("'{name}' needs a {dim}, found {}", v.describe()),
-                )
-                .hint = Some(format!(
-                    "write a number and a unit, e.g. 5 {}",
-                    dim.preferred_unit()
-                ));
+                self.err(&v.loc, format!("'{name}' needs a {dim}, found {}", v.describe())).hint =
+                    Some(format!("write a number and a unit, e.g. 5 {}", dim.preferred_unit()));
                 None
             }
         }
@@ -769,37 +645,21 @@ impl<W> Loader<'_, W> {
 
     fn params(&mut self, p: &Node, scope: &mut Scope) {
         let Some(entries) = p.as_map() else {
-            self.err(&p.loc, "`params:` is a mapping of name: value")
-                .hint = Some("params: { contact_force: 5 N }".into());
+            self.err(&p.loc, "`params:` is a mapping of name: value").hint =
+                Some("params: { contact_force: 5 N }".into());
             return;
         };
         for (k, v) in entries {
             if scope.contains_key(&k.name) && self.limits.contains_key(&k.name) {
-                self.err(
-                    &k.loc,
-                    format!("'{}' is a limit; set it under `limits:`", k.name),
-                );
+                self.err(&k.loc, format!("'{}' is a limit; set it under `limits:`", k.name));
                 continue;
             }
             match Lit::from_node(v) {
                 Some(lit) => {
-                    scope.insert(
-                        k.name.clone(),
-                        Bound_ {
-                            lit: Some(lit),
-                            loc: v.loc.clone(),
-                        },
-                    );
+                    scope.insert(k.name.clone(), Bound_ { lit: Some(lit), loc: v.loc.clone() });
                 }
                 None => {
-                    self.err(
-                        &v.loc,
-                        format!(
-                            "param '{}' needs a single value, found {}",
-                            k.name,
-                            v.describe()
-                        ),
-                    );
+                    self.err(&v.loc, format!("param '{}' needs a single value, found {}", k.name, v.describe()));
                 }
             }
         }
@@ -808,15 +668,13 @@ impl<W> Loader<'_, W> {
     fn proc_guards(&mut self, g: &Node, scope: &Scope, cover: &mut Vec<Hazard>) -> Vec<ProcGuard> {
         let mut out = vec![];
         let Some(items) = g.as_seq() else {
-            self.err(&g.loc, "`guards:` is a list").hint = Some(
-                "guards:\n  - force_below: { max: $max_force }\n    on_violation: retract".into(),
-            );
+            self.err(&g.loc, "`guards:` is a list").hint =
+                Some("guards:\n  - force_below: { max: $max_force }\n    on_violation: retract".into());
             return out;
         };
         for (i, item) in items.iter().enumerate() {
             let Some(map) = item.as_map() else {
-                self.err(&item.loc, "a guard is a condition with `on_violation:`")
-                    .hint =
+                self.err(&item.loc, "a guard is a condition with `on_violation:`").hint =
                     Some("- force_below: { max: $max_force }\n    on_violation: retract".into());
                 continue;
             };
@@ -829,11 +687,8 @@ impl<W> Loader<'_, W> {
                     "name" => name = v.scalar_text(),
                     _ if cond.is_none() => cond = Some((k, v)),
                     _ => {
-                        self.err(
-                            &k.loc,
-                            format!("a guard has one condition; found '{}' as well", k.name),
-                        )
-                        .hint = Some("put each condition in its own `- ` entry".into());
+                        self.err(&k.loc, format!("a guard has one condition; found '{}' as well", k.name)).hint =
+                            Some("put each condition in its own `- ` entry".into());
                     }
                 }
             }
@@ -842,22 +697,14 @@ impl<W> Loader<'_, W> {
                 continue;
             };
             let path = format!("guards[{i}]/{}", ck.name);
-            let cnode = Node {
-                loc: ck.loc.clone(),
-                value: Yaml::Map(vec![(ck.clone(), cv.clone())]),
-            };
+            let cnode = Node { loc: ck.loc.clone(), value: Yaml::Map(vec![(ck.clone(), cv.clone())]) };
             self.require_condition(&cnode);
             cover.extend(self.covers_of(&cnode));
             let Some(cid) = self.node(&cnode, scope, &path, &[]) else {
                 continue;
             };
-            let rid = reaction
-                .and_then(|r| self.node(r, scope, &format!("guards[{i}]/on_violation"), &[]));
-            out.push(ProcGuard {
-                name: name.unwrap_or(path),
-                condition: cid,
-                reaction: rid,
-            });
+            let rid = reaction.and_then(|r| self.node(r, scope, &format!("guards[{i}]/on_violation"), &[]));
+            out.push(ProcGuard { name: name.unwrap_or(path), condition: cid, reaction: rid });
         }
         out
     }
@@ -870,17 +717,10 @@ impl<W> Loader<'_, W> {
             return vec![];
         };
         match k.name.as_str() {
-            "sequence" | "reactive_sequence" => v
-                .as_seq()
-                .unwrap_or(&[])
-                .iter()
-                .flat_map(|c| self.covers_of(c))
-                .collect(),
-            name => self
-                .reg
-                .get(name)
-                .map(|e| e.manifest.covers.clone())
-                .unwrap_or_default(),
+            "sequence" | "reactive_sequence" => {
+                v.as_seq().unwrap_or(&[]).iter().flat_map(|c| self.covers_of(c)).collect()
+            }
+            name => self.reg.get(name).map(|e| e.manifest.covers.clone()).unwrap_or_default(),
         }
     }
 
@@ -910,9 +750,7 @@ impl<W> Loader<'_, W> {
                 {
                     let d = Diagnostic::new(
                         loc,
-                        format!(
-                            "'{other}' is an action, not a condition; a guard needs a condition"
-                        ),
+                        format!("'{other}' is an action, not a condition; a guard needs a condition"),
                     )
                     .hint("use a condition such as force_below or check")
                     .rule("guard-needs-condition");
@@ -930,14 +768,9 @@ impl<W> Loader<'_, W> {
     fn count_node(&mut self, n: &Node, scope: &Scope, what: &str) -> Option<u32> {
         let lit = self.resolve(n, scope)?;
         match lit {
-            Lit::Number(x) if x >= 0.0 && x.fract() == 0.0 && x <= u32::MAX as f64 => {
-                Some(x as u32)
-            }
+            Lit::Number(x) if x >= 0.0 && x.fract() == 0.0 && x <= u32::MAX as f64 => Some(x as u32),
             other => {
-                self.err(
-                    &n.loc,
-                    format!("'{what}' is a whole number, found {}", other.describe()),
-                );
+                self.err(&n.loc, format!("'{what}' is a whole number, found {}", other.describe()));
                 None
             }
         }
@@ -955,11 +788,8 @@ impl<W> Loader<'_, W> {
                     let names: Vec<&str> = scope.keys().map(String::as_str).collect();
                     let hint = did_you_mean(name, names.iter().copied())
                         .map(|s| format!("did you mean '${s}'?"))
-                        .unwrap_or_else(|| {
-                            format!("declare it under `params:` (e.g. `{name}: 5 N`)")
-                        });
-                    self.err(&n.loc, format!("unknown parameter '${name}'"))
-                        .hint = Some(hint);
+                        .unwrap_or_else(|| format!("declare it under `params:` (e.g. `{name}: 5 N`)"));
+                    self.err(&n.loc, format!("unknown parameter '${name}'")).hint = Some(hint);
                     None
                 }
             };
@@ -967,21 +797,14 @@ impl<W> Loader<'_, W> {
         match Lit::from_node(n) {
             Some(l) => Some(l),
             None => {
-                self.err(
-                    &n.loc,
-                    format!("expected a single value, found {}", n.describe()),
-                );
+                self.err(&n.loc, format!("expected a single value, found {}", n.describe()));
                 None
             }
         }
     }
 
     fn meta(&self, path: &str, loc: &Loc, name: &str) -> NodeMeta {
-        NodeMeta {
-            path: path.to_string(),
-            loc: loc.clone(),
-            name: name.to_string(),
-        }
+        NodeMeta { path: path.to_string(), loc: loc.clone(), name: name.to_string() }
     }
 
     /// Build one tree node (and its subtree); `cover` are the hazards the
@@ -990,17 +813,11 @@ impl<W> Loader<'_, W> {
         self.nodes += 1;
         if self.nodes > MAX_NODES {
             if self.nodes == MAX_NODES + 1 {
-                self.err(
-                    &n.loc,
-                    format!("the procedure expands to more than {MAX_NODES} nodes"),
-                );
+                self.err(&n.loc, format!("the procedure expands to more than {MAX_NODES} nodes"));
             }
             return None;
         }
-        let empty = Node {
-            loc: n.loc.clone(),
-            value: Yaml::Map(vec![]),
-        };
+        let empty = Node { loc: n.loc.clone(), value: Yaml::Map(vec![]) };
         let (kloc, kind, args) = match &n.value {
             Yaml::Str(s) => (n.loc.clone(), s.clone(), &empty),
             Yaml::Map(m) if m.len() == 1 => (m[0].0.loc.clone(), m[0].0.name.clone(), &m[0].1),
@@ -1016,10 +833,8 @@ impl<W> Loader<'_, W> {
                 return None;
             }
             _ => {
-                self.err(&n.loc, format!("expected a node, found {}", n.describe()))
-                    .hint = Some(
-                    "a node is `name: { params }` or a list entry under sequence/fallback".into(),
-                );
+                self.err(&n.loc, format!("expected a node, found {}", n.describe())).hint =
+                    Some("a node is `name: { params }` or a list entry under sequence/fallback".into());
                 return None;
             }
         };
@@ -1057,11 +872,7 @@ impl<W> Loader<'_, W> {
                     self.err(&kloc, format!("parallel thresholds must be between 1 and its {n_kids} children (success {success}, failure {failure})"));
                     return None;
                 }
-                Some(self.b.node(
-                    Kind::Parallel { success, failure },
-                    &kids,
-                    self.meta(&path, &kloc, &kind),
-                ))
+                Some(self.b.node(Kind::Parallel { success, failure }, &kids, self.meta(&path, &kloc, &kind)))
             }
             "invert" | "force_success" | "force_failure" | "run_once" => {
                 let body = args.get("do").unwrap_or(args);
@@ -1082,9 +893,7 @@ impl<W> Loader<'_, W> {
                     None => {
                         self.diags.push(
                             Diagnostic::new(&kloc, format!("'{kind}' has no bound"))
-                                .hint(format!(
-                                    "give it `times:` (e.g. `{kind}: {{ times: 3, do: ... }}`)"
-                                ))
+                                .hint(format!("give it `times:` (e.g. `{kind}: {{ times: 3, do: ... }}`)"))
                                 .rule("loop-needs-bound"),
                         );
                         None
@@ -1093,17 +902,10 @@ impl<W> Loader<'_, W> {
                 let c = self.node(body, scope, &path, cover)?;
                 let times = times?;
                 if times == 0 {
-                    self.err(
-                        &kloc,
-                        format!("'{kind}' with `times: 0` never runs its child"),
-                    );
+                    self.err(&kloc, format!("'{kind}' with `times: 0` never runs its child"));
                     return None;
                 }
-                let k = if kind == "retry" {
-                    Kind::Retry { times }
-                } else {
-                    Kind::Repeat { times }
-                };
+                let k = if kind == "retry" { Kind::Retry { times } } else { Kind::Repeat { times } };
                 Some(self.b.node(k, &[c], self.meta(&path, &kloc, &kind)))
             }
             "repeat_until" => {
@@ -1116,11 +918,7 @@ impl<W> Loader<'_, W> {
                 };
                 let c = self.node(cond?, scope, &format!("{path}/condition"), cover);
                 let d = self.node(body?, scope, &format!("{path}/do"), cover);
-                Some(self.b.node(
-                    Kind::RepeatUntil { max },
-                    &[c?, d?],
-                    self.meta(&path, &kloc, &kind),
-                ))
+                Some(self.b.node(Kind::RepeatUntil { max }, &[c?, d?], self.meta(&path, &kloc, &kind)))
             }
             "timeout" => {
                 self.only_keys(args, &["after", "do"], "timeout");
@@ -1128,13 +926,7 @@ impl<W> Loader<'_, W> {
                 let body = self.required(args, "do", &kloc, "timeout");
                 let after_s = after.and_then(|a| self.quantity_param(a, scope, "after", Dim::TIME));
                 let c = self.node(body?, scope, &path, cover)?;
-                Some(self.b.node(
-                    Kind::Timeout {
-                        after_s: after_s?.si,
-                    },
-                    &[c],
-                    self.meta(&path, &kloc, &kind),
-                ))
+                Some(self.b.node(Kind::Timeout { after_s: after_s?.si }, &[c], self.meta(&path, &kloc, &kind)))
             }
             "guard" => self.guard(args, scope, &path, cover, &kloc),
             "finally" => {
@@ -1143,17 +935,11 @@ impl<W> Loader<'_, W> {
                 let cleanup = self.required(args, "cleanup", &kloc, "finally");
                 let d = self.node(body?, scope, &format!("{path}/do"), cover);
                 let c = self.node(cleanup?, scope, &format!("{path}/cleanup"), cover);
-                Some(
-                    self.b
-                        .node(Kind::Finally, &[d?, c?], self.meta(&path, &kloc, &kind)),
-                )
+                Some(self.b.node(Kind::Finally, &[d?, c?], self.meta(&path, &kloc, &kind)))
             }
             "succeed" | "fail" | "wait" | "set" | "check" | "log" => {
                 let b = self.builtin(&kind, args, scope, &kloc, &path)?;
-                Some(
-                    self.b
-                        .node(Kind::Builtin(b), &[], self.meta(&path, &kloc, &kind)),
-                )
+                Some(self.b.node(Kind::Builtin(b), &[], self.meta(&path, &kloc, &kind)))
             }
             name => {
                 if let Some(entry) = self.reg.get(name) {
@@ -1185,7 +971,9 @@ impl<W> Loader<'_, W> {
                     names.extend(self.subtrees.keys().cloned());
                     let hint = did_you_mean(name, names.iter().map(String::as_str))
                         .map(|s| format!("did you mean '{s}'?"))
-                        .unwrap_or_else(|| "`sonotree skills` lists the skills; subtrees come from `subtrees:` and `include:`".into());
+                        .unwrap_or_else(|| {
+                            "`sonotree skills` lists the skills; subtrees come from `subtrees:` and `include:`".into()
+                        });
                     let msg = format!("unknown skill '{name}'");
                     self.err(&kloc, msg).hint = Some(hint);
                     None
@@ -1203,13 +991,8 @@ impl<W> Loader<'_, W> {
         kind: &str,
     ) -> Option<Vec<u32>> {
         let Some(items) = list.as_seq() else {
-            self.err(
-                &list.loc,
-                format!("'{kind}' takes a list of steps, found {}", list.describe()),
-            )
-            .hint = Some(format!(
-                "{kind}:\n  - first_step: {{}}\n  - second_step: {{}}"
-            ));
+            self.err(&list.loc, format!("'{kind}' takes a list of steps, found {}", list.describe())).hint =
+                Some(format!("{kind}:\n  - first_step: {{}}\n  - second_step: {{}}"));
             return None;
         };
         if items.is_empty() {
@@ -1234,24 +1017,14 @@ impl<W> Loader<'_, W> {
                 let hint = did_you_mean(&k.name, allowed.iter().copied())
                     .map(|s| format!("did you mean '{s}'?"))
                     .unwrap_or_else(|| format!("'{kind}' takes {}", allowed.join(", ")));
-                self.err(&k.loc, format!("'{kind}' has no '{}'", k.name))
-                    .hint = Some(hint);
+                self.err(&k.loc, format!("'{kind}' has no '{}'", k.name)).hint = Some(hint);
             }
         }
     }
 
-    fn required<'n>(
-        &mut self,
-        args: &'n Node,
-        key: &str,
-        at: &Loc,
-        kind: &str,
-    ) -> Option<&'n Node> {
+    fn required<'n>(&mut self, args: &'n Node, key: &str, at: &Loc, kind: &str) -> Option<&'n Node> {
         if args.as_map().is_none() {
-            self.err(
-                &args.loc,
-                format!("'{kind}' takes a mapping, found {}", args.describe()),
-            );
+            self.err(&args.loc, format!("'{kind}' takes a mapping, found {}", args.describe()));
             return None;
         }
         let v = args.get(key);
@@ -1261,60 +1034,42 @@ impl<W> Loader<'_, W> {
         v
     }
 
-    fn quantity_param(
-        &mut self,
-        v: &Node,
-        scope: &Scope,
-        name: &str,
-        dim: Dim,
-    ) -> Option<Quantity> {
+    /// An error about a value; when the value came from `$name`, the message
+    /// says where that parameter is set, since that is where to fix it.
+    fn value_err(&mut self, v: &Node, scope: &Scope, msg: String) -> &mut Diagnostic {
+        let origin = v
+            .as_str()
+            .and_then(|s| s.strip_prefix('$'))
+            .and_then(|name| scope.get(name).map(|b| format!(" (${name} is set at {})", b.loc)))
+            .unwrap_or_default();
+        self.err(&v.loc, format!("{msg}{origin}"))
+    }
+
+    fn quantity_param(&mut self, v: &Node, scope: &Scope, name: &str, dim: Dim) -> Option<Quantity> {
         match self.resolve(v, scope)? {
             Lit::Quantity(q) if q.dim == dim => Some(q),
             Lit::Quantity(q) => {
-                self.err(
-                    &v.loc,
-                    format!("'{name}' is a {dim}, found a {} ({q})", q.dim),
-                )
-                .hint = Some(format!("write it in {}", dim.preferred_unit()));
+                self.value_err(v, scope, format!("'{name}' needs a {dim}, found a {} ({q})", q.dim)).hint =
+                    Some(format!("write it in {}", dim.preferred_unit()));
                 None
             }
             Lit::Number(x) if dim.is_none() => Some(Quantity::plain(x)),
             Lit::Number(x) => {
                 let x = crate::units::fmt_num(x);
-                self.err(
-                    &v.loc,
-                    format!(
-                        "'{name}: {x}' has no unit (write {x} {})",
-                        dim.preferred_unit()
-                    ),
-                )
-                .hint = Some(format!("'{name}' is a {dim}"));
+                self.value_err(v, scope, format!("'{name}: {x}' has no unit (write {x} {})", dim.preferred_unit()))
+                    .hint = Some(format!("'{name}' is a {dim}"));
                 None
             }
             other => {
-                self.err(
-                    &v.loc,
-                    format!("'{name}' needs a {dim}, found {}", other.describe()),
-                )
-                .hint = Some(format!("e.g. 5 {}", dim.preferred_unit()));
+                self.value_err(v, scope, format!("'{name}' needs a {dim}, found {}", other.describe())).hint =
+                    Some(format!("e.g. 5 {}", dim.preferred_unit()));
                 None
             }
         }
     }
 
-    fn guard(
-        &mut self,
-        args: &Node,
-        scope: &Scope,
-        path: &str,
-        cover: &[Hazard],
-        kloc: &Loc,
-    ) -> Option<u32> {
-        self.only_keys(
-            args,
-            &["while", "do", "on_violation", "then", "max_retries"],
-            "guard",
-        );
+    fn guard(&mut self, args: &Node, scope: &Scope, path: &str, cover: &[Hazard], kloc: &Loc) -> Option<u32> {
+        self.only_keys(args, &["while", "do", "on_violation", "then", "max_retries"], "guard");
         let cond = self.required(args, "while", kloc, "guard");
         let body = self.required(args, "do", kloc, "guard");
         let then = match args.get("then").map(|t| (t, t.as_str())) {
@@ -1347,24 +1102,10 @@ impl<W> Loader<'_, W> {
         };
         let mut kids = vec![c?, d?];
         kids.extend(r);
-        Some(self.b.node(
-            Kind::Guard {
-                then,
-                has_reaction: r.is_some(),
-            },
-            &kids,
-            self.meta(path, kloc, "guard"),
-        ))
+        Some(self.b.node(Kind::Guard { then, has_reaction: r.is_some() }, &kids, self.meta(path, kloc, "guard")))
     }
 
-    fn builtin(
-        &mut self,
-        kind: &str,
-        args: &Node,
-        scope: &Scope,
-        kloc: &Loc,
-        path: &str,
-    ) -> Option<Builtin> {
+    fn builtin(&mut self, kind: &str, args: &Node, scope: &Scope, kloc: &Loc, path: &str) -> Option<Builtin> {
         let is_map = args.as_map().is_some();
         match kind {
             "succeed" => Some(Builtin::Succeed),
@@ -1405,13 +1146,7 @@ impl<W> Loader<'_, W> {
                 };
                 let ty = value.value_type();
                 let slot = self.b.bb().declare(&key, ty);
-                self.ports.push(PortUse {
-                    key,
-                    ty,
-                    loc: v.loc.clone(),
-                    who: path.to_string(),
-                    writes: true,
-                });
+                self.ports.push(PortUse { key, ty, loc: v.loc.clone(), who: path.to_string(), writes: true });
                 Some(Builtin::Set { slot, value })
             }
             "check" => {
@@ -1419,46 +1154,25 @@ impl<W> Loader<'_, W> {
                 self.only_keys(args, &allowed, "check");
                 let key_node = self.required(args, "key", kloc, "check")?;
                 let key = key_node.scalar_text()?;
-                let cmps: Vec<(Cmp, &Node)> = Cmp::KEYS
-                    .iter()
-                    .filter_map(|(name, c)| args.get(name).map(|n| (*c, n)))
-                    .collect();
+                let cmps: Vec<(Cmp, &Node)> =
+                    Cmp::KEYS.iter().filter_map(|(name, c)| args.get(name).map(|n| (*c, n))).collect();
                 let [(cmp, tn)] = cmps.as_slice() else {
-                    self.err(
-                        kloc,
-                        "'check' needs exactly one of at_least, at_most, above, below",
-                    )
-                    .hint = Some("check: { key: scanned, at_least: 200 mm }".into());
+                    self.err(kloc, "'check' needs exactly one of at_least, at_most, above, below").hint =
+                        Some("check: { key: scanned, at_least: 200 mm }".into());
                     return None;
                 };
                 let threshold = match self.resolve(tn, scope)? {
                     Lit::Quantity(q) => q,
                     Lit::Number(x) => Quantity::plain(x),
                     other => {
-                        self.err(
-                            &tn.loc,
-                            format!(
-                                "'check' compares with a quantity, found {}",
-                                other.describe()
-                            ),
-                        );
+                        self.err(&tn.loc, format!("'check' compares with a quantity, found {}", other.describe()));
                         return None;
                     }
                 };
                 let ty = ValueType::Quantity(threshold.dim);
                 let slot = self.b.bb().declare(&key, ty);
-                self.ports.push(PortUse {
-                    key,
-                    ty,
-                    loc: key_node.loc.clone(),
-                    who: path.to_string(),
-                    writes: false,
-                });
-                Some(Builtin::Check {
-                    slot,
-                    cmp: *cmp,
-                    threshold,
-                })
+                self.ports.push(PortUse { key, ty, loc: key_node.loc.clone(), who: path.to_string(), writes: false });
+                Some(Builtin::Check { slot, cmp: *cmp, threshold })
             }
             _ => None,
         }
@@ -1470,32 +1184,18 @@ impl<W> Loader<'_, W> {
                 let list = m.needs.join(", ");
                 self.err(
                     at,
-                    format!(
-                        "'{}' needs the {list} driver(s), but the procedure has no `requires:`",
-                        m.name
-                    ),
+                    format!("'{}' needs the {list} driver(s), but the procedure has no `requires:`", m.name),
                 )
                 .hint = Some(format!("add `requires: [{list}]` near the top"));
                 self.requires_loc = Some(at.clone()); // report once
             }
             return;
         };
-        let missing: Vec<&str> = m
-            .needs
-            .iter()
-            .copied()
-            .filter(|n| !req.iter().any(|r| r == n))
-            .collect();
+        let missing: Vec<&str> = m.needs.iter().copied().filter(|n| !req.iter().any(|r| r == n)).collect();
         if !missing.is_empty() {
             let list = missing.join(", ");
-            self.err(
-                at,
-                format!(
-                    "'{}' needs the {list} driver(s), which `requires:` does not list",
-                    m.name
-                ),
-            )
-            .hint = Some(format!("add {list} to `requires:`"));
+            self.err(at, format!("'{}' needs the {list} driver(s), which `requires:` does not list", m.name)).hint =
+                Some(format!("add {list} to `requires:`"));
         }
     }
 
@@ -1508,15 +1208,8 @@ impl<W> Loader<'_, W> {
         path: &str,
     ) -> Option<(Params, Ports)> {
         let Some(map) = args.as_map() else {
-            self.err(
-                &args.loc,
-                format!(
-                    "'{}' takes a mapping of parameters, found {}",
-                    m.name,
-                    args.describe()
-                ),
-            )
-            .hint = Some(format!("{}: {{ ... }}", m.name));
+            self.err(&args.loc, format!("'{}' takes a mapping of parameters, found {}", m.name, args.describe()))
+                .hint = Some(format!("{}: {{ ... }}", m.name));
             return None;
         };
         let mut params = Params::default();
@@ -1538,11 +1231,7 @@ impl<W> Loader<'_, W> {
                             format!("'{}' takes {}", m.name, names.join(", "))
                         }
                     });
-                self.err(
-                    &k.loc,
-                    format!("'{}' has no parameter '{}'", m.name, k.name),
-                )
-                .hint = Some(hint);
+                self.err(&k.loc, format!("'{}' has no parameter '{}'", m.name, k.name)).hint = Some(hint);
                 ok = false;
                 continue;
             };
@@ -1557,10 +1246,7 @@ impl<W> Loader<'_, W> {
             if params.0.contains_key(spec.name) {
                 continue;
             }
-            match spec
-                .default
-                .map(|d| ParamValue::from_literal(d, &spec.kind))
-            {
+            match spec.default.map(|d| ParamValue::from_literal(d, &spec.kind)) {
                 Some(Ok(v)) => {
                     params.0.insert(spec.name, v);
                 }
@@ -1569,50 +1255,28 @@ impl<W> Loader<'_, W> {
                     ok = false;
                 }
                 None => {
-                    self.err(
-                        kloc,
-                        format!(
-                            "'{}' needs parameter '{}' ({})",
-                            m.name, spec.name, spec.doc
-                        ),
-                    )
-                    .hint = Some(format!("add `{}: {}`", spec.name, example(&spec.kind)));
+                    self.err(kloc, format!("'{}' needs parameter '{}' ({})", m.name, spec.name, spec.doc)).hint =
+                        Some(format!("add `{}: {}`", spec.name, example(&spec.kind)));
                     ok = false;
                 }
             }
         }
         let mut ports = Ports::default();
-        for (spec, writes) in m
-            .reads
-            .iter()
-            .map(|p| (p, false))
-            .chain(m.writes.iter().map(|p| (p, true)))
-        {
-            let (key, loc) = remap
-                .get(spec.name)
-                .cloned()
-                .unwrap_or_else(|| (spec.name.to_string(), kloc.clone()));
+        for (spec, writes) in m.reads.iter().map(|p| (p, false)).chain(m.writes.iter().map(|p| (p, true))) {
+            let (key, loc) = remap.get(spec.name).cloned().unwrap_or_else(|| (spec.name.to_string(), kloc.clone()));
             let slot = self.b.bb().declare(&key, spec.ty);
             ports.0.insert(spec.name, slot);
-            self.ports.push(PortUse {
-                key,
-                ty: spec.ty,
-                loc,
-                who: path.to_string(),
-                writes,
-            });
+            self.ports.push(PortUse { key, ty: spec.ty, loc, who: path.to_string(), writes });
         }
         ok.then_some((params, ports))
     }
 
-    fn port_remap<'m>(
-        &mut self,
-        m: &'m Manifest,
-        v: &Node,
-        remap: &mut HashMap<&'m str, (String, Loc)>,
-    ) -> bool {
+    fn port_remap<'m>(&mut self, m: &'m Manifest, v: &Node, remap: &mut HashMap<&'m str, (String, Loc)>) -> bool {
         let Some(entries) = v.as_map() else {
-            self.err(&v.loc, "`ports:` maps a port to a blackboard entry, e.g. `ports: { vessel_center: left_center }`");
+            self.err(
+                &v.loc,
+                "`ports:` maps a port to a blackboard entry, e.g. `ports: { vessel_center: left_center }`",
+            );
             return false;
         };
         let mut ok = true;
@@ -1620,8 +1284,7 @@ impl<W> Loader<'_, W> {
             let Some(spec) = m.reads.iter().chain(&m.writes).find(|p| p.name == pk.name) else {
                 let names = m.reads.iter().chain(&m.writes).map(|p| p.name);
                 let hint = did_you_mean(&pk.name, names).map(|s| format!("did you mean '{s}'?"));
-                self.err(&pk.loc, format!("'{}' has no port '{}'", m.name, pk.name))
-                    .hint = hint;
+                self.err(&pk.loc, format!("'{}' has no port '{}'", m.name, pk.name)).hint = hint;
                 ok = false;
                 continue;
             };
@@ -1638,74 +1301,38 @@ impl<W> Loader<'_, W> {
         ok
     }
 
-    fn param_value(
-        &mut self,
-        m: &Manifest,
-        spec: &ParamSpec,
-        v: &Node,
-        scope: &Scope,
-    ) -> Option<ParamValue> {
+    fn param_value(&mut self, m: &Manifest, spec: &ParamSpec, v: &Node, scope: &Scope) -> Option<ParamValue> {
         let name = spec.name;
         let lit = self.resolve(v, scope)?;
         let value = match (&spec.kind, lit) {
-            (ParamKind::Quantity(dim), Lit::Quantity(q)) if q.dim == *dim => {
-                ParamValue::Quantity(q)
-            }
-            (ParamKind::Quantity(dim), Lit::Number(x)) if dim.is_none() => {
-                ParamValue::Quantity(Quantity::plain(x))
-            }
+            (ParamKind::Quantity(dim), Lit::Quantity(q)) if q.dim == *dim => ParamValue::Quantity(q),
+            (ParamKind::Quantity(dim), Lit::Number(x)) if dim.is_none() => ParamValue::Quantity(Quantity::plain(x)),
             (ParamKind::Quantity(dim), Lit::Number(x)) => {
                 let x = crate::units::fmt_num(x);
                 let unit = dim.preferred_unit();
-                self.err(
-                    &v.loc,
-                    format!("'{name}: {x}' has no unit (write {x} {unit})"),
-                )
-                .hint = Some(format!("'{name}' of '{}' is a {dim}", m.name));
+                self.value_err(v, scope, format!("'{name}: {x}' has no unit (write {x} {unit})")).hint =
+                    Some(format!("'{name}' of '{}' is a {dim}", m.name));
                 return None;
             }
             (ParamKind::Quantity(dim), other) => {
-                self.err(
-                    &v.loc,
-                    format!(
-                        "'{name}' of '{}' is a {dim}, found {}",
-                        m.name,
-                        other.describe()
-                    ),
-                )
-                .hint = Some(format!(
-                    "write it in {}, e.g. {}",
-                    dim.preferred_unit(),
-                    example(&spec.kind)
-                ));
+                self.value_err(v, scope, format!("'{name}' of '{}' is a {dim}, found {}", m.name, other.describe()))
+                    .hint = Some(format!("write it in {}, e.g. {}", dim.preferred_unit(), example(&spec.kind)));
                 return None;
             }
-            (ParamKind::Count, Lit::Number(x)) if x >= 0.0 && x.fract() == 0.0 => {
-                ParamValue::Count(x as u64)
-            }
-            (ParamKind::Count, Lit::Quantity(q))
-                if q.dim == Dim::FRAMES && q.si >= 0.0 && q.si.fract() == 0.0 =>
-            {
+            (ParamKind::Count, Lit::Number(x)) if x >= 0.0 && x.fract() == 0.0 => ParamValue::Count(x as u64),
+            (ParamKind::Count, Lit::Quantity(q)) if q.dim == Dim::FRAMES && q.si >= 0.0 && q.si.fract() == 0.0 => {
                 ParamValue::Count(q.si as u64)
             }
             (ParamKind::Bool, Lit::Bool(b)) => ParamValue::Bool(b),
-            (ParamKind::Choice(options), Lit::Text(t)) if options.contains(&t.as_str()) => {
-                ParamValue::Text(t.into())
-            }
+            (ParamKind::Choice(options), Lit::Text(t)) if options.contains(&t.as_str()) => ParamValue::Text(t.into()),
             (ParamKind::Choice(options), other) => {
                 let hint = match &other {
-                    Lit::Text(t) => did_you_mean(t, options.iter().copied())
-                        .map(|s| format!("did you mean '{s}'?")),
+                    Lit::Text(t) => did_you_mean(t, options.iter().copied()).map(|s| format!("did you mean '{s}'?")),
                     _ => None,
                 };
                 self.err(
                     &v.loc,
-                    format!(
-                        "'{name}' of '{}' is one of {}, found {}",
-                        m.name,
-                        options.join(", "),
-                        other.describe()
-                    ),
+                    format!("'{name}' of '{}' is one of {}, found {}", m.name, options.join(", "), other.describe()),
                 )
                 .hint = hint.or_else(|| Some(format!("write one of: {}", options.join(", "))));
                 return None;
@@ -1714,12 +1341,7 @@ impl<W> Loader<'_, W> {
             (kind, other) => {
                 self.err(
                     &v.loc,
-                    format!(
-                        "'{name}' of '{}' needs {}, found {}",
-                        m.name,
-                        describe_kind(kind),
-                        other.describe()
-                    ),
+                    format!("'{name}' of '{}' needs {}, found {}", m.name, describe_kind(kind), other.describe()),
                 )
                 .hint = Some(format!("e.g. `{name}: {}`", example(kind)));
                 return None;
@@ -1734,13 +1356,7 @@ impl<W> Loader<'_, W> {
             };
             self.err(
                 &v.loc,
-                format!(
-                    "'{name}' of '{}' is {}, out of its range {} to {}",
-                    m.name,
-                    show(x),
-                    show(lo),
-                    show(hi)
-                ),
+                format!("'{name}' of '{}' is {}, out of its range {} to {}", m.name, show(x), show(lo), show(hi)),
             )
             .hint = Some(format!("use a value between {} and {}", show(lo), show(hi)));
             return None;
@@ -1751,14 +1367,8 @@ impl<W> Loader<'_, W> {
             && q.si > l.si
         {
             let l = *l;
-            self.err(
-                &v.loc,
-                format!(
-                    "'{name}' of '{}' is {q}, above the limit {limit} {l}",
-                    m.name
-                ),
-            )
-            .hint = Some(format!("use at most {l}"));
+            self.value_err(v, scope, format!("'{name}' of '{}' is {q}, above the limit {limit} {l}", m.name)).hint =
+                Some(format!("use at most {l}"));
             return None;
         }
         Some(value)
@@ -1776,8 +1386,8 @@ impl<W> Loader<'_, W> {
         if self.expanding.iter().any(|s| s == name) {
             let mut cycle = self.expanding.clone();
             cycle.push(name.to_string());
-            self.err(kloc, format!("subtree cycle: {}", cycle.join(" -> ")))
-                .hint = Some("a subtree must not use itself, directly or through others".into());
+            self.err(kloc, format!("subtree cycle: {}", cycle.join(" -> "))).hint =
+                Some("a subtree must not use itself, directly or through others".into());
             return None;
         }
         if self.expanding.len() >= MAX_SUBTREE_DEPTH {
@@ -1793,26 +1403,14 @@ impl<W> Loader<'_, W> {
             if !def_params.iter().any(|(p, _)| p.name == k.name) {
                 let hint = did_you_mean(&k.name, def_params.iter().map(|(p, _)| p.name.as_str()))
                     .map(|s| format!("did you mean '{s}'?"));
-                self.err(
-                    &k.loc,
-                    format!(
-                        "subtree '{name}' (defined at {def_loc}) has no parameter '{}'",
-                        k.name
-                    ),
-                )
-                .hint = hint;
+                self.err(&k.loc, format!("subtree '{name}' (defined at {def_loc}) has no parameter '{}'", k.name))
+                    .hint = hint;
                 ok = false;
                 continue;
             }
             let lit = self.resolve(v, scope);
             ok &= lit.is_some();
-            inner.insert(
-                k.name.clone(),
-                Bound_ {
-                    lit,
-                    loc: v.loc.clone(),
-                },
-            );
+            inner.insert(k.name.clone(), Bound_ { lit, loc: v.loc.clone() });
         }
         for (p, default) in &def_params {
             if inner.contains_key(&p.name) {
@@ -1823,20 +1421,11 @@ impl<W> Loader<'_, W> {
                     // Defaults may refer to nothing outside the subtree.
                     let lit = self.resolve(d, &HashMap::new());
                     ok &= lit.is_some();
-                    inner.insert(
-                        p.name.clone(),
-                        Bound_ {
-                            lit,
-                            loc: d.loc.clone(),
-                        },
-                    );
+                    inner.insert(p.name.clone(), Bound_ { lit, loc: d.loc.clone() });
                 }
                 None => {
-                    self.err(
-                        kloc,
-                        format!("subtree '{name}' needs parameter '{}'", p.name),
-                    )
-                    .hint = Some(format!("add `{}: ...` (declared at {})", p.name, p.loc));
+                    self.err(kloc, format!("subtree '{name}' needs parameter '{}'", p.name)).hint =
+                        Some(format!("add `{}: ...` (declared at {})", p.name, p.loc));
                     ok = false;
                 }
             }
@@ -1882,8 +1471,11 @@ impl<W> Loader<'_, W> {
                     }
                 }
                 None if !u.writes => out.push(
-                    Diagnostic::new(&u.loc, format!("'{}' reads '{}', but nothing in the procedure writes it", leaf(&u.who), u.key))
-                        .hint("write it first (e.g. with `set:` or a skill that produces it), or fix the entry name"),
+                    Diagnostic::new(
+                        &u.loc,
+                        format!("'{}' reads '{}', but nothing in the procedure writes it", leaf(&u.who), u.key),
+                    )
+                    .hint("write it first (e.g. with `set:` or a skill that produces it), or fix the entry name"),
                 ),
                 _ => {}
             }

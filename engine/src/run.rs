@@ -35,10 +35,7 @@ pub struct MonotonicClock {
 
 impl Default for MonotonicClock {
     fn default() -> Self {
-        MonotonicClock {
-            next_deadline: None,
-            tick_start: Instant::now(),
-        }
+        MonotonicClock { next_deadline: None, tick_start: Instant::now() }
     }
 }
 
@@ -46,8 +43,7 @@ impl Clock for MonotonicClock {
     fn end_tick(&mut self, period: f64) -> Option<f64> {
         let now = Instant::now();
         let took = now.duration_since(self.tick_start).as_secs_f64();
-        let deadline =
-            self.next_deadline.unwrap_or(self.tick_start) + Duration::from_secs_f64(period);
+        let deadline = self.next_deadline.unwrap_or(self.tick_start) + Duration::from_secs_f64(period);
         let overrun = (took > period).then_some(took);
         let next = if deadline > now {
             std::thread::sleep(deadline - now);
@@ -97,13 +93,7 @@ pub struct Runner<W> {
 
 impl<W> Runner<W> {
     pub fn new(procedure: Procedure<W>, period: f64) -> Self {
-        Runner {
-            procedure,
-            period,
-            tick: 0,
-            events: Vec::with_capacity(256),
-            phase: Phase::Running,
-        }
+        Runner { procedure, period, tick: 0, events: Vec::with_capacity(256), phase: Phase::Running }
     }
 
     /// Seconds since the start (of the tick about to run).
@@ -130,13 +120,7 @@ impl<W> Runner<W> {
         let p = &mut self.procedure;
         macro_rules! input {
             () => {
-                TickInput {
-                    world: &mut *world,
-                    now,
-                    tick,
-                    period,
-                    events: &mut self.events,
-                }
+                TickInput { world: &mut *world, now, tick, period, events: &mut self.events }
             };
         }
         match self.phase.clone() {
@@ -147,8 +131,7 @@ impl<W> Runner<W> {
                     p.tree.halt(g.condition, input!());
                     if s != Status::Success {
                         let m = p.tree.take_measurement();
-                        self.events
-                            .push(guard_event(tick, now, g.condition, &g.name, m));
+                        self.events.push(guard_event(tick, now, g.condition, &g.name, m));
                         violated = Some(i);
                         break;
                     }
@@ -170,13 +153,7 @@ impl<W> Runner<W> {
             Phase::Finishing(_) | Phase::Done(_) => {}
         }
         let p = &mut self.procedure;
-        p.tree.tick_cleanups(TickInput {
-            world: &mut *world,
-            now,
-            tick,
-            period,
-            events: &mut self.events,
-        });
+        p.tree.tick_cleanups(TickInput { world: &mut *world, now, tick, period, events: &mut self.events });
         if let Phase::Finishing(o) = &self.phase
             && !p.tree.cleanups_pending()
         {
@@ -187,10 +164,7 @@ impl<W> Runner<W> {
                 tick,
                 t: now,
                 node: None,
-                kind: EventKind::Overrun {
-                    took_s: took,
-                    period_s: period,
-                },
+                kind: EventKind::Overrun { took_s: took, period_s: period },
             });
         }
         self.tick += 1;
@@ -203,24 +177,13 @@ impl<W> Runner<W> {
         let name = p.guards[i].name.clone();
         let done = match p.guards[i].reaction {
             Some(r) => {
-                let s = p.tree.tick(
-                    r,
-                    TickInput {
-                        world,
-                        now,
-                        tick,
-                        period,
-                        events: &mut self.events,
-                    },
-                );
+                let s = p.tree.tick(r, TickInput { world, now, tick, period, events: &mut self.events });
                 if s != Status::Running {
                     self.events.push(Event {
                         tick,
                         t: now,
                         node: Some(r),
-                        kind: EventKind::Log {
-                            text: format!("reaction of guard {name} ended: {s:?}"),
-                        },
+                        kind: EventKind::Log { text: format!("reaction of guard {name} ended: {s:?}") },
                     });
                 }
                 s != Status::Running
@@ -237,35 +200,13 @@ impl<W> Runner<W> {
     pub fn stop(&mut self, world: &mut W, outcome: Outcome) {
         let (now, tick, period) = (self.now(), self.tick, self.period);
         let p = &mut self.procedure;
-        p.tree.halt(
-            p.root,
-            TickInput {
-                world,
-                now,
-                tick,
-                period,
-                events: &mut self.events,
-            },
-        );
+        p.tree.halt(p.root, TickInput { world, now, tick, period, events: &mut self.events });
         for g in &p.guards {
             if let Some(r) = g.reaction {
-                p.tree.halt(
-                    r,
-                    TickInput {
-                        world,
-                        now,
-                        tick,
-                        period,
-                        events: &mut self.events,
-                    },
-                );
+                p.tree.halt(r, TickInput { world, now, tick, period, events: &mut self.events });
             }
         }
-        self.phase = if p.tree.cleanups_pending() {
-            Phase::Finishing(outcome)
-        } else {
-            Phase::Done(outcome)
-        };
+        self.phase = if p.tree.cleanups_pending() { Phase::Finishing(outcome) } else { Phase::Done(outcome) };
     }
 
     /// The path of the deepest Running node (for progress lines).
@@ -281,11 +222,7 @@ impl<W> Runner<W> {
         if t.status(id) != NodeStatus::Running {
             return "";
         }
-        while let Some(&c) = t
-            .children_of(id)
-            .iter()
-            .find(|&&c| t.status(c) == NodeStatus::Running)
-        {
+        while let Some(&c) = t.children_of(id).iter().find(|&&c| t.status(c) == NodeStatus::Running) {
             id = c;
         }
         &t.meta[id as usize].path
@@ -293,8 +230,6 @@ impl<W> Runner<W> {
 
     /// Guard violations so far.
     pub fn guard_events(&self) -> impl Iterator<Item = &Event> {
-        self.events
-            .iter()
-            .filter(|e| matches!(e.kind, EventKind::GuardViolation { .. }))
+        self.events.iter().filter(|e| matches!(e.kind, EventKind::GuardViolation { .. }))
     }
 }

@@ -87,14 +87,7 @@ pub struct ParamSpec {
 
 impl ParamSpec {
     fn new(name: &'static str, kind: ParamKind, doc: &'static str) -> Self {
-        ParamSpec {
-            name,
-            doc,
-            kind,
-            default: None,
-            range: None,
-            capped_by: None,
-        }
+        ParamSpec { name, doc, kind, default: None, range: None, capped_by: None }
     }
     pub fn quantity(name: &'static str, dim: Dim, doc: &'static str) -> Self {
         Self::new(name, ParamKind::Quantity(dim), doc)
@@ -150,6 +143,13 @@ pub enum Hazard {
 }
 
 impl Hazard {
+    pub fn name(self) -> &'static str {
+        match self {
+            Hazard::MovesInContact => "moves_in_contact",
+            Hazard::AdvancesCatheter => "advances_catheter",
+        }
+    }
+
     /// The lint rule that enforces the hazard's guard.
     pub fn rule(self) -> &'static str {
         match self {
@@ -160,9 +160,7 @@ impl Hazard {
     pub fn describe(self) -> &'static str {
         match self {
             Hazard::MovesInContact => "moves the probe in contact but is not under a force guard",
-            Hazard::AdvancesCatheter => {
-                "advances the catheter but is not under a catheter-visible guard"
-            }
+            Hazard::AdvancesCatheter => "advances the catheter but is not under a catheter-visible guard",
         }
     }
     pub fn fix(self) -> &'static str {
@@ -257,10 +255,7 @@ impl Manifest {
             if let Some((lo, hi)) = p.range
                 && !(lo <= hi)
             {
-                return Err(format!(
-                    "{}.{}: range does not parse or is empty",
-                    self.name, p.name
-                ));
+                return Err(format!("{}.{}: range does not parse or is empty", self.name, p.name));
             }
             if let Some(d) = p.default {
                 let v = ParamValue::from_literal(d, &p.kind)
@@ -268,10 +263,7 @@ impl Manifest {
                 if let (Some((lo, hi)), Some(x)) = (p.range, v.as_f64())
                     && !(lo..=hi).contains(&x)
                 {
-                    return Err(format!(
-                        "{}.{}: default '{d}' is out of range",
-                        self.name, p.name
-                    ));
+                    return Err(format!("{}.{}: default '{d}' is out of range", self.name, p.name));
                 }
             }
         }
@@ -299,11 +291,9 @@ impl ParamValue {
                 }
                 Ok(ParamValue::Quantity(q))
             }
-            ParamKind::Count => text
-                .trim()
-                .parse::<u64>()
-                .map(ParamValue::Count)
-                .map_err(|_| "expected a whole number".to_string()),
+            ParamKind::Count => {
+                text.trim().parse::<u64>().map(ParamValue::Count).map_err(|_| "expected a whole number".to_string())
+            }
             ParamKind::Bool => match text.trim() {
                 "true" => Ok(ParamValue::Bool(true)),
                 "false" => Ok(ParamValue::Bool(false)),
@@ -337,9 +327,7 @@ pub struct Params(pub BTreeMap<&'static str, ParamValue>);
 
 impl Params {
     fn get(&self, name: &str) -> Result<&ParamValue, String> {
-        self.0
-            .get(name)
-            .ok_or_else(|| format!("parameter '{name}' missing"))
+        self.0.get(name).ok_or_else(|| format!("parameter '{name}' missing"))
     }
     /// A quantity in SI units.
     pub fn si(&self, name: &str) -> Result<f64, String> {
@@ -380,10 +368,7 @@ pub struct Ports(pub BTreeMap<&'static str, Slot>);
 
 impl Ports {
     pub fn slot(&self, port: &str) -> Result<Slot, String> {
-        self.0
-            .get(port)
-            .copied()
-            .ok_or_else(|| format!("port '{port}' not bound"))
+        self.0.get(port).copied().ok_or_else(|| format!("port '{port}' not bound"))
     }
 }
 
@@ -400,9 +385,7 @@ pub struct Registry<W> {
 
 impl<W> Default for Registry<W> {
     fn default() -> Self {
-        Registry {
-            entries: BTreeMap::new(),
-        }
+        Registry { entries: BTreeMap::new() }
     }
 }
 
@@ -416,16 +399,12 @@ impl<W> Registry<W> {
     pub fn register(&mut self, manifest: Manifest, factory: Factory<W>) -> Result<(), String> {
         manifest.check()?;
         if crate::load::RESERVED.contains(&manifest.name) {
-            return Err(format!(
-                "'{}' is a tree keyword, not a skill name",
-                manifest.name
-            ));
+            return Err(format!("'{}' is a tree keyword, not a skill name", manifest.name));
         }
         if self.entries.contains_key(manifest.name) {
             return Err(format!("skill '{}' registered twice", manifest.name));
         }
-        self.entries
-            .insert(manifest.name, SkillEntry { manifest, factory });
+        self.entries.insert(manifest.name, SkillEntry { manifest, factory });
         Ok(())
     }
 

@@ -125,13 +125,7 @@ struct NodeState {
     last_tick: u64,
 }
 
-const FRESH: NodeState = NodeState {
-    status: NodeStatus::Idle,
-    cursor: 0,
-    count: 0,
-    started: 0.0,
-    last_tick: u64::MAX,
-};
+const FRESH: NodeState = NodeState { status: NodeStatus::Idle, cursor: 0, count: 0, started: 0.0, last_tick: u64::MAX };
 
 /// `finally` phases (in `cursor`).
 const FIN_BODY: u32 = 0;
@@ -187,11 +181,7 @@ impl<W> TreeBuilder<W> {
         let t = &mut self.tree;
         let first = t.children.len() as u32;
         t.children.extend_from_slice(children);
-        t.nodes.push(Node {
-            kind,
-            first,
-            len: children.len() as u32,
-        });
+        t.nodes.push(Node { kind, first, len: children.len() as u32 });
         t.meta.push(meta);
         t.state.push(FRESH);
         t.nodes.len() as u32 - 1
@@ -204,12 +194,7 @@ impl<W> TreeBuilder<W> {
     }
 
     pub fn finish(mut self) -> Tree<W> {
-        let finals = self
-            .tree
-            .nodes
-            .iter()
-            .filter(|n| matches!(n.kind, Kind::Finally))
-            .count();
+        let finals = self.tree.nodes.iter().filter(|n| matches!(n.kind, Kind::Finally)).count();
         self.tree.detached.reserve(finals);
         self.tree
     }
@@ -400,11 +385,7 @@ impl<W> Exec<'_, W> {
                     node: id,
                 };
                 let skill = &mut self.skills[k as usize];
-                let s = if was_running {
-                    skill.tick(&mut cx)
-                } else {
-                    skill.start(&mut cx)
-                };
+                let s = if was_running { skill.tick(&mut cx) } else { skill.start(&mut cx) };
                 if s == Status::Failure
                     && let Some(m) = skill.measurement()
                 {
@@ -617,13 +598,7 @@ impl<W> Exec<'_, W> {
             }
             self.halt(body);
             let m = self.last_measurement.take();
-            self.events.push(violation(
-                self.tick,
-                self.now,
-                id,
-                &self.meta[id as usize].path,
-                m,
-            ));
+            self.events.push(violation(self.tick, self.now, id, &self.meta[id as usize].path, m));
             self.st[id as usize].cursor = 1;
         }
         if has_reaction {
@@ -685,11 +660,7 @@ impl<W> Exec<'_, W> {
         self.reset_children(id);
         self.st[i].cursor = FIN_BODY;
         self.st[i].count = 0;
-        if c == Status::Failure || body_failed {
-            Status::Failure
-        } else {
-            Status::Success
-        }
+        if c == Status::Failure || body_failed { Status::Failure } else { Status::Success }
     }
 
     /// Halt a node if it is Running, then reset it; every Running
@@ -784,12 +755,6 @@ fn violation(tick: u64, now: f64, id: u32, path: &str, m: Option<Measurement>) -
 }
 
 /// A guard-violation event for a procedure-level guard.
-pub(crate) fn guard_event(
-    tick: u64,
-    now: f64,
-    id: u32,
-    path: &str,
-    m: Option<Measurement>,
-) -> Event {
+pub(crate) fn guard_event(tick: u64, now: f64, id: u32, path: &str, m: Option<Measurement>) -> Event {
     violation(tick, now, id, path, m)
 }

@@ -10,9 +10,7 @@
 use std::fmt;
 
 /// Exponents of the base dimensions: kg, m, s, rad, px, frame.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
 pub struct Dim(pub [i8; 6]);
 
 const MASS: usize = 0;
@@ -102,11 +100,7 @@ impl Dim {
                 e => parts.push(format!("{sym}^{e}")),
             }
         }
-        if parts.is_empty() {
-            "(no unit)".to_string()
-        } else {
-            parts.join(" ")
-        }
+        if parts.is_empty() { "(no unit)".to_string() } else { parts.join(" ") }
     }
 }
 
@@ -180,10 +174,7 @@ impl Quantity {
     }
 
     pub const fn plain(v: f64) -> Self {
-        Quantity {
-            si: v,
-            dim: Dim::NONE,
-        }
+        Quantity { si: v, dim: Dim::NONE }
     }
 
     /// The value expressed in `unit`, or `None` when the unit is unknown or of
@@ -219,10 +210,7 @@ pub fn fmt_num(v: f64) -> String {
 pub enum UnitError {
     NotANumber,
     NonFinite,
-    UnknownUnit {
-        unit: String,
-        suggestion: Option<&'static str>,
-    },
+    UnknownUnit { unit: String, suggestion: Option<&'static str> },
 }
 
 impl fmt::Display for UnitError {
@@ -259,10 +247,7 @@ pub fn parse_unit(text: &str) -> Result<(Dim, f64), UnitError> {
             Some((s, p)) => (s.trim(), p.trim().parse::<i8>().map_err(|_| unknown(text))?),
             None => (token, 1),
         };
-        let &(_, d, f) = ATOMS
-            .iter()
-            .find(|(s, _, _)| *s == sym)
-            .ok_or_else(|| unknown(text))?;
+        let &(_, d, f) = ATOMS.iter().find(|(s, _, _)| *s == sym).ok_or_else(|| unknown(text))?;
         let e = pow.saturating_mul(sign);
         dim = dim.mul(d.powi(e));
         factor *= f.powi(e as i32);
@@ -279,10 +264,7 @@ pub fn parse_unit(text: &str) -> Result<(Dim, f64), UnitError> {
 }
 
 fn unknown(text: &str) -> UnitError {
-    UnitError::UnknownUnit {
-        unit: text.to_string(),
-        suggestion: crate::diag::did_you_mean(text, unit_symbols()),
-    }
+    UnitError::UnknownUnit { unit: text.to_string(), suggestion: crate::diag::did_you_mean(text, unit_symbols()) }
 }
 
 /// Parse "5 N", "200mm", "-1.5 deg/s", "50 %". A bare number parses as a plain
@@ -292,11 +274,7 @@ pub fn parse_quantity(text: &str) -> Result<Quantity, UnitError> {
     let split = t
         .char_indices()
         .find(|&(i, c)| {
-            !(c.is_ascii_digit()
-                || c == '.'
-                || c == '+'
-                || c == '-'
-                || ((c == 'e' || c == 'E') && is_exponent(t, i)))
+            !(c.is_ascii_digit() || c == '.' || c == '+' || c == '-' || ((c == 'e' || c == 'E') && is_exponent(t, i)))
         })
         .map(|(i, _)| i)
         .unwrap_or(t.len());
@@ -355,17 +333,8 @@ mod tests {
     #[test]
     fn rejects_bad_quantities_with_a_reason() {
         assert_eq!(parse_quantity("abc"), Err(UnitError::NotANumber));
-        assert!(matches!(
-            parse_quantity("5 nm"),
-            Err(UnitError::UnknownUnit {
-                suggestion: Some(_),
-                ..
-            })
-        ));
-        assert!(matches!(
-            parse_quantity("1e999 N"),
-            Err(UnitError::NonFinite)
-        ));
+        assert!(matches!(parse_quantity("5 nm"), Err(UnitError::UnknownUnit { suggestion: Some(_), .. })));
+        assert!(matches!(parse_quantity("1e999 N"), Err(UnitError::NonFinite)));
     }
 
     #[test]

@@ -23,16 +23,8 @@ pub struct Image {
 
 impl Image {
     /// An image, or `None` when the buffer does not match the dimensions.
-    pub fn new(
-        width: u32,
-        height: u32,
-        channels: u8,
-        spacing_m: [f64; 2],
-        data: Arc<[u8]>,
-    ) -> Option<Image> {
-        let expected = (width as usize)
-            .checked_mul(height as usize)?
-            .checked_mul(channels as usize)?;
+    pub fn new(width: u32, height: u32, channels: u8, spacing_m: [f64; 2], data: Arc<[u8]>) -> Option<Image> {
+        let expected = (width as usize).checked_mul(height as usize)?.checked_mul(channels as usize)?;
         (expected == data.len() && matches!(channels, 1 | 3)).then_some(Image {
             width,
             height,
@@ -47,8 +39,7 @@ impl Image {
         if x >= self.width || y >= self.height || c >= self.channels {
             return None;
         }
-        let i =
-            (y as usize * self.width as usize + x as usize) * self.channels as usize + c as usize;
+        let i = (y as usize * self.width as usize + x as usize) * self.channels as usize + c as usize;
         self.data.get(i).copied()
     }
 }

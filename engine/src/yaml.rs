@@ -84,32 +84,27 @@ impl Node {
         }
     }
     pub fn get(&self, key: &str) -> Option<&Node> {
-        self.as_map()?
-            .iter()
-            .find(|(k, _)| k.name == key)
-            .map(|(_, v)| v)
+        self.as_map()?.iter().find(|(k, _)| k.name == key).map(|(_, v)| v)
     }
 }
 
 /// Parse one YAML document. Errors carry the file position.
 pub fn parse(file: &Arc<str>, text: &str) -> Result<Node, Diagnostic> {
-    let at = |line: u64, col: u64| Loc {
-        file: file.clone(),
-        line: line as u32,
-        col: col as u32,
-    };
+    let at = |line: u64, col: u64| Loc { file: file.clone(), line: line as u32, col: col as u32 };
     if text.len() > MAX_FILE_BYTES {
         return Err(Diagnostic::new(
             &at(1, 1),
-            format!("file is {} bytes; procedure and scenario files are limited to {} bytes", text.len(), MAX_FILE_BYTES),
+            format!(
+                "file is {} bytes; procedure and scenario files are limited to {} bytes",
+                text.len(),
+                MAX_FILE_BYTES
+            ),
         )
         .hint("split it with `include:` of files under procedures/common/, or check that this is the file you meant"));
     }
     if let Some((line, col)) = find_tab_indent(text) {
-        return Err(
-            Diagnostic::new(&at(line, col), "a tab is used for indentation")
-                .hint("YAML indents with spaces only: replace the tab with spaces"),
-        );
+        return Err(Diagnostic::new(&at(line, col), "a tab is used for indentation")
+            .hint("YAML indents with spaces only: replace the tab with spaces"));
     }
     let mut options = serde_saphyr::Options::default();
     options.strict_booleans = true;
@@ -125,22 +120,14 @@ pub fn parse(file: &Arc<str>, text: &str) -> Result<Node, Diagnostic> {
     match parsed {
         Ok(raw) => Ok(convert(file, raw)),
         Err(e) => {
-            let (line, col) = e
-                .location()
-                .map(|l| (l.line().max(1), l.column().max(1)))
-                .unwrap_or((1, 1));
+            let (line, col) = e.location().map(|l| (l.line().max(1), l.column().max(1))).unwrap_or((1, 1));
             let msg = first_line(&e.to_string());
             let hint = if msg.contains("budget") || msg.contains("alias") {
-                Some(
-                    "the file expands to too much data (a YAML alias bomb?); write the tree out without deep aliases",
-                )
+                Some("the file expands to too much data (a YAML alias bomb?); write the tree out without deep aliases")
             } else {
                 None
             };
-            Err(
-                Diagnostic::new(&at(line, col), format!("malformed YAML: {msg}"))
-                    .maybe_hint(hint.map(String::from)),
-            )
+            Err(Diagnostic::new(&at(line, col), format!("malformed YAML: {msg}")).maybe_hint(hint.map(String::from)))
         }
     }
 }
@@ -172,11 +159,7 @@ fn find_tab_indent(text: &str) -> Option<(u64, u64)> {
 }
 
 fn convert(file: &Arc<str>, raw: Spanned<Raw>) -> Node {
-    let loc = Loc {
-        file: file.clone(),
-        line: raw.referenced.line() as u32,
-        col: raw.referenced.column() as u32,
-    };
+    let loc = Loc { file: file.clone(), line: raw.referenced.line() as u32, col: raw.referenced.column() as u32 };
     let value = match raw.value {
         Raw::Null => Yaml::Null,
         Raw::Bool(b) => Yaml::Bool(b),
@@ -235,9 +218,7 @@ impl<'de> Visitor<'de> for RawVisitor {
         Ok(Raw::Int(v))
     }
     fn visit_u64<E>(self, v: u64) -> Result<Raw, E> {
-        Ok(i64::try_from(v)
-            .map(Raw::Int)
-            .unwrap_or(Raw::Float(v as f64)))
+        Ok(i64::try_from(v).map(Raw::Int).unwrap_or(Raw::Float(v as f64)))
     }
     fn visit_f64<E>(self, v: f64) -> Result<Raw, E> {
         Ok(Raw::Float(v))
@@ -300,17 +281,7 @@ mod tests {
         assert_eq!((e.loc.line, e.loc.col), (2, 1));
         let bomb = "a: &a [x,x,x,x,x,x,x,x,x,x]\nb: &b [*a,*a,*a,*a,*a,*a,*a,*a,*a,*a]\nc: &c [*b,*b,*b,*b,*b,*b,*b,*b,*b,*b]\nd: &d [*c,*c,*c,*c,*c,*c,*c,*c,*c,*c]\ne: &e [*d,*d,*d,*d,*d,*d,*d,*d,*d,*d]\nf: &f [*e,*e,*e,*e,*e,*e,*e,*e,*e,*e]\n";
         assert!(p(bomb).is_err());
-        assert!(
-            p("a: [1, 2\n")
-                .unwrap_err()
-                .message
-                .starts_with("malformed YAML")
-        );
-        assert!(
-            p(&"x".repeat(MAX_FILE_BYTES + 1))
-                .unwrap_err()
-                .message
-                .contains("limited")
-        );
+        assert!(p("a: [1, 2\n").unwrap_err().message.starts_with("malformed YAML"));
+        assert!(p(&"x".repeat(MAX_FILE_BYTES + 1)).unwrap_err().message.contains("limited"));
     }
 }

@@ -17,9 +17,7 @@ fn set_bb(r: &mut sonotree_engine::Runner<World>, key: &str, v: f64) {
 
 #[test]
 fn sequence_resumes_the_running_child_and_does_not_retick_earlier_ones() {
-    let mut r = runner(
-        "sequence:\n  - busy: { label: a }\n  - busy: { label: b, ticks: 3 }\n  - busy: { label: c }",
-    );
+    let mut r = runner("sequence:\n  - busy: { label: a }\n  - busy: { label: b, ticks: 3 }\n  - busy: { label: c }");
     let mut w = World::default();
     let (o, ticks) = run(&mut r, &mut w, 10);
     assert_eq!(o, Some(Outcome::Success));
@@ -31,8 +29,7 @@ fn sequence_resumes_the_running_child_and_does_not_retick_earlier_ones() {
 
 #[test]
 fn sequence_fails_on_the_first_failure_and_skips_the_rest() {
-    let mut r =
-        runner("sequence:\n  - busy: { label: a, result: failure }\n  - busy: { label: b }");
+    let mut r = runner("sequence:\n  - busy: { label: a, result: failure }\n  - busy: { label: b }");
     let mut w = World::default();
     assert_eq!(run(&mut r, &mut w, 10).0, Some(Outcome::Failure));
     assert_eq!(w.count("start", "b"), 0);
@@ -40,16 +37,12 @@ fn sequence_fails_on_the_first_failure_and_skips_the_rest() {
 
 #[test]
 fn fallback_tries_children_until_one_succeeds() {
-    let mut r =
-        runner("fallback:\n  - fail\n  - busy: { label: a, ticks: 2 }\n  - busy: { label: b }");
+    let mut r = runner("fallback:\n  - fail\n  - busy: { label: a, ticks: 2 }\n  - busy: { label: b }");
     let mut w = World::default();
     assert_eq!(run(&mut r, &mut w, 10), (Some(Outcome::Success), 2));
     assert_eq!(w.count("start", "b"), 0);
     let mut r = runner("fallback:\n  - fail\n  - fail");
-    assert_eq!(
-        run(&mut r, &mut World::default(), 10).0,
-        Some(Outcome::Failure)
-    );
+    assert_eq!(run(&mut r, &mut World::default(), 10).0, Some(Outcome::Failure));
 }
 
 #[test]
@@ -64,22 +57,9 @@ fn reactive_sequence_rechecks_conditions_and_halts_the_running_child_in_the_same
     assert_eq!(w.count("tick", "long"), 5);
     set_bb(&mut r, "ok", 0.0);
     assert_eq!(r.step(&mut w, &mut SimClock), Some(Outcome::Failure));
-    assert_eq!(
-        w.count("halt", "long"),
-        1,
-        "halted in the tick the condition failed"
-    );
-    assert_eq!(
-        w.count("tick", "long"),
-        5,
-        "not ticked again after the condition failed"
-    );
-    assert!(
-        r.procedure
-            .tree
-            .statuses()
-            .all(|s| s != NodeStatus::Running)
-    );
+    assert_eq!(w.count("halt", "long"), 1, "halted in the tick the condition failed");
+    assert_eq!(w.count("tick", "long"), 5, "not ticked again after the condition failed");
+    assert!(r.procedure.tree.statuses().all(|s| s != NodeStatus::Running));
 }
 
 #[test]
@@ -127,11 +107,7 @@ fn parallel_meets_its_success_threshold_and_halts_the_rest() {
     let mut w = World::default();
     assert_eq!(run(&mut r, &mut w, 100), (Some(Outcome::Success), 2));
     assert_eq!(w.count("halt", "slow"), 1);
-    assert_eq!(
-        w.count("tick", "fast"),
-        2,
-        "a finished child is not ticked again"
-    );
+    assert_eq!(w.count("tick", "fast"), 2, "a finished child is not ticked again");
 }
 
 #[test]
@@ -143,9 +119,7 @@ fn parallel_fails_at_its_failure_threshold() {
     assert_eq!(run(&mut r, &mut w, 100), (Some(Outcome::Failure), 3));
     assert_eq!(w.count("halt", "c"), 1);
     // default thresholds: all must succeed, one failure fails
-    let mut r = runner(
-        "parallel:\n  children:\n    - succeed\n    - fail\n    - busy: { label: x, ticks: 9 }",
-    );
+    let mut r = runner("parallel:\n  children:\n    - succeed\n    - fail\n    - busy: { label: x, ticks: 9 }");
     let mut w = World::default();
     assert_eq!(run(&mut r, &mut w, 100), (Some(Outcome::Failure), 1));
     assert_eq!(w.count("halt", "x"), 1);
@@ -153,18 +127,14 @@ fn parallel_fails_at_its_failure_threshold() {
 
 #[test]
 fn retry_reruns_a_failing_child_up_to_its_count() {
-    let mut r =
-        runner("retry:\n  times: 3\n  do: { busy: { label: f, ticks: 2, result: failure } }");
+    let mut r = runner("retry:\n  times: 3\n  do: { busy: { label: f, ticks: 2, result: failure } }");
     let mut w = World::default();
     // A failed attempt is restarted in the same tick (as BehaviorTree.CPP):
     // attempts run in ticks 1-2, 2-3 and 3-4.
     assert_eq!(run(&mut r, &mut w, 100), (Some(Outcome::Failure), 4));
     assert_eq!(w.count("start", "f"), 3);
     let mut r = runner("retry: { times: 5, do: succeed }");
-    assert_eq!(
-        run(&mut r, &mut World::default(), 10),
-        (Some(Outcome::Success), 1)
-    );
+    assert_eq!(run(&mut r, &mut World::default(), 10), (Some(Outcome::Success), 1));
 }
 
 #[test]
@@ -172,10 +142,7 @@ fn repeat_runs_a_succeeding_child_count_times_and_stops_on_failure() {
     let mut r = runner(
         "sequence:\n  - repeat: { times: 4, do: incr }\n  - check: { key: counter, at_least: 4 }\n  - check: { key: counter, at_most: 4 }",
     );
-    assert_eq!(
-        run(&mut r, &mut World::default(), 10),
-        (Some(Outcome::Success), 1)
-    );
+    assert_eq!(run(&mut r, &mut World::default(), 10), (Some(Outcome::Success), 1));
     let mut r = runner("repeat: { times: 4, do: { busy: { label: x, result: failure } } }");
     let mut w = World::default();
     assert_eq!(run(&mut r, &mut w, 10).0, Some(Outcome::Failure));
@@ -192,20 +159,12 @@ fn repeat_until_checks_before_each_iteration_and_yields_between_them() {
     assert_eq!(o, Some(Outcome::Success));
     assert_eq!(ticks, 4, "one iteration per tick, then the condition holds");
     let bb = &r.procedure.tree.bb;
-    assert_eq!(
-        bb.get(bb.slot("counter").unwrap())
-            .and_then(Value::as_quantity)
-            .map(|q| q.si),
-        Some(3.0)
-    );
+    assert_eq!(bb.get(bb.slot("counter").unwrap()).and_then(Value::as_quantity).map(|q| q.si), Some(3.0));
     // bounded by max
     let mut r = runner(
         "sequence:\n  - set: { key: counter, value: 0 }\n  - repeat_until:\n      condition: { check: { key: counter, at_least: 100 } }\n      do: incr\n      max: 5",
     );
-    assert_eq!(
-        run(&mut r, &mut World::default(), 100),
-        (Some(Outcome::Failure), 5)
-    );
+    assert_eq!(run(&mut r, &mut World::default(), 100), (Some(Outcome::Failure), 5));
 }
 
 #[test]
@@ -216,16 +175,9 @@ fn timeout_halts_its_child_and_fails_with_an_event() {
     assert_eq!(o, Some(Outcome::Failure));
     assert_eq!(ticks, 6, "5 ticks of 10 ms run, the 6th sees 50 ms elapsed");
     assert_eq!(w.count("halt", "slow"), 1);
-    assert!(
-        r.events
-            .iter()
-            .any(|e| matches!(e.kind, EventKind::Timeout { .. }))
-    );
+    assert!(r.events.iter().any(|e| matches!(e.kind, EventKind::Timeout { .. })));
     let mut r = runner("timeout: { after: 1 s, do: { busy: { ticks: 3 } } }");
-    assert_eq!(
-        run(&mut r, &mut World::default(), 100),
-        (Some(Outcome::Success), 3)
-    );
+    assert_eq!(run(&mut r, &mut World::default(), 100), (Some(Outcome::Success), 3));
 }
 
 #[test]
@@ -236,24 +188,14 @@ fn invert_and_forced_results() {
         ("invert: { do: fail }", Outcome::Success),
         ("force_success: fail", Outcome::Success),
         ("force_failure: succeed", Outcome::Failure),
-        (
-            "force_success: { busy: { ticks: 3, result: failure } }",
-            Outcome::Success,
-        ),
+        ("force_success: { busy: { ticks: 3, result: failure } }", Outcome::Success),
     ] {
         let mut r = runner(tree);
-        assert_eq!(
-            run(&mut r, &mut World::default(), 10).0,
-            Some(want),
-            "{tree}"
-        );
+        assert_eq!(run(&mut r, &mut World::default(), 10).0, Some(want), "{tree}");
     }
     // Running passes through
     let mut r = runner("invert: { busy: { ticks: 3 } }");
-    assert_eq!(
-        run(&mut r, &mut World::default(), 10),
-        (Some(Outcome::Failure), 3)
-    );
+    assert_eq!(run(&mut r, &mut World::default(), 10), (Some(Outcome::Failure), 3));
 }
 
 #[test]
@@ -270,25 +212,16 @@ fn run_once_runs_its_child_once_and_remembers_the_result() {
 #[test]
 fn wait_takes_its_duration_on_the_simulated_clock() {
     let mut r = runner("wait: { duration: 100 ms }");
-    assert_eq!(
-        run(&mut r, &mut World::default(), 100),
-        (Some(Outcome::Success), 11)
-    );
+    assert_eq!(run(&mut r, &mut World::default(), 100), (Some(Outcome::Success), 11));
     let mut r = runner("wait: 0 s");
-    assert_eq!(
-        run(&mut r, &mut World::default(), 100),
-        (Some(Outcome::Success), 1)
-    );
+    assert_eq!(run(&mut r, &mut World::default(), 100), (Some(Outcome::Success), 1));
 }
 
 #[test]
 fn log_writes_an_event() {
     let mut r = runner("log: { message: hello clinician }");
     run(&mut r, &mut World::default(), 10);
-    assert!(r.events.iter().any(|e| e.kind
-        == EventKind::Log {
-            text: "hello clinician".into()
-        }));
+    assert!(r.events.iter().any(|e| e.kind == EventKind::Log { text: "hello clinician".into() }));
 }
 
 #[test]
@@ -302,24 +235,11 @@ fn guard_decorator_halts_runs_its_reaction_and_retries_with_an_event() {
     }
     w.force_n = 9.5;
     r.step(&mut w, &mut SimClock);
-    assert_eq!(
-        w.count("halt", "scan"),
-        1,
-        "body halted in the violating tick"
-    );
-    assert_eq!(
-        w.count("start", "back_off"),
-        1,
-        "reaction started in the same tick"
-    );
+    assert_eq!(w.count("halt", "scan"), 1, "body halted in the violating tick");
+    assert_eq!(w.count("start", "back_off"), 1, "reaction started in the same tick");
     let ev = r.guard_events().next().expect("a violation event");
     match &ev.kind {
-        EventKind::GuardViolation {
-            measured,
-            limit,
-            guard,
-            ..
-        } => {
+        EventKind::GuardViolation { measured, limit, guard, .. } => {
             assert_eq!(measured.as_deref(), Some("9.5 N"));
             assert_eq!(limit.as_deref(), Some("8 N"));
             assert!(guard.ends_with("/guard"), "{guard}");
@@ -329,11 +249,7 @@ fn guard_decorator_halts_runs_its_reaction_and_retries_with_an_event() {
     assert_eq!(ev.tick, 3);
     w.force_n = 1.0;
     let (o, _) = run(&mut r, &mut w, 100);
-    assert_eq!(
-        o,
-        Some(Outcome::Success),
-        "retried after the reaction and completed"
-    );
+    assert_eq!(o, Some(Outcome::Success), "retried after the reaction and completed");
     assert_eq!(w.count("start", "scan"), 2);
 }
 
@@ -342,16 +258,9 @@ fn guard_with_then_fail_fails_after_the_reaction() {
     let mut r = runner(
         "guard:\n  while: { force_below: { max: 8 N } }\n  do: { press: { label: scan, ticks: 50 } }\n  on_violation: { busy: { label: back_off, ticks: 2 } }",
     );
-    let mut w = World {
-        force_n: 20.0,
-        ..Default::default()
-    };
+    let mut w = World { force_n: 20.0, ..Default::default() };
     assert_eq!(run(&mut r, &mut w, 100), (Some(Outcome::Failure), 2));
-    assert_eq!(
-        w.count("start", "scan"),
-        0,
-        "the body never starts while the guard is violated"
-    );
+    assert_eq!(w.count("start", "scan"), 0, "the body never starts while the guard is violated");
 }
 
 #[test]
@@ -375,12 +284,7 @@ fn finally_runs_its_cleanup_after_success_failure_and_halt() {
     assert_eq!(w.count("start", "retract"), 1);
     assert_eq!(w.count("tick", "retract"), 4, "cleanup ran to completion");
     assert_eq!(ticks, 4 + 3, "the run ends when the cleanup is done");
-    assert!(
-        r.procedure
-            .tree
-            .statuses()
-            .all(|s| s != NodeStatus::Running)
-    );
+    assert!(r.procedure.tree.statuses().all(|s| s != NodeStatus::Running));
 }
 
 #[test]
@@ -393,19 +297,10 @@ fn procedure_guard_is_checked_before_the_tree_and_aborts_with_its_reaction() {
     }
     w.force_n = 8.2;
     r.step(&mut w, &mut SimClock);
-    assert_eq!(
-        w.count("tick", "scan"),
-        10,
-        "the tree is not ticked in the violating tick"
-    );
+    assert_eq!(w.count("tick", "scan"), 10, "the tree is not ticked in the violating tick");
     assert_eq!(w.count("halt", "scan"), 1);
     let (o, _) = run(&mut r, &mut w, 100);
-    assert_eq!(
-        o,
-        Some(Outcome::Aborted {
-            guard: "guards[0]/force_below".into()
-        })
-    );
+    assert_eq!(o, Some(Outcome::Aborted { guard: "guards[0]/force_below".into() }));
     assert_eq!(w.count("tick", "retract"), 3);
     assert_eq!(r.guard_events().count(), 1);
 }
@@ -414,14 +309,8 @@ fn procedure_guard_is_checked_before_the_tree_and_aborts_with_its_reaction() {
 fn a_nan_reading_violates_a_guard() {
     let yaml = "procedure: t\nrequires: [arm, force]\nguards:\n  - force_below: { max: 8 N }\ntree:\n  press: { ticks: 1000 }\n";
     let mut r = sonotree_engine::Runner::new(load(yaml), 0.01);
-    let mut w = World {
-        force_n: f64::NAN,
-        ..Default::default()
-    };
-    assert!(matches!(
-        run(&mut r, &mut w, 10).0,
-        Some(Outcome::Aborted { .. })
-    ));
+    let mut w = World { force_n: f64::NAN, ..Default::default() };
+    assert!(matches!(run(&mut r, &mut w, 10).0, Some(Outcome::Aborted { .. })));
 }
 
 #[test]
@@ -432,12 +321,7 @@ fn halting_the_root_halts_every_running_descendant_in_the_same_call() {
     let mut w = World::default();
     r.step(&mut w, &mut SimClock);
     r.step(&mut w, &mut SimClock);
-    assert!(
-        r.procedure
-            .tree
-            .statuses()
-            .any(|s| s == NodeStatus::Running)
-    );
+    assert!(r.procedure.tree.statuses().any(|s| s == NodeStatus::Running));
     r.stop(&mut w, Outcome::TimedOut);
     for l in ["a", "b", "c", "d"] {
         assert_eq!(w.count("halt", l), 1, "{l}");

@@ -1,1 +1,68 @@
-//! sonotree-skills
+//! sonotree-skills: the skills procedures compose, one module per family.
+//! Skills act through the driver traits of `sonotree-drivers` and never see
+//! which backend (simulator, IPC, replay) serves them, nor any ground truth.
+
+pub mod motion;
+pub mod safety;
+
+use sonotree_drivers::Drivers;
+use sonotree_engine::Registry;
+
+/// The world skills act on: the rig's drivers.
+pub struct Rig {
+    pub drivers: Box<dyn Drivers>,
+}
+
+impl Rig {
+    pub fn new(drivers: Box<dyn Drivers>) -> Self {
+        Rig { drivers }
+    }
+}
+
+/// A rig with no devices: runs procedures made of engine built-ins only.
+pub struct NoDevices {
+    t_s: f64,
+}
+
+impl NoDevices {
+    pub fn rig() -> Rig {
+        Rig::new(Box::new(NoDevices { t_s: 0.0 }))
+    }
+}
+
+impl Drivers for NoDevices {
+    fn step(&mut self, dt: f64) {
+        self.t_s += dt;
+    }
+    fn time_s(&self) -> f64 {
+        self.t_s
+    }
+    fn capabilities(&self) -> Vec<&'static str> {
+        vec![]
+    }
+}
+
+/// Every skill of sonotree.
+pub fn registry() -> Registry<Rig> {
+    let mut r = Registry::new();
+    let families: [fn(&mut Registry<Rig>) -> Result<(), String>; 2] = [safety::register, motion::register];
+    for f in families {
+        // A registration error is a bug in a manifest of this crate; the
+        // test `every_manifest_registers` makes sure none ships.
+        if let Err(e) = f(&mut r) {
+            eprintln!("internal error: {e}");
+        }
+    }
+    r
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn every_manifest_registers() {
+        let mut r = sonotree_engine::Registry::new();
+        super::safety::register(&mut r).unwrap();
+        super::motion::register(&mut r).unwrap();
+        assert!(r.names().count() >= 4);
+    }
+}

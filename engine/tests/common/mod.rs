@@ -23,10 +23,7 @@ pub struct World {
 
 impl World {
     pub fn count(&self, what: &str, label: &str) -> usize {
-        self.log
-            .iter()
-            .filter(|(w, l)| *w == what && l == label)
-            .count()
+        self.log.iter().filter(|(w, l)| *w == what && l == label).count()
     }
 }
 
@@ -47,11 +44,7 @@ impl Skill<World> for Busy {
     fn tick(&mut self, cx: &mut Context<World>) -> Status {
         cx.world.log.push(("tick", self.label.clone()));
         self.left = self.left.saturating_sub(1);
-        if self.left == 0 {
-            self.result
-        } else {
-            Status::Running
-        }
+        if self.left == 0 { self.result } else { Status::Running }
     }
     fn halt(&mut self, cx: &mut Context<World>) {
         cx.world.log.push(("halt", self.label.clone()));
@@ -65,16 +58,8 @@ struct Incr {
 
 impl Skill<World> for Incr {
     fn tick(&mut self, cx: &mut Context<World>) -> Status {
-        let v = cx
-            .bb
-            .get(self.slot)
-            .and_then(Value::as_quantity)
-            .map(|q| q.si)
-            .unwrap_or(0.0);
-        match cx
-            .bb
-            .set(self.slot, Value::Quantity(Quantity::plain(v + 1.0)))
-        {
+        let v = cx.bb.get(self.slot).and_then(Value::as_quantity).map(|q| q.si).unwrap_or(0.0);
+        match cx.bb.set(self.slot, Value::Quantity(Quantity::plain(v + 1.0))) {
             Ok(()) => Status::Success,
             Err(_) => Status::Failure,
         }
@@ -90,17 +75,10 @@ struct ForceBelow {
 impl Skill<World> for ForceBelow {
     fn tick(&mut self, cx: &mut Context<World>) -> Status {
         self.last = cx.world.force_n;
-        if self.last.is_finite() && self.last < self.max {
-            Status::Success
-        } else {
-            Status::Failure
-        }
+        if self.last.is_finite() && self.last < self.max { Status::Success } else { Status::Failure }
     }
     fn measurement(&self) -> Option<Measurement> {
-        Some(Measurement {
-            measured: Quantity::new(self.last, Dim::FORCE),
-            limit: Quantity::new(self.max, Dim::FORCE),
-        })
+        Some(Measurement { measured: Quantity::new(self.last, Dim::FORCE), limit: Quantity::new(self.max, Dim::FORCE) })
     }
 }
 
@@ -110,36 +88,15 @@ pub fn registry() -> Registry<World> {
     let busy_params = |m: Manifest| {
         m.param(ParamSpec::text("label", "name in the log").default("busy"))
             .param(ParamSpec::count("ticks", "ticks until done").default("1"))
-            .param(
-                ParamSpec::choice("result", &["success", "failure"], "final status")
-                    .default("success"),
-            )
+            .param(ParamSpec::choice("result", &["success", "failure"], "final status").default("success"))
     };
     fn make_busy(p: &Params, _: &Ports) -> Result<Box<dyn Skill<World>>, String> {
-        let result = if p.text("result")? == "success" {
-            Status::Success
-        } else {
-            Status::Failure
-        };
-        Ok(Box::new(Busy {
-            label: p.text("label")?.to_string(),
-            ticks: p.count("ticks")?,
-            left: 0,
-            result,
-        }))
+        let result = if p.text("result")? == "success" { Status::Success } else { Status::Failure };
+        Ok(Box::new(Busy { label: p.text("label")?.to_string(), ticks: p.count("ticks")?, left: 0, result }))
     }
+    r.register(busy_params(Manifest::new("busy", "Run for some ticks")), make_busy).unwrap();
     r.register(
-        busy_params(Manifest::new("busy", "Run for some ticks")),
-        make_busy,
-    )
-    .unwrap();
-    r.register(
-        busy_params(
-            Manifest::new("press", "Move in contact")
-                .needs("arm")
-                .moves_in_contact(),
-        )
-        .param(
+        busy_params(Manifest::new("press", "Move in contact").needs("arm").moves_in_contact()).param(
             ParamSpec::quantity("force", Dim::FORCE, "contact force")
                 .default("5 N")
                 .range("0 N", "20 N")
@@ -149,16 +106,8 @@ pub fn registry() -> Registry<World> {
     )
     .unwrap();
     r.register(
-        Manifest::new("incr", "Add one to an entry").writes(
-            "counter",
-            ValueType::Quantity(Dim::NONE),
-            "the count",
-        ),
-        |_, ports| {
-            Ok(Box::new(Incr {
-                slot: ports.slot("counter")?,
-            }))
-        },
+        Manifest::new("incr", "Add one to an entry").writes("counter", ValueType::Quantity(Dim::NONE), "the count"),
+        |_, ports| Ok(Box::new(Incr { slot: ports.slot("counter")? })),
     )
     .unwrap();
     r.register(
@@ -166,39 +115,19 @@ pub fn registry() -> Registry<World> {
             .needs("force")
             .param(ParamSpec::quantity("max", Dim::FORCE, "limit").capped_by("max_force"))
             .guards_against(Hazard::MovesInContact),
-        |p, _| {
-            Ok(Box::new(ForceBelow {
-                max: p.si("max")?,
-                last: 0.0,
-            }))
-        },
+        |p, _| Ok(Box::new(ForceBelow { max: p.si("max")?, last: 0.0 })),
     )
     .unwrap();
     r.register(
-        Manifest::new("read_length", "Reads a length").reads(
-            "distance",
-            ValueType::Quantity(Dim::LENGTH),
-            "a length",
-        ),
-        |_, _| {
-            Ok(Box::new(Busy {
-                label: "read".into(),
-                ticks: 1,
-                left: 0,
-                result: Status::Success,
-            }))
-        },
+        Manifest::new("read_length", "Reads a length").reads("distance", ValueType::Quantity(Dim::LENGTH), "a length"),
+        |_, _| Ok(Box::new(Busy { label: "read".into(), ticks: 1, left: 0, result: Status::Success })),
     )
     .unwrap();
     r
 }
 
 pub fn site() -> SiteLimits {
-    SiteLimits::parse(
-        "site.yaml",
-        "site: test\nlimits:\n  max_force: 10 N\n  max_speed: 20 mm/s\n",
-    )
-    .unwrap()
+    SiteLimits::parse("site.yaml", "site: test\nlimits:\n  max_force: 10 N\n  max_speed: 20 mm/s\n").unwrap()
 }
 
 pub fn load(yaml: &str) -> Procedure<World> {
@@ -217,10 +146,7 @@ pub fn load_err(yaml: &str) -> String {
 
 /// A procedure around a tree, with a period of 10 ms.
 pub fn runner(tree: &str) -> Runner<World> {
-    let yaml = format!(
-        "procedure: t\nrequires: [arm, force]\ntree:\n{}",
-        indent(tree)
-    );
+    let yaml = format!("procedure: t\nrequires: [arm, force]\ntree:\n{}", indent(tree));
     Runner::new(load(&yaml), 0.01)
 }
 

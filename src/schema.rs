@@ -1,0 +1,153 @@
+//! A JSON Schema (draft 2020-12) of procedure files, generated from the skill
+//! manifests, so that a YAML editor completes skill names and parameters and
+//! flags a quantity without its unit while typing.
+
+use serde_json::{Value as Json, json};
+use sonotree_engine::skill::{Manifest, ParamKind};
+use sonotree_engine::units::unit_symbols;
+
+const PARAM_REF: &str = "^\\$[A-Za-z_][A-Za-z0-9_]*$";
+
+fn unit_alternation() -> String {
+    let mut units: Vec<String> = unit_symbols().map(regex_escape).collect();
+    units.sort_by_key(|u| std::cmp::Reverse(u.len()));
+    units.join("|")
+}
+
+fn regex_escape(s: &str) -> String {
+    s.chars().map(|c| if c.is_ascii_alphanumeric() { c.to_string() } else { format!("\\{c}") }).collect()
+}
+
+fn param_schema(kind: &ParamKind, doc: &str, default: Option<&str>) -> Json {
+    let reference = json!({ "type": "string", "pattern": PARAM_REF });
+    let mut s = match kind {
+        ParamKind::Quantity(d) if d.is_none() => json!({ "anyOf": [{ "type": "number" }, reference] }),
+        ParamKind::Quantity(d) => json!({
+            "anyOf": [{ "$ref": "#/$defs/quantity" }, reference],
+            "description": format!("a {} in {} (or another unit of that kind)", d.name(), d.preferred_unit()),
+        }),
+        ParamKind::Count => json!({ "anyOf": [{ "type": "integer", "minimum": 0 }, reference] }),
+        ParamKind::Bool => json!({ "anyOf": [{ "type": "boolean" }, reference] }),
+        ParamKind::Choice(o) => json!({ "anyOf": [{ "enum": o }, reference] }),
+        ParamKind::Text => json!({ "type": ["string", "number", "boolean"] }),
+    };
+    if let Some(obj) = s.as_object_mut() {
+        let d =
+            obj.get("description").and_then(Json::as_str).map(|u| format!("{doc} ({u})")).unwrap_or(doc.to_string());
+        obj.insert("description".into(), json!(d));
+        if let Some(def) = default {
+            obj.insert("default".into(), json!(def));
+        }
+    }
+    s
+}
+
+fn one_key(name: &str, body: Json) -> Json {
+    json!({ "type": "object", "properties": { name: body }, "required": [name], "additionalProperties": false })
+}
+
+pub fn procedure_schema(manifests: &[Manifest]) -> String {
+    let node = json!({ "$ref": "#/$defs/node" });
+    let list = json!({ "type": "array", "items": node, "minItems": 1 });
+    let mut alternatives = vec![];
+    for k in ["sequence", "reactive_sequence", "fallback", "reactive_fallback"] {
+        alternatives.push(one_key(k, list.clone()));
+    }
+    let count = json!({ "anyOf": [{ "type": "integer", "minimum": 1 }, { "type": "string", "pattern": PARAM_REF }] });
+    let duration = json!({ "anyOf": [{ "$ref": "#/$defs/quantity" }, { "type": "string", "pattern": PARAM_REF }] });
+    let obj = |props: Json, required: &[&str]| json!({ "type": "object", "properties": props, "required": required, "additionalProperties": false });
+    alternatives
+        .push(one_key("parallel", obj(json!({ "success": count, "failure": count, "children": list }), &["children"])));
+    for k in ["retry", "repeat"] {
+        alternatives.push(one_key(k, obj(json!({ "times": count, "do": node }), &["times", "do"])));
+    }
+    alternatives.push(one_key(
+        "repeat_until",
+        obj(json!({ "condition": node, "do": node, "max": count }), &["condition", "do"]),
+    ));
+    alternatives.push(one_key("timeout", obj(json!({ "after": duration, "do": node }), &["after", "do"])));
+    for k in ["invert", "force_success", "force_failure", "run_once"] {
+        alternatives.push(one_key(k, json!({ "anyOf": [node, obj(json!({ "do": node }), &["do"])] })));
+    }
+    alternatives.push(one_key(
+        "guard",
+        obj(
+            json!({ "while": node, "do": node, "on_violation": node, "then": { "enum": ["retry", "fail"] }, "max_retries": count }),
+            &["while", "do"],
+        ),
+    ));
+    alternatives.push(one_key("finally", obj(json!({ "do": node, "cleanup": node }), &["do", "cleanup"])));
+    for m in manifests {
+        let body = match m.name {
+            "check" => json!({ "type": "object", "properties": {
+                "key": { "type": "string" },
+                "at_least": { "$ref": "#/$defs/value" }, "at_most": { "$ref": "#/$defs/value" },
+                "above": { "$ref": "#/$defs/value" }, "below": { "$ref": "#/$defs/value" } },
+                "required": ["key"], "additionalProperties": false, "description": m.doc }),
+            "set" => {
+                json!({ "type": "object", "properties": { "key": { "type": "string" }, "value": { "$ref": "#/$defs/value" } },
+                "required": ["key", "value"], "additionalProperties": false, "description": m.doc })
+            }
+            "wait" => {
+                json!({ "anyOf": [duration, obj(json!({ "duration": duration }), &["duration"])], "description": m.doc })
+            }
+            "log" => {
+                json!({ "anyOf": [{ "type": "string" }, obj(json!({ "message": { "type": "string" } }), &["message"])], "description": m.doc })
+            }
+            _ => {
+                let mut props = serde_json::Map::new();
+                for p in &m.params {
+                    props.insert(p.name.into(), param_schema(&p.kind, p.doc, p.default));
+                }
+                let ports: serde_json::Map<String, Json> = m
+                    .reads
+                    .iter()
+                    .chain(&m.writes)
+                    .map(|p| (p.name.to_string(), json!({ "type": "string" })))
+                    .collect();
+                if !ports.is_empty() {
+                    props.insert(
+                        "ports".into(),
+                        json!({ "type": "object", "properties": ports, "additionalProperties": false }),
+                    );
+                }
+                let required: Vec<&str> = m.params.iter().filter(|p| p.required()).map(|p| p.name).collect();
+                json!({ "type": ["object", "null"], "properties": props, "required": required, "additionalProperties": false, "description": m.doc })
+            }
+        };
+        alternatives.push(one_key(m.name, body));
+    }
+    alternatives.push(json!({ "type": "string", "description": "a skill with no required parameters, or a subtree" }));
+    let quantity_pattern = format!(
+        "^\\s*[-+]?[0-9]*\\.?[0-9]+([eE][-+]?[0-9]+)?\\s*({})([*/]({})(\\^-?[0-9]+)?)*\\s*$",
+        unit_alternation(),
+        unit_alternation()
+    );
+    let schema = json!({
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": "sonotree procedure",
+        "type": "object",
+        "properties": {
+            "procedure": { "type": "string", "description": "Name of the procedure" },
+            "title": { "type": "string" },
+            "version": { "type": ["integer", "string"] },
+            "requires": { "type": "array", "items": { "type": "string" }, "description": "Driver capabilities: arm, probe, force, fsr, imu, ..." },
+            "scenario": { "type": "string", "description": "Default scenario for `sonotree run`" },
+            "include": { "anyOf": [{ "type": "string" }, { "type": "array", "items": { "type": "string" } }] },
+            "params": { "type": "object", "additionalProperties": { "$ref": "#/$defs/value" } },
+            "limits": { "type": "object", "additionalProperties": { "$ref": "#/$defs/quantity" }, "description": "May only tighten the site limits" },
+            "guards": { "type": "array", "items": { "type": "object", "properties": { "on_violation": node, "name": { "type": "string" } }, "minProperties": 1 } },
+            "subtrees": { "type": "object", "additionalProperties": { "type": "object", "properties": {
+                "doc": { "type": "string" }, "params": { "type": "object" }, "tree": node }, "required": ["tree"], "additionalProperties": false } },
+            "tree": node,
+        },
+        "required": ["procedure", "tree"],
+        "additionalProperties": false,
+        "$defs": {
+            "quantity": { "type": "string", "pattern": quantity_pattern, "description": "a number with its unit, e.g. 5 N, 200 mm, 2 deg/s" },
+            "value": { "type": ["string", "number", "boolean"] },
+            "node": { "anyOf": alternatives },
+        }
+    });
+    serde_json::to_string_pretty(&schema).unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"))
+}

@@ -1,0 +1,4 @@
+include: [cycle_b.yaml]
+subtrees:
+  step_a:
+    tree: succeed

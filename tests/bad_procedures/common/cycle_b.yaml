@@ -1,0 +1,4 @@
+include: [cycle_a.yaml]
+subtrees:
+  step_b:
+    tree: succeed

@@ -1,0 +1,4 @@
+procedure: include_cycle
+include: [common/cycle_a.yaml]
+tree:
+  succeed

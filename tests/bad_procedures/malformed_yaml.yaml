@@ -1,0 +1,4 @@
+procedure: malformed_yaml
+tree:
+  sequence: [ succeed, fail
+    - wait: { duration: 1 s }

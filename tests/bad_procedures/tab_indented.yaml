@@ -1,0 +1,4 @@
+procedure: tab_indented
+tree:
+	sequence:
+	  - succeed

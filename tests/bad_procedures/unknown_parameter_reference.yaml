@@ -1,0 +1,5 @@
+procedure: unknown_parameter_reference
+params:
+  pause: 1 s
+tree:
+  wait: { duration: $pasue }

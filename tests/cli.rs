@@ -1,0 +1,281 @@
+//! The CLI as a user meets it: golden diagnostics for every file under
+//! tests/bad_procedures/, exit codes, the manifest, the schema and reports.
+//!
+//! Golden files: `tests/bad_procedures/NAME.expected` holds the exact stderr
+//! of `sonotree check tests/bad_procedures/NAME.yaml`. After a deliberate
+//! change of wording, regenerate them with `UPDATE_GOLDEN=1 cargo test --test cli`
+//! and review the diff.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// Run the CLI from the repository root; a run longer than 60 s is a hang.
+fn sonotree(args: &[&str]) -> Output {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_sonotree"))
+        .args(args)
+        .current_dir(root())
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the sonotree binary starts");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        if child.try_wait().expect("wait").is_some() {
+            return child.wait_with_output().expect("output");
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            panic!("sonotree {args:?} hung");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn every_bad_procedure_gives_its_golden_diagnostics() {
+    let dir = root().join("tests/bad_procedures");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .expect("tests/bad_procedures")
+        .map(|e| e.expect("entry").path())
+        .filter(|p| p.extension().is_some_and(|e| e == "yaml"))
+        .collect();
+    files.sort();
+    assert!(files.len() >= 12, "the bad procedures are there");
+    let update = std::env::var_os("UPDATE_GOLDEN").is_some();
+    let mut mismatches = vec![];
+    for f in &files {
+        let rel = f.strip_prefix(root()).expect("under the root");
+        let rel = rel.to_str().expect("utf-8 path");
+        let out = sonotree(&["check", rel]);
+        assert_eq!(out.status.code(), Some(1), "{rel} must be rejected:\n{}", stderr(&out));
+        let got = stderr(&out);
+        assert!(!got.contains("panicked"), "{rel} panicked:\n{got}");
+        let expected_path = f.with_extension("expected");
+        if update {
+            std::fs::write(&expected_path, &got).expect("write golden");
+            continue;
+        }
+        let want = std::fs::read_to_string(&expected_path)
+            .unwrap_or_else(|_| panic!("{} is missing; run with UPDATE_GOLDEN=1", expected_path.display()));
+        if got != want {
+            mismatches.push(format!("{rel}\n--- expected\n{want}--- got\n{got}"));
+        }
+    }
+    assert!(mismatches.is_empty(), "{}", mismatches.join("\n"));
+}
+
+#[test]
+fn golden_messages_say_what_the_issue_asks_for() {
+    // The key phrase of each golden file, so that a careless regeneration
+    // cannot silently lose the point of a test.
+    let dir = root().join("tests/bad_procedures");
+    for (file, phrase) in [
+        ("typo_skill_name", "7:7: unknown skill 'advanse' (did you mean 'advance'?)"),
+        ("bare_number", "6:20: 'step: 5' has no unit (write 5 mm)"),
+        ("wrong_dimension", "8:20: 'step' of 'advance' is a length, found a force (2 N)"),
+        ("loosened_limit", "4:14: max_force 15 N exceeds the site limit 10 N"),
+        ("include_cycle", "include cycle: cycle_a.yaml -> cycle_b.yaml -> cycle_a.yaml"),
+        ("missing_required_param", "4:5: 'force_below' needs parameter 'max'"),
+        (
+            "contact_without_force_guard",
+            "5:7: 'advance' moves the probe in contact but is not under a force guard [rule contact-needs-force-guard]",
+        ),
+        ("malformed_yaml", "malformed YAML"),
+        ("tab_indented", "3:1: a tab is used for indentation"),
+        ("empty", "1:1: file is empty"),
+        ("alias_bomb", "alias bomb"),
+        ("loop_without_bound", "3:3: 'repeat' has no bound [rule loop-needs-bound]"),
+        ("blackboard_type_mismatch", "'advance' reads 'scanned' as a length, but 'set' at"),
+        ("out_of_range", "'speed' of 'advance' is 80 mm/s, out of its range 0.1 mm/s to 50 mm/s"),
+        ("unknown_parameter_reference", "unknown parameter '$pasue' (did you mean '$pause'?)"),
+    ] {
+        let text = std::fs::read_to_string(dir.join(format!("{file}.expected"))).expect("golden file");
+        assert!(text.contains(phrase), "{file}: expected to contain {phrase:?}, got:\n{text}");
+    }
+    let many = std::fs::read_to_string(dir.join("many_errors.expected")).expect("golden");
+    assert!(many.lines().filter(|l| l.starts_with("tests/")).count() >= 5, "one pass reports all errors:\n{many}");
+}
+
+#[test]
+fn a_ten_megabyte_file_is_refused_quickly() {
+    let path = Path::new(env!("CARGO_TARGET_TMPDIR")).join("ten_megabytes.yaml");
+    let mut text = String::from("procedure: huge\ntree:\n  sequence:\n");
+    while text.len() < 10 * 1024 * 1024 {
+        text.push_str("    - succeed\n");
+    }
+    std::fs::write(&path, text).expect("write");
+    let out = sonotree(&["check", path.to_str().expect("utf-8")]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = stderr(&out);
+    assert!(err.contains(":1:1: file is 10485") && err.contains("limited to 1048576 bytes"), "{err}");
+}
+
+#[test]
+fn every_shipped_procedure_is_valid() {
+    let mut files = vec![];
+    for entry in std::fs::read_dir(root().join("procedures")).expect("procedures/") {
+        let p = entry.expect("entry").path();
+        if p.extension().is_some_and(|e| e == "yaml") {
+            files.push(p.strip_prefix(root()).expect("rel").to_str().expect("utf-8").to_string());
+        }
+    }
+    assert!(!files.is_empty());
+    let mut args = vec!["check"];
+    args.extend(files.iter().map(String::as_str));
+    let out = sonotree(&args);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+}
+
+#[test]
+fn skills_json_lists_every_skill_with_units() {
+    let out = sonotree(&["skills", "--json"]);
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    let skills = v["skills"].as_array().expect("skills");
+    let names: Vec<&str> = skills.iter().filter_map(|s| s["name"].as_str()).collect();
+    for n in ["advance", "retract", "hold", "force_below", "succeed", "fail", "wait", "set", "check", "log"] {
+        assert!(names.contains(&n), "{n} missing from {names:?}");
+    }
+    let mut quantities = 0;
+    for s in skills {
+        assert!(s["doc"].as_str().is_some_and(|d| !d.is_empty()), "{s}");
+        for p in s["params"].as_array().expect("params") {
+            if p["kind"]["type"] == "quantity" {
+                quantities += 1;
+                assert!(p["kind"]["si_unit"].as_str().is_some(), "{p}");
+                assert!(p["kind"]["dimension"].as_str().is_some(), "{p}");
+            }
+        }
+    }
+    assert!(quantities >= 5);
+    let advance = skills.iter().find(|s| s["name"] == "advance").expect("advance");
+    assert_eq!(advance["moves_in_contact"], true);
+    let speed = advance["params"].as_array().expect("params").iter().find(|p| p["name"] == "speed").expect("speed");
+    assert_eq!(speed["kind"]["unit"], "mm/s");
+    assert_eq!(speed["default"], "5 mm/s");
+    assert_eq!(speed["range"]["max"], "50 mm/s");
+}
+
+#[test]
+fn schema_is_json_and_knows_every_skill() {
+    let out = sonotree(&["schema"]);
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    let alternatives = v["$defs"]["node"]["anyOf"].as_array().expect("node alternatives");
+    let text = serde_json::to_string(alternatives).expect("json");
+    for n in ["advance", "force_below", "reactive_sequence", "guard", "finally"] {
+        assert!(text.contains(&format!("\"{n}\"")), "{n}");
+    }
+    assert_eq!(v["required"], serde_json::json!(["procedure", "tree"]));
+}
+
+#[test]
+fn run_exit_codes_and_report() {
+    let report = Path::new(env!("CARGO_TARGET_TMPDIR")).join("demo_report.json");
+    let out = sonotree(&["run", "procedures/demo_builtins.yaml", "--report", report.to_str().expect("utf-8"), "-q"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&report).expect("report")).expect("JSON");
+    assert_eq!(r["outcome"], "success");
+    assert_eq!(r["procedure"], "demo_builtins");
+    assert_eq!(r["procedure_sha256"].as_str().map(str::len), Some(64));
+    assert!(r["ticks"].as_u64().is_some_and(|t| t > 100));
+    // 3 pauses of 250 ms and two checkpoints of 100 ms and 50 ms
+    let t = r["sim_time_s"].as_f64().expect("time");
+    assert!((t - 0.901).abs() < 1e-9, "{t}");
+    for k in ["scenario", "seed", "wall_time_s", "guard_events", "metrics"] {
+        assert!(r.get(k).is_some(), "{k}");
+    }
+
+    let out = sonotree(&["run", "procedures/demo_builtins.yaml", "--set", "pause=3"]);
+    assert_eq!(out.status.code(), Some(2), "a bare number for a duration is invalid input");
+    assert!(stderr(&out).contains("--set pause=3: expected a value like a duration"));
+    let out = sonotree(&["run", "procedures/demo_builtins.yaml", "--set", "nope=3"]);
+    assert_eq!(out.status.code(), Some(2));
+    let out = sonotree(&["run", "tests/bad_procedures/typo_skill_name.yaml"]);
+    assert_eq!(out.status.code(), Some(2));
+}
+
+#[test]
+fn run_reports_failure_and_guard_aborts_with_their_exit_codes() {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR"));
+    let failing = dir.join("failing.yaml");
+    std::fs::write(&failing, "procedure: failing\ntree:\n  sequence: [ { wait: 10 ms }, fail ]\n").expect("write");
+    let out = sonotree(&["run", failing.to_str().expect("utf-8"), "--site", "config/site.yaml"]);
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+
+    let aborting = dir.join("aborting.yaml");
+    std::fs::write(
+        &aborting,
+        "procedure: aborting\nguards:\n  - check: { key: level, at_most: 2 }\n    on_violation: { log: { message: too high } }\ntree:\n  sequence: [ { set: { key: level, value: 1 } }, { wait: 1 s } ]\n",
+    )
+    .expect("write");
+    let report = dir.join("aborting.json");
+    let out = sonotree(&[
+        "run",
+        aborting.to_str().expect("utf-8"),
+        "--site",
+        "config/site.yaml",
+        "--report",
+        report.to_str().expect("utf-8"),
+    ]);
+    assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&report).expect("report")).expect("JSON");
+    assert_eq!(r["outcome"], "aborted");
+    // Nothing has written `level` before the first tick: no data is a violation.
+    let ev = &r["guard_events"][0];
+    assert_eq!(ev["tick"], 0);
+    assert_eq!(ev["guard"], "guards[0]/check");
+    assert!(ev["measured"].is_null());
+
+    // A guard decorator reports what it measured against which limit.
+    let measured = dir.join("measured.yaml");
+    std::fs::write(
+        &measured,
+        "procedure: measured\ntree:\n  sequence:\n    - set: { key: level, value: 1 }\n    - guard:\n        while: { check: { key: level, at_most: 2 } }\n        do: { sequence: [ { wait: 20 ms }, { set: { key: level, value: 3 } }, { wait: 1 s } ] }\n",
+    )
+    .expect("write");
+    let out = sonotree(&[
+        "run",
+        measured.to_str().expect("utf-8"),
+        "--site",
+        "config/site.yaml",
+        "--report",
+        report.to_str().expect("utf-8"),
+    ]);
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&report).expect("report")).expect("JSON");
+    let ev = &r["guard_events"][0];
+    assert_eq!((ev["measured"].as_str(), ev["limit"].as_str()), (Some("3"), Some("2")));
+    assert_eq!(ev["tick"], 21);
+}
+
+#[test]
+fn graph_draws_dot_and_mermaid() {
+    let out = sonotree(&["graph", "procedures/demo_builtins.yaml", "--format", "dot"]);
+    assert!(out.status.success());
+    let dot = String::from_utf8_lossy(&out.stdout);
+    assert!(dot.starts_with("digraph") && dot.contains("->") && dot.contains("finally"));
+    let out = sonotree(&["graph", "procedures/demo_builtins.yaml", "--format", "mermaid"]);
+    let m = String::from_utf8_lossy(&out.stdout);
+    assert!(m.starts_with("flowchart TD") && m.contains("-->"));
+}
+
+#[test]
+fn help_explains_each_command_with_an_example() {
+    for cmd in ["check", "run", "skills", "schema", "graph"] {
+        let out = sonotree(&[cmd, "--help"]);
+        assert!(out.status.success());
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(text.contains("Example"), "{cmd} --help has an example:\n{text}");
+    }
+}
