@@ -78,7 +78,7 @@ impl SiteLimits {
                                 continue;
                             }
                             match lv.scalar_text().map(|t| parse_quantity(&t)) {
-                                Some(Ok(q)) if !(lv.is_number() && !q.dim.is_none()) => {
+                                Some(Ok(q)) if !lv.is_number() || q.dim.is_none() => {
                                     out.limits.push(Limit { name: lk.name.clone(), value: q, loc: lv.loc.clone() })
                                 }
                                 Some(Err(e)) => {

@@ -23,7 +23,7 @@
 //! tree: <node>
 //! ```
 
-use std::collections::{BTreeMap, HashMap, HashSet};
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -1447,28 +1447,22 @@ impl<W> Loader<'_, W> {
             first_writer.entry(u.key.as_str()).or_insert(u);
         }
         let mut out = vec![];
-        let mut reported: HashSet<(String, u32, u32)> = HashSet::new();
         for u in &self.ports {
             match first_writer.get(u.key.as_str()) {
-                Some(w) if w.ty != u.ty => {
-                    if reported.insert((u.loc.file.to_string(), u.loc.line, u.loc.col)) {
-                        let verb = if u.writes { "writes" } else { "reads" };
-                        out.push(
-                            Diagnostic::new(
-                                &u.loc,
-                                format!(
-                                    "'{}' {verb} '{}' as a {}, but '{}' at {} writes it as a {}",
-                                    leaf(&u.who),
-                                    u.key,
-                                    u.ty,
-                                    leaf(&w.who),
-                                    w.loc,
-                                    w.ty
-                                ),
-                            )
-                            .hint("use the same kind of value on both sides, or a different entry name"),
-                        );
-                    }
+                // A skill that reads and writes the entry is reported once.
+                Some(w) if w.ty != u.ty && out.last().is_none_or(|d: &Diagnostic| d.loc != u.loc) => {
+                    let verb = if u.writes { "writes" } else { "reads" };
+                    let (who, writer) = (leaf(&u.who), leaf(&w.who));
+                    out.push(
+                        Diagnostic::new(
+                            &u.loc,
+                            format!(
+                                "'{who}' {verb} '{}' as a {}, but '{writer}' at {} writes it as a {}",
+                                u.key, u.ty, w.loc, w.ty
+                            ),
+                        )
+                        .hint("use the same kind of value on both sides, or a different entry name"),
+                    );
                 }
                 None if !u.writes => out.push(
                     Diagnostic::new(

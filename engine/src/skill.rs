@@ -253,7 +253,7 @@ impl Manifest {
     pub fn check(&self) -> Result<(), String> {
         for p in &self.params {
             if let Some((lo, hi)) = p.range
-                && !(lo <= hi)
+                && lo.partial_cmp(&hi).is_none_or(|o| o == std::cmp::Ordering::Greater)
             {
                 return Err(format!("{}.{}: range does not parse or is empty", self.name, p.name));
             }

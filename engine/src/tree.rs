@@ -291,7 +291,6 @@ impl<W> Tree<W> {
             }
             let cleanup = ex.child(id, 1);
             if ex.tick(cleanup) != Status::Running {
-                ex.reset(cleanup);
                 ex.st[id as usize] = FRESH;
                 ex.detached.swap_remove(i);
             } else {
@@ -332,12 +331,8 @@ impl<W> Exec<'_, W> {
     fn tick(&mut self, id: u32) -> Status {
         let i = id as usize;
         let was_running = self.st[i].status == NodeStatus::Running;
-        if !was_running && self.st[i].status != NodeStatus::Idle {
-            // Ticking a completed node starts it afresh.
-            self.reset(id);
-        }
         if !was_running {
-            self.st[i].started = self.now;
+            self.restart(id);
         }
         self.st[i].last_tick = self.tick;
         let s = match &self.nodes[i].kind {
@@ -394,9 +389,40 @@ impl<W> Exec<'_, W> {
                 s
             }
         };
-        // A node may have reset itself (loops); keep what it returned.
         self.st[i].status = s.into();
         s
+    }
+
+    /// Fresh state for a node that starts (it was Idle, or completed earlier).
+    ///
+    /// Completed subtrees are not reset when they complete: a node that is
+    /// not Running has no Running descendant, so a stale Success below it is
+    /// harmless and is replaced when that node starts again. This keeps a
+    /// tick to one visit per ticked node. Two states survive a restart: the
+    /// memory of `run_once`, and a `finally` whose halted cleanup still runs.
+    fn restart(&mut self, id: u32) {
+        let i = id as usize;
+        let st = &mut self.st[i];
+        match self.nodes[i].kind {
+            Kind::RunOnce => {
+                let done = st.count;
+                *st = FRESH;
+                st.count = done;
+            }
+            Kind::Finally if st.cursor == FIN_DETACHED => {}
+            Kind::Parallel { .. } => {
+                *st = FRESH;
+                // Results of the previous run must not count in this one.
+                for c in 0..self.nchildren(id) {
+                    let ch = self.child(id, c) as usize;
+                    if self.st[ch].status != NodeStatus::Running {
+                        self.st[ch].status = NodeStatus::Idle;
+                    }
+                }
+            }
+            _ => *st = FRESH,
+        }
+        self.st[i].started = self.now;
     }
 
     /// `sequence` (until = Success) and `fallback` (until = Failure), with
@@ -411,37 +437,28 @@ impl<W> Exec<'_, W> {
                     return Status::Running;
                 }
                 s if s == until => c += 1,
-                s => {
-                    self.reset_children(id);
-                    return s;
-                }
+                s => return s,
             }
         }
-        self.reset_children(id);
         until
     }
 
     /// `reactive_sequence` / `reactive_fallback`: every tick starts from the
-    /// first child; when child i is Running, Running children after it are
-    /// halted (BehaviorTree.CPP v4 ReactiveSequence).
+    /// first child; when child i is Running or decides the result, Running
+    /// children after it are halted (BehaviorTree.CPP v4 ReactiveSequence).
     fn reactive(&mut self, id: u32, until: Status) -> Status {
         let n = self.nchildren(id);
         for c in 0..n {
             match self.tick(self.child(id, c)) {
-                Status::Running => {
+                s if s == until => {}
+                s => {
                     for j in c + 1..n {
                         self.halt(self.child(id, j));
                     }
-                    return Status::Running;
-                }
-                s if s == until => {}
-                s => {
-                    self.reset_children(id);
                     return s;
                 }
             }
         }
-        self.reset_children(id);
         until
     }
 
@@ -462,19 +479,16 @@ impl<W> Exec<'_, W> {
             }
         }
         let done = if ok >= need_success {
-            Some(Status::Success)
+            Status::Success
         } else if failed >= need_failure || running == 0 {
-            Some(Status::Failure)
+            Status::Failure
         } else {
-            None
+            return Status::Running;
         };
-        match done {
-            Some(s) => {
-                self.reset_children(id);
-                s
-            }
-            None => Status::Running,
+        for c in 0..n {
+            self.halt(self.child(id, c));
         }
+        done
     }
 
     /// `retry` (again on Failure) and `repeat` (again on Success), at most
@@ -490,14 +504,11 @@ impl<W> Exec<'_, W> {
                     st.count += 1;
                     if st.count >= times {
                         st.count = 0;
-                        self.reset(child);
                         return s;
                     }
-                    self.reset(child);
                 }
                 s => {
                     self.st[id as usize].count = 0;
-                    self.reset(child);
                     return s;
                 }
             }
@@ -512,34 +523,20 @@ impl<W> Exec<'_, W> {
         let (cond, body) = (self.child(id, 0), self.child(id, 1));
         if self.st[id as usize].cursor == 0 {
             match self.tick(cond) {
-                Status::Success => {
-                    self.reset_children(id);
-                    self.st[id as usize].count = 0;
-                    return Status::Success;
-                }
+                Status::Success => return Status::Success,
                 Status::Running => return Status::Running,
                 Status::Failure => self.st[id as usize].cursor = 1,
             }
         }
-        match self.tick(body) {
+        let st_after = self.tick(body);
+        let st = &mut self.st[id as usize];
+        match st_after {
             Status::Running => Status::Running,
-            Status::Failure => {
-                self.reset_children(id);
-                let st = &mut self.st[id as usize];
-                (st.cursor, st.count) = (0, 0);
-                Status::Failure
-            }
+            Status::Failure => Status::Failure,
             Status::Success => {
-                let st = &mut self.st[id as usize];
                 st.count += 1;
                 st.cursor = 0;
-                if max.is_some_and(|m| st.count >= m) {
-                    st.count = 0;
-                    self.reset_children(id);
-                    return Status::Failure;
-                }
-                self.reset(body);
-                Status::Running
+                if max.is_some_and(|m| st.count >= m) { Status::Failure } else { Status::Running }
             }
         }
     }
@@ -585,16 +582,14 @@ impl<W> Exec<'_, W> {
         if self.st[id as usize].cursor == 0 {
             *self.last_measurement = None;
             let holds = self.tick(cond) == Status::Success;
-            self.reset(cond);
+            // A condition that did not decide is stopped (and counts as violated).
+            self.halt(cond);
             if holds {
-                return match self.tick(body) {
-                    Status::Running => Status::Running,
-                    s => {
-                        self.reset_children(id);
-                        self.st[id as usize].count = 0;
-                        s
-                    }
-                };
+                let s = self.tick(body);
+                if s != Status::Running {
+                    self.st[id as usize].count = 0;
+                }
+                return s;
             }
             self.halt(body);
             let m = self.last_measurement.take();
@@ -602,16 +597,14 @@ impl<W> Exec<'_, W> {
             self.st[id as usize].cursor = 1;
         }
         if has_reaction {
-            let reaction = self.child(id, 2);
-            match self.tick(reaction) {
+            match self.tick(self.child(id, 2)) {
                 Status::Running => return Status::Running,
                 Status::Failure => {
-                    self.reset_children(id);
                     let st = &mut self.st[id as usize];
                     (st.cursor, st.count) = (0, 0);
                     return Status::Failure;
                 }
-                Status::Success => self.reset(reaction),
+                Status::Success => {}
             }
         }
         let st = &mut self.st[id as usize];
@@ -640,7 +633,6 @@ impl<W> Exec<'_, W> {
             if self.tick(cleanup) == Status::Running {
                 return Status::Running;
             }
-            self.reset(cleanup);
             self.st[i].cursor = FIN_BODY;
         }
         if self.st[i].cursor == FIN_BODY {
@@ -657,39 +649,37 @@ impl<W> Exec<'_, W> {
             return Status::Running;
         }
         let body_failed = self.st[i].count == 1;
-        self.reset_children(id);
-        self.st[i].cursor = FIN_BODY;
-        self.st[i].count = 0;
+        (self.st[i].cursor, self.st[i].count) = (FIN_BODY, 0);
         if c == Status::Failure || body_failed { Status::Failure } else { Status::Success }
     }
 
-    /// Halt a node if it is Running, then reset it; every Running
-    /// descendant is halted first.
+    /// Halt a Running node: every Running descendant is halted first (skills
+    /// get their `halt`), then the node returns to Idle. A node that is not
+    /// Running has no Running descendant, so there is nothing to do.
     fn halt(&mut self, id: u32) {
         let i = id as usize;
-        if self.st[i].status == NodeStatus::Idle && self.st[i].cursor != FIN_DETACHED {
+        if self.st[i].status != NodeStatus::Running {
             return;
         }
-        if let Kind::Finally = self.nodes[i].kind {
-            self.halt_finally(id);
-            return;
-        }
-        if self.st[i].status == NodeStatus::Running
-            && let Kind::Skill(k) = self.nodes[i].kind
-        {
-            let mut cx = Context {
-                world: &mut *self.world,
-                bb: &mut *self.bb,
-                now: self.now,
-                tick: self.tick,
-                period: self.period,
-                events: &mut *self.events,
-                node: id,
-            };
-            self.skills[k as usize].halt(&mut cx);
-        }
-        for c in 0..self.nchildren(id) {
-            self.halt(self.child(id, c));
+        match self.nodes[i].kind {
+            Kind::Finally => return self.halt_finally(id),
+            Kind::Skill(k) => {
+                let mut cx = Context {
+                    world: &mut *self.world,
+                    bb: &mut *self.bb,
+                    now: self.now,
+                    tick: self.tick,
+                    period: self.period,
+                    events: &mut *self.events,
+                    node: id,
+                };
+                self.skills[k as usize].halt(&mut cx);
+            }
+            _ => {
+                for c in 0..self.nchildren(id) {
+                    self.halt(self.child(id, c));
+                }
+            }
         }
         let keep_once = matches!(self.nodes[i].kind, Kind::RunOnce).then_some(self.st[i].count);
         self.st[i] = FRESH;
@@ -698,43 +688,17 @@ impl<W> Exec<'_, W> {
         }
     }
 
+    /// A halted `finally`: its body is halted, and its cleanup (started now,
+    /// or already running) goes on detached until it completes.
     fn halt_finally(&mut self, id: u32) {
         let i = id as usize;
-        let body = self.child(id, 0);
-        match (self.st[i].status, self.st[i].cursor) {
-            (NodeStatus::Running, FIN_BODY) => {
-                self.halt(body);
-                self.st[i].cursor = FIN_DETACHED;
-                self.st[i].status = NodeStatus::Idle;
-                if !self.detached.contains(&id) {
-                    self.detached.push(id);
-                }
-            }
-            (NodeStatus::Running, FIN_CLEANUP) => {
-                // The cleanup was already running: it goes on detached.
-                self.reset(body);
-                self.st[i].cursor = FIN_DETACHED;
-                self.st[i].status = NodeStatus::Idle;
-                if !self.detached.contains(&id) {
-                    self.detached.push(id);
-                }
-            }
-            (_, FIN_DETACHED) => {}
-            _ => {
-                self.reset_children(id);
-                self.st[i] = FRESH;
-            }
+        if self.st[i].cursor == FIN_BODY {
+            self.halt(self.child(id, 0));
         }
-    }
-
-    /// Return a completed subtree to Idle (halting anything still Running).
-    fn reset(&mut self, id: u32) {
-        self.halt(id);
-    }
-
-    fn reset_children(&mut self, id: u32) {
-        for c in 0..self.nchildren(id) {
-            self.halt(self.child(id, c));
+        self.st[i].cursor = FIN_DETACHED;
+        self.st[i].status = NodeStatus::Idle;
+        if !self.detached.contains(&id) {
+            self.detached.push(id);
         }
     }
 }

@@ -48,7 +48,7 @@ impl Dim {
     /// Joint damping, Nm s (per rad).
     pub const ANGULAR_DAMPING: Dim = Dim([1, 2, -1, -1, 0, 0]);
 
-    pub fn mul(self, o: Dim) -> Dim {
+    pub fn times(self, o: Dim) -> Dim {
         let mut d = self.0;
         for (a, b) in d.iter_mut().zip(o.0) {
             *a = a.saturating_add(b);
@@ -249,7 +249,7 @@ pub fn parse_unit(text: &str) -> Result<(Dim, f64), UnitError> {
         };
         let &(_, d, f) = ATOMS.iter().find(|(s, _, _)| *s == sym).ok_or_else(|| unknown(text))?;
         let e = pow.saturating_mul(sign);
-        dim = dim.mul(d.powi(e));
+        dim = dim.times(d.powi(e));
         factor *= f.powi(e as i32);
         if end == rest.len() {
             break;

@@ -326,7 +326,7 @@ fn halting_the_root_halts_every_running_descendant_in_the_same_call() {
     for l in ["a", "b", "c", "d"] {
         assert_eq!(w.count("halt", l), 1, "{l}");
     }
-    assert!(r.procedure.tree.statuses().all(|s| s == NodeStatus::Idle));
+    assert!(r.procedure.tree.statuses().all(|s| s != NodeStatus::Running));
     assert_eq!(r.outcome(), Some(&Outcome::TimedOut));
 }
 

@@ -45,7 +45,8 @@ impl Drivers for NoDevices {
 /// Every skill of sonotree.
 pub fn registry() -> Registry<Rig> {
     let mut r = Registry::new();
-    let families: [fn(&mut Registry<Rig>) -> Result<(), String>; 2] = [safety::register, motion::register];
+    type Family = fn(&mut Registry<Rig>) -> Result<(), String>;
+    let families: [Family; 2] = [safety::register, motion::register];
     for f in families {
         // A registration error is a bug in a manifest of this crate; the
         // test `every_manifest_registers` makes sure none ships.
