@@ -1,1 +1,105 @@
-//! sonotree-drivers
+//! sonotree-drivers: the driver traits of sonotree, shaped like the real devices
+//! (arm, ultrasound probe, force sensor, FSR, IMU), and their backends. The
+//! traits know nothing about behaviour trees; the simulator ([`sim`]) is one
+//! backend, real hardware over IPC and recorded logs are others.
+//!
+//! Conventions: SI units (m, s, N, rad), `f64`, poses as
+//! `nalgebra::Isometry3<f64>` named `t_a_b` = pose of frame b in frame a.
+//!
+//! Frames:
+//! - `base`: the robot base.
+//! - `flange`: the arm's last link (tool flange), from forward kinematics.
+//! - `probe`: the probe face centre; z along the beam (into tissue), x along the
+//!   array (image columns), y = z x x (elevation, the image-plane normal).
+//! - `image`: origin at the top-left pixel corner, x along columns, y along rows
+//!   (depth); see [`ImageGeometry::t_probe_image`].
+//!
+//! Every reading carries a [`Stamp`] (driver clock in seconds and a sequence
+//! number that increases with every new reading), so a consumer can tell a
+//! stale reading from a fresh one. Every reading method returns
+//! `Result<_, DriverError>`: a driver that has fallen silent returns
+//! [`DriverError::Silent`], and a non-finite value is returned as
+//! [`DriverError::NonFinite`], never as data.
+
+pub mod arm;
+pub mod error;
+pub mod force;
+pub mod fsr;
+pub mod imu;
+pub mod probe;
+pub mod sim;
+pub mod truth;
+
+pub use arm::{Arm, ArmLimits, JointReading, shift_jacobian};
+pub use error::DriverError;
+pub use force::{ForceSensor, WrenchReading};
+pub use fsr::{Fsr, FsrReading};
+pub use imu::{Imu, ImuReading};
+pub use probe::{Frame, ImageGeometry, Probe};
+pub use truth::{GroundTruth, VesselKind, VesselSection, VesselTruth};
+
+use nalgebra::Vector3;
+
+/// When a reading was taken: driver clock and sequence number.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stamp {
+    /// Driver clock, seconds.
+    pub t_s: f64,
+    /// Increases by one with every new reading of this stream.
+    pub seq: u64,
+}
+
+/// A force and torque; which point and frame is said where it is used.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Wrench {
+    /// N.
+    pub force: Vector3<f64>,
+    /// N m.
+    pub torque: Vector3<f64>,
+}
+
+/// A linear and angular velocity; which point and frame is said where it is used.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Twist {
+    /// m/s.
+    pub linear: Vector3<f64>,
+    /// rad/s.
+    pub angular: Vector3<f64>,
+}
+
+/// Capability names, as procedures list them under `requires:`.
+pub mod capability {
+    pub const ARM: &str = "arm";
+    pub const PROBE: &str = "probe";
+    pub const FORCE: &str = "force";
+    pub const FSR: &str = "fsr";
+    pub const IMU: &str = "imu";
+}
+
+/// A rig: the set of devices a procedure runs against. Catheter magnet,
+/// electrosurgical unit and stereo camera are added as further optional
+/// accessors when their procedures come (each defaulting to `None`).
+pub trait Drivers {
+    /// Advance the backend by `dt` seconds: a world step in simulation, a no-op
+    /// for real hardware (whose clock runs by itself).
+    fn step(&mut self, dt: f64);
+    /// The driver clock, seconds.
+    fn time_s(&self) -> f64;
+    fn arm(&mut self) -> Option<&mut dyn Arm> {
+        None
+    }
+    fn probe(&mut self) -> Option<&mut dyn Probe> {
+        None
+    }
+    fn force(&mut self) -> Option<&mut dyn ForceSensor> {
+        None
+    }
+    fn fsr(&mut self) -> Option<&mut dyn Fsr> {
+        None
+    }
+    fn imu(&mut self) -> Option<&mut dyn Imu> {
+        None
+    }
+    /// Names from [`capability`] of the devices this rig has.
+    fn capabilities(&self) -> Vec<&'static str>;
+}

@@ -1,0 +1,38 @@
+//! The one error type every driver reading and command returns.
+
+/// Why a driver could not deliver a reading or accept a command.
+///
+/// Non-finite values are never handed out as data: a driver that receives a
+/// NaN or infinite value from its device returns [`DriverError::NonFinite`], so a
+/// consumer cannot use a NaN by accident; the engine turns it into a guard
+/// violation like a silent driver.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DriverError {
+    /// The device produced nothing new for longer than its freshness bound.
+    #[error("{device}: no new data for {silent_for_s:.3} s (last reading at t = {last_s:.3} s)")]
+    Silent { device: &'static str, last_s: f64, silent_for_s: f64 },
+    /// The device delivered a NaN or infinite value.
+    #[error("{device}: {what} is not a finite number")]
+    NonFinite { device: &'static str, what: &'static str },
+    /// A command would move past a joint, speed or workspace limit.
+    #[error("{device}: {detail}")]
+    LimitViolation { device: &'static str, joint: Option<usize>, detail: String },
+    /// A Cartesian target the arm cannot reach.
+    #[error("{device}: target unreachable: {detail}")]
+    Unreachable { device: &'static str, detail: String },
+    /// A malformed command (wrong length, non-finite values).
+    #[error("{device}: invalid command: {detail}")]
+    InvalidCommand { device: &'static str, detail: String },
+    /// The device does not offer this reading or mode.
+    #[error("{device}: {what} is not available")]
+    NotAvailable { device: &'static str, what: &'static str },
+}
+
+/// `Err(NonFinite)` unless every value is finite.
+pub fn check_finite<'a>(
+    device: &'static str,
+    what: &'static str,
+    values: impl IntoIterator<Item = &'a f64>,
+) -> Result<(), DriverError> {
+    if values.into_iter().all(|v| v.is_finite()) { Ok(()) } else { Err(DriverError::NonFinite { device, what }) }
+}

@@ -1,0 +1,399 @@
+//! The simulated arm: kinematic joint integration of the commanded velocities,
+//! joint limits, damped-least-squares resolution of Cartesian commands, and for
+//! the remote-centre (PSM) arm the seed-003 imperfections of the last three
+//! joints: backlash (a dead band between motor and link) and load-dependent
+//! compliance (link deflection proportional to the joint torque of the
+//! contact force and the probe's weight). The encoders see the motor side, so
+//! encoder-based kinematics err by millimetres and degrees.
+
+use nalgebra::{DVector, Isometry3, Matrix6xX, Vector6};
+
+use super::kinematics::{Chain, dls, ik, pose_error, wrench_from_torques};
+use super::scenario::{ArmModel, ArmSpec};
+use super::sensors::Stream;
+use crate::arm::shift_jacobian;
+use crate::error::check_finite;
+use crate::{Arm, ArmLimits, DriverError, JointReading, Twist, Wrench, WrenchReading};
+
+const DEVICE: &str = "arm";
+/// Damping of the Cartesian resolution.
+const DLS_LAMBDA: f64 = 0.01;
+/// Relaxation of the compliant deflection per step (a settling joint).
+const COMPLIANCE_RELAX: f64 = 0.3;
+
+#[derive(Debug, Clone, PartialEq)]
+enum Mode {
+    Hold,
+    Pose(Isometry3<f64>),
+    Twist(Twist),
+    Joints(Vec<f64>),
+}
+
+#[derive(Debug, Clone)]
+pub struct SimArm {
+    pub model: ArmModel,
+    chain: Chain,
+    limits: ArmLimits,
+    t_flange_probe: Isometry3<f64>,
+    /// Motor side (what the encoders read).
+    pub(crate) q_motor: Vec<f64>,
+    /// Link side after the backlash dead band.
+    q_link: Vec<f64>,
+    /// Compliant deflection of the last three joints, rad.
+    deflection: [f64; 3],
+    backlash: [f64; 3],
+    compliance: [f64; 3],
+    mode: Mode,
+    last_command_s: f64,
+    timeout_s: f64,
+    pub(crate) joints: Stream<Vec<f64>>,
+    pub(crate) wrench: Stream<Wrench>,
+    /// The driver has fallen silent (fault): readings go stale, commands fail.
+    pub(crate) silent: bool,
+    now_s: f64,
+}
+
+impl SimArm {
+    pub fn new(spec: &ArmSpec, q0: Vec<f64>, period_s: f64, silent_after_periods: u32) -> SimArm {
+        SimArm {
+            model: spec.model,
+            chain: spec.model.chain(),
+            limits: spec.model.limits(),
+            t_flange_probe: spec.t_flange_probe.to_isometry(),
+            q_link: q0.clone(),
+            q_motor: q0,
+            deflection: [0.0; 3],
+            backlash: spec.backlash_rad.map(|b| b.max(0.0)),
+            compliance: spec.compliance_rad_per_nm.map(|c| c.max(0.0)),
+            mode: Mode::Hold,
+            last_command_s: 0.0,
+            timeout_s: spec.command_timeout_s.max(0.0),
+            joints: Stream::new(DEVICE, period_s, silent_after_periods),
+            wrench: Stream::new(DEVICE, period_s, silent_after_periods),
+            silent: false,
+            now_s: 0.0,
+        }
+    }
+
+    pub fn chain(&self) -> &Chain {
+        &self.chain
+    }
+
+    /// True joint positions (link side, with deflection).
+    pub fn q_true(&self) -> Vec<f64> {
+        let n = self.q_link.len();
+        let mut q = self.q_link.clone();
+        for k in 0..3.min(n) {
+            q[n - 3 + k] += self.deflection[k];
+        }
+        q
+    }
+
+    pub fn t_base_flange_true(&self) -> Isometry3<f64> {
+        self.chain.fk(&self.q_true())
+    }
+
+    pub fn t_flange_probe_iso(&self) -> Isometry3<f64> {
+        self.t_flange_probe
+    }
+
+    /// Probe Jacobian at joint positions q.
+    pub fn probe_jacobian_at(&self, q: &[f64]) -> Matrix6xX<f64> {
+        let t = self.chain.fk(q);
+        shift_jacobian(&self.chain.jacobian(q), &(t.rotation * self.t_flange_probe.translation.vector))
+    }
+
+    fn scale_to_limits(&self, qd: &mut DVector<f64>) {
+        let mut s: f64 = 1.0;
+        for (i, v) in qd.iter().enumerate() {
+            if v.abs() > self.limits.qd_max[i] {
+                s = s.min(self.limits.qd_max[i] / v.abs());
+            }
+        }
+        *qd *= s;
+    }
+
+    fn twist_to_qd(&self, v: &Vector6<f64>) -> DVector<f64> {
+        let mut qd = dls(&self.probe_jacobian_at(&self.q_motor), v, DLS_LAMBDA);
+        self.scale_to_limits(&mut qd);
+        qd
+    }
+
+    /// Err when moving the joints along `qd` from here leaves the limits.
+    fn check_direction(&self, qd: &[f64]) -> Result<(), DriverError> {
+        for (i, &v) in qd.iter().enumerate() {
+            let q = self.q_motor[i];
+            let eps = 1e-9;
+            if (q >= self.limits.q_max[i] - eps && v > 1e-12) || (q <= self.limits.q_min[i] + eps && v < -1e-12) {
+                return Err(DriverError::LimitViolation {
+                    device: DEVICE,
+                    joint: Some(i),
+                    detail: format!(
+                        "joint {} is at its limit ({:.4} in [{:.4}, {:.4}]) and the command moves it further",
+                        i + 1,
+                        q,
+                        self.limits.q_min[i],
+                        self.limits.q_max[i]
+                    ),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    fn alive(&self) -> Result<(), DriverError> {
+        if self.silent {
+            let (last_s, age) = self.joints.get().err().map_or((self.now_s, 0.0), |e| match e {
+                DriverError::Silent { last_s, silent_for_s, .. } => (last_s, silent_for_s),
+                _ => (self.now_s, 0.0),
+            });
+            return Err(DriverError::Silent { device: DEVICE, last_s, silent_for_s: age });
+        }
+        Ok(())
+    }
+
+    /// Advance the joints by `dt` under the current command, then update the
+    /// backlash and compliant deflection given the external load `wrench_load`
+    /// (force and torque about the probe origin, base frame).
+    pub fn advance(&mut self, now_s: f64, dt: f64, wrench_load: &Wrench) {
+        self.now_s = now_s;
+        self.joints.set_now(now_s);
+        self.wrench.set_now(now_s);
+        if self.silent
+            || (self.timeout_s > 0.0
+                && matches!(self.mode, Mode::Twist(_) | Mode::Joints(_))
+                && now_s - self.last_command_s > self.timeout_s)
+        {
+            self.mode = Mode::Hold;
+        }
+        let qd: Option<DVector<f64>> = match &self.mode {
+            Mode::Hold => None,
+            Mode::Joints(v) => Some(DVector::from_column_slice(v)),
+            Mode::Twist(t) => {
+                let v = Vector6::new(t.linear.x, t.linear.y, t.linear.z, t.angular.x, t.angular.y, t.angular.z);
+                Some(self.twist_to_qd(&v))
+            }
+            Mode::Pose(target) => {
+                let cur = self.chain.fk(&self.q_motor) * self.t_flange_probe;
+                let e = pose_error(&cur, target);
+                let (el, ea) = (e.fixed_rows::<3>(0).norm(), e.fixed_rows::<3>(3).norm());
+                if el < 1e-6 && ea < 1e-5 {
+                    self.mode = Mode::Hold;
+                    None
+                } else {
+                    // Straight line at the speed limits, arriving exactly.
+                    let sl = (self.limits.max_linear_speed * dt / el.max(1e-12)).min(1.0);
+                    let sa = (self.limits.max_angular_speed * dt / ea.max(1e-12)).min(1.0);
+                    let s = sl.min(sa) / dt;
+                    Some(self.twist_to_qd(&(e * s)))
+                }
+            }
+        };
+        if let Some(qd) = qd {
+            let mut hit = false;
+            for i in 0..self.q_motor.len() {
+                let q = self.q_motor[i] + qd[i] * dt;
+                let c = q.clamp(self.limits.q_min[i], self.limits.q_max[i]);
+                hit |= c != q;
+                self.q_motor[i] = c;
+            }
+            if hit {
+                self.mode = Mode::Hold;
+            }
+        }
+        // Backlash: the link follows the motor only outside the dead band.
+        let n = self.q_motor.len();
+        for i in 0..n {
+            let b = if i + 3 >= n { self.backlash[i + 3 - n] } else { 0.0 };
+            let d = self.q_motor[i] - self.q_link[i];
+            if d > b / 2.0 {
+                self.q_link[i] = self.q_motor[i] - b / 2.0;
+            } else if d < -b / 2.0 {
+                self.q_link[i] = self.q_motor[i] + b / 2.0;
+            }
+        }
+        // Compliance: deflection toward C * tau, tau = J^T w.
+        if self.compliance.iter().any(|&c| c > 0.0) {
+            let j = self.probe_jacobian_at(&self.q_true());
+            let w = Vector6::new(
+                wrench_load.force.x,
+                wrench_load.force.y,
+                wrench_load.force.z,
+                wrench_load.torque.x,
+                wrench_load.torque.y,
+                wrench_load.torque.z,
+            );
+            let tau = j.transpose() * w;
+            for k in 0..3.min(n) {
+                let target = self.compliance[k] * tau[n - 3 + k];
+                self.deflection[k] += COMPLIANCE_RELAX * (target - self.deflection[k]);
+            }
+        }
+    }
+
+    /// The joint-torque wrench estimate: tau = J_true^T w (+ noise already in
+    /// w), then w_est = (J_enc^T)^+ tau with the encoder Jacobian.
+    pub fn estimate_wrench(&self, w_measured_true: &Wrench) -> Wrench {
+        let jt = self.probe_jacobian_at(&self.q_true());
+        let je = self.probe_jacobian_at(&self.q_motor);
+        let w = Vector6::new(
+            w_measured_true.force.x,
+            w_measured_true.force.y,
+            w_measured_true.force.z,
+            w_measured_true.torque.x,
+            w_measured_true.torque.y,
+            w_measured_true.torque.z,
+        );
+        let tau = jt.transpose() * w;
+        let e = wrench_from_torques(&je, &tau);
+        Wrench { force: e.fixed_rows::<3>(0).into(), torque: e.fixed_rows::<3>(3).into() }
+    }
+}
+
+impl Arm for SimArm {
+    fn dof(&self) -> usize {
+        self.chain.dof()
+    }
+
+    fn limits(&self) -> &ArmLimits {
+        &self.limits
+    }
+
+    fn t_flange_probe(&self) -> Isometry3<f64> {
+        self.t_flange_probe
+    }
+
+    fn joint_positions(&mut self) -> Result<JointReading, DriverError> {
+        let (stamp, q) = self.joints.get()?;
+        check_finite(DEVICE, "joint positions", q.iter())?;
+        Ok(JointReading { stamp, q })
+    }
+
+    fn t_base_flange(&mut self) -> Result<Isometry3<f64>, DriverError> {
+        let q = self.joint_positions()?.q;
+        Ok(self.chain.fk(&q))
+    }
+
+    fn jacobian(&mut self) -> Result<Matrix6xX<f64>, DriverError> {
+        let q = self.joint_positions()?.q;
+        Ok(self.chain.jacobian(&q))
+    }
+
+    fn external_wrench(&mut self) -> Result<WrenchReading, DriverError> {
+        let (stamp, w) = self.wrench.get()?;
+        check_finite(DEVICE, "external wrench", w.force.iter().chain(w.torque.iter()))?;
+        Ok(WrenchReading { stamp, wrench_base: w })
+    }
+
+    fn move_to_pose(&mut self, t_base_probe: Isometry3<f64>) -> Result<(), DriverError> {
+        self.alive()?;
+        let v = t_base_probe.translation.vector;
+        let r = t_base_probe.rotation.coords;
+        check_finite(DEVICE, "target pose", v.iter().chain(r.iter()))
+            .map_err(|_| DriverError::InvalidCommand { device: DEVICE, detail: "target pose is not finite".into() })?;
+        // Solve without clamping first: a solution outside the limits is a
+        // limit violation, no solution at all is unreachable.
+        let big = vec![f64::INFINITY; self.dof()];
+        let small = vec![f64::NEG_INFINITY; self.dof()];
+        let (q, ep, ea) = ik(&self.chain, &self.t_flange_probe, &t_base_probe, &self.q_motor, &small, &big, 300);
+        if ep > 1e-4 || ea > 1e-3 {
+            return Err(DriverError::Unreachable {
+                device: DEVICE,
+                detail: format!(
+                    "no joint solution within 0.1 mm / 0.06 deg (best {:.1} mm, {:.2} deg)",
+                    ep * 1e3,
+                    ea.to_degrees()
+                ),
+            });
+        }
+        for (i, &qi) in q.iter().enumerate() {
+            if qi < self.limits.q_min[i] || qi > self.limits.q_max[i] {
+                return Err(DriverError::LimitViolation {
+                    device: DEVICE,
+                    joint: Some(i),
+                    detail: format!(
+                        "target pose needs joint {} at {:.4}, outside [{:.4}, {:.4}]",
+                        i + 1,
+                        qi,
+                        self.limits.q_min[i],
+                        self.limits.q_max[i]
+                    ),
+                });
+            }
+        }
+        self.mode = Mode::Pose(t_base_probe);
+        self.last_command_s = self.now_s;
+        Ok(())
+    }
+
+    fn servo_twist(&mut self, twist: Twist) -> Result<(), DriverError> {
+        self.alive()?;
+        check_finite(DEVICE, "twist", twist.linear.iter().chain(twist.angular.iter()))
+            .map_err(|_| DriverError::InvalidCommand { device: DEVICE, detail: "twist is not finite".into() })?;
+        if twist.linear.norm() > self.limits.max_linear_speed + 1e-12
+            || twist.angular.norm() > self.limits.max_angular_speed + 1e-12
+        {
+            return Err(DriverError::LimitViolation {
+                device: DEVICE,
+                joint: None,
+                detail: format!(
+                    "twist {:.1} mm/s, {:.1} deg/s exceeds the speed limits {:.1} mm/s, {:.1} deg/s",
+                    twist.linear.norm() * 1e3,
+                    twist.angular.norm().to_degrees(),
+                    self.limits.max_linear_speed * 1e3,
+                    self.limits.max_angular_speed.to_degrees()
+                ),
+            });
+        }
+        let v = Vector6::new(
+            twist.linear.x,
+            twist.linear.y,
+            twist.linear.z,
+            twist.angular.x,
+            twist.angular.y,
+            twist.angular.z,
+        );
+        let qd = self.twist_to_qd(&v);
+        self.check_direction(qd.as_slice())?;
+        self.mode = Mode::Twist(twist);
+        self.last_command_s = self.now_s;
+        Ok(())
+    }
+
+    fn servo_joint_velocities(&mut self, qd: &[f64]) -> Result<(), DriverError> {
+        self.alive()?;
+        if qd.len() != self.dof() {
+            return Err(DriverError::InvalidCommand {
+                device: DEVICE,
+                detail: format!("{} joint velocities given, the arm has {} joints", qd.len(), self.dof()),
+            });
+        }
+        check_finite(DEVICE, "joint velocities", qd.iter()).map_err(|_| DriverError::InvalidCommand {
+            device: DEVICE,
+            detail: "joint velocities are not finite".into(),
+        })?;
+        for (i, &v) in qd.iter().enumerate() {
+            if v.abs() > self.limits.qd_max[i] {
+                return Err(DriverError::LimitViolation {
+                    device: DEVICE,
+                    joint: Some(i),
+                    detail: format!(
+                        "joint {} speed {:.3} exceeds its limit {:.3}",
+                        i + 1,
+                        v.abs(),
+                        self.limits.qd_max[i]
+                    ),
+                });
+            }
+        }
+        self.check_direction(qd)?;
+        self.mode = Mode::Joints(qd.to_vec());
+        self.last_command_s = self.now_s;
+        Ok(())
+    }
+
+    fn hold(&mut self) -> Result<(), DriverError> {
+        self.mode = Mode::Hold;
+        self.alive()
+    }
+}

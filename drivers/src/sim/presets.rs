@@ -1,0 +1,269 @@
+//! The shipped scenarios as Rust presets (the YAML files under scenarios/
+//! describe the same worlds).
+//!
+//! - [`femoral_leg`] 1..=7: seven volunteer thighs (seed 002): superficial
+//!   femoral artery 15-30 mm deep, radius 3-4 mm, gently curving over 20 cm,
+//!   femoral vein alongside; KUKA iiwa 14; cylindrical thigh surface.
+//! - [`hepatic_branched`]: the branched vessel phantom of seed 003 on a convex
+//!   surface, scanned by the dVRK PSM.
+//! - [`tcar_carotid`]: the carotid phantom of seed 000 (CCA into ECA and ICA,
+//!   60 % ICA stenosis).
+//! - [`liver_tumor`]: the liver-like tumour phantom of seed 004 (95 x 95 mm
+//!   convex surface, 15-18 mm tumours 5-10 mm deep), dVRK PSM.
+
+use std::f64::consts::PI;
+
+use super::scenario::*;
+
+/// Names accepted by [`by_name`].
+pub const NAMES: &[&str] = &[
+    "femoral_leg_1",
+    "femoral_leg_2",
+    "femoral_leg_3",
+    "femoral_leg_4",
+    "femoral_leg_5",
+    "femoral_leg_6",
+    "femoral_leg_7",
+    "hepatic_branched",
+    "tcar_carotid",
+    "liver_tumor",
+];
+
+/// A preset by name (see [`NAMES`]).
+pub fn by_name(name: &str) -> Option<ScenarioSpec> {
+    match name {
+        "hepatic_branched" => Some(hepatic_branched()),
+        "tcar_carotid" => Some(tcar_carotid()),
+        "liver_tumor" => Some(liver_tumor()),
+        _ => {
+            let n: usize = name.strip_prefix("femoral_leg_")?.parse().ok()?;
+            (1..=7).contains(&n).then(|| femoral_leg(n))
+        }
+    }
+}
+
+/// Probe pointing straight down (beam along phantom -z, array along phantom
+/// x) at (x, y) with the face `above_m` over the crest plane.
+pub fn probe_down(x: f64, y: f64, above_m: f64) -> PoseSpec {
+    PoseSpec::new([x, y, above_m], [PI, 0.0, 0.0])
+}
+
+fn base(name: &str, phantom: PhantomSpec, arm: ArmSpec, probe: ProbeSpec) -> ScenarioSpec {
+    ScenarioSpec {
+        name: name.to_string(),
+        seed: 1,
+        period_s: 0.004,
+        phantom,
+        t_base_phantom: None,
+        arm,
+        probe,
+        contact: ContactSpec::default(),
+        sensors: SensorSpec::default(),
+        faults: Vec::new(),
+    }
+}
+
+/// Height of the surface above the crest plane at (x, y) (<= 0).
+fn surface_z(surface: SurfaceSpec, x: f64, y: f64) -> f64 {
+    match surface {
+        SurfaceSpec::Plane => 0.0,
+        SurfaceSpec::Cylinder { radius_m: r } => (r * r - x * x).max(0.0).sqrt() - r,
+        SurfaceSpec::Sphere { radius_m: r } => (r * r - x * x - y * y).max(0.0).sqrt() - r,
+    }
+}
+
+/// A vessel whose points are given as (x, y, depth below the local surface).
+fn vessel(name: &str, kind: VesselKind, surface: SurfaceSpec, xyd: &[[f64; 3]], radii: Vec<f64>, v: f64) -> VesselSpec {
+    VesselSpec {
+        name: name.to_string(),
+        kind,
+        points_m: xyd.iter().map(|&[x, y, d]| [x, y, surface_z(surface, x, y) - d]).collect(),
+        radii_m: radii,
+        wall_thickness_m: 0.6e-3,
+        peak_velocity_m_per_s: v,
+    }
+}
+
+/// Volunteer `n` (1..=7, others wrap): thigh with the superficial femoral
+/// artery and vein along phantom +y over 22 cm. The probe starts transverse
+/// over the artery at y = -100 mm, 5 mm above the skin.
+pub fn femoral_leg(n: usize) -> ScenarioSpec {
+    let i = (n.max(1) - 1) % 7;
+    // Per volunteer: artery depth at the start and end (m), radius (m),
+    // lateral sway amplitude (m), sway periods over the leg, thigh radius (m).
+    const LEGS: [(f64, f64, f64, f64, f64, f64); 7] = [
+        (0.016, 0.022, 0.0031, 0.006, 0.6, 0.085),
+        (0.020, 0.027, 0.0035, 0.009, 0.5, 0.095),
+        (0.018, 0.015, 0.0030, 0.004, 0.8, 0.080),
+        (0.024, 0.030, 0.0038, 0.008, 0.45, 0.110),
+        (0.015, 0.019, 0.0033, 0.010, 0.7, 0.075),
+        (0.026, 0.021, 0.0040, 0.005, 0.55, 0.120),
+        (0.021, 0.028, 0.0036, 0.007, 0.65, 0.100),
+    ];
+    let (d0, d1, r, sway, periods, thigh) = LEGS[i];
+    let surface = SurfaceSpec::Cylinder { radius_m: thigh };
+    let (y0, y1) = (-0.11, 0.11);
+    let steps = 44;
+    let mut art = Vec::new();
+    let mut vein = Vec::new();
+    for k in 0..=steps {
+        let f = k as f64 / steps as f64;
+        let y = y0 + (y1 - y0) * f;
+        let x = sway * (2.0 * PI * periods * f + i as f64).sin() - sway * (i as f64).sin();
+        let d = d0 + (d1 - d0) * f;
+        art.push([x, y, d]);
+        // The vein runs medial to the artery, a little deeper.
+        let gap = r + 0.0045 + 0.003;
+        vein.push([x + gap, y, d + 0.003]);
+    }
+    let rv = r * 1.3;
+    let phantom = PhantomSpec {
+        size_m: [0.14, 0.24, 0.08],
+        surface,
+        vessels: vec![
+            vessel("femoral_artery", VesselKind::Artery, surface, &art, vec![r; steps + 1], 0.7),
+            vessel("femoral_vein", VesselKind::Vein, surface, &vein, vec![rv; steps + 1], 0.18),
+        ],
+        inclusions: vec![],
+        attenuation_db_per_cm: 0.6,
+        heart_rate_hz: 1.0 + 0.05 * i as f64,
+    };
+    let start = probe_down(art[4][0], art[4][1], 0.005);
+    let mut s = base(
+        &format!("femoral_leg_{}", i + 1),
+        phantom,
+        ArmSpec::new(ArmModel::KukaIiwa14, start),
+        ProbeSpec::default(),
+    );
+    s.seed = 100 + i as u64;
+    s
+}
+
+/// Seed 003: straight main vessel; a branch leaves about 45 mm down it at
+/// about 65 deg, curves until roughly parallel, then bends down about 15 deg;
+/// 4-6 mm diameter; convex surface. The probe starts over the branch's
+/// parallel section, 5 mm above the surface.
+pub fn hepatic_branched() -> ScenarioSpec {
+    let surface = SurfaceSpec::Sphere { radius_m: 0.14 };
+    let depth = 0.018;
+    let (y_start, y_end) = (-0.06, 0.06);
+    let main: Vec<[f64; 3]> = (0..=12).map(|k| [-0.02, y_start + 0.01 * k as f64, depth]).collect();
+    // Branch: from the main vessel at y_start + 45 mm, heading 65 deg off the
+    // main axis toward +x, turning back to parallel over 30 mm of arc, running
+    // parallel, then bending down by 15 deg over the last 25 mm.
+    let mut branch = Vec::new();
+    let (mut x, mut y, mut d) = (-0.02, y_start + 0.045, depth);
+    let ds = 0.0025;
+    for k in 0..=36 {
+        branch.push([x, y, d]);
+        let s = k as f64 * ds;
+        let heading = 65f64.to_radians() * (1.0 - s / 0.03).max(0.0);
+        let dip = if s > 0.065 { 15f64.to_radians() * ((s - 0.065) / 0.01).min(1.0) } else { 0.0 };
+        x += ds * heading.sin() * dip.cos();
+        y += ds * heading.cos() * dip.cos();
+        d += ds * dip.sin();
+        if y > y_end {
+            break;
+        }
+    }
+    let nb = branch.len();
+    let phantom = PhantomSpec {
+        size_m: [0.12, 0.15, 0.07],
+        surface,
+        vessels: vec![
+            vessel("main", VesselKind::Vein, surface, &main, vec![0.0028; main.len()], 0.15),
+            vessel(
+                "branch",
+                VesselKind::Vein,
+                surface,
+                &branch,
+                (0..nb).map(|k| 0.0026 - 0.0006 * k as f64 / nb as f64).collect(),
+                0.15,
+            ),
+        ],
+        inclusions: vec![],
+        attenuation_db_per_cm: 0.5,
+        heart_rate_hz: 1.0,
+    };
+    let last = branch[nb.saturating_sub(6)];
+    let start = PoseSpec::new([last[0], last[1], surface_z(surface, last[0], last[1]) + 0.005], [PI, 0.0, 0.0]);
+    let mut arm = ArmSpec::new(ArmModel::DvrkPsm, start);
+    // Worn instrument: more play and a softer wrist than the defaults, so the
+    // encoder kinematics err by millimetres and degrees as seed 003 reports.
+    arm.backlash_rad = [4f64.to_radians(); 3];
+    arm.compliance_rad_per_nm = [2.0; 3];
+    arm.probe_mass_kg = 0.15;
+    let mut s = base("hepatic_branched", phantom, arm, ProbeSpec::sized(0.025, 0.04, 512, 512));
+    s.probe.doppler_rate_hz = 0.0;
+    s.seed = 300;
+    s
+}
+
+/// Seed 000: common carotid artery splitting into the external and internal
+/// carotid arteries; 60 % diameter stenosis of the ICA just past the bulb.
+/// Plane top (a box phantom). The probe starts transverse over the CCA.
+pub fn tcar_carotid() -> ScenarioSpec {
+    let surface = SurfaceSpec::Plane;
+    let bif_y = 0.01;
+    let cca: Vec<[f64; 3]> = (0..=7).map(|k| [0.0, -0.06 + (bif_y + 0.06) * k as f64 / 7.0, 0.02]).collect();
+    let r_cca = 0.0035;
+    let mut ica = Vec::new();
+    let mut ica_r = Vec::new();
+    let mut eca = Vec::new();
+    for k in 0..=16 {
+        let s = k as f64 * 0.003; // arc along the branch
+        let spread = (s / 0.015).min(1.0);
+        ica.push([0.0035 * spread + 0.25 * s * spread, bif_y + s, 0.02 + 0.004 * spread]);
+        eca.push([-0.003 * spread - 0.2 * s * spread, bif_y + s, 0.02 - 0.003 * spread]);
+        // ICA: bulb (3.2 mm) then a 60 % diameter stenosis centred 15 mm past
+        // the bifurcation, 8 mm long (cosine-shaped).
+        let bulb = 0.0032;
+        let sten = ((s - 0.015).abs() / 0.004).min(1.0);
+        let narrowing = 0.6 * 0.5 * (1.0 + (PI * sten).cos());
+        ica_r.push((if s < 0.01 { bulb } else { 0.0028 }) * (1.0 - narrowing));
+    }
+    let phantom = PhantomSpec {
+        size_m: [0.08, 0.15, 0.06],
+        surface,
+        vessels: vec![
+            vessel("cca", VesselKind::Artery, surface, &cca, vec![r_cca; cca.len()], 0.6),
+            vessel("ica", VesselKind::Artery, surface, &ica, ica_r, 0.6),
+            vessel("eca", VesselKind::Artery, surface, &eca, vec![0.0022; 17], 0.5),
+        ],
+        inclusions: vec![],
+        attenuation_db_per_cm: 0.5,
+        heart_rate_hz: 1.1,
+    };
+    let start = probe_down(0.0, -0.05, 0.005);
+    let mut s = base("tcar_carotid", phantom, ArmSpec::new(ArmModel::KukaIiwa14, start), ProbeSpec::default());
+    s.seed = 0;
+    s
+}
+
+/// Seed 004: 95 x 95 mm convex (spherical) surface with two hypoechoic
+/// tumours of 15 and 18 mm diameter whose tops lie 5-10 mm below it.
+pub fn liver_tumor() -> ScenarioSpec {
+    let surface = SurfaceSpec::Sphere { radius_m: 0.15 };
+    let tumor = |x: f64, y: f64, top: f64, diam: f64| {
+        let a = diam / 2.0;
+        InclusionSpec {
+            pose: PoseSpec::new([x, y, surface_z(surface, x, y) - top - a], [0.0, 0.0, 0.3]),
+            semi_axes_m: [a, a * 0.92, a * 0.95],
+            echogenicity: 0.4,
+        }
+    };
+    let phantom = PhantomSpec {
+        size_m: [0.095, 0.095, 0.06],
+        surface,
+        vessels: vec![],
+        inclusions: vec![tumor(-0.015, 0.012, 0.006, 0.015), tumor(0.018, -0.016, 0.009, 0.018)],
+        attenuation_db_per_cm: 0.6,
+        heart_rate_hz: 1.0,
+    };
+    let start = probe_down(-0.015, 0.012 - 0.02, 0.005);
+    let mut s =
+        base("liver_tumor", phantom, ArmSpec::new(ArmModel::DvrkPsm, start), ProbeSpec::linear(0.03, 0.04, 0.098e-3));
+    s.probe.doppler_rate_hz = 0.0;
+    s.seed = 400;
+    s
+}

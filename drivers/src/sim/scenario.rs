@@ -1,0 +1,422 @@
+//! The plain description of a simulated world: phantom, arm, probe, contact,
+//! sensors, faults and seed. SI units everywhere; a field whose unit is not
+//! obvious says it in its name. The YAML scenario loader fills this struct;
+//! [`super::presets`] builds the shipped scenarios.
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+
+use super::kinematics::{Chain, Joint, JointType};
+use crate::ArmLimits;
+pub use crate::VesselKind;
+
+/// A pose as position and roll-pitch-yaw (R = Rz(yaw) Ry(pitch) Rx(roll)).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PoseSpec {
+    pub xyz_m: [f64; 3],
+    pub rpy_rad: [f64; 3],
+}
+
+impl PoseSpec {
+    pub fn new(xyz_m: [f64; 3], rpy_rad: [f64; 3]) -> PoseSpec {
+        PoseSpec { xyz_m, rpy_rad }
+    }
+
+    pub fn to_isometry(&self) -> Isometry3<f64> {
+        let [x, y, z] = self.xyz_m;
+        let [r, p, yaw] = self.rpy_rad;
+        Isometry3::from_parts(Translation3::new(x, y, z), UnitQuaternion::from_euler_angles(r, p, yaw))
+    }
+
+    pub fn from_isometry(t: &Isometry3<f64>) -> PoseSpec {
+        let (r, p, y) = t.rotation.euler_angles();
+        let v = t.translation.vector;
+        PoseSpec { xyz_m: [v.x, v.y, v.z], rpy_rad: [r, p, y] }
+    }
+}
+
+/// The phantom's top surface. Its crest is at phantom z = 0; tissue lies
+/// below (z < 0). Phantom x, y span the block; z points out of the tissue.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SurfaceSpec {
+    Plane,
+    /// Convex cylinder with its axis along phantom y (a leg, a neck).
+    Cylinder {
+        radius_m: f64,
+    },
+    /// Convex spherical cap (a liver lobe).
+    Sphere {
+        radius_m: f64,
+    },
+}
+
+/// A vessel as a tube around a centreline polyline. A branch is its own
+/// vessel whose first point lies on the parent's centreline.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VesselSpec {
+    pub name: String,
+    pub kind: VesselKind,
+    /// Centreline points, phantom frame, m (at least 2).
+    pub points_m: Vec<[f64; 3]>,
+    /// Lumen radius at each point, m (same length as `points_m`); a stenosis
+    /// is a dip in this profile.
+    pub radii_m: Vec<f64>,
+    /// Bright wall band outside the lumen, m.
+    pub wall_thickness_m: f64,
+    /// Peak flow speed on the axis, m/s (sets the Doppler colour strength).
+    pub peak_velocity_m_per_s: f64,
+}
+
+/// An ellipsoidal inclusion (tumour).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InclusionSpec {
+    /// Centre and orientation in the phantom frame.
+    pub pose: PoseSpec,
+    /// Semi-axes along the inclusion's own x, y, z, m.
+    pub semi_axes_m: [f64; 3],
+    /// Backscatter relative to the tissue (< 1 is hypoechoic).
+    pub echogenicity: f64,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct PhantomSpec {
+    /// Block extent: x and y centred on the origin, z the depth below the crest, m.
+    pub size_m: [f64; 3],
+    pub surface: SurfaceSpec,
+    pub vessels: Vec<VesselSpec>,
+    pub inclusions: Vec<InclusionSpec>,
+    /// Round-trip attenuation after time-gain compensation, dB/cm of depth.
+    pub attenuation_db_per_cm: f64,
+    /// Heart rate driving arterial pulsatility, Hz.
+    pub heart_rate_hz: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ArmModel {
+    /// 7-DoF KUKA LBR iiwa 14 R820 (standard DH, media flange 0.126 m).
+    KukaIiwa14,
+    /// 6-DoF UR5-like arm (standard DH).
+    Ur5,
+    /// dVRK patient side manipulator: remote centre of motion at the base
+    /// origin, insertion joint, 3-DoF wrist (modified DH from the dVRK manual).
+    DvrkPsm,
+}
+
+fn deg(v: &[f64]) -> Vec<f64> {
+    v.iter().map(|d| d.to_radians()).collect()
+}
+
+impl ArmModel {
+    pub fn chain(self) -> Chain {
+        use JointType::{Prismatic as P, Revolute as R};
+        use std::f64::consts::FRAC_PI_2 as H;
+        match self {
+            ArmModel::KukaIiwa14 => Chain {
+                joints: vec![
+                    Joint::standard(R, 0.0, -H, 0.36, 0.0),
+                    Joint::standard(R, 0.0, H, 0.0, 0.0),
+                    Joint::standard(R, 0.0, H, 0.42, 0.0),
+                    Joint::standard(R, 0.0, -H, 0.0, 0.0),
+                    Joint::standard(R, 0.0, -H, 0.40, 0.0),
+                    Joint::standard(R, 0.0, H, 0.0, 0.0),
+                    Joint::standard(R, 0.0, 0.0, 0.126, 0.0),
+                ],
+                t_last_flange: Isometry3::identity(),
+            },
+            ArmModel::Ur5 => Chain {
+                joints: vec![
+                    Joint::standard(R, 0.0, H, 0.089159, 0.0),
+                    Joint::standard(R, -0.425, 0.0, 0.0, 0.0),
+                    Joint::standard(R, -0.39225, 0.0, 0.0, 0.0),
+                    Joint::standard(R, 0.0, H, 0.10915, 0.0),
+                    Joint::standard(R, 0.0, -H, 0.09465, 0.0),
+                    Joint::standard(R, 0.0, 0.0, 0.0823, 0.0),
+                ],
+                t_last_flange: Isometry3::identity(),
+            },
+            ArmModel::DvrkPsm => Chain {
+                joints: vec![
+                    Joint::modified(R, 0.0, H, 0.0, H),
+                    Joint::modified(R, 0.0, -H, 0.0, -H),
+                    Joint::modified(P, 0.0, H, -0.4318, 0.0),
+                    Joint::modified(R, 0.0, 0.0, 0.4162, 0.0),
+                    Joint::modified(R, 0.0, -H, 0.0, -H),
+                    Joint::modified(R, 0.0091, -H, 0.0, -H),
+                ],
+                // dVRK tool-tip offset: tip z along the jaws, 10.2 mm beyond the wrist.
+                t_last_flange: Isometry3::from_parts(
+                    Translation3::new(0.0, 0.0, 0.0102),
+                    UnitQuaternion::from_matrix(&nalgebra::Matrix3::new(0.0, -1.0, 0.0, 0.0, 0.0, 1.0, -1.0, 0.0, 0.0)),
+                ),
+            },
+        }
+    }
+
+    /// Manufacturer-like limits.
+    pub fn limits(self) -> ArmLimits {
+        match self {
+            ArmModel::KukaIiwa14 => {
+                let q = deg(&[170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 175.0]);
+                ArmLimits {
+                    q_min: q.iter().map(|v| -v).collect(),
+                    q_max: q,
+                    qd_max: deg(&[85.0, 85.0, 100.0, 75.0, 130.0, 135.0, 135.0]),
+                    max_linear_speed: 0.25,
+                    max_angular_speed: 1.0,
+                }
+            }
+            ArmModel::Ur5 => {
+                let q = deg(&[360.0; 6]);
+                ArmLimits {
+                    q_min: q.iter().map(|v| -v).collect(),
+                    q_max: q,
+                    qd_max: deg(&[180.0; 6]),
+                    max_linear_speed: 0.25,
+                    max_angular_speed: 1.0,
+                }
+            }
+            ArmModel::DvrkPsm => ArmLimits {
+                q_min: vec![-1.6, -0.93, 0.0, -4.5, -1.57, -1.57],
+                q_max: vec![1.6, 0.93, 0.24, 4.5, 1.57, 1.57],
+                qd_max: vec![1.0, 1.0, 0.1, 2.0, 2.0, 2.0],
+                max_linear_speed: 0.05,
+                max_angular_speed: 0.8,
+            },
+        }
+    }
+
+    /// A configuration with the probe (flange z) pointing down (base -z for the
+    /// serial arms; for the PSM, along the shaft into the body).
+    pub fn home(self) -> Vec<f64> {
+        match self {
+            ArmModel::KukaIiwa14 => deg(&[0.0, 30.0, 0.0, -80.0, 0.0, 70.0, 0.0]),
+            ArmModel::Ur5 => deg(&[0.0, -90.0, 90.0, -90.0, -90.0, 0.0]),
+            ArmModel::DvrkPsm => vec![0.0, 0.0, 0.12, 0.0, 0.0, 0.0],
+        }
+    }
+
+    /// Default probe mounting on the flange: a holder putting the probe face
+    /// 0.15 m beyond the flange (serial arms), or 15 mm beyond and 20 mm beside
+    /// the PSM jaws; beam along flange z.
+    pub fn default_t_flange_probe(self) -> PoseSpec {
+        match self {
+            ArmModel::KukaIiwa14 | ArmModel::Ur5 => PoseSpec::new([0.0, 0.0, 0.15], [0.0; 3]),
+            // The pick-up interface holds the probe beside the jaws (seed 003),
+            // so contact and weight load the wrist joints.
+            ArmModel::DvrkPsm => PoseSpec::new([0.0, 0.02, 0.015], [0.0; 3]),
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ArmModel::KukaIiwa14 => "kuka_iiwa14",
+            ArmModel::Ur5 => "ur5",
+            ArmModel::DvrkPsm => "dvrk_psm",
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct ArmSpec {
+    pub model: ArmModel,
+    /// Probe mounting on the flange (what `Arm::t_flange_probe` reports).
+    pub t_flange_probe: PoseSpec,
+    /// Where the probe starts, in the phantom frame (reached by IK from the
+    /// model's home configuration when the world is built).
+    pub start_probe_in_phantom: PoseSpec,
+    /// Play of the last three joints, rad (dead band width). Seed 003.
+    pub backlash_rad: [f64; 3],
+    /// Load-dependent deflection of the last three joints, rad per N m of
+    /// joint torque. Seed 003.
+    pub compliance_rad_per_nm: [f64; 3],
+    /// Probe mass hanging on the flange (gravity load), kg.
+    pub probe_mass_kg: f64,
+    /// A twist or joint-velocity command not renewed for this long decays to
+    /// hold, s (0 disables the watchdog).
+    pub command_timeout_s: f64,
+}
+
+impl ArmSpec {
+    /// An arm with the model's defaults: no play or compliance except on the
+    /// PSM (3 deg backlash, 1 rad/Nm), probe 0.2 kg (serial) / 0.1 kg (PSM).
+    pub fn new(model: ArmModel, start_probe_in_phantom: PoseSpec) -> ArmSpec {
+        let psm = model == ArmModel::DvrkPsm;
+        ArmSpec {
+            model,
+            t_flange_probe: model.default_t_flange_probe(),
+            start_probe_in_phantom,
+            backlash_rad: if psm { [3f64.to_radians(); 3] } else { [0.0; 3] },
+            compliance_rad_per_nm: if psm { [1.0; 3] } else { [0.0; 3] },
+            probe_mass_kg: if psm { 0.1 } else { 0.2 },
+            command_timeout_s: 0.5,
+        }
+    }
+}
+
+/// A linear array probe and its scanner settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ProbeSpec {
+    pub width_px: u32,
+    pub height_px: u32,
+    /// Field of view across the array, m.
+    pub width_m: f64,
+    /// Imaging depth, m.
+    pub depth_m: f64,
+    /// Elevational length of the probe face (for contact), m.
+    pub face_thickness_m: f64,
+    pub bmode_rate_hz: f64,
+    /// 0 disables colour Doppler.
+    pub doppler_rate_hz: f64,
+    /// Speckle grain (lateral, axial, elevational), m.
+    pub speckle_cell_m: [f64; 3],
+    /// Grey level of unit backscatter at the face.
+    pub gain_grey: f64,
+    /// Electronic noise, grey levels (peak of a triangular distribution).
+    pub noise_grey: f64,
+}
+
+impl ProbeSpec {
+    /// Linear array with square pixels of `spacing_m` (seed 002: 38 mm x 50 mm
+    /// at 0.098 mm/px).
+    pub fn linear(width_m: f64, depth_m: f64, spacing_m: f64) -> ProbeSpec {
+        let spacing = if spacing_m > 0.0 { spacing_m } else { 0.098e-3 };
+        ProbeSpec {
+            width_px: (width_m / spacing).round().max(1.0) as u32,
+            height_px: (depth_m / spacing).round().max(1.0) as u32,
+            width_m,
+            depth_m,
+            face_thickness_m: 0.008,
+            bmode_rate_hz: 25.0,
+            doppler_rate_hz: 10.0,
+            speckle_cell_m: [0.3e-3, 0.15e-3, 0.6e-3],
+            gain_grey: 95.0,
+            noise_grey: 6.0,
+        }
+    }
+
+    /// A `width_px` x `height_px` image over the given field of view.
+    pub fn sized(width_m: f64, depth_m: f64, width_px: u32, height_px: u32) -> ProbeSpec {
+        ProbeSpec {
+            width_px: width_px.max(1),
+            height_px: height_px.max(1),
+            ..ProbeSpec::linear(width_m, depth_m, 0.098e-3)
+        }
+    }
+}
+
+impl Default for ProbeSpec {
+    /// Seed 002: 38 mm wide, 50 mm deep, 0.098 mm/px, 25 Hz B-mode, 10 Hz Doppler.
+    fn default() -> Self {
+        ProbeSpec::linear(0.038, 0.05, 0.098e-3)
+    }
+}
+
+/// Tissue contact: a spring-damper along the surface normal.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ContactSpec {
+    /// Normal stiffness for the whole face pressed in uniformly, N/m.
+    pub stiffness_n_per_m: f64,
+    /// Normal damping, N s/m.
+    pub damping_n_s_per_m: f64,
+    /// A column couples acoustically when its face point is within this gap of
+    /// the surface (a film of gel), m.
+    pub coupling_gap_m: f64,
+}
+
+impl Default for ContactSpec {
+    fn default() -> Self {
+        ContactSpec { stiffness_n_per_m: 1000.0, damping_n_s_per_m: 20.0, coupling_gap_m: 0.3e-3 }
+    }
+}
+
+/// Sensor imperfections.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SensorSpec {
+    /// Bias of the joint-torque force estimate, probe frame, N (seed 002
+    /// measured 4.4 +- 0.7 N at a 5 N target).
+    pub force_bias_probe_n: [f64; 3],
+    /// Noise of the force estimate, N (standard deviation per axis).
+    pub force_noise_n: f64,
+    /// Noise of the torque estimate, N m.
+    pub torque_noise_nm: f64,
+    /// FSR noise, N.
+    pub fsr_noise_n: f64,
+    /// FSR offset drift, N/s.
+    pub fsr_drift_n_per_s: f64,
+    /// FSR scale error (1 = exact).
+    pub fsr_gain: f64,
+    /// IMU gravity noise, m/s^2.
+    pub imu_gravity_noise_mps2: f64,
+    /// IMU gyro noise, rad/s.
+    pub imu_gyro_noise_rad_per_s: f64,
+    /// A stream with no new reading for this many of its periods is reported
+    /// `Silent`.
+    pub silent_after_periods: u32,
+}
+
+impl Default for SensorSpec {
+    fn default() -> Self {
+        SensorSpec {
+            force_bias_probe_n: [0.0, 0.0, 0.4],
+            force_noise_n: 0.3,
+            torque_noise_nm: 0.01,
+            fsr_noise_n: 0.05,
+            fsr_drift_n_per_s: 0.005,
+            fsr_gain: 1.0,
+            imu_gravity_noise_mps2: 0.05,
+            imu_gyro_noise_rad_per_s: 0.005,
+            silent_after_periods: 5,
+        }
+    }
+}
+
+/// A device, as faults name it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Device {
+    Arm,
+    Probe,
+    Force,
+    Fsr,
+    Imu,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FaultKind {
+    /// The force reading (wrench and FSR) jumps by `force_n` against the probe
+    /// beam (as a knock on the probe would read) for `duration_s`.
+    ForceSpike { force_n: f64, duration_s: f64 },
+    /// No new B-mode or Doppler frame for `periods` B-mode frame periods.
+    DropFrames { periods: u32 },
+    /// The phantom (patient) sinks away from the probe by `height_m` for
+    /// `duration_s`: contact and image are lost, the encoders see nothing.
+    ProbeLifted { height_m: f64, duration_s: f64 },
+    /// The device's readings are NaN for `duration_s`.
+    NanReading { device: Device, duration_s: f64 },
+    /// The device produces nothing for `duration_s` (may be infinite).
+    Silent { device: Device, duration_s: f64 },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FaultSpec {
+    /// Start, simulated seconds.
+    pub at_s: f64,
+    pub kind: FaultKind,
+}
+
+/// A whole simulated world.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScenarioSpec {
+    pub name: String,
+    /// Fixes every noise draw.
+    pub seed: u64,
+    /// World step, s.
+    pub period_s: f64,
+    pub phantom: PhantomSpec,
+    /// Phantom pose in the robot base frame; `None` puts it level under the
+    /// arm's home pose (probe face 10 mm above the crest).
+    pub t_base_phantom: Option<PoseSpec>,
+    pub arm: ArmSpec,
+    pub probe: ProbeSpec,
+    pub contact: ContactSpec,
+    pub sensors: SensorSpec,
+    pub faults: Vec<FaultSpec>,
+}

@@ -1,0 +1,108 @@
+//! Reading streams with stamps and liveness, and the simulated force sensor,
+//! FSR and IMU that read from them.
+
+use nalgebra::Vector3;
+
+use crate::error::check_finite;
+use crate::{DriverError, ForceSensor, Fsr, FsrReading, Imu, ImuReading, Stamp, Wrench, WrenchReading};
+
+/// The latest reading of one stream, with its freshness bound.
+#[derive(Debug, Clone)]
+pub struct Stream<T> {
+    pub device: &'static str,
+    pub period_s: f64,
+    silent_after_s: f64,
+    latest: Option<(Stamp, T)>,
+    seq: u64,
+    now_s: f64,
+}
+
+impl<T: Clone> Stream<T> {
+    pub fn new(device: &'static str, period_s: f64, silent_after_periods: u32) -> Stream<T> {
+        Stream {
+            device,
+            period_s,
+            silent_after_s: period_s * silent_after_periods.max(1) as f64,
+            latest: None,
+            seq: 0,
+            now_s: 0.0,
+        }
+    }
+
+    pub fn push(&mut self, t_s: f64, value: T) {
+        self.seq += 1;
+        self.latest = Some((Stamp { t_s, seq: self.seq }, value));
+    }
+
+    pub fn set_now(&mut self, now_s: f64) {
+        self.now_s = now_s;
+    }
+
+    /// The latest reading, or `Silent` when it is older than the bound.
+    pub fn get(&self) -> Result<(Stamp, T), DriverError> {
+        let last_s = self.latest.as_ref().map_or(0.0, |(s, _)| s.t_s);
+        let age = self.now_s - last_s;
+        match &self.latest {
+            Some((s, v)) if age <= self.silent_after_s + 1e-9 => Ok((*s, v.clone())),
+            None if age <= self.silent_after_s + 1e-9 => {
+                Err(DriverError::NotAvailable { device: self.device, what: "a first reading" })
+            }
+            _ => Err(DriverError::Silent { device: self.device, last_s, silent_for_s: age }),
+        }
+    }
+
+    pub fn last_seq(&self) -> u64 {
+        self.seq
+    }
+}
+
+/// The arm's joint-torque wrench estimate offered as a force sensor.
+#[derive(Debug, Clone)]
+pub struct SimForce {
+    pub stream: Stream<Wrench>,
+}
+
+impl ForceSensor for SimForce {
+    fn wrench(&mut self) -> Result<WrenchReading, DriverError> {
+        let (stamp, w) = self.stream.get()?;
+        check_finite("force", "wrench", w.force.iter().chain(w.torque.iter()))?;
+        Ok(WrenchReading { stamp, wrench_base: w })
+    }
+    fn rate_hz(&self) -> f64 {
+        1.0 / self.stream.period_s
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct SimFsr {
+    pub stream: Stream<f64>,
+    /// Accumulated offset drift, N.
+    pub drift_n: f64,
+}
+
+impl Fsr for SimFsr {
+    fn force(&mut self) -> Result<FsrReading, DriverError> {
+        let (stamp, f) = self.stream.get()?;
+        check_finite("fsr", "force", [f].iter())?;
+        Ok(FsrReading { stamp, force_n: f })
+    }
+    fn rate_hz(&self) -> f64 {
+        1.0 / self.stream.period_s
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct SimImu {
+    pub stream: Stream<(Vector3<f64>, Vector3<f64>)>,
+}
+
+impl Imu for SimImu {
+    fn reading(&mut self) -> Result<ImuReading, DriverError> {
+        let (stamp, (g, w)) = self.stream.get()?;
+        check_finite("imu", "gravity / angular rate", g.iter().chain(w.iter()))?;
+        Ok(ImuReading { stamp, gravity_probe: g, angular_rate_probe: w })
+    }
+    fn rate_hz(&self) -> f64 {
+        1.0 / self.stream.period_s
+    }
+}

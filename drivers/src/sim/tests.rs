@@ -1,0 +1,453 @@
+//! Behaviour tests of the simulated world through the driver traits.
+
+use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+
+use super::presets;
+use super::scenario::{Device, FaultKind, FaultSpec, ScenarioSpec};
+use super::{SimError, SimWorld};
+use crate::{DriverError, Drivers, GroundTruth, Twist};
+
+/// Build the world and press the probe `press_m` past the surface (the
+/// presets start 5 mm above it), tilted by `tilt_deg` about its elevation axis.
+fn pressed(spec: ScenarioSpec, press_m: f64, tilt_deg: f64) -> SimWorld {
+    let mut w = SimWorld::new(spec).expect("preset builds");
+    let start = w.t_base_probe_true();
+    let down = start.rotation * Vector3::z() * (0.005 + press_m);
+    let tilt = UnitQuaternion::from_axis_angle(&(start.rotation * Vector3::y_axis()), tilt_deg.to_radians());
+    let target = Isometry3::from_parts((start.translation.vector + down).into(), tilt * start.rotation);
+    w.arm().expect("arm").move_to_pose(target).expect("target reachable");
+    w.step(0.5);
+    w
+}
+
+/// The same world with tiny images, for tests that do not look at them.
+fn small(mut spec: ScenarioSpec) -> ScenarioSpec {
+    spec.probe = super::scenario::ProbeSpec::sized(spec.probe.width_m, spec.probe.depth_m, 32, 32);
+    spec
+}
+
+fn fnv(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x100_0000_01b3))
+}
+
+#[test]
+fn every_preset_builds_with_the_probe_above_the_surface() {
+    for name in presets::NAMES {
+        let spec = presets::by_name(name).expect("listed preset exists");
+        let w = SimWorld::new(spec).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(w.normal_force_true(), 0.0, "{name} starts out of contact");
+        assert!(!w.vessels().is_empty() || !w.inclusions().is_empty(), "{name} has anatomy");
+    }
+    assert!(presets::by_name("femoral_leg_8").is_none());
+}
+
+#[test]
+fn same_seed_gives_identical_frames_and_readings_other_seed_differs() {
+    let run = |seed: u64| {
+        let mut spec = presets::femoral_leg(2);
+        spec.seed = seed;
+        let mut w = pressed(spec, 0.004, 0.0);
+        let b = w.probe().unwrap().latest_bmode().unwrap();
+        let d = w.probe().unwrap().latest_doppler().unwrap();
+        let f = w.force().unwrap().wrench().unwrap();
+        let i = w.imu().unwrap().reading().unwrap();
+        let q = w.arm().unwrap().joint_positions().unwrap();
+        (fnv(&b.image.data), fnv(&d.image.data), b.stamp, f.wrench_base, i.gravity_probe, q.q)
+    };
+    let a = run(5);
+    let b = run(5);
+    assert_eq!(a.0, b.0, "B-mode hash");
+    assert_eq!(a.1, b.1, "Doppler hash");
+    assert_eq!(a.2, b.2);
+    assert_eq!(a.3.force.map(f64::to_bits), b.3.force.map(f64::to_bits), "bit-identical force");
+    assert_eq!(a.4.map(f64::to_bits), b.4.map(f64::to_bits));
+    assert_eq!(a.5, b.5);
+    let c = run(6);
+    assert_ne!(a.0, c.0, "another seed changes the speckle");
+    assert_ne!(a.3.force, c.3.force, "and the noise");
+}
+
+#[test]
+fn a_vessel_appears_where_the_geometry_says() {
+    let mut w = pressed(presets::femoral_leg(1), 0.004, 0.0);
+    let frame = w.probe().unwrap().latest_bmode().unwrap();
+    let img = &frame.image;
+    let sections = w.vessel_sections();
+    let artery = sections.iter().find(|s| s.vessel == 0 && s.in_image).expect("artery crosses the image");
+    let r_px = artery.radius_m / img.spacing_m[0];
+    let [cu, cv] = artery.center_px;
+    let mut inside = (0.0, 0);
+    let mut ring = (0.0, 0);
+    for y in 0..img.height {
+        for x in 0..img.width {
+            let d = ((x as f64 - cu).powi(2) + (y as f64 - cv).powi(2)).sqrt() / r_px;
+            let g = img.get(x, y, 0).unwrap() as f64;
+            if d < 0.7 {
+                inside = (inside.0 + g, inside.1 + 1);
+            } else if (1.8..2.6).contains(&d) {
+                ring = (ring.0 + g, ring.1 + 1);
+            }
+        }
+    }
+    let (mi, mr) = (inside.0 / inside.1 as f64, ring.0 / ring.1 as f64);
+    assert!(inside.1 > 100, "the lumen covers pixels");
+    assert!(mi < 15.0, "lumen is anechoic: mean grey {mi}");
+    assert!(mr > 50.0, "tissue around it is echogenic: mean grey {mr}");
+}
+
+#[test]
+fn tilting_off_the_surface_darkens_the_uncovered_columns() {
+    let mut w = pressed(presets::tcar_carotid(), 0.002, 12.0);
+    let frac = w.coupled_fraction();
+    assert!(frac > 0.3 && frac < 0.95, "partly coupled: {frac}");
+    let img = w.probe().unwrap().latest_bmode().unwrap().image;
+    let col_mean =
+        |x: u32| (100..img.height).map(|y| img.get(x, y, 0).unwrap() as f64).sum::<f64>() / (img.height - 100) as f64;
+    let n = img.width;
+    // One edge of the array lifts off; compare the outer tenth on each side.
+    let left: f64 = (0..n / 10).map(col_mean).sum::<f64>() / (n / 10) as f64;
+    let right: f64 = (n - n / 10..n).map(col_mean).sum::<f64>() / (n / 10) as f64;
+    let (dark, bright) = if left < right { (left, right) } else { (right, left) };
+    assert!(dark < 10.0, "uncoupled columns are shadowed: {dark}");
+    assert!(bright > 30.0, "coupled columns show tissue: {bright}");
+    // An untilted probe pressed in is fully coupled.
+    let w = pressed(presets::tcar_carotid(), 0.002, 0.0);
+    assert_eq!(w.coupled_fraction(), 1.0);
+}
+
+#[test]
+fn penetration_gives_force_k_times_depth() {
+    let spec = small(presets::tcar_carotid());
+    let k = spec.contact.stiffness_n_per_m;
+    for depth in [0.002, 0.004, 0.006] {
+        let mut w = pressed(spec.clone(), depth, 0.0);
+        let f = w.normal_force_true();
+        assert!((f - k * depth).abs() < 0.03 * k * depth, "depth {depth}: {f} N vs {}", k * depth);
+        // Force points out of the tissue, against the beam.
+        let beam = w.t_base_probe_true().rotation * Vector3::z();
+        assert!(w.contact_force_true().dot(&beam) < 0.0);
+        // The joint-torque estimate sees it, with bias and noise (seed 002 scale).
+        let m = w.force().unwrap().wrench().unwrap().wrench_base.force;
+        assert!((m.norm() - f).abs() < 1.5, "measured {} vs true {f}", m.norm());
+        let fsr = w.fsr().unwrap().force().unwrap().force_n;
+        assert!((fsr - f).abs() < 0.3, "fsr {fsr} vs {f}");
+    }
+}
+
+#[test]
+fn probe_jacobian_matches_finite_differences_of_the_driver_pose() {
+    for spec in [presets::femoral_leg(1), presets::hepatic_branched()] {
+        let mut w = SimWorld::new(spec).unwrap();
+        let arm = w.arm().unwrap();
+        let q = arm.joint_positions().unwrap().q;
+        let j = arm.probe_jacobian().unwrap();
+        let chain = super::arm::SimArm::chain(w.sim_arm()).clone();
+        let tfp = w.sim_arm().t_flange_probe_iso();
+        let h = 1e-6;
+        for i in 0..q.len() {
+            let (mut qp, mut qm) = (q.clone(), q.clone());
+            qp[i] += h;
+            qm[i] -= h;
+            let dp = ((chain.fk(&qp) * tfp).translation.vector - (chain.fk(&qm) * tfp).translation.vector) / (2.0 * h);
+            for k in 0..3 {
+                assert!((dp[k] - j[(k, i)]).abs() < 1e-6);
+            }
+        }
+    }
+}
+
+#[test]
+fn commands_past_limits_fail_clearly() {
+    let mut w = SimWorld::new(small(presets::femoral_leg(1))).unwrap();
+    let arm = w.arm().unwrap();
+    let n = arm.dof();
+    let lim = arm.limits().clone();
+    let mut fast = vec![0.0; n];
+    fast[0] = lim.qd_max[0] * 1.5;
+    assert!(matches!(arm.servo_joint_velocities(&fast), Err(DriverError::LimitViolation { joint: Some(0), .. })));
+    assert!(matches!(arm.servo_joint_velocities(&[0.0; 2]), Err(DriverError::InvalidCommand { .. })));
+    assert!(matches!(arm.servo_joint_velocities(&vec![f64::NAN; n]), Err(DriverError::InvalidCommand { .. })));
+    let too_fast = Twist { linear: Vector3::x() * (lim.max_linear_speed * 2.0), angular: Vector3::zeros() };
+    assert!(matches!(arm.servo_twist(too_fast), Err(DriverError::LimitViolation { .. })));
+    // Out of reach.
+    let far = Isometry3::translation(3.0, 0.0, 0.0);
+    assert!(matches!(arm.move_to_pose(far), Err(DriverError::Unreachable { .. })));
+    // Drive joint 7 into its limit: the arm stops there; pushing on fails.
+    let mut qd = vec![0.0; n];
+    qd[n - 1] = lim.qd_max[n - 1] * 0.9;
+    let q_start = arm.joint_positions().unwrap().q[n - 1];
+    let secs = (lim.q_max[n - 1] - q_start) / qd[n - 1] + 0.5;
+    let mut t = 0.0;
+    while t < secs && w.arm().unwrap().servo_joint_velocities(&qd).is_ok() {
+        w.step(0.1);
+        t += 0.1;
+    }
+    let arm = w.arm().unwrap();
+    let q = arm.joint_positions().unwrap().q;
+    assert!((q[n - 1] - lim.q_max[n - 1]).abs() < 1e-9, "stopped at the limit: {}", q[n - 1]);
+    let e = arm.servo_joint_velocities(&qd).unwrap_err();
+    assert!(matches!(e, DriverError::LimitViolation { joint: Some(j), .. } if j == n - 1), "{e}");
+    assert!(e.to_string().contains("limit"), "{e}");
+    // Backing off is allowed.
+    qd[n - 1] = -qd[n - 1];
+    assert!(arm.servo_joint_velocities(&qd).is_ok());
+}
+
+#[test]
+fn twist_moves_the_probe_and_the_watchdog_holds() {
+    let mut w = SimWorld::new(small(presets::femoral_leg(1))).unwrap();
+    let p0 = w.arm().unwrap().t_base_probe().unwrap().translation.vector;
+    let v = Vector3::new(0.0, 0.01, 0.0);
+    for _ in 0..10 {
+        w.arm().unwrap().servo_twist(Twist { linear: v, angular: Vector3::zeros() }).unwrap();
+        w.step(0.1);
+    }
+    let p1 = w.arm().unwrap().t_base_probe().unwrap().translation.vector;
+    assert!(((p1 - p0) - v).norm() < 5e-4, "moved {:?}", p1 - p0);
+    // No renewal: after the 0.5 s timeout the arm holds.
+    w.step(1.0);
+    let p2 = w.arm().unwrap().t_base_probe().unwrap().translation.vector;
+    w.step(1.0);
+    let p3 = w.arm().unwrap().t_base_probe().unwrap().translation.vector;
+    assert!((p3 - p2).norm() < 1e-9);
+    assert!((p2 - p1).norm() < 0.006);
+}
+
+#[test]
+fn psm_encoder_kinematics_err_by_millimetres_and_degrees_under_load() {
+    let mut w = pressed(small(presets::hepatic_branched()), 0.003, 0.0);
+    let truth = w.t_base_probe_true();
+    let enc = w.arm().unwrap().t_base_probe().unwrap();
+    let dp = (truth.translation.vector - enc.translation.vector).norm();
+    let da = truth.rotation.angle_to(&enc.rotation).to_degrees();
+    assert!(dp > 0.5e-3 && dp < 20e-3, "position error {:.2} mm", dp * 1e3);
+    assert!(da > 0.5 && da < 15.0, "orientation error {da:.2} deg");
+    // The serial arm has neither: encoders are the truth.
+    let mut k = pressed(small(presets::tcar_carotid()), 0.003, 0.0);
+    let (t, e) = (k.t_base_probe_true(), k.arm().unwrap().t_base_probe().unwrap());
+    assert!((t.translation.vector - e.translation.vector).norm() < 1e-9);
+    // The IMU sees the true orientation: gravity along the beam when pointing down.
+    let g = w.imu().unwrap().reading().unwrap().gravity_probe;
+    let g_true = truth.rotation.inverse() * (w.t_base_phantom().rotation * Vector3::new(0.0, 0.0, -9.81));
+    assert!((g - g_true).norm() < 0.3, "imu {g:?} vs {g_true:?}");
+    let g_enc = enc.rotation.inverse() * (w.t_base_phantom().rotation * Vector3::new(0.0, 0.0, -9.81));
+    assert!((g_enc - g_true).norm() > 0.05, "encoders disagree with the IMU");
+}
+
+#[test]
+fn doppler_colours_artery_red_and_vein_blue_and_pulses() {
+    let mut w = pressed(presets::femoral_leg(1), 0.004, 0.0);
+    let mut red_counts = Vec::new();
+    let mut blue_total = 0;
+    for _ in 0..10 {
+        w.step(0.1);
+        let d = w.probe().unwrap().latest_doppler().unwrap();
+        let img = &d.image;
+        assert_eq!(img.channels, 3);
+        let (mut red, mut blue) = (0, 0);
+        for p in img.data.chunks(3) {
+            if p[0] > 100 && p[2] == 0 && p[1] < 60 {
+                red += 1;
+            }
+            if p[2] > 100 && p[0] == 0 {
+                blue += 1;
+            }
+        }
+        red_counts.push(red);
+        blue_total += blue;
+    }
+    let max = *red_counts.iter().max().unwrap();
+    let min = *red_counts.iter().min().unwrap();
+    assert!(max > 200, "systole colours the artery: {red_counts:?}");
+    assert!(min < max / 2, "flow pulsates: {red_counts:?}");
+    assert!(blue_total > 100, "vein is blue");
+}
+
+fn with_fault(kind: FaultKind) -> SimWorld {
+    let mut spec = small(presets::tcar_carotid());
+    spec.faults.push(FaultSpec { at_s: 1.0, kind });
+    pressed(spec, 0.004, 0.0)
+}
+
+#[test]
+fn force_spike_shows_in_the_wrench_and_fsr() {
+    let mut w = with_fault(FaultKind::ForceSpike { force_n: 20.0, duration_s: 0.2 });
+    let before = w.force().unwrap().wrench().unwrap().wrench_base.force.norm();
+    w.step(0.6);
+    let during = w.force().unwrap().wrench().unwrap().wrench_base.force.norm();
+    let fsr = w.fsr().unwrap().force().unwrap().force_n;
+    assert!(during > before + 15.0, "{before} -> {during}");
+    assert!(fsr > 20.0);
+    assert!(w.normal_force_true() < 5.0, "a sensor spike, not a real push");
+    w.step(0.3);
+    let after = w.force().unwrap().wrench().unwrap().wrench_base.force.norm();
+    assert!((after - before).abs() < 2.0);
+}
+
+#[test]
+fn dropped_frames_give_no_new_sequence_number_then_resume() {
+    let mut w = with_fault(FaultKind::DropFrames { periods: 4 });
+    w.step(0.5);
+    let a = w.probe().unwrap().latest_bmode().unwrap();
+    w.step(0.12);
+    let b = w.probe().unwrap().latest_bmode().unwrap();
+    assert_eq!(a.stamp.seq, b.stamp.seq, "no new frame while dropping");
+    assert_eq!(a.stamp.t_s, b.stamp.t_s);
+    w.step(0.1);
+    let c = w.probe().unwrap().latest_bmode().unwrap();
+    assert!(c.stamp.seq > b.stamp.seq && c.stamp.t_s > b.stamp.t_s);
+}
+
+#[test]
+fn nan_readings_are_reported_as_non_finite() {
+    for device in [Device::Force, Device::Fsr, Device::Imu, Device::Arm, Device::Probe] {
+        let mut w = with_fault(FaultKind::NanReading { device, duration_s: 0.5 });
+        w.step(0.6);
+        let err = match device {
+            Device::Force => w.force().unwrap().wrench().err(),
+            Device::Fsr => w.fsr().unwrap().force().err(),
+            Device::Imu => w.imu().unwrap().reading().err(),
+            Device::Arm => w.arm().unwrap().joint_positions().err(),
+            Device::Probe => w.probe().unwrap().latest_bmode().err(),
+        };
+        assert!(matches!(err, Some(DriverError::NonFinite { .. })), "{device:?}: {err:?}");
+        w.step(0.5);
+        assert!(w.fsr().unwrap().force().is_ok() && w.imu().unwrap().reading().is_ok(), "recovers");
+    }
+}
+
+#[test]
+fn a_silent_driver_errors_after_its_freshness_bound() {
+    let mut w = with_fault(FaultKind::Silent { device: Device::Imu, duration_s: f64::INFINITY });
+    w.step(0.51);
+    let first = w.imu().unwrap().reading();
+    // 5 periods of 4 ms: within 20 ms the last reading is still served.
+    assert!(first.is_ok() || matches!(first, Err(DriverError::Silent { .. })));
+    w.step(0.1);
+    assert!(matches!(w.imu().unwrap().reading(), Err(DriverError::Silent { .. })));
+    assert!(w.force().unwrap().wrench().is_ok(), "other devices unaffected");
+
+    let mut w = with_fault(FaultKind::Silent { device: Device::Probe, duration_s: 1.0 });
+    w.step(0.8);
+    let e = w.probe().unwrap().latest_bmode().unwrap_err();
+    assert!(matches!(e, DriverError::Silent { .. }), "{e}");
+    assert!(e.to_string().contains("no new data"));
+
+    let mut w = with_fault(FaultKind::Silent { device: Device::Arm, duration_s: 1.0 });
+    w.step(0.8);
+    let arm = w.arm().unwrap();
+    assert!(matches!(arm.joint_positions(), Err(DriverError::Silent { .. })));
+    assert!(matches!(arm.servo_twist(Twist::default()), Err(DriverError::Silent { .. })));
+}
+
+#[test]
+fn probe_lifted_loses_contact_and_image() {
+    let mut w = with_fault(FaultKind::ProbeLifted { height_m: 0.01, duration_s: 0.5 });
+    assert!(w.normal_force_true() > 3.0);
+    w.step(0.6);
+    assert_eq!(w.normal_force_true(), 0.0);
+    assert_eq!(w.coupled_fraction(), 0.0);
+    let img = w.probe().unwrap().latest_bmode().unwrap().image;
+    let mean = img.data.iter().map(|&g| g as f64).sum::<f64>() / img.data.len() as f64;
+    assert!(mean < 10.0, "image goes dark: {mean}");
+    w.step(0.5);
+    assert!(w.normal_force_true() > 3.0, "contact returns");
+}
+
+#[test]
+fn fsr_drifts_when_out_of_contact() {
+    let mut w = SimWorld::new(small(presets::hepatic_branched())).unwrap();
+    w.step(20.0);
+    let mean: f64 = (0..50)
+        .map(|_| {
+            w.step(0.004);
+            w.fsr().unwrap().force().unwrap().force_n
+        })
+        .sum::<f64>()
+        / 50.0;
+    let drift = w.spec().sensors.fsr_drift_n_per_s * 20.0;
+    assert!((mean - drift).abs() < 0.03, "fsr {mean} vs drift {drift}");
+}
+
+#[test]
+fn bad_scenarios_are_errors_not_panics() {
+    let mut s = presets::tcar_carotid();
+    s.period_s = 0.0;
+    assert!(matches!(SimWorld::new(s), Err(SimError::Invalid(_))));
+    let mut s = presets::tcar_carotid();
+    s.arm.start_probe_in_phantom = super::scenario::PoseSpec::new([5.0, 0.0, 0.0], [0.0; 3]);
+    assert!(matches!(SimWorld::new(s), Err(SimError::StartUnreachable(_))));
+    let mut s = presets::tcar_carotid();
+    s.phantom.size_m[0] = f64::NAN;
+    assert!(SimWorld::new(s).is_err());
+}
+
+#[test]
+fn capabilities_follow_the_devices() {
+    let w = SimWorld::new(presets::hepatic_branched()).unwrap().with_devices(&[
+        Device::Arm,
+        Device::Probe,
+        Device::Fsr,
+        Device::Imu,
+    ]);
+    assert_eq!(w.capabilities(), vec!["arm", "probe", "fsr", "imu"]);
+    let mut w = w;
+    assert!(w.force().is_none());
+    assert!(w.probe().unwrap().latest_doppler().is_err(), "hepatic scanner has no Doppler");
+}
+
+#[test]
+fn supports_512_square_images() {
+    let mut w = pressed(presets::hepatic_branched(), 0.003, 0.0);
+    let f = w.probe().unwrap().latest_bmode().unwrap();
+    assert_eq!((f.image.width, f.image.height, f.image.channels), (512, 512, 1));
+    let g = w.probe().unwrap().geometry();
+    assert!((g.spacing_m[0] * 512.0 - 0.025).abs() < 1e-12);
+}
+
+/// Write a B-mode and a Doppler frame to /tmp for a person to look at.
+#[test]
+#[ignore]
+fn write_frames_to_tmp() {
+    let dir = std::path::Path::new("/tmp/sonotree-drivers-frames");
+    std::fs::create_dir_all(dir).unwrap();
+    let mut w = pressed(presets::femoral_leg(3), 0.004, 8.0);
+    let p = w.probe().unwrap();
+    let b = p.latest_bmode().unwrap();
+    let d = p.latest_doppler().unwrap();
+    super::output::write_pnm(&b.image, &dir.join("bmode.pgm")).unwrap();
+    super::output::write_pnm(&d.image, &dir.join("doppler.ppm")).unwrap();
+    super::output::write_png(&b.image, &dir.join("bmode.png")).unwrap();
+    super::output::write_png(&d.image, &dir.join("doppler.png")).unwrap();
+    assert!(dir.join("bmode.png").exists());
+}
+
+#[test]
+fn a_tumour_is_hypoechoic_where_the_geometry_says() {
+    let mut spec = presets::liver_tumor();
+    let (x, y) = (-0.015f64, 0.012f64);
+    let r = 0.15f64;
+    let z = (r * r - x * x - y * y).sqrt() - r;
+    spec.arm.start_probe_in_phantom = presets::probe_down(x, y, z + 0.005);
+    let mut w = pressed(spec, 0.003, 0.0);
+    let img = w.probe().unwrap().latest_bmode().unwrap().image;
+    let g = w.probe().unwrap().geometry();
+    let (t_base_inc, axes) = w.inclusions()[0];
+    let c_probe = w.t_base_probe_true().inverse() * nalgebra::Point3::from(t_base_inc.translation.vector);
+    let [cu, cv] = g.probe_to_pixel(&c_probe);
+    let r_px = 0.5 * axes.min() / g.spacing_m[1];
+    let mean = |du: f64| {
+        let mut s = (0.0, 0);
+        for y in 0..img.height {
+            for x in 0..img.width {
+                if ((x as f64 - cu - du).powi(2) + (y as f64 - cv).powi(2)).sqrt() < r_px {
+                    s = (s.0 + img.get(x, y, 0).unwrap() as f64, s.1 + 1);
+                }
+            }
+        }
+        s.0 / s.1.max(1) as f64
+    };
+    let (inside, beside) = (mean(0.0), mean(if cu > img.width as f64 / 2.0 { -2.5 * r_px } else { 2.5 * r_px }));
+    assert!(inside < 0.6 * beside, "tumour {inside} vs tissue {beside}");
+    assert!(inside > 10.0, "hypoechoic, not anechoic: {inside}");
+}

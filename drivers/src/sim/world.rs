@@ -1,0 +1,489 @@
+//! The simulated world: phantom, arm, probe, contact and sensors advanced
+//! together at a fixed period; implements [`Drivers`] and [`GroundTruth`].
+
+use std::sync::Arc;
+
+use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use sonotree_engine::value::Image;
+
+use super::SimError;
+use super::arm::SimArm;
+use super::bmode::Synth;
+use super::contact::{ContactState, contact, coupled_columns};
+use super::faults::{self, Active};
+use super::imaging::{PlaneMaps, geometry};
+use super::kinematics::ik;
+use super::phantom::Phantom;
+use super::rng::SimRng;
+use super::scenario::{Device, ProbeSpec, ScenarioSpec};
+use super::sensors::{SimForce, SimFsr, SimImu, Stream};
+use crate::{
+    Arm, DriverError, Drivers, ForceSensor, Frame, Fsr, GroundTruth, ImageGeometry, Imu, Probe, VesselSection,
+    VesselTruth, Wrench, capability,
+};
+
+/// Standard gravity, m/s^2, along phantom -z.
+const G: f64 = 9.81;
+
+/// The simulated probe: the frame streams and the synthesis state.
+#[derive(Debug, Clone)]
+pub struct SimProbe {
+    pub spec: ProbeSpec,
+    geometry: ImageGeometry,
+    bmode: Stream<Arc<Image>>,
+    doppler: Stream<Arc<Image>>,
+    next_bmode: u64,
+    next_doppler: u64,
+    maps: PlaneMaps,
+    synth: Synth,
+    buf: Vec<u8>,
+    /// NaN fault on the probe: frames are reported corrupt.
+    corrupt: bool,
+}
+
+impl SimProbe {
+    fn frame(&self, stream: &Stream<Arc<Image>>) -> Result<Frame, DriverError> {
+        if self.corrupt {
+            return Err(DriverError::NonFinite { device: "probe", what: "frame" });
+        }
+        let (stamp, image) = stream.get()?;
+        Ok(Frame { stamp, image })
+    }
+}
+
+impl Probe for SimProbe {
+    fn geometry(&self) -> ImageGeometry {
+        self.geometry
+    }
+    fn bmode_rate_hz(&self) -> f64 {
+        self.spec.bmode_rate_hz
+    }
+    fn doppler_rate_hz(&self) -> f64 {
+        self.spec.doppler_rate_hz
+    }
+    fn latest_bmode(&mut self) -> Result<Frame, DriverError> {
+        self.frame(&self.bmode)
+    }
+    fn latest_doppler(&mut self) -> Result<Frame, DriverError> {
+        if self.spec.doppler_rate_hz <= 0.0 {
+            return Err(DriverError::NotAvailable { device: "probe", what: "colour Doppler" });
+        }
+        self.frame(&self.doppler)
+    }
+}
+
+/// A simulated rig and the world it touches.
+#[derive(Debug, Clone)]
+pub struct SimWorld {
+    spec: ScenarioSpec,
+    phantom: Phantom,
+    t_base_phantom: Isometry3<f64>,
+    rng: SimRng,
+    tick: u64,
+    target_s: f64,
+    arm: SimArm,
+    probe: SimProbe,
+    force: SimForce,
+    fsr: SimFsr,
+    imu: SimImu,
+    contact: ContactState,
+    load: Wrench,
+    wrench_true: Wrench,
+    prev_rotation: UnitQuaternion<f64>,
+    active: Active,
+    coupled: Vec<bool>,
+    devices: Vec<Device>,
+}
+
+fn positive(what: &str, v: f64) -> Result<(), SimError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(SimError::Invalid(format!("{what} must be a positive number, got {v}")))
+    }
+}
+
+/// The phantom placed level under a probe pose: phantom z against the beam,
+/// x along the array, crest 10 mm beyond the face.
+pub fn phantom_under(t_base_probe: &Isometry3<f64>) -> Isometry3<f64> {
+    let r = t_base_probe.rotation.to_rotation_matrix();
+    let x = r.matrix().column(0).into_owned();
+    let z = -r.matrix().column(2).into_owned();
+    let y = z.cross(&x);
+    let rot = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z]));
+    let origin = t_base_probe.translation.vector - z * 0.01;
+    Isometry3::from_parts(Translation3::from(origin), UnitQuaternion::from_rotation_matrix(&rot))
+}
+
+impl SimWorld {
+    /// Build the world; the arm starts with the probe at
+    /// `spec.arm.start_probe_in_phantom` (solved by IK from the model's home).
+    pub fn new(spec: ScenarioSpec) -> Result<SimWorld, SimError> {
+        positive("period_s", spec.period_s)?;
+        positive("probe width_m", spec.probe.width_m)?;
+        positive("probe depth_m", spec.probe.depth_m)?;
+        positive("probe bmode_rate_hz", spec.probe.bmode_rate_hz)?;
+        if !(spec.probe.doppler_rate_hz >= 0.0 && spec.probe.doppler_rate_hz.is_finite()) {
+            return Err(SimError::Invalid("probe doppler_rate_hz must be 0 (none) or positive".into()));
+        }
+        if spec.probe.width_px == 0
+            || spec.probe.height_px == 0
+            || spec.probe.width_px > 4096
+            || spec.probe.height_px > 4096
+        {
+            return Err(SimError::Invalid("probe images must have 1 to 4096 pixels per side".into()));
+        }
+        let c = spec.contact;
+        let s = spec.sensors;
+        for (what, v) in [
+            ("contact stiffness_n_per_m", c.stiffness_n_per_m),
+            ("contact damping_n_s_per_m", c.damping_n_s_per_m),
+            ("contact coupling_gap_m", c.coupling_gap_m),
+            ("probe face_thickness_m", spec.probe.face_thickness_m),
+            ("probe gain_grey", spec.probe.gain_grey),
+            ("probe noise_grey", spec.probe.noise_grey),
+            ("sensors force_noise_n", s.force_noise_n),
+            ("sensors torque_noise_nm", s.torque_noise_nm),
+            ("sensors fsr_noise_n", s.fsr_noise_n),
+            ("sensors imu_gravity_noise_mps2", s.imu_gravity_noise_mps2),
+            ("sensors imu_gyro_noise_rad_per_s", s.imu_gyro_noise_rad_per_s),
+            ("arm probe_mass_kg", spec.arm.probe_mass_kg),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(SimError::Invalid(format!("{what} must be zero or a positive number, got {v}")));
+            }
+        }
+        let finite = s.force_bias_probe_n.iter().chain([s.fsr_drift_n_per_s, s.fsr_gain].iter()).all(|v| v.is_finite());
+        if !finite {
+            return Err(SimError::Invalid("sensor bias, drift and gain must be finite numbers".into()));
+        }
+        for f in &spec.faults {
+            if !f.at_s.is_finite() {
+                return Err(SimError::Invalid(format!("fault time {} is not a finite number", f.at_s)));
+            }
+        }
+        positive("speckle cell", spec.probe.speckle_cell_m.iter().copied().fold(f64::INFINITY, f64::min))?;
+        let phantom = Phantom::new(&spec.phantom)?;
+        let model = spec.arm.model;
+        let chain = model.chain();
+        let limits = model.limits();
+        let t_flange_probe = spec.arm.t_flange_probe.to_isometry();
+        let home = model.home();
+        let t_base_phantom = match spec.t_base_phantom {
+            Some(p) => p.to_isometry(),
+            None => phantom_under(&(chain.fk(&home) * t_flange_probe)),
+        };
+        let start = t_base_phantom * spec.arm.start_probe_in_phantom.to_isometry();
+        let (q0, ep, ea) = ik(&chain, &t_flange_probe, &start, &home, &limits.q_min, &limits.q_max, 500);
+        if ep > 1e-5 || ea > 1e-4 {
+            return Err(SimError::StartUnreachable(format!(
+                "best joint solution misses by {:.2} mm and {:.2} deg",
+                ep * 1e3,
+                ea.to_degrees()
+            )));
+        }
+        let mut rng = SimRng::new(spec.seed);
+        let speckle_key = rng.next_u64();
+        let p = spec.period_s;
+        let quiet = spec.sensors.silent_after_periods;
+        let arm = SimArm::new(&spec.arm, q0, p, quiet);
+        let doppler_period = if spec.probe.doppler_rate_hz > 0.0 { 1.0 / spec.probe.doppler_rate_hz } else { 1.0 };
+        let probe = SimProbe {
+            spec: spec.probe,
+            geometry: geometry(&spec.probe),
+            bmode: Stream::new("probe", 1.0 / spec.probe.bmode_rate_hz, quiet),
+            doppler: Stream::new("probe", doppler_period, quiet),
+            next_bmode: 0,
+            next_doppler: 0,
+            maps: PlaneMaps::default(),
+            synth: Synth::new(speckle_key),
+            buf: Vec::new(),
+            corrupt: false,
+        };
+        let prev_rotation = arm.t_base_flange_true().rotation * t_flange_probe.rotation;
+        let mut world = SimWorld {
+            force: SimForce { stream: Stream::new("force", p, quiet) },
+            fsr: SimFsr { stream: Stream::new("fsr", p, quiet), drift_n: 0.0 },
+            imu: SimImu { stream: Stream::new("imu", p, quiet) },
+            devices: vec![Device::Arm, Device::Probe, Device::Force, Device::Fsr, Device::Imu],
+            spec,
+            phantom,
+            t_base_phantom,
+            rng,
+            tick: 0,
+            target_s: 0.0,
+            arm,
+            probe,
+            contact: ContactState::default(),
+            load: Wrench::default(),
+            wrench_true: Wrench::default(),
+            prev_rotation,
+            active: Active::default(),
+            coupled: Vec::new(),
+        };
+        world.update(0.0);
+        Ok(world)
+    }
+
+    /// Restrict the rig to these devices (e.g. the PSM rigs have no F/T sensor).
+    pub fn with_devices(mut self, devices: &[Device]) -> SimWorld {
+        self.devices = devices.to_vec();
+        self
+    }
+
+    pub fn spec(&self) -> &ScenarioSpec {
+        &self.spec
+    }
+
+    pub fn phantom(&self) -> &Phantom {
+        &self.phantom
+    }
+
+    /// The simulated arm (for tests and tools: its true state is also here).
+    pub fn sim_arm(&self) -> &SimArm {
+        &self.arm
+    }
+
+    fn has(&self, d: Device) -> bool {
+        self.devices.contains(&d)
+    }
+
+    fn t_base_phantom_now(&self) -> Isometry3<f64> {
+        self.t_base_phantom * Isometry3::translation(0.0, 0.0, -self.active.lift_m)
+    }
+
+    /// One world period (or the initial evaluation at t = 0 when dt = 0).
+    fn update(&mut self, dt: f64) {
+        let t = self.tick as f64 * self.spec.period_s;
+        self.active = faults::active(&self.spec.faults, t, 1.0 / self.spec.probe.bmode_rate_hz);
+        self.arm.silent = self.active.silent(Device::Arm);
+        if dt > 0.0 {
+            let load = self.load;
+            self.arm.advance(t, dt, &load);
+        } else {
+            self.arm.advance(t, 0.0, &Wrench::default());
+        }
+        self.force.stream.set_now(t);
+        self.fsr.stream.set_now(t);
+        self.imu.stream.set_now(t);
+        self.probe.bmode.set_now(t);
+        self.probe.doppler.set_now(t);
+        self.probe.corrupt = self.active.nan(Device::Probe);
+
+        let t_base_probe = self.t_base_probe_true();
+        let t_phantom_probe = self.t_base_phantom_now().inverse() * t_base_probe;
+        let prev_pen = self.contact.penetration_m;
+        self.contact = contact(&self.phantom, &t_phantom_probe, &self.spec.probe, &self.spec.contact, prev_pen, dt);
+        let r_bph = self.t_base_phantom.rotation;
+        self.wrench_true =
+            Wrench { force: r_bph * self.contact.force_phantom, torque: r_bph * self.contact.torque_phantom };
+        let g_base = r_bph * Vector3::new(0.0, 0.0, -G);
+        self.load = Wrench {
+            force: self.wrench_true.force + g_base * self.spec.arm.probe_mass_kg,
+            torque: self.wrench_true.torque,
+        };
+
+        // Sensors, noise drawn in a fixed order every period.
+        let sens = self.spec.sensors;
+        let r_bp = t_base_probe.rotation;
+        let beam = r_bp * Vector3::z();
+        let draw3 = |rng: &mut SimRng, s: f64| Vector3::new(rng.gauss(s), rng.gauss(s), rng.gauss(s));
+        let fnoise = draw3(&mut self.rng, sens.force_noise_n);
+        let tnoise = draw3(&mut self.rng, sens.torque_noise_nm);
+        let fsr_noise = self.rng.gauss(sens.fsr_noise_n);
+        let gnoise = draw3(&mut self.rng, sens.imu_gravity_noise_mps2);
+        let wnoise = draw3(&mut self.rng, sens.imu_gyro_noise_rad_per_s);
+
+        let spike = -beam * self.active.spike_n;
+        let measured = Wrench {
+            force: self.wrench_true.force + r_bp * Vector3::from(sens.force_bias_probe_n) + fnoise + spike,
+            torque: self.wrench_true.torque + tnoise,
+        };
+        let estimate = self.arm.estimate_wrench(&measured);
+        let nan_w = Wrench { force: Vector3::repeat(f64::NAN), torque: Vector3::repeat(f64::NAN) };
+        if !self.active.silent(Device::Arm) {
+            let nan = self.active.nan(Device::Arm);
+            let q = if nan { vec![f64::NAN; self.arm.q_motor.len()] } else { self.arm.q_motor.clone() };
+            self.arm.joints.push(t, q);
+            self.arm.wrench.push(t, if nan { nan_w } else { estimate });
+        }
+        if !self.active.silent(Device::Force) {
+            self.force.stream.push(t, if self.active.nan(Device::Force) { nan_w } else { estimate });
+        }
+        self.fsr.drift_n += sens.fsr_drift_n_per_s * dt;
+        if !self.active.silent(Device::Fsr) {
+            let f = sens.fsr_gain * self.contact.normal_force_n + self.fsr.drift_n + fsr_noise + self.active.spike_n;
+            self.fsr.stream.push(t, if self.active.nan(Device::Fsr) { f64::NAN } else { f });
+        }
+        let g_probe = r_bp.inverse() * g_base + gnoise;
+        let omega = if dt > 0.0 { (self.prev_rotation.inverse() * r_bp).scaled_axis() / dt } else { Vector3::zeros() };
+        self.prev_rotation = r_bp;
+        if !self.active.silent(Device::Imu) {
+            let v = if self.active.nan(Device::Imu) {
+                (Vector3::repeat(f64::NAN), Vector3::repeat(f64::NAN))
+            } else {
+                (g_probe, omega + wnoise)
+            };
+            self.imu.stream.push(t, v);
+        }
+
+        // Frames due at this instant.
+        let ps = self.spec.probe;
+        let bmode_due = t + 1e-9 >= self.probe.next_bmode as f64 / ps.bmode_rate_hz;
+        let doppler_due = ps.doppler_rate_hz > 0.0 && t + 1e-9 >= self.probe.next_doppler as f64 / ps.doppler_rate_hz;
+        let produce = !self.active.drop_frames && !self.active.silent(Device::Probe);
+        if (bmode_due || doppler_due) && produce {
+            coupled_columns(&self.phantom, &t_phantom_probe, &ps, self.spec.contact.coupling_gap_m, &mut self.coupled);
+            self.probe.maps.update(&self.phantom, &ps, &t_phantom_probe, &self.coupled);
+        }
+        let spacing = self.probe.geometry.spacing_m;
+        let (w, h) = (ps.width_px, ps.height_px);
+        if bmode_due {
+            self.probe.next_bmode += 1;
+            if produce {
+                let p = &mut self.probe;
+                p.synth.bmode(&p.maps, &self.phantom, &ps, &mut self.rng, &mut p.buf);
+                if let Some(img) = Image::new(w, h, 1, spacing, Arc::from(p.buf.as_slice())) {
+                    p.bmode.push(t, Arc::new(img));
+                }
+            }
+        }
+        if doppler_due {
+            self.probe.next_doppler += 1;
+            if produce {
+                let p = &mut self.probe;
+                p.synth.doppler(&p.maps, &self.phantom, &ps, t, &mut self.rng, &mut p.buf);
+                if let Some(img) = Image::new(w, h, 3, spacing, Arc::from(p.buf.as_slice())) {
+                    p.doppler.push(t, Arc::new(img));
+                }
+            }
+        }
+    }
+}
+
+impl Drivers for SimWorld {
+    /// Advance by `dt` in whole world periods (the remainder carries over).
+    fn step(&mut self, dt: f64) {
+        if !(dt.is_finite() && dt > 0.0) {
+            return;
+        }
+        self.target_s += dt;
+        let p = self.spec.period_s;
+        while (self.tick + 1) as f64 * p <= self.target_s + 1e-9 * p {
+            self.tick += 1;
+            self.update(p);
+        }
+    }
+
+    fn time_s(&self) -> f64 {
+        self.tick as f64 * self.spec.period_s
+    }
+
+    fn arm(&mut self) -> Option<&mut dyn Arm> {
+        if self.has(Device::Arm) { Some(&mut self.arm) } else { None }
+    }
+    fn probe(&mut self) -> Option<&mut dyn Probe> {
+        if self.has(Device::Probe) { Some(&mut self.probe) } else { None }
+    }
+    fn force(&mut self) -> Option<&mut dyn ForceSensor> {
+        if self.has(Device::Force) { Some(&mut self.force) } else { None }
+    }
+    fn fsr(&mut self) -> Option<&mut dyn Fsr> {
+        if self.has(Device::Fsr) { Some(&mut self.fsr) } else { None }
+    }
+    fn imu(&mut self) -> Option<&mut dyn Imu> {
+        if self.has(Device::Imu) { Some(&mut self.imu) } else { None }
+    }
+
+    fn capabilities(&self) -> Vec<&'static str> {
+        self.devices
+            .iter()
+            .map(|d| match d {
+                Device::Arm => capability::ARM,
+                Device::Probe => capability::PROBE,
+                Device::Force => capability::FORCE,
+                Device::Fsr => capability::FSR,
+                Device::Imu => capability::IMU,
+            })
+            .collect()
+    }
+}
+
+impl GroundTruth for SimWorld {
+    fn t_base_probe_true(&self) -> Isometry3<f64> {
+        self.arm.t_base_flange_true() * self.arm.t_flange_probe_iso()
+    }
+
+    fn t_base_flange_true(&self) -> Isometry3<f64> {
+        self.arm.t_base_flange_true()
+    }
+
+    fn contact_force_true(&self) -> Vector3<f64> {
+        self.wrench_true.force
+    }
+
+    fn normal_force_true(&self) -> f64 {
+        self.contact.normal_force_n
+    }
+
+    fn coupled_fraction(&self) -> f64 {
+        let mut cols = Vec::new();
+        let t_phantom_probe = self.t_base_phantom_now().inverse() * self.t_base_probe_true();
+        coupled_columns(&self.phantom, &t_phantom_probe, &self.spec.probe, self.spec.contact.coupling_gap_m, &mut cols);
+        cols.iter().filter(|&&c| c).count() as f64 / cols.len().max(1) as f64
+    }
+
+    fn vessels(&self) -> Vec<VesselTruth> {
+        let t = self.t_base_phantom_now();
+        self.phantom
+            .vessels
+            .iter()
+            .map(|v| VesselTruth {
+                name: v.name.clone(),
+                kind: v.kind,
+                centerline_base: v.points.iter().map(|p| t * p).collect(),
+                radii_m: v.radii.clone(),
+            })
+            .collect()
+    }
+
+    fn vessel_sections(&self) -> Vec<VesselSection> {
+        let t_probe_phantom = self.t_base_probe_true().inverse() * self.t_base_phantom_now();
+        let g = self.probe.geometry;
+        let mut out = Vec::new();
+        for (k, v) in self.phantom.vessels.iter().enumerate() {
+            let pts: Vec<Point3<f64>> = v.points.iter().map(|p| t_probe_phantom * p).collect();
+            for s in 0..pts.len() - 1 {
+                let (a, b) = (pts[s], pts[s + 1]);
+                // Crossing of the plane y = 0 (half-open so a shared point counts once).
+                if (a.y <= 0.0) == (b.y <= 0.0) || a.y == b.y {
+                    continue;
+                }
+                let f = a.y / (a.y - b.y);
+                let c = a + (b - a) * f;
+                let px = g.probe_to_pixel(&c);
+                let in_bounds = px[0] >= 0.0 && px[1] >= 0.0 && px[0] < g.width_px as f64 && px[1] < g.height_px as f64;
+                let in_tissue =
+                    self.phantom.contains(&(self.t_base_phantom_now().inverse() * self.t_base_probe_true() * c));
+                out.push(VesselSection {
+                    vessel: k,
+                    kind: v.kind,
+                    center_px: px,
+                    center_probe: c,
+                    radius_m: v.radii[s] + (v.radii[s + 1] - v.radii[s]) * f,
+                    in_image: in_bounds && in_tissue,
+                });
+            }
+        }
+        out
+    }
+
+    fn inclusions(&self) -> Vec<(Isometry3<f64>, Vector3<f64>)> {
+        let t = self.t_base_phantom_now();
+        self.phantom.inclusions.iter().map(|i| (t * i.t_phantom_inclusion, i.semi_axes)).collect()
+    }
+
+    fn t_base_phantom(&self) -> Isometry3<f64> {
+        self.t_base_phantom_now()
+    }
+}
