@@ -272,20 +272,21 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
     let mut clock: Box<dyn Clock> = if a.realtime { Box::new(MonotonicClock::default()) } else { Box::new(SimClock) };
     let wall = Instant::now();
     let mut progress = Progress::new(!a.quiet);
+    // Tick k sees the world at k periods: tick, then advance the world.
     let outcome = loop {
-        rig.drivers.step(period);
         if let Some(o) = runner.step(&mut rig, clock.as_mut()) {
             break o;
         }
+        rig.drivers.step(period);
         if runner.now() >= max_time {
             runner.stop(&mut rig, Outcome::TimedOut);
             // Let halted cleanups (e.g. a retract in `finally`) finish.
             let mut extra = 0;
             let o = loop {
-                rig.drivers.step(period);
                 if let Some(o) = runner.step(&mut rig, clock.as_mut()) {
                     break o;
                 }
+                rig.drivers.step(period);
                 extra += 1;
                 if extra > (60.0 / period) as u64 {
                     break Outcome::TimedOut;

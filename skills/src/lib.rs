@@ -2,6 +2,7 @@
 //! Skills act through the driver traits of `sonotree-drivers` and never see
 //! which backend (simulator, IPC, replay) serves them, nor any ground truth.
 
+pub mod contact;
 pub mod motion;
 pub mod safety;
 
@@ -46,7 +47,7 @@ impl Drivers for NoDevices {
 pub fn registry() -> Registry<Rig> {
     let mut r = Registry::new();
     type Family = fn(&mut Registry<Rig>) -> Result<(), String>;
-    let families: [Family; 2] = [safety::register, motion::register];
+    let families: [Family; 3] = [safety::register, contact::register, motion::register];
     for f in families {
         // A registration error is a bug in a manifest of this crate; the
         // test `every_manifest_registers` makes sure none ships.
@@ -64,6 +65,7 @@ mod tests {
         let mut r = sonotree_engine::Registry::new();
         super::safety::register(&mut r).unwrap();
         super::motion::register(&mut r).unwrap();
-        assert!(r.names().count() >= 4);
+        super::contact::register(&mut r).unwrap();
+        assert!(r.names().count() >= 8);
     }
 }

@@ -1,10 +1,13 @@
-//! Safety conditions used as guards: contact force below a limit.
+//! Safety conditions used as guards: contact force below a limit, contact
+//! kept, fresh frames, live drivers (DESIGN "Safety model": stale, missing
+//! or non-finite data is a guard violation, not a crash).
 //!
 //! The contact force is the magnitude of the external force on the probe,
 //! from a force sensor when the rig has one, else from the arm's joint-torque
 //! estimate (as on the KUKA iiwa of seed 002). A missing, silent or
 //! non-finite reading violates the guard: no data is never "safe".
 
+use sonotree_drivers::DriverError;
 use sonotree_engine::event::Measurement;
 use sonotree_engine::skill::{Hazard, Manifest, ParamSpec, Params, Ports, Registry};
 use sonotree_engine::units::{Dim, Quantity};
@@ -22,6 +25,36 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
             )
             .guards_against(Hazard::MovesInContact),
         ForceBelow::create,
+    )?;
+    r.register(
+        Manifest::new("in_contact", "Holds while the contact force stays at or above `min` (the probe is on the skin)")
+            .param(
+                ParamSpec::quantity("min", Dim::FORCE, "Smallest force that counts as contact")
+                    .default("1 N")
+                    .range("0 N", "20 N"),
+            )
+            .condition(),
+        |p, _| Ok(Box::new(InContact { min_n: p.si("min")?, last_n: 0.0 })),
+    )?;
+    r.register(
+        Manifest::new(
+            "frames_fresh",
+            "Holds while the probe delivers new B-mode frames; fails after `max_gap` without one",
+        )
+        .param(
+            ParamSpec::quantity("max_gap", Dim::TIME, "Longest time without a new frame")
+                .default("200 ms")
+                .range("1 ms", "10 s"),
+        )
+        .needs("probe")
+        .condition(),
+        |p, _| {
+            Ok(Box::new(FramesFresh { max_gap_s: p.si("max_gap")?, last_seq: None, last_new_s: f64::NAN, gap_s: 0.0 }))
+        },
+    )?;
+    r.register(
+        Manifest::new("drivers_alive", "Holds while every device of the rig answers with finite data").condition(),
+        |_, _| Ok(Box::new(DriversAlive)),
     )
 }
 
@@ -73,5 +106,120 @@ impl Skill<Rig> for ForceBelow {
             measured: Quantity::new(self.last_n, Dim::FORCE),
             limit: Quantity::new(self.max_n, Dim::FORCE),
         })
+    }
+}
+
+pub struct InContact {
+    min_n: f64,
+    last_n: f64,
+}
+
+impl Skill<Rig> for InContact {
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        self.last_n = contact_force_n(cx.world).unwrap_or(f64::NAN);
+        // NaN compares false: no reading is no contact.
+        if self.last_n >= self.min_n { Status::Success } else { Status::Failure }
+    }
+
+    fn measurement(&self) -> Option<Measurement> {
+        Some(Measurement {
+            measured: Quantity::new(self.last_n, Dim::FORCE),
+            limit: Quantity::new(self.min_n, Dim::FORCE),
+        })
+    }
+}
+
+/// Watches the B-mode frame sequence number: a frame is new when its number
+/// changed. Measured: the time since the last new frame (seed 002 scans at
+/// 25 Hz B-mode, so the 200 ms default is five frame periods).
+pub struct FramesFresh {
+    max_gap_s: f64,
+    last_seq: Option<u64>,
+    last_new_s: f64,
+    gap_s: f64,
+}
+
+impl Skill<Rig> for FramesFresh {
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        // The gap counts from the first tick when no frame came yet. The
+        // instance keeps its state across ticks: guard conditions are
+        // restarted every tick, but `start` is `tick` here.
+        if self.last_new_s.is_nan() {
+            self.last_new_s = cx.now;
+        }
+        let frame = match cx.world.drivers.probe() {
+            Some(p) => p.latest_bmode(),
+            None => Err(DriverError::NotAvailable { device: "probe", what: "B-mode" }),
+        };
+        match frame {
+            Ok(f) if self.last_seq != Some(f.stamp.seq) => {
+                self.last_seq = Some(f.stamp.seq);
+                self.last_new_s = cx.now;
+            }
+            Ok(_) => {}
+            // A silent scanner is the same as no new frame; the gap grows.
+            Err(DriverError::Silent { .. }) => {}
+            Err(_) => {
+                self.gap_s = f64::INFINITY;
+                return Status::Failure;
+            }
+        }
+        self.gap_s = cx.now - self.last_new_s;
+        if self.gap_s <= self.max_gap_s { Status::Success } else { Status::Failure }
+    }
+
+    fn measurement(&self) -> Option<Measurement> {
+        Some(Measurement {
+            measured: Quantity::new(self.gap_s, Dim::TIME),
+            limit: Quantity::new(self.max_gap_s, Dim::TIME),
+        })
+    }
+}
+
+/// Asks every device of the rig for a reading; any error (silent driver,
+/// non-finite value) fails the condition, with the reason in the log.
+pub struct DriversAlive;
+
+impl DriversAlive {
+    fn first_problem(rig: &mut Rig) -> Option<DriverError> {
+        let d = &mut rig.drivers;
+        if let Some(a) = d.arm()
+            && let Err(e) = a.joint_positions()
+        {
+            return Some(e);
+        }
+        if let Some(p) = d.probe()
+            && let Err(e) = p.latest_bmode()
+        {
+            return Some(e);
+        }
+        if let Some(f) = d.force()
+            && let Err(e) = f.wrench()
+        {
+            return Some(e);
+        }
+        if let Some(f) = d.fsr()
+            && let Err(e) = f.force()
+        {
+            return Some(e);
+        }
+        if let Some(i) = d.imu()
+            && let Err(e) = i.reading()
+        {
+            return Some(e);
+        }
+        None
+    }
+}
+
+impl Skill<Rig> for DriversAlive {
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        match Self::first_problem(cx.world) {
+            None => Status::Success,
+            Some(e) => {
+                cx.log(format!("drivers_alive: {e}"));
+                Status::Failure
+            }
+        }
     }
 }

@@ -1,0 +1,167 @@
+//! Loader behaviour beyond the golden files: subtrees, includes, overrides,
+//! limits and the lint rules, against the test registry.
+
+mod common;
+
+use std::path::Path;
+
+use common::*;
+use sonotree_engine::event::EventKind;
+use sonotree_engine::load_str;
+use sonotree_engine::run::{Clock, MonotonicClock, Outcome, Runner};
+use sonotree_engine::skill::{Hazard, Manifest, ParamSpec, Registry};
+use sonotree_engine::{Context, Skill, Status};
+
+fn errors_with(reg: &Registry<World>, yaml: &str, overrides: &[(String, String)]) -> String {
+    match load_str(Path::new("t.yaml"), yaml, reg, &site(), overrides) {
+        Ok(_) => panic!("expected a load error"),
+        Err(d) => d.to_string(),
+    }
+}
+
+#[test]
+fn subtrees_take_explicit_parameters_with_defaults() {
+    let p = load(
+        "procedure: t\nsubtrees:\n  pause_then:\n    params: { pause: 30 ms, result: required }\n    tree:\n      sequence: [ { wait: $pause }, { busy: { label: $result } } ]\ntree:\n  sequence:\n    - pause_then: { result: first }\n    - pause_then: { result: second, pause: 10 ms }\n",
+    );
+    let mut r = Runner::new(p, 0.01);
+    let mut w = World::default();
+    assert_eq!(run(&mut r, &mut w, 100).0, Some(Outcome::Success));
+    assert_eq!((w.count("start", "first"), w.count("start", "second")), (1, 1));
+    // Ticks of 10 ms: the first wait ends at tick 3 (30 ms), the second,
+    // started in that same tick, at tick 4; the run took ticks 0 to 4.
+    assert_eq!(r.tick, 5);
+}
+
+#[test]
+fn subtrees_see_no_procedure_params_and_report_missing_ones() {
+    let e = load_err(
+        "procedure: t\nparams: { pause: 1 s }\nsubtrees:\n  s:\n    params: { x: required }\n    tree: { wait: $pause }\ntree:\n  sequence: [ { s: {} }, { s: { y: 1 } }, { s: { x: 1 } } ]\n",
+    );
+    assert!(e.contains("unknown parameter '$pause'"), "{e}");
+    assert!(e.contains("subtree 's' needs parameter 'x'"), "{e}");
+    assert!(e.contains("has no parameter 'y'"), "{e}");
+}
+
+#[test]
+fn a_subtree_that_uses_itself_is_a_cycle() {
+    let e = load_err(
+        "procedure: t\nsubtrees:\n  a: { tree: { b: {} } }\n  b: { tree: { sequence: [ succeed, { a: {} } ] } }\ntree: { a: {} }\n",
+    );
+    assert!(e.contains("subtree cycle: a -> b -> a"), "{e}");
+}
+
+#[test]
+fn overrides_must_keep_the_dimension_and_may_not_loosen_limits() {
+    let reg = registry();
+    let yaml = "procedure: t\nparams: { pause: 1 s }\ntree: { wait: $pause }\n";
+    let ok = load_str(Path::new("t.yaml"), yaml, &reg, &site(), &[("pause".into(), "20 ms".into())]).expect("loads");
+    assert_eq!(ok.params.get("pause").map(String::as_str), Some("0.02 s"));
+    let e = errors_with(&reg, yaml, &[("pause".into(), "20 mm".into())]);
+    assert!(e.contains("--set pause=20 mm: expected a value like a duration"), "{e}");
+    let e = errors_with(&reg, yaml, &[("max_force".into(), "12 N".into())]);
+    assert!(e.contains("max_force 12 N exceeds the site limit 10 N"), "{e}");
+    let tightened =
+        load_str(Path::new("t.yaml"), yaml, &reg, &site(), &[("max_force".into(), "6 N".into())]).expect("loads");
+    assert_eq!(tightened.limits.get("max_force").map(|q| q.si), Some(6.0));
+}
+
+#[test]
+fn skill_parameters_are_capped_by_the_effective_limits() {
+    let e = load_err(
+        "procedure: t\nrequires: [arm, force]\nlimits: { max_force: 6 N }\nguards:\n  - force_below: { max: $max_force }\ntree: { press: { force: 7 N } }\n",
+    );
+    assert!(e.contains("'force' of 'press' is 7 N, above the limit max_force 6 N"), "{e}");
+}
+
+#[test]
+fn a_guard_decorator_covers_contact_motion_and_an_action_cannot_be_a_guard() {
+    load(
+        "procedure: t\nrequires: [arm, force]\ntree:\n  guard:\n    while: { force_below: { max: 8 N } }\n    do: { press: {} }\n",
+    );
+    let e = load_err(
+        "procedure: t\nrequires: [arm, force]\ntree:\n  guard:\n    while: { busy: {} }\n    do: { press: {} }\n",
+    );
+    assert!(e.contains("[rule guard-needs-condition]"), "{e}");
+    assert!(e.contains("[rule contact-needs-force-guard]"), "an action covers nothing:\n{e}");
+    // A fallback of conditions covers nothing: one branch may hold without the force guard.
+    let e = load_err(
+        "procedure: t\nrequires: [arm, force]\ntree:\n  guard:\n    while: { fallback: [ succeed, { force_below: { max: 8 N } } ] }\n    do: { press: {} }\n",
+    );
+    assert!(e.contains("[rule contact-needs-force-guard]"), "{e}");
+}
+
+#[test]
+fn missing_capabilities_are_named() {
+    let e =
+        load_err("procedure: t\nrequires: [force]\nguards: [ { force_below: { max: 8 N } } ]\ntree: { press: {} }\n");
+    assert!(e.contains("'press' needs the arm driver(s), which `requires:` does not list"), "{e}");
+}
+
+struct Feed;
+impl Skill<World> for Feed {
+    fn tick(&mut self, _: &mut Context<World>) -> Status {
+        Status::Running
+    }
+}
+
+#[test]
+fn catheter_advance_needs_a_catheter_visible_guard() {
+    let mut reg = registry();
+    reg.register(Manifest::new("feed_catheter", "advance").advances_catheter(), |_, _| Ok(Box::new(Feed))).unwrap();
+    reg.register(
+        Manifest::new("catheter_visible", "seen")
+            .param(ParamSpec::count("lost_for_at_most", "frames"))
+            .guards_against(Hazard::AdvancesCatheter),
+        |_, _| Ok(Box::new(Feed)),
+    )
+    .unwrap();
+    let bad = "procedure: t\ntree: { feed_catheter: {} }\n";
+    let e = errors_with(&reg, bad, &[]);
+    assert!(e.contains("'feed_catheter' advances the catheter but is not under a catheter-visible guard [rule catheter-needs-visibility-guard]"), "{e}");
+    let good = "procedure: t\ntree:\n  guard:\n    while: { catheter_visible: { lost_for_at_most: 5 frames } }\n    do: { feed_catheter: {} }\n";
+    assert!(load_str(Path::new("t.yaml"), good, &reg, &site(), &[]).is_ok());
+}
+
+#[test]
+fn includes_bring_subtrees_from_files() {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("includes");
+    std::fs::create_dir_all(dir.join("common")).unwrap();
+    std::fs::write(dir.join("common/lib.yaml"), "subtrees:\n  twice:\n    params: { what: required }\n    tree: { repeat: { times: 2, do: { busy: { label: $what } } } }\n").unwrap();
+    let main = dir.join("main.yaml");
+    std::fs::write(&main, "procedure: t\ninclude: [common/lib.yaml]\ntree: { twice: { what: hi } }\n").unwrap();
+    let text = std::fs::read_to_string(&main).unwrap();
+    let p = load_str(&main, &text, &registry(), &site(), &[]).expect("loads");
+    assert_eq!(p.files.len(), 2);
+    let mut r = Runner::new(p, 0.01);
+    let mut w = World::default();
+    run(&mut r, &mut w, 10);
+    assert_eq!(w.count("start", "hi"), 2);
+}
+
+/// Sleeps longer than the tick period, on the monotonic clock.
+struct Slow;
+impl Skill<World> for Slow {
+    fn tick(&mut self, _: &mut Context<World>) -> Status {
+        std::thread::sleep(std::time::Duration::from_millis(3));
+        Status::Success
+    }
+}
+
+#[test]
+fn a_tick_that_overruns_its_period_is_an_event() {
+    let mut reg = registry();
+    reg.register(Manifest::new("slow", "sleeps 3 ms"), |_, _| Ok(Box::new(Slow))).unwrap();
+    let p = load_str(Path::new("t.yaml"), "procedure: t\ntree: { sequence: [ succeed, slow ] }\n", &reg, &site(), &[])
+        .unwrap();
+    let mut r = Runner::new(p, 0.001);
+    let mut clock: Box<dyn Clock> = Box::new(MonotonicClock::default());
+    let mut w = World::default();
+    while r.step(&mut w, clock.as_mut()).is_none() {}
+    let overruns: Vec<_> = r.events.iter().filter(|e| matches!(e.kind, EventKind::Overrun { .. })).collect();
+    assert_eq!(overruns.len(), 1, "{:?}", r.events);
+    match overruns[0].kind {
+        EventKind::Overrun { took_s, period_s } => assert!(took_s >= 0.003 && period_s == 0.001),
+        _ => unreachable!(),
+    }
+}
