@@ -1,5 +1,6 @@
 //! The sonotree command line: check, run, skills, schema, graph.
 
+mod frames;
 mod graph;
 mod report;
 mod schema;
@@ -70,6 +71,9 @@ enum Command {
         /// Write the run report (JSON) here.
         #[arg(long)]
         report: Option<PathBuf>,
+        /// Write every B-mode and Doppler frame the probe produced as PNG into this directory.
+        #[arg(long, value_name = "DIR")]
+        frames: Option<PathBuf>,
         /// Override a procedure parameter, e.g. --set contact_force=4.5N (repeatable).
         #[arg(long = "set", value_name = "NAME=VALUE")]
         set: Vec<String>,
@@ -124,8 +128,8 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let code = match cli.command {
         Command::Check { files, site } => check(&files, site.as_deref()),
-        Command::Run { file, scenario, seed, report, set, period, max_time, realtime, site, quiet } => {
-            let args = RunArgs { scenario, seed, report, set, period, max_time, realtime, site, quiet };
+        Command::Run { file, scenario, seed, report, frames, set, period, max_time, realtime, site, quiet } => {
+            let args = RunArgs { scenario, seed, report, frames, set, period, max_time, realtime, site, quiet };
             run(&file, &args)
         }
         Command::Skills { json } => skills(json),
@@ -212,6 +216,7 @@ struct RunArgs {
     scenario: Option<String>,
     seed: u64,
     report: Option<PathBuf>,
+    frames: Option<PathBuf>,
     set: Vec<String>,
     period: String,
     max_time: String,
@@ -272,6 +277,16 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
     let mut clock: Box<dyn Clock> = if a.realtime { Box::new(MonotonicClock::default()) } else { Box::new(SimClock) };
     let wall = Instant::now();
     let mut progress = Progress::new(!a.quiet);
+    let mut dump = match &a.frames {
+        Some(dir) => match frames::FrameDump::new(dir) {
+            Ok(d) => Some(d),
+            Err(e) => {
+                eprintln!("--frames {}: {e}", dir.display());
+                return Err(EXIT_INVALID);
+            }
+        },
+        None => None,
+    };
     // Tick k sees the world at k periods: tick, then advance the world.
     let outcome = loop {
         if let Some(o) = runner.step(&mut rig, clock.as_mut()) {
@@ -294,8 +309,24 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
             };
             break o;
         }
-        progress.show(&runner, wall);
+        if let Some(d) = &mut dump
+            && let Err(e) = d.capture(&mut rig, runner.now())
+        {
+            // Losing the picture must not stop a procedure: say so, carry on.
+            eprintln!("--frames: {e}; no more frames are written");
+            dump = None;
+        }
+        if progress.due(&runner) {
+            let readings = match sonotree_skills::safety::contact_force_n(&mut rig) {
+                Ok(f) => format!("force={f:5.2} N"),
+                Err(_) => String::new(),
+            };
+            progress.show(&runner, wall, &readings);
+        }
     };
+    if let Some(d) = &dump {
+        eprintln!("{} frames written to {}", d.written, a.frames.as_deref().unwrap_or(Path::new(".")).display());
+    }
     progress.finish(&runner, &outcome);
     let wall_s = wall.elapsed().as_secs_f64();
 
@@ -358,24 +389,22 @@ impl Progress {
         Progress { enabled, tty: std::io::stderr().is_terminal(), last: None, last_sim_print: 0.0 }
     }
 
-    fn show(&mut self, r: &Runner<Rig>, wall: Instant) {
-        if !self.enabled {
-            return;
-        }
-        // On a terminal: redraw 5 times a second. In a log: a line every 10 s simulated.
-        let due = if self.tty {
-            self.last.is_none_or(|t| t.elapsed().as_secs_f64() > 0.2)
-        } else {
-            r.now() - self.last_sim_print >= 10.0
-        };
-        if !due {
-            return;
-        }
+    /// On a terminal: redraw 5 times a second. In a log: a line every 10 s simulated.
+    fn due(&self, r: &Runner<Rig>) -> bool {
+        self.enabled
+            && if self.tty {
+                self.last.is_none_or(|t| t.elapsed().as_secs_f64() > 0.2)
+            } else {
+                r.now() - self.last_sim_print >= 10.0
+            }
+    }
+
+    fn show(&mut self, r: &Runner<Rig>, wall: Instant, readings: &str) {
         self.last = Some(Instant::now());
         self.last_sim_print = r.now();
         let speed = r.now() / wall.elapsed().as_secs_f64().max(1e-9);
         let line = format!(
-            "t={:8.3} s  x{:<7.1} ticks={:<8} guard events={}  {}",
+            "t={:8.3} s  x{:<7.1} ticks={:<8} {readings}  guard events={}  {}",
             r.now(),
             speed,
             r.tick,

@@ -62,6 +62,8 @@ pub enum ValueType {
     Bool,
     Text,
     Vector3,
+    /// A point in an image, in pixels (column, row).
+    ImagePoint,
     Pose,
     Points,
     Image,
@@ -75,6 +77,7 @@ impl fmt::Display for ValueType {
             ValueType::Bool => f.write_str("yes/no flag"),
             ValueType::Text => f.write_str("text"),
             ValueType::Vector3 => f.write_str("3D vector"),
+            ValueType::ImagePoint => f.write_str("image point"),
             ValueType::Pose => f.write_str("pose"),
             ValueType::Points => f.write_str("point set"),
             ValueType::Image => f.write_str("image"),
@@ -90,6 +93,8 @@ pub enum Value {
     Bool(bool),
     Text(Arc<str>),
     Vector3(Vector3<f64>),
+    /// Column and row in pixels (fractional).
+    ImagePoint([f64; 2]),
     Pose(Isometry3<f64>),
     Points(Arc<[Point3<f64>]>),
     Image(Arc<Image>),
@@ -103,6 +108,7 @@ impl Value {
             Value::Bool(_) => ValueType::Bool,
             Value::Text(_) => ValueType::Text,
             Value::Vector3(_) => ValueType::Vector3,
+            Value::ImagePoint(_) => ValueType::ImagePoint,
             Value::Pose(_) => ValueType::Pose,
             Value::Points(_) => ValueType::Points,
             Value::Image(_) => ValueType::Image,
@@ -125,6 +131,7 @@ impl fmt::Display for Value {
             Value::Bool(b) => write!(f, "{b}"),
             Value::Text(t) => write!(f, "{t}"),
             Value::Vector3(v) => write!(f, "[{:.4}, {:.4}, {:.4}]", v.x, v.y, v.z),
+            Value::ImagePoint([u, v]) => write!(f, "({u:.1} px, {v:.1} px)"),
             Value::Pose(p) => {
                 let t = p.translation.vector;
                 write!(f, "pose at [{:.4}, {:.4}, {:.4}] m", t.x, t.y, t.z)
