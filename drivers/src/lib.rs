@@ -76,10 +76,12 @@ pub mod capability {
     pub const IMU: &str = "imu";
 }
 
-/// A rig: the set of devices a procedure runs against. Catheter magnet,
+/// A rig: the set of devices a procedure runs against. (`Any` lets the run
+/// report reach the simulator's ground truth; skills never downcast, as
+/// skills/tests/no_ground_truth.rs checks.) Catheter magnet,
 /// electrosurgical unit and stereo camera are added as further optional
 /// accessors when their procedures come (each defaulting to `None`).
-pub trait Drivers {
+pub trait Drivers: std::any::Any {
     /// Advance the backend by `dt` seconds: a world step in simulation, a no-op
     /// for real hardware (whose clock runs by itself).
     fn step(&mut self, dt: f64);

@@ -194,6 +194,8 @@ struct PortUse {
     loc: Loc,
     who: String,
     writes: bool,
+    /// A read that may find no writer.
+    optional: bool,
 }
 
 struct Loader<'r, W> {
@@ -1146,7 +1148,14 @@ impl<W> Loader<'_, W> {
                 };
                 let ty = value.value_type();
                 let slot = self.b.bb().declare(&key, ty);
-                self.ports.push(PortUse { key, ty, loc: v.loc.clone(), who: path.to_string(), writes: true });
+                self.ports.push(PortUse {
+                    key,
+                    ty,
+                    loc: v.loc.clone(),
+                    who: path.to_string(),
+                    writes: true,
+                    optional: false,
+                });
                 Some(Builtin::Set { slot, value })
             }
             "check" => {
@@ -1171,7 +1180,14 @@ impl<W> Loader<'_, W> {
                 };
                 let ty = ValueType::Quantity(threshold.dim);
                 let slot = self.b.bb().declare(&key, ty);
-                self.ports.push(PortUse { key, ty, loc: key_node.loc.clone(), who: path.to_string(), writes: false });
+                self.ports.push(PortUse {
+                    key,
+                    ty,
+                    loc: key_node.loc.clone(),
+                    who: path.to_string(),
+                    writes: false,
+                    optional: false,
+                });
                 Some(Builtin::Check { slot, cmp: *cmp, threshold })
             }
             _ => None,
@@ -1266,7 +1282,7 @@ impl<W> Loader<'_, W> {
             let (key, loc) = remap.get(spec.name).cloned().unwrap_or_else(|| (spec.name.to_string(), kloc.clone()));
             let slot = self.b.bb().declare(&key, spec.ty);
             ports.0.insert(spec.name, slot);
-            self.ports.push(PortUse { key, ty: spec.ty, loc, who: path.to_string(), writes });
+            self.ports.push(PortUse { key, ty: spec.ty, loc, who: path.to_string(), writes, optional: spec.optional });
         }
         ok.then_some((params, ports))
     }
@@ -1464,7 +1480,7 @@ impl<W> Loader<'_, W> {
                         .hint("use the same kind of value on both sides, or a different entry name"),
                     );
                 }
-                None if !u.writes => out.push(
+                None if !u.writes && !u.optional => out.push(
                     Diagnostic::new(
                         &u.loc,
                         format!("'{}' reads '{}', but nothing in the procedure writes it", leaf(&u.who), u.key),

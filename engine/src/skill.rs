@@ -129,6 +129,8 @@ pub struct PortSpec {
     pub name: &'static str,
     pub ty: ValueType,
     pub doc: &'static str,
+    /// A read that may find nothing (a set-point other skills may publish).
+    pub optional: bool,
 }
 
 /// A hazard a skill creates; the static safety lint demands a guard that
@@ -217,11 +219,17 @@ impl Manifest {
         self
     }
     pub fn reads(mut self, name: &'static str, ty: ValueType, doc: &'static str) -> Self {
-        self.reads.push(PortSpec { name, ty, doc });
+        self.reads.push(PortSpec { name, ty, doc, optional: false });
+        self
+    }
+    /// A read of an entry that may have no writer in the tree (the skill
+    /// treats it as absent); the type must still agree with any writer.
+    pub fn reads_optional(mut self, name: &'static str, ty: ValueType, doc: &'static str) -> Self {
+        self.reads.push(PortSpec { name, ty, doc, optional: true });
         self
     }
     pub fn writes(mut self, name: &'static str, ty: ValueType, doc: &'static str) -> Self {
-        self.writes.push(PortSpec { name, ty, doc });
+        self.writes.push(PortSpec { name, ty, doc, optional: false });
         self
     }
     pub fn needs(mut self, capability: &'static str) -> Self {

@@ -2,8 +2,10 @@
 //! Skills act through the driver traits of `sonotree-drivers` and never see
 //! which backend (simulator, IPC, replay) serves them, nor any ground truth.
 
+pub mod calibration;
 pub mod contact;
 pub mod motion;
+pub mod navigation;
 pub mod safety;
 
 use sonotree_drivers::Drivers;
@@ -47,7 +49,8 @@ impl Drivers for NoDevices {
 pub fn registry() -> Registry<Rig> {
     let mut r = Registry::new();
     type Family = fn(&mut Registry<Rig>) -> Result<(), String>;
-    let families: [Family; 3] = [safety::register, contact::register, motion::register];
+    let families: [Family; 5] =
+        [safety::register, calibration::register, contact::register, motion::register, navigation::register];
     for f in families {
         // A registration error is a bug in a manifest of this crate; the
         // test `every_manifest_registers` makes sure none ships.
@@ -66,6 +69,8 @@ mod tests {
         super::safety::register(&mut r).unwrap();
         super::motion::register(&mut r).unwrap();
         super::contact::register(&mut r).unwrap();
+        super::calibration::register(&mut r).unwrap();
+        super::navigation::register(&mut r).unwrap();
         assert!(r.names().count() >= 8);
     }
 }

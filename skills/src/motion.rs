@@ -1,6 +1,5 @@
-//! Probe motion through the arm's Cartesian velocity interface: `advance`
-//! (out of the image plane, in contact), `retract` (away from the skin along
-//! the beam axis) and `hold`.
+//! Probe motion through the arm's Cartesian velocity interface: `retract`
+//! (away from the skin along the beam axis) and `hold`.
 //!
 //! Progress is measured on the encoder pose (forward kinematics), the only
 //! pose a real arm reports. Velocity commands are renewed every tick; the
@@ -8,41 +7,13 @@
 
 use nalgebra::{Isometry3, Vector3};
 use sonotree_drivers::Twist;
-use sonotree_engine::blackboard::Slot;
 use sonotree_engine::skill::{Manifest, ParamSpec, Registry};
-use sonotree_engine::units::{Dim, Quantity};
-use sonotree_engine::value::{Value, ValueType};
+use sonotree_engine::units::Dim;
 use sonotree_engine::{Context, Skill, Status};
 
 use crate::Rig;
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
-    r.register(
-        Manifest::new("advance", "Move the probe out of the image plane by `step` at `speed`, in contact")
-            .param(
-                ParamSpec::quantity("step", Dim::LENGTH, "Distance to advance")
-                    .default("1 mm")
-                    .range("0.01 mm", "100 mm"),
-            )
-            .param(
-                ParamSpec::quantity("speed", Dim::SPEED, "Advance speed")
-                    .default("5 mm/s")
-                    .range("0.1 mm/s", "50 mm/s")
-                    .capped_by("max_speed"),
-            )
-            .param(
-                ParamSpec::choice("direction", &["forward", "backward"], "Along +y or -y of the probe")
-                    .default("forward"),
-            )
-            .reads("scanned", ValueType::Quantity(Dim::LENGTH), "Distance advanced so far")
-            .writes("scanned", ValueType::Quantity(Dim::LENGTH), "Distance advanced so far, plus this step")
-            .needs("arm")
-            .moves_in_contact(),
-        |p, ports| {
-            let sign = if p.text("direction")? == "forward" { 1.0 } else { -1.0 };
-            Ok(Box::new(Linear::new(p.si("step")?, p.si("speed")?, Vector3::y() * sign, Some(ports.slot("scanned")?))))
-        },
-    )?;
     r.register(
         Manifest::new("retract", "Lift the probe off the skin along its beam axis")
             .param(
@@ -57,7 +28,7 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
                     .capped_by("max_speed"),
             )
             .needs("arm"),
-        |p, _| Ok(Box::new(Linear::new(p.si("distance")?, p.si("speed")?, -Vector3::z(), None))),
+        |p, _| Ok(Box::new(Linear::new(p.si("distance")?, p.si("speed")?, -Vector3::z()))),
     )?;
     r.register(Manifest::new("hold", "Stop the arm and hold its position").needs("arm"), |_, _| Ok(Box::new(Hold)))
 }
@@ -67,29 +38,18 @@ struct Linear {
     distance_m: f64,
     speed_mps: f64,
     axis_probe: Vector3<f64>,
-    /// Accumulates the distance travelled (advance's `scanned`).
-    total: Option<Slot>,
     start: Option<(Isometry3<f64>, Vector3<f64>, f64)>,
 }
 
 impl Linear {
-    fn new(distance_m: f64, speed_mps: f64, axis_probe: Vector3<f64>, total: Option<Slot>) -> Self {
-        Linear { distance_m, speed_mps, axis_probe, total, start: None }
+    fn new(distance_m: f64, speed_mps: f64, axis_probe: Vector3<f64>) -> Self {
+        Linear { distance_m, speed_mps, axis_probe, start: None }
     }
 
     fn progress(&self, pose: &Isometry3<f64>) -> f64 {
         match &self.start {
             Some((p0, dir, _)) => (pose.translation.vector - p0.translation.vector).dot(dir),
             None => 0.0,
-        }
-    }
-
-    fn add_to_total(&mut self, cx: &mut Context<Rig>, d: f64) {
-        if let Some(slot) = self.total {
-            let so_far = cx.bb.get(slot).and_then(Value::as_quantity).map(|q| q.si).unwrap_or(0.0);
-            // The slot is declared as a length by the manifest; a refusal
-            // cannot happen for a value built as a length here.
-            let _ = cx.bb.set(slot, Value::Quantity(Quantity::new(so_far + d, Dim::LENGTH)));
         }
     }
 
@@ -133,8 +93,7 @@ impl Skill<Rig> for Linear {
         let done = self.progress(&pose);
         if done >= self.distance_m - 1e-5 {
             return match self.stop(cx) {
-                Ok(d) => {
-                    self.add_to_total(cx, d);
+                Ok(_) => {
                     self.start = None;
                     Status::Success
                 }
@@ -157,9 +116,7 @@ impl Skill<Rig> for Linear {
     }
 
     fn halt(&mut self, cx: &mut Context<Rig>) {
-        if let Ok(d) = self.stop(cx) {
-            self.add_to_total(cx, d);
-        }
+        let _ = self.stop(cx);
         self.start = None;
     }
 }

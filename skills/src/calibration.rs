@@ -1,0 +1,219 @@
+//! Probe calibration, seed 002 "System calibration", eq. 1-6:
+//! bT_vol = bT_f fT_p pT_vol, with the simplified pT_vol,smp.
+//!
+//! bT_f comes from the encoders, fT_p from the probe holder's CAD (the arm
+//! driver's `t_flange_probe`), and pT_vol,smp from the scanner's image size
+//! and spacing, "assuming that the volume is located in the center under the
+//! probe" (eq. 6), with the one unknown, the sign relating the image's x
+//! axis to the probe's transverse axis, found as the paper does: move the
+//! probe a small distance transversely and see which way the tracked vessel
+//! moves in the image. For the 2D probe of this rig the transverse axis is
+//! the probe's x (the array); the paper's 3D probe uses p_y for the same
+//! test (R_1 / R_2 of the paper).
+
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use sonotree_engine::blackboard::Slot;
+use sonotree_engine::skill::{Manifest, ParamSpec, Registry};
+use sonotree_engine::units::{Dim, Quantity};
+use sonotree_engine::value::{Value, ValueType};
+use sonotree_engine::{Context, Skill, Status};
+
+use crate::Rig;
+use crate::contact::LATERAL_VELOCITY;
+use crate::navigation::{T_PROBE_IMAGE, VESSEL_CENTER};
+
+pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
+    r.register(
+        Manifest::new(
+            "calibrate_probe",
+            "Find the image frame in the probe frame (seed 002 eq. 1-6) with a small transverse move while tracking the vessel",
+        )
+        .param(
+            ParamSpec::quantity("distance", Dim::LENGTH, "Transverse test move")
+                .default("4 mm")
+                .range("0.5 mm", "20 mm"),
+        )
+        .param(
+            ParamSpec::quantity("speed", Dim::SPEED, "Speed of the test move")
+                .default("2 mm/s")
+                .range("0.1 mm/s", "20 mm/s")
+                .capped_by("max_speed"),
+        )
+        .param(
+            ParamSpec::quantity("settle", Dim::TIME, "Wait after each move so the tracker sees new frames")
+                .default("400 ms")
+                .range("0 s", "5 s"),
+        )
+        .reads(VESSEL_CENTER, ValueType::ImagePoint, "Tracked vessel centre")
+        .writes(T_PROBE_IMAGE, ValueType::Pose, "Image frame (top-left pixel corner) in the probe frame: pT_vol,smp")
+        .writes(LATERAL_VELOCITY, ValueType::Quantity(Dim::SPEED), "Set-point for the compliant controller")
+        .needs("arm")
+        .needs("probe")
+        .moves_in_contact(),
+        |p, ports| {
+            Ok(Box::new(Calibrate {
+                distance_m: p.si("distance")?,
+                speed_mps: p.si("speed")?,
+                settle_s: p.si("settle")?,
+                center: ports.slot(VESSEL_CENTER)?,
+                out: ports.slot(T_PROBE_IMAGE)?,
+                lateral: ports.slot(LATERAL_VELOCITY)?,
+                phase: Phase::Settle { until_s: 0.0, next: Next::Out },
+                u0: 0.0,
+                du: 0.0,
+                x0: Vector3::zeros(),
+                axis: Vector3::x(),
+            }))
+        },
+    )
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Next {
+    Out,
+    Measure,
+    Done,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Phase {
+    Settle {
+        until_s: f64,
+        next: Next,
+    },
+    /// Moving by `dir` (+1 out, -1 back) until `distance` from the start.
+    Move {
+        dir: f64,
+        target_m: f64,
+    },
+}
+
+struct Calibrate {
+    distance_m: f64,
+    speed_mps: f64,
+    settle_s: f64,
+    center: Slot,
+    out: Slot,
+    lateral: Slot,
+    phase: Phase,
+    /// Vessel column before the move, and its change.
+    u0: f64,
+    du: f64,
+    /// Probe position at the start and the transverse axis (base frame).
+    x0: Vector3<f64>,
+    axis: Vector3<f64>,
+}
+
+/// Smallest image shift that decides the sign, px.
+const MIN_SHIFT_PX: f64 = 2.0;
+
+impl Calibrate {
+    fn set_speed(&self, cx: &mut Context<Rig>, v: f64) {
+        let _ = cx.bb.set(self.lateral, Value::Quantity(Quantity::new(v, Dim::SPEED)));
+    }
+
+    fn vessel_u(&self, cx: &Context<Rig>) -> Option<f64> {
+        match cx.bb.get(self.center) {
+            Some(Value::ImagePoint([u, _])) => Some(*u),
+            _ => None,
+        }
+    }
+
+    fn fail(&mut self, cx: &mut Context<Rig>, why: &str) -> Status {
+        self.set_speed(cx, 0.0);
+        cx.log(format!("calibrate_probe: {why}"));
+        Status::Failure
+    }
+
+    /// Eq. 3-6 for a 2D image: the image x axis is +-probe x (the sign from
+    /// the test move), image y is the probe's beam (z), and the origin is the
+    /// top-left pixel corner, half the image width off the probe centre.
+    fn result(&self, cx: &mut Context<Rig>) -> Option<Isometry3<f64>> {
+        let g = cx.world.drivers.probe()?.geometry();
+        // Moving the probe by +x (probe) moves a fixed vessel by -x in the
+        // probe frame: with the image x along +probe x the vessel's column
+        // decreases.
+        let sign = if self.du < 0.0 { 1.0 } else { -1.0 };
+        let x = Vector3::x() * sign;
+        let y = Vector3::z();
+        let z = x.cross(&y);
+        let r = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z]));
+        let origin = Translation3::new(-sign * g.width_m / 2.0, 0.0, 0.0);
+        Some(Isometry3::from_parts(origin, UnitQuaternion::from_rotation_matrix(&r)))
+    }
+}
+
+impl Skill<Rig> for Calibrate {
+    fn start(&mut self, cx: &mut Context<Rig>) -> Status {
+        let Some(arm) = cx.world.drivers.arm() else { return self.fail(cx, "no arm") };
+        match arm.t_base_probe() {
+            Ok(p) => {
+                self.x0 = p.translation.vector;
+                self.axis = p.rotation * Vector3::x();
+            }
+            Err(e) => return self.fail(cx, &format!("cannot read the arm pose: {e}")),
+        }
+        self.phase = Phase::Settle { until_s: cx.now + self.settle_s, next: Next::Out };
+        self.tick(cx)
+    }
+
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        match self.phase {
+            Phase::Settle { until_s, next } => {
+                if cx.now < until_s {
+                    return Status::Running;
+                }
+                let Some(u) = self.vessel_u(cx) else { return self.fail(cx, "no tracked vessel to calibrate on") };
+                match next {
+                    Next::Out => {
+                        self.u0 = u;
+                        self.phase = Phase::Move { dir: 1.0, target_m: self.distance_m };
+                    }
+                    Next::Measure => {
+                        self.du = u - self.u0;
+                        if self.du.abs() < MIN_SHIFT_PX {
+                            return self.fail(
+                                cx,
+                                &format!("the vessel moved {:.1} px in the image: no sign to read", self.du),
+                            );
+                        }
+                        self.phase = Phase::Move { dir: -1.0, target_m: 0.0 };
+                    }
+                    Next::Done => {
+                        self.set_speed(cx, 0.0);
+                        let Some(t) = self.result(cx) else { return self.fail(cx, "no probe geometry") };
+                        let _ = cx.bb.set(self.out, Value::Pose(t));
+                        cx.log(format!(
+                            "calibrate_probe: vessel moved {:.1} px; image x along {}probe x",
+                            self.du,
+                            if self.du < 0.0 { "+" } else { "-" }
+                        ));
+                        return Status::Success;
+                    }
+                }
+                self.tick(cx)
+            }
+            Phase::Move { dir, target_m } => {
+                let Some(arm) = cx.world.drivers.arm() else { return self.fail(cx, "no arm") };
+                let at = match arm.t_base_probe() {
+                    Ok(p) => (p.translation.vector - self.x0).dot(&self.axis),
+                    Err(e) => return self.fail(cx, &format!("cannot read the arm pose: {e}")),
+                };
+                let left = (target_m - at) * dir;
+                if left <= 1e-5 {
+                    self.set_speed(cx, 0.0);
+                    let next = if dir > 0.0 { Next::Measure } else { Next::Done };
+                    self.phase = Phase::Settle { until_s: cx.now + self.settle_s, next };
+                    return Status::Running;
+                }
+                let v = self.speed_mps.min(left / cx.period.max(1e-6)) * dir;
+                self.set_speed(cx, v);
+                Status::Running
+            }
+        }
+    }
+
+    fn halt(&mut self, cx: &mut Context<Rig>) {
+        self.set_speed(cx, 0.0);
+    }
+}
