@@ -49,6 +49,7 @@ fn write_png(image: &Image, path: &Path) -> std::io::Result<()> {
     let mut enc = png::Encoder::new(BufWriter::new(file), image.width, image.height);
     enc.set_color(if image.channels == 3 { png::ColorType::Rgb } else { png::ColorType::Grayscale });
     enc.set_depth(png::BitDepth::Eight);
+    enc.set_compression(png::Compression::Fast);
     let mut w = enc.write_header().map_err(std::io::Error::other)?;
     w.write_image_data(&image.data).map_err(std::io::Error::other)?;
     w.finish().map_err(std::io::Error::other)

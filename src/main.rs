@@ -2,8 +2,11 @@
 
 mod frames;
 mod graph;
+mod metrics;
+mod plot;
 mod report;
 mod schema;
+mod summary;
 
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -65,9 +68,9 @@ enum Command {
         /// Scenario (simulated world) to run against; default: the procedure's `scenario:`.
         #[arg(long)]
         scenario: Option<String>,
-        /// Seed of every noise draw in the simulator.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
+        /// Seed of every noise draw in the simulator (default: the scenario's own).
+        #[arg(long)]
+        seed: Option<u64>,
         /// Write the run report (JSON) here.
         #[arg(long)]
         report: Option<PathBuf>,
@@ -106,6 +109,30 @@ enum Command {
     /// Example: sonotree schema > procedure.schema.json, then in VS Code's YAML extension map
     /// procedures/*.yaml to it.
     Schema,
+    /// Summarise run reports as a markdown table, grouped by a procedure parameter.
+    ///
+    /// Example: sonotree summarize out/study/*.json --by tracker
+    Summarize {
+        #[arg(required = true)]
+        reports: Vec<PathBuf>,
+        /// The parameter to group by.
+        #[arg(long, default_value = "tracker")]
+        by: String,
+        /// Metrics to show (default: the femoral scan's).
+        #[arg(long, value_delimiter = ',', default_value = "tracking_error_mean_mm,tracking_error_std_mm,contact_force_mean_n,contact_force_std_n,scan_length_mm,scan_time_s,corrective_moves,tracking_ms_per_frame")]
+        metrics: Vec<String>,
+    },
+    /// Plot run reports: tracking error against distance and contact force against time (SVG).
+    ///
+    /// Example: sonotree plot out/doppler.json out/template.json -o out/femoral.svg
+    Plot {
+        /// Run reports (JSON) from `sonotree run --report`.
+        #[arg(required = true)]
+        reports: Vec<PathBuf>,
+        /// Output SVG file.
+        #[arg(short, long, default_value = "plot.svg")]
+        output: PathBuf,
+    },
     /// Draw a procedure's tree as Graphviz dot or Mermaid.
     ///
     /// Example: sonotree graph procedures/demo_builtins.yaml --format dot | dot -Tsvg > tree.svg
@@ -137,6 +164,26 @@ fn main() -> ExitCode {
             println!("{}", schema::procedure_schema(&registry().manifests()));
             EXIT_OK
         }
+        Command::Summarize { reports, by, metrics } => match summary::summarize(&reports, &by, &metrics) {
+            Ok(table) => {
+                print!("{table}");
+                EXIT_OK
+            }
+            Err(e) => {
+                eprintln!("summarize: {e}");
+                EXIT_FAILED
+            }
+        },
+        Command::Plot { reports, output } => match plot::plot(&reports, &output) {
+            Ok(()) => {
+                eprintln!("plot written to {}", output.display());
+                EXIT_OK
+            }
+            Err(e) => {
+                eprintln!("plot: {e}");
+                EXIT_FAILED
+            }
+        },
         Command::Graph { file, format, site } => match load(&file, site.as_deref(), vec![]) {
             Ok(p) => {
                 let out = match format {
@@ -214,7 +261,7 @@ fn skills(json: bool) -> u8 {
 
 struct RunArgs {
     scenario: Option<String>,
-    seed: u64,
+    seed: Option<u64>,
     report: Option<PathBuf>,
     frames: Option<PathBuf>,
     set: Vec<String>,
@@ -256,7 +303,7 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
     }
     let procedure = load(file, a.site.as_deref(), overrides)?;
     let scenario = a.scenario.clone().or_else(|| procedure.scenario.clone());
-    let mut rig = make_rig(scenario.as_deref(), a.seed)?;
+    let (mut rig, seed) = make_rig(scenario.as_deref(), file, a.seed)?;
     let have = rig.drivers.capabilities();
     let missing: Vec<&str> = procedure.requires.iter().map(String::as_str).filter(|r| !have.contains(r)).collect();
     if !missing.is_empty() {
@@ -277,6 +324,7 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
     let mut clock: Box<dyn Clock> = if a.realtime { Box::new(MonotonicClock::default()) } else { Box::new(SimClock) };
     let wall = Instant::now();
     let mut progress = Progress::new(!a.quiet);
+    let mut metrics = metrics::Metrics::default();
     let mut dump = match &a.frames {
         Some(dir) => match frames::FrameDump::new(dir) {
             Ok(d) => Some(d),
@@ -292,6 +340,7 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
         if let Some(o) = runner.step(&mut rig, clock.as_mut()) {
             break o;
         }
+        metrics.observe(runner.now(), &runner.procedure.tree.bb, &rig);
         rig.drivers.step(period);
         if runner.now() >= max_time {
             runner.stop(&mut rig, Outcome::TimedOut);
@@ -333,12 +382,13 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
     for e in runner.guard_events() {
         eprintln!("guard event: {}", report::describe_event(e));
     }
+    let (metric_values, series) = metrics.finish(&runner.procedure.tree.bb);
     let rep = report::Report {
         procedure: name,
         procedure_file: file.display().to_string(),
         procedure_sha256: sha,
         scenario,
-        seed: a.seed,
+        seed,
         outcome: outcome.clone(),
         sim_time_s: runner.now(),
         wall_time_s: wall_s,
@@ -347,7 +397,8 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
         params,
         guard_events: runner.guard_events().cloned().collect(),
         events: runner.events.clone(),
-        metrics: serde_json::Map::new(),
+        metrics: metric_values,
+        series,
     };
     if let Some(path) = &a.report {
         if let Err(e) = report::write(path, &rep) {
@@ -363,14 +414,20 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
     })
 }
 
-/// The rig for a scenario: none means no devices (built-in leaves only).
-fn make_rig(scenario: Option<&str>, _seed: u64) -> Result<Rig, u8> {
-    match scenario {
-        None => Ok(NoDevices::rig()),
-        Some(s) => {
-            eprintln!(
-                "scenario '{s}': the simulator is not wired into `run` yet; run procedures of built-in nodes without a scenario"
-            );
+/// The rig for a scenario (a name under scenarios/ found from the procedure's
+/// directory upwards, or a path): none means no devices (built-in leaves only).
+/// Returns the rig and the seed in force.
+fn make_rig(scenario: Option<&str>, procedure: &Path, seed: Option<u64>) -> Result<(Rig, Option<u64>), u8> {
+    let Some(name) = scenario else { return Ok((NoDevices::rig(), seed)) };
+    let start = procedure.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    match sonotree_drivers::sim::world_from_name(name, start, seed) {
+        Ok(world) => {
+            let seed = world.spec().seed;
+            Ok((Rig::new(Box::new(world)), Some(seed)))
+        }
+        Err(d) => {
+            eprint!("{d}");
+            eprintln!("scenario '{name}' could not be loaded");
             Err(EXIT_INVALID)
         }
     }

@@ -16,7 +16,7 @@ pub struct Report {
     pub procedure_file: String,
     pub procedure_sha256: String,
     pub scenario: Option<String>,
-    pub seed: u64,
+    pub seed: Option<u64>,
     #[serde(flatten)]
     pub outcome: Outcome,
     pub sim_time_s: f64,
@@ -26,8 +26,10 @@ pub struct Report {
     pub params: BTreeMap<String, String>,
     pub guard_events: Vec<Event>,
     pub events: Vec<Event>,
-    /// Filled by the procedures' metric code, against ground truth.
+    /// Computed against the simulator's ground truth (src/metrics.rs).
     pub metrics: serde_json::Map<String, Json>,
+    /// The samples behind the metrics, for `sonotree plot`.
+    pub series: Json,
 }
 
 pub fn sha256_hex(bytes: &[u8]) -> String {
@@ -47,13 +49,12 @@ pub fn write(path: &Path, r: &Report) -> std::io::Result<()> {
 
 pub fn describe_event(e: &Event) -> String {
     match &e.kind {
-        EventKind::GuardViolation { guard, measured, limit, .. } => format!(
-            "tick {} (t={:.3} s): guard {guard} violated: measured {} against limit {}",
-            e.tick,
-            e.t,
-            measured.as_deref().unwrap_or("nothing"),
-            limit.as_deref().unwrap_or("?")
-        ),
+        EventKind::GuardViolation { guard, measured: Some(m), limit: Some(l), .. } => {
+            format!("tick {} (t={:.3} s): guard {guard} violated: measured {m} against limit {l}", e.tick, e.t)
+        }
+        EventKind::GuardViolation { guard, .. } => {
+            format!("tick {} (t={:.3} s): guard {guard} violated (see the log events of that tick)", e.tick, e.t)
+        }
         k => format!("tick {} (t={:.3} s): {k:?}", e.tick, e.t),
     }
 }

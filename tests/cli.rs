@@ -272,10 +272,91 @@ fn graph_draws_dot_and_mermaid() {
 
 #[test]
 fn help_explains_each_command_with_an_example() {
-    for cmd in ["check", "run", "skills", "schema", "graph"] {
+    for cmd in ["check", "run", "skills", "schema", "graph", "plot", "summarize"] {
         let out = sonotree(&[cmd, "--help"]);
         assert!(out.status.success());
         let text = String::from_utf8_lossy(&out.stdout);
         assert!(text.contains("Example"), "{cmd} --help has an example:\n{text}");
     }
+}
+
+fn report_json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).expect("report")).expect("JSON")
+}
+
+#[test]
+fn a_simulated_run_works_with_no_flags_and_writes_frames() {
+    let out = sonotree(&["run", "procedures/sim_contact_check.yaml", "-q"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR"));
+    let frames = dir.join("frames");
+    let _ = std::fs::remove_dir_all(&frames);
+    let report = dir.join("sim_report.json");
+    let out = sonotree(&[
+        "run",
+        "procedures/sim_contact_check.yaml",
+        "--report",
+        report.to_str().expect("utf-8"),
+        "--frames",
+        frames.to_str().expect("utf-8"),
+        "-q",
+    ]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let r = report_json(&report);
+    assert_eq!(r["scenario"], "femoral_volunteer_1");
+    assert!(r["seed"].as_u64().is_some());
+    let pngs: Vec<_> = std::fs::read_dir(&frames).expect("frames").filter_map(|e| e.ok()).collect();
+    let bmode = pngs.iter().filter(|e| e.file_name().to_string_lossy().starts_with("bmode_")).count();
+    let doppler = pngs.iter().filter(|e| e.file_name().to_string_lossy().starts_with("doppler_")).count();
+    // 25 Hz B-mode and 10 Hz Doppler over the run's simulated time.
+    let t = r["sim_time_s"].as_f64().expect("time");
+    assert!((bmode as f64 - 25.0 * t).abs() < 3.0, "{bmode} B-mode frames in {t} s");
+    assert!((doppler as f64 - 10.0 * t).abs() < 3.0, "{doppler} Doppler frames in {t} s");
+}
+
+#[test]
+fn two_runs_with_one_seed_give_identical_reports_but_for_wall_time() {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR"));
+    let mut reports = vec![];
+    for (i, seed) in ["5", "5", "6"].iter().enumerate() {
+        let path = dir.join(format!("det_{i}.json"));
+        let out = sonotree(&["run", "procedures/sim_contact_check.yaml", "--seed", seed, "--report", path.to_str().expect("utf-8"), "-q"]);
+        assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+        let mut r = report_json(&path);
+        r.as_object_mut().expect("object").remove("wall_time_s");
+        reports.push(r);
+    }
+    assert_eq!(reports[0], reports[1]);
+    assert_eq!(reports[0]["seed"], 5);
+    assert_ne!(reports[0]["events"], reports[2]["events"], "another seed, other noise, other decisions' times");
+}
+
+#[test]
+fn each_fault_scenario_ends_in_its_guard() {
+    for (scenario, code, guard) in [
+        ("femoral_force_spike", 3, "contact force limit"),
+        ("femoral_dropped_frames", 3, "fresh B-mode frames"),
+        ("femoral_nan_force", 3, "contact force limit"),
+        ("femoral_arm_silent", 3, "drivers alive"),
+        ("femoral_probe_lifted", 1, "tree/finally/do/sequence[2]/guard"),
+    ] {
+        let path = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("{scenario}.json"));
+        let out = sonotree(&[
+            "run",
+            "procedures/sim_contact_check.yaml",
+            "--scenario",
+            scenario,
+            "--set",
+            "hold_for=8s",
+            "--report",
+            path.to_str().expect("utf-8"),
+            "-q",
+        ]);
+        assert_eq!(out.status.code(), Some(code), "{scenario}: {}", stderr(&out));
+        let r = report_json(&path);
+        assert_eq!(r["guard_events"][0]["guard"], guard, "{scenario}");
+    }
+    let out = sonotree(&["run", "procedures/sim_contact_check.yaml", "--scenario", "femoral_volunter_1"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("femoral_volunteer_1"), "a did-you-mean names the scenario: {}", stderr(&out));
 }

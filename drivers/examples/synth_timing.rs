@@ -39,6 +39,10 @@ fn time_frames(label: &str, probe: ProbeSpec) -> Result<(), Box<dyn std::error::
         let t = Instant::now();
         for _ in 0..n {
             world.step(0.04);
+            // Frames are synthesised when read.
+            let probe = world.probe().ok_or("no probe")?;
+            let frame = if doppler { probe.latest_doppler()? } else { probe.latest_bmode()? };
+            std::hint::black_box(&frame.image.data[0]);
         }
         let ms = t.elapsed().as_secs_f64() * 1e3 / n as f64;
         println!("{label:>10} {kind:<8}: {ms:6.2} ms per frame ({:.0} frames/s)", 1e3 / ms);
@@ -57,10 +61,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
     world.arm().ok_or("no arm")?.move_to_pose(target)?;
     let t = Instant::now();
-    world.step(10.0);
+    // Step by world periods and read every new frame, as a scanning skill would.
+    for _ in 0..2500 {
+        world.step(0.004);
+        let probe = world.probe().ok_or("no probe")?;
+        std::hint::black_box(probe.latest_bmode()?.stamp.seq);
+        std::hint::black_box(probe.latest_doppler()?.stamp.seq);
+    }
     let wall = t.elapsed().as_secs_f64();
     println!(
-        "femoral_leg_1 at default rates (250 Hz world, 25 Hz B-mode, 10 Hz Doppler), probe in contact: 10 s simulated in {:.2} s wall = {:.1}x real time",
+        "femoral_leg_1 at default rates (250 Hz world, 25 Hz B-mode, 10 Hz Doppler), probe in contact, every frame read: 10 s simulated in {:.2} s wall = {:.1}x real time",
         wall,
         10.0 / wall
     );

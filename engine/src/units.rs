@@ -135,6 +135,7 @@ const ATOMS: &[(&str, Dim, f64)] = &[
     ("N", Dim::FORCE, 1.0),
     ("mN", Dim::FORCE, 1e-3),
     ("Nm", Dim::TORQUE, 1.0),
+    ("Ns", Dim([1, 1, -1, 0, 0, 0]), 1.0),
     ("Nms", Dim::ANGULAR_DAMPING, 1.0),
     ("m", Dim::LENGTH, 1.0),
     ("cm", Dim::LENGTH, 1e-2),
@@ -196,12 +197,13 @@ impl fmt::Display for Quantity {
     }
 }
 
-/// A short number: no trailing zeros, at most 6 significant decimals.
+/// A short number for people: no trailing zeros, at most 4 decimals (a
+/// tenth of a micrometre in mm, a tenth of a millinewton in N).
 pub fn fmt_num(v: f64) -> String {
     if v == v.trunc() && v.abs() < 1e15 {
         return format!("{v:.0}");
     }
-    let s = format!("{v:.6}");
+    let s = format!("{v:.4}");
     s.trim_end_matches('0').trim_end_matches('.').to_string()
 }
 
@@ -319,6 +321,8 @@ mod tests {
         assert_eq!((q.si, q.dim), (0.5, Dim::NONE));
         let q = parse_quantity("500 Nm/rad").unwrap();
         assert_eq!(q.dim, Dim::ANGULAR_STIFFNESS);
+        let q = parse_quantity("20 Ns/m").unwrap();
+        assert_eq!(q.dim, Dim::DAMPING);
         let q = parse_quantity("5 Nms").unwrap();
         assert_eq!(q.dim, Dim::ANGULAR_DAMPING);
         let q = parse_quantity("1e-3 m").unwrap();

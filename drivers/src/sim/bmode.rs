@@ -27,11 +27,17 @@ const REVERB_GREY: f32 = 70.0;
 /// Posterior enhancement saturates at this gain.
 const MAX_ENHANCEMENT: f32 = 4.0;
 
-/// floor() without a libm call (the baseline x86-64 target has no SSE4.1 round).
+/// Lattice coordinates are 32.32 fixed point along a row: the cell index is a
+/// shift and a step to the next column an add, instead of two float-to-int
+/// conversions per coordinate and pixel.
+const FIX_ONE: f64 = 4_294_967_296.0;
+const FIX_HALF: i64 = 1 << 31;
+
+/// To 32.32 fixed point (phantom coordinates over speckle cells are far below
+/// 2^31, so this never saturates for a finite pose).
 #[inline(always)]
-fn floor(x: f64) -> i64 {
-    let i = x as i64;
-    if (i as f64) > x { i - 1 } else { i }
+fn fix(x: f64) -> i64 {
+    (x * FIX_ONE) as i64
 }
 
 /// A cheap lattice hash for the speckle texture (one multiply-xorshift round).
@@ -108,8 +114,8 @@ impl Synth {
                 0.0
             };
             let prow = maps.p00 + maps.dv * v as f64;
-            let (x0, y0, z0) = (prow.x * inv[0], prow.y * inv[1], prow.z * inv[2]);
-            let (dx, dy, dz) = (maps.du.x * inv[0], maps.du.y * inv[1], maps.du.z * inv[2]);
+            let (x0, y0, z0) = (fix(prow.x * inv[0]), fix(prow.y * inv[1]), fix(prow.z * inv[2]));
+            let (dx, dy, dz) = (fix(maps.du.x * inv[0]), fix(maps.du.y * inv[1]), fix(maps.du.z * inv[2]));
             let span = v * w..(v + 1) * w;
             let row = &mut out[span.clone()];
             let sd_row = &maps.vessel_sd[span.clone()];
@@ -131,10 +137,17 @@ impl Synth {
                     row[u] = (2.0 + n.abs()).clamp(0.0, 255.0) as u8;
                     continue;
                 }
-                let uf = u as f64;
-                let (cx, cy, cz) = (x0 + dx * uf, y0 + dy * uf, z0 + dz * uf);
-                let ha = lattice_hash(floor(cx), floor(cy), floor(cz), self.speckle_key);
-                let hb = lattice_hash(floor(cx + 0.5), floor(cy + 0.5), floor(cz + 0.5), key_b);
+                let ui = u as i64;
+                let cx = x0.wrapping_add(dx.wrapping_mul(ui));
+                let cy = y0.wrapping_add(dy.wrapping_mul(ui));
+                let cz = z0.wrapping_add(dz.wrapping_mul(ui));
+                let ha = lattice_hash(cx >> 32, cy >> 32, cz >> 32, self.speckle_key);
+                let hb = lattice_hash(
+                    cx.wrapping_add(FIX_HALF) >> 32,
+                    cy.wrapping_add(FIX_HALF) >> 32,
+                    cz.wrapping_add(FIX_HALF) >> 32,
+                    key_b,
+                );
                 let speckle = 0.5 * (self.lut[(ha >> 56) as usize] + self.lut[(hb >> 56) as usize]);
 
                 let mut echo = inc_row[u];

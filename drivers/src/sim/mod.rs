@@ -1,9 +1,13 @@
 //! The simulator backend: a deterministic world stepped at a fixed period.
 //!
-//! Every random draw comes from one [`rng::SimRng`] seeded by the scenario's
-//! seed (tissue speckle keys, per-step sensor noise, per-frame image noise and
-//! Doppler fragmentation, in a fixed order), so the same scenario and seed give
-//! bit-identical frames and readings.
+//! Every random draw is fixed by the scenario's seed: the world's
+//! [`rng::SimRng`] draws the tissue speckle key and the per-step sensor noise
+//! in a fixed order; each frame's image noise and Doppler fragmentation come
+//! from a generator seeded by (seed, stream, frame sequence number). Frames are
+//! synthesised lazily, when first read, so the same scenario and seed give
+//! bit-identical frames and readings whichever frames a consumer reads.
+//!
+//! Scenario files (YAML under `scenarios/`) are read by [`scenario_file`].
 //!
 //! ```no_run
 //! use sonotree_drivers::Drivers;
@@ -25,12 +29,17 @@ pub mod phantom;
 pub mod presets;
 pub mod rng;
 pub mod scenario;
+pub mod scenario_file;
 pub mod sensors;
 pub mod world;
 
 pub use scenario::{
     ArmModel, ArmSpec, ContactSpec, Device, FaultKind, FaultSpec, InclusionSpec, PhantomSpec, PoseSpec, ProbeSpec,
     ScenarioSpec, SensorSpec, SurfaceSpec, VesselSpec,
+};
+pub use scenario_file::{
+    find_scenarios_dir, load_scenario, parse_scenario, resolve_scenario, scenario_names, world_from_file,
+    world_from_name,
 };
 pub use world::{SimProbe, SimWorld};
 

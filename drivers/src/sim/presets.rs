@@ -42,6 +42,10 @@ pub fn by_name(name: &str) -> Option<ScenarioSpec> {
     }
 }
 
+/// The dVRK rigs: no force/torque sensor (the PSM's own joint-torque estimate
+/// is `Arm::external_wrench`), an FSR under the probe holder and an IMU.
+pub const PSM_DEVICES: &[Device] = &[Device::Arm, Device::Probe, Device::Fsr, Device::Imu];
+
 /// Probe pointing straight down (beam along phantom -z, array along phantom
 /// x) at (x, y) with the face `above_m` over the crest plane.
 pub fn probe_down(x: f64, y: f64, above_m: f64) -> PoseSpec {
@@ -60,11 +64,12 @@ fn base(name: &str, phantom: PhantomSpec, arm: ArmSpec, probe: ProbeSpec) -> Sce
         contact: ContactSpec::default(),
         sensors: SensorSpec::default(),
         faults: Vec::new(),
+        devices: None,
     }
 }
 
 /// Height of the surface above the crest plane at (x, y) (<= 0).
-fn surface_z(surface: SurfaceSpec, x: f64, y: f64) -> f64 {
+pub fn surface_z(surface: SurfaceSpec, x: f64, y: f64) -> f64 {
     match surface {
         SurfaceSpec::Plane => 0.0,
         SurfaceSpec::Cylinder { radius_m: r } => (r * r - x * x).max(0.0).sqrt() - r,
@@ -196,6 +201,7 @@ pub fn hepatic_branched() -> ScenarioSpec {
     let mut s = base("hepatic_branched", phantom, arm, ProbeSpec::sized(0.025, 0.04, 512, 512));
     s.probe.doppler_rate_hz = 0.0;
     s.seed = 300;
+    s.devices = Some(PSM_DEVICES.to_vec());
     s
 }
 
@@ -265,5 +271,6 @@ pub fn liver_tumor() -> ScenarioSpec {
         base("liver_tumor", phantom, ArmSpec::new(ArmModel::DvrkPsm, start), ProbeSpec::linear(0.03, 0.04, 0.098e-3));
     s.probe.doppler_rate_hz = 0.0;
     s.seed = 400;
+    s.devices = Some(PSM_DEVICES.to_vec());
     s
 }

@@ -419,4 +419,6 @@ pub struct ScenarioSpec {
     pub contact: ContactSpec,
     pub sensors: SensorSpec,
     pub faults: Vec<FaultSpec>,
+    /// The devices of the rig; `None` is all of them.
+    pub devices: Option<Vec<Device>>,
 }

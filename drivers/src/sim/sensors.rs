@@ -51,6 +51,14 @@ impl<T: Clone> Stream<T> {
         }
     }
 
+    /// Replace the value of the latest reading, keeping its stamp (a lazily
+    /// produced reading filled in when first read).
+    pub fn replace_latest(&mut self, value: T) {
+        if let Some((_, v)) = &mut self.latest {
+            *v = value;
+        }
+    }
+
     pub fn last_seq(&self) -> u64 {
         self.seq
     }

@@ -451,3 +451,40 @@ fn a_tumour_is_hypoechoic_where_the_geometry_says() {
     assert!(inside < 0.6 * beside, "tumour {inside} vs tissue {beside}");
     assert!(inside > 10.0, "hypoechoic, not anechoic: {inside}");
 }
+
+#[test]
+fn frames_are_the_same_whether_or_not_earlier_frames_were_read() {
+    let run = |read_every_tick: bool| {
+        let mut w = pressed(presets::femoral_leg(3), 0.004, 0.0);
+        let mut synthesised = 0;
+        for _ in 0..50 {
+            w.step(0.02);
+            if read_every_tick {
+                let b = w.probe().unwrap().latest_bmode().unwrap();
+                let d = w.probe().unwrap().latest_doppler().unwrap();
+                synthesised += usize::from(!b.image.data.is_empty()) + usize::from(!d.image.data.is_empty());
+            }
+        }
+        let b = w.probe().unwrap().latest_bmode().unwrap();
+        let d = w.probe().unwrap().latest_doppler().unwrap();
+        let f = w.force().unwrap().wrench().unwrap();
+        (fnv(&b.image.data), b.stamp, fnv(&d.image.data), d.stamp, f.wrench_base.force.map(f64::to_bits), synthesised)
+    };
+    let read = run(true);
+    let unread = run(false);
+    assert_eq!(read.5, 100, "the reading run read every tick");
+    assert_eq!(read.0, unread.0, "B-mode frame");
+    assert_eq!(read.1, unread.1, "B-mode stamp");
+    assert_eq!(read.2, unread.2, "Doppler frame");
+    assert_eq!(read.3, unread.3, "Doppler stamp");
+    assert_eq!(read.4, unread.4, "the world's noise draws do not depend on reading frames");
+    // Successive frames differ (fresh noise per frame), and reading twice gives the same frame.
+    let mut w = pressed(presets::femoral_leg(3), 0.004, 0.0);
+    let a = w.probe().unwrap().latest_bmode().unwrap();
+    let a2 = w.probe().unwrap().latest_bmode().unwrap();
+    assert_eq!(a, a2);
+    w.step(0.04);
+    let b = w.probe().unwrap().latest_bmode().unwrap();
+    assert_eq!(b.stamp.seq, a.stamp.seq + 1);
+    assert_ne!(fnv(&a.image.data), fnv(&b.image.data));
+}

@@ -15,6 +15,7 @@ use super::imaging::{PlaneMaps, geometry};
 use super::kinematics::ik;
 use super::phantom::Phantom;
 use super::rng::SimRng;
+use super::rng::hash3;
 use super::scenario::{Device, ProbeSpec, ScenarioSpec};
 use super::sensors::{SimForce, SimFsr, SimImu, Stream};
 use crate::{
@@ -22,19 +23,51 @@ use crate::{
     VesselTruth, Wrench, capability,
 };
 
+/// Keeps the frame-noise seeds apart from other uses of the scenario seed.
+const FRAME_KEY_SALT: u64 = 0xF4A3_E5B1_0C6D_2917;
+
 /// Standard gravity, m/s^2, along phantom -z.
 const G: f64 = 9.81;
 
+/// A frame in a stream: what it will show (the probe pose at its instant),
+/// synthesised only when a consumer first reads it.
+#[derive(Debug, Clone)]
+enum Slot {
+    Due { t_phantom_probe: Isometry3<f64> },
+    Ready(Arc<Image>),
+}
+
+/// Which stream a frame belongs to (part of its noise seed).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    Bmode = 1,
+    Doppler = 2,
+}
+
 /// The simulated probe: the frame streams and the synthesis state.
+///
+/// Frames are lazy: the world step only records that a frame is due and where
+/// the probe was; the image is synthesised when `latest_bmode` /
+/// `latest_doppler` first returns it. Its noise comes from a generator seeded
+/// by (scenario seed, stream, sequence number), so a frame is the same whether
+/// or not the frames before it were read, and the world's own generator (the
+/// sensor noise) never depends on what was read.
 #[derive(Debug, Clone)]
 pub struct SimProbe {
     pub spec: ProbeSpec,
     geometry: ImageGeometry,
-    bmode: Stream<Arc<Image>>,
-    doppler: Stream<Arc<Image>>,
+    bmode: Stream<Slot>,
+    doppler: Stream<Slot>,
     next_bmode: u64,
     next_doppler: u64,
+    phantom: Arc<Phantom>,
+    coupling_gap_m: f64,
+    /// Mixed with the stream and sequence number into each frame's noise seed.
+    frame_key: u64,
     maps: PlaneMaps,
+    /// The pose `maps` were computed for (frames at one pose share them).
+    maps_pose: Option<Isometry3<f64>>,
+    coupled: Vec<bool>,
     synth: Synth,
     buf: Vec<u8>,
     /// NaN fault on the probe: frames are reported corrupt.
@@ -42,12 +75,50 @@ pub struct SimProbe {
 }
 
 impl SimProbe {
-    fn frame(&self, stream: &Stream<Arc<Image>>) -> Result<Frame, DriverError> {
+    fn frame(&mut self, kind: Kind) -> Result<Frame, DriverError> {
         if self.corrupt {
             return Err(DriverError::NonFinite { device: "probe", what: "frame" });
         }
-        let (stamp, image) = stream.get()?;
+        let stream = if kind == Kind::Bmode { &self.bmode } else { &self.doppler };
+        let (stamp, slot) = stream.get()?;
+        let t_phantom_probe = match slot {
+            Slot::Ready(image) => return Ok(Frame { stamp, image }),
+            Slot::Due { t_phantom_probe } => t_phantom_probe,
+        };
+        let image = Arc::new(self.synthesise(kind, stamp.t_s, stamp.seq, &t_phantom_probe)?);
+        let stream = if kind == Kind::Bmode { &mut self.bmode } else { &mut self.doppler };
+        stream.replace_latest(Slot::Ready(image.clone()));
         Ok(Frame { stamp, image })
+    }
+
+    fn synthesise(
+        &mut self,
+        kind: Kind,
+        t_s: f64,
+        seq: u64,
+        t_phantom_probe: &Isometry3<f64>,
+    ) -> Result<Image, DriverError> {
+        let ps = self.spec;
+        if self.maps_pose != Some(*t_phantom_probe) {
+            coupled_columns(&self.phantom, t_phantom_probe, &ps, self.coupling_gap_m, &mut self.coupled);
+            self.maps.update(&self.phantom, &ps, t_phantom_probe, &self.coupled);
+            self.maps_pose = Some(*t_phantom_probe);
+        }
+        let mut rng = SimRng::new(hash3(seq as i64, kind as i64, 0, self.frame_key));
+        let (w, h) = (ps.width_px, ps.height_px);
+        let spacing = self.geometry.spacing_m;
+        let channels = match kind {
+            Kind::Bmode => {
+                self.synth.bmode(&self.maps, &self.phantom, &ps, &mut rng, &mut self.buf);
+                1
+            }
+            Kind::Doppler => {
+                self.synth.doppler(&self.maps, &self.phantom, &ps, t_s, &mut rng, &mut self.buf);
+                3
+            }
+        };
+        Image::new(w, h, channels, spacing, Arc::from(self.buf.as_slice()))
+            .ok_or(DriverError::NotAvailable { device: "probe", what: "a frame of the configured size" })
     }
 }
 
@@ -62,13 +133,13 @@ impl Probe for SimProbe {
         self.spec.doppler_rate_hz
     }
     fn latest_bmode(&mut self) -> Result<Frame, DriverError> {
-        self.frame(&self.bmode)
+        self.frame(Kind::Bmode)
     }
     fn latest_doppler(&mut self) -> Result<Frame, DriverError> {
         if self.spec.doppler_rate_hz <= 0.0 {
             return Err(DriverError::NotAvailable { device: "probe", what: "colour Doppler" });
         }
-        self.frame(&self.doppler)
+        self.frame(Kind::Doppler)
     }
 }
 
@@ -76,7 +147,7 @@ impl Probe for SimProbe {
 #[derive(Debug, Clone)]
 pub struct SimWorld {
     spec: ScenarioSpec,
-    phantom: Phantom,
+    phantom: Arc<Phantom>,
     t_base_phantom: Isometry3<f64>,
     rng: SimRng,
     tick: u64,
@@ -91,7 +162,6 @@ pub struct SimWorld {
     wrench_true: Wrench,
     prev_rotation: UnitQuaternion<f64>,
     active: Active,
-    coupled: Vec<bool>,
     devices: Vec<Device>,
 }
 
@@ -163,7 +233,7 @@ impl SimWorld {
             }
         }
         positive("speckle cell", spec.probe.speckle_cell_m.iter().copied().fold(f64::INFINITY, f64::min))?;
-        let phantom = Phantom::new(&spec.phantom)?;
+        let phantom = Arc::new(Phantom::new(&spec.phantom)?);
         let model = spec.arm.model;
         let chain = model.chain();
         let limits = model.limits();
@@ -195,7 +265,12 @@ impl SimWorld {
             doppler: Stream::new("probe", doppler_period, quiet),
             next_bmode: 0,
             next_doppler: 0,
+            phantom: phantom.clone(),
+            coupling_gap_m: spec.contact.coupling_gap_m,
+            frame_key: hash3(0, 0, 0, spec.seed ^ FRAME_KEY_SALT),
             maps: PlaneMaps::default(),
+            maps_pose: None,
+            coupled: Vec::new(),
             synth: Synth::new(speckle_key),
             buf: Vec::new(),
             corrupt: false,
@@ -205,7 +280,10 @@ impl SimWorld {
             force: SimForce { stream: Stream::new("force", p, quiet) },
             fsr: SimFsr { stream: Stream::new("fsr", p, quiet), drift_n: 0.0 },
             imu: SimImu { stream: Stream::new("imu", p, quiet) },
-            devices: vec![Device::Arm, Device::Probe, Device::Force, Device::Fsr, Device::Imu],
+            devices: spec
+                .devices
+                .clone()
+                .unwrap_or_else(|| vec![Device::Arm, Device::Probe, Device::Force, Device::Fsr, Device::Imu]),
             spec,
             phantom,
             t_base_phantom,
@@ -219,7 +297,6 @@ impl SimWorld {
             wrench_true: Wrench::default(),
             prev_rotation,
             active: Active::default(),
-            coupled: Vec::new(),
         };
         world.update(0.0);
         Ok(world)
@@ -228,6 +305,7 @@ impl SimWorld {
     /// Restrict the rig to these devices (e.g. the PSM rigs have no F/T sensor).
     pub fn with_devices(mut self, devices: &[Device]) -> SimWorld {
         self.devices = devices.to_vec();
+        self.spec.devices = Some(devices.to_vec());
         self
     }
 
@@ -327,35 +405,22 @@ impl SimWorld {
             self.imu.stream.push(t, v);
         }
 
-        // Frames due at this instant.
+        // Frames due at this instant: recorded with the probe pose, synthesised
+        // when read (see [`SimProbe`]).
         let ps = self.spec.probe;
         let bmode_due = t + 1e-9 >= self.probe.next_bmode as f64 / ps.bmode_rate_hz;
         let doppler_due = ps.doppler_rate_hz > 0.0 && t + 1e-9 >= self.probe.next_doppler as f64 / ps.doppler_rate_hz;
         let produce = !self.active.drop_frames && !self.active.silent(Device::Probe);
-        if (bmode_due || doppler_due) && produce {
-            coupled_columns(&self.phantom, &t_phantom_probe, &ps, self.spec.contact.coupling_gap_m, &mut self.coupled);
-            self.probe.maps.update(&self.phantom, &ps, &t_phantom_probe, &self.coupled);
-        }
-        let spacing = self.probe.geometry.spacing_m;
-        let (w, h) = (ps.width_px, ps.height_px);
         if bmode_due {
             self.probe.next_bmode += 1;
             if produce {
-                let p = &mut self.probe;
-                p.synth.bmode(&p.maps, &self.phantom, &ps, &mut self.rng, &mut p.buf);
-                if let Some(img) = Image::new(w, h, 1, spacing, Arc::from(p.buf.as_slice())) {
-                    p.bmode.push(t, Arc::new(img));
-                }
+                self.probe.bmode.push(t, Slot::Due { t_phantom_probe });
             }
         }
         if doppler_due {
             self.probe.next_doppler += 1;
             if produce {
-                let p = &mut self.probe;
-                p.synth.doppler(&p.maps, &self.phantom, &ps, t, &mut self.rng, &mut p.buf);
-                if let Some(img) = Image::new(w, h, 3, spacing, Arc::from(p.buf.as_slice())) {
-                    p.doppler.push(t, Arc::new(img));
-                }
+                self.probe.doppler.push(t, Slot::Due { t_phantom_probe });
             }
         }
     }

@@ -1,0 +1,1139 @@
+//! Scenario files: YAML under `scenarios/`, read with the procedure loader's
+//! YAML reader, unit parser and diagnostics, so that a scenario author gets the
+//! same rules and messages as a procedure author: every physical value carries
+//! its unit ("30 mm", "4 N", "25 Hz"), a bare number where a unit is needed is
+//! an error (`'depth: 20' has no unit (write 20 mm)`), an unknown key gets a
+//! did-you-mean hint, and every problem is reported in one pass at its
+//! `file:line:col`.
+//!
+//! A scenario starts from a preset (one of [`presets::NAMES`]) and overrides
+//! what it says; everything else stays as the preset has it.
+//!
+//! ```yaml
+//! scenario: femoral_volunteer_1_force_spike   # optional; defaults to the file stem
+//! description: a knock on the probe mid-scan   # optional, free text
+//! preset: femoral_leg_1                        # required
+//! seed: 7                                      # integer; fixes every noise draw
+//! period: 4 ms                                 # world step
+//! devices: [arm, probe, force, fsr, imu]       # the rig (default: the preset's)
+//! phantom_pose: { xyz: [0 mm, 0 mm, 0 mm], rpy: [0 deg, 0 deg, 0 deg] }  # in the robot base
+//! phantom:
+//!   size: [140 mm, 240 mm, 80 mm]              # x, y, depth of the block
+//!   surface: { cylinder: 85 mm }               # plane | { cylinder: R } | { sphere: R }
+//!   attenuation_db_per_cm: 0.6
+//!   heart_rate: 1.1 Hz
+//!   vessels:                                   # merged by name with the preset's
+//!     - name: femoral_artery                   # existing: the fields given override
+//!       radius: 3.5 mm
+//!     - name: side_branch                      # new: kind, centerline and radius needed
+//!       kind: artery                           # artery | vein
+//!       centerline: ["0, -20, 18 mm", "10, 0, 20 mm"]  # x, y, depth below the surface
+//!       radii: [2 mm, 1.8 mm]                  # or radius: (one for all points)
+//!       wall: 0.6 mm
+//!       peak_velocity: 500 mm/s
+//!     - { name: femoral_vein, remove: true }
+//!   inclusions:                                # replaces the preset's inclusions
+//!     - center: [0 mm, 10 mm, 14 mm]           # x, y, depth of the centre below the surface
+//!       diameter: 16 mm                        # or semi_axes: [8 mm, 7 mm, 7.5 mm]
+//!       rpy: [0 deg, 0 deg, 17 deg]
+//!       echogenicity: 0.4                      # backscatter relative to tissue
+//! arm:
+//!   model: kuka_iiwa14                         # kuka_iiwa14 | ur5 | dvrk_psm (resets the arm's defaults)
+//!   start: { x: 0 mm, y: -100 mm, above: 5 mm }  # probe pointing down, 5 mm over the surface
+//!   # or start: { xyz: [...], rpy: [...] } in the phantom frame
+//!   flange_probe: { xyz: [0 mm, 0 mm, 150 mm], rpy: [0 deg, 0 deg, 0 deg] }
+//!   backlash: 3 deg                            # or one per wrist joint: [3 deg, 3 deg, 4 deg]
+//!   compliance: 1 rad/Nm                       # likewise
+//!   probe_mass: 200 g
+//!   command_timeout: 500 ms
+//! probe:
+//!   width: 38 mm
+//!   depth: 50 mm
+//!   spacing: 0.098 mm                          # sets the pixel counts from width and depth
+//!   pixels: [388 px, 510 px]                   # or give them directly (after spacing wins)
+//!   face_thickness: 8 mm
+//!   bmode_rate: 25 Hz
+//!   doppler_rate: 10 Hz                        # 0 Hz: no colour Doppler
+//!   speckle_cell: [0.3 mm, 0.15 mm, 0.6 mm]    # lateral, axial, elevational
+//!   gain_grey: 95
+//!   noise_grey: 6
+//! contact: { stiffness: 1000 N/m, damping: 20 N*s/m, coupling_gap: 0.3 mm }
+//! sensors:
+//!   force_bias: [0 N, 0 N, 0.4 N]              # probe frame
+//!   force_noise: 0.3 N
+//!   torque_noise: 0.01 Nm
+//!   fsr_noise: 0.05 N
+//!   fsr_drift: 0.005 N/s
+//!   fsr_gain: 1
+//!   imu_gravity_noise: 0.05 m/s^2
+//!   imu_gyro_noise: 0.005 rad/s
+//!   silent_after_periods: 5
+//! faults:                                      # each: `at:` and exactly one kind
+//!   - at: 5 s
+//!     force_spike: { force: 25 N, duration: 200 ms }
+//!   - at: 8 s
+//!     drop_frames: { periods: 40 }             # B-mode frame periods (or "40 frames")
+//!   - at: 12 s
+//!     probe_lifted: { height: 10 mm, duration: 1 s }
+//!   - at: 14 s
+//!     nan: { device: force, duration: 500 ms }
+//!   - at: 16 s
+//!     silent: { device: arm, duration: forever }   # or a duration
+//! ```
+//!
+//! A three-component value is a list of quantities (`[1 mm, 2 mm, 3 mm]`) or
+//! one string with the unit once at the end (`"1, 2, 3 mm"`), handy for long
+//! centrelines. Depths of vessel points and inclusion centres are measured
+//! below the phantom surface at that (x, y), for the surface this file ends up
+//! with; the preset's own vessels keep the depths they were built with.
+//!
+//! Devices: the femoral and carotid presets (KUKA iiwa) have all five devices;
+//! the dVRK PSM presets (hepatic, liver) have no force/torque sensor, only the
+//! arm's own joint-torque estimate (`Arm::external_wrench`), an FSR and an IMU.
+//! A `devices:` list replaces the preset's.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use sonotree_engine::diag::{Diagnostic, Diagnostics, Loc, did_you_mean};
+use sonotree_engine::units::{Dim, fmt_num, parse_quantity};
+use sonotree_engine::yaml::{self, Key, Node, Yaml};
+
+use super::presets::{self, surface_z};
+use super::scenario::*;
+use super::world::SimWorld;
+
+/// A unit as a scenario field expects it: its dimension and the unit hints show.
+#[derive(Debug, Clone, Copy)]
+struct Unit {
+    dim: Dim,
+    example: &'static str,
+}
+
+const MM: Unit = Unit { dim: Dim::LENGTH, example: "mm" };
+const S: Unit = Unit { dim: Dim::TIME, example: "s" };
+const DEG: Unit = Unit { dim: Dim::ANGLE, example: "deg" };
+const HZ: Unit = Unit { dim: Dim::FREQUENCY, example: "Hz" };
+const N: Unit = Unit { dim: Dim::FORCE, example: "N" };
+const NM: Unit = Unit { dim: Dim::TORQUE, example: "Nm" };
+const KG: Unit = Unit { dim: Dim::MASS, example: "g" };
+const PX: Unit = Unit { dim: Dim::PIXELS, example: "px" };
+const SPEED: Unit = Unit { dim: Dim::SPEED, example: "mm/s" };
+const STIFFNESS: Unit = Unit { dim: Dim::STIFFNESS, example: "N/m" };
+const DAMPING: Unit = Unit { dim: Dim::DAMPING, example: "N*s/m" };
+/// rad per N m: kg^-1 m^-2 s^2 rad.
+const COMPLIANCE: Unit = Unit { dim: Dim([-1, -2, 2, 1, 0, 0]), example: "rad/Nm" };
+/// N/s: kg m s^-3.
+const FORCE_RATE: Unit = Unit { dim: Dim([1, 1, -3, 0, 0, 0]), example: "N/s" };
+/// m/s^2.
+const ACCEL: Unit = Unit { dim: Dim([0, 1, -2, 0, 0, 0]), example: "m/s^2" };
+const ANGULAR_SPEED: Unit = Unit { dim: Dim::ANGULAR_SPEED, example: "rad/s" };
+
+const TOP_KEYS: &[&str] = &[
+    "scenario",
+    "description",
+    "preset",
+    "seed",
+    "period",
+    "devices",
+    "phantom_pose",
+    "phantom",
+    "arm",
+    "probe",
+    "contact",
+    "sensors",
+    "faults",
+];
+const DEVICE_NAMES: &[&str] = &["arm", "probe", "force", "fsr", "imu"];
+const FAULT_KINDS: &[&str] = &["force_spike", "drop_frames", "probe_lifted", "nan", "silent"];
+
+/// Read and check a scenario file.
+pub fn load_scenario(path: &Path) -> Result<ScenarioSpec, Diagnostics> {
+    let name = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| {
+        Diagnostics(vec![Diagnostic::new(
+            &Loc { file: name.as_str().into(), line: 0, col: 0 },
+            format!("cannot read scenario file: {e}"),
+        )])
+    })?;
+    parse_scenario(&name, &text)
+}
+
+/// Check a scenario given as text; `file` names it in diagnostics and gives
+/// the default scenario name (its stem).
+pub fn parse_scenario(file: &str, text: &str) -> Result<ScenarioSpec, Diagnostics> {
+    let fname: Arc<str> = file.into();
+    let doc = yaml::parse(&fname, text).map_err(|d| Diagnostics(vec![d]))?;
+    let mut cx = Cx::default();
+    let spec = cx.scenario(file, &doc);
+    match spec {
+        Some(s) if cx.diags.is_empty() => Ok(s),
+        _ => Err(cx.diags.sorted()),
+    }
+}
+
+/// Build the world a scenario file describes; `seed_override` replaces the
+/// file's seed (the CLI's `--seed`). Errors of the world itself (an
+/// unreachable start pose, say) are reported at the file.
+pub fn world_from_file(path: &Path, seed_override: Option<u64>) -> Result<SimWorld, Diagnostics> {
+    let mut spec = load_scenario(path)?;
+    if let Some(seed) = seed_override {
+        spec.seed = seed;
+    }
+    SimWorld::new(spec).map_err(|e| {
+        Diagnostics(vec![
+            Diagnostic::new(&Loc { file: path.display().to_string().into(), line: 1, col: 1 }, e.to_string())
+                .hint("change the preset's overrides (start pose, probe, phantom) so the world can be built"),
+        ])
+    })
+}
+
+/// The scenarios directory for `start` (a file or directory): `scenarios/` in
+/// it or in the nearest directory above.
+pub fn find_scenarios_dir(start: &Path) -> Option<PathBuf> {
+    let start = start.canonicalize().ok()?;
+    let mut dir = if start.is_dir() { Some(start.as_path()) } else { start.parent() };
+    while let Some(d) = dir {
+        let candidate = d.join("scenarios");
+        if candidate.is_dir() {
+            return Some(candidate);
+        }
+        dir = d.parent();
+    }
+    None
+}
+
+/// Names (file stems) of the `.yaml` scenarios in `dir`, sorted.
+pub fn scenario_names(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "yaml" || x == "yml"))
+        .filter_map(|p| p.file_stem().map(|s| s.to_string_lossy().into_owned()))
+        .collect();
+    names.sort();
+    names
+}
+
+/// The file of a scenario given by name (`femoral_volunteer_1`, looked up as
+/// `scenarios/NAME.yaml` from `start` upwards, e.g. the procedure's file) or by
+/// path (anything with a `/` or ending in `.yaml` / `.yml`, taken as written).
+pub fn resolve_scenario(name: &str, start: &Path) -> Result<PathBuf, Diagnostic> {
+    let here = Loc { file: format!("scenario '{name}'").into(), line: 0, col: 0 };
+    let looks_like_path = name.contains('/') || name.ends_with(".yaml") || name.ends_with(".yml");
+    if looks_like_path {
+        let p = PathBuf::from(name);
+        return if p.is_file() {
+            Ok(p)
+        } else {
+            Err(Diagnostic::new(&here, format!("no scenario file {name}")).hint("check the path"))
+        };
+    }
+    let Some(dir) = find_scenarios_dir(start) else {
+        return Err(Diagnostic::new(&here, format!("no scenarios/ directory in {} or above it", start.display()))
+            .hint("run from the project, or give the scenario's path"));
+    };
+    for ext in ["yaml", "yml"] {
+        let p = dir.join(format!("{name}.{ext}"));
+        if p.is_file() {
+            return Ok(p);
+        }
+    }
+    let names = scenario_names(&dir);
+    let hint = did_you_mean(name, names.iter().map(String::as_str))
+        .map(|s| format!("did you mean '{s}'?"))
+        .unwrap_or_else(|| format!("the scenarios in {} are: {}", dir.display(), names.join(", ")));
+    Err(Diagnostic::new(&here, format!("unknown scenario '{name}'")).hint(hint))
+}
+
+/// Resolve a scenario by name or path (see [`resolve_scenario`]) and build its
+/// world: what `sonotree run --scenario NAME --seed N` needs in one call.
+pub fn world_from_name(name: &str, start: &Path, seed_override: Option<u64>) -> Result<SimWorld, Diagnostics> {
+    let path = resolve_scenario(name, start).map_err(|d| Diagnostics(vec![d]))?;
+    world_from_file(&path, seed_override)
+}
+
+/// The walker: collects diagnostics while filling the spec.
+#[derive(Default)]
+struct Cx {
+    diags: Diagnostics,
+}
+
+/// A three-component value's parts: (value SI, location) each.
+type Vec3 = [f64; 3];
+
+impl Cx {
+    fn err(&mut self, loc: &Loc, msg: impl Into<String>) -> &mut Diagnostic {
+        self.diags.push(Diagnostic::new(loc, msg));
+        let last = self.diags.0.len() - 1;
+        &mut self.diags.0[last]
+    }
+
+    /// The entries of a mapping, with unknown keys reported.
+    fn fields<'a>(&mut self, node: &'a Node, what: &str, allowed: &[&str]) -> &'a [(Key, Node)] {
+        let Some(map) = node.as_map() else {
+            self.err(&node.loc, format!("`{what}:` is a mapping, found {}", node.describe())).hint =
+                Some(format!("its keys are: {}", allowed.join(", ")));
+            return &[];
+        };
+        for (k, _) in map {
+            if !allowed.contains(&k.name.as_str()) {
+                let hint = did_you_mean(&k.name, allowed.iter().copied())
+                    .map(|s| format!("did you mean '{s}'?"))
+                    .unwrap_or_else(|| format!("`{what}:` has the keys {}", allowed.join(", ")));
+                self.err(&k.loc, format!("unknown key '{}' in `{what}:`", k.name)).hint = Some(hint);
+            }
+        }
+        map
+    }
+
+    /// A quantity of the given unit's dimension, in SI.
+    fn quantity(&mut self, v: &Node, name: &str, unit: Unit) -> Option<f64> {
+        let dim = unit.dim;
+        let Some(text) = v.scalar_text().filter(|_| !matches!(v.value, Yaml::Bool(_))) else {
+            self.err(&v.loc, format!("'{name}' needs a {dim}, found {}", v.describe())).hint =
+                Some(format!("write a number and a unit, e.g. 5 {}", unit.example));
+            return None;
+        };
+        match parse_quantity(&text) {
+            Ok(q) if q.dim == dim => Some(q.si),
+            Ok(q) if q.dim.is_none() => {
+                let x = fmt_num(q.si);
+                self.err(&v.loc, format!("'{name}: {text}' has no unit (write {x} {})", unit.example)).hint =
+                    Some(format!("'{name}' is a {dim}"));
+                None
+            }
+            Ok(q) => {
+                self.err(&v.loc, format!("'{name}' is a {dim}, found a {} ({q})", q.dim)).hint =
+                    Some(format!("write it in {}", unit.example));
+                None
+            }
+            Err(e) => {
+                self.err(&v.loc, format!("'{name}': {e}")).hint = Some(format!("e.g. 5 {}", unit.example));
+                None
+            }
+        }
+    }
+
+    /// A quantity that must be > 0 (or >= 0 with `zero_ok`).
+    fn positive(&mut self, v: &Node, name: &str, unit: Unit, zero_ok: bool) -> Option<f64> {
+        let x = self.quantity(v, name, unit)?;
+        if x > 0.0 || (zero_ok && x == 0.0) {
+            Some(x)
+        } else {
+            let what = if zero_ok { "zero or positive" } else { "positive" };
+            self.err(&v.loc, format!("'{name}' must be {what}, got {}", v.scalar_text().unwrap_or_default()));
+            None
+        }
+    }
+
+    /// A plain number (a ratio or a grey level): no unit, or a percentage.
+    fn plain(&mut self, v: &Node, name: &str) -> Option<f64> {
+        let parsed = v.scalar_text().filter(|_| !matches!(v.value, Yaml::Bool(_))).map(|t| parse_quantity(&t));
+        match parsed {
+            Some(Ok(q)) if q.dim.is_none() => Some(q.si),
+            Some(Ok(q)) => {
+                self.err(&v.loc, format!("'{name}' is a plain number, found a {} ({q})", q.dim)).hint =
+                    Some("write the number alone, e.g. 0.5".into());
+                None
+            }
+            _ => {
+                self.err(&v.loc, format!("'{name}' needs a plain number, found {}", v.describe()));
+                None
+            }
+        }
+    }
+
+    fn plain_non_negative(&mut self, v: &Node, name: &str) -> Option<f64> {
+        let x = self.plain(v, name)?;
+        if x < 0.0 {
+            self.err(&v.loc, format!("'{name}' must be zero or positive"));
+            return None;
+        }
+        Some(x)
+    }
+
+    /// A whole number in [0, max].
+    fn count(&mut self, v: &Node, name: &str, max: i64) -> Option<i64> {
+        match v.value {
+            Yaml::Int(i) if (0..=max).contains(&i) => Some(i),
+            _ => {
+                self.err(&v.loc, format!("'{name}' needs a whole number from 0 to {max}, found {}", v.describe()));
+                None
+            }
+        }
+    }
+
+    /// A count of pixels or frames: a whole number, with or without its unit.
+    fn count_with_unit(&mut self, v: &Node, name: &str, unit: Option<Unit>, max: i64) -> Option<i64> {
+        if let Yaml::Int(i) = v.value
+            && (0..=max).contains(&i)
+        {
+            return Some(i);
+        }
+        let q = v.scalar_text().filter(|_| !matches!(v.value, Yaml::Bool(_))).map(|t| parse_quantity(&t));
+        match (q, unit) {
+            (Some(Ok(q)), Some(u)) if q.dim == u.dim && q.si.fract() == 0.0 && (0.0..=max as f64).contains(&q.si) => {
+                Some(q.si as i64)
+            }
+            _ => {
+                let u = unit.map(|u| format!(" (or '12 {}')", u.example)).unwrap_or_default();
+                self.err(&v.loc, format!("'{name}' needs a whole number from 0 to {max}{u}, found {}", v.describe()));
+                None
+            }
+        }
+    }
+
+    fn text<'a>(&mut self, v: &'a Node, name: &str) -> Option<&'a str> {
+        let s = v.as_str();
+        if s.is_none() {
+            self.err(&v.loc, format!("'{name}' needs text, found {}", v.describe()));
+        }
+        s
+    }
+
+    /// One of `options`, with a did-you-mean hint.
+    fn choice<'a>(&mut self, v: &Node, name: &str, options: &[&'a str]) -> Option<&'a str> {
+        let t = self.text(v, name)?;
+        if let Some(o) = options.iter().find(|o| **o == t) {
+            return Some(o);
+        }
+        let hint = did_you_mean(t, options.iter().copied())
+            .map(|s| format!("did you mean '{s}'?"))
+            .unwrap_or_else(|| format!("one of: {}", options.join(", ")));
+        self.err(&v.loc, format!("unknown {name} '{t}'")).hint = Some(hint);
+        None
+    }
+
+    fn boolean(&mut self, v: &Node, name: &str) -> Option<bool> {
+        match v.value {
+            Yaml::Bool(b) => Some(b),
+            _ => {
+                self.err(&v.loc, format!("'{name}' needs true or false, found {}", v.describe()));
+                None
+            }
+        }
+    }
+
+    /// Three quantities: `[1 mm, 2 mm, 3 mm]` or `"1, 2, 3 mm"`.
+    fn vec3(&mut self, v: &Node, name: &str, unit: Unit) -> Option<Vec3> {
+        if let Some(items) = v.as_seq() {
+            if items.len() != 3 {
+                self.err(&v.loc, format!("'{name}' needs 3 values, found {}", items.len())).hint =
+                    Some(format!("e.g. [1 {u}, 2 {u}, 3 {u}]", u = unit.example));
+                return None;
+            }
+            let xs: Vec<Option<f64>> = items.iter().map(|i| self.quantity(i, name, unit)).collect();
+            return Some([xs[0]?, xs[1]?, xs[2]?]);
+        }
+        if let Some(t) = v.as_str().filter(|t| t.contains(',')) {
+            let parts: Vec<&str> = t.split(',').map(str::trim).collect();
+            let last = parts.last().copied().unwrap_or("");
+            let unit_at = last.find(|c: char| c.is_alphabetic() || c == '%' || c == '/');
+            let unit_text = unit_at.map(|i| last[i..].trim()).unwrap_or("");
+            if parts.len() != 3 || unit_text.is_empty() {
+                self.err(&v.loc, format!("'{name}: {t}' needs 3 values and a unit after the last")).hint =
+                    Some(format!("e.g. \"1, 2, 3 {}\"", unit.example));
+                return None;
+            }
+            let mut out = [0.0; 3];
+            for (k, p) in parts.iter().enumerate() {
+                let p = if k == 2 { p[..unit_at.unwrap_or(p.len())].trim() } else { p };
+                let whole = Node { loc: v.loc.clone(), value: Yaml::Str(format!("{p} {unit_text}")) };
+                out[k] = self.quantity(&whole, name, unit)?;
+            }
+            return Some(out);
+        }
+        self.err(&v.loc, format!("'{name}' needs 3 values, found {}", v.describe())).hint =
+            Some(format!("e.g. [1 {u}, 2 {u}, 3 {u}] or \"1, 2, 3 {u}\"", u = unit.example));
+        None
+    }
+
+    /// One quantity for all three wrist joints, or three.
+    fn triple(&mut self, v: &Node, name: &str, unit: Unit) -> Option<Vec3> {
+        if v.as_seq().is_some() { self.vec3(v, name, unit) } else { self.quantity(v, name, unit).map(|x| [x; 3]) }
+    }
+
+    fn pose(&mut self, v: &Node, what: &str) -> Option<PoseSpec> {
+        let mut p = PoseSpec::default();
+        let mut ok = true;
+        for (k, val) in self.fields(v, what, &["xyz", "rpy"]) {
+            match k.name.as_str() {
+                "xyz" => match self.vec3(val, "xyz", MM) {
+                    Some(x) => p.xyz_m = x,
+                    None => ok = false,
+                },
+                "rpy" => match self.vec3(val, "rpy", DEG) {
+                    Some(x) => p.rpy_rad = x,
+                    None => ok = false,
+                },
+                _ => ok = false,
+            }
+        }
+        ok.then_some(p)
+    }
+
+    fn scenario(&mut self, file: &str, doc: &Node) -> Option<ScenarioSpec> {
+        if doc.as_map().is_none() {
+            self.err(&doc.loc, format!("a scenario file is a mapping, found {}", doc.describe())).hint =
+                Some("scenario: my_scenario\npreset: femoral_leg_1".into());
+            return None;
+        }
+        // The preset first: everything else overrides it. A missing or unknown
+        // preset is reported, and the rest is still checked against a stand-in.
+        let mut failed = false;
+        let preset = match doc.get("preset") {
+            Some(v) => match self.choice(v, "preset", presets::NAMES) {
+                Some(n) => presets::by_name(n),
+                None => None,
+            },
+            None => {
+                self.err(&doc.loc, "a scenario needs `preset:`").hint =
+                    Some(format!("start from one of: {}", presets::NAMES.join(", ")));
+                None
+            }
+        };
+        let mut spec = preset.unwrap_or_else(|| {
+            failed = true;
+            presets::femoral_leg(1)
+        });
+        spec.name = Path::new(file).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        for (k, v) in self.fields(doc, "scenario file", TOP_KEYS) {
+            match k.name.as_str() {
+                "scenario" => {
+                    if let Some(t) = v.scalar_text().filter(|t| !t.trim().is_empty()) {
+                        spec.name = t;
+                    } else {
+                        self.err(&v.loc, "'scenario' needs a name");
+                    }
+                }
+                "description" => {
+                    self.text(v, "description");
+                }
+                "seed" => match v.value {
+                    Yaml::Int(i) if i >= 0 => spec.seed = i as u64,
+                    _ => {
+                        self.err(&v.loc, format!("'seed' needs a whole number >= 0, found {}", v.describe()));
+                    }
+                },
+                "period" => {
+                    if let Some(p) = self.positive(v, "period", S, false) {
+                        spec.period_s = p;
+                    }
+                }
+                "devices" => spec.devices = self.devices(v),
+                "phantom_pose" => spec.t_base_phantom = self.pose(v, "phantom_pose"),
+                "phantom" => self.phantom(v, &mut spec.phantom),
+                "arm" => self.arm(v, &mut spec),
+                "probe" => self.probe(v, &mut spec.probe),
+                "contact" => self.contact(v, &mut spec.contact),
+                "sensors" => self.sensors(v, &mut spec.sensors),
+                "faults" => spec.faults = self.faults(v),
+                _ => {}
+            }
+        }
+        (!failed).then_some(spec)
+    }
+
+    fn device(&mut self, v: &Node, name: &str) -> Option<Device> {
+        Some(match self.choice(v, name, DEVICE_NAMES)? {
+            "arm" => Device::Arm,
+            "probe" => Device::Probe,
+            "force" => Device::Force,
+            "fsr" => Device::Fsr,
+            _ => Device::Imu,
+        })
+    }
+
+    fn devices(&mut self, v: &Node) -> Option<Vec<Device>> {
+        let Some(items) = v.as_seq() else {
+            self.err(&v.loc, format!("`devices:` is a list, found {}", v.describe())).hint =
+                Some(format!("e.g. [{}]", DEVICE_NAMES.join(", ")));
+            return None;
+        };
+        let mut out = Vec::new();
+        for i in items {
+            if let Some(d) = self.device(i, "device") {
+                if out.contains(&d) {
+                    self.err(&i.loc, format!("device '{}' is listed twice", i.as_str().unwrap_or_default()));
+                } else {
+                    out.push(d);
+                }
+            }
+        }
+        Some(out)
+    }
+
+    fn phantom(&mut self, v: &Node, ph: &mut PhantomSpec) {
+        let keys = &["size", "surface", "attenuation_db_per_cm", "heart_rate", "vessels", "inclusions"];
+        let fields = self.fields(v, "phantom", keys);
+        // The surface first: vessel and inclusion depths are measured below it.
+        if let Some((_, s)) = fields.iter().find(|(k, _)| k.name == "surface")
+            && let Some(surface) = self.surface(s)
+        {
+            ph.surface = surface;
+        }
+        for (k, val) in fields {
+            match k.name.as_str() {
+                "size" => {
+                    if let Some(s) = self.vec3(val, "size", MM) {
+                        if s.iter().all(|x| *x > 0.0) {
+                            ph.size_m = s;
+                        } else {
+                            self.err(&val.loc, "every side of the phantom `size:` must be positive");
+                        }
+                    }
+                }
+                "attenuation_db_per_cm" => {
+                    if let Some(a) = self.plain(val, "attenuation_db_per_cm") {
+                        if a >= 0.0 {
+                            ph.attenuation_db_per_cm = a;
+                        } else {
+                            self.err(&val.loc, "'attenuation_db_per_cm' must be zero or positive");
+                        }
+                    }
+                }
+                "heart_rate" => {
+                    if let Some(h) = self.positive(val, "heart_rate", HZ, true) {
+                        ph.heart_rate_hz = h;
+                    }
+                }
+                "vessels" => self.vessels(val, ph),
+                "inclusions" => {
+                    if let Some(list) = self.inclusions(val, ph.surface) {
+                        ph.inclusions = list;
+                    }
+                }
+                _ => {}
+            }
+        }
+    }
+
+    fn surface(&mut self, v: &Node) -> Option<SurfaceSpec> {
+        if v.as_str() == Some("plane") {
+            return Some(SurfaceSpec::Plane);
+        }
+        let shapes = &["cylinder", "sphere"];
+        let Some(map) = v.as_map().filter(|m| m.len() == 1) else {
+            self.err(&v.loc, "`surface:` is `plane`, `{ cylinder: RADIUS }` or `{ sphere: RADIUS }`").hint =
+                Some("e.g. surface: { cylinder: 85 mm }".into());
+            return None;
+        };
+        let (k, r) = &map[0];
+        if !shapes.contains(&k.name.as_str()) {
+            let hint = did_you_mean(&k.name, shapes.iter().copied())
+                .map(|s| format!("did you mean '{s}'?"))
+                .unwrap_or_else(|| "plane, cylinder or sphere".into());
+            self.err(&k.loc, format!("unknown surface '{}'", k.name)).hint = Some(hint);
+            return None;
+        }
+        let radius_m = self.positive(r, &k.name, MM, false)?;
+        Some(if k.name == "cylinder" { SurfaceSpec::Cylinder { radius_m } } else { SurfaceSpec::Sphere { radius_m } })
+    }
+
+    /// `[x, y, depth]` below `surface` -> phantom-frame point.
+    fn point_below(&mut self, v: &Node, name: &str, surface: SurfaceSpec) -> Option<[f64; 3]> {
+        let [x, y, d] = self.vec3(v, name, MM)?;
+        Some([x, y, surface_z(surface, x, y) - d])
+    }
+
+    fn vessels(&mut self, v: &Node, ph: &mut PhantomSpec) {
+        let Some(items) = v.as_seq() else {
+            self.err(&v.loc, format!("`vessels:` is a list, found {}", v.describe()));
+            return;
+        };
+        let keys = &["name", "kind", "centerline", "radius", "radii", "wall", "peak_velocity", "remove"];
+        for item in items {
+            let fields = self.fields(item, "vessels", keys);
+            let Some(name) = item.get("name").and_then(|n| self.text(n, "name")) else {
+                if item.get("name").is_none() && item.as_map().is_some() {
+                    self.err(&item.loc, "a vessel needs `name:`").hint =
+                        Some("the name of a preset vessel to change, or a new one".into());
+                }
+                continue;
+            };
+            let existing = ph.vessels.iter().position(|x| x.name == name);
+            if let Some(r) = item.get("remove")
+                && self.boolean(r, "remove") == Some(true)
+            {
+                match existing {
+                    Some(i) => {
+                        ph.vessels.remove(i);
+                    }
+                    None => {
+                        let names: Vec<&str> = ph.vessels.iter().map(|x| x.name.as_str()).collect();
+                        let hint = did_you_mean(name, names.iter().copied())
+                            .map(|s| format!("did you mean '{s}'?"))
+                            .unwrap_or_else(|| format!("the phantom's vessels: {}", names.join(", ")));
+                        self.err(&r.loc, format!("cannot remove '{name}': the phantom has no such vessel")).hint =
+                            Some(hint);
+                    }
+                }
+                continue;
+            }
+            let mut vs = match existing {
+                Some(i) => ph.vessels[i].clone(),
+                None => VesselSpec {
+                    name: name.to_string(),
+                    kind: VesselKind::Artery,
+                    points_m: vec![],
+                    radii_m: vec![],
+                    wall_thickness_m: 0.6e-3,
+                    peak_velocity_m_per_s: f64::NAN,
+                },
+            };
+            let mut ok = true;
+            let (mut radius, mut radii) = (None, None);
+            for (k, val) in fields {
+                match k.name.as_str() {
+                    "kind" => match self.choice(val, "vessel kind", &["artery", "vein"]) {
+                        Some("vein") => vs.kind = VesselKind::Vein,
+                        Some(_) => vs.kind = VesselKind::Artery,
+                        None => ok = false,
+                    },
+                    "centerline" => match val.as_seq() {
+                        Some(pts) if pts.len() >= 2 => {
+                            let p: Vec<_> = pts.iter().map(|p| self.point_below(p, "centerline", ph.surface)).collect();
+                            match p.into_iter().collect::<Option<Vec<_>>>() {
+                                Some(p) => vs.points_m = p,
+                                None => ok = false,
+                            }
+                        }
+                        _ => {
+                            self.err(&val.loc, "`centerline:` is a list of at least 2 points [x, y, depth]").hint =
+                                Some("e.g. centerline: [\"0, -50, 15 mm\", \"0, 50, 18 mm\"]".into());
+                            ok = false;
+                        }
+                    },
+                    "radius" => {
+                        radius = self.positive(val, "radius", MM, false);
+                        ok &= radius.is_some();
+                    }
+                    "radii" => match val.as_seq() {
+                        Some(rs) => {
+                            let r: Vec<_> = rs.iter().map(|r| self.positive(r, "radii", MM, false)).collect();
+                            radii = r.into_iter().collect::<Option<Vec<_>>>().map(|r| (r, val.loc.clone()));
+                            ok &= radii.is_some();
+                        }
+                        None => {
+                            self.err(&val.loc, "`radii:` is a list, one radius per centerline point");
+                            ok = false;
+                        }
+                    },
+                    "wall" => match self.positive(val, "wall", MM, true) {
+                        Some(w) => vs.wall_thickness_m = w,
+                        None => ok = false,
+                    },
+                    "peak_velocity" => match self.positive(val, "peak_velocity", SPEED, true) {
+                        Some(p) => vs.peak_velocity_m_per_s = p,
+                        None => ok = false,
+                    },
+                    _ => {}
+                }
+            }
+            if !ok {
+                continue;
+            }
+            let n = vs.points_m.len();
+            if n == 0 {
+                self.err(&item.loc, format!("new vessel '{name}' needs `centerline:`")).hint =
+                    Some("a list of [x, y, depth] points, depth below the surface".into());
+                continue;
+            }
+            match (radius, radii) {
+                (Some(_), Some((_, loc))) => {
+                    self.err(&loc, "give `radius:` or `radii:`, not both");
+                    continue;
+                }
+                (Some(r), None) => vs.radii_m = vec![r; n],
+                (None, Some((r, loc))) => {
+                    if r.len() != n {
+                        self.err(&loc, format!("{} radii for {n} centerline points", r.len())).hint =
+                            Some("give one radius per point, or `radius:` for all".into());
+                        continue;
+                    }
+                    vs.radii_m = r;
+                }
+                (None, None) if existing.is_none() => {
+                    self.err(&item.loc, format!("new vessel '{name}' needs `radius:` or `radii:`"));
+                    continue;
+                }
+                (None, None) if vs.radii_m.len() != n => {
+                    // A new centreline for a preset vessel: keep its mean radius.
+                    let mean = vs.radii_m.iter().sum::<f64>() / vs.radii_m.len().max(1) as f64;
+                    vs.radii_m = vec![mean; n];
+                }
+                (None, None) => {}
+            }
+            if vs.peak_velocity_m_per_s.is_nan() {
+                vs.peak_velocity_m_per_s = if vs.kind == VesselKind::Artery { 0.6 } else { 0.15 };
+            }
+            match existing {
+                Some(i) => ph.vessels[i] = vs,
+                None => ph.vessels.push(vs),
+            }
+        }
+    }
+
+    fn inclusions(&mut self, v: &Node, surface: SurfaceSpec) -> Option<Vec<InclusionSpec>> {
+        let Some(items) = v.as_seq() else {
+            self.err(&v.loc, format!("`inclusions:` is a list, found {}", v.describe()));
+            return None;
+        };
+        let keys = &["center", "semi_axes", "diameter", "rpy", "echogenicity"];
+        let mut out = Vec::new();
+        for item in items {
+            let fields = self.fields(item, "inclusions", keys);
+            let mut inc = InclusionSpec { pose: PoseSpec::default(), semi_axes_m: [0.0; 3], echogenicity: 0.4 };
+            let (mut ok, mut centre, mut size) = (true, false, false);
+            for (k, val) in fields {
+                match k.name.as_str() {
+                    "center" => match self.point_below(val, "center", surface) {
+                        Some(p) => (inc.pose.xyz_m, centre) = (p, true),
+                        None => ok = false,
+                    },
+                    "semi_axes" | "diameter" if size => {
+                        self.err(&k.loc, "give `semi_axes:` or `diameter:`, not both");
+                        ok = false;
+                    }
+                    "semi_axes" => match self.vec3(val, "semi_axes", MM) {
+                        Some(a) if a.iter().all(|x| *x > 0.0) => (inc.semi_axes_m, size) = (a, true),
+                        Some(_) => {
+                            self.err(&val.loc, "every semi-axis must be positive");
+                            ok = false;
+                        }
+                        None => ok = false,
+                    },
+                    "diameter" => match self.positive(val, "diameter", MM, false) {
+                        Some(d) => (inc.semi_axes_m, size) = ([d / 2.0; 3], true),
+                        None => ok = false,
+                    },
+                    "rpy" => match self.vec3(val, "rpy", DEG) {
+                        Some(r) => inc.pose.rpy_rad = r,
+                        None => ok = false,
+                    },
+                    "echogenicity" => match self.plain(val, "echogenicity") {
+                        Some(e) if e >= 0.0 => inc.echogenicity = e,
+                        Some(_) => {
+                            self.err(&val.loc, "'echogenicity' must be zero or positive");
+                            ok = false;
+                        }
+                        None => ok = false,
+                    },
+                    _ => {}
+                }
+            }
+            if item.as_map().is_some() && (!centre || !size) {
+                self.err(&item.loc, "an inclusion needs `center:` and `semi_axes:` or `diameter:`");
+                ok = false;
+            }
+            if ok {
+                out.push(inc);
+            }
+        }
+        Some(out)
+    }
+
+    fn arm(&mut self, v: &Node, spec: &mut ScenarioSpec) {
+        let keys = &["model", "start", "flange_probe", "backlash", "compliance", "probe_mass", "command_timeout"];
+        let fields = self.fields(v, "arm", keys);
+        // The model first: it resets the arm's defaults the other keys override.
+        if let Some((_, m)) = fields.iter().find(|(k, _)| k.name == "model") {
+            let model = match self.choice(m, "arm model", &["kuka_iiwa14", "ur5", "dvrk_psm"]) {
+                Some("kuka_iiwa14") => Some(ArmModel::KukaIiwa14),
+                Some("ur5") => Some(ArmModel::Ur5),
+                Some(_) => Some(ArmModel::DvrkPsm),
+                None => None,
+            };
+            if let Some(model) = model.filter(|m| *m != spec.arm.model) {
+                spec.arm = ArmSpec::new(model, spec.arm.start_probe_in_phantom);
+            }
+        }
+        let surface = spec.phantom.surface;
+        let arm = &mut spec.arm;
+        for (k, val) in fields {
+            match k.name.as_str() {
+                "start" => {
+                    if let Some(p) = self.start(val, surface) {
+                        arm.start_probe_in_phantom = p;
+                    }
+                }
+                "flange_probe" => {
+                    if let Some(p) = self.pose(val, "flange_probe") {
+                        arm.t_flange_probe = p;
+                    }
+                }
+                "backlash" => {
+                    if let Some(b) = self.triple(val, "backlash", DEG) {
+                        arm.backlash_rad = b;
+                    }
+                }
+                "compliance" => {
+                    if let Some(c) = self.triple(val, "compliance", COMPLIANCE) {
+                        arm.compliance_rad_per_nm = c;
+                    }
+                }
+                "probe_mass" => {
+                    if let Some(m) = self.positive(val, "probe_mass", KG, true) {
+                        arm.probe_mass_kg = m;
+                    }
+                }
+                "command_timeout" => {
+                    if let Some(t) = self.positive(val, "command_timeout", S, true) {
+                        arm.command_timeout_s = t;
+                    }
+                }
+                _ => {}
+            }
+        }
+    }
+
+    /// `{ x, y, above }` (probe pointing down over the surface) or `{ xyz, rpy }`.
+    fn start(&mut self, v: &Node, surface: SurfaceSpec) -> Option<PoseSpec> {
+        if v.get("xyz").is_some() || v.get("rpy").is_some() {
+            return self.pose(v, "start");
+        }
+        let fields = self.fields(v, "start", &["x", "y", "above", "xyz", "rpy"]);
+        let (mut x, mut y, mut above) = (None, None, None);
+        for (k, val) in fields {
+            match k.name.as_str() {
+                "x" => x = self.quantity(val, "x", MM),
+                "y" => y = self.quantity(val, "y", MM),
+                "above" => above = self.quantity(val, "above", MM),
+                _ => {}
+            }
+        }
+        if v.as_map().is_some()
+            && fields.iter().filter(|(k, _)| ["x", "y", "above"].contains(&k.name.as_str())).count() < 3
+        {
+            self.err(&v.loc, "`start:` needs x, y and above (or xyz and rpy)").hint =
+                Some("e.g. start: { x: 0 mm, y: -100 mm, above: 5 mm }".into());
+            return None;
+        }
+        let (x, y, above) = (x?, y?, above?);
+        Some(PoseSpec::new([x, y, surface_z(surface, x, y) + above], [std::f64::consts::PI, 0.0, 0.0]))
+    }
+
+    fn probe(&mut self, v: &Node, p: &mut ProbeSpec) {
+        let keys = &[
+            "width",
+            "depth",
+            "spacing",
+            "pixels",
+            "face_thickness",
+            "bmode_rate",
+            "doppler_rate",
+            "speckle_cell",
+            "gain_grey",
+            "noise_grey",
+        ];
+        let fields = self.fields(v, "probe", keys);
+        let mut spacing = None;
+        let mut pixels = None;
+        for (k, val) in fields {
+            match k.name.as_str() {
+                "width" => set(&mut p.width_m, self.positive(val, "width", MM, false)),
+                "depth" => set(&mut p.depth_m, self.positive(val, "depth", MM, false)),
+                "spacing" => spacing = self.positive(val, "spacing", MM, false),
+                "pixels" => match val.as_seq() {
+                    Some([a, b]) => {
+                        let w = self.count_with_unit(a, "pixels", Some(PX), 4096);
+                        let h = self.count_with_unit(b, "pixels", Some(PX), 4096);
+                        match (w, h) {
+                            (Some(w), Some(h)) if w > 0 && h > 0 => pixels = Some((w as u32, h as u32)),
+                            (Some(_), Some(_)) => {
+                                self.err(&val.loc, "an image needs at least 1 pixel each way");
+                            }
+                            _ => {}
+                        }
+                    }
+                    _ => {
+                        self.err(&val.loc, "`pixels:` is [width, height], e.g. [512 px, 512 px]");
+                    }
+                },
+                "face_thickness" => set(&mut p.face_thickness_m, self.positive(val, "face_thickness", MM, false)),
+                "bmode_rate" => set(&mut p.bmode_rate_hz, self.positive(val, "bmode_rate", HZ, false)),
+                "doppler_rate" => set(&mut p.doppler_rate_hz, self.positive(val, "doppler_rate", HZ, true)),
+                "speckle_cell" => match self.vec3(val, "speckle_cell", MM) {
+                    Some(c) if c.iter().all(|x| *x > 0.0) => p.speckle_cell_m = c,
+                    Some(_) => {
+                        self.err(&val.loc, "every speckle cell side must be positive");
+                    }
+                    None => {}
+                },
+                "gain_grey" => set(&mut p.gain_grey, self.plain_non_negative(val, "gain_grey")),
+                "noise_grey" => set(&mut p.noise_grey, self.plain_non_negative(val, "noise_grey")),
+                _ => {}
+            }
+        }
+        if let Some(s) = spacing {
+            let (w, h) = ((p.width_m / s).round(), (p.depth_m / s).round());
+            if (1.0..=4096.0).contains(&w) && (1.0..=4096.0).contains(&h) {
+                (p.width_px, p.height_px) = (w as u32, h as u32);
+            } else if let Some((_, sv)) = fields.iter().find(|(k, _)| k.name == "spacing") {
+                self.err(&sv.loc, format!("this spacing gives a {w} x {h} pixel image; 1 to 4096 per side fit"));
+            }
+        }
+        if let Some((w, h)) = pixels {
+            (p.width_px, p.height_px) = (w, h);
+        }
+    }
+
+    fn contact(&mut self, v: &Node, c: &mut ContactSpec) {
+        for (k, val) in self.fields(v, "contact", &["stiffness", "damping", "coupling_gap"]) {
+            match k.name.as_str() {
+                "stiffness" => set(&mut c.stiffness_n_per_m, self.positive(val, "stiffness", STIFFNESS, true)),
+                "damping" => set(&mut c.damping_n_s_per_m, self.positive(val, "damping", DAMPING, true)),
+                "coupling_gap" => set(&mut c.coupling_gap_m, self.positive(val, "coupling_gap", MM, true)),
+                _ => {}
+            }
+        }
+    }
+
+    fn sensors(&mut self, v: &Node, s: &mut SensorSpec) {
+        let keys = &[
+            "force_bias",
+            "force_noise",
+            "torque_noise",
+            "fsr_noise",
+            "fsr_drift",
+            "fsr_gain",
+            "imu_gravity_noise",
+            "imu_gyro_noise",
+            "silent_after_periods",
+        ];
+        for (k, val) in self.fields(v, "sensors", keys) {
+            match k.name.as_str() {
+                "force_bias" => set(&mut s.force_bias_probe_n, self.vec3(val, "force_bias", N)),
+                "force_noise" => set(&mut s.force_noise_n, self.positive(val, "force_noise", N, true)),
+                "torque_noise" => set(&mut s.torque_noise_nm, self.positive(val, "torque_noise", NM, true)),
+                "fsr_noise" => set(&mut s.fsr_noise_n, self.positive(val, "fsr_noise", N, true)),
+                "fsr_drift" => set(&mut s.fsr_drift_n_per_s, self.quantity(val, "fsr_drift", FORCE_RATE)),
+                "fsr_gain" => set(&mut s.fsr_gain, self.plain(val, "fsr_gain")),
+                "imu_gravity_noise" => {
+                    set(&mut s.imu_gravity_noise_mps2, self.positive(val, "imu_gravity_noise", ACCEL, true))
+                }
+                "imu_gyro_noise" => {
+                    set(&mut s.imu_gyro_noise_rad_per_s, self.positive(val, "imu_gyro_noise", ANGULAR_SPEED, true))
+                }
+                "silent_after_periods" => match self.count(val, "silent_after_periods", 1_000_000) {
+                    Some(n) if n > 0 => s.silent_after_periods = n as u32,
+                    Some(_) => {
+                        self.err(&val.loc, "'silent_after_periods' must be at least 1");
+                    }
+                    None => {}
+                },
+                _ => {}
+            }
+        }
+    }
+
+    fn faults(&mut self, v: &Node) -> Vec<FaultSpec> {
+        let Some(items) = v.as_seq() else {
+            self.err(&v.loc, format!("`faults:` is a list, found {}", v.describe())).hint =
+                Some("faults:\n  - at: 5 s\n    force_spike: { force: 25 N, duration: 200 ms }".into());
+            return vec![];
+        };
+        let mut allowed = vec!["at"];
+        allowed.extend_from_slice(FAULT_KINDS);
+        let mut out = Vec::new();
+        for item in items {
+            let fields = self.fields(item, "faults", &allowed);
+            if item.as_map().is_none() {
+                continue;
+            }
+            let at = match item.get("at") {
+                Some(a) => self.positive(a, "at", S, true),
+                None => {
+                    self.err(&item.loc, "a fault needs `at:` (when it starts)").hint = Some("e.g. at: 5 s".into());
+                    None
+                }
+            };
+            let kinds: Vec<&(Key, Node)> =
+                fields.iter().filter(|(k, _)| FAULT_KINDS.contains(&k.name.as_str())).collect();
+            let kind = match kinds.as_slice() {
+                [(k, body)] => self.fault_kind(&k.name, body),
+                [] => {
+                    if fields.iter().all(|(k, _)| allowed.contains(&k.name.as_str())) {
+                        self.err(&item.loc, "a fault needs one kind").hint =
+                            Some(format!("one of: {}", FAULT_KINDS.join(", ")));
+                    }
+                    None
+                }
+                [_, (k, _), ..] => {
+                    self.err(&k.loc, "one fault kind per list entry").hint =
+                        Some("give each fault its own `- at: ...` entry".into());
+                    None
+                }
+            };
+            if let (Some(at_s), Some(kind)) = (at, kind) {
+                out.push(FaultSpec { at_s, kind });
+            }
+        }
+        out
+    }
+
+    fn fault_kind(&mut self, kind: &str, body: &Node) -> Option<FaultKind> {
+        let keys: &[&str] = match kind {
+            "force_spike" => &["force", "duration"],
+            "drop_frames" => &["periods"],
+            "probe_lifted" => &["height", "duration"],
+            _ => &["device", "duration"],
+        };
+        let fields = self.fields(body, kind, keys);
+        body.as_map()?;
+        let mut missing = false;
+        let mut need = |cx: &mut Cx, key: &str| -> Option<&Node> {
+            let n = fields.iter().find(|(k, _)| k.name == key).map(|(_, v)| v);
+            if n.is_none() {
+                missing = true;
+                cx.err(&body.loc, format!("`{kind}:` needs `{key}:`")).hint =
+                    Some(format!("its keys: {}", keys.join(", ")));
+            }
+            n
+        };
+        let out = match kind {
+            "force_spike" => {
+                let f = need(self, "force").and_then(|v| self.quantity(v, "force", N));
+                let d = need(self, "duration").and_then(|v| self.positive(v, "duration", S, true));
+                FaultKind::ForceSpike { force_n: f?, duration_s: d? }
+            }
+            "drop_frames" => {
+                let p = need(self, "periods").and_then(|v| {
+                    self.count_with_unit(v, "periods", Some(Unit { dim: Dim::FRAMES, example: "frames" }), 1_000_000)
+                });
+                FaultKind::DropFrames { periods: p? as u32 }
+            }
+            "probe_lifted" => {
+                let h = need(self, "height").and_then(|v| self.positive(v, "height", MM, true));
+                let d = need(self, "duration").and_then(|v| self.positive(v, "duration", S, true));
+                FaultKind::ProbeLifted { height_m: h?, duration_s: d? }
+            }
+            _ => {
+                let dev = need(self, "device").and_then(|v| self.device(v, "device"));
+                let d = need(self, "duration").and_then(|v| {
+                    if kind == "silent" && v.as_str() == Some("forever") {
+                        Some(f64::INFINITY)
+                    } else {
+                        self.positive(v, "duration", S, true)
+                    }
+                });
+                if kind == "nan" {
+                    FaultKind::NanReading { device: dev?, duration_s: d? }
+                } else {
+                    FaultKind::Silent { device: dev?, duration_s: d? }
+                }
+            }
+        };
+        (!missing).then_some(out)
+    }
+}
+
+/// Assign when the value checked out.
+fn set<T>(slot: &mut T, v: Option<T>) {
+    if let Some(v) = v {
+        *slot = v;
+    }
+}

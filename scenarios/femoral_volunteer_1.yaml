@@ -1,0 +1,10 @@
+# Femoral volunteer 1 (seed 002): superficial femoral artery 16 -> 22 mm deep
+# over 22 cm, radius 3.1 mm, lateral sway +-6 mm, the femoral vein medial to it;
+# thigh radius 85 mm; KUKA iiwa 14 with a linear probe (38 x 50 mm,
+# 0.098 mm/px, 25 Hz B-mode, 10 Hz Doppler). The probe starts transverse over
+# the artery at y = -90 mm, 5 mm above the skin.
+scenario: femoral_volunteer_1
+description: "thigh of volunteer 1, artery 16-22 mm deep, radius 3.1 mm"
+preset: femoral_leg_1
+seed: 100
+devices: [arm, probe, force, fsr, imu]

@@ -1,0 +1,10 @@
+# Femoral volunteer 3 (seed 002): superficial femoral artery 18 -> 15 mm deep
+# over 22 cm, radius 3.0 mm, lateral sway +-4 mm, the femoral vein medial to it;
+# thigh radius 80 mm; KUKA iiwa 14 with a linear probe (38 x 50 mm,
+# 0.098 mm/px, 25 Hz B-mode, 10 Hz Doppler). The probe starts transverse over
+# the artery at y = -90 mm, 5 mm above the skin.
+scenario: femoral_volunteer_3
+description: "thigh of volunteer 3, artery 18-15 mm deep, radius 3.0 mm"
+preset: femoral_leg_3
+seed: 102
+devices: [arm, probe, force, fsr, imu]

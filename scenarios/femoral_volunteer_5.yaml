@@ -1,0 +1,10 @@
+# Femoral volunteer 5 (seed 002): superficial femoral artery 15 -> 19 mm deep
+# over 22 cm, radius 3.3 mm, lateral sway +-10 mm, the femoral vein medial to it;
+# thigh radius 75 mm; KUKA iiwa 14 with a linear probe (38 x 50 mm,
+# 0.098 mm/px, 25 Hz B-mode, 10 Hz Doppler). The probe starts transverse over
+# the artery at y = -90 mm, 5 mm above the skin.
+scenario: femoral_volunteer_5
+description: "thigh of volunteer 5, artery 15-19 mm deep, radius 3.3 mm"
+preset: femoral_leg_5
+seed: 104
+devices: [arm, probe, force, fsr, imu]

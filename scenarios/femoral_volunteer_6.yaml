@@ -1,0 +1,10 @@
+# Femoral volunteer 6 (seed 002): superficial femoral artery 26 -> 21 mm deep
+# over 22 cm, radius 4.0 mm, lateral sway +-5 mm, the femoral vein medial to it;
+# thigh radius 120 mm; KUKA iiwa 14 with a linear probe (38 x 50 mm,
+# 0.098 mm/px, 25 Hz B-mode, 10 Hz Doppler). The probe starts transverse over
+# the artery at y = -90 mm, 5 mm above the skin.
+scenario: femoral_volunteer_6
+description: "thigh of volunteer 6, artery 26-21 mm deep, radius 4.0 mm"
+preset: femoral_leg_6
+seed: 105
+devices: [arm, probe, force, fsr, imu]

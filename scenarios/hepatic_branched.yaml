@@ -1,0 +1,21 @@
+# The branched vessel phantom of seed 003: a straight main vessel, a branch
+# leaving about 45 mm down it at about 65 deg that curves back parallel and then
+# bends down about 15 deg; 4-6 mm diameter; convex (spherical, R = 140 mm)
+# surface. Scanned by a dVRK PSM whose worn wrist (4 deg backlash, 2 rad/Nm)
+# makes encoder kinematics err by millimetres and degrees. The PSM has no
+# force/torque sensor: an FSR under the probe holder and the arm's joint-torque
+# estimate instead. The scanner has no colour Doppler.
+scenario: hepatic_branched
+description: seed 003 branched vessel phantom, dVRK PSM
+preset: hepatic_branched
+seed: 300
+devices: [arm, probe, fsr, imu]
+arm:
+  backlash: 4 deg
+  compliance: 2 rad/Nm
+  probe_mass: 150 g
+probe:
+  width: 25 mm
+  depth: 40 mm
+  pixels: [512 px, 512 px]
+  doppler_rate: 0 Hz
