@@ -2,7 +2,7 @@
 //!
 //! The metric code watches the blackboard entries the skills publish
 //! (`vessel_center`, `contact_force`, `scanned`, `corrective_moves`,
-//! `tracking_ms`) and compares them with the simulated world's truth. A
+//! `tracking_time`) and compares them with the simulated world's truth. A
 //! metric appears only when its entries exist, so one observer serves every
 //! procedure. Skills never see any of this.
 
@@ -66,7 +66,7 @@ impl Metrics {
             force: bb.slot("contact_force"),
             scanned: bb.slot("scanned"),
             moves: bb.slot("corrective_moves"),
-            tracking_ms: bb.slot("tracking_ms"),
+            tracking_ms: bb.slot("tracking_time"),
         });
         let pose = world.t_base_probe_true().translation.vector;
         let start = *self.start.get_or_insert(pose);

@@ -91,7 +91,7 @@ fn vessel(name: &str, kind: VesselKind, surface: SurfaceSpec, xyd: &[[f64; 3]], 
 
 /// Volunteer `n` (1..=7, others wrap): thigh with the superficial femoral
 /// artery and vein along phantom +y over 22 cm. The probe starts transverse
-/// over the artery at y = -100 mm, 5 mm above the skin.
+/// over the artery at y = +100 mm, 5 mm above the skin, facing down the leg.
 pub fn femoral_leg(n: usize) -> ScenarioSpec {
     let i = (n.max(1) - 1) % 7;
     // Per volunteer: artery depth at the start and end (m), radius (m),
@@ -133,7 +133,9 @@ pub fn femoral_leg(n: usize) -> ScenarioSpec {
         attenuation_db_per_cm: 0.6,
         heart_rate_hz: 1.0 + 0.05 * i as f64,
     };
-    let start = probe_down(art[4][0], art[4][1], 0.005);
+    // The probe's +y (elevation) points along phantom -y, so starting near
+    // the +y end leaves 21 cm of artery ahead for a 20 cm scan "forward".
+    let start = probe_down(art[steps - 2][0], art[steps - 2][1], 0.005);
     let mut s = base(
         &format!("femoral_leg_{}", i + 1),
         phantom,
