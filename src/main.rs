@@ -119,7 +119,11 @@ enum Command {
         #[arg(long, default_value = "tracker")]
         by: String,
         /// Metrics to show (default: the femoral scan's).
-        #[arg(long, value_delimiter = ',', default_value = "tracking_error_mean_mm,tracking_error_std_mm,contact_force_mean_n,contact_force_std_n,scan_length_mm,scan_time_s,corrective_moves,tracking_ms_per_frame")]
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "tracking_error_mean_mm,tracking_error_std_mm,contact_force_mean_n,contact_force_std_n,scan_length_mm,scan_time_s,corrective_moves,tracking_ms_per_frame"
+        )]
         metrics: Vec<String>,
     },
     /// Plot run reports: tracking error against distance and contact force against time (SVG).

@@ -113,6 +113,10 @@ impl Metrics {
     /// Metrics for the report, and the series behind them (for plots).
     pub fn finish(&self, bb: &Blackboard) -> (Map<String, Json>, Json) {
         let mut m = Map::new();
+        // The scan ends with its last advance; after it the controller is
+        // stopped and the probe lifted, which is no part of the scan.
+        let scan_end = self.last_progress_s;
+        let force: Vec<&(f64, f64, f64)> = self.force.iter().filter(|f| f.0 <= scan_end).collect();
         if let Some((mean, std)) = mean_std(self.tracking.iter().map(|t| t.2)) {
             m.insert("tracking_error_mean_mm".into(), json!(mean));
             m.insert("tracking_error_std_mm".into(), json!(std));
@@ -122,11 +126,11 @@ impl Metrics {
         if let Some((mean, _)) = mean_std(self.tracking.iter().map(|t| t.1)) {
             m.insert("tracking_error_mean_px".into(), json!(mean));
         }
-        if let Some((mean, std)) = mean_std(self.force.iter().map(|f| f.1)) {
+        if let Some((mean, std)) = mean_std(force.iter().map(|f| f.1)) {
             m.insert("contact_force_mean_n".into(), json!(mean));
             m.insert("contact_force_std_n".into(), json!(std));
         }
-        if let Some((mean, std)) = mean_std(self.force.iter().map(|f| f.2)) {
+        if let Some((mean, std)) = mean_std(force.iter().map(|f| f.2)) {
             m.insert("true_contact_force_mean_n".into(), json!(mean));
             m.insert("true_contact_force_std_n".into(), json!(std));
         }
@@ -142,7 +146,7 @@ impl Metrics {
         }
         let series = json!({
             "tracking_error": self.tracking.iter().map(|t| [t.0, t.2]).collect::<Vec<_>>(),
-            "contact_force": self.force.iter().step_by(10).map(|f| [f.0, f.1, f.2]).collect::<Vec<_>>(),
+            "contact_force": force.iter().step_by(10).map(|f| [f.0, f.1, f.2]).collect::<Vec<_>>(),
         });
         (m, series)
     }

@@ -7,7 +7,14 @@ use std::path::Path;
 use plotters::prelude::*;
 use serde_json::Value as Json;
 
-const COLORS: [RGBColor; 6] = [RGBColor(200, 30, 30), RGBColor(30, 80, 200), RGBColor(20, 150, 60), RGBColor(160, 60, 170), RGBColor(230, 130, 0), RGBColor(60, 60, 60)];
+const COLORS: [RGBColor; 6] = [
+    RGBColor(200, 30, 30),
+    RGBColor(30, 80, 200),
+    RGBColor(20, 150, 60),
+    RGBColor(160, 60, 170),
+    RGBColor(230, 130, 0),
+    RGBColor(60, 60, 60),
+];
 
 struct Run {
     label: String,
@@ -17,11 +24,7 @@ struct Run {
 
 fn points(v: &Json, x: usize, y: usize) -> Vec<(f64, f64)> {
     v.as_array()
-        .map(|a| {
-            a.iter()
-                .filter_map(|p| Some((p.get(x)?.as_f64()?, p.get(y)?.as_f64()?)))
-                .collect()
-        })
+        .map(|a| a.iter().filter_map(|p| Some((p.get(x)?.as_f64()?, p.get(y)?.as_f64()?))).collect())
         .unwrap_or_default()
 }
 

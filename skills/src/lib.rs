@@ -6,6 +6,7 @@ pub mod calibration;
 pub mod contact;
 pub mod motion;
 pub mod navigation;
+pub mod perception;
 pub mod safety;
 
 use sonotree_drivers::Drivers;
@@ -49,8 +50,14 @@ impl Drivers for NoDevices {
 pub fn registry() -> Registry<Rig> {
     let mut r = Registry::new();
     type Family = fn(&mut Registry<Rig>) -> Result<(), String>;
-    let families: [Family; 5] =
-        [safety::register, calibration::register, contact::register, motion::register, navigation::register];
+    let families: [Family; 6] = [
+        safety::register,
+        calibration::register,
+        contact::register,
+        motion::register,
+        navigation::register,
+        perception::register,
+    ];
     for f in families {
         // A registration error is a bug in a manifest of this crate; the
         // test `every_manifest_registers` makes sure none ships.

@@ -5,7 +5,8 @@
 #[test]
 fn skills_never_touch_ground_truth_or_the_simulator() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
-    let forbidden = ["GroundTruth", "sonotree_drivers::sim", "sim::", "downcast", "_true(", "vessel_sections", "as_any"];
+    let forbidden =
+        ["GroundTruth", "sonotree_drivers::sim", "sim::", "downcast", "_true(", "vessel_sections", "as_any"];
     let mut checked = 0;
     let mut stack = vec![dir];
     while let Some(d) = stack.pop() {

@@ -1,0 +1,401 @@
+//! Perception (seed 002, "Vessel tracking"): find the femoral artery's centre
+//! in each new frame, as a two-step method. First, candidate positions `C_v`
+//! from the image: template matching by normalized cross-correlation (eq. 8,
+//! [`template`]) on B-mode, or the red arterial flow of colour Doppler (HSV
+//! thresholds eq. 9-11 and the cluster merging of Appendix A, [`doppler`]).
+//! Second, the plausibility check against the previous position (Algorithm 1,
+//! [`tracker`]).
+//!
+//! Skills:
+//! - `track_vessel { method: doppler | template, max_jump, cluster_distance,
+//!   template_size, search_radius, candidates, min_cluster_pixels }` writes
+//!   `vessel_center` (image point), `vessel_visible` (yes/no) and
+//!   `tracking_time` (mean compute time per frame);
+//! - `vessel_visible { lost_for_at_most }`, a condition (and guard): fails once
+//!   the vessel has not been seen for longer than the bound.
+//!
+//! The image functions in the submodules are pure (no driver, no
+//! blackboard); the skills below only fetch frames and write results.
+
+pub mod doppler;
+pub mod template;
+pub mod tracker;
+
+use std::time::Instant;
+
+use sonotree_drivers::{DriverError, Frame};
+use sonotree_engine::blackboard::Slot;
+use sonotree_engine::event::Measurement;
+use sonotree_engine::skill::{Manifest, ParamSpec, Params, Ports, Registry};
+use sonotree_engine::units::{Dim, Quantity};
+use sonotree_engine::value::{Value, ValueType};
+use sonotree_engine::{Context, Skill, Status};
+
+use crate::Rig;
+use doppler::{DopplerDetector, RgbImage};
+use template::{GrayImage, NccMatcher, Rect, ScoreMap, Template, ranked_candidates};
+use tracker::VesselTracker;
+
+/// Blackboard entries written by `track_vessel`.
+pub const VESSEL_CENTER: &str = "vessel_center";
+pub const VESSEL_VISIBLE: &str = "vessel_visible";
+pub const TRACKING_TIME: &str = "tracking_time";
+
+pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
+    r.register(
+        Manifest::new(
+            "track_vessel",
+            "Find the artery's centre in each new frame (Doppler flow or template matching) and keep it plausible",
+        )
+        .param(
+            ParamSpec::choice(
+                "method",
+                &["doppler", "template"],
+                "doppler: red flow in colour Doppler; template: the start cross-section matched in B-mode",
+            )
+            .default("doppler"),
+        )
+        .param(
+            ParamSpec::quantity("max_jump", Dim::PIXELS, "Largest accepted move of the vessel between frames (T_d)")
+                .default("50 px")
+                .range("1 px", "500 px"),
+        )
+        .param(
+            ParamSpec::quantity(
+                "cluster_distance",
+                Dim::PIXELS,
+                "Doppler: flow areas closer than this to the largest one count as one vessel (T_cl)",
+            )
+            .default("50 px")
+            .range("1 px", "500 px"),
+        )
+        .param(
+            ParamSpec::quantity("template_size", Dim::PIXELS, "Template: side of the square cross-section matched")
+                .default("96 px")
+                .range("8 px", "256 px"),
+        )
+        .param(
+            ParamSpec::quantity(
+                "search_radius",
+                Dim::PIXELS,
+                "Template: how far from the last position the template is searched",
+            )
+            .default("80 px")
+            .range("1 px", "1000 px"),
+        )
+        .param(ParamSpec::count("candidates", "Template: best matches handed to the tracker").default("5"))
+        .param(
+            ParamSpec::count("min_cluster_pixels", "Doppler: smaller flow clusters are ignored (flash artefacts)")
+                .default("40"),
+        )
+        .writes(VESSEL_CENTER, ValueType::ImagePoint, "Tracked vessel centre (column, row), px")
+        .writes(VESSEL_VISIBLE, ValueType::Bool, "The last frame showed the vessel (a candidate was accepted)")
+        .writes(
+            TRACKING_TIME,
+            ValueType::Quantity(Dim::TIME),
+            "Mean compute time per processed frame (measured, for the report)",
+        )
+        .needs("probe"),
+        TrackVessel::create,
+    )?;
+    r.register(
+        Manifest::new("vessel_visible", "Holds while the tracked vessel was seen within the last `lost_for_at_most`")
+            .param(
+                ParamSpec::quantity("lost_for_at_most", Dim::TIME, "Longest time the vessel may go unseen")
+                    .default("1 s")
+                    .range("0 s", "60 s"),
+            )
+            .reads(VESSEL_VISIBLE, ValueType::Bool, "Written by track_vessel")
+            .condition(),
+        VesselVisible::create,
+    )
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Method {
+    Doppler,
+    Template,
+}
+
+/// The template matcher with where, inside the template, the vessel centre lies.
+struct TemplateState {
+    matcher: NccMatcher,
+    /// Vessel centre relative to the template's top-left corner, px.
+    center_offset_px: [f64; 2],
+}
+
+/// How long the template method watches the colour Doppler before it
+/// selects the start cross-section, s: most of a heart cycle (60-80 bpm), so
+/// that the selection sees systole, when the flow fills the lumen.
+pub const SELECTION_S: f64 = 0.8;
+
+/// The template method's start-up: the largest red cluster seen so far.
+struct Selection {
+    start_s: f64,
+    /// (area, centre in B-mode pixels).
+    best: Option<(usize, [f64; 2])>,
+    doppler_seq: Option<u64>,
+}
+
+/// `track_vessel`: one leaf per scan that, on every tick, processes the
+/// newest frame of its stream if it is new (its sequence number changed):
+/// candidates by the chosen method, then Algorithm 1.
+///
+/// Status: Success on every tick once a vessel position is known, whether or
+/// not a new frame came (the ports then still hold the newest estimate);
+/// Running only until the first position is found. It never waits Running
+/// between frames on purpose: in a `reactive_sequence` a Running first child
+/// halts the children after it, which would stop `advance` between Doppler
+/// frames (10 Hz). How long the vessel may stay unseen is the job of the
+/// `vessel_visible` guard, not of a timeout here. Failure (with the reason in
+/// the log) on frames it cannot use: wrong channel count, wrong size, a
+/// driver error other than silence (silence is the `frames_fresh` guard's).
+///
+/// Template method: the paper's operator selects the artery's cross-section
+/// at the start. Here the selection is made from the colour Doppler frames of
+/// the start position during the first [`SELECTION_S`] (the centroid of the
+/// largest red cluster seen, the same Appendix A result as the Doppler
+/// method; Running meanwhile), or the image centre when the scanner has no
+/// Doppler or shows no flow; the template is the `template_size` square of
+/// the B-mode frame around it. A `vessel_visible` guard must allow more than
+/// this start-up.
+///
+/// The tracker state persists over halts and restarts (each scan step
+/// restarts the leaf): the last position is the best prior for the next frame.
+pub struct TrackVessel {
+    method: Method,
+    cluster_distance_px: f64,
+    template_size_px: usize,
+    search_radius_px: f64,
+    candidates: usize,
+    min_cluster_px: usize,
+    tracker: VesselTracker,
+    doppler: DopplerDetector,
+    template: Option<TemplateState>,
+    selection: Option<Selection>,
+    scores: ScoreMap,
+    last_seq: Option<u64>,
+    center: Slot,
+    visible: Slot,
+    time: Slot,
+    frames: u64,
+    total_compute_s: f64,
+}
+
+impl TrackVessel {
+    fn create(p: &Params, ports: &Ports) -> Result<Box<dyn Skill<Rig>>, String> {
+        let method = match p.text("method")? {
+            "template" => Method::Template,
+            _ => Method::Doppler,
+        };
+        let count = |name: &str| p.count(name).map(|n| usize::try_from(n).unwrap_or(usize::MAX));
+        Ok(Box::new(TrackVessel {
+            method,
+            cluster_distance_px: p.si("cluster_distance")?,
+            template_size_px: p.si("template_size")?.round().max(1.0) as usize,
+            search_radius_px: p.si("search_radius")?,
+            candidates: count("candidates")?.max(1),
+            min_cluster_px: count("min_cluster_pixels")?,
+            tracker: VesselTracker::new(p.si("max_jump")?),
+            doppler: DopplerDetector::new(),
+            template: None,
+            selection: None,
+            scores: ScoreMap::default(),
+            last_seq: None,
+            center: ports.slot(VESSEL_CENTER)?,
+            visible: ports.slot(VESSEL_VISIBLE)?,
+            time: ports.slot(TRACKING_TIME)?,
+            frames: 0,
+            total_compute_s: 0.0,
+        }))
+    }
+
+    fn fail(&self, cx: &mut Context<Rig>, why: impl std::fmt::Display) -> Status {
+        cx.log(format!("track_vessel: {why}"));
+        Status::Failure
+    }
+
+    /// Status when nothing new was processed.
+    fn settled(&self) -> Status {
+        if self.tracker.position_px().is_some() { Status::Success } else { Status::Running }
+    }
+
+    /// Candidates `C_v` (vessel centres, px) of a colour Doppler frame.
+    fn doppler_candidates(&mut self, frame: &Frame) -> Result<Vec<[f64; 2]>, String> {
+        let rgb = RgbImage::from_frame(&frame.image).map_err(|e| format!("Doppler frame: {e}"))?;
+        let clusters = self
+            .doppler
+            .candidates(&rgb, self.cluster_distance_px, self.min_cluster_px)
+            .map_err(|e| format!("Doppler frame: {e}"))?;
+        Ok(clusters.iter().map(|c| c.centroid_px).collect())
+    }
+
+    /// One step of the start cross-section's selection (see the type's
+    /// doc): looks at the newest colour frame and keeps the largest red
+    /// cluster seen, scaled to the B-mode size. Returns the selected centre
+    /// once [`SELECTION_S`] of B-mode frames have passed (or at once when
+    /// the scanner has no Doppler), else `None`.
+    fn select_cross_section(
+        &mut self,
+        cx: &mut Context<Rig>,
+        frame: &Frame,
+        width: usize,
+        height: usize,
+    ) -> Option<[f64; 2]> {
+        let centre = [width as f64 / 2.0, height as f64 / 2.0];
+        let sel = self.selection.get_or_insert(Selection { start_s: frame.stamp.t_s, best: None, doppler_seq: None });
+        let elapsed = frame.stamp.t_s - sel.start_s;
+        let colour = match cx.world.drivers.probe() {
+            Some(p) => p.latest_doppler(),
+            None => return Some(centre),
+        };
+        match colour {
+            Ok(d) if self.selection.as_ref().is_some_and(|s| s.doppler_seq != Some(d.stamp.seq)) => {
+                let (dw, dh) = (d.image.width as f64, d.image.height as f64);
+                let largest = RgbImage::from_frame(&d.image)
+                    .ok()
+                    .and_then(|rgb| self.doppler.candidates(&rgb, self.cluster_distance_px, self.min_cluster_px).ok())
+                    .and_then(|c| c.first().copied());
+                if let Some(sel) = self.selection.as_mut() {
+                    sel.doppler_seq = Some(d.stamp.seq);
+                    if let Some(c) = largest
+                        && dw > 0.0
+                        && dh > 0.0
+                        && sel.best.is_none_or(|(a, _)| c.area > a)
+                    {
+                        sel.best = Some((
+                            c.area,
+                            [c.centroid_px[0] * width as f64 / dw, c.centroid_px[1] * height as f64 / dh],
+                        ));
+                    }
+                }
+            }
+            Ok(_) | Err(DriverError::Silent { .. }) => {}
+            // No colour Doppler on this scanner: the image centre.
+            Err(_) => return Some(self.selection.as_ref().and_then(|s| s.best).map_or(centre, |b| b.1)),
+        }
+        let best = self.selection.as_ref().and_then(|s| s.best);
+        (elapsed >= SELECTION_S).then(|| best.map_or(centre, |b| b.1))
+    }
+
+    /// Candidates `C_v` (vessel centres, px) of a B-mode frame by eq. 8,
+    /// within `search_radius` of the last position; selects the start
+    /// cross-section and cuts the template first (`None` while selecting).
+    fn template_candidates(&mut self, cx: &mut Context<Rig>, frame: &Frame) -> Result<Option<Vec<[f64; 2]>>, String> {
+        let gray = GrayImage::from_frame(&frame.image).map_err(|e| format!("B-mode frame: {e}"))?;
+        let (w, h) = (gray.width, gray.height);
+        if self.template.is_none() {
+            let s = self.template_size_px;
+            if s > w || s > h {
+                return Err(format!("the {w}x{h} px frame is smaller than the {s} px template"));
+            }
+            let Some(seed) = self.select_cross_section(cx, frame, w, h) else { return Ok(None) };
+            let rect = Rect::centered(seed, (s, s), (w, h))
+                .ok_or_else(|| format!("the {w}x{h} px frame is smaller than the {s} px template"))?;
+            let t = Template::cut(&gray, rect).map_err(|e| format!("cannot select the cross-section: {e}"))?;
+            self.tracker = VesselTracker::starting_at(self.tracker.max_jump_px(), seed);
+            self.template = Some(TemplateState {
+                matcher: NccMatcher::new(t),
+                center_offset_px: [seed[0] - rect.x as f64, seed[1] - rect.y as f64],
+            });
+        }
+        let last = self.tracker.position_px().unwrap_or([w as f64 / 2.0, h as f64 / 2.0]);
+        let Some(ts) = self.template.as_mut() else { return Ok(None) };
+        let (tw, th) = (ts.matcher.template().width, ts.matcher.template().height);
+        let off = ts.center_offset_px;
+        let region = Rect::search_window(last, self.search_radius_px, (tw, th), off, (w, h))
+            .ok_or_else(|| format!("the {w}x{h} px frame is smaller than the {tw}x{th} px template"))?;
+        ts.matcher.match_region(&gray, region, &mut self.scores).map_err(|e| format!("B-mode frame: {e}"))?;
+        let min_sep = tw.min(th) as f64 / 4.0;
+        Ok(Some(
+            ranked_candidates(&self.scores, self.candidates, min_sep)
+                .iter()
+                .map(|c| [c.position_px[0] + off[0], c.position_px[1] + off[1]])
+                .collect(),
+        ))
+    }
+
+    fn write(&self, cx: &mut Context<Rig>, visible: bool) -> Result<(), String> {
+        if let Some(p) = self.tracker.position_px() {
+            cx.bb.set(self.center, Value::ImagePoint(p))?;
+        }
+        cx.bb.set(self.visible, Value::Bool(visible))?;
+        let mean_s = self.total_compute_s / self.frames.max(1) as f64;
+        cx.bb.set(self.time, Value::Quantity(Quantity::new(mean_s, Dim::TIME)))
+    }
+}
+
+impl Skill<Rig> for TrackVessel {
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        let Some(probe) = cx.world.drivers.probe() else { return self.fail(cx, "the rig has no probe") };
+        let frame = match self.method {
+            Method::Doppler => probe.latest_doppler(),
+            Method::Template => probe.latest_bmode(),
+        };
+        let frame = match frame {
+            Ok(f) => f,
+            Err(DriverError::Silent { .. }) => return self.settled(),
+            Err(e) => return self.fail(cx, e),
+        };
+        if self.last_seq == Some(frame.stamp.seq) {
+            return self.settled();
+        }
+        self.last_seq = Some(frame.stamp.seq);
+        let t0 = Instant::now();
+        let candidates = match self.method {
+            Method::Doppler => self.doppler_candidates(&frame).map(Some),
+            Method::Template => self.template_candidates(cx, &frame),
+        };
+        let candidates = match candidates {
+            Ok(Some(c)) => c,
+            // Still selecting the start cross-section.
+            Ok(None) => return Status::Running,
+            Err(why) => return self.fail(cx, why),
+        };
+        let update = self.tracker.update(candidates);
+        self.total_compute_s += t0.elapsed().as_secs_f64();
+        self.frames += 1;
+        if let Err(why) = self.write(cx, update.accepted) {
+            return self.fail(cx, why);
+        }
+        self.settled()
+    }
+}
+
+/// `vessel_visible`: the guard "vessel lost for longer than a bound". Reads
+/// `vessel_visible`; measured is the time since it was last true (counted
+/// from the first tick when it never was).
+pub struct VesselVisible {
+    bound_s: f64,
+    slot: Slot,
+    last_seen_s: f64,
+    lost_s: f64,
+}
+
+impl VesselVisible {
+    fn create(p: &Params, ports: &Ports) -> Result<Box<dyn Skill<Rig>>, String> {
+        Ok(Box::new(VesselVisible {
+            bound_s: p.si("lost_for_at_most")?,
+            slot: ports.slot(VESSEL_VISIBLE)?,
+            last_seen_s: f64::NAN,
+            lost_s: 0.0,
+        }))
+    }
+}
+
+impl Skill<Rig> for VesselVisible {
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        if self.last_seen_s.is_nan() || matches!(cx.bb.get(self.slot), Some(Value::Bool(true))) {
+            self.last_seen_s = cx.now;
+        }
+        self.lost_s = cx.now - self.last_seen_s;
+        if self.lost_s <= self.bound_s { Status::Success } else { Status::Failure }
+    }
+
+    fn measurement(&self) -> Option<Measurement> {
+        Some(Measurement {
+            measured: Quantity::new(self.lost_s, Dim::TIME),
+            limit: Quantity::new(self.bound_s, Dim::TIME),
+        })
+    }
+}
