@@ -29,7 +29,7 @@ guards:
   - force_below: { max: $max_force }
     name: contact force limit
     on_violation: { retract: { distance: 20 mm } }
-  - frames_fresh: { max_gap: 300 ms }
+  - frames_fresh: { max_gap: 150 ms }       # under four B-mode periods at 25 Hz
     name: fresh frames
     on_violation: { retract: { distance: 20 mm } }
   - drivers_alive: {}

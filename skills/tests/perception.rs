@@ -440,3 +440,16 @@ fn both_trackers_follow_the_artery_of_every_simulated_leg() {
         all.iter().map(|a| a.1).sum::<f64>() / n
     );
 }
+
+#[test]
+fn the_selection_is_centred_on_the_dark_lumen() {
+    let (w, h) = (256, 256);
+    let mut px = speckle(w, h, 3);
+    plant_vessel(&mut px, w, 120.3, 110.6, 32.0);
+    let img = GrayImage::new(w, h, &px).unwrap();
+    // A flow centroid 14 px off the lumen's centre, as in diastole.
+    let c = sonotree_skills::perception::template::lumen_center(&img, [130.0, 100.0], 48).expect("a lumen");
+    assert!((c[0] - 120.3).abs() < 1.0 && (c[1] - 110.6).abs() < 1.0, "{c:?}");
+    // In plain tissue there is no lumen to centre on.
+    assert_eq!(sonotree_skills::perception::template::lumen_center(&img, [40.0, 220.0], 30), None);
+}

@@ -155,7 +155,8 @@ struct Selection {
 /// at the start. Here the selection is made from the colour Doppler frames of
 /// the start position during the first [`SELECTION_S`] (the centroid of the
 /// largest red cluster seen, the same Appendix A result as the Doppler
-/// method; Running meanwhile), or the image centre when the scanner has no
+/// method; Running meanwhile) moved to the centre of the dark lumen around it
+/// ([`template::lumen_center`]), or the image centre when the scanner has no
 /// Doppler or shows no flow; the template is the `template_size` square of
 /// the B-mode frame around it. A `vessel_visible` guard must allow more than
 /// this start-up.
@@ -289,7 +290,11 @@ impl TrackVessel {
             if s > w || s > h {
                 return Err(format!("the {w}x{h} px frame is smaller than the {s} px template"));
             }
-            let Some(seed) = self.select_cross_section(cx, frame, w, h) else { return Ok(None) };
+            let Some(flow) = self.select_cross_section(cx, frame, w, h) else { return Ok(None) };
+            // The flow's centroid lies in the lumen but, with fragmented
+            // flow, off its centre: centre the selection on the dark lumen
+            // around it, as an operator's click would be.
+            let seed = template::lumen_center(&gray, flow, s / 2).unwrap_or(flow);
             let rect = Rect::centered(seed, (s, s), (w, h))
                 .ok_or_else(|| format!("the {w}x{h} px frame is smaller than the {s} px template"))?;
             let t = Template::cut(&gray, rect).map_err(|e| format!("cannot select the cross-section: {e}"))?;

@@ -1,0 +1,107 @@
+//! The femoral Doppler scan of seed 002, end to end through the CLI against
+//! the simulated volunteers: success with both trackers, the force guard on
+//! a knock, the stop on dropped frames, and the lint without a force guard.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+
+const PROCEDURE: &str = "procedures/femoral_doppler_scan.yaml";
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn sonotree(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_sonotree"))
+        .args(args)
+        .current_dir(root())
+        .stdin(Stdio::null())
+        .output()
+        .expect("sonotree runs")
+}
+
+/// Run the scan; returns the exit code and the report.
+fn scan(name: &str, extra: &[&str]) -> (Option<i32>, serde_json::Value, String) {
+    let report = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("femoral_{name}.json"));
+    let mut args = vec!["run", PROCEDURE, "-q", "--report", report.to_str().expect("utf-8")];
+    args.extend_from_slice(extra);
+    let out = sonotree(&args);
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    let text = std::fs::read_to_string(&report).unwrap_or_else(|_| panic!("no report for {name}: {err}"));
+    (out.status.code(), serde_json::from_str(&text).expect("JSON report"), err)
+}
+
+fn metric(r: &serde_json::Value, name: &str) -> f64 {
+    r["metrics"][name].as_f64().unwrap_or_else(|| panic!("metric {name} missing: {}", r["metrics"]))
+}
+
+#[test]
+fn both_trackers_scan_20_cm_of_every_volunteer() {
+    // Two runs at a time: the machine has two cores.
+    let jobs: Vec<(usize, &str)> = (1..=7).flat_map(|v| [(v, "doppler"), (v, "template")]).collect();
+    for pair in jobs.chunks(2) {
+        let handles: Vec<_> = pair
+            .iter()
+            .map(|&(v, tracker)| {
+                std::thread::spawn(move || {
+                    let scenario = format!("femoral_volunteer_{v}");
+                    let set = format!("tracker={tracker}");
+                    let (code, r, err) = scan(&format!("{v}_{tracker}"), &["--scenario", &scenario, "--set", &set]);
+                    (v, tracker, code, r, err)
+                })
+            })
+            .collect();
+        for h in handles {
+            let (v, tracker, code, r, err) = h.join().expect("run thread");
+            assert_eq!(code, Some(0), "volunteer {v}, {tracker}: {err}\n{}", r["events"]);
+            assert!(metric(&r, "scan_length_mm") >= 200.0, "volunteer {v}, {tracker}");
+            // Seed 002 reached 1.05 mm (Doppler) and 1.36 mm (template) mean error.
+            assert!(metric(&r, "tracking_error_mean_mm") < 1.36, "volunteer {v}, {tracker}: {}", r["metrics"]);
+            let f = metric(&r, "contact_force_mean_n");
+            assert!((f - 5.0).abs() < 0.5, "volunteer {v}, {tracker}: force {f}");
+            assert!(r["guard_events"].as_array().is_some_and(|g| g.is_empty()), "volunteer {v}, {tracker}");
+        }
+    }
+}
+
+#[test]
+fn a_knock_on_the_probe_fires_the_force_guard_and_the_probe_retracts() {
+    let (code, r, err) = scan("knock", &["--scenario", "femoral_force_spike"]);
+    assert_eq!(code, Some(3), "{err}");
+    assert_eq!(r["guard_events"][0]["guard"], "contact force limit");
+    assert!(r["guard_events"][0]["measured_si"].as_f64().is_some_and(|f| f > 8.0));
+    let events = r["events"].as_array().expect("events");
+    assert!(
+        events.iter().any(|e| e["text"].as_str() == Some("reaction of guard contact force limit ended: Success")),
+        "the retract reaction completed: {events:?}"
+    );
+}
+
+#[test]
+fn frames_dropped_beyond_the_bound_stop_the_scan() {
+    let (code, r, err) = scan("dropped", &["--scenario", "femoral_dropped_frames"]);
+    assert_eq!(code, Some(3), "{err}");
+    assert_eq!(r["guard_events"][0]["guard"], "fresh frames");
+    assert!(metric(&r, "scan_length_mm") < 200.0, "the scan stopped early");
+}
+
+#[test]
+fn without_its_force_guard_the_procedure_is_rejected_at_load() {
+    let text = std::fs::read_to_string(root().join(PROCEDURE)).expect("procedure");
+    let start = text.find("  - force_below:").expect("the force guard");
+    let end = text[start..].find("  - frames_fresh:").expect("the next guard") + start;
+    let unguarded = format!("{}{}", &text[..start], &text[end..]);
+    let path = Path::new(env!("CARGO_TARGET_TMPDIR")).join("femoral_unguarded.yaml");
+    std::fs::write(&path, unguarded).expect("write");
+    let out = sonotree(&["check", path.to_str().expect("utf-8"), "--site", "config/site.yaml"]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    for skill in ["couple", "calibrate_probe", "center_vessel", "advance"] {
+        assert!(
+            err.contains(&format!(
+                "'{skill}' moves the probe in contact but is not under a force guard [rule contact-needs-force-guard]"
+            )),
+            "{skill}: {err}"
+        );
+    }
+}
