@@ -63,4 +63,11 @@ pub trait Probe {
     fn latest_bmode(&mut self) -> Result<Frame, DriverError>;
     /// The newest colour Doppler frame (RGB).
     fn latest_doppler(&mut self) -> Result<Frame, DriverError>;
+    /// The newest X-plane pair of a matrix probe (seed 002 records Doppler
+    /// in X-plane mode at 10 Hz): the colour Doppler cross-section (the same
+    /// frame as `latest_doppler`) and the longitudinal plane, rotated 90 deg
+    /// about the beam axis, with the same stamp. Linear arrays have none.
+    fn latest_xplane(&mut self) -> Result<(Frame, Frame), DriverError> {
+        Err(DriverError::NotAvailable { device: "probe", what: "X-plane imaging" })
+    }
 }

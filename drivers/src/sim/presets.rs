@@ -140,7 +140,8 @@ pub fn femoral_leg(n: usize) -> ScenarioSpec {
         &format!("femoral_leg_{}", i + 1),
         phantom,
         ArmSpec::new(ArmModel::KukaIiwa14, start),
-        ProbeSpec::default(),
+        // Seed 002 scans with a matrix probe in X-plane mode.
+        ProbeSpec { xplane: true, ..ProbeSpec::default() },
     );
     s.seed = 100 + i as u64;
     s

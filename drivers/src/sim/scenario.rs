@@ -272,6 +272,9 @@ pub struct ProbeSpec {
     pub gain_grey: f64,
     /// Electronic noise, grey levels (peak of a triangular distribution).
     pub noise_grey: f64,
+    /// A matrix probe with X-plane imaging (seed 002's XL14-3): the Doppler
+    /// stream comes with a longitudinal plane (`Probe::latest_xplane`).
+    pub xplane: bool,
 }
 
 impl ProbeSpec {
@@ -290,6 +293,7 @@ impl ProbeSpec {
             speckle_cell_m: [0.3e-3, 0.15e-3, 0.6e-3],
             gain_grey: 95.0,
             noise_grey: 6.0,
+            xplane: false,
         }
     }
 

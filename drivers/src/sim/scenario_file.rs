@@ -57,6 +57,7 @@
 //!   speckle_cell: [0.3 mm, 0.15 mm, 0.6 mm]    # lateral, axial, elevational
 //!   gain_grey: 95
 //!   noise_grey: 6
+//!   xplane: true          # matrix probe: Doppler with its longitudinal plane
 //! contact: { stiffness: 1000 N/m, damping: 20 N*s/m, coupling_gap: 0.3 mm }
 //! sensors:
 //!   force_bias: [0 N, 0 N, 0.4 N]              # probe frame
@@ -928,6 +929,7 @@ impl Cx {
             "speckle_cell",
             "gain_grey",
             "noise_grey",
+            "xplane",
         ];
         let fields = self.fields(v, "probe", keys);
         let mut spacing = None;
@@ -965,6 +967,7 @@ impl Cx {
                 },
                 "gain_grey" => set(&mut p.gain_grey, self.plain_non_negative(val, "gain_grey")),
                 "noise_grey" => set(&mut p.noise_grey, self.plain_non_negative(val, "noise_grey")),
+                "xplane" => set(&mut p.xplane, self.boolean(val, "xplane")),
                 _ => {}
             }
         }

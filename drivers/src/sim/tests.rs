@@ -488,3 +488,26 @@ fn frames_are_the_same_whether_or_not_earlier_frames_were_read() {
     assert_eq!(b.stamp.seq, a.stamp.seq + 1);
     assert_ne!(fnv(&a.image.data), fnv(&b.image.data));
 }
+
+#[test]
+fn xplane_pairs_the_cross_section_with_the_longitudinal_plane() {
+    let mut w = pressed(presets::femoral_leg(1), 0.004, 0.0);
+    let sections = w.vessel_sections();
+    let artery = sections.iter().find(|s| s.vessel == 0 && s.in_image).expect("artery crosses the image");
+    let row = artery.center_px[1].round() as u32;
+    let probe = w.probe().expect("probe");
+    let (cross, long) = probe.latest_xplane().expect("the femoral probe has X-plane");
+    assert_eq!(cross.stamp, long.stamp);
+    assert_eq!(cross, probe.latest_doppler().expect("Doppler"), "the cross-section is the Doppler frame");
+    // Along the longitudinal plane the artery is a dark band across the
+    // image at its depth; in the cross-section only a disc is dark there.
+    let dark_share = |img: &sonotree_engine::value::Image| {
+        let dark = (0..img.width).filter(|&x| (0..3).all(|c| img.get(x, row, c).unwrap_or(255) < 20)).count();
+        dark as f64 / img.width as f64
+    };
+    let (c, l) = (dark_share(&cross.image), dark_share(&long.image));
+    assert!(l > 0.7 && c < 0.3, "longitudinal {l:.2}, cross-section {c:.2} of the row is lumen");
+    // A linear probe has no X-plane mode.
+    let mut linear = SimWorld::new(presets::tcar_carotid()).expect("world");
+    assert!(matches!(linear.probe().expect("probe").latest_xplane(), Err(DriverError::NotAvailable { .. })));
+}

@@ -34,7 +34,7 @@ const G: f64 = 9.81;
 #[derive(Debug, Clone)]
 enum Slot {
     Due { t_phantom_probe: Isometry3<f64> },
-    Ready(Arc<Image>),
+    Ready { image: Arc<Image>, t_phantom_probe: Isometry3<f64> },
 }
 
 /// Which stream a frame belongs to (part of its noise seed).
@@ -42,6 +42,8 @@ enum Slot {
 enum Kind {
     Bmode = 1,
     Doppler = 2,
+    /// The longitudinal plane of an X-plane pair (colour Doppler).
+    XplaneLongitudinal = 3,
 }
 
 /// The simulated probe: the frame streams and the synthesis state.
@@ -72,6 +74,8 @@ pub struct SimProbe {
     buf: Vec<u8>,
     /// NaN fault on the probe: frames are reported corrupt.
     corrupt: bool,
+    /// The longitudinal X-plane frame of the Doppler frame `seq`.
+    xplane_cache: Option<(u64, Frame)>,
 }
 
 impl SimProbe {
@@ -82,13 +86,36 @@ impl SimProbe {
         let stream = if kind == Kind::Bmode { &self.bmode } else { &self.doppler };
         let (stamp, slot) = stream.get()?;
         let t_phantom_probe = match slot {
-            Slot::Ready(image) => return Ok(Frame { stamp, image }),
+            Slot::Ready { image, .. } => return Ok(Frame { stamp, image }),
             Slot::Due { t_phantom_probe } => t_phantom_probe,
         };
         let image = Arc::new(self.synthesise(kind, stamp.t_s, stamp.seq, &t_phantom_probe)?);
         let stream = if kind == Kind::Bmode { &mut self.bmode } else { &mut self.doppler };
-        stream.replace_latest(Slot::Ready(image.clone()));
+        stream.replace_latest(Slot::Ready { image: image.clone(), t_phantom_probe });
         Ok(Frame { stamp, image })
+    }
+
+    /// The X-plane pair for the newest Doppler frame: its cross-section and
+    /// the plane rotated 90 deg about the beam at the same instant (cached
+    /// per frame, with its own noise stream).
+    fn xplane(&mut self) -> Result<(Frame, Frame), DriverError> {
+        if !self.spec.xplane {
+            return Err(DriverError::NotAvailable { device: "probe", what: "X-plane imaging" });
+        }
+        let cross = self.frame(Kind::Doppler)?;
+        if let Some((seq, long)) = &self.xplane_cache
+            && *seq == cross.stamp.seq
+        {
+            return Ok((cross, long.clone()));
+        }
+        let (_, slot) = self.doppler.get()?;
+        let (Slot::Ready { t_phantom_probe, .. } | Slot::Due { t_phantom_probe }) = slot;
+        let turn = Isometry3::rotation(nalgebra::Vector3::z() * std::f64::consts::FRAC_PI_2);
+        let pose = t_phantom_probe * turn;
+        let image = Arc::new(self.synthesise(Kind::XplaneLongitudinal, cross.stamp.t_s, cross.stamp.seq, &pose)?);
+        let long = Frame { stamp: cross.stamp, image };
+        self.xplane_cache = Some((cross.stamp.seq, long.clone()));
+        Ok((cross, long))
     }
 
     fn synthesise(
@@ -112,7 +139,7 @@ impl SimProbe {
                 self.synth.bmode(&self.maps, &self.phantom, &ps, &mut rng, &mut self.buf);
                 1
             }
-            Kind::Doppler => {
+            Kind::Doppler | Kind::XplaneLongitudinal => {
                 self.synth.doppler(&self.maps, &self.phantom, &ps, t_s, &mut rng, &mut self.buf);
                 3
             }
@@ -140,6 +167,9 @@ impl Probe for SimProbe {
             return Err(DriverError::NotAvailable { device: "probe", what: "colour Doppler" });
         }
         self.frame(Kind::Doppler)
+    }
+    fn latest_xplane(&mut self) -> Result<(Frame, Frame), DriverError> {
+        self.xplane()
     }
 }
 
@@ -274,6 +304,7 @@ impl SimWorld {
             synth: Synth::new(speckle_key),
             buf: Vec::new(),
             corrupt: false,
+            xplane_cache: None,
         };
         let prev_rotation = arm.t_base_flange_true().rotation * t_flange_probe.rotation;
         let mut world = SimWorld {
