@@ -320,7 +320,15 @@ fn two_runs_with_one_seed_give_identical_reports_but_for_wall_time() {
     let mut reports = vec![];
     for (i, seed) in ["5", "5", "6"].iter().enumerate() {
         let path = dir.join(format!("det_{i}.json"));
-        let out = sonotree(&["run", "procedures/sim_contact_check.yaml", "--seed", seed, "--report", path.to_str().expect("utf-8"), "-q"]);
+        let out = sonotree(&[
+            "run",
+            "procedures/sim_contact_check.yaml",
+            "--seed",
+            seed,
+            "--report",
+            path.to_str().expect("utf-8"),
+            "-q",
+        ]);
         assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
         let mut r = report_json(&path);
         r.as_object_mut().expect("object").remove("wall_time_s");

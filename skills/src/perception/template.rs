@@ -606,6 +606,60 @@ pub fn ranked_candidates(map: &ScoreMap, max: usize, min_separation_px: f64) -> 
     out
 }
 
+/// The centre of the anechoic lumen around `seed`: the centroid of the
+/// 4-connected region of dark pixels (below a fifth of the window's mean
+/// grey) that contains `seed` or lies within 5 px of it, searched within
+/// `radius` px. This is where an operator clicks to select the cross-section
+/// (seed 002's template start); `None` when no lumen-sized dark region is
+/// there, and the caller keeps its seed. Speckle's dark pixels are isolated
+/// (far below the percolation density), so the region does not leak into
+/// the tissue.
+pub fn lumen_center(image: &GrayImage, seed: [f64; 2], radius: usize) -> Option<[f64; 2]> {
+    let (w, h) = (image.width, image.height);
+    let cx = (seed[0].round().max(0.0) as usize).min(w.checked_sub(1)?);
+    let cy = (seed[1].round().max(0.0) as usize).min(h.checked_sub(1)?);
+    let (x0, x1) = (cx.saturating_sub(radius), (cx + radius).min(w - 1));
+    let (y0, y1) = (cy.saturating_sub(radius), (cy + radius).min(h - 1));
+    let at = |x: usize, y: usize| image.pixels[y * w + x];
+    let mut sum = 0u64;
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            sum += at(x, y) as u64;
+        }
+    }
+    let n = ((x1 - x0 + 1) * (y1 - y0 + 1)) as u64;
+    let threshold = (sum / n.max(1) / 5) as u8;
+    let dark = |x: usize, y: usize| at(x, y) <= threshold;
+    // The start: the seed, or the nearest dark pixel within 5 px.
+    let start = (0..=5usize).find_map(|r| {
+        let (ys, ye) = (cy.saturating_sub(r).max(y0), (cy + r).min(y1));
+        let (xs, xe) = (cx.saturating_sub(r).max(x0), (cx + r).min(x1));
+        (ys..=ye).flat_map(|y| (xs..=xe).map(move |x| (x, y))).find(|&(x, y)| dark(x, y))
+    })?;
+    let (ww, wh) = (x1 - x0 + 1, y1 - y0 + 1);
+    let mut seen = vec![false; ww * wh];
+    let mut stack = vec![start];
+    seen[(start.1 - y0) * ww + (start.0 - x0)] = true;
+    let (mut count, mut sx, mut sy) = (0usize, 0.0, 0.0);
+    while let Some((x, y)) = stack.pop() {
+        count += 1;
+        sx += x as f64;
+        sy += y as f64;
+        let neighbours = [(x.wrapping_sub(1), y), (x + 1, y), (x, y.wrapping_sub(1)), (x, y + 1)];
+        for (nx, ny) in neighbours {
+            if (x0..=x1).contains(&nx) && (y0..=y1).contains(&ny) && dark(nx, ny) {
+                let i = (ny - y0) * ww + (nx - x0);
+                if !seen[i] {
+                    seen[i] = true;
+                    stack.push((nx, ny));
+                }
+            }
+        }
+    }
+    // A lumen of at least 1 mm across at 0.1 mm/px covers some 80 pixels.
+    (count >= 80).then(|| [sx / count as f64, sy / count as f64])
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -723,58 +777,4 @@ mod tests {
         assert_eq!(c[1].position_px, [130.0, 220.0]);
         assert_eq!(ranked_candidates(&map, 1, 4.0).len(), 1);
     }
-}
-
-/// The centre of the anechoic lumen around `seed`: the centroid of the
-/// 4-connected region of dark pixels (below a fifth of the window's mean
-/// grey) that contains `seed` or lies within 5 px of it, searched within
-/// `radius` px. This is where an operator clicks to select the cross-section
-/// (seed 002's template start); `None` when no lumen-sized dark region is
-/// there, and the caller keeps its seed. Speckle's dark pixels are isolated
-/// (far below the percolation density), so the region does not leak into
-/// the tissue.
-pub fn lumen_center(image: &GrayImage, seed: [f64; 2], radius: usize) -> Option<[f64; 2]> {
-    let (w, h) = (image.width, image.height);
-    let cx = (seed[0].round().max(0.0) as usize).min(w.checked_sub(1)?);
-    let cy = (seed[1].round().max(0.0) as usize).min(h.checked_sub(1)?);
-    let (x0, x1) = (cx.saturating_sub(radius), (cx + radius).min(w - 1));
-    let (y0, y1) = (cy.saturating_sub(radius), (cy + radius).min(h - 1));
-    let at = |x: usize, y: usize| image.pixels[y * w + x];
-    let mut sum = 0u64;
-    for y in y0..=y1 {
-        for x in x0..=x1 {
-            sum += at(x, y) as u64;
-        }
-    }
-    let n = ((x1 - x0 + 1) * (y1 - y0 + 1)) as u64;
-    let threshold = (sum / n.max(1) / 5) as u8;
-    let dark = |x: usize, y: usize| at(x, y) <= threshold;
-    // The start: the seed, or the nearest dark pixel within 5 px.
-    let start = (0..=5usize).find_map(|r| {
-        let (ys, ye) = (cy.saturating_sub(r).max(y0), (cy + r).min(y1));
-        let (xs, xe) = (cx.saturating_sub(r).max(x0), (cx + r).min(x1));
-        (ys..=ye).flat_map(|y| (xs..=xe).map(move |x| (x, y))).find(|&(x, y)| dark(x, y))
-    })?;
-    let (ww, wh) = (x1 - x0 + 1, y1 - y0 + 1);
-    let mut seen = vec![false; ww * wh];
-    let mut stack = vec![start];
-    seen[(start.1 - y0) * ww + (start.0 - x0)] = true;
-    let (mut count, mut sx, mut sy) = (0usize, 0.0, 0.0);
-    while let Some((x, y)) = stack.pop() {
-        count += 1;
-        sx += x as f64;
-        sy += y as f64;
-        let neighbours = [(x.wrapping_sub(1), y), (x + 1, y), (x, y.wrapping_sub(1)), (x, y + 1)];
-        for (nx, ny) in neighbours {
-            if (x0..=x1).contains(&nx) && (y0..=y1).contains(&ny) && dark(nx, ny) {
-                let i = (ny - y0) * ww + (nx - x0);
-                if !seen[i] {
-                    seen[i] = true;
-                    stack.push((nx, ny));
-                }
-            }
-        }
-    }
-    // A lumen of at least 1 mm across at 0.1 mm/px covers some 80 pixels.
-    (count >= 80).then(|| [sx / count as f64, sy / count as f64])
 }
