@@ -24,7 +24,7 @@ pub struct Metrics {
     /// (t, measured force N, true normal force N) while scanning.
     force: Vec<(f64, f64, f64)>,
     tracking_ms: Vec<f64>,
-    start: Option<nalgebra::Vector3<f64>>,
+    scan_start: Option<nalgebra::Vector3<f64>>,
     scan_started_s: Option<f64>,
     last_scanned: f64,
     last_progress_s: f64,
@@ -69,11 +69,16 @@ impl Metrics {
             tracking_ms: bb.slot("tracking_time"),
         });
         let pose = world.t_base_probe_true().translation.vector;
-        let start = *self.start.get_or_insert(pose);
         let scanned = si(bb, slots.scanned).unwrap_or(0.0);
         if scanned > 0.0 && self.scan_started_s.is_none() {
             self.scan_started_s = Some(now);
         }
+        // Distances along the scan count from where the probe was when the
+        // scan began.
+        if self.scan_started_s.is_some() && self.scan_start.is_none() {
+            self.scan_start = Some(pose);
+        }
+        let start = self.scan_start.unwrap_or(pose);
         if scanned > self.last_scanned {
             self.last_scanned = scanned;
             self.last_progress_s = now;
@@ -90,6 +95,11 @@ impl Metrics {
             return;
         }
         self.last_center = Some(center);
+        if self.scan_started_s.is_none() {
+            // Tracking before the scan (lock-on, calibration) is not scored:
+            // the paper's error is over the 20 cm scan.
+            return;
+        }
         // Compute time of the update that moved the centre (sampled here,
         // where an update is known to have happened).
         if let Some(t) = si(bb, slots.tracking_ms) {
