@@ -300,6 +300,22 @@ impl<W> Tree<W> {
     }
 }
 
+/// The context a skill sees, built from the executor's borrowed parts (a
+/// macro rather than a method, so the skill itself can be borrowed beside it).
+macro_rules! skill_context {
+    ($ex:ident, $id:expr) => {
+        Context {
+            world: &mut *$ex.world,
+            bb: &mut *$ex.bb,
+            now: $ex.now,
+            tick: $ex.tick,
+            period: $ex.period,
+            events: &mut *$ex.events,
+            node: $id,
+        }
+    };
+}
+
 struct Exec<'a, W> {
     nodes: &'a [Node],
     children: &'a [u32],
@@ -370,15 +386,7 @@ impl<W> Exec<'_, W> {
                 s
             }
             &Kind::Skill(k) => {
-                let mut cx = Context {
-                    world: &mut *self.world,
-                    bb: &mut *self.bb,
-                    now: self.now,
-                    tick: self.tick,
-                    period: self.period,
-                    events: &mut *self.events,
-                    node: id,
-                };
+                let mut cx = skill_context!(self, id);
                 let skill = &mut self.skills[k as usize];
                 let s = if was_running { skill.tick(&mut cx) } else { skill.start(&mut cx) };
                 if s == Status::Failure
@@ -664,15 +672,7 @@ impl<W> Exec<'_, W> {
         match self.nodes[i].kind {
             Kind::Finally => return self.halt_finally(id),
             Kind::Skill(k) => {
-                let mut cx = Context {
-                    world: &mut *self.world,
-                    bb: &mut *self.bb,
-                    now: self.now,
-                    tick: self.tick,
-                    period: self.period,
-                    events: &mut *self.events,
-                    node: id,
-                };
+                let mut cx = skill_context!(self, id);
                 self.skills[k as usize].halt(&mut cx);
             }
             _ => {
