@@ -46,19 +46,22 @@ impl Drivers for NoDevices {
     }
 }
 
+type Family = fn(&mut Registry<Rig>) -> Result<(), String>;
+
+/// Each family's registration, one per module.
+const FAMILIES: [Family; 6] = [
+    safety::register,
+    calibration::register,
+    contact::register,
+    motion::register,
+    navigation::register,
+    perception::register,
+];
+
 /// Every skill of sonotree.
 pub fn registry() -> Registry<Rig> {
     let mut r = Registry::new();
-    type Family = fn(&mut Registry<Rig>) -> Result<(), String>;
-    let families: [Family; 6] = [
-        safety::register,
-        calibration::register,
-        contact::register,
-        motion::register,
-        navigation::register,
-        perception::register,
-    ];
-    for f in families {
+    for f in FAMILIES {
         // A registration error is a bug in a manifest of this crate; the
         // test `every_manifest_registers` makes sure none ships.
         if let Err(e) = f(&mut r) {
@@ -73,11 +76,9 @@ mod tests {
     #[test]
     fn every_manifest_registers() {
         let mut r = sonotree_engine::Registry::new();
-        super::safety::register(&mut r).unwrap();
-        super::motion::register(&mut r).unwrap();
-        super::contact::register(&mut r).unwrap();
-        super::calibration::register(&mut r).unwrap();
-        super::navigation::register(&mut r).unwrap();
-        assert!(r.names().count() >= 8);
+        for f in super::FAMILIES {
+            f(&mut r).unwrap();
+        }
+        assert_eq!(r.names().count(), 14, "{:?}", r.names().collect::<Vec<_>>());
     }
 }
