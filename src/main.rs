@@ -2,8 +2,11 @@
 
 mod frames;
 mod graph;
+mod mcapfile;
 mod metrics;
 mod plot;
+mod recording;
+mod replay;
 mod report;
 mod schema;
 mod summary;
@@ -95,6 +98,32 @@ enum Command {
         /// No progress line.
         #[arg(long, short)]
         quiet: bool,
+        /// Record the run to this MCAP file (tree, blackboard, events, driver traffic, frames, report).
+        /// Default for a site: set SONOTREE_RECORD_DIR and every run is recorded there.
+        #[arg(long, value_name = "FILE.mcap")]
+        record: Option<PathBuf>,
+    },
+    /// Summarise an MCAP recording: channels, message counts, time range, metadata, and what a
+    /// truncated file (a killed run) lost.
+    ///
+    /// Example: sonotree inspect out/run.mcap
+    Inspect { file: PathBuf },
+    /// Replay a recording: the recorded procedure (or an edited one) driven by the recorded driver
+    /// replies, checking every tick's node statuses and driver calls. Exit 0 when identical, 1 at
+    /// the first difference (tick, node path, expected, got), 2 on unusable input.
+    ///
+    /// Example: sonotree replay out/run.mcap --procedure edited.yaml
+    Replay {
+        file: PathBuf,
+        /// Replay this procedure instead of the copy inside the recording.
+        #[arg(long)]
+        procedure: Option<PathBuf>,
+        /// Override a procedure parameter on top of the recorded overrides (repeatable).
+        #[arg(long = "set", value_name = "NAME=VALUE")]
+        set: Vec<String>,
+        /// Site limits file (default: config/site.yaml above the procedure, else above the current directory).
+        #[arg(long)]
+        site: Option<PathBuf>,
     },
     /// List every skill with its parameters, units, defaults, ranges and docs.
     ///
@@ -159,9 +188,28 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let code = match cli.command {
         Command::Check { files, site } => check(&files, site.as_deref()),
-        Command::Run { file, scenario, seed, report, frames, set, period, max_time, realtime, site, quiet } => {
-            let args = RunArgs { scenario, seed, report, frames, set, period, max_time, realtime, site, quiet };
+        Command::Run { file, scenario, seed, report, frames, set, period, max_time, realtime, site, quiet, record } => {
+            let args = RunArgs { scenario, seed, report, frames, set, period, max_time, realtime, site, quiet, record };
             run(&file, &args)
+        }
+        Command::Inspect { file } => match std::fs::read(&file) {
+            Ok(buf) => match mcapfile::inspect(&buf) {
+                Ok(text) => {
+                    print!("{text}");
+                    EXIT_OK
+                }
+                Err(e) => {
+                    eprintln!("{}: {e}", file.display());
+                    EXIT_INVALID
+                }
+            },
+            Err(e) => {
+                eprintln!("{}: {e}", file.display());
+                EXIT_INVALID
+            }
+        },
+        Command::Replay { file, procedure, set, site } => {
+            replay_cmd(&file, procedure.as_deref(), &set, site.as_deref())
         }
         Command::Skills { json } => skills(json),
         Command::Schema => {
@@ -274,6 +322,90 @@ struct RunArgs {
     realtime: bool,
     site: Option<PathBuf>,
     quiet: bool,
+    record: Option<PathBuf>,
+}
+
+fn parse_overrides(set: &[String]) -> Result<Vec<(String, String)>, u8> {
+    let mut overrides = vec![];
+    for s in set {
+        match s.split_once('=') {
+            Some((k, v)) => overrides.push((k.trim().to_string(), v.trim().to_string())),
+            None => {
+                eprintln!("--set {s}: expected NAME=VALUE, e.g. --set contact_force=5N");
+                return Err(EXIT_INVALID);
+            }
+        }
+    }
+    Ok(overrides)
+}
+
+fn replay_cmd(file: &Path, procedure: Option<&Path>, set: &[String], site: Option<&Path>) -> u8 {
+    let Ok(set) = parse_overrides(set) else { return EXIT_INVALID };
+    let buf = match std::fs::read(file) {
+        Ok(b) => b,
+        Err(e) => {
+            eprintln!("{}: {e}", file.display());
+            return EXIT_INVALID;
+        }
+    };
+    match replay::replay(&buf, &replay::ReplayArgs { procedure, set: &set, site }) {
+        Ok(replay::Verdict::Identical { ticks }) => {
+            println!("replay identical: {ticks} ticks, every node status and driver call as recorded");
+            EXIT_OK
+        }
+        Ok(replay::Verdict::Differs { tick, message }) => {
+            println!("{message}");
+            eprintln!("replay differs from the recording from tick {tick} on");
+            EXIT_FAILED
+        }
+        Err(e) => {
+            eprintln!("{}: {e}", file.display());
+            EXIT_INVALID
+        }
+    }
+}
+
+/// Where a run is recorded: `--record`, else a new file under
+/// `$SONOTREE_RECORD_DIR` (a site records every run by setting it).
+fn record_path(a: &RunArgs, procedure: &str) -> Option<PathBuf> {
+    if let Some(p) = &a.record {
+        return Some(p.clone());
+    }
+    let dir = std::env::var_os("SONOTREE_RECORD_DIR").filter(|d| !d.is_empty())?;
+    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+    Some(PathBuf::from(dir).join(format!("{procedure}-{secs}-{}.mcap", std::process::id())))
+}
+
+/// A run being recorded: the driver log and the file.
+struct Recording {
+    log: sonotree_drivers::record::SharedLog,
+    recorder: Option<recording::Recorder>,
+    path: PathBuf,
+}
+
+impl Recording {
+    /// Log driver calls only while the runner works (not the progress line's or metrics' reads).
+    fn begin(&self) {
+        self.log.borrow_mut().enabled = true;
+    }
+
+    /// Write the tick the runner just ran. A recording that fails stops; the procedure does not.
+    fn end(&mut self, runner: &Runner<Rig>) {
+        let calls = {
+            let mut log = self.log.borrow_mut();
+            log.enabled = false;
+            // The next tick makes about as many calls: one allocation, not a growing vector.
+            let capacity = log.events.len();
+            std::mem::replace(&mut log.events, Vec::with_capacity(capacity))
+        };
+        let tick = runner.tick.saturating_sub(1);
+        if let Some(r) = &mut self.recorder
+            && let Err(e) = r.tick(runner, tick, tick as f64 * runner.period, calls)
+        {
+            eprintln!("--record {}: {e}; recording stopped", self.path.display());
+            self.recorder = None;
+        }
+    }
 }
 
 fn duration_arg(name: &str, text: &str) -> Result<f64, u8> {
@@ -295,17 +427,8 @@ fn run(file: &Path, a: &RunArgs) -> u8 {
 fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
     let period = duration_arg("period", &a.period)?;
     let max_time = duration_arg("max-time", &a.max_time)?;
-    let mut overrides = vec![];
-    for s in &a.set {
-        match s.split_once('=') {
-            Some((k, v)) => overrides.push((k.trim().to_string(), v.trim().to_string())),
-            None => {
-                eprintln!("--set {s}: expected NAME=VALUE, e.g. --set contact_force=5N");
-                return Err(EXIT_INVALID);
-            }
-        }
-    }
-    let procedure = load(file, a.site.as_deref(), overrides)?;
+    let overrides = parse_overrides(&a.set)?;
+    let procedure = load(file, a.site.as_deref(), overrides.clone())?;
     let scenario = a.scenario.clone().or_else(|| procedure.scenario.clone());
     let (mut rig, seed) = make_rig(scenario.as_deref(), file, a.seed)?;
     let have = rig.drivers.capabilities();
@@ -323,6 +446,34 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
 
     let sha = report::sha256_hex(procedure.source.as_bytes());
     let name = procedure.name.clone();
+    let mut rec = match record_path(a, &name) {
+        Some(path) => {
+            let recording = sonotree_drivers::record::RecordingDrivers::new(rig.drivers);
+            let log = recording.log();
+            let info = recording::RunInfo {
+                procedure: &name,
+                procedure_file: &file.display().to_string(),
+                procedure_text: &procedure.source,
+                procedure_sha256: &sha,
+                scenario: scenario.as_deref(),
+                seed,
+                period_s: period,
+                max_time_s: max_time,
+                overrides: &overrides,
+            };
+            let paths = procedure.tree.meta.iter().map(|m| m.path.clone()).collect();
+            let recorder = match recording::Recorder::create(&path, &info, recording.description(), paths) {
+                Ok(r) => r,
+                Err(e) => {
+                    eprintln!("--record {}: {e}", path.display());
+                    return Err(EXIT_INVALID);
+                }
+            };
+            rig = Rig::new(Box::new(recording));
+            Some(Recording { log, recorder: Some(recorder), path })
+        }
+        None => None,
+    };
     let params = procedure.params.clone();
     let mut runner = Runner::new(procedure, period);
     let mut clock: Box<dyn Clock> = if a.realtime { Box::new(MonotonicClock::default()) } else { Box::new(SimClock) };
@@ -341,17 +492,28 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
     };
     // Tick k sees the world at k periods: tick, then advance the world.
     let outcome = loop {
-        if let Some(o) = runner.step(&mut rig, clock.as_mut()) {
+        rec.as_ref().inspect(|r| r.begin());
+        let stepped = runner.step(&mut rig, clock.as_mut());
+        if let Some(r) = &mut rec {
+            r.end(&runner);
+        }
+        if let Some(o) = stepped {
             break o;
         }
         metrics.observe(runner.now(), &runner.procedure.tree.bb, &rig);
         rig.drivers.step(period);
         if runner.now() >= max_time {
+            rec.as_ref().inspect(|r| r.begin());
             runner.stop(&mut rig, Outcome::TimedOut);
             // Let halted cleanups (e.g. a retract in `finally`) finish.
             let mut extra = 0;
             let o = loop {
-                if let Some(o) = runner.step(&mut rig, clock.as_mut()) {
+                rec.as_ref().inspect(|r| r.begin());
+                let stepped = runner.step(&mut rig, clock.as_mut());
+                if let Some(r) = &mut rec {
+                    r.end(&runner);
+                }
+                if let Some(o) = stepped {
                     break o;
                 }
                 rig.drivers.step(period);
@@ -404,6 +566,16 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
         metrics: metric_values,
         series,
     };
+    // Before the report file, whose failure returns early.
+    if let Some(Recording { recorder: Some(r), path, .. }) = rec {
+        let json = serde_json::to_value(&rep).unwrap_or_else(|e| serde_json::json!({ "error": e.to_string() }));
+        match r.finish(runner.now(), &json) {
+            Ok(n) => eprintln!("recording written to {} ({n} messages)", path.display()),
+            Err(e) => {
+                eprintln!("--record {}: {e}; the file holds the run up to its last complete chunk", path.display())
+            }
+        }
+    }
     if let Some(path) = &a.report {
         if let Err(e) = report::write(path, &rep) {
             eprintln!("cannot write the report to {}: {e}", path.display());

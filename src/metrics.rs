@@ -44,6 +44,11 @@ fn si(bb: &Blackboard, slot: Option<Slot>) -> Option<f64> {
 
 fn sim(rig: &Rig) -> Option<&SimWorld> {
     let any: &dyn Any = rig.drivers.as_ref();
+    // A recorded run wraps the simulator; its ground truth is one level down.
+    let any: &dyn Any = match any.downcast_ref::<sonotree_drivers::record::RecordingDrivers>() {
+        Some(r) => r.inner(),
+        None => any,
+    };
     any.downcast_ref::<SimWorld>()
 }
 

@@ -27,6 +27,7 @@ pub mod force;
 pub mod fsr;
 pub mod imu;
 pub mod probe;
+pub mod record;
 pub mod sim;
 pub mod truth;
 

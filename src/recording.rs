@@ -1,0 +1,639 @@
+//! `sonotree run --record FILE.mcap`: the run as an MCAP file that Foxglove
+//! and the mcap Python package open without configuration, and that
+//! `sonotree replay` drives the same procedure from.
+//!
+//! Every channel is JSON with a JSON Schema; images, transforms and logs use
+//! the Foxglove well-known schemas. Chunks are zstd-compressed, closed at
+//! 1 MiB and at every simulated second, and flushed to the file then, so a
+//! killed run leaves every message up to the last complete chunk readable.
+//!
+//! The tick loop only snapshots what changed (status transitions, the
+//! blackboard after a write, new events, the tick's driver calls, frames by
+//! `Arc`) and hands it to a writer thread, which encodes, compresses and
+//! writes; so recording costs the loop microseconds, not the encoding.
+
+use std::borrow::Cow;
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::Path;
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+use std::thread::JoinHandle;
+
+use base64::Engine as _;
+use mcap::records::{MessageHeader, Metadata};
+use mcap::{Attachment, Compression, WriteOptions, Writer};
+use serde_json::{Value as Json, json};
+use sonotree_drivers::record::{Call, DriverEvent, FrameRec, Reply, RigDescription};
+use sonotree_engine::event::{Event, EventKind};
+use sonotree_engine::run::Runner;
+use sonotree_engine::tree::NodeStatus;
+use sonotree_engine::value::Value;
+use sonotree_skills::Rig;
+
+/// Chunk size at which a chunk is closed regardless of time.
+pub const CHUNK_SIZE_BYTES: u64 = 1 << 20;
+/// Simulated time after which the open chunk is closed and flushed.
+pub const FLUSH_EVERY_S: f64 = 1.0;
+/// Ticks the writer may fall behind before the tick loop waits for it
+/// (10 s at 1 kHz: a stalled disk slows the run rather than eating memory).
+pub const QUEUE_TICKS: usize = 10_000;
+/// zstd level 1: frames dominate the bytes and compress little better at
+/// higher levels, which cost twice the time.
+pub const ZSTD_LEVEL: u32 = 1;
+
+pub mod topic {
+    pub const STATUS: &str = "/tree/status";
+    pub const BLACKBOARD: &str = "/blackboard";
+    pub const GUARD_EVENTS: &str = "/guard_events";
+    pub const EVENTS: &str = "/events";
+    pub const CALLS: &str = "/drivers/calls";
+    pub const RIG: &str = "/drivers/rig";
+    pub const ARM: &str = "/drivers/arm";
+    pub const WRENCH: &str = "/drivers/wrench";
+    pub const FSR: &str = "/drivers/fsr";
+    pub const IMU: &str = "/drivers/imu";
+    pub const BMODE: &str = "/probe/bmode";
+    pub const DOPPLER: &str = "/probe/doppler";
+    pub const XPLANE: &str = "/probe/xplane";
+    pub const TF: &str = "/tf";
+    pub const COMMANDS: &str = "/commands";
+    pub const REPORT: &str = "/report";
+}
+
+/// What goes into the file's `sonotree` metadata record (and what replay reads back).
+pub struct RunInfo<'a> {
+    pub procedure: &'a str,
+    pub procedure_file: &'a str,
+    pub procedure_text: &'a str,
+    pub procedure_sha256: &'a str,
+    pub scenario: Option<&'a str>,
+    pub seed: Option<u64>,
+    pub period_s: f64,
+    pub max_time_s: f64,
+    pub overrides: &'a [(String, String)],
+}
+
+#[derive(Clone, Copy)]
+struct Channels {
+    status: u16,
+    blackboard: u16,
+    guard_events: u16,
+    events: u16,
+    calls: u16,
+    rig: u16,
+    arm: u16,
+    wrench: u16,
+    fsr: u16,
+    imu: u16,
+    bmode: u16,
+    doppler: u16,
+    xplane: u16,
+    tf: u16,
+    commands: u16,
+    report: u16,
+}
+
+/// What one tick changed, as the tick loop hands it to the writer thread.
+struct TickData {
+    tick: u64,
+    t_s: f64,
+    /// (node id, old, new).
+    transitions: Vec<(usize, NodeStatus, NodeStatus)>,
+    /// Every entry with a value, after a tick that wrote the blackboard.
+    blackboard: Option<Vec<(String, Value)>>,
+    events: Vec<Event>,
+    calls: Vec<DriverEvent>,
+}
+
+enum ToWriter {
+    Tick(Box<TickData>),
+    Finish { t_s: f64, report: Json },
+}
+
+/// The tick loop's side of a recording.
+pub struct Recorder {
+    tx: Option<SyncSender<ToWriter>>,
+    writer: Option<JoinHandle<Result<u64, String>>>,
+    prev_status: Vec<NodeStatus>,
+    bb_writes: u64,
+    events_seen: usize,
+}
+
+/// The writer thread's side: the file and what it has written.
+struct Sink {
+    w: Writer<BufWriter<File>>,
+    ch: Channels,
+    seq: u32,
+    paths: Vec<String>,
+    bb_prev: BTreeMap<String, String>,
+    last_flush_s: f64,
+    last_seq: BTreeMap<(&'static str, usize), u64>,
+    t_flange_probe: Option<Json>,
+    t_probe_image: Option<Json>,
+    buf: Vec<u8>,
+    messages: u64,
+}
+
+use sonotree_drivers::record::stamp_ns as ns;
+
+fn stamp(t_s: f64) -> Json {
+    let n = ns(t_s);
+    json!({ "sec": n / 1_000_000_000, "nsec": n % 1_000_000_000 })
+}
+
+fn err_text<E: std::fmt::Display>(e: E) -> String {
+    e.to_string()
+}
+
+fn status_name(s: NodeStatus) -> &'static str {
+    match s {
+        NodeStatus::Idle => "idle",
+        NodeStatus::Running => "running",
+        NodeStatus::Success => "success",
+        NodeStatus::Failure => "failure",
+    }
+}
+
+/// Schemas: the Foxglove ones as published in foxglove/schemas (JSON Schema flavour).
+fn time_schema() -> Json {
+    json!({ "type": "object", "properties": { "sec": { "type": "integer", "minimum": 0 }, "nsec": { "type": "integer", "minimum": 0, "maximum": 999999999 } } })
+}
+
+fn raw_image_schema() -> Json {
+    json!({
+        "title": "foxglove.RawImage", "description": "A raw image", "type": "object",
+        "properties": {
+            "timestamp": time_schema(),
+            "frame_id": { "type": "string" },
+            "width": { "type": "integer", "minimum": 0 },
+            "height": { "type": "integer", "minimum": 0 },
+            "encoding": { "type": "string" },
+            "step": { "type": "integer", "minimum": 0 },
+            "data": { "type": "string", "contentEncoding": "base64" }
+        }
+    })
+}
+
+fn frame_transforms_schema() -> Json {
+    let vec3 = json!({ "type": "object", "properties": { "x": { "type": "number" }, "y": { "type": "number" }, "z": { "type": "number" } } });
+    let quat = json!({ "type": "object", "properties": { "x": { "type": "number" }, "y": { "type": "number" }, "z": { "type": "number" }, "w": { "type": "number" } } });
+    json!({
+        "title": "foxglove.FrameTransforms", "description": "An array of FrameTransform messages", "type": "object",
+        "properties": { "transforms": { "type": "array", "items": {
+            "title": "foxglove.FrameTransform", "type": "object",
+            "properties": {
+                "timestamp": time_schema(),
+                "parent_frame_id": { "type": "string" },
+                "child_frame_id": { "type": "string" },
+                "translation": vec3,
+                "rotation": quat
+            }
+        } } }
+    })
+}
+
+fn log_schema() -> Json {
+    json!({
+        "title": "foxglove.Log", "description": "A log message", "type": "object",
+        "properties": {
+            "timestamp": time_schema(),
+            "level": { "type": "integer", "oneOf": [
+                { "title": "UNKNOWN", "const": 0 }, { "title": "DEBUG", "const": 1 }, { "title": "INFO", "const": 2 },
+                { "title": "WARNING", "const": 3 }, { "title": "ERROR", "const": 4 }, { "title": "FATAL", "const": 5 }
+            ] },
+            "message": { "type": "string" },
+            "name": { "type": "string" },
+            "file": { "type": "string" },
+            "line": { "type": "integer", "minimum": 0 }
+        }
+    })
+}
+
+fn object_schema(title: &str, description: &str, properties: Json) -> Json {
+    json!({ "title": title, "description": description, "type": "object", "properties": properties })
+}
+
+fn pose_json(p: &sonotree_drivers::record::Pose) -> (Json, Json) {
+    let [x, y, z] = p.translation_m;
+    let [qx, qy, qz, qw] = p.rotation_xyzw;
+    (json!({ "x": x, "y": y, "z": z }), json!({ "x": qx, "y": qy, "z": qz, "w": qw }))
+}
+
+fn transform(t_s: f64, parent: &str, child: &str, (translation, rotation): (Json, Json)) -> Json {
+    json!({ "timestamp": stamp(t_s), "parent_frame_id": parent, "child_frame_id": child, "translation": translation, "rotation": rotation })
+}
+
+impl Recorder {
+    /// Create the file, write the header, schemas, channels, metadata and
+    /// the procedure as an attachment, and start the writer thread.
+    /// `paths` are the tree's node paths by id.
+    pub fn create(path: &Path, info: &RunInfo, rig: &RigDescription, paths: Vec<String>) -> Result<Recorder, String> {
+        let sink = Sink::create(path, info, rig, paths)?;
+        let (tx, rx) = sync_channel(QUEUE_TICKS);
+        let writer =
+            std::thread::Builder::new().name("sonotree-record".into()).spawn(move || sink.run(rx)).map_err(err_text)?;
+        Ok(Recorder { tx: Some(tx), writer: Some(writer), prev_status: vec![], bb_writes: 0, events_seen: 0 })
+    }
+
+    /// Hand tick `tick` (just run, at `t_s`) to the writer: status transitions,
+    /// the blackboard if written, new events, and `calls` (the tick's driver calls).
+    pub fn tick(&mut self, runner: &Runner<Rig>, tick: u64, t_s: f64, calls: Vec<DriverEvent>) -> Result<(), String> {
+        let tree = &runner.procedure.tree;
+        if self.prev_status.len() != tree.len() {
+            self.prev_status = vec![NodeStatus::Idle; tree.len()];
+        }
+        let mut transitions = vec![];
+        for (id, s) in tree.statuses().enumerate() {
+            if self.prev_status[id] != s {
+                transitions.push((id, self.prev_status[id], s));
+                self.prev_status[id] = s;
+            }
+        }
+        let blackboard = (tree.bb.writes != self.bb_writes).then(|| {
+            self.bb_writes = tree.bb.writes;
+            tree.bb.entries().map(|(k, v)| (k.to_string(), v.clone())).collect()
+        });
+        let events = runner.events.get(self.events_seen..).unwrap_or(&[]).to_vec();
+        self.events_seen = runner.events.len();
+        if transitions.is_empty() && blackboard.is_none() && events.is_empty() && calls.is_empty() {
+            return Ok(());
+        }
+        let data = TickData { tick, t_s, transitions, blackboard, events, calls };
+        match &self.tx {
+            Some(tx) if tx.send(ToWriter::Tick(Box::new(data))).is_ok() => Ok(()),
+            _ => Err(self.writer_error()),
+        }
+    }
+
+    /// The writer thread's error, once it has stopped.
+    fn writer_error(&mut self) -> String {
+        self.tx = None;
+        match self.writer.take().map(JoinHandle::join) {
+            Some(Ok(Err(e))) => e,
+            Some(Err(_)) => "the recording thread panicked".into(),
+            _ => "the recording thread stopped".into(),
+        }
+    }
+
+    /// Write the report, the summary and the footer; waits for the writer.
+    /// Returns the number of messages written.
+    pub fn finish(mut self, t_s: f64, report: &Json) -> Result<u64, String> {
+        let Some(tx) = self.tx.take() else { return Err(self.writer_error()) };
+        let _ = tx.send(ToWriter::Finish { t_s, report: report.clone() });
+        drop(tx);
+        match self.writer.take().map(JoinHandle::join) {
+            Some(Ok(r)) => r,
+            Some(Err(_)) => Err("the recording thread panicked".into()),
+            None => Err("the recording thread stopped".into()),
+        }
+    }
+}
+
+impl Sink {
+    fn create(path: &Path, info: &RunInfo, rig: &RigDescription, paths: Vec<String>) -> Result<Sink, String> {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(err_text)?;
+        }
+        let file = File::create(path).map_err(err_text)?;
+        let opts = WriteOptions::new()
+            .compression(Some(Compression::Zstd))
+            .compression_level(ZSTD_LEVEL)
+            // Compress on the writer thread itself: zstd's own workers would compete with the tick loop for cores.
+            .compression_threads(0)
+            .chunk_size(Some(CHUNK_SIZE_BYTES))
+            .profile("")
+            .library(format!("sonotree {}", env!("CARGO_PKG_VERSION")));
+        let mut w = opts.create(BufWriter::new(file)).map_err(err_text)?;
+        let mut add = |topic: &str, schema: Json| -> Result<u16, String> {
+            let name = schema.get("title").and_then(Json::as_str).unwrap_or(topic).to_string();
+            let data = serde_json::to_vec(&schema).map_err(err_text)?;
+            let sid = w.add_schema(&name, "jsonschema", &data).map_err(err_text)?;
+            w.add_channel(sid, topic, "json", &BTreeMap::new()).map_err(err_text)
+        };
+        let any = json!({});
+        let ch = Channels {
+            status: add(
+                topic::STATUS,
+                object_schema(
+                    "sonotree.StatusTransitions",
+                    "Node status changes of one tick",
+                    json!({ "tick": { "type": "integer" }, "t_s": { "type": "number" }, "transitions": { "type": "array", "items": object_schema("sonotree.StatusTransition", "", json!({
+                        "node": { "type": "integer" }, "path": { "type": "string" }, "old": { "type": "string" }, "new": { "type": "string" } })) } }),
+                ),
+            )?,
+            blackboard: add(
+                topic::BLACKBOARD,
+                object_schema(
+                    "sonotree.BlackboardWrite",
+                    "A blackboard entry that changed on a tick",
+                    json!({ "tick": { "type": "integer" }, "key": { "type": "string" }, "value": { "type": "string" } }),
+                ),
+            )?,
+            guard_events: add(topic::GUARD_EVENTS, log_schema())?,
+            events: add(topic::EVENTS, log_schema())?,
+            calls: add(
+                topic::CALLS,
+                object_schema(
+                    "sonotree.DriverCalls",
+                    "Every driver call of a tick with its reply (what replay serves)",
+                    json!({ "tick": { "type": "integer" }, "calls": { "type": "array", "items": any } }),
+                ),
+            )?,
+            rig: add(
+                topic::RIG,
+                object_schema("sonotree.RigDescription", "Constant properties of the rig", any.clone()),
+            )?,
+            arm: add(
+                topic::ARM,
+                object_schema(
+                    "sonotree.ArmState",
+                    "Joint encoder reading as the tree saw it",
+                    json!({ "stamp_s": { "type": "number" }, "seq": { "type": "integer" }, "q": { "type": "array", "items": { "type": "number" } } }),
+                ),
+            )?,
+            wrench: add(
+                topic::WRENCH,
+                object_schema(
+                    "sonotree.Wrench",
+                    "Force (N) and torque (N m) on the probe, base frame",
+                    json!({ "source": { "type": "string" }, "stamp_s": { "type": "number" }, "seq": { "type": "integer" },
+                        "force_n": { "type": "array", "items": { "type": "number" } }, "torque_nm": { "type": "array", "items": { "type": "number" } } }),
+                ),
+            )?,
+            fsr: add(
+                topic::FSR,
+                object_schema(
+                    "sonotree.Fsr",
+                    "Normal force under the probe face, N",
+                    json!({ "stamp_s": { "type": "number" }, "force_n": { "type": "number" } }),
+                ),
+            )?,
+            imu: add(
+                topic::IMU,
+                object_schema(
+                    "sonotree.Imu",
+                    "Gravity (m/s^2) and angular rate (rad/s) in the probe frame",
+                    json!({ "stamp_s": { "type": "number" }, "gravity_probe_m_s2": { "type": "array" }, "angular_rate_probe_rad_s": { "type": "array" } }),
+                ),
+            )?,
+            bmode: add(topic::BMODE, raw_image_schema())?,
+            doppler: add(topic::DOPPLER, raw_image_schema())?,
+            xplane: add(topic::XPLANE, raw_image_schema())?,
+            tf: add(topic::TF, frame_transforms_schema())?,
+            commands: add(
+                topic::COMMANDS,
+                object_schema(
+                    "sonotree.Command",
+                    "A command sent to a device and its result",
+                    json!({ "tick": { "type": "integer" }, "command": any, "result": { "type": "string" } }),
+                ),
+            )?,
+            report: add(
+                topic::REPORT,
+                object_schema("sonotree.Report", "The run report of `sonotree run --report`", any.clone()),
+            )?,
+        };
+        let mut meta = BTreeMap::new();
+        meta.insert("procedure".into(), info.procedure.into());
+        meta.insert("procedure_file".into(), info.procedure_file.into());
+        meta.insert("procedure_sha256".into(), info.procedure_sha256.into());
+        meta.insert("scenario".into(), info.scenario.unwrap_or("").into());
+        meta.insert("seed".into(), info.seed.map(|s| s.to_string()).unwrap_or_default());
+        meta.insert("sonotree_version".into(), env!("CARGO_PKG_VERSION").into());
+        meta.insert("period_s".into(), format!("{:?}", info.period_s));
+        meta.insert("max_time_s".into(), format!("{:?}", info.max_time_s));
+        meta.insert("overrides".into(), serde_json::to_string(info.overrides).map_err(err_text)?);
+        w.write_metadata(&Metadata { name: "sonotree".into(), metadata: meta }).map_err(err_text)?;
+        let created_ns = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos() as u64)
+            .unwrap_or(0);
+        w.attach(&Attachment {
+            log_time: 0,
+            create_time: created_ns,
+            name: "procedure.yaml".into(),
+            media_type: "application/yaml".into(),
+            data: Cow::Borrowed(info.procedure_text.as_bytes()),
+        })
+        .map_err(err_text)?;
+        let mut r = Sink {
+            w,
+            ch,
+            seq: 0,
+            paths,
+            bb_prev: BTreeMap::new(),
+            buf: Vec::with_capacity(1 << 16),
+            last_flush_s: 0.0,
+            last_seq: BTreeMap::new(),
+            t_flange_probe: None,
+            t_probe_image: None,
+            messages: 0,
+        };
+        if let Some(a) = &rig.arm {
+            r.t_flange_probe = Some(transform(0.0, "flange", "probe", pose_json(&a.t_flange_probe)));
+        }
+        if let Some(p) = &rig.probe {
+            let t = sonotree_drivers::record::Pose::from_isometry(&p.geometry().t_probe_image());
+            r.t_probe_image = Some(transform(0.0, "probe", "image", pose_json(&t)));
+        }
+        r.put(ch.rig, 0.0, &serde_json::to_value(rig).map_err(err_text)?)?;
+        Ok(r)
+    }
+
+    /// Write ticks until the tick loop finishes (or goes away: then close the file as it is).
+    fn run(mut self, rx: Receiver<ToWriter>) -> Result<u64, String> {
+        while let Ok(m) = rx.recv() {
+            match m {
+                ToWriter::Tick(d) => self.tick(*d)?,
+                ToWriter::Finish { t_s, report } => {
+                    self.put(self.ch.report, t_s, &report)?;
+                    break;
+                }
+            }
+        }
+        self.w.finish().map_err(err_text)?;
+        Ok(self.messages)
+    }
+
+    fn put<T: serde::Serialize>(&mut self, channel_id: u16, t_s: f64, msg: &T) -> Result<(), String> {
+        let mut buf = std::mem::take(&mut self.buf);
+        buf.clear();
+        serde_json::to_writer(&mut buf, msg).map_err(err_text)?;
+        let r = self.put_bytes(channel_id, t_s, &buf);
+        self.buf = buf;
+        r
+    }
+
+    fn put_bytes(&mut self, channel_id: u16, t_s: f64, data: &[u8]) -> Result<(), String> {
+        self.seq = self.seq.wrapping_add(1);
+        let t = ns(t_s);
+        let header = MessageHeader { channel_id, sequence: self.seq, log_time: t, publish_time: t };
+        self.w.write_to_known_channel(&header, data).map_err(err_text)?;
+        self.messages += 1;
+        Ok(())
+    }
+
+    fn tick(&mut self, d: TickData) -> Result<(), String> {
+        let (tick, t_s) = (d.tick, d.t_s);
+        if !d.transitions.is_empty() {
+            let transitions: Vec<Json> = d
+                .transitions
+                .iter()
+                .map(|&(id, old, new)| {
+                    let path = self.paths.get(id).map_or("?", String::as_str);
+                    json!({ "node": id, "path": path, "old": status_name(old), "new": status_name(new) })
+                })
+                .collect();
+            self.put(self.ch.status, t_s, &json!({ "tick": tick, "t_s": t_s, "transitions": transitions }))?;
+        }
+        if let Some(entries) = d.blackboard {
+            for (k, v) in entries {
+                let text = v.to_string();
+                if self.bb_prev.get(&k) != Some(&text) {
+                    self.put(self.ch.blackboard, t_s, &json!({ "tick": tick, "key": k, "value": text }))?;
+                    self.bb_prev.insert(k, text);
+                }
+            }
+        }
+        for e in &d.events {
+            self.event(e)?;
+        }
+        if !d.calls.is_empty() {
+            self.calls(tick, t_s, &d.calls)?;
+        }
+        if t_s - self.last_flush_s >= FLUSH_EVERY_S {
+            self.last_flush_s = t_s;
+            self.w.flush().map_err(err_text)?;
+        }
+        Ok(())
+    }
+
+    fn event(&mut self, e: &Event) -> Result<(), String> {
+        let (level, text, guard) = match &e.kind {
+            EventKind::GuardViolation { guard, measured, limit, .. } => {
+                let m = match (measured, limit) {
+                    (Some(m), Some(l)) => format!(": measured {m}, limit {l}"),
+                    _ => String::new(),
+                };
+                (3, format!("guard {guard} violated{m}"), true)
+            }
+            EventKind::Timeout { after_s } => (3, format!("timeout after {after_s} s"), false),
+            EventKind::Overrun { took_s, period_s } => (3, format!("tick overrun: {took_s} s > {period_s} s"), false),
+            EventKind::Log { text } => (2, text.clone(), false),
+            EventKind::Failure { reason } => (4, reason.clone(), false),
+        };
+        let msg = json!({ "timestamp": stamp(e.t), "level": level, "message": text, "name": format!("tick {}", e.tick), "file": "", "line": 0 });
+        self.put(self.ch.events, e.t, &msg)?;
+        if guard {
+            self.put(self.ch.guard_events, e.t, &msg)?;
+        }
+        Ok(())
+    }
+
+    /// True when this stream's reading `seq` was not written yet.
+    fn is_new(&mut self, stream: &'static str, index: usize, seq: u64) -> bool {
+        self.last_seq.insert((stream, index), seq) != Some(seq)
+    }
+
+    fn image(
+        &mut self,
+        t_s: f64,
+        channel: u16,
+        stream: &'static str,
+        index: usize,
+        f: &FrameRec,
+    ) -> Result<(), String> {
+        if !self.is_new(stream, index, f.stamp.seq) {
+            return Ok(());
+        }
+        let Some(image) = &f.image else { return Ok(()) };
+        let encoding = if image.channels == 3 { "rgb8" } else { "mono8" };
+        let n = ns(f.stamp.t_s);
+        // Written by hand: serde_json would scan every base64 byte for escapes.
+        let mut buf = std::mem::take(&mut self.buf);
+        buf.clear();
+        let head = format!(
+            r#"{{"timestamp":{{"sec":{},"nsec":{}}},"frame_id":"{}","width":{},"height":{},"encoding":"{encoding}","step":{},"data":""#,
+            n / 1_000_000_000,
+            n % 1_000_000_000,
+            if index == 1 { "image_long" } else { "image" },
+            image.width,
+            image.height,
+            image.width.saturating_mul(image.channels as u32),
+        );
+        buf.extend_from_slice(head.as_bytes());
+        let start = buf.len();
+        let b64_len = image.data.len().div_ceil(3) * 4;
+        buf.resize(start + b64_len, 0);
+        let written = base64::engine::general_purpose::STANDARD
+            .encode_slice(&image.data[..], &mut buf[start..])
+            .map_err(err_text)?;
+        buf.truncate(start + written);
+        buf.extend_from_slice(b"\"}");
+        let r = self.put_bytes(channel, t_s, &buf);
+        self.buf = buf;
+        r
+    }
+
+    fn calls(&mut self, tick: u64, t_s: f64, calls: &[DriverEvent]) -> Result<(), String> {
+        #[derive(serde::Serialize)]
+        struct CallsOut<'a> {
+            tick: u64,
+            calls: &'a [DriverEvent],
+        }
+        self.put(self.ch.calls, t_s, &CallsOut { tick, calls })?;
+        let mut pose = None;
+        for e in calls {
+            match (&e.call, &e.reply) {
+                (c, r) if c.is_command() => {
+                    let result = r.error().map_or("ok".to_string(), |e| format!("{e:?}"));
+                    self.put(self.ch.commands, t_s, &json!({ "tick": tick, "command": c, "result": result }))?;
+                }
+                (_, Reply::Joints(Ok(j))) if self.is_new("joints", 0, j.stamp.seq) => {
+                    self.put(self.ch.arm, t_s, &json!({ "stamp_s": j.stamp.t_s, "seq": j.stamp.seq, "q": j.q }))?;
+                }
+                (Call::TBaseFlange, Reply::Pose(Ok(p))) => pose = Some(("flange", *p)),
+                (Call::TBaseProbe, Reply::Pose(Ok(p))) if pose.is_none() => pose = Some(("probe", *p)),
+                (c, Reply::Wrench(Ok(w))) => {
+                    let source = if *c == Call::Wrench { "force_sensor" } else { "arm_estimate" };
+                    if self.is_new(if *c == Call::Wrench { "wrench" } else { "ext_wrench" }, 0, w.stamp.seq) {
+                        let msg = json!({ "source": source, "stamp_s": w.stamp.t_s, "seq": w.stamp.seq, "force_n": w.force_n, "torque_nm": w.torque_nm });
+                        self.put(self.ch.wrench, t_s, &msg)?;
+                    }
+                }
+                (_, Reply::Fsr(Ok(f))) if self.is_new("fsr", 0, f.stamp.seq) => {
+                    self.put(self.ch.fsr, t_s, &json!({ "stamp_s": f.stamp.t_s, "force_n": f.force_n }))?;
+                }
+                (_, Reply::Imu(Ok(i))) if self.is_new("imu", 0, i.stamp.seq) => {
+                    let msg = json!({ "stamp_s": i.stamp.t_s, "gravity_probe_m_s2": i.gravity_probe_m_s2, "angular_rate_probe_rad_s": i.angular_rate_probe_rad_s });
+                    self.put(self.ch.imu, t_s, &msg)?;
+                }
+                (Call::LatestBmode, Reply::Frame(Ok(f))) => self.image(t_s, self.ch.bmode, "bmode", 0, f)?,
+                (Call::LatestDoppler, Reply::Frame(Ok(f))) => self.image(t_s, self.ch.doppler, "doppler", 0, f)?,
+                (Call::LatestXplane, Reply::Xplane(Ok([a, b]))) => {
+                    self.image(t_s, self.ch.xplane, "xplane", 0, a)?;
+                    self.image(t_s, self.ch.xplane, "xplane", 1, b)?;
+                }
+                _ => {}
+            }
+        }
+        if let Some((child, p)) = pose {
+            let mut transforms = vec![transform(t_s, "base", child, pose_json(&p))];
+            if child == "flange"
+                && let Some(t) = &self.t_flange_probe
+            {
+                let mut t = t.clone();
+                t["timestamp"] = stamp(t_s);
+                transforms.push(t);
+            }
+            if let Some(t) = &self.t_probe_image {
+                let mut t = t.clone();
+                t["timestamp"] = stamp(t_s);
+                transforms.push(t);
+            }
+            self.put(self.ch.tf, t_s, &json!({ "transforms": transforms }))?;
+        }
+        Ok(())
+    }
+}

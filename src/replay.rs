@@ -1,0 +1,236 @@
+//! `sonotree replay FILE.mcap [--procedure edited.yaml]`: drive the recorded
+//! (or an edited) procedure with the recorded driver replies, tick by tick,
+//! and report the first tick where node statuses or driver calls differ.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use base64::Engine as _;
+use serde::Deserialize;
+use sonotree_drivers::record::{Call, DriverEvent, ReplayDrivers, RigDescription};
+use sonotree_engine::limits::SiteLimits;
+use sonotree_engine::run::{Outcome, Runner, SimClock};
+use sonotree_engine::tree::NodeStatus;
+use sonotree_engine::{Procedure, load_str};
+use sonotree_skills::{Rig, registry};
+
+use crate::mcapfile;
+use crate::recording::topic;
+
+#[derive(Deserialize)]
+struct CallsMsg {
+    calls: Vec<DriverEvent>,
+}
+
+#[derive(Deserialize)]
+struct Transition {
+    path: String,
+    new: String,
+}
+
+#[derive(Deserialize)]
+struct StatusMsg {
+    tick: u64,
+    transitions: Vec<Transition>,
+}
+
+#[derive(Deserialize)]
+struct Time {
+    sec: u64,
+    nsec: u64,
+}
+
+#[derive(Deserialize)]
+struct RawImage {
+    timestamp: Time,
+    frame_id: String,
+    data: String,
+}
+
+/// How a replay ended.
+pub enum Verdict {
+    Identical { ticks: u64 },
+    Differs { tick: u64, message: String },
+}
+
+pub struct ReplayArgs<'a> {
+    pub procedure: Option<&'a Path>,
+    pub set: &'a [(String, String)],
+    pub site: Option<&'a Path>,
+}
+
+fn status_name(s: NodeStatus) -> &'static str {
+    match s {
+        NodeStatus::Idle => "idle",
+        NodeStatus::Running => "running",
+        NodeStatus::Success => "success",
+        NodeStatus::Failure => "failure",
+    }
+}
+
+fn parse<'a, T: Deserialize<'a>>(what: &str, data: &'a [u8]) -> Result<T, String> {
+    serde_json::from_slice(data).map_err(|e| format!("a {what} message does not decode: {e}"))
+}
+
+fn site_for(args: &ReplayArgs, recorded_file: &str) -> Result<SiteLimits, String> {
+    let path = match args.site {
+        Some(p) => Some(p.to_path_buf()),
+        None => {
+            let start: PathBuf = match args.procedure {
+                Some(p) => p.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new(".")).into(),
+                None => Path::new(recorded_file)
+                    .parent()
+                    .filter(|d| d.exists() && !d.as_os_str().is_empty())
+                    .unwrap_or(Path::new("."))
+                    .into(),
+            };
+            SiteLimits::find_from(&start).or_else(|| SiteLimits::find_from(Path::new(".")))
+        }
+    };
+    let path = path.ok_or("no site limits file found (config/site.yaml); give one with --site")?;
+    SiteLimits::read(&path).map_err(|d| d.to_string())
+}
+
+/// Replay a recording; Err for input that cannot be replayed at all.
+pub fn replay(buf: &[u8], args: &ReplayArgs) -> Result<Verdict, String> {
+    let c = mcapfile::read(buf)?;
+    if let Some(d) = &c.damage {
+        eprintln!("note: the recording is incomplete ({d}); replaying what is there");
+    }
+    let meta = c.metadata.get("sonotree").ok_or("the file has no 'sonotree' metadata record")?;
+    let get = |k: &str| meta.get(k).cloned().unwrap_or_default();
+    let period: f64 = get("period_s").parse().map_err(|_| "metadata period_s is not a number")?;
+    let max_time: f64 = get("max_time_s").parse().map_err(|_| "metadata max_time_s is not a number")?;
+    let mut overrides: Vec<(String, String)> =
+        serde_json::from_str(&get("overrides")).map_err(|e| format!("metadata overrides: {e}"))?;
+    overrides.extend(args.set.iter().cloned());
+    let recorded_file = get("procedure_file");
+    let (name, text) = match args.procedure {
+        Some(p) => (p.to_path_buf(), std::fs::read_to_string(p).map_err(|e| format!("{}: {e}", p.display()))?),
+        None => {
+            let (_, _, data) = c
+                .attachments
+                .iter()
+                .find(|(n, _, _)| n == "procedure.yaml")
+                .ok_or("the file has no procedure.yaml attachment")?;
+            let text = String::from_utf8(data.clone()).map_err(|_| "the procedure attachment is not UTF-8")?;
+            (PathBuf::from(format!("{recorded_file} (recorded)")), text)
+        }
+    };
+    let site = site_for(args, &recorded_file)?;
+    let procedure: Procedure<Rig> =
+        load_str(&name, &text, &registry(), &site, &overrides).map_err(|d| d.to_string())?;
+
+    let rig_msg = c.on(topic::RIG).next().ok_or("the file has no /drivers/rig message")?;
+    let desc: RigDescription = parse("/drivers/rig", &rig_msg.data)?;
+    let mut events = vec![];
+    for m in c.on(topic::CALLS) {
+        events.extend(parse::<CallsMsg>("/drivers/calls", &m.data)?.calls);
+    }
+    let last_recorded_tick = events.last().map(|e| e.tick);
+    let mut drivers = ReplayDrivers::new(desc, events);
+    for (t, call) in
+        [(topic::BMODE, Call::LatestBmode), (topic::DOPPLER, Call::LatestDoppler), (topic::XPLANE, Call::LatestXplane)]
+    {
+        for m in c.on(t) {
+            let img: RawImage = parse(t, &m.data)?;
+            let data = base64::engine::general_purpose::STANDARD
+                .decode(img.data.as_bytes())
+                .map_err(|e| format!("a {t} image does not decode: {e}"))?;
+            let index = usize::from(img.frame_id == "image_long");
+            let ns = img.timestamp.sec.saturating_mul(1_000_000_000).saturating_add(img.timestamp.nsec);
+            drivers.attach_pixels(&call, index, ns, Arc::from(data));
+        }
+    }
+    let mut transitions: BTreeMap<u64, Vec<Transition>> = BTreeMap::new();
+    for m in c.on(topic::STATUS) {
+        let s: StatusMsg = parse("/tree/status", &m.data)?;
+        transitions.entry(s.tick).or_default().extend(s.transitions);
+    }
+    let last_status_tick = transitions.keys().next_back().copied();
+    // A cut file: compare only the ticks it holds.
+    let end_tick = match (&c.damage, last_recorded_tick.max(last_status_tick)) {
+        (Some(_), Some(t)) => Some(t),
+        _ => None,
+    };
+
+    let mut expected: BTreeMap<String, String> = BTreeMap::new();
+    let mut runner = Runner::new(procedure, period);
+    let mut rig = Rig::new(Box::new(drivers));
+    let mut clock = SimClock;
+    let mut stopped = false;
+    let mut extra = 0u64;
+    loop {
+        let outcome = runner.step(&mut rig, &mut clock);
+        let tick = runner.tick.saturating_sub(1);
+        if let Some(ts) = transitions.remove(&tick) {
+            for t in ts {
+                expected.insert(t.path, t.new);
+            }
+        }
+        // A driver call off the recorded sequence comes first: it is the cause of what follows.
+        let any: &dyn std::any::Any = rig.drivers.as_ref();
+        if let Some(d) = any.downcast_ref::<ReplayDrivers>().and_then(ReplayDrivers::divergence) {
+            // The deepest node the recording had running then: the one that made the call.
+            let node = expected
+                .iter()
+                .filter(|(_, s)| s.as_str() == "running")
+                .map(|(p, _)| p.as_str())
+                .max_by_key(|p| p.len());
+            let node = match node {
+                Some(p) => format!("in node {p} (running in the recording)"),
+                None => "(no node was running in the recording)".to_string(),
+            };
+            return Ok(Verdict::Differs { tick: d.tick, message: format!("{d} {node}") });
+        }
+        let tree = &runner.procedure.tree;
+        for (id, s) in tree.statuses().enumerate() {
+            let path = &tree.meta[id].path;
+            let want = expected.get(path).map_or("idle", String::as_str);
+            if want != status_name(s) {
+                let message = format!(
+                    "first difference at tick {tick} (t = {:.3} s): node {path}: expected {want}, got {}",
+                    tick as f64 * period,
+                    status_name(s)
+                );
+                return Ok(Verdict::Differs { tick, message });
+            }
+        }
+        if outcome.is_some() || end_tick.is_some_and(|e| tick >= e) {
+            break;
+        }
+        rig.drivers.step(period);
+        // The same time limit as `sonotree run`, with its cleanup allowance.
+        if stopped {
+            extra += 1;
+            if extra > (60.0 / period) as u64 {
+                break;
+            }
+        } else if runner.now() >= max_time {
+            runner.stop(&mut rig, Outcome::TimedOut);
+            stopped = true;
+        }
+    }
+    let any: &dyn std::any::Any = rig.drivers.as_ref();
+    if let Some(d) = any.downcast_ref::<ReplayDrivers>()
+        && end_tick.is_none()
+        && d.remaining() > 0
+    {
+        let tick = runner.tick.saturating_sub(1);
+        return Ok(Verdict::Differs {
+            tick,
+            message: format!("the replay ended at tick {tick} but {} recorded driver call(s) remain", d.remaining()),
+        });
+    }
+    if let Some((tick, _)) = transitions.iter().next() {
+        return Ok(Verdict::Differs {
+            tick: *tick,
+            message: format!(
+                "the replay ended at tick {} before the recorded status changes of tick {tick}",
+                runner.tick
+            ),
+        });
+    }
+    Ok(Verdict::Identical { ticks: runner.tick })
+}

@@ -1,0 +1,245 @@
+//! Recording runs to MCAP and replaying them (issue 5): record then replay
+//! is identical, an edited tree is reported at the tick its decisions first
+//! differ, truncated and killed recordings are inspected without panic, and
+//! the official Python mcap package reads what we write.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::Duration;
+
+use sonotree_drivers::record::{Call, RecordingDrivers, ReplayDrivers};
+use sonotree_engine::run::{Runner, SimClock};
+use sonotree_engine::tree::NodeStatus;
+use sonotree_engine::{LoadOptions, load_file};
+use sonotree_skills::{Rig, registry};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("record_replay");
+    std::fs::create_dir_all(&dir).expect("tmp dir");
+    dir.join(name)
+}
+
+fn sonotree(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_sonotree"))
+        .args(args)
+        .current_dir(root())
+        .stdin(Stdio::null())
+        .output()
+        .expect("the sonotree binary starts")
+}
+
+fn text(o: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
+
+/// Record `procedure` with `extra` args into `name`; returns the file.
+fn record(procedure: &str, name: &str, extra: &[&str]) -> PathBuf {
+    let file = tmp(name);
+    let f = file.to_str().expect("utf-8 path");
+    let mut args = vec!["run", procedure, "-q", "--record", f];
+    args.extend_from_slice(extra);
+    let o = sonotree(&args);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    file
+}
+
+/// The driver log of a run in memory, replayed through the same tree:
+/// identical node statuses every tick and identical commands.
+#[test]
+fn in_memory_record_then_replay_is_identical() {
+    let path = root().join("procedures/sim_contact_check.yaml");
+    let load = || load_file::<Rig>(&path, &registry(), &LoadOptions::default()).expect("loads");
+    let world = sonotree_drivers::sim::world_from_name("femoral_volunteer_1", &root().join("procedures"), None)
+        .expect("scenario");
+    let recording = RecordingDrivers::new(Box::new(world));
+    let log = recording.log();
+    let desc = recording.description().clone();
+    let mut rig = Rig::new(Box::new(recording));
+    let period = 1e-3;
+    let mut runner = Runner::new(load(), period);
+    let mut statuses: Vec<Vec<NodeStatus>> = vec![];
+    loop {
+        let o = runner.step(&mut rig, &mut SimClock);
+        statuses.push(runner.procedure.tree.statuses().collect());
+        if o.is_some() {
+            break;
+        }
+        rig.drivers.step(period);
+        assert!(runner.tick < 60_000, "the contact check should end within a minute");
+    }
+    let events = std::mem::take(&mut log.borrow_mut().events);
+    let commands: Vec<Call> = events.iter().filter(|e| e.call.is_command()).map(|e| e.call.clone()).collect();
+    assert!(commands.len() > 100, "the approach and retract send commands: {}", commands.len());
+
+    let mut rig = Rig::new(Box::new(ReplayDrivers::new(desc, events.clone())));
+    let mut runner = Runner::new(load(), period);
+    for (tick, want) in statuses.iter().enumerate() {
+        let o = runner.step(&mut rig, &mut SimClock);
+        let got: Vec<NodeStatus> = runner.procedure.tree.statuses().collect();
+        assert_eq!(&got, want, "statuses differ at tick {tick}");
+        let any: &dyn std::any::Any = rig.drivers.as_ref();
+        let replay = any.downcast_ref::<ReplayDrivers>().expect("replay drivers");
+        assert_eq!(replay.divergence(), None, "at tick {tick}");
+        if tick + 1 == statuses.len() {
+            assert!(o.is_some(), "the replay ends on the same tick");
+            assert_eq!(replay.remaining(), 0, "every recorded call was made");
+        }
+        rig.drivers.step(period);
+    }
+}
+
+#[test]
+fn record_then_replay_the_contact_check_is_identical() {
+    let file = record("procedures/sim_contact_check.yaml", "contact.mcap", &[]);
+    let o = sonotree(&["replay", file.to_str().expect("utf-8")]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    assert!(text(&o).contains("replay identical"), "{}", text(&o));
+}
+
+#[test]
+fn record_then_replay_the_femoral_scan_is_identical() {
+    let file = record("procedures/femoral_doppler_scan.yaml", "femoral.mcap", &["--set", "scan_length=20mm"]);
+    let o = sonotree(&["replay", file.to_str().expect("utf-8")]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let inspect = text(&sonotree(&["inspect", file.to_str().expect("utf-8")]));
+    for topic in ["/probe/bmode", "/probe/doppler", "/tf", "/commands", "/drivers/calls", "/report"] {
+        let line = inspect.lines().find(|l| l.trim_start().starts_with(topic)).expect(topic);
+        assert!(!line.contains(" 0 messages"), "{line}");
+    }
+}
+
+/// A shorter hold (a changed threshold): the wait ends 1000 ticks before the
+/// recorded one, and that is the tick reported.
+#[test]
+fn changed_threshold_is_reported_at_the_right_tick() {
+    let file = record("procedures/sim_contact_check.yaml", "threshold.mcap", &[]);
+    let report = tmp("threshold.json");
+    let o = sonotree(&["run", "procedures/sim_contact_check.yaml", "-q", "--report", report.to_str().expect("utf-8")]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let rep: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).expect("report")).expect("json");
+    let held = rep["events"]
+        .as_array()
+        .expect("events")
+        .iter()
+        .find(|e| e["text"] == "contact held")
+        .and_then(|e| e["tick"].as_u64())
+        .expect("the run logs 'contact held'");
+    let o = sonotree(&["replay", file.to_str().expect("utf-8"), "--set", "hold_for=1s"]);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    let out = text(&o);
+    let expected_tick = held - 1000;
+    assert!(out.contains(&format!("at tick {expected_tick}:")), "expected tick {expected_tick}: {out}");
+    assert!(out.contains("guard/do/wait"), "names the node: {out}");
+}
+
+/// `--procedure edited.yaml` with another contact force: the approach's very
+/// first velocity command differs, at tick 0, and both commands are shown.
+#[test]
+fn edited_procedure_file_reports_its_first_difference() {
+    let file = record("procedures/sim_contact_check.yaml", "edited.mcap", &[]);
+    let src = std::fs::read_to_string(root().join("procedures/sim_contact_check.yaml")).expect("procedure");
+    assert!(src.contains("contact_force: 3 N"));
+    let edited = root().join("procedures").join(format!("edited_{}.yaml", std::process::id()));
+    std::fs::write(&edited, src.replace("contact_force: 3 N", "contact_force: 4 N")).expect("write");
+    let o = sonotree(&["replay", file.to_str().expect("utf-8"), "--procedure", edited.to_str().expect("utf-8")]);
+    let _ = std::fs::remove_file(&edited);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    let out = text(&o);
+    assert!(out.contains("at tick 0:") && out.contains("ServoTwist"), "{out}");
+    assert!(out.contains("approach"), "{out}");
+}
+
+#[test]
+fn truncated_and_garbage_files_are_inspected_without_panic() {
+    let file = record("procedures/sim_contact_check.yaml", "whole.mcap", &[]);
+    let bytes = std::fs::read(&file).expect("recording");
+    let whole = text(&sonotree(&["inspect", file.to_str().expect("utf-8")]));
+    assert!(whole.contains("complete: footer and summary present"), "{whole}");
+    for keep in [bytes.len() / 2, bytes.len() - 10, 5000, 20] {
+        let cut = tmp(&format!("cut_{keep}.mcap"));
+        std::fs::write(&cut, &bytes[..keep]).expect("write");
+        let o = sonotree(&["inspect", cut.to_str().expect("utf-8")]);
+        let out = text(&o);
+        assert_eq!(o.status.code(), Some(0), "{out}");
+        assert!(out.contains("TRUNCATED"), "{keep}: {out}");
+        assert!(out.contains("cut") || out.contains("without a footer"), "{keep}: {out}");
+        // A cut file replays as far as it goes.
+        let o = sonotree(&["replay", cut.to_str().expect("utf-8")]);
+        assert!(matches!(o.status.code(), Some(0 | 2)), "{keep}: {}", text(&o));
+    }
+    let half = text(&sonotree(&["inspect", tmp(&format!("cut_{}.mcap", bytes.len() / 2)).to_str().expect("utf-8")]));
+    assert!(half.contains("bytes cut off"), "{half}");
+    let garbage = tmp("garbage.mcap");
+    std::fs::write(&garbage, b"\x89MCAP0\r\n\x06\xff\xff\xff\xff\xff\xff\xff\x7fjunk").expect("write");
+    let o = sonotree(&["inspect", garbage.to_str().expect("utf-8")]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    assert!(text(&o).contains("TRUNCATED"), "{}", text(&o));
+    std::fs::write(&garbage, b"not an mcap file").expect("write");
+    let o = sonotree(&["inspect", garbage.to_str().expect("utf-8")]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    let o = sonotree(&["replay", garbage.to_str().expect("utf-8")]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+}
+
+/// kill -9 during a real-time run: the chunks closed every simulated second
+/// are on disk, inspect lists their messages, and they replay identically.
+#[test]
+fn sigkill_leaves_every_message_up_to_the_last_chunk() {
+    let file = tmp("killed.mcap");
+    let _ = std::fs::remove_file(&file);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_sonotree"))
+        .args([
+            "run",
+            "procedures/sim_contact_check.yaml",
+            "-q",
+            "--realtime",
+            "--record",
+            file.to_str().expect("utf-8"),
+        ])
+        .current_dir(root())
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("starts");
+    std::thread::sleep(Duration::from_millis(3500));
+    child.kill().expect("SIGKILL");
+    let _ = child.wait();
+    let o = sonotree(&["inspect", file.to_str().expect("utf-8")]);
+    let out = text(&o);
+    assert_eq!(o.status.code(), Some(0), "{out}");
+    assert!(out.contains("TRUNCATED"), "{out}");
+    assert!(out.contains("lost") || out.contains("cut off"), "says what was cut off: {out}");
+    let calls = out.lines().find(|l| l.trim_start().starts_with("/drivers/calls")).expect("calls channel");
+    let n: u64 = calls.split_whitespace().nth(3).and_then(|n| n.parse().ok()).expect("a count");
+    assert!(n >= 1000, "at least a simulated second of ticks survived: {calls}");
+    let o = sonotree(&["replay", file.to_str().expect("utf-8")]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+}
+
+/// The official Python reader (PyPI mcap 1.6) decodes every message, checks
+/// the CRCs and the summary. Skipped when it is not installed, unless
+/// SONOTREE_REQUIRE_PYTHON_MCAP=1 (as in CI).
+#[test]
+fn python_mcap_reads_the_recording() {
+    let required = std::env::var("SONOTREE_REQUIRE_PYTHON_MCAP").is_ok_and(|v| v == "1");
+    let available =
+        Command::new("python3").args(["-c", "import mcap.reader"]).output().is_ok_and(|o| o.status.success());
+    if !available {
+        assert!(!required, "SONOTREE_REQUIRE_PYTHON_MCAP=1 but python3 cannot import mcap (pip install mcap==1.6.0)");
+        eprintln!("skipped: python3 with the mcap package is not available (pip install mcap==1.6.0)");
+        return;
+    }
+    let contact = record("procedures/sim_contact_check.yaml", "python_contact.mcap", &[]);
+    let femoral = record("procedures/femoral_doppler_scan.yaml", "python_femoral.mcap", &["--set", "scan_length=20mm"]);
+    let o = Command::new("python3")
+        .arg(root().join("tests/interop/read_mcap.py"))
+        .args([&contact, &femoral])
+        .output()
+        .expect("python3 runs");
+    assert!(o.status.success(), "{}", text(&o));
+}
