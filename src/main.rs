@@ -376,6 +376,21 @@ fn record_path(a: &RunArgs, procedure: &str) -> Option<PathBuf> {
     Some(PathBuf::from(dir).join(format!("{procedure}-{secs}-{}.mcap", std::process::id())))
 }
 
+/// One tick, with the driver calls it makes logged and written when recording.
+fn step_recorded(
+    runner: &mut Runner<Rig>,
+    rig: &mut Rig,
+    clock: &mut dyn Clock,
+    rec: &mut Option<Recording>,
+) -> Option<Outcome> {
+    rec.as_ref().inspect(|r| r.begin());
+    let stepped = runner.step(rig, clock);
+    if let Some(r) = rec {
+        r.end(runner);
+    }
+    stepped
+}
+
 /// A run being recorded: the driver log and the file.
 struct Recording {
     log: sonotree_drivers::record::SharedLog,
@@ -492,12 +507,7 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
     };
     // Tick k sees the world at k periods: tick, then advance the world.
     let outcome = loop {
-        rec.as_ref().inspect(|r| r.begin());
-        let stepped = runner.step(&mut rig, clock.as_mut());
-        if let Some(r) = &mut rec {
-            r.end(&runner);
-        }
-        if let Some(o) = stepped {
+        if let Some(o) = step_recorded(&mut runner, &mut rig, clock.as_mut(), &mut rec) {
             break o;
         }
         metrics.observe(runner.now(), &runner.procedure.tree.bb, &rig);
@@ -508,12 +518,7 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
             // Let halted cleanups (e.g. a retract in `finally`) finish.
             let mut extra = 0;
             let o = loop {
-                rec.as_ref().inspect(|r| r.begin());
-                let stepped = runner.step(&mut rig, clock.as_mut());
-                if let Some(r) = &mut rec {
-                    r.end(&runner);
-                }
-                if let Some(o) = stepped {
+                if let Some(o) = step_recorded(&mut runner, &mut rig, clock.as_mut(), &mut rec) {
                     break o;
                 }
                 rig.drivers.step(period);

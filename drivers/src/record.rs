@@ -309,6 +309,20 @@ pub struct RigDescription {
     pub imu_rate_hz: Option<f64>,
 }
 
+impl RigDescription {
+    /// The probe's image geometry; all zeros for a rig without a probe
+    /// (whose frame calls then fail as absent).
+    fn probe_geometry(&self) -> ImageGeometry {
+        self.probe.map(|p| p.geometry()).unwrap_or(ImageGeometry {
+            width_px: 0,
+            height_px: 0,
+            spacing_m: [0.0; 2],
+            width_m: 0.0,
+            depth_m: 0.0,
+        })
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ArmDescription {
     pub dof: usize,
@@ -588,13 +602,7 @@ impl Arm for Tap {
 
 impl Probe for Tap {
     fn geometry(&self) -> ImageGeometry {
-        self.desc.probe.map(|p| p.geometry()).unwrap_or(ImageGeometry {
-            width_px: 0,
-            height_px: 0,
-            spacing_m: [0.0; 2],
-            width_m: 0.0,
-            depth_m: 0.0,
-        })
+        self.desc.probe_geometry()
     }
     fn bmode_rate_hz(&self) -> f64 {
         self.desc.probe.map_or(0.0, |p| p.bmode_rate_hz)
@@ -917,13 +925,7 @@ impl Arm for ReplayDrivers {
 
 impl Probe for ReplayDrivers {
     fn geometry(&self) -> ImageGeometry {
-        self.desc.probe.map(|p| p.geometry()).unwrap_or(ImageGeometry {
-            width_px: 0,
-            height_px: 0,
-            spacing_m: [0.0; 2],
-            width_m: 0.0,
-            depth_m: 0.0,
-        })
+        self.desc.probe_geometry()
     }
     fn bmode_rate_hz(&self) -> f64 {
         self.desc.probe.map_or(0.0, |p| p.bmode_rate_hz)
