@@ -10,9 +10,7 @@
 //!
 //! `cargo bench --bench record` (set RECORD_BENCH_SCAN=200mm for the full scan).
 
-#[path = "../src/recording.rs"]
-#[allow(dead_code)]
-mod recording;
+use sonotree::recording;
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};

@@ -1,15 +1,6 @@
 //! The sonotree command line: check, run, skills, schema, graph.
 
-mod frames;
-mod graph;
-mod mcapfile;
-mod metrics;
-mod plot;
-mod recording;
-mod replay;
-mod report;
-mod schema;
-mod summary;
+use sonotree::{frames, graph, mcapfile, metrics, plot, recording, replay, report, schema, summary};
 
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
