@@ -65,7 +65,7 @@ enum Command {
         /// Seed of every noise draw in the simulator (default: the scenario's own).
         #[arg(long)]
         seed: Option<u64>,
-        /// Write the run report (JSON) here.
+        /// Write the run report (JSON) here [default: out/<procedure>.report.json].
         #[arg(long)]
         report: Option<PathBuf>,
         /// Write every B-mode and Doppler frame the probe produced as PNG into this directory.
@@ -572,13 +572,18 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
             }
         }
     }
-    if let Some(path) = &a.report {
-        if let Err(e) = report::write(path, &rep) {
-            eprintln!("cannot write the report to {}: {e}", path.display());
-            return Err(EXIT_FAILED);
-        }
-        eprintln!("report written to {}", path.display());
+    // Every run leaves its report, even without --report.
+    let path = a.report.clone().unwrap_or_else(|| {
+        // The name comes from the file: keep it to a plain file name.
+        let safe: String =
+            rep.procedure.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' }).collect();
+        PathBuf::from("out").join(format!("{safe}.report.json"))
+    });
+    if let Err(e) = report::write(&path, &rep) {
+        eprintln!("cannot write the report to {}: {e}", path.display());
+        return Err(EXIT_FAILED);
     }
+    eprintln!("report written to {}", path.display());
     Ok(match outcome {
         Outcome::Success => EXIT_OK,
         Outcome::Failure | Outcome::TimedOut => EXIT_FAILED,

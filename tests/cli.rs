@@ -286,8 +286,11 @@ fn report_json(path: &Path) -> serde_json::Value {
 
 #[test]
 fn a_simulated_run_works_with_no_flags_and_writes_frames() {
+    let default_report = root().join("out/sim_contact_check.report.json");
+    let _ = std::fs::remove_file(&default_report);
     let out = sonotree(&["run", "procedures/sim_contact_check.yaml", "-q"]);
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert_eq!(report_json(&default_report)["outcome"], "success", "a run leaves its report without --report");
     let dir = Path::new(env!("CARGO_TARGET_TMPDIR"));
     let frames = dir.join("frames");
     let _ = std::fs::remove_dir_all(&frames);
