@@ -5,6 +5,7 @@ use sonotree::{frames, graph, mcapfile, metrics, plot, recording, replay, report
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use clap::{Parser, Subcommand, ValueEnum};
@@ -430,7 +431,18 @@ fn run(file: &Path, a: &RunArgs) -> u8 {
     }
 }
 
+/// Set by Ctrl-C (SIGINT): the run loop stops the procedure safely.
+static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+
 fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
+    // A first Ctrl-C stops the procedure safely (halt, cleanups, report);
+    // a second one quits at once. Without a handler (it cannot be
+    // installed twice) Ctrl-C keeps its default.
+    let _ = ctrlc::set_handler(|| {
+        if INTERRUPTED.swap(true, Ordering::Relaxed) {
+            std::process::exit(130);
+        }
+    });
     let period = duration_arg("period", &a.period)?;
     let max_time = duration_arg("max-time", &a.max_time)?;
     let overrides = parse_overrides(&a.set)?;
@@ -503,9 +515,17 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
         }
         metrics.observe(runner.now(), &runner.procedure.tree.bb, &rig);
         rig.drivers.step(period);
-        if runner.now() >= max_time {
+        let stop = if runner.now() >= max_time {
+            Some(Outcome::TimedOut)
+        } else if INTERRUPTED.load(Ordering::Relaxed) {
+            eprintln!("\ninterrupted: halting the tree and running its cleanups (Ctrl-C again to quit at once)");
+            Some(Outcome::Interrupted)
+        } else {
+            None
+        };
+        if let Some(reason) = stop {
             rec.as_ref().inspect(|r| r.begin());
-            runner.stop(&mut rig, Outcome::TimedOut);
+            runner.stop(&mut rig, reason.clone());
             // Let halted cleanups (e.g. a retract in `finally`) finish.
             let mut extra = 0;
             let o = loop {
@@ -515,7 +535,7 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
                 rig.drivers.step(period);
                 extra += 1;
                 if extra > (60.0 / period) as u64 {
-                    break Outcome::TimedOut;
+                    break reason;
                 }
             };
             break o;
@@ -586,7 +606,7 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
     eprintln!("report written to {}", path.display());
     Ok(match outcome {
         Outcome::Success => EXIT_OK,
-        Outcome::Failure | Outcome::TimedOut => EXIT_FAILED,
+        Outcome::Failure | Outcome::TimedOut | Outcome::Interrupted => EXIT_FAILED,
         Outcome::Aborted { .. } => EXIT_GUARD,
     })
 }
@@ -662,6 +682,7 @@ impl Progress {
             Outcome::Failure => "failed".to_string(),
             Outcome::Aborted { guard } => format!("aborted by guard {guard}"),
             Outcome::TimedOut => "stopped at the time limit".to_string(),
+            Outcome::Interrupted => "was interrupted by the operator".to_string(),
         };
         eprintln!("procedure {what} after {:.3} s simulated, {} ticks", r.now(), r.tick);
     }

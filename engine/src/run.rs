@@ -70,6 +70,9 @@ pub enum Outcome {
     },
     /// The run hit its time limit while the tree was still Running.
     TimedOut,
+    /// The operator stopped the run (e.g. Ctrl-C); the tree was halted and
+    /// its cleanups ran.
+    Interrupted,
 }
 
 #[derive(Debug, Clone, PartialEq)]
