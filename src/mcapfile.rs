@@ -105,6 +105,26 @@ fn describe_tail(buf: &[u8]) -> String {
     }
 }
 
+/// Keep a schema's name, a channel (named once its schema is known) or a
+/// message; the same records stand alone or inside chunks.
+fn take(
+    rec: Record,
+    schemas: &mut BTreeMap<u16, String>,
+    channels: &mut Vec<mcap::records::Channel>,
+    messages: &mut Vec<Msg>,
+) {
+    match rec {
+        Record::Schema { header, .. } => {
+            schemas.insert(header.id, header.name);
+        }
+        Record::Channel(ch) => channels.push(ch),
+        Record::Message { header, data } => {
+            messages.push(Msg { channel_id: header.channel_id, log_time_ns: header.log_time, data: data.into_owned() })
+        }
+        _ => {}
+    }
+}
+
 /// Read what can be read. Never panics on damaged input; only a file that
 /// is not MCAP at all is an error.
 pub fn read(buf: &[u8]) -> Result<Contents, String> {
@@ -126,15 +146,9 @@ pub fn read(buf: &[u8]) -> Result<Contents, String> {
         match rec {
             Record::Header(h) => c.library = h.library,
             Record::Footer(_) => c.has_footer = true,
-            Record::Schema { header, .. } => {
-                schemas.insert(header.id, header.name);
+            r @ (Record::Schema { .. } | Record::Channel(_) | Record::Message { .. }) => {
+                take(r, &mut schemas, &mut pending_channels, &mut c.messages)
             }
-            Record::Channel(ch) => pending_channels.push(ch),
-            Record::Message { header, data } => c.messages.push(Msg {
-                channel_id: header.channel_id,
-                log_time_ns: header.log_time,
-                data: data.into_owned(),
-            }),
             Record::Chunk { header, data } => {
                 let mut inner = vec![];
                 let mut bad = None;
@@ -158,18 +172,7 @@ pub fn read(buf: &[u8]) -> Result<Contents, String> {
                 }
                 c.complete_chunks += 1;
                 for r in inner {
-                    match r {
-                        Record::Schema { header, .. } => {
-                            schemas.insert(header.id, header.name);
-                        }
-                        Record::Channel(ch) => pending_channels.push(ch),
-                        Record::Message { header, data } => c.messages.push(Msg {
-                            channel_id: header.channel_id,
-                            log_time_ns: header.log_time,
-                            data: data.into_owned(),
-                        }),
-                        _ => {}
-                    }
+                    take(r, &mut schemas, &mut pending_channels, &mut c.messages);
                 }
             }
             Record::Attachment { header, data, .. } => {

@@ -146,15 +146,6 @@ fn err_text<E: std::fmt::Display>(e: E) -> String {
     e.to_string()
 }
 
-fn status_name(s: NodeStatus) -> &'static str {
-    match s {
-        NodeStatus::Idle => "idle",
-        NodeStatus::Running => "running",
-        NodeStatus::Success => "success",
-        NodeStatus::Failure => "failure",
-    }
-}
-
 /// Schemas: the Foxglove ones as published in foxglove/schemas (JSON Schema flavour).
 fn time_schema() -> Json {
     json!({ "type": "object", "properties": { "sec": { "type": "integer", "minimum": 0 }, "nsec": { "type": "integer", "minimum": 0, "maximum": 999999999 } } })
@@ -482,7 +473,7 @@ impl Sink {
                 .iter()
                 .map(|&(id, old, new)| {
                     let path = self.paths.get(id).map_or("?", String::as_str);
-                    json!({ "node": id, "path": path, "old": status_name(old), "new": status_name(new) })
+                    json!({ "node": id, "path": path, "old": old.name(), "new": new.name() })
                 })
                 .collect();
             self.put(self.ch.status, t_s, &json!({ "tick": tick, "t_s": t_s, "transitions": transitions }))?;

@@ -11,7 +11,6 @@ use serde::Deserialize;
 use sonotree_drivers::record::{Call, DriverEvent, ReplayDrivers, RigDescription};
 use sonotree_engine::limits::SiteLimits;
 use sonotree_engine::run::{Outcome, Runner, SimClock};
-use sonotree_engine::tree::NodeStatus;
 use sonotree_engine::{Procedure, load_str};
 use sonotree_skills::{Rig, registry};
 
@@ -58,15 +57,6 @@ pub struct ReplayArgs<'a> {
     pub procedure: Option<&'a Path>,
     pub set: &'a [(String, String)],
     pub site: Option<&'a Path>,
-}
-
-fn status_name(s: NodeStatus) -> &'static str {
-    match s {
-        NodeStatus::Idle => "idle",
-        NodeStatus::Running => "running",
-        NodeStatus::Success => "success",
-        NodeStatus::Failure => "failure",
-    }
 }
 
 fn parse<'a, T: Deserialize<'a>>(what: &str, data: &'a [u8]) -> Result<T, String> {
@@ -188,11 +178,11 @@ pub fn replay(buf: &[u8], args: &ReplayArgs) -> Result<Verdict, String> {
         for (id, s) in tree.statuses().enumerate() {
             let path = &tree.meta[id].path;
             let want = expected.get(path).map_or("idle", String::as_str);
-            if want != status_name(s) {
+            if want != s.name() {
                 let message = format!(
                     "first difference at tick {tick} (t = {:.3} s): node {path}: expected {want}, got {}",
                     tick as f64 * period,
-                    status_name(s)
+                    s.name()
                 );
                 return Ok(Verdict::Differs { tick, message });
             }

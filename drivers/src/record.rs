@@ -310,6 +310,16 @@ pub struct RigDescription {
 }
 
 impl RigDescription {
+    /// The arm's joint count; 0 for a rig without an arm.
+    fn arm_dof(&self) -> usize {
+        self.arm.as_ref().map_or(0, |a| a.dof)
+    }
+
+    /// The probe mounting; identity for a rig without an arm.
+    fn t_flange_probe(&self) -> Isometry3<f64> {
+        self.arm.as_ref().map_or_else(Isometry3::identity, |a| a.t_flange_probe.to_isometry())
+    }
+
     /// The probe's image geometry; all zeros for a rig without a probe
     /// (whose frame calls then fail as absent).
     fn probe_geometry(&self) -> ImageGeometry {
@@ -543,13 +553,13 @@ impl Drivers for RecordingDrivers {
 
 impl Arm for Tap {
     fn dof(&self) -> usize {
-        self.desc.arm.as_ref().map_or(0, |a| a.dof)
+        self.desc.arm_dof()
     }
     fn limits(&self) -> &ArmLimits {
         &self.arm_limits
     }
     fn t_flange_probe(&self) -> Isometry3<f64> {
-        self.desc.arm.as_ref().map_or_else(Isometry3::identity, |a| a.t_flange_probe.to_isometry())
+        self.desc.t_flange_probe()
     }
     fn joint_positions(&mut self) -> Result<JointReading, DriverError> {
         let r = self.inner.arm().ok_or(absent("arm")).and_then(|a| a.joint_positions());
@@ -877,13 +887,13 @@ impl Drivers for ReplayDrivers {
 
 impl Arm for ReplayDrivers {
     fn dof(&self) -> usize {
-        self.desc.arm.as_ref().map_or(0, |a| a.dof)
+        self.desc.arm_dof()
     }
     fn limits(&self) -> &ArmLimits {
         &self.arm_limits
     }
     fn t_flange_probe(&self) -> Isometry3<f64> {
-        self.desc.arm.as_ref().map_or_else(Isometry3::identity, |a| a.t_flange_probe.to_isometry())
+        self.desc.t_flange_probe()
     }
     fn joint_positions(&mut self) -> Result<JointReading, DriverError> {
         match self.next(Call::JointPositions) {

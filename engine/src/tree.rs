@@ -34,6 +34,18 @@ pub enum NodeStatus {
     Failure,
 }
 
+impl NodeStatus {
+    /// The name used in reports and recordings (as serialised).
+    pub fn name(self) -> &'static str {
+        match self {
+            NodeStatus::Idle => "idle",
+            NodeStatus::Running => "running",
+            NodeStatus::Success => "success",
+            NodeStatus::Failure => "failure",
+        }
+    }
+}
+
 impl From<Status> for NodeStatus {
     fn from(s: Status) -> Self {
         match s {
