@@ -2,23 +2,11 @@
 //! the simulated volunteers: success with both trackers, the force guard on
 //! a knock, the stop on dropped frames, and the lint without a force guard.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::path::Path;
+mod common;
+use common::{root, sonotree};
 
 const PROCEDURE: &str = "procedures/femoral_doppler_scan.yaml";
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn sonotree(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_sonotree"))
-        .args(args)
-        .current_dir(root())
-        .stdin(Stdio::null())
-        .output()
-        .expect("sonotree runs")
-}
 
 /// Run the scan; returns the exit code and the report.
 fn scan(name: &str, extra: &[&str]) -> (Option<i32>, serde_json::Value, String) {

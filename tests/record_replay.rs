@@ -4,6 +4,8 @@
 //! the official Python mcap package reads what we write.
 
 use std::path::{Path, PathBuf};
+mod common;
+use common::{root, sonotree};
 use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
@@ -13,23 +15,10 @@ use sonotree_engine::tree::NodeStatus;
 use sonotree_engine::{LoadOptions, load_file};
 use sonotree_skills::{Rig, registry};
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
 fn tmp(name: &str) -> PathBuf {
     let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("record_replay");
     std::fs::create_dir_all(&dir).expect("tmp dir");
     dir.join(name)
-}
-
-fn sonotree(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_sonotree"))
-        .args(args)
-        .current_dir(root())
-        .stdin(Stdio::null())
-        .output()
-        .expect("the sonotree binary starts")
 }
 
 fn text(o: &Output) -> String {
