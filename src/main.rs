@@ -535,6 +535,9 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
                 rig.drivers.step(period);
                 extra += 1;
                 if extra > (60.0 / period) as u64 {
+                    // A cleanup that has not ended in a minute will not: stop it.
+                    eprintln!("cleanups still running after 60 s: aborting them");
+                    runner.abort(&mut rig, reason.clone());
                     break reason;
                 }
             };

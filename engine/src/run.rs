@@ -212,6 +212,17 @@ impl<W> Runner<W> {
         self.phase = if p.tree.cleanups_pending() { Phase::Finishing(outcome) } else { Phase::Done(outcome) };
     }
 
+    /// Stop the run at once: halt the tree and the cleanups of halted
+    /// `finally` nodes; the outcome is `outcome` now. For when waiting for
+    /// cleanups is over (a cleanup that does not end).
+    pub fn abort(&mut self, world: &mut W, outcome: Outcome) {
+        self.stop(world, outcome.clone());
+        let (now, tick, period) = (self.now(), self.tick, self.period);
+        let input = TickInput { world, now, tick, period, events: &mut self.events };
+        self.procedure.tree.abort_cleanups(input);
+        self.phase = Phase::Done(outcome);
+    }
+
     /// The path of the deepest Running node (for progress lines).
     pub fn active_path(&self) -> &str {
         let t = &self.procedure.tree;

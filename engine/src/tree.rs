@@ -281,6 +281,20 @@ impl<W> Tree<W> {
         self.exec(input).halt(id)
     }
 
+    /// Emergency stop: halt the cleanups of halted `finally` nodes too, so
+    /// that nothing is left Running. For a cleanup that does not end (a
+    /// `reactive_sequence` re-starting its waits, say) once the caller's
+    /// patience is over.
+    pub fn abort_cleanups(&mut self, input: TickInput<'_, W>) {
+        let mut ex = self.exec(input);
+        // Halting a cleanup may detach a `finally` inside it: keep popping.
+        while let Some(id) = ex.detached.pop() {
+            let cleanup = ex.child(id, 1);
+            ex.halt(cleanup);
+            ex.st[id as usize] = FRESH;
+        }
+    }
+
     /// Tick the cleanups of halted `finally` nodes that their parents did not
     /// tick this tick.
     pub fn tick_cleanups(&mut self, input: TickInput<'_, W>) {

@@ -344,3 +344,21 @@ fn same_procedure_gives_the_same_decisions_tick_for_tick() {
     };
     assert_eq!(trace(), trace());
 }
+
+#[test]
+fn a_cleanup_that_never_ends_is_cut_by_abort() {
+    // A reactive_sequence re-starts its completed first wait every tick, so
+    // this cleanup never completes (found by the property test).
+    let mut r = runner(
+        "finally:\n  do: { busy: { label: body, ticks: 100 } }\n  cleanup: { reactive_sequence: [ { wait: 1 ms }, { wait: 1 ms } ] }",
+    );
+    let mut w = World::default();
+    r.step(&mut w, &mut SimClock);
+    r.stop(&mut w, Outcome::TimedOut);
+    assert_eq!(run(&mut r, &mut w, 1000).0, None, "the cleanup runs on");
+    assert!(r.procedure.tree.cleanups_pending());
+    r.abort(&mut w, Outcome::TimedOut);
+    assert_eq!(r.outcome(), Some(&Outcome::TimedOut));
+    assert!(!r.procedure.tree.cleanups_pending());
+    assert!(r.procedure.tree.statuses().all(|s| s != NodeStatus::Running));
+}
