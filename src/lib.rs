@@ -3,6 +3,7 @@
 //! plots, schemas and graphs. A library so that benchmarks and tests use the
 //! same code as `sonotree` itself.
 
+pub mod driver;
 pub mod frames;
 pub mod graph;
 pub mod mcapfile;
@@ -13,3 +14,14 @@ pub mod replay;
 pub mod report;
 pub mod schema;
 pub mod summary;
+
+/// Exit codes of the command line.
+pub mod exit {
+    pub const OK: u8 = 0;
+    /// The procedure failed (or was interrupted, or hit its time limit).
+    pub const FAILED: u8 = 1;
+    /// Invalid input: a procedure, scenario, argument or rig that cannot be used.
+    pub const INVALID: u8 = 2;
+    /// A safety guard aborted the run.
+    pub const GUARD: u8 = 3;
+}

@@ -1,6 +1,6 @@
 //! The sonotree command line: check, run, skills, schema, graph.
 
-use sonotree::{frames, graph, mcapfile, metrics, plot, recording, replay, report, schema, summary};
+use sonotree::{driver, frames, graph, mcapfile, metrics, plot, recording, replay, report, schema, summary};
 
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -16,10 +16,7 @@ use sonotree_engine::{LoadOptions, Procedure, load_file};
 use sonotree_skills::{NoDevices, Rig, registry};
 
 /// Exit codes of `sonotree run` (and `check`, which uses 0 and 1).
-const EXIT_OK: u8 = 0;
-const EXIT_FAILED: u8 = 1;
-const EXIT_INVALID: u8 = 2;
-const EXIT_GUARD: u8 = 3;
+use sonotree::exit::{FAILED as EXIT_FAILED, GUARD as EXIT_GUARD, INVALID as EXIT_INVALID, OK as EXIT_OK};
 
 #[derive(Parser)]
 #[command(
@@ -94,6 +91,18 @@ enum Command {
         /// Default for a site: set SONOTREE_RECORD_DIR and every run is recorded there.
         #[arg(long, value_name = "FILE.mcap")]
         record: Option<PathBuf>,
+        /// Where the devices are: `sim`, the simulator in this process (the scenario), or `ipc`,
+        /// whatever driver processes serve the rig over iceoryx2 (e.g. `sonotree driver sim`).
+        #[arg(long, value_enum, default_value_t = DriverKind::Sim)]
+        drivers: DriverKind,
+        /// With --drivers ipc: the rig's name, as its drivers serve it (sonotree/<rig>/...).
+        #[arg(long, default_value = "local")]
+        rig: String,
+    },
+    /// Serve devices to engines in other processes over iceoryx2.
+    Driver {
+        #[command(subcommand)]
+        backend: DriverBackend,
     },
     /// Summarise an MCAP recording: channels, message counts, time range, metadata, and what a
     /// truncated file (a killed run) lost.
@@ -170,6 +179,46 @@ enum Command {
     },
 }
 
+#[derive(Subcommand)]
+enum DriverBackend {
+    /// Run the simulator as a driver process: `sonotree run FILE --drivers ipc` in another
+    /// process then runs against it. Stepped by default: the world advances only on the
+    /// engine's ticks, so the run makes the same decisions as in-process. Exits 0 when the
+    /// engine finishes; holds the arm when the engine falls silent for the watchdog time.
+    ///
+    /// Example: sonotree driver sim --scenario femoral_volunteer_1 --rig bench1 &
+    ///          sonotree run procedures/femoral_doppler_scan.yaml --drivers ipc --rig bench1
+    Sim {
+        /// Scenario to simulate (a name under scenarios/ or a path).
+        #[arg(long)]
+        scenario: String,
+        /// Seed of every noise draw (default: the scenario's own).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// The rig's name in the service names (sonotree/<rig>/...).
+        #[arg(long, default_value = "local")]
+        rig: String,
+        /// Advance on the wall clock instead of the engine's ticks.
+        #[arg(long)]
+        free_running: bool,
+        /// Serve only these devices (comma-separated: arm, probe, force, fsr, imu); default all.
+        #[arg(long, value_delimiter = ',')]
+        devices: Vec<String>,
+        /// Hold the arm when no engine tick has come for this long.
+        #[arg(long, default_value = "50 ms")]
+        watchdog: String,
+        /// Keep serving after the engine finishes (the next engine continues the same world).
+        #[arg(long)]
+        keep_serving: bool,
+    },
+}
+
+#[derive(Clone, Copy, PartialEq, ValueEnum)]
+enum DriverKind {
+    Sim,
+    Ipc,
+}
+
 #[derive(Clone, Copy, ValueEnum)]
 enum GraphFormat {
     Dot,
@@ -180,10 +229,52 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let code = match cli.command {
         Command::Check { files, site } => check(&files, site.as_deref()),
-        Command::Run { file, scenario, seed, report, frames, set, period, max_time, realtime, site, quiet, record } => {
-            let args = RunArgs { scenario, seed, report, frames, set, period, max_time, realtime, site, quiet, record };
+        Command::Run {
+            file,
+            scenario,
+            seed,
+            report,
+            frames,
+            set,
+            period,
+            max_time,
+            realtime,
+            site,
+            quiet,
+            record,
+            drivers,
+            rig,
+        } => {
+            let args = RunArgs {
+                scenario,
+                seed,
+                report,
+                frames,
+                set,
+                period,
+                max_time,
+                realtime,
+                site,
+                quiet,
+                record,
+                ipc_rig: (drivers == DriverKind::Ipc).then_some(rig),
+            };
             run(&file, &args)
         }
+        Command::Driver {
+            backend: DriverBackend::Sim { scenario, seed, rig, free_running, devices, watchdog, keep_serving },
+        } => match duration_arg("watchdog", &watchdog) {
+            Ok(watchdog) => driver::sim(&driver::SimArgs {
+                scenario: &scenario,
+                seed,
+                rig: &rig,
+                free_running,
+                devices,
+                watchdog_s: watchdog,
+                keep_serving,
+            }),
+            Err(code) => code,
+        },
         Command::Inspect { file } => match std::fs::read(&file) {
             Ok(buf) => match mcapfile::inspect(&buf) {
                 Ok(text) => {
@@ -315,6 +406,8 @@ struct RunArgs {
     site: Option<PathBuf>,
     quiet: bool,
     record: Option<PathBuf>,
+    /// `--drivers ipc --rig NAME`.
+    ipc_rig: Option<String>,
 }
 
 fn parse_overrides(set: &[String]) -> Result<Vec<(String, String)>, u8> {
@@ -447,8 +540,17 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
     let max_time = duration_arg("max-time", &a.max_time)?;
     let overrides = parse_overrides(&a.set)?;
     let procedure = load(file, a.site.as_deref(), overrides.clone())?;
-    let scenario = a.scenario.clone().or_else(|| procedure.scenario.clone());
-    let (mut rig, seed) = make_rig(scenario.as_deref(), file, a.seed)?;
+    let (mut rig, scenario, seed, stepped) = match &a.ipc_rig {
+        Some(name) => {
+            let (rig, stepped) = driver::connect(name, &procedure.requires)?;
+            (rig, None, None, stepped)
+        }
+        None => {
+            let scenario = a.scenario.clone().or_else(|| procedure.scenario.clone());
+            let (rig, seed) = make_rig(scenario.as_deref(), file, a.seed)?;
+            (rig, scenario, seed, true)
+        }
+    };
     let have = rig.drivers.capabilities();
     let missing: Vec<&str> = procedure.requires.iter().map(String::as_str).filter(|r| !have.contains(r)).collect();
     if !missing.is_empty() {
@@ -494,7 +596,9 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
     };
     let params = procedure.params.clone();
     let mut runner = Runner::new(procedure, period);
-    let mut clock: Box<dyn Clock> = if a.realtime { Box::new(MonotonicClock::default()) } else { Box::new(SimClock) };
+    // Free-running drivers keep their own time: the engine ticks on the wall clock with them.
+    let mut clock: Box<dyn Clock> =
+        if a.realtime || !stepped { Box::new(MonotonicClock::default()) } else { Box::new(SimClock) };
     let wall = Instant::now();
     let mut progress = Progress::new(!a.quiet);
     let mut metrics = metrics::Metrics::default();

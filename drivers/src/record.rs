@@ -129,6 +129,7 @@ pub enum RecordedError {
     Unreachable { device: String, detail: String },
     InvalidCommand { device: String, detail: String },
     NotAvailable { device: String, what: String },
+    Garbled { device: String, rejected: u32, reason: String },
 }
 
 impl From<&DriverError> for RecordedError {
@@ -149,6 +150,9 @@ impl From<&DriverError> for RecordedError {
             }
             DriverError::NotAvailable { device, what } => {
                 RecordedError::NotAvailable { device: device.into(), what: what.into() }
+            }
+            DriverError::Garbled { device, rejected, reason } => {
+                RecordedError::Garbled { device: device.into(), rejected, reason }
             }
         }
     }
@@ -175,13 +179,17 @@ impl From<&RecordedError> for DriverError {
             RecordedError::NotAvailable { device, what } => {
                 DriverError::NotAvailable { device: intern(&device), what: intern(&what) }
             }
+            RecordedError::Garbled { device, rejected, reason } => {
+                DriverError::Garbled { device: intern(&device), rejected, reason }
+            }
         }
     }
 }
 
 /// `DriverError` names devices and quantities by `&'static str`; strings read
-/// back from a file are leaked once per distinct text (a handful per rig).
-fn intern(s: &str) -> &'static str {
+/// back from a file (or another process) are leaked once per distinct text
+/// (a handful per rig).
+pub fn intern(s: &str) -> &'static str {
     const KNOWN: [&str; 5] = ["arm", "probe", "force", "fsr", "imu"];
     if let Some(k) = KNOWN.iter().find(|k| **k == s) {
         return k;

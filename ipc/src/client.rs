@@ -1,0 +1,1107 @@
+//! The engine's side of the driver protocol: [`IpcDrivers`], a rig whose
+//! devices live in driver processes.
+//!
+//! Readings are drained from the subscribers once per engine tick (in
+//! [`Drivers::step`]) and answered from there, so a skill's read costs no
+//! IPC. Every message is checked before it is used: a wrong version or
+//! impossible contents are rejected and counted, never handed on.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+use nalgebra::{Isometry3, Matrix6xX, Vector3};
+use sonotree_drivers::record::{Pose, RecordedError, intern};
+use sonotree_drivers::{
+    Arm, ArmLimits, DriverError, Drivers, ForceSensor, Frame, Fsr, FsrReading, ImageGeometry, Imu, ImuReading,
+    JointReading, Probe, Stamp, Twist, Wrench, WrenchReading, capability,
+};
+use sonotree_engine::value::Image;
+
+use crate::messages::*;
+use crate::{Ipc, IpcError, Qos, poll_until, publisher, stream, subscriber};
+
+/// How the engine connects to a rig's driver processes.
+#[derive(Debug, Clone)]
+pub struct ClientOptions {
+    /// The rig name in `sonotree/<rig>/...`.
+    pub rig: String,
+    /// How long to wait for the required devices' drivers to appear.
+    pub connect_timeout: Duration,
+    /// A stepped driver must answer a tick, and an arm a command, within this.
+    pub reply_timeout: Duration,
+    /// Rejected messages in a row after which a device is `Garbled`.
+    pub garbage_limit: u32,
+}
+
+impl ClientOptions {
+    pub fn new(rig: &str) -> ClientOptions {
+        ClientOptions {
+            rig: rig.to_string(),
+            connect_timeout: Duration::from_secs(10),
+            reply_timeout: Duration::from_millis(100),
+            garbage_limit: 10,
+        }
+    }
+}
+
+/// Why a rig could not be connected.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ConnectError {
+    Ipc(IpcError),
+    /// Required devices whose drivers never published their info.
+    Missing {
+        rig: String,
+        missing: Vec<&'static str>,
+        present: Vec<&'static str>,
+    },
+    /// A device's info message is unusable.
+    BadInfo {
+        device: &'static str,
+        reason: String,
+    },
+    /// A stepped driver did not answer the engine's first tick.
+    NoAnswer {
+        rig: String,
+    },
+}
+
+impl std::fmt::Display for ConnectError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ConnectError::Ipc(e) => write!(f, "{e}"),
+            ConnectError::Missing { rig, missing, present } => write!(
+                f,
+                "no driver serves {} on rig '{rig}' (services sonotree/{rig}/<device>/info); found {}. \
+                 Start one, e.g. `sonotree driver sim --rig {rig} --scenario femoral_volunteer_1`",
+                missing.join(", "),
+                if present.is_empty() { "none".to_string() } else { present.join(", ") }
+            ),
+            ConnectError::BadInfo { device, reason } => write!(f, "{device}: unusable info message: {reason}"),
+            ConnectError::NoAnswer { rig } => {
+                write!(f, "the stepped driver of rig '{rig}' did not answer the engine's first tick")
+            }
+        }
+    }
+}
+
+impl std::error::Error for ConnectError {}
+
+impl From<IpcError> for ConnectError {
+    fn from(e: IpcError) -> Self {
+        ConnectError::Ipc(e)
+    }
+}
+
+/// Rejections of one device: counted, the first ones and then every 1000th logged.
+#[derive(Debug, Default)]
+struct Rejects {
+    in_row: u32,
+    total: u64,
+    last_reason: String,
+}
+
+impl Rejects {
+    fn reject(&mut self, device: &str, reason: String) {
+        self.in_row = self.in_row.saturating_add(1);
+        self.total += 1;
+        if self.total <= 5 || self.total.is_multiple_of(1000) {
+            eprintln!("ipc: rejected a message from the {device} driver ({} so far): {reason}", self.total);
+        }
+        self.last_reason = reason;
+    }
+
+    fn accept(&mut self) {
+        self.in_row = 0;
+    }
+}
+
+/// The newest accepted reading of a stream and its freshness.
+#[derive(Debug)]
+struct Latest<T> {
+    device: &'static str,
+    silent_after_s: f64,
+    value: Option<(Stamp, T)>,
+    /// The newest message held a non-finite value (what).
+    non_finite: Option<&'static str>,
+    /// Driver clock when the stream was opened: before a first reading, its
+    /// absence counts from then.
+    since_s: f64,
+}
+
+impl<T: Clone> Latest<T> {
+    fn new(device: &'static str, silent_after_s: f64, link: &LinkState) -> Latest<T> {
+        Latest { device, silent_after_s, value: None, non_finite: None, since_s: link.now_s }
+    }
+
+    fn set(&mut self, stamp: Stamp, v: T) {
+        self.value = Some((stamp, v));
+        self.non_finite = None;
+    }
+
+    /// As the simulator's own streams answer: the newest reading unless it is
+    /// older than the freshness bound.
+    fn get(&self, link: &LinkState, rejects: &Rejects) -> Result<(Stamp, T), DriverError> {
+        let last_s = self.value.as_ref().map_or(self.since_s, |(s, _)| s.t_s);
+        let age = link.now_s - last_s;
+        if link.dead.is_some() {
+            return Err(DriverError::Silent { device: self.device, last_s, silent_for_s: age });
+        }
+        if rejects.in_row >= link.garbage_limit {
+            return Err(DriverError::Garbled {
+                device: self.device,
+                rejected: rejects.in_row,
+                reason: rejects.last_reason.clone(),
+            });
+        }
+        if let Some(what) = self.non_finite {
+            return Err(DriverError::NonFinite { device: self.device, what });
+        }
+        match &self.value {
+            Some((s, v)) if age <= self.silent_after_s + 1e-9 => Ok((*s, v.clone())),
+            None if age <= self.silent_after_s + 1e-9 => {
+                Err(DriverError::NotAvailable { device: self.device, what: "a first reading" })
+            }
+            _ => Err(DriverError::Silent { device: self.device, last_s, silent_for_s: age }),
+        }
+    }
+}
+
+/// What every device link needs from the rig: the driver clock and whether
+/// the link has died.
+#[derive(Debug, Clone)]
+struct LinkState {
+    now_s: f64,
+    dead: Option<String>,
+    garbage_limit: u32,
+    reply_timeout: Duration,
+}
+
+fn check_version(version: u32) -> Result<(), String> {
+    if version == PROTOCOL_VERSION {
+        Ok(())
+    } else {
+        Err(format!("protocol version {version}, expected {PROTOCOL_VERSION}"))
+    }
+}
+
+fn finite(values: &[f64]) -> bool {
+    values.iter().all(|v| v.is_finite())
+}
+
+fn check_stamp(seq: u64, stamp_s: f64) -> Result<Stamp, String> {
+    if stamp_s.is_finite() { Ok(Stamp { t_s: stamp_s, seq }) } else { Err(format!("stamp {stamp_s} s")) }
+}
+
+/// A pose array as an isometry, bit for bit; None unless finite with a unit quaternion.
+fn pose(p: &PoseArray) -> Option<Isometry3<f64>> {
+    let norm = (p[3] * p[3] + p[4] * p[4] + p[5] * p[5] + p[6] * p[6]).sqrt();
+    (finite(p) && (norm - 1.0).abs() < 1e-6)
+        .then(|| Pose { translation_m: [p[0], p[1], p[2]], rotation_xyzw: [p[3], p[4], p[5], p[6]] }.to_isometry())
+}
+
+pub(crate) fn pose_array(t: &Isometry3<f64>) -> PoseArray {
+    let p = Pose::from_isometry(t);
+    let [x, y, z] = p.translation_m;
+    let [qx, qy, qz, qw] = p.rotation_xyzw;
+    [x, y, z, qx, qy, qz, qw]
+}
+
+/// Receive everything queued on `sub`; a receive error counts as a rejection.
+fn drain<T: Copy + std::fmt::Debug + ZeroCopySend>(
+    sub: &Subscriber<Ipc, T, ()>,
+    device: &'static str,
+    rejects: &mut Rejects,
+    mut f: impl FnMut(T, &mut Rejects),
+) {
+    loop {
+        match sub.receive() {
+            Ok(Some(s)) => f(*s, rejects),
+            Ok(None) => return,
+            Err(e) => {
+                rejects.reject(device, format!("receive failed: {e:?}"));
+                return;
+            }
+        }
+    }
+}
+
+/// What the joint encoders give, with the kinematics at those positions.
+#[derive(Debug, Clone)]
+struct Kinematics {
+    q: Vec<f64>,
+    t_base_flange: Isometry3<f64>,
+    jacobian: Matrix6xX<f64>,
+}
+
+struct ArmLink {
+    dof: usize,
+    limits: ArmLimits,
+    t_flange_probe: Isometry3<f64>,
+    state: Subscriber<Ipc, ArmState, ()>,
+    commands: Publisher<Ipc, ArmCommand, ()>,
+    acks: Subscriber<Ipc, CommandAck, ()>,
+    next_seq: u64,
+    kinematics: Latest<Kinematics>,
+    wrench: Latest<Wrench>,
+    rejects: Rejects,
+    link: LinkState,
+}
+
+const ARM: &str = capability::ARM;
+
+impl ArmLink {
+    fn connect(node: &Node<Ipc>, rig: &str, info: &ArmInfo, link: &LinkState) -> Result<ArmLink, ConnectError> {
+        let bad = |reason: String| ConnectError::BadInfo { device: ARM, reason };
+        check_version(info.version).map_err(bad)?;
+        let dof = info.dof as usize;
+        if dof == 0 || dof > MAX_JOINTS {
+            return Err(bad(format!("{dof} joints (1 to {MAX_JOINTS})")));
+        }
+        let t_flange_probe = pose(&info.t_flange_probe).ok_or_else(|| bad("t_flange_probe is not a pose".into()))?;
+        let limits = ArmLimits {
+            q_min: info.q_min[..dof].to_vec(),
+            q_max: info.q_max[..dof].to_vec(),
+            qd_max: info.qd_max[..dof].to_vec(),
+            max_linear_speed: info.max_linear_speed,
+            max_angular_speed: info.max_angular_speed,
+        };
+        let numbers = [info.max_linear_speed, info.max_angular_speed, info.silent_after_s];
+        if !finite(&limits.q_min) || !finite(&limits.q_max) || !finite(&limits.qd_max) || !finite(&numbers) {
+            return Err(bad("a limit is not finite".into()));
+        }
+        if info.silent_after_s <= 0.0 {
+            return Err(bad(format!("silent_after_s {} (must be positive)", info.silent_after_s)));
+        }
+        Ok(ArmLink {
+            dof,
+            limits,
+            t_flange_probe,
+            state: subscriber(node, rig, stream::ARM_STATE, Qos::Reading)?,
+            commands: publisher(node, rig, stream::ARM_COMMAND, Qos::Queue)?,
+            acks: subscriber(node, rig, stream::ARM_ACK, Qos::Queue)?,
+            next_seq: 1,
+            kinematics: Latest::new(ARM, info.silent_after_s, link),
+            wrench: Latest::new(ARM, info.silent_after_s, link),
+            rejects: Rejects::default(),
+            link: link.clone(),
+        })
+    }
+
+    fn drain(&mut self) {
+        let dof = self.dof;
+        let (kin, wrench) = (&mut self.kinematics, &mut self.wrench);
+        drain(&self.state, ARM, &mut self.rejects, |m, rejects| {
+            if let Err(reason) = accept_arm_state(&m, dof, kin, wrench) {
+                rejects.reject(ARM, reason);
+            } else {
+                rejects.accept();
+            }
+        });
+    }
+
+    /// Publish a command and wait for its acknowledgement.
+    fn command(&mut self, mut cmd: ArmCommand) -> Result<(), DriverError> {
+        if self.link.dead.is_some() {
+            let (last_s, now) = (self.kinematics.value.as_ref().map_or(0.0, |(s, _)| s.t_s), self.link.now_s);
+            return Err(DriverError::Silent { device: ARM, last_s, silent_for_s: now - last_s });
+        }
+        cmd.seq = self.next_seq;
+        self.next_seq += 1;
+        let sent = self.commands.send_copy(cmd);
+        if let Err(e) = sent {
+            return Err(DriverError::NotAvailable {
+                device: ARM,
+                what: intern(&format!("the command stream ({e:?})")),
+            });
+        }
+        let deadline = Instant::now() + self.link.reply_timeout;
+        let mut garbage = Vec::new();
+        let ack = poll_until(deadline, || {
+            loop {
+                match self.acks.receive() {
+                    Ok(Some(a)) if a.command_seq == cmd.seq => return Some(Ok(*a)),
+                    Ok(Some(a)) if a.version != PROTOCOL_VERSION => garbage.push(format!("ack: version {}", a.version)),
+                    Ok(Some(_)) => {} // an answer to an earlier command that timed out
+                    Ok(None) => return None,
+                    Err(e) => return Some(Err(format!("{e:?}"))),
+                }
+            }
+        });
+        for reason in garbage {
+            self.rejects.reject(ARM, reason);
+        }
+        match ack {
+            Some(Ok(a)) => ack_result(&a),
+            Some(Err(e)) => {
+                Err(DriverError::NotAvailable { device: ARM, what: intern(&format!("acknowledgements ({e})")) })
+            }
+            None => {
+                let why = format!(
+                    "the arm did not acknowledge command {} within {} ms",
+                    cmd.seq,
+                    self.link.reply_timeout.as_millis()
+                );
+                eprintln!("ipc: {why}: the arm's driver is taken as dead");
+                self.link.dead = Some(why);
+                let last_s = self.kinematics.value.as_ref().map_or(0.0, |(s, _)| s.t_s);
+                Err(DriverError::Silent { device: ARM, last_s, silent_for_s: self.link.now_s - last_s })
+            }
+        }
+    }
+
+    fn kinematics(&self) -> Result<(Stamp, Kinematics), DriverError> {
+        self.kinematics.get(&self.link, &self.rejects)
+    }
+}
+
+fn accept_arm_state(
+    m: &ArmState,
+    dof: usize,
+    kinematics: &mut Latest<Kinematics>,
+    wrench: &mut Latest<Wrench>,
+) -> Result<(), String> {
+    check_version(m.version)?;
+    if m.dof as usize != dof {
+        return Err(format!("arm state with {} joints, the arm has {dof}", m.dof));
+    }
+    // Non-finite values make the reading NonFinite (as a device reports
+    // one) and count as rejected; the other half of the message still counts.
+    let mut non_finite = vec![];
+    if m.joints_valid != 0 {
+        let stamp = check_stamp(m.joints_seq, m.joints_stamp_s)?;
+        let q = &m.q[..dof];
+        let jac = &m.jacobian[..6 * dof];
+        if !finite(q) || !finite(jac) || !finite(&m.t_base_flange) {
+            kinematics.non_finite = Some("joint positions");
+            non_finite.push("joint positions, Jacobian or t_base_flange");
+        } else {
+            let t_base_flange = pose(&m.t_base_flange).ok_or("t_base_flange: the rotation is not a unit quaternion")?;
+            let jacobian = Matrix6xX::from_column_slice(jac);
+            kinematics.set(stamp, Kinematics { q: q.to_vec(), t_base_flange, jacobian });
+        }
+    }
+    if m.wrench_valid != 0 {
+        let stamp = check_stamp(m.wrench_seq, m.wrench_stamp_s)?;
+        if finite(&m.wrench_force) && finite(&m.wrench_torque) {
+            wrench.set(stamp, Wrench { force: Vector3::from(m.wrench_force), torque: Vector3::from(m.wrench_torque) });
+        } else {
+            wrench.non_finite = Some("external wrench");
+            non_finite.push("external wrench");
+        }
+    }
+    if non_finite.is_empty() { Ok(()) } else { Err(format!("{} not finite", non_finite.join(" and "))) }
+}
+
+/// The result a driver reported for a command.
+fn ack_result(a: &CommandAck) -> Result<(), DriverError> {
+    let detail = detail_text(&a.detail);
+    let device = ARM.to_string();
+    let e = match a.code {
+        ack_code::OK => return Ok(()),
+        ack_code::SILENT => RecordedError::Silent { device, last_s: a.silent_last_s, silent_for_s: a.silent_for_s },
+        ack_code::NON_FINITE => RecordedError::NonFinite { device, what: detail },
+        ack_code::LIMIT_VIOLATION => {
+            RecordedError::LimitViolation { device, joint: usize::try_from(a.joint).ok(), detail }
+        }
+        ack_code::UNREACHABLE => RecordedError::Unreachable { device, detail },
+        ack_code::NOT_AVAILABLE => RecordedError::NotAvailable { device, what: detail },
+        ack_code::INVALID_COMMAND => RecordedError::InvalidCommand { device, detail },
+        other => RecordedError::InvalidCommand { device, detail: format!("unknown result code {other}: {detail}") },
+    };
+    Err(DriverError::from(&e))
+}
+
+fn empty_command(kind: u32) -> ArmCommand {
+    ArmCommand {
+        version: PROTOCOL_VERSION,
+        kind,
+        seq: 0,
+        t_base_probe: [0.0; 7],
+        twist: [0.0; 6],
+        qd: [0.0; MAX_JOINTS],
+        n_qd: 0,
+        _reserved: 0,
+    }
+}
+
+impl Arm for ArmLink {
+    fn dof(&self) -> usize {
+        self.dof
+    }
+    fn limits(&self) -> &ArmLimits {
+        &self.limits
+    }
+    fn t_flange_probe(&self) -> Isometry3<f64> {
+        self.t_flange_probe
+    }
+    fn joint_positions(&mut self) -> Result<JointReading, DriverError> {
+        let (stamp, k) = self.kinematics()?;
+        Ok(JointReading { stamp, q: k.q })
+    }
+    fn t_base_flange(&mut self) -> Result<Isometry3<f64>, DriverError> {
+        Ok(self.kinematics()?.1.t_base_flange)
+    }
+    fn jacobian(&mut self) -> Result<Matrix6xX<f64>, DriverError> {
+        Ok(self.kinematics()?.1.jacobian)
+    }
+    fn external_wrench(&mut self) -> Result<WrenchReading, DriverError> {
+        let (stamp, wrench_base) = self.wrench.get(&self.link, &self.rejects)?;
+        Ok(WrenchReading { stamp, wrench_base })
+    }
+    fn move_to_pose(&mut self, t_base_probe: Isometry3<f64>) -> Result<(), DriverError> {
+        let mut c = empty_command(command_kind::MOVE_TO_POSE);
+        c.t_base_probe = pose_array(&t_base_probe);
+        self.command(c)
+    }
+    fn servo_twist(&mut self, twist: Twist) -> Result<(), DriverError> {
+        let mut c = empty_command(command_kind::SERVO_TWIST);
+        let (l, a) = (twist.linear, twist.angular);
+        c.twist = [l.x, l.y, l.z, a.x, a.y, a.z];
+        self.command(c)
+    }
+    fn servo_joint_velocities(&mut self, qd: &[f64]) -> Result<(), DriverError> {
+        if qd.len() > MAX_JOINTS {
+            return Err(DriverError::InvalidCommand {
+                device: ARM,
+                detail: format!("{} joint velocities; the protocol carries at most {MAX_JOINTS}", qd.len()),
+            });
+        }
+        let mut c = empty_command(command_kind::SERVO_JOINT_VELOCITIES);
+        c.qd[..qd.len()].copy_from_slice(qd);
+        c.n_qd = qd.len() as u32;
+        self.command(c)
+    }
+    fn hold(&mut self) -> Result<(), DriverError> {
+        self.command(empty_command(command_kind::HOLD))
+    }
+}
+
+type FrameSample = Sample<Ipc, [u8], FrameHeader>;
+
+/// One frame stream: the newest sample stays in shared memory until a skill
+/// reads it, and is copied out once then.
+struct FrameStream {
+    sub: Subscriber<Ipc, [u8], FrameHeader>,
+    channels: u32,
+    pending: Option<(Stamp, FrameSample)>,
+    latest: Latest<Arc<Image>>,
+}
+
+impl FrameStream {
+    fn new(
+        node: &Node<Ipc>,
+        rig: &str,
+        which: (&str, &str),
+        channels: u32,
+        silent_after_s: f64,
+        link: &LinkState,
+    ) -> Result<FrameStream, IpcError> {
+        let sub = crate::open_frame_service(node, rig, which)?
+            .subscriber_builder()
+            .create()
+            .map_err(crate::ipc_err(format!("subscriber on {}", crate::service_name(rig, which))))?;
+        Ok(FrameStream { sub, channels, pending: None, latest: Latest::new("probe", silent_after_s, link) })
+    }
+
+    fn drain(&mut self, g: &ImageGeometry, rejects: &mut Rejects) {
+        loop {
+            match self.sub.receive() {
+                Ok(Some(s)) => match check_frame(s.user_header(), s.payload().len(), g, self.channels) {
+                    Ok(stamp) => {
+                        rejects.accept();
+                        self.pending = Some((stamp, s));
+                    }
+                    Err(reason) => rejects.reject("probe", reason),
+                },
+                Ok(None) => return,
+                Err(e) => {
+                    rejects.reject("probe", format!("receive failed: {e:?}"));
+                    return;
+                }
+            }
+        }
+    }
+
+    fn get(&mut self, link: &LinkState, rejects: &Rejects, g: &ImageGeometry) -> Result<Frame, DriverError> {
+        if let Some((stamp, s)) = self.pending.take() {
+            let h = s.user_header();
+            let image = Image::new(h.width_px, h.height_px, h.channels as u8, g.spacing_m, Arc::from(s.payload()));
+            // check_frame has matched the size; Image::new cannot refuse it.
+            if let Some(image) = image {
+                self.latest.set(stamp, Arc::new(image));
+            }
+        }
+        let (stamp, image) = self.latest.get(link, rejects)?;
+        Ok(Frame { stamp, image })
+    }
+}
+
+/// The stamp of a frame whose header matches the probe's geometry and this
+/// stream's channels, and whose payload has exactly the pixels it says.
+fn check_frame(h: &FrameHeader, len: usize, g: &ImageGeometry, channels: u32) -> Result<Stamp, String> {
+    check_version(h.version)?;
+    if (h.width_px, h.height_px, h.channels) != (g.width_px, g.height_px, channels) {
+        return Err(format!(
+            "frame {} x {} x {} does not match the probe's {} x {} x {channels}",
+            h.width_px, h.height_px, h.channels, g.width_px, g.height_px
+        ));
+    }
+    let expected = h.width_px as usize * h.height_px as usize * h.channels as usize;
+    if len != expected {
+        return Err(format!("frame of {len} bytes, {expected} expected for its size"));
+    }
+    check_stamp(h.seq, h.stamp_s)
+}
+
+struct ProbeLink {
+    geometry: ImageGeometry,
+    bmode_rate_hz: f64,
+    doppler_rate_hz: f64,
+    bmode: FrameStream,
+    doppler: Option<FrameStream>,
+    xplane: Option<FrameStream>,
+    rejects: Rejects,
+    link: LinkState,
+}
+
+impl ProbeLink {
+    fn connect(node: &Node<Ipc>, rig: &str, info: &ProbeInfo, link: &LinkState) -> Result<ProbeLink, ConnectError> {
+        let bad = |reason: String| ConnectError::BadInfo { device: "probe", reason };
+        check_version(info.version).map_err(bad)?;
+        let (w, h) = (info.width_px as usize, info.height_px as usize);
+        if w == 0 || h == 0 || w * h * 3 > MAX_FRAME_BYTES {
+            return Err(bad(format!("image {w} x {h} px (at most {MAX_FRAME_BYTES} bytes a frame)")));
+        }
+        let numbers =
+            [info.spacing_m[0], info.spacing_m[1], info.width_m, info.depth_m, info.bmode_rate_hz, info.silent_after_s];
+        if !numbers.iter().all(|v| v.is_finite() && *v > 0.0)
+            || info.doppler_rate_hz.is_nan()
+            || info.doppler_rate_hz < 0.0
+        {
+            return Err(bad("geometry, rates and silent_after_s must be positive numbers".into()));
+        }
+        let geometry = ImageGeometry {
+            width_px: info.width_px,
+            height_px: info.height_px,
+            spacing_m: info.spacing_m,
+            width_m: info.width_m,
+            depth_m: info.depth_m,
+        };
+        let quiet = info.silent_after_s;
+        let has_doppler = info.doppler_rate_hz > 0.0;
+        Ok(ProbeLink {
+            geometry,
+            bmode_rate_hz: info.bmode_rate_hz,
+            doppler_rate_hz: info.doppler_rate_hz,
+            bmode: FrameStream::new(node, rig, stream::BMODE, 1, quiet, link)?,
+            doppler: has_doppler.then(|| FrameStream::new(node, rig, stream::DOPPLER, 3, quiet, link)).transpose()?,
+            xplane: (has_doppler && info.xplane != 0)
+                .then(|| FrameStream::new(node, rig, stream::XPLANE, 3, quiet, link))
+                .transpose()?,
+            rejects: Rejects::default(),
+            link: link.clone(),
+        })
+    }
+
+    fn drain(&mut self) {
+        let g = self.geometry;
+        self.bmode.drain(&g, &mut self.rejects);
+        for s in [&mut self.doppler, &mut self.xplane].into_iter().flatten() {
+            s.drain(&g, &mut self.rejects);
+        }
+    }
+}
+
+impl Probe for ProbeLink {
+    fn geometry(&self) -> ImageGeometry {
+        self.geometry
+    }
+    fn bmode_rate_hz(&self) -> f64 {
+        self.bmode_rate_hz
+    }
+    fn doppler_rate_hz(&self) -> f64 {
+        self.doppler_rate_hz
+    }
+    fn latest_bmode(&mut self) -> Result<Frame, DriverError> {
+        self.bmode.get(&self.link, &self.rejects, &self.geometry)
+    }
+    fn latest_doppler(&mut self) -> Result<Frame, DriverError> {
+        match &mut self.doppler {
+            Some(s) => s.get(&self.link, &self.rejects, &self.geometry),
+            None => Err(DriverError::NotAvailable { device: "probe", what: "colour Doppler" }),
+        }
+    }
+    fn latest_xplane(&mut self) -> Result<(Frame, Frame), DriverError> {
+        let cross = self.latest_doppler()?;
+        let Some(s) = &mut self.xplane else {
+            return Err(DriverError::NotAvailable { device: "probe", what: "X-plane imaging" });
+        };
+        let long = s.get(&self.link, &self.rejects, &self.geometry)?;
+        if long.stamp.seq != cross.stamp.seq {
+            // The pair is published Doppler first: the longitudinal plane is on its way.
+            return Err(DriverError::NotAvailable { device: "probe", what: "the X-plane partner of this frame" });
+        }
+        Ok((cross, long))
+    }
+}
+
+/// A message as (stamp, value), or why it is refused; `None` for a non-finite value.
+type Parse<M, T> = fn(&M) -> Result<(Stamp, Option<T>), String>;
+
+/// An IMU reading: gravity and angular rate in the probe frame.
+type ImuValue = (Vector3<f64>, Vector3<f64>);
+
+/// A scalar or vector sensor stream (force, FSR, IMU).
+struct SensorLink<M: Copy + std::fmt::Debug + ZeroCopySend + 'static, T> {
+    device: &'static str,
+    rate_hz: f64,
+    sub: Subscriber<Ipc, M, ()>,
+    latest: Latest<T>,
+    rejects: Rejects,
+    link: LinkState,
+    parse: Parse<M, T>,
+    what: &'static str,
+}
+
+impl<M: Copy + std::fmt::Debug + ZeroCopySend + 'static, T: Clone> SensorLink<M, T> {
+    #[allow(clippy::too_many_arguments)]
+    fn connect(
+        node: &Node<Ipc>,
+        rig: &str,
+        device: &'static str,
+        which: (&str, &str),
+        info: &SensorInfo,
+        link: &LinkState,
+        what: &'static str,
+        parse: Parse<M, T>,
+    ) -> Result<SensorLink<M, T>, ConnectError> {
+        let bad = |reason: String| ConnectError::BadInfo { device, reason };
+        check_version(info.version).map_err(bad)?;
+        if !(info.rate_hz.is_finite()
+            && info.rate_hz > 0.0
+            && info.silent_after_s.is_finite()
+            && info.silent_after_s > 0.0)
+        {
+            return Err(bad(format!(
+                "rate {} Hz, silent_after_s {}: both must be positive",
+                info.rate_hz, info.silent_after_s
+            )));
+        }
+        Ok(SensorLink {
+            device,
+            rate_hz: info.rate_hz,
+            sub: subscriber(node, rig, which, Qos::Reading)?,
+            latest: Latest::new(device, info.silent_after_s, link),
+            rejects: Rejects::default(),
+            link: link.clone(),
+            parse,
+            what,
+        })
+    }
+
+    fn drain(&mut self) {
+        let (latest, parse, what, device) = (&mut self.latest, self.parse, self.what, self.device);
+        drain(&self.sub, device, &mut self.rejects, |m, rejects| match parse(&m) {
+            Ok((stamp, Some(v))) => {
+                rejects.accept();
+                latest.set(stamp, v);
+            }
+            Ok((_, None)) => {
+                rejects.reject(device, format!("{what} is not finite"));
+                latest.non_finite = Some(what);
+            }
+            Err(reason) => rejects.reject(device, reason),
+        });
+    }
+
+    fn get(&self) -> Result<(Stamp, T), DriverError> {
+        self.latest.get(&self.link, &self.rejects)
+    }
+}
+
+fn parse_wrench(m: &WrenchMsg) -> Result<(Stamp, Option<Wrench>), String> {
+    check_version(m.version)?;
+    let stamp = check_stamp(m.seq, m.stamp_s)?;
+    let ok = finite(&m.force_n) && finite(&m.torque_nm);
+    Ok((stamp, ok.then(|| Wrench { force: Vector3::from(m.force_n), torque: Vector3::from(m.torque_nm) })))
+}
+
+fn parse_fsr(m: &FsrMsg) -> Result<(Stamp, Option<f64>), String> {
+    check_version(m.version)?;
+    Ok((check_stamp(m.seq, m.stamp_s)?, m.force_n.is_finite().then_some(m.force_n)))
+}
+
+fn parse_imu(m: &ImuMsg) -> Result<(Stamp, Option<ImuValue>), String> {
+    check_version(m.version)?;
+    let stamp = check_stamp(m.seq, m.stamp_s)?;
+    let ok = finite(&m.gravity_probe) && finite(&m.angular_rate_probe);
+    Ok((stamp, ok.then(|| (Vector3::from(m.gravity_probe), Vector3::from(m.angular_rate_probe)))))
+}
+
+type ForceLink = SensorLink<WrenchMsg, Wrench>;
+type FsrLink = SensorLink<FsrMsg, f64>;
+type ImuLink = SensorLink<ImuMsg, ImuValue>;
+
+impl ForceSensor for ForceLink {
+    fn wrench(&mut self) -> Result<WrenchReading, DriverError> {
+        let (stamp, wrench_base) = self.get()?;
+        Ok(WrenchReading { stamp, wrench_base })
+    }
+    fn rate_hz(&self) -> f64 {
+        self.rate_hz
+    }
+}
+
+impl Fsr for FsrLink {
+    fn force(&mut self) -> Result<FsrReading, DriverError> {
+        let (stamp, force_n) = self.get()?;
+        Ok(FsrReading { stamp, force_n })
+    }
+    fn rate_hz(&self) -> f64 {
+        self.rate_hz
+    }
+}
+
+impl Imu for ImuLink {
+    fn reading(&mut self) -> Result<ImuReading, DriverError> {
+        let (stamp, (gravity_probe, angular_rate_probe)) = self.get()?;
+        Ok(ImuReading { stamp, gravity_probe, angular_rate_probe })
+    }
+    fn rate_hz(&self) -> f64 {
+        self.rate_hz
+    }
+}
+
+/// The info subscribers, polled until the devices a procedure needs have answered.
+struct Infos {
+    arm: Subscriber<Ipc, ArmInfo, ()>,
+    probe: Subscriber<Ipc, ProbeInfo, ()>,
+    force: Subscriber<Ipc, SensorInfo, ()>,
+    fsr: Subscriber<Ipc, SensorInfo, ()>,
+    imu: Subscriber<Ipc, SensorInfo, ()>,
+}
+
+fn newest<T: Copy + std::fmt::Debug + ZeroCopySend>(sub: &Subscriber<Ipc, T, ()>, slot: &mut Option<T>) {
+    while let Ok(Some(s)) = sub.receive() {
+        *slot = Some(*s);
+    }
+}
+
+/// Whether a device advances only on engine ticks.
+trait Stepped {
+    fn stepped(&self) -> bool;
+}
+impl Stepped for ArmInfo {
+    fn stepped(&self) -> bool {
+        self.stepped != 0
+    }
+}
+impl Stepped for ProbeInfo {
+    fn stepped(&self) -> bool {
+        self.stepped != 0
+    }
+}
+impl Stepped for SensorInfo {
+    fn stepped(&self) -> bool {
+        self.stepped != 0
+    }
+}
+
+/// A rig served by driver processes over iceoryx2.
+pub struct IpcDrivers {
+    _node: Node<Ipc>,
+    opts: ClientOptions,
+    ticks: Publisher<Ipc, EngineTick, ()>,
+    /// Some when a device is stepped: the engine and that driver go in lockstep.
+    step_done: Option<Subscriber<Ipc, StepDone, ()>>,
+    tick: u64,
+    engine_t_s: f64,
+    link: LinkState,
+    arm: Option<ArmLink>,
+    probe: Option<ProbeLink>,
+    force: Option<ForceLink>,
+    fsr: Option<FsrLink>,
+    imu: Option<ImuLink>,
+}
+
+impl IpcDrivers {
+    /// Connect to rig `opts.rig`: wait until every device in `required`
+    /// (capability names) has published its info, take the others that have
+    /// by then, and, when a driver is stepped, fetch the first instant.
+    pub fn connect(opts: ClientOptions, required: &[&str]) -> Result<IpcDrivers, ConnectError> {
+        crate::check_rig_name(&opts.rig).map_err(|e| ConnectError::Ipc(IpcError(e)))?;
+        let rig = opts.rig.clone();
+        let node = crate::node(&format!("sonotree-engine-{rig}"))?;
+        let infos = Infos {
+            arm: subscriber(&node, &rig, stream::ARM_INFO, Qos::Info)?,
+            probe: subscriber(&node, &rig, stream::PROBE_INFO, Qos::Info)?,
+            force: subscriber(&node, &rig, stream::FORCE_INFO, Qos::Info)?,
+            fsr: subscriber(&node, &rig, stream::FSR_INFO, Qos::Info)?,
+            imu: subscriber(&node, &rig, stream::IMU_INFO, Qos::Info)?,
+        };
+        let (mut arm, mut probe, mut force, mut fsr, mut imu) = (None, None, None, None, None);
+        let mut poll = || {
+            newest(&infos.arm, &mut arm);
+            newest(&infos.probe, &mut probe);
+            newest(&infos.force, &mut force);
+            newest(&infos.fsr, &mut fsr);
+            newest(&infos.imu, &mut imu);
+            [
+                (arm.is_some(), capability::ARM),
+                (probe.is_some(), capability::PROBE),
+                (force.is_some(), capability::FORCE),
+                (fsr.is_some(), capability::FSR),
+                (imu.is_some(), capability::IMU),
+            ]
+            .into_iter()
+            .filter_map(|(there, c)| there.then_some(c))
+            .collect::<Vec<_>>()
+        };
+        let start = Instant::now();
+        let all_there = poll_until(start + opts.connect_timeout, || {
+            let have = poll();
+            required.iter().all(|r| have.contains(r)).then_some(())
+        });
+        // Drivers publish all their infos at once: a short grace for devices not required.
+        let settle = Instant::now() + Duration::from_millis(50);
+        while Instant::now() < settle {
+            poll();
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        let have = poll();
+        if all_there.is_none() {
+            let missing = required.iter().filter(|r| !have.contains(r)).map(|r| intern(r)).collect();
+            return Err(ConnectError::Missing { rig, missing, present: have });
+        }
+        let stepped = arm.is_some_and(|i| i.stepped())
+            || probe.is_some_and(|i| i.stepped())
+            || [force, fsr, imu].iter().flatten().any(Stepped::stepped);
+        let link = LinkState {
+            now_s: if stepped { 0.0 } else { crate::monotonic_s() },
+            dead: None,
+            garbage_limit: opts.garbage_limit,
+            reply_timeout: opts.reply_timeout,
+        };
+        let force_link = force
+            .map(|i| ForceLink::connect(&node, &rig, "force", stream::WRENCH, &i, &link, "wrench", parse_wrench))
+            .transpose()?;
+        let fsr_link = fsr
+            .map(|i| FsrLink::connect(&node, &rig, "fsr", stream::FSR, &i, &link, "force", parse_fsr))
+            .transpose()?;
+        let imu_link = imu
+            .map(|i| ImuLink::connect(&node, &rig, "imu", stream::IMU, &i, &link, "reading", parse_imu))
+            .transpose()?;
+        let mut rig_drivers = IpcDrivers {
+            arm: arm.map(|i| ArmLink::connect(&node, &rig, &i, &link)).transpose()?,
+            probe: probe.map(|i| ProbeLink::connect(&node, &rig, &i, &link)).transpose()?,
+            force: force_link,
+            fsr: fsr_link,
+            imu: imu_link,
+            ticks: publisher(&node, &rig, stream::ENGINE_TICK, Qos::Queue)?,
+            step_done: if stepped { Some(subscriber(&node, &rig, stream::STEP_DONE, Qos::Queue)?) } else { None },
+            tick: 0,
+            engine_t_s: 0.0,
+            link,
+            _node: node,
+            opts,
+        };
+        if stepped {
+            // The sync tick (dt 0): the driver publishes its current instant again,
+            // now that every subscriber exists, and answers.
+            if !rig_drivers.exchange(SYNC_TICK, 0.0) {
+                return Err(ConnectError::NoAnswer { rig: rig_drivers.opts.rig.clone() });
+            }
+        }
+        rig_drivers.drain();
+        Ok(rig_drivers)
+    }
+
+    /// True when the engine goes in lockstep with a stepped driver.
+    pub fn lockstep(&self) -> bool {
+        self.step_done.is_some()
+    }
+
+    /// Why the link to the drivers is dead, if it is.
+    pub fn dead(&self) -> Option<&str> {
+        self.link.dead.as_deref().or_else(|| self.arm.as_ref().and_then(|a| a.link.dead.as_deref()))
+    }
+
+    /// Messages rejected so far, per device.
+    pub fn rejected(&self) -> Vec<(&'static str, u64)> {
+        let mut v = vec![];
+        if let Some(a) = &self.arm {
+            v.push((ARM, a.rejects.total));
+        }
+        if let Some(p) = &self.probe {
+            v.push(("probe", p.rejects.total));
+        }
+        for (d, r) in [
+            self.force.as_ref().map(|s| (s.device, s.rejects.total)),
+            self.fsr.as_ref().map(|s| (s.device, s.rejects.total)),
+            self.imu.as_ref().map(|s| (s.device, s.rejects.total)),
+        ]
+        .into_iter()
+        .flatten()
+        {
+            v.push((d, r));
+        }
+        v
+    }
+
+    /// Publish a tick and, in lockstep, wait for the driver's answer to it.
+    /// False when a stepped driver did not answer in time.
+    fn exchange(&mut self, tick: u64, dt_s: f64) -> bool {
+        let msg = EngineTick { version: PROTOCOL_VERSION, finished: 0, tick, t_s: self.engine_t_s, dt_s };
+        if let Err(e) = self.ticks.send_copy(msg) {
+            eprintln!("ipc: cannot publish the engine tick: {e:?}");
+        }
+        let Some(sub) = &self.step_done else { return true };
+        let deadline = Instant::now() + self.opts.reply_timeout;
+        let answer = poll_until(deadline, || {
+            loop {
+                match sub.receive() {
+                    Ok(Some(d)) if d.version == PROTOCOL_VERSION && d.tick == tick => return Some(Some(d.t_s)),
+                    Ok(Some(_)) => {}
+                    Ok(None) => return None,
+                    Err(_) => return Some(None),
+                }
+            }
+        });
+        match answer.flatten() {
+            Some(t_s) if t_s.is_finite() => {
+                self.link.now_s = t_s;
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// Take in everything the drivers published.
+    fn drain(&mut self) {
+        if let Some(a) = &mut self.arm {
+            a.drain();
+        }
+        if let Some(p) = &mut self.probe {
+            p.drain();
+        }
+        if let Some(s) = &mut self.force {
+            s.drain();
+        }
+        if let Some(s) = &mut self.fsr {
+            s.drain();
+        }
+        if let Some(s) = &mut self.imu {
+            s.drain();
+        }
+    }
+
+    /// Hand the rig's clock and liveness to every device link.
+    fn share_link(&mut self) {
+        if self.step_done.is_none() {
+            self.link.now_s = crate::monotonic_s();
+        }
+        let link = &self.link;
+        if let Some(a) = &mut self.arm {
+            let dead = a.link.dead.take().or_else(|| link.dead.clone());
+            a.link = LinkState { dead, ..link.clone() };
+        }
+        if let Some(p) = &mut self.probe {
+            p.link = link.clone();
+        }
+        for l in [
+            self.force.as_mut().map(|s| &mut s.link),
+            self.fsr.as_mut().map(|s| &mut s.link),
+            self.imu.as_mut().map(|s| &mut s.link),
+        ]
+        .into_iter()
+        .flatten()
+        {
+            *l = link.clone();
+        }
+    }
+}
+
+/// The tick number of the sync exchange at connect.
+const SYNC_TICK: u64 = u64::MAX;
+
+impl Drop for IpcDrivers {
+    /// Tell the drivers the engine has finished (a stepped simulator exits then).
+    fn drop(&mut self) {
+        let msg =
+            EngineTick { version: PROTOCOL_VERSION, finished: 1, tick: self.tick, t_s: self.engine_t_s, dt_s: 0.0 };
+        let _ = self.ticks.send_copy(msg);
+    }
+}
+
+impl Drivers for IpcDrivers {
+    fn step(&mut self, dt: f64) {
+        self.tick += 1;
+        self.engine_t_s += dt;
+        let alive = self.link.dead.is_none();
+        if !self.exchange(self.tick, dt) && alive {
+            let why = format!(
+                "the stepped driver of rig '{}' did not answer tick {} within {} ms",
+                self.opts.rig,
+                self.tick,
+                self.opts.reply_timeout.as_millis()
+            );
+            eprintln!("ipc: {why}: its devices are taken as dead");
+            self.link.dead = Some(why);
+        }
+        if self.link.dead.is_some() && self.step_done.is_some() {
+            // The world's clock has stopped with its driver: go on in engine time.
+            self.link.now_s += dt;
+        }
+        self.drain();
+        self.share_link();
+    }
+
+    fn time_s(&self) -> f64 {
+        self.link.now_s
+    }
+
+    fn arm(&mut self) -> Option<&mut dyn Arm> {
+        self.share_link();
+        self.arm.as_mut().map(|a| a as &mut dyn Arm)
+    }
+    fn probe(&mut self) -> Option<&mut dyn Probe> {
+        self.share_link();
+        self.probe.as_mut().map(|p| p as &mut dyn Probe)
+    }
+    fn force(&mut self) -> Option<&mut dyn ForceSensor> {
+        self.share_link();
+        self.force.as_mut().map(|f| f as &mut dyn ForceSensor)
+    }
+    fn fsr(&mut self) -> Option<&mut dyn Fsr> {
+        self.share_link();
+        self.fsr.as_mut().map(|f| f as &mut dyn Fsr)
+    }
+    fn imu(&mut self) -> Option<&mut dyn Imu> {
+        self.share_link();
+        self.imu.as_mut().map(|i| i as &mut dyn Imu)
+    }
+
+    fn capabilities(&self) -> Vec<&'static str> {
+        let mut v = vec![];
+        if self.arm.is_some() {
+            v.push(capability::ARM);
+        }
+        if self.probe.is_some() {
+            v.push(capability::PROBE);
+        }
+        if self.force.is_some() {
+            v.push(capability::FORCE);
+        }
+        if self.fsr.is_some() {
+            v.push(capability::FSR);
+        }
+        if self.imu.is_some() {
+            v.push(capability::IMU);
+        }
+        v
+    }
+}

@@ -1,0 +1,248 @@
+//! sonotree-ipc: the driver protocol between the engine and driver
+//! processes, over iceoryx2 shared-memory publish-subscribe.
+//!
+//! - [`IpcDrivers`] is the engine's side: a [`Drivers`](sonotree_drivers::Drivers)
+//!   rig whose devices are whatever driver processes serve the rig's services.
+//! - [`serve`] is a driver's side for any in-process backend (the simulator:
+//!   `sonotree driver sim`).
+//! - [`messages`] are the `#[repr(C)]` payloads.
+//!
+//! # Services
+//!
+//! Every service is named `sonotree/<rig>/<device>/<stream>`:
+//!
+//! | service | payload | from | history |
+//! |---|---|---|---|
+//! | `arm/info` | `ArmInfo` | driver | 1 |
+//! | `arm/state` | `ArmState` (encoders, FK, Jacobian, wrench estimate) | driver, every control period | 1 |
+//! | `arm/command` | `ArmCommand` | engine | 0 |
+//! | `arm/ack` | `CommandAck`, one per command | driver | 0 |
+//! | `probe/info` | `ProbeInfo` | driver | 1 |
+//! | `probe/bmode`, `probe/doppler`, `probe/xplane` | `[u8]` pixels, user header `FrameHeader` | driver, per frame | 1 |
+//! | `force/info`, `fsr/info`, `imu/info` | `SensorInfo` | driver | 1 |
+//! | `force/wrench`, `fsr/force`, `imu/reading` | `WrenchMsg`, `FsrMsg`, `ImuMsg` | driver | 1 |
+//! | `engine/tick` | `EngineTick`, every engine tick (the engine's heartbeat) | engine | 0 |
+//! | `clock/step_done` | `StepDone` (stepped drivers only) | driver | 1 |
+//!
+//! `probe/xplane` carries the longitudinal plane of a matrix probe's X-plane
+//! pair; its partner is the `probe/doppler` frame with the same `seq`.
+//!
+//! # Time, lockstep and liveness
+//!
+//! A driver that serves `clock/step_done` is *stepped* (the simulator): it
+//! advances its world by `dt_s` on each `EngineTick`, publishes every reading
+//! of the new instant, then answers `StepDone`. The engine waits for that
+//! answer before its next tick, so a run over IPC makes the same decisions,
+//! tick for tick, as the same run in-process. Stamps are then simulated time.
+//!
+//! Otherwise drivers run on their own, stamping readings with the machine's
+//! `CLOCK_MONOTONIC` in seconds (Python's `time.monotonic()`), and the engine
+//! ticks on the same clock.
+//!
+//! Liveness, engine side: a stepped driver that does not answer a tick, or an
+//! arm that does not acknowledge a command, within [`ClientOptions::reply_timeout`]
+//! (default 100 ms) is dead from then on: every reading of its devices is
+//! `DriverError::Silent`, so the `drivers_alive` guard fires on the next
+//! tick. A free-running stream is stale once its newest reading is older than
+//! its `silent_after_s` (the driver declares it in its info; the simulator
+//! uses 5 periods). Liveness, driver side: a driver that hears no
+//! `EngineTick` for its watchdog time (the simulator: 50 ms) holds the arm.
+//!
+//! Bad messages (another protocol version, impossible frame sizes, NaN in a
+//! pose, a quaternion that is not unit) are rejected with a logged reason and
+//! counted; [`ClientOptions::garbage_limit`] rejections in a row on one device
+//! make it `DriverError::Garbled`, which fails `drivers_alive`.
+
+pub mod client;
+pub mod messages;
+pub mod server;
+
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+
+pub use client::{ClientOptions, ConnectError, IpcDrivers};
+pub use server::{ServeOptions, serve};
+
+use messages::FrameHeader;
+
+/// iceoryx2 across processes.
+pub type Ipc = ipc::Service;
+
+/// Device and stream names of the protocol.
+pub mod stream {
+    pub const ARM_INFO: (&str, &str) = ("arm", "info");
+    pub const ARM_STATE: (&str, &str) = ("arm", "state");
+    pub const ARM_COMMAND: (&str, &str) = ("arm", "command");
+    pub const ARM_ACK: (&str, &str) = ("arm", "ack");
+    pub const PROBE_INFO: (&str, &str) = ("probe", "info");
+    pub const BMODE: (&str, &str) = ("probe", "bmode");
+    pub const DOPPLER: (&str, &str) = ("probe", "doppler");
+    pub const XPLANE: (&str, &str) = ("probe", "xplane");
+    pub const FORCE_INFO: (&str, &str) = ("force", "info");
+    pub const WRENCH: (&str, &str) = ("force", "wrench");
+    pub const FSR_INFO: (&str, &str) = ("fsr", "info");
+    pub const FSR: (&str, &str) = ("fsr", "force");
+    pub const IMU_INFO: (&str, &str) = ("imu", "info");
+    pub const IMU: (&str, &str) = ("imu", "reading");
+    pub const ENGINE_TICK: (&str, &str) = ("engine", "tick");
+    pub const STEP_DONE: (&str, &str) = ("clock", "step_done");
+}
+
+/// Frames a subscriber queues (the newest is what counts).
+const FRAME_BUFFER: usize = 2;
+/// Readings and commands a subscriber queues between two drains.
+const STATE_BUFFER: usize = 16;
+
+/// An iceoryx2 call that failed, with what was being done.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IpcError(pub String);
+
+impl std::fmt::Display for IpcError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for IpcError {}
+
+fn ipc_err<E: std::fmt::Debug>(what: impl std::fmt::Display) -> impl FnOnce(E) -> IpcError {
+    move |e| IpcError(format!("{what}: {e:?}"))
+}
+
+/// `sonotree/<rig>/<device>/<stream>`.
+pub fn service_name(rig: &str, (device, stream): (&str, &str)) -> String {
+    format!("sonotree/{rig}/{device}/{stream}")
+}
+
+/// A rig name is part of every service name: letters, digits, `_` and `-`.
+pub fn check_rig_name(rig: &str) -> Result<(), String> {
+    if !rig.is_empty() && rig.len() <= 64 && rig.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') {
+        Ok(())
+    } else {
+        Err(format!("rig name '{rig}': use 1 to 64 letters, digits, '_' or '-'"))
+    }
+}
+
+/// A node that leaves signals to the program (the engine's Ctrl-C handler
+/// stops a run safely; iceoryx2's own would swallow it). iceoryx2's own warnings (no config file: its defaults are what we want)
+/// only when its log level is raised in the environment.
+pub fn node(name: &str) -> Result<Node<Ipc>, IpcError> {
+    set_log_level_from_env_or(LogLevel::Error);
+    let node_name = NodeName::new(name).map_err(ipc_err("node name"))?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Ipc>()
+        .map_err(ipc_err("cannot create the iceoryx2 node"))
+}
+
+/// How a service is created or opened: both sides use these settings, so
+/// that whichever process comes first creates it the way the other opens it.
+#[derive(Clone, Copy)]
+enum Qos {
+    /// Constant information: the newest is kept for late subscribers.
+    Info,
+    /// Readings: the newest is kept for late subscribers, a few are queued.
+    Reading,
+    /// Commands, acknowledgements, ticks: queued, nothing kept.
+    Queue,
+}
+
+fn open_service<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<Ipc>,
+    rig: &str,
+    which: (&str, &str),
+    qos: Qos,
+) -> Result<PortFactory<Ipc, T, ()>, IpcError> {
+    let name = service_name(rig, which);
+    let sname = ServiceName::new(&name).map_err(ipc_err(format!("service name {name}")))?;
+    let (history, buffer) = match qos {
+        Qos::Info => (1, 1),
+        Qos::Reading => (1, STATE_BUFFER),
+        Qos::Queue => (0, STATE_BUFFER),
+    };
+    node.service_builder(&sname)
+        .publish_subscribe::<T>()
+        .history_size(history)
+        .subscriber_max_buffer_size(buffer)
+        .open_or_create()
+        .map_err(ipc_err(format!("service {name}")))
+}
+
+type FrameService = PortFactory<Ipc, [u8], FrameHeader>;
+
+fn open_frame_service(node: &Node<Ipc>, rig: &str, which: (&str, &str)) -> Result<FrameService, IpcError> {
+    let name = service_name(rig, which);
+    let sname = ServiceName::new(&name).map_err(ipc_err(format!("service name {name}")))?;
+    node.service_builder(&sname)
+        .publish_subscribe::<[u8]>()
+        .user_header::<FrameHeader>()
+        .history_size(1)
+        .subscriber_max_buffer_size(FRAME_BUFFER)
+        .open_or_create()
+        .map_err(ipc_err(format!("service {name}")))
+}
+
+/// A publisher of `T` on a protocol stream.
+pub(crate) fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<Ipc>,
+    rig: &str,
+    which: (&str, &str),
+    qos: Qos,
+) -> Result<Publisher<Ipc, T, ()>, IpcError> {
+    open_service::<T>(node, rig, which, qos)?
+        .publisher_builder()
+        .create()
+        .map_err(ipc_err(format!("publisher on {}", service_name(rig, which))))
+}
+
+/// A subscriber of `T` on a protocol stream.
+pub(crate) fn subscriber<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<Ipc>,
+    rig: &str,
+    which: (&str, &str),
+    qos: Qos,
+) -> Result<Subscriber<Ipc, T, ()>, IpcError> {
+    open_service::<T>(node, rig, which, qos)?
+        .subscriber_builder()
+        .create()
+        .map_err(ipc_err(format!("subscriber on {}", service_name(rig, which))))
+}
+
+/// Polls `f` until it yields a value or `deadline` passes: spinning for the
+/// first 50 us (a lockstep answer usually comes within them), then yielding
+/// the core, then sleeping 100 us at a time so a long wait costs no CPU.
+pub(crate) fn poll_until<T>(deadline: Instant, mut f: impl FnMut() -> Option<T>) -> Option<T> {
+    let start = Instant::now();
+    loop {
+        if let Some(v) = f() {
+            return Some(v);
+        }
+        let now = Instant::now();
+        if now >= deadline {
+            return None;
+        }
+        let waited = now - start;
+        if waited < Duration::from_micros(50) {
+            std::hint::spin_loop();
+        } else if waited < Duration::from_millis(2) {
+            std::thread::yield_now();
+        } else {
+            std::thread::sleep(Duration::from_micros(100));
+        }
+    }
+}
+
+/// The machine's monotonic clock in seconds: what free-running drivers stamp
+/// readings with (`CLOCK_MONOTONIC`, shared by every process on the machine).
+pub fn monotonic_s() -> f64 {
+    let t = rustix::time::clock_gettime(rustix::time::ClockId::Monotonic);
+    t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,302 @@
+//! The messages of the driver protocol: plain `#[repr(C)]` data, no
+//! pointers, no padding left implicit, so that a driver in C, C++ or Python
+//! (ctypes) lays them out the same way. Every message starts with
+//! `version: u32`; a receiver rejects any other version.
+//!
+//! Conventions: SI units, `f64`; poses as `[x, y, z, qx, qy, qz, qw]` (metres,
+//! unit quaternion) named like the frames (`t_base_flange`); stamps in
+//! seconds on the driver's clock with a sequence number that grows by one
+//! per new reading of the stream.
+//!
+//! The type names (`#[type_name]`) are what iceoryx2 compares when a
+//! process opens a service: a foreign driver declares the same names (see
+//! the README's "Writing a driver" section).
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// The protocol version every message carries.
+pub const PROTOCOL_VERSION: u32 = 1;
+/// Joints an arm message has room for (the 7-DoF iiwa fits; unused entries are 0).
+pub const MAX_JOINTS: usize = 8;
+/// Bytes of text in a command acknowledgement's `detail`.
+pub const DETAIL_BYTES: usize = 192;
+/// Largest frame a probe stream carries: 1024 x 1024 RGB.
+pub const MAX_FRAME_BYTES: usize = 1024 * 1024 * 3;
+
+/// A pose `[x, y, z, qx, qy, qz, qw]`.
+pub type PoseArray = [f64; 7];
+
+/// What an arm offers: constant for the life of the driver (history 1, so an
+/// engine that starts later still gets it).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("sonotree::ArmInfo")]
+pub struct ArmInfo {
+    pub version: u32,
+    /// Joints in use (<= MAX_JOINTS).
+    pub dof: u32,
+    pub q_min: [f64; MAX_JOINTS],
+    pub q_max: [f64; MAX_JOINTS],
+    pub qd_max: [f64; MAX_JOINTS],
+    /// m/s.
+    pub max_linear_speed: f64,
+    /// rad/s.
+    pub max_angular_speed: f64,
+    /// The probe mounting (calibration).
+    pub t_flange_probe: PoseArray,
+    /// Period of `arm/state`, s.
+    pub state_period_s: f64,
+    /// A reading older than this is stale (the driver's freshness bound), s.
+    pub silent_after_s: f64,
+    /// 1 when the arm advances only on engine ticks (lockstep, answered on `clock/step_done`).
+    pub stepped: u32,
+    pub _reserved: u32,
+}
+
+/// The arm's state after a control period: encoders, forward kinematics, the
+/// Jacobian and the joint-torque wrench estimate. A reading the driver could
+/// not take has its `*_valid` flag 0.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("sonotree::ArmState")]
+pub struct ArmState {
+    pub version: u32,
+    pub dof: u32,
+    pub joints_seq: u64,
+    pub joints_stamp_s: f64,
+    pub q: [f64; MAX_JOINTS],
+    /// Forward kinematics from `q`.
+    pub t_base_flange: PoseArray,
+    /// Geometric Jacobian at `q`, 6 x dof, column-major, base frame, linear
+    /// rows first, reference point the flange origin.
+    pub jacobian: [f64; 6 * MAX_JOINTS],
+    pub wrench_seq: u64,
+    pub wrench_stamp_s: f64,
+    /// External force on the probe, base frame, N.
+    pub wrench_force: [f64; 3],
+    /// External torque about the probe origin, base frame, N m.
+    pub wrench_torque: [f64; 3],
+    pub joints_valid: u32,
+    pub wrench_valid: u32,
+}
+
+/// [`ArmCommand::kind`] values.
+pub mod command_kind {
+    pub const MOVE_TO_POSE: u32 = 1;
+    pub const SERVO_TWIST: u32 = 2;
+    pub const SERVO_JOINT_VELOCITIES: u32 = 3;
+    pub const HOLD: u32 = 4;
+}
+
+/// A command from the engine to the arm. The driver answers every command
+/// with a [`CommandAck`] carrying the same `seq`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("sonotree::ArmCommand")]
+pub struct ArmCommand {
+    pub version: u32,
+    /// One of [`command_kind`].
+    pub kind: u32,
+    pub seq: u64,
+    /// MOVE_TO_POSE: target pose of the probe in the base frame.
+    pub t_base_probe: PoseArray,
+    /// SERVO_TWIST: probe-origin velocity, base frame: linear (m/s) then angular (rad/s).
+    pub twist: [f64; 6],
+    /// SERVO_JOINT_VELOCITIES: rad/s (or m/s), first `n_qd` entries.
+    pub qd: [f64; MAX_JOINTS],
+    pub n_qd: u32,
+    pub _reserved: u32,
+}
+
+/// [`CommandAck::code`] values: the driver error kinds.
+pub mod ack_code {
+    pub const OK: u32 = 0;
+    pub const SILENT: u32 = 1;
+    pub const NON_FINITE: u32 = 2;
+    pub const LIMIT_VIOLATION: u32 = 3;
+    pub const UNREACHABLE: u32 = 4;
+    pub const INVALID_COMMAND: u32 = 5;
+    pub const NOT_AVAILABLE: u32 = 6;
+}
+
+/// The arm's answer to a command.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("sonotree::CommandAck")]
+pub struct CommandAck {
+    pub version: u32,
+    /// One of [`ack_code`].
+    pub code: u32,
+    /// The `seq` of the command answered.
+    pub command_seq: u64,
+    /// LIMIT_VIOLATION: the joint, or -1.
+    pub joint: i32,
+    pub _reserved: u32,
+    /// SILENT: the last reading's time and how long the device has been silent, s.
+    pub silent_last_s: f64,
+    pub silent_for_s: f64,
+    /// Why, as UTF-8, NUL-padded (empty when OK).
+    pub detail: [u8; DETAIL_BYTES],
+}
+
+/// Rate and freshness of a sensor stream (force, FSR, IMU; history 1).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("sonotree::SensorInfo")]
+pub struct SensorInfo {
+    pub version: u32,
+    /// 1 when the sensor advances only on engine ticks.
+    pub stepped: u32,
+    pub rate_hz: f64,
+    pub silent_after_s: f64,
+}
+
+/// A six-axis force/torque reading: force on the probe, base frame, torque
+/// about the probe origin.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("sonotree::Wrench")]
+pub struct WrenchMsg {
+    pub version: u32,
+    pub _reserved: u32,
+    pub seq: u64,
+    pub stamp_s: f64,
+    pub force_n: [f64; 3],
+    pub torque_nm: [f64; 3],
+}
+
+/// A force-sensitive resistor reading, N.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("sonotree::Fsr")]
+pub struct FsrMsg {
+    pub version: u32,
+    pub _reserved: u32,
+    pub seq: u64,
+    pub stamp_s: f64,
+    pub force_n: f64,
+}
+
+/// An IMU reading in the probe frame.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("sonotree::Imu")]
+pub struct ImuMsg {
+    pub version: u32,
+    pub _reserved: u32,
+    pub seq: u64,
+    pub stamp_s: f64,
+    /// m/s^2.
+    pub gravity_probe: [f64; 3],
+    /// rad/s.
+    pub angular_rate_probe: [f64; 3],
+}
+
+/// The probe's image geometry and frame rates (history 1).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("sonotree::ProbeInfo")]
+pub struct ProbeInfo {
+    pub version: u32,
+    pub width_px: u32,
+    pub height_px: u32,
+    /// 1 when the probe serves `probe/xplane` (matrix probes).
+    pub xplane: u32,
+    /// Pixel size across the array, then in depth, m.
+    pub spacing_m: [f64; 2],
+    pub width_m: f64,
+    pub depth_m: f64,
+    pub bmode_rate_hz: f64,
+    /// 0 when the scanner has no colour Doppler.
+    pub doppler_rate_hz: f64,
+    pub silent_after_s: f64,
+    /// 1 when the probe advances only on engine ticks.
+    pub stepped: u32,
+    pub _reserved: u32,
+}
+
+/// The header of a frame; the pixels are the sample's `[u8]` payload, row
+/// by row, `channels` bytes a pixel (1: grey, 3: RGB).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("sonotree::FrameHeader")]
+pub struct FrameHeader {
+    pub version: u32,
+    pub width_px: u32,
+    pub height_px: u32,
+    pub channels: u32,
+    pub seq: u64,
+    pub stamp_s: f64,
+    pub spacing_m: [f64; 2],
+}
+
+/// The engine's tick: its heartbeat, and in lockstep the order to advance
+/// the world by `dt_s`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("sonotree::EngineTick")]
+pub struct EngineTick {
+    pub version: u32,
+    /// 1 on the last message of a run: the engine has finished and leaves.
+    pub finished: u32,
+    pub tick: u64,
+    /// Engine time after this tick, s.
+    pub t_s: f64,
+    pub dt_s: f64,
+}
+
+/// A stepped driver's answer to an [`EngineTick`]: every reading of the new
+/// instant has been published. `tick` is the engine tick answered; the first
+/// message, sent before any tick (history 1), has `ready` 1 and tick 0.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("sonotree::StepDone")]
+pub struct StepDone {
+    pub version: u32,
+    pub ready: u32,
+    pub tick: u64,
+    /// Driver clock after the step, s.
+    pub t_s: f64,
+}
+
+/// `text` as a NUL-padded detail field (cut at a character boundary).
+pub fn detail_bytes(text: &str) -> [u8; DETAIL_BYTES] {
+    let mut out = [0u8; DETAIL_BYTES];
+    let mut end = text.len().min(DETAIL_BYTES);
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    out[..end].copy_from_slice(&text.as_bytes()[..end]);
+    out
+}
+
+/// A detail field as text (up to the first NUL; invalid UTF-8 replaced).
+pub fn detail_text(bytes: &[u8; DETAIL_BYTES]) -> String {
+    let end = bytes.iter().position(|&b| b == 0).unwrap_or(DETAIL_BYTES);
+    String::from_utf8_lossy(&bytes[..end]).into_owned()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The layouts a foreign driver must reproduce (tests/interop/sonotree_ipc.py
+    /// declares the same sizes).
+    #[test]
+    fn sizes_are_fixed() {
+        assert_eq!(size_of::<ArmInfo>(), 8 + 3 * 64 + 16 + 56 + 16 + 8);
+        assert_eq!(size_of::<ArmCommand>(), 16 + 56 + 48 + 64 + 8);
+        assert_eq!(size_of::<CommandAck>(), 40 + DETAIL_BYTES);
+        assert_eq!(size_of::<WrenchMsg>(), 24 + 48);
+        assert_eq!(size_of::<FrameHeader>(), 16 + 16 + 16);
+        assert_eq!(size_of::<EngineTick>(), 32);
+    }
+
+    #[test]
+    fn detail_round_trips_and_cuts_at_a_char_boundary() {
+        assert_eq!(detail_text(&detail_bytes("joint 3 past its limit")), "joint 3 past its limit");
+        let long = "é".repeat(200);
+        let cut = detail_text(&detail_bytes(&long));
+        assert!(cut.len() <= DETAIL_BYTES && cut.chars().all(|c| c == 'é'));
+    }
+}

@@ -1,0 +1,596 @@
+//! A driver's side of the protocol for any in-process backend: [`serve`]
+//! publishes the backend's devices on `sonotree/<rig>/...` and carries out
+//! the engine's commands. `sonotree driver sim` serves the simulator with it.
+//!
+//! Stepped (the simulator, in lockstep): the backend advances only on an
+//! `EngineTick`, by its `dt_s`, then every new reading is published and the
+//! tick is answered on `clock/step_done`. Free-running: the backend advances
+//! by the wall clock, one period at a time.
+//!
+//! Watchdog: when no engine tick has come for `watchdog` while the engine
+//! had been ticking, the arm is told to hold, once, and the driver says so.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use nalgebra::{Vector3, Vector6};
+use sonotree_drivers::{DriverError, Drivers, Frame, Twist, capability};
+
+use crate::client::pose_array;
+use crate::messages::*;
+use crate::{FrameService, Ipc, IpcError, Qos, ipc_err, publisher, stream, subscriber};
+
+/// How a backend is served.
+#[derive(Debug, Clone)]
+pub struct ServeOptions {
+    pub rig: String,
+    /// Advance on engine ticks (lockstep) instead of the wall clock.
+    pub stepped: bool,
+    /// Free-running: the backend's period, s.
+    pub period_s: f64,
+    /// Hold the arm when the engine has been silent this long.
+    pub watchdog: Duration,
+    /// Capability names of the devices to serve (a subset of the backend's;
+    /// empty: all).
+    pub devices: Vec<String>,
+    /// A reading older than this many of its periods is stale (declared to the engine).
+    pub silent_after_periods: u32,
+    /// Return once the engine says it has finished.
+    pub exit_when_engine_finishes: bool,
+}
+
+impl ServeOptions {
+    pub fn new(rig: &str) -> ServeOptions {
+        ServeOptions {
+            rig: rig.to_string(),
+            stepped: true,
+            period_s: 1e-3,
+            watchdog: Duration::from_millis(50),
+            devices: vec![],
+            silent_after_periods: 5,
+            exit_when_engine_finishes: true,
+        }
+    }
+}
+
+/// Why [`serve`] returned.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ServeEnd {
+    /// The engine said it had finished.
+    EngineFinished { ticks: u64 },
+    /// `stop` was set (Ctrl-C).
+    Stopped,
+}
+
+struct ArmPorts {
+    state: Publisher<Ipc, ArmState, ()>,
+    commands: Subscriber<Ipc, ArmCommand, ()>,
+    acks: Publisher<Ipc, CommandAck, ()>,
+    info: Info<ArmInfo>,
+    dof: usize,
+    last: (u64, u64),
+}
+
+struct FramePorts {
+    bmode: Publisher<Ipc, [u8], FrameHeader>,
+    doppler: Option<Publisher<Ipc, [u8], FrameHeader>>,
+    xplane: Option<Publisher<Ipc, [u8], FrameHeader>>,
+    info: Info<ProbeInfo>,
+    last: [u64; 3],
+}
+
+struct SensorPorts<M: std::fmt::Debug + ZeroCopySend + 'static> {
+    publisher: Publisher<Ipc, M, ()>,
+    info: Info<SensorInfo>,
+    last: u64,
+}
+
+/// What the engine can see of the served devices.
+struct Ports {
+    arm: Option<ArmPorts>,
+    probe: Option<FramePorts>,
+    force: Option<SensorPorts<WrenchMsg>>,
+    fsr: Option<SensorPorts<FsrMsg>>,
+    imu: Option<SensorPorts<ImuMsg>>,
+    ticks: Subscriber<Ipc, EngineTick, ()>,
+    step_done: Option<Publisher<Ipc, StepDone, ()>>,
+}
+
+pub(crate) fn frame_publisher(
+    node: &Node<Ipc>,
+    rig: &str,
+    which: (&str, &str),
+    bytes: usize,
+) -> Result<Publisher<Ipc, [u8], FrameHeader>, IpcError> {
+    let service: FrameService = crate::open_frame_service(node, rig, which)?;
+    service
+        .publisher_builder()
+        .initial_max_slice_len(bytes)
+        .allocation_strategy(AllocationStrategy::Static)
+        .create()
+        .map_err(ipc_err(format!("publisher on {}", crate::service_name(rig, which))))
+}
+
+/// A device's info and its publisher. iceoryx2 hands a late subscriber the
+/// history only when the publisher next sends, so info is sent again every
+/// [`INFO_EVERY`]: an engine that starts later gets it within that time.
+pub(crate) struct Info<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> {
+    publisher: Publisher<Ipc, T, ()>,
+    value: T,
+}
+
+impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Info<T> {
+    pub(crate) fn send(&self) -> Result<(), IpcError> {
+        self.publisher.send_copy(self.value).map(|_| ()).map_err(ipc_err("send an info message"))
+    }
+}
+
+/// How often a driver sends its info messages again.
+pub const INFO_EVERY: Duration = Duration::from_millis(50);
+
+pub(crate) fn send_info<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
+    node: &Node<Ipc>,
+    rig: &str,
+    which: (&str, &str),
+    value: T,
+) -> Result<Info<T>, IpcError> {
+    let info = Info { publisher: publisher::<T>(node, rig, which, Qos::Info)?, value };
+    info.send()?;
+    Ok(info)
+}
+
+impl Ports {
+    fn create(node: &Node<Ipc>, d: &mut dyn Drivers, o: &ServeOptions) -> Result<Ports, IpcError> {
+        let rig = o.rig.as_str();
+        let serves = |c: &str| o.devices.is_empty() || o.devices.iter().any(|d| d == c);
+        let stepped = o.stepped as u32;
+        let quiet = o.silent_after_periods.max(1) as f64;
+        let arm = match d.arm().filter(|_| serves(capability::ARM)) {
+            Some(a) => {
+                let dof = a.dof().min(MAX_JOINTS);
+                let l = a.limits().clone();
+                let mut info = ArmInfo {
+                    version: PROTOCOL_VERSION,
+                    dof: dof as u32,
+                    q_min: [0.0; MAX_JOINTS],
+                    q_max: [0.0; MAX_JOINTS],
+                    qd_max: [0.0; MAX_JOINTS],
+                    max_linear_speed: l.max_linear_speed,
+                    max_angular_speed: l.max_angular_speed,
+                    t_flange_probe: pose_array(&a.t_flange_probe()),
+                    state_period_s: o.period_s,
+                    silent_after_s: o.period_s * quiet,
+                    stepped,
+                    _reserved: 0,
+                };
+                info.q_min[..dof].copy_from_slice(&l.q_min[..dof]);
+                info.q_max[..dof].copy_from_slice(&l.q_max[..dof]);
+                info.qd_max[..dof].copy_from_slice(&l.qd_max[..dof]);
+                Some(ArmPorts {
+                    info: send_info(node, rig, stream::ARM_INFO, info)?,
+                    state: publisher(node, rig, stream::ARM_STATE, Qos::Reading)?,
+                    commands: subscriber(node, rig, stream::ARM_COMMAND, Qos::Queue)?,
+                    acks: publisher(node, rig, stream::ARM_ACK, Qos::Queue)?,
+                    dof,
+                    last: (0, 0),
+                })
+            }
+            None => None,
+        };
+        let probe = match d.probe().filter(|_| serves(capability::PROBE)) {
+            Some(p) => {
+                let g = p.geometry();
+                let (bmode_hz, doppler_hz) = (p.bmode_rate_hz(), p.doppler_rate_hz());
+                let xplane = doppler_hz > 0.0 && !matches!(p.latest_xplane(), Err(DriverError::NotAvailable { .. }));
+                let info = ProbeInfo {
+                    version: PROTOCOL_VERSION,
+                    width_px: g.width_px,
+                    height_px: g.height_px,
+                    xplane: xplane as u32,
+                    spacing_m: g.spacing_m,
+                    width_m: g.width_m,
+                    depth_m: g.depth_m,
+                    bmode_rate_hz: bmode_hz,
+                    doppler_rate_hz: doppler_hz,
+                    silent_after_s: quiet / bmode_hz,
+                    stepped,
+                    _reserved: 0,
+                };
+                let pixels = g.width_px as usize * g.height_px as usize;
+                Some(FramePorts {
+                    bmode: frame_publisher(node, rig, stream::BMODE, pixels)?,
+                    doppler: (doppler_hz > 0.0)
+                        .then(|| frame_publisher(node, rig, stream::DOPPLER, pixels * 3))
+                        .transpose()?,
+                    xplane: xplane.then(|| frame_publisher(node, rig, stream::XPLANE, pixels * 3)).transpose()?,
+                    info: send_info(node, rig, stream::PROBE_INFO, info)?,
+                    last: [0; 3],
+                })
+            }
+            None => None,
+        };
+        let sensor_info =
+            |rate_hz: f64| SensorInfo { version: PROTOCOL_VERSION, stepped, rate_hz, silent_after_s: quiet / rate_hz };
+        let force = match d.force().filter(|_| serves(capability::FORCE)) {
+            Some(f) => Some(SensorPorts {
+                info: send_info(node, rig, stream::FORCE_INFO, sensor_info(f.rate_hz()))?,
+                publisher: publisher(node, rig, stream::WRENCH, Qos::Reading)?,
+                last: 0,
+            }),
+            None => None,
+        };
+        let fsr = match d.fsr().filter(|_| serves(capability::FSR)) {
+            Some(f) => Some(SensorPorts {
+                info: send_info(node, rig, stream::FSR_INFO, sensor_info(f.rate_hz()))?,
+                publisher: publisher(node, rig, stream::FSR, Qos::Reading)?,
+                last: 0,
+            }),
+            None => None,
+        };
+        let imu = match d.imu().filter(|_| serves(capability::IMU)) {
+            Some(i) => Some(SensorPorts {
+                info: send_info(node, rig, stream::IMU_INFO, sensor_info(i.rate_hz()))?,
+                publisher: publisher(node, rig, stream::IMU, Qos::Reading)?,
+                last: 0,
+            }),
+            None => None,
+        };
+        Ok(Ports {
+            arm,
+            probe,
+            force,
+            fsr,
+            imu,
+            ticks: subscriber(node, rig, stream::ENGINE_TICK, Qos::Queue)?,
+            step_done: if o.stepped { Some(publisher(node, rig, stream::STEP_DONE, Qos::Queue)?) } else { None },
+        })
+    }
+
+    /// Send every info message again (for engines that came since).
+    fn send_infos(&self) -> Result<(), IpcError> {
+        if let Some(a) = &self.arm {
+            a.info.send()?;
+        }
+        if let Some(p) = &self.probe {
+            p.info.send()?;
+        }
+        for info in [
+            &self.force.as_ref().map(|s| &s.info),
+            &self.fsr.as_ref().map(|s| &s.info),
+            &self.imu.as_ref().map(|s| &s.info),
+        ]
+        .into_iter()
+        .flatten()
+        {
+            info.send()?;
+        }
+        Ok(())
+    }
+
+    /// Carry out every queued command and acknowledge it.
+    fn commands(&mut self, d: &mut dyn Drivers) -> Result<(), IpcError> {
+        let Some(a) = &mut self.arm else { return Ok(()) };
+        while let Some(c) = a.commands.receive().map_err(ipc_err("receive a command"))? {
+            let result = match d.arm() {
+                Some(arm) => execute(arm, &c, a.dof),
+                None => Err(DriverError::NotAvailable { device: "arm", what: "an arm" }),
+            };
+            a.acks.send_copy(ack(c.seq, result)).map_err(ipc_err("send an acknowledgement"))?;
+        }
+        Ok(())
+    }
+
+    /// Publish the backend's readings: the new ones, or all of them (`again`).
+    fn publish(&mut self, d: &mut dyn Drivers, again: bool) -> Result<(), IpcError> {
+        let now_s = d.time_s();
+        if let (Some(ports), Some(arm)) = (&mut self.arm, d.arm()) {
+            let dof = ports.dof;
+            let mut m = ArmState {
+                version: PROTOCOL_VERSION,
+                dof: dof as u32,
+                joints_seq: 0,
+                joints_stamp_s: 0.0,
+                q: [0.0; MAX_JOINTS],
+                t_base_flange: [0.0; 7],
+                jacobian: [0.0; 6 * MAX_JOINTS],
+                wrench_seq: 0,
+                wrench_stamp_s: 0.0,
+                wrench_force: [0.0; 3],
+                wrench_torque: [0.0; 3],
+                joints_valid: 0,
+                wrench_valid: 0,
+            };
+            match (arm.joint_positions(), arm.t_base_flange(), arm.jacobian()) {
+                (Ok(j), Ok(t), Ok(jac)) if j.q.len() >= dof && jac.ncols() >= dof => {
+                    m.joints_seq = j.stamp.seq;
+                    m.joints_stamp_s = j.stamp.t_s;
+                    m.q[..dof].copy_from_slice(&j.q[..dof]);
+                    m.t_base_flange = pose_array(&t);
+                    m.jacobian[..6 * dof].copy_from_slice(&jac.as_slice()[..6 * dof]);
+                    m.joints_valid = 1;
+                }
+                (Err(DriverError::NonFinite { .. }), ..) => {
+                    // As a broken encoder would send it: the engine refuses it.
+                    m.q = [f64::NAN; MAX_JOINTS];
+                    m.joints_stamp_s = now_s;
+                    m.joints_valid = 1;
+                }
+                _ => {}
+            }
+            let arm = d.arm().ok_or_else(|| IpcError("the arm went away".into()))?;
+            match arm.external_wrench() {
+                Ok(w) => {
+                    m.wrench_seq = w.stamp.seq;
+                    m.wrench_stamp_s = w.stamp.t_s;
+                    m.wrench_force = w.wrench_base.force.into();
+                    m.wrench_torque = w.wrench_base.torque.into();
+                    m.wrench_valid = 1;
+                }
+                Err(DriverError::NonFinite { .. }) => {
+                    m.wrench_force = [f64::NAN; 3];
+                    m.wrench_valid = 1;
+                }
+                Err(_) => {}
+            }
+            let seqs = (m.joints_seq, m.wrench_seq);
+            let new = seqs != ports.last || m.joints_valid + m.wrench_valid < 2;
+            if (again || new) && m.joints_valid + m.wrench_valid > 0 {
+                ports.state.send_copy(m).map_err(ipc_err("send the arm state"))?;
+                ports.last = seqs;
+            }
+        }
+        if let (Some(ports), Some(probe)) = (&mut self.probe, d.probe()) {
+            if let Ok(f) = probe.latest_bmode() {
+                send_frame(&ports.bmode, &f, &mut ports.last[0], again)?;
+            }
+            if let Some(p) = &ports.doppler
+                && let Ok(f) = probe.latest_doppler()
+            {
+                send_frame(p, &f, &mut ports.last[1], again)?;
+            }
+            if let Some(p) = &ports.xplane
+                && let Ok((_, long)) = probe.latest_xplane()
+            {
+                send_frame(p, &long, &mut ports.last[2], again)?;
+            }
+        }
+        if let (Some(ports), Some(f)) = (&mut self.force, d.force()) {
+            let (seq, stamp_s, force_n, torque_nm) = match f.wrench() {
+                Ok(w) => (w.stamp.seq, w.stamp.t_s, w.wrench_base.force.into(), w.wrench_base.torque.into()),
+                Err(DriverError::NonFinite { .. }) => (0, now_s, [f64::NAN; 3], [0.0; 3]),
+                Err(_) => (ports.last, -1.0, [0.0; 3], [0.0; 3]),
+            };
+            if stamp_s >= 0.0 && (again || seq != ports.last || seq == 0) {
+                let m = WrenchMsg { version: PROTOCOL_VERSION, _reserved: 0, seq, stamp_s, force_n, torque_nm };
+                ports.publisher.send_copy(m).map_err(ipc_err("send the wrench"))?;
+                ports.last = seq;
+            }
+        }
+        if let (Some(ports), Some(f)) = (&mut self.fsr, d.fsr()) {
+            let (seq, stamp_s, force_n) = match f.force() {
+                Ok(r) => (r.stamp.seq, r.stamp.t_s, r.force_n),
+                Err(DriverError::NonFinite { .. }) => (0, now_s, f64::NAN),
+                Err(_) => (ports.last, -1.0, 0.0),
+            };
+            if stamp_s >= 0.0 && (again || seq != ports.last || seq == 0) {
+                let m = FsrMsg { version: PROTOCOL_VERSION, _reserved: 0, seq, stamp_s, force_n };
+                ports.publisher.send_copy(m).map_err(ipc_err("send the FSR reading"))?;
+                ports.last = seq;
+            }
+        }
+        if let (Some(ports), Some(i)) = (&mut self.imu, d.imu()) {
+            let (seq, stamp_s, g, w) = match i.reading() {
+                Ok(r) => (r.stamp.seq, r.stamp.t_s, r.gravity_probe.into(), r.angular_rate_probe.into()),
+                Err(DriverError::NonFinite { .. }) => (0, now_s, [f64::NAN; 3], [0.0; 3]),
+                Err(_) => (ports.last, -1.0, [0.0; 3], [0.0; 3]),
+            };
+            if stamp_s >= 0.0 && (again || seq != ports.last || seq == 0) {
+                let m = ImuMsg {
+                    version: PROTOCOL_VERSION,
+                    _reserved: 0,
+                    seq,
+                    stamp_s,
+                    gravity_probe: g,
+                    angular_rate_probe: w,
+                };
+                ports.publisher.send_copy(m).map_err(ipc_err("send the IMU reading"))?;
+                ports.last = seq;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Publish a frame into a shared-memory loan (the one copy: from the
+/// renderer's buffer); skipped when it was sent already, unless `again`.
+fn send_frame(p: &Publisher<Ipc, [u8], FrameHeader>, f: &Frame, last: &mut u64, again: bool) -> Result<(), IpcError> {
+    if f.stamp.seq == *last && !again {
+        return Ok(());
+    }
+    let img = &f.image;
+    let mut sample = p.loan_slice_uninit(img.data.len()).map_err(ipc_err("loan a frame"))?;
+    *sample.user_header_mut() = FrameHeader {
+        version: PROTOCOL_VERSION,
+        width_px: img.width,
+        height_px: img.height,
+        channels: img.channels as u32,
+        seq: f.stamp.seq,
+        stamp_s: f.stamp.t_s,
+        spacing_m: img.spacing_m,
+    };
+    sample.write_from_slice(&img.data).send().map_err(ipc_err("send a frame"))?;
+    *last = f.stamp.seq;
+    Ok(())
+}
+
+/// Carry out one command on the backend's arm.
+fn execute(arm: &mut dyn sonotree_drivers::Arm, c: &ArmCommand, dof: usize) -> Result<(), DriverError> {
+    if c.version != PROTOCOL_VERSION {
+        return Err(DriverError::InvalidCommand {
+            device: "arm",
+            detail: format!("protocol version {}, expected {PROTOCOL_VERSION}", c.version),
+        });
+    }
+    match c.kind {
+        command_kind::MOVE_TO_POSE => {
+            let p = &c.t_base_probe;
+            let pose = sonotree_drivers::record::Pose {
+                translation_m: [p[0], p[1], p[2]],
+                rotation_xyzw: [p[3], p[4], p[5], p[6]],
+            };
+            arm.move_to_pose(pose.to_isometry())
+        }
+        command_kind::SERVO_TWIST => {
+            let v = Vector6::from_row_slice(&c.twist);
+            arm.servo_twist(Twist { linear: Vector3::new(v[0], v[1], v[2]), angular: Vector3::new(v[3], v[4], v[5]) })
+        }
+        command_kind::SERVO_JOINT_VELOCITIES => {
+            let n = (c.n_qd as usize).min(MAX_JOINTS);
+            if n != dof {
+                return Err(DriverError::InvalidCommand {
+                    device: "arm",
+                    detail: format!("{n} joint velocities for {dof} joints"),
+                });
+            }
+            arm.servo_joint_velocities(&c.qd[..n])
+        }
+        command_kind::HOLD => arm.hold(),
+        other => Err(DriverError::InvalidCommand { device: "arm", detail: format!("unknown command kind {other}") }),
+    }
+}
+
+fn ack(command_seq: u64, r: Result<(), DriverError>) -> CommandAck {
+    let mut a = CommandAck {
+        version: PROTOCOL_VERSION,
+        code: ack_code::OK,
+        command_seq,
+        joint: -1,
+        _reserved: 0,
+        silent_last_s: 0.0,
+        silent_for_s: 0.0,
+        detail: [0; DETAIL_BYTES],
+    };
+    let Err(e) = r else { return a };
+    let (code, detail) = match &e {
+        DriverError::Silent { last_s, silent_for_s, .. } => {
+            a.silent_last_s = *last_s;
+            a.silent_for_s = *silent_for_s;
+            (ack_code::SILENT, String::new())
+        }
+        DriverError::NonFinite { what, .. } => (ack_code::NON_FINITE, what.to_string()),
+        DriverError::LimitViolation { joint, detail, .. } => {
+            a.joint = joint.map_or(-1, |j| j as i32);
+            (ack_code::LIMIT_VIOLATION, detail.clone())
+        }
+        DriverError::Unreachable { detail, .. } => (ack_code::UNREACHABLE, detail.clone()),
+        DriverError::InvalidCommand { detail, .. } => (ack_code::INVALID_COMMAND, detail.clone()),
+        DriverError::NotAvailable { what, .. } => (ack_code::NOT_AVAILABLE, what.to_string()),
+        DriverError::Garbled { reason, .. } => (ack_code::INVALID_COMMAND, reason.clone()),
+    };
+    a.code = code;
+    a.detail = detail_bytes(&detail);
+    a
+}
+
+/// Serve `backend` until the engine finishes (with
+/// `exit_when_engine_finishes`) or `stop` is set. `say` gets one line per
+/// thing worth telling the operator (the watchdog holding the arm, say).
+pub fn serve(
+    backend: &mut dyn Drivers,
+    o: &ServeOptions,
+    stop: &Arc<AtomicBool>,
+    say: &mut dyn FnMut(&str),
+) -> Result<ServeEnd, IpcError> {
+    crate::check_rig_name(&o.rig).map_err(IpcError)?;
+    let node = crate::node(&format!("sonotree-driver-{}", o.rig))?;
+    let mut ports = Ports::create(&node, backend, o)?;
+    ports.publish(backend, true)?;
+    let mut last_tick: Option<Instant> = None;
+    let mut holding = false;
+    let mut next_step = Instant::now();
+    let mut idle_since = Instant::now();
+    let mut infos_sent = Instant::now();
+    while !stop.load(Ordering::Relaxed) {
+        let mut busy = false;
+        ports.commands(backend)?;
+        while let Some(t) = ports.ticks.receive().map_err(ipc_err("receive an engine tick"))? {
+            busy = true;
+            if t.version != PROTOCOL_VERSION {
+                say(&format!("ignored an engine tick of protocol version {}", t.version));
+                continue;
+            }
+            if t.finished != 0 {
+                say(&format!("the engine finished after {} ticks", t.tick));
+                if o.exit_when_engine_finishes {
+                    return Ok(ServeEnd::EngineFinished { ticks: t.tick });
+                }
+                last_tick = None;
+                continue;
+            }
+            last_tick = Some(Instant::now());
+            if holding {
+                say("the engine is ticking again");
+                holding = false;
+            }
+            if o.stepped {
+                // Commands sent before the tick are carried out before the step.
+                ports.commands(backend)?;
+                let sync = t.dt_s == 0.0;
+                if !sync {
+                    backend.step(t.dt_s);
+                }
+                ports.publish(backend, sync)?;
+                if let Some(p) = &ports.step_done {
+                    let m = StepDone { version: PROTOCOL_VERSION, ready: 1, tick: t.tick, t_s: backend.time_s() };
+                    p.send_copy(m).map_err(ipc_err("answer the tick"))?;
+                }
+            }
+        }
+        if !o.stepped && Instant::now() >= next_step {
+            busy = true;
+            backend.step(o.period_s);
+            ports.publish(backend, false)?;
+            next_step += Duration::from_secs_f64(o.period_s);
+            if Instant::now() > next_step + Duration::from_millis(100) {
+                next_step = Instant::now(); // fell behind (suspended): do not race to catch up
+            }
+        }
+        if let Some(t) = last_tick
+            && !holding
+            && t.elapsed() >= o.watchdog
+        {
+            holding = true;
+            let r = backend.arm().map(|a| a.hold());
+            say(&format!(
+                "no engine tick for {} ms: {}",
+                o.watchdog.as_millis(),
+                match r {
+                    Some(Ok(())) => "the arm holds its position".to_string(),
+                    Some(Err(e)) => format!("holding the arm failed: {e}"),
+                    None => "no arm to hold".to_string(),
+                }
+            ));
+        }
+        if infos_sent.elapsed() >= INFO_EVERY {
+            ports.send_infos()?;
+            infos_sent = Instant::now();
+        }
+        if busy {
+            idle_since = Instant::now();
+        } else {
+            let idle = idle_since.elapsed();
+            if idle < Duration::from_micros(50) {
+                std::hint::spin_loop();
+            } else if idle < Duration::from_millis(2) {
+                std::thread::yield_now();
+            } else {
+                std::thread::sleep(Duration::from_micros(100));
+            }
+        }
+    }
+    Ok(ServeEnd::Stopped)
+}

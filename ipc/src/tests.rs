@@ -1,0 +1,261 @@
+//! Bad input from a driver process: every malformed message is rejected with
+//! a reason and counted, nothing panics, and repeated garbage fails the device.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use sonotree_drivers::{DriverError, Drivers};
+
+use crate::messages::*;
+use crate::{ClientOptions, IpcDrivers, Qos, monotonic_s, publisher, stream};
+
+fn rig_name(test: &str) -> String {
+    format!("t{}-{test}", std::process::id())
+}
+
+fn wrench(version: u32, seq: u64, force_n: [f64; 3]) -> WrenchMsg {
+    WrenchMsg { version, _reserved: 0, seq, stamp_s: monotonic_s(), force_n, torque_nm: [0.0; 3] }
+}
+
+#[derive(Clone, Copy)]
+#[allow(clippy::large_enum_variant)] // test data, a handful of values
+enum AnyInfo {
+    Arm(ArmInfo),
+    Probe(ProbeInfo),
+    Force(SensorInfo),
+}
+
+/// A fake driver's info messages, sent again every 10 ms from a thread of
+/// their own (as a driver's loop would), until dropped.
+struct Beacon {
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl Beacon {
+    fn start(rig: &str, infos: Vec<AnyInfo>) -> Beacon {
+        let stop = Arc::new(AtomicBool::new(false));
+        let (rig, halt) = (rig.to_string(), stop.clone());
+        let thread = std::thread::spawn(move || {
+            let node = crate::node(&format!("beacon-{rig}")).expect("node");
+            let (mut arms, mut probes, mut forces) = (vec![], vec![], vec![]);
+            for i in infos {
+                match i {
+                    AnyInfo::Arm(v) => arms.push(crate::server::send_info(&node, &rig, stream::ARM_INFO, v)),
+                    AnyInfo::Probe(v) => probes.push(crate::server::send_info(&node, &rig, stream::PROBE_INFO, v)),
+                    AnyInfo::Force(v) => forces.push(crate::server::send_info(&node, &rig, stream::FORCE_INFO, v)),
+                }
+            }
+            while !halt.load(Ordering::Relaxed) {
+                arms.iter().flatten().for_each(|i| i.send().expect("arm info"));
+                probes.iter().flatten().for_each(|i| i.send().expect("probe info"));
+                forces.iter().flatten().for_each(|i| i.send().expect("force info"));
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        });
+        Beacon { stop, thread: Some(thread) }
+    }
+}
+
+impl Drop for Beacon {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn connect(rig: &str, required: &[&str]) -> IpcDrivers {
+    let opts = ClientOptions { connect_timeout: Duration::from_secs(5), ..ClientOptions::new(rig) };
+    IpcDrivers::connect(opts, required).expect("the fake driver's devices are found")
+}
+
+#[test]
+fn malformed_sensor_messages_are_rejected_and_repeated_garbage_fails_the_device() {
+    let rig = rig_name("force");
+    let node = crate::node("fake-force").expect("node");
+    let info = SensorInfo { version: PROTOCOL_VERSION, stepped: 0, rate_hz: 100.0, silent_after_s: 5.0 };
+    let _beacon = Beacon::start(&rig, vec![AnyInfo::Force(info)]);
+    let wrenches = publisher::<WrenchMsg>(&node, &rig, stream::WRENCH, Qos::Reading).expect("publisher");
+    let mut d = connect(&rig, &["force"]);
+    assert_eq!(d.capabilities(), vec!["force"]);
+    let read = |d: &mut IpcDrivers| {
+        d.step(0.001);
+        d.force().expect("force sensor").wrench()
+    };
+
+    // Another protocol version: refused, so there is still no reading.
+    wrenches.send_copy(wrench(2, 1, [0.0, 0.0, 1.0])).expect("send");
+    assert!(matches!(read(&mut d), Err(DriverError::NotAvailable { .. })));
+    assert_eq!(d.rejected(), vec![("force", 1)]);
+
+    wrenches.send_copy(wrench(PROTOCOL_VERSION, 2, [0.0, 0.0, 3.0])).expect("send");
+    let w = read(&mut d).expect("a valid reading is taken");
+    assert_eq!((w.stamp.seq, w.wrench_base.force.z), (2, 3.0));
+
+    // NaN: the device reports a non-finite value, never the number.
+    wrenches.send_copy(wrench(PROTOCOL_VERSION, 3, [f64::NAN, 0.0, 3.0])).expect("send");
+    assert!(matches!(read(&mut d), Err(DriverError::NonFinite { device: "force", .. })));
+    wrenches.send_copy(wrench(PROTOCOL_VERSION, 4, [0.0, 0.0, 4.0])).expect("send");
+    assert_eq!(read(&mut d).expect("valid again").wrench_base.force.z, 4.0);
+
+    // A stamp that is not a number.
+    let mut bad = wrench(PROTOCOL_VERSION, 5, [0.0; 3]);
+    bad.stamp_s = f64::INFINITY;
+    wrenches.send_copy(bad).expect("send");
+    assert_eq!(read(&mut d).expect("the last good reading stands").stamp.seq, 4);
+
+    // Ten malformed messages in a row: the device is garbled until a good one comes.
+    for seq in 0..10 {
+        wrenches.send_copy(wrench(7, 10 + seq, [0.0; 3])).expect("send");
+        let _ = read(&mut d);
+    }
+    match read(&mut d) {
+        Err(DriverError::Garbled { device: "force", rejected, reason }) => {
+            assert!(rejected >= 10, "{rejected}");
+            assert!(reason.contains("protocol version 7"), "{reason}");
+        }
+        other => panic!("expected Garbled, got {other:?}"),
+    }
+    wrenches.send_copy(wrench(PROTOCOL_VERSION, 30, [0.0, 0.0, 5.0])).expect("send");
+    assert_eq!(read(&mut d).expect("a good message clears it").wrench_base.force.z, 5.0);
+    assert_eq!(d.rejected(), vec![("force", 13)]);
+}
+
+fn frame_header(width_px: u32, height_px: u32, channels: u32, seq: u64) -> FrameHeader {
+    FrameHeader {
+        version: PROTOCOL_VERSION,
+        width_px,
+        height_px,
+        channels,
+        seq,
+        stamp_s: monotonic_s(),
+        spacing_m: [1e-4; 2],
+    }
+}
+
+#[test]
+fn frames_of_impossible_size_and_arm_poses_that_are_not_poses_are_rejected() {
+    let rig = rig_name("probe");
+    let node = crate::node("fake-probe").expect("node");
+    let probe_info = ProbeInfo {
+        version: PROTOCOL_VERSION,
+        width_px: 64,
+        height_px: 48,
+        xplane: 0,
+        spacing_m: [1e-4, 1e-4],
+        width_m: 6.4e-3,
+        depth_m: 4.8e-3,
+        bmode_rate_hz: 25.0,
+        doppler_rate_hz: 0.0,
+        silent_after_s: 5.0,
+        stepped: 0,
+        _reserved: 0,
+    };
+    let frames = crate::server::frame_publisher(&node, &rig, stream::BMODE, 64 * 64 * 3).expect("frames");
+    let mut arm_info = ArmInfo {
+        version: PROTOCOL_VERSION,
+        dof: 2,
+        q_min: [-1.0; MAX_JOINTS],
+        q_max: [1.0; MAX_JOINTS],
+        qd_max: [1.0; MAX_JOINTS],
+        max_linear_speed: 0.1,
+        max_angular_speed: 0.5,
+        t_flange_probe: [0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 1.0],
+        state_period_s: 1e-3,
+        silent_after_s: 5.0,
+        stepped: 0,
+        _reserved: 0,
+    };
+    arm_info.q_min[0] = -2.0;
+    let _beacon = Beacon::start(&rig, vec![AnyInfo::Probe(probe_info), AnyInfo::Arm(arm_info)]);
+    let states = publisher::<ArmState>(&node, &rig, stream::ARM_STATE, Qos::Reading).expect("publisher");
+    let mut d = connect(&rig, &["probe", "arm"]);
+
+    let send = |h: FrameHeader, len: usize| {
+        let mut s = frames.loan_slice_uninit(len).expect("loan");
+        *s.user_header_mut() = h;
+        s.write_from_fn(|i| i as u8).send().expect("send");
+    };
+    let bad = [
+        (frame_header(0, 0, 1, 1), 16),            // no pixels
+        (frame_header(64, 48, 1, 2), 100),         // fewer bytes than it says
+        (frame_header(64, 48, 3, 3), 64 * 48 * 3), // colour on the grey stream
+        (frame_header(4_000_000, 1, 1, 4), 64),    // a size nobody has
+    ];
+    for (h, len) in bad {
+        send(h, len);
+        d.step(0.001);
+        let probe = d.probe().expect("probe");
+        assert!(matches!(probe.latest_bmode(), Err(DriverError::NotAvailable { .. })));
+    }
+    send(frame_header(64, 48, 1, 5), 64 * 48);
+    d.step(0.001);
+    let f = d.probe().expect("probe").latest_bmode().expect("a well-formed frame is taken");
+    assert_eq!((f.stamp.seq, f.image.width, f.image.data[3]), (5, 64, 3));
+
+    let mut state = ArmState {
+        version: PROTOCOL_VERSION,
+        dof: 2,
+        joints_seq: 1,
+        joints_stamp_s: monotonic_s(),
+        q: [0.1; MAX_JOINTS],
+        t_base_flange: [0.0, 0.0, 0.5, 0.0, 0.0, 0.0, 2.0], // not a unit quaternion
+        jacobian: [0.0; 6 * MAX_JOINTS],
+        wrench_seq: 1,
+        wrench_stamp_s: monotonic_s(),
+        wrench_force: [0.0; 3],
+        wrench_torque: [0.0; 3],
+        joints_valid: 1,
+        wrench_valid: 1,
+    };
+    states.send_copy(state).expect("send");
+    state.dof = 9; // more joints than the arm has
+    state.t_base_flange[6] = 1.0;
+    states.send_copy(state).expect("send");
+    d.step(0.001);
+    assert!(matches!(d.arm().expect("arm").t_base_flange(), Err(DriverError::NotAvailable { .. })));
+    state.dof = 2;
+    state.t_base_flange[0] = f64::NAN;
+    states.send_copy(state).expect("send");
+    d.step(0.001);
+    assert!(matches!(d.arm().expect("arm").t_base_flange(), Err(DriverError::NonFinite { device: "arm", .. })));
+    state.t_base_flange[0] = 0.0;
+    states.send_copy(state).expect("send");
+    d.step(0.001);
+    let arm = d.arm().expect("arm");
+    assert_eq!(arm.t_base_flange().expect("a pose").translation.z, 0.5);
+    assert_eq!(arm.limits().q_min, vec![-2.0, -1.0]);
+    let rejected: u64 = d.rejected().iter().map(|(_, n)| n).sum();
+    assert_eq!(rejected, 4 + 2 + 1, "{:?}", d.rejected());
+}
+
+#[test]
+fn an_arm_that_never_acknowledges_is_dead_within_the_reply_timeout() {
+    let rig = rig_name("deaf");
+    let info = ArmInfo {
+        version: PROTOCOL_VERSION,
+        dof: 1,
+        q_min: [-1.0; MAX_JOINTS],
+        q_max: [1.0; MAX_JOINTS],
+        qd_max: [1.0; MAX_JOINTS],
+        max_linear_speed: 0.1,
+        max_angular_speed: 0.5,
+        t_flange_probe: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+        state_period_s: 1e-3,
+        silent_after_s: 5.0,
+        stepped: 0,
+        _reserved: 0,
+    };
+    let _beacon = Beacon::start(&rig, vec![AnyInfo::Arm(info)]);
+    let mut d = connect(&rig, &["arm"]);
+    let arm = d.arm().expect("arm");
+    assert!(matches!(arm.hold(), Err(DriverError::Silent { device: "arm", .. })));
+    // From then on it fails at once, without waiting again.
+    assert!(matches!(arm.hold(), Err(DriverError::Silent { .. })));
+    assert!(matches!(arm.joint_positions(), Err(DriverError::Silent { .. })));
+    assert!(d.dead().is_some_and(|why| why.contains("did not acknowledge")));
+}

@@ -1,0 +1,112 @@
+//! `sonotree driver sim` (the simulator as a driver process) and the
+//! engine's connection for `sonotree run --drivers ipc`.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use sonotree_ipc::server::ServeEnd;
+use sonotree_ipc::{ClientOptions, IpcDrivers, ServeOptions};
+use sonotree_skills::Rig;
+
+use crate::exit;
+
+pub struct SimArgs<'a> {
+    pub scenario: &'a str,
+    pub seed: Option<u64>,
+    pub rig: &'a str,
+    pub free_running: bool,
+    pub devices: Vec<String>,
+    pub watchdog_s: f64,
+    pub keep_serving: bool,
+}
+
+const DEVICES: [&str; 5] = ["arm", "probe", "force", "fsr", "imu"];
+
+/// Serve a scenario's simulated devices until the engine finishes (or Ctrl-C).
+pub fn sim(a: &SimArgs) -> u8 {
+    if let Err(e) = sonotree_ipc::check_rig_name(a.rig) {
+        eprintln!("--rig: {e}");
+        return exit::INVALID;
+    }
+    if let Some(d) = a.devices.iter().find(|d| !DEVICES.contains(&d.as_str())) {
+        eprintln!("--devices: unknown device '{d}'; the devices are {}", DEVICES.join(", "));
+        return exit::INVALID;
+    }
+    let mut world = match sonotree_drivers::sim::world_from_name(a.scenario, std::path::Path::new("."), a.seed) {
+        Ok(w) => w,
+        Err(d) => {
+            eprint!("{d}");
+            eprintln!("scenario '{}' could not be loaded", a.scenario);
+            return exit::INVALID;
+        }
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        let _ = ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed));
+    }
+    let period_s = world.spec().period_s;
+    let opts = ServeOptions {
+        stepped: !a.free_running,
+        period_s,
+        watchdog: Duration::from_secs_f64(a.watchdog_s),
+        devices: a.devices.clone(),
+        exit_when_engine_finishes: !a.keep_serving,
+        ..ServeOptions::new(a.rig)
+    };
+    use sonotree_drivers::Drivers;
+    let served: Vec<&str> =
+        world.capabilities().into_iter().filter(|c| a.devices.is_empty() || a.devices.iter().any(|d| d == c)).collect();
+    eprintln!(
+        "serving rig '{}' ({}) from scenario {} (seed {}), {}; waiting for an engine",
+        a.rig,
+        served.join(", "),
+        a.scenario,
+        world.spec().seed,
+        if opts.stepped { "stepped by the engine's ticks" } else { "free-running on the wall clock" }
+    );
+    let mut say = |line: &str| eprintln!("driver {}: {line}", a.rig);
+    match sonotree_ipc::serve(&mut world, &opts, &stop, &mut say) {
+        Ok(ServeEnd::EngineFinished { ticks }) => {
+            eprintln!("driver {}: done after {ticks} engine ticks", a.rig);
+            exit::OK
+        }
+        Ok(ServeEnd::Stopped) => {
+            eprintln!("driver {}: stopped", a.rig);
+            exit::OK
+        }
+        Err(e) => {
+            eprintln!("driver {}: {e}", a.rig);
+            exit::FAILED
+        }
+    }
+}
+
+/// The rig served by driver processes under `rig`, once the devices the
+/// procedure requires are there; and whether it is stepped (lockstep).
+pub fn connect(rig: &str, requires: &[String]) -> Result<(Rig, bool), u8> {
+    let required: Vec<&str> = requires.iter().map(String::as_str).collect();
+    let opts = ClientOptions::new(rig);
+    let wait = opts.connect_timeout.as_secs();
+    eprintln!(
+        "connecting to rig '{rig}' over iceoryx2 (waiting up to {wait} s for {})",
+        if required.is_empty() { "any driver".to_string() } else { required.join(", ") }
+    );
+    match IpcDrivers::connect(opts, &required) {
+        Ok(d) => {
+            let stepped = d.lockstep();
+            use sonotree_drivers::Drivers;
+            eprintln!(
+                "connected: {} ({})",
+                d.capabilities().join(", "),
+                if stepped { "in lockstep with a stepped simulator" } else { "free-running drivers, monotonic clock" }
+            );
+            Ok((Rig::new(Box::new(d)), stepped))
+        }
+        Err(e) => {
+            eprintln!("--drivers ipc: {e}");
+            Err(exit::INVALID)
+        }
+    }
+}
