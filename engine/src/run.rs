@@ -120,38 +120,33 @@ impl<W> Runner<W> {
         }
         let now = self.now();
         let (tick, period) = (self.tick, self.period);
-        let p = &mut self.procedure;
         macro_rules! input {
             () => {
                 TickInput { world: &mut *world, now, tick, period, events: &mut self.events }
             };
         }
         match self.phase.clone() {
-            Phase::Running => {
-                let mut violated = None;
-                for (i, g) in p.guards.iter().enumerate() {
-                    let s = p.tree.tick(g.condition, input!());
-                    p.tree.halt(g.condition, input!());
-                    if s != Status::Success {
-                        let m = p.tree.take_measurement();
-                        self.events.push(guard_event(tick, now, g.condition, &g.name, m));
-                        violated = Some(i);
-                        break;
-                    }
+            Phase::Running => match self.violated_guard(world) {
+                Some(i) => {
+                    let p = &mut self.procedure;
+                    p.tree.halt(p.root, input!());
+                    self.phase = Phase::Reacting(i);
+                    self.react(i, world);
                 }
-                match violated {
-                    Some(i) => {
-                        p.tree.halt(p.root, input!());
-                        self.phase = Phase::Reacting(i);
-                        self.react(i, world);
-                    }
-                    None => match p.tree.tick(p.root, input!()) {
-                        Status::Running => {}
-                        Status::Success => self.phase = Phase::Finishing(Outcome::Success),
-                        Status::Failure => self.phase = Phase::Finishing(Outcome::Failure),
+                None => match self.procedure.tree.tick(self.procedure.root, input!()) {
+                    Status::Running => {}
+                    Status::Success => self.phase = Phase::Finishing(Outcome::Success),
+                    // A failure that a violated guard explains (a driver that died
+                    // during the tick, say) is that guard's abort, with its reaction.
+                    Status::Failure => match self.violated_guard(world) {
+                        Some(i) => {
+                            self.phase = Phase::Reacting(i);
+                            self.react(i, world);
+                        }
+                        None => self.phase = Phase::Finishing(Outcome::Failure),
                     },
-                }
-            }
+                },
+            },
             Phase::Reacting(i) => self.react(i, world),
             Phase::Finishing(_) | Phase::Done(_) => {}
         }
@@ -172,6 +167,24 @@ impl<W> Runner<W> {
         }
         self.tick += 1;
         self.outcome().cloned()
+    }
+
+    /// The first procedure guard whose condition does not hold now, with its
+    /// event recorded.
+    fn violated_guard(&mut self, world: &mut W) -> Option<usize> {
+        let (now, tick, period) = (self.now(), self.tick, self.period);
+        let p = &mut self.procedure;
+        for (i, g) in p.guards.iter().enumerate() {
+            let input = TickInput { world: &mut *world, now, tick, period, events: &mut self.events };
+            let s = p.tree.tick(g.condition, input);
+            p.tree.halt(g.condition, TickInput { world: &mut *world, now, tick, period, events: &mut self.events });
+            if s != Status::Success {
+                let m = p.tree.take_measurement();
+                self.events.push(guard_event(tick, now, g.condition, &g.name, m));
+                return Some(i);
+            }
+        }
+        None
     }
 
     fn react(&mut self, i: usize, world: &mut W) {

@@ -306,6 +306,28 @@ fn procedure_guard_is_checked_before_the_tree_and_aborts_with_its_reaction() {
 }
 
 #[test]
+fn a_tree_failure_that_a_violated_guard_explains_is_that_guards_abort() {
+    let yaml = "procedure: t\nrequires: [arm, force]\nguards:\n  - force_below: { max: 8 N }\n    on_violation: { busy: { label: retract, ticks: 2 } }\ntree:\n  sequence: [ { press: { label: scan, ticks: 3 } }, knocked ]\n";
+    let mut r = sonotree_engine::Runner::new(load(yaml), 0.01);
+    let mut w = World::default();
+    let (o, _) = run(&mut r, &mut w, 100);
+    assert_eq!(o, Some(Outcome::Aborted { guard: "guards[0]/force_below".into() }));
+    assert_eq!(w.count("tick", "retract"), 2, "the reaction ran");
+    assert_eq!(r.guard_events().count(), 1);
+    let e = r.guard_events().next().expect("event");
+    // press ends on its third tick (tick 2) and knocked fails in that same tick.
+    assert_eq!(e.tick, 2, "in the tick the tree failed");
+}
+
+#[test]
+fn a_tree_failure_with_every_guard_holding_stays_a_failure() {
+    let yaml = "procedure: t\nrequires: [arm, force]\nguards:\n  - force_below: { max: 8 N }\ntree:\n  press: { ticks: 3, result: failure }\n";
+    let mut r = sonotree_engine::Runner::new(load(yaml), 0.01);
+    assert_eq!(run(&mut r, &mut World::default(), 100).0, Some(Outcome::Failure));
+    assert_eq!(r.guard_events().count(), 0);
+}
+
+#[test]
 fn a_nan_reading_violates_a_guard() {
     let yaml = "procedure: t\nrequires: [arm, force]\nguards:\n  - force_below: { max: 8 N }\ntree:\n  press: { ticks: 1000 }\n";
     let mut r = sonotree_engine::Runner::new(load(yaml), 0.01);

@@ -82,6 +82,16 @@ impl Skill<World> for ForceBelow {
     }
 }
 
+/// A collision: the force jumps to 9 N and the skill fails, in one tick.
+struct Knocked;
+
+impl Skill<World> for Knocked {
+    fn tick(&mut self, cx: &mut Context<World>) -> Status {
+        cx.world.force_n = 9.0;
+        Status::Failure
+    }
+}
+
 /// A skill that moves in contact (for the safety lint); it works like Busy.
 pub fn registry() -> Registry<World> {
     let mut r = Registry::new();
@@ -118,6 +128,7 @@ pub fn registry() -> Registry<World> {
         |p, _| Ok(Box::new(ForceBelow { max: p.si("max")?, last: 0.0 })),
     )
     .unwrap();
+    r.register(Manifest::new("knocked", "The arm is knocked: 9 N, and failure"), |_, _| Ok(Box::new(Knocked))).unwrap();
     r.register(
         Manifest::new("read_length", "Reads a length").reads("distance", ValueType::Quantity(Dim::LENGTH), "a length"),
         |_, _| Ok(Box::new(Busy { label: "read".into(), ticks: 1, left: 0, result: Status::Success })),

@@ -1,0 +1,240 @@
+//! The simulator in its own process over iceoryx2 (issue 6): the same
+//! procedure, scenario and seed make the same decisions as in-process, and
+//! killing either side ends in the documented safe state.
+
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+mod common;
+use common::{root, sonotree};
+use sonotree::mcapfile;
+use sonotree::recording::topic;
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("ipc");
+    std::fs::create_dir_all(&dir).expect("tmp dir");
+    dir.join(name)
+}
+
+fn text(o: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
+
+/// A rig name no other test (or earlier run) uses.
+fn rig(test: &str) -> String {
+    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.subsec_nanos());
+    format!("{test}-{}-{nanos}", std::process::id())
+}
+
+/// A child process that is killed when the test ends, however it ends.
+struct Child {
+    child: std::process::Child,
+    stderr: PathBuf,
+}
+
+impl Child {
+    fn start(args: &[&str], stderr: PathBuf) -> Child {
+        let child = Command::new(env!("CARGO_BIN_EXE_sonotree"))
+            .args(args)
+            .current_dir(root())
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(File::create(&stderr).expect("stderr file"))
+            .spawn()
+            .expect("the sonotree binary starts");
+        Child { child, stderr }
+    }
+
+    fn stderr(&self) -> String {
+        std::fs::read_to_string(&self.stderr).unwrap_or_default()
+    }
+
+    /// Its exit code, waiting at most `limit`.
+    fn wait(&mut self, limit: Duration) -> Option<i32> {
+        let deadline = Instant::now() + limit;
+        while Instant::now() < deadline {
+            if let Ok(Some(status)) = self.child.try_wait() {
+                return status.code();
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        None
+    }
+
+    /// Wait until its stderr contains `what`; false after `limit`.
+    fn says(&self, what: &str, limit: Duration) -> bool {
+        let deadline = Instant::now() + limit;
+        while Instant::now() < deadline {
+            if self.stderr().contains(what) {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        false
+    }
+
+    fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Drop for Child {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+fn driver(rig: &str, name: &str) -> Child {
+    Child::start(
+        &["driver", "sim", "--scenario", "femoral_volunteer_1", "--rig", rig],
+        tmp(&format!("{name}.driver.log")),
+    )
+}
+
+const SCAN: &str = "procedures/femoral_doppler_scan.yaml";
+
+/// The messages on topic `t`; on the blackboard without `tracking_time`,
+/// the tracker's compute time on the wall clock (the one entry that is not
+/// a decision and differs from run to run).
+fn messages<'a>(c: &'a mcapfile::Contents, t: &'a str) -> Vec<&'a [u8]> {
+    c.on(t)
+        .map(|m| m.data.as_slice())
+        .filter(|d| t != topic::BLACKBOARD || !String::from_utf8_lossy(d).contains(r#""key":"tracking_time""#))
+        .collect()
+}
+
+fn read(path: &Path) -> mcapfile::Contents {
+    mcapfile::read(&std::fs::read(path).expect("recording")).expect("a readable recording")
+}
+
+/// The femoral scan (20 mm of it) against the simulator in another process
+/// records exactly what it records in-process: every node status change,
+/// every driver call with its reply, every command, every frame.
+#[test]
+fn a_run_over_ipc_makes_the_same_decisions_as_in_process() {
+    let (local, remote) = (tmp("in_process.mcap"), tmp("over_ipc.mcap"));
+    let local_s = local.to_str().expect("utf-8");
+    let o = sonotree(&[
+        "run",
+        SCAN,
+        "-q",
+        "--set",
+        "scan_length=20mm",
+        "--record",
+        local_s,
+        "--report",
+        &format!("{local_s}.json"),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+
+    let rig = rig("same");
+    let mut d = driver(&rig, "same");
+    let remote_s = remote.to_str().expect("utf-8");
+    let o = sonotree(&[
+        "run",
+        SCAN,
+        "-q",
+        "--set",
+        "scan_length=20mm",
+        "--drivers",
+        "ipc",
+        "--rig",
+        &rig,
+        "--record",
+        remote_s,
+        "--report",
+        &format!("{remote_s}.json"),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}\ndriver: {}", text(&o), d.stderr());
+    assert!(text(&o).contains("in lockstep"), "{}", text(&o));
+    assert_eq!(d.wait(Duration::from_secs(10)), Some(0), "the driver exits when the engine finishes: {}", d.stderr());
+
+    let (a, b) = (read(&local), read(&remote));
+    for t in [
+        topic::STATUS,
+        topic::CALLS,
+        topic::COMMANDS,
+        topic::BLACKBOARD,
+        topic::EVENTS,
+        topic::BMODE,
+        topic::DOPPLER,
+        topic::ARM,
+        topic::WRENCH,
+    ] {
+        let (ma, mb) = (messages(&a, t), messages(&b, t));
+        assert!(!ma.is_empty(), "{t}: nothing recorded");
+        assert_eq!(ma.len(), mb.len(), "{t}: message count");
+        if let Some(i) = (0..ma.len()).find(|&i| ma[i] != mb[i]) {
+            panic!(
+                "{t}: message {i} differs:\nin-process: {}\nover IPC:   {}",
+                String::from_utf8_lossy(&ma[i][..ma[i].len().min(400)]),
+                String::from_utf8_lossy(&mb[i][..mb[i].len().min(400)])
+            );
+        }
+    }
+}
+
+/// SIGKILL the driver mid-scan: the engine notices within its reply
+/// timeout, the guards abort the run (exit 3) with a clear message, and the
+/// recording is complete and replays to the same decisions.
+#[test]
+fn killing_the_driver_mid_run_ends_in_a_safe_stop() {
+    let rig = rig("killdriver");
+    let mut d = driver(&rig, "killdriver");
+    let file = tmp("killed_driver.mcap");
+    let f = file.to_str().expect("utf-8");
+    let mut engine = Child::start(
+        &["run", SCAN, "-q", "--drivers", "ipc", "--rig", &rig, "--record", f, "--report", &format!("{f}.json")],
+        tmp("killdriver.engine.log"),
+    );
+    assert!(engine.says("connected", Duration::from_secs(20)), "{}", engine.stderr());
+    std::thread::sleep(Duration::from_millis(1500));
+    d.kill();
+    let code = engine.wait(Duration::from_secs(60));
+    let err = engine.stderr();
+    assert_eq!(code, Some(3), "a guard stops the run: {err}");
+    // Whichever the engine was waiting for when the driver died: a step or an acknowledgement.
+    assert!(err.contains("did not answer tick") || err.contains("did not acknowledge command"), "{err}");
+    assert!(err.contains("taken as dead"), "{err}");
+    assert!(err.contains("guard event"), "{err}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(format!("{f}.json")).expect("report")).expect("json");
+    assert_eq!(report["outcome"], "aborted", "{report}");
+
+    let c = read(&file);
+    assert!(c.has_footer && c.damage.is_none(), "the recording is complete: {:?}", c.damage);
+    assert_eq!(c.on(topic::REPORT).count(), 1);
+    let o = sonotree(&["replay", f]);
+    assert_eq!(o.status.code(), Some(0), "the recording replays identically: {}", text(&o));
+}
+
+/// SIGKILL the engine mid-scan: the driver's watchdog holds the arm.
+#[test]
+fn killing_the_engine_mid_run_makes_the_driver_hold_the_arm() {
+    let rig = rig("killengine");
+    let d = driver(&rig, "killengine");
+    let mut engine =
+        Child::start(&["run", SCAN, "-q", "--drivers", "ipc", "--rig", &rig], tmp("killengine.engine.log"));
+    assert!(engine.says("connected", Duration::from_secs(20)), "{}", engine.stderr());
+    std::thread::sleep(Duration::from_millis(1000));
+    engine.kill();
+    assert!(
+        d.says("no engine tick for 50 ms: the arm holds its position", Duration::from_secs(10)),
+        "driver: {}",
+        d.stderr()
+    );
+}
+
+/// A rig nobody serves: a clear error naming what to start, exit 2.
+#[test]
+fn a_rig_without_drivers_is_a_clear_error() {
+    let o = sonotree(&["run", SCAN, "-q", "--drivers", "ipc", "--rig", &rig("nobody")]);
+    // The engine waits its connect timeout (10 s) for the drivers first.
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    let err = text(&o);
+    assert!(err.contains("no driver serves arm, probe, force"), "{err}");
+    assert!(err.contains("sonotree driver sim --rig"), "{err}");
+}
