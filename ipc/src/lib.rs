@@ -22,10 +22,16 @@
 //! | `force/info`, `fsr/info`, `imu/info` | `SensorInfo` | driver | 1 |
 //! | `force/wrench`, `fsr/force`, `imu/reading` | `WrenchMsg`, `FsrMsg`, `ImuMsg` | driver | 1 |
 //! | `engine/tick` | `EngineTick`, every engine tick (the engine's heartbeat) | engine | 0 |
-//! | `clock/step_done` | `StepDone` (stepped drivers only) | driver | 1 |
+//! | `clock/step_done` | `StepDone` (stepped drivers only) | driver | 0 |
 //!
 //! `probe/xplane` carries the longitudinal plane of a matrix probe's X-plane
 //! pair; its partner is the `probe/doppler` frame with the same `seq`.
+//!
+//! iceoryx2 hands a late subscriber a service's history only when the
+//! publisher next sends, so drivers send their info messages again every
+//! [`server::INFO_EVERY`] (the rule for foreign drivers: at least every
+//! 100 ms), and an engine connecting to a stepped driver first sends a tick
+//! with `dt_s` 0, which asks for the current readings again.
 //!
 //! # Time, lockstep and liveness
 //!
@@ -128,8 +134,9 @@ pub fn check_rig_name(rig: &str) -> Result<(), String> {
 }
 
 /// A node that leaves signals to the program (the engine's Ctrl-C handler
-/// stops a run safely; iceoryx2's own would swallow it). iceoryx2's own warnings (no config file: its defaults are what we want)
-/// only when its log level is raised in the environment.
+/// stops a run safely; iceoryx2's own would swallow it). iceoryx2 logs only
+/// errors unless its log level is raised in the environment (its warning
+/// that no config file exists is noise: its defaults are what we use).
 pub fn node(name: &str) -> Result<Node<Ipc>, IpcError> {
     set_log_level_from_env_or(LogLevel::Error);
     let node_name = NodeName::new(name).map_err(ipc_err("node name"))?;
