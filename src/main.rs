@@ -57,47 +57,8 @@ enum Command {
     Run {
         /// Procedure file.
         file: PathBuf,
-        /// Scenario (simulated world) to run against; default: the procedure's `scenario:`.
-        #[arg(long)]
-        scenario: Option<String>,
-        /// Seed of every noise draw in the simulator (default: the scenario's own).
-        #[arg(long)]
-        seed: Option<u64>,
-        /// Write the run report (JSON) here [default: out/<procedure>.report.json].
-        #[arg(long)]
-        report: Option<PathBuf>,
-        /// Write every B-mode and Doppler frame the probe produced as PNG into this directory.
-        #[arg(long, value_name = "DIR")]
-        frames: Option<PathBuf>,
-        /// Override a procedure parameter, e.g. --set contact_force=4.5N (repeatable).
-        #[arg(long = "set", value_name = "NAME=VALUE")]
-        set: Vec<String>,
-        /// Tick period, with a unit.
-        #[arg(long, default_value = "1 ms")]
-        period: String,
-        /// Stop the run after this much (simulated) time.
-        #[arg(long, default_value = "3600 s")]
-        max_time: String,
-        /// Tick on the monotonic wall clock instead of simulated time.
-        #[arg(long)]
-        realtime: bool,
-        /// Site limits file (default: config/site.yaml above the procedure).
-        #[arg(long)]
-        site: Option<PathBuf>,
-        /// No progress line.
-        #[arg(long, short)]
-        quiet: bool,
-        /// Record the run to this MCAP file (tree, blackboard, events, driver traffic, frames, report).
-        /// Default for a site: set SONOTREE_RECORD_DIR and every run is recorded there.
-        #[arg(long, value_name = "FILE.mcap")]
-        record: Option<PathBuf>,
-        /// Where the devices are: `sim`, the simulator in this process (the scenario), or `ipc`,
-        /// whatever driver processes serve the rig over iceoryx2 (e.g. `sonotree driver sim`).
-        #[arg(long, value_enum, default_value_t = DriverKind::Sim)]
-        drivers: DriverKind,
-        /// With --drivers ipc: the rig's name, as its drivers serve it (sonotree/<rig>/...).
-        #[arg(long, default_value = "local")]
-        rig: String,
+        #[command(flatten)]
+        args: RunArgs,
     },
     /// Serve devices to engines in other processes over iceoryx2.
     Driver {
@@ -229,38 +190,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let code = match cli.command {
         Command::Check { files, site } => check(&files, site.as_deref()),
-        Command::Run {
-            file,
-            scenario,
-            seed,
-            report,
-            frames,
-            set,
-            period,
-            max_time,
-            realtime,
-            site,
-            quiet,
-            record,
-            drivers,
-            rig,
-        } => {
-            let args = RunArgs {
-                scenario,
-                seed,
-                report,
-                frames,
-                set,
-                period,
-                max_time,
-                realtime,
-                site,
-                quiet,
-                record,
-                ipc_rig: (drivers == DriverKind::Ipc).then_some(rig),
-            };
-            run(&file, &args)
-        }
+        Command::Run { file, args } => run(&file, &args),
         Command::Driver {
             backend: DriverBackend::Sim { scenario, seed, rig, free_running, devices, watchdog, keep_serving },
         } => match duration_arg("watchdog", &watchdog) {
@@ -394,20 +324,49 @@ fn skills(json: bool) -> u8 {
     EXIT_OK
 }
 
+#[derive(clap::Args)]
 struct RunArgs {
+    /// Scenario (simulated world) to run against; default: the procedure's `scenario:`.
+    #[arg(long)]
     scenario: Option<String>,
+    /// Seed of every noise draw in the simulator (default: the scenario's own).
+    #[arg(long)]
     seed: Option<u64>,
+    /// Write the run report (JSON) here [default: out/<procedure>.report.json].
+    #[arg(long)]
     report: Option<PathBuf>,
+    /// Write every B-mode and Doppler frame the probe produced as PNG into this directory.
+    #[arg(long, value_name = "DIR")]
     frames: Option<PathBuf>,
+    /// Override a procedure parameter, e.g. --set contact_force=4.5N (repeatable).
+    #[arg(long = "set", value_name = "NAME=VALUE")]
     set: Vec<String>,
+    /// Tick period, with a unit.
+    #[arg(long, default_value = "1 ms")]
     period: String,
+    /// Stop the run after this much (simulated) time.
+    #[arg(long, default_value = "3600 s")]
     max_time: String,
+    /// Tick on the monotonic wall clock instead of simulated time.
+    #[arg(long)]
     realtime: bool,
+    /// Site limits file (default: config/site.yaml above the procedure).
+    #[arg(long)]
     site: Option<PathBuf>,
+    /// No progress line.
+    #[arg(long, short)]
     quiet: bool,
+    /// Record the run to this MCAP file (tree, blackboard, events, driver traffic, frames, report).
+    /// Default for a site: set SONOTREE_RECORD_DIR and every run is recorded there.
+    #[arg(long, value_name = "FILE.mcap")]
     record: Option<PathBuf>,
-    /// `--drivers ipc --rig NAME`.
-    ipc_rig: Option<String>,
+    /// Where the devices are: `sim`, the simulator in this process (the scenario), or `ipc`,
+    /// whatever driver processes serve the rig over iceoryx2 (e.g. `sonotree driver sim`).
+    #[arg(long, value_enum, default_value_t = DriverKind::Sim)]
+    drivers: DriverKind,
+    /// With --drivers ipc: the rig's name, as its drivers serve it (sonotree/<rig>/...).
+    #[arg(long, default_value = "local")]
+    rig: String,
 }
 
 fn parse_overrides(set: &[String]) -> Result<Vec<(String, String)>, u8> {
@@ -540,7 +499,8 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
     let max_time = duration_arg("max-time", &a.max_time)?;
     let overrides = parse_overrides(&a.set)?;
     let procedure = load(file, a.site.as_deref(), overrides.clone())?;
-    let (mut rig, scenario, seed, stepped) = match &a.ipc_rig {
+    let ipc_rig = (a.drivers == DriverKind::Ipc).then_some(&a.rig);
+    let (mut rig, scenario, seed, stepped) = match ipc_rig {
         Some(name) => {
             let (rig, stepped) = driver::connect(name, &procedure.requires)?;
             (rig, None, None, stepped)

@@ -125,6 +125,24 @@ fn malformed_sensor_messages_are_rejected_and_repeated_garbage_fails_the_device(
     assert_eq!(d.rejected(), vec![("force", 13)]);
 }
 
+/// A free-running arm of `dof` joints in [-1, 1] rad.
+fn arm_info(dof: u32) -> ArmInfo {
+    ArmInfo {
+        version: PROTOCOL_VERSION,
+        dof,
+        q_min: [-1.0; MAX_JOINTS],
+        q_max: [1.0; MAX_JOINTS],
+        qd_max: [1.0; MAX_JOINTS],
+        max_linear_speed: 0.1,
+        max_angular_speed: 0.5,
+        t_flange_probe: [0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 1.0],
+        state_period_s: 1e-3,
+        silent_after_s: 5.0,
+        stepped: 0,
+        _reserved: 0,
+    }
+}
+
 fn frame_header(width_px: u32, height_px: u32, channels: u32, seq: u64) -> FrameHeader {
     FrameHeader {
         version: PROTOCOL_VERSION,
@@ -156,20 +174,7 @@ fn frames_of_impossible_size_and_arm_poses_that_are_not_poses_are_rejected() {
         _reserved: 0,
     };
     let frames = crate::server::frame_publisher(&node, &rig, stream::BMODE, 64 * 64 * 3).expect("frames");
-    let mut arm_info = ArmInfo {
-        version: PROTOCOL_VERSION,
-        dof: 2,
-        q_min: [-1.0; MAX_JOINTS],
-        q_max: [1.0; MAX_JOINTS],
-        qd_max: [1.0; MAX_JOINTS],
-        max_linear_speed: 0.1,
-        max_angular_speed: 0.5,
-        t_flange_probe: [0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 1.0],
-        state_period_s: 1e-3,
-        silent_after_s: 5.0,
-        stepped: 0,
-        _reserved: 0,
-    };
+    let mut arm_info = arm_info(2);
     arm_info.q_min[0] = -2.0;
     let _beacon = Beacon::start(&rig, vec![AnyInfo::Probe(probe_info), AnyInfo::Arm(arm_info)]);
     let states = publisher::<ArmState>(&node, &rig, stream::ARM_STATE, Qos::Reading).expect("publisher");
@@ -236,20 +241,7 @@ fn frames_of_impossible_size_and_arm_poses_that_are_not_poses_are_rejected() {
 #[test]
 fn an_arm_that_never_acknowledges_is_dead_within_the_reply_timeout() {
     let rig = rig_name("deaf");
-    let info = ArmInfo {
-        version: PROTOCOL_VERSION,
-        dof: 1,
-        q_min: [-1.0; MAX_JOINTS],
-        q_max: [1.0; MAX_JOINTS],
-        qd_max: [1.0; MAX_JOINTS],
-        max_linear_speed: 0.1,
-        max_angular_speed: 0.5,
-        t_flange_probe: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
-        state_period_s: 1e-3,
-        silent_after_s: 5.0,
-        stepped: 0,
-        _reserved: 0,
-    };
+    let info = arm_info(1);
     let _beacon = Beacon::start(&rig, vec![AnyInfo::Arm(info)]);
     let mut d = connect(&rig, &["arm"]);
     let arm = d.arm().expect("arm");
