@@ -999,10 +999,12 @@ impl IpcDrivers {
         }
     }
 
-    /// Hand the rig's clock and liveness to every device link.
+    /// Hand the rig's clock and liveness to every device link; free-running,
+    /// take in what arrived since (the drivers do not wait for the engine).
     fn share_link(&mut self) {
         if self.step_done.is_none() {
             self.link.now_s = crate::monotonic_s();
+            self.drain();
         }
         let link = &self.link;
         if let Some(a) = &mut self.arm {

@@ -98,6 +98,7 @@ struct Ports {
     imu: Option<SensorPorts<ImuMsg>>,
     ticks: Subscriber<Ipc, EngineTick, ()>,
     step_done: Option<Publisher<Ipc, StepDone, ()>>,
+    stepped: bool,
 }
 
 pub(crate) fn frame_publisher(
@@ -247,6 +248,7 @@ impl Ports {
             imu,
             ticks: subscriber(node, rig, stream::ENGINE_TICK, Qos::Queue)?,
             step_done: if o.stepped { Some(publisher(node, rig, stream::STEP_DONE, Qos::Queue)?) } else { None },
+            stepped: o.stepped,
         })
     }
 
@@ -287,6 +289,9 @@ impl Ports {
     /// Publish the backend's readings: the new ones, or all of them (`again`).
     fn publish(&mut self, d: &mut dyn Drivers, again: bool) -> Result<(), IpcError> {
         let now_s = d.time_s();
+        // Stepped, stamps are the backend's (simulated) time; free-running,
+        // CLOCK_MONOTONIC, the time every free-running driver stamps with.
+        let shift = if self.stepped { 0.0 } else { crate::monotonic_s() - now_s };
         if let (Some(ports), Some(arm)) = (&mut self.arm, d.arm()) {
             let dof = ports.dof;
             let mut m = ArmState {
@@ -307,7 +312,7 @@ impl Ports {
             match (arm.joint_positions(), arm.t_base_flange(), arm.jacobian()) {
                 (Ok(j), Ok(t), Ok(jac)) if j.q.len() >= dof && jac.ncols() >= dof => {
                     m.joints_seq = j.stamp.seq;
-                    m.joints_stamp_s = j.stamp.t_s;
+                    m.joints_stamp_s = j.stamp.t_s + shift;
                     m.q[..dof].copy_from_slice(&j.q[..dof]);
                     m.t_base_flange = pose_array(&t);
                     m.jacobian[..6 * dof].copy_from_slice(&jac.as_slice()[..6 * dof]);
@@ -316,7 +321,7 @@ impl Ports {
                 (Err(DriverError::NonFinite { .. }), ..) => {
                     // As a broken encoder would send it: the engine refuses it.
                     m.q = [f64::NAN; MAX_JOINTS];
-                    m.joints_stamp_s = now_s;
+                    m.joints_stamp_s = now_s + shift;
                     m.joints_valid = 1;
                 }
                 _ => {}
@@ -325,13 +330,14 @@ impl Ports {
             match arm.external_wrench() {
                 Ok(w) => {
                     m.wrench_seq = w.stamp.seq;
-                    m.wrench_stamp_s = w.stamp.t_s;
+                    m.wrench_stamp_s = w.stamp.t_s + shift;
                     m.wrench_force = w.wrench_base.force.into();
                     m.wrench_torque = w.wrench_base.torque.into();
                     m.wrench_valid = 1;
                 }
                 Err(DriverError::NonFinite { .. }) => {
                     m.wrench_force = [f64::NAN; 3];
+                    m.wrench_stamp_s = now_s + shift;
                     m.wrench_valid = 1;
                 }
                 Err(_) => {}
@@ -345,17 +351,17 @@ impl Ports {
         }
         if let (Some(ports), Some(probe)) = (&mut self.probe, d.probe()) {
             if let Ok(f) = probe.latest_bmode() {
-                send_frame(&ports.bmode, &f, &mut ports.last[0], again)?;
+                send_frame(&ports.bmode, &f, shift, &mut ports.last[0], again)?;
             }
             if let Some(p) = &ports.doppler
                 && let Ok(f) = probe.latest_doppler()
             {
-                send_frame(p, &f, &mut ports.last[1], again)?;
+                send_frame(p, &f, shift, &mut ports.last[1], again)?;
             }
             if let Some(p) = &ports.xplane
                 && let Ok((_, long)) = probe.latest_xplane()
             {
-                send_frame(p, &long, &mut ports.last[2], again)?;
+                send_frame(p, &long, shift, &mut ports.last[2], again)?;
             }
         }
         if let (Some(ports), Some(f)) = (&mut self.force, d.force()) {
@@ -365,6 +371,7 @@ impl Ports {
                 Err(_) => (ports.last, -1.0, [0.0; 3], [0.0; 3]),
             };
             if stamp_s >= 0.0 && (again || seq != ports.last || seq == 0) {
+                let stamp_s = stamp_s + shift;
                 let m = WrenchMsg { version: PROTOCOL_VERSION, _reserved: 0, seq, stamp_s, force_n, torque_nm };
                 ports.publisher.send_copy(m).map_err(ipc_err("send the wrench"))?;
                 ports.last = seq;
@@ -377,7 +384,7 @@ impl Ports {
                 Err(_) => (ports.last, -1.0, 0.0),
             };
             if stamp_s >= 0.0 && (again || seq != ports.last || seq == 0) {
-                let m = FsrMsg { version: PROTOCOL_VERSION, _reserved: 0, seq, stamp_s, force_n };
+                let m = FsrMsg { version: PROTOCOL_VERSION, _reserved: 0, seq, stamp_s: stamp_s + shift, force_n };
                 ports.publisher.send_copy(m).map_err(ipc_err("send the FSR reading"))?;
                 ports.last = seq;
             }
@@ -393,7 +400,7 @@ impl Ports {
                     version: PROTOCOL_VERSION,
                     _reserved: 0,
                     seq,
-                    stamp_s,
+                    stamp_s: stamp_s + shift,
                     gravity_probe: g,
                     angular_rate_probe: w,
                 };
@@ -407,7 +414,13 @@ impl Ports {
 
 /// Publish a frame into a shared-memory loan (the one copy: from the
 /// renderer's buffer); skipped when it was sent already, unless `again`.
-fn send_frame(p: &Publisher<Ipc, [u8], FrameHeader>, f: &Frame, last: &mut u64, again: bool) -> Result<(), IpcError> {
+fn send_frame(
+    p: &Publisher<Ipc, [u8], FrameHeader>,
+    f: &Frame,
+    shift_s: f64,
+    last: &mut u64,
+    again: bool,
+) -> Result<(), IpcError> {
     if f.stamp.seq == *last && !again {
         return Ok(());
     }
@@ -419,7 +432,7 @@ fn send_frame(p: &Publisher<Ipc, [u8], FrameHeader>, f: &Frame, last: &mut u64, 
         height_px: img.height,
         channels: img.channels as u32,
         seq: f.stamp.seq,
-        stamp_s: f.stamp.t_s,
+        stamp_s: f.stamp.t_s + shift_s,
         spacing_m: img.spacing_m,
     };
     sample.write_from_slice(&img.data).send().map_err(ipc_err("send a frame"))?;
