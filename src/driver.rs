@@ -110,3 +110,19 @@ pub fn connect(rig: &str, requires: &[String]) -> Result<(Rig, bool), u8> {
         }
     }
 }
+
+/// After a run over IPC: the messages the engine refused, per device, and
+/// whether the link died (None for other rigs, or when there is nothing to say).
+pub fn summary(rig: &Rig) -> Option<String> {
+    let d = crate::backend(rig).downcast_ref::<IpcDrivers>()?;
+    let rejected: Vec<String> =
+        d.rejected().iter().filter(|(_, n)| *n > 0).map(|(dev, n)| format!("{dev} {n}")).collect();
+    let mut parts = vec![];
+    if !rejected.is_empty() {
+        parts.push(format!("malformed messages rejected: {}", rejected.join(", ")));
+    }
+    if let Some(why) = d.dead() {
+        parts.push(format!("driver link lost: {why}"));
+    }
+    (!parts.is_empty()).then(|| format!("ipc: {}", parts.join("; ")))
+}

@@ -15,6 +15,16 @@ pub mod report;
 pub mod schema;
 pub mod summary;
 
+/// The rig's backend (the simulator, the IPC link, a replay), unwrapped from
+/// the recorder when the run is recorded.
+pub fn backend(rig: &sonotree_skills::Rig) -> &dyn std::any::Any {
+    let any: &dyn std::any::Any = rig.drivers.as_ref();
+    match any.downcast_ref::<sonotree_drivers::record::RecordingDrivers>() {
+        Some(r) => r.inner(),
+        None => any,
+    }
+}
+
 /// Exit codes of the command line.
 pub mod exit {
     pub const OK: u8 = 0;

@@ -631,6 +631,9 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
     for e in runner.guard_events() {
         eprintln!("guard event: {}", report::describe_event(e));
     }
+    if let Some(line) = driver::summary(&rig) {
+        eprintln!("{line}");
+    }
     let (metric_values, series) = metrics.finish(&runner.procedure.tree.bb);
     let rep = report::Report {
         procedure: name,

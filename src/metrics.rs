@@ -6,7 +6,6 @@
 //! metric appears only when its entries exist, so one observer serves every
 //! procedure. Skills never see any of this.
 
-use std::any::Any;
 
 use serde_json::{Map, Value as Json, json};
 use sonotree_drivers::sim::SimWorld;
@@ -43,13 +42,7 @@ fn si(bb: &Blackboard, slot: Option<Slot>) -> Option<f64> {
 }
 
 fn sim(rig: &Rig) -> Option<&SimWorld> {
-    let any: &dyn Any = rig.drivers.as_ref();
-    // A recorded run wraps the simulator; its ground truth is one level down.
-    let any: &dyn Any = match any.downcast_ref::<sonotree_drivers::record::RecordingDrivers>() {
-        Some(r) => r.inner(),
-        None => any,
-    };
-    any.downcast_ref::<SimWorld>()
+    crate::backend(rig).downcast_ref::<SimWorld>()
 }
 
 fn mean_std(v: impl Iterator<Item = f64> + Clone) -> Option<(f64, f64)> {

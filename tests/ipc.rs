@@ -199,6 +199,7 @@ fn killing_the_driver_mid_run_ends_in_a_safe_stop() {
     // Whichever the engine was waiting for when the driver died: a step or an acknowledgement.
     assert!(err.contains("did not answer tick") || err.contains("did not acknowledge command"), "{err}");
     assert!(err.contains("taken as dead"), "{err}");
+    assert!(err.contains("ipc: driver link lost"), "the run ends saying why: {err}");
     assert!(err.contains("guard event"), "{err}");
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(format!("{f}.json")).expect("report")).expect("json");
