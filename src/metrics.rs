@@ -6,7 +6,6 @@
 //! metric appears only when its entries exist, so one observer serves every
 //! procedure. Skills never see any of this.
 
-
 use serde_json::{Map, Value as Json, json};
 use sonotree_drivers::sim::SimWorld;
 use sonotree_drivers::{GroundTruth, VesselKind};

@@ -313,18 +313,18 @@ impl ArmLink {
         self.next_seq += 1;
         let sent = self.commands.send_copy(cmd);
         if let Err(e) = sent {
-            return Err(DriverError::NotAvailable {
-                device: ARM,
-                what: intern(&format!("the command stream ({e:?})")),
-            });
+            eprintln!("ipc: cannot publish an arm command: {e:?}");
+            return Err(DriverError::NotAvailable { device: ARM, what: "the command stream" });
         }
         let deadline = Instant::now() + self.link.reply_timeout;
         let mut garbage = Vec::new();
         let ack = poll_until(deadline, || {
             loop {
                 match self.acks.receive() {
+                    Ok(Some(a)) if a.version != PROTOCOL_VERSION => {
+                        garbage.push(format!("acknowledgement of protocol version {}", a.version))
+                    }
                     Ok(Some(a)) if a.command_seq == cmd.seq => return Some(Ok(*a)),
-                    Ok(Some(a)) if a.version != PROTOCOL_VERSION => garbage.push(format!("ack: version {}", a.version)),
                     Ok(Some(_)) => {} // an answer to an earlier command that timed out
                     Ok(None) => return None,
                     Err(e) => return Some(Err(format!("{e:?}"))),
@@ -337,7 +337,8 @@ impl ArmLink {
         match ack {
             Some(Ok(a)) => ack_result(&a),
             Some(Err(e)) => {
-                Err(DriverError::NotAvailable { device: ARM, what: intern(&format!("acknowledgements ({e})")) })
+                eprintln!("ipc: cannot receive acknowledgements: {e}");
+                Err(DriverError::NotAvailable { device: ARM, what: "acknowledgements" })
             }
             None => {
                 let why = format!(
