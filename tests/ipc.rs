@@ -239,3 +239,15 @@ fn a_rig_without_drivers_is_a_clear_error() {
     assert!(err.contains("no driver serves arm, probe, force"), "{err}");
     assert!(err.contains("sonotree driver sim --rig"), "{err}");
 }
+
+/// One engine per rig: a second one is refused while the first runs.
+#[test]
+fn a_second_engine_on_the_same_rig_is_refused() {
+    let rig = rig("twoengines");
+    let _d = driver(&rig, "twoengines");
+    let first = Child::start(&["run", SCAN, "-q", "--drivers", "ipc", "--rig", &rig], tmp("twoengines.first.log"));
+    assert!(first.says("connected", Duration::from_secs(20)), "{}", first.stderr());
+    let o = sonotree(&["run", SCAN, "-q", "--drivers", "ipc", "--rig", &rig]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("another engine is already running on rig"), "{}", text(&o));
+}

@@ -67,6 +67,10 @@ pub enum ConnectError {
     NoAnswer {
         rig: String,
     },
+    /// Another engine already ticks and commands this rig.
+    EngineRunning {
+        rig: String,
+    },
 }
 
 impl std::fmt::Display for ConnectError {
@@ -81,6 +85,11 @@ impl std::fmt::Display for ConnectError {
                 if present.is_empty() { "none".to_string() } else { present.join(", ") }
             ),
             ConnectError::BadInfo { device, reason } => write!(f, "{device}: unusable info message: {reason}"),
+            ConnectError::EngineRunning { rig } => write!(
+                f,
+                "another engine is already running on rig '{rig}' (one engine per rig: it steps the world and \
+                 commands the arm); stop it or use another --rig"
+            ),
             ConnectError::NoAnswer { rig } => {
                 write!(f, "the stepped driver of rig '{rig}' did not answer the engine's first tick")
             }
@@ -281,7 +290,7 @@ impl ArmLink {
             limits,
             t_flange_probe,
             state: subscriber(node, rig, stream::ARM_STATE, Qos::Reading)?,
-            commands: publisher(node, rig, stream::ARM_COMMAND, Qos::Queue)?,
+            commands: publisher(node, rig, stream::ARM_COMMAND, Qos::EngineOnly)?,
             acks: subscriber(node, rig, stream::ARM_ACK, Qos::Queue)?,
             next_seq: 1,
             kinematics: Latest::new(ARM, info.silent_after_s, link),
@@ -887,6 +896,14 @@ impl IpcDrivers {
             garbage_limit: opts.garbage_limit,
             reply_timeout: opts.reply_timeout,
         };
+        // First: the one place a second engine on this rig is refused.
+        let ticks = publisher(&node, &rig, stream::ENGINE_TICK, Qos::EngineOnly).map_err(|e| {
+            if e.0.contains("ExceedsMaxSupportedPublishers") {
+                ConnectError::EngineRunning { rig: rig.clone() }
+            } else {
+                ConnectError::Ipc(e)
+            }
+        })?;
         let force_link = force
             .map(|i| ForceLink::connect(&node, &rig, "force", stream::WRENCH, &i, &link, "wrench", parse_wrench))
             .transpose()?;
@@ -902,7 +919,7 @@ impl IpcDrivers {
             force: force_link,
             fsr: fsr_link,
             imu: imu_link,
-            ticks: publisher(&node, &rig, stream::ENGINE_TICK, Qos::Queue)?,
+            ticks,
             step_done: if stepped { Some(subscriber(&node, &rig, stream::STEP_DONE, Qos::Queue)?) } else { None },
             tick: 0,
             engine_t_s: 0.0,

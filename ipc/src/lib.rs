@@ -15,13 +15,13 @@
 //! |---|---|---|---|
 //! | `arm/info` | `ArmInfo` | driver | 1 |
 //! | `arm/state` | `ArmState` (encoders, FK, Jacobian, wrench estimate) | driver, every control period | 1 |
-//! | `arm/command` | `ArmCommand` | engine | 0 |
+//! | `arm/command` | `ArmCommand` (one publisher: one engine per rig) | engine | 0 |
 //! | `arm/ack` | `CommandAck`, one per command | driver | 0 |
 //! | `probe/info` | `ProbeInfo` | driver | 1 |
 //! | `probe/bmode`, `probe/doppler`, `probe/xplane` | `[u8]` pixels, user header `FrameHeader` | driver, per frame | 1 |
 //! | `force/info`, `fsr/info`, `imu/info` | `SensorInfo` | driver | 1 |
 //! | `force/wrench`, `fsr/force`, `imu/reading` | `WrenchMsg`, `FsrMsg`, `ImuMsg` | driver | 1 |
-//! | `engine/tick` | `EngineTick`, every engine tick (the engine's heartbeat) | engine | 0 |
+//! | `engine/tick` | `EngineTick`, every engine tick (the engine's heartbeat; one publisher) | engine | 0 |
 //! | `clock/step_done` | `StepDone` (stepped drivers only) | driver | 0 |
 //!
 //! `probe/xplane` carries the longitudinal plane of a matrix probe's X-plane
@@ -155,8 +155,12 @@ enum Qos {
     Info,
     /// Readings: the newest is kept for late subscribers, a few are queued.
     Reading,
-    /// Commands, acknowledgements, ticks: queued, nothing kept.
+    /// Acknowledgements, step answers: queued, nothing kept.
     Queue,
+    /// What only the engine sends (ticks, arm commands): queued, nothing
+    /// kept, and one publisher at most, so that a second engine on the same
+    /// rig is refused rather than stepping and commanding it too.
+    EngineOnly,
 }
 
 fn open_service<T: std::fmt::Debug + ZeroCopySend + 'static>(
@@ -170,10 +174,11 @@ fn open_service<T: std::fmt::Debug + ZeroCopySend + 'static>(
     let (history, buffer) = match qos {
         Qos::Info => (1, 1),
         Qos::Reading => (1, STATE_BUFFER),
-        Qos::Queue => (0, STATE_BUFFER),
+        Qos::Queue | Qos::EngineOnly => (0, STATE_BUFFER),
     };
-    node.service_builder(&sname)
-        .publish_subscribe::<T>()
+    let builder = node.service_builder(&sname).publish_subscribe::<T>();
+    let builder = if matches!(qos, Qos::EngineOnly) { builder.max_publishers(1) } else { builder };
+    builder
         .history_size(history)
         .subscriber_max_buffer_size(buffer)
         .open_or_create()

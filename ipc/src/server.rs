@@ -174,7 +174,7 @@ impl Ports {
                 Some(ArmPorts {
                     info: send_info(node, rig, stream::ARM_INFO, info)?,
                     state: publisher(node, rig, stream::ARM_STATE, Qos::Reading)?,
-                    commands: subscriber(node, rig, stream::ARM_COMMAND, Qos::Queue)?,
+                    commands: subscriber(node, rig, stream::ARM_COMMAND, Qos::EngineOnly)?,
                     acks: publisher(node, rig, stream::ARM_ACK, Qos::Queue)?,
                     dof,
                     last: (0, 0),
@@ -246,7 +246,7 @@ impl Ports {
             force,
             fsr,
             imu,
-            ticks: subscriber(node, rig, stream::ENGINE_TICK, Qos::Queue)?,
+            ticks: subscriber(node, rig, stream::ENGINE_TICK, Qos::EngineOnly)?,
             step_done: if o.stepped { Some(publisher(node, rig, stream::STEP_DONE, Qos::Queue)?) } else { None },
             stepped: o.stepped,
         })

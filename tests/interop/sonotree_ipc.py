@@ -297,7 +297,9 @@ SIZES = {
 # (history_size, subscriber_max_buffer_size), as ipc/src/lib.rs `Qos`.
 INFO = (1, 1)  # constant information; the newest is kept for late subscribers
 READING = (1, 16)  # readings: the newest is kept, a few are queued
-QUEUE = (0, 16)  # commands, acknowledgements, ticks: queued, nothing kept
+QUEUE = (0, 16)  # acknowledgements, step answers: queued, nothing kept
+# Ticks and arm commands: QUEUE settings, and one publisher (one engine per rig).
+ENGINE_ONLY = {("arm", "command"), ("engine", "tick")}
 FRAME = (1, 2)  # probe frames: [u8] slices with a FrameHeader user header
 
 # (device, stream) -> (payload, settings, who publishes)
@@ -357,6 +359,8 @@ def open_service(n, rig, device, stream):
         builder = builder.publish_subscribe(x.Slice[ctypes.c_uint8]).user_header(FrameHeader)
     else:
         builder = builder.publish_subscribe(payload)
+    if (device, stream) in ENGINE_ONLY:
+        builder = builder.max_publishers(1)
     try:
         return builder.history_size(history).subscriber_max_buffer_size(buffer).open_or_create()
     except Exception as e:  # iceoryx2 raises its own error types
