@@ -15,7 +15,10 @@ pub struct Blackboard {
     names: Vec<Arc<str>>,
     types: Vec<ValueType>,
     values: Vec<Option<Value>>,
-    /// Number of writes so far (the recorder taps writes by comparing this).
+    /// `writes` as it was after each slot's last write (0: never written),
+    /// so a reader finds what changed since it last looked without copying.
+    stamps: Vec<u64>,
+    /// Number of writes so far.
     pub writes: u64,
 }
 
@@ -29,6 +32,7 @@ impl Blackboard {
         self.names.push(name.into());
         self.types.push(ty);
         self.values.push(None);
+        self.stamps.push(0);
         Slot(self.names.len() as u32 - 1)
     }
 
@@ -49,6 +53,7 @@ impl Blackboard {
             Some(ty) if *ty == value.value_type() => {
                 self.values[i] = Some(value);
                 self.writes += 1;
+                self.stamps[i] = self.writes;
                 Ok(())
             }
             Some(ty) => Err(format!("blackboard entry '{}' holds a {ty}, not a {}", self.names[i], value.value_type())),
@@ -66,8 +71,48 @@ impl Blackboard {
         self.names.get(slot.0 as usize).map(|n| &**n).unwrap_or("?")
     }
 
-    /// All entries with a value, for reports and the recorder.
+    /// Every declared name, by slot.
+    pub fn names(&self) -> impl Iterator<Item = &str> {
+        self.names.iter().map(|n| &**n)
+    }
+
+    /// Entries with a value written after the `writes` count was `since`
+    /// (each once, however often it was written); allocates nothing.
+    pub fn written_since(&self, since: u64) -> impl Iterator<Item = (Slot, &Value)> {
+        let fresh = self.stamps.iter().map(move |&s| s > since);
+        self.values.iter().zip(fresh).enumerate().filter_map(|(i, (v, fresh))| match v {
+            Some(v) if fresh => Some((Slot(i as u32), v)),
+            _ => None,
+        })
+    }
+
+    /// All entries with a value, for reports.
     pub fn entries(&self) -> impl Iterator<Item = (&str, &Value)> {
         self.names.iter().zip(&self.values).filter_map(|(n, v)| v.as_ref().map(|v| (&**n, v)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::units::{Dim, Quantity};
+
+    #[test]
+    fn written_since_lists_each_changed_entry_once() {
+        let mut bb = Blackboard::default();
+        let force = bb.declare("force", ValueType::Quantity(Dim::FORCE));
+        let flag = bb.declare("flag", ValueType::Bool);
+        let _unset = bb.declare("unset", ValueType::Bool);
+        assert_eq!(bb.written_since(0).count(), 0);
+        bb.set(force, Value::Quantity(Quantity::new(1.0, Dim::FORCE))).expect("declared type");
+        bb.set(flag, Value::Bool(true)).expect("declared type");
+        let seen = bb.writes;
+        bb.set(force, Value::Quantity(Quantity::new(2.0, Dim::FORCE))).expect("declared type");
+        bb.set(force, Value::Quantity(Quantity::new(3.0, Dim::FORCE))).expect("declared type");
+        let all: Vec<Slot> = bb.written_since(0).map(|(s, _)| s).collect();
+        assert_eq!(all, vec![force, flag]);
+        let changed: Vec<(Slot, Value)> = bb.written_since(seen).map(|(s, v)| (s, v.clone())).collect();
+        assert_eq!(changed, vec![(force, Value::Quantity(Quantity::new(3.0, Dim::FORCE)))]);
+        assert_eq!(bb.written_since(bb.writes).count(), 0);
     }
 }
