@@ -25,6 +25,101 @@ use crate::{
     JointReading, Probe, Stamp, Twist, Wrench, WrenchReading,
 };
 
+/// Floats in records. JSON has no NaN or infinity (serde_json writes null,
+/// which does not read back as a number), so non-finite values are written
+/// as the strings "NaN", "inf" and "-inf" and read back from them; finite
+/// values stay plain numbers.
+pub mod floats {
+    use serde::de::{self, Deserializer, Visitor};
+    use serde::ser::Serializer;
+    use serde::{Deserialize, Serialize};
+
+    /// One float, serialized as above.
+    #[derive(Debug, Clone, Copy)]
+    pub struct F(pub f64);
+
+    impl Serialize for F {
+        fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+            match self.0 {
+                v if v.is_finite() => s.serialize_f64(v),
+                v if v.is_nan() => s.serialize_str("NaN"),
+                v if v > 0.0 => s.serialize_str("inf"),
+                _ => s.serialize_str("-inf"),
+            }
+        }
+    }
+
+    impl<'de> Deserialize<'de> for F {
+        fn deserialize<D: Deserializer<'de>>(d: D) -> Result<F, D::Error> {
+            struct V;
+            impl Visitor<'_> for V {
+                type Value = F;
+                fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                    f.write_str("a number, \"NaN\", \"inf\" or \"-inf\"")
+                }
+                fn visit_f64<E: de::Error>(self, v: f64) -> Result<F, E> {
+                    Ok(F(v))
+                }
+                fn visit_i64<E: de::Error>(self, v: i64) -> Result<F, E> {
+                    Ok(F(v as f64))
+                }
+                fn visit_u64<E: de::Error>(self, v: u64) -> Result<F, E> {
+                    Ok(F(v as f64))
+                }
+                fn visit_str<E: de::Error>(self, v: &str) -> Result<F, E> {
+                    match v {
+                        "NaN" => Ok(F(f64::NAN)),
+                        "inf" => Ok(F(f64::INFINITY)),
+                        "-inf" => Ok(F(f64::NEG_INFINITY)),
+                        _ => Err(E::invalid_value(de::Unexpected::Str(v), &self)),
+                    }
+                }
+            }
+            d.deserialize_any(V)
+        }
+    }
+
+    /// Equal as recorded: NaN matches NaN (a replayed NaN command is the recorded one).
+    pub fn same(a: &[f64], b: &[f64]) -> bool {
+        a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x == y || (x.is_nan() && y.is_nan()))
+    }
+
+    /// `#[serde(with = "floats::scalar")]` for an `f64`.
+    pub mod scalar {
+        use super::*;
+        pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+            F(*v).serialize(s)
+        }
+        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+            F::deserialize(d).map(|f| f.0)
+        }
+    }
+
+    /// `#[serde(with = "floats::vec")]` for a `Vec<f64>`.
+    pub mod vec {
+        use super::*;
+        pub fn serialize<S: Serializer>(v: &[f64], s: S) -> Result<S::Ok, S::Error> {
+            s.collect_seq(v.iter().map(|x| F(*x)))
+        }
+        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+            Ok(Vec::<F>::deserialize(d)?.into_iter().map(|f| f.0).collect())
+        }
+    }
+
+    /// `#[serde(with = "floats::array")]` for an `[f64; N]`.
+    pub mod array {
+        use super::*;
+        pub fn serialize<S: Serializer, const N: usize>(v: &[f64; N], s: S) -> Result<S::Ok, S::Error> {
+            s.collect_seq(v.iter().map(|x| F(*x)))
+        }
+        pub fn deserialize<'de, D: Deserializer<'de>, const N: usize>(d: D) -> Result<[f64; N], D::Error> {
+            let v = super::vec::deserialize(d)?;
+            let n = v.len();
+            v.try_into().map_err(|_| de::Error::invalid_length(n, &format!("{N} numbers").as_str()))
+        }
+    }
+}
+
 /// A stamp in integer nanoseconds, as file formats keep time.
 pub fn stamp_ns(t_s: f64) -> u64 {
     (t_s.max(0.0) * 1e9).round() as u64
@@ -34,8 +129,10 @@ pub fn stamp_ns(t_s: f64) -> u64 {
 /// `Isometry3` bit for bit.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Pose {
+    #[serde(with = "floats::array")]
     pub translation_m: [f64; 3],
     /// Unit quaternion, (x, y, z, w).
+    #[serde(with = "floats::array")]
     pub rotation_xyzw: [f64; 4],
 }
 
@@ -60,6 +157,7 @@ impl Pose {
 /// A reading's stamp.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct StampRec {
+    #[serde(with = "floats::scalar")]
     pub t_s: f64,
     pub seq: u64,
 }
@@ -86,9 +184,19 @@ pub enum Call {
     Jacobian,
     ProbeJacobian,
     ExternalWrench,
-    MoveToPose { t_base_probe: Pose },
-    ServoTwist { linear_m_s: [f64; 3], angular_rad_s: [f64; 3] },
-    ServoJointVelocities { qd: Vec<f64> },
+    MoveToPose {
+        t_base_probe: Pose,
+    },
+    ServoTwist {
+        #[serde(with = "floats::array")]
+        linear_m_s: [f64; 3],
+        #[serde(with = "floats::array")]
+        angular_rad_s: [f64; 3],
+    },
+    ServoJointVelocities {
+        #[serde(with = "floats::vec")]
+        qd: Vec<f64>,
+    },
     Hold,
     LatestBmode,
     LatestDoppler,
@@ -99,6 +207,22 @@ pub enum Call {
 }
 
 impl Call {
+    /// The same call as recorded: `==`, except that NaN arguments match NaN.
+    pub fn same_as(&self, other: &Call) -> bool {
+        use floats::same;
+        match (self, other) {
+            (Call::MoveToPose { t_base_probe: a }, Call::MoveToPose { t_base_probe: b }) => {
+                same(&a.translation_m, &b.translation_m) && same(&a.rotation_xyzw, &b.rotation_xyzw)
+            }
+            (
+                Call::ServoTwist { linear_m_s: la, angular_rad_s: wa },
+                Call::ServoTwist { linear_m_s: lb, angular_rad_s: wb },
+            ) => same(la, lb) && same(wa, wb),
+            (Call::ServoJointVelocities { qd: a }, Call::ServoJointVelocities { qd: b }) => same(a, b),
+            _ => self == other,
+        }
+    }
+
     /// Commands change the world; the rest are readings.
     pub fn is_command(&self) -> bool {
         matches!(
@@ -123,12 +247,34 @@ impl Call {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "error", rename_all = "snake_case")]
 pub enum RecordedError {
-    Silent { device: String, last_s: f64, silent_for_s: f64 },
-    NonFinite { device: String, what: String },
-    LimitViolation { device: String, joint: Option<usize>, detail: String },
-    Unreachable { device: String, detail: String },
-    InvalidCommand { device: String, detail: String },
-    NotAvailable { device: String, what: String },
+    Silent {
+        device: String,
+        #[serde(with = "floats::scalar")]
+        last_s: f64,
+        #[serde(with = "floats::scalar")]
+        silent_for_s: f64,
+    },
+    NonFinite {
+        device: String,
+        what: String,
+    },
+    LimitViolation {
+        device: String,
+        joint: Option<usize>,
+        detail: String,
+    },
+    Unreachable {
+        device: String,
+        detail: String,
+    },
+    InvalidCommand {
+        device: String,
+        detail: String,
+    },
+    NotAvailable {
+        device: String,
+        what: String,
+    },
 }
 
 impl From<&DriverError> for RecordedError {
@@ -199,6 +345,7 @@ fn intern(s: &str) -> &'static str {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct JointsRec {
     pub stamp: StampRec,
+    #[serde(with = "floats::vec")]
     pub q: Vec<f64>,
 }
 
@@ -206,26 +353,32 @@ pub struct JointsRec {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MatrixRec {
     pub ncols: usize,
+    #[serde(with = "floats::vec")]
     pub column_major: Vec<f64>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct WrenchRec {
     pub stamp: StampRec,
+    #[serde(with = "floats::array")]
     pub force_n: [f64; 3],
+    #[serde(with = "floats::array")]
     pub torque_nm: [f64; 3],
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct FsrRec {
     pub stamp: StampRec,
+    #[serde(with = "floats::scalar")]
     pub force_n: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ImuRec {
     pub stamp: StampRec,
+    #[serde(with = "floats::array")]
     pub gravity_probe_m_s2: [f64; 3],
+    #[serde(with = "floats::array")]
     pub angular_rate_probe_rad_s: [f64; 3],
 }
 
@@ -237,6 +390,7 @@ pub struct FrameRec {
     pub width: u32,
     pub height: u32,
     pub channels: u8,
+    #[serde(with = "floats::array")]
     pub spacing_m: [f64; 2],
     #[serde(skip)]
     pub image: Option<Arc<Image>>,
@@ -781,7 +935,7 @@ impl ReplayDrivers {
             return None;
         }
         match self.events.get(self.cursor) {
-            Some(e) if e.tick == self.tick && e.call == call => {
+            Some(e) if e.tick == self.tick && e.call.same_as(&call) => {
                 self.cursor += 1;
                 Some(e.reply.clone())
             }
@@ -1056,6 +1210,46 @@ mod tests {
         assert_eq!(replay.divergence(), None);
         assert_eq!(replay.remaining(), 0);
         assert_eq!(live, replayed);
+    }
+
+    /// NaN and infinite command arguments survive JSON (as strings, not
+    /// null) and a replay making the same call matches them.
+    #[test]
+    fn non_finite_call_arguments_round_trip_and_replay_as_recorded() {
+        let nan_twist = Twist { linear: Vector3::new(f64::NAN, 0.0, 0.001), angular: Vector3::zeros() };
+        let qd = [f64::INFINITY, f64::NEG_INFINITY, -0.0, 0.5, f64::NAN, 0.0, 1e-300];
+        let calls = |d: &mut dyn Drivers| {
+            let arm = d.arm().expect("an arm");
+            let replies =
+                (format!("{:?}", arm.servo_twist(nan_twist)), format!("{:?}", arm.servo_joint_velocities(&qd)));
+            d.step(1e-3);
+            replies
+        };
+        let mut rec = RecordingDrivers::new(world());
+        let live = calls(&mut rec);
+        let events = std::mem::take(&mut rec.log().borrow_mut().events);
+        let text = serde_json::to_string(&events).expect("serializes");
+        assert!(text.contains(r#""NaN""#) && text.contains(r#""-inf""#) && !text.contains("null"), "{text}");
+        let back: Vec<DriverEvent> = serde_json::from_str(&text).expect("parses");
+        assert_eq!(back.len(), events.len());
+        for (a, b) in events.iter().zip(&back) {
+            assert!(a.call.same_as(&b.call), "{:?} vs {:?}", a.call, b.call);
+        }
+        match &back[1].call {
+            Call::ServoJointVelocities { qd: got } => {
+                let bits = |v: &[f64]| v.iter().map(|x| if x.is_nan() { 0 } else { x.to_bits() }).collect::<Vec<_>>();
+                assert_eq!(bits(got), bits(&qd), "every value, -0.0 and infinities included");
+            }
+            other => panic!("expected the joint velocities, got {other:?}"),
+        }
+        let mut replay = ReplayDrivers::new(rec.description().clone(), back.clone());
+        assert_eq!(calls(&mut replay), live);
+        assert_eq!(replay.divergence(), None);
+        // Another value where NaN was recorded is a divergence.
+        let mut replay = ReplayDrivers::new(rec.description().clone(), back);
+        let finite = Twist { linear: Vector3::new(0.0, 0.0, 0.001), angular: Vector3::zeros() };
+        assert!(replay.arm().expect("an arm").servo_twist(finite).is_err());
+        assert!(replay.divergence().is_some());
     }
 
     #[test]
