@@ -4,7 +4,7 @@
 //!
 //! Prints the tick loop's time per tick both ways, the recorder's share of
 //! the loop (driver-call logging, the per-tick snapshot handed to the writer
-//! thread), how long the writer thread (JSON, base64, zstd, file writes)
+//! thread), how long the writer thread (JSON, protobuf images, zstd, file writes)
 //! took to catch up after the loop, the file size per simulated minute and
 //! the write throughput.
 //!
@@ -70,8 +70,8 @@ fn run_once(root: &Path, scan: &str, mode: Mode) -> Run {
                 max_time_s: 3600.0,
                 overrides: &overrides,
             };
-            let paths = procedure.tree.meta.iter().map(|m| m.path.clone()).collect();
-            let r = recording::Recorder::create(file, &info, recording.description(), paths).expect("recorder");
+            let r =
+                recording::Recorder::create(file, &info, recording.description(), &procedure.tree).expect("recorder");
             (Rig::new(Box::new(recording)), Some((log, Some(r))))
         }
         Mode::Plain => (Rig::new(Box::new(world)), None),
@@ -88,15 +88,12 @@ fn run_once(root: &Path, scan: &str, mode: Mode) -> Run {
         step_time += t0.elapsed();
         if let Some((log, r)) = &mut rec {
             let t1 = Instant::now();
-            let calls = {
-                let mut l = log.borrow_mut();
-                l.enabled = false;
-                let capacity = l.events.len();
-                std::mem::replace(&mut l.events, Vec::with_capacity(capacity))
-            };
+            let mut l = log.borrow_mut();
+            l.enabled = false;
             let tick = runner.tick - 1;
-            if let Some(r) = r {
-                r.tick(&runner, tick, tick as f64 * period, calls).expect("recorder tick");
+            match r {
+                Some(r) => r.tick(&runner, tick, tick as f64 * period, &mut l.events).expect("recorder tick"),
+                None => l.events.clear(),
             }
             recorder_time += t1.elapsed();
         }
@@ -123,6 +120,21 @@ fn us_per_tick(d: Duration, ticks: u64) -> f64 {
     d.as_secs_f64() * 1e6 / ticks.max(1) as f64
 }
 
+/// min, median and max of `v`.
+fn spread(mut v: Vec<f64>) -> (f64, f64, f64) {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n == 0 {
+        return (f64::NAN, f64::NAN, f64::NAN);
+    }
+    let median = if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) };
+    (v[0], median, v[n - 1])
+}
+
+fn fmt_spread((lo, mid, hi): (f64, f64, f64), unit: &str) -> String {
+    format!("min {lo:.1}{unit}, median {mid:.1}{unit}, max {hi:.1}{unit}")
+}
+
 fn main() {
     // `cargo bench` passes --bench; `cargo test --benches` does not: then run nothing heavy.
     if !std::env::args().any(|a| a == "--bench") {
@@ -130,8 +142,8 @@ fn main() {
     }
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let scan = std::env::var("RECORD_BENCH_SCAN").unwrap_or_else(|_| "50mm".into());
+    let rounds: usize = std::env::var("RECORD_BENCH_ROUNDS").ok().and_then(|r| r.parse().ok()).unwrap_or(3).max(1);
     let out = std::env::temp_dir().join(format!("sonotree_record_bench_{}.mcap", std::process::id()));
-    let rounds = 3;
     let (mut plain, mut logged, mut recorded): (Vec<Run>, Vec<Run>, Vec<Run>) = (vec![], vec![], vec![]);
     for _ in 0..rounds {
         plain.push(run_once(&root, &scan, Mode::Plain));
@@ -139,54 +151,68 @@ fn main() {
         recorded.push(run_once(&root, &scan, Mode::File(&out)));
     }
     let _ = std::fs::remove_file(&out);
-    let best = |v: &[Run]| v.iter().min_by_key(|r| r.loop_time).map(|r| (r.ticks, r.sim_s, r.loop_time, r.step_time));
-    let (Some((ticks, sim_s, plain_loop, plain_step)), Some((rticks, _, rec_loop, rec_step))) =
-        (best(&plain), best(&recorded))
-    else {
-        return;
+    let per_tick = |v: &[Run], f: &dyn Fn(&Run) -> Duration| v.iter().map(|r| us_per_tick(f(r), r.ticks)).collect();
+    let loop_us = |v: &[Run]| -> Vec<f64> { per_tick(v, &|r| r.loop_time) };
+    let (plain_s, logged_s, rec_s) = (spread(loop_us(&plain)), spread(loop_us(&logged)), spread(loop_us(&recorded)));
+    let total_s = spread(per_tick(&recorded, &|r| r.loop_time + r.drain_time));
+    let (plain_us, rec_us) = (plain_s.0, rec_s.0);
+    // Each round runs plain, logged, recorded back to back: the ratio within a round cancels slow drifts.
+    let paired = |v: &[Run]| -> Vec<f64> {
+        plain
+            .iter()
+            .zip(v)
+            .map(|(p, r)| {
+                let (p, r) = (us_per_tick(p.loop_time, p.ticks), us_per_tick(r.loop_time, r.ticks));
+                100.0 * (r - p) / p
+            })
+            .collect()
     };
-    let rec_best = recorded.iter().min_by_key(|r| r.loop_time).expect("at least one round");
-    let plain_us = us_per_tick(plain_loop, ticks);
-    let rec_us = us_per_tick(rec_loop, rticks);
-    let recorder_us = us_per_tick(rec_best.recorder_time, rec_best.ticks);
+    let Some(rec_best) = recorded.iter().min_by_key(|r| r.loop_time) else { return };
+    let (ticks, sim_s) = (rec_best.ticks, rec_best.sim_s);
+    let pct = |x: f64| 100.0 * (x - plain_us) / plain_us;
+    println!(
+        "femoral Doppler scan, scan_length {scan}: {ticks} ticks at 1 kHz, {sim_s:.1} s simulated, {rounds} rounds"
+    );
+    println!(
+        "tick loop without recording: best {plain_us:.1} us/tick ({}; runner.step {:.1} us/tick)",
+        fmt_spread(plain_s, ""),
+        spread(per_tick(&plain, &|r| r.step_time)).0
+    );
+    println!(
+        "tick loop with recording:    best {rec_us:.1} us/tick ({:+.1}%) ({}; runner.step with call logging {:.1} us/tick)",
+        pct(rec_us),
+        fmt_spread(rec_s, ""),
+        spread(per_tick(&recorded, &|r| r.step_time)).0
+    );
+    println!(
+        "tick loop logging driver calls only: best {:.1} us/tick ({:+.1}%) ({})",
+        logged_s.0,
+        pct(logged_s.0),
+        fmt_spread(logged_s, "")
+    );
+    println!("recording against plain, paired by round: {}", fmt_spread(spread(paired(&recorded)), "%"));
+    println!("call logging against plain, paired by round: {}", fmt_spread(spread(paired(&logged)), "%"));
+    println!(
+        "recorder in the tick loop (snapshot, hand-over): {}",
+        fmt_spread(spread(per_tick(&recorded, &|r| r.recorder_time)), " us/tick")
+    );
+    println!(
+        "writer thread: finished {} s after the loop; loop + drain best {:.1} us/tick ({:+.1}% against the best unrecorded loop) ({})",
+        fmt_spread(spread(recorded.iter().map(|r| r.drain_time.as_secs_f64()).collect()), ""),
+        total_s.0,
+        pct(total_s.0),
+        fmt_spread(total_s, "")
+    );
     let mb = rec_best.file_bytes as f64 / 1e6;
-    let total = rec_best.loop_time + rec_best.drain_time;
-    println!(
-        "femoral Doppler scan, scan_length {scan}: {ticks} ticks at 1 kHz, {sim_s:.1} s simulated, best of {rounds}"
+    let throughput = spread(
+        recorded
+            .iter()
+            .map(|r| r.file_bytes as f64 / 1e6 / (r.loop_time + r.drain_time).as_secs_f64().max(1e-9))
+            .collect(),
     );
     println!(
-        "tick loop without recording: {plain_us:.1} us/tick (runner.step {:.1} us/tick)",
-        us_per_tick(plain_step, ticks)
-    );
-    println!(
-        "tick loop with recording:    {rec_us:.1} us/tick (runner.step with call logging {:.1} us/tick)",
-        us_per_tick(rec_step, rticks)
-    );
-    if let Some((lticks, _, log_loop, _)) = best(&logged) {
-        let log_us = us_per_tick(log_loop, lticks);
-        println!(
-            "tick loop logging driver calls only: {log_us:.1} us/tick ({:+.1}%)",
-            100.0 * (log_us - plain_us) / plain_us
-        );
-    }
-    println!(
-        "recorder in the tick loop (snapshot, hand-over): {recorder_us:.2} us/tick = {:.1}% of the unrecorded tick loop",
-        100.0 * recorder_us / plain_us
-    );
-    println!(
-        "tick loop difference: {:+.1} us/tick ({:+.1}%)",
-        rec_us - plain_us,
-        100.0 * (rec_us - plain_us) / plain_us
-    );
-    println!(
-        "writer thread: finished {:.2} s after the loop; loop + drain {:.1} us/tick ({:+.1}% against the unrecorded loop)",
-        rec_best.drain_time.as_secs_f64(),
-        us_per_tick(total, rticks),
-        100.0 * (us_per_tick(total, rticks) - plain_us) / plain_us
-    );
-    println!(
-        "file: {mb:.1} MB = {:.0} MB per simulated minute; write throughput {:.0} MB/s of file over the recording's wall time",
-        mb * 60.0 / rec_best.sim_s.max(1e-9),
-        mb / total.as_secs_f64().max(1e-9)
+        "file: {mb:.1} MB = {:.0} MB per simulated minute; write throughput over the recording's wall time: {}",
+        mb * 60.0 / sim_s.max(1e-9),
+        fmt_spread(throughput, " MB/s")
     );
 }

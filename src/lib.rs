@@ -8,6 +8,7 @@ pub mod graph;
 pub mod mcapfile;
 pub mod metrics;
 pub mod plot;
+pub mod rawimage;
 pub mod recording;
 pub mod replay;
 pub mod report;

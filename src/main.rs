@@ -398,20 +398,17 @@ impl Recording {
 
     /// Write the tick the runner just ran. A recording that fails stops; the procedure does not.
     fn end(&mut self, runner: &Runner<Rig>) {
-        let calls = {
-            let mut log = self.log.borrow_mut();
-            log.enabled = false;
-            // The next tick makes about as many calls: one allocation, not a growing vector.
-            let capacity = log.events.len();
-            std::mem::replace(&mut log.events, Vec::with_capacity(capacity))
-        };
+        let mut log = self.log.borrow_mut();
+        log.enabled = false;
         let tick = runner.tick.saturating_sub(1);
         if let Some(r) = &mut self.recorder
-            && let Err(e) = r.tick(runner, tick, tick as f64 * runner.period, calls)
+            && let Err(e) = r.tick(runner, tick, tick as f64 * runner.period, &mut log.events)
         {
             eprintln!("--record {}: {e}; recording stopped", self.path.display());
             self.recorder = None;
         }
+        // What the recorder did not take (it stopped) is dropped.
+        log.events.clear();
     }
 }
 
@@ -479,8 +476,7 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
                 max_time_s: max_time,
                 overrides: &overrides,
             };
-            let paths = procedure.tree.meta.iter().map(|m| m.path.clone()).collect();
-            let recorder = match recording::Recorder::create(&path, &info, recording.description(), paths) {
+            let recorder = match recording::Recorder::create(&path, &info, recording.description(), &procedure.tree) {
                 Ok(r) => r,
                 Err(e) => {
                     eprintln!("--record {}: {e}", path.display());

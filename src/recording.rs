@@ -2,15 +2,16 @@
 //! and the mcap Python package open without configuration, and that
 //! `sonotree replay` drives the same procedure from.
 //!
-//! Every channel is JSON with a JSON Schema; images, transforms and logs use
-//! the Foxglove well-known schemas. Chunks are zstd-compressed, closed at
-//! 1 MiB and at every simulated second, and flushed to the file then, so a
-//! killed run leaves every message up to the last complete chunk readable.
+//! Images are protobuf foxglove.RawImage (raw pixels); every other channel
+//! is JSON with a JSON Schema, transforms and logs in the Foxglove
+//! well-known schemas. Chunks are zstd-compressed, closed at 1 MiB and at
+//! every simulated second, and flushed to the file then, so a killed run
+//! leaves every message up to the last complete chunk readable.
 //!
-//! The tick loop only snapshots what changed (status transitions, the
-//! blackboard after a write, new events, the tick's driver calls, frames by
-//! `Arc`) and hands it to a writer thread, which encodes, compresses and
-//! writes; so recording costs the loop microseconds, not the encoding.
+//! The tick loop only moves what changed (status transitions, the
+//! blackboard entries written, new events, the tick's driver calls, frames
+//! by `Arc`) into a batch that a writer thread encodes, compresses and
+//! writes; batches are reused, so the loop allocates nothing for them.
 
 use std::borrow::Cow;
 use std::collections::BTreeMap;
@@ -20,21 +21,26 @@ use std::path::Path;
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;
 
-use base64::Engine as _;
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Attachment, Compression, WriteOptions, Writer};
 use serde_json::{Value as Json, json};
 use sonotree_drivers::record::{Call, DriverEvent, FrameRec, Reply, RigDescription};
 use sonotree_engine::event::{Event, EventKind};
 use sonotree_engine::run::Runner;
-use sonotree_engine::tree::NodeStatus;
+use sonotree_engine::tree::{NodeStatus, Tree};
 use sonotree_engine::value::Value;
 use sonotree_skills::Rig;
+
+use crate::rawimage::{self, RawImage};
 
 /// Chunk size at which a chunk is closed regardless of time.
 pub const CHUNK_SIZE_BYTES: u64 = 1 << 20;
 /// Simulated time after which the open chunk is closed and flushed.
 pub const FLUSH_EVERY_S: f64 = 1.0;
+/// Ticks handed to the writer at once: one wake-up of the writer thread per
+/// batch instead of per tick (32 ms at 1 kHz; a batch is also handed over
+/// whenever a flush is due, so the crash guarantee keeps its timing).
+pub const BATCH_TICKS: usize = 32;
 /// Ticks the writer may fall behind before the tick loop waits for it
 /// (10 s at 1 kHz: a stalled disk slows the run rather than eating memory).
 pub const QUEUE_TICKS: usize = 10_000;
@@ -94,20 +100,40 @@ struct Channels {
     report: u16,
 }
 
-/// What one tick changed, as the tick loop hands it to the writer thread.
-struct TickData {
+/// One tick of a batch: its entries in the batch's lists end at these offsets.
+struct TickSpan {
     tick: u64,
     t_s: f64,
+    transitions: usize,
+    blackboard: usize,
+    events: usize,
+    calls: usize,
+}
+
+/// What some ticks changed, as the tick loop hands it to the writer thread.
+#[derive(Default)]
+struct Batch {
+    ticks: Vec<TickSpan>,
     /// (node id, old, new).
-    transitions: Vec<(usize, NodeStatus, NodeStatus)>,
-    /// Every entry with a value, after a tick that wrote the blackboard.
-    blackboard: Option<Vec<(String, Value)>>,
+    transitions: Vec<(u32, NodeStatus, NodeStatus)>,
+    /// Blackboard entries written (slot, value).
+    blackboard: Vec<(u32, Value)>,
     events: Vec<Event>,
     calls: Vec<DriverEvent>,
 }
 
+impl Batch {
+    fn clear(&mut self) {
+        self.ticks.clear();
+        self.transitions.clear();
+        self.blackboard.clear();
+        self.events.clear();
+        self.calls.clear();
+    }
+}
+
 enum ToWriter {
-    Tick(Box<TickData>),
+    Ticks(Batch),
     Finish { t_s: f64, report: Json },
 }
 
@@ -115,6 +141,11 @@ enum ToWriter {
 pub struct Recorder {
     tx: Option<SyncSender<ToWriter>>,
     writer: Option<JoinHandle<Result<u64, String>>>,
+    /// Batches the writer is done with, to fill again.
+    spare: Receiver<Batch>,
+    batch: Batch,
+    /// Simulated time of the last hand-over at a due flush.
+    handed_flush_s: f64,
     prev_status: Vec<NodeStatus>,
     bb_writes: u64,
     events_seen: usize,
@@ -126,7 +157,9 @@ struct Sink {
     ch: Channels,
     seq: u32,
     paths: Vec<String>,
-    bb_prev: BTreeMap<String, String>,
+    bb_names: Vec<String>,
+    /// Each blackboard entry's last written text, by slot.
+    bb_prev: Vec<Option<String>>,
     last_flush_s: f64,
     last_seq: BTreeMap<(&'static str, usize), u64>,
     t_flange_probe: Option<Json>,
@@ -149,21 +182,6 @@ fn err_text<E: std::fmt::Display>(e: E) -> String {
 /// Schemas: the Foxglove ones as published in foxglove/schemas (JSON Schema flavour).
 fn time_schema() -> Json {
     json!({ "type": "object", "properties": { "sec": { "type": "integer", "minimum": 0 }, "nsec": { "type": "integer", "minimum": 0, "maximum": 999999999 } } })
-}
-
-fn raw_image_schema() -> Json {
-    json!({
-        "title": "foxglove.RawImage", "description": "A raw image", "type": "object",
-        "properties": {
-            "timestamp": time_schema(),
-            "frame_id": { "type": "string" },
-            "width": { "type": "integer", "minimum": 0 },
-            "height": { "type": "integer", "minimum": 0 },
-            "encoding": { "type": "string" },
-            "step": { "type": "integer", "minimum": 0 },
-            "data": { "type": "string", "contentEncoding": "base64" }
-        }
-    })
 }
 
 fn frame_transforms_schema() -> Json {
@@ -218,41 +236,79 @@ fn transform(t_s: f64, parent: &str, child: &str, (translation, rotation): (Json
 impl Recorder {
     /// Create the file, write the header, schemas, channels, metadata and
     /// the procedure as an attachment, and start the writer thread.
-    /// `paths` are the tree's node paths by id.
-    pub fn create(path: &Path, info: &RunInfo, rig: &RigDescription, paths: Vec<String>) -> Result<Recorder, String> {
-        let sink = Sink::create(path, info, rig, paths)?;
-        let (tx, rx) = sync_channel(QUEUE_TICKS);
-        let writer =
-            std::thread::Builder::new().name("sonotree-record".into()).spawn(move || sink.run(rx)).map_err(err_text)?;
-        Ok(Recorder { tx: Some(tx), writer: Some(writer), prev_status: vec![], bb_writes: 0, events_seen: 0 })
+    /// `tree` gives the node paths and blackboard names the file spells out.
+    pub fn create(path: &Path, info: &RunInfo, rig: &RigDescription, tree: &Tree<Rig>) -> Result<Recorder, String> {
+        let paths = tree.meta.iter().map(|m| m.path.clone()).collect();
+        let bb_names = tree.bb.names().map(String::from).collect();
+        let sink = Sink::create(path, info, rig, paths, bb_names)?;
+        let (tx, rx) = sync_channel(QUEUE_TICKS.div_ceil(BATCH_TICKS));
+        let (spare_tx, spare) = std::sync::mpsc::channel();
+        let writer = std::thread::Builder::new()
+            .name("sonotree-record".into())
+            .spawn(move || sink.run(rx, spare_tx))
+            .map_err(err_text)?;
+        Ok(Recorder {
+            tx: Some(tx),
+            writer: Some(writer),
+            spare,
+            batch: Batch::default(),
+            handed_flush_s: 0.0,
+            prev_status: vec![],
+            bb_writes: 0,
+            events_seen: 0,
+        })
     }
 
-    /// Hand tick `tick` (just run, at `t_s`) to the writer: status transitions,
-    /// the blackboard if written, new events, and `calls` (the tick's driver calls).
-    pub fn tick(&mut self, runner: &Runner<Rig>, tick: u64, t_s: f64, calls: Vec<DriverEvent>) -> Result<(), String> {
+    /// Record tick `tick` (just run, at `t_s`): status transitions, the
+    /// blackboard entries written, new events, and `calls` (the tick's driver
+    /// calls, moved out; the vector keeps its capacity for the next tick).
+    pub fn tick(
+        &mut self,
+        runner: &Runner<Rig>,
+        tick: u64,
+        t_s: f64,
+        calls: &mut Vec<DriverEvent>,
+    ) -> Result<(), String> {
         let tree = &runner.procedure.tree;
         if self.prev_status.len() != tree.len() {
             self.prev_status = vec![NodeStatus::Idle; tree.len()];
         }
-        let mut transitions = vec![];
-        for (id, s) in tree.statuses().enumerate() {
-            if self.prev_status[id] != s {
-                transitions.push((id, self.prev_status[id], s));
-                self.prev_status[id] = s;
+        let b = &mut self.batch;
+        let before = (b.transitions.len(), b.blackboard.len(), b.events.len(), b.calls.len());
+        for (id, (s, prev)) in tree.statuses().zip(self.prev_status.iter_mut()).enumerate() {
+            if *prev != s {
+                b.transitions.push((id as u32, *prev, s));
+                *prev = s;
             }
         }
-        let blackboard = (tree.bb.writes != self.bb_writes).then(|| {
+        if tree.bb.writes != self.bb_writes {
+            b.blackboard.extend(tree.bb.written_since(self.bb_writes).map(|(slot, v)| (slot.0, v.clone())));
             self.bb_writes = tree.bb.writes;
-            tree.bb.entries().map(|(k, v)| (k.to_string(), v.clone())).collect()
-        });
-        let events = runner.events.get(self.events_seen..).unwrap_or(&[]).to_vec();
-        self.events_seen = runner.events.len();
-        if transitions.is_empty() && blackboard.is_none() && events.is_empty() && calls.is_empty() {
-            return Ok(());
         }
-        let data = TickData { tick, t_s, transitions, blackboard, events, calls };
+        b.events.extend_from_slice(runner.events.get(self.events_seen..).unwrap_or(&[]));
+        self.events_seen = runner.events.len();
+        b.calls.append(calls);
+        let after = (b.transitions.len(), b.blackboard.len(), b.events.len(), b.calls.len());
+        if after != before {
+            let (transitions, blackboard, events, calls) = after;
+            b.ticks.push(TickSpan { tick, t_s, transitions, blackboard, events, calls });
+        }
+        let flush_due = t_s - self.handed_flush_s >= FLUSH_EVERY_S;
+        if flush_due {
+            self.handed_flush_s = t_s;
+        }
+        if b.ticks.len() >= BATCH_TICKS || (flush_due && !b.ticks.is_empty()) {
+            self.hand_over()?;
+        }
+        Ok(())
+    }
+
+    /// Send the batch to the writer and take a spare one to fill.
+    fn hand_over(&mut self) -> Result<(), String> {
+        let next = self.spare.try_recv().unwrap_or_default();
+        let batch = std::mem::replace(&mut self.batch, next);
         match &self.tx {
-            Some(tx) if tx.send(ToWriter::Tick(Box::new(data))).is_ok() => Ok(()),
+            Some(tx) if tx.send(ToWriter::Ticks(batch)).is_ok() => Ok(()),
             _ => Err(self.writer_error()),
         }
     }
@@ -270,6 +326,9 @@ impl Recorder {
     /// Write the report, the summary and the footer; waits for the writer.
     /// Returns the number of messages written.
     pub fn finish(mut self, t_s: f64, report: &Json) -> Result<u64, String> {
+        if !self.batch.ticks.is_empty() {
+            self.hand_over()?;
+        }
         let Some(tx) = self.tx.take() else { return Err(self.writer_error()) };
         let _ = tx.send(ToWriter::Finish { t_s, report: report.clone() });
         drop(tx);
@@ -281,8 +340,26 @@ impl Recorder {
     }
 }
 
+/// A recorder dropped without `finish` (an early return, a panic) still hands
+/// over what it holds; the writer then closes the file.
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        if let Some(tx) = &self.tx
+            && !self.batch.ticks.is_empty()
+        {
+            let _ = tx.send(ToWriter::Ticks(std::mem::take(&mut self.batch)));
+        }
+    }
+}
+
 impl Sink {
-    fn create(path: &Path, info: &RunInfo, rig: &RigDescription, paths: Vec<String>) -> Result<Sink, String> {
+    fn create(
+        path: &Path,
+        info: &RunInfo,
+        rig: &RigDescription,
+        paths: Vec<String>,
+        bb_names: Vec<String>,
+    ) -> Result<Sink, String> {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(err_text)?;
         }
@@ -296,6 +373,12 @@ impl Sink {
             .profile("")
             .library(format!("sonotree {}", env!("CARGO_PKG_VERSION")));
         let mut w = opts.create(BufWriter::new(file)).map_err(err_text)?;
+        let image_schema =
+            w.add_schema(rawimage::SCHEMA_NAME, "protobuf", &rawimage::descriptor_set()).map_err(err_text)?;
+        let mut add_image =
+            |topic: &str| w.add_channel(image_schema, topic, "protobuf", &BTreeMap::new()).map_err(err_text);
+        let (bmode, doppler, xplane) =
+            (add_image(topic::BMODE)?, add_image(topic::DOPPLER)?, add_image(topic::XPLANE)?);
         let mut add = |topic: &str, schema: Json| -> Result<u16, String> {
             let name = schema.get("title").and_then(Json::as_str).unwrap_or(topic).to_string();
             let data = serde_json::to_vec(&schema).map_err(err_text)?;
@@ -368,9 +451,9 @@ impl Sink {
                     json!({ "stamp_s": { "type": "number" }, "gravity_probe_m_s2": { "type": "array" }, "angular_rate_probe_rad_s": { "type": "array" } }),
                 ),
             )?,
-            bmode: add(topic::BMODE, raw_image_schema())?,
-            doppler: add(topic::DOPPLER, raw_image_schema())?,
-            xplane: add(topic::XPLANE, raw_image_schema())?,
+            bmode,
+            doppler,
+            xplane,
             tf: add(topic::TF, frame_transforms_schema())?,
             commands: add(
                 topic::COMMANDS,
@@ -413,7 +496,8 @@ impl Sink {
             ch,
             seq: 0,
             paths,
-            bb_prev: BTreeMap::new(),
+            bb_prev: vec![None; bb_names.len()],
+            bb_names,
             buf: Vec::with_capacity(1 << 16),
             last_flush_s: 0.0,
             last_seq: BTreeMap::new(),
@@ -432,11 +516,16 @@ impl Sink {
         Ok(r)
     }
 
-    /// Write ticks until the tick loop finishes (or goes away: then close the file as it is).
-    fn run(mut self, rx: Receiver<ToWriter>) -> Result<u64, String> {
+    /// Write ticks until the tick loop finishes (or goes away: then close
+    /// the file as it is); hand each batch back emptied through `spare`.
+    fn run(mut self, rx: Receiver<ToWriter>, spare: std::sync::mpsc::Sender<Batch>) -> Result<u64, String> {
         while let Ok(m) = rx.recv() {
             match m {
-                ToWriter::Tick(d) => self.tick(*d)?,
+                ToWriter::Ticks(mut b) => {
+                    self.batch(&b)?;
+                    b.clear();
+                    let _ = spare.send(b);
+                }
                 ToWriter::Finish { t_s, report } => {
                     self.put(self.ch.report, t_s, &report)?;
                     break;
@@ -465,33 +554,58 @@ impl Sink {
         Ok(())
     }
 
-    fn tick(&mut self, d: TickData) -> Result<(), String> {
-        let (tick, t_s) = (d.tick, d.t_s);
-        if !d.transitions.is_empty() {
-            let transitions: Vec<Json> = d
-                .transitions
+    fn batch(&mut self, b: &Batch) -> Result<(), String> {
+        let (mut transitions, mut blackboard, mut events, mut calls) = (0, 0, 0, 0);
+        for s in &b.ticks {
+            self.tick(
+                s.tick,
+                s.t_s,
+                b.transitions.get(transitions..s.transitions).unwrap_or(&[]),
+                b.blackboard.get(blackboard..s.blackboard).unwrap_or(&[]),
+                b.events.get(events..s.events).unwrap_or(&[]),
+                b.calls.get(calls..s.calls).unwrap_or(&[]),
+            )?;
+            (transitions, blackboard, events, calls) = (s.transitions, s.blackboard, s.events, s.calls);
+        }
+        Ok(())
+    }
+
+    fn tick(
+        &mut self,
+        tick: u64,
+        t_s: f64,
+        transitions: &[(u32, NodeStatus, NodeStatus)],
+        blackboard: &[(u32, Value)],
+        events: &[Event],
+        calls: &[DriverEvent],
+    ) -> Result<(), String> {
+        if !transitions.is_empty() {
+            let transitions: Vec<Json> = transitions
                 .iter()
                 .map(|&(id, old, new)| {
-                    let path = self.paths.get(id).map_or("?", String::as_str);
+                    let path = self.paths.get(id as usize).map_or("?", String::as_str);
                     json!({ "node": id, "path": path, "old": old.name(), "new": new.name() })
                 })
                 .collect();
             self.put(self.ch.status, t_s, &json!({ "tick": tick, "t_s": t_s, "transitions": transitions }))?;
         }
-        if let Some(entries) = d.blackboard {
-            for (k, v) in entries {
-                let text = v.to_string();
-                if self.bb_prev.get(&k) != Some(&text) {
-                    self.put(self.ch.blackboard, t_s, &json!({ "tick": tick, "key": k, "value": text }))?;
-                    self.bb_prev.insert(k, text);
-                }
+        for (slot, v) in blackboard {
+            let text = v.to_string();
+            let i = *slot as usize;
+            if self.bb_prev.len() <= i {
+                self.bb_prev.resize(i + 1, None);
+            }
+            if self.bb_prev[i].as_ref() != Some(&text) {
+                let key = self.bb_names.get(i).map_or("?", String::as_str);
+                self.put(self.ch.blackboard, t_s, &json!({ "tick": tick, "key": key, "value": text }))?;
+                self.bb_prev[i] = Some(text);
             }
         }
-        for e in &d.events {
+        for e in events {
             self.event(e)?;
         }
-        if !d.calls.is_empty() {
-            self.calls(tick, t_s, &d.calls)?;
+        if !calls.is_empty() {
+            self.calls(tick, t_s, calls)?;
         }
         if t_s - self.last_flush_s >= FLUSH_EVERY_S {
             self.last_flush_s = t_s;
@@ -539,29 +653,12 @@ impl Sink {
             return Ok(());
         }
         let Some(image) = &f.image else { return Ok(()) };
-        let encoding = if image.channels == 3 { "rgb8" } else { "mono8" };
-        let n = ns(f.stamp.t_s);
-        // Written by hand: serde_json would scan every base64 byte for escapes.
+        let frame_id = if index == 1 { "image_long" } else { "image" };
+        let msg =
+            RawImage::of(ns(f.stamp.t_s), frame_id, image.width, image.height, image.channels, image.data.clone());
         let mut buf = std::mem::take(&mut self.buf);
         buf.clear();
-        let head = format!(
-            r#"{{"timestamp":{{"sec":{},"nsec":{}}},"frame_id":"{}","width":{},"height":{},"encoding":"{encoding}","step":{},"data":""#,
-            n / 1_000_000_000,
-            n % 1_000_000_000,
-            if index == 1 { "image_long" } else { "image" },
-            image.width,
-            image.height,
-            image.width.saturating_mul(image.channels as u32),
-        );
-        buf.extend_from_slice(head.as_bytes());
-        let start = buf.len();
-        let b64_len = image.data.len().div_ceil(3) * 4;
-        buf.resize(start + b64_len, 0);
-        let written = base64::engine::general_purpose::STANDARD
-            .encode_slice(&image.data[..], &mut buf[start..])
-            .map_err(err_text)?;
-        buf.truncate(start + written);
-        buf.extend_from_slice(b"\"}");
+        prost::Message::encode(&msg, &mut buf).map_err(err_text)?;
         let r = self.put_bytes(channel, t_s, &buf);
         self.buf = buf;
         r

@@ -6,7 +6,6 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use base64::Engine as _;
 use serde::Deserialize;
 use sonotree_drivers::record::{Call, DriverEvent, ReplayDrivers, RigDescription};
 use sonotree_engine::limits::SiteLimits;
@@ -15,6 +14,7 @@ use sonotree_engine::{Procedure, load_str};
 use sonotree_skills::{Rig, registry};
 
 use crate::mcapfile;
+use crate::rawimage;
 use crate::recording::topic;
 
 #[derive(Deserialize)]
@@ -32,19 +32,6 @@ struct Transition {
 struct StatusMsg {
     tick: u64,
     transitions: Vec<Transition>,
-}
-
-#[derive(Deserialize)]
-struct Time {
-    sec: u64,
-    nsec: u64,
-}
-
-#[derive(Deserialize)]
-struct RawImage {
-    timestamp: Time,
-    frame_id: String,
-    data: String,
 }
 
 /// How a replay ended.
@@ -123,14 +110,16 @@ pub fn replay(buf: &[u8], args: &ReplayArgs) -> Result<Verdict, String> {
     for (t, call) in
         [(topic::BMODE, Call::LatestBmode), (topic::DOPPLER, Call::LatestDoppler), (topic::XPLANE, Call::LatestXplane)]
     {
+        if let Some(ch) = c.channels.values().find(|ch| ch.topic == t && ch.encoding != "protobuf") {
+            return Err(format!(
+                "{t} is encoded as {} (written by an older sonotree); this version replays protobuf images",
+                ch.encoding
+            ));
+        }
         for m in c.on(t) {
-            let img: RawImage = parse(t, &m.data)?;
-            let data = base64::engine::general_purpose::STANDARD
-                .decode(img.data.as_bytes())
-                .map_err(|e| format!("a {t} image does not decode: {e}"))?;
+            let img = rawimage::decode(&m.data).map_err(|e| format!("a {t} image does not decode: {e}"))?;
             let index = usize::from(img.frame_id == "image_long");
-            let ns = img.timestamp.sec.saturating_mul(1_000_000_000).saturating_add(img.timestamp.nsec);
-            drivers.attach_pixels(&call, index, ns, Arc::from(data));
+            drivers.attach_pixels(&call, index, img.stamp_ns(), Arc::from(&img.data[..]));
         }
     }
     let mut transitions: BTreeMap<u64, Vec<Transition>> = BTreeMap::new();

@@ -210,17 +210,20 @@ fn sigkill_leaves_every_message_up_to_the_last_chunk() {
     assert_eq!(o.status.code(), Some(0), "{}", text(&o));
 }
 
-/// The official Python reader (PyPI mcap 1.6) decodes every message, checks
-/// the CRCs and the summary. Skipped when it is not installed, unless
-/// SONOTREE_REQUIRE_PYTHON_MCAP=1 (as in CI).
+/// The official Python reader (PyPI mcap 1.6, with mcap-protobuf-support
+/// for the images) decodes every message, checks the CRCs and the summary.
+/// Skipped when it is not installed, unless SONOTREE_REQUIRE_PYTHON_MCAP=1 (as in CI).
 #[test]
 fn python_mcap_reads_the_recording() {
     let required = std::env::var("SONOTREE_REQUIRE_PYTHON_MCAP").is_ok_and(|v| v == "1");
-    let available =
-        Command::new("python3").args(["-c", "import mcap.reader"]).output().is_ok_and(|o| o.status.success());
+    let install = "pip install mcap==1.6.0 mcap-protobuf-support==0.6.0";
+    let available = Command::new("python3")
+        .args(["-c", "import mcap.reader, mcap_protobuf.decoder"])
+        .output()
+        .is_ok_and(|o| o.status.success());
     if !available {
-        assert!(!required, "SONOTREE_REQUIRE_PYTHON_MCAP=1 but python3 cannot import mcap (pip install mcap==1.6.0)");
-        eprintln!("skipped: python3 with the mcap package is not available (pip install mcap==1.6.0)");
+        assert!(!required, "SONOTREE_REQUIRE_PYTHON_MCAP=1 but python3 cannot import mcap and mcap_protobuf ({install})");
+        eprintln!("skipped: python3 with the mcap and mcap-protobuf-support packages is not available ({install})");
         return;
     }
     let contact = record("procedures/sim_contact_check.yaml", "python_contact.mcap", &[]);

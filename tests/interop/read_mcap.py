@@ -1,11 +1,13 @@
 #!/usr/bin/env python3
-"""Read a sonotree recording with the official mcap package (PyPI mcap 1.6):
-every channel has a schema, every message decodes as JSON, the chunk and
-data CRCs hold, and the summary's counts match what was read.
+"""Read a sonotree recording with the official mcap package (PyPI mcap 1.6)
+and Foxglove's protobuf decoder for it (PyPI mcap-protobuf-support): every
+channel has a schema, every message decodes against it (JSON against its
+JSON Schema's encoding, protobuf with the FileDescriptorSet in the file),
+images hold step * height pixel bytes, the chunk and data CRCs hold, and
+the summary's counts match what was read.
 
 Usage: read_mcap.py FILE.mcap [FILE.mcap ...]; exit 0 when every file passes.
 """
-import base64
 import json
 import sys
 import zlib
@@ -13,6 +15,7 @@ import zlib
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 from mcap.records import Chunk, DataEnd, Footer
+from mcap_protobuf.decoder import DecoderFactory
 
 EXPECTED = {"/tree/status", "/drivers/calls", "/drivers/rig", "/probe/bmode", "/tf", "/commands", "/report"}
 
@@ -26,22 +29,40 @@ def check(path):
         header = reader.get_header()
         assert header.library.startswith("sonotree"), header.library
         counts = {}
+        images = 0
+        factory = DecoderFactory()
+        decoders = {}
+
+        def decoder(schema, channel, message):
+            if schema.id not in decoders:
+                decoders[schema.id] = factory.decoder_for(channel.message_encoding, schema)
+            assert decoders[schema.id] is not None, f"{channel.topic}: no protobuf decoder"
+            return decoders[schema.id](message.data)
         for schema, channel, message in reader.iter_messages():
             assert schema is not None, f"{channel.topic}: no schema"
-            assert schema.encoding == "jsonschema", schema.encoding
-            json.loads(schema.data)
-            assert channel.message_encoding == "json", channel.message_encoding
-            obj = json.loads(message.data)
             if schema.name == "foxglove.RawImage":
-                pixels = base64.b64decode(obj["data"], validate=True)
-                assert len(pixels) == obj["step"] * obj["height"], "image size"
-                assert obj["encoding"] in ("mono8", "rgb8"), obj["encoding"]
+                # Foxglove's own schema, as protobuf: what its image panel reads without configuration.
+                assert (schema.encoding, channel.message_encoding) == ("protobuf", "protobuf"), channel.topic
+                img = decoder(schema, channel, message)
+                assert type(img).DESCRIPTOR.full_name == "foxglove.RawImage", type(img).DESCRIPTOR.full_name
+                assert img.encoding in ("mono8", "rgb8"), img.encoding
+                channels = 3 if img.encoding == "rgb8" else 1
+                assert img.step == img.width * channels, (img.step, img.width)
+                assert len(img.data) == img.step * img.height > 0, "image size"
+                assert img.HasField("timestamp") and img.frame_id in ("image", "image_long"), img.frame_id
+                images += 1
+            else:
+                assert schema.encoding == "jsonschema", schema.encoding
+                json.loads(schema.data)
+                assert channel.message_encoding == "json", channel.message_encoding
+                json.loads(message.data)
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
         total = sum(counts.values())
         assert total == summary.statistics.message_count, (total, summary.statistics.message_count)
         for cid, n in summary.statistics.channel_message_counts.items():
             topic = summary.channels[cid].topic
             assert counts.get(topic, 0) == n, (topic, counts.get(topic, 0), n)
+        assert images > 0, "no images"
         missing = EXPECTED - set(counts)
         assert not missing, f"channels without messages: {sorted(missing)}"
         attachments = {a.name: a for a in reader.iter_attachments()}
