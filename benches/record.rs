@@ -30,6 +30,10 @@ struct Run {
     recorder_time: Duration,
     /// Time from the end of the loop until the writer thread had written everything.
     drain_time: Duration,
+    /// CPU time of the loop's thread during the loop (robust to other processes taking turns on the cores).
+    loop_cpu: Option<Duration>,
+    /// CPU time of the process's other threads (the writer) during the run, when /proc tells.
+    writer_cpu: Option<Duration>,
     file_bytes: u64,
 }
 
@@ -39,6 +43,25 @@ enum Mode<'a> {
     Plain,
     LogOnly,
     File(&'a Path),
+}
+
+/// utime + stime of a /proc stat file (Linux; USER_HZ is 100 on the platforms we run on).
+fn cpu_time(path: &str) -> Option<Duration> {
+    let text = std::fs::read_to_string(path).ok()?;
+    let fields: Vec<&str> = text.get(text.rfind(')')? + 1..)?.split_whitespace().collect();
+    let ticks: u64 = fields.get(11)?.parse::<u64>().ok()? + fields.get(12)?.parse::<u64>().ok()?;
+    Some(Duration::from_millis(ticks * 10))
+}
+
+/// Run time of this thread in nanoseconds, from the scheduler's statistics (Linux).
+fn thread_run_time() -> Option<Duration> {
+    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    Some(Duration::from_nanos(text.split_whitespace().next()?.parse().ok()?))
+}
+
+/// CPU time of the whole process and of this thread.
+fn cpu_now() -> Option<(Duration, Duration)> {
+    Some((cpu_time("/proc/self/stat")?, cpu_time("/proc/thread-self/stat")?))
 }
 
 fn run_once(root: &Path, scan: &str, mode: Mode) -> Run {
@@ -78,6 +101,8 @@ fn run_once(root: &Path, scan: &str, mode: Mode) -> Run {
     };
     let mut runner = Runner::new(procedure, period);
     let (mut step_time, mut recorder_time) = (Duration::ZERO, Duration::ZERO);
+    let cpu_start = cpu_now();
+    let run_start = thread_run_time();
     let start = Instant::now();
     loop {
         if let Some((log, _)) = &rec {
@@ -103,17 +128,35 @@ fn run_once(root: &Path, scan: &str, mode: Mode) -> Run {
         rig.drivers.step(period);
     }
     let loop_time = start.elapsed();
+    let loop_cpu = match (run_start, thread_run_time()) {
+        (Some(a), Some(b)) => Some(b.saturating_sub(a)),
+        _ => None,
+    };
     let mut drain_time = Duration::ZERO;
     if let Some((_, Some(r))) = rec {
         let t1 = Instant::now();
         r.finish(runner.now(), &serde_json::json!({})).expect("finish");
         drain_time = t1.elapsed();
     }
+    let writer_cpu = match (cpu_start, cpu_now()) {
+        (Some((p0, t0)), Some((p1, t1))) => Some((p1.saturating_sub(p0)).saturating_sub(t1.saturating_sub(t0))),
+        _ => None,
+    };
     let file_bytes = match mode {
         Mode::File(f) => std::fs::metadata(f).map_or(0, |m| m.len()),
         _ => 0,
     };
-    Run { ticks: runner.tick, sim_s: runner.now(), loop_time, step_time, recorder_time, drain_time, file_bytes }
+    Run {
+        ticks: runner.tick,
+        sim_s: runner.now(),
+        loop_time,
+        step_time,
+        recorder_time,
+        drain_time,
+        loop_cpu,
+        writer_cpu,
+        file_bytes,
+    }
 }
 
 fn us_per_tick(d: Duration, ticks: u64) -> f64 {
@@ -191,6 +234,17 @@ fn main() {
         fmt_spread(logged_s, "")
     );
     println!("recording against plain, paired by round: {}", fmt_spread(spread(paired(&recorded)), "%"));
+    let cpu_us =
+        |v: &[Run]| -> Vec<f64> { v.iter().filter_map(|r| r.loop_cpu.map(|c| us_per_tick(c, r.ticks))).collect() };
+    let (plain_cpu, rec_cpu) = (spread(cpu_us(&plain)), spread(cpu_us(&recorded)));
+    if !plain_cpu.0.is_nan() && !rec_cpu.0.is_nan() {
+        println!(
+            "loop thread CPU time: without {} us/tick, with {} us/tick; best {:+.1}%",
+            fmt_spread(plain_cpu, ""),
+            fmt_spread(rec_cpu, ""),
+            100.0 * (rec_cpu.0 - plain_cpu.0) / plain_cpu.0
+        );
+    }
     println!("call logging against plain, paired by round: {}", fmt_spread(spread(paired(&logged)), "%"));
     println!(
         "recorder in the tick loop (snapshot, hand-over): {}",
@@ -203,6 +257,13 @@ fn main() {
         pct(total_s.0),
         fmt_spread(total_s, "")
     );
+    let writer_cpu: Vec<f64> = recorded
+        .iter()
+        .filter_map(|r| r.writer_cpu.map(|c| 100.0 * c.as_secs_f64() / r.loop_time.as_secs_f64().max(1e-9)))
+        .collect();
+    if !writer_cpu.is_empty() {
+        println!("writer thread CPU time against the loop's wall time: {}", fmt_spread(spread(writer_cpu), "%"));
+    }
     let mb = rec_best.file_bytes as f64 / 1e6;
     let throughput = spread(
         recorded

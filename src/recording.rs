@@ -24,7 +24,7 @@ use std::thread::JoinHandle;
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Attachment, Compression, WriteOptions, Writer};
 use serde_json::{Value as Json, json};
-use sonotree_drivers::record::{Call, DriverEvent, FrameRec, Reply, RigDescription};
+use sonotree_drivers::record::{Call, DriverEvent, FrameRec, Pose, Reply, RigDescription};
 use sonotree_engine::event::{Event, EventKind};
 use sonotree_engine::run::Runner;
 use sonotree_engine::tree::{NodeStatus, Tree};
@@ -162,8 +162,8 @@ struct Sink {
     bb_prev: Vec<Option<String>>,
     last_flush_s: f64,
     last_seq: BTreeMap<(&'static str, usize), u64>,
-    t_flange_probe: Option<Json>,
-    t_probe_image: Option<Json>,
+    t_flange_probe: Option<Pose>,
+    t_probe_image: Option<Pose>,
     buf: Vec<u8>,
     messages: u64,
 }
@@ -223,14 +223,105 @@ fn object_schema(title: &str, description: &str, properties: Json) -> Json {
     json!({ "title": title, "description": description, "type": "object", "properties": properties })
 }
 
-fn pose_json(p: &sonotree_drivers::record::Pose) -> (Json, Json) {
-    let [x, y, z] = p.translation_m;
-    let [qx, qy, qz, qw] = p.rotation_xyzw;
-    (json!({ "x": x, "y": y, "z": z }), json!({ "x": qx, "y": qy, "z": qz, "w": qw }))
-}
+/// The messages written every tick, serialized straight from these structs
+/// (building `json!` maps cost the writer allocations per field).
+mod msg {
+    use serde::Serialize;
+    use sonotree_drivers::record::{Call, Pose};
 
-fn transform(t_s: f64, parent: &str, child: &str, (translation, rotation): (Json, Json)) -> Json {
-    json!({ "timestamp": stamp(t_s), "parent_frame_id": parent, "child_frame_id": child, "translation": translation, "rotation": rotation })
+    #[derive(Serialize)]
+    pub struct Time {
+        pub sec: u64,
+        pub nsec: u64,
+    }
+
+    impl Time {
+        pub fn at(t_s: f64) -> Time {
+            let n = super::ns(t_s);
+            Time { sec: n / 1_000_000_000, nsec: n % 1_000_000_000 }
+        }
+    }
+
+    #[derive(Serialize)]
+    pub struct Vector3 {
+        pub x: f64,
+        pub y: f64,
+        pub z: f64,
+    }
+
+    #[derive(Serialize)]
+    pub struct Quaternion {
+        pub x: f64,
+        pub y: f64,
+        pub z: f64,
+        pub w: f64,
+    }
+
+    /// foxglove.FrameTransform.
+    #[derive(Serialize)]
+    pub struct Transform<'a> {
+        pub timestamp: Time,
+        pub parent_frame_id: &'a str,
+        pub child_frame_id: &'a str,
+        pub translation: Vector3,
+        pub rotation: Quaternion,
+    }
+
+    impl Transform<'_> {
+        pub fn new<'a>(t_s: f64, parent: &'a str, child: &'a str, p: &Pose) -> Transform<'a> {
+            let [x, y, z] = p.translation_m;
+            let [qx, qy, qz, qw] = p.rotation_xyzw;
+            Transform {
+                timestamp: Time::at(t_s),
+                parent_frame_id: parent,
+                child_frame_id: child,
+                translation: Vector3 { x, y, z },
+                rotation: Quaternion { x: qx, y: qy, z: qz, w: qw },
+            }
+        }
+    }
+
+    /// foxglove.FrameTransforms.
+    #[derive(Serialize)]
+    pub struct Transforms<'a> {
+        pub transforms: &'a [Transform<'a>],
+    }
+
+    #[derive(Serialize)]
+    pub struct Command<'a> {
+        pub tick: u64,
+        pub command: &'a Call,
+        pub result: &'a str,
+    }
+
+    #[derive(Serialize)]
+    pub struct Arm<'a> {
+        pub stamp_s: f64,
+        pub seq: u64,
+        pub q: &'a [f64],
+    }
+
+    #[derive(Serialize)]
+    pub struct Wrench<'a> {
+        pub source: &'a str,
+        pub stamp_s: f64,
+        pub seq: u64,
+        pub force_n: [f64; 3],
+        pub torque_nm: [f64; 3],
+    }
+
+    #[derive(Serialize)]
+    pub struct Fsr {
+        pub stamp_s: f64,
+        pub force_n: f64,
+    }
+
+    #[derive(Serialize)]
+    pub struct Imu {
+        pub stamp_s: f64,
+        pub gravity_probe_m_s2: [f64; 3],
+        pub angular_rate_probe_rad_s: [f64; 3],
+    }
 }
 
 impl Recorder {
@@ -506,11 +597,10 @@ impl Sink {
             messages: 0,
         };
         if let Some(a) = &rig.arm {
-            r.t_flange_probe = Some(transform(0.0, "flange", "probe", pose_json(&a.t_flange_probe)));
+            r.t_flange_probe = Some(a.t_flange_probe);
         }
         if let Some(p) = &rig.probe {
-            let t = sonotree_drivers::record::Pose::from_isometry(&p.geometry().t_probe_image());
-            r.t_probe_image = Some(transform(0.0, "probe", "image", pose_json(&t)));
+            r.t_probe_image = Some(Pose::from_isometry(&p.geometry().t_probe_image()));
         }
         r.put(ch.rig, 0.0, &serde_json::to_value(rig).map_err(err_text)?)?;
         Ok(r)
@@ -675,27 +765,33 @@ impl Sink {
         for e in calls {
             match (&e.call, &e.reply) {
                 (c, r) if c.is_command() => {
-                    let result = r.error().map_or("ok".to_string(), |e| format!("{e:?}"));
-                    self.put(self.ch.commands, t_s, &json!({ "tick": tick, "command": c, "result": result }))?;
+                    let result = r.error().map(|e| format!("{e:?}"));
+                    let result = result.as_deref().unwrap_or("ok");
+                    self.put(self.ch.commands, t_s, &msg::Command { tick, command: c, result })?;
                 }
                 (_, Reply::Joints(Ok(j))) if self.is_new("joints", 0, j.stamp.seq) => {
-                    self.put(self.ch.arm, t_s, &json!({ "stamp_s": j.stamp.t_s, "seq": j.stamp.seq, "q": j.q }))?;
+                    self.put(self.ch.arm, t_s, &msg::Arm { stamp_s: j.stamp.t_s, seq: j.stamp.seq, q: &j.q })?;
                 }
                 (Call::TBaseFlange, Reply::Pose(Ok(p))) => pose = Some(("flange", *p)),
                 (Call::TBaseProbe, Reply::Pose(Ok(p))) if pose.is_none() => pose = Some(("probe", *p)),
                 (c, Reply::Wrench(Ok(w))) => {
                     let source = if *c == Call::Wrench { "force_sensor" } else { "arm_estimate" };
                     if self.is_new(if *c == Call::Wrench { "wrench" } else { "ext_wrench" }, 0, w.stamp.seq) {
-                        let msg = json!({ "source": source, "stamp_s": w.stamp.t_s, "seq": w.stamp.seq, "force_n": w.force_n, "torque_nm": w.torque_nm });
-                        self.put(self.ch.wrench, t_s, &msg)?;
+                        let (stamp_s, seq) = (w.stamp.t_s, w.stamp.seq);
+                        let m = msg::Wrench { source, stamp_s, seq, force_n: w.force_n, torque_nm: w.torque_nm };
+                        self.put(self.ch.wrench, t_s, &m)?;
                     }
                 }
                 (_, Reply::Fsr(Ok(f))) if self.is_new("fsr", 0, f.stamp.seq) => {
-                    self.put(self.ch.fsr, t_s, &json!({ "stamp_s": f.stamp.t_s, "force_n": f.force_n }))?;
+                    self.put(self.ch.fsr, t_s, &msg::Fsr { stamp_s: f.stamp.t_s, force_n: f.force_n })?;
                 }
                 (_, Reply::Imu(Ok(i))) if self.is_new("imu", 0, i.stamp.seq) => {
-                    let msg = json!({ "stamp_s": i.stamp.t_s, "gravity_probe_m_s2": i.gravity_probe_m_s2, "angular_rate_probe_rad_s": i.angular_rate_probe_rad_s });
-                    self.put(self.ch.imu, t_s, &msg)?;
+                    let m = msg::Imu {
+                        stamp_s: i.stamp.t_s,
+                        gravity_probe_m_s2: i.gravity_probe_m_s2,
+                        angular_rate_probe_rad_s: i.angular_rate_probe_rad_s,
+                    };
+                    self.put(self.ch.imu, t_s, &m)?;
                 }
                 (Call::LatestBmode, Reply::Frame(Ok(f))) => self.image(t_s, self.ch.bmode, "bmode", 0, f)?,
                 (Call::LatestDoppler, Reply::Frame(Ok(f))) => self.image(t_s, self.ch.doppler, "doppler", 0, f)?,
@@ -707,20 +803,16 @@ impl Sink {
             }
         }
         if let Some((child, p)) = pose {
-            let mut transforms = vec![transform(t_s, "base", child, pose_json(&p))];
-            if child == "flange"
-                && let Some(t) = &self.t_flange_probe
-            {
-                let mut t = t.clone();
-                t["timestamp"] = stamp(t_s);
-                transforms.push(t);
-            }
-            if let Some(t) = &self.t_probe_image {
-                let mut t = t.clone();
-                t["timestamp"] = stamp(t_s);
-                transforms.push(t);
-            }
-            self.put(self.ch.tf, t_s, &json!({ "transforms": transforms }))?;
+            let base = msg::Transform::new(t_s, "base", child, &p);
+            let flange_probe = self.t_flange_probe.filter(|_| child == "flange");
+            let flange_probe = flange_probe.map(|t| msg::Transform::new(t_s, "flange", "probe", &t));
+            let probe_image = self.t_probe_image.map(|t| msg::Transform::new(t_s, "probe", "image", &t));
+            let transforms = match (flange_probe, probe_image) {
+                (Some(a), Some(b)) => &[base, a, b][..],
+                (Some(a), None) | (None, Some(a)) => &[base, a][..],
+                (None, None) => &[base][..],
+            };
+            self.put(self.ch.tf, t_s, &msg::Transforms { transforms })?;
         }
         Ok(())
     }
