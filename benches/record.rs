@@ -276,4 +276,11 @@ fn main() {
         mb * 60.0 / sim_s.max(1e-9),
         fmt_spread(throughput, " MB/s")
     );
+    let capacity: Vec<f64> = recorded
+        .iter()
+        .filter_map(|r| r.writer_cpu.map(|c| r.file_bytes as f64 / 1e6 / c.as_secs_f64().max(1e-9)))
+        .collect();
+    if !capacity.is_empty() {
+        println!("writer capacity (file per second of writer CPU): {}", fmt_spread(spread(capacity), " MB/s"));
+    }
 }

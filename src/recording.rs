@@ -41,6 +41,8 @@ pub const FLUSH_EVERY_S: f64 = 1.0;
 /// batch instead of per tick (32 ms at 1 kHz; a batch is also handed over
 /// whenever a flush is due, so the crash guarantee keeps its timing).
 pub const BATCH_TICKS: usize = 32;
+/// Batches the writer hands back for reuse; beyond these it drops them itself.
+const SPARE_BATCHES: usize = 4;
 /// Ticks the writer may fall behind before the tick loop waits for it
 /// (10 s at 1 kHz: a stalled disk slows the run rather than eating memory).
 pub const QUEUE_TICKS: usize = 10_000;
@@ -333,7 +335,8 @@ impl Recorder {
         let bb_names = tree.bb.names().map(String::from).collect();
         let sink = Sink::create(path, info, rig, paths, bb_names)?;
         let (tx, rx) = sync_channel(QUEUE_TICKS.div_ceil(BATCH_TICKS));
-        let (spare_tx, spare) = std::sync::mpsc::channel();
+        // Few spares: a returned batch still holds its frames until it is refilled.
+        let (spare_tx, spare) = sync_channel(SPARE_BATCHES);
         let writer = std::thread::Builder::new()
             .name("sonotree-record".into())
             .spawn(move || sink.run(rx, spare_tx))
@@ -396,7 +399,10 @@ impl Recorder {
 
     /// Send the batch to the writer and take a spare one to fill.
     fn hand_over(&mut self) -> Result<(), String> {
-        let next = self.spare.try_recv().unwrap_or_default();
+        let mut next = self.spare.try_recv().unwrap_or_default();
+        // Emptied here, not by the writer: memory is freed by the thread that allocated it, which
+        // keeps glibc's per-thread caches warm instead of both threads contending for one arena.
+        next.clear();
         let batch = std::mem::replace(&mut self.batch, next);
         match &self.tx {
             Some(tx) if tx.send(ToWriter::Ticks(batch)).is_ok() => Ok(()),
@@ -607,14 +613,13 @@ impl Sink {
     }
 
     /// Write ticks until the tick loop finishes (or goes away: then close
-    /// the file as it is); hand each batch back emptied through `spare`.
-    fn run(mut self, rx: Receiver<ToWriter>, spare: std::sync::mpsc::Sender<Batch>) -> Result<u64, String> {
+    /// the file as it is); hand each batch back through `spare`.
+    fn run(mut self, rx: Receiver<ToWriter>, spare: SyncSender<Batch>) -> Result<u64, String> {
         while let Ok(m) = rx.recv() {
             match m {
-                ToWriter::Ticks(mut b) => {
+                ToWriter::Ticks(b) => {
                     self.batch(&b)?;
-                    b.clear();
-                    let _ = spare.send(b);
+                    let _ = spare.try_send(b);
                 }
                 ToWriter::Finish { t_s, report } => {
                     self.put(self.ch.report, t_s, &report)?;
