@@ -79,6 +79,9 @@ fn run_once(root: &Path, scan: &str, mode: Mode) -> Run {
             (Rig::new(Box::new(recording)), Some((log, None)))
         }
         Mode::File(file) => {
+            // A new file, as a site's recordings are: overwriting one makes ext4 allocate
+            // its blocks when it is closed (auto_da_alloc), which would count in the drain.
+            let _ = std::fs::remove_file(file);
             let recording = RecordingDrivers::new(Box::new(world));
             let log = recording.log();
             let overrides = opts.overrides.clone();
