@@ -222,7 +222,10 @@ fn python_mcap_reads_the_recording() {
         .output()
         .is_ok_and(|o| o.status.success());
     if !available {
-        assert!(!required, "SONOTREE_REQUIRE_PYTHON_MCAP=1 but python3 cannot import mcap and mcap_protobuf ({install})");
+        assert!(
+            !required,
+            "SONOTREE_REQUIRE_PYTHON_MCAP=1 but python3 cannot import mcap and mcap_protobuf ({install})"
+        );
         eprintln!("skipped: python3 with the mcap and mcap-protobuf-support packages is not available ({install})");
         return;
     }
