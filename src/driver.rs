@@ -85,9 +85,10 @@ pub fn sim(a: &SimArgs) -> u8 {
 
 /// The rig served by driver processes under `rig`, once the devices the
 /// procedure requires are there; and whether it is stepped (lockstep).
-pub fn connect(rig: &str, requires: &[String]) -> Result<(Rig, bool), u8> {
+/// `reply_timeout_s`: how long a driver may take to answer a tick or a command.
+pub fn connect(rig: &str, requires: &[String], reply_timeout_s: f64) -> Result<(Rig, bool), u8> {
     let required: Vec<&str> = requires.iter().map(String::as_str).collect();
-    let opts = ClientOptions::new(rig);
+    let opts = ClientOptions { reply_timeout: Duration::from_secs_f64(reply_timeout_s), ..ClientOptions::new(rig) };
     let wait = opts.connect_timeout.as_secs();
     eprintln!(
         "connecting to rig '{rig}' over iceoryx2 (waiting up to {wait} s for {})",

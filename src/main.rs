@@ -367,6 +367,10 @@ struct RunArgs {
     /// With --drivers ipc: the rig's name, as its drivers serve it (sonotree/<rig>/...).
     #[arg(long, default_value = "local")]
     rig: String,
+    /// With --drivers ipc: a stepped driver that does not answer a tick, or an arm that does not
+    /// acknowledge a command, within this is taken as dead (its guards fire).
+    #[arg(long, default_value = "100 ms")]
+    reply_timeout: String,
 }
 
 fn parse_overrides(set: &[String]) -> Result<Vec<(String, String)>, u8> {
@@ -499,7 +503,8 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
     let ipc_rig = (a.drivers == DriverKind::Ipc).then_some(&a.rig);
     let (mut rig, scenario, seed, stepped) = match ipc_rig {
         Some(name) => {
-            let (rig, stepped) = driver::connect(name, &procedure.requires)?;
+            let reply_timeout = duration_arg("reply-timeout", &a.reply_timeout)?;
+            let (rig, stepped) = driver::connect(name, &procedure.requires, reply_timeout)?;
             (rig, None, None, stepped)
         }
         None => {

@@ -22,6 +22,14 @@ fn text(o: &Output) -> String {
     format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
 }
 
+/// One driver-and-engine pair at a time: both spin while they wait for each
+/// other, and several pairs on a 2-core machine could starve one past its
+/// 100 ms reply bound.
+fn one_pair_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static PAIRS: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    PAIRS.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
 /// A rig name no other test (or earlier run) uses.
 fn rig(test: &str) -> String {
     let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.subsec_nanos());
@@ -115,6 +123,7 @@ fn read(path: &Path) -> mcapfile::Contents {
 /// every driver call with its reply, every command, every frame.
 #[test]
 fn a_run_over_ipc_makes_the_same_decisions_as_in_process() {
+    let _pair = one_pair_at_a_time();
     let (local, remote) = (tmp("in_process.mcap"), tmp("over_ipc.mcap"));
     let local_s = local.to_str().expect("utf-8");
     let o = sonotree(&[
@@ -182,6 +191,7 @@ fn a_run_over_ipc_makes_the_same_decisions_as_in_process() {
 /// recording is complete and replays to the same decisions.
 #[test]
 fn killing_the_driver_mid_run_ends_in_a_safe_stop() {
+    let _pair = one_pair_at_a_time();
     let rig = rig("killdriver");
     let mut d = driver(&rig, "killdriver");
     let file = tmp("killed_driver.mcap");
@@ -215,6 +225,7 @@ fn killing_the_driver_mid_run_ends_in_a_safe_stop() {
 /// SIGKILL the engine mid-scan: the driver's watchdog holds the arm.
 #[test]
 fn killing_the_engine_mid_run_makes_the_driver_hold_the_arm() {
+    let _pair = one_pair_at_a_time();
     let rig = rig("killengine");
     let d = driver(&rig, "killengine");
     let mut engine =
@@ -243,6 +254,7 @@ fn a_rig_without_drivers_is_a_clear_error() {
 /// One engine per rig: a second one is refused while the first runs.
 #[test]
 fn a_second_engine_on_the_same_rig_is_refused() {
+    let _pair = one_pair_at_a_time();
     let rig = rig("twoengines");
     let _d = driver(&rig, "twoengines");
     let first = Child::start(&["run", SCAN, "-q", "--drivers", "ipc", "--rig", &rig], tmp("twoengines.first.log"));
