@@ -225,27 +225,31 @@ pub(crate) fn subscriber<T: std::fmt::Debug + ZeroCopySend + 'static>(
         .map_err(ipc_err(format!("subscriber on {}", service_name(rig, which))))
 }
 
-/// Polls `f` until it yields a value or `deadline` passes: spinning for the
-/// first 50 us (a lockstep answer usually comes within them), then yielding
-/// the core, then sleeping 100 us at a time so a long wait costs no CPU.
+/// Polls `f` until it yields a value or `deadline` passes, waiting as
+/// [`back_off`] says between polls.
 pub(crate) fn poll_until<T>(deadline: Instant, mut f: impl FnMut() -> Option<T>) -> Option<T> {
     let start = Instant::now();
     loop {
         if let Some(v) = f() {
             return Some(v);
         }
-        let now = Instant::now();
-        if now >= deadline {
+        if Instant::now() >= deadline {
             return None;
         }
-        let waited = now - start;
-        if waited < Duration::from_micros(50) {
-            std::hint::spin_loop();
-        } else if waited < Duration::from_millis(2) {
-            std::thread::yield_now();
-        } else {
-            std::thread::sleep(Duration::from_micros(100));
-        }
+        back_off(start.elapsed());
+    }
+}
+
+/// One pause of a wait that has lasted `waited`: spinning for the first
+/// 50 us (a lockstep answer usually comes within them), then yielding the
+/// core, then sleeping 100 us at a time so that a long wait costs no CPU.
+pub(crate) fn back_off(waited: Duration) {
+    if waited < Duration::from_micros(50) {
+        std::hint::spin_loop();
+    } else if waited < Duration::from_millis(2) {
+        std::thread::yield_now();
+    } else {
+        std::thread::sleep(Duration::from_micros(100));
     }
 }
 

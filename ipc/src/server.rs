@@ -595,14 +595,7 @@ pub fn serve(
         if busy {
             idle_since = Instant::now();
         } else {
-            let idle = idle_since.elapsed();
-            if idle < Duration::from_micros(50) {
-                std::hint::spin_loop();
-            } else if idle < Duration::from_millis(2) {
-                std::thread::yield_now();
-            } else {
-                std::thread::sleep(Duration::from_micros(100));
-            }
+            crate::back_off(idle_since.elapsed());
         }
     }
     Ok(ServeEnd::Stopped)
