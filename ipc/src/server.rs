@@ -152,7 +152,12 @@ impl Ports {
         let quiet = o.silent_after_periods.max(1) as f64;
         let arm = match d.arm().filter(|_| serves(capability::ARM)) {
             Some(a) => {
-                let dof = a.dof().min(MAX_JOINTS);
+                let dof = a.dof();
+                if dof > MAX_JOINTS {
+                    return Err(IpcError(format!(
+                        "the arm has {dof} joints; the protocol carries at most {MAX_JOINTS}"
+                    )));
+                }
                 let l = a.limits().clone();
                 let mut info = ArmInfo {
                     version: PROTOCOL_VERSION,
@@ -168,6 +173,9 @@ impl Ports {
                     stepped,
                     _reserved: 0,
                 };
+                if [&l.q_min, &l.q_max, &l.qd_max].iter().any(|v| v.len() < dof) {
+                    return Err(IpcError(format!("the arm's limits do not cover its {dof} joints")));
+                }
                 info.q_min[..dof].copy_from_slice(&l.q_min[..dof]);
                 info.q_max[..dof].copy_from_slice(&l.q_max[..dof]);
                 info.qd_max[..dof].copy_from_slice(&l.qd_max[..dof]);
