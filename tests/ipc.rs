@@ -118,6 +118,15 @@ fn read(path: &Path) -> mcapfile::Contents {
     mcapfile::read(&std::fs::read(path).expect("recording")).expect("a readable recording")
 }
 
+/// The femoral scan, 20 mm of it, recorded to `record` (report beside it), with `extra` arguments.
+fn scan_20mm(record: &Path, extra: &[&str]) -> Output {
+    let file = record.to_str().expect("utf-8 path");
+    let report = format!("{file}.json");
+    let mut args = vec!["run", SCAN, "-q", "--set", "scan_length=20mm", "--record", file, "--report", &report];
+    args.extend_from_slice(extra);
+    sonotree(&args)
+}
+
 /// The femoral scan (20 mm of it) against the simulator in another process
 /// records exactly what it records in-process: every node status change,
 /// every driver call with its reply, every command, every frame.
@@ -125,38 +134,12 @@ fn read(path: &Path) -> mcapfile::Contents {
 fn a_run_over_ipc_makes_the_same_decisions_as_in_process() {
     let _pair = one_pair_at_a_time();
     let (local, remote) = (tmp("in_process.mcap"), tmp("over_ipc.mcap"));
-    let local_s = local.to_str().expect("utf-8");
-    let o = sonotree(&[
-        "run",
-        SCAN,
-        "-q",
-        "--set",
-        "scan_length=20mm",
-        "--record",
-        local_s,
-        "--report",
-        &format!("{local_s}.json"),
-    ]);
+    let o = scan_20mm(&local, &[]);
     assert_eq!(o.status.code(), Some(0), "{}", text(&o));
 
     let rig = rig("same");
     let mut d = driver(&rig, "same");
-    let remote_s = remote.to_str().expect("utf-8");
-    let o = sonotree(&[
-        "run",
-        SCAN,
-        "-q",
-        "--set",
-        "scan_length=20mm",
-        "--drivers",
-        "ipc",
-        "--rig",
-        &rig,
-        "--record",
-        remote_s,
-        "--report",
-        &format!("{remote_s}.json"),
-    ]);
+    let o = scan_20mm(&remote, &["--drivers", "ipc", "--rig", &rig]);
     assert_eq!(o.status.code(), Some(0), "{}\ndriver: {}", text(&o), d.stderr());
     assert!(text(&o).contains("in lockstep"), "{}", text(&o));
     assert_eq!(d.wait(Duration::from_secs(10)), Some(0), "the driver exits when the engine finishes: {}", d.stderr());

@@ -1076,7 +1076,10 @@ impl Drivers for IpcDrivers {
             // The world's clock has stopped with its driver: go on in engine time.
             self.link.now_s += dt;
         }
-        self.drain();
+        if self.step_done.is_some() {
+            self.drain();
+        }
+        // Free-running, share_link takes in what arrived.
         self.share_link();
     }
 
