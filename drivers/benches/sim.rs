@@ -14,7 +14,7 @@ use criterion::{Criterion, criterion_group};
 use nalgebra::{Isometry3, Vector3};
 use sonotree_drivers::sim::bmode::Synth;
 use sonotree_drivers::sim::contact::coupled_columns;
-use sonotree_drivers::sim::imaging::PlaneMaps;
+use sonotree_drivers::sim::imaging::{FrameState, PlaneMaps};
 use sonotree_drivers::sim::phantom::Phantom;
 use sonotree_drivers::sim::rng::SimRng;
 use sonotree_drivers::sim::{ProbeSpec, ScenarioSpec, SimWorld, presets};
@@ -43,20 +43,27 @@ fn frames(c: &mut Criterion) {
     coupled_columns(&phantom, &t_phantom_probe, &spec.probe, spec.contact.coupling_gap_m, &mut coupled);
     let share = coupled.iter().filter(|c| **c).count() as f64 / coupled.len() as f64;
     println!("512x512 frame: {:.0} % of the columns coupled", share * 100.0);
+    // The frame state of a probe pressed with 5 N, at systole.
+    let state = FrameState {
+        t_s: 0.12,
+        normal_force_n: 5.0,
+        coupling_gap_m: spec.contact.coupling_gap_m,
+        velocity_probe: Vector3::new(0.0, 0.005, 0.0),
+    };
     let mut maps = PlaneMaps::default();
-    maps.update(&phantom, &spec.probe, &t_phantom_probe, &coupled);
+    maps.update(&phantom, &spec.probe, &t_phantom_probe, &state);
     let mut synth = Synth::new(1);
     let mut rng = SimRng::new(2);
     let mut out = Vec::new();
     let mut g = c.benchmark_group("frame_512x512");
     g.bench_function("plane_maps", |b| {
-        b.iter(|| maps.update(&phantom, &spec.probe, black_box(&t_phantom_probe), &coupled));
+        b.iter(|| maps.update(&phantom, &spec.probe, black_box(&t_phantom_probe), &state));
     });
     g.bench_function("bmode", |b| {
         b.iter(|| synth.bmode(&maps, &phantom, &spec.probe, &mut rng, &mut out));
     });
     g.bench_function("doppler", |b| {
-        b.iter(|| synth.doppler(&maps, &phantom, &spec.probe, 0.3, &mut rng, &mut out));
+        b.iter(|| synth.doppler(&maps, &phantom, &spec.probe, &state, &mut rng, &mut out));
     });
     g.finish();
 }

@@ -41,6 +41,8 @@ impl Dim {
     pub const ANGULAR_SPEED: Dim = Dim([0, 0, -1, 1, 0, 0]);
     /// Linear stiffness, N/m.
     pub const STIFFNESS: Dim = Dim([1, 0, -2, 0, 0, 0]);
+    /// Pa: kg m^-1 s^-2 (tissue and blood pressures).
+    pub const PRESSURE: Dim = Dim([1, -1, -2, 0, 0, 0]);
     /// Joint stiffness, Nm/rad.
     pub const ANGULAR_STIFFNESS: Dim = Dim([1, 2, -2, -1, 0, 0]);
     /// Linear damping, N s/m.
@@ -119,6 +121,7 @@ const NAMED: &[(Dim, &str, &str)] = &[
     (Dim::SPEED, "speed", "mm/s"),
     (Dim::ANGULAR_SPEED, "angular speed", "deg/s"),
     (Dim::STIFFNESS, "stiffness", "N/m"),
+    (Dim::PRESSURE, "pressure", "kPa"),
     (Dim::ANGULAR_STIFFNESS, "joint stiffness", "Nm/rad"),
     (Dim::DAMPING, "damping", "Ns/m"),
     (Dim::ANGULAR_DAMPING, "joint damping", "Nms"),
@@ -155,6 +158,9 @@ const ATOMS: &[(&str, Dim, f64)] = &[
     ("frames", Dim::FRAMES, 1.0),
     ("frame", Dim::FRAMES, 1.0),
     ("%", Dim::NONE, 0.01),
+    ("Pa", Dim::PRESSURE, 1.0),
+    ("kPa", Dim::PRESSURE, 1e3),
+    ("mmHg", Dim::PRESSURE, 133.322_387_415),
 ];
 
 /// Every unit symbol a procedure may use (for hints and documentation).

@@ -1,23 +1,56 @@
 //! B-mode synthesis from the image plane through the phantom.
 //!
-//! Per pixel: backscatter of what the pixel sees (tissue 1, anechoic lumen,
-//! bright wall band, hypoechoic inclusions) times tissue-fixed speckle (Rayleigh
-//! amplitudes hashed from the phantom-frame position, so the pattern moves with
-//! the tissue and template matching has something to hold on to, seed 002 eq. 8)
-//! times the depth gain (attenuation after TGC, with posterior enhancement below
-//! fluid), plus electronic noise from the world's RNG. Columns whose face is
-//! not coupled to the tissue show only air-gap reverberation and noise (the
-//! acoustic shadow that seed 003 estimates coupling from).
+//! Per pixel: backscatter of the tissue the pixel sees (layers under the skin:
+//! bright dermis, hypoechoic fat with bright septa, a bright fascia, muscle
+//! with its fibre texture; anechoic lumen; a vessel wall with its intima,
+//! media and adventitia; hypoechoic inclusions; bone cortex with its shadow)
+//! times speckle, times the depth gain (attenuation after TGC, with posterior
+//! enhancement below fluid), plus electronic noise from the frame's RNG.
+//!
+//! Speckle is the coherent sum of tissue-fixed scatterers seen through the
+//! beam: each lattice cell of the tissue holds a random complex echo, and a
+//! pixel sums its neighbours weighted by where it sits between them across
+//! the array and across the elevational slice (axially the cells are finer
+//! than a pixel and taken as they fall). Because the scatterers belong to the
+//! tissue (at their undeformed positions, [`super::tissue`]), the pattern
+//! moves with the tissue, and because the weights change continuously, it
+//! decorrelates gradually as the probe moves out of plane or the tissue
+//! deforms. The cell grows away from the lateral and elevational foci: the
+//! resolution widens there.
+//!
+//! Columns whose face is not coupled to the tissue show air-gap
+//! reverberation; partly coupled ones a mix, so shadows fade at their edges
+//! (the acoustic shadow that seed 003 estimates coupling from).
 
-use super::imaging::{PlaneMaps, rayleigh_lut};
+use super::imaging::PlaneMaps;
 use super::phantom::Phantom;
 use super::rng::SimRng;
 use super::scenario::ProbeSpec;
 
 /// Backscatter of the lumen relative to tissue (anechoic blood).
 const LUMEN_ECHO: f32 = 0.04;
-/// Peak backscatter of a vessel wall relative to tissue.
-const WALL_ECHO: f32 = 2.6;
+/// Backscatter of the wall's layers relative to tissue: a thin bright intima,
+/// a dark media, a bright adventitia.
+const INTIMA_ECHO: f32 = 2.2;
+const MEDIA_ECHO: f32 = 0.7;
+const ADVENTITIA_ECHO: f32 = 2.8;
+/// Layers under the skin, relative to muscle.
+const SKIN_LINE_ECHO: f32 = 3.0;
+const DERMIS_ECHO: f32 = 1.8;
+const FAT_ECHO: f32 = 0.4;
+const SEPTUM_ECHO: f32 = 1.7;
+const FASCIA_ECHO: f32 = 3.0;
+const MUSCLE_ECHO: f32 = 0.9;
+/// Fat septa: spacing along depth and thickness, m.
+const SEPTA_SPACING_M: f64 = 1.7e-3;
+const SEPTUM_M: f64 = 0.2e-3;
+/// Muscle fibre bundles across the beam, m (their length is the tissue's).
+const FIBRE_WIDTH_M: f64 = 0.5e-3;
+const FIBRE_DEPTH_M: f64 = 0.3e-3;
+/// Bone: a bright cortex this thick, then a shadow.
+const CORTEX_M: f32 = 1.0e-3;
+const CORTEX_ECHO: f32 = 6.0;
+const SHADOW_ECHO: f32 = 0.02;
 /// Lumen attenuates this much less than tissue (posterior enhancement), as a
 /// fraction of the tissue's attenuation.
 const FLUID_ATTENUATION: f64 = 0.2;
@@ -26,19 +59,8 @@ const REVERB_SPACING_M: f64 = 1.6e-3;
 const REVERB_GREY: f32 = 70.0;
 /// Posterior enhancement saturates at this gain.
 const MAX_ENHANCEMENT: f32 = 4.0;
-
-/// Lattice coordinates are 32.32 fixed point along a row: the cell index is a
-/// shift and a step to the next column an add, instead of two float-to-int
-/// conversions per coordinate and pixel.
-const FIX_ONE: f64 = 4_294_967_296.0;
-const FIX_HALF: i64 = 1 << 31;
-
-/// To 32.32 fixed point (phantom coordinates over speckle cells are far below
-/// 2^31, so this never saturates for a finite pose).
-#[inline(always)]
-fn fix(x: f64) -> i64 {
-    (x * FIX_ONE) as i64
-}
+/// E|z| of a unit-power complex Gaussian: sqrt(pi) / 2.
+const RAYLEIGH_MEAN: f32 = 0.886_226_9;
 
 /// A cheap lattice hash for the speckle texture (one multiply-xorshift round).
 #[inline(always)]
@@ -52,10 +74,22 @@ fn lattice_hash(i: i64, j: i64, k: i64, key: u64) -> u64 {
     h ^ (h >> 32)
 }
 
-/// The synthesis state: lookup table, speckle key and scratch buffers.
+/// Standard normal quantiles indexed by a byte (the real and imaginary part
+/// of a scatterer's echo).
+fn normal_lut() -> [f32; 256] {
+    let mut lut = [0.0f32; 256];
+    for (i, v) in lut.iter_mut().enumerate() {
+        let p = (i as f64 + 0.5) / 256.0;
+        // The logistic approximation of the probit: close enough for speckle.
+        *v = (p / (1.0 - p)).ln() as f32 * 0.5513;
+    }
+    lut
+}
+
+/// The synthesis state: lookup tables, speckle key and scratch buffers.
 #[derive(Debug, Clone)]
 pub struct Synth {
-    lut: [f32; 256],
+    normal: [f32; 256],
     speckle_key: u64,
     /// Per column: gain from fluid crossed so far (posterior enhancement).
     enhancement: Vec<f32>,
@@ -65,7 +99,7 @@ pub struct Synth {
 
 impl Synth {
     pub fn new(speckle_key: u64) -> Synth {
-        Synth { lut: rayleigh_lut(), speckle_key, enhancement: Vec::new(), noise: Vec::new(), grey: Vec::new() }
+        Synth { normal: normal_lut(), speckle_key, enhancement: Vec::new(), noise: Vec::new(), grey: Vec::new() }
     }
 
     /// Render the grey image of `maps` into `out` (row-major, one byte per pixel).
@@ -84,18 +118,33 @@ impl Synth {
         self.enhancement.resize(w, 1.0);
         self.noise.resize(w, 0.0);
         let sy = spec.depth_m / h.max(1) as f64;
-        let inv = [1.0 / spec.speckle_cell_m[0], 1.0 / spec.speckle_cell_m[2], 1.0 / spec.speckle_cell_m[1]];
         let walls: Vec<f32> = phantom.vessels.iter().map(|v| v.wall.max(1e-5) as f32).collect();
         let att = phantom.attenuation_db_per_cm;
         let fluid_gain_per_row = 10f64.powf(att * (1.0 - FLUID_ATTENUATION) * sy * 100.0 / 20.0) as f32;
         let noise_amp = spec.noise_grey as f32 / 255.0;
         let key_b = self.speckle_key ^ 0x5555_AAAA_5555_AAAA;
         let reverb_rows = REVERB_SPACING_M / sy;
+        let tissue = phantom.tissue;
+        let (skin, fascia) = (tissue.skin_m as f32, tissue.fascia_m as f32);
+        let striation = tissue.striation as f32;
+        let layered = skin > 0.0 || tissue.fat_m > 0.0;
+        let fibre_inv = [1.0 / FIBRE_WIDTH_M, 1.0 / tissue.fibre_length_m.max(1e-4), 1.0 / FIBRE_DEPTH_M];
+        let [c_lat, c_ax, c_el] = spec.speckle_cell_m;
+        let widen = |z: f64, focus: f64| 1.0 + spec.beam_spread * (z - focus).abs() / focus.max(1e-3);
+        let dvn = maps.dv / sy;
 
         let walls: &[f32] = &walls;
         for v in 0..h {
-            let depth_cm = (v as f64 + 0.5) * sy * 100.0;
+            let z_img = (v as f64 + 0.5) * sy;
+            let depth_cm = z_img * 100.0;
             let row_gain = (spec.gain_grey * 10f64.powf(-att * depth_cm / 20.0)) as f32;
+            // The resolution cell at this depth: phantom x across the array,
+            // y across the slice, z along the beam.
+            let inv = [
+                1.0 / (c_lat * widen(z_img, spec.focus_m)),
+                1.0 / (c_el * widen(z_img, spec.elevation_focus_m)),
+                1.0 / c_ax,
+            ];
             // Electronic noise: triangular, two bytes per pixel, 4 pixels per draw.
             for chunk in self.noise.chunks_mut(4) {
                 let word = rng.next_u64();
@@ -114,43 +163,78 @@ impl Synth {
                 0.0
             };
             let prow = maps.p00 + maps.dv * v as f64;
-            let (x0, y0, z0) = (fix(prow.x * inv[0]), fix(prow.y * inv[1]), fix(prow.z * inv[2]));
-            let (dx, dy, dz) = (fix(maps.du.x * inv[0]), fix(maps.du.y * inv[1]), fix(maps.du.z * inv[2]));
             let span = v * w..(v + 1) * w;
             let row = &mut out[span.clone()];
-            let sd_row = &maps.vessel_sd[span.clone()];
-            let id_row = &maps.vessel_id[span.clone()];
+            let sd_row = &maps.vessels.sd[span.clone()];
+            let id_row = &maps.vessels.id[span.clone()];
+            let facing_row = &maps.vessels.facing[span.clone()];
+            let shift_row = &maps.shift_m[span.clone()];
             let inc_row = &maps.inclusion_echo[span];
             let noise = &self.noise[..w];
             let enh = &mut self.enhancement[..w];
-            let cols = &maps.col_rows[..w];
-            let coupled = &maps.coupled[..w];
-            let vf = v as f64;
             for u in 0..w {
                 let n = noise[u];
-                if !coupled[u] {
-                    row[u] = (reverb + 3.0 + n.abs()).clamp(0.0, 255.0) as u8;
+                let coupling = maps.coupling[u];
+                let air = reverb + 3.0 + n.abs();
+                if coupling <= 0.0 {
+                    row[u] = air.clamp(0.0, 255.0) as u8;
                     continue;
                 }
-                let (r0, r1) = cols[u];
-                if vf < r0 || vf > r1 {
+                let shift = shift_row[u];
+                let z_mat = z_img as f32 - shift;
+                let dm = z_mat - maps.col_entry_m[u];
+                if dm < 0.0 {
                     row[u] = (2.0 + n.abs()).clamp(0.0, 255.0) as u8;
                     continue;
                 }
-                let ui = u as i64;
-                let cx = x0.wrapping_add(dx.wrapping_mul(ui));
-                let cy = y0.wrapping_add(dy.wrapping_mul(ui));
-                let cz = z0.wrapping_add(dz.wrapping_mul(ui));
-                let ha = lattice_hash(cx >> 32, cy >> 32, cz >> 32, self.speckle_key);
-                let hb = lattice_hash(
-                    cx.wrapping_add(FIX_HALF) >> 32,
-                    cy.wrapping_add(FIX_HALF) >> 32,
-                    cz.wrapping_add(FIX_HALF) >> 32,
-                    key_b,
-                );
-                let speckle = 0.5 * (self.lut[(ha >> 56) as usize] + self.lut[(hb >> 56) as usize]);
+                // The pixel's tissue at its undeformed place, phantom frame.
+                let p = prow + maps.du * u as f64 - dvn * shift as f64;
+                let (gx, gy, gz) = (p.x * inv[0], p.y * inv[1], p.z * inv[2]);
+                let (fx, fy) = (gx - gx.floor(), gy - gy.floor());
+                let (ix, iy, iz) = (gx.floor() as i64, gy.floor() as i64, gz.floor() as i64);
+                let mut re = 0.0f32;
+                let mut im = 0.0f32;
+                let mut w2 = 0.0f32;
+                for (di, wx) in [(0, 1.0 - fx), (1, fx)] {
+                    for (dj, wy) in [(0, 1.0 - fy), (1, fy)] {
+                        let wgt = (wx * wy) as f32;
+                        let hsh = lattice_hash(ix + di, iz, iy + dj, self.speckle_key);
+                        re += wgt * self.normal[(hsh >> 56) as usize];
+                        im += wgt * self.normal[((hsh >> 48) & 0xff) as usize];
+                        w2 += wgt * wgt;
+                    }
+                }
+                let speckle = ((re * re + im * im) / w2).sqrt() / RAYLEIGH_MEAN;
 
                 let mut echo = inc_row[u];
+                if layered {
+                    echo *= if dm < 0.15e-3 {
+                        SKIN_LINE_ECHO
+                    } else if dm < skin {
+                        DERMIS_ECHO
+                    } else if dm < maps.col_fat_m[u] {
+                        // Septa run roughly parallel to the skin, wavy across the array.
+                        let wave = (0.6e-3 * (p.x / 4e-3 + p.y / 9e-3).sin()) as f32;
+                        let phase = ((dm + wave) / SEPTA_SPACING_M as f32).fract();
+                        if phase < (SEPTUM_M / SEPTA_SPACING_M) as f32 { SEPTUM_ECHO } else { FAT_ECHO }
+                    } else if dm < maps.col_fat_m[u] + fascia {
+                        FASCIA_ECHO
+                    } else {
+                        // Fibre bundles: sparse bright dots in a cross-section,
+                        // long along the leg (interpolated along it).
+                        let (bx, by, bz) = (p.x * fibre_inv[0], p.y * fibre_inv[1], p.z * fibre_inv[2]);
+                        let fb = (by - by.floor()) as f32;
+                        let (jx, jy, jz) = (bx.floor() as i64, by.floor() as i64, bz.floor() as i64);
+                        let f0 = (lattice_hash(jx, jz, jy, key_b) >> 40) as f32 / (1u64 << 24) as f32;
+                        let f1 = (lattice_hash(jx, jz, jy + 1, key_b) >> 40) as f32 / (1u64 << 24) as f32;
+                        let f = f0 + (f1 - f0) * fb;
+                        MUSCLE_ECHO * (1.0 + striation * (0.55 + 2.25 * f * f * f * f - 1.0))
+                    };
+                }
+                let bone = maps.col_bone_m[u];
+                if z_mat >= bone {
+                    echo *= if z_mat < bone + CORTEX_M { CORTEX_ECHO } else { SHADOW_ECHO };
+                }
                 let id = id_row[u] as usize;
                 if id > 0 {
                     let sd = sd_row[u];
@@ -159,12 +243,22 @@ impl Synth {
                         echo = LUMEN_ECHO;
                         enh[u] = (enh[u] * fluid_gain_per_row).min(MAX_ENHANCEMENT);
                     } else if sd < wall {
-                        // Bright band peaking mid-wall.
-                        let x = sd / wall * 2.0 - 1.0;
-                        echo *= 1.0 + (WALL_ECHO - 1.0) * (1.0 - x * x);
+                        let x = sd / wall;
+                        let layer = if x < 0.2 {
+                            INTIMA_ECHO
+                        } else if x < 0.45 {
+                            MEDIA_ECHO
+                        } else {
+                            1.0 + (ADVENTITIA_ECHO - 1.0) * (1.0 - ((x - 0.72) / 0.28).powi(2)).max(0.0)
+                        };
+                        // Specular: full where the beam meets the wall squarely.
+                        let facing = facing_row[u] as f32 / 255.0;
+                        echo *= 1.0 + (layer - 1.0) * (0.3 + 0.7 * facing * facing);
                     }
                 }
-                row[u] = (row_gain * enh[u] * echo * speckle + n).clamp(0.0, 255.0) as u8;
+                let tissue_grey = row_gain * enh[u] * echo * speckle + n;
+                let grey = coupling * tissue_grey + (1.0 - coupling) * air;
+                row[u] = grey.clamp(0.0, 255.0) as u8;
             }
         }
     }

@@ -1,7 +1,9 @@
 //! Probe-tissue contact: the face sampled on a grid, each sample's penetration
 //! below the surface (parry point projection), and a spring-damper along the
-//! surface normal, F = k * mean(max(pen, 0)) + c * d/dt mean(max(pen, 0)).
-//! Friction and tissue deformation of the image are not modelled.
+//! surface normal, F = k * pen * (1 + pen / pen_s) + c * d/dt pen with pen the
+//! mean positive penetration: tissue stiffens as it is indented (the
+//! stiffness doubles at `stiffening_m`). How the indentation moves what the
+//! image shows is [`super::tissue`]; friction is not modelled.
 
 use nalgebra::{Isometry3, Point3, Vector3};
 
@@ -58,7 +60,8 @@ pub fn contact(
     }
     let n = normal.try_normalize(1e-12).unwrap_or_else(Vector3::z);
     let rate = if dt > 0.0 { (pen - prev_pen) / dt } else { 0.0 };
-    let magnitude = (spec.stiffness_n_per_m * pen + spec.damping_n_s_per_m * rate).max(0.0);
+    let stiffening = if spec.stiffening_m > 0.0 { 1.0 + pen / spec.stiffening_m } else { 1.0 };
+    let magnitude = (spec.stiffness_n_per_m * pen * stiffening + spec.damping_n_s_per_m * rate).max(0.0);
     let force = n * magnitude;
     let at = centroid / sum_pen;
     let r = at - t_phantom_probe.translation.vector;

@@ -1,35 +1,55 @@
-//! Colour Doppler synthesis: the B-mode as grey background, the lumen coloured
-//! red (artery) or blue (vein) with a parabolic flow profile, arterial
-//! pulsatility over the heart cycle and fragmentation into blobs (a coarse
-//! random field per frame), plus a few small flash artefacts in the tissue.
-//! The result needs HSV thresholding and blob merging as in seed 002
-//! (Appendix A: S in [50, 255], V in [20, 255], clusters merged within 50 px).
+//! Colour Doppler synthesis: the B-mode as grey background and, inside the
+//! colour box, the blood's velocity along the Doppler beam as colour.
 //!
-//! Simplification: the colour encodes the vessel kind and the flow speed, not
-//! the flow direction relative to the beam (a real scanner steers the colour
-//! box to get a Doppler angle; we assume it does).
+//! Physics, per colour cell (colour is estimated on cells coarser than the
+//! B-mode pixels, as scanners do):
+//! - velocity: the vessel's axial velocity there (continuity through
+//!   stenoses, [`super::flow`]) times the cardiac waveform (triphasic in the
+//!   femoral artery, so colour comes in bursts and briefly reverses; phasic
+//!   with breathing in veins) times a parabolic profile across the lumen;
+//! - the beam sees only its component along the Doppler beam, `cos(theta)`:
+//!   a matrix probe steers its colour lines out of the transverse plane
+//!   (`steer_elevation_rad`), and flow across the beam shows nothing;
+//! - a wall filter removes slow axial velocities; above the velocity scale
+//!   (the Nyquist limit) the colour aliases to the other sign;
+//! - sensitivity falls with depth (blood echo attenuation); the signal of a
+//!   cell is its lumen fraction times that sensitivity times a fragmenting
+//!   field (speckle of the blood echo, new every frame), so colour breaks into
+//!   blobs, and partly filled cells at the wall bloom past it;
+//! - the probe moving over the tissue gives the tissue an axial velocity:
+//!   above the wall filter it flashes colour over the tissue.
+//!
+//! Colours follow the usual BART map: toward the probe red, away blue, with
+//! a yellow (cyan) tint near the scale where aliasing is close. Seed 002
+//! thresholds red in HSV (S in [50, 255], V in [20, 255]) and merges clusters
+//! within T_cl = 50 px (Appendix A).
+
+use nalgebra::Vector3;
 
 use super::bmode::Synth;
-use super::imaging::PlaneMaps;
+use super::flow::{femoral_velocity, venous_velocity};
+use super::imaging::{FrameState, PlaneMaps};
 use super::phantom::Phantom;
-use super::rng::{SimRng, hash3};
+use super::rng::{SimRng, value_noise2};
 use super::scenario::{ProbeSpec, VesselKind};
 
-/// Blob grain of the fragmentation field, pixels.
-const BLOB_CELL_PX: f64 = 9.0;
-/// Flow speed shown at full colour, m/s.
-const FULL_SCALE_M_PER_S: f64 = 0.4;
+/// Grain of the fragmentation field, colour cells.
+const BLOB_CELLS: f64 = 2.5;
 
-/// Arterial flow waveform over one heart cycle (phase in [0, 1)): a systolic
-/// peak, a dicrotic wave and low diastolic flow.
-pub fn arterial_pulse(phase: f64) -> f64 {
-    let g = |c: f64, s: f64| (-((phase - c) / s).powi(2)).exp();
-    (0.15 + 0.85 * g(0.12, 0.07) + 0.25 * g(0.38, 0.06)).min(1.0)
+/// The BART colour of an axial velocity over the scale (-1 .. 1).
+pub fn bart(v_over_scale: f64) -> [u8; 3] {
+    let level = v_over_scale.abs().min(1.0);
+    let main = (90.0 + 165.0 * level.powf(0.7)) as u8;
+    let tint = (255.0 * ((level - 0.75) * 2.4).max(0.0)).min(255.0) as u8;
+    if v_over_scale >= 0.0 { [main, tint, 0] } else { [0, tint, main] }
 }
 
-/// Venous flow: steady with a slow respiratory swing.
-pub fn venous_flow(t_s: f64) -> f64 {
-    0.55 + 0.1 * (std::f64::consts::TAU * t_s / 4.0).sin()
+/// Wrap a velocity into (-scale, scale]: the aliasing of a pulsed Doppler.
+pub fn alias(v: f64, scale: f64) -> f64 {
+    if scale <= 0.0 {
+        return v;
+    }
+    (v + scale).rem_euclid(2.0 * scale) - scale
 }
 
 impl Synth {
@@ -39,7 +59,7 @@ impl Synth {
         maps: &PlaneMaps,
         phantom: &Phantom,
         spec: &ProbeSpec,
-        t_s: f64,
+        fs: &FrameState,
         rng: &mut SimRng,
         out: &mut Vec<u8>,
     ) {
@@ -51,84 +71,94 @@ impl Synth {
         for &g in &grey {
             out.extend_from_slice(&[g, g, g]);
         }
-        let blob_key = rng.next_u64();
-        let phase = (t_s * phantom.heart_rate_hz).fract();
-        let flows: Vec<(VesselKind, f64)> = phantom
-            .vessels
-            .iter()
-            .map(|v| {
-                let f = match v.kind {
-                    VesselKind::Artery => arterial_pulse(phase),
-                    VesselKind::Vein => venous_flow(t_s),
-                };
-                (v.kind, (f * v.peak_velocity / FULL_SCALE_M_PER_S).min(1.0))
-            })
-            .collect();
-        for v in 0..h {
-            for u in 0..w {
-                let i = v * w + u;
-                let id = maps.vessel_id[i] as usize;
-                if id == 0 || maps.vessel_sd[i] >= 0.0 || !maps.coupled[u] {
-                    continue;
-                }
-                let (kind, flow) = flows[id - 1];
-                let rel = maps.vessel_rel[i].min(1.0) as f64;
-                let speed = flow * (1.0 - rel * rel);
-                let blob = value_noise(u as f64 / BLOB_CELL_PX, v as f64 / BLOB_CELL_PX, blob_key);
-                let s = speed * (0.35 + 1.1 * blob);
-                if s < 0.25 {
-                    continue;
-                }
-                let level = s.min(1.0);
-                let main = (110.0 + 145.0 * level) as u8;
-                let minor = (50.0 * level * level) as u8;
-                let px = match kind {
-                    VesselKind::Artery => [main, minor, 0],
-                    VesselKind::Vein => [0, minor, main],
-                };
-                out[3 * i..3 * i + 3].copy_from_slice(&px);
-            }
-        }
-        // Flash artefacts: up to two small blobs in coupled tissue.
-        let flashes = rng.next_u64();
-        for f in 0..2 {
-            let bits = flashes >> (32 * f);
-            if bits & 0xff >= 40 {
-                continue;
-            }
-            let cu = ((bits >> 8) & 0xfff) as usize % w.max(1);
-            let cv = ((bits >> 20) & 0xfff) as usize % h.max(1);
-            let red = bits & (1 << 31) != 0;
-            let r = 3i64;
-            for dv in -r..=r {
-                for du in -r..=r {
-                    let (uu, vv) = (cu as i64 + du, cv as i64 + dv);
-                    if uu < 0 || vv < 0 || uu >= w as i64 || vv >= h as i64 || du * du + dv * dv > r * r {
-                        continue;
-                    }
-                    let (uu, vv) = (uu as usize, vv as usize);
-                    let (r0, r1) = maps.col_rows[uu];
-                    if !maps.coupled[uu] || (vv as f64) < r0 || (vv as f64) > r1 {
-                        continue;
-                    }
-                    let i = vv * w + uu;
-                    out[3 * i..3 * i + 3].copy_from_slice(if red { &[150, 10, 0] } else { &[0, 10, 150] });
-                }
-            }
-        }
         self.grey = grey;
+        let d = spec.doppler;
+        let blob_key = rng.next_u64();
+        let flash_key = rng.next_u64();
+        let phase = fs.t_s * phantom.heart_rate_hz;
+        let arterial = femoral_velocity(phase);
+        let venous = venous_velocity(fs.t_s, 0.25);
+        let sy_cm = spec.depth_m / h.max(1) as f64 * 100.0;
+
+        // Tissue seen moving by the moving probe, along the Doppler beam.
+        let steer = d.steer_elevation_rad;
+        let beam = Vector3::new(0.0, steer.sin(), steer.cos());
+        let tissue_v = fs.velocity_probe.dot(&beam);
+        let flash_p =
+            ((tissue_v.abs() - d.wall_filter_m_per_s) / (2.0 * d.wall_filter_m_per_s.max(1e-4))).clamp(0.0, 0.5);
+
+        let cell = d.cell_px.max(1) as usize;
+        let [bl, br, bt, bb] = d.box_frac;
+        let (u_lo, u_hi) = ((bl.clamp(0.0, 1.0) * w as f64) as usize, (br.clamp(0.0, 1.0) * w as f64) as usize);
+        let (v_lo, v_hi) = ((bt.clamp(0.0, 1.0) * h as f64) as usize, (bb.clamp(0.0, 1.0) * h as f64) as usize);
+        let mut cv = v_lo;
+        while cv + cell <= v_hi.max(v_lo) {
+            let depth_cm = (cv as f64 + cell as f64 / 2.0) * sy_cm;
+            let sensitivity = d.gain * 10f64.powf(-d.attenuation_db_per_cm * depth_cm / 20.0);
+            let mut cu = u_lo;
+            while cu + cell <= u_hi.max(u_lo) {
+                let (ci, cj) = ((cu / cell) as f64, (cv / cell) as f64);
+                // The blood in the cell: lumen fraction and mean axial velocity.
+                let (mut frac, mut vel) = (0.0, 0.0);
+                let mut coupled = true;
+                for (su, sv) in [(0, 0), (cell / 2, 0), (0, cell / 2), (cell / 2, cell / 2)] {
+                    let (u, v) = (cu + su + cell / 4, cv + sv + cell / 4);
+                    let i = v * w + u;
+                    coupled &= maps.coupling[u] > 0.5;
+                    let vm = &maps.doppler_vessels;
+                    let id = vm.id[i] as usize;
+                    if id == 0 || vm.sd[i] >= 0.0 {
+                        continue;
+                    }
+                    let vessel = &phantom.vessels[id - 1];
+                    let seg = vm.seg[i] as usize;
+                    let wave = match vessel.kind {
+                        VesselKind::Artery => arterial,
+                        VesselKind::Vein => venous,
+                    };
+                    let rel = vm.rel[i].min(1.0) as f64;
+                    let cos = maps.flow_cos.get(id - 1).and_then(|c| c.get(seg)).copied().unwrap_or(0.0) as f64;
+                    frac += 0.25;
+                    vel += 0.25 * vessel.peak_velocity_at(seg) * wave * (1.0 - rel * rel) * cos;
+                }
+                let colour = if !coupled {
+                    None
+                } else if frac > 0.0 {
+                    let v_axial = vel / frac;
+                    let blob = value_noise2(ci / BLOB_CELLS, cj / BLOB_CELLS, blob_key);
+                    let power = frac * sensitivity * (0.3 + 1.4 * blob);
+                    (power >= 1.0 && v_axial.abs() >= d.wall_filter_m_per_s)
+                        .then(|| bart(alias(v_axial, d.scale_m_per_s) / d.scale_m_per_s))
+                } else if flash_p > 0.0 && value_noise2(ci / 3.0, cj / 3.0, flash_key) < flash_p {
+                    Some(bart(alias(tissue_v, d.scale_m_per_s) / d.scale_m_per_s))
+                } else {
+                    None
+                };
+                if let Some(px) = colour {
+                    for v in cv..cv + cell {
+                        for u in cu..cu + cell {
+                            let i = v * w + u;
+                            out[3 * i..3 * i + 3].copy_from_slice(&px);
+                        }
+                    }
+                }
+                cu += cell;
+            }
+            cv += cell;
+        }
     }
 }
 
-/// Smooth value noise in [0, 1] (bilinear between hashed lattice values).
-fn value_noise(x: f64, y: f64, key: u64) -> f64 {
-    let (x0, y0) = (x.floor(), y.floor());
-    let (fx, fy) = (x - x0, y - y0);
-    let (i, j) = (x0 as i64, y0 as i64);
-    let val = |a: i64, b: i64| (hash3(a, b, 0, key) >> 40) as f64 / (1u64 << 24) as f64;
-    let sx = fx * fx * (3.0 - 2.0 * fx);
-    let sy = fy * fy * (3.0 - 2.0 * fy);
-    let top = val(i, j) * (1.0 - sx) + val(i + 1, j) * sx;
-    let bot = val(i, j + 1) * (1.0 - sx) + val(i + 1, j + 1) * sx;
-    top * (1.0 - sy) + bot * sy
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn aliasing_wraps_above_the_scale_and_colours_follow_the_sign() {
+        assert!((alias(0.3, 0.4) - 0.3).abs() < 1e-12);
+        assert!((alias(0.5, 0.4) + 0.3).abs() < 1e-12, "{}", alias(0.5, 0.4));
+        assert_eq!(bart(0.5)[2], 0);
+        assert_eq!(bart(-0.5)[0], 0);
+        assert!(bart(0.99)[1] > 100, "yellow near the scale");
+    }
 }

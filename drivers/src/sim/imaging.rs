@@ -1,13 +1,62 @@
 //! Shared machinery of B-mode and Doppler synthesis: the image plane placed in
 //! the phantom, per-column tissue intervals (parry ray casts, one per column
-//! instead of per pixel), and the vessel / inclusion maps rasterised into
-//! reusable buffers (no per-pixel allocation).
+//! instead of per pixel), coupling, layers and bones, the tissue deformation
+//! under the probe ([`super::tissue`]), and the vessel / inclusion maps
+//! rasterised into reusable buffers (no per-pixel allocation). Vessels are
+//! drawn where the deformed tissue puts them, with their lumen pulsing
+//! ([`super::flow`]) and squeezed by the stress under the probe.
 
 use nalgebra::{Isometry3, Point3, Vector3};
 
-use super::phantom::{Phantom, segment_distance};
-use super::scenario::ProbeSpec;
+use super::flow;
+use super::phantom::{Bone, Phantom, Vessel};
+use super::scenario::{ProbeSpec, TissueSpec};
+use super::tissue::{self, Deformation};
 use crate::ImageGeometry;
+
+/// What a frame is synthesised from besides the pose: the instant (for the
+/// pulse) and the state of the contact (for the deformation and coupling).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameState {
+    pub t_s: f64,
+    /// Normal contact force, N.
+    pub normal_force_n: f64,
+    /// Coupling gap of the gel film now (it thins over a long scan), m.
+    pub coupling_gap_m: f64,
+    /// Probe velocity over the tissue, probe frame, m/s (flash artefacts).
+    pub velocity_probe: Vector3<f64>,
+}
+
+/// Per pixel: the nearest vessel and where the pixel lies in its lumen.
+#[derive(Debug, Clone, Default)]
+pub struct VesselMap {
+    /// Distance to the nearest lumen boundary, m (< 0 inside).
+    pub sd: Vec<f32>,
+    /// Distance from the centreline over the lumen radius.
+    pub rel: Vec<f32>,
+    /// 1 + index of that vessel, 0 for none nearby.
+    pub id: Vec<u8>,
+    /// The vessel's segment there.
+    pub seg: Vec<u16>,
+    /// How squarely the beam meets the wall there, 0 (grazing) to 255 (normal):
+    /// walls reflect specularly, so lateral walls are dim.
+    pub facing: Vec<u8>,
+}
+
+impl VesselMap {
+    fn reset(&mut self, n: usize) {
+        self.sd.clear();
+        self.sd.resize(n, f32::INFINITY);
+        self.rel.clear();
+        self.rel.resize(n, f32::INFINITY);
+        self.id.clear();
+        self.id.resize(n, 0);
+        self.seg.clear();
+        self.seg.resize(n, 0);
+        self.facing.clear();
+        self.facing.resize(n, 0);
+    }
+}
 
 /// Per-pixel maps of the current image plane, reused between frames.
 #[derive(Debug, Clone, Default)]
@@ -17,16 +66,35 @@ pub struct PlaneMaps {
     /// Per column: first and last tissue row (fractional, rows); empty when
     /// the column sees no tissue.
     pub col_rows: Vec<(f64, f64)>,
-    /// Per column: acoustically coupled (face within the gel gap of the surface).
-    pub coupled: Vec<bool>,
-    /// Per pixel: distance to the nearest lumen boundary, m (< 0 inside).
-    pub vessel_sd: Vec<f32>,
-    /// Per pixel: distance from the centreline over the lumen radius.
-    pub vessel_rel: Vec<f32>,
-    /// Per pixel: 1 + index of that vessel, 0 for none nearby.
-    pub vessel_id: Vec<u8>,
+    /// Per column: where the tissue starts along the beam before deformation
+    /// (negative when the face is pressed in), m from the face.
+    pub col_entry_m: Vec<f32>,
+    /// Per column: depth below the surface where the fat ends and the fascia
+    /// starts, m.
+    pub col_fat_m: Vec<f32>,
+    /// Per column: where a bone starts along the beam (rigid), m; infinite
+    /// when the beam meets none.
+    pub col_bone_m: Vec<f32>,
+    /// Per column: acoustic coupling, 0 (air) to 1 (pressed in).
+    pub coupling: Vec<f32>,
+    /// Per pixel: how far above the pixel its tissue lay before the probe
+    /// pressed (the deformation), m.
+    pub shift_m: Vec<f32>,
+    /// The vessels in the image plane (B-mode).
+    pub vessels: VesselMap,
+    /// The vessels where the colour lines look: steered out of the plane by
+    /// the Doppler steering angle, the colour samples the tissue at
+    /// elevation `depth * tan(steer)` (shown at its depth in the image).
+    pub doppler_vessels: VesselMap,
     /// Per pixel: echogenicity factor of inclusions (1 outside).
     pub inclusion_echo: Vec<f32>,
+    /// Per vessel and segment: cosine between the flow direction and a
+    /// Doppler beam steered out of the plane by the probe's steering angle
+    /// (positive: flow toward the probe).
+    pub flow_cos: Vec<Vec<f32>>,
+    /// Arterial pressure phase of this frame, 0 (diastole) .. 1 (systole).
+    pub pressure: f64,
+    pub deformation: Deformation,
     /// Pixel (0, 0) centre and the steps per column / row, phantom frame.
     pub p00: Point3<f64>,
     pub du: Vector3<f64>,
@@ -45,26 +113,48 @@ pub fn geometry(spec: &ProbeSpec) -> ImageGeometry {
 
 /// Margin beyond the wall band rasterised around a vessel, m.
 const NEAR: f64 = 0.2e-3;
+/// The deformation field is evaluated on a grid this coarse (columns, rows)
+/// and interpolated: it varies on the scale of millimetres.
+const SHIFT_GRID: (usize, usize) = (8, 16);
+/// Salt of the fat-thickness field (fixed: anatomy is not noise).
+const FAT_KEY: u64 = 0x6A09_E667_F3BC_C908;
+
+/// The beam's pressure wave at `t_s` for the phantom's heart rate.
+pub fn pressure_now(phantom: &Phantom, t_s: f64) -> f64 {
+    flow::pressure_wave(t_s * phantom.heart_rate_hz)
+}
+
+/// Lumen shape of segment `s` of `vessel` in a plane pressed by `def`: the
+/// radius at each end (pulsing with `pressure`) and the (lateral, vertical)
+/// squeeze at lateral x and depth d below the undeformed surface.
+pub fn lumen(
+    vessel: &Vessel,
+    s: usize,
+    pressure: f64,
+    tissue: &TissueSpec,
+    def: &Deformation,
+    x: f64,
+    d: f64,
+) -> (f64, f64, (f64, f64)) {
+    let scale = vessel.pulse_scale(pressure);
+    let p_art = tissue.arterial_pressure_pa * (0.8 + 0.4 * pressure);
+    let sq = tissue::squeeze(vessel.kind, def.stress(x, d), p_art, tissue);
+    (vessel.radii[s] * scale, vessel.radii[s + 1] * scale, sq)
+}
 
 impl PlaneMaps {
-    /// Recompute all maps for a probe at `t_phantom_probe`; `coupled` comes
-    /// from the contact model (one flag per column).
-    pub fn update(&mut self, phantom: &Phantom, spec: &ProbeSpec, t_phantom_probe: &Isometry3<f64>, coupled: &[bool]) {
+    /// Recompute all maps for a probe at `t_phantom_probe` in the frame state `fs`.
+    pub fn update(&mut self, phantom: &Phantom, spec: &ProbeSpec, t_phantom_probe: &Isometry3<f64>, fs: &FrameState) {
         let g = geometry(spec);
         let (w, h) = (g.width_px as usize, g.height_px as usize);
         let n = w * h;
         self.width = w;
         self.height = h;
-        self.vessel_sd.clear();
-        self.vessel_sd.resize(n, f32::INFINITY);
-        self.vessel_rel.clear();
-        self.vessel_rel.resize(n, f32::INFINITY);
-        self.vessel_id.clear();
-        self.vessel_id.resize(n, 0);
         self.inclusion_echo.clear();
         self.inclusion_echo.resize(n, 1.0);
-        self.coupled.clear();
-        self.coupled.extend((0..w).map(|u| coupled.get(u).copied().unwrap_or(false)));
+        self.pressure = pressure_now(phantom, fs.t_s);
+        let def = Deformation::new(phantom, t_phantom_probe, spec, fs.normal_force_n);
+        self.deformation = def;
 
         let [sx, sy] = g.spacing_m;
         let rot = t_phantom_probe.rotation;
@@ -72,66 +162,87 @@ impl PlaneMaps {
         self.du = rot * Vector3::new(sx, 0.0, 0.0);
         self.dv = rot * Vector3::new(0.0, 0.0, sy);
         let beam = rot * Vector3::z();
+        let col_x = |u: usize| (u as f64 + 0.5) * sx - g.width_m / 2.0;
 
-        // One ray per column through the tissue (parry).
+        // The deformation, on a coarse grid then bilinear per pixel.
+        self.shift_m.clear();
+        self.shift_m.resize(n, 0.0);
+        if def.is_loaded() {
+            let (gu, gv) = SHIFT_GRID;
+            let (nu, nv) = (w.div_ceil(gu) + 1, h.div_ceil(gv) + 1);
+            let mut grid = vec![0f32; nu * nv];
+            for j in 0..nv {
+                for i in 0..nu {
+                    grid[j * nu + i] = def.shift(col_x(i * gu), (j * gv) as f64 * sy) as f32;
+                }
+            }
+            for v in 0..h {
+                let (j, fv) = (v / gv, (v % gv) as f32 / gv as f32);
+                for u in 0..w {
+                    let (i, fu) = (u / gu, (u % gu) as f32 / gu as f32);
+                    let a = grid[j * nu + i] * (1.0 - fu) + grid[j * nu + i + 1] * fu;
+                    let b = grid[(j + 1) * nu + i] * (1.0 - fu) + grid[(j + 1) * nu + i + 1] * fu;
+                    self.shift_m[v * w + u] = a * (1.0 - fv) + b * fv;
+                }
+            }
+        }
+
+        // One ray per column through the tissue (parry), the coupling of the
+        // face there, the layers and any bone.
         self.col_rows.clear();
+        self.col_entry_m.clear();
+        self.col_fat_m.clear();
+        self.col_bone_m.clear();
+        self.coupling.clear();
         let max = g.depth_m + 0.01;
+        let gap = fs.coupling_gap_m.max(1e-6);
         for u in 0..w {
-            let face = t_phantom_probe * Point3::new((u as f64 + 0.5) * sx - g.width_m / 2.0, 0.0, 0.0);
-            let rows = match phantom.ray_interval(&face, &beam, max) {
-                Some((t0, t1)) => (t0 / sy - 0.5, t1 / sy - 0.5),
+            let face = t_phantom_probe * Point3::new(col_x(u), 0.0, 0.0);
+            let pen = phantom.penetration(&face).map(|(p, _)| p);
+            // Coupled when pressed in; fading over the gel gap; air beyond.
+            let c = pen.map_or(0.0, |p| ((p + gap) / (1.5 * gap)).clamp(0.0, 1.0));
+            self.coupling.push((c * c * (3.0 - 2.0 * c)) as f32);
+            let interval = phantom.ray_interval(&face, &beam, max);
+            let entry = match (pen, interval) {
+                (Some(p), _) if p > 0.0 => -p,
+                (_, Some((t0, _))) => t0,
+                _ => f64::INFINITY,
+            };
+            self.col_entry_m.push(entry as f32);
+            let rows = match interval {
+                Some((t0, t1)) => ((t0 - def.indentation_at(col_x(u))).max(0.0) / sy - 0.5, t1 / sy - 0.5),
                 None => (1.0, 0.0),
             };
             self.col_rows.push(rows);
+            let surface_point = face + beam * entry.max(0.0).min(max);
+            let fat = phantom.fat_thickness(surface_point.x, surface_point.y, FAT_KEY);
+            self.col_fat_m.push((phantom.tissue.skin_m + fat) as f32);
+            let bone =
+                phantom.bones.iter().filter_map(|b| bone_entry(b, &face, &beam, max)).fold(f64::INFINITY, f64::min);
+            self.col_bone_m.push(bone as f32);
         }
 
         let t_probe_phantom = t_phantom_probe.inverse();
+        let steer = spec.doppler.steer_elevation_rad;
+        // The Doppler beam, probe frame, pointing into the tissue.
+        let doppler_beam = Vector3::new(0.0, steer.sin(), steer.cos());
         let to_px = |x: f64, z: f64| ((x + g.width_m / 2.0) / sx - 0.5, z / sy - 0.5);
-        // At most 254 vessels (checked when the phantom is built), so k + 1 fits a u8.
-        for (k, vessel) in phantom.vessels.iter().enumerate().take(254) {
-            let pts: Vec<Point3<f64>> = vessel.points.iter().map(|p| t_probe_phantom * p).collect();
-            for s in 0..pts.len() - 1 {
-                let (a, b) = (pts[s], pts[s + 1]);
-                let (ra, rb) = (vessel.radii[s], vessel.radii[s + 1]);
-                let reach = ra.max(rb) + vessel.wall + NEAR;
-                // Clip the segment to the slab |y| <= reach around the plane.
-                let (mut t0, mut t1) = (0.0f64, 1.0f64);
-                let dy = b.y - a.y;
-                if dy.abs() < 1e-15 {
-                    if a.y.abs() > reach {
-                        continue;
-                    }
-                } else {
-                    let ta = (-reach - a.y) / dy;
-                    let tb = (reach - a.y) / dy;
-                    t0 = t0.max(ta.min(tb));
-                    t1 = t1.min(ta.max(tb));
-                    if t0 > t1 {
-                        continue;
-                    }
-                }
-                let c0 = a + (b - a) * t0;
-                let c1 = a + (b - a) * t1;
-                let (u0, v0) = to_px(c0.x.min(c1.x) - reach, c0.z.min(c1.z) - reach);
-                let (u1, v1) = to_px(c0.x.max(c1.x) + reach, c0.z.max(c1.z) + reach);
-                let Some((u0, u1)) = clamp_range(u0, u1, w) else { continue };
-                let Some((v0, v1)) = clamp_range(v0, v1, h) else { continue };
-                for v in v0..=v1 {
-                    let z = (v as f64 + 0.5) * sy;
-                    for u in u0..=u1 {
-                        let x = (u as f64 + 0.5) * sx - g.width_m / 2.0;
-                        let (t, d) = segment_distance(&a, &b, &Point3::new(x, 0.0, z));
-                        let r = ra + (rb - ra) * t;
-                        let sd = (d - r) as f32;
-                        let i = v * w + u;
-                        if sd < self.vessel_sd[i] {
-                            self.vessel_sd[i] = sd;
-                            self.vessel_rel[i] = (d / r) as f32;
-                            self.vessel_id[i] = (k + 1) as u8;
-                        }
-                    }
-                }
-            }
+        let max_shift = def.max_indentation();
+        self.flow_cos.resize(phantom.vessels.len(), Vec::new());
+        for (k, vessel) in phantom.vessels.iter().enumerate() {
+            let pts = vessel.points.iter().map(|p| t_probe_phantom * p);
+            let cosines = &mut self.flow_cos[k];
+            cosines.clear();
+            let pts: Vec<Point3<f64>> = pts.collect();
+            cosines.extend(pts.windows(2).map(|ab| {
+                // Flow from point a to b; toward the probe is against the beam.
+                (-(ab[1] - ab[0]).normalize().dot(&doppler_beam)) as f32
+            }));
+        }
+        let raster = Raster { phantom, g: &g, def: &def, pressure: self.pressure, t_probe_phantom: &t_probe_phantom };
+        raster.vessels(&self.shift_m, 0.0, &mut self.vessels);
+        if spec.doppler_rate_hz > 0.0 {
+            raster.vessels(&self.shift_m, steer.tan(), &mut self.doppler_vessels);
         }
 
         for inc in &phantom.inclusions {
@@ -142,7 +253,7 @@ impl PlaneMaps {
                 continue;
             }
             let (u0, v0) = to_px(c.x - m, c.z - m);
-            let (u1, v1) = to_px(c.x + m, c.z + m);
+            let (u1, v1) = to_px(c.x + m, c.z + m + max_shift);
             let (Some((u0, u1)), Some((v0, v1))) = (clamp_range(u0, u1, w), clamp_range(v0, v1, h)) else {
                 continue;
             };
@@ -151,20 +262,132 @@ impl PlaneMaps {
             for v in v0..=v1 {
                 let z = (v as f64 + 0.5) * sy;
                 for u in u0..=u1 {
+                    let i = v * w + u;
                     let x = (u as f64 + 0.5) * sx - g.width_m / 2.0;
-                    let q = inv * Point3::new(x, 0.0, z);
+                    let q = inv * Point3::new(x, 0.0, z - self.shift_m[i] as f64);
                     let s = (q.x / a.x).powi(2) + (q.y / a.y).powi(2) + (q.z / a.z).powi(2);
                     if s < 1.0 {
                         // Soft 10 % rim so the boundary is not a hard step.
                         let edge = ((1.0 - s) / 0.1).min(1.0);
                         let e = (1.0 + (inc.echogenicity - 1.0) * edge) as f32;
-                        let i = v * w + u;
                         self.inclusion_echo[i] = self.inclusion_echo[i].min(e);
                     }
                 }
             }
         }
     }
+}
+
+/// What rasterising vessels into a plane needs.
+struct Raster<'a> {
+    phantom: &'a Phantom,
+    g: &'a ImageGeometry,
+    def: &'a Deformation,
+    pressure: f64,
+    t_probe_phantom: &'a Isometry3<f64>,
+}
+
+impl Raster<'_> {
+    /// Draw every vessel into `out`; pixel (x, z) samples the tissue at
+    /// elevation `z * shear` (0: the image plane).
+    fn vessels(&self, shift_m: &[f32], shear: f64, out: &mut VesselMap) {
+        let g = self.g;
+        let (w, h) = (g.width_px as usize, g.height_px as usize);
+        out.reset(w * h);
+        let [sx, sy] = g.spacing_m;
+        let def = self.def;
+        let to_px = |x: f64, z: f64| ((x + g.width_m / 2.0) / sx - 0.5, z / sy - 0.5);
+        let max_shift = def.max_indentation();
+        // At most 254 vessels (checked when the phantom is built), so k + 1 fits a u8.
+        for (k, vessel) in self.phantom.vessels.iter().enumerate().take(254) {
+            let pts: Vec<Point3<f64>> = vessel.points.iter().map(|p| self.t_probe_phantom * p).collect();
+            for s in 0..pts.len() - 1 {
+                let (a, b) = (pts[s], pts[s + 1]);
+                let mid = nalgebra::center(&a, &b);
+                let depth = mid.z + def.indentation_at(mid.x);
+                let (ra, rb, (lat, vert)) = lumen(vessel, s, self.pressure, &self.phantom.tissue, def, mid.x, depth);
+                let reach = ra.max(rb) * lat + vessel.wall + NEAR;
+                // Clip the segment to the slab |y - z shear| <= reach around the sampled surface.
+                let (ya, yb) = (a.y - a.z * shear, b.y - b.z * shear);
+                let (mut t0, mut t1) = (0.0f64, 1.0f64);
+                let dy = yb - ya;
+                if dy.abs() < 1e-15 {
+                    if ya.abs() > reach {
+                        continue;
+                    }
+                } else {
+                    let ta = (-reach - ya) / dy;
+                    let tb = (reach - ya) / dy;
+                    t0 = t0.max(ta.min(tb));
+                    t1 = t1.min(ta.max(tb));
+                    if t0 > t1 {
+                        continue;
+                    }
+                }
+                let c0 = a + (b - a) * t0;
+                let c1 = a + (b - a) * t1;
+                let (u0, v0) = to_px(c0.x.min(c1.x) - reach, c0.z.min(c1.z) - reach);
+                let (u1, v1) = to_px(c0.x.max(c1.x) + reach, c0.z.max(c1.z) + reach + max_shift);
+                let Some((u0, u1)) = clamp_range(u0, u1, w) else { continue };
+                let Some((v0, v1)) = clamp_range(v0, v1, h) else { continue };
+                let ab = b - a;
+                let l2 = ab.norm_squared().max(1e-18);
+                for v in v0..=v1 {
+                    let z_img = (v as f64 + 0.5) * sy;
+                    for u in u0..=u1 {
+                        let i = v * w + u;
+                        let x = (u as f64 + 0.5) * sx - g.width_m / 2.0;
+                        let z = z_img - shift_m[i] as f64;
+                        let p = Point3::new(x, z * shear, z);
+                        let t = ((p - a).dot(&ab) / l2).clamp(0.0, 1.0);
+                        let off = p - (a + ab * t);
+                        // The lumen squeezed about its centre: wider, flatter.
+                        let (ox, oz) = (off.x / lat, off.z / vert);
+                        let d = (ox * ox + off.y * off.y + oz * oz).sqrt();
+                        let r = ra + (rb - ra) * t;
+                        let sd = (d - r) as f32;
+                        if sd < out.sd[i] {
+                            out.sd[i] = sd;
+                            out.rel[i] = (d / r) as f32;
+                            out.id[i] = (k + 1) as u8;
+                            out.seg[i] = s.min(u16::MAX as usize) as u16;
+                            let in_plane = (ox * ox + oz * oz).sqrt().max(1e-9);
+                            out.facing[i] = (255.0 * (oz / in_plane).abs()) as u8;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Where the ray `origin + t dir` first meets the bone's tube, t in [0, max].
+fn bone_entry(bone: &Bone, origin: &Point3<f64>, dir: &Vector3<f64>, max: f64) -> Option<f64> {
+    let mut best: Option<f64> = None;
+    for ab in bone.points.windows(2) {
+        let (a, b) = (ab[0], ab[1]);
+        let axis = (b - a).normalize();
+        // Ray against an infinite cylinder, then kept within the segment.
+        let w0 = origin - a;
+        let d_perp = dir - axis * dir.dot(&axis);
+        let w_perp = w0 - axis * w0.dot(&axis);
+        let qa = d_perp.norm_squared();
+        let qb = 2.0 * d_perp.dot(&w_perp);
+        let qc = w_perp.norm_squared() - bone.radius * bone.radius;
+        let disc = qb * qb - 4.0 * qa * qc;
+        if qa < 1e-15 || disc < 0.0 {
+            continue;
+        }
+        let t = (-qb - disc.sqrt()) / (2.0 * qa);
+        if !(0.0..=max).contains(&t) {
+            continue;
+        }
+        let along = (origin + dir * t - a).dot(&axis);
+        if along >= 0.0 && along <= (b - a).norm() && best.is_none_or(|v| t < v) {
+            best = Some(t);
+        }
+    }
+    best
 }
 
 /// Integer pixel range [ceil(a), floor(b)] clipped to [0, n).

@@ -22,8 +22,10 @@ pub mod bmode;
 pub mod contact;
 pub mod doppler;
 pub mod faults;
+pub mod flow;
 pub mod imaging;
 pub mod kinematics;
+pub mod motion;
 pub mod output;
 pub mod phantom;
 pub mod presets;
@@ -31,11 +33,12 @@ pub mod rng;
 pub mod scenario;
 pub mod scenario_file;
 pub mod sensors;
+pub mod tissue;
 pub mod world;
 
 pub use scenario::{
-    ArmModel, ArmSpec, ContactSpec, Device, FaultKind, FaultSpec, InclusionSpec, PhantomSpec, PoseSpec, ProbeSpec,
-    ScenarioSpec, SensorSpec, SurfaceSpec, VesselSpec,
+    ArmModel, ArmSpec, BoneSpec, ContactSpec, Device, DopplerSpec, FaultKind, FaultSpec, InclusionSpec, MotionSpec,
+    PhantomSpec, PoseSpec, ProbeSpec, ScenarioSpec, SensorSpec, StenosisSpec, SurfaceSpec, TissueSpec, VesselSpec,
 };
 pub use scenario_file::{
     find_scenarios_dir, load_scenario, parse_scenario, resolve_scenario, scenario_names, world_from_file,

@@ -9,7 +9,7 @@ use parry3d_f64::query::{PointQuery, Ray, RayCast};
 use parry3d_f64::shape::{Ball, Cuboid, HalfSpace};
 
 use super::SimError;
-use super::scenario::{PhantomSpec, SurfaceSpec, VesselKind};
+use super::scenario::{PhantomSpec, StenosisSpec, SurfaceSpec, TissueSpec, VesselKind};
 
 /// The convex solid whose boundary is the top surface.
 #[derive(Debug, Clone)]
@@ -87,6 +87,74 @@ pub struct Vessel {
     pub radii: Vec<f64>,
     pub wall: f64,
     pub peak_velocity: f64,
+    /// Arc length of each point from the first, m.
+    pub arc_m: Vec<f64>,
+    /// Radius the peak velocity refers to (the first point's, before any stenosis), m.
+    pub reference_radius: f64,
+    /// Fraction of the normal flow rate that the narrowest point lets through.
+    pub flow_fraction: f64,
+    pub distension: f64,
+}
+
+impl Vessel {
+    /// Radius scale at `pressure` (0 end-diastole .. 1 systole): the wall
+    /// distends with the pulse, about its mean.
+    pub fn pulse_scale(&self, pressure: f64) -> f64 {
+        1.0 + self.distension * (pressure - 0.35)
+    }
+
+    /// Mean axial velocity on the centreline of segment `seg` at full flow
+    /// (the waveform's peak), by continuity from the reference radius, m/s.
+    pub fn peak_velocity_at(&self, seg: usize) -> f64 {
+        let r = 0.5 * (self.radii[seg] + self.radii[(seg + 1).min(self.radii.len() - 1)]);
+        let jet = (self.reference_radius / r.max(1e-5)).powi(2);
+        (self.peak_velocity * self.flow_fraction * jet).min(6.0)
+    }
+}
+
+/// A bone, phantom frame.
+#[derive(Debug, Clone)]
+pub struct Bone {
+    pub points: Vec<Point3<f64>>,
+    pub radius: f64,
+}
+
+/// Resample a centreline so that no segment is longer than `max_step`, with
+/// radii interpolated (a stenosis needs points inside it).
+fn resample(points: &[Point3<f64>], radii: &[f64], max_step: f64) -> (Vec<Point3<f64>>, Vec<f64>) {
+    let mut p = vec![points[0]];
+    let mut r = vec![radii[0]];
+    for k in 1..points.len() {
+        let (a, b) = (points[k - 1], points[k]);
+        let n = ((b - a).norm() / max_step).ceil().max(1.0) as usize;
+        for i in 1..=n {
+            let f = i as f64 / n as f64;
+            p.push(a + (b - a) * f);
+            r.push(radii[k - 1] + (radii[k] - radii[k - 1]) * f);
+        }
+    }
+    (p, r)
+}
+
+fn arc_lengths(points: &[Point3<f64>]) -> Vec<f64> {
+    let mut s = vec![0.0];
+    for k in 1..points.len() {
+        s.push(s[k - 1] + (points[k] - points[k - 1]).norm());
+    }
+    s
+}
+
+/// Narrow the radii by each stenosis (cosine profile over its length).
+fn apply_stenoses(arc: &[f64], radii: &mut [f64], stenoses: &[StenosisSpec]) {
+    for st in stenoses {
+        for (r, &s) in radii.iter_mut().zip(arc) {
+            let x = (s - st.at_m).abs() / (st.length_m / 2.0).max(1e-4);
+            if x < 1.0 {
+                let dip = st.degree.clamp(0.0, 0.98) * 0.5 * (1.0 + (std::f64::consts::PI * x).cos());
+                *r *= 1.0 - dip;
+            }
+        }
+    }
 }
 
 /// An ellipsoid, phantom frame.
@@ -107,6 +175,8 @@ pub struct Phantom {
     pub inclusions: Vec<Inclusion>,
     pub attenuation_db_per_cm: f64,
     pub heart_rate_hz: f64,
+    pub tissue: TissueSpec,
+    pub bones: Vec<Bone>,
 }
 
 fn positive(what: &str, v: f64) -> Result<(), SimError> {
@@ -153,13 +223,34 @@ impl Phantom {
             if !v.points_m.iter().flatten().all(|c| c.is_finite()) {
                 return Err(SimError::Invalid(format!("vessel '{}' has a non-finite point", v.name)));
             }
+            let mut points: Vec<Point3<f64>> = v.points_m.iter().map(|p| Point3::new(p[0], p[1], p[2])).collect();
+            let mut radii = v.radii_m.clone();
+            for st in &v.stenoses {
+                if !(st.at_m.is_finite() && st.length_m.is_finite() && st.length_m > 0.0 && st.degree.is_finite()) {
+                    return Err(SimError::Invalid(format!(
+                        "a stenosis of vessel '{}' needs a finite position, a positive length and a degree",
+                        v.name
+                    )));
+                }
+            }
+            if let Some(shortest) = v.stenoses.iter().map(|s| s.length_m).reduce(f64::min) {
+                (points, radii) = resample(&points, &radii, shortest / 8.0);
+            }
+            let arc_m = arc_lengths(&points);
+            let reference_radius = radii[0];
+            apply_stenoses(&arc_m, &mut radii, &v.stenoses);
+            let narrowest = radii.iter().copied().fold(f64::INFINITY, f64::min);
             vessels.push(Vessel {
                 name: v.name.clone(),
                 kind: v.kind,
-                points: v.points_m.iter().map(|p| Point3::new(p[0], p[1], p[2])).collect(),
-                radii: v.radii_m.clone(),
+                points,
+                radii,
                 wall: v.wall_thickness_m.max(0.0),
                 peak_velocity: v.peak_velocity_m_per_s.max(0.0),
+                arc_m,
+                reference_radius,
+                flow_fraction: super::flow::flow_fraction(narrowest / reference_radius),
+                distension: v.distension.clamp(0.0, 0.5),
             });
         }
         let mut inclusions = Vec::new();
@@ -176,6 +267,33 @@ impl Phantom {
                 echogenicity: inc.echogenicity.max(0.0),
             });
         }
+        let mut bones = Vec::new();
+        for b in &spec.bones {
+            positive(&format!("radius of bone '{}'", b.name), b.radius_m)?;
+            if b.points_m.len() < 2 || !b.points_m.iter().flatten().all(|c| c.is_finite()) {
+                return Err(SimError::Invalid(format!("bone '{}' needs at least 2 finite centreline points", b.name)));
+            }
+            bones.push(Bone {
+                points: b.points_m.iter().map(|p| Point3::new(p[0], p[1], p[2])).collect(),
+                radius: b.radius_m,
+            });
+        }
+        let t = spec.tissue;
+        for (what, v) in [
+            ("tissue skin", t.skin_m),
+            ("tissue fat", t.fat_m),
+            ("tissue fat_variation", t.fat_variation_m),
+            ("tissue fascia", t.fascia_m),
+            ("tissue striation", t.striation),
+            ("tissue fibre_length", t.fibre_length_m),
+            ("tissue venous_pressure", t.venous_pressure_pa),
+            ("tissue arterial_pressure", t.arterial_pressure_pa),
+            ("tissue vein_collapse", t.vein_collapse_pa),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(SimError::Invalid(format!("{what} must be zero or a positive number, got {v}")));
+            }
+        }
         Ok(Phantom {
             size: Vector3::new(sx, sy, sz),
             surface,
@@ -185,6 +303,8 @@ impl Phantom {
             inclusions,
             attenuation_db_per_cm: spec.attenuation_db_per_cm.max(0.0),
             heart_rate_hz: spec.heart_rate_hz.max(0.0),
+            tissue: t,
+            bones,
         })
     }
 
@@ -218,6 +338,14 @@ impl Phantom {
         self.penetration(p).is_some_and(|(d, _)| d >= 0.0)
     }
 
+    /// Subcutaneous fat thickness under the surface point (x, y), m: a smooth
+    /// field varying over a few centimetres.
+    pub fn fat_thickness(&self, x: f64, y: f64, key: u64) -> f64 {
+        let t = &self.tissue;
+        let n = super::rng::value_noise2(x / 0.03, y / 0.045, key) * 2.0 - 1.0;
+        (t.fat_m + t.fat_variation_m * n).max(0.0)
+    }
+
     /// Unit normal of the surface crest (phantom z).
     pub fn up(&self) -> Unit<Vector3<f64>> {
         Vector3::z_axis()
@@ -246,6 +374,8 @@ mod tests {
             inclusions: vec![],
             attenuation_db_per_cm: 0.5,
             heart_rate_hz: 1.0,
+            tissue: TissueSpec::homogeneous(),
+            bones: vec![],
         }
     }
 
@@ -280,6 +410,8 @@ mod tests {
             radii_m: vec![0.003],
             wall_thickness_m: 0.0005,
             peak_velocity_m_per_s: 0.5,
+            distension: 0.0,
+            stenoses: vec![],
         });
         assert!(matches!(Phantom::new(&s), Err(SimError::Invalid(_))));
     }

@@ -64,6 +64,7 @@ fn base(name: &str, phantom: PhantomSpec, arm: ArmSpec, probe: ProbeSpec) -> Sce
         contact: ContactSpec::default(),
         sensors: SensorSpec::default(),
         faults: Vec::new(),
+        motion: MotionSpec::default(),
         devices: None,
     }
 }
@@ -86,16 +87,28 @@ fn vessel(name: &str, kind: VesselKind, surface: SurfaceSpec, xyd: &[[f64; 3]], 
         radii_m: radii,
         wall_thickness_m: 0.6e-3,
         peak_velocity_m_per_s: v,
+        distension: if kind == VesselKind::Artery { 0.05 } else { 0.0 },
+        stenoses: Vec::new(),
     }
 }
 
 /// Volunteer `n` (1..=7, others wrap): thigh with the superficial femoral
-/// artery and vein along phantom +y over 22 cm. The probe starts transverse
-/// over the artery at y = +100 mm, 5 mm above the skin, facing down the leg.
+/// artery and vein along phantom y over 22 cm. The probe starts transverse
+/// over the artery near the groin (y = +100 mm), 5 mm above the skin, facing
+/// down the leg.
+///
+/// Anatomy that changes along the leg, as in seed 002's volunteers: the
+/// artery tapers by about 12 % and dives; the vein runs medial to it at the
+/// groin and passes behind it down the thigh (the adductor canal), so what
+/// surrounds the artery in the image changes over the scan; the fat layer
+/// varies; the femur lies lateral and deep, its shadow at the bottom of the
+/// image. Blood flows from the first centreline point to the last: the
+/// artery's points run from the groin down, the vein's up.
 pub fn femoral_leg(n: usize) -> ScenarioSpec {
     let i = (n.max(1) - 1) % 7;
-    // Per volunteer: artery depth at the start and end (m), radius (m),
-    // lateral sway amplitude (m), sway periods over the leg, thigh radius (m).
+    // Per volunteer: artery depth at the groin and at the knee end (m),
+    // radius (m), lateral sway amplitude (m), sway periods over the leg,
+    // thigh radius (m).
     const LEGS: [(f64, f64, f64, f64, f64, f64); 7] = [
         (0.016, 0.022, 0.0031, 0.006, 0.6, 0.085),
         (0.020, 0.027, 0.0035, 0.009, 0.5, 0.095),
@@ -105,37 +118,51 @@ pub fn femoral_leg(n: usize) -> ScenarioSpec {
         (0.026, 0.021, 0.0040, 0.005, 0.55, 0.120),
         (0.021, 0.028, 0.0036, 0.007, 0.65, 0.100),
     ];
-    let (d0, d1, r, sway, periods, thigh) = LEGS[i];
+    let (d_groin, d_knee, r, sway, periods, thigh) = LEGS[i];
     let surface = SurfaceSpec::Cylinder { radius_m: thigh };
-    let (y0, y1) = (-0.11, 0.11);
+    let (y_groin, y_knee) = (0.11, -0.11);
     let steps = 44;
+    let rv = r * 1.3;
     let mut art = Vec::new();
+    let mut art_r = Vec::new();
     let mut vein = Vec::new();
     for k in 0..=steps {
+        // f: 0 at the groin, 1 at the knee end.
         let f = k as f64 / steps as f64;
-        let y = y0 + (y1 - y0) * f;
-        let x = sway * (2.0 * PI * periods * f + i as f64).sin() - sway * (i as f64).sin();
-        let d = d0 + (d1 - d0) * f;
+        let y = y_groin + (y_knee - y_groin) * f;
+        let x = sway * (2.0 * PI * periods * (1.0 - f) + i as f64).sin() - sway * (i as f64).sin();
+        let d = d_groin + (d_knee - d_groin) * f;
         art.push([x, y, d]);
-        // The vein runs medial to the artery, a little deeper.
-        let gap = r + 0.0045 + 0.003;
-        vein.push([x + gap, y, d + 0.003]);
+        art_r.push(r * (1.0 - 0.12 * f));
+        // The vein: medial (+x) and a little deeper at the groin, behind the
+        // artery further down.
+        let behind = (f / 0.6).min(1.0);
+        let gap = r + rv + 1.5e-3;
+        vein.push([x + gap * (1.0 - behind) + 1.0e-3 * behind, y, d + 3e-3 * (1.0 - behind) + (gap + 0.5e-3) * behind]);
     }
-    let rv = r * 1.3;
+    vein.reverse();
+    // The femur: lateral and deep, along the leg.
+    let femur_depth = d_groin + 0.024;
+    let femur: Vec<[f64; 3]> = [y_groin + 0.01, y_knee - 0.01]
+        .iter()
+        .map(|&y| [0.022, y, surface_z(surface, 0.022, y) - femur_depth])
+        .collect();
     let phantom = PhantomSpec {
         size_m: [0.14, 0.24, 0.08],
         surface,
         vessels: vec![
-            vessel("femoral_artery", VesselKind::Artery, surface, &art, vec![r; steps + 1], 0.7),
+            vessel("femoral_artery", VesselKind::Artery, surface, &art, art_r, 0.7),
             vessel("femoral_vein", VesselKind::Vein, surface, &vein, vec![rv; steps + 1], 0.18),
         ],
         inclusions: vec![],
         attenuation_db_per_cm: 0.6,
         heart_rate_hz: 1.0 + 0.05 * i as f64,
+        tissue: TissueSpec { fat_m: (0.35 * d_groin).min(0.008), ..TissueSpec::default() },
+        bones: vec![BoneSpec { name: "femur".into(), points_m: femur.to_vec(), radius_m: 0.012 }],
     };
     // The probe's +y (elevation) points along phantom -y, so starting near
-    // the +y end leaves 21 cm of artery ahead for a 20 cm scan "forward".
-    let start = probe_down(art[steps - 2][0], art[steps - 2][1], 0.005);
+    // the groin leaves 21 cm of artery ahead for a 20 cm scan "forward".
+    let start = probe_down(art[2][0], art[2][1], 0.005);
     let mut s = base(
         &format!("femoral_leg_{}", i + 1),
         phantom,
@@ -143,6 +170,13 @@ pub fn femoral_leg(n: usize) -> ScenarioSpec {
         // Seed 002 scans with a matrix probe in X-plane mode.
         ProbeSpec { xplane: true, ..ProbeSpec::default() },
     );
+    // The colour lines steered 20 deg toward the groin, so the artery's
+    // flow (down the leg) comes toward the probe: red, as in seed 002.
+    s.probe.doppler.steer_elevation_rad = -20f64.to_radians();
+    s.contact.stiffening_m = 0.008;
+    s.contact.gel_half_life_m = 0.6;
+    // A volunteer lying still, as still as people lie: a slow millimetre of drift.
+    s.motion = MotionSpec { drift_m: 0.001, drift_rotation_rad: 0.5f64.to_radians(), ..MotionSpec::default() };
     s.seed = 100 + i as u64;
     s
 }
@@ -192,6 +226,9 @@ pub fn hepatic_branched() -> ScenarioSpec {
         inclusions: vec![],
         attenuation_db_per_cm: 0.5,
         heart_rate_hz: 1.0,
+        // Liver on the phantom's surface: parenchyma without layers.
+        tissue: TissueSpec::homogeneous(),
+        bones: vec![],
     };
     let last = branch[nb.saturating_sub(6)];
     let start = PoseSpec::new([last[0], last[1], surface_z(surface, last[0], last[1]) + 0.005], [PI, 0.0, 0.0]);
@@ -242,6 +279,9 @@ pub fn tcar_carotid() -> ScenarioSpec {
         inclusions: vec![],
         attenuation_db_per_cm: 0.5,
         heart_rate_hz: 1.1,
+        // The neck: thin fat over the sternocleidomastoid.
+        tissue: TissueSpec { fat_m: 0.003, fat_variation_m: 0.001, ..TissueSpec::default() },
+        bones: vec![],
     };
     let start = probe_down(0.0, -0.05, 0.005);
     let mut s = base("tcar_carotid", phantom, ArmSpec::new(ArmModel::KukaIiwa14, start), ProbeSpec::default());
@@ -268,6 +308,8 @@ pub fn liver_tumor() -> ScenarioSpec {
         inclusions: vec![tumor(-0.015, 0.012, 0.006, 0.015), tumor(0.018, -0.016, 0.009, 0.018)],
         attenuation_db_per_cm: 0.6,
         heart_rate_hz: 1.0,
+        tissue: TissueSpec::homogeneous(),
+        bones: vec![],
     };
     let start = probe_down(-0.015, 0.012 - 0.02, 0.005);
     let mut s =

@@ -29,6 +29,20 @@ pub fn hash3(i: i64, j: i64, k: i64, key: u64) -> u64 {
     splitmix64(&mut s)
 }
 
+/// Smooth value noise in [0, 1] over the plane (bilinear with a smoothstep
+/// between hashed lattice values).
+pub fn value_noise2(x: f64, y: f64, key: u64) -> f64 {
+    let (x0, y0) = (x.floor(), y.floor());
+    let (fx, fy) = (x - x0, y - y0);
+    let (i, j) = (x0 as i64, y0 as i64);
+    let val = |a: i64, b: i64| (hash3(a, b, 0, key) >> 40) as f64 / (1u64 << 24) as f64;
+    let sx = fx * fx * (3.0 - 2.0 * fx);
+    let sy = fy * fy * (3.0 - 2.0 * fy);
+    let top = val(i, j) * (1.0 - sx) + val(i + 1, j) * sx;
+    let bot = val(i, j + 1) * (1.0 - sx) + val(i + 1, j + 1) * sx;
+    top * (1.0 - sy) + bot * sy
+}
+
 impl SimRng {
     pub fn new(seed: u64) -> SimRng {
         let mut x = seed;

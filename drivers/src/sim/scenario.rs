@@ -62,8 +62,126 @@ pub struct VesselSpec {
     pub radii_m: Vec<f64>,
     /// Bright wall band outside the lumen, m.
     pub wall_thickness_m: f64,
-    /// Peak flow speed on the axis, m/s (sets the Doppler colour strength).
+    /// Peak flow speed on the axis, m/s, where the lumen has its reference
+    /// (first point's) radius; blood flows from the first point to the last.
     pub peak_velocity_m_per_s: f64,
+    /// Radius change from diastole to systole as a fraction of the radius
+    /// (femoral artery about 0.05; veins 0).
+    pub distension: f64,
+    /// Narrowings applied to `radii_m` when the phantom is built.
+    pub stenoses: Vec<StenosisSpec>,
+}
+
+/// A stenosis: the lumen narrowed by `degree` (fraction of the diameter) with
+/// a cosine profile `length_m` long, centred `at_m` along the centreline from
+/// its first point.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StenosisSpec {
+    pub at_m: f64,
+    pub degree: f64,
+    pub length_m: f64,
+}
+
+/// A bone (femur, rib) as a tube around a centreline: a bright cortex that
+/// reflects nearly all the sound, with an acoustic shadow behind it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BoneSpec {
+    pub name: String,
+    /// Centreline, phantom frame, m.
+    pub points_m: Vec<[f64; 3]>,
+    pub radius_m: f64,
+}
+
+/// The layers under the skin and the tissue mechanics (seed 002's thigh, seed
+/// 003's liver). Depths are measured along the beam below the local surface.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TissueSpec {
+    /// Bright dermis at the top, m.
+    pub skin_m: f64,
+    /// Subcutaneous fat (hypoechoic, with bright septa), mean thickness, m.
+    pub fat_m: f64,
+    /// How much the fat thickness varies over the surface, m (smooth field).
+    pub fat_variation_m: f64,
+    /// Bright fascia between fat and muscle, m.
+    pub fascia_m: f64,
+    /// Contrast of the muscle fibre texture (0: plain speckle).
+    pub striation: f64,
+    /// Fibres run along phantom y (the leg); their length, m.
+    pub fibre_length_m: f64,
+    /// Blood pressure in the veins, Pa (about 10 mmHg supine).
+    pub venous_pressure_pa: f64,
+    /// Mean arterial pressure, Pa (about 90 mmHg); pulse pressure is a third of it.
+    pub arterial_pressure_pa: f64,
+    /// External pressure above the venous pressure that flattens a vein shut, Pa.
+    pub vein_collapse_pa: f64,
+}
+
+impl TissueSpec {
+    /// A homogeneous block: no layers (phantoms).
+    pub fn homogeneous() -> TissueSpec {
+        TissueSpec {
+            skin_m: 0.0,
+            fat_m: 0.0,
+            fat_variation_m: 0.0,
+            fascia_m: 0.0,
+            striation: 0.0,
+            ..TissueSpec::default()
+        }
+    }
+}
+
+impl Default for TissueSpec {
+    /// A thigh: 1.5 mm skin, 6 +- 2 mm fat, 0.6 mm fascia, striated muscle.
+    fn default() -> Self {
+        TissueSpec {
+            skin_m: 1.5e-3,
+            fat_m: 6e-3,
+            fat_variation_m: 2e-3,
+            fascia_m: 0.6e-3,
+            striation: 0.6,
+            fibre_length_m: 4e-3,
+            venous_pressure_pa: 1300.0,
+            arterial_pressure_pa: 12_000.0,
+            vein_collapse_pa: 2500.0,
+        }
+    }
+}
+
+/// Patient motion: a slow random drift, occasional twitches and breathing,
+/// all smooth so that the contact force they cause is the one a controller
+/// would feel. Displacements are of the phantom in its own frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MotionSpec {
+    /// Standard deviation of the lateral (phantom x) drift, m.
+    pub drift_m: f64,
+    /// Standard deviation of the drift's rotation about the surface normal, rad.
+    pub drift_rotation_rad: f64,
+    /// Time scale of the drift, s (its slowest component).
+    pub drift_period_s: f64,
+    /// Mean time between twitches, s (0: none).
+    pub twitch_every_s: f64,
+    /// Twitch amplitude, m (out and back within `twitch_duration_s`).
+    pub twitch_m: f64,
+    pub twitch_duration_s: f64,
+    /// Breathing excursion along phantom y (cranio-caudal), m (0: none).
+    pub breathing_m: f64,
+    pub breathing_rate_hz: f64,
+}
+
+impl Default for MotionSpec {
+    /// Still: no motion.
+    fn default() -> Self {
+        MotionSpec {
+            drift_m: 0.0,
+            drift_rotation_rad: 0.0,
+            drift_period_s: 20.0,
+            twitch_every_s: 0.0,
+            twitch_m: 0.0,
+            twitch_duration_s: 0.3,
+            breathing_m: 0.0,
+            breathing_rate_hz: 0.25,
+        }
+    }
 }
 
 /// An ellipsoidal inclusion (tumour).
@@ -88,6 +206,9 @@ pub struct PhantomSpec {
     pub attenuation_db_per_cm: f64,
     /// Heart rate driving arterial pulsatility, Hz.
     pub heart_rate_hz: f64,
+    /// Layers and mechanics of the tissue.
+    pub tissue: TissueSpec,
+    pub bones: Vec<BoneSpec>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -275,6 +396,49 @@ pub struct ProbeSpec {
     /// A matrix probe with X-plane imaging (seed 002's XL14-3): the Doppler
     /// stream comes with a longitudinal plane (`Probe::latest_xplane`).
     pub xplane: bool,
+    /// Depth of the lateral (transmit) and elevational (lens) focus, m.
+    pub focus_m: f64,
+    pub elevation_focus_m: f64,
+    /// Beam widening away from the focus: the resolution cell grows by this
+    /// fraction per focal depth of distance from the focus.
+    pub beam_spread: f64,
+    pub doppler: DopplerSpec,
+}
+
+/// The scanner's colour Doppler settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DopplerSpec {
+    /// Colour box as fractions of the image: [left, right, top, bottom].
+    pub box_frac: [f64; 4],
+    /// Velocity scale (the Nyquist limit), m/s: faster flow aliases.
+    pub scale_m_per_s: f64,
+    /// Wall filter: slower axial velocities show no colour, m/s.
+    pub wall_filter_m_per_s: f64,
+    /// Steering of the colour lines out of the image plane (a matrix probe)
+    /// or in it (a linear array), rad: the Doppler angle comes from it.
+    pub steer_elevation_rad: f64,
+    /// Colour gain: sensitivity at the face relative to the detection threshold.
+    pub gain: f64,
+    /// Blood echo attenuation of the Doppler signal, dB/cm of depth (round trip).
+    pub attenuation_db_per_cm: f64,
+    /// Size of the colour resolution cell, px (colour is coarser than B-mode).
+    pub cell_px: u32,
+}
+
+impl Default for DopplerSpec {
+    /// Seed 002's femoral settings: 20 deg elevational steering on the matrix
+    /// probe, a 40 cm/s scale, a 3 cm/s wall filter.
+    fn default() -> Self {
+        DopplerSpec {
+            box_frac: [0.1, 0.9, 0.0, 0.8],
+            scale_m_per_s: 0.4,
+            wall_filter_m_per_s: 0.03,
+            steer_elevation_rad: 20f64.to_radians(),
+            gain: 1.8,
+            attenuation_db_per_cm: 1.5,
+            cell_px: 4,
+        }
+    }
 }
 
 impl ProbeSpec {
@@ -294,6 +458,10 @@ impl ProbeSpec {
             gain_grey: 95.0,
             noise_grey: 6.0,
             xplane: false,
+            focus_m: 0.6 * depth_m,
+            elevation_focus_m: 0.02,
+            beam_spread: 0.6,
+            doppler: DopplerSpec::default(),
         }
     }
 
@@ -322,13 +490,25 @@ pub struct ContactSpec {
     /// Normal damping, N s/m.
     pub damping_n_s_per_m: f64,
     /// A column couples acoustically when its face point is within this gap of
-    /// the surface (a film of gel), m.
+    /// the surface (a film of gel), m; coupling fades over the gap.
     pub coupling_gap_m: f64,
+    /// Tissue stiffens with indentation: the stiffness doubles at this
+    /// indentation, m (0: linear).
+    pub stiffening_m: f64,
+    /// The gel film thins as the probe slides: the coupling gap halves over
+    /// this much travel in contact, m (0: never).
+    pub gel_half_life_m: f64,
 }
 
 impl Default for ContactSpec {
     fn default() -> Self {
-        ContactSpec { stiffness_n_per_m: 1000.0, damping_n_s_per_m: 20.0, coupling_gap_m: 0.3e-3 }
+        ContactSpec {
+            stiffness_n_per_m: 1000.0,
+            damping_n_s_per_m: 20.0,
+            coupling_gap_m: 0.3e-3,
+            stiffening_m: 0.0,
+            gel_half_life_m: 0.0,
+        }
     }
 }
 
@@ -423,6 +603,7 @@ pub struct ScenarioSpec {
     pub contact: ContactSpec,
     pub sensors: SensorSpec,
     pub faults: Vec<FaultSpec>,
+    pub motion: MotionSpec,
     /// The devices of the rig; `None` is all of them.
     pub devices: Option<Vec<Device>>,
 }

@@ -129,6 +129,7 @@ const FORCE_RATE: Unit = Unit { dim: Dim([1, 1, -3, 0, 0, 0]), example: "N/s" };
 /// m/s^2.
 const ACCEL: Unit = Unit { dim: Dim([0, 1, -2, 0, 0, 0]), example: "m/s^2" };
 const ANGULAR_SPEED: Unit = Unit { dim: Dim::ANGULAR_SPEED, example: "rad/s" };
+const PRESSURE: Unit = Unit { dim: Dim::PRESSURE, example: "mmHg" };
 
 const TOP_KEYS: &[&str] = &[
     "scenario",
@@ -144,6 +145,7 @@ const TOP_KEYS: &[&str] = &[
     "contact",
     "sensors",
     "faults",
+    "motion",
 ];
 const DEVICE_NAMES: &[&str] = &["arm", "probe", "force", "fsr", "imu"];
 const FAULT_KINDS: &[&str] = &["force_spike", "drop_frames", "probe_lifted", "nan", "silent"];
@@ -532,6 +534,7 @@ impl Cx {
                 "contact" => self.contact(v, &mut spec.contact),
                 "sensors" => self.sensors(v, &mut spec.sensors),
                 "faults" => spec.faults = self.faults(v),
+                "motion" => self.motion(v, &mut spec.motion),
                 _ => {}
             }
         }
@@ -568,7 +571,8 @@ impl Cx {
     }
 
     fn phantom(&mut self, v: &Node, ph: &mut PhantomSpec) {
-        let keys = &["size", "surface", "attenuation_db_per_cm", "heart_rate", "vessels", "inclusions"];
+        let keys =
+            &["size", "surface", "attenuation_db_per_cm", "heart_rate", "vessels", "inclusions", "tissue", "bones"];
         let fields = self.fields(v, "phantom", keys);
         // The surface first: vessel and inclusion depths are measured below it.
         if let Some((_, s)) = fields.iter().find(|(k, _)| k.name == "surface")
@@ -602,6 +606,12 @@ impl Cx {
                     }
                 }
                 "vessels" => self.vessels(val, ph),
+                "tissue" => self.tissue(val, &mut ph.tissue),
+                "bones" => {
+                    if let Some(b) = self.bones(val, ph.surface) {
+                        ph.bones = b;
+                    }
+                }
                 "inclusions" => {
                     if let Some(list) = self.inclusions(val, ph.surface) {
                         ph.inclusions = list;
@@ -645,7 +655,18 @@ impl Cx {
             self.err(&v.loc, format!("`vessels:` is a list, found {}", v.describe()));
             return;
         };
-        let keys = &["name", "kind", "centerline", "radius", "radii", "wall", "peak_velocity", "remove"];
+        let keys = &[
+            "name",
+            "kind",
+            "centerline",
+            "radius",
+            "radii",
+            "wall",
+            "peak_velocity",
+            "distension",
+            "stenosis",
+            "remove",
+        ];
         for item in items {
             let fields = self.fields(item, "vessels", keys);
             let Some(name) = item.get("name").and_then(|n| self.text(n, "name")) else {
@@ -683,6 +704,8 @@ impl Cx {
                     radii_m: vec![],
                     wall_thickness_m: 0.6e-3,
                     peak_velocity_m_per_s: f64::NAN,
+                    distension: 0.0,
+                    stenoses: vec![],
                 },
             };
             let mut ok = true;
@@ -729,6 +752,14 @@ impl Cx {
                     },
                     "peak_velocity" => match self.positive(val, "peak_velocity", SPEED, true) {
                         Some(p) => vs.peak_velocity_m_per_s = p,
+                        None => ok = false,
+                    },
+                    "distension" => match self.fraction(val, "distension") {
+                        Some(d) => vs.distension = d,
+                        None => ok = false,
+                    },
+                    "stenosis" => match self.stenoses(val) {
+                        Some(s) => vs.stenoses = s,
                         None => ok = false,
                     },
                     _ => {}
@@ -985,11 +1016,149 @@ impl Cx {
     }
 
     fn contact(&mut self, v: &Node, c: &mut ContactSpec) {
-        for (k, val) in self.fields(v, "contact", &["stiffness", "damping", "coupling_gap"]) {
+        let keys = &["stiffness", "damping", "coupling_gap", "stiffening", "gel_half_life"];
+        for (k, val) in self.fields(v, "contact", keys) {
             match k.name.as_str() {
                 "stiffness" => set(&mut c.stiffness_n_per_m, self.positive(val, "stiffness", STIFFNESS, true)),
                 "damping" => set(&mut c.damping_n_s_per_m, self.positive(val, "damping", DAMPING, true)),
                 "coupling_gap" => set(&mut c.coupling_gap_m, self.positive(val, "coupling_gap", MM, true)),
+                "stiffening" => set(&mut c.stiffening_m, self.positive(val, "stiffening", MM, true)),
+                "gel_half_life" => set(&mut c.gel_half_life_m, self.positive(val, "gel_half_life", MM, true)),
+                _ => {}
+            }
+        }
+    }
+
+    /// A plain number in [0, 1] (or a percentage).
+    fn fraction(&mut self, v: &Node, name: &str) -> Option<f64> {
+        let x = self.plain(v, name)?;
+        if (0.0..=1.0).contains(&x) {
+            Some(x)
+        } else {
+            self.err(&v.loc, format!("'{name}' is a fraction from 0 to 1 (or 0 % to 100 %)"));
+            None
+        }
+    }
+
+    /// `stenosis: { at: 120 mm, degree: 65 %, length: 20 mm }`, or a list of them.
+    fn stenoses(&mut self, v: &Node) -> Option<Vec<StenosisSpec>> {
+        let items: Vec<&Node> = match v.as_seq() {
+            Some(list) => list.iter().collect(),
+            None => vec![v],
+        };
+        let mut out = Vec::new();
+        let mut ok = true;
+        for item in items {
+            let mut s = StenosisSpec { at_m: f64::NAN, degree: f64::NAN, length_m: 0.02 };
+            for (k, val) in self.fields(item, "stenosis", &["at", "degree", "length"]) {
+                match k.name.as_str() {
+                    "at" => set(&mut s.at_m, self.positive(val, "at", MM, true)),
+                    "degree" => set(&mut s.degree, self.fraction(val, "degree")),
+                    "length" => set(&mut s.length_m, self.positive(val, "length", MM, false)),
+                    _ => {}
+                }
+            }
+            if s.at_m.is_nan() || s.degree.is_nan() {
+                self.err(
+                    &item.loc,
+                    "a stenosis needs `at:` (along the centreline from its first point) and `degree:`",
+                )
+                .hint = Some("e.g. stenosis: { at: 120 mm, degree: 65 %, length: 20 mm }".into());
+                ok = false;
+            }
+            out.push(s);
+        }
+        ok.then_some(out)
+    }
+
+    fn tissue(&mut self, v: &Node, t: &mut TissueSpec) {
+        let keys = &[
+            "skin",
+            "fat",
+            "fat_variation",
+            "fascia",
+            "striation",
+            "fibre_length",
+            "venous_pressure",
+            "arterial_pressure",
+            "vein_collapse",
+        ];
+        for (k, val) in self.fields(v, "tissue", keys) {
+            match k.name.as_str() {
+                "skin" => set(&mut t.skin_m, self.positive(val, "skin", MM, true)),
+                "fat" => set(&mut t.fat_m, self.positive(val, "fat", MM, true)),
+                "fat_variation" => set(&mut t.fat_variation_m, self.positive(val, "fat_variation", MM, true)),
+                "fascia" => set(&mut t.fascia_m, self.positive(val, "fascia", MM, true)),
+                "striation" => set(&mut t.striation, self.fraction(val, "striation")),
+                "fibre_length" => set(&mut t.fibre_length_m, self.positive(val, "fibre_length", MM, false)),
+                "venous_pressure" => {
+                    set(&mut t.venous_pressure_pa, self.positive(val, "venous_pressure", PRESSURE, true))
+                }
+                "arterial_pressure" => {
+                    set(&mut t.arterial_pressure_pa, self.positive(val, "arterial_pressure", PRESSURE, false))
+                }
+                "vein_collapse" => set(&mut t.vein_collapse_pa, self.positive(val, "vein_collapse", PRESSURE, false)),
+                _ => {}
+            }
+        }
+    }
+
+    /// `bones:` replaces the preset's: `- { name: femur, centerline: [...], radius: 12 mm }`.
+    fn bones(&mut self, v: &Node, surface: SurfaceSpec) -> Option<Vec<BoneSpec>> {
+        let Some(items) = v.as_seq() else {
+            self.err(&v.loc, format!("`bones:` is a list, found {}", v.describe()));
+            return None;
+        };
+        let mut out = Vec::new();
+        for item in items {
+            let mut b = BoneSpec { name: String::new(), points_m: vec![], radius_m: f64::NAN };
+            for (k, val) in self.fields(item, "bones", &["name", "centerline", "radius"]) {
+                match k.name.as_str() {
+                    "name" => b.name = self.text(val, "name").unwrap_or_default().to_string(),
+                    "centerline" => match val.as_seq() {
+                        Some(pts) if pts.len() >= 2 => {
+                            let p: Option<Vec<_>> =
+                                pts.iter().map(|p| self.point_below(p, "centerline", surface)).collect();
+                            b.points_m = p.unwrap_or_default();
+                        }
+                        _ => {
+                            self.err(&val.loc, "`centerline:` is a list of at least 2 points [x, y, depth]");
+                        }
+                    },
+                    "radius" => set(&mut b.radius_m, self.positive(val, "radius", MM, false)),
+                    _ => {}
+                }
+            }
+            if b.points_m.len() < 2 || b.radius_m.is_nan() {
+                self.err(&item.loc, "a bone needs `centerline:` and `radius:`");
+                continue;
+            }
+            out.push(b);
+        }
+        Some(out)
+    }
+
+    fn motion(&mut self, v: &Node, m: &mut MotionSpec) {
+        let keys = &[
+            "drift",
+            "drift_rotation",
+            "drift_period",
+            "twitch_every",
+            "twitch",
+            "twitch_duration",
+            "breathing",
+            "breathing_rate",
+        ];
+        for (k, val) in self.fields(v, "motion", keys) {
+            match k.name.as_str() {
+                "drift" => set(&mut m.drift_m, self.positive(val, "drift", MM, true)),
+                "drift_rotation" => set(&mut m.drift_rotation_rad, self.positive(val, "drift_rotation", DEG, true)),
+                "drift_period" => set(&mut m.drift_period_s, self.positive(val, "drift_period", S, false)),
+                "twitch_every" => set(&mut m.twitch_every_s, self.positive(val, "twitch_every", S, true)),
+                "twitch" => set(&mut m.twitch_m, self.positive(val, "twitch", MM, true)),
+                "twitch_duration" => set(&mut m.twitch_duration_s, self.positive(val, "twitch_duration", S, false)),
+                "breathing" => set(&mut m.breathing_m, self.positive(val, "breathing", MM, true)),
+                "breathing_rate" => set(&mut m.breathing_rate_hz, self.positive(val, "breathing_rate", HZ, false)),
                 _ => {}
             }
         }

@@ -11,13 +11,15 @@ use super::arm::SimArm;
 use super::bmode::Synth;
 use super::contact::{ContactState, contact, coupled_columns};
 use super::faults::{self, Active};
-use super::imaging::{PlaneMaps, geometry};
+use super::imaging::{FrameState, PlaneMaps, geometry, lumen, pressure_now};
 use super::kinematics::ik;
+use super::motion::Motion;
 use super::phantom::Phantom;
 use super::rng::SimRng;
 use super::rng::hash3;
 use super::scenario::{Device, ProbeSpec, ScenarioSpec};
 use super::sensors::{SimForce, SimFsr, SimImu, Stream};
+use super::tissue::Deformation;
 use crate::{
     Arm, DriverError, Drivers, ForceSensor, Frame, Fsr, GroundTruth, ImageGeometry, Imu, Probe, VesselSection,
     VesselTruth, Wrench, capability,
@@ -33,8 +35,8 @@ const G: f64 = 9.81;
 /// synthesised only when a consumer first reads it.
 #[derive(Debug, Clone)]
 enum Slot {
-    Due { t_phantom_probe: Isometry3<f64> },
-    Ready { image: Arc<Image>, t_phantom_probe: Isometry3<f64> },
+    Due { t_phantom_probe: Isometry3<f64>, state: FrameState },
+    Ready { image: Arc<Image>, t_phantom_probe: Isometry3<f64>, state: FrameState },
 }
 
 /// Which stream a frame belongs to (part of its noise seed).
@@ -63,13 +65,12 @@ pub struct SimProbe {
     next_bmode: u64,
     next_doppler: u64,
     phantom: Arc<Phantom>,
-    coupling_gap_m: f64,
     /// Mixed with the stream and sequence number into each frame's noise seed.
     frame_key: u64,
     maps: PlaneMaps,
-    /// The pose `maps` were computed for (frames at one pose share them).
-    maps_pose: Option<Isometry3<f64>>,
-    coupled: Vec<bool>,
+    /// The pose and state `maps` were computed for (the B-mode and Doppler
+    /// frames of one instant share them).
+    maps_key: Option<(Isometry3<f64>, FrameState)>,
     synth: Synth,
     buf: Vec<u8>,
     /// NaN fault on the probe: frames are reported corrupt.
@@ -85,13 +86,13 @@ impl SimProbe {
         }
         let stream = if kind == Kind::Bmode { &self.bmode } else { &self.doppler };
         let (stamp, slot) = stream.get()?;
-        let t_phantom_probe = match slot {
+        let (t_phantom_probe, state) = match slot {
             Slot::Ready { image, .. } => return Ok(Frame { stamp, image }),
-            Slot::Due { t_phantom_probe } => t_phantom_probe,
+            Slot::Due { t_phantom_probe, state } => (t_phantom_probe, state),
         };
-        let image = Arc::new(self.synthesise(kind, stamp.t_s, stamp.seq, &t_phantom_probe)?);
+        let image = Arc::new(self.synthesise(kind, stamp.seq, &t_phantom_probe, &state)?);
         let stream = if kind == Kind::Bmode { &mut self.bmode } else { &mut self.doppler };
-        stream.replace_latest(Slot::Ready { image: image.clone(), t_phantom_probe });
+        stream.replace_latest(Slot::Ready { image: image.clone(), t_phantom_probe, state });
         Ok(Frame { stamp, image })
     }
 
@@ -109,10 +110,10 @@ impl SimProbe {
             return Ok((cross, long.clone()));
         }
         let (_, slot) = self.doppler.get()?;
-        let (Slot::Ready { t_phantom_probe, .. } | Slot::Due { t_phantom_probe }) = slot;
+        let (Slot::Ready { t_phantom_probe, state, .. } | Slot::Due { t_phantom_probe, state }) = slot;
         let turn = Isometry3::rotation(nalgebra::Vector3::z() * std::f64::consts::FRAC_PI_2);
         let pose = t_phantom_probe * turn;
-        let image = Arc::new(self.synthesise(Kind::XplaneLongitudinal, cross.stamp.t_s, cross.stamp.seq, &pose)?);
+        let image = Arc::new(self.synthesise(Kind::XplaneLongitudinal, cross.stamp.seq, &pose, &state)?);
         let long = Frame { stamp: cross.stamp, image };
         self.xplane_cache = Some((cross.stamp.seq, long.clone()));
         Ok((cross, long))
@@ -121,15 +122,15 @@ impl SimProbe {
     fn synthesise(
         &mut self,
         kind: Kind,
-        t_s: f64,
         seq: u64,
         t_phantom_probe: &Isometry3<f64>,
+        state: &FrameState,
     ) -> Result<Image, DriverError> {
         let ps = self.spec;
-        if self.maps_pose != Some(*t_phantom_probe) {
-            coupled_columns(&self.phantom, t_phantom_probe, &ps, self.coupling_gap_m, &mut self.coupled);
-            self.maps.update(&self.phantom, &ps, t_phantom_probe, &self.coupled);
-            self.maps_pose = Some(*t_phantom_probe);
+        let key = (*t_phantom_probe, *state);
+        if self.maps_key != Some(key) {
+            self.maps.update(&self.phantom, &ps, t_phantom_probe, state);
+            self.maps_key = Some(key);
         }
         let mut rng = SimRng::new(hash3(seq as i64, kind as i64, 0, self.frame_key));
         let (w, h) = (ps.width_px, ps.height_px);
@@ -140,7 +141,7 @@ impl SimProbe {
                 1
             }
             Kind::Doppler | Kind::XplaneLongitudinal => {
-                self.synth.doppler(&self.maps, &self.phantom, &ps, t_s, &mut rng, &mut self.buf);
+                self.synth.doppler(&self.maps, &self.phantom, &ps, state, &mut rng, &mut self.buf);
                 3
             }
         };
@@ -191,6 +192,11 @@ pub struct SimWorld {
     load: Wrench,
     wrench_true: Wrench,
     prev_rotation: UnitQuaternion<f64>,
+    /// The probe over the tissue at the previous step (for its velocity).
+    prev_t_phantom_probe: Option<Isometry3<f64>>,
+    /// How far the probe has slid in contact, m (the gel thins).
+    travel_in_contact_m: f64,
+    motion: Motion,
     active: Active,
     devices: Vec<Device>,
 }
@@ -296,17 +302,16 @@ impl SimWorld {
             next_bmode: 0,
             next_doppler: 0,
             phantom: phantom.clone(),
-            coupling_gap_m: spec.contact.coupling_gap_m,
             frame_key: hash3(0, 0, 0, spec.seed ^ FRAME_KEY_SALT),
             maps: PlaneMaps::default(),
-            maps_pose: None,
-            coupled: Vec::new(),
+            maps_key: None,
             synth: Synth::new(speckle_key),
             buf: Vec::new(),
             corrupt: false,
             xplane_cache: None,
         };
         let prev_rotation = arm.t_base_flange_true().rotation * t_flange_probe.rotation;
+        let (spec_motion, spec_seed) = (spec.motion, spec.seed);
         let mut world = SimWorld {
             force: SimForce { stream: Stream::new("force", p, quiet) },
             fsr: SimFsr { stream: Stream::new("fsr", p, quiet), drift_n: 0.0 },
@@ -327,6 +332,9 @@ impl SimWorld {
             load: Wrench::default(),
             wrench_true: Wrench::default(),
             prev_rotation,
+            prev_t_phantom_probe: None,
+            travel_in_contact_m: 0.0,
+            motion: Motion::new(&spec_motion, spec_seed),
             active: Active::default(),
         };
         world.update(0.0);
@@ -357,8 +365,27 @@ impl SimWorld {
         self.devices.contains(&d)
     }
 
+    /// Where the phantom is now: its pose, moved by the patient's motion and
+    /// by a `probe_lifted` fault.
     fn t_base_phantom_now(&self) -> Isometry3<f64> {
-        self.t_base_phantom * Isometry3::translation(0.0, 0.0, -self.active.lift_m)
+        let t = self.tick as f64 * self.spec.period_s;
+        self.t_base_phantom * self.motion.displacement(t) * Isometry3::translation(0.0, 0.0, -self.active.lift_m)
+    }
+
+    /// The gel film's coupling gap now: it halves over every
+    /// `gel_half_life_m` slid in contact.
+    fn coupling_gap_now(&self) -> f64 {
+        let c = self.spec.contact;
+        if c.gel_half_life_m > 0.0 {
+            c.coupling_gap_m * 0.5f64.powf(self.travel_in_contact_m / c.gel_half_life_m)
+        } else {
+            c.coupling_gap_m
+        }
+    }
+
+    /// The deformation under the probe now (for the ground truth).
+    fn deformation_now(&self, t_phantom_probe: &Isometry3<f64>) -> Deformation {
+        Deformation::new(&self.phantom, t_phantom_probe, &self.spec.probe, self.contact.normal_force_n)
     }
 
     /// One world period (or the initial evaluation at t = 0 when dt = 0).
@@ -438,6 +465,25 @@ impl SimWorld {
 
         // Frames due at this instant: recorded with the probe pose, synthesised
         // when read (see [`SimProbe`]).
+        // The probe over the tissue: velocity (for Doppler flash) and travel in
+        // contact (the gel thins).
+        let velocity_probe = match (self.prev_t_phantom_probe, dt > 0.0) {
+            (Some(prev), true) => {
+                let v = (t_phantom_probe.translation.vector - prev.translation.vector) / dt;
+                if self.contact.penetration_m > 0.0 {
+                    self.travel_in_contact_m += v.norm() * dt;
+                }
+                t_phantom_probe.rotation.inverse() * v
+            }
+            _ => Vector3::zeros(),
+        };
+        self.prev_t_phantom_probe = Some(t_phantom_probe);
+        let state = FrameState {
+            t_s: t,
+            normal_force_n: self.contact.normal_force_n,
+            coupling_gap_m: self.coupling_gap_now(),
+            velocity_probe,
+        };
         let ps = self.spec.probe;
         let bmode_due = t + 1e-9 >= self.probe.next_bmode as f64 / ps.bmode_rate_hz;
         let doppler_due = ps.doppler_rate_hz > 0.0 && t + 1e-9 >= self.probe.next_doppler as f64 / ps.doppler_rate_hz;
@@ -445,13 +491,13 @@ impl SimWorld {
         if bmode_due {
             self.probe.next_bmode += 1;
             if produce {
-                self.probe.bmode.push(t, Slot::Due { t_phantom_probe });
+                self.probe.bmode.push(t, Slot::Due { t_phantom_probe, state });
             }
         }
         if doppler_due {
             self.probe.next_doppler += 1;
             if produce {
-                self.probe.doppler.push(t, Slot::Due { t_phantom_probe });
+                self.probe.doppler.push(t, Slot::Due { t_phantom_probe, state });
             }
         }
     }
@@ -525,7 +571,7 @@ impl GroundTruth for SimWorld {
     fn coupled_fraction(&self) -> f64 {
         let mut cols = Vec::new();
         let t_phantom_probe = self.t_base_phantom_now().inverse() * self.t_base_probe_true();
-        coupled_columns(&self.phantom, &t_phantom_probe, &self.spec.probe, self.spec.contact.coupling_gap_m, &mut cols);
+        coupled_columns(&self.phantom, &t_phantom_probe, &self.spec.probe, self.coupling_gap_now(), &mut cols);
         cols.iter().filter(|&&c| c).count() as f64 / cols.len().max(1) as f64
     }
 
@@ -543,8 +589,16 @@ impl GroundTruth for SimWorld {
             .collect()
     }
 
+    /// Where each vessel crosses the image plane as the image shows it: the
+    /// crossing moved by the tissue deformation under the probe, with the
+    /// lumen's radius at this instant of the pulse (the semi-axes' mean when
+    /// the stress squeezes it).
     fn vessel_sections(&self) -> Vec<VesselSection> {
-        let t_probe_phantom = self.t_base_probe_true().inverse() * self.t_base_phantom_now();
+        let t_base_phantom = self.t_base_phantom_now();
+        let t_phantom_probe = t_base_phantom.inverse() * self.t_base_probe_true();
+        let t_probe_phantom = t_phantom_probe.inverse();
+        let def = self.deformation_now(&t_phantom_probe);
+        let pressure = pressure_now(&self.phantom, self.time_s());
         let g = self.probe.geometry;
         let mut out = Vec::new();
         for (k, v) in self.phantom.vessels.iter().enumerate() {
@@ -556,17 +610,19 @@ impl GroundTruth for SimWorld {
                     continue;
                 }
                 let f = a.y / (a.y - b.y);
-                let c = a + (b - a) * f;
+                let rigid = a + (b - a) * f;
+                let in_tissue = self.phantom.contains(&(t_phantom_probe * rigid));
+                let depth = rigid.z + def.indentation_at(rigid.x);
+                let (ra, rb, (lat, vert)) = lumen(v, s, pressure, &self.phantom.tissue, &def, rigid.x, depth);
+                let c = Point3::new(rigid.x, rigid.y, def.image_depth(rigid.x, rigid.z));
                 let px = g.probe_to_pixel(&c);
                 let in_bounds = px[0] >= 0.0 && px[1] >= 0.0 && px[0] < g.width_px as f64 && px[1] < g.height_px as f64;
-                let in_tissue =
-                    self.phantom.contains(&(self.t_base_phantom_now().inverse() * self.t_base_probe_true() * c));
                 out.push(VesselSection {
                     vessel: k,
                     kind: v.kind,
                     center_px: px,
                     center_probe: c,
-                    radius_m: v.radii[s] + (v.radii[s + 1] - v.radii[s]) * f,
+                    radius_m: (ra + (rb - ra) * f) * 0.5 * (lat + vert),
                     in_image: in_bounds && in_tissue,
                 });
             }
