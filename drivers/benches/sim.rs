@@ -62,6 +62,7 @@ fn frames(c: &mut Criterion) {
     g.bench_function("bmode", |b| {
         b.iter(|| synth.bmode(&maps, &phantom, &spec.probe, &mut rng, &mut out));
     });
+    maps.ensure_doppler_vessels(&phantom, &spec.probe);
     g.bench_function("doppler", |b| {
         b.iter(|| synth.doppler(&maps, &phantom, &spec.probe, &state, &mut rng, &mut out));
     });

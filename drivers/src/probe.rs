@@ -61,6 +61,11 @@ pub trait Probe {
     fn doppler_rate_hz(&self) -> f64;
     /// The newest B-mode frame.
     fn latest_bmode(&mut self) -> Result<Frame, DriverError>;
+    /// The stamp of the newest B-mode frame, without its pixels: what a
+    /// liveness check needs (a simulator need not render the frame for it).
+    fn latest_bmode_stamp(&mut self) -> Result<Stamp, DriverError> {
+        self.latest_bmode().map(|f| f.stamp)
+    }
     /// The newest colour Doppler frame (RGB).
     fn latest_doppler(&mut self) -> Result<Frame, DriverError>;
     /// The newest X-plane pair of a matrix probe (seed 002 records Doppler

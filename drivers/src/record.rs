@@ -199,6 +199,8 @@ pub enum Call {
     },
     Hold,
     LatestBmode,
+    /// The newest B-mode frame's stamp alone (liveness checks).
+    LatestBmodeStamp,
     LatestDoppler,
     LatestXplane,
     Wrench,
@@ -234,7 +236,7 @@ impl Call {
     /// The device the call addresses.
     pub fn device(&self) -> &'static str {
         match self {
-            Call::LatestBmode | Call::LatestDoppler | Call::LatestXplane => "probe",
+            Call::LatestBmode | Call::LatestBmodeStamp | Call::LatestDoppler | Call::LatestXplane => "probe",
             Call::Wrench => "force",
             Call::FsrForce => "fsr",
             Call::ImuReading => "imu",
@@ -431,6 +433,7 @@ pub enum Reply {
     Matrix(Result<MatrixRec, RecordedError>),
     Wrench(Result<WrenchRec, RecordedError>),
     Frame(Result<FrameRec, RecordedError>),
+    Stamp(Result<StampRec, RecordedError>),
     Xplane(Result<[FrameRec; 2], RecordedError>),
     Fsr(Result<FsrRec, RecordedError>),
     Imu(Result<ImuRec, RecordedError>),
@@ -446,6 +449,7 @@ impl Reply {
             Reply::Matrix(r) => r.as_ref().err(),
             Reply::Wrench(r) => r.as_ref().err(),
             Reply::Frame(r) => r.as_ref().err(),
+            Reply::Stamp(r) => r.as_ref().err(),
             Reply::Xplane(r) => r.as_ref().err(),
             Reply::Fsr(r) => r.as_ref().err(),
             Reply::Imu(r) => r.as_ref().err(),
@@ -790,6 +794,11 @@ impl Probe for Tap {
         let r = self.inner.probe().ok_or(absent("probe")).and_then(|p| p.latest_bmode());
         self.frame(Call::LatestBmode, r)
     }
+    fn latest_bmode_stamp(&mut self) -> Result<Stamp, DriverError> {
+        let r = self.inner.probe().ok_or(absent("probe")).and_then(|p| p.latest_bmode_stamp());
+        self.push(Call::LatestBmodeStamp, Reply::Stamp(map_result(&r, |s| StampRec::from(*s))));
+        r
+    }
     fn latest_doppler(&mut self) -> Result<Frame, DriverError> {
         let r = self.inner.probe().ok_or(absent("probe")).and_then(|p| p.latest_doppler());
         self.frame(Call::LatestDoppler, r)
@@ -1111,6 +1120,12 @@ impl Probe for ReplayDrivers {
     }
     fn latest_bmode(&mut self) -> Result<Frame, DriverError> {
         self.frame(Call::LatestBmode)
+    }
+    fn latest_bmode_stamp(&mut self) -> Result<Stamp, DriverError> {
+        match self.next(Call::LatestBmodeStamp) {
+            Some(Reply::Stamp(r)) => r.map(Stamp::from).map_err(|e| (&e).into()),
+            _ => Err(Self::diverged("probe")),
+        }
     }
     fn latest_doppler(&mut self) -> Result<Frame, DriverError> {
         self.frame(Call::LatestDoppler)

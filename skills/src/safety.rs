@@ -147,13 +147,13 @@ impl Skill<Rig> for FramesFresh {
         if self.last_new_s.is_nan() {
             self.last_new_s = cx.now;
         }
-        let frame = match cx.world.drivers.probe() {
-            Some(p) => p.latest_bmode(),
+        let stamp = match cx.world.drivers.probe() {
+            Some(p) => p.latest_bmode_stamp(),
             None => Err(DriverError::NotAvailable { device: "probe", what: "B-mode" }),
         };
-        match frame {
-            Ok(f) if self.last_seq != Some(f.stamp.seq) => {
-                self.last_seq = Some(f.stamp.seq);
+        match stamp {
+            Ok(s) if self.last_seq != Some(s.seq) => {
+                self.last_seq = Some(s.seq);
                 self.last_new_s = cx.now;
             }
             Ok(_) => {}
@@ -189,7 +189,7 @@ impl DriversAlive {
             return Some(e);
         }
         if let Some(p) = d.probe()
-            && let Err(e) = p.latest_bmode()
+            && let Err(e) = p.latest_bmode_stamp()
         {
             return Some(e);
         }

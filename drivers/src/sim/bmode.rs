@@ -41,6 +41,10 @@ const FAT_ECHO: f32 = 0.4;
 const SEPTUM_ECHO: f32 = 1.7;
 const FASCIA_ECHO: f32 = 3.0;
 const MUSCLE_ECHO: f32 = 0.9;
+/// An intermuscular septum's thickness, and how the next muscle differs in
+/// brightness from the one above it.
+const SEPTUM_DEEP_M: f32 = 0.35e-3;
+const COMPARTMENT_CONTRAST: f32 = 1.3;
 /// Fat septa: spacing along depth and thickness, m.
 const SEPTA_SPACING_M: f64 = 1.7e-3;
 const SEPTUM_M: f64 = 0.2e-3;
@@ -86,6 +90,50 @@ fn normal_lut() -> [f32; 256] {
     lut
 }
 
+/// 32.32 fixed point: lattice coordinates along a row are an add per
+/// column, the cell index a shift and the position inside the cell the low
+/// word, instead of float floors (a library call without SSE4.1).
+const FIX_ONE: f64 = 4_294_967_296.0;
+const FIX_INV: f32 = 1.0 / 4_294_967_296.0;
+
+/// Lattice coordinates along one image row, in 32.32 fixed point, for cells
+/// of `inv` per metre along phantom (x, y, z).
+struct Lattice {
+    base: [i64; 3],
+    per_column: [i64; 3],
+    /// Per metre of deformation shift (the tissue sat that far up the beam).
+    per_shift: [f64; 3],
+}
+
+impl Lattice {
+    fn new(
+        inv: [f64; 3],
+        row_start: &nalgebra::Point3<f64>,
+        du: &nalgebra::Vector3<f64>,
+        dvn: &nalgebra::Vector3<f64>,
+    ) -> Self {
+        // Phantom coordinates over cells stay far below 2^31 for any finite
+        // pose inside a phantom, so the fixed point never saturates.
+        let fix = |x: f64| (x * FIX_ONE) as i64;
+        Lattice {
+            base: [fix(row_start.x * inv[0]), fix(row_start.y * inv[1]), fix(row_start.z * inv[2])],
+            per_column: [fix(du.x * inv[0]), fix(du.y * inv[1]), fix(du.z * inv[2])],
+            per_shift: [dvn.x * inv[0] * FIX_ONE, dvn.y * inv[1] * FIX_ONE, dvn.z * inv[2] * FIX_ONE],
+        }
+    }
+
+    /// The cell coordinates of column `u` with its tissue shifted up by `shift` m.
+    #[inline(always)]
+    fn at(&self, u: usize, shift: f32) -> (i64, i64, i64) {
+        let u = u as i64;
+        let s = shift as f64;
+        let c = |k: usize| {
+            self.base[k].wrapping_add(self.per_column[k].wrapping_mul(u)).wrapping_sub((self.per_shift[k] * s) as i64)
+        };
+        (c(0), c(1), c(2))
+    }
+}
+
 /// The synthesis state: lookup tables, speckle key and scratch buffers.
 #[derive(Debug, Clone)]
 pub struct Synth {
@@ -118,7 +166,6 @@ impl Synth {
         self.enhancement.resize(w, 1.0);
         self.noise.resize(w, 0.0);
         let sy = spec.depth_m / h.max(1) as f64;
-        let walls: Vec<f32> = phantom.vessels.iter().map(|v| v.wall.max(1e-5) as f32).collect();
         let att = phantom.attenuation_db_per_cm;
         let fluid_gain_per_row = 10f64.powf(att * (1.0 - FLUID_ATTENUATION) * sy * 100.0 / 20.0) as f32;
         let noise_amp = spec.noise_grey as f32 / 255.0;
@@ -133,18 +180,23 @@ impl Synth {
         let widen = |z: f64, focus: f64| 1.0 + spec.beam_spread * (z - focus).abs() / focus.max(1e-3);
         let dvn = maps.dv / sy;
 
-        let walls: &[f32] = &walls;
         for v in 0..h {
             let z_img = (v as f64 + 0.5) * sy;
             let depth_cm = z_img * 100.0;
             let row_gain = (spec.gain_grey * 10f64.powf(-att * depth_cm / 20.0)) as f32;
             // The resolution cell at this depth: phantom x across the array,
             // y across the slice, z along the beam.
-            let inv = [
-                1.0 / (c_lat * widen(z_img, spec.focus_m)),
-                1.0 / (c_el * widen(z_img, spec.elevation_focus_m)),
-                1.0 / c_ax,
-            ];
+            let cells = Lattice::new(
+                [
+                    1.0 / (c_lat * widen(z_img, spec.focus_m)),
+                    1.0 / (c_el * widen(z_img, spec.elevation_focus_m)),
+                    1.0 / c_ax,
+                ],
+                &(maps.p00 + maps.dv * v as f64),
+                &maps.du,
+                &dvn,
+            );
+            let fibres = Lattice::new(fibre_inv, &(maps.p00 + maps.dv * v as f64), &maps.du, &dvn);
             // Electronic noise: triangular, two bytes per pixel, 4 pixels per draw.
             for chunk in self.noise.chunks_mut(4) {
                 let word = rng.next_u64();
@@ -162,12 +214,12 @@ impl Synth {
             } else {
                 0.0
             };
-            let prow = maps.p00 + maps.dv * v as f64;
             let span = v * w..(v + 1) * w;
             let row = &mut out[span.clone()];
             let sd_row = &maps.vessels.sd[span.clone()];
             let id_row = &maps.vessels.id[span.clone()];
             let facing_row = &maps.vessels.facing[span.clone()];
+            let wall_row = &maps.vessels.wall[span.clone()];
             let shift_row = &maps.shift_m[span.clone()];
             let inc_row = &maps.inclusion_echo[span];
             let noise = &self.noise[..w];
@@ -187,24 +239,19 @@ impl Synth {
                     row[u] = (2.0 + n.abs()).clamp(0.0, 255.0) as u8;
                     continue;
                 }
-                // The pixel's tissue at its undeformed place, phantom frame.
-                let p = prow + maps.du * u as f64 - dvn * shift as f64;
-                let (gx, gy, gz) = (p.x * inv[0], p.y * inv[1], p.z * inv[2]);
-                let (fx, fy) = (gx - gx.floor(), gy - gy.floor());
-                let (ix, iy, iz) = (gx.floor() as i64, gy.floor() as i64, gz.floor() as i64);
-                let mut re = 0.0f32;
-                let mut im = 0.0f32;
-                let mut w2 = 0.0f32;
-                for (di, wx) in [(0, 1.0 - fx), (1, fx)] {
-                    for (dj, wy) in [(0, 1.0 - fy), (1, fy)] {
-                        let wgt = (wx * wy) as f32;
-                        let hsh = lattice_hash(ix + di, iz, iy + dj, self.speckle_key);
-                        re += wgt * self.normal[(hsh >> 56) as usize];
-                        im += wgt * self.normal[((hsh >> 48) & 0xff) as usize];
-                        w2 += wgt * wgt;
-                    }
-                }
-                let speckle = ((re * re + im * im) / w2).sqrt() / RAYLEIGH_MEAN;
+                // The pixel's tissue at its undeformed place: two scatterer
+                // cells either side of it across the slice, weighted by where
+                // it lies between them.
+                let (cx, cy, cz) = cells.at(u, shift);
+                let fy = (cy & 0xffff_ffff) as f32 * FIX_INV;
+                let (i, j, k) = (cx >> 32, cy >> 32, cz >> 32);
+                let h0 = lattice_hash(i, k, j, self.speckle_key);
+                let h1 = lattice_hash(i, k, j + 1, self.speckle_key);
+                let (w0, w1) = (1.0 - fy, fy);
+                let re = w0 * self.normal[(h0 >> 56) as usize] + w1 * self.normal[(h1 >> 56) as usize];
+                let im =
+                    w0 * self.normal[((h0 >> 48) & 0xff) as usize] + w1 * self.normal[((h1 >> 48) & 0xff) as usize];
+                let speckle = ((re * re + im * im) / (w0 * w0 + w1 * w1)).sqrt() * (1.0 / RAYLEIGH_MEAN);
 
                 let mut echo = inc_row[u];
                 if layered {
@@ -214,7 +261,7 @@ impl Synth {
                         DERMIS_ECHO
                     } else if dm < maps.col_fat_m[u] {
                         // Septa run roughly parallel to the skin, wavy across the array.
-                        let wave = (0.6e-3 * (p.x / 4e-3 + p.y / 9e-3).sin()) as f32;
+                        let wave = maps.col_septa_m[u];
                         let phase = ((dm + wave) / SEPTA_SPACING_M as f32).fract();
                         if phase < (SEPTUM_M / SEPTA_SPACING_M) as f32 { SEPTUM_ECHO } else { FAT_ECHO }
                     } else if dm < maps.col_fat_m[u] + fascia {
@@ -222,13 +269,23 @@ impl Synth {
                     } else {
                         // Fibre bundles: sparse bright dots in a cross-section,
                         // long along the leg (interpolated along it).
-                        let (bx, by, bz) = (p.x * fibre_inv[0], p.y * fibre_inv[1], p.z * fibre_inv[2]);
-                        let fb = (by - by.floor()) as f32;
-                        let (jx, jy, jz) = (bx.floor() as i64, by.floor() as i64, bz.floor() as i64);
-                        let f0 = (lattice_hash(jx, jz, jy, key_b) >> 40) as f32 / (1u64 << 24) as f32;
-                        let f1 = (lattice_hash(jx, jz, jy + 1, key_b) >> 40) as f32 / (1u64 << 24) as f32;
+                        let (bx, by, bz) = fibres.at(u, shift);
+                        let fb = (by & 0xffff_ffff) as f32 * FIX_INV;
+                        let (jx, jy, jz) = (bx >> 32, by >> 32, bz >> 32);
+                        let f0 = (lattice_hash(jx, jz, jy, key_b) >> 40) as f32 * (1.0 / (1u64 << 24) as f32);
+                        let f1 = (lattice_hash(jx, jz, jy + 1, key_b) >> 40) as f32 * (1.0 / (1u64 << 24) as f32);
                         let f = f0 + (f1 - f0) * fb;
-                        MUSCLE_ECHO * (1.0 + striation * (0.55 + 2.25 * f * f * f * f - 1.0))
+                        let fibre = 1.0 + striation * (0.55 + 2.25 * f * f * f * f - 1.0);
+                        // Septa: a bright plane; muscles either side differ.
+                        let mut compartment = MUSCLE_ECHO;
+                        let mut septum = false;
+                        for &sd in &maps.col_septa_deep_m[u] {
+                            if dm >= sd {
+                                compartment *= COMPARTMENT_CONTRAST;
+                                septum |= dm < sd + SEPTUM_DEEP_M;
+                            }
+                        }
+                        if septum { FASCIA_ECHO } else { compartment * fibre }
                     };
                 }
                 let bone = maps.col_bone_m[u];
@@ -238,7 +295,7 @@ impl Synth {
                 let id = id_row[u] as usize;
                 if id > 0 {
                     let sd = sd_row[u];
-                    let wall = walls.get(id - 1).copied().unwrap_or(1e-5);
+                    let wall = wall_row[u];
                     if sd < 0.0 {
                         echo = LUMEN_ECHO;
                         enh[u] = (enh[u] * fluid_gain_per_row).min(MAX_ENHANCEMENT);

@@ -38,6 +38,9 @@ pub struct VesselMap {
     pub id: Vec<u8>,
     /// The vessel's segment there.
     pub seg: Vec<u16>,
+    /// The wall's thickness there, m: it varies around the vessel and along
+    /// it (an eccentric intima-media), as healthy and diseased walls do.
+    pub wall: Vec<f32>,
     /// How squarely the beam meets the wall there, 0 (grazing) to 255 (normal):
     /// walls reflect specularly, so lateral walls are dim.
     pub facing: Vec<u8>,
@@ -55,6 +58,8 @@ impl VesselMap {
         self.seg.resize(n, 0);
         self.facing.clear();
         self.facing.resize(n, 0);
+        self.wall.clear();
+        self.wall.resize(n, 0.0);
     }
 }
 
@@ -72,6 +77,12 @@ pub struct PlaneMaps {
     /// Per column: depth below the surface where the fat ends and the fascia
     /// starts, m.
     pub col_fat_m: Vec<f32>,
+    /// Per column: waviness of the fat septa there, m (they run roughly
+    /// parallel to the skin).
+    pub col_septa_m: Vec<f32>,
+    /// Per column: depths below the surface of the intermuscular septa there,
+    /// m (infinite where a septum does not reach).
+    pub col_septa_deep_m: Vec<[f32; MAX_SEPTA]>,
     /// Per column: where a bone starts along the beam (rigid), m; infinite
     /// when the beam meets none.
     pub col_bone_m: Vec<f32>,
@@ -92,6 +103,10 @@ pub struct PlaneMaps {
     /// Doppler beam steered out of the plane by the probe's steering angle
     /// (positive: flow toward the probe).
     pub flow_cos: Vec<Vec<f32>>,
+    /// Whether `doppler_vessels` belong to this plane (drawn when a colour
+    /// frame first needs them: most B-mode frames have no colour partner).
+    pub doppler_ready: bool,
+    t_probe_phantom: Isometry3<f64>,
     /// Arterial pressure phase of this frame, 0 (diastole) .. 1 (systole).
     pub pressure: f64,
     pub deformation: Deformation,
@@ -115,7 +130,9 @@ pub fn geometry(spec: &ProbeSpec) -> ImageGeometry {
 const NEAR: f64 = 0.2e-3;
 /// The deformation field is evaluated on a grid this coarse (columns, rows)
 /// and interpolated: it varies on the scale of millimetres.
-const SHIFT_GRID: (usize, usize) = (8, 16);
+const SHIFT_GRID: (usize, usize) = (16, 24);
+/// Intermuscular septa a phantom may have.
+pub const MAX_SEPTA: usize = 3;
 /// Salt of the fat-thickness field (fixed: anatomy is not noise).
 const FAT_KEY: u64 = 0x6A09_E667_F3BC_C908;
 
@@ -193,6 +210,8 @@ impl PlaneMaps {
         self.col_entry_m.clear();
         self.col_fat_m.clear();
         self.col_bone_m.clear();
+        self.col_septa_m.clear();
+        self.col_septa_deep_m.clear();
         self.coupling.clear();
         let max = g.depth_m + 0.01;
         let gap = fs.coupling_gap_m.max(1e-6);
@@ -217,6 +236,9 @@ impl PlaneMaps {
             let surface_point = face + beam * entry.max(0.0).min(max);
             let fat = phantom.fat_thickness(surface_point.x, surface_point.y, FAT_KEY);
             self.col_fat_m.push((phantom.tissue.skin_m + fat) as f32);
+            let wave = 0.6e-3 * (surface_point.x / 4e-3 + surface_point.y / 9e-3).sin();
+            self.col_septa_m.push(wave as f32);
+            self.col_septa_deep_m.push(phantom.septa_depths(surface_point.x, surface_point.y));
             let bone =
                 phantom.bones.iter().filter_map(|b| bone_entry(b, &face, &beam, max)).fold(f64::INFINITY, f64::min);
             self.col_bone_m.push(bone as f32);
@@ -239,11 +261,10 @@ impl PlaneMaps {
                 (-(ab[1] - ab[0]).normalize().dot(&doppler_beam)) as f32
             }));
         }
+        self.t_probe_phantom = t_probe_phantom;
+        self.doppler_ready = false;
         let raster = Raster { phantom, g: &g, def: &def, pressure: self.pressure, t_probe_phantom: &t_probe_phantom };
         raster.vessels(&self.shift_m, 0.0, &mut self.vessels);
-        if spec.doppler_rate_hz > 0.0 {
-            raster.vessels(&self.shift_m, steer.tan(), &mut self.doppler_vessels);
-        }
 
         for inc in &phantom.inclusions {
             let t_probe_inc = t_probe_phantom * inc.t_phantom_inclusion;
@@ -297,7 +318,6 @@ impl Raster<'_> {
         let [sx, sy] = g.spacing_m;
         let def = self.def;
         let to_px = |x: f64, z: f64| ((x + g.width_m / 2.0) / sx - 0.5, z / sy - 0.5);
-        let max_shift = def.max_indentation();
         // At most 254 vessels (checked when the phantom is built), so k + 1 fits a u8.
         for (k, vessel) in self.phantom.vessels.iter().enumerate().take(254) {
             let pts: Vec<Point3<f64>> = vessel.points.iter().map(|p| self.t_probe_phantom * p).collect();
@@ -306,7 +326,11 @@ impl Raster<'_> {
                 let mid = nalgebra::center(&a, &b);
                 let depth = mid.z + def.indentation_at(mid.x);
                 let (ra, rb, (lat, vert)) = lumen(vessel, s, self.pressure, &self.phantom.tissue, def, mid.x, depth);
-                let reach = ra.max(rb) * lat + vessel.wall + NEAR;
+                let r_max = ra.max(rb);
+                // The wall's eccentricity here: its thick side turns along the vessel.
+                let (ecc, ecc_dir) = vessel.wall_eccentricity(s);
+                let wall_max = vessel.wall * (1.0 + ecc);
+                let reach = r_max * lat.max(1.0) + wall_max + NEAR;
                 // Clip the segment to the slab |y - z shear| <= reach around the sampled surface.
                 let (ya, yb) = (a.y - a.z * shear, b.y - b.z * shear);
                 let (mut t0, mut t1) = (0.0f64, 1.0f64);
@@ -326,8 +350,15 @@ impl Raster<'_> {
                 }
                 let c0 = a + (b - a) * t0;
                 let c1 = a + (b - a) * t1;
-                let (u0, v0) = to_px(c0.x.min(c1.x) - reach, c0.z.min(c1.z) - reach);
-                let (u1, v1) = to_px(c0.x.max(c1.x) + reach, c0.z.max(c1.z) + reach + max_shift);
+                // Box: laterally the widened lumen, vertically the flattened
+                // one, where the deformation shows it.
+                let lateral = r_max * lat + wall_max + NEAR;
+                let vertical = r_max * vert + wall_max + NEAR;
+                let (x_lo, x_hi) = (c0.x.min(c1.x) - lateral, c0.x.max(c1.x) + lateral);
+                let (z_lo, z_hi) = (c0.z.min(c1.z) - vertical, c0.z.max(c1.z) + vertical);
+                let (z_lo, z_hi) = (def.image_depth(mid.x, z_lo) - NEAR, def.image_depth(mid.x, z_hi) + NEAR);
+                let (u0, v0) = to_px(x_lo, z_lo);
+                let (u1, v1) = to_px(x_hi, z_hi);
                 let Some((u0, u1)) = clamp_range(u0, u1, w) else { continue };
                 let Some((v0, v1)) = clamp_range(v0, v1, h) else { continue };
                 let ab = b - a;
@@ -353,11 +384,32 @@ impl Raster<'_> {
                             out.seg[i] = s.min(u16::MAX as usize) as u16;
                             let in_plane = (ox * ox + oz * oz).sqrt().max(1e-9);
                             out.facing[i] = (255.0 * (oz / in_plane).abs()) as u8;
+                            let toward = (ox * ecc_dir.0 + oz * ecc_dir.1) / in_plane;
+                            out.wall[i] = (vessel.wall * (1.0 + ecc * toward)).max(1e-5) as f32;
                         }
                     }
                 }
             }
         }
+    }
+}
+
+impl PlaneMaps {
+    /// Draw the vessels where the steered colour lines look, once per plane.
+    pub fn ensure_doppler_vessels(&mut self, phantom: &Phantom, spec: &ProbeSpec) {
+        if self.doppler_ready {
+            return;
+        }
+        let g = geometry(spec);
+        let raster = Raster {
+            phantom,
+            g: &g,
+            def: &self.deformation,
+            pressure: self.pressure,
+            t_probe_phantom: &self.t_probe_phantom,
+        };
+        raster.vessels(&self.shift_m, spec.doppler.steer_elevation_rad.tan(), &mut self.doppler_vessels);
+        self.doppler_ready = true;
     }
 }
 

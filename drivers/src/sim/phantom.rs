@@ -94,6 +94,8 @@ pub struct Vessel {
     /// Fraction of the normal flow rate that the narrowest point lets through.
     pub flow_fraction: f64,
     pub distension: f64,
+    /// Peak eccentricity of the wall thickness (0: even all round).
+    pub wall_eccentricity: f64,
 }
 
 impl Vessel {
@@ -101,6 +103,16 @@ impl Vessel {
     /// distends with the pulse, about its mean.
     pub fn pulse_scale(&self, pressure: f64) -> f64 {
         1.0 + self.distension * (pressure - 0.35)
+    }
+
+    /// How eccentric the wall is along segment `seg` (0: even) and the
+    /// in-plane direction (x, z) of its thick side: a smooth function of the
+    /// arc length, so the wall's look changes over centimetres of scan.
+    pub fn wall_eccentricity(&self, seg: usize) -> (f64, (f64, f64)) {
+        let s = self.arc_m.get(seg).copied().unwrap_or(0.0);
+        let ecc = self.wall_eccentricity * (0.6 + 0.4 * (s / 0.037 + 1.3).sin());
+        let angle = s / 0.05 * std::f64::consts::TAU * 0.5 + 0.7;
+        (ecc, (angle.cos(), angle.sin()))
     }
 
     /// Mean axial velocity on the centreline of segment `seg` at full flow
@@ -251,6 +263,7 @@ impl Phantom {
                 reference_radius,
                 flow_fraction: super::flow::flow_fraction(narrowest / reference_radius),
                 distension: v.distension.clamp(0.0, 0.5),
+                wall_eccentricity: v.wall_eccentricity.clamp(0.0, 0.9),
             });
         }
         let mut inclusions = Vec::new();
@@ -346,6 +359,27 @@ impl Phantom {
         (t.fat_m + t.fat_variation_m * n).max(0.0)
     }
 
+    /// Depths below the surface point (x, y) of the intermuscular septa, m
+    /// (infinite where one does not reach). Septum k lies near
+    /// fat + 5 mm + 9 mm k, winding +-4 mm in depth and tilting +-0.35 across
+    /// the leg over some centimetres of y, and spans a lateral band that
+    /// wanders too: what surrounds a deep vessel changes along the scan.
+    pub fn septa_depths(&self, x: f64, y: f64) -> [f32; super::imaging::MAX_SEPTA] {
+        let mut out = [f32::INFINITY; super::imaging::MAX_SEPTA];
+        let t = &self.tissue;
+        for (k, d) in out.iter_mut().enumerate().take(t.intermuscular as usize) {
+            let kf = k as f64;
+            let base = t.skin_m + t.fat_m + 0.005 + 0.009 * kf;
+            let wind = 0.004 * (y / (0.023 + 0.007 * kf) + 1.7 * kf).sin();
+            let tilt = 0.35 * (y / (0.031 + 0.005 * kf) + 0.4 + kf).sin();
+            let centre = 0.012 * (y / 0.04 + 2.1 * kf).sin() + if k % 2 == 0 { -0.004 } else { 0.006 };
+            if (x - centre).abs() < 0.016 {
+                *d = (base + wind + tilt * (x - centre)).max(0.0) as f32;
+            }
+        }
+        out
+    }
+
     /// Unit normal of the surface crest (phantom z).
     pub fn up(&self) -> Unit<Vector3<f64>> {
         Vector3::z_axis()
@@ -411,6 +445,7 @@ mod tests {
             wall_thickness_m: 0.0005,
             peak_velocity_m_per_s: 0.5,
             distension: 0.0,
+            wall_eccentricity: 0.0,
             stenoses: vec![],
         });
         assert!(matches!(Phantom::new(&s), Err(SimError::Invalid(_))));

@@ -88,6 +88,7 @@ fn vessel(name: &str, kind: VesselKind, surface: SurfaceSpec, xyd: &[[f64; 3]], 
         wall_thickness_m: 0.6e-3,
         peak_velocity_m_per_s: v,
         distension: if kind == VesselKind::Artery { 0.05 } else { 0.0 },
+        wall_eccentricity: if kind == VesselKind::Artery { 0.5 } else { 0.2 },
         stenoses: Vec::new(),
     }
 }

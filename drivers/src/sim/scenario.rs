@@ -60,8 +60,11 @@ pub struct VesselSpec {
     /// Lumen radius at each point, m (same length as `points_m`); a stenosis
     /// is a dip in this profile.
     pub radii_m: Vec<f64>,
-    /// Bright wall band outside the lumen, m.
+    /// Bright wall band outside the lumen, m (its mean).
     pub wall_thickness_m: f64,
+    /// The wall is thicker on one side by up to this fraction (an eccentric
+    /// intima-media or soft plaque), the side turning along the vessel.
+    pub wall_eccentricity: f64,
     /// Peak flow speed on the axis, m/s, where the lumen has its reference
     /// (first point's) radius; blood flows from the first point to the last.
     pub peak_velocity_m_per_s: f64,
@@ -108,6 +111,10 @@ pub struct TissueSpec {
     pub striation: f64,
     /// Fibres run along phantom y (the leg); their length, m.
     pub fibre_length_m: f64,
+    /// Intermuscular septa: bright fascial planes between muscles, each
+    /// winding in depth and tilt along the leg, with muscles of different
+    /// brightness on either side (at most 3).
+    pub intermuscular: u32,
     /// Blood pressure in the veins, Pa (about 10 mmHg supine).
     pub venous_pressure_pa: f64,
     /// Mean arterial pressure, Pa (about 90 mmHg); pulse pressure is a third of it.
@@ -131,7 +138,8 @@ impl TissueSpec {
 }
 
 impl Default for TissueSpec {
-    /// A thigh: 1.5 mm skin, 6 +- 2 mm fat, 0.6 mm fascia, striated muscle.
+    /// A thigh: 1.5 mm skin, 6 +- 2 mm fat, 0.6 mm fascia, striated muscle
+    /// in compartments split by two septa.
     fn default() -> Self {
         TissueSpec {
             skin_m: 1.5e-3,
@@ -140,6 +148,7 @@ impl Default for TissueSpec {
             fascia_m: 0.6e-3,
             striation: 0.6,
             fibre_length_m: 4e-3,
+            intermuscular: 2,
             venous_pressure_pa: 1300.0,
             arterial_pressure_pa: 12_000.0,
             vein_collapse_pa: 2500.0,

@@ -100,6 +100,7 @@ use sonotree_engine::diag::{Diagnostic, Diagnostics, Loc, did_you_mean};
 use sonotree_engine::units::{Dim, fmt_num, parse_quantity};
 use sonotree_engine::yaml::{self, Key, Node, Yaml};
 
+use super::imaging::MAX_SEPTA;
 use super::presets::{self, surface_z};
 use super::scenario::*;
 use super::world::SimWorld;
@@ -664,6 +665,7 @@ impl Cx {
             "wall",
             "peak_velocity",
             "distension",
+            "wall_eccentricity",
             "stenosis",
             "remove",
         ];
@@ -705,6 +707,7 @@ impl Cx {
                     wall_thickness_m: 0.6e-3,
                     peak_velocity_m_per_s: f64::NAN,
                     distension: 0.0,
+                    wall_eccentricity: 0.0,
                     stenoses: vec![],
                 },
             };
@@ -752,6 +755,10 @@ impl Cx {
                     },
                     "peak_velocity" => match self.positive(val, "peak_velocity", SPEED, true) {
                         Some(p) => vs.peak_velocity_m_per_s = p,
+                        None => ok = false,
+                    },
+                    "wall_eccentricity" => match self.fraction(val, "wall_eccentricity") {
+                        Some(e) => vs.wall_eccentricity = e,
                         None => ok = false,
                     },
                     "distension" => match self.fraction(val, "distension") {
@@ -1079,6 +1086,7 @@ impl Cx {
             "fascia",
             "striation",
             "fibre_length",
+            "intermuscular",
             "venous_pressure",
             "arterial_pressure",
             "vein_collapse",
@@ -1091,6 +1099,11 @@ impl Cx {
                 "fascia" => set(&mut t.fascia_m, self.positive(val, "fascia", MM, true)),
                 "striation" => set(&mut t.striation, self.fraction(val, "striation")),
                 "fibre_length" => set(&mut t.fibre_length_m, self.positive(val, "fibre_length", MM, false)),
+                "intermuscular" => {
+                    if let Some(n) = self.count(val, "intermuscular", MAX_SEPTA as i64) {
+                        t.intermuscular = n as u32;
+                    }
+                }
                 "venous_pressure" => {
                     set(&mut t.venous_pressure_pa, self.positive(val, "venous_pressure", PRESSURE, true))
                 }

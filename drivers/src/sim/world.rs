@@ -141,6 +141,7 @@ impl SimProbe {
                 1
             }
             Kind::Doppler | Kind::XplaneLongitudinal => {
+                self.maps.ensure_doppler_vessels(&self.phantom, &ps);
                 self.synth.doppler(&self.maps, &self.phantom, &ps, state, &mut rng, &mut self.buf);
                 3
             }
@@ -162,6 +163,12 @@ impl Probe for SimProbe {
     }
     fn latest_bmode(&mut self) -> Result<Frame, DriverError> {
         self.frame(Kind::Bmode)
+    }
+    fn latest_bmode_stamp(&mut self) -> Result<crate::Stamp, DriverError> {
+        if self.corrupt {
+            return Err(DriverError::NonFinite { device: "probe", what: "frame" });
+        }
+        self.bmode.get().map(|(stamp, _)| stamp)
     }
     fn latest_doppler(&mut self) -> Result<Frame, DriverError> {
         if self.spec.doppler_rate_hz <= 0.0 {
