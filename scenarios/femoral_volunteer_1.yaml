@@ -8,3 +8,4 @@ description: "thigh of volunteer 1, artery 16-22 mm deep, radius 3.1 mm"
 preset: femoral_leg_1
 seed: 100
 devices: [arm, probe, force, fsr, imu]
+target: femoral_artery              # the vessel the report scores tracking against

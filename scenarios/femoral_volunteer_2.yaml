@@ -8,3 +8,4 @@ description: "thigh of volunteer 2, artery 20-27 mm deep, radius 3.5 mm"
 preset: femoral_leg_2
 seed: 101
 devices: [arm, probe, force, fsr, imu]
+target: femoral_artery              # the vessel the report scores tracking against

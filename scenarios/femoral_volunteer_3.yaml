@@ -8,3 +8,4 @@ description: "thigh of volunteer 3, artery 18-15 mm deep, radius 3.0 mm"
 preset: femoral_leg_3
 seed: 102
 devices: [arm, probe, force, fsr, imu]
+target: femoral_artery              # the vessel the report scores tracking against

@@ -8,3 +8,4 @@ description: "thigh of volunteer 4, artery 24-30 mm deep, radius 3.8 mm"
 preset: femoral_leg_4
 seed: 103
 devices: [arm, probe, force, fsr, imu]
+target: femoral_artery              # the vessel the report scores tracking against

@@ -8,3 +8,4 @@ description: "thigh of volunteer 5, artery 15-19 mm deep, radius 3.3 mm"
 preset: femoral_leg_5
 seed: 104
 devices: [arm, probe, force, fsr, imu]
+target: femoral_artery              # the vessel the report scores tracking against

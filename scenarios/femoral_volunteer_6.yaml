@@ -8,3 +8,4 @@ description: "thigh of volunteer 6, artery 26-21 mm deep, radius 4.0 mm"
 preset: femoral_leg_6
 seed: 105
 devices: [arm, probe, force, fsr, imu]
+target: femoral_artery              # the vessel the report scores tracking against

@@ -8,3 +8,4 @@ description: "thigh of volunteer 7, artery 21-28 mm deep, radius 3.6 mm"
 preset: femoral_leg_7
 seed: 106
 devices: [arm, probe, force, fsr, imu]
+target: femoral_artery              # the vessel the report scores tracking against

@@ -57,6 +57,8 @@ fn volunteer_files_describe_the_preset_worlds() {
         let mut preset = presets::femoral_leg(n);
         preset.name = format!("femoral_volunteer_{n}");
         preset.devices = Some(vec![Device::Arm, Device::Probe, Device::Force, Device::Fsr, Device::Imu]);
+        // The files name the target the preset leaves to its default.
+        preset.target = Some("femoral_artery".into());
         assert_eq!(spec, preset, "volunteer {n}");
     }
     for name in ["hepatic_branched", "tcar_carotid", "liver_tumor"] {
@@ -185,6 +187,28 @@ faults:
     let mut w = SimWorld::new(s).expect("the custom world builds");
     w.step(0.1);
     assert_eq!(w.vessels().len(), 3);
+}
+
+#[test]
+fn target_names_a_vessel_of_the_final_phantom() {
+    let base = "preset: femoral_leg_1\n";
+    assert_eq!(parse_scenario("t.yaml", base).expect("parses").target, None, "absent: the default");
+    let s = parse_scenario("t.yaml", &format!("{base}target: femoral_vein\n")).expect("parses");
+    assert_eq!(s.target.as_deref(), Some("femoral_vein"));
+    // A vessel the file adds can be the target, whatever the key order.
+    let added = format!(
+        "{base}target: profunda\nphantom:\n  vessels:\n    - name: profunda\n      \
+         centerline: [\"0, 0, 20 mm\", \"10, -40, 30 mm\"]\n      radius: 2.5 mm\n"
+    );
+    assert_eq!(parse_scenario("t.yaml", &added).expect("parses").target.as_deref(), Some("profunda"));
+    assert_eq!(
+        errors(&format!("{base}target: femoral_arterie\n")),
+        vec!["2:9: unknown target vessel 'femoral_arterie' (did you mean 'femoral_artery'?)"]
+    );
+    let removed =
+        format!("{base}target: femoral_vein\nphantom:\n  vessels:\n    - {{ name: femoral_vein, remove: true }}\n");
+    assert_eq!(errors(&removed), vec!["2:9: unknown target vessel 'femoral_vein' (did you mean 'femoral_artery'?)"]);
+    assert_eq!(errors(&format!("{base}target: [a, b]\n")), vec!["2:9: 'target' needs text, found a list"]);
 }
 
 #[test]

@@ -65,6 +65,7 @@ fn base(name: &str, phantom: PhantomSpec, arm: ArmSpec, probe: ProbeSpec) -> Sce
         sensors: SensorSpec::default(),
         faults: Vec::new(),
         devices: None,
+        target: None,
     }
 }
 

@@ -425,4 +425,7 @@ pub struct ScenarioSpec {
     pub faults: Vec<FaultSpec>,
     /// The devices of the rig; `None` is all of them.
     pub devices: Option<Vec<Device>>,
+    /// The vessel a procedure tracks, by name: what the run report's tracking
+    /// error is scored against. `None` is the phantom's first artery.
+    pub target: Option<String>,
 }

@@ -16,6 +16,7 @@
 //! seed: 7                                      # integer; fixes every noise draw
 //! period: 4 ms                                 # world step
 //! devices: [arm, probe, force, fsr, imu]       # the rig (default: the preset's)
+//! target: femoral_artery                       # the tracked vessel the report scores (default: the first artery)
 //! phantom_pose: { xyz: [0 mm, 0 mm, 0 mm], rpy: [0 deg, 0 deg, 0 deg] }  # in the robot base
 //! phantom:
 //!   size: [140 mm, 240 mm, 80 mm]              # x, y, depth of the block
@@ -144,6 +145,7 @@ const TOP_KEYS: &[&str] = &[
     "contact",
     "sensors",
     "faults",
+    "target",
 ];
 const DEVICE_NAMES: &[&str] = &["arm", "probe", "force", "fsr", "imu"];
 const FAULT_KINDS: &[&str] = &["force_spike", "drop_frames", "probe_lifted", "nan", "silent"];
@@ -501,6 +503,7 @@ impl Cx {
             presets::femoral_leg(1)
         });
         spec.name = Path::new(file).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        let mut target = None;
         for (k, v) in self.fields(doc, "scenario file", TOP_KEYS) {
             match k.name.as_str() {
                 "scenario" => {
@@ -532,10 +535,29 @@ impl Cx {
                 "contact" => self.contact(v, &mut spec.contact),
                 "sensors" => self.sensors(v, &mut spec.sensors),
                 "faults" => spec.faults = self.faults(v),
+                "target" => target = Some(v),
                 _ => {}
             }
         }
+        // After the phantom: the target may be a vessel this file adds.
+        if let Some(v) = target {
+            spec.target = self.target(v, &spec.phantom);
+        }
         (!failed).then_some(spec)
+    }
+
+    /// `target:`, the name of one of the phantom's vessels.
+    fn target(&mut self, v: &Node, ph: &PhantomSpec) -> Option<String> {
+        let name = self.text(v, "target")?;
+        if ph.vessels.iter().any(|x| x.name == name) {
+            return Some(name.to_string());
+        }
+        let names: Vec<&str> = ph.vessels.iter().map(|x| x.name.as_str()).collect();
+        let hint = did_you_mean(name, names.iter().copied())
+            .map(|s| format!("did you mean '{s}'?"))
+            .unwrap_or_else(|| format!("the phantom's vessels: {}", names.join(", ")));
+        self.err(&v.loc, format!("unknown target vessel '{name}'")).hint = Some(hint);
+        None
     }
 
     fn device(&mut self, v: &Node, name: &str) -> Option<Device> {
