@@ -113,7 +113,7 @@ enum Command {
         #[arg(
             long,
             value_delimiter = ',',
-            default_value = "tracking_error_mean_mm,tracking_error_std_mm,contact_force_mean_n,contact_force_std_n,scan_length_mm,scan_time_s,corrective_moves,tracking_ms_per_frame"
+            default_value = "tracking_error_mean_mm,tracking_error_std_mm,tracking_error_p95_mm,tracking_availability,contact_force_mean_n,contact_force_std_n,scan_length_mm,scan_time_s,corrective_moves,tracking_ms_per_frame"
         )]
         metrics: Vec<String>,
     },

@@ -1,14 +1,28 @@
 //! Run metrics against the simulator's ground truth, for the report only.
 //!
 //! The metric code watches the blackboard entries the skills publish
-//! (`vessel_center`, `contact_force`, `scanned`, `corrective_moves`,
-//! `tracking_time`) and compares them with the simulated world's truth. A
-//! metric appears only when its entries exist, so one observer serves every
-//! procedure. Skills never see any of this.
+//! (`vessel_center`, `vessel_visible`, `contact_force`, `scanned`,
+//! `corrective_moves`, `tracking_time`) and compares them with the simulated
+//! world's truth. A metric appears only when its entries exist, so one
+//! observer serves every procedure. Skills never see any of this.
+//!
+//! Tracking is scored on every B-mode frame instant of the scan (the probe's
+//! B-mode rate), not only when the tracker moved its estimate, against the
+//! scenario's named target vessel (`target:`), never the nearest vessel: a
+//! tracker that switched onto the vein or a branch scores the distance to the
+//! target. A frame counts as available when the tracker has an estimate that
+//! it saw in its last frame (`vessel_visible`); the error statistics take
+//! every frame with an estimate, held ones included, since a held position
+//! is what Algorithm 1 outputs. A frame's truth (the target where the image
+//! plane was at the frame's instant) is scored against the estimate the
+//! tracker holds when the next frame comes: its answer to that frame. Scored
+//! at the instant itself, every frame would carry one frame period of the
+//! probe's motion, an error of the metric, not of the tracker.
 
+use nalgebra::Point3;
 use serde_json::{Map, Value as Json, json};
-use sonotree_drivers::sim::SimWorld;
-use sonotree_drivers::{GroundTruth, VesselKind};
+use sonotree_drivers::sim::{SimWorld, imaging};
+use sonotree_drivers::{GroundTruth, ImageGeometry, VesselKind};
 use sonotree_engine::blackboard::{Blackboard, Slot};
 use sonotree_engine::value::Value;
 use sonotree_skills::Rig;
@@ -16,9 +30,17 @@ use sonotree_skills::Rig;
 #[derive(Default)]
 pub struct Metrics {
     slots: Option<Slots>,
+    /// The scored vessel, resolved from the world at the first look.
+    target: Option<Target>,
     last_center: Option<[f64; 2]>,
-    /// Per tracking update: distance along the scan (mm), error (px, mm).
-    tracking: Vec<(f64, f64, f64)>,
+    /// Index of the next B-mode frame instant (instant = k / rate).
+    next_frame: Option<u64>,
+    /// The last frame instant's truth, scored at the next instant.
+    pending: Option<Pending>,
+    /// Every B-mode frame instant of the scan.
+    frames: Vec<ScanFrame>,
+    /// Moves of the tracker's estimate during the scan.
+    updates: Vec<f64>,
     /// (t, measured force N, true normal force N) while scanning.
     force: Vec<(f64, f64, f64)>,
     tracking_ms: Vec<f64>,
@@ -30,10 +52,52 @@ pub struct Metrics {
 
 struct Slots {
     center: Option<Slot>,
+    visible: Option<Slot>,
     force: Option<Slot>,
     scanned: Option<Slot>,
     moves: Option<Slot>,
     tracking_ms: Option<Slot>,
+}
+
+/// The scenario's target vessel: its index in [`GroundTruth::vessels`], or
+/// the name the scenario gave that the phantom does not have.
+enum Target {
+    Vessel { index: usize, name: String },
+    Unknown(String),
+}
+
+/// One B-mode frame instant of the scan.
+struct ScanFrame {
+    t: f64,
+    /// Distance of the probe from where the scan began, mm.
+    along_mm: f64,
+    score: Score,
+}
+
+/// A frame instant's truth, waiting for the tracker's answer.
+struct Pending {
+    t: f64,
+    along_mm: f64,
+    /// Where the target crosses the image plane (px; a tortuous target may
+    /// cross twice), or its projection when it does not cross; empty when
+    /// neither exists.
+    truth: Vec<[f64; 2]>,
+    projected: bool,
+}
+
+enum Score {
+    /// The tracker has no position yet.
+    NoEstimate,
+    /// The target neither crosses the image plane nor projects into the image.
+    TargetOutOfPlane,
+    Scored {
+        error_px: f64,
+        error_mm: f64,
+        /// The tracker saw the vessel in its last frame (else the position is held).
+        visible: bool,
+        /// Scored against the target's nearest point projected into the plane.
+        projected: bool,
+    },
 }
 
 fn si(bb: &Blackboard, slot: Option<Slot>) -> Option<f64> {
@@ -54,12 +118,77 @@ fn mean_std(v: impl Iterator<Item = f64> + Clone) -> Option<(f64, f64)> {
     Some((mean, var.sqrt()))
 }
 
+/// Mean, std, 95th percentile (nearest rank) and max; `None` when empty.
+fn stats(v: &[f64]) -> Option<[f64; 4]> {
+    let (mean, std) = mean_std(v.iter().copied())?;
+    let mut sorted = v.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let rank = ((0.95 * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len());
+    Some([mean, std, sorted[rank - 1], sorted[sorted.len() - 1]])
+}
+
+/// The target the scenario names, else the phantom's first artery (the
+/// femoral legs' `femoral_artery`), else its first vessel.
+fn resolve_target(world: &SimWorld) -> Option<Target> {
+    let vessels = &world.spec().phantom.vessels;
+    let index = match &world.spec().target {
+        Some(name) => match vessels.iter().position(|v| &v.name == name) {
+            Some(i) => i,
+            None => return Some(Target::Unknown(name.clone())),
+        },
+        None => vessels.iter().position(|v| v.kind == VesselKind::Artery).or(
+            // A phantom of veins only (the hepatic one) tracks a vein.
+            (!vessels.is_empty()).then_some(0),
+        )?,
+    };
+    Some(Target::Vessel { index, name: vessels[index].name.clone() })
+}
+
+/// Where the target is in the current image (px, fractional) and whether
+/// that is a projection: the crossings of its centreline with the image
+/// plane, else (the target does not cross the plane) its centreline point
+/// nearest the plane projected onto it, if that lands in the image; empty
+/// when neither exists.
+fn target_in_image(world: &SimWorld, g: &ImageGeometry, target: usize) -> (Vec<[f64; 2]>, bool) {
+    let crossings: Vec<[f64; 2]> =
+        world.vessel_sections().into_iter().filter(|s| s.vessel == target).map(|s| s.center_px).collect();
+    if !crossings.is_empty() {
+        return (crossings, false);
+    }
+    let t_probe_base = world.t_base_probe_true().inverse();
+    let nearest: Option<Point3<f64>> = world.vessels().into_iter().nth(target).and_then(|v| {
+        v.centerline_base.iter().map(|p| t_probe_base * p).min_by(|a, b| a.y.abs().total_cmp(&b.y.abs()))
+    });
+    let projected = nearest
+        .map(|p| g.probe_to_pixel(&p))
+        .filter(|px| px[0] >= 0.0 && px[1] >= 0.0 && px[0] < g.width_px as f64 && px[1] < g.height_px as f64);
+    (projected.into_iter().collect(), true)
+}
+
+/// Score a frame's truth against the tracker's answer to it.
+fn score(p: &Pending, g: &ImageGeometry, center: Option<[f64; 2]>, visible: bool) -> Score {
+    let Some(c) = center else { return Score::NoEstimate };
+    // Of two crossings of the target, the one the tracker is on.
+    let Some(truth) = p.truth.iter().copied().min_by(|a, b| dist(*a, c).total_cmp(&dist(*b, c))) else {
+        return Score::TargetOutOfPlane;
+    };
+    let du = (truth[0] - c[0]) * g.spacing_m[0];
+    let dv = (truth[1] - c[1]) * g.spacing_m[1];
+    Score::Scored {
+        error_px: dist(truth, c),
+        error_mm: (du * du + dv * dv).sqrt() * 1e3,
+        visible,
+        projected: p.projected,
+    }
+}
+
 impl Metrics {
     /// Look at the world after a tick.
     pub fn observe(&mut self, now: f64, bb: &Blackboard, rig: &Rig) {
         let Some(world) = sim(rig) else { return };
         let slots = self.slots.get_or_insert_with(|| Slots {
             center: bb.slot("vessel_center"),
+            visible: bb.slot("vessel_visible"),
             force: bb.slot("contact_force"),
             scanned: bb.slot("scanned"),
             moves: bb.slot("corrective_moves"),
@@ -80,40 +209,51 @@ impl Metrics {
             self.last_scanned = scanned;
             self.last_progress_s = now;
         }
-        let scanning = self.scan_started_s.is_some();
-        if let (true, Some(f)) = (scanning, si(bb, slots.force)) {
-            self.force.push((now, f, world.normal_force_true()));
-        }
-        let center = match slots.center.and_then(|s| bb.get(s)) {
-            Some(Value::ImagePoint(c)) => *c,
-            _ => return,
-        };
-        if self.last_center == Some(center) {
-            return;
-        }
-        self.last_center = Some(center);
-        if self.scan_started_s.is_none() {
+        let Some(t0) = self.scan_started_s else {
             // Tracking before the scan (lock-on, calibration) is not scored:
             // the paper's error is over the 20 cm scan.
             return;
+        };
+        if let Some(f) = si(bb, slots.force) {
+            self.force.push((now, f, world.normal_force_true()));
         }
-        // Compute time of the update that moved the centre (sampled here,
-        // where an update is known to have happened).
-        if let Some(t) = si(bb, slots.tracking_ms) {
-            self.tracking_ms.push(t * 1e3);
+        // Only a procedure that tracks a vessel has its tracking scored.
+        let Some(center_slot) = slots.center else { return };
+        let center = match bb.get(center_slot) {
+            Some(Value::ImagePoint(c)) => Some(*c),
+            _ => None,
+        };
+        if center.is_some() && self.last_center != center {
+            self.last_center = center;
+            self.updates.push(now);
+            // The compute time of the update that moved the centre (sampled
+            // here, where an update is known to have happened).
+            if let Some(t) = si(bb, slots.tracking_ms) {
+                self.tracking_ms.push(t * 1e3);
+            }
         }
-        let spacing = world.spec().probe.width_m / world.spec().probe.width_px as f64;
-        let depth_spacing = world.spec().probe.depth_m / world.spec().probe.height_px as f64;
-        let artery = world
-            .vessel_sections()
-            .into_iter()
-            .filter(|s| s.kind == VesselKind::Artery)
-            .min_by(|a, b| dist(a.center_px, center).total_cmp(&dist(b.center_px, center)));
-        if let Some(s) = artery {
-            let du = (s.center_px[0] - center[0]) * spacing;
-            let dv = (s.center_px[1] - center[1]) * depth_spacing;
-            let along = (pose - start).norm();
-            self.tracking.push((along * 1e3, dist(s.center_px, center), (du * du + dv * dv).sqrt() * 1e3));
+        let visible = match slots.visible.and_then(|s| bb.get(s)) {
+            Some(Value::Bool(b)) => *b,
+            // A tracker that publishes no visibility: its estimate is its word.
+            _ => slots.visible.is_none(),
+        };
+        let rate = world.spec().probe.bmode_rate_hz;
+        let target = self.target.get_or_insert_with(|| {
+            resolve_target(world).unwrap_or(Target::Unknown("(the phantom has no vessel)".into()))
+        });
+        let Target::Vessel { index, .. } = *target else { return };
+        // The first frame instant at or after the scan's start.
+        let next = self.next_frame.get_or_insert_with(|| (t0 * rate - 1e-9).ceil().max(0.0) as u64);
+        let g = imaging::geometry(&world.spec().probe);
+        while *next as f64 / rate <= now + 1e-9 {
+            let t = *next as f64 / rate;
+            *next += 1;
+            if let Some(p) = self.pending.take() {
+                let score = score(&p, &g, center, visible);
+                self.frames.push(ScanFrame { t: p.t, along_mm: p.along_mm, score });
+            }
+            let (truth, projected) = target_in_image(world, &g, index);
+            self.pending = Some(Pending { t, along_mm: (pose - start).norm() * 1e3, truth, projected });
         }
     }
 
@@ -124,14 +264,46 @@ impl Metrics {
         // stopped and the probe lifted, which is no part of the scan.
         let scan_end = self.last_progress_s;
         let force: Vec<&(f64, f64, f64)> = self.force.iter().filter(|f| f.0 <= scan_end).collect();
-        if let Some((mean, std)) = mean_std(self.tracking.iter().map(|t| t.2)) {
-            m.insert("tracking_error_mean_mm".into(), json!(mean));
-            m.insert("tracking_error_std_mm".into(), json!(std));
-            m.insert("tracking_error_max_mm".into(), json!(self.tracking.iter().map(|t| t.2).fold(0.0, f64::max)));
-            m.insert("tracking_updates".into(), json!(self.tracking.len()));
-        }
-        if let Some((mean, _)) = mean_std(self.tracking.iter().map(|t| t.1)) {
-            m.insert("tracking_error_mean_px".into(), json!(mean));
+        let frames: Vec<&ScanFrame> = self.frames.iter().filter(|f| f.t <= scan_end + 1e-9).collect();
+        match &self.target {
+            Some(Target::Vessel { name, .. }) => {
+                let scored: Vec<(f64, f64, f64)> = frames
+                    .iter()
+                    .filter_map(|f| match f.score {
+                        Score::Scored { error_px, error_mm, .. } => Some((f.along_mm, error_px, error_mm)),
+                        _ => None,
+                    })
+                    .collect();
+                let available =
+                    frames.iter().filter(|f| matches!(f.score, Score::Scored { visible: true, .. })).count();
+                let count = |p: fn(&Score) -> bool| frames.iter().filter(|f| p(&f.score)).count();
+                m.insert("tracking_target".into(), json!(name));
+                m.insert("tracking_frames".into(), json!(frames.len()));
+                m.insert("tracking_frames_scored".into(), json!(scored.len()));
+                m.insert("tracking_updates".into(), json!(self.updates.iter().filter(|t| **t <= scan_end).count()));
+                if !frames.is_empty() {
+                    m.insert("tracking_availability".into(), json!(available as f64 / frames.len() as f64));
+                }
+                m.insert("frames_target_out_of_plane".into(), json!(count(|s| matches!(s, Score::TargetOutOfPlane))));
+                m.insert(
+                    "frames_target_projected".into(),
+                    json!(count(|s| matches!(s, Score::Scored { projected: true, .. }))),
+                );
+                for (unit, values) in [
+                    ("mm", scored.iter().map(|s| s.2).collect::<Vec<_>>()),
+                    ("px", scored.iter().map(|s| s.1).collect::<Vec<_>>()),
+                ] {
+                    if let Some(s) = stats(&values) {
+                        for (stat, v) in ["mean", "std", "p95", "max"].iter().zip(s) {
+                            m.insert(format!("tracking_error_{stat}_{unit}"), json!(v));
+                        }
+                    }
+                }
+            }
+            Some(Target::Unknown(name)) => {
+                m.insert("tracking_target_unknown".into(), json!(name));
+            }
+            None => {}
         }
         if let Some((mean, std)) = mean_std(force.iter().map(|f| f.1)) {
             m.insert("contact_force_mean_n".into(), json!(mean));
@@ -152,7 +324,11 @@ impl Metrics {
             m.insert("tracking_ms_per_frame".into(), json!(mean));
         }
         let series = json!({
-            "tracking_error": self.tracking.iter().map(|t| [t.0, t.2]).collect::<Vec<_>>(),
+            // [distance along the scan mm, error mm, error px] per scored frame.
+            "tracking_error": frames.iter().filter_map(|f| match f.score {
+                Score::Scored { error_px, error_mm, .. } => Some([f.along_mm, error_mm, error_px]),
+                _ => None,
+            }).collect::<Vec<_>>(),
             "contact_force": force.iter().step_by(10).map(|f| [f.0, f.1, f.2]).collect::<Vec<_>>(),
         });
         (m, series)
@@ -161,4 +337,142 @@ impl Metrics {
 
 fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sonotree_drivers::VesselSection;
+    use sonotree_drivers::sim::presets;
+    use sonotree_engine::units::{Dim, Quantity};
+    use sonotree_engine::value::ValueType;
+
+    /// A blackboard with the entries the femoral scan publishes.
+    struct Board {
+        bb: Blackboard,
+        center: Slot,
+        visible: Slot,
+        scanned: Slot,
+    }
+
+    impl Board {
+        fn new() -> Board {
+            let mut bb = Blackboard::default();
+            let center = bb.declare("vessel_center", ValueType::ImagePoint);
+            let visible = bb.declare("vessel_visible", ValueType::Bool);
+            let scanned = bb.declare("scanned", ValueType::Quantity(Dim::LENGTH));
+            Board { bb, center, visible, scanned }
+        }
+
+        /// The tracker's output at a tick, with the scan `scanned_m` along.
+        fn publish(&mut self, center: Option<[f64; 2]>, visible: bool, scanned_m: f64) {
+            if let Some(c) = center {
+                self.bb.set(self.center, Value::ImagePoint(c)).expect("declared as an image point");
+            }
+            self.bb.set(self.visible, Value::Bool(visible)).expect("declared as a bool");
+            self.bb.set(self.scanned, Value::Quantity(Quantity::new(scanned_m, Dim::LENGTH))).expect("a length");
+        }
+    }
+
+    /// Volunteer 1's leg, probe over the artery with the vein beside it:
+    /// the rig and the two vessels' true sections (pixel, probe frame).
+    fn leg() -> (Rig, VesselSection, VesselSection) {
+        let world = SimWorld::new(presets::femoral_leg(1)).expect("the preset builds");
+        let section = |name: &str| {
+            let k = world.spec().phantom.vessels.iter().position(|v| v.name == name).expect("a vessel of the leg");
+            world.vessel_sections().into_iter().find(|s| s.vessel == k).expect("crosses the image plane")
+        };
+        let (artery, vein) = (section("femoral_artery"), section("femoral_vein"));
+        (Rig::new(Box::new(world)), artery, vein)
+    }
+
+    fn metric(m: &Map<String, Json>, key: &str) -> f64 {
+        m.get(key).and_then(Json::as_f64).unwrap_or_else(|| panic!("no {key} in {m:?}"))
+    }
+
+    #[test]
+    fn a_tracker_on_the_vein_scores_the_distance_to_the_artery() {
+        let (rig, artery, vein) = leg();
+        let mut b = Board::new();
+        let mut metrics = Metrics::default();
+        // One second of scan at 1 ms ticks, the tracker locked on the vein.
+        for i in 0..=1000 {
+            b.publish(Some(vein.center_px), true, (i + 1) as f64 * 1e-5);
+            metrics.observe(i as f64 * 1e-3, &b.bb, &rig);
+        }
+        let (m, _) = metrics.finish(&b.bb);
+        assert_eq!(m["tracking_target"], "femoral_artery");
+        let gap_mm = (vein.center_probe - artery.center_probe).norm() * 1e3;
+        let err = metric(&m, "tracking_error_mean_mm");
+        assert!((err - gap_mm).abs() < 1e-6, "error {err} mm, the vessels {gap_mm} mm apart");
+        assert!(metric(&m, "tracking_error_std_mm") < 1e-9, "the same error on every frame");
+        let px = dist(vein.center_px, artery.center_px);
+        assert!((metric(&m, "tracking_error_mean_px") - px).abs() < 1e-9);
+        assert_eq!(metric(&m, "tracking_frames"), 25.0, "25 Hz over 0..=1 s, the last unanswered");
+        assert_eq!(metric(&m, "tracking_availability"), 1.0);
+    }
+
+    #[test]
+    fn frames_without_an_estimate_or_unseen_count_as_unavailable() {
+        let (rig, artery, _) = leg();
+        let mut b = Board::new();
+        let mut metrics = Metrics::default();
+        // 1 s with no estimate yet, 1 s on the artery, 1 s held after misses.
+        for i in 0..3000 {
+            let (center, visible) = match i / 1000 {
+                0 => (None, false),
+                1 => (Some(artery.center_px), true),
+                _ => (Some(artery.center_px), false),
+            };
+            b.publish(center, visible, (i + 1) as f64 * 1e-5);
+            metrics.observe(i as f64 * 1e-3, &b.bb, &rig);
+        }
+        let (m, series) = metrics.finish(&b.bb);
+        // Frame instants every 40 ms, frame k scored with the estimate of
+        // instant k + 1: frames 0-23 without an estimate, 24-48 seen, 49-73
+        // held; frame 74 waits for an answer the run did not give.
+        assert_eq!(metric(&m, "tracking_frames"), 74.0);
+        assert_eq!(metric(&m, "tracking_frames_scored"), 50.0, "held positions are scored");
+        assert!((metric(&m, "tracking_availability") - 25.0 / 74.0).abs() < 1e-12);
+        assert!(metric(&m, "tracking_error_max_mm") < 1e-9, "on the artery's true centre");
+        assert_eq!(series["tracking_error"].as_array().map(Vec::len), Some(50));
+        assert_eq!(metric(&m, "frames_target_out_of_plane"), 0.0);
+    }
+
+    /// A second on volunteer 1's leg with the probe 5 mm beyond the vessels'
+    /// end (y = 110 mm) at `x`, the tracker's estimate at the image centre.
+    fn beyond_the_end(x: f64) -> Map<String, Json> {
+        let mut spec = presets::femoral_leg(1);
+        spec.arm.start_probe_in_phantom = presets::probe_down(x, 0.115, 0.005);
+        let rig = Rig::new(Box::new(SimWorld::new(spec).expect("the start is in reach")));
+        let (mut b, mut metrics) = (Board::new(), Metrics::default());
+        for i in 0..=1000 {
+            b.publish(Some([194.0, 255.0]), true, (i + 1) as f64 * 1e-5);
+            metrics.observe(i as f64 * 1e-3, &b.bb, &rig);
+        }
+        metrics.finish(&b.bb).0
+    }
+
+    #[test]
+    fn a_target_out_of_the_plane_is_projected_or_unavailable() {
+        let end_x = presets::femoral_leg(1).phantom.vessels[0].points_m.last().map(|p| p[0]).expect("points");
+        let near = beyond_the_end(end_x);
+        assert_eq!(metric(&near, "frames_target_projected"), 25.0, "the artery's end, 5 mm off the plane");
+        assert_eq!(metric(&near, "tracking_availability"), 1.0);
+        assert!(near.contains_key("tracking_error_mean_mm"));
+        // 50 mm to the side, the end's projection is outside the 38 mm image.
+        let far = beyond_the_end(end_x + 0.05);
+        assert_eq!(metric(&far, "frames_target_out_of_plane"), 25.0);
+        assert_eq!(metric(&far, "tracking_availability"), 0.0);
+        assert!(!far.contains_key("tracking_error_mean_mm"), "nothing to score against");
+    }
+
+    #[test]
+    fn percentiles_use_the_nearest_rank() {
+        let v: Vec<f64> = (1..=100).map(f64::from).collect();
+        let [mean, _, p95, max] = stats(&v).expect("not empty");
+        assert_eq!((mean, p95, max), (50.5, 95.0, 100.0));
+        assert_eq!(stats(&[3.0]).map(|s| s[2]), Some(3.0));
+        assert!(stats(&[]).is_none());
+    }
 }
