@@ -183,7 +183,7 @@ fn score(p: &Pending, g: &ImageGeometry, center: Option<[f64; 2]>, visible: bool
 }
 
 impl Metrics {
-    /// Look at the world after a tick.
+    /// Look at the world after a tick (before the world steps).
     pub fn observe(&mut self, now: f64, bb: &Blackboard, rig: &Rig) {
         let Some(world) = sim(rig) else { return };
         let slots = self.slots.get_or_insert_with(|| Slots {
@@ -245,13 +245,20 @@ impl Metrics {
         // The first frame instant at or after the scan's start.
         let next = self.next_frame.get_or_insert_with(|| (t0 * rate - 1e-9).ceil().max(0.0) as u64);
         let g = imaging::geometry(&world.spec().probe);
-        while *next as f64 / rate <= now + 1e-9 {
-            let t = *next as f64 / rate;
-            *next += 1;
-            if let Some(p) = self.pending.take() {
+        // `observe` runs between the tree's tick and the world's step, so
+        // the world is one tick behind `now`: the world has produced frame k
+        // (at t_k) only once `now > t_k`, and the tracker's answer to frame
+        // k stands until the tick with `now > t_(k+1)` processes the next.
+        loop {
+            if let Some(p) = self.pending.take_if(|p| now + 1e-9 >= p.t + 1.0 / rate) {
                 let score = score(&p, &g, center, visible);
                 self.frames.push(ScanFrame { t: p.t, along_mm: p.along_mm, score });
             }
+            let t = *next as f64 / rate;
+            if self.pending.is_some() || now <= t + 1e-9 {
+                break;
+            }
+            *next += 1;
             let (truth, projected) = target_in_image(world, &g, index);
             self.pending = Some(Pending { t, along_mm: (pose - start).norm() * 1e3, truth, projected });
         }
