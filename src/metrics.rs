@@ -123,6 +123,7 @@ fn stats(v: &[f64]) -> Option<[f64; 4]> {
     let (mean, std) = mean_std(v.iter().copied())?;
     let mut sorted = v.to_vec();
     sorted.sort_by(f64::total_cmp);
+    // Not empty (mean_std saw a value), so rank - 1 and len - 1 index it.
     let rank = ((0.95 * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len());
     Some([mean, std, sorted[rank - 1], sorted[sorted.len() - 1]])
 }
