@@ -66,6 +66,7 @@ fn base(name: &str, phantom: PhantomSpec, arm: ArmSpec, probe: ProbeSpec) -> Sce
         faults: Vec::new(),
         motion: MotionSpec::default(),
         devices: None,
+        target: None,
     }
 }
 
