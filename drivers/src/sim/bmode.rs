@@ -27,8 +27,10 @@ use super::phantom::Phantom;
 use super::rng::SimRng;
 use super::scenario::ProbeSpec;
 
-/// Backscatter of the lumen relative to tissue (anechoic blood).
+/// Backscatter of the lumen relative to tissue (anechoic blood), and the
+/// haze that side lobes and reverberation add per 40 mm of depth.
 const LUMEN_ECHO: f32 = 0.04;
+const LUMEN_HAZE: f32 = 0.12;
 /// Backscatter of the wall's layers relative to tissue: a thin bright intima,
 /// a dark media, a bright adventitia.
 const INTIMA_ECHO: f32 = 2.2;
@@ -65,6 +67,19 @@ const REVERB_GREY: f32 = 70.0;
 const MAX_ENHANCEMENT: f32 = 4.0;
 /// E|z| of a unit-power complex Gaussian: sqrt(pi) / 2.
 const RAYLEIGH_MEAN: f32 = 0.886_226_9;
+
+/// The wall's backscatter across its thickness (0: lumen side, 1: outside):
+/// a thin bright intima, a dark media, a bright adventitia.
+#[inline]
+fn wall_layer(x: f32) -> f32 {
+    if x < 0.2 {
+        INTIMA_ECHO
+    } else if x < 0.45 {
+        MEDIA_ECHO
+    } else {
+        1.0 + (ADVENTITIA_ECHO - 1.0) * (1.0 - ((x - 0.72) / 0.28).powi(2)).max(0.0)
+    }
+}
 
 /// A cheap lattice hash for the speckle texture (one multiply-xorshift round).
 #[inline(always)]
@@ -186,6 +201,10 @@ impl Synth {
             let row_gain = (spec.gain_grey * 10f64.powf(-att * depth_cm / 20.0)) as f32;
             // The resolution cell at this depth: phantom x across the array,
             // y across the slice, z along the beam.
+            // Lumens are not black: side lobes and reverberation put a haze of
+            // the tissue's echo into them, more through deeper and fattier tissue.
+            let lumen_echo = LUMEN_ECHO + LUMEN_HAZE * (z_img / 0.04) as f32;
+            let (lateral_m, axial_m) = ((c_lat * widen(z_img, spec.focus_m) * 2.0) as f32, (c_ax * 2.0) as f32);
             let cells = Lattice::new(
                 [
                     1.0 / (c_lat * widen(z_img, spec.focus_m)),
@@ -296,21 +315,31 @@ impl Synth {
                 if id > 0 {
                     let sd = sd_row[u];
                     let wall = wall_row[u];
-                    if sd < 0.0 {
-                        echo = LUMEN_ECHO;
-                        enh[u] = (enh[u] * fluid_gain_per_row).min(MAX_ENHANCEMENT);
-                    } else if sd < wall {
-                        let x = sd / wall;
-                        let layer = if x < 0.2 {
-                            INTIMA_ECHO
-                        } else if x < 0.45 {
-                            MEDIA_ECHO
-                        } else {
-                            1.0 + (ADVENTITIA_ECHO - 1.0) * (1.0 - ((x - 0.72) / 0.28).powi(2)).max(0.0)
+                    let facing = facing_row[u] as f32 / 255.0;
+                    // The beam's resolution across the boundary: the lateral
+                    // width where the wall runs along the beam, the axial
+                    // where it faces it.
+                    let across = 1.0 - facing * facing;
+                    let edge = (lateral_m * lateral_m * across + axial_m * axial_m * facing * facing).sqrt();
+                    if sd < wall + edge {
+                        // The boundary blurred: the profile averaged over the resolution cell.
+                        let profile = |d: f32| -> f32 {
+                            if d < 0.0 {
+                                lumen_echo / echo.max(1e-3)
+                            } else if d < wall {
+                                let layer = wall_layer(d / wall);
+                                // Specular: full where the beam meets the wall squarely.
+                                1.0 + (layer - 1.0) * (0.3 + 0.7 * facing * facing)
+                            } else {
+                                1.0
+                            }
                         };
-                        // Specular: full where the beam meets the wall squarely.
-                        let facing = facing_row[u] as f32 / 255.0;
-                        echo *= 1.0 + (layer - 1.0) * (0.3 + 0.7 * facing * facing);
+                        let h = 0.5 * edge;
+                        let blurred = 0.25 * (profile(sd - h) + 2.0 * profile(sd) + profile(sd + h));
+                        echo *= blurred;
+                        if sd < 0.0 {
+                            enh[u] = (enh[u] * fluid_gain_per_row).min(MAX_ENHANCEMENT);
+                        }
                     }
                 }
                 let tissue_grey = row_gain * enh[u] * echo * speckle + n;

@@ -126,8 +126,9 @@ pub fn geometry(spec: &ProbeSpec) -> ImageGeometry {
     }
 }
 
-/// Margin beyond the wall band rasterised around a vessel, m.
-const NEAR: f64 = 0.2e-3;
+/// Margin beyond the wall band rasterised around a vessel, m: the widest
+/// blur of a boundary (twice the lateral cell away from the focus).
+const NEAR: f64 = 0.8e-3;
 /// The deformation field is evaluated on a grid this coarse (columns, rows)
 /// and interpolated: it varies on the scale of millimetres.
 const SHIFT_GRID: (usize, usize) = (16, 24);
@@ -450,15 +451,4 @@ fn clamp_range(a: f64, b: f64, n: usize) -> Option<(usize, usize)> {
     let lo = a.ceil().max(0.0);
     let hi = b.floor().min(n as f64 - 1.0);
     (hi >= lo).then_some((lo as usize, hi as usize))
-}
-
-/// Rayleigh-distributed amplitudes of mean 1, indexed by a byte.
-pub fn rayleigh_lut() -> [f32; 256] {
-    let mut lut = [0.0f32; 256];
-    let norm = (std::f64::consts::PI / 2.0).sqrt();
-    for (i, v) in lut.iter_mut().enumerate() {
-        let u = (i as f64 + 0.5) / 256.0;
-        *v = ((-2.0 * (1.0 - u).ln()).sqrt() / norm) as f32;
-    }
-    lut
 }

@@ -56,4 +56,6 @@ pub enum SimError {
 }
 
 #[cfg(test)]
+mod physics_tests;
+#[cfg(test)]
 mod tests;

@@ -85,6 +85,15 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
         )
         .param(ParamSpec::count("candidates", "Template: best matches handed to the tracker").default("5"))
         .param(
+            ParamSpec::choice(
+                "template_center",
+                &["flow", "lumen"],
+                "Template: centre the start cross-section on the colour flow seen there (as an operator \
+                 picks it from the screen, seed 002) or move it onto the dark lumen around the flow",
+            )
+            .default("flow"),
+        )
+        .param(
             ParamSpec::count("min_cluster_pixels", "Doppler: smaller flow clusters are ignored (flash artefacts)")
                 .default("40"),
         )
@@ -155,10 +164,13 @@ struct Selection {
 /// at the start. Here the selection is made from the colour Doppler frames of
 /// the start position during the first [`SELECTION_S`] (the centroid of the
 /// largest red cluster seen, the same Appendix A result as the Doppler
-/// method; Running meanwhile) moved to the centre of the dark lumen around it
-/// ([`template::lumen_center`]), or the image centre when the scanner has no
-/// Doppler or shows no flow; the template is the `template_size` square of
-/// the B-mode frame around it. A `vessel_visible` guard must allow more than
+/// method; Running meanwhile), as an operator picks the artery from what the
+/// screen shows, or the image centre when the scanner has no Doppler or shows
+/// no flow; the template is the `template_size` square of the B-mode frame
+/// around it. `template_center: lumen` moves the selection onto the centre of
+/// the dark lumen around the flow ([`template::lumen_center`]): better than
+/// the paper's selection, so not its default (the calibration of issue 10
+/// runs the paper's method). A `vessel_visible` guard must allow more than
 /// this start-up.
 ///
 /// The tracker state persists over halts and restarts (each scan step
@@ -170,6 +182,9 @@ pub struct TrackVessel {
     search_radius_px: f64,
     candidates: usize,
     min_cluster_px: usize,
+    /// Refine the selected centre onto the dark lumen (an improvement on the
+    /// paper's selection, which takes what the screen shows).
+    center_on_lumen: bool,
     tracker: VesselTracker,
     doppler: DopplerDetector,
     template: Option<TemplateState>,
@@ -197,6 +212,7 @@ impl TrackVessel {
             search_radius_px: p.si("search_radius")?,
             candidates: count("candidates")?.max(1),
             min_cluster_px: count("min_cluster_pixels")?,
+            center_on_lumen: p.text("template_center")? == "lumen",
             tracker: VesselTracker::new(p.si("max_jump")?),
             doppler: DopplerDetector::new(),
             template: None,
@@ -292,9 +308,10 @@ impl TrackVessel {
             }
             let Some(flow) = self.select_cross_section(cx, frame, w, h) else { return Ok(None) };
             // The flow's centroid lies in the lumen but, with fragmented
-            // flow, off its centre: centre the selection on the dark lumen
-            // around it, as an operator's click would be.
-            let seed = template::lumen_center(&gray, flow, s / 2).unwrap_or(flow);
+            // flow, off its centre; `template_center: lumen` moves the
+            // selection onto the dark lumen around it.
+            let seed =
+                if self.center_on_lumen { template::lumen_center(&gray, flow, s / 2).unwrap_or(flow) } else { flow };
             let rect = Rect::centered(seed, (s, s), (w, h))
                 .ok_or_else(|| format!("the {w}x{h} px frame is smaller than the {s} px template"))?;
             let t = Template::cut(&gray, rect).map_err(|e| format!("cannot select the cross-section: {e}"))?;
