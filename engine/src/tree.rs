@@ -6,7 +6,8 @@
 //!
 //! Semantics follow BehaviorTree.CPP v4: a Running node that its parent stops
 //! ticking is halted, and the halt reaches every Running descendant in the
-//! same tick. Where this engine differs it says so at the node.
+//! same tick. tests/btcpp_parity.rs holds the nodes both engines have to
+//! BT.CPP's own trace; where this engine differs it says so at the node.
 
 use crate::blackboard::Blackboard;
 use crate::builtins::Builtin;
@@ -496,29 +497,40 @@ impl<W> Exec<'_, W> {
         until
     }
 
+    /// `parallel` (BehaviorTree.CPP v4 ParallelNode): unfinished children are
+    /// ticked in order, and after each one the thresholds are checked, so
+    /// the first child to decide wins and the children after it are not
+    /// ticked. It fails as soon as success is out of reach. On completion the
+    /// Running children are halted. The counts of finished children live in
+    /// the node's state (`count` successes, `cursor` failures).
     fn parallel(&mut self, id: u32, need_success: u32, need_failure: u32) -> Status {
         let n = self.nchildren(id);
-        let (mut ok, mut failed, mut running) = (0, 0, 0);
+        let mut done = None;
         for c in 0..n {
             let ch = self.child(id, c);
-            let s = match self.st[ch as usize].status {
-                NodeStatus::Success => Status::Success,
-                NodeStatus::Failure => Status::Failure,
-                _ => self.tick(ch),
+            if matches!(self.st[ch as usize].status, NodeStatus::Success | NodeStatus::Failure) {
+                continue;
+            }
+            let st = match self.tick(ch) {
+                Status::Running => continue,
+                s => s,
             };
-            match s {
-                Status::Success => ok += 1,
-                Status::Failure => failed += 1,
-                Status::Running => running += 1,
+            let counts = &mut self.st[id as usize];
+            if st == Status::Success {
+                counts.count += 1;
+            } else {
+                counts.cursor += 1;
+            }
+            if counts.count >= need_success {
+                done = Some(Status::Success);
+            } else if counts.cursor >= need_failure || n - counts.cursor < need_success {
+                done = Some(Status::Failure);
+            }
+            if done.is_some() {
+                break;
             }
         }
-        let done = if ok >= need_success {
-            Status::Success
-        } else if failed >= need_failure || running == 0 {
-            Status::Failure
-        } else {
-            return Status::Running;
-        };
+        let Some(done) = done else { return Status::Running };
         for c in 0..n {
             self.halt(self.child(id, c));
         }
@@ -526,11 +538,14 @@ impl<W> Exec<'_, W> {
     }
 
     /// `retry` (again on Failure) and `repeat` (again on Success), at most
-    /// `times` runs; a child that completes at once is re-run in the same
-    /// tick, as BehaviorTree.CPP does (the count bounds it).
+    /// `times` runs. As in BehaviorTree.CPP v4, a run that started and ended
+    /// in this tick yields (Running) before the next one, so a loop over an
+    /// instant child takes one tick per run; a run that ended after being
+    /// Running is followed by the next one in the same tick.
     fn repeat(&mut self, id: u32, times: u32, again_on: Status) -> Status {
         let child = self.child(id, 0);
         loop {
+            let resumed = self.st[child as usize].status == NodeStatus::Running;
             match self.tick(child) {
                 Status::Running => return Status::Running,
                 s if s == again_on => {
@@ -539,6 +554,9 @@ impl<W> Exec<'_, W> {
                     if st.count >= times {
                         st.count = 0;
                         return s;
+                    }
+                    if !resumed {
+                        return Status::Running;
                     }
                 }
                 s => {

@@ -113,16 +113,27 @@ fn parallel_meets_its_success_threshold_and_halts_the_rest() {
 #[test]
 fn parallel_fails_at_its_failure_threshold() {
     let mut r = runner(
-        "parallel:\n  failure: 2\n  children:\n    - busy: { label: a, ticks: 1, result: failure }\n    - busy: { label: b, ticks: 3, result: failure }\n    - busy: { label: c, ticks: 30 }",
+        "parallel:\n  success: 1\n  failure: 2\n  children:\n    - busy: { label: a, ticks: 1, result: failure }\n    - busy: { label: b, ticks: 3, result: failure }\n    - busy: { label: c, ticks: 30 }",
     );
     let mut w = World::default();
     assert_eq!(run(&mut r, &mut w, 100), (Some(Outcome::Failure), 3));
     assert_eq!(w.count("halt", "c"), 1);
-    // default thresholds: all must succeed, one failure fails
+    // default thresholds: all must succeed, one failure fails, and the
+    // children after the one that decides are not started (as BehaviorTree.CPP 4)
     let mut r = runner("parallel:\n  children:\n    - succeed\n    - fail\n    - busy: { label: x, ticks: 9 }");
     let mut w = World::default();
     assert_eq!(run(&mut r, &mut w, 100), (Some(Outcome::Failure), 1));
-    assert_eq!(w.count("halt", "x"), 1);
+    assert_eq!(w.count("start", "x"), 0);
+}
+
+#[test]
+fn parallel_fails_once_its_success_threshold_is_out_of_reach() {
+    let mut r = runner(
+        "parallel:\n  success: 2\n  failure: 2\n  children:\n    - busy: { label: a, ticks: 3, result: failure }\n    - busy: { label: b, ticks: 30 }",
+    );
+    let mut w = World::default();
+    assert_eq!(run(&mut r, &mut w, 100), (Some(Outcome::Failure), 3));
+    assert_eq!(w.count("halt", "b"), 1);
 }
 
 #[test]
@@ -142,7 +153,8 @@ fn repeat_runs_a_succeeding_child_count_times_and_stops_on_failure() {
     let mut r = runner(
         "sequence:\n  - repeat: { times: 4, do: incr }\n  - check: { key: counter, at_least: 4 }\n  - check: { key: counter, at_most: 4 }",
     );
-    assert_eq!(run(&mut r, &mut World::default(), 10), (Some(Outcome::Success), 1));
+    // An instant child's runs take one tick each (BehaviorTree.CPP 4 yields between them).
+    assert_eq!(run(&mut r, &mut World::default(), 10), (Some(Outcome::Success), 4));
     let mut r = runner("repeat: { times: 4, do: { busy: { label: x, result: failure } } }");
     let mut w = World::default();
     assert_eq!(run(&mut r, &mut w, 10).0, Some(Outcome::Failure));
