@@ -10,6 +10,7 @@ use std::time::Instant;
 
 use clap::{Parser, Subcommand, ValueEnum};
 use sonotree_engine::limits::SiteLimits;
+use sonotree_engine::load::{Checked, check_file};
 use sonotree_engine::run::{Clock, MonotonicClock, Outcome, Runner, SimClock};
 use sonotree_engine::units::{Dim, parse_quantity};
 use sonotree_engine::{LoadOptions, Procedure, load_file};
@@ -40,9 +41,9 @@ enum Command {
     /// Prints every problem as `file:line:col: message` with a hint, and exits 1 if any
     /// file has one, 0 when all are valid.
     ///
-    /// Example: sonotree check procedures/*.yaml
+    /// Example: sonotree check procedures/*.yaml procedures/common/*.yaml
     Check {
-        /// Procedure files.
+        /// Procedure files, and library files of shared subtrees (`subtrees:` without `procedure:`).
         #[arg(required = true)]
         files: Vec<PathBuf>,
         /// Site limits file (default: config/site.yaml above the procedure).
@@ -287,17 +288,41 @@ fn load(file: &Path, site: Option<&Path>, overrides: Vec<(String, String)>) -> R
     })
 }
 
+/// Checks procedures and subtree libraries. A subtree that a procedure
+/// includes, or a library checked here defines, but that no procedure
+/// checked here uses is a note: it is checked, just not used (yet).
 fn check(files: &[PathBuf], site: Option<&Path>) -> u8 {
     let Ok(opts) = load_options(site, vec![]) else { return EXIT_FAILED };
     let reg = registry();
     let mut bad = 0;
+    // Shared subtrees by (defining file, name): where defined, and whether a procedure uses it.
+    let mut shared: std::collections::BTreeMap<(PathBuf, String), (String, bool)> = Default::default();
     for f in files {
-        match load_file(f, &reg, &opts) {
-            Ok(p) => println!("{}: ok ({} nodes, {} guards)", f.display(), p.tree.len(), p.guards.len()),
+        let own = f.canonicalize().unwrap_or_else(|_| f.clone());
+        match check_file(f, &reg, &opts) {
+            Ok(Checked::Procedure(p)) => {
+                println!("{}: ok ({} nodes, {} guards)", f.display(), p.tree.len(), p.guards.len());
+                for s in p.subtrees.into_iter().filter(|s| s.file != own) {
+                    let e = shared.entry((s.file, s.name)).or_insert((s.loc.to_string(), false));
+                    e.1 |= s.used;
+                }
+            }
+            Ok(Checked::Library(lib)) => {
+                let what = if lib.own == 1 { "subtree" } else { "subtrees" };
+                println!("{}: ok (library of {} {what}, each checked on its own)", f.display(), lib.own);
+                for s in lib.subtrees {
+                    shared.entry((s.file, s.name)).or_insert((s.loc.to_string(), false));
+                }
+            }
             Err(d) => {
                 bad += 1;
                 eprint!("{d}");
             }
+        }
+    }
+    for ((_, name), (loc, used)) in &shared {
+        if !used {
+            println!("{loc}: note: subtree '{name}' is used by no procedure checked here");
         }
     }
     if bad > 0 {

@@ -57,6 +57,7 @@ fn golden_messages_say_what_the_issue_asks_for() {
     let dir = root().join("tests/bad_procedures");
     for (file, phrase) in [
         ("typo_skill_name", "7:7: unknown skill 'advanse' (did you mean 'advance'?)"),
+        ("bad_library", "8:24: 'step' of 'advance' is a length, found a force (2 N)"),
         ("bare_number", "6:20: 'step: 5' has no unit (write 5 mm)"),
         ("wrong_dimension", "8:20: 'step' of 'advance' is a length, found a force (2 N)"),
         ("loosened_limit", "4:14: max_force 15 N exceeds the site limit 10 N"),
@@ -96,20 +97,66 @@ fn a_ten_megabyte_file_is_refused_quickly() {
     assert!(err.contains(":1:1: file is 10485") && err.contains("limited to 1048576 bytes"), "{err}");
 }
 
+/// `sonotree check procedures/**/*.yaml`: the procedures and the subtree
+/// libraries under procedures/common/.
 #[test]
-fn every_shipped_procedure_is_valid() {
+fn every_shipped_procedure_and_library_is_valid() {
     let mut files = vec![];
-    for entry in std::fs::read_dir(root().join("procedures")).expect("procedures/") {
-        let p = entry.expect("entry").path();
-        if p.extension().is_some_and(|e| e == "yaml") {
-            files.push(p.strip_prefix(root()).expect("rel").to_str().expect("utf-8").to_string());
+    let mut dirs = vec![root().join("procedures")];
+    while let Some(dir) = dirs.pop() {
+        for entry in std::fs::read_dir(&dir).expect("procedures/") {
+            let p = entry.expect("entry").path();
+            if p.is_dir() {
+                dirs.push(p);
+            } else if p.extension().is_some_and(|e| e == "yaml") {
+                files.push(p.strip_prefix(root()).expect("rel").to_str().expect("utf-8").to_string());
+            }
         }
     }
-    assert!(!files.is_empty());
+    files.sort();
+    assert!(files.iter().any(|f| f == "procedures/common/checkpoints.yaml"), "{files:?}");
     let mut args = vec!["check"];
     args.extend(files.iter().map(String::as_str));
     let out = sonotree(&args);
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("procedures/common/checkpoints.yaml: ok (library of 1 subtree,"), "{stdout}");
+    // demo_builtins uses the checkpoint subtree.
+    assert!(!stdout.contains("note:"), "{stdout}");
+    // On its own, the library's subtree is used by no procedure checked.
+    let out = sonotree(&["check", "procedures/common/checkpoints.yaml"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert!(
+        String::from_utf8_lossy(&out.stdout).contains(
+            "procedures/common/checkpoints.yaml:3:3: note: subtree 'checkpoint' is used by no procedure checked here"
+        ),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+}
+
+#[test]
+fn an_included_subtree_no_procedure_uses_is_a_note_not_an_error() {
+    let dir = std::env::temp_dir().join(format!("sonotree-lib-{}", std::process::id()));
+    std::fs::create_dir_all(dir.join("common")).expect("temp dir");
+    std::fs::write(
+        dir.join("common/steps.yaml"),
+        "subtrees:\n  used:\n    tree: succeed\n  spare:\n    params: { message: required }\n    tree: { log: { message: $message } }\n",
+    )
+    .expect("write the library");
+    let proc_path = dir.join("p.yaml");
+    std::fs::write(&proc_path, "procedure: p\ninclude: [common/steps.yaml]\ntree: used\n")
+        .expect("write the procedure");
+    let site = root().join("config/site.yaml");
+    let out = sonotree(&["check", "--site", site.to_str().expect("utf-8"), proc_path.to_str().expect("utf-8")]);
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    std::fs::remove_dir_all(&dir).ok();
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert!(
+        stdout.contains("common/steps.yaml:4:3: note: subtree 'spare' is used by no procedure checked here"),
+        "{stdout}"
+    );
+    assert!(!stdout.contains("'used'"), "{stdout}");
 }
 
 #[test]

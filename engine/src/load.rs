@@ -22,8 +22,12 @@
 //! subtrees: { name: { params: {...}, tree: <node> } }
 //! tree: <node>
 //! ```
+//!
+//! A file with `subtrees:` (and maybe `include:`) but no `procedure:` or
+//! `tree:` is a library: [`check_file`] checks each of its subtrees on its
+//! own, with its declared parameters.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -118,6 +122,35 @@ pub struct Procedure<W> {
     pub files: Vec<PathBuf>,
     /// The procedure file's text.
     pub source: String,
+    /// Every subtree defined in the procedure and its includes, and whether the tree uses it.
+    pub subtrees: Vec<SubtreeInfo>,
+}
+
+/// A subtree definition, for `check`'s note on included subtrees nothing uses.
+#[derive(Debug, Clone)]
+pub struct SubtreeInfo {
+    pub name: String,
+    /// Where it is defined.
+    pub loc: Loc,
+    /// The defining file, canonical, so that definitions reached through
+    /// different paths compare equal.
+    pub file: PathBuf,
+    pub used: bool,
+}
+
+/// A checked file of shared subtrees.
+#[derive(Debug, Clone)]
+pub struct Library {
+    /// The subtrees of its includes and its own, in definition order.
+    pub subtrees: Vec<SubtreeInfo>,
+    /// The number of subtrees the file itself defines.
+    pub own: usize,
+}
+
+/// What [`check_file`] found a file to be.
+pub enum Checked<W> {
+    Procedure(Box<Procedure<W>>),
+    Library(Library),
 }
 
 /// A value as written in a file or passed with `--set`.
@@ -186,6 +219,9 @@ struct SubtreeDef {
     params: Vec<(Key, Option<Node>)>,
     tree: Node,
     loc: Loc,
+    file: PathBuf,
+    /// Definition order, for reports.
+    order: usize,
 }
 
 struct PortUse {
@@ -210,25 +246,79 @@ struct Loader<'r, W> {
     limits: BTreeMap<String, Quantity>,
     files: Vec<PathBuf>,
     nodes: usize,
+    /// Names of the subtrees the tree uses.
+    used: HashSet<String>,
+    /// Checking a library's subtrees on their own: what depends on the
+    /// procedure that uses one (its `requires:`, the guards that cover its
+    /// hazards, the writers of the entries it reads) is checked there.
+    library: bool,
 }
 
 /// Load and validate a procedure file.
 pub fn load_file<W>(path: &Path, reg: &Registry<W>, opts: &LoadOptions) -> Result<Procedure<W>, Diagnostics> {
-    let name = path.display().to_string();
-    let text = read_text(&name, path)?;
-    let site = match &opts.site {
-        Some(s) => s.clone(),
-        None => match SiteLimits::find_from(path.parent().unwrap_or(Path::new("."))) {
-            Some(p) => SiteLimits::read(&p)?,
-            None => {
-                return Err(Diagnostics(vec![
-                    Diagnostic::new(&Loc { file: name.as_str().into(), line: 1, col: 1 }, "no site limits found")
-                        .hint("create config/site.yaml above the procedure, or pass --site FILE"),
-                ]));
-            }
-        },
-    };
-    load_str(path, &text, reg, &site, &opts.overrides)
+    let text = read_text(&path.display().to_string(), path)?;
+    load_str(path, &text, reg, &site_for(path, opts)?, &opts.overrides)
+}
+
+/// Check a procedure file, or a library file of shared subtrees (one with
+/// `subtrees:` but no `procedure:` or `tree:`), whose subtrees are then
+/// checked each on its own.
+pub fn check_file<W>(path: &Path, reg: &Registry<W>, opts: &LoadOptions) -> Result<Checked<W>, Diagnostics> {
+    let fname: Arc<str> = path.display().to_string().into();
+    let text = read_text(&fname, path)?;
+    let site = site_for(path, opts)?;
+    let doc = yaml::parse(&fname, &text).map_err(|d| Diagnostics(vec![d]))?;
+    if !is_library(&doc) {
+        return load_str(path, &text, reg, &site, &opts.overrides).map(|p| Checked::Procedure(Box::new(p)));
+    }
+    let mut ld = Loader::new(reg, &site, path);
+    ld.library = true;
+    for (k, _) in doc.as_map().unwrap_or(&[]) {
+        if k.name != "subtrees" && k.name != "include" {
+            ld.err(&k.loc, format!("unknown key '{}' in a library file", k.name)).hint =
+                Some("a library file has `subtrees:` (and may `include:` others); a procedure also has `procedure:` and `tree:`".into());
+        }
+    }
+    let mut chain = vec![canonical(path)];
+    if let Some(inc) = doc.get("include") {
+        ld.includes(path, inc, &mut chain, 0);
+    }
+    let before = ld.subtrees.len();
+    if let Some(st) = doc.get("subtrees") {
+        ld.subtree_defs(st, path);
+    }
+    let own = ld.subtrees.len() - before;
+    let file = canonical(path);
+    let mut names: Vec<(usize, String)> =
+        ld.subtrees.iter().filter(|(_, d)| d.file == file).map(|(n, d)| (d.order, n.clone())).collect();
+    names.sort();
+    for (_, name) in names {
+        ld.library_subtree(&name);
+    }
+    ld.check_ports();
+    if !ld.diags.is_empty() {
+        return Err(ld.diags.sorted());
+    }
+    Ok(Checked::Library(Library { subtrees: ld.subtree_infos(), own }))
+}
+
+/// A file of shared subtrees: `subtrees:` but no `procedure:` or `tree:`.
+fn is_library(doc: &Node) -> bool {
+    doc.get("subtrees").is_some() && doc.get("procedure").is_none() && doc.get("tree").is_none()
+}
+
+/// The site limits given, or config/site.yaml found above the file.
+fn site_for(path: &Path, opts: &LoadOptions) -> Result<SiteLimits, Diagnostics> {
+    if let Some(s) = &opts.site {
+        return Ok(s.clone());
+    }
+    match SiteLimits::find_from(path.parent().unwrap_or(Path::new("."))) {
+        Some(p) => SiteLimits::read(&p),
+        None => Err(Diagnostics(vec![
+            Diagnostic::new(&Loc { file: path.display().to_string().into(), line: 1, col: 1 }, "no site limits found")
+                .hint("create config/site.yaml above the procedure, or pass --site FILE"),
+        ])),
+    }
 }
 
 fn read_text(name: &str, path: &Path) -> Result<String, Diagnostics> {
@@ -274,19 +364,19 @@ pub fn load_str<W>(
         ]));
     };
 
-    let mut ld = Loader {
-        reg,
-        diags: Diagnostics::default(),
-        b: TreeBuilder::new(),
-        subtrees: HashMap::new(),
-        expanding: vec![],
-        ports: vec![],
-        requires: None,
-        requires_loc: None,
-        limits: site.limits.iter().map(|l| (l.name.clone(), l.value)).collect(),
-        files: vec![path.to_path_buf()],
-        nodes: 0,
-    };
+    if is_library(&doc) {
+        let file = path.file_name().map(|f| f.to_string_lossy()).unwrap_or_default();
+        return Err(Diagnostics(vec![
+            Diagnostic::new(
+                &top,
+                "this is a library of subtrees (`subtrees:` but no `procedure:` or `tree:`), not a procedure",
+            )
+            .hint(format!(
+                "include it from a procedure (`include: [common/{file}]`); `sonotree check` checks it on its own"
+            )),
+        ]));
+    }
+    let mut ld = Loader::new(reg, site, path);
 
     for (k, _) in map {
         if !FILE_KEYS.contains(&k.name.as_str()) {
@@ -328,7 +418,7 @@ pub fn load_str<W>(
         ld.includes(path, inc, &mut chain, 0);
     }
     if let Some(st) = get("subtrees") {
-        ld.subtree_defs(st);
+        ld.subtree_defs(st, path);
     }
 
     // Limits: the site's, tightened (never loosened) by the procedure.
@@ -426,6 +516,7 @@ pub fn load_str<W>(
     let Some(root) = root else {
         return Err(Diagnostics(vec![Diagnostic::new(&top, "the tree could not be built")]));
     };
+    let subtrees = ld.subtree_infos();
     Ok(Procedure {
         name,
         title,
@@ -437,6 +528,7 @@ pub fn load_str<W>(
         guards,
         params: params_text,
         limits: ld.limits,
+        subtrees,
         files: ld.files,
         source: text.to_string(),
     })
@@ -446,7 +538,63 @@ fn canonical(p: &Path) -> PathBuf {
     p.canonicalize().unwrap_or_else(|_| p.to_path_buf())
 }
 
-impl<W> Loader<'_, W> {
+impl<'r, W> Loader<'r, W> {
+    fn new(reg: &'r Registry<W>, site: &SiteLimits, path: &Path) -> Self {
+        Loader {
+            reg,
+            diags: Diagnostics::default(),
+            b: TreeBuilder::new(),
+            subtrees: HashMap::new(),
+            expanding: vec![],
+            ports: vec![],
+            requires: None,
+            requires_loc: None,
+            limits: site.limits.iter().map(|l| (l.name.clone(), l.value)).collect(),
+            files: vec![path.to_path_buf()],
+            nodes: 0,
+            used: HashSet::new(),
+            library: false,
+        }
+    }
+
+    /// The defined subtrees, in definition order.
+    fn subtree_infos(&self) -> Vec<SubtreeInfo> {
+        let mut v: Vec<(usize, SubtreeInfo)> = self
+            .subtrees
+            .iter()
+            .map(|(name, d)| {
+                let info = SubtreeInfo {
+                    name: name.clone(),
+                    loc: d.loc.clone(),
+                    file: d.file.clone(),
+                    used: self.used.contains(name),
+                };
+                (d.order, info)
+            })
+            .collect();
+        v.sort_by_key(|(o, _)| *o);
+        v.into_iter().map(|(_, i)| i).collect()
+    }
+
+    /// Check one subtree of a library on its own: a parameter with a default
+    /// has that value; a required one is unknown, so what depends on its
+    /// value is checked where a procedure passes one.
+    fn library_subtree(&mut self, name: &str) {
+        let Some(def) = self.subtrees.get(name) else { return };
+        let (params, tree) = (def.params.clone(), def.tree.clone());
+        let mut scope: Scope = HashMap::new();
+        for (p, default) in &params {
+            let lit = match default {
+                Some(d) => self.resolve(d, &HashMap::new()),
+                None => None,
+            };
+            scope.insert(p.name.clone(), Bound_ { lit, loc: p.loc.clone() });
+        }
+        self.expanding.push(name.to_string());
+        self.node(&tree, &scope, &format!("subtrees/{name}"), &[Hazard::MovesInContact, Hazard::AdvancesCatheter]);
+        self.expanding.pop();
+    }
+
     fn err(&mut self, loc: &Loc, msg: impl Into<String>) -> &mut Diagnostic {
         self.diags.push(Diagnostic::new(loc, msg));
         let last = self.diags.0.len() - 1;
@@ -521,12 +669,12 @@ impl<W> Loader<'_, W> {
             }
             chain.pop();
             if let Some(st) = doc.get("subtrees") {
-                self.subtree_defs(st);
+                self.subtree_defs(st, &path);
             }
         }
     }
 
-    fn subtree_defs(&mut self, st: &Node) {
+    fn subtree_defs(&mut self, st: &Node, file: &Path) {
         let Some(defs) = st.as_map() else {
             self.err(&st.loc, "`subtrees:` is a mapping of name: { params, tree }");
             return;
@@ -566,7 +714,9 @@ impl<W> Loader<'_, W> {
                     }
                 }
             }
-            self.subtrees.insert(k.name.clone(), SubtreeDef { params, tree: tree.clone(), loc: k.loc.clone() });
+            let (file, order) = (canonical(file), self.subtrees.len());
+            self.subtrees
+                .insert(k.name.clone(), SubtreeDef { params, tree: tree.clone(), loc: k.loc.clone(), file, order });
         }
     }
 
@@ -956,7 +1106,9 @@ impl<W> Loader<'_, W> {
                             );
                         }
                     }
-                    self.check_needs(&manifest, &kloc);
+                    if !self.library {
+                        self.check_needs(&manifest, &kloc);
+                    }
                     let (params, ports) = self.skill_args(&manifest, args, scope, &kloc, &path)?;
                     match factory(&params, &ports) {
                         Ok(skill) => Some(self.b.skill(skill, self.meta(&path, &kloc, name))),
@@ -1449,6 +1601,7 @@ impl<W> Loader<'_, W> {
         if !ok {
             return None;
         }
+        self.used.insert(name.to_string());
         self.expanding.push(name.to_string());
         let r = self.node(&tree, &inner, path, cover);
         self.expanding.pop();
@@ -1480,7 +1633,7 @@ impl<W> Loader<'_, W> {
                         .hint("use the same kind of value on both sides, or a different entry name"),
                     );
                 }
-                None if !u.writes && !u.optional => out.push(
+                None if !u.writes && !u.optional && !self.library => out.push(
                     Diagnostic::new(
                         &u.loc,
                         format!("'{}' reads '{}', but nothing in the procedure writes it", leaf(&u.who), u.key),
