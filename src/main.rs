@@ -426,6 +426,14 @@ fn replay_cmd(file: &Path, procedure: Option<&Path>, set: &[String], site: Optio
             println!("replay identical: {ticks} ticks, every node status and driver call as recorded");
             EXIT_OK
         }
+        Ok(replay::Verdict::IdenticalUntilCut { last_complete, cut }) => {
+            println!(
+                "replay identical up to the cut: ticks 0 to {last_complete}, every node status and driver call as \
+                 recorded; the recording is cut in tick {cut} or after it, so the replay ends at tick {last_complete}, \
+                 the last complete one"
+            );
+            EXIT_OK
+        }
         Ok(replay::Verdict::Differs { tick, message }) => {
             println!("{message}");
             eprintln!("replay differs from the recording from tick {tick} on");

@@ -36,8 +36,19 @@ struct StatusMsg {
 
 /// How a replay ended.
 pub enum Verdict {
-    Identical { ticks: u64 },
-    Differs { tick: u64, message: String },
+    Identical {
+        ticks: u64,
+    },
+    /// A cut recording agrees up to its last complete tick; `cut` is the
+    /// tick it was cut in (or after), which is not compared.
+    IdenticalUntilCut {
+        last_complete: u64,
+        cut: u64,
+    },
+    Differs {
+        tick: u64,
+        message: String,
+    },
 }
 
 pub struct ReplayArgs<'a> {
@@ -105,7 +116,28 @@ pub fn replay(buf: &[u8], args: &ReplayArgs) -> Result<Verdict, String> {
     for m in c.on(topic::CALLS) {
         events.extend(parse::<CallsMsg>("/drivers/calls", &m.data)?.calls);
     }
-    let last_recorded_tick = events.last().map(|e| e.tick);
+    let mut transitions: BTreeMap<u64, Vec<Transition>> = BTreeMap::new();
+    for m in c.on(topic::STATUS) {
+        let s: StatusMsg = parse("/tree/status", &m.data)?;
+        transitions.entry(s.tick).or_default().extend(s.transitions);
+    }
+    // A cut file: a tick's messages are written together, in tick order, so
+    // every tick before the last one seen is complete, and the last one may
+    // have lost its driver calls or frames. Only the complete ticks are
+    // compared, and the replay is given only their replies.
+    let last_seen = events.last().map(|e| e.tick).max(transitions.keys().next_back().copied());
+    let cut = match (&c.damage, last_seen) {
+        (Some(_), Some(0) | None) => {
+            return Err("the recording is cut before its first tick was complete: there is nothing to replay".into());
+        }
+        (Some(_), Some(t)) => Some(t),
+        (None, _) => None,
+    };
+    if let Some(cut) = cut {
+        events.retain(|e| e.tick < cut);
+        transitions.retain(|&t, _| t < cut);
+    }
+    let end_tick = cut.map(|t| t - 1);
     let mut drivers = ReplayDrivers::new(desc, events);
     for (t, call) in
         [(topic::BMODE, Call::LatestBmode), (topic::DOPPLER, Call::LatestDoppler), (topic::XPLANE, Call::LatestXplane)]
@@ -122,17 +154,6 @@ pub fn replay(buf: &[u8], args: &ReplayArgs) -> Result<Verdict, String> {
             drivers.attach_pixels(&call, index, img.stamp_ns(), Arc::from(&img.data[..]));
         }
     }
-    let mut transitions: BTreeMap<u64, Vec<Transition>> = BTreeMap::new();
-    for m in c.on(topic::STATUS) {
-        let s: StatusMsg = parse("/tree/status", &m.data)?;
-        transitions.entry(s.tick).or_default().extend(s.transitions);
-    }
-    let last_status_tick = transitions.keys().next_back().copied();
-    // A cut file: compare only the ticks it holds.
-    let end_tick = match (&c.damage, last_recorded_tick.max(last_status_tick)) {
-        (Some(_), Some(t)) => Some(t),
-        _ => None,
-    };
 
     let mut expected: BTreeMap<String, String> = BTreeMap::new();
     let mut runner = Runner::new(procedure, period);
@@ -211,5 +232,8 @@ pub fn replay(buf: &[u8], args: &ReplayArgs) -> Result<Verdict, String> {
             ),
         });
     }
-    Ok(Verdict::Identical { ticks: runner.tick })
+    match (cut, end_tick) {
+        (Some(cut), Some(last)) if runner.tick > last => Ok(Verdict::IdenticalUntilCut { last_complete: last, cut }),
+        _ => Ok(Verdict::Identical { ticks: runner.tick }),
+    }
 }

@@ -175,7 +175,8 @@ fn truncated_and_garbage_files_are_inspected_without_panic() {
 }
 
 /// kill -9 during a real-time run: the chunks closed every simulated second
-/// are on disk, inspect lists their messages, and they replay identically.
+/// are on disk, inspect lists their messages, and they replay identically up
+/// to the last complete tick.
 #[test]
 fn sigkill_leaves_every_message_up_to_the_last_chunk() {
     let file = tmp("killed.mcap");
@@ -208,6 +209,81 @@ fn sigkill_leaves_every_message_up_to_the_last_chunk() {
     assert!(n >= 1000, "at least a simulated second of ticks survived: {calls}");
     let o = sonotree(&["replay", file.to_str().expect("utf-8")]);
     assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    assert!(text(&o).contains("replay identical up to the cut"), "{}", text(&o));
+}
+
+/// The recording `src` rewritten without chunks (so that a cut can fall
+/// between any two messages) and cut off after its first `keep` messages,
+/// as a kill leaves a file whose last chunk ends inside a tick.
+fn cut_after(src: &[u8], keep: usize) -> Vec<u8> {
+    let c = sonotree::mcapfile::read(src).expect("the recording reads");
+    let opts = mcap::WriteOptions::new().use_chunks(false).library(c.library.clone());
+    let mut w = mcap::Writer::with_options(std::io::Cursor::new(Vec::new()), opts).expect("a writer");
+    for (name, metadata) in &c.metadata {
+        w.write_metadata(&mcap::records::Metadata { name: name.clone(), metadata: metadata.clone() })
+            .expect("metadata");
+    }
+    for (name, media_type, data) in &c.attachments {
+        let (name, media_type, data) = (name.clone(), media_type.clone(), data.as_slice().into());
+        w.attach(&mcap::Attachment { log_time: 0, create_time: 0, name, media_type, data }).expect("attachment");
+    }
+    for m in mcap::MessageStream::new(src).expect("messages").take(keep) {
+        w.write(&m.expect("a message")).expect("written");
+    }
+    w.finish().expect("finished");
+    let mut buf = w.into_inner().into_inner();
+    // Cut right after the last message record (opcode 0x05): record framing
+    // is an opcode byte and a little-endian u64 length.
+    let (mut off, mut end) = (8, 8);
+    while let Some(head) = buf.get(off..off + 9) {
+        let len = u64::from_le_bytes(head[1..9].try_into().expect("8 bytes")) as usize;
+        if head[0] == 0x05 {
+            end = off + 9 + len;
+        }
+        if head[0] == 0x02 {
+            break; // the footer
+        }
+        off += 9 + len;
+    }
+    buf.truncate(end);
+    buf
+}
+
+/// A recording cut inside a tick (after that tick's status change, before
+/// its driver calls; or after its calls, before its frames) replays up to
+/// the last complete tick, says so, and exits 0.
+#[test]
+fn a_recording_cut_inside_a_tick_replays_up_to_the_last_complete_tick() {
+    let full = std::fs::read(record("procedures/sim_contact_check.yaml", "to_cut.mcap", &[])).expect("recorded");
+    let c = sonotree::mcapfile::read(&full).expect("reads");
+    let topic_of = |m: &sonotree::mcapfile::Msg| c.channels.get(&m.channel_id).map_or("", |ch| ch.topic.as_str());
+    let tick_of = |m: &sonotree::mcapfile::Msg| {
+        serde_json::from_slice::<serde_json::Value>(&m.data).ok().and_then(|v| v["tick"].as_u64())
+    };
+    // A tick past the middle of the run that changed node statuses and called the drivers.
+    let status: Vec<(usize, u64)> = c
+        .messages
+        .iter()
+        .enumerate()
+        .filter(|(_, m)| topic_of(m) == "/tree/status")
+        .filter_map(|(i, m)| Some((i, tick_of(m)?)))
+        .collect();
+    let calls_at = |t: u64| c.messages.iter().position(|m| topic_of(m) == "/drivers/calls" && tick_of(m) == Some(t));
+    let (status_i, tick, calls_i) = status[status.len() / 2..]
+        .iter()
+        .find_map(|&(i, t)| Some((i, t, calls_at(t)?)))
+        .expect("a tick with status changes and driver calls");
+    assert!(status_i < calls_i, "a tick's status changes are written before its driver calls");
+    for (keep, what) in [(status_i + 1, "its driver calls"), (calls_i + 1, "what follows its driver calls")] {
+        let file = tmp(&format!("cut_{keep}.mcap"));
+        std::fs::write(&file, cut_after(&full, keep)).expect("written");
+        let o = sonotree(&["replay", file.to_str().expect("utf-8")]);
+        let out = text(&o);
+        assert_eq!(o.status.code(), Some(0), "cut before {what} of tick {tick}:\n{out}");
+        let line = format!("replay identical up to the cut: ticks 0 to {}", tick - 1);
+        assert!(out.contains(&line), "cut before {what} of tick {tick}: {out}");
+        assert!(out.contains(&format!("cut in tick {tick} or after it")), "{out}");
+    }
 }
 
 /// The official Python reader (PyPI mcap 1.6, with mcap-protobuf-support
