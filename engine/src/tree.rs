@@ -505,36 +505,31 @@ impl<W> Exec<'_, W> {
     /// the node's state (`count` successes, `cursor` failures).
     fn parallel(&mut self, id: u32, need_success: u32, need_failure: u32) -> Status {
         let n = self.nchildren(id);
-        let mut done = None;
         for c in 0..n {
             let ch = self.child(id, c);
             if matches!(self.st[ch as usize].status, NodeStatus::Success | NodeStatus::Failure) {
                 continue;
             }
-            let st = match self.tick(ch) {
-                Status::Running => continue,
-                s => s,
-            };
+            let s = self.tick(ch);
             let counts = &mut self.st[id as usize];
-            if st == Status::Success {
-                counts.count += 1;
-            } else {
-                counts.cursor += 1;
+            match s {
+                Status::Running => continue,
+                Status::Success => counts.count += 1,
+                Status::Failure => counts.cursor += 1,
             }
-            if counts.count >= need_success {
-                done = Some(Status::Success);
+            let done = if counts.count >= need_success {
+                Status::Success
             } else if counts.cursor >= need_failure || n - counts.cursor < need_success {
-                done = Some(Status::Failure);
+                Status::Failure
+            } else {
+                continue;
+            };
+            for c in 0..n {
+                self.halt(self.child(id, c));
             }
-            if done.is_some() {
-                break;
-            }
+            return done;
         }
-        let Some(done) = done else { return Status::Running };
-        for c in 0..n {
-            self.halt(self.child(id, c));
-        }
-        done
+        Status::Running
     }
 
     /// `retry` (again on Failure) and `repeat` (again on Success), at most
