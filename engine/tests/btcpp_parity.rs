@@ -111,11 +111,11 @@ impl Gen {
                 1 => Node::Fail,
                 _ => {
                     self.leaves += 1;
-                    leaf(&format!("l{}", self.leaves), 1 + self.rng.below(3), self.rng.below(2) == 0)
+                    leaf(&format!("l{}", self.leaves), 1 + self.rng.below(4), self.rng.below(2) == 0)
                 }
             };
         }
-        match self.rng.below(11) {
+        match self.rng.below(12) {
             k @ 0..=3 => {
                 let kind = ["sequence", "fallback", "reactive_sequence", "reactive_fallback"][k as usize];
                 Node::Control(kind, self.children(depth))
@@ -130,8 +130,7 @@ impl Gen {
                 Node::Loop(if k == 6 { "retry" } else { "repeat" }, times, Box::new(self.node(depth + 1)))
             }
             k => {
-                let kind =
-                    ["invert", "force_success", "force_failure", "run_once"][(k - 8 + self.rng.below(2)) as usize];
+                let kind = ["invert", "force_success", "force_failure", "run_once"][(k - 8) as usize];
                 Node::Decorator(kind, Box::new(self.node(depth + 1)))
             }
         }
