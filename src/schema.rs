@@ -125,7 +125,7 @@ pub fn procedure_schema(manifests: &[Manifest]) -> String {
     );
     let schema = json!({
         "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": "sonotree procedure",
+        "title": "sonotree procedure or subtree library",
         "type": "object",
         "properties": {
             "procedure": { "type": "string", "description": "Name of the procedure" },
@@ -141,7 +141,11 @@ pub fn procedure_schema(manifests: &[Manifest]) -> String {
                 "doc": { "type": "string" }, "params": { "type": "object" }, "tree": node }, "required": ["tree"], "additionalProperties": false } },
             "tree": node,
         },
-        "required": ["procedure", "tree"],
+        // A procedure, or a library of shared subtrees (procedures/common/*.yaml).
+        "oneOf": [
+            { "required": ["procedure", "tree"] },
+            { "required": ["subtrees"], "propertyNames": { "enum": ["subtrees", "include"] } },
+        ],
         "additionalProperties": false,
         "$defs": {
             "quantity": { "type": "string", "pattern": quantity_pattern, "description": "a number with its unit, e.g. 5 N, 200 mm, 2 deg/s" },

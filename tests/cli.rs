@@ -199,7 +199,8 @@ fn schema_is_json_and_knows_every_skill() {
     for n in ["advance", "force_below", "reactive_sequence", "guard", "finally"] {
         assert!(text.contains(&format!("\"{n}\"")), "{n}");
     }
-    assert_eq!(v["required"], serde_json::json!(["procedure", "tree"]));
+    assert_eq!(v["oneOf"][0]["required"], serde_json::json!(["procedure", "tree"]));
+    assert_eq!(v["oneOf"][1]["propertyNames"]["enum"], serde_json::json!(["subtrees", "include"]));
 }
 
 #[test]
