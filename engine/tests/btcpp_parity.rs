@@ -21,7 +21,7 @@ const TREES: u64 = 600;
 const MAX_TICKS: usize = 40;
 const INSTALL: &str = "pip install behaviortreepy==0.1.4";
 
-/// Tree keywords compared here, and their BT.CPP 4 node.
+/// Tree keywords compared here, and their BT.CPP 4 node (with its fixed attributes).
 const COMPARED: &[(&str, &str)] = &[
     ("sequence", "Sequence"),
     ("reactive_sequence", "ReactiveSequence"),
@@ -33,7 +33,7 @@ const COMPARED: &[(&str, &str)] = &[
     ("invert", "Inverter"),
     ("force_success", "ForceSuccess"),
     ("force_failure", "ForceFailure"),
-    ("run_once", "RunOnce then_skip=false"),
+    ("run_once", "RunOnce then_skip=\"false\""),
     ("succeed", "AlwaysSuccess"),
     ("fail", "AlwaysFailure"),
 ];
@@ -182,10 +182,9 @@ fn xml(n: &Node, out: &mut String) {
     out.push_str(&format!("</{tag}>"));
 }
 
-/// The BT.CPP tag of a compared keyword (with its fixed attributes).
+/// The BT.CPP node of a compared keyword.
 fn bt_name(keyword: &str) -> &'static str {
     match COMPARED.iter().find(|c| c.0 == keyword) {
-        Some(&(_, "RunOnce then_skip=false")) => "RunOnce then_skip=\"false\"",
         Some(&(_, name)) => name,
         None => panic!("`{keyword}` is not in COMPARED"),
     }
