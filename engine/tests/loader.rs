@@ -165,3 +165,37 @@ fn a_tick_that_overruns_its_period_is_an_event() {
         _ => unreachable!(),
     }
 }
+
+/// A library's subtree is checked on its own: its defaults are checked
+/// there; its hazards, drivers and blackboard reads depend on the procedure
+/// around it and are checked in each procedure that uses it.
+#[test]
+fn library_subtrees_are_checked_on_their_own_and_in_each_procedure_that_uses_them() {
+    use sonotree_engine::load::{Checked, LoadOptions, check_file};
+    let dir = std::env::temp_dir().join(format!("sonotree-engine-lib-{}", std::process::id()));
+    std::fs::create_dir_all(dir.join("common")).expect("temp dir");
+    let lib = "subtrees:\n  push:\n    params: { force: 5 N, label: required }\n    tree:\n      sequence:\n        - read_length: {}\n        - press: { label: $label, force: $force }\n";
+    std::fs::write(dir.join("common/push.yaml"), lib).expect("write");
+    std::fs::write(dir.join("common/too_hard.yaml"), lib.replace("5 N", "50 N")).expect("write");
+    std::fs::write(
+        dir.join("p.yaml"),
+        "procedure: p\nrequires: [arm]\ninclude: [common/push.yaml]\ntree: { push: { label: x } }\n",
+    )
+    .expect("write");
+    let opts = LoadOptions { site: Some(site()), overrides: vec![] };
+    let check = |f: &str| check_file::<World>(&dir.join(f), &registry(), &opts);
+    let ok = check("common/push.yaml");
+    let bad = check("common/too_hard.yaml");
+    let used = check("p.yaml");
+    std::fs::remove_dir_all(&dir).ok();
+    match ok {
+        Ok(Checked::Library(l)) => assert_eq!((l.own, l.subtrees[0].name.as_str()), (1, "push")),
+        Ok(Checked::Procedure(_)) => panic!("a library, not a procedure"),
+        Err(d) => panic!("a valid library:\n{d}"),
+    }
+    let e = bad.err().expect("a default above its range is an error in the library").to_string();
+    assert!(e.contains("too_hard.yaml:7:42: 'force' of 'press' is 50 N, out of its range"), "{e}");
+    let e = used.err().expect("the procedure has no force guard and writes no distance").to_string();
+    assert!(e.contains("[rule contact-needs-force-guard]"), "{e}");
+    assert!(e.contains("reads 'distance', but nothing in the procedure writes it"), "{e}");
+}
