@@ -140,9 +140,14 @@ fn parallel_fails_once_its_success_threshold_is_out_of_reach() {
 fn retry_reruns_a_failing_child_up_to_its_count() {
     let mut r = runner("retry:\n  times: 3\n  do: { busy: { label: f, ticks: 2, result: failure } }");
     let mut w = World::default();
-    // A failed attempt is restarted in the same tick (as BehaviorTree.CPP):
-    // attempts run in ticks 1-2, 2-3 and 3-4.
+    // An attempt that was Running and failed is restarted in the same tick
+    // (as BehaviorTree.CPP 4): attempts run in ticks 1-2, 2-3 and 3-4.
     assert_eq!(run(&mut r, &mut w, 100), (Some(Outcome::Failure), 4));
+    assert_eq!(w.count("start", "f"), 3);
+    // One that started and failed in one tick yields first: one attempt a tick.
+    let mut r = runner("retry: { times: 3, do: { busy: { label: f, result: failure } } }");
+    let mut w = World::default();
+    assert_eq!(run(&mut r, &mut w, 100), (Some(Outcome::Failure), 3));
     assert_eq!(w.count("start", "f"), 3);
     let mut r = runner("retry: { times: 5, do: succeed }");
     assert_eq!(run(&mut r, &mut World::default(), 10), (Some(Outcome::Success), 1));
