@@ -401,3 +401,33 @@ fn a_cleanup_that_never_ends_is_cut_by_abort() {
     assert!(!r.procedure.tree.cleanups_pending());
     assert!(r.procedure.tree.statuses().all(|s| s != NodeStatus::Running));
 }
+
+/// A procedure guard whose condition measures nothing reports no measurement,
+/// not the stale one of a check that failed earlier in the tree.
+#[test]
+fn a_procedure_guard_violation_carries_only_its_own_measurement() {
+    use sonotree_engine::{Context, Manifest, Skill, Status};
+    struct LinkUp;
+    impl Skill<World> for LinkUp {
+        fn tick(&mut self, cx: &mut Context<World>) -> Status {
+            if cx.world.force_n < 5.0 { Status::Success } else { Status::Failure }
+        }
+    }
+    let mut reg = registry();
+    reg.register(Manifest::new("link_up", "the link is up").condition(), |_, _| Ok(Box::new(LinkUp))).unwrap();
+    // The check fails (1 against at least 5) and the fallback goes on to `busy`.
+    let yaml = "procedure: t\nguards:\n  - link_up: {}\ntree:\n  sequence:\n    - set: { key: c, value: 1 }\n    - fallback: [ { check: { key: c, at_least: 5 } }, { busy: { ticks: 20 } } ]\n";
+    let p = sonotree_engine::load_str(std::path::Path::new("t.yaml"), yaml, &reg, &site(), &[]).expect("loads");
+    let mut r = sonotree_engine::Runner::new(p, 0.01);
+    let mut w = World::default();
+    for _ in 0..3 {
+        r.step(&mut w, &mut SimClock);
+    }
+    w.force_n = 9.0;
+    let (o, _) = run(&mut r, &mut w, 10);
+    assert_eq!(o, Some(Outcome::Aborted { guard: "guards[0]/link_up".into() }));
+    match &r.guard_events().next().expect("a violation event").kind {
+        EventKind::GuardViolation { measured, limit, .. } => assert_eq!((measured, limit), (&None, &None)),
+        k => panic!("{k:?}"),
+    }
+}
