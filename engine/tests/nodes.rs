@@ -113,25 +113,41 @@ fn parallel_meets_its_success_threshold_and_halts_the_rest() {
 #[test]
 fn parallel_fails_at_its_failure_threshold() {
     let mut r = runner(
-        "parallel:\n  failure: 2\n  children:\n    - busy: { label: a, ticks: 1, result: failure }\n    - busy: { label: b, ticks: 3, result: failure }\n    - busy: { label: c, ticks: 30 }",
+        "parallel:\n  success: 1\n  failure: 2\n  children:\n    - busy: { label: a, ticks: 1, result: failure }\n    - busy: { label: b, ticks: 3, result: failure }\n    - busy: { label: c, ticks: 30 }",
     );
     let mut w = World::default();
     assert_eq!(run(&mut r, &mut w, 100), (Some(Outcome::Failure), 3));
     assert_eq!(w.count("halt", "c"), 1);
-    // default thresholds: all must succeed, one failure fails
+    // default thresholds: all must succeed, one failure fails, and the
+    // children after the one that decides are not started (as BehaviorTree.CPP 4)
     let mut r = runner("parallel:\n  children:\n    - succeed\n    - fail\n    - busy: { label: x, ticks: 9 }");
     let mut w = World::default();
     assert_eq!(run(&mut r, &mut w, 100), (Some(Outcome::Failure), 1));
-    assert_eq!(w.count("halt", "x"), 1);
+    assert_eq!(w.count("start", "x"), 0);
+}
+
+#[test]
+fn parallel_fails_once_its_success_threshold_is_out_of_reach() {
+    let mut r = runner(
+        "parallel:\n  success: 2\n  failure: 2\n  children:\n    - busy: { label: a, ticks: 3, result: failure }\n    - busy: { label: b, ticks: 30 }",
+    );
+    let mut w = World::default();
+    assert_eq!(run(&mut r, &mut w, 100), (Some(Outcome::Failure), 3));
+    assert_eq!(w.count("halt", "b"), 1);
 }
 
 #[test]
 fn retry_reruns_a_failing_child_up_to_its_count() {
     let mut r = runner("retry:\n  times: 3\n  do: { busy: { label: f, ticks: 2, result: failure } }");
     let mut w = World::default();
-    // A failed attempt is restarted in the same tick (as BehaviorTree.CPP):
-    // attempts run in ticks 1-2, 2-3 and 3-4.
+    // An attempt that was Running and failed is restarted in the same tick
+    // (as BehaviorTree.CPP 4): attempts run in ticks 1-2, 2-3 and 3-4.
     assert_eq!(run(&mut r, &mut w, 100), (Some(Outcome::Failure), 4));
+    assert_eq!(w.count("start", "f"), 3);
+    // One that started and failed in one tick yields first: one attempt a tick.
+    let mut r = runner("retry: { times: 3, do: { busy: { label: f, result: failure } } }");
+    let mut w = World::default();
+    assert_eq!(run(&mut r, &mut w, 100), (Some(Outcome::Failure), 3));
     assert_eq!(w.count("start", "f"), 3);
     let mut r = runner("retry: { times: 5, do: succeed }");
     assert_eq!(run(&mut r, &mut World::default(), 10), (Some(Outcome::Success), 1));
@@ -142,7 +158,8 @@ fn repeat_runs_a_succeeding_child_count_times_and_stops_on_failure() {
     let mut r = runner(
         "sequence:\n  - repeat: { times: 4, do: incr }\n  - check: { key: counter, at_least: 4 }\n  - check: { key: counter, at_most: 4 }",
     );
-    assert_eq!(run(&mut r, &mut World::default(), 10), (Some(Outcome::Success), 1));
+    // An instant child's runs take one tick each (BehaviorTree.CPP 4 yields between them).
+    assert_eq!(run(&mut r, &mut World::default(), 10), (Some(Outcome::Success), 4));
     let mut r = runner("repeat: { times: 4, do: { busy: { label: x, result: failure } } }");
     let mut w = World::default();
     assert_eq!(run(&mut r, &mut w, 10).0, Some(Outcome::Failure));
@@ -383,4 +400,34 @@ fn a_cleanup_that_never_ends_is_cut_by_abort() {
     assert_eq!(r.outcome(), Some(&Outcome::TimedOut));
     assert!(!r.procedure.tree.cleanups_pending());
     assert!(r.procedure.tree.statuses().all(|s| s != NodeStatus::Running));
+}
+
+/// A procedure guard whose condition measures nothing reports no measurement,
+/// not the stale one of a check that failed earlier in the tree.
+#[test]
+fn a_procedure_guard_violation_carries_only_its_own_measurement() {
+    use sonotree_engine::{Context, Manifest, Skill, Status};
+    struct LinkUp;
+    impl Skill<World> for LinkUp {
+        fn tick(&mut self, cx: &mut Context<World>) -> Status {
+            if cx.world.force_n < 5.0 { Status::Success } else { Status::Failure }
+        }
+    }
+    let mut reg = registry();
+    reg.register(Manifest::new("link_up", "the link is up").condition(), |_, _| Ok(Box::new(LinkUp))).unwrap();
+    // The check fails (1 against at least 5) and the fallback goes on to `busy`.
+    let yaml = "procedure: t\nguards:\n  - link_up: {}\ntree:\n  sequence:\n    - set: { key: c, value: 1 }\n    - fallback: [ { check: { key: c, at_least: 5 } }, { busy: { ticks: 20 } } ]\n";
+    let p = sonotree_engine::load_str(std::path::Path::new("t.yaml"), yaml, &reg, &site(), &[]).expect("loads");
+    let mut r = sonotree_engine::Runner::new(p, 0.01);
+    let mut w = World::default();
+    for _ in 0..3 {
+        r.step(&mut w, &mut SimClock);
+    }
+    w.force_n = 9.0;
+    let (o, _) = run(&mut r, &mut w, 10);
+    assert_eq!(o, Some(Outcome::Aborted { guard: "guards[0]/link_up".into() }));
+    match &r.guard_events().next().expect("a violation event").kind {
+        EventKind::GuardViolation { measured, limit, .. } => assert_eq!((measured, limit), (&None, &None)),
+        k => panic!("{k:?}"),
+    }
 }
