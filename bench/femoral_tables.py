@@ -3,6 +3,7 @@
 
   femoral_tables.py calibration REPORT...   the paper's table beside the simulation's
   femoral_tables.py physics ROWS.tsv        error against depth, speed, noise, motion
+  femoral_tables.py legs REPORT...          one row per leg of the varied set
   femoral_tables.py variant KIND VALUE OUT  write a scenario variant of volunteer 1
 
 Reports are `sonotree run --report` JSON. Standard library only.
@@ -10,6 +11,7 @@ Reports are `sonotree run --report` JSON. Standard library only.
 
 import json
 import math
+import os
 import sys
 
 # Seed 002 (IJCARS 2024), Table 2 and the force figure: mean +- std.
@@ -167,16 +169,19 @@ def physics(rows_path):
 
 # The artery of volunteer 1 for the depth rows: its lateral sway (6 mm, 0.6
 # periods over the 22 cm leg, as the preset), at one depth; the vein 7.5 mm
-# beyond the artery's wall, 3 mm deeper.
+# beyond the artery's wall, 3 mm deeper. Blood flows from a vessel's first
+# point to its last: the artery's run from the groin (y = 110 mm) down, the
+# vein's up.
 def depth_variant(depth_mm):
     radius, sway, periods, n = 3.1, 6.0, 0.6, 23
     art, vein = [], []
     for k in range(n):
         f = k / (n - 1)
-        y = -110.0 + 220.0 * f
-        x = sway * math.sin(2 * math.pi * periods * f)
+        y = 110.0 - 220.0 * f
+        x = sway * math.sin(2 * math.pi * periods * (1.0 - f))
         art.append(f'"{x:.2f}, {y:.2f}, {depth_mm:.2f} mm"')
         vein.append(f'"{x + radius + 7.5:.2f}, {y:.2f}, {depth_mm + 3.0:.2f} mm"')
+    vein.reverse()
     start_x = sway * math.sin(2 * math.pi * periods * (210.0 / 220.0))
     return (
         "phantom:\n  vessels:\n"
@@ -207,9 +212,49 @@ def variant(kind, value, out):
         f.write(body(value))
 
 
+def legs(paths):
+    """One row per leg and tracker: how the run ended and how well it tracked."""
+    runs = load(paths)
+
+    def guard_of(e):
+        k = e.get("kind")
+        return e.get("guard") or (k.get("guard") if isinstance(k, dict) else None) or ""
+
+    def described(scenario):
+        """The leg's name and the `description:` of its file."""
+        name = os.path.splitext(os.path.basename(scenario or ""))[0]
+        try:
+            with open(scenario) as f:
+                for line in f:
+                    if line.startswith("description:"):
+                        return name, line.split(":", 1)[1].strip()
+        except OSError:
+            pass
+        return name, ""
+
+    print(
+        "| leg | what is hard | tracker | outcome | events | availability | error mean (mm) "
+        "| error p95 (mm) | error max (mm) | scanned (mm) |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for r in sorted(runs, key=lambda r: (r.get("scenario") or "", r.get("params", {}).get("tracker", ""))):
+        m = r.get("metrics", {})
+        events = "; ".join(sorted({guard_of(e) for e in r.get("guard_events", [])} - {""}))
+        name, description = described(r.get("scenario"))
+        g = lambda k, d=2: fmt(m.get(k), d) if isinstance(m.get(k), (int, float)) else "-"
+        print(
+            f"| {name} | {description} "
+            f"| {r.get('params', {}).get('tracker', '')} | {r.get('outcome', '')} | {events or '-'} "
+            f"| {g('tracking_availability')} | {g('tracking_error_mean_mm')} | {g('tracking_error_p95_mm')} "
+            f"| {g('tracking_error_max_mm')} | {g('scan_length_mm', 0)} |"
+        )
+
+
 def main(argv):
     if len(argv) >= 2 and argv[1] == "calibration":
         calibration(argv[2:])
+    elif len(argv) >= 2 and argv[1] == "legs":
+        legs(argv[2:])
     elif len(argv) == 3 and argv[1] == "physics":
         physics(argv[2])
     elif len(argv) == 5 and argv[1] == "variant":

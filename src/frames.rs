@@ -44,7 +44,8 @@ impl FrameDump {
     }
 }
 
-fn write_png(image: &Image, path: &Path) -> std::io::Result<()> {
+/// Write a frame as an 8-bit grey or RGB PNG.
+pub fn write_png(image: &Image, path: &Path) -> std::io::Result<()> {
     let file = std::fs::File::create(path)?;
     let mut enc = png::Encoder::new(BufWriter::new(file), image.width, image.height);
     enc.set_color(if image.channels == 3 { png::ColorType::Rgb } else { png::ColorType::Grayscale });

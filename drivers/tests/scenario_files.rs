@@ -51,6 +51,20 @@ fn every_shipped_scenario_parses_and_builds() {
 }
 
 #[test]
+fn the_study_legs_parse_build_and_name_their_target() {
+    let dir = scenarios_dir().join("study");
+    let names = scenario_names(&dir);
+    assert!(names.len() >= 15, "at least 15 varied legs: {names:?}");
+    for name in &names {
+        let path = dir.join(format!("{name}.yaml"));
+        let spec = load_scenario(&path).unwrap_or_else(|d| panic!("{name}:\n{d}"));
+        assert_eq!(spec.target.as_deref(), Some("femoral_artery"), "{name}");
+        let w = world_from_file(&path, None).unwrap_or_else(|d| panic!("{name}:\n{d}"));
+        assert_eq!(w.normal_force_true(), 0.0, "{name} starts out of contact");
+    }
+}
+
+#[test]
 fn volunteer_files_describe_the_preset_worlds() {
     for n in 1..=7 {
         let spec = load_scenario(&scenarios_dir().join(format!("femoral_volunteer_{n}.yaml"))).expect("parses");

@@ -104,7 +104,7 @@ fn vessel(name: &str, kind: VesselKind, surface: SurfaceSpec, xyd: &[[f64; 3]], 
 /// groin and passes behind it down the thigh (the adductor canal), so what
 /// surrounds the artery in the image changes over the scan; the fat layer
 /// varies; the femur lies lateral and deep, its shadow at the bottom of the
-/// image. Blood flows from the first centreline point to the last: the
+/// image; the profunda femoris branches off at the start and dives away. Blood flows from the first centreline point to the last: the
 /// artery's points run from the groin down, the vein's up.
 pub fn femoral_leg(n: usize) -> ScenarioSpec {
     let i = (n.max(1) - 1) % 7;
@@ -143,7 +143,17 @@ pub fn femoral_leg(n: usize) -> ScenarioSpec {
         vein.push([x + gap * (1.0 - behind) + 1.0e-3 * behind, y, d + 3e-3 * (1.0 - behind) + (gap + 0.5e-3) * behind]);
     }
     vein.reverse();
-    // The femur: lateral and deep, along the leg.
+    // The profunda femoris: seed 002's scans start at the bifurcation of the
+    // common femoral artery, so it leaves the artery just above the start
+    // and dives posterolaterally, diverging over the first centimetres.
+    let (bx, by, bd) = (art[1][0], art[1][1], art[1][2]);
+    let profunda: Vec<[f64; 3]> = (0..=8)
+        .map(|k| {
+            let s = 0.01 * k as f64;
+            let diverge = s.min(0.05);
+            [bx + 0.25 * diverge + 0.05 * s, by - s, bd + 0.45 * diverge + 0.05 * s]
+        })
+        .collect();
     let femur_depth = d_groin + 0.024;
     let femur: Vec<[f64; 3]> = [y_groin + 0.01, y_knee - 0.01]
         .iter()
@@ -155,6 +165,7 @@ pub fn femoral_leg(n: usize) -> ScenarioSpec {
         vessels: vec![
             vessel("femoral_artery", VesselKind::Artery, surface, &art, art_r, 0.7),
             vessel("femoral_vein", VesselKind::Vein, surface, &vein, vec![rv; steps + 1], 0.18),
+            vessel("profunda_femoris", VesselKind::Artery, surface, &profunda, vec![0.8 * r; 9], 0.6),
         ],
         inclusions: vec![],
         attenuation_db_per_cm: 0.6,
