@@ -5,3 +5,11 @@ site: default
 limits:
   max_force: 10 N          # contact force on the patient
   max_speed: 20 mm/s       # probe speed in contact
+  # Drivers in other processes (`--drivers ipc`): the longest a driver may
+  # declare its readings fresh (`silent_after_s` in its info). A driver that
+  # declares more is refused at connect.
+  max_arm_silence: 50 ms
+  max_probe_silence: 500 ms
+  max_force_silence: 100 ms
+  max_fsr_silence: 100 ms
+  max_imu_silence: 100 ms

@@ -1,31 +1,63 @@
 //! `sonotree driver sim` (the simulator as a driver process) and the
 //! engine's connection for `sonotree run --drivers ipc`.
 
+use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
+use sonotree_engine::units::{Dim, Quantity, parse_quantity};
 use sonotree_ipc::server::ServeEnd;
 use sonotree_ipc::{ClientOptions, IpcDrivers, ServeOptions};
 use sonotree_skills::Rig;
 
 use crate::exit;
 
-pub struct SimArgs<'a> {
-    pub scenario: &'a str,
+#[derive(clap::Args)]
+pub struct SimArgs {
+    /// Scenario to simulate (a name under scenarios/ or a path).
+    #[arg(long)]
+    pub scenario: String,
+    /// Seed of every noise draw (default: the scenario's own).
+    #[arg(long)]
     pub seed: Option<u64>,
-    pub rig: &'a str,
+    /// The rig's name in the service names (sonotree/<rig>/...).
+    #[arg(long, default_value = "local")]
+    pub rig: String,
+    /// Advance on the wall clock instead of the engine's ticks.
+    #[arg(long)]
     pub free_running: bool,
+    /// Serve only these devices (comma-separated: arm, probe, force, fsr, imu); default all.
+    #[arg(long, value_delimiter = ',')]
     pub devices: Vec<String>,
-    pub watchdog_s: f64,
+    /// Hold the arm when no engine tick has come for this long.
+    #[arg(long, default_value = "50 ms")]
+    pub watchdog: String,
+    /// Keep serving after the engine finishes (the next engine continues the same world).
+    #[arg(long)]
     pub keep_serving: bool,
+    /// Declare each stream stale after this many of its periods without a reading (the
+    /// engine refuses a bound above the site's `max_<device>_silence`).
+    #[arg(long, default_value_t = 5, value_name = "PERIODS")]
+    pub silent_after: u32,
 }
 
 const DEVICES: [&str; 5] = ["arm", "probe", "force", "fsr", "imu"];
 
 /// Serve a scenario's simulated devices until the engine finishes (or Ctrl-C).
 pub fn sim(a: &SimArgs) -> u8 {
-    if let Err(e) = sonotree_ipc::check_rig_name(a.rig) {
+    let watchdog = match parse_quantity(&a.watchdog) {
+        Ok(q) if q.dim == Dim::TIME && q.si > 0.0 => Duration::from_secs_f64(q.si),
+        _ => {
+            eprintln!("--watchdog {}: expected a positive duration with a unit, e.g. 50 ms", a.watchdog);
+            return exit::INVALID;
+        }
+    };
+    if a.silent_after == 0 {
+        eprintln!("--silent-after 0: a stream needs at least one period to be fresh");
+        return exit::INVALID;
+    }
+    if let Err(e) = sonotree_ipc::check_rig_name(&a.rig) {
         eprintln!("--rig: {e}");
         return exit::INVALID;
     }
@@ -33,7 +65,7 @@ pub fn sim(a: &SimArgs) -> u8 {
         eprintln!("--devices: unknown device '{d}'; the devices are {}", DEVICES.join(", "));
         return exit::INVALID;
     }
-    let mut world = match sonotree_drivers::sim::world_from_name(a.scenario, std::path::Path::new("."), a.seed) {
+    let mut world = match sonotree_drivers::sim::world_from_name(&a.scenario, std::path::Path::new("."), a.seed) {
         Ok(w) => w,
         Err(d) => {
             eprint!("{d}");
@@ -50,10 +82,11 @@ pub fn sim(a: &SimArgs) -> u8 {
     let opts = ServeOptions {
         stepped: !a.free_running,
         period_s,
-        watchdog: Duration::from_secs_f64(a.watchdog_s),
+        watchdog,
         devices: a.devices.clone(),
+        silent_after_periods: a.silent_after,
         exit_when_engine_finishes: !a.keep_serving,
-        ..ServeOptions::new(a.rig)
+        ..ServeOptions::new(&a.rig)
     };
     use sonotree_drivers::Drivers;
     let served: Vec<&str> =
@@ -85,10 +118,27 @@ pub fn sim(a: &SimArgs) -> u8 {
 
 /// The rig served by driver processes under `rig`, once the devices the
 /// procedure requires are there; and whether it is stepped (lockstep).
-/// `reply_timeout_s`: how long a driver may take to answer a tick or a command.
-pub fn connect(rig: &str, requires: &[String], reply_timeout_s: f64) -> Result<(Rig, bool), u8> {
+/// `reply_timeout_s`: how long a driver may take to answer a tick or a command;
+/// `limits`: the procedure's effective limits, whose `max_<device>_silence`
+/// bound each driver's declared freshness.
+pub fn connect(
+    rig: &str,
+    requires: &[String],
+    reply_timeout_s: f64,
+    limits: &BTreeMap<String, Quantity>,
+) -> Result<(Rig, bool), u8> {
     let required: Vec<&str> = requires.iter().map(String::as_str).collect();
-    let opts = ClientOptions { reply_timeout: Duration::from_secs_f64(reply_timeout_s), ..ClientOptions::new(rig) };
+    let site_silence_s = DEVICES
+        .iter()
+        .filter_map(|d| {
+            limits.get(&format!("max_{d}_silence")).filter(|q| q.dim == Dim::TIME).map(|q| (d.to_string(), q.si))
+        })
+        .collect();
+    let opts = ClientOptions {
+        reply_timeout: Duration::from_secs_f64(reply_timeout_s),
+        site_silence_s,
+        ..ClientOptions::new(rig)
+    };
     let wait = opts.connect_timeout.as_secs();
     eprintln!(
         "connecting to rig '{rig}' over iceoryx2 (waiting up to {wait} s for {})",

@@ -149,29 +149,7 @@ enum DriverBackend {
     ///
     /// Example: sonotree driver sim --scenario femoral_volunteer_1 --rig bench1 &
     ///          sonotree run procedures/femoral_doppler_scan.yaml --drivers ipc --rig bench1
-    Sim {
-        /// Scenario to simulate (a name under scenarios/ or a path).
-        #[arg(long)]
-        scenario: String,
-        /// Seed of every noise draw (default: the scenario's own).
-        #[arg(long)]
-        seed: Option<u64>,
-        /// The rig's name in the service names (sonotree/<rig>/...).
-        #[arg(long, default_value = "local")]
-        rig: String,
-        /// Advance on the wall clock instead of the engine's ticks.
-        #[arg(long)]
-        free_running: bool,
-        /// Serve only these devices (comma-separated: arm, probe, force, fsr, imu); default all.
-        #[arg(long, value_delimiter = ',')]
-        devices: Vec<String>,
-        /// Hold the arm when no engine tick has come for this long.
-        #[arg(long, default_value = "50 ms")]
-        watchdog: String,
-        /// Keep serving after the engine finishes (the next engine continues the same world).
-        #[arg(long)]
-        keep_serving: bool,
-    },
+    Sim(driver::SimArgs),
 }
 
 #[derive(Clone, Copy, PartialEq, ValueEnum)]
@@ -191,20 +169,7 @@ fn main() -> ExitCode {
     let code = match cli.command {
         Command::Check { files, site } => check(&files, site.as_deref()),
         Command::Run { file, args } => run(&file, &args),
-        Command::Driver {
-            backend: DriverBackend::Sim { scenario, seed, rig, free_running, devices, watchdog, keep_serving },
-        } => match duration_arg("watchdog", &watchdog) {
-            Ok(watchdog) => driver::sim(&driver::SimArgs {
-                scenario: &scenario,
-                seed,
-                rig: &rig,
-                free_running,
-                devices,
-                watchdog_s: watchdog,
-                keep_serving,
-            }),
-            Err(code) => code,
-        },
+        Command::Driver { backend: DriverBackend::Sim(args) } => driver::sim(&args),
         Command::Inspect { file } => match std::fs::read(&file) {
             Ok(buf) => match mcapfile::inspect(&buf) {
                 Ok(text) => {
@@ -504,7 +469,7 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
     let (mut rig, scenario, seed, stepped) = match ipc_rig {
         Some(name) => {
             let reply_timeout = duration_arg("reply-timeout", &a.reply_timeout)?;
-            let (rig, stepped) = driver::connect(name, &procedure.requires, reply_timeout)?;
+            let (rig, stepped) = driver::connect(name, &procedure.requires, reply_timeout, &procedure.limits)?;
             (rig, None, None, stepped)
         }
         None => {

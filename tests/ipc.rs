@@ -246,3 +246,70 @@ fn a_second_engine_on_the_same_rig_is_refused() {
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(text(&o).contains("another engine is already running on rig"), "{}", text(&o));
 }
+
+fn sim_serving(rig: &str, name: &str, devices: &str, free_running: bool) -> Child {
+    let mut args = vec!["driver", "sim", "--scenario", "femoral_volunteer_1", "--rig", rig, "--devices", devices];
+    if free_running {
+        // 50 periods of freshness (the arm: 200 ms, allowed by `LAX_SITE`): on
+        // a loaded 2-core machine the simulator's loop has gaps of tens of ms.
+        args.extend(["--free-running", "--silent-after", "50"]);
+    }
+    Child::start(&args, tmp(&format!("{name}.{devices}.driver.log")))
+}
+
+const FORCE_PROCEDURE: &str = "tests/ipc/python_force.yaml";
+
+/// A site that lets free-running simulators on a busy test machine declare
+/// 200 ms of freshness.
+const LAX_SITE: &str =
+    "site: test\nlimits:\n  max_force: 10 N\n  max_arm_silence: 250 ms\n  max_force_silence: 250 ms\n";
+
+/// A stepped arm beside a free-running force sensor: their stamps are on
+/// two clocks, so the engine refuses the rig at connect (it used to run on
+/// simulated time and take every monotonic force stamp as fresh, even after
+/// the force driver went silent).
+#[test]
+fn a_rig_mixing_stepped_and_free_running_drivers_is_refused_at_connect() {
+    let _pair = one_pair_at_a_time();
+    let rig = rig("mixed");
+    let _arm = sim_serving(&rig, "mixed", "arm", false);
+    let _force = sim_serving(&rig, "mixed", "force", true);
+    let o = sonotree(&["run", FORCE_PROCEDURE, "-q", "--drivers", "ipc", "--rig", &rig]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(
+        text(&o).contains("arm advance on the engine's ticks (stepped) but force on the machine's clock"),
+        "{}",
+        text(&o)
+    );
+}
+
+/// All free-running, one clock: the force driver dying mid-run makes its
+/// stream silent within its freshness bound and the force guard aborts.
+#[test]
+fn a_force_driver_falling_silent_on_a_free_running_rig_ends_in_a_guard_abort() {
+    let _pair = one_pair_at_a_time();
+    let rig = rig("silentforce");
+    let _arm = sim_serving(&rig, "silentforce", "arm", true);
+    let mut force = sim_serving(&rig, "silentforce", "force", true);
+    let report = tmp("silentforce.json");
+    let _ = std::fs::remove_file(&report);
+    let r = report.to_str().expect("utf-8");
+    let site = tmp("lax_site.yaml");
+    std::fs::write(&site, LAX_SITE).expect("site file");
+    let s = site.to_str().expect("utf-8");
+    let mut engine = Child::start(
+        &["run", FORCE_PROCEDURE, "-q", "--drivers", "ipc", "--rig", &rig, "--report", r, "--site", s],
+        tmp("silentforce.engine.log"),
+    );
+    assert!(engine.says("connected", Duration::from_secs(20)), "{}", engine.stderr());
+    std::thread::sleep(Duration::from_millis(1000));
+    force.kill();
+    let code = engine.wait(Duration::from_secs(20));
+    let err = engine.stderr();
+    assert_eq!(code, Some(3), "the force guard stops the run: {err}");
+    let rep: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).expect("report")).expect("json");
+    assert_eq!((&rep["outcome"], &rep["guard"]), (&"aborted".into(), &"contact force limit".into()), "{err}");
+    let why = rep["events"].as_array().and_then(|v| v.iter().find(|e| e["kind"] == "log")).map(|e| &e["text"]);
+    assert!(why.is_some_and(|t| t.as_str().is_some_and(|t| t.contains("force: no new data"))), "{why:?}");
+}

@@ -35,6 +35,10 @@ pub struct ClientOptions {
     pub reply_timeout: Duration,
     /// Rejected messages in a row after which a device is `Garbled`.
     pub garbage_limit: u32,
+    /// The site's freshness limit per device (capability name, s): a driver
+    /// may declare a tighter `silent_after_s`, never a looser one, so that
+    /// no driver can turn staleness detection off for itself.
+    pub site_silence_s: Vec<(String, f64)>,
 }
 
 impl ClientOptions {
@@ -44,7 +48,12 @@ impl ClientOptions {
             connect_timeout: Duration::from_secs(10),
             reply_timeout: Duration::from_millis(100),
             garbage_limit: 10,
+            site_silence_s: vec![],
         }
+    }
+
+    fn site_silence(&self, device: &str) -> Option<f64> {
+        self.site_silence_s.iter().find(|(d, _)| d == device).map(|(_, s)| *s)
     }
 }
 
@@ -71,6 +80,19 @@ pub enum ConnectError {
     EngineRunning {
         rig: String,
     },
+    /// Some devices advance on engine ticks, others on the machine's clock:
+    /// their stamps cannot be compared, so no age would mean anything.
+    MixedClocks {
+        stepped: Vec<&'static str>,
+        free_running: Vec<&'static str>,
+    },
+    /// A driver declares a freshness bound looser than the site allows (or
+    /// the site sets none for it).
+    Freshness {
+        device: &'static str,
+        declared_s: f64,
+        site_s: Option<f64>,
+    },
 }
 
 impl std::fmt::Display for ConnectError {
@@ -89,6 +111,26 @@ impl std::fmt::Display for ConnectError {
                 f,
                 "another engine is already running on rig '{rig}' (one engine per rig: it steps the world and \
                  commands the arm); stop it or use another --rig"
+            ),
+            ConnectError::MixedClocks { stepped, free_running } => write!(
+                f,
+                "{} advance on the engine's ticks (stepped) but {} on the machine's clock (free-running): \
+                 the engine cannot compare their stamps. Run every driver of the rig stepped, or every one \
+                 free-running (`sonotree driver sim --free-running`)",
+                stepped.join(", "),
+                free_running.join(", ")
+            ),
+            ConnectError::Freshness { device, declared_s, site_s: Some(site_s) } => write!(
+                f,
+                "the {device} driver declares readings fresh for {:.0} ms, above the site's limit of {:.0} ms \
+                 (max_{device}_silence in the site file): configure the driver to declare at most that",
+                declared_s * 1e3,
+                site_s * 1e3
+            ),
+            ConnectError::Freshness { device, site_s: None, .. } => write!(
+                f,
+                "the site sets no freshness limit for the {device} driver: add e.g. `max_{device}_silence: \
+                 100 ms` under `limits:` in the site file"
             ),
             ConnectError::NoAnswer { rig } => {
                 write!(f, "the stepped driver of rig '{rig}' did not answer the engine's first tick")
@@ -184,6 +226,8 @@ impl<T: Clone> Latest<T> {
 #[derive(Debug, Clone)]
 struct LinkState {
     now_s: f64,
+    /// `now_s` is CLOCK_MONOTONIC (else the stepped driver's clock).
+    free_running: bool,
     dead: Option<String>,
     garbage_limit: u32,
     reply_timeout: Duration,
@@ -201,8 +245,29 @@ fn finite(values: &[f64]) -> bool {
     values.iter().all(|v| v.is_finite())
 }
 
-fn check_stamp(seq: u64, stamp_s: f64) -> Result<Stamp, String> {
-    if stamp_s.is_finite() { Ok(Stamp { t_s: stamp_s, seq }) } else { Err(format!("stamp {stamp_s} s")) }
+/// How far ahead of the engine's clock a stamp may be (rounding, the
+/// moment between a stamp and its receipt): beyond it a reading is refused,
+/// so that a future stamp never counts as fresh.
+const AHEAD_TOLERANCE_S: f64 = 1e-3;
+
+impl LinkState {
+    /// A finite stamp that is not ahead of the engine's clock. Free-running,
+    /// the clock is read again before refusing: the reading may have been
+    /// taken after `now_s` was.
+    fn stamp(&self, seq: u64, stamp_s: f64) -> Result<Stamp, String> {
+        if !stamp_s.is_finite() {
+            return Err(format!("stamp {stamp_s} s"));
+        }
+        let now_s = if self.free_running { crate::monotonic_s().max(self.now_s) } else { self.now_s };
+        if stamp_s > now_s + AHEAD_TOLERANCE_S {
+            return Err(format!(
+                "stamp {stamp_s:.6} s is {:.6} s ahead of the engine's clock ({now_s:.6} s{})",
+                stamp_s - now_s,
+                if self.free_running { ", CLOCK_MONOTONIC" } else { ", the stepped driver's" }
+            ));
+        }
+        Ok(Stamp { t_s: stamp_s, seq })
+    }
 }
 
 /// A pose array as an isometry, bit for bit; None unless finite with a unit quaternion.
@@ -301,10 +366,10 @@ impl ArmLink {
     }
 
     fn drain(&mut self) {
-        let dof = self.dof;
+        let (dof, link) = (self.dof, &self.link);
         let (kin, wrench) = (&mut self.kinematics, &mut self.wrench);
         drain(&self.state, ARM, &mut self.rejects, |m, rejects| {
-            if let Err(reason) = accept_arm_state(&m, dof, kin, wrench) {
+            if let Err(reason) = accept_arm_state(&m, dof, link, kin, wrench) {
                 rejects.reject(ARM, reason);
             } else {
                 rejects.accept();
@@ -371,6 +436,7 @@ impl ArmLink {
 fn accept_arm_state(
     m: &ArmState,
     dof: usize,
+    link: &LinkState,
     kinematics: &mut Latest<Kinematics>,
     wrench: &mut Latest<Wrench>,
 ) -> Result<(), String> {
@@ -382,7 +448,7 @@ fn accept_arm_state(
     // one) and count as rejected; the other half of the message still counts.
     let mut non_finite = vec![];
     if m.joints_valid != 0 {
-        let stamp = check_stamp(m.joints_seq, m.joints_stamp_s)?;
+        let stamp = link.stamp(m.joints_seq, m.joints_stamp_s)?;
         let q = &m.q[..dof];
         let jac = &m.jacobian[..6 * dof];
         if !finite(q) || !finite(jac) || !finite(&m.t_base_flange) {
@@ -395,7 +461,7 @@ fn accept_arm_state(
         }
     }
     if m.wrench_valid != 0 {
-        let stamp = check_stamp(m.wrench_seq, m.wrench_stamp_s)?;
+        let stamp = link.stamp(m.wrench_seq, m.wrench_stamp_s)?;
         if finite(&m.wrench_force) && finite(&m.wrench_torque) {
             wrench.set(stamp, Wrench { force: Vector3::from(m.wrench_force), torque: Vector3::from(m.wrench_torque) });
         } else {
@@ -517,10 +583,10 @@ impl FrameStream {
         Ok(FrameStream { sub, channels, pending: None, latest: Latest::new("probe", silent_after_s, link) })
     }
 
-    fn drain(&mut self, g: &ImageGeometry, rejects: &mut Rejects) {
+    fn drain(&mut self, g: &ImageGeometry, link: &LinkState, rejects: &mut Rejects) {
         loop {
             match self.sub.receive() {
-                Ok(Some(s)) => match check_frame(s.user_header(), s.payload().len(), g, self.channels) {
+                Ok(Some(s)) => match check_frame(s.user_header(), s.payload().len(), g, self.channels, link) {
                     Ok(stamp) => {
                         rejects.accept();
                         self.pending = Some((stamp, s));
@@ -552,7 +618,13 @@ impl FrameStream {
 
 /// The stamp of a frame whose header matches the probe's geometry and this
 /// stream's channels, and whose payload has exactly the pixels it says.
-fn check_frame(h: &FrameHeader, len: usize, g: &ImageGeometry, channels: u32) -> Result<Stamp, String> {
+fn check_frame(
+    h: &FrameHeader,
+    len: usize,
+    g: &ImageGeometry,
+    channels: u32,
+    link: &LinkState,
+) -> Result<Stamp, String> {
     check_version(h.version)?;
     if (h.width_px, h.height_px, h.channels) != (g.width_px, g.height_px, channels) {
         return Err(format!(
@@ -564,7 +636,7 @@ fn check_frame(h: &FrameHeader, len: usize, g: &ImageGeometry, channels: u32) ->
     if len != expected {
         return Err(format!("frame of {len} bytes, {expected} expected for its size"));
     }
-    check_stamp(h.seq, h.stamp_s)
+    link.stamp(h.seq, h.stamp_s)
 }
 
 struct ProbeLink {
@@ -619,9 +691,9 @@ impl ProbeLink {
 
     fn drain(&mut self) {
         let g = self.geometry;
-        self.bmode.drain(&g, &mut self.rejects);
+        self.bmode.drain(&g, &self.link, &mut self.rejects);
         for s in [&mut self.doppler, &mut self.xplane].into_iter().flatten() {
-            s.drain(&g, &mut self.rejects);
+            s.drain(&g, &self.link, &mut self.rejects);
         }
     }
 }
@@ -660,7 +732,7 @@ impl Probe for ProbeLink {
 }
 
 /// A message as (stamp, value), or why it is refused; `None` for a non-finite value.
-type Parse<M, T> = fn(&M) -> Result<(Stamp, Option<T>), String>;
+type Parse<M, T> = fn(&M, &LinkState) -> Result<(Stamp, Option<T>), String>;
 
 /// An IMU reading: gravity and angular rate in the probe frame.
 type ImuValue = (Vector3<f64>, Vector3<f64>);
@@ -714,8 +786,8 @@ impl<M: Copy + std::fmt::Debug + ZeroCopySend + 'static, T: Clone> SensorLink<M,
     }
 
     fn drain(&mut self) {
-        let (latest, parse, what, device) = (&mut self.latest, self.parse, self.what, self.device);
-        drain(&self.sub, device, &mut self.rejects, |m, rejects| match parse(&m) {
+        let (latest, parse, what, device, link) = (&mut self.latest, self.parse, self.what, self.device, &self.link);
+        drain(&self.sub, device, &mut self.rejects, |m, rejects| match parse(&m, link) {
             Ok((stamp, Some(v))) => {
                 rejects.accept();
                 latest.set(stamp, v);
@@ -733,21 +805,21 @@ impl<M: Copy + std::fmt::Debug + ZeroCopySend + 'static, T: Clone> SensorLink<M,
     }
 }
 
-fn parse_wrench(m: &WrenchMsg) -> Result<(Stamp, Option<Wrench>), String> {
+fn parse_wrench(m: &WrenchMsg, link: &LinkState) -> Result<(Stamp, Option<Wrench>), String> {
     check_version(m.version)?;
-    let stamp = check_stamp(m.seq, m.stamp_s)?;
+    let stamp = link.stamp(m.seq, m.stamp_s)?;
     let ok = finite(&m.force_n) && finite(&m.torque_nm);
     Ok((stamp, ok.then(|| Wrench { force: Vector3::from(m.force_n), torque: Vector3::from(m.torque_nm) })))
 }
 
-fn parse_fsr(m: &FsrMsg) -> Result<(Stamp, Option<f64>), String> {
+fn parse_fsr(m: &FsrMsg, link: &LinkState) -> Result<(Stamp, Option<f64>), String> {
     check_version(m.version)?;
-    Ok((check_stamp(m.seq, m.stamp_s)?, m.force_n.is_finite().then_some(m.force_n)))
+    Ok((link.stamp(m.seq, m.stamp_s)?, m.force_n.is_finite().then_some(m.force_n)))
 }
 
-fn parse_imu(m: &ImuMsg) -> Result<(Stamp, Option<ImuValue>), String> {
+fn parse_imu(m: &ImuMsg, link: &LinkState) -> Result<(Stamp, Option<ImuValue>), String> {
     check_version(m.version)?;
-    let stamp = check_stamp(m.seq, m.stamp_s)?;
+    let stamp = link.stamp(m.seq, m.stamp_s)?;
     let ok = finite(&m.gravity_probe) && finite(&m.angular_rate_probe);
     Ok((stamp, ok.then(|| (Vector3::from(m.gravity_probe), Vector3::from(m.angular_rate_probe)))))
 }
@@ -887,11 +959,32 @@ impl IpcDrivers {
             let missing = required.iter().filter(|r| !have.contains(r)).map(|r| intern(r)).collect();
             return Err(ConnectError::Missing { rig, missing, present: have });
         }
-        let stepped = arm.is_some_and(|i| i.stepped())
-            || probe.is_some_and(|i| i.stepped())
-            || [force, fsr, imu].iter().flatten().any(Stepped::stepped);
+        let clocks: Vec<(&'static str, bool, f64)> = [
+            arm.map(|i| (capability::ARM, i.stepped(), i.silent_after_s)),
+            probe.map(|i| (capability::PROBE, i.stepped(), i.silent_after_s)),
+            force.map(|i| (capability::FORCE, i.stepped(), i.silent_after_s)),
+            fsr.map(|i| (capability::FSR, i.stepped(), i.silent_after_s)),
+            imu.map(|i| (capability::IMU, i.stepped(), i.silent_after_s)),
+        ]
+        .into_iter()
+        .flatten()
+        .collect();
+        let on = |s: bool| clocks.iter().filter(|c| c.1 == s).map(|c| c.0).collect::<Vec<_>>();
+        let (stepped_devices, free_running) = (on(true), on(false));
+        if !stepped_devices.is_empty() && !free_running.is_empty() {
+            return Err(ConnectError::MixedClocks { stepped: stepped_devices, free_running });
+        }
+        let stepped = !stepped_devices.is_empty();
+        // Unusable bounds (not positive, not finite) are each link's to refuse.
+        for &(device, _, declared_s) in &clocks {
+            let site_s = opts.site_silence(device);
+            if declared_s.is_finite() && declared_s > 0.0 && !site_s.is_some_and(|s| declared_s <= s) {
+                return Err(ConnectError::Freshness { device, declared_s, site_s });
+            }
+        }
         let link = LinkState {
             now_s: if stepped { 0.0 } else { crate::monotonic_s() },
+            free_running: !stepped,
             dead: None,
             garbage_limit: opts.garbage_limit,
             reply_timeout: opts.reply_timeout,
@@ -934,7 +1027,10 @@ impl IpcDrivers {
                 return Err(ConnectError::NoAnswer { rig: rig_drivers.opts.rig.clone() });
             }
         }
-        rig_drivers.drain();
+        rig_drivers.share_link();
+        if stepped {
+            rig_drivers.drain();
+        }
         Ok(rig_drivers)
     }
 
@@ -1022,7 +1118,6 @@ impl IpcDrivers {
     fn share_link(&mut self) {
         if self.step_done.is_none() {
             self.link.now_s = crate::monotonic_s();
-            self.drain();
         }
         let link = &self.link;
         if let Some(a) = &mut self.arm {
@@ -1041,6 +1136,9 @@ impl IpcDrivers {
         .flatten()
         {
             *l = link.clone();
+        }
+        if self.step_done.is_none() {
+            self.drain();
         }
     }
 }
@@ -1076,11 +1174,12 @@ impl Drivers for IpcDrivers {
             // The world's clock has stopped with its driver: go on in engine time.
             self.link.now_s += dt;
         }
+        // Free-running, share_link takes in what arrived; stepped, the links
+        // get the new instant first, so they judge its stamps against it.
+        self.share_link();
         if self.step_done.is_some() {
             self.drain();
         }
-        // Free-running, share_link takes in what arrived.
-        self.share_link();
     }
 
     fn time_s(&self) -> f64 {

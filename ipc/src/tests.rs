@@ -9,7 +9,7 @@ use std::time::Duration;
 use sonotree_drivers::{DriverError, Drivers};
 
 use crate::messages::*;
-use crate::{ClientOptions, IpcDrivers, Qos, monotonic_s, publisher, stream};
+use crate::{ClientOptions, ConnectError, IpcDrivers, Qos, monotonic_s, publisher, stream};
 
 fn rig_name(test: &str) -> String {
     format!("t{}-{test}", std::process::id())
@@ -68,9 +68,14 @@ impl Drop for Beacon {
     }
 }
 
+/// Options for a test rig: the fake drivers declare 5 s freshness, which this site allows.
+fn options(rig: &str) -> ClientOptions {
+    let site_silence_s = ["arm", "probe", "force", "fsr", "imu"].map(|d| (d.to_string(), 5.0)).to_vec();
+    ClientOptions { connect_timeout: Duration::from_secs(5), site_silence_s, ..ClientOptions::new(rig) }
+}
+
 fn connect(rig: &str, required: &[&str]) -> IpcDrivers {
-    let opts = ClientOptions { connect_timeout: Duration::from_secs(5), ..ClientOptions::new(rig) };
-    IpcDrivers::connect(opts, required).expect("the fake driver's devices are found")
+    IpcDrivers::connect(options(rig), required).expect("the fake driver's devices are found")
 }
 
 #[test]
@@ -250,4 +255,75 @@ fn an_arm_that_never_acknowledges_is_dead_within_the_reply_timeout() {
     assert!(matches!(arm.hold(), Err(DriverError::Silent { .. })));
     assert!(matches!(arm.joint_positions(), Err(DriverError::Silent { .. })));
     assert!(d.dead().is_some_and(|why| why.contains("did not acknowledge")));
+}
+
+/// A reading stamped in the future is refused (counted), never fresh: the
+/// stream goes silent once its last good reading ages past the bound.
+#[test]
+fn a_reading_stamped_in_the_future_is_refused_and_the_stream_goes_silent() {
+    let rig = rig_name("future");
+    let node = crate::node("fake-future").expect("node");
+    let info = SensorInfo { version: PROTOCOL_VERSION, stepped: 0, rate_hz: 100.0, silent_after_s: 0.05 };
+    let _beacon = Beacon::start(&rig, vec![AnyInfo::Force(info)]);
+    let wrenches = publisher::<WrenchMsg>(&node, &rig, stream::WRENCH, Qos::Reading).expect("publisher");
+    let mut d = connect(&rig, &["force"]);
+    wrenches.send_copy(wrench(PROTOCOL_VERSION, 1, [0.0, 0.0, 1.0])).expect("send");
+    let mut ahead = wrench(PROTOCOL_VERSION, 2, [0.0, 0.0, 2.0]);
+    ahead.stamp_s += 1e6;
+    wrenches.send_copy(ahead).expect("send");
+    d.step(0.001);
+    let w = d.force().expect("force").wrench().expect("the reading of now stands");
+    assert_eq!(w.stamp.seq, 1);
+    assert_eq!(d.rejected(), vec![("force", 1)]);
+    std::thread::sleep(Duration::from_millis(100));
+    d.step(0.001);
+    match d.force().expect("force").wrench() {
+        Err(DriverError::Silent { device: "force", silent_for_s, .. }) => assert!(silent_for_s >= 0.05),
+        other => panic!("expected Silent 100 ms after the last reading of now, got {other:?}"),
+    }
+}
+
+/// A driver cannot turn staleness detection off by declaring a huge bound:
+/// above the site's limit it is refused at connect, and a site without a
+/// limit for a device refuses it too.
+#[test]
+fn a_freshness_bound_above_the_site_limit_is_refused_at_connect() {
+    let rig = rig_name("lax");
+    let info = SensorInfo { version: PROTOCOL_VERSION, stepped: 0, rate_hz: 100.0, silent_after_s: 1e9 };
+    let _beacon = Beacon::start(&rig, vec![AnyInfo::Force(info)]);
+    let mut opts = options(&rig);
+    match IpcDrivers::connect(opts.clone(), &["force"]) {
+        Err(e @ ConnectError::Freshness { device: "force", site_s: Some(5.0), .. }) => {
+            assert!(e.to_string().contains("above the site's limit of 5000 ms"), "{e}")
+        }
+        Err(e) => panic!("expected a freshness refusal, got {e}"),
+        Ok(_) => panic!("a driver declaring 1e9 s freshness was accepted"),
+    }
+    opts.site_silence_s.clear();
+    match IpcDrivers::connect(opts, &["force"]) {
+        Err(e @ ConnectError::Freshness { site_s: None, .. }) => {
+            assert!(e.to_string().contains("max_force_silence"), "{e}")
+        }
+        Err(e) => panic!("expected a freshness refusal, got {e}"),
+        Ok(_) => panic!("a driver was accepted without a site freshness limit"),
+    }
+}
+
+/// Stepped and free-running devices on one rig: refused at connect, since
+/// the stamps of one clock are no age on the other.
+#[test]
+fn a_rig_mixing_stepped_and_free_running_drivers_is_refused() {
+    let rig = rig_name("mixed");
+    let mut arm = arm_info(1);
+    arm.stepped = 1;
+    let force = SensorInfo { version: PROTOCOL_VERSION, stepped: 0, rate_hz: 100.0, silent_after_s: 0.1 };
+    let _beacon = Beacon::start(&rig, vec![AnyInfo::Arm(arm), AnyInfo::Force(force)]);
+    match IpcDrivers::connect(options(&rig), &["arm", "force"]) {
+        Err(e @ ConnectError::MixedClocks { .. }) => {
+            assert_eq!(e, ConnectError::MixedClocks { stepped: vec!["arm"], free_running: vec!["force"] });
+            assert!(e.to_string().contains("--free-running"), "{e}");
+        }
+        Err(e) => panic!("expected a mixed-clock refusal, got {e}"),
+        Ok(_) => panic!("a rig mixing stepped and free-running drivers was accepted"),
+    }
 }
