@@ -105,10 +105,7 @@ pub fn sim(a: &SimArgs) -> u8 {
             eprintln!("driver {}: done after {ticks} engine ticks", a.rig);
             exit::OK
         }
-        Ok(ServeEnd::Stopped) => {
-            eprintln!("driver {}: stopped", a.rig);
-            exit::OK
-        }
+        Ok(ServeEnd::Stopped) => exit::OK,
         Err(e) => {
             eprintln!("driver {}: {e}", a.rig);
             exit::FAILED

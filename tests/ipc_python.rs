@@ -288,8 +288,8 @@ fn the_python_mirror_matches_the_rust_messages() {
             joints_valid,
             wrench_valid
         },
-        ArmCommand { version, kind, seq, t_base_probe, twist, qd, n_qd, _reserved },
-        CommandAck { version, code, command_seq, joint, _reserved, silent_last_s, silent_for_s, detail },
+        ArmCommand { version, kind, seq, run_id, t_base_probe, twist, qd, n_qd, _reserved },
+        CommandAck { version, code, command_seq, run_id, joint, _reserved, silent_last_s, silent_for_s, detail },
         SensorInfo { version, stepped, rate_hz, silent_after_s },
         WrenchMsg { version, _reserved, seq, stamp_s, force_n, torque_nm },
         FsrMsg { version, _reserved, seq, stamp_s, force_n },
@@ -309,8 +309,8 @@ fn the_python_mirror_matches_the_rust_messages() {
             _reserved
         },
         FrameHeader { version, width_px, height_px, channels, seq, stamp_s, spacing_m },
-        EngineTick { version, finished, tick, t_s, dt_s },
-        StepDone { version, ready, tick, t_s },
+        EngineTick { version, finished, tick, t_s, dt_s, run_id },
+        StepDone { version, ready, tick, t_s, run_id },
     ];
     assert_eq!(
         names.len(),

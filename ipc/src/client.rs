@@ -319,6 +319,7 @@ struct ArmLink {
     commands: Publisher<Ipc, ArmCommand, ()>,
     acks: Subscriber<Ipc, CommandAck, ()>,
     next_seq: u64,
+    run_id: u64,
     kinematics: Latest<Kinematics>,
     wrench: Latest<Wrench>,
     rejects: Rejects,
@@ -328,7 +329,13 @@ struct ArmLink {
 const ARM: &str = capability::ARM;
 
 impl ArmLink {
-    fn connect(node: &Node<Ipc>, rig: &str, info: &ArmInfo, link: &LinkState) -> Result<ArmLink, ConnectError> {
+    fn connect(
+        node: &Node<Ipc>,
+        rig: &str,
+        info: &ArmInfo,
+        link: &LinkState,
+        run_id: u64,
+    ) -> Result<ArmLink, ConnectError> {
         let bad = |reason: String| ConnectError::BadInfo { device: ARM, reason };
         check_version(info.version).map_err(bad)?;
         let dof = info.dof as usize;
@@ -355,9 +362,10 @@ impl ArmLink {
             limits,
             t_flange_probe,
             state: subscriber(node, rig, stream::ARM_STATE, Qos::Reading)?,
-            commands: publisher(node, rig, stream::ARM_COMMAND, Qos::EngineOnly)?,
+            commands: publisher(node, rig, stream::ARM_COMMAND, Qos::EngineOnly, link.reply_timeout)?,
             acks: subscriber(node, rig, stream::ARM_ACK, Qos::Queue)?,
             next_seq: 1,
+            run_id,
             kinematics: Latest::new(ARM, info.silent_after_s, link),
             wrench: Latest::new(ARM, info.silent_after_s, link),
             rejects: Rejects::default(),
@@ -377,18 +385,21 @@ impl ArmLink {
         });
     }
 
-    /// Publish a command and wait for its acknowledgement.
+    /// Publish a command and wait for its acknowledgement: the one with the
+    /// command's `seq` and this engine's run id (others are not ours).
     fn command(&mut self, mut cmd: ArmCommand) -> Result<(), DriverError> {
         if self.link.dead.is_some() {
-            let (last_s, now) = (self.kinematics.value.as_ref().map_or(0.0, |(s, _)| s.t_s), self.link.now_s);
-            return Err(DriverError::Silent { device: ARM, last_s, silent_for_s: now - last_s });
+            return Err(self.silent());
         }
         cmd.seq = self.next_seq;
+        cmd.run_id = self.run_id;
         self.next_seq += 1;
-        let sent = self.commands.send_copy(cmd);
-        if let Err(e) = sent {
-            eprintln!("ipc: cannot publish an arm command: {e:?}");
-            return Err(DriverError::NotAvailable { device: ARM, what: "the command stream" });
+        if let Err(e) = self.commands.send_copy(cmd) {
+            return Err(self.die(format!(
+                "arm command {} could not be delivered within {} ms ({e:?})",
+                cmd.seq,
+                self.link.reply_timeout.as_millis()
+            )));
         }
         let deadline = Instant::now() + self.link.reply_timeout;
         let mut garbage = Vec::new();
@@ -398,8 +409,9 @@ impl ArmLink {
                     Ok(Some(a)) if a.version != PROTOCOL_VERSION => {
                         garbage.push(format!("acknowledgement of protocol version {}", a.version))
                     }
-                    Ok(Some(a)) if a.command_seq == cmd.seq => return Some(Ok(*a)),
-                    Ok(Some(_)) => {} // an answer to an earlier command that timed out
+                    Ok(Some(a)) if a.command_seq == cmd.seq && a.run_id == cmd.run_id => return Some(Ok(*a)),
+                    // An answer to an earlier command that timed out, or to another engine's.
+                    Ok(Some(_)) => {}
                     Ok(None) => return None,
                     Err(e) => return Some(Err(format!("{e:?}"))),
                 }
@@ -414,18 +426,34 @@ impl ArmLink {
                 eprintln!("ipc: cannot receive acknowledgements: {e}");
                 Err(DriverError::NotAvailable { device: ARM, what: "acknowledgements" })
             }
-            None => {
-                let why = format!(
-                    "the arm did not acknowledge command {} within {} ms",
-                    cmd.seq,
-                    self.link.reply_timeout.as_millis()
-                );
-                eprintln!("ipc: {why}: the arm's driver is taken as dead");
-                self.link.dead = Some(why);
-                let last_s = self.kinematics.value.as_ref().map_or(0.0, |(s, _)| s.t_s);
-                Err(DriverError::Silent { device: ARM, last_s, silent_for_s: self.link.now_s - last_s })
-            }
+            None => Err(self.die(format!(
+                "the arm did not acknowledge command {} within {} ms",
+                cmd.seq,
+                self.link.reply_timeout.as_millis()
+            ))),
         }
+    }
+
+    fn silent(&self) -> DriverError {
+        let last_s = self.kinematics.value.as_ref().map_or(self.kinematics.since_s, |(s, _)| s.t_s);
+        DriverError::Silent { device: ARM, last_s, silent_for_s: self.link.now_s - last_s }
+    }
+
+    /// The arm's driver is dead from now on: say why, and send a HOLD that
+    /// nobody waits for, in case the driver still reads its commands.
+    fn die(&mut self, why: String) -> DriverError {
+        eprintln!("ipc: {why}: the arm's driver is taken as dead; a last HOLD was sent without waiting");
+        self.hold_best_effort();
+        self.link.dead = Some(why);
+        self.silent()
+    }
+
+    fn hold_best_effort(&mut self) {
+        let mut hold = empty_command(command_kind::HOLD);
+        hold.seq = self.next_seq;
+        hold.run_id = self.run_id;
+        self.next_seq += 1;
+        let _ = self.commands.send_copy(hold);
     }
 
     fn kinematics(&self) -> Result<(Stamp, Kinematics), DriverError> {
@@ -496,6 +524,7 @@ fn empty_command(kind: u32) -> ArmCommand {
         version: PROTOCOL_VERSION,
         kind,
         seq: 0,
+        run_id: 0,
         t_base_probe: [0.0; 7],
         twist: [0.0; 6],
         qd: [0.0; MAX_JOINTS],
@@ -902,6 +931,8 @@ pub struct IpcDrivers {
     step_done: Option<Subscriber<Ipc, StepDone, ()>>,
     tick: u64,
     engine_t_s: f64,
+    /// Carried by every tick and command: drivers follow one engine.
+    run_id: u64,
     link: LinkState,
     arm: Option<ArmLink>,
     probe: Option<ProbeLink>,
@@ -982,6 +1013,7 @@ impl IpcDrivers {
                 return Err(ConnectError::Freshness { device, declared_s, site_s });
             }
         }
+        let run_id = new_run_id();
         let link = LinkState {
             now_s: if stepped { 0.0 } else { crate::monotonic_s() },
             free_running: !stepped,
@@ -990,7 +1022,7 @@ impl IpcDrivers {
             reply_timeout: opts.reply_timeout,
         };
         // First: the one place a second engine on this rig is refused.
-        let ticks = publisher(&node, &rig, stream::ENGINE_TICK, Qos::EngineOnly).map_err(|e| {
+        let ticks = publisher(&node, &rig, stream::ENGINE_TICK, Qos::EngineOnly, opts.reply_timeout).map_err(|e| {
             if e.0.contains("ExceedsMaxSupportedPublishers") {
                 ConnectError::EngineRunning { rig: rig.clone() }
             } else {
@@ -1007,7 +1039,7 @@ impl IpcDrivers {
             .map(|i| ImuLink::connect(&node, &rig, "imu", stream::IMU, &i, &link, "reading", parse_imu))
             .transpose()?;
         let mut rig_drivers = IpcDrivers {
-            arm: arm.map(|i| ArmLink::connect(&node, &rig, &i, &link)).transpose()?,
+            arm: arm.map(|i| ArmLink::connect(&node, &rig, &i, &link, run_id)).transpose()?,
             probe: probe.map(|i| ProbeLink::connect(&node, &rig, &i, &link)).transpose()?,
             force: force_link,
             fsr: fsr_link,
@@ -1016,16 +1048,17 @@ impl IpcDrivers {
             step_done: if stepped { Some(subscriber(&node, &rig, stream::STEP_DONE, Qos::Queue)?) } else { None },
             tick: 0,
             engine_t_s: 0.0,
+            run_id,
             link,
             _node: node,
             opts,
         };
-        if stepped {
-            // The sync tick (dt 0): the driver publishes its current instant again,
-            // now that every subscriber exists, and answers.
-            if !rig_drivers.exchange(SYNC_TICK, 0.0) {
-                return Err(ConnectError::NoAnswer { rig: rig_drivers.opts.rig.clone() });
-            }
+        // The sync tick (dt 0): the drivers learn this engine's run id before
+        // its first command; a stepped one publishes its current instant
+        // again, now that every subscriber exists, and answers.
+        if let Err(why) = rig_drivers.exchange(SYNC_TICK, 0.0) {
+            eprintln!("ipc: {why}");
+            return Err(ConnectError::NoAnswer { rig: rig_drivers.opts.rig.clone() });
         }
         rig_drivers.share_link();
         if stepped {
@@ -1066,19 +1099,26 @@ impl IpcDrivers {
         v
     }
 
-    /// Publish a tick and, in lockstep, wait for the driver's answer to it.
-    /// False when a stepped driver did not answer in time.
-    fn exchange(&mut self, tick: u64, dt_s: f64) -> bool {
-        let msg = EngineTick { version: PROTOCOL_VERSION, finished: 0, tick, t_s: self.engine_t_s, dt_s };
+    /// Publish a tick and, in lockstep, wait for the driver's answer to it;
+    /// why not, when the tick could not be delivered or was not answered.
+    fn exchange(&mut self, tick: u64, dt_s: f64) -> Result<(), String> {
+        let run_id = self.run_id;
+        let msg = EngineTick { version: PROTOCOL_VERSION, finished: 0, tick, t_s: self.engine_t_s, dt_s, run_id };
+        let bound_ms = self.opts.reply_timeout.as_millis();
         if let Err(e) = self.ticks.send_copy(msg) {
-            eprintln!("ipc: cannot publish the engine tick: {e:?}");
+            return Err(format!(
+                "engine tick {tick} could not be delivered to every subscriber of engine/tick within {bound_ms} ms \
+                 ({e:?})"
+            ));
         }
-        let Some(sub) = &self.step_done else { return true };
+        let Some(sub) = &self.step_done else { return Ok(()) };
         let deadline = Instant::now() + self.opts.reply_timeout;
         let answer = poll_until(deadline, || {
             loop {
                 match sub.receive() {
-                    Ok(Some(d)) if d.version == PROTOCOL_VERSION && d.tick == tick => return Some(Some(d.t_s)),
+                    Ok(Some(d)) if d.version == PROTOCOL_VERSION && d.tick == tick && d.run_id == run_id => {
+                        return Some(Some(d.t_s));
+                    }
                     Ok(Some(_)) => {}
                     Ok(None) => return None,
                     Err(_) => return Some(None),
@@ -1088,9 +1128,12 @@ impl IpcDrivers {
         match answer.flatten() {
             Some(t_s) if t_s.is_finite() => {
                 self.link.now_s = t_s;
-                true
+                Ok(())
             }
-            _ => false,
+            _ => Err(format!(
+                "the stepped driver of rig '{}' did not answer tick {tick} within {bound_ms} ms",
+                self.opts.rig
+            )),
         }
     }
 
@@ -1146,11 +1189,21 @@ impl IpcDrivers {
 /// The tick number of the sync exchange at connect.
 const SYNC_TICK: u64 = u64::MAX;
 
+/// A random, non-zero run id (std's hasher keys are random per process;
+/// the pid and the clock tell two engines of one process apart).
+fn new_run_id() -> u64 {
+    use std::hash::{BuildHasher, Hasher};
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    h.write_u32(std::process::id());
+    h.write_u64(crate::monotonic_s().to_bits());
+    h.finish().max(1)
+}
+
 impl Drop for IpcDrivers {
     /// Tell the drivers the engine has finished (a stepped simulator exits then).
     fn drop(&mut self) {
-        let msg =
-            EngineTick { version: PROTOCOL_VERSION, finished: 1, tick: self.tick, t_s: self.engine_t_s, dt_s: 0.0 };
+        let (tick, t_s, run_id) = (self.tick, self.engine_t_s, self.run_id);
+        let msg = EngineTick { version: PROTOCOL_VERSION, finished: 1, tick, t_s, dt_s: 0.0, run_id };
         let _ = self.ticks.send_copy(msg);
     }
 }
@@ -1159,15 +1212,13 @@ impl Drivers for IpcDrivers {
     fn step(&mut self, dt: f64) {
         self.tick += 1;
         self.engine_t_s += dt;
-        let alive = self.link.dead.is_none();
-        if !self.exchange(self.tick, dt) && alive {
-            let why = format!(
-                "the stepped driver of rig '{}' did not answer tick {} within {} ms",
-                self.opts.rig,
-                self.tick,
-                self.opts.reply_timeout.as_millis()
-            );
-            eprintln!("ipc: {why}: its devices are taken as dead");
+        if let Err(why) = self.exchange(self.tick, dt)
+            && self.link.dead.is_none()
+        {
+            eprintln!("ipc: {why}: the rig's devices are taken as dead");
+            if let Some(a) = &mut self.arm {
+                a.hold_best_effort();
+            }
             self.link.dead = Some(why);
         }
         if self.link.dead.is_some() && self.step_done.is_some() {

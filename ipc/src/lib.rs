@@ -65,10 +65,16 @@ pub mod server;
 
 use std::time::{Duration, Instant};
 
+use iceoryx2::identifiers::UniqueNodeId;
+use iceoryx2::node::{NodeDetails, NodeState, NodeView};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::*;
-use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+use iceoryx2::service::builder::publish_subscribe::{PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError};
+use iceoryx2::service::port_factory::PortFactory;
+use iceoryx2::service::port_factory::publish_subscribe;
+use iceoryx2::service::static_config::publish_subscribe::StaticConfig;
 
 pub use client::{ClientOptions, ConnectError, IpcDrivers};
 pub use server::{ServeOptions, serve};
@@ -163,51 +169,169 @@ enum Qos {
     EngineOnly,
 }
 
+impl Qos {
+    fn settings(self) -> Settings {
+        match self {
+            Qos::Info => (1, 1, None),
+            Qos::Reading => (1, STATE_BUFFER, None),
+            Qos::Queue => (0, STATE_BUFFER, None),
+            Qos::EngineOnly => (0, STATE_BUFFER, Some(1)),
+        }
+    }
+}
+
+/// (history, subscriber buffer, max publishers when the protocol fixes it).
+type Settings = (usize, usize, Option<usize>);
+
+/// Frames: the newest is kept, two are queued.
+const FRAME_QOS: Settings = (1, FRAME_BUFFER, None);
+
+/// iceoryx2 opens a service whose limits are at least the ones asked for:
+/// a process that created `arm/command` with 8 publishers first would let
+/// a second engine in. So the settings are checked to be exactly the
+/// protocol's, and a service created otherwise is refused, naming the
+/// processes attached to it.
+fn verify<S: PortFactory<Service = Ipc, StaticConfig = StaticConfig>>(
+    name: &str,
+    service: &S,
+    (history, buffer, publishers): Settings,
+) -> Result<(), IpcError> {
+    let c = service.static_config();
+    let mut wrong = vec![];
+    if c.history_size() != history {
+        wrong.push(format!("history {} (the protocol: {history})", c.history_size()));
+    }
+    if c.subscriber_max_buffer_size() != buffer {
+        wrong.push(format!("subscriber buffer {} (the protocol: {buffer})", c.subscriber_max_buffer_size()));
+    }
+    if !c.has_safe_overflow() {
+        wrong.push("safe overflow off (the protocol: on)".to_string());
+    }
+    if let Some(p) = publishers
+        && c.max_publishers() != p
+    {
+        wrong.push(format!("max_publishers {} (the protocol: {p})", c.max_publishers()));
+    }
+    if wrong.is_empty() {
+        return Ok(());
+    }
+    let mut nodes = vec![];
+    let _ = service.nodes(|n| {
+        nodes.push(match &n {
+            NodeState::Alive(v) => describe_node("", v.id(), v.details()),
+            NodeState::Dead(v) => describe_node("dead ", v.id(), v.details()),
+            NodeState::Inaccessible(id) => format!("node {id:?} (inaccessible)"),
+            NodeState::Undefined(id) => format!("node {id:?} (undefined)"),
+        });
+        CallbackProgression::Continue
+    });
+    Err(IpcError(format!(
+        "service {name} was created with other settings than the protocol's: {}; attached: {}. \
+         A process that is not a sonotree driver or engine created it first: stop it, then start the \
+         driver again (or use another --rig)",
+        wrong.join(", "),
+        if nodes.is_empty() { "no node".to_string() } else { nodes.join(", ") }
+    )))
+}
+
+fn describe_node(state: &str, id: &UniqueNodeId, details: &Option<NodeDetails>) -> String {
+    match details {
+        Some(d) => format!(
+            "{state}node '{}' (process {}, {})",
+            d.name().as_str(),
+            d.process_id().value(),
+            d.executable().as_string()
+        ),
+        None => format!("{state}node {id:?}"),
+    }
+}
+
 fn open_service<T: std::fmt::Debug + ZeroCopySend + 'static>(
     node: &Node<Ipc>,
     rig: &str,
     which: (&str, &str),
     qos: Qos,
-) -> Result<PortFactory<Ipc, T, ()>, IpcError> {
+) -> Result<PubSub<T, ()>, IpcError> {
     let name = service_name(rig, which);
     let sname = ServiceName::new(&name).map_err(ipc_err(format!("service name {name}")))?;
-    let (history, buffer) = match qos {
-        Qos::Info => (1, 1),
-        Qos::Reading => (1, STATE_BUFFER),
-        Qos::Queue | Qos::EngineOnly => (0, STATE_BUFFER),
-    };
+    let settings = qos.settings();
+    let (history, buffer, publishers) = settings;
     let builder = node.service_builder(&sname).publish_subscribe::<T>();
-    let builder = if matches!(qos, Qos::EngineOnly) { builder.max_publishers(1) } else { builder };
-    builder
+    let builder = match publishers {
+        Some(p) => builder.max_publishers(p),
+        None => builder,
+    };
+    let service = builder
+        .enable_safe_overflow(true)
         .history_size(history)
         .subscriber_max_buffer_size(buffer)
         .open_or_create()
-        .map_err(ipc_err(format!("service {name}")))
+        .map_err(open_err(&name))?;
+    verify(&name, &service, settings)?;
+    Ok(service)
 }
 
-type FrameService = PortFactory<Ipc, [u8], FrameHeader>;
+type PubSub<T, H> = publish_subscribe::PortFactory<Ipc, T, H>;
+type FrameService = PubSub<[u8], FrameHeader>;
+
+fn open_err(name: &str) -> impl FnOnce(PublishSubscribeOpenOrCreateError) -> IpcError + '_ {
+    move |e| {
+        let hint = if matches!(
+            e,
+            PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+                PublishSubscribeOpenError::IncompatibleOverflowBehavior
+                    | PublishSubscribeOpenError::DoesNotSupportRequestedMinBufferSize
+                    | PublishSubscribeOpenError::DoesNotSupportRequestedMinHistorySize
+                    | PublishSubscribeOpenError::DoesNotSupportRequestedAmountOfPublishers
+            )
+        ) {
+            ": it was created with other settings than the protocol's, by a process that is not a sonotree \
+             driver or engine; stop that process (or use another --rig)"
+        } else {
+            ""
+        };
+        IpcError(format!("service {name}: {e:?}{hint}"))
+    }
+}
 
 fn open_frame_service(node: &Node<Ipc>, rig: &str, which: (&str, &str)) -> Result<FrameService, IpcError> {
     let name = service_name(rig, which);
     let sname = ServiceName::new(&name).map_err(ipc_err(format!("service name {name}")))?;
-    node.service_builder(&sname)
+    let (history, buffer, _) = FRAME_QOS;
+    let service = node
+        .service_builder(&sname)
         .publish_subscribe::<[u8]>()
         .user_header::<FrameHeader>()
-        .history_size(1)
-        .subscriber_max_buffer_size(FRAME_BUFFER)
+        .enable_safe_overflow(true)
+        .history_size(history)
+        .subscriber_max_buffer_size(buffer)
         .open_or_create()
-        .map_err(ipc_err(format!("service {name}")))
+        .map_err(open_err(&name))?;
+    verify(&name, &service, FRAME_QOS)?;
+    Ok(service)
 }
 
-/// A publisher of `T` on a protocol stream.
+/// What a send does when a subscriber's buffer is full (possible only on a
+/// service without safe overflow, which [`verify`] refuses): it retries for
+/// at most `bound`, then drops the sample for that subscriber and fails,
+/// which the caller treats as a dead link. No send waits longer.
+pub(crate) fn backpressure(bound: Duration) -> impl Fn(&BackpressureInfo) -> BackpressureAction + Send + 'static {
+    move |info| {
+        if info.elapsed_time < bound { BackpressureAction::Retry } else { BackpressureAction::DiscardDataAndFail }
+    }
+}
+
+/// A publisher of `T` on a protocol stream whose sends wait at most `bound`.
 pub(crate) fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
     node: &Node<Ipc>,
     rig: &str,
     which: (&str, &str),
     qos: Qos,
+    bound: Duration,
 ) -> Result<Publisher<Ipc, T, ()>, IpcError> {
     open_service::<T>(node, rig, which, qos)?
         .publisher_builder()
+        .set_backpressure_handler(backpressure(bound))
         .create()
         .map_err(ipc_err(format!("publisher on {}", service_name(rig, which))))
 }

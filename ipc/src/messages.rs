@@ -15,7 +15,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// The protocol version every message carries.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 /// Joints an arm message has room for (the 7-DoF iiwa fits; unused entries are 0).
 pub const MAX_JOINTS: usize = 8;
 /// Bytes of text in a command acknowledgement's `detail`.
@@ -89,7 +89,8 @@ pub mod command_kind {
 }
 
 /// A command from the engine to the arm. The driver answers every command
-/// with a [`CommandAck`] carrying the same `seq`.
+/// with a [`CommandAck`] carrying the same `seq` and `run_id`, and carries out
+/// only the commands of the engine it follows (see [`EngineTick::run_id`]).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[type_name("sonotree::ArmCommand")]
@@ -98,6 +99,8 @@ pub struct ArmCommand {
     /// One of [`command_kind`].
     pub kind: u32,
     pub seq: u64,
+    /// The sending engine's run id.
+    pub run_id: u64,
     /// MOVE_TO_POSE: target pose of the probe in the base frame.
     pub t_base_probe: PoseArray,
     /// SERVO_TWIST: probe-origin velocity, base frame: linear (m/s) then angular (rad/s).
@@ -129,6 +132,8 @@ pub struct CommandAck {
     pub code: u32,
     /// The `seq` of the command answered.
     pub command_seq: u64,
+    /// The `run_id` of the command answered.
+    pub run_id: u64,
     /// LIMIT_VIOLATION: the joint, or -1.
     pub joint: i32,
     pub _reserved: u32,
@@ -243,6 +248,10 @@ pub struct EngineTick {
     /// Engine time after this tick, s.
     pub t_s: f64,
     pub dt_s: f64,
+    /// Random, non-zero, one per engine run: a driver follows the first
+    /// engine it hears and ignores ticks and commands of any other until
+    /// that one finishes or falls silent for the driver's watchdog.
+    pub run_id: u64,
 }
 
 /// A stepped driver's answer to an [`EngineTick`]: every reading of the new
@@ -257,6 +266,8 @@ pub struct StepDone {
     pub tick: u64,
     /// Driver clock after the step, s.
     pub t_s: f64,
+    /// The `run_id` of the tick answered.
+    pub run_id: u64,
 }
 
 /// `text` as a NUL-padded detail field (cut at a character boundary).
@@ -285,11 +296,12 @@ mod tests {
     #[test]
     fn sizes_are_fixed() {
         assert_eq!(size_of::<ArmInfo>(), 8 + 3 * 64 + 16 + 56 + 16 + 8);
-        assert_eq!(size_of::<ArmCommand>(), 16 + 56 + 48 + 64 + 8);
-        assert_eq!(size_of::<CommandAck>(), 40 + DETAIL_BYTES);
+        assert_eq!(size_of::<ArmCommand>(), 24 + 56 + 48 + 64 + 8);
+        assert_eq!(size_of::<CommandAck>(), 48 + DETAIL_BYTES);
         assert_eq!(size_of::<WrenchMsg>(), 24 + 48);
         assert_eq!(size_of::<FrameHeader>(), 16 + 16 + 16);
-        assert_eq!(size_of::<EngineTick>(), 32);
+        assert_eq!(size_of::<EngineTick>(), 40);
+        assert_eq!(size_of::<StepDone>(), 32);
     }
 
     #[test]

@@ -106,10 +106,12 @@ pub(crate) fn frame_publisher(
     rig: &str,
     which: (&str, &str),
     bytes: usize,
+    bound: Duration,
 ) -> Result<Publisher<Ipc, [u8], FrameHeader>, IpcError> {
     let service: FrameService = crate::open_frame_service(node, rig, which)?;
     service
         .publisher_builder()
+        .set_backpressure_handler(crate::backpressure(bound))
         .initial_max_slice_len(bytes)
         .allocation_strategy(AllocationStrategy::Static)
         .create()
@@ -138,8 +140,9 @@ pub(crate) fn send_info<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
     rig: &str,
     which: (&str, &str),
     value: T,
+    bound: Duration,
 ) -> Result<Info<T>, IpcError> {
-    let info = Info { publisher: publisher::<T>(node, rig, which, Qos::Info)?, value };
+    let info = Info { publisher: publisher::<T>(node, rig, which, Qos::Info, bound)?, value };
     info.send()?;
     Ok(info)
 }
@@ -147,6 +150,8 @@ pub(crate) fn send_info<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
 impl Ports {
     fn create(node: &Node<Ipc>, d: &mut dyn Drivers, o: &ServeOptions) -> Result<Ports, IpcError> {
         let rig = o.rig.as_str();
+        // No send waits longer than the engine's own silence would make the arm hold.
+        let bound = o.watchdog;
         let serves = |c: &str| o.devices.is_empty() || o.devices.iter().any(|d| d == c);
         let stepped = o.stepped as u32;
         let quiet = o.silent_after_periods.max(1) as f64;
@@ -180,10 +185,10 @@ impl Ports {
                 info.q_max[..dof].copy_from_slice(&l.q_max[..dof]);
                 info.qd_max[..dof].copy_from_slice(&l.qd_max[..dof]);
                 Some(ArmPorts {
-                    info: send_info(node, rig, stream::ARM_INFO, info)?,
-                    state: publisher(node, rig, stream::ARM_STATE, Qos::Reading)?,
+                    info: send_info(node, rig, stream::ARM_INFO, info, bound)?,
+                    state: publisher(node, rig, stream::ARM_STATE, Qos::Reading, bound)?,
                     commands: subscriber(node, rig, stream::ARM_COMMAND, Qos::EngineOnly)?,
-                    acks: publisher(node, rig, stream::ARM_ACK, Qos::Queue)?,
+                    acks: publisher(node, rig, stream::ARM_ACK, Qos::Queue, bound)?,
                     dof,
                     last: (0, 0),
                 })
@@ -211,12 +216,14 @@ impl Ports {
                 };
                 let pixels = g.width_px as usize * g.height_px as usize;
                 Some(FramePorts {
-                    bmode: frame_publisher(node, rig, stream::BMODE, pixels)?,
+                    bmode: frame_publisher(node, rig, stream::BMODE, pixels, bound)?,
                     doppler: (doppler_hz > 0.0)
-                        .then(|| frame_publisher(node, rig, stream::DOPPLER, pixels * 3))
+                        .then(|| frame_publisher(node, rig, stream::DOPPLER, pixels * 3, bound))
                         .transpose()?,
-                    xplane: xplane.then(|| frame_publisher(node, rig, stream::XPLANE, pixels * 3)).transpose()?,
-                    info: send_info(node, rig, stream::PROBE_INFO, info)?,
+                    xplane: xplane
+                        .then(|| frame_publisher(node, rig, stream::XPLANE, pixels * 3, bound))
+                        .transpose()?,
+                    info: send_info(node, rig, stream::PROBE_INFO, info, bound)?,
                     last: [0; 3],
                 })
             }
@@ -226,24 +233,24 @@ impl Ports {
             |rate_hz: f64| SensorInfo { version: PROTOCOL_VERSION, stepped, rate_hz, silent_after_s: quiet / rate_hz };
         let force = match d.force().filter(|_| serves(capability::FORCE)) {
             Some(f) => Some(SensorPorts {
-                info: send_info(node, rig, stream::FORCE_INFO, sensor_info(f.rate_hz()))?,
-                publisher: publisher(node, rig, stream::WRENCH, Qos::Reading)?,
+                info: send_info(node, rig, stream::FORCE_INFO, sensor_info(f.rate_hz()), bound)?,
+                publisher: publisher(node, rig, stream::WRENCH, Qos::Reading, bound)?,
                 last: 0,
             }),
             None => None,
         };
         let fsr = match d.fsr().filter(|_| serves(capability::FSR)) {
             Some(f) => Some(SensorPorts {
-                info: send_info(node, rig, stream::FSR_INFO, sensor_info(f.rate_hz()))?,
-                publisher: publisher(node, rig, stream::FSR, Qos::Reading)?,
+                info: send_info(node, rig, stream::FSR_INFO, sensor_info(f.rate_hz()), bound)?,
+                publisher: publisher(node, rig, stream::FSR, Qos::Reading, bound)?,
                 last: 0,
             }),
             None => None,
         };
         let imu = match d.imu().filter(|_| serves(capability::IMU)) {
             Some(i) => Some(SensorPorts {
-                info: send_info(node, rig, stream::IMU_INFO, sensor_info(i.rate_hz()))?,
-                publisher: publisher(node, rig, stream::IMU, Qos::Reading)?,
+                info: send_info(node, rig, stream::IMU_INFO, sensor_info(i.rate_hz()), bound)?,
+                publisher: publisher(node, rig, stream::IMU, Qos::Reading, bound)?,
                 last: 0,
             }),
             None => None,
@@ -255,7 +262,7 @@ impl Ports {
             fsr,
             imu,
             ticks: subscriber(node, rig, stream::ENGINE_TICK, Qos::EngineOnly)?,
-            step_done: if o.stepped { Some(publisher(node, rig, stream::STEP_DONE, Qos::Queue)?) } else { None },
+            step_done: if o.stepped { Some(publisher(node, rig, stream::STEP_DONE, Qos::Queue, bound)?) } else { None },
             stepped: o.stepped,
         })
     }
@@ -281,15 +288,23 @@ impl Ports {
         Ok(())
     }
 
-    /// Carry out every queued command and acknowledge it.
-    fn commands(&mut self, d: &mut dyn Drivers) -> Result<(), IpcError> {
+    /// Carry out every queued command of the followed engine and acknowledge it.
+    fn commands(
+        &mut self,
+        d: &mut dyn Drivers,
+        follow: &mut Follow,
+        say: &mut dyn FnMut(&str),
+    ) -> Result<(), IpcError> {
         let Some(a) = &mut self.arm else { return Ok(()) };
         while let Some(c) = a.commands.receive().map_err(ipc_err("receive a command"))? {
+            if !follow.accepts(c.run_id, say) {
+                continue;
+            }
             let result = match d.arm() {
                 Some(arm) => execute(arm, &c, a.dof),
                 None => Err(DriverError::NotAvailable { device: "arm", what: "an arm" }),
             };
-            a.acks.send_copy(ack(c.seq, result)).map_err(ipc_err("send an acknowledgement"))?;
+            a.acks.send_copy(ack(&c, result)).map_err(ipc_err("send an acknowledgement"))?;
         }
         Ok(())
     }
@@ -484,11 +499,12 @@ fn execute(arm: &mut dyn sonotree_drivers::Arm, c: &ArmCommand, dof: usize) -> R
     }
 }
 
-fn ack(command_seq: u64, r: Result<(), DriverError>) -> CommandAck {
+fn ack(c: &ArmCommand, r: Result<(), DriverError>) -> CommandAck {
     let mut a = CommandAck {
         version: PROTOCOL_VERSION,
         code: ack_code::OK,
-        command_seq,
+        command_seq: c.seq,
+        run_id: c.run_id,
         joint: -1,
         _reserved: 0,
         silent_last_s: 0.0,
@@ -517,9 +533,48 @@ fn ack(command_seq: u64, r: Result<(), DriverError>) -> CommandAck {
     a
 }
 
+/// The engine a driver follows: the first one it hears, until that one
+/// finishes or falls silent for the watchdog. Ticks and commands of any
+/// other engine are ignored meanwhile (and said once per engine).
+struct Follow {
+    run_id: Option<u64>,
+    last_tick: Option<Instant>,
+    ignoring: Option<u64>,
+    watchdog: Duration,
+}
+
+impl Follow {
+    fn accepts(&mut self, run_id: u64, say: &mut dyn FnMut(&str)) -> bool {
+        if self.run_id == Some(run_id) {
+            return true;
+        }
+        let silent = self.last_tick.is_some_and(|t| t.elapsed() >= self.watchdog);
+        if self.run_id.is_none() || silent {
+            if let Some(old) = self.run_id {
+                say(&format!("following engine run {run_id:016x}; run {old:016x} fell silent"));
+            }
+            (self.run_id, self.ignoring) = (Some(run_id), None);
+            return true;
+        }
+        if self.ignoring != Some(run_id) {
+            say(&format!(
+                "ignoring the ticks and commands of engine run {run_id:016x}: this driver follows run {:016x}",
+                self.run_id.unwrap_or_default()
+            ));
+            self.ignoring = Some(run_id);
+        }
+        false
+    }
+
+    fn finished(&mut self) {
+        (self.run_id, self.last_tick) = (None, None);
+    }
+}
+
 /// Serve `backend` until the engine finishes (with
-/// `exit_when_engine_finishes`) or `stop` is set. `say` gets one line per
-/// thing worth telling the operator (the watchdog holding the arm, say).
+/// `exit_when_engine_finishes`) or `stop` is set, then hold the arm. `say`
+/// gets one line per thing worth telling the operator (the watchdog
+/// holding the arm, say).
 pub fn serve(
     backend: &mut dyn Drivers,
     o: &ServeOptions,
@@ -530,18 +585,21 @@ pub fn serve(
     let node = crate::node(&format!("sonotree-driver-{}", o.rig))?;
     let mut ports = Ports::create(&node, backend, o)?;
     ports.publish(backend, true)?;
-    let mut last_tick: Option<Instant> = None;
+    let mut follow = Follow { run_id: None, last_tick: None, ignoring: None, watchdog: o.watchdog };
     let mut holding = false;
     let mut next_step = Instant::now();
     let mut idle_since = Instant::now();
     let mut infos_sent = Instant::now();
     while !stop.load(Ordering::Relaxed) {
         let mut busy = false;
-        ports.commands(backend)?;
+        ports.commands(backend, &mut follow, say)?;
         while let Some(t) = ports.ticks.receive().map_err(ipc_err("receive an engine tick"))? {
             busy = true;
             if t.version != PROTOCOL_VERSION {
                 say(&format!("ignored an engine tick of protocol version {}", t.version));
+                continue;
+            }
+            if !follow.accepts(t.run_id, say) {
                 continue;
             }
             if t.finished != 0 {
@@ -549,24 +607,25 @@ pub fn serve(
                 if o.exit_when_engine_finishes {
                     return Ok(ServeEnd::EngineFinished { ticks: t.tick });
                 }
-                last_tick = None;
+                follow.finished();
                 continue;
             }
-            last_tick = Some(Instant::now());
+            follow.last_tick = Some(Instant::now());
             if holding {
                 say("the engine is ticking again");
                 holding = false;
             }
             if o.stepped {
                 // Commands sent before the tick are carried out before the step.
-                ports.commands(backend)?;
+                ports.commands(backend, &mut follow, say)?;
                 let sync = t.dt_s == 0.0;
                 if !sync {
                     backend.step(t.dt_s);
                 }
                 ports.publish(backend, sync)?;
                 if let Some(p) = &ports.step_done {
-                    let m = StepDone { version: PROTOCOL_VERSION, ready: 1, tick: t.tick, t_s: backend.time_s() };
+                    let (tick, t_s, run_id) = (t.tick, backend.time_s(), t.run_id);
+                    let m = StepDone { version: PROTOCOL_VERSION, ready: 1, tick, t_s, run_id };
                     p.send_copy(m).map_err(ipc_err("answer the tick"))?;
                 }
             }
@@ -580,21 +639,12 @@ pub fn serve(
                 next_step = Instant::now(); // fell behind (suspended): do not race to catch up
             }
         }
-        if let Some(t) = last_tick
+        if let Some(t) = follow.last_tick
             && !holding
             && t.elapsed() >= o.watchdog
         {
             holding = true;
-            let r = backend.arm().map(|a| a.hold());
-            say(&format!(
-                "no engine tick for {} ms: {}",
-                o.watchdog.as_millis(),
-                match r {
-                    Some(Ok(())) => "the arm holds its position".to_string(),
-                    Some(Err(e)) => format!("holding the arm failed: {e}"),
-                    None => "no arm to hold".to_string(),
-                }
-            ));
+            say(&format!("no engine tick for {} ms: {}", o.watchdog.as_millis(), hold(backend, &ports)));
         }
         if infos_sent.elapsed() >= INFO_EVERY {
             ports.send_infos()?;
@@ -606,5 +656,50 @@ pub fn serve(
             crate::back_off(idle_since.elapsed());
         }
     }
+    say(&format!("stopped: {}", hold(backend, &ports)));
     Ok(ServeEnd::Stopped)
+}
+
+/// Hold the served arm; what happened, for the operator.
+fn hold(backend: &mut dyn Drivers, ports: &Ports) -> String {
+    match backend.arm().filter(|_| ports.arm.is_some()).map(|a| a.hold()) {
+        Some(Ok(())) => "the arm holds its position".to_string(),
+        Some(Err(e)) => format!("holding the arm failed: {e}"),
+        None => "no arm to hold".to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A driver follows the first engine, ignores a second while the first
+    /// ticks (said once), and takes the second once the first has fallen
+    /// silent for the watchdog or has finished.
+    #[test]
+    fn a_driver_follows_one_engine_at_a_time() {
+        let mut said = vec![];
+        let mut say = |l: &str| said.push(l.to_string());
+        let watchdog = Duration::from_millis(20);
+        let mut f = Follow { run_id: None, last_tick: None, ignoring: None, watchdog };
+        assert!(f.accepts(7, &mut say));
+        f.last_tick = Some(Instant::now());
+        assert!(!f.accepts(9, &mut say));
+        assert!(!f.accepts(9, &mut say));
+        assert!(f.accepts(7, &mut say));
+        std::thread::sleep(watchdog);
+        assert!(f.accepts(9, &mut say), "run 7 fell silent");
+        f.last_tick = Some(Instant::now());
+        assert!(!f.accepts(7, &mut say));
+        f.finished();
+        assert!(f.accepts(7, &mut say), "run 9 finished");
+        assert_eq!(
+            said,
+            vec![
+                "ignoring the ticks and commands of engine run 0000000000000009: this driver follows run 0000000000000007",
+                "following engine run 0000000000000009; run 0000000000000007 fell silent",
+                "ignoring the ticks and commands of engine run 0000000000000007: this driver follows run 0000000000000009",
+            ]
+        );
+    }
 }

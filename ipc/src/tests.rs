@@ -4,12 +4,17 @@
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
-use sonotree_drivers::{DriverError, Drivers};
+use iceoryx2::prelude::*;
+use nalgebra::Vector3;
+use sonotree_drivers::{DriverError, Drivers, Twist};
 
 use crate::messages::*;
-use crate::{ClientOptions, ConnectError, IpcDrivers, Qos, monotonic_s, publisher, stream};
+use crate::{ClientOptions, ConnectError, IpcDrivers, Qos, monotonic_s, publisher, stream, subscriber};
+
+/// How long a fake driver's send may wait for a full subscriber.
+const BOUND: Duration = Duration::from_millis(50);
 
 fn rig_name(test: &str) -> String {
     format!("t{}-{test}", std::process::id())
@@ -43,9 +48,13 @@ impl Beacon {
             let (mut arms, mut probes, mut forces) = (vec![], vec![], vec![]);
             for i in infos {
                 match i {
-                    AnyInfo::Arm(v) => arms.push(crate::server::send_info(&node, &rig, stream::ARM_INFO, v)),
-                    AnyInfo::Probe(v) => probes.push(crate::server::send_info(&node, &rig, stream::PROBE_INFO, v)),
-                    AnyInfo::Force(v) => forces.push(crate::server::send_info(&node, &rig, stream::FORCE_INFO, v)),
+                    AnyInfo::Arm(v) => arms.push(crate::server::send_info(&node, &rig, stream::ARM_INFO, v, BOUND)),
+                    AnyInfo::Probe(v) => {
+                        probes.push(crate::server::send_info(&node, &rig, stream::PROBE_INFO, v, BOUND))
+                    }
+                    AnyInfo::Force(v) => {
+                        forces.push(crate::server::send_info(&node, &rig, stream::FORCE_INFO, v, BOUND))
+                    }
                 }
             }
             while !halt.load(Ordering::Relaxed) {
@@ -84,7 +93,7 @@ fn malformed_sensor_messages_are_rejected_and_repeated_garbage_fails_the_device(
     let node = crate::node("fake-force").expect("node");
     let info = SensorInfo { version: PROTOCOL_VERSION, stepped: 0, rate_hz: 100.0, silent_after_s: 5.0 };
     let _beacon = Beacon::start(&rig, vec![AnyInfo::Force(info)]);
-    let wrenches = publisher::<WrenchMsg>(&node, &rig, stream::WRENCH, Qos::Reading).expect("publisher");
+    let wrenches = publisher::<WrenchMsg>(&node, &rig, stream::WRENCH, Qos::Reading, BOUND).expect("publisher");
     let mut d = connect(&rig, &["force"]);
     assert_eq!(d.capabilities(), vec!["force"]);
     let read = |d: &mut IpcDrivers| {
@@ -93,7 +102,7 @@ fn malformed_sensor_messages_are_rejected_and_repeated_garbage_fails_the_device(
     };
 
     // Another protocol version: refused, so there is still no reading.
-    wrenches.send_copy(wrench(2, 1, [0.0, 0.0, 1.0])).expect("send");
+    wrenches.send_copy(wrench(PROTOCOL_VERSION + 1, 1, [0.0, 0.0, 1.0])).expect("send");
     assert!(matches!(read(&mut d), Err(DriverError::NotAvailable { .. })));
     assert_eq!(d.rejected(), vec![("force", 1)]);
 
@@ -178,11 +187,11 @@ fn frames_of_impossible_size_and_arm_poses_that_are_not_poses_are_rejected() {
         stepped: 0,
         _reserved: 0,
     };
-    let frames = crate::server::frame_publisher(&node, &rig, stream::BMODE, 64 * 64 * 3).expect("frames");
+    let frames = crate::server::frame_publisher(&node, &rig, stream::BMODE, 64 * 64 * 3, BOUND).expect("frames");
     let mut arm_info = arm_info(2);
     arm_info.q_min[0] = -2.0;
     let _beacon = Beacon::start(&rig, vec![AnyInfo::Probe(probe_info), AnyInfo::Arm(arm_info)]);
-    let states = publisher::<ArmState>(&node, &rig, stream::ARM_STATE, Qos::Reading).expect("publisher");
+    let states = publisher::<ArmState>(&node, &rig, stream::ARM_STATE, Qos::Reading, BOUND).expect("publisher");
     let mut d = connect(&rig, &["probe", "arm"]);
 
     let send = |h: FrameHeader, len: usize| {
@@ -249,12 +258,111 @@ fn an_arm_that_never_acknowledges_is_dead_within_the_reply_timeout() {
     let info = arm_info(1);
     let _beacon = Beacon::start(&rig, vec![AnyInfo::Arm(info)]);
     let mut d = connect(&rig, &["arm"]);
+    let node = crate::node("deaf-listener").expect("node");
+    let commands = subscriber::<ArmCommand>(&node, &rig, stream::ARM_COMMAND, Qos::EngineOnly).expect("subscriber");
     let arm = d.arm().expect("arm");
-    assert!(matches!(arm.hold(), Err(DriverError::Silent { device: "arm", .. })));
+    let still = Twist { linear: Vector3::zeros(), angular: Vector3::zeros() };
+    assert!(matches!(arm.servo_twist(still), Err(DriverError::Silent { device: "arm", .. })));
     // From then on it fails at once, without waiting again.
     assert!(matches!(arm.hold(), Err(DriverError::Silent { .. })));
     assert!(matches!(arm.joint_positions(), Err(DriverError::Silent { .. })));
     assert!(d.dead().is_some_and(|why| why.contains("did not acknowledge")));
+    // The command, then one HOLD sent without waiting when the arm was declared dead.
+    let mut seen = vec![];
+    while let Some(c) = commands.receive().expect("receive") {
+        seen.push((c.seq, c.kind, c.run_id));
+    }
+    let run_id = seen.first().map(|c| c.2).expect("the command was sent");
+    assert_ne!(run_id, 0);
+    assert_eq!(seen, vec![(1, command_kind::SERVO_TWIST, run_id), (2, command_kind::HOLD, run_id)]);
+}
+
+/// A third process's acknowledgements, for the command's seq but another run
+/// id, are not the arm's answer: the command still times out.
+#[test]
+fn a_forged_acknowledgement_is_ignored() {
+    let rig = rig_name("forged");
+    let _beacon = Beacon::start(&rig, vec![AnyInfo::Arm(arm_info(1))]);
+    let mut d = connect(&rig, &["arm"]);
+    let node = crate::node("forger").expect("node");
+    let acks = publisher::<CommandAck>(&node, &rig, stream::ARM_ACK, Qos::Queue, BOUND).expect("publisher");
+    for run_id in [0, 1, 0xdead_beef] {
+        for seq in 1..=4 {
+            let forged = CommandAck {
+                version: PROTOCOL_VERSION,
+                code: ack_code::OK,
+                command_seq: seq,
+                run_id,
+                joint: -1,
+                _reserved: 0,
+                silent_last_s: 0.0,
+                silent_for_s: 0.0,
+                detail: [0; DETAIL_BYTES],
+            };
+            acks.send_copy(forged).expect("send");
+        }
+    }
+    let arm = d.arm().expect("arm");
+    assert!(matches!(arm.hold(), Err(DriverError::Silent { device: "arm", .. })));
+    assert!(d.dead().is_some_and(|why| why.contains("did not acknowledge command 1")));
+}
+
+/// A service another process created first with looser settings than the
+/// protocol's (8 publishers on `arm/command`) is refused, naming that process.
+#[test]
+fn a_pre_created_service_with_eight_publishers_is_refused() {
+    let rig = rig_name("squat8");
+    let node = crate::node("squatter").expect("node");
+    let name = ServiceName::new(&crate::service_name(&rig, stream::ARM_COMMAND)).expect("name");
+    let _squat = node
+        .service_builder(&name)
+        .publish_subscribe::<ArmCommand>()
+        .max_publishers(8)
+        .history_size(0)
+        .subscriber_max_buffer_size(16)
+        .create()
+        .expect("the squatter's service");
+    let _beacon = Beacon::start(&rig, vec![AnyInfo::Arm(arm_info(1))]);
+    match IpcDrivers::connect(options(&rig), &["arm"]) {
+        Err(ConnectError::Ipc(e)) => {
+            assert!(e.0.contains("arm/command was created with other settings"), "{e}");
+            assert!(e.0.contains("max_publishers 8 (the protocol: 1)"), "{e}");
+            assert!(e.0.contains(&format!("node 'squatter' (process {}", std::process::id())), "{e}");
+        }
+        Err(e) => panic!("expected a refusal of arm/command, got {e}"),
+        Ok(_) => panic!("an arm/command service with 8 publishers was accepted"),
+    }
+}
+
+/// A squatter that created `engine/tick` without safe overflow and never
+/// reads it cannot freeze the engine: the rig is refused at connect.
+#[test]
+fn a_squatting_subscriber_without_safe_overflow_does_not_freeze_the_engine() {
+    let rig = rig_name("squatsub");
+    let node = crate::node("squatter").expect("node");
+    let name = ServiceName::new(&crate::service_name(&rig, stream::ENGINE_TICK)).expect("name");
+    let service = node
+        .service_builder(&name)
+        .publish_subscribe::<EngineTick>()
+        .enable_safe_overflow(false)
+        .max_publishers(1)
+        .history_size(0)
+        .subscriber_max_buffer_size(16)
+        .create()
+        .expect("the squatter's service");
+    let _never_reads = service.subscriber_builder().create().expect("subscriber");
+    let info = SensorInfo { version: PROTOCOL_VERSION, stepped: 0, rate_hz: 100.0, silent_after_s: 0.1 };
+    let _beacon = Beacon::start(&rig, vec![AnyInfo::Force(info)]);
+    let start = Instant::now();
+    match IpcDrivers::connect(options(&rig), &["force"]) {
+        Err(ConnectError::Ipc(e)) => {
+            assert!(e.0.contains("engine/tick") && e.0.contains("IncompatibleOverflowBehavior"), "{e}");
+            assert!(e.0.contains("stop that process"), "{e}");
+        }
+        Err(e) => panic!("expected a refusal of engine/tick, got {e}"),
+        Ok(_) => panic!("an engine/tick service without safe overflow was accepted"),
+    }
+    assert!(start.elapsed() < Duration::from_secs(3), "{:?}", start.elapsed());
 }
 
 /// A reading stamped in the future is refused (counted), never fresh: the
@@ -265,7 +373,7 @@ fn a_reading_stamped_in_the_future_is_refused_and_the_stream_goes_silent() {
     let node = crate::node("fake-future").expect("node");
     let info = SensorInfo { version: PROTOCOL_VERSION, stepped: 0, rate_hz: 100.0, silent_after_s: 0.05 };
     let _beacon = Beacon::start(&rig, vec![AnyInfo::Force(info)]);
-    let wrenches = publisher::<WrenchMsg>(&node, &rig, stream::WRENCH, Qos::Reading).expect("publisher");
+    let wrenches = publisher::<WrenchMsg>(&node, &rig, stream::WRENCH, Qos::Reading, BOUND).expect("publisher");
     let mut d = connect(&rig, &["force"]);
     wrenches.send_copy(wrench(PROTOCOL_VERSION, 1, [0.0, 0.0, 1.0])).expect("send");
     let mut ahead = wrench(PROTOCOL_VERSION, 2, [0.0, 0.0, 2.0]);

@@ -30,8 +30,13 @@ Conventions
   publisher; call ``update_connections()`` on it regularly (or send it again)
   so that an engine that starts later receives it.
 * An arm driver answers every ``ArmCommand`` with a ``CommandAck`` carrying
-  the command's ``seq`` within 100 ms, and holds the arm when it hears no
-  ``EngineTick`` for its watchdog time.
+  the command's ``seq`` and ``run_id`` within 100 ms, and holds the arm when
+  it hears no ``EngineTick`` for its watchdog time. It follows the first
+  engine it hears (``run_id`` of its ticks and commands) and ignores any
+  other until that one finishes or falls silent for the watchdog.
+* Every service is created with safe overflow on and exactly the history,
+  buffer and (``engine/tick``, ``arm/command``) publisher count below; the
+  engine refuses a rig whose services were created otherwise.
 
 ``python3 sonotree_ipc.py`` checks the layouts (exit 0 when they hold);
 ``--json`` prints them (the Rust test ``tests/ipc_python.rs`` compares them
@@ -47,7 +52,7 @@ try:
 except ImportError:  # the layouts can be checked without the package
     iox2 = None
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 MAX_JOINTS = 8
 DETAIL_BYTES = 192
 MAX_FRAME_BYTES = 1024 * 1024 * 3
@@ -144,6 +149,7 @@ class ArmCommand(_Message):
         ("version", u32),
         ("kind", u32),
         ("seq", u64),
+        ("run_id", u64),
         ("t_base_probe", Pose),
         ("twist", f64 * 6),
         ("qd", f64 * MAX_JOINTS),
@@ -158,6 +164,7 @@ class CommandAck(_Message):
         ("version", u32),
         ("code", u32),
         ("command_seq", u64),
+        ("run_id", u64),
         ("joint", i32),
         ("_reserved", u32),
         ("silent_last_s", f64),
@@ -250,6 +257,7 @@ class EngineTick(_Message):
         ("tick", u64),
         ("t_s", f64),
         ("dt_s", f64),
+        ("run_id", u64),
     ]
 
 
@@ -260,6 +268,7 @@ class StepDone(_Message):
         ("ready", u32),
         ("tick", u64),
         ("t_s", f64),
+        ("run_id", u64),
     ]
 
 
@@ -282,16 +291,16 @@ MESSAGES = [
 SIZES = {
     ArmInfo: 8 + 3 * 64 + 16 + 56 + 16 + 8,
     ArmState: 8 + 8 + 8 + 64 + 56 + 384 + 8 + 8 + 24 + 24 + 8,
-    ArmCommand: 16 + 56 + 48 + 64 + 8,
-    CommandAck: 40 + DETAIL_BYTES,
+    ArmCommand: 24 + 56 + 48 + 64 + 8,
+    CommandAck: 48 + DETAIL_BYTES,
     SensorInfo: 8 + 8 + 8,
     WrenchMsg: 24 + 48,
     FsrMsg: 24 + 8,
     ImuMsg: 24 + 48,
     ProbeInfo: 16 + 16 + 40 + 8,
     FrameHeader: 16 + 16 + 16,
-    EngineTick: 32,
-    StepDone: 24,
+    EngineTick: 40,
+    StepDone: 32,
 }
 
 # (history_size, subscriber_max_buffer_size), as ipc/src/lib.rs `Qos`.
@@ -362,7 +371,8 @@ def open_service(n, rig, device, stream):
     if (device, stream) in ENGINE_ONLY:
         builder = builder.max_publishers(1)
     try:
-        return builder.history_size(history).subscriber_max_buffer_size(buffer).open_or_create()
+        builder = builder.enable_safe_overflow(True).history_size(history).subscriber_max_buffer_size(buffer)
+        return builder.open_or_create()
     except Exception as e:  # iceoryx2 raises its own error types
         raise RuntimeError(f"service {name}: {e!r}") from e
 
