@@ -175,6 +175,9 @@ impl<W> Runner<W> {
         let (now, tick, period) = (self.now(), self.tick, self.period);
         let p = &mut self.procedure;
         for (i, g) in p.guards.iter().enumerate() {
+            // The event carries this condition's measurement or none, never
+            // one the tree left behind (a measured condition that failed in it).
+            p.tree.take_measurement();
             let input = TickInput { world: &mut *world, now, tick, period, events: &mut self.events };
             let s = p.tree.tick(g.condition, input);
             p.tree.halt(g.condition, TickInput { world: &mut *world, now, tick, period, events: &mut self.events });

@@ -384,3 +384,22 @@ fn a_cleanup_that_never_ends_is_cut_by_abort() {
     assert!(!r.procedure.tree.cleanups_pending());
     assert!(r.procedure.tree.statuses().all(|s| s != NodeStatus::Running));
 }
+
+/// A procedure guard's event reports its own condition's measurement, or
+/// none: not the 3.7 N a condition in the tree measured when it failed.
+#[test]
+fn a_procedure_guard_event_reports_its_own_measurement() {
+    let yaml = "procedure: t\nrequires: [arm, force]\nguards:\n  - force_below: { max: 8 N }\n  - alive: {}\n    on_violation: { busy: { label: stop } }\ntree:\n  reactive_fallback: [ { force_below: { max: 1 N } }, { press: { ticks: 1000 } } ]\n";
+    let mut r = sonotree_engine::Runner::new(load(yaml), 0.01);
+    let mut w = World { force_n: 3.7, ..Default::default() };
+    for _ in 0..5 {
+        r.step(&mut w, &mut SimClock);
+    }
+    w.dead = true;
+    assert!(matches!(run(&mut r, &mut w, 10).0, Some(Outcome::Aborted { .. })));
+    let ev = r.guard_events().next().expect("the guard's event");
+    match &ev.kind {
+        EventKind::GuardViolation { measured, limit, .. } => assert_eq!((measured, limit), (&None, &None)),
+        k => panic!("{k:?}"),
+    }
+}

@@ -19,6 +19,8 @@ use sonotree_engine::{Context, Procedure, Status, load_str};
 pub struct World {
     pub log: Vec<(&'static str, String)>,
     pub force_n: f64,
+    /// What the `alive` condition checks.
+    pub dead: bool,
 }
 
 impl World {
@@ -92,6 +94,15 @@ impl Skill<World> for Knocked {
     }
 }
 
+/// A condition without a measurement: fails once the world is dead.
+struct Alive;
+
+impl Skill<World> for Alive {
+    fn tick(&mut self, cx: &mut Context<World>) -> Status {
+        if cx.world.dead { Status::Failure } else { Status::Success }
+    }
+}
+
 /// A skill that moves in contact (for the safety lint); it works like Busy.
 pub fn registry() -> Registry<World> {
     let mut r = Registry::new();
@@ -128,6 +139,8 @@ pub fn registry() -> Registry<World> {
         |p, _| Ok(Box::new(ForceBelow { max: p.si("max")?, last: 0.0 })),
     )
     .unwrap();
+    r.register(Manifest::new("alive", "Holds while the world is alive").condition(), |_, _| Ok(Box::new(Alive)))
+        .unwrap();
     r.register(Manifest::new("knocked", "The arm is knocked: 9 N, and failure"), |_, _| Ok(Box::new(Knocked))).unwrap();
     r.register(
         Manifest::new("read_length", "Reads a length").reads("distance", ValueType::Quantity(Dim::LENGTH), "a length"),
