@@ -12,6 +12,7 @@ use sonotree_ipc::{ClientOptions, IpcDrivers, ServeOptions};
 use sonotree_skills::Rig;
 
 use crate::exit;
+use crate::report::DriverMessages;
 
 #[derive(clap::Args)]
 pub struct SimArgs {
@@ -157,6 +158,21 @@ pub fn connect(
             Err(exit::INVALID)
         }
     }
+}
+
+/// Each device's messages and rejections, for the report (empty for other rigs).
+pub fn messages(rig: &Rig) -> Vec<DriverMessages> {
+    let Some(d) = crate::backend(rig).downcast_ref::<IpcDrivers>() else { return vec![] };
+    d.messages()
+        .into_iter()
+        .map(|m| DriverMessages {
+            device: m.device.to_string(),
+            received: m.received,
+            rejected: m.rejected,
+            recent_rejection_rate: if m.recent == 0 { 0.0 } else { m.recent_rejected as f64 / m.recent as f64 },
+            recent: m.recent,
+        })
+        .collect()
 }
 
 /// After a run over IPC: the messages the engine refused, per device, and

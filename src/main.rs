@@ -617,6 +617,7 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
         events: runner.events.clone(),
         metrics: metric_values,
         series,
+        driver_messages: driver::messages(&rig),
     };
     // Before the report file, whose failure returns early.
     if let Some(Recording { recorder: Some(r), path, .. }) = rec {

@@ -30,6 +30,22 @@ pub struct Report {
     pub metrics: serde_json::Map<String, Json>,
     /// The samples behind the metrics, for `sonotree plot`.
     pub series: Json,
+    /// Drivers in other processes (`--drivers ipc`): each device's messages
+    /// and how many were rejected (empty, and left out, in-process).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub driver_messages: Vec<DriverMessages>,
+}
+
+/// What one device's driver sent over a run.
+#[derive(serde::Serialize)]
+pub struct DriverMessages {
+    pub device: String,
+    pub received: u64,
+    pub rejected: u64,
+    /// Rejected over the last `recent` messages: above half, the device is
+    /// garbled and `drivers_alive` fails.
+    pub recent_rejection_rate: f64,
+    pub recent: u32,
 }
 
 pub fn sha256_hex(bytes: &[u8]) -> String {

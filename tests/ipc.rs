@@ -312,4 +312,11 @@ fn a_force_driver_falling_silent_on_a_free_running_rig_ends_in_a_guard_abort() {
     assert_eq!((&rep["outcome"], &rep["guard"]), (&"aborted".into(), &"contact force limit".into()), "{err}");
     let why = rep["events"].as_array().and_then(|v| v.iter().find(|e| e["kind"] == "log")).map(|e| &e["text"]);
     assert!(why.is_some_and(|t| t.as_str().is_some_and(|t| t.contains("force: no new data"))), "{why:?}");
+    // The report says what each driver sent and how much was rejected.
+    let devices: Vec<&str> = rep["driver_messages"]
+        .as_array()
+        .map(|v| v.iter().filter_map(|m| m["device"].as_str()).collect())
+        .unwrap_or_default();
+    assert_eq!(devices, ["arm", "force"], "{}", rep["driver_messages"]);
+    assert!(rep["driver_messages"][1]["received"].as_u64().is_some_and(|n| n > 0), "{}", rep["driver_messages"]);
 }

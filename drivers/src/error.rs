@@ -24,8 +24,9 @@ pub enum DriverError {
     #[error("{device}: invalid command: {detail}")]
     InvalidCommand { device: &'static str, detail: String },
     /// A driver process keeps sending messages that break the protocol (another
-    /// version, impossible sizes, NaN in a pose): `rejected` in a row.
-    #[error("{device}: {rejected} malformed messages in a row, the last: {reason}")]
+    /// version, impossible sizes, NaN in a pose, values beyond any sensor's
+    /// range): `rejected` of its recent messages.
+    #[error("{device}: malformed messages ({rejected} recently), the last: {reason}")]
     Garbled { device: &'static str, rejected: u32, reason: String },
     /// The device does not offer this reading or mode.
     #[error("{device}: {what} is not available")]

@@ -35,6 +35,9 @@ pub struct ClientOptions {
     pub reply_timeout: Duration,
     /// Rejected messages in a row after which a device is `Garbled`.
     pub garbage_limit: u32,
+    /// The share of a device's last 100 messages (once 20 have come) from
+    /// which it is `Garbled`, however the bad ones are spread.
+    pub garbage_rate: f64,
     /// The site's freshness limit per device (capability name, s): a driver
     /// may declare a tighter `silent_after_s`, never a looser one, so that
     /// no driver can turn staleness detection off for itself.
@@ -48,6 +51,7 @@ impl ClientOptions {
             connect_timeout: Duration::from_secs(10),
             reply_timeout: Duration::from_millis(100),
             garbage_limit: 10,
+            garbage_rate: 0.5,
             site_silence_s: vec![],
         }
     }
@@ -147,11 +151,19 @@ impl From<IpcError> for ConnectError {
     }
 }
 
-/// Rejections of one device: counted, the first ones and then every 1000th logged.
+/// Messages in the window a device's rejection rate is taken over.
+const RATE_WINDOW: u32 = 100;
+/// Fewest messages in the window before its rate counts.
+const RATE_MIN_SEEN: u32 = 20;
+
+/// Rejections of one device: counted, the first ones and then every 1000th
+/// logged, in a row and over its last [`RATE_WINDOW`] messages (one bit each).
 #[derive(Debug, Default)]
 struct Rejects {
     in_row: u32,
     total: u64,
+    received: u64,
+    recent: u128,
     last_reason: String,
 }
 
@@ -159,6 +171,7 @@ impl Rejects {
     fn reject(&mut self, device: &str, reason: String) {
         self.in_row = self.in_row.saturating_add(1);
         self.total += 1;
+        self.push(true);
         if self.total <= 5 || self.total.is_multiple_of(1000) {
             eprintln!("ipc: rejected a message from the {device} driver ({} so far): {reason}", self.total);
         }
@@ -167,6 +180,77 @@ impl Rejects {
 
     fn accept(&mut self) {
         self.in_row = 0;
+        self.push(false);
+    }
+
+    fn push(&mut self, rejected: bool) {
+        self.received += 1;
+        self.recent = (self.recent << 1 | rejected as u128) & ((1u128 << RATE_WINDOW) - 1);
+    }
+
+    /// (rejected, messages) in the window.
+    fn recent(&self) -> (u32, u32) {
+        (self.recent.count_ones(), self.received.min(RATE_WINDOW as u64) as u32)
+    }
+
+    /// Garbled: `limit` rejections in a row, or at least `max_rate` of the
+    /// recent messages (9 bad in 10 is never 10 in a row).
+    fn garbled(&self, device: &'static str, limit: u32, max_rate: f64) -> Option<DriverError> {
+        let (bad, seen) = self.recent();
+        let rate_exceeded = seen >= RATE_MIN_SEEN && bad as f64 >= max_rate * seen as f64;
+        (self.in_row >= limit || rate_exceeded).then(|| DriverError::Garbled {
+            device,
+            rejected: self.in_row.max(bad),
+            reason: if self.in_row >= limit {
+                self.last_reason.clone()
+            } else {
+                format!("{bad} of its last {seen} messages rejected, the last: {}", self.last_reason)
+            },
+        })
+    }
+}
+
+/// A value that is no reading: the device reports it at once (the guards
+/// fire), and the message counts as rejected.
+#[derive(Debug, Clone, PartialEq)]
+enum Bad {
+    NonFinite(&'static str),
+    /// Beyond what any sensor of the kind measures (1e30 N m): why.
+    OutOfRange(String),
+}
+
+impl Bad {
+    fn reason(&self) -> String {
+        match self {
+            Bad::NonFinite(what) => format!("{what} is not finite"),
+            Bad::OutOfRange(why) => why.clone(),
+        }
+    }
+}
+
+/// The largest magnitudes a reading may have: far above what a rig
+/// measures, far below what only a broken or hostile driver sends.
+mod range {
+    pub const FORCE_N: f64 = 1e3;
+    pub const TORQUE_NM: f64 = 1e2;
+    /// 16 g.
+    pub const ACCELERATION: f64 = 160.0;
+    /// 2000 deg/s.
+    pub const ANGULAR_RATE: f64 = 35.0;
+    /// Joint positions (rad or m), Jacobian entries (m/rad or 1).
+    pub const JOINT: f64 = 1e2;
+    /// The flange's distance from the base, m.
+    pub const REACH_M: f64 = 10.0;
+}
+
+/// Every value finite and within `limit` of zero, else what is wrong.
+fn check(what: &'static str, values: &[f64], limit: f64, unit: &str) -> Result<(), Bad> {
+    if !finite(values) {
+        return Err(Bad::NonFinite(what));
+    }
+    match values.iter().find(|v| v.abs() > limit) {
+        Some(v) => Err(Bad::OutOfRange(format!("{what} {v:e} {unit} is beyond ±{limit} {unit}"))),
+        None => Ok(()),
     }
 }
 
@@ -176,8 +260,8 @@ struct Latest<T> {
     device: &'static str,
     silent_after_s: f64,
     value: Option<(Stamp, T)>,
-    /// The newest message held a non-finite value (what).
-    non_finite: Option<&'static str>,
+    /// The newest message held a value that is no reading.
+    bad: Option<Bad>,
     /// Driver clock when the stream was opened: before a first reading, its
     /// absence counts from then.
     since_s: f64,
@@ -185,12 +269,12 @@ struct Latest<T> {
 
 impl<T: Clone> Latest<T> {
     fn new(device: &'static str, silent_after_s: f64, link: &LinkState) -> Latest<T> {
-        Latest { device, silent_after_s, value: None, non_finite: None, since_s: link.now_s }
+        Latest { device, silent_after_s, value: None, bad: None, since_s: link.now_s }
     }
 
     fn set(&mut self, stamp: Stamp, v: T) {
         self.value = Some((stamp, v));
-        self.non_finite = None;
+        self.bad = None;
     }
 
     /// As the simulator's own streams answer: the newest reading unless it is
@@ -201,15 +285,16 @@ impl<T: Clone> Latest<T> {
         if link.dead.is_some() {
             return Err(DriverError::Silent { device: self.device, last_s, silent_for_s: age });
         }
-        if rejects.in_row >= link.garbage_limit {
-            return Err(DriverError::Garbled {
-                device: self.device,
-                rejected: rejects.in_row,
-                reason: rejects.last_reason.clone(),
-            });
+        if let Some(e) = rejects.garbled(self.device, link.garbage_limit, link.garbage_rate) {
+            return Err(e);
         }
-        if let Some(what) = self.non_finite {
-            return Err(DriverError::NonFinite { device: self.device, what });
+        match &self.bad {
+            Some(Bad::NonFinite(what)) => return Err(DriverError::NonFinite { device: self.device, what }),
+            Some(Bad::OutOfRange(reason)) => {
+                let (device, rejected, reason) = (self.device, rejects.in_row.max(1), reason.clone());
+                return Err(DriverError::Garbled { device, rejected, reason });
+            }
+            None => {}
         }
         match &self.value {
             Some((s, v)) if age <= self.silent_after_s + 1e-9 => Ok((*s, v.clone())),
@@ -230,6 +315,7 @@ struct LinkState {
     free_running: bool,
     dead: Option<String>,
     garbage_limit: u32,
+    garbage_rate: f64,
     reply_timeout: Duration,
 }
 
@@ -472,32 +558,48 @@ fn accept_arm_state(
     if m.dof as usize != dof {
         return Err(format!("arm state with {} joints, the arm has {dof}", m.dof));
     }
-    // Non-finite values make the reading NonFinite (as a device reports
-    // one) and count as rejected; the other half of the message still counts.
-    let mut non_finite = vec![];
+    // A value that is no reading makes the device report it at once and
+    // counts as rejected; the other half of the message still counts.
+    let mut bad = vec![];
     if m.joints_valid != 0 {
         let stamp = link.stamp(m.joints_seq, m.joints_stamp_s)?;
         let q = &m.q[..dof];
         let jac = &m.jacobian[..6 * dof];
-        if !finite(q) || !finite(jac) || !finite(&m.t_base_flange) {
-            kinematics.non_finite = Some("joint positions");
-            non_finite.push("joint positions, Jacobian or t_base_flange");
-        } else {
-            let t_base_flange = pose(&m.t_base_flange).ok_or("t_base_flange: the rotation is not a unit quaternion")?;
-            let jacobian = Matrix6xX::from_column_slice(jac);
-            kinematics.set(stamp, Kinematics { q: q.to_vec(), t_base_flange, jacobian });
+        let checked = check("joint positions", q, range::JOINT, "rad")
+            .and_then(|_| check("Jacobian", jac, range::JOINT, ""))
+            .and_then(|_| check("t_base_flange", &m.t_base_flange[..3], range::REACH_M, "m"))
+            // The rotation: finite here; `pose` checks that it is a unit quaternion.
+            .and_then(|_| check("t_base_flange", &m.t_base_flange[3..], f64::INFINITY, ""));
+        match checked {
+            Ok(()) => {
+                let t_base_flange =
+                    pose(&m.t_base_flange).ok_or("t_base_flange: the rotation is not a unit quaternion")?;
+                let jacobian = Matrix6xX::from_column_slice(jac);
+                kinematics.set(stamp, Kinematics { q: q.to_vec(), t_base_flange, jacobian });
+            }
+            Err(b) => {
+                bad.push(b.reason());
+                kinematics.bad = Some(b);
+            }
         }
     }
     if m.wrench_valid != 0 {
         let stamp = link.stamp(m.wrench_seq, m.wrench_stamp_s)?;
-        if finite(&m.wrench_force) && finite(&m.wrench_torque) {
-            wrench.set(stamp, Wrench { force: Vector3::from(m.wrench_force), torque: Vector3::from(m.wrench_torque) });
-        } else {
-            wrench.non_finite = Some("external wrench");
-            non_finite.push("external wrench");
+        match wrench_value(&m.wrench_force, &m.wrench_torque, "external wrench") {
+            Ok(w) => wrench.set(stamp, w),
+            Err(b) => {
+                bad.push(b.reason());
+                wrench.bad = Some(b);
+            }
         }
     }
-    if non_finite.is_empty() { Ok(()) } else { Err(format!("{} not finite", non_finite.join(" and "))) }
+    if bad.is_empty() { Ok(()) } else { Err(bad.join("; ")) }
+}
+
+fn wrench_value(force: &[f64; 3], torque: &[f64; 3], what: &'static str) -> Result<Wrench, Bad> {
+    check(what, force, range::FORCE_N, "N")?;
+    check(what, torque, range::TORQUE_NM, "N m")?;
+    Ok(Wrench { force: Vector3::from(*force), torque: Vector3::from(*torque) })
 }
 
 /// The result a driver reported for a command.
@@ -760,8 +862,8 @@ impl Probe for ProbeLink {
     }
 }
 
-/// A message as (stamp, value), or why it is refused; `None` for a non-finite value.
-type Parse<M, T> = fn(&M, &LinkState) -> Result<(Stamp, Option<T>), String>;
+/// A message as (stamp, value or why it is no reading), or why it is refused.
+type Parse<M, T> = fn(&M, &LinkState) -> Result<(Stamp, Result<T, Bad>), String>;
 
 /// An IMU reading: gravity and angular rate in the probe frame.
 type ImuValue = (Vector3<f64>, Vector3<f64>);
@@ -775,7 +877,6 @@ struct SensorLink<M: Copy + std::fmt::Debug + ZeroCopySend + 'static, T> {
     rejects: Rejects,
     link: LinkState,
     parse: Parse<M, T>,
-    what: &'static str,
 }
 
 impl<M: Copy + std::fmt::Debug + ZeroCopySend + 'static, T: Clone> SensorLink<M, T> {
@@ -787,7 +888,6 @@ impl<M: Copy + std::fmt::Debug + ZeroCopySend + 'static, T: Clone> SensorLink<M,
         which: (&str, &str),
         info: &SensorInfo,
         link: &LinkState,
-        what: &'static str,
         parse: Parse<M, T>,
     ) -> Result<SensorLink<M, T>, ConnectError> {
         let bad = |reason: String| ConnectError::BadInfo { device, reason };
@@ -810,20 +910,19 @@ impl<M: Copy + std::fmt::Debug + ZeroCopySend + 'static, T: Clone> SensorLink<M,
             rejects: Rejects::default(),
             link: link.clone(),
             parse,
-            what,
         })
     }
 
     fn drain(&mut self) {
-        let (latest, parse, what, device, link) = (&mut self.latest, self.parse, self.what, self.device, &self.link);
+        let (latest, parse, device, link) = (&mut self.latest, self.parse, self.device, &self.link);
         drain(&self.sub, device, &mut self.rejects, |m, rejects| match parse(&m, link) {
-            Ok((stamp, Some(v))) => {
+            Ok((stamp, Ok(v))) => {
                 rejects.accept();
                 latest.set(stamp, v);
             }
-            Ok((_, None)) => {
-                rejects.reject(device, format!("{what} is not finite"));
-                latest.non_finite = Some(what);
+            Ok((_, Err(bad))) => {
+                rejects.reject(device, bad.reason());
+                latest.bad = Some(bad);
             }
             Err(reason) => rejects.reject(device, reason),
         });
@@ -834,23 +933,22 @@ impl<M: Copy + std::fmt::Debug + ZeroCopySend + 'static, T: Clone> SensorLink<M,
     }
 }
 
-fn parse_wrench(m: &WrenchMsg, link: &LinkState) -> Result<(Stamp, Option<Wrench>), String> {
+fn parse_wrench(m: &WrenchMsg, link: &LinkState) -> Result<(Stamp, Result<Wrench, Bad>), String> {
     check_version(m.version)?;
-    let stamp = link.stamp(m.seq, m.stamp_s)?;
-    let ok = finite(&m.force_n) && finite(&m.torque_nm);
-    Ok((stamp, ok.then(|| Wrench { force: Vector3::from(m.force_n), torque: Vector3::from(m.torque_nm) })))
+    Ok((link.stamp(m.seq, m.stamp_s)?, wrench_value(&m.force_n, &m.torque_nm, "wrench")))
 }
 
-fn parse_fsr(m: &FsrMsg, link: &LinkState) -> Result<(Stamp, Option<f64>), String> {
+fn parse_fsr(m: &FsrMsg, link: &LinkState) -> Result<(Stamp, Result<f64, Bad>), String> {
     check_version(m.version)?;
-    Ok((link.stamp(m.seq, m.stamp_s)?, m.force_n.is_finite().then_some(m.force_n)))
+    Ok((link.stamp(m.seq, m.stamp_s)?, check("force", &[m.force_n], range::FORCE_N, "N").map(|_| m.force_n)))
 }
 
-fn parse_imu(m: &ImuMsg, link: &LinkState) -> Result<(Stamp, Option<ImuValue>), String> {
+fn parse_imu(m: &ImuMsg, link: &LinkState) -> Result<(Stamp, Result<ImuValue, Bad>), String> {
     check_version(m.version)?;
-    let stamp = link.stamp(m.seq, m.stamp_s)?;
-    let ok = finite(&m.gravity_probe) && finite(&m.angular_rate_probe);
-    Ok((stamp, ok.then(|| (Vector3::from(m.gravity_probe), Vector3::from(m.angular_rate_probe)))))
+    let value = check("gravity", &m.gravity_probe, range::ACCELERATION, "m/s^2")
+        .and_then(|_| check("angular rate", &m.angular_rate_probe, range::ANGULAR_RATE, "rad/s"))
+        .map(|_| (Vector3::from(m.gravity_probe), Vector3::from(m.angular_rate_probe)));
+    Ok((link.stamp(m.seq, m.stamp_s)?, value))
 }
 
 type ForceLink = SensorLink<WrenchMsg, Wrench>;
@@ -920,6 +1018,18 @@ impl Stepped for SensorInfo {
     fn stepped(&self) -> bool {
         self.stepped != 0
     }
+}
+
+/// One device's messages over a run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DeviceMessages {
+    pub device: &'static str,
+    pub received: u64,
+    pub rejected: u64,
+    /// Rejected among the `recent` last messages (the window of the
+    /// rejection-rate check).
+    pub recent_rejected: u32,
+    pub recent: u32,
 }
 
 /// A rig served by driver processes over iceoryx2.
@@ -1019,6 +1129,7 @@ impl IpcDrivers {
             free_running: !stepped,
             dead: None,
             garbage_limit: opts.garbage_limit,
+            garbage_rate: opts.garbage_rate,
             reply_timeout: opts.reply_timeout,
         };
         // First: the one place a second engine on this rig is refused.
@@ -1030,14 +1141,12 @@ impl IpcDrivers {
             }
         })?;
         let force_link = force
-            .map(|i| ForceLink::connect(&node, &rig, "force", stream::WRENCH, &i, &link, "wrench", parse_wrench))
+            .map(|i| ForceLink::connect(&node, &rig, "force", stream::WRENCH, &i, &link, parse_wrench))
             .transpose()?;
-        let fsr_link = fsr
-            .map(|i| FsrLink::connect(&node, &rig, "fsr", stream::FSR, &i, &link, "force", parse_fsr))
-            .transpose()?;
-        let imu_link = imu
-            .map(|i| ImuLink::connect(&node, &rig, "imu", stream::IMU, &i, &link, "reading", parse_imu))
-            .transpose()?;
+        let fsr_link =
+            fsr.map(|i| FsrLink::connect(&node, &rig, "fsr", stream::FSR, &i, &link, parse_fsr)).transpose()?;
+        let imu_link =
+            imu.map(|i| ImuLink::connect(&node, &rig, "imu", stream::IMU, &i, &link, parse_imu)).transpose()?;
         let mut rig_drivers = IpcDrivers {
             arm: arm.map(|i| ArmLink::connect(&node, &rig, &i, &link, run_id)).transpose()?,
             probe: probe.map(|i| ProbeLink::connect(&node, &rig, &i, &link)).transpose()?,
@@ -1079,24 +1188,24 @@ impl IpcDrivers {
 
     /// Messages rejected so far, per device.
     pub fn rejected(&self) -> Vec<(&'static str, u64)> {
-        let mut v = vec![];
-        if let Some(a) = &self.arm {
-            v.push((ARM, a.rejects.total));
-        }
-        if let Some(p) = &self.probe {
-            v.push(("probe", p.rejects.total));
-        }
-        for (d, r) in [
-            self.force.as_ref().map(|s| (s.device, s.rejects.total)),
-            self.fsr.as_ref().map(|s| (s.device, s.rejects.total)),
-            self.imu.as_ref().map(|s| (s.device, s.rejects.total)),
-        ]
-        .into_iter()
-        .flatten()
-        {
-            v.push((d, r));
-        }
-        v
+        self.messages().iter().map(|m| (m.device, m.rejected)).collect()
+    }
+
+    /// What each device's driver sent and how much of it was refused.
+    pub fn messages(&self) -> Vec<DeviceMessages> {
+        let force = self.force.as_ref().map(|s| (s.device, &s.rejects));
+        let fsr = self.fsr.as_ref().map(|s| (s.device, &s.rejects));
+        let imu = self.imu.as_ref().map(|s| (s.device, &s.rejects));
+        let arm = self.arm.as_ref().map(|a| (ARM, &a.rejects));
+        let probe = self.probe.as_ref().map(|p| ("probe", &p.rejects));
+        [arm, probe, force, fsr, imu]
+            .into_iter()
+            .flatten()
+            .map(|(device, r)| {
+                let (recent_rejected, recent) = r.recent();
+                DeviceMessages { device, received: r.received, rejected: r.total, recent_rejected, recent }
+            })
+            .collect()
     }
 
     /// Publish a tick and, in lockstep, wait for the driver's answer to it;

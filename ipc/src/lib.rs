@@ -76,7 +76,7 @@ use iceoryx2::service::port_factory::PortFactory;
 use iceoryx2::service::port_factory::publish_subscribe;
 use iceoryx2::service::static_config::publish_subscribe::StaticConfig;
 
-pub use client::{ClientOptions, ConnectError, IpcDrivers};
+pub use client::{ClientOptions, ConnectError, DeviceMessages, IpcDrivers};
 pub use server::{ServeOptions, serve};
 
 use messages::FrameHeader;

@@ -435,3 +435,58 @@ fn a_rig_mixing_stepped_and_free_running_drivers_is_refused() {
         Ok(_) => panic!("a rig mixing stepped and free-running drivers was accepted"),
     }
 }
+
+/// A torque no sensor measures (1e30 N m) is no reading: the device reports
+/// it at once as garbled, as NaN is reported as non-finite.
+#[test]
+fn a_reading_beyond_any_sensor_range_is_refused_at_once() {
+    let rig = rig_name("range");
+    let node = crate::node("fake-range").expect("node");
+    let info = SensorInfo { version: PROTOCOL_VERSION, stepped: 0, rate_hz: 100.0, silent_after_s: 5.0 };
+    let _beacon = Beacon::start(&rig, vec![AnyInfo::Force(info)]);
+    let wrenches = publisher::<WrenchMsg>(&node, &rig, stream::WRENCH, Qos::Reading, BOUND).expect("publisher");
+    let mut d = connect(&rig, &["force"]);
+    wrenches.send_copy(wrench(PROTOCOL_VERSION, 1, [0.0, 0.0, 3.0])).expect("send");
+    let mut huge = wrench(PROTOCOL_VERSION, 2, [0.0, 0.0, 3.0]);
+    huge.torque_nm[1] = 1e30;
+    wrenches.send_copy(huge).expect("send");
+    d.step(0.001);
+    match d.force().expect("force").wrench() {
+        Err(DriverError::Garbled { device: "force", reason, .. }) => {
+            assert!(reason.contains("1e30 N m is beyond ±100 N m"), "{reason}")
+        }
+        other => panic!("a 1e30 N m torque must not be a reading: {other:?}"),
+    }
+    assert_eq!(d.rejected(), vec![("force", 1)]);
+}
+
+/// Nine bad messages in ten, over and over, never make ten in a row; the
+/// rate over the recent messages makes the device garbled, and is counted.
+#[test]
+fn a_high_rejection_rate_makes_the_device_garbled() {
+    let rig = rig_name("rate");
+    let node = crate::node("fake-rate").expect("node");
+    let info = SensorInfo { version: PROTOCOL_VERSION, stepped: 0, rate_hz: 100.0, silent_after_s: 5.0 };
+    let _beacon = Beacon::start(&rig, vec![AnyInfo::Force(info)]);
+    let wrenches = publisher::<WrenchMsg>(&node, &rig, stream::WRENCH, Qos::Reading, BOUND).expect("publisher");
+    let mut d = connect(&rig, &["force"]);
+    let mut seq = 0;
+    for _ in 0..5 {
+        for _ in 0..9 {
+            seq += 1;
+            wrenches.send_copy(wrench(PROTOCOL_VERSION + 1, seq, [0.0; 3])).expect("send");
+        }
+        seq += 1;
+        wrenches.send_copy(wrench(PROTOCOL_VERSION, seq, [0.0, 0.0, 1.0])).expect("send");
+        // Drained every ten, so that no message is dropped by the 16-message buffer.
+        d.step(0.001);
+    }
+    match d.force().expect("force").wrench() {
+        Err(DriverError::Garbled { device: "force", rejected: 45, reason }) => {
+            assert!(reason.contains("45 of its last 50 messages rejected"), "{reason}")
+        }
+        other => panic!("9 bad messages in 10 must make the device garbled: {other:?}"),
+    }
+    let m = &d.messages()[0];
+    assert_eq!((m.received, m.rejected, m.recent_rejected, m.recent), (50, 45, 45, 50));
+}
