@@ -77,6 +77,7 @@ pub fn sim(a: &SimArgs) -> u8 {
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();
+        // Ctrl-C, SIGTERM and SIGHUP: stop serving, hold the arm, leave iceoryx2 cleanly.
         let _ = ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed));
     }
     let period_s = world.spec().period_s;

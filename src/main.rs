@@ -449,13 +449,14 @@ fn run(file: &Path, a: &RunArgs) -> u8 {
     }
 }
 
-/// Set by Ctrl-C (SIGINT): the run loop stops the procedure safely.
+/// Set by Ctrl-C (SIGINT), SIGTERM or SIGHUP (what `kill`, `timeout` and
+/// systemd send): the run loop stops the procedure safely.
 static INTERRUPTED: AtomicBool = AtomicBool::new(false);
 
 fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
-    // A first Ctrl-C stops the procedure safely (halt, cleanups, report);
+    // A first signal stops the procedure safely (halt, cleanups, report);
     // a second one quits at once. Without a handler (it cannot be
-    // installed twice) Ctrl-C keeps its default.
+    // installed twice) the signals keep their default.
     let _ = ctrlc::set_handler(|| {
         if INTERRUPTED.swap(true, Ordering::Relaxed) {
             std::process::exit(130);
@@ -548,7 +549,9 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
         let stop = if runner.now() >= max_time {
             Some(Outcome::TimedOut)
         } else if INTERRUPTED.load(Ordering::Relaxed) {
-            eprintln!("\ninterrupted: halting the tree and running its cleanups (Ctrl-C again to quit at once)");
+            eprintln!(
+                "\ninterrupted: halting the tree and running its cleanups (Ctrl-C or the signal again to quit at once)"
+            );
             Some(Outcome::Interrupted)
         } else {
             None

@@ -348,28 +348,32 @@ fn each_fault_scenario_ends_in_its_guard() {
     assert!(stderr(&out).contains("femoral_volunteer_1"), "a did-you-mean names the scenario: {}", stderr(&out));
 }
 
+/// Ctrl-C, and SIGTERM and SIGHUP as `kill`, `timeout` and systemd send
+/// them: the tree is halted, its `finally` retract runs, the report is written.
 #[test]
-fn ctrl_c_stops_the_run_safely_and_leaves_its_report() {
-    let report = Path::new(env!("CARGO_TARGET_TMPDIR")).join("interrupted.json");
-    let _ = std::fs::remove_file(&report);
-    let child = Command::new(env!("CARGO_BIN_EXE_sonotree"))
-        .args(["run", "procedures/sim_contact_check.yaml", "--realtime", "-q", "--report"])
-        .arg(&report)
-        .current_dir(root())
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("starts");
-    std::thread::sleep(Duration::from_millis(1500));
-    let sent = Command::new("kill").args(["-INT", &child.id().to_string()]).status().expect("kill runs");
-    assert!(sent.success());
-    let out = child.wait_with_output().expect("ends");
-    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
-    let r = report_json(&report);
-    assert_eq!(r["outcome"], "interrupted");
-    assert!(stderr(&out).contains("interrupted: halting the tree and running its cleanups"));
-    // The `finally` cleanup (a retract) ran before the report was written.
-    let t = r["sim_time_s"].as_f64().expect("time");
-    assert!(t > 2.5, "the 1.5 s retract ran after the interrupt at about 1.5 s: {t}");
+fn ctrl_c_sigterm_and_sighup_stop_the_run_safely_and_leave_its_report() {
+    for signal in ["INT", "TERM", "HUP"] {
+        let report = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("interrupted_{signal}.json"));
+        let _ = std::fs::remove_file(&report);
+        let child = Command::new(env!("CARGO_BIN_EXE_sonotree"))
+            .args(["run", "procedures/sim_contact_check.yaml", "--realtime", "-q", "--report"])
+            .arg(&report)
+            .current_dir(root())
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("starts");
+        std::thread::sleep(Duration::from_millis(1500));
+        let sent = Command::new("kill").args([&format!("-{signal}"), &child.id().to_string()]).status();
+        assert!(sent.expect("kill runs").success());
+        let out = child.wait_with_output().expect("ends");
+        assert_eq!(out.status.code(), Some(1), "SIG{signal}: {:?} {}", out.status, stderr(&out));
+        let r = report_json(&report);
+        assert_eq!(r["outcome"], "interrupted", "SIG{signal}");
+        assert!(stderr(&out).contains("interrupted: halting the tree and running its cleanups"), "SIG{signal}");
+        // The `finally` cleanup (a retract) ran before the report was written.
+        let t = r["sim_time_s"].as_f64().expect("time");
+        assert!(t > 2.5, "SIG{signal}: the 1.5 s retract ran after the interrupt at about 1.5 s: {t}");
+    }
 }

@@ -320,3 +320,19 @@ fn a_force_driver_falling_silent_on_a_free_running_rig_ends_in_a_guard_abort() {
     assert_eq!(devices, ["arm", "force"], "{}", rep["driver_messages"]);
     assert!(rep["driver_messages"][1]["received"].as_u64().is_some_and(|n| n > 0), "{}", rep["driver_messages"]);
 }
+
+/// SIGTERM (and SIGHUP) to `driver sim`, as Ctrl-C: it stops serving, holds
+/// the arm, says so and exits 0.
+#[test]
+fn sigterm_to_the_driver_holds_the_arm_and_exits_cleanly() {
+    let _pair = one_pair_at_a_time();
+    for signal in ["TERM", "HUP"] {
+        let rig = rig(&format!("sig{signal}"));
+        let mut d = driver(&rig, &format!("sig{signal}"));
+        assert!(d.says("waiting for an engine", Duration::from_secs(20)), "{}", d.stderr());
+        let sent = Command::new("kill").args([&format!("-{signal}"), &d.child.id().to_string()]).status();
+        assert!(sent.expect("kill runs").success());
+        assert_eq!(d.wait(Duration::from_secs(10)), Some(0), "SIG{signal}: {}", d.stderr());
+        assert!(d.stderr().contains("stopped: the arm holds its position"), "SIG{signal}: {}", d.stderr());
+    }
+}
