@@ -2,6 +2,7 @@
 //! engine's connection for `sonotree run --drivers ipc`.
 
 use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -41,6 +42,10 @@ pub struct SimArgs {
     /// engine refuses a bound above the site's `max_<device>_silence`).
     #[arg(long, default_value_t = 5, value_name = "PERIODS")]
     pub silent_after: u32,
+    /// iceoryx2 config file (e.g. a private root path and prefix for this rig); default:
+    /// iceoryx2's lookup, config/iceoryx2.toml in the working directory first.
+    #[arg(long, value_name = "FILE")]
+    pub iceoryx2_config: Option<PathBuf>,
 }
 
 const DEVICES: [&str; 5] = ["arm", "probe", "force", "fsr", "imu"];
@@ -66,7 +71,7 @@ pub fn sim(a: &SimArgs) -> u8 {
         eprintln!("--devices: unknown device '{d}'; the devices are {}", DEVICES.join(", "));
         return exit::INVALID;
     }
-    let mut world = match sonotree_drivers::sim::world_from_name(&a.scenario, std::path::Path::new("."), a.seed) {
+    let mut world = match sonotree_drivers::sim::world_from_name(&a.scenario, Path::new("."), a.seed) {
         Ok(w) => w,
         Err(d) => {
             eprint!("{d}");
@@ -87,6 +92,7 @@ pub fn sim(a: &SimArgs) -> u8 {
         watchdog,
         devices: a.devices.clone(),
         silent_after_periods: a.silent_after,
+        iceoryx2_config: a.iceoryx2_config.clone(),
         exit_when_engine_finishes: !a.keep_serving,
         ..ServeOptions::new(&a.rig)
     };
@@ -125,6 +131,7 @@ pub fn connect(
     requires: &[String],
     reply_timeout_s: f64,
     limits: &BTreeMap<String, Quantity>,
+    iceoryx2_config: Option<&Path>,
 ) -> Result<(Rig, bool), u8> {
     let required: Vec<&str> = requires.iter().map(String::as_str).collect();
     let site_silence_s = DEVICES
@@ -136,6 +143,7 @@ pub fn connect(
     let opts = ClientOptions {
         reply_timeout: Duration::from_secs_f64(reply_timeout_s),
         site_silence_s,
+        iceoryx2_config: iceoryx2_config.map(Path::to_path_buf),
         ..ClientOptions::new(rig)
     };
     let wait = opts.connect_timeout.as_secs();

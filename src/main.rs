@@ -336,6 +336,10 @@ struct RunArgs {
     /// acknowledge a command, within this is taken as dead (its guards fire).
     #[arg(long, default_value = "100 ms")]
     reply_timeout: String,
+    /// With --drivers ipc: iceoryx2 config file (e.g. a private root path and prefix for this
+    /// rig); default: iceoryx2's lookup, config/iceoryx2.toml in the working directory first.
+    #[arg(long, value_name = "FILE")]
+    iceoryx2_config: Option<PathBuf>,
 }
 
 fn parse_overrides(set: &[String]) -> Result<Vec<(String, String)>, u8> {
@@ -470,7 +474,13 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
     let (mut rig, scenario, seed, stepped) = match ipc_rig {
         Some(name) => {
             let reply_timeout = duration_arg("reply-timeout", &a.reply_timeout)?;
-            let (rig, stepped) = driver::connect(name, &procedure.requires, reply_timeout, &procedure.limits)?;
+            let (rig, stepped) = driver::connect(
+                name,
+                &procedure.requires,
+                reply_timeout,
+                &procedure.limits,
+                a.iceoryx2_config.as_deref(),
+            )?;
             (rig, None, None, stepped)
         }
         None => {

@@ -336,3 +336,76 @@ fn sigterm_to_the_driver_holds_the_arm_and_exits_cleanly() {
         assert!(d.stderr().contains("stopped: the arm holds its position"), "SIG{signal}: {}", d.stderr());
     }
 }
+
+fn signal(child: &Child, signal: &str) {
+    let sent = Command::new("kill").args([&format!("-{signal}"), &child.child.id().to_string()]).status();
+    assert!(sent.expect("kill runs").success(), "kill -{signal}");
+}
+
+const CONTACT: &str = "procedures/sim_contact_check.yaml";
+
+/// Five rounds on one rig, each: an idle driver stopped (SIGKILL, then
+/// SIGTERM, in turn), a fresh driver, an engine killed mid-run with
+/// SIGKILL, and a second engine that runs to the end against the same
+/// driver. Every run after a kill works: what dead nodes leave behind is
+/// removed before anything is opened, and the driver follows the new engine.
+#[test]
+fn killing_and_restarting_either_side_five_times_on_one_rig_leaves_every_run_working() {
+    let _pair = one_pair_at_a_time();
+    let rig = rig("restart");
+    // A generous reply bound: what is tested is the restarts, not a loaded machine's latency.
+    let run =
+        ["run", CONTACT, "-q", "--set", "hold_for=1s", "--drivers", "ipc", "--rig", &rig, "--reply-timeout", "1 s"];
+    for round in 0..5 {
+        let how = if round % 2 == 0 { "KILL" } else { "TERM" };
+        let idle = driver(&rig, &format!("restart{round}.idle"));
+        assert!(idle.says("waiting for an engine", Duration::from_secs(20)), "{}", idle.stderr());
+        signal(&idle, how);
+        drop(idle);
+        let mut d = driver(&rig, &format!("restart{round}"));
+        let killed = Child::start(&run, tmp(&format!("restart{round}.killed.log")));
+        assert!(killed.says("connected", Duration::from_secs(20)), "round {round}: {}", killed.stderr());
+        std::thread::sleep(Duration::from_millis(300));
+        signal(&killed, "KILL");
+        assert!(d.says("no engine tick for 50 ms", Duration::from_secs(10)), "round {round}: {}", d.stderr());
+        let o = sonotree(&run);
+        assert_eq!(
+            o.status.code(),
+            Some(0),
+            "round {round} (idle driver: SIG{how}): {}\ndriver: {}",
+            text(&o),
+            d.stderr()
+        );
+        assert_eq!(d.wait(Duration::from_secs(10)), Some(0), "round {round}: {}", d.stderr());
+    }
+}
+
+/// A rig on a private iceoryx2 config (its own root path and prefix), given
+/// to both sides with --iceoryx2-config; a config that cannot be read is a
+/// clear error.
+#[test]
+fn a_rig_runs_on_the_iceoryx2_config_given_to_both_sides() {
+    let _pair = one_pair_at_a_time();
+    let dir = tmp("iox2_private");
+    std::fs::create_dir_all(&dir).expect("dir");
+    let config = tmp("iox2_private.toml");
+    let prefix = format!("st{}_", std::process::id());
+    std::fs::write(&config, format!("[global]\nroot-path = \"{}/\"\nprefix = \"{prefix}\"\n", dir.display()))
+        .expect("config");
+    let c = config.to_str().expect("utf-8");
+    let rig = rig("private");
+    let mut d = Child::start(
+        &["driver", "sim", "--scenario", "femoral_volunteer_1", "--rig", &rig, "--iceoryx2-config", c],
+        tmp("private.driver.log"),
+    );
+    let run = ["run", CONTACT, "-q", "--set", "hold_for=1s", "--drivers", "ipc", "--rig", &rig];
+    let o = sonotree(&[&run[..], &["--iceoryx2-config", c, "--reply-timeout", "1 s"]].concat());
+    assert_eq!(o.status.code(), Some(0), "{}\ndriver: {}", text(&o), d.stderr());
+    assert_eq!(d.wait(Duration::from_secs(10)), Some(0), "{}", d.stderr());
+    let files = std::fs::read_dir(&dir).map(|r| r.count()).unwrap_or(0);
+    assert!(files > 0, "iceoryx2 kept its files under the private root path {}", dir.display());
+
+    let o = sonotree(&[&run[..], &["--iceoryx2-config", "tests/ipc/no_such_iceoryx2.toml"]].concat());
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("--iceoryx2-config tests/ipc/no_such_iceoryx2.toml: cannot be read"), "{}", text(&o));
+}

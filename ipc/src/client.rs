@@ -42,6 +42,8 @@ pub struct ClientOptions {
     /// may declare a tighter `silent_after_s`, never a looser one, so that
     /// no driver can turn staleness detection off for itself.
     pub site_silence_s: Vec<(String, f64)>,
+    /// An iceoryx2 config file (root path, prefix) instead of iceoryx2's lookup.
+    pub iceoryx2_config: Option<std::path::PathBuf>,
 }
 
 impl ClientOptions {
@@ -53,6 +55,7 @@ impl ClientOptions {
             garbage_limit: 10,
             garbage_rate: 0.5,
             site_silence_s: vec![],
+            iceoryx2_config: None,
         }
     }
 
@@ -1058,7 +1061,7 @@ impl IpcDrivers {
     pub fn connect(opts: ClientOptions, required: &[&str]) -> Result<IpcDrivers, ConnectError> {
         crate::check_rig_name(&opts.rig).map_err(|e| ConnectError::Ipc(IpcError(e)))?;
         let rig = opts.rig.clone();
-        let node = crate::node(&format!("sonotree-engine-{rig}"))?;
+        let node = crate::node(&format!("sonotree-engine-{rig}"), opts.iceoryx2_config.as_deref())?;
         let infos = Infos {
             arm: subscriber(&node, &rig, stream::ARM_INFO, Qos::Info)?,
             probe: subscriber(&node, &rig, stream::PROBE_INFO, Qos::Info)?,

@@ -45,19 +45,33 @@
 //! `CLOCK_MONOTONIC` in seconds (Python's `time.monotonic()`), and the engine
 //! ticks on the same clock.
 //!
+//! One clock per rig: a rig that mixes stepped and free-running drivers is
+//! refused at connect, and a reading stamped ahead of the engine's clock is
+//! rejected, so no age is negative (beyond 1 ms of rounding).
+//!
 //! Liveness, engine side: a stepped driver that does not answer a tick, or an
 //! arm that does not acknowledge a command, within [`ClientOptions::reply_timeout`]
 //! (default 100 ms) is dead from then on: every reading of its devices is
 //! `DriverError::Silent`, so the `drivers_alive` guard fires on the next
-//! tick. A free-running stream is stale once its newest reading is older than
-//! its `silent_after_s` (the driver declares it in its info; the simulator
-//! uses 5 periods). Liveness, driver side: a driver that hears no
-//! `EngineTick` for its watchdog time (the simulator: 50 ms) holds the arm.
+//! tick, and the arm gets one HOLD nobody waits for. A tick or command that
+//! cannot be delivered within the same bound is a dead link too. A
+//! free-running stream is stale once its newest reading is older than its
+//! `silent_after_s`, which the driver declares in its info and the site
+//! bounds ([`ClientOptions::site_silence_s`]). Liveness, driver side: a
+//! driver that hears no `EngineTick` for its watchdog time (the simulator:
+//! 50 ms) holds the arm.
+//!
+//! One engine per rig: services are checked to have exactly the protocol's
+//! settings (one publisher on `engine/tick` and `arm/command`), ticks and
+//! commands carry the engine's run id, acknowledgements are matched by seq
+//! and run id, and a driver follows one engine at a time.
 //!
 //! Bad messages (another protocol version, impossible frame sizes, NaN in a
-//! pose, a quaternion that is not unit) are rejected with a logged reason and
-//! counted; [`ClientOptions::garbage_limit`] rejections in a row on one device
-//! make it `DriverError::Garbled`, which fails `drivers_alive`.
+//! pose, a quaternion that is not unit, values beyond any sensor's range)
+//! are rejected with a logged reason and counted;
+//! [`ClientOptions::garbage_limit`] rejections in a row, or
+//! [`ClientOptions::garbage_rate`] of the recent messages, make a device
+//! `DriverError::Garbled`, which fails `drivers_alive`.
 
 pub mod client;
 pub mod messages;
@@ -75,6 +89,7 @@ use iceoryx2::service::builder::publish_subscribe::{PublishSubscribeOpenError, P
 use iceoryx2::service::port_factory::PortFactory;
 use iceoryx2::service::port_factory::publish_subscribe;
 use iceoryx2::service::static_config::publish_subscribe::StaticConfig;
+use iceoryx2_bb_system_types::file_path::FilePath;
 
 pub use client::{ClientOptions, ConnectError, DeviceMessages, IpcDrivers};
 pub use server::{ServeOptions, serve};
@@ -140,17 +155,70 @@ pub fn check_rig_name(rig: &str) -> Result<(), String> {
 }
 
 /// A node that leaves signals to the program (the engine's Ctrl-C handler
-/// stops a run safely; iceoryx2's own would swallow it). iceoryx2 logs only
+/// stops a run safely; iceoryx2's own would swallow it), on the iceoryx2
+/// config in `config_file` if given (else iceoryx2's lookup:
+/// `config/iceoryx2.toml` in the working directory, then the user's, then
+/// `/etc/iceoryx2/iceoryx2.toml`, then its defaults). iceoryx2 logs only
 /// errors unless its log level is raised in the environment (its warning
 /// that no config file exists is noise: its defaults are what we use).
-pub fn node(name: &str) -> Result<Node<Ipc>, IpcError> {
+///
+/// Before anything is opened, the resources of dead nodes (a driver or
+/// engine killed with SIGKILL) are removed, so that they cannot break this
+/// run.
+pub fn node(name: &str, config_file: Option<&std::path::Path>) -> Result<Node<Ipc>, IpcError> {
     set_log_level_from_env_or(LogLevel::Error);
     let node_name = NodeName::new(name).map_err(ipc_err("node name"))?;
-    NodeBuilder::new()
-        .name(&node_name)
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<Ipc>()
-        .map_err(ipc_err("cannot create the iceoryx2 node"))
+    let builder = NodeBuilder::new().name(&node_name).signal_handling_mode(SignalHandlingMode::Disabled);
+    let builder = match config_file {
+        Some(path) => {
+            let what = || format!("--iceoryx2-config {}", path.display());
+            let file = FilePath::new(path.as_os_str().as_encoded_bytes())
+                .map_err(|e| IpcError(format!("{}: not a usable path ({e:?})", what())))?;
+            let config = Config::from_file(&file).map_err(|e| {
+                IpcError(format!("{}: cannot be read as an iceoryx2 config ({e:?}); fix or remove it", what()))
+            })?;
+            builder.config(&config)
+        }
+        None => builder,
+    };
+    let node = builder.create::<Ipc>().map_err(ipc_err("cannot create the iceoryx2 node"))?;
+    remove_dead_nodes(&node);
+    Ok(node)
+}
+
+/// Remove what dead nodes left behind: their ports stay registered in the
+/// services (a dead engine's publisher would take `engine/tick`'s one slot)
+/// and their service files and segments stay on disk. A node counts as dead
+/// only when iceoryx2 finds its process gone (its monitor is free), so a
+/// live peer's node is never touched; one another process is cleaning up
+/// is waited for a little, then left to it.
+fn remove_dead_nodes(node: &Node<Ipc>) {
+    let (mut removed, mut failed) = (0, vec![]);
+    let listed = Node::<Ipc>::list(node.config(), |state| {
+        if let NodeState::Dead(dead) = state {
+            let who = describe_node("dead ", dead.id(), dead.details());
+            match dead.blocking_remove_stale_resources(Duration::from_millis(200)) {
+                Ok(()) => removed += 1,
+                Err(e) => failed.push(format!("{who}: {e:?}")),
+            }
+        }
+        CallbackProgression::Continue
+    });
+    if removed > 0 {
+        eprintln!(
+            "ipc: removed what {removed} dead iceoryx2 node(s) left behind (a process killed without cleaning up)"
+        );
+    }
+    if let Some(first) = failed.first() {
+        eprintln!(
+            "ipc: {} dead iceoryx2 node(s) could not be cleaned up (the first: {first}); once no iceoryx2 \
+             process runs, `rm -rf /tmp/iceoryx2 /dev/shm/iox2_*` removes what they left (default paths)",
+            failed.len()
+        );
+    }
+    if let Err(e) = listed {
+        eprintln!("ipc: cannot list the iceoryx2 nodes to remove dead ones: {e:?}");
+    }
 }
 
 /// How a service is created or opened: both sides use these settings, so

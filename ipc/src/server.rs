@@ -41,6 +41,8 @@ pub struct ServeOptions {
     pub silent_after_periods: u32,
     /// Return once the engine says it has finished.
     pub exit_when_engine_finishes: bool,
+    /// An iceoryx2 config file (root path, prefix) instead of iceoryx2's lookup.
+    pub iceoryx2_config: Option<std::path::PathBuf>,
 }
 
 impl ServeOptions {
@@ -53,6 +55,7 @@ impl ServeOptions {
             devices: vec![],
             silent_after_periods: 5,
             exit_when_engine_finishes: true,
+            iceoryx2_config: None,
         }
     }
 }
@@ -582,7 +585,7 @@ pub fn serve(
     say: &mut dyn FnMut(&str),
 ) -> Result<ServeEnd, IpcError> {
     crate::check_rig_name(&o.rig).map_err(IpcError)?;
-    let node = crate::node(&format!("sonotree-driver-{}", o.rig))?;
+    let node = crate::node(&format!("sonotree-driver-{}", o.rig), o.iceoryx2_config.as_deref())?;
     let mut ports = Ports::create(&node, backend, o)?;
     ports.publish(backend, true)?;
     let mut follow = Follow { run_id: None, last_tick: None, ignoring: None, watchdog: o.watchdog };

@@ -44,7 +44,7 @@ impl Beacon {
         let stop = Arc::new(AtomicBool::new(false));
         let (rig, halt) = (rig.to_string(), stop.clone());
         let thread = std::thread::spawn(move || {
-            let node = crate::node(&format!("beacon-{rig}")).expect("node");
+            let node = crate::node(&format!("beacon-{rig}"), None).expect("node");
             let (mut arms, mut probes, mut forces) = (vec![], vec![], vec![]);
             for i in infos {
                 match i {
@@ -90,7 +90,7 @@ fn connect(rig: &str, required: &[&str]) -> IpcDrivers {
 #[test]
 fn malformed_sensor_messages_are_rejected_and_repeated_garbage_fails_the_device() {
     let rig = rig_name("force");
-    let node = crate::node("fake-force").expect("node");
+    let node = crate::node("fake-force", None).expect("node");
     let info = SensorInfo { version: PROTOCOL_VERSION, stepped: 0, rate_hz: 100.0, silent_after_s: 5.0 };
     let _beacon = Beacon::start(&rig, vec![AnyInfo::Force(info)]);
     let wrenches = publisher::<WrenchMsg>(&node, &rig, stream::WRENCH, Qos::Reading, BOUND).expect("publisher");
@@ -172,7 +172,7 @@ fn frame_header(width_px: u32, height_px: u32, channels: u32, seq: u64) -> Frame
 #[test]
 fn frames_of_impossible_size_and_arm_poses_that_are_not_poses_are_rejected() {
     let rig = rig_name("probe");
-    let node = crate::node("fake-probe").expect("node");
+    let node = crate::node("fake-probe", None).expect("node");
     let probe_info = ProbeInfo {
         version: PROTOCOL_VERSION,
         width_px: 64,
@@ -258,7 +258,7 @@ fn an_arm_that_never_acknowledges_is_dead_within_the_reply_timeout() {
     let info = arm_info(1);
     let _beacon = Beacon::start(&rig, vec![AnyInfo::Arm(info)]);
     let mut d = connect(&rig, &["arm"]);
-    let node = crate::node("deaf-listener").expect("node");
+    let node = crate::node("deaf-listener", None).expect("node");
     let commands = subscriber::<ArmCommand>(&node, &rig, stream::ARM_COMMAND, Qos::EngineOnly).expect("subscriber");
     let arm = d.arm().expect("arm");
     let still = Twist { linear: Vector3::zeros(), angular: Vector3::zeros() };
@@ -284,7 +284,7 @@ fn a_forged_acknowledgement_is_ignored() {
     let rig = rig_name("forged");
     let _beacon = Beacon::start(&rig, vec![AnyInfo::Arm(arm_info(1))]);
     let mut d = connect(&rig, &["arm"]);
-    let node = crate::node("forger").expect("node");
+    let node = crate::node("forger", None).expect("node");
     let acks = publisher::<CommandAck>(&node, &rig, stream::ARM_ACK, Qos::Queue, BOUND).expect("publisher");
     for run_id in [0, 1, 0xdead_beef] {
         for seq in 1..=4 {
@@ -312,7 +312,7 @@ fn a_forged_acknowledgement_is_ignored() {
 #[test]
 fn a_pre_created_service_with_eight_publishers_is_refused() {
     let rig = rig_name("squat8");
-    let node = crate::node("squatter").expect("node");
+    let node = crate::node("squatter", None).expect("node");
     let name = ServiceName::new(&crate::service_name(&rig, stream::ARM_COMMAND)).expect("name");
     let _squat = node
         .service_builder(&name)
@@ -339,7 +339,7 @@ fn a_pre_created_service_with_eight_publishers_is_refused() {
 #[test]
 fn a_squatting_subscriber_without_safe_overflow_does_not_freeze_the_engine() {
     let rig = rig_name("squatsub");
-    let node = crate::node("squatter").expect("node");
+    let node = crate::node("squatter", None).expect("node");
     let name = ServiceName::new(&crate::service_name(&rig, stream::ENGINE_TICK)).expect("name");
     let service = node
         .service_builder(&name)
@@ -370,7 +370,7 @@ fn a_squatting_subscriber_without_safe_overflow_does_not_freeze_the_engine() {
 #[test]
 fn a_reading_stamped_in_the_future_is_refused_and_the_stream_goes_silent() {
     let rig = rig_name("future");
-    let node = crate::node("fake-future").expect("node");
+    let node = crate::node("fake-future", None).expect("node");
     let info = SensorInfo { version: PROTOCOL_VERSION, stepped: 0, rate_hz: 100.0, silent_after_s: 0.05 };
     let _beacon = Beacon::start(&rig, vec![AnyInfo::Force(info)]);
     let wrenches = publisher::<WrenchMsg>(&node, &rig, stream::WRENCH, Qos::Reading, BOUND).expect("publisher");
@@ -441,7 +441,7 @@ fn a_rig_mixing_stepped_and_free_running_drivers_is_refused() {
 #[test]
 fn a_reading_beyond_any_sensor_range_is_refused_at_once() {
     let rig = rig_name("range");
-    let node = crate::node("fake-range").expect("node");
+    let node = crate::node("fake-range", None).expect("node");
     let info = SensorInfo { version: PROTOCOL_VERSION, stepped: 0, rate_hz: 100.0, silent_after_s: 5.0 };
     let _beacon = Beacon::start(&rig, vec![AnyInfo::Force(info)]);
     let wrenches = publisher::<WrenchMsg>(&node, &rig, stream::WRENCH, Qos::Reading, BOUND).expect("publisher");
@@ -465,7 +465,7 @@ fn a_reading_beyond_any_sensor_range_is_refused_at_once() {
 #[test]
 fn a_high_rejection_rate_makes_the_device_garbled() {
     let rig = rig_name("rate");
-    let node = crate::node("fake-rate").expect("node");
+    let node = crate::node("fake-rate", None).expect("node");
     let info = SensorInfo { version: PROTOCOL_VERSION, stepped: 0, rate_hz: 100.0, silent_after_s: 5.0 };
     let _beacon = Beacon::start(&rig, vec![AnyInfo::Force(info)]);
     let wrenches = publisher::<WrenchMsg>(&node, &rig, stream::WRENCH, Qos::Reading, BOUND).expect("publisher");
