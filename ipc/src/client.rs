@@ -1249,8 +1249,13 @@ impl IpcDrivers {
         }
     }
 
-    /// Take in everything the drivers published.
+    /// Take in everything the drivers published; nothing once the link is
+    /// dead (every reading is Silent then, and a dead driver's last messages
+    /// would only count as rejected against the engine's clock).
     fn drain(&mut self) {
+        if self.link.dead.is_some() {
+            return;
+        }
         if let Some(a) = &mut self.arm {
             a.drain();
         }

@@ -197,9 +197,13 @@ fn remove_dead_nodes(node: &Node<Ipc>) {
     let listed = Node::<Ipc>::list(node.config(), |state| {
         if let NodeState::Dead(dead) = state {
             let who = describe_node("dead ", dead.id(), dead.details());
+            // A dead node whose details are gone is one iceoryx2 half removed
+            // already and cannot finish (InternalError): not worth a line a run.
+            let known = dead.details().is_some();
             match dead.blocking_remove_stale_resources(Duration::from_millis(200)) {
                 Ok(()) => removed += 1,
-                Err(e) => failed.push(format!("{who}: {e:?}")),
+                Err(e) if known => failed.push(format!("{who}: {e:?}")),
+                Err(_) => {}
             }
         }
         CallbackProgression::Continue
