@@ -100,7 +100,7 @@ pub fn sim(a: &SimArgs) -> u8 {
     let served: Vec<&str> =
         world.capabilities().into_iter().filter(|c| a.devices.is_empty() || a.devices.iter().any(|d| d == c)).collect();
     eprintln!(
-        "serving rig '{}' ({}) from scenario {} (seed {}), {}; waiting for an engine",
+        "serving rig '{}' ({}) from scenario {} (seed {}), {}",
         a.rig,
         served.join(", "),
         a.scenario,

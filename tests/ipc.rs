@@ -329,7 +329,7 @@ fn sigterm_to_the_driver_holds_the_arm_and_exits_cleanly() {
     for signal in ["TERM", "HUP"] {
         let rig = rig(&format!("sig{signal}"));
         let mut d = driver(&rig, &format!("sig{signal}"));
-        assert!(d.says("waiting for an engine", Duration::from_secs(20)), "{}", d.stderr());
+        assert!(d.says("ready, waiting for an engine", Duration::from_secs(20)), "{}", d.stderr());
         let sent = Command::new("kill").args([&format!("-{signal}"), &d.child.id().to_string()]).status();
         assert!(sent.expect("kill runs").success());
         assert_eq!(d.wait(Duration::from_secs(10)), Some(0), "SIG{signal}: {}", d.stderr());
@@ -359,7 +359,7 @@ fn killing_and_restarting_either_side_five_times_on_one_rig_leaves_every_run_wor
     for round in 0..5 {
         let how = if round % 2 == 0 { "KILL" } else { "TERM" };
         let idle = driver(&rig, &format!("restart{round}.idle"));
-        assert!(idle.says("waiting for an engine", Duration::from_secs(20)), "{}", idle.stderr());
+        assert!(idle.says("ready, waiting for an engine", Duration::from_secs(20)), "{}", idle.stderr());
         signal(&idle, how);
         drop(idle);
         let mut d = driver(&rig, &format!("restart{round}"));

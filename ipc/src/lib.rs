@@ -359,6 +359,13 @@ fn open_err(name: &str) -> impl FnOnce(PublishSubscribeOpenOrCreateError) -> Ipc
         ) {
             ": it was created with other settings than the protocol's, by a process that is not a sonotree \
              driver or engine; stop that process (or use another --rig)"
+        } else if matches!(
+            e,
+            PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(PublishSubscribeOpenError::HangsInCreation)
+        ) {
+            ": a process that was creating it was killed midway, and iceoryx2 0.10 keeps such a service half \
+             made until its files are removed. Use another --rig, or, once no iceoryx2 process runs, \
+             `rm -rf /tmp/iceoryx2 /dev/shm/iox2_*` (default paths)"
         } else {
             ""
         };

@@ -588,6 +588,9 @@ pub fn serve(
     let node = crate::node(&format!("sonotree-driver-{}", o.rig), o.iceoryx2_config.as_deref())?;
     let mut ports = Ports::create(&node, backend, o)?;
     ports.publish(backend, true)?;
+    // Only now: a driver stopped before has every service created (one killed
+    // while creating a service leaves it half made, which iceoryx2 0.10 keeps).
+    say("ready, waiting for an engine");
     let mut follow = Follow { run_id: None, last_tick: None, ignoring: None, watchdog: o.watchdog };
     let mut holding = false;
     let mut next_step = Instant::now();
