@@ -1,31 +1,69 @@
 //! `sonotree driver sim` (the simulator as a driver process) and the
 //! engine's connection for `sonotree run --drivers ipc`.
 
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
+use sonotree_engine::units::{Dim, Quantity, parse_quantity};
 use sonotree_ipc::server::ServeEnd;
 use sonotree_ipc::{ClientOptions, IpcDrivers, ServeOptions};
 use sonotree_skills::Rig;
 
 use crate::exit;
+use crate::report::DriverMessages;
 
-pub struct SimArgs<'a> {
-    pub scenario: &'a str,
+#[derive(clap::Args)]
+pub struct SimArgs {
+    /// Scenario to simulate (a name under scenarios/ or a path).
+    #[arg(long)]
+    pub scenario: String,
+    /// Seed of every noise draw (default: the scenario's own).
+    #[arg(long)]
     pub seed: Option<u64>,
-    pub rig: &'a str,
+    /// The rig's name in the service names (sonotree/<rig>/...).
+    #[arg(long, default_value = "local")]
+    pub rig: String,
+    /// Advance on the wall clock instead of the engine's ticks.
+    #[arg(long)]
     pub free_running: bool,
+    /// Serve only these devices (comma-separated: arm, probe, force, fsr, imu); default all.
+    #[arg(long, value_delimiter = ',')]
     pub devices: Vec<String>,
-    pub watchdog_s: f64,
+    /// Hold the arm when no engine tick has come for this long.
+    #[arg(long, default_value = "50 ms")]
+    pub watchdog: String,
+    /// Keep serving after the engine finishes (the next engine continues the same world).
+    #[arg(long)]
     pub keep_serving: bool,
+    /// Declare each stream stale after this many of its periods without a reading (the
+    /// engine refuses a bound above the site's `max_<device>_silence`).
+    #[arg(long, default_value_t = 5, value_name = "PERIODS")]
+    pub silent_after: u32,
+    /// iceoryx2 config file (e.g. a private root path and prefix for this rig); default:
+    /// iceoryx2's lookup, config/iceoryx2.toml in the working directory first.
+    #[arg(long, value_name = "FILE")]
+    pub iceoryx2_config: Option<PathBuf>,
 }
 
 const DEVICES: [&str; 5] = ["arm", "probe", "force", "fsr", "imu"];
 
 /// Serve a scenario's simulated devices until the engine finishes (or Ctrl-C).
 pub fn sim(a: &SimArgs) -> u8 {
-    if let Err(e) = sonotree_ipc::check_rig_name(a.rig) {
+    let watchdog = match parse_quantity(&a.watchdog) {
+        Ok(q) if q.dim == Dim::TIME && q.si > 0.0 => Duration::from_secs_f64(q.si),
+        _ => {
+            eprintln!("--watchdog {}: expected a positive duration with a unit, e.g. 50 ms", a.watchdog);
+            return exit::INVALID;
+        }
+    };
+    if a.silent_after == 0 {
+        eprintln!("--silent-after 0: a stream needs at least one period to be fresh");
+        return exit::INVALID;
+    }
+    if let Err(e) = sonotree_ipc::check_rig_name(&a.rig) {
         eprintln!("--rig: {e}");
         return exit::INVALID;
     }
@@ -33,7 +71,7 @@ pub fn sim(a: &SimArgs) -> u8 {
         eprintln!("--devices: unknown device '{d}'; the devices are {}", DEVICES.join(", "));
         return exit::INVALID;
     }
-    let mut world = match sonotree_drivers::sim::world_from_name(a.scenario, std::path::Path::new("."), a.seed) {
+    let mut world = match sonotree_drivers::sim::world_from_name(&a.scenario, Path::new("."), a.seed) {
         Ok(w) => w,
         Err(d) => {
             eprint!("{d}");
@@ -44,22 +82,25 @@ pub fn sim(a: &SimArgs) -> u8 {
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();
+        // Ctrl-C, SIGTERM and SIGHUP: stop serving, hold the arm, leave iceoryx2 cleanly.
         let _ = ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed));
     }
     let period_s = world.spec().period_s;
     let opts = ServeOptions {
         stepped: !a.free_running,
         period_s,
-        watchdog: Duration::from_secs_f64(a.watchdog_s),
+        watchdog,
         devices: a.devices.clone(),
+        silent_after_periods: a.silent_after,
+        iceoryx2_config: a.iceoryx2_config.clone(),
         exit_when_engine_finishes: !a.keep_serving,
-        ..ServeOptions::new(a.rig)
+        ..ServeOptions::new(&a.rig)
     };
     use sonotree_drivers::Drivers;
     let served: Vec<&str> =
         world.capabilities().into_iter().filter(|c| a.devices.is_empty() || a.devices.iter().any(|d| d == c)).collect();
     eprintln!(
-        "serving rig '{}' ({}) from scenario {} (seed {}), {}; waiting for an engine",
+        "serving rig '{}' ({}) from scenario {} (seed {}), {}",
         a.rig,
         served.join(", "),
         a.scenario,
@@ -72,10 +113,7 @@ pub fn sim(a: &SimArgs) -> u8 {
             eprintln!("driver {}: done after {ticks} engine ticks", a.rig);
             exit::OK
         }
-        Ok(ServeEnd::Stopped) => {
-            eprintln!("driver {}: stopped", a.rig);
-            exit::OK
-        }
+        Ok(ServeEnd::Stopped) => exit::OK,
         Err(e) => {
             eprintln!("driver {}: {e}", a.rig);
             exit::FAILED
@@ -85,10 +123,29 @@ pub fn sim(a: &SimArgs) -> u8 {
 
 /// The rig served by driver processes under `rig`, once the devices the
 /// procedure requires are there; and whether it is stepped (lockstep).
-/// `reply_timeout_s`: how long a driver may take to answer a tick or a command.
-pub fn connect(rig: &str, requires: &[String], reply_timeout_s: f64) -> Result<(Rig, bool), u8> {
+/// `reply_timeout_s`: how long a driver may take to answer a tick or a command;
+/// `limits`: the procedure's effective limits, whose `max_<device>_silence`
+/// bound each driver's declared freshness.
+pub fn connect(
+    rig: &str,
+    requires: &[String],
+    reply_timeout_s: f64,
+    limits: &BTreeMap<String, Quantity>,
+    iceoryx2_config: Option<&Path>,
+) -> Result<(Rig, bool), u8> {
     let required: Vec<&str> = requires.iter().map(String::as_str).collect();
-    let opts = ClientOptions { reply_timeout: Duration::from_secs_f64(reply_timeout_s), ..ClientOptions::new(rig) };
+    let site_silence_s = DEVICES
+        .iter()
+        .filter_map(|d| {
+            limits.get(&format!("max_{d}_silence")).filter(|q| q.dim == Dim::TIME).map(|q| (d.to_string(), q.si))
+        })
+        .collect();
+    let opts = ClientOptions {
+        reply_timeout: Duration::from_secs_f64(reply_timeout_s),
+        site_silence_s,
+        iceoryx2_config: iceoryx2_config.map(Path::to_path_buf),
+        ..ClientOptions::new(rig)
+    };
     let wait = opts.connect_timeout.as_secs();
     eprintln!(
         "connecting to rig '{rig}' over iceoryx2 (waiting up to {wait} s for {})",
@@ -110,6 +167,21 @@ pub fn connect(rig: &str, requires: &[String], reply_timeout_s: f64) -> Result<(
             Err(exit::INVALID)
         }
     }
+}
+
+/// Each device's messages and rejections, for the report (empty for other rigs).
+pub fn messages(rig: &Rig) -> Vec<DriverMessages> {
+    let Some(d) = crate::backend(rig).downcast_ref::<IpcDrivers>() else { return vec![] };
+    d.messages()
+        .into_iter()
+        .map(|m| DriverMessages {
+            device: m.device.to_string(),
+            received: m.received,
+            rejected: m.rejected,
+            recent_rejection_rate: if m.recent == 0 { 0.0 } else { m.recent_rejected as f64 / m.recent as f64 },
+            recent: m.recent,
+        })
+        .collect()
 }
 
 /// After a run over IPC: the messages the engine refused, per device, and

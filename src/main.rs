@@ -150,29 +150,7 @@ enum DriverBackend {
     ///
     /// Example: sonotree driver sim --scenario femoral_volunteer_1 --rig bench1 &
     ///          sonotree run procedures/femoral_doppler_scan.yaml --drivers ipc --rig bench1
-    Sim {
-        /// Scenario to simulate (a name under scenarios/ or a path).
-        #[arg(long)]
-        scenario: String,
-        /// Seed of every noise draw (default: the scenario's own).
-        #[arg(long)]
-        seed: Option<u64>,
-        /// The rig's name in the service names (sonotree/<rig>/...).
-        #[arg(long, default_value = "local")]
-        rig: String,
-        /// Advance on the wall clock instead of the engine's ticks.
-        #[arg(long)]
-        free_running: bool,
-        /// Serve only these devices (comma-separated: arm, probe, force, fsr, imu); default all.
-        #[arg(long, value_delimiter = ',')]
-        devices: Vec<String>,
-        /// Hold the arm when no engine tick has come for this long.
-        #[arg(long, default_value = "50 ms")]
-        watchdog: String,
-        /// Keep serving after the engine finishes (the next engine continues the same world).
-        #[arg(long)]
-        keep_serving: bool,
-    },
+    Sim(driver::SimArgs),
 }
 
 #[derive(Clone, Copy, PartialEq, ValueEnum)]
@@ -192,20 +170,7 @@ fn main() -> ExitCode {
     let code = match cli.command {
         Command::Check { files, site } => check(&files, site.as_deref()),
         Command::Run { file, args } => run(&file, &args),
-        Command::Driver {
-            backend: DriverBackend::Sim { scenario, seed, rig, free_running, devices, watchdog, keep_serving },
-        } => match duration_arg("watchdog", &watchdog) {
-            Ok(watchdog) => driver::sim(&driver::SimArgs {
-                scenario: &scenario,
-                seed,
-                rig: &rig,
-                free_running,
-                devices,
-                watchdog_s: watchdog,
-                keep_serving,
-            }),
-            Err(code) => code,
-        },
+        Command::Driver { backend: DriverBackend::Sim(args) } => driver::sim(&args),
         Command::Inspect { file } => match std::fs::read(&file) {
             Ok(buf) => match mcapfile::inspect(&buf) {
                 Ok(text) => {
@@ -396,6 +361,10 @@ struct RunArgs {
     /// acknowledge a command, within this is taken as dead (its guards fire).
     #[arg(long, default_value = "100 ms")]
     reply_timeout: String,
+    /// With --drivers ipc: iceoryx2 config file (e.g. a private root path and prefix for this
+    /// rig); default: iceoryx2's lookup, config/iceoryx2.toml in the working directory first.
+    #[arg(long, value_name = "FILE")]
+    iceoryx2_config: Option<PathBuf>,
 }
 
 fn parse_overrides(set: &[String]) -> Result<Vec<(String, String)>, u8> {
@@ -517,13 +486,14 @@ fn run(file: &Path, a: &RunArgs) -> u8 {
     }
 }
 
-/// Set by Ctrl-C (SIGINT): the run loop stops the procedure safely.
+/// Set by Ctrl-C (SIGINT), SIGTERM or SIGHUP (what `kill`, `timeout` and
+/// systemd send): the run loop stops the procedure safely.
 static INTERRUPTED: AtomicBool = AtomicBool::new(false);
 
 fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
-    // A first Ctrl-C stops the procedure safely (halt, cleanups, report);
+    // A first signal stops the procedure safely (halt, cleanups, report);
     // a second one quits at once. Without a handler (it cannot be
-    // installed twice) Ctrl-C keeps its default.
+    // installed twice) the signals keep their default.
     let _ = ctrlc::set_handler(|| {
         if INTERRUPTED.swap(true, Ordering::Relaxed) {
             std::process::exit(130);
@@ -537,7 +507,13 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
     let (mut rig, scenario, seed, stepped) = match ipc_rig {
         Some(name) => {
             let reply_timeout = duration_arg("reply-timeout", &a.reply_timeout)?;
-            let (rig, stepped) = driver::connect(name, &procedure.requires, reply_timeout)?;
+            let (rig, stepped) = driver::connect(
+                name,
+                &procedure.requires,
+                reply_timeout,
+                &procedure.limits,
+                a.iceoryx2_config.as_deref(),
+            )?;
             (rig, None, None, stepped)
         }
         None => {
@@ -616,7 +592,9 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
         let stop = if runner.now() >= max_time {
             Some(Outcome::TimedOut)
         } else if INTERRUPTED.load(Ordering::Relaxed) {
-            eprintln!("\ninterrupted: halting the tree and running its cleanups (Ctrl-C again to quit at once)");
+            eprintln!(
+                "\ninterrupted: halting the tree and running its cleanups (Ctrl-C or the signal again to quit at once)"
+            );
             Some(Outcome::Interrupted)
         } else {
             None
@@ -685,6 +663,7 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
         events: runner.events.clone(),
         metrics: metric_values,
         series,
+        driver_messages: driver::messages(&rig),
     };
     // Before the report file, whose failure returns early.
     if let Some(Recording { recorder: Some(r), path, .. }) = rec {

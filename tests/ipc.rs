@@ -246,3 +246,166 @@ fn a_second_engine_on_the_same_rig_is_refused() {
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(text(&o).contains("another engine is already running on rig"), "{}", text(&o));
 }
+
+fn sim_serving(rig: &str, name: &str, devices: &str, free_running: bool) -> Child {
+    let mut args = vec!["driver", "sim", "--scenario", "femoral_volunteer_1", "--rig", rig, "--devices", devices];
+    if free_running {
+        // 50 periods of freshness (the arm: 200 ms, allowed by `LAX_SITE`): on
+        // a loaded 2-core machine the simulator's loop has gaps of tens of ms.
+        args.extend(["--free-running", "--silent-after", "50"]);
+    }
+    Child::start(&args, tmp(&format!("{name}.{devices}.driver.log")))
+}
+
+const FORCE_PROCEDURE: &str = "tests/ipc/python_force.yaml";
+
+/// A site that lets free-running simulators on a busy test machine declare
+/// 200 ms of freshness.
+const LAX_SITE: &str =
+    "site: test\nlimits:\n  max_force: 10 N\n  max_arm_silence: 250 ms\n  max_force_silence: 250 ms\n";
+
+/// A stepped arm beside a free-running force sensor: their stamps are on
+/// two clocks, so the engine refuses the rig at connect (it used to run on
+/// simulated time and take every monotonic force stamp as fresh, even after
+/// the force driver went silent).
+#[test]
+fn a_rig_mixing_stepped_and_free_running_drivers_is_refused_at_connect() {
+    let _pair = one_pair_at_a_time();
+    let rig = rig("mixed");
+    let _arm = sim_serving(&rig, "mixed", "arm", false);
+    let _force = sim_serving(&rig, "mixed", "force", true);
+    let o = sonotree(&["run", FORCE_PROCEDURE, "-q", "--drivers", "ipc", "--rig", &rig]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(
+        text(&o).contains("arm advance on the engine's ticks (stepped) but force on the machine's clock"),
+        "{}",
+        text(&o)
+    );
+}
+
+/// All free-running, one clock: the force driver dying mid-run makes its
+/// stream silent within its freshness bound and the force guard aborts.
+#[test]
+fn a_force_driver_falling_silent_on_a_free_running_rig_ends_in_a_guard_abort() {
+    let _pair = one_pair_at_a_time();
+    let rig = rig("silentforce");
+    let _arm = sim_serving(&rig, "silentforce", "arm", true);
+    let mut force = sim_serving(&rig, "silentforce", "force", true);
+    let report = tmp("silentforce.json");
+    let _ = std::fs::remove_file(&report);
+    let r = report.to_str().expect("utf-8");
+    let site = tmp("lax_site.yaml");
+    std::fs::write(&site, LAX_SITE).expect("site file");
+    let s = site.to_str().expect("utf-8");
+    let mut engine = Child::start(
+        &["run", FORCE_PROCEDURE, "-q", "--drivers", "ipc", "--rig", &rig, "--report", r, "--site", s],
+        tmp("silentforce.engine.log"),
+    );
+    assert!(engine.says("connected", Duration::from_secs(20)), "{}", engine.stderr());
+    std::thread::sleep(Duration::from_millis(1000));
+    force.kill();
+    let code = engine.wait(Duration::from_secs(20));
+    let err = engine.stderr();
+    assert_eq!(code, Some(3), "the force guard stops the run: {err}");
+    let rep: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).expect("report")).expect("json");
+    assert_eq!((&rep["outcome"], &rep["guard"]), (&"aborted".into(), &"contact force limit".into()), "{err}");
+    let why = rep["events"].as_array().and_then(|v| v.iter().find(|e| e["kind"] == "log")).map(|e| &e["text"]);
+    assert!(why.is_some_and(|t| t.as_str().is_some_and(|t| t.contains("force: no new data"))), "{why:?}");
+    // The report says what each driver sent and how much was rejected.
+    let devices: Vec<&str> = rep["driver_messages"]
+        .as_array()
+        .map(|v| v.iter().filter_map(|m| m["device"].as_str()).collect())
+        .unwrap_or_default();
+    assert_eq!(devices, ["arm", "force"], "{}", rep["driver_messages"]);
+    assert!(rep["driver_messages"][1]["received"].as_u64().is_some_and(|n| n > 0), "{}", rep["driver_messages"]);
+}
+
+/// SIGTERM (and SIGHUP) to `driver sim`, as Ctrl-C: it stops serving, holds
+/// the arm, says so and exits 0.
+#[test]
+fn sigterm_to_the_driver_holds_the_arm_and_exits_cleanly() {
+    let _pair = one_pair_at_a_time();
+    for signal in ["TERM", "HUP"] {
+        let rig = rig(&format!("sig{signal}"));
+        let mut d = driver(&rig, &format!("sig{signal}"));
+        assert!(d.says("ready, waiting for an engine", Duration::from_secs(20)), "{}", d.stderr());
+        let sent = Command::new("kill").args([&format!("-{signal}"), &d.child.id().to_string()]).status();
+        assert!(sent.expect("kill runs").success());
+        assert_eq!(d.wait(Duration::from_secs(10)), Some(0), "SIG{signal}: {}", d.stderr());
+        assert!(d.stderr().contains("stopped: the arm holds its position"), "SIG{signal}: {}", d.stderr());
+    }
+}
+
+fn signal(child: &Child, signal: &str) {
+    let sent = Command::new("kill").args([&format!("-{signal}"), &child.child.id().to_string()]).status();
+    assert!(sent.expect("kill runs").success(), "kill -{signal}");
+}
+
+const CONTACT: &str = "procedures/sim_contact_check.yaml";
+
+/// Five rounds on one rig, each: an idle driver stopped (SIGKILL, then
+/// SIGTERM, in turn), a fresh driver, an engine killed mid-run with
+/// SIGKILL, and a second engine that runs to the end against the same
+/// driver. Every run after a kill works: what dead nodes leave behind is
+/// removed before anything is opened, and the driver follows the new engine.
+#[test]
+fn killing_and_restarting_either_side_five_times_on_one_rig_leaves_every_run_working() {
+    let _pair = one_pair_at_a_time();
+    let rig = rig("restart");
+    // A generous reply bound: what is tested is the restarts, not a loaded machine's latency.
+    let run =
+        ["run", CONTACT, "-q", "--set", "hold_for=1s", "--drivers", "ipc", "--rig", &rig, "--reply-timeout", "1 s"];
+    for round in 0..5 {
+        let how = if round % 2 == 0 { "KILL" } else { "TERM" };
+        let idle = driver(&rig, &format!("restart{round}.idle"));
+        assert!(idle.says("ready, waiting for an engine", Duration::from_secs(20)), "{}", idle.stderr());
+        signal(&idle, how);
+        drop(idle);
+        let mut d = driver(&rig, &format!("restart{round}"));
+        let killed = Child::start(&run, tmp(&format!("restart{round}.killed.log")));
+        assert!(killed.says("connected", Duration::from_secs(20)), "round {round}: {}", killed.stderr());
+        std::thread::sleep(Duration::from_millis(300));
+        signal(&killed, "KILL");
+        assert!(d.says("no engine tick for 50 ms", Duration::from_secs(10)), "round {round}: {}", d.stderr());
+        let o = sonotree(&run);
+        assert_eq!(
+            o.status.code(),
+            Some(0),
+            "round {round} (idle driver: SIG{how}): {}\ndriver: {}",
+            text(&o),
+            d.stderr()
+        );
+        assert_eq!(d.wait(Duration::from_secs(10)), Some(0), "round {round}: {}", d.stderr());
+    }
+}
+
+/// A rig on a private iceoryx2 config (its own root path and prefix), given
+/// to both sides with --iceoryx2-config; a config that cannot be read is a
+/// clear error.
+#[test]
+fn a_rig_runs_on_the_iceoryx2_config_given_to_both_sides() {
+    let _pair = one_pair_at_a_time();
+    let dir = tmp("iox2_private");
+    std::fs::create_dir_all(&dir).expect("dir");
+    let config = tmp("iox2_private.toml");
+    let prefix = format!("st{}_", std::process::id());
+    std::fs::write(&config, format!("[global]\nroot-path = \"{}/\"\nprefix = \"{prefix}\"\n", dir.display()))
+        .expect("config");
+    let c = config.to_str().expect("utf-8");
+    let rig = rig("private");
+    let mut d = Child::start(
+        &["driver", "sim", "--scenario", "femoral_volunteer_1", "--rig", &rig, "--iceoryx2-config", c],
+        tmp("private.driver.log"),
+    );
+    let run = ["run", CONTACT, "-q", "--set", "hold_for=1s", "--drivers", "ipc", "--rig", &rig];
+    let o = sonotree(&[&run[..], &["--iceoryx2-config", c, "--reply-timeout", "1 s"]].concat());
+    assert_eq!(o.status.code(), Some(0), "{}\ndriver: {}", text(&o), d.stderr());
+    assert_eq!(d.wait(Duration::from_secs(10)), Some(0), "{}", d.stderr());
+    let files = std::fs::read_dir(&dir).map(|r| r.count()).unwrap_or(0);
+    assert!(files > 0, "iceoryx2 kept its files under the private root path {}", dir.display());
+
+    let o = sonotree(&[&run[..], &["--iceoryx2-config", "tests/ipc/no_such_iceoryx2.toml"]].concat());
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("--iceoryx2-config tests/ipc/no_such_iceoryx2.toml: cannot be read"), "{}", text(&o));
+}

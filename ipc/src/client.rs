@@ -35,6 +35,15 @@ pub struct ClientOptions {
     pub reply_timeout: Duration,
     /// Rejected messages in a row after which a device is `Garbled`.
     pub garbage_limit: u32,
+    /// The share of a device's last 100 messages (once 20 have come) from
+    /// which it is `Garbled`, however the bad ones are spread.
+    pub garbage_rate: f64,
+    /// The site's freshness limit per device (capability name, s): a driver
+    /// may declare a tighter `silent_after_s`, never a looser one, so that
+    /// no driver can turn staleness detection off for itself.
+    pub site_silence_s: Vec<(String, f64)>,
+    /// An iceoryx2 config file (root path, prefix) instead of iceoryx2's lookup.
+    pub iceoryx2_config: Option<std::path::PathBuf>,
 }
 
 impl ClientOptions {
@@ -44,7 +53,14 @@ impl ClientOptions {
             connect_timeout: Duration::from_secs(10),
             reply_timeout: Duration::from_millis(100),
             garbage_limit: 10,
+            garbage_rate: 0.5,
+            site_silence_s: vec![],
+            iceoryx2_config: None,
         }
+    }
+
+    fn site_silence(&self, device: &str) -> Option<f64> {
+        self.site_silence_s.iter().find(|(d, _)| d == device).map(|(_, s)| *s)
     }
 }
 
@@ -71,6 +87,19 @@ pub enum ConnectError {
     EngineRunning {
         rig: String,
     },
+    /// Some devices advance on engine ticks, others on the machine's clock:
+    /// their stamps cannot be compared, so no age would mean anything.
+    MixedClocks {
+        stepped: Vec<&'static str>,
+        free_running: Vec<&'static str>,
+    },
+    /// A driver declares a freshness bound looser than the site allows (or
+    /// the site sets none for it).
+    Freshness {
+        device: &'static str,
+        declared_s: f64,
+        site_s: Option<f64>,
+    },
 }
 
 impl std::fmt::Display for ConnectError {
@@ -90,6 +119,26 @@ impl std::fmt::Display for ConnectError {
                 "another engine is already running on rig '{rig}' (one engine per rig: it steps the world and \
                  commands the arm); stop it or use another --rig"
             ),
+            ConnectError::MixedClocks { stepped, free_running } => write!(
+                f,
+                "{} advance on the engine's ticks (stepped) but {} on the machine's clock (free-running): \
+                 the engine cannot compare their stamps. Run every driver of the rig stepped, or every one \
+                 free-running (`sonotree driver sim --free-running`)",
+                stepped.join(", "),
+                free_running.join(", ")
+            ),
+            ConnectError::Freshness { device, declared_s, site_s: Some(site_s) } => write!(
+                f,
+                "the {device} driver declares readings fresh for {:.0} ms, above the site's limit of {:.0} ms \
+                 (max_{device}_silence in the site file): configure the driver to declare at most that",
+                declared_s * 1e3,
+                site_s * 1e3
+            ),
+            ConnectError::Freshness { device, site_s: None, .. } => write!(
+                f,
+                "the site sets no freshness limit for the {device} driver: add e.g. `max_{device}_silence: \
+                 100 ms` under `limits:` in the site file"
+            ),
             ConnectError::NoAnswer { rig } => {
                 write!(f, "the stepped driver of rig '{rig}' did not answer the engine's first tick")
             }
@@ -105,11 +154,19 @@ impl From<IpcError> for ConnectError {
     }
 }
 
-/// Rejections of one device: counted, the first ones and then every 1000th logged.
+/// Messages in the window a device's rejection rate is taken over.
+const RATE_WINDOW: u32 = 100;
+/// Fewest messages in the window before its rate counts.
+const RATE_MIN_SEEN: u32 = 20;
+
+/// Rejections of one device: counted, the first ones and then every 1000th
+/// logged, in a row and over its last [`RATE_WINDOW`] messages (one bit each).
 #[derive(Debug, Default)]
 struct Rejects {
     in_row: u32,
     total: u64,
+    received: u64,
+    recent: u128,
     last_reason: String,
 }
 
@@ -117,6 +174,7 @@ impl Rejects {
     fn reject(&mut self, device: &str, reason: String) {
         self.in_row = self.in_row.saturating_add(1);
         self.total += 1;
+        self.push(true);
         if self.total <= 5 || self.total.is_multiple_of(1000) {
             eprintln!("ipc: rejected a message from the {device} driver ({} so far): {reason}", self.total);
         }
@@ -125,6 +183,77 @@ impl Rejects {
 
     fn accept(&mut self) {
         self.in_row = 0;
+        self.push(false);
+    }
+
+    fn push(&mut self, rejected: bool) {
+        self.received += 1;
+        self.recent = (self.recent << 1 | rejected as u128) & ((1u128 << RATE_WINDOW) - 1);
+    }
+
+    /// (rejected, messages) in the window.
+    fn recent(&self) -> (u32, u32) {
+        (self.recent.count_ones(), self.received.min(RATE_WINDOW as u64) as u32)
+    }
+
+    /// Garbled: `limit` rejections in a row, or at least `max_rate` of the
+    /// recent messages (9 bad in 10 is never 10 in a row).
+    fn garbled(&self, device: &'static str, limit: u32, max_rate: f64) -> Option<DriverError> {
+        let (bad, seen) = self.recent();
+        let rate_exceeded = seen >= RATE_MIN_SEEN && bad as f64 >= max_rate * seen as f64;
+        (self.in_row >= limit || rate_exceeded).then(|| DriverError::Garbled {
+            device,
+            rejected: self.in_row.max(bad),
+            reason: if self.in_row >= limit {
+                self.last_reason.clone()
+            } else {
+                format!("{bad} of its last {seen} messages rejected, the last: {}", self.last_reason)
+            },
+        })
+    }
+}
+
+/// A value that is no reading: the device reports it at once (the guards
+/// fire), and the message counts as rejected.
+#[derive(Debug, Clone, PartialEq)]
+enum Bad {
+    NonFinite(&'static str),
+    /// Beyond what any sensor of the kind measures (1e30 N m): why.
+    OutOfRange(String),
+}
+
+impl Bad {
+    fn reason(&self) -> String {
+        match self {
+            Bad::NonFinite(what) => format!("{what} is not finite"),
+            Bad::OutOfRange(why) => why.clone(),
+        }
+    }
+}
+
+/// The largest magnitudes a reading may have: far above what a rig
+/// measures, far below what only a broken or hostile driver sends.
+mod range {
+    pub const FORCE_N: f64 = 1e3;
+    pub const TORQUE_NM: f64 = 1e2;
+    /// 16 g.
+    pub const ACCELERATION: f64 = 160.0;
+    /// 2000 deg/s.
+    pub const ANGULAR_RATE: f64 = 35.0;
+    /// Joint positions (rad or m), Jacobian entries (m/rad or 1).
+    pub const JOINT: f64 = 1e2;
+    /// The flange's distance from the base, m.
+    pub const REACH_M: f64 = 10.0;
+}
+
+/// Every value finite and within `limit` of zero, else what is wrong.
+fn check(what: &'static str, values: &[f64], limit: f64, unit: &str) -> Result<(), Bad> {
+    if !finite(values) {
+        return Err(Bad::NonFinite(what));
+    }
+    match values.iter().find(|v| v.abs() > limit) {
+        Some(v) => Err(Bad::OutOfRange(format!("{what} {v:e} {unit} is beyond ±{limit} {unit}"))),
+        None => Ok(()),
     }
 }
 
@@ -134,8 +263,8 @@ struct Latest<T> {
     device: &'static str,
     silent_after_s: f64,
     value: Option<(Stamp, T)>,
-    /// The newest message held a non-finite value (what).
-    non_finite: Option<&'static str>,
+    /// The newest message held a value that is no reading.
+    bad: Option<Bad>,
     /// Driver clock when the stream was opened: before a first reading, its
     /// absence counts from then.
     since_s: f64,
@@ -143,12 +272,12 @@ struct Latest<T> {
 
 impl<T: Clone> Latest<T> {
     fn new(device: &'static str, silent_after_s: f64, link: &LinkState) -> Latest<T> {
-        Latest { device, silent_after_s, value: None, non_finite: None, since_s: link.now_s }
+        Latest { device, silent_after_s, value: None, bad: None, since_s: link.now_s }
     }
 
     fn set(&mut self, stamp: Stamp, v: T) {
         self.value = Some((stamp, v));
-        self.non_finite = None;
+        self.bad = None;
     }
 
     /// As the simulator's own streams answer: the newest reading unless it is
@@ -159,15 +288,16 @@ impl<T: Clone> Latest<T> {
         if link.dead.is_some() {
             return Err(DriverError::Silent { device: self.device, last_s, silent_for_s: age });
         }
-        if rejects.in_row >= link.garbage_limit {
-            return Err(DriverError::Garbled {
-                device: self.device,
-                rejected: rejects.in_row,
-                reason: rejects.last_reason.clone(),
-            });
+        if let Some(e) = rejects.garbled(self.device, link.garbage_limit, link.garbage_rate) {
+            return Err(e);
         }
-        if let Some(what) = self.non_finite {
-            return Err(DriverError::NonFinite { device: self.device, what });
+        match &self.bad {
+            Some(Bad::NonFinite(what)) => return Err(DriverError::NonFinite { device: self.device, what }),
+            Some(Bad::OutOfRange(reason)) => {
+                let (device, rejected, reason) = (self.device, rejects.in_row.max(1), reason.clone());
+                return Err(DriverError::Garbled { device, rejected, reason });
+            }
+            None => {}
         }
         match &self.value {
             Some((s, v)) if age <= self.silent_after_s + 1e-9 => Ok((*s, v.clone())),
@@ -184,8 +314,11 @@ impl<T: Clone> Latest<T> {
 #[derive(Debug, Clone)]
 struct LinkState {
     now_s: f64,
+    /// `now_s` is CLOCK_MONOTONIC (else the stepped driver's clock).
+    free_running: bool,
     dead: Option<String>,
     garbage_limit: u32,
+    garbage_rate: f64,
     reply_timeout: Duration,
 }
 
@@ -201,8 +334,29 @@ fn finite(values: &[f64]) -> bool {
     values.iter().all(|v| v.is_finite())
 }
 
-fn check_stamp(seq: u64, stamp_s: f64) -> Result<Stamp, String> {
-    if stamp_s.is_finite() { Ok(Stamp { t_s: stamp_s, seq }) } else { Err(format!("stamp {stamp_s} s")) }
+/// How far ahead of the engine's clock a stamp may be (rounding, the
+/// moment between a stamp and its receipt): beyond it a reading is refused,
+/// so that a future stamp never counts as fresh.
+const AHEAD_TOLERANCE_S: f64 = 1e-3;
+
+impl LinkState {
+    /// A finite stamp that is not ahead of the engine's clock. Free-running,
+    /// the clock is read again before refusing: the reading may have been
+    /// taken after `now_s` was.
+    fn stamp(&self, seq: u64, stamp_s: f64) -> Result<Stamp, String> {
+        if !stamp_s.is_finite() {
+            return Err(format!("stamp {stamp_s} s"));
+        }
+        let now_s = if self.free_running { crate::monotonic_s().max(self.now_s) } else { self.now_s };
+        if stamp_s > now_s + AHEAD_TOLERANCE_S {
+            return Err(format!(
+                "stamp {stamp_s:.6} s is {:.6} s ahead of the engine's clock ({now_s:.6} s{})",
+                stamp_s - now_s,
+                if self.free_running { ", CLOCK_MONOTONIC" } else { ", the stepped driver's" }
+            ));
+        }
+        Ok(Stamp { t_s: stamp_s, seq })
+    }
 }
 
 /// A pose array as an isometry, bit for bit; None unless finite with a unit quaternion.
@@ -254,6 +408,7 @@ struct ArmLink {
     commands: Publisher<Ipc, ArmCommand, ()>,
     acks: Subscriber<Ipc, CommandAck, ()>,
     next_seq: u64,
+    run_id: u64,
     kinematics: Latest<Kinematics>,
     wrench: Latest<Wrench>,
     rejects: Rejects,
@@ -263,7 +418,13 @@ struct ArmLink {
 const ARM: &str = capability::ARM;
 
 impl ArmLink {
-    fn connect(node: &Node<Ipc>, rig: &str, info: &ArmInfo, link: &LinkState) -> Result<ArmLink, ConnectError> {
+    fn connect(
+        node: &Node<Ipc>,
+        rig: &str,
+        info: &ArmInfo,
+        link: &LinkState,
+        run_id: u64,
+    ) -> Result<ArmLink, ConnectError> {
         let bad = |reason: String| ConnectError::BadInfo { device: ARM, reason };
         check_version(info.version).map_err(bad)?;
         let dof = info.dof as usize;
@@ -290,9 +451,10 @@ impl ArmLink {
             limits,
             t_flange_probe,
             state: subscriber(node, rig, stream::ARM_STATE, Qos::Reading)?,
-            commands: publisher(node, rig, stream::ARM_COMMAND, Qos::EngineOnly)?,
+            commands: publisher(node, rig, stream::ARM_COMMAND, Qos::EngineOnly, link.reply_timeout)?,
             acks: subscriber(node, rig, stream::ARM_ACK, Qos::Queue)?,
             next_seq: 1,
+            run_id,
             kinematics: Latest::new(ARM, info.silent_after_s, link),
             wrench: Latest::new(ARM, info.silent_after_s, link),
             rejects: Rejects::default(),
@@ -301,10 +463,10 @@ impl ArmLink {
     }
 
     fn drain(&mut self) {
-        let dof = self.dof;
+        let (dof, link) = (self.dof, &self.link);
         let (kin, wrench) = (&mut self.kinematics, &mut self.wrench);
         drain(&self.state, ARM, &mut self.rejects, |m, rejects| {
-            if let Err(reason) = accept_arm_state(&m, dof, kin, wrench) {
+            if let Err(reason) = accept_arm_state(&m, dof, link, kin, wrench) {
                 rejects.reject(ARM, reason);
             } else {
                 rejects.accept();
@@ -312,18 +474,21 @@ impl ArmLink {
         });
     }
 
-    /// Publish a command and wait for its acknowledgement.
+    /// Publish a command and wait for its acknowledgement: the one with the
+    /// command's `seq` and this engine's run id (others are not ours).
     fn command(&mut self, mut cmd: ArmCommand) -> Result<(), DriverError> {
         if self.link.dead.is_some() {
-            let (last_s, now) = (self.kinematics.value.as_ref().map_or(0.0, |(s, _)| s.t_s), self.link.now_s);
-            return Err(DriverError::Silent { device: ARM, last_s, silent_for_s: now - last_s });
+            return Err(self.silent());
         }
         cmd.seq = self.next_seq;
+        cmd.run_id = self.run_id;
         self.next_seq += 1;
-        let sent = self.commands.send_copy(cmd);
-        if let Err(e) = sent {
-            eprintln!("ipc: cannot publish an arm command: {e:?}");
-            return Err(DriverError::NotAvailable { device: ARM, what: "the command stream" });
+        if let Err(e) = self.commands.send_copy(cmd) {
+            return Err(self.die(format!(
+                "arm command {} could not be delivered within {} ms ({e:?})",
+                cmd.seq,
+                self.link.reply_timeout.as_millis()
+            )));
         }
         let deadline = Instant::now() + self.link.reply_timeout;
         let mut garbage = Vec::new();
@@ -333,8 +498,9 @@ impl ArmLink {
                     Ok(Some(a)) if a.version != PROTOCOL_VERSION => {
                         garbage.push(format!("acknowledgement of protocol version {}", a.version))
                     }
-                    Ok(Some(a)) if a.command_seq == cmd.seq => return Some(Ok(*a)),
-                    Ok(Some(_)) => {} // an answer to an earlier command that timed out
+                    Ok(Some(a)) if a.command_seq == cmd.seq && a.run_id == cmd.run_id => return Some(Ok(*a)),
+                    // An answer to an earlier command that timed out, or to another engine's.
+                    Ok(Some(_)) => {}
                     Ok(None) => return None,
                     Err(e) => return Some(Err(format!("{e:?}"))),
                 }
@@ -349,18 +515,34 @@ impl ArmLink {
                 eprintln!("ipc: cannot receive acknowledgements: {e}");
                 Err(DriverError::NotAvailable { device: ARM, what: "acknowledgements" })
             }
-            None => {
-                let why = format!(
-                    "the arm did not acknowledge command {} within {} ms",
-                    cmd.seq,
-                    self.link.reply_timeout.as_millis()
-                );
-                eprintln!("ipc: {why}: the arm's driver is taken as dead");
-                self.link.dead = Some(why);
-                let last_s = self.kinematics.value.as_ref().map_or(0.0, |(s, _)| s.t_s);
-                Err(DriverError::Silent { device: ARM, last_s, silent_for_s: self.link.now_s - last_s })
-            }
+            None => Err(self.die(format!(
+                "the arm did not acknowledge command {} within {} ms",
+                cmd.seq,
+                self.link.reply_timeout.as_millis()
+            ))),
         }
+    }
+
+    fn silent(&self) -> DriverError {
+        let last_s = self.kinematics.value.as_ref().map_or(self.kinematics.since_s, |(s, _)| s.t_s);
+        DriverError::Silent { device: ARM, last_s, silent_for_s: self.link.now_s - last_s }
+    }
+
+    /// The arm's driver is dead from now on: say why, and send a HOLD that
+    /// nobody waits for, in case the driver still reads its commands.
+    fn die(&mut self, why: String) -> DriverError {
+        eprintln!("ipc: {why}: the arm's driver is taken as dead; a last HOLD was sent without waiting");
+        self.hold_best_effort();
+        self.link.dead = Some(why);
+        self.silent()
+    }
+
+    fn hold_best_effort(&mut self) {
+        let mut hold = empty_command(command_kind::HOLD);
+        hold.seq = self.next_seq;
+        hold.run_id = self.run_id;
+        self.next_seq += 1;
+        let _ = self.commands.send_copy(hold);
     }
 
     fn kinematics(&self) -> Result<(Stamp, Kinematics), DriverError> {
@@ -371,6 +553,7 @@ impl ArmLink {
 fn accept_arm_state(
     m: &ArmState,
     dof: usize,
+    link: &LinkState,
     kinematics: &mut Latest<Kinematics>,
     wrench: &mut Latest<Wrench>,
 ) -> Result<(), String> {
@@ -378,32 +561,48 @@ fn accept_arm_state(
     if m.dof as usize != dof {
         return Err(format!("arm state with {} joints, the arm has {dof}", m.dof));
     }
-    // Non-finite values make the reading NonFinite (as a device reports
-    // one) and count as rejected; the other half of the message still counts.
-    let mut non_finite = vec![];
+    // A value that is no reading makes the device report it at once and
+    // counts as rejected; the other half of the message still counts.
+    let mut bad = vec![];
     if m.joints_valid != 0 {
-        let stamp = check_stamp(m.joints_seq, m.joints_stamp_s)?;
+        let stamp = link.stamp(m.joints_seq, m.joints_stamp_s)?;
         let q = &m.q[..dof];
         let jac = &m.jacobian[..6 * dof];
-        if !finite(q) || !finite(jac) || !finite(&m.t_base_flange) {
-            kinematics.non_finite = Some("joint positions");
-            non_finite.push("joint positions, Jacobian or t_base_flange");
-        } else {
-            let t_base_flange = pose(&m.t_base_flange).ok_or("t_base_flange: the rotation is not a unit quaternion")?;
-            let jacobian = Matrix6xX::from_column_slice(jac);
-            kinematics.set(stamp, Kinematics { q: q.to_vec(), t_base_flange, jacobian });
+        let checked = check("joint positions", q, range::JOINT, "rad")
+            .and_then(|_| check("Jacobian", jac, range::JOINT, ""))
+            .and_then(|_| check("t_base_flange", &m.t_base_flange[..3], range::REACH_M, "m"))
+            // The rotation: finite here; `pose` checks that it is a unit quaternion.
+            .and_then(|_| check("t_base_flange", &m.t_base_flange[3..], f64::INFINITY, ""));
+        match checked {
+            Ok(()) => {
+                let t_base_flange =
+                    pose(&m.t_base_flange).ok_or("t_base_flange: the rotation is not a unit quaternion")?;
+                let jacobian = Matrix6xX::from_column_slice(jac);
+                kinematics.set(stamp, Kinematics { q: q.to_vec(), t_base_flange, jacobian });
+            }
+            Err(b) => {
+                bad.push(b.reason());
+                kinematics.bad = Some(b);
+            }
         }
     }
     if m.wrench_valid != 0 {
-        let stamp = check_stamp(m.wrench_seq, m.wrench_stamp_s)?;
-        if finite(&m.wrench_force) && finite(&m.wrench_torque) {
-            wrench.set(stamp, Wrench { force: Vector3::from(m.wrench_force), torque: Vector3::from(m.wrench_torque) });
-        } else {
-            wrench.non_finite = Some("external wrench");
-            non_finite.push("external wrench");
+        let stamp = link.stamp(m.wrench_seq, m.wrench_stamp_s)?;
+        match wrench_value(&m.wrench_force, &m.wrench_torque, "external wrench") {
+            Ok(w) => wrench.set(stamp, w),
+            Err(b) => {
+                bad.push(b.reason());
+                wrench.bad = Some(b);
+            }
         }
     }
-    if non_finite.is_empty() { Ok(()) } else { Err(format!("{} not finite", non_finite.join(" and "))) }
+    if bad.is_empty() { Ok(()) } else { Err(bad.join("; ")) }
+}
+
+fn wrench_value(force: &[f64; 3], torque: &[f64; 3], what: &'static str) -> Result<Wrench, Bad> {
+    check(what, force, range::FORCE_N, "N")?;
+    check(what, torque, range::TORQUE_NM, "N m")?;
+    Ok(Wrench { force: Vector3::from(*force), torque: Vector3::from(*torque) })
 }
 
 /// The result a driver reported for a command.
@@ -430,6 +629,7 @@ fn empty_command(kind: u32) -> ArmCommand {
         version: PROTOCOL_VERSION,
         kind,
         seq: 0,
+        run_id: 0,
         t_base_probe: [0.0; 7],
         twist: [0.0; 6],
         qd: [0.0; MAX_JOINTS],
@@ -517,10 +717,10 @@ impl FrameStream {
         Ok(FrameStream { sub, channels, pending: None, latest: Latest::new("probe", silent_after_s, link) })
     }
 
-    fn drain(&mut self, g: &ImageGeometry, rejects: &mut Rejects) {
+    fn drain(&mut self, g: &ImageGeometry, link: &LinkState, rejects: &mut Rejects) {
         loop {
             match self.sub.receive() {
-                Ok(Some(s)) => match check_frame(s.user_header(), s.payload().len(), g, self.channels) {
+                Ok(Some(s)) => match check_frame(s.user_header(), s.payload().len(), g, self.channels, link) {
                     Ok(stamp) => {
                         rejects.accept();
                         self.pending = Some((stamp, s));
@@ -552,7 +752,13 @@ impl FrameStream {
 
 /// The stamp of a frame whose header matches the probe's geometry and this
 /// stream's channels, and whose payload has exactly the pixels it says.
-fn check_frame(h: &FrameHeader, len: usize, g: &ImageGeometry, channels: u32) -> Result<Stamp, String> {
+fn check_frame(
+    h: &FrameHeader,
+    len: usize,
+    g: &ImageGeometry,
+    channels: u32,
+    link: &LinkState,
+) -> Result<Stamp, String> {
     check_version(h.version)?;
     if (h.width_px, h.height_px, h.channels) != (g.width_px, g.height_px, channels) {
         return Err(format!(
@@ -564,7 +770,7 @@ fn check_frame(h: &FrameHeader, len: usize, g: &ImageGeometry, channels: u32) ->
     if len != expected {
         return Err(format!("frame of {len} bytes, {expected} expected for its size"));
     }
-    check_stamp(h.seq, h.stamp_s)
+    link.stamp(h.seq, h.stamp_s)
 }
 
 struct ProbeLink {
@@ -619,9 +825,9 @@ impl ProbeLink {
 
     fn drain(&mut self) {
         let g = self.geometry;
-        self.bmode.drain(&g, &mut self.rejects);
+        self.bmode.drain(&g, &self.link, &mut self.rejects);
         for s in [&mut self.doppler, &mut self.xplane].into_iter().flatten() {
-            s.drain(&g, &mut self.rejects);
+            s.drain(&g, &self.link, &mut self.rejects);
         }
     }
 }
@@ -659,8 +865,8 @@ impl Probe for ProbeLink {
     }
 }
 
-/// A message as (stamp, value), or why it is refused; `None` for a non-finite value.
-type Parse<M, T> = fn(&M) -> Result<(Stamp, Option<T>), String>;
+/// A message as (stamp, value or why it is no reading), or why it is refused.
+type Parse<M, T> = fn(&M, &LinkState) -> Result<(Stamp, Result<T, Bad>), String>;
 
 /// An IMU reading: gravity and angular rate in the probe frame.
 type ImuValue = (Vector3<f64>, Vector3<f64>);
@@ -674,7 +880,6 @@ struct SensorLink<M: Copy + std::fmt::Debug + ZeroCopySend + 'static, T> {
     rejects: Rejects,
     link: LinkState,
     parse: Parse<M, T>,
-    what: &'static str,
 }
 
 impl<M: Copy + std::fmt::Debug + ZeroCopySend + 'static, T: Clone> SensorLink<M, T> {
@@ -686,7 +891,6 @@ impl<M: Copy + std::fmt::Debug + ZeroCopySend + 'static, T: Clone> SensorLink<M,
         which: (&str, &str),
         info: &SensorInfo,
         link: &LinkState,
-        what: &'static str,
         parse: Parse<M, T>,
     ) -> Result<SensorLink<M, T>, ConnectError> {
         let bad = |reason: String| ConnectError::BadInfo { device, reason };
@@ -709,20 +913,19 @@ impl<M: Copy + std::fmt::Debug + ZeroCopySend + 'static, T: Clone> SensorLink<M,
             rejects: Rejects::default(),
             link: link.clone(),
             parse,
-            what,
         })
     }
 
     fn drain(&mut self) {
-        let (latest, parse, what, device) = (&mut self.latest, self.parse, self.what, self.device);
-        drain(&self.sub, device, &mut self.rejects, |m, rejects| match parse(&m) {
-            Ok((stamp, Some(v))) => {
+        let (latest, parse, device, link) = (&mut self.latest, self.parse, self.device, &self.link);
+        drain(&self.sub, device, &mut self.rejects, |m, rejects| match parse(&m, link) {
+            Ok((stamp, Ok(v))) => {
                 rejects.accept();
                 latest.set(stamp, v);
             }
-            Ok((_, None)) => {
-                rejects.reject(device, format!("{what} is not finite"));
-                latest.non_finite = Some(what);
+            Ok((_, Err(bad))) => {
+                rejects.reject(device, bad.reason());
+                latest.bad = Some(bad);
             }
             Err(reason) => rejects.reject(device, reason),
         });
@@ -733,23 +936,22 @@ impl<M: Copy + std::fmt::Debug + ZeroCopySend + 'static, T: Clone> SensorLink<M,
     }
 }
 
-fn parse_wrench(m: &WrenchMsg) -> Result<(Stamp, Option<Wrench>), String> {
+fn parse_wrench(m: &WrenchMsg, link: &LinkState) -> Result<(Stamp, Result<Wrench, Bad>), String> {
     check_version(m.version)?;
-    let stamp = check_stamp(m.seq, m.stamp_s)?;
-    let ok = finite(&m.force_n) && finite(&m.torque_nm);
-    Ok((stamp, ok.then(|| Wrench { force: Vector3::from(m.force_n), torque: Vector3::from(m.torque_nm) })))
+    Ok((link.stamp(m.seq, m.stamp_s)?, wrench_value(&m.force_n, &m.torque_nm, "wrench")))
 }
 
-fn parse_fsr(m: &FsrMsg) -> Result<(Stamp, Option<f64>), String> {
+fn parse_fsr(m: &FsrMsg, link: &LinkState) -> Result<(Stamp, Result<f64, Bad>), String> {
     check_version(m.version)?;
-    Ok((check_stamp(m.seq, m.stamp_s)?, m.force_n.is_finite().then_some(m.force_n)))
+    Ok((link.stamp(m.seq, m.stamp_s)?, check("force", &[m.force_n], range::FORCE_N, "N").map(|_| m.force_n)))
 }
 
-fn parse_imu(m: &ImuMsg) -> Result<(Stamp, Option<ImuValue>), String> {
+fn parse_imu(m: &ImuMsg, link: &LinkState) -> Result<(Stamp, Result<ImuValue, Bad>), String> {
     check_version(m.version)?;
-    let stamp = check_stamp(m.seq, m.stamp_s)?;
-    let ok = finite(&m.gravity_probe) && finite(&m.angular_rate_probe);
-    Ok((stamp, ok.then(|| (Vector3::from(m.gravity_probe), Vector3::from(m.angular_rate_probe)))))
+    let value = check("gravity", &m.gravity_probe, range::ACCELERATION, "m/s^2")
+        .and_then(|_| check("angular rate", &m.angular_rate_probe, range::ANGULAR_RATE, "rad/s"))
+        .map(|_| (Vector3::from(m.gravity_probe), Vector3::from(m.angular_rate_probe)));
+    Ok((link.stamp(m.seq, m.stamp_s)?, value))
 }
 
 type ForceLink = SensorLink<WrenchMsg, Wrench>;
@@ -821,6 +1023,18 @@ impl Stepped for SensorInfo {
     }
 }
 
+/// One device's messages over a run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DeviceMessages {
+    pub device: &'static str,
+    pub received: u64,
+    pub rejected: u64,
+    /// Rejected among the `recent` last messages (the window of the
+    /// rejection-rate check).
+    pub recent_rejected: u32,
+    pub recent: u32,
+}
+
 /// A rig served by driver processes over iceoryx2.
 pub struct IpcDrivers {
     _node: Node<Ipc>,
@@ -830,6 +1044,8 @@ pub struct IpcDrivers {
     step_done: Option<Subscriber<Ipc, StepDone, ()>>,
     tick: u64,
     engine_t_s: f64,
+    /// Carried by every tick and command: drivers follow one engine.
+    run_id: u64,
     link: LinkState,
     arm: Option<ArmLink>,
     probe: Option<ProbeLink>,
@@ -845,7 +1061,7 @@ impl IpcDrivers {
     pub fn connect(opts: ClientOptions, required: &[&str]) -> Result<IpcDrivers, ConnectError> {
         crate::check_rig_name(&opts.rig).map_err(|e| ConnectError::Ipc(IpcError(e)))?;
         let rig = opts.rig.clone();
-        let node = crate::node(&format!("sonotree-engine-{rig}"))?;
+        let node = crate::node(&format!("sonotree-engine-{rig}"), opts.iceoryx2_config.as_deref())?;
         let infos = Infos {
             arm: subscriber(&node, &rig, stream::ARM_INFO, Qos::Info)?,
             probe: subscriber(&node, &rig, stream::PROBE_INFO, Qos::Info)?,
@@ -887,17 +1103,40 @@ impl IpcDrivers {
             let missing = required.iter().filter(|r| !have.contains(r)).map(|r| intern(r)).collect();
             return Err(ConnectError::Missing { rig, missing, present: have });
         }
-        let stepped = arm.is_some_and(|i| i.stepped())
-            || probe.is_some_and(|i| i.stepped())
-            || [force, fsr, imu].iter().flatten().any(Stepped::stepped);
+        let clocks: Vec<(&'static str, bool, f64)> = [
+            arm.map(|i| (capability::ARM, i.stepped(), i.silent_after_s)),
+            probe.map(|i| (capability::PROBE, i.stepped(), i.silent_after_s)),
+            force.map(|i| (capability::FORCE, i.stepped(), i.silent_after_s)),
+            fsr.map(|i| (capability::FSR, i.stepped(), i.silent_after_s)),
+            imu.map(|i| (capability::IMU, i.stepped(), i.silent_after_s)),
+        ]
+        .into_iter()
+        .flatten()
+        .collect();
+        let on = |s: bool| clocks.iter().filter(|c| c.1 == s).map(|c| c.0).collect::<Vec<_>>();
+        let (stepped_devices, free_running) = (on(true), on(false));
+        if !stepped_devices.is_empty() && !free_running.is_empty() {
+            return Err(ConnectError::MixedClocks { stepped: stepped_devices, free_running });
+        }
+        let stepped = !stepped_devices.is_empty();
+        // Unusable bounds (not positive, not finite) are each link's to refuse.
+        for &(device, _, declared_s) in &clocks {
+            let site_s = opts.site_silence(device);
+            if declared_s.is_finite() && declared_s > 0.0 && !site_s.is_some_and(|s| declared_s <= s) {
+                return Err(ConnectError::Freshness { device, declared_s, site_s });
+            }
+        }
+        let run_id = new_run_id();
         let link = LinkState {
             now_s: if stepped { 0.0 } else { crate::monotonic_s() },
+            free_running: !stepped,
             dead: None,
             garbage_limit: opts.garbage_limit,
+            garbage_rate: opts.garbage_rate,
             reply_timeout: opts.reply_timeout,
         };
         // First: the one place a second engine on this rig is refused.
-        let ticks = publisher(&node, &rig, stream::ENGINE_TICK, Qos::EngineOnly).map_err(|e| {
+        let ticks = publisher(&node, &rig, stream::ENGINE_TICK, Qos::EngineOnly, opts.reply_timeout).map_err(|e| {
             if e.0.contains("ExceedsMaxSupportedPublishers") {
                 ConnectError::EngineRunning { rig: rig.clone() }
             } else {
@@ -905,16 +1144,14 @@ impl IpcDrivers {
             }
         })?;
         let force_link = force
-            .map(|i| ForceLink::connect(&node, &rig, "force", stream::WRENCH, &i, &link, "wrench", parse_wrench))
+            .map(|i| ForceLink::connect(&node, &rig, "force", stream::WRENCH, &i, &link, parse_wrench))
             .transpose()?;
-        let fsr_link = fsr
-            .map(|i| FsrLink::connect(&node, &rig, "fsr", stream::FSR, &i, &link, "force", parse_fsr))
-            .transpose()?;
-        let imu_link = imu
-            .map(|i| ImuLink::connect(&node, &rig, "imu", stream::IMU, &i, &link, "reading", parse_imu))
-            .transpose()?;
+        let fsr_link =
+            fsr.map(|i| FsrLink::connect(&node, &rig, "fsr", stream::FSR, &i, &link, parse_fsr)).transpose()?;
+        let imu_link =
+            imu.map(|i| ImuLink::connect(&node, &rig, "imu", stream::IMU, &i, &link, parse_imu)).transpose()?;
         let mut rig_drivers = IpcDrivers {
-            arm: arm.map(|i| ArmLink::connect(&node, &rig, &i, &link)).transpose()?,
+            arm: arm.map(|i| ArmLink::connect(&node, &rig, &i, &link, run_id)).transpose()?,
             probe: probe.map(|i| ProbeLink::connect(&node, &rig, &i, &link)).transpose()?,
             force: force_link,
             fsr: fsr_link,
@@ -923,18 +1160,22 @@ impl IpcDrivers {
             step_done: if stepped { Some(subscriber(&node, &rig, stream::STEP_DONE, Qos::Queue)?) } else { None },
             tick: 0,
             engine_t_s: 0.0,
+            run_id,
             link,
             _node: node,
             opts,
         };
-        if stepped {
-            // The sync tick (dt 0): the driver publishes its current instant again,
-            // now that every subscriber exists, and answers.
-            if !rig_drivers.exchange(SYNC_TICK, 0.0) {
-                return Err(ConnectError::NoAnswer { rig: rig_drivers.opts.rig.clone() });
-            }
+        // The sync tick (dt 0): the drivers learn this engine's run id before
+        // its first command; a stepped one publishes its current instant
+        // again, now that every subscriber exists, and answers.
+        if let Err(why) = rig_drivers.exchange(SYNC_TICK, 0.0) {
+            eprintln!("ipc: {why}");
+            return Err(ConnectError::NoAnswer { rig: rig_drivers.opts.rig.clone() });
         }
-        rig_drivers.drain();
+        rig_drivers.share_link();
+        if stepped {
+            rig_drivers.drain();
+        }
         Ok(rig_drivers)
     }
 
@@ -950,39 +1191,46 @@ impl IpcDrivers {
 
     /// Messages rejected so far, per device.
     pub fn rejected(&self) -> Vec<(&'static str, u64)> {
-        let mut v = vec![];
-        if let Some(a) = &self.arm {
-            v.push((ARM, a.rejects.total));
-        }
-        if let Some(p) = &self.probe {
-            v.push(("probe", p.rejects.total));
-        }
-        for (d, r) in [
-            self.force.as_ref().map(|s| (s.device, s.rejects.total)),
-            self.fsr.as_ref().map(|s| (s.device, s.rejects.total)),
-            self.imu.as_ref().map(|s| (s.device, s.rejects.total)),
-        ]
-        .into_iter()
-        .flatten()
-        {
-            v.push((d, r));
-        }
-        v
+        self.messages().iter().map(|m| (m.device, m.rejected)).collect()
     }
 
-    /// Publish a tick and, in lockstep, wait for the driver's answer to it.
-    /// False when a stepped driver did not answer in time.
-    fn exchange(&mut self, tick: u64, dt_s: f64) -> bool {
-        let msg = EngineTick { version: PROTOCOL_VERSION, finished: 0, tick, t_s: self.engine_t_s, dt_s };
+    /// What each device's driver sent and how much of it was refused.
+    pub fn messages(&self) -> Vec<DeviceMessages> {
+        let force = self.force.as_ref().map(|s| (s.device, &s.rejects));
+        let fsr = self.fsr.as_ref().map(|s| (s.device, &s.rejects));
+        let imu = self.imu.as_ref().map(|s| (s.device, &s.rejects));
+        let arm = self.arm.as_ref().map(|a| (ARM, &a.rejects));
+        let probe = self.probe.as_ref().map(|p| ("probe", &p.rejects));
+        [arm, probe, force, fsr, imu]
+            .into_iter()
+            .flatten()
+            .map(|(device, r)| {
+                let (recent_rejected, recent) = r.recent();
+                DeviceMessages { device, received: r.received, rejected: r.total, recent_rejected, recent }
+            })
+            .collect()
+    }
+
+    /// Publish a tick and, in lockstep, wait for the driver's answer to it;
+    /// why not, when the tick could not be delivered or was not answered.
+    fn exchange(&mut self, tick: u64, dt_s: f64) -> Result<(), String> {
+        let run_id = self.run_id;
+        let msg = EngineTick { version: PROTOCOL_VERSION, finished: 0, tick, t_s: self.engine_t_s, dt_s, run_id };
+        let bound_ms = self.opts.reply_timeout.as_millis();
         if let Err(e) = self.ticks.send_copy(msg) {
-            eprintln!("ipc: cannot publish the engine tick: {e:?}");
+            return Err(format!(
+                "engine tick {tick} could not be delivered to every subscriber of engine/tick within {bound_ms} ms \
+                 ({e:?})"
+            ));
         }
-        let Some(sub) = &self.step_done else { return true };
+        let Some(sub) = &self.step_done else { return Ok(()) };
         let deadline = Instant::now() + self.opts.reply_timeout;
         let answer = poll_until(deadline, || {
             loop {
                 match sub.receive() {
-                    Ok(Some(d)) if d.version == PROTOCOL_VERSION && d.tick == tick => return Some(Some(d.t_s)),
+                    Ok(Some(d)) if d.version == PROTOCOL_VERSION && d.tick == tick && d.run_id == run_id => {
+                        return Some(Some(d.t_s));
+                    }
                     Ok(Some(_)) => {}
                     Ok(None) => return None,
                     Err(_) => return Some(None),
@@ -992,14 +1240,22 @@ impl IpcDrivers {
         match answer.flatten() {
             Some(t_s) if t_s.is_finite() => {
                 self.link.now_s = t_s;
-                true
+                Ok(())
             }
-            _ => false,
+            _ => Err(format!(
+                "the stepped driver of rig '{}' did not answer tick {tick} within {bound_ms} ms",
+                self.opts.rig
+            )),
         }
     }
 
-    /// Take in everything the drivers published.
+    /// Take in everything the drivers published; nothing once the link is
+    /// dead (every reading is Silent then, and a dead driver's last messages
+    /// would only count as rejected against the engine's clock).
     fn drain(&mut self) {
+        if self.link.dead.is_some() {
+            return;
+        }
         if let Some(a) = &mut self.arm {
             a.drain();
         }
@@ -1022,7 +1278,6 @@ impl IpcDrivers {
     fn share_link(&mut self) {
         if self.step_done.is_none() {
             self.link.now_s = crate::monotonic_s();
-            self.drain();
         }
         let link = &self.link;
         if let Some(a) = &mut self.arm {
@@ -1042,17 +1297,30 @@ impl IpcDrivers {
         {
             *l = link.clone();
         }
+        if self.step_done.is_none() {
+            self.drain();
+        }
     }
 }
 
 /// The tick number of the sync exchange at connect.
 const SYNC_TICK: u64 = u64::MAX;
 
+/// A random, non-zero run id (std's hasher keys are random per process;
+/// the pid and the clock tell two engines of one process apart).
+fn new_run_id() -> u64 {
+    use std::hash::{BuildHasher, Hasher};
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    h.write_u32(std::process::id());
+    h.write_u64(crate::monotonic_s().to_bits());
+    h.finish().max(1)
+}
+
 impl Drop for IpcDrivers {
     /// Tell the drivers the engine has finished (a stepped simulator exits then).
     fn drop(&mut self) {
-        let msg =
-            EngineTick { version: PROTOCOL_VERSION, finished: 1, tick: self.tick, t_s: self.engine_t_s, dt_s: 0.0 };
+        let (tick, t_s, run_id) = (self.tick, self.engine_t_s, self.run_id);
+        let msg = EngineTick { version: PROTOCOL_VERSION, finished: 1, tick, t_s, dt_s: 0.0, run_id };
         let _ = self.ticks.send_copy(msg);
     }
 }
@@ -1061,26 +1329,25 @@ impl Drivers for IpcDrivers {
     fn step(&mut self, dt: f64) {
         self.tick += 1;
         self.engine_t_s += dt;
-        let alive = self.link.dead.is_none();
-        if !self.exchange(self.tick, dt) && alive {
-            let why = format!(
-                "the stepped driver of rig '{}' did not answer tick {} within {} ms",
-                self.opts.rig,
-                self.tick,
-                self.opts.reply_timeout.as_millis()
-            );
-            eprintln!("ipc: {why}: its devices are taken as dead");
+        if let Err(why) = self.exchange(self.tick, dt)
+            && self.link.dead.is_none()
+        {
+            eprintln!("ipc: {why}: the rig's devices are taken as dead");
+            if let Some(a) = &mut self.arm {
+                a.hold_best_effort();
+            }
             self.link.dead = Some(why);
         }
         if self.link.dead.is_some() && self.step_done.is_some() {
             // The world's clock has stopped with its driver: go on in engine time.
             self.link.now_s += dt;
         }
+        // Free-running, share_link takes in what arrived; stepped, the links
+        // get the new instant first, so they judge its stamps against it.
+        self.share_link();
         if self.step_done.is_some() {
             self.drain();
         }
-        // Free-running, share_link takes in what arrived.
-        self.share_link();
     }
 
     fn time_s(&self) -> f64 {

@@ -45,19 +45,33 @@
 //! `CLOCK_MONOTONIC` in seconds (Python's `time.monotonic()`), and the engine
 //! ticks on the same clock.
 //!
+//! One clock per rig: a rig that mixes stepped and free-running drivers is
+//! refused at connect, and a reading stamped ahead of the engine's clock is
+//! rejected, so no age is negative (beyond 1 ms of rounding).
+//!
 //! Liveness, engine side: a stepped driver that does not answer a tick, or an
 //! arm that does not acknowledge a command, within [`ClientOptions::reply_timeout`]
 //! (default 100 ms) is dead from then on: every reading of its devices is
 //! `DriverError::Silent`, so the `drivers_alive` guard fires on the next
-//! tick. A free-running stream is stale once its newest reading is older than
-//! its `silent_after_s` (the driver declares it in its info; the simulator
-//! uses 5 periods). Liveness, driver side: a driver that hears no
-//! `EngineTick` for its watchdog time (the simulator: 50 ms) holds the arm.
+//! tick, and the arm gets one HOLD nobody waits for. A tick or command that
+//! cannot be delivered within the same bound is a dead link too. A
+//! free-running stream is stale once its newest reading is older than its
+//! `silent_after_s`, which the driver declares in its info and the site
+//! bounds ([`ClientOptions::site_silence_s`]). Liveness, driver side: a
+//! driver that hears no `EngineTick` for its watchdog time (the simulator:
+//! 50 ms) holds the arm.
+//!
+//! One engine per rig: services are checked to have exactly the protocol's
+//! settings (one publisher on `engine/tick` and `arm/command`), ticks and
+//! commands carry the engine's run id, acknowledgements are matched by seq
+//! and run id, and a driver follows one engine at a time.
 //!
 //! Bad messages (another protocol version, impossible frame sizes, NaN in a
-//! pose, a quaternion that is not unit) are rejected with a logged reason and
-//! counted; [`ClientOptions::garbage_limit`] rejections in a row on one device
-//! make it `DriverError::Garbled`, which fails `drivers_alive`.
+//! pose, a quaternion that is not unit, values beyond any sensor's range)
+//! are rejected with a logged reason and counted;
+//! [`ClientOptions::garbage_limit`] rejections in a row, or
+//! [`ClientOptions::garbage_rate`] of the recent messages, make a device
+//! `DriverError::Garbled`, which fails `drivers_alive`.
 
 pub mod client;
 pub mod messages;
@@ -65,12 +79,19 @@ pub mod server;
 
 use std::time::{Duration, Instant};
 
+use iceoryx2::identifiers::UniqueNodeId;
+use iceoryx2::node::{NodeDetails, NodeState, NodeView};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::*;
-use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+use iceoryx2::service::builder::publish_subscribe::{PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError};
+use iceoryx2::service::port_factory::PortFactory;
+use iceoryx2::service::port_factory::publish_subscribe;
+use iceoryx2::service::static_config::publish_subscribe::StaticConfig;
+use iceoryx2_bb_system_types::file_path::FilePath;
 
-pub use client::{ClientOptions, ConnectError, IpcDrivers};
+pub use client::{ClientOptions, ConnectError, DeviceMessages, IpcDrivers};
 pub use server::{ServeOptions, serve};
 
 use messages::FrameHeader;
@@ -134,17 +155,74 @@ pub fn check_rig_name(rig: &str) -> Result<(), String> {
 }
 
 /// A node that leaves signals to the program (the engine's Ctrl-C handler
-/// stops a run safely; iceoryx2's own would swallow it). iceoryx2 logs only
+/// stops a run safely; iceoryx2's own would swallow it), on the iceoryx2
+/// config in `config_file` if given (else iceoryx2's lookup:
+/// `config/iceoryx2.toml` in the working directory, then the user's, then
+/// `/etc/iceoryx2/iceoryx2.toml`, then its defaults). iceoryx2 logs only
 /// errors unless its log level is raised in the environment (its warning
 /// that no config file exists is noise: its defaults are what we use).
-pub fn node(name: &str) -> Result<Node<Ipc>, IpcError> {
+///
+/// Before anything is opened, the resources of dead nodes (a driver or
+/// engine killed with SIGKILL) are removed, so that they cannot break this
+/// run.
+pub fn node(name: &str, config_file: Option<&std::path::Path>) -> Result<Node<Ipc>, IpcError> {
     set_log_level_from_env_or(LogLevel::Error);
     let node_name = NodeName::new(name).map_err(ipc_err("node name"))?;
-    NodeBuilder::new()
-        .name(&node_name)
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<Ipc>()
-        .map_err(ipc_err("cannot create the iceoryx2 node"))
+    let builder = NodeBuilder::new().name(&node_name).signal_handling_mode(SignalHandlingMode::Disabled);
+    let builder = match config_file {
+        Some(path) => {
+            let what = || format!("--iceoryx2-config {}", path.display());
+            let file = FilePath::new(path.as_os_str().as_encoded_bytes())
+                .map_err(|e| IpcError(format!("{}: not a usable path ({e:?})", what())))?;
+            let config = Config::from_file(&file).map_err(|e| {
+                IpcError(format!("{}: cannot be read as an iceoryx2 config ({e:?}); fix or remove it", what()))
+            })?;
+            builder.config(&config)
+        }
+        None => builder,
+    };
+    let node = builder.create::<Ipc>().map_err(ipc_err("cannot create the iceoryx2 node"))?;
+    remove_dead_nodes(&node);
+    Ok(node)
+}
+
+/// Remove what dead nodes left behind: their ports stay registered in the
+/// services (a dead engine's publisher would take `engine/tick`'s one slot)
+/// and their service files and segments stay on disk. A node counts as dead
+/// only when iceoryx2 finds its process gone (its monitor is free), so a
+/// live peer's node is never touched; one another process is cleaning up
+/// is waited for a little, then left to it.
+fn remove_dead_nodes(node: &Node<Ipc>) {
+    let (mut removed, mut failed) = (0, vec![]);
+    let listed = Node::<Ipc>::list(node.config(), |state| {
+        if let NodeState::Dead(dead) = state {
+            let who = describe_node("dead ", dead.id(), dead.details());
+            // A dead node whose details are gone is one iceoryx2 half removed
+            // already and cannot finish (InternalError): not worth a line a run.
+            let known = dead.details().is_some();
+            match dead.blocking_remove_stale_resources(Duration::from_millis(200)) {
+                Ok(()) => removed += 1,
+                Err(e) if known => failed.push(format!("{who}: {e:?}")),
+                Err(_) => {}
+            }
+        }
+        CallbackProgression::Continue
+    });
+    if removed > 0 {
+        eprintln!(
+            "ipc: removed what {removed} dead iceoryx2 node(s) left behind (a process killed without cleaning up)"
+        );
+    }
+    if let Some(first) = failed.first() {
+        eprintln!(
+            "ipc: {} dead iceoryx2 node(s) could not be cleaned up (the first: {first}); once no iceoryx2 \
+             process runs, `rm -rf /tmp/iceoryx2 /dev/shm/iox2_*` removes what they left (default paths)",
+            failed.len()
+        );
+    }
+    if let Err(e) = listed {
+        eprintln!("ipc: cannot list the iceoryx2 nodes to remove dead ones: {e:?}");
+    }
 }
 
 /// How a service is created or opened: both sides use these settings, so
@@ -163,51 +241,176 @@ enum Qos {
     EngineOnly,
 }
 
+impl Qos {
+    fn settings(self) -> Settings {
+        match self {
+            Qos::Info => (1, 1, None),
+            Qos::Reading => (1, STATE_BUFFER, None),
+            Qos::Queue => (0, STATE_BUFFER, None),
+            Qos::EngineOnly => (0, STATE_BUFFER, Some(1)),
+        }
+    }
+}
+
+/// (history, subscriber buffer, max publishers when the protocol fixes it).
+type Settings = (usize, usize, Option<usize>);
+
+/// Frames: the newest is kept, two are queued.
+const FRAME_QOS: Settings = (1, FRAME_BUFFER, None);
+
+/// iceoryx2 opens a service whose limits are at least the ones asked for:
+/// a process that created `arm/command` with 8 publishers first would let
+/// a second engine in. So the settings are checked to be exactly the
+/// protocol's, and a service created otherwise is refused, naming the
+/// processes attached to it.
+fn verify<S: PortFactory<Service = Ipc, StaticConfig = StaticConfig>>(
+    name: &str,
+    service: &S,
+    (history, buffer, publishers): Settings,
+) -> Result<(), IpcError> {
+    let c = service.static_config();
+    let mut wrong = vec![];
+    if c.history_size() != history {
+        wrong.push(format!("history {} (the protocol: {history})", c.history_size()));
+    }
+    if c.subscriber_max_buffer_size() != buffer {
+        wrong.push(format!("subscriber buffer {} (the protocol: {buffer})", c.subscriber_max_buffer_size()));
+    }
+    if !c.has_safe_overflow() {
+        wrong.push("safe overflow off (the protocol: on)".to_string());
+    }
+    if let Some(p) = publishers
+        && c.max_publishers() != p
+    {
+        wrong.push(format!("max_publishers {} (the protocol: {p})", c.max_publishers()));
+    }
+    if wrong.is_empty() {
+        return Ok(());
+    }
+    let mut nodes = vec![];
+    let _ = service.nodes(|n| {
+        nodes.push(match &n {
+            NodeState::Alive(v) => describe_node("", v.id(), v.details()),
+            NodeState::Dead(v) => describe_node("dead ", v.id(), v.details()),
+            NodeState::Inaccessible(id) => format!("node {id:?} (inaccessible)"),
+            NodeState::Undefined(id) => format!("node {id:?} (undefined)"),
+        });
+        CallbackProgression::Continue
+    });
+    Err(IpcError(format!(
+        "service {name} was created with other settings than the protocol's: {}; attached: {}. \
+         A process that is not a sonotree driver or engine created it first: stop it, then start the \
+         driver again (or use another --rig)",
+        wrong.join(", "),
+        if nodes.is_empty() { "no node".to_string() } else { nodes.join(", ") }
+    )))
+}
+
+fn describe_node(state: &str, id: &UniqueNodeId, details: &Option<NodeDetails>) -> String {
+    match details {
+        Some(d) => format!(
+            "{state}node '{}' (process {}, {})",
+            d.name().as_str(),
+            d.process_id().value(),
+            d.executable().as_string()
+        ),
+        None => format!("{state}node {id:?}"),
+    }
+}
+
 fn open_service<T: std::fmt::Debug + ZeroCopySend + 'static>(
     node: &Node<Ipc>,
     rig: &str,
     which: (&str, &str),
     qos: Qos,
-) -> Result<PortFactory<Ipc, T, ()>, IpcError> {
+) -> Result<PubSub<T, ()>, IpcError> {
     let name = service_name(rig, which);
     let sname = ServiceName::new(&name).map_err(ipc_err(format!("service name {name}")))?;
-    let (history, buffer) = match qos {
-        Qos::Info => (1, 1),
-        Qos::Reading => (1, STATE_BUFFER),
-        Qos::Queue | Qos::EngineOnly => (0, STATE_BUFFER),
-    };
+    let settings = qos.settings();
+    let (history, buffer, publishers) = settings;
     let builder = node.service_builder(&sname).publish_subscribe::<T>();
-    let builder = if matches!(qos, Qos::EngineOnly) { builder.max_publishers(1) } else { builder };
-    builder
+    let builder = match publishers {
+        Some(p) => builder.max_publishers(p),
+        None => builder,
+    };
+    let service = builder
+        .enable_safe_overflow(true)
         .history_size(history)
         .subscriber_max_buffer_size(buffer)
         .open_or_create()
-        .map_err(ipc_err(format!("service {name}")))
+        .map_err(open_err(&name))?;
+    verify(&name, &service, settings)?;
+    Ok(service)
 }
 
-type FrameService = PortFactory<Ipc, [u8], FrameHeader>;
+type PubSub<T, H> = publish_subscribe::PortFactory<Ipc, T, H>;
+type FrameService = PubSub<[u8], FrameHeader>;
+
+fn open_err(name: &str) -> impl FnOnce(PublishSubscribeOpenOrCreateError) -> IpcError + '_ {
+    move |e| {
+        let hint = if matches!(
+            e,
+            PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+                PublishSubscribeOpenError::IncompatibleOverflowBehavior
+                    | PublishSubscribeOpenError::DoesNotSupportRequestedMinBufferSize
+                    | PublishSubscribeOpenError::DoesNotSupportRequestedMinHistorySize
+                    | PublishSubscribeOpenError::DoesNotSupportRequestedAmountOfPublishers
+            )
+        ) {
+            ": it was created with other settings than the protocol's, by a process that is not a sonotree \
+             driver or engine; stop that process (or use another --rig)"
+        } else if matches!(
+            e,
+            PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(PublishSubscribeOpenError::HangsInCreation)
+        ) {
+            ": a process that was creating it was killed midway, and iceoryx2 0.10 keeps such a service half \
+             made until its files are removed. Use another --rig, or, once no iceoryx2 process runs, \
+             `rm -rf /tmp/iceoryx2 /dev/shm/iox2_*` (default paths)"
+        } else {
+            ""
+        };
+        IpcError(format!("service {name}: {e:?}{hint}"))
+    }
+}
 
 fn open_frame_service(node: &Node<Ipc>, rig: &str, which: (&str, &str)) -> Result<FrameService, IpcError> {
     let name = service_name(rig, which);
     let sname = ServiceName::new(&name).map_err(ipc_err(format!("service name {name}")))?;
-    node.service_builder(&sname)
+    let (history, buffer, _) = FRAME_QOS;
+    let service = node
+        .service_builder(&sname)
         .publish_subscribe::<[u8]>()
         .user_header::<FrameHeader>()
-        .history_size(1)
-        .subscriber_max_buffer_size(FRAME_BUFFER)
+        .enable_safe_overflow(true)
+        .history_size(history)
+        .subscriber_max_buffer_size(buffer)
         .open_or_create()
-        .map_err(ipc_err(format!("service {name}")))
+        .map_err(open_err(&name))?;
+    verify(&name, &service, FRAME_QOS)?;
+    Ok(service)
 }
 
-/// A publisher of `T` on a protocol stream.
+/// What a send does when a subscriber's buffer is full (possible only on a
+/// service without safe overflow, which [`verify`] refuses): it retries for
+/// at most `bound`, then drops the sample for that subscriber and fails,
+/// which the caller treats as a dead link. No send waits longer.
+pub(crate) fn backpressure(bound: Duration) -> impl Fn(&BackpressureInfo) -> BackpressureAction + Send + 'static {
+    move |info| {
+        if info.elapsed_time < bound { BackpressureAction::Retry } else { BackpressureAction::DiscardDataAndFail }
+    }
+}
+
+/// A publisher of `T` on a protocol stream whose sends wait at most `bound`.
 pub(crate) fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
     node: &Node<Ipc>,
     rig: &str,
     which: (&str, &str),
     qos: Qos,
+    bound: Duration,
 ) -> Result<Publisher<Ipc, T, ()>, IpcError> {
     open_service::<T>(node, rig, which, qos)?
         .publisher_builder()
+        .set_backpressure_handler(backpressure(bound))
         .create()
         .map_err(ipc_err(format!("publisher on {}", service_name(rig, which))))
 }

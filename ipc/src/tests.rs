@@ -4,12 +4,17 @@
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
-use sonotree_drivers::{DriverError, Drivers};
+use iceoryx2::prelude::*;
+use nalgebra::Vector3;
+use sonotree_drivers::{DriverError, Drivers, Twist};
 
 use crate::messages::*;
-use crate::{ClientOptions, IpcDrivers, Qos, monotonic_s, publisher, stream};
+use crate::{ClientOptions, ConnectError, IpcDrivers, Qos, monotonic_s, publisher, stream, subscriber};
+
+/// How long a fake driver's send may wait for a full subscriber.
+const BOUND: Duration = Duration::from_millis(50);
 
 fn rig_name(test: &str) -> String {
     format!("t{}-{test}", std::process::id())
@@ -39,13 +44,17 @@ impl Beacon {
         let stop = Arc::new(AtomicBool::new(false));
         let (rig, halt) = (rig.to_string(), stop.clone());
         let thread = std::thread::spawn(move || {
-            let node = crate::node(&format!("beacon-{rig}")).expect("node");
+            let node = crate::node(&format!("beacon-{rig}"), None).expect("node");
             let (mut arms, mut probes, mut forces) = (vec![], vec![], vec![]);
             for i in infos {
                 match i {
-                    AnyInfo::Arm(v) => arms.push(crate::server::send_info(&node, &rig, stream::ARM_INFO, v)),
-                    AnyInfo::Probe(v) => probes.push(crate::server::send_info(&node, &rig, stream::PROBE_INFO, v)),
-                    AnyInfo::Force(v) => forces.push(crate::server::send_info(&node, &rig, stream::FORCE_INFO, v)),
+                    AnyInfo::Arm(v) => arms.push(crate::server::send_info(&node, &rig, stream::ARM_INFO, v, BOUND)),
+                    AnyInfo::Probe(v) => {
+                        probes.push(crate::server::send_info(&node, &rig, stream::PROBE_INFO, v, BOUND))
+                    }
+                    AnyInfo::Force(v) => {
+                        forces.push(crate::server::send_info(&node, &rig, stream::FORCE_INFO, v, BOUND))
+                    }
                 }
             }
             while !halt.load(Ordering::Relaxed) {
@@ -68,18 +77,23 @@ impl Drop for Beacon {
     }
 }
 
+/// Options for a test rig: the fake drivers declare 5 s freshness, which this site allows.
+fn options(rig: &str) -> ClientOptions {
+    let site_silence_s = ["arm", "probe", "force", "fsr", "imu"].map(|d| (d.to_string(), 5.0)).to_vec();
+    ClientOptions { connect_timeout: Duration::from_secs(5), site_silence_s, ..ClientOptions::new(rig) }
+}
+
 fn connect(rig: &str, required: &[&str]) -> IpcDrivers {
-    let opts = ClientOptions { connect_timeout: Duration::from_secs(5), ..ClientOptions::new(rig) };
-    IpcDrivers::connect(opts, required).expect("the fake driver's devices are found")
+    IpcDrivers::connect(options(rig), required).expect("the fake driver's devices are found")
 }
 
 #[test]
 fn malformed_sensor_messages_are_rejected_and_repeated_garbage_fails_the_device() {
     let rig = rig_name("force");
-    let node = crate::node("fake-force").expect("node");
+    let node = crate::node("fake-force", None).expect("node");
     let info = SensorInfo { version: PROTOCOL_VERSION, stepped: 0, rate_hz: 100.0, silent_after_s: 5.0 };
     let _beacon = Beacon::start(&rig, vec![AnyInfo::Force(info)]);
-    let wrenches = publisher::<WrenchMsg>(&node, &rig, stream::WRENCH, Qos::Reading).expect("publisher");
+    let wrenches = publisher::<WrenchMsg>(&node, &rig, stream::WRENCH, Qos::Reading, BOUND).expect("publisher");
     let mut d = connect(&rig, &["force"]);
     assert_eq!(d.capabilities(), vec!["force"]);
     let read = |d: &mut IpcDrivers| {
@@ -88,7 +102,7 @@ fn malformed_sensor_messages_are_rejected_and_repeated_garbage_fails_the_device(
     };
 
     // Another protocol version: refused, so there is still no reading.
-    wrenches.send_copy(wrench(2, 1, [0.0, 0.0, 1.0])).expect("send");
+    wrenches.send_copy(wrench(PROTOCOL_VERSION + 1, 1, [0.0, 0.0, 1.0])).expect("send");
     assert!(matches!(read(&mut d), Err(DriverError::NotAvailable { .. })));
     assert_eq!(d.rejected(), vec![("force", 1)]);
 
@@ -158,7 +172,7 @@ fn frame_header(width_px: u32, height_px: u32, channels: u32, seq: u64) -> Frame
 #[test]
 fn frames_of_impossible_size_and_arm_poses_that_are_not_poses_are_rejected() {
     let rig = rig_name("probe");
-    let node = crate::node("fake-probe").expect("node");
+    let node = crate::node("fake-probe", None).expect("node");
     let probe_info = ProbeInfo {
         version: PROTOCOL_VERSION,
         width_px: 64,
@@ -173,11 +187,11 @@ fn frames_of_impossible_size_and_arm_poses_that_are_not_poses_are_rejected() {
         stepped: 0,
         _reserved: 0,
     };
-    let frames = crate::server::frame_publisher(&node, &rig, stream::BMODE, 64 * 64 * 3).expect("frames");
+    let frames = crate::server::frame_publisher(&node, &rig, stream::BMODE, 64 * 64 * 3, BOUND).expect("frames");
     let mut arm_info = arm_info(2);
     arm_info.q_min[0] = -2.0;
     let _beacon = Beacon::start(&rig, vec![AnyInfo::Probe(probe_info), AnyInfo::Arm(arm_info)]);
-    let states = publisher::<ArmState>(&node, &rig, stream::ARM_STATE, Qos::Reading).expect("publisher");
+    let states = publisher::<ArmState>(&node, &rig, stream::ARM_STATE, Qos::Reading, BOUND).expect("publisher");
     let mut d = connect(&rig, &["probe", "arm"]);
 
     let send = |h: FrameHeader, len: usize| {
@@ -244,10 +258,235 @@ fn an_arm_that_never_acknowledges_is_dead_within_the_reply_timeout() {
     let info = arm_info(1);
     let _beacon = Beacon::start(&rig, vec![AnyInfo::Arm(info)]);
     let mut d = connect(&rig, &["arm"]);
+    let node = crate::node("deaf-listener", None).expect("node");
+    let commands = subscriber::<ArmCommand>(&node, &rig, stream::ARM_COMMAND, Qos::EngineOnly).expect("subscriber");
     let arm = d.arm().expect("arm");
-    assert!(matches!(arm.hold(), Err(DriverError::Silent { device: "arm", .. })));
+    let still = Twist { linear: Vector3::zeros(), angular: Vector3::zeros() };
+    assert!(matches!(arm.servo_twist(still), Err(DriverError::Silent { device: "arm", .. })));
     // From then on it fails at once, without waiting again.
     assert!(matches!(arm.hold(), Err(DriverError::Silent { .. })));
     assert!(matches!(arm.joint_positions(), Err(DriverError::Silent { .. })));
     assert!(d.dead().is_some_and(|why| why.contains("did not acknowledge")));
+    // The command, then one HOLD sent without waiting when the arm was declared dead.
+    let mut seen = vec![];
+    while let Some(c) = commands.receive().expect("receive") {
+        seen.push((c.seq, c.kind, c.run_id));
+    }
+    let run_id = seen.first().map(|c| c.2).expect("the command was sent");
+    assert_ne!(run_id, 0);
+    assert_eq!(seen, vec![(1, command_kind::SERVO_TWIST, run_id), (2, command_kind::HOLD, run_id)]);
+}
+
+/// A third process's acknowledgements, for the command's seq but another run
+/// id, are not the arm's answer: the command still times out.
+#[test]
+fn a_forged_acknowledgement_is_ignored() {
+    let rig = rig_name("forged");
+    let _beacon = Beacon::start(&rig, vec![AnyInfo::Arm(arm_info(1))]);
+    let mut d = connect(&rig, &["arm"]);
+    let node = crate::node("forger", None).expect("node");
+    let acks = publisher::<CommandAck>(&node, &rig, stream::ARM_ACK, Qos::Queue, BOUND).expect("publisher");
+    for run_id in [0, 1, 0xdead_beef] {
+        for seq in 1..=4 {
+            let forged = CommandAck {
+                version: PROTOCOL_VERSION,
+                code: ack_code::OK,
+                command_seq: seq,
+                run_id,
+                joint: -1,
+                _reserved: 0,
+                silent_last_s: 0.0,
+                silent_for_s: 0.0,
+                detail: [0; DETAIL_BYTES],
+            };
+            acks.send_copy(forged).expect("send");
+        }
+    }
+    let arm = d.arm().expect("arm");
+    assert!(matches!(arm.hold(), Err(DriverError::Silent { device: "arm", .. })));
+    assert!(d.dead().is_some_and(|why| why.contains("did not acknowledge command 1")));
+}
+
+/// A service another process created first with looser settings than the
+/// protocol's (8 publishers on `arm/command`) is refused, naming that process.
+#[test]
+fn a_pre_created_service_with_eight_publishers_is_refused() {
+    let rig = rig_name("squat8");
+    let node = crate::node("squatter", None).expect("node");
+    let name = ServiceName::new(&crate::service_name(&rig, stream::ARM_COMMAND)).expect("name");
+    let _squat = node
+        .service_builder(&name)
+        .publish_subscribe::<ArmCommand>()
+        .max_publishers(8)
+        .history_size(0)
+        .subscriber_max_buffer_size(16)
+        .create()
+        .expect("the squatter's service");
+    let _beacon = Beacon::start(&rig, vec![AnyInfo::Arm(arm_info(1))]);
+    match IpcDrivers::connect(options(&rig), &["arm"]) {
+        Err(ConnectError::Ipc(e)) => {
+            assert!(e.0.contains("arm/command was created with other settings"), "{e}");
+            assert!(e.0.contains("max_publishers 8 (the protocol: 1)"), "{e}");
+            assert!(e.0.contains(&format!("node 'squatter' (process {}", std::process::id())), "{e}");
+        }
+        Err(e) => panic!("expected a refusal of arm/command, got {e}"),
+        Ok(_) => panic!("an arm/command service with 8 publishers was accepted"),
+    }
+}
+
+/// A squatter that created `engine/tick` without safe overflow and never
+/// reads it cannot freeze the engine: the rig is refused at connect.
+#[test]
+fn a_squatting_subscriber_without_safe_overflow_does_not_freeze_the_engine() {
+    let rig = rig_name("squatsub");
+    let node = crate::node("squatter", None).expect("node");
+    let name = ServiceName::new(&crate::service_name(&rig, stream::ENGINE_TICK)).expect("name");
+    let service = node
+        .service_builder(&name)
+        .publish_subscribe::<EngineTick>()
+        .enable_safe_overflow(false)
+        .max_publishers(1)
+        .history_size(0)
+        .subscriber_max_buffer_size(16)
+        .create()
+        .expect("the squatter's service");
+    let _never_reads = service.subscriber_builder().create().expect("subscriber");
+    let info = SensorInfo { version: PROTOCOL_VERSION, stepped: 0, rate_hz: 100.0, silent_after_s: 0.1 };
+    let _beacon = Beacon::start(&rig, vec![AnyInfo::Force(info)]);
+    let start = Instant::now();
+    match IpcDrivers::connect(options(&rig), &["force"]) {
+        Err(ConnectError::Ipc(e)) => {
+            assert!(e.0.contains("engine/tick") && e.0.contains("IncompatibleOverflowBehavior"), "{e}");
+            assert!(e.0.contains("stop that process"), "{e}");
+        }
+        Err(e) => panic!("expected a refusal of engine/tick, got {e}"),
+        Ok(_) => panic!("an engine/tick service without safe overflow was accepted"),
+    }
+    assert!(start.elapsed() < Duration::from_secs(3), "{:?}", start.elapsed());
+}
+
+/// A reading stamped in the future is refused (counted), never fresh: the
+/// stream goes silent once its last good reading ages past the bound.
+#[test]
+fn a_reading_stamped_in_the_future_is_refused_and_the_stream_goes_silent() {
+    let rig = rig_name("future");
+    let node = crate::node("fake-future", None).expect("node");
+    let info = SensorInfo { version: PROTOCOL_VERSION, stepped: 0, rate_hz: 100.0, silent_after_s: 0.05 };
+    let _beacon = Beacon::start(&rig, vec![AnyInfo::Force(info)]);
+    let wrenches = publisher::<WrenchMsg>(&node, &rig, stream::WRENCH, Qos::Reading, BOUND).expect("publisher");
+    let mut d = connect(&rig, &["force"]);
+    wrenches.send_copy(wrench(PROTOCOL_VERSION, 1, [0.0, 0.0, 1.0])).expect("send");
+    let mut ahead = wrench(PROTOCOL_VERSION, 2, [0.0, 0.0, 2.0]);
+    ahead.stamp_s += 1e6;
+    wrenches.send_copy(ahead).expect("send");
+    d.step(0.001);
+    let w = d.force().expect("force").wrench().expect("the reading of now stands");
+    assert_eq!(w.stamp.seq, 1);
+    assert_eq!(d.rejected(), vec![("force", 1)]);
+    std::thread::sleep(Duration::from_millis(100));
+    d.step(0.001);
+    match d.force().expect("force").wrench() {
+        Err(DriverError::Silent { device: "force", silent_for_s, .. }) => assert!(silent_for_s >= 0.05),
+        other => panic!("expected Silent 100 ms after the last reading of now, got {other:?}"),
+    }
+}
+
+/// A driver cannot turn staleness detection off by declaring a huge bound:
+/// above the site's limit it is refused at connect, and a site without a
+/// limit for a device refuses it too.
+#[test]
+fn a_freshness_bound_above_the_site_limit_is_refused_at_connect() {
+    let rig = rig_name("lax");
+    let info = SensorInfo { version: PROTOCOL_VERSION, stepped: 0, rate_hz: 100.0, silent_after_s: 1e9 };
+    let _beacon = Beacon::start(&rig, vec![AnyInfo::Force(info)]);
+    let mut opts = options(&rig);
+    match IpcDrivers::connect(opts.clone(), &["force"]) {
+        Err(e @ ConnectError::Freshness { device: "force", site_s: Some(5.0), .. }) => {
+            assert!(e.to_string().contains("above the site's limit of 5000 ms"), "{e}")
+        }
+        Err(e) => panic!("expected a freshness refusal, got {e}"),
+        Ok(_) => panic!("a driver declaring 1e9 s freshness was accepted"),
+    }
+    opts.site_silence_s.clear();
+    match IpcDrivers::connect(opts, &["force"]) {
+        Err(e @ ConnectError::Freshness { site_s: None, .. }) => {
+            assert!(e.to_string().contains("max_force_silence"), "{e}")
+        }
+        Err(e) => panic!("expected a freshness refusal, got {e}"),
+        Ok(_) => panic!("a driver was accepted without a site freshness limit"),
+    }
+}
+
+/// Stepped and free-running devices on one rig: refused at connect, since
+/// the stamps of one clock are no age on the other.
+#[test]
+fn a_rig_mixing_stepped_and_free_running_drivers_is_refused() {
+    let rig = rig_name("mixed");
+    let mut arm = arm_info(1);
+    arm.stepped = 1;
+    let force = SensorInfo { version: PROTOCOL_VERSION, stepped: 0, rate_hz: 100.0, silent_after_s: 0.1 };
+    let _beacon = Beacon::start(&rig, vec![AnyInfo::Arm(arm), AnyInfo::Force(force)]);
+    match IpcDrivers::connect(options(&rig), &["arm", "force"]) {
+        Err(e @ ConnectError::MixedClocks { .. }) => {
+            assert_eq!(e, ConnectError::MixedClocks { stepped: vec!["arm"], free_running: vec!["force"] });
+            assert!(e.to_string().contains("--free-running"), "{e}");
+        }
+        Err(e) => panic!("expected a mixed-clock refusal, got {e}"),
+        Ok(_) => panic!("a rig mixing stepped and free-running drivers was accepted"),
+    }
+}
+
+/// A torque no sensor measures (1e30 N m) is no reading: the device reports
+/// it at once as garbled, as NaN is reported as non-finite.
+#[test]
+fn a_reading_beyond_any_sensor_range_is_refused_at_once() {
+    let rig = rig_name("range");
+    let node = crate::node("fake-range", None).expect("node");
+    let info = SensorInfo { version: PROTOCOL_VERSION, stepped: 0, rate_hz: 100.0, silent_after_s: 5.0 };
+    let _beacon = Beacon::start(&rig, vec![AnyInfo::Force(info)]);
+    let wrenches = publisher::<WrenchMsg>(&node, &rig, stream::WRENCH, Qos::Reading, BOUND).expect("publisher");
+    let mut d = connect(&rig, &["force"]);
+    wrenches.send_copy(wrench(PROTOCOL_VERSION, 1, [0.0, 0.0, 3.0])).expect("send");
+    let mut huge = wrench(PROTOCOL_VERSION, 2, [0.0, 0.0, 3.0]);
+    huge.torque_nm[1] = 1e30;
+    wrenches.send_copy(huge).expect("send");
+    d.step(0.001);
+    match d.force().expect("force").wrench() {
+        Err(DriverError::Garbled { device: "force", reason, .. }) => {
+            assert!(reason.contains("1e30 N m is beyond ±100 N m"), "{reason}")
+        }
+        other => panic!("a 1e30 N m torque must not be a reading: {other:?}"),
+    }
+    assert_eq!(d.rejected(), vec![("force", 1)]);
+}
+
+/// Nine bad messages in ten, over and over, never make ten in a row; the
+/// rate over the recent messages makes the device garbled, and is counted.
+#[test]
+fn a_high_rejection_rate_makes_the_device_garbled() {
+    let rig = rig_name("rate");
+    let node = crate::node("fake-rate", None).expect("node");
+    let info = SensorInfo { version: PROTOCOL_VERSION, stepped: 0, rate_hz: 100.0, silent_after_s: 5.0 };
+    let _beacon = Beacon::start(&rig, vec![AnyInfo::Force(info)]);
+    let wrenches = publisher::<WrenchMsg>(&node, &rig, stream::WRENCH, Qos::Reading, BOUND).expect("publisher");
+    let mut d = connect(&rig, &["force"]);
+    let mut seq = 0;
+    for _ in 0..5 {
+        for _ in 0..9 {
+            seq += 1;
+            wrenches.send_copy(wrench(PROTOCOL_VERSION + 1, seq, [0.0; 3])).expect("send");
+        }
+        seq += 1;
+        wrenches.send_copy(wrench(PROTOCOL_VERSION, seq, [0.0, 0.0, 1.0])).expect("send");
+        // Drained every ten, so that no message is dropped by the 16-message buffer.
+        d.step(0.001);
+    }
+    match d.force().expect("force").wrench() {
+        Err(DriverError::Garbled { device: "force", rejected: 45, reason }) => {
+            assert!(reason.contains("45 of its last 50 messages rejected"), "{reason}")
+        }
+        other => panic!("9 bad messages in 10 must make the device garbled: {other:?}"),
+    }
+    let m = &d.messages()[0];
+    assert_eq!((m.received, m.rejected, m.recent_rejected, m.recent), (50, 45, 45, 50));
 }
