@@ -37,7 +37,10 @@ for row in $rows; do
     speed) for s in 3 6 10 15 20; do add speed "$s mm/s" base 0 "scan_speed=${s}mm/s"; done ;;
     noise) for n in 3 6 12 24; do add "noise (grey levels)" "$n" noise "$n" ""; done ;;
     speckle) for k in 0.5 1 2; do add "speckle grain (x 0.3, 0.15, 0.6 mm)" "$k" speckle "$k" ""; done ;;
-    motion) add "patient motion" none base 0 ""; add "patient motion" "drift 3 mm" motion "3 mm" "" ;;
+    motion)
+      add "patient motion" still motion "0 mm" ""
+      add "patient motion" "drift 1 mm (the preset)" base 0 ""
+      add "patient motion" "drift 3 mm" motion "3 mm" "" ;;
     *) echo "unknown row '$row' (depth, speed, noise, speckle, motion)" >&2; exit 2 ;;
   esac
 done

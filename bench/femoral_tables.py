@@ -187,6 +187,9 @@ def depth_variant(depth_mm):
         "phantom:\n  vessels:\n"
         f"    - name: femoral_artery\n      centerline: [{', '.join(art)}]\n"
         f"    - name: femoral_vein\n      centerline: [{', '.join(vein)}]\n"
+        # The preset's profunda branches from its own artery: without it the
+        # rows measure depth alone.
+        "    - { name: profunda_femoris, remove: true }\n"
         f"arm:\n  start: {{ x: {start_x:.2f} mm, y: 100 mm, above: 5 mm }}\n"
     )
 
@@ -201,8 +204,9 @@ def variant(kind, value, out):
         "speckle": lambda v: "probe:\n  speckle_cell: [{:.3f} mm, {:.3f} mm, {:.3f} mm]\n".format(
             *(c * float(v) for c in (0.3, 0.15, 0.6))
         ),
-        # Patient motion (issue 10, item 6): smooth drift of this amplitude.
-        "motion": lambda v: f"motion: {{ drift: {v} }}\n",
+        # Patient motion (issue 10, item 6): smooth lateral drift of this
+        # amplitude (the preset's 0.5 deg rotational drift kept, except when still).
+        "motion": lambda v: f"motion: {{ drift: {v} }}\n" if float(v.split()[0]) > 0 else "motion: { drift: 0 mm, drift_rotation: 0 deg }\n",
     }.get(kind)
     if body is None:
         sys.exit(f"unknown variant kind {kind}")

@@ -20,7 +20,8 @@ params:
   max_jump: 50 px             # T_d of Algorithm 1
   center_threshold: 50 px     # e_thr: start a corrective move above this
   center_until: 20 px         # e_thr,ad: stop it below this (the paper's proposed hysteresis)
-  vessel_lost_after: 1 s      # stop when the artery is not seen for longer
+  vessel_lost_after: 2 s      # stop when the artery is not seen for longer: colour comes in
+                              # systole only, so this spans a missed beat at 60 /min
 
 limits:
   max_force: 8 N

@@ -4,5 +4,5 @@ description: "the scanner delivers no frame for 40 B-mode periods (1.6 s): frame
 preset: femoral_leg_1
 seed: 7
 faults:
-  - at: 8 s
+  - at: 16 s
     drop_frames: { periods: 40 }

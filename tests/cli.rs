@@ -382,7 +382,7 @@ fn each_fault_scenario_ends_in_its_guard() {
             "--scenario",
             scenario,
             "--set",
-            "hold_for=8s",
+            "hold_for=14s",
             "--report",
             path.to_str().expect("utf-8"),
             "-q",

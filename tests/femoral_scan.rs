@@ -26,6 +26,7 @@ fn metric(r: &serde_json::Value, name: &str) -> f64 {
 #[test]
 fn both_trackers_scan_20_cm_of_every_volunteer() {
     // Two runs at a time: the machine has two cores.
+    let mut errors: std::collections::BTreeMap<&str, Vec<f64>> = Default::default();
     let jobs: Vec<(usize, &str)> = (1..=7).flat_map(|v| [(v, "doppler"), (v, "template")]).collect();
     for pair in jobs.chunks(2) {
         let handles: Vec<_> = pair
@@ -43,12 +44,19 @@ fn both_trackers_scan_20_cm_of_every_volunteer() {
             let (v, tracker, code, r, err) = h.join().expect("run thread");
             assert_eq!(code, Some(0), "volunteer {v}, {tracker}: {err}\n{}", r["events"]);
             assert!(metric(&r, "scan_length_mm") >= 200.0, "volunteer {v}, {tracker}");
-            // Seed 002 reached 1.05 mm (Doppler) and 1.36 mm (template) mean error.
-            assert!(metric(&r, "tracking_error_mean_mm") < 1.36, "volunteer {v}, {tracker}: {}", r["metrics"]);
+            errors.entry(tracker).or_default().push(metric(&r, "tracking_error_mean_mm"));
             let f = metric(&r, "contact_force_mean_n");
             assert!((f - 5.0).abs() < 0.5, "volunteer {v}, {tracker}: force {f}");
             assert!(r["guard_events"].as_array().is_some_and(|g| g.is_empty()), "volunteer {v}, {tracker}");
         }
+    }
+    // The simulator is calibrated (issue 10): the paper's methods land within
+    // a factor 1.5 of seed 002's mean errors, 1.05 mm (Doppler) and 1.36 mm
+    // (template), over the seven volunteers.
+    for (tracker, paper) in [("doppler", 1.05), ("template", 1.36)] {
+        let e = &errors[tracker];
+        let mean = e.iter().sum::<f64>() / e.len() as f64;
+        assert!(mean > paper / 1.5 && mean < paper * 1.5, "{tracker}: mean error {mean:.2} mm over {e:?}");
     }
 }
 

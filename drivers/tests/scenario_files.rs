@@ -95,7 +95,7 @@ fn fault_files_schedule_their_fault() {
         (s.faults[0].at_s, s.faults[0].kind)
     };
     assert_eq!(kind("femoral_force_spike"), (5.0, FaultKind::ForceSpike { force_n: 25.0, duration_s: 0.2 }));
-    assert_eq!(kind("femoral_dropped_frames"), (8.0, FaultKind::DropFrames { periods: 40 }));
+    assert_eq!(kind("femoral_dropped_frames"), (16.0, FaultKind::DropFrames { periods: 40 }));
     let (at, k) = kind("femoral_probe_lifted");
     assert_eq!(at, 10.0);
     assert!(

@@ -11,3 +11,4 @@ phantom:
     - name: femoral_vein
       centerline: ["2, -110, 50 mm", "-1, -30, 48 mm", "12, 40, 42 mm", "13, 110, 40 mm"]
       radius: 4.5 mm
+    - { name: profunda_femoris, remove: true }   # the preset's branches from its own artery

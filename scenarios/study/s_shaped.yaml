@@ -7,3 +7,4 @@ phantom:
     - name: femoral_artery
       centerline: ["0, 110, 21 mm", "10, 70, 23 mm", "14, 40, 24 mm", "0, 0, 25 mm", "-14, -40, 26 mm", "-10, -70, 27 mm", "0, -110, 28 mm"]
       radius: 3.5 mm
+    - { name: profunda_femoris, remove: true }   # the preset's branches from its own artery

@@ -11,3 +11,4 @@ phantom:
     - name: femoral_vein
       centerline: ["1, -110, 18 mm", "0, -50, 17 mm", "9, 30, 13 mm", "9, 110, 12 mm"]
       radius: 3.8 mm
+    - { name: profunda_femoris, remove: true }   # the preset's branches from its own artery
