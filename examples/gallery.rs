@@ -23,8 +23,10 @@ fn press(world: &mut SimWorld, force_n: f64, tilt_deg: f64) -> Result<(), Box<dy
     let tilt = UnitQuaternion::from_axis_angle(&(start.rotation * Vector3::y_axis()), tilt_deg.to_radians());
     for step in 0..80 {
         let depth = 0.004 + 0.0003 * step as f64;
-        let target =
-            Isometry3::from_parts((start.translation.vector + start.rotation * Vector3::z() * depth).into(), tilt * start.rotation);
+        let target = Isometry3::from_parts(
+            (start.translation.vector + start.rotation * Vector3::z() * depth).into(),
+            tilt * start.rotation,
+        );
         world.arm().ok_or("no arm")?.move_to_pose(target)?;
         world.step(0.3);
         if world.normal_force_true() >= force_n {
@@ -57,7 +59,10 @@ fn half(image: &Image) -> Option<Image> {
     for y in 0..h {
         for x in 0..w {
             for k in 0..c {
-                let s = src(2 * x, 2 * y, k) + src(2 * x + 1, 2 * y, k) + src(2 * x, 2 * y + 1, k) + src(2 * x + 1, 2 * y + 1, k);
+                let s = src(2 * x, 2 * y, k)
+                    + src(2 * x + 1, 2 * y, k)
+                    + src(2 * x, 2 * y + 1, k)
+                    + src(2 * x + 1, 2 * y + 1, k);
                 out.push((s / 4) as u8);
             }
         }

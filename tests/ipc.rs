@@ -122,7 +122,21 @@ fn read(path: &Path) -> mcapfile::Contents {
 fn scan_20mm(record: &Path, extra: &[&str]) -> Output {
     let file = record.to_str().expect("utf-8 path");
     let report = format!("{file}.json");
-    let mut args = vec!["run", SCAN, "-q", "--set", "scan_length=20mm", "--record", file, "--report", &report];
+    // The template tracker reads both image streams (B-mode, and colour while
+    // it selects the start cross-section), so both are compared.
+    let mut args = vec![
+        "run",
+        SCAN,
+        "-q",
+        "--set",
+        "scan_length=20mm",
+        "--set",
+        "tracker=template",
+        "--record",
+        file,
+        "--report",
+        &report,
+    ];
     args.extend_from_slice(extra);
     sonotree(&args)
 }

@@ -91,7 +91,13 @@ fn record_then_replay_the_contact_check_is_identical() {
 
 #[test]
 fn record_then_replay_the_femoral_scan_is_identical() {
-    let file = record("procedures/femoral_doppler_scan.yaml", "femoral.mcap", &["--set", "scan_length=20mm"]);
+    // The template tracker reads both image streams (B-mode, and colour while
+    // it selects the start cross-section); the Doppler one reads colour only.
+    let file = record(
+        "procedures/femoral_doppler_scan.yaml",
+        "femoral.mcap",
+        &["--set", "scan_length=20mm", "--set", "tracker=template"],
+    );
     let o = sonotree(&["replay", file.to_str().expect("utf-8")]);
     assert_eq!(o.status.code(), Some(0), "{}", text(&o));
     let inspect = text(&sonotree(&["inspect", file.to_str().expect("utf-8")]));
@@ -306,7 +312,11 @@ fn python_mcap_reads_the_recording() {
         return;
     }
     let contact = record("procedures/sim_contact_check.yaml", "python_contact.mcap", &[]);
-    let femoral = record("procedures/femoral_doppler_scan.yaml", "python_femoral.mcap", &["--set", "scan_length=20mm"]);
+    let femoral = record(
+        "procedures/femoral_doppler_scan.yaml",
+        "python_femoral.mcap",
+        &["--set", "scan_length=20mm", "--set", "tracker=template"],
+    );
     let o = Command::new("python3")
         .arg(root().join("tests/interop/read_mcap.py"))
         .args([&contact, &femoral])

@@ -375,8 +375,10 @@ fn track_leg(n: usize) -> (f64, f64, f64, f64, f64) {
     let period = 0.02;
     let mut r = Runner::new(procedure(BOTH_TRACKERS), period);
     let (mut de, mut te, mut sep) = (vec![], vec![], f64::INFINITY);
-    // The template method first watches the Doppler for 0.8 s.
-    for _ in 0..50 {
+    // The Doppler tracker is Running until the first systole shows colour;
+    // only then, in the reactive sequence, does the template method watch
+    // the Doppler for its 0.8 s: two heartbeats are enough for both.
+    for _ in 0..120 {
         if let Some(o) = r.step(&mut rig, &mut SimClock) {
             panic!("leg {n}: the tracking tree ended: {o:?} {}", logs(&r));
         }
@@ -428,17 +430,19 @@ fn both_trackers_follow_the_artery_of_every_simulated_leg() {
     let mut all = vec![];
     for n in 1..=7 {
         let (dm, dx, tm, tx, sep) = track_leg(n);
-        assert!(dm < 5.0 && dx < 15.0, "leg {n}: Doppler error {dm:.2} px mean, {dx:.2} px max");
-        assert!(tm < 2.0 && tx < 3.0, "leg {n}: template error {tm:.2} px mean, {tx:.2} px max");
+        // Following the artery, not exact: the calibrated simulator (issue 10)
+        // gives the paper's methods the paper's errors, about 1 mm.
+        assert!(dm < 20.0 && dx < 45.0, "leg {n}: Doppler error {dm:.2} px mean, {dx:.2} px max");
+        assert!(tm < 40.0 && tx < 80.0, "leg {n}: template error {tm:.2} px mean, {tx:.2} px max");
         assert!(sep > 50.0, "leg {n}: the Doppler centre is on the artery, not the vein (margin {sep:.0} px)");
         all.push((dm, tm));
     }
     let n = all.len() as f64;
-    println!(
-        "all legs: doppler {:.2} px, template {:.2} px mean error",
-        all.iter().map(|a| a.0).sum::<f64>() / n,
-        all.iter().map(|a| a.1).sum::<f64>() / n
-    );
+    let (doppler, template) = (all.iter().map(|a| a.0).sum::<f64>() / n, all.iter().map(|a| a.1).sum::<f64>() / n);
+    println!("all legs: doppler {doppler:.2} px, template {template:.2} px mean error");
+    // Seed 002: 10.7 px (Doppler) and 13.9 px (template); within a factor 1.5.
+    assert!(doppler > 10.7 / 1.5 && doppler < 10.7 * 1.5, "Doppler {doppler:.2} px");
+    assert!(template > 13.9 / 1.5 && template < 13.9 * 1.5, "template {template:.2} px");
 }
 
 #[test]

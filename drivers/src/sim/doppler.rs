@@ -17,7 +17,11 @@
 //!   field (speckle of the blood echo, new every frame), so colour breaks into
 //!   blobs, and partly filled cells at the wall bloom past it;
 //! - the probe moving over the tissue gives the tissue an axial velocity:
-//!   above the wall filter it flashes colour over the tissue.
+//!   above the wall filter it flashes colour over the tissue;
+//! - persistence, as scanners smooth colour over frames: a cell without flow
+//!   now shows the newest of the last `persistence` frames' colour there,
+//!   dimmer by its age (computed in the current frame's geometry, so a
+//!   persisting colour does not smear behind a moving probe).
 //!
 //! Colours follow the usual BART map: toward the probe red, away blue, with
 //! a yellow (cyan) tint near the scale where aliasing is close. Seed 002
@@ -33,6 +37,8 @@ use super::phantom::Phantom;
 use super::rng::{SimRng, value_noise2};
 use super::scenario::{ProbeSpec, VesselKind};
 
+/// Each older frame a persisting colour comes from is shown this much dimmer.
+const PERSISTENCE_FADE: f64 = 0.7;
 /// Grain of the fragmentation field, colour cells.
 const BLOB_CELLS: f64 = 2.5;
 
@@ -75,9 +81,21 @@ impl Synth {
         let d = spec.doppler;
         let blob_key = rng.next_u64();
         let flash_key = rng.next_u64();
-        let phase = fs.t_s * phantom.heart_rate_hz;
-        let arterial = femoral_velocity(phase);
-        let venous = venous_velocity(fs.t_s, 0.25);
+        // Persistence: the instants shown, newest first, with how much their
+        // colour has faded; and the fragmentation field of each.
+        let frame_s = if spec.doppler_rate_hz > 0.0 { 1.0 / spec.doppler_rate_hz } else { 0.1 };
+        let instants: Vec<(f64, f64, f64, u64)> = (0..=d.persistence.min(8))
+            .map(|j| {
+                let t = fs.t_s - j as f64 * frame_s;
+                let key = super::rng::hash3(j as i64, 0, 0, blob_key);
+                (
+                    femoral_velocity(t * phantom.heart_rate_hz),
+                    venous_velocity(t, 0.25),
+                    PERSISTENCE_FADE.powi(j as i32),
+                    key,
+                )
+            })
+            .collect();
         let sy_cm = spec.depth_m / h.max(1) as f64 * 100.0;
 
         // Tissue seen moving by the moving probe, along the Doppler beam.
@@ -98,8 +116,9 @@ impl Synth {
             let mut cu = u_lo;
             while cu + cell <= u_hi.max(u_lo) {
                 let (ci, cj) = ((cu / cell) as f64, (cv / cell) as f64);
-                // The blood in the cell: lumen fraction and mean axial velocity.
-                let (mut frac, mut vel) = (0.0, 0.0);
+                // The blood in the cell: lumen fraction and mean axial
+                // velocity at the waveforms' peaks, arterial and venous.
+                let (mut frac, mut vel_artery, mut vel_vein) = (0.0, 0.0, 0.0);
                 let mut coupled = true;
                 for (su, sv) in [(0, 0), (cell / 2, 0), (0, cell / 2), (cell / 2, cell / 2)] {
                     let (u, v) = (cu + su + cell / 4, cv + sv + cell / 4);
@@ -112,23 +131,27 @@ impl Synth {
                     }
                     let vessel = &phantom.vessels[id - 1];
                     let seg = vm.seg[i] as usize;
-                    let wave = match vessel.kind {
-                        VesselKind::Artery => arterial,
-                        VesselKind::Vein => venous,
-                    };
                     let rel = vm.rel[i].min(1.0) as f64;
                     let cos = maps.flow_cos.get(id - 1).and_then(|c| c.get(seg)).copied().unwrap_or(0.0) as f64;
                     frac += 0.25;
-                    vel += 0.25 * vessel.peak_velocity_at(seg) * wave * (1.0 - rel * rel) * cos;
+                    let v = 0.25 * vessel.peak_velocity_at(seg) * (1.0 - rel * rel) * cos;
+                    match vessel.kind {
+                        VesselKind::Artery => vel_artery += v,
+                        VesselKind::Vein => vel_vein += v,
+                    }
                 }
                 let colour = if !coupled {
                     None
                 } else if frac > 0.0 {
-                    let v_axial = vel / frac;
-                    let blob = value_noise2(ci / BLOB_CELLS, cj / BLOB_CELLS, blob_key);
-                    let power = frac * sensitivity * (0.3 + 1.4 * blob);
-                    (power >= 1.0 && v_axial.abs() >= d.wall_filter_m_per_s)
-                        .then(|| bart(alias(v_axial, d.scale_m_per_s) / d.scale_m_per_s))
+                    // The newest instant that showed flow here, faded by its age.
+                    instants.iter().find_map(|&(arterial, venous, fade, key)| {
+                        let v_axial = (vel_artery * arterial + vel_vein * venous) / frac;
+                        let blob = value_noise2(ci / BLOB_CELLS, cj / BLOB_CELLS, key);
+                        let power = frac * sensitivity * (0.3 + 1.4 * blob);
+                        (power >= 1.0 && v_axial.abs() >= d.wall_filter_m_per_s).then(|| {
+                            bart(alias(v_axial, d.scale_m_per_s) / d.scale_m_per_s).map(|c| (c as f64 * fade) as u8)
+                        })
+                    })
                 } else if flash_p > 0.0 && value_noise2(ci / 3.0, cj / 3.0, flash_key) < flash_p {
                     Some(bart(alias(tissue_v, d.scale_m_per_s) / d.scale_m_per_s))
                 } else {

@@ -432,6 +432,8 @@ pub struct DopplerSpec {
     pub attenuation_db_per_cm: f64,
     /// Size of the colour resolution cell, px (colour is coarser than B-mode).
     pub cell_px: u32,
+    /// Colour persistence: earlier frames whose colour may still show, fading.
+    pub persistence: u32,
 }
 
 impl Default for DopplerSpec {
@@ -446,6 +448,7 @@ impl Default for DopplerSpec {
             gain: 1.8,
             attenuation_db_per_cm: 1.5,
             cell_px: 4,
+            persistence: 1,
         }
     }
 }
