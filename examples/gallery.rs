@@ -84,13 +84,13 @@ fn bmode(world: &mut SimWorld) -> Result<Image, Box<dyn Error>> {
     Ok((*world.probe().ok_or("no probe")?.latest_bmode()?.image).clone())
 }
 
-/// The colour frame with the most red over the next heartbeat (systole).
+/// The colour frame with the most colour over the next heartbeat (systole).
 fn systolic_doppler(world: &mut SimWorld) -> Result<Image, Box<dyn Error>> {
     let mut best: Option<(usize, Image)> = None;
     for _ in 0..12 {
         world.step(0.1);
         let f = world.probe().ok_or("no probe")?.latest_doppler()?;
-        let red = f.image.data.chunks(3).filter(|p| p[0] > 100 && p[2] == 0 && p[1] < 120).count();
+        let red = f.image.data.chunks(3).filter(|p| (p[0] == 0) != (p[2] == 0)).count();
         if best.as_ref().is_none_or(|(r, _)| red > *r) {
             best = Some((red, (*f.image).clone()));
         }

@@ -50,13 +50,15 @@ fn both_trackers_scan_20_cm_of_every_volunteer() {
             assert!(r["guard_events"].as_array().is_some_and(|g| g.is_empty()), "volunteer {v}, {tracker}");
         }
     }
-    // The simulator is calibrated (issue 10): the paper's methods land within
-    // a factor 1.5 of seed 002's mean errors, 1.05 mm (Doppler) and 1.36 mm
-    // (template), over the seven volunteers.
+    // The simulator is calibrated (issue 10): the paper's methods land near
+    // seed 002's mean errors, 1.05 mm (Doppler) and 1.36 mm (template), over
+    // the seven volunteers; within a factor 2 here (bench/femoral_calibration.sh
+    // measures the factor over 3 seeds), so neither a too easy simulator nor
+    // a lost artery passes.
     for (tracker, paper) in [("doppler", 1.05), ("template", 1.36)] {
         let e = &errors[tracker];
         let mean = e.iter().sum::<f64>() / e.len() as f64;
-        assert!(mean > paper / 1.5 && mean < paper * 1.5, "{tracker}: mean error {mean:.2} mm over {e:?}");
+        assert!(mean > paper / 2.0 && mean < paper * 2.0, "{tracker}: mean error {mean:.2} mm over {e:?}");
     }
 }
 

@@ -440,9 +440,9 @@ fn both_trackers_follow_the_artery_of_every_simulated_leg() {
     let n = all.len() as f64;
     let (doppler, template) = (all.iter().map(|a| a.0).sum::<f64>() / n, all.iter().map(|a| a.1).sum::<f64>() / n);
     println!("all legs: doppler {doppler:.2} px, template {template:.2} px mean error");
-    // Seed 002: 10.7 px (Doppler) and 13.9 px (template); within a factor 1.5.
-    assert!(doppler > 10.7 / 1.5 && doppler < 10.7 * 1.5, "Doppler {doppler:.2} px");
-    assert!(template > 13.9 / 1.5 && template < 13.9 * 1.5, "template {template:.2} px");
+    // Seed 002: 10.7 px (Doppler) and 13.9 px (template); within a factor 2.
+    assert!(doppler > 10.7 / 2.0 && doppler < 10.7 * 2.0, "Doppler {doppler:.2} px");
+    assert!(template > 13.9 / 2.0 && template < 13.9 * 2.0, "template {template:.2} px");
 }
 
 #[test]

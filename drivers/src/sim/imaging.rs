@@ -132,6 +132,26 @@ const NEAR: f64 = 0.8e-3;
 /// The deformation field is evaluated on a grid this coarse (columns, rows)
 /// and interpolated: it varies on the scale of millimetres.
 const SHIFT_GRID: (usize, usize) = (16, 24);
+/// Width over which a coupling edge fades across the array, m.
+const COUPLING_EDGE_M: f64 = 1.5e-3;
+
+/// A moving average of `radius` columns each side (edges clamped).
+fn blur_columns(values: &mut [f32], radius: usize) {
+    if radius == 0 || values.is_empty() {
+        return;
+    }
+    let n = values.len();
+    let mut prefix = Vec::with_capacity(n + 1);
+    prefix.push(0.0f32);
+    for v in values.iter() {
+        prefix.push(prefix.last().copied().unwrap_or(0.0) + v);
+    }
+    for (u, v) in values.iter_mut().enumerate() {
+        let (lo, hi) = (u.saturating_sub(radius), (u + radius + 1).min(n));
+        *v = (prefix[hi] - prefix[lo]) / (hi - lo) as f32;
+    }
+}
+
 /// Intermuscular septa a phantom may have.
 pub const MAX_SEPTA: usize = 3;
 /// Salt of the fat-thickness field (fixed: anatomy is not noise).
@@ -244,6 +264,10 @@ impl PlaneMaps {
                 phantom.bones.iter().filter_map(|b| bone_entry(b, &face, &beam, max)).fold(f64::INFINITY, f64::min);
             self.col_bone_m.push(bone as f32);
         }
+
+        // Each element's beam spans about a millimetre of the face, so a
+        // coupling edge fades over that width rather than at one column.
+        blur_columns(&mut self.coupling, (COUPLING_EDGE_M / sx / 2.0).round() as usize);
 
         let t_probe_phantom = t_phantom_probe.inverse();
         let steer = spec.doppler.steer_elevation_rad;

@@ -186,6 +186,9 @@ pub fn femoral_leg(n: usize) -> ScenarioSpec {
     // The colour lines steered 20 deg toward the groin, so the artery's
     // flow (down the leg) comes toward the probe: red, as in seed 002.
     s.probe.doppler.steer_elevation_rad = -20f64.to_radians();
+    // Seed 002 took the colour frames from the scanner's screen through a
+    // frame grabber: display and capture delay them by about 80 ms.
+    s.probe.doppler.latency_s = 0.08;
     s.contact.stiffening_m = 0.008;
     s.contact.gel_half_life_m = 0.6;
     // A volunteer lying still, as still as people lie: a slow millimetre of drift.

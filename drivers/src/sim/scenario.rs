@@ -434,6 +434,9 @@ pub struct DopplerSpec {
     pub cell_px: u32,
     /// Colour persistence: earlier frames whose colour may still show, fading.
     pub persistence: u32,
+    /// The colour frame arrives this long after the instant it shows (a
+    /// frame grabber on the scanner's screen, as seed 002 used), s.
+    pub latency_s: f64,
 }
 
 impl Default for DopplerSpec {
@@ -449,6 +452,7 @@ impl Default for DopplerSpec {
             attenuation_db_per_cm: 1.5,
             cell_px: 4,
             persistence: 1,
+            latency_s: 0.0,
         }
     }
 }

@@ -201,6 +201,9 @@ pub struct SimWorld {
     prev_rotation: UnitQuaternion<f64>,
     /// The probe over the tissue at the previous step (for its velocity).
     prev_t_phantom_probe: Option<Isometry3<f64>>,
+    /// The probe over the tissue and the frame state of the last steps,
+    /// newest last: a Doppler frame shows the instant its latency ago.
+    recent: std::collections::VecDeque<(f64, Isometry3<f64>, FrameState)>,
     /// How far the probe has slid in contact, m (the gel thins).
     travel_in_contact_m: f64,
     motion: Motion,
@@ -340,6 +343,7 @@ impl SimWorld {
             wrench_true: Wrench::default(),
             prev_rotation,
             prev_t_phantom_probe: None,
+            recent: std::collections::VecDeque::new(),
             travel_in_contact_m: 0.0,
             motion: Motion::new(&spec_motion, spec_seed),
             active: Active::default(),
@@ -494,6 +498,16 @@ impl SimWorld {
         let ps = self.spec.probe;
         let bmode_due = t + 1e-9 >= self.probe.next_bmode as f64 / ps.bmode_rate_hz;
         let doppler_due = ps.doppler_rate_hz > 0.0 && t + 1e-9 >= self.probe.next_doppler as f64 / ps.doppler_rate_hz;
+        // A colour frame shows the instant `doppler.latency_s` ago (seed 002
+        // grabbed the colour from the scanner's screen): keep that long of
+        // history.
+        let latency = ps.doppler.latency_s.max(0.0);
+        self.recent.push_back((t, t_phantom_probe, state));
+        while self.recent.len() > 1 && self.recent.front().is_some_and(|(t0, _, _)| *t0 < t - latency - 1e-9) {
+            self.recent.pop_front();
+        }
+        let (doppler_pose, doppler_state) =
+            self.recent.front().map_or((t_phantom_probe, state), |&(_, pose, state)| (pose, state));
         let produce = !self.active.drop_frames && !self.active.silent(Device::Probe);
         if bmode_due {
             self.probe.next_bmode += 1;
@@ -504,7 +518,7 @@ impl SimWorld {
         if doppler_due {
             self.probe.next_doppler += 1;
             if produce {
-                self.probe.doppler.push(t, Slot::Due { t_phantom_probe, state });
+                self.probe.doppler.push(t, Slot::Due { t_phantom_probe: doppler_pose, state: doppler_state });
             }
         }
     }
