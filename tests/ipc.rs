@@ -153,7 +153,10 @@ fn a_run_over_ipc_makes_the_same_decisions_as_in_process() {
 
     let rig = rig("same");
     let mut d = driver(&rig, "same");
-    let o = scan_20mm(&remote, &["--drivers", "ipc", "--rig", &rig]);
+    // This test compares decisions, not liveness: a generous reply bound,
+    // so a loaded machine that slows the driver's frame synthesis cannot
+    // turn it into a dead link.
+    let o = scan_20mm(&remote, &["--drivers", "ipc", "--rig", &rig, "--reply-timeout", "2s"]);
     assert_eq!(o.status.code(), Some(0), "{}\ndriver: {}", text(&o), d.stderr());
     assert!(text(&o).contains("in lockstep"), "{}", text(&o));
     assert_eq!(d.wait(Duration::from_secs(10)), Some(0), "the driver exits when the engine finishes: {}", d.stderr());

@@ -3,6 +3,8 @@
 description: deep artery, 36 to 42 mm
 preset: femoral_leg_4
 target: femoral_artery
+arm:
+  start: { x: 0.6 mm, y: 100 mm, above: 5 mm }   # over this file's artery
 phantom:
   vessels:
     - name: femoral_artery

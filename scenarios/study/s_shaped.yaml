@@ -2,6 +2,8 @@
 description: S-shaped artery
 preset: femoral_leg_7
 target: femoral_artery
+arm:
+  start: { x: 2.5 mm, y: 100 mm, above: 5 mm }   # over this file's artery
 phantom:
   vessels:
     - name: femoral_artery

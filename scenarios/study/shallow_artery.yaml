@@ -2,6 +2,8 @@
 description: shallow artery, 9 to 11 mm
 preset: femoral_leg_5
 target: femoral_artery
+arm:
+  start: { x: 0.4 mm, y: 100 mm, above: 5 mm }   # over this file's artery
 phantom:
   tissue: { fat: 3 mm }
   vessels:

@@ -2,6 +2,8 @@
 description: tortuous artery, +-10 mm bends every 5 cm
 preset: femoral_leg_2
 target: femoral_artery
+arm:
+  start: { x: 3.2 mm, y: 100 mm, above: 5 mm }   # over this file's artery
 phantom:
   vessels:
     - name: femoral_artery

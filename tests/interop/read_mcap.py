@@ -9,6 +9,7 @@ the summary's counts match what was read.
 Usage: read_mcap.py FILE.mcap [FILE.mcap ...]; exit 0 when every file passes.
 """
 import json
+import os
 import sys
 import zlib
 
@@ -17,7 +18,10 @@ from mcap.stream_reader import StreamReader
 from mcap.records import Chunk, DataEnd, Footer
 from mcap_protobuf.decoder import DecoderFactory
 
-EXPECTED = {"/tree/status", "/drivers/calls", "/drivers/rig", "/probe/bmode", "/tf", "/commands", "/report"}
+EXPECTED = {"/tree/status", "/drivers/calls", "/drivers/rig", "/tf", "/commands", "/report"}
+# A run records the frames its tree read: the contact check reads none (its
+# frame guard reads the stamp alone), the femoral scan's template tracker both.
+IMAGES = {"contact": set(), "femoral": {"/probe/bmode", "/probe/doppler"}}
 
 
 def check(path):
@@ -62,8 +66,9 @@ def check(path):
         for cid, n in summary.statistics.channel_message_counts.items():
             topic = summary.channels[cid].topic
             assert counts.get(topic, 0) == n, (topic, counts.get(topic, 0), n)
-        assert images > 0, "no images"
-        missing = EXPECTED - set(counts)
+        kind = "femoral" if "femoral" in os.path.basename(path) else "contact"
+        assert (images > 0) == bool(IMAGES[kind]), f"{images} images in a {kind} recording"
+        missing = (EXPECTED | IMAGES[kind]) - set(counts)
         assert not missing, f"channels without messages: {sorted(missing)}"
         attachments = {a.name: a for a in reader.iter_attachments()}
         assert "procedure.yaml" in attachments, "no procedure attachment"
