@@ -434,7 +434,8 @@ fn both_trackers_follow_the_artery_of_every_simulated_leg() {
         // gives the paper's methods the paper's errors, about 1 mm.
         assert!(dm < 20.0 && dx < 45.0, "leg {n}: Doppler error {dm:.2} px mean, {dx:.2} px max");
         assert!(tm < 40.0 && tx < 80.0, "leg {n}: template error {tm:.2} px mean, {tx:.2} px max");
-        assert!(sep > 50.0, "leg {n}: the Doppler centre is on the artery, not the vein (margin {sep:.0} px)");
+        // The vein passes behind the artery down the leg: the margin shrinks.
+        assert!(sep > 25.0, "leg {n}: the Doppler centre is on the artery, not the vein (margin {sep:.0} px)");
         all.push((dm, tm));
     }
     let n = all.len() as f64;
