@@ -68,9 +68,6 @@ impl VesselMap {
 pub struct PlaneMaps {
     pub width: usize,
     pub height: usize,
-    /// Per column: first and last tissue row (fractional, rows); empty when
-    /// the column sees no tissue.
-    pub col_rows: Vec<(f64, f64)>,
     /// Per column: where the tissue starts along the beam before deformation
     /// (negative when the face is pressed in), m from the face.
     pub col_entry_m: Vec<f32>,
@@ -227,7 +224,6 @@ impl PlaneMaps {
 
         // One ray per column through the tissue (parry), the coupling of the
         // face there, the layers and any bone.
-        self.col_rows.clear();
         self.col_entry_m.clear();
         self.col_fat_m.clear();
         self.col_bone_m.clear();
@@ -249,11 +245,6 @@ impl PlaneMaps {
                 _ => f64::INFINITY,
             };
             self.col_entry_m.push(entry as f32);
-            let rows = match interval {
-                Some((t0, t1)) => ((t0 - def.indentation_at(col_x(u))).max(0.0) / sy - 0.5, t1 / sy - 0.5),
-                None => (1.0, 0.0),
-            };
-            self.col_rows.push(rows);
             let surface_point = face + beam * entry.max(0.0).min(max);
             let fat = phantom.fat_thickness(surface_point.x, surface_point.y, FAT_KEY);
             self.col_fat_m.push((phantom.tissue.skin_m + fat) as f32);

@@ -386,15 +386,6 @@ impl Phantom {
     }
 }
 
-/// Closest point parameter on segment ab to p: (t in [0, 1], distance).
-#[inline]
-pub fn segment_distance(a: &Point3<f64>, b: &Point3<f64>, p: &Point3<f64>) -> (f64, f64) {
-    let ab = b - a;
-    let l2 = ab.norm_squared();
-    let t = if l2 > 0.0 { ((p - a).dot(&ab) / l2).clamp(0.0, 1.0) } else { 0.0 };
-    (t, (p - (a + ab * t)).norm())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
