@@ -98,34 +98,33 @@ impl Deformation {
         if j < 0.0 || j >= GROUPS as f64 { 0.0 } else { self.delta_m[j as usize] }
     }
 
-    /// Downward displacement of the tissue at lateral x and depth `d` below
-    /// the undeformed surface, m.
-    pub fn displacement(&self, x: f64, d: f64) -> f64 {
+    /// The loaded strips' kernels at (x, d), each weighted by `weight` of its
+    /// indentation.
+    fn superpose(&self, x: f64, d: f64, weight: impl Fn(f64) -> f64) -> f64 {
         let h = self.half_width_m;
-        let mut u = 0.0;
+        let mut sum = 0.0;
         for j in 0..GROUPS {
             if self.delta_m[j] > 0.0 {
                 let c = self.center_m[j] - x;
-                u += self.delta_m[j] * strip(c - h, c + h, d);
+                sum += weight(self.delta_m[j]) * strip(c - h, c + h, d);
             }
         }
-        u
+        sum
     }
 
-    /// Vertical stress at lateral x and depth d, Pa.
+    /// Downward displacement of the tissue at lateral x and depth `d` below
+    /// the undeformed surface, m.
+    pub fn displacement(&self, x: f64, d: f64) -> f64 {
+        self.superpose(x, d, |delta| delta)
+    }
+
+    /// Vertical stress at lateral x and depth d, Pa: every loaded strip
+    /// carries the mean contact pressure.
     pub fn stress(&self, x: f64, d: f64) -> f64 {
         if self.pressure_pa <= 0.0 {
             return 0.0;
         }
-        let h = self.half_width_m;
-        let mut s = 0.0;
-        for j in 0..GROUPS {
-            if self.delta_m[j] > 0.0 {
-                let c = self.center_m[j] - x;
-                s += strip(c - h, c + h, d);
-            }
-        }
-        self.pressure_pa * s
+        self.pressure_pa * self.superpose(x, d, |_| 1.0)
     }
 
     /// For a pixel at image depth `z_img` (from the face) and lateral x: how

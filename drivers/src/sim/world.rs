@@ -199,10 +199,9 @@ pub struct SimWorld {
     load: Wrench,
     wrench_true: Wrench,
     prev_rotation: UnitQuaternion<f64>,
-    /// The probe over the tissue at the previous step (for its velocity).
-    prev_t_phantom_probe: Option<Isometry3<f64>>,
     /// The probe over the tissue and the frame state of the last steps,
-    /// newest last: a Doppler frame shows the instant its latency ago.
+    /// newest last (at least the previous step: the probe's velocity comes
+    /// from it): a Doppler frame shows the instant its latency ago.
     recent: std::collections::VecDeque<(f64, Isometry3<f64>, FrameState)>,
     /// How far the probe has slid in contact, m (the gel thins).
     travel_in_contact_m: f64,
@@ -342,7 +341,6 @@ impl SimWorld {
             load: Wrench::default(),
             wrench_true: Wrench::default(),
             prev_rotation,
-            prev_t_phantom_probe: None,
             recent: std::collections::VecDeque::new(),
             travel_in_contact_m: 0.0,
             motion: Motion::new(&spec_motion, spec_seed),
@@ -474,12 +472,10 @@ impl SimWorld {
             self.imu.stream.push(t, v);
         }
 
-        // Frames due at this instant: recorded with the probe pose, synthesised
-        // when read (see [`SimProbe`]).
         // The probe over the tissue: velocity (for Doppler flash) and travel in
         // contact (the gel thins).
-        let velocity_probe = match (self.prev_t_phantom_probe, dt > 0.0) {
-            (Some(prev), true) => {
+        let velocity_probe = match (self.recent.back(), dt > 0.0) {
+            (Some((_, prev, _)), true) => {
                 let v = (t_phantom_probe.translation.vector - prev.translation.vector) / dt;
                 if self.contact.penetration_m > 0.0 {
                     self.travel_in_contact_m += v.norm() * dt;
@@ -488,13 +484,14 @@ impl SimWorld {
             }
             _ => Vector3::zeros(),
         };
-        self.prev_t_phantom_probe = Some(t_phantom_probe);
         let state = FrameState {
             t_s: t,
             normal_force_n: self.contact.normal_force_n,
             coupling_gap_m: self.coupling_gap_now(),
             velocity_probe,
         };
+        // Frames due at this instant: recorded with the probe pose, synthesised
+        // when read (see [`SimProbe`]).
         let ps = self.spec.probe;
         let bmode_due = t + 1e-9 >= self.probe.next_bmode as f64 / ps.bmode_rate_hz;
         let doppler_due = ps.doppler_rate_hz > 0.0 && t + 1e-9 >= self.probe.next_doppler as f64 / ps.doppler_rate_hz;
