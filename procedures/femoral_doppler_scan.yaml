@@ -16,7 +16,8 @@ params:
   contact_force: 5 N          # f_d of eq. 7
   scan_length: 200 mm
   scan_speed: 6 mm/s          # the paper gives none; 20 cm in 37.2 s needs at least 5.4 mm/s
-  tracker: doppler            # doppler | template
+  tracker: doppler            # doppler | template (seed 002) | fused (colour and B-mode lumen)
+  min_confidence: 0.5         # a fix below this confidence does not count as seeing the artery
   max_jump: 50 px             # T_d of Algorithm 1
   center_threshold: 50 px     # e_thr: start a corrective move above this
   center_until: 20 px         # e_thr,ad: stop it below this (the paper's proposed hysteresis)
@@ -63,7 +64,7 @@ tree:
                         - set: { key: scanned, value: 0 mm }
                         - set: { key: corrective_moves, value: 0 }
                         - guard:
-                            while: { vessel_visible: { lost_for_at_most: $vessel_lost_after } }
+                            while: { tracking_confident: { min: $min_confidence, for_at_most: $vessel_lost_after } }
                             do:
                               repeat_until:
                                 condition: { check: { key: scanned, at_least: $scan_length } }

@@ -60,6 +60,7 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
                 lateral: ports.slot(LATERAL_VELOCITY)?,
                 phase: Phase::Settle { until_s: 0.0, next: Next::Out },
                 u0: 0.0,
+                u1: 0.0,
                 du: 0.0,
                 x0: Vector3::zeros(),
                 axis: Vector3::x(),
@@ -96,8 +97,9 @@ struct Calibrate {
     out: Slot,
     lateral: Slot,
     phase: Phase,
-    /// Vessel column before the move, and its change.
+    /// Vessel column before the move, after it, and its change by the move.
     u0: f64,
+    u1: f64,
     du: f64,
     /// Probe position at the start and the transverse axis (base frame).
     x0: Vector3<f64>,
@@ -170,16 +172,24 @@ impl Skill<Rig> for Calibrate {
                         self.phase = Phase::Move { dir: 1.0, target_m: self.distance_m };
                     }
                     Next::Measure => {
-                        self.du = u - self.u0;
-                        if self.du.abs() < MIN_SHIFT_PX {
-                            return self.fail(
-                                cx,
-                                &format!("the vessel moved {:.1} px in the image: no sign to read", self.du),
-                            );
-                        }
+                        self.u1 = u;
                         self.phase = Phase::Move { dir: -1.0, target_m: 0.0 };
                     }
                     Next::Done => {
+                        // Out and back: the patient's own motion over the
+                        // test (a drift) shifts both legs the same way, the
+                        // probe's move opposite ways, so half the difference
+                        // is the move's alone.
+                        let (out, back) = (self.u1 - self.u0, u - self.u1);
+                        self.du = (out - back) / 2.0;
+                        if self.du.abs() < MIN_SHIFT_PX {
+                            return self.fail(
+                                cx,
+                                &format!(
+                                    "the vessel moved {out:.1} px out and {back:.1} px back in the image: no sign to read"
+                                ),
+                            );
+                        }
                         self.set_speed(cx, 0.0);
                         let Some(t) = self.result(cx) else { return self.fail(cx, "no probe geometry") };
                         let _ = cx.bb.set(self.out, Value::Pose(t));

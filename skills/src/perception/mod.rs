@@ -18,6 +18,8 @@
 //! blackboard); the skills below only fetch frames and write results.
 
 pub mod doppler;
+pub mod fused;
+pub mod lumen;
 pub mod template;
 pub mod tracker;
 
@@ -33,6 +35,8 @@ use sonotree_engine::{Context, Skill, Status};
 
 use crate::Rig;
 use doppler::{DopplerDetector, RgbImage};
+use fused::{FixSource, FusedTracker, RedFlow};
+use lumen::{Lumen, LumenFinder};
 use template::{GrayImage, NccMatcher, Rect, ScoreMap, Template, ranked_candidates};
 use tracker::VesselTracker;
 
@@ -40,6 +44,7 @@ use tracker::VesselTracker;
 pub const VESSEL_CENTER: &str = "vessel_center";
 pub const VESSEL_VISIBLE: &str = "vessel_visible";
 pub const TRACKING_TIME: &str = "tracking_time";
+pub const TRACKING_CONFIDENCE: &str = "tracking_confidence";
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
     r.register(
@@ -50,8 +55,10 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
         .param(
             ParamSpec::choice(
                 "method",
-                &["doppler", "template"],
-                "doppler: red flow in colour Doppler; template: the start cross-section matched in B-mode",
+                &["doppler", "template", "fused"],
+                "doppler: red flow in colour Doppler; template: the start cross-section matched in B-mode \
+                 (both as seed 002 describes them); fused: the dark lumen in every B-mode frame, told apart \
+                 from the vein and confirmed by the red flow",
             )
             .default("doppler"),
         )
@@ -100,6 +107,12 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
         .writes(VESSEL_CENTER, ValueType::ImagePoint, "Tracked vessel centre (column, row), px")
         .writes(VESSEL_VISIBLE, ValueType::Bool, "The last frame showed the vessel (a candidate was accepted)")
         .writes(
+            TRACKING_CONFIDENCE,
+            ValueType::Quantity(Dim::NONE),
+            "Confidence in the last estimate, 0-1 (doppler: 1 when a candidate was accepted; template: \
+             the contrast of the dark lumen its estimate lies in; fused: colour and lumen agreement, see perception::fused)",
+        )
+        .writes(
             TRACKING_TIME,
             ValueType::Quantity(Dim::TIME),
             "Mean compute time per processed frame (measured, for the report)",
@@ -117,6 +130,25 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
             .reads(VESSEL_VISIBLE, ValueType::Bool, "Written by track_vessel")
             .condition(),
         VesselVisible::create,
+    )?;
+    r.register(
+        Manifest::new(
+            "tracking_confident",
+            "Holds while the tracker had a fix of at least `min` confidence within the last `for_at_most`",
+        )
+        .param(
+            ParamSpec::quantity("min", Dim::NONE, "Lowest confidence that counts as a fix")
+                .default("0.5")
+                .range("0", "1"),
+        )
+        .param(
+            ParamSpec::quantity("for_at_most", Dim::TIME, "Longest time without a confident fix")
+                .default("2 s")
+                .range("0 s", "60 s"),
+        )
+        .reads(TRACKING_CONFIDENCE, ValueType::Quantity(Dim::NONE), "Written by track_vessel")
+        .condition(),
+        TrackingConfident::create,
     )
 }
 
@@ -124,6 +156,7 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
 enum Method {
     Doppler,
     Template,
+    Fused,
 }
 
 /// The template matcher with where, inside the template, the vessel centre lies.
@@ -173,6 +206,13 @@ struct Selection {
 /// runs the paper's method). A `vessel_visible` guard must allow more than
 /// this start-up.
 ///
+/// Fused method ([`fused`]): the same start-up selection from colour, then
+/// the dark lumen of every B-mode frame, confirmed and kept on the artery by
+/// the red flow of each new colour frame.
+///
+/// Every processed frame also writes `tracking_confidence`, which the
+/// `tracking_confident` guard watches.
+///
 /// The tracker state persists over halts and restarts (each scan step
 /// restarts the leaf): the last position is the best prior for the next frame.
 pub struct TrackVessel {
@@ -188,11 +228,18 @@ pub struct TrackVessel {
     tracker: VesselTracker,
     doppler: DopplerDetector,
     template: Option<TemplateState>,
+    fused: Option<FusedTracker>,
+    /// Dark regions around the template's estimate (its confidence).
+    lumen_check: LumenFinder,
+    lumens: Vec<Lumen>,
+    /// The colour frame the fused method used last.
+    colour_seq: Option<u64>,
     selection: Option<Selection>,
     scores: ScoreMap,
     last_seq: Option<u64>,
     center: Slot,
     visible: Slot,
+    confidence: Slot,
     time: Slot,
     frames: u64,
     total_compute_s: f64,
@@ -202,6 +249,7 @@ impl TrackVessel {
     fn create(p: &Params, ports: &Ports) -> Result<Box<dyn Skill<Rig>>, String> {
         let method = match p.text("method")? {
             "template" => Method::Template,
+            "fused" => Method::Fused,
             _ => Method::Doppler,
         };
         let count = |name: &str| p.count(name).map(|n| usize::try_from(n).unwrap_or(usize::MAX));
@@ -216,11 +264,16 @@ impl TrackVessel {
             tracker: VesselTracker::new(p.si("max_jump")?),
             doppler: DopplerDetector::new(),
             template: None,
+            fused: None,
+            lumen_check: LumenFinder::new(),
+            lumens: Vec::new(),
+            colour_seq: None,
             selection: None,
             scores: ScoreMap::default(),
             last_seq: None,
             center: ports.slot(VESSEL_CENTER)?,
             visible: ports.slot(VESSEL_VISIBLE)?,
+            confidence: ports.slot(TRACKING_CONFIDENCE)?,
             time: ports.slot(TRACKING_TIME)?,
             frames: 0,
             total_compute_s: 0.0,
@@ -232,9 +285,17 @@ impl TrackVessel {
         Status::Failure
     }
 
+    /// The current estimate of whichever method runs.
+    fn position_px(&self) -> Option<[f64; 2]> {
+        match &self.fused {
+            Some(f) => f.position_px(),
+            None => self.tracker.position_px(),
+        }
+    }
+
     /// Status when nothing new was processed.
     fn settled(&self) -> Status {
-        if self.tracker.position_px().is_some() { Status::Success } else { Status::Running }
+        if self.position_px().is_some() { Status::Success } else { Status::Running }
     }
 
     /// Candidates `C_v` (vessel centres, px) of a colour Doppler frame.
@@ -329,19 +390,85 @@ impl TrackVessel {
             .ok_or_else(|| format!("the {w}x{h} px frame is smaller than the {tw}x{th} px template"))?;
         ts.matcher.match_region(&gray, region, &mut self.scores).map_err(|e| format!("B-mode frame: {e}"))?;
         let min_sep = tw.min(th) as f64 / 4.0;
-        Ok(Some(
-            ranked_candidates(&self.scores, self.candidates, min_sep)
-                .iter()
-                .map(|c| [c.position_px[0] + off[0], c.position_px[1] + off[1]])
-                .collect(),
-        ))
+        let candidates = ranked_candidates(&self.scores, self.candidates, min_sep)
+            .iter()
+            .map(|c| [c.position_px[0] + off[0], c.position_px[1] + off[1]])
+            .collect();
+        Ok(Some(candidates))
     }
 
-    fn write(&self, cx: &mut Context<Rig>, visible: bool) -> Result<(), String> {
-        if let Some(p) = self.tracker.position_px() {
+    /// The template method's confidence: whether its estimate lies in a
+    /// dark lumen of the B-mode frame (the lumen's contrast), else 0. The
+    /// NCC peak's own sharpness (peak-to-sidelobe ratio) was measured and
+    /// rejected: on the artery its median was 3.5-4.2, slid into tissue
+    /// 2.2-2.9, and a template cut from tissue at the start (no flow to
+    /// select from) matches tissue as sharply as an artery.
+    fn lumen_evidence(&mut self, frame: &Frame) -> f64 {
+        let (Some(at), Ok(gray)) = (self.tracker.position_px(), GrayImage::from_frame(&frame.image)) else {
+            return 0.0;
+        };
+        let half = 64.0;
+        let window = Rect {
+            x: (at[0] - half).max(0.0) as usize,
+            y: (at[1] - half).max(0.0) as usize,
+            width: 2 * half as usize,
+            height: 2 * half as usize,
+        };
+        self.lumen_check.find(&gray, window, &mut self.lumens);
+        // A region cut by the window is larger than any artery: the
+        // femur's shadow, a coupling loss at the image edge.
+        self.lumens
+            .iter()
+            .filter(|l| !l.touches_border && fused::dist(l.center_px, at) <= l.radius_px)
+            .map(|l| l.contrast)
+            .fold(0.0, f64::max)
+    }
+
+    /// The red clusters of the newest colour frame, in B-mode pixels, when
+    /// it is one the fused method has not used yet.
+    fn new_red_flow(&mut self, cx: &mut Context<Rig>, width: usize, height: usize) -> Option<Vec<RedFlow>> {
+        let colour = cx.world.drivers.probe()?.latest_doppler().ok()?;
+        if self.colour_seq == Some(colour.stamp.seq) || colour.image.width == 0 || colour.image.height == 0 {
+            return None;
+        }
+        self.colour_seq = Some(colour.stamp.seq);
+        let rgb = RgbImage::from_frame(&colour.image).ok()?;
+        let clusters = self.doppler.candidates(&rgb, self.cluster_distance_px, self.min_cluster_px).ok()?;
+        let (sx, sy) = (width as f64 / colour.image.width as f64, height as f64 / colour.image.height as f64);
+        Some(
+            clusters
+                .iter()
+                .map(|c| RedFlow {
+                    center_px: [c.centroid_px[0] * sx, c.centroid_px[1] * sy],
+                    area_px: c.area as f64 * sx * sy,
+                })
+                .collect(),
+        )
+    }
+
+    /// One B-mode frame of the fused method: the start-up selection first
+    /// (`None` meanwhile), then a fused update: (seen, confidence).
+    fn fused_step(&mut self, cx: &mut Context<Rig>, frame: &Frame) -> Result<Option<(bool, f64)>, String> {
+        let gray = GrayImage::from_frame(&frame.image).map_err(|e| format!("B-mode frame: {e}"))?;
+        let (w, h) = (gray.width, gray.height);
+        if self.fused.is_none() {
+            let Some(start) = self.select_cross_section(cx, frame, w, h) else { return Ok(None) };
+            let seen_flow = self.selection.as_ref().is_some_and(|s| s.best.is_some());
+            let confirmed = if seen_flow { frame.stamp.t_s } else { f64::NEG_INFINITY };
+            self.fused = Some(FusedTracker::start(&gray, self.tracker.max_jump_px(), start, confirmed));
+        }
+        let red = self.new_red_flow(cx, w, h);
+        let Some(f) = self.fused.as_mut() else { return Ok(None) };
+        let u = f.update(&gray, red.as_deref(), frame.stamp.t_s);
+        Ok(Some((u.source != FixSource::Held, u.confidence)))
+    }
+
+    fn write(&self, cx: &mut Context<Rig>, visible: bool, confidence: f64) -> Result<(), String> {
+        if let Some(p) = self.position_px() {
             cx.bb.set(self.center, Value::ImagePoint(p))?;
         }
         cx.bb.set(self.visible, Value::Bool(visible))?;
+        cx.bb.set(self.confidence, Value::Quantity(Quantity::plain(confidence)))?;
         let mean_s = self.total_compute_s / self.frames.max(1) as f64;
         cx.bb.set(self.time, Value::Quantity(Quantity::new(mean_s, Dim::TIME)))
     }
@@ -352,7 +479,7 @@ impl Skill<Rig> for TrackVessel {
         let Some(probe) = cx.world.drivers.probe() else { return self.fail(cx, "the rig has no probe") };
         let frame = match self.method {
             Method::Doppler => probe.latest_doppler(),
-            Method::Template => probe.latest_bmode(),
+            Method::Template | Method::Fused => probe.latest_bmode(),
         };
         let frame = match frame {
             Ok(f) => f,
@@ -364,20 +491,29 @@ impl Skill<Rig> for TrackVessel {
         }
         self.last_seq = Some(frame.stamp.seq);
         let t0 = Instant::now();
-        let candidates = match self.method {
-            Method::Doppler => self.doppler_candidates(&frame).map(Some),
-            Method::Template => self.template_candidates(cx, &frame),
+        let result = match self.method {
+            Method::Doppler => self.doppler_candidates(&frame).map(|c| {
+                // Algorithm 1 has no confidence of its own: a candidate accepted is all it knows.
+                let u = self.tracker.update(c);
+                Some((u.accepted, if u.accepted { 1.0 } else { 0.0 }))
+            }),
+            Method::Template => self.template_candidates(cx, &frame).map(|c| {
+                c.map(|c| {
+                    let u = self.tracker.update(c);
+                    (u.accepted, if u.accepted { self.lumen_evidence(&frame) } else { 0.0 })
+                })
+            }),
+            Method::Fused => self.fused_step(cx, &frame),
         };
-        let candidates = match candidates {
-            Ok(Some(c)) => c,
+        let (seen, confidence) = match result {
+            Ok(Some(r)) => r,
             // Still selecting the start cross-section.
             Ok(None) => return Status::Running,
             Err(why) => return self.fail(cx, why),
         };
-        let update = self.tracker.update(candidates);
         self.total_compute_s += t0.elapsed().as_secs_f64();
         self.frames += 1;
-        if let Err(why) = self.write(cx, update.accepted) {
+        if let Err(why) = self.write(cx, seen, confidence) {
             return self.fail(cx, why);
         }
         self.settled()
@@ -417,6 +553,49 @@ impl Skill<Rig> for VesselVisible {
     fn measurement(&self) -> Option<Measurement> {
         Some(Measurement {
             measured: Quantity::new(self.lost_s, Dim::TIME),
+            limit: Quantity::new(self.bound_s, Dim::TIME),
+        })
+    }
+}
+
+/// `tracking_confident`: the guard "no confident fix for longer than a
+/// bound" (issue 11): a track that slid off the artery, onto tissue or the
+/// vein, loses its confidence before it loses its candidates. Measured is
+/// the time since the last fix of at least `min` (counted from the first
+/// tick when there was none).
+pub struct TrackingConfident {
+    min: f64,
+    bound_s: f64,
+    slot: Slot,
+    last_fix_s: f64,
+    unsure_s: f64,
+}
+
+impl TrackingConfident {
+    fn create(p: &Params, ports: &Ports) -> Result<Box<dyn Skill<Rig>>, String> {
+        Ok(Box::new(TrackingConfident {
+            min: p.si("min")?,
+            bound_s: p.si("for_at_most")?,
+            slot: ports.slot(TRACKING_CONFIDENCE)?,
+            last_fix_s: f64::NAN,
+            unsure_s: 0.0,
+        }))
+    }
+}
+
+impl Skill<Rig> for TrackingConfident {
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        let confident = cx.bb.get(self.slot).and_then(Value::as_quantity).is_some_and(|q| q.si >= self.min);
+        if self.last_fix_s.is_nan() || confident {
+            self.last_fix_s = cx.now;
+        }
+        self.unsure_s = cx.now - self.last_fix_s;
+        if self.unsure_s <= self.bound_s { Status::Success } else { Status::Failure }
+    }
+
+    fn measurement(&self) -> Option<Measurement> {
+        Some(Measurement {
+            measured: Quantity::new(self.unsure_s, Dim::TIME),
             limit: Quantity::new(self.bound_s, Dim::TIME),
         })
     }
