@@ -73,7 +73,10 @@ fn golden_messages_say_what_the_issue_asks_for() {
         ("alias_bomb", "alias bomb"),
         ("loop_without_bound", "3:3: 'repeat' has no bound [rule loop-needs-bound]"),
         ("blackboard_type_mismatch", "'advance' reads 'scanned' as a length, but 'set' at"),
-        ("out_of_range", "'speed' of 'advance' is 80 mm/s, out of its range 0.1 mm/s to 50 mm/s"),
+        (
+            "out_of_range",
+            "'speed' of 'advance' is 80 mm/s, out of its range 0.1 mm/s to 20 mm/s (the skill's 50 mm/s, capped by max_speed)",
+        ),
         ("unknown_parameter_reference", "unknown parameter '$pasue' (did you mean '$pause'?)"),
     ] {
         let text = std::fs::read_to_string(dir.join(format!("{file}.expected"))).expect("golden file");

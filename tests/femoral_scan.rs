@@ -107,3 +107,13 @@ fn without_its_force_guard_the_procedure_is_rejected_at_load() {
         );
     }
 }
+
+#[test]
+fn a_speed_outside_the_site_limit_is_refused_with_the_effective_range() {
+    let out = sonotree(&["run", PROCEDURE, "--set", "scan_speed=0mm/s", "-q"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("'speed' of 'advance' is 0 mm/s, out of its range 0.1 mm/s to 20 mm/s"), "{err}");
+    assert!(err.contains("($scan_speed is set at --set scan_speed=0mm/s)"), "{err}");
+    assert!(err.contains("hint: use a value between 0.1 mm/s and 20 mm/s"), "{err}");
+}

@@ -472,7 +472,9 @@ pub fn load_str<W>(
                     {
                         ld.check_tighten(k, *q, site_l.value, bound, &at);
                     }
-                    scope.insert(k.clone(), Bound_ { lit: Some(new), loc: at });
+                    // Line 0: shown as the option itself, where to change it.
+                    let loc = Loc { file: format!("--set {k}={v}").into(), line: 0, col: 0 };
+                    scope.insert(k.clone(), Bound_ { lit: Some(new), loc });
                 }
             }
         }
@@ -1515,28 +1517,54 @@ impl<'r, W> Loader<'r, W> {
                 return None;
             }
         };
-        if let (Some((lo, hi)), Some(x)) = (spec.range, value.as_f64())
-            && !(lo..=hi).contains(&x)
+        let show = |si: f64| match spec.kind {
+            ParamKind::Quantity(d) => Quantity::new(si, d).to_string(),
+            _ => crate::units::fmt_num(si),
+        };
+        // The effective range: the skill's, capped by the effective limit.
+        let cap = match (spec.capped_by, &value) {
+            (Some(limit), ParamValue::Quantity(q)) => {
+                self.limits.get(limit).filter(|l| l.dim == q.dim).map(|l| (limit, l.si))
+            }
+            _ => None,
+        };
+        let (lo, hi) = spec.range.unwrap_or((f64::NEG_INFINITY, f64::INFINITY));
+        let eff_hi = cap.map_or(hi, |(_, c)| c.min(hi));
+        if let Some(x) = value.as_f64()
+            && !(lo..=eff_hi).contains(&x)
         {
-            let show = |si: f64| match spec.kind {
-                ParamKind::Quantity(d) => Quantity::new(si, d).to_string(),
-                _ => crate::units::fmt_num(si),
+            let msg = match cap {
+                Some((limit, c)) if eff_hi < lo => format!(
+                    "'{name}' of '{}' is {}; it must be at least {}, but {limit} is {}",
+                    m.name,
+                    show(x),
+                    show(lo),
+                    show(c)
+                ),
+                Some((limit, c)) if c < hi && x > c && (lo..=hi).contains(&x) => {
+                    format!("'{name}' of '{}' is {}, above the limit {limit} {}", m.name, show(x), show(c))
+                }
+                Some((limit, c)) if c < hi => format!(
+                    "'{name}' of '{}' is {}, out of its range {} to {} (the skill's {}, capped by {limit})",
+                    m.name,
+                    show(x),
+                    show(lo),
+                    show(eff_hi),
+                    show(hi)
+                ),
+                _ if spec.range.is_none() => {
+                    format!("'{name}' of '{}' is {}, above the limit {}", m.name, show(x), show(eff_hi))
+                }
+                _ => format!("'{name}' of '{}' is {}, out of its range {} to {}", m.name, show(x), show(lo), show(hi)),
             };
-            self.err(
-                &v.loc,
-                format!("'{name}' of '{}' is {}, out of its range {} to {}", m.name, show(x), show(lo), show(hi)),
-            )
-            .hint = Some(format!("use a value between {} and {}", show(lo), show(hi)));
-            return None;
-        }
-        if let (Some(limit), ParamValue::Quantity(q)) = (spec.capped_by, &value)
-            && let Some(l) = self.limits.get(limit)
-            && l.dim == q.dim
-            && q.si > l.si
-        {
-            let l = *l;
-            self.value_err(v, scope, format!("'{name}' of '{}' is {q}, above the limit {limit} {l}", m.name)).hint =
-                Some(format!("use at most {l}"));
+            let hint = match cap {
+                Some((limit, _)) if eff_hi < lo => {
+                    format!("raise {limit} to at least {} (in the site limits), or use another skill", show(lo))
+                }
+                _ if spec.range.is_none() => format!("use at most {}", show(eff_hi)),
+                _ => format!("use a value between {} and {}", show(lo), show(eff_hi)),
+            };
+            self.value_err(v, scope, msg).hint = Some(hint);
             return None;
         }
         Some(value)

@@ -199,3 +199,17 @@ fn library_subtrees_are_checked_on_their_own_and_in_each_procedure_that_uses_the
     assert!(e.contains("[rule contact-needs-force-guard]"), "{e}");
     assert!(e.contains("reads 'distance', but nothing in the procedure writes it"), "{e}");
 }
+
+#[test]
+fn a_range_hint_shows_the_range_left_by_the_site_limits() {
+    let yaml = "procedure: t\nrequires: [arm, force]\nparams: { f: 25 N }\nguards:\n  - force_below: { max: 9 N }\ntree: { press: { force: $f } }\n";
+    let e = load_err(yaml);
+    assert!(
+        e.contains("'force' of 'press' is 25 N, out of its range 0 N to 10 N (the skill's 20 N, capped by max_force)"),
+        "{e}"
+    );
+    assert!(e.contains("hint: use a value between 0 N and 10 N"), "{e}");
+    // The effective limit, tightened by the procedure, is the one shown.
+    let e = load_err(&yaml.replace("params:", "limits: { max_force: 6 N }\nparams:"));
+    assert!(e.contains("out of its range 0 N to 6 N") && e.contains("between 0 N and 6 N"), "{e}");
+}
