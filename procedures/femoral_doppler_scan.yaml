@@ -48,8 +48,8 @@ tree:
               - timeout:                           # wait until the skin pushes back with the contact force
                   after: 15 s
                   do:
-                    repeat_until:
-                      condition: { check: { key: contact_force, at_least: 4.5 N } }
+                    repeat_until:                  # 90 % of whatever force is asked for (--set included)
+                      condition: { check: { key: contact_force, at_least: 90 % of $contact_force } }
                       do: { wait: 20 ms }
               - parallel:
                   success: 1

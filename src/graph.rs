@@ -9,7 +9,7 @@ fn label<W>(t: &Tree<W>, id: u32) -> String {
         Kind::Parallel { success, failure } => format!(" (success {success}, failure {failure})"),
         Kind::Retry { times } | Kind::Repeat { times } => format!(" x{times}"),
         Kind::RepeatUntil { max: Some(m) } => format!(" (max {m})"),
-        Kind::Timeout { after_s } => format!(" {after_s} s"),
+        Kind::Timeout { after_s, .. } => format!(" {after_s} s"),
         _ => String::new(),
     };
     format!("{name}{extra}").replace('"', "'")

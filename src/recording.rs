@@ -718,7 +718,8 @@ impl Sink {
                 };
                 (3, format!("guard {guard} violated{m}"), true)
             }
-            EventKind::Timeout { after_s } => (3, format!("timeout after {after_s} s"), false),
+            EventKind::Timeout { waited_for: Some(w), .. } => (3, format!("timeout: {w}"), false),
+            EventKind::Timeout { after_s, .. } => (3, format!("timeout after {after_s} s"), false),
             EventKind::Overrun { took_s, period_s } => (3, format!("tick overrun: {took_s} s > {period_s} s"), false),
             EventKind::Log { text } => (2, text.clone(), false),
             EventKind::Failure { reason } => (4, reason.clone(), false),

@@ -108,6 +108,19 @@ fn without_its_force_guard_the_procedure_is_rejected_at_load() {
     }
 }
 
+/// Issue 11: the contact wait is `90 % of $contact_force`, so a lower
+/// force than the paper's 5 N scans too (the constant 4.5 N timed out).
+#[test]
+fn a_3_n_contact_force_scans_to_success() {
+    let (code, r, err) = scan("3N", &["--set", "contact_force=3N"]);
+    assert_eq!(code, Some(0), "{err}\n{}", r["events"]);
+    assert!(metric(&r, "scan_length_mm") >= 200.0, "{}", r["metrics"]);
+    let f = metric(&r, "contact_force_mean_n");
+    assert!((f - 3.0).abs() < 0.5, "force {f}");
+    assert!(!err.contains("warning:"), "3 N is well under the 8 N guard: {err}");
+    assert!(err.contains("procedure succeeded after"), "{err}");
+}
+
 #[test]
 fn a_speed_outside_the_site_limit_is_refused_with_the_effective_range() {
     let out = sonotree(&["run", PROCEDURE, "--set", "scan_speed=0mm/s", "-q"]);

@@ -23,6 +23,16 @@ impl Cmp {
     pub const KEYS: [(&'static str, Cmp); 4] =
         [("at_least", Cmp::AtLeast), ("at_most", Cmp::AtMost), ("above", Cmp::Above), ("below", Cmp::Below)];
 
+    /// What a value that never passed did, for a timeout: "stayed below".
+    fn failing(self) -> &'static str {
+        match self {
+            Cmp::AtLeast => "stayed below",
+            Cmp::AtMost => "stayed above",
+            Cmp::Above => "stayed at or below",
+            Cmp::Below => "stayed at or above",
+        }
+    }
+
     fn holds(self, v: f64, t: f64) -> bool {
         match self {
             Cmp::AtLeast => v >= t,
@@ -57,6 +67,17 @@ pub enum Builtin {
 }
 
 impl Builtin {
+    /// For a `check` waited for `after` in vain: what the entry did ("contact_force
+    /// stayed below 2.7 N for 15 s (last 2.31 N)"); `None` for other leaves.
+    pub fn unmet(&self, bb: &Blackboard, after: Quantity) -> Option<String> {
+        let Builtin::Check { slot, cmp, threshold } = self else { return None };
+        let key = bb.name(*slot);
+        Some(match bb.get(*slot).and_then(Value::as_quantity) {
+            Some(q) => format!("{key} {} {threshold} for {after} (last {q})", cmp.failing()),
+            None => format!("{key} was not written in {after} (waited for it to pass {threshold})"),
+        })
+    }
+
     pub(crate) fn tick(
         &self,
         bb: &mut Blackboard,

@@ -24,6 +24,10 @@ pub enum EventKind {
     },
     Timeout {
         after_s: f64,
+        /// What the timed-out child was waiting for, when it waits for a
+        /// condition ("contact_force stayed below 2.7 N for 15 s").
+        #[serde(skip_serializing_if = "Option::is_none")]
+        waited_for: Option<String>,
     },
     /// A tick took longer than the period (monotonic clock only).
     Overrun {

@@ -930,28 +930,73 @@ impl<'r, W> Loader<'r, W> {
         }
     }
 
-    /// A scalar, with `$name` replaced by the parameter's value.
+    /// A scalar, with `$name` replaced by the parameter's value, and
+    /// `F of $name` (`90 % of $contact_force`) by that fraction of it, so a
+    /// threshold follows the parameter it derives from, `--set` included.
     fn resolve(&mut self, n: &Node, scope: &Scope) -> Option<Lit> {
-        if let Some(s) = n.as_str()
-            && let Some(name) = s.strip_prefix('$')
-        {
-            return match scope.get(name) {
-                Some(Bound_ { lit: Some(l), .. }) => Some(l.clone()),
-                Some(Bound_ { lit: None, .. }) => None,
-                None => {
-                    let names: Vec<&str> = scope.keys().map(String::as_str).collect();
-                    let hint = did_you_mean(name, names.iter().copied())
-                        .map(|s| format!("did you mean '${s}'?"))
-                        .unwrap_or_else(|| format!("declare it under `params:` (e.g. `{name}: 5 N`)"));
-                    self.err(&n.loc, format!("unknown parameter '${name}'")).hint = Some(hint);
-                    None
-                }
-            };
+        if let Some(s) = n.as_str() {
+            if let Some(name) = s.strip_prefix('$') {
+                return self.lookup(name, n, scope);
+            }
+            if let Some((factor, name)) = s.split_once(" of ")
+                && let Some(name) = name.trim().strip_prefix('$')
+            {
+                return self.fraction_of(factor.trim(), name, n, scope);
+            }
         }
         match Lit::from_node(n) {
             Some(l) => Some(l),
             None => {
                 self.err(&n.loc, format!("expected a single value, found {}", n.describe()));
+                None
+            }
+        }
+    }
+
+    fn lookup(&mut self, name: &str, n: &Node, scope: &Scope) -> Option<Lit> {
+        match scope.get(name) {
+            Some(Bound_ { lit: Some(l), .. }) => Some(l.clone()),
+            Some(Bound_ { lit: None, .. }) => None,
+            None => {
+                let names: Vec<&str> = scope.keys().map(String::as_str).collect();
+                let hint = did_you_mean(name, names.iter().copied())
+                    .map(|s| format!("did you mean '${s}'?"))
+                    .unwrap_or_else(|| format!("declare it under `params:` (e.g. `{name}: 5 N`)"));
+                self.err(&n.loc, format!("unknown parameter '${name}'")).hint = Some(hint);
+                None
+            }
+        }
+    }
+
+    /// `factor of $name`: the factor is a plain number or a percentage, the
+    /// parameter a quantity; the result has the parameter's unit.
+    fn fraction_of(&mut self, factor: &str, name: &str, n: &Node, scope: &Scope) -> Option<Lit> {
+        let text = n.as_str().unwrap_or_default();
+        let f = match parse_quantity(factor) {
+            Ok(q) if q.dim.is_none() && q.si >= 0.0 => q.si,
+            Ok(q) if q.dim.is_none() => {
+                self.err(&n.loc, format!("'{text}': a fraction cannot be negative")).hint =
+                    Some(format!("write a percentage, e.g. `90 % of ${name}`"));
+                return None;
+            }
+            Ok(q) => {
+                self.err(&n.loc, format!("'{text}': the part before `of` is a fraction, found a {} ({q})", q.dim))
+                    .hint =
+                    Some(format!("write a percentage or a plain factor, e.g. `90 % of ${name}` or `0.9 of ${name}`"));
+                return None;
+            }
+            Err(e) => {
+                self.err(&n.loc, format!("'{text}': the part before `of` does not parse: {e}")).hint =
+                    Some(format!("write a percentage, e.g. `90 % of ${name}`"));
+                return None;
+            }
+        };
+        match self.lookup(name, n, scope)? {
+            Lit::Quantity(q) => Some(Lit::Quantity(Quantity::new(f * q.si, q.dim))),
+            Lit::Number(x) => Some(Lit::Number(f * x)),
+            other => {
+                self.value_err(n, scope, format!("'{text}': ${name} is {}, not a quantity", other.describe())).hint =
+                    Some("take a fraction of a parameter with a value and a unit (e.g. `contact_force: 5 N`)".into());
                 None
             }
         }
@@ -1080,7 +1125,8 @@ impl<'r, W> Loader<'r, W> {
                 let body = self.required(args, "do", &kloc, "timeout");
                 let after_s = after.and_then(|a| self.quantity_param(a, scope, "after", Dim::TIME));
                 let c = self.node(body?, scope, &path, cover)?;
-                Some(self.b.node(Kind::Timeout { after_s: after_s?.si }, &[c], self.meta(&path, &kloc, &kind)))
+                let until = self.b.waited_condition(c);
+                Some(self.b.node(Kind::Timeout { after_s: after_s?.si, until }, &[c], self.meta(&path, &kloc, &kind)))
             }
             "guard" => self.guard(args, scope, &path, cover, &kloc),
             "finally" => {
@@ -1195,7 +1241,7 @@ impl<'r, W> Loader<'r, W> {
     fn value_err(&mut self, v: &Node, scope: &Scope, msg: String) -> &mut Diagnostic {
         let origin = v
             .as_str()
-            .and_then(|s| s.strip_prefix('$'))
+            .and_then(|s| s.rsplit_once('$').map(|(_, name)| name))
             .and_then(|name| scope.get(name).map(|b| format!(" (${name} is set at {})", b.loc)))
             .unwrap_or_default();
         self.err(&v.loc, format!("{msg}{origin}"))

@@ -89,8 +89,11 @@ pub enum Kind {
     RepeatUntil {
         max: Option<u32>,
     },
+    /// `until`: the condition the child waits for (a `repeat_until`'s), named
+    /// in the timeout event.
     Timeout {
         after_s: f64,
+        until: Option<u32>,
     },
     Invert,
     ForceSuccess,
@@ -204,6 +207,15 @@ impl<W> TreeBuilder<W> {
         let idx = self.tree.skills.len() as u32;
         self.tree.skills.push(skill);
         self.node(Kind::Skill(idx), &[], meta)
+    }
+
+    /// The condition node `id` waits for: a `repeat_until`'s condition.
+    pub(crate) fn waited_condition(&self, id: u32) -> Option<u32> {
+        let n = self.tree.nodes.get(id as usize)?;
+        match n.kind {
+            Kind::RepeatUntil { .. } => self.tree.children.get(n.first as usize).copied(),
+            _ => None,
+        }
     }
 
     pub fn finish(mut self) -> Tree<W> {
@@ -387,7 +399,7 @@ impl<W> Exec<'_, W> {
             &Kind::Retry { times } => self.repeat(id, times, Status::Failure),
             &Kind::Repeat { times } => self.repeat(id, times, Status::Success),
             &Kind::RepeatUntil { max } => self.repeat_until(id, max),
-            &Kind::Timeout { after_s } => self.timeout(id, after_s),
+            &Kind::Timeout { after_s, until } => self.timeout(id, after_s, until),
             Kind::Invert => match self.tick(self.child(id, 0)) {
                 Status::Success => Status::Failure,
                 Status::Failure => Status::Success,
@@ -588,19 +600,31 @@ impl<W> Exec<'_, W> {
         }
     }
 
-    fn timeout(&mut self, id: u32, after_s: f64) -> Status {
+    fn timeout(&mut self, id: u32, after_s: f64, until: Option<u32>) -> Status {
         let child = self.child(id, 0);
         if self.now - self.st[id as usize].started >= after_s {
             self.halt(child);
+            let waited_for = until.map(|c| self.unmet(c, after_s));
             self.events.push(Event {
                 tick: self.tick,
                 t: self.now,
                 node: Some(id),
-                kind: EventKind::Timeout { after_s },
+                kind: EventKind::Timeout { after_s, waited_for },
             });
             return Status::Failure;
         }
         self.tick(child)
+    }
+
+    /// Why a condition waited for did not come true, for the timeout event.
+    fn unmet(&self, cond: u32, after_s: f64) -> String {
+        let after = crate::units::Quantity::new(after_s, crate::units::Dim::TIME);
+        if let Kind::Builtin(b) = &self.nodes[cond as usize].kind
+            && let Some(text) = b.unmet(self.bb, after)
+        {
+            return text;
+        }
+        format!("{} did not hold for {after}", self.meta[cond as usize].name)
     }
 
     /// `run_once`: the first run's result is remembered (in `count`: 1

@@ -200,6 +200,49 @@ fn library_subtrees_are_checked_on_their_own_and_in_each_procedure_that_uses_the
     assert!(e.contains("reads 'distance', but nothing in the procedure writes it"), "{e}");
 }
 
+/// `90 % of $goal`: a threshold that follows its parameter, `--set` included,
+/// and a timeout that says what it waited for.
+#[test]
+fn a_threshold_can_be_a_fraction_of_a_parameter_and_its_timeout_says_what_was_awaited() {
+    let yaml = "procedure: t\nparams: { goal: 5 N }\ntree:\n  sequence:\n    - set: { key: level, value: 4 N }\n    - timeout:\n        after: 100 ms\n        do:\n          repeat_until:\n            condition: { check: { key: level, at_least: 90 % of $goal } }\n            do: { wait: 10 ms }\n";
+    // 90 % of 5 N is 4.5 N, which 4 N never reaches.
+    let mut r = Runner::new(load(yaml), 0.01);
+    assert_eq!(run(&mut r, &mut World::default(), 100).0, Some(Outcome::Failure));
+    let waited: Vec<&str> = r
+        .events
+        .iter()
+        .filter_map(|e| match &e.kind {
+            EventKind::Timeout { waited_for, .. } => waited_for.as_deref(),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(waited, ["level stayed below 4.5 N for 0.1 s (last 4 N)"]);
+    // 90 % of 4 N is 3.6 N: passed at once.
+    let p = load_str(Path::new("t.yaml"), yaml, &registry(), &site(), &[("goal".into(), "4N".into())]).expect("loads");
+    let mut r = Runner::new(p, 0.01);
+    assert_eq!(run(&mut r, &mut World::default(), 100).0, Some(Outcome::Success));
+}
+
+#[test]
+fn a_fraction_needs_a_plain_factor_and_a_quantity_of_the_entrys_unit() {
+    let tree = |threshold: &str| {
+        format!(
+            "procedure: t\nparams: {{ goal: 5 N, pause: 1 s, word: doppler }}\ntree:\n  sequence:\n    - set: {{ key: level, value: 4 N }}\n    - check: {{ key: level, at_least: {threshold} }}\n"
+        )
+    };
+    let e = load_err(&tree("90 mm of $goal"));
+    assert!(e.contains("'90 mm of $goal': the part before `of` is a fraction, found a length (90 mm)"), "{e}");
+    assert!(e.contains("hint: write a percentage or a plain factor, e.g. `90 % of $goal`"), "{e}");
+    let e = load_err(&tree("90 % of $gaol"));
+    assert!(e.contains("unknown parameter '$gaol' (did you mean '$goal'?)"), "{e}");
+    let e = load_err(&tree("90 % of $word"));
+    assert!(e.contains("'90 % of $word': $word is the word 'doppler', not a quantity"), "{e}");
+    // The units are checked against the entry's writer: a force is not a duration.
+    let e = load_err(&tree("90 % of $pause"));
+    assert!(e.contains("'check' reads 'level' as a duration, but 'set' at t.yaml:5:33 writes it as a force"), "{e}");
+    load(&tree("0.9 of $goal"));
+}
+
 #[test]
 fn a_range_hint_shows_the_range_left_by_the_site_limits() {
     let yaml = "procedure: t\nrequires: [arm, force]\nparams: { f: 25 N }\nguards:\n  - force_below: { max: 9 N }\ntree: { press: { force: $f } }\n";
