@@ -63,6 +63,7 @@ tree:
                         - set: { key: scanned, value: 0 mm }
                         - set: { key: corrective_moves, value: 0 }
                         - guard:
+                            name: artery lost
                             while: { vessel_visible: { lost_for_at_most: $vessel_lost_after } }
                             do:
                               repeat_until:

@@ -28,6 +28,7 @@ tree:
         - log: { message: approaching the skin }
         - approach: { force: $contact_force, speed: 4 mm/s }
         - guard:
+            name: contact lost
             while: { in_contact: { min: 0.5 N } }
             do: { wait: $hold_for }
             on_violation: { log: { message: contact lost } }

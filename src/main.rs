@@ -52,7 +52,8 @@ enum Command {
     },
     /// Run a procedure against the simulator (or, with no devices needed, on the simulated clock).
     ///
-    /// Exit codes: 0 success, 1 the procedure failed, 2 invalid input, 3 a guard aborted the run.
+    /// Exit codes: 0 success, 1 the procedure failed (a guard inside the tree that trips fails its
+    /// subtree), 2 invalid input, 3 a procedure guard (under `guards:`) aborted the run.
     ///
     /// Example: sonotree run procedures/demo_builtins.yaml --report out/report.json --set pause=2s
     Run {
@@ -637,7 +638,7 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
     if let Some(d) = &dump {
         eprintln!("{} frames written to {}", d.written, a.frames.as_deref().unwrap_or(Path::new(".")).display());
     }
-    progress.finish(&runner, &outcome);
+    progress.finish();
     let wall_s = wall.elapsed().as_secs_f64();
 
     for e in runner.guard_events() {
@@ -682,11 +683,16 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
             rep.procedure.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' }).collect();
         PathBuf::from("out").join(format!("{safe}.report.json"))
     });
-    if let Err(e) = report::write(&path, &rep) {
-        eprintln!("cannot write the report to {}: {e}", path.display());
+    let written = report::write(&path, &rep);
+    match &written {
+        Ok(()) => eprintln!("report written to {}", path.display()),
+        Err(e) => eprintln!("cannot write the report to {}: {e}", path.display()),
+    }
+    // Last, where a reader looks: how the run ended and why.
+    eprintln!("{}", report::outcome_line(&outcome, &runner.events, runner.now(), runner.tick));
+    if written.is_err() {
         return Err(EXIT_FAILED);
     }
-    eprintln!("report written to {}", path.display());
     Ok(match outcome {
         Outcome::Success => EXIT_OK,
         Outcome::Failure | Outcome::TimedOut | Outcome::Interrupted => EXIT_FAILED,
@@ -756,18 +762,11 @@ impl Progress {
         }
     }
 
-    fn finish(&self, r: &Runner<Rig>, o: &Outcome) {
+    /// Ends the redrawn line; the outcome is the run's last line.
+    fn finish(&self) {
         if self.enabled && self.tty {
             eprintln!();
         }
-        let what = match o {
-            Outcome::Success => "succeeded".to_string(),
-            Outcome::Failure => "failed".to_string(),
-            Outcome::Aborted { guard } => format!("aborted by guard {guard}"),
-            Outcome::TimedOut => "stopped at the time limit".to_string(),
-            Outcome::Interrupted => "was interrupted by the operator".to_string(),
-        };
-        eprintln!("procedure {what} after {:.3} s simulated, {} ticks", r.now(), r.tick);
     }
 }
 

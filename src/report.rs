@@ -64,15 +64,83 @@ pub fn write(path: &Path, r: &Report) -> std::io::Result<()> {
 }
 
 pub fn describe_event(e: &Event) -> String {
+    let at = format!("tick {} (t={:.3} s)", e.tick, e.t);
     match &e.kind {
-        EventKind::GuardViolation { guard, measured: Some(m), limit: Some(l), .. } => {
-            format!("tick {} (t={:.3} s): guard {guard} violated: measured {m} against limit {l}", e.tick, e.t)
-        }
-        EventKind::GuardViolation { guard, .. } => {
-            format!("tick {} (t={:.3} s): guard {guard} violated (see the log events of that tick)", e.tick, e.t)
-        }
-        k => format!("tick {} (t={:.3} s): {k:?}", e.tick, e.t),
+        EventKind::GuardViolation { .. } => format!("{at}: {}", violation_text(e, false)),
+        EventKind::Timeout { waited_for: Some(w), .. } => format!("{at}: timeout: {w}"),
+        EventKind::Timeout { after_s, .. } => format!("{at}: timeout after {} s", fmt_num(*after_s)),
+        EventKind::Failure { reason } => format!("{at}: failure: {reason}"),
+        EventKind::Log { text } => format!("{at}: {text}"),
+        k => format!("{at}: {k:?}"),
     }
+}
+
+/// "guard 'artery lost' tripped [at 23.4 s]: vessel unseen for 2.04 s (limit 2 s)".
+fn violation_text(e: &Event, when: bool) -> String {
+    let EventKind::GuardViolation { guard, what, measured, limit, .. } = &e.kind else { return String::new() };
+    let why = match (what, measured, limit) {
+        (Some(w), Some(m), Some(l)) => format!("{w} {m} (limit {l})"),
+        (None, Some(m), Some(l)) => format!("measured {m} against limit {l}"),
+        _ => "its condition failed (see the log events of that tick)".to_string(),
+    };
+    let at = if when { format!(" at {:.1} s", e.t) } else { String::new() };
+    format!("guard '{guard}' tripped{at}: {why}")
+}
+
+/// Why a run ended as it did, from its events: the guard that aborted it,
+/// or for a failure the last guard violation, timeout or skill failure
+/// (what stopped the tree); `None` for a success.
+pub fn stop_reason(outcome: &Outcome, events: &[Event]) -> Option<String> {
+    match outcome {
+        Outcome::Success => None,
+        Outcome::Aborted { guard } => {
+            let e = events
+                .iter()
+                .rev()
+                .find(|e| matches!(&e.kind, EventKind::GuardViolation { guard: g, .. } if g == guard));
+            Some(match e {
+                Some(e) => format!("{}; its reaction ran", violation_text(e, true)),
+                None => format!("guard '{guard}' tripped; its reaction ran"),
+            })
+        }
+        Outcome::Failure => {
+            let cause = events.iter().rev().find(|e| {
+                matches!(
+                    e.kind,
+                    EventKind::GuardViolation { .. } | EventKind::Timeout { .. } | EventKind::Failure { .. }
+                )
+            });
+            Some(match cause.map(|e| (e, &e.kind)) {
+                Some((e, EventKind::GuardViolation { .. })) => violation_text(e, true),
+                Some((e, EventKind::Timeout { waited_for: Some(w), .. })) => format!("timed out at {:.1} s: {w}", e.t),
+                Some((e, EventKind::Timeout { after_s, .. })) => {
+                    format!("timed out at {:.1} s (after {} s)", e.t, fmt_num(*after_s))
+                }
+                Some((e, EventKind::Failure { reason })) => format!("at {:.1} s: {reason}", e.t),
+                _ => match events.iter().rev().find(|e| matches!(e.kind, EventKind::Log { .. })) {
+                    Some(Event { kind: EventKind::Log { text }, t, .. }) => {
+                        format!("a step failed; the last log line, at {t:.1} s: {text}")
+                    }
+                    _ => "a step failed (the report's events say no more)".to_string(),
+                },
+            })
+        }
+        Outcome::TimedOut => Some("it reached the time limit (--max-time)".to_string()),
+        Outcome::Interrupted => Some("the operator stopped it".to_string()),
+    }
+}
+
+/// The last line of `sonotree run`: the outcome, when, and why.
+pub fn outcome_line(outcome: &Outcome, events: &[Event], sim_s: f64, ticks: u64) -> String {
+    let what = match outcome {
+        Outcome::Success => "succeeded",
+        Outcome::Failure => "failed",
+        Outcome::Aborted { .. } => "aborted by a guard",
+        Outcome::TimedOut => "stopped at the time limit",
+        Outcome::Interrupted => "was interrupted by the operator",
+    };
+    let why = stop_reason(outcome, events).map(|w| format!(": {w}")).unwrap_or_default();
+    format!("procedure {what} after {sim_s:.3} s simulated, {ticks} ticks{why}")
 }
 
 fn kind_json(k: &ParamKind) -> Json {

@@ -72,7 +72,7 @@ pub fn procedure_schema(manifests: &[Manifest]) -> String {
     alternatives.push(one_key(
         "guard",
         obj(
-            json!({ "while": node, "do": node, "on_violation": node, "then": { "enum": ["retry", "fail"] }, "max_retries": count }),
+            json!({ "name": { "type": "string" }, "while": node, "do": node, "on_violation": node, "then": { "enum": ["retry", "fail"] }, "max_retries": count }),
             &["while", "do"],
         ),
     ));

@@ -268,7 +268,7 @@ fn run_reports_failure_and_guard_aborts_with_their_exit_codes() {
     let measured = dir.join("measured.yaml");
     std::fs::write(
         &measured,
-        "procedure: measured\ntree:\n  sequence:\n    - set: { key: level, value: 1 }\n    - guard:\n        while: { check: { key: level, at_most: 2 } }\n        do: { sequence: [ { wait: 20 ms }, { set: { key: level, value: 3 } }, { wait: 1 s } ] }\n",
+        "procedure: measured\ntree:\n  sequence:\n    - set: { key: level, value: 1 }\n    - guard:\n        name: level high\n        while: { check: { key: level, at_most: 2 } }\n        do: { sequence: [ { wait: 20 ms }, { set: { key: level, value: 3 } }, { wait: 1 s } ] }\n",
     )
     .expect("write");
     let out = sonotree(&[
@@ -284,6 +284,16 @@ fn run_reports_failure_and_guard_aborts_with_their_exit_codes() {
     let ev = &r["guard_events"][0];
     assert_eq!((ev["measured"].as_str(), ev["limit"].as_str()), (Some("3"), Some("2")));
     assert_eq!(ev["tick"], 21);
+    // Its name in the event, the report and the last line; its place in `path`.
+    assert_eq!((ev["guard"].as_str(), ev["path"].as_str()), (Some("level high"), Some("tree/sequence[1]/guard")));
+    let err = stderr(&out);
+    assert_eq!(
+        err.lines().last(),
+        Some(
+            "procedure failed after 0.220 s simulated, 22 ticks: guard 'level high' tripped at 0.2 s: level 3 (limit 2)"
+        ),
+        "{err}"
+    );
 }
 
 #[test]
@@ -376,7 +386,7 @@ fn each_fault_scenario_ends_in_its_guard() {
         ("femoral_dropped_frames", 3, "fresh B-mode frames"),
         ("femoral_nan_force", 3, "contact force limit"),
         ("femoral_arm_silent", 3, "drivers alive"),
-        ("femoral_probe_lifted", 1, "tree/finally/do/sequence[2]/guard"),
+        ("femoral_probe_lifted", 1, "contact lost"),
     ] {
         let path = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("{scenario}.json"));
         let out = sonotree(&[

@@ -108,6 +108,15 @@ fn without_its_force_guard_the_procedure_is_rejected_at_load() {
     }
 }
 
+/// A copy of the procedure, edited, where tests may write it.
+fn edited(name: &str, from: &str, to: &str) -> String {
+    let text = std::fs::read_to_string(root().join(PROCEDURE)).expect("procedure");
+    assert!(text.contains(from), "{from}");
+    let path = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("femoral_{name}.yaml"));
+    std::fs::write(&path, text.replace(from, to)).expect("write");
+    path.to_str().expect("utf-8").to_string()
+}
+
 /// Issue 11: the contact wait is `90 % of $contact_force`, so a lower
 /// force than the paper's 5 N scans too (the constant 4.5 N timed out).
 #[test]
@@ -119,6 +128,34 @@ fn a_3_n_contact_force_scans_to_success() {
     assert!((f - 3.0).abs() < 0.5, "force {f}");
     assert!(!err.contains("warning:"), "3 N is well under the 8 N guard: {err}");
     assert!(err.contains("procedure succeeded after"), "{err}");
+}
+
+#[test]
+fn the_contact_wait_that_times_out_says_what_it_waited_for() {
+    let file = edited("short_wait", "after: 15 s", "after: 300 ms");
+    let report = Path::new(env!("CARGO_TARGET_TMPDIR")).join("femoral_short_wait.json");
+    let out = sonotree(&[
+        "run",
+        &file,
+        "--site",
+        "config/site.yaml",
+        "--scenario",
+        "scenarios/femoral_volunteer_1.yaml",
+        "-q",
+        "--report",
+        report.to_str().expect("utf-8"),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&report).expect("report")).expect("JSON");
+    let timeout = r["events"].as_array().and_then(|e| e.iter().find(|e| e["kind"] == "timeout")).expect("a timeout");
+    let waited = timeout["waited_for"].as_str().expect("what it waited for");
+    assert!(waited.starts_with("contact_force stayed below 4.5 N for 0.3 s (last "), "{waited}");
+    let last = err.lines().last().unwrap_or_default();
+    assert!(
+        last.starts_with("procedure failed after") && last.contains(&format!("timed out at 0.3 s: {waited}")),
+        "{err}"
+    );
 }
 
 #[test]

@@ -12,9 +12,14 @@ pub struct Measurement {
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum EventKind {
-    /// A guard's condition failed; `guard` is its node path.
+    /// A guard's condition failed; `guard` is its `name:`, or its node path
+    /// when it has none.
     GuardViolation {
         guard: String,
+        /// The guard's node path (`guards[0]/force_below`, `tree/.../guard`).
+        path: String,
+        /// What the failed condition measures ("contact force").
+        what: Option<String>,
         /// The measurement as text in the unit a person reads ("9.2 N").
         measured: Option<String>,
         limit: Option<String>,

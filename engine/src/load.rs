@@ -99,7 +99,10 @@ pub struct LoadOptions {
 /// A procedure-level guard: its condition is ticked before the tree, every tick.
 #[derive(Debug, Clone)]
 pub struct ProcGuard {
+    /// Its `name:`, or its path when it has none.
     pub name: String,
+    /// Where it is in the file: `guards[0]/force_below`.
+    pub path: String,
     pub condition: u32,
     pub reaction: Option<u32>,
 }
@@ -858,7 +861,7 @@ impl<'r, W> Loader<'r, W> {
                 continue;
             };
             let rid = reaction.and_then(|r| self.node(r, scope, &format!("guards[{i}]/on_violation"), &[]));
-            out.push(ProcGuard { name: name.unwrap_or(path), condition: cid, reaction: rid });
+            out.push(ProcGuard { name: name.unwrap_or_else(|| path.clone()), path, condition: cid, reaction: rid });
         }
         out
     }
@@ -1003,7 +1006,7 @@ impl<'r, W> Loader<'r, W> {
     }
 
     fn meta(&self, path: &str, loc: &Loc, name: &str) -> NodeMeta {
-        NodeMeta { path: path.to_string(), loc: loc.clone(), name: name.to_string() }
+        NodeMeta { path: path.to_string(), loc: loc.clone(), name: name.to_string(), label: None, measures: None }
     }
 
     /// Build one tree node (and its subtree); `cover` are the hazards the
@@ -1139,7 +1142,11 @@ impl<'r, W> Loader<'r, W> {
             }
             "succeed" | "fail" | "wait" | "set" | "check" | "log" => {
                 let b = self.builtin(&kind, args, scope, &kloc, &path)?;
-                Some(self.b.node(Kind::Builtin(b), &[], self.meta(&path, &kloc, &kind)))
+                let mut meta = self.meta(&path, &kloc, &kind);
+                if let Builtin::Check { slot, .. } = &b {
+                    meta.measures = Some(self.b.bb().name(*slot).to_string());
+                }
+                Some(self.b.node(Kind::Builtin(b), &[], meta))
             }
             name => {
                 if let Some(entry) = self.reg.get(name) {
@@ -1159,7 +1166,11 @@ impl<'r, W> Loader<'r, W> {
                     }
                     let (params, ports) = self.skill_args(&manifest, args, scope, &kloc, &path)?;
                     match factory(&params, &ports) {
-                        Ok(skill) => Some(self.b.skill(skill, self.meta(&path, &kloc, name))),
+                        Ok(skill) => {
+                            let mut meta = self.meta(&path, &kloc, name);
+                            meta.measures = manifest.measures.map(str::to_string);
+                            Some(self.b.skill(skill, meta))
+                        }
                         Err(e) => {
                             self.err(&kloc, format!("{name}: {e}"));
                             None
@@ -1271,7 +1282,19 @@ impl<'r, W> Loader<'r, W> {
     }
 
     fn guard(&mut self, args: &Node, scope: &Scope, path: &str, cover: &[Hazard], kloc: &Loc) -> Option<u32> {
-        self.only_keys(args, &["while", "do", "on_violation", "then", "max_retries"], "guard");
+        self.only_keys(args, &["name", "while", "do", "on_violation", "then", "max_retries"], "guard");
+        let label = match args.get("name") {
+            Some(n) => match n.scalar_text().filter(|t| !t.trim().is_empty()) {
+                Some(t) => Some(t),
+                None => {
+                    self.err(&n.loc, "a guard's `name:` is a short text").hint = Some(
+                        "name: artery lost (it names the guard in events, the report and the exit message)".into(),
+                    );
+                    return None;
+                }
+            },
+            None => None,
+        };
         let cond = self.required(args, "while", kloc, "guard");
         let body = self.required(args, "do", kloc, "guard");
         let then = match args.get("then").map(|t| (t, t.as_str())) {
@@ -1304,7 +1327,9 @@ impl<'r, W> Loader<'r, W> {
         };
         let mut kids = vec![c?, d?];
         kids.extend(r);
-        Some(self.b.node(Kind::Guard { then, has_reaction: r.is_some() }, &kids, self.meta(path, kloc, "guard")))
+        let mut meta = self.meta(path, kloc, "guard");
+        meta.label = label;
+        Some(self.b.node(Kind::Guard { then, has_reaction: r.is_some() }, &kids, meta))
     }
 
     fn builtin(&mut self, kind: &str, args: &Node, scope: &Scope, kloc: &Loc, path: &str) -> Option<Builtin> {

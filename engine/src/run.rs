@@ -183,7 +183,7 @@ impl<W> Runner<W> {
             p.tree.halt(g.condition, TickInput { world: &mut *world, now, tick, period, events: &mut self.events });
             if s != Status::Success {
                 let m = p.tree.take_measurement();
-                self.events.push(guard_event(tick, now, g.condition, &g.name, m));
+                self.events.push(guard_event(&p.tree, tick, now, g, m));
                 return Some(i);
             }
         }

@@ -197,6 +197,9 @@ pub struct Manifest {
     pub condition: bool,
     /// Engine built-in (no driver needed).
     pub builtin: bool,
+    /// What a condition measures, as a guard event says it ("vessel unseen
+    /// for" 2.04 s); the skill's name when not given.
+    pub measures: Option<&'static str>,
 }
 
 impl Manifest {
@@ -212,6 +215,7 @@ impl Manifest {
             covers: vec![],
             condition: false,
             builtin: false,
+            measures: None,
         }
     }
     pub fn param(mut self, p: ParamSpec) -> Self {
@@ -252,6 +256,12 @@ impl Manifest {
     }
     pub fn condition(mut self) -> Self {
         self.condition = true;
+        self
+    }
+    /// Words for what the condition measures, put before the measured value
+    /// in a guard event ("contact force" 8.09 N).
+    pub fn measures(mut self, what: &'static str) -> Self {
+        self.measures = Some(what);
         self
     }
 

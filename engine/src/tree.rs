@@ -126,6 +126,10 @@ pub struct NodeMeta {
     pub loc: Loc,
     /// The keyword or skill name.
     pub name: String,
+    /// The `name:` the procedure gave the node (a guard's), for events.
+    pub label: Option<String>,
+    /// What the node measures when it is a condition ("contact force").
+    pub measures: Option<String>,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -157,7 +161,8 @@ pub struct Tree<W> {
     skills: Vec<Box<dyn Skill<W>>>,
     /// `finally` nodes whose cleanup runs on after they were halted.
     detached: Vec<u32>,
-    last_measurement: Option<Measurement>,
+    /// The condition that failed last with a measurement, and what it measured.
+    last_measurement: Option<(u32, Measurement)>,
     pub bb: Blackboard,
 }
 
@@ -259,8 +264,9 @@ impl<W> Tree<W> {
     pub fn cleanups_pending(&self) -> bool {
         !self.detached.is_empty()
     }
-    /// The most recent measurement of a failed condition (for guard events).
-    pub fn take_measurement(&mut self) -> Option<Measurement> {
+    /// The most recent measurement of a failed condition, with the
+    /// condition's node (for guard events).
+    pub fn take_measurement(&mut self) -> Option<(u32, Measurement)> {
         self.last_measurement.take()
     }
 
@@ -362,7 +368,7 @@ struct Exec<'a, W> {
     st: &'a mut [NodeState],
     skills: &'a mut [Box<dyn Skill<W>>],
     detached: &'a mut Vec<u32>,
-    last_measurement: &'a mut Option<Measurement>,
+    last_measurement: &'a mut Option<(u32, Measurement)>,
     bb: &'a mut Blackboard,
     world: &'a mut W,
     events: &'a mut Vec<Event>,
@@ -419,8 +425,10 @@ impl<W> Exec<'_, W> {
             Kind::Builtin(b) => {
                 let started = self.st[i].started;
                 let (s, m) = b.tick(self.bb, self.events, self.now, started, self.tick, id);
-                if s == Status::Failure && m.is_some() {
-                    *self.last_measurement = m;
+                if s == Status::Failure
+                    && let Some(m) = m
+                {
+                    *self.last_measurement = Some((id, m));
                 }
                 s
             }
@@ -431,7 +439,7 @@ impl<W> Exec<'_, W> {
                 if s == Status::Failure
                     && let Some(m) = skill.measurement()
                 {
-                    *self.last_measurement = Some(m);
+                    *self.last_measurement = Some((id, m));
                 }
                 s
             }
@@ -664,7 +672,7 @@ impl<W> Exec<'_, W> {
             }
             self.halt(body);
             let m = self.last_measurement.take();
-            self.events.push(violation(self.tick, self.now, id, &self.meta[id as usize].path, m));
+            self.events.push(violation(self.tick, self.now, id, self.meta, m));
             self.st[id as usize].cursor = 1;
         }
         if has_reaction {
@@ -766,13 +774,20 @@ impl<W> Exec<'_, W> {
     }
 }
 
-fn violation(tick: u64, now: f64, id: u32, path: &str, m: Option<Measurement>) -> Event {
+/// The event of guard `id` whose condition failed with measurement `m`
+/// (taken at condition node `m.0`).
+fn violation(tick: u64, now: f64, id: u32, meta: &[NodeMeta], m: Option<(u32, Measurement)>) -> Event {
+    let g = &meta[id as usize];
+    let what = m.and_then(|(c, _)| meta.get(c as usize)).map(|c| c.measures.clone().unwrap_or_else(|| c.name.clone()));
+    let m = m.map(|(_, m)| m);
     Event {
         tick,
         t: now,
         node: Some(id),
         kind: EventKind::GuardViolation {
-            guard: path.to_string(),
+            guard: g.label.clone().unwrap_or_else(|| g.path.clone()),
+            path: g.path.clone(),
+            what,
             measured: m.map(|m| m.measured.to_string()),
             limit: m.map(|m| m.limit.to_string()),
             measured_si: m.map(|m| m.measured.si),
@@ -782,6 +797,16 @@ fn violation(tick: u64, now: f64, id: u32, path: &str, m: Option<Measurement>) -
 }
 
 /// A guard-violation event for a procedure-level guard.
-pub(crate) fn guard_event(tick: u64, now: f64, id: u32, path: &str, m: Option<Measurement>) -> Event {
-    violation(tick, now, id, path, m)
+pub(crate) fn guard_event<W>(
+    tree: &Tree<W>,
+    tick: u64,
+    now: f64,
+    g: &crate::load::ProcGuard,
+    m: Option<(u32, Measurement)>,
+) -> Event {
+    let mut e = violation(tick, now, g.condition, &tree.meta, m);
+    if let EventKind::GuardViolation { guard, path, .. } = &mut e.kind {
+        (*guard, *path) = (g.name.clone(), g.path.clone());
+    }
+    e
 }

@@ -256,3 +256,22 @@ fn a_range_hint_shows_the_range_left_by_the_site_limits() {
     let e = load_err(&yaml.replace("params:", "limits: { max_force: 6 N }\nparams:"));
     assert!(e.contains("out of its range 0 N to 6 N") && e.contains("between 0 N and 6 N"), "{e}");
 }
+
+#[test]
+fn a_named_guard_in_the_tree_reports_its_name_and_its_path() {
+    let yaml = "procedure: t\ntree:\n  guard:\n    name: world alive\n    while: { alive: {} }\n    do: { busy: { ticks: 100 } }\n";
+    let mut r = Runner::new(load(yaml), 0.01);
+    let mut w = World::default();
+    r.step(&mut w, &mut sonotree_engine::run::SimClock);
+    w.dead = true;
+    assert_eq!(run(&mut r, &mut w, 100).0, Some(Outcome::Failure));
+    let ev = r.guard_events().next().expect("a guard event");
+    match &ev.kind {
+        EventKind::GuardViolation { guard, path, .. } => {
+            assert_eq!((guard.as_str(), path.as_str()), ("world alive", "tree/guard"));
+        }
+        k => panic!("{k:?}"),
+    }
+    let e = load_err(&yaml.replace("name: world alive", "name: ''"));
+    assert!(e.contains("4:11: a guard's `name:` is a short text"), "{e}");
+}

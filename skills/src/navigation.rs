@@ -109,7 +109,8 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
         )
         .reads(VESSEL_CENTER, ValueType::ImagePoint, "Tracked vessel centre")
         .needs("probe")
-        .condition(),
+        .condition()
+        .measures("vessel off centre by"),
         |p, ports| {
             Ok(Box::new(VesselCentered {
                 tolerance_px: p.si("tolerance")?,

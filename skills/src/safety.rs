@@ -23,7 +23,8 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
                     .range("0 N", "50 N")
                     .capped_by("max_force"),
             )
-            .guards_against(Hazard::MovesInContact),
+            .guards_against(Hazard::MovesInContact)
+            .measures("contact force"),
         ForceBelow::create,
     )?;
     r.register(
@@ -33,7 +34,8 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
                     .default("1 N")
                     .range("0 N", "20 N"),
             )
-            .condition(),
+            .condition()
+            .measures("contact force"),
         |p, _| Ok(Box::new(InContact { min_n: p.si("min")?, last_n: 0.0 })),
     )?;
     r.register(
@@ -47,7 +49,8 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
                 .range("1 ms", "10 s"),
         )
         .needs("probe")
-        .condition(),
+        .condition()
+        .measures("no new frame for"),
         |p, _| {
             Ok(Box::new(FramesFresh { max_gap_s: p.si("max_gap")?, last_seq: None, last_new_s: f64::NAN, gap_s: 0.0 }))
         },

@@ -115,7 +115,8 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
                     .range("0 s", "60 s"),
             )
             .reads(VESSEL_VISIBLE, ValueType::Bool, "Written by track_vessel")
-            .condition(),
+            .condition()
+            .measures("vessel unseen for"),
         VesselVisible::create,
     )
 }
