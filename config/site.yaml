@@ -13,3 +13,8 @@ limits:
   max_force_silence: 100 ms
   max_fsr_silence: 100 ms
   max_imu_silence: 100 ms
+# Sensor noise, one standard deviation, by what the sensor measures. A skill
+# target held within three of them (or 10 % of the limit, whichever is
+# larger) of a guard's limit is warned about: noise alone would trip it.
+noise:
+  force: 0.3 N             # the force sensor (the simulator's force_noise)

@@ -268,6 +268,7 @@ fn check(files: &[PathBuf], site: Option<&Path>) -> u8 {
         match check_file(f, &reg, &opts) {
             Ok(Checked::Procedure(p)) => {
                 println!("{}: ok ({} nodes, {} guards)", f.display(), p.tree.len(), p.guards.len());
+                p.warnings.iter().for_each(|w| eprintln!("{w}"));
                 for s in p.subtrees.into_iter().filter(|s| s.file != own) {
                     let e = shared.entry((s.file, s.name)).or_insert((s.loc.to_string(), false));
                     e.1 |= s.used;
@@ -504,6 +505,7 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
     let max_time = duration_arg("max-time", &a.max_time)?;
     let overrides = parse_overrides(&a.set)?;
     let procedure = load(file, a.site.as_deref(), overrides.clone())?;
+    procedure.warnings.iter().for_each(|w| eprintln!("{w}"));
     let ipc_rig = (a.drivers == DriverKind::Ipc).then_some(&a.rig);
     let (mut rig, scenario, seed, stepped) = match ipc_rig {
         Some(name) => {

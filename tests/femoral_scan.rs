@@ -158,6 +158,38 @@ fn the_contact_wait_that_times_out_says_what_it_waited_for() {
     );
 }
 
+/// Issue 11: 8 N under the 8 N force guard was accepted, then noise (the
+/// sensor's 0.3 N) tripped the guard within 1.4 s.
+#[test]
+fn an_8_n_target_under_the_8_n_force_guard_is_warned_about_and_5_n_is_not() {
+    use sonotree_engine::LoadOptions;
+    let warnings = |f: &str| {
+        let opts = LoadOptions { site: None, overrides: vec![("contact_force".into(), f.into())] };
+        let p = sonotree_engine::load_file(&root().join(PROCEDURE), &sonotree_skills::registry(), &opts)
+            .unwrap_or_else(|d| panic!("{d}"));
+        p.warnings.iter().map(ToString::to_string).collect::<Vec<_>>()
+    };
+    assert!(warnings("5N").is_empty(), "{:?}", warnings("5N"));
+    let w = warnings("8N");
+    assert_eq!(w.len(), 1, "{w:?}");
+    assert!(w[0].contains(": warning: 'force' of 'couple' is 8 N, within 0.9 N of the guard limit 8 N"), "{w:?}");
+    assert!(w[0].contains("the sensor's noise (0.3 N, one standard deviation) alone can trip the guard"), "{w:?}");
+    assert!(w[0].contains("hint: set contact_force to at most 7.1 N or raise max_force"), "{w:?}");
+    // Printed when a run starts, and by `check` (which still passes).
+    let out = sonotree(&["run", PROCEDURE, "--set", "contact_force=8N", "--max-time", "10ms", "-q"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.starts_with("procedures/femoral_doppler_scan.yaml:"), "{err}");
+    assert!(err.contains("set contact_force to at most 7.1 N or raise max_force"), "{err}");
+    let file = edited("8N", "contact_force: 5 N", "contact_force: 8 N");
+    let out = sonotree(&["check", &file, "--site", "config/site.yaml"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "a warning, not an error: {err}");
+    assert!(
+        err.contains("warning: 'force' of 'couple' is 8 N") && err.contains("[rule target-within-noise-of-guard]"),
+        "{err}"
+    );
+}
+
 #[test]
 fn a_speed_outside_the_site_limit_is_refused_with_the_effective_range() {
     let out = sonotree(&["run", PROCEDURE, "--set", "scan_speed=0mm/s", "-q"]);

@@ -31,11 +31,14 @@ pub struct Diagnostic {
     pub hint: Option<String>,
     /// The safety rule broken, for lint errors (e.g. `contact-needs-force-guard`).
     pub rule: Option<&'static str>,
+    /// A warning: the file loads, but a reader should look (printed by
+    /// `check` and at the start of `run`).
+    pub warning: bool,
 }
 
 impl Diagnostic {
     pub fn new(loc: &Loc, message: impl Into<String>) -> Self {
-        Diagnostic { loc: loc.clone(), message: message.into(), hint: None, rule: None }
+        Diagnostic { loc: loc.clone(), message: message.into(), hint: None, rule: None, warning: false }
     }
 
     pub fn hint(mut self, hint: impl Into<String>) -> Self {
@@ -52,11 +55,17 @@ impl Diagnostic {
         self.rule = Some(rule);
         self
     }
+
+    pub fn warning(mut self) -> Self {
+        self.warning = true;
+        self
+    }
 }
 
 impl fmt::Display for Diagnostic {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}: {}", self.loc, self.message)?;
+        let severity = if self.warning { "warning: " } else { "" };
+        write!(f, "{}: {severity}{}", self.loc, self.message)?;
         if let Some(rule) = self.rule {
             write!(f, " [rule {rule}]")?;
         }

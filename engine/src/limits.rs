@@ -9,6 +9,11 @@
 //! ```
 //! A limit named `max_*` is an upper bound (a procedure may lower it), one
 //! named `min_*` a lower bound (a procedure may raise it).
+//!
+//! `noise:` declares the site's sensor noise (one standard deviation), by
+//! name, e.g. `force: 0.3 N`. The loader warns when a skill's target is held
+//! within three of them (or 10 % of the limit) of a guard's limit of the
+//! same dimension: noise alone would trip that guard.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -28,6 +33,8 @@ pub struct Limit {
 pub struct SiteLimits {
     pub site: String,
     pub limits: Vec<Limit>,
+    /// Sensor noise, one standard deviation, by what the sensor measures.
+    pub noise: Vec<Limit>,
     pub file: Option<PathBuf>,
 }
 
@@ -51,6 +58,11 @@ pub fn bound_of(name: &str) -> Option<Bound> {
 impl SiteLimits {
     pub fn get(&self, name: &str) -> Option<&Limit> {
         self.limits.iter().find(|l| l.name == name)
+    }
+
+    /// The declared noise of a sensor that measures quantities of `dim`.
+    pub fn noise_of(&self, dim: crate::units::Dim) -> Option<&Limit> {
+        self.noise.iter().find(|l| l.value.dim == dim)
     }
 
     pub fn parse(file: &str, text: &str) -> Result<SiteLimits, Diagnostics> {
@@ -93,9 +105,36 @@ impl SiteLimits {
                     }
                     None => diags.push(Diagnostic::new(&v.loc, "`limits:` is a mapping of name: value")),
                 },
+                "noise" => match v.as_map() {
+                    Some(entries) => {
+                        for (nk, nv) in entries {
+                            match nv.scalar_text().map(|t| parse_quantity(&t)) {
+                                Some(Ok(q)) if !nv.is_number() && !q.dim.is_none() && q.si >= 0.0 => {
+                                    if out.noise.iter().any(|n| n.value.dim == q.dim) {
+                                        diags.push(
+                                            Diagnostic::new(&nk.loc, format!("a second noise of a {}", q.dim))
+                                                .hint("declare one noise per kind of measurement"),
+                                        );
+                                    }
+                                    out.noise.push(Limit { name: nk.name.clone(), value: q, loc: nv.loc.clone() })
+                                }
+                                Some(Err(e)) => {
+                                    diags.push(Diagnostic::new(&nv.loc, format!("noise '{}': {e}", nk.name)))
+                                }
+                                _ => diags.push(
+                                    Diagnostic::new(&nv.loc, format!("noise '{}' needs a value with a unit", nk.name))
+                                        .hint("one standard deviation, e.g. `force: 0.3 N`"),
+                                ),
+                            }
+                        }
+                    }
+                    None => diags.push(
+                        Diagnostic::new(&v.loc, "`noise:` is a mapping of name: value").hint("noise:\n  force: 0.3 N"),
+                    ),
+                },
                 other => diags.push(
                     Diagnostic::new(&k.loc, format!("unknown key '{other}' in a site file"))
-                        .hint("a site file has `site:` and `limits:`"),
+                        .hint("a site file has `site:`, `limits:` and `noise:`"),
                 ),
             }
         }

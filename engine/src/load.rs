@@ -127,6 +127,9 @@ pub struct Procedure<W> {
     pub source: String,
     /// Every subtree defined in the procedure and its includes, and whether the tree uses it.
     pub subtrees: Vec<SubtreeInfo>,
+    /// What loads but deserves a look (a target within noise of a guard's
+    /// limit); `check` prints them, and `run` before it starts.
+    pub warnings: Vec<Diagnostic>,
 }
 
 /// A subtree definition, for `check`'s note on included subtrees nothing uses.
@@ -255,6 +258,25 @@ struct Loader<'r, W> {
     /// procedure that uses one (its `requires:`, the guards that cover its
     /// hazards, the writers of the entries it reads) is checked there.
     library: bool,
+    /// Targets skills hold under a guard's limit, and the quantity
+    /// parameters of guard conditions, for [`Loader::margin_warnings`].
+    targets: Vec<Held>,
+    guard_limits: Vec<Held>,
+    /// Inside a guard's condition (procedure guard or `guard: { while: }`).
+    in_guard: u32,
+    noise: Vec<crate::limits::Limit>,
+}
+
+/// A quantity parameter of a skill node, and where its value came from.
+struct Held {
+    skill: &'static str,
+    param: &'static str,
+    value: Quantity,
+    loc: Loc,
+    /// `name` when the value is `$name` (or a fraction of it).
+    source: Option<String>,
+    /// The guard condition's (skill, parameter) a target is held under.
+    under: Option<(&'static str, &'static str)>,
 }
 
 /// Load and validate a procedure file.
@@ -522,6 +544,7 @@ pub fn load_str<W>(
         return Err(Diagnostics(vec![Diagnostic::new(&top, "the tree could not be built")]));
     };
     let subtrees = ld.subtree_infos();
+    let warnings = ld.margin_warnings(&scope);
     Ok(Procedure {
         name,
         title,
@@ -536,6 +559,7 @@ pub fn load_str<W>(
         subtrees,
         files: ld.files,
         source: text.to_string(),
+        warnings,
     })
 }
 
@@ -559,6 +583,10 @@ impl<'r, W> Loader<'r, W> {
             nodes: 0,
             used: HashSet::new(),
             library: false,
+            targets: vec![],
+            guard_limits: vec![],
+            in_guard: 0,
+            noise: site.noise.clone(),
         }
     }
 
@@ -857,7 +885,10 @@ impl<'r, W> Loader<'r, W> {
             let cnode = Node { loc: ck.loc.clone(), value: Yaml::Map(vec![(ck.clone(), cv.clone())]) };
             self.require_condition(&cnode);
             cover.extend(self.covers_of(&cnode));
-            let Some(cid) = self.node(&cnode, scope, &path, &[]) else {
+            self.in_guard += 1;
+            let cid = self.node(&cnode, scope, &path, &[]);
+            self.in_guard -= 1;
+            let Some(cid) = cid else {
                 continue;
             };
             let rid = reaction.and_then(|r| self.node(r, scope, &format!("guards[{i}]/on_violation"), &[]));
@@ -954,6 +985,90 @@ impl<'r, W> Loader<'r, W> {
                 None
             }
         }
+    }
+
+    /// Remember a node's targets held under a guard's limit, and, inside a
+    /// guard's condition, its quantity parameters (the limits).
+    fn note_held(&mut self, m: &Manifest, params: &Params, args: &Node, kloc: &Loc) {
+        for spec in &m.params {
+            let Some(ParamValue::Quantity(q)) = params.0.get(spec.name) else { continue };
+            if spec.held_under.is_none() && self.in_guard == 0 {
+                continue;
+            }
+            let given = args.get(spec.name);
+            let held = Held {
+                skill: m.name,
+                param: spec.name,
+                value: *q,
+                loc: given.map_or_else(|| kloc.clone(), |g| g.loc.clone()),
+                source: given
+                    .and_then(Node::as_str)
+                    .and_then(|s| s.rsplit_once('$'))
+                    .map(|(_, name)| name.trim().to_string()),
+                under: spec.held_under,
+            };
+            if spec.held_under.is_some() {
+                self.targets.push(held);
+            } else {
+                self.guard_limits.push(held);
+            }
+        }
+    }
+
+    /// Warnings for targets held within noise of a guard's limit: above the
+    /// limit less the larger of three standard deviations of the site's
+    /// noise for that quantity and a tenth of the limit, noise alone trips
+    /// the guard (an 8 N contact force under an 8 N force guard).
+    fn margin_warnings(&self, scope: &Scope) -> Vec<Diagnostic> {
+        let mut out = vec![];
+        for t in &self.targets {
+            let Some((skill, param)) = t.under else { continue };
+            let limit = self
+                .guard_limits
+                .iter()
+                .filter(|g| g.skill == skill && g.param == param && g.value.dim == t.value.dim)
+                .min_by(|a, b| a.value.si.total_cmp(&b.value.si));
+            let Some(g) = limit else { continue };
+            let sigma = self.noise.iter().find(|n| n.value.dim == t.value.dim).map(|n| n.value);
+            let margin_si = (3.0 * sigma.map_or(0.0, |s| s.si)).max(0.1 * g.value.si.abs());
+            let most = Quantity::new(g.value.si - margin_si, t.value.dim);
+            if t.value.si <= most.si {
+                continue;
+            }
+            let margin = Quantity::new(margin_si, t.value.dim);
+            let noise = match sigma {
+                Some(s) => format!("the sensor's noise ({s}, one standard deviation)"),
+                None => "noise".to_string(),
+            };
+            let origin = t
+                .source
+                .as_ref()
+                .and_then(|n| scope.get(n).map(|b| format!(" (${n} is set at {})", b.loc)))
+                .unwrap_or_default();
+            let set = match &t.source {
+                Some(n) => format!("set {n} to at most {most}"),
+                None => format!("set '{}' of '{}' to at most {most}", t.param, t.skill),
+            };
+            let raise = match &g.source {
+                Some(n) => format!("raise {n}"),
+                None => format!("raise '{}' of '{skill}' at {}", g.param, g.loc),
+            };
+            out.push(
+                Diagnostic::new(
+                    &t.loc,
+                    format!(
+                        "'{}' of '{}' is {}, within {margin} of the guard limit {} ('{param}' of '{skill}' at {}): {noise} alone can trip the guard{origin}",
+                        t.param, t.skill, t.value, g.value, g.loc
+                    ),
+                )
+                .hint(format!("{set} or {raise}"))
+                .rule("target-within-noise-of-guard")
+                .warning(),
+            );
+        }
+        out.sort_by_key(|d| (d.loc.line, d.loc.col));
+        out.dedup();
+        out
     }
 
     fn lookup(&mut self, name: &str, n: &Node, scope: &Scope) -> Option<Lit> {
@@ -1165,6 +1280,7 @@ impl<'r, W> Loader<'r, W> {
                         self.check_needs(&manifest, &kloc);
                     }
                     let (params, ports) = self.skill_args(&manifest, args, scope, &kloc, &path)?;
+                    self.note_held(&manifest, &params, args, &kloc);
                     match factory(&params, &ports) {
                         Ok(skill) => {
                             let mut meta = self.meta(&path, &kloc, name);
@@ -1319,7 +1435,9 @@ impl<'r, W> Loader<'r, W> {
         self.require_condition(cond);
         let mut inner = cover.to_vec();
         inner.extend(self.covers_of(cond));
+        self.in_guard += 1;
         let c = self.node(cond, scope, &format!("{path}/while"), cover);
+        self.in_guard -= 1;
         let d = self.node(body?, scope, &format!("{path}/do"), &inner);
         let r = match args.get("on_violation") {
             Some(r) => Some(self.node(r, scope, &format!("{path}/on_violation"), cover)?),

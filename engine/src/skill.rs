@@ -83,11 +83,15 @@ pub struct ParamSpec {
     pub range: Option<(f64, f64)>,
     /// A site limit (e.g. `max_force`) the value may not exceed.
     pub capped_by: Option<&'static str>,
+    /// A target the skill holds while a guard watches it: the guard
+    /// condition's (skill, parameter) whose value is the limit it must stay
+    /// under, so the loader can warn when noise alone would trip the guard.
+    pub held_under: Option<(&'static str, &'static str)>,
 }
 
 impl ParamSpec {
     fn new(name: &'static str, kind: ParamKind, doc: &'static str) -> Self {
-        ParamSpec { name, doc, kind, default: None, range: None, capped_by: None }
+        ParamSpec { name, doc, kind, default: None, range: None, capped_by: None, held_under: None }
     }
     pub fn quantity(name: &'static str, dim: Dim, doc: &'static str) -> Self {
         Self::new(name, ParamKind::Quantity(dim), doc)
@@ -116,6 +120,12 @@ impl ParamSpec {
     }
     pub fn capped_by(mut self, limit: &'static str) -> Self {
         self.capped_by = Some(limit);
+        self
+    }
+    /// The value is a target held under the limit `param` of the guard
+    /// condition `skill` (e.g. a contact force under `force_below.max`).
+    pub fn held_under(mut self, skill: &'static str, param: &'static str) -> Self {
+        self.held_under = Some((skill, param));
         self
     }
     pub fn required(&self) -> bool {
@@ -270,6 +280,9 @@ impl Manifest {
     /// by the first test rather than by a clinician.
     pub fn check(&self) -> Result<(), String> {
         for p in &self.params {
+            if p.held_under.is_some() && !matches!(p.kind, ParamKind::Quantity(_)) {
+                return Err(format!("{}.{}: only a quantity can be held under a guard's limit", self.name, p.name));
+            }
             if let Some((lo, hi)) = p.range
                 && lo.partial_cmp(&hi).is_none_or(|o| o == std::cmp::Ordering::Greater)
             {

@@ -258,6 +258,28 @@ fn a_range_hint_shows_the_range_left_by_the_site_limits() {
 }
 
 #[test]
+fn a_target_within_noise_of_its_guards_limit_is_a_warning() {
+    let yaml = "procedure: t\nrequires: [arm, force]\nlimits: { max_force: 8 N }\nparams: { f: 5 N }\nguards:\n  - force_below: { max: $max_force }\ntree: { press: { force: $f } }\n";
+    let with = |f: &str, site_text: &str| {
+        let site = sonotree_engine::limits::SiteLimits::parse("site.yaml", site_text).expect("site");
+        let p = load_str(Path::new("t.yaml"), yaml, &registry(), &site, &[("f".into(), f.into())]).expect("loads");
+        p.warnings.iter().map(ToString::to_string).collect::<Vec<_>>()
+    };
+    let plain = "site: test\nlimits:\n  max_force: 10 N\n";
+    assert!(with("5 N", plain).is_empty());
+    // No noise declared: a tenth of the limit.
+    let w = with("8 N", plain);
+    assert_eq!(w.len(), 1, "{w:?}");
+    assert!(w[0].starts_with("t.yaml:7:25: warning: 'force' of 'press' is 8 N, within 0.8 N of the guard limit 8 N ('max' of 'force_below' at t.yaml:6:25)"), "{w:?}");
+    assert!(w[0].contains("hint: set f to at most 7.2 N or raise max_force"), "{w:?}");
+    // Three standard deviations of the site's force noise when larger.
+    let noisy = "site: test\nlimits:\n  max_force: 10 N\nnoise:\n  force: 0.5 N\n";
+    let w = with("7 N", noisy);
+    assert!(w.len() == 1 && w[0].contains("set f to at most 6.5 N"), "{w:?}");
+    assert!(with("6.5 N", noisy).is_empty());
+}
+
+#[test]
 fn a_named_guard_in_the_tree_reports_its_name_and_its_path() {
     let yaml = "procedure: t\ntree:\n  guard:\n    name: world alive\n    while: { alive: {} }\n    do: { busy: { ticks: 100 } }\n";
     let mut r = Runner::new(load(yaml), 0.01);

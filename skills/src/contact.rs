@@ -21,7 +21,8 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
                 ParamSpec::quantity("force", Dim::FORCE, "Contact force to reach")
                     .default("3 N")
                     .range("0.2 N", "20 N")
-                    .capped_by("max_force"),
+                    .capped_by("max_force")
+                    .held_under("force_below", "max"),
             )
             .param(
                 ParamSpec::quantity("speed", Dim::SPEED, "Approach speed")
@@ -139,7 +140,8 @@ pub fn register_couple(r: &mut Registry<Rig>) -> Result<(), String> {
             ParamSpec::quantity("force", Dim::FORCE, "Contact force along the probe's z axis (f_d)")
                 .default("5 N")
                 .range("0.5 N", "20 N")
-                .capped_by("max_force"),
+                .capped_by("max_force")
+                .held_under("force_below", "max"),
         )
         .param(
             ParamSpec::quantity("damping", Dim::ANGULAR_DAMPING, "Joint damping d_i of the matrix D")

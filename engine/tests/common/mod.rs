@@ -121,7 +121,8 @@ pub fn registry() -> Registry<World> {
             ParamSpec::quantity("force", Dim::FORCE, "contact force")
                 .default("5 N")
                 .range("0 N", "20 N")
-                .capped_by("max_force"),
+                .capped_by("max_force")
+                .held_under("force_below", "max"),
         ),
         make_busy,
     )
