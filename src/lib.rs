@@ -33,6 +33,7 @@ pub mod exit {
     pub const FAILED: u8 = 1;
     /// Invalid input: a procedure, scenario, argument or rig that cannot be used.
     pub const INVALID: u8 = 2;
-    /// A safety guard aborted the run.
+    /// A procedure guard (under `guards:`) aborted the run. A `guard:` in the
+    /// tree that trips fails its subtree: FAILED, unless the tree recovers.
     pub const GUARD: u8 = 3;
 }
