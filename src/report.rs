@@ -75,6 +75,11 @@ pub fn describe_event(e: &Event) -> String {
     }
 }
 
+/// Seconds to the millisecond, without trailing zeros ("23.4 s", "0.021 s").
+fn secs(t: f64) -> String {
+    format!("{} s", fmt_num((t * 1000.0).round() / 1000.0))
+}
+
 /// "guard 'artery lost' tripped [at 23.4 s]: vessel unseen for 2.04 s (limit 2 s)".
 fn violation_text(e: &Event, when: bool) -> String {
     let EventKind::GuardViolation { guard, what, measured, limit, .. } = &e.kind else { return String::new() };
@@ -83,7 +88,7 @@ fn violation_text(e: &Event, when: bool) -> String {
         (None, Some(m), Some(l)) => format!("measured {m} against limit {l}"),
         _ => "its condition failed (see the log events of that tick)".to_string(),
     };
-    let at = if when { format!(" at {:.1} s", e.t) } else { String::new() };
+    let at = if when { format!(" at {}", secs(e.t)) } else { String::new() };
     format!("guard '{guard}' tripped{at}: {why}")
 }
 
@@ -112,14 +117,14 @@ pub fn stop_reason(outcome: &Outcome, events: &[Event]) -> Option<String> {
             });
             Some(match cause.map(|e| (e, &e.kind)) {
                 Some((e, EventKind::GuardViolation { .. })) => violation_text(e, true),
-                Some((e, EventKind::Timeout { waited_for: Some(w), .. })) => format!("timed out at {:.1} s: {w}", e.t),
+                Some((e, EventKind::Timeout { waited_for: Some(w), .. })) => format!("timed out at {}: {w}", secs(e.t)),
                 Some((e, EventKind::Timeout { after_s, .. })) => {
-                    format!("timed out at {:.1} s (after {} s)", e.t, fmt_num(*after_s))
+                    format!("timed out at {} (after {} s)", secs(e.t), fmt_num(*after_s))
                 }
-                Some((e, EventKind::Failure { reason })) => format!("at {:.1} s: {reason}", e.t),
+                Some((e, EventKind::Failure { reason })) => format!("at {}: {reason}", secs(e.t)),
                 _ => match events.iter().rev().find(|e| matches!(e.kind, EventKind::Log { .. })) {
                     Some(Event { kind: EventKind::Log { text }, t, .. }) => {
-                        format!("a step failed; the last log line, at {t:.1} s: {text}")
+                        format!("a step failed; the last log line, at {}: {text}", secs(*t))
                     }
                     _ => "a step failed (the report's events say no more)".to_string(),
                 },

@@ -290,7 +290,7 @@ fn run_reports_failure_and_guard_aborts_with_their_exit_codes() {
     assert_eq!(
         err.lines().last(),
         Some(
-            "procedure failed after 0.220 s simulated, 22 ticks: guard 'level high' tripped at 0.2 s: level 3 (limit 2)"
+            "procedure failed after 0.022 s simulated, 22 ticks: guard 'level high' tripped at 0.021 s: level 3 (limit 2)"
         ),
         "{err}"
     );
