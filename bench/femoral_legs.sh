@@ -11,7 +11,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:-out/femoral_legs}
 seeds=${SEEDS:-1}
-trackers=${TRACKERS:-doppler template}
+trackers=${TRACKERS:-fused doppler template}
 mkdir -p "$out"
 cargo build --release -q
 bin=${CARGO_TARGET_DIR:-target}/release/sonotree

@@ -16,7 +16,7 @@ params:
   contact_force: 5 N          # f_d of eq. 7
   scan_length: 200 mm
   scan_speed: 6 mm/s          # the paper gives none; 20 cm in 37.2 s needs at least 5.4 mm/s
-  tracker: doppler            # doppler | template (seed 002) | fused (colour and B-mode lumen)
+  tracker: fused              # fused: colour and B-mode lumen (issue 11); doppler | template: seed 002 as published
   min_confidence: 0.5         # a fix below this confidence does not count as seeing the artery
   max_jump: 50 px             # T_d of Algorithm 1
   center_threshold: 50 px     # e_thr: start a corrective move above this
@@ -49,8 +49,8 @@ tree:
               - timeout:                           # wait until the skin pushes back with the contact force
                   after: 15 s
                   do:
-                    repeat_until:
-                      condition: { check: { key: contact_force, at_least: 4.5 N } }
+                    repeat_until:                  # 90 % of whatever force is asked for (--set included)
+                      condition: { check: { key: contact_force, at_least: 90 % of $contact_force } }
                       do: { wait: 20 ms }
               - parallel:
                   success: 1
@@ -64,6 +64,7 @@ tree:
                         - set: { key: scanned, value: 0 mm }
                         - set: { key: corrective_moves, value: 0 }
                         - guard:
+                            name: artery lost
                             while: { tracking_confident: { min: $min_confidence, for_at_most: $vessel_lost_after } }
                             do:
                               repeat_until:

@@ -107,3 +107,95 @@ fn without_its_force_guard_the_procedure_is_rejected_at_load() {
         );
     }
 }
+
+/// A copy of the procedure, edited, where tests may write it.
+fn edited(name: &str, from: &str, to: &str) -> String {
+    let text = std::fs::read_to_string(root().join(PROCEDURE)).expect("procedure");
+    assert!(text.contains(from), "{from}");
+    let path = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("femoral_{name}.yaml"));
+    std::fs::write(&path, text.replace(from, to)).expect("write");
+    path.to_str().expect("utf-8").to_string()
+}
+
+/// Issue 11: the contact wait is `90 % of $contact_force`, so a lower
+/// force than the paper's 5 N scans too (the constant 4.5 N timed out).
+#[test]
+fn a_3_n_contact_force_scans_to_success() {
+    let (code, r, err) = scan("3N", &["--set", "contact_force=3N"]);
+    assert_eq!(code, Some(0), "{err}\n{}", r["events"]);
+    assert!(metric(&r, "scan_length_mm") >= 200.0, "{}", r["metrics"]);
+    let f = metric(&r, "contact_force_mean_n");
+    assert!((f - 3.0).abs() < 0.5, "force {f}");
+    assert!(!err.contains("warning:"), "3 N is well under the 8 N guard: {err}");
+    assert!(err.contains("procedure succeeded after"), "{err}");
+}
+
+#[test]
+fn the_contact_wait_that_times_out_says_what_it_waited_for() {
+    let file = edited("short_wait", "after: 15 s", "after: 300 ms");
+    let report = Path::new(env!("CARGO_TARGET_TMPDIR")).join("femoral_short_wait.json");
+    let out = sonotree(&[
+        "run",
+        &file,
+        "--site",
+        "config/site.yaml",
+        "--scenario",
+        "scenarios/femoral_volunteer_1.yaml",
+        "-q",
+        "--report",
+        report.to_str().expect("utf-8"),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&report).expect("report")).expect("JSON");
+    let timeout = r["events"].as_array().and_then(|e| e.iter().find(|e| e["kind"] == "timeout")).expect("a timeout");
+    let waited = timeout["waited_for"].as_str().expect("what it waited for");
+    assert!(waited.starts_with("contact_force stayed below 4.5 N for 0.3 s (last "), "{waited}");
+    let last = err.lines().last().unwrap_or_default();
+    assert!(
+        last.starts_with("procedure failed after") && last.contains(&format!("timed out at 0.3 s: {waited}")),
+        "{err}"
+    );
+}
+
+/// Issue 11: 8 N under the 8 N force guard was accepted, then noise (the
+/// sensor's 0.3 N) tripped the guard within 1.4 s.
+#[test]
+fn an_8_n_target_under_the_8_n_force_guard_is_warned_about_and_5_n_is_not() {
+    use sonotree_engine::LoadOptions;
+    let warnings = |f: &str| {
+        let opts = LoadOptions { site: None, overrides: vec![("contact_force".into(), f.into())] };
+        let p = sonotree_engine::load_file(&root().join(PROCEDURE), &sonotree_skills::registry(), &opts)
+            .unwrap_or_else(|d| panic!("{d}"));
+        p.warnings.iter().map(ToString::to_string).collect::<Vec<_>>()
+    };
+    assert!(warnings("5N").is_empty(), "{:?}", warnings("5N"));
+    let w = warnings("8N");
+    assert_eq!(w.len(), 1, "{w:?}");
+    assert!(w[0].contains(": warning: 'force' of 'couple' is 8 N, within 0.9 N of the guard limit 8 N"), "{w:?}");
+    assert!(w[0].contains("the sensor's noise (0.3 N, one standard deviation) alone can trip the guard"), "{w:?}");
+    assert!(w[0].contains("hint: set contact_force to at most 7.1 N or raise max_force"), "{w:?}");
+    // Printed when a run starts, and by `check` (which still passes).
+    let out = sonotree(&["run", PROCEDURE, "--set", "contact_force=8N", "--max-time", "10ms", "-q"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.starts_with("procedures/femoral_doppler_scan.yaml:"), "{err}");
+    assert!(err.contains("set contact_force to at most 7.1 N or raise max_force"), "{err}");
+    let file = edited("8N", "contact_force: 5 N", "contact_force: 8 N");
+    let out = sonotree(&["check", &file, "--site", "config/site.yaml"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "a warning, not an error: {err}");
+    assert!(
+        err.contains("warning: 'force' of 'couple' is 8 N") && err.contains("[rule target-within-noise-of-guard]"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_speed_outside_the_site_limit_is_refused_with_the_effective_range() {
+    let out = sonotree(&["run", PROCEDURE, "--set", "scan_speed=0mm/s", "-q"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("'speed' of 'advance' is 0 mm/s, out of its range 0.1 mm/s to 20 mm/s"), "{err}");
+    assert!(err.contains("($scan_speed is set at --set scan_speed=0mm/s)"), "{err}");
+    assert!(err.contains("hint: use a value between 0.1 mm/s and 20 mm/s"), "{err}");
+}

@@ -99,7 +99,10 @@ pub struct LoadOptions {
 /// A procedure-level guard: its condition is ticked before the tree, every tick.
 #[derive(Debug, Clone)]
 pub struct ProcGuard {
+    /// Its `name:`, or its path when it has none.
     pub name: String,
+    /// Where it is in the file: `guards[0]/force_below`.
+    pub path: String,
     pub condition: u32,
     pub reaction: Option<u32>,
 }
@@ -124,6 +127,9 @@ pub struct Procedure<W> {
     pub source: String,
     /// Every subtree defined in the procedure and its includes, and whether the tree uses it.
     pub subtrees: Vec<SubtreeInfo>,
+    /// What loads but deserves a look (a target within noise of a guard's
+    /// limit); `check` prints them, and `run` before it starts.
+    pub warnings: Vec<Diagnostic>,
 }
 
 /// A subtree definition, for `check`'s note on included subtrees nothing uses.
@@ -252,6 +258,25 @@ struct Loader<'r, W> {
     /// procedure that uses one (its `requires:`, the guards that cover its
     /// hazards, the writers of the entries it reads) is checked there.
     library: bool,
+    /// Targets skills hold under a guard's limit, and the quantity
+    /// parameters of guard conditions, for [`Loader::margin_warnings`].
+    targets: Vec<Held>,
+    guard_limits: Vec<Held>,
+    /// Inside a guard's condition (procedure guard or `guard: { while: }`).
+    in_guard: u32,
+    noise: Vec<crate::limits::Limit>,
+}
+
+/// A quantity parameter of a skill node, and where its value came from.
+struct Held {
+    skill: &'static str,
+    param: &'static str,
+    value: Quantity,
+    loc: Loc,
+    /// `name` when the value is `$name` (or a fraction of it).
+    source: Option<String>,
+    /// The guard condition's (skill, parameter) a target is held under.
+    under: Option<(&'static str, &'static str)>,
 }
 
 /// Load and validate a procedure file.
@@ -472,7 +497,9 @@ pub fn load_str<W>(
                     {
                         ld.check_tighten(k, *q, site_l.value, bound, &at);
                     }
-                    scope.insert(k.clone(), Bound_ { lit: Some(new), loc: at });
+                    // Line 0: shown as the option itself, where to change it.
+                    let loc = Loc { file: format!("--set {k}={v}").into(), line: 0, col: 0 };
+                    scope.insert(k.clone(), Bound_ { lit: Some(new), loc });
                 }
             }
         }
@@ -517,6 +544,7 @@ pub fn load_str<W>(
         return Err(Diagnostics(vec![Diagnostic::new(&top, "the tree could not be built")]));
     };
     let subtrees = ld.subtree_infos();
+    let warnings = ld.margin_warnings(&scope);
     Ok(Procedure {
         name,
         title,
@@ -531,6 +559,7 @@ pub fn load_str<W>(
         subtrees,
         files: ld.files,
         source: text.to_string(),
+        warnings,
     })
 }
 
@@ -554,6 +583,10 @@ impl<'r, W> Loader<'r, W> {
             nodes: 0,
             used: HashSet::new(),
             library: false,
+            targets: vec![],
+            guard_limits: vec![],
+            in_guard: 0,
+            noise: site.noise.clone(),
         }
     }
 
@@ -852,11 +885,14 @@ impl<'r, W> Loader<'r, W> {
             let cnode = Node { loc: ck.loc.clone(), value: Yaml::Map(vec![(ck.clone(), cv.clone())]) };
             self.require_condition(&cnode);
             cover.extend(self.covers_of(&cnode));
-            let Some(cid) = self.node(&cnode, scope, &path, &[]) else {
+            self.in_guard += 1;
+            let cid = self.node(&cnode, scope, &path, &[]);
+            self.in_guard -= 1;
+            let Some(cid) = cid else {
                 continue;
             };
             let rid = reaction.and_then(|r| self.node(r, scope, &format!("guards[{i}]/on_violation"), &[]));
-            out.push(ProcGuard { name: name.unwrap_or(path), condition: cid, reaction: rid });
+            out.push(ProcGuard { name: name.unwrap_or_else(|| path.clone()), path, condition: cid, reaction: rid });
         }
         out
     }
@@ -928,23 +964,19 @@ impl<'r, W> Loader<'r, W> {
         }
     }
 
-    /// A scalar, with `$name` replaced by the parameter's value.
+    /// A scalar, with `$name` replaced by the parameter's value, and
+    /// `F of $name` (`90 % of $contact_force`) by that fraction of it, so a
+    /// threshold follows the parameter it derives from, `--set` included.
     fn resolve(&mut self, n: &Node, scope: &Scope) -> Option<Lit> {
-        if let Some(s) = n.as_str()
-            && let Some(name) = s.strip_prefix('$')
-        {
-            return match scope.get(name) {
-                Some(Bound_ { lit: Some(l), .. }) => Some(l.clone()),
-                Some(Bound_ { lit: None, .. }) => None,
-                None => {
-                    let names: Vec<&str> = scope.keys().map(String::as_str).collect();
-                    let hint = did_you_mean(name, names.iter().copied())
-                        .map(|s| format!("did you mean '${s}'?"))
-                        .unwrap_or_else(|| format!("declare it under `params:` (e.g. `{name}: 5 N`)"));
-                    self.err(&n.loc, format!("unknown parameter '${name}'")).hint = Some(hint);
-                    None
-                }
-            };
+        if let Some(s) = n.as_str() {
+            if let Some(name) = s.strip_prefix('$') {
+                return self.lookup(name, n, scope);
+            }
+            if let Some((factor, name)) = s.split_once(" of ")
+                && let Some(name) = name.trim().strip_prefix('$')
+            {
+                return self.fraction_of(factor.trim(), name, n, scope);
+            }
         }
         match Lit::from_node(n) {
             Some(l) => Some(l),
@@ -955,8 +987,141 @@ impl<'r, W> Loader<'r, W> {
         }
     }
 
+    /// Remember a node's targets held under a guard's limit, and, inside a
+    /// guard's condition, its quantity parameters (the limits).
+    fn note_held(&mut self, m: &Manifest, params: &Params, args: &Node, kloc: &Loc) {
+        for spec in &m.params {
+            let Some(ParamValue::Quantity(q)) = params.0.get(spec.name) else { continue };
+            if spec.held_under.is_none() && self.in_guard == 0 {
+                continue;
+            }
+            let given = args.get(spec.name);
+            let held = Held {
+                skill: m.name,
+                param: spec.name,
+                value: *q,
+                loc: given.map_or_else(|| kloc.clone(), |g| g.loc.clone()),
+                source: given
+                    .and_then(Node::as_str)
+                    .and_then(|s| s.rsplit_once('$'))
+                    .map(|(_, name)| name.trim().to_string()),
+                under: spec.held_under,
+            };
+            if spec.held_under.is_some() {
+                self.targets.push(held);
+            } else {
+                self.guard_limits.push(held);
+            }
+        }
+    }
+
+    /// Warnings for targets held within noise of a guard's limit: above the
+    /// limit less the larger of three standard deviations of the site's
+    /// noise for that quantity and a tenth of the limit, noise alone trips
+    /// the guard (an 8 N contact force under an 8 N force guard).
+    fn margin_warnings(&self, scope: &Scope) -> Vec<Diagnostic> {
+        let mut out = vec![];
+        for t in &self.targets {
+            let Some((skill, param)) = t.under else { continue };
+            let limit = self
+                .guard_limits
+                .iter()
+                .filter(|g| g.skill == skill && g.param == param && g.value.dim == t.value.dim)
+                .min_by(|a, b| a.value.si.total_cmp(&b.value.si));
+            let Some(g) = limit else { continue };
+            let sigma = self.noise.iter().find(|n| n.value.dim == t.value.dim).map(|n| n.value);
+            let margin_si = (3.0 * sigma.map_or(0.0, |s| s.si)).max(0.1 * g.value.si.abs());
+            let most = Quantity::new(g.value.si - margin_si, t.value.dim);
+            if t.value.si <= most.si {
+                continue;
+            }
+            let margin = Quantity::new(margin_si, t.value.dim);
+            let noise = match sigma {
+                Some(s) => format!("the sensor's noise ({s}, one standard deviation)"),
+                None => "noise".to_string(),
+            };
+            let origin = t
+                .source
+                .as_ref()
+                .and_then(|n| scope.get(n).map(|b| format!(" (${n} is set at {})", b.loc)))
+                .unwrap_or_default();
+            let set = match &t.source {
+                Some(n) => format!("set {n} to at most {most}"),
+                None => format!("set '{}' of '{}' to at most {most}", t.param, t.skill),
+            };
+            let raise = match &g.source {
+                Some(n) => format!("raise {n}"),
+                None => format!("raise '{}' of '{skill}' at {}", g.param, g.loc),
+            };
+            out.push(
+                Diagnostic::new(
+                    &t.loc,
+                    format!(
+                        "'{}' of '{}' is {}, within {margin} of the guard limit {} ('{param}' of '{skill}' at {}): {noise} alone can trip the guard{origin}",
+                        t.param, t.skill, t.value, g.value, g.loc
+                    ),
+                )
+                .hint(format!("{set} or {raise}"))
+                .rule("target-within-noise-of-guard")
+                .warning(),
+            );
+        }
+        out.sort_by_key(|d| (d.loc.line, d.loc.col));
+        out.dedup();
+        out
+    }
+
+    fn lookup(&mut self, name: &str, n: &Node, scope: &Scope) -> Option<Lit> {
+        match scope.get(name) {
+            Some(Bound_ { lit: Some(l), .. }) => Some(l.clone()),
+            Some(Bound_ { lit: None, .. }) => None,
+            None => {
+                let names: Vec<&str> = scope.keys().map(String::as_str).collect();
+                let hint = did_you_mean(name, names.iter().copied())
+                    .map(|s| format!("did you mean '${s}'?"))
+                    .unwrap_or_else(|| format!("declare it under `params:` (e.g. `{name}: 5 N`)"));
+                self.err(&n.loc, format!("unknown parameter '${name}'")).hint = Some(hint);
+                None
+            }
+        }
+    }
+
+    /// `factor of $name`: the factor is a plain number or a percentage, the
+    /// parameter a quantity; the result has the parameter's unit.
+    fn fraction_of(&mut self, factor: &str, name: &str, n: &Node, scope: &Scope) -> Option<Lit> {
+        let text = n.as_str().unwrap_or_default();
+        let f = match parse_quantity(factor) {
+            Ok(q) if q.dim.is_none() && q.si >= 0.0 => q.si,
+            Ok(q) if q.dim.is_none() => {
+                self.err(&n.loc, format!("'{text}': a fraction cannot be negative")).hint =
+                    Some(format!("write a percentage, e.g. `90 % of ${name}`"));
+                return None;
+            }
+            Ok(q) => {
+                self.err(&n.loc, format!("'{text}': the part before `of` is a fraction, found a {} ({q})", q.dim))
+                    .hint =
+                    Some(format!("write a percentage or a plain factor, e.g. `90 % of ${name}` or `0.9 of ${name}`"));
+                return None;
+            }
+            Err(e) => {
+                self.err(&n.loc, format!("'{text}': the part before `of` does not parse: {e}")).hint =
+                    Some(format!("write a percentage, e.g. `90 % of ${name}`"));
+                return None;
+            }
+        };
+        match self.lookup(name, n, scope)? {
+            Lit::Quantity(q) => Some(Lit::Quantity(Quantity::new(f * q.si, q.dim))),
+            Lit::Number(x) => Some(Lit::Number(f * x)),
+            other => {
+                self.value_err(n, scope, format!("'{text}': ${name} is {}, not a quantity", other.describe())).hint =
+                    Some("take a fraction of a parameter with a value and a unit (e.g. `contact_force: 5 N`)".into());
+                None
+            }
+        }
+    }
+
     fn meta(&self, path: &str, loc: &Loc, name: &str) -> NodeMeta {
-        NodeMeta { path: path.to_string(), loc: loc.clone(), name: name.to_string() }
+        NodeMeta { path: path.to_string(), loc: loc.clone(), name: name.to_string(), label: None, measures: None }
     }
 
     /// Build one tree node (and its subtree); `cover` are the hazards the
@@ -1078,7 +1243,8 @@ impl<'r, W> Loader<'r, W> {
                 let body = self.required(args, "do", &kloc, "timeout");
                 let after_s = after.and_then(|a| self.quantity_param(a, scope, "after", Dim::TIME));
                 let c = self.node(body?, scope, &path, cover)?;
-                Some(self.b.node(Kind::Timeout { after_s: after_s?.si }, &[c], self.meta(&path, &kloc, &kind)))
+                let until = self.b.waited_condition(c);
+                Some(self.b.node(Kind::Timeout { after_s: after_s?.si, until }, &[c], self.meta(&path, &kloc, &kind)))
             }
             "guard" => self.guard(args, scope, &path, cover, &kloc),
             "finally" => {
@@ -1091,7 +1257,11 @@ impl<'r, W> Loader<'r, W> {
             }
             "succeed" | "fail" | "wait" | "set" | "check" | "log" => {
                 let b = self.builtin(&kind, args, scope, &kloc, &path)?;
-                Some(self.b.node(Kind::Builtin(b), &[], self.meta(&path, &kloc, &kind)))
+                let mut meta = self.meta(&path, &kloc, &kind);
+                if let Builtin::Check { slot, .. } = &b {
+                    meta.measures = Some(self.b.bb().name(*slot).to_string());
+                }
+                Some(self.b.node(Kind::Builtin(b), &[], meta))
             }
             name => {
                 if let Some(entry) = self.reg.get(name) {
@@ -1110,8 +1280,13 @@ impl<'r, W> Loader<'r, W> {
                         self.check_needs(&manifest, &kloc);
                     }
                     let (params, ports) = self.skill_args(&manifest, args, scope, &kloc, &path)?;
+                    self.note_held(&manifest, &params, args, &kloc);
                     match factory(&params, &ports) {
-                        Ok(skill) => Some(self.b.skill(skill, self.meta(&path, &kloc, name))),
+                        Ok(skill) => {
+                            let mut meta = self.meta(&path, &kloc, name);
+                            meta.measures = manifest.measures.map(str::to_string);
+                            Some(self.b.skill(skill, meta))
+                        }
                         Err(e) => {
                             self.err(&kloc, format!("{name}: {e}"));
                             None
@@ -1193,7 +1368,7 @@ impl<'r, W> Loader<'r, W> {
     fn value_err(&mut self, v: &Node, scope: &Scope, msg: String) -> &mut Diagnostic {
         let origin = v
             .as_str()
-            .and_then(|s| s.strip_prefix('$'))
+            .and_then(|s| s.rsplit_once('$').map(|(_, name)| name))
             .and_then(|name| scope.get(name).map(|b| format!(" (${name} is set at {})", b.loc)))
             .unwrap_or_default();
         self.err(&v.loc, format!("{msg}{origin}"))
@@ -1223,7 +1398,19 @@ impl<'r, W> Loader<'r, W> {
     }
 
     fn guard(&mut self, args: &Node, scope: &Scope, path: &str, cover: &[Hazard], kloc: &Loc) -> Option<u32> {
-        self.only_keys(args, &["while", "do", "on_violation", "then", "max_retries"], "guard");
+        self.only_keys(args, &["name", "while", "do", "on_violation", "then", "max_retries"], "guard");
+        let label = match args.get("name") {
+            Some(n) => match n.scalar_text().filter(|t| !t.trim().is_empty()) {
+                Some(t) => Some(t),
+                None => {
+                    self.err(&n.loc, "a guard's `name:` is a short text").hint = Some(
+                        "name: artery lost (it names the guard in events, the report and the exit message)".into(),
+                    );
+                    return None;
+                }
+            },
+            None => None,
+        };
         let cond = self.required(args, "while", kloc, "guard");
         let body = self.required(args, "do", kloc, "guard");
         let then = match args.get("then").map(|t| (t, t.as_str())) {
@@ -1248,7 +1435,9 @@ impl<'r, W> Loader<'r, W> {
         self.require_condition(cond);
         let mut inner = cover.to_vec();
         inner.extend(self.covers_of(cond));
+        self.in_guard += 1;
         let c = self.node(cond, scope, &format!("{path}/while"), cover);
+        self.in_guard -= 1;
         let d = self.node(body?, scope, &format!("{path}/do"), &inner);
         let r = match args.get("on_violation") {
             Some(r) => Some(self.node(r, scope, &format!("{path}/on_violation"), cover)?),
@@ -1256,7 +1445,9 @@ impl<'r, W> Loader<'r, W> {
         };
         let mut kids = vec![c?, d?];
         kids.extend(r);
-        Some(self.b.node(Kind::Guard { then, has_reaction: r.is_some() }, &kids, self.meta(path, kloc, "guard")))
+        let mut meta = self.meta(path, kloc, "guard");
+        meta.label = label;
+        Some(self.b.node(Kind::Guard { then, has_reaction: r.is_some() }, &kids, meta))
     }
 
     fn builtin(&mut self, kind: &str, args: &Node, scope: &Scope, kloc: &Loc, path: &str) -> Option<Builtin> {
@@ -1515,28 +1706,54 @@ impl<'r, W> Loader<'r, W> {
                 return None;
             }
         };
-        if let (Some((lo, hi)), Some(x)) = (spec.range, value.as_f64())
-            && !(lo..=hi).contains(&x)
+        let show = |si: f64| match spec.kind {
+            ParamKind::Quantity(d) => Quantity::new(si, d).to_string(),
+            _ => crate::units::fmt_num(si),
+        };
+        // The effective range: the skill's, capped by the effective limit.
+        let cap = match (spec.capped_by, &value) {
+            (Some(limit), ParamValue::Quantity(q)) => {
+                self.limits.get(limit).filter(|l| l.dim == q.dim).map(|l| (limit, l.si))
+            }
+            _ => None,
+        };
+        let (lo, hi) = spec.range.unwrap_or((f64::NEG_INFINITY, f64::INFINITY));
+        let eff_hi = cap.map_or(hi, |(_, c)| c.min(hi));
+        if let Some(x) = value.as_f64()
+            && !(lo..=eff_hi).contains(&x)
         {
-            let show = |si: f64| match spec.kind {
-                ParamKind::Quantity(d) => Quantity::new(si, d).to_string(),
-                _ => crate::units::fmt_num(si),
+            let msg = match cap {
+                Some((limit, c)) if eff_hi < lo => format!(
+                    "'{name}' of '{}' is {}; it must be at least {}, but {limit} is {}",
+                    m.name,
+                    show(x),
+                    show(lo),
+                    show(c)
+                ),
+                Some((limit, c)) if c < hi && x > c && (lo..=hi).contains(&x) => {
+                    format!("'{name}' of '{}' is {}, above the limit {limit} {}", m.name, show(x), show(c))
+                }
+                Some((limit, c)) if c < hi => format!(
+                    "'{name}' of '{}' is {}, out of its range {} to {} (the skill's {}, capped by {limit})",
+                    m.name,
+                    show(x),
+                    show(lo),
+                    show(eff_hi),
+                    show(hi)
+                ),
+                _ if spec.range.is_none() => {
+                    format!("'{name}' of '{}' is {}, above the limit {}", m.name, show(x), show(eff_hi))
+                }
+                _ => format!("'{name}' of '{}' is {}, out of its range {} to {}", m.name, show(x), show(lo), show(hi)),
             };
-            self.err(
-                &v.loc,
-                format!("'{name}' of '{}' is {}, out of its range {} to {}", m.name, show(x), show(lo), show(hi)),
-            )
-            .hint = Some(format!("use a value between {} and {}", show(lo), show(hi)));
-            return None;
-        }
-        if let (Some(limit), ParamValue::Quantity(q)) = (spec.capped_by, &value)
-            && let Some(l) = self.limits.get(limit)
-            && l.dim == q.dim
-            && q.si > l.si
-        {
-            let l = *l;
-            self.value_err(v, scope, format!("'{name}' of '{}' is {q}, above the limit {limit} {l}", m.name)).hint =
-                Some(format!("use at most {l}"));
+            let hint = match cap {
+                Some((limit, _)) if eff_hi < lo => {
+                    format!("raise {limit} to at least {} (in the site limits), or use another skill", show(lo))
+                }
+                _ if spec.range.is_none() => format!("use at most {}", show(eff_hi)),
+                _ => format!("use a value between {} and {}", show(lo), show(eff_hi)),
+            };
+            self.value_err(v, scope, msg).hint = Some(hint);
             return None;
         }
         Some(value)

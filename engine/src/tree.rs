@@ -89,8 +89,11 @@ pub enum Kind {
     RepeatUntil {
         max: Option<u32>,
     },
+    /// `until`: the condition the child waits for (a `repeat_until`'s), named
+    /// in the timeout event.
     Timeout {
         after_s: f64,
+        until: Option<u32>,
     },
     Invert,
     ForceSuccess,
@@ -123,6 +126,10 @@ pub struct NodeMeta {
     pub loc: Loc,
     /// The keyword or skill name.
     pub name: String,
+    /// The `name:` the procedure gave the node (a guard's), for events.
+    pub label: Option<String>,
+    /// What the node measures when it is a condition ("contact force").
+    pub measures: Option<String>,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -154,7 +161,8 @@ pub struct Tree<W> {
     skills: Vec<Box<dyn Skill<W>>>,
     /// `finally` nodes whose cleanup runs on after they were halted.
     detached: Vec<u32>,
-    last_measurement: Option<Measurement>,
+    /// The condition that failed last with a measurement, and what it measured.
+    last_measurement: Option<(u32, Measurement)>,
     pub bb: Blackboard,
 }
 
@@ -206,6 +214,15 @@ impl<W> TreeBuilder<W> {
         self.node(Kind::Skill(idx), &[], meta)
     }
 
+    /// The condition node `id` waits for: a `repeat_until`'s condition.
+    pub(crate) fn waited_condition(&self, id: u32) -> Option<u32> {
+        let n = self.tree.nodes.get(id as usize)?;
+        match n.kind {
+            Kind::RepeatUntil { .. } => self.tree.children.get(n.first as usize).copied(),
+            _ => None,
+        }
+    }
+
     pub fn finish(mut self) -> Tree<W> {
         let finals = self.tree.nodes.iter().filter(|n| matches!(n.kind, Kind::Finally)).count();
         self.tree.detached.reserve(finals);
@@ -247,8 +264,9 @@ impl<W> Tree<W> {
     pub fn cleanups_pending(&self) -> bool {
         !self.detached.is_empty()
     }
-    /// The most recent measurement of a failed condition (for guard events).
-    pub fn take_measurement(&mut self) -> Option<Measurement> {
+    /// The most recent measurement of a failed condition, with the
+    /// condition's node (for guard events).
+    pub fn take_measurement(&mut self) -> Option<(u32, Measurement)> {
         self.last_measurement.take()
     }
 
@@ -350,7 +368,7 @@ struct Exec<'a, W> {
     st: &'a mut [NodeState],
     skills: &'a mut [Box<dyn Skill<W>>],
     detached: &'a mut Vec<u32>,
-    last_measurement: &'a mut Option<Measurement>,
+    last_measurement: &'a mut Option<(u32, Measurement)>,
     bb: &'a mut Blackboard,
     world: &'a mut W,
     events: &'a mut Vec<Event>,
@@ -387,7 +405,7 @@ impl<W> Exec<'_, W> {
             &Kind::Retry { times } => self.repeat(id, times, Status::Failure),
             &Kind::Repeat { times } => self.repeat(id, times, Status::Success),
             &Kind::RepeatUntil { max } => self.repeat_until(id, max),
-            &Kind::Timeout { after_s } => self.timeout(id, after_s),
+            &Kind::Timeout { after_s, until } => self.timeout(id, after_s, until),
             Kind::Invert => match self.tick(self.child(id, 0)) {
                 Status::Success => Status::Failure,
                 Status::Failure => Status::Success,
@@ -407,8 +425,10 @@ impl<W> Exec<'_, W> {
             Kind::Builtin(b) => {
                 let started = self.st[i].started;
                 let (s, m) = b.tick(self.bb, self.events, self.now, started, self.tick, id);
-                if s == Status::Failure && m.is_some() {
-                    *self.last_measurement = m;
+                if s == Status::Failure
+                    && let Some(m) = m
+                {
+                    *self.last_measurement = Some((id, m));
                 }
                 s
             }
@@ -419,7 +439,7 @@ impl<W> Exec<'_, W> {
                 if s == Status::Failure
                     && let Some(m) = skill.measurement()
                 {
-                    *self.last_measurement = Some(m);
+                    *self.last_measurement = Some((id, m));
                 }
                 s
             }
@@ -588,19 +608,31 @@ impl<W> Exec<'_, W> {
         }
     }
 
-    fn timeout(&mut self, id: u32, after_s: f64) -> Status {
+    fn timeout(&mut self, id: u32, after_s: f64, until: Option<u32>) -> Status {
         let child = self.child(id, 0);
         if self.now - self.st[id as usize].started >= after_s {
             self.halt(child);
+            let waited_for = until.map(|c| self.unmet(c, after_s));
             self.events.push(Event {
                 tick: self.tick,
                 t: self.now,
                 node: Some(id),
-                kind: EventKind::Timeout { after_s },
+                kind: EventKind::Timeout { after_s, waited_for },
             });
             return Status::Failure;
         }
         self.tick(child)
+    }
+
+    /// Why a condition waited for did not come true, for the timeout event.
+    fn unmet(&self, cond: u32, after_s: f64) -> String {
+        let after = crate::units::Quantity::new(after_s, crate::units::Dim::TIME);
+        if let Kind::Builtin(b) = &self.nodes[cond as usize].kind
+            && let Some(text) = b.unmet(self.bb, after)
+        {
+            return text;
+        }
+        format!("{} did not hold for {after}", self.meta[cond as usize].name)
     }
 
     /// `run_once`: the first run's result is remembered (in `count`: 1
@@ -640,7 +672,7 @@ impl<W> Exec<'_, W> {
             }
             self.halt(body);
             let m = self.last_measurement.take();
-            self.events.push(violation(self.tick, self.now, id, &self.meta[id as usize].path, m));
+            self.events.push(violation(self.tick, self.now, id, self.meta, m));
             self.st[id as usize].cursor = 1;
         }
         if has_reaction {
@@ -742,13 +774,20 @@ impl<W> Exec<'_, W> {
     }
 }
 
-fn violation(tick: u64, now: f64, id: u32, path: &str, m: Option<Measurement>) -> Event {
+/// The event of guard `id` whose condition failed with measurement `m`
+/// (taken at condition node `m.0`).
+fn violation(tick: u64, now: f64, id: u32, meta: &[NodeMeta], m: Option<(u32, Measurement)>) -> Event {
+    let g = &meta[id as usize];
+    let what = m.and_then(|(c, _)| meta.get(c as usize)).map(|c| c.measures.clone().unwrap_or_else(|| c.name.clone()));
+    let m = m.map(|(_, m)| m);
     Event {
         tick,
         t: now,
         node: Some(id),
         kind: EventKind::GuardViolation {
-            guard: path.to_string(),
+            guard: g.label.clone().unwrap_or_else(|| g.path.clone()),
+            path: g.path.clone(),
+            what,
             measured: m.map(|m| m.measured.to_string()),
             limit: m.map(|m| m.limit.to_string()),
             measured_si: m.map(|m| m.measured.si),
@@ -758,6 +797,16 @@ fn violation(tick: u64, now: f64, id: u32, path: &str, m: Option<Measurement>) -
 }
 
 /// A guard-violation event for a procedure-level guard.
-pub(crate) fn guard_event(tick: u64, now: f64, id: u32, path: &str, m: Option<Measurement>) -> Event {
-    violation(tick, now, id, path, m)
+pub(crate) fn guard_event<W>(
+    tree: &Tree<W>,
+    tick: u64,
+    now: f64,
+    g: &crate::load::ProcGuard,
+    m: Option<(u32, Measurement)>,
+) -> Event {
+    let mut e = violation(tick, now, g.condition, &tree.meta, m);
+    if let EventKind::GuardViolation { guard, path, .. } = &mut e.kind {
+        (*guard, *path) = (g.name.clone(), g.path.clone());
+    }
+    e
 }

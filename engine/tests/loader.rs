@@ -199,3 +199,101 @@ fn library_subtrees_are_checked_on_their_own_and_in_each_procedure_that_uses_the
     assert!(e.contains("[rule contact-needs-force-guard]"), "{e}");
     assert!(e.contains("reads 'distance', but nothing in the procedure writes it"), "{e}");
 }
+
+/// `90 % of $goal`: a threshold that follows its parameter, `--set` included,
+/// and a timeout that says what it waited for.
+#[test]
+fn a_threshold_can_be_a_fraction_of_a_parameter_and_its_timeout_says_what_was_awaited() {
+    let yaml = "procedure: t\nparams: { goal: 5 N }\ntree:\n  sequence:\n    - set: { key: level, value: 4 N }\n    - timeout:\n        after: 100 ms\n        do:\n          repeat_until:\n            condition: { check: { key: level, at_least: 90 % of $goal } }\n            do: { wait: 10 ms }\n";
+    // 90 % of 5 N is 4.5 N, which 4 N never reaches.
+    let mut r = Runner::new(load(yaml), 0.01);
+    assert_eq!(run(&mut r, &mut World::default(), 100).0, Some(Outcome::Failure));
+    let waited: Vec<&str> = r
+        .events
+        .iter()
+        .filter_map(|e| match &e.kind {
+            EventKind::Timeout { waited_for, .. } => waited_for.as_deref(),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(waited, ["level stayed below 4.5 N for 0.1 s (last 4 N)"]);
+    // 90 % of 4 N is 3.6 N: passed at once.
+    let p = load_str(Path::new("t.yaml"), yaml, &registry(), &site(), &[("goal".into(), "4N".into())]).expect("loads");
+    let mut r = Runner::new(p, 0.01);
+    assert_eq!(run(&mut r, &mut World::default(), 100).0, Some(Outcome::Success));
+}
+
+#[test]
+fn a_fraction_needs_a_plain_factor_and_a_quantity_of_the_entrys_unit() {
+    let tree = |threshold: &str| {
+        format!(
+            "procedure: t\nparams: {{ goal: 5 N, pause: 1 s, word: doppler }}\ntree:\n  sequence:\n    - set: {{ key: level, value: 4 N }}\n    - check: {{ key: level, at_least: {threshold} }}\n"
+        )
+    };
+    let e = load_err(&tree("90 mm of $goal"));
+    assert!(e.contains("'90 mm of $goal': the part before `of` is a fraction, found a length (90 mm)"), "{e}");
+    assert!(e.contains("hint: write a percentage or a plain factor, e.g. `90 % of $goal`"), "{e}");
+    let e = load_err(&tree("90 % of $gaol"));
+    assert!(e.contains("unknown parameter '$gaol' (did you mean '$goal'?)"), "{e}");
+    let e = load_err(&tree("90 % of $word"));
+    assert!(e.contains("'90 % of $word': $word is the word 'doppler', not a quantity"), "{e}");
+    // The units are checked against the entry's writer: a force is not a duration.
+    let e = load_err(&tree("90 % of $pause"));
+    assert!(e.contains("'check' reads 'level' as a duration, but 'set' at t.yaml:5:33 writes it as a force"), "{e}");
+    load(&tree("0.9 of $goal"));
+}
+
+#[test]
+fn a_range_hint_shows_the_range_left_by_the_site_limits() {
+    let yaml = "procedure: t\nrequires: [arm, force]\nparams: { f: 25 N }\nguards:\n  - force_below: { max: 9 N }\ntree: { press: { force: $f } }\n";
+    let e = load_err(yaml);
+    assert!(
+        e.contains("'force' of 'press' is 25 N, out of its range 0 N to 10 N (the skill's 20 N, capped by max_force)"),
+        "{e}"
+    );
+    assert!(e.contains("hint: use a value between 0 N and 10 N"), "{e}");
+    // The effective limit, tightened by the procedure, is the one shown.
+    let e = load_err(&yaml.replace("params:", "limits: { max_force: 6 N }\nparams:"));
+    assert!(e.contains("out of its range 0 N to 6 N") && e.contains("between 0 N and 6 N"), "{e}");
+}
+
+#[test]
+fn a_target_within_noise_of_its_guards_limit_is_a_warning() {
+    let yaml = "procedure: t\nrequires: [arm, force]\nlimits: { max_force: 8 N }\nparams: { f: 5 N }\nguards:\n  - force_below: { max: $max_force }\ntree: { press: { force: $f } }\n";
+    let with = |f: &str, site_text: &str| {
+        let site = sonotree_engine::limits::SiteLimits::parse("site.yaml", site_text).expect("site");
+        let p = load_str(Path::new("t.yaml"), yaml, &registry(), &site, &[("f".into(), f.into())]).expect("loads");
+        p.warnings.iter().map(ToString::to_string).collect::<Vec<_>>()
+    };
+    let plain = "site: test\nlimits:\n  max_force: 10 N\n";
+    assert!(with("5 N", plain).is_empty());
+    // No noise declared: a tenth of the limit.
+    let w = with("8 N", plain);
+    assert_eq!(w.len(), 1, "{w:?}");
+    assert!(w[0].starts_with("t.yaml:7:25: warning: 'force' of 'press' is 8 N, within 0.8 N of the guard limit 8 N ('max' of 'force_below' at t.yaml:6:25)"), "{w:?}");
+    assert!(w[0].contains("hint: set f to at most 7.2 N or raise max_force"), "{w:?}");
+    // Three standard deviations of the site's force noise when larger.
+    let noisy = "site: test\nlimits:\n  max_force: 10 N\nnoise:\n  force: 0.5 N\n";
+    let w = with("7 N", noisy);
+    assert!(w.len() == 1 && w[0].contains("set f to at most 6.5 N"), "{w:?}");
+    assert!(with("6.5 N", noisy).is_empty());
+}
+
+#[test]
+fn a_named_guard_in_the_tree_reports_its_name_and_its_path() {
+    let yaml = "procedure: t\ntree:\n  guard:\n    name: world alive\n    while: { alive: {} }\n    do: { busy: { ticks: 100 } }\n";
+    let mut r = Runner::new(load(yaml), 0.01);
+    let mut w = World::default();
+    r.step(&mut w, &mut sonotree_engine::run::SimClock);
+    w.dead = true;
+    assert_eq!(run(&mut r, &mut w, 100).0, Some(Outcome::Failure));
+    let ev = r.guard_events().next().expect("a guard event");
+    match &ev.kind {
+        EventKind::GuardViolation { guard, path, .. } => {
+            assert_eq!((guard.as_str(), path.as_str()), ("world alive", "tree/guard"));
+        }
+        k => panic!("{k:?}"),
+    }
+    let e = load_err(&yaml.replace("name: world alive", "name: ''"));
+    assert!(e.contains("4:11: a guard's `name:` is a short text"), "{e}");
+}

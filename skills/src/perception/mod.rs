@@ -128,7 +128,8 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
                     .range("0 s", "60 s"),
             )
             .reads(VESSEL_VISIBLE, ValueType::Bool, "Written by track_vessel")
-            .condition(),
+            .condition()
+            .measures("vessel unseen for"),
         VesselVisible::create,
     )?;
     r.register(
@@ -147,7 +148,8 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
                 .range("0 s", "60 s"),
         )
         .reads(TRACKING_CONFIDENCE, ValueType::Quantity(Dim::NONE), "Written by track_vessel")
-        .condition(),
+        .condition()
+        .measures("no confident fix for"),
         TrackingConfident::create,
     )
 }
