@@ -1,5 +1,6 @@
 //! The femoral Doppler scan of seed 002, end to end through the CLI against
-//! the simulated volunteers: success with both trackers, the force guard on
+//! the simulated volunteers: success with every tracker (or, for the
+//! paper's template method, a stop on the named guard), the force guard on
 //! a knock, the stop on dropped frames, and the lint without a force guard.
 
 use std::path::Path;
@@ -24,10 +25,10 @@ fn metric(r: &serde_json::Value, name: &str) -> f64 {
 }
 
 #[test]
-fn both_trackers_scan_20_cm_of_every_volunteer() {
+fn every_tracker_scans_every_volunteer_or_stops_on_its_named_guard() {
     // Two runs at a time: the machine has two cores.
     let mut errors: std::collections::BTreeMap<&str, Vec<f64>> = Default::default();
-    let jobs: Vec<(usize, &str)> = (1..=7).flat_map(|v| [(v, "doppler"), (v, "template")]).collect();
+    let jobs: Vec<(usize, &str)> = (1..=7).flat_map(|v| [(v, "fused"), (v, "doppler"), (v, "template")]).collect();
     for pair in jobs.chunks(2) {
         let handles: Vec<_> = pair
             .iter()
@@ -42,9 +43,18 @@ fn both_trackers_scan_20_cm_of_every_volunteer() {
             .collect();
         for h in handles {
             let (v, tracker, code, r, err) = h.join().expect("run thread");
+            errors.entry(tracker).or_default().push(metric(&r, "tracking_error_mean_mm"));
+            // The paper's template method cannot tell when it slid off the
+            // artery; its confidence (is the estimate in a dark lumen?) lets
+            // the scan stop on the named guard instead of a wrong success.
+            if tracker == "template" && code == Some(1) {
+                assert!(err.contains("guard 'artery lost' tripped"), "volunteer {v}, {tracker}: {err}");
+                continue;
+            }
             assert_eq!(code, Some(0), "volunteer {v}, {tracker}: {err}\n{}", r["events"]);
             assert!(metric(&r, "scan_length_mm") >= 200.0, "volunteer {v}, {tracker}");
-            errors.entry(tracker).or_default().push(metric(&r, "tracking_error_mean_mm"));
+            let mean = metric(&r, "tracking_error_mean_mm");
+            assert!(mean < 3.0, "volunteer {v}, {tracker}: a success {mean:.2} mm off the artery on average");
             let f = metric(&r, "contact_force_mean_n");
             assert!((f - 5.0).abs() < 0.5, "volunteer {v}, {tracker}: force {f}");
             assert!(r["guard_events"].as_array().is_some_and(|g| g.is_empty()), "volunteer {v}, {tracker}");
@@ -56,14 +66,17 @@ fn both_trackers_scan_20_cm_of_every_volunteer() {
     // (bench/femoral_calibration.sh measures the pooled mean over 3 seeds),
     // so neither a too easy simulator nor trackers that lose most legs pass.
     // A median, because the paper's template method loses the artery on
-    // some legs and seeds (volunteer 1 at its own seed: 17 mm, a wrong
-    // success that issue 11 is to refuse).
+    // some legs and seeds.
     for (tracker, paper) in [("doppler", 1.05), ("template", 1.36)] {
         let mut e = errors[tracker].clone();
         e.sort_by(f64::total_cmp);
         let median = e[e.len() / 2];
         assert!(median > paper / 2.0 && median < paper * 2.0, "{tracker}: median error {median:.2} mm over {e:?}");
     }
+    // The fused method (issue 11) beats both of the paper's figures.
+    let fused = &errors["fused"];
+    let mean = fused.iter().sum::<f64>() / fused.len() as f64;
+    assert!(mean < 1.05, "fused: mean error {mean:.2} mm over {fused:?}");
 }
 
 #[test]
@@ -198,4 +211,71 @@ fn a_speed_outside_the_site_limit_is_refused_with_the_effective_range() {
     assert!(err.contains("'speed' of 'advance' is 0 mm/s, out of its range 0.1 mm/s to 20 mm/s"), "{err}");
     assert!(err.contains("($scan_speed is set at --set scan_speed=0mm/s)"), "{err}");
     assert!(err.contains("hint: use a value between 0.1 mm/s and 20 mm/s"), "{err}");
+}
+
+/// Legs where the paper's methods went wrong (issue 11): a scan either
+/// succeeds on the artery or stops on its named guard; it never reports
+/// success with the probe off the artery.
+#[test]
+fn stenosed_and_occluded_legs_succeed_on_the_artery_or_stop_on_the_named_guard() {
+    let legs = [
+        ("stenosis_65", "fused"),
+        ("stenosis_65", "template"),
+        ("occlusion", "fused"),
+        ("occlusion", "template"),
+        ("near_occlusion", "fused"),
+        ("weak_flow", "template"),
+    ];
+    for pair in legs.chunks(2) {
+        let handles: Vec<_> = pair
+            .iter()
+            .map(|&(leg, tracker)| {
+                std::thread::spawn(move || {
+                    let file = format!("scenarios/study/{leg}.yaml");
+                    let set = format!("tracker={tracker}");
+                    let (code, r, err) = scan(&format!("{leg}_{tracker}"), &["--scenario", &file, "--set", &set]);
+                    (leg, tracker, code, r, err)
+                })
+            })
+            .collect();
+        for h in handles {
+            let (leg, tracker, code, r, err) = h.join().expect("run thread");
+            match code {
+                Some(0) => {
+                    // On the artery: the tracked centre within the
+                    // procedure's centring tolerance e_thr (50 px) of the
+                    // artery on 95 % of the frames. The paper's fixed
+                    // template rides up to 4 mm beside a 65 % stenosis.
+                    let p95 = metric(&r, "tracking_error_p95_px");
+                    assert!(p95 < 50.0, "{leg}, {tracker}: success {p95:.0} px off the artery (p95)");
+                    assert!(metric(&r, "scan_length_mm") >= 200.0, "{leg}, {tracker}");
+                }
+                Some(1) => assert!(err.contains("guard 'artery lost' tripped"), "{leg}, {tracker}: {err}"),
+                other => panic!("{leg}, {tracker}: exit {other:?}: {err}"),
+            }
+        }
+    }
+}
+
+/// At 48 beats/min colour fills the artery only in systole, 1.25 s apart:
+/// the loss window spans it, and the fused method follows the lumen between
+/// the bursts.
+#[test]
+fn a_slow_heart_is_scanned_by_the_doppler_and_the_fused_trackers() {
+    let handles: Vec<_> = ["doppler", "fused"]
+        .into_iter()
+        .map(|tracker| {
+            std::thread::spawn(move || {
+                let set = format!("tracker={tracker}");
+                let args = ["--scenario", "scenarios/study/slow_heart.yaml", "--set", &set];
+                (tracker, scan(&format!("slow_heart_{tracker}"), &args))
+            })
+        })
+        .collect();
+    for h in handles {
+        let (tracker, (code, r, err)) = h.join().expect("run thread");
+        assert_eq!(code, Some(0), "{tracker}: {err}");
+        assert!(metric(&r, "scan_length_mm") >= 200.0, "{tracker}");
+        assert!(metric(&r, "tracking_error_p95_mm") < 3.0, "{tracker}: {}", r["metrics"]);
+    }
 }

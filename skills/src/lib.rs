@@ -79,6 +79,6 @@ mod tests {
         for f in super::FAMILIES {
             f(&mut r).unwrap();
         }
-        assert_eq!(r.names().count(), 14, "{:?}", r.names().collect::<Vec<_>>());
+        assert_eq!(r.names().count(), 15, "{:?}", r.names().collect::<Vec<_>>());
     }
 }

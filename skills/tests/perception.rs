@@ -281,6 +281,33 @@ fn a_jump_keeps_the_position_and_the_lost_vessel_guard_fires_after_its_bound() {
 }
 
 #[test]
+fn the_confidence_guard_fires_once_no_confident_fix_came_for_its_bound() {
+    const CONFIDENT: &str = r#"
+procedure: track
+requires: [probe]
+guards:
+  - tracking_confident: { min: 0.5, for_at_most: 0.35 s }
+tree:
+  reactive_sequence:
+    - track_vessel: { method: doppler, max_jump: 50 px }
+    - wait: 3 s
+"#;
+    let (w, h) = (240, 160);
+    let at = |x: f64| image(w as u32, h as u32, 3, discs(w, h, &[(x, 80.0, 10.0, RED)]));
+    let (outcome, r) = run_scripted(CONFIDENT, vec![at(100.0), at(110.0), at(120.0), at(200.0)], vec![], 3.0);
+    assert_eq!(outcome, Outcome::Aborted { guard: "guards[0]/tracking_confident".into() }, "{}", logs(&r));
+    let Some(Value::Quantity(c)) = bb_value(&r, "tracking_confidence") else { panic!("no confidence: {}", logs(&r)) };
+    assert_eq!(c.si, 0.0, "a rejected jump is no confident fix");
+    assert!((0.6..0.75).contains(&r.now()), "fired at {:.2} s", r.now());
+    // A steady flow keeps the confidence at 1 and the guard quiet.
+    let steady: Vec<_> = (0..40).map(|k| at(100.0 + k as f64)).collect();
+    let (outcome, r) = run_scripted(CONFIDENT, steady, vec![], 5.0);
+    assert_eq!(outcome, Outcome::Success, "{}", logs(&r));
+    let Some(Value::Quantity(c)) = bb_value(&r, "tracking_confidence") else { panic!("no confidence") };
+    assert_eq!(c.si, 1.0);
+}
+
+#[test]
 fn a_steady_vessel_keeps_the_guard_quiet_and_the_scan_runs_to_its_end() {
     let (w, h) = (240, 160);
     let frames: Vec<_> =

@@ -52,6 +52,9 @@ pub struct LumenFinder {
     sorted: Vec<f32>,
     seen: Vec<bool>,
     stack: Vec<usize>,
+    /// Per cell of the last window: the index of its region in the output, or `u32::MAX`.
+    labels: Vec<u32>,
+    members: Vec<usize>,
 }
 
 impl LumenFinder {
@@ -94,6 +97,8 @@ impl LumenFinder {
         (self.origin, self.grid, self.threshold) = ((x0, y0), (cw, ch), threshold);
         self.seen.clear();
         self.seen.resize(cw * ch, false);
+        self.labels.clear();
+        self.labels.resize(cw * ch, u32::MAX);
         for start in 0..cw * ch {
             if self.seen[start] || self.cells[start] >= threshold {
                 continue;
@@ -101,8 +106,10 @@ impl LumenFinder {
             self.seen[start] = true;
             self.stack.clear();
             self.stack.push(start);
+            self.members.clear();
             let (mut n, mut w_sum, mut wx, mut wy, mut grey, mut border) = (0usize, 0.0, 0.0, 0.0, 0.0, false);
             while let Some(i) = self.stack.pop() {
+                self.members.push(i);
                 let (cx, cy) = (i % cw, i / cw);
                 let v = self.cells[i];
                 let w = (threshold - v) as f64;
@@ -134,6 +141,9 @@ impl LumenFinder {
             if n < MIN_CELLS || w_sum <= 0.0 {
                 continue;
             }
+            for &i in &self.members {
+                self.labels[i] = out.len() as u32;
+            }
             let half = (CELL as f64 - 1.0) / 2.0;
             let area_px = (n * CELL * CELL) as f64;
             out.push(Lumen {
@@ -151,6 +161,34 @@ impl LumenFinder {
 }
 
 impl LumenFinder {
+    /// The index (in the last `find`'s output) of the dark region that the
+    /// cell at `at`, or one of its 8 neighbours, belongs to.
+    pub fn region_at(&self, at: [f64; 2]) -> Option<usize> {
+        let (cw, ch) = self.grid;
+        let cx = ((at[0] - self.origin.0 as f64) / CELL as f64).floor();
+        let cy = ((at[1] - self.origin.1 as f64) / CELL as f64).floor();
+        if !(cx.is_finite() && cy.is_finite()) {
+            return None;
+        }
+        let mut found = None;
+        for dy in -1..=1 {
+            for dx in -1..=1 {
+                let (x, y) = (cx as i64 + dx, cy as i64 + dy);
+                if x < 0 || y < 0 || x >= cw as i64 || y >= ch as i64 {
+                    continue;
+                }
+                let label = self.labels[y as usize * cw + x as usize];
+                if label != u32::MAX && (dx, dy) == (0, 0) {
+                    return Some(label as usize);
+                }
+                if label != u32::MAX {
+                    found = found.or(Some(label as usize));
+                }
+            }
+        }
+        found
+    }
+
     /// The darkness-weighted centroid of the dark cells of the last window
     /// within `radius_px` of `at`, moved there and recomputed a few times
     /// (a mean shift): it settles on the dark disc `at` lies in, even when
@@ -230,6 +268,8 @@ mod tests {
         let mut found = Vec::new();
         f.find(&img, img.rect(), &mut found);
         assert_eq!(found.len(), 1, "merged: {found:?}");
+        assert_eq!(f.region_at([134.0, 74.0]), Some(0));
+        assert_eq!(f.region_at([10.0, 10.0]), None);
         let left = f.disc_center([88.0, 66.0], 28.0).unwrap();
         assert!((left[0] - 80.0).abs() < 3.0 && (left[1] - 70.0).abs() < 2.0, "{left:?}");
         let right = f.disc_center([128.0, 74.0], 28.0).unwrap();

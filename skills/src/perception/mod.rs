@@ -161,6 +161,10 @@ enum Method {
     Fused,
 }
 
+/// Largest dark region that counts as a vessel lumen for the template's
+/// confidence, px (8 mm at 0.1 mm/px: an artery merged with its vein).
+const MAX_LUMEN_RADIUS_PX: f64 = 80.0;
+
 /// The template matcher with where, inside the template, the vessel centre lies.
 struct TemplateState {
     matcher: NccMatcher,
@@ -409,7 +413,7 @@ impl TrackVessel {
         let (Some(at), Ok(gray)) = (self.tracker.position_px(), GrayImage::from_frame(&frame.image)) else {
             return 0.0;
         };
-        let half = 64.0;
+        let half = 120.0;
         let window = Rect {
             x: (at[0] - half).max(0.0) as usize,
             y: (at[1] - half).max(0.0) as usize,
@@ -417,13 +421,12 @@ impl TrackVessel {
             height: 2 * half as usize,
         };
         self.lumen_check.find(&gray, window, &mut self.lumens);
-        // A region cut by the window is larger than any artery: the
-        // femur's shadow, a coupling loss at the image edge.
-        self.lumens
-            .iter()
-            .filter(|l| !l.touches_border && fused::dist(l.center_px, at) <= l.radius_px)
-            .map(|l| l.contrast)
-            .fold(0.0, f64::max)
+        // A region wider than an artery and its vein together is the
+        // femur's shadow or a coupling loss at the image edge.
+        match self.lumen_check.region_at(at).map(|i| self.lumens[i]) {
+            Some(l) if l.radius_px <= MAX_LUMEN_RADIUS_PX => l.contrast,
+            _ => 0.0,
+        }
     }
 
     /// The red clusters of the newest colour frame, in B-mode pixels, when
