@@ -690,6 +690,9 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
         Ok(()) => eprintln!("report written to {}", path.display()),
         Err(e) => eprintln!("cannot write the report to {}: {e}", path.display()),
     }
+    if let Some(c) = rep.metrics.get("tracking_coverage").and_then(|v| v.as_f64()) {
+        eprintln!("coverage: {:.1} % of the scan's length with a confident fix", 100.0 * c);
+    }
     // Last, where a reader looks: how the run ended and why.
     eprintln!("{}", report::outcome_line(&outcome, &runner.events, runner.now(), runner.tick));
     if written.is_err() {

@@ -57,6 +57,7 @@ struct Slots {
     scanned: Option<Slot>,
     moves: Option<Slot>,
     tracking_ms: Option<Slot>,
+    confidence: Option<Slot>,
 }
 
 /// The scenario's target vessel: its index in [`GroundTruth::vessels`], or
@@ -72,7 +73,14 @@ struct ScanFrame {
     /// Distance of the probe from where the scan began, mm.
     along_mm: f64,
     score: Score,
+    /// The tracker's own confidence in its answer was at least
+    /// [`CONFIDENT`]; `None` for a tracker that publishes none.
+    confident: Option<bool>,
 }
+
+/// The confidence that counts as a confident fix for the coverage (the
+/// femoral procedure's `min_confidence`).
+pub const CONFIDENT: f64 = 0.5;
 
 /// A frame instant's truth, waiting for the tracker's answer.
 struct Pending {
@@ -194,6 +202,7 @@ impl Metrics {
             scanned: bb.slot("scanned"),
             moves: bb.slot("corrective_moves"),
             tracking_ms: bb.slot("tracking_time"),
+            confidence: bb.slot("tracking_confidence"),
         });
         let pose = world.t_base_probe_true().translation.vector;
         let scanned = si(bb, slots.scanned).unwrap_or(0.0);
@@ -238,6 +247,7 @@ impl Metrics {
             // A tracker that publishes no visibility: its estimate is its word.
             _ => slots.visible.is_none(),
         };
+        let confident = slots.confidence.map(|s| si(bb, Some(s)).is_some_and(|c| c >= CONFIDENT));
         let rate = world.spec().probe.bmode_rate_hz;
         let target = self.target.get_or_insert_with(|| {
             resolve_target(world).unwrap_or(Target::Unknown("(the phantom has no vessel)".into()))
@@ -253,7 +263,7 @@ impl Metrics {
         loop {
             if let Some(p) = self.pending.take_if(|p| now + 1e-9 >= p.t + 1.0 / rate) {
                 let score = score(&p, &g, center, visible);
-                self.frames.push(ScanFrame { t: p.t, along_mm: p.along_mm, score });
+                self.frames.push(ScanFrame { t: p.t, along_mm: p.along_mm, score, confident });
             }
             let t = *next as f64 / rate;
             if self.pending.is_some() || now <= t + 1e-9 {
@@ -312,6 +322,19 @@ impl Metrics {
                 m.insert("tracking_target_unknown".into(), json!(name));
             }
             None => {}
+        }
+        // The tracker's own word, no ground truth: how much of the scan's
+        // length it followed with a confident fix.
+        let mut covered = (0.0, 0.0);
+        for w in frames.windows(2) {
+            let step = (w[1].along_mm - w[0].along_mm).abs();
+            covered.1 += step;
+            if w[1].confident == Some(true) {
+                covered.0 += step;
+            }
+        }
+        if frames.first().is_some_and(|f| f.confident.is_some()) && covered.1 > 0.0 {
+            m.insert("tracking_coverage".into(), json!(covered.0 / covered.1));
         }
         if let Some((mean, std)) = mean_std(force.iter().map(|f| f.1)) {
             m.insert("contact_force_mean_n".into(), json!(mean));
@@ -473,6 +496,29 @@ mod tests {
         assert_eq!(metric(&far, "frames_target_out_of_plane"), 25.0);
         assert_eq!(metric(&far, "tracking_availability"), 0.0);
         assert!(!far.contains_key("tracking_error_mean_mm"), "nothing to score against");
+    }
+
+    #[test]
+    fn coverage_is_the_share_of_the_scan_length_with_a_confident_fix() {
+        let (mut rig, artery, _) = leg();
+        let mut b = Board::new();
+        let confidence = b.bb.declare("tracking_confidence", ValueType::Quantity(Dim::NONE));
+        let mut metrics = Metrics::default();
+        let start = rig.drivers.arm().expect("an arm").t_base_probe().expect("a pose");
+        // Two seconds along the leg at 5 mm/s, confident over the first.
+        for i in 0..2000 {
+            let along = start.rotation * nalgebra::Vector3::y() * (0.005 * i as f64 * 1e-3);
+            let pose = nalgebra::Isometry3::from_parts((start.translation.vector + along).into(), start.rotation);
+            rig.drivers.arm().expect("an arm").move_to_pose(pose).expect("in reach");
+            let c = if i < 1000 { 0.9 } else { 0.2 };
+            b.bb.set(confidence, Value::Quantity(Quantity::plain(c))).expect("a number");
+            b.publish(Some(artery.center_px), true, (i + 1) as f64 * 1e-5);
+            metrics.observe(i as f64 * 1e-3, &b.bb, &rig);
+            rig.drivers.step(1e-3);
+        }
+        let (m, _) = metrics.finish(&b.bb);
+        let coverage = metric(&m, "tracking_coverage");
+        assert!((coverage - 0.5).abs() < 0.05, "coverage {coverage}");
     }
 
     #[test]
