@@ -35,3 +35,4 @@ run() {
 export -f run; export bin out
 printf '%s\n' "${jobs[@]}" | xargs -P 2 -I{} bash -c 'run "{}"'
 python3 bench/femoral_tables.py legs "$out"/*.json | tee "$out/legs.md"
+python3 bench/femoral_tables.py legs-summary "$out"/*.json | tee "$out/summary.md"

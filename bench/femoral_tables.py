@@ -4,6 +4,7 @@
   femoral_tables.py calibration REPORT...   the paper's table beside the simulation's
   femoral_tables.py physics ROWS.tsv        error against depth, speed, noise, motion
   femoral_tables.py legs REPORT...          one row per leg of the varied set
+  femoral_tables.py legs-summary REPORT...  one row per leg, a column per tracker; counts per tracker
   femoral_tables.py variant KIND VALUE OUT  write a scenario variant of volunteer 1
 
 Reports are `sonotree run --report` JSON. Standard library only.
@@ -254,11 +255,62 @@ def legs(paths):
         )
 
 
+# Issue 11: a success whose tracked centre is farther than the centring
+# tolerance e_thr (50 px) from the artery on more than 5 % of the frames is
+# a wrong success.
+E_THR_PX = 50.0
+
+
+def verdict(r):
+    """One run in a few characters: `ok 0.13` (success, mean error mm),
+    `lost 87` (stopped by a guard after 87 mm), `WRONG 22.8` (a success off
+    the artery)."""
+    m = r.get("metrics", {})
+    err = m.get("tracking_error_mean_mm")
+    if r.get("outcome") == "success":
+        if (m.get("tracking_error_p95_px") or 0.0) > E_THR_PX:
+            return f"WRONG {fmt(err, 1)}"
+        return f"ok {fmt(err, 2)}"
+    return f"lost {fmt(m.get('scan_length_mm', 0.0), 0)}"
+
+
+def legs_summary(paths):
+    """One row per leg, one column per tracker, one verdict per seed; then
+    per tracker the counts and the mean error over the successes."""
+    runs = load(paths)
+    trackers = sorted({r.get("params", {}).get("tracker", "") for r in runs}, key=lambda t: (t != "fused", t))
+    cells = {}
+    for r in runs:
+        leg = os.path.splitext(os.path.basename(r.get("scenario") or ""))[0]
+        cells.setdefault(leg, {}).setdefault(r.get("params", {}).get("tracker", ""), []).append(
+            (r.get("seed"), verdict(r))
+        )
+    print("| leg | " + " | ".join(trackers) + " |")
+    print("|---|" + "---|" * len(trackers))
+    for leg in sorted(cells):
+        row = [", ".join(v for _, v in sorted(cells[leg].get(t, []))) or "-" for t in trackers]
+        print(f"| {leg} | " + " | ".join(row) + " |")
+    print()
+    print("| tracker | runs | success | stopped by a guard | wrong success | mean error of the successes (mm) |")
+    print("|---|---|---|---|---|---|")
+    for t in trackers:
+        mine = [r for r in runs if r.get("params", {}).get("tracker", "") == t]
+        v = [verdict(r) for r in mine]
+        ok = [r["metrics"]["tracking_error_mean_mm"] for r, x in zip(mine, v) if x.startswith("ok")]
+        mean = fmt(sum(ok) / len(ok), 2) if ok else "-"
+        print(
+            f"| {t} | {len(mine)} | {sum(x.startswith('ok') for x in v)} | {sum(x.startswith('lost') for x in v)} "
+            f"| {sum(x.startswith('WRONG') for x in v)} | {mean} |"
+        )
+
+
 def main(argv):
     if len(argv) >= 2 and argv[1] == "calibration":
         calibration(argv[2:])
     elif len(argv) >= 2 and argv[1] == "legs":
         legs(argv[2:])
+    elif len(argv) >= 2 and argv[1] == "legs-summary":
+        legs_summary(argv[2:])
     elif len(argv) == 3 and argv[1] == "physics":
         physics(argv[2])
     elif len(argv) == 5 and argv[1] == "variant":
