@@ -30,11 +30,19 @@ use sonotree_skills::Rig;
 #[derive(Default)]
 pub struct Metrics {
     slots: Option<Slots>,
+    /// The procedure's `max_force` limit, N: the true force is timed above it.
+    force_limit_n: Option<f64>,
+    /// The true contact force over the whole run (lift-off and reactions included).
+    true_force: TrueForce,
+    /// The probe at the end of the run (set by [`Metrics::observe_end`]).
+    end: Option<EndState>,
     /// The scored vessel, resolved from the world at the first look.
     target: Option<Target>,
     last_center: Option<[f64; 2]>,
     /// Index of the next B-mode frame instant (instant = k / rate).
     next_frame: Option<u64>,
+    /// The probe's B-mode rate, Hz (frames to seconds).
+    frame_rate_hz: Option<f64>,
     /// The last frame instant's truth, scored at the next instant.
     pending: Option<Pending>,
     /// Every B-mode frame instant of the scan.
@@ -49,6 +57,42 @@ pub struct Metrics {
     last_scanned: f64,
     last_progress_s: f64,
 }
+
+/// The true normal force over the run: its peak and its excursions above the limit.
+#[derive(Default)]
+struct TrueForce {
+    peak_n: f64,
+    /// When the current excursion above the limit began.
+    over_since: Option<f64>,
+    over_longest_s: f64,
+    over_total_s: f64,
+    last_t: Option<f64>,
+}
+
+impl TrueForce {
+    fn add(&mut self, t: f64, force_n: f64, limit_n: Option<f64>) {
+        self.peak_n = self.peak_n.max(force_n);
+        let dt = self.last_t.map_or(0.0, |l| (t - l).max(0.0));
+        self.last_t = Some(t);
+        match limit_n {
+            Some(limit) if force_n > limit => {
+                let since = *self.over_since.get_or_insert(t);
+                self.over_total_s += dt;
+                self.over_longest_s = self.over_longest_s.max(t - since + dt);
+            }
+            _ => self.over_since = None,
+        }
+    }
+}
+
+/// The probe when the run ended: was it lifted off the skin (the safe state)?
+struct EndState {
+    true_force_n: f64,
+    coupled_fraction: f64,
+}
+
+/// Below this true normal force the probe counts as lifted off the skin.
+pub const LIFTED_BELOW_N: f64 = 0.05;
 
 struct Slots {
     center: Option<Slot>,
@@ -82,6 +126,9 @@ struct Pending {
     /// cross twice), or its projection when it does not cross; empty when
     /// neither exists.
     truth: Vec<[f64; 2]>,
+    /// The radius within which an estimate is on the target there, mm (one
+    /// per `truth` point; see [`on_target_radius_mm`]).
+    radius_mm: Vec<f64>,
     projected: bool,
 }
 
@@ -97,6 +144,8 @@ enum Score {
         visible: bool,
         /// Scored against the target's nearest point projected into the plane.
         projected: bool,
+        /// The estimate is outside the target's lumen.
+        off_target: bool,
     },
 }
 
@@ -150,43 +199,81 @@ fn resolve_target(world: &SimWorld) -> Option<Target> {
 /// plane, else (the target does not cross the plane) its centreline point
 /// nearest the plane projected onto it, if that lands in the image; empty
 /// when neither exists.
-fn target_in_image(world: &SimWorld, g: &ImageGeometry, target: usize) -> (Vec<[f64; 2]>, bool) {
-    let crossings: Vec<[f64; 2]> =
-        world.vessel_sections().into_iter().filter(|s| s.vessel == target).map(|s| s.center_px).collect();
-    if !crossings.is_empty() {
-        return (crossings, false);
+fn target_in_image(world: &SimWorld, g: &ImageGeometry, target: usize) -> (Vec<[f64; 2]>, Vec<f64>, bool) {
+    let sections: Vec<_> = world.vessel_sections().into_iter().filter(|s| s.vessel == target).collect();
+    if !sections.is_empty() {
+        let radii = sections.iter().map(|s| on_target_radius_mm(world, target, s.radius_m)).collect();
+        return (sections.iter().map(|s| s.center_px).collect(), radii, false);
     }
     let t_probe_base = world.t_base_probe_true().inverse();
     let nearest: Option<Point3<f64>> = world.vessels().into_iter().nth(target).and_then(|v| {
         v.centerline_base.iter().map(|p| t_probe_base * p).min_by(|a, b| a.y.abs().total_cmp(&b.y.abs()))
     });
-    let projected = nearest
+    let projected: Vec<[f64; 2]> = nearest
         .map(|p| g.probe_to_pixel(&p))
-        .filter(|px| px[0] >= 0.0 && px[1] >= 0.0 && px[0] < g.width_px as f64 && px[1] < g.height_px as f64);
-    (projected.into_iter().collect(), true)
+        .filter(|px| px[0] >= 0.0 && px[1] >= 0.0 && px[0] < g.width_px as f64 && px[1] < g.height_px as f64)
+        .into_iter()
+        .collect();
+    let radii = projected.iter().map(|_| on_target_radius_mm(world, target, 0.0)).collect();
+    (projected, radii, true)
+}
+
+/// Within this distance of the target's centre an estimate is on the target:
+/// the lumen's radius at that frame, or the vessel's narrowest radius before
+/// any stenosis where a stenosis narrows the lumen below it (over a stenosis
+/// the probe is still over the artery), in mm.
+fn on_target_radius_mm(world: &SimWorld, target: usize, lumen_m: f64) -> f64 {
+    let nominal = world
+        .spec()
+        .phantom
+        .vessels
+        .get(target)
+        .map_or(0.0, |v| v.radii_m.iter().copied().fold(f64::INFINITY, f64::min));
+    let nominal = if nominal.is_finite() { nominal } else { 0.0 };
+    lumen_m.max(nominal) * 1e3
 }
 
 /// Score a frame's truth against the tracker's answer to it.
 fn score(p: &Pending, g: &ImageGeometry, center: Option<[f64; 2]>, visible: bool) -> Score {
     let Some(c) = center else { return Score::NoEstimate };
     // Of two crossings of the target, the one the tracker is on.
-    let Some(truth) = p.truth.iter().copied().min_by(|a, b| dist(*a, c).total_cmp(&dist(*b, c))) else {
+    let Some((truth, radius_mm)) =
+        p.truth.iter().copied().zip(p.radius_mm.iter().copied()).min_by(|a, b| dist(a.0, c).total_cmp(&dist(b.0, c)))
+    else {
         return Score::TargetOutOfPlane;
     };
     let du = (truth[0] - c[0]) * g.spacing_m[0];
     let dv = (truth[1] - c[1]) * g.spacing_m[1];
+    let error_mm = (du * du + dv * dv).sqrt() * 1e3;
     Score::Scored {
         error_px: dist(truth, c),
-        error_mm: (du * du + dv * dv).sqrt() * 1e3,
+        error_mm,
         visible,
         projected: p.projected,
+        off_target: error_mm > radius_mm,
     }
 }
 
 impl Metrics {
+    /// Metrics that time the true contact force above the procedure's
+    /// `max_force` limit (`None`: no limit, only the peak is kept).
+    pub fn new(force_limit_n: Option<f64>) -> Metrics {
+        Metrics { force_limit_n, ..Metrics::default() }
+    }
+
+    /// Look at the world once the run is over (its reactions and cleanups
+    /// done): is the probe off the skin?
+    pub fn observe_end(&mut self, now: f64, rig: &Rig) {
+        let Some(world) = sim(rig) else { return };
+        let force = world.normal_force_true();
+        self.true_force.add(now, force, self.force_limit_n);
+        self.end = Some(EndState { true_force_n: force, coupled_fraction: world.coupled_fraction() });
+    }
+
     /// Look at the world after a tick (before the world steps).
     pub fn observe(&mut self, now: f64, bb: &Blackboard, rig: &Rig) {
         let Some(world) = sim(rig) else { return };
+        self.true_force.add(now, world.normal_force_true(), self.force_limit_n);
         let slots = self.slots.get_or_insert_with(|| Slots {
             center: bb.slot("vessel_center"),
             visible: bb.slot("vessel_visible"),
@@ -239,6 +326,7 @@ impl Metrics {
             _ => slots.visible.is_none(),
         };
         let rate = world.spec().probe.bmode_rate_hz;
+        self.frame_rate_hz = Some(rate);
         let target = self.target.get_or_insert_with(|| {
             resolve_target(world).unwrap_or(Target::Unknown("(the phantom has no vessel)".into()))
         });
@@ -260,8 +348,8 @@ impl Metrics {
                 break;
             }
             *next += 1;
-            let (truth, projected) = target_in_image(world, &g, index);
-            self.pending = Some(Pending { t, along_mm: (pose - start).norm() * 1e3, truth, projected });
+            let (truth, radius_mm, projected) = target_in_image(world, &g, index);
+            self.pending = Some(Pending { t, along_mm: (pose - start).norm() * 1e3, truth, radius_mm, projected });
         }
     }
 
@@ -293,6 +381,22 @@ impl Metrics {
                     m.insert("tracking_availability".into(), json!(available as f64 / frames.len() as f64));
                 }
                 m.insert("frames_target_out_of_plane".into(), json!(count(|s| matches!(s, Score::TargetOutOfPlane))));
+                // Off the target: scored outside its lumen, or the target not in the image.
+                let off: Vec<(f64, bool)> = frames
+                    .iter()
+                    .filter_map(|f| match f.score {
+                        Score::Scored { off_target, .. } => Some((f.t, off_target)),
+                        Score::TargetOutOfPlane => Some((f.t, true)),
+                        Score::NoEstimate => None,
+                    })
+                    .collect();
+                if !off.is_empty() {
+                    let n_off = off.iter().filter(|o| o.1).count();
+                    m.insert("tracking_off_target_frames".into(), json!(n_off));
+                    m.insert("tracking_off_target_fraction".into(), json!(n_off as f64 / off.len() as f64));
+                    let rate = self.frame_rate_hz.unwrap_or(25.0);
+                    m.insert("longest_off_target_s".into(), json!(longest_run(&off) as f64 / rate));
+                }
                 m.insert(
                     "frames_target_projected".into(),
                     json!(count(|s| matches!(s, Score::Scored { projected: true, .. }))),
@@ -321,6 +425,19 @@ impl Metrics {
             m.insert("true_contact_force_mean_n".into(), json!(mean));
             m.insert("true_contact_force_std_n".into(), json!(std));
         }
+        if self.true_force.last_t.is_some() {
+            m.insert("true_force_peak_n".into(), json!(self.true_force.peak_n));
+        }
+        if let Some(limit) = self.force_limit_n {
+            m.insert("force_limit_n".into(), json!(limit));
+            m.insert("true_force_over_limit_longest_s".into(), json!(self.true_force.over_longest_s));
+            m.insert("true_force_over_limit_total_s".into(), json!(self.true_force.over_total_s));
+        }
+        if let Some(e) = &self.end {
+            m.insert("end_true_force_n".into(), json!(e.true_force_n));
+            m.insert("end_coupled_fraction".into(), json!(e.coupled_fraction));
+            m.insert("end_lifted_off".into(), json!(e.true_force_n < LIFTED_BELOW_N));
+        }
         if let Some(t0) = self.scan_started_s {
             m.insert("scan_length_mm".into(), json!(self.last_scanned * 1e3));
             m.insert("scan_time_s".into(), json!(self.last_progress_s - t0));
@@ -341,6 +458,16 @@ impl Metrics {
         });
         (m, series)
     }
+}
+
+/// The most consecutive frames flagged true.
+fn longest_run(flags: &[(f64, bool)]) -> usize {
+    let (mut best, mut cur) = (0, 0);
+    for (_, f) in flags {
+        cur = if *f { cur + 1 } else { 0 };
+        best = best.max(cur);
+    }
+    best
 }
 
 fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
@@ -418,6 +545,9 @@ mod tests {
         assert!((metric(&m, "tracking_error_mean_px") - px).abs() < 1e-9);
         assert_eq!(metric(&m, "tracking_frames"), 25.0, "25 Hz over 0..=1 s, the last unanswered");
         assert_eq!(metric(&m, "tracking_availability"), 1.0);
+        // The vein is further from the artery's centre than its radius: off the target throughout.
+        assert_eq!(metric(&m, "tracking_off_target_fraction"), 1.0);
+        assert!((metric(&m, "longest_off_target_s") - 1.0).abs() < 1e-9, "25 frames at 25 Hz");
     }
 
     #[test]
@@ -443,6 +573,7 @@ mod tests {
         assert_eq!(metric(&m, "tracking_frames_scored"), 50.0, "held positions are scored");
         assert!((metric(&m, "tracking_availability") - 25.0 / 74.0).abs() < 1e-12);
         assert!(metric(&m, "tracking_error_max_mm") < 1e-9, "on the artery's true centre");
+        assert_eq!(metric(&m, "tracking_off_target_fraction"), 0.0, "held on the artery is on it");
         assert_eq!(series["tracking_error"].as_array().map(Vec::len), Some(50));
         assert_eq!(metric(&m, "frames_target_out_of_plane"), 0.0);
     }
