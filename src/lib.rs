@@ -1,8 +1,9 @@
 //! The sonotree application: what the CLI does beyond the engine, skills
 //! and drivers: run reports and their metrics, recording to MCAP and replay,
-//! plots, schemas and graphs. A library so that benchmarks and tests use the
+//! plots, schemas and graphs, and campaigns over populations of patients. A library so that benchmarks and tests use the
 //! same code as `sonotree` itself.
 
+pub mod campaign;
 pub mod driver;
 pub mod frames;
 pub mod graph;

@@ -1,6 +1,6 @@
 //! The sonotree command line: check, run, skills, schema, graph.
 
-use sonotree::{driver, frames, graph, mcapfile, metrics, plot, recording, replay, report, schema, summary};
+use sonotree::{campaign, driver, frames, graph, mcapfile, metrics, plot, recording, replay, report, schema, summary};
 
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -61,6 +61,14 @@ enum Command {
         #[command(flatten)]
         args: RunArgs,
     },
+    /// Run a procedure over a population of simulated patients, `--jobs` at a time, each run a
+    /// subprocess; writes campaign.json and campaign.md (success rate with its 95 % interval,
+    /// failures by class, unsafe events, tracking error) into --out. `--shard I/N` runs one
+    /// slice (patients with index % N == I-1); `campaign merge` joins the slices.
+    ///
+    /// Example: sonotree campaign procedures/femoral_doppler_scan.yaml --population
+    /// scenarios/femoral_population.yaml --runs 500 --jobs 2 --seed 1 --out out/campaign
+    Campaign(campaign::CampaignCmd),
     /// Serve devices to engines in other processes over iceoryx2.
     Driver {
         #[command(subcommand)]
@@ -171,6 +179,7 @@ fn main() -> ExitCode {
         Command::Check { files, site } => check(&files, site.as_deref()),
         Command::Run { file, args } => run(&file, &args),
         Command::Driver { backend: DriverBackend::Sim(args) } => driver::sim(&args),
+        Command::Campaign(cmd) => campaign::main(&cmd),
         Command::Inspect { file } => match std::fs::read(&file) {
             Ok(buf) => match mcapfile::inspect(&buf) {
                 Ok(text) => {
@@ -565,13 +574,14 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
         None => None,
     };
     let params = procedure.params.clone();
+    let force_limit = procedure.limits.get("max_force").map(|q| q.si);
     let mut runner = Runner::new(procedure, period);
     // Free-running drivers keep their own time: the engine ticks on the wall clock with them.
     let mut clock: Box<dyn Clock> =
         if a.realtime || !stepped { Box::new(MonotonicClock::default()) } else { Box::new(SimClock) };
     let wall = Instant::now();
     let mut progress = Progress::new(!a.quiet);
-    let mut metrics = metrics::Metrics::default();
+    let mut metrics = metrics::Metrics::new(force_limit);
     let mut dump = match &a.frames {
         Some(dir) => match frames::FrameDump::new(dir) {
             Ok(d) => Some(d),
@@ -608,6 +618,7 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
                 if let Some(o) = step_recorded(&mut runner, &mut rig, clock.as_mut(), &mut rec) {
                     break o;
                 }
+                metrics.observe(runner.now(), &runner.procedure.tree.bb, &rig);
                 rig.drivers.step(period);
                 extra += 1;
                 if extra > (60.0 / period) as u64 {
@@ -638,6 +649,7 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
         eprintln!("{} frames written to {}", d.written, a.frames.as_deref().unwrap_or(Path::new(".")).display());
     }
     progress.finish(&runner, &outcome);
+    metrics.observe_end(runner.now(), &rig);
     let wall_s = wall.elapsed().as_secs_f64();
 
     for e in runner.guard_events() {
