@@ -19,10 +19,10 @@
 //! is, and a shard's patients are spread over the campaign rather than a
 //! block (a slow stretch of patients is shared out).
 //!
-//! A finished run's result is kept under `runs/` with a key of the campaign
-//! and the patient: running the same campaign again into the same directory
-//! (after Ctrl-C, or a Slurm task that was requeued) runs only what is
-//! missing.
+//! A finished run's exit and report are kept under `runs/` with a key of
+//! the campaign, the binary and the patient: running the same campaign again
+//! into the same directory (after Ctrl-C, or a Slurm task that was requeued)
+//! runs only what is missing, and judges the kept reports again.
 
 pub mod outcome;
 pub mod population;
@@ -249,18 +249,22 @@ fn run(a: &CampaignArgs) -> Result<u8, String> {
     let mut results: BTreeMap<u64, Map<String, Json>> = BTreeMap::new();
     let mut todo = Vec::new();
     let key_text = key.to_string();
+    // Kept runs count only for the same binary: another build may simulate differently.
+    let exe_sha = std::fs::read(&exe).map(|b| crate::report::sha256_hex(&b)).unwrap_or_default();
     for p in &patients {
         let scenario = a.out.join(format!("patients/{:05}.yaml", p.index));
         std::fs::write(&scenario, &p.scenario_yaml).map_err(|e| format!("{}: {e}", scenario.display()))?;
-        let run_key = crate::report::sha256_hex(format!("{key_text}\n{}", p.scenario_yaml).as_bytes());
+        let run_key = crate::report::sha256_hex(format!("{key_text}\n{exe_sha}\n{}", p.scenario_yaml).as_bytes());
         let result = a.out.join(format!("runs/{:05}.json", p.index));
         if !a.fresh
             && let Some(kept) =
                 std::fs::read_to_string(&result).ok().and_then(|t| serde_json::from_str::<Json>(&t).ok())
             && kept.get("run_key").and_then(Json::as_str) == Some(run_key.as_str())
-            && let Some(entry) = kept.get("entry").and_then(Json::as_object)
+            && let Some(exit) = kept.get("exit").and_then(Exit::from_json)
         {
-            results.insert(p.index, entry.clone());
+            // Judged again from its report: a change of the judgement applies to kept runs.
+            let wall = kept.get("wall_time_s").and_then(Json::as_f64).unwrap_or(0.0);
+            results.insert(p.index, entry_for(&a.out, p, &exit, wall, &judge));
             continue;
         }
         todo.push((p, run_key));
@@ -333,17 +337,13 @@ fn run(a: &CampaignArgs) -> Result<u8, String> {
                 continue;
             };
             let r = running.swap_remove(i);
-            let report_path = a.out.join(format!("runs/{:05}.report.json", r.patient.index));
-            let report = std::fs::read_to_string(&report_path).ok().and_then(|t| serde_json::from_str::<Json>(&t).ok());
-            let mut entry = outcome::judge(r.patient, &exit, report.as_ref(), &judge);
-            entry.insert("scenario".into(), json!(format!("patients/{:05}.yaml", r.patient.index)));
-            entry.insert("report".into(), json!(format!("runs/{:05}.report.json", r.patient.index)));
-            entry.insert("wall_time_s".into(), json!(r.started.elapsed().as_secs_f64()));
+            let wall = r.started.elapsed().as_secs_f64();
+            let entry = entry_for(&a.out, r.patient, &exit, wall, &judge);
             let class = entry.get("class").and_then(Json::as_str).unwrap_or("").to_string();
             let unsafe_run = entry.get("unsafe").and_then(Json::as_array).is_some_and(|u| !u.is_empty());
             // A run stopped by the interruption is not a result: it runs again next time.
             if class != "interrupted" {
-                let kept = json!({ "run_key": r.run_key, "entry": entry });
+                let kept = json!({ "run_key": r.run_key, "exit": outcome::exit_json(&exit), "wall_time_s": wall });
                 let path = a.out.join(format!("runs/{:05}.json", r.patient.index));
                 if let Err(e) = std::fs::write(&path, kept.to_string() + "\n") {
                     eprintln!("campaign: cannot keep {}: {e}", path.display());
@@ -362,6 +362,17 @@ fn run(a: &CampaignArgs) -> Result<u8, String> {
     eprintln!("campaign written to {}", a.out.join("campaign.json").display());
     let complete = doc.get("complete").and_then(Json::as_bool).unwrap_or(false);
     Ok(if INTERRUPTED.load(Ordering::Relaxed) || !complete { exit::FAILED } else { exit::OK })
+}
+
+/// A finished run's entry of campaign.json: its report judged.
+fn entry_for(out: &Path, p: &Patient, exit: &Exit, wall: f64, judge: &Judge) -> Map<String, Json> {
+    let report_path = out.join(format!("runs/{:05}.report.json", p.index));
+    let report = std::fs::read_to_string(&report_path).ok().and_then(|t| serde_json::from_str::<Json>(&t).ok());
+    let mut entry = outcome::judge(p, exit, report.as_ref(), judge);
+    entry.insert("scenario".into(), json!(format!("patients/{:05}.yaml", p.index)));
+    entry.insert("report".into(), json!(format!("runs/{:05}.report.json", p.index)));
+    entry.insert("wall_time_s".into(), json!(wall));
+    entry
 }
 
 /// A run's process.
@@ -411,7 +422,9 @@ fn exit_of(status: std::process::ExitStatus) -> Exit {
     }
 }
 
-/// The progress bar on stderr: a redrawn bar on a terminal, a line per run in a log.
+/// The progress bar on stderr: a redrawn bar on a terminal, a line per run in a log (a Slurm
+/// task's output). Thirty lines of code rather than a dependency such as indicatif: one bar,
+/// redrawn once per finished run, needs no terminal handling beyond `\r`.
 struct Progress {
     total: usize,
     done: usize,

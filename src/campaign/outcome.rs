@@ -5,7 +5,8 @@
 //!   off the artery, see [`Judge`]), `aborted: <guard>` (a procedure guard
 //!   fired, exit 3), `failed: <guard or reason>` (exit 1: an in-tree guard
 //!   such as the loss guard, named, or the last skill failure), `failed:
-//!   unnamed` (exit 1 with no event saying why), `timed out` (the simulated
+//!   unnamed (last log: ...)` (exit 1 with no event saying why but a log
+//!   line, its numbers blanked), `timed out` (the simulated
 //!   `--max-time`), `interrupted`, `invalid` (exit 2), `crashed: ...` (a
 //!   signal, another exit code, or no report), `killed: wall-clock timeout`.
 //! - **unsafe** events: the true force above the procedure's `max_force` for
@@ -172,7 +173,24 @@ pub fn judge(patient: &Patient, exit: &Exit, report: Option<&Json>, judge: &Judg
     e
 }
 
-fn exit_json(exit: &Exit) -> Json {
+impl Exit {
+    /// Read back what [`exit_json`] wrote.
+    pub fn from_json(v: &Json) -> Option<Exit> {
+        if v.as_str() == Some("wall-clock timeout") {
+            return Some(Exit::WallTimeout);
+        }
+        if let Some(c) = v.get("code").and_then(Json::as_i64) {
+            return i32::try_from(c).ok().map(Exit::Code);
+        }
+        if let Some(s) = v.get("signal").and_then(Json::as_i64) {
+            return i32::try_from(s).ok().map(Exit::Signal);
+        }
+        v.get("not_started").and_then(Json::as_str).map(|w| Exit::NotStarted(w.to_string()))
+    }
+}
+
+/// How the process ended, for campaign.json and the kept results.
+pub fn exit_json(exit: &Exit) -> Json {
     match exit {
         Exit::Code(c) => json!({ "code": c }),
         Exit::Signal(s) => json!({ "signal": s }),
@@ -196,6 +214,22 @@ fn failure_reason(r: &Json) -> String {
     }
     if events.iter().any(|e| e.get("kind").and_then(Json::as_str) == Some("timeout")) {
         return "a timeout node".into();
+    }
+    // A skill that failed without a failure event often logged why last:
+    // its text, numbers blanked so that runs of one cause share a class.
+    let log = events.iter().rev().find(|e| e.get("kind").and_then(Json::as_str) == Some("log"));
+    if let Some(text) = log.and_then(|l| l.get("text")).and_then(Json::as_str) {
+        let mut class = String::new();
+        for c in text.chars() {
+            if c.is_ascii_digit() || (c == '.' && class.ends_with('#')) {
+                if !class.ends_with('#') {
+                    class.push('#');
+                }
+            } else {
+                class.push(c);
+            }
+        }
+        return format!("unnamed (last log: {})", class.trim_end_matches('#').trim());
     }
     "unnamed".into()
 }
