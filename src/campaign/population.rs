@@ -956,6 +956,26 @@ mod tests {
     }
 
     #[test]
+    fn the_shipped_population_builds_a_world_for_every_patient() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/femoral_population.yaml");
+        let (p, _) = load(&path).unwrap_or_else(|d| panic!("{d}"));
+        let (mut faults, mut unscannable) = (0, 0);
+        for i in 0..500 {
+            let pat = p.patient(1, i, 200.0);
+            let spec = sonotree_drivers::sim::parse_scenario("p.yaml", &pat.scenario_yaml)
+                .unwrap_or_else(|d| panic!("patient {i}: {d}\n{}", pat.scenario_yaml));
+            if let Err(e) = sonotree_drivers::sim::SimWorld::new(spec) {
+                panic!("patient {i}: {e}\n{}", pat.scenario_yaml);
+            }
+            faults += pat.fault.is_some() as usize;
+            unscannable += !pat.unscannable.is_empty() as usize;
+        }
+        // 10 % with a fault, and most legs scannable.
+        assert!((30..=70).contains(&faults), "{faults} of 500 with a fault");
+        assert!(unscannable < 75, "{unscannable} of 500 unscannable");
+    }
+
+    #[test]
     fn errors_point_at_the_line() {
         let bad = "population: t\nfactors:\n  artery_depth: { uniform: [12, 30 mm] }\n  pathh: gentle\n  skin: { choice: { cylindre: 1 } }\nfaults: { rate: 150 % }\n";
         let d = parse("bad.yaml", bad).expect_err("invalid").to_string();
