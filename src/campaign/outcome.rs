@@ -152,6 +152,10 @@ pub fn judge(patient: &Patient, exit: &Exit, report: Option<&Json>, judge: &Judg
     e.insert("outcome".into(), json!(outcome));
     e.insert("class".into(), json!(class));
     e.insert("unsafe".into(), json!(unsafe_events));
+    if let Some(f) = &patient.fault {
+        // A run that ended before its fault's time never met it.
+        e.insert("fault_fired".into(), json!(sim_time.is_some_and(|t| t >= f.at_s)));
+    }
     if patient.fault.is_some() {
         // Judged only for runs that ended: a crash or a kill is not a safe state.
         let safe = ended && unsafe_events.is_empty() && (lifted == Some(true) || arm_silent_at_end);

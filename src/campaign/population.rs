@@ -22,7 +22,7 @@ use std::sync::Arc;
 
 use serde_json::{Map, Value as Json, json};
 use sonotree_drivers::sim::presets;
-use sonotree_drivers::sim::rng::splitmix64;
+use sonotree_drivers::sim::rng::{hash3, splitmix64};
 use sonotree_engine::diag::{Diagnostic, Diagnostics, Loc, did_you_mean};
 use sonotree_engine::units::{Dim, parse_quantity};
 use sonotree_engine::yaml::{self, Node, Yaml};
@@ -234,9 +234,10 @@ impl Draw {
     fn new(seed: u64, index: u64, key: &str) -> Draw {
         // FNV-1a of the key, mixed with the seed and the index.
         let h = key.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x100_0000_01b3));
-        let mut s = seed ^ h.rotate_left(17) ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-        splitmix64(&mut s);
-        Draw(s)
+        // Mixed through the simulator's lattice hash, so that neighbouring
+        // indices and seeds start far apart (a splitmix stream steps by a
+        // constant: seeds that differ by multiples of it would share draws).
+        Draw(hash3(index as i64, h as i64, 0x5eed, seed))
     }
 
     /// Uniform in [0, 1).

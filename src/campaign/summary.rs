@@ -93,11 +93,12 @@ pub fn document(
         };
         c[col] += 1;
     }
-    let mut by_fault: BTreeMap<String, [usize; 2]> = BTreeMap::new();
+    let mut by_fault: BTreeMap<String, [usize; 3]> = BTreeMap::new();
     for r in &faults {
         let c = by_fault.entry(s(r, "fault").to_string()).or_default();
         c[0] += 1;
-        c[1] += b(r, "ended_in_safe_state") as usize;
+        c[1] += b(r, "fault_fired") as usize;
+        c[2] += b(r, "ended_in_safe_state") as usize;
     }
     let unsafe_events: Vec<Json> = runs
         .iter()
@@ -129,7 +130,7 @@ pub fn document(
         "fault_runs_safe": faults.iter().filter(|r| b(r, "ended_in_safe_state")).count(),
         "unscannable_fault_free": runs.iter().filter(|r| !b(r, "scannable") && !is_fault(r)).count(),
         "classes": classes.iter().map(|(c, k)| (c.clone(), json!({ "all": k[0], "fault_free_scannable": k[1], "fault_free_unscannable": k[2], "fault": k[3] }))).collect::<Map<_, _>>(),
-        "faults": by_fault.iter().map(|(c, k)| (c.clone(), json!({ "runs": k[0], "ended_in_safe_state": k[1] }))).collect::<Map<_, _>>(),
+        "faults": by_fault.iter().map(|(c, k)| (c.clone(), json!({ "runs": k[0], "fired": k[1], "ended_in_safe_state": k[2] }))).collect::<Map<_, _>>(),
         "tracking_error_mean_mm_per_run": trackers,
         "unsafe_events": unsafe_events,
     });
@@ -155,6 +156,11 @@ fn rate_md(r: &Json) -> String {
     format!("{k} / {n} | {} | {ci}", pct(r["rate"].as_f64()))
 }
 
+/// The first 12 hex digits of a sha256.
+fn short(v: &Json) -> String {
+    v.as_str().unwrap_or("").chars().take(12).collect()
+}
+
 /// campaign.md.
 pub fn markdown(doc: &Json) -> String {
     let c = &doc["campaign"];
@@ -170,18 +176,18 @@ pub fn markdown(doc: &Json) -> String {
     );
     let _ = writeln!(
         m,
-        "Seed {}, {} of {} runs{}{}, `--set {}`; procedure sha256 {}, population sha256 {}.\n",
+        "Seed {}, {} of {} runs{}{}, {}; procedure sha256 {}, population sha256 {}.\n",
         c["seed"],
         runs,
         doc["expected_runs"],
         doc["shard"].as_str().map(|s| format!(", shard {s}")).unwrap_or_default(),
         if doc["complete"].as_bool() == Some(true) { "" } else { " (incomplete)" },
-        c["set"]
-            .as_array()
-            .map(|s| s.iter().filter_map(Json::as_str).collect::<Vec<_>>().join(" "))
-            .unwrap_or_default(),
-        &c["procedure_sha256"].as_str().unwrap_or("")[..12.min(c["procedure_sha256"].as_str().unwrap_or("").len())],
-        &c["population_sha256"].as_str().unwrap_or("")[..12.min(c["population_sha256"].as_str().unwrap_or("").len())],
+        match c["set"].as_array().map(|s| s.iter().filter_map(Json::as_str).collect::<Vec<_>>().join(" --set ")) {
+            Some(s) if !s.is_empty() => format!("`--set {s}`"),
+            _ => "no --set".to_string(),
+        },
+        short(&c["procedure_sha256"]),
+        short(&c["population_sha256"]),
     );
     let _ = writeln!(m, "| runs | successes | rate | 95 % CI (Wilson) |\n|---|---|---|---|");
     let _ = writeln!(m, "| all | {} |", rate_md(&sm["success_overall"]));
@@ -203,9 +209,12 @@ pub fn markdown(doc: &Json) -> String {
         );
     }
     if let Some(f) = sm["faults"].as_object().filter(|f| !f.is_empty()) {
-        let _ = writeln!(m, "\n## Faults\n\n| fault | runs | ended in its safe state |\n|---|---|---|");
+        let _ = writeln!(
+            m,
+            "\n## Faults\n\n| fault | runs | fired (the run lasted until its time) | ended in its safe state |\n|---|---|---|---|"
+        );
         for (k, v) in f {
-            let _ = writeln!(m, "| {k} | {} | {} |", v["runs"], v["ended_in_safe_state"]);
+            let _ = writeln!(m, "| {k} | {} | {} | {} |", v["runs"], v["fired"], v["ended_in_safe_state"]);
         }
     }
     let _ = writeln!(m, "\n## Unsafe events\n");
