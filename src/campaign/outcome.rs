@@ -56,6 +56,7 @@ pub enum Exit {
 /// The metrics campaign.json keeps per run (from the report).
 pub const KEY_METRICS: &[&str] = &[
     "tracking_error_mean_mm",
+    "tracking_frames_scored",
     "tracking_error_p95_mm",
     "tracking_error_max_mm",
     "tracking_availability",

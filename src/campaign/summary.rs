@@ -55,13 +55,14 @@ fn spread(v: &[f64]) -> Option<[f64; 4]> {
 }
 
 /// The per-tracker errors of the fault-free scannable runs that scanned.
-fn errors_by_tracker(runs: &[Map<String, Json>]) -> BTreeMap<String, Vec<(f64, f64, bool)>> {
-    let mut by: BTreeMap<String, Vec<(f64, f64, bool)>> = BTreeMap::new();
+fn errors_by_tracker(runs: &[Map<String, Json>]) -> BTreeMap<String, Vec<(f64, f64, bool, f64)>> {
+    let mut by: BTreeMap<String, Vec<(f64, f64, bool, f64)>> = BTreeMap::new();
     for r in runs.iter().filter(|r| b(r, "scannable") && !is_fault(r)) {
         if let Some(e) = metric(r, "tracking_error_mean_mm") {
             let depth =
                 r.get("factors").and_then(|f| f.get("artery_depth_mm")).and_then(Json::as_f64).unwrap_or(f64::NAN);
-            by.entry(s(r, "tracker").to_string()).or_default().push((e, depth, s(r, "class") == "success"));
+            let frames = metric(r, "tracking_frames_scored").unwrap_or(0.0);
+            by.entry(s(r, "tracker").to_string()).or_default().push((e, depth, s(r, "class") == "success", frames));
         }
     }
     by
@@ -117,8 +118,11 @@ pub fn document(
         .map(|(t, v)| {
             let all: Vec<f64> = v.iter().map(|x| x.0).collect();
             let succ: Vec<f64> = v.iter().filter(|x| x.2).map(|x| x.0).collect();
+            // Over every scored frame of the successful runs, as the paper pools its scans.
+            let frames: f64 = v.iter().filter(|x| x.2).map(|x| x.3).sum();
+            let pooled = (frames > 0.0).then(|| v.iter().filter(|x| x.2).map(|x| x.0 * x.3).sum::<f64>() / frames);
             let show = |x: &[f64]| spread(x).map(|[mean, median, p95, max]| json!({ "runs": x.len(), "mean": mean, "median": median, "p95": p95, "max": max }));
-            (t, json!({ "successful_runs": show(&succ), "all_runs": show(&all) }))
+            (t, json!({ "successful_runs": show(&succ), "pooled_frames_successful_runs": pooled, "all_runs": show(&all) }))
         })
         .collect();
     let summary = json!({
@@ -230,7 +234,7 @@ pub fn markdown(doc: &Json) -> String {
     }
     let _ = writeln!(
         m,
-        "\n## Tracking error (fault-free scannable runs, per-run mean error against the true artery, mm)\n\n| tracker | runs | mean | median | p95 | max | all runs that scanned: runs, mean |\n|---|---|---|---|---|---|---|"
+        "\n## Tracking error (fault-free scannable runs, against the true artery, mm)\n\nPer-run mean errors of the successful runs (their mean, median, p95, max), the mean over every scored frame of those runs pooled (as the paper pools its scans), and the per-run mean over every run that scanned, successful or not.\n\n| tracker | runs | mean | median | p95 | max | pooled over frames | all runs that scanned: runs, mean |\n|---|---|---|---|---|---|---|---|"
     );
     for (t, v) in sm["tracking_error_mean_mm_per_run"].as_object().into_iter().flatten() {
         let f = |x: &Json| x.as_f64().map_or("-".into(), |x| format!("{x:.2}"));
@@ -238,13 +242,14 @@ pub fn markdown(doc: &Json) -> String {
         let all = &v["all_runs"];
         let _ = writeln!(
             m,
-            "| {} | {} | {} | {} | {} | {} | {}, {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {}, {} |",
             if t.is_empty() { "(procedure default)" } else { t },
             sr["runs"].as_u64().unwrap_or(0),
             f(&sr["mean"]),
             f(&sr["median"]),
             f(&sr["p95"]),
             f(&sr["max"]),
+            f(&v["pooled_frames_successful_runs"]),
             all["runs"].as_u64().unwrap_or(0),
             f(&all["mean"])
         );
