@@ -105,6 +105,13 @@ pub struct CampaignArgs {
     /// force guard's reaction time (a tick to notice, then the retract lifting the probe off).
     #[arg(long, default_value = "250 ms")]
     pub reaction_time: String,
+    /// A success is wrong (silent, unsafe) when the tracked centre was off the artery for longer
+    /// than this at a stretch ...
+    #[arg(long, default_value = "2 s")]
+    pub wrong_after: String,
+    /// ... or on more than this fraction of the scan's frames.
+    #[arg(long, default_value = "10 %")]
+    pub wrong_fraction: String,
     /// Site limits file, passed to every run.
     #[arg(long)]
     pub site: Option<PathBuf>,
@@ -213,7 +220,15 @@ fn run(a: &CampaignArgs) -> Result<u8, String> {
     let shard = a.shard.as_deref().map(parse_shard).transpose()?;
     quantity("max-time", &a.max_time, Dim::TIME)?;
     let wall_timeout = quantity("timeout", &a.timeout, Dim::TIME)?;
-    let judge = Judge { reaction_s: quantity("reaction-time", &a.reaction_time, Dim::TIME)?, ..Judge::default() };
+    let fraction = match parse_quantity(&a.wrong_fraction) {
+        Ok(q) if q.dim.is_none() && (0.0..=1.0).contains(&q.si) => q.si,
+        _ => return Err(format!("--wrong-fraction {}: expected a fraction, e.g. 10 %", a.wrong_fraction)),
+    };
+    let judge = Judge {
+        reaction_s: quantity("reaction-time", &a.reaction_time, Dim::TIME)?,
+        off_target_s: quantity("wrong-after", &a.wrong_after, Dim::TIME)?,
+        off_target_fraction: fraction,
+    };
     let over = overrides(&a.set)?;
     let (pop, pop_text) = population::load(pop_file).map_err(|d| format!("\n{d}population file has problems"))?;
     let proc_text = std::fs::read_to_string(procedure).map_err(|e| format!("{}: {e}", procedure.display()))?;
@@ -248,7 +263,14 @@ fn run(a: &CampaignArgs) -> Result<u8, String> {
 
     let mut results: BTreeMap<u64, Map<String, Json>> = BTreeMap::new();
     let mut todo = Vec::new();
-    let key_text = key.to_string();
+    // Kept runs are judged again, so the judgement's thresholds are no part of their key.
+    let key_text = {
+        let mut k = key.clone();
+        if let Some(m) = k.as_object_mut() {
+            m.remove("judge");
+        }
+        k.to_string()
+    };
     // Kept runs count only for the same binary: another build may simulate differently.
     let exe_sha = std::fs::read(&exe).map(|b| crate::report::sha256_hex(&b)).unwrap_or_default();
     for p in &patients {
