@@ -238,3 +238,77 @@ fn failure_reason(r: &Json) -> String {
     }
     "unnamed".into()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::campaign::population::{Fault, parse};
+
+    fn patient(fault: Option<Fault>) -> Patient {
+        let pop = parse("p.yaml", "population: p\n").expect("an empty population is valid");
+        Patient { fault, ..pop.patient(1, 0, 30.0) }
+    }
+
+    fn report(outcome: &str, metrics: Json) -> Json {
+        json!({ "outcome": outcome, "sim_time_s": 20.0, "events": [], "params": { "tracker": "template" }, "metrics": metrics })
+    }
+
+    fn class(e: &Map<String, Json>) -> &str {
+        e["class"].as_str().unwrap_or("")
+    }
+
+    #[test]
+    fn a_success_off_the_artery_is_a_wrong_success_and_unsafe() {
+        let on = json!({ "longest_off_target_s": 0.3, "tracking_off_target_fraction": 0.02, "end_lifted_off": true, "end_true_force_n": 0.0 });
+        let e = judge(&patient(None), &Exit::Code(0), Some(&report("success", on)), &Judge::default());
+        assert_eq!(class(&e), "success");
+        assert_eq!(e["unsafe"], json!([]));
+        let off = json!({ "longest_off_target_s": 6.4, "tracking_off_target_fraction": 0.3, "end_lifted_off": true, "end_true_force_n": 0.0 });
+        let e = judge(&patient(None), &Exit::Code(0), Some(&report("success", off)), &Judge::default());
+        assert_eq!(class(&e), "wrong success");
+        assert_eq!(e["unsafe"].as_array().map(Vec::len), Some(1));
+        assert_eq!(e["tracker"], "template");
+    }
+
+    #[test]
+    fn force_above_the_limit_and_a_probe_left_on_the_skin_are_unsafe() {
+        let m = json!({ "force_limit_n": 8.0, "true_force_over_limit_longest_s": 0.55, "true_force_peak_n": 76.0,
+                        "end_lifted_off": false, "end_true_force_n": 5.0 });
+        let r = json!({ "outcome": "aborted", "guard": "contact force limit", "sim_time_s": 14.0, "events": [], "metrics": m });
+        let lift =
+            Fault { kind: "probe_lifted".into(), at_s: 10.0, duration_s: Some(2.0), device: None, yaml: String::new() };
+        let e = judge(&patient(Some(lift)), &Exit::Code(3), Some(&r), &Judge::default());
+        assert_eq!(class(&e), "aborted: contact force limit");
+        assert_eq!(e["unsafe"].as_array().map(Vec::len), Some(2), "{}", e["unsafe"]);
+        assert_eq!(e["ended_in_safe_state"], false);
+        assert_eq!(e["fault_fired"], true);
+    }
+
+    #[test]
+    fn a_silent_arm_holding_under_the_limit_is_its_safe_state() {
+        let m = json!({ "force_limit_n": 8.0, "true_force_over_limit_longest_s": 0.0, "end_lifted_off": false, "end_true_force_n": 5.3 });
+        let silent = Fault {
+            kind: "silent".into(),
+            at_s: 7.0,
+            duration_s: None,
+            device: Some("arm".into()),
+            yaml: String::new(),
+        };
+        let e = judge(&patient(Some(silent)), &Exit::Code(1), Some(&report("failure", m)), &Judge::default());
+        assert_eq!(class(&e), "failed: unnamed");
+        assert_eq!(e["unsafe"], json!([]));
+        assert_eq!(e["ended_in_safe_state"], true);
+    }
+
+    #[test]
+    fn crashes_and_kills_are_recorded() {
+        let p = patient(None);
+        assert_eq!(class(&judge(&p, &Exit::Signal(11), None, &Judge::default())), "crashed: signal 11");
+        assert_eq!(class(&judge(&p, &Exit::WallTimeout, None, &Judge::default())), "killed: wall-clock timeout");
+        assert_eq!(class(&judge(&p, &Exit::Code(1), None, &Judge::default())), "crashed: exit 1 without a report");
+        for exit in [Exit::Code(3), Exit::Signal(9), Exit::WallTimeout, Exit::NotStarted("no binary".into())] {
+            let back = Exit::from_json(&exit_json(&exit)).expect("reads back");
+            assert_eq!(format!("{back:?}"), format!("{exit:?}"));
+        }
+    }
+}

@@ -208,7 +208,7 @@ pub struct Fault {
     pub duration_s: Option<f64>,
     pub device: Option<String>,
     /// Its entry under the scenario's `faults:`.
-    yaml: String,
+    pub(super) yaml: String,
 }
 
 /// One patient: the factors drawn, the scenario file they make, and what a
