@@ -52,29 +52,34 @@ tree:
                     repeat_until:                  # 90 % of whatever force is asked for (--set included)
                       condition: { check: { key: contact_force, at_least: 90 % of $contact_force } }
                       do: { wait: 20 ms }
-              - parallel:
-                  success: 1
-                  children:
-                    - repeat_until:                # track the artery in every new frame
-                        condition: { check: { key: scanned, at_least: $scan_length } }
-                        do: { track_vessel: { method: $tracker, max_jump: $max_jump } }
-                    - sequence:
-                        - wait: 1 s                # let the tracker lock on (the template is picked from Doppler)
-                        - calibrate_probe: {}
-                        - set: { key: scanned, value: 0 mm }
-                        - set: { key: corrective_moves, value: 0 }
-                        - guard:
-                            name: artery lost
-                            while: { tracking_confident: { min: $min_confidence, for_at_most: $vessel_lost_after } }
-                            do:
-                              repeat_until:
-                                condition: { check: { key: scanned, at_least: $scan_length } }
+              - guard:                             # the skin falling away from the probe (the patient moves
+                  name: contact lost               # the leg): stop at once and lift off, rather than chase it
+                  while: { in_contact: { min: 50 % of $contact_force } }
+                  do:
+                    parallel:
+                      success: 1
+                      children:
+                        - repeat_until:                # track the artery in every new frame
+                            condition: { check: { key: scanned, at_least: $scan_length } }
+                            do: { track_vessel: { method: $tracker, max_jump: $max_jump } }
+                        - sequence:
+                            - wait: 1 s                # let the tracker lock on (the template is picked from Doppler)
+                            - calibrate_probe: {}
+                            - set: { key: scanned, value: 0 mm }
+                            - set: { key: corrective_moves, value: 0 }
+                            - guard:
+                                name: artery lost
+                                while: { tracking_confident: { min: $min_confidence, for_at_most: $vessel_lost_after } }
                                 do:
-                                  reactive_sequence:
-                                    - fallback:
-                                        - vessel_centered: { tolerance: $center_threshold }
-                                        - center_vessel: { until: $center_until }
-                                    - advance: { step: 1 mm, speed: $scan_speed }
-                            on_violation: { log: { message: artery lost; stopping the scan } }
+                                  repeat_until:
+                                    condition: { check: { key: scanned, at_least: $scan_length } }
+                                    do:
+                                      reactive_sequence:
+                                        - fallback:
+                                            - vessel_centered: { tolerance: $center_threshold }
+                                            - center_vessel: { until: $center_until }
+                                        - advance: { step: 1 mm, speed: $scan_speed }
+                                on_violation: { log: { message: artery lost; stopping the scan } }
+                  on_violation: { log: { message: contact lost; stopping the scan } }
     cleanup:
       retract: { distance: 20 mm }
