@@ -34,8 +34,9 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
                 .range("0.5 mm", "20 mm"),
         )
         .param(
+            // Fast, so that a drifting patient moves little during the test.
             ParamSpec::quantity("speed", Dim::SPEED, "Speed of the test move")
-                .default("2 mm/s")
+                .default("5 mm/s")
                 .range("0.1 mm/s", "20 mm/s")
                 .capped_by("max_speed"),
         )
@@ -62,6 +63,8 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
                 u0: 0.0,
                 u1: 0.0,
                 du: 0.0,
+                tests: 0,
+                sum_du: 0.0,
                 x0: Vector3::zeros(),
                 axis: Vector3::x(),
             }))
@@ -101,6 +104,9 @@ struct Calibrate {
     u0: f64,
     u1: f64,
     du: f64,
+    /// Out-and-back tests so far and the sum of their shifts.
+    tests: u32,
+    sum_du: f64,
     /// Probe position at the start and the transverse axis (base frame).
     x0: Vector3<f64>,
     axis: Vector3<f64>,
@@ -108,6 +114,9 @@ struct Calibrate {
 
 /// Smallest image shift that decides the sign, px.
 const MIN_SHIFT_PX: f64 = 2.0;
+
+/// Out-and-back tests averaged at most when the patient's motion blurs them.
+const MAX_TESTS: u32 = 3;
 
 impl Calibrate {
     fn set_speed(&self, cx: &mut Context<Rig>, v: f64) {
@@ -156,6 +165,7 @@ impl Skill<Rig> for Calibrate {
             Err(e) => return self.fail(cx, &format!("cannot read the arm pose: {e}")),
         }
         self.phase = Phase::Settle { until_s: cx.now + self.settle_s, next: Next::Out };
+        (self.tests, self.sum_du) = (0, 0.0);
         self.tick(cx)
     }
 
@@ -181,12 +191,34 @@ impl Skill<Rig> for Calibrate {
                         // probe's move opposite ways, so half the difference
                         // is the move's alone.
                         let (out, back) = (self.u1 - self.u0, u - self.u1);
-                        self.du = (out - back) / 2.0;
+                        self.sum_du += (out - back) / 2.0;
+                        self.tests += 1;
+                        self.du = self.sum_du / self.tests as f64;
+                        // A drift that changes speed within the test is not
+                        // cancelled: a shift well below the move's own
+                        // (the move over the pixel spacing) repeats the test
+                        // and averages, up to MAX_TESTS times.
+                        let expected_px = cx
+                            .world
+                            .drivers
+                            .probe()
+                            .map_or(0.0, |p| self.distance_m / p.geometry().spacing_m[0].max(1e-9));
+                        if self.du.abs() < 0.5 * expected_px && self.tests < MAX_TESTS {
+                            cx.log(format!(
+                                "calibrate_probe: the vessel moved {out:.1} px out and {back:.1} px back, \
+                                 expected about {expected_px:.0}: the patient moved; testing again"
+                            ));
+                            self.u0 = u;
+                            self.phase = Phase::Move { dir: 1.0, target_m: self.distance_m };
+                            return self.tick(cx);
+                        }
                         if self.du.abs() < MIN_SHIFT_PX {
                             return self.fail(
                                 cx,
                                 &format!(
-                                    "the vessel moved {out:.1} px out and {back:.1} px back in the image: no sign to read"
+                                    "the vessel moved {:.1} px on average over {} out-and-back tests \
+                                     (expected about {expected_px:.0}): no sign to read",
+                                    self.du, self.tests
                                 ),
                             );
                         }
