@@ -21,7 +21,7 @@ WORK=${SONOTREE_SLURM_WORK:-/tmp/sonotree-slurm}
 SHARDS=2
 PER_SHARD=2
 RUNS=$((SHARDS * PER_SHARD))
-ARGS=(procedures/femoral_doppler_scan.yaml --population scenarios/femoral_population.yaml
+ARGS=(procedures/femoral_doppler_scan.yaml --population scenarios/populations/femoral.yaml
       --runs "$RUNS" --seed 5 --set scan_length=20mm)
 started_at=$(date +%s)
 

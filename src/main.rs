@@ -68,7 +68,7 @@ enum Command {
     /// slice (patients with index % N == I-1); `campaign merge` joins the slices.
     ///
     /// Example: sonotree campaign procedures/femoral_doppler_scan.yaml --population
-    /// scenarios/femoral_population.yaml --runs 500 --jobs 2 --seed 1 --out out/campaign
+    /// scenarios/populations/femoral.yaml --runs 500 --jobs 2 --seed 1 --out out/campaign
     Campaign(campaign::CampaignCmd),
     /// Serve devices to engines in other processes over iceoryx2.
     Driver {

@@ -24,7 +24,7 @@ fn campaign(out: &Path, seed: &str, extra: &[&str]) -> std::process::Output {
         "campaign",
         "procedures/femoral_doppler_scan.yaml",
         "--population",
-        "scenarios/femoral_population.yaml",
+        "scenarios/populations/femoral.yaml",
         "--runs",
         "4",
         "--jobs",

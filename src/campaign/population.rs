@@ -7,7 +7,7 @@
 //! (`12 mm`, `doppler`), `{ uniform: [lo, hi] }`, `{ log_uniform: [lo, hi] }`
 //! or `{ choice: { a: weight, b: weight } }` (also `choice: [a, b]`, equal
 //! weights); a rate is a fraction (`15 %`). See
-//! `scenarios/femoral_population.yaml` for every key.
+//! `scenarios/populations/femoral.yaml` for every key.
 //!
 //! Sampling: patient `i` of a campaign with seed `S` draws each factor from
 //! its own generator, seeded by (S, i, the factor's name). So a patient does
@@ -958,7 +958,7 @@ mod tests {
 
     #[test]
     fn the_shipped_population_builds_a_world_for_every_patient() {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/femoral_population.yaml");
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/populations/femoral.yaml");
         let (p, _) = load(&path).unwrap_or_else(|d| panic!("{d}"));
         let (mut faults, mut unscannable) = (0, 0);
         for i in 0..500 {

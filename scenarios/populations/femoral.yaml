@@ -5,7 +5,7 @@
 # 10 % of the patients get one injected fault.
 #
 #   sonotree campaign procedures/femoral_doppler_scan.yaml \
-#     --population scenarios/femoral_population.yaml --runs 500 --jobs 2 --seed 1
+#     --population scenarios/populations/femoral.yaml --runs 500 --jobs 2 --seed 1
 #
 # A factor is a constant (`12 mm`), { uniform: [lo, hi] }, { log_uniform:
 # [lo, hi] } or { choice: { a: weight, b: weight } } (or a list, equal
