@@ -125,9 +125,19 @@ pub fn document(
             (t, json!({ "successful_runs": show(&succ), "pooled_frames_successful_runs": pooled, "all_runs": show(&all) }))
         })
         .collect();
+    // A population that draws the tracker mixes methods of different
+    // strength: each one's own rate.
+    let mut by_tracker: BTreeMap<&str, (usize, usize)> = BTreeMap::new();
+    for r in &clean {
+        let t = by_tracker.entry(s(r, "tracker")).or_default();
+        t.0 += ok(r) as usize;
+        t.1 += 1;
+    }
     let summary = json!({
         "success_overall": rate_json(runs.iter().filter(ok).count(), n),
         "success_fault_free_scannable": rate_json(clean.iter().copied().filter(ok).count(), clean.len()),
+        "success_fault_free_scannable_by_tracker":
+            by_tracker.iter().map(|(t, &(k, n))| (t.to_string(), rate_json(k, n))).collect::<Map<_, _>>(),
         "wrong_successes": runs.iter().filter(|r| s(r, "class") == "wrong success").count(),
         "unsafe_runs": runs.iter().filter(|r| r.get("unsafe").and_then(Json::as_array).is_some_and(|u| !u.is_empty())).count(),
         "fault_runs": faults.len(),
@@ -195,7 +205,12 @@ pub fn markdown(doc: &Json) -> String {
     );
     let _ = writeln!(m, "| runs | successes | rate | 95 % CI (Wilson) |\n|---|---|---|---|");
     let _ = writeln!(m, "| all | {} |", rate_md(&sm["success_overall"]));
-    let _ = writeln!(m, "| fault-free, scannable | {} |\n", rate_md(&sm["success_fault_free_scannable"]));
+    let _ = writeln!(m, "| fault-free, scannable | {} |", rate_md(&sm["success_fault_free_scannable"]));
+    for (t, r) in sm["success_fault_free_scannable_by_tracker"].as_object().into_iter().flatten() {
+        let t = if t.is_empty() { "the procedure's default" } else { t };
+        let _ = writeln!(m, "| fault-free, scannable, tracker {t} | {} |", rate_md(r));
+    }
+    let _ = writeln!(m);
     let _ = writeln!(
         m,
         "- silent wrong successes: **{}**\n- runs with an unsafe event: **{}**\n- fault-injected runs that ended in their safe state: **{} / {}**\n- fault-free runs a sonographer could not scan: {}\n",
