@@ -28,9 +28,12 @@ use super::lumen::{Lumen, LumenFinder};
 use super::template::{GrayImage, Rect};
 
 /// B-mode alone keeps full confidence this long after colour last
-/// confirmed the track, s (several heart cycles at 45 /min); after it, the
-/// confidence falls linearly to half over the same time again.
-pub const COLOUR_TRUST_S: f64 = 8.0;
+/// confirmed the track, s (three heart cycles at 45 /min); after it, the
+/// trust falls linearly to none over the same time again, so a track that
+/// colour has not confirmed for about 1.5 times this is no confident fix.
+/// Measured: at 8 s a track that slid onto the vein through a
+/// near-occlusion stayed "confident" for 13 s (campaign patient 145).
+pub const COLOUR_TRUST_S: f64 = 4.0;
 
 /// Colour frames in a row with red flow away from the track, at one place,
 /// that re-seed the track there.
@@ -38,6 +41,13 @@ pub const RESEED_FRAMES: u32 = 3;
 
 /// Smallest move of a B-mode fix between frames that the gate allows, px.
 const MIN_GATE_PX: f64 = 15.0;
+
+/// Smallest lumen followed in B-mode, px (0.8 mm at 0.1 mm/px). Smaller
+/// dark spots are speckle and noise as often as a lumen: a track that
+/// narrowed down to them (a near-occlusion) would wander onto them
+/// (measured: campaign patient 145, a 92 % stenosis under 9 mm of skin).
+/// Below it only colour (the jet through the stenosis) gives a fix.
+const MIN_TRACKED_RADIUS_PX: f64 = 8.0;
 
 /// Radius assumed when the start shows no lumen, px (3 mm at 0.1 mm/px).
 const START_RADIUS_PX: f64 = 30.0;
@@ -144,7 +154,7 @@ impl FusedTracker {
     fn lumen_holding(&self, c: [f64; 2]) -> Option<Lumen> {
         self.lumens
             .iter()
-            .filter(|l| dist(l.center_px, c) <= l.radius_px + 6.0)
+            .filter(|l| l.radius_px >= MIN_TRACKED_RADIUS_PX && dist(l.center_px, c) <= l.radius_px + 6.0)
             .min_by(|a, b| dist(a.center_px, c).total_cmp(&dist(b.center_px, c)))
             .copied()
     }
@@ -170,12 +180,20 @@ impl FusedTracker {
     /// image), and of a radius near the tracked one.
     fn bmode_fix(&self, prev: [f64; 2]) -> Option<Lumen> {
         let r0 = self.radius_px;
-        let gate = r0.max(MIN_GATE_PX) * (1.0 + 0.25 * self.held_frames.min(8) as f64);
+        // While held, the gate widens a little (the vessel moves on in the
+        // image) but a re-acquired lumen must look like the lost one: when
+        // a lumen vanishes (an occlusion), the nearest dark circle is
+        // another vessel.
+        let held = self.held_frames.min(4) as f64;
+        let gate = r0.max(MIN_GATE_PX) * (1.0 + 0.125 * held);
+        let sizes = if held > 0.0 { 0.6 * r0..=1.6 * r0 } else { 0.4 * r0..=2.5 * r0 };
         self.lumens
             .iter()
             .filter(|l| {
                 let d = dist(l.center_px, prev);
-                (d <= gate || (self.merged(l) && d <= l.radius_px)) && (0.4 * r0..=2.5 * r0).contains(&l.radius_px)
+                (d <= gate || (self.merged(l) && d <= l.radius_px))
+                    && sizes.contains(&l.radius_px)
+                    && l.radius_px >= MIN_TRACKED_RADIUS_PX
             })
             .min_by(|a, b| {
                 let cost = |l: &Lumen| dist(l.center_px, prev) / r0 + (l.radius_px / r0).ln().abs();
@@ -233,16 +251,18 @@ impl FusedTracker {
                 };
                 self.away = Some((r.center_px, count));
                 if count >= RESEED_FRAMES {
-                    self.away = None;
-                    self.last_colour_s = t_s;
+                    // Only onto a lumen: on an oblique artery the colour,
+                    // sampled on a plane steered in elevation, lies beside
+                    // the B-mode lumen (5 mm on the tortuous study leg), and
+                    // a track moved onto it would lose its lumen.
                     self.lumens_around(bmode, r.center_px, half);
-                    return match self.lumen_holding(r.center_px) {
-                        Some(l) => {
-                            self.radius_px = l.radius_px.max(4.0);
-                            self.fix(l.center_px, None, 0.6, FixSource::Colour)
-                        }
-                        None => self.fix(r.center_px, None, 0.6, FixSource::Colour),
-                    };
+                    if let Some(l) = self.lumen_holding(r.center_px) {
+                        self.away = None;
+                        self.last_colour_s = t_s;
+                        self.radius_px = l.radius_px.max(4.0);
+                        return self.fix(l.center_px, None, 0.6, FixSource::Colour);
+                    }
+                    self.lumens_around(bmode, prev, half);
                 }
             }
         }
@@ -251,11 +271,7 @@ impl FusedTracker {
             Some(l) => {
                 let (at, radius) = self.fix_in(&l, prev);
                 let since = t_s - self.last_colour_s;
-                let trust = if since <= COLOUR_TRUST_S {
-                    1.0
-                } else {
-                    (1.0 - 0.5 * (since - COLOUR_TRUST_S) / COLOUR_TRUST_S).max(0.5)
-                };
+                let trust = (1.0 - (since - COLOUR_TRUST_S).max(0.0) / COLOUR_TRUST_S).max(0.0);
                 let confidence = if since.is_finite() { trust * l.contrast } else { 0.3 * l.contrast };
                 self.fix(at, Some(radius), confidence, FixSource::Lumen)
             }
@@ -329,6 +345,19 @@ mod tests {
         let early = t.update(&img, None, 1.0).confidence;
         let late = t.update(&img, None, 0.4 + 2.0 * COLOUR_TRUST_S).confidence;
         assert!(early > 0.9 && late < 0.6, "{early} then {late}");
+    }
+
+    #[test]
+    fn a_vanished_lumen_is_not_replaced_by_a_larger_neighbour() {
+        // The artery (r 15) closes; the vein (r 30) lies 40 px away.
+        let mut t = FusedTracker::new(50.0, [100.0, 100.0], 15.0, 0.0);
+        let open = frame(W, H, &[([100.0, 100.0], 15.0), ([140.0, 110.0], 24.0)], 5);
+        assert_eq!(t.update(&GrayImage::new(W, H, &open).unwrap(), None, 0.0).source, FixSource::Lumen);
+        for k in 1..30 {
+            let shut = frame(W, H, &[([140.0, 110.0], 24.0)], 5 + k);
+            let u = t.update(&GrayImage::new(W, H, &shut).unwrap(), None, 0.04 * k as f64);
+            assert_eq!(u.source, FixSource::Held, "frame {k}: {u:?}");
+        }
     }
 
     #[test]
