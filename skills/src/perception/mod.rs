@@ -431,8 +431,8 @@ impl TrackVessel {
 
     /// The red clusters of the newest colour frame, in B-mode pixels, when
     /// it is one the fused method has not used yet.
-    fn new_red_flow(&mut self, cx: &mut Context<Rig>, width: usize, height: usize) -> Option<Vec<RedFlow>> {
-        let colour = cx.world.drivers.probe()?.latest_doppler().ok()?;
+    fn new_red_flow(&mut self, colour: Option<Frame>, width: usize, height: usize) -> Option<Vec<RedFlow>> {
+        let colour = colour?;
         if self.colour_seq == Some(colour.stamp.seq) || colour.image.width == 0 || colour.image.height == 0 {
             return None;
         }
@@ -453,7 +453,12 @@ impl TrackVessel {
 
     /// One B-mode frame of the fused method: the start-up selection first
     /// (`None` meanwhile), then a fused update: (seen, confidence).
-    fn fused_step(&mut self, cx: &mut Context<Rig>, frame: &Frame) -> Result<Option<(bool, f64)>, String> {
+    fn fused_step(
+        &mut self,
+        cx: &mut Context<Rig>,
+        frame: &Frame,
+        colour: Option<Frame>,
+    ) -> Result<Option<(bool, f64)>, String> {
         let gray = GrayImage::from_frame(&frame.image).map_err(|e| format!("B-mode frame: {e}"))?;
         let (w, h) = (gray.width, gray.height);
         if self.fused.is_none() {
@@ -462,7 +467,7 @@ impl TrackVessel {
             let confirmed = if seen_flow { frame.stamp.t_s } else { f64::NEG_INFINITY };
             self.fused = Some(FusedTracker::start(&gray, self.tracker.max_jump_px(), start, confirmed));
         }
-        let red = self.new_red_flow(cx, w, h);
+        let red = self.new_red_flow(colour, w, h);
         let Some(f) = self.fused.as_mut() else { return Ok(None) };
         let u = f.update(&gray, red.as_deref(), frame.stamp.t_s);
         Ok(Some((u.source != FixSource::Held, u.confidence)))
@@ -495,6 +500,9 @@ impl Skill<Rig> for TrackVessel {
             return self.settled();
         }
         self.last_seq = Some(frame.stamp.seq);
+        // Fetched before the clock starts: a simulated scanner renders the
+        // frame when asked, which is no part of the tracker's compute time.
+        let colour = (self.method == Method::Fused).then(|| probe.latest_doppler().ok()).flatten();
         let t0 = Instant::now();
         let result = match self.method {
             Method::Doppler => self.doppler_candidates(&frame).map(|c| {
@@ -508,7 +516,7 @@ impl Skill<Rig> for TrackVessel {
                     (u.accepted, if u.accepted { self.lumen_evidence(&frame) } else { 0.0 })
                 })
             }),
-            Method::Fused => self.fused_step(cx, &frame),
+            Method::Fused => self.fused_step(cx, &frame, colour),
         };
         let (seen, confidence) = match result {
             Ok(Some(r)) => r,
