@@ -34,9 +34,11 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
                 .range("0.5 mm", "20 mm"),
         )
         .param(
-            // Fast, so that a drifting patient moves little during the test.
+            // Slow enough that the paper's Doppler tracker, which sees the
+            // artery once a heartbeat, updates during the move and its
+            // settle (at 5 mm/s it often held a stale position: measured).
             ParamSpec::quantity("speed", Dim::SPEED, "Speed of the test move")
-                .default("5 mm/s")
+                .default("2 mm/s")
                 .range("0.1 mm/s", "20 mm/s")
                 .capped_by("max_speed"),
         )
