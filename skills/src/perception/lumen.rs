@@ -35,10 +35,6 @@ pub struct Lumen {
     pub radius_px: f64,
     /// 1 - mean grey inside / tissue level: 1 for a black lumen, 0 for none.
     pub contrast: f64,
-    /// The region touches the window's border, so it may extend beyond
-    /// (the femur's shadow, a coupling loss at the image edge, a vein cut
-    /// by the window).
-    pub touches_border: bool,
 }
 
 /// Dark-region search with its buffers kept between frames.
@@ -107,7 +103,7 @@ impl LumenFinder {
             self.stack.clear();
             self.stack.push(start);
             self.members.clear();
-            let (mut n, mut w_sum, mut wx, mut wy, mut grey, mut border) = (0usize, 0.0, 0.0, 0.0, 0.0, false);
+            let (mut n, mut w_sum, mut wx, mut wy, mut grey) = (0usize, 0.0, 0.0, 0.0, 0.0);
             while let Some(i) = self.stack.pop() {
                 self.members.push(i);
                 let (cx, cy) = (i % cw, i / cw);
@@ -118,7 +114,6 @@ impl LumenFinder {
                 wx += w * cx as f64;
                 wy += w * cy as f64;
                 grey += v as f64;
-                border |= cx == 0 || cy == 0 || cx + 1 == cw || cy + 1 == ch;
                 let mut visit = |j: usize| {
                     if !self.seen[j] && self.cells[j] < threshold {
                         self.seen[j] = true;
@@ -154,7 +149,6 @@ impl LumenFinder {
                 area_px,
                 radius_px: (area_px / std::f64::consts::PI).sqrt(),
                 contrast: (1.0 - grey / n as f64 / tissue).clamp(0.0, 1.0),
-                touches_border: border,
             });
         }
     }
@@ -254,7 +248,7 @@ mod tests {
         assert_eq!(found.len(), 2, "{found:?}");
         let big = found.iter().find(|l| l.radius_px > 20.0).unwrap();
         assert!((big.center_px[0] - 70.3).abs() < 1.0 && (big.center_px[1] - 60.0).abs() < 1.0, "{big:?}");
-        assert!((big.radius_px - 30.0).abs() < 3.0 && big.contrast > 0.9 && !big.touches_border, "{big:?}");
+        assert!((big.radius_px - 30.0).abs() < 3.0 && big.contrast > 0.9, "{big:?}");
         let small = found.iter().find(|l| l.radius_px < 20.0).unwrap();
         assert!((small.center_px[0] - 150.0).abs() < 1.5 && (small.center_px[1] - 110.0).abs() < 1.5, "{small:?}");
     }
@@ -289,7 +283,7 @@ mod tests {
         let img = GrayImage::new(w, h, &px).unwrap();
         f.find(&img, Rect { x: 80, y: 20, width: 400, height: 80 }, &mut found);
         assert_eq!(found.len(), 1);
-        assert!(found[0].touches_border, "cut by the image edge");
+        assert!(found[0].center_px[0] < 110.0, "cut by the image edge, its centre moves in: {found:?}");
         f.find(&img, Rect { x: 500, y: 0, width: 10, height: 10 }, &mut found);
         assert!(found.is_empty());
     }
