@@ -84,6 +84,12 @@ impl Diagnostics {
     pub fn push(&mut self, d: Diagnostic) {
         self.0.push(d);
     }
+    /// Add an error at `loc` and hand it back, so a hint can be set on it.
+    pub fn error(&mut self, loc: &Loc, msg: impl Into<String>) -> &mut Diagnostic {
+        self.0.push(Diagnostic::new(loc, msg));
+        let last = self.0.len() - 1;
+        &mut self.0[last]
+    }
     pub fn is_empty(&self) -> bool {
         self.0.is_empty()
     }

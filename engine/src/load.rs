@@ -629,9 +629,7 @@ impl<'r, W> Loader<'r, W> {
     }
 
     fn err(&mut self, loc: &Loc, msg: impl Into<String>) -> &mut Diagnostic {
-        self.diags.push(Diagnostic::new(loc, msg));
-        let last = self.diags.0.len() - 1;
-        &mut self.diags.0[last]
+        self.diags.error(loc, msg)
     }
 
     fn includes(&mut self, from: &Path, inc: &Node, chain: &mut Vec<PathBuf>, depth: usize) {

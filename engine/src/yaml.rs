@@ -10,7 +10,7 @@ use std::sync::Arc;
 use serde::de::{Deserialize, Deserializer, MapAccess, SeqAccess, Visitor};
 use serde_saphyr::Spanned;
 
-use crate::diag::{Diagnostic, Loc};
+use crate::diag::{Diagnostic, Diagnostics, Loc, did_you_mean};
 
 /// Largest file the loader reads: a procedure is a page or two of YAML, so
 /// anything this big is a mistake (a log or a binary passed by accident).
@@ -41,6 +41,25 @@ pub struct Node {
 }
 
 impl Node {
+    /// The entries of the mapping `what:`, each key not in `allowed` (and
+    /// a node that is no mapping) reported to `diags` with what to write.
+    pub fn fields(&self, what: &str, allowed: &[&str], diags: &mut Diagnostics) -> &[(Key, Node)] {
+        let Some(map) = self.as_map() else {
+            diags.error(&self.loc, format!("`{what}:` is a mapping, found {}", self.describe())).hint =
+                Some(format!("its keys are: {}", allowed.join(", ")));
+            return &[];
+        };
+        for (k, _) in map {
+            if !allowed.contains(&k.name.as_str()) {
+                let hint = did_you_mean(&k.name, allowed.iter().copied())
+                    .map(|s| format!("did you mean '{s}'?"))
+                    .unwrap_or_else(|| format!("`{what}:` has the keys {}", allowed.join(", ")));
+                diags.error(&k.loc, format!("unknown key '{}' in `{what}:`", k.name)).hint = Some(hint);
+            }
+        }
+        map
+    }
+
     pub fn as_map(&self) -> Option<&[(Key, Node)]> {
         match &self.value {
             Yaml::Map(m) => Some(m),

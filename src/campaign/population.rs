@@ -671,26 +671,11 @@ const TOP: &[&str] = &["population", "description", "factors", "stenosis", "occl
 
 impl Cx {
     fn err(&mut self, loc: &Loc, msg: impl Into<String>) -> &mut Diagnostic {
-        self.diags.push(Diagnostic::new(loc, msg));
-        let last = self.diags.0.len() - 1;
-        &mut self.diags.0[last]
+        self.diags.error(loc, msg)
     }
 
     fn map<'a>(&mut self, node: &'a Node, what: &str, allowed: &[&str]) -> &'a [(yaml::Key, Node)] {
-        let Some(map) = node.as_map() else {
-            self.err(&node.loc, format!("`{what}:` is a mapping, found {}", node.describe())).hint =
-                Some(format!("its keys are: {}", allowed.join(", ")));
-            return &[];
-        };
-        for (k, _) in map {
-            if !allowed.contains(&k.name.as_str()) {
-                let hint = did_you_mean(&k.name, allowed.iter().copied())
-                    .map(|s| format!("did you mean '{s}'?"))
-                    .unwrap_or_else(|| format!("`{what}:` has the keys {}", allowed.join(", ")));
-                self.err(&k.loc, format!("unknown key '{}' in `{what}:`", k.name)).hint = Some(hint);
-            }
-        }
-        map
+        node.fields(what, allowed, &mut self.diags)
     }
 
     fn population(&mut self, file: &str, doc: &Node) -> Option<Population> {
