@@ -25,7 +25,7 @@
 //! nothing was found and the position is held.
 
 use super::lumen::{Lumen, LumenFinder};
-use super::template::{GrayImage, Rect};
+use super::template::GrayImage;
 
 /// B-mode alone keeps full confidence this long after colour last
 /// confirmed the track, s (three heart cycles at 45 /min); after it, the
@@ -143,11 +143,7 @@ impl FusedTracker {
 
     /// The lumens of a window of `half` px around `at`.
     fn lumens_around(&mut self, image: &GrayImage, at: [f64; 2], half: f64) {
-        let x = (at[0] - half).max(0.0) as usize;
-        let y = (at[1] - half).max(0.0) as usize;
-        let side = (2.0 * half).ceil() as usize;
-        let window = Rect { x, y, width: side, height: side };
-        self.finder.find(image, window, &mut self.lumens);
+        self.finder.find_around(image, at, half, &mut self.lumens);
     }
 
     /// The lumen that holds a red cluster at `c`, if any.
@@ -287,19 +283,8 @@ impl FusedTracker {
 mod tests {
     use super::*;
 
-    /// Tissue speckle (grey 60-180) with black discs.
     fn frame(w: usize, h: usize, discs: &[([f64; 2], f64)], seed: u64) -> Vec<u8> {
-        let mut s = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
-        (0..w * h)
-            .map(|i| {
-                s ^= s << 13;
-                s ^= s >> 7;
-                s ^= s << 17;
-                let (x, y) = ((i % w) as f64, (i / w) as f64);
-                let inside = discs.iter().any(|(c, r)| (x - c[0]).powi(2) + (y - c[1]).powi(2) < r * r);
-                if inside { (s >> 61) as u8 } else { 60 + (s >> 57) as u8 }
-            })
-            .collect()
+        crate::perception::lumen::tests::tissue_with_discs(w, h, discs, seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1)
     }
 
     const W: usize = 240;

@@ -155,6 +155,19 @@ impl LumenFinder {
 }
 
 impl LumenFinder {
+    /// [`LumenFinder::find`] over the square window of half side `half` px
+    /// around `at` (clipped to the image).
+    pub fn find_around(&mut self, image: &GrayImage, at: [f64; 2], half: f64, out: &mut Vec<Lumen>) {
+        let side = (2.0 * half).ceil() as usize;
+        let window = Rect {
+            x: (at[0] - half).max(0.0) as usize,
+            y: (at[1] - half).max(0.0) as usize,
+            width: side,
+            height: side,
+        };
+        self.find(image, window, out);
+    }
+
     /// The index (in the last `find`'s output) of the dark region that the
     /// cell at `at`, or one of its 8 neighbours, belongs to.
     pub fn region_at(&self, at: [f64; 2]) -> Option<usize> {
@@ -220,12 +233,17 @@ impl LumenFinder {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    /// Speckle-like tissue (grey 60-180) with dark discs.
     fn image(w: usize, h: usize, discs: &[([f64; 2], f64)]) -> Vec<u8> {
-        let mut s = 0x2545_f491_4f6c_dd1du64;
+        tissue_with_discs(w, h, discs, 0x2545_f491_4f6c_dd1d)
+    }
+
+    /// Speckle-like tissue (grey 60-180, xorshift from `state`) with
+    /// black discs (centre, radius px); the fused tracker's tests use it too.
+    pub(crate) fn tissue_with_discs(w: usize, h: usize, discs: &[([f64; 2], f64)], state: u64) -> Vec<u8> {
+        let mut s = state;
         (0..w * h)
             .map(|i| {
                 s ^= s << 13;

@@ -413,14 +413,7 @@ impl TrackVessel {
         let (Some(at), Ok(gray)) = (self.tracker.position_px(), GrayImage::from_frame(&frame.image)) else {
             return 0.0;
         };
-        let half = 120.0;
-        let window = Rect {
-            x: (at[0] - half).max(0.0) as usize,
-            y: (at[1] - half).max(0.0) as usize,
-            width: 2 * half as usize,
-            height: 2 * half as usize,
-        };
-        self.lumen_check.find(&gray, window, &mut self.lumens);
+        self.lumen_check.find_around(&gray, at, 120.0, &mut self.lumens);
         // A region wider than an artery and its vein together is the
         // femur's shadow or a coupling loss at the image edge.
         match self.lumen_check.region_at(at).map(|i| self.lumens[i]) {
