@@ -526,65 +526,79 @@ impl Skill<Rig> for TrackVessel {
     }
 }
 
-/// `vessel_visible`: the guard "vessel lost for longer than a bound". Reads
-/// `vessel_visible`; measured is the time since it was last true (counted
-/// from the first tick when it never was).
-pub struct VesselVisible {
+/// How long a condition's evidence has been missing, against a bound: the
+/// time since it last held (counted from the first tick when it never did).
+/// The loss guards `vessel_visible` and `tracking_confident` share it.
+struct MissingFor {
     bound_s: f64,
+    last_held_s: f64,
+    missing_s: f64,
+}
+
+impl MissingFor {
+    fn new(bound_s: f64) -> Self {
+        MissingFor { bound_s, last_held_s: f64::NAN, missing_s: 0.0 }
+    }
+
+    fn tick(&mut self, now: f64, holds: bool) -> Status {
+        if self.last_held_s.is_nan() || holds {
+            self.last_held_s = now;
+        }
+        self.missing_s = now - self.last_held_s;
+        if self.missing_s <= self.bound_s { Status::Success } else { Status::Failure }
+    }
+
+    fn measurement(&self) -> Option<Measurement> {
+        Some(Measurement {
+            measured: Quantity::new(self.missing_s, Dim::TIME),
+            limit: Quantity::new(self.bound_s, Dim::TIME),
+        })
+    }
+}
+
+/// `vessel_visible`: the guard "vessel lost for longer than a bound". Reads
+/// `vessel_visible`; measured is the time since it was last true.
+pub struct VesselVisible {
     slot: Slot,
-    last_seen_s: f64,
-    lost_s: f64,
+    lost: MissingFor,
 }
 
 impl VesselVisible {
     fn create(p: &Params, ports: &Ports) -> Result<Box<dyn Skill<Rig>>, String> {
         Ok(Box::new(VesselVisible {
-            bound_s: p.si("lost_for_at_most")?,
             slot: ports.slot(VESSEL_VISIBLE)?,
-            last_seen_s: f64::NAN,
-            lost_s: 0.0,
+            lost: MissingFor::new(p.si("lost_for_at_most")?),
         }))
     }
 }
 
 impl Skill<Rig> for VesselVisible {
     fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
-        if self.last_seen_s.is_nan() || matches!(cx.bb.get(self.slot), Some(Value::Bool(true))) {
-            self.last_seen_s = cx.now;
-        }
-        self.lost_s = cx.now - self.last_seen_s;
-        if self.lost_s <= self.bound_s { Status::Success } else { Status::Failure }
+        let seen = matches!(cx.bb.get(self.slot), Some(Value::Bool(true)));
+        self.lost.tick(cx.now, seen)
     }
 
     fn measurement(&self) -> Option<Measurement> {
-        Some(Measurement {
-            measured: Quantity::new(self.lost_s, Dim::TIME),
-            limit: Quantity::new(self.bound_s, Dim::TIME),
-        })
+        self.lost.measurement()
     }
 }
 
 /// `tracking_confident`: the guard "no confident fix for longer than a
 /// bound" (issue 11): a track that slid off the artery, onto tissue or the
 /// vein, loses its confidence before it loses its candidates. Measured is
-/// the time since the last fix of at least `min` (counted from the first
-/// tick when there was none).
+/// the time since the last fix of at least `min`.
 pub struct TrackingConfident {
     min: f64,
-    bound_s: f64,
     slot: Slot,
-    last_fix_s: f64,
-    unsure_s: f64,
+    unsure: MissingFor,
 }
 
 impl TrackingConfident {
     fn create(p: &Params, ports: &Ports) -> Result<Box<dyn Skill<Rig>>, String> {
         Ok(Box::new(TrackingConfident {
             min: p.si("min")?,
-            bound_s: p.si("for_at_most")?,
             slot: ports.slot(TRACKING_CONFIDENCE)?,
-            last_fix_s: f64::NAN,
-            unsure_s: 0.0,
+            unsure: MissingFor::new(p.si("for_at_most")?),
         }))
     }
 }
@@ -592,17 +606,10 @@ impl TrackingConfident {
 impl Skill<Rig> for TrackingConfident {
     fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
         let confident = cx.bb.get(self.slot).and_then(Value::as_quantity).is_some_and(|q| q.si >= self.min);
-        if self.last_fix_s.is_nan() || confident {
-            self.last_fix_s = cx.now;
-        }
-        self.unsure_s = cx.now - self.last_fix_s;
-        if self.unsure_s <= self.bound_s { Status::Success } else { Status::Failure }
+        self.unsure.tick(cx.now, confident)
     }
 
     fn measurement(&self) -> Option<Measurement> {
-        Some(Measurement {
-            measured: Quantity::new(self.unsure_s, Dim::TIME),
-            limit: Quantity::new(self.bound_s, Dim::TIME),
-        })
+        self.unsure.measurement()
     }
 }
