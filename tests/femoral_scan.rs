@@ -20,45 +20,54 @@ fn scan(name: &str, extra: &[&str]) -> (Option<i32>, serde_json::Value, String) 
     (out.status.code(), serde_json::from_str(&text).expect("JSON report"), err)
 }
 
+/// The scan on each (scenario, tracker), two at a time (the machine has
+/// two cores): (scenario, tracker, exit code, report, stderr) in order.
+fn scan_each(runs: Vec<(String, &'static str)>) -> Vec<(String, &'static str, Option<i32>, serde_json::Value, String)> {
+    let mut out = Vec::new();
+    for pair in runs.chunks(2) {
+        let handles: Vec<_> = pair
+            .iter()
+            .cloned()
+            .map(|(scenario, tracker)| {
+                std::thread::spawn(move || {
+                    let stem = Path::new(&scenario).file_stem().map(|s| s.to_string_lossy().into_owned());
+                    let name = format!("{}_{tracker}", stem.unwrap_or_default());
+                    let set = format!("tracker={tracker}");
+                    let (code, r, err) = scan(&name, &["--scenario", &scenario, "--set", &set]);
+                    (scenario, tracker, code, r, err)
+                })
+            })
+            .collect();
+        out.extend(handles.into_iter().map(|h| h.join().expect("run thread")));
+    }
+    out
+}
+
 fn metric(r: &serde_json::Value, name: &str) -> f64 {
     r["metrics"][name].as_f64().unwrap_or_else(|| panic!("metric {name} missing: {}", r["metrics"]))
 }
 
 #[test]
 fn every_tracker_scans_every_volunteer_or_stops_on_its_named_guard() {
-    // Two runs at a time: the machine has two cores.
     let mut errors: std::collections::BTreeMap<&str, Vec<f64>> = Default::default();
-    let jobs: Vec<(usize, &str)> = (1..=7).flat_map(|v| [(v, "fused"), (v, "doppler"), (v, "template")]).collect();
-    for pair in jobs.chunks(2) {
-        let handles: Vec<_> = pair
-            .iter()
-            .map(|&(v, tracker)| {
-                std::thread::spawn(move || {
-                    let scenario = format!("femoral_volunteer_{v}");
-                    let set = format!("tracker={tracker}");
-                    let (code, r, err) = scan(&format!("{v}_{tracker}"), &["--scenario", &scenario, "--set", &set]);
-                    (v, tracker, code, r, err)
-                })
-            })
-            .collect();
-        for h in handles {
-            let (v, tracker, code, r, err) = h.join().expect("run thread");
-            errors.entry(tracker).or_default().push(metric(&r, "tracking_error_mean_mm"));
-            // The paper's template method cannot tell when it slid off the
-            // artery; its confidence (is the estimate in a dark lumen?) lets
-            // the scan stop on the named guard instead of a wrong success.
-            if tracker == "template" && code == Some(1) {
-                assert!(err.contains("guard 'artery lost' tripped"), "volunteer {v}, {tracker}: {err}");
-                continue;
-            }
-            assert_eq!(code, Some(0), "volunteer {v}, {tracker}: {err}\n{}", r["events"]);
-            assert!(metric(&r, "scan_length_mm") >= 200.0, "volunteer {v}, {tracker}");
-            let mean = metric(&r, "tracking_error_mean_mm");
-            assert!(mean < 3.0, "volunteer {v}, {tracker}: a success {mean:.2} mm off the artery on average");
-            let f = metric(&r, "contact_force_mean_n");
-            assert!((f - 5.0).abs() < 0.5, "volunteer {v}, {tracker}: force {f}");
-            assert!(r["guard_events"].as_array().is_some_and(|g| g.is_empty()), "volunteer {v}, {tracker}");
+    let runs =
+        (1..=7).flat_map(|v| ["fused", "doppler", "template"].map(|t| (format!("femoral_volunteer_{v}"), t))).collect();
+    for (v, tracker, code, r, err) in scan_each(runs) {
+        errors.entry(tracker).or_default().push(metric(&r, "tracking_error_mean_mm"));
+        // The paper's template method cannot tell when it slid off the
+        // artery; its confidence (is the estimate in a dark lumen?) lets
+        // the scan stop on the named guard instead of a wrong success.
+        if tracker == "template" && code == Some(1) {
+            assert!(err.contains("guard 'artery lost' tripped"), "{v}, {tracker}: {err}");
+            continue;
         }
+        assert_eq!(code, Some(0), "{v}, {tracker}: {err}\n{}", r["events"]);
+        assert!(metric(&r, "scan_length_mm") >= 200.0, "{v}, {tracker}");
+        let mean = metric(&r, "tracking_error_mean_mm");
+        assert!(mean < 3.0, "{v}, {tracker}: a success {mean:.2} mm off the artery on average");
+        let f = metric(&r, "contact_force_mean_n");
+        assert!((f - 5.0).abs() < 0.5, "{v}, {tracker}: force {f}");
+        assert!(r["guard_events"].as_array().is_some_and(|g| g.is_empty()), "{v}, {tracker}");
     }
     // The simulator is calibrated (issue 10): the paper's methods land near
     // seed 002's mean errors, 1.05 mm (Doppler) and 1.36 mm (template). The
@@ -226,33 +235,20 @@ fn stenosed_and_occluded_legs_succeed_on_the_artery_or_stop_on_the_named_guard()
         ("near_occlusion", "fused"),
         ("weak_flow", "template"),
     ];
-    for pair in legs.chunks(2) {
-        let handles: Vec<_> = pair
-            .iter()
-            .map(|&(leg, tracker)| {
-                std::thread::spawn(move || {
-                    let file = format!("scenarios/study/{leg}.yaml");
-                    let set = format!("tracker={tracker}");
-                    let (code, r, err) = scan(&format!("{leg}_{tracker}"), &["--scenario", &file, "--set", &set]);
-                    (leg, tracker, code, r, err)
-                })
-            })
-            .collect();
-        for h in handles {
-            let (leg, tracker, code, r, err) = h.join().expect("run thread");
-            match code {
-                Some(0) => {
-                    // On the artery: the tracked centre within the
-                    // procedure's centring tolerance e_thr (50 px) of the
-                    // artery on 95 % of the frames. The paper's fixed
-                    // template rides up to 4 mm beside a 65 % stenosis.
-                    let p95 = metric(&r, "tracking_error_p95_px");
-                    assert!(p95 < 50.0, "{leg}, {tracker}: success {p95:.0} px off the artery (p95)");
-                    assert!(metric(&r, "scan_length_mm") >= 200.0, "{leg}, {tracker}");
-                }
-                Some(1) => assert!(err.contains("guard 'artery lost' tripped"), "{leg}, {tracker}: {err}"),
-                other => panic!("{leg}, {tracker}: exit {other:?}: {err}"),
+    let runs = legs.iter().map(|&(leg, tracker)| (format!("scenarios/study/{leg}.yaml"), tracker)).collect();
+    for (leg, tracker, code, r, err) in scan_each(runs) {
+        match code {
+            Some(0) => {
+                // On the artery: the tracked centre within the
+                // procedure's centring tolerance e_thr (50 px) of the
+                // artery on 95 % of the frames. The paper's fixed
+                // template rides up to 4 mm beside a 65 % stenosis.
+                let p95 = metric(&r, "tracking_error_p95_px");
+                assert!(p95 < 50.0, "{leg}, {tracker}: success {p95:.0} px off the artery (p95)");
+                assert!(metric(&r, "scan_length_mm") >= 200.0, "{leg}, {tracker}");
             }
+            Some(1) => assert!(err.contains("guard 'artery lost' tripped"), "{leg}, {tracker}: {err}"),
+            other => panic!("{leg}, {tracker}: exit {other:?}: {err}"),
         }
     }
 }
@@ -262,18 +258,8 @@ fn stenosed_and_occluded_legs_succeed_on_the_artery_or_stop_on_the_named_guard()
 /// the bursts.
 #[test]
 fn a_slow_heart_is_scanned_by_the_doppler_and_the_fused_trackers() {
-    let handles: Vec<_> = ["doppler", "fused"]
-        .into_iter()
-        .map(|tracker| {
-            std::thread::spawn(move || {
-                let set = format!("tracker={tracker}");
-                let args = ["--scenario", "scenarios/study/slow_heart.yaml", "--set", &set];
-                (tracker, scan(&format!("slow_heart_{tracker}"), &args))
-            })
-        })
-        .collect();
-    for h in handles {
-        let (tracker, (code, r, err)) = h.join().expect("run thread");
+    let runs = ["doppler", "fused"].map(|t| ("scenarios/study/slow_heart.yaml".to_string(), t)).into();
+    for (_, tracker, code, r, err) in scan_each(runs) {
         assert_eq!(code, Some(0), "{tracker}: {err}");
         assert!(metric(&r, "scan_length_mm") >= 200.0, "{tracker}");
         assert!(metric(&r, "tracking_error_p95_mm") < 3.0, "{tracker}: {}", r["metrics"]);
