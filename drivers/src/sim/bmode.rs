@@ -22,6 +22,8 @@
 //! reverberation; partly coupled ones a mix, so shadows fade at their edges
 //! (the acoustic shadow that seed 003 estimates coupling from).
 
+use rayon::prelude::*;
+
 use super::imaging::PlaneMaps;
 use super::phantom::Phantom;
 use super::rng::SimRng;
@@ -116,8 +118,19 @@ const FIX_INV: f32 = 1.0 / 4_294_967_296.0;
 struct Lattice {
     base: [i64; 3],
     per_column: [i64; 3],
-    /// Per metre of deformation shift (the tissue sat that far up the beam).
-    per_shift: [f64; 3],
+    /// Per unit of [`fixed_shift`] (the tissue sat that far up the beam).
+    per_shift: [i64; 3],
+}
+
+/// A deformation shift in units of 2^-24 m (0.06 um), so that the lattice
+/// offsets it causes are integer multiplies: |shift| < 0.1 m keeps the
+/// products far inside i64, and the rounding moves a pixel by under 1e-4 of
+/// a cell.
+const SHIFT_ONE: f64 = 16_777_216.0;
+
+#[inline(always)]
+fn fixed_shift(shift_m: f32) -> i64 {
+    (shift_m as f64 * SHIFT_ONE) as i64
 }
 
 impl Lattice {
@@ -130,20 +143,23 @@ impl Lattice {
         // Phantom coordinates over cells stay far below 2^31 for any finite
         // pose inside a phantom, so the fixed point never saturates.
         let fix = |x: f64| (x * FIX_ONE) as i64;
+        let per_shift = |x: f64| (x * FIX_ONE / SHIFT_ONE).round() as i64;
         Lattice {
             base: [fix(row_start.x * inv[0]), fix(row_start.y * inv[1]), fix(row_start.z * inv[2])],
             per_column: [fix(du.x * inv[0]), fix(du.y * inv[1]), fix(du.z * inv[2])],
-            per_shift: [dvn.x * inv[0] * FIX_ONE, dvn.y * inv[1] * FIX_ONE, dvn.z * inv[2] * FIX_ONE],
+            per_shift: [per_shift(dvn.x * inv[0]), per_shift(dvn.y * inv[1]), per_shift(dvn.z * inv[2])],
         }
     }
 
-    /// The cell coordinates of column `u` with its tissue shifted up by `shift` m.
+    /// The cell coordinates of column `u` with its tissue shifted up by
+    /// `shift` ([`fixed_shift`]).
     #[inline(always)]
-    fn at(&self, u: usize, shift: f32) -> (i64, i64, i64) {
+    fn at(&self, u: usize, shift: i64) -> (i64, i64, i64) {
         let u = u as i64;
-        let s = shift as f64;
         let c = |k: usize| {
-            self.base[k].wrapping_add(self.per_column[k].wrapping_mul(u)).wrapping_sub((self.per_shift[k] * s) as i64)
+            self.base[k]
+                .wrapping_add(self.per_column[k].wrapping_mul(u))
+                .wrapping_sub(self.per_shift[k].wrapping_mul(shift))
         };
         (c(0), c(1), c(2))
     }
@@ -156,16 +172,25 @@ pub struct Synth {
     speckle_key: u64,
     /// Per column: gain from fluid crossed so far (posterior enhancement).
     enhancement: Vec<f32>,
-    noise: Vec<f32>,
     pub(crate) grey: Vec<u8>,
 }
 
+/// Narrowest column band worth a thread of its own (and a multiple of the
+/// 4 columns that share one electronic-noise word).
+const MIN_BAND_COLUMNS: usize = 64;
+
 impl Synth {
     pub fn new(speckle_key: u64) -> Synth {
-        Synth { normal: normal_lut(), speckle_key, enhancement: Vec::new(), noise: Vec::new(), grey: Vec::new() }
+        Synth { normal: normal_lut(), speckle_key, enhancement: Vec::new(), grey: Vec::new() }
     }
 
     /// Render the grey image of `maps` into `out` (row-major, one byte per pixel).
+    ///
+    /// Columns are independent (the posterior enhancement accumulates down a
+    /// column, everything else is per pixel, and the electronic noise is a
+    /// hash of the pixel and a per-frame key drawn from `rng`), so the image
+    /// is rendered as column bands on rayon's threads: the same bytes on any
+    /// number of threads.
     pub fn bmode(
         &mut self,
         maps: &PlaneMaps,
@@ -179,126 +204,235 @@ impl Synth {
         out.resize(w * h, 0);
         self.enhancement.clear();
         self.enhancement.resize(w, 1.0);
-        self.noise.resize(w, 0.0);
-        let sy = spec.depth_m / h.max(1) as f64;
+        let frame = Frame::new(&self.normal, self.speckle_key, maps, phantom, spec, rng.next_u64());
+        if w == 0 || h == 0 {
+            return;
+        }
+        let bands = rayon::current_num_threads().min(w / MIN_BAND_COLUMNS).max(1);
+        let band_w = w.div_ceil(bands).next_multiple_of(4);
+        let mut band_rows: Vec<Vec<&mut [u8]>> = (0..w.div_ceil(band_w)).map(|_| Vec::with_capacity(h)).collect();
+        for row in out.chunks_mut(w) {
+            for (rows, part) in band_rows.iter_mut().zip(row.chunks_mut(band_w)) {
+                rows.push(part);
+            }
+        }
+        band_rows
+            .into_par_iter()
+            .zip(self.enhancement.par_chunks_mut(band_w))
+            .enumerate()
+            .for_each(|(b, (rows, enhancement))| frame.render_band(b * band_w, rows, enhancement));
+    }
+}
+
+/// What every pixel of one frame shares.
+struct Frame<'a> {
+    maps: &'a PlaneMaps,
+    spec: &'a ProbeSpec,
+    normal: &'a [f32; 256],
+    /// 1 / (|w| E|z|) of the two interpolation weights, by the top byte
+    /// of the position between the cells (a table instead of a division).
+    inv_norm: [f32; 256],
+    speckle_key: u64,
+    fibre_key: u64,
+    noise_key: u64,
+    sy: f64,
+    att: f64,
+    fluid_gain_per_row: f32,
+    noise_amp: f32,
+    reverb_rows: f64,
+    skin: f32,
+    fascia: f32,
+    striation: f32,
+    layered: bool,
+    fibre_inv: [f64; 3],
+    dvn: nalgebra::Vector3<f64>,
+}
+
+impl<'a> Frame<'a> {
+    fn new(
+        normal: &'a [f32; 256],
+        speckle_key: u64,
+        maps: &'a PlaneMaps,
+        phantom: &Phantom,
+        spec: &'a ProbeSpec,
+        noise_key: u64,
+    ) -> Self {
+        let sy = spec.depth_m / maps.height.max(1) as f64;
         let att = phantom.attenuation_db_per_cm;
-        let fluid_gain_per_row = 10f64.powf(att * (1.0 - FLUID_ATTENUATION) * sy * 100.0 / 20.0) as f32;
-        let noise_amp = spec.noise_grey as f32 / 255.0;
-        let key_b = self.speckle_key ^ 0x5555_AAAA_5555_AAAA;
-        let reverb_rows = REVERB_SPACING_M / sy;
         let tissue = phantom.tissue;
-        let (skin, fascia) = (tissue.skin_m as f32, tissue.fascia_m as f32);
-        let striation = tissue.striation as f32;
-        let layered = skin > 0.0 || tissue.fat_m > 0.0;
-        let fibre_inv = [1.0 / FIBRE_WIDTH_M, 1.0 / tissue.fibre_length_m.max(1e-4), 1.0 / FIBRE_DEPTH_M];
+        Frame {
+            maps,
+            spec,
+            normal,
+            inv_norm: std::array::from_fn(|i| {
+                let fy = (i as f32 + 0.5) / 256.0;
+                1.0 / (((1.0 - fy) * (1.0 - fy) + fy * fy).sqrt() * RAYLEIGH_MEAN)
+            }),
+            speckle_key,
+            fibre_key: speckle_key ^ 0x5555_AAAA_5555_AAAA,
+            noise_key,
+            sy,
+            att,
+            fluid_gain_per_row: 10f64.powf(att * (1.0 - FLUID_ATTENUATION) * sy * 100.0 / 20.0) as f32,
+            noise_amp: spec.noise_grey as f32 / 255.0,
+            reverb_rows: REVERB_SPACING_M / sy,
+            skin: tissue.skin_m as f32,
+            fascia: tissue.fascia_m as f32,
+            striation: tissue.striation as f32,
+            layered: tissue.skin_m > 0.0 || tissue.fat_m > 0.0,
+            fibre_inv: [1.0 / FIBRE_WIDTH_M, 1.0 / tissue.fibre_length_m.max(1e-4), 1.0 / FIBRE_DEPTH_M],
+            dvn: maps.dv / sy,
+        }
+    }
+
+    /// Render columns `u0 ..` of every row (`rows[v]` is row v's part of the
+    /// band), with the band's posterior enhancement.
+    fn render_band(&self, u0: usize, rows: Vec<&mut [u8]>, enh: &mut [f32]) {
+        let (maps, spec, sy) = (self.maps, self.spec, self.sy);
+        let w = maps.width;
         let [c_lat, c_ax, c_el] = spec.speckle_cell_m;
         let widen = |z: f64, focus: f64| 1.0 + spec.beam_spread * (z - focus).abs() / focus.max(1e-3);
-        let dvn = maps.dv / sy;
-
-        for v in 0..h {
+        let band_w = enh.len();
+        let mut noise = vec![0f32; band_w];
+        for (v, row) in rows.into_iter().enumerate() {
             let z_img = (v as f64 + 0.5) * sy;
             let depth_cm = z_img * 100.0;
-            let row_gain = (spec.gain_grey * 10f64.powf(-att * depth_cm / 20.0)) as f32;
-            // The resolution cell at this depth: phantom x across the array,
-            // y across the slice, z along the beam.
+            let row_gain = (spec.gain_grey * 10f64.powf(-self.att * depth_cm / 20.0)) as f32;
             // Lumens are not black: side lobes and reverberation put a haze of
             // the tissue's echo into them, more through deeper and fattier tissue.
             let lumen_echo = LUMEN_ECHO + LUMEN_HAZE * (z_img / 0.04) as f32;
             let (lateral_m, axial_m) = ((c_lat * widen(z_img, spec.focus_m) * 2.0) as f32, (c_ax * 2.0) as f32);
+            // The resolution cell at this depth: phantom x across the array,
+            // y across the slice, z along the beam.
+            // From the row's first column, whatever the band, so that the
+            // fixed-point lattice is the same on any number of threads.
+            let row_start = maps.p00 + maps.dv * v as f64;
             let cells = Lattice::new(
                 [
                     1.0 / (c_lat * widen(z_img, spec.focus_m)),
                     1.0 / (c_el * widen(z_img, spec.elevation_focus_m)),
                     1.0 / c_ax,
                 ],
-                &(maps.p00 + maps.dv * v as f64),
+                &row_start,
                 &maps.du,
-                &dvn,
+                &self.dvn,
             );
-            let fibres = Lattice::new(fibre_inv, &(maps.p00 + maps.dv * v as f64), &maps.du, &dvn);
-            // Electronic noise: triangular, two bytes per pixel, 4 pixels per draw.
-            for chunk in self.noise.chunks_mut(4) {
-                let word = rng.next_u64();
+            let fibres = Lattice::new(self.fibre_inv, &row_start, &maps.du, &self.dvn);
+            // Electronic noise: triangular, two bytes per pixel, one hash per
+            // 4 columns (the band starts on a multiple of 4).
+            for (c, chunk) in noise.chunks_mut(4).enumerate() {
+                let word = lattice_hash(v as i64, ((u0 / 4) + c) as i64, 0, self.noise_key);
                 for (j, n) in chunk.iter_mut().enumerate() {
                     let b1 = ((word >> (16 * j)) & 0xff) as f32;
                     let b2 = ((word >> (16 * j + 8)) & 0xff) as f32;
-                    *n = (b1 + b2 - 255.0) * noise_amp;
+                    *n = (b1 + b2 - 255.0) * self.noise_amp;
                 }
             }
             // Air-gap reverberation of this row (uncoupled columns).
-            let k = v as f64 / reverb_rows;
+            let k = v as f64 / self.reverb_rows;
             let kr = k.round();
-            let reverb = if (k - kr).abs() * reverb_rows < 1.0 && kr >= 1.0 {
+            let reverb = if (k - kr).abs() * self.reverb_rows < 1.0 && kr >= 1.0 {
                 REVERB_GREY * (-0.7 * (kr as f32 - 1.0)).exp()
             } else {
                 0.0
             };
-            let span = v * w..(v + 1) * w;
-            let row = &mut out[span.clone()];
+            let span = v * w + u0..v * w + u0 + row.len();
+            let cols = u0..u0 + row.len();
             let sd_row = &maps.vessels.sd[span.clone()];
             let id_row = &maps.vessels.id[span.clone()];
             let facing_row = &maps.vessels.facing[span.clone()];
             let wall_row = &maps.vessels.wall[span.clone()];
             let shift_row = &maps.shift_m[span.clone()];
             let inc_row = &maps.inclusion_echo[span];
-            let noise = &self.noise[..w];
-            let enh = &mut self.enhancement[..w];
-            for u in 0..w {
+            let coupling_row = &maps.coupling[cols.clone()];
+            let entry_row = &maps.col_entry_m[cols.clone()];
+            let fat_row = &maps.col_fat_m[cols.clone()];
+            let septa_row = &maps.col_septa_m[cols.clone()];
+            let septa_deep_row = &maps.col_septa_deep_m[cols.clone()];
+            let bone_row = &maps.col_bone_m[cols];
+            // The last speckle and fibre cells hashed, and their echoes.
+            let (mut speckle_cell, mut echoes) = ((i64::MIN, 0, 0), [0f32; 4]);
+            let (mut fibre_cell, mut fibre_ends) = ((i64::MIN, 0, 0), [0f32; 2]);
+            for u in 0..row.len() {
                 let n = noise[u];
-                let coupling = maps.coupling[u];
+                let coupling = coupling_row[u];
                 let air = reverb + 3.0 + n.abs();
                 if coupling <= 0.0 {
-                    row[u] = air.clamp(0.0, 255.0) as u8;
+                    row[u] = air as u8;
                     continue;
                 }
                 let shift = shift_row[u];
                 let z_mat = z_img as f32 - shift;
-                let dm = z_mat - maps.col_entry_m[u];
+                let dm = z_mat - entry_row[u];
                 if dm < 0.0 {
-                    row[u] = (2.0 + n.abs()).clamp(0.0, 255.0) as u8;
+                    row[u] = (2.0 + n.abs()) as u8;
                     continue;
                 }
                 // The pixel's tissue at its undeformed place: two scatterer
                 // cells either side of it across the slice, weighted by where
                 // it lies between them.
-                let (cx, cy, cz) = cells.at(u, shift);
+                let shift_q = fixed_shift(shift);
+                let (cx, cy, cz) = cells.at(u0 + u, shift_q);
                 let fy = (cy & 0xffff_ffff) as f32 * FIX_INV;
-                let (i, j, k) = (cx >> 32, cy >> 32, cz >> 32);
-                let h0 = lattice_hash(i, k, j, self.speckle_key);
-                let h1 = lattice_hash(i, k, j + 1, self.speckle_key);
+                let cell = (cx >> 32, cy >> 32, cz >> 32);
+                // Neighbouring pixels mostly share their cells (a cell spans
+                // several columns): hash only when the cell changes.
+                if cell != speckle_cell {
+                    let (i, j, k) = cell;
+                    let h0 = lattice_hash(i, k, j, self.speckle_key);
+                    let h1 = lattice_hash(i, k, j + 1, self.speckle_key);
+                    let normal = self.normal;
+                    echoes = [
+                        normal[(h0 >> 56) as usize],
+                        normal[(h1 >> 56) as usize],
+                        normal[((h0 >> 48) & 0xff) as usize],
+                        normal[((h1 >> 48) & 0xff) as usize],
+                    ];
+                    speckle_cell = cell;
+                }
                 let (w0, w1) = (1.0 - fy, fy);
-                let re = w0 * self.normal[(h0 >> 56) as usize] + w1 * self.normal[(h1 >> 56) as usize];
-                let im =
-                    w0 * self.normal[((h0 >> 48) & 0xff) as usize] + w1 * self.normal[((h1 >> 48) & 0xff) as usize];
-                let speckle = ((re * re + im * im) / (w0 * w0 + w1 * w1)).sqrt() * (1.0 / RAYLEIGH_MEAN);
+                let re = w0 * echoes[0] + w1 * echoes[1];
+                let im = w0 * echoes[2] + w1 * echoes[3];
+                let speckle = (re * re + im * im).sqrt() * self.inv_norm[((cy >> 24) & 0xff) as usize];
 
                 let mut echo = inc_row[u];
-                if layered {
+                if self.layered {
                     echo *= if dm < 0.15e-3 {
                         SKIN_LINE_ECHO
-                    } else if dm < skin {
+                    } else if dm < self.skin {
                         DERMIS_ECHO
-                    } else if dm < maps.col_fat_m[u] {
+                    } else if dm < fat_row[u] {
                         // Septa run roughly parallel to the skin, wavy across the array.
-                        let wave = maps.col_septa_m[u];
-                        let phase = ((dm + wave) / SEPTA_SPACING_M as f32).fract();
+                        let wave = septa_row[u];
+                        // fract() as trunc() without SSE4.1 is a library
+                        // call; the cast truncates the same way (|q| is small).
+                        let q = (dm + wave) / SEPTA_SPACING_M as f32;
+                        let phase = q - (q as i32) as f32;
                         if phase < (SEPTUM_M / SEPTA_SPACING_M) as f32 { SEPTUM_ECHO } else { FAT_ECHO }
-                    } else if dm < maps.col_fat_m[u] + fascia {
+                    } else if dm < fat_row[u] + self.fascia {
                         FASCIA_ECHO
                     } else {
                         // Fibre bundles: sparse bright dots in a cross-section,
                         // long along the leg (interpolated along it).
-                        let (bx, by, bz) = fibres.at(u, shift);
+                        let (bx, by, bz) = fibres.at(u0 + u, shift_q);
                         let fb = (by & 0xffff_ffff) as f32 * FIX_INV;
-                        let (jx, jy, jz) = (bx >> 32, by >> 32, bz >> 32);
-                        let f0 = (lattice_hash(jx, jz, jy, key_b) >> 40) as f32 * (1.0 / (1u64 << 24) as f32);
-                        let f1 = (lattice_hash(jx, jz, jy + 1, key_b) >> 40) as f32 * (1.0 / (1u64 << 24) as f32);
+                        let cell = (bx >> 32, by >> 32, bz >> 32);
+                        if cell != fibre_cell {
+                            let (jx, jy, jz) = cell;
+                            let unit = |h: u64| (h >> 40) as f32 * (1.0 / (1u64 << 24) as f32);
+                            fibre_ends = [
+                                unit(lattice_hash(jx, jz, jy, self.fibre_key)),
+                                unit(lattice_hash(jx, jz, jy + 1, self.fibre_key)),
+                            ];
+                            fibre_cell = cell;
+                        }
+                        let [f0, f1] = fibre_ends;
                         let f = f0 + (f1 - f0) * fb;
-                        let fibre = 1.0 + striation * (0.55 + 2.25 * f * f * f * f - 1.0);
+                        let fibre = 1.0 + self.striation * (0.55 + 2.25 * f * f * f * f - 1.0);
                         // Septa: a bright plane; muscles either side differ.
                         let mut compartment = MUSCLE_ECHO;
                         let mut septum = false;
-                        for &sd in &maps.col_septa_deep_m[u] {
+                        for &sd in &septa_deep_row[u] {
                             if dm >= sd {
                                 compartment *= COMPARTMENT_CONTRAST;
                                 septum |= dm < sd + SEPTUM_DEEP_M;
@@ -307,12 +441,11 @@ impl Synth {
                         if septum { FASCIA_ECHO } else { compartment * fibre }
                     };
                 }
-                let bone = maps.col_bone_m[u];
+                let bone = bone_row[u];
                 if z_mat >= bone {
                     echo *= if z_mat < bone + CORTEX_M { CORTEX_ECHO } else { SHADOW_ECHO };
                 }
-                let id = id_row[u] as usize;
-                if id > 0 {
+                if id_row[u] > 0 {
                     let sd = sd_row[u];
                     let wall = wall_row[u];
                     let facing = facing_row[u] as f32 / 255.0;
@@ -338,13 +471,14 @@ impl Synth {
                         let blurred = 0.25 * (profile(sd - h) + 2.0 * profile(sd) + profile(sd + h));
                         echo *= blurred;
                         if sd < 0.0 {
-                            enh[u] = (enh[u] * fluid_gain_per_row).min(MAX_ENHANCEMENT);
+                            enh[u] = (enh[u] * self.fluid_gain_per_row).min(MAX_ENHANCEMENT);
                         }
                     }
                 }
                 let tissue_grey = row_gain * enh[u] * echo * speckle + n;
                 let grey = coupling * tissue_grey + (1.0 - coupling) * air;
-                row[u] = grey.clamp(0.0, 255.0) as u8;
+                // `as` saturates to 0..=255 (and NaN to 0).
+                row[u] = grey as u8;
             }
         }
     }

@@ -59,7 +59,8 @@ pub fn alias(v: f64, scale: f64) -> f64 {
 }
 
 impl Synth {
-    /// Render an RGB Doppler frame into `out` (3 bytes per pixel).
+    /// Render an RGB Doppler frame into `out` (3 bytes per pixel), its grey
+    /// background rendered from `maps` too.
     pub fn doppler(
         &mut self,
         maps: &PlaneMaps,
@@ -71,104 +72,117 @@ impl Synth {
     ) {
         let mut grey = std::mem::take(&mut self.grey);
         self.bmode(maps, phantom, spec, rng, &mut grey);
-        let (w, h) = (maps.width, maps.height);
-        out.clear();
-        out.reserve(w * h * 3);
-        for &g in &grey {
-            out.extend_from_slice(&[g, g, g]);
-        }
+        colour_over(&grey, maps, phantom, spec, fs, rng, out);
         self.grey = grey;
-        let d = spec.doppler;
-        let blob_key = rng.next_u64();
-        let flash_key = rng.next_u64();
-        // Persistence: the instants shown, newest first, with how much their
-        // colour has faded; and the fragmentation field of each.
-        let frame_s = if spec.doppler_rate_hz > 0.0 { 1.0 / spec.doppler_rate_hz } else { 0.1 };
-        let instants: Vec<(f64, f64, f64, u64)> = (0..=d.persistence.min(8))
-            .map(|j| {
-                let t = fs.t_s - j as f64 * frame_s;
-                let key = super::rng::hash3(j as i64, 0, 0, blob_key);
-                (
-                    femoral_velocity(t * phantom.heart_rate_hz),
-                    venous_velocity(t, 0.25),
-                    PERSISTENCE_FADE.powi(j as i32),
-                    key,
-                )
-            })
-            .collect();
-        let sy_cm = spec.depth_m / h.max(1) as f64 * 100.0;
+    }
+}
 
-        // Tissue seen moving by the moving probe, along the Doppler beam.
-        let steer = d.steer_elevation_rad;
-        let beam = Vector3::new(0.0, steer.sin(), steer.cos());
-        let tissue_v = fs.velocity_probe.dot(&beam);
-        let flash_p =
-            ((tissue_v.abs() - d.wall_filter_m_per_s) / (2.0 * d.wall_filter_m_per_s.max(1e-4))).clamp(0.0, 0.5);
+/// Render an RGB Doppler frame into `out` (3 bytes per pixel): the B-mode
+/// `grey` of the same plane and instant as `maps`, with the colour over it.
+pub fn colour_over(
+    grey: &[u8],
+    maps: &PlaneMaps,
+    phantom: &Phantom,
+    spec: &ProbeSpec,
+    fs: &FrameState,
+    rng: &mut SimRng,
+    out: &mut Vec<u8>,
+) {
+    let (w, h) = (maps.width, maps.height);
+    out.clear();
+    out.reserve(w * h * 3);
+    for &g in grey {
+        out.extend_from_slice(&[g, g, g]);
+    }
+    let d = spec.doppler;
+    let blob_key = rng.next_u64();
+    let flash_key = rng.next_u64();
+    // Persistence: the instants shown, newest first, with how much their
+    // colour has faded; and the fragmentation field of each.
+    let frame_s = if spec.doppler_rate_hz > 0.0 { 1.0 / spec.doppler_rate_hz } else { 0.1 };
+    let instants: Vec<(f64, f64, f64, u64)> = (0..=d.persistence.min(8))
+        .map(|j| {
+            let t = fs.t_s - j as f64 * frame_s;
+            let key = super::rng::hash3(j as i64, 0, 0, blob_key);
+            (
+                femoral_velocity(t * phantom.heart_rate_hz),
+                venous_velocity(t, 0.25),
+                PERSISTENCE_FADE.powi(j as i32),
+                key,
+            )
+        })
+        .collect();
+    let sy_cm = spec.depth_m / h.max(1) as f64 * 100.0;
 
-        let cell = d.cell_px.max(1) as usize;
-        let [bl, br, bt, bb] = d.box_frac;
-        let (u_lo, u_hi) = ((bl.clamp(0.0, 1.0) * w as f64) as usize, (br.clamp(0.0, 1.0) * w as f64) as usize);
-        let (v_lo, v_hi) = ((bt.clamp(0.0, 1.0) * h as f64) as usize, (bb.clamp(0.0, 1.0) * h as f64) as usize);
-        let mut cv = v_lo;
-        while cv + cell <= v_hi.max(v_lo) {
-            let depth_cm = (cv as f64 + cell as f64 / 2.0) * sy_cm;
-            let sensitivity = d.gain * 10f64.powf(-d.attenuation_db_per_cm * depth_cm / 20.0);
-            let mut cu = u_lo;
-            while cu + cell <= u_hi.max(u_lo) {
-                let (ci, cj) = ((cu / cell) as f64, (cv / cell) as f64);
-                // The blood in the cell: lumen fraction and mean axial
-                // velocity at the waveforms' peaks, arterial and venous.
-                let (mut frac, mut vel_artery, mut vel_vein) = (0.0, 0.0, 0.0);
-                let mut coupled = true;
-                for (su, sv) in [(0, 0), (cell / 2, 0), (0, cell / 2), (cell / 2, cell / 2)] {
-                    let (u, v) = (cu + su + cell / 4, cv + sv + cell / 4);
-                    let i = v * w + u;
-                    coupled &= maps.coupling[u] > 0.5;
-                    let vm = &maps.doppler_vessels;
-                    let id = vm.id[i] as usize;
-                    if id == 0 || vm.sd[i] >= 0.0 {
-                        continue;
-                    }
-                    let vessel = &phantom.vessels[id - 1];
-                    let seg = vm.seg[i] as usize;
-                    let rel = vm.rel[i].min(1.0) as f64;
-                    let cos = maps.flow_cos.get(id - 1).and_then(|c| c.get(seg)).copied().unwrap_or(0.0) as f64;
-                    frac += 0.25;
-                    let v = 0.25 * vessel.peak_velocity_at(seg) * (1.0 - rel * rel) * cos;
-                    match vessel.kind {
-                        VesselKind::Artery => vel_artery += v,
-                        VesselKind::Vein => vel_vein += v,
-                    }
+    // Tissue seen moving by the moving probe, along the Doppler beam.
+    let steer = d.steer_elevation_rad;
+    let beam = Vector3::new(0.0, steer.sin(), steer.cos());
+    let tissue_v = fs.velocity_probe.dot(&beam);
+    let flash_p = ((tissue_v.abs() - d.wall_filter_m_per_s) / (2.0 * d.wall_filter_m_per_s.max(1e-4))).clamp(0.0, 0.5);
+
+    let cell = d.cell_px.max(1) as usize;
+    let [bl, br, bt, bb] = d.box_frac;
+    let (u_lo, u_hi) = ((bl.clamp(0.0, 1.0) * w as f64) as usize, (br.clamp(0.0, 1.0) * w as f64) as usize);
+    let (v_lo, v_hi) = ((bt.clamp(0.0, 1.0) * h as f64) as usize, (bb.clamp(0.0, 1.0) * h as f64) as usize);
+    let mut cv = v_lo;
+    while cv + cell <= v_hi.max(v_lo) {
+        let depth_cm = (cv as f64 + cell as f64 / 2.0) * sy_cm;
+        let sensitivity = d.gain * 10f64.powf(-d.attenuation_db_per_cm * depth_cm / 20.0);
+        let mut cu = u_lo;
+        while cu + cell <= u_hi.max(u_lo) {
+            let (ci, cj) = ((cu / cell) as f64, (cv / cell) as f64);
+            // The blood in the cell: lumen fraction and mean axial
+            // velocity at the waveforms' peaks, arterial and venous.
+            let (mut frac, mut vel_artery, mut vel_vein) = (0.0, 0.0, 0.0);
+            let mut coupled = true;
+            for (su, sv) in [(0, 0), (cell / 2, 0), (0, cell / 2), (cell / 2, cell / 2)] {
+                let (u, v) = (cu + su + cell / 4, cv + sv + cell / 4);
+                let i = v * w + u;
+                coupled &= maps.coupling[u] > 0.5;
+                let vm = &maps.doppler_vessels;
+                let id = vm.id[i] as usize;
+                if id == 0 || vm.sd[i] >= 0.0 {
+                    continue;
                 }
-                let colour = if !coupled {
-                    None
-                } else if frac > 0.0 {
-                    // The newest instant that showed flow here, faded by its age.
-                    instants.iter().find_map(|&(arterial, venous, fade, key)| {
-                        let v_axial = (vel_artery * arterial + vel_vein * venous) / frac;
-                        let blob = value_noise2(ci / BLOB_CELLS, cj / BLOB_CELLS, key);
-                        let power = frac * sensitivity * (0.3 + 1.4 * blob);
-                        (power >= 1.0 && v_axial.abs() >= d.wall_filter_m_per_s).then(|| {
-                            bart(alias(v_axial, d.scale_m_per_s) / d.scale_m_per_s).map(|c| (c as f64 * fade) as u8)
-                        })
-                    })
-                } else if flash_p > 0.0 && value_noise2(ci / 3.0, cj / 3.0, flash_key) < flash_p {
-                    Some(bart(alias(tissue_v, d.scale_m_per_s) / d.scale_m_per_s))
-                } else {
-                    None
-                };
-                if let Some(px) = colour {
-                    for v in cv..cv + cell {
-                        for u in cu..cu + cell {
-                            let i = v * w + u;
-                            out[3 * i..3 * i + 3].copy_from_slice(&px);
-                        }
-                    }
+                let vessel = &phantom.vessels[id - 1];
+                let seg = vm.seg[i] as usize;
+                let rel = vm.rel[i].min(1.0) as f64;
+                let cos = maps.flow_cos.get(id - 1).and_then(|c| c.get(seg)).copied().unwrap_or(0.0) as f64;
+                frac += 0.25;
+                let v = 0.25 * vessel.peak_velocity_at(seg) * (1.0 - rel * rel) * cos;
+                match vessel.kind {
+                    VesselKind::Artery => vel_artery += v,
+                    VesselKind::Vein => vel_vein += v,
                 }
-                cu += cell;
             }
-            cv += cell;
+            let colour = if !coupled {
+                None
+            } else if frac > 0.0 {
+                // The newest instant that showed flow here, faded by its age.
+                instants.iter().find_map(|&(arterial, venous, fade, key)| {
+                    let v_axial = (vel_artery * arterial + vel_vein * venous) / frac;
+                    let blob = value_noise2(ci / BLOB_CELLS, cj / BLOB_CELLS, key);
+                    let power = frac * sensitivity * (0.3 + 1.4 * blob);
+                    (power >= 1.0 && v_axial.abs() >= d.wall_filter_m_per_s).then(|| {
+                        bart(alias(v_axial, d.scale_m_per_s) / d.scale_m_per_s).map(|c| (c as f64 * fade) as u8)
+                    })
+                })
+            } else if flash_p > 0.0 && value_noise2(ci / 3.0, cj / 3.0, flash_key) < flash_p {
+                Some(bart(alias(tissue_v, d.scale_m_per_s) / d.scale_m_per_s))
+            } else {
+                None
+            };
+            if let Some(px) = colour {
+                for v in cv..cv + cell {
+                    for u in cu..cu + cell {
+                        let i = v * w + u;
+                        out[3 * i..3 * i + 3].copy_from_slice(&px);
+                    }
+                }
+            }
+            cu += cell;
         }
+        cv += cell;
     }
 }
 

@@ -7,6 +7,7 @@
 //! ([`super::flow`]) and squeezed by the stress under the probe.
 
 use nalgebra::{Isometry3, Point3, Vector3};
+use rayon::prelude::*;
 
 use super::flow;
 use super::phantom::{Bone, Phantom, Vessel};
@@ -211,13 +212,17 @@ impl PlaneMaps {
                     grid[j * nu + i] = def.shift(col_x(i * gu), (j * gv) as f64 * sy) as f32;
                 }
             }
-            for v in 0..h {
+            // Bilinear: down the rows first (one line of grid values per
+            // row), then across the columns.
+            let mut line = vec![0f32; nu];
+            for (v, row) in self.shift_m.chunks_mut(w).enumerate() {
                 let (j, fv) = (v / gv, (v % gv) as f32 / gv as f32);
-                for u in 0..w {
+                for (i, x) in line.iter_mut().enumerate() {
+                    *x = grid[j * nu + i] * (1.0 - fv) + grid[(j + 1) * nu + i] * fv;
+                }
+                for (u, shift) in row.iter_mut().enumerate() {
                     let (i, fu) = (u / gu, (u % gu) as f32 / gu as f32);
-                    let a = grid[j * nu + i] * (1.0 - fu) + grid[j * nu + i + 1] * fu;
-                    let b = grid[(j + 1) * nu + i] * (1.0 - fu) + grid[(j + 1) * nu + i + 1] * fu;
-                    self.shift_m[v * w + u] = a * (1.0 - fv) + b * fv;
+                    *shift = line[i] * (1.0 - fu) + line[i + 1] * fu;
                 }
             }
         }
@@ -324,16 +329,89 @@ struct Raster<'a> {
     t_probe_phantom: &'a Isometry3<f64>,
 }
 
+/// One vessel segment's share of a plane: its geometry in the probe frame
+/// and the pixel box it can reach.
+struct SegmentBox {
+    /// 1 + the vessel's index, and the segment.
+    id: u8,
+    seg: u16,
+    a: Point3<f64>,
+    ab: Vector3<f64>,
+    l2: f64,
+    /// Lumen radius at each end, and the squeeze (lateral, vertical).
+    ra: f64,
+    rb: f64,
+    inv_lat: f64,
+    inv_vert: f64,
+    wall: f64,
+    ecc: f64,
+    ecc_dir: (f64, f64),
+    /// Pixel box, inclusive.
+    u: (usize, usize),
+    v: (usize, usize),
+    /// How far the segment stays from the sampled surface (0 if it crosses it), m.
+    plane_gap: f64,
+}
+
+/// Rows of a vessel map, as mutable slices of each field.
+struct VesselRows<'m> {
+    first_row: usize,
+    sd: &'m mut [f32],
+    rel: &'m mut [f32],
+    id: &'m mut [u8],
+    seg: &'m mut [u16],
+    wall: &'m mut [f32],
+    facing: &'m mut [u8],
+}
+
+/// Rows per band of the vessel map drawn on one thread.
+const VESSEL_BAND_ROWS: usize = 32;
+
 impl Raster<'_> {
     /// Draw every vessel into `out`; pixel (x, z) samples the tissue at
-    /// elevation `z * shear` (0: the image plane).
+    /// elevation `z * shear` (0: the image plane). The segments' boxes are
+    /// found first, then bands of rows are drawn on rayon's threads: each
+    /// pixel takes the nearest segment in the same order on any thread, so
+    /// the map does not depend on the number of threads.
     fn vessels(&self, shift_m: &[f32], shear: f64, out: &mut VesselMap) {
         let g = self.g;
         let (w, h) = (g.width_px as usize, g.height_px as usize);
         out.reset(w * h);
+        if w == 0 || h == 0 {
+            return;
+        }
+        let boxes = self.segment_boxes(shear);
+        let band = VESSEL_BAND_ROWS * w;
+        let bands: Vec<VesselRows> = out
+            .sd
+            .chunks_mut(band)
+            .zip(out.rel.chunks_mut(band))
+            .zip(out.id.chunks_mut(band))
+            .zip(out.seg.chunks_mut(band))
+            .zip(out.wall.chunks_mut(band))
+            .zip(out.facing.chunks_mut(band))
+            .enumerate()
+            .map(|(b, (((((sd, rel), id), seg), wall), facing))| VesselRows {
+                first_row: b * VESSEL_BAND_ROWS,
+                sd,
+                rel,
+                id,
+                seg,
+                wall,
+                facing,
+            })
+            .collect();
+        bands.into_par_iter().for_each(|mut rows| self.draw_rows(&boxes, shift_m, shear, &mut rows));
+    }
+
+    /// Each segment clipped to the slab the plane samples, with its pixel box.
+    fn segment_boxes(&self, shear: f64) -> Vec<SegmentBox> {
+        let g = self.g;
+        let (w, h) = (g.width_px as usize, g.height_px as usize);
         let [sx, sy] = g.spacing_m;
         let def = self.def;
         let to_px = |x: f64, z: f64| ((x + g.width_m / 2.0) / sx - 0.5, z / sy - 0.5);
+        let mut boxes = Vec::new();
         // At most 254 vessels (checked when the phantom is built), so k + 1 fits a u8.
         for (k, vessel) in self.phantom.vessels.iter().enumerate().take(254) {
             let pts: Vec<Point3<f64>> = vessel.points.iter().map(|p| self.t_probe_phantom * p).collect();
@@ -375,34 +453,71 @@ impl Raster<'_> {
                 let (z_lo, z_hi) = (def.image_depth(mid.x, z_lo) - NEAR, def.image_depth(mid.x, z_hi) + NEAR);
                 let (u0, v0) = to_px(x_lo, z_lo);
                 let (u1, v1) = to_px(x_hi, z_hi);
-                let Some((u0, u1)) = clamp_range(u0, u1, w) else { continue };
-                let Some((v0, v1)) = clamp_range(v0, v1, h) else { continue };
+                let Some(u) = clamp_range(u0, u1, w) else { continue };
+                let Some(v) = clamp_range(v0, v1, h) else { continue };
                 let ab = b - a;
-                let l2 = ab.norm_squared().max(1e-18);
-                for v in v0..=v1 {
-                    let z_img = (v as f64 + 0.5) * sy;
-                    for u in u0..=u1 {
-                        let i = v * w + u;
-                        let x = (u as f64 + 0.5) * sx - g.width_m / 2.0;
-                        let z = z_img - shift_m[i] as f64;
-                        let p = Point3::new(x, z * shear, z);
-                        let t = ((p - a).dot(&ab) / l2).clamp(0.0, 1.0);
-                        let off = p - (a + ab * t);
-                        // The lumen squeezed about its centre: wider, flatter.
-                        let (ox, oz) = (off.x / lat, off.z / vert);
-                        let d = (ox * ox + off.y * off.y + oz * oz).sqrt();
-                        let r = ra + (rb - ra) * t;
-                        let sd = (d - r) as f32;
-                        if sd < out.sd[i] {
-                            out.sd[i] = sd;
-                            out.rel[i] = (d / r) as f32;
-                            out.id[i] = (k + 1) as u8;
-                            out.seg[i] = s.min(u16::MAX as usize) as u16;
-                            let in_plane = (ox * ox + oz * oz).sqrt().max(1e-9);
-                            out.facing[i] = (255.0 * (oz / in_plane).abs()) as u8;
-                            let toward = (ox * ecc_dir.0 + oz * ecc_dir.1) / in_plane;
-                            out.wall[i] = (vessel.wall * (1.0 + ecc * toward)).max(1e-5) as f32;
-                        }
+                boxes.push(SegmentBox {
+                    id: (k + 1) as u8,
+                    seg: s.min(u16::MAX as usize) as u16,
+                    a,
+                    ab,
+                    l2: ab.norm_squared().max(1e-18),
+                    ra,
+                    rb,
+                    inv_lat: 1.0 / lat,
+                    inv_vert: 1.0 / vert,
+                    wall: vessel.wall,
+                    ecc,
+                    ecc_dir,
+                    u,
+                    v,
+                    plane_gap: if ya * yb <= 0.0 { 0.0 } else { ya.abs().min(yb.abs()) },
+                });
+            }
+        }
+        // The segments crossing the plane first: they are nearest for most
+        // pixels, so the others' pixels mostly fail the cheap distance test.
+        boxes.sort_by(|p, q| p.plane_gap.total_cmp(&q.plane_gap));
+        boxes
+    }
+
+    /// Draw the boxes' pixels that fall in `rows`, nearest boundary first.
+    fn draw_rows(&self, boxes: &[SegmentBox], shift_m: &[f32], shear: f64, rows: &mut VesselRows) {
+        let g = self.g;
+        let w = g.width_px as usize;
+        let [sx, sy] = g.spacing_m;
+        let (r0, r1) = (rows.first_row, rows.first_row + rows.sd.len() / w);
+        for b in boxes {
+            let (v0, v1) = (b.v.0.max(r0), (b.v.1 + 1).min(r1));
+            for v in v0..v1 {
+                let z_img = (v as f64 + 0.5) * sy;
+                for u in b.u.0..=b.u.1 {
+                    let i = (v - r0) * w + u;
+                    let x = (u as f64 + 0.5) * sx - g.width_m / 2.0;
+                    let z = z_img - shift_m[v * w + u] as f64;
+                    let p = Point3::new(x, z * shear, z);
+                    let t = ((p - b.a).dot(&b.ab) / b.l2).clamp(0.0, 1.0);
+                    let off = p - (b.a + b.ab * t);
+                    // The lumen squeezed about its centre: wider, flatter.
+                    let (ox, oz) = (off.x * b.inv_lat, off.z * b.inv_vert);
+                    let d2 = ox * ox + off.y * off.y + oz * oz;
+                    let r = b.ra + (b.rb - b.ra) * t;
+                    // Farther than the nearest boundary found so far: no sqrt.
+                    let best = rows.sd[i] as f64 + r;
+                    if best <= 0.0 || d2 >= best * best * (1.0 + 1e-6) {
+                        continue;
+                    }
+                    let d = d2.sqrt();
+                    let sd = (d - r) as f32;
+                    if sd < rows.sd[i] {
+                        rows.sd[i] = sd;
+                        rows.rel[i] = (d / r) as f32;
+                        rows.id[i] = b.id;
+                        rows.seg[i] = b.seg;
+                        let per_in_plane = 1.0 / (ox * ox + oz * oz).sqrt().max(1e-9);
+                        rows.facing[i] = (255.0 * (oz * per_in_plane).abs()) as u8;
+                        let toward = (ox * b.ecc_dir.0 + oz * b.ecc_dir.1) * per_in_plane;
+                        rows.wall[i] = (b.wall * (1.0 + b.ecc * toward)).max(1e-5) as f32;
                     }
                 }
             }

@@ -67,6 +67,49 @@ fn same_seed_gives_identical_frames_and_readings_other_seed_differs() {
     assert_ne!(a.3.force, c.3.force, "and the noise");
 }
 
+/// The frames are rendered in bands on rayon's threads: the bytes must not
+/// depend on how many there are, nor on which stream asks for a grey first
+/// (a colour frame's background is the B-mode frame of its instant, cached).
+#[test]
+fn frames_are_the_same_on_any_number_of_threads_and_in_any_read_order() {
+    #[derive(Clone, Copy, PartialEq)]
+    enum Reads {
+        BmodeFirst,
+        DopplerFirst,
+        DopplerOnly,
+    }
+    let frames = |threads: usize, reads: Reads| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("a thread pool");
+        pool.install(|| {
+            let mut w = pressed(presets::femoral_leg(3), 0.004, 0.0);
+            let (mut bmode, mut colour) = (Vec::new(), Vec::new());
+            for _ in 0..12 {
+                w.step(0.02);
+                let p = w.probe().unwrap();
+                let read_bmode = |p: &mut dyn crate::Probe| {
+                    let b = p.latest_bmode().unwrap();
+                    (b.stamp.seq, fnv(&b.image.data))
+                };
+                if reads == Reads::BmodeFirst {
+                    bmode.push(read_bmode(&mut *p));
+                }
+                let d = p.latest_doppler().unwrap();
+                colour.push((d.stamp.seq, fnv(&d.image.data)));
+                if reads == Reads::DopplerFirst {
+                    bmode.push(read_bmode(&mut *p));
+                }
+            }
+            (bmode, colour)
+        })
+    };
+    let one = frames(1, Reads::BmodeFirst);
+    assert!(one.0.windows(2).any(|b| b[0] != b[1]), "new B-mode frames came");
+    assert_eq!(frames(2, Reads::BmodeFirst), one, "two threads");
+    assert_eq!(frames(3, Reads::BmodeFirst), one, "three threads");
+    assert_eq!(frames(2, Reads::DopplerFirst), one, "colour frames read first");
+    assert_eq!(frames(2, Reads::DopplerOnly).1, one.1, "colour frames alone");
+}
+
 #[test]
 fn a_vessel_appears_where_the_geometry_says() {
     let mut w = pressed(presets::femoral_leg(1), 0.004, 0.0);

@@ -10,6 +10,7 @@ use super::SimError;
 use super::arm::SimArm;
 use super::bmode::Synth;
 use super::contact::{ContactState, contact, coupled_columns};
+use super::doppler::colour_over;
 use super::faults::{self, Active};
 use super::imaging::{FrameState, PlaneMaps, geometry, lumen, pressure_now};
 use super::kinematics::ik;
@@ -38,6 +39,13 @@ enum Slot {
     Due { t_phantom_probe: Isometry3<f64>, state: FrameState },
     Ready { image: Arc<Image>, t_phantom_probe: Isometry3<f64>, state: FrameState },
 }
+
+/// A grey image's plane and instant: the probe over the tissue and the frame state.
+type GreyKey = (Kind, Isometry3<f64>, FrameState);
+
+/// Greys kept: a colour frame's B-mode instant is its latency (80 ms at
+/// seed 002's rig, two B-mode frames) old.
+const GREYS_KEPT: usize = 4;
 
 /// Which stream a frame belongs to (part of its noise seed).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -73,6 +81,9 @@ pub struct SimProbe {
     maps_key: Option<(Isometry3<f64>, FrameState)>,
     synth: Synth,
     buf: Vec<u8>,
+    /// The last greys rendered (B-mode frames, and the background of colour
+    /// frames, which show a B-mode instant), newest last, by plane and instant.
+    greys: std::collections::VecDeque<(GreyKey, Arc<[u8]>)>,
     /// NaN fault on the probe: frames are reported corrupt.
     corrupt: bool,
     /// The longitudinal X-plane frame of the Doppler frame `seq`.
@@ -132,22 +143,41 @@ impl SimProbe {
             self.maps.update(&self.phantom, &ps, t_phantom_probe, state);
             self.maps_key = Some(key);
         }
-        let mut rng = SimRng::new(hash3(seq as i64, kind as i64, 0, self.frame_key));
+        // The cross-section's colour frame shows the B-mode frame of its instant.
+        let plane = if kind == Kind::XplaneLongitudinal { kind } else { Kind::Bmode };
+        let grey = self.grey(plane, t_phantom_probe, state);
         let (w, h) = (ps.width_px, ps.height_px);
         let spacing = self.geometry.spacing_m;
-        let channels = match kind {
-            Kind::Bmode => {
-                self.synth.bmode(&self.maps, &self.phantom, &ps, &mut rng, &mut self.buf);
-                1
-            }
+        let (channels, pixels) = match kind {
+            Kind::Bmode => (1, grey),
             Kind::Doppler | Kind::XplaneLongitudinal => {
                 self.maps.ensure_doppler_vessels(&self.phantom, &ps);
-                self.synth.doppler(&self.maps, &self.phantom, &ps, state, &mut rng, &mut self.buf);
-                3
+                let mut rng = SimRng::new(hash3(seq as i64, kind as i64, 0, self.frame_key));
+                colour_over(&grey, &self.maps, &self.phantom, &ps, state, &mut rng, &mut self.buf);
+                (3, Arc::from(self.buf.as_slice()))
             }
         };
-        Image::new(w, h, channels, spacing, Arc::from(self.buf.as_slice()))
+        Image::new(w, h, channels, spacing, pixels)
             .ok_or(DriverError::NotAvailable { device: "probe", what: "a frame of the configured size" })
+    }
+
+    /// The grey image of `plane` at the instant `state` with the probe at
+    /// `t_phantom_probe`, which `self.maps` must show: from the cache, or
+    /// rendered with electronic noise keyed by the plane and the instant, so
+    /// that the grey is the same whichever frame asks for it first.
+    fn grey(&mut self, plane: Kind, t_phantom_probe: &Isometry3<f64>, state: &FrameState) -> Arc<[u8]> {
+        let key = (plane, *t_phantom_probe, *state);
+        if let Some((_, grey)) = self.greys.iter().find(|(k, _)| *k == key) {
+            return grey.clone();
+        }
+        let mut rng = SimRng::new(hash3(state.t_s.to_bits() as i64, plane as i64, 0, self.frame_key));
+        self.synth.bmode(&self.maps, &self.phantom, &self.spec, &mut rng, &mut self.buf);
+        let grey: Arc<[u8]> = Arc::from(self.buf.as_slice());
+        if self.greys.len() >= GREYS_KEPT {
+            self.greys.pop_front();
+        }
+        self.greys.push_back((key, grey.clone()));
+        grey
     }
 }
 
@@ -199,10 +229,11 @@ pub struct SimWorld {
     load: Wrench,
     wrench_true: Wrench,
     prev_rotation: UnitQuaternion<f64>,
-    /// The probe over the tissue and the frame state of the last steps,
-    /// newest last (at least the previous step: the probe's velocity comes
-    /// from it): a Doppler frame shows the instant its latency ago.
-    recent: std::collections::VecDeque<(f64, Isometry3<f64>, FrameState)>,
+    /// The probe over the tissue at the previous step (its velocity comes from it).
+    previous_pose: Option<Isometry3<f64>>,
+    /// The last B-mode instants (time, probe over the tissue, frame state),
+    /// newest last: a Doppler frame shows the one nearest its latency ago.
+    bmode_instants: std::collections::VecDeque<(f64, Isometry3<f64>, FrameState)>,
     /// How far the probe has slid in contact, m (the gel thins).
     travel_in_contact_m: f64,
     motion: Motion,
@@ -316,6 +347,7 @@ impl SimWorld {
             maps_key: None,
             synth: Synth::new(speckle_key),
             buf: Vec::new(),
+            greys: std::collections::VecDeque::new(),
             corrupt: false,
             xplane_cache: None,
         };
@@ -341,7 +373,8 @@ impl SimWorld {
             load: Wrench::default(),
             wrench_true: Wrench::default(),
             prev_rotation,
-            recent: std::collections::VecDeque::new(),
+            previous_pose: None,
+            bmode_instants: std::collections::VecDeque::new(),
             travel_in_contact_m: 0.0,
             motion: Motion::new(&spec_motion, spec_seed),
             active: Active::default(),
@@ -474,8 +507,8 @@ impl SimWorld {
 
         // The probe over the tissue: velocity (for Doppler flash) and travel in
         // contact (the gel thins).
-        let velocity_probe = match (self.recent.back(), dt > 0.0) {
-            (Some((_, prev, _)), true) => {
+        let velocity_probe = match (self.previous_pose, dt > 0.0) {
+            (Some(prev), true) => {
                 let v = (t_phantom_probe.translation.vector - prev.translation.vector) / dt;
                 if self.contact.penetration_m > 0.0 {
                     self.travel_in_contact_m += v.norm() * dt;
@@ -495,16 +528,27 @@ impl SimWorld {
         let ps = self.spec.probe;
         let bmode_due = t + 1e-9 >= self.probe.next_bmode as f64 / ps.bmode_rate_hz;
         let doppler_due = ps.doppler_rate_hz > 0.0 && t + 1e-9 >= self.probe.next_doppler as f64 / ps.doppler_rate_hz;
-        // A colour frame shows the instant `doppler.latency_s` ago (seed 002
-        // grabbed the colour from the scanner's screen): keep that long of
-        // history.
+        self.previous_pose = Some(t_phantom_probe);
+        // A colour frame shows the B-mode instant nearest to
+        // `doppler.latency_s` ago (seed 002 grabbed the colour from the
+        // scanner's screen), with the colour measured at that instant: a
+        // scanner in colour mode interleaves colour and B-mode lines, and the
+        // grey of a colour frame is a B-mode frame (so the simulator renders
+        // it once for both, [`SimProbe::grey`]).
         let latency = ps.doppler.latency_s.max(0.0);
-        self.recent.push_back((t, t_phantom_probe, state));
-        while self.recent.len() > 1 && self.recent.front().is_some_and(|(t0, _, _)| *t0 < t - latency - 1e-9) {
-            self.recent.pop_front();
+        if bmode_due {
+            self.bmode_instants.push_back((t, t_phantom_probe, state));
+            let keep_s = latency + 2.0 / ps.bmode_rate_hz;
+            while self.bmode_instants.front().is_some_and(|(t0, _, _)| *t0 < t - keep_s - 1e-9) {
+                self.bmode_instants.pop_front();
+            }
         }
-        let (doppler_pose, doppler_state) =
-            self.recent.front().map_or((t_phantom_probe, state), |&(_, pose, state)| (pose, state));
+        let shown = t - latency;
+        let (doppler_pose, doppler_state) = self
+            .bmode_instants
+            .iter()
+            .min_by(|a, b| (a.0 - shown).abs().total_cmp(&(b.0 - shown).abs()))
+            .map_or((t_phantom_probe, state), |&(_, pose, state)| (pose, state));
         let produce = !self.active.drop_frames && !self.active.silent(Device::Probe);
         if bmode_due {
             self.probe.next_bmode += 1;
