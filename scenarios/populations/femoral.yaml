@@ -18,10 +18,11 @@ description: adult superficial femoral arteries, 20 cm scans from the groin down
 
 factors:
   preset: { choice: [femoral_leg_1, femoral_leg_2, femoral_leg_3, femoral_leg_4, femoral_leg_5, femoral_leg_6, femoral_leg_7] }
-  # the tracker of each run (a procedure param; --set tracker=... on the
-  # command line overrides it for the whole campaign): mostly the shipped
-  # procedure's fused tracker, a quarter the paper's Doppler method
-  tracker: { choice: { fused: 3, doppler: 1 } }
+  # No tracker here: a population describes patients, and every run uses
+  # the procedure's own method (the shipped fused tracker). A campaign of
+  # the paper's method is `--set tracker=doppler` (or template); a factor
+  # `tracker: { choice: { fused: 3, doppler: 1 } }` would mix methods and
+  # the summary then gives each one's rate.
   # the artery: depth below the skin at the groin, and how much deeper it
   # is 22 cm down the leg (seed 002's volunteers: 15-30 mm, diving 0-7 mm)
   artery_depth: { uniform: [10 mm, 36 mm] }

@@ -298,6 +298,11 @@ fn run(a: &CampaignArgs) -> Result<u8, String> {
     let mut queue = todo.into_iter();
     let mut running: Vec<Running> = Vec::new();
     let mut forwarded = false;
+    // Each run renders its frames on rayon's threads: share the cores among
+    // the jobs instead of each run spinning up one thread per core (unless
+    // the user chose with RAYON_NUM_THREADS).
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let render_threads = std::env::var_os("RAYON_NUM_THREADS").is_none().then(|| (cores / a.jobs).max(1));
     loop {
         let interrupted = INTERRUPTED.load(Ordering::Relaxed);
         while !interrupted && running.len() < a.jobs {
@@ -327,7 +332,7 @@ fn run(a: &CampaignArgs) -> Result<u8, String> {
             for s in &a.set {
                 args.extend(["--set".into(), s.clone()]);
             }
-            running.push(Running::start(&exe, &args, p, run_key, &a.out));
+            running.push(Running::start(&exe, &args, render_threads, p, run_key, &a.out));
         }
         if interrupted && !forwarded {
             forwarded = true;
@@ -408,10 +413,20 @@ struct Running<'a> {
 }
 
 impl<'a> Running<'a> {
-    fn start(exe: &Path, args: &[String], patient: &'a Patient, run_key: String, out: &Path) -> Running<'a> {
+    fn start(
+        exe: &Path,
+        args: &[String],
+        render_threads: Option<usize>,
+        patient: &'a Patient,
+        run_key: String,
+        out: &Path,
+    ) -> Running<'a> {
         let log = out.join(format!("runs/{:05}.log", patient.index));
         let mut cmd = Command::new(exe);
         cmd.args(args).stdin(Stdio::null()).stdout(Stdio::null());
+        if let Some(n) = render_threads {
+            cmd.env("RAYON_NUM_THREADS", n.to_string());
+        }
         match std::fs::File::create(&log) {
             Ok(f) => cmd.stderr(f),
             Err(_) => cmd.stderr(Stdio::null()),
