@@ -6,7 +6,7 @@
 //! These skills never command the arm: they publish probe-frame velocities
 //! on the blackboard, and measure their progress on the encoder pose.
 
-use nalgebra::{Isometry3, Vector3};
+use nalgebra::{Isometry3, Matrix3, Rotation3, UnitQuaternion, Vector3};
 use sonotree_engine::blackboard::Slot;
 use sonotree_engine::skill::{Manifest, ParamSpec, Registry};
 use sonotree_engine::units::{Dim, Quantity};
@@ -77,23 +77,42 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
                 .default("10 s")
                 .range("0.1 s", "120 s"),
         )
+        .param(
+            ParamSpec::quantity(
+                "look",
+                Dim::TIME,
+                "Watch the still vessel this long before a move, to check the calibrated sign (0 s: seed 002's centring, no check)",
+            )
+            .default("400 ms")
+            .range("0 s", "2 s"),
+        )
         .reads(VESSEL_CENTER, ValueType::ImagePoint, "Tracked vessel centre")
         .reads(T_PROBE_IMAGE, ValueType::Pose, "Image frame in the probe frame (calibrate_probe)")
         .reads_optional(CORRECTIVE_MOVES, ValueType::Quantity(Dim::NONE), "Corrective moves so far")
         .writes(CORRECTIVE_MOVES, ValueType::Quantity(Dim::NONE), "Corrective moves so far, plus this one")
         .writes(LATERAL_VELOCITY, speed, "Set-point for the compliant controller")
+        .writes(T_PROBE_IMAGE, ValueType::Pose, "The calibration with its image-x sign flipped, when the moves contradict it")
         .needs("probe")
+        .needs("arm")
         .moves_in_contact(),
         |p, ports| {
             Ok(Box::new(CenterVessel {
                 until_px: p.si("until")?,
                 speed_mps: p.si("speed")?,
                 max_time_s: p.si("max_time")?,
+                look_s: p.si("look")?,
                 center: ports.slot(VESSEL_CENTER)?,
                 calib: ports.slot(T_PROBE_IMAGE)?,
                 moves: ports.slot(CORRECTIVE_MOVES)?,
                 lateral: ports.slot(LATERAL_VELOCITY)?,
                 started_s: 0.0,
+                phase: Phase::Look { since_s: 0.0 },
+                origin: None,
+                last_seen: None,
+                still: Vec::new(),
+                moving: Vec::new(),
+                before: Vec::new(),
+                sign: SignCheck::default(),
             }))
         },
     )?;
@@ -220,51 +239,325 @@ impl Skill<Rig> for Advance {
 /// offset is below `until` = e_thr,ad; with `until` = e_thr it behaves as
 /// the paper's study (stop as soon as below the threshold), with a smaller
 /// `until` it is the hysteresis the paper proposes as future work.
+///
+/// The move's direction rests on the sign of image x that `calibrate_probe`
+/// read from one small test move; a patient drifting as fast as that move
+/// (2-3 mm of drift, periods down to 5 s: campaign patients 8, 33, 155) can
+/// reverse it, and every corrective move then pushes the artery out of the
+/// image. So with `look` > 0 the moves check the sign on their own starts
+/// and stops: the vessel's image velocity while the probe is still
+/// laterally (the drift alone) and while it moves (the drift plus the move)
+/// differ by the move's own image velocity, -v/spacing when image x runs
+/// along +probe x, +v/spacing otherwise. The drift's velocity changes
+/// little within the second around a start or stop, the probe's steps, so
+/// drift alone cannot fake it. Until the evidence (a log-likelihood ratio
+/// over every start and stop since the calibration) has settled, a move
+/// goes in short pulses with a look between them, so that a wrong sign is
+/// caught within a pulse or two rather than after the artery has left the
+/// image; when the evidence contradicts the calibration clearly, the sign
+/// is flipped, with a log line. `look: 0 s` is the paper's centring as
+/// published (no check, one continuous move).
 struct CenterVessel {
     until_px: f64,
     speed_mps: f64,
     max_time_s: f64,
+    look_s: f64,
     center: Slot,
     calib: Slot,
     moves: Slot,
     lateral: Slot,
     started_s: f64,
+    phase: Phase,
+    /// Probe position and transverse axis (base frame) at the start.
+    origin: Option<(Vector3<f64>, Vector3<f64>)>,
+    /// The last tracked centre seen, to take each new fix once.
+    last_seen: Option<[f64; 2]>,
+    /// New fixes (t, column) while still, and (t, column, probe x m) while
+    /// moving at speed; `before` is the last pulse, judged again on its stop.
+    still: Vec<(f64, f64)>,
+    moving: Vec<(f64, f64, f64)>,
+    before: Vec<(f64, f64, f64)>,
+    sign: SignCheck,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Phase {
+    /// Still laterally since `since_s`, watching the drift.
+    Look { since_s: f64 },
+    /// Moving since `since_s`; `pulse` ends the move once its start is judged.
+    Move { since_s: f64, pulse: bool },
 }
 
 /// Lateral speed per metre of offset, 1/s (a proportional approach that
 /// slows down as the vessel nears the centre).
 const CENTERING_GAIN: f64 = 1.5;
 
+/// Fixes this soon after the probe starts or stops are left out of its
+/// velocity: the compliant controller is still changing speed, s.
+pub(crate) const SPIN_UP_S: f64 = 0.15;
+/// A pulse's moving window is judged once it spans this long, s.
+pub(crate) const MOVING_WINDOW_S: f64 = 0.4;
+/// Fewest fixes in each window (a tracker that updates once a heartbeat,
+/// the paper's Doppler, gives too few and is not judged).
+pub(crate) const MIN_FIXES: usize = 5;
+/// Lateral acceleration of a patient's drift that the evidence allows for
+/// between the two windows, one standard deviation, m/s^2 (the population's
+/// 3 mm drift, with sinusoids down to 5.4 s, has 2.3 mm/s^2).
+const DRIFT_ACCEL: f64 = 2.5e-3;
+/// Evidence of one start or stop is capped at this log-likelihood ratio, so
+/// that one glitch (a tracker jump) cannot flip the sign alone: a flip
+/// takes at least two starts or stops that agree.
+const KINK_LLR_CAP: f64 = 5.0;
+/// Evidence against the calibration that flips its sign (about 1000 : 1).
+pub(crate) const FLIP_LLR: f64 = 7.0;
+/// Evidence for the sign in use beyond which moves are no longer pulsed.
+const SETTLED_LLR: f64 = 20.0;
+
+/// The accumulated evidence about the sign of image x.
+#[derive(Debug, Default, Clone, Copy)]
+struct SignCheck {
+    /// Log-likelihood ratio of "image x along +probe x" against "-probe x".
+    llr: f64,
+    /// The calibration the evidence was gathered under: a new one
+    /// (calibrate_probe ran again) starts afresh.
+    calib: Option<Isometry3<f64>>,
+    /// Starts and stops judged.
+    judged: u32,
+}
+
+/// Least-squares slope of y over x and its standard error; None with fewer
+/// than MIN_FIXES points or no spread.
+fn slope(points: impl Iterator<Item = (f64, f64)> + Clone) -> Option<(f64, f64)> {
+    let n = points.clone().count();
+    if n < MIN_FIXES {
+        return None;
+    }
+    let (mx, my) = points.clone().fold((0.0, 0.0), |(a, b), (x, y)| (a + x, b + y));
+    let (mx, my) = (mx / n as f64, my / n as f64);
+    let sxx: f64 = points.clone().map(|(x, _)| (x - mx).powi(2)).sum();
+    if sxx <= 1e-12 {
+        return None;
+    }
+    let b = points.clone().map(|(x, y)| (x - mx) * (y - my)).sum::<f64>() / sxx;
+    let rss: f64 = points.map(|(x, y)| (y - my - b * (x - mx)).powi(2)).sum();
+    let se = (rss / (n as f64 - 2.0) / sxx).sqrt();
+    Some((b, se))
+}
+
+fn mean(v: impl Iterator<Item = f64>) -> f64 {
+    let (sum, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
+    sum / n.max(1) as f64
+}
+
+/// A start or stop of a lateral move, as evidence about the sign of image x.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Kink {
+    /// Log-likelihood ratio of "image x along +probe x" against "-probe x".
+    pub llr: f64,
+    /// The vessel's image velocity while moving and while still, px/s.
+    pub moving_px_s: f64,
+    pub still_px_s: f64,
+    /// The move's own image velocity if image x ran along +probe x, px/s.
+    pub expected_px_s: f64,
+}
+
+/// The evidence of a still window (t, column) and a moving one (t, column,
+/// probe position along its x, m) on either side of a start or stop: the
+/// image velocity steps by -v/spacing under "+probe x", +v/spacing under
+/// "-probe x", give or take the fits' errors and what the drift's
+/// acceleration can change between the windows. None when either window
+/// has too few fixes or the probe hardly moved.
+pub(crate) fn kink(still: &[(f64, f64)], moving: &[(f64, f64, f64)], spacing_m: f64) -> Option<Kink> {
+    let (b, se_b) = slope(still.iter().copied())?;
+    let (w, se_w) = slope(moving.iter().map(|m| (m.0, m.1)))?;
+    let (v, _) = slope(moving.iter().map(|m| (m.0, m.2)))?;
+    let expected = -v / spacing_m.max(1e-9);
+    if expected.abs() < 10.0 {
+        return None;
+    }
+    let gap = mean(moving.iter().map(|m| m.0)) - mean(still.iter().map(|s| s.0));
+    let drift_px = DRIFT_ACCEL * gap.abs() / spacing_m.max(1e-9);
+    // z is +1 under "+probe x", -1 under "-probe x", each give or take s.
+    let z = (w - b) / expected;
+    let s = (se_b * se_b + se_w * se_w + drift_px * drift_px).sqrt() / expected.abs();
+    let llr = (2.0 * z / (s * s).max(1e-9)).clamp(-KINK_LLR_CAP, KINK_LLR_CAP);
+    Some(Kink { llr, moving_px_s: w, still_px_s: b, expected_px_s: expected })
+}
+
+/// The image x axis's direction along probe x: +1 or -1.
+fn image_x_sign(t: &Isometry3<f64>) -> f64 {
+    if (t.rotation * Vector3::x()).x >= 0.0 { 1.0 } else { -1.0 }
+}
+
+/// The same image frame with its x axis reversed: the image's top-left
+/// corner moves to what was its top-right (the image spans `width_m`).
+fn flipped(t: &Isometry3<f64>, width_m: f64) -> Isometry3<f64> {
+    let x = t.rotation * Vector3::x();
+    let y = t.rotation * Vector3::y();
+    let nx = -x;
+    let r = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[nx, y, nx.cross(&y)]));
+    let origin = t.translation.vector + x * width_m;
+    Isometry3::from_parts(origin.into(), UnitQuaternion::from_rotation_matrix(&r))
+}
+
+impl CenterVessel {
+    /// The probe's position along its transverse axis since the start, m.
+    fn probe_x(&self, cx: &mut Context<Rig>) -> Option<f64> {
+        let (p0, axis) = self.origin?;
+        let p = cx.world.drivers.arm()?.t_base_probe().ok()?;
+        Some((p.translation.vector - p0).dot(&axis))
+    }
+
+    fn checking(&self) -> bool {
+        self.look_s > 0.0 && self.origin.is_some() && self.sign.llr.abs() < SETTLED_LLR
+    }
+
+    /// Record a new fix of the tracker (once per fix), outside the spin-up
+    /// after a start or stop.
+    fn sample(&mut self, cx: &mut Context<Rig>) {
+        let Some(Value::ImagePoint(c)) = cx.bb.get(self.center).cloned() else { return };
+        if self.last_seen == Some(c) {
+            return;
+        }
+        self.last_seen = Some(c);
+        match self.phase {
+            Phase::Look { since_s } if cx.now >= since_s + SPIN_UP_S || self.before.is_empty() => {
+                self.still.push((cx.now, c[0]))
+            }
+            Phase::Move { since_s, .. } if cx.now >= since_s + SPIN_UP_S => {
+                if let Some(x) = self.probe_x(cx) {
+                    self.moving.push((cx.now, c[0], x));
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// One start or stop as evidence: the step of the image velocity
+    /// between a still and a moving window against the probe's step.
+    fn judge(&mut self, cx: &mut Context<Rig>, moving: &[(f64, f64, f64)], what: &str) {
+        let Some(spacing) = cx.world.drivers.probe().map(|p| p.geometry().spacing_m[0]) else { return };
+        let Some(Kink { llr, moving_px_s: w, still_px_s: b, expected_px_s: expected }) =
+            kink(&self.still, moving, spacing)
+        else {
+            return;
+        };
+        self.sign.llr = (self.sign.llr + llr).clamp(-2.0 * SETTLED_LLR, 2.0 * SETTLED_LLR);
+        self.sign.judged += 1;
+        let Some(Value::Pose(t)) = cx.bb.get(self.calib).cloned() else { return };
+        let current = image_x_sign(&t);
+        if current * self.sign.llr >= -FLIP_LLR {
+            return;
+        }
+        let Some(width_m) = cx.world.drivers.probe().map(|p| p.geometry().width_m) else { return };
+        let repaired = flipped(&t, width_m);
+        let _ = cx.bb.set(self.calib, Value::Pose(repaired));
+        self.sign.calib = Some(repaired);
+        let along = |s: f64| if s > 0.0 { "+" } else { "-" };
+        cx.log(format!(
+            "center_vessel: at a move's {what} the vessel went {w:.0} px/s moving and {b:.0} px/s still, \
+             where image x along {}probe x predicts a difference of {:.0}: over {} starts and stops the \
+             evidence (log-odds {:.1}) contradicts the calibration; image x along {}probe x now",
+            along(current),
+            current * expected,
+            self.sign.judged,
+            self.sign.llr.abs(),
+            along(-current)
+        ));
+    }
+
+    fn stop(&mut self, cx: &mut Context<Rig>, status: Status) -> Status {
+        publish(cx, self.lateral, 0.0);
+        status
+    }
+}
+
 impl Skill<Rig> for CenterVessel {
     fn start(&mut self, cx: &mut Context<Rig>) -> Status {
         self.started_s = cx.now;
         let n = cx.bb.get(self.moves).and_then(Value::as_quantity).map(|q| q.si).unwrap_or(0.0);
         let _ = cx.bb.set(self.moves, Value::Quantity(Quantity::plain(n + 1.0)));
+        // A new calibration starts the evidence afresh.
+        let calib = match cx.bb.get(self.calib) {
+            Some(Value::Pose(t)) => Some(*t),
+            _ => None,
+        };
+        if calib != self.sign.calib {
+            self.sign = SignCheck { calib, ..SignCheck::default() };
+        }
+        self.origin = cx
+            .world
+            .drivers
+            .arm()
+            .and_then(|a| a.t_base_probe().ok())
+            .map(|p| (p.translation.vector, p.rotation * Vector3::x()));
+        self.still.clear();
+        self.moving.clear();
+        self.before.clear();
+        self.last_seen = None;
+        self.phase = match self.checking() {
+            true => Phase::Look { since_s: cx.now },
+            false => Phase::Move { since_s: cx.now, pulse: false },
+        };
         self.tick(cx)
     }
 
     fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
         let Some(e_px) = offset_px(cx, self.center) else {
             cx.log("center_vessel: no tracked vessel centre or no probe");
-            publish(cx, self.lateral, 0.0);
-            return Status::Failure;
+            return self.stop(cx, Status::Failure);
         };
+        if self.look_s > 0.0 {
+            self.sample(cx);
+        }
         if e_px.abs() <= self.until_px {
-            publish(cx, self.lateral, 0.0);
-            return Status::Success;
+            return self.stop(cx, Status::Success);
         }
         if cx.now - self.started_s > self.max_time_s {
             cx.log(format!("center_vessel: still {e_px:.0} px off centre after {:.1} s", self.max_time_s));
-            publish(cx, self.lateral, 0.0);
-            return Status::Failure;
+            return self.stop(cx, Status::Failure);
+        }
+        if !matches!(cx.bb.get(self.calib), Some(Value::Pose(_))) {
+            cx.log("center_vessel: the probe is not calibrated (run calibrate_probe first)");
+            return self.stop(cx, Status::Failure);
+        }
+        let Some(spacing) = cx.world.drivers.probe().map(|p| p.geometry().spacing_m[0]) else {
+            return self.stop(cx, Status::Failure);
+        };
+        match self.phase {
+            Phase::Look { since_s } => {
+                if cx.now - since_s < self.look_s {
+                    return self.stop(cx, Status::Running);
+                }
+                // The last pulse's stop, then this pulse's start (below).
+                let before = std::mem::take(&mut self.before);
+                if !before.is_empty() {
+                    self.judge(cx, &before, "stop");
+                }
+                self.moving.clear();
+                // A tracker too sparse to give a velocity (one fix a
+                // heartbeat) is not checked: the move goes in one.
+                let pulse = self.checking() && self.still.len() >= MIN_FIXES;
+                self.phase = Phase::Move { since_s: cx.now, pulse };
+            }
+            Phase::Move { since_s, pulse: true } => {
+                let span = self.moving.last().map_or(0.0, |l| l.0) - self.moving.first().map_or(0.0, |f| f.0);
+                if span >= MOVING_WINDOW_S || cx.now - since_s > SPIN_UP_S + 3.0 * MOVING_WINDOW_S {
+                    let moving = std::mem::take(&mut self.moving);
+                    self.judge(cx, &moving, "start");
+                    self.still.clear();
+                    if self.checking() {
+                        self.before = moving;
+                        self.phase = Phase::Look { since_s: cx.now };
+                        return self.stop(cx, Status::Running);
+                    }
+                    self.phase = Phase::Move { since_s, pulse: false };
+                }
+            }
+            Phase::Move { pulse: false, .. } => {}
         }
         let Some(Value::Pose(t_probe_image)) = cx.bb.get(self.calib).cloned() else {
-            cx.log("center_vessel: the probe is not calibrated (run calibrate_probe first)");
-            publish(cx, self.lateral, 0.0);
-            return Status::Failure;
-        };
-        let Some(spacing) = cx.world.drivers.probe().map(|p| p.geometry().spacing_m[0]) else {
-            return Status::Failure;
+            return self.stop(cx, Status::Failure);
         };
         // The vessel sits at +e along the image x axis; move the probe there.
         let toward = t_probe_image.rotation * Vector3::x() * (e_px * spacing);
@@ -274,7 +567,7 @@ impl Skill<Rig> for CenterVessel {
     }
 
     fn halt(&mut self, cx: &mut Context<Rig>) {
-        publish(cx, self.lateral, 0.0);
+        self.stop(cx, Status::Failure);
     }
 }
 
