@@ -10,6 +10,17 @@
 //! moves in the image. For the 2D probe of this rig the transverse axis is
 //! the probe's x (the array); the paper's 3D probe uses p_y for the same
 //! test (R_1 / R_2 of the paper).
+//!
+//! A patient drifting about as fast as the test move (2-3 mm of drift with
+//! periods down to 5 s) can shift the vessel more than the move does, both
+//! ways within one out-and-back, and the displacement then reads the wrong
+//! sign or none (campaign B patients 8, 33, 140, 155). So each start and stop
+//! of the test moves is also read as `center_vessel` reads its own (see
+//! [`crate::navigation::kink`]): the step of the vessel's image velocity
+//! against the probe's, which drift does not fake. When a tracker gives a
+//! fix every frame and those steps agree clearly, they decide the sign; a
+//! tracker too sparse for a velocity (the paper's Doppler, once a
+//! heartbeat) gets the paper's displacement test unchanged.
 
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use sonotree_engine::blackboard::Slot;
@@ -20,7 +31,7 @@ use sonotree_engine::{Context, Skill, Status};
 
 use crate::Rig;
 use crate::contact::LATERAL_VELOCITY;
-use crate::navigation::{T_PROBE_IMAGE, VESSEL_CENTER};
+use crate::navigation::{FLIP_LLR, MOVING_WINDOW_S, SPIN_UP_S, T_PROBE_IMAGE, VESSEL_CENTER, kink};
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
     r.register(
@@ -69,6 +80,13 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
                 sum_du: 0.0,
                 x0: Vector3::zeros(),
                 axis: Vector3::x(),
+                since_s: 0.0,
+                last_seen: None,
+                still: Vec::new(),
+                leg: Vec::new(),
+                leg_judged: false,
+                llr: 0.0,
+                kinks: 0,
             }))
         },
     )
@@ -112,6 +130,20 @@ struct Calibrate {
     /// Probe position at the start and the transverse axis (base frame).
     x0: Vector3<f64>,
     axis: Vector3<f64>,
+    /// When the current settle or move began, s.
+    since_s: f64,
+    /// The last tracked centre seen, to take each new fix once.
+    last_seen: Option<[f64; 2]>,
+    /// New fixes (t, column) of the current settle, and (t, column, probe x
+    /// m) of the current or last leg, past the controller's spin-up.
+    still: Vec<(f64, f64)>,
+    leg: Vec<(f64, f64, f64)>,
+    /// The current leg's start has been read.
+    leg_judged: bool,
+    /// Log-likelihood ratio of "image x along +probe x" from the starts and
+    /// stops read so far, and how many.
+    llr: f64,
+    kinks: u32,
 }
 
 /// Smallest image shift that decides the sign, px.
@@ -132,6 +164,44 @@ impl Calibrate {
         }
     }
 
+    /// Record a new fix of the tracker, outside the spin-up after a start
+    /// or stop (the first settle follows no move and is taken whole).
+    fn sample(&mut self, cx: &mut Context<Rig>) {
+        let Some(Value::ImagePoint(c)) = cx.bb.get(self.center).cloned() else { return };
+        if self.last_seen == Some(c) {
+            return;
+        }
+        self.last_seen = Some(c);
+        let first = self.tests == 0 && matches!(self.phase, Phase::Settle { next: Next::Out, .. });
+        if cx.now < self.since_s + SPIN_UP_S && !first {
+            return;
+        }
+        match self.phase {
+            Phase::Settle { .. } => self.still.push((cx.now, c[0])),
+            Phase::Move { .. } => {
+                let Some(Ok(p)) = cx.world.drivers.arm().map(|a| a.t_base_probe()) else { return };
+                self.leg.push((cx.now, c[0], (p.translation.vector - self.x0).dot(&self.axis)));
+            }
+        }
+    }
+
+    /// Read one start (the leg's first window) or stop (its last).
+    fn read_kink(&mut self, cx: &mut Context<Rig>, start: bool) {
+        let Some(spacing) = cx.world.drivers.probe().map(|p| p.geometry().spacing_m[0]) else { return };
+        let (Some(first), Some(last)) = (self.leg.first(), self.leg.last()) else { return };
+        let (t0, t1) = (first.0, last.0);
+        let window: Vec<_> = self
+            .leg
+            .iter()
+            .copied()
+            .filter(|m| if start { m.0 <= t0 + MOVING_WINDOW_S } else { m.0 >= t1 - MOVING_WINDOW_S })
+            .collect();
+        if let Some(k) = kink(&self.still, &window, spacing) {
+            self.llr += k.llr;
+            self.kinks += 1;
+        }
+    }
+
     fn fail(&mut self, cx: &mut Context<Rig>, why: &str) -> Status {
         self.set_speed(cx, 0.0);
         cx.log(format!("calibrate_probe: {why}"));
@@ -141,12 +211,30 @@ impl Calibrate {
     /// Eq. 3-6 for a 2D image: the image x axis is +-probe x (the sign from
     /// the test move), image y is the probe's beam (z), and the origin is the
     /// top-left pixel corner, half the image width off the probe centre.
-    fn result(&self, cx: &mut Context<Rig>) -> Option<Isometry3<f64>> {
+    /// The sign read from the starts and stops (`sign` +1: image x along
+    /// +probe x), whatever the displacement test says.
+    fn conclude(&mut self, cx: &mut Context<Rig>, sign: f64, out: f64, back: f64) -> Status {
+        self.set_speed(cx, 0.0);
+        let Some(t) = self.result(cx, sign) else { return self.fail(cx, "no probe geometry") };
+        let _ = cx.bb.set(self.out, Value::Pose(t));
+        let disagrees =
+            if (self.du < 0.0) != (sign > 0.0) { " (the patient's motion outweighed the move)" } else { "" };
+        cx.log(format!(
+            "calibrate_probe: image x along {}probe x, from the vessel's velocity at {} starts and stops of \
+             the test moves (log-odds {:.1}); the displacement read {:.1} px ({out:.1} px out, {back:.1} px back){disagrees}",
+            if sign > 0.0 { "+" } else { "-" },
+            self.kinks,
+            self.llr.abs(),
+            self.du,
+        ));
+        Status::Success
+    }
+
+    /// `sign` is +1 for image x along +probe x. Moving the probe by +x
+    /// (probe) moves a fixed vessel by -x in the probe frame: with the image
+    /// x along +probe x the vessel's column decreases.
+    fn result(&self, cx: &mut Context<Rig>, sign: f64) -> Option<Isometry3<f64>> {
         let g = cx.world.drivers.probe()?.geometry();
-        // Moving the probe by +x (probe) moves a fixed vessel by -x in the
-        // probe frame: with the image x along +probe x the vessel's column
-        // decreases.
-        let sign = if self.du < 0.0 { 1.0 } else { -1.0 };
         let x = Vector3::x() * sign;
         let y = Vector3::z();
         let z = x.cross(&y);
@@ -168,16 +256,27 @@ impl Skill<Rig> for Calibrate {
         }
         self.phase = Phase::Settle { until_s: cx.now + self.settle_s, next: Next::Out };
         (self.tests, self.sum_du) = (0, 0.0);
+        (self.since_s, self.last_seen, self.leg_judged, self.llr, self.kinks) = (cx.now, None, false, 0.0, 0);
+        self.still.clear();
+        self.leg.clear();
         self.tick(cx)
     }
 
     fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        self.sample(cx);
         match self.phase {
             Phase::Settle { until_s, next } => {
                 if cx.now < until_s {
                     return Status::Running;
                 }
                 let Some(u) = self.vessel_u(cx) else { return self.fail(cx, "no tracked vessel to calibrate on") };
+                // The last leg's stop; the settle's fixes then serve the
+                // next leg's start.
+                if !self.leg.is_empty() {
+                    self.read_kink(cx, false);
+                }
+                (self.leg_judged, self.since_s) = (false, cx.now);
+                self.leg.clear();
                 match next {
                     Next::Out => {
                         self.u0 = u;
@@ -196,6 +295,9 @@ impl Skill<Rig> for Calibrate {
                         self.sum_du += (out - back) / 2.0;
                         self.tests += 1;
                         self.du = self.sum_du / self.tests as f64;
+                        if self.llr.abs() >= FLIP_LLR {
+                            return self.conclude(cx, self.llr.signum(), out, back);
+                        }
                         // A drift that changes speed within the test is not
                         // cancelled: a shift well below the move's own
                         // (the move over the pixel spacing) repeats the test
@@ -225,7 +327,8 @@ impl Skill<Rig> for Calibrate {
                             );
                         }
                         self.set_speed(cx, 0.0);
-                        let Some(t) = self.result(cx) else { return self.fail(cx, "no probe geometry") };
+                        let sign = if self.du < 0.0 { 1.0 } else { -1.0 };
+                        let Some(t) = self.result(cx, sign) else { return self.fail(cx, "no probe geometry") };
                         let _ = cx.bb.set(self.out, Value::Pose(t));
                         cx.log(format!(
                             "calibrate_probe: vessel moved {:.1} px; image x along {}probe x",
@@ -244,10 +347,17 @@ impl Skill<Rig> for Calibrate {
                     Err(e) => return self.fail(cx, &format!("cannot read the arm pose: {e}")),
                 };
                 let left = (target_m - at) * dir;
+                let span = self.leg.last().map_or(0.0, |l| l.0) - self.leg.first().map_or(0.0, |f| f.0);
+                if !self.leg_judged && (span >= MOVING_WINDOW_S || left <= 1e-5) {
+                    self.read_kink(cx, true);
+                    self.leg_judged = true;
+                }
                 if left <= 1e-5 {
                     self.set_speed(cx, 0.0);
                     let next = if dir > 0.0 { Next::Measure } else { Next::Done };
                     self.phase = Phase::Settle { until_s: cx.now + self.settle_s, next };
+                    self.since_s = cx.now;
+                    self.still.clear();
                     return Status::Running;
                 }
                 let v = self.speed_mps.min(left / cx.period.max(1e-6)) * dir;
