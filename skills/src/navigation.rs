@@ -308,6 +308,8 @@ const DRIFT_ACCEL: f64 = 2.5e-3;
 /// that one glitch (a tracker jump) cannot flip the sign alone: a flip
 /// takes at least two starts or stops that agree.
 const KINK_LLR_CAP: f64 = 5.0;
+/// Sparse looks in a row after which a tracker is taken as too sparse to check.
+const SPARSE_LOOKS: u32 = 2;
 /// Evidence against the calibration that flips its sign (about 1000 : 1).
 pub(crate) const FLIP_LLR: f64 = 7.0;
 /// Evidence for the sign in use beyond which moves are no longer pulsed.
@@ -323,6 +325,10 @@ struct SignCheck {
     calib: Option<Isometry3<f64>>,
     /// Starts and stops judged.
     judged: u32,
+    /// Looks in a row that saw too few fixes to judge: after
+    /// SPARSE_LOOKS of them (a tracker that updates once a heartbeat, the
+    /// paper's Doppler) moves go without a look.
+    sparse_looks: u32,
 }
 
 /// Least-squares slope of y over x and its standard error; None with fewer
@@ -409,7 +415,10 @@ impl CenterVessel {
     }
 
     fn checking(&self) -> bool {
-        self.look_s > 0.0 && self.origin.is_some() && self.sign.llr.abs() < SETTLED_LLR
+        self.look_s > 0.0
+            && self.origin.is_some()
+            && self.sign.sparse_looks < SPARSE_LOOKS
+            && self.sign.llr.abs() < SETTLED_LLR
     }
 
     /// Record a new fix of the tracker (once per fix), outside the spin-up
@@ -536,7 +545,9 @@ impl Skill<Rig> for CenterVessel {
                 }
                 self.moving.clear();
                 // A tracker too sparse to give a velocity (one fix a
-                // heartbeat) is not checked: the move goes in one.
+                // heartbeat) is not checked: the move goes in one, and after
+                // SPARSE_LOOKS such looks the moves start without one.
+                self.sign.sparse_looks = if self.still.len() < MIN_FIXES { self.sign.sparse_looks + 1 } else { 0 };
                 let pulse = self.checking() && self.still.len() >= MIN_FIXES;
                 self.phase = Phase::Move { since_s: cx.now, pulse };
             }
