@@ -31,7 +31,7 @@ use sonotree_engine::{Context, Skill, Status};
 
 use crate::Rig;
 use crate::contact::LATERAL_VELOCITY;
-use crate::navigation::{FLIP_LLR, MOVING_WINDOW_S, SPIN_UP_S, T_PROBE_IMAGE, VESSEL_CENTER, kink};
+use crate::navigation::{FLIP_LLR, IMAGE_X_LOG_ODDS, MOVING_WINDOW_S, SPIN_UP_S, T_PROBE_IMAGE, VESSEL_CENTER, kink};
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
     r.register(
@@ -60,6 +60,11 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
         )
         .reads(VESSEL_CENTER, ValueType::ImagePoint, "Tracked vessel centre")
         .writes(T_PROBE_IMAGE, ValueType::Pose, "Image frame (top-left pixel corner) in the probe frame: pT_vol,smp")
+        .writes(
+            IMAGE_X_LOG_ODDS,
+            ValueType::Quantity(Dim::NONE),
+            "Evidence of the test moves' starts and stops for image x along +probe x (log-likelihood ratio)",
+        )
         .writes(LATERAL_VELOCITY, ValueType::Quantity(Dim::SPEED), "Set-point for the compliant controller")
         .needs("arm")
         .needs("probe")
@@ -71,6 +76,7 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
                 settle_s: p.si("settle")?,
                 center: ports.slot(VESSEL_CENTER)?,
                 out: ports.slot(T_PROBE_IMAGE)?,
+                evidence: ports.slot(IMAGE_X_LOG_ODDS)?,
                 lateral: ports.slot(LATERAL_VELOCITY)?,
                 phase: Phase::Settle { until_s: 0.0, next: Next::Out },
                 u0: 0.0,
@@ -118,6 +124,7 @@ struct Calibrate {
     settle_s: f64,
     center: Slot,
     out: Slot,
+    evidence: Slot,
     lateral: Slot,
     phase: Phase,
     /// Vessel column before the move, after it, and its change by the move.
@@ -202,6 +209,13 @@ impl Calibrate {
         }
     }
 
+    /// The calibration, and the evidence its starts and stops gave (whatever
+    /// decided the sign) for `center_vessel` to go on from.
+    fn publish(&self, cx: &mut Context<Rig>, t: Isometry3<f64>) {
+        let _ = cx.bb.set(self.out, Value::Pose(t));
+        let _ = cx.bb.set(self.evidence, Value::Quantity(Quantity::plain(self.llr)));
+    }
+
     fn fail(&mut self, cx: &mut Context<Rig>, why: &str) -> Status {
         self.set_speed(cx, 0.0);
         cx.log(format!("calibrate_probe: {why}"));
@@ -216,7 +230,7 @@ impl Calibrate {
     fn conclude(&mut self, cx: &mut Context<Rig>, sign: f64, out: f64, back: f64) -> Status {
         self.set_speed(cx, 0.0);
         let Some(t) = self.result(cx, sign) else { return self.fail(cx, "no probe geometry") };
-        let _ = cx.bb.set(self.out, Value::Pose(t));
+        self.publish(cx, t);
         let disagrees =
             if (self.du < 0.0) != (sign > 0.0) { " (the patient's motion outweighed the move)" } else { "" };
         cx.log(format!(
@@ -329,7 +343,7 @@ impl Skill<Rig> for Calibrate {
                         self.set_speed(cx, 0.0);
                         let sign = if self.du < 0.0 { 1.0 } else { -1.0 };
                         let Some(t) = self.result(cx, sign) else { return self.fail(cx, "no probe geometry") };
-                        let _ = cx.bb.set(self.out, Value::Pose(t));
+                        self.publish(cx, t);
                         cx.log(format!(
                             "calibrate_probe: vessel moved {:.1} px; image x along {}probe x",
                             self.du,

@@ -20,6 +20,10 @@ pub const VESSEL_CENTER: &str = "vessel_center";
 pub const T_PROBE_IMAGE: &str = "t_probe_image";
 pub const SCANNED: &str = "scanned";
 pub const CORRECTIVE_MOVES: &str = "corrective_moves";
+/// The calibration's evidence for its image-x sign: the log-likelihood ratio
+/// of "image x along +probe x" that `calibrate_probe` read from its test
+/// moves' starts and stops, where `center_vessel` goes on adding its own.
+pub const IMAGE_X_LOG_ODDS: &str = "image_x_log_odds";
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
     let speed = ValueType::Quantity(Dim::SPEED);
@@ -89,6 +93,7 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
         .reads(VESSEL_CENTER, ValueType::ImagePoint, "Tracked vessel centre")
         .reads(T_PROBE_IMAGE, ValueType::Pose, "Image frame in the probe frame (calibrate_probe)")
         .reads_optional(CORRECTIVE_MOVES, ValueType::Quantity(Dim::NONE), "Corrective moves so far")
+        .reads_optional(IMAGE_X_LOG_ODDS, ValueType::Quantity(Dim::NONE), "The calibration's evidence for its sign")
         .writes(CORRECTIVE_MOVES, ValueType::Quantity(Dim::NONE), "Corrective moves so far, plus this one")
         .writes(LATERAL_VELOCITY, speed, "Set-point for the compliant controller")
         .writes(T_PROBE_IMAGE, ValueType::Pose, "The calibration with its image-x sign flipped, when the moves contradict it")
@@ -104,6 +109,7 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
                 center: ports.slot(VESSEL_CENTER)?,
                 calib: ports.slot(T_PROBE_IMAGE)?,
                 moves: ports.slot(CORRECTIVE_MOVES)?,
+                calib_evidence: ports.slot(IMAGE_X_LOG_ODDS)?,
                 lateral: ports.slot(LATERAL_VELOCITY)?,
                 started_s: 0.0,
                 phase: Phase::Look { since_s: 0.0 },
@@ -265,6 +271,7 @@ struct CenterVessel {
     center: Slot,
     calib: Slot,
     moves: Slot,
+    calib_evidence: Slot,
     lateral: Slot,
     started_s: f64,
     phase: Phase,
@@ -492,7 +499,13 @@ impl Skill<Rig> for CenterVessel {
             _ => None,
         };
         if calib != self.sign.calib {
-            self.sign = SignCheck { calib, ..SignCheck::default() };
+            // The evidence starts from what the calibration read, so that a
+            // glitch or two after a clear calibration cannot flip it
+            // (campaign seed 1 patient 178: a sign read at log-odds 21 was
+            // flipped by two moves at a stenosis, and centring failed).
+            let prior = cx.bb.get(self.calib_evidence).and_then(Value::as_quantity).map_or(0.0, |q| q.si);
+            let llr = if prior.is_finite() { prior.clamp(-2.0 * SETTLED_LLR, 2.0 * SETTLED_LLR) } else { 0.0 };
+            self.sign = SignCheck { calib, llr, ..SignCheck::default() };
         }
         self.origin = cx
             .world

@@ -169,6 +169,9 @@ impl Lattice {
 #[derive(Debug, Clone)]
 pub struct Synth {
     normal: [f32; 256],
+    /// 1 / (|w| E|z|) of the two weights across the slice, by the top byte
+    /// of the position between the cells (a table instead of a division).
+    inv_norm: [f32; 256],
     speckle_key: u64,
     /// Per column: gain from fluid crossed so far (posterior enhancement).
     enhancement: Vec<f32>,
@@ -181,7 +184,11 @@ const MIN_BAND_COLUMNS: usize = 64;
 
 impl Synth {
     pub fn new(speckle_key: u64) -> Synth {
-        Synth { normal: normal_lut(), speckle_key, enhancement: Vec::new(), grey: Vec::new() }
+        let inv_norm = std::array::from_fn(|i| {
+            let fy = (i as f32 + 0.5) / 256.0;
+            1.0 / (((1.0 - fy) * (1.0 - fy) + fy * fy).sqrt() * RAYLEIGH_MEAN)
+        });
+        Synth { normal: normal_lut(), inv_norm, speckle_key, enhancement: Vec::new(), grey: Vec::new() }
     }
 
     /// Render the grey image of `maps` into `out` (row-major, one byte per pixel).
@@ -204,7 +211,7 @@ impl Synth {
         out.resize(w * h, 0);
         self.enhancement.clear();
         self.enhancement.resize(w, 1.0);
-        let frame = Frame::new(&self.normal, self.speckle_key, maps, phantom, spec, rng.next_u64());
+        let frame = Frame::new(&self.normal, &self.inv_norm, self.speckle_key, maps, phantom, spec, rng.next_u64());
         if w == 0 || h == 0 {
             return;
         }
@@ -229,9 +236,7 @@ struct Frame<'a> {
     maps: &'a PlaneMaps,
     spec: &'a ProbeSpec,
     normal: &'a [f32; 256],
-    /// 1 / (|w| E|z|) of the two interpolation weights, by the top byte
-    /// of the position between the cells (a table instead of a division).
-    inv_norm: [f32; 256],
+    inv_norm: &'a [f32; 256],
     speckle_key: u64,
     fibre_key: u64,
     noise_key: u64,
@@ -251,6 +256,7 @@ struct Frame<'a> {
 impl<'a> Frame<'a> {
     fn new(
         normal: &'a [f32; 256],
+        inv_norm: &'a [f32; 256],
         speckle_key: u64,
         maps: &'a PlaneMaps,
         phantom: &Phantom,
@@ -264,10 +270,7 @@ impl<'a> Frame<'a> {
             maps,
             spec,
             normal,
-            inv_norm: std::array::from_fn(|i| {
-                let fy = (i as f32 + 0.5) / 256.0;
-                1.0 / (((1.0 - fy) * (1.0 - fy) + fy * fy).sqrt() * RAYLEIGH_MEAN)
-            }),
+            inv_norm,
             speckle_key,
             fibre_key: speckle_key ^ 0x5555_AAAA_5555_AAAA,
             noise_key,
