@@ -33,6 +33,8 @@ run() {
     --seed "$3" --report "$out/v$1_$2_s$3.json" 2>"$out/v$1_$2_s$3.log" || code=$?
   [ "$code" = 0 ] || echo "volunteer $1, $2, seed $3: exit $code (see $out/v$1_$2_s$3.log)" >&2
 }
+# Two runs at a time: one render thread each.
+export RAYON_NUM_THREADS=${RAYON_NUM_THREADS:-1}
 export -f run; export bin out
 printf '%s\n' "${jobs[@]}" | xargs -P 2 -I{} bash -c 'run "{}"'
 reports=()

@@ -32,6 +32,8 @@ run() {
     --report "$out/$name.json" 2>"$out/$name.log" || code=$?
   [ "$code" = 0 ] || echo "$name: exit $code" >&2
 }
+# Two runs at a time: one render thread each.
+export RAYON_NUM_THREADS=${RAYON_NUM_THREADS:-1}
 export -f run; export bin out
 printf '%s\n' "${jobs[@]}" | xargs -P 2 -I{} bash -c 'run "{}"'
 python3 bench/femoral_tables.py legs "$out"/*.json | tee "$out/legs.md"

@@ -65,6 +65,8 @@ run() {
   fi
   printf '%s\t%s\t%s\t%s\t%s\n' "$variable" "$value" "$tracker" "$report" "$note" >>"$out/rows.tsv"
 }
+# Two runs at a time: one render thread each.
+export RAYON_NUM_THREADS=${RAYON_NUM_THREADS:-1}
 export -f run; export bin out tmp
 printf '%s\n' "${jobs[@]}" | xargs -P 2 -I{} bash -c 'run "{}"'
 # Rows in the order the jobs were listed, whichever finished first.

@@ -435,7 +435,8 @@ pub struct DopplerSpec {
     /// Colour persistence: earlier frames whose colour may still show, fading.
     pub persistence: u32,
     /// The colour frame arrives this long after the instant it shows (a
-    /// frame grabber on the scanner's screen, as seed 002 used), s.
+    /// frame grabber on the scanner's screen, as seed 002 used), s: it shows
+    /// the B-mode instant nearest this long ago.
     pub latency_s: f64,
 }
 
