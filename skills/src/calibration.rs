@@ -31,7 +31,9 @@ use sonotree_engine::{Context, Skill, Status};
 
 use crate::Rig;
 use crate::contact::LATERAL_VELOCITY;
-use crate::navigation::{FLIP_LLR, IMAGE_X_LOG_ODDS, MOVING_WINDOW_S, SPIN_UP_S, T_PROBE_IMAGE, VESSEL_CENTER, kink};
+use crate::navigation::{
+    FLIP_LLR, IMAGE_X_LOG_ODDS, MOVING_WINDOW_S, SPIN_UP_S, T_PROBE_IMAGE, VESSEL_CENTER, kink, new_fix,
+};
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
     r.register(
@@ -174,11 +176,7 @@ impl Calibrate {
     /// Record a new fix of the tracker, outside the spin-up after a start
     /// or stop (the first settle follows no move and is taken whole).
     fn sample(&mut self, cx: &mut Context<Rig>) {
-        let Some(Value::ImagePoint(c)) = cx.bb.get(self.center).cloned() else { return };
-        if self.last_seen == Some(c) {
-            return;
-        }
-        self.last_seen = Some(c);
+        let Some(c) = new_fix(cx, self.center, &mut self.last_seen) else { return };
         let first = self.tests == 0 && matches!(self.phase, Phase::Settle { next: Next::Out, .. });
         if cx.now < self.since_s + SPIN_UP_S && !first {
             return;
@@ -209,11 +207,15 @@ impl Calibrate {
         }
     }
 
-    /// The calibration, and the evidence its starts and stops gave (whatever
-    /// decided the sign) for `center_vessel` to go on from.
-    fn publish(&self, cx: &mut Context<Rig>, t: Isometry3<f64>) {
+    /// Stop, and publish the calibration of `sign` (+1: image x along +probe
+    /// x) with the evidence its starts and stops gave (whatever decided the
+    /// sign) for `center_vessel` to go on from; false without a probe.
+    fn publish(&mut self, cx: &mut Context<Rig>, sign: f64) -> bool {
+        self.set_speed(cx, 0.0);
+        let Some(t) = self.result(cx, sign) else { return false };
         let _ = cx.bb.set(self.out, Value::Pose(t));
         let _ = cx.bb.set(self.evidence, Value::Quantity(Quantity::plain(self.llr)));
+        true
     }
 
     fn fail(&mut self, cx: &mut Context<Rig>, why: &str) -> Status {
@@ -222,15 +224,12 @@ impl Calibrate {
         Status::Failure
     }
 
-    /// Eq. 3-6 for a 2D image: the image x axis is +-probe x (the sign from
-    /// the test move), image y is the probe's beam (z), and the origin is the
-    /// top-left pixel corner, half the image width off the probe centre.
     /// The sign read from the starts and stops (`sign` +1: image x along
     /// +probe x), whatever the displacement test says.
     fn conclude(&mut self, cx: &mut Context<Rig>, sign: f64, out: f64, back: f64) -> Status {
-        self.set_speed(cx, 0.0);
-        let Some(t) = self.result(cx, sign) else { return self.fail(cx, "no probe geometry") };
-        self.publish(cx, t);
+        if !self.publish(cx, sign) {
+            return self.fail(cx, "no probe geometry");
+        }
         let disagrees =
             if (self.du < 0.0) != (sign > 0.0) { " (the patient's motion outweighed the move)" } else { "" };
         cx.log(format!(
@@ -244,6 +243,9 @@ impl Calibrate {
         Status::Success
     }
 
+    /// Eq. 3-6 for a 2D image: the image x axis is +-probe x (the sign from
+    /// the test move), image y is the probe's beam (z), and the origin is the
+    /// top-left pixel corner, half the image width off the probe centre.
     /// `sign` is +1 for image x along +probe x. Moving the probe by +x
     /// (probe) moves a fixed vessel by -x in the probe frame: with the image
     /// x along +probe x the vessel's column decreases.
@@ -340,10 +342,9 @@ impl Skill<Rig> for Calibrate {
                                 ),
                             );
                         }
-                        self.set_speed(cx, 0.0);
-                        let sign = if self.du < 0.0 { 1.0 } else { -1.0 };
-                        let Some(t) = self.result(cx, sign) else { return self.fail(cx, "no probe geometry") };
-                        self.publish(cx, t);
+                        if !self.publish(cx, if self.du < 0.0 { 1.0 } else { -1.0 }) {
+                            return self.fail(cx, "no probe geometry");
+                        }
                         cx.log(format!(
                             "calibrate_probe: vessel moved {:.1} px; image x along {}probe x",
                             self.du,

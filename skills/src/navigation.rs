@@ -397,6 +397,17 @@ pub(crate) fn kink(still: &[(f64, f64)], moving: &[(f64, f64, f64)], spacing_m: 
     Some(Kink { llr, moving_px_s: w, still_px_s: b, expected_px_s: expected })
 }
 
+/// The tracked centre in `center` if it changed since `last_seen` (each
+/// fix of the tracker taken once), remembered there.
+pub(crate) fn new_fix(cx: &Context<Rig>, center: Slot, last_seen: &mut Option<[f64; 2]>) -> Option<[f64; 2]> {
+    let Some(Value::ImagePoint(c)) = cx.bb.get(center) else { return None };
+    if *last_seen == Some(*c) {
+        return None;
+    }
+    *last_seen = Some(*c);
+    Some(*c)
+}
+
 /// The image x axis's direction along probe x: +1 or -1.
 fn image_x_sign(t: &Isometry3<f64>) -> f64 {
     if (t.rotation * Vector3::x()).x >= 0.0 { 1.0 } else { -1.0 }
@@ -431,11 +442,7 @@ impl CenterVessel {
     /// Record a new fix of the tracker (once per fix), outside the spin-up
     /// after a start or stop.
     fn sample(&mut self, cx: &mut Context<Rig>) {
-        let Some(Value::ImagePoint(c)) = cx.bb.get(self.center).cloned() else { return };
-        if self.last_seen == Some(c) {
-            return;
-        }
-        self.last_seen = Some(c);
+        let Some(c) = new_fix(cx, self.center, &mut self.last_seen) else { return };
         match self.phase {
             Phase::Look { since_s } if cx.now >= since_s + SPIN_UP_S || self.before.is_empty() => {
                 self.still.push((cx.now, c[0]))

@@ -43,10 +43,6 @@ enum Slot {
 /// A grey image's plane and instant: the probe over the tissue and the frame state.
 type GreyKey = (Kind, Isometry3<f64>, FrameState);
 
-/// Greys kept: a colour frame's B-mode instant is its latency (80 ms at
-/// seed 002's rig, two B-mode frames) old.
-const GREYS_KEPT: usize = 4;
-
 /// Which stream a frame belongs to (part of its noise seed).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Kind {
@@ -173,7 +169,12 @@ impl SimProbe {
         let mut rng = SimRng::new(hash3(state.t_s.to_bits() as i64, plane as i64, 0, self.frame_key));
         self.synth.bmode(&self.maps, &self.phantom, &self.spec, &mut rng, &mut self.buf);
         let grey: Arc<[u8]> = Arc::from(self.buf.as_slice());
-        if self.greys.len() >= GREYS_KEPT {
+        // A colour frame's B-mode instant is its latency old (80 ms at seed
+        // 002's rig: two B-mode frames), give or take a frame; a second's
+        // worth at most.
+        let frames_old = (self.spec.doppler.latency_s.max(0.0) * self.spec.bmode_rate_hz).ceil().min(30.0);
+        let kept = frames_old as usize + 2;
+        while self.greys.len() >= kept {
             self.greys.pop_front();
         }
         self.greys.push_back((key, grey.clone()));
