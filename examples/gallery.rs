@@ -125,5 +125,12 @@ fn main() -> Result<(), Box<dyn Error>> {
     let mut liver = scene("scenarios/liver_transcostal.yaml", None)?;
     press(&mut liver, 3.0, 0.0)?;
     save(&bmode(&mut liver)?, &out, "liver_ribs")?;
+
+    let mut phantom = scene("scenarios/hepatic_branched.yaml", None)?;
+    press(&mut phantom, 1.5, 0.0)?;
+    save(&bmode(&mut phantom)?, &out, "hepatic_branch")?;
+    let mut decoupled = scene("scenarios/hepatic_branched.yaml", None)?;
+    press(&mut decoupled, 0.5, 8.0)?;
+    save(&bmode(&mut decoupled)?, &out, "hepatic_half_coupled")?;
     Ok(())
 }

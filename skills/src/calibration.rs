@@ -38,6 +38,15 @@ use crate::navigation::{
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
     r.register(
         Manifest::new(
+            "known_calibration",
+            "Publish the image frame in the probe frame as calibrated beforehand and reported by the scanner's geometry (seed 003: a cross-wire phantom)",
+        )
+        .writes(T_PROBE_IMAGE, ValueType::Pose, "Image frame in the probe frame")
+        .needs("probe"),
+        |_, ports| Ok(Box::new(KnownCalibration { calib: ports.slot(T_PROBE_IMAGE)? })),
+    )?;
+    r.register(
+        Manifest::new(
             "calibrate_probe",
             "Find the image frame in the probe frame (seed 002 eq. 1-6) with a small transverse move while tracking the vessel",
         )
@@ -384,5 +393,26 @@ impl Skill<Rig> for Calibrate {
 
     fn halt(&mut self, cx: &mut Context<Rig>) {
         self.set_speed(cx, 0.0);
+    }
+}
+
+/// `known_calibration`: a rig whose probe mounting was calibrated offline
+/// (seed 003 registers image and end effector with a cross-wire phantom
+/// and ICP) has no need of seed 002's test move; the driver's geometry
+/// carries the result.
+struct KnownCalibration {
+    calib: Slot,
+}
+
+impl Skill<Rig> for KnownCalibration {
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        let Some(probe) = cx.world.drivers.probe() else {
+            cx.log("known_calibration: no probe");
+            return Status::Failure;
+        };
+        let t = probe.geometry().t_probe_image();
+        // Declared as a pose: no refusal.
+        let _ = cx.bb.set(self.calib, Value::Pose(t));
+        Status::Success
     }
 }

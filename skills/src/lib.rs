@@ -4,6 +4,8 @@
 
 pub mod calibration;
 pub mod contact;
+pub mod following;
+pub mod kinematics;
 pub mod motion;
 pub mod navigation;
 pub mod perception;
@@ -49,12 +51,14 @@ impl Drivers for NoDevices {
 type Family = fn(&mut Registry<Rig>) -> Result<(), String>;
 
 /// Each family's registration, one per module.
-const FAMILIES: [Family; 6] = [
+const FAMILIES: [Family; 8] = [
     safety::register,
     calibration::register,
     contact::register,
+    kinematics::register,
     motion::register,
     navigation::register,
+    following::register,
     perception::register,
 ];
 
@@ -79,6 +83,6 @@ mod tests {
         for f in super::FAMILIES {
             f(&mut r).unwrap();
         }
-        assert_eq!(r.names().count(), 15, "{:?}", r.names().collect::<Vec<_>>());
+        assert_eq!(r.names().count(), 29, "{:?}", r.names().collect::<Vec<_>>());
     }
 }

@@ -8,10 +8,17 @@
 //! non-finite reading violates the guard: no data is never "safe".
 
 use sonotree_drivers::DriverError;
+use sonotree_engine::blackboard::Slot;
 use sonotree_engine::event::Measurement;
 use sonotree_engine::skill::{Hazard, Manifest, ParamSpec, Params, Ports, Registry};
 use sonotree_engine::units::{Dim, Quantity};
+use sonotree_engine::value::{Value, ValueType};
 use sonotree_engine::{Context, Skill, Status};
+
+/// The zeroed FSR reading, written by `fsr_below`.
+pub const FSR_FORCE: &str = "fsr_force";
+/// The FSR's offset measured off the tissue by `zero_fsr`.
+pub const FSR_ZERO: &str = "fsr_zero";
 
 use crate::Rig;
 
@@ -58,7 +65,137 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
     r.register(
         Manifest::new("drivers_alive", "Holds while every device of the rig answers with finite data").condition(),
         |_, _| Ok(Box::new(DriversAlive)),
+    )?;
+    r.register(
+        Manifest::new(
+            "fsr_below",
+            "Holds while the force-sensitive resistor, less its zero offset, reads below `max` (seed 003's force limit)",
+        )
+        .param(
+            ParamSpec::quantity("max", Dim::FORCE, "Largest allowed FSR force")
+                .range("0 N", "50 N")
+                .capped_by("max_force"),
+        )
+        .reads_optional(FSR_ZERO, ValueType::Quantity(Dim::FORCE), "The offset zero_fsr measured")
+        .writes(FSR_FORCE, ValueType::Quantity(Dim::FORCE), "The zeroed reading")
+        .needs("fsr")
+        .guards_against(Hazard::MovesInContact)
+        .measures("FSR force"),
+        |p, ports| {
+            Ok(Box::new(FsrBelow {
+                max_n: p.si("max")?,
+                zero: ports.slot(FSR_ZERO)?,
+                force: ports.slot(FSR_FORCE)?,
+                last_n: 0.0,
+            }))
+        },
+    )?;
+    r.register(
+        Manifest::new(
+            "zero_fsr",
+            "Measure the FSR's offset with the probe off the tissue (seed 003: FSRs drift; zero before each scan)",
+        )
+        .param(
+            ParamSpec::quantity("duration", Dim::TIME, "Average the readings this long")
+                .default("500 ms")
+                .range("10 ms", "10 s"),
+        )
+        .param(
+            ParamSpec::quantity("max_offset", Dim::FORCE, "Fail above this offset: the probe is touching something")
+                .default("1 N")
+                .range("0 N", "10 N"),
+        )
+        .writes(FSR_ZERO, ValueType::Quantity(Dim::FORCE), "The FSR's offset")
+        .needs("fsr"),
+        |p, ports| {
+            Ok(Box::new(ZeroFsr {
+                duration_s: p.si("duration")?,
+                max_offset_n: p.si("max_offset")?,
+                zero: ports.slot(FSR_ZERO)?,
+                readings: Vec::new(),
+                started_s: 0.0,
+            }))
+        },
     )
+}
+
+/// The FSR's newest reading, N, or why there is none.
+fn fsr_n(rig: &mut Rig) -> Result<f64, String> {
+    let fsr = rig.drivers.fsr().ok_or("the rig has no FSR")?;
+    fsr.force().map(|r| r.force_n).map_err(|e| e.to_string())
+}
+
+/// `fsr_below`: a missing, silent or non-finite reading violates it.
+struct FsrBelow {
+    max_n: f64,
+    zero: Slot,
+    force: Slot,
+    last_n: f64,
+}
+
+impl Skill<Rig> for FsrBelow {
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        let zero = cx.bb.get(self.zero).and_then(Value::as_quantity).map_or(0.0, |q| q.si);
+        match fsr_n(cx.world) {
+            Ok(f) => {
+                self.last_n = f - zero;
+                // Declared as a force: no refusal.
+                let _ = cx.bb.set(self.force, Value::Quantity(Quantity::new(self.last_n, Dim::FORCE)));
+                if self.last_n < self.max_n { Status::Success } else { Status::Failure }
+            }
+            Err(why) => {
+                self.last_n = f64::NAN;
+                cx.log(format!("fsr_below: {why}"));
+                Status::Failure
+            }
+        }
+    }
+
+    fn measurement(&self) -> Option<Measurement> {
+        Some(Measurement {
+            measured: Quantity::new(self.last_n, Dim::FORCE),
+            limit: Quantity::new(self.max_n, Dim::FORCE),
+        })
+    }
+}
+
+struct ZeroFsr {
+    duration_s: f64,
+    max_offset_n: f64,
+    zero: Slot,
+    readings: Vec<f64>,
+    started_s: f64,
+}
+
+impl Skill<Rig> for ZeroFsr {
+    fn start(&mut self, cx: &mut Context<Rig>) -> Status {
+        self.readings.clear();
+        self.started_s = cx.now;
+        self.tick(cx)
+    }
+
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        match fsr_n(cx.world) {
+            Ok(f) => self.readings.push(f),
+            Err(why) => {
+                cx.log(format!("zero_fsr: {why}"));
+                return Status::Failure;
+            }
+        }
+        if cx.now - self.started_s + 1e-9 < self.duration_s {
+            return Status::Running;
+        }
+        let offset = self.readings.iter().sum::<f64>() / self.readings.len() as f64;
+        if offset.abs() > self.max_offset_n {
+            cx.log(format!(
+                "zero_fsr: the FSR reads {offset:.2} N off the tissue (limit {:.2} N): is the probe touching?",
+                self.max_offset_n
+            ));
+            return Status::Failure;
+        }
+        let _ = cx.bb.set(self.zero, Value::Quantity(Quantity::new(offset, Dim::FORCE)));
+        Status::Success
+    }
 }
 
 /// Magnitude of the contact force, in N, or why there is none.

@@ -242,8 +242,10 @@ pub fn hepatic_branched() -> ScenarioSpec {
         inclusions: vec![],
         attenuation_db_per_cm: 0.5,
         heart_rate_hz: 1.0,
-        // Liver on the phantom's surface: parenchyma without layers.
-        tissue: TissueSpec::homogeneous(),
+        // A gel block: parenchyma without layers, and vessel channels moulded
+        // into the gel that stay open under the 3.5 N seed 003 allows (a
+        // collapse pressure far above the probe's few kPa).
+        tissue: TissueSpec { vein_collapse_pa: 60_000.0, ..TissueSpec::homogeneous() },
         bones: vec![],
     };
     let last = branch[nb.saturating_sub(6)];
@@ -256,6 +258,10 @@ pub fn hepatic_branched() -> ScenarioSpec {
     arm.probe_mass_kg = 0.15;
     let mut s = base("hepatic_branched", phantom, arm, ProbeSpec::sized(0.025, 0.04, 512, 512));
     s.probe.doppler_rate_hz = 0.0;
+    // The BNO055's gravity output, good to about a degree.
+    s.sensors.imu_tilt_bias_rad = 0.8f64.to_radians();
+    // The scan follows the branch to where it leaves the main vessel.
+    s.target = Some("branch".into());
     s.seed = 300;
     s.devices = Some(PSM_DEVICES.to_vec());
     s

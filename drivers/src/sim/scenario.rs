@@ -549,6 +549,11 @@ pub struct SensorSpec {
     pub imu_gravity_noise_mps2: f64,
     /// IMU gyro noise, rad/s.
     pub imu_gyro_noise_rad_per_s: f64,
+    /// Fixed tilt of the IMU's gravity output about the probe x axis, rad:
+    /// the BNO055's own gravity estimate and its mounting in the probe are
+    /// good to about a degree (seed 003 does not give a figure), so fused
+    /// kinematics inherit this error where encoder kinematics do not.
+    pub imu_tilt_bias_rad: f64,
     /// A stream with no new reading for this many of its periods is reported
     /// `Silent`.
     pub silent_after_periods: u32,
@@ -565,6 +570,7 @@ impl Default for SensorSpec {
             fsr_gain: 1.0,
             imu_gravity_noise_mps2: 0.05,
             imu_gyro_noise_rad_per_s: 0.005,
+            imu_tilt_bias_rad: 0.0,
             silent_after_periods: 5,
         }
     }

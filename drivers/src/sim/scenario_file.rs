@@ -68,6 +68,7 @@
 //!   fsr_drift: 0.005 N/s
 //!   fsr_gain: 1
 //!   imu_gravity_noise: 0.05 m/s^2
+//!   imu_tilt_bias: 1 deg                       # gravity output tilted about probe x
 //!   imu_gyro_noise: 0.005 rad/s
 //!   silent_after_periods: 5
 //! faults:                                      # each: `at:` and exactly one kind
@@ -1194,6 +1195,7 @@ impl Cx {
             "fsr_gain",
             "imu_gravity_noise",
             "imu_gyro_noise",
+            "imu_tilt_bias",
             "silent_after_periods",
         ];
         for (k, val) in self.fields(v, "sensors", keys) {
@@ -1210,6 +1212,7 @@ impl Cx {
                 "imu_gyro_noise" => {
                     set(&mut s.imu_gyro_noise_rad_per_s, self.positive(val, "imu_gyro_noise", ANGULAR_SPEED, true))
                 }
+                "imu_tilt_bias" => set(&mut s.imu_tilt_bias_rad, self.quantity(val, "imu_tilt_bias", DEG)),
                 "silent_after_periods" => match self.count(val, "silent_after_periods", 1_000_000) {
                     Some(n) if n > 0 => s.silent_after_periods = n as u32,
                     Some(_) => {

@@ -300,7 +300,11 @@ impl SimWorld {
                 return Err(SimError::Invalid(format!("{what} must be zero or a positive number, got {v}")));
             }
         }
-        let finite = s.force_bias_probe_n.iter().chain([s.fsr_drift_n_per_s, s.fsr_gain].iter()).all(|v| v.is_finite());
+        let finite = s
+            .force_bias_probe_n
+            .iter()
+            .chain([s.fsr_drift_n_per_s, s.fsr_gain, s.imu_tilt_bias_rad].iter())
+            .all(|v| v.is_finite());
         if !finite {
             return Err(SimError::Invalid("sensor bias, drift and gain must be finite numbers".into()));
         }
@@ -494,7 +498,8 @@ impl SimWorld {
             let f = sens.fsr_gain * self.contact.normal_force_n + self.fsr.drift_n + fsr_noise + self.active.spike_n;
             self.fsr.stream.push(t, if self.active.nan(Device::Fsr) { f64::NAN } else { f });
         }
-        let g_probe = r_bp.inverse() * g_base + gnoise;
+        let imu_tilt = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), sens.imu_tilt_bias_rad);
+        let g_probe = imu_tilt * (r_bp.inverse() * g_base) + gnoise;
         let omega = if dt > 0.0 { (self.prev_rotation.inverse() * r_bp).scaled_axis() / dt } else { Vector3::zeros() };
         self.prev_rotation = r_bp;
         if !self.active.silent(Device::Imu) {

@@ -17,9 +17,11 @@
 //! The image functions in the submodules are pure (no driver, no
 //! blackboard); the skills below only fetch frames and write results.
 
+pub mod coupling;
 pub mod doppler;
 pub mod fused;
 pub mod lumen;
+pub mod segmentation;
 pub mod template;
 pub mod tracker;
 
@@ -47,6 +49,8 @@ pub const TRACKING_TIME: &str = "tracking_time";
 pub const TRACKING_CONFIDENCE: &str = "tracking_confidence";
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
+    segmentation::register(r)?;
+    coupling::register(r)?;
     r.register(
         Manifest::new(
             "track_vessel",

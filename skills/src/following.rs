@@ -1,0 +1,760 @@
+//! Vessel following on a remote-centre arm without force sensing (seed 003,
+//! "Planning and control"): the planner's movements as separate skills, so
+//! that the procedure's tree, not one big skill, sets their priority.
+//!
+//! - `servo_probe`: the one controller that owns the arm. It follows the
+//!   probe-frame velocities the other skills publish (lateral x, forward
+//!   y, along the beam z, and rotations about the image normal y and the
+//!   beam z), mapped into the base frame with the chosen kinematics. There
+//!   is no force loop: the PSM has no force sensor; the FSR limits the
+//!   force (`lift_off`, `fsr_below`).
+//! - `adjust_coupling` (priority 1) with the condition `coupled`: tilt in
+//!   the image plane toward the decoupled side, or press down when the
+//!   whole face is off.
+//! - centring (priority 2) is seed 002's `center_vessel` (navigation.rs),
+//!   which publishes the lateral velocity `servo_probe` follows.
+//! - `fit_centerline` and `align_centerline` (priority 3) with the
+//!   condition `centerline_aligned`: eq. 4-7.
+//! - `advance` (priority 4) is navigation.rs's.
+//! - `lift_off`: back along the beam while the FSR reads too much.
+//!
+//! Axes: seed 003's probe frame has y_US along the beam and z_US the image
+//! normal; sonotree's has z along the beam and y the image normal
+//! (drivers/src/lib.rs). So the paper's "rotation about z_US" (coupling)
+//! is a rotation about probe y here, its "rotation about y_US"
+//! (alignment) one about probe z, and its I_xz selector (eq. 5) keeps
+//! probe x and y.
+
+use nalgebra::{Point3, Vector3};
+use sonotree_drivers::Twist;
+use sonotree_engine::blackboard::Slot;
+use sonotree_engine::skill::{Manifest, ParamSpec, Params, Ports, Registry};
+use sonotree_engine::units::{Dim, Quantity};
+use sonotree_engine::value::{Value, ValueType};
+use sonotree_engine::{Context, Skill, Status};
+
+use crate::Rig;
+use crate::contact::{FORWARD_VELOCITY, LATERAL_VELOCITY};
+use crate::kinematics::{self, kinematics_param, pose_slot};
+use crate::perception::coupling::{COUPLING_COM, COUPLING_MEAN};
+use crate::perception::segmentation::VESSEL_FRAME;
+use crate::perception::{VESSEL_CENTER, VESSEL_VISIBLE};
+use crate::safety::FSR_FORCE;
+
+/// Set-points `servo_probe` follows besides the lateral and forward velocity.
+pub const BEAM_VELOCITY: &str = "beam_velocity";
+pub const TILT_RATE: &str = "tilt_rate";
+pub const TURN_RATE: &str = "turn_rate";
+pub const COUPLING_CORRECTIONS: &str = "coupling_corrections";
+pub const CENTERLINE_DIRECTION: &str = "centerline_direction";
+pub const CENTERLINE_VALID: &str = "centerline_valid";
+pub const CENTERLINE_POINTS: &str = "centerline_points";
+
+fn set_number(cx: &mut Context<Rig>, slot: Slot, v: f64, dim: Dim) {
+    // Every slot passed here is declared with this dimension: no refusal.
+    let _ = cx.bb.set(slot, Value::Quantity(Quantity::new(v, dim)));
+}
+
+fn number(cx: &Context<Rig>, slot: Slot) -> Option<f64> {
+    cx.bb.get(slot).and_then(Value::as_quantity).map(|q| q.si).filter(|v| v.is_finite())
+}
+
+pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
+    let speed = ValueType::Quantity(Dim::SPEED);
+    let rate = ValueType::Quantity(Dim::ANGULAR_SPEED);
+    let none = ValueType::Quantity(Dim::NONE);
+    r.register(
+        Manifest::new(
+            "servo_probe",
+            "Follow the published probe velocities with the arm, mapped by the chosen kinematics (no force loop)",
+        )
+        .param(kinematics_param())
+        .reads_optional(LATERAL_VELOCITY, speed, "Along probe x")
+        .reads_optional(FORWARD_VELOCITY, speed, "Along probe y (the image normal)")
+        .reads_optional(BEAM_VELOCITY, speed, "Along the beam, into the tissue")
+        .reads_optional(TILT_RATE, rate, "About the image normal")
+        .reads_optional(TURN_RATE, rate, "About the beam")
+        .reads(kinematics::T_BASE_PROBE_FUSED, ValueType::Pose, "From fuse_imu")
+        .reads(kinematics::T_BASE_PROBE_RAW, ValueType::Pose, "From fuse_imu")
+        .needs("arm")
+        .moves_in_contact(),
+        |p, ports| {
+            Ok(Box::new(ServoProbe {
+                pose: pose_slot(p, ports)?,
+                setpoints: [
+                    ports.slot(LATERAL_VELOCITY)?,
+                    ports.slot(FORWARD_VELOCITY)?,
+                    ports.slot(BEAM_VELOCITY)?,
+                    ports.slot(TILT_RATE)?,
+                    ports.slot(TURN_RATE)?,
+                ],
+            }))
+        },
+    )?;
+    r.register(
+        Manifest::new(
+            "coupled",
+            "Holds while the probe is well coupled: |c_COM| and the mean decoupling below their limits (seed 003)",
+        )
+        .param(
+            ParamSpec::quantity("max_com", Dim::NONE, "Largest |c_COM| (seed 003: 0.1)").default("0.1").range("0", "1"),
+        )
+        .param(
+            ParamSpec::quantity("max_mean", Dim::NONE, "Largest mean decoupling of the slices")
+                .default("0.25")
+                .range("0", "1"),
+        )
+        .reads(COUPLING_COM, none, "From coupling_quality")
+        .reads(COUPLING_MEAN, none, "From coupling_quality")
+        .condition()
+        .measures("decoupling"),
+        |p, ports| {
+            Ok(Box::new(Coupled {
+                max_com: p.si("max_com")?,
+                max_mean: p.si("max_mean")?,
+                com: ports.slot(COUPLING_COM)?,
+                mean: ports.slot(COUPLING_MEAN)?,
+                last: 0.0,
+            }))
+        },
+    )?;
+    r.register(
+        Manifest::new(
+            "adjust_coupling",
+            "Restore coupling: tilt toward the decoupled side about the image normal, or press along the beam when the whole face is off (seed 003)",
+        )
+        .param(ParamSpec::quantity("until", Dim::NONE, "Stop below this |c_COM|").default("0.05").range("0", "1"))
+        .param(ParamSpec::quantity("until_mean", Dim::NONE, "and below this mean decoupling").default("0.15").range("0", "1"))
+        .param(
+            ParamSpec::quantity("tilt_speed", Dim::ANGULAR_SPEED, "Largest tilt rate")
+                .default("4 deg/s")
+                .range("0.1 deg/s", "30 deg/s"),
+        )
+        .param(
+            ParamSpec::quantity("press_speed", Dim::SPEED, "Speed along the beam when the whole face is off")
+                .default("2 mm/s")
+                .range("0.1 mm/s", "10 mm/s")
+                .capped_by("max_speed"),
+        )
+        .param(ParamSpec::quantity("max_time", Dim::TIME, "Fail when not coupled after this long").default("20 s").range("0.1 s", "300 s"))
+        .reads(COUPLING_COM, none, "From coupling_quality")
+        .reads(COUPLING_MEAN, none, "From coupling_quality")
+        .reads_optional(COUPLING_CORRECTIONS, none, "Corrections so far")
+        .writes(COUPLING_CORRECTIONS, none, "Corrections so far, plus this one")
+        .writes(TILT_RATE, rate, "Set-point for servo_probe")
+        .writes(BEAM_VELOCITY, speed, "Set-point for servo_probe")
+        .moves_in_contact(),
+        |p, ports| {
+            Ok(Box::new(AdjustCoupling {
+                until: p.si("until")?,
+                until_mean: p.si("until_mean")?,
+                tilt_speed: p.si("tilt_speed")?,
+                press_speed: p.si("press_speed")?,
+                max_time_s: p.si("max_time")?,
+                com: ports.slot(COUPLING_COM)?,
+                mean: ports.slot(COUPLING_MEAN)?,
+                count: ports.slot(COUPLING_CORRECTIONS)?,
+                tilt: ports.slot(TILT_RATE)?,
+                beam: ports.slot(BEAM_VELOCITY)?,
+                started_s: 0.0,
+            }))
+        },
+    )?;
+    r.register(
+        Manifest::new(
+            "fit_centerline",
+            "Fit the vessel's centre line to its last segmented centres in the base frame, when enough of them are valid (seed 003)",
+        )
+        .param(kinematics_param())
+        .param(ParamSpec::count("points", "Centres the line is fitted to (seed 003: 35)").default("35"))
+        .param(ParamSpec::count("window", "Samples the validity rule looks at (seed 003: 30)").default("30"))
+        .param(
+            ParamSpec::quantity("valid_share", Dim::NONE, "Share of the window that must be valid (seed 003: 89 %)")
+                .default("89 %")
+                .range("0 %", "100 %"),
+        )
+        .param(
+            ParamSpec::quantity("min_span", Dim::LENGTH, "The points must span at least this")
+                .default("4 mm")
+                .range("0 mm", "100 mm"),
+        )
+        .param(
+            ParamSpec::quantity("max_com", Dim::NONE, "A sample with |c_COM| above this is not valid (decoupled)")
+                .default("0.1")
+                .range("0", "1"),
+        )
+        .param(
+            ParamSpec::quantity("max_turn", Dim::ANGULAR_SPEED, "A sample taken while the probe turned faster than this is not valid")
+                .default("0.5 deg/s")
+                .range("0 deg/s", "90 deg/s"),
+        )
+        .reads(VESSEL_FRAME, none, "From segment_vessel")
+        .reads(VESSEL_CENTER, ValueType::ImagePoint, "From segment_vessel")
+        .reads(VESSEL_VISIBLE, ValueType::Bool, "From segment_vessel")
+        .reads_optional(COUPLING_COM, none, "From coupling_quality")
+        .reads_optional(TILT_RATE, rate, "Rotation set-points")
+        .reads_optional(TURN_RATE, rate, "Rotation set-points")
+        .reads(kinematics::T_BASE_PROBE_FUSED, ValueType::Pose, "From fuse_imu")
+        .reads(kinematics::T_BASE_PROBE_RAW, ValueType::Pose, "From fuse_imu")
+        .writes(CENTERLINE_DIRECTION, ValueType::Vector3, "Unit direction of the fitted centre line, base frame, along the scan")
+        .writes(CENTERLINE_VALID, ValueType::Bool, "The last fit met the validity rule")
+        .writes(CENTERLINE_POINTS, ValueType::Points, "The centres the line was fitted to, base frame")
+        .needs("probe"),
+        FitCenterline::create,
+    )?;
+    r.register(
+        Manifest::new(
+            "centerline_aligned",
+            "Holds while the image normal is within `tolerance` of the fitted centre line projected onto the probe face (seed 003 eq. 4-7), or no valid line exists",
+        )
+        .param(kinematics_param())
+        .param(ParamSpec::quantity("tolerance", Dim::ANGLE, "Largest misalignment").default("3 deg").range("0 deg", "90 deg"))
+        .reads(CENTERLINE_DIRECTION, ValueType::Vector3, "From fit_centerline")
+        .reads(CENTERLINE_VALID, ValueType::Bool, "From fit_centerline")
+        .reads(kinematics::T_BASE_PROBE_FUSED, ValueType::Pose, "From fuse_imu")
+        .reads(kinematics::T_BASE_PROBE_RAW, ValueType::Pose, "From fuse_imu")
+        .condition()
+        .measures("misalignment"),
+        |p, ports| {
+            Ok(Box::new(CenterlineAligned {
+                tolerance_rad: p.si("tolerance")?,
+                line: LineSlots::new(p, ports)?,
+                last_rad: 0.0,
+            }))
+        },
+    )?;
+    r.register(
+        Manifest::new(
+            "align_centerline",
+            "Turn the probe about its beam until the image normal lies along the fitted centre line projected onto the face (seed 003 eq. 4-7)",
+        )
+        .param(kinematics_param())
+        .param(ParamSpec::quantity("until", Dim::ANGLE, "Stop below this misalignment").default("1 deg").range("0 deg", "90 deg"))
+        .param(
+            ParamSpec::quantity("turn_speed", Dim::ANGULAR_SPEED, "Largest turn rate")
+                .default("5 deg/s")
+                .range("0.1 deg/s", "45 deg/s"),
+        )
+        .param(ParamSpec::quantity("max_time", Dim::TIME, "Fail when not aligned after this long").default("20 s").range("0.1 s", "300 s"))
+        .reads(CENTERLINE_DIRECTION, ValueType::Vector3, "From fit_centerline")
+        .reads(CENTERLINE_VALID, ValueType::Bool, "From fit_centerline")
+        .reads(kinematics::T_BASE_PROBE_FUSED, ValueType::Pose, "From fuse_imu")
+        .reads(kinematics::T_BASE_PROBE_RAW, ValueType::Pose, "From fuse_imu")
+        .writes(TURN_RATE, rate, "Set-point for servo_probe")
+        .moves_in_contact(),
+        |p, ports| {
+            Ok(Box::new(AlignCenterline {
+                until_rad: p.si("until")?,
+                turn_speed: p.si("turn_speed")?,
+                max_time_s: p.si("max_time")?,
+                line: LineSlots::new(p, ports)?,
+                turn: ports.slot(TURN_RATE)?,
+                started_s: 0.0,
+            }))
+        },
+    )?;
+    r.register(
+        Manifest::new("lift_off", "Move back along the beam until the zeroed FSR reads below `until` (seed 003: above 3.5 N the probe lifts off)")
+            .param(ParamSpec::quantity("until", Dim::FORCE, "Stop below this force").default("1.5 N").range("0 N", "20 N"))
+            .param(
+                ParamSpec::quantity("speed", Dim::SPEED, "Lift speed")
+                    .default("2 mm/s")
+                    .range("0.1 mm/s", "20 mm/s")
+                    .capped_by("max_speed"),
+            )
+            .param(ParamSpec::quantity("max_time", Dim::TIME, "Fail when the force stays after this long").default("5 s").range("0.1 s", "60 s"))
+            .reads(FSR_FORCE, ValueType::Quantity(Dim::FORCE), "The zeroed FSR reading (fsr_below)")
+            .writes(BEAM_VELOCITY, speed, "Set-point for servo_probe")
+            .needs("fsr"),
+        |p, ports| {
+            Ok(Box::new(LiftOff {
+                until_n: p.si("until")?,
+                speed: p.si("speed")?,
+                max_time_s: p.si("max_time")?,
+                force: ports.slot(FSR_FORCE)?,
+                beam: ports.slot(BEAM_VELOCITY)?,
+                started_s: 0.0,
+            }))
+        },
+    )
+}
+
+/// `servo_probe`: runs until halted (then holds); a set-point that is
+/// absent or not finite counts as zero. Fails when the pose or the arm
+/// fails: a controller that cannot see must not move.
+struct ServoProbe {
+    pose: Slot,
+    setpoints: [Slot; 5],
+}
+
+impl Skill<Rig> for ServoProbe {
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        let [vx, vy, vz, tilt, turn] = self.setpoints.map(|s| number(cx, s).unwrap_or(0.0));
+        let Some(pose) = kinematics::pose(cx, self.pose) else {
+            cx.log("servo_probe: no probe pose (is fuse_imu running?)");
+            return Status::Failure;
+        };
+        let r = pose.rotation;
+        let Some(arm) = cx.world.drivers.arm() else { return Status::Failure };
+        let limits = arm.limits();
+        let mut twist = Twist { linear: r * Vector3::new(vx, vy, vz), angular: r * Vector3::new(0.0, tilt, turn) };
+        let scale =
+            (twist.linear.norm() / limits.max_linear_speed).max(twist.angular.norm() / limits.max_angular_speed);
+        if scale > 1.0 {
+            twist.linear /= scale;
+            twist.angular /= scale;
+        }
+        if let Err(e) = arm.servo_twist(twist) {
+            let _ = arm.hold();
+            cx.log(format!("servo_probe: {e}"));
+            return Status::Failure;
+        }
+        Status::Running
+    }
+
+    fn halt(&mut self, cx: &mut Context<Rig>) {
+        if let Some(a) = cx.world.drivers.arm() {
+            let _ = a.hold();
+        }
+    }
+}
+
+struct Coupled {
+    max_com: f64,
+    max_mean: f64,
+    com: Slot,
+    mean: Slot,
+    last: f64,
+}
+
+impl Skill<Rig> for Coupled {
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        // No classification yet counts as not coupled.
+        let (Some(com), Some(mean)) = (number(cx, self.com), number(cx, self.mean)) else {
+            self.last = f64::NAN;
+            return Status::Failure;
+        };
+        self.last = com.abs().max(mean);
+        if com.abs() <= self.max_com && mean <= self.max_mean { Status::Success } else { Status::Failure }
+    }
+
+    fn measurement(&self) -> Option<sonotree_engine::event::Measurement> {
+        Some(sonotree_engine::event::Measurement {
+            measured: Quantity::new(self.last, Dim::NONE),
+            limit: Quantity::new(self.max_com, Dim::NONE),
+        })
+    }
+}
+
+/// Tilt rate per unit of c_COM, rad/s (a proportional approach: 0.5 of
+/// c_COM, half the face off, turns at 8.6 deg/s before the limit).
+const TILT_GAIN: f64 = 0.3;
+
+struct AdjustCoupling {
+    until: f64,
+    until_mean: f64,
+    tilt_speed: f64,
+    press_speed: f64,
+    max_time_s: f64,
+    com: Slot,
+    mean: Slot,
+    count: Slot,
+    tilt: Slot,
+    beam: Slot,
+    started_s: f64,
+}
+
+impl AdjustCoupling {
+    fn stop(&self, cx: &mut Context<Rig>) {
+        set_number(cx, self.tilt, 0.0, Dim::ANGULAR_SPEED);
+        set_number(cx, self.beam, 0.0, Dim::SPEED);
+    }
+}
+
+impl Skill<Rig> for AdjustCoupling {
+    fn start(&mut self, cx: &mut Context<Rig>) -> Status {
+        self.started_s = cx.now;
+        let n = number(cx, self.count).unwrap_or(0.0);
+        set_number(cx, self.count, n + 1.0, Dim::NONE);
+        self.tick(cx)
+    }
+
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        let (Some(com), Some(mean)) = (number(cx, self.com), number(cx, self.mean)) else {
+            self.stop(cx);
+            cx.log("adjust_coupling: no coupling estimate (is coupling_quality running?)");
+            return Status::Failure;
+        };
+        if com.abs() < self.until && mean < self.until_mean {
+            self.stop(cx);
+            return Status::Success;
+        }
+        if cx.now - self.started_s > self.max_time_s {
+            self.stop(cx);
+            cx.log(format!(
+                "adjust_coupling: still decoupled after {:.0} s (c_COM {com:.2}, mean {mean:.2})",
+                self.max_time_s
+            ));
+            return Status::Failure;
+        }
+        // Image x runs along probe x (the scanner's geometry). A decoupled
+        // right side (c_COM > 0) comes down under a negative rotation
+        // about probe y (x' = x cos a + z sin a, z' = -x sin a + z cos a).
+        // With the face off as a whole, or off evenly (c_COM near 0 but a
+        // high mean), the probe presses along the beam instead.
+        let even = com.abs() < self.until;
+        let (tilt, press) = if mean > 0.5 || even {
+            (0.0, self.press_speed)
+        } else {
+            ((-TILT_GAIN * com).clamp(-self.tilt_speed, self.tilt_speed), 0.0)
+        };
+        set_number(cx, self.tilt, tilt, Dim::ANGULAR_SPEED);
+        set_number(cx, self.beam, press, Dim::SPEED);
+        Status::Running
+    }
+
+    fn halt(&mut self, cx: &mut Context<Rig>) {
+        self.stop(cx);
+    }
+}
+
+/// Seed 003 eq. 4-7: the desired image normal, the centre line `t_cl`
+/// (base frame) taken into the probe frame, its component along the beam
+/// removed (the selector I_xz of eq. 5, so that the probe turns only about
+/// its beam and neither lifts off nor digs in), back into the base frame
+/// and normalised; oriented along the current normal (the scan goes on
+/// forward). `None` when the line is along the beam.
+pub fn desired_normal(r_base_probe: &nalgebra::UnitQuaternion<f64>, t_cl_base: &Vector3<f64>) -> Option<Vector3<f64>> {
+    let mut t = r_base_probe.inverse() * t_cl_base;
+    t.z = 0.0;
+    let t = t.try_normalize(1e-9)?;
+    let t = if t.y < 0.0 { -t } else { t };
+    Some(r_base_probe * t)
+}
+
+/// The desired rotation of eq. 6-7 as a turn about the beam: the signed
+/// angle from the current image normal to the desired one, rad (positive
+/// about +z).
+pub fn misalignment(r_base_probe: &nalgebra::UnitQuaternion<f64>, t_cl_base: &Vector3<f64>) -> Option<f64> {
+    let want = r_base_probe.inverse() * desired_normal(r_base_probe, t_cl_base)?;
+    // In the probe frame the current normal is +y; eq. 6's x axis follows
+    // as y_des x z, so the frame stays right-handed.
+    Some((-want.x).atan2(want.y))
+}
+
+/// The slots of the fitted line and of the pose the line is judged in.
+struct LineSlots {
+    direction: Slot,
+    valid: Slot,
+    pose: Slot,
+}
+
+impl LineSlots {
+    fn new(p: &Params, ports: &Ports) -> Result<LineSlots, String> {
+        Ok(LineSlots {
+            direction: ports.slot(CENTERLINE_DIRECTION)?,
+            valid: ports.slot(CENTERLINE_VALID)?,
+            pose: pose_slot(p, ports)?,
+        })
+    }
+
+    /// The misalignment with the last valid fit; `None` without one.
+    fn misalignment(&self, cx: &Context<Rig>) -> Option<f64> {
+        let (Some(Value::Bool(true)), Some(Value::Vector3(t))) = (cx.bb.get(self.valid), cx.bb.get(self.direction))
+        else {
+            return None;
+        };
+        misalignment(&kinematics::pose(cx, self.pose)?.rotation, t)
+    }
+}
+
+struct CenterlineAligned {
+    tolerance_rad: f64,
+    line: LineSlots,
+    last_rad: f64,
+}
+
+impl Skill<Rig> for CenterlineAligned {
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        // Without a valid line seed 003 keeps the current orientation.
+        self.last_rad = self.line.misalignment(cx).map_or(0.0, f64::abs);
+        if self.last_rad <= self.tolerance_rad { Status::Success } else { Status::Failure }
+    }
+
+    fn measurement(&self) -> Option<sonotree_engine::event::Measurement> {
+        Some(sonotree_engine::event::Measurement {
+            measured: Quantity::new(self.last_rad, Dim::ANGLE),
+            limit: Quantity::new(self.tolerance_rad, Dim::ANGLE),
+        })
+    }
+}
+
+/// Turn rate per radian of misalignment, 1/s.
+const TURN_GAIN: f64 = 1.0;
+
+struct AlignCenterline {
+    until_rad: f64,
+    turn_speed: f64,
+    max_time_s: f64,
+    line: LineSlots,
+    turn: Slot,
+    started_s: f64,
+}
+
+impl Skill<Rig> for AlignCenterline {
+    fn start(&mut self, cx: &mut Context<Rig>) -> Status {
+        self.started_s = cx.now;
+        self.tick(cx)
+    }
+
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        let Some(err) = self.line.misalignment(cx) else {
+            // The line went invalid: keep the orientation (seed 003).
+            set_number(cx, self.turn, 0.0, Dim::ANGULAR_SPEED);
+            return Status::Success;
+        };
+        if err.abs() <= self.until_rad {
+            set_number(cx, self.turn, 0.0, Dim::ANGULAR_SPEED);
+            return Status::Success;
+        }
+        if cx.now - self.started_s > self.max_time_s {
+            set_number(cx, self.turn, 0.0, Dim::ANGULAR_SPEED);
+            cx.log(format!("align_centerline: still {:.1} deg off after {:.0} s", err.to_degrees(), self.max_time_s));
+            return Status::Failure;
+        }
+        let rate = (TURN_GAIN * err).clamp(-self.turn_speed, self.turn_speed);
+        set_number(cx, self.turn, rate, Dim::ANGULAR_SPEED);
+        Status::Running
+    }
+
+    fn halt(&mut self, cx: &mut Context<Rig>) {
+        set_number(cx, self.turn, 0.0, Dim::ANGULAR_SPEED);
+    }
+}
+
+/// One sample of the centre line: the vessel centre in the base frame and
+/// whether it counts toward the validity rule.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    pub point: Option<Point3<f64>>,
+    pub valid: bool,
+}
+
+/// The seed 003 rule: of the last `window` samples at least `share` valid,
+/// and the last `points` detected centres span `min_span_m`; then the
+/// line's direction by a separate least-squares fit of each coordinate
+/// against the sample index, pointing the way the scan went. `None` when
+/// the rule is not met.
+pub fn fit_line(samples: &[Sample], points: usize, window: usize, share: f64, min_span_m: f64) -> Option<Vector3<f64>> {
+    let recent = &samples[samples.len().saturating_sub(window)..];
+    if recent.len() < window || (recent.iter().filter(|s| s.valid).count() as f64) < share * window as f64 - 1e-9 {
+        return None;
+    }
+    // The last `points` detections, with their sample index.
+    let mut pts: Vec<(f64, Point3<f64>)> =
+        samples.iter().enumerate().rev().filter_map(|(i, s)| s.point.map(|p| (i as f64, p))).take(points).collect();
+    pts.reverse();
+    if pts.len() < 2 {
+        return None;
+    }
+    let span = pts.iter().map(|(_, p)| (p - pts[0].1).norm()).fold(0.0, f64::max);
+    if span < min_span_m {
+        return None;
+    }
+    let n = pts.len() as f64;
+    let mean_k = pts.iter().map(|(k, _)| k).sum::<f64>() / n;
+    let mean_p = pts.iter().fold(Vector3::zeros(), |a, (_, p)| a + p.coords) / n;
+    let skk: f64 = pts.iter().map(|(k, _)| (k - mean_k).powi(2)).sum();
+    let slope = pts.iter().fold(Vector3::zeros(), |a, (k, p)| a + (p.coords - mean_p) * (k - mean_k)) / skk.max(1e-12);
+    slope.try_normalize(1e-12)
+}
+
+/// `fit_centerline`: on each newly segmented frame, a sample: the centre
+/// mapped into the base frame with the chosen kinematics, valid when the
+/// vessel was seen, the probe was coupled and was not turning. Runs until
+/// halted; a fit that fails the rule leaves the last direction and says
+/// `centerline_valid: no` (seed 003 keeps the orientation then).
+struct FitCenterline {
+    points: usize,
+    window: usize,
+    share: f64,
+    min_span_m: f64,
+    max_com: f64,
+    max_turn: f64,
+    pose: Slot,
+    frame: Slot,
+    center: Slot,
+    visible: Slot,
+    com: Slot,
+    tilt: Slot,
+    turn: Slot,
+    direction: Slot,
+    valid: Slot,
+    cloud: Slot,
+    last_frame: Option<f64>,
+    /// Largest rotation set-point since the last sample, rad/s.
+    turning: f64,
+    samples: Vec<Sample>,
+}
+
+impl FitCenterline {
+    fn create(p: &Params, ports: &Ports) -> Result<Box<dyn Skill<Rig>>, String> {
+        let points = p.count("points")? as usize;
+        let window = p.count("window")? as usize;
+        if points < 2 || window < 1 {
+            return Err("fit_centerline needs at least 2 points and a window of 1".into());
+        }
+        Ok(Box::new(FitCenterline {
+            points,
+            window,
+            share: p.si("valid_share")?,
+            min_span_m: p.si("min_span")?,
+            max_com: p.si("max_com")?,
+            max_turn: p.si("max_turn")?,
+            pose: pose_slot(p, ports)?,
+            frame: ports.slot(VESSEL_FRAME)?,
+            center: ports.slot(VESSEL_CENTER)?,
+            visible: ports.slot(VESSEL_VISIBLE)?,
+            com: ports.slot(COUPLING_COM)?,
+            tilt: ports.slot(TILT_RATE)?,
+            turn: ports.slot(TURN_RATE)?,
+            direction: ports.slot(CENTERLINE_DIRECTION)?,
+            valid: ports.slot(CENTERLINE_VALID)?,
+            cloud: ports.slot(CENTERLINE_POINTS)?,
+            last_frame: None,
+            turning: 0.0,
+            samples: Vec::new(),
+        }))
+    }
+
+    fn sample(&self, cx: &mut Context<Rig>) -> Sample {
+        let seen = matches!(cx.bb.get(self.visible), Some(Value::Bool(true)));
+        let point = match (seen, cx.bb.get(self.center).cloned(), kinematics::pose(cx, self.pose)) {
+            (true, Some(Value::ImagePoint([u, v])), Some(pose)) => {
+                cx.world.drivers.probe().map(|p| pose * p.geometry().pixel_to_probe(u, v))
+            }
+            _ => None,
+        };
+        let coupled = number(cx, self.com).is_some_and(|c| c.abs() <= self.max_com);
+        Sample { point, valid: point.is_some() && coupled && self.turning <= self.max_turn }
+    }
+}
+
+impl Skill<Rig> for FitCenterline {
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        let rotating = number(cx, self.tilt).unwrap_or(0.0).abs().max(number(cx, self.turn).unwrap_or(0.0).abs());
+        self.turning = self.turning.max(rotating);
+        let frame = number(cx, self.frame);
+        if frame.is_none() || frame == self.last_frame {
+            return Status::Running;
+        }
+        self.last_frame = frame;
+        let s = self.sample(cx);
+        self.turning = rotating;
+        self.samples.push(s);
+        let keep = self.points.max(self.window) * 4;
+        if self.samples.len() > 2 * keep {
+            self.samples.drain(..self.samples.len() - keep);
+        }
+        let fit = fit_line(&self.samples, self.points, self.window, self.share, self.min_span_m);
+        if let Some(d) = fit {
+            let _ = cx.bb.set(self.direction, Value::Vector3(d));
+        }
+        let cloud: Vec<Point3<f64>> = self.samples.iter().rev().filter_map(|s| s.point).take(self.points).collect();
+        // Declared types: no refusal.
+        let _ = cx.bb.set(self.valid, Value::Bool(fit.is_some()));
+        let _ = cx.bb.set(self.cloud, Value::Points(cloud.into()));
+        Status::Running
+    }
+}
+
+struct LiftOff {
+    until_n: f64,
+    speed: f64,
+    max_time_s: f64,
+    force: Slot,
+    beam: Slot,
+    started_s: f64,
+}
+
+impl Skill<Rig> for LiftOff {
+    fn start(&mut self, cx: &mut Context<Rig>) -> Status {
+        self.started_s = cx.now;
+        self.tick(cx)
+    }
+
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        let Some(f) = number(cx, self.force) else {
+            set_number(cx, self.beam, 0.0, Dim::SPEED);
+            cx.log("lift_off: no FSR reading (is an fsr_below condition watching it?)");
+            return Status::Failure;
+        };
+        if f < self.until_n {
+            set_number(cx, self.beam, 0.0, Dim::SPEED);
+            return Status::Success;
+        }
+        if cx.now - self.started_s > self.max_time_s {
+            set_number(cx, self.beam, 0.0, Dim::SPEED);
+            cx.log(format!("lift_off: the FSR still reads {f:.2} N after {:.0} s", self.max_time_s));
+            return Status::Failure;
+        }
+        set_number(cx, self.beam, -self.speed, Dim::SPEED);
+        Status::Running
+    }
+
+    fn halt(&mut self, cx: &mut Context<Rig>) {
+        set_number(cx, self.beam, 0.0, Dim::SPEED);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::UnitQuaternion;
+
+    fn line(n: usize, valid: impl Fn(usize) -> bool) -> Vec<Sample> {
+        (0..n)
+            .map(|i| Sample { point: Some(Point3::new(0.001 * i as f64, 0.0005 * i as f64, 0.0)), valid: valid(i) })
+            .collect()
+    }
+
+    #[test]
+    fn the_89_of_30_rule() {
+        // 27 of the last 30 valid (90 %): a line, along the way the points went.
+        let s = line(40, |i| !(i == 12 || i == 20 || i == 30));
+        let d = fit_line(&s, 35, 30, 0.89, 0.004).expect("27 of 30 is 90 %");
+        assert!((d - Vector3::new(2.0, 1.0, 0.0).normalize()).norm() < 1e-9);
+        // 26 of 30 (86.7 %): none.
+        let s = line(40, |i| !(i == 12 || i == 20 || i == 30 || i == 35));
+        assert!(fit_line(&s, 35, 30, 0.89, 0.004).is_none());
+        // Fewer than 30 samples: none.
+        assert!(fit_line(&line(29, |_| true), 35, 30, 0.89, 0.004).is_none());
+        // Points that do not span the minimum: none.
+        let still: Vec<Sample> = (0..40).map(|_| Sample { point: Some(Point3::origin()), valid: true }).collect();
+        assert!(fit_line(&still, 35, 30, 0.89, 0.004).is_none());
+    }
+
+    #[test]
+    fn eq4_7_turns_only_about_the_beam() {
+        // Beam down, image normal along base +y.
+        let r = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+        let y = r * Vector3::y();
+        assert!((y - Vector3::new(0.0, -1.0, 0.0)).norm() < 1e-12);
+        // A line 10 deg off the normal, in the horizontal, and dipping 15 deg.
+        let a = 10f64.to_radians();
+        let t = Vector3::new(a.sin(), -a.cos(), 0.0) * 15f64.to_radians().cos()
+            + Vector3::new(0.0, 0.0, -(15f64.to_radians().sin()));
+        let want = desired_normal(&r, &t).unwrap();
+        // The dip is removed (no component along the beam) ...
+        assert!((r.inverse() * want).z.abs() < 1e-12 && (want.norm() - 1.0).abs() < 1e-12);
+        // ... and the turn is the 10 deg, either way the line is written.
+        let e = misalignment(&r, &t).unwrap();
+        assert!((e.abs() - a).abs() < 1e-9, "{}", e.to_degrees());
+        assert!((misalignment(&r, &(-t)).unwrap() - e).abs() < 1e-9);
+        // Turning by it aligns.
+        let turned = r * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), e);
+        assert!(misalignment(&turned, &t).unwrap().abs() < 1e-9);
+        // A line along the beam gives no direction.
+        assert!(desired_normal(&r, &Vector3::z()).is_none());
+    }
+}

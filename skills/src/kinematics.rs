@@ -1,0 +1,203 @@
+//! Where the probe is: encoder kinematics, and encoder kinematics fused with
+//! the gravity an IMU in the probe measures (seed 003, "Inertial measurement
+//! unit", eq. 2).
+//!
+//! `fuse_imu` publishes both poses every tick, `t_base_probe_raw` (forward
+//! kinematics of the encoders, what the arm reports) and
+//! `t_base_probe_fused`; the skills that map images into the base frame or
+//! move the probe in its own frame choose one with their `kinematics`
+//! parameter ([`pose_slot`]).
+//!
+//! The fusion (eq. 2): the kinematic orientation predicts where gravity
+//! should point in the probe frame; the IMU measures where it does point.
+//! Their cross product is the rotation that carries the one onto the other;
+//! seed 003 applies it in full in every step (K_p = 1/dt) and starts afresh
+//! from the encoders each time (no recursion), which is what
+//! [`fuse_orientation`] does with the exact rotation between the two
+//! directions. Gravity says nothing about a rotation about the vertical, so
+//! that part of the encoders' error stays. The corrected orientation is
+//! then carried back along the chain: the tool's last joint (the flange) is
+//! taken from the encoders, where the wrist's play and compliance have not
+//! yet acted, and the probe hangs off it at its calibrated lever arm,
+//! turned by the corrected orientation ([`fused_pose`]).
+//!
+//! The PSM's base frame is set up level (the dVRK's setup joints), so
+//! gravity points along its -z axis, as seed 003 takes "the z-axis of the
+//! global frame T_PSM" for the gravity reference.
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use sonotree_engine::blackboard::Slot;
+use sonotree_engine::skill::{Manifest, ParamSpec, Params, Ports, Registry};
+use sonotree_engine::value::{Value, ValueType};
+use sonotree_engine::{Context, Skill, Status};
+
+use crate::Rig;
+
+pub const T_BASE_PROBE_FUSED: &str = "t_base_probe_fused";
+pub const T_BASE_PROBE_RAW: &str = "t_base_probe_raw";
+
+/// Gravity's direction in the PSM base frame.
+pub const GRAVITY_BASE: Vector3<f64> = Vector3::new(0.0, 0.0, -1.0);
+
+/// The `kinematics` parameter of the skills that use a pose.
+pub fn kinematics_param() -> ParamSpec {
+    ParamSpec::choice(
+        "kinematics",
+        &["fused", "raw"],
+        "fused: encoder kinematics corrected by the IMU's gravity (fuse_imu, seed 003 eq. 2); raw: encoders only",
+    )
+    .default("fused")
+}
+
+/// The blackboard entry of the pose the `kinematics` parameter chose.
+pub fn pose_key(p: &Params) -> Result<&'static str, String> {
+    Ok(if p.text("kinematics")? == "raw" { T_BASE_PROBE_RAW } else { T_BASE_PROBE_FUSED })
+}
+
+/// Its slot.
+pub fn pose_slot(p: &Params, ports: &Ports) -> Result<Slot, String> {
+    ports.slot(pose_key(p)?)
+}
+
+/// The pose in `slot`, if `fuse_imu` has published one.
+pub fn pose(cx: &Context<Rig>, slot: Slot) -> Option<Isometry3<f64>> {
+    match cx.bb.get(slot) {
+        Some(Value::Pose(p)) => Some(*p),
+        _ => None,
+    }
+}
+
+/// Eq. 2 with the full update: the encoders' orientation `r_base_probe`
+/// turned (in the probe frame) by the rotation that carries the measured
+/// gravity direction onto the one the encoders predict, so that the result
+/// predicts the measurement exactly. `None` for a zero gravity reading.
+pub fn fuse_orientation(
+    r_base_probe: &UnitQuaternion<f64>,
+    gravity_probe: &Vector3<f64>,
+) -> Option<UnitQuaternion<f64>> {
+    let measured = gravity_probe.try_normalize(1e-9)?;
+    let predicted = r_base_probe.inverse() * GRAVITY_BASE;
+    // r_fused^-1 g_base = measured  <=>  delta^-1 predicted = measured.
+    let delta = UnitQuaternion::rotation_between(&measured, &predicted)
+        // Antiparallel (the probe upside down against the encoders): turn
+        // half a circle about any axis across gravity.
+        .unwrap_or_else(|| UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI));
+    Some(r_base_probe * delta)
+}
+
+/// The probe pose with the fused orientation, carried back to the flange:
+/// the flange position from the encoders, the probe at its mounting lever
+/// arm under the fused orientation.
+pub fn fused_pose(
+    t_base_flange: &Isometry3<f64>,
+    t_flange_probe: &Isometry3<f64>,
+    gravity_probe: &Vector3<f64>,
+) -> Option<Isometry3<f64>> {
+    let raw = t_base_flange * t_flange_probe;
+    let r = fuse_orientation(&raw.rotation, gravity_probe)?;
+    // The probe's rotation relative to the flange is fixed; so is the lever
+    // arm in the flange frame: turn it with the flange's corrected rotation.
+    let r_flange = r * t_flange_probe.rotation.inverse();
+    let p = t_base_flange.translation.vector + r_flange * t_flange_probe.translation.vector;
+    Some(Isometry3::from_parts(Translation3::from(p), r))
+}
+
+pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
+    r.register(
+        Manifest::new(
+            "fuse_imu",
+            "Publish the probe pose from the encoders and from the encoders fused with the IMU's gravity (seed 003 eq. 2), every tick",
+        )
+        .writes(T_BASE_PROBE_FUSED, ValueType::Pose, "Probe pose, base frame, orientation corrected by gravity")
+        .writes(T_BASE_PROBE_RAW, ValueType::Pose, "Probe pose, base frame, from the encoders")
+        .needs("arm")
+        .needs("imu"),
+        |_, ports| Ok(Box::new(FuseImu { fused: ports.slot(T_BASE_PROBE_FUSED)?, raw: ports.slot(T_BASE_PROBE_RAW)? })),
+    )
+}
+
+struct FuseImu {
+    fused: Slot,
+    raw: Slot,
+}
+
+impl FuseImu {
+    fn poses(cx: &mut Context<Rig>) -> Result<(Isometry3<f64>, Isometry3<f64>), String> {
+        let arm = cx.world.drivers.arm().ok_or("no arm")?;
+        let t_base_flange = arm.t_base_flange().map_err(|e| format!("cannot read the arm: {e}"))?;
+        let t_flange_probe = arm.t_flange_probe();
+        let imu = cx.world.drivers.imu().ok_or("no IMU")?;
+        let g = imu.reading().map_err(|e| format!("cannot read the IMU: {e}"))?.gravity_probe;
+        let fused = fused_pose(&t_base_flange, &t_flange_probe, &g).ok_or("the IMU reads no gravity")?;
+        Ok((t_base_flange * t_flange_probe, fused))
+    }
+}
+
+impl Skill<Rig> for FuseImu {
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        match Self::poses(cx) {
+            Ok((raw, fused)) => {
+                // Both declared as poses: cannot be refused.
+                let _ = cx.bb.set(self.raw, Value::Pose(raw));
+                let _ = cx.bb.set(self.fused, Value::Pose(fused));
+                Status::Running
+            }
+            Err(e) => {
+                cx.log(format!("fuse_imu: {e}"));
+                Status::Failure
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fusion_recovers_the_tilt_and_keeps_the_heading() {
+        // The true probe: beam down, tilted 4 deg about x and 3 deg about y,
+        // headed 30 deg about the vertical.
+        let truth = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.5)
+            * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI + 0.07)
+            * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 0.05);
+        let g_probe = truth.inverse() * GRAVITY_BASE * 9.81;
+        // The encoders err by 5 deg of wrist tilt and 2 deg about the vertical.
+        let raw = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.035)
+            * truth
+            * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -0.087);
+        let fused = fuse_orientation(&raw, &g_probe).unwrap();
+        // Gravity is predicted exactly...
+        assert!((fused.inverse() * GRAVITY_BASE - g_probe.normalize()).norm() < 1e-12);
+        // ... the tilt error is gone, and what stays is a rotation about the
+        // vertical, which gravity cannot see: the 2 deg of heading, turned
+        // a little by the wrist error it came with.
+        let left = fused * truth.inverse();
+        assert!(left.axis().unwrap().z.abs() > 1.0 - 1e-9);
+        assert!(left.angle() < 0.05, "left {} rad", left.angle());
+        assert!((raw * truth.inverse()).angle() > 0.09);
+        assert!(fuse_orientation(&raw, &Vector3::zeros()).is_none());
+    }
+
+    #[test]
+    fn the_lever_arm_turns_about_the_flange() {
+        let t_flange_probe = Isometry3::translation(0.0, 0.02, 0.015);
+        let t_base_flange = Isometry3::from_parts(
+            Translation3::new(0.1, 0.0, 0.2),
+            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
+        );
+        // Gravity as the encoders predict it: the pose does not change.
+        let g = (t_base_flange.rotation.inverse() * GRAVITY_BASE) * 9.81;
+        let same = fused_pose(&t_base_flange, &t_flange_probe, &g).unwrap();
+        assert!(((t_base_flange * t_flange_probe).translation.vector - same.translation.vector).norm() < 1e-12);
+        // The probe really tilted by 0.1 rad about its x: the lever arm
+        // (25 mm) swings with it, the flange stays.
+        let tilt = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 0.1);
+        let g_tilted = (tilt.inverse() * t_base_flange.rotation.inverse()) * GRAVITY_BASE * 9.81;
+        let moved = fused_pose(&t_base_flange, &t_flange_probe, &g_tilted).unwrap();
+        let arm_before = same.translation.vector - t_base_flange.translation.vector;
+        let arm_after = moved.translation.vector - t_base_flange.translation.vector;
+        assert!((arm_before.norm() - arm_after.norm()).abs() < 1e-12);
+        assert!((arm_before.angle(&arm_after) - 0.1).abs() < 1e-9);
+    }
+}

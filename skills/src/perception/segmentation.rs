@@ -1,0 +1,533 @@
+//! Vessel instance segmentation in B-mode (seed 003, "Vessel segmentation"):
+//! the paper segments the lumen with a U-Net, then fits an ellipse to each
+//! contour with OpenCV, keeping instances of at least 20 px diameter. A
+//! classical segmentation stands in for the U-Net here, behind the same
+//! output (issue 18 brings the learned model):
+//!
+//! 1. the image is averaged over [`CELL`] x [`CELL`] cells (speckle averages
+//!    out, an anechoic lumen stays dark);
+//! 2. the tissue level is the median cell of the coupled columns (those
+//!    under a decoupled part of the face are dark from the face down; the
+//!    feature is [`super::coupling`]'s);
+//! 3. cells darker than [`DARK_FRACTION`] of it are lumen candidates; their
+//!    4-connected groups are the instances. A lumen is dark with tissue
+//!    above and below it; a shadow is dark from the face down. So a group
+//!    is dropped unless most of its columns have tissue right above and
+//!    below it ([`CLOSED_SHARE`]), or when it is smaller than the minimum;
+//!    it is marked `cut` when it touches the image's edge (a cut lumen has
+//!    no trustworthy centre, so it is never followed, but it still shows a
+//!    branch coming in);
+//! 4. each instance's ellipse comes from its second moments (for a filled
+//!    ellipse the semi-axes are twice the square roots of the covariance's
+//!    eigenvalues), like OpenCV's `fitEllipse` on the contour.
+
+use sonotree_drivers::DriverError;
+use sonotree_engine::blackboard::Slot;
+use sonotree_engine::skill::{Manifest, ParamSpec, Params, Ports, Registry};
+use sonotree_engine::units::{Dim, Quantity};
+use sonotree_engine::value::{Value, ValueType};
+use sonotree_engine::{Context, Skill, Status};
+
+use super::coupling::DECOUPLED_GREY;
+use super::template::GrayImage;
+use super::{VESSEL_CENTER, VESSEL_VISIBLE};
+use crate::Rig;
+
+/// Averaging cell, px.
+pub const CELL: usize = 8;
+/// A cell is lumen below this fraction of the tissue median.
+pub const DARK_FRACTION: f64 = 0.45;
+/// Share of a lumen's columns that must have tissue right above and below it.
+pub const CLOSED_SHARE: f64 = 0.5;
+
+/// One segmented vessel cross-section.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VesselInstance {
+    /// Ellipse centre (column, row), px.
+    pub center_px: [f64; 2],
+    /// Semi-axes (major, minor), px.
+    pub semi_axes_px: [f64; 2],
+    /// Angle of the major axis from image x, rad.
+    pub angle_rad: f64,
+    /// Area, px^2.
+    pub area_px: f64,
+    /// 1 - lumen grey / tissue grey.
+    pub contrast: f64,
+    /// Touches the image's edge.
+    pub cut: bool,
+}
+
+impl VesselInstance {
+    /// Whether the point (column, row) lies inside the fitted ellipse.
+    pub fn contains(&self, p: [f64; 2]) -> bool {
+        let (dx, dy) = (p[0] - self.center_px[0], p[1] - self.center_px[1]);
+        let (s, c) = self.angle_rad.sin_cos();
+        let (u, v) = (dx * c + dy * s, -dx * s + dy * c);
+        let [a, b] = self.semi_axes_px;
+        a > 0.0 && b > 0.0 && (u / a).powi(2) + (v / b).powi(2) <= 1.0
+    }
+
+    /// Diameter of the circle of the same area, px.
+    pub fn diameter_px(&self) -> f64 {
+        2.0 * (self.area_px / std::f64::consts::PI).sqrt()
+    }
+}
+
+/// The vessel instances of a B-mode frame, largest first; none smaller than
+/// `min_diameter_px` (seed 003: 20 px).
+pub fn segment(image: &GrayImage, min_diameter_px: f64) -> Vec<VesselInstance> {
+    let (cw, ch) = (image.width / CELL, image.height / CELL);
+    if cw < 3 || ch < 3 {
+        return vec![];
+    }
+    let mut cells = vec![0f32; cw * ch];
+    for cy in 0..ch {
+        for y in 0..CELL {
+            let row = &image.pixels[(cy * CELL + y) * image.width..];
+            for cx in 0..cw {
+                cells[cy * cw + cx] += row[cx * CELL..cx * CELL + CELL].iter().map(|&p| p as f32).sum::<f32>();
+            }
+        }
+    }
+    let norm = (CELL * CELL) as f32;
+    cells.iter_mut().for_each(|c| *c /= norm);
+
+    // Coupled cell columns: the median over the upper half of the depth.
+    let coupled: Vec<bool> = (0..cw)
+        .map(|cx| {
+            let mut col: Vec<f32> = (0..(ch / 2).max(1)).map(|cy| cells[cy * cw + cx]).collect();
+            let mid = col.len() / 2;
+            (*col.select_nth_unstable_by(mid, f32::total_cmp).1 as f64) > DECOUPLED_GREY
+        })
+        .collect();
+    let mut tissue: Vec<f32> = (0..cw * ch).filter(|&i| coupled[i % cw]).map(|i| cells[i]).collect();
+    if tissue.is_empty() {
+        return vec![];
+    }
+    let mid = tissue.len() / 2;
+    let level = *tissue.select_nth_unstable_by(mid, f32::total_cmp).1 as f64;
+    if level < 4.0 {
+        return vec![];
+    }
+    let threshold = (DARK_FRACTION * level) as f32;
+    let dark = |i: usize| cells[i] < threshold;
+    // Per cell column: the group's top and bottom cell rows.
+    let mut extent: Vec<(usize, usize)> = vec![(usize::MAX, 0); cw];
+    let mut columns: Vec<usize> = Vec::new();
+
+    let mut seen = vec![false; cw * ch];
+    let mut stack = Vec::new();
+    let mut out = Vec::new();
+    for start in 0..cw * ch {
+        if seen[start] || !dark(start) {
+            continue;
+        }
+        seen[start] = true;
+        stack.push(start);
+        let (mut n, mut grey, mut at_edge) = (0usize, 0.0, false);
+        columns.clear();
+        let (mut sx, mut sy, mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        while let Some(i) = stack.pop() {
+            let (cx, cy) = (i % cw, i / cw);
+            n += 1;
+            grey += cells[i] as f64;
+            let (x, y) = (cx as f64, cy as f64);
+            (sx, sy, sxx, sxy, syy) = (sx + x, sy + y, sxx + x * x, sxy + x * y, syy + y * y);
+            at_edge |= cx == 0 || cy == 0 || cx + 1 == cw || cy + 1 == ch;
+            if extent[cx].0 == usize::MAX {
+                columns.push(cx);
+                extent[cx] = (cy, cy);
+            }
+            extent[cx] = (extent[cx].0.min(cy), extent[cx].1.max(cy));
+            let neighbours = [
+                (cx > 0).then(|| i - 1),
+                (cx + 1 < cw).then(|| i + 1),
+                (cy > 0).then(|| i - cw),
+                (cy + 1 < ch).then(|| i + cw),
+            ];
+            for j in neighbours.into_iter().flatten() {
+                if !seen[j] && dark(j) {
+                    seen[j] = true;
+                    stack.push(j);
+                }
+            }
+        }
+        let area_px = (n * CELL * CELL) as f64;
+        let closed = columns
+            .iter()
+            .filter(|&&cx| {
+                let (top, bottom) = extent[cx];
+                top > 0 && bottom + 1 < ch && !dark((top - 1) * cw + cx) && !dark((bottom + 1) * cw + cx)
+            })
+            .count();
+        for &cx in &columns {
+            extent[cx] = (usize::MAX, 0);
+        }
+        if (closed as f64) < CLOSED_SHARE * columns.len() as f64
+            || 2.0 * (area_px / std::f64::consts::PI).sqrt() < min_diameter_px
+        {
+            continue;
+        }
+        let nf = n as f64;
+        let (mx, my) = (sx / nf, sy / nf);
+        // Covariance in cells, with each cell's own spread (1/12).
+        let (vxx, vxy, vyy) = (sxx / nf - mx * mx + 1.0 / 12.0, sxy / nf - mx * my, syy / nf - my * my + 1.0 / 12.0);
+        let tr = vxx + vyy;
+        let disc = ((vxx - vyy).powi(2) / 4.0 + vxy * vxy).sqrt();
+        let (l1, l2) = (tr / 2.0 + disc, (tr / 2.0 - disc).max(0.0));
+        let cell = CELL as f64;
+        let half = (cell - 1.0) / 2.0;
+        out.push(VesselInstance {
+            center_px: [mx * cell + half, my * cell + half],
+            semi_axes_px: [2.0 * l1.sqrt() * cell, 2.0 * l2.sqrt() * cell],
+            angle_rad: 0.5 * (2.0 * vxy).atan2(vxx - vyy),
+            area_px,
+            contrast: (1.0 - grey / nf / level).clamp(0.0, 1.0),
+            cut: at_edge,
+        });
+    }
+    out.sort_by(|a, b| b.area_px.total_cmp(&a.area_px));
+    out
+}
+
+/// Blackboard entries written by `segment_vessel`.
+pub const VESSEL_DIAMETER: &str = "vessel_diameter";
+pub const VESSEL_INSTANCES: &str = "vessel_instances";
+/// Increases with every segmented frame: a new sample for `fit_centerline`.
+pub const VESSEL_FRAME: &str = "vessel_frame";
+pub const BIFURCATION: &str = "bifurcation";
+
+/// Segmented frames a second instance must be seen in before it counts as
+/// a branch (one frame could be a shadow).
+const BRANCH_FRAMES: u32 = 3;
+/// A second lumen counts as a branch from this share of the followed one's area.
+const BRANCH_AREA: f64 = 0.5;
+
+pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
+    r.register(
+        Manifest::new(
+            "segment_vessel",
+            "Segment the vessel lumens of the newest B-mode frame, fit their ellipses and follow one of them (seed 003)",
+        )
+        .param(
+            ParamSpec::quantity("period", Dim::TIME, "Segment a frame this often (seed 003's U-Net ran at 7-8 fps)")
+                .default("125 ms")
+                .range("1 ms", "2 s"),
+        )
+        .param(
+            ParamSpec::quantity("min_diameter", Dim::PIXELS, "Smaller instances are ignored (seed 003: 20 px)")
+                .default("20 px")
+                .range("1 px", "500 px"),
+        )
+        .param(
+            ParamSpec::quantity("max_jump", Dim::PIXELS, "Largest move of the followed vessel between segmented frames")
+                .default("80 px")
+                .range("1 px", "1000 px"),
+        )
+        .param(
+            ParamSpec::choice(
+                "follow",
+                &["nearest", "left", "right"],
+                "With two vessels in the image (a branch): stay on the one nearest the last centre, or take the left or right one",
+            )
+            .default("nearest"),
+        )
+        .param(
+            ParamSpec::quantity("merge_gap", Dim::LENGTH, "The bifurcation is reached when the gap between the two lumens closes below this")
+                .default("1 mm")
+                .range("0 mm", "20 mm"),
+        )
+        .writes(VESSEL_CENTER, ValueType::ImagePoint, "Centre of the followed vessel (column, row), px")
+        .writes(VESSEL_VISIBLE, ValueType::Bool, "The last segmented frame showed the followed vessel")
+        .writes(VESSEL_DIAMETER, ValueType::Quantity(Dim::LENGTH), "Diameter of the followed vessel (the circle of its area)")
+        .writes(VESSEL_INSTANCES, ValueType::Quantity(Dim::NONE), "Vessel instances in the last segmented frame (cut ones included)")
+        .writes(VESSEL_FRAME, ValueType::Quantity(Dim::NONE), "Segmented frames so far")
+        .writes(BIFURCATION, ValueType::Bool, "A second vessel was seen and has merged with the followed one")
+        .needs("probe"),
+        SegmentVessel::create,
+    )?;
+    r.register(
+        Manifest::new(
+            "bifurcation_reached",
+            "Holds once segment_vessel has seen the branch merge with the followed vessel",
+        )
+        .reads(BIFURCATION, ValueType::Bool, "From segment_vessel")
+        .condition(),
+        |_, ports| Ok(Box::new(BifurcationReached { seen: ports.slot(BIFURCATION)? })),
+    )
+}
+
+struct BifurcationReached {
+    seen: Slot,
+}
+
+impl Skill<Rig> for BifurcationReached {
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        if matches!(cx.bb.get(self.seen), Some(Value::Bool(true))) { Status::Success } else { Status::Failure }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Follow {
+    Nearest,
+    Left,
+    Right,
+}
+
+/// `segment_vessel`: every `period`, the newest B-mode frame is segmented
+/// ([`segment`]) and one instance followed: the one nearest the last centre
+/// within `max_jump`, or the largest when there is no last centre; with a
+/// branch in view, the left or right one if `follow` says so. The
+/// bifurcation: a second instance seen in [`BRANCH_FRAMES`] segmented
+/// frames, then its gap to the followed one closing below `merge_gap`, or
+/// the two merging into one lumen (one instance where there were two,
+/// larger than both were). Runs until halted; fails on frames it cannot use.
+pub struct SegmentVessel {
+    period_s: f64,
+    min_diameter_px: f64,
+    max_jump_px: f64,
+    follow: Follow,
+    merge_gap_m: f64,
+    next_s: f64,
+    last_seq: Option<u64>,
+    last: Option<VesselInstance>,
+    frames: u64,
+    /// Segmented frames in a row with a second instance.
+    branch_frames: u32,
+    /// Area of the two instances when last seen apart, px^2.
+    pair_area_px: f64,
+    bifurcation: bool,
+    slots: [Slot; 6],
+}
+
+impl SegmentVessel {
+    fn create(p: &Params, ports: &Ports) -> Result<Box<dyn Skill<Rig>>, String> {
+        let follow = match p.text("follow")? {
+            "left" => Follow::Left,
+            "right" => Follow::Right,
+            _ => Follow::Nearest,
+        };
+        Ok(Box::new(SegmentVessel {
+            period_s: p.si("period")?,
+            min_diameter_px: p.si("min_diameter")?,
+            max_jump_px: p.si("max_jump")?,
+            follow,
+            merge_gap_m: p.si("merge_gap")?,
+            next_s: f64::NEG_INFINITY,
+            last_seq: None,
+            last: None,
+            frames: 0,
+            branch_frames: 0,
+            pair_area_px: 0.0,
+            bifurcation: false,
+            slots: [
+                ports.slot(VESSEL_CENTER)?,
+                ports.slot(VESSEL_VISIBLE)?,
+                ports.slot(VESSEL_DIAMETER)?,
+                ports.slot(VESSEL_INSTANCES)?,
+                ports.slot(VESSEL_FRAME)?,
+                ports.slot(BIFURCATION)?,
+            ],
+        }))
+    }
+
+    /// The instance to follow among the whole (not cut) ones of `found`
+    /// (largest first).
+    fn choose(&self, found: &[VesselInstance]) -> Option<VesselInstance> {
+        let whole: Vec<VesselInstance> = found.iter().filter(|f| !f.cut).copied().collect();
+        let found = &whole[..];
+        let by_x = |pick_left: bool| {
+            found.iter().take(2).copied().min_by(|a, b| {
+                let o = a.center_px[0].total_cmp(&b.center_px[0]);
+                if pick_left { o } else { o.reverse() }
+            })
+        };
+        match (self.follow, found.len() >= 2 && self.branch_frames >= BRANCH_FRAMES, self.last) {
+            (Follow::Left, true, _) => by_x(true),
+            (Follow::Right, true, _) => by_x(false),
+            (_, _, Some(last)) => found
+                .iter()
+                .copied()
+                .map(|f| (dist(f.center_px, last.center_px), f))
+                .filter(|(d, _)| *d <= self.max_jump_px)
+                .min_by(|a, b| a.0.total_cmp(&b.0))
+                .map(|(_, f)| f),
+            (_, _, None) => found.first().copied(),
+        }
+    }
+
+    /// Watch for the branch merging into the followed vessel: cut
+    /// instances count here (a branch comes in from the image's edge, and
+    /// the merged lumen may reach it).
+    fn watch_bifurcation(&mut self, found: &[VesselInstance], spacing_m: [f64; 2]) {
+        let Some(last) = self.last else { return };
+        // The followed lumen: near where it was, or (merged with the branch,
+        // its centre moved toward the branch's) still covering that place.
+        let Some(c) = found
+            .iter()
+            .filter(|f| dist(f.center_px, last.center_px) <= self.max_jump_px || f.contains(last.center_px))
+            .min_by(|a, b| dist(a.center_px, last.center_px).total_cmp(&dist(b.center_px, last.center_px)))
+            .copied()
+        else {
+            return;
+        };
+        // A branch is a lumen of at least half the followed one's area (the
+        // slivers at a fading image edge are smaller).
+        let other = found
+            .iter()
+            .filter(|f| f.center_px != c.center_px && f.area_px >= BRANCH_AREA * last.area_px)
+            .min_by(|a, b| dist(a.center_px, c.center_px).total_cmp(&dist(b.center_px, c.center_px)));
+        match other {
+            Some(o) => {
+                self.branch_frames += 1;
+                self.pair_area_px = c.area_px + o.area_px;
+                // Edge-to-edge gap along the line between the centres, in
+                // metres (the pixels are not square).
+                let d = [
+                    (o.center_px[0] - c.center_px[0]) * spacing_m[0],
+                    (o.center_px[1] - c.center_px[1]) * spacing_m[1],
+                ];
+                let centres_m = (d[0] * d[0] + d[1] * d[1]).sqrt();
+                let mean_spacing = (spacing_m[0] * spacing_m[1]).sqrt();
+                let radii_m = (c.diameter_px() + o.diameter_px()) / 2.0 * mean_spacing;
+                if self.branch_frames >= BRANCH_FRAMES && centres_m - radii_m <= self.merge_gap_m {
+                    self.bifurcation = true;
+                }
+            }
+            None => {
+                // Merged: the lumen covering the followed one's place holds
+                // most of both, clearly more than the followed one alone.
+                if self.branch_frames >= BRANCH_FRAMES
+                    && c.area_px > 0.8 * self.pair_area_px
+                    && c.area_px > (1.0 + BRANCH_AREA) * last.area_px
+                {
+                    self.bifurcation = true;
+                }
+                self.branch_frames = 0;
+            }
+        }
+    }
+}
+
+fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+}
+
+impl Skill<Rig> for SegmentVessel {
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        if cx.now + 1e-9 < self.next_s {
+            return Status::Running;
+        }
+        let Some(probe) = cx.world.drivers.probe() else {
+            cx.log("segment_vessel: no probe");
+            return Status::Failure;
+        };
+        let frame = match probe.latest_bmode() {
+            Ok(f) => f,
+            // Silence is the frames_fresh guard's to judge.
+            Err(DriverError::Silent { .. } | DriverError::NotAvailable { .. }) => return Status::Running,
+            Err(e) => {
+                cx.log(format!("segment_vessel: {e}"));
+                return Status::Failure;
+            }
+        };
+        if self.last_seq == Some(frame.stamp.seq) {
+            return Status::Running;
+        }
+        self.last_seq = Some(frame.stamp.seq);
+        self.next_s = cx.now + self.period_s;
+        let image = match GrayImage::from_frame(&frame.image) {
+            Ok(i) => i,
+            Err(e) => {
+                cx.log(format!("segment_vessel: {e}"));
+                return Status::Failure;
+            }
+        };
+        let found = segment(&image, self.min_diameter_px);
+        let chosen = self.choose(&found);
+        let before = self.bifurcation;
+        self.watch_bifurcation(&found, frame.image.spacing_m);
+        if self.bifurcation && !before {
+            cx.log(format!(
+                "segment_vessel: bifurcation: a second vessel seen in {} frames has met the followed one ({} instances)",
+                self.branch_frames,
+                found.len()
+            ));
+        }
+        self.frames += 1;
+        let [center, visible, diameter, count, frames, bifurcation] = self.slots;
+        // Every value below has the type the manifest declares: no refusal.
+        if let Some(c) = chosen {
+            let mean_spacing = (frame.image.spacing_m[0] * frame.image.spacing_m[1]).sqrt();
+            let _ = cx.bb.set(center, Value::ImagePoint(c.center_px));
+            let _ = cx.bb.set(diameter, Value::Quantity(Quantity::new(c.diameter_px() * mean_spacing, Dim::LENGTH)));
+            self.last = Some(c);
+        }
+        let _ = cx.bb.set(visible, Value::Bool(chosen.is_some()));
+        let _ = cx.bb.set(count, Value::Quantity(Quantity::new(found.len() as f64, Dim::NONE)));
+        let _ = cx.bb.set(frames, Value::Quantity(Quantity::new(self.frames as f64, Dim::NONE)));
+        let _ = cx.bb.set(bifurcation, Value::Bool(self.bifurcation));
+        Status::Running
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Tissue speckle (60-180) with black ellipses (centre, semi-axes) and
+    /// the columns from `dark_from` on decoupled (black).
+    fn frame(w: usize, h: usize, ellipses: &[([f64; 2], [f64; 2])], dark_from: usize) -> Vec<u8> {
+        let mut s = 0x2545_f491_4f6c_dd1du64;
+        (0..w * h)
+            .map(|i| {
+                s ^= s << 13;
+                s ^= s >> 7;
+                s ^= s << 17;
+                let (x, y) = ((i % w) as f64, (i / w) as f64);
+                let inside =
+                    ellipses.iter().any(|(c, a)| ((x - c[0]) / a[0]).powi(2) + ((y - c[1]) / a[1]).powi(2) < 1.0);
+                if inside || i % w >= dark_from { (s >> 61) as u8 } else { 60 + (s >> 57) as u8 }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn ellipses_are_found_with_centre_axes_and_order() {
+        let (w, h) = (512, 400);
+        let px = frame(w, h, &[([200.0, 180.0], [60.0, 35.0]), ([400.0, 260.0], [20.0, 20.0])], w);
+        let found = segment(&GrayImage::new(w, h, &px).unwrap(), 20.0);
+        assert_eq!(found.len(), 2, "{found:?}");
+        assert!(found.iter().all(|f| !f.cut));
+        let big = found[0];
+        assert!((big.center_px[0] - 200.0).abs() < 2.0 && (big.center_px[1] - 180.0).abs() < 2.0, "{big:?}");
+        assert!((big.semi_axes_px[0] - 60.0).abs() < 6.0 && (big.semi_axes_px[1] - 35.0).abs() < 6.0, "{big:?}");
+        assert!(big.angle_rad.abs() < 0.1 && big.contrast > 0.8);
+        assert!((found[1].center_px[0] - 400.0).abs() < 2.0);
+        // Below the minimum diameter: gone.
+        assert_eq!(segment(&GrayImage::new(w, h, &px).unwrap(), 50.0).len(), 1);
+    }
+
+    #[test]
+    fn decoupled_columns_and_cut_lumens_are_not_vessels() {
+        let (w, h) = (512, 400);
+        // Right third decoupled; one lumen inside the coupled part, one
+        // merging with the shadow, one cut by the left edge.
+        let px = frame(
+            w,
+            h,
+            &[([150.0, 150.0], [40.0, 30.0]), ([330.0, 150.0], [40.0, 30.0]), ([10.0, 300.0], [40.0, 30.0])],
+            340,
+        );
+        let found = segment(&GrayImage::new(w, h, &px).unwrap(), 20.0);
+        let whole: Vec<_> = found.iter().filter(|f| !f.cut).collect();
+        assert_eq!((found.len(), whole.len()), (2, 1), "the one at the shadow is gone: {found:?}");
+        assert!((whole[0].center_px[0] - 150.0).abs() < 2.0);
+        assert!(found.iter().any(|f| f.cut && f.center_px[0] < 40.0), "the cut one is kept, marked: {found:?}");
+        // Speckle alone, or all decoupled: nothing.
+        let px = frame(w, h, &[], w);
+        assert!(segment(&GrayImage::new(w, h, &px).unwrap(), 20.0).is_empty());
+        let px = frame(w, h, &[([150.0, 150.0], [40.0, 30.0])], 0);
+        assert!(segment(&GrayImage::new(w, h, &px).unwrap(), 20.0).is_empty());
+    }
+}
