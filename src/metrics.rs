@@ -18,6 +18,10 @@
 //! tracker holds when the next frame comes: its answer to that frame. Scored
 //! at the instant itself, every frame would carry one frame period of the
 //! probe's motion, an error of the metric, not of the tracker.
+//!
+//! A procedure that publishes its probe pose (`t_base_probe_fused`,
+//! `t_base_probe_raw`: the hepatic scan of seed 003) also has its vessel
+//! path scored, under the report's `hepatic` object (see [`hepatic`]).
 
 use nalgebra::Point3;
 use serde_json::{Map, Value as Json, json};
@@ -26,6 +30,10 @@ use sonotree_drivers::{GroundTruth, ImageGeometry, VesselKind};
 use sonotree_engine::blackboard::{Blackboard, Slot};
 use sonotree_engine::value::Value;
 use sonotree_skills::Rig;
+
+mod hepatic;
+
+pub use hepatic::{BIFURCATION_REACHED_MM, MAX_PATH_POINTS};
 
 #[derive(Default)]
 pub struct Metrics {
@@ -56,6 +64,8 @@ pub struct Metrics {
     scan_started_s: Option<f64>,
     last_scanned: f64,
     last_progress_s: f64,
+    /// The vessel path, for a procedure that publishes its probe pose.
+    hepatic: Option<hepatic::Hepatic>,
 }
 
 /// The true normal force over the run: its peak and its excursions above the limit.
@@ -282,6 +292,9 @@ impl Metrics {
     pub fn observe(&mut self, now: f64, bb: &Blackboard, rig: &Rig) {
         let Some(world) = sim(rig) else { return };
         self.true_force.add(now, world.normal_force_true(), self.force_limit_n);
+        if self.slots.is_none() {
+            self.hepatic = hepatic::Hepatic::new(bb);
+        }
         let slots = self.slots.get_or_insert_with(|| Slots {
             center: bb.slot("vessel_center"),
             visible: bb.slot("vessel_visible"),
@@ -311,6 +324,9 @@ impl Metrics {
             // the paper's error is over the 20 cm scan.
             return;
         };
+        if let Some(h) = &mut self.hepatic {
+            h.observe(now, t0, bb, world);
+        }
         if let Some(f) = si(bb, slots.force) {
             self.force.push((now, f, world.normal_force_true()));
         }
@@ -471,7 +487,7 @@ impl Metrics {
         if let Some((mean, _)) = mean_std(self.tracking_ms.iter().copied()) {
             m.insert("tracking_ms_per_frame".into(), json!(mean));
         }
-        let series = json!({
+        let mut series = json!({
             // [distance along the scan mm, error mm, error px] per scored frame.
             "tracking_error": frames.iter().filter_map(|f| match f.score {
                 Score::Scored { error_px, error_mm, .. } => Some([f.along_mm, error_mm, error_px]),
@@ -479,6 +495,13 @@ impl Metrics {
             }).collect::<Vec<_>>(),
             "contact_force": force.iter().step_by(10).map(|f| [f.0, f.1, f.2]).collect::<Vec<_>>(),
         });
+        if let Some(h) = &self.hepatic {
+            let (metrics, path) = h.finish(bb, scan_end);
+            m.insert("hepatic".into(), Json::Object(metrics));
+            if !path.is_null() {
+                series["vessel_path"] = path;
+            }
+        }
         (m, series)
     }
 }
