@@ -119,7 +119,8 @@ enum Command {
         /// The parameter to group by.
         #[arg(long, default_value = "tracker")]
         by: String,
-        /// Metrics to show (default: the femoral scan's).
+        /// Metrics to show (default: the femoral scan's; `hepatic.KEY` for the
+        /// hepatic scan's, e.g. hepatic.path_error_fused_mean_mm,hepatic.bifurcation_reached).
         #[arg(
             long,
             value_delimiter = ',',
@@ -127,7 +128,8 @@ enum Command {
         )]
         metrics: Vec<String>,
     },
-    /// Plot run reports: tracking error against distance and contact force against time (SVG).
+    /// Plot run reports: tracking error against distance and contact force against time (SVG);
+    /// for hepatic reports, the true vessel and the fused and raw reconstructions from above and the side.
     ///
     /// Example: sonotree plot out/doppler.json out/template.json -o out/femoral.svg
     Plot {
