@@ -3,8 +3,8 @@
 //! `sonotree replay` drives the same procedure from.
 //!
 //! Images are protobuf foxglove.RawImage (raw pixels); every other channel
-//! is JSON with a JSON Schema, transforms and logs in the Foxglove
-//! well-known schemas. Chunks are zstd-compressed, closed at 1 MiB and at
+//! is JSON with a JSON Schema, transforms, logs and the vessel path in the
+//! Foxglove well-known schemas. Chunks are zstd-compressed, closed at 1 MiB and at
 //! every simulated second, and flushed to the file then, so a killed run
 //! leaves every message up to the last complete chunk readable.
 //!
@@ -67,6 +67,9 @@ pub mod topic {
     pub const TF: &str = "/tf";
     pub const COMMANDS: &str = "/commands";
     pub const REPORT: &str = "/report";
+    /// The vessel centre of each new B-mode frame in the base frame (a
+    /// procedure that publishes `vessel_center` and a probe pose only).
+    pub const VESSEL_PATH: &str = "/vessel_path";
 }
 
 /// What goes into the file's `sonotree` metadata record (and what replay reads back).
@@ -100,6 +103,7 @@ struct Channels {
     tf: u16,
     commands: u16,
     report: u16,
+    vessel_path: Option<u16>,
 }
 
 /// One tick of a batch: its entries in the batch's lists end at these offsets.
@@ -166,8 +170,89 @@ struct Sink {
     last_seq: BTreeMap<(&'static str, usize), u64>,
     t_flange_probe: Option<Pose>,
     t_probe_image: Option<Pose>,
+    path: Option<VesselPath>,
     buf: Vec<u8>,
     messages: u64,
+}
+
+/// The vessel path for Foxglove's 3D panel: at each new B-mode frame, the
+/// vessel centre the tracker holds (`vessel_center`, while
+/// `vessel_visible`) mapped into the base frame through the skills' fused
+/// kinematics (`t_base_probe_fused`, green) and encoder kinematics
+/// (`t_base_probe_raw`, red), the two reconstructions seed 003 compares. Each
+/// point is its own scene entity that never expires, so the path builds up
+/// beside the images without configuring the panel.
+struct VesselPath {
+    center: usize,
+    visible: Option<usize>,
+    fused: Option<usize>,
+    raw: Option<usize>,
+    geometry: sonotree_drivers::ImageGeometry,
+    /// The entries' current values, as the blackboard writes set them.
+    now_center: Option<[f64; 2]>,
+    now_visible: bool,
+    now_fused: Option<nalgebra::Isometry3<f64>>,
+    now_raw: Option<nalgebra::Isometry3<f64>>,
+    points: u64,
+}
+
+/// Sphere diameter of a path point in Foxglove, m.
+const PATH_POINT_M: f64 = 0.001;
+
+impl VesselPath {
+    /// For a procedure with `vessel_center` and a probe pose entry, on a rig with a probe.
+    fn new(bb_names: &[String], rig: &RigDescription) -> Option<VesselPath> {
+        let slot = |name: &str| bb_names.iter().position(|n| n == name);
+        let (fused, raw) = (slot("t_base_probe_fused"), slot("t_base_probe_raw"));
+        if fused.is_none() && raw.is_none() {
+            return None;
+        }
+        let visible = slot("vessel_visible");
+        Some(VesselPath {
+            center: slot("vessel_center")?,
+            visible,
+            fused,
+            raw,
+            geometry: rig.probe.as_ref()?.geometry(),
+            now_center: None,
+            // A tracker that publishes no visibility: its estimate is its word.
+            now_visible: visible.is_none(),
+            now_fused: None,
+            now_raw: None,
+            points: 0,
+        })
+    }
+
+    fn write(&mut self, slot: usize, v: &Value) {
+        match v {
+            Value::ImagePoint(c) if slot == self.center => self.now_center = Some(*c),
+            Value::Bool(b) if Some(slot) == self.visible => self.now_visible = *b,
+            Value::Pose(p) if Some(slot) == self.fused => self.now_fused = Some(*p),
+            Value::Pose(p) if Some(slot) == self.raw => self.now_raw = Some(*p),
+            _ => {}
+        }
+    }
+
+    /// The scene entities of a new frame at `t_s`: the centre through each pose known.
+    fn entities(&mut self, t_s: f64) -> Vec<msg::SceneEntity> {
+        let Some([u, v]) = self.now_center.filter(|_| self.now_visible) else { return vec![] };
+        let in_probe = self.geometry.pixel_to_probe(u, v);
+        self.points += 1;
+        let n = self.points;
+        [("fused", self.now_fused, [0.1, 0.75, 0.25]), ("raw", self.now_raw, [0.85, 0.15, 0.15])]
+            .into_iter()
+            .filter_map(|(kind, pose, [r, g, b])| {
+                let p = pose? * in_probe;
+                Some(msg::SceneEntity::sphere(
+                    t_s,
+                    format!("{kind}/{n}"),
+                    [p.x, p.y, p.z],
+                    PATH_POINT_M,
+                    [r, g, b, 1.0],
+                ))
+            })
+            .collect()
+    }
 }
 
 use sonotree_drivers::record::stamp_ns as ns;
@@ -217,6 +302,40 @@ fn log_schema() -> Json {
             "name": { "type": "string" },
             "file": { "type": "string" },
             "line": { "type": "integer", "minimum": 0 }
+        }
+    })
+}
+
+/// foxglove.SceneUpdate with the fields the vessel path fills (spheres).
+fn scene_update_schema() -> Json {
+    let vec3 = json!({ "type": "object", "properties": { "x": { "type": "number" }, "y": { "type": "number" }, "z": { "type": "number" } } });
+    let quat = json!({ "type": "object", "properties": { "x": { "type": "number" }, "y": { "type": "number" }, "z": { "type": "number" }, "w": { "type": "number" } } });
+    let color = json!({ "type": "object", "properties": { "r": { "type": "number" }, "g": { "type": "number" }, "b": { "type": "number" }, "a": { "type": "number" } } });
+    let any_array = json!({ "type": "array", "items": {} });
+    json!({
+        "title": "foxglove.SceneUpdate", "description": "An update to the entities displayed in a 3D scene", "type": "object",
+        "properties": {
+            "deletions": any_array,
+            "entities": { "type": "array", "items": {
+                "title": "foxglove.SceneEntity", "type": "object",
+                "properties": {
+                    "timestamp": time_schema(),
+                    "frame_id": { "type": "string" },
+                    "id": { "type": "string" },
+                    "lifetime": time_schema(),
+                    "frame_locked": { "type": "boolean" },
+                    "metadata": any_array, "arrows": any_array, "cubes": any_array,
+                    "spheres": { "type": "array", "items": {
+                        "title": "foxglove.SpherePrimitive", "type": "object",
+                        "properties": {
+                            "pose": { "type": "object", "properties": { "position": vec3, "orientation": quat } },
+                            "size": vec3,
+                            "color": color
+                        }
+                    } },
+                    "cylinders": any_array, "lines": any_array, "triangles": any_array, "texts": any_array, "models": any_array
+                }
+            } }
         }
     })
 }
@@ -287,6 +406,86 @@ mod msg {
     #[derive(Serialize)]
     pub struct Transforms<'a> {
         pub transforms: &'a [Transform<'a>],
+    }
+
+    #[derive(Serialize)]
+    pub struct Color {
+        pub r: f64,
+        pub g: f64,
+        pub b: f64,
+        pub a: f64,
+    }
+
+    #[derive(Serialize)]
+    pub struct PoseMsg {
+        pub position: Vector3,
+        pub orientation: Quaternion,
+    }
+
+    /// foxglove.SpherePrimitive.
+    #[derive(Serialize)]
+    pub struct Sphere {
+        pub pose: PoseMsg,
+        pub size: Vector3,
+        pub color: Color,
+    }
+
+    /// foxglove.SceneEntity (spheres only; the other primitive lists empty,
+    /// present because Foxglove's JSON reader expects every field).
+    #[derive(Serialize)]
+    pub struct SceneEntity {
+        pub timestamp: Time,
+        pub frame_id: &'static str,
+        pub id: String,
+        /// Zero: it stays.
+        pub lifetime: Time,
+        pub frame_locked: bool,
+        pub metadata: [(); 0],
+        pub arrows: [(); 0],
+        pub cubes: [(); 0],
+        pub spheres: [Sphere; 1],
+        pub cylinders: [(); 0],
+        pub lines: [(); 0],
+        pub triangles: [(); 0],
+        pub texts: [(); 0],
+        pub models: [(); 0],
+    }
+
+    impl SceneEntity {
+        /// A sphere of diameter `size_m` at `p` (base frame, m), colour RGBA 0..=1.
+        pub fn sphere(t_s: f64, id: String, p: [f64; 3], size_m: f64, [r, g, b, a]: [f64; 4]) -> SceneEntity {
+            let [x, y, z] = p;
+            SceneEntity {
+                timestamp: Time::at(t_s),
+                frame_id: "base",
+                id,
+                lifetime: Time { sec: 0, nsec: 0 },
+                frame_locked: false,
+                metadata: [],
+                arrows: [],
+                cubes: [],
+                spheres: [Sphere {
+                    pose: PoseMsg {
+                        position: Vector3 { x, y, z },
+                        orientation: Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 },
+                    },
+                    size: Vector3 { x: size_m, y: size_m, z: size_m },
+                    color: Color { r, g, b, a },
+                }],
+                cylinders: [],
+                lines: [],
+                triangles: [],
+                texts: [],
+                models: [],
+            }
+        }
+    }
+
+    /// foxglove.SceneUpdate.
+    #[derive(Serialize)]
+    pub struct SceneUpdate<'a> {
+        pub deletions: [(); 0],
+        pub entities: &'a [SceneEntity],
     }
 
     #[derive(Serialize)]
@@ -483,7 +682,7 @@ impl Sink {
             w.add_channel(sid, topic, "json", &BTreeMap::new()).map_err(err_text)
         };
         let any = json!({});
-        let ch = Channels {
+        let mut ch = Channels {
             status: add(
                 topic::STATUS,
                 object_schema(
@@ -564,7 +763,12 @@ impl Sink {
                 topic::REPORT,
                 object_schema("sonotree.Report", "The run report of `sonotree run --report`", any.clone()),
             )?,
+            vessel_path: None,
         };
+        let path = VesselPath::new(&bb_names, rig);
+        if path.is_some() {
+            ch.vessel_path = Some(add(topic::VESSEL_PATH, scene_update_schema())?);
+        }
         let mut meta = BTreeMap::new();
         meta.insert("procedure".into(), info.procedure.into());
         meta.insert("procedure_file".into(), info.procedure_file.into());
@@ -600,6 +804,7 @@ impl Sink {
             last_seq: BTreeMap::new(),
             t_flange_probe: None,
             t_probe_image: None,
+            path,
             messages: 0,
         };
         if let Some(a) = &rig.arm {
@@ -685,6 +890,9 @@ impl Sink {
             self.put(self.ch.status, t_s, &json!({ "tick": tick, "t_s": t_s, "transitions": transitions }))?;
         }
         for (slot, v) in blackboard {
+            if let Some(p) = &mut self.path {
+                p.write(*slot as usize, v);
+            }
             let text = v.to_string();
             let i = *slot as usize;
             if self.bb_prev.len() <= i {
@@ -744,11 +952,11 @@ impl Sink {
         stream: &'static str,
         index: usize,
         f: &FrameRec,
-    ) -> Result<(), String> {
+    ) -> Result<bool, String> {
         if !self.is_new(stream, index, f.stamp.seq) {
-            return Ok(());
+            return Ok(false);
         }
-        let Some(image) = &f.image else { return Ok(()) };
+        let Some(image) = &f.image else { return Ok(true) };
         let frame_id = if index == 1 { "image_long" } else { "image" };
         let msg =
             RawImage::of(ns(f.stamp.t_s), frame_id, image.width, image.height, image.channels, image.data.clone());
@@ -757,7 +965,7 @@ impl Sink {
         prost::Message::encode(&msg, &mut buf).map_err(err_text)?;
         let r = self.put_bytes(channel, t_s, &buf);
         self.buf = buf;
-        r
+        r.map(|()| true)
     }
 
     fn calls(&mut self, tick: u64, t_s: f64, calls: &[DriverEvent]) -> Result<(), String> {
@@ -768,6 +976,7 @@ impl Sink {
         }
         self.put(self.ch.calls, t_s, &CallsOut { tick, calls })?;
         let mut pose = None;
+        let mut new_bmode = false;
         for e in calls {
             match (&e.call, &e.reply) {
                 (c, r) if c.is_command() => {
@@ -799,8 +1008,12 @@ impl Sink {
                     };
                     self.put(self.ch.imu, t_s, &m)?;
                 }
-                (Call::LatestBmode, Reply::Frame(Ok(f))) => self.image(t_s, self.ch.bmode, "bmode", 0, f)?,
-                (Call::LatestDoppler, Reply::Frame(Ok(f))) => self.image(t_s, self.ch.doppler, "doppler", 0, f)?,
+                (Call::LatestBmode, Reply::Frame(Ok(f))) => {
+                    new_bmode |= self.image(t_s, self.ch.bmode, "bmode", 0, f)?
+                }
+                (Call::LatestDoppler, Reply::Frame(Ok(f))) => {
+                    self.image(t_s, self.ch.doppler, "doppler", 0, f)?;
+                }
                 (Call::LatestXplane, Reply::Xplane(Ok([a, b]))) => {
                     self.image(t_s, self.ch.xplane, "xplane", 0, a)?;
                     self.image(t_s, self.ch.xplane, "xplane", 1, b)?;
@@ -820,6 +1033,100 @@ impl Sink {
             };
             self.put(self.ch.tf, t_s, &msg::Transforms { transforms })?;
         }
+        // The tick's blackboard writes are in: the tracker's answer as of this frame.
+        if let (true, Some(channel), Some(path)) = (new_bmode, self.ch.vessel_path, self.path.as_mut()) {
+            let entities = path.entities(t_s);
+            if !entities.is_empty() {
+                self.put(channel, t_s, &msg::SceneUpdate { deletions: [], entities: &entities })?;
+            }
+        }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use sonotree_drivers::record::{ProbeDescription, StampRec};
+
+    use super::*;
+
+    fn bmode(seq: u64) -> DriverEvent {
+        let stamp = StampRec { t_s: seq as f64 * 0.04, seq };
+        let frame = FrameRec { stamp, width: 32, height: 32, channels: 1, spacing_m: [0.001, 0.001], image: None };
+        DriverEvent { tick: seq, call: Call::LatestBmode, reply: Reply::Frame(Ok(frame)) }
+    }
+
+    /// The vessel path channel: one point per new B-mode frame while the
+    /// vessel is seen, through the fused and the raw pose.
+    #[test]
+    fn the_vessel_path_has_a_point_per_new_frame_through_each_pose() {
+        let dir = std::env::temp_dir().join(format!("sonotree-vessel-path-{}", std::process::id()));
+        let path = dir.join("path.mcap");
+        let info = RunInfo {
+            procedure: "p",
+            procedure_file: "p.yaml",
+            procedure_text: "",
+            procedure_sha256: "",
+            scenario: None,
+            seed: None,
+            period_s: 0.004,
+            max_time_s: 1.0,
+            overrides: &[],
+        };
+        let probe = ProbeDescription {
+            width_px: 32,
+            height_px: 32,
+            spacing_m: [0.001, 0.001],
+            width_m: 0.032,
+            depth_m: 0.032,
+            bmode_rate_hz: 25.0,
+            doppler_rate_hz: 0.0,
+        };
+        let rig = RigDescription {
+            capabilities: vec![],
+            start_time_s: 0.0,
+            arm: None,
+            probe: Some(probe),
+            force_rate_hz: None,
+            fsr_rate_hz: None,
+            imu_rate_hz: None,
+        };
+        let names = ["vessel_center", "vessel_visible", "t_base_probe_fused", "t_base_probe_raw"];
+        let mut sink = Sink::create(&path, &info, &rig, vec![], names.map(String::from).to_vec()).expect("created");
+        let fused = nalgebra::Isometry3::translation(0.1, 0.0, 0.0);
+        let raw = nalgebra::Isometry3::translation(0.0, 0.2, 0.0);
+        // Pixel (15.5, 9.5): the image's lateral centre, 10 mm deep.
+        let writes = [
+            (0, Value::ImagePoint([15.5, 9.5])),
+            (1, Value::Bool(true)),
+            (2, Value::Pose(fused)),
+            (3, Value::Pose(raw)),
+        ];
+        sink.tick(1, 0.04, &[], &writes, &[], &[bmode(1)]).expect("written");
+        // The same frame again, then a frame with the vessel lost: no point.
+        sink.tick(2, 0.044, &[], &[], &[], &[bmode(1)]).expect("written");
+        sink.tick(3, 0.08, &[], &[(1, Value::Bool(false))], &[], &[bmode(2)]).expect("written");
+        sink.tick(4, 0.12, &[], &[(1, Value::Bool(true))], &[], &[bmode(3)]).expect("written");
+        sink.w.finish().expect("finished");
+        let c = crate::mcapfile::read(&std::fs::read(&path).expect("the file")).expect("readable");
+        let _ = std::fs::remove_dir_all(&dir);
+        let (&id, ch) = c.channels.iter().find(|(_, ch)| ch.topic == topic::VESSEL_PATH).expect("a path channel");
+        assert_eq!(ch.schema, "foxglove.SceneUpdate");
+        let updates: Vec<Json> = c
+            .messages
+            .iter()
+            .filter(|m| m.channel_id == id)
+            .map(|m| serde_json::from_slice(&m.data).expect("JSON"))
+            .collect();
+        assert_eq!(updates.len(), 2, "frames 1 and 3");
+        let entities = updates[0]["entities"].as_array().expect("entities");
+        assert_eq!(entities.len(), 2);
+        assert_eq!((entities[0]["id"].as_str(), entities[1]["id"].as_str()), (Some("fused/1"), Some("raw/1")));
+        let at = |e: &Json| ["x", "y", "z"].map(|k| e["spheres"][0]["pose"]["position"][k].as_f64().expect("a number"));
+        let near = |a: [f64; 3], b: [f64; 3]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-12);
+        assert!(near(at(&entities[0]), [0.1, 0.0, 0.01]), "{:?}", at(&entities[0]));
+        assert!(near(at(&entities[1]), [0.0, 0.2, 0.01]), "{:?}", at(&entities[1]));
+        assert_eq!(entities[0]["frame_id"], "base");
+        assert_eq!(updates[1]["entities"][0]["id"], "fused/2");
     }
 }
