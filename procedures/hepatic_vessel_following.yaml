@@ -59,7 +59,17 @@ tree:
               - coupling_quality: {}
               - fit_centerline: { kinematics: $kinematics }
               - sequence:
-                  - adjust_coupling: {}    # down onto the surface until the image couples
+                  - timeout:               # down onto the surface until the image couples
+                      after: 30 s
+                      do:
+                        repeat_until:
+                          condition: { coupled: {} }
+                          do:
+                            reactive_sequence:
+                              - fallback:
+                                  - fsr_below: { max: $lift_force }
+                                  - lift_off: {}
+                              - adjust_coupling: {}
                   - timeout:
                       after: 5 s
                       do:

@@ -33,7 +33,7 @@ use sonotree_skills::Rig;
 
 mod hepatic;
 
-pub use hepatic::{BIFURCATION_REACHED_MM, MAX_PATH_POINTS};
+pub use hepatic::MAX_PATH_POINTS;
 
 #[derive(Default)]
 pub struct Metrics {

@@ -504,6 +504,9 @@ struct AlignCenterline {
 impl Skill<Rig> for AlignCenterline {
     fn start(&mut self, cx: &mut Context<Rig>) -> Status {
         self.started_s = cx.now;
+        if let Some(err) = self.line.misalignment(cx) {
+            cx.log(format!("align_centerline: turning {:.1} deg about the beam", err.to_degrees()));
+        }
         self.tick(cx)
     }
 

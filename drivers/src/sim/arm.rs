@@ -43,6 +43,8 @@ pub struct SimArm {
     deflection: [f64; 3],
     backlash: [f64; 3],
     compliance: [f64; 3],
+    /// Encoder zero error of the last three joints, rad (true = encoder - offset).
+    encoder_offset: [f64; 3],
     mode: Mode,
     last_command_s: f64,
     timeout_s: f64,
@@ -65,6 +67,7 @@ impl SimArm {
             deflection: [0.0; 3],
             backlash: spec.backlash_rad.map(|b| b.max(0.0)),
             compliance: spec.compliance_rad_per_nm.map(|c| c.max(0.0)),
+            encoder_offset: spec.wrist_encoder_offset_rad,
             mode: Mode::Hold,
             last_command_s: 0.0,
             timeout_s: spec.command_timeout_s.max(0.0),
@@ -79,12 +82,13 @@ impl SimArm {
         &self.chain
     }
 
-    /// True joint positions (link side, with deflection).
+    /// True joint positions (link side, with deflection and the encoders'
+    /// zero error).
     pub fn q_true(&self) -> Vec<f64> {
         let n = self.q_link.len();
         let mut q = self.q_link.clone();
         for k in 0..3.min(n) {
-            q[n - 3 + k] += self.deflection[k];
+            q[n - 3 + k] += self.deflection[k] - self.encoder_offset[k];
         }
         q
     }

@@ -256,6 +256,14 @@ pub fn hepatic_branched() -> ScenarioSpec {
     arm.backlash_rad = [4f64.to_radians(); 3];
     arm.compliance_rad_per_nm = [2.0; 3];
     arm.probe_mass_kg = 0.15;
+    // Calibrated so that encoder kinematics err as seed 003 measured them
+    // (reconstruction 7.19 +- 6.24 mm, image normal 5.48 +- 4.64 deg; see
+    // the README's hepatic study): the intraoperative probe hangs 30 mm
+    // below the jaws, its cable pulls half a newton sideways, and the worn
+    // wrist's encoders are a few degrees off their zero.
+    arm.t_flange_probe = PoseSpec::new([0.0, 0.02, 0.03], [0.0; 3]);
+    arm.cable_pull_n = [0.0, 0.5, 0.0];
+    arm.wrist_encoder_offset_rad = [2f64.to_radians(), 4f64.to_radians(), -(4f64.to_radians())];
     let mut s = base("hepatic_branched", phantom, arm, ProbeSpec::sized(0.025, 0.04, 512, 512));
     s.probe.doppler_rate_hz = 0.0;
     // The BNO055's gravity output, good to about a degree.

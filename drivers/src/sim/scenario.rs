@@ -360,6 +360,15 @@ pub struct ArmSpec {
     pub compliance_rad_per_nm: [f64; 3],
     /// Probe mass hanging on the flange (gravity load), kg.
     pub probe_mass_kg: f64,
+    /// Zero error of the last three joints' encoders, rad: a worn
+    /// instrument's tendons stretch, so "even without external loads, the
+    /// orientation of the instrument is not accurately determined" (seed
+    /// 003). The encoders read the true angle plus this.
+    pub wrist_encoder_offset_rad: [f64; 3],
+    /// The probe cable's pull on the probe, base frame, N: seed 003 names
+    /// it ("our probe will create a larger pull on the end-effector") as a
+    /// load on the compliant wrist that the encoders do not see.
+    pub cable_pull_n: [f64; 3],
     /// A twist or joint-velocity command not renewed for this long decays to
     /// hold, s (0 disables the watchdog).
     pub command_timeout_s: f64,
@@ -377,6 +386,8 @@ impl ArmSpec {
             backlash_rad: if psm { [3f64.to_radians(); 3] } else { [0.0; 3] },
             compliance_rad_per_nm: if psm { [1.0; 3] } else { [0.0; 3] },
             probe_mass_kg: if psm { 0.1 } else { 0.2 },
+            cable_pull_n: [0.0; 3],
+            wrist_encoder_offset_rad: [0.0; 3],
             command_timeout_s: 0.5,
         }
     }

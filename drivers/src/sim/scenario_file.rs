@@ -41,11 +41,14 @@
 //! arm:
 //!   model: kuka_iiwa14                         # kuka_iiwa14 | ur5 | dvrk_psm (resets the arm's defaults)
 //!   start: { x: 0 mm, y: -100 mm, above: 5 mm }  # probe pointing down, 5 mm over the surface
+//!   # heading: 10 deg turns the beam-down probe about the vertical
 //!   # or start: { xyz: [...], rpy: [...] } in the phantom frame
 //!   flange_probe: { xyz: [0 mm, 0 mm, 150 mm], rpy: [0 deg, 0 deg, 0 deg] }
 //!   backlash: 3 deg                            # or one per wrist joint: [3 deg, 3 deg, 4 deg]
 //!   compliance: 1 rad/Nm                       # likewise
 //!   probe_mass: 200 g
+//!   cable_pull: [0 N, 0.5 N, 0 N]              # base frame, on the probe (seed 003)
+//!   encoder_offset: [1 deg, 2 deg, -2 deg]     # wrist encoders' zero error (seed 003)
 //!   command_timeout: 500 ms
 //! probe:
 //!   width: 38 mm
@@ -884,7 +887,17 @@ impl Cx {
     }
 
     fn arm(&mut self, v: &Node, spec: &mut ScenarioSpec) {
-        let keys = &["model", "start", "flange_probe", "backlash", "compliance", "probe_mass", "command_timeout"];
+        let keys = &[
+            "model",
+            "start",
+            "flange_probe",
+            "backlash",
+            "compliance",
+            "probe_mass",
+            "cable_pull",
+            "encoder_offset",
+            "command_timeout",
+        ];
         let fields = self.fields(v, "arm", keys);
         // The model first: it resets the arm's defaults the other keys override.
         if let Some((_, m)) = fields.iter().find(|(k, _)| k.name == "model") {
@@ -927,6 +940,16 @@ impl Cx {
                         arm.probe_mass_kg = m;
                     }
                 }
+                "encoder_offset" => {
+                    if let Some(o) = self.triple(val, "encoder_offset", DEG) {
+                        arm.wrist_encoder_offset_rad = o;
+                    }
+                }
+                "cable_pull" => {
+                    if let Some(f) = self.vec3(val, "cable_pull", N) {
+                        arm.cable_pull_n = f;
+                    }
+                }
                 "command_timeout" => {
                     if let Some(t) = self.positive(val, "command_timeout", S, true) {
                         arm.command_timeout_s = t;
@@ -942,13 +965,14 @@ impl Cx {
         if v.get("xyz").is_some() || v.get("rpy").is_some() {
             return self.pose(v, "start");
         }
-        let fields = self.fields(v, "start", &["x", "y", "above", "xyz", "rpy"]);
-        let (mut x, mut y, mut above) = (None, None, None);
+        let fields = self.fields(v, "start", &["x", "y", "above", "heading", "xyz", "rpy"]);
+        let (mut x, mut y, mut above, mut heading) = (None, None, None, Some(0.0));
         for (k, val) in fields {
             match k.name.as_str() {
                 "x" => x = self.quantity(val, "x", MM),
                 "y" => y = self.quantity(val, "y", MM),
                 "above" => above = self.quantity(val, "above", MM),
+                "heading" => heading = self.quantity(val, "heading", DEG),
                 _ => {}
             }
         }
@@ -959,8 +983,8 @@ impl Cx {
                 Some("e.g. start: { x: 0 mm, y: -100 mm, above: 5 mm }".into());
             return None;
         }
-        let (x, y, above) = (x?, y?, above?);
-        Some(PoseSpec::new([x, y, surface_z(surface, x, y) + above], [std::f64::consts::PI, 0.0, 0.0]))
+        let (x, y, above, heading) = (x?, y?, above?, heading?);
+        Some(PoseSpec::new([x, y, surface_z(surface, x, y) + above], [std::f64::consts::PI, 0.0, heading]))
     }
 
     fn probe(&mut self, v: &Node, p: &mut ProbeSpec) {

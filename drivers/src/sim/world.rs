@@ -303,10 +303,14 @@ impl SimWorld {
         let finite = s
             .force_bias_probe_n
             .iter()
+            .chain(spec.arm.cable_pull_n.iter())
+            .chain(spec.arm.wrist_encoder_offset_rad.iter())
             .chain([s.fsr_drift_n_per_s, s.fsr_gain, s.imu_tilt_bias_rad].iter())
             .all(|v| v.is_finite());
         if !finite {
-            return Err(SimError::Invalid("sensor bias, drift and gain must be finite numbers".into()));
+            return Err(SimError::Invalid(
+                "sensor bias, drift and gain, cable pull and encoder offsets must be finite numbers".into(),
+            ));
         }
         for f in &spec.faults {
             if !f.at_s.is_finite() {
@@ -462,7 +466,9 @@ impl SimWorld {
             Wrench { force: r_bph * self.contact.force_phantom, torque: r_bph * self.contact.torque_phantom };
         let g_base = r_bph * Vector3::new(0.0, 0.0, -G);
         self.load = Wrench {
-            force: self.wrench_true.force + g_base * self.spec.arm.probe_mass_kg,
+            force: self.wrench_true.force
+                + g_base * self.spec.arm.probe_mass_kg
+                + Vector3::from(self.spec.arm.cable_pull_n),
             torque: self.wrench_true.torque,
         };
 

@@ -34,7 +34,7 @@ use super::{VESSEL_CENTER, VESSEL_VISIBLE};
 use crate::Rig;
 
 /// Averaging cell, px.
-pub const CELL: usize = 8;
+pub const CELL: usize = 4;
 /// A cell is lumen below this fraction of the tissue median.
 pub const DARK_FRACTION: f64 = 0.45;
 /// Share of a lumen's columns that must have tissue right above and below it.
@@ -55,16 +55,15 @@ pub struct VesselInstance {
     pub contrast: f64,
     /// Touches the image's edge.
     pub cut: bool,
+    /// Bounding box of its cells (left, top, right, bottom), px.
+    pub bounds_px: [f64; 4],
 }
 
 impl VesselInstance {
-    /// Whether the point (column, row) lies inside the fitted ellipse.
-    pub fn contains(&self, p: [f64; 2]) -> bool {
-        let (dx, dy) = (p[0] - self.center_px[0], p[1] - self.center_px[1]);
-        let (s, c) = self.angle_rad.sin_cos();
-        let (u, v) = (dx * c + dy * s, -dx * s + dy * c);
-        let [a, b] = self.semi_axes_px;
-        a > 0.0 && b > 0.0 && (u / a).powi(2) + (v / b).powi(2) <= 1.0
+    /// Whether the point (column, row) lies in its bounding box.
+    pub fn covers(&self, p: [f64; 2]) -> bool {
+        let [l, t, r, b] = self.bounds_px;
+        (l..=r).contains(&p[0]) && (t..=b).contains(&p[1])
     }
 
     /// Diameter of the circle of the same area, px.
@@ -125,6 +124,7 @@ pub fn segment(image: &GrayImage, min_diameter_px: f64) -> Vec<VesselInstance> {
         seen[start] = true;
         stack.push(start);
         let (mut n, mut grey, mut at_edge) = (0usize, 0.0, false);
+        let (mut bx0, mut by0, mut bx1, mut by1) = (usize::MAX, usize::MAX, 0, 0);
         columns.clear();
         let (mut sx, mut sy, mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0, 0.0, 0.0);
         while let Some(i) = stack.pop() {
@@ -134,6 +134,7 @@ pub fn segment(image: &GrayImage, min_diameter_px: f64) -> Vec<VesselInstance> {
             let (x, y) = (cx as f64, cy as f64);
             (sx, sy, sxx, sxy, syy) = (sx + x, sy + y, sxx + x * x, sxy + x * y, syy + y * y);
             at_edge |= cx == 0 || cy == 0 || cx + 1 == cw || cy + 1 == ch;
+            (bx0, by0, bx1, by1) = (bx0.min(cx), by0.min(cy), bx1.max(cx), by1.max(cy));
             if extent[cx].0 == usize::MAX {
                 columns.push(cx);
                 extent[cx] = (cy, cy);
@@ -184,6 +185,12 @@ pub fn segment(image: &GrayImage, min_diameter_px: f64) -> Vec<VesselInstance> {
             area_px,
             contrast: (1.0 - grey / nf / level).clamp(0.0, 1.0),
             cut: at_edge,
+            bounds_px: [
+                (bx0 * CELL) as f64,
+                (by0 * CELL) as f64,
+                ((bx1 + 1) * CELL) as f64 - 1.0,
+                ((by1 + 1) * CELL) as f64 - 1.0,
+            ],
         });
     }
     out.sort_by(|a, b| b.area_px.total_cmp(&a.area_px));
@@ -197,11 +204,16 @@ pub const VESSEL_INSTANCES: &str = "vessel_instances";
 pub const VESSEL_FRAME: &str = "vessel_frame";
 pub const BIFURCATION: &str = "bifurcation";
 
-/// Segmented frames a second instance must be seen in before it counts as
-/// a branch (one frame could be a shadow).
-const BRANCH_FRAMES: u32 = 3;
+/// A second lumen seen within this many segmented frames still counts when
+/// the followed one merges with it (a branch at the image's fading edge
+/// comes and goes, and comes into view shortly before the junction).
+const BRANCH_MEMORY: u32 = 8;
 /// A second lumen counts as a branch from this share of the followed one's area.
 const BRANCH_AREA: f64 = 0.5;
+/// A followed lumen that becomes, from one segmented frame to the next, a
+/// region this many times its size cut by the image's edge has merged with
+/// a vessel coming in from the side.
+const MERGED_FROM_EDGE: f64 = 2.5;
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
     r.register(
@@ -231,11 +243,6 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
                 "With two vessels in the image (a branch): stay on the one nearest the last centre, or take the left or right one",
             )
             .default("nearest"),
-        )
-        .param(
-            ParamSpec::quantity("merge_gap", Dim::LENGTH, "The bifurcation is reached when the gap between the two lumens closes below this")
-                .default("1 mm")
-                .range("0 mm", "20 mm"),
         )
         .writes(VESSEL_CENTER, ValueType::ImagePoint, "Centre of the followed vessel (column, row), px")
         .writes(VESSEL_VISIBLE, ValueType::Bool, "The last segmented frame showed the followed vessel")
@@ -278,22 +285,25 @@ enum Follow {
 /// ([`segment`]) and one instance followed: the one nearest the last centre
 /// within `max_jump`, or the largest when there is no last centre; with a
 /// branch in view, the left or right one if `follow` says so. The
-/// bifurcation: a second instance seen in [`BRANCH_FRAMES`] segmented
-/// frames, then its gap to the followed one closing below `merge_gap`, or
-/// the two merging into one lumen (one instance where there were two,
-/// larger than both were). Runs until halted; fails on frames it cannot use.
+/// bifurcation: a second lumen seen within the last [`BRANCH_MEMORY`]
+/// segmented frames, then the two merging into one (one instance where
+/// there were two, covering the followed one's place, holding most of both
+/// and clearly more than the followed one alone); or the followed lumen
+/// becoming at once a region [`MERGED_FROM_EDGE`] times its size that the
+/// image's edge cuts (the parent seen only as it joins). The merge is what a
+/// sonographer sees; the lumens' walls part them until they join, and the
+/// 4 px cells of [`segment`] resolve a wall. Runs until halted; fails on frames it cannot use.
 pub struct SegmentVessel {
     period_s: f64,
     min_diameter_px: f64,
     max_jump_px: f64,
     follow: Follow,
-    merge_gap_m: f64,
     next_s: f64,
     last_seq: Option<u64>,
     last: Option<VesselInstance>,
     frames: u64,
-    /// Segmented frames in a row with a second instance.
-    branch_frames: u32,
+    /// Segmented frames since a second lumen was last seen (None: never).
+    since_branch: Option<u32>,
     /// Area of the two instances when last seen apart, px^2.
     pair_area_px: f64,
     bifurcation: bool,
@@ -312,12 +322,11 @@ impl SegmentVessel {
             min_diameter_px: p.si("min_diameter")?,
             max_jump_px: p.si("max_jump")?,
             follow,
-            merge_gap_m: p.si("merge_gap")?,
             next_s: f64::NEG_INFINITY,
             last_seq: None,
             last: None,
             frames: 0,
-            branch_frames: 0,
+            since_branch: None,
             pair_area_px: 0.0,
             bifurcation: false,
             slots: [
@@ -342,7 +351,7 @@ impl SegmentVessel {
                 if pick_left { o } else { o.reverse() }
             })
         };
-        match (self.follow, found.len() >= 2 && self.branch_frames >= BRANCH_FRAMES, self.last) {
+        match (self.follow, found.len() >= 2, self.last) {
             (Follow::Left, true, _) => by_x(true),
             (Follow::Right, true, _) => by_x(false),
             (_, _, Some(last)) => found
@@ -359,13 +368,14 @@ impl SegmentVessel {
     /// Watch for the branch merging into the followed vessel: cut
     /// instances count here (a branch comes in from the image's edge, and
     /// the merged lumen may reach it).
-    fn watch_bifurcation(&mut self, found: &[VesselInstance], spacing_m: [f64; 2]) {
+    fn watch_bifurcation(&mut self, found: &[VesselInstance]) {
         let Some(last) = self.last else { return };
         // The followed lumen: near where it was, or (merged with the branch,
-        // its centre moved toward the branch's) still covering that place.
+        // its centre moved toward the branch's, and an ellipse fitted to the
+        // union a poor outline) a region spanning that place.
         let Some(c) = found
             .iter()
-            .filter(|f| dist(f.center_px, last.center_px) <= self.max_jump_px || f.contains(last.center_px))
+            .filter(|f| dist(f.center_px, last.center_px) <= self.max_jump_px || f.covers(last.center_px))
             .min_by(|a, b| dist(a.center_px, last.center_px).total_cmp(&dist(b.center_px, last.center_px)))
             .copied()
         else {
@@ -379,31 +389,20 @@ impl SegmentVessel {
             .min_by(|a, b| dist(a.center_px, c.center_px).total_cmp(&dist(b.center_px, c.center_px)));
         match other {
             Some(o) => {
-                self.branch_frames += 1;
+                self.since_branch = Some(0);
                 self.pair_area_px = c.area_px + o.area_px;
-                // Edge-to-edge gap along the line between the centres, in
-                // metres (the pixels are not square).
-                let d = [
-                    (o.center_px[0] - c.center_px[0]) * spacing_m[0],
-                    (o.center_px[1] - c.center_px[1]) * spacing_m[1],
-                ];
-                let centres_m = (d[0] * d[0] + d[1] * d[1]).sqrt();
-                let mean_spacing = (spacing_m[0] * spacing_m[1]).sqrt();
-                let radii_m = (c.diameter_px() + o.diameter_px()) / 2.0 * mean_spacing;
-                if self.branch_frames >= BRANCH_FRAMES && centres_m - radii_m <= self.merge_gap_m {
-                    self.bifurcation = true;
-                }
             }
             None => {
-                // Merged: the lumen covering the followed one's place holds
-                // most of both, clearly more than the followed one alone.
-                if self.branch_frames >= BRANCH_FRAMES
-                    && c.area_px > 0.8 * self.pair_area_px
-                    && c.area_px > (1.0 + BRANCH_AREA) * last.area_px
-                {
+                let recent = self.since_branch.is_some_and(|n| n < BRANCH_MEMORY);
+                let grew = c.area_px > (1.0 + BRANCH_AREA) * last.area_px;
+                // A parent vessel may come into view only as it merges, at
+                // the image's edge: the followed lumen then jumps to a
+                // region several times its size that the edge cuts.
+                let joined_from_edge = c.cut && c.area_px > MERGED_FROM_EDGE * last.area_px;
+                if (recent && grew && c.area_px > 0.8 * self.pair_area_px) || joined_from_edge {
                     self.bifurcation = true;
                 }
-                self.branch_frames = 0;
+                self.since_branch = self.since_branch.map(|n| n.saturating_add(1));
             }
         }
     }
@@ -446,11 +445,11 @@ impl Skill<Rig> for SegmentVessel {
         let found = segment(&image, self.min_diameter_px);
         let chosen = self.choose(&found);
         let before = self.bifurcation;
-        self.watch_bifurcation(&found, frame.image.spacing_m);
+        self.watch_bifurcation(&found);
         if self.bifurcation && !before {
             cx.log(format!(
-                "segment_vessel: bifurcation: a second vessel seen in {} frames has met the followed one ({} instances)",
-                self.branch_frames,
+                "segment_vessel: bifurcation: the followed lumen has merged with the second one ({:.0} px^2, {} instances)",
+                self.pair_area_px,
                 found.len()
             ));
         }

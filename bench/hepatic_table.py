@@ -1,0 +1,72 @@
+#!/usr/bin/env python3
+"""Tables of bench/hepatic_study.sh: one row per run, and the study beside
+seed 003's Table (PSM kinematics vs IMU-fused, 10 scans each).
+
+Usage: bench/hepatic_table.py REPORT.json...   (fused_*.json and raw_*.json)
+"""
+import json
+import os
+import statistics
+import sys
+
+
+def load(path):
+    with open(path) as f:
+        r = json.load(f)
+    name = os.path.basename(path)[:-5]
+    return name, r, r.get("metrics", {}).get("hepatic", {})
+
+
+def fmt(x, nd=2):
+    return "-" if x is None else f"{x:.{nd}f}"
+
+
+def main(paths):
+    runs = [load(p) for p in paths]
+    print("| run | control | outcome | bifurcation reached | path error fused mm | path error raw mm | normal error fused deg | normal error raw deg | alignment deg | coupling corrections | FSR max N |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for name, r, m in runs:
+        print(f"| {name} | {r['params'].get('kinematics', '?')} | {r['outcome']['status'] if isinstance(r['outcome'], dict) else r['outcome']} "
+              f"| {'yes' if m.get('bifurcation_reached') else 'no'} "
+              f"| {fmt(m.get('path_error_fused_mean_mm'))} | {fmt(m.get('path_error_raw_mean_mm'))} "
+              f"| {fmt(m.get('orientation_error_fused_mean_deg'))} | {fmt(m.get('orientation_error_raw_mean_deg'))} "
+              f"| {fmt(m.get('alignment_error_mean_deg'), 1)} | {fmt(m.get('coupling_corrections'), 0)} | {fmt(m.get('fsr_force_max_n'))} |")
+    print()
+    print("| | paper, PSM kinematics | study, raw | paper, IMU-fused | study, fused |")
+    print("|---|---|---|---|---|")
+
+    def agg(key, control, reduce="mean"):
+        vals = [m[key] for _, r, m in runs if r["params"].get("kinematics") == control and key in m]
+        return vals
+
+    def pm(key_mean, key_std, key_max, control):
+        means = agg(key_mean, control)
+        stds = agg(key_std, control)
+        maxes = agg(key_max, control)
+        if not means:
+            return "-"
+        return f"{statistics.mean(means):.2f} +- {statistics.mean(stds):.2f} (max {max(maxes):.2f})"
+
+    # Each run reconstructs its own scan with both poses; the table takes
+    # the reconstruction of the kinematics that controlled it.
+    print(f"| centerline error, mm | 7.19 +- 6.24 (max 15.45) | {pm('path_error_raw_mean_mm', 'path_error_raw_std_mm', 'path_error_raw_max_mm', 'raw')} "
+          f"| 2.58 +- 1.70 (max 6.45) | {pm('path_error_fused_mean_mm', 'path_error_fused_std_mm', 'path_error_fused_max_mm', 'fused')} |")
+    print(f"| orientation error of the image normal, deg | 5.48 +- 4.64 | {pm('orientation_error_raw_mean_deg', 'orientation_error_raw_std_deg', 'orientation_error_raw_max_deg', 'raw')} "
+          f"| 2.60 +- 0.82 | {pm('orientation_error_fused_mean_deg', 'orientation_error_fused_std_deg', 'orientation_error_fused_max_deg', 'fused')} |")
+    for control in ("raw", "fused"):
+        pass
+    reached = {c: sum(1 for _, r, m in runs if r["params"].get("kinematics") == c and m.get("bifurcation_reached")) for c in ("raw", "fused")}
+    n = {c: sum(1 for _, r, _ in runs if r["params"].get("kinematics") == c) for c in ("raw", "fused")}
+    ok = {c: sum(1 for _, r, m in runs if r["params"].get("kinematics") == c and m.get("bifurcation_reached") and outcome(r) == "success") for c in ("raw", "fused")}
+    wrong = {c: sum(1 for _, r, m in runs if r["params"].get("kinematics") == c and not m.get("bifurcation_reached") and outcome(r) == "success") for c in ("raw", "fused")}
+    print(f"| scans reaching the bifurcation | 4 of 10 | {reached['raw']} of {n['raw']} | 10 of 10 | {reached['fused']} of {n['fused']} |")
+    print(f"| runs that succeed and reached it (wrong successes) | | {ok['raw']} ({wrong['raw']}) | | {ok['fused']} ({wrong['fused']}) |")
+
+
+def outcome(r):
+    o = r["outcome"]
+    return o.get("status") if isinstance(o, dict) else o
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
