@@ -2,7 +2,8 @@
 """Tables of bench/hepatic_study.sh: one row per run, and the study beside
 seed 003's Table (PSM kinematics vs IMU-fused, 10 scans each).
 
-Usage: bench/hepatic_table.py REPORT.json...   (fused_*.json and raw_*.json)
+Usage: bench/hepatic_table.py [--runs-only] REPORT.json...
+(--runs-only: the per-run table and the counts, without the paper's columns)
 """
 import json
 import os
@@ -21,8 +22,9 @@ def fmt(x, nd=2):
     return "-" if x is None else f"{x:.{nd}f}"
 
 
-def main(paths):
-    runs = [load(p) for p in paths]
+def main(args):
+    runs_only = "--runs-only" in args
+    runs = [load(p) for p in args if p != "--runs-only"]
     print("| run | control | outcome | bifurcation reached | path error fused mm | path error raw mm | normal error fused deg | normal error raw deg | alignment deg | coupling corrections | FSR max N |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name, r, m in runs:
@@ -32,6 +34,14 @@ def main(paths):
               f"| {fmt(m.get('orientation_error_fused_mean_deg'))} | {fmt(m.get('orientation_error_raw_mean_deg'))} "
               f"| {fmt(m.get('alignment_error_mean_deg'), 1)} | {fmt(m.get('coupling_corrections'), 0)} | {fmt(m.get('fsr_force_max_n'))} |")
     print()
+    if runs_only:
+        for c in ("fused", "raw"):
+            mine = [(r, m) for _, r, m in runs if r["params"].get("kinematics") == c]
+            ok = sum(1 for r, m in mine if outcome(r) == "success" and m.get("bifurcation_reached"))
+            wrong = sum(1 for r, m in mine if outcome(r) == "success" and not m.get("bifurcation_reached"))
+            reached = sum(1 for _, m in mine if m.get("bifurcation_reached"))
+            print(f"{c}: {ok} of {len(mine)} succeed at the bifurcation, {reached} reach it, {wrong} wrong successes")
+        return
     print("| | paper, PSM kinematics | study, raw | paper, IMU-fused | study, fused |")
     print("|---|---|---|---|---|")
 
@@ -53,8 +63,6 @@ def main(paths):
           f"| 2.58 +- 1.70 (max 6.45) | {pm('path_error_fused_mean_mm', 'path_error_fused_std_mm', 'path_error_fused_max_mm', 'fused')} |")
     print(f"| orientation error of the image normal, deg | 5.48 +- 4.64 | {pm('orientation_error_raw_mean_deg', 'orientation_error_raw_std_deg', 'orientation_error_raw_max_deg', 'raw')} "
           f"| 2.60 +- 0.82 | {pm('orientation_error_fused_mean_deg', 'orientation_error_fused_std_deg', 'orientation_error_fused_max_deg', 'fused')} |")
-    for control in ("raw", "fused"):
-        pass
     reached = {c: sum(1 for _, r, m in runs if r["params"].get("kinematics") == c and m.get("bifurcation_reached")) for c in ("raw", "fused")}
     n = {c: sum(1 for _, r, _ in runs if r["params"].get("kinematics") == c) for c in ("raw", "fused")}
     ok = {c: sum(1 for _, r, m in runs if r["params"].get("kinematics") == c and m.get("bifurcation_reached") and outcome(r) == "success") for c in ("raw", "fused")}

@@ -20,8 +20,13 @@ scenario: hepatic_branched
 
 params:
   kinematics: fused           # fused: encoders + IMU gravity (eq. 2); raw: encoders only
+  wrist_backlash: 4 deg       # the instrument's play, from its calibration: fused kinematics
+                              # model it before the gravity correction (0 deg: seed 003 as published)
   lift_force: 2 N             # seed 003 lifts off above 3.5 N including the probe's
                               # weight (150 g, 1.5 N); this FSR reads the contact only
+  lift_speed: 6 mm/s          # faster than the surface can rise under the probe
+                              # (8 mm of breathing at 15 /min slides a sphere's
+                              # flank up at about 2-3 mm/s)
   follow: nearest             # with two vessels in view: nearest | left | right
   max_scan: 160 mm            # fail when no bifurcation was found after this far
   scan_speed: 3 mm/s
@@ -53,29 +58,29 @@ tree:
         - parallel:
             success: 1                     # the planner finishing ends the rest
             children:
-              - fuse_imu: {}               # both poses, every tick
+              - fuse_imu: { wrist_backlash: $wrist_backlash }   # both poses, every tick
               - servo_probe: { kinematics: $kinematics }
               - segment_vessel: { follow: $follow }
               - coupling_quality: {}
               - fit_centerline: { kinematics: $kinematics }
               - sequence:
                   - timeout:               # down onto the surface until the image couples
-                      after: 30 s
+                      after: 30 s          # and shows the vessel
                       do:
                         repeat_until:
-                          condition: { coupled: {} }
+                          condition:
+                            sequence:
+                              - coupled: {}
+                              - vessel_visible: { lost_for_at_most: 0 s }
                           do:
                             reactive_sequence:
                               - fallback:
                                   - fsr_below: { max: $lift_force }
-                                  - lift_off: {}
-                              - adjust_coupling: {}
-                  - timeout:
-                      after: 5 s
-                      do:
-                        repeat_until:
-                          condition: { vessel_visible: { lost_for_at_most: 0 s } }
-                          do: { wait: 50 ms }
+                                  - lift_off: { until: 75 % of $lift_force, speed: $lift_speed }
+                              - fallback:
+                                  - coupled: {}
+                                  - adjust_coupling: {}
+                              - wait: 50 ms
                   - set: { key: scanned, value: 0 mm }
                   - guard:
                       name: vessel lost
@@ -90,7 +95,7 @@ tree:
                             reactive_sequence:        # the first unmet need acts
                               - fallback:
                                   - fsr_below: { max: $lift_force }
-                                  - lift_off: {}
+                                  - lift_off: { until: 75 % of $lift_force, speed: $lift_speed }
                               - fallback:
                                   - coupled: {}
                                   - adjust_coupling: {}

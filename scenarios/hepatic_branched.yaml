@@ -18,7 +18,7 @@ arm:
   probe_mass: 150 g
   flange_probe: { xyz: [0 mm, 20 mm, 30 mm], rpy: [0 deg, 0 deg, 0 deg] }
   cable_pull: [0 N, 0.5 N, 0 N]
-  encoder_offset: [2 deg, 4 deg, -4 deg]
+  encoder_offset: [1 deg, 4 deg, -4 deg]
 probe:
   width: 25 mm
   depth: 40 mm

@@ -5,19 +5,13 @@
 
 use std::path::Path;
 mod common;
-use common::{root, sonotree};
+use common::{root, run_report, sonotree};
 
 const PROCEDURE: &str = "procedures/femoral_doppler_scan.yaml";
 
 /// Run the scan; returns the exit code and the report.
 fn scan(name: &str, extra: &[&str]) -> (Option<i32>, serde_json::Value, String) {
-    let report = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("femoral_{name}.json"));
-    let mut args = vec!["run", PROCEDURE, "-q", "--report", report.to_str().expect("utf-8")];
-    args.extend_from_slice(extra);
-    let out = sonotree(&args);
-    let err = String::from_utf8_lossy(&out.stderr).into_owned();
-    let text = std::fs::read_to_string(&report).unwrap_or_else(|_| panic!("no report for {name}: {err}"));
-    (out.status.code(), serde_json::from_str(&text).expect("JSON report"), err)
+    run_report(PROCEDURE, &format!("femoral_{name}"), extra)
 }
 
 /// The scan on each (scenario, tracker), two at a time (the machine has

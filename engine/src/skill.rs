@@ -178,7 +178,7 @@ impl Hazard {
     pub fn fix(self) -> &'static str {
         match self {
             Hazard::MovesInContact => {
-                "add a procedure guard such as `- force_below: { max: $max_force }` or wrap it in `guard: { while: { force_below: ... }, do: ... }`"
+                "add a procedure guard such as `- force_below: { max: $max_force }` (`fsr_below` on a rig whose force comes from an FSR) or wrap it in `guard: { while: { force_below: ... }, do: ... }`"
             }
             Hazard::AdvancesCatheter => {
                 "wrap it in `guard: { while: { catheter_visible: { lost_for_at_most: 5 frames } }, do: ..., on_violation: ... }`"

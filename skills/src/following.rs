@@ -255,7 +255,11 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
     )?;
     r.register(
         Manifest::new("lift_off", "Move back along the beam until the zeroed FSR reads below `until` (seed 003: above 3.5 N the probe lifts off)")
-            .param(ParamSpec::quantity("until", Dim::FORCE, "Stop below this force").default("1.5 N").range("0 N", "20 N"))
+            .param(
+                ParamSpec::quantity("until", Dim::FORCE, "Stop below this force (below the threshold that starts the lift)")
+                    .default("1 N")
+                    .range("0 N", "20 N"),
+            )
             .param(
                 ParamSpec::quantity("speed", Dim::SPEED, "Lift speed")
                     .default("2 mm/s")
@@ -683,6 +687,9 @@ struct LiftOff {
 impl Skill<Rig> for LiftOff {
     fn start(&mut self, cx: &mut Context<Rig>) -> Status {
         self.started_s = cx.now;
+        if let Some(f) = number(cx, self.force) {
+            cx.log(format!("lift_off: the FSR reads {f:.2} N: lifting off until below {:.2} N", self.until_n));
+        }
         self.tick(cx)
     }
 

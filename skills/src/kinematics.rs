@@ -28,6 +28,7 @@
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use sonotree_engine::blackboard::Slot;
 use sonotree_engine::skill::{Manifest, ParamSpec, Params, Ports, Registry};
+use sonotree_engine::units::Dim;
 use sonotree_engine::value::{Value, ValueType};
 use sonotree_engine::{Context, Skill, Status};
 
@@ -108,34 +109,120 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
             "fuse_imu",
             "Publish the probe pose from the encoders and from the encoders fused with the IMU's gravity (seed 003 eq. 2), every tick",
         )
+        .param(
+            ParamSpec::quantity(
+                "wrist_backlash",
+                Dim::ANGLE,
+                "Play of each of the last three joints (the instrument's roll, pitch and yaw), from its calibration; \
+                 0 deg: seed 003's fusion, which ignores it",
+            )
+            .default("0 deg")
+            .range("0 deg", "20 deg"),
+        )
         .writes(T_BASE_PROBE_FUSED, ValueType::Pose, "Probe pose, base frame, orientation corrected by gravity")
         .writes(T_BASE_PROBE_RAW, ValueType::Pose, "Probe pose, base frame, from the encoders")
         .needs("arm")
         .needs("imu"),
-        |_, ports| Ok(Box::new(FuseImu { fused: ports.slot(T_BASE_PROBE_FUSED)?, raw: ports.slot(T_BASE_PROBE_RAW)? })),
+        |p, ports| {
+            Ok(Box::new(FuseImu {
+                play: WristPlay::new(p.si("wrist_backlash")?),
+                fused: ports.slot(T_BASE_PROBE_FUSED)?,
+                raw: ports.slot(T_BASE_PROBE_RAW)?,
+            }))
+        },
+    )
+}
+
+/// The wrist's play as a dead band (the standard backlash model): a joint's
+/// link follows its motor only once the motor has taken up the play, so
+/// the link lags the encoder by up to half the band, on the side it last
+/// came from. Seed 003 names the skips this causes and proposes modelling
+/// the backlash as future work (after Chrysilla et al. 2019); with its
+/// play known from the instrument's calibration, the lag is tracked here
+/// from the encoders alone. Gravity then corrects what the model misses.
+#[derive(Debug, Clone)]
+pub struct WristPlay {
+    band_rad: f64,
+    /// The estimated link angles of the last three joints.
+    link: Option<[f64; 3]>,
+}
+
+impl WristPlay {
+    pub fn new(band_rad: f64) -> Self {
+        WristPlay { band_rad: band_rad.max(0.0), link: None }
+    }
+
+    /// The links' offset from the encoders (link - encoder) of the last
+    /// three joints, after the encoders `q`. The first reading takes the
+    /// links as where the encoders are (their side of the band unknown).
+    pub fn update(&mut self, q: &[f64]) -> [f64; 3] {
+        let n = q.len();
+        if n < 3 {
+            return [0.0; 3];
+        }
+        let enc = [q[n - 3], q[n - 2], q[n - 1]];
+        let half = self.band_rad / 2.0;
+        let link = self.link.get_or_insert(enc);
+        for k in 0..3 {
+            link[k] = link[k].clamp(enc[k] - half, enc[k] + half);
+        }
+        [link[0] - enc[0], link[1] - enc[1], link[2] - enc[2]]
+    }
+}
+
+/// The flange pose with the last three joints turned by `dq` (rad), to
+/// first order through the encoder Jacobian (6 x n, base frame, linear rows
+/// first, about the flange): the play is a few degrees, so the second-order
+/// error is a few hundredths of a degree.
+pub fn flange_with_play(
+    t_base_flange: &Isometry3<f64>,
+    jacobian: &nalgebra::Matrix6xX<f64>,
+    dq: [f64; 3],
+) -> Isometry3<f64> {
+    let n = jacobian.ncols();
+    if n < 3 {
+        return *t_base_flange;
+    }
+    let (mut dp, mut dw) = (Vector3::zeros(), Vector3::zeros());
+    for (k, d) in dq.iter().enumerate() {
+        let c = jacobian.column(n - 3 + k);
+        dp += Vector3::new(c[0], c[1], c[2]) * *d;
+        dw += Vector3::new(c[3], c[4], c[5]) * *d;
+    }
+    Isometry3::from_parts(
+        Translation3::from(t_base_flange.translation.vector + dp),
+        UnitQuaternion::from_scaled_axis(dw) * t_base_flange.rotation,
     )
 }
 
 struct FuseImu {
+    play: WristPlay,
     fused: Slot,
     raw: Slot,
 }
 
 impl FuseImu {
-    fn poses(cx: &mut Context<Rig>) -> Result<(Isometry3<f64>, Isometry3<f64>), String> {
+    fn poses(&mut self, cx: &mut Context<Rig>) -> Result<(Isometry3<f64>, Isometry3<f64>), String> {
         let arm = cx.world.drivers.arm().ok_or("no arm")?;
         let t_base_flange = arm.t_base_flange().map_err(|e| format!("cannot read the arm: {e}"))?;
         let t_flange_probe = arm.t_flange_probe();
+        let modelled = if self.play.band_rad > 0.0 {
+            let q = arm.joint_positions().map_err(|e| format!("cannot read the arm: {e}"))?.q;
+            let jacobian = arm.jacobian().map_err(|e| format!("cannot read the arm: {e}"))?;
+            flange_with_play(&t_base_flange, &jacobian, self.play.update(&q))
+        } else {
+            t_base_flange
+        };
         let imu = cx.world.drivers.imu().ok_or("no IMU")?;
         let g = imu.reading().map_err(|e| format!("cannot read the IMU: {e}"))?.gravity_probe;
-        let fused = fused_pose(&t_base_flange, &t_flange_probe, &g).ok_or("the IMU reads no gravity")?;
+        let fused = fused_pose(&modelled, &t_flange_probe, &g).ok_or("the IMU reads no gravity")?;
         Ok((t_base_flange * t_flange_probe, fused))
     }
 }
 
 impl Skill<Rig> for FuseImu {
     fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
-        match Self::poses(cx) {
+        match self.poses(cx) {
             Ok((raw, fused)) => {
                 // Both declared as poses: cannot be refused.
                 let _ = cx.bb.set(self.raw, Value::Pose(raw));
@@ -177,6 +264,38 @@ mod tests {
         assert!(left.angle() < 0.05, "left {} rad", left.angle());
         assert!((raw * truth.inverse()).angle() > 0.09);
         assert!(fuse_orientation(&raw, &Vector3::zeros()).is_none());
+    }
+
+    #[test]
+    fn the_play_model_lags_the_encoders_by_half_the_band_after_a_reversal() {
+        let band = 4f64.to_radians();
+        let mut play = WristPlay::new(band);
+        let q = |w: f64| [0.1, 0.2, 0.05, 0.3, w, -0.2];
+        // The first reading: no lag known.
+        assert_eq!(play.update(&q(0.0)), [0.0; 3]);
+        // Turning the pitch up by 10 deg: the link trails half the band behind.
+        let d = play.update(&q(10f64.to_radians()));
+        assert!((d[1] + band / 2.0).abs() < 1e-12 && d[0] == 0.0 && d[2] == 0.0, "{d:?}");
+        // Back by 3 deg (less than the band): the link stays where it was.
+        let d = play.update(&q(7f64.to_radians()));
+        assert!((d[1] - 1f64.to_radians()).abs() < 1e-12, "{d:?}");
+        // Further back: it trails on the other side.
+        let d = play.update(&q(0.0));
+        assert!((d[1] - band / 2.0).abs() < 1e-12, "{d:?}");
+        // No play: the encoders are the links.
+        assert_eq!(WristPlay::new(0.0).update(&q(0.3)), [0.0; 3]);
+    }
+
+    #[test]
+    fn the_play_turns_the_flange_about_the_joint_axes() {
+        // One revolute joint about base z at the origin, the flange 0.1 m out along x.
+        let mut j = nalgebra::Matrix6xX::zeros(3);
+        j[(5, 2)] = 1.0;
+        j[(1, 2)] = 0.1;
+        let flange = Isometry3::translation(0.1, 0.0, 0.0);
+        let turned = flange_with_play(&flange, &j, [0.0, 0.0, 0.01]);
+        assert!((turned.rotation.angle() - 0.01).abs() < 1e-12);
+        assert!((turned.translation.vector - Vector3::new(0.1, 0.001, 0.0)).norm() < 1e-12);
     }
 
     #[test]

@@ -18,8 +18,15 @@ use crate::{Arm, ArmLimits, DriverError, JointReading, Twist, Wrench, WrenchRead
 const DEVICE: &str = "arm";
 /// Damping of the Cartesian resolution.
 const DLS_LAMBDA: f64 = 0.01;
-/// Relaxation of the compliant deflection per step (a settling joint).
-const COMPLIANCE_RELAX: f64 = 0.3;
+/// Relaxation of the compliant deflection per step (a settling joint, a
+/// time constant of some 80 ms at the 4 ms world step). The deflection
+/// moves the probe, which changes the contact force that deflects it: the
+/// step is a fixed-point iteration that diverges (a period-two chatter of
+/// the contact force) once RELAX * (1 + C k L^2) exceeds 2, with C the
+/// compliance, k the contact stiffness and L the lever from the wrist to
+/// the face. At 0.05 that takes C k L^2 above 39; seed 003's worn wrist
+/// with its probe 30 mm below the jaws on a stiff phantom is about 7.
+const COMPLIANCE_RELAX: f64 = 0.05;
 
 #[derive(Debug, Clone, PartialEq)]
 enum Mode {

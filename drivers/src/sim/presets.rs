@@ -263,7 +263,7 @@ pub fn hepatic_branched() -> ScenarioSpec {
     // wrist's encoders are a few degrees off their zero.
     arm.t_flange_probe = PoseSpec::new([0.0, 0.02, 0.03], [0.0; 3]);
     arm.cable_pull_n = [0.0, 0.5, 0.0];
-    arm.wrist_encoder_offset_rad = [2f64.to_radians(), 4f64.to_radians(), -(4f64.to_radians())];
+    arm.wrist_encoder_offset_rad = [1f64.to_radians(), 4f64.to_radians(), -(4f64.to_radians())];
     let mut s = base("hepatic_branched", phantom, arm, ProbeSpec::sized(0.025, 0.04, 512, 512));
     s.probe.doppler_rate_hz = 0.0;
     // The BNO055's gravity output, good to about a degree.

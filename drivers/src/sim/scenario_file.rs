@@ -41,7 +41,8 @@
 //! arm:
 //!   model: kuka_iiwa14                         # kuka_iiwa14 | ur5 | dvrk_psm (resets the arm's defaults)
 //!   start: { x: 0 mm, y: -100 mm, above: 5 mm }  # probe pointing down, 5 mm over the surface
-//!   # heading: 10 deg turns the beam-down probe about the vertical
+//!   # heading: 10 deg turns the beam-down probe about the vertical, tilt:
+//!   # 10 deg tilts it in its image plane (about the phantom's y)
 //!   # or start: { xyz: [...], rpy: [...] } in the phantom frame
 //!   flange_probe: { xyz: [0 mm, 0 mm, 150 mm], rpy: [0 deg, 0 deg, 0 deg] }
 //!   backlash: 3 deg                            # or one per wrist joint: [3 deg, 3 deg, 4 deg]
@@ -965,14 +966,15 @@ impl Cx {
         if v.get("xyz").is_some() || v.get("rpy").is_some() {
             return self.pose(v, "start");
         }
-        let fields = self.fields(v, "start", &["x", "y", "above", "heading", "xyz", "rpy"]);
-        let (mut x, mut y, mut above, mut heading) = (None, None, None, Some(0.0));
+        let fields = self.fields(v, "start", &["x", "y", "above", "heading", "tilt", "xyz", "rpy"]);
+        let (mut x, mut y, mut above, mut heading, mut tilt) = (None, None, None, Some(0.0), Some(0.0));
         for (k, val) in fields {
             match k.name.as_str() {
                 "x" => x = self.quantity(val, "x", MM),
                 "y" => y = self.quantity(val, "y", MM),
                 "above" => above = self.quantity(val, "above", MM),
                 "heading" => heading = self.quantity(val, "heading", DEG),
+                "tilt" => tilt = self.quantity(val, "tilt", DEG),
                 _ => {}
             }
         }
@@ -983,8 +985,8 @@ impl Cx {
                 Some("e.g. start: { x: 0 mm, y: -100 mm, above: 5 mm }".into());
             return None;
         }
-        let (x, y, above, heading) = (x?, y?, above?, heading?);
-        Some(PoseSpec::new([x, y, surface_z(surface, x, y) + above], [std::f64::consts::PI, 0.0, heading]))
+        let (x, y, above, heading, tilt) = (x?, y?, above?, heading?, tilt?);
+        Some(PoseSpec::new([x, y, surface_z(surface, x, y) + above], [std::f64::consts::PI, tilt, heading]))
     }
 
     fn probe(&mut self, v: &Node, p: &mut ProbeSpec) {

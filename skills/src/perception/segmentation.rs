@@ -32,6 +32,7 @@ use super::coupling::DECOUPLED_GREY;
 use super::template::GrayImage;
 use super::{VESSEL_CENTER, VESSEL_VISIBLE};
 use crate::Rig;
+use crate::navigation::SCANNED;
 
 /// Averaging cell, px.
 pub const CELL: usize = 4;
@@ -210,6 +211,9 @@ pub const BIFURCATION: &str = "bifurcation";
 const BRANCH_MEMORY: u32 = 8;
 /// A second lumen counts as a branch from this share of the followed one's area.
 const BRANCH_AREA: f64 = 0.5;
+/// Segmented frames in a row (2 s at 8 Hz) a lumen must have been followed
+/// before its merging counts as the bifurcation.
+const FOLLOWED_FRAMES: u32 = 16;
 /// A followed lumen that becomes, from one segmented frame to the next, a
 /// region this many times its size cut by the image's edge has merged with
 /// a vessel coming in from the side.
@@ -244,6 +248,7 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
             )
             .default("nearest"),
         )
+        .reads_optional(SCANNED, ValueType::Quantity(Dim::LENGTH), "Distance advanced: the bifurcation is watched for once it is above 0")
         .writes(VESSEL_CENTER, ValueType::ImagePoint, "Centre of the followed vessel (column, row), px")
         .writes(VESSEL_VISIBLE, ValueType::Bool, "The last segmented frame showed the followed vessel")
         .writes(VESSEL_DIAMETER, ValueType::Quantity(Dim::LENGTH), "Diameter of the followed vessel (the circle of its area)")
@@ -283,9 +288,11 @@ enum Follow {
 
 /// `segment_vessel`: every `period`, the newest B-mode frame is segmented
 /// ([`segment`]) and one instance followed: the one nearest the last centre
-/// within `max_jump`, or the largest when there is no last centre; with a
+/// within `max_jump`, or the largest when there is no last centre (always,
+/// before the scan advances: `scanned` absent or 0); with a
 /// branch in view, the left or right one if `follow` says so. The
-/// bifurcation: a second lumen seen within the last [`BRANCH_MEMORY`]
+/// bifurcation, watched for once the scan advances (`scanned` > 0) and the
+/// lumen has been followed for [`FOLLOWED_FRAMES`]: a second lumen seen within the last [`BRANCH_MEMORY`]
 /// segmented frames, then the two merging into one (one instance where
 /// there were two, covering the followed one's place, holding most of both
 /// and clearly more than the followed one alone); or the followed lumen
@@ -304,9 +311,16 @@ pub struct SegmentVessel {
     frames: u64,
     /// Segmented frames since a second lumen was last seen (None: never).
     since_branch: Option<u32>,
+    /// Segmented frames in a row in which the followed lumen was found
+    /// whole, and in which it was not; whether it has been followed for
+    /// [`FOLLOWED_FRAMES`] and not lost for more than [`BRANCH_MEMORY`] since.
+    followed_frames: u32,
+    missed_frames: u32,
+    followed_long: bool,
     /// Area of the two instances when last seen apart, px^2.
     pair_area_px: f64,
     bifurcation: bool,
+    scanned: Slot,
     slots: [Slot; 6],
 }
 
@@ -327,8 +341,12 @@ impl SegmentVessel {
             last: None,
             frames: 0,
             since_branch: None,
+            followed_frames: 0,
+            missed_frames: 0,
+            followed_long: false,
             pair_area_px: 0.0,
             bifurcation: false,
+            scanned: ports.slot(SCANNED)?,
             slots: [
                 ports.slot(VESSEL_CENTER)?,
                 ports.slot(VESSEL_VISIBLE)?,
@@ -370,6 +388,12 @@ impl SegmentVessel {
     /// the merged lumen may reach it).
     fn watch_bifurcation(&mut self, found: &[VesselInstance]) {
         let Some(last) = self.last else { return };
+        // Only a lumen followed for a while can merge: one just found may
+        // be joining a shadow's edge. (Followed until it was lost: the
+        // merge itself ends the following.)
+        if !self.followed_long {
+            return;
+        }
         // The followed lumen: near where it was, or (merged with the branch,
         // its centre moved toward the branch's, and an ellipse fitted to the
         // union a poor outline) a region spanning that place.
@@ -381,6 +405,16 @@ impl SegmentVessel {
         else {
             return;
         };
+        // Merged: the lumen covering the followed one's place is clearly
+        // more than the followed one alone, and holds most of both where a
+        // second lumen was seen lately, or is a region several times its
+        // size that the image's edge cuts (the parent seen only as it joins).
+        let recent = self.since_branch.is_some_and(|n| n < BRANCH_MEMORY);
+        let grew = c.area_px > (1.0 + BRANCH_AREA) * last.area_px;
+        let joined_from_edge = c.cut && c.area_px > MERGED_FROM_EDGE * last.area_px;
+        if (recent && grew && c.area_px > 0.8 * self.pair_area_px) || joined_from_edge {
+            self.bifurcation = true;
+        }
         // A branch is a lumen of at least half the followed one's area (the
         // slivers at a fading image edge are smaller).
         let other = found
@@ -388,22 +422,11 @@ impl SegmentVessel {
             .filter(|f| f.center_px != c.center_px && f.area_px >= BRANCH_AREA * last.area_px)
             .min_by(|a, b| dist(a.center_px, c.center_px).total_cmp(&dist(b.center_px, c.center_px)));
         match other {
-            Some(o) => {
+            Some(o) if !grew => {
                 self.since_branch = Some(0);
                 self.pair_area_px = c.area_px + o.area_px;
             }
-            None => {
-                let recent = self.since_branch.is_some_and(|n| n < BRANCH_MEMORY);
-                let grew = c.area_px > (1.0 + BRANCH_AREA) * last.area_px;
-                // A parent vessel may come into view only as it merges, at
-                // the image's edge: the followed lumen then jumps to a
-                // region several times its size that the edge cuts.
-                let joined_from_edge = c.cut && c.area_px > MERGED_FROM_EDGE * last.area_px;
-                if (recent && grew && c.area_px > 0.8 * self.pair_area_px) || joined_from_edge {
-                    self.bifurcation = true;
-                }
-                self.since_branch = self.since_branch.map(|n| n.saturating_add(1));
-            }
+            _ => self.since_branch = self.since_branch.map(|n| n.saturating_add(1)),
         }
     }
 }
@@ -443,9 +466,20 @@ impl Skill<Rig> for SegmentVessel {
             }
         };
         let found = segment(&image, self.min_diameter_px);
+        let scanning = cx.bb.get(self.scanned).and_then(Value::as_quantity).is_some_and(|q| q.si > 0.0);
+        // Before the scan advances, the probe is still coming down and a
+        // half-coupled face shows passing dark blobs: no prior is kept, the
+        // largest whole lumen is the vessel.
+        if !scanning {
+            self.last = None;
+        }
         let chosen = self.choose(&found);
         let before = self.bifurcation;
-        self.watch_bifurcation(&found);
+        // Before the scan advances lumens join shadows' edges: nothing to
+        // watch.
+        if scanning {
+            self.watch_bifurcation(&found);
+        }
         if self.bifurcation && !before {
             cx.log(format!(
                 "segment_vessel: bifurcation: the followed lumen has merged with the second one ({:.0} px^2, {} instances)",
@@ -461,6 +495,18 @@ impl Skill<Rig> for SegmentVessel {
             let _ = cx.bb.set(center, Value::ImagePoint(c.center_px));
             let _ = cx.bb.set(diameter, Value::Quantity(Quantity::new(c.diameter_px() * mean_spacing, Dim::LENGTH)));
             self.last = Some(c);
+        }
+        // Followed long enough to merge; forgotten once lost for a while.
+        if chosen.is_some() {
+            self.followed_frames = self.followed_frames.saturating_add(1);
+            self.missed_frames = 0;
+            self.followed_long |= self.followed_frames >= FOLLOWED_FRAMES;
+        } else {
+            self.followed_frames = 0;
+            self.missed_frames = self.missed_frames.saturating_add(1);
+            if self.missed_frames > BRANCH_MEMORY {
+                self.followed_long = false;
+            }
         }
         let _ = cx.bb.set(visible, Value::Bool(chosen.is_some()));
         let _ = cx.bb.set(count, Value::Quantity(Quantity::new(found.len() as f64, Dim::NONE)));
