@@ -79,6 +79,14 @@ pub fn sim(a: &SimArgs) -> u8 {
             return exit::INVALID;
         }
     };
+    // Free-running, the driver keeps the wall clock's pace: its frames are
+    // rendered on a thread of their own, as a scanner's are.
+    if a.free_running
+        && let Err(e) = world.render_frames_on_thread()
+    {
+        eprintln!("driver {}: cannot start the render thread: {e}", a.rig);
+        return exit::FAILED;
+    }
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();

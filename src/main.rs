@@ -532,7 +532,7 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
         }
         None => {
             let scenario = a.scenario.clone().or_else(|| procedure.scenario.clone());
-            let (rig, seed) = make_rig(scenario.as_deref(), file, a.seed)?;
+            let (rig, seed) = make_rig(scenario.as_deref(), file, a.seed, a.realtime)?;
             (rig, scenario, seed, true)
         }
     };
@@ -655,6 +655,10 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
     }
     progress.finish();
     metrics.observe_end(runner.now(), &rig);
+    let tick_timing = clock.timing();
+    if let Some(t) = &tick_timing {
+        eprintln!("{}", report::describe_timing(t, period));
+    }
     let wall_s = wall.elapsed().as_secs_f64();
 
     for e in runner.guard_events() {
@@ -681,6 +685,7 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
         metrics: metric_values,
         series,
         driver_messages: driver::messages(&rig),
+        tick_timing,
     };
     // Before the report file, whose failure returns early.
     if let Some(Recording { recorder: Some(r), path, .. }) = rec {
@@ -722,11 +727,23 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
 /// The rig for a scenario (a name under scenarios/ found from the procedure's
 /// directory upwards, or a path): none means no devices (built-in leaves only).
 /// Returns the rig and the seed in force.
-fn make_rig(scenario: Option<&str>, procedure: &Path, seed: Option<u64>) -> Result<(Rig, Option<u64>), u8> {
+/// The rig of a scenario's simulated world. In `realtime` the probe renders
+/// its frames on a thread of its own, as a scanner does, so that no tick
+/// waits for a picture.
+fn make_rig(
+    scenario: Option<&str>,
+    procedure: &Path,
+    seed: Option<u64>,
+    realtime: bool,
+) -> Result<(Rig, Option<u64>), u8> {
     let Some(name) = scenario else { return Ok((NoDevices::rig(), seed)) };
     let start = procedure.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     match sonotree_drivers::sim::world_from_name(name, start, seed) {
-        Ok(world) => {
+        Ok(mut world) => {
+            if realtime && let Err(e) = world.render_frames_on_thread() {
+                eprintln!("--realtime: cannot start the simulator's render thread: {e}");
+                return Err(EXIT_INVALID);
+            }
             let seed = world.spec().seed;
             Ok((Rig::new(Box::new(world)), Some(seed)))
         }

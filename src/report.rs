@@ -6,9 +6,24 @@ use std::path::Path;
 use serde_json::{Value as Json, json};
 use sha2::{Digest, Sha256};
 use sonotree_engine::event::{Event, EventKind};
-use sonotree_engine::run::Outcome;
+use sonotree_engine::run::{Outcome, TickTiming};
 use sonotree_engine::skill::{Manifest, ParamKind};
 use sonotree_engine::units::{Quantity, fmt_num};
+
+/// One line on a real-time run's tick timing.
+pub fn describe_timing(t: &TickTiming, period_s: f64) -> String {
+    let us = |s: f64| format!("{:.0} us", s * 1e6);
+    format!(
+        "tick timing over {} ticks of {}: work p50 {}, p99 {}, max {}; start late p99 {}, max {}",
+        t.ticks,
+        us(period_s),
+        us(t.duration_p50_s),
+        us(t.duration_p99_s),
+        us(t.duration_max_s),
+        us(t.late_p99_s),
+        us(t.late_max_s)
+    )
+}
 
 #[derive(serde::Serialize)]
 pub struct Report {
@@ -34,6 +49,10 @@ pub struct Report {
     /// and how many were rejected (empty, and left out, in-process).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub driver_messages: Vec<DriverMessages>,
+    /// Real-time runs (`--realtime`, or a free-running rig): the tick's
+    /// duration and the period's jitter.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tick_timing: Option<TickTiming>,
 }
 
 /// What one device's driver sent over a run.

@@ -436,5 +436,12 @@ fn ctrl_c_sigterm_and_sighup_stop_the_run_safely_and_leave_its_report() {
         // The `finally` cleanup (a retract) ran before the report was written.
         let t = r["sim_time_s"].as_f64().expect("time");
         assert!(t > 2.5, "SIG{signal}: the 1.5 s retract ran after the interrupt at about 1.5 s: {t}");
+        // A real-time run reports its tick timing (what the ticks took is
+        // the machine's, so only its shape is asserted).
+        let timing = &r["tick_timing"];
+        assert_eq!(timing["ticks"].as_u64(), r["ticks"].as_u64(), "SIG{signal}: {timing}");
+        let (p50, p99, max) = (&timing["duration_p50_s"], &timing["duration_p99_s"], &timing["duration_max_s"]);
+        assert!(p50.as_f64() <= p99.as_f64() && p99.as_f64() <= max.as_f64(), "SIG{signal}: {timing}");
+        assert!(stderr(&out).contains("tick timing over"), "SIG{signal}");
     }
 }

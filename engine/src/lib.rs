@@ -12,9 +12,11 @@ pub mod skill;
 pub mod tree;
 pub mod units;
 pub mod value;
+pub mod work;
 pub mod yaml;
 
 pub use load::{LoadOptions, Procedure, load_file, load_str};
-pub use run::{Clock, MonotonicClock, Outcome, Runner, SimClock};
+pub use run::{Clock, MonotonicClock, Outcome, Runner, SimClock, TickTiming};
 pub use skill::{Context, Manifest, ParamSpec, Registry, Skill};
 pub use tree::Status;
+pub use work::{Cancel, Worker, WorkerError};

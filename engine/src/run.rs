@@ -13,6 +13,13 @@ pub trait Clock {
     /// Called after each tick's work. Returns how long the work took when it
     /// overran the period (a real-time clock), then waits for the next tick.
     fn end_tick(&mut self, period: f64) -> Option<f64>;
+    /// Time is simulated (ticks follow at once): off-thread work lands by
+    /// simulated time, so a run repeats tick for tick.
+    fn simulated(&self) -> bool;
+    /// Tick timing so far, for a clock that measures it (real time).
+    fn timing(&self) -> Option<TickTiming> {
+        None
+    }
 }
 
 /// Simulated time: ticks follow each other at once, time is `tick * period`.
@@ -23,19 +30,30 @@ impl Clock for SimClock {
     fn end_tick(&mut self, _period: f64) -> Option<f64> {
         None
     }
+    fn simulated(&self) -> bool {
+        true
+    }
 }
 
-/// Monotonic wall-clock time: sleeps to the next deadline and reports ticks
-/// whose work overran the period.
+/// Monotonic wall-clock time: sleeps to the next deadline, reports ticks
+/// whose work overran the period, and keeps the distribution of the tick
+/// durations and of the wake-up lateness ([`TickTiming`]).
 #[derive(Debug, Clone)]
 pub struct MonotonicClock {
     next_deadline: Option<Instant>,
     tick_start: Instant,
+    took: Histogram,
+    late: Histogram,
 }
 
 impl Default for MonotonicClock {
     fn default() -> Self {
-        MonotonicClock { next_deadline: None, tick_start: Instant::now() }
+        MonotonicClock {
+            next_deadline: None,
+            tick_start: Instant::now(),
+            took: Histogram::default(),
+            late: Histogram::default(),
+        }
     }
 }
 
@@ -43,6 +61,7 @@ impl Clock for MonotonicClock {
     fn end_tick(&mut self, period: f64) -> Option<f64> {
         let now = Instant::now();
         let took = now.duration_since(self.tick_start).as_secs_f64();
+        self.took.add(took);
         let deadline = self.next_deadline.unwrap_or(self.tick_start) + Duration::from_secs_f64(period);
         let overrun = (took > period).then_some(took);
         let next = if deadline > now {
@@ -54,7 +73,77 @@ impl Clock for MonotonicClock {
         };
         self.next_deadline = Some(next);
         self.tick_start = Instant::now();
+        // How late the next tick starts after its deadline (the sleep's
+        // wake-up jitter, or an overrun's delay).
+        self.late.add(self.tick_start.saturating_duration_since(deadline).as_secs_f64());
         overrun
+    }
+    fn simulated(&self) -> bool {
+        false
+    }
+    fn timing(&self) -> Option<TickTiming> {
+        Some(TickTiming {
+            ticks: self.took.count,
+            duration_p50_s: self.took.quantile(0.5),
+            duration_p99_s: self.took.quantile(0.99),
+            duration_max_s: self.took.max_s,
+            late_p99_s: self.late.quantile(0.99),
+            late_max_s: self.late.max_s,
+        })
+    }
+}
+
+/// Tick timing of a real-time run: how long each tick's work took (the
+/// tree, the drivers' step and whatever the loop does between ticks), and
+/// how late each tick started after its deadline (the period's jitter).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct TickTiming {
+    pub ticks: u64,
+    pub duration_p50_s: f64,
+    pub duration_p99_s: f64,
+    pub duration_max_s: f64,
+    pub late_p99_s: f64,
+    pub late_max_s: f64,
+}
+
+/// Durations in 1 us bins up to 20 ms (the last bin holds the rest), and
+/// the exact maximum: no allocation per tick.
+#[derive(Debug, Clone)]
+struct Histogram {
+    bins: Vec<u32>,
+    count: u64,
+    max_s: f64,
+}
+
+const BIN_S: f64 = 1e-6;
+const BINS: usize = 20_000;
+
+impl Default for Histogram {
+    fn default() -> Self {
+        Histogram { bins: vec![0; BINS], count: 0, max_s: 0.0 }
+    }
+}
+
+impl Histogram {
+    fn add(&mut self, s: f64) {
+        let i = ((s / BIN_S) as usize).min(BINS - 1);
+        self.bins[i] = self.bins[i].saturating_add(1);
+        self.count += 1;
+        self.max_s = self.max_s.max(s);
+    }
+
+    /// The upper edge of the bin holding quantile `q` (at most the maximum).
+    fn quantile(&self, q: f64) -> f64 {
+        let rank = (q * self.count as f64).ceil().max(1.0) as u64;
+        let mut seen = 0u64;
+        for (i, n) in self.bins.iter().enumerate() {
+            seen += u64::from(*n);
+            if seen >= rank {
+                // The last bin holds everything above the range: its maximum.
+                return if i + 1 == BINS { self.max_s } else { ((i + 1) as f64 * BIN_S).min(self.max_s) };
+            }
+        }
+        self.max_s
     }
 }
 
@@ -120,6 +209,7 @@ impl<W> Runner<W> {
         }
         let now = self.now();
         let (tick, period) = (self.tick, self.period);
+        self.procedure.tree.lockstep = clock.simulated();
         macro_rules! input {
             () => {
                 TickInput { world: &mut *world, now, tick, period, events: &mut self.events }
@@ -261,5 +351,34 @@ impl<W> Runner<W> {
     /// Guard violations so far.
     pub fn guard_events(&self) -> impl Iterator<Item = &Event> {
         self.events.iter().filter(|e| matches!(e.kind, EventKind::GuardViolation { .. }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tick_timing_quantiles_come_from_the_histogram() {
+        let mut h = Histogram::default();
+        for us in 1..=100 {
+            h.add(us as f64 * 1e-6 - 1e-7);
+        }
+        h.add(0.5); // one tick beyond the bins' 20 ms
+        assert_eq!(h.count, 101);
+        assert!((h.quantile(0.5) - 51e-6).abs() < 1.5e-6, "{}", h.quantile(0.5));
+        assert!((h.quantile(0.99) - 100e-6).abs() < 1.5e-6, "{}", h.quantile(0.99));
+        assert_eq!(h.quantile(1.0), 0.5);
+        assert_eq!(h.max_s, 0.5);
+    }
+
+    #[test]
+    fn only_the_simulated_clock_is_lockstep() {
+        assert!(SimClock.simulated());
+        assert!(SimClock.timing().is_none());
+        let mut c = MonotonicClock::default();
+        assert!(!c.simulated());
+        c.end_tick(1e-4);
+        assert_eq!(c.timing().map(|t| t.ticks), Some(1));
     }
 }

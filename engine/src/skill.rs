@@ -5,7 +5,9 @@
 //!
 //! Lifecycle as BehaviorTree.CPP's stateful action: `start` on the first tick,
 //! `tick` while Running, `halt` when a parent stops ticking it (a halted skill
-//! must stop its motion).
+//! must stop its motion). Work longer than a tick goes to a
+//! [`crate::work::Worker`] (the threaded action): handed over in one tick,
+//! taken in a later one, cancelled on halt.
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -26,6 +28,9 @@ pub struct Context<'a, W> {
     pub tick: u64,
     /// The fixed tick period in seconds.
     pub period: f64,
+    /// The clock is simulated (not the wall clock): work handed to a
+    /// [`crate::work::Worker`] lands at a tick decided by simulated time.
+    pub lockstep: bool,
     pub(crate) events: &'a mut Vec<Event>,
     pub(crate) node: u32,
 }

@@ -164,6 +164,9 @@ pub struct Tree<W> {
     /// The condition that failed last with a measurement, and what it measured.
     last_measurement: Option<(u32, Measurement)>,
     pub bb: Blackboard,
+    /// The run's clock is simulated: off-thread work lands at the tick the
+    /// simulated clock decides (see [`crate::work`]). The runner sets it.
+    pub lockstep: bool,
 }
 
 /// Builds a tree bottom-up: children first, then their parent.
@@ -189,6 +192,7 @@ impl<W> TreeBuilder<W> {
                 detached: vec![],
                 last_measurement: None,
                 bb: Blackboard::default(),
+                lockstep: true,
             },
         }
     }
@@ -285,6 +289,7 @@ impl<W> Tree<W> {
             now: input.now,
             tick: input.tick,
             period: input.period,
+            lockstep: self.lockstep,
         }
     }
 
@@ -355,6 +360,7 @@ macro_rules! skill_context {
             now: $ex.now,
             tick: $ex.tick,
             period: $ex.period,
+            lockstep: $ex.lockstep,
             events: &mut *$ex.events,
             node: $id,
         }
@@ -375,6 +381,7 @@ struct Exec<'a, W> {
     now: f64,
     tick: u64,
     period: f64,
+    lockstep: bool,
 }
 
 impl<W> Exec<'_, W> {

@@ -29,6 +29,7 @@ pub mod motion;
 pub mod output;
 pub mod phantom;
 pub mod presets;
+pub mod probe;
 pub mod rng;
 pub mod scenario;
 pub mod scenario_file;
@@ -36,6 +37,7 @@ pub mod sensors;
 pub mod tissue;
 pub mod world;
 
+pub use probe::SimProbe;
 pub use scenario::{
     ArmModel, ArmSpec, BoneSpec, ContactSpec, Device, DopplerSpec, FaultKind, FaultSpec, InclusionSpec, MotionSpec,
     PhantomSpec, PoseSpec, ProbeSpec, ScenarioSpec, SensorSpec, StenosisSpec, SurfaceSpec, TissueSpec, VesselSpec,
@@ -44,7 +46,7 @@ pub use scenario_file::{
     find_scenarios_dir, load_scenario, parse_scenario, resolve_scenario, scenario_names, world_from_file,
     world_from_name,
 };
-pub use world::{SimProbe, SimWorld};
+pub use world::SimWorld;
 
 /// A scenario the simulator cannot build.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -110,6 +110,41 @@ fn frames_are_the_same_on_any_number_of_threads_and_in_any_read_order() {
     assert_eq!(frames(2, Reads::DopplerOnly).1, one.1, "colour frames alone");
 }
 
+/// A probe rendering on its own thread (real-time runs) shows the very
+/// frames the inline renderer makes, only later: a read never waits, and
+/// what it returns is the newest frame rendered so far.
+#[test]
+fn frames_rendered_on_their_own_thread_are_the_inline_frames() {
+    let mut inline = pressed(presets::femoral_leg(3), 0.004, 0.0);
+    let mut ahead = inline.clone();
+    ahead.render_frames_on_thread().expect("a render thread");
+    let mut compared = 0;
+    for _ in 0..6 {
+        inline.step(0.04);
+        ahead.step(0.04);
+        let want_b = inline.probe().unwrap().latest_bmode().unwrap();
+        let want_d = inline.probe().unwrap().latest_doppler().unwrap();
+        // Wait (in the test, not in the read) until the thread has caught up.
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+        let (b, d) = loop {
+            let p = ahead.probe().unwrap();
+            let (b, d) = (p.latest_bmode().ok(), p.latest_doppler().ok());
+            let caught_up = b.as_ref().is_some_and(|b| b.stamp == want_b.stamp)
+                && d.as_ref().is_some_and(|d| d.stamp == want_d.stamp);
+            if caught_up || std::time::Instant::now() > deadline {
+                break (b.expect("a B-mode frame"), d.expect("a colour frame"));
+            }
+            std::thread::sleep(std::time::Duration::from_millis(2));
+        };
+        assert_eq!(b.stamp, want_b.stamp);
+        assert_eq!(fnv(&b.image.data), fnv(&want_b.image.data), "B-mode {}", b.stamp.seq);
+        assert_eq!(d.stamp, want_d.stamp);
+        assert_eq!(fnv(&d.image.data), fnv(&want_d.image.data), "colour {}", d.stamp.seq);
+        compared += 1;
+    }
+    assert_eq!(compared, 6);
+}
+
 #[test]
 fn a_vessel_appears_where_the_geometry_says() {
     let mut w = pressed(presets::femoral_leg(1), 0.004, 0.0);

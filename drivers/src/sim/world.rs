@@ -4,213 +4,28 @@
 use std::sync::Arc;
 
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
-use sonotree_engine::value::Image;
 
 use super::SimError;
 use super::arm::SimArm;
-use super::bmode::Synth;
 use super::contact::{ContactState, contact, coupled_columns};
-use super::doppler::colour_over;
 use super::faults::{self, Active};
-use super::imaging::{FrameState, PlaneMaps, geometry, lumen, pressure_now};
+use super::imaging::{FrameState, lumen, pressure_now};
 use super::kinematics::ik;
 use super::motion::Motion;
 use super::phantom::Phantom;
+use super::probe::SimProbe;
 use super::rng::SimRng;
 use super::rng::hash3;
-use super::scenario::{Device, ProbeSpec, ScenarioSpec};
+use super::scenario::{Device, ScenarioSpec};
 use super::sensors::{SimForce, SimFsr, SimImu, Stream};
 use super::tissue::Deformation;
-use crate::{
-    Arm, DriverError, Drivers, ForceSensor, Frame, Fsr, GroundTruth, ImageGeometry, Imu, Probe, VesselSection,
-    VesselTruth, Wrench, capability,
-};
+use crate::{Arm, Drivers, ForceSensor, Fsr, GroundTruth, Imu, Probe, VesselSection, VesselTruth, Wrench, capability};
 
 /// Keeps the frame-noise seeds apart from other uses of the scenario seed.
 const FRAME_KEY_SALT: u64 = 0xF4A3_E5B1_0C6D_2917;
 
 /// Standard gravity, m/s^2, along phantom -z.
 const G: f64 = 9.81;
-
-/// A frame in a stream: what it will show (the probe pose at its instant),
-/// synthesised only when a consumer first reads it.
-#[derive(Debug, Clone)]
-enum Slot {
-    Due { t_phantom_probe: Isometry3<f64>, state: FrameState },
-    Ready { image: Arc<Image>, t_phantom_probe: Isometry3<f64>, state: FrameState },
-}
-
-/// A grey image's plane and instant: the probe over the tissue and the frame state.
-type GreyKey = (Kind, Isometry3<f64>, FrameState);
-
-/// Which stream a frame belongs to (part of its noise seed).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Kind {
-    Bmode = 1,
-    Doppler = 2,
-    /// The longitudinal plane of an X-plane pair (colour Doppler).
-    XplaneLongitudinal = 3,
-}
-
-/// The simulated probe: the frame streams and the synthesis state.
-///
-/// Frames are lazy: the world step only records that a frame is due and where
-/// the probe was; the image is synthesised when `latest_bmode` /
-/// `latest_doppler` first returns it. Its noise comes from a generator seeded
-/// by (scenario seed, stream, sequence number), so a frame is the same whether
-/// or not the frames before it were read, and the world's own generator (the
-/// sensor noise) never depends on what was read.
-#[derive(Debug, Clone)]
-pub struct SimProbe {
-    pub spec: ProbeSpec,
-    geometry: ImageGeometry,
-    bmode: Stream<Slot>,
-    doppler: Stream<Slot>,
-    next_bmode: u64,
-    next_doppler: u64,
-    phantom: Arc<Phantom>,
-    /// Mixed with the stream and sequence number into each frame's noise seed.
-    frame_key: u64,
-    maps: PlaneMaps,
-    /// The pose and state `maps` were computed for (the B-mode and Doppler
-    /// frames of one instant share them).
-    maps_key: Option<(Isometry3<f64>, FrameState)>,
-    synth: Synth,
-    buf: Vec<u8>,
-    /// The last greys rendered (B-mode frames, and the background of colour
-    /// frames, which show a B-mode instant), newest last, by plane and instant.
-    greys: std::collections::VecDeque<(GreyKey, Arc<[u8]>)>,
-    /// NaN fault on the probe: frames are reported corrupt.
-    corrupt: bool,
-    /// The longitudinal X-plane frame of the Doppler frame `seq`.
-    xplane_cache: Option<(u64, Frame)>,
-}
-
-impl SimProbe {
-    fn frame(&mut self, kind: Kind) -> Result<Frame, DriverError> {
-        if self.corrupt {
-            return Err(DriverError::NonFinite { device: "probe", what: "frame" });
-        }
-        let stream = if kind == Kind::Bmode { &self.bmode } else { &self.doppler };
-        let (stamp, slot) = stream.get()?;
-        let (t_phantom_probe, state) = match slot {
-            Slot::Ready { image, .. } => return Ok(Frame { stamp, image }),
-            Slot::Due { t_phantom_probe, state } => (t_phantom_probe, state),
-        };
-        let image = Arc::new(self.synthesise(kind, stamp.seq, &t_phantom_probe, &state)?);
-        let stream = if kind == Kind::Bmode { &mut self.bmode } else { &mut self.doppler };
-        stream.replace_latest(Slot::Ready { image: image.clone(), t_phantom_probe, state });
-        Ok(Frame { stamp, image })
-    }
-
-    /// The X-plane pair for the newest Doppler frame: its cross-section and
-    /// the plane rotated 90 deg about the beam at the same instant (cached
-    /// per frame, with its own noise stream).
-    fn xplane(&mut self) -> Result<(Frame, Frame), DriverError> {
-        if !self.spec.xplane {
-            return Err(DriverError::NotAvailable { device: "probe", what: "X-plane imaging" });
-        }
-        let cross = self.frame(Kind::Doppler)?;
-        if let Some((seq, long)) = &self.xplane_cache
-            && *seq == cross.stamp.seq
-        {
-            return Ok((cross, long.clone()));
-        }
-        let (_, slot) = self.doppler.get()?;
-        let (Slot::Ready { t_phantom_probe, state, .. } | Slot::Due { t_phantom_probe, state }) = slot;
-        let turn = Isometry3::rotation(nalgebra::Vector3::z() * std::f64::consts::FRAC_PI_2);
-        let pose = t_phantom_probe * turn;
-        let image = Arc::new(self.synthesise(Kind::XplaneLongitudinal, cross.stamp.seq, &pose, &state)?);
-        let long = Frame { stamp: cross.stamp, image };
-        self.xplane_cache = Some((cross.stamp.seq, long.clone()));
-        Ok((cross, long))
-    }
-
-    fn synthesise(
-        &mut self,
-        kind: Kind,
-        seq: u64,
-        t_phantom_probe: &Isometry3<f64>,
-        state: &FrameState,
-    ) -> Result<Image, DriverError> {
-        let ps = self.spec;
-        let key = (*t_phantom_probe, *state);
-        if self.maps_key != Some(key) {
-            self.maps.update(&self.phantom, &ps, t_phantom_probe, state);
-            self.maps_key = Some(key);
-        }
-        // The cross-section's colour frame shows the B-mode frame of its instant.
-        let plane = if kind == Kind::XplaneLongitudinal { kind } else { Kind::Bmode };
-        let grey = self.grey(plane, t_phantom_probe, state);
-        let (w, h) = (ps.width_px, ps.height_px);
-        let spacing = self.geometry.spacing_m;
-        let (channels, pixels) = match kind {
-            Kind::Bmode => (1, grey),
-            Kind::Doppler | Kind::XplaneLongitudinal => {
-                self.maps.ensure_doppler_vessels(&self.phantom, &ps);
-                let mut rng = SimRng::new(hash3(seq as i64, kind as i64, 0, self.frame_key));
-                colour_over(&grey, &self.maps, &self.phantom, &ps, state, &mut rng, &mut self.buf);
-                (3, Arc::from(self.buf.as_slice()))
-            }
-        };
-        Image::new(w, h, channels, spacing, pixels)
-            .ok_or(DriverError::NotAvailable { device: "probe", what: "a frame of the configured size" })
-    }
-
-    /// The grey image of `plane` at the instant `state` with the probe at
-    /// `t_phantom_probe`, which `self.maps` must show: from the cache, or
-    /// rendered with electronic noise keyed by the plane and the instant, so
-    /// that the grey is the same whichever frame asks for it first.
-    fn grey(&mut self, plane: Kind, t_phantom_probe: &Isometry3<f64>, state: &FrameState) -> Arc<[u8]> {
-        let key = (plane, *t_phantom_probe, *state);
-        if let Some((_, grey)) = self.greys.iter().find(|(k, _)| *k == key) {
-            return grey.clone();
-        }
-        let mut rng = SimRng::new(hash3(state.t_s.to_bits() as i64, plane as i64, 0, self.frame_key));
-        self.synth.bmode(&self.maps, &self.phantom, &self.spec, &mut rng, &mut self.buf);
-        let grey: Arc<[u8]> = Arc::from(self.buf.as_slice());
-        // A colour frame's B-mode instant is its latency old (80 ms at seed
-        // 002's rig: two B-mode frames), give or take a frame; a second's
-        // worth at most.
-        let frames_old = (self.spec.doppler.latency_s.max(0.0) * self.spec.bmode_rate_hz).ceil().min(30.0);
-        let kept = frames_old as usize + 2;
-        while self.greys.len() >= kept {
-            self.greys.pop_front();
-        }
-        self.greys.push_back((key, grey.clone()));
-        grey
-    }
-}
-
-impl Probe for SimProbe {
-    fn geometry(&self) -> ImageGeometry {
-        self.geometry
-    }
-    fn bmode_rate_hz(&self) -> f64 {
-        self.spec.bmode_rate_hz
-    }
-    fn doppler_rate_hz(&self) -> f64 {
-        self.spec.doppler_rate_hz
-    }
-    fn latest_bmode(&mut self) -> Result<Frame, DriverError> {
-        self.frame(Kind::Bmode)
-    }
-    fn latest_bmode_stamp(&mut self) -> Result<crate::Stamp, DriverError> {
-        if self.corrupt {
-            return Err(DriverError::NonFinite { device: "probe", what: "frame" });
-        }
-        self.bmode.get().map(|(stamp, _)| stamp)
-    }
-    fn latest_doppler(&mut self) -> Result<Frame, DriverError> {
-        if self.spec.doppler_rate_hz <= 0.0 {
-            return Err(DriverError::NotAvailable { device: "probe", what: "colour Doppler" });
-        }
-        self.frame(Kind::Doppler)
-    }
-    fn latest_xplane(&mut self) -> Result<(Frame, Frame), DriverError> {
-        self.xplane()
-    }
-}
 
 /// A simulated rig and the world it touches.
 #[derive(Debug, Clone)]
@@ -342,24 +157,8 @@ impl SimWorld {
         let p = spec.period_s;
         let quiet = spec.sensors.silent_after_periods;
         let arm = SimArm::new(&spec.arm, q0, p, quiet);
-        let doppler_period = if spec.probe.doppler_rate_hz > 0.0 { 1.0 / spec.probe.doppler_rate_hz } else { 1.0 };
-        let probe = SimProbe {
-            spec: spec.probe,
-            geometry: geometry(&spec.probe),
-            bmode: Stream::new("probe", 1.0 / spec.probe.bmode_rate_hz, quiet),
-            doppler: Stream::new("probe", doppler_period, quiet),
-            next_bmode: 0,
-            next_doppler: 0,
-            phantom: phantom.clone(),
-            frame_key: hash3(0, 0, 0, spec.seed ^ FRAME_KEY_SALT),
-            maps: PlaneMaps::default(),
-            maps_key: None,
-            synth: Synth::new(speckle_key),
-            buf: Vec::new(),
-            greys: std::collections::VecDeque::new(),
-            corrupt: false,
-            xplane_cache: None,
-        };
+        let probe =
+            SimProbe::new(spec.probe, phantom.clone(), speckle_key, hash3(0, 0, 0, spec.seed ^ FRAME_KEY_SALT), quiet);
         let prev_rotation = arm.t_base_flange_true().rotation * t_flange_probe.rotation;
         let (spec_motion, spec_seed) = (spec.motion, spec.seed);
         let mut world = SimWorld {
@@ -397,6 +196,12 @@ impl SimWorld {
         self.devices = devices.to_vec();
         self.spec.devices = Some(devices.to_vec());
         self
+    }
+
+    /// Render the probe's frames on a thread of their own as they are
+    /// acquired (real-time runs: the control loop never waits for a frame).
+    pub fn render_frames_on_thread(&mut self) -> std::io::Result<()> {
+        self.probe.render_on_thread()
     }
 
     pub fn spec(&self) -> &ScenarioSpec {
@@ -565,13 +370,13 @@ impl SimWorld {
         if bmode_due {
             self.probe.next_bmode += 1;
             if produce {
-                self.probe.bmode.push(t, Slot::Due { t_phantom_probe, state });
+                self.probe.bmode_acquired(t, t_phantom_probe, state);
             }
         }
         if doppler_due {
             self.probe.next_doppler += 1;
             if produce {
-                self.probe.doppler.push(t, Slot::Due { t_phantom_probe: doppler_pose, state: doppler_state });
+                self.probe.doppler_acquired(t, doppler_pose, doppler_state);
             }
         }
     }

@@ -33,7 +33,7 @@ use sonotree_engine::event::Measurement;
 use sonotree_engine::skill::{Manifest, ParamSpec, Params, Ports, Registry};
 use sonotree_engine::units::{Dim, Quantity};
 use sonotree_engine::value::{Value, ValueType};
-use sonotree_engine::{Context, Skill, Status};
+use sonotree_engine::{Cancel, Context, Skill, Status, Worker};
 
 use crate::Rig;
 use doppler::{DopplerDetector, RgbImage};
@@ -225,7 +225,47 @@ struct Selection {
 ///
 /// The tracker state persists over halts and restarts (each scan step
 /// restarts the leaf): the last position is the best prior for the next frame.
+///
+/// The tracking runs on a [`Worker`] thread (issue 13: a 1 kHz controller
+/// must not stop while perception runs): the leaf fetches the frames and
+/// hands them over, and writes the result on the tick it lands. Under the
+/// simulated clock it lands on the tick of its frame, as if tracked inside
+/// the tick; in real time at the first tick after the worker finished.
 pub struct TrackVessel {
+    worker: Worker<TrackJob, Tracked>,
+    /// The method wants the newest colour frame with each B-mode frame.
+    wants_colour: bool,
+    method: Method,
+    position_px: Option<[f64; 2]>,
+    last_seq: Option<u64>,
+    center: Slot,
+    visible: Slot,
+    confidence: Slot,
+    time: Slot,
+    frames: u64,
+    total_compute_s: f64,
+}
+
+/// What the tracking thread is handed: the new frame, and for the methods
+/// that read colour, the newest colour frame (or why there is none).
+struct TrackJob {
+    frame: Frame,
+    colour: Option<Result<Frame, DriverError>>,
+}
+
+/// What it answers.
+struct Tracked {
+    /// (seen, confidence), `None` while still selecting the start
+    /// cross-section, or why the frame could not be used.
+    outcome: Result<Option<(bool, f64)>, String>,
+    position_px: Option<[f64; 2]>,
+    compute_s: f64,
+    wants_colour: bool,
+}
+
+/// The tracking itself, owned by the worker thread: the chosen method's
+/// state from frame to frame.
+struct TrackerCore {
     method: Method,
     cluster_distance_px: f64,
     template_size_px: usize,
@@ -246,13 +286,6 @@ pub struct TrackVessel {
     colour_seq: Option<u64>,
     selection: Option<Selection>,
     scores: ScoreMap,
-    last_seq: Option<u64>,
-    center: Slot,
-    visible: Slot,
-    confidence: Slot,
-    time: Slot,
-    frames: u64,
-    total_compute_s: f64,
 }
 
 impl TrackVessel {
@@ -263,7 +296,7 @@ impl TrackVessel {
             _ => Method::Doppler,
         };
         let count = |name: &str| p.count(name).map(|n| usize::try_from(n).unwrap_or(usize::MAX));
-        Ok(Box::new(TrackVessel {
+        let mut core = TrackerCore {
             method,
             cluster_distance_px: p.si("cluster_distance")?,
             template_size_px: p.si("template_size")?.round().max(1.0) as usize,
@@ -280,6 +313,23 @@ impl TrackVessel {
             colour_seq: None,
             selection: None,
             scores: ScoreMap::default(),
+        };
+        let worker = Worker::spawn("track_vessel", 0.0, move |job: TrackJob, _: &Cancel| {
+            let t0 = Instant::now();
+            let outcome = core.process(&job.frame, job.colour);
+            Tracked {
+                outcome,
+                position_px: core.position_px(),
+                compute_s: t0.elapsed().as_secs_f64(),
+                wants_colour: core.wants_colour(),
+            }
+        })
+        .map_err(|e| format!("track_vessel: cannot start its tracking thread: {e}"))?;
+        Ok(Box::new(TrackVessel {
+            worker,
+            wants_colour: method != Method::Doppler,
+            method,
+            position_px: None,
             last_seq: None,
             center: ports.slot(VESSEL_CENTER)?,
             visible: ports.slot(VESSEL_VISIBLE)?,
@@ -295,6 +345,49 @@ impl TrackVessel {
         Status::Failure
     }
 
+    /// Status when nothing new landed.
+    fn settled(&self) -> Status {
+        if self.position_px.is_some() { Status::Success } else { Status::Running }
+    }
+
+    /// Hand the newest frame to the worker when it is new and the worker idle.
+    fn hand_over(&mut self, cx: &mut Context<Rig>) -> Result<(), Status> {
+        if self.worker.busy() {
+            return Ok(());
+        }
+        let Some(probe) = cx.world.drivers.probe() else { return Err(self.fail(cx, "the rig has no probe")) };
+        let frame = match self.method {
+            Method::Doppler => probe.latest_doppler(),
+            Method::Template | Method::Fused => probe.latest_bmode(),
+        };
+        let frame = match frame {
+            Ok(f) => f,
+            Err(DriverError::Silent { .. }) => return Ok(()),
+            Err(e) => return Err(self.fail(cx, e)),
+        };
+        if self.last_seq == Some(frame.stamp.seq) {
+            return Ok(());
+        }
+        self.last_seq = Some(frame.stamp.seq);
+        let colour = self.wants_colour.then(|| probe.latest_doppler());
+        if let Err(e) = self.worker.submit(cx.now, TrackJob { frame, colour }) {
+            return Err(self.fail(cx, e));
+        }
+        Ok(())
+    }
+
+    fn write(&self, cx: &mut Context<Rig>, visible: bool, confidence: f64) -> Result<(), String> {
+        if let Some(p) = self.position_px {
+            cx.bb.set(self.center, Value::ImagePoint(p))?;
+        }
+        cx.bb.set(self.visible, Value::Bool(visible))?;
+        cx.bb.set(self.confidence, Value::Quantity(Quantity::plain(confidence)))?;
+        let mean_s = self.total_compute_s / self.frames.max(1) as f64;
+        cx.bb.set(self.time, Value::Quantity(Quantity::new(mean_s, Dim::TIME)))
+    }
+}
+
+impl TrackerCore {
     /// The current estimate of whichever method runs.
     fn position_px(&self) -> Option<[f64; 2]> {
         match &self.fused {
@@ -303,9 +396,36 @@ impl TrackVessel {
         }
     }
 
-    /// Status when nothing new was processed.
-    fn settled(&self) -> Status {
-        if self.position_px().is_some() { Status::Success } else { Status::Running }
+    /// Colour is read by the fused method on every frame, and by the
+    /// template method while it selects its start cross-section.
+    fn wants_colour(&self) -> bool {
+        match self.method {
+            Method::Doppler => false,
+            Method::Template => self.template.is_none(),
+            Method::Fused => true,
+        }
+    }
+
+    /// One new frame: candidates by the method, then Algorithm 1.
+    fn process(
+        &mut self,
+        frame: &Frame,
+        colour: Option<Result<Frame, DriverError>>,
+    ) -> Result<Option<(bool, f64)>, String> {
+        match self.method {
+            Method::Doppler => self.doppler_candidates(frame).map(|c| {
+                // Algorithm 1 has no confidence of its own: a candidate accepted is all it knows.
+                let u = self.tracker.update(c);
+                Some((u.accepted, if u.accepted { 1.0 } else { 0.0 }))
+            }),
+            Method::Template => self.template_candidates(frame, colour).map(|c| {
+                c.map(|c| {
+                    let u = self.tracker.update(c);
+                    (u.accepted, if u.accepted { self.lumen_evidence(frame) } else { 0.0 })
+                })
+            }),
+            Method::Fused => self.fused_step(frame, colour),
+        }
     }
 
     /// Candidates `C_v` (vessel centres, px) of a colour Doppler frame.
@@ -325,7 +445,7 @@ impl TrackVessel {
     /// the scanner has no Doppler), else `None`.
     fn select_cross_section(
         &mut self,
-        cx: &mut Context<Rig>,
+        colour: Option<&Result<Frame, DriverError>>,
         frame: &Frame,
         width: usize,
         height: usize,
@@ -333,10 +453,7 @@ impl TrackVessel {
         let centre = [width as f64 / 2.0, height as f64 / 2.0];
         let sel = self.selection.get_or_insert(Selection { start_s: frame.stamp.t_s, best: None, doppler_seq: None });
         let elapsed = frame.stamp.t_s - sel.start_s;
-        let colour = match cx.world.drivers.probe() {
-            Some(p) => p.latest_doppler(),
-            None => return Some(centre),
-        };
+        let Some(colour) = colour else { return Some(centre) };
         match colour {
             Ok(d) if self.selection.as_ref().is_some_and(|s| s.doppler_seq != Some(d.stamp.seq)) => {
                 let (dw, dh) = (d.image.width as f64, d.image.height as f64);
@@ -369,7 +486,11 @@ impl TrackVessel {
     /// Candidates `C_v` (vessel centres, px) of a B-mode frame by eq. 8,
     /// within `search_radius` of the last position; selects the start
     /// cross-section and cuts the template first (`None` while selecting).
-    fn template_candidates(&mut self, cx: &mut Context<Rig>, frame: &Frame) -> Result<Option<Vec<[f64; 2]>>, String> {
+    fn template_candidates(
+        &mut self,
+        frame: &Frame,
+        colour: Option<Result<Frame, DriverError>>,
+    ) -> Result<Option<Vec<[f64; 2]>>, String> {
         let gray = GrayImage::from_frame(&frame.image).map_err(|e| format!("B-mode frame: {e}"))?;
         let (w, h) = (gray.width, gray.height);
         if self.template.is_none() {
@@ -377,7 +498,7 @@ impl TrackVessel {
             if s > w || s > h {
                 return Err(format!("the {w}x{h} px frame is smaller than the {s} px template"));
             }
-            let Some(flow) = self.select_cross_section(cx, frame, w, h) else { return Ok(None) };
+            let Some(flow) = self.select_cross_section(colour.as_ref(), frame, w, h) else { return Ok(None) };
             // The flow's centroid lies in the lumen but, with fragmented
             // flow, off its centre; `template_center: lumen` moves the
             // selection onto the dark lumen around it.
@@ -452,81 +573,54 @@ impl TrackVessel {
     /// (`None` meanwhile), then a fused update: (seen, confidence).
     fn fused_step(
         &mut self,
-        cx: &mut Context<Rig>,
         frame: &Frame,
-        colour: Option<Frame>,
+        colour: Option<Result<Frame, DriverError>>,
     ) -> Result<Option<(bool, f64)>, String> {
         let gray = GrayImage::from_frame(&frame.image).map_err(|e| format!("B-mode frame: {e}"))?;
         let (w, h) = (gray.width, gray.height);
         if self.fused.is_none() {
-            let Some(start) = self.select_cross_section(cx, frame, w, h) else { return Ok(None) };
+            let Some(start) = self.select_cross_section(colour.as_ref(), frame, w, h) else { return Ok(None) };
             let seen_flow = self.selection.as_ref().is_some_and(|s| s.best.is_some());
             let confirmed = if seen_flow { frame.stamp.t_s } else { f64::NEG_INFINITY };
             self.fused = Some(FusedTracker::start(&gray, self.tracker.max_jump_px(), start, confirmed));
         }
-        let red = self.new_red_flow(colour, w, h);
+        let red = self.new_red_flow(colour.and_then(Result::ok), w, h);
         let Some(f) = self.fused.as_mut() else { return Ok(None) };
         let u = f.update(&gray, red.as_deref(), frame.stamp.t_s);
         Ok(Some((u.source != FixSource::Held, u.confidence)))
-    }
-
-    fn write(&self, cx: &mut Context<Rig>, visible: bool, confidence: f64) -> Result<(), String> {
-        if let Some(p) = self.position_px() {
-            cx.bb.set(self.center, Value::ImagePoint(p))?;
-        }
-        cx.bb.set(self.visible, Value::Bool(visible))?;
-        cx.bb.set(self.confidence, Value::Quantity(Quantity::plain(confidence)))?;
-        let mean_s = self.total_compute_s / self.frames.max(1) as f64;
-        cx.bb.set(self.time, Value::Quantity(Quantity::new(mean_s, Dim::TIME)))
     }
 }
 
 impl Skill<Rig> for TrackVessel {
     fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
-        let Some(probe) = cx.world.drivers.probe() else { return self.fail(cx, "the rig has no probe") };
-        let frame = match self.method {
-            Method::Doppler => probe.latest_doppler(),
-            Method::Template | Method::Fused => probe.latest_bmode(),
-        };
-        let frame = match frame {
-            Ok(f) => f,
-            Err(DriverError::Silent { .. }) => return self.settled(),
+        if let Err(status) = self.hand_over(cx) {
+            return status;
+        }
+        let tracked = match self.worker.take(cx.now, cx.lockstep) {
+            Ok(Some(t)) => t,
+            Ok(None) => return self.settled(),
             Err(e) => return self.fail(cx, e),
         };
-        if self.last_seq == Some(frame.stamp.seq) {
-            return self.settled();
-        }
-        self.last_seq = Some(frame.stamp.seq);
-        // Fetched before the clock starts: a simulated scanner renders the
-        // frame when asked, which is no part of the tracker's compute time.
-        let colour = (self.method == Method::Fused).then(|| probe.latest_doppler().ok()).flatten();
-        let t0 = Instant::now();
-        let result = match self.method {
-            Method::Doppler => self.doppler_candidates(&frame).map(|c| {
-                // Algorithm 1 has no confidence of its own: a candidate accepted is all it knows.
-                let u = self.tracker.update(c);
-                Some((u.accepted, if u.accepted { 1.0 } else { 0.0 }))
-            }),
-            Method::Template => self.template_candidates(cx, &frame).map(|c| {
-                c.map(|c| {
-                    let u = self.tracker.update(c);
-                    (u.accepted, if u.accepted { self.lumen_evidence(&frame) } else { 0.0 })
-                })
-            }),
-            Method::Fused => self.fused_step(cx, &frame, colour),
-        };
-        let (seen, confidence) = match result {
+        self.wants_colour = tracked.wants_colour;
+        let (seen, confidence) = match tracked.outcome {
             Ok(Some(r)) => r,
             // Still selecting the start cross-section.
             Ok(None) => return Status::Running,
             Err(why) => return self.fail(cx, why),
         };
-        self.total_compute_s += t0.elapsed().as_secs_f64();
+        self.position_px = tracked.position_px;
+        self.total_compute_s += tracked.compute_s;
         self.frames += 1;
         if let Err(why) = self.write(cx, seen, confidence) {
             return self.fail(cx, why);
         }
         self.settled()
+    }
+
+    /// A frame in flight when the leaf is halted is dropped (its work may
+    /// have moved the tracker on; the next frame's result carries that).
+    fn halt(&mut self, _cx: &mut Context<Rig>) {
+        self.worker.cancel();
     }
 }
 

@@ -1,0 +1,412 @@
+//! The simulated probe: its frame streams, the synthesis of each frame, and
+//! (for real-time runs) a render thread of its own, as a scanner has.
+
+use std::sync::Arc;
+use std::sync::mpsc::{self, Receiver, Sender};
+
+use nalgebra::Isometry3;
+use sonotree_engine::value::Image;
+
+use super::bmode::Synth;
+use super::doppler::colour_over;
+use super::imaging::{FrameState, PlaneMaps};
+use super::phantom::Phantom;
+use super::rng::{SimRng, hash3};
+use super::scenario::ProbeSpec;
+use super::sensors::Stream;
+use crate::{DriverError, Frame, ImageGeometry, Probe, Stamp};
+
+/// A frame in a stream: what it will show (the probe pose at its instant),
+/// synthesised only when a consumer first reads it.
+#[derive(Debug, Clone)]
+pub(super) enum Slot {
+    Due { t_phantom_probe: Isometry3<f64>, state: FrameState },
+    Ready { image: Arc<Image>, t_phantom_probe: Isometry3<f64>, state: FrameState },
+}
+
+/// A grey image's plane and instant: the probe over the tissue and the frame state.
+type GreyKey = (Kind, Isometry3<f64>, FrameState);
+
+/// Which stream a frame belongs to (part of its noise seed).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    Bmode = 1,
+    Doppler = 2,
+    /// The longitudinal plane of an X-plane pair (colour Doppler).
+    XplaneLongitudinal = 3,
+}
+
+/// The simulated probe: the frame streams and the synthesis state.
+///
+/// Frames are lazy: the world step only records that a frame is due and where
+/// the probe was; the image is synthesised when `latest_bmode` /
+/// `latest_doppler` first returns it. Its noise comes from a generator seeded
+/// by (scenario seed, stream, sequence number), so a frame is the same whether
+/// or not the frames before it were read, and the world's own generator (the
+/// sensor noise) never depends on what was read.
+///
+/// With [`SimProbe::render_on_thread`] (real-time runs) every frame is
+/// rendered as it is acquired, on a thread of its own, and a read returns
+/// the newest frame rendered: the tick never waits for a picture, and a
+/// frame shows up some milliseconds after its instant, as a scanner's does.
+#[derive(Debug, Clone)]
+pub struct SimProbe {
+    pub spec: ProbeSpec,
+    pub(super) geometry: ImageGeometry,
+    pub(super) bmode: Stream<Slot>,
+    pub(super) doppler: Stream<Slot>,
+    pub(super) next_bmode: u64,
+    pub(super) next_doppler: u64,
+    renderer: Renderer,
+    /// NaN fault on the probe: frames are reported corrupt.
+    pub(super) corrupt: bool,
+    /// The longitudinal X-plane frame of the Doppler frame `seq`.
+    xplane_cache: Option<(u64, Frame)>,
+    ahead: RenderAhead,
+}
+
+impl SimProbe {
+    pub(super) fn new(spec: ProbeSpec, phantom: Arc<Phantom>, speckle_key: u64, frame_key: u64, quiet: u32) -> Self {
+        let doppler_period = if spec.doppler_rate_hz > 0.0 { 1.0 / spec.doppler_rate_hz } else { 1.0 };
+        let geometry = super::imaging::geometry(&spec);
+        SimProbe {
+            spec,
+            geometry,
+            bmode: Stream::new("probe", 1.0 / spec.bmode_rate_hz, quiet),
+            doppler: Stream::new("probe", doppler_period, quiet),
+            next_bmode: 0,
+            next_doppler: 0,
+            renderer: Renderer {
+                spec,
+                geometry,
+                phantom,
+                frame_key,
+                maps: PlaneMaps::default(),
+                maps_key: None,
+                synth: Synth::new(speckle_key),
+                buf: Vec::new(),
+                greys: std::collections::VecDeque::new(),
+            },
+            corrupt: false,
+            xplane_cache: None,
+            ahead: RenderAhead(None),
+        }
+    }
+
+    /// Render every frame from now on, as it is acquired, on a thread of
+    /// its own (see the type's doc).
+    pub fn render_on_thread(&mut self) -> std::io::Result<()> {
+        if self.ahead.0.is_some() {
+            return Ok(());
+        }
+        let mut thread = RenderThread::spawn(self.renderer.clone(), self.spec.xplane)?;
+        // The frames acquired so far are the first to show.
+        for (kind, stream) in [(Kind::Bmode, &self.bmode), (Kind::Doppler, &self.doppler)] {
+            if let Ok((stamp, Slot::Due { t_phantom_probe, state } | Slot::Ready { t_phantom_probe, state, .. })) =
+                stream.get()
+            {
+                thread.request(kind, stamp, t_phantom_probe, state);
+            }
+        }
+        self.ahead.0 = Some(thread);
+        Ok(())
+    }
+
+    /// A B-mode frame became due at `t_s` (its slot just pushed).
+    pub(super) fn bmode_acquired(&mut self, t_s: f64, t_phantom_probe: Isometry3<f64>, state: FrameState) {
+        self.bmode.push(t_s, Slot::Due { t_phantom_probe, state });
+        let stamp = Stamp { t_s, seq: self.bmode.last_seq() };
+        if let Some(a) = &mut self.ahead.0 {
+            a.request(Kind::Bmode, stamp, t_phantom_probe, state);
+        }
+    }
+
+    /// A colour frame became due at `t_s`.
+    pub(super) fn doppler_acquired(&mut self, t_s: f64, t_phantom_probe: Isometry3<f64>, state: FrameState) {
+        self.doppler.push(t_s, Slot::Due { t_phantom_probe, state });
+        let stamp = Stamp { t_s, seq: self.doppler.last_seq() };
+        if let Some(a) = &mut self.ahead.0 {
+            a.request(Kind::Doppler, stamp, t_phantom_probe, state);
+        }
+    }
+
+    fn frame(&mut self, kind: Kind) -> Result<Frame, DriverError> {
+        if self.corrupt {
+            return Err(DriverError::NonFinite { device: "probe", what: "frame" });
+        }
+        let stream = if kind == Kind::Bmode { &self.bmode } else { &self.doppler };
+        let (stamp, slot) = stream.get()?;
+        if let Some(a) = &mut self.ahead.0 {
+            return a
+                .newest(kind)
+                .map(|r| r.frame)
+                .ok_or(DriverError::NotAvailable { device: "probe", what: "a first rendered frame" });
+        }
+        let (t_phantom_probe, state) = match slot {
+            Slot::Ready { image, .. } => return Ok(Frame { stamp, image }),
+            Slot::Due { t_phantom_probe, state } => (t_phantom_probe, state),
+        };
+        let image = Arc::new(self.renderer.synthesise(kind, stamp.seq, &t_phantom_probe, &state)?);
+        let stream = if kind == Kind::Bmode { &mut self.bmode } else { &mut self.doppler };
+        stream.replace_latest(Slot::Ready { image: image.clone(), t_phantom_probe, state });
+        Ok(Frame { stamp, image })
+    }
+
+    /// The X-plane pair for the newest Doppler frame: its cross-section and
+    /// the plane rotated 90 deg about the beam at the same instant (cached
+    /// per frame, with its own noise stream).
+    fn xplane(&mut self) -> Result<(Frame, Frame), DriverError> {
+        if !self.spec.xplane {
+            return Err(DriverError::NotAvailable { device: "probe", what: "X-plane imaging" });
+        }
+        let cross = self.frame(Kind::Doppler)?;
+        if let Some(a) = &mut self.ahead.0 {
+            let long = a.newest(Kind::Doppler).and_then(|r| r.long);
+            return long
+                .map(|long| (cross, long))
+                .ok_or(DriverError::NotAvailable { device: "probe", what: "a first rendered X-plane frame" });
+        }
+        if let Some((seq, long)) = &self.xplane_cache
+            && *seq == cross.stamp.seq
+        {
+            return Ok((cross, long.clone()));
+        }
+        let (_, slot) = self.doppler.get()?;
+        let (Slot::Ready { t_phantom_probe, state, .. } | Slot::Due { t_phantom_probe, state }) = slot;
+        let long = self.renderer.longitudinal(cross.stamp, &t_phantom_probe, &state)?;
+        self.xplane_cache = Some((cross.stamp.seq, long.clone()));
+        Ok((cross, long))
+    }
+}
+
+impl Probe for SimProbe {
+    fn geometry(&self) -> ImageGeometry {
+        self.geometry
+    }
+    fn bmode_rate_hz(&self) -> f64 {
+        self.spec.bmode_rate_hz
+    }
+    fn doppler_rate_hz(&self) -> f64 {
+        self.spec.doppler_rate_hz
+    }
+    fn latest_bmode(&mut self) -> Result<Frame, DriverError> {
+        self.frame(Kind::Bmode)
+    }
+    fn latest_bmode_stamp(&mut self) -> Result<Stamp, DriverError> {
+        if self.corrupt {
+            return Err(DriverError::NonFinite { device: "probe", what: "frame" });
+        }
+        self.bmode.get().map(|(stamp, _)| stamp)
+    }
+    fn latest_doppler(&mut self) -> Result<Frame, DriverError> {
+        if self.spec.doppler_rate_hz <= 0.0 {
+            return Err(DriverError::NotAvailable { device: "probe", what: "colour Doppler" });
+        }
+        self.frame(Kind::Doppler)
+    }
+    fn latest_xplane(&mut self) -> Result<(Frame, Frame), DriverError> {
+        self.xplane()
+    }
+}
+
+/// The synthesis state: the plane maps of the current instant, the speckle
+/// synthesiser and the greys of the last instants.
+#[derive(Debug, Clone)]
+struct Renderer {
+    spec: ProbeSpec,
+    geometry: ImageGeometry,
+    phantom: Arc<Phantom>,
+    /// Mixed with the stream and sequence number into each frame's noise seed.
+    frame_key: u64,
+    maps: PlaneMaps,
+    /// The pose and state `maps` were computed for (the B-mode and Doppler
+    /// frames of one instant share them).
+    maps_key: Option<(Isometry3<f64>, FrameState)>,
+    synth: Synth,
+    buf: Vec<u8>,
+    /// The last greys rendered (B-mode frames, and the background of colour
+    /// frames, which show a B-mode instant), newest last, by plane and instant.
+    greys: std::collections::VecDeque<(GreyKey, Arc<[u8]>)>,
+}
+
+impl Renderer {
+    fn synthesise(
+        &mut self,
+        kind: Kind,
+        seq: u64,
+        t_phantom_probe: &Isometry3<f64>,
+        state: &FrameState,
+    ) -> Result<Image, DriverError> {
+        let ps = self.spec;
+        let key = (*t_phantom_probe, *state);
+        if self.maps_key != Some(key) {
+            self.maps.update(&self.phantom, &ps, t_phantom_probe, state);
+            self.maps_key = Some(key);
+        }
+        // The cross-section's colour frame shows the B-mode frame of its instant.
+        let plane = if kind == Kind::XplaneLongitudinal { kind } else { Kind::Bmode };
+        let grey = self.grey(plane, t_phantom_probe, state);
+        let (w, h) = (ps.width_px, ps.height_px);
+        let spacing = self.geometry.spacing_m;
+        let (channels, pixels) = match kind {
+            Kind::Bmode => (1, grey),
+            Kind::Doppler | Kind::XplaneLongitudinal => {
+                self.maps.ensure_doppler_vessels(&self.phantom, &ps);
+                let mut rng = SimRng::new(hash3(seq as i64, kind as i64, 0, self.frame_key));
+                colour_over(&grey, &self.maps, &self.phantom, &ps, state, &mut rng, &mut self.buf);
+                (3, Arc::from(self.buf.as_slice()))
+            }
+        };
+        Image::new(w, h, channels, spacing, pixels)
+            .ok_or(DriverError::NotAvailable { device: "probe", what: "a frame of the configured size" })
+    }
+
+    /// The X-plane's longitudinal frame of the colour frame `stamp` whose
+    /// cross-section was taken at `t_phantom_probe`.
+    fn longitudinal(
+        &mut self,
+        stamp: Stamp,
+        t_phantom_probe: &Isometry3<f64>,
+        state: &FrameState,
+    ) -> Result<Frame, DriverError> {
+        let turn = Isometry3::rotation(nalgebra::Vector3::z() * std::f64::consts::FRAC_PI_2);
+        let pose = t_phantom_probe * turn;
+        let image = Arc::new(self.synthesise(Kind::XplaneLongitudinal, stamp.seq, &pose, state)?);
+        Ok(Frame { stamp, image })
+    }
+
+    /// The grey image of `plane` at the instant `state` with the probe at
+    /// `t_phantom_probe`, which `self.maps` must show: from the cache, or
+    /// rendered with electronic noise keyed by the plane and the instant, so
+    /// that the grey is the same whichever frame asks for it first.
+    fn grey(&mut self, plane: Kind, t_phantom_probe: &Isometry3<f64>, state: &FrameState) -> Arc<[u8]> {
+        let key = (plane, *t_phantom_probe, *state);
+        if let Some((_, grey)) = self.greys.iter().find(|(k, _)| *k == key) {
+            return grey.clone();
+        }
+        let mut rng = SimRng::new(hash3(state.t_s.to_bits() as i64, plane as i64, 0, self.frame_key));
+        self.synth.bmode(&self.maps, &self.phantom, &self.spec, &mut rng, &mut self.buf);
+        let grey: Arc<[u8]> = Arc::from(self.buf.as_slice());
+        // A colour frame's B-mode instant is its latency old (80 ms at seed
+        // 002's rig: two B-mode frames), give or take a frame; a second's
+        // worth at most.
+        let frames_old = (self.spec.doppler.latency_s.max(0.0) * self.spec.bmode_rate_hz).ceil().min(30.0);
+        let kept = frames_old as usize + 2;
+        while self.greys.len() >= kept {
+            self.greys.pop_front();
+        }
+        self.greys.push_back((key, grey.clone()));
+        grey
+    }
+}
+
+/// A frame to render: which stream, its stamp and what it shows.
+struct Request {
+    kind: Kind,
+    stamp: Stamp,
+    t_phantom_probe: Isometry3<f64>,
+    state: FrameState,
+}
+
+/// A rendered frame (for a colour frame of an X-plane probe, with its
+/// longitudinal plane).
+#[derive(Clone)]
+struct Rendered {
+    kind: Kind,
+    frame: Frame,
+    long: Option<Frame>,
+}
+
+/// The render thread's handles and the newest frame of each stream.
+struct RenderThread {
+    requests: Sender<Request>,
+    done: Receiver<Rendered>,
+    newest_bmode: Option<Rendered>,
+    newest_doppler: Option<Rendered>,
+}
+
+impl RenderThread {
+    fn spawn(mut renderer: Renderer, xplane: bool) -> std::io::Result<RenderThread> {
+        let (requests, jobs) = mpsc::channel::<Request>();
+        let (finished, done) = mpsc::channel();
+        // One core stays the control loop's: the render thread's bands run
+        // on a pool of its own that leaves it free (the bytes are the same
+        // on any number of threads).
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get().saturating_sub(1).max(1));
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(|i| format!("sim-render-{i}"))
+            .build()
+            .map_err(std::io::Error::other)?;
+        std::thread::Builder::new().name("sim-render".into()).spawn(move || {
+            pool.install(move || Self::serve(&mut renderer, xplane, &jobs, &finished));
+        })?;
+        Ok(RenderThread { requests, done, newest_bmode: None, newest_doppler: None })
+    }
+
+    fn serve(renderer: &mut Renderer, xplane: bool, jobs: &Receiver<Request>, finished: &Sender<Rendered>) {
+        {
+            while let Ok(first) = jobs.recv() {
+                // Behind: only the newest frame of each stream is rendered,
+                // the older ones are dropped, as a scanner under load does.
+                let mut pending = vec![first];
+                pending.extend(jobs.try_iter());
+                let newest = |kind| pending.iter().rev().find(|r: &&Request| r.kind == kind);
+                let mut batch: Vec<&Request> =
+                    [newest(Kind::Bmode), newest(Kind::Doppler)].into_iter().flatten().collect();
+                batch.sort_by(|a, b| a.stamp.t_s.total_cmp(&b.stamp.t_s));
+                for r in batch {
+                    let rendered =
+                        renderer.synthesise(r.kind, r.stamp.seq, &r.t_phantom_probe, &r.state).and_then(|image| {
+                            let frame = Frame { stamp: r.stamp, image: Arc::new(image) };
+                            let long = if xplane && r.kind == Kind::Doppler {
+                                Some(renderer.longitudinal(r.stamp, &r.t_phantom_probe, &r.state)?)
+                            } else {
+                                None
+                            };
+                            Ok(Rendered { kind: r.kind, frame, long })
+                        });
+                    // A frame that cannot be rendered (a bad configured size) is
+                    // never shown: the stream goes stale, which the guards see.
+                    if let Ok(rendered) = rendered
+                        && finished.send(rendered).is_err()
+                    {
+                        return;
+                    }
+                }
+            }
+        }
+    }
+
+    fn request(&mut self, kind: Kind, stamp: Stamp, t_phantom_probe: Isometry3<f64>, state: FrameState) {
+        // A render thread that ended shows no new frames: the stream goes stale.
+        let _ = self.requests.send(Request { kind, stamp, t_phantom_probe, state });
+    }
+
+    /// The newest rendered frame of `kind`'s stream.
+    fn newest(&mut self, kind: Kind) -> Option<Rendered> {
+        for r in self.done.try_iter() {
+            match r.kind {
+                Kind::Bmode => self.newest_bmode = Some(r),
+                _ => self.newest_doppler = Some(r),
+            }
+        }
+        if kind == Kind::Bmode { self.newest_bmode.clone() } else { self.newest_doppler.clone() }
+    }
+}
+
+/// The render thread, if any. A copy of the probe renders inline (the
+/// thread and its channels belong to the original).
+struct RenderAhead(Option<RenderThread>);
+
+impl Clone for RenderAhead {
+    fn clone(&self) -> Self {
+        RenderAhead(None)
+    }
+}
+
+impl std::fmt::Debug for RenderAhead {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(if self.0.is_some() { "RenderAhead(thread)" } else { "RenderAhead(inline)" })
+    }
+}
