@@ -21,12 +21,12 @@
 //!    ellipse the semi-axes are twice the square roots of the covariance's
 //!    eigenvalues), like OpenCV's `fitEllipse` on the contour.
 
-use sonotree_drivers::DriverError;
+use sonotree_drivers::{DriverError, Frame};
 use sonotree_engine::blackboard::Slot;
 use sonotree_engine::skill::{Manifest, ParamSpec, Params, Ports, Registry};
 use sonotree_engine::units::{Dim, Quantity};
 use sonotree_engine::value::{Value, ValueType};
-use sonotree_engine::{Context, Skill, Status};
+use sonotree_engine::{Cancel, Context, Skill, Status, Worker};
 
 use super::coupling::DECOUPLED_GREY;
 use super::template::GrayImage;
@@ -302,7 +302,6 @@ enum Follow {
 /// 4 px cells of [`segment`] resolve a wall. Runs until halted; fails on frames it cannot use.
 pub struct SegmentVessel {
     period_s: f64,
-    min_diameter_px: f64,
     max_jump_px: f64,
     follow: Follow,
     next_s: f64,
@@ -322,6 +321,10 @@ pub struct SegmentVessel {
     bifurcation: bool,
     scanned: Slot,
     slots: [Slot; 6],
+    /// The segmentation itself ([`segment`], pure) runs on a worker, so a
+    /// real-time control loop never waits for it (issue 13); what the
+    /// result means for the followed vessel is decided on the tick it lands.
+    worker: Worker<Frame, (Frame, Result<Vec<VesselInstance>, String>)>,
 }
 
 impl SegmentVessel {
@@ -331,9 +334,14 @@ impl SegmentVessel {
             "right" => Follow::Right,
             _ => Follow::Nearest,
         };
+        let min_diameter_px = p.si("min_diameter")?;
+        let worker = Worker::spawn("segment_vessel", 0.0, move |frame: Frame, _: &Cancel| {
+            let found = GrayImage::from_frame(&frame.image).map(|image| segment(&image, min_diameter_px));
+            (frame, found.map_err(|e| e.to_string()))
+        })
+        .map_err(|e| format!("segment_vessel: cannot start its thread: {e}"))?;
         Ok(Box::new(SegmentVessel {
             period_s: p.si("period")?,
-            min_diameter_px: p.si("min_diameter")?,
             max_jump_px: p.si("max_jump")?,
             follow,
             next_s: f64::NEG_INFINITY,
@@ -355,6 +363,7 @@ impl SegmentVessel {
                 ports.slot(VESSEL_FRAME)?,
                 ports.slot(BIFURCATION)?,
             ],
+            worker,
         }))
     }
 
@@ -437,35 +446,48 @@ fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
 
 impl Skill<Rig> for SegmentVessel {
     fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
-        if cx.now + 1e-9 < self.next_s {
-            return Status::Running;
+        if !self.worker.busy() {
+            if cx.now + 1e-9 < self.next_s {
+                return Status::Running;
+            }
+            let Some(probe) = cx.world.drivers.probe() else {
+                cx.log("segment_vessel: no probe");
+                return Status::Failure;
+            };
+            let frame = match probe.latest_bmode() {
+                Ok(f) => f,
+                // Silence is the frames_fresh guard's to judge.
+                Err(DriverError::Silent { .. } | DriverError::NotAvailable { .. }) => return Status::Running,
+                Err(e) => {
+                    cx.log(format!("segment_vessel: {e}"));
+                    return Status::Failure;
+                }
+            };
+            if self.last_seq == Some(frame.stamp.seq) {
+                return Status::Running;
+            }
+            self.last_seq = Some(frame.stamp.seq);
+            self.next_s = cx.now + self.period_s;
+            if let Err(e) = self.worker.submit(cx.now, frame) {
+                cx.log(format!("segment_vessel: {e}"));
+                return Status::Failure;
+            }
         }
-        let Some(probe) = cx.world.drivers.probe() else {
-            cx.log("segment_vessel: no probe");
-            return Status::Failure;
+        let (frame, found) = match self.worker.take(cx.now, cx.lockstep) {
+            Ok(Some(landed)) => landed,
+            Ok(None) => return Status::Running,
+            Err(e) => {
+                cx.log(format!("segment_vessel: {e}"));
+                return Status::Failure;
+            }
         };
-        let frame = match probe.latest_bmode() {
+        let found = match found {
             Ok(f) => f,
-            // Silence is the frames_fresh guard's to judge.
-            Err(DriverError::Silent { .. } | DriverError::NotAvailable { .. }) => return Status::Running,
             Err(e) => {
                 cx.log(format!("segment_vessel: {e}"));
                 return Status::Failure;
             }
         };
-        if self.last_seq == Some(frame.stamp.seq) {
-            return Status::Running;
-        }
-        self.last_seq = Some(frame.stamp.seq);
-        self.next_s = cx.now + self.period_s;
-        let image = match GrayImage::from_frame(&frame.image) {
-            Ok(i) => i,
-            Err(e) => {
-                cx.log(format!("segment_vessel: {e}"));
-                return Status::Failure;
-            }
-        };
-        let found = segment(&image, self.min_diameter_px);
         let scanning = cx.bb.get(self.scanned).and_then(Value::as_quantity).is_some_and(|q| q.si > 0.0);
         // Before the scan advances, the probe is still coming down and a
         // half-coupled face shows passing dark blobs: no prior is kept, the
@@ -513,6 +535,10 @@ impl Skill<Rig> for SegmentVessel {
         let _ = cx.bb.set(frames, Value::Quantity(Quantity::new(self.frames as f64, Dim::NONE)));
         let _ = cx.bb.set(bifurcation, Value::Bool(self.bifurcation));
         Status::Running
+    }
+
+    fn halt(&mut self, _cx: &mut Context<Rig>) {
+        self.worker.cancel();
     }
 }
 
