@@ -597,6 +597,9 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
         },
         None => None,
     };
+    if a.realtime {
+        raise_to_realtime_priority();
+    }
     // Tick k sees the world at k periods: tick, then advance the world.
     let outcome = loop {
         if let Some(o) = step_recorded(&mut runner, &mut rig, clock.as_mut(), &mut rec) {
@@ -727,6 +730,24 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
 /// The rig for a scenario (a name under scenarios/ found from the procedure's
 /// directory upwards, or a path): none means no devices (built-in leaves only).
 /// Returns the rig and the seed in force.
+/// `--realtime`: the control thread (this one) runs under SCHED_FIFO, so
+/// that the simulator's render thread and the perception workers, which
+/// keep the normal policy (they were started before), never delay a tick.
+/// Without the privilege (no CAP_SYS_NICE, no rtprio limit) the run goes on
+/// at the normal policy and says so.
+fn raise_to_realtime_priority() {
+    use thread_priority::{RealtimeThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy};
+    let fifo = ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo);
+    // Priority 50 of 1-99: above the other threads, below the kernel's own.
+    let priority = ThreadPriority::Crossplatform(50u8.try_into().unwrap_or_default());
+    if let Err(e) = thread_priority::set_thread_priority_and_policy(thread_priority::thread_native_id(), priority, fifo)
+    {
+        eprintln!(
+            "--realtime: the control thread keeps the normal scheduling policy ({e:?}): ticks may start late under load"
+        );
+    }
+}
+
 /// The rig of a scenario's simulated world. In `realtime` the probe renders
 /// its frames on a thread of its own, as a scanner does, so that no tick
 /// waits for a picture.
