@@ -1259,7 +1259,7 @@ impl<'r, W> Loader<'r, W> {
                 if let Builtin::Check { slot, .. } = &b {
                     meta.measures = Some(self.b.bb().name(*slot).to_string());
                 }
-                Some(self.b.node(Kind::Builtin(b), &[], meta))
+                Some(self.b.builtin(b, meta))
             }
             name => {
                 if let Some(entry) = self.reg.get(name) {

@@ -106,7 +106,9 @@ pub enum Kind {
     },
     /// children: [do, cleanup]
     Finally,
-    Builtin(Builtin),
+    /// Index into the built-in leaves (kept apart so that a node stays
+    /// small: a tick walks the node array).
+    Builtin(u32),
     /// Index into the skill instances.
     Skill(u32),
 }
@@ -159,6 +161,7 @@ pub struct Tree<W> {
     pub meta: Vec<NodeMeta>,
     state: Vec<NodeState>,
     skills: Vec<Box<dyn Skill<W>>>,
+    builtins: Vec<Builtin>,
     /// `finally` nodes whose cleanup runs on after they were halted.
     detached: Vec<u32>,
     /// The condition that failed last with a measurement, and what it measured.
@@ -189,6 +192,7 @@ impl<W> TreeBuilder<W> {
                 meta: vec![],
                 state: vec![],
                 skills: vec![],
+                builtins: vec![],
                 detached: vec![],
                 last_measurement: None,
                 bb: Blackboard::default(),
@@ -210,6 +214,12 @@ impl<W> TreeBuilder<W> {
         t.meta.push(meta);
         t.state.push(FRESH);
         t.nodes.len() as u32 - 1
+    }
+
+    pub fn builtin(&mut self, builtin: Builtin, meta: NodeMeta) -> u32 {
+        let idx = self.tree.builtins.len() as u32;
+        self.tree.builtins.push(builtin);
+        self.node(Kind::Builtin(idx), &[], meta)
     }
 
     pub fn skill(&mut self, skill: Box<dyn Skill<W>>, meta: NodeMeta) -> u32 {
@@ -281,6 +291,7 @@ impl<W> Tree<W> {
             meta: &self.meta,
             st: &mut self.state,
             skills: &mut self.skills,
+            builtins: &self.builtins,
             detached: &mut self.detached,
             last_measurement: &mut self.last_measurement,
             bb: &mut self.bb,
@@ -373,6 +384,7 @@ struct Exec<'a, W> {
     meta: &'a [NodeMeta],
     st: &'a mut [NodeState],
     skills: &'a mut [Box<dyn Skill<W>>],
+    builtins: &'a [Builtin],
     detached: &'a mut Vec<u32>,
     last_measurement: &'a mut Option<(u32, Measurement)>,
     bb: &'a mut Blackboard,
@@ -429,9 +441,9 @@ impl<W> Exec<'_, W> {
             Kind::RunOnce => self.run_once(id),
             &Kind::Guard { then, has_reaction } => self.guard(id, then, has_reaction),
             Kind::Finally => self.finally(id),
-            Kind::Builtin(b) => {
+            &Kind::Builtin(b) => {
                 let started = self.st[i].started;
-                let (s, m) = b.tick(self.bb, self.events, self.now, started, self.tick, id);
+                let (s, m) = self.builtins[b as usize].tick(self.bb, self.events, self.now, started, self.tick, id);
                 if s == Status::Failure
                     && let Some(m) = m
                 {
@@ -472,6 +484,8 @@ impl<W> Exec<'_, W> {
                 st.count = done;
             }
             Kind::Finally if st.cursor == FIN_DETACHED => {}
+            // A leaf keeps no cursor or count: only when it started.
+            Kind::Builtin(_) | Kind::Skill(_) => {}
             Kind::Parallel { .. } => {
                 *st = FRESH;
                 // Results of the previous run must not count in this one.
@@ -634,8 +648,8 @@ impl<W> Exec<'_, W> {
     /// Why a condition waited for did not come true, for the timeout event.
     fn unmet(&self, cond: u32, after_s: f64) -> String {
         let after = crate::units::Quantity::new(after_s, crate::units::Dim::TIME);
-        if let Kind::Builtin(b) = &self.nodes[cond as usize].kind
-            && let Some(text) = b.unmet(self.bb, after)
+        if let Kind::Builtin(b) = self.nodes[cond as usize].kind
+            && let Some(text) = self.builtins[b as usize].unmet(self.bb, after)
         {
             return text;
         }
