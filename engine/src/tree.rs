@@ -143,7 +143,8 @@ struct NodeState {
     count: u32,
     /// Time the node started (timeout, wait).
     started: f64,
-    /// Tick at which the node was last ticked (detached cleanups).
+    /// Tick at which a `finally` was last ticked (its detached cleanup then
+    /// ran inside the tree's tick); other nodes do not keep it.
     last_tick: u64,
 }
 
@@ -396,11 +397,19 @@ struct Exec<'a, W> {
     lockstep: bool,
 }
 
-impl<W> Exec<'_, W> {
+impl<'a, W> Exec<'a, W> {
     #[inline]
     fn child(&self, id: u32, i: u32) -> u32 {
         let n = &self.nodes[id as usize];
         self.children[(n.first + i) as usize]
+    }
+
+    /// The children of `id` (a slice of the tree's, not of `self`, so that
+    /// it stays valid while the children are ticked).
+    #[inline]
+    fn children_of(&self, id: u32) -> &'a [u32] {
+        let n = &self.nodes[id as usize];
+        &self.children[n.first as usize..(n.first + n.len) as usize]
     }
 
     #[inline]
@@ -414,7 +423,6 @@ impl<W> Exec<'_, W> {
         if !was_running {
             self.restart(id);
         }
-        self.st[i].last_tick = self.tick;
         let s = match &self.nodes[i].kind {
             Kind::Sequence => self.sequence(id, Status::Success),
             Kind::Fallback => self.sequence(id, Status::Failure),
@@ -441,16 +449,7 @@ impl<W> Exec<'_, W> {
             Kind::RunOnce => self.run_once(id),
             &Kind::Guard { then, has_reaction } => self.guard(id, then, has_reaction),
             Kind::Finally => self.finally(id),
-            &Kind::Builtin(b) => {
-                let started = self.st[i].started;
-                let (s, m) = self.builtins[b as usize].tick(self.bb, self.events, self.now, started, self.tick, id);
-                if s == Status::Failure
-                    && let Some(m) = m
-                {
-                    *self.last_measurement = Some((id, m));
-                }
-                s
-            }
+            &Kind::Builtin(b) => self.builtin(id, b),
             &Kind::Skill(k) => {
                 let mut cx = skill_context!(self, id);
                 let skill = &mut self.skills[k as usize];
@@ -464,6 +463,41 @@ impl<W> Exec<'_, W> {
             }
         };
         self.st[i].status = s.into();
+        s
+    }
+
+    /// Tick a child of a composite: a built-in leaf in line (most leaves of
+    /// a tree; it saves the call and the dispatch of [`Exec::tick`]),
+    /// anything else through `tick`.
+    #[inline(always)]
+    fn tick_child(&mut self, id: u32) -> Status {
+        let i = id as usize;
+        let Kind::Builtin(b) = self.nodes[i].kind else { return self.tick(id) };
+        let st = &mut self.st[i];
+        if st.status != NodeStatus::Running {
+            st.started = self.now;
+        }
+        let s = self.builtin(id, b);
+        self.st[i].status = s.into();
+        s
+    }
+
+    #[inline(always)]
+    fn builtin(&mut self, id: u32, b: u32) -> Status {
+        // The two constant leaves without the general call (whose result
+        // carries a measurement).
+        match self.builtins[b as usize] {
+            Builtin::Succeed => return Status::Success,
+            Builtin::Fail => return Status::Failure,
+            _ => {}
+        }
+        let started = self.st[id as usize].started;
+        let (s, m) = self.builtins[b as usize].tick(self.bb, self.events, self.now, started, self.tick, id);
+        if s == Status::Failure
+            && let Some(m) = m
+        {
+            *self.last_measurement = Some((id, m));
+        }
         s
     }
 
@@ -504,10 +538,11 @@ impl<W> Exec<'_, W> {
     /// `sequence` (until = Success) and `fallback` (until = Failure), with
     /// memory: a Running child is resumed, earlier children are not re-ticked.
     fn sequence(&mut self, id: u32, until: Status) -> Status {
-        let n = self.nchildren(id);
+        let children = self.children_of(id);
+        let n = children.len() as u32;
         let mut c = self.st[id as usize].cursor;
         while c < n {
-            match self.tick(self.child(id, c)) {
+            match self.tick_child(children[c as usize]) {
                 Status::Running => {
                     self.st[id as usize].cursor = c;
                     return Status::Running;
@@ -523,13 +558,13 @@ impl<W> Exec<'_, W> {
     /// first child; when child i is Running or decides the result, Running
     /// children after it are halted (BehaviorTree.CPP v4 ReactiveSequence).
     fn reactive(&mut self, id: u32, until: Status) -> Status {
-        let n = self.nchildren(id);
-        for c in 0..n {
-            match self.tick(self.child(id, c)) {
+        let children = self.children_of(id);
+        for (c, &child) in children.iter().enumerate() {
+            match self.tick_child(child) {
                 s if s == until => {}
                 s => {
-                    for j in c + 1..n {
-                        self.halt(self.child(id, j));
+                    for &later in &children[c + 1..] {
+                        self.halt(later);
                     }
                     return s;
                 }
@@ -551,7 +586,7 @@ impl<W> Exec<'_, W> {
             if matches!(self.st[ch as usize].status, NodeStatus::Success | NodeStatus::Failure) {
                 continue;
             }
-            let s = self.tick(ch);
+            let s = self.tick_child(ch);
             let counts = &mut self.st[id as usize];
             match s {
                 Status::Running => continue,
@@ -728,6 +763,7 @@ impl<W> Exec<'_, W> {
     fn finally(&mut self, id: u32) -> Status {
         let (body, cleanup) = (self.child(id, 0), self.child(id, 1));
         let i = id as usize;
+        self.st[i].last_tick = self.tick;
         if self.st[i].cursor == FIN_DETACHED {
             // Re-entered while the cleanup of a halted run is still going.
             if self.tick(cleanup) == Status::Running {
