@@ -1,7 +1,14 @@
 //! What really happened in a simulated world. Only the run report's metric code
 //! reads this; skills never get it.
+//!
+//! A world in another process (`sonotree driver sim`) publishes the same
+//! truth on its rig's `truth/*` services (sonotree-ipc's `truth` module),
+//! where the CLI's metrics mirror it: [`GroundTruth::facts`] once, the rest
+//! after every step.
 
 use nalgebra::{Isometry3, Point3, Vector3};
+
+use crate::ImageGeometry;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum VesselKind {
@@ -36,7 +43,43 @@ pub struct VesselSection {
     pub in_image: bool,
 }
 
+/// What stays the same over a run: the probe's imaging, the scenario's
+/// scored target, and the phantom's vessels and inclusions in the phantom's
+/// own frame. With [`GroundTruth::t_base_phantom`] of an instant they give
+/// that instant's [`GroundTruth::vessels`] and [`GroundTruth::inclusions`]
+/// (the phantom moves as one body: breathing, patient motion, a lift), which
+/// is how a mirror of the truth in another process rebuilds them, bit for bit.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TruthFacts {
+    pub geometry: ImageGeometry,
+    /// The probe's B-mode frame rate, Hz.
+    pub bmode_rate_hz: f64,
+    /// The vessel the scenario names as the one to track (`target:`).
+    pub target: Option<String>,
+    /// In the order of [`GroundTruth::vessels`].
+    pub vessels: Vec<VesselFacts>,
+    /// Inclusions: centre pose in the phantom frame and semi-axes, m.
+    pub inclusions: Vec<(Isometry3<f64>, Vector3<f64>)>,
+}
+
+/// A vessel as the scenario describes it and the phantom builds it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VesselFacts {
+    pub name: String,
+    pub kind: VesselKind,
+    /// The narrowest radius the scenario gives, before any stenosis, m.
+    pub nominal_radius_m: f64,
+    /// Wall thickness as the scenario gives it, m.
+    pub wall_thickness_m: f64,
+    /// Centreline points, phantom frame, m (resampled where a stenosis is).
+    pub centerline_phantom: Vec<Point3<f64>>,
+    /// Lumen radius at each point, stenoses applied, m.
+    pub radii_m: Vec<f64>,
+}
+
 pub trait GroundTruth {
+    /// What stays the same over the run (see [`TruthFacts`]).
+    fn facts(&self) -> TruthFacts;
     /// True pose of the probe (includes compliance, backlash, faults).
     fn t_base_probe_true(&self) -> Isometry3<f64>;
     /// True flange pose.
@@ -47,7 +90,7 @@ pub trait GroundTruth {
     fn normal_force_true(&self) -> f64;
     /// Fraction of the array's columns coupled to the tissue, 0..=1.
     fn coupled_fraction(&self) -> f64;
-    /// All vessels of the phantom.
+    /// All vessels of the phantom, where the phantom is now.
     fn vessels(&self) -> Vec<VesselTruth>;
     /// Vessel cross-sections in the plane of the probe's current pose.
     fn vessel_sections(&self) -> Vec<VesselSection>;

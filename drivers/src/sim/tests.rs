@@ -554,3 +554,28 @@ fn xplane_pairs_the_cross_section_with_the_longitudinal_plane() {
     let mut linear = SimWorld::new(presets::tcar_carotid()).expect("world");
     assert!(matches!(linear.probe().expect("probe").latest_xplane(), Err(DriverError::NotAvailable { .. })));
 }
+
+/// The facts in the phantom frame and the phantom's pose of an instant give
+/// that instant's vessels and inclusions bit for bit (what a mirror of the
+/// truth in another process relies on), the phantom breathing and drifting.
+#[test]
+fn the_facts_and_the_phantom_pose_rebuild_the_vessels_and_inclusions_exactly() {
+    for mut spec in [presets::hepatic_branched(), presets::liver_tumor(), presets::femoral_leg(1)] {
+        spec.motion.breathing_m = 0.004;
+        spec.motion.drift_m = 0.002;
+        let mut w = SimWorld::new(small(spec)).expect("preset builds");
+        let facts = w.facts();
+        assert_eq!(facts.vessels.len(), w.vessels().len());
+        for _ in 0..5 {
+            w.step(0.37);
+            let t = w.t_base_phantom();
+            for (v, f) in w.vessels().iter().zip(&facts.vessels) {
+                assert_eq!((&v.name, v.kind), (&f.name, f.kind));
+                assert_eq!(v.centerline_base, f.centerline_phantom.iter().map(|p| t * p).collect::<Vec<_>>());
+                assert_eq!(v.radii_m, f.radii_m);
+            }
+            let rebuilt: Vec<_> = facts.inclusions.iter().map(|(pose, axes)| (t * pose, *axes)).collect();
+            assert_eq!(w.inclusions(), rebuilt);
+        }
+    }
+}

@@ -22,8 +22,8 @@ use super::scenario::{Device, ProbeSpec, ScenarioSpec};
 use super::sensors::{SimForce, SimFsr, SimImu, Stream};
 use super::tissue::Deformation;
 use crate::{
-    Arm, DriverError, Drivers, ForceSensor, Frame, Fsr, GroundTruth, ImageGeometry, Imu, Probe, VesselSection,
-    VesselTruth, Wrench, capability,
+    Arm, DriverError, Drivers, ForceSensor, Frame, Fsr, GroundTruth, ImageGeometry, Imu, Probe, TruthFacts,
+    VesselFacts, VesselSection, VesselTruth, Wrench, capability,
 };
 
 /// Keeps the frame-noise seeds apart from other uses of the scenario seed.
@@ -626,6 +626,31 @@ impl Drivers for SimWorld {
 }
 
 impl GroundTruth for SimWorld {
+    fn facts(&self) -> TruthFacts {
+        let vessels = self
+            .spec
+            .phantom
+            .vessels
+            .iter()
+            .zip(&self.phantom.vessels)
+            .map(|(spec, v)| VesselFacts {
+                name: spec.name.clone(),
+                kind: spec.kind,
+                nominal_radius_m: spec.radii_m.iter().copied().fold(f64::INFINITY, f64::min),
+                wall_thickness_m: spec.wall_thickness_m,
+                centerline_phantom: v.points.clone(),
+                radii_m: v.radii.clone(),
+            })
+            .collect();
+        TruthFacts {
+            geometry: self.probe.geometry,
+            bmode_rate_hz: self.spec.probe.bmode_rate_hz,
+            target: self.spec.target.clone(),
+            vessels,
+            inclusions: self.phantom.inclusions.iter().map(|i| (i.t_phantom_inclusion, i.semi_axes)).collect(),
+        }
+    }
+
     fn t_base_probe_true(&self) -> Isometry3<f64> {
         self.arm.t_base_flange_true() * self.arm.t_flange_probe_iso()
     }
