@@ -360,7 +360,7 @@ impl LinkState {
 }
 
 /// A pose array as an isometry, bit for bit; None unless finite with a unit quaternion.
-fn pose(p: &PoseArray) -> Option<Isometry3<f64>> {
+pub(crate) fn pose(p: &PoseArray) -> Option<Isometry3<f64>> {
     let norm = (p[3] * p[3] + p[4] * p[4] + p[5] * p[5] + p[6] * p[6]).sqrt();
     (finite(p) && (norm - 1.0).abs() < 1e-6)
         .then(|| Pose { translation_m: [p[0], p[1], p[2]], rotation_xyzw: [p[3], p[4], p[5], p[6]] }.to_isometry())

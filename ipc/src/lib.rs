@@ -23,6 +23,12 @@
 //! | `force/wrench`, `fsr/force`, `imu/reading` | `WrenchMsg`, `FsrMsg`, `ImuMsg` | driver | 1 |
 //! | `engine/tick` | `EngineTick`, every engine tick (the engine's heartbeat; one publisher) | engine | 0 |
 //! | `clock/step_done` | `StepDone` (stepped drivers only) | driver | 0 |
+//! | `truth/facts` | JSON bytes, user header `TruthFactsHeader` (the simulator only) | driver serving the arm | 1 |
+//! | `truth/state` | `[TruthSection]`, user header `TruthState`, after every step and per request | driver serving the arm | 1 |
+//! | `truth/request` | `TruthRequest` (the whole truth now, for the end of a run) | the CLI's metrics | 0 |
+//!
+//! The `truth/*` services carry a simulator's ground truth for the CLI's
+//! run metrics ([`truth`]); no device link reads them, so no skill can.
 //!
 //! `probe/xplane` carries the longitudinal plane of a matrix probe's X-plane
 //! pair; its partner is the `probe/doppler` frame with the same `seq`.
@@ -76,6 +82,7 @@
 pub mod client;
 pub mod messages;
 pub mod server;
+pub mod truth;
 
 use std::time::{Duration, Instant};
 
@@ -117,6 +124,9 @@ pub mod stream {
     pub const IMU: (&str, &str) = ("imu", "reading");
     pub const ENGINE_TICK: (&str, &str) = ("engine", "tick");
     pub const STEP_DONE: (&str, &str) = ("clock", "step_done");
+    pub const TRUTH_FACTS: (&str, &str) = ("truth", "facts");
+    pub const TRUTH_STATE: (&str, &str) = ("truth", "state");
+    pub const TRUTH_REQUEST: (&str, &str) = ("truth", "request");
 }
 
 /// Frames a subscriber queues (the newest is what counts).
@@ -374,19 +384,33 @@ fn open_err(name: &str) -> impl FnOnce(PublishSubscribeOpenOrCreateError) -> Ipc
 }
 
 fn open_frame_service(node: &Node<Ipc>, rig: &str, which: (&str, &str)) -> Result<FrameService, IpcError> {
+    open_slice_service::<u8, FrameHeader>(node, rig, which, FRAME_QOS)
+}
+
+/// A service of variable-size payloads (`[T]`) with a user header `H`.
+fn open_slice_service<T, H>(
+    node: &Node<Ipc>,
+    rig: &str,
+    which: (&str, &str),
+    settings: Settings,
+) -> Result<PubSub<[T], H>, IpcError>
+where
+    T: std::fmt::Debug + ZeroCopySend + 'static,
+    H: std::fmt::Debug + ZeroCopySend + 'static,
+{
     let name = service_name(rig, which);
     let sname = ServiceName::new(&name).map_err(ipc_err(format!("service name {name}")))?;
-    let (history, buffer, _) = FRAME_QOS;
+    let (history, buffer, _) = settings;
     let service = node
         .service_builder(&sname)
-        .publish_subscribe::<[u8]>()
-        .user_header::<FrameHeader>()
+        .publish_subscribe::<[T]>()
+        .user_header::<H>()
         .enable_safe_overflow(true)
         .history_size(history)
         .subscriber_max_buffer_size(buffer)
         .open_or_create()
         .map_err(open_err(&name))?;
-    verify(&name, &service, FRAME_QOS)?;
+    verify(&name, &service, settings)?;
     Ok(service)
 }
 

@@ -18,10 +18,11 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use nalgebra::{Vector3, Vector6};
-use sonotree_drivers::{DriverError, Drivers, Frame, Twist, capability};
+use sonotree_drivers::{DriverError, Drivers, Frame, GroundTruth, Twist, capability};
 
 use crate::client::pose_array;
 use crate::messages::*;
+use crate::truth::TruthPorts;
 use crate::{FrameService, Ipc, IpcError, Qos, ipc_err, publisher, stream, subscriber};
 
 /// How a backend is served.
@@ -43,7 +44,15 @@ pub struct ServeOptions {
     pub exit_when_engine_finishes: bool,
     /// An iceoryx2 config file (root path, prefix) instead of iceoryx2's lookup.
     pub iceoryx2_config: Option<std::path::PathBuf>,
+    /// The backend's ground truth, for the CLI's run metrics: when it gives
+    /// one and the arm is served, the `truth/*` services carry it (see
+    /// [`crate::truth`]). A function, so that this crate need not know
+    /// which backends have a truth (the simulator's `SimWorld`).
+    pub truth: Option<TruthOf>,
 }
+
+/// The ground truth of a backend, if it has one.
+pub type TruthOf = fn(&dyn Drivers) -> Option<&dyn GroundTruth>;
 
 impl ServeOptions {
     pub fn new(rig: &str) -> ServeOptions {
@@ -56,6 +65,7 @@ impl ServeOptions {
             silent_after_periods: 5,
             exit_when_engine_finishes: true,
             iceoryx2_config: None,
+            truth: None,
         }
     }
 }
@@ -102,6 +112,8 @@ struct Ports {
     ticks: Subscriber<Ipc, EngineTick, ()>,
     step_done: Option<Publisher<Ipc, StepDone, ()>>,
     stepped: bool,
+    /// The ground truth's publishers, and how to get the truth from the backend.
+    truth: Option<(TruthPorts, TruthOf)>,
 }
 
 pub(crate) fn frame_publisher(
@@ -158,6 +170,16 @@ impl Ports {
         let serves = |c: &str| o.devices.is_empty() || o.devices.iter().any(|d| d == c);
         let stepped = o.stepped as u32;
         let quiet = o.silent_after_periods.max(1) as f64;
+        // The truth is of the world the arm moves. Its publishers come first,
+        // before any info message: once an engine has connected (it waits
+        // for the infos), whether the rig publishes a truth is settled.
+        let truth = match o.truth {
+            Some(of) if d.arm().is_some() && serves(capability::ARM) => match of(&*d) {
+                Some(t) => Some((TruthPorts::create(node, rig, t, bound)?, of)),
+                None => None,
+            },
+            _ => None,
+        };
         let arm = match d.arm().filter(|_| serves(capability::ARM)) {
             Some(a) => {
                 let dof = a.dof();
@@ -267,11 +289,15 @@ impl Ports {
             ticks: subscriber(node, rig, stream::ENGINE_TICK, Qos::EngineOnly)?,
             step_done: if o.stepped { Some(publisher(node, rig, stream::STEP_DONE, Qos::Queue, bound)?) } else { None },
             stepped: o.stepped,
+            truth,
         })
     }
 
     /// Send every info message again (for engines that came since).
     fn send_infos(&self) -> Result<(), IpcError> {
+        if let Some((t, _)) = &self.truth {
+            t.send_facts()?;
+        }
         if let Some(a) = &self.arm {
             a.info.send()?;
         }
@@ -289,6 +315,18 @@ impl Ports {
             info.send()?;
         }
         Ok(())
+    }
+
+    /// Answer the metrics' requests for the whole truth now; whether there were any.
+    fn truth_requests(&mut self, d: &dyn Drivers) -> Result<bool, IpcError> {
+        let Some((ports, of)) = &mut self.truth else { return Ok(false) };
+        if !ports.requested() {
+            return Ok(false);
+        }
+        let Some(truth) = of(d) else { return Ok(false) };
+        let now_s = d.time_s();
+        let stamp = if self.stepped { now_s } else { crate::monotonic_s() };
+        Ok(ports.answer(truth, stamp)? > 0)
     }
 
     /// Carry out every queued command of the followed engine and acknowledge it.
@@ -318,6 +356,14 @@ impl Ports {
         // Stepped, stamps are the backend's (simulated) time; free-running,
         // CLOCK_MONOTONIC, the time every free-running driver stamps with.
         let shift = if self.stepped { 0.0 } else { crate::monotonic_s() - now_s };
+        if let Some((ports, of)) = &mut self.truth
+            && let Some(truth) = of(&*d)
+        {
+            if again {
+                ports.send_facts()?;
+            }
+            ports.send_state(truth, now_s + shift, 0)?;
+        }
         if let (Some(ports), Some(arm)) = (&mut self.arm, d.arm()) {
             let dof = ports.dof;
             let mut m = ArmState {
@@ -597,7 +643,7 @@ pub fn serve(
     let mut idle_since = Instant::now();
     let mut infos_sent = Instant::now();
     while !stop.load(Ordering::Relaxed) {
-        let mut busy = false;
+        let mut busy = ports.truth_requests(backend)?;
         ports.commands(backend, &mut follow, say)?;
         while let Some(t) = ports.ticks.receive().map_err(ipc_err("receive an engine tick"))? {
             busy = true;

@@ -11,7 +11,8 @@ use nalgebra::Vector3;
 use sonotree_drivers::{DriverError, Drivers, Twist};
 
 use crate::messages::*;
-use crate::{ClientOptions, ConnectError, IpcDrivers, Qos, monotonic_s, publisher, stream, subscriber};
+use crate::server::TruthOf;
+use crate::{ClientOptions, ConnectError, IpcDrivers, Qos, ServeOptions, monotonic_s, publisher, stream, subscriber};
 
 /// How long a fake driver's send may wait for a full subscriber.
 const BOUND: Duration = Duration::from_millis(50);
@@ -489,4 +490,68 @@ fn a_high_rejection_rate_makes_the_device_garbled() {
     }
     let m = &d.messages()[0];
     assert_eq!((m.received, m.rejected, m.recent_rejected, m.recent), (50, 45, 45, 50));
+}
+
+/// The simulator's truth, as `sonotree driver sim` hands it to `serve`.
+fn sim_truth(d: &dyn Drivers) -> Option<&dyn sonotree_drivers::GroundTruth> {
+    let any: &dyn std::any::Any = d;
+    any.downcast_ref::<sonotree_drivers::sim::SimWorld>().map(|w| w as &dyn sonotree_drivers::GroundTruth)
+}
+
+/// A simulator served in lockstep publishes its truth: after each engine
+/// step the snapshot stamped with the step's time is the twin world's truth
+/// at that instant, bit for bit, and the whole truth asked for at the end
+/// carries the coupled fraction too. A world served without a truth
+/// publishes none.
+#[test]
+fn a_served_simulator_publishes_the_truth_of_each_step() {
+    use sonotree_drivers::GroundTruth;
+    use sonotree_drivers::sim::{SimWorld, presets};
+    let mut spec = presets::femoral_leg(1);
+    spec.probe = sonotree_drivers::sim::scenario::ProbeSpec::sized(spec.probe.width_m, spec.probe.depth_m, 32, 32);
+    spec.motion.breathing_m = 0.002;
+    let mut twin = SimWorld::new(spec.clone()).expect("the preset builds");
+    for (truth, rig) in [(true, rig_name("truth")), (false, rig_name("notruth"))] {
+        let mut link = crate::truth::TruthLink::open(&rig, None).expect("a truth link");
+        let stop = Arc::new(AtomicBool::new(false));
+        let opts = ServeOptions { truth: truth.then_some(sim_truth as TruthOf), ..ServeOptions::new(&rig) };
+        let world = SimWorld::new(spec.clone()).expect("the preset builds");
+        let server = {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                let mut world = world;
+                crate::serve(&mut world, &opts, &stop, &mut |_| {})
+            })
+        };
+        let mut d = connect(&rig, &["arm"]);
+        assert_eq!(link.published(), truth, "published once connected");
+        if !truth {
+            assert!(link.at(d.time_s()).is_none());
+            drop(d);
+            assert!(server.join().is_ok_and(|r| r.is_ok()));
+            continue;
+        }
+        let start = twin.t_base_probe_true();
+        let down = nalgebra::Isometry3::translation(0.0, 0.0, -0.008) * start;
+        d.arm().expect("an arm").move_to_pose(down).expect("in reach");
+        twin.arm().expect("an arm").move_to_pose(down).expect("in reach");
+        for _ in 0..300 {
+            let m = link.at(d.time_s()).expect("the snapshot of this instant");
+            assert_eq!(m.t_s(), twin.time_s());
+            assert_eq!(m.t_base_probe_true(), twin.t_base_probe_true());
+            assert_eq!(m.normal_force_true(), twin.normal_force_true());
+            assert_eq!(m.vessel_sections(), twin.vessel_sections());
+            assert_eq!(m.vessels(), twin.vessels());
+            assert!(m.coupled_fraction().is_nan(), "a step's snapshot leaves it out");
+            d.step(0.001);
+            twin.step(0.001);
+        }
+        assert!(twin.normal_force_true() > 0.0, "the probe came down onto the skin");
+        let end = link.complete(Some(d.time_s()), Duration::from_secs(2)).expect("the whole truth");
+        assert_eq!(end.coupled_fraction(), twin.coupled_fraction());
+        assert_eq!(end.t_base_probe_true(), twin.t_base_probe_true());
+        assert_eq!(link.rejected(), (0, None));
+        drop(d);
+        assert!(server.join().is_ok_and(|r| r.is_ok()), "the driver ends with the engine");
+    }
 }
