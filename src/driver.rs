@@ -7,8 +7,11 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
+use sonotree_drivers::GroundTruth;
+use sonotree_drivers::sim::SimWorld;
 use sonotree_engine::units::{Dim, Quantity, parse_quantity};
 use sonotree_ipc::server::ServeEnd;
+use sonotree_ipc::truth::TruthLink;
 use sonotree_ipc::{ClientOptions, IpcDrivers, ServeOptions};
 use sonotree_skills::Rig;
 
@@ -46,6 +49,10 @@ pub struct SimArgs {
     /// iceoryx2's lookup, config/iceoryx2.toml in the working directory first.
     #[arg(long, value_name = "FILE")]
     pub iceoryx2_config: Option<PathBuf>,
+    /// Publish no ground truth (the `truth/*` services), as a real rig or a
+    /// foreign driver: the engine's report then has no metrics.
+    #[arg(long)]
+    pub no_truth: bool,
 }
 
 const DEVICES: [&str; 5] = ["arm", "probe", "force", "fsr", "imu"];
@@ -94,6 +101,7 @@ pub fn sim(a: &SimArgs) -> u8 {
         silent_after_periods: a.silent_after,
         iceoryx2_config: a.iceoryx2_config.clone(),
         exit_when_engine_finishes: !a.keep_serving,
+        truth: (!a.no_truth).then_some(sim_truth as sonotree_ipc::server::TruthOf),
         ..ServeOptions::new(&a.rig)
     };
     use sonotree_drivers::Drivers;
@@ -121,8 +129,27 @@ pub fn sim(a: &SimArgs) -> u8 {
     }
 }
 
+/// The simulator's ground truth, which `driver sim` publishes on the rig's
+/// `truth/*` services for the engine's run metrics.
+fn sim_truth(d: &dyn sonotree_drivers::Drivers) -> Option<&dyn GroundTruth> {
+    let any: &dyn std::any::Any = d;
+    any.downcast_ref::<SimWorld>().map(|w| w as &dyn GroundTruth)
+}
+
+/// A rig served by driver processes.
+pub struct Connected {
+    pub rig: Rig,
+    /// The engine goes in lockstep with a stepped simulator.
+    pub stepped: bool,
+    /// The simulator's ground truth, for the run metrics only (never part
+    /// of the rig the skills see); `None` when no driver of the rig
+    /// publishes one (a real rig, a foreign driver).
+    pub truth: Option<TruthLink>,
+}
+
 /// The rig served by driver processes under `rig`, once the devices the
-/// procedure requires are there; and whether it is stepped (lockstep).
+/// procedure requires are there; whether it is stepped (lockstep); and its
+/// ground truth, when a simulator publishes one.
 /// `reply_timeout_s`: how long a driver may take to answer a tick or a command;
 /// `limits`: the procedure's effective limits, whose `max_<device>_silence`
 /// bound each driver's declared freshness.
@@ -132,7 +159,7 @@ pub fn connect(
     reply_timeout_s: f64,
     limits: &BTreeMap<String, Quantity>,
     iceoryx2_config: Option<&Path>,
-) -> Result<(Rig, bool), u8> {
+) -> Result<Connected, u8> {
     let required: Vec<&str> = requires.iter().map(String::as_str).collect();
     let site_silence_s = DEVICES
         .iter()
@@ -151,6 +178,15 @@ pub fn connect(
         "connecting to rig '{rig}' over iceoryx2 (waiting up to {wait} s for {})",
         if required.is_empty() { "any driver".to_string() } else { required.join(", ") }
     );
+    // Before connecting: the sync tick of the connection makes a stepped
+    // simulator publish its first instant again, for subscribers that exist.
+    let truth = match TruthLink::open(rig, iceoryx2_config) {
+        Ok(t) => Some(t),
+        Err(e) => {
+            eprintln!("metrics: cannot subscribe to the rig's ground truth ({e}); the report has no metrics");
+            None
+        }
+    };
     match IpcDrivers::connect(opts, &required) {
         Ok(d) => {
             let stepped = d.lockstep();
@@ -160,7 +196,17 @@ pub fn connect(
                 d.capabilities().join(", "),
                 if stepped { "in lockstep with a stepped simulator" } else { "free-running drivers, monotonic clock" }
             );
-            Ok((Rig::new(Box::new(d)), stepped))
+            let truth = truth.filter(|t| {
+                let published = t.published();
+                if !published {
+                    eprintln!(
+                        "metrics: rig '{rig}' publishes no ground truth (no sonotree simulator serves its arm): \
+                         the report has no metrics"
+                    );
+                }
+                published
+            });
+            Ok(Connected { rig: Rig::new(Box::new(d)), stepped, truth })
         }
         Err(e) => {
             eprintln!("--drivers ipc: {e}");

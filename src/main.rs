@@ -518,24 +518,27 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
     let procedure = load(file, a.site.as_deref(), overrides.clone())?;
     procedure.warnings.iter().for_each(|w| eprintln!("{w}"));
     let ipc_rig = (a.drivers == DriverKind::Ipc).then_some(&a.rig);
-    let (mut rig, scenario, seed, stepped) = match ipc_rig {
+    let (mut rig, scenario, seed, stepped, truth_link) = match ipc_rig {
         Some(name) => {
             let reply_timeout = duration_arg("reply-timeout", &a.reply_timeout)?;
-            let (rig, stepped) = driver::connect(
+            let c = driver::connect(
                 name,
                 &procedure.requires,
                 reply_timeout,
                 &procedure.limits,
                 a.iceoryx2_config.as_deref(),
             )?;
-            (rig, None, None, stepped)
+            (c.rig, None, None, c.stepped, c.truth)
         }
         None => {
             let scenario = a.scenario.clone().or_else(|| procedure.scenario.clone());
             let (rig, seed) = make_rig(scenario.as_deref(), file, a.seed)?;
-            (rig, scenario, seed, true)
+            (rig, scenario, seed, true, None)
         }
     };
+    // Where the metrics read the truth: the simulator behind the rig, or the
+    // mirror of a simulator in another process. Never given to the skills.
+    let mut truth = metrics::TruthSource::new(truth_link, stepped);
     let have = rig.drivers.capabilities();
     let missing: Vec<&str> = procedure.requires.iter().map(String::as_str).filter(|r| !have.contains(r)).collect();
     if !missing.is_empty() {
@@ -602,7 +605,7 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
         if let Some(o) = step_recorded(&mut runner, &mut rig, clock.as_mut(), &mut rec) {
             break o;
         }
-        metrics.observe(runner.now(), &runner.procedure.tree.bb, &rig);
+        metrics.observe(runner.now(), &runner.procedure.tree.bb, truth.read(&rig));
         rig.drivers.step(period);
         let stop = if runner.now() >= max_time {
             Some(Outcome::TimedOut)
@@ -623,7 +626,7 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
                 if let Some(o) = step_recorded(&mut runner, &mut rig, clock.as_mut(), &mut rec) {
                     break o;
                 }
-                metrics.observe(runner.now(), &runner.procedure.tree.bb, &rig);
+                metrics.observe(runner.now(), &runner.procedure.tree.bb, truth.read(&rig));
                 rig.drivers.step(period);
                 extra += 1;
                 if extra > (60.0 / period) as u64 {
@@ -654,7 +657,10 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
         eprintln!("{} frames written to {}", d.written, a.frames.as_deref().unwrap_or(Path::new(".")).display());
     }
     progress.finish();
-    metrics.observe_end(runner.now(), &rig);
+    metrics.observe_end(runner.now(), truth.read_end(&rig));
+    if let Some(line) = truth.summary() {
+        eprintln!("{line}");
+    }
     let wall_s = wall.elapsed().as_secs_f64();
 
     for e in runner.guard_events() {

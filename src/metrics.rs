@@ -22,13 +22,24 @@
 //! A procedure that publishes its probe pose (`t_base_probe_fused`,
 //! `t_base_probe_raw`: the hepatic scan of seed 003) also has its vessel
 //! path scored, under the report's `hepatic` object (see [`hepatic`]).
+//!
+//! The truth is whatever [`GroundTruth`] the run loop hands over (see
+//! [`TruthSource`]): the simulator behind the rig in-process, or, over IPC,
+//! the mirror of the simulator in the driver process (sonotree-ipc's
+//! `truth` module), which answers bit for bit as that world does. So the
+//! metric code is one, and an IPC run in lockstep scores as in-process.
+//! Rather than a trait of its own, the metrics read the drivers'
+//! [`GroundTruth`], whose [`GroundTruth::facts`] replaced their reads of the
+//! scenario spec: one interface of the truth, which the simulator already
+//! implements and the mirror implements whole.
 
 use nalgebra::Point3;
 use serde_json::{Map, Value as Json, json};
-use sonotree_drivers::sim::{SimWorld, imaging};
-use sonotree_drivers::{GroundTruth, ImageGeometry, VesselKind};
+use sonotree_drivers::sim::SimWorld;
+use sonotree_drivers::{GroundTruth, ImageGeometry, TruthFacts, VesselKind};
 use sonotree_engine::blackboard::{Blackboard, Slot};
 use sonotree_engine::value::Value;
+use sonotree_ipc::truth::TruthLink;
 use sonotree_skills::Rig;
 
 mod hepatic;
@@ -44,6 +55,8 @@ pub struct Metrics {
     true_force: TrueForce,
     /// The probe at the end of the run (set by [`Metrics::observe_end`]).
     end: Option<EndState>,
+    /// What stays the same over the run, taken from the truth at the first look.
+    facts: Option<TruthFacts>,
     /// The scored vessel, resolved from the world at the first look.
     target: Option<Target>,
     last_center: Option<[f64; 2]>,
@@ -171,8 +184,78 @@ fn si(bb: &Blackboard, slot: Option<Slot>) -> Option<f64> {
     slot.and_then(|s| bb.get(s)).and_then(Value::as_quantity).map(|q| q.si)
 }
 
-fn sim(rig: &Rig) -> Option<&SimWorld> {
-    crate::backend(rig).downcast_ref::<SimWorld>()
+/// The truth of an in-process simulator behind the rig (none for other rigs).
+pub fn in_process(rig: &Rig) -> Option<&dyn GroundTruth> {
+    crate::backend(rig).downcast_ref::<SimWorld>().map(|w| w as &dyn GroundTruth)
+}
+
+/// Where a run's metrics read the truth: the simulator behind the rig, in
+/// this process, or the mirror of a simulator in a driver process
+/// ([`TruthLink`]), which the run loop holds beside the rig and hands to
+/// the metrics only.
+pub struct TruthSource {
+    link: Option<TruthLink>,
+    stepped: bool,
+    /// Looks at the truth that found no snapshot of the rig's instant.
+    missed: u64,
+    /// The whole truth at the end of the run, over IPC.
+    end: Option<sonotree_ipc::truth::TruthMirror>,
+    /// Over IPC, the whole truth at the end did not come.
+    end_missing: bool,
+}
+
+/// How long the end of a run waits for the driver's whole truth.
+const END_TRUTH_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(1);
+
+impl TruthSource {
+    /// `link`: the rig's truth services (IPC), else the in-process
+    /// simulator's; `stepped`: the rig goes in lockstep.
+    pub fn new(link: Option<TruthLink>, stepped: bool) -> TruthSource {
+        TruthSource { link, stepped, missed: 0, end: None, end_missing: false }
+    }
+
+    /// The truth of the rig's current instant, if there is one. Over IPC in
+    /// lockstep, the snapshot the driver stamped with the time it answered
+    /// the last step with (the instant the rig's readings are of); a tick
+    /// without it (a dead link) has no truth and is not scored.
+    /// Free-running, the newest snapshot.
+    pub fn read<'a>(&'a mut self, rig: &'a Rig) -> Option<&'a dyn GroundTruth> {
+        let Some(link) = &mut self.link else { return in_process(rig) };
+        let mirror = if self.stepped { link.at(rig.drivers.time_s()) } else { link.newest() };
+        if mirror.is_none() {
+            self.missed += 1;
+        }
+        mirror.map(|m| m as &dyn GroundTruth)
+    }
+
+    /// The whole truth of the rig's instant once the run is over, for
+    /// [`Metrics::observe_end`]: over IPC, asked of the driver (a step's
+    /// snapshot leaves out the coupled fraction, which only the end reads).
+    pub fn read_end<'a>(&'a mut self, rig: &'a Rig) -> Option<&'a dyn GroundTruth> {
+        let Some(link) = &mut self.link else { return in_process(rig) };
+        let t_s = self.stepped.then(|| rig.drivers.time_s());
+        self.end = link.complete(t_s, END_TRUTH_TIMEOUT);
+        self.end_missing = self.end.is_none();
+        self.end.as_ref().map(|m| m as &dyn GroundTruth)
+    }
+
+    /// What to tell the operator of the truth over IPC, once the run is over.
+    pub fn summary(&self) -> Option<String> {
+        let link = self.link.as_ref()?;
+        let mut parts = vec![];
+        if self.missed > 0 {
+            parts.push(format!("{} looks found no snapshot of the rig's instant and were not scored", self.missed));
+        }
+        if self.end_missing {
+            parts.push("the driver did not send its truth at the end: no end_* metrics".to_string());
+        }
+        if let (n, Some(why)) = link.rejected()
+            && n > 0
+        {
+            parts.push(format!("{n} malformed truth messages rejected (the first: {why})"));
+        }
+        (!parts.is_empty()).then(|| format!("metrics: {}", parts.join("; ")))
+    }
 }
 
 fn mean_std(v: impl Iterator<Item = f64> + Clone) -> Option<(f64, f64)> {
@@ -197,9 +280,9 @@ fn stats(v: &[f64]) -> Option<[f64; 4]> {
 
 /// The target the scenario names, else the phantom's first artery (the
 /// femoral legs' `femoral_artery`), else its first vessel.
-fn resolve_target(world: &SimWorld) -> Option<Target> {
-    let vessels = &world.spec().phantom.vessels;
-    let index = match &world.spec().target {
+fn resolve_target(facts: &TruthFacts) -> Option<Target> {
+    let vessels = &facts.vessels;
+    let index = match &facts.target {
         Some(name) => match vessels.iter().position(|v| &v.name == name) {
             Some(i) => i,
             None => return Some(Target::Unknown(name.clone())),
@@ -217,10 +300,11 @@ fn resolve_target(world: &SimWorld) -> Option<Target> {
 /// plane, else (the target does not cross the plane) its centreline point
 /// nearest the plane projected onto it, if that lands in the image; empty
 /// when neither exists.
-fn target_in_image(world: &SimWorld, g: &ImageGeometry, target: usize) -> (Vec<[f64; 2]>, Vec<f64>, bool) {
+fn target_in_image(world: &dyn GroundTruth, facts: &TruthFacts, target: usize) -> (Vec<[f64; 2]>, Vec<f64>, bool) {
+    let g = &facts.geometry;
     let sections: Vec<_> = world.vessel_sections().into_iter().filter(|s| s.vessel == target).collect();
     if !sections.is_empty() {
-        let radii = sections.iter().map(|s| on_target_radius_mm(world, target, s.radius_m)).collect();
+        let radii = sections.iter().map(|s| on_target_radius_mm(facts, target, s.radius_m)).collect();
         return (sections.iter().map(|s| s.center_px).collect(), radii, false);
     }
     let t_probe_base = world.t_base_probe_true().inverse();
@@ -232,7 +316,7 @@ fn target_in_image(world: &SimWorld, g: &ImageGeometry, target: usize) -> (Vec<[
         .filter(|px| px[0] >= 0.0 && px[1] >= 0.0 && px[0] < g.width_px as f64 && px[1] < g.height_px as f64)
         .into_iter()
         .collect();
-    let radii = projected.iter().map(|_| on_target_radius_mm(world, target, 0.0)).collect();
+    let radii = projected.iter().map(|_| on_target_radius_mm(facts, target, 0.0)).collect();
     (projected, radii, true)
 }
 
@@ -240,13 +324,8 @@ fn target_in_image(world: &SimWorld, g: &ImageGeometry, target: usize) -> (Vec<[
 /// the lumen's radius at that frame, or the vessel's narrowest radius before
 /// any stenosis where a stenosis narrows the lumen below it (over a stenosis
 /// the probe is still over the artery), in mm.
-fn on_target_radius_mm(world: &SimWorld, target: usize, lumen_m: f64) -> f64 {
-    let nominal = world
-        .spec()
-        .phantom
-        .vessels
-        .get(target)
-        .map_or(0.0, |v| v.radii_m.iter().copied().fold(f64::INFINITY, f64::min));
+fn on_target_radius_mm(facts: &TruthFacts, target: usize, lumen_m: f64) -> f64 {
+    let nominal = facts.vessels.get(target).map_or(0.0, |v| v.nominal_radius_m);
     let nominal = if nominal.is_finite() { nominal } else { 0.0 };
     lumen_m.max(nominal) * 1e3
 }
@@ -280,17 +359,19 @@ impl Metrics {
     }
 
     /// Look at the world once the run is over (its reactions and cleanups
-    /// done): is the probe off the skin?
-    pub fn observe_end(&mut self, now: f64, rig: &Rig) {
-        let Some(world) = sim(rig) else { return };
+    /// done): is the probe off the skin? `truth`: the world's, if there is one.
+    pub fn observe_end(&mut self, now: f64, truth: Option<&dyn GroundTruth>) {
+        let Some(world) = truth else { return };
         let force = world.normal_force_true();
         self.true_force.add(now, force, self.force_limit_n);
         self.end = Some(EndState { true_force_n: force, coupled_fraction: world.coupled_fraction() });
     }
 
-    /// Look at the world after a tick (before the world steps).
-    pub fn observe(&mut self, now: f64, bb: &Blackboard, rig: &Rig) {
-        let Some(world) = sim(rig) else { return };
+    /// Look at the world after a tick (before the world steps); `truth`:
+    /// the world's, if there is one (see [`TruthSource::read`]).
+    pub fn observe(&mut self, now: f64, bb: &Blackboard, truth: Option<&dyn GroundTruth>) {
+        let Some(world) = truth else { return };
+        let facts = &*self.facts.get_or_insert_with(|| world.facts());
         self.true_force.add(now, world.normal_force_true(), self.force_limit_n);
         if self.slots.is_none() {
             self.hepatic = hepatic::Hepatic::new(bb);
@@ -325,7 +406,7 @@ impl Metrics {
             return;
         };
         if let Some(h) = &mut self.hepatic {
-            h.observe(now, t0, bb, world);
+            h.observe(now, t0, bb, world, facts);
         }
         if let Some(f) = si(bb, slots.force) {
             self.force.push((now, f, world.normal_force_true()));
@@ -351,15 +432,15 @@ impl Metrics {
             _ => slots.visible.is_none(),
         };
         let confident = slots.confidence.map(|s| si(bb, Some(s)).is_some_and(|c| c >= CONFIDENT));
-        let rate = world.spec().probe.bmode_rate_hz;
+        let rate = facts.bmode_rate_hz;
         self.frame_rate_hz = Some(rate);
         let target = self.target.get_or_insert_with(|| {
-            resolve_target(world).unwrap_or(Target::Unknown("(the phantom has no vessel)".into()))
+            resolve_target(facts).unwrap_or(Target::Unknown("(the phantom has no vessel)".into()))
         });
         let Target::Vessel { index, .. } = *target else { return };
         // The first frame instant at or after the scan's start.
         let next = self.next_frame.get_or_insert_with(|| (t0 * rate - 1e-9).ceil().max(0.0) as u64);
-        let g = imaging::geometry(&world.spec().probe);
+        let g = facts.geometry;
         // `observe` runs between the tree's tick and the world's step, so
         // the world is one tick behind `now`: the world has produced frame k
         // (at t_k) only once `now > t_k`, and the tracker's answer to frame
@@ -374,14 +455,19 @@ impl Metrics {
                 break;
             }
             *next += 1;
-            let (truth, radius_mm, projected) = target_in_image(world, &g, index);
+            let (truth, radius_mm, projected) = target_in_image(world, facts, index);
             self.pending = Some(Pending { t, along_mm: (pose - start).norm() * 1e3, truth, radius_mm, projected });
         }
     }
 
     /// Metrics for the report, and the series behind them (for plots).
+    /// None without a truth (a rig that publishes none): nothing was scored,
+    /// and a limit's zero time over it would claim what nobody saw.
     pub fn finish(&self, bb: &Blackboard) -> (Map<String, Json>, Json) {
         let mut m = Map::new();
+        if self.facts.is_none() {
+            return (m, json!({ "tracking_error": [], "contact_force": [] }));
+        }
         // The scan ends with its last advance; after it the controller is
         // stopped and the probe lifted, which is no part of the scan.
         let scan_end = self.last_progress_s;
@@ -579,7 +665,7 @@ mod tests {
         // One second of scan at 1 ms ticks, the tracker locked on the vein.
         for i in 0..=1000 {
             b.publish(Some(vein.center_px), true, (i + 1) as f64 * 1e-5);
-            metrics.observe(i as f64 * 1e-3, &b.bb, &rig);
+            metrics.observe(i as f64 * 1e-3, &b.bb, in_process(&rig));
         }
         let (m, _) = metrics.finish(&b.bb);
         assert_eq!(m["tracking_target"], "femoral_artery");
@@ -609,7 +695,7 @@ mod tests {
                 _ => (Some(artery.center_px), false),
             };
             b.publish(center, visible, (i + 1) as f64 * 1e-5);
-            metrics.observe(i as f64 * 1e-3, &b.bb, &rig);
+            metrics.observe(i as f64 * 1e-3, &b.bb, in_process(&rig));
         }
         let (m, series) = metrics.finish(&b.bb);
         // Frame instants every 40 ms, frame k scored with the estimate of
@@ -633,7 +719,7 @@ mod tests {
         let (mut b, mut metrics) = (Board::new(), Metrics::default());
         for i in 0..=1000 {
             b.publish(Some([194.0, 255.0]), true, (i + 1) as f64 * 1e-5);
-            metrics.observe(i as f64 * 1e-3, &b.bb, &rig);
+            metrics.observe(i as f64 * 1e-3, &b.bb, in_process(&rig));
         }
         metrics.finish(&b.bb).0
     }
@@ -667,7 +753,7 @@ mod tests {
             let c = if i < 1000 { 0.9 } else { 0.2 };
             b.bb.set(confidence, Value::Quantity(Quantity::plain(c))).expect("a number");
             b.publish(Some(artery.center_px), true, (i + 1) as f64 * 1e-5);
-            metrics.observe(i as f64 * 1e-3, &b.bb, &rig);
+            metrics.observe(i as f64 * 1e-3, &b.bb, in_process(&rig));
             rig.drivers.step(1e-3);
         }
         let (m, _) = metrics.finish(&b.bb);

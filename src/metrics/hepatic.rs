@@ -22,8 +22,7 @@
 
 use nalgebra::{Isometry3, Point3, Unit, Vector3};
 use serde_json::{Map, Value as Json, json};
-use sonotree_drivers::sim::{SimWorld, imaging};
-use sonotree_drivers::{GroundTruth, ImageGeometry};
+use sonotree_drivers::{GroundTruth, ImageGeometry, TruthFacts};
 use sonotree_engine::blackboard::{Blackboard, Slot};
 use sonotree_engine::value::Value;
 
@@ -299,17 +298,17 @@ impl Hepatic {
     }
 
     /// Look at the world after a tick of the scan (begun at `t0`), before the world steps.
-    pub(super) fn observe(&mut self, now: f64, t0: f64, bb: &Blackboard, world: &SimWorld) {
+    pub(super) fn observe(&mut self, now: f64, t0: f64, bb: &Blackboard, world: &dyn GroundTruth, facts: &TruthFacts) {
         self.force.push((now, si(bb, self.slots.fsr), world.normal_force_true()));
         if let Some(c) = si(bb, self.slots.com) {
             self.com.push((now, c));
         }
         let target = self.target.get_or_insert_with(|| {
-            resolve_target(world).unwrap_or(Target::Unknown("(the phantom has no vessel)".into()))
+            resolve_target(facts).unwrap_or(Target::Unknown("(the phantom has no vessel)".into()))
         });
         let Target::Vessel { index, .. } = *target else { return };
-        let rate = world.spec().probe.bmode_rate_hz;
-        let g = imaging::geometry(&world.spec().probe);
+        let rate = facts.bmode_rate_hz;
+        let g = facts.geometry;
         let mut next = *self.next_frame.get_or_insert_with(|| (t0 * rate - 1e-9).ceil().max(0.0) as u64);
         // The same instants and pairing as the in-plane tracking metric.
         loop {
@@ -322,13 +321,21 @@ impl Hepatic {
                 break;
             }
             next += 1;
-            self.pending = Some(self.instant(t, bb, world, &g, index));
+            self.pending = Some(self.instant(t, bb, world, facts, index));
         }
         self.next_frame = Some(next);
     }
 
     /// The truth at a frame instant: the poses, the target where it is now.
-    fn instant(&mut self, t: f64, bb: &Blackboard, world: &SimWorld, g: &ImageGeometry, target: usize) -> Pending {
+    fn instant(
+        &mut self,
+        t: f64,
+        bb: &Blackboard,
+        world: &dyn GroundTruth,
+        facts: &TruthFacts,
+        target: usize,
+    ) -> Pending {
+        let g = &facts.geometry;
         let vessels = world.vessels();
         if self.vessels_at_start.is_none() {
             let line = |v: &sonotree_drivers::VesselTruth| VesselLine {
@@ -349,7 +356,7 @@ impl Hepatic {
         // touch inside it).
         let sections = world.vessel_sections();
         let lines: Vec<Vec<Point3<f64>>> = world.vessels().into_iter().map(|v| v.centerline_base).collect();
-        let walls: Vec<f64> = world.spec().phantom.vessels.iter().map(|v| v.wall_thickness_m).collect();
+        let walls: Vec<f64> = facts.vessels.iter().map(|v| v.wall_thickness_m).collect();
         let at_bifurcation = sections.iter().filter(|a| a.vessel == target && a.in_image).any(|a| {
             sections.iter().filter(|b| b.vessel != target).any(|b| vessels_touch(&truth, a, b, &lines, &walls))
         });
@@ -526,8 +533,8 @@ mod tests {
     use std::f64::consts::PI;
 
     use nalgebra::{Translation3, UnitQuaternion};
-    use sonotree_drivers::sim::presets;
     use sonotree_drivers::sim::scenario::{PoseSpec, ProbeSpec};
+    use sonotree_drivers::sim::{SimWorld, imaging, presets};
     use sonotree_engine::units::{Dim, Quantity};
     use sonotree_engine::value::ValueType;
     use sonotree_skills::Rig;
@@ -680,7 +687,7 @@ mod tests {
         let tilt = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 3f64.to_radians());
         for i in 0..=250 {
             let now = i as f64 * period;
-            let world = super::super::sim(&rig).expect("a sim world");
+            let world = super::super::in_process(&rig).expect("a sim world");
             let truth = world.t_base_probe_true();
             let branch = world.vessels().into_iter().position(|v| v.name == "branch").expect("a branch");
             // A new frame: the tracker reads the branch's section off it.
@@ -702,7 +709,7 @@ mod tests {
             b.set(b.corrections, Value::Quantity(Quantity::plain(2.0)));
             b.set(b.fsr, Value::Quantity(Quantity::new(1.5, Dim::FORCE)));
             b.set(b.scanned, Value::Quantity(Quantity::new((i + 1) as f64 * 1e-5, Dim::LENGTH)));
-            metrics.observe(now, &b.bb, &rig);
+            metrics.observe(now, &b.bb, super::super::in_process(&rig));
             rig.drivers.step(period);
         }
         let (mut m, series) = metrics.finish(&b.bb);
