@@ -186,6 +186,81 @@ fn a_run_over_ipc_makes_the_same_decisions_as_in_process() {
     }
 }
 
+/// The report's `metrics` of a run (exit 0) with `args`, written to `report`.
+fn metrics_of(args: &[&str], report: &Path, driver: Option<&Child>) -> serde_json::Map<String, serde_json::Value> {
+    let _ = std::fs::remove_file(report);
+    let r = report.to_str().expect("utf-8 path");
+    let o = sonotree(&[args, &["--report", r]].concat());
+    let driver = driver.map(Child::stderr).unwrap_or_default();
+    assert_eq!(o.status.code(), Some(0), "{}\ndriver: {driver}", text(&o));
+    let rep: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(report).expect("report")).expect("a JSON report");
+    match rep.get("metrics") {
+        Some(serde_json::Value::Object(m)) => m.clone(),
+        other => panic!("no metrics object in the report: {other:?}"),
+    }
+}
+
+/// The same scan (20 mm, the shipped fused tracker) in-process and against
+/// the simulator in another process reports the same metrics, to the bit:
+/// the driver publishes its ground truth on `truth/*`, which the CLI's
+/// metrics mirror, and in lockstep the world instants are the same. The one
+/// metric left out is `tracking_ms_per_frame`, the tracker's compute time
+/// on the wall clock, which differs between any two runs.
+#[test]
+fn a_run_over_ipc_reports_the_same_metrics_as_in_process() {
+    let _pair = one_pair_at_a_time();
+    let scan = ["run", SCAN, "-q", "--set", "scan_length=20mm"];
+    let mut local = metrics_of(&scan, &tmp("metrics_in_process.json"), None);
+    let rig = rig("metrics");
+    let mut d = driver(&rig, "metrics");
+    let ipc = [&scan[..], &["--drivers", "ipc", "--rig", &rig, "--reply-timeout", "2s"]].concat();
+    let mut remote = metrics_of(&ipc, &tmp("metrics_over_ipc.json"), Some(&d));
+    assert_eq!(d.wait(Duration::from_secs(10)), Some(0), "{}", d.stderr());
+    for m in [&mut local, &mut remote] {
+        assert!(m.remove("tracking_ms_per_frame").is_some(), "the tracker's compute time is there: {m:?}");
+    }
+    for key in
+        ["tracking_error_mean_mm", "true_force_peak_n", "end_true_force_n", "end_coupled_fraction", "scan_length_mm"]
+    {
+        assert!(local.contains_key(key), "in-process: no {key} in {local:?}");
+    }
+    if local != remote {
+        let keys: std::collections::BTreeSet<&String> = local.keys().chain(remote.keys()).collect();
+        let diff: Vec<String> = keys
+            .into_iter()
+            .filter(|k| local.get(*k) != remote.get(*k))
+            .map(|k| format!("{k}: in-process {:?}, over IPC {:?}", local.get(k), remote.get(k)))
+            .collect();
+        panic!("the metrics differ:\n{}", diff.join("\n"));
+    }
+}
+
+/// A rig that publishes no ground truth (a real rig, a foreign driver; here
+/// the simulator told to hide it): the run works, its report has no
+/// metrics, and stderr says why, once.
+#[test]
+fn a_rig_without_ground_truth_runs_with_empty_metrics() {
+    let _pair = one_pair_at_a_time();
+    let rig = rig("notruth");
+    let mut d = Child::start(
+        &["driver", "sim", "--scenario", "femoral_volunteer_1", "--rig", &rig, "--no-truth"],
+        tmp("notruth.driver.log"),
+    );
+    let report = tmp("notruth.json");
+    let _ = std::fs::remove_file(&report);
+    let r = report.to_str().expect("utf-8 path");
+    let run = ["run", CONTACT, "-q", "--set", "hold_for=1s", "--drivers", "ipc", "--rig", &rig];
+    let o = sonotree(&[&run[..], &["--reply-timeout", "1 s", "--report", r]].concat());
+    assert_eq!(o.status.code(), Some(0), "{}\ndriver: {}", text(&o), d.stderr());
+    assert_eq!(d.wait(Duration::from_secs(10)), Some(0), "{}", d.stderr());
+    let said = text(&o).matches("publishes no ground truth").count();
+    assert_eq!(said, 1, "one line says the rig has no truth: {}", text(&o));
+    let rep: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).expect("report")).expect("a JSON report");
+    assert_eq!(rep["metrics"], serde_json::json!({}), "{}", rep["metrics"]);
+}
+
 /// SIGKILL the driver mid-scan: the engine notices within its reply
 /// timeout, the guards abort the run (exit 3) with a clear message, and the
 /// recording is complete and replays to the same decisions.
