@@ -270,91 +270,6 @@ pub struct StepDone {
     pub run_id: u64,
 }
 
-/// The header of the simulator's constant ground truth on `truth/facts`
-/// (history 1, sent again every [`crate::server::INFO_EVERY`]); the payload
-/// is the facts as UTF-8 JSON (see [`crate::truth`]). Read only by the
-/// CLI's run metrics, never by a skill.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("sonotree::TruthFactsHeader")]
-pub struct TruthFactsHeader {
-    pub version: u32,
-    pub _reserved: u32,
-}
-
-/// [`TruthSection::kind`] values.
-pub mod vessel_kind {
-    pub const ARTERY: u32 = 0;
-    pub const VEIN: u32 = 1;
-}
-
-/// The simulator's ground truth after a step, on `truth/state`: the header
-/// of a sample whose payload is the vessels' sections in the image plane
-/// ([`TruthSection`], any number). Published before the step is answered
-/// on `clock/step_done`, stamped with the same `t_s`; and in answer to a
-/// [`TruthRequest`], with the coupled fraction.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("sonotree::TruthState")]
-pub struct TruthState {
-    pub version: u32,
-    /// 1 when `coupled_fraction` was computed (in answers to a request
-    /// only: it costs a surface query per image column, ten world steps).
-    pub coupled: u32,
-    /// Grows by one per snapshot.
-    pub seq: u64,
-    /// The `seq` of the [`TruthRequest`] this answers; 0 after a step.
-    pub answers: u64,
-    /// The driver's clock at this instant, s (stepped: the simulated time
-    /// the step answer carries).
-    pub t_s: f64,
-    /// True probe and flange poses, base frame.
-    pub t_base_probe: PoseArray,
-    pub t_base_flange: PoseArray,
-    /// Where the phantom is (its vessels and inclusions move with it).
-    pub t_base_phantom: PoseArray,
-    /// True force of the tissue on the probe, base frame, N.
-    pub contact_force_n: [f64; 3],
-    /// True normal contact force, N, >= 0.
-    pub normal_force_n: f64,
-    /// Fraction of the array's columns coupled to the tissue, 0..=1 (when `coupled` is 1).
-    pub coupled_fraction: f64,
-}
-
-/// The CLI's metrics asking the simulator for its whole truth now, on
-/// `truth/request` (history 0): answered with a [`TruthState`] whose
-/// `answers` is this `seq`, coupled fraction included.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("sonotree::TruthRequest")]
-pub struct TruthRequest {
-    pub version: u32,
-    pub _reserved: u32,
-    /// Non-zero, growing by one per request.
-    pub seq: u64,
-}
-
-/// Where a vessel's centreline crosses the image plane (see
-/// `sonotree_drivers::VesselSection`).
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("sonotree::TruthSection")]
-pub struct TruthSection {
-    /// Index into the facts' vessels.
-    pub vessel: u32,
-    /// One of [`vessel_kind`].
-    pub kind: u32,
-    /// 1 when inside the image bounds and the tissue.
-    pub in_image: u32,
-    pub _reserved: u32,
-    /// (column, row), fractional pixels.
-    pub center_px: [f64; 2],
-    /// The crossing in the probe frame, m.
-    pub center_probe: [f64; 3],
-    /// Lumen radius there, m.
-    pub radius_m: f64,
-}
-
 /// `text` as a NUL-padded detail field (cut at a character boundary).
 pub fn detail_bytes(text: &str) -> [u8; DETAIL_BYTES] {
     let mut out = [0u8; DETAIL_BYTES];
@@ -387,10 +302,6 @@ mod tests {
         assert_eq!(size_of::<FrameHeader>(), 16 + 16 + 16);
         assert_eq!(size_of::<EngineTick>(), 40);
         assert_eq!(size_of::<StepDone>(), 32);
-        assert_eq!(size_of::<TruthFactsHeader>(), 8);
-        assert_eq!(size_of::<TruthState>(), 32 + 3 * 56 + 24 + 16);
-        assert_eq!(size_of::<TruthRequest>(), 16);
-        assert_eq!(size_of::<TruthSection>(), 16 + 16 + 24 + 8);
     }
 
     #[test]
