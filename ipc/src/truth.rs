@@ -3,7 +3,7 @@
 //! as in-process.
 //!
 //! The driver that serves a simulated arm ([`crate::ServeOptions::truth`])
-//! publishes two services of its own:
+//! publishes two services of its own and answers on them a third:
 //!
 //! - `truth/facts`: what stays the same over the run ([`TruthFacts`]: the
 //!   probe's imaging, the scored target, the vessels and inclusions in the
@@ -34,7 +34,8 @@
 //!
 //! In lockstep the metrics read, after each engine step, the snapshot
 //! stamped with the time the driver answered that step with: the world
-//! instant the in-process metrics see at the same tick. Everything is
+//! instant the in-process metrics see at the same tick. Free-running, they
+//! read the newest snapshot, as close to the readings as two clocks allow. Everything is
 //! checked before use (protocol version, finite values, unit quaternions,
 //! vessel indices within the facts); a bad message is rejected, counted and
 //! its reason kept, never used.
