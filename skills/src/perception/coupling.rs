@@ -15,13 +15,13 @@
 //! of that feature around [`DECOUPLED_GREY`], so that a fading, partly
 //! coupled slice gives a value between 0 and 1, as the softmax does.
 
-use sonotree_drivers::DriverError;
 use sonotree_engine::blackboard::Slot;
 use sonotree_engine::skill::{Manifest, ParamSpec, Registry};
 use sonotree_engine::units::{Dim, Quantity};
 use sonotree_engine::value::{Value, ValueType};
 use sonotree_engine::{Context, Skill, Status};
 
+use super::FramePacer;
 use super::template::GrayImage;
 use crate::Rig;
 
@@ -113,9 +113,7 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
         .needs("probe"),
         |p, ports| {
             Ok(Box::new(CouplingQuality {
-                period_s: p.si("period")?,
-                next_s: f64::NEG_INFINITY,
-                last_seq: None,
+                pacer: FramePacer::new(p.si("period")?),
                 com: ports.slot(COUPLING_COM)?,
                 mean: ports.slot(COUPLING_MEAN)?,
             }))
@@ -126,35 +124,21 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
 /// `coupling_quality`: runs until halted, one classification per `period`
 /// on a new frame; fails on frames it cannot use.
 struct CouplingQuality {
-    period_s: f64,
-    next_s: f64,
-    last_seq: Option<u64>,
+    pacer: FramePacer,
     com: Slot,
     mean: Slot,
 }
 
 impl Skill<Rig> for CouplingQuality {
     fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
-        if cx.now + 1e-9 < self.next_s {
-            return Status::Running;
-        }
-        let Some(probe) = cx.world.drivers.probe() else {
-            cx.log("coupling_quality: no probe");
-            return Status::Failure;
-        };
-        let frame = match probe.latest_bmode() {
-            Ok(f) => f,
-            Err(DriverError::Silent { .. } | DriverError::NotAvailable { .. }) => return Status::Running,
+        let frame = match self.pacer.next(cx) {
+            Ok(Some(f)) => f,
+            Ok(None) => return Status::Running,
             Err(e) => {
                 cx.log(format!("coupling_quality: {e}"));
                 return Status::Failure;
             }
         };
-        if self.last_seq == Some(frame.stamp.seq) {
-            return Status::Running;
-        }
-        self.last_seq = Some(frame.stamp.seq);
-        self.next_s = cx.now + self.period_s;
         let slices = match GrayImage::from_frame(&frame.image) {
             Ok(image) => slice_coupling(&image, SLICES),
             Err(e) => {

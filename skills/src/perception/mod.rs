@@ -48,6 +48,41 @@ pub const VESSEL_VISIBLE: &str = "vessel_visible";
 pub const TRACKING_TIME: &str = "tracking_time";
 pub const TRACKING_CONFIDENCE: &str = "tracking_confidence";
 
+/// The newest B-mode frame, at most once per `period` and only when it is
+/// new: the pacing that `segment_vessel` and `coupling_quality` share.
+pub(crate) struct FramePacer {
+    period_s: f64,
+    next_s: f64,
+    last_seq: Option<u64>,
+}
+
+impl FramePacer {
+    pub(crate) fn new(period_s: f64) -> Self {
+        FramePacer { period_s, next_s: f64::NEG_INFINITY, last_seq: None }
+    }
+
+    /// `Ok(None)` when no new frame is due, or the probe is silent (the
+    /// `frames_fresh` guard's to judge); `Err` on a reading that cannot be
+    /// used.
+    pub(crate) fn next(&mut self, cx: &mut Context<Rig>) -> Result<Option<Frame>, String> {
+        if cx.now + 1e-9 < self.next_s {
+            return Ok(None);
+        }
+        let probe = cx.world.drivers.probe().ok_or("no probe")?;
+        let frame = match probe.latest_bmode() {
+            Ok(f) => f,
+            Err(DriverError::Silent { .. } | DriverError::NotAvailable { .. }) => return Ok(None),
+            Err(e) => return Err(e.to_string()),
+        };
+        if self.last_seq == Some(frame.stamp.seq) {
+            return Ok(None);
+        }
+        self.last_seq = Some(frame.stamp.seq);
+        self.next_s = cx.now + self.period_s;
+        Ok(Some(frame))
+    }
+}
+
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
     segmentation::register(r)?;
     coupling::register(r)?;

@@ -21,7 +21,7 @@
 //!    ellipse the semi-axes are twice the square roots of the covariance's
 //!    eigenvalues), like OpenCV's `fitEllipse` on the contour.
 
-use sonotree_drivers::{DriverError, Frame};
+use sonotree_drivers::Frame;
 use sonotree_engine::blackboard::Slot;
 use sonotree_engine::skill::{Manifest, ParamSpec, Params, Ports, Registry};
 use sonotree_engine::units::{Dim, Quantity};
@@ -30,7 +30,7 @@ use sonotree_engine::{Cancel, Context, Skill, Status, Worker};
 
 use super::coupling::DECOUPLED_GREY;
 use super::template::GrayImage;
-use super::{VESSEL_CENTER, VESSEL_VISIBLE};
+use super::{FramePacer, VESSEL_CENTER, VESSEL_VISIBLE};
 use crate::Rig;
 use crate::navigation::SCANNED;
 
@@ -301,11 +301,9 @@ enum Follow {
 /// sonographer sees; the lumens' walls part them until they join, and the
 /// 4 px cells of [`segment`] resolve a wall. Runs until halted; fails on frames it cannot use.
 pub struct SegmentVessel {
-    period_s: f64,
+    pacer: FramePacer,
     max_jump_px: f64,
     follow: Follow,
-    next_s: f64,
-    last_seq: Option<u64>,
     last: Option<VesselInstance>,
     frames: u64,
     /// Segmented frames since a second lumen was last seen (None: never).
@@ -341,11 +339,9 @@ impl SegmentVessel {
         })
         .map_err(|e| format!("segment_vessel: cannot start its thread: {e}"))?;
         Ok(Box::new(SegmentVessel {
-            period_s: p.si("period")?,
+            pacer: FramePacer::new(p.si("period")?),
             max_jump_px: p.si("max_jump")?,
             follow,
-            next_s: f64::NEG_INFINITY,
-            last_seq: None,
             last: None,
             frames: 0,
             since_branch: None,
@@ -444,49 +440,29 @@ fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
 }
 
+fn fail(cx: &mut Context<Rig>, why: impl std::fmt::Display) -> Status {
+    cx.log(format!("segment_vessel: {why}"));
+    Status::Failure
+}
+
 impl Skill<Rig> for SegmentVessel {
     fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
         if !self.worker.busy() {
-            if cx.now + 1e-9 < self.next_s {
-                return Status::Running;
-            }
-            let Some(probe) = cx.world.drivers.probe() else {
-                cx.log("segment_vessel: no probe");
-                return Status::Failure;
-            };
-            let frame = match probe.latest_bmode() {
-                Ok(f) => f,
-                // Silence is the frames_fresh guard's to judge.
-                Err(DriverError::Silent { .. } | DriverError::NotAvailable { .. }) => return Status::Running,
-                Err(e) => {
-                    cx.log(format!("segment_vessel: {e}"));
-                    return Status::Failure;
+            match self.pacer.next(cx) {
+                Ok(Some(frame)) => {
+                    if let Err(e) = self.worker.submit(cx.now, frame) {
+                        return fail(cx, e);
+                    }
                 }
-            };
-            if self.last_seq == Some(frame.stamp.seq) {
-                return Status::Running;
-            }
-            self.last_seq = Some(frame.stamp.seq);
-            self.next_s = cx.now + self.period_s;
-            if let Err(e) = self.worker.submit(cx.now, frame) {
-                cx.log(format!("segment_vessel: {e}"));
-                return Status::Failure;
+                Ok(None) => return Status::Running,
+                Err(e) => return fail(cx, e),
             }
         }
         let (frame, found) = match self.worker.take(cx.now, cx.lockstep) {
-            Ok(Some(landed)) => landed,
+            Ok(Some((frame, Ok(found)))) => (frame, found),
+            Ok(Some((_, Err(e)))) => return fail(cx, e),
             Ok(None) => return Status::Running,
-            Err(e) => {
-                cx.log(format!("segment_vessel: {e}"));
-                return Status::Failure;
-            }
-        };
-        let found = match found {
-            Ok(f) => f,
-            Err(e) => {
-                cx.log(format!("segment_vessel: {e}"));
-                return Status::Failure;
-            }
+            Err(e) => return fail(cx, e),
         };
         let scanning = cx.bb.get(self.scanned).and_then(Value::as_quantity).is_some_and(|q| q.si > 0.0);
         // Before the scan advances, the probe is still coming down and a
