@@ -9,6 +9,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use clap::{Parser, Subcommand, ValueEnum};
+use sonotree_engine::event::EventKind;
 use sonotree_engine::limits::SiteLimits;
 use sonotree_engine::load::{Checked, check_file};
 use sonotree_engine::run::{Clock, MonotonicClock, Outcome, Runner, SimClock};
@@ -690,7 +691,8 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
         period_s: period,
         params,
         guard_events: runner.guard_events().cloned().collect(),
-        events: runner.events.clone(),
+        // Where off-thread work landed is for replay (the recording has it), not for readers.
+        events: runner.events.iter().filter(|e| e.kind != EventKind::WorkLanded).cloned().collect(),
         metrics: metric_values,
         series,
         driver_messages: driver::messages(&rig),

@@ -55,6 +55,8 @@ pub mod topic {
     pub const BLACKBOARD: &str = "/blackboard";
     pub const GUARD_EVENTS: &str = "/guard_events";
     pub const EVENTS: &str = "/events";
+    /// Real-time runs: the tick at which each node's off-thread work landed.
+    pub const WORK_LANDED: &str = "/work/landed";
     pub const CALLS: &str = "/drivers/calls";
     pub const RIG: &str = "/drivers/rig";
     pub const ARM: &str = "/drivers/arm";
@@ -91,6 +93,7 @@ struct Channels {
     blackboard: u16,
     guard_events: u16,
     events: u16,
+    work_landed: u16,
     calls: u16,
     rig: u16,
     arm: u16,
@@ -702,6 +705,14 @@ impl Sink {
             )?,
             guard_events: add(topic::GUARD_EVENTS, log_schema())?,
             events: add(topic::EVENTS, log_schema())?,
+            work_landed: add(
+                topic::WORK_LANDED,
+                object_schema(
+                    "sonotree.WorkLanded",
+                    "A node's off-thread work landed on this tick (real-time runs; what replay lands it by)",
+                    json!({ "tick": { "type": "integer" }, "node": { "type": "string" } }),
+                ),
+            )?,
             calls: add(
                 topic::CALLS,
                 object_schema(
@@ -919,6 +930,11 @@ impl Sink {
 
     fn event(&mut self, e: &Event) -> Result<(), String> {
         let (level, text, guard) = match &e.kind {
+            EventKind::WorkLanded => {
+                let node = e.node.and_then(|id| self.paths.get(id as usize)).map_or("?", String::as_str);
+                let msg = json!({ "tick": e.tick, "node": node });
+                return self.put(self.ch.work_landed, e.t, &msg);
+            }
             EventKind::GuardViolation { guard, measured, limit, .. } => {
                 let m = match (measured, limit) {
                     (Some(m), Some(l)) => format!(": measured {m}, limit {l}"),

@@ -28,6 +28,13 @@ struct Transition {
     new: String,
 }
 
+/// `/work/landed`: where a real-time run's off-thread work landed.
+#[derive(Deserialize)]
+struct WorkLandedMsg {
+    tick: u64,
+    node: String,
+}
+
 #[derive(Deserialize)]
 struct StatusMsg {
     tick: u64,
@@ -157,6 +164,22 @@ pub fn replay(buf: &[u8], args: &ReplayArgs) -> Result<Verdict, String> {
 
     let mut expected: BTreeMap<String, String> = BTreeMap::new();
     let mut runner = Runner::new(procedure, period);
+    // A real-time run: its off-thread work lands on the ticks it landed then.
+    let landed: Vec<WorkLandedMsg> =
+        c.on(topic::WORK_LANDED).map(|m| parse("/work/landed", &m.data)).collect::<Result<_, _>>()?;
+    if !landed.is_empty() {
+        let tree = &mut runner.procedure.tree;
+        let mut schedule = sonotree_engine::tree::LandingSchedule::new();
+        for l in landed {
+            let id = tree
+                .meta
+                .iter()
+                .position(|m| m.path == l.node)
+                .ok_or_else(|| format!("/work/landed names node {} which the procedure does not have", l.node))?;
+            schedule.entry(id as u32).or_default().push_back(l.tick);
+        }
+        tree.set_landing_schedule(schedule);
+    }
     let mut rig = Rig::new(Box::new(drivers));
     let mut clock = SimClock;
     let mut stopped = false;

@@ -107,6 +107,24 @@ fn record_then_replay_the_femoral_scan_is_identical() {
     }
 }
 
+/// A real-time run: the tracker works on its own thread and its results
+/// land on ticks the wall clock chose. The recording keeps those ticks
+/// (`/work/landed`) and the replay lands them there: identical.
+#[test]
+fn a_real_time_femoral_scan_with_off_thread_tracking_replays_identically() {
+    let file = record(
+        "procedures/femoral_doppler_scan.yaml",
+        "femoral_realtime.mcap",
+        &["--realtime", "--set", "scan_length=10mm"],
+    );
+    let inspect = text(&sonotree(&["inspect", file.to_str().expect("utf-8")]));
+    let line = inspect.lines().find(|l| l.trim_start().starts_with("/work/landed")).expect("a /work/landed channel");
+    assert!(!line.contains(" 0 messages"), "{line}");
+    let o = sonotree(&["replay", file.to_str().expect("utf-8")]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    assert!(text(&o).contains("replay identical"), "{}", text(&o));
+}
+
 /// A shorter hold (a changed threshold): the wait ends 1000 ticks before the
 /// recorded one, and that is the tick reported.
 #[test]

@@ -46,6 +46,10 @@ pub enum EventKind {
     Failure {
         reason: String,
     },
+    /// Off-thread work ([`crate::work::Worker`]) of the event's node landed
+    /// on this tick, at a moment the wall clock chose (real-time runs
+    /// only): what a replay needs to land it on the same tick.
+    WorkLanded,
 }
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]

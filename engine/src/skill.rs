@@ -31,6 +31,7 @@ pub struct Context<'a, W> {
     /// The clock is simulated (not the wall clock): work handed to a
     /// [`crate::work::Worker`] lands at a tick decided by simulated time.
     pub lockstep: bool,
+    pub(crate) landings: &'a mut Option<crate::tree::LandingSchedule>,
     pub(crate) events: &'a mut Vec<Event>,
     pub(crate) node: u32,
 }

@@ -171,7 +171,13 @@ pub struct Tree<W> {
     /// The run's clock is simulated: off-thread work lands at the tick the
     /// simulated clock decides (see [`crate::work`]). The runner sets it.
     pub lockstep: bool,
+    /// Replaying a real-time run: the ticks at which each node's off-thread
+    /// work landed in it.
+    landings: Option<LandingSchedule>,
 }
+
+/// Per node, the ticks at which its off-thread work landed, in order.
+pub type LandingSchedule = std::collections::BTreeMap<u32, std::collections::VecDeque<u64>>;
 
 /// Builds a tree bottom-up: children first, then their parent.
 pub struct TreeBuilder<W> {
@@ -198,6 +204,7 @@ impl<W> TreeBuilder<W> {
                 last_measurement: None,
                 bb: Blackboard::default(),
                 lockstep: true,
+                landings: None,
             },
         }
     }
@@ -279,6 +286,13 @@ impl<W> Tree<W> {
     pub fn cleanups_pending(&self) -> bool {
         !self.detached.is_empty()
     }
+    /// Replay a real-time run: off-thread work lands at the ticks it landed
+    /// in the recording ([`crate::event::EventKind::WorkLanded`]), whatever
+    /// the clock.
+    pub fn set_landing_schedule(&mut self, schedule: LandingSchedule) {
+        self.landings = Some(schedule);
+    }
+
     /// The most recent measurement of a failed condition, with the
     /// condition's node (for guard events).
     pub fn take_measurement(&mut self) -> Option<(u32, Measurement)> {
@@ -302,6 +316,7 @@ impl<W> Tree<W> {
             tick: input.tick,
             period: input.period,
             lockstep: self.lockstep,
+            landings: &mut self.landings,
         }
     }
 
@@ -373,6 +388,7 @@ macro_rules! skill_context {
             tick: $ex.tick,
             period: $ex.period,
             lockstep: $ex.lockstep,
+            landings: &mut *$ex.landings,
             events: &mut *$ex.events,
             node: $id,
         }
@@ -395,6 +411,7 @@ struct Exec<'a, W> {
     tick: u64,
     period: f64,
     lockstep: bool,
+    landings: &'a mut Option<LandingSchedule>,
 }
 
 impl<'a, W> Exec<'a, W> {

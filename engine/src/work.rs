@@ -10,13 +10,17 @@
 //! the next tick; at 0, the tick it was handed over, as if the work had
 //! run inside the tick). On a real-time clock `take` never waits: the
 //! result lands at the first tick after the worker finished, and the tick
-//! goes on meanwhile.
+//! goes on meanwhile; that tick goes into the run's events, so that a
+//! replay of the recording lands the result on the same tick.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender, TryRecvError};
 use std::thread::JoinHandle;
 use std::time::Duration;
+
+use crate::event::{Event, EventKind};
+use crate::skill::Context;
 
 /// Set when the work's result is no longer wanted (the skill was halted):
 /// long work may poll it and return early.
@@ -115,17 +119,44 @@ impl<I: Send + 'static, O: Send + 'static> Worker<I, O> {
         Ok(())
     }
 
-    /// The result of the input in flight, if it lands at `now`: under
-    /// `lockstep` once its simulated latency has passed (waiting for the
-    /// thread if need be), else as soon as the thread has it. `None` while
-    /// it has not landed or when nothing is in flight.
-    pub fn take(&mut self, now: f64, lockstep: bool) -> Result<Option<O>, WorkerError> {
+    /// The result of the input in flight, if it lands on this tick:
+    ///
+    /// - replaying a real-time run, on the tick it landed in the recording;
+    /// - under the simulated clock, once its latency has passed;
+    /// - in real time, as soon as the thread has it, and then the landing
+    ///   is put in the run's events
+    ///   ([`crate::event::EventKind::WorkLanded`]) for a replay.
+    ///
+    /// Where it lands by the first two, `take` waits for the thread if need
+    /// be. `None` while it has not landed or when nothing is in flight.
+    pub fn take<W>(&mut self, cx: &mut Context<'_, W>) -> Result<Option<O>, WorkerError> {
         let Some(job) = &self.in_flight else { return Ok(None) };
-        if lockstep && now + 1e-9 < job.due_s {
-            return Ok(None);
+        if let Some(schedule) = cx.landings.as_mut() {
+            let ticks = schedule.entry(cx.node).or_default();
+            if ticks.front().is_none_or(|&t| t > cx.tick) {
+                return Ok(None);
+            }
+            ticks.pop_front();
+            return self.receive(true);
         }
+        if cx.lockstep {
+            if cx.now + 1e-9 < job.due_s {
+                return Ok(None);
+            }
+            return self.receive(true);
+        }
+        let landed = self.receive(false)?;
+        if landed.is_some() {
+            cx.events.push(Event { tick: cx.tick, t: cx.now, node: Some(cx.node), kind: EventKind::WorkLanded });
+        }
+        Ok(landed)
+    }
+
+    /// The next result of the job in flight, the stale ones of cancelled
+    /// jobs dropped: waiting for it, or only if it is there.
+    fn receive(&mut self, wait: bool) -> Result<Option<O>, WorkerError> {
         loop {
-            let answer = if lockstep {
+            let answer = if wait {
                 // Waits; a worker that died drops its sender, which ends the wait.
                 self.outputs.recv().map_err(|_| WorkerError::Gone)
             } else {
@@ -183,6 +214,42 @@ impl<I, O> Drop for Worker<I, O> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::blackboard::Blackboard;
+    use crate::tree::LandingSchedule;
+
+    /// What a skill's context holds, for `take`.
+    #[derive(Default)]
+    struct Run {
+        bb: Blackboard,
+        events: Vec<Event>,
+        landings: Option<LandingSchedule>,
+    }
+
+    const NODE: u32 = 7;
+
+    impl Run {
+        /// `take` on the tick at `now` (1 ms ticks) as node [`NODE`].
+        fn take<O: Send + 'static>(
+            &mut self,
+            w: &mut Worker<u32, O>,
+            now: f64,
+            lockstep: bool,
+        ) -> Result<Option<O>, WorkerError> {
+            let mut world = ();
+            let mut cx = Context {
+                world: &mut world,
+                bb: &mut self.bb,
+                now,
+                tick: (now * 1e3).round() as u64,
+                period: 1e-3,
+                lockstep,
+                landings: &mut self.landings,
+                events: &mut self.events,
+                node: NODE,
+            };
+            w.take(&mut cx)
+        }
+    }
 
     fn doubler(latency_s: f64) -> Worker<u32, u32> {
         Worker::spawn("test", latency_s, |x: u32, _: &Cancel| x * 2).expect("a thread")
@@ -190,27 +257,31 @@ mod tests {
 
     #[test]
     fn in_lockstep_a_result_lands_after_its_latency_and_not_before() {
+        let mut run = Run::default();
         let mut w = doubler(0.010);
         w.submit(1.0, 21).expect("idle");
         assert_eq!(w.submit(1.0, 1), Err(WorkerError::Busy));
-        assert_eq!(w.take(1.005, true), Ok(None));
+        assert_eq!(run.take(&mut w, 1.005, true), Ok(None));
         assert!(w.busy());
-        assert_eq!(w.take(1.010, true), Ok(Some(42)));
+        assert_eq!(run.take(&mut w, 1.010, true), Ok(Some(42)));
         assert!(!w.busy());
-        assert_eq!(w.take(1.011, true), Ok(None));
+        assert_eq!(run.take(&mut w, 1.011, true), Ok(None));
+        assert!(run.events.is_empty(), "simulated time needs no record of landings");
     }
 
     #[test]
     fn at_zero_latency_the_result_lands_on_the_tick_of_its_input() {
+        let mut run = Run::default();
         let mut w = doubler(0.0);
         for x in 0..100 {
             w.submit(x as f64, x).expect("idle");
-            assert_eq!(w.take(x as f64, true), Ok(Some(2 * x)));
+            assert_eq!(run.take(&mut w, x as f64, true), Ok(Some(2 * x)));
         }
     }
 
     #[test]
-    fn in_real_time_take_never_waits_and_the_result_comes() {
+    fn in_real_time_take_never_waits_and_the_landing_is_recorded() {
+        let mut run = Run::default();
         let (gate_tx, gate) = mpsc::channel::<()>();
         let gate = std::sync::Mutex::new(gate);
         let mut w = Worker::spawn("gated", 0.0, move |x: u32, _: &Cancel| {
@@ -220,33 +291,57 @@ mod tests {
         .expect("a thread");
         w.submit(0.0, 1).expect("idle");
         // The job is held at the gate: the tick goes on.
-        assert_eq!(w.take(0.0, false), Ok(None));
+        assert_eq!(run.take(&mut w, 0.0, false), Ok(None));
         gate_tx.send(()).expect("the worker waits");
         let mut got = None;
-        for _ in 0..1000 {
-            if let Some(v) = w.take(0.0, false).expect("alive") {
-                got = Some(v);
+        for k in 1..1000 {
+            if let Some(v) = run.take(&mut w, k as f64 * 1e-3, false).expect("alive") {
+                got = Some((k, v));
                 break;
             }
             std::thread::sleep(Duration::from_millis(1));
         }
-        assert_eq!(got, Some(2));
+        let (k, v) = got.expect("the result came");
+        assert_eq!(v, 2);
+        assert_eq!(run.events.len(), 1);
+        assert_eq!(
+            (run.events[0].tick, run.events[0].node, &run.events[0].kind),
+            (k, Some(NODE), &EventKind::WorkLanded)
+        );
+    }
+
+    #[test]
+    fn a_replay_lands_each_result_on_its_recorded_tick() {
+        let mut run = Run { landings: Some(LandingSchedule::from([(NODE, [3u64, 9].into())])), ..Run::default() };
+        let mut w = doubler(0.0);
+        w.submit(0.0, 1).expect("idle");
+        // Simulated time would land it at once; the recording says tick 3.
+        for t in 0..3 {
+            assert_eq!(run.take(&mut w, t as f64 * 1e-3, true), Ok(None), "tick {t}");
+        }
+        assert_eq!(run.take(&mut w, 0.003, true), Ok(Some(2)));
+        w.submit(0.004, 5).expect("idle");
+        assert_eq!(run.take(&mut w, 0.008, true), Ok(None));
+        assert_eq!(run.take(&mut w, 0.009, true), Ok(Some(10)));
+        assert!(run.events.is_empty());
     }
 
     #[test]
     fn a_cancelled_result_never_lands_and_the_next_one_does() {
+        let mut run = Run::default();
         let mut w = doubler(0.0);
         w.submit(0.0, 5).expect("idle");
         w.cancel();
         assert!(!w.busy());
         w.submit(0.0, 7).expect("idle after cancel");
-        assert_eq!(w.take(0.0, true), Ok(Some(14)));
+        assert_eq!(run.take(&mut w, 0.0, true), Ok(Some(14)));
     }
 
     #[test]
     fn a_panicking_job_is_reported_not_waited_for() {
+        let mut run = Run::default();
         let mut w = Worker::spawn("panics", 0.0, |_: u32, _: &Cancel| -> u32 { panic!("boom") }).expect("a thread");
         w.submit(0.0, 1).expect("idle");
-        assert_eq!(w.take(0.0, true), Err(WorkerError::Gone));
+        assert_eq!(run.take(&mut w, 0.0, true), Err(WorkerError::Gone));
     }
 }

@@ -631,7 +631,7 @@ impl Skill<Rig> for TrackVessel {
         if let Err(status) = self.hand_over(cx) {
             return status;
         }
-        let tracked = match self.worker.take(cx.now, cx.lockstep) {
+        let tracked = match self.worker.take(cx) {
             Ok(Some(t)) => t,
             Ok(None) => return self.settled(),
             Err(e) => return self.fail(cx, e),

@@ -458,7 +458,7 @@ impl Skill<Rig> for SegmentVessel {
                 Err(e) => return fail(cx, e),
             }
         }
-        let (frame, found) = match self.worker.take(cx.now, cx.lockstep) {
+        let (frame, found) = match self.worker.take(cx) {
             Ok(Some((frame, Ok(found)))) => (frame, found),
             Ok(Some((_, Err(e)))) => return fail(cx, e),
             Ok(None) => return Status::Running,
