@@ -366,26 +366,7 @@ impl SegmentVessel {
     /// The instance to follow among the whole (not cut) ones of `found`
     /// (largest first).
     fn choose(&self, found: &[VesselInstance]) -> Option<VesselInstance> {
-        let whole: Vec<VesselInstance> = found.iter().filter(|f| !f.cut).copied().collect();
-        let found = &whole[..];
-        let by_x = |pick_left: bool| {
-            found.iter().take(2).copied().min_by(|a, b| {
-                let o = a.center_px[0].total_cmp(&b.center_px[0]);
-                if pick_left { o } else { o.reverse() }
-            })
-        };
-        match (self.follow, found.len() >= 2, self.last) {
-            (Follow::Left, true, _) => by_x(true),
-            (Follow::Right, true, _) => by_x(false),
-            (_, _, Some(last)) => found
-                .iter()
-                .copied()
-                .map(|f| (dist(f.center_px, last.center_px), f))
-                .filter(|(d, _)| *d <= self.max_jump_px)
-                .min_by(|a, b| a.0.total_cmp(&b.0))
-                .map(|(_, f)| f),
-            (_, _, None) => found.first().copied(),
-        }
+        choose(found, self.follow, self.last, self.max_jump_px)
     }
 
     /// Watch for the branch merging into the followed vessel: cut
@@ -518,6 +499,36 @@ impl Skill<Rig> for SegmentVessel {
     }
 }
 
+/// The vessel to follow among the whole (not cut) instances found: with
+/// two in view, the one on the side `follow` names; else the one nearest
+/// `last` within `max_jump_px`; with no prior, the largest.
+fn choose(
+    found: &[VesselInstance],
+    follow: Follow,
+    last: Option<VesselInstance>,
+    max_jump_px: f64,
+) -> Option<VesselInstance> {
+    let whole: Vec<VesselInstance> = found.iter().filter(|f| !f.cut).copied().collect();
+    let by_x = |pick_left: bool| {
+        whole.iter().take(2).copied().min_by(|a, b| {
+            let o = a.center_px[0].total_cmp(&b.center_px[0]);
+            if pick_left { o } else { o.reverse() }
+        })
+    };
+    match (follow, whole.len() >= 2, last) {
+        (Follow::Left, true, _) => by_x(true),
+        (Follow::Right, true, _) => by_x(false),
+        (_, _, Some(last)) => whole
+            .iter()
+            .copied()
+            .map(|f| (dist(f.center_px, last.center_px), f))
+            .filter(|(d, _)| *d <= max_jump_px)
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .map(|(_, f)| f),
+        (_, _, None) => whole.first().copied(),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -576,5 +587,31 @@ mod tests {
         assert!(segment(&GrayImage::new(w, h, &px).unwrap(), 20.0).is_empty());
         let px = frame(w, h, &[([150.0, 150.0], [40.0, 30.0])], 0);
         assert!(segment(&GrayImage::new(w, h, &px).unwrap(), 20.0).is_empty());
+    }
+
+    #[test]
+    fn follow_picks_the_side_with_two_vessels_in_view_and_the_nearest_otherwise() {
+        let (w, h) = (512, 400);
+        // A larger vessel on the right, a smaller one on the left.
+        let px = frame(w, h, &[([130.0, 200.0], [30.0, 28.0]), ([380.0, 210.0], [45.0, 40.0])], w);
+        let found = segment(&GrayImage::new(w, h, &px).unwrap(), 20.0);
+        assert_eq!(found.len(), 2, "{found:?}");
+        let x = |f: Option<VesselInstance>| f.map(|f| f.center_px[0].round());
+        let (left, right) = (Some(130.0), Some(380.0));
+        assert_eq!(x(choose(&found, Follow::Left, None, 80.0)), left);
+        assert_eq!(x(choose(&found, Follow::Right, None, 80.0)), right);
+        // `left` wins over the prior: the branch is chosen, not the track.
+        assert_eq!(x(choose(&found, Follow::Left, Some(found[0]), 80.0)), left);
+        // Nearest: the one within max_jump of where the vessel was, else none;
+        // with no prior the largest.
+        let near_left = VesselInstance { center_px: [150.0, 190.0], ..found[0] };
+        assert_eq!(x(choose(&found, Follow::Nearest, Some(near_left), 80.0)), left);
+        assert_eq!(x(choose(&found, Follow::Nearest, Some(near_left), 10.0)), None);
+        assert_eq!(x(choose(&found, Follow::Nearest, None, 80.0)), right);
+        // One vessel in view (the right one; found[0] is the larger): a
+        // side rule does not apply, the prior does.
+        let one = [found[0]];
+        assert_eq!(x(choose(&one, Follow::Left, Some(near_left), 80.0)), None);
+        assert_eq!(x(choose(&one, Follow::Left, None, 80.0)), right);
     }
 }
