@@ -23,7 +23,8 @@ use sonotree::exit::{FAILED as EXIT_FAILED, GUARD as EXIT_GUARD, INVALID as EXIT
 #[derive(Parser)]
 #[command(
     name = "sonotree",
-    version,
+    disable_version_flag = true,
+    arg_required_else_help = true,
     about = "Declarative behaviour-tree procedures for robotic ultrasound",
     long_about = "sonotree runs clinical procedures written as YAML behaviour trees of skills \
                   (couple, track, center, advance, ...) under safety guards, against a built-in \
@@ -31,8 +32,15 @@ use sonotree::exit::{FAILED as EXIT_FAILED, GUARD as EXIT_GUARD, INVALID as EXIT
                   can use, `sonotree check FILE` to validate one, and `sonotree run FILE` to run it."
 )]
 struct Cli {
+    /// Print the version (with --verbose: the git commit and the SBOM's location too).
+    #[arg(short = 'V', long)]
+    version: bool,
+    /// With --version: the git commit it was built from and where the SBOM of its
+    /// third-party software is.
+    #[arg(long, requires = "version")]
+    verbose: bool,
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
 }
 
 #[derive(Subcommand)]
@@ -177,9 +185,34 @@ enum GraphFormat {
     Mermaid,
 }
 
+/// `sonotree --version [--verbose]`.
+fn version(verbose: bool) -> String {
+    let mut text = format!("sonotree {}", env!("CARGO_PKG_VERSION"));
+    if verbose {
+        let sbom = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/sbom/sonotree.cdx.json");
+        let state = if sbom.is_file() { "" } else { " (not made yet: .ci/run makes it with cargo-cyclonedx)" };
+        text += &format!(
+            "\ncommit: {}\nSBOM (CycloneDX, every dependency with its version and licence): {}{state}",
+            env!("SONOTREE_GIT_COMMIT"),
+            sbom.display()
+        );
+    }
+    text
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let code = match cli.command {
+    if cli.version {
+        println!("{}", version(cli.verbose));
+        return ExitCode::SUCCESS;
+    }
+    let Some(command) = cli.command else {
+        // Not reached: without arguments clap prints the help, and
+        // --verbose alone is refused.
+        let _ = <Cli as clap::CommandFactory>::command().print_help();
+        return ExitCode::from(EXIT_INVALID);
+    };
+    let code = match command {
         Command::Check { files, site } => check(&files, site.as_deref()),
         Command::Run { file, args } => run(&file, &args),
         Command::Driver { backend: DriverBackend::Sim(args) } => driver::sim(&args),

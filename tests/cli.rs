@@ -445,3 +445,21 @@ fn ctrl_c_sigterm_and_sighup_stop_the_run_safely_and_leave_its_report() {
         assert!(stderr(&out).contains("tick timing over"), "SIG{signal}");
     }
 }
+
+/// `--version --verbose` traces the binary to its source and its
+/// third-party software (issue 19): the commit and the SBOM's path.
+#[test]
+fn version_verbose_names_the_commit_and_the_sbom() {
+    let out = sonotree(&["--version"]);
+    assert_eq!(out.status.code(), Some(0));
+    let short = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(short.starts_with("sonotree ") && short.lines().count() == 1, "{short}");
+    let out = sonotree(&["--version", "--verbose"]);
+    assert_eq!(out.status.code(), Some(0));
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    let commit = text.lines().find_map(|l| l.strip_prefix("commit: ")).expect("a commit line");
+    assert!(commit == "unknown" || (commit.len() == 40 && commit.chars().all(|c| c.is_ascii_hexdigit())), "{text}");
+    assert!(text.lines().any(|l| l.starts_with("SBOM (CycloneDX") && l.contains("sonotree.cdx.json")), "{text}");
+    // --verbose means nothing alone.
+    assert_eq!(sonotree(&["--verbose"]).status.code(), Some(2));
+}
