@@ -116,9 +116,17 @@ enum Command {
     },
     /// Print a JSON Schema of procedure files, for YAML editors.
     ///
+    /// The subtrees declared in the files under --subtrees-from (libraries such as
+    /// procedures/common/checkpoints.yaml, and procedures' own) are node kinds too, with their
+    /// parameters, so that a file that includes them validates.
+    ///
     /// Example: sonotree schema > procedure.schema.json, then in VS Code's YAML extension map
     /// procedures/*.yaml to it.
-    Schema,
+    Schema {
+        /// Directory searched (recursively) for declared subtrees; nothing when it does not exist.
+        #[arg(long, default_value = "procedures", value_name = "DIR")]
+        subtrees_from: PathBuf,
+    },
     /// Summarise run reports as a markdown table, grouped by a procedure parameter.
     ///
     /// Example: sonotree summarize out/study/*.json --by tracker
@@ -237,8 +245,9 @@ fn main() -> ExitCode {
             replay_cmd(&file, procedure.as_deref(), &set, site.as_deref())
         }
         Command::Skills { json } => skills(json),
-        Command::Schema => {
-            println!("{}", schema::procedure_schema(&registry().manifests()));
+        Command::Schema { subtrees_from } => {
+            let subtrees = schema::declared_subtrees(&subtrees_from);
+            println!("{}", schema::procedure_schema(&registry().manifests(), &subtrees));
             EXIT_OK
         }
         Command::Summarize { reports, by, metrics } => match summary::summarize(&reports, &by, &metrics) {

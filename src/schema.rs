@@ -7,6 +7,62 @@ use sonotree_engine::skill::{Manifest, ParamKind};
 use sonotree_engine::units::unit_symbols;
 
 const PARAM_REF: &str = "^\\$[A-Za-z_][A-Za-z0-9_]*$";
+/// `90 % of $contact_force`, `0.5 of $depth`: a fraction of a parameter.
+const FRACTION_REF: &str = "^\\s*[0-9]*\\.?[0-9]+\\s*%?\\s+of\\s+\\$[A-Za-z_][A-Za-z0-9_]*\\s*$";
+
+/// A subtree declared in a file (a library's, or a procedure's own): a node
+/// kind with its parameters.
+pub struct SubtreeDecl {
+    pub name: String,
+    pub doc: String,
+    /// (name, written default; `None` when the call must give it).
+    pub params: Vec<(String, Option<String>)>,
+}
+
+/// The subtrees declared in the YAML files under `dir` (recursively), by
+/// name, the first declaration of a name kept. A file that does not parse
+/// is left out: `sonotree check` is where it gets its diagnostics.
+pub fn declared_subtrees(dir: &std::path::Path) -> Vec<SubtreeDecl> {
+    let mut files = vec![];
+    let mut dirs = vec![dir.to_path_buf()];
+    while let Some(d) = dirs.pop() {
+        let Ok(entries) = std::fs::read_dir(&d) else { continue };
+        for e in entries.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                dirs.push(p);
+            } else if p.extension().is_some_and(|x| x == "yaml" || x == "yml") {
+                files.push(p);
+            }
+        }
+    }
+    files.sort();
+    let mut out: Vec<SubtreeDecl> = vec![];
+    for f in files {
+        let Ok(text) = std::fs::read_to_string(&f) else { continue };
+        let Ok(doc) = serde_saphyr::from_str::<Json>(&text) else { continue };
+        let Some(subtrees) = doc.get("subtrees").and_then(Json::as_object) else { continue };
+        for (name, def) in subtrees {
+            if out.iter().any(|d| &d.name == name) {
+                continue;
+            }
+            let text_of = |v: &Json| match v {
+                Json::String(s) => s.clone(),
+                other => other.to_string(),
+            };
+            let params = def
+                .get("params")
+                .and_then(Json::as_object)
+                .map(|ps| {
+                    ps.iter().map(|(k, v)| (k.clone(), Some(text_of(v)).filter(|d| d.as_str() != "required"))).collect()
+                })
+                .unwrap_or_default();
+            let doc = def.get("doc").map(text_of).unwrap_or_else(|| format!("subtree from {}", f.display()));
+            out.push(SubtreeDecl { name: name.clone(), doc, params });
+        }
+    }
+    out
+}
 
 fn unit_alternation() -> String {
     let mut units: Vec<String> = unit_symbols().map(regex_escape).collect();
@@ -14,16 +70,21 @@ fn unit_alternation() -> String {
     units.join("|")
 }
 
+/// Escapes the characters that are syntax in an ECMA-262 regular expression
+/// (what JSON Schema's `pattern` is, compiled by ajv with the `u` flag),
+/// and only those: there, an escape of any other character (`\%`) is an
+/// error, and the editors' validator refuses the whole schema.
 fn regex_escape(s: &str) -> String {
-    s.chars().map(|c| if c.is_ascii_alphanumeric() { c.to_string() } else { format!("\\{c}") }).collect()
+    s.chars().map(|c| if "^$\\.*+?()[]{}|/".contains(c) { format!("\\{c}") } else { c.to_string() }).collect()
 }
 
 fn param_schema(kind: &ParamKind, doc: &str, default: Option<&str>) -> Json {
     let reference = json!({ "type": "string", "pattern": PARAM_REF });
+    let fraction = json!({ "type": "string", "pattern": FRACTION_REF });
     let mut s = match kind {
-        ParamKind::Quantity(d) if d.is_none() => json!({ "anyOf": [{ "type": "number" }, reference] }),
+        ParamKind::Quantity(d) if d.is_none() => json!({ "anyOf": [{ "type": "number" }, reference, fraction] }),
         ParamKind::Quantity(d) => json!({
-            "anyOf": [{ "$ref": "#/$defs/quantity" }, reference],
+            "anyOf": [{ "$ref": "#/$defs/quantity" }, reference, fraction],
             "description": format!("a {} in {} (or another unit of that kind)", d.name(), d.preferred_unit()),
         }),
         ParamKind::Count => json!({ "anyOf": [{ "type": "integer", "minimum": 0 }, reference] }),
@@ -46,7 +107,7 @@ fn one_key(name: &str, body: Json) -> Json {
     json!({ "type": "object", "properties": { name: body }, "required": [name], "additionalProperties": false })
 }
 
-pub fn procedure_schema(manifests: &[Manifest]) -> String {
+pub fn procedure_schema(manifests: &[Manifest], subtrees: &[SubtreeDecl]) -> String {
     let node = json!({ "$ref": "#/$defs/node" });
     let list = json!({ "type": "array", "items": node, "minItems": 1 });
     let mut alternatives = vec![];
@@ -116,6 +177,23 @@ pub fn procedure_schema(manifests: &[Manifest]) -> String {
             }
         };
         alternatives.push(one_key(m.name, body));
+    }
+    for t in subtrees.iter().filter(|t| !manifests.iter().any(|m| m.name == t.name)) {
+        let props: serde_json::Map<String, Json> = t
+            .params
+            .iter()
+            .map(|(name, default)| {
+                let mut p = json!({ "$ref": "#/$defs/value" });
+                if let Some(d) = default {
+                    p = json!({ "$ref": "#/$defs/value", "default": d });
+                }
+                (name.clone(), p)
+            })
+            .collect();
+        let required: Vec<&str> = t.params.iter().filter(|p| p.1.is_none()).map(|p| p.0.as_str()).collect();
+        let body = json!({ "type": ["object", "null"], "properties": props, "required": required,
+            "additionalProperties": false, "description": format!("subtree: {}", t.doc) });
+        alternatives.push(one_key(&t.name, body));
     }
     alternatives.push(json!({ "type": "string", "description": "a skill with no required parameters, or a subtree" }));
     let quantity_pattern = format!(

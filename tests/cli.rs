@@ -204,6 +204,43 @@ fn schema_is_json_and_knows_every_skill() {
     }
     assert_eq!(v["oneOf"][0]["required"], serde_json::json!(["procedure", "tree"]));
     assert_eq!(v["oneOf"][1]["propertyNames"]["enum"], serde_json::json!(["subtrees", "include"]));
+    // Every pattern is an ECMA-262 regular expression (what ajv, and so the
+    // editors' YAML extension, compiles with the `u` flag): an escape only
+    // of a syntax character or a class (`\%` made ajv refuse the schema).
+    fn patterns(v: &serde_json::Value, out: &mut Vec<String>) {
+        match v {
+            serde_json::Value::Object(m) => {
+                if let Some(p) = m.get("pattern").and_then(|p| p.as_str()) {
+                    out.push(p.to_string());
+                }
+                m.values().for_each(|x| patterns(x, out));
+            }
+            serde_json::Value::Array(a) => a.iter().for_each(|x| patterns(x, out)),
+            _ => {}
+        }
+    }
+    let mut all = vec![];
+    patterns(&v, &mut all);
+    assert!(all.len() >= 3, "{all:?}");
+    for p in &all {
+        let mut chars = p.chars();
+        while let Some(c) = chars.next() {
+            if c == '\\' {
+                let e = chars.next().expect("an escape ends the pattern");
+                assert!("^$\\.*+?()[]{}|/sSdDwWbB".contains(e), "escape \\{e} in {p}");
+            }
+        }
+    }
+    // The subtrees of the shipped library are node kinds with their
+    // parameters (demo_builtins.yaml calls `checkpoint:`), and a quantity
+    // may be a fraction of a parameter (`50 % of $contact_force`).
+    let checkpoint = alternatives
+        .iter()
+        .find_map(|a| a["properties"].get("checkpoint"))
+        .expect("the checkpoint subtree of procedures/common/checkpoints.yaml");
+    assert_eq!(checkpoint["required"], serde_json::json!(["message"]));
+    assert!(checkpoint["properties"].get("pause").is_some());
+    assert!(all.iter().any(|p| p.contains("of\\s+\\$")), "a fraction pattern: {all:?}");
 }
 
 #[test]
