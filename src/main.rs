@@ -246,8 +246,9 @@ fn main() -> ExitCode {
         }
         Command::Skills { json } => skills(json),
         Command::Schema { subtrees_from } => {
-            let subtrees = schema::declared_subtrees(&subtrees_from);
-            println!("{}", schema::procedure_schema(&registry().manifests(), &subtrees));
+            let reg = registry();
+            let subtrees = schema::declared_subtrees(&subtrees_from, &reg);
+            println!("{}", schema::procedure_schema(&reg.manifests(), &subtrees));
             EXIT_OK
         }
         Command::Summarize { reports, by, metrics } => match summary::summarize(&reports, &by, &metrics) {

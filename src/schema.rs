@@ -3,26 +3,20 @@
 //! flags a quantity without its unit while typing.
 
 use serde_json::{Value as Json, json};
-use sonotree_engine::skill::{Manifest, ParamKind};
+use sonotree_engine::LoadOptions;
+use sonotree_engine::load::{Checked, SubtreeInfo, check_file};
+use sonotree_engine::skill::{Manifest, ParamKind, Registry};
 use sonotree_engine::units::unit_symbols;
 
 const PARAM_REF: &str = "^\\$[A-Za-z_][A-Za-z0-9_]*$";
 /// `90 % of $contact_force`, `0.5 of $depth`: a fraction of a parameter.
 const FRACTION_REF: &str = "^\\s*[0-9]*\\.?[0-9]+\\s*%?\\s+of\\s+\\$[A-Za-z_][A-Za-z0-9_]*\\s*$";
 
-/// A subtree declared in a file (a library's, or a procedure's own): a node
-/// kind with its parameters.
-pub struct SubtreeDecl {
-    pub name: String,
-    pub doc: String,
-    /// (name, written default; `None` when the call must give it).
-    pub params: Vec<(String, Option<String>)>,
-}
-
-/// The subtrees declared in the YAML files under `dir` (recursively), by
-/// name, the first declaration of a name kept. A file that does not parse
-/// is left out: `sonotree check` is where it gets its diagnostics.
-pub fn declared_subtrees(dir: &std::path::Path) -> Vec<SubtreeDecl> {
+/// The subtrees declared in the files under `dir` (recursively), as the
+/// loader reads them (a library's, and a procedure's own), by name, the
+/// first declaration of a name kept. A file that does not load is left out:
+/// `sonotree check` is where it gets its diagnostics.
+pub fn declared_subtrees<W>(dir: &std::path::Path, reg: &Registry<W>) -> Vec<SubtreeInfo> {
     let mut files = vec![];
     let mut dirs = vec![dir.to_path_buf()];
     while let Some(d) = dirs.pop() {
@@ -37,28 +31,18 @@ pub fn declared_subtrees(dir: &std::path::Path) -> Vec<SubtreeDecl> {
         }
     }
     files.sort();
-    let mut out: Vec<SubtreeDecl> = vec![];
+    let opts = LoadOptions { site: None, overrides: vec![] };
+    let mut out: Vec<SubtreeInfo> = vec![];
     for f in files {
-        let Ok(text) = std::fs::read_to_string(&f) else { continue };
-        let Ok(doc) = serde_saphyr::from_str::<Json>(&text) else { continue };
-        let Some(subtrees) = doc.get("subtrees").and_then(Json::as_object) else { continue };
-        for (name, def) in subtrees {
-            if out.iter().any(|d| &d.name == name) {
-                continue;
+        let subtrees = match check_file(&f, reg, &opts) {
+            Ok(Checked::Procedure(p)) => p.subtrees,
+            Ok(Checked::Library(lib)) => lib.subtrees,
+            Err(_) => continue,
+        };
+        for t in subtrees {
+            if !out.iter().any(|o| o.name == t.name) {
+                out.push(t);
             }
-            let text_of = |v: &Json| match v {
-                Json::String(s) => s.clone(),
-                other => other.to_string(),
-            };
-            let params = def
-                .get("params")
-                .and_then(Json::as_object)
-                .map(|ps| {
-                    ps.iter().map(|(k, v)| (k.clone(), Some(text_of(v)).filter(|d| d.as_str() != "required"))).collect()
-                })
-                .unwrap_or_default();
-            let doc = def.get("doc").map(text_of).unwrap_or_else(|| format!("subtree from {}", f.display()));
-            out.push(SubtreeDecl { name: name.clone(), doc, params });
         }
     }
     out
@@ -107,7 +91,7 @@ fn one_key(name: &str, body: Json) -> Json {
     json!({ "type": "object", "properties": { name: body }, "required": [name], "additionalProperties": false })
 }
 
-pub fn procedure_schema(manifests: &[Manifest], subtrees: &[SubtreeDecl]) -> String {
+pub fn procedure_schema(manifests: &[Manifest], subtrees: &[SubtreeInfo]) -> String {
     let node = json!({ "$ref": "#/$defs/node" });
     let list = json!({ "type": "array", "items": node, "minItems": 1 });
     let mut alternatives = vec![];
@@ -191,8 +175,9 @@ pub fn procedure_schema(manifests: &[Manifest], subtrees: &[SubtreeDecl]) -> Str
             })
             .collect();
         let required: Vec<&str> = t.params.iter().filter(|p| p.1.is_none()).map(|p| p.0.as_str()).collect();
+        let doc = t.doc.clone().unwrap_or_else(|| format!("defined at {}", t.loc));
         let body = json!({ "type": ["object", "null"], "properties": props, "required": required,
-            "additionalProperties": false, "description": format!("subtree: {}", t.doc) });
+            "additionalProperties": false, "description": format!("subtree: {doc}") });
         alternatives.push(one_key(&t.name, body));
     }
     alternatives.push(json!({ "type": "string", "description": "a skill with no required parameters, or a subtree" }));

@@ -136,6 +136,11 @@ pub struct Procedure<W> {
 #[derive(Debug, Clone)]
 pub struct SubtreeInfo {
     pub name: String,
+    /// Its `doc:`.
+    pub doc: Option<String>,
+    /// Its declared parameters with their defaults as written (`None`:
+    /// `required`).
+    pub params: Vec<(String, Option<String>)>,
     /// Where it is defined.
     pub loc: Loc,
     /// The defining file, canonical, so that definitions reached through
@@ -222,6 +227,7 @@ struct Bound_ {
 type Scope = HashMap<String, Bound_>;
 
 struct SubtreeDef {
+    doc: Option<String>,
     params: Vec<(Key, Option<Node>)>,
     tree: Node,
     loc: Loc,
@@ -596,8 +602,17 @@ impl<'r, W> Loader<'r, W> {
             .subtrees
             .iter()
             .map(|(name, d)| {
+                let params = d
+                    .params
+                    .iter()
+                    .map(|(k, v)| {
+                        (k.name.clone(), v.as_ref().map(|n| n.scalar_text().unwrap_or_else(|| n.describe().into())))
+                    })
+                    .collect();
                 let info = SubtreeInfo {
                     name: name.clone(),
+                    doc: d.doc.clone(),
+                    params,
                     loc: d.loc.clone(),
                     file: d.file.clone(),
                     used: self.used.contains(name),
@@ -746,8 +761,11 @@ impl<'r, W> Loader<'r, W> {
                 }
             }
             let (file, order) = (canonical(file), self.subtrees.len());
-            self.subtrees
-                .insert(k.name.clone(), SubtreeDef { params, tree: tree.clone(), loc: k.loc.clone(), file, order });
+            let doc = def.get("doc").and_then(Node::scalar_text);
+            self.subtrees.insert(
+                k.name.clone(),
+                SubtreeDef { doc, params, tree: tree.clone(), loc: k.loc.clone(), file, order },
+            );
         }
     }
 

@@ -112,21 +112,22 @@ impl SimProbe {
         Ok(())
     }
 
-    /// A B-mode frame became due at `t_s` (its slot just pushed).
+    /// A B-mode frame became due at `t_s`, showing the probe at `t_phantom_probe`.
     pub(super) fn bmode_acquired(&mut self, t_s: f64, t_phantom_probe: Isometry3<f64>, state: FrameState) {
-        self.bmode.push(t_s, Slot::Due { t_phantom_probe, state });
-        let stamp = Stamp { t_s, seq: self.bmode.last_seq() };
-        if let Some(a) = &mut self.ahead.0 {
-            a.request(Kind::Bmode, stamp, t_phantom_probe, state);
-        }
+        self.acquired(Kind::Bmode, t_s, t_phantom_probe, state);
     }
 
     /// A colour frame became due at `t_s`.
     pub(super) fn doppler_acquired(&mut self, t_s: f64, t_phantom_probe: Isometry3<f64>, state: FrameState) {
-        self.doppler.push(t_s, Slot::Due { t_phantom_probe, state });
-        let stamp = Stamp { t_s, seq: self.doppler.last_seq() };
+        self.acquired(Kind::Doppler, t_s, t_phantom_probe, state);
+    }
+
+    fn acquired(&mut self, kind: Kind, t_s: f64, t_phantom_probe: Isometry3<f64>, state: FrameState) {
+        let stream = if kind == Kind::Bmode { &mut self.bmode } else { &mut self.doppler };
+        stream.push(t_s, Slot::Due { t_phantom_probe, state });
+        let stamp = Stamp { t_s, seq: stream.last_seq() };
         if let Some(a) = &mut self.ahead.0 {
-            a.request(Kind::Doppler, stamp, t_phantom_probe, state);
+            a.request(kind, stamp, t_phantom_probe, state);
         }
     }
 

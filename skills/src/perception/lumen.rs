@@ -23,6 +23,24 @@ pub const DARK_FRACTION: f64 = 0.45;
 /// Smallest lumen, cells (3 cells, about 1 mm across).
 pub const MIN_CELLS: usize = 3;
 
+/// The mean grey of each [`CELL`] x [`CELL`] cell of the `cells` (columns,
+/// rows) grid whose top-left pixel is `origin`, row by row, into `out`. The
+/// grid must lie inside the image.
+pub fn cell_means(image: &GrayImage, origin: (usize, usize), cells: (usize, usize), out: &mut Vec<f32>) {
+    let ((x0, y0), (cw, ch)) = (origin, cells);
+    out.clear();
+    for cy in 0..ch {
+        for cx in 0..cw {
+            let mut sum = 0u32;
+            for y in 0..CELL {
+                let start = (y0 + cy * CELL + y) * image.width + x0 + cx * CELL;
+                sum += image.pixels[start..start + CELL].iter().map(|&p| p as u32).sum::<u32>();
+            }
+            out.push(sum as f32 / (CELL * CELL) as f32);
+        }
+    }
+}
+
 /// A dark, compact region of a B-mode window.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Lumen {
@@ -71,17 +89,7 @@ impl LumenFinder {
         if cw < 3 || ch < 3 {
             return;
         }
-        self.cells.clear();
-        for cy in 0..ch {
-            for cx in 0..cw {
-                let mut sum = 0u32;
-                for y in 0..CELL {
-                    let start = (y0 + cy * CELL + y) * image.width + x0 + cx * CELL;
-                    sum += image.pixels[start..start + CELL].iter().map(|&p| p as u32).sum::<u32>();
-                }
-                self.cells.push(sum as f32 / (CELL * CELL) as f32);
-            }
-        }
+        cell_means(image, (x0, y0), (cw, ch), &mut self.cells);
         self.sorted.clear();
         self.sorted.extend_from_slice(&self.cells);
         let mid = self.sorted.len() / 2;

@@ -349,6 +349,7 @@ impl TrackVessel {
             selection: None,
             scores: ScoreMap::default(),
         };
+        let wants_colour = core.wants_colour();
         let worker = Worker::spawn("track_vessel", 0.0, move |job: TrackJob, _: &Cancel| {
             let t0 = Instant::now();
             let outcome = core.process(&job.frame, job.colour);
@@ -362,7 +363,7 @@ impl TrackVessel {
         .map_err(|e| format!("track_vessel: cannot start its tracking thread: {e}"))?;
         Ok(Box::new(TrackVessel {
             worker,
-            wants_colour: method != Method::Doppler,
+            wants_colour,
             method,
             position_px: None,
             last_seq: None,

@@ -29,14 +29,14 @@ use sonotree_engine::value::{Value, ValueType};
 use sonotree_engine::{Cancel, Context, Skill, Status, Worker};
 
 use super::coupling::DECOUPLED_GREY;
+use super::lumen::{CELL, cell_means};
 use super::template::GrayImage;
 use super::{FramePacer, VESSEL_CENTER, VESSEL_VISIBLE};
 use crate::Rig;
 use crate::navigation::SCANNED;
 
-/// Averaging cell, px.
-pub const CELL: usize = 4;
-/// A cell is lumen below this fraction of the tissue median.
+/// A cell is lumen below this fraction of the tissue median (the cells are
+/// the lumen finder's, [`CELL`] px square).
 pub const DARK_FRACTION: f64 = 0.45;
 /// Share of a lumen's columns that must have tissue right above and below it.
 pub const CLOSED_SHARE: f64 = 0.5;
@@ -80,17 +80,8 @@ pub fn segment(image: &GrayImage, min_diameter_px: f64) -> Vec<VesselInstance> {
     if cw < 3 || ch < 3 {
         return vec![];
     }
-    let mut cells = vec![0f32; cw * ch];
-    for cy in 0..ch {
-        for y in 0..CELL {
-            let row = &image.pixels[(cy * CELL + y) * image.width..];
-            for cx in 0..cw {
-                cells[cy * cw + cx] += row[cx * CELL..cx * CELL + CELL].iter().map(|&p| p as f32).sum::<f32>();
-            }
-        }
-    }
-    let norm = (CELL * CELL) as f32;
-    cells.iter_mut().for_each(|c| *c /= norm);
+    let mut cells = Vec::with_capacity(cw * ch);
+    cell_means(image, (0, 0), (cw, ch), &mut cells);
 
     // Coupled cell columns: the median over the upper half of the depth.
     let coupled: Vec<bool> = (0..cw)
