@@ -49,6 +49,7 @@ fn frames(c: &mut Criterion) {
         normal_force_n: 5.0,
         coupling_gap_m: spec.contact.coupling_gap_m,
         velocity_probe: Vector3::new(0.0, 0.005, 0.0),
+        catheter: None,
     };
     let mut maps = PlaneMaps::default();
     maps.update(&phantom, &spec.probe, &t_phantom_probe, &state);

@@ -98,4 +98,9 @@ pub trait GroundTruth {
     fn inclusions(&self) -> Vec<(Isometry3<f64>, Vector3<f64>)>;
     /// Pose of the phantom in the base frame (with any fault displacement).
     fn t_base_phantom(&self) -> Isometry3<f64>;
+    /// The catheter's tip (base frame) and the name of the vessel it is in,
+    /// once a catheter is inserted.
+    fn catheter_tip(&self) -> Option<(nalgebra::Point3<f64>, String)> {
+        None
+    }
 }

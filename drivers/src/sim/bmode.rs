@@ -346,6 +346,7 @@ impl<'a> Frame<'a> {
             let facing_row = &maps.vessels.facing[span.clone()];
             let wall_row = &maps.vessels.wall[span.clone()];
             let shift_row = &maps.shift_m[span.clone()];
+            let cath_row = (!maps.catheter_echo.is_empty()).then(|| &maps.catheter_echo[span.clone()]);
             let inc_row = &maps.inclusion_echo[span];
             let coupling_row = &maps.coupling[cols.clone()];
             let entry_row = &maps.col_entry_m[cols.clone()];
@@ -477,6 +478,9 @@ impl<'a> Frame<'a> {
                             enh[u] = (enh[u] * self.fluid_gain_per_row).min(MAX_ENHANCEMENT);
                         }
                     }
+                }
+                if let Some(cath) = cath_row {
+                    echo += cath[u];
                 }
                 let tissue_grey = row_gain * enh[u] * echo * speckle + n;
                 let grey = coupling * tissue_grey + (1.0 - coupling) * air;

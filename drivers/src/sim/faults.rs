@@ -11,6 +11,10 @@ pub struct Active {
     pub drop_frames: bool,
     /// Phantom displaced away from the probe, m.
     pub lift_m: f64,
+    /// The catheter's tip is held by the wall.
+    pub catheter_stuck: bool,
+    /// The wall pulls the catheter back at this speed, m/s.
+    pub catheter_pull_m_per_s: f64,
     nan: [bool; 5],
     silent: [bool; 5],
 }
@@ -67,6 +71,16 @@ pub fn active(faults: &[FaultSpec], t_s: f64, frame_period_s: f64) -> Active {
             FaultKind::Silent { device, duration_s } => {
                 if within(t_s, f.at_s, duration_s) {
                     a.silent[idx(device)] = true;
+                }
+            }
+            FaultKind::CatheterStuck { duration_s } => {
+                if within(t_s, f.at_s, duration_s) {
+                    a.catheter_stuck = true;
+                }
+            }
+            FaultKind::CatheterPulledBack { distance_m, duration_s } => {
+                if within(t_s, f.at_s, duration_s) {
+                    a.catheter_pull_m_per_s += distance_m / duration_s.max(1e-3);
                 }
             }
         }

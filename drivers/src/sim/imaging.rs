@@ -9,6 +9,7 @@
 use nalgebra::{Isometry3, Point3, Vector3};
 use rayon::prelude::*;
 
+use super::catheter::CatheterEcho;
 use super::flow;
 use super::phantom::{Bone, Phantom, Vessel};
 use super::scenario::{ProbeSpec, TissueSpec};
@@ -26,6 +27,8 @@ pub struct FrameState {
     pub coupling_gap_m: f64,
     /// Probe velocity over the tissue, probe frame, m/s (flash artefacts).
     pub velocity_probe: Vector3<f64>,
+    /// A catheter in the phantom (its echo), phantom frame.
+    pub catheter: Option<CatheterEcho>,
 }
 
 /// Per pixel: the nearest vessel and where the pixel lies in its lumen.
@@ -97,6 +100,10 @@ pub struct PlaneMaps {
     pub doppler_vessels: VesselMap,
     /// Per pixel: echogenicity factor of inclusions (1 outside).
     pub inclusion_echo: Vec<f32>,
+    /// Per pixel: the catheter's echo, added to the echo after the lumen's
+    /// (its shadow goes into `inclusion_echo`); empty when no catheter
+    /// crosses the slab.
+    pub catheter_echo: Vec<f32>,
     /// Per vessel and segment: cosine between the flow direction and a
     /// Doppler beam steered out of the plane by the probe's steering angle
     /// (positive: flow toward the probe).
@@ -317,8 +324,103 @@ impl PlaneMaps {
                 }
             }
         }
+        self.catheter_echo.clear();
+        if let Some(c) = &fs.catheter {
+            self.rasterise_catheter(c, spec, &g, &t_probe_phantom);
+        }
+    }
+
+    /// The catheter in the slab: its magnetic tip a bright solid echo with a
+    /// shadow beneath (the magnets reflect nearly all of the beam), the tube
+    /// behind it two bright walls. The elevational beam sees it while the
+    /// tube lies within about a beam half-width of the plane.
+    fn rasterise_catheter(&mut self, c: &CatheterEcho, spec: &ProbeSpec, g: &ImageGeometry, t_probe_phantom: &Isometry3<f64>) {
+        let (w, h) = (self.width, self.height);
+        let [sx, sy] = g.spacing_m;
+        let r = c.radius_m;
+        let widen = |z: f64| 1.0 + spec.beam_spread * (z - spec.elevation_focus_m).abs() / spec.elevation_focus_m.max(1e-3);
+        let visibility = |y: f64, z: f64| {
+            let half = (1.5 * spec.speckle_cell_m[2] * widen(z)).max(0.3e-3);
+            let out = (y.abs() - r).max(0.0) / half;
+            (-out * out).exp()
+        };
+        let tip = t_probe_phantom * c.tip;
+        let body: Vec<Point3<f64>> = c.body.iter().map(|p| t_probe_phantom * p).collect();
+        let near = |p: &Point3<f64>| p.y.abs() < r + 4e-3;
+        if !near(&tip) && !body.iter().any(near) {
+            return;
+        }
+        let max_shift = self.deformation.max_indentation();
+        let mut echo = vec![0f32; w * h];
+        let mut any = false;
+        let segments = std::iter::once((tip, body[0], true)).chain(body.windows(2).map(|ab| (ab[0], ab[1], false)));
+        for (a, b, magnetic) in segments {
+            if !(near(&a) || near(&b)) || (b - a).norm() < 1e-6 {
+                continue;
+            }
+            let reach = r + 0.5e-3;
+            let to_u = |x: f64| (x + g.width_m / 2.0) / sx - 0.5;
+            let Some((u0, u1)) = clamp_range(to_u(a.x.min(b.x) - reach), to_u(a.x.max(b.x) + reach), w) else {
+                continue;
+            };
+            let (z0, z1) = (a.z.min(b.z) - reach, a.z.max(b.z) + reach + max_shift);
+            let Some((v0, v1)) = clamp_range(z0 / sy - 0.5, z1 / sy - 0.5, h) else {
+                continue;
+            };
+            let ab = b - a;
+            let len2 = ab.norm_squared().max(1e-18);
+            for v in v0..=v1 {
+                let z = (v as f64 + 0.5) * sy;
+                for u in u0..=u1 {
+                    let i = v * w + u;
+                    let x = (u as f64 + 0.5) * sx - g.width_m / 2.0;
+                    let p = Point3::new(x, 0.0, z - self.shift_m[i] as f64);
+                    let f = ((p - a).dot(&ab) / len2).clamp(0.0, 1.0);
+                    let q = a + ab * f;
+                    let d = ((p.x - q.x).powi(2) + (p.z - q.z).powi(2)).sqrt();
+                    let vis = visibility(q.y, q.z);
+                    let e = if magnetic && d < r {
+                        TIP_ECHO * vis
+                    } else if !magnetic && (d - r).abs() < TUBE_WALL_M {
+                        TUBE_ECHO * vis
+                    } else {
+                        continue;
+                    };
+                    echo[i] = echo[i].max(e as f32);
+                    any = true;
+                }
+            }
+            if magnetic {
+                // The shadow: every column the tip covers, below its far side.
+                for k in 0..=8 {
+                    let q = a + ab * (k as f64 / 8.0);
+                    let vis = visibility(q.y, q.z);
+                    let Some((c0, c1)) = clamp_range(to_u(q.x - r), to_u(q.x + r), w) else { continue };
+                    let first = (((q.z + r + max_shift) / sy).ceil().max(0.0) as usize).min(h);
+                    for v in first..h {
+                        for u in c0..=c1 {
+                            let i = v * w + u;
+                            let dark = (1.0 - (1.0 - TIP_SHADOW) * vis) as f32;
+                            self.inclusion_echo[i] = self.inclusion_echo[i].min(dark);
+                        }
+                    }
+                }
+            }
+        }
+        if any {
+            self.catheter_echo = echo;
+        }
     }
 }
+
+/// Echo of the catheter's magnetic tip (muscle is about 1).
+const TIP_ECHO: f64 = 2.5;
+/// What the beam keeps beneath the tip.
+const TIP_SHADOW: f64 = 0.45;
+/// Echo of the catheter tube's walls.
+const TUBE_ECHO: f64 = 0.9;
+/// Half-thickness of a tube wall's echo, m.
+const TUBE_WALL_M: f64 = 0.2e-3;
 
 /// What rasterising vessels into a plane needs.
 struct Raster<'a> {

@@ -13,6 +13,7 @@
 
 use std::f64::consts::PI;
 
+use super::catheter::{CatheterSpec, MagnetSpec};
 use super::scenario::*;
 
 /// Names accepted by [`by_name`].
@@ -67,6 +68,8 @@ fn base(name: &str, phantom: PhantomSpec, arm: ArmSpec, probe: ProbeSpec) -> Sce
         motion: MotionSpec::default(),
         devices: None,
         target: None,
+        catheter: None,
+        patient_shift: None,
     }
 }
 
@@ -314,8 +317,14 @@ pub fn tcar_carotid() -> ScenarioSpec {
         bones: vec![],
     };
     let start = probe_down(0.0, -0.05, 0.005);
-    let mut s = base("tcar_carotid", phantom, ArmSpec::new(ArmModel::KukaIiwa14, start), ProbeSpec::default());
+    let mut arm = ArmSpec::new(ArmModel::KukaIiwa14, start);
+    arm.magnet = Some(MagnetSpec::seed000(&arm.t_flange_probe.to_isometry()));
+    let mut s = base("tcar_carotid", phantom, arm, ProbeSpec::default());
     s.seed = 0;
+    s.target = Some("ica".into());
+    s.catheter = Some(CatheterSpec::seed000("cca"));
+    // Between the sweep and the operation the neck turns 8 deg and moves 4 mm.
+    s.patient_shift = Some(PatientShift::new([0.003, -0.002, 0.0], [0.0, 0.0, 8f64.to_radians()]));
     s
 }
 

@@ -5,6 +5,7 @@
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 
+use super::catheter::{CatheterSpec, MagnetSpec};
 use super::kinematics::{Chain, Joint, JointType};
 use crate::ArmLimits;
 pub use crate::VesselKind;
@@ -372,6 +373,8 @@ pub struct ArmSpec {
     /// A twist or joint-velocity command not renewed for this long decays to
     /// hold, s (0 disables the watchdog).
     pub command_timeout_s: f64,
+    /// A permanent magnet on the flange beside the probe (seed 000).
+    pub magnet: Option<MagnetSpec>,
 }
 
 impl ArmSpec {
@@ -389,6 +392,7 @@ impl ArmSpec {
             cable_pull_n: [0.0; 3],
             wrist_encoder_offset_rad: [0.0; 3],
             command_timeout_s: 0.5,
+            magnet: None,
         }
     }
 }
@@ -611,6 +615,10 @@ pub enum FaultKind {
     NanReading { device: Device, duration_s: f64 },
     /// The device produces nothing for `duration_s` (may be infinite).
     Silent { device: Device, duration_s: f64 },
+    /// The catheter's tip sticks to the wall for `duration_s`: no force moves it.
+    CatheterStuck { duration_s: f64 },
+    /// The wall pulls the catheter back by `distance_m` over `duration_s`.
+    CatheterPulledBack { distance_m: f64, duration_s: f64 },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -643,4 +651,31 @@ pub struct ScenarioSpec {
     /// The vessel a procedure tracks, by name: what the run report's tracking
     /// error is scored against. `None` is the phantom's first artery.
     pub target: Option<String>,
+    /// A magnetic catheter in a vessel (seed 000), dragged by the arm's magnet.
+    pub catheter: Option<CatheterSpec>,
+    /// The patient moved between the pre-operative scan and the operation.
+    pub patient_shift: Option<PatientShift>,
+}
+
+/// The patient moved between the pre-operative and the intra-operative phase
+/// (seed 000 §II.E: "vessel pose might have changed due to a different
+/// patient, bed or robot position"): the phantom's pose changes by this rigid
+/// transform, about the phantom's origin, the first time the probe has been
+/// off the skin for `off_skin_s` after `scanned_s` of contact (the pre-operative
+/// sweep done, the patient prepared), over `duration_s`. A catheter in the
+/// scenario is inserted when the shift is over.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PatientShift {
+    pub translation_m: [f64; 3],
+    /// Roll, pitch, yaw, rad.
+    pub rotation_rad: [f64; 3],
+    pub scanned_s: f64,
+    pub off_skin_s: f64,
+    pub duration_s: f64,
+}
+
+impl PatientShift {
+    pub fn new(translation_m: [f64; 3], rotation_rad: [f64; 3]) -> PatientShift {
+        PatientShift { translation_m, rotation_rad, scanned_s: 3.0, off_skin_s: 1.0, duration_s: 1.0 }
+    }
 }

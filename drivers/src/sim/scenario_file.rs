@@ -106,6 +106,7 @@ use sonotree_engine::diag::{Diagnostic, Diagnostics, Loc, did_you_mean};
 use sonotree_engine::units::{Dim, fmt_num, parse_quantity};
 use sonotree_engine::yaml::{self, Key, Node, Yaml};
 
+use super::catheter::{CatheterSpec, MagnetSpec};
 use super::imaging::MAX_SEPTA;
 use super::presets::{self, surface_z};
 use super::scenario::*;
@@ -154,9 +155,12 @@ const TOP_KEYS: &[&str] = &[
     "faults",
     "motion",
     "target",
+    "patient_shift",
+    "catheter",
 ];
 const DEVICE_NAMES: &[&str] = &["arm", "probe", "force", "fsr", "imu"];
-const FAULT_KINDS: &[&str] = &["force_spike", "drop_frames", "probe_lifted", "nan", "silent"];
+const FAULT_KINDS: &[&str] =
+    &["force_spike", "drop_frames", "probe_lifted", "nan", "silent", "catheter_stuck", "catheter_pulled_back"];
 
 /// Read and check a scenario file.
 pub fn load_scenario(path: &Path) -> Result<ScenarioSpec, Diagnostics> {
@@ -530,6 +534,8 @@ impl Cx {
                 "faults" => spec.faults = self.faults(v),
                 "motion" => self.motion(v, &mut spec.motion),
                 "target" => target = Some(v),
+                "patient_shift" => spec.patient_shift = self.patient_shift(v),
+                "catheter" => self.catheter(v, &mut spec),
                 _ => {}
             }
         }
@@ -1211,6 +1217,57 @@ impl Cx {
         }
     }
 
+    /// `patient_shift: { translation: [..] mm, rotation: [..] deg }` (roll,
+    /// pitch, yaw), with optional `after_contact`, `off_skin` and `duration`.
+    fn patient_shift(&mut self, v: &Node) -> Option<PatientShift> {
+        let mut sh = PatientShift::new([0.0; 3], [0.0; 3]);
+        let keys = &["translation", "rotation", "after_contact", "off_skin", "duration"];
+        for (k, val) in self.fields(v, "patient_shift", keys) {
+            match k.name.as_str() {
+                "translation" => sh.translation_m = self.vec3(val, "translation", MM)?,
+                "rotation" => sh.rotation_rad = self.vec3(val, "rotation", DEG)?,
+                "after_contact" => set(&mut sh.scanned_s, self.positive(val, "after_contact", S, true)),
+                "off_skin" => set(&mut sh.off_skin_s, self.positive(val, "off_skin", S, true)),
+                "duration" => set(&mut sh.duration_s, self.positive(val, "duration", S, false)),
+                _ => {}
+            }
+        }
+        v.as_map().map(|_| sh)
+    }
+
+    /// `catheter:` overrides of the preset's catheter (or seed 000's, in `vessel`).
+    fn catheter(&mut self, v: &Node, spec: &mut ScenarioSpec) {
+        let keys = &["vessel", "insert_at", "static_friction", "kinetic_friction", "sticky_per_100mm", "sticky_friction"];
+        let mut c = spec.catheter.clone().unwrap_or_else(|| CatheterSpec::seed000("cca"));
+        for (k, val) in self.fields(v, "catheter", keys) {
+            match k.name.as_str() {
+                "vessel" => {
+                    if let Some(t) = self.text(val, "vessel") {
+                        if spec.phantom.vessels.iter().any(|ves| ves.name == t) {
+                            c.vessel = t.to_string();
+                        } else {
+                            let names: Vec<&str> = spec.phantom.vessels.iter().map(|v| v.name.as_str()).collect();
+                            self.err(&val.loc, format!("no vessel '{t}' in the phantom")).hint =
+                                Some(format!("one of: {}", names.join(", ")));
+                        }
+                    }
+                }
+                "insert_at" => set(&mut c.insert_at_m, self.positive(val, "insert_at", MM, true)),
+                "static_friction" => set(&mut c.static_friction_n, self.positive(val, "static_friction", N, true)),
+                "kinetic_friction" => set(&mut c.kinetic_friction_n, self.positive(val, "kinetic_friction", N, true)),
+                "sticky_per_100mm" => {
+                    set(&mut c.sticky_per_m, self.plain_non_negative(val, "sticky_per_100mm").map(|x| x * 10.0))
+                }
+                "sticky_friction" => set(&mut c.sticky_friction_n, self.positive(val, "sticky_friction", N, true)),
+                _ => {}
+            }
+        }
+        if spec.arm.magnet.is_none() {
+            spec.arm.magnet = Some(MagnetSpec::seed000(&spec.arm.t_flange_probe.to_isometry()));
+        }
+        spec.catheter = Some(c);
+    }
+
     fn sensors(&mut self, v: &Node, s: &mut SensorSpec) {
         let keys = &[
             "force_bias",
@@ -1301,6 +1358,8 @@ impl Cx {
             "force_spike" => &["force", "duration"],
             "drop_frames" => &["periods"],
             "probe_lifted" => &["height", "duration"],
+            "catheter_stuck" => &["duration"],
+            "catheter_pulled_back" => &["distance", "duration"],
             _ => &["device", "duration"],
         };
         let fields = self.fields(body, kind, keys);
@@ -1331,6 +1390,17 @@ impl Cx {
                 let h = need(self, "height").and_then(|v| self.positive(v, "height", MM, true));
                 let d = need(self, "duration").and_then(|v| self.positive(v, "duration", S, true));
                 FaultKind::ProbeLifted { height_m: h?, duration_s: d? }
+            }
+            "catheter_stuck" => {
+                let d = need(self, "duration").and_then(|v| {
+                    if v.as_str() == Some("forever") { Some(f64::INFINITY) } else { self.positive(v, "duration", S, true) }
+                });
+                FaultKind::CatheterStuck { duration_s: d? }
+            }
+            "catheter_pulled_back" => {
+                let x = need(self, "distance").and_then(|v| self.positive(v, "distance", MM, true));
+                let d = need(self, "duration").and_then(|v| self.positive(v, "duration", S, false));
+                FaultKind::CatheterPulledBack { distance_m: x?, duration_s: d? }
             }
             _ => {
                 let dev = need(self, "device").and_then(|v| self.device(v, "device"));

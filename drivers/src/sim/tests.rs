@@ -614,3 +614,63 @@ fn the_facts_and_the_phantom_pose_rebuild_the_vessels_and_inclusions_exactly() {
         }
     }
 }
+
+/// The TCAR world with the probe turned along the CCA over the catheter's
+/// tip, pressed 2 mm in, and no patient shift (the catheter is in from the start).
+fn carotid_longitudinal() -> SimWorld {
+    let mut spec = presets::tcar_carotid();
+    spec.patient_shift = None;
+    let mut w = SimWorld::new(spec).expect("preset builds");
+    let start = w.t_base_probe_true();
+    let (tip, _) = w.catheter_tip().expect("catheter inserted");
+    let turn = UnitQuaternion::from_axis_angle(&(start.rotation * Vector3::z_axis()), -std::f64::consts::FRAC_PI_2);
+    let rot = turn * start.rotation;
+    // Probe x along +y of the phantom (the catheter's forward direction).
+    let fwd = w.t_base_phantom().rotation * Vector3::y();
+    let rot = if (rot * Vector3::x()).dot(&fwd) < 0.0 {
+        UnitQuaternion::from_axis_angle(&(start.rotation * Vector3::z_axis()), std::f64::consts::FRAC_PI_2) * start.rotation
+    } else {
+        rot
+    };
+    let face = tip + w.t_base_phantom().rotation * Vector3::new(0.0, 0.0, 0.02 - 0.002);
+    w.arm().expect("arm").move_to_pose(Isometry3::from_parts(face.coords.into(), rot)).expect("reachable");
+    w.step(2.0);
+    w
+}
+
+#[test]
+fn the_catheter_follows_the_magnet_along_the_lumen_and_trails_it() {
+    let mut w = carotid_longitudinal();
+    let (tip0, v0) = w.catheter_tip().unwrap();
+    assert_eq!(v0, "cca");
+    let probe0 = w.t_base_probe_true();
+    let fwd = probe0.rotation * Vector3::x();
+    // Move 20 mm forward in 0.25 mm steps, one frame period each.
+    for k in 1..=80 {
+        let p = Isometry3::from_parts((probe0.translation.vector + fwd * 0.25e-3 * k as f64).into(), probe0.rotation);
+        w.arm().unwrap().move_to_pose(p).unwrap();
+        w.step(0.08);
+    }
+    w.step(2.0);
+    let (tip1, _) = w.catheter_tip().unwrap();
+    let moved = (tip1 - tip0).dot(&fwd);
+    let probe1 = w.t_base_probe_true();
+    let lag = (probe1.translation.vector - tip1.coords).dot(&fwd);
+    eprintln!("moved {:.2} mm, lag {:.2} mm", moved * 1e3, lag * 1e3);
+    assert!(moved > 0.012, "the tip moved {:.1} mm of the magnet's 20", moved * 1e3);
+    assert!(lag.abs() < 0.012, "the tip trails the image centre by {:.1} mm", lag * 1e3);
+}
+
+#[test]
+#[ignore]
+fn dump_catheter_frame() {
+    let mut w = carotid_longitudinal();
+    w.step(0.1);
+    let f = w.probe().unwrap().latest_bmode().unwrap();
+    let mut out = format!("P5\n{} {}\n255\n", f.image.width, f.image.height).into_bytes();
+    out.extend_from_slice(&f.image.data);
+    std::fs::write("/tmp/cath.pgm", out).unwrap();
+    let (tip, _) = w.catheter_tip().unwrap();
+    let p = w.t_base_probe_true().inverse() * tip;
+    eprintln!("tip in probe frame {:.4} {:.4} {:.4}", p.x, p.y, p.z);
+}

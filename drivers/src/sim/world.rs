@@ -7,6 +7,7 @@ use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaterni
 
 use super::SimError;
 use super::arm::SimArm;
+use super::catheter::Catheter;
 use super::contact::{ContactState, contact, coupled_columns};
 use super::faults::{self, Active};
 use super::imaging::{FrameState, lumen, pressure_now};
@@ -58,6 +59,18 @@ pub struct SimWorld {
     motion: Motion,
     active: Active,
     devices: Vec<Device>,
+    catheter: Option<Catheter>,
+    /// The catheter is in the vessel (after the patient shift, if any).
+    catheter_inserted: bool,
+    shift: ShiftState,
+}
+
+/// Where the patient shift stands: contact and off-skin time, and how far it has gone (0..1).
+#[derive(Debug, Clone, Copy, Default)]
+struct ShiftState {
+    in_contact_s: f64,
+    off_skin_s: f64,
+    progress: f64,
 }
 
 fn positive(what: &str, v: f64) -> Result<(), SimError> {
@@ -163,6 +176,23 @@ impl SimWorld {
         let probe =
             SimProbe::new(spec.probe, phantom.clone(), speckle_key, hash3(0, 0, 0, spec.seed ^ FRAME_KEY_SALT), quiet);
         let prev_rotation = arm.t_base_flange_true().rotation * t_flange_probe.rotation;
+        let catheter = match &spec.catheter {
+            Some(c) => {
+                if spec.arm.magnet.is_none() {
+                    return Err(SimError::Invalid("a catheter needs a magnet on the arm (arm: magnet:)".into()));
+                }
+                Some(Catheter::new(c, &phantom, spec.seed).map_err(SimError::Invalid)?)
+            }
+            None => None,
+        };
+        if let Some(sh) = &spec.patient_shift {
+            let times = [sh.scanned_s, sh.off_skin_s, sh.duration_s];
+            let finite = sh.translation_m.iter().chain(&sh.rotation_rad).chain(&times).all(|v| v.is_finite());
+            if !finite || sh.duration_s <= 0.0 || sh.scanned_s < 0.0 || sh.off_skin_s < 0.0 {
+                return Err(SimError::Invalid("patient_shift needs finite values and a positive duration".into()));
+            }
+        }
+        let catheter_inserted = spec.patient_shift.is_none();
         let (spec_motion, spec_seed) = (spec.motion, spec.seed);
         let mut world = SimWorld {
             force: SimForce { stream: Stream::new("force", p, quiet) },
@@ -189,6 +219,9 @@ impl SimWorld {
             travel_in_contact_m: 0.0,
             motion: Motion::new(&spec_motion, spec_seed),
             active: Active::default(),
+            catheter,
+            catheter_inserted,
+            shift: ShiftState::default(),
         };
         world.update(0.0);
         Ok(world)
@@ -228,7 +261,56 @@ impl SimWorld {
     /// by a `probe_lifted` fault.
     fn t_base_phantom_now(&self) -> Isometry3<f64> {
         let t = self.tick as f64 * self.spec.period_s;
-        self.t_base_phantom * self.motion.displacement(t) * Isometry3::translation(0.0, 0.0, -self.active.lift_m)
+        self.t_base_phantom
+            * self.shift_now()
+            * self.motion.displacement(t)
+            * Isometry3::translation(0.0, 0.0, -self.active.lift_m)
+    }
+
+    /// The patient shift as far as it has gone.
+    fn shift_now(&self) -> Isometry3<f64> {
+        match &self.spec.patient_shift {
+            Some(sh) if self.shift.progress > 0.0 => {
+                let p = self.shift.progress;
+                let [r, pi, y] = sh.rotation_rad;
+                let rot = UnitQuaternion::from_euler_angles(r, pi, y);
+                Isometry3::from_parts(
+                    Translation3::from(Vector3::from(sh.translation_m) * p),
+                    UnitQuaternion::from_scaled_axis(rot.scaled_axis() * p),
+                )
+            }
+            _ => Isometry3::identity(),
+        }
+    }
+
+    /// The patient shift's trigger and ramp, then the catheter's insertion.
+    fn advance_shift(&mut self, dt: f64) {
+        let Some(sh) = self.spec.patient_shift else { return };
+        if self.shift.progress > 0.0 {
+            self.shift.progress = (self.shift.progress + dt / sh.duration_s).min(1.0);
+        } else if self.contact.normal_force_n > 0.05 {
+            self.shift.in_contact_s += dt;
+            self.shift.off_skin_s = 0.0;
+        } else if self.shift.in_contact_s >= sh.scanned_s {
+            self.shift.off_skin_s += dt;
+            if self.shift.off_skin_s >= sh.off_skin_s {
+                self.shift.progress = (dt / sh.duration_s).clamp(1e-9, 1.0);
+            }
+        }
+        if self.shift.progress >= 1.0 {
+            self.catheter_inserted = true;
+        }
+    }
+
+    /// The catheter one step on, dragged by the arm's magnet.
+    fn advance_catheter(&mut self, dt: f64) {
+        let (Some(magnet), true) = (self.spec.arm.magnet, self.catheter_inserted) else { return };
+        let t_phantom_magnet =
+            self.t_base_phantom_now().inverse() * self.arm.t_base_flange_true() * magnet.t_flange_magnet;
+        let (stuck, pull) = (self.active.catheter_stuck, self.active.catheter_pull_m_per_s);
+        if let Some(c) = &mut self.catheter {
+            c.step(dt, &t_phantom_magnet, magnet.moment_a_m2, stuck, pull);
+        }
     }
 
     /// The gel film's coupling gap now: it halves over every
@@ -337,11 +419,15 @@ impl SimWorld {
             }
             _ => Vector3::zeros(),
         };
+        self.advance_shift(dt);
+        self.advance_catheter(dt);
+        let catheter = self.catheter.as_ref().filter(|_| self.catheter_inserted).map(Catheter::echo);
         let state = FrameState {
             t_s: t,
             normal_force_n: self.contact.normal_force_n,
             coupling_gap_m: self.coupling_gap_now(),
             velocity_probe,
+            catheter,
         };
         // Frames due at this instant: recorded with the probe pose, synthesised
         // when read (see [`SimProbe`]).
@@ -544,5 +630,10 @@ impl GroundTruth for SimWorld {
 
     fn t_base_phantom(&self) -> Isometry3<f64> {
         self.t_base_phantom_now()
+    }
+
+    fn catheter_tip(&self) -> Option<(Point3<f64>, String)> {
+        let c = self.catheter.as_ref().filter(|_| self.catheter_inserted)?;
+        Some((self.t_base_phantom_now() * c.tip(), self.phantom.vessels[c.vessel()].name.clone()))
     }
 }
