@@ -54,6 +54,16 @@ pub struct Volume {
     pub data: Arc<[f32]>,
 }
 
+/// An image and where it was taken: the pose of its image frame (origin at
+/// the top-left pixel corner, x along columns, y along rows) in the robot base
+/// frame. A sweep is a sequence of them (seed 000 eq. 1: one image per
+/// reached pose).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PosedImage {
+    pub t_base_image: Isometry3<f64>,
+    pub image: Arc<Image>,
+}
+
 /// A type a blackboard entry can have; what skills declare they read and write.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -68,6 +78,7 @@ pub enum ValueType {
     Points,
     Image,
     Volume,
+    PosedImages,
 }
 
 impl fmt::Display for ValueType {
@@ -82,6 +93,7 @@ impl fmt::Display for ValueType {
             ValueType::Points => f.write_str("point set"),
             ValueType::Image => f.write_str("image"),
             ValueType::Volume => f.write_str("volume"),
+            ValueType::PosedImages => f.write_str("images with their poses"),
         }
     }
 }
@@ -99,6 +111,7 @@ pub enum Value {
     Points(Arc<[Point3<f64>]>),
     Image(Arc<Image>),
     Volume(Arc<Volume>),
+    PosedImages(Arc<[PosedImage]>),
 }
 
 impl Value {
@@ -113,6 +126,7 @@ impl Value {
             Value::Points(_) => ValueType::Points,
             Value::Image(_) => ValueType::Image,
             Value::Volume(_) => ValueType::Volume,
+            Value::PosedImages(_) => ValueType::PosedImages,
         }
     }
 
@@ -139,6 +153,7 @@ impl fmt::Display for Value {
             Value::Points(p) => write!(f, "{} points", p.len()),
             Value::Image(i) => write!(f, "{}x{} image", i.width, i.height),
             Value::Volume(v) => write!(f, "{}x{}x{} volume", v.dims[0], v.dims[1], v.dims[2]),
+            Value::PosedImages(p) => write!(f, "{} posed images", p.len()),
         }
     }
 }

@@ -3,12 +3,14 @@
 //! which backend (simulator, IPC, replay) serves them, nor any ground truth.
 
 pub mod calibration;
+pub mod catheter;
 pub mod contact;
 pub mod following;
 pub mod kinematics;
 pub mod motion;
 pub mod navigation;
 pub mod perception;
+pub mod planning;
 pub mod safety;
 
 use sonotree_drivers::Drivers;
@@ -51,7 +53,7 @@ impl Drivers for NoDevices {
 type Family = fn(&mut Registry<Rig>) -> Result<(), String>;
 
 /// Each family's registration, one per module.
-const FAMILIES: [Family; 8] = [
+const FAMILIES: [Family; 10] = [
     safety::register,
     calibration::register,
     contact::register,
@@ -60,6 +62,8 @@ const FAMILIES: [Family; 8] = [
     navigation::register,
     following::register,
     perception::register,
+    planning::register,
+    catheter::register,
 ];
 
 /// Every skill of sonotree.
@@ -83,6 +87,6 @@ mod tests {
         for f in super::FAMILIES {
             f(&mut r).unwrap();
         }
-        assert_eq!(r.names().count(), 29, "{:?}", r.names().collect::<Vec<_>>());
+        assert_eq!(r.names().count(), 33, "{:?}", r.names().collect::<Vec<_>>());
     }
 }

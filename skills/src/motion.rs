@@ -1,5 +1,7 @@
 //! Probe motion through the arm's Cartesian velocity interface: `retract`
-//! (away from the skin along the beam axis) and `hold`.
+//! (away from the skin along the beam axis), `hold`, and `rollback` to the
+//! last safe pose (seed 000's catheter-lost rule; [`PoseServo`] is the
+//! point-to-point motion it shares with the sweep and the catheter drive).
 //!
 //! Progress is measured on the encoder pose (forward kinematics), the only
 //! pose a real arm reports. Velocity commands are renewed every tick; the
@@ -7,9 +9,15 @@
 
 use nalgebra::{Isometry3, Vector3};
 use sonotree_drivers::Twist;
+use sonotree_engine::blackboard::Slot;
 use sonotree_engine::skill::{Manifest, ParamSpec, Registry};
 use sonotree_engine::units::Dim;
+use sonotree_engine::value::{Value, ValueType};
 use sonotree_engine::{Context, Skill, Status};
+
+/// The most recent pose a skill declared safe (seed 000: where the catheter
+/// was last seen following the plan); `rollback` returns to it.
+pub const LAST_SAFE_POSE: &str = "last_safe_pose";
 
 use crate::Rig;
 
@@ -30,7 +38,139 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
             .needs("arm"),
         |p, _| Ok(Box::new(Linear::new(p.si("distance")?, p.si("speed")?, -Vector3::z()))),
     )?;
-    r.register(Manifest::new("hold", "Stop the arm and hold its position").needs("arm"), |_, _| Ok(Box::new(Hold)))
+    r.register(Manifest::new("hold", "Stop the arm and hold its position").needs("arm"), |_, _| Ok(Box::new(Hold)))?;
+    r.register(
+        Manifest::new(
+            "rollback",
+            "Go back to the last safe pose a skill declared (seed 000: where the catheter was last seen on its path)",
+        )
+        .param(ParamSpec::choice("to", &["last_safe_pose"], "Where to go back to").default("last_safe_pose"))
+        .param(
+            ParamSpec::quantity("speed", Dim::SPEED, "Speed of the way back")
+                .default("5 mm/s")
+                .range("0.1 mm/s", "50 mm/s")
+                .capped_by("max_speed"),
+        )
+        .reads(LAST_SAFE_POSE, ValueType::Pose, "The pose to go back to")
+        .needs("arm")
+        .moves_in_contact(),
+        |p, ports| Ok(Box::new(Rollback { speed_mps: p.si("speed")?, safe: ports.slot(LAST_SAFE_POSE)?, servo: None })),
+    )
+}
+
+/// Point-to-point probe motion in a straight line at a set speed, as
+/// Cartesian velocity toward a set-point that moves along the line (so the
+/// arm never jumps at its own limit speed), with the encoder pose as the
+/// measure of arrival.
+#[derive(Debug, Clone)]
+pub struct PoseServo {
+    from: Isometry3<f64>,
+    to: Isometry3<f64>,
+    speed_mps: f64,
+    angular_speed_rad_per_s: f64,
+    started_s: f64,
+}
+
+/// Arrived within this distance and angle.
+const ARRIVED_M: f64 = 0.03e-3;
+const ARRIVED_RAD: f64 = 0.0005;
+/// Gain pulling the probe onto the moving set-point, 1/s.
+const SERVO_GAIN: f64 = 25.0;
+
+impl PoseServo {
+    pub fn new(from: Isometry3<f64>, to: Isometry3<f64>, speed_mps: f64, now_s: f64) -> PoseServo {
+        PoseServo { from, to, speed_mps, angular_speed_rad_per_s: 0.3, started_s: now_s }
+    }
+
+    pub fn target(&self) -> &Isometry3<f64> {
+        &self.to
+    }
+
+    /// One tick: Ok(true) when the probe has arrived (the arm then holds).
+    pub fn tick(&mut self, cx: &mut Context<Rig>) -> Result<bool, String> {
+        let arm = cx.world.drivers.arm().ok_or("no arm")?;
+        let pose = arm.t_base_probe().map_err(|e| format!("cannot read the arm pose: {e}"))?;
+        let dp = self.to.translation.vector - self.from.translation.vector;
+        let dr = (self.to.rotation * self.from.rotation.inverse()).scaled_axis();
+        let duration = (dp.norm() / self.speed_mps.max(1e-6)).max(dr.norm() / self.angular_speed_rad_per_s);
+        let f = if duration > 0.0 { ((cx.now - self.started_s + cx.period) / duration).min(1.0) } else { 1.0 };
+        let set_point = self.from.lerp_slerp(&self.to, f);
+        let e_lin = set_point.translation.vector - pose.translation.vector;
+        let e_ang = (set_point.rotation * pose.rotation.inverse()).scaled_axis();
+        let (final_lin, final_ang) =
+            (self.to.translation.vector - pose.translation.vector, (self.to.rotation * pose.rotation.inverse()).angle());
+        if f >= 1.0 && final_lin.norm() < ARRIVED_M && final_ang < ARRIVED_RAD {
+            arm.hold().map_err(|e| format!("arm refused to hold: {e}"))?;
+            return Ok(true);
+        }
+        let cap = |v: Vector3<f64>, max: f64| if v.norm() > max { v * (max / v.norm()) } else { v };
+        let feed = if f < 1.0 { dp / duration } else { Vector3::zeros() };
+        let twist = Twist {
+            linear: cap(feed + e_lin * SERVO_GAIN, 2.0 * self.speed_mps),
+            angular: cap(e_ang * SERVO_GAIN, 2.0 * self.angular_speed_rad_per_s),
+        };
+        arm.servo_twist(twist).map_err(|e| format!("arm refused the motion: {e}"))?;
+        // Far past the nominal time without arriving: the arm is blocked.
+        if cx.now - self.started_s > 3.0 * duration + 2.0 {
+            return Err(format!("did not reach the pose in {:.1} s", cx.now - self.started_s));
+        }
+        Ok(false)
+    }
+}
+
+/// `rollback`: back to [`LAST_SAFE_POSE`].
+struct Rollback {
+    speed_mps: f64,
+    safe: Slot,
+    servo: Option<PoseServo>,
+}
+
+impl Rollback {
+    fn fail(&mut self, cx: &mut Context<Rig>, why: String) -> Status {
+        cx.log(format!("rollback: {why}"));
+        if let Some(arm) = cx.world.drivers.arm() {
+            let _ = arm.hold();
+        }
+        self.servo = None;
+        Status::Failure
+    }
+}
+
+impl Skill<Rig> for Rollback {
+    fn start(&mut self, cx: &mut Context<Rig>) -> Status {
+        let Some(Value::Pose(safe)) = cx.bb.get(self.safe).cloned() else {
+            return self.fail(cx, "no safe pose has been declared yet".into());
+        };
+        let Some(arm) = cx.world.drivers.arm() else { return self.fail(cx, "no arm".into()) };
+        match arm.t_base_probe() {
+            Ok(now) => {
+                let back_mm = (now.translation.vector - safe.translation.vector).norm() * 1e3;
+                cx.log(format!("rolling back {back_mm:.1} mm to the last safe pose"));
+                self.servo = Some(PoseServo::new(now, safe, self.speed_mps, cx.now));
+                self.tick(cx)
+            }
+            Err(e) => self.fail(cx, format!("cannot read the arm pose: {e}")),
+        }
+    }
+
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        let Some(mut servo) = self.servo.take() else { return self.fail(cx, "not started".into()) };
+        match servo.tick(cx) {
+            Ok(true) => Status::Success,
+            Ok(false) => {
+                self.servo = Some(servo);
+                Status::Running
+            }
+            Err(e) => self.fail(cx, e),
+        }
+    }
+
+    fn halt(&mut self, cx: &mut Context<Rig>) {
+        if let Some(arm) = cx.world.drivers.arm() {
+            let _ = arm.hold();
+        }
+        self.servo = None;
+    }
 }
 
 /// Straight-line probe motion along an axis of the probe frame.

@@ -76,6 +76,19 @@ impl VesselInstance {
 /// The vessel instances of a B-mode frame, largest first; none smaller than
 /// `min_diameter_px` (seed 003: 20 px).
 pub fn segment(image: &GrayImage, min_diameter_px: f64) -> Vec<VesselInstance> {
+    segment_with_mask(image, min_diameter_px, None)
+}
+
+/// [`segment`], and the lumen mask of the instances it keeps into `mask`
+/// (one byte per pixel, 1 in a lumen): the kept cells refined to the pixel
+/// by the cell means interpolated bilinearly against the same threshold, so
+/// that the boundary falls between cells where the grey crosses it (seed
+/// 000 reconstructs the vessel from such masks).
+pub fn segment_with_mask(image: &GrayImage, min_diameter_px: f64, mut mask: Option<&mut Vec<u8>>) -> Vec<VesselInstance> {
+    if let Some(m) = mask.as_deref_mut() {
+        m.clear();
+        m.resize(image.width * image.height, 0);
+    }
     let (cw, ch) = (image.width / CELL, image.height / CELL);
     if cw < 3 || ch < 3 {
         return vec![];
@@ -109,6 +122,8 @@ pub fn segment(image: &GrayImage, min_diameter_px: f64) -> Vec<VesselInstance> {
     let mut seen = vec![false; cw * ch];
     let mut stack = Vec::new();
     let mut out = Vec::new();
+    let mut members = Vec::new();
+    let mut kept = vec![false; if mask.is_some() { cw * ch } else { 0 }];
     for start in 0..cw * ch {
         if seen[start] || !dark(start) {
             continue;
@@ -118,8 +133,10 @@ pub fn segment(image: &GrayImage, min_diameter_px: f64) -> Vec<VesselInstance> {
         let (mut n, mut grey, mut at_edge) = (0usize, 0.0, false);
         let (mut bx0, mut by0, mut bx1, mut by1) = (usize::MAX, usize::MAX, 0, 0);
         columns.clear();
+        members.clear();
         let (mut sx, mut sy, mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0, 0.0, 0.0);
         while let Some(i) = stack.pop() {
+            members.push(i);
             let (cx, cy) = (i % cw, i / cw);
             n += 1;
             grey += cells[i] as f64;
@@ -161,6 +178,11 @@ pub fn segment(image: &GrayImage, min_diameter_px: f64) -> Vec<VesselInstance> {
         {
             continue;
         }
+        if !kept.is_empty() {
+            for &i in &members {
+                kept[i] = true;
+            }
+        }
         let nf = n as f64;
         let (mx, my) = (sx / nf, sy / nf);
         // Covariance in cells, with each cell's own spread (1/12).
@@ -186,7 +208,42 @@ pub fn segment(image: &GrayImage, min_diameter_px: f64) -> Vec<VesselInstance> {
         });
     }
     out.sort_by(|a, b| b.area_px.total_cmp(&a.area_px));
+    if let Some(m) = mask {
+        refine_mask(image.width, (cw, ch), &cells, &kept, threshold, m);
+    }
     out
+}
+
+/// Pixels of kept cells and of their neighbours, where the bilinear
+/// interpolation of the cell means (cell centres at `CELL * c + (CELL - 1) / 2`)
+/// is below `threshold`.
+fn refine_mask(width: usize, (cw, ch): (usize, usize), cells: &[f32], kept: &[bool], threshold: f32, mask: &mut [u8]) {
+    let half = (CELL as f32 - 1.0) / 2.0;
+    let near_kept = |cx: usize, cy: usize| {
+        let (x0, x1, y0, y1) = (cx.saturating_sub(1), (cx + 1).min(cw - 1), cy.saturating_sub(1), (cy + 1).min(ch - 1));
+        (y0..=y1).any(|y| (x0..=x1).any(|x| kept[y * cw + x]))
+    };
+    for cy in 0..ch {
+        for cx in 0..cw {
+            if !near_kept(cx, cy) {
+                continue;
+            }
+            for py in cy * CELL..(cy + 1) * CELL {
+                for px in cx * CELL..(cx + 1) * CELL {
+                    let fx = ((px as f32 - half) / CELL as f32).clamp(0.0, (cw - 1) as f32);
+                    let fy = ((py as f32 - half) / CELL as f32).clamp(0.0, (ch - 1) as f32);
+                    let (ix, iy) = ((fx as usize).min(cw.saturating_sub(2)), (fy as usize).min(ch.saturating_sub(2)));
+                    let (ax, ay) = (fx - ix as f32, fy - iy as f32);
+                    let at = |x: usize, y: usize| cells[(y.min(ch - 1)) * cw + x.min(cw - 1)];
+                    let top = at(ix, iy) * (1.0 - ax) + at(ix + 1, iy) * ax;
+                    let bottom = at(ix, iy + 1) * (1.0 - ax) + at(ix + 1, iy + 1) * ax;
+                    if top * (1.0 - ay) + bottom * ay < threshold {
+                        mask[py * width + px] = 1;
+                    }
+                }
+            }
+        }
+    }
 }
 
 /// Blackboard entries written by `segment_vessel`.
