@@ -45,17 +45,63 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
             "Go back to the last safe pose a skill declared (seed 000: where the catheter was last seen on its path)",
         )
         .param(ParamSpec::choice("to", &["last_safe_pose"], "Where to go back to").default("last_safe_pose"))
-        .param(
-            ParamSpec::quantity("speed", Dim::SPEED, "Speed of the way back")
-                .default("5 mm/s")
-                .range("0.1 mm/s", "50 mm/s")
-                .capped_by("max_speed"),
-        )
+        .param(speed_param("Speed of the way back"))
         .reads(LAST_SAFE_POSE, ValueType::Pose, "The pose to go back to")
         .needs("arm")
         .moves_in_contact(),
-        |p, ports| Ok(Box::new(Rollback { speed_mps: p.si("speed")?, safe: ports.slot(LAST_SAFE_POSE)?, servo: None })),
+        |p, ports| Ok(Box::new(GoTo::new(ports.slot(LAST_SAFE_POSE)?, 0.0, p.si("speed")?, "the last safe pose"))),
+    )?;
+    r.register(
+        Manifest::new("move_to", "Move the probe in a straight line to a pose on the blackboard, or `lift` above it along its beam")
+            .param(
+                ParamSpec::quantity("lift", Dim::LENGTH, "Stop this far above the pose, along its beam")
+                    .default("0 mm")
+                    .range("0 mm", "100 mm"),
+            )
+            .param(speed_param("Speed"))
+            .reads(POSE, ValueType::Pose, "The pose to go to (give its entry: `ports: { pose: insertion_pose }`)")
+            .needs("arm")
+            .moves_in_contact(),
+        |p, ports| Ok(Box::new(GoTo::new(ports.slot(POSE)?, p.si("lift")?, p.si("speed")?, "the pose"))),
+    )?;
+    r.register(
+        Manifest::new("remember_pose", "Store the probe's pose now (`ports: { pose: <entry> }`) for a later move_to")
+            .writes(POSE, ValueType::Pose, "The probe's pose, base frame")
+            .needs("arm"),
+        |_, ports| Ok(Box::new(RememberPose { pose: ports.slot(POSE)? })),
     )
+}
+
+/// The pose `move_to` goes to and `remember_pose` stores (a port to remap).
+pub const POSE: &str = "pose";
+
+/// `remember_pose`: the probe's encoder pose now, into [`POSE`].
+struct RememberPose {
+    pose: Slot,
+}
+
+impl Skill<Rig> for RememberPose {
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        let pose = match cx.world.drivers.arm().map(|a| a.t_base_probe()) {
+            Some(Ok(p)) => p,
+            Some(Err(e)) => {
+                cx.log(format!("remember_pose: cannot read the arm pose: {e}"));
+                return Status::Failure;
+            }
+            None => return Status::Failure,
+        };
+        match cx.bb.set(self.pose, Value::Pose(pose)) {
+            Ok(()) => Status::Success,
+            Err(e) => {
+                cx.log(format!("remember_pose: {e}"));
+                Status::Failure
+            }
+        }
+    }
+}
+
+fn speed_param(doc: &'static str) -> ParamSpec {
+    ParamSpec::quantity("speed", Dim::SPEED, doc).default("5 mm/s").range("0.1 mm/s", "50 mm/s").capped_by("max_speed")
 }
 
 /// Point-to-point probe motion in a straight line at a set speed, as
@@ -118,16 +164,22 @@ impl PoseServo {
     }
 }
 
-/// `rollback`: back to [`LAST_SAFE_POSE`].
-struct Rollback {
+/// `rollback` and `move_to`: to the pose in `slot`, `lift_m` above it along its beam.
+struct GoTo {
+    slot: Slot,
+    lift_m: f64,
     speed_mps: f64,
-    safe: Slot,
+    what: &'static str,
     servo: Option<PoseServo>,
 }
 
-impl Rollback {
+impl GoTo {
+    fn new(slot: Slot, lift_m: f64, speed_mps: f64, what: &'static str) -> GoTo {
+        GoTo { slot, lift_m, speed_mps, what, servo: None }
+    }
+
     fn fail(&mut self, cx: &mut Context<Rig>, why: String) -> Status {
-        cx.log(format!("rollback: {why}"));
+        cx.log(why);
         if let Some(arm) = cx.world.drivers.arm() {
             let _ = arm.hold();
         }
@@ -136,17 +188,21 @@ impl Rollback {
     }
 }
 
-impl Skill<Rig> for Rollback {
+impl Skill<Rig> for GoTo {
     fn start(&mut self, cx: &mut Context<Rig>) -> Status {
-        let Some(Value::Pose(safe)) = cx.bb.get(self.safe).cloned() else {
-            return self.fail(cx, "no safe pose has been declared yet".into());
+        let Some(Value::Pose(to)) = cx.bb.get(self.slot).cloned() else {
+            return self.fail(cx, format!("there is no {} to go to yet", self.what));
         };
+        let to = Isometry3::from_parts(
+            (to.translation.vector - to.rotation * Vector3::z() * self.lift_m).into(),
+            to.rotation,
+        );
         let Some(arm) = cx.world.drivers.arm() else { return self.fail(cx, "no arm".into()) };
         match arm.t_base_probe() {
             Ok(now) => {
-                let back_mm = (now.translation.vector - safe.translation.vector).norm() * 1e3;
-                cx.log(format!("rolling back {back_mm:.1} mm to the last safe pose"));
-                self.servo = Some(PoseServo::new(now, safe, self.speed_mps, cx.now));
+                let mm = (now.translation.vector - to.translation.vector).norm() * 1e3;
+                cx.log(format!("going {mm:.1} mm to {}", self.what));
+                self.servo = Some(PoseServo::new(now, to, self.speed_mps, cx.now));
                 self.tick(cx)
             }
             Err(e) => self.fail(cx, format!("cannot read the arm pose: {e}")),

@@ -70,6 +70,7 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
                 frame: ports.slot(CATHETER_FRAME)?,
                 last_frame: None,
                 last_verdict_s: None,
+                last_tick: None,
                 lost: 0,
             }))
         },
@@ -146,11 +147,19 @@ struct CatheterVisible {
     frame: Slot,
     last_frame: Option<u64>,
     last_verdict_s: Option<f64>,
+    /// The tick it was last asked on: a gap means its guard was off (a
+    /// rollback ran) and the count starts again.
+    last_tick: Option<u64>,
     lost: u64,
 }
 
 impl Skill<Rig> for CatheterVisible {
     fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        if self.last_tick.is_some_and(|t| cx.tick > t + 1) {
+            self.lost = 0;
+            self.last_verdict_s = None;
+        }
+        self.last_tick = Some(cx.tick);
         let since = *self.last_verdict_s.get_or_insert(cx.now);
         if let Some((frame, seen)) = verdict(cx.bb, self.frame, self.seen) {
             if self.last_frame != Some(frame) {

@@ -1,0 +1,661 @@
+//! The planning family's skills, each a thin wrapper that gathers its
+//! inputs from the blackboard, runs one of this module's algorithms on a
+//! worker thread (the tree keeps ticking, the guards keep watching), and
+//! publishes the result:
+//!
+//! - `reconstruct_volume`: the sweep's images segmented (the lumen masks of
+//!   `segment_vessel`'s segmentation) and stacked by pose (§II.C);
+//! - `extract_centerline`: the lumen's skeleton (§II.D);
+//! - `plan_catheter_path`: Algorithm 1, from an insertion point on the
+//!   common trunk to the target in a branch;
+//! - `register_to_model`: ICP of an intra-operative sub-scan onto the
+//!   pre-operative model, then the sub-volume's inertia axes (eq. 2-7) for
+//!   the probe's longitudinal alignment (§II.E).
+//!
+//! Seed 000 picks the insertion and target points by hand in a GUI. A YAML
+//! procedure names them instead, anatomically: the insertion a distance
+//! before the bifurcation on the widest arm (the common carotid), the target
+//! the narrowest lumen beyond the bifurcation (the stenosis to be stented).
+
+use std::sync::Arc;
+
+use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use sonotree_engine::blackboard::Slot;
+use sonotree_engine::skill::{Manifest, ParamSpec, Params, Ports, Registry};
+use sonotree_engine::units::{Dim, Quantity};
+use sonotree_engine::value::{PosedImage, Value, ValueType, Volume};
+use sonotree_engine::{Cancel, Context, Skill, Status, Worker};
+
+use super::catheter_path::plan_catheter_path;
+use super::centerline::{branch_paths, centerline_graph, select_branch, skeleton};
+use super::reconstruction::{MaskSlice, inside_points, reconstruct, surface_points, voxel_centre, voxel_index};
+use super::registration::{icp, inertia_axes_of_points};
+use super::spatial::{PointGrid, auto_cell};
+use super::sweep::SCAN;
+use crate::Rig;
+use crate::catheter::insertion::CATHETER_PATH;
+use crate::perception::segmentation::segment_with_mask;
+use crate::perception::template::GrayImage;
+
+/// Entries of the planning family.
+pub const VOLUME: &str = "volume";
+pub const SURFACE: &str = "surface";
+pub const CENTERLINE: &str = "centerline";
+pub const PLANNED_PATH: &str = "planned_path";
+pub const MODEL_SURFACE: &str = "model_surface";
+pub const INSERTION_POSE: &str = "insertion_pose";
+pub const VESSEL_AXIS: &str = "vessel_axis";
+pub const VESSEL_RADIUS: &str = "vessel_radius";
+pub const REGISTRATION: &str = "registration";
+
+/// The iso-level of a lumen in a reconstructed volume (fraction of lumen).
+const LEVEL: f32 = 0.5;
+
+/// A computation off the control thread: inputs from the blackboard, a pure
+/// function of them, outputs to the blackboard.
+trait Job: 'static {
+    type Input: Send + 'static;
+    type Output: Send + 'static;
+    const NAME: &'static str;
+    fn gather(&self, cx: &mut Context<Rig>) -> Result<Self::Input, String>;
+    fn compute(input: Self::Input) -> Result<Self::Output, String>;
+    /// Write the outputs; the line to log.
+    fn publish(&self, cx: &mut Context<Rig>, out: Self::Output) -> Result<String, String>;
+}
+
+struct Offline<J: Job> {
+    job: J,
+    worker: Worker<J::Input, Result<J::Output, String>>,
+}
+
+impl<J: Job> Offline<J> {
+    fn create(job: J) -> Result<Box<dyn Skill<Rig>>, String> {
+        let worker = Worker::spawn(J::NAME, 0.0, |input, _: &Cancel| J::compute(input))
+            .map_err(|e| format!("cannot start the {} worker: {e}", J::NAME))?;
+        Ok(Box::new(Offline { job, worker }))
+    }
+
+    fn fail(&mut self, cx: &mut Context<Rig>, why: String) -> Status {
+        cx.log(format!("{}: {why}", J::NAME));
+        Status::Failure
+    }
+}
+
+impl<J: Job> Skill<Rig> for Offline<J> {
+    fn start(&mut self, cx: &mut Context<Rig>) -> Status {
+        let input = match self.job.gather(cx) {
+            Ok(i) => i,
+            Err(e) => return self.fail(cx, e),
+        };
+        if let Err(e) = self.worker.submit(cx.now, input) {
+            return self.fail(cx, e.to_string());
+        }
+        self.tick(cx)
+    }
+
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        match self.worker.take(cx) {
+            Ok(None) => Status::Running,
+            Ok(Some(Ok(out))) => match self.job.publish(cx, out) {
+                Ok(line) => {
+                    cx.log(format!("{}: {line}", J::NAME));
+                    Status::Success
+                }
+                Err(e) => self.fail(cx, e),
+            },
+            Ok(Some(Err(e))) => self.fail(cx, e),
+            Err(e) => self.fail(cx, e.to_string()),
+        }
+    }
+
+    fn halt(&mut self, _cx: &mut Context<Rig>) {
+        self.worker.cancel();
+    }
+}
+
+fn points(cx: &Context<Rig>, slot: Slot, what: &str) -> Result<Arc<[Point3<f64>]>, String> {
+    match cx.bb.get(slot) {
+        Some(Value::Points(p)) if !p.is_empty() => Ok(p.clone()),
+        Some(Value::Points(_)) => Err(format!("the {what} is empty")),
+        _ => Err(format!("no {what} on the blackboard")),
+    }
+}
+
+fn volume(cx: &Context<Rig>, slot: Slot) -> Result<Arc<Volume>, String> {
+    match cx.bb.get(slot) {
+        Some(Value::Volume(v)) => Ok(v.clone()),
+        _ => Err("no reconstructed volume on the blackboard".into()),
+    }
+}
+
+fn scan(cx: &Context<Rig>, slot: Slot) -> Result<Arc<[PosedImage]>, String> {
+    match cx.bb.get(slot) {
+        Some(Value::PosedImages(s)) if !s.is_empty() => Ok(s.clone()),
+        _ => Err("no sweep images on the blackboard".into()),
+    }
+}
+
+pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
+    r.register(
+        Manifest::new(
+            "reconstruct_volume",
+            "Segment every image of a sweep and stack the lumen masks by pose into a smoothed voxel volume (seed 000 §II.C)",
+        )
+        .param(ParamSpec::quantity("voxel", Dim::LENGTH, "Voxel size").default("0.3 mm").range("0.05 mm", "2 mm"))
+        .param(
+            ParamSpec::quantity("smoothing", Dim::LENGTH, "Standard deviation of the 3D Gaussian")
+                .default("0.4 mm")
+                .range("0 mm", "3 mm"),
+        )
+        .param(
+            ParamSpec::quantity("min_diameter", Dim::LENGTH, "Smallest lumen kept by the segmentation")
+                .default("1.5 mm")
+                .range("0.2 mm", "20 mm"),
+        )
+        .reads(SCAN, ValueType::PosedImages, "The sweep's images and poses")
+        .writes(VOLUME, ValueType::Volume, "Fraction of lumen per voxel")
+        .writes(SURFACE, ValueType::Points, "The lumen's surface (iso-level 0.5), base frame")
+        .needs("probe"),
+        |p: &Params, ports: &Ports| {
+            Offline::create(Reconstruct {
+                voxel_m: p.si("voxel")?,
+                sigma_m: p.si("smoothing")?,
+                min_diameter_m: p.si("min_diameter")?,
+                scan: ports.slot(SCAN)?,
+                volume: ports.slot(VOLUME)?,
+                surface: ports.slot(SURFACE)?,
+            })
+        },
+    )?;
+    r.register(
+        Manifest::new("extract_centerline", "The skeleton of a reconstructed lumen: its centre line (seed 000 §II.D)")
+            .param(
+                ParamSpec::quantity("neighbourhood", Dim::LENGTH, "Radius of the contraction's neighbourhoods")
+                    .default("2 mm")
+                    .range("0.3 mm", "10 mm"),
+            )
+            .param(ParamSpec::count("iterations", "Contraction steps").default("12").range("1", "100"))
+            .param(
+                ParamSpec::quantity("spacing", Dim::LENGTH, "Spacing of the centre line's points")
+                    .default("0.5 mm")
+                    .range("0.1 mm", "5 mm"),
+            )
+            .reads(VOLUME, ValueType::Volume, "The reconstructed lumen")
+            .writes(CENTERLINE, ValueType::Points, "Points of the lumen's centre line, base frame"),
+        |p, ports| {
+            Offline::create(Centerline {
+                neighbourhood_m: p.si("neighbourhood")?,
+                iterations: p.count("iterations")? as usize,
+                spacing_m: p.si("spacing")?,
+                volume: ports.slot(VOLUME)?,
+                centerline: ports.slot(CENTERLINE)?,
+            })
+        },
+    )?;
+    r.register(
+        Manifest::new(
+            "plan_catheter_path",
+            "Algorithm 1 of seed 000: the centre line's branches, the one through insertion and target, walked at step l",
+        )
+        .param(
+            ParamSpec::quantity("insertion_before_bifurcation", Dim::LENGTH, "Where the catheter enters: this far before the bifurcation, on the widest arm")
+                .default("25 mm")
+                .range("2 mm", "150 mm"),
+        )
+        .param(
+            ParamSpec::choice("target", &["narrowest_lumen"], "The target: the narrowest lumen beyond the bifurcation (the stenosis)")
+                .default("narrowest_lumen"),
+        )
+        .param(ParamSpec::quantity("step", Dim::LENGTH, "Point-to-point step l").default("0.25 mm").range("0.05 mm", "5 mm"))
+        .param(ParamSpec::quantity("xi", Dim::LENGTH, "Stop within ξ of the target").default("0.5 mm").range("0.01 mm", "5 mm"))
+        .reads(CENTERLINE, ValueType::Points, "The centre line")
+        .reads(SURFACE, ValueType::Points, "The lumen's surface (for its radius along the centre line)")
+        .writes(PLANNED_PATH, ValueType::Points, "The tip's path, insertion first, model frame"),
+        |p, ports| {
+            Offline::create(Plan {
+                before_bifurcation_m: p.si("insertion_before_bifurcation")?,
+                step_m: p.si("step")?,
+                xi_m: p.si("xi")?,
+                centerline: ports.slot(CENTERLINE)?,
+                surface: ports.slot(SURFACE)?,
+                path: ports.slot(PLANNED_PATH)?,
+            })
+        },
+    )?;
+    r.register(
+        Manifest::new(
+            "register_to_model",
+            "Register an intra-operative sub-scan to the pre-operative model (ICP), then take the vessel's axis and radius from the sub-volume's inertia tensor (seed 000 eq. 2-7)",
+        )
+        .param(
+            ParamSpec::quantity("max_pair_distance", Dim::LENGTH, "ICP pairs farther apart are outliers")
+                .default("3 mm")
+                .range("0.2 mm", "20 mm"),
+        )
+        .param(
+            ParamSpec::quantity("axis_length", Dim::LENGTH, "Length of the path's start whose lumen gives the axis (the common trunk)")
+                .default("20 mm")
+                .range("3 mm", "100 mm"),
+        )
+        .reads(MODEL_SURFACE, ValueType::Points, "The pre-operative lumen surface")
+        .reads(PLANNED_PATH, ValueType::Points, "The path planned on the model")
+        .reads(SURFACE, ValueType::Points, "The sub-scan's lumen surface")
+        .reads(VOLUME, ValueType::Volume, "The sub-scan's volume")
+        .reads(SCAN, ValueType::PosedImages, "The sub-scan's images (where the skin is)")
+        .writes(CATHETER_PATH, ValueType::Points, "The path on the patient")
+        .writes(INSERTION_POSE, ValueType::Pose, "The probe on the skin over the insertion point, along the vessel")
+        .writes(VESSEL_AXIS, ValueType::Vector3, "The vessel's axis (eq. 6, the distinct eigenvalue's eigenvector)")
+        .writes(VESSEL_RADIUS, ValueType::Quantity(Dim::LENGTH), "The vessel's radius (eq. 7)")
+        .writes(REGISTRATION, ValueType::Pose, "The model's pose on the patient (ICP)"),
+        |p, ports| {
+            Offline::create(Register {
+                max_pair_m: p.si("max_pair_distance")?,
+                axis_length_m: p.si("axis_length")?,
+                slots: RegisterSlots {
+                    model: ports.slot(MODEL_SURFACE)?,
+                    planned: ports.slot(PLANNED_PATH)?,
+                    surface: ports.slot(SURFACE)?,
+                    volume: ports.slot(VOLUME)?,
+                    scan: ports.slot(SCAN)?,
+                    path: ports.slot(CATHETER_PATH)?,
+                    insertion: ports.slot(INSERTION_POSE)?,
+                    axis: ports.slot(VESSEL_AXIS)?,
+                    radius: ports.slot(VESSEL_RADIUS)?,
+                    registration: ports.slot(REGISTRATION)?,
+                },
+            })
+        },
+    )
+}
+
+struct Reconstruct {
+    voxel_m: f64,
+    sigma_m: f64,
+    min_diameter_m: f64,
+    scan: Slot,
+    volume: Slot,
+    surface: Slot,
+}
+
+impl Job for Reconstruct {
+    type Input = (Arc<[PosedImage]>, f64, f64, f64);
+    type Output = (Volume, Vec<Point3<f64>>, usize);
+    const NAME: &'static str = "reconstruct_volume";
+
+    fn gather(&self, cx: &mut Context<Rig>) -> Result<Self::Input, String> {
+        Ok((scan(cx, self.scan)?, self.voxel_m, self.sigma_m, self.min_diameter_m))
+    }
+
+    fn compute((images, voxel_m, sigma_m, min_diameter_m): Self::Input) -> Result<Self::Output, String> {
+        let mut slices = Vec::with_capacity(images.len());
+        let mut mask = Vec::new();
+        let mut with_lumen = 0;
+        for im in images.iter() {
+            let image = &im.image;
+            let gray = GrayImage::from_frame(image).map_err(|e| format!("a sweep image cannot be read: {e}"))?;
+            let min_px = min_diameter_m / image.spacing_m[0];
+            segment_with_mask(&gray, min_px, Some(&mut mask));
+            with_lumen += usize::from(mask.iter().any(|&m| m > 0));
+            let slice = MaskSlice::new(im.t_base_image, image.width, image.height, image.spacing_m, mask.clone().into())
+                .ok_or("a sweep image has an invalid pose or size")?;
+            slices.push(slice);
+        }
+        let v = reconstruct(&slices, voxel_m, sigma_m, 2e-3)
+            .ok_or_else(|| format!("no lumen to reconstruct in {} images ({with_lumen} with a lumen)", slices.len()))?;
+        let surface = surface_points(&v, LEVEL);
+        if surface.is_empty() {
+            return Err("the reconstructed volume has no lumen surface".into());
+        }
+        Ok((v, surface, with_lumen))
+    }
+
+    fn publish(&self, cx: &mut Context<Rig>, (v, surface, with_lumen): Self::Output) -> Result<String, String> {
+        let line = format!(
+            "{} of the images show a lumen; volume {} x {} x {} voxels, {} surface points",
+            with_lumen,
+            v.dims[0],
+            v.dims[1],
+            v.dims[2],
+            surface.len()
+        );
+        cx.bb.set(self.volume, Value::Volume(Arc::new(v)))?;
+        cx.bb.set(self.surface, Value::Points(surface.into()))?;
+        Ok(line)
+    }
+}
+
+/// The voxels inside the lumen at every second voxel along each axis: the
+/// skeleton's input, about an eighth of the voxels (its neighbourhoods are
+/// millimetres wide, far coarser than a voxel).
+fn inside_subsampled(v: &Volume) -> Vec<Point3<f64>> {
+    let [nx, ny, nz] = v.dims;
+    let mut out = Vec::new();
+    for k in (0..nz).step_by(2) {
+        for j in (0..ny).step_by(2) {
+            for i in (0..nx).step_by(2) {
+                if voxel_index(v.dims, i, j, k).is_some_and(|n| v.data.get(n).is_some_and(|&x| x >= LEVEL)) {
+                    out.push(voxel_centre(v, i, j, k));
+                }
+            }
+        }
+    }
+    out
+}
+
+struct Centerline {
+    neighbourhood_m: f64,
+    iterations: usize,
+    spacing_m: f64,
+    volume: Slot,
+    centerline: Slot,
+}
+
+impl Job for Centerline {
+    type Input = (Arc<Volume>, f64, usize, f64);
+    type Output = Vec<Point3<f64>>;
+    const NAME: &'static str = "extract_centerline";
+
+    fn gather(&self, cx: &mut Context<Rig>) -> Result<Self::Input, String> {
+        Ok((volume(cx, self.volume)?, self.neighbourhood_m, self.iterations, self.spacing_m))
+    }
+
+    fn compute((v, neighbourhood_m, iterations, spacing_m): Self::Input) -> Result<Self::Output, String> {
+        let inside = inside_subsampled(&v);
+        if inside.len() < 10 {
+            return Err(format!("the volume has only {} lumen voxels", inside.len()));
+        }
+        let line = skeleton(&inside, neighbourhood_m, iterations, spacing_m);
+        if line.len() < 3 {
+            return Err("the skeleton has fewer than 3 points".into());
+        }
+        Ok(line)
+    }
+
+    fn publish(&self, cx: &mut Context<Rig>, line: Self::Output) -> Result<String, String> {
+        let n = line.len();
+        cx.bb.set(self.centerline, Value::Points(line.into()))?;
+        Ok(format!("{n} centre-line points"))
+    }
+}
+
+struct Plan {
+    before_bifurcation_m: f64,
+    step_m: f64,
+    xi_m: f64,
+    centerline: Slot,
+    surface: Slot,
+    path: Slot,
+}
+
+/// What Algorithm 1 produced, for the log.
+struct Planned {
+    path: Vec<Point3<f64>>,
+    target_radius_m: f64,
+    target_past_bifurcation_m: f64,
+    branches: usize,
+}
+
+/// Arc length along a polyline from its first point.
+fn arc_lengths(p: &[Point3<f64>]) -> Vec<f64> {
+    let mut arc = Vec::with_capacity(p.len());
+    let mut s = 0.0;
+    for (i, q) in p.iter().enumerate() {
+        if i > 0 {
+            s += (q - p[i - 1]).norm();
+        }
+        arc.push(s);
+    }
+    arc
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let mid = v.len() / 2;
+    *v.select_nth_unstable_by(mid, f64::total_cmp).1
+}
+
+impl Job for Plan {
+    type Input = (Arc<[Point3<f64>]>, Arc<[Point3<f64>]>, f64, f64, f64);
+    type Output = Planned;
+    const NAME: &'static str = "plan_catheter_path";
+
+    fn gather(&self, cx: &mut Context<Rig>) -> Result<Self::Input, String> {
+        Ok((
+            points(cx, self.centerline, "centre line")?,
+            points(cx, self.surface, "lumen surface")?,
+            self.before_bifurcation_m,
+            self.step_m,
+            self.xi_m,
+        ))
+    }
+
+    fn compute((line, surface, before_m, step_m, xi_m): Self::Input) -> Result<Self::Output, String> {
+        // Algorithm 1 lines 1-6: end points, bifurcation, branches. Points
+        // are about one spacing apart; neighbours within 2.5 of them.
+        let spacing = median(line.windows(2).map(|w| (w[1] - w[0]).norm()).collect()).max(1e-4);
+        let graph = centerline_graph(&line, 2.5 * spacing);
+        let &bif = graph.bifurcations.first().ok_or("the centre line has no bifurcation")?;
+        let bif_point = graph.points[bif];
+        let paths = branch_paths(&graph);
+        // The arms: each end point's way to the bifurcation.
+        let grid = PointGrid::new(&surface, auto_cell(&surface)).ok_or("the lumen surface is not usable")?;
+        let radius_at = |p: &Point3<f64>| grid.nearest(p, 0.02).map_or(f64::NAN, |(_, d)| d);
+        let mut arms: Vec<Vec<Point3<f64>>> = Vec::new();
+        for path in &paths {
+            let Some(at) = path.iter().position(|p| (p - bif_point).norm() < 1e-9) else { continue };
+            for arm in [path[..=at].iter().rev().copied().collect::<Vec<_>>(), path[at..].to_vec()] {
+                let end = arm.last().copied();
+                if arm.len() > 2 && !arms.iter().any(|a| a.last().copied() == end) {
+                    arms.push(arm);
+                }
+            }
+        }
+        if arms.len() < 3 {
+            return Err(format!("the centre line has {} arms at its bifurcation, not 3", arms.len()));
+        }
+        // The common trunk is the widest arm.
+        let widths: Vec<f64> = arms.iter().map(|a| median(a.iter().map(radius_at).filter(|r| r.is_finite()).collect())).collect();
+        let trunk = (0..arms.len()).max_by(|&a, &b| widths[a].total_cmp(&widths[b])).ok_or("no arm")?;
+        let trunk_arc = arc_lengths(&arms[trunk]);
+        let trunk_len = trunk_arc.last().copied().unwrap_or(0.0);
+        if trunk_len < before_m {
+            return Err(format!(
+                "the insertion is {:.0} mm before the bifurcation but the reconstructed trunk is {:.0} mm long",
+                before_m * 1e3,
+                trunk_len * 1e3
+            ));
+        }
+        let i_insert = trunk_arc.partition_point(|&s| s < before_m).min(trunk_arc.len() - 1);
+        let p_insert = arms[trunk][i_insert];
+        // The target: the narrowest lumen beyond the bifurcation (radius as
+        // the median over 1 mm of centre line), away from the junction and
+        // from the arm's reconstructed end.
+        let mut best: Option<(f64, Point3<f64>, f64)> = None;
+        for (k, arm) in arms.iter().enumerate() {
+            if k == trunk {
+                continue;
+            }
+            let arc = arc_lengths(arm);
+            let len = arc.last().copied().unwrap_or(0.0);
+            for (i, p) in arm.iter().enumerate() {
+                if arc[i] < 4e-3 || arc[i] > len - 3e-3 {
+                    continue;
+                }
+                let near: Vec<f64> = (0..arm.len()).filter(|&j| (arc[j] - arc[i]).abs() <= 0.5e-3).map(|j| radius_at(&arm[j])).collect();
+                let r = median(near);
+                if r.is_finite() && best.is_none_or(|(b, _, _)| r < b) {
+                    best = Some((r, *p, arc[i]));
+                }
+            }
+        }
+        let (target_radius_m, p_target, target_past_bifurcation_m) = best.ok_or("no branch is long enough to hold a target")?;
+        // Lines 7-8: the branch through both points; 9-20: the walk.
+        let b = select_branch(&paths, &p_insert, &p_target).ok_or("no branch passes insertion and target")?;
+        let walk = plan_catheter_path(&paths[b], &p_insert, &p_target, step_m, xi_m).ok_or("Algorithm 1 found no path")?;
+        Ok(Planned {
+            path: walk.iter().map(|p| p.position).collect(),
+            target_radius_m,
+            target_past_bifurcation_m,
+            branches: paths.len(),
+        })
+    }
+
+    fn publish(&self, cx: &mut Context<Rig>, p: Self::Output) -> Result<String, String> {
+        let length: f64 = p.path.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
+        let line = format!(
+            "{} points, {:.1} mm, over {} branches; the target's lumen is {:.2} mm in radius, {:.1} mm past the bifurcation",
+            p.path.len(),
+            length * 1e3,
+            p.branches,
+            p.target_radius_m * 1e3,
+            p.target_past_bifurcation_m * 1e3
+        );
+        cx.bb.set(self.path, Value::Points(p.path.into()))?;
+        Ok(line)
+    }
+}
+
+struct RegisterSlots {
+    model: Slot,
+    planned: Slot,
+    surface: Slot,
+    volume: Slot,
+    scan: Slot,
+    path: Slot,
+    insertion: Slot,
+    axis: Slot,
+    radius: Slot,
+    registration: Slot,
+}
+
+struct Register {
+    max_pair_m: f64,
+    axis_length_m: f64,
+    slots: RegisterSlots,
+}
+
+struct RegisterInput {
+    model: Arc<[Point3<f64>]>,
+    planned: Arc<[Point3<f64>]>,
+    surface: Arc<[Point3<f64>]>,
+    volume: Arc<Volume>,
+    /// Probe face and beam of the sub-scan's image nearest the path's start.
+    faces: Vec<(Point3<f64>, Vector3<f64>)>,
+    max_pair_m: f64,
+    axis_length_m: f64,
+}
+
+struct Registered {
+    path: Vec<Point3<f64>>,
+    insertion: Isometry3<f64>,
+    axis: Vector3<f64>,
+    radius_m: f64,
+    t_patient_model: Isometry3<f64>,
+    /// How far the registration moves the path's start, m.
+    moved_m: f64,
+    rms_m: f64,
+    inliers: f64,
+}
+
+impl Job for Register {
+    type Input = RegisterInput;
+    type Output = Registered;
+    const NAME: &'static str = "register_to_model";
+
+    fn gather(&self, cx: &mut Context<Rig>) -> Result<Self::Input, String> {
+        let s = &self.slots;
+        let faces = scan(cx, s.scan)?
+            .iter()
+            .map(|im| (Point3::from(im.t_base_image.translation.vector), im.t_base_image.rotation * Vector3::y()))
+            .collect();
+        Ok(RegisterInput {
+            model: points(cx, s.model, "pre-operative model surface")?,
+            planned: points(cx, s.planned, "planned path")?,
+            surface: points(cx, s.surface, "sub-scan surface")?,
+            volume: volume(cx, s.volume)?,
+            faces,
+            max_pair_m: self.max_pair_m,
+            axis_length_m: self.axis_length_m,
+        })
+    }
+
+    fn compute(i: Self::Input) -> Result<Self::Output, String> {
+        // ICP: the sub-scan's surface onto the model's; the patient moved by
+        // a few millimetres and degrees, so the identity starts it.
+        let fit = icp(&i.surface, &i.model, Isometry3::identity(), 100, i.max_pair_m).ok_or("ICP found no fit")?;
+        if fit.inlier_fraction < 0.5 {
+            return Err(format!("ICP paired only {:.0} % of the sub-scan with the model", fit.inlier_fraction * 100.0));
+        }
+        let t_patient_model = fit.t_target_source.inverse();
+        let path: Vec<Point3<f64>> = i.planned.iter().map(|p| t_patient_model * p).collect();
+        // Eq. 2-7 on the sub-volume's lumen around the path's first
+        // `axis_length` (the common trunk), so that the branches do not tilt the axis.
+        let arc = arc_lengths(&path);
+        let trunk: Vec<Point3<f64>> =
+            path.iter().zip(&arc).filter(|(_, s)| **s <= i.axis_length_m).map(|(p, _)| *p).collect();
+        let v = &i.volume;
+        let [nx, ny, nz] = v.dims;
+        let mut lumen = Vec::new();
+        for k in 0..nz {
+            for j in 0..ny {
+                for x in 0..nx {
+                    let Some(n) = voxel_index(v.dims, x, j, k) else { continue };
+                    if v.data.get(n).is_some_and(|&d| d >= LEVEL) {
+                        let c = voxel_centre(v, x, j, k);
+                        if trunk.iter().any(|p| (p - c).norm() < 6e-3) {
+                            lumen.push(c);
+                        }
+                    }
+                }
+            }
+        }
+        let axes = inertia_axes_of_points(&lumen).ok_or("the sub-scan's trunk has too little lumen for its axes")?;
+        let forward = path[path.len().min(8) - 1] - path[0];
+        let axis = if axes.axis.dot(&forward) < 0.0 { -axes.axis.into_inner() } else { axes.axis.into_inner() };
+        // The probe over the insertion point, at the sub-scan's skin height, along the axis.
+        let (face, beam) = i
+            .faces
+            .iter()
+            .min_by(|a, b| (a.0 - path[0]).norm().total_cmp(&(b.0 - path[0]).norm()))
+            .copied()
+            .ok_or("the sub-scan has no images")?;
+        let height = (face - path[0]).dot(&-beam);
+        let x = (axis - beam * axis.dot(&beam)).try_normalize(1e-9).ok_or("the vessel runs along the beam")?;
+        let rot = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, beam.cross(&x), beam]));
+        let insertion = Isometry3::from_parts(
+            Translation3::from(path[0].coords - beam * height),
+            UnitQuaternion::from_rotation_matrix(&rot),
+        );
+        Ok(Registered {
+            path,
+            insertion,
+            axis,
+            radius_m: axes.radius_m,
+            t_patient_model,
+            moved_m: (path[0] - i.planned[0]).norm(),
+            rms_m: fit.rms_m,
+            inliers: fit.inlier_fraction,
+        })
+    }
+
+    fn publish(&self, cx: &mut Context<Rig>, r: Self::Output) -> Result<String, String> {
+        let s = &self.slots;
+        let (moved, turned) = (r.moved_m, r.t_patient_model.rotation.angle());
+        let line = format!(
+            "the insertion point moved {:.1} mm, the model turned {:.1} deg (ICP rms {:.2} mm, {:.0} % paired); vessel radius {:.2} mm",
+            moved * 1e3,
+            turned.to_degrees(),
+            r.rms_m * 1e3,
+            r.inliers * 100.0,
+            r.radius_m * 1e3
+        );
+        cx.bb.set(s.path, Value::Points(r.path.into()))?;
+        cx.bb.set(s.insertion, Value::Pose(r.insertion))?;
+        cx.bb.set(s.axis, Value::Vector3(r.axis))?;
+        cx.bb.set(s.radius, Value::Quantity(Quantity::new(r.radius_m, Dim::LENGTH)))?;
+        cx.bb.set(s.registration, Value::Pose(r.t_patient_model))?;
+        Ok(line)
+    }
+}
