@@ -43,6 +43,7 @@ use sonotree_ipc::truth::TruthLink;
 use sonotree_skills::Rig;
 
 mod hepatic;
+mod tcar;
 
 pub use hepatic::MAX_PATH_POINTS;
 
@@ -79,6 +80,7 @@ pub struct Metrics {
     last_progress_s: f64,
     /// The vessel path, for a procedure that publishes its probe pose.
     hepatic: Option<hepatic::Hepatic>,
+    tcar: Option<tcar::Tcar>,
 }
 
 /// The true normal force over the run: its peak and its excursions above the limit.
@@ -375,6 +377,10 @@ impl Metrics {
         self.true_force.add(now, world.normal_force_true(), self.force_limit_n);
         if self.slots.is_none() {
             self.hepatic = hepatic::Hepatic::new(bb);
+            self.tcar = tcar::Tcar::new(bb);
+        }
+        if let Some(t) = &mut self.tcar {
+            t.observe(bb, world, facts);
         }
         let slots = self.slots.get_or_insert_with(|| Slots {
             center: bb.slot("vessel_center"),
@@ -581,6 +587,9 @@ impl Metrics {
             }).collect::<Vec<_>>(),
             "contact_force": force.iter().step_by(10).map(|f| [f.0, f.1, f.2]).collect::<Vec<_>>(),
         });
+        if let Some(t) = &self.tcar {
+            m.insert("tcar".into(), Json::Object(t.finish()));
+        }
         if let Some(h) = &self.hepatic {
             let (metrics, path) = h.finish(bb, scan_end);
             m.insert("hepatic".into(), Json::Object(metrics));
