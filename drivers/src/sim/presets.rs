@@ -280,7 +280,10 @@ pub fn hepatic_branched() -> ScenarioSpec {
 
 /// Seed 000: common carotid artery splitting into the external and internal
 /// carotid arteries; 60 % diameter stenosis of the ICA just past the bulb.
-/// Plane top (a box phantom). The probe starts transverse over the CCA.
+/// Plane top (a box phantom). The probe starts transverse over the CCA,
+/// 40 mm before the bifurcation; the arm carries seed 000's magnet, a
+/// catheter waits in the CCA, and the neck moves between the pre-operative
+/// sweep and the operation.
 pub fn tcar_carotid() -> ScenarioSpec {
     let surface = SurfaceSpec::Plane;
     let bif_y = 0.01;
@@ -316,13 +319,17 @@ pub fn tcar_carotid() -> ScenarioSpec {
         tissue: TissueSpec { fat_m: 0.003, fat_variation_m: 0.001, ..TissueSpec::default() },
         bones: vec![],
     };
-    let start = probe_down(0.0, -0.05, 0.005);
+    // Transverse over the CCA 40 mm before the bifurcation, the slice's
+    // normal (probe y) toward the head: a sweep along it crosses the bifurcation.
+    let start = PoseSpec::new([0.0, bif_y - 0.04, 0.005], [PI, 0.0, PI]);
     let mut arm = ArmSpec::new(ArmModel::KukaIiwa14, start);
     arm.magnet = Some(MagnetSpec::seed000(&arm.t_flange_probe.to_isometry()));
     let mut s = base("tcar_carotid", phantom, arm, ProbeSpec::default());
     s.seed = 0;
     s.target = Some("ica".into());
-    s.catheter = Some(CatheterSpec::seed000("cca"));
+    // The sheath enters the CCA 25 mm before the bifurcation (its first
+    // point is 70 mm before it).
+    s.catheter = Some(CatheterSpec { insert_at_m: 0.045, ..CatheterSpec::seed000("cca") });
     // Between the sweep and the operation the neck turns 8 deg and moves 4 mm.
     s.patient_shift = Some(PatientShift::new([0.003, -0.002, 0.0], [0.0, 0.0, 8f64.to_radians()]));
     s
