@@ -174,6 +174,10 @@ struct Sink {
     t_flange_probe: Option<Pose>,
     t_probe_image: Option<Pose>,
     path: Option<VesselPath>,
+    /// foxglove.PointCloud's schema, and the channel of each point-set entry
+    /// written so far (`/points/<entry>`), by slot.
+    cloud_schema: u16,
+    clouds: BTreeMap<u32, u16>,
     buf: Vec<u8>,
     messages: u64,
 }
@@ -339,6 +343,28 @@ fn scene_update_schema() -> Json {
                     "cylinders": any_array, "lines": any_array, "triangles": any_array, "texts": any_array, "models": any_array
                 }
             } }
+        }
+    })
+}
+
+/// foxglove.PointCloud (JSON Schema flavour of foxglove/schemas).
+fn point_cloud_schema() -> Json {
+    let vec3 = json!({ "type": "object", "properties": { "x": { "type": "number" }, "y": { "type": "number" }, "z": { "type": "number" } } });
+    let quat = json!({ "type": "object", "properties": { "x": { "type": "number" }, "y": { "type": "number" }, "z": { "type": "number" }, "w": { "type": "number" } } });
+    json!({
+        "title": "foxglove.PointCloud",
+        "description": "A collection of N-dimensional points, which may contain additional fields with information like normals, intensity, etc.",
+        "type": "object",
+        "properties": {
+            "timestamp": time_schema(),
+            "frame_id": { "type": "string" },
+            "pose": { "type": "object", "properties": { "position": vec3, "orientation": quat } },
+            "point_stride": { "type": "integer", "minimum": 0 },
+            "fields": { "type": "array", "items": {
+                "title": "foxglove.PackedElementField", "type": "object",
+                "properties": { "name": { "type": "string" }, "offset": { "type": "integer", "minimum": 0 }, "type": { "type": "integer" } }
+            } },
+            "data": { "type": "string", "contentEncoding": "base64" }
         }
     })
 }
@@ -678,6 +704,8 @@ impl Sink {
             |topic: &str| w.add_channel(image_schema, topic, "protobuf", &BTreeMap::new()).map_err(err_text);
         let (bmode, doppler, xplane) =
             (add_image(topic::BMODE)?, add_image(topic::DOPPLER)?, add_image(topic::XPLANE)?);
+        let cloud_data = serde_json::to_vec(&point_cloud_schema()).map_err(err_text)?;
+        let cloud_schema = w.add_schema("foxglove.PointCloud", "jsonschema", &cloud_data).map_err(err_text)?;
         let mut add = |topic: &str, schema: Json| -> Result<u16, String> {
             let name = schema.get("title").and_then(Json::as_str).unwrap_or(topic).to_string();
             let data = serde_json::to_vec(&schema).map_err(err_text)?;
@@ -816,6 +844,8 @@ impl Sink {
             t_flange_probe: None,
             t_probe_image: None,
             path,
+            cloud_schema,
+            clouds: BTreeMap::new(),
             messages: 0,
         };
         if let Some(a) = &rig.arm {
@@ -904,6 +934,9 @@ impl Sink {
             if let Some(p) = &mut self.path {
                 p.write(*slot as usize, v);
             }
+            if let Value::Points(points) = v {
+                self.point_cloud(*slot, t_s, points)?;
+            }
             let text = v.to_string();
             let i = *slot as usize;
             if self.bb_prev.len() <= i {
@@ -926,6 +959,44 @@ impl Sink {
             self.w.flush().map_err(err_text)?;
         }
         Ok(())
+    }
+
+    /// A point-set entry (a reconstructed surface, a centre line, a path)
+    /// as a foxglove.PointCloud in the base frame, on its own channel.
+    fn point_cloud(&mut self, slot: u32, t_s: f64, points: &[nalgebra::Point3<f64>]) -> Result<(), String> {
+        let channel = match self.clouds.get(&slot) {
+            Some(&c) => c,
+            None => {
+                let key = self.bb_names.get(slot as usize).map_or("?", String::as_str);
+                let c = self
+                    .w
+                    .add_channel(self.cloud_schema, &format!("/points/{key}"), "json", &BTreeMap::new())
+                    .map_err(err_text)?;
+                self.clouds.insert(slot, c);
+                c
+            }
+        };
+        let mut data = Vec::with_capacity(points.len() * 12);
+        for p in points {
+            for x in [p.x, p.y, p.z] {
+                data.extend_from_slice(&(x as f32).to_le_bytes());
+            }
+        }
+        use base64::Engine as _;
+        let msg = json!({
+            "timestamp": stamp(t_s),
+            "frame_id": "base",
+            "pose": { "position": { "x": 0.0, "y": 0.0, "z": 0.0 }, "orientation": { "x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0 } },
+            "point_stride": 12,
+            // NumericType FLOAT32 = 7.
+            "fields": [
+                { "name": "x", "offset": 0, "type": 7 },
+                { "name": "y", "offset": 4, "type": 7 },
+                { "name": "z", "offset": 8, "type": 7 },
+            ],
+            "data": base64::engine::general_purpose::STANDARD.encode(&data),
+        });
+        self.put(channel, t_s, &msg)
     }
 
     fn event(&mut self, e: &Event) -> Result<(), String> {
