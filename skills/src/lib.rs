@@ -9,6 +9,7 @@ pub mod kinematics;
 pub mod motion;
 pub mod navigation;
 pub mod perception;
+pub mod planning;
 pub mod safety;
 
 use sonotree_drivers::Drivers;
