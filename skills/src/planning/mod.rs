@@ -14,4 +14,7 @@
 //! blackboard); points are in the robot base frame, in metres.
 
 pub mod reconstruction;
+pub mod registration;
 mod spatial;
+#[cfg(test)]
+mod synthetic;
