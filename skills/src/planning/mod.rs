@@ -13,6 +13,7 @@
 //! Everything here is a pure function of its inputs (no driver, no
 //! blackboard); points are in the robot base frame, in metres.
 
+pub mod catheter_path;
 pub mod centerline;
 pub mod reconstruction;
 pub mod registration;
