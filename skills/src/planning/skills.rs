@@ -171,13 +171,13 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
         Manifest::new("extract_centerline", "The skeleton of a reconstructed lumen: its centre line (seed 000 §II.D)")
             .param(
                 ParamSpec::quantity("neighbourhood", Dim::LENGTH, "Radius of the contraction's neighbourhoods")
-                    .default("2 mm")
+                    .default("2.5 mm")
                     .range("0.3 mm", "10 mm"),
             )
             .param(ParamSpec::count("iterations", "Contraction steps").default("12").range("1", "100"))
             .param(
                 ParamSpec::quantity("spacing", Dim::LENGTH, "Spacing of the centre line's points")
-                    .default("0.5 mm")
+                    .default("1 mm")
                     .range("0.1 mm", "5 mm"),
             )
             .reads(VOLUME, ValueType::Volume, "The reconstructed lumen")
@@ -324,24 +324,6 @@ impl Job for Reconstruct {
     }
 }
 
-/// The voxels inside the lumen at every second voxel along each axis: the
-/// skeleton's input, about an eighth of the voxels (its neighbourhoods are
-/// millimetres wide, far coarser than a voxel).
-fn inside_subsampled(v: &Volume) -> Vec<Point3<f64>> {
-    let [nx, ny, nz] = v.dims;
-    let mut out = Vec::new();
-    for k in (0..nz).step_by(2) {
-        for j in (0..ny).step_by(2) {
-            for i in (0..nx).step_by(2) {
-                if voxel_index(v.dims, i, j, k).is_some_and(|n| v.data.get(n).is_some_and(|&x| x >= LEVEL)) {
-                    out.push(voxel_centre(v, i, j, k));
-                }
-            }
-        }
-    }
-    out
-}
-
 struct Centerline {
     neighbourhood_m: f64,
     iterations: usize,
@@ -360,7 +342,7 @@ impl Job for Centerline {
     }
 
     fn compute((v, neighbourhood_m, iterations, spacing_m): Self::Input) -> Result<Self::Output, String> {
-        let inside = inside_subsampled(&v);
+        let inside = inside_points(&v, LEVEL);
         if inside.len() < 10 {
             return Err(format!("the volume has only {} lumen voxels", inside.len()));
         }
@@ -433,8 +415,13 @@ impl Job for Plan {
 
     fn compute((line, surface, before_m, step_m, xi_m): Self::Input) -> Result<Self::Output, String> {
         // Algorithm 1 lines 1-6: end points, bifurcation, branches. Points
-        // are about one spacing apart; neighbours within 2.5 of them.
-        let spacing = median(line.windows(2).map(|w| (w[1] - w[0]).norm()).collect()).max(1e-4);
+        // are about one spacing apart (the median distance to the nearest
+        // other); neighbours within 2.5 spacings.
+        let nearest = |i: usize| {
+            let others = line.iter().enumerate().filter(|&(j, _)| j != i);
+            others.map(|(_, q)| (q - line[i]).norm()).fold(f64::INFINITY, f64::min)
+        };
+        let spacing = median((0..line.len()).map(nearest).collect()).max(1e-4);
         let graph = centerline_graph(&line, 2.5 * spacing);
         let &bif = graph.bifurcations.first().ok_or("the centre line has no bifurcation")?;
         let bif_point = graph.points[bif];
@@ -628,13 +615,14 @@ impl Job for Register {
             Translation3::from(path[0].coords - beam * height),
             UnitQuaternion::from_rotation_matrix(&rot),
         );
+        let moved_m = (path[0] - i.planned[0]).norm();
         Ok(Registered {
             path,
             insertion,
             axis,
             radius_m: axes.radius_m,
             t_patient_model,
-            moved_m: (path[0] - i.planned[0]).norm(),
+            moved_m,
             rms_m: fit.rms_m,
             inliers: fit.inlier_fraction,
         })
