@@ -52,8 +52,8 @@ tree:
   finally:
     do:
       sequence:
-        - name: pre-operative model and plan
-          sequence:
+        # Pre-operative: the model and the plan.
+        - sequence:
             - remember_pose: { ports: { pose: sweep_start } }   # where the sweep starts
             - approach: { force: $contact_force }
             - sweep: { length: $sweep_length, step: $sweep_step, ports: { scan: model_scan } }
@@ -65,8 +65,8 @@ tree:
                 step: $step
                 ports: { centerline: model_centerline, surface: model_surface }
             - wait: 3 s                                  # the patient is prepared for the operation
-        - name: registration
-          sequence:
+        # Intra-operative: the model registered to the patient.
+        - sequence:
             - move_to: { ports: { pose: sweep_start } }
             - approach: { force: $contact_force }
             - sweep: { length: $subscan_length, step: $sweep_step, ports: { scan: subscan } }
@@ -74,8 +74,8 @@ tree:
             - reconstruct_volume: { ports: { scan: subscan, volume: subscan_volume, surface: subscan_surface } }
             - register_to_model:
                 ports: { scan: subscan, volume: subscan_volume, surface: subscan_surface }
-        - name: catheter insertion
-          sequence:
+        # Intra-operative: the catheter driven to the target.
+        - sequence:
             - move_to: { lift: $lift, ports: { pose: insertion_pose } }
             - approach: { force: $contact_force }
             - guard:

@@ -47,6 +47,8 @@ struct Confusion {
 
 pub(super) struct Tcar {
     slots: Slots,
+    /// Signed distances of the model's surface points to the true lumen, mm
+    /// (positive outside).
     reconstruction_mm: Option<Vec<f64>>,
     registration: Option<Map<String, Json>>,
     last_frame: Option<f64>,
@@ -116,7 +118,7 @@ impl Tcar {
         {
             let errors = surface
                 .iter()
-                .map(|p| vessels.iter().map(|v| lumen_distance(p, v)).fold(f64::INFINITY, f64::min).abs() * 1e3)
+                .map(|p| vessels.iter().map(|v| lumen_distance(p, v)).fold(f64::INFINITY, f64::min) * 1e3)
                 .collect();
             self.reconstruction_mm = Some(errors);
         }
@@ -160,10 +162,12 @@ impl Tcar {
 
     pub(super) fn finish(&self) -> Map<String, Json> {
         let mut m = Map::new();
-        if let Some(mut e) = self.reconstruction_mm.clone()
-            && let Some((median, iqr)) = median_iqr(&mut e)
+        if let Some(signed) = &self.reconstruction_mm
+            && let Some((median, iqr)) = median_iqr(&mut signed.iter().map(|d| d.abs()).collect::<Vec<_>>())
         {
-            m.insert("reconstruction_points".into(), json!(e.len()));
+            m.insert("reconstruction_points".into(), json!(signed.len()));
+            // Positive: the model is wider than the lumen.
+            m.insert("reconstruction_bias_mm".into(), json!(signed.iter().sum::<f64>() / signed.len() as f64));
             m.insert("reconstruction_error_median_mm".into(), json!(median));
             m.insert("reconstruction_error_iqr_mm".into(), json!(iqr));
         }

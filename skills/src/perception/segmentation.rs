@@ -38,6 +38,12 @@ use crate::navigation::SCANNED;
 /// A cell is lumen below this fraction of the tissue median (the cells are
 /// the lumen finder's, [`CELL`] px square).
 pub const DARK_FRACTION: f64 = 0.45;
+/// The mask's boundary lies where the grey crosses this fraction of the
+/// tissue median: halfway between an anechoic lumen (about a tenth of the
+/// tissue's grey) and the tissue, the half-maximum edge. [`DARK_FRACTION`]
+/// is lower: it decides that a cell is lumen at all, and a blurred wall
+/// must not join a lumen to the dark tissue beside it.
+pub const EDGE_FRACTION: f64 = 0.55;
 /// Share of a lumen's columns that must have tissue right above and below it.
 pub const CLOSED_SHARE: f64 = 0.5;
 
@@ -80,10 +86,11 @@ pub fn segment(image: &GrayImage, min_diameter_px: f64) -> Vec<VesselInstance> {
 }
 
 /// [`segment`], and the lumen mask of the instances it keeps into `mask`
-/// (one byte per pixel, 1 in a lumen): the kept cells refined to the pixel
-/// by the cell means interpolated bilinearly against the same threshold, so
-/// that the boundary falls between cells where the grey crosses it (seed
-/// 000 reconstructs the vessel from such masks).
+/// (one byte per pixel, 1 in a lumen): the kept cells and their neighbours
+/// refined to the pixel by the cell means interpolated bilinearly against
+/// [`EDGE_FRACTION`] of the tissue level, so that the boundary falls between
+/// cells where the grey crosses it (seed 000 reconstructs the vessel from
+/// such masks).
 pub fn segment_with_mask(image: &GrayImage, min_diameter_px: f64, mut mask: Option<&mut Vec<u8>>) -> Vec<VesselInstance> {
     if let Some(m) = mask.as_deref_mut() {
         m.clear();
@@ -209,7 +216,7 @@ pub fn segment_with_mask(image: &GrayImage, min_diameter_px: f64, mut mask: Opti
     }
     out.sort_by(|a, b| b.area_px.total_cmp(&a.area_px));
     if let Some(m) = mask {
-        refine_mask(image.width, (cw, ch), &cells, &kept, threshold, m);
+        refine_mask(image.width, (cw, ch), &cells, &kept, (EDGE_FRACTION * level) as f32, m);
     }
     out
 }

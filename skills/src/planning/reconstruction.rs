@@ -309,6 +309,77 @@ fn blur_axis(src: &[f32], kernel: &[f32], outer: usize, n: usize, stride: usize)
     dst
 }
 
+/// The volume with only its largest lumen kept: the largest 6-connected
+/// group of voxels at or above `level`, every other voxel set to 0. A vessel
+/// tree is one connected lumen; what a per-image segmentation mistakes for
+/// lumen elsewhere (hypoechoic fat under the skin, a shadow) is scattered
+/// in small groups that do not reach it. `None` when no voxel is lumen.
+pub fn keep_largest_lumen(v: &Volume, level: f32) -> Option<Volume> {
+    let [nx, ny, nz] = v.dims;
+    let n = nx * ny * nz;
+    if v.data.len() != n {
+        return None;
+    }
+    let mut label = vec![0u32; n];
+    let mut sizes = vec![0usize];
+    let mut stack = Vec::new();
+    for start in 0..n {
+        if label[start] != 0 || v.data[start] < level {
+            continue;
+        }
+        let id = sizes.len() as u32;
+        sizes.push(0);
+        label[start] = id;
+        stack.push(start);
+        while let Some(at) = stack.pop() {
+            sizes[id as usize] += 1;
+            let (i, j, k) = (at % nx, (at / nx) % ny, at / (nx * ny));
+            let neighbours = [
+                (i > 0).then(|| at - 1),
+                (i + 1 < nx).then(|| at + 1),
+                (j > 0).then(|| at - nx),
+                (j + 1 < ny).then(|| at + nx),
+                (k > 0).then(|| at - nx * ny),
+                (k + 1 < nz).then(|| at + nx * ny),
+            ];
+            for b in neighbours.into_iter().flatten() {
+                if label[b] == 0 && v.data[b] >= level {
+                    label[b] = id;
+                    stack.push(b);
+                }
+            }
+        }
+    }
+    let largest = (1..sizes.len()).max_by_key(|&l| sizes[l])? as u32;
+    // Keep the largest group's voxels and their sub-level neighbours' values
+    // (the iso-surface interpolates across them); zero the rest.
+    let data: Vec<f32> = (0..n)
+        .map(|at| {
+            if label[at] == largest {
+                return v.data[at];
+            }
+            if label[at] != 0 {
+                return 0.0;
+            }
+            let (i, j, k) = (at % nx, (at / nx) % ny, at / (nx * ny));
+            let touches = [
+                (i > 0).then(|| at - 1),
+                (i + 1 < nx).then(|| at + 1),
+                (j > 0).then(|| at - nx),
+                (j + 1 < ny).then(|| at + nx),
+                (k > 0).then(|| at - nx * ny),
+                (k + 1 < nz).then(|| at + nx * ny),
+            ]
+            .into_iter()
+            .flatten()
+            .any(|b| label[b] == largest);
+            if touches { v.data[at] } else { 0.0 }
+        })
+        .collect();
+    Some(Volume { dims: v.dims, spacing_m: v.spacing_m, t_base_volume: v.t_base_volume, data: data.into() })
+}
+
+
 /// The iso-surface of `v` at `level` as points: wherever the level is
 /// crossed between two neighbouring voxel centres (along x, y or z), the
 /// linearly interpolated crossing, in the base frame. Sub-voxel accurate;

@@ -28,7 +28,9 @@ use sonotree_engine::{Cancel, Context, Skill, Status, Worker};
 
 use super::catheter_path::plan_catheter_path;
 use super::centerline::{branch_paths, centerline_graph, select_branch, skeleton};
-use super::reconstruction::{MaskSlice, inside_points, reconstruct, surface_points, voxel_centre, voxel_index};
+use super::reconstruction::{
+    MaskSlice, inside_points, keep_largest_lumen, reconstruct, surface_points, voxel_centre, voxel_index,
+};
 use super::registration::{icp, inertia_axes_of_points};
 use super::spatial::{PointGrid, auto_cell};
 use super::sweep::SCAN;
@@ -302,6 +304,7 @@ impl Job for Reconstruct {
         }
         let v = reconstruct(&slices, voxel_m, sigma_m, 2e-3)
             .ok_or_else(|| format!("no lumen to reconstruct in {} images ({with_lumen} with a lumen)", slices.len()))?;
+        let v = keep_largest_lumen(&v, LEVEL).ok_or("the reconstructed volume has no lumen")?;
         let surface = surface_points(&v, LEVEL);
         if surface.is_empty() {
             return Err("the reconstructed volume has no lumen surface".into());
@@ -390,6 +393,51 @@ fn arc_lengths(p: &[Point3<f64>]) -> Vec<f64> {
     arc
 }
 
+/// Skeleton pieces closer than this are one vessel tree, m (a few lumen
+/// radii: the contraction thins a junction away over about that length).
+const BRIDGE_M: f64 = 9e-3;
+
+/// The skeleton with its pieces joined: the contraction leaves a gap where
+/// branches meet (the junction's wide lumen pulls its points apart), so the
+/// pieces (points joined within `eps_m`) are joined, closest first, by
+/// points along the shortest segment between them, when it is shorter than
+/// `bridge_m`.
+fn bridge_gaps(points: &[Point3<f64>], eps_m: f64, bridge_m: f64) -> Vec<Point3<f64>> {
+    let n = points.len();
+    let mut piece: Vec<usize> = (0..n).collect();
+    fn root(piece: &mut [usize], mut i: usize) -> usize {
+        while piece[i] != i {
+            piece[i] = piece[piece[i]];
+            i = piece[i];
+        }
+        i
+    }
+    let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
+    for a in 0..n {
+        for b in a + 1..n {
+            let d = (points[a] - points[b]).norm();
+            if d < eps_m {
+                let (ra, rb) = (root(&mut piece, a), root(&mut piece, b));
+                piece[ra] = rb;
+            } else if d < bridge_m {
+                pairs.push((d, a, b));
+            }
+        }
+    }
+    pairs.sort_by(|x, y| x.0.total_cmp(&y.0));
+    let mut out = points.to_vec();
+    for (d, a, b) in pairs {
+        let (ra, rb) = (root(&mut piece, a), root(&mut piece, b));
+        if ra == rb {
+            continue;
+        }
+        piece[ra] = rb;
+        let steps = (d / (0.5 * eps_m)).ceil() as usize;
+        out.extend((1..steps).map(|k| points[a] + (points[b] - points[a]) * (k as f64 / steps as f64)));
+    }
+    out
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     if v.is_empty() {
         return f64::NAN;
@@ -422,8 +470,16 @@ impl Job for Plan {
             others.map(|(_, q)| (q - line[i]).norm()).fold(f64::INFINITY, f64::min)
         };
         let spacing = median((0..line.len()).map(nearest).collect()).max(1e-4);
+        let line = bridge_gaps(&line, 2.5 * spacing, BRIDGE_M);
         let graph = centerline_graph(&line, 2.5 * spacing);
-        let &bif = graph.bifurcations.first().ok_or("the centre line has no bifurcation")?;
+        let &bif = graph.bifurcations.first().ok_or_else(|| {
+            format!(
+                "the centre line has no bifurcation ({} of its {} points joined, {} end points)",
+                graph.points.len(),
+                line.len(),
+                graph.end_points.len()
+            )
+        })?;
         let bif_point = graph.points[bif];
         let paths = branch_paths(&graph);
         // The arms: each end point's way to the bifurcation.
@@ -645,5 +701,29 @@ impl Job for Register {
         cx.bb.set(s.radius, Value::Quantity(Quantity::new(r.radius_m, Dim::LENGTH)))?;
         cx.bb.set(s.registration, Value::Pose(r.t_patient_model))?;
         Ok(line)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_gap_at_the_junction_is_bridged_once_and_far_pieces_are_left_apart() {
+        // A trunk ending 6 mm short of two branches that start side by side.
+        let mut pts: Vec<Point3<f64>> = (0..20).map(|i| Point3::new(0.0, -0.006 - i as f64 * 1e-3, 0.0)).collect();
+        for side in [-1.0, 1.0] {
+            pts.extend((0..15).map(|i| Point3::new(side * (0.0017 + i as f64 * 0.4e-3), i as f64 * 1e-3, 0.0)));
+        }
+        // A stray piece 30 mm away stays alone.
+        pts.push(Point3::new(0.03, 0.0, 0.0));
+        let joined = bridge_gaps(&pts, 2.5e-3, BRIDGE_M);
+        let added = &joined[pts.len()..];
+        assert!(!added.is_empty());
+        // The added points lie in the junction: between the trunk's end and
+        // a branch's start, and between the branches' starts.
+        assert!(added.iter().all(|p| p.y > -0.006 && p.y <= 0.0 && p.x.abs() < 0.002), "{added:?}");
+        let g = centerline_graph(&joined, 2.5e-3);
+        assert_eq!(g.bifurcations.len(), 1, "{} end points", g.end_points.len());
     }
 }
