@@ -14,6 +14,20 @@
 //! FFT); the `sum I^2` of the denominator comes from an integral image of the
 //! squared region, four look-ups per placement. [`ncc_direct`] is the plain
 //! sum of eq. 8, kept as the reference the fast path is tested against.
+//!
+//! [`NccMatcher::correlation_coefficient`] computes the zero-mean variant
+//! instead, the correlation coefficient (OpenCV's `TM_CCOEFF_NORMED`) that
+//! seed 000's catheter tracker matches with:
+//!
+//! ```text
+//! R(x, y) = sum T'(x', y') I'(x + x', y + y') / sqrt( sum T'^2 * sum I'^2 ),
+//! T' = T - mean(T),  I' = I - mean of I over the window
+//! ```
+//!
+//! in [-1, 1], blind to the window's brightness as well as its contrast.
+//! Because `sum T' = 0`, the numerator is the correlation of `T'` with the
+//! raw image (one FFT product, as above); the window's `sum I` comes from a
+//! second integral image. [`ccoeff_direct`] is its reference sum.
 
 use std::fmt;
 use std::sync::Arc;
@@ -35,6 +49,10 @@ pub enum PerceptionError {
     OutOfImage,
     /// The template has no signal (all pixels black): eq. 8 is undefined.
     BlankTemplate,
+    /// The template is one grey level: the correlation coefficient is undefined.
+    FlatTemplate,
+    /// A pixel spacing that is not a positive finite length.
+    BadSpacing,
     /// More pixels than [`MAX_TEMPLATE_PIXELS`].
     TemplateTooLarge { width: usize, height: usize },
 }
@@ -61,6 +79,8 @@ impl fmt::Display for PerceptionError {
             }
             PerceptionError::OutOfImage => f.write_str("the rectangle lies outside the image"),
             PerceptionError::BlankTemplate => f.write_str("the template is black: nothing to correlate"),
+            PerceptionError::FlatTemplate => f.write_str("the template is a single grey: no pattern to correlate"),
+            PerceptionError::BadSpacing => f.write_str("the pixel spacing must be a positive length"),
             PerceptionError::TemplateTooLarge { width, height } => {
                 write!(f, "a {width}x{height} px template is larger than the 256x256 px supported")
             }
@@ -264,6 +284,34 @@ pub fn ncc_direct(image: &GrayImage, region: Rect, t: &Template) -> Result<Score
     Ok(ScoreMap { origin: (region.x, region.y), width: sw, height: sh, scores })
 }
 
+/// The correlation coefficient (`TM_CCOEFF_NORMED`) summed directly, in
+/// `f64`: the reference for [`NccMatcher::correlation_coefficient`]. A
+/// window of one grey scores 0.
+pub fn ccoeff_direct(image: &GrayImage, region: Rect, t: &Template) -> Result<ScoreMap, PerceptionError> {
+    let (sw, sh) = check_region(image, region, t)?;
+    let n = (t.width * t.height) as f64;
+    let t_mean = t.pixels.iter().map(|&p| p as f64).sum::<f64>() / n;
+    let t_sq: f64 = t.pixels.iter().map(|&p| (p as f64 - t_mean).powi(2)).sum();
+    let mut scores = Vec::with_capacity(sw * sh);
+    for y in 0..sh {
+        for x in 0..sw {
+            let (mut num, mut s, mut ii) = (0.0f64, 0.0f64, 0.0f64);
+            for ty in 0..t.height {
+                let row = image.row(region.y + y + ty, region.x + x, t.width);
+                let trow = &t.pixels[ty * t.width..(ty + 1) * t.width];
+                for (&i, &tv) in row.iter().zip(trow) {
+                    num += i as f64 * (tv as f64 - t_mean);
+                    s += i as f64;
+                    ii += i as f64 * i as f64;
+                }
+            }
+            let den = (t_sq * (ii - s * s / n)).sqrt();
+            scores.push(if den > 0.0 { (num / den) as f32 } else { 0.0 });
+        }
+    }
+    Ok(ScoreMap { origin: (region.x, region.y), width: sw, height: sh, scores })
+}
+
 /// The smallest even length >= `n` whose factors are 2, 3 and 5 only (fast
 /// FFT sizes).
 fn fft_len(n: usize) -> usize {
@@ -303,9 +351,18 @@ struct Plan {
 
 /// Normalized cross-correlation (eq. 8) of one template over image regions,
 /// by FFT; keeps its plans and buffers between frames, so matching a frame
-/// allocates nothing once the sizes are known.
+/// allocates nothing once the sizes are known. [`NccMatcher::new`] scores
+/// eq. 8 (`TM_CCORR_NORMED`, in [0, 1]);
+/// [`NccMatcher::correlation_coefficient`] the zero-mean variant
+/// (`TM_CCOEFF_NORMED`, in [-1, 1]).
 pub struct NccMatcher {
     template: Template,
+    /// Score the correlation coefficient: the template's mean is taken out
+    /// of its spectrum, the window's mean out of the denominator.
+    zero_mean: bool,
+    /// Integral image of the region's grey (zero-mean mode only), wrapping
+    /// `u32` like `integral`.
+    integral_sum: Vec<u32>,
     plan: Option<Plan>,
     real_planner: RealFftPlanner<f32>,
     planner: FftPlanner<f32>,
@@ -323,6 +380,8 @@ impl NccMatcher {
     pub fn new(template: Template) -> NccMatcher {
         NccMatcher {
             template,
+            zero_mean: false,
+            integral_sum: Vec::new(),
             plan: None,
             real_planner: RealFftPlanner::new(),
             planner: FftPlanner::new(),
@@ -333,8 +392,29 @@ impl NccMatcher {
         }
     }
 
+    /// A matcher scoring the correlation coefficient (zero-mean NCC, OpenCV's
+    /// `TM_CCOEFF_NORMED`) instead of eq. 8; fails on a template of a single
+    /// grey, for which it is undefined.
+    pub fn correlation_coefficient(template: Template) -> Result<NccMatcher, PerceptionError> {
+        let first = template.pixels.first().copied();
+        if template.pixels.iter().all(|&p| Some(p) == first) {
+            return Err(PerceptionError::FlatTemplate);
+        }
+        let mut m = NccMatcher::new(template);
+        m.zero_mean = true;
+        Ok(m)
+    }
+
     pub fn template(&self) -> &Template {
         &self.template
+    }
+
+    /// The template's pixel count and `sum (T - mean)^2`.
+    fn template_moments(&self) -> (f64, f64) {
+        let t = &self.template;
+        let n = (t.width * t.height) as f64;
+        let mean = t.pixels.iter().map(|&p| p as f64).sum::<f64>() / n;
+        (n, (t.sum_sq - n * mean * mean).max(0.0))
     }
 
     /// Keep the current plan when it holds the region without wasting more
@@ -356,6 +436,16 @@ impl NccMatcher {
         let t = &self.template;
         let mut t_spec = Vec::new();
         forward(&plan, &mut self.bufs, t.width, t.height, |y| &t.pixels[y * t.width..(y + 1) * t.width], &mut t_spec);
+        if self.zero_mean {
+            // FFT(T - mean) = FFT(T) - mean FFT(box of ones over the template).
+            let ones = vec![1u8; t.width];
+            let mut box_spec = Vec::new();
+            forward(&plan, &mut self.bufs, t.width, t.height, |_| &ones, &mut box_spec);
+            let mean = (t.pixels.iter().map(|&p| p as f64).sum::<f64>() / (t.width * t.height) as f64) as f32;
+            for (c, b) in t_spec.iter_mut().zip(&box_spec) {
+                *c -= *b * mean;
+            }
+        }
         let scale = 1.0 / (fx * fy) as f32;
         for c in &mut t_spec {
             *c = c.conj() * scale;
@@ -387,9 +477,13 @@ impl NccMatcher {
         plan.col_inv.process_with_scratch(&mut spec, &mut self.bufs.scratch);
 
         self.integral_of_squares(image, region);
+        if self.zero_mean {
+            self.integral_of_grey(image, region);
+        }
         let (tw, th) = (self.template.width, self.template.height);
         let iw = region.width + 1;
         let t_sq = self.template.sum_sq as f32;
+        let (t_n, t_sq_zero_mean) = self.template_moments();
         self.norm_row.resize(sw, 0.0);
         let (nx, ny) = (plan.nx, plan.ny);
         let nxc = nx / 2 + 1;
@@ -417,13 +511,28 @@ impl NccMatcher {
                 let _ = plan.c2r.process_with_scratch(cplx, real, &mut self.bufs.scratch);
                 let y = y0 + b;
                 let (top, bot) = (&self.integral[y * iw..], &self.integral[(y + th) * iw..]);
+                let dst = &mut out.scores[y * sw..(y + 1) * sw];
+                if self.zero_mean {
+                    let (top_s, bot_s) = (&self.integral_sum[y * iw..], &self.integral_sum[(y + th) * iw..]);
+                    for (x, (d, &num)) in dst.iter_mut().zip(&real[..sw]).enumerate() {
+                        let window = |a: &[u32], b: &[u32]| {
+                            b[x + tw].wrapping_add(a[x]).wrapping_sub(b[x]).wrapping_sub(a[x + tw]) as f64
+                        };
+                        let (s, ii) = (window(top_s, bot_s), window(top, bot));
+                        // n var(I) of the window, from the exact integer
+                        // sums (the difference of two large numbers).
+                        let var_n = ii - s * s / t_n;
+                        let den2 = t_sq_zero_mean * var_n;
+                        *d = if den2 > 0.0 { (num as f64 / den2.sqrt()).clamp(-1.0, 1.0) as f32 } else { 0.0 };
+                    }
+                    continue;
+                }
                 // Window sums of I^2: exact in wrapping u32 arithmetic (see
                 // `integral_of_squares`).
                 for (x, n) in self.norm_row.iter_mut().enumerate() {
                     let ii = bot[x + tw].wrapping_add(top[x]).wrapping_sub(bot[x]).wrapping_sub(top[x + tw]);
                     *n = ii as f32;
                 }
-                let dst = &mut out.scores[y * sw..(y + 1) * sw];
                 for ((d, &num), &ii) in dst.iter_mut().zip(&real[..sw]).zip(&self.norm_row) {
                     let den2 = t_sq * ii;
                     let score = (num / den2.max(f32::MIN_POSITIVE).sqrt()).clamp(0.0, 1.0);
@@ -455,6 +564,29 @@ impl NccMatcher {
             cur[0] = 0;
             for (x, &p) in row.iter().enumerate() {
                 run = run.wrapping_add(p as u32 * p as u32);
+                cur[x + 1] = prev[x + 1].wrapping_add(run);
+            }
+        }
+    }
+}
+
+impl NccMatcher {
+    /// Integral image of the region's grey, `(w + 1) x (h + 1)`, in wrapping
+    /// `u32` as [`NccMatcher::integral_of_squares`] (a window sum is at most
+    /// `256 * 256 * 255`).
+    fn integral_of_grey(&mut self, image: &GrayImage, region: Rect) {
+        let iw = region.width + 1;
+        self.integral_sum.resize(iw * (region.height + 1), 0);
+        self.integral_sum[..iw].fill(0);
+        for y in 0..region.height {
+            let mut run = 0u32;
+            let row = image.row(region.y + y, region.x, region.width);
+            let (prev, cur) = self.integral_sum.split_at_mut((y + 1) * iw);
+            let prev = &prev[y * iw..];
+            let cur = &mut cur[..iw];
+            cur[0] = 0;
+            for (x, &p) in row.iter().enumerate() {
+                run = run.wrapping_add(p as u32);
                 cur[x + 1] = prev[x + 1].wrapping_add(run);
             }
         }
@@ -701,6 +833,32 @@ mod tests {
         assert!(worst < 2e-5, "largest difference {worst}");
         // The planted template scores 1 at its own place.
         assert!((direct.get(15, 9).unwrap() - 1.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn the_correlation_coefficient_by_fft_equals_its_direct_sum() {
+        let (w, h) = (80, 64);
+        let px = speckle(w, h, 5);
+        let img = GrayImage::new(w, h, &px).unwrap();
+        let t = Template::cut(&img, Rect { x: 30, y: 20, width: 21, height: 13 }).unwrap();
+        let region = Rect { x: 3, y: 2, width: 70, height: 58 };
+        let direct = ccoeff_direct(&img, region, &t).unwrap();
+        let mut m = NccMatcher::correlation_coefficient(t.clone()).unwrap();
+        let mut fast = ScoreMap::default();
+        m.match_region(&img, region, &mut fast).unwrap();
+        let worst = fast.scores.iter().zip(&direct.scores).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        assert!(worst < 1e-4, "largest difference {worst}");
+        assert!((direct.get(27, 18).unwrap() - 1.0).abs() < 1e-6);
+        // Unlike eq. 8 it goes negative, and ignores brightness and contrast.
+        assert!(direct.scores.iter().any(|&s| s < -0.1));
+        let brighter: Vec<u8> = px.iter().map(|&p| p / 2 + 60).collect();
+        let img2 = GrayImage::new(w, h, &brighter).unwrap();
+        m.match_region(&img2, Rect { x: 30, y: 20, width: 21, height: 13 }, &mut fast).unwrap();
+        assert!((fast.scores[0] - 1.0).abs() < 1e-3, "{}", fast.scores[0]);
+        assert!(matches!(
+            NccMatcher::correlation_coefficient(Template::new(2, 2, vec![7; 4]).unwrap()),
+            Err(PerceptionError::FlatTemplate)
+        ));
     }
 
     #[test]
