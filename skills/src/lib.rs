@@ -3,6 +3,7 @@
 //! which backend (simulator, IPC, replay) serves them, nor any ground truth.
 
 pub mod calibration;
+pub mod catheter;
 pub mod contact;
 pub mod following;
 pub mod kinematics;
