@@ -91,4 +91,6 @@ tree:
                 then: retry
                 max_retries: $max_rollbacks
     cleanup:
-      retract: { distance: 20 mm }
+      sequence:                                          # whatever happened: back where the tip
+        - force_success: { rollback: { to: last_safe_pose } }   # was last seen following, then off the neck
+        - retract: { distance: 20 mm }

@@ -13,9 +13,11 @@
 //! - the catheter tracker: each verdict against whether the true tip lay in
 //!   the image and within 1 mm of its plane (the slab) on that frame;
 //!   sensitivity and specificity over the whole insertion;
-//! - the tip: at the end of the run, its distance to the centre of the
-//!   target vessel's narrowest lumen (seed 000: "the distance of catheter
-//!   tip to the center of ICA"), and whether it is in the target vessel.
+//! - the tip: at the end of the run, its distance to the target, the
+//!   centre line of the target vessel at its stenosis's entrance (seed 000:
+//!   "the distance of catheter tip to the center of ICA"; the entrance by
+//!   the planner's own rule, [`stenosis_entrance`], on the true radii), and
+//!   whether it is in the target vessel.
 //!
 //! The observer exists only when the procedure has a catheter path entry.
 
@@ -24,6 +26,7 @@ use serde_json::{Map, Value as Json, json};
 use sonotree_drivers::{GroundTruth, TruthFacts, VesselTruth};
 use sonotree_engine::blackboard::{Blackboard, Slot};
 use sonotree_engine::value::Value;
+use sonotree_skills::planning::catheter_path::stenosis_entrance;
 
 /// The slab the tracker is judged on: the tip within this of the image plane, m.
 const SLAB_HALF_M: f64 = 1e-3;
@@ -152,10 +155,15 @@ impl Tcar {
         }
         if let Some(tip) = world.catheter_tip() {
             self.tip = Some(tip);
-            // The target: the centre of the target vessel's narrowest lumen, now.
+            // The target: the entrance of the target vessel's stenosis, now,
+            // by the plan's rule on the true radii.
             if let Some(v) = facts.target.as_ref().and_then(|t| vessels.iter().find(|v| &v.name == t)) {
-                let narrowest = (0..v.radii_m.len()).min_by(|&a, &b| v.radii_m[a].total_cmp(&v.radii_m[b]));
-                self.target = narrowest.map(|i| (v.centerline_base[i], v.name.clone()));
+                let c = &v.centerline_base;
+                let mut arc = vec![0.0];
+                for w in c.windows(2) {
+                    arc.push(arc.last().copied().unwrap_or(0.0) + (w[1] - w[0]).norm());
+                }
+                self.target = stenosis_entrance(&arc, &v.radii_m).map(|(i, ..)| (c[i], v.name.clone()));
             }
         }
     }

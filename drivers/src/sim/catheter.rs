@@ -13,8 +13,12 @@
 //! - The tip moves along the lumen's centre line (arc length `s`), quasi-
 //!   statically: the force along the lumen against Coulomb friction (static
 //!   and kinetic), a viscous drag, and a first-order lag (the tube behind the
-//!   tip). At the end of a vessel it enters the branch the force points into
-//!   most. Sticky spots (seeded, a few per 100 mm) add static friction; a
+//!   tip). At the end of a vessel it enters the branch it points into: the
+//!   torque τ = m × B turns the free tip toward the field (seed 000: the
+//!   torque "to align it", the force "to drag it"), so the branch nearest the
+//!   field's direction at the tip. Below a magnet that leads the tip the
+//!   field points forward and down, into the deeper branch; a magnet behind
+//!   the tip turns it up. Sticky spots (seeded, a few per 100 mm) add static friction; a
 //!   stenosis adds friction as the lumen closes on the catheter.
 //! - Across the lumen the force presses the tip toward the wall nearest the
 //!   magnet: its offset from the centre line grows with the transverse force
@@ -99,10 +103,13 @@ pub struct CatheterSpec {
 impl CatheterSpec {
     /// Seed 000's catheter in the CCA, 10 mm past its first point. Its tip:
     /// 8 N48 magnets (B_r 1.38 T) of 1.5 mm x 1 mm, m = 8 x 1.77e-9 m³ x
-    /// 1.1e6 A/m = 0.0156 A m². The friction is chosen so that the tip
-    /// trails the magnet by a few millimetres on a straight lumen (static
-    /// friction 0.35 mN against the magnet's restoring 0.055 N/m near the
-    /// equilibrium) and more at sticky spots and in the stenosis.
+    /// 1.1e6 A/m = 0.0156 A m². The friction is calibrated on seed 000's
+    /// result: its controller stops when the magnet reaches the path's end,
+    /// and the tip then lies 3.3 mm from the target; the tip trails the
+    /// magnet by static friction over the magnet's restoring force along
+    /// the lumen (about 0.055 N/m near the equilibrium at 140 mm), so a
+    /// static friction of 0.2 mN leaves it 3-4 mm behind. Sticky spots add
+    /// 0.1 mN, a stenosis closing on the tube up to twice the friction.
     pub fn seed000(vessel: &str) -> CatheterSpec {
         CatheterSpec {
             vessel: vessel.into(),
@@ -110,13 +117,13 @@ impl CatheterSpec {
             moment_a_m2: 0.0156,
             radius_m: 1e-3,
             tip_length_m: 6e-3,
-            static_friction_n: 0.35e-3,
-            kinetic_friction_n: 0.25e-3,
+            static_friction_n: 0.2e-3,
+            kinetic_friction_n: 0.14e-3,
             drag_n_s_per_m: 0.05,
             lag_s: 0.15,
             wall_force_n: 1.5e-3,
-            sticky_per_m: 30.0,
-            sticky_friction_n: 0.3e-3,
+            sticky_per_m: 20.0,
+            sticky_friction_n: 0.1e-3,
         }
     }
 }
@@ -207,6 +214,8 @@ pub struct Catheter {
     offset: Vector3<f64>,
     /// The last force on the tip, phantom frame, N.
     force: Vector3<f64>,
+    /// The field at the tip, phantom frame, T.
+    field: Vector3<f64>,
 }
 
 impl Catheter {
@@ -284,6 +293,7 @@ impl Catheter {
             velocity_m_per_s: 0.0,
             offset: Vector3::zeros(),
             force: Vector3::zeros(),
+            field: Vector3::zeros(),
         })
     }
 
@@ -323,12 +333,14 @@ impl Catheter {
     /// `moment_a_m2`), a pull-back at `pull_m_per_s` (a fault), or held
     /// (`stuck`, a fault).
     pub fn step(&mut self, dt: f64, t_phantom_magnet: &Isometry3<f64>, moment_a_m2: f64, stuck: bool, pull_m_per_s: f64) {
-        let (c, t, r) = self.lumens[self.vessel].at(self.s_m);
+        let (c, t, _) = self.lumens[self.vessel].at(self.s_m);
         let m_source = t_phantom_magnet.rotation * Vector3::x() * moment_a_m2;
         let m_tip = t.into_inner() * self.spec.moment_a_m2;
         let tip = c + self.offset;
-        let f = dipole_force(&m_source, &m_tip, &(tip - t_phantom_magnet.translation.vector).coords);
+        let r = (tip - t_phantom_magnet.translation.vector).coords;
+        let f = dipole_force(&m_source, &m_tip, &r);
         self.force = f;
+        self.field = dipole_field(&m_source, &r);
         let along = f.dot(&t);
         let kinetic = self.spec.kinetic_friction_n;
         let target_v = if stuck {
@@ -347,10 +359,10 @@ impl Catheter {
             self.velocity_m_per_s += (target_v - self.velocity_m_per_s) * a;
         }
         let ds = self.velocity_m_per_s * dt - pull_m_per_s * dt;
-        self.advance(ds, &f);
+        let pointing = if self.field.norm() > 0.0 { self.field } else { t.into_inner() };
+        self.advance(ds, &pointing);
         // Across the lumen: pressed toward the wall by the transverse force.
         let (_, t, r_now) = self.lumens[self.vessel].at(self.s_m);
-        let _ = r;
         let perp = f - t.into_inner() * f.dot(&t);
         let clearance = (r_now - self.spec.radius_m).max(0.0);
         self.offset = match Unit::try_new(perp, 1e-15) {
@@ -359,16 +371,16 @@ impl Catheter {
         };
     }
 
-    /// Move the tip `ds` along the lumen, into the branch the force `f`
-    /// points into most at a junction, back into the parent when it backs out.
-    fn advance(&mut self, ds: f64, f: &Vector3<f64>) {
+    /// Move the tip `ds` along the lumen, into the branch nearest the tip's
+    /// direction `pointing` at a junction, back into the parent when it backs out.
+    fn advance(&mut self, ds: f64, pointing: &Vector3<f64>) {
         let mut s = self.s_m + ds;
         loop {
             let l = &self.lumens[self.vessel];
             if s > l.length() {
                 let best = l.children.iter().copied().max_by(|&a, &b| {
                     let dir = |k: usize| self.lumens[k].at(2e-3).0 - self.lumens[k].points[0];
-                    dir(a).normalize().dot(f).total_cmp(&dir(b).normalize().dot(f))
+                    dir(a).normalize().dot(pointing).total_cmp(&dir(b).normalize().dot(pointing))
                 });
                 match best {
                     Some(child) => {

@@ -381,7 +381,8 @@ impl PlaneMaps {
                     let vis = visibility(q.y, q.z);
                     let e = if magnetic && d < r {
                         TIP_ECHO * vis
-                    } else if !magnetic && (d - r).abs() < TUBE_WALL_M {
+                    } else if !magnetic && f > 0.0 && f < 1.0 && (d - r).abs() < TUBE_WALL_M {
+                        // The walls along the tube (not rings round its joints).
                         TUBE_ECHO * vis
                     } else {
                         continue;

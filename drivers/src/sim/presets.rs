@@ -295,8 +295,13 @@ pub fn tcar_carotid() -> ScenarioSpec {
     for k in 0..=16 {
         let s = k as f64 * 0.003; // arc along the branch
         let spread = (s / 0.015).min(1.0);
-        ica.push([0.0035 * spread + 0.25 * s * spread, bif_y + s, 0.02 + 0.004 * spread]);
-        eca.push([-0.003 * spread - 0.2 * s * spread, bif_y + s, 0.02 - 0.003 * spread]);
+        // Seed 000's phantom is moulded from a CAD model: the branches leave
+        // nearly level (1 mm deeper and shallower over their first 15 mm).
+        // A branch that dives steeply is out of reach of a magnet held above
+        // it: its pull up outweighs its drag along the dive, and the tip
+        // stops at the junction (the insertion then fails, 'catheter lost').
+        ica.push([0.0035 * spread + 0.25 * s * spread, bif_y + s, 0.02 + 0.001 * spread]);
+        eca.push([-0.003 * spread - 0.2 * s * spread, bif_y + s, 0.02 - 0.001 * spread]);
         // ICA: bulb (3.2 mm) then a 60 % diameter stenosis centred 15 mm past
         // the bifurcation, 8 mm long (cosine-shaped).
         let bulb = 0.0032;

@@ -72,6 +72,7 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
                 last_verdict_s: None,
                 last_tick: None,
                 lost: 0,
+                reported: 0,
             }))
         },
     )?;
@@ -97,6 +98,16 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
                 .range("0 mm", "40 mm"),
         )
         .param(
+            ParamSpec::quantity("max_trail", Dim::LENGTH, "A tip seen farther behind the magnet's point is not following: hold until it catches up")
+                .default("10 mm")
+                .range("1 mm", "30 mm"),
+        )
+        .param(
+            ParamSpec::quantity("stall_timeout", Dim::TIME, "Fail when the tip has trailed by more than max_trail for this long (stuck)")
+                .default("10 s")
+                .range("0.5 s", "120 s"),
+        )
+        .param(
             ParamSpec::quantity("step", Dim::LENGTH, "Step past the path's end (seed 000: l = 0.25 mm)")
                 .default("0.25 mm")
                 .range("0.05 mm", "5 mm"),
@@ -116,6 +127,8 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
                 speed_mps: p.si("speed")?,
                 tolerance_m: p.si("tolerance")?,
                 max_overshoot_m: p.si("max_overshoot")?,
+                max_trail_m: p.si("max_trail")?,
+                stall_timeout_s: p.si("stall_timeout")?,
                 step_m: p.si("step")?,
                 slots: FollowSlots {
                     path: ports.slot(CATHETER_PATH)?,
@@ -125,6 +138,7 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
                     safe: ports.slot(LAST_SAFE_POSE)?,
                     progress: ports.slot(CATHETER_PROGRESS)?,
                 },
+                height: None,
                 run: None,
             }))
         },
@@ -151,6 +165,8 @@ struct CatheterVisible {
     /// rollback ran) and the count starts again.
     last_tick: Option<u64>,
     lost: u64,
+    /// The count as of the last answer (what a violation reports).
+    reported: u64,
 }
 
 impl Skill<Rig> for CatheterVisible {
@@ -172,7 +188,16 @@ impl Skill<Rig> for CatheterVisible {
             cx.log(format!("no catheter verdict for {:.2} s", cx.now - since));
             return Status::Failure;
         }
-        if self.lost > self.max_lost { Status::Failure } else { Status::Success }
+        if self.lost > self.max_lost {
+            // The guard reacts (a rollback): when asked again, the count
+            // starts over (the frames before the rollback are judged).
+            self.reported = self.lost;
+            self.lost = 0;
+            self.last_verdict_s = None;
+            return Status::Failure;
+        }
+        self.reported = self.lost;
+        Status::Success
     }
 
     fn halt(&mut self, _cx: &mut Context<Rig>) {
@@ -181,7 +206,7 @@ impl Skill<Rig> for CatheterVisible {
 
     fn measurement(&self) -> Option<Measurement> {
         Some(Measurement {
-            measured: Quantity::new(self.lost as f64, Dim::FRAMES),
+            measured: Quantity::new(self.reported as f64, Dim::FRAMES),
             limit: Quantity::new(self.max_lost as f64, Dim::FRAMES),
         })
     }
@@ -196,46 +221,62 @@ struct FollowSlots {
     progress: Slot,
 }
 
-/// The probe's poses along the path: over each point at the height the
-/// probe started at (along the beam), the array along the path's direction
-/// there (seed 000 aligns the probe longitudinally on the vessel).
-fn probe_poses(path: &[Point3<f64>], start: &Isometry3<f64>) -> Vec<Isometry3<f64>> {
-    let beam = start.rotation * Vector3::z();
-    let height = (start.translation.vector - path[0].coords).dot(&-beam);
-    let n = path.len();
-    (0..n)
-        .map(|k| {
-            // The direction over about 2 mm of path either side (the planner's
-            // tangent is already smoothed; this keeps the turn rate low).
-            let (a, b) = (k.saturating_sub(8), (k + 8).min(n - 1));
-            let along = path[b] - path[a];
-            let x = (along - beam * along.dot(&beam)).try_normalize(1e-9).unwrap_or(start.rotation * Vector3::x());
-            let y = beam.cross(&x);
-            let rot = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, beam]));
-            let at = path[k].coords - beam * height;
-            Isometry3::from_parts(Translation3::from(at), UnitQuaternion::from_rotation_matrix(&rot))
-        })
-        .collect()
+/// The probe's pose for path point `k`: over the point at `height` above
+/// it along the beam, the array along the chord from `behind_m` back along
+/// the path to the point. With the tip trailing the magnet by `behind_m`
+/// (the friction against the magnet's pull), that plane holds both the
+/// point under the magnet and the tip, even where the path turns (at the
+/// bifurcation a tangent-aligned plane swings off the tip still in the
+/// common trunk). Seed 000 aligns the probe longitudinally on the vessel;
+/// this is that alignment, taken over the catheter's length in view.
+fn probe_pose(path: &[Point3<f64>], arc: &[f64], k: usize, beam: &Vector3<f64>, height: f64, behind_m: f64) -> Isometry3<f64> {
+    let back = arc[k] - behind_m.max(MIN_CHORD_M);
+    let a = arc.partition_point(|&s| s < back).min(k.saturating_sub(1));
+    let ahead = (k + 4).min(path.len() - 1);
+    let along = path[ahead] - path[a];
+    let x = (along - beam * along.dot(beam)).try_normalize(1e-9).unwrap_or_else(Vector3::x);
+    let rot = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, beam.cross(&x), *beam]));
+    Isometry3::from_parts(Translation3::from(path[k].coords - beam * height), UnitQuaternion::from_rotation_matrix(&rot))
 }
 
+/// The shortest chord the probe is aligned along, m (the planner's path
+/// is smooth over a few millimetres).
+const MIN_CHORD_M: f64 = 2e-3;
+/// The longest trail of the tip used for the alignment, m.
+const MAX_CHORD_M: f64 = 15e-3;
+
 struct Run {
-    poses: Vec<Isometry3<f64>>,
+    /// The path, extended along its last direction past its end as the
+    /// final approach needs, and its arc length.
+    path: Vec<Point3<f64>>,
+    arc: Vec<f64>,
+    /// The planned path's last point (the target) and its index.
     target: Point3<f64>,
-    /// Pose index being approached or judged; beyond the path the
-    /// extension's poses are appended as they are needed.
+    end: usize,
+    beam: Vector3<f64>,
+    /// Point index being approached or judged.
     k: usize,
     servo: Option<PoseServo>,
-    /// At pose k since this frame: a verdict on a later frame counts.
+    /// At point k (its pose) since this frame: a verdict on a later frame counts.
     judged_after: Option<u64>,
-    arc: Vec<f64>,
+    at: Isometry3<f64>,
+    /// How far the tip trails the point under the magnet, as last seen, m.
+    behind_m: f64,
+    /// Since when the tip has trailed by more than `max_trail`.
+    stalled_since: Option<f64>,
 }
 
 struct FollowTrajectory {
     speed_mps: f64,
     tolerance_m: f64,
     max_overshoot_m: f64,
+    max_trail_m: f64,
+    stall_timeout_s: f64,
     step_m: f64,
     slots: FollowSlots,
+    /// The probe's height over the path and its beam, from the first start:
+    /// kept across the retries after a rollback so that it cannot creep.
+    height: Option<(f64, Vector3<f64>)>,
     run: Option<Run>,
 }
 
@@ -258,31 +299,48 @@ impl FollowTrajectory {
         }
         let arm = cx.world.drivers.arm().ok_or("no arm")?;
         let now = arm.t_base_probe().map_err(|e| format!("cannot read the arm pose: {e}"))?;
-        let poses = probe_poses(&path, &now);
-        // Resume where the probe is (after a rollback, the last safe pose).
-        let k = (0..poses.len())
-            .min_by(|&a, &b| {
-                let d = |i: usize| (poses[i].translation.vector - now.translation.vector).norm();
-                d(a).total_cmp(&d(b))
-            })
-            .unwrap_or(0);
+        let (height, beam) = *self.height.get_or_insert_with(|| {
+            let beam = now.rotation * Vector3::z();
+            ((now.translation.vector - path[0].coords).dot(&-beam), beam)
+        });
         let mut arc = vec![0.0];
         for w in path.windows(2) {
             arc.push(arc.last().copied().unwrap_or(0.0) + (w[1] - w[0]).norm());
         }
-        let target = *path.last().ok_or("empty path")?;
-        self.run = Some(Run { poses, target, k, servo: None, judged_after: None, arc });
+        // Resume at the point under the probe (after a rollback, the last safe one).
+        let face = |p: &Point3<f64>| p.coords - beam * height;
+        let k = (0..path.len())
+            .min_by(|&a, &b| {
+                let d = |i: usize| (face(&path[i]) - now.translation.vector).norm();
+                d(a).total_cmp(&d(b))
+            })
+            .unwrap_or(0);
+        let end = path.len() - 1;
+        let target = path[end];
+        self.run = Some(Run {
+            path: path.to_vec(),
+            arc,
+            target,
+            end,
+            beam,
+            k,
+            servo: None,
+            judged_after: None,
+            at: now,
+            behind_m: MIN_CHORD_M,
+            stalled_since: None,
+        });
         Ok(())
     }
 
-    /// Where the tracker sees the tip relative to the target, in the image
-    /// (m along the columns, signed: positive when the tip has not reached it; and m in all).
-    fn tip_to_target(&self, cx: &mut Context<Rig>, target: &Point3<f64>) -> Result<Option<(f64, f64)>, String> {
+    /// Where the tracker sees the tip relative to a point: along the image
+    /// columns (m, positive when the tip has not reached it) and in all (m).
+    fn tip_relative(&self, cx: &mut Context<Rig>, point: &Point3<f64>) -> Result<Option<(f64, f64)>, String> {
         let Some(Value::ImagePoint(tip)) = cx.bb.get(self.slots.tip_px).cloned() else { return Ok(None) };
         let arm = cx.world.drivers.arm().ok_or("no arm")?;
         let pose = arm.t_base_probe().map_err(|e| format!("cannot read the arm pose: {e}"))?;
         let g = cx.world.drivers.probe().ok_or("no probe")?.geometry();
-        let t = g.probe_to_pixel(&(pose.inverse() * target));
+        let t = g.probe_to_pixel(&(pose.inverse() * point));
         let [sx, sy] = g.spacing_m;
         let (du, dv) = ((t[0] - tip[0]) * sx, (t[1] - tip[1]) * sy);
         Ok(Some((du, (du * du + dv * dv).sqrt())))
@@ -302,43 +360,72 @@ impl FollowTrajectory {
                 run.judged_after = Some(frame);
                 return Ok(Status::Running);
             }
-            let k = run.k;
-            cx.bb.set(self.slots.safe, Value::Pose(pose))?;
-            let done = run.arc.get(k).copied().unwrap_or_else(|| run.arc.last().copied().unwrap_or(0.0));
+            // Seen: if it follows, this point's pose is safe; on to the next.
+            let (k, at, end) = (run.k, run.at, run.end);
+            let under = run.path[k];
+            let trail = self.tip_relative(cx, &under)?.map(|(behind, _)| behind);
+            let run = self.run.as_mut().ok_or("not started")?;
+            if let Some(behind) = trail {
+                run.behind_m = behind.clamp(MIN_CHORD_M, MAX_CHORD_M);
+                if behind > self.max_trail_m {
+                    // Seen but not following: hold until it catches up.
+                    run.judged_after = Some(frame);
+                    let since = *run.stalled_since.get_or_insert(cx.now);
+                    if cx.now - since > self.stall_timeout_s {
+                        return Err(format!(
+                            "the catheter has stopped following the magnet (stuck?): seen {:.1} mm behind it for {:.0} s",
+                            behind * 1e3,
+                            cx.now - since
+                        ));
+                    }
+                    return Ok(Status::Running);
+                }
+            }
+            run.stalled_since = None;
+            cx.bb.set(self.slots.safe, Value::Pose(at))?;
+            let done = run.arc[k.min(end)];
             cx.bb.set(self.slots.progress, Value::Quantity(Quantity::new(done, Dim::LENGTH)))?;
             run.judged_after = None;
-            let path_end = run.arc.len() - 1;
-            if k >= path_end {
-                let target = run.target;
-                let Some((behind, off)) = self.tip_to_target(cx, &target)? else { return Ok(Status::Running) };
-                let run = self.run.as_mut().ok_or("not started")?;
+            if k >= end {
+                let target = self.run.as_ref().ok_or("not started")?.target;
+                let Some((behind, off)) = self.tip_relative(cx, &target)? else { return Ok(Status::Running) };
+                let past = (k - end) as f64 * self.step_m;
                 if off <= self.tolerance_m || behind <= 0.0 {
                     cx.log(format!(
-                        "catheter at the target: seen {:.1} mm from it, {:.1} mm past the path's end",
+                        "the tip is seen {:.1} mm from the target, the magnet {:.1} mm past the path's end",
                         off * 1e3,
-                        (k - path_end) as f64 * self.step_m * 1e3
+                        past * 1e3
                     ));
                     self.run = None;
                     return Ok(if off <= self.tolerance_m { Status::Success } else { Status::Failure });
                 }
-                if (k - path_end) as f64 * self.step_m >= self.max_overshoot_m {
+                if past >= self.max_overshoot_m {
                     return Err(format!(
-                        "the tip is still {:.1} mm from the target {:.0} mm past the path's end",
+                        "the tip is still {:.1} mm from the target with the magnet {:.0} mm past the path's end",
                         off * 1e3,
                         self.max_overshoot_m * 1e3
                     ));
                 }
                 // One step further along the path's last direction.
-                let last = run.poses[run.poses.len() - 1];
-                let forward = last.rotation * Vector3::x() * self.step_m;
-                run.poses.push(Isometry3::from_parts(Translation3::from(last.translation.vector + forward), last.rotation));
+                let run = self.run.as_mut().ok_or("not started")?;
+                let n = run.path.len();
+                let dir = (run.path[n - 1] - run.path[n.saturating_sub(9)]).try_normalize(1e-12).ok_or("the path has no direction at its end")?;
+                let next = run.path[n - 1] + dir * self.step_m;
+                run.path.push(next);
+                let s = run.arc[n - 1] + self.step_m;
+                run.arc.push(s);
             }
             let run = self.run.as_mut().ok_or("not started")?;
             run.k += 1;
         }
         let run = self.run.as_mut().ok_or("not started")?;
-        let target = run.poses[run.k];
-        let servo = run.servo.get_or_insert_with(|| PoseServo::new(pose, target, self.speed_mps, cx.now));
+        let (height, _) = self.height.ok_or("not started")?;
+        if run.servo.is_none() {
+            let target = probe_pose(&run.path, &run.arc, run.k, &run.beam, height, run.behind_m);
+            run.at = target;
+            run.servo = Some(PoseServo::new(pose, target, self.speed_mps, cx.now));
+        }
+        let servo = run.servo.as_mut().ok_or("not started")?;
         if servo.tick(cx)? {
             run.servo = None;
             let frame = verdict(cx.bb, self.slots.frame, self.slots.seen).map_or(0, |(f, _)| f);
@@ -376,21 +463,35 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_probe_rides_over_the_path_along_its_direction() {
-        let path: Vec<Point3<f64>> = (0..40).map(|i| Point3::new(0.0, i as f64 * 0.25e-3, -0.02)).collect();
-        // Probe beam down (-z), face 22 mm above the path's start.
-        let start = Isometry3::from_parts(
-            Translation3::new(0.001, 0.0, 0.002),
-            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
-        );
-        let poses = probe_poses(&path, &start);
-        for (p, q) in poses.iter().zip(&path) {
-            // Over the point at the start's height, beam unchanged, array along +y.
-            let face = p.translation.vector;
-            assert!((face.x - q.x).abs() < 1e-12 && (face.y - q.y).abs() < 1e-12, "{face}");
-            assert!((face.z - 0.002).abs() < 1e-12);
-            assert!((p.rotation * Vector3::z() - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-9);
-            assert!((p.rotation * Vector3::x() - Vector3::y()).norm() < 1e-9);
+    fn the_probe_rides_over_the_path_along_the_chord_to_the_trailing_tip() {
+        // A path along +y that turns toward +x after 5 mm.
+        let path: Vec<Point3<f64>> = (0..40)
+            .map(|i| {
+                let y = i as f64 * 0.25e-3;
+                Point3::new(if y > 0.005 { 0.5 * (y - 0.005) } else { 0.0 }, y, -0.02)
+            })
+            .collect();
+        let mut arc = vec![0.0];
+        for w in path.windows(2) {
+            arc.push(arc.last().unwrap() + (w[1] - w[0]).norm());
         }
+        let beam = Vector3::new(0.0, 0.0, -1.0);
+        for k in [0, 10, 39] {
+            let p = probe_pose(&path, &arc, k, &beam, 0.022, 4e-3);
+            // Over the point at the height, beam unchanged.
+            let face = p.translation.vector;
+            assert!((face.x - path[k].x).abs() < 1e-12 && (face.y - path[k].y).abs() < 1e-12, "{face}");
+            assert!((face.z - 0.002).abs() < 1e-12);
+            assert!((p.rotation * Vector3::z() - beam).norm() < 1e-9);
+        }
+        // On the straight part the array lies along +y; past the turn the
+        // plane holds the point 4 mm back, where the tip trails.
+        let straight = probe_pose(&path, &arc, 10, &beam, 0.022, 4e-3);
+        assert!((straight.rotation * Vector3::x() - Vector3::y()).norm() < 1e-9);
+        let turned = probe_pose(&path, &arc, 39, &beam, 0.022, 4e-3);
+        let back = arc.partition_point(|&s| s < arc[39] - 4e-3);
+        let to_tip = path[back] - path[39];
+        let normal = turned.rotation * Vector3::y();
+        assert!(to_tip.dot(&normal).abs() < 0.1e-3, "the trailing tip is {:.2} mm off the plane", to_tip.dot(&normal) * 1e3);
     }
 }

@@ -174,6 +174,41 @@ impl Polyline {
     }
 }
 
+/// A stenosis narrows the lumen to below this fraction of the branch's
+/// radius: its entrance (the target).
+pub const STENOSIS_ENTRANCE_FRACTION: f64 = 0.75;
+
+/// The entrance of a branch's stenosis, from the branch's radius profile
+/// (`radius_m[i]` at arc length `arc_m[i]` from the bifurcation, point 0 the
+/// junction itself): the branch's radius is the median over its points (a
+/// stenosis is short next to a branch), its narrowest point lies between
+/// the junction and 3 mm before the branch's end, and the entrance is the
+/// last point before the narrowest where the lumen is still at least
+/// [`STENOSIS_ENTRANCE_FRACTION`] of the branch's radius. Seed 000 drives
+/// the tip to the ICA stenosis, where "the operator can regain full
+/// control of the procedure to optimally go over the stenosis": the
+/// entrance is where the catheter stops. Returns the index of the entrance
+/// and of the narrowest point, and the narrowing (narrowest / branch
+/// radius); `None` for a branch without radii.
+pub fn stenosis_entrance(arc_m: &[f64], radius_m: &[f64]) -> Option<(usize, usize, f64)> {
+    let len = arc_m.last().copied()?;
+    let inner: Vec<usize> = (1..arc_m.len().min(radius_m.len()))
+        .filter(|&i| arc_m[i] <= len - 3e-3 && radius_m[i].is_finite())
+        .collect();
+    let mut radii: Vec<f64> = inner.iter().map(|&i| radius_m[i]).collect();
+    if radii.is_empty() {
+        return None;
+    }
+    radii.sort_by(f64::total_cmp);
+    let reference = radii[radii.len() / 2];
+    let narrowest = inner.iter().copied().min_by(|&a, &b| radius_m[a].total_cmp(&radius_m[b]))?;
+    let entrance = (0..=narrowest)
+        .rev()
+        .find(|&i| radius_m[i] >= STENOSIS_ENTRANCE_FRACTION * reference)
+        .unwrap_or(0);
+    Some((entrance, narrowest, radius_m[narrowest] / reference))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -284,5 +319,25 @@ mod tests {
         let (ms, mr) = (smooth[smooth.len() / 2], raw[raw.len() / 2]);
         eprintln!("tangent error median: smoothed {ms:.2} deg, raw steps {mr:.2} deg");
         assert!(ms < 4.0 && ms < mr / 2.0, "{ms} {mr}");
+    }
+
+    #[test]
+    fn the_stenosis_entrance_is_where_the_lumen_has_narrowed_by_a_quarter() {
+        // A 3 mm branch with a 60 % stenosis centred 15 mm past the bifurcation, 8 mm long.
+        let arc: Vec<f64> = (0..=120).map(|i| i as f64 * 0.25e-3).collect();
+        let radius: Vec<f64> = arc
+            .iter()
+            .map(|&s| {
+                let u = ((s - 0.015).abs() / 0.004).min(1.0);
+                3e-3 * (1.0 - 0.6 * 0.5 * (1.0 + (std::f64::consts::PI * u).cos()))
+            })
+            .collect();
+        let (entrance, narrowest, narrowing) = stenosis_entrance(&arc, &radius).unwrap();
+        assert!((arc[narrowest] - 0.015).abs() < 1e-9);
+        assert!((narrowing - 0.4).abs() < 1e-9);
+        // 75 % of 3 mm (the branch's median radius): 2.2 mm before the
+        // centre for this profile.
+        assert!((arc[entrance] - (0.015 - 0.0022)).abs() < 0.3e-3, "{}", arc[entrance]);
+        assert!(radius[entrance] >= 0.75 * 3e-3 && radius[entrance + 1] < 0.75 * 3e-3);
     }
 }

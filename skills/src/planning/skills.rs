@@ -15,7 +15,7 @@
 //! Seed 000 picks the insertion and target points by hand in a GUI. A YAML
 //! procedure names them instead, anatomically: the insertion a distance
 //! before the bifurcation on the widest arm (the common carotid), the target
-//! the narrowest lumen beyond the bifurcation (the stenosis to be stented).
+//! the entrance of the stenosis beyond it (the branch narrowed most).
 
 use std::sync::Arc;
 
@@ -26,7 +26,7 @@ use sonotree_engine::units::{Dim, Quantity};
 use sonotree_engine::value::{PosedImage, Value, ValueType, Volume};
 use sonotree_engine::{Cancel, Context, Skill, Status, Worker};
 
-use super::catheter_path::plan_catheter_path;
+use super::catheter_path::{plan_catheter_path, stenosis_entrance};
 use super::centerline::{branch_paths, centerline_graph, select_branch, skeleton};
 use super::reconstruction::{
     MaskSlice, inside_points, keep_largest_lumen, reconstruct, surface_points, voxel_centre, voxel_index,
@@ -205,8 +205,12 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
                 .range("2 mm", "150 mm"),
         )
         .param(
-            ParamSpec::choice("target", &["narrowest_lumen"], "The target: the narrowest lumen beyond the bifurcation (the stenosis)")
-                .default("narrowest_lumen"),
+            ParamSpec::choice(
+                "target",
+                &["stenosis_entrance"],
+                "The target: the entrance of the stenosis beyond the bifurcation (where its branch has narrowed by a quarter)",
+            )
+            .default("stenosis_entrance"),
         )
         .param(ParamSpec::quantity("step", Dim::LENGTH, "Point-to-point step l").default("0.25 mm").range("0.05 mm", "5 mm"))
         .param(ParamSpec::quantity("xi", Dim::LENGTH, "Stop within ξ of the target").default("0.5 mm").range("0.01 mm", "5 mm"))
@@ -375,8 +379,10 @@ struct Plan {
 /// What Algorithm 1 produced, for the log.
 struct Planned {
     path: Vec<Point3<f64>>,
-    target_radius_m: f64,
+    /// The stenosis's narrowest radius over the branch's.
+    narrowing: f64,
     target_past_bifurcation_m: f64,
+    narrowest_m: f64,
     branches: usize,
 }
 
@@ -484,7 +490,7 @@ impl Job for Plan {
         let paths = branch_paths(&graph);
         // The arms: each end point's way to the bifurcation.
         let grid = PointGrid::new(&surface, auto_cell(&surface)).ok_or("the lumen surface is not usable")?;
-        let radius_at = |p: &Point3<f64>| grid.nearest(p, 0.02).map_or(f64::NAN, |(_, d)| d);
+        let radius_at = |p: &Point3<f64>| grid.nearest(p, 0.02).map_or(f64::NAN, |(_, d2)| d2.sqrt());
         let mut arms: Vec<Vec<Point3<f64>>> = Vec::new();
         for path in &paths {
             let Some(at) = path.iter().position(|p| (p - bif_point).norm() < 1e-9) else { continue };
@@ -512,35 +518,33 @@ impl Job for Plan {
         }
         let i_insert = trunk_arc.partition_point(|&s| s < before_m).min(trunk_arc.len() - 1);
         let p_insert = arms[trunk][i_insert];
-        // The target: the narrowest lumen beyond the bifurcation (radius as
-        // the median over 1 mm of centre line), away from the junction and
-        // from the arm's reconstructed end.
-        let mut best: Option<(f64, Point3<f64>, f64)> = None;
+        // The target: the entrance of the stenosis, on the branch narrowed
+        // most (radius as the median over 1 mm of centre line).
+        let mut best: Option<(f64, Point3<f64>, f64, f64)> = None;
         for (k, arm) in arms.iter().enumerate() {
             if k == trunk {
                 continue;
             }
             let arc = arc_lengths(arm);
-            let len = arc.last().copied().unwrap_or(0.0);
-            for (i, p) in arm.iter().enumerate() {
-                if arc[i] < 4e-3 || arc[i] > len - 3e-3 {
-                    continue;
-                }
-                let near: Vec<f64> = (0..arm.len()).filter(|&j| (arc[j] - arc[i]).abs() <= 0.5e-3).map(|j| radius_at(&arm[j])).collect();
-                let r = median(near);
-                if r.is_finite() && best.is_none_or(|(b, _, _)| r < b) {
-                    best = Some((r, *p, arc[i]));
-                }
+            let radius: Vec<f64> = (0..arm.len())
+                .map(|i| median((0..arm.len()).filter(|&j| (arc[j] - arc[i]).abs() <= 0.5e-3).map(|j| radius_at(&arm[j])).collect()))
+                .collect();
+            if let Some((entrance, narrowest, narrowing)) = stenosis_entrance(&arc, &radius)
+                && best.is_none_or(|(b, ..)| narrowing < b)
+            {
+                best = Some((narrowing, arm[entrance], arc[entrance], arc[narrowest]));
             }
         }
-        let (target_radius_m, p_target, target_past_bifurcation_m) = best.ok_or("no branch is long enough to hold a target")?;
+        let (narrowing, p_target, target_past_bifurcation_m, narrowest_m) =
+            best.ok_or("no branch is long enough to hold a stenosis")?;
         // Lines 7-8: the branch through both points; 9-20: the walk.
         let b = select_branch(&paths, &p_insert, &p_target).ok_or("no branch passes insertion and target")?;
         let walk = plan_catheter_path(&paths[b], &p_insert, &p_target, step_m, xi_m).ok_or("Algorithm 1 found no path")?;
         Ok(Planned {
             path: walk.iter().map(|p| p.position).collect(),
-            target_radius_m,
+            narrowing,
             target_past_bifurcation_m,
+            narrowest_m,
             branches: paths.len(),
         })
     }
@@ -548,11 +552,12 @@ impl Job for Plan {
     fn publish(&self, cx: &mut Context<Rig>, p: Self::Output) -> Result<String, String> {
         let length: f64 = p.path.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
         let line = format!(
-            "{} points, {:.1} mm, over {} branches; the target's lumen is {:.2} mm in radius, {:.1} mm past the bifurcation",
+            "{} points, {:.1} mm, over {} branches; the stenosis narrows its branch to {:.0} % at {:.1} mm past the bifurcation, its entrance (the target) at {:.1} mm",
             p.path.len(),
             length * 1e3,
             p.branches,
-            p.target_radius_m * 1e3,
+            p.narrowing * 100.0,
+            p.narrowest_m * 1e3,
             p.target_past_bifurcation_m * 1e3
         );
         cx.bb.set(self.path, Value::Points(p.path.into()))?;
