@@ -52,16 +52,19 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
         |p, ports| Ok(Box::new(GoTo::new(ports.slot(LAST_SAFE_POSE)?, 0.0, p.si("speed")?, "the last safe pose"))),
     )?;
     r.register(
-        Manifest::new("move_to", "Move the probe in a straight line to a pose on the blackboard, or `lift` above it along its beam")
-            .param(
-                ParamSpec::quantity("lift", Dim::LENGTH, "Stop this far above the pose, along its beam")
-                    .default("0 mm")
-                    .range("0 mm", "100 mm"),
-            )
-            .param(speed_param("Speed"))
-            .reads(POSE, ValueType::Pose, "The pose to go to (give its entry: `ports: { pose: insertion_pose }`)")
-            .needs("arm")
-            .moves_in_contact(),
+        Manifest::new(
+            "move_to",
+            "Move the probe in a straight line to a pose on the blackboard, or `lift` above it along its beam",
+        )
+        .param(
+            ParamSpec::quantity("lift", Dim::LENGTH, "Stop this far above the pose, along its beam")
+                .default("0 mm")
+                .range("0 mm", "100 mm"),
+        )
+        .param(speed_param("Speed"))
+        .reads(POSE, ValueType::Pose, "The pose to go to (give its entry: `ports: { pose: insertion_pose }`)")
+        .needs("arm")
+        .moves_in_contact(),
         |p, ports| Ok(Box::new(GoTo::new(ports.slot(POSE)?, p.si("lift")?, p.si("speed")?, "the pose"))),
     )?;
     r.register(
@@ -143,8 +146,10 @@ impl PoseServo {
         let set_point = self.from.lerp_slerp(&self.to, f);
         let e_lin = set_point.translation.vector - pose.translation.vector;
         let e_ang = (set_point.rotation * pose.rotation.inverse()).scaled_axis();
-        let (final_lin, final_ang) =
-            (self.to.translation.vector - pose.translation.vector, (self.to.rotation * pose.rotation.inverse()).angle());
+        let (final_lin, final_ang) = (
+            self.to.translation.vector - pose.translation.vector,
+            (self.to.rotation * pose.rotation.inverse()).angle(),
+        );
         if f >= 1.0 && final_lin.norm() < ARRIVED_M && final_ang < ARRIVED_RAD {
             arm.hold().map_err(|e| format!("arm refused to hold: {e}"))?;
             return Ok(true);

@@ -45,7 +45,10 @@ fn trips_at(seen: &[bool], ticks_per_frame: u64) -> Option<u64> {
             bb.set(ss, Value::Bool(seen[frame as usize - 1])).unwrap();
         }
         r.step(&mut rig, &mut SimClock);
-        if r.events.iter().any(|e| matches!(&e.kind, EventKind::GuardViolation { guard, .. } if guard == "catheter lost")) {
+        if r.events
+            .iter()
+            .any(|e| matches!(&e.kind, EventKind::GuardViolation { guard, .. } if guard == "catheter lost"))
+        {
             return Some(frame);
         }
     }

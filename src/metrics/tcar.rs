@@ -130,7 +130,8 @@ impl Tcar {
                 (self.slots.axis.and_then(|s| bb.get(s)), self.slots.path.and_then(|s| bb.get(s)))
             && let Some(start) = path.first()
         {
-            self.registration = Some(registration(axis, path, start, &vessels, self.slots.radius.and_then(|s| bb.get(s))));
+            self.registration =
+                Some(registration(axis, path, start, &vessels, self.slots.radius.and_then(|s| bb.get(s))));
         }
         if let (Some(fs), Some(ss)) = (self.slots.frame, self.slots.seen)
             && let (Some(Value::Quantity(f)), Some(Value::Bool(seen))) = (bb.get(fs), bb.get(ss))
@@ -211,10 +212,7 @@ fn registration(
     radius: Option<&Value>,
 ) -> Map<String, Json> {
     let mut m = Map::new();
-    let Some((v, (i, _))) = vessels
-        .iter()
-        .map(|v| (v, nearest_on(v, start)))
-        .min_by(|a, b| a.1.1.total_cmp(&b.1.1))
+    let Some((v, (i, _))) = vessels.iter().map(|v| (v, nearest_on(v, start))).min_by(|a, b| a.1.1.total_cmp(&b.1.1))
     else {
         return m;
     };

@@ -332,7 +332,14 @@ impl Catheter {
     /// Advance by `dt`: the magnet (moment along the x of `t_phantom_magnet`,
     /// `moment_a_m2`), a pull-back at `pull_m_per_s` (a fault), or held
     /// (`stuck`, a fault).
-    pub fn step(&mut self, dt: f64, t_phantom_magnet: &Isometry3<f64>, moment_a_m2: f64, stuck: bool, pull_m_per_s: f64) {
+    pub fn step(
+        &mut self,
+        dt: f64,
+        t_phantom_magnet: &Isometry3<f64>,
+        moment_a_m2: f64,
+        stuck: bool,
+        pull_m_per_s: f64,
+    ) {
         let (c, t, _) = self.lumens[self.vessel].at(self.s_m);
         let m_source = t_phantom_magnet.rotation * Vector3::x() * moment_a_m2;
         let m_tip = t.into_inner() * self.spec.moment_a_m2;

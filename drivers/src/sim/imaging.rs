@@ -334,11 +334,18 @@ impl PlaneMaps {
     /// shadow beneath (the magnets reflect nearly all of the beam), the tube
     /// behind it two bright walls. The elevational beam sees it while the
     /// tube lies within about a beam half-width of the plane.
-    fn rasterise_catheter(&mut self, c: &CatheterEcho, spec: &ProbeSpec, g: &ImageGeometry, t_probe_phantom: &Isometry3<f64>) {
+    fn rasterise_catheter(
+        &mut self,
+        c: &CatheterEcho,
+        spec: &ProbeSpec,
+        g: &ImageGeometry,
+        t_probe_phantom: &Isometry3<f64>,
+    ) {
         let (w, h) = (self.width, self.height);
         let [sx, sy] = g.spacing_m;
         let r = c.radius_m;
-        let widen = |z: f64| 1.0 + spec.beam_spread * (z - spec.elevation_focus_m).abs() / spec.elevation_focus_m.max(1e-3);
+        let widen =
+            |z: f64| 1.0 + spec.beam_spread * (z - spec.elevation_focus_m).abs() / spec.elevation_focus_m.max(1e-3);
         let visibility = |y: f64, z: f64| {
             let half = (1.5 * spec.speckle_cell_m[2] * widen(z)).max(0.3e-3);
             let out = (y.abs() - r).max(0.0) / half;

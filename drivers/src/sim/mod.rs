@@ -38,17 +38,17 @@ pub mod sensors;
 pub mod tissue;
 pub mod world;
 
+pub use catheter::{CatheterSpec, MagnetSpec};
 pub use probe::SimProbe;
 pub use scenario::{
     ArmModel, ArmSpec, BoneSpec, ContactSpec, Device, DopplerSpec, FaultKind, FaultSpec, InclusionSpec, MotionSpec,
-    PatientShift,
-    PhantomSpec, PoseSpec, ProbeSpec, ScenarioSpec, SensorSpec, StenosisSpec, SurfaceSpec, TissueSpec, VesselSpec,
+    PatientShift, PhantomSpec, PoseSpec, ProbeSpec, ScenarioSpec, SensorSpec, StenosisSpec, SurfaceSpec, TissueSpec,
+    VesselSpec,
 };
 pub use scenario_file::{
     find_scenarios_dir, load_scenario, parse_scenario, resolve_scenario, scenario_names, world_from_file,
     world_from_name,
 };
-pub use catheter::{CatheterSpec, MagnetSpec};
 pub use world::SimWorld;
 
 /// A scenario the simulator cannot build.

@@ -48,7 +48,13 @@ fn face_at(y: f64, press_m: f64) -> Isometry3<f64> {
 }
 
 fn state(t_s: f64, force_n: f64) -> FrameState {
-    FrameState { t_s, normal_force_n: force_n, coupling_gap_m: 0.3e-3, velocity_probe: Vector3::zeros(), catheter: None }
+    FrameState {
+        t_s,
+        normal_force_n: force_n,
+        coupling_gap_m: 0.3e-3,
+        velocity_probe: Vector3::zeros(),
+        catheter: None,
+    }
 }
 
 /// Pixels of vessel `k`'s lumen in the B-mode plane and their centroid (column, row).

@@ -1237,7 +1237,8 @@ impl Cx {
 
     /// `catheter:` overrides of the preset's catheter (or seed 000's, in `vessel`).
     fn catheter(&mut self, v: &Node, spec: &mut ScenarioSpec) {
-        let keys = &["vessel", "insert_at", "static_friction", "kinetic_friction", "sticky_per_100mm", "sticky_friction"];
+        let keys =
+            &["vessel", "insert_at", "static_friction", "kinetic_friction", "sticky_per_100mm", "sticky_friction"];
         let mut c = spec.catheter.clone().unwrap_or_else(|| CatheterSpec::seed000("cca"));
         for (k, val) in self.fields(v, "catheter", keys) {
             match k.name.as_str() {
@@ -1393,7 +1394,11 @@ impl Cx {
             }
             "catheter_stuck" => {
                 let d = need(self, "duration").and_then(|v| {
-                    if v.as_str() == Some("forever") { Some(f64::INFINITY) } else { self.positive(v, "duration", S, true) }
+                    if v.as_str() == Some("forever") {
+                        Some(f64::INFINITY)
+                    } else {
+                        self.positive(v, "duration", S, true)
+                    }
                 });
                 FaultKind::CatheterStuck { duration_s: d? }
             }

@@ -628,7 +628,8 @@ fn carotid_longitudinal() -> SimWorld {
     // Probe x along +y of the phantom (the catheter's forward direction).
     let fwd = w.t_base_phantom().rotation * Vector3::y();
     let rot = if (rot * Vector3::x()).dot(&fwd) < 0.0 {
-        UnitQuaternion::from_axis_angle(&(start.rotation * Vector3::z_axis()), std::f64::consts::FRAC_PI_2) * start.rotation
+        UnitQuaternion::from_axis_angle(&(start.rotation * Vector3::z_axis()), std::f64::consts::FRAC_PI_2)
+            * start.rotation
     } else {
         rot
     };

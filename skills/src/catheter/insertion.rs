@@ -48,9 +48,13 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
             "Holds while the catheter tracker has not missed the tip in more than `lost_for_at_most` frames in a row",
         )
         .param(
-            ParamSpec::quantity("lost_for_at_most", Dim::FRAMES, "Consecutive frames without the tip that are tolerated (seed 000: n = 5)")
-                .default("5 frames")
-                .range("1 frames", "100 frames"),
+            ParamSpec::quantity(
+                "lost_for_at_most",
+                Dim::FRAMES,
+                "Consecutive frames without the tip that are tolerated (seed 000: n = 5)",
+            )
+            .default("5 frames")
+            .range("1 frames", "100 frames"),
         )
         .param(
             ParamSpec::quantity("max_gap", Dim::TIME, "Longest time without a verdict of the tracker")
@@ -229,14 +233,24 @@ struct FollowSlots {
 /// bifurcation a tangent-aligned plane swings off the tip still in the
 /// common trunk). Seed 000 aligns the probe longitudinally on the vessel;
 /// this is that alignment, taken over the catheter's length in view.
-fn probe_pose(path: &[Point3<f64>], arc: &[f64], k: usize, beam: &Vector3<f64>, height: f64, behind_m: f64) -> Isometry3<f64> {
+fn probe_pose(
+    path: &[Point3<f64>],
+    arc: &[f64],
+    k: usize,
+    beam: &Vector3<f64>,
+    height: f64,
+    behind_m: f64,
+) -> Isometry3<f64> {
     let back = arc[k] - behind_m.max(MIN_CHORD_M);
     let a = arc.partition_point(|&s| s < back).min(k.saturating_sub(1));
     let ahead = (k + 4).min(path.len() - 1);
     let along = path[ahead] - path[a];
     let x = (along - beam * along.dot(beam)).try_normalize(1e-9).unwrap_or_else(Vector3::x);
     let rot = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, beam.cross(&x), *beam]));
-    Isometry3::from_parts(Translation3::from(path[k].coords - beam * height), UnitQuaternion::from_rotation_matrix(&rot))
+    Isometry3::from_parts(
+        Translation3::from(path[k].coords - beam * height),
+        UnitQuaternion::from_rotation_matrix(&rot),
+    )
 }
 
 /// The shortest chord the probe is aligned along, m (the planner's path
@@ -351,7 +365,9 @@ impl FollowTrajectory {
         let arm = cx.world.drivers.arm().ok_or("no arm")?;
         let pose = arm.t_base_probe().map_err(|e| format!("cannot read the arm pose: {e}"))?;
         if let Some(after) = run.judged_after {
-            let Some((frame, seen)) = verdict(cx.bb, self.slots.frame, self.slots.seen) else { return Ok(Status::Running) };
+            let Some((frame, seen)) = verdict(cx.bb, self.slots.frame, self.slots.seen) else {
+                return Ok(Status::Running);
+            };
             if frame <= after {
                 return Ok(Status::Running);
             }
@@ -409,7 +425,9 @@ impl FollowTrajectory {
                 // One step further along the path's last direction.
                 let run = self.run.as_mut().ok_or("not started")?;
                 let n = run.path.len();
-                let dir = (run.path[n - 1] - run.path[n.saturating_sub(9)]).try_normalize(1e-12).ok_or("the path has no direction at its end")?;
+                let dir = (run.path[n - 1] - run.path[n.saturating_sub(9)])
+                    .try_normalize(1e-12)
+                    .ok_or("the path has no direction at its end")?;
                 let next = run.path[n - 1] + dir * self.step_m;
                 run.path.push(next);
                 let s = run.arc[n - 1] + self.step_m;
@@ -492,6 +510,10 @@ mod tests {
         let back = arc.partition_point(|&s| s < arc[39] - 4e-3);
         let to_tip = path[back] - path[39];
         let normal = turned.rotation * Vector3::y();
-        assert!(to_tip.dot(&normal).abs() < 0.1e-3, "the trailing tip is {:.2} mm off the plane", to_tip.dot(&normal) * 1e3);
+        assert!(
+            to_tip.dot(&normal).abs() < 0.1e-3,
+            "the trailing tip is {:.2} mm off the plane",
+            to_tip.dot(&normal) * 1e3
+        );
     }
 }

@@ -91,7 +91,11 @@ pub fn segment(image: &GrayImage, min_diameter_px: f64) -> Vec<VesselInstance> {
 /// [`EDGE_FRACTION`] of the tissue level, so that the boundary falls between
 /// cells where the grey crosses it (seed 000 reconstructs the vessel from
 /// such masks).
-pub fn segment_with_mask(image: &GrayImage, min_diameter_px: f64, mut mask: Option<&mut Vec<u8>>) -> Vec<VesselInstance> {
+pub fn segment_with_mask(
+    image: &GrayImage,
+    min_diameter_px: f64,
+    mut mask: Option<&mut Vec<u8>>,
+) -> Vec<VesselInstance> {
     if let Some(m) = mask.as_deref_mut() {
         m.clear();
         m.resize(image.width * image.height, 0);

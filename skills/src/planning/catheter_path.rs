@@ -192,9 +192,8 @@ pub const STENOSIS_ENTRANCE_FRACTION: f64 = 0.75;
 /// radius); `None` for a branch without radii.
 pub fn stenosis_entrance(arc_m: &[f64], radius_m: &[f64]) -> Option<(usize, usize, f64)> {
     let len = arc_m.last().copied()?;
-    let inner: Vec<usize> = (1..arc_m.len().min(radius_m.len()))
-        .filter(|&i| arc_m[i] <= len - 3e-3 && radius_m[i].is_finite())
-        .collect();
+    let inner: Vec<usize> =
+        (1..arc_m.len().min(radius_m.len())).filter(|&i| arc_m[i] <= len - 3e-3 && radius_m[i].is_finite()).collect();
     let mut radii: Vec<f64> = inner.iter().map(|&i| radius_m[i]).collect();
     if radii.is_empty() {
         return None;
@@ -202,10 +201,7 @@ pub fn stenosis_entrance(arc_m: &[f64], radius_m: &[f64]) -> Option<(usize, usiz
     radii.sort_by(f64::total_cmp);
     let reference = radii[radii.len() / 2];
     let narrowest = inner.iter().copied().min_by(|&a, &b| radius_m[a].total_cmp(&radius_m[b]))?;
-    let entrance = (0..=narrowest)
-        .rev()
-        .find(|&i| radius_m[i] >= STENOSIS_ENTRANCE_FRACTION * reference)
-        .unwrap_or(0);
+    let entrance = (0..=narrowest).rev().find(|&i| radius_m[i] >= STENOSIS_ENTRANCE_FRACTION * reference).unwrap_or(0);
     Some((entrance, narrowest, radius_m[narrowest] / reference))
 }
 

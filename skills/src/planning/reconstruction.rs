@@ -379,7 +379,6 @@ pub fn keep_largest_lumen(v: &Volume, level: f32) -> Option<Volume> {
     Some(Volume { dims: v.dims, spacing_m: v.spacing_m, t_base_volume: v.t_base_volume, data: data.into() })
 }
 
-
 /// The iso-surface of `v` at `level` as points: wherever the level is
 /// crossed between two neighbouring voxel centres (along x, y or z), the
 /// linearly interpolated crossing, in the base frame. Sub-voxel accurate;

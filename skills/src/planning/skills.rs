@@ -302,8 +302,9 @@ impl Job for Reconstruct {
             let min_px = min_diameter_m / image.spacing_m[0];
             segment_with_mask(&gray, min_px, Some(&mut mask));
             with_lumen += usize::from(mask.iter().any(|&m| m > 0));
-            let slice = MaskSlice::new(im.t_base_image, image.width, image.height, image.spacing_m, mask.clone().into())
-                .ok_or("a sweep image has an invalid pose or size")?;
+            let slice =
+                MaskSlice::new(im.t_base_image, image.width, image.height, image.spacing_m, mask.clone().into())
+                    .ok_or("a sweep image has an invalid pose or size")?;
             slices.push(slice);
         }
         let v = reconstruct(&slices, voxel_m, sigma_m, 2e-3)
@@ -505,7 +506,8 @@ impl Job for Plan {
             return Err(format!("the centre line has {} arms at its bifurcation, not 3", arms.len()));
         }
         // The common trunk is the widest arm.
-        let widths: Vec<f64> = arms.iter().map(|a| median(a.iter().map(radius_at).filter(|r| r.is_finite()).collect())).collect();
+        let widths: Vec<f64> =
+            arms.iter().map(|a| median(a.iter().map(radius_at).filter(|r| r.is_finite()).collect())).collect();
         let trunk = (0..arms.len()).max_by(|&a, &b| widths[a].total_cmp(&widths[b])).ok_or("no arm")?;
         let trunk_arc = arc_lengths(&arms[trunk]);
         let trunk_len = trunk_arc.last().copied().unwrap_or(0.0);
@@ -527,7 +529,14 @@ impl Job for Plan {
             }
             let arc = arc_lengths(arm);
             let radius: Vec<f64> = (0..arm.len())
-                .map(|i| median((0..arm.len()).filter(|&j| (arc[j] - arc[i]).abs() <= 0.5e-3).map(|j| radius_at(&arm[j])).collect()))
+                .map(|i| {
+                    median(
+                        (0..arm.len())
+                            .filter(|&j| (arc[j] - arc[i]).abs() <= 0.5e-3)
+                            .map(|j| radius_at(&arm[j]))
+                            .collect(),
+                    )
+                })
                 .collect();
             if let Some((entrance, narrowest, narrowing)) = stenosis_entrance(&arc, &radius)
                 && best.is_none_or(|(b, ..)| narrowing < b)
@@ -539,7 +548,8 @@ impl Job for Plan {
             best.ok_or("no branch is long enough to hold a stenosis")?;
         // Lines 7-8: the branch through both points; 9-20: the walk.
         let b = select_branch(&paths, &p_insert, &p_target).ok_or("no branch passes insertion and target")?;
-        let walk = plan_catheter_path(&paths[b], &p_insert, &p_target, step_m, xi_m).ok_or("Algorithm 1 found no path")?;
+        let walk =
+            plan_catheter_path(&paths[b], &p_insert, &p_target, step_m, xi_m).ok_or("Algorithm 1 found no path")?;
         Ok(Planned {
             path: walk.iter().map(|p| p.position).collect(),
             narrowing,
