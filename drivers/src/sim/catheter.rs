@@ -350,14 +350,13 @@ impl Catheter {
         self.field = dipole_field(&m_source, &r);
         let along = f.dot(&t);
         let kinetic = self.spec.kinetic_friction_n;
-        let target_v = if stuck {
+        // At rest the tip needs the static friction to start; moving, the
+        // force beyond the kinetic friction drives it against the drag.
+        let held = self.velocity_m_per_s.abs() < 1e-6 && along.abs() <= self.static_friction(self.vessel, self.s_m);
+        let target_v = if stuck || held || along.abs() <= kinetic {
             0.0
-        } else if self.velocity_m_per_s.abs() < 1e-6 && along.abs() <= self.static_friction(self.vessel, self.s_m) {
-            0.0
-        } else if along.abs() > kinetic {
-            (along - kinetic * along.signum()) / self.spec.drag_n_s_per_m.max(1e-9)
         } else {
-            0.0
+            (along - kinetic * along.signum()) / self.spec.drag_n_s_per_m.max(1e-9)
         };
         if stuck {
             self.velocity_m_per_s = 0.0;

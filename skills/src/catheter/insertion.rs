@@ -181,12 +181,12 @@ impl Skill<Rig> for CatheterVisible {
         }
         self.last_tick = Some(cx.tick);
         let since = *self.last_verdict_s.get_or_insert(cx.now);
-        if let Some((frame, seen)) = verdict(cx.bb, self.frame, self.seen) {
-            if self.last_frame != Some(frame) {
-                self.last_frame = Some(frame);
-                self.last_verdict_s = Some(cx.now);
-                self.lost = if seen { 0 } else { self.lost + 1 };
-            }
+        if let Some((frame, seen)) = verdict(cx.bb, self.frame, self.seen)
+            && self.last_frame != Some(frame)
+        {
+            self.last_frame = Some(frame);
+            self.last_verdict_s = Some(cx.now);
+            self.lost = if seen { 0 } else { self.lost + 1 };
         }
         if cx.now - self.last_verdict_s.unwrap_or(since) > self.max_gap_s {
             cx.log(format!("no catheter verdict for {:.2} s", cx.now - since));
