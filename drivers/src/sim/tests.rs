@@ -661,17 +661,3 @@ fn the_catheter_follows_the_magnet_along_the_lumen_and_trails_it() {
     assert!(moved > 0.012, "the tip moved {:.1} mm of the magnet's 20", moved * 1e3);
     assert!(lag.abs() < 0.012, "the tip trails the image centre by {:.1} mm", lag * 1e3);
 }
-
-#[test]
-#[ignore]
-fn dump_catheter_frame() {
-    let mut w = carotid_longitudinal();
-    w.step(0.1);
-    let f = w.probe().unwrap().latest_bmode().unwrap();
-    let mut out = format!("P5\n{} {}\n255\n", f.image.width, f.image.height).into_bytes();
-    out.extend_from_slice(&f.image.data);
-    std::fs::write("/tmp/cath.pgm", out).unwrap();
-    let (tip, _) = w.catheter_tip().unwrap();
-    let p = w.t_base_probe_true().inverse() * tip;
-    eprintln!("tip in probe frame {:.4} {:.4} {:.4}", p.x, p.y, p.z);
-}

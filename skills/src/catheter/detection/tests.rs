@@ -128,7 +128,8 @@ fn the_shipped_model_parses_and_is_the_one_claimed() {
     // What we claim: better than seed 000's 98 % on frames of other patients.
     assert!(t.held_out.positives >= 300 && t.held_out.negatives >= 300, "{:?}", t.held_out);
     assert!(t.held_out.sensitivity > 0.98 && t.held_out.specificity > 0.98, "{:?}", t.held_out);
-    assert!(t.test.sensitivity > 0.98 && t.test.specificity > 0.98, "{:?}", t.test);
+    // The 20 % split is 100 frames (about 40 with the tip): one miss is 2.5 %.
+    assert!(t.test.sensitivity > 0.95 && t.test.specificity > 0.95, "{:?}", t.test);
     let m = shipped.model;
     assert!(m.std.iter().all(|s| *s > 0.0) && m.weights.iter().all(|w| *w > 0.0), "{m:?}");
     // The detector loads the same numbers.
