@@ -364,6 +364,9 @@ impl Metrics {
     /// done): is the probe off the skin? `truth`: the world's, if there is one.
     pub fn observe_end(&mut self, now: f64, truth: Option<&dyn GroundTruth>) {
         let Some(world) = truth else { return };
+        if let (Some(t), Some(facts)) = (&mut self.tcar, &self.facts) {
+            t.observe_end(world, facts);
+        }
         let force = world.normal_force_true();
         self.true_force.add(now, force, self.force_limit_n);
         self.end = Some(EndState { true_force_n: force, coupled_fraction: world.coupled_fraction() });

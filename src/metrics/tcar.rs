@@ -26,7 +26,8 @@ use serde_json::{Map, Value as Json, json};
 use sonotree_drivers::{GroundTruth, TruthFacts, VesselTruth};
 use sonotree_engine::blackboard::{Blackboard, Slot};
 use sonotree_engine::value::Value;
-use sonotree_skills::planning::catheter_path::stenosis_entrance;
+use sonotree_skills::planning::catheter_path::{arc_lengths, stenosis_entrance};
+use sonotree_skills::planning::centerline::polyline_distance;
 
 /// The slab the tracker is judged on: the tip within this of the image plane, m.
 const SLAB_HALF_M: f64 = 1e-3;
@@ -114,11 +115,13 @@ impl Tcar {
         })
     }
 
+    /// After a tick: the model and the registration when first published
+    /// (scored against the world then), and the tracker's new verdict.
     pub(super) fn observe(&mut self, bb: &Blackboard, world: &dyn GroundTruth, facts: &TruthFacts) {
-        let vessels = world.vessels();
         if self.reconstruction_mm.is_none()
             && let Some(Value::Points(surface)) = self.slots.model_surface.and_then(|s| bb.get(s))
         {
+            let vessels = world.vessels();
             let errors = surface
                 .iter()
                 .map(|p| vessels.iter().map(|v| lumen_distance(p, v)).fold(f64::INFINITY, f64::min) * 1e3)
@@ -130,8 +133,8 @@ impl Tcar {
                 (self.slots.axis.and_then(|s| bb.get(s)), self.slots.path.and_then(|s| bb.get(s)))
             && let Some(start) = path.first()
         {
-            self.registration =
-                Some(registration(axis, path, start, &vessels, self.slots.radius.and_then(|s| bb.get(s))));
+            let radius = self.slots.radius.and_then(|s| bb.get(s));
+            self.registration = Some(registration(axis, path, start, &world.vessels(), radius));
         }
         if let (Some(fs), Some(ss)) = (self.slots.frame, self.slots.seen)
             && let (Some(Value::Quantity(f)), Some(Value::Bool(seen))) = (bb.get(fs), bb.get(ss))
@@ -154,18 +157,17 @@ impl Tcar {
                 (false, true) => c.fp += 1,
             }
         }
-        if let Some(tip) = world.catheter_tip() {
-            self.tip = Some(tip);
-            // The target: the entrance of the target vessel's stenosis, now,
-            // by the plan's rule on the true radii.
-            if let Some(v) = facts.target.as_ref().and_then(|t| vessels.iter().find(|v| &v.name == t)) {
-                let c = &v.centerline_base;
-                let mut arc = vec![0.0];
-                for w in c.windows(2) {
-                    arc.push(arc.last().copied().unwrap_or(0.0) + (w[1] - w[0]).norm());
-                }
-                self.target = stenosis_entrance(&arc, &v.radii_m).map(|(i, ..)| (c[i], v.name.clone()));
-            }
+    }
+
+    /// Once the run is over: where the tip ended, and the target then (the
+    /// centre line of the target vessel at its stenosis's entrance, by the
+    /// plan's rule on the true radii).
+    pub(super) fn observe_end(&mut self, world: &dyn GroundTruth, facts: &TruthFacts) {
+        self.tip = world.catheter_tip();
+        let vessels = world.vessels();
+        if let Some(v) = facts.target.as_ref().and_then(|t| vessels.iter().find(|v| &v.name == t)) {
+            let c = &v.centerline_base;
+            self.target = stenosis_entrance(&arc_lengths(c), &v.radii_m).map(|(i, ..)| (c[i], v.name.clone()));
         }
     }
 
@@ -231,25 +233,13 @@ fn registration(
     }
     let off: Vec<f64> = path
         .iter()
-        .map(|p| vessels.iter().map(|v| nearest_segment(v, p)).fold(f64::INFINITY, f64::min) * 1e3)
+        .map(|p| vessels.iter().map(|v| polyline_distance(&v.centerline_base, p)).fold(f64::INFINITY, f64::min) * 1e3)
         .collect();
     if !off.is_empty() {
         m.insert("registered_path_error_mean_mm".into(), json!(off.iter().sum::<f64>() / off.len() as f64));
         m.insert("registered_path_error_max_mm".into(), json!(off.iter().copied().fold(0.0, f64::max)));
     }
     m
-}
-
-/// Distance from `p` to the centre line of `v`, m.
-fn nearest_segment(v: &VesselTruth, p: &Point3<f64>) -> f64 {
-    let c = &v.centerline_base;
-    (0..c.len().saturating_sub(1))
-        .map(|k| {
-            let ab = c[k + 1] - c[k];
-            let f = ((p - c[k]).dot(&ab) / ab.norm_squared().max(1e-18)).clamp(0.0, 1.0);
-            (p - (c[k] + ab * f)).norm()
-        })
-        .fold(f64::INFINITY, f64::min)
 }
 
 #[cfg(test)]
