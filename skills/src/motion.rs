@@ -75,6 +75,22 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
     )
 }
 
+/// Stop the arm where it is, as a failing or halted motion skill must. A
+/// refused hold is not reported here: an arm that cannot hold is dead or
+/// silent, which the `drivers_alive` guard reports.
+pub(crate) fn hold_arm(cx: &mut Context<Rig>) {
+    if let Some(arm) = cx.world.drivers.arm() {
+        let _ = arm.hold();
+    }
+}
+
+/// The probe's pose in the base frame from the arm's encoders, the only
+/// pose a real arm reports.
+pub(crate) fn encoder_pose(cx: &mut Context<Rig>) -> Result<Isometry3<f64>, String> {
+    let arm = cx.world.drivers.arm().ok_or("no arm")?;
+    arm.t_base_probe().map_err(|e| format!("cannot read the arm pose: {e}"))
+}
+
 /// The pose `move_to` goes to and `remember_pose` stores (a port to remap).
 pub const POSE: &str = "pose";
 
@@ -137,8 +153,7 @@ impl PoseServo {
 
     /// One tick: Ok(true) when the probe has arrived (the arm then holds).
     pub fn tick(&mut self, cx: &mut Context<Rig>) -> Result<bool, String> {
-        let arm = cx.world.drivers.arm().ok_or("no arm")?;
-        let pose = arm.t_base_probe().map_err(|e| format!("cannot read the arm pose: {e}"))?;
+        let pose = encoder_pose(cx)?;
         let dp = self.to.translation.vector - self.from.translation.vector;
         let dr = (self.to.rotation * self.from.rotation.inverse()).scaled_axis();
         let duration = (dp.norm() / self.speed_mps.max(1e-6)).max(dr.norm() / self.angular_speed_rad_per_s);
@@ -150,6 +165,7 @@ impl PoseServo {
             self.to.translation.vector - pose.translation.vector,
             (self.to.rotation * pose.rotation.inverse()).angle(),
         );
+        let arm = cx.world.drivers.arm().ok_or("no arm")?;
         if f >= 1.0 && final_lin.norm() < ARRIVED_M && final_ang < ARRIVED_RAD {
             arm.hold().map_err(|e| format!("arm refused to hold: {e}"))?;
             return Ok(true);
@@ -185,9 +201,7 @@ impl GoTo {
 
     fn fail(&mut self, cx: &mut Context<Rig>, why: String) -> Status {
         cx.log(why);
-        if let Some(arm) = cx.world.drivers.arm() {
-            let _ = arm.hold();
-        }
+        hold_arm(cx);
         self.servo = None;
         Status::Failure
     }
@@ -227,9 +241,7 @@ impl Skill<Rig> for GoTo {
     }
 
     fn halt(&mut self, cx: &mut Context<Rig>) {
-        if let Some(arm) = cx.world.drivers.arm() {
-            let _ = arm.hold();
-        }
+        hold_arm(cx);
         self.servo = None;
     }
 }
@@ -263,9 +275,7 @@ impl Linear {
 
     fn fail(&mut self, cx: &mut Context<Rig>, why: String) -> Status {
         cx.log(why);
-        if let Some(arm) = cx.world.drivers.arm() {
-            let _ = arm.hold();
-        }
+        hold_arm(cx);
         self.start = None;
         Status::Failure
     }

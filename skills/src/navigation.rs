@@ -15,6 +15,7 @@ use sonotree_engine::{Context, Skill, Status};
 
 use crate::Rig;
 use crate::contact::{FORWARD_VELOCITY, LATERAL_VELOCITY};
+use crate::motion::encoder_pose;
 
 pub const VESSEL_CENTER: &str = "vessel_center";
 pub const T_PROBE_IMAGE: &str = "t_probe_image";
@@ -169,18 +170,13 @@ struct Advance {
 }
 
 impl Advance {
-    fn probe_pose(cx: &mut Context<Rig>) -> Result<Isometry3<f64>, String> {
-        let arm = cx.world.drivers.arm().ok_or("no arm")?;
-        arm.t_base_probe().map_err(|e| format!("cannot read the arm pose: {e}"))
-    }
-
     fn progress(&self, pose: &Isometry3<f64>) -> f64 {
         self.start.map(|(p0, dir, _)| (pose.translation.vector - p0).dot(&dir)).unwrap_or(0.0)
     }
 
     fn finish(&mut self, cx: &mut Context<Rig>) {
         publish(cx, self.forward, 0.0);
-        if let Ok(pose) = Self::probe_pose(cx) {
+        if let Ok(pose) = encoder_pose(cx) {
             let done = self.progress(&pose);
             let so_far = cx.bb.get(self.scanned).and_then(Value::as_quantity).map(|q| q.si).unwrap_or(0.0);
             let _ = cx.bb.set(self.scanned, Value::Quantity(Quantity::new(so_far + done, Dim::LENGTH)));
@@ -191,7 +187,7 @@ impl Advance {
 
 impl Skill<Rig> for Advance {
     fn start(&mut self, cx: &mut Context<Rig>) -> Status {
-        match Self::probe_pose(cx) {
+        match encoder_pose(cx) {
             Ok(p) => {
                 let dir = p.rotation * Vector3::y() * self.speed_mps.signum();
                 self.start = Some((p.translation.vector, dir, cx.now));
@@ -206,7 +202,7 @@ impl Skill<Rig> for Advance {
 
     fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
         let Some((_, _, t0)) = self.start else { return Status::Failure };
-        let pose = match Self::probe_pose(cx) {
+        let pose = match encoder_pose(cx) {
             Ok(p) => p,
             Err(e) => {
                 cx.log(format!("advance: {e}"));

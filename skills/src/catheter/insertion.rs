@@ -28,7 +28,8 @@ use sonotree_engine::value::{Value, ValueType};
 use sonotree_engine::{Context, Skill, Status};
 
 use crate::Rig;
-use crate::motion::{LAST_SAFE_POSE, PoseServo};
+use crate::motion::{LAST_SAFE_POSE, PoseServo, encoder_pose, hold_arm};
+use crate::planning::catheter_path::arc_lengths;
 
 /// The planned path of the catheter's tip, base frame, insertion first.
 pub const CATHETER_PATH: &str = "catheter_path";
@@ -297,9 +298,7 @@ struct FollowTrajectory {
 impl FollowTrajectory {
     fn fail(&mut self, cx: &mut Context<Rig>, why: String) -> Status {
         cx.log(format!("follow_trajectory: {why}"));
-        if let Some(arm) = cx.world.drivers.arm() {
-            let _ = arm.hold();
-        }
+        hold_arm(cx);
         self.run = None;
         Status::Failure
     }
@@ -311,16 +310,12 @@ impl FollowTrajectory {
         if path.len() < 2 {
             return Err("the catheter path has fewer than two points".into());
         }
-        let arm = cx.world.drivers.arm().ok_or("no arm")?;
-        let now = arm.t_base_probe().map_err(|e| format!("cannot read the arm pose: {e}"))?;
+        let now = encoder_pose(cx)?;
         let (height, beam) = *self.height.get_or_insert_with(|| {
             let beam = now.rotation * Vector3::z();
             ((now.translation.vector - path[0].coords).dot(&-beam), beam)
         });
-        let mut arc = vec![0.0];
-        for w in path.windows(2) {
-            arc.push(arc.last().copied().unwrap_or(0.0) + (w[1] - w[0]).norm());
-        }
+        let arc = arc_lengths(&path);
         // Resume at the point under the probe (after a rollback, the last safe one).
         let face = |p: &Point3<f64>| p.coords - beam * height;
         let k = (0..path.len())
@@ -351,8 +346,7 @@ impl FollowTrajectory {
     /// columns (m, positive when the tip has not reached it) and in all (m).
     fn tip_relative(&self, cx: &mut Context<Rig>, point: &Point3<f64>) -> Result<Option<(f64, f64)>, String> {
         let Some(Value::ImagePoint(tip)) = cx.bb.get(self.slots.tip_px).cloned() else { return Ok(None) };
-        let arm = cx.world.drivers.arm().ok_or("no arm")?;
-        let pose = arm.t_base_probe().map_err(|e| format!("cannot read the arm pose: {e}"))?;
+        let pose = encoder_pose(cx)?;
         let g = cx.world.drivers.probe().ok_or("no probe")?.geometry();
         let t = g.probe_to_pixel(&(pose.inverse() * point));
         let [sx, sy] = g.spacing_m;
@@ -362,8 +356,7 @@ impl FollowTrajectory {
 
     fn step(&mut self, cx: &mut Context<Rig>) -> Result<Status, String> {
         let run = self.run.as_mut().ok_or("not started")?;
-        let arm = cx.world.drivers.arm().ok_or("no arm")?;
-        let pose = arm.t_base_probe().map_err(|e| format!("cannot read the arm pose: {e}"))?;
+        let pose = encoder_pose(cx)?;
         if let Some(after) = run.judged_after {
             let Some((frame, seen)) = verdict(cx.bb, self.slots.frame, self.slots.seen) else {
                 return Ok(Status::Running);
@@ -469,9 +462,7 @@ impl Skill<Rig> for FollowTrajectory {
     }
 
     fn halt(&mut self, cx: &mut Context<Rig>) {
-        if let Some(arm) = cx.world.drivers.arm() {
-            let _ = arm.hold();
-        }
+        hold_arm(cx);
         self.run = None;
     }
 }
@@ -489,10 +480,7 @@ mod tests {
                 Point3::new(if y > 0.005 { 0.5 * (y - 0.005) } else { 0.0 }, y, -0.02)
             })
             .collect();
-        let mut arc = vec![0.0];
-        for w in path.windows(2) {
-            arc.push(arc.last().unwrap() + (w[1] - w[0]).norm());
-        }
+        let arc = arc_lengths(&path);
         let beam = Vector3::new(0.0, 0.0, -1.0);
         for k in [0, 10, 39] {
             let p = probe_pose(&path, &arc, k, &beam, 0.022, 4e-3);

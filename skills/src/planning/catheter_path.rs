@@ -174,6 +174,19 @@ impl Polyline {
     }
 }
 
+/// Arc length of each point of a polyline from its first, m.
+pub fn arc_lengths(points: &[Point3<f64>]) -> Vec<f64> {
+    let mut arc = Vec::with_capacity(points.len());
+    let mut s = 0.0;
+    for (i, q) in points.iter().enumerate() {
+        if i > 0 {
+            s += (q - points[i - 1]).norm();
+        }
+        arc.push(s);
+    }
+    arc
+}
+
 /// A stenosis narrows the lumen to below this fraction of the branch's
 /// radius: its entrance (the target).
 pub const STENOSIS_ENTRANCE_FRACTION: f64 = 0.75;

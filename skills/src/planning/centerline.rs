@@ -537,14 +537,15 @@ fn bifurcation_groups(points: &[Point3<f64>], adj: &[Vec<usize>], reach_m: f64) 
     out
 }
 
-struct UnionFind(Vec<usize>);
+/// Disjoint sets of point indices (union by smaller root, path halving).
+pub(crate) struct UnionFind(Vec<usize>);
 
 impl UnionFind {
-    fn new(n: usize) -> Self {
+    pub(crate) fn new(n: usize) -> Self {
         UnionFind((0..n).collect())
     }
 
-    fn find(&mut self, mut i: usize) -> usize {
+    pub(crate) fn find(&mut self, mut i: usize) -> usize {
         while self.0[i] != i {
             self.0[i] = self.0[self.0[i]];
             i = self.0[i];
@@ -553,7 +554,7 @@ impl UnionFind {
     }
 
     /// Joins the sets of `a` and `b`; false when they were one already.
-    fn union(&mut self, a: usize, b: usize) -> bool {
+    pub(crate) fn union(&mut self, a: usize, b: usize) -> bool {
         let (ra, rb) = (self.find(a), self.find(b));
         if ra == rb {
             return false;

@@ -309,6 +309,19 @@ fn blur_axis(src: &[f32], kernel: &[f32], outer: usize, n: usize, stride: usize)
     dst
 }
 
+/// The 6 face neighbours of voxel index `at` in a grid of `dims` (none past an edge).
+fn neighbours6([nx, ny, nz]: [usize; 3], at: usize) -> [Option<usize>; 6] {
+    let (i, j, k) = (at % nx, (at / nx) % ny, at / (nx * ny));
+    [
+        (i > 0).then(|| at - 1),
+        (i + 1 < nx).then(|| at + 1),
+        (j > 0).then(|| at - nx),
+        (j + 1 < ny).then(|| at + nx),
+        (k > 0).then(|| at - nx * ny),
+        (k + 1 < nz).then(|| at + nx * ny),
+    ]
+}
+
 /// The volume with only its largest lumen kept: the largest 6-connected
 /// group of voxels at or above `level`, every other voxel set to 0. A vessel
 /// tree is one connected lumen; what a per-image segmentation mistakes for
@@ -333,16 +346,7 @@ pub fn keep_largest_lumen(v: &Volume, level: f32) -> Option<Volume> {
         stack.push(start);
         while let Some(at) = stack.pop() {
             sizes[id as usize] += 1;
-            let (i, j, k) = (at % nx, (at / nx) % ny, at / (nx * ny));
-            let neighbours = [
-                (i > 0).then(|| at - 1),
-                (i + 1 < nx).then(|| at + 1),
-                (j > 0).then(|| at - nx),
-                (j + 1 < ny).then(|| at + nx),
-                (k > 0).then(|| at - nx * ny),
-                (k + 1 < nz).then(|| at + nx * ny),
-            ];
-            for b in neighbours.into_iter().flatten() {
+            for b in neighbours6(v.dims, at).into_iter().flatten() {
                 if label[b] == 0 && v.data[b] >= level {
                     label[b] = id;
                     stack.push(b);
@@ -361,18 +365,7 @@ pub fn keep_largest_lumen(v: &Volume, level: f32) -> Option<Volume> {
             if label[at] != 0 {
                 return 0.0;
             }
-            let (i, j, k) = (at % nx, (at / nx) % ny, at / (nx * ny));
-            let touches = [
-                (i > 0).then(|| at - 1),
-                (i + 1 < nx).then(|| at + 1),
-                (j > 0).then(|| at - nx),
-                (j + 1 < ny).then(|| at + nx),
-                (k > 0).then(|| at - nx * ny),
-                (k + 1 < nz).then(|| at + nx * ny),
-            ]
-            .into_iter()
-            .flatten()
-            .any(|b| label[b] == largest);
+            let touches = neighbours6(v.dims, at).into_iter().flatten().any(|b| label[b] == largest);
             if touches { v.data[at] } else { 0.0 }
         })
         .collect();

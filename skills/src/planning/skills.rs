@@ -26,8 +26,8 @@ use sonotree_engine::units::{Dim, Quantity};
 use sonotree_engine::value::{PosedImage, Value, ValueType, Volume};
 use sonotree_engine::{Cancel, Context, Skill, Status, Worker};
 
-use super::catheter_path::{plan_catheter_path, stenosis_entrance};
-use super::centerline::{branch_paths, centerline_graph, select_branch, skeleton};
+use super::catheter_path::{arc_lengths, plan_catheter_path, stenosis_entrance};
+use super::centerline::{UnionFind, branch_paths, centerline_graph, select_branch, skeleton};
 use super::reconstruction::{
     MaskSlice, inside_points, keep_largest_lumen, reconstruct, surface_points, voxel_centre, voxel_index,
 };
@@ -387,19 +387,6 @@ struct Planned {
     branches: usize,
 }
 
-/// Arc length along a polyline from its first point.
-fn arc_lengths(p: &[Point3<f64>]) -> Vec<f64> {
-    let mut arc = Vec::with_capacity(p.len());
-    let mut s = 0.0;
-    for (i, q) in p.iter().enumerate() {
-        if i > 0 {
-            s += (q - p[i - 1]).norm();
-        }
-        arc.push(s);
-    }
-    arc
-}
-
 /// Skeleton pieces closer than this are one vessel tree, m (a few lumen
 /// radii: the contraction thins a junction away over about that length).
 const BRIDGE_M: f64 = 9e-3;
@@ -411,21 +398,13 @@ const BRIDGE_M: f64 = 9e-3;
 /// `bridge_m`.
 fn bridge_gaps(points: &[Point3<f64>], eps_m: f64, bridge_m: f64) -> Vec<Point3<f64>> {
     let n = points.len();
-    let mut piece: Vec<usize> = (0..n).collect();
-    fn root(piece: &mut [usize], mut i: usize) -> usize {
-        while piece[i] != i {
-            piece[i] = piece[piece[i]];
-            i = piece[i];
-        }
-        i
-    }
+    let mut pieces = UnionFind::new(n);
     let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
     for a in 0..n {
         for b in a + 1..n {
             let d = (points[a] - points[b]).norm();
             if d < eps_m {
-                let (ra, rb) = (root(&mut piece, a), root(&mut piece, b));
-                piece[ra] = rb;
+                pieces.union(a, b);
             } else if d < bridge_m {
                 pairs.push((d, a, b));
             }
@@ -434,11 +413,9 @@ fn bridge_gaps(points: &[Point3<f64>], eps_m: f64, bridge_m: f64) -> Vec<Point3<
     pairs.sort_by(|x, y| x.0.total_cmp(&y.0));
     let mut out = points.to_vec();
     for (d, a, b) in pairs {
-        let (ra, rb) = (root(&mut piece, a), root(&mut piece, b));
-        if ra == rb {
+        if !pieces.union(a, b) {
             continue;
         }
-        piece[ra] = rb;
         let steps = (d / (0.5 * eps_m)).ceil() as usize;
         out.extend((1..steps).map(|k| points[a] + (points[b] - points[a]) * (k as f64 / steps as f64)));
     }

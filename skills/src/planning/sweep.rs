@@ -14,7 +14,7 @@ use sonotree_engine::value::{PosedImage, Value, ValueType};
 use sonotree_engine::{Context, Skill, Status};
 
 use crate::Rig;
-use crate::motion::PoseServo;
+use crate::motion::{PoseServo, encoder_pose, hold_arm};
 
 /// The images of a sweep and their poses (port name).
 pub const SCAN: &str = "scan";
@@ -123,17 +123,14 @@ struct Sweep {
 impl Sweep {
     fn fail(&mut self, cx: &mut Context<Rig>, why: String) -> Status {
         cx.log(format!("sweep: {why}"));
-        if let Some(arm) = cx.world.drivers.arm() {
-            let _ = arm.hold();
-        }
+        hold_arm(cx);
         self.run = None;
         Status::Failure
     }
 
     fn step(&mut self, cx: &mut Context<Rig>) -> Result<Status, String> {
         let run = self.run.as_mut().ok_or("not started")?;
-        let arm = cx.world.drivers.arm().ok_or("no arm")?;
-        let pose = arm.t_base_probe().map_err(|e| format!("cannot read the arm pose: {e}"))?;
+        let pose = encoder_pose(cx)?;
         if let Some(arrived) = run.arrived_s {
             let probe = cx.world.drivers.probe().ok_or("no probe")?;
             let frame = match probe.latest_bmode() {
@@ -189,9 +186,7 @@ impl Skill<Rig> for Sweep {
     }
 
     fn halt(&mut self, cx: &mut Context<Rig>) {
-        if let Some(arm) = cx.world.drivers.arm() {
-            let _ = arm.hold();
-        }
+        hold_arm(cx);
         self.run = None;
     }
 }
