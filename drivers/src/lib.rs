@@ -22,6 +22,7 @@
 //! [`DriverError::NonFinite`], never as data.
 
 pub mod arm;
+pub mod camera;
 pub mod error;
 pub mod force;
 pub mod fsr;
@@ -32,6 +33,7 @@ pub mod sim;
 pub mod truth;
 
 pub use arm::{Arm, ArmLimits, JointReading, shift_jacobian};
+pub use camera::{SurfaceCamera, SurfaceScan};
 pub use error::DriverError;
 pub use force::{ForceSensor, WrenchReading};
 pub use fsr::{Fsr, FsrReading};
@@ -75,13 +77,14 @@ pub mod capability {
     pub const FORCE: &str = "force";
     pub const FSR: &str = "fsr";
     pub const IMU: &str = "imu";
+    pub const CAMERA: &str = "camera";
 }
 
 /// A rig: the set of devices a procedure runs against. (`Any` lets the run
 /// report reach the simulator's ground truth; skills never downcast, as
-/// skills/tests/no_ground_truth.rs checks.) Catheter magnet,
-/// electrosurgical unit and stereo camera are added as further optional
-/// accessors when their procedures come (each defaulting to `None`).
+/// skills/tests/no_ground_truth.rs checks.) The electrosurgical unit and the
+/// second arm of seed 004 are added as further optional accessors when the
+/// marking itself comes (each defaulting to `None`).
 pub trait Drivers: std::any::Any {
     /// Advance the backend by `dt` seconds: a world step in simulation, a no-op
     /// for real hardware (whose clock runs by itself).
@@ -101,6 +104,9 @@ pub trait Drivers: std::any::Any {
         None
     }
     fn imu(&mut self) -> Option<&mut dyn Imu> {
+        None
+    }
+    fn camera(&mut self) -> Option<&mut dyn SurfaceCamera> {
         None
     }
     /// Names from [`capability`] of the devices this rig has.

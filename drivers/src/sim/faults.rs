@@ -15,8 +15,8 @@ pub struct Active {
     pub catheter_stuck: bool,
     /// The wall pulls the catheter back at this speed, m/s.
     pub catheter_pull_m_per_s: f64,
-    nan: [bool; 5],
-    silent: [bool; 5],
+    nan: [bool; 6],
+    silent: [bool; 6],
 }
 
 fn idx(d: Device) -> usize {
@@ -26,6 +26,7 @@ fn idx(d: Device) -> usize {
         Device::Force => 2,
         Device::Fsr => 3,
         Device::Imu => 4,
+        Device::Camera => 5,
     }
 }
 

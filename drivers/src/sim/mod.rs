@@ -19,6 +19,7 @@
 
 pub mod arm;
 pub mod bmode;
+pub mod camera;
 pub mod catheter;
 pub mod contact;
 pub mod doppler;

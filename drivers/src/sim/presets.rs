@@ -10,6 +10,9 @@
 //!   60 % ICA stenosis).
 //! - [`liver_tumor`]: the liver-like tumour phantom of seed 004 (95 x 95 mm
 //!   convex surface, 15-18 mm tumours 5-10 mm deep), dVRK PSM.
+//! - [`liver_tumor_peak`], [`liver_tumor_left`], [`liver_tumor_right`]: seed
+//!   004's three phantoms for the margin study, one tumour each: near the
+//!   peak of the surface, and low on two opposite sides.
 
 use std::f64::consts::PI;
 
@@ -28,6 +31,9 @@ pub const NAMES: &[&str] = &[
     "hepatic_branched",
     "tcar_carotid",
     "liver_tumor",
+    "liver_tumor_peak",
+    "liver_tumor_left",
+    "liver_tumor_right",
 ];
 
 /// A preset by name (see [`NAMES`]).
@@ -36,6 +42,9 @@ pub fn by_name(name: &str) -> Option<ScenarioSpec> {
         "hepatic_branched" => Some(hepatic_branched()),
         "tcar_carotid" => Some(tcar_carotid()),
         "liver_tumor" => Some(liver_tumor()),
+        "liver_tumor_peak" => Some(liver_tumor_peak()),
+        "liver_tumor_left" => Some(liver_tumor_left()),
+        "liver_tumor_right" => Some(liver_tumor_right()),
         _ => {
             let n: usize = name.strip_prefix("femoral_leg_")?.parse().ok()?;
             (1..=7).contains(&n).then(|| femoral_leg(n))
@@ -46,6 +55,9 @@ pub fn by_name(name: &str) -> Option<ScenarioSpec> {
 /// The dVRK rigs: no force/torque sensor (the PSM's own joint-torque estimate
 /// is `Arm::external_wrench`), an FSR under the probe holder and an IMU.
 pub const PSM_DEVICES: &[Device] = &[Device::Arm, Device::Probe, Device::Fsr, Device::Imu];
+
+/// Seed 004's probe rig: the dVRK's, and a stereo camera over the organ.
+pub const MARKING_DEVICES: &[Device] = &[Device::Arm, Device::Probe, Device::Fsr, Device::Imu, Device::Camera];
 
 /// Probe pointing straight down (beam along phantom -z, array along phantom
 /// x) at (x, y) with the face `above_m` over the crest plane.
@@ -340,33 +352,74 @@ pub fn tcar_carotid() -> ScenarioSpec {
     s
 }
 
-/// Seed 004: 95 x 95 mm convex (spherical) surface with two hypoechoic
-/// tumours of 15 and 18 mm diameter whose tops lie 5-10 mm below it.
-pub fn liver_tumor() -> ScenarioSpec {
-    let surface = SurfaceSpec::Sphere { radius_m: 0.15 };
-    let tumor = |x: f64, y: f64, top: f64, diam: f64| {
-        let a = diam / 2.0;
-        InclusionSpec {
-            pose: PoseSpec::new([x, y, surface_z(surface, x, y) - top - a], [0.0, 0.0, 0.3]),
-            semi_axes_m: [a, a * 0.92, a * 0.95],
-            echogenicity: 0.4,
-        }
-    };
-    let phantom = PhantomSpec {
+/// Seed 004's mould: the 95 x 95 mm convex (spherical, R = 150 mm) liver surface.
+const LIVER_SURFACE: SurfaceSpec = SurfaceSpec::Sphere { radius_m: 0.15 };
+
+/// A hypoechoic tumour of diameter `diam` centred under (x, y) with its top
+/// `top` below the surface: a slightly flattened, turned ellipsoid, as the
+/// PAM beads shrunk in the mould were.
+fn liver_tumor_inclusion(x: f64, y: f64, top: f64, diam: f64) -> InclusionSpec {
+    let a = diam / 2.0;
+    InclusionSpec {
+        pose: PoseSpec::new([x, y, surface_z(LIVER_SURFACE, x, y) - top - a * 0.95], [0.0, 0.0, 0.3]),
+        semi_axes_m: [a, a * 0.92, a * 0.95],
+        echogenicity: 0.4,
+    }
+}
+
+fn liver_phantom(inclusions: Vec<InclusionSpec>) -> PhantomSpec {
+    PhantomSpec {
         size_m: [0.095, 0.095, 0.06],
-        surface,
+        surface: LIVER_SURFACE,
         vessels: vec![],
-        inclusions: vec![tumor(-0.015, 0.012, 0.006, 0.015), tumor(0.018, -0.016, 0.009, 0.018)],
+        inclusions,
         attenuation_db_per_cm: 0.6,
         heart_rate_hz: 1.0,
         tissue: TissueSpec::homogeneous(),
         bones: vec![],
-    };
-    let start = probe_down(-0.015, 0.012 - 0.02, 0.005);
-    let mut s =
-        base("liver_tumor", phantom, ArmSpec::new(ArmModel::DvrkPsm, start), ProbeSpec::linear(0.03, 0.04, 0.098e-3));
+    }
+}
+
+fn liver_scenario(name: &str, phantom: PhantomSpec, start: PoseSpec, seed: u64) -> ScenarioSpec {
+    let mut s = base(name, phantom, ArmSpec::new(ArmModel::DvrkPsm, start), ProbeSpec::linear(0.03, 0.04, 0.098e-3));
     s.probe.doppler_rate_hz = 0.0;
-    s.seed = 400;
+    s.seed = seed;
     s.devices = Some(PSM_DEVICES.to_vec());
     s
+}
+
+/// Seed 004: 95 x 95 mm convex (spherical) surface with two hypoechoic
+/// tumours of 15 and 18 mm diameter whose tops lie 5-10 mm below it.
+pub fn liver_tumor() -> ScenarioSpec {
+    let phantom = liver_phantom(vec![
+        liver_tumor_inclusion(-0.015, 0.012, 0.006, 0.015),
+        liver_tumor_inclusion(0.018, -0.016, 0.009, 0.018),
+    ]);
+    liver_scenario("liver_tumor", phantom, probe_down(-0.015, 0.012 - 0.02, 0.005), 400)
+}
+
+/// One of seed 004's margin phantoms: a single tumour at (x, y), the probe
+/// started 20 mm from it with the image normal towards it (the probe's y
+/// axis points along phantom -y when it looks straight down), and the
+/// stereo camera over the surface.
+fn liver_margin_scenario(name: &str, x: f64, y: f64, top: f64, diam: f64, seed: u64) -> ScenarioSpec {
+    let phantom = liver_phantom(vec![liver_tumor_inclusion(x, y, top, diam)]);
+    let mut s = liver_scenario(name, phantom, probe_down(x + 0.002, y + 0.02, 0.004), seed);
+    s.devices = Some(MARKING_DEVICES.to_vec());
+    s
+}
+
+/// The tumour near the surface's peak (a 15 mm bead shrunk to 13 mm, 6 mm deep).
+pub fn liver_tumor_peak() -> ScenarioSpec {
+    liver_margin_scenario("liver_tumor_peak", 0.004, -0.003, 0.006, 0.013, 401)
+}
+
+/// Low on one side (a 17 mm bead shrunk to 14.5 mm, 7 mm deep).
+pub fn liver_tumor_left() -> ScenarioSpec {
+    liver_margin_scenario("liver_tumor_left", -0.025, 0.012, 0.007, 0.0145, 402)
+}
+
+/// Low on the opposite side (an 18 mm bead shrunk to 15.5 mm, 8 mm deep).
+pub fn liver_tumor_right() -> ScenarioSpec {
+    liver_margin_scenario("liver_tumor_right", 0.022, -0.018, 0.008, 0.0155, 403)
 }

@@ -572,6 +572,16 @@ pub struct SensorSpec {
     /// A stream with no new reading for this many of its periods is reported
     /// `Silent`.
     pub silent_after_periods: u32,
+    /// The surface camera's depth noise, m (one standard deviation along
+    /// its rays; seed 004 measured 0.91 mm RMS against the mould's CAD).
+    pub camera_noise_m: f64,
+    /// Its depth bias, m (seed 004: mean error 0.16 mm).
+    pub camera_bias_m: f64,
+    /// Its point spacing after downsampling, m (seed 004: 3 mm).
+    pub camera_spacing_m: f64,
+    /// Error of its hand-eye registration to the arm base, drawn once per
+    /// seed: translation (m) and rotation (rad), one standard deviation.
+    pub camera_registration_error: (f64, f64),
 }
 
 impl Default for SensorSpec {
@@ -587,6 +597,12 @@ impl Default for SensorSpec {
             imu_gyro_noise_rad_per_s: 0.005,
             imu_tilt_bias_rad: 0.0,
             silent_after_periods: 5,
+            camera_noise_m: 0.9e-3,
+            camera_bias_m: 0.16e-3,
+            camera_spacing_m: 3e-3,
+            // ArUco hand-eye registration: about half a millimetre and a
+            // third of a degree (seed 004 gives no figure of its own).
+            camera_registration_error: (0.5e-3, 0.3f64.to_radians()),
         }
     }
 }
@@ -599,6 +615,7 @@ pub enum Device {
     Force,
     Fsr,
     Imu,
+    Camera,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -158,7 +158,7 @@ const TOP_KEYS: &[&str] = &[
     "patient_shift",
     "catheter",
 ];
-const DEVICE_NAMES: &[&str] = &["arm", "probe", "force", "fsr", "imu"];
+const DEVICE_NAMES: &[&str] = &["arm", "probe", "force", "fsr", "imu", "camera"];
 const FAULT_KINDS: &[&str] =
     &["force_spike", "drop_frames", "probe_lifted", "nan", "silent", "catheter_stuck", "catheter_pulled_back"];
 
@@ -566,7 +566,8 @@ impl Cx {
             "probe" => Device::Probe,
             "force" => Device::Force,
             "fsr" => Device::Fsr,
-            _ => Device::Imu,
+            "imu" => Device::Imu,
+            _ => Device::Camera,
         })
     }
 

@@ -378,8 +378,9 @@ fn dropped_frames_give_no_new_sequence_number_then_resume() {
 
 #[test]
 fn nan_readings_are_reported_as_non_finite() {
-    for device in [Device::Force, Device::Fsr, Device::Imu, Device::Arm, Device::Probe] {
-        let mut w = with_fault(FaultKind::NanReading { device, duration_s: 0.5 });
+    for device in [Device::Force, Device::Fsr, Device::Imu, Device::Arm, Device::Probe, Device::Camera] {
+        let all = [Device::Arm, Device::Probe, Device::Force, Device::Fsr, Device::Imu, Device::Camera];
+        let mut w = with_fault(FaultKind::NanReading { device, duration_s: 0.5 }).with_devices(&all);
         w.step(0.6);
         let err = match device {
             Device::Force => w.force().unwrap().wrench().err(),
@@ -387,6 +388,7 @@ fn nan_readings_are_reported_as_non_finite() {
             Device::Imu => w.imu().unwrap().reading().err(),
             Device::Arm => w.arm().unwrap().joint_positions().err(),
             Device::Probe => w.probe().unwrap().latest_bmode().err(),
+            Device::Camera => w.camera().unwrap().capture().err(),
         };
         assert!(matches!(err, Some(DriverError::NonFinite { .. })), "{device:?}: {err:?}");
         w.step(0.5);

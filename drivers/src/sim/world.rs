@@ -7,6 +7,7 @@ use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaterni
 
 use super::SimError;
 use super::arm::SimArm;
+use super::camera::SimCamera;
 use super::catheter::Catheter;
 use super::contact::{ContactState, contact, coupled_columns};
 use super::faults::{self, Active};
@@ -21,8 +22,8 @@ use super::scenario::{Device, ScenarioSpec};
 use super::sensors::{SimForce, SimFsr, SimImu, Stream};
 use super::tissue::Deformation;
 use crate::{
-    Arm, Drivers, ForceSensor, Fsr, GroundTruth, Imu, Probe, TruthFacts, VesselFacts, VesselSection, VesselTruth,
-    Wrench, capability,
+    Arm, Drivers, ForceSensor, Fsr, GroundTruth, Imu, Probe, SurfaceCamera, TruthFacts, VesselFacts, VesselSection,
+    VesselTruth, Wrench, capability,
 };
 
 /// Keeps the frame-noise seeds apart from other uses of the scenario seed.
@@ -45,6 +46,7 @@ pub struct SimWorld {
     force: SimForce,
     fsr: SimFsr,
     imu: SimImu,
+    camera: SimCamera,
     contact: ContactState,
     load: Wrench,
     wrench_true: Wrench,
@@ -198,6 +200,7 @@ impl SimWorld {
             force: SimForce { stream: Stream::new("force", p, quiet) },
             fsr: SimFsr { stream: Stream::new("fsr", p, quiet), drift_n: 0.0 },
             imu: SimImu { stream: Stream::new("imu", p, quiet) },
+            camera: SimCamera::new(phantom.clone(), &spec.sensors, spec.seed),
             devices: spec
                 .devices
                 .clone()
@@ -346,6 +349,10 @@ impl SimWorld {
         self.probe.bmode.set_now(t);
         self.probe.doppler.set_now(t);
         self.probe.corrupt = self.active.nan(Device::Probe);
+        self.camera.now_s = t;
+        self.camera.t_base_phantom = self.t_base_phantom_now();
+        self.camera.silent = self.active.silent(Device::Camera);
+        self.camera.nan = self.active.nan(Device::Camera);
 
         let t_base_probe = self.t_base_probe_true();
         let t_phantom_probe = self.t_base_phantom_now().inverse() * t_base_probe;
@@ -504,6 +511,9 @@ impl Drivers for SimWorld {
     fn imu(&mut self) -> Option<&mut dyn Imu> {
         if self.has(Device::Imu) { Some(&mut self.imu) } else { None }
     }
+    fn camera(&mut self) -> Option<&mut dyn SurfaceCamera> {
+        if self.has(Device::Camera) { Some(&mut self.camera) } else { None }
+    }
 
     fn capabilities(&self) -> Vec<&'static str> {
         self.devices
@@ -514,6 +524,7 @@ impl Drivers for SimWorld {
                 Device::Force => capability::FORCE,
                 Device::Fsr => capability::FSR,
                 Device::Imu => capability::IMU,
+                Device::Camera => capability::CAMERA,
             })
             .collect()
     }

@@ -1,0 +1,9 @@
+# One of seed 004's three margin phantoms: the liver mould (95 x 95 mm,
+# convex, R = 150 mm) with a single hypoechoic tumour
+# near the peak of the surface (13 mm, 6 mm deep). dVRK PSM
+# with FSR and IMU, and the stereo camera over the surface.
+scenario: liver_tumor_peak
+description: seed 004 margin phantom, tumour near the peak of the surface (13 mm, 6 mm deep)
+preset: liver_tumor_peak
+seed: 401
+devices: [arm, probe, fsr, imu, camera]
