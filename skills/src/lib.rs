@@ -7,6 +7,7 @@ pub mod catheter;
 pub mod contact;
 pub mod following;
 pub mod kinematics;
+pub mod marking;
 pub mod motion;
 pub mod navigation;
 pub mod perception;
@@ -53,7 +54,7 @@ impl Drivers for NoDevices {
 type Family = fn(&mut Registry<Rig>) -> Result<(), String>;
 
 /// Each family's registration, one per module.
-const FAMILIES: [Family; 10] = [
+const FAMILIES: [Family; 11] = [
     safety::register,
     calibration::register,
     contact::register,
@@ -64,6 +65,7 @@ const FAMILIES: [Family; 10] = [
     perception::register,
     planning::register,
     catheter::register,
+    marking::register,
 ];
 
 /// Every skill of sonotree.

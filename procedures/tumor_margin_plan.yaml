@@ -1,0 +1,86 @@
+# Tumour scan and margin plan on a convex organ, after An Ultrasound-guided
+# System for Autonomous Marking of Tumor Boundaries during Robot-assisted
+# Surgery (seed 004, §III.D-§III.G).
+#
+# A stereo camera takes the organ's surface; a dVRK PSM with an IMU in its
+# probe (no force/torque sensor, an FSR under the holder) crosses the tumour
+# three times along the image normal, at 0, 30 and 60 deg, centring it, while
+# a coupling loop keeps the probe on the surface. The tumour's boundary,
+# mapped into the base frame with IMU-fused kinematics, gives its convex
+# hull; the hull grown by the margin (eq. 11-14) is projected onto the
+# surface (DPP or CPP) and its outer edge is the trajectory a marking tool
+# would follow. Marking it (the second arm and the electrosurgical unit) is
+# not built yet (issue 16). Whatever happens, the probe is lifted off.
+procedure: tumor_margin_plan
+title: Tumour scan and margin plan with IMU-fused kinematics on a dVRK PSM
+version: 1
+requires: [arm, probe, fsr, imu, camera]
+scenario: liver_tumor_peak
+
+params:
+  kinematics: fused           # fused: encoders + IMU gravity (eq. 1-7); raw: encoders only
+  wrist_backlash: 4 deg       # the instrument's play, from its calibration
+  lift_force: 2 N             # lift off above this FSR force
+  lift_speed: 6 mm/s
+  scan_speed: 2 mm/s          # along the image normal
+  turn: 30 deg                # between passes (seed 004: 0, 30 and 60 deg)
+
+limits:
+  max_force: 3.5 N            # the FSR guard: well above lift_force, a fault if reached
+
+guards:
+  - fsr_below: { max: $max_force }
+    name: FSR force limit
+    on_violation: { retract: { distance: 15 mm } }
+  - frames_fresh: { max_gap: 300 ms }
+    name: fresh frames
+    on_violation: { retract: { distance: 15 mm } }
+  - drivers_alive: {}
+    name: drivers alive
+    on_violation: { retract: { distance: 15 mm } }
+
+tree:
+  finally:
+    do:
+      sequence:
+        - zero_fsr: {}                     # the probe starts off the tissue: the FSR's offset
+        - known_calibration: {}            # image to probe, calibrated offline
+        - parallel:
+            success: 1                     # the scan finishing ends the rest
+            children:
+              - fuse_imu: { wrist_backlash: $wrist_backlash }
+              - servo_probe: { kinematics: $kinematics }
+              - coupling_quality: {}
+              - segment_tumor: { kinematics: $kinematics }
+              - sequence:
+                  - timeout:               # down onto the surface until the image couples
+                      after: 30 s
+                      do:
+                        repeat_until:
+                          condition: { coupled: {} }
+                          do:
+                            reactive_sequence:
+                              - fallback:
+                                  - fsr_below: { max: $lift_force }
+                                  - lift_off: { until: 75 % of $lift_force, speed: $lift_speed }
+                              - fallback:
+                                  - coupled: {}
+                                  - adjust_coupling: {}
+                              - wait: 50 ms
+                  - parallel:
+                      success: 1
+                      children:
+                        - scan_tumor: { speed: $scan_speed, turn: $turn, kinematics: $kinematics }
+                        - repeat_until:            # the coupling loop, for as long as the scan runs
+                            condition: { fail: {} }
+                            do:
+                              reactive_sequence:
+                                - fallback:
+                                    - fsr_below: { max: $lift_force }
+                                    - lift_off: { until: 75 % of $lift_force, speed: $lift_speed }
+                                - fallback:
+                                    - coupled: {}
+                                    - adjust_coupling: {}
+                                - wait: 50 ms
+    cleanup:
+      retract: { distance: 15 mm }

@@ -1,0 +1,20 @@
+//! The marking family (seed 004, tumor margin marking, §III.C-§III.G): the
+//! tumour scan, and the geometry between a stereo camera's surface cloud, the
+//! scan's point set and the trajectory a second arm marks on the organ.
+//!
+//! - [`tumor`]: the hypoechoic tumour in a B-mode frame;
+//! - [`scan`]: the skills `segment_tumor` and `scan_tumor` (three passes);
+//!
+//! The geometry modules are pure functions of their inputs (no driver, no
+//! blackboard); points are in metres, in one frame (the probe arm's base).
+
+pub mod scan;
+pub mod tumor;
+
+use sonotree_engine::Registry;
+
+use crate::Rig;
+
+pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
+    scan::register(r)
+}

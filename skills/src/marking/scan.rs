@@ -1,0 +1,434 @@
+//! The tumour scan of seed 004 (§III.F) as two skills that run beside the
+//! probe's controller (`servo_probe`) and its coupling loop:
+//!
+//! - `segment_tumor`: the tumour in each new frame ([`super::tumor`]), its
+//!   centre for centring, and every boundary point mapped into the base
+//!   frame with the chosen kinematics: the tumour's 3D point set;
+//! - `scan_tumor`: the three passes. The probe moves along the image normal
+//!   until the tumour appears, centres it while it goes on, and stops once
+//!   it has passed it. It then turns by 30 deg about the axis through the
+//!   point set's centroid (along the beam) and crosses the tumour again
+//!   in the opposite direction, and once more at 60 deg: "three scans were
+//!   necessary to capture the full 3D geometry". The turn is a rotation
+//!   about the beam together with the sideways velocity that keeps the
+//!   centroid's axis fixed (v = w x r), so the probe stays on the surface.
+//!
+//! Contact is not these skills' business: the tree's coupling loop (seed
+//! 004 lifts the probe slightly as it moves and lets the coupling estimate
+//! bring it back) and the FSR's lift-off run beside them.
+
+use nalgebra::{Point3, Vector3};
+use sonotree_engine::blackboard::Slot;
+use sonotree_engine::skill::{Manifest, ParamSpec, Params, Ports, Registry};
+use sonotree_engine::units::{Dim, Quantity};
+use sonotree_engine::value::{Value, ValueType};
+use sonotree_engine::{Context, Skill, Status};
+
+use super::tumor::segment_tumor;
+use crate::Rig;
+use crate::contact::{FORWARD_VELOCITY, LATERAL_VELOCITY};
+use crate::following::TURN_RATE;
+use crate::kinematics::{self, kinematics_param, pose_slot};
+use crate::perception::FramePacer;
+use crate::perception::template::GrayImage;
+
+pub const TUMOR_CENTER: &str = "tumor_center";
+pub const TUMOR_VISIBLE: &str = "tumor_visible";
+pub const TUMOR_POINTS: &str = "tumor_points";
+pub const TUMOR_FRAMES: &str = "tumor_frames";
+pub const TUMOR_PASSES: &str = "tumor_passes";
+
+pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
+    r.register(
+        Manifest::new(
+            "segment_tumor",
+            "Segment the hypoechoic tumour in each new B-mode frame and map its boundary into the base frame (seed 004)",
+        )
+        .param(
+            ParamSpec::quantity("period", Dim::TIME, "Segment a frame this often")
+                .default("100 ms")
+                .range("1 ms", "2 s"),
+        )
+        .param(
+            ParamSpec::quantity("min_diameter", Dim::LENGTH, "Smaller dark regions are not the tumour")
+                .default("3 mm")
+                .range("0.5 mm", "50 mm"),
+        )
+        .param(
+            ParamSpec::quantity(
+                "dark_fraction",
+                Dim::NONE,
+                "A cell is tumour below this fraction of the tissue grey around it (half-way between tissue and a 0.4 bead)",
+            )
+            .default("0.7")
+            .range("0.1", "0.95"),
+        )
+        .param(kinematics_param())
+        .reads(kinematics::T_BASE_PROBE_FUSED, ValueType::Pose, "From fuse_imu")
+        .reads(kinematics::T_BASE_PROBE_RAW, ValueType::Pose, "From fuse_imu")
+        .writes(TUMOR_CENTER, ValueType::ImagePoint, "Centre of the tumour in the last frame that showed it (column, row), px")
+        .writes(TUMOR_VISIBLE, ValueType::Bool, "The last segmented frame showed the tumour")
+        .writes(TUMOR_POINTS, ValueType::Points, "The tumour's boundary points so far, base frame")
+        .writes(TUMOR_FRAMES, ValueType::Quantity(Dim::NONE), "Frames that showed the tumour")
+        .needs("probe"),
+        SegmentTumor::create,
+    )?;
+    let speed = ValueType::Quantity(Dim::SPEED);
+    r.register(
+        Manifest::new(
+            "scan_tumor",
+            "Cross the tumour along the image normal, centring it, three times: at 0, then turned about its centroid by `turn` and back, then by `turn` again (seed 004)",
+        )
+        .param(
+            ParamSpec::quantity("speed", Dim::SPEED, "Along the image normal")
+                .default("2 mm/s")
+                .range("0.1 mm/s", "10 mm/s")
+                .capped_by("max_speed"),
+        )
+        .param(
+            ParamSpec::quantity("turn", Dim::ANGLE, "Turn between passes (seed 004: 30 deg, so 0, 30 and 60 deg)")
+                .default("30 deg")
+                .range("5 deg", "90 deg"),
+        )
+        .param(
+            ParamSpec::count("passes", "Passes across the tumour (seed 004: 3)").default("3").range("1", "6"),
+        )
+        .param(
+            ParamSpec::quantity("beyond", Dim::LENGTH, "A pass ends this far after the tumour was last seen")
+                .default("3 mm")
+                .range("0.5 mm", "30 mm"),
+        )
+        .param(
+            ParamSpec::count("min_frames", "A pass has crossed the tumour once this many frames of it showed it")
+                .default("5")
+                .range("1", "1000"),
+        )
+        .param(
+            ParamSpec::quantity("max_pass", Dim::LENGTH, "Fail when a pass has not found the tumour after this far")
+                .default("50 mm")
+                .range("5 mm", "200 mm"),
+        )
+        .param(
+            ParamSpec::quantity("turn_rate", Dim::ANGULAR_SPEED, "How fast to turn between passes")
+                .default("6 deg/s")
+                .range("0.5 deg/s", "30 deg/s"),
+        )
+        .param(
+            ParamSpec::quantity("center_gain", Dim::FREQUENCY, "Sideways speed per metre of the tumour's offset from the image centre")
+                .default("1 Hz")
+                .range("0 Hz", "10 Hz"),
+        )
+        .param(kinematics_param())
+        .reads(TUMOR_CENTER, ValueType::ImagePoint, "From segment_tumor")
+        .reads(TUMOR_VISIBLE, ValueType::Bool, "From segment_tumor")
+        .reads(TUMOR_POINTS, ValueType::Points, "From segment_tumor")
+        .reads(TUMOR_FRAMES, ValueType::Quantity(Dim::NONE), "From segment_tumor")
+        .reads(kinematics::T_BASE_PROBE_FUSED, ValueType::Pose, "From fuse_imu")
+        .reads(kinematics::T_BASE_PROBE_RAW, ValueType::Pose, "From fuse_imu")
+        .writes(LATERAL_VELOCITY, speed, "Along probe x, for servo_probe")
+        .writes(FORWARD_VELOCITY, speed, "Along probe y, the image normal, for servo_probe")
+        .writes(TURN_RATE, ValueType::Quantity(Dim::ANGULAR_SPEED), "About the beam, for servo_probe")
+        .writes(TUMOR_PASSES, ValueType::Quantity(Dim::NONE), "Passes completed")
+        .needs("probe")
+        .moves_in_contact(),
+        ScanTumor::create,
+    )
+}
+
+struct SegmentTumor {
+    pacer: FramePacer,
+    min_diameter_m: f64,
+    dark_fraction: f64,
+    pose: Slot,
+    center: Slot,
+    visible: Slot,
+    points: Slot,
+    frames: Slot,
+    cloud: Vec<Point3<f64>>,
+    /// Points of the current run of detections, kept once it is long enough.
+    pending: Vec<Point3<f64>>,
+    /// Consecutive frames with the tumour, and its last centre (px).
+    run: u32,
+    last_center_px: Option<[f64; 2]>,
+    seen_frames: u32,
+}
+
+/// Consecutive detections before a run's points join the point set: a dark
+/// blob in one or two frames is speckle or a coupling edge, and one false
+/// point far out would grow the convex hull (and so the margin) there.
+const CONFIRM_FRAMES: u32 = 3;
+/// Largest move of the tumour's centre between consecutive frames of a run, m.
+const MAX_JUMP_M: f64 = 3e-3;
+
+impl SegmentTumor {
+    fn create(p: &Params, ports: &Ports) -> Result<Box<dyn Skill<Rig>>, String> {
+        Ok(Box::new(SegmentTumor {
+            pacer: FramePacer::new(p.si("period")?),
+            min_diameter_m: p.si("min_diameter")?,
+            dark_fraction: p.si("dark_fraction")?,
+            pose: pose_slot(p, ports)?,
+            center: ports.slot(TUMOR_CENTER)?,
+            visible: ports.slot(TUMOR_VISIBLE)?,
+            points: ports.slot(TUMOR_POINTS)?,
+            frames: ports.slot(TUMOR_FRAMES)?,
+            cloud: Vec::new(),
+            pending: Vec::new(),
+            run: 0,
+            last_center_px: None,
+            seen_frames: 0,
+        }))
+    }
+}
+
+impl Skill<Rig> for SegmentTumor {
+    fn start(&mut self, cx: &mut Context<Rig>) -> Status {
+        self.cloud.clear();
+        self.pending.clear();
+        self.run = 0;
+        self.last_center_px = None;
+        self.seen_frames = 0;
+        self.tick(cx)
+    }
+
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        let frame = match self.pacer.next(cx) {
+            Ok(Some(f)) => f,
+            Ok(None) => return Status::Running,
+            Err(e) => {
+                cx.log(format!("segment_tumor: {e}"));
+                return Status::Failure;
+            }
+        };
+        let image = match GrayImage::from_frame(&frame.image) {
+            Ok(i) => i,
+            Err(e) => {
+                cx.log(format!("segment_tumor: {e}"));
+                return Status::Failure;
+            }
+        };
+        let spacing = frame.image.spacing_m[0];
+        let found = segment_tumor(&image, self.min_diameter_m / spacing, self.dark_fraction);
+        // A detection continues the run when its centre is near the last one.
+        let found = found.filter(|t| {
+            let jump_px = self.last_center_px.map_or(0.0, |c| (t.center_px[0] - c[0]).hypot(t.center_px[1] - c[1]));
+            self.run == 0 || jump_px * spacing <= MAX_JUMP_M
+        });
+        let confirmed = found.is_some() && self.run + 1 >= CONFIRM_FRAMES;
+        let was_visible = matches!(cx.bb.get(self.visible), Some(Value::Bool(true)));
+        match (&found, was_visible, confirmed) {
+            (Some(t), false, true) => cx.log(format!(
+                "segment_tumor: tumour in view at ({:.0}, {:.0}) px, {:.1} mm across",
+                t.center_px[0],
+                t.center_px[1],
+                t.diameter_px() * spacing * 1e3
+            )),
+            (None, true, _) => cx.log("segment_tumor: tumour out of view"),
+            _ => {}
+        }
+        // Every value set below has its declared type: no refusal.
+        let _ = cx.bb.set(self.visible, Value::Bool(confirmed));
+        let Some(t) = found else {
+            self.run = 0;
+            self.last_center_px = None;
+            self.pending.clear();
+            return Status::Running;
+        };
+        self.run += 1;
+        self.last_center_px = Some(t.center_px);
+        if let (Some(pose), Some(probe)) = (kinematics::pose(cx, self.pose), cx.world.drivers.probe()) {
+            let geometry = probe.geometry();
+            // Boundary positions are continuous (a pixel's centre is at
+            // +0.5); pixel_to_probe takes pixel indices.
+            self.pending.extend(t.boundary_px.iter().map(|b| pose * geometry.pixel_to_probe(b[0] - 0.5, b[1] - 0.5)));
+        }
+        if confirmed {
+            let _ = cx.bb.set(self.center, Value::ImagePoint(t.center_px));
+            self.seen_frames += 1;
+            let _ = cx.bb.set(self.frames, Value::Quantity(Quantity::new(self.seen_frames as f64, Dim::NONE)));
+            self.cloud.append(&mut self.pending);
+            let _ = cx.bb.set(self.points, Value::Points(self.cloud.clone().into()));
+        }
+        Status::Running
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Phase {
+    /// Crossing the tumour in direction `dir` (+1 along the image normal);
+    /// `frames_before`: frames that showed it before this pass.
+    Pass { dir: f64, travel_m: f64, last_seen_m: Option<f64>, frames_before: Option<f64> },
+    /// Turning about the centroid's axis; `left` rad to go.
+    Turn { left_rad: f64, next_dir: f64 },
+}
+
+struct ScanTumor {
+    speed: f64,
+    turn_rad: f64,
+    passes: u32,
+    beyond_m: f64,
+    max_pass_m: f64,
+    min_frames: f64,
+    turn_rate: f64,
+    center_gain: f64,
+    pose: Slot,
+    center: Slot,
+    visible: Slot,
+    points: Slot,
+    frames: Slot,
+    lateral: Slot,
+    forward: Slot,
+    turn: Slot,
+    done: Slot,
+    phase: Phase,
+    completed: u32,
+    last_s: f64,
+    centroid: Option<Point3<f64>>,
+}
+
+impl ScanTumor {
+    fn create(p: &Params, ports: &Ports) -> Result<Box<dyn Skill<Rig>>, String> {
+        Ok(Box::new(ScanTumor {
+            speed: p.si("speed")?,
+            turn_rad: p.si("turn")?,
+            passes: p.count("passes")? as u32,
+            beyond_m: p.si("beyond")?,
+            max_pass_m: p.si("max_pass")?,
+            min_frames: p.count("min_frames")? as f64,
+            turn_rate: p.si("turn_rate")?,
+            center_gain: p.si("center_gain")?,
+            pose: pose_slot(p, ports)?,
+            center: ports.slot(TUMOR_CENTER)?,
+            visible: ports.slot(TUMOR_VISIBLE)?,
+            points: ports.slot(TUMOR_POINTS)?,
+            frames: ports.slot(TUMOR_FRAMES)?,
+            lateral: ports.slot(LATERAL_VELOCITY)?,
+            forward: ports.slot(FORWARD_VELOCITY)?,
+            turn: ports.slot(TURN_RATE)?,
+            done: ports.slot(TUMOR_PASSES)?,
+            phase: Phase::Pass { dir: 1.0, travel_m: 0.0, last_seen_m: None, frames_before: None },
+            completed: 0,
+            last_s: 0.0,
+            centroid: None,
+        }))
+    }
+
+    fn command(&self, cx: &mut Context<Rig>, lateral: f64, forward: f64, turn: f64) {
+        // Declared with these dimensions: no refusal.
+        let _ = cx.bb.set(self.lateral, Value::Quantity(Quantity::new(lateral, Dim::SPEED)));
+        let _ = cx.bb.set(self.forward, Value::Quantity(Quantity::new(forward, Dim::SPEED)));
+        let _ = cx.bb.set(self.turn, Value::Quantity(Quantity::new(turn, Dim::ANGULAR_SPEED)));
+    }
+
+    /// The sideways speed that centres the tumour, when it is in view.
+    fn centring(&self, cx: &mut Context<Rig>) -> f64 {
+        let seen = matches!(cx.bb.get(self.visible), Some(Value::Bool(true)));
+        let Some(Value::ImagePoint([u, v])) = cx.bb.get(self.center).cloned() else { return 0.0 };
+        let Some(probe) = cx.world.drivers.probe() else { return 0.0 };
+        if !seen {
+            return 0.0;
+        }
+        let offset_m = probe.geometry().pixel_to_probe(u - 0.5, v - 0.5).x;
+        (self.center_gain * offset_m).clamp(-self.speed, self.speed)
+    }
+
+    fn centroid(&self, cx: &Context<Rig>) -> Option<Point3<f64>> {
+        let Some(Value::Points(points)) = cx.bb.get(self.points) else { return None };
+        if points.is_empty() {
+            return None;
+        }
+        let sum = points.iter().fold(Vector3::zeros(), |acc, p| acc + p.coords);
+        Some(Point3::from(sum / points.len() as f64))
+    }
+
+    fn finish_pass(&mut self, cx: &mut Context<Rig>, dir: f64) -> Option<Status> {
+        self.completed += 1;
+        let _ = cx.bb.set(self.done, Value::Quantity(Quantity::new(self.completed as f64, Dim::NONE)));
+        if self.completed >= self.passes {
+            self.command(cx, 0.0, 0.0, 0.0);
+            cx.log(format!("scan_tumor: {} passes done", self.completed));
+            return Some(Status::Success);
+        }
+        self.centroid = self.centroid(cx);
+        cx.log(format!(
+            "scan_tumor: pass {} done; turning {:.0} deg about the tumour",
+            self.completed,
+            self.turn_rad.to_degrees()
+        ));
+        self.phase = Phase::Turn { left_rad: self.turn_rad, next_dir: -dir };
+        None
+    }
+}
+
+impl Skill<Rig> for ScanTumor {
+    fn start(&mut self, cx: &mut Context<Rig>) -> Status {
+        self.phase = Phase::Pass { dir: 1.0, travel_m: 0.0, last_seen_m: None, frames_before: None };
+        self.completed = 0;
+        self.last_s = cx.now;
+        self.tick(cx)
+    }
+
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        let dt = (cx.now - self.last_s).max(0.0);
+        self.last_s = cx.now;
+        match self.phase {
+            Phase::Pass { dir, travel_m, last_seen_m, frames_before } => {
+                let travel_m = travel_m + self.speed * dt;
+                let frames = cx.bb.get(self.frames).and_then(Value::as_quantity).map_or(0.0, |q| q.si);
+                let frames_before = frames_before.unwrap_or(frames);
+                let crossed = frames - frames_before >= self.min_frames;
+                let seen = matches!(cx.bb.get(self.visible), Some(Value::Bool(true)));
+                let last_seen_m = if seen { Some(travel_m) } else { last_seen_m };
+                match last_seen_m {
+                    Some(at) if crossed && travel_m - at >= self.beyond_m => {
+                        if let Some(s) = self.finish_pass(cx, dir) {
+                            return s;
+                        }
+                        return Status::Running;
+                    }
+                    _ if !crossed && travel_m > self.max_pass_m => {
+                        self.command(cx, 0.0, 0.0, 0.0);
+                        cx.log(format!(
+                            "scan_tumor: pass {} saw no tumour within {:.0} mm",
+                            self.completed + 1,
+                            self.max_pass_m * 1e3
+                        ));
+                        return Status::Failure;
+                    }
+                    _ => {}
+                }
+                self.phase = Phase::Pass { dir, travel_m, last_seen_m, frames_before: Some(frames_before) };
+                let lateral = self.centring(cx);
+                self.command(cx, lateral, dir * self.speed, 0.0);
+                Status::Running
+            }
+            Phase::Turn { left_rad, next_dir } => {
+                let (Some(c), Some(pose)) = (self.centroid, kinematics::pose(cx, self.pose)) else {
+                    self.command(cx, 0.0, 0.0, 0.0);
+                    cx.log("scan_tumor: no tumour points or no pose to turn about");
+                    return Status::Failure;
+                };
+                let step = (self.turn_rate * dt).min(left_rad);
+                let left_rad = left_rad - step;
+                if left_rad <= 1e-9 {
+                    self.phase = Phase::Pass { dir: next_dir, travel_m: 0.0, last_seen_m: None, frames_before: None };
+                    self.command(cx, 0.0, 0.0, 0.0);
+                    return Status::Running;
+                }
+                self.phase = Phase::Turn { left_rad, next_dir };
+                // The probe origin relative to the axis through the
+                // centroid along the beam, in the probe frame; turning at w
+                // about that axis moves the origin at w z x r.
+                let c_probe = pose.inverse() * c;
+                let r = Vector3::new(-c_probe.x, -c_probe.y, 0.0);
+                let w = self.turn_rate;
+                let v = Vector3::z().cross(&r) * w;
+                self.command(cx, v.x, v.y, w);
+                Status::Running
+            }
+        }
+    }
+
+    fn halt(&mut self, cx: &mut Context<Rig>) {
+        self.command(cx, 0.0, 0.0, 0.0);
+    }
+}

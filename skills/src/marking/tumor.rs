@@ -1,0 +1,220 @@
+//! Tumour segmentation in B-mode (seed 004 §III.F). The paper segments the
+//! hypoechoic PAM bead with a U-Net; a classical segmentation stands in for
+//! it here, behind the same output (issue 18 brings learned models):
+//!
+//! 1. the image is averaged over the lumen finder's [`CELL`] x [`CELL`]
+//!    cells and then over a [`SMOOTH`]-cell box: a tumour is darker tissue,
+//!    not an anechoic lumen, so its speckle must be averaged further before
+//!    it stands out;
+//! 2. the tissue level is, row band by row band, the median cell of the
+//!    coupled columns (the attenuation dims deeper rows; a column under a
+//!    decoupled part of the face is dark from the face down and is left out);
+//! 3. cells darker than `dark_fraction` of their band's level are tumour
+//!    candidates; their 4-connected groups are the candidates. A group that
+//!    reaches the face is a shadow, and one that reaches the image's side
+//!    is the fading edge of a partly coupled face (a tumour that is cut
+//!    there has no trustworthy boundary either): both are dropped. The
+//!    largest remaining group of at least the minimum size is the tumour;
+//! 4. its boundary is where the smoothed grey crosses the threshold,
+//!    interpolated between each boundary cell and its outside neighbour (a
+//!    box filter's output crosses the half-way level at a step edge, so the
+//!    boundary is not biased in or out); where the tumour leaves the image
+//!    there is no boundary.
+
+use super::super::perception::coupling::DECOUPLED_GREY;
+use super::super::perception::lumen::{CELL, cell_means};
+use super::super::perception::template::GrayImage;
+
+/// Half-width of the smoothing box, cells (5 x 5 cells: 2 mm at 0.1 mm/px).
+const SMOOTH: usize = 2;
+/// Half-height of the row band whose median is the tissue level, cells.
+const BAND: usize = 10;
+
+/// One tumour cross-section in an image.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TumorSection {
+    /// Centre of its cells (column, row), px.
+    pub center_px: [f64; 2],
+    /// Boundary points (column, row), px.
+    pub boundary_px: Vec<[f64; 2]>,
+    /// Area, px^2.
+    pub area_px: f64,
+}
+
+impl TumorSection {
+    /// Diameter of the circle of the same area, px.
+    pub fn diameter_px(&self) -> f64 {
+        2.0 * (self.area_px / std::f64::consts::PI).sqrt()
+    }
+}
+
+/// The tumour in a B-mode frame, if one of at least `min_diameter_px`
+/// (equivalent circle) is darker than `dark_fraction` of the tissue around it.
+pub fn segment_tumor(image: &GrayImage, min_diameter_px: f64, dark_fraction: f64) -> Option<TumorSection> {
+    let (cw, ch) = (image.width / CELL, image.height / CELL);
+    if cw < 2 * SMOOTH + 3 || ch < 2 * SMOOTH + 3 {
+        return None;
+    }
+    let mut raw = Vec::with_capacity(cw * ch);
+    cell_means(image, (0, 0), (cw, ch), &mut raw);
+    let smooth = box_filter(&raw, cw, ch, SMOOTH);
+
+    let coupled: Vec<bool> = (0..cw)
+        .map(|cx| {
+            let col: Vec<f32> = (0..(ch / 2).max(1)).map(|cy| raw[cy * cw + cx]).collect();
+            median(col).is_some_and(|m| m as f64 > DECOUPLED_GREY)
+        })
+        .collect();
+    let levels: Vec<f32> = (0..ch)
+        .map(|cy| {
+            let rows = cy.saturating_sub(BAND)..(cy + BAND + 1).min(ch);
+            let band: Vec<f32> = rows
+                .flat_map(|r| (0..cw).filter(|&c| coupled[c]).map(move |c| (r, c)))
+                .map(|(r, c)| raw[r * cw + c])
+                .collect();
+            median(band).unwrap_or(0.0)
+        })
+        .collect();
+    let threshold = |i: usize| (dark_fraction * levels[i / cw] as f64) as f32;
+    let dark = |i: usize| coupled[i % cw] && levels[i / cw] as f64 > DECOUPLED_GREY && smooth[i] < threshold(i);
+
+    let min_cells = std::f64::consts::PI * (min_diameter_px / 2.0).powi(2) / (CELL * CELL) as f64;
+    let mut seen = vec![false; cw * ch];
+    let mut best: Option<Vec<usize>> = None;
+    let mut stack = Vec::new();
+    for start in 0..cw * ch {
+        if seen[start] || !dark(start) {
+            continue;
+        }
+        let mut members = Vec::new();
+        let mut reaches_face = false; // or a side
+        seen[start] = true;
+        stack.push(start);
+        while let Some(i) = stack.pop() {
+            members.push(i);
+            let (x, y) = (i % cw, i / cw);
+            reaches_face |= y <= SMOOTH || x <= SMOOTH || x + SMOOTH + 1 >= cw;
+            for n in neighbours4(x, y, cw, ch).into_iter().flatten() {
+                if !seen[n] && dark(n) {
+                    seen[n] = true;
+                    stack.push(n);
+                }
+            }
+        }
+        if !reaches_face && members.len() as f64 >= min_cells && best.as_ref().is_none_or(|b| members.len() > b.len()) {
+            best = Some(members);
+        }
+    }
+    let members = best?;
+    let mut inside = vec![false; cw * ch];
+    for &i in &members {
+        inside[i] = true;
+    }
+    let centre = |i: usize| [((i % cw) as f64 + 0.5) * CELL as f64, ((i / cw) as f64 + 0.5) * CELL as f64];
+    let mut boundary_px = Vec::new();
+    for &i in &members {
+        let (x, y) = (i % cw, i / cw);
+        for n in neighbours4(x, y, cw, ch).into_iter().flatten() {
+            if inside[n] {
+                continue;
+            }
+            let (v_in, v_out, thr) = (smooth[i] as f64, smooth[n] as f64, threshold(i) as f64);
+            let s = if v_out > v_in { ((thr - v_in) / (v_out - v_in)).clamp(0.0, 1.0) } else { 0.5 };
+            let (a, b) = (centre(i), centre(n));
+            boundary_px.push([a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1])]);
+        }
+    }
+    let n = members.len() as f64;
+    let center_px = members.iter().fold([0.0, 0.0], |acc, &i| {
+        let c = centre(i);
+        [acc[0] + c[0] / n, acc[1] + c[1] / n]
+    });
+    Some(TumorSection { center_px, boundary_px, area_px: n * (CELL * CELL) as f64 })
+}
+
+/// The 4-neighbours of cell (x, y) inside a `w` x `h` grid.
+fn neighbours4(x: usize, y: usize, w: usize, h: usize) -> [Option<usize>; 4] {
+    let i = y * w + x;
+    [(x > 0).then(|| i - 1), (x + 1 < w).then(|| i + 1), (y > 0).then(|| i - w), (y + 1 < h).then(|| i + w)]
+}
+
+fn median(mut v: Vec<f32>) -> Option<f32> {
+    if v.is_empty() {
+        return None;
+    }
+    let mid = v.len() / 2;
+    Some(*v.select_nth_unstable_by(mid, f32::total_cmp).1)
+}
+
+/// Mean over the (2r+1)^2 box around each cell, clipped at the edges.
+fn box_filter(v: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
+    let mut rows = vec![0.0f32; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let (a, b) = (x.saturating_sub(r), (x + r + 1).min(w));
+            rows[y * w + x] = v[y * w + a..y * w + b].iter().sum::<f32>() / (b - a) as f32;
+        }
+    }
+    let mut out = vec![0.0f32; w * h];
+    for y in 0..h {
+        let (a, b) = (y.saturating_sub(r), (y + r + 1).min(h));
+        for x in 0..w {
+            out[y * w + x] = (a..b).map(|yy| rows[yy * w + x]).sum::<f32>() / (b - a) as f32;
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A speckled image (uniform grey 60-140) with a disc of a third of the
+    /// grey at (cx, cy), radius r px.
+    fn phantom_image(w: usize, h: usize, cx: f64, cy: f64, r: f64) -> Vec<u8> {
+        let mut state = 12345u64;
+        let mut rand = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((state >> 33) % 81) as f64
+        };
+        (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
+                let g = 60.0 + rand();
+                let inside = (x - cx).powi(2) + (y - cy).powi(2) < r * r;
+                (if inside { g * 0.4 } else { g }) as u8
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_dark_disc_is_found_with_its_boundary_on_the_circle() {
+        let (w, h) = (300, 400);
+        let px = phantom_image(w, h, 140.0, 180.0, 60.0);
+        let img = GrayImage::new(w, h, &px).unwrap();
+        let t = segment_tumor(&img, 30.0, 0.7).expect("the disc is found");
+        assert!((t.center_px[0] - 140.0).abs() < 3.0 && (t.center_px[1] - 180.0).abs() < 3.0, "{:?}", t.center_px);
+        let radii: Vec<f64> =
+            t.boundary_px.iter().map(|p| ((p[0] - 140.0).powi(2) + (p[1] - 180.0).powi(2)).sqrt()).collect();
+        let mean = radii.iter().sum::<f64>() / radii.len() as f64;
+        assert!((mean - 60.0).abs() < 2.0, "mean boundary radius {mean} px");
+        assert!(radii.iter().all(|r| (r - 60.0).abs() < 8.0), "{radii:?}");
+        assert!((t.diameter_px() - 120.0).abs() < 10.0, "{}", t.diameter_px());
+    }
+
+    #[test]
+    fn plain_tissue_and_a_shadow_from_the_face_are_no_tumour() {
+        let (w, h) = (300, 400);
+        let px = phantom_image(w, h, 0.0, 0.0, 0.0);
+        assert!(segment_tumor(&GrayImage::new(w, h, &px).unwrap(), 30.0, 0.7).is_none());
+        // A dark band from the face down (a column under a half-coupled face
+        // that is still brighter than decoupled).
+        let mut shadow = px.clone();
+        for y in 0..h {
+            for x in 100..160 {
+                shadow[y * w + x] = (shadow[y * w + x] as f64 * 0.45) as u8;
+            }
+        }
+        assert!(segment_tumor(&GrayImage::new(w, h, &shadow).unwrap(), 30.0, 0.7).is_none());
+    }
+}
