@@ -20,7 +20,7 @@ pub mod centerline;
 pub mod reconstruction;
 pub mod registration;
 pub mod skills;
-mod spatial;
+pub(crate) mod spatial;
 pub mod sweep;
 #[cfg(test)]
 mod synthetic;
