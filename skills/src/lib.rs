@@ -7,6 +7,7 @@ pub mod catheter;
 pub mod contact;
 pub mod following;
 pub mod kinematics;
+pub mod marking;
 pub mod motion;
 pub mod navigation;
 pub mod perception;
