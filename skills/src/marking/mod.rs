@@ -12,4 +12,5 @@
 //! The modules are pure functions of their inputs (no driver, no
 //! blackboard); points are in metres, in one frame (the probe arm's base).
 
+pub mod margin;
 pub mod surface;
