@@ -12,5 +12,6 @@
 //! The modules are pure functions of their inputs (no driver, no
 //! blackboard); points are in metres, in one frame (the probe arm's base).
 
+pub mod coregistration;
 pub mod margin;
 pub mod surface;
