@@ -24,6 +24,8 @@ params:
   lift_speed: 6 mm/s
   scan_speed: 2 mm/s          # along the image normal
   turn: 30 deg                # between passes (seed 004: 0, 30 and 60 deg)
+  margin: 7.5 mm              # the resection margin d_m around the tumour
+  projection: cpp             # cpp: closest point projection; dpp: direct point projection
 
 limits:
   max_force: 3.5 N            # the FSR guard: well above lift_force, a fault if reached
@@ -45,6 +47,7 @@ tree:
       sequence:
         - zero_fsr: {}                     # the probe starts off the tissue: the FSR's offset
         - known_calibration: {}            # image to probe, calibrated offline
+        - capture_surface: {}              # the organ's surface, from the stereo camera
         - parallel:
             success: 1                     # the scan finishing ends the rest
             children:
@@ -82,5 +85,6 @@ tree:
                                     - coupled: {}
                                     - adjust_coupling: {}
                                 - wait: 50 ms
+        - plan_margin: { margin: $margin, projection: $projection }
     cleanup:
       retract: { distance: 15 mm }

@@ -43,6 +43,7 @@ use sonotree_ipc::truth::TruthLink;
 use sonotree_skills::Rig;
 
 mod hepatic;
+mod marking;
 mod tcar;
 
 pub use hepatic::MAX_PATH_POINTS;
@@ -81,6 +82,7 @@ pub struct Metrics {
     /// The vessel path, for a procedure that publishes its probe pose.
     hepatic: Option<hepatic::Hepatic>,
     tcar: Option<tcar::Tcar>,
+    marking: Option<marking::Marking>,
 }
 
 /// The true normal force over the run: its peak and its excursions above the limit.
@@ -381,9 +383,13 @@ impl Metrics {
         if self.slots.is_none() {
             self.hepatic = hepatic::Hepatic::new(bb);
             self.tcar = tcar::Tcar::new(bb);
+            self.marking = marking::Marking::new(bb);
         }
         if let Some(t) = &mut self.tcar {
             t.observe(bb, world, facts);
+        }
+        if let Some(k) = &mut self.marking {
+            k.observe(bb, world, facts);
         }
         let slots = self.slots.get_or_insert_with(|| Slots {
             center: bb.slot("vessel_center"),
@@ -592,6 +598,9 @@ impl Metrics {
         });
         if let Some(t) = &self.tcar {
             m.insert("tcar".into(), Json::Object(t.finish()));
+        }
+        if let Some(k) = &self.marking {
+            m.insert("marking".into(), Json::Object(k.finish()));
         }
         if let Some(h) = &self.hepatic {
             let (metrics, path) = h.finish(bb, scan_end);

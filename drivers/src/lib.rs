@@ -39,7 +39,7 @@ pub use force::{ForceSensor, WrenchReading};
 pub use fsr::{Fsr, FsrReading};
 pub use imu::{Imu, ImuReading};
 pub use probe::{Frame, ImageGeometry, Probe};
-pub use truth::{GroundTruth, TruthFacts, VesselFacts, VesselKind, VesselSection, VesselTruth};
+pub use truth::{GroundTruth, SurfaceShape, TruthFacts, VesselFacts, VesselKind, VesselSection, VesselTruth};
 
 use nalgebra::Vector3;
 

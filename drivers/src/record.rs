@@ -22,7 +22,7 @@ use sonotree_engine::value::Image;
 
 use crate::{
     Arm, ArmLimits, DriverError, Drivers, ForceSensor, Frame, Fsr, FsrReading, ImageGeometry, Imu, ImuReading,
-    JointReading, Probe, Stamp, Twist, Wrench, WrenchReading,
+    JointReading, Probe, Stamp, SurfaceCamera, SurfaceScan, Twist, Wrench, WrenchReading,
 };
 
 /// Floats in records. JSON has no NaN or infinity (serde_json writes null,
@@ -206,6 +206,7 @@ pub enum Call {
     Wrench,
     FsrForce,
     ImuReading,
+    SurfaceCapture,
 }
 
 impl Call {
@@ -240,6 +241,7 @@ impl Call {
             Call::Wrench => "force",
             Call::FsrForce => "fsr",
             Call::ImuReading => "imu",
+            Call::SurfaceCapture => "camera",
             _ => "arm",
         }
     }
@@ -342,7 +344,7 @@ impl From<&RecordedError> for DriverError {
 /// back from a file (or another process) are leaked once per distinct text
 /// (a handful per rig).
 pub fn intern(s: &str) -> &'static str {
-    const KNOWN: [&str; 5] = ["arm", "probe", "force", "fsr", "imu"];
+    const KNOWN: [&str; 6] = ["arm", "probe", "force", "fsr", "imu", "camera"];
     if let Some(k) = KNOWN.iter().find(|k| **k == s) {
         return k;
     }
@@ -396,6 +398,17 @@ pub struct ImuRec {
     pub angular_rate_probe_rad_s: [f64; 3],
 }
 
+/// A surface point cloud (stereo camera), base frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SurfaceRec {
+    pub stamp: StampRec,
+    /// x, y, z of each point in turn, m.
+    #[serde(with = "floats::vec")]
+    pub points_m: Vec<f64>,
+    #[serde(with = "floats::array")]
+    pub view: [f64; 3],
+}
+
 /// A frame: its stamp and size; the pixels travel by `Arc` in memory and are
 /// not serialized (a file stores them once per frame on an image channel).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -437,6 +450,7 @@ pub enum Reply {
     Xplane(Result<[FrameRec; 2], RecordedError>),
     Fsr(Result<FsrRec, RecordedError>),
     Imu(Result<ImuRec, RecordedError>),
+    Surface(Result<SurfaceRec, RecordedError>),
 }
 
 impl Reply {
@@ -453,6 +467,7 @@ impl Reply {
             Reply::Xplane(r) => r.as_ref().err(),
             Reply::Fsr(r) => r.as_ref().err(),
             Reply::Imu(r) => r.as_ref().err(),
+            Reply::Surface(r) => r.as_ref().err(),
         }
     }
 }
@@ -477,6 +492,9 @@ pub struct RigDescription {
     pub force_rate_hz: Option<f64>,
     pub fsr_rate_hz: Option<f64>,
     pub imu_rate_hz: Option<f64>,
+    /// The rig has a surface camera (recordings before it came have none).
+    #[serde(default)]
+    pub camera: bool,
 }
 
 impl RigDescription {
@@ -574,6 +592,7 @@ impl RigDescription {
             force_rate_hz: d.force().map(|f| f.rate_hz()),
             fsr_rate_hz: d.fsr().map(|f| f.rate_hz()),
             imu_rate_hz: d.imu().map(|i| i.rate_hz()),
+            camera: d.camera().is_some(),
         }
     }
 
@@ -716,6 +735,9 @@ impl Drivers for RecordingDrivers {
     fn imu(&mut self) -> Option<&mut dyn Imu> {
         if self.tap.inner.imu().is_some() { Some(&mut self.tap) } else { None }
     }
+    fn camera(&mut self) -> Option<&mut dyn SurfaceCamera> {
+        if self.tap.inner.camera().is_some() { Some(&mut self.tap) } else { None }
+    }
     fn capabilities(&self) -> Vec<&'static str> {
         self.tap.inner.capabilities()
     }
@@ -850,6 +872,21 @@ impl Imu for Tap {
     }
     fn rate_hz(&self) -> f64 {
         self.desc.imu_rate_hz.unwrap_or(0.0)
+    }
+}
+
+impl SurfaceCamera for Tap {
+    fn capture(&mut self) -> Result<SurfaceScan, DriverError> {
+        let r = self.inner.camera().ok_or(absent("camera")).and_then(|c| c.capture());
+        self.push(
+            Call::SurfaceCapture,
+            Reply::Surface(map_result(&r, |s| SurfaceRec {
+                stamp: s.stamp.into(),
+                points_m: s.points_base.iter().flat_map(|p| [p.x, p.y, p.z]).collect(),
+                view: [s.view_base.x, s.view_base.y, s.view_base.z],
+            })),
+        );
+        r
     }
 }
 
@@ -1055,6 +1092,9 @@ impl Drivers for ReplayDrivers {
     fn imu(&mut self) -> Option<&mut dyn Imu> {
         if self.desc.imu_rate_hz.is_some() { Some(self) } else { None }
     }
+    fn camera(&mut self) -> Option<&mut dyn SurfaceCamera> {
+        if self.desc.camera { Some(self) } else { None }
+    }
     fn capabilities(&self) -> Vec<&'static str> {
         self.capabilities.clone()
     }
@@ -1177,6 +1217,21 @@ impl Imu for ReplayDrivers {
     }
     fn rate_hz(&self) -> f64 {
         self.desc.imu_rate_hz.unwrap_or(0.0)
+    }
+}
+
+impl SurfaceCamera for ReplayDrivers {
+    fn capture(&mut self) -> Result<SurfaceScan, DriverError> {
+        match self.next(Call::SurfaceCapture) {
+            Some(Reply::Surface(r)) => r
+                .map(|s| SurfaceScan {
+                    stamp: s.stamp.into(),
+                    points_base: s.points_m.chunks_exact(3).map(|c| nalgebra::Point3::new(c[0], c[1], c[2])).collect(),
+                    view_base: nalgebra::Unit::new_normalize(Vector3::from(s.view)),
+                })
+                .map_err(|e| (&e).into()),
+            _ => Err(Self::diverged("camera")),
+        }
     }
 }
 

@@ -60,6 +60,49 @@ pub struct TruthFacts {
     pub vessels: Vec<VesselFacts>,
     /// Inclusions: centre pose in the phantom frame and semi-axes, m.
     pub inclusions: Vec<(Isometry3<f64>, Vector3<f64>)>,
+    /// The phantom's upper surface, in its own frame.
+    pub surface: SurfaceShape,
+}
+
+/// The shape of a phantom's upper surface in the phantom frame: its crest
+/// at the origin, the outward normal there along +z.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SurfaceShape {
+    Plane,
+    /// A cylinder of this radius whose axis runs along phantom y.
+    Cylinder {
+        radius_m: f64,
+    },
+    /// A sphere of this radius centred `radius_m` below the crest.
+    Sphere {
+        radius_m: f64,
+    },
+}
+
+impl SurfaceShape {
+    /// The surface point closest to `p` (phantom frame) and the outward
+    /// normal there. Exact for these shapes; a point on the axis or at the
+    /// centre takes the crest's normal.
+    pub fn closest(&self, p: &Point3<f64>) -> (Point3<f64>, Vector3<f64>) {
+        let towards = |centre: Point3<f64>, radius: f64, mut d: Vector3<f64>| {
+            if d.norm() < 1e-12 {
+                d = Vector3::z();
+            }
+            let n = d.normalize();
+            (centre + n * radius, n)
+        };
+        match *self {
+            SurfaceShape::Plane => (Point3::new(p.x, p.y, 0.0), Vector3::z()),
+            SurfaceShape::Cylinder { radius_m } => {
+                let axis = Point3::new(0.0, p.y, -radius_m);
+                towards(axis, radius_m, Vector3::new(p.x, 0.0, p.z + radius_m))
+            }
+            SurfaceShape::Sphere { radius_m } => {
+                let centre = Point3::new(0.0, 0.0, -radius_m);
+                towards(centre, radius_m, p - centre)
+            }
+        }
+    }
 }
 
 /// A vessel as the scenario describes it and the phantom builds it.

@@ -48,7 +48,9 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::PortFactory;
 use nalgebra::{Isometry3, Point3, Vector3};
 use serde::{Deserialize, Serialize};
-use sonotree_drivers::{GroundTruth, ImageGeometry, TruthFacts, VesselFacts, VesselKind, VesselSection, VesselTruth};
+use sonotree_drivers::{
+    GroundTruth, ImageGeometry, SurfaceShape, TruthFacts, VesselFacts, VesselKind, VesselSection, VesselTruth,
+};
 
 use crate::client::{pose, pose_array};
 use crate::messages::*;
@@ -170,6 +172,13 @@ pub struct FactsWire {
     pub target: Option<String>,
     pub vessels: Vec<VesselWire>,
     pub inclusions: Vec<InclusionWire>,
+    /// The phantom's upper surface: "plane", "cylinder" or "sphere" (older
+    /// drivers send none: a plane).
+    #[serde(default)]
+    pub surface: Option<String>,
+    /// Its radius, m (cylinder and sphere).
+    #[serde(default)]
+    pub surface_radius_m: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -241,6 +250,18 @@ impl FactsWire {
                 .iter()
                 .map(|(t, a)| InclusionWire { t_phantom_inclusion: pose_array(t), semi_axes_m: [a.x, a.y, a.z] })
                 .collect(),
+            surface: Some(
+                match f.surface {
+                    SurfaceShape::Plane => "plane",
+                    SurfaceShape::Cylinder { .. } => "cylinder",
+                    SurfaceShape::Sphere { .. } => "sphere",
+                }
+                .into(),
+            ),
+            surface_radius_m: match f.surface {
+                SurfaceShape::Plane => 0.0,
+                SurfaceShape::Cylinder { radius_m } | SurfaceShape::Sphere { radius_m } => radius_m,
+            },
         }
     }
 
@@ -293,6 +314,19 @@ impl FactsWire {
             }
             inclusions.push((t, Vector3::from(i.semi_axes_m)));
         }
+        let radius_m = self.surface_radius_m;
+        let surface = match self.surface.as_deref() {
+            None | Some("plane") => SurfaceShape::Plane,
+            Some("cylinder") => {
+                positive("surface radius", radius_m)?;
+                SurfaceShape::Cylinder { radius_m }
+            }
+            Some("sphere") => {
+                positive("surface radius", radius_m)?;
+                SurfaceShape::Sphere { radius_m }
+            }
+            Some(other) => return Err(format!("a surface of kind '{other}'")),
+        };
         Ok(TruthFacts {
             geometry: ImageGeometry {
                 width_px: self.width_px,
@@ -305,6 +339,7 @@ impl FactsWire {
             target: self.target.clone(),
             vessels,
             inclusions,
+            surface,
         })
     }
 }

@@ -265,24 +265,9 @@ pub fn hepatic_branched() -> ScenarioSpec {
     };
     let last = branch[nb.saturating_sub(6)];
     let start = PoseSpec::new([last[0], last[1], surface_z(surface, last[0], last[1]) + 0.005], [PI, 0.0, 0.0]);
-    let mut arm = ArmSpec::new(ArmModel::DvrkPsm, start);
-    // Worn instrument: more play and a softer wrist than the defaults, so the
-    // encoder kinematics err by millimetres and degrees as seed 003 reports.
-    arm.backlash_rad = [4f64.to_radians(); 3];
-    arm.compliance_rad_per_nm = [2.0; 3];
-    arm.probe_mass_kg = 0.15;
-    // Calibrated so that encoder kinematics err as seed 003 measured them
-    // (reconstruction 7.19 +- 6.24 mm, image normal 5.48 +- 4.64 deg; see
-    // the README's hepatic study): the intraoperative probe hangs 30 mm
-    // below the jaws, its cable pulls half a newton sideways, and the worn
-    // wrist's encoders are a few degrees off their zero.
-    arm.t_flange_probe = PoseSpec::new([0.0, 0.02, 0.03], [0.0; 3]);
-    arm.cable_pull_n = [0.0, 0.5, 0.0];
-    arm.wrist_encoder_offset_rad = [1f64.to_radians(), 4f64.to_radians(), -(4f64.to_radians())];
-    let mut s = base("hepatic_branched", phantom, arm, ProbeSpec::sized(0.025, 0.04, 512, 512));
+    let mut s = base("hepatic_branched", phantom, worn_psm_probe(start), ProbeSpec::sized(0.025, 0.04, 512, 512));
     s.probe.doppler_rate_hz = 0.0;
-    // The BNO055's gravity output, good to about a degree.
-    s.sensors.imu_tilt_bias_rad = 0.8f64.to_radians();
+    s.sensors.imu_tilt_bias_rad = IMU_TILT_BIAS_RAD;
     // The scan follows the branch to where it leaves the main vessel.
     s.target = Some("branch".into());
     s.seed = 300;
@@ -352,6 +337,28 @@ pub fn tcar_carotid() -> ScenarioSpec {
     s
 }
 
+/// The intraoperative probe of seeds 003 and 004 (the same pick-up probe
+/// with its IMU, on the same lab's dVRK PSM) on a worn instrument: more
+/// play and a softer wrist than the defaults, so the encoder kinematics err
+/// by millimetres and degrees. Calibrated so that encoder kinematics err as
+/// seed 003 measured them (reconstruction 7.19 +- 6.24 mm, image normal
+/// 5.48 +- 4.64 deg; see the README's hepatic study): the probe hangs 30 mm
+/// below the jaws, its cable pulls half a newton sideways, and the worn
+/// wrist's encoders are a few degrees off their zero.
+fn worn_psm_probe(start: PoseSpec) -> ArmSpec {
+    let mut arm = ArmSpec::new(ArmModel::DvrkPsm, start);
+    arm.backlash_rad = [4f64.to_radians(); 3];
+    arm.compliance_rad_per_nm = [2.0; 3];
+    arm.probe_mass_kg = 0.15;
+    arm.t_flange_probe = PoseSpec::new([0.0, 0.02, 0.03], [0.0; 3]);
+    arm.cable_pull_n = [0.0, 0.5, 0.0];
+    arm.wrist_encoder_offset_rad = [1f64.to_radians(), 4f64.to_radians(), -(4f64.to_radians())];
+    arm
+}
+
+/// The BNO055's gravity output in that probe, good to about a degree.
+const IMU_TILT_BIAS_RAD: f64 = 0.8f64.to_radians();
+
 /// Seed 004's mould: the 95 x 95 mm convex (spherical, R = 150 mm) liver surface.
 const LIVER_SURFACE: SurfaceSpec = SurfaceSpec::Sphere { radius_m: 0.15 };
 
@@ -400,11 +407,14 @@ pub fn liver_tumor() -> ScenarioSpec {
 
 /// One of seed 004's margin phantoms: a single tumour at (x, y), the probe
 /// started 20 mm from it with the image normal towards it (the probe's y
-/// axis points along phantom -y when it looks straight down), and the
-/// stereo camera over the surface.
+/// axis points along phantom -y when it looks straight down), the stereo
+/// camera over the surface, and seed 003's probe on its worn instrument
+/// (seed 004 reuses that probe and IMU, §III.A).
 fn liver_margin_scenario(name: &str, x: f64, y: f64, top: f64, diam: f64, seed: u64) -> ScenarioSpec {
     let phantom = liver_phantom(vec![liver_tumor_inclusion(x, y, top, diam)]);
     let mut s = liver_scenario(name, phantom, probe_down(x + 0.002, y + 0.02, 0.004), seed);
+    s.arm = worn_psm_probe(s.arm.start_probe_in_phantom);
+    s.sensors.imu_tilt_bias_rad = IMU_TILT_BIAS_RAD;
     s.devices = Some(MARKING_DEVICES.to_vec());
     s
 }

@@ -18,12 +18,12 @@ use super::phantom::Phantom;
 use super::probe::SimProbe;
 use super::rng::SimRng;
 use super::rng::hash3;
-use super::scenario::{Device, ScenarioSpec};
+use super::scenario::{Device, ScenarioSpec, SurfaceSpec};
 use super::sensors::{SimForce, SimFsr, SimImu, Stream};
 use super::tissue::Deformation;
 use crate::{
-    Arm, Drivers, ForceSensor, Fsr, GroundTruth, Imu, Probe, SurfaceCamera, TruthFacts, VesselFacts, VesselSection,
-    VesselTruth, Wrench, capability,
+    Arm, Drivers, ForceSensor, Fsr, GroundTruth, Imu, Probe, SurfaceCamera, SurfaceShape, TruthFacts, VesselFacts,
+    VesselSection, VesselTruth, Wrench, capability,
 };
 
 /// Keeps the frame-noise seeds apart from other uses of the scenario seed.
@@ -553,6 +553,11 @@ impl GroundTruth for SimWorld {
             target: self.spec.target.clone(),
             vessels,
             inclusions: self.phantom.inclusions.iter().map(|i| (i.t_phantom_inclusion, i.semi_axes)).collect(),
+            surface: match self.spec.phantom.surface {
+                SurfaceSpec::Plane => SurfaceShape::Plane,
+                SurfaceSpec::Cylinder { radius_m } => SurfaceShape::Cylinder { radius_m },
+                SurfaceSpec::Sphere { radius_m } => SurfaceShape::Sphere { radius_m },
+            },
         }
     }
 

@@ -321,6 +321,17 @@ pub fn plane_polygon_area_overlap(a: &[[f64; 2]], b: &[[f64; 2]]) -> (f64, f64, 
     (pa.unsigned_area(), pb.unsigned_area(), pa.intersection(&pb).unsigned_area())
 }
 
+/// The convex hull of points in a plane (geo's), as a ring without its
+/// closing repeat: the outline of a point set in the metrics' tangent plane.
+pub fn plane_convex_hull(points: &[[f64; 2]]) -> Vec<[f64; 2]> {
+    let hull = MultiPoint::from(points.iter().map(|&[x, y]| Point::new(x, y)).collect::<Vec<_>>()).convex_hull();
+    let mut ring: Vec<[f64; 2]> = hull.exterior().0.iter().map(|c| [c.x, c.y]).collect();
+    if ring.len() > 1 && ring.first() == ring.last() {
+        ring.pop();
+    }
+    ring
+}
+
 /// The shoelace area of a ring, positive when counter-clockwise.
 fn signed_area(ring: &[[f64; 2]]) -> f64 {
     let n = ring.len();

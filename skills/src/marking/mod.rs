@@ -4,6 +4,7 @@
 //!
 //! - [`tumor`]: the hypoechoic tumour in a B-mode frame;
 //! - [`scan`]: the skills `segment_tumor` and `scan_tumor` (three passes);
+//! - [`plan`]: the skills `capture_surface` and `plan_margin`;
 //! - [`surface`]: the organ surface as a point cloud with PCA normals
 //!   (§III.D), its closest point and projection along a direction (eq. 23-25);
 //! - [`margin`]: the tumour's convex hull with outward normals, the margin
@@ -16,6 +17,7 @@
 
 pub mod coregistration;
 pub mod margin;
+pub mod plan;
 pub mod scan;
 pub mod surface;
 pub mod tumor;
@@ -25,5 +27,6 @@ use sonotree_engine::Registry;
 use crate::Rig;
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
-    scan::register(r)
+    scan::register(r)?;
+    plan::register(r)
 }

@@ -8,12 +8,17 @@
 //!    it stands out;
 //! 2. the tissue level is, row band by row band, the median cell of the
 //!    coupled columns (the attenuation dims deeper rows; a column under a
-//!    decoupled part of the face is dark from the face down and is left out);
+//!    decoupled part of the face is dark from the face down and is left out),
+//!    scaled column by column by that column's gain (a partly coupled face
+//!    fades towards its decoupled side);
 //! 3. cells darker than `dark_fraction` of their band's level are tumour
 //!    candidates; their 4-connected groups are the candidates. A group that
 //!    reaches the face is a shadow, and one that reaches the image's side
 //!    is the fading edge of a partly coupled face (a tumour that is cut
-//!    there has no trustworthy boundary either): both are dropped. The
+//!    there has no trustworthy boundary either): both are dropped. A group
+//!    that lies mostly beside a decoupled column is the coupling's fading
+//!    edge and is dropped too; a tumour that only reaches that edge is kept,
+//!    without boundary points there. The
 //!    largest remaining group of at least the minimum size is the tumour;
 //! 4. its boundary is where the smoothed grey crosses the threshold,
 //!    interpolated between each boundary cell and its outside neighbour (a
@@ -29,6 +34,10 @@ use super::super::perception::template::GrayImage;
 const SMOOTH: usize = 2;
 /// Half-height of the row band whose median is the tissue level, cells.
 const BAND: usize = 10;
+/// A group with more than this share of its cells within [`EDGE_CELLS`] of
+/// a decoupled column is the coupling's fading edge, not a tumour.
+const EDGE_SHARE: f64 = 0.3;
+const EDGE_CELLS: usize = 3;
 
 /// One tumour cross-section in an image.
 #[derive(Debug, Clone, PartialEq)]
@@ -75,9 +84,29 @@ pub fn segment_tumor(image: &GrayImage, min_diameter_px: f64, dark_fraction: f64
             median(band).unwrap_or(0.0)
         })
         .collect();
-    let threshold = |i: usize| (dark_fraction * levels[i / cw] as f64) as f32;
+    // A partly coupled face fades towards its decoupled side column by
+    // column: each column's gain is its median over the whole depth (a
+    // tumour fills only part of it) against the coupled columns' median,
+    // averaged over the smoothing box's width like the cells it scales.
+    let column_medians: Vec<f32> =
+        (0..cw).map(|c| median((0..ch).map(|r| raw[r * cw + c]).collect()).unwrap_or(0.0)).collect();
+    let typical = median((0..cw).filter(|&c| coupled[c]).map(|c| column_medians[c]).collect()).unwrap_or(0.0);
+    let gain_raw: Vec<f64> = column_medians
+        .iter()
+        .map(|&m| if typical > 0.0 { (m / typical).clamp(0.2, 1.5) as f64 } else { 1.0 })
+        .collect();
+    let gain: Vec<f64> = (0..cw)
+        .map(|c| {
+            let (a, b) = (c.saturating_sub(SMOOTH), (c + SMOOTH + 1).min(cw));
+            gain_raw[a..b].iter().sum::<f64>() / (b - a) as f64
+        })
+        .collect();
+    let threshold = |i: usize| (dark_fraction * levels[i / cw] as f64 * gain[i % cw]) as f32;
     let dark = |i: usize| coupled[i % cw] && levels[i / cw] as f64 > DECOUPLED_GREY && smooth[i] < threshold(i);
 
+    // Columns within EDGE_CELLS of a decoupled one: the coupling's fading edge.
+    let near_decoupled: Vec<bool> =
+        (0..cw).map(|c| (c.saturating_sub(EDGE_CELLS)..(c + EDGE_CELLS + 1).min(cw)).any(|k| !coupled[k])).collect();
     let min_cells = std::f64::consts::PI * (min_diameter_px / 2.0).powi(2) / (CELL * CELL) as f64;
     let mut seen = vec![false; cw * ch];
     let mut best: Option<Vec<usize>> = None;
@@ -88,12 +117,14 @@ pub fn segment_tumor(image: &GrayImage, min_diameter_px: f64, dark_fraction: f64
         }
         let mut members = Vec::new();
         let mut reaches_face = false; // or a side
+        let mut near_edge = 0;
         seen[start] = true;
         stack.push(start);
         while let Some(i) = stack.pop() {
             members.push(i);
             let (x, y) = (i % cw, i / cw);
             reaches_face |= y <= SMOOTH || x <= SMOOTH || x + SMOOTH + 1 >= cw;
+            near_edge += usize::from(near_decoupled[x]);
             for n in neighbours4(x, y, cw, ch).into_iter().flatten() {
                 if !seen[n] && dark(n) {
                     seen[n] = true;
@@ -101,7 +132,12 @@ pub fn segment_tumor(image: &GrayImage, min_diameter_px: f64, dark_fraction: f64
                 }
             }
         }
-        if !reaches_face && members.len() as f64 >= min_cells && best.as_ref().is_none_or(|b| members.len() > b.len()) {
+        let fading_edge = near_edge as f64 > EDGE_SHARE * members.len() as f64;
+        if !reaches_face
+            && !fading_edge
+            && members.len() as f64 >= min_cells
+            && best.as_ref().is_none_or(|b| members.len() > b.len())
+        {
             best = Some(members);
         }
     }
@@ -115,7 +151,8 @@ pub fn segment_tumor(image: &GrayImage, min_diameter_px: f64, dark_fraction: f64
     for &i in &members {
         let (x, y) = (i % cw, i / cw);
         for n in neighbours4(x, y, cw, ch).into_iter().flatten() {
-            if inside[n] {
+            // Against a decoupled column the boundary is the coupling's, not the tumour's.
+            if inside[n] || near_decoupled[n % cw] {
                 continue;
             }
             let (v_in, v_out, thr) = (smooth[i] as f64, smooth[n] as f64, threshold(i) as f64);

@@ -1,0 +1,58 @@
+#!/usr/bin/env python3
+"""The margin study's table (issue 16) from run reports: per projection, TPR,
+FDR and FNR as mean +- SD beside seed 004's Table I, the projected centroid
+shift, the scan's error, how many runs succeeded and how many succeeded with
+a plan that misses the truth (TPR < 0.8: a wrong success).
+Usage: bench/marking_table.py REPORT.json..."""
+import json
+import statistics
+import sys
+
+PAPER = {"dpp": (0.879, 0.059, 0.151, 0.088, 0.121, 0.059), "cpp": (0.907, 0.036, 0.148, 0.060, 0.093, 0.036)}
+
+
+def ms(values):
+    if not values:
+        return "-"
+    sd = statistics.stdev(values) if len(values) > 1 else 0.0
+    return f"{statistics.mean(values):.3f} ± {sd:.3f}"
+
+
+def main():
+    runs = {"dpp": [], "cpp": []}
+    for path in sys.argv[1:]:
+        with open(path) as f:
+            r = json.load(f)
+        m = r.get("metrics", {}).get("marking", {})
+        projection = m.get("projection") or ("dpp" if path.endswith("_dpp.json") else "cpp")
+        runs[projection].append((r.get("outcome"), m, path))
+    print("| projection | runs | succeeded | TPR | FDR | FNR | projected centroid shift mm | scan RMS mm | wrong successes |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for projection, rs in runs.items():
+        ok = [m for outcome, m, _ in rs if outcome == "success" and "tpr" in m]
+        wrong = sum(1 for m in ok if m["tpr"] < 0.8)
+        col = lambda k: [m[k] for m in ok if k in m]
+        p = PAPER[projection]
+        print(
+            f"| {projection.upper()} | {len(rs)} | {len(ok)} | {ms(col('tpr'))} | {ms(col('fdr'))} | {ms(col('fnr'))} "
+            f"| {ms(col('projected_centroid_shift_mm'))} | {ms(col('scan_rms_mm'))} | {wrong} |"
+        )
+        print(
+            f"| {projection.upper()}, seed 004 | 15 | 15 | {p[0]:.3f} ± {p[1]:.3f} | {p[2]:.3f} ± {p[3]:.3f} "
+            f"| {p[4]:.3f} ± {p[5]:.3f} | 3.2 ± 1.4 (both) | - | - |"
+        )
+    print()
+    print("| run | outcome | TPR | FDR | centroid shift mm | planned / true area mm² |")
+    print("|---|---|---|---|---|---|")
+    for projection, rs in runs.items():
+        for outcome, m, path in sorted(rs, key=lambda x: x[2]):
+            name = path.rsplit("/", 1)[-1].removesuffix(".json")
+            f = lambda k, d=3: f"{m[k]:.{d}f}" if k in m else "-"
+            print(
+                f"| {name} | {outcome} | {f('tpr')} | {f('fdr')} | {f('projected_centroid_shift_mm', 2)} "
+                f"| {f('area_planned_mm2', 0)} / {f('area_true_mm2', 0)} |"
+            )
+
+
+if __name__ == "__main__":
+    main()

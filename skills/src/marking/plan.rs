@@ -1,0 +1,274 @@
+//! The margin plan of seed 004 as skills:
+//!
+//! - `capture_surface`: one point cloud of the organ from the stereo camera
+//!   (§III.D), already in the probe arm's base frame;
+//! - `plan_margin`: the tumour's convex hull with outward normals, the hull
+//!   grown by the margin d_m (eq. 11-14), projected onto the surface cloud
+//!   by DPP or CPP (§III.G, eq. 23-25), and the outer edge of the projected
+//!   points in the tangent plane at the surface point closest to the
+//!   tumour: the trajectory, resampled along its length for a marking tool.
+//!
+//! Before it publishes a plan, `plan_margin` checks what it can check
+//! without the truth: enough boundary points, a hull at least as large as
+//! the smallest tumour the scan accepts in every direction, and a
+//! trajectory that encloses the tumour's own projection with the margin.
+
+use nalgebra::{Point3, Unit, Vector3};
+use sonotree_drivers::DriverError;
+use sonotree_engine::blackboard::Slot;
+use sonotree_engine::skill::{Manifest, ParamSpec, Params, Ports, Registry};
+use sonotree_engine::units::{Dim, Quantity};
+use sonotree_engine::value::{Value, ValueType};
+use sonotree_engine::{Context, Skill, Status};
+
+use super::margin::{self, Projection};
+use super::scan::TUMOR_POINTS;
+use super::surface::SurfaceCloud;
+use crate::Rig;
+
+pub const SURFACE_POINTS: &str = "surface_points";
+pub const SURFACE_VIEW: &str = "surface_view";
+pub const TUMOR_HULL: &str = "tumor_hull";
+pub const TUMOR_CENTROID: &str = "tumor_centroid";
+pub const MARGIN_POINTS: &str = "margin_points";
+pub const MARGIN_TRAJECTORY: &str = "margin_trajectory";
+pub const MARGIN_AREA: &str = "margin_area";
+pub const MARGIN_METHOD: &str = "margin_method";
+pub const MARGIN_DISTANCE: &str = "margin_distance";
+
+/// Fewest boundary points for a hull worth planning on.
+const MIN_TUMOR_POINTS: usize = 50;
+
+pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
+    r.register(
+        Manifest::new(
+            "capture_surface",
+            "Take one point cloud of the organ's surface with the stereo camera (seed 004)",
+        )
+        .writes(SURFACE_POINTS, ValueType::Points, "Surface points, base frame")
+        .writes(SURFACE_VIEW, ValueType::Vector3, "From the surface towards the camera, base frame")
+        .needs("camera"),
+        |_, ports| {
+            Ok(Box::new(CaptureSurface { points: ports.slot(SURFACE_POINTS)?, view: ports.slot(SURFACE_VIEW)? }))
+        },
+    )?;
+    r.register(
+        Manifest::new(
+            "plan_margin",
+            "Grow the tumour's convex hull by the margin, project it onto the surface (DPP or CPP) and take its outer edge as the marking trajectory (seed 004 eq. 11-14)",
+        )
+        .param(
+            ParamSpec::quantity("margin", Dim::LENGTH, "Resection margin d_m (seed 004: 7.5 mm)")
+                .default("7.5 mm")
+                .range("0 mm", "30 mm"),
+        )
+        .param(
+            ParamSpec::choice(
+                "projection",
+                &["cpp", "dpp"],
+                "cpp: each point to its closest surface point; dpp: all along the tumour centroid's closest-point direction",
+            )
+            .default("cpp"),
+        )
+        .param(
+            ParamSpec::quantity("normal_radius", Dim::LENGTH, "Surface normals by PCA within this radius (seed 004: 10 mm)")
+                .default("10 mm")
+                .range("3 mm", "30 mm"),
+        )
+        .param(
+            ParamSpec::quantity("step", Dim::LENGTH, "Spacing of the trajectory's points along its length")
+                .default("1 mm")
+                .range("0.1 mm", "10 mm"),
+        )
+        .param(
+            ParamSpec::quantity("min_size", Dim::LENGTH, "Refuse a hull narrower than this in any direction")
+                .default("3 mm")
+                .range("0.5 mm", "50 mm"),
+        )
+        .reads(TUMOR_POINTS, ValueType::Points, "From segment_tumor")
+        .reads(SURFACE_POINTS, ValueType::Points, "From capture_surface")
+        .reads(SURFACE_VIEW, ValueType::Vector3, "From capture_surface")
+        .writes(TUMOR_HULL, ValueType::Points, "Vertices of the tumour's convex hull, base frame")
+        .writes(TUMOR_CENTROID, ValueType::Vector3, "Centroid of the hull, base frame, m")
+        .writes(MARGIN_POINTS, ValueType::Points, "The hull's vertices grown by the margin (eq. 14)")
+        .writes(MARGIN_TRAJECTORY, ValueType::Points, "The marking trajectory on the surface, a closed loop, base frame")
+        .writes(MARGIN_AREA, ValueType::Quantity(Dim::NONE), "Area inside the trajectory in its tangent plane, mm^2")
+        .writes(MARGIN_METHOD, ValueType::Text, "The projection the plan used: cpp or dpp")
+        .writes(MARGIN_DISTANCE, ValueType::Quantity(Dim::LENGTH), "The margin the plan used"),
+        PlanMargin::create,
+    )
+}
+
+struct CaptureSurface {
+    points: Slot,
+    view: Slot,
+}
+
+impl Skill<Rig> for CaptureSurface {
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        let Some(camera) = cx.world.drivers.camera() else {
+            cx.log("capture_surface: the rig has no camera");
+            return Status::Failure;
+        };
+        match camera.capture() {
+            Ok(scan) => {
+                let n = scan.points_base.len();
+                cx.log(format!("capture_surface: {n} surface points"));
+                // Declared types: no refusal.
+                let _ = cx.bb.set(self.points, Value::Points(scan.points_base.into()));
+                let _ = cx.bb.set(self.view, Value::Vector3(scan.view_base.into_inner()));
+                Status::Success
+            }
+            Err(e @ (DriverError::Silent { .. } | DriverError::NotAvailable { .. })) => {
+                cx.log(format!("capture_surface: no point cloud: {e}"));
+                Status::Failure
+            }
+            Err(e) => {
+                cx.log(format!("capture_surface: {e}"));
+                Status::Failure
+            }
+        }
+    }
+}
+
+struct PlanMargin {
+    margin_m: f64,
+    projection: Projection,
+    method: String,
+    normal_radius_m: f64,
+    step_m: f64,
+    min_size_m: f64,
+    tumor: Slot,
+    surface: Slot,
+    view: Slot,
+    out: [Slot; 7],
+}
+
+impl PlanMargin {
+    fn create(p: &Params, ports: &Ports) -> Result<Box<dyn Skill<Rig>>, String> {
+        Ok(Box::new(PlanMargin {
+            margin_m: p.si("margin")?,
+            projection: p.text("projection")?.parse().map_err(|e: margin::MarginError| e.to_string())?,
+            method: p.text("projection")?.to_string(),
+            normal_radius_m: p.si("normal_radius")?,
+            step_m: p.si("step")?,
+            min_size_m: p.si("min_size")?,
+            tumor: ports.slot(TUMOR_POINTS)?,
+            surface: ports.slot(SURFACE_POINTS)?,
+            view: ports.slot(SURFACE_VIEW)?,
+            out: [
+                ports.slot(TUMOR_HULL)?,
+                ports.slot(TUMOR_CENTROID)?,
+                ports.slot(MARGIN_POINTS)?,
+                ports.slot(MARGIN_TRAJECTORY)?,
+                ports.slot(MARGIN_AREA)?,
+                ports.slot(MARGIN_METHOD)?,
+                ports.slot(MARGIN_DISTANCE)?,
+            ],
+        }))
+    }
+
+    fn plan(&self, cx: &Context<Rig>) -> Result<Plan, String> {
+        let Some(Value::Points(tumor)) = cx.bb.get(self.tumor) else {
+            return Err("no tumour points (did segment_tumor see the tumour?)".into());
+        };
+        if tumor.len() < MIN_TUMOR_POINTS {
+            return Err(format!("only {} tumour boundary points; at least {MIN_TUMOR_POINTS} are needed", tumor.len()));
+        }
+        let (Some(Value::Points(surface)), Some(Value::Vector3(view))) =
+            (cx.bb.get(self.surface), cx.bb.get(self.view))
+        else {
+            return Err("no surface point cloud (capture_surface first)".into());
+        };
+        let cloud = SurfaceCloud::new(surface.to_vec(), Unit::new_normalize(*view), self.normal_radius_m)
+            .map_err(|e| format!("surface cloud: {e}"))?;
+        let hull = margin::convex_hull_with_normals(tumor).map_err(|e| e.to_string())?;
+        let width = narrowest_width(&hull.vertices);
+        if width < self.min_size_m {
+            return Err(format!(
+                "the tumour's hull is only {:.1} mm across in its narrowest direction (min_size {:.1} mm): the scan did not cover it",
+                width * 1e3,
+                self.min_size_m * 1e3
+            ));
+        }
+        let grown = margin::offset(&hull, self.margin_m);
+        let projected = margin::project(&grown, &cloud, self.projection, &hull.centroid).map_err(|e| e.to_string())?;
+        let outline = margin::planar_hull_trajectory(&projected, &cloud, &hull.centroid).map_err(|e| e.to_string())?;
+        let plane = margin::plane_coordinates(&outline.ccp, &outline.ccp_normal);
+        let loop_2d: Vec<[f64; 2]> = outline.points.iter().map(|p| plane.to_plane(p)).collect();
+        // The tumour's own projection into the same plane must lie inside
+        // the outline with room for the margin (less the projection's
+        // stretch on a curved surface, which only enlarges the outline).
+        let tumor_2d = margin::plane_convex_hull(&hull.vertices.iter().map(|p| plane.to_plane(p)).collect::<Vec<_>>());
+        let (_, area_tumor, inside) = margin::plane_polygon_area_overlap(&loop_2d, &tumor_2d);
+        if inside < 0.99 * area_tumor {
+            return Err(format!(
+                "the trajectory leaves {:.0} % of the tumour's outline outside it",
+                100.0 * (1.0 - inside / area_tumor.max(1e-12))
+            ));
+        }
+        let (area, _, _) = margin::plane_polygon_area_overlap(&loop_2d, &loop_2d);
+        Ok(Plan {
+            trajectory: margin::resample_loop(&outline.points, self.step_m),
+            hull: hull.vertices.clone(),
+            centroid: hull.centroid,
+            grown,
+            area_m2: area,
+        })
+    }
+}
+
+struct Plan {
+    hull: Vec<Point3<f64>>,
+    centroid: Point3<f64>,
+    grown: Vec<Point3<f64>>,
+    trajectory: Vec<Point3<f64>>,
+    area_m2: f64,
+}
+
+/// The hull's smallest extent over a fan of directions (its width), m.
+fn narrowest_width(points: &[Point3<f64>]) -> f64 {
+    let mut best = f64::INFINITY;
+    // Directions on a coarse sphere: enough to tell a flat hull from a round one.
+    for i in 0..12 {
+        for j in 0..12 {
+            let (theta, phi) = (std::f64::consts::PI * (i as f64 + 0.5) / 12.0, std::f64::consts::PI * j as f64 / 12.0);
+            let d = Vector3::new(theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos());
+            let (lo, hi) = points.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+                let s = p.coords.dot(&d);
+                (lo.min(s), hi.max(s))
+            });
+            best = best.min(hi - lo);
+        }
+    }
+    best
+}
+
+impl Skill<Rig> for PlanMargin {
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        match self.plan(cx) {
+            Ok(plan) => {
+                cx.log(format!(
+                    "plan_margin: hull of {} vertices; {} trajectory points, {:.0} mm^2 inside",
+                    plan.hull.len(),
+                    plan.trajectory.len(),
+                    plan.area_m2 * 1e6
+                ));
+                let [hull, centroid, grown, trajectory, area, method, distance] = self.out;
+                // Declared types: no refusal.
+                let _ = cx.bb.set(hull, Value::Points(plan.hull.into()));
+                let _ = cx.bb.set(centroid, Value::Vector3(plan.centroid.coords));
+                let _ = cx.bb.set(grown, Value::Points(plan.grown.into()));
+                let _ = cx.bb.set(trajectory, Value::Points(plan.trajectory.into()));
+                let _ = cx.bb.set(area, Value::Quantity(Quantity::new(plan.area_m2 * 1e6, Dim::NONE)));
+                let _ = cx.bb.set(method, Value::Text(self.method.as_str().into()));
+                let _ = cx.bb.set(distance, Value::Quantity(Quantity::new(self.margin_m, Dim::LENGTH)));
+                Status::Success
+            }
+            Err(e) => {
+                cx.log(format!("plan_margin: {e}"));
+                Status::Failure
+            }
+        }
+    }
+}

@@ -1,0 +1,200 @@
+//! Tumour margin metrics (seed 004 §III.I, §IV.A), scored against the
+//! simulator's ground truth when the plan is published:
+//!
+//! - the true margin area: the true tumour (the scenario's one inclusion,
+//!   an ellipsoid) grown by the plan's margin along its exact normals, projected onto the
+//!   true surface by the plan's method (CPP: closest point; DPP: along the
+//!   direction from the true centre to its closest surface point), and its
+//!   outline in the tangent plane at the surface point closest to the true
+//!   centre. This is the truth built the way the plan is built, from the
+//!   real tumour and surface instead of the scanned ones, as seed 004 built
+//!   its reference from IR-tracked rather than IMU-fused poses;
+//! - TPR = A_TP / A_GT and FNR = 1 - TPR (eq. 16), with A_TP the planned
+//!   outline's overlap with the true one in that plane, and FDR = A_FP /
+//!   A_PRED, the share of the planned area outside the truth (eq. 17 is
+//!   garbled as extracted; this is the false discovery rate's definition).
+//!   `fp_over_gt` is A_FP / A_GT, the other reading of eq. 17;
+//! - `tumor_covered`: the share of the unmargined tumour's projection inside
+//!   the planned outline (seed 004: 0.992);
+//! - the scan: each boundary point's radial distance from the true
+//!   ellipsoid (positive outside), and the hull centroid's distance from the
+//!   true centre, in 3D, along the surface normal, and between their closest surface points (seed 004:
+//!   the projected centroids were 3.2 +- 1.4 mm apart).
+//!
+//! The observer exists only when the procedure has a margin trajectory.
+
+use nalgebra::{Isometry3, Point3, Unit, Vector3};
+use serde_json::{Map, Value as Json, json};
+use sonotree_drivers::{GroundTruth, SurfaceShape, TruthFacts};
+use sonotree_engine::blackboard::{Blackboard, Slot};
+use sonotree_engine::value::Value;
+use sonotree_skills::marking::margin::{plane_convex_hull, plane_coordinates, plane_polygon_area_overlap};
+
+/// Points on the true tumour's surface for its margin.
+const TRUTH_SAMPLES: usize = 4000;
+
+struct Slots {
+    trajectory: Slot,
+    tumor_points: Option<Slot>,
+    centroid: Option<Slot>,
+    method: Option<Slot>,
+    distance: Option<Slot>,
+}
+
+pub(super) struct Marking {
+    slots: Slots,
+    plan: Option<Map<String, Json>>,
+}
+
+/// The true surface of the phantom, in the base frame.
+struct TrueSurface {
+    shape: SurfaceShape,
+    t_base_phantom: Isometry3<f64>,
+}
+
+impl TrueSurface {
+    fn closest(&self, p: &Point3<f64>) -> (Point3<f64>, Vector3<f64>) {
+        let (q, n) = self.shape.closest(&(self.t_base_phantom.inverse() * p));
+        (self.t_base_phantom * q, self.t_base_phantom.rotation * n)
+    }
+
+    /// The surface point on the line through `p` along `v` (eq. 23-24
+    /// iterated on the exact tangent planes).
+    fn along(&self, p: &Point3<f64>, v: &Unit<Vector3<f64>>) -> Point3<f64> {
+        let mut x = *p;
+        for _ in 0..50 {
+            let (s, n) = self.closest(&x);
+            let denom = n.dot(v);
+            if denom.abs() < 1e-6 {
+                break;
+            }
+            let sigma = n.dot(&(s - x)) / denom;
+            x += v.into_inner() * sigma;
+            if sigma.abs() < 1e-10 {
+                break;
+            }
+        }
+        x
+    }
+}
+
+/// Points on an ellipsoid (semi-axes `a`, pose `t`) with their outward normals.
+fn ellipsoid_surface(t: &Isometry3<f64>, a: &Vector3<f64>, n: usize) -> Vec<(Point3<f64>, Vector3<f64>)> {
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    (0..n)
+        .map(|i| {
+            let z = 1.0 - 2.0 * (i as f64 + 0.5) / n as f64;
+            let r = (1.0 - z * z).sqrt();
+            let phi = golden * i as f64;
+            let u = Vector3::new(r * phi.cos(), r * phi.sin(), z);
+            let local = Point3::new(a.x * u.x, a.y * u.y, a.z * u.z);
+            let normal = Vector3::new(u.x / a.x, u.y / a.y, u.z / a.z).normalize();
+            (t * local, t.rotation * normal)
+        })
+        .collect()
+}
+
+impl Marking {
+    pub(super) fn new(bb: &Blackboard) -> Option<Marking> {
+        let trajectory = bb.slot("margin_trajectory")?;
+        Some(Marking {
+            slots: Slots {
+                trajectory,
+                tumor_points: bb.slot("tumor_points"),
+                centroid: bb.slot("tumor_centroid"),
+                method: bb.slot("margin_method"),
+                distance: bb.slot("margin_distance"),
+            },
+            plan: None,
+        })
+    }
+
+    /// After a tick: score the plan once it is published.
+    pub(super) fn observe(&mut self, bb: &Blackboard, world: &dyn GroundTruth, facts: &TruthFacts) {
+        if self.plan.is_some() {
+            return;
+        }
+        let Some(Value::Points(trajectory)) = bb.get(self.slots.trajectory) else { return };
+        if trajectory.is_empty() {
+            return;
+        }
+        let get = |s: Option<Slot>| s.and_then(|s| bb.get(s));
+        let method = match get(self.slots.method) {
+            Some(Value::Text(t)) => t.to_string(),
+            _ => "cpp".into(),
+        };
+        let margin_m = get(self.slots.distance).and_then(Value::as_quantity).map_or(0.0, |q| q.si);
+        let mut m = Map::new();
+        m.insert("projection".into(), json!(method));
+        m.insert("margin_mm".into(), json!(margin_m * 1e3));
+        m.insert("trajectory_points".into(), json!(trajectory.len()));
+        if facts.inclusions.len() != 1 {
+            m.insert(
+                "error".into(),
+                json!(format!("the scenario has {} tumours: the margin is scored on one", facts.inclusions.len())),
+            );
+            self.plan = Some(m);
+            return;
+        }
+        let surface = TrueSurface { shape: facts.surface, t_base_phantom: world.t_base_phantom() };
+        let (t_phantom_tumor, axes) = facts.inclusions[0];
+        let t_base_tumor = surface.t_base_phantom * t_phantom_tumor;
+        let centre = Point3::from(t_base_tumor.translation.vector);
+        let (ccp, n_ccp) = surface.closest(&centre);
+        let direction = Unit::new_normalize(ccp - centre);
+        let project =
+            |p: &Point3<f64>| if method == "dpp" { surface.along(p, &direction) } else { surface.closest(p).0 };
+        let plane = plane_coordinates(&ccp, &Unit::new_normalize(n_ccp));
+        let outline = |points: &mut dyn Iterator<Item = Point3<f64>>| {
+            plane_convex_hull(&points.map(|p| plane.to_plane(&project(&p))).collect::<Vec<_>>())
+        };
+        let samples = ellipsoid_surface(&t_base_tumor, &axes, TRUTH_SAMPLES);
+        let truth = outline(&mut samples.iter().map(|(p, n)| p + n * margin_m));
+        let tumor = outline(&mut samples.iter().map(|(p, _)| *p));
+        let planned = plane_convex_hull(&trajectory.iter().map(|p| plane.to_plane(p)).collect::<Vec<_>>());
+        let (a_pred, a_gt, a_tp) = plane_polygon_area_overlap(&planned, &truth);
+        let (_, a_tumor, a_covered) = plane_polygon_area_overlap(&planned, &tumor);
+        m.insert("area_true_mm2".into(), json!(a_gt * 1e6));
+        m.insert("area_planned_mm2".into(), json!(a_pred * 1e6));
+        if a_gt > 0.0 && a_pred > 0.0 {
+            let tpr = a_tp / a_gt;
+            m.insert("tpr".into(), json!(tpr));
+            m.insert("fnr".into(), json!(1.0 - tpr));
+            m.insert("fdr".into(), json!((a_pred - a_tp) / a_pred));
+            m.insert("fp_over_gt".into(), json!((a_pred - a_tp) / a_gt));
+        }
+        if a_tumor > 0.0 {
+            m.insert("tumor_covered".into(), json!(a_covered / a_tumor));
+        }
+        if let Some(Value::Points(points)) = get(self.slots.tumor_points)
+            && !points.is_empty()
+        {
+            let inverse = t_base_tumor.inverse();
+            let radial: Vec<f64> = points
+                .iter()
+                .map(|q| {
+                    let l = inverse * q;
+                    let s = Vector3::new(l.x / axes.x, l.y / axes.y, l.z / axes.z).norm().max(1e-12);
+                    l.coords.norm() * (1.0 - 1.0 / s) * 1e3
+                })
+                .collect();
+            let n = radial.len() as f64;
+            m.insert("scan_points".into(), json!(radial.len()));
+            m.insert("scan_bias_mm".into(), json!(radial.iter().sum::<f64>() / n));
+            m.insert("scan_rms_mm".into(), json!((radial.iter().map(|d| d * d).sum::<f64>() / n).sqrt()));
+        }
+        if let Some(Value::Vector3(c)) = get(self.slots.centroid) {
+            let planned_centre = Point3::from(*c);
+            m.insert("centroid_error_mm".into(), json!((planned_centre - centre).norm() * 1e3));
+            // Positive: the planned centroid lies nearer the surface than the true one.
+            m.insert("centroid_error_along_normal_mm".into(), json!((planned_centre - centre).dot(&n_ccp) * 1e3));
+            let shift = (surface.closest(&planned_centre).0 - ccp).norm();
+            m.insert("projected_centroid_shift_mm".into(), json!(shift * 1e3));
+        }
+        self.plan = Some(m);
+    }
+
+    pub(super) fn finish(&self) -> Map<String, Json> {
+        self.plan.clone().unwrap_or_default()
+    }
+}
