@@ -16,6 +16,7 @@ title: Tumour scan and margin plan with IMU-fused kinematics on a dVRK PSM
 version: 1
 requires: [arm, probe, fsr, imu, camera]
 scenario: liver_tumor_peak
+include: [common/tumor_scan.yaml]
 
 params:
   kinematics: fused           # fused: encoders + IMU gravity (eq. 1-7); raw: encoders only
@@ -48,43 +49,13 @@ tree:
         - zero_fsr: {}                     # the probe starts off the tissue: the FSR's offset
         - known_calibration: {}            # image to probe, calibrated offline
         - capture_surface: {}              # the organ's surface, from the stereo camera
-        - parallel:
-            success: 1                     # the scan finishing ends the rest
-            children:
-              - fuse_imu: { wrist_backlash: $wrist_backlash }
-              - servo_probe: { kinematics: $kinematics }
-              - coupling_quality: {}
-              - segment_tumor: { kinematics: $kinematics }
-              - sequence:
-                  - timeout:               # down onto the surface until the image couples
-                      after: 30 s
-                      do:
-                        repeat_until:
-                          condition: { coupled: {} }
-                          do:
-                            reactive_sequence:
-                              - fallback:
-                                  - fsr_below: { max: $lift_force }
-                                  - lift_off: { until: 75 % of $lift_force, speed: $lift_speed }
-                              - fallback:
-                                  - coupled: {}
-                                  - adjust_coupling: {}
-                              - wait: 50 ms
-                  - parallel:
-                      success: 1
-                      children:
-                        - scan_tumor: { speed: $scan_speed, turn: $turn, kinematics: $kinematics }
-                        - repeat_until:            # the coupling loop, for as long as the scan runs
-                            condition: { fail: {} }
-                            do:
-                              reactive_sequence:
-                                - fallback:
-                                    - fsr_below: { max: $lift_force }
-                                    - lift_off: { until: 75 % of $lift_force, speed: $lift_speed }
-                                - fallback:
-                                    - coupled: {}
-                                    - adjust_coupling: {}
-                                - wait: 50 ms
+        - tumor_scan:                      # three passes across the tumour
+            kinematics: $kinematics
+            wrist_backlash: $wrist_backlash
+            lift_force: $lift_force
+            lift_speed: $lift_speed
+            scan_speed: $scan_speed
+            turn: $turn
         - plan_margin: { margin: $margin, projection: $projection }
     cleanup:
       retract: { distance: 15 mm }

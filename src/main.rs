@@ -704,7 +704,7 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
         eprintln!("{} frames written to {}", d.written, a.frames.as_deref().unwrap_or(Path::new(".")).display());
     }
     progress.finish();
-    metrics.observe_end(runner.now(), truth.read_end(&rig));
+    metrics.observe_end(runner.now(), &runner.procedure.tree.bb, truth.read_end(&rig));
     if let Some(line) = truth.summary() {
         eprintln!("{line}");
     }

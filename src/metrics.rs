@@ -364,10 +364,13 @@ impl Metrics {
 
     /// Look at the world once the run is over (its reactions and cleanups
     /// done): is the probe off the skin? `truth`: the world's, if there is one.
-    pub fn observe_end(&mut self, now: f64, truth: Option<&dyn GroundTruth>) {
+    pub fn observe_end(&mut self, now: f64, bb: &Blackboard, truth: Option<&dyn GroundTruth>) {
         let Some(world) = truth else { return };
         if let (Some(t), Some(facts)) = (&mut self.tcar, &self.facts) {
             t.observe_end(world, facts);
+        }
+        if let Some(k) = &mut self.marking {
+            k.observe_end(bb, world);
         }
         let force = world.normal_force_true();
         self.true_force.add(now, force, self.force_limit_n);

@@ -222,6 +222,7 @@ pub fn manifest_json(ms: &[Manifest]) -> Json {
                 "needs": m.needs,
                 "moves_in_contact": m.hazards.contains(&sonotree_engine::skill::Hazard::MovesInContact),
                 "advances_catheter": m.hazards.contains(&sonotree_engine::skill::Hazard::AdvancesCatheter),
+                "delivers_energy": m.hazards.contains(&sonotree_engine::skill::Hazard::DeliversEnergy),
                 "guards_against": m.covers,
             })
         })

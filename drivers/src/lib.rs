@@ -24,6 +24,7 @@
 pub mod arm;
 pub mod camera;
 pub mod error;
+pub mod esu;
 pub mod force;
 pub mod fsr;
 pub mod imu;
@@ -35,6 +36,7 @@ pub mod truth;
 pub use arm::{Arm, ArmLimits, JointReading, shift_jacobian};
 pub use camera::{SurfaceCamera, SurfaceScan};
 pub use error::DriverError;
+pub use esu::{Esu, EsuReading, LandmarkFrame};
 pub use force::{ForceSensor, WrenchReading};
 pub use fsr::{Fsr, FsrReading};
 pub use imu::{Imu, ImuReading};
@@ -78,13 +80,17 @@ pub mod capability {
     pub const FSR: &str = "fsr";
     pub const IMU: &str = "imu";
     pub const CAMERA: &str = "camera";
+    pub const TOOL_ARM: &str = "tool_arm";
+    pub const TOOL_IMU: &str = "tool_imu";
+    pub const ESU: &str = "esu";
+    pub const LANDMARKS: &str = "landmarks";
 }
 
 /// A rig: the set of devices a procedure runs against. (`Any` lets the run
 /// report reach the simulator's ground truth; skills never downcast, as
-/// skills/tests/no_ground_truth.rs checks.) The electrosurgical unit and the
-/// second arm of seed 004 are added as further optional accessors when the
-/// marking itself comes (each defaulting to `None`).
+/// skills/tests/no_ground_truth.rs checks.) Every device but the clock is
+/// optional (`None` by default): seed 004's rig adds a second arm with its
+/// own IMU, an electrosurgical unit, a stereo camera and a landmark frame.
 pub trait Drivers: std::any::Any {
     /// Advance the backend by `dt` seconds: a world step in simulation, a no-op
     /// for real hardware (whose clock runs by itself).
@@ -107,6 +113,20 @@ pub trait Drivers: std::any::Any {
         None
     }
     fn camera(&mut self) -> Option<&mut dyn SurfaceCamera> {
+        None
+    }
+    /// The second arm (seed 004: the electrosurgical tool's PSM); its TCP is the tool tip.
+    fn tool_arm(&mut self) -> Option<&mut dyn Arm> {
+        None
+    }
+    /// The IMU on the tool.
+    fn tool_imu(&mut self) -> Option<&mut dyn Imu> {
+        None
+    }
+    fn esu(&mut self) -> Option<&mut dyn Esu> {
+        None
+    }
+    fn landmarks(&mut self) -> Option<&mut dyn LandmarkFrame> {
         None
     }
     /// Names from [`capability`] of the devices this rig has.

@@ -146,4 +146,17 @@ pub trait GroundTruth {
     fn catheter_tip(&self) -> Option<(nalgebra::Point3<f64>, String)> {
         None
     }
+    /// The tool tip's true pose in the tool arm's base frame (seed 004), if
+    /// the rig has a tool arm.
+    fn tool_tip_true(&self) -> Option<Isometry3<f64>> {
+        None
+    }
+    /// The tool arm's base in the probe arm's base frame.
+    fn t_base_toolbase_true(&self) -> Option<Isometry3<f64>> {
+        None
+    }
+    /// Where the electrosurgical tool burnt the surface, base frame.
+    fn burnt_track(&self) -> Vec<Point3<f64>> {
+        Vec::new()
+    }
 }

@@ -639,7 +639,12 @@ impl<'r, W> Loader<'r, W> {
             scope.insert(p.name.clone(), Bound_ { lit, loc: p.loc.clone() });
         }
         self.expanding.push(name.to_string());
-        self.node(&tree, &scope, &format!("subtrees/{name}"), &[Hazard::MovesInContact, Hazard::AdvancesCatheter]);
+        self.node(
+            &tree,
+            &scope,
+            &format!("subtrees/{name}"),
+            &[Hazard::MovesInContact, Hazard::AdvancesCatheter, Hazard::DeliversEnergy],
+        );
         self.expanding.pop();
     }
 

@@ -158,6 +158,8 @@ pub enum Hazard {
     MovesInContact,
     /// Advances a catheter: needs a catheter-visible guard.
     AdvancesCatheter,
+    /// Delivers electrosurgical energy: needs an energy guard.
+    DeliversEnergy,
 }
 
 impl Hazard {
@@ -165,6 +167,7 @@ impl Hazard {
         match self {
             Hazard::MovesInContact => "moves_in_contact",
             Hazard::AdvancesCatheter => "advances_catheter",
+            Hazard::DeliversEnergy => "delivers_energy",
         }
     }
 
@@ -173,12 +176,14 @@ impl Hazard {
         match self {
             Hazard::MovesInContact => "contact-needs-force-guard",
             Hazard::AdvancesCatheter => "catheter-needs-visibility-guard",
+            Hazard::DeliversEnergy => "energy-needs-margin-guard",
         }
     }
     pub fn describe(self) -> &'static str {
         match self {
             Hazard::MovesInContact => "moves the probe in contact but is not under a force guard",
             Hazard::AdvancesCatheter => "advances the catheter but is not under a catheter-visible guard",
+            Hazard::DeliversEnergy => "delivers electrosurgical energy but is not under an energy guard",
         }
     }
     pub fn fix(self) -> &'static str {
@@ -188,6 +193,9 @@ impl Hazard {
             }
             Hazard::AdvancesCatheter => {
                 "wrap it in `guard: { while: { catheter_visible: { lost_for_at_most: 5 frames } }, do: ..., on_violation: ... }`"
+            }
+            Hazard::DeliversEnergy => {
+                "add a procedure guard `- tool_outside_margin: {}` (the tool never enters the margin volume) or wrap it in `guard: { while: { tool_outside_margin: {} }, do: ... }`"
             }
         }
     }
@@ -262,6 +270,10 @@ impl Manifest {
     }
     pub fn advances_catheter(mut self) -> Self {
         self.hazards.push(Hazard::AdvancesCatheter);
+        self
+    }
+    pub fn delivers_energy(mut self) -> Self {
+        self.hazards.push(Hazard::DeliversEnergy);
         self
     }
     /// A condition that, as a guard, covers `hazard`.

@@ -25,7 +25,7 @@
 //! gravity points along its -z axis, as seed 003 takes "the z-axis of the
 //! global frame T_PSM" for the gravity reference.
 
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use sonotree_engine::blackboard::Slot;
 use sonotree_engine::skill::{Manifest, ParamSpec, Params, Ports, Registry};
 use sonotree_engine::units::Dim;
@@ -36,6 +36,8 @@ use crate::Rig;
 
 pub const T_BASE_PROBE_FUSED: &str = "t_base_probe_fused";
 pub const T_BASE_PROBE_RAW: &str = "t_base_probe_raw";
+pub const T_TOOLBASE_TOOL_FUSED: &str = "t_toolbase_tool_fused";
+pub const T_TOOLBASE_TOOL_RAW: &str = "t_toolbase_tool_raw";
 
 /// Gravity's direction in the PSM base frame.
 pub const GRAVITY_BASE: Vector3<f64> = Vector3::new(0.0, 0.0, -1.0);
@@ -103,7 +105,52 @@ pub fn fused_pose(
     Some(Isometry3::from_parts(Translation3::from(p), r))
 }
 
+/// Seed 004 eq. 1-7: the tool's orientation corrected by gravity (eq. 1-3,
+/// as [`fuse_orientation`]), then carried back into the last three joints
+/// only: the wrist angles that turn the encoders' orientation into the
+/// fused one (eq. 4-5, here through the wrist's columns of the encoder
+/// Jacobian instead of Euler angles of a chain the driver does not expose),
+/// and the forward kinematics with those angles (eq. 6-7, to first order:
+/// the correction is a few degrees). The first three joints (the fulcrum's
+/// two angles and the insertion) stay as the encoders read them. `None`
+/// for a zero gravity reading or a wrist whose axes are degenerate.
+pub fn fused_pose_last_three(
+    t_base_flange: &Isometry3<f64>,
+    jacobian: &nalgebra::Matrix6xX<f64>,
+    t_flange_tool: &Isometry3<f64>,
+    gravity_tool: &Vector3<f64>,
+) -> Option<Isometry3<f64>> {
+    let raw = t_base_flange * t_flange_tool;
+    let fused = fuse_orientation(&raw.rotation, gravity_tool)?;
+    let n = jacobian.ncols();
+    if n < 3 {
+        return None;
+    }
+    let turn = (fused * raw.rotation.inverse()).scaled_axis();
+    let wrist = jacobian.fixed_view::<3, 3>(3, n - 3).into_owned();
+    let dq = wrist.lu().solve(&turn)?;
+    let flange = flange_with_play(t_base_flange, jacobian, [dq[0], dq[1], dq[2]]);
+    let p = flange * Point3::from(t_flange_tool.translation.vector);
+    Some(Isometry3::from_parts(Translation3::from(p.coords), fused))
+}
+
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
+    r.register(
+        Manifest::new(
+            "fuse_tool_imu",
+            "Publish the tool's pose in its arm's base from the encoders and fused with the tool IMU's gravity in the last three joints (seed 004 eq. 1-7), every tick",
+        )
+        .writes(T_TOOLBASE_TOOL_FUSED, ValueType::Pose, "Tool tip pose, tool arm's base frame, wrist corrected by gravity")
+        .writes(T_TOOLBASE_TOOL_RAW, ValueType::Pose, "Tool tip pose, tool arm's base frame, from the encoders")
+        .needs("tool_arm")
+        .needs("tool_imu"),
+        |_, ports| {
+            Ok(Box::new(FuseToolImu {
+                fused: ports.slot(T_TOOLBASE_TOOL_FUSED)?,
+                raw: ports.slot(T_TOOLBASE_TOOL_RAW)?,
+            }))
+        },
+    )?;
     r.register(
         Manifest::new(
             "fuse_imu",
@@ -231,6 +278,43 @@ impl Skill<Rig> for FuseImu {
             }
             Err(e) => {
                 cx.log(format!("fuse_imu: {e}"));
+                Status::Failure
+            }
+        }
+    }
+}
+
+struct FuseToolImu {
+    fused: Slot,
+    raw: Slot,
+}
+
+impl FuseToolImu {
+    fn poses(cx: &mut Context<Rig>) -> Result<(Isometry3<f64>, Isometry3<f64>), String> {
+        let arm = cx.world.drivers.tool_arm().ok_or("no tool arm")?;
+        let read = |e: sonotree_drivers::DriverError| format!("cannot read the tool arm: {e}");
+        let t_base_flange = arm.t_base_flange().map_err(read)?;
+        let jacobian = arm.jacobian().map_err(read)?;
+        let t_flange_tool = arm.t_flange_probe();
+        let imu = cx.world.drivers.tool_imu().ok_or("no tool IMU")?;
+        let g = imu.reading().map_err(|e| format!("cannot read the tool IMU: {e}"))?.gravity_probe;
+        let fused = fused_pose_last_three(&t_base_flange, &jacobian, &t_flange_tool, &g)
+            .ok_or("the tool IMU reads no gravity, or the wrist is singular")?;
+        Ok((t_base_flange * t_flange_tool, fused))
+    }
+}
+
+impl Skill<Rig> for FuseToolImu {
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        match Self::poses(cx) {
+            Ok((raw, fused)) => {
+                // Both declared as poses: cannot be refused.
+                let _ = cx.bb.set(self.raw, Value::Pose(raw));
+                let _ = cx.bb.set(self.fused, Value::Pose(fused));
+                Status::Running
+            }
+            Err(e) => {
+                cx.log(format!("fuse_tool_imu: {e}"));
                 Status::Failure
             }
         }

@@ -21,6 +21,12 @@
 //!   true centre, in 3D, along the surface normal, and between their closest surface points (seed 004:
 //!   the projected centroids were 3.2 +- 1.4 mm apart).
 //!
+//! - the marking (when the procedure marks): the tool's target against its
+//!   fused pose on every tick from the first contact until the tool leaves (what seed 004 reports, 0.54 +-
+//!   0.30 mm and 0.7 +- 0.53 deg) and against its true pose; and the burnt
+//!   track's outline in the same tangent plane against the true margin:
+//!   TPR, FDR and FNR of the executed marking.
+//!
 //! The observer exists only when the procedure has a margin trajectory.
 
 use nalgebra::{Isometry3, Point3, Unit, Vector3};
@@ -28,13 +34,18 @@ use serde_json::{Map, Value as Json, json};
 use sonotree_drivers::{GroundTruth, SurfaceShape, TruthFacts};
 use sonotree_engine::blackboard::{Blackboard, Slot};
 use sonotree_engine::value::Value;
-use sonotree_skills::marking::margin::{plane_convex_hull, plane_coordinates, plane_polygon_area_overlap};
+use sonotree_skills::marking::margin::{PlaneFrame, plane_convex_hull, plane_coordinates, plane_polygon_area_overlap};
 
 /// Points on the true tumour's surface for its margin.
 const TRUTH_SAMPLES: usize = 4000;
 
 struct Slots {
     trajectory: Slot,
+    target: Option<Slot>,
+    fused_tool: Option<Slot>,
+    marked: Option<Slot>,
+    contacts: Option<Slot>,
+    stage: Option<Slot>,
     tumor_points: Option<Slot>,
     centroid: Option<Slot>,
     method: Option<Slot>,
@@ -44,6 +55,13 @@ struct Slots {
 pub(super) struct Marking {
     slots: Slots,
     plan: Option<Map<String, Json>>,
+    /// The truth's margin outline and its plane, kept from the plan's scoring.
+    truth: Option<(PlaneFrame, Vec<[f64; 2]>)>,
+    /// While marking: the target against the fused and the true tool pose,
+    /// (position m, angle rad) per tick.
+    tracking_fused: Vec<(f64, f64)>,
+    tracking_true: Vec<(f64, f64)>,
+    execution: Option<Map<String, Json>>,
 }
 
 /// The true surface of the phantom, in the base frame.
@@ -100,18 +118,97 @@ impl Marking {
         Some(Marking {
             slots: Slots {
                 trajectory,
+                target: bb.slot("tool_target"),
+                fused_tool: bb.slot("t_toolbase_tool_fused"),
+                marked: bb.slot("marked_length"),
+                contacts: bb.slot("tool_contacts"),
+                stage: bb.slot("mark_stage"),
                 tumor_points: bb.slot("tumor_points"),
                 centroid: bb.slot("tumor_centroid"),
                 method: bb.slot("margin_method"),
                 distance: bb.slot("margin_distance"),
             },
             plan: None,
+            truth: None,
+            tracking_fused: Vec::new(),
+            tracking_true: Vec::new(),
+            execution: None,
         })
+    }
+
+    /// While the tool marks (the trajectory begun): its target against the
+    /// fused pose (what seed 004 reports) and against the truth.
+    fn observe_tracking(&mut self, bb: &Blackboard, world: &dyn GroundTruth) {
+        let get = |s: Option<Slot>| s.and_then(|s| bb.get(s));
+        // From the first contact until the tool leaves the surface.
+        let contacted = get(self.slots.contacts).and_then(Value::as_quantity).is_some_and(|q| q.si > 0.0);
+        let leaving = matches!(get(self.slots.stage), Some(Value::Text(t)) if &**t == "leave");
+        if !contacted || leaving {
+            return;
+        }
+        let Some(Value::Pose(target)) = get(self.slots.target) else { return };
+        let error = |pose: &Isometry3<f64>| {
+            (
+                (target.translation.vector - pose.translation.vector).norm(),
+                (target.rotation * pose.rotation.inverse()).angle(),
+            )
+        };
+        if let Some(Value::Pose(fused)) = get(self.slots.fused_tool) {
+            self.tracking_fused.push(error(fused));
+        }
+        if let Some(truth) = world.tool_tip_true() {
+            self.tracking_true.push(error(&truth));
+        }
+    }
+
+    /// Once the run is over: the burnt track against the true margin.
+    pub(super) fn observe_end(&mut self, bb: &Blackboard, world: &dyn GroundTruth) {
+        let mut m = Map::new();
+        let stats = |v: &[(f64, f64)], k: usize, scale: f64| {
+            let x: Vec<f64> = v.iter().map(|e| if k == 0 { e.0 } else { e.1 } * scale).collect();
+            let n = x.len().max(1) as f64;
+            let mean = x.iter().sum::<f64>() / n;
+            let sd = (x.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / n).sqrt();
+            json!({ "mean": mean, "sd": sd, "max": x.iter().copied().fold(0.0, f64::max) })
+        };
+        if !self.tracking_fused.is_empty() {
+            m.insert("tracking_vs_fused_mm".into(), stats(&self.tracking_fused, 0, 1e3));
+            m.insert("tracking_vs_fused_deg".into(), stats(&self.tracking_fused, 1, 180.0 / std::f64::consts::PI));
+        }
+        if !self.tracking_true.is_empty() {
+            m.insert("tracking_vs_true_mm".into(), stats(&self.tracking_true, 0, 1e3));
+            m.insert("tracking_vs_true_deg".into(), stats(&self.tracking_true, 1, 180.0 / std::f64::consts::PI));
+        }
+        let get = |s: Option<Slot>| s.and_then(|s| bb.get(s)).and_then(Value::as_quantity).map(|q| q.si);
+        if let Some(l) = get(self.slots.marked) {
+            m.insert("marked_length_mm".into(), json!(l * 1e3));
+        }
+        if let Some(c) = get(self.slots.contacts) {
+            m.insert("contacts".into(), json!(c));
+        }
+        let burnt = world.burnt_track();
+        m.insert("burnt_points".into(), json!(burnt.len()));
+        if let Some((plane, truth)) = &self.truth
+            && burnt.len() >= 3
+        {
+            let marked = plane_convex_hull(&burnt.iter().map(|p| plane.to_plane(p)).collect::<Vec<_>>());
+            let (a_marked, a_gt, a_tp) = plane_polygon_area_overlap(&marked, truth);
+            if a_gt > 0.0 && a_marked > 0.0 {
+                m.insert("marked_area_mm2".into(), json!(a_marked * 1e6));
+                m.insert("tpr".into(), json!(a_tp / a_gt));
+                m.insert("fnr".into(), json!(1.0 - a_tp / a_gt));
+                m.insert("fdr".into(), json!((a_marked - a_tp) / a_marked));
+            }
+        }
+        if !m.is_empty() && (self.tracking_fused.len() + burnt.len()) > 0 {
+            self.execution = Some(m);
+        }
     }
 
     /// After a tick: score the plan once it is published.
     pub(super) fn observe(&mut self, bb: &Blackboard, world: &dyn GroundTruth, facts: &TruthFacts) {
         if self.plan.is_some() {
+            self.observe_tracking(bb, world);
             return;
         }
         let Some(Value::Points(trajectory)) = bb.get(self.slots.trajectory) else { return };
@@ -152,6 +249,7 @@ impl Marking {
         let truth = outline(&mut samples.iter().map(|(p, n)| p + n * margin_m));
         let tumor = outline(&mut samples.iter().map(|(p, _)| *p));
         let planned = plane_convex_hull(&trajectory.iter().map(|p| plane.to_plane(p)).collect::<Vec<_>>());
+        self.truth = Some((plane, truth.clone()));
         let (a_pred, a_gt, a_tp) = plane_polygon_area_overlap(&planned, &truth);
         let (_, a_tumor, a_covered) = plane_polygon_area_overlap(&planned, &tumor);
         m.insert("area_true_mm2".into(), json!(a_gt * 1e6));
@@ -195,6 +293,10 @@ impl Marking {
     }
 
     pub(super) fn finish(&self) -> Map<String, Json> {
-        self.plan.clone().unwrap_or_default()
+        let mut m = self.plan.clone().unwrap_or_default();
+        if let Some(e) = &self.execution {
+            m.insert("marked".into(), Json::Object(e.clone()));
+        }
+        m
     }
 }

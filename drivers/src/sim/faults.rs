@@ -15,8 +15,10 @@ pub struct Active {
     pub catheter_stuck: bool,
     /// The wall pulls the catheter back at this speed, m/s.
     pub catheter_pull_m_per_s: f64,
-    nan: [bool; 6],
-    silent: [bool; 6],
+    /// The ESU reads no contact.
+    pub esu_blind: bool,
+    nan: [bool; 10],
+    silent: [bool; 10],
 }
 
 fn idx(d: Device) -> usize {
@@ -27,6 +29,10 @@ fn idx(d: Device) -> usize {
         Device::Fsr => 3,
         Device::Imu => 4,
         Device::Camera => 5,
+        Device::ToolArm => 6,
+        Device::ToolImu => 7,
+        Device::Esu => 8,
+        Device::Landmarks => 9,
     }
 }
 
@@ -77,6 +83,11 @@ pub fn active(faults: &[FaultSpec], t_s: f64, frame_period_s: f64) -> Active {
             FaultKind::CatheterStuck { duration_s } => {
                 if within(t_s, f.at_s, duration_s) {
                     a.catheter_stuck = true;
+                }
+            }
+            FaultKind::EsuNoContact { duration_s } => {
+                if within(t_s, f.at_s, duration_s) {
+                    a.esu_blind = true;
                 }
             }
             FaultKind::CatheterPulledBack { distance_m, duration_s } => {

@@ -37,6 +37,7 @@ pub mod scenario;
 pub mod scenario_file;
 pub mod sensors;
 pub mod tissue;
+pub mod tool;
 pub mod world;
 
 pub use catheter::{CatheterSpec, MagnetSpec};

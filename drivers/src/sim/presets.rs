@@ -18,6 +18,7 @@ use std::f64::consts::PI;
 
 use super::catheter::{CatheterSpec, MagnetSpec};
 use super::scenario::*;
+use super::tool::ToolSpec;
 
 /// Names accepted by [`by_name`].
 pub const NAMES: &[&str] = &[
@@ -56,8 +57,19 @@ pub fn by_name(name: &str) -> Option<ScenarioSpec> {
 /// is `Arm::external_wrench`), an FSR under the probe holder and an IMU.
 pub const PSM_DEVICES: &[Device] = &[Device::Arm, Device::Probe, Device::Fsr, Device::Imu];
 
-/// Seed 004's probe rig: the dVRK's, and a stereo camera over the organ.
-pub const MARKING_DEVICES: &[Device] = &[Device::Arm, Device::Probe, Device::Fsr, Device::Imu, Device::Camera];
+/// Seed 004's rig: the dVRK's probe arm, a stereo camera over the organ, the
+/// second arm with its IMU and electrosurgical unit, and the landmark frame.
+pub const MARKING_DEVICES: &[Device] = &[
+    Device::Arm,
+    Device::Probe,
+    Device::Fsr,
+    Device::Imu,
+    Device::Camera,
+    Device::ToolArm,
+    Device::ToolImu,
+    Device::Esu,
+    Device::Landmarks,
+];
 
 /// Probe pointing straight down (beam along phantom -z, array along phantom
 /// x) at (x, y) with the face `above_m` over the crest plane.
@@ -82,6 +94,7 @@ fn base(name: &str, phantom: PhantomSpec, arm: ArmSpec, probe: ProbeSpec) -> Sce
         target: None,
         catheter: None,
         patient_shift: None,
+        tool: None,
     }
 }
 
@@ -416,7 +429,43 @@ fn liver_margin_scenario(name: &str, x: f64, y: f64, top: f64, diam: f64, seed: 
     s.arm = worn_psm_probe(s.arm.start_probe_in_phantom);
     s.sensors.imu_tilt_bias_rad = IMU_TILT_BIAS_RAD;
     s.devices = Some(MARKING_DEVICES.to_vec());
+    s.tool = Some(marking_tool());
     s
+}
+
+/// Seed 004's marking rig: the second PSM 7 cm across the table from the
+/// probe arm and turned to face it (where exactly is for the landmarks to
+/// tell), an electrosurgical pick-up tool on a worn instrument like the
+/// probe's, parked 15 mm above the surface off to one side; the ESU at
+/// 30 W; a landmark frame of six divots around the mould.
+fn marking_tool() -> ToolSpec {
+    let mut arm = ArmSpec::new(ArmModel::DvrkPsm, PoseSpec::new([-0.03, 0.035, 0.015], [PI, 0.0, 0.0]));
+    arm.backlash_rad = [4f64.to_radians(); 3];
+    arm.compliance_rad_per_nm = [2.0; 3];
+    arm.probe_mass_kg = 0.05;
+    // The marking tip 10 mm beyond the jaws, its cable pulling a little.
+    arm.t_flange_probe = PoseSpec::new([0.0, 0.0, 0.01], [0.0; 3]);
+    arm.cable_pull_n = [0.2, 0.0, 0.0];
+    arm.wrist_encoder_offset_rad = [(-2f64).to_radians(), 3f64.to_radians(), 2f64.to_radians()];
+    let corner = 0.055;
+    ToolSpec {
+        arm,
+        t_base_toolbase: nalgebra::Isometry3::from_parts(
+            nalgebra::Translation3::new(0.07, 0.012, 0.004),
+            nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.0, 0.35),
+        ),
+        tip_stiffness_n_per_m: 300.0,
+        power_w: 30.0,
+        max_voltage_v: 300.0,
+        resistivity_ohm_m: 3.0,
+        return_ohm: 100.0,
+        esu_noise: 0.03,
+        landmarks_phantom: [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0), (0.0, -1.0), (0.0, 1.0)]
+            .iter()
+            .map(|&(a, b)| nalgebra::Point3::new(a * corner, b * corner, -0.005))
+            .collect(),
+        touch_noise_m: 0.35e-3,
+    }
 }
 
 /// The tumour near the surface's peak (a 15 mm bead shrunk to 13 mm, 6 mm deep).

@@ -616,6 +616,11 @@ pub enum Device {
     Fsr,
     Imu,
     Camera,
+    /// Seed 004's second arm and what it carries.
+    ToolArm,
+    ToolImu,
+    Esu,
+    Landmarks,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -636,6 +641,8 @@ pub enum FaultKind {
     CatheterStuck { duration_s: f64 },
     /// The wall pulls the catheter back by `distance_m` over `duration_s`.
     CatheterPulledBack { distance_m: f64, duration_s: f64 },
+    /// The ESU's output reads as no contact whatever the tool touches.
+    EsuNoContact { duration_s: f64 },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -672,6 +679,8 @@ pub struct ScenarioSpec {
     pub catheter: Option<CatheterSpec>,
     /// The patient moved between the pre-operative scan and the operation.
     pub patient_shift: Option<PatientShift>,
+    /// A second arm with an electrosurgical tool (seed 004).
+    pub tool: Option<super::tool::ToolSpec>,
 }
 
 /// The patient moved between the pre-operative and the intra-operative phase

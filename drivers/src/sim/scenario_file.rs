@@ -158,7 +158,8 @@ const TOP_KEYS: &[&str] = &[
     "patient_shift",
     "catheter",
 ];
-const DEVICE_NAMES: &[&str] = &["arm", "probe", "force", "fsr", "imu", "camera"];
+const DEVICE_NAMES: &[&str] =
+    &["arm", "probe", "force", "fsr", "imu", "camera", "tool_arm", "tool_imu", "esu", "landmarks"];
 const FAULT_KINDS: &[&str] =
     &["force_spike", "drop_frames", "probe_lifted", "nan", "silent", "catheter_stuck", "catheter_pulled_back"];
 
@@ -567,7 +568,11 @@ impl Cx {
             "force" => Device::Force,
             "fsr" => Device::Fsr,
             "imu" => Device::Imu,
-            _ => Device::Camera,
+            "camera" => Device::Camera,
+            "tool_arm" => Device::ToolArm,
+            "tool_imu" => Device::ToolImu,
+            "esu" => Device::Esu,
+            _ => Device::Landmarks,
         })
     }
 

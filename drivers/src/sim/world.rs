@@ -21,9 +21,10 @@ use super::rng::hash3;
 use super::scenario::{Device, ScenarioSpec, SurfaceSpec};
 use super::sensors::{SimForce, SimFsr, SimImu, Stream};
 use super::tissue::Deformation;
+use super::tool::SimTool;
 use crate::{
-    Arm, Drivers, ForceSensor, Fsr, GroundTruth, Imu, Probe, SurfaceCamera, SurfaceShape, TruthFacts, VesselFacts,
-    VesselSection, VesselTruth, Wrench, capability,
+    Arm, Drivers, Esu, ForceSensor, Fsr, GroundTruth, Imu, LandmarkFrame, Probe, SurfaceCamera, SurfaceShape,
+    TruthFacts, VesselFacts, VesselSection, VesselTruth, Wrench, capability,
 };
 
 /// Keeps the frame-noise seeds apart from other uses of the scenario seed.
@@ -47,6 +48,7 @@ pub struct SimWorld {
     fsr: SimFsr,
     imu: SimImu,
     camera: SimCamera,
+    tool: Option<SimTool>,
     contact: ContactState,
     load: Wrench,
     wrench_true: Wrench,
@@ -194,6 +196,26 @@ impl SimWorld {
                 return Err(SimError::Invalid("patient_shift needs finite values and a positive duration".into()));
             }
         }
+        let tool = match &spec.tool {
+            Some(ts) => {
+                let chain = ts.arm.model.chain();
+                let limits = ts.arm.model.limits();
+                let home = ts.arm.model.home();
+                let target =
+                    ts.t_base_toolbase.inverse() * t_base_phantom * ts.arm.start_probe_in_phantom.to_isometry();
+                let t_flange_tip = ts.arm.t_flange_probe.to_isometry();
+                let (q0, ep, ea) = ik(&chain, &t_flange_tip, &target, &home, &limits.q_min, &limits.q_max, 500);
+                if ep > 1e-5 || ea > 1e-4 {
+                    return Err(SimError::StartUnreachable(format!(
+                        "the tool arm's best joint solution misses by {:.2} mm and {:.2} deg",
+                        ep * 1e3,
+                        ea.to_degrees()
+                    )));
+                }
+                Some(SimTool::new(ts.clone(), q0, p, quiet, spec.seed))
+            }
+            None => None,
+        };
         let catheter_inserted = spec.patient_shift.is_none();
         let (spec_motion, spec_seed) = (spec.motion, spec.seed);
         let mut world = SimWorld {
@@ -201,6 +223,7 @@ impl SimWorld {
             fsr: SimFsr { stream: Stream::new("fsr", p, quiet), drift_n: 0.0 },
             imu: SimImu { stream: Stream::new("imu", p, quiet) },
             camera: SimCamera::new(phantom.clone(), &spec.sensors, spec.seed),
+            tool,
             devices: spec
                 .devices
                 .clone()
@@ -353,6 +376,27 @@ impl SimWorld {
         self.camera.t_base_phantom = self.t_base_phantom_now();
         self.camera.silent = self.active.silent(Device::Camera);
         self.camera.nan = self.active.nan(Device::Camera);
+        let t_base_phantom_now = self.t_base_phantom_now();
+        let imu_noise = self.spec.sensors.imu_gravity_noise_mps2;
+        let active = self.active;
+        if let Some(tool) = &mut self.tool {
+            tool.arm.silent = active.silent(Device::ToolArm);
+            tool.esu_blind = active.esu_blind;
+            tool.imu_silent = active.silent(Device::ToolImu);
+            tool.imu_nan = active.nan(Device::ToolImu);
+            tool.esu_silent = active.silent(Device::Esu);
+            tool.esu_nan = active.nan(Device::Esu);
+            tool.step(t, dt, &self.phantom, t_base_phantom_now, imu_noise);
+            if !active.silent(Device::ToolArm) {
+                let q = if active.nan(Device::ToolArm) {
+                    vec![f64::NAN; tool.arm.q_motor.len()]
+                } else {
+                    tool.arm.q_motor.clone()
+                };
+                tool.arm.joints.push(t, q);
+                tool.arm.wrench.push(t, Wrench::default());
+            }
+        }
 
         let t_base_probe = self.t_base_probe_true();
         let t_phantom_probe = self.t_base_phantom_now().inverse() * t_base_probe;
@@ -514,6 +558,18 @@ impl Drivers for SimWorld {
     fn camera(&mut self) -> Option<&mut dyn SurfaceCamera> {
         if self.has(Device::Camera) { Some(&mut self.camera) } else { None }
     }
+    fn tool_arm(&mut self) -> Option<&mut dyn Arm> {
+        if self.has(Device::ToolArm) { self.tool.as_mut().map(|t| &mut t.arm as &mut dyn Arm) } else { None }
+    }
+    fn tool_imu(&mut self) -> Option<&mut dyn Imu> {
+        if self.has(Device::ToolImu) { self.tool.as_mut().map(|t| &mut t.imu as &mut dyn Imu) } else { None }
+    }
+    fn esu(&mut self) -> Option<&mut dyn Esu> {
+        if self.has(Device::Esu) { self.tool.as_mut().map(|t| t as &mut dyn Esu) } else { None }
+    }
+    fn landmarks(&mut self) -> Option<&mut dyn LandmarkFrame> {
+        if self.has(Device::Landmarks) { self.tool.as_mut().map(|t| t as &mut dyn LandmarkFrame) } else { None }
+    }
 
     fn capabilities(&self) -> Vec<&'static str> {
         self.devices
@@ -525,6 +581,10 @@ impl Drivers for SimWorld {
                 Device::Fsr => capability::FSR,
                 Device::Imu => capability::IMU,
                 Device::Camera => capability::CAMERA,
+                Device::ToolArm => capability::TOOL_ARM,
+                Device::ToolImu => capability::TOOL_IMU,
+                Device::Esu => capability::ESU,
+                Device::Landmarks => capability::LANDMARKS,
             })
             .collect()
     }
@@ -651,5 +711,18 @@ impl GroundTruth for SimWorld {
     fn catheter_tip(&self) -> Option<(Point3<f64>, String)> {
         let c = self.catheter.as_ref().filter(|_| self.catheter_inserted)?;
         Some((self.t_base_phantom_now() * c.tip(), self.phantom.vessels[c.vessel()].name.clone()))
+    }
+
+    fn tool_tip_true(&self) -> Option<Isometry3<f64>> {
+        let t = self.tool.as_ref()?;
+        Some(t.arm.t_base_flange_true() * t.arm.t_flange_probe_iso())
+    }
+
+    fn t_base_toolbase_true(&self) -> Option<Isometry3<f64>> {
+        self.tool.as_ref().map(|t| t.spec.t_base_toolbase)
+    }
+
+    fn burnt_track(&self) -> Vec<Point3<f64>> {
+        self.tool.as_ref().map(|t| t.burnt.clone()).unwrap_or_default()
     }
 }

@@ -5,6 +5,8 @@
 //! - [`tumor`]: the hypoechoic tumour in a B-mode frame;
 //! - [`scan`]: the skills `segment_tumor` and `scan_tumor` (three passes);
 //! - [`plan`]: the skills `capture_surface` and `plan_margin`;
+//! - [`tool`]: the marking arm's skills `coregister_arms`, `mark` and the
+//!   energy guard `tool_outside_margin`;
 //! - [`surface`]: the organ surface as a point cloud with PCA normals
 //!   (§III.D), its closest point and projection along a direction (eq. 23-25);
 //! - [`margin`]: the tumour's convex hull with outward normals, the margin
@@ -20,6 +22,7 @@ pub mod margin;
 pub mod plan;
 pub mod scan;
 pub mod surface;
+pub mod tool;
 pub mod tumor;
 
 use sonotree_engine::Registry;
@@ -28,5 +31,6 @@ use crate::Rig;
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
     scan::register(r)?;
-    plan::register(r)
+    plan::register(r)?;
+    tool::register(r)
 }

@@ -1,0 +1,736 @@
+//! The marking arm's skills (seed 004 §III.C, §III.E, §III.H):
+//!
+//! - `coregister_arms`: both arms' tips on the landmark frame give each
+//!   arm's pose of the frame (eq. 8), and so the tool arm's base in the
+//!   probe arm's, which carries the plan across;
+//! - `mark`: the PI pose controller of eq. 15 on the tool's IMU-fused pose,
+//!   started 10 mm above the trajectory's first point until it holds within
+//!   0.75 mm and 0.25 deg; then down until the ESU's power ratio r_P (eq.
+//!   10) shows contact, along the trajectory while lifting slowly, and
+//!   every 3 mm up until contact is lost and down until it is back: the
+//!   saw-tooth that keeps the tip from sticking in the tissue;
+//! - `tool_outside_margin`: the energy guard, holding while the tool tip is
+//!   outside the tumour's margin volume (the hull grown by the margin);
+//! - [`ContactDetector`]: r_P with hysteresis.
+
+use nalgebra::{Isometry3, Point3, Rotation3, Translation3, Unit, UnitQuaternion, Vector3};
+use parry3d_f64::shape::ConvexPolyhedron;
+use sonotree_engine::blackboard::Slot;
+use sonotree_engine::skill::{Hazard, Manifest, ParamSpec, Params, Ports, Registry};
+use sonotree_engine::units::{Dim, Quantity};
+use sonotree_engine::value::{Value, ValueType};
+use sonotree_engine::{Context, Skill, Status};
+
+use super::coregistration::{Axis, coregister, relative};
+use super::plan::{MARGIN_POINTS, MARGIN_TRAJECTORY, SURFACE_POINTS, SURFACE_VIEW};
+use super::surface::SurfaceCloud;
+use crate::Rig;
+use crate::kinematics::T_TOOLBASE_TOOL_FUSED;
+
+pub const T_BASE_TOOLBASE: &str = "t_base_toolbase";
+pub const COREGISTRATION_FRE: &str = "coregistration_fre";
+pub const TOOL_TARGET: &str = "tool_target";
+pub const TOOL_CONTACT: &str = "tool_contact";
+pub const MARKED_LENGTH: &str = "marked_length";
+pub const TOOL_CONTACTS: &str = "tool_contacts";
+pub const MARK_STAGE: &str = "mark_stage";
+
+/// r_P with hysteresis: contact above `on`, lost below `off` (seed 004
+/// thresholds the ratio; Fig. 5 separates contact from air by far more than
+/// the readings' noise, so two thresholds keep noise from chattering).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ContactDetector {
+    pub on: f64,
+    pub off: f64,
+    pub in_contact: bool,
+}
+
+impl ContactDetector {
+    pub fn new(on: f64, off: f64) -> Self {
+        ContactDetector { on, off, in_contact: false }
+    }
+
+    /// The contact after a new ratio.
+    pub fn update(&mut self, ratio: f64) -> bool {
+        if self.in_contact && ratio < self.off {
+            self.in_contact = false;
+        } else if !self.in_contact && ratio > self.on {
+            self.in_contact = true;
+        }
+        self.in_contact
+    }
+}
+
+pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
+    r.register(
+        Manifest::new(
+            "coregister_arms",
+            "Register the tool arm's base to the probe arm's from both tips on the landmark frame (seed 004 eq. 8)",
+        )
+        .param(
+            ParamSpec::quantity(
+                "max_fre",
+                Dim::LENGTH,
+                "Fail when either arm's fiducial registration error is above this",
+            )
+            .default("1.5 mm")
+            .range("0.1 mm", "10 mm"),
+        )
+        .writes(T_BASE_TOOLBASE, ValueType::Pose, "The tool arm's base in the probe arm's base frame")
+        .writes(COREGISTRATION_FRE, ValueType::Quantity(Dim::LENGTH), "The larger of the two arms' FRE")
+        .needs("landmarks"),
+        |p, ports| {
+            Ok(Box::new(CoregisterArms {
+                max_fre_m: p.si("max_fre")?,
+                pose: ports.slot(T_BASE_TOOLBASE)?,
+                fre: ports.slot(COREGISTRATION_FRE)?,
+            }))
+        },
+    )?;
+    r.register(
+        Manifest::new(
+            "mark",
+            "Mark the trajectory with the electrosurgical tool: PI pose control on the fused pose (eq. 15), contact by the ESU's power ratio (eq. 10), a saw-tooth re-contact every `recontact_every` (seed 004)",
+        )
+        .param(ParamSpec::quantity("speed", Dim::SPEED, "Along the trajectory").default("2 mm/s").range("0.1 mm/s", "10 mm/s"))
+        .param(
+            ParamSpec::quantity("approach_speed", Dim::SPEED, "Towards and away from the surface")
+                .default("1 mm/s")
+                .range("0.1 mm/s", "5 mm/s"),
+        )
+        .param(
+            ParamSpec::quantity("recontact_every", Dim::LENGTH, "Re-approach after this much trajectory (seed 004: 3 mm)")
+                .default("3 mm")
+                .range("0.5 mm", "20 mm"),
+        )
+        .param(
+            ParamSpec::quantity("lift", Dim::NONE, "Lift per length along the trajectory while marking")
+                .default("0.05")
+                .range("0", "0.5"),
+        )
+        .param(
+            ParamSpec::quantity("safe_distance", Dim::LENGTH, "Start and end this far off the surface (seed 004: 10 mm)")
+                .default("10 mm")
+                .range("2 mm", "50 mm"),
+        )
+        .param(
+            ParamSpec::quantity("max_depth", Dim::LENGTH, "Fail when no contact shows this far below the expected surface")
+                .default("3 mm")
+                .range("0.5 mm", "10 mm"),
+        )
+        .param(ParamSpec::quantity("kp", Dim::NONE, "Proportional gain of eq. 15").default("0.5").range("0", "2"))
+        .param(ParamSpec::quantity("ki", Dim::FREQUENCY, "Integral gain of eq. 15").default("2 Hz").range("0 Hz", "20 Hz"))
+        .param(
+            ParamSpec::quantity("position_tolerance", Dim::LENGTH, "Held before the approach (seed 004: 0.75 mm)")
+                .default("0.75 mm")
+                .range("0.05 mm", "5 mm"),
+        )
+        .param(
+            ParamSpec::quantity("angle_tolerance", Dim::ANGLE, "Held before the approach (seed 004: 0.25 deg)")
+                .default("0.25 deg")
+                .range("0.01 deg", "5 deg"),
+        )
+        .param(ParamSpec::quantity("contact_on", Dim::NONE, "r_P above this is contact").default("0.5").range("0.05", "1"))
+        .param(ParamSpec::quantity("contact_off", Dim::NONE, "r_P below this is no contact").default("0.3").range("0.01", "1"))
+        .param(
+            ParamSpec::quantity("normal_radius", Dim::LENGTH, "Surface normals by PCA within this radius (seed 004: 10 mm)")
+                .default("10 mm")
+                .range("3 mm", "30 mm"),
+        )
+        .reads(MARGIN_TRAJECTORY, ValueType::Points, "From plan_margin, probe arm's base frame")
+        .reads(SURFACE_POINTS, ValueType::Points, "From capture_surface")
+        .reads(SURFACE_VIEW, ValueType::Vector3, "From capture_surface")
+        .reads(T_BASE_TOOLBASE, ValueType::Pose, "From coregister_arms")
+        .reads(T_TOOLBASE_TOOL_FUSED, ValueType::Pose, "From fuse_tool_imu")
+        .writes(TOOL_TARGET, ValueType::Pose, "The pose the tool should have now, tool arm's base frame")
+        .writes(TOOL_CONTACT, ValueType::Bool, "The ESU shows contact")
+        .writes(MARKED_LENGTH, ValueType::Quantity(Dim::LENGTH), "Trajectory marked so far")
+        .writes(TOOL_CONTACTS, ValueType::Quantity(Dim::NONE), "Contacts made")
+        .writes(MARK_STAGE, ValueType::Text, "settle, approach, trace, release or leave")
+        .needs("tool_arm")
+        .needs("esu")
+        .delivers_energy(),
+        Mark::create,
+    )?;
+    r.register(
+        Manifest::new("retract_tool", "Switch the ESU off and lift the tool back along its axis")
+            .param(
+                ParamSpec::quantity("distance", Dim::LENGTH, "How far to lift")
+                    .default("15 mm")
+                    .range("1 mm", "100 mm"),
+            )
+            .needs("tool_arm"),
+        |p, _| Ok(Box::new(RetractTool { distance_m: p.si("distance")?, target: None, started_s: 0.0 })),
+    )?;
+    r.register(
+        Manifest::new(
+            "tool_outside_margin",
+            "Holds while the tool tip is outside the tumour's margin volume, deeper than `tolerance` (the energy guard)",
+        )
+        .param(
+            ParamSpec::quantity("tolerance", Dim::LENGTH, "How far inside the margin volume the tip may reach")
+                .default("1 mm")
+                .range("0 mm", "10 mm"),
+        )
+        .reads(MARGIN_POINTS, ValueType::Points, "From plan_margin")
+        .reads(T_BASE_TOOLBASE, ValueType::Pose, "From coregister_arms")
+        .reads(T_TOOLBASE_TOOL_FUSED, ValueType::Pose, "From fuse_tool_imu")
+        .guards_against(Hazard::DeliversEnergy),
+        |p, ports| {
+            Ok(Box::new(ToolOutsideMargin {
+                tolerance_m: p.si("tolerance")?,
+                margin: ports.slot(MARGIN_POINTS)?,
+                toolbase: ports.slot(T_BASE_TOOLBASE)?,
+                tool: ports.slot(T_TOOLBASE_TOOL_FUSED)?,
+                hull: None,
+            }))
+        },
+    )
+}
+
+struct CoregisterArms {
+    max_fre_m: f64,
+    pose: Slot,
+    fre: Slot,
+}
+
+/// The pairs of landmarks whose connecting vector lies along the frame's x
+/// or y axis: the axes eq. 8's rotation is built from.
+fn axis_pairs(design: &[Point3<f64>]) -> Vec<(usize, usize, Axis)> {
+    let mut pairs = Vec::new();
+    for i in 0..design.len() {
+        for j in i + 1..design.len() {
+            let d = design[j] - design[i];
+            let n = d.norm();
+            if n < 1e-6 {
+                continue;
+            }
+            if d.x.abs() > 0.999 * n {
+                pairs.push((i, j, Axis::X));
+            } else if d.y.abs() > 0.999 * n {
+                pairs.push((i, j, Axis::Y));
+            }
+        }
+    }
+    pairs
+}
+
+impl CoregisterArms {
+    fn run(&self, cx: &mut Context<Rig>) -> Result<(Isometry3<f64>, f64), String> {
+        let frame = cx.world.drivers.landmarks().ok_or("the rig has no landmark frame")?;
+        let design = frame.design();
+        let pairs = axis_pairs(&design);
+        let mut regs = Vec::new();
+        for arm in 0..2 {
+            let touched = (0..design.len())
+                .map(|j| frame.touch(arm, j))
+                .collect::<Result<Vec<_>, _>>()
+                .map_err(|e| format!("landmark touch: {e}"))?;
+            let reg = coregister(&design, &touched, &pairs).map_err(|e| format!("arm {arm}: {e}"))?;
+            regs.push(reg);
+        }
+        let fre = regs[0].fre_m.max(regs[1].fre_m);
+        if fre > self.max_fre_m {
+            return Err(format!(
+                "fiducial registration error {:.2} mm (probe arm {:.2}, tool arm {:.2}) is above max_fre {:.2} mm: touch the landmarks again",
+                fre * 1e3,
+                regs[0].fre_m * 1e3,
+                regs[1].fre_m * 1e3,
+                self.max_fre_m * 1e3
+            ));
+        }
+        Ok((relative(&regs[0], &regs[1]), fre))
+    }
+}
+
+impl Skill<Rig> for CoregisterArms {
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        match self.run(cx) {
+            Ok((pose, fre)) => {
+                cx.log(format!("coregister_arms: FRE {:.2} mm", fre * 1e3));
+                // Declared types: no refusal.
+                let _ = cx.bb.set(self.pose, Value::Pose(pose));
+                let _ = cx.bb.set(self.fre, Value::Quantity(Quantity::new(fre, Dim::LENGTH)));
+                Status::Success
+            }
+            Err(e) => {
+                cx.log(format!("coregister_arms: {e}"));
+                Status::Failure
+            }
+        }
+    }
+}
+
+/// Where `mark` is.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Stage {
+    /// Holding the start pose until the controller has settled.
+    Settle,
+    /// Down along the normal until contact.
+    Approach,
+    /// Along the trajectory.
+    Trace,
+    /// Up until contact is lost (a re-contact's first half).
+    Release,
+    /// Done: up to the safe distance.
+    Leave,
+}
+
+impl Stage {
+    fn name(self) -> &'static str {
+        match self {
+            Stage::Settle => "settle",
+            Stage::Approach => "approach",
+            Stage::Trace => "trace",
+            Stage::Release => "release",
+            Stage::Leave => "leave",
+        }
+    }
+}
+
+/// The trajectory in the tool arm's base: each point with its surface normal.
+struct Path {
+    points: Vec<Point3<f64>>,
+    normals: Vec<Vector3<f64>>,
+    /// Arc length at each point; the last entry is the loop's length.
+    arc: Vec<f64>,
+}
+
+impl Path {
+    fn length(&self) -> f64 {
+        *self.arc.last().unwrap_or(&0.0)
+    }
+
+    /// Point and normal at arc length `s` along the closed loop.
+    fn at(&self, s: f64) -> (Point3<f64>, Vector3<f64>) {
+        let n = self.points.len();
+        let s = s.clamp(0.0, self.length());
+        let k = self.arc.partition_point(|&a| a <= s).saturating_sub(1).min(n - 1);
+        let (a, b) = (k, (k + 1) % n);
+        let seg = self.arc[k + 1] - self.arc[k];
+        let f = if seg > 0.0 { (s - self.arc[k]) / seg } else { 0.0 };
+        let p = self.points[a] + (self.points[b] - self.points[a]) * f;
+        let normal = (self.normals[a] * (1.0 - f) + self.normals[b] * f).normalize();
+        (p, normal)
+    }
+}
+
+struct Mark {
+    speed: f64,
+    approach_speed: f64,
+    recontact_every_m: f64,
+    lift: f64,
+    safe_m: f64,
+    max_depth_m: f64,
+    kp: f64,
+    ki: f64,
+    position_tolerance_m: f64,
+    angle_tolerance_rad: f64,
+    normal_radius_m: f64,
+    contact: ContactDetector,
+    trajectory: Slot,
+    surface: Slot,
+    view: Slot,
+    toolbase: Slot,
+    tool: Slot,
+    out: [Slot; 5],
+    path: Option<Path>,
+    stage: Stage,
+    /// Along the loop, m; height above the surface, m (the tip's target).
+    s: f64,
+    height: f64,
+    since_contact_m: f64,
+    contacts: u32,
+    integral: [Vector3<f64>; 2],
+    /// The tool's roll about its axis, kept from the start.
+    heading: Vector3<f64>,
+    last_s: f64,
+}
+
+impl Mark {
+    fn create(p: &Params, ports: &Ports) -> Result<Box<dyn Skill<Rig>>, String> {
+        let (on, off) = (p.si("contact_on")?, p.si("contact_off")?);
+        if off >= on {
+            return Err(format!("contact_off ({off}) must be below contact_on ({on}): the hysteresis"));
+        }
+        Ok(Box::new(Mark {
+            speed: p.si("speed")?,
+            approach_speed: p.si("approach_speed")?,
+            recontact_every_m: p.si("recontact_every")?,
+            lift: p.si("lift")?,
+            safe_m: p.si("safe_distance")?,
+            max_depth_m: p.si("max_depth")?,
+            kp: p.si("kp")?,
+            ki: p.si("ki")?,
+            position_tolerance_m: p.si("position_tolerance")?,
+            angle_tolerance_rad: p.si("angle_tolerance")?,
+            normal_radius_m: p.si("normal_radius")?,
+            contact: ContactDetector::new(on, off),
+            trajectory: ports.slot(MARGIN_TRAJECTORY)?,
+            surface: ports.slot(SURFACE_POINTS)?,
+            view: ports.slot(SURFACE_VIEW)?,
+            toolbase: ports.slot(T_BASE_TOOLBASE)?,
+            tool: ports.slot(T_TOOLBASE_TOOL_FUSED)?,
+            out: [
+                ports.slot(TOOL_TARGET)?,
+                ports.slot(TOOL_CONTACT)?,
+                ports.slot(MARKED_LENGTH)?,
+                ports.slot(TOOL_CONTACTS)?,
+                ports.slot(MARK_STAGE)?,
+            ],
+            path: None,
+            stage: Stage::Settle,
+            s: 0.0,
+            height: 0.0,
+            since_contact_m: 0.0,
+            contacts: 0,
+            integral: [Vector3::zeros(); 2],
+            heading: Vector3::x(),
+            last_s: 0.0,
+        }))
+    }
+
+    /// The trajectory in the tool arm's base frame, with the surface normals
+    /// the camera's cloud gives there.
+    fn path(&self, cx: &Context<Rig>) -> Result<Path, String> {
+        let Some(Value::Points(traj)) = cx.bb.get(self.trajectory) else {
+            return Err("no margin trajectory (plan_margin first)".into());
+        };
+        if traj.len() < 3 {
+            return Err(format!("a trajectory of {} points is no loop", traj.len()));
+        }
+        let Some(Value::Pose(t_base_toolbase)) = cx.bb.get(self.toolbase) else {
+            return Err("the arms are not co-registered (coregister_arms first)".into());
+        };
+        let (Some(Value::Points(cloud)), Some(Value::Vector3(view))) = (cx.bb.get(self.surface), cx.bb.get(self.view))
+        else {
+            return Err("no surface point cloud (capture_surface first)".into());
+        };
+        let surface = SurfaceCloud::new(cloud.to_vec(), Unit::new_normalize(*view), self.normal_radius_m)
+            .map_err(|e| format!("surface cloud: {e}"))?;
+        let t_toolbase_base = t_base_toolbase.inverse();
+        let points: Vec<Point3<f64>> = traj.iter().map(|p| t_toolbase_base * p).collect();
+        let normals = traj.iter().map(|p| t_toolbase_base.rotation * surface.closest(p).normal.into_inner()).collect();
+        let mut arc = vec![0.0];
+        for k in 0..points.len() {
+            let d = (points[(k + 1) % points.len()] - points[k]).norm();
+            arc.push(arc[k] + d);
+        }
+        Ok(Path { points, normals, arc })
+    }
+
+    /// The tool's target: `height` above the trajectory at `s`, its axis
+    /// (tool z, out of the tip) against the surface normal.
+    fn target(&self, path: &Path) -> Isometry3<f64> {
+        let (p, n) = path.at(self.s);
+        let z = -n;
+        let x = (self.heading - z * z.dot(&self.heading))
+            .try_normalize(1e-9)
+            .unwrap_or_else(|| z.cross(&Vector3::y()).normalize());
+        let y = z.cross(&x);
+        let r = Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_columns(&[x, y, z]));
+        Isometry3::from_parts(
+            Translation3::from((p + n * self.height).coords),
+            UnitQuaternion::from_rotation_matrix(&r),
+        )
+    }
+
+    fn fail(&mut self, cx: &mut Context<Rig>, why: String) -> Status {
+        cx.log(format!("mark: {why}"));
+        self.stop(cx);
+        Status::Failure
+    }
+
+    fn stop(&mut self, cx: &mut Context<Rig>) {
+        if let Some(esu) = cx.world.drivers.esu() {
+            let _ = esu.set_output(false);
+        }
+        if let Some(arm) = cx.world.drivers.tool_arm() {
+            let _ = arm.hold();
+        }
+    }
+}
+
+impl Skill<Rig> for Mark {
+    fn start(&mut self, cx: &mut Context<Rig>) -> Status {
+        let path = match self.path(cx) {
+            Ok(p) => p,
+            Err(e) => return self.fail(cx, e),
+        };
+        if let Some(Value::Pose(tool)) = cx.bb.get(self.tool) {
+            self.heading = tool.rotation * Vector3::x();
+        }
+        self.path = Some(path);
+        self.stage = Stage::Settle;
+        self.s = 0.0;
+        self.height = self.safe_m;
+        self.since_contact_m = 0.0;
+        self.contacts = 0;
+        self.integral = [Vector3::zeros(); 2];
+        self.contact.in_contact = false;
+        self.last_s = cx.now;
+        if let Some(esu) = cx.world.drivers.esu()
+            && let Err(e) = esu.set_output(true)
+        {
+            return self.fail(cx, format!("cannot switch the ESU on: {e}"));
+        }
+        cx.log(format!(
+            "mark: {:.0} mm of trajectory; settling {:.0} mm above its start",
+            self.path.as_ref().map_or(0.0, Path::length) * 1e3,
+            self.safe_m * 1e3
+        ));
+        self.tick(cx)
+    }
+
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        let dt = (cx.now - self.last_s).max(0.0);
+        self.last_s = cx.now;
+        let Some(Value::Pose(measured)) = cx.bb.get(self.tool).cloned() else {
+            return self.fail(cx, "no fused tool pose (is fuse_tool_imu running?)".into());
+        };
+        let ratio = match cx.world.drivers.esu().map(|e| e.reading()) {
+            Some(Ok(r)) => r.power_ratio(),
+            Some(Err(e)) => return self.fail(cx, format!("cannot read the ESU: {e}")),
+            None => return self.fail(cx, "the rig has no ESU".into()),
+        };
+        let was = self.contact.in_contact;
+        let touching = self.contact.update(ratio);
+        let Some(path) = self.path.take() else { return self.fail(cx, "no path".into()) };
+        match self.stage {
+            Stage::Settle => {
+                let target = self.target(&path);
+                let (dp, da) = error(&target, &measured);
+                if dp.norm() < self.position_tolerance_m && da.norm() < self.angle_tolerance_rad {
+                    cx.log(format!(
+                        "mark: settled within {:.2} mm and {:.2} deg; approaching",
+                        dp.norm() * 1e3,
+                        da.norm().to_degrees()
+                    ));
+                    self.stage = Stage::Approach;
+                }
+            }
+            Stage::Approach => {
+                self.height -= self.approach_speed * dt;
+                if touching {
+                    self.contacts += 1;
+                    self.since_contact_m = 0.0;
+                    self.stage = Stage::Trace;
+                } else if self.height < -self.max_depth_m {
+                    self.path = Some(path);
+                    return self.fail(
+                        cx,
+                        format!(
+                            "the ESU showed no contact down to {:.1} mm below the surface (r_P {:.2}): tool lifted, ESU off",
+                            self.max_depth_m * 1e3,
+                            ratio
+                        ),
+                    );
+                }
+            }
+            Stage::Trace => {
+                let step = self.speed * dt;
+                self.s += step;
+                self.since_contact_m += step;
+                self.height += self.lift * step;
+                if self.s >= path.length() {
+                    self.s = path.length();
+                    cx.log(format!("mark: trajectory done, {} contacts", self.contacts));
+                    self.stage = Stage::Leave;
+                    if let Some(esu) = cx.world.drivers.esu() {
+                        let _ = esu.set_output(false);
+                    }
+                } else if self.since_contact_m >= self.recontact_every_m {
+                    self.stage = if touching { Stage::Release } else { Stage::Approach };
+                }
+            }
+            Stage::Release => {
+                self.height += self.approach_speed * dt;
+                if was && !touching {
+                    self.stage = Stage::Approach;
+                }
+            }
+            Stage::Leave => {
+                self.height += self.approach_speed * 4.0 * dt;
+                if self.height >= self.safe_m {
+                    self.path = Some(path);
+                    self.stop(cx);
+                    return Status::Success;
+                }
+            }
+        }
+        // Eq. 15: the command is the target corrected by the PI terms of the
+        // error between the target and the fused pose.
+        let target = self.target(&path);
+        let (dp, da) = error(&target, &measured);
+        self.integral[0] += dp * dt;
+        self.integral[1] += da * dt;
+        let cp = dp * self.kp + self.integral[0] * self.ki;
+        let ca = da * self.kp + self.integral[1] * self.ki;
+        let command = Isometry3::from_parts(
+            Translation3::from(target.translation.vector + cp),
+            UnitQuaternion::from_scaled_axis(ca) * target.rotation,
+        );
+        let [t_slot, c_slot, l_slot, n_slot, stage_slot] = self.out;
+        // Declared types: no refusal.
+        let _ = cx.bb.set(t_slot, Value::Pose(target));
+        let _ = cx.bb.set(c_slot, Value::Bool(touching));
+        let _ = cx.bb.set(l_slot, Value::Quantity(Quantity::new(self.s, Dim::LENGTH)));
+        let _ = cx.bb.set(n_slot, Value::Quantity(Quantity::new(self.contacts as f64, Dim::NONE)));
+        let _ = cx.bb.set(stage_slot, Value::Text(self.stage.name().into()));
+        self.path = Some(path);
+        match cx.world.drivers.tool_arm().map(|a| a.move_to_pose(command)) {
+            Some(Ok(())) => Status::Running,
+            Some(Err(e)) => self.fail(cx, format!("the tool arm refused the command: {e}")),
+            None => self.fail(cx, "the rig has no tool arm".into()),
+        }
+    }
+
+    fn halt(&mut self, cx: &mut Context<Rig>) {
+        self.stop(cx);
+    }
+}
+
+/// The error from `measured` to `target`: position (m) and rotation vector (rad), base frame.
+fn error(target: &Isometry3<f64>, measured: &Isometry3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+    (
+        target.translation.vector - measured.translation.vector,
+        (target.rotation * measured.rotation.inverse()).scaled_axis(),
+    )
+}
+
+struct RetractTool {
+    distance_m: f64,
+    target: Option<Isometry3<f64>>,
+    started_s: f64,
+}
+
+/// Longest a tool retraction may take, s.
+const RETRACT_TIMEOUT_S: f64 = 20.0;
+
+impl Skill<Rig> for RetractTool {
+    fn start(&mut self, cx: &mut Context<Rig>) -> Status {
+        if let Some(esu) = cx.world.drivers.esu() {
+            let _ = esu.set_output(false);
+        }
+        self.started_s = cx.now;
+        let Some(arm) = cx.world.drivers.tool_arm() else {
+            cx.log("retract_tool: the rig has no tool arm");
+            return Status::Failure;
+        };
+        let target = match arm.t_base_probe() {
+            Ok(t) => t * Isometry3::translation(0.0, 0.0, -self.distance_m),
+            Err(e) => {
+                cx.log(format!("retract_tool: cannot read the tool arm: {e}"));
+                return Status::Failure;
+            }
+        };
+        if let Err(e) = arm.move_to_pose(target) {
+            cx.log(format!("retract_tool: {e}"));
+            return Status::Failure;
+        }
+        self.target = Some(target);
+        Status::Running
+    }
+
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        let (Some(target), Some(arm)) = (self.target, cx.world.drivers.tool_arm()) else { return Status::Failure };
+        match arm.t_base_probe() {
+            Ok(t) if (t.translation.vector - target.translation.vector).norm() < 0.5e-3 => Status::Success,
+            Ok(_) if cx.now - self.started_s < RETRACT_TIMEOUT_S => Status::Running,
+            Ok(_) => {
+                cx.log("retract_tool: the tool did not reach its retracted pose in time");
+                Status::Failure
+            }
+            Err(e) => {
+                cx.log(format!("retract_tool: cannot read the tool arm: {e}"));
+                Status::Failure
+            }
+        }
+    }
+
+    fn halt(&mut self, cx: &mut Context<Rig>) {
+        if let Some(arm) = cx.world.drivers.tool_arm() {
+            let _ = arm.hold();
+        }
+    }
+}
+
+struct ToolOutsideMargin {
+    tolerance_m: f64,
+    margin: Slot,
+    toolbase: Slot,
+    tool: Slot,
+    hull: Option<ConvexPolyhedron>,
+}
+
+impl Skill<Rig> for ToolOutsideMargin {
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        // Before there is a plan, co-registration and a tool pose there is
+        // no margin volume to enter: the guard holds.
+        if self.hull.is_none()
+            && let Some(Value::Points(margin)) = cx.bb.get(self.margin)
+        {
+            self.hull = ConvexPolyhedron::from_convex_hull(margin);
+        }
+        let (Some(hull), Some(Value::Pose(t_base_toolbase)), Some(Value::Pose(tool))) =
+            (&self.hull, cx.bb.get(self.toolbase), cx.bb.get(self.tool))
+        else {
+            return Status::Success;
+        };
+        let tip = t_base_toolbase * Point3::from(tool.translation.vector);
+        use parry3d_f64::query::PointQuery;
+        let projection = hull.project_local_point(&tip, false);
+        let depth = if projection.is_inside { (projection.point - tip).norm() } else { 0.0 };
+        if depth > self.tolerance_m {
+            cx.log(format!("tool_outside_margin: the tool tip is {:.1} mm inside the margin volume", depth * 1e3));
+            Status::Failure
+        } else {
+            Status::Success
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn contact_detection_has_hysteresis() {
+        let mut d = ContactDetector::new(0.5, 0.3);
+        // Noise around 0.4 neither makes nor breaks contact.
+        assert!(!d.update(0.45));
+        assert!(d.update(0.55));
+        assert!(d.update(0.35) && d.update(0.45));
+        assert!(!d.update(0.25));
+        assert!(!d.update(0.45));
+    }
+
+    #[test]
+    fn the_landmark_axes_come_from_the_design() {
+        let design: Vec<Point3<f64>> =
+            [(0.0, 0.0), (0.11, 0.0), (0.11, 0.11), (0.0, 0.11), (0.055, 0.0), (0.055, 0.11)]
+                .iter()
+                .map(|&(x, y)| Point3::new(x, y, 0.0))
+                .collect();
+        let pairs = axis_pairs(&design);
+        let along = |a: Axis| pairs.iter().filter(|p| p.2 == a).count();
+        // x: 0-1, 0-4, 4-1 and 3-2, 3-5, 5-2; y: 0-3, 1-2, 4-5.
+        assert_eq!((along(Axis::X), along(Axis::Y)), (6, 3), "{pairs:?}");
+    }
+
+    #[test]
+    fn the_path_walks_the_closed_loop() {
+        let points = vec![Point3::new(0.0, 0.0, 0.0), Point3::new(0.01, 0.0, 0.0), Point3::new(0.01, 0.01, 0.0)];
+        let normals = vec![Vector3::z(); 3];
+        let mut arc = vec![0.0];
+        for k in 0..3 {
+            arc.push(arc[k] + (points[(k + 1) % 3] - points[k]).norm());
+        }
+        let path = Path { points, normals, arc };
+        assert!((path.length() - (0.02 + 0.01 * 2f64.sqrt())).abs() < 1e-12);
+        let (p, n) = path.at(0.015);
+        assert!((p - Point3::new(0.01, 0.005, 0.0)).norm() < 1e-12 && (n - Vector3::z()).norm() < 1e-12);
+        // The end of the loop is its start.
+        assert!((path.at(path.length()).0 - Point3::origin()).norm() < 1e-9);
+    }
+}
