@@ -351,6 +351,37 @@ mod tests {
     }
 
     #[test]
+    fn seed_004_fusion_corrects_the_wrist_and_keeps_the_first_three_joints() {
+        use sonotree_drivers::sim::ArmModel;
+        let chain = ArmModel::DvrkPsm.chain();
+        let t_flange_tool = Isometry3::translation(0.0, 0.0, 0.01);
+        // A pose with the tool pointing about down, 14 cm in.
+        let q_enc = [0.15, -0.1, 0.14, 0.3, 0.2, -0.15];
+        // The wrist's play and compliance: the links are off the encoders.
+        let q_true = [q_enc[0], q_enc[1], q_enc[2], q_enc[3] + 0.05, q_enc[4] - 0.06, q_enc[5] + 0.04];
+        let truth = chain.fk(&q_true) * t_flange_tool;
+        let raw = chain.fk(&q_enc) * t_flange_tool;
+        let gravity = truth.rotation.inverse() * GRAVITY_BASE * 9.81;
+        let fused =
+            fused_pose_last_three(&chain.fk(&q_enc), &chain.jacobian(&q_enc), &t_flange_tool, &gravity).unwrap();
+        let position = |t: &Isometry3<f64>| (t.translation.vector - truth.translation.vector).norm();
+        // Gravity is predicted exactly; what stays is a turn about the vertical.
+        assert!((fused.rotation.inverse() * GRAVITY_BASE - gravity.normalize()).norm() < 1e-9);
+        let left = fused.rotation * truth.rotation.inverse();
+        assert!(left.angle() < 1e-9 || left.axis().unwrap().z.abs() > 0.999, "{left:?}");
+        // The tip's position error shrinks to a third (1.40 to 0.46 mm):
+        // what remains is the heading gravity cannot see, turning the 20 mm
+        // from the wrist to the tip, and the first-order kinematics.
+        assert!(position(&raw) > 1e-3, "raw {} mm", position(&raw) * 1e3);
+        assert!(
+            position(&fused) < 0.4 * position(&raw),
+            "fused {} mm, raw {} mm",
+            position(&fused) * 1e3,
+            position(&raw) * 1e3
+        );
+    }
+
+    #[test]
     fn the_play_model_lags_the_encoders_by_half_the_band_after_a_reversal() {
         let band = 4f64.to_radians();
         let mut play = WristPlay::new(band);

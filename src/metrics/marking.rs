@@ -62,6 +62,8 @@ pub(super) struct Marking {
     tracking_fused: Vec<(f64, f64)>,
     tracking_true: Vec<(f64, f64)>,
     execution: Option<Map<String, Json>>,
+    /// The phantom's surface shape, kept for the tool's clearance at the end.
+    surface: Option<SurfaceShape>,
 }
 
 /// The true surface of the phantom, in the base frame.
@@ -133,6 +135,7 @@ impl Marking {
             tracking_fused: Vec::new(),
             tracking_true: Vec::new(),
             execution: None,
+            surface: None,
         })
     }
 
@@ -186,6 +189,15 @@ impl Marking {
         if let Some(c) = get(self.slots.contacts) {
             m.insert("contacts".into(), json!(c));
         }
+        // Where the tool tip ended: its height above the true surface.
+        if let (Some(shape), Some(tip), Some(t_base_toolbase)) =
+            (self.surface, world.tool_tip_true(), world.t_base_toolbase_true())
+        {
+            let surface = TrueSurface { shape, t_base_phantom: world.t_base_phantom() };
+            let p = t_base_toolbase * Point3::from(tip.translation.vector);
+            let (foot, n) = surface.closest(&p);
+            m.insert("tool_clearance_end_mm".into(), json!((p - foot).dot(&n) * 1e3));
+        }
         let burnt = world.burnt_track();
         m.insert("burnt_points".into(), json!(burnt.len()));
         if let Some((plane, truth)) = &self.truth
@@ -200,7 +212,7 @@ impl Marking {
                 m.insert("fdr".into(), json!((a_marked - a_tp) / a_marked));
             }
         }
-        if !m.is_empty() && (self.tracking_fused.len() + burnt.len()) > 0 {
+        if world.tool_tip_true().is_some() {
             self.execution = Some(m);
         }
     }
@@ -221,6 +233,7 @@ impl Marking {
             _ => "cpp".into(),
         };
         let margin_m = get(self.slots.distance).and_then(Value::as_quantity).map_or(0.0, |q| q.si);
+        self.surface = Some(facts.surface);
         let mut m = Map::new();
         m.insert("projection".into(), json!(method));
         m.insert("margin_mm".into(), json!(margin_m * 1e3));

@@ -160,8 +160,16 @@ const TOP_KEYS: &[&str] = &[
 ];
 const DEVICE_NAMES: &[&str] =
     &["arm", "probe", "force", "fsr", "imu", "camera", "tool_arm", "tool_imu", "esu", "landmarks"];
-const FAULT_KINDS: &[&str] =
-    &["force_spike", "drop_frames", "probe_lifted", "nan", "silent", "catheter_stuck", "catheter_pulled_back"];
+const FAULT_KINDS: &[&str] = &[
+    "force_spike",
+    "drop_frames",
+    "probe_lifted",
+    "nan",
+    "silent",
+    "catheter_stuck",
+    "catheter_pulled_back",
+    "esu_no_contact",
+];
 
 /// Read and check a scenario file.
 pub fn load_scenario(path: &Path) -> Result<ScenarioSpec, Diagnostics> {
@@ -1365,7 +1373,7 @@ impl Cx {
             "force_spike" => &["force", "duration"],
             "drop_frames" => &["periods"],
             "probe_lifted" => &["height", "duration"],
-            "catheter_stuck" => &["duration"],
+            "catheter_stuck" | "esu_no_contact" => &["duration"],
             "catheter_pulled_back" => &["distance", "duration"],
             _ => &["device", "duration"],
         };
@@ -1407,6 +1415,16 @@ impl Cx {
                     }
                 });
                 FaultKind::CatheterStuck { duration_s: d? }
+            }
+            "esu_no_contact" => {
+                let d = need(self, "duration").and_then(|v| {
+                    if v.as_str() == Some("forever") {
+                        Some(f64::INFINITY)
+                    } else {
+                        self.positive(v, "duration", S, true)
+                    }
+                });
+                FaultKind::EsuNoContact { duration_s: d? }
             }
             "catheter_pulled_back" => {
                 let x = need(self, "distance").and_then(|v| self.positive(v, "distance", MM, true));

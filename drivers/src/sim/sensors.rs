@@ -107,7 +107,7 @@ pub struct SimImu {
 impl Imu for SimImu {
     fn reading(&mut self) -> Result<ImuReading, DriverError> {
         let (stamp, (g, w)) = self.stream.get()?;
-        check_finite("imu", "gravity / angular rate", g.iter().chain(w.iter()))?;
+        check_finite(self.stream.device, "gravity / angular rate", g.iter().chain(w.iter()))?;
         Ok(ImuReading { stamp, gravity_probe: g, angular_rate_probe: w })
     }
     fn rate_hz(&self) -> f64 {

@@ -1,0 +1,87 @@
+//! Tumour margin marking (seed 004) end to end: with no flags the procedure
+//! co-registers the arms, scans the tumour three times, plans the margin and
+//! marks it, beating the paper's figures on the simulator's ground truth;
+//! an ESU that never shows contact, a silent camera and a tool IMU that
+//! reads NaN end in named failures with the ESU off and both arms lifted;
+//! the lint refuses marking without its energy guard.
+
+mod common;
+use common::{run_report, sonotree};
+
+const PROCEDURE: &str = "procedures/tumor_margin_marking.yaml";
+
+fn number(m: &serde_json::Value, name: &str) -> f64 {
+    m[name].as_f64().unwrap_or_else(|| panic!("metric {name} missing: {m}"))
+}
+
+fn logs(r: &serde_json::Value) -> Vec<String> {
+    let events = r["events"].as_array().expect("events");
+    events.iter().filter_map(|e| e["text"].as_str().map(String::from)).collect()
+}
+
+#[test]
+fn with_no_flags_the_margin_is_planned_and_marked_and_every_figure_beats_seed_004() {
+    let (code, r, err) = run_report(PROCEDURE, "marking_default", &[]);
+    assert_eq!(code, Some(0), "{err}");
+    let plan = &r["metrics"]["marking"];
+    // Seed 004, CPP: TPR 0.907, FDR 0.148; the plan covers the tumour.
+    assert_eq!(plan["projection"], "cpp");
+    assert!(number(plan, "tpr") > 0.907, "{plan}");
+    assert!(number(plan, "fdr") < 0.148, "{plan}");
+    assert!(number(plan, "tumor_covered") > 0.99, "{plan}");
+    let marked = &plan["marked"];
+    // The controller: 0.54 mm and 0.7 deg against the fused pose.
+    assert!(number(&marked["tracking_vs_fused_mm"], "mean") < 0.54, "{marked}");
+    assert!(number(&marked["tracking_vs_fused_deg"], "mean") < 0.7, "{marked}");
+    // The burnt track against the true margin.
+    assert!(number(marked, "tpr") > 0.87, "{marked}");
+    assert!(number(marked, "fdr") < 0.15, "{marked}");
+    // The saw-tooth: a contact about every 3 mm of the trajectory.
+    let (length, contacts) = (number(marked, "marked_length_mm"), number(marked, "contacts"));
+    let expected = length / 3.0;
+    assert!((contacts - expected).abs() <= 0.25 * expected + 2.0, "{contacts} contacts over {length} mm");
+    // Both arms lifted at the end.
+    assert_eq!(r["metrics"]["end_lifted_off"], true);
+    assert!(number(marked, "tool_clearance_end_mm") > 5.0, "{marked}");
+    let logs = logs(&r);
+    assert!(logs.iter().any(|l| l.contains("coregister_arms: FRE")), "{logs:?}");
+    assert!(logs.iter().any(|l| l.contains("mark: trajectory done")), "{logs:?}");
+}
+
+#[test]
+fn an_esu_that_never_shows_contact_fails_by_name_with_the_tool_lifted_and_nothing_burnt() {
+    let (code, r, err) = run_report(PROCEDURE, "marking_esu", &["--scenario", "tests/marking/esu_no_contact.yaml"]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("the ESU showed no contact"), "{err}");
+    let marked = &r["metrics"]["marking"]["marked"];
+    assert!(number(marked, "tool_clearance_end_mm") > 5.0, "{marked}");
+    assert_eq!(number(marked, "contacts"), 0.0, "{marked}");
+    assert_eq!(r["metrics"]["end_lifted_off"], true);
+}
+
+#[test]
+fn a_silent_camera_fails_before_anything_moves() {
+    let (code, r, err) = run_report(PROCEDURE, "marking_camera", &["--scenario", "tests/marking/camera_silent.yaml"]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("capture_surface: no point cloud"), "{err}");
+    assert!(r["metrics"]["marking"]["tpr"].is_null(), "no plan was made");
+    assert_eq!(r["metrics"]["end_lifted_off"], true);
+}
+
+#[test]
+fn a_tool_imu_reading_nan_stops_the_marking_with_the_esu_off_and_the_tool_lifted() {
+    let (code, r, err) = run_report(PROCEDURE, "marking_tool_imu", &["--scenario", "tests/marking/tool_imu_nan.yaml"]);
+    assert_ne!(code, Some(0), "{err}");
+    assert!(err.contains("tool_imu"), "{err}");
+    let marked = &r["metrics"]["marking"]["marked"];
+    assert!(number(marked, "tool_clearance_end_mm") > 5.0, "{marked}");
+    assert_eq!(r["metrics"]["end_lifted_off"], true);
+}
+
+#[test]
+fn the_lint_rejects_marking_without_the_energy_guard() {
+    let out = sonotree(&["check", "tests/bad_procedures/mark_without_energy_guard.yaml"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("energy-needs-margin-guard"), "{err}");
+}
