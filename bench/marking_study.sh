@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# Issue 16's study (seed 004 §IV.A, Table I): procedures/tumor_margin_plan.yaml
+# Issue 16's study (seed 004 §IV, Table I): procedures/tumor_margin_marking.yaml
 # on the three margin phantoms x 5 scans (bench/marking_study.py draws the
-# starts) x DPP and CPP, two runs at a time; then the table beside the paper's.
+# starts) x DPP and CPP, two runs at a time: each run plans the margin from its
+# scan and marks it; then the table beside the paper's.
 # Usage: bench/marking_study.sh [OUT_DIR] [fused|raw]   (default out/marking_study, fused)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -15,7 +16,7 @@ run() {
   local name code=0
   name="$(basename "$1" .yaml)_$2"
   rm -f "$out/$name.json"
-  "$bin" run procedures/tumor_margin_plan.yaml -q --scenario "$1" --set "projection=$2" --set "kinematics=$kin" \
+  "$bin" run procedures/tumor_margin_marking.yaml -q --scenario "$1" --set "projection=$2" --set "kinematics=$kin" \
     --report "$out/$name.json" 2>"$out/$name.log" || code=$?
   [ "$code" = 0 ] || echo "$name: exit $code" >&2
 }

@@ -1,8 +1,10 @@
 #!/usr/bin/env python3
-"""The margin study's table (issue 16) from run reports: per projection, TPR,
-FDR and FNR as mean +- SD beside seed 004's Table I, the projected centroid
-shift, the scan's error, how many runs succeeded and how many succeeded with
-a plan that misses the truth (TPR < 0.8: a wrong success).
+"""The margin study's table (issue 16) from run reports: per projection, the
+plan's TPR, FDR and FNR as mean +- SD beside seed 004's Table I, the
+projected centroid shift, the scan's error, how many runs succeeded and how
+many succeeded with a plan or a mark that misses the truth (TPR < 0.8: a
+wrong success); then the marking itself: the controller's error against the
+fused and the true tool pose, and the burnt track's TPR and FDR.
 Usage: bench/marking_table.py REPORT.json..."""
 import json
 import statistics
@@ -30,7 +32,7 @@ def main():
     print("|---|---|---|---|---|---|---|---|---|")
     for projection, rs in runs.items():
         ok = [m for outcome, m, _ in rs if outcome == "success" and "tpr" in m]
-        wrong = sum(1 for m in ok if m["tpr"] < 0.8)
+        wrong = sum(1 for m in ok if m["tpr"] < 0.8 or m.get("marked", {}).get("tpr", 1.0) < 0.8)
         col = lambda k: [m[k] for m in ok if k in m]
         p = PAPER[projection]
         print(
@@ -41,6 +43,20 @@ def main():
             f"| {projection.upper()}, seed 004 | 15 | 15 | {p[0]:.3f} ± {p[1]:.3f} | {p[2]:.3f} ± {p[3]:.3f} "
             f"| {p[4]:.3f} ± {p[5]:.3f} | 3.2 ± 1.4 (both) | - | - |"
         )
+    print()
+    print("| projection | controller vs fused: mm, deg | vs true: mm, deg | marked TPR | marked FDR | contacts per 10 mm |")
+    print("|---|---|---|---|---|---|")
+    for projection, rs in runs.items():
+        ok = [m.get("marked", {}) for outcome, m, _ in rs if outcome == "success"]
+        sub = lambda k, j: [x[k][j] for x in ok if k in x]
+        flat = lambda k: [x[k] for x in ok if k in x]
+        per10 = [10 * x["contacts"] / x["marked_length_mm"] for x in ok if x.get("marked_length_mm")]
+        print(
+            f"| {projection.upper()} | {ms(sub('tracking_vs_fused_mm', 'mean'))}, {ms(sub('tracking_vs_fused_deg', 'mean'))} "
+            f"| {ms(sub('tracking_vs_true_mm', 'mean'))}, {ms(sub('tracking_vs_true_deg', 'mean'))} "
+            f"| {ms(flat('tpr'))} | {ms(flat('fdr'))} | {ms(per10)} |"
+        )
+    print("| seed 004 (CPP, 15 runs) | 0.540 ± 0.300, 0.700 ± 0.530 | - | 0.875 ± 0.035 | 0.135 ± 0.058 | ~3 |")
     print()
     print("| run | outcome | TPR | FDR | centroid shift mm | planned / true area mm² |")
     print("|---|---|---|---|---|---|")

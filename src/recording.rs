@@ -1177,6 +1177,7 @@ mod tests {
             force_rate_hz: None,
             fsr_rate_hz: None,
             imu_rate_hz: None,
+            camera: false,
         };
         let names = ["vessel_center", "vessel_visible", "t_base_probe_fused", "t_base_probe_raw"];
         let mut sink = Sink::create(&path, &info, &rig, vec![], names.map(String::from).to_vec()).expect("created");

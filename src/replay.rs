@@ -145,6 +145,18 @@ pub fn replay(buf: &[u8], args: &ReplayArgs) -> Result<Verdict, String> {
         transitions.retain(|&t, _| t < cut);
     }
     let end_tick = cut.map(|t| t - 1);
+    let unrecorded: Vec<&str> = procedure
+        .requires
+        .iter()
+        .map(String::as_str)
+        .filter(|c| sonotree_drivers::record::NOT_RECORDED.contains(c))
+        .collect();
+    if !unrecorded.is_empty() {
+        return Err(format!(
+            "the procedure uses devices whose calls recordings do not hold yet ({}): it cannot be replayed",
+            unrecorded.join(", ")
+        ));
+    }
     let mut drivers = ReplayDrivers::new(desc, events);
     for (t, call) in
         [(topic::BMODE, Call::LatestBmode), (topic::DOPPLER, Call::LatestDoppler), (topic::XPLANE, Call::LatestXplane)]

@@ -340,6 +340,10 @@ impl From<&RecordedError> for DriverError {
     }
 }
 
+/// Devices a recording passes through without recording their calls.
+pub const NOT_RECORDED: [&str; 4] =
+    [crate::capability::TOOL_ARM, crate::capability::TOOL_IMU, crate::capability::ESU, crate::capability::LANDMARKS];
+
 /// `DriverError` names devices and quantities by `&'static str`; strings read
 /// back from a file (or another process) are leaked once per distinct text
 /// (a handful per rig).
@@ -737,6 +741,19 @@ impl Drivers for RecordingDrivers {
     }
     fn camera(&mut self) -> Option<&mut dyn SurfaceCamera> {
         if self.tap.inner.camera().is_some() { Some(&mut self.tap) } else { None }
+    }
+    // Seed 004's tool rig is passed through unrecorded (see NOT_RECORDED).
+    fn tool_arm(&mut self) -> Option<&mut dyn Arm> {
+        self.tap.inner.tool_arm()
+    }
+    fn tool_imu(&mut self) -> Option<&mut dyn Imu> {
+        self.tap.inner.tool_imu()
+    }
+    fn esu(&mut self) -> Option<&mut dyn crate::Esu> {
+        self.tap.inner.esu()
+    }
+    fn landmarks(&mut self) -> Option<&mut dyn crate::LandmarkFrame> {
+        self.tap.inner.landmarks()
     }
     fn capabilities(&self) -> Vec<&'static str> {
         self.tap.inner.capabilities()
