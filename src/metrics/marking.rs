@@ -1,8 +1,9 @@
 //! Tumour margin metrics (seed 004 §III.I, §IV.A), scored against the
 //! simulator's ground truth when the plan is published:
 //!
-//! - the true margin area: the true tumour (the scenario's one inclusion,
-//!   an ellipsoid) grown by the plan's margin along its exact normals, projected onto the
+//! - the true margin area: the true tumour (the scenario's inclusion, an
+//!   ellipsoid, or several that touch: an irregular tumour, whose margin is
+//!   the union of theirs) grown by the plan's margin along its exact normals, projected onto the
 //!   true surface by the plan's method (CPP: closest point; DPP: along the
 //!   direction from the true centre to its closest surface point), and its
 //!   outline in the tangent plane at the surface point closest to the true
@@ -34,7 +35,7 @@ use serde_json::{Map, Value as Json, json};
 use sonotree_drivers::{GroundTruth, SurfaceShape, TruthFacts};
 use sonotree_engine::blackboard::{Blackboard, Slot};
 use sonotree_engine::value::Value;
-use sonotree_skills::marking::margin::{PlaneFrame, plane_convex_hull, plane_coordinates, plane_polygon_area_overlap};
+use sonotree_skills::marking::margin::{PlaneFrame, plane_convex_hull, plane_coordinates, plane_union_area_overlap};
 
 /// Points on the true tumour's surface for its margin.
 const TRUTH_SAMPLES: usize = 4000;
@@ -56,7 +57,7 @@ pub(super) struct Marking {
     slots: Slots,
     plan: Option<Map<String, Json>>,
     /// The truth's margin outline and its plane, kept from the plan's scoring.
-    truth: Option<(PlaneFrame, Vec<[f64; 2]>)>,
+    truth: Option<(PlaneFrame, Vec<Vec<[f64; 2]>>)>,
     /// While marking: the target against the fused and the true tool pose,
     /// (position m, angle rad) per tick.
     tracking_fused: Vec<(f64, f64)>,
@@ -112,6 +113,26 @@ fn ellipsoid_surface(t: &Isometry3<f64>, a: &Vector3<f64>, n: usize) -> Vec<(Poi
             (t * local, t.rotation * normal)
         })
         .collect()
+}
+
+/// Whether the inclusions form one tumour: each within the margin of
+/// another (by their bounding spheres), all linked.
+fn one_cluster(inclusions: &[(Isometry3<f64>, Vector3<f64>)], margin_m: f64) -> bool {
+    let n = inclusions.len();
+    let near = |i: usize, j: usize| {
+        let (ti, ai) = &inclusions[i];
+        let (tj, aj) = &inclusions[j];
+        (ti.translation.vector - tj.translation.vector).norm() <= ai.max() + aj.max() + margin_m
+    };
+    let mut linked = vec![false; n];
+    let mut stack = vec![0];
+    while let Some(i) = stack.pop() {
+        if std::mem::replace(&mut linked[i], true) {
+            continue;
+        }
+        stack.extend((0..n).filter(|&j| !linked[j] && near(i, j)));
+    }
+    linked.iter().all(|&l| l)
 }
 
 impl Marking {
@@ -204,7 +225,7 @@ impl Marking {
             && burnt.len() >= 3
         {
             let marked = plane_convex_hull(&burnt.iter().map(|p| plane.to_plane(p)).collect::<Vec<_>>());
-            let (a_marked, a_gt, a_tp) = plane_polygon_area_overlap(&marked, truth);
+            let (a_marked, a_gt, a_tp) = plane_union_area_overlap(&marked, truth);
             if a_gt > 0.0 && a_marked > 0.0 {
                 m.insert("marked_area_mm2".into(), json!(a_marked * 1e6));
                 m.insert("tpr".into(), json!(a_tp / a_gt));
@@ -238,18 +259,26 @@ impl Marking {
         m.insert("projection".into(), json!(method));
         m.insert("margin_mm".into(), json!(margin_m * 1e3));
         m.insert("trajectory_points".into(), json!(trajectory.len()));
-        if facts.inclusions.len() != 1 {
+        if facts.inclusions.is_empty() || !one_cluster(&facts.inclusions, margin_m) {
             m.insert(
                 "error".into(),
-                json!(format!("the scenario has {} tumours: the margin is scored on one", facts.inclusions.len())),
+                json!(format!(
+                    "the scenario has {} tumours apart from each other: the margin is scored on one",
+                    facts.inclusions.len()
+                )),
             );
             self.plan = Some(m);
             return;
         }
         let surface = TrueSurface { shape: facts.surface, t_base_phantom: world.t_base_phantom() };
-        let (t_phantom_tumor, axes) = facts.inclusions[0];
-        let t_base_tumor = surface.t_base_phantom * t_phantom_tumor;
-        let centre = Point3::from(t_base_tumor.translation.vector);
+        // An irregular tumour is several overlapping inclusions: its centre
+        // is their volume-weighted centre, its margin the union of theirs.
+        let parts: Vec<(Isometry3<f64>, Vector3<f64>)> =
+            facts.inclusions.iter().map(|(t, a)| (surface.t_base_phantom * t, *a)).collect();
+        let volume: f64 = parts.iter().map(|(_, a)| a.x * a.y * a.z).sum();
+        let centre = Point3::from(
+            parts.iter().map(|(t, a)| t.translation.vector * (a.x * a.y * a.z)).sum::<Vector3<f64>>() / volume,
+        );
         let (ccp, n_ccp) = surface.closest(&centre);
         let direction = Unit::new_normalize(ccp - centre);
         let project =
@@ -258,13 +287,15 @@ impl Marking {
         let outline = |points: &mut dyn Iterator<Item = Point3<f64>>| {
             plane_convex_hull(&points.map(|p| plane.to_plane(&project(&p))).collect::<Vec<_>>())
         };
-        let samples = ellipsoid_surface(&t_base_tumor, &axes, TRUTH_SAMPLES);
-        let truth = outline(&mut samples.iter().map(|(p, n)| p + n * margin_m));
-        let tumor = outline(&mut samples.iter().map(|(p, _)| *p));
+        let samples: Vec<Vec<(Point3<f64>, Vector3<f64>)>> =
+            parts.iter().map(|(t, a)| ellipsoid_surface(t, a, TRUTH_SAMPLES)).collect();
+        let truth: Vec<Vec<[f64; 2]>> =
+            samples.iter().map(|s| outline(&mut s.iter().map(|(p, n)| p + n * margin_m))).collect();
+        let tumor: Vec<Vec<[f64; 2]>> = samples.iter().map(|s| outline(&mut s.iter().map(|(p, _)| *p))).collect();
         let planned = plane_convex_hull(&trajectory.iter().map(|p| plane.to_plane(p)).collect::<Vec<_>>());
         self.truth = Some((plane, truth.clone()));
-        let (a_pred, a_gt, a_tp) = plane_polygon_area_overlap(&planned, &truth);
-        let (_, a_tumor, a_covered) = plane_polygon_area_overlap(&planned, &tumor);
+        let (a_pred, a_gt, a_tp) = plane_union_area_overlap(&planned, &truth);
+        let (_, a_tumor, a_covered) = plane_union_area_overlap(&planned, &tumor);
         m.insert("area_true_mm2".into(), json!(a_gt * 1e6));
         m.insert("area_planned_mm2".into(), json!(a_pred * 1e6));
         if a_gt > 0.0 && a_pred > 0.0 {
@@ -280,13 +311,18 @@ impl Marking {
         if let Some(Value::Points(points)) = get(self.slots.tumor_points)
             && !points.is_empty()
         {
-            let inverse = t_base_tumor.inverse();
+            // The radial distance from the nearest part (negative inside it).
             let radial: Vec<f64> = points
                 .iter()
                 .map(|q| {
-                    let l = inverse * q;
-                    let s = Vector3::new(l.x / axes.x, l.y / axes.y, l.z / axes.z).norm().max(1e-12);
-                    l.coords.norm() * (1.0 - 1.0 / s) * 1e3
+                    parts
+                        .iter()
+                        .map(|(t, a)| {
+                            let l = t.inverse() * q;
+                            let s = Vector3::new(l.x / a.x, l.y / a.y, l.z / a.z).norm().max(1e-12);
+                            l.coords.norm() * (1.0 - 1.0 / s) * 1e3
+                        })
+                        .fold(f64::INFINITY, f64::min)
                 })
                 .collect();
             let n = radial.len() as f64;

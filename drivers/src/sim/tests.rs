@@ -389,6 +389,8 @@ fn nan_readings_are_reported_as_non_finite() {
             Device::Arm => w.arm().unwrap().joint_positions().err(),
             Device::Probe => w.probe().unwrap().latest_bmode().err(),
             Device::Camera => w.camera().unwrap().capture().err(),
+            // The tool rig is not in the TCAR world: see the marking test below.
+            Device::ToolArm | Device::ToolImu | Device::Esu | Device::Landmarks => unreachable!("not in the list"),
         };
         assert!(matches!(err, Some(DriverError::NonFinite { .. })), "{device:?}: {err:?}");
         w.step(0.5);
@@ -662,4 +664,30 @@ fn the_catheter_follows_the_magnet_along_the_lumen_and_trails_it() {
     eprintln!("moved {:.2} mm, lag {:.2} mm", moved * 1e3, lag * 1e3);
     assert!(moved > 0.012, "the tip moved {:.1} mm of the magnet's 20", moved * 1e3);
     assert!(lag.abs() < 0.012, "the tip trails the image centre by {:.1} mm", lag * 1e3);
+}
+
+#[test]
+fn the_esu_shows_contact_by_its_power_ratio_and_its_faults_read_as_errors() {
+    use crate::{Arm, Esu};
+    let mut spec = presets::liver_tumor_peak();
+    spec.faults.push(FaultSpec { at_s: 3.0, kind: FaultKind::NanReading { device: Device::ToolImu, duration_s: 0.5 } });
+    spec.faults.push(FaultSpec { at_s: 4.0, kind: FaultKind::EsuNoContact { duration_s: 0.5 } });
+    let mut w = SimWorld::new(spec).unwrap();
+    w.esu().unwrap().set_output(true).unwrap();
+    w.step(0.1);
+    let air = w.esu().unwrap().reading().unwrap().power_ratio();
+    assert!(air < 0.1, "in air r_P {air}");
+    // Down along the tool's axis to 0.5 mm into the surface (the tool is
+    // parked 15 mm above the crest plane, where the sphere has fallen 7.1 mm).
+    let t = w.tool_arm().unwrap().t_base_probe().unwrap();
+    w.tool_arm().unwrap().move_to_pose(t * Isometry3::translation(0.0, 0.0, 0.0226)).unwrap();
+    w.step(2.5);
+    let pressed = w.esu().unwrap().reading().unwrap().power_ratio();
+    assert!(pressed > 0.7, "in contact r_P {pressed}");
+    assert!(!w.burnt_track().is_empty(), "the contact burnt the surface");
+    w.step(0.6);
+    assert!(matches!(w.tool_imu().unwrap().reading(), Err(DriverError::NonFinite { device: "tool_imu", .. })));
+    w.step(1.0);
+    let blind = w.esu().unwrap().reading().unwrap().power_ratio();
+    assert!(blind < 0.1, "the fault hides the contact: r_P {blind}");
 }

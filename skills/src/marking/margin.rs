@@ -6,7 +6,7 @@
 
 use std::str::FromStr;
 
-use geo::{Area, BooleanOps, ConvexHull, Coord, LineString, MultiPoint, Point, Polygon};
+use geo::{Area, BooleanOps, ConvexHull, Coord, LineString, MultiPoint, MultiPolygon, Point, Polygon};
 use nalgebra::{Point3, Unit, Vector3};
 use thiserror::Error;
 
@@ -321,6 +321,27 @@ pub fn plane_polygon_area_overlap(a: &[[f64; 2]], b: &[[f64; 2]]) -> (f64, f64, 
     (pa.unsigned_area(), pb.unsigned_area(), pa.intersection(&pb).unsigned_area())
 }
 
+/// [`plane_polygon_area_overlap`] against the union of several polygons
+/// (an irregular tumour made of overlapping parts): the areas of `a`, of the
+/// union and of their intersection, m².
+pub fn plane_union_area_overlap(a: &[[f64; 2]], parts: &[Vec<[f64; 2]>]) -> (f64, f64, f64) {
+    if a.iter().chain(parts.iter().flatten()).flatten().any(|x| !x.is_finite()) {
+        return (f64::NAN, f64::NAN, f64::NAN);
+    }
+    let polygon = |ring: &[[f64; 2]]| {
+        Polygon::new(LineString::from(ring.iter().map(|&[x, y]| Coord { x, y }).collect::<Vec<_>>()), vec![])
+    };
+    let union = parts
+        .iter()
+        .filter(|r| r.len() >= 3)
+        .fold(MultiPolygon::new(vec![]), |acc, r| acc.union(&MultiPolygon::new(vec![polygon(r)])));
+    if a.len() < 3 {
+        return (0.0, union.unsigned_area(), 0.0);
+    }
+    let pa = MultiPolygon::new(vec![polygon(a)]);
+    (pa.unsigned_area(), union.unsigned_area(), pa.intersection(&union).unsigned_area())
+}
+
 /// The convex hull of points in a plane (geo's), as a ring without its
 /// closing repeat: the outline of a point set in the metrics' tangent plane.
 pub fn plane_convex_hull(points: &[[f64; 2]]) -> Vec<[f64; 2]> {
@@ -587,6 +608,14 @@ mod tests {
         assert!(resample_loop(&[], 0.003).is_empty());
         assert_eq!(resample_loop(&square, 0.0), square.to_vec());
         assert_eq!(resample_loop(&square[..1], 0.003), square[..1].to_vec());
+    }
+
+    #[test]
+    fn overlap_with_a_union_counts_the_shared_part_once() {
+        let square = |x: f64, y: f64| vec![[x, y], [x + 1.0, y], [x + 1.0, y + 1.0], [x, y + 1.0]];
+        // Two unit squares overlapping by half: a union of 1.5.
+        let (a, union, both) = plane_union_area_overlap(&square(0.0, 0.0), &[square(0.0, 0.0), square(0.5, 0.0)]);
+        assert!((a - 1.0).abs() < 1e-12 && (union - 1.5).abs() < 1e-12 && (both - 1.0).abs() < 1e-12);
     }
 
     #[test]

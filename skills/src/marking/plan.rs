@@ -38,6 +38,11 @@ pub const MARGIN_DISTANCE: &str = "margin_distance";
 
 /// Fewest boundary points for a hull worth planning on.
 const MIN_TUMOR_POINTS: usize = 50;
+/// A trajectory point farther than this from every camera point is off the
+/// organ: on seed 004's 3 mm grid no point of the surface is more than
+/// 2.1 mm from a grid point (half the cell's diagonal), noise aside. A
+/// margin past the organ's edge cannot be marked.
+const OFF_SURFACE_M: f64 = 4.5e-3;
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
     r.register(
@@ -205,6 +210,17 @@ impl PlanMargin {
             return Err(format!(
                 "the trajectory leaves {:.0} % of the tumour's outline outside it",
                 100.0 * (1.0 - inside / area_tumor.max(1e-12))
+            ));
+        }
+        let off = outline
+            .points
+            .iter()
+            .map(|p| cloud.points().iter().map(|q| (p - q).norm()).fold(f64::INFINITY, f64::min))
+            .fold(0.0, f64::max);
+        if off > OFF_SURFACE_M {
+            return Err(format!(
+                "the margin reaches {:.0} mm from the nearest surface point the camera saw: it runs off the organ",
+                off * 1e3
             ));
         }
         let (area, _, _) = margin::plane_polygon_area_overlap(&loop_2d, &loop_2d);

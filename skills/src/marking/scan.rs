@@ -6,7 +6,8 @@
 //!   frame with the chosen kinematics: the tumour's 3D point set;
 //! - `scan_tumor`: the three passes. The probe moves along the image normal
 //!   until the tumour appears, centres it while it goes on, and stops once
-//!   it has passed it. It then turns by 30 deg about the axis through the
+//!   it has passed it: `beyond` after its last section, which must be a
+//!   tapered one (a section lost at full size is a dropout, not the end). It then turns by 30 deg about the axis through the
 //!   point set's centroid (along the beam) and crosses the tumour again
 //!   in the opposite direction, and once more at 60 deg: "three scans were
 //!   necessary to capture the full 3D geometry". The turn is a rotation
@@ -37,6 +38,12 @@ pub const TUMOR_VISIBLE: &str = "tumor_visible";
 pub const TUMOR_POINTS: &str = "tumor_points";
 pub const TUMOR_FRAMES: &str = "tumor_frames";
 pub const TUMOR_PASSES: &str = "tumor_passes";
+pub const TUMOR_DIAMETER: &str = "tumor_diameter";
+
+/// A pass has passed the tumour once it was last seen at most this share of
+/// the largest cross-section the pass saw: an ellipsoid's sections taper to
+/// nothing at its end, while a section lost at full size is a dropout.
+const TAPER: f64 = 0.75;
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
     r.register(
@@ -70,6 +77,7 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
         .writes(TUMOR_VISIBLE, ValueType::Bool, "The last segmented frame showed the tumour")
         .writes(TUMOR_POINTS, ValueType::Points, "The tumour's boundary points so far, base frame")
         .writes(TUMOR_FRAMES, ValueType::Quantity(Dim::NONE), "Frames that showed the tumour")
+        .writes(TUMOR_DIAMETER, ValueType::Quantity(Dim::LENGTH), "Diameter of the tumour's last section (the circle of its area)")
         .needs("probe"),
         SegmentTumor::create,
     )?;
@@ -123,6 +131,7 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
         .reads(TUMOR_VISIBLE, ValueType::Bool, "From segment_tumor")
         .reads(TUMOR_POINTS, ValueType::Points, "From segment_tumor")
         .reads(TUMOR_FRAMES, ValueType::Quantity(Dim::NONE), "From segment_tumor")
+        .reads(TUMOR_DIAMETER, ValueType::Quantity(Dim::LENGTH), "From segment_tumor")
         .reads(kinematics::T_BASE_PROBE_FUSED, ValueType::Pose, "From fuse_imu")
         .reads(kinematics::T_BASE_PROBE_RAW, ValueType::Pose, "From fuse_imu")
         .writes(LATERAL_VELOCITY, speed, "Along probe x, for servo_probe")
@@ -144,6 +153,7 @@ struct SegmentTumor {
     visible: Slot,
     points: Slot,
     frames: Slot,
+    diameter: Slot,
     cloud: Vec<Point3<f64>>,
     /// Points of the current run of detections, kept once it is long enough.
     pending: Vec<Point3<f64>>,
@@ -171,6 +181,7 @@ impl SegmentTumor {
             visible: ports.slot(TUMOR_VISIBLE)?,
             points: ports.slot(TUMOR_POINTS)?,
             frames: ports.slot(TUMOR_FRAMES)?,
+            diameter: ports.slot(TUMOR_DIAMETER)?,
             cloud: Vec::new(),
             pending: Vec::new(),
             run: 0,
@@ -243,6 +254,7 @@ impl Skill<Rig> for SegmentTumor {
         }
         if confirmed {
             let _ = cx.bb.set(self.center, Value::ImagePoint(t.center_px));
+            let _ = cx.bb.set(self.diameter, Value::Quantity(Quantity::new(t.diameter_px() * spacing, Dim::LENGTH)));
             self.seen_frames += 1;
             let _ = cx.bb.set(self.frames, Value::Quantity(Quantity::new(self.seen_frames as f64, Dim::NONE)));
             self.cloud.append(&mut self.pending);
@@ -256,7 +268,8 @@ impl Skill<Rig> for SegmentTumor {
 enum Phase {
     /// Crossing the tumour in direction `dir` (+1 along the image normal);
     /// `frames_before`: frames that showed it before this pass.
-    Pass { dir: f64, travel_m: f64, last_seen_m: Option<f64>, frames_before: Option<f64> },
+    /// `sections`: the largest and the last section seen in this pass, m.
+    Pass { dir: f64, travel_m: f64, last_seen_m: Option<f64>, frames_before: Option<f64>, sections: (f64, f64) },
     /// Turning about the centroid's axis; `left` rad to go.
     Turn { left_rad: f64, next_dir: f64 },
 }
@@ -275,6 +288,7 @@ struct ScanTumor {
     visible: Slot,
     points: Slot,
     frames: Slot,
+    diameter: Slot,
     lateral: Slot,
     forward: Slot,
     turn: Slot,
@@ -301,11 +315,18 @@ impl ScanTumor {
             visible: ports.slot(TUMOR_VISIBLE)?,
             points: ports.slot(TUMOR_POINTS)?,
             frames: ports.slot(TUMOR_FRAMES)?,
+            diameter: ports.slot(TUMOR_DIAMETER)?,
             lateral: ports.slot(LATERAL_VELOCITY)?,
             forward: ports.slot(FORWARD_VELOCITY)?,
             turn: ports.slot(TURN_RATE)?,
             done: ports.slot(TUMOR_PASSES)?,
-            phase: Phase::Pass { dir: 1.0, travel_m: 0.0, last_seen_m: None, frames_before: None },
+            phase: Phase::Pass {
+                dir: 1.0,
+                travel_m: 0.0,
+                last_seen_m: None,
+                frames_before: None,
+                sections: (0.0, 0.0),
+            },
             completed: 0,
             last_s: 0.0,
             centroid: None,
@@ -361,7 +382,8 @@ impl ScanTumor {
 
 impl Skill<Rig> for ScanTumor {
     fn start(&mut self, cx: &mut Context<Rig>) -> Status {
-        self.phase = Phase::Pass { dir: 1.0, travel_m: 0.0, last_seen_m: None, frames_before: None };
+        self.phase =
+            Phase::Pass { dir: 1.0, travel_m: 0.0, last_seen_m: None, frames_before: None, sections: (0.0, 0.0) };
         self.completed = 0;
         self.last_s = cx.now;
         self.tick(cx)
@@ -371,19 +393,34 @@ impl Skill<Rig> for ScanTumor {
         let dt = (cx.now - self.last_s).max(0.0);
         self.last_s = cx.now;
         match self.phase {
-            Phase::Pass { dir, travel_m, last_seen_m, frames_before } => {
+            Phase::Pass { dir, travel_m, last_seen_m, frames_before, sections } => {
                 let travel_m = travel_m + self.speed * dt;
                 let frames = cx.bb.get(self.frames).and_then(Value::as_quantity).map_or(0.0, |q| q.si);
                 let frames_before = frames_before.unwrap_or(frames);
                 let crossed = frames - frames_before >= self.min_frames;
                 let seen = matches!(cx.bb.get(self.visible), Some(Value::Bool(true)));
                 let last_seen_m = if seen { Some(travel_m) } else { last_seen_m };
+                let sections = match cx.bb.get(self.diameter).and_then(Value::as_quantity) {
+                    Some(d) if seen => (sections.0.max(d.si), d.si),
+                    _ => sections,
+                };
+                let (largest, last) = sections;
                 match last_seen_m {
-                    Some(at) if crossed && travel_m - at >= self.beyond_m => {
+                    Some(at) if crossed && travel_m - at >= self.beyond_m && last <= TAPER * largest => {
                         if let Some(s) = self.finish_pass(cx, dir) {
                             return s;
                         }
                         return Status::Running;
+                    }
+                    Some(at) if crossed && travel_m - at >= self.beyond_m + largest => {
+                        self.command(cx, 0.0, 0.0, 0.0);
+                        cx.log(format!(
+                            "scan_tumor: pass {} lost the tumour while it was {:.1} mm across (its largest section {:.1} mm) and did not find it again",
+                            self.completed + 1,
+                            last * 1e3,
+                            largest * 1e3
+                        ));
+                        return Status::Failure;
                     }
                     _ if !crossed && travel_m > self.max_pass_m => {
                         self.command(cx, 0.0, 0.0, 0.0);
@@ -396,7 +433,7 @@ impl Skill<Rig> for ScanTumor {
                     }
                     _ => {}
                 }
-                self.phase = Phase::Pass { dir, travel_m, last_seen_m, frames_before: Some(frames_before) };
+                self.phase = Phase::Pass { dir, travel_m, last_seen_m, frames_before: Some(frames_before), sections };
                 let lateral = self.centring(cx);
                 self.command(cx, lateral, dir * self.speed, 0.0);
                 Status::Running
@@ -410,7 +447,13 @@ impl Skill<Rig> for ScanTumor {
                 let step = (self.turn_rate * dt).min(left_rad);
                 let left_rad = left_rad - step;
                 if left_rad <= 1e-9 {
-                    self.phase = Phase::Pass { dir: next_dir, travel_m: 0.0, last_seen_m: None, frames_before: None };
+                    self.phase = Phase::Pass {
+                        dir: next_dir,
+                        travel_m: 0.0,
+                        last_seen_m: None,
+                        frames_before: None,
+                        sections: (0.0, 0.0),
+                    };
                     self.command(cx, 0.0, 0.0, 0.0);
                     return Status::Running;
                 }

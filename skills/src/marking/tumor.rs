@@ -6,11 +6,12 @@
 //!    cells and then over a [`SMOOTH`]-cell box: a tumour is darker tissue,
 //!    not an anechoic lumen, so its speckle must be averaged further before
 //!    it stands out;
-//! 2. the tissue level is, row band by row band, the median cell of the
-//!    coupled columns (the attenuation dims deeper rows; a column under a
+//! 2. the tissue level is, row band by row band, the upper quantile
+//!    ([`TISSUE_QUANTILE`]) of the coupled columns' cells (the attenuation dims deeper rows; a column under a
 //!    decoupled part of the face is dark from the face down and is left out),
-//!    scaled column by column by that column's gain (a partly coupled face
-//!    fades towards its decoupled side);
+//!    scaled column by column by that column's gain, its quantile against
+//!    the typical column's (a partly coupled face fades towards its
+//!    decoupled side);
 //! 3. cells darker than `dark_fraction` of their band's level are tumour
 //!    candidates; their 4-connected groups are the candidates. A group that
 //!    reaches the face is a shadow, and one that reaches the image's side
@@ -32,8 +33,14 @@ use super::super::perception::template::GrayImage;
 
 /// Half-width of the smoothing box, cells (5 x 5 cells: 2 mm at 0.1 mm/px).
 const SMOOTH: usize = 2;
-/// Half-height of the row band whose median is the tissue level, cells.
+/// Half-height of the row band whose upper quantile is the tissue level, cells.
 const BAND: usize = 10;
+/// The tissue level of a band or a column is this quantile of its smoothed
+/// cells, not their median: a 20 mm tumour fills two thirds of a 30 mm
+/// image's width over its middle rows and half its columns' depth, where a
+/// median is dragged towards the tumour's own grey. (Smoothed cells spread
+/// little, so the quantile stays near the tissue's mean.)
+const TISSUE_QUANTILE: f64 = 0.7;
 /// A group with more than this share of its cells within [`EDGE_CELLS`] of
 /// a decoupled column is the coupling's fading edge, not a tumour.
 const EDGE_SHARE: f64 = 0.3;
@@ -79,17 +86,18 @@ pub fn segment_tumor(image: &GrayImage, min_diameter_px: f64, dark_fraction: f64
             let rows = cy.saturating_sub(BAND)..(cy + BAND + 1).min(ch);
             let band: Vec<f32> = rows
                 .flat_map(|r| (0..cw).filter(|&c| coupled[c]).map(move |c| (r, c)))
-                .map(|(r, c)| raw[r * cw + c])
+                .map(|(r, c)| smooth[r * cw + c])
                 .collect();
-            median(band).unwrap_or(0.0)
+            quantile(band, TISSUE_QUANTILE).unwrap_or(0.0)
         })
         .collect();
     // A partly coupled face fades towards its decoupled side column by
     // column: each column's gain is its median over the whole depth (a
     // tumour fills only part of it) against the coupled columns' median,
     // averaged over the smoothing box's width like the cells it scales.
-    let column_medians: Vec<f32> =
-        (0..cw).map(|c| median((0..ch).map(|r| raw[r * cw + c]).collect()).unwrap_or(0.0)).collect();
+    let column_medians: Vec<f32> = (0..cw)
+        .map(|c| quantile((0..ch).map(|r| smooth[r * cw + c]).collect(), TISSUE_QUANTILE).unwrap_or(0.0))
+        .collect();
     let typical = median((0..cw).filter(|&c| coupled[c]).map(|c| column_medians[c]).collect()).unwrap_or(0.0);
     let gain_raw: Vec<f64> = column_medians
         .iter()
@@ -175,12 +183,16 @@ fn neighbours4(x: usize, y: usize, w: usize, h: usize) -> [Option<usize>; 4] {
     [(x > 0).then(|| i - 1), (x + 1 < w).then(|| i + 1), (y > 0).then(|| i - w), (y + 1 < h).then(|| i + w)]
 }
 
-fn median(mut v: Vec<f32>) -> Option<f32> {
+fn median(v: Vec<f32>) -> Option<f32> {
+    quantile(v, 0.5)
+}
+
+fn quantile(mut v: Vec<f32>, q: f64) -> Option<f32> {
     if v.is_empty() {
         return None;
     }
-    let mid = v.len() / 2;
-    Some(*v.select_nth_unstable_by(mid, f32::total_cmp).1)
+    let k = ((v.len() - 1) as f64 * q).round() as usize;
+    Some(*v.select_nth_unstable_by(k, f32::total_cmp).1)
 }
 
 /// Mean over the (2r+1)^2 box around each cell, clipped at the edges.
