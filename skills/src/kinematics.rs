@@ -352,32 +352,54 @@ mod tests {
 
     #[test]
     fn seed_004_fusion_corrects_the_wrist_and_keeps_the_first_three_joints() {
-        use sonotree_drivers::sim::ArmModel;
-        let chain = ArmModel::DvrkPsm.chain();
-        let t_flange_tool = Isometry3::translation(0.0, 0.0, 0.01);
-        // A pose with the tool pointing about down, 14 cm in.
-        let q_enc = [0.15, -0.1, 0.14, 0.3, 0.2, -0.15];
+        // A spherical wrist at the flange (roll z, pitch y, yaw x, as the
+        // PSM's last three joints), 14 cm into the patient, the tool tip 20 mm
+        // out along the tool axis, pointing about down.
+        let wrist = |q: [f64; 3]| {
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), q[0])
+                * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), q[1])
+                * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), q[2])
+                * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+        };
+        let at = |q: [f64; 3]| Isometry3::from_parts(Translation3::new(0.02, -0.01, -0.14), wrist(q));
+        let jacobian = |q: [f64; 3]| {
+            // Angular columns: each joint's axis where the joints before it put it.
+            let r1 = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), q[0]);
+            let r2 = r1 * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), q[1]);
+            let axes = [Vector3::z(), r1 * Vector3::y(), r2 * Vector3::x()];
+            let mut j = nalgebra::Matrix6xX::zeros(3);
+            for (k, a) in axes.iter().enumerate() {
+                j[(3, k)] = a.x;
+                j[(4, k)] = a.y;
+                j[(5, k)] = a.z;
+            }
+            j
+        };
+        let t_flange_tool = Isometry3::translation(0.0, 0.0, 0.02);
+        let q_enc = [0.3, 0.2, -0.15];
         // The wrist's play and compliance: the links are off the encoders.
-        let q_true = [q_enc[0], q_enc[1], q_enc[2], q_enc[3] + 0.05, q_enc[4] - 0.06, q_enc[5] + 0.04];
-        let truth = chain.fk(&q_true) * t_flange_tool;
-        let raw = chain.fk(&q_enc) * t_flange_tool;
+        let q_true = [q_enc[0] + 0.05, q_enc[1] - 0.06, q_enc[2] + 0.04];
+        let truth = at(q_true) * t_flange_tool;
+        let raw = at(q_enc) * t_flange_tool;
         let gravity = truth.rotation.inverse() * GRAVITY_BASE * 9.81;
-        let fused =
-            fused_pose_last_three(&chain.fk(&q_enc), &chain.jacobian(&q_enc), &t_flange_tool, &gravity).unwrap();
+        let fused = fused_pose_last_three(&at(q_enc), &jacobian(q_enc), &t_flange_tool, &gravity).unwrap();
         let position = |t: &Isometry3<f64>| (t.translation.vector - truth.translation.vector).norm();
         // Gravity is predicted exactly; what stays is a turn about the vertical.
         assert!((fused.rotation.inverse() * GRAVITY_BASE - gravity.normalize()).norm() < 1e-9);
         let left = fused.rotation * truth.rotation.inverse();
         assert!(left.angle() < 1e-9 || left.axis().unwrap().z.abs() > 0.999, "{left:?}");
-        // The tip's position error shrinks to a third (1.40 to 0.46 mm):
-        // what remains is the heading gravity cannot see, turning the 20 mm
-        // from the wrist to the tip, and the first-order kinematics.
+        // The tip's position error shrinks: what remains is the heading
+        // gravity cannot see, turning the 20 mm lever, and the first order.
         assert!(position(&raw) > 1e-3, "raw {} mm", position(&raw) * 1e3);
         assert!(
             position(&fused) < 0.4 * position(&raw),
             "fused {} mm, raw {} mm",
             position(&fused) * 1e3,
             position(&raw) * 1e3
+        );
+        // The first three joints are not touched: the flange stays.
+        assert!(
+            (fused * t_flange_tool.inverse()).translation.vector.metric_distance(&at(q_enc).translation.vector) < 1e-12
         );
     }
 

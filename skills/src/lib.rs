@@ -89,6 +89,6 @@ mod tests {
         for f in super::FAMILIES {
             f(&mut r).unwrap();
         }
-        assert_eq!(r.names().count(), 40, "{:?}", r.names().collect::<Vec<_>>());
+        assert_eq!(r.names().count(), 49, "{:?}", r.names().collect::<Vec<_>>());
     }
 }

@@ -668,7 +668,6 @@ fn the_catheter_follows_the_magnet_along_the_lumen_and_trails_it() {
 
 #[test]
 fn the_esu_shows_contact_by_its_power_ratio_and_its_faults_read_as_errors() {
-    use crate::{Arm, Esu};
     let mut spec = presets::liver_tumor_peak();
     spec.faults.push(FaultSpec { at_s: 3.0, kind: FaultKind::NanReading { device: Device::ToolImu, duration_s: 0.5 } });
     spec.faults.push(FaultSpec { at_s: 4.0, kind: FaultKind::EsuNoContact { duration_s: 0.5 } });
