@@ -604,6 +604,9 @@ impl Metrics {
         }
         if let Some(k) = &self.marking {
             m.insert("marking".into(), Json::Object(k.finish()));
+            if let Some(outlines) = k.series() {
+                series["margin"] = outlines;
+            }
         }
         if let Some(h) = &self.hepatic {
             let (metrics, path) = h.finish(bb, scan_end);

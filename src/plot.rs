@@ -4,7 +4,10 @@
 //! series) gets seed 003's reconstruction figure instead: the true vessel,
 //! the path reconstructed through the fused kinematics and through the raw
 //! encoder kinematics, from above (x-y) and from the side (y-z, or x-z for a
-//! vessel running along x), base frame.
+//! vessel running along x), base frame. A margin-marking report (one with
+//! a `margin` series) gets seed 004's Fig. 8-9 kind of figure: the true
+//! margin, the planned trajectory and the burnt track in the tangent plane
+//! at the surface point closest to the tumour.
 
 use std::path::Path;
 
@@ -185,9 +188,68 @@ fn bounds(v: impl Iterator<Item = (f64, f64)>) -> ((f64, f64), (f64, f64)) {
     })
 }
 
+/// Seed 004's figure: per report, the true margin, the planned trajectory
+/// and the burnt track in the tangent plane, mm.
+fn plot_margins(texts: &[Json], reports: &[std::path::PathBuf], out: &Path) -> Result<(), String> {
+    let n = texts.len();
+    let root = SVGBackend::new(out, (520 * n as u32, 540)).into_drawing_area();
+    let e = |e: DrawingAreaErrorKind<_>| e.to_string();
+    root.fill(&WHITE).map_err(e)?;
+    let areas = root.split_evenly((1, n));
+    for ((r, path), area) in texts.iter().zip(reports).zip(&areas) {
+        let m = &r["series"]["margin"];
+        let truth: Vec<Vec<(f64, f64)>> =
+            m["truth"].as_array().map(|a| a.iter().map(|ring| points(ring, 0, 1)).collect()).unwrap_or_default();
+        let (planned, burnt) = (points(&m["planned"], 0, 1), points(&m["burnt"], 0, 1));
+        let (x, y) = bounds(truth.iter().flatten().chain(&planned).chain(&burnt).copied());
+        let pad = |(a, b): (f64, f64)| (a - 3.0, b + 3.0);
+        let (x, y) = equal_aspect(pad(x), pad(y), 440.0, 440.0);
+        let marking = &r["metrics"]["marking"];
+        let caption = match (marking["tpr"].as_f64(), marking["fdr"].as_f64()) {
+            (Some(t), Some(f)) => format!("{}: plan TPR {t:.3}, FDR {f:.3}", label(r, path)),
+            _ => label(r, path),
+        };
+        let mut c = ChartBuilder::on(area)
+            .caption(&caption, ("sans-serif", 16))
+            .margin(15)
+            .x_label_area_size(40)
+            .y_label_area_size(50)
+            .build_cartesian_2d(x.0..x.1, y.0..y.1)
+            .map_err(e)?;
+        c.configure_mesh().x_desc("u [mm]").y_desc("v [mm]").draw().map_err(e)?;
+        let closed = |ring: &[(f64, f64)]| ring.iter().chain(ring.first()).copied().collect::<Vec<_>>();
+        for (k, ring) in truth.iter().enumerate() {
+            let s = c.draw_series(LineSeries::new(closed(ring), BLACK.stroke_width(2))).map_err(e)?;
+            if k == 0 {
+                s.label("true margin")
+                    .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
+            }
+        }
+        let blue = COLORS[1];
+        c.draw_series(LineSeries::new(closed(&planned), blue.stroke_width(2)))
+            .map_err(e)?
+            .label("planned trajectory")
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], blue.stroke_width(2)));
+        let red = COLORS[0];
+        c.draw_series(burnt.iter().map(|p| Circle::new(*p, 1, red.filled())))
+            .map_err(e)?
+            .label("burnt track")
+            .legend(move |(x, y)| Circle::new((x + 10, y), 3, red.filled()));
+        c.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(e)?;
+    }
+    root.present().map_err(e)
+}
+
 /// Draw the reports into an SVG file.
 pub fn plot(reports: &[std::path::PathBuf], out: &Path) -> Result<(), String> {
     let texts: Vec<Json> = reports.iter().map(|p| load(p)).collect::<Result<_, _>>()?;
+    let margins = texts.iter().filter(|r| r["series"]["margin"].is_object()).count();
+    if margins == texts.len() && margins > 0 {
+        return plot_margins(&texts, reports, out);
+    }
+    if margins > 0 {
+        return Err("some reports are margin markings and some are not: plot them apart".into());
+    }
     let hepatic = texts.iter().filter(|r| r["series"]["vessel_path"].is_object()).count();
     if hepatic == texts.len() && hepatic > 0 {
         let runs: Vec<PathRun> = texts.iter().zip(reports).map(|(r, p)| PathRun::of(r, p)).collect();
@@ -250,6 +312,27 @@ mod tests {
     use serde_json::json;
 
     use super::*;
+
+    #[test]
+    fn a_marking_report_draws_the_true_margin_the_plan_and_the_burnt_track() {
+        let dir = std::env::temp_dir().join(format!("sonotree-plot-margin-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("a temp dir");
+        let ring =
+            |r: f64| (0..24).map(|k| [r * (k as f64 / 3.8).cos(), r * (k as f64 / 3.8).sin()]).collect::<Vec<_>>();
+        let report = json!({
+            "scenario": "liver_tumor_peak",
+            "metrics": { "marking": { "tpr": 0.95, "fdr": 0.1 } },
+            "series": { "margin": { "truth": [ring(15.0)], "planned": ring(15.5), "burnt": ring(15.2) } },
+        });
+        let (path, out) = (dir.join("marking.json"), dir.join("marking.svg"));
+        std::fs::write(&path, report.to_string()).expect("written");
+        plot(std::slice::from_ref(&path), &out).expect("plotted");
+        let svg = std::fs::read_to_string(&out).expect("an SVG");
+        for text in ["true margin", "planned trajectory", "burnt track", "plan TPR 0.950, FDR 0.100"] {
+            assert!(svg.contains(text), "no '{text}' in the figure");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn a_hepatic_report_draws_the_vessel_and_both_paths_from_above_and_the_side() {

@@ -65,6 +65,9 @@ pub(super) struct Marking {
     execution: Option<Map<String, Json>>,
     /// The phantom's surface shape, kept for the tool's clearance at the end.
     surface: Option<SurfaceShape>,
+    /// The planned outline and the burnt track in the truth's plane, m.
+    planned: Vec<[f64; 2]>,
+    burnt: Vec<[f64; 2]>,
 }
 
 /// The true surface of the phantom, in the base frame.
@@ -157,6 +160,8 @@ impl Marking {
             tracking_true: Vec::new(),
             execution: None,
             surface: None,
+            planned: Vec::new(),
+            burnt: Vec::new(),
         })
     }
 
@@ -221,6 +226,9 @@ impl Marking {
         }
         let burnt = world.burnt_track();
         m.insert("burnt_points".into(), json!(burnt.len()));
+        if let Some((plane, _)) = &self.truth {
+            self.burnt = burnt.iter().map(|p| plane.to_plane(p)).collect();
+        }
         if let Some((plane, truth)) = &self.truth
             && burnt.len() >= 3
         {
@@ -294,6 +302,7 @@ impl Marking {
         let tumor: Vec<Vec<[f64; 2]>> = samples.iter().map(|s| outline(&mut s.iter().map(|(p, _)| *p))).collect();
         let planned = plane_convex_hull(&trajectory.iter().map(|p| plane.to_plane(p)).collect::<Vec<_>>());
         self.truth = Some((plane, truth.clone()));
+        self.planned = planned.clone();
         let (a_pred, a_gt, a_tp) = plane_union_area_overlap(&planned, &truth);
         let (_, a_tumor, a_covered) = plane_union_area_overlap(&planned, &tumor);
         m.insert("area_true_mm2".into(), json!(a_gt * 1e6));
@@ -339,6 +348,19 @@ impl Marking {
             m.insert("projected_centroid_shift_mm".into(), json!(shift * 1e3));
         }
         self.plan = Some(m);
+    }
+
+    /// The figure's data, in the truth's tangent plane, mm: the true
+    /// margin's outlines (one per part of the tumour), the plan's outline and
+    /// the burnt track.
+    pub(super) fn series(&self) -> Option<Json> {
+        let (_, truth) = self.truth.as_ref()?;
+        let mm = |v: &[[f64; 2]]| v.iter().map(|p| [p[0] * 1e3, p[1] * 1e3]).collect::<Vec<_>>();
+        Some(json!({
+            "truth": truth.iter().map(|r| mm(r)).collect::<Vec<_>>(),
+            "planned": mm(&self.planned),
+            "burnt": mm(&self.burnt),
+        }))
     }
 
     pub(super) fn finish(&self) -> Map<String, Json> {
