@@ -144,16 +144,33 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
     )
 }
 
-struct SegmentTumor {
-    pacer: FramePacer,
-    min_diameter_m: f64,
-    dark_fraction: f64,
-    pose: Slot,
+/// The entries `segment_tumor` writes and `scan_tumor` reads.
+struct TumorEntries {
     center: Slot,
     visible: Slot,
     points: Slot,
     frames: Slot,
     diameter: Slot,
+}
+
+impl TumorEntries {
+    fn bind(ports: &Ports) -> Result<Self, String> {
+        Ok(TumorEntries {
+            center: ports.slot(TUMOR_CENTER)?,
+            visible: ports.slot(TUMOR_VISIBLE)?,
+            points: ports.slot(TUMOR_POINTS)?,
+            frames: ports.slot(TUMOR_FRAMES)?,
+            diameter: ports.slot(TUMOR_DIAMETER)?,
+        })
+    }
+}
+
+struct SegmentTumor {
+    pacer: FramePacer,
+    min_diameter_m: f64,
+    dark_fraction: f64,
+    pose: Slot,
+    tumor: TumorEntries,
     cloud: Vec<Point3<f64>>,
     /// Points of the current run of detections, kept once it is long enough.
     pending: Vec<Point3<f64>>,
@@ -177,11 +194,7 @@ impl SegmentTumor {
             min_diameter_m: p.si("min_diameter")?,
             dark_fraction: p.si("dark_fraction")?,
             pose: pose_slot(p, ports)?,
-            center: ports.slot(TUMOR_CENTER)?,
-            visible: ports.slot(TUMOR_VISIBLE)?,
-            points: ports.slot(TUMOR_POINTS)?,
-            frames: ports.slot(TUMOR_FRAMES)?,
-            diameter: ports.slot(TUMOR_DIAMETER)?,
+            tumor: TumorEntries::bind(ports)?,
             cloud: Vec::new(),
             pending: Vec::new(),
             run: 0,
@@ -225,7 +238,7 @@ impl Skill<Rig> for SegmentTumor {
             self.run == 0 || jump_px * spacing <= MAX_JUMP_M
         });
         let confirmed = found.is_some() && self.run + 1 >= CONFIRM_FRAMES;
-        let was_visible = matches!(cx.bb.get(self.visible), Some(Value::Bool(true)));
+        let was_visible = matches!(cx.bb.get(self.tumor.visible), Some(Value::Bool(true)));
         match (&found, was_visible, confirmed) {
             (Some(t), false, true) => cx.log(format!(
                 "segment_tumor: tumour in view at ({:.0}, {:.0}) px, {:.1} mm across",
@@ -237,7 +250,7 @@ impl Skill<Rig> for SegmentTumor {
             _ => {}
         }
         // Every value set below has its declared type: no refusal.
-        let _ = cx.bb.set(self.visible, Value::Bool(confirmed));
+        let _ = cx.bb.set(self.tumor.visible, Value::Bool(confirmed));
         let Some(t) = found else {
             self.run = 0;
             self.last_center_px = None;
@@ -253,12 +266,13 @@ impl Skill<Rig> for SegmentTumor {
             self.pending.extend(t.boundary_px.iter().map(|b| pose * geometry.pixel_to_probe(b[0] - 0.5, b[1] - 0.5)));
         }
         if confirmed {
-            let _ = cx.bb.set(self.center, Value::ImagePoint(t.center_px));
-            let _ = cx.bb.set(self.diameter, Value::Quantity(Quantity::new(t.diameter_px() * spacing, Dim::LENGTH)));
+            let _ = cx.bb.set(self.tumor.center, Value::ImagePoint(t.center_px));
+            let _ =
+                cx.bb.set(self.tumor.diameter, Value::Quantity(Quantity::new(t.diameter_px() * spacing, Dim::LENGTH)));
             self.seen_frames += 1;
-            let _ = cx.bb.set(self.frames, Value::Quantity(Quantity::new(self.seen_frames as f64, Dim::NONE)));
+            let _ = cx.bb.set(self.tumor.frames, Value::Quantity(Quantity::new(self.seen_frames as f64, Dim::NONE)));
             self.cloud.append(&mut self.pending);
-            let _ = cx.bb.set(self.points, Value::Points(self.cloud.clone().into()));
+            let _ = cx.bb.set(self.tumor.points, Value::Points(self.cloud.clone().into()));
         }
         Status::Running
     }
@@ -284,11 +298,7 @@ struct ScanTumor {
     turn_rate: f64,
     center_gain: f64,
     pose: Slot,
-    center: Slot,
-    visible: Slot,
-    points: Slot,
-    frames: Slot,
-    diameter: Slot,
+    tumor: TumorEntries,
     lateral: Slot,
     forward: Slot,
     turn: Slot,
@@ -311,11 +321,7 @@ impl ScanTumor {
             turn_rate: p.si("turn_rate")?,
             center_gain: p.si("center_gain")?,
             pose: pose_slot(p, ports)?,
-            center: ports.slot(TUMOR_CENTER)?,
-            visible: ports.slot(TUMOR_VISIBLE)?,
-            points: ports.slot(TUMOR_POINTS)?,
-            frames: ports.slot(TUMOR_FRAMES)?,
-            diameter: ports.slot(TUMOR_DIAMETER)?,
+            tumor: TumorEntries::bind(ports)?,
             lateral: ports.slot(LATERAL_VELOCITY)?,
             forward: ports.slot(FORWARD_VELOCITY)?,
             turn: ports.slot(TURN_RATE)?,
@@ -342,8 +348,8 @@ impl ScanTumor {
 
     /// The sideways speed that centres the tumour, when it is in view.
     fn centring(&self, cx: &mut Context<Rig>) -> f64 {
-        let seen = matches!(cx.bb.get(self.visible), Some(Value::Bool(true)));
-        let Some(Value::ImagePoint([u, v])) = cx.bb.get(self.center).cloned() else { return 0.0 };
+        let seen = matches!(cx.bb.get(self.tumor.visible), Some(Value::Bool(true)));
+        let Some(Value::ImagePoint([u, v])) = cx.bb.get(self.tumor.center).cloned() else { return 0.0 };
         let Some(probe) = cx.world.drivers.probe() else { return 0.0 };
         if !seen {
             return 0.0;
@@ -353,7 +359,7 @@ impl ScanTumor {
     }
 
     fn centroid(&self, cx: &Context<Rig>) -> Option<Point3<f64>> {
-        let Some(Value::Points(points)) = cx.bb.get(self.points) else { return None };
+        let Some(Value::Points(points)) = cx.bb.get(self.tumor.points) else { return None };
         if points.is_empty() {
             return None;
         }
@@ -395,12 +401,12 @@ impl Skill<Rig> for ScanTumor {
         match self.phase {
             Phase::Pass { dir, travel_m, last_seen_m, frames_before, sections } => {
                 let travel_m = travel_m + self.speed * dt;
-                let frames = cx.bb.get(self.frames).and_then(Value::as_quantity).map_or(0.0, |q| q.si);
+                let frames = cx.bb.get(self.tumor.frames).and_then(Value::as_quantity).map_or(0.0, |q| q.si);
                 let frames_before = frames_before.unwrap_or(frames);
                 let crossed = frames - frames_before >= self.min_frames;
-                let seen = matches!(cx.bb.get(self.visible), Some(Value::Bool(true)));
+                let seen = matches!(cx.bb.get(self.tumor.visible), Some(Value::Bool(true)));
                 let last_seen_m = if seen { Some(travel_m) } else { last_seen_m };
-                let sections = match cx.bb.get(self.diameter).and_then(Value::as_quantity) {
+                let sections = match cx.bb.get(self.tumor.diameter).and_then(Value::as_quantity) {
                     Some(d) if seen => (sections.0.max(d.si), d.si),
                     _ => sections,
                 };
