@@ -41,8 +41,9 @@ const BURN_SPACING_M: f64 = 0.2e-3;
 /// The tool rig of a scenario.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ToolSpec {
-    /// The tool arm; its `t_flange_probe` is the tool tip on the flange and
-    /// its start is in the phantom frame, like the probe arm's.
+    /// The tool arm; its `t_flange_probe` is the tool tip on the flange, its
+    /// start is in the phantom frame, and its `probe_mass_kg` and
+    /// `cable_pull_n` (probe arm's base frame) load the tool, like the probe arm's.
     pub arm: ArmSpec,
     /// True pose of the tool arm's base in the probe arm's base frame.
     pub t_base_toolbase: Isometry3<f64>,
@@ -122,7 +123,10 @@ impl SimTool {
         let force_n = self.spec.tip_stiffness_n_per_m * self.penetration_m.max(0.0);
         // Load on the tool (in the tool arm's base): the tissue pushes the tip out.
         let n_toolbase = self.spec.t_base_toolbase.rotation.inverse() * (t_base_phantom.rotation * normal_phantom);
-        let load = Wrench { force: n_toolbase * force_n, torque: Vector3::zeros() };
+        // The tool's weight and its cable's pull load the wrist as the probe's do.
+        let gravity = Vector3::new(0.0, 0.0, -9.81) * self.spec.arm.probe_mass_kg;
+        let cable = self.spec.t_base_toolbase.rotation.inverse() * Vector3::from(self.spec.arm.cable_pull_n);
+        let load = Wrench { force: n_toolbase * force_n + gravity + cable, torque: Vector3::zeros() };
         self.arm.advance(t, dt, &load);
         // Gravity in the tool frame (the PSM bases are level: -z).
         let r_toolbase_tip = self.arm.t_base_flange_true().rotation * self.arm.t_flange_probe_iso().rotation;

@@ -372,11 +372,11 @@ impl SimWorld {
         self.probe.bmode.set_now(t);
         self.probe.doppler.set_now(t);
         self.probe.corrupt = self.active.nan(Device::Probe);
+        let t_base_phantom_now = self.t_base_phantom_now();
         self.camera.now_s = t;
-        self.camera.t_base_phantom = self.t_base_phantom_now();
+        self.camera.t_base_phantom = t_base_phantom_now;
         self.camera.silent = self.active.silent(Device::Camera);
         self.camera.nan = self.active.nan(Device::Camera);
-        let t_base_phantom_now = self.t_base_phantom_now();
         let imu_noise = self.spec.sensors.imu_gravity_noise_mps2;
         let active = self.active;
         if let Some(tool) = &mut self.tool {
