@@ -40,6 +40,9 @@ fn with_no_flags_the_margin_is_planned_and_marked_and_every_figure_beats_seed_00
     let (length, contacts) = (number(marked, "marked_length_mm"), number(marked, "contacts"));
     let expected = length / 3.0;
     assert!((contacts - expected).abs() <= 0.25 * expected + 2.0, "{contacts} contacts over {length} mm");
+    // The co-registration: seed 004's FRE is 0.65 +- 0.21 mm.
+    assert!(number(marked, "coregistration_fre_mm") < 0.86, "{marked}");
+    assert!(number(marked, "coregistration_error_mm") < 1.5, "{marked}");
     // Both arms lifted at the end.
     assert_eq!(r["metrics"]["end_lifted_off"], true);
     assert!(number(marked, "tool_clearance_end_mm") > 5.0, "{marked}");

@@ -22,6 +22,8 @@
 //!   true centre, in 3D, along the surface normal, and between their closest surface points (seed 004:
 //!   the projected centroids were 3.2 +- 1.4 mm apart).
 //!
+//! - the co-registration: its FRE, and its error at the tumour (the tool
+//!   base it found against the true one, at the truth's tangent point);
 //! - the marking (when the procedure marks): the tool's target against its
 //!   fused pose on every tick from the first contact until the tool leaves (what seed 004 reports, 0.54 +-
 //!   0.30 mm and 0.7 +- 0.53 deg) and against its true pose; and the burnt
@@ -47,6 +49,8 @@ struct Slots {
     marked: Option<Slot>,
     contacts: Option<Slot>,
     stage: Option<Slot>,
+    toolbase: Option<Slot>,
+    fre: Option<Slot>,
     tumor_points: Option<Slot>,
     centroid: Option<Slot>,
     method: Option<Slot>,
@@ -149,6 +153,8 @@ impl Marking {
                 marked: bb.slot("marked_length"),
                 contacts: bb.slot("tool_contacts"),
                 stage: bb.slot("mark_stage"),
+                toolbase: bb.slot("t_base_toolbase"),
+                fre: bb.slot("coregistration_fre"),
                 tumor_points: bb.slot("tumor_points"),
                 centroid: bb.slot("tumor_centroid"),
                 method: bb.slot("margin_method"),
@@ -209,6 +215,18 @@ impl Marking {
             m.insert("tracking_vs_true_deg".into(), stats(&self.tracking_true, 1, 180.0 / std::f64::consts::PI));
         }
         let get = |s: Option<Slot>| s.and_then(|s| bb.get(s)).and_then(Value::as_quantity).map(|q| q.si);
+        // The co-registration: its own FRE, and how far its tool base puts
+        // the tumour's centre from where the true one does.
+        if let Some(fre) = get(self.slots.fre) {
+            m.insert("coregistration_fre_mm".into(), json!(fre * 1e3));
+        }
+        if let (Some(Value::Pose(estimate)), Some(truth), Some((plane, _))) =
+            (self.slots.toolbase.and_then(|s| bb.get(s)), world.t_base_toolbase_true(), &self.truth)
+        {
+            let p = plane.origin;
+            let in_tool = truth.inverse() * p;
+            m.insert("coregistration_error_mm".into(), json!((estimate * in_tool - p).norm() * 1e3));
+        }
         if let Some(l) = get(self.slots.marked) {
             m.insert("marked_length_mm".into(), json!(l * 1e3));
         }
