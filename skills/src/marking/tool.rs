@@ -345,7 +345,11 @@ struct Mark {
     /// The tool's roll about its axis, kept from the start.
     heading: Vector3<f64>,
     last_s: f64,
+    started_s: f64,
 }
+
+/// Longest the controller may take to settle at the start, s.
+const SETTLE_TIMEOUT_S: f64 = 20.0;
 
 impl Mark {
     fn create(p: &Params, ports: &Ports) -> Result<Box<dyn Skill<Rig>>, String> {
@@ -387,6 +391,7 @@ impl Mark {
             integral: [Vector3::zeros(); 2],
             heading: Vector3::x(),
             last_s: 0.0,
+            started_s: 0.0,
         }))
     }
 
@@ -469,6 +474,7 @@ impl Skill<Rig> for Mark {
         self.integral = [Vector3::zeros(); 2];
         self.contact.in_contact = false;
         self.last_s = cx.now;
+        self.started_s = cx.now;
         if let Some(esu) = cx.world.drivers.esu()
             && let Err(e) = esu.set_output(true)
         {
@@ -500,6 +506,17 @@ impl Skill<Rig> for Mark {
             Stage::Settle => {
                 let target = self.target(&path);
                 let (dp, da) = error(&target, &measured);
+                if cx.now - self.started_s > SETTLE_TIMEOUT_S {
+                    self.path = Some(path);
+                    return self.fail(
+                        cx,
+                        format!(
+                            "the tool did not settle within {SETTLE_TIMEOUT_S:.0} s ({:.2} mm, {:.2} deg off)",
+                            dp.norm() * 1e3,
+                            da.norm().to_degrees()
+                        ),
+                    );
+                }
                 if dp.norm() < self.position_tolerance_m && da.norm() < self.angle_tolerance_rad {
                     cx.log(format!(
                         "mark: settled within {:.2} mm and {:.2} deg; approaching",
@@ -547,6 +564,15 @@ impl Skill<Rig> for Mark {
                 self.height += self.approach_speed * dt;
                 if was && !touching {
                     self.stage = Stage::Approach;
+                } else if self.height > self.max_depth_m {
+                    self.path = Some(path);
+                    return self.fail(
+                        cx,
+                        format!(
+                            "contact did not break {:.1} mm above the surface (r_P {ratio:.2}): the tool may be stuck",
+                            self.max_depth_m * 1e3
+                        ),
+                    );
                 }
             }
             Stage::Leave => {
