@@ -92,17 +92,15 @@ pub fn segment_tumor(image: &GrayImage, min_diameter_px: f64, dark_fraction: f64
         })
         .collect();
     // A partly coupled face fades towards its decoupled side column by
-    // column: each column's gain is its median over the whole depth (a
-    // tumour fills only part of it) against the coupled columns' median,
-    // averaged over the smoothing box's width like the cells it scales.
-    let column_medians: Vec<f32> = (0..cw)
+    // column: each column's gain is its tissue quantile over the whole depth
+    // (a tumour fills only part of it) against the coupled columns' median
+    // of those, averaged over the smoothing box's width like the cells it scales.
+    let column_levels: Vec<f32> = (0..cw)
         .map(|c| quantile((0..ch).map(|r| smooth[r * cw + c]).collect(), TISSUE_QUANTILE).unwrap_or(0.0))
         .collect();
-    let typical = median((0..cw).filter(|&c| coupled[c]).map(|c| column_medians[c]).collect()).unwrap_or(0.0);
-    let gain_raw: Vec<f64> = column_medians
-        .iter()
-        .map(|&m| if typical > 0.0 { (m / typical).clamp(0.2, 1.5) as f64 } else { 1.0 })
-        .collect();
+    let typical = median((0..cw).filter(|&c| coupled[c]).map(|c| column_levels[c]).collect()).unwrap_or(0.0);
+    let gain_raw: Vec<f64> =
+        column_levels.iter().map(|&m| if typical > 0.0 { (m / typical).clamp(0.2, 1.5) as f64 } else { 1.0 }).collect();
     let gain: Vec<f64> = (0..cw)
         .map(|c| {
             let (a, b) = (c.saturating_sub(SMOOTH), (c + SMOOTH + 1).min(cw));
@@ -124,15 +122,15 @@ pub fn segment_tumor(image: &GrayImage, min_diameter_px: f64, dark_fraction: f64
             continue;
         }
         let mut members = Vec::new();
-        let mut reaches_face = false; // or a side
-        let mut near_edge = 0;
+        let mut touches_border = false; // the face or a side
+        let mut beside_decoupled = 0;
         seen[start] = true;
         stack.push(start);
         while let Some(i) = stack.pop() {
             members.push(i);
             let (x, y) = (i % cw, i / cw);
-            reaches_face |= y <= SMOOTH || x <= SMOOTH || x + SMOOTH + 1 >= cw;
-            near_edge += usize::from(near_decoupled[x]);
+            touches_border |= y <= SMOOTH || x <= SMOOTH || x + SMOOTH + 1 >= cw;
+            beside_decoupled += usize::from(near_decoupled[x]);
             for n in neighbours4(x, y, cw, ch).into_iter().flatten() {
                 if !seen[n] && dark(n) {
                     seen[n] = true;
@@ -140,8 +138,8 @@ pub fn segment_tumor(image: &GrayImage, min_diameter_px: f64, dark_fraction: f64
                 }
             }
         }
-        let fading_edge = near_edge as f64 > EDGE_SHARE * members.len() as f64;
-        if !reaches_face
+        let fading_edge = beside_decoupled as f64 > EDGE_SHARE * members.len() as f64;
+        if !touches_border
             && !fading_edge
             && members.len() as f64 >= min_cells
             && best.as_ref().is_none_or(|b| members.len() > b.len())
