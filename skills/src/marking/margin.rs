@@ -301,6 +301,16 @@ pub fn plane_coordinates(origin: &Point3<f64>, normal: &Unit<Vector3<f64>>) -> P
     PlaneFrame { origin: *origin, normal: *normal, u, v }
 }
 
+/// A ring in a plane as geo's polygon (closed or not, either orientation).
+fn polygon(ring: &[[f64; 2]]) -> Polygon<f64> {
+    Polygon::new(LineString::from(ring.iter().map(|&[x, y]| Coord { x, y }).collect::<Vec<_>>()), vec![])
+}
+
+/// The area of a ring in a plane, m²; one of fewer than 3 points has none.
+pub fn plane_polygon_area(ring: &[[f64; 2]]) -> f64 {
+    if ring.len() < 3 { 0.0 } else { polygon(ring).unsigned_area() }
+}
+
 /// The areas of two polygons in a plane and of their intersection, in m²
 /// (§III.I: TPR = A_TP / A_GT, FDR = A_FP / A_PRED with A_TP the
 /// intersection). The polygons are rings (closed or not, either
@@ -310,12 +320,8 @@ pub fn plane_polygon_area_overlap(a: &[[f64; 2]], b: &[[f64; 2]]) -> (f64, f64, 
     if a.iter().chain(b).flatten().any(|x| !x.is_finite()) {
         return (f64::NAN, f64::NAN, f64::NAN);
     }
-    let polygon = |ring: &[[f64; 2]]| {
-        Polygon::new(LineString::from(ring.iter().map(|&[x, y]| Coord { x, y }).collect::<Vec<_>>()), vec![])
-    };
     if a.len() < 3 || b.len() < 3 {
-        let area = |r: &[[f64; 2]]| if r.len() < 3 { 0.0 } else { polygon(r).unsigned_area() };
-        return (area(a), area(b), 0.0);
+        return (plane_polygon_area(a), plane_polygon_area(b), 0.0);
     }
     let (pa, pb) = (polygon(a), polygon(b));
     (pa.unsigned_area(), pb.unsigned_area(), pa.intersection(&pb).unsigned_area())
@@ -328,9 +334,6 @@ pub fn plane_union_area_overlap(a: &[[f64; 2]], parts: &[Vec<[f64; 2]>]) -> (f64
     if a.iter().chain(parts.iter().flatten()).flatten().any(|x| !x.is_finite()) {
         return (f64::NAN, f64::NAN, f64::NAN);
     }
-    let polygon = |ring: &[[f64; 2]]| {
-        Polygon::new(LineString::from(ring.iter().map(|&[x, y]| Coord { x, y }).collect::<Vec<_>>()), vec![])
-    };
     let union = parts
         .iter()
         .filter(|r| r.len() >= 3)

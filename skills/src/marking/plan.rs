@@ -104,6 +104,22 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
     )
 }
 
+/// The camera's cloud on the blackboard (`capture_surface`'s entries) with
+/// its PCA normals within `normal_radius_m`: what `plan_margin` projects onto
+/// and `mark` orients the tool by.
+pub(crate) fn surface_cloud(
+    cx: &Context<Rig>,
+    points: Slot,
+    view: Slot,
+    normal_radius_m: f64,
+) -> Result<SurfaceCloud, String> {
+    let (Some(Value::Points(cloud)), Some(Value::Vector3(view))) = (cx.bb.get(points), cx.bb.get(view)) else {
+        return Err("no surface point cloud (capture_surface first)".into());
+    };
+    SurfaceCloud::new(cloud.to_vec(), Unit::new_normalize(*view), normal_radius_m)
+        .map_err(|e| format!("surface cloud: {e}"))
+}
+
 struct CaptureSurface {
     points: Slot,
     view: Slot,
@@ -180,13 +196,7 @@ impl PlanMargin {
         if tumor.len() < MIN_TUMOR_POINTS {
             return Err(format!("only {} tumour boundary points; at least {MIN_TUMOR_POINTS} are needed", tumor.len()));
         }
-        let (Some(Value::Points(surface)), Some(Value::Vector3(view))) =
-            (cx.bb.get(self.surface), cx.bb.get(self.view))
-        else {
-            return Err("no surface point cloud (capture_surface first)".into());
-        };
-        let cloud = SurfaceCloud::new(surface.to_vec(), Unit::new_normalize(*view), self.normal_radius_m)
-            .map_err(|e| format!("surface cloud: {e}"))?;
+        let cloud = surface_cloud(cx, self.surface, self.view, self.normal_radius_m)?;
         let hull = margin::convex_hull_with_normals(tumor).map_err(|e| e.to_string())?;
         let width = narrowest_width(&hull.vertices);
         if width < self.min_size_m {
@@ -223,7 +233,7 @@ impl PlanMargin {
                 off * 1e3
             ));
         }
-        let (area, _, _) = margin::plane_polygon_area_overlap(&loop_2d, &loop_2d);
+        let area = margin::plane_polygon_area(&loop_2d);
         Ok(Plan {
             trajectory: margin::resample_loop(&outline.points, self.step_m),
             hull: hull.vertices.clone(),

@@ -13,7 +13,7 @@
 //!   outside the tumour's margin volume (the hull grown by the margin);
 //! - [`ContactDetector`]: r_P with hysteresis.
 
-use nalgebra::{Isometry3, Point3, Rotation3, Translation3, Unit, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use parry3d_f64::shape::ConvexPolyhedron;
 use sonotree_engine::blackboard::Slot;
 use sonotree_engine::skill::{Hazard, Manifest, ParamSpec, Params, Ports, Registry};
@@ -22,8 +22,7 @@ use sonotree_engine::value::{Value, ValueType};
 use sonotree_engine::{Context, Skill, Status};
 
 use super::coregistration::{Axis, coregister, relative};
-use super::plan::{MARGIN_POINTS, MARGIN_TRAJECTORY, SURFACE_POINTS, SURFACE_VIEW};
-use super::surface::SurfaceCloud;
+use super::plan::{MARGIN_POINTS, MARGIN_TRAJECTORY, SURFACE_POINTS, SURFACE_VIEW, surface_cloud};
 use crate::Rig;
 use crate::kinematics::T_TOOLBASE_TOOL_FUSED;
 
@@ -407,12 +406,7 @@ impl Mark {
         let Some(Value::Pose(t_base_toolbase)) = cx.bb.get(self.toolbase) else {
             return Err("the arms are not co-registered (coregister_arms first)".into());
         };
-        let (Some(Value::Points(cloud)), Some(Value::Vector3(view))) = (cx.bb.get(self.surface), cx.bb.get(self.view))
-        else {
-            return Err("no surface point cloud (capture_surface first)".into());
-        };
-        let surface = SurfaceCloud::new(cloud.to_vec(), Unit::new_normalize(*view), self.normal_radius_m)
-            .map_err(|e| format!("surface cloud: {e}"))?;
+        let surface = surface_cloud(cx, self.surface, self.view, self.normal_radius_m)?;
         let t_toolbase_base = t_base_toolbase.inverse();
         let points: Vec<Point3<f64>> = traj.iter().map(|p| t_toolbase_base * p).collect();
         let normals = traj.iter().map(|p| t_toolbase_base.rotation * surface.closest(p).normal.into_inner()).collect();
