@@ -75,7 +75,7 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
         .reads(kinematics::T_BASE_PROBE_RAW, ValueType::Pose, "From fuse_imu")
         .writes(TUMOR_CENTER, ValueType::ImagePoint, "Centre of the tumour in the last frame that showed it (column, row), px")
         .writes(TUMOR_VISIBLE, ValueType::Bool, "The last segmented frame showed the tumour")
-        .writes(TUMOR_POINTS, ValueType::Points, "The tumour's boundary points so far, base frame")
+        .writes(TUMOR_POINTS, ValueType::Points, "The tumour's boundary points, base frame, each time a run of detections ends")
         .writes(TUMOR_FRAMES, ValueType::Quantity(Dim::NONE), "Frames that showed the tumour")
         .writes(TUMOR_DIAMETER, ValueType::Quantity(Dim::LENGTH), "Diameter of the tumour's last section (the circle of its area)")
         .needs("probe"),
@@ -204,6 +204,17 @@ impl SegmentTumor {
     }
 }
 
+impl SegmentTumor {
+    /// The point set so far onto the blackboard: once per run of
+    /// detections, when it ends (and on halt), rather than a copy of the
+    /// growing set on every frame. Its readers look once a pass is over,
+    /// which is `beyond` after the last run ended.
+    fn publish(&self, cx: &mut Context<Rig>) {
+        // Declared as points: no refusal.
+        let _ = cx.bb.set(self.tumor.points, Value::Points(self.cloud.clone().into()));
+    }
+}
+
 impl Skill<Rig> for SegmentTumor {
     fn start(&mut self, cx: &mut Context<Rig>) -> Status {
         self.cloud.clear();
@@ -252,6 +263,9 @@ impl Skill<Rig> for SegmentTumor {
         // Every value set below has its declared type: no refusal.
         let _ = cx.bb.set(self.tumor.visible, Value::Bool(confirmed));
         let Some(t) = found else {
+            if self.run >= CONFIRM_FRAMES {
+                self.publish(cx);
+            }
             self.run = 0;
             self.last_center_px = None;
             self.pending.clear();
@@ -272,9 +286,14 @@ impl Skill<Rig> for SegmentTumor {
             self.seen_frames += 1;
             let _ = cx.bb.set(self.tumor.frames, Value::Quantity(Quantity::new(self.seen_frames as f64, Dim::NONE)));
             self.cloud.append(&mut self.pending);
-            let _ = cx.bb.set(self.tumor.points, Value::Points(self.cloud.clone().into()));
         }
         Status::Running
+    }
+
+    fn halt(&mut self, cx: &mut Context<Rig>) {
+        if self.run >= CONFIRM_FRAMES {
+            self.publish(cx);
+        }
     }
 }
 
