@@ -34,36 +34,13 @@ use std::sync::Arc;
 use crate::builtins::{Builtin, Cmp};
 use crate::diag::{Diagnostic, Diagnostics, Loc, did_you_mean};
 use crate::limits::{Bound, SiteLimits, bound_of};
+pub use crate::skill::RESERVED;
 use crate::skill::{Hazard, Manifest, ParamKind, ParamSpec, ParamValue, Params, Ports, Registry};
+pub use crate::tree::ProcGuard;
 use crate::tree::{GuardThen, Kind, NodeMeta, Tree, TreeBuilder};
 use crate::units::{Dim, Quantity, parse_quantity};
 use crate::value::{Value, ValueType};
 use crate::yaml::{self, Key, Node, Yaml};
-
-/// Tree keywords; no skill or subtree may take these names.
-pub const RESERVED: &[&str] = &[
-    "sequence",
-    "reactive_sequence",
-    "fallback",
-    "reactive_fallback",
-    "parallel",
-    "retry",
-    "repeat",
-    "repeat_until",
-    "timeout",
-    "invert",
-    "force_success",
-    "force_failure",
-    "run_once",
-    "guard",
-    "finally",
-    "succeed",
-    "fail",
-    "wait",
-    "set",
-    "check",
-    "log",
-];
 
 const FILE_KEYS: &[&str] = &[
     "procedure",
@@ -94,17 +71,6 @@ pub struct LoadOptions {
     pub site: Option<SiteLimits>,
     /// `name=value` overrides of procedure params.
     pub overrides: Vec<(String, String)>,
-}
-
-/// A procedure-level guard: its condition is ticked before the tree, every tick.
-#[derive(Debug, Clone)]
-pub struct ProcGuard {
-    /// Its `name:`, or its path when it has none.
-    pub name: String,
-    /// Where it is in the file: `guards[0]/force_below`.
-    pub path: String,
-    pub condition: u32,
-    pub reaction: Option<u32>,
 }
 
 /// A loaded, validated procedure.

@@ -421,6 +421,32 @@ impl Ports {
     }
 }
 
+/// Tree keywords; no skill or subtree may take these names: the registry
+/// refuses them as skill names, the loader reads them as node kinds.
+pub const RESERVED: &[&str] = &[
+    "sequence",
+    "reactive_sequence",
+    "fallback",
+    "reactive_fallback",
+    "parallel",
+    "retry",
+    "repeat",
+    "repeat_until",
+    "timeout",
+    "invert",
+    "force_success",
+    "force_failure",
+    "run_once",
+    "guard",
+    "finally",
+    "succeed",
+    "fail",
+    "wait",
+    "set",
+    "check",
+    "log",
+];
+
 /// A registered skill.
 pub struct SkillEntry<W> {
     pub manifest: Manifest,
@@ -447,7 +473,7 @@ impl<W> Registry<W> {
     /// the manifest is unsound.
     pub fn register(&mut self, manifest: Manifest, factory: Factory<W>) -> Result<(), String> {
         manifest.check()?;
-        if crate::load::RESERVED.contains(&manifest.name) {
+        if RESERVED.contains(&manifest.name) {
             return Err(format!("'{}' is a tree keyword, not a skill name", manifest.name));
         }
         if self.entries.contains_key(manifest.name) {

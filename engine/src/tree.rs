@@ -870,12 +870,23 @@ fn violation(tick: u64, now: f64, id: u32, meta: &[NodeMeta], m: Option<(u32, Me
     }
 }
 
+/// A procedure-level guard: its condition is ticked before the tree, every tick.
+#[derive(Debug, Clone)]
+pub struct ProcGuard {
+    /// Its `name:`, or its path when it has none.
+    pub name: String,
+    /// Where it is in the file: `guards[0]/force_below`.
+    pub path: String,
+    pub condition: u32,
+    pub reaction: Option<u32>,
+}
+
 /// A guard-violation event for a procedure-level guard.
 pub(crate) fn guard_event<W>(
     tree: &Tree<W>,
     tick: u64,
     now: f64,
-    g: &crate::load::ProcGuard,
+    g: &ProcGuard,
     m: Option<(u32, Measurement)>,
 ) -> Event {
     let mut e = violation(tick, now, g.condition, &tree.meta, m);
