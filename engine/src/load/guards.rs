@@ -1,0 +1,121 @@
+//! Guards: the procedure's `guards:`, ticked before the tree every tick, and
+//! `guard:` nodes around a subtree. A guard's condition must decide at once,
+//! and the hazards it covers hold for everything below it, which the lint
+//! checks skill by skill.
+
+use super::Loader;
+use super::ProcGuard;
+use super::params::Scope;
+use crate::diag::{Diagnostic, Loc};
+use crate::skill::Hazard;
+use crate::tree::{GuardThen, Kind};
+use crate::yaml::{Key, Node, Yaml};
+
+impl<W> Loader<'_, W> {
+    pub(super) fn proc_guards(&mut self, g: &Node, scope: &Scope, cover: &mut Vec<Hazard>) -> Vec<ProcGuard> {
+        let mut out = vec![];
+        let Some(items) = g.as_seq() else {
+            self.err(&g.loc, "`guards:` is a list").hint =
+                Some("guards:\n  - force_below: { max: $max_force }\n    on_violation: retract".into());
+            return out;
+        };
+        for (i, item) in items.iter().enumerate() {
+            let Some(map) = item.as_map() else {
+                self.err(&item.loc, "a guard is a condition with `on_violation:`").hint =
+                    Some("- force_below: { max: $max_force }\n    on_violation: retract".into());
+                continue;
+            };
+            let mut cond: Option<(&Key, &Node)> = None;
+            let mut reaction = None;
+            let mut name = None;
+            for (k, v) in map {
+                match k.name.as_str() {
+                    "on_violation" => reaction = Some(v),
+                    "name" => name = v.scalar_text(),
+                    _ if cond.is_none() => cond = Some((k, v)),
+                    _ => {
+                        self.err(&k.loc, format!("a guard has one condition; found '{}' as well", k.name)).hint =
+                            Some("put each condition in its own `- ` entry".into());
+                    }
+                }
+            }
+            let Some((ck, cv)) = cond else {
+                self.err(&item.loc, "a guard needs a condition");
+                continue;
+            };
+            let path = format!("guards[{i}]/{}", ck.name);
+            let cnode = Node { loc: ck.loc.clone(), value: Yaml::Map(vec![(ck.clone(), cv.clone())]) };
+            self.require_condition(&cnode);
+            cover.extend(self.covers_of(&cnode));
+            self.in_guard += 1;
+            let cid = self.node(&cnode, scope, &path, &[]);
+            self.in_guard -= 1;
+            let Some(cid) = cid else {
+                continue;
+            };
+            let rid = reaction.and_then(|r| self.node(r, scope, &format!("guards[{i}]/on_violation"), &[]));
+            out.push(ProcGuard { name: name.unwrap_or_else(|| path.clone()), path, condition: cid, reaction: rid });
+        }
+        out
+    }
+
+    pub(super) fn guard(
+        &mut self,
+        args: &Node,
+        scope: &Scope,
+        path: &str,
+        cover: &[Hazard],
+        kloc: &Loc,
+    ) -> Option<u32> {
+        self.only_keys(args, &["name", "while", "do", "on_violation", "then", "max_retries"], "guard");
+        let label = match args.get("name") {
+            Some(n) => match n.scalar_text().filter(|t| !t.trim().is_empty()) {
+                Some(t) => Some(t),
+                None => {
+                    self.err(&n.loc, "a guard's `name:` is a short text").hint = Some(
+                        "name: artery lost (it names the guard in events, the report and the exit message)".into(),
+                    );
+                    return None;
+                }
+            },
+            None => None,
+        };
+        let cond = self.required(args, "while", kloc, "guard");
+        let body = self.required(args, "do", kloc, "guard");
+        let then = match args.get("then").map(|t| (t, t.as_str())) {
+            None | Some((_, Some("fail"))) => GuardThen::Fail,
+            Some((_, Some("retry"))) => match args.get("max_retries") {
+                Some(m) => GuardThen::Retry(self.count_node(m, scope, "max_retries")?),
+                None => {
+                    self.diags.push(
+                        Diagnostic::new(kloc, "'guard' with `then: retry` has no bound")
+                            .hint("add `max_retries:` (e.g. `max_retries: 3`)")
+                            .rule("loop-needs-bound"),
+                    );
+                    return None;
+                }
+            },
+            Some((t, _)) => {
+                self.err(&t.loc, "`then:` is retry or fail");
+                return None;
+            }
+        };
+        let cond = cond?;
+        self.require_condition(cond);
+        let mut inner = cover.to_vec();
+        inner.extend(self.covers_of(cond));
+        self.in_guard += 1;
+        let c = self.node(cond, scope, &format!("{path}/while"), cover);
+        self.in_guard -= 1;
+        let d = self.node(body?, scope, &format!("{path}/do"), &inner);
+        let r = match args.get("on_violation") {
+            Some(r) => Some(self.node(r, scope, &format!("{path}/on_violation"), cover)?),
+            None => None,
+        };
+        let mut kids = vec![c?, d?];
+        kids.extend(r);
+        let mut meta = self.meta(path, kloc, "guard");
+        meta.label = label;
+        Some(self.b.node(Kind::Guard { then, has_reaction: r.is_some() }, &kids, meta))
+    }
+}
