@@ -51,18 +51,14 @@ pub struct VesselMap {
 }
 
 impl VesselMap {
-    fn reset(&mut self, n: usize) {
-        self.sd.clear();
+    /// Size every map for `n` pixels; the bands that draw them start from
+    /// [`VesselRows::clear`], so nothing is written twice.
+    fn resize(&mut self, n: usize) {
         self.sd.resize(n, f32::INFINITY);
-        self.rel.clear();
         self.rel.resize(n, f32::INFINITY);
-        self.id.clear();
         self.id.resize(n, 0);
-        self.seg.clear();
         self.seg.resize(n, 0);
-        self.facing.clear();
         self.facing.resize(n, 0);
-        self.wall.clear();
         self.wall.resize(n, 0.0);
     }
 }
@@ -157,6 +153,16 @@ fn blur_columns(values: &mut [f32], radius: usize) {
     }
 }
 
+/// What one column's ray finds (see [`PlaneMaps`]'s per-column maps).
+struct Column {
+    coupling: f32,
+    entry: f32,
+    fat: f32,
+    septa: f32,
+    septa_deep: [f32; MAX_SEPTA],
+    bone: f32,
+}
+
 /// Intermuscular septa a phantom may have.
 pub const MAX_SEPTA: usize = 3;
 /// Salt of the fat-thickness field (fixed: anatomy is not noise).
@@ -193,8 +199,6 @@ impl PlaneMaps {
         let n = w * h;
         self.width = w;
         self.height = h;
-        self.inclusion_echo.clear();
-        self.inclusion_echo.resize(n, 1.0);
         self.pressure = pressure_now(phantom, fs.t_s);
         let def = Deformation::new(phantom, t_phantom_probe, spec, fs.normal_force_n);
         self.deformation = def;
@@ -207,66 +211,95 @@ impl PlaneMaps {
         let beam = rot * Vector3::z();
         let col_x = |u: usize| (u as f64 + 0.5) * sx - g.width_m / 2.0;
 
-        // The deformation, on a coarse grid then bilinear per pixel.
-        self.shift_m.clear();
+        // The deformation, on a coarse grid then bilinear per pixel; rows on
+        // rayon's threads (each row alone: the same bytes on any number). The
+        // inclusions' echo starts at 1 in the same pass. The buffers are
+        // written whole, so they are only resized, not cleared.
         self.shift_m.resize(n, 0.0);
-        if def.is_loaded() {
-            let (gu, gv) = SHIFT_GRID;
-            let (nu, nv) = (w.div_ceil(gu) + 1, h.div_ceil(gv) + 1);
-            let mut grid = vec![0f32; nu * nv];
-            for j in 0..nv {
-                for i in 0..nu {
-                    grid[j * nu + i] = def.shift(col_x(i * gu), (j * gv) as f64 * sy) as f32;
-                }
-            }
-            // Bilinear: down the rows first (one line of grid values per
-            // row), then across the columns.
-            let mut line = vec![0f32; nu];
-            for (v, row) in self.shift_m.chunks_mut(w).enumerate() {
-                let (j, fv) = (v / gv, (v % gv) as f32 / gv as f32);
-                for (i, x) in line.iter_mut().enumerate() {
-                    *x = grid[j * nu + i] * (1.0 - fv) + grid[(j + 1) * nu + i] * fv;
-                }
-                for (u, shift) in row.iter_mut().enumerate() {
-                    let (i, fu) = (u / gu, (u % gu) as f32 / gu as f32);
-                    *shift = line[i] * (1.0 - fu) + line[i + 1] * fu;
-                }
-            }
-        }
+        self.inclusion_echo.resize(n, 1.0);
+        let (gu, gv) = SHIFT_GRID;
+        let (nu, nv) = (w.div_ceil(gu) + 1, h.div_ceil(gv) + 1);
+        let across: [f32; SHIFT_GRID.0] = std::array::from_fn(|k| k as f32 / gu as f32);
+        let grid: Vec<f32> = if def.is_loaded() {
+            (0..nu * nv)
+                .into_par_iter()
+                .map(|k| def.shift(col_x((k % nu) * gu), ((k / nu) * gv) as f64 * sy) as f32)
+                .collect()
+        } else {
+            Vec::new()
+        };
+        self.shift_m
+            .par_chunks_mut(w.max(1))
+            .zip(self.inclusion_echo.par_chunks_mut(w.max(1)))
+            .enumerate()
+            .with_min_len(16)
+            .for_each_init(
+                || vec![0f32; nu],
+                |line, (v, (shifts, echoes))| {
+                    echoes.fill(1.0);
+                    if grid.is_empty() {
+                        shifts.fill(0.0);
+                        return;
+                    }
+                    // Down the rows first (one line of grid values per row), then
+                    // across the columns.
+                    let (j, fv) = (v / gv, (v % gv) as f32 / gv as f32);
+                    for (i, x) in line.iter_mut().enumerate() {
+                        *x = grid[j * nu + i] * (1.0 - fv) + grid[(j + 1) * nu + i] * fv;
+                    }
+                    for (i, cells) in shifts.chunks_mut(gu).enumerate() {
+                        let (a, b) = (line[i], line[i + 1]);
+                        for (shift, fu) in cells.iter_mut().zip(&across) {
+                            *shift = a * (1.0 - fu) + b * fu;
+                        }
+                    }
+                },
+            );
 
         // One ray per column through the tissue (parry), the coupling of the
-        // face there, the layers and any bone.
-        self.col_entry_m.clear();
-        self.col_fat_m.clear();
-        self.col_bone_m.clear();
-        self.col_septa_m.clear();
-        self.col_septa_deep_m.clear();
-        self.coupling.clear();
+        // face there, the layers and any bone; columns on rayon's threads.
         let max = g.depth_m + 0.01;
         let gap = fs.coupling_gap_m.max(1e-6);
-        for u in 0..w {
-            let face = t_phantom_probe * Point3::new(col_x(u), 0.0, 0.0);
-            let pen = phantom.penetration(&face).map(|(p, _)| p);
-            // Coupled when pressed in; fading over the gel gap; air beyond.
-            let c = pen.map_or(0.0, |p| ((p + gap) / (1.5 * gap)).clamp(0.0, 1.0));
-            self.coupling.push((c * c * (3.0 - 2.0 * c)) as f32);
-            let interval = phantom.ray_interval(&face, &beam, max);
-            let entry = match (pen, interval) {
-                (Some(p), _) if p > 0.0 => -p,
-                (_, Some((t0, _))) => t0,
-                _ => f64::INFINITY,
-            };
-            self.col_entry_m.push(entry as f32);
-            let surface_point = face + beam * entry.max(0.0).min(max);
-            let fat = phantom.fat_thickness(surface_point.x, surface_point.y, FAT_KEY);
-            self.col_fat_m.push((phantom.tissue.skin_m + fat) as f32);
-            let wave = 0.6e-3 * (surface_point.x / 4e-3 + surface_point.y / 9e-3).sin();
-            self.col_septa_m.push(wave as f32);
-            self.col_septa_deep_m.push(phantom.septa_depths(surface_point.x, surface_point.y));
-            let bone =
-                phantom.bones.iter().filter_map(|b| bone_entry(b, &face, &beam, max)).fold(f64::INFINITY, f64::min);
-            self.col_bone_m.push(bone as f32);
-        }
+        let columns: Vec<Column> = (0..w)
+            .into_par_iter()
+            .map(|u| {
+                let face = t_phantom_probe * Point3::new(col_x(u), 0.0, 0.0);
+                let pen = phantom.penetration(&face).map(|(p, _)| p);
+                // Coupled when pressed in; fading over the gel gap; air beyond.
+                let c = pen.map_or(0.0, |p| ((p + gap) / (1.5 * gap)).clamp(0.0, 1.0));
+                let interval = phantom.ray_interval(&face, &beam, max);
+                let entry = match (pen, interval) {
+                    (Some(p), _) if p > 0.0 => -p,
+                    (_, Some((t0, _))) => t0,
+                    _ => f64::INFINITY,
+                };
+                let surface_point = face + beam * entry.max(0.0).min(max);
+                let fat = phantom.fat_thickness(surface_point.x, surface_point.y, FAT_KEY);
+                let wave = 0.6e-3 * (surface_point.x / 4e-3 + surface_point.y / 9e-3).sin();
+                let bone =
+                    phantom.bones.iter().filter_map(|b| bone_entry(b, &face, &beam, max)).fold(f64::INFINITY, f64::min);
+                Column {
+                    coupling: (c * c * (3.0 - 2.0 * c)) as f32,
+                    entry: entry as f32,
+                    fat: (phantom.tissue.skin_m + fat) as f32,
+                    septa: wave as f32,
+                    septa_deep: phantom.septa_depths(surface_point.x, surface_point.y),
+                    bone: bone as f32,
+                }
+            })
+            .collect();
+        self.coupling.clear();
+        self.coupling.extend(columns.iter().map(|c| c.coupling));
+        self.col_entry_m.clear();
+        self.col_entry_m.extend(columns.iter().map(|c| c.entry));
+        self.col_fat_m.clear();
+        self.col_fat_m.extend(columns.iter().map(|c| c.fat));
+        self.col_septa_m.clear();
+        self.col_septa_m.extend(columns.iter().map(|c| c.septa));
+        self.col_septa_deep_m.clear();
+        self.col_septa_deep_m.extend(columns.iter().map(|c| c.septa_deep));
+        self.col_bone_m.clear();
+        self.col_bone_m.extend(columns.iter().map(|c| c.bone));
 
         // Each element's beam spans about a millimetre of the face, so a
         // coupling edge fades over that width rather than at one column.
@@ -461,6 +494,11 @@ struct SegmentBox {
     v: (usize, usize),
     /// How far the segment stays from the sampled surface (0 if it crosses it), m.
     plane_gap: f64,
+    /// A pixel whose nearest boundary so far is at most this far (m) cannot
+    /// be nearer this segment's: in the image plane (no shear) the pixel is
+    /// at least `plane_gap` from the segment, so within its lumen boundary
+    /// by no less than `plane_gap - max(ra, rb)`.
+    nearer_than: f32,
 }
 
 /// Rows of a vessel map, as mutable slices of each field.
@@ -472,6 +510,18 @@ struct VesselRows<'m> {
     seg: &'m mut [u16],
     wall: &'m mut [f32],
     facing: &'m mut [u8],
+}
+
+impl VesselRows<'_> {
+    /// No vessel anywhere yet.
+    fn clear(&mut self) {
+        self.sd.fill(f32::INFINITY);
+        self.rel.fill(f32::INFINITY);
+        self.id.fill(0);
+        self.seg.fill(0);
+        self.wall.fill(0.0);
+        self.facing.fill(0);
+    }
 }
 
 /// Rows per band of the vessel map drawn on one thread.
@@ -486,7 +536,7 @@ impl Raster<'_> {
     fn vessels(&self, shift_m: &[f32], shear: f64, out: &mut VesselMap) {
         let g = self.g;
         let (w, h) = (g.width_px as usize, g.height_px as usize);
-        out.reset(w * h);
+        out.resize(w * h);
         if w == 0 || h == 0 {
             return;
         }
@@ -566,6 +616,7 @@ impl Raster<'_> {
                 let Some(u) = clamp_range(u0, u1, w) else { continue };
                 let Some(v) = clamp_range(v0, v1, h) else { continue };
                 let ab = b - a;
+                let plane_gap = if ya * yb <= 0.0 { 0.0 } else { ya.abs().min(yb.abs()) };
                 boxes.push(SegmentBox {
                     id: (k + 1) as u8,
                     seg: s.min(u16::MAX as usize) as u16,
@@ -581,7 +632,8 @@ impl Raster<'_> {
                     ecc_dir,
                     u,
                     v,
-                    plane_gap: if ya * yb <= 0.0 { 0.0 } else { ya.abs().min(yb.abs()) },
+                    plane_gap,
+                    nearer_than: if shear == 0.0 { (plane_gap - ra.max(rb)) as f32 } else { f32::NEG_INFINITY },
                 });
             }
         }
@@ -593,6 +645,7 @@ impl Raster<'_> {
 
     /// Draw the boxes' pixels that fall in `rows`, nearest boundary first.
     fn draw_rows(&self, boxes: &[SegmentBox], shift_m: &[f32], shear: f64, rows: &mut VesselRows) {
+        rows.clear();
         let g = self.g;
         let w = g.width_px as usize;
         let [sx, sy] = g.spacing_m;
@@ -603,6 +656,9 @@ impl Raster<'_> {
                 let z_img = (v as f64 + 0.5) * sy;
                 for u in b.u.0..=b.u.1 {
                     let i = (v - r0) * w + u;
+                    if rows.sd[i] <= b.nearer_than {
+                        continue;
+                    }
                     let x = (u as f64 + 0.5) * sx - g.width_m / 2.0;
                     let z = z_img - shift_m[v * w + u] as f64;
                     let p = Point3::new(x, z * shear, z);

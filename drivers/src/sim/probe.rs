@@ -26,6 +26,8 @@ pub(super) enum Slot {
 
 /// A grey image's plane and instant: the probe over the tissue and the frame state.
 type GreyKey = (Kind, Isometry3<f64>, FrameState);
+/// The instant plane maps show: the probe over the tissue and the frame state.
+type MapsKey = (Isometry3<f64>, FrameState);
 
 /// Which stream a frame belongs to (part of its noise seed).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -83,6 +85,7 @@ impl SimProbe {
                 frame_key,
                 maps: PlaneMaps::default(),
                 maps_key: None,
+                older_maps: std::collections::VecDeque::new(),
                 synth: Synth::new(speckle_key),
                 buf: Vec::new(),
                 greys: std::collections::VecDeque::new(),
@@ -219,10 +222,14 @@ struct Renderer {
     phantom: Arc<Phantom>,
     /// Mixed with the stream and sequence number into each frame's noise seed.
     frame_key: u64,
+    /// The plane maps of the current instant, and the instant they show.
     maps: PlaneMaps,
-    /// The pose and state `maps` were computed for (the B-mode and Doppler
-    /// frames of one instant share them).
-    maps_key: Option<(Isometry3<f64>, FrameState)>,
+    maps_key: Option<MapsKey>,
+    /// The maps of the instants before, oldest first: the B-mode and colour
+    /// frames of one instant share them, and a colour frame shows an instant
+    /// some B-mode frames old ([`Renderer::instants_kept`]), whose maps are
+    /// still here.
+    older_maps: std::collections::VecDeque<(MapsKey, PlaneMaps)>,
     synth: Synth,
     buf: Vec<u8>,
     /// The last greys rendered (B-mode frames, and the background of colour
@@ -239,11 +246,7 @@ impl Renderer {
         state: &FrameState,
     ) -> Result<Image, DriverError> {
         let ps = self.spec;
-        let key = (*t_phantom_probe, *state);
-        if self.maps_key != Some(key) {
-            self.maps.update(&self.phantom, &ps, t_phantom_probe, state);
-            self.maps_key = Some(key);
-        }
+        self.select_maps(t_phantom_probe, state);
         // The cross-section's colour frame shows the B-mode frame of its instant.
         let plane = if kind == Kind::XplaneLongitudinal { kind } else { Kind::Bmode };
         let grey = self.grey(plane, t_phantom_probe, state);
@@ -276,6 +279,41 @@ impl Renderer {
         Ok(Frame { stamp, image })
     }
 
+    /// How many instants of greys and maps to keep: a colour frame's B-mode
+    /// instant is its latency old (80 ms at seed 002's rig: two B-mode
+    /// frames), give or take a frame; a second's worth at most.
+    fn instants_kept(&self) -> usize {
+        let frames_old = (self.spec.doppler.latency_s.max(0.0) * self.spec.bmode_rate_hz).ceil().min(30.0);
+        frames_old as usize + 2
+    }
+
+    /// Make the maps of `t_phantom_probe` and `state` the current ones:
+    /// from the instants kept, or computed into the oldest one's buffers.
+    fn select_maps(&mut self, t_phantom_probe: &Isometry3<f64>, state: &FrameState) {
+        let key = (*t_phantom_probe, *state);
+        if self.maps_key == Some(key) {
+            return;
+        }
+        let cached = self.older_maps.iter().position(|(k, _)| *k == key).and_then(|i| self.older_maps.remove(i));
+        let mut maps = match cached {
+            Some((_, maps)) => maps,
+            None => {
+                let recycled = if self.older_maps.len() + 1 >= self.instants_kept() {
+                    self.older_maps.pop_front().map(|(_, maps)| maps)
+                } else {
+                    None
+                };
+                let mut maps = recycled.unwrap_or_default();
+                maps.update(&self.phantom, &self.spec, t_phantom_probe, state);
+                maps
+            }
+        };
+        std::mem::swap(&mut self.maps, &mut maps);
+        if let Some(previous) = self.maps_key.replace(key) {
+            self.older_maps.push_back((previous, maps));
+        }
+    }
+
     /// The grey image of `plane` at the instant `state` with the probe at
     /// `t_phantom_probe`, which `self.maps` must show: from the cache, or
     /// rendered with electronic noise keyed by the plane and the instant, so
@@ -288,11 +326,7 @@ impl Renderer {
         let mut rng = SimRng::new(hash3(state.t_s.to_bits() as i64, plane as i64, 0, self.frame_key));
         self.synth.bmode(&self.maps, &self.phantom, &self.spec, &mut rng, &mut self.buf);
         let grey: Arc<[u8]> = Arc::from(self.buf.as_slice());
-        // A colour frame's B-mode instant is its latency old (80 ms at seed
-        // 002's rig: two B-mode frames), give or take a frame; a second's
-        // worth at most.
-        let frames_old = (self.spec.doppler.latency_s.max(0.0) * self.spec.bmode_rate_hz).ceil().min(30.0);
-        let kept = frames_old as usize + 2;
+        let kept = self.instants_kept();
         while self.greys.len() >= kept {
             self.greys.pop_front();
         }
