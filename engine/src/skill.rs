@@ -150,7 +150,8 @@ pub struct PortSpec {
 }
 
 /// A hazard a skill creates; the static safety lint demands a guard that
-/// covers it on the path from the root (or a procedure guard).
+/// covers it on the path from the root (or a procedure guard), a rule for
+/// each hazard (engine/src/load/lint/).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Hazard {
@@ -163,40 +164,15 @@ pub enum Hazard {
 }
 
 impl Hazard {
+    /// Every hazard: what a library's subtree, checked on its own, is
+    /// taken to be guarded against (the procedure using it is checked).
+    pub const ALL: [Hazard; 3] = [Hazard::MovesInContact, Hazard::AdvancesCatheter, Hazard::DeliversEnergy];
+
     pub fn name(self) -> &'static str {
         match self {
             Hazard::MovesInContact => "moves_in_contact",
             Hazard::AdvancesCatheter => "advances_catheter",
             Hazard::DeliversEnergy => "delivers_energy",
-        }
-    }
-
-    /// The lint rule that enforces the hazard's guard.
-    pub fn rule(self) -> &'static str {
-        match self {
-            Hazard::MovesInContact => "contact-needs-force-guard",
-            Hazard::AdvancesCatheter => "catheter-needs-visibility-guard",
-            Hazard::DeliversEnergy => "energy-needs-margin-guard",
-        }
-    }
-    pub fn describe(self) -> &'static str {
-        match self {
-            Hazard::MovesInContact => "moves the probe in contact but is not under a force guard",
-            Hazard::AdvancesCatheter => "advances the catheter but is not under a catheter-visible guard",
-            Hazard::DeliversEnergy => "delivers electrosurgical energy but is not under an energy guard",
-        }
-    }
-    pub fn fix(self) -> &'static str {
-        match self {
-            Hazard::MovesInContact => {
-                "add a procedure guard such as `- force_below: { max: $max_force }` (`fsr_below` on a rig whose force comes from an FSR) or wrap it in `guard: { while: { force_below: ... }, do: ... }`"
-            }
-            Hazard::AdvancesCatheter => {
-                "wrap it in `guard: { while: { catheter_visible: { lost_for_at_most: 5 frames } }, do: ..., on_violation: ... }`"
-            }
-            Hazard::DeliversEnergy => {
-                "add a procedure guard `- tool_outside_margin: {}` (the tool never enters the margin volume) or wrap it in `guard: { while: { tool_outside_margin: {} }, do: ... }`"
-            }
         }
     }
 }

@@ -60,6 +60,8 @@ pub(super) fn canonical(p: &Path) -> PathBuf {
 }
 
 impl<W> Loader<'_, W> {
+    /// Read the files `inc` names (relative to `from`) and their subtrees;
+    /// `chain` is the files including this one, for cycles.
     pub(super) fn includes(&mut self, from: &Path, inc: &Node, chain: &mut Vec<PathBuf>, depth: usize) {
         let items: Vec<&Node> = match &inc.value {
             Yaml::Seq(s) => s.iter().collect(),

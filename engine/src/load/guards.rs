@@ -5,13 +5,15 @@
 
 use super::Loader;
 use super::ProcGuard;
+use super::lint::Site;
 use super::params::Scope;
-use crate::diag::{Diagnostic, Loc};
+use crate::diag::Loc;
 use crate::skill::Hazard;
 use crate::tree::{GuardThen, Kind};
 use crate::yaml::{Key, Node, Yaml};
 
 impl<W> Loader<'_, W> {
+    /// The procedure's `guards:`; `cover` gains what their conditions cover.
     pub(super) fn proc_guards(&mut self, g: &Node, scope: &Scope, cover: &mut Vec<Hazard>) -> Vec<ProcGuard> {
         let mut out = vec![];
         let Some(items) = g.as_seq() else {
@@ -45,7 +47,7 @@ impl<W> Loader<'_, W> {
             };
             let path = format!("guards[{i}]/{}", ck.name);
             let cnode = Node { loc: ck.loc.clone(), value: Yaml::Map(vec![(ck.clone(), cv.clone())]) };
-            self.require_condition(&cnode);
+            self.lint(&Site::GuardCondition { condition: &cnode, skills: self.reg });
             cover.extend(self.covers_of(&cnode));
             self.in_guard += 1;
             let cid = self.node(&cnode, scope, &path, &[]);
@@ -59,6 +61,7 @@ impl<W> Loader<'_, W> {
         out
     }
 
+    /// A `guard:` node: its condition covers its `do:`, not its reaction.
     pub(super) fn guard(
         &mut self,
         args: &Node,
@@ -84,24 +87,18 @@ impl<W> Loader<'_, W> {
         let body = self.required(args, "do", kloc, "guard");
         let then = match args.get("then").map(|t| (t, t.as_str())) {
             None | Some((_, Some("fail"))) => GuardThen::Fail,
-            Some((_, Some("retry"))) => match args.get("max_retries") {
-                Some(m) => GuardThen::Retry(self.count_node(m, scope, "max_retries")?),
-                None => {
-                    self.diags.push(
-                        Diagnostic::new(kloc, "'guard' with `then: retry` has no bound")
-                            .hint("add `max_retries:` (e.g. `max_retries: 3`)")
-                            .rule("loop-needs-bound"),
-                    );
-                    return None;
-                }
-            },
+            Some((_, Some("retry"))) => {
+                let bound = args.get("max_retries");
+                self.lint(&Site::Loop { kind: "guard", bound, at: kloc });
+                GuardThen::Retry(self.count_node(bound?, scope, "max_retries")?)
+            }
             Some((t, _)) => {
                 self.err(&t.loc, "`then:` is retry or fail");
                 return None;
             }
         };
         let cond = cond?;
-        self.require_condition(cond);
+        self.lint(&Site::GuardCondition { condition: cond, skills: self.reg });
         let mut inner = cover.to_vec();
         inner.extend(self.covers_of(cond));
         self.in_guard += 1;
@@ -117,5 +114,20 @@ impl<W> Loader<'_, W> {
         let mut meta = self.meta(path, kloc, "guard");
         meta.label = label;
         Some(self.b.node(Kind::Guard { then, has_reaction: r.is_some() }, &kids, meta))
+    }
+
+    /// Hazards a guard condition covers: a condition skill's own, or the
+    /// union over a sequence of conditions (all must hold). A fallback or
+    /// inversion covers nothing: one of its branches may hold without it.
+    fn covers_of(&self, n: &Node) -> Vec<Hazard> {
+        let Some([(k, v)]) = n.as_map() else {
+            return vec![];
+        };
+        match k.name.as_str() {
+            "sequence" | "reactive_sequence" => {
+                v.as_seq().unwrap_or(&[]).iter().flat_map(|c| self.covers_of(c)).collect()
+            }
+            name => self.reg.get(name).map(|e| e.manifest.covers.clone()).unwrap_or_default(),
+        }
     }
 }

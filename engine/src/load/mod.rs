@@ -40,7 +40,7 @@
 //! - `procedure_limits.rs`: the procedure's `limits:`, which only tighten
 //!   the site's, and cap skill parameters;
 //! - `ports.rs`: blackboard entries, each reader's type against the writers';
-//! - `lint.rs`: the static safety lint;
+//! - `lint/`: the static safety lint, a file per rule;
 //! - `procedure.rs`: what a load hands back.
 //!
 //! Dependencies point one way: the loader uses the registry and manifests
@@ -48,6 +48,8 @@
 //! builder ([`crate::tree`], which owns [`ProcGuard`]), the built-ins, the
 //! site limits, units and YAML, and none of those uses the loader; in the
 //! engine only the runner ([`crate::run`], which runs a [`Procedure`]) does.
+//! Inside, the passes share the `Loader`; the lint shares nothing with them
+//! but a few data types: the walk hands it sites and takes its reports.
 
 mod files;
 mod guards;
@@ -65,7 +67,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use crate::diag::{Diagnostic, Diagnostics, Loc, did_you_mean};
-use crate::limits::SiteLimits;
+use crate::limits::{Limit, SiteLimits};
 use crate::skill::{Hazard, Registry};
 use crate::tree::TreeBuilder;
 use crate::units::Quantity;
@@ -76,7 +78,7 @@ pub use crate::tree::ProcGuard;
 pub use procedure::{Checked, Library, LoadOptions, Procedure, SubtreeInfo};
 
 use files::{canonical, is_library, read_text, site_for};
-use lint::Held;
+use lint::{QuantityParam, Seen, Site};
 use params::params_text;
 use ports::PortUse;
 use subtrees::SubtreeDef;
@@ -122,13 +124,13 @@ struct Loader<'r, W> {
     /// procedure that uses one (its `requires:`, the guards that cover its
     /// hazards, the writers of the entries it reads) is checked there.
     library: bool,
-    /// Targets skills hold under a guard's limit, and the quantity
-    /// parameters of guard conditions, for [`Loader::margin_warnings`].
-    targets: Vec<Held>,
-    guard_limits: Vec<Held>,
+    /// The quantity parameters of skill nodes, for the lint once the
+    /// procedure has loaded.
+    quantities: Vec<QuantityParam>,
     /// Inside a guard's condition (procedure guard or `guard: { while: }`).
     in_guard: u32,
-    noise: Vec<crate::limits::Limit>,
+    /// The site's sensor noise, for the lint.
+    noise: Vec<Limit>,
 }
 
 /// Load and validate a procedure file.
@@ -292,7 +294,7 @@ pub fn load_str<W>(
         return Err(Diagnostics(vec![Diagnostic::new(&top, "the tree could not be built")]));
     };
     let subtrees = ld.subtree_infos();
-    let warnings = ld.margin_warnings(&scope);
+    let warnings = lint::check_procedure(&Seen { quantities: &ld.quantities, noise: &ld.noise, scope: &scope });
     Ok(Procedure {
         name,
         title,
@@ -327,10 +329,16 @@ impl<'r, W> Loader<'r, W> {
             nodes: 0,
             used: HashSet::new(),
             library: false,
-            targets: vec![],
-            guard_limits: vec![],
+            quantities: vec![],
             in_guard: 0,
             noise: site.noise.clone(),
+        }
+    }
+
+    /// Report what the lint's rules find at `site`.
+    fn lint(&mut self, site: &Site) {
+        for d in lint::check(site) {
+            self.diags.push(d);
         }
     }
 

@@ -84,6 +84,7 @@ pub(super) fn params_text(scope: &Scope) -> BTreeMap<String, String> {
 }
 
 impl<W> Loader<'_, W> {
+    /// The procedure's `params:`, into `scope`.
     pub(super) fn params(&mut self, p: &Node, scope: &mut Scope) {
         let Some(entries) = p.as_map() else {
             self.err(&p.loc, "`params:` is a mapping of name: value").hint =
@@ -144,6 +145,7 @@ impl<W> Loader<'_, W> {
         }
     }
 
+    /// A whole number (a count of children, tries, repeats).
     pub(super) fn count_node(&mut self, n: &Node, scope: &Scope, what: &str) -> Option<u32> {
         let lit = self.resolve(n, scope)?;
         match lit {

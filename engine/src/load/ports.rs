@@ -41,6 +41,7 @@ impl<W> Loader<'_, W> {
         ports
     }
 
+    /// A node's `ports:`: each port of the manifest to the entry it uses.
     pub(super) fn port_remap<'m>(
         &mut self,
         m: &'m Manifest,

@@ -1,7 +1,8 @@
 //! Limits: the procedure's `limits:` may only tighten the site limits
 //! (`config/site.yaml`, see [`crate::limits`]), never loosen them, and a
-//! `--set` of a limit is held to the same rule; the effective limits then
-//! cap the skill parameters that declare `capped_by`.
+//! `--set` of a limit is held to the same rule. The effective limits are
+//! parameters too (`$max_force`), and cap the skill parameters that declare
+//! `capped_by` (skill_args.rs).
 
 use super::Loader;
 use super::params::{Binding, Lit, Scope};
@@ -43,6 +44,8 @@ impl<W> Loader<'_, W> {
         }
     }
 
+    /// A limit set to `value` where the site has `site`: the same kind of
+    /// quantity, and no looser.
     pub(super) fn check_tighten(&mut self, name: &str, value: Quantity, site: Quantity, bound: Bound, at: &Loc) {
         if value.dim != site.dim {
             self.err(at, format!("limit '{name}' is a {}, found a {}", site.dim, value.dim)).hint =
@@ -62,6 +65,7 @@ impl<W> Loader<'_, W> {
         }
     }
 
+    /// The procedure's `limits:`, each a site limit tightened.
     pub(super) fn procedure_limits(&mut self, lim: &Node, site: &SiteLimits) {
         let Some(entries) = lim.as_map() else {
             self.err(&lim.loc, "`limits:` is a mapping of name: value").hint =

@@ -6,6 +6,7 @@
 use std::collections::HashMap;
 
 use super::Loader;
+use super::lint::QuantityParam;
 use super::params::{Lit, Scope};
 use crate::diag::{Loc, did_you_mean};
 use crate::skill::{Manifest, ParamKind, ParamSpec, ParamValue, Params, Ports};
@@ -13,6 +14,7 @@ use crate::units::{Dim, Quantity};
 use crate::yaml::Node;
 
 impl<W> Loader<'_, W> {
+    /// The drivers a skill needs are listed in `requires:`.
     pub(super) fn check_needs(&mut self, m: &Manifest, at: &Loc) {
         let Some(req) = &self.requires else {
             if !m.needs.is_empty() && self.requires_loc.is_none() {
@@ -34,6 +36,8 @@ impl<W> Loader<'_, W> {
         }
     }
 
+    /// A skill node's parameters, checked and with defaults, and its ports
+    /// bound; `None` when any is wrong (each reported).
     pub(super) fn skill_args(
         &mut self,
         m: &Manifest,
@@ -98,6 +102,27 @@ impl<W> Loader<'_, W> {
         }
         let ports = self.bind_ports(m, &remap, kloc, path);
         ok.then_some((params, ports))
+    }
+
+    /// Record a skill node's quantity parameters, for the lint's look at
+    /// targets held under a guard's limit once the procedure has loaded.
+    pub(super) fn note_quantities(&mut self, m: &Manifest, params: &Params, args: &Node, kloc: &Loc) {
+        for spec in &m.params {
+            let Some(ParamValue::Quantity(q)) = params.0.get(spec.name) else { continue };
+            let given = args.get(spec.name);
+            self.quantities.push(QuantityParam {
+                skill: m.name,
+                param: spec.name,
+                value: *q,
+                loc: given.map_or_else(|| kloc.clone(), |g| g.loc.clone()),
+                source: given
+                    .and_then(Node::as_str)
+                    .and_then(|s| s.rsplit_once('$'))
+                    .map(|(_, name)| name.trim().to_string()),
+                under: spec.held_under,
+                in_guard: self.in_guard > 0,
+            });
+        }
     }
 
     fn param_value(&mut self, m: &Manifest, spec: &ParamSpec, v: &Node, scope: &Scope) -> Option<ParamValue> {

@@ -1,14 +1,15 @@
 //! Structure: the node kinds (control nodes, decorators, built-ins, skills,
 //! subtree uses) and the shape each takes, its keys, children and counts.
-//! Everything else the walk checks hangs off this pass: it dispatches a
-//! skill node to its arguments, a subtree use to its expansion, a guard to
-//! its condition.
+//! Everything else the walk checks hangs off this pass: it hands a skill
+//! node's arguments to skill_args.rs and its hazards to the lint, a subtree
+//! use to its expansion, a guard to guards.rs.
 
 use super::Loader;
+use super::lint::Site;
 use super::params::{Lit, Scope};
 use super::ports::PortUse;
 use crate::builtins::{Builtin, Cmp};
-use crate::diag::{Diagnostic, Loc, did_you_mean};
+use crate::diag::{Loc, did_you_mean};
 use crate::skill::{Hazard, RESERVED};
 use crate::tree::{Kind, NodeMeta};
 use crate::units::{Dim, Quantity};
@@ -19,6 +20,7 @@ use crate::yaml::{Node, Yaml};
 const MAX_NODES: usize = 100_000;
 
 impl<W> Loader<'_, W> {
+    /// A node's metadata: where it is, in the tree and in the file.
     pub(super) fn meta(&self, path: &str, loc: &Loc, name: &str) -> NodeMeta {
         NodeMeta { path: path.to_string(), loc: loc.clone(), name: name.to_string(), label: None, measures: None }
     }
@@ -104,17 +106,9 @@ impl<W> Loader<'_, W> {
             "retry" | "repeat" => {
                 self.only_keys(args, &["times", "do"], &kind);
                 let body = self.required(args, "do", &kloc, &kind)?;
-                let times = match args.get("times") {
-                    Some(t) => self.count_node(t, scope, "times"),
-                    None => {
-                        self.diags.push(
-                            Diagnostic::new(&kloc, format!("'{kind}' has no bound"))
-                                .hint(format!("give it `times:` (e.g. `{kind}: {{ times: 3, do: ... }}`)"))
-                                .rule("loop-needs-bound"),
-                        );
-                        None
-                    }
-                };
+                let bound = args.get("times");
+                self.lint(&Site::Loop { kind: &kind, bound, at: &kloc });
+                let times = bound.and_then(|t| self.count_node(t, scope, "times"));
                 let c = self.node(body, scope, &path, cover)?;
                 let times = times?;
                 if times == 0 {
@@ -166,20 +160,14 @@ impl<W> Loader<'_, W> {
                 if let Some(entry) = self.reg.get(name) {
                     let manifest = entry.manifest.clone();
                     let factory = entry.factory;
-                    for h in &manifest.hazards {
-                        if !cover.contains(h) {
-                            self.diags.push(
-                                Diagnostic::new(&kloc, format!("'{name}' {}", h.describe()))
-                                    .hint(h.fix())
-                                    .rule(h.rule()),
-                            );
-                        }
+                    for &hazard in &manifest.hazards {
+                        self.lint(&Site::Hazard { skill: name, hazard, cover, at: &kloc });
                     }
                     if !self.library {
                         self.check_needs(&manifest, &kloc);
                     }
                     let (params, ports) = self.skill_args(&manifest, args, scope, &kloc, &path)?;
-                    self.note_held(&manifest, &params, args, &kloc);
+                    self.note_quantities(&manifest, &params, args, &kloc);
                     match factory(&params, &ports) {
                         Ok(skill) => {
                             let mut meta = self.meta(&path, &kloc, name);
@@ -210,6 +198,7 @@ impl<W> Loader<'_, W> {
         }
     }
 
+    /// The steps of a control node, each built.
     fn children_list(
         &mut self,
         list: &Node,
@@ -238,6 +227,7 @@ impl<W> Loader<'_, W> {
         ok.then_some(kids)
     }
 
+    /// Report the keys of `args` that `kind` does not take.
     pub(super) fn only_keys(&mut self, args: &Node, allowed: &[&str], kind: &str) {
         let Some(map) = args.as_map() else { return };
         for (k, _) in map {
@@ -250,6 +240,7 @@ impl<W> Loader<'_, W> {
         }
     }
 
+    /// The value of `key` in `args`, or an error that `kind` needs it.
     pub(super) fn required<'n>(&mut self, args: &'n Node, key: &str, at: &Loc, kind: &str) -> Option<&'n Node> {
         if args.as_map().is_none() {
             self.err(&args.loc, format!("'{kind}' takes a mapping, found {}", args.describe()));
@@ -262,6 +253,7 @@ impl<W> Loader<'_, W> {
         v
     }
 
+    /// The arguments of a built-in node.
     fn builtin(&mut self, kind: &str, args: &Node, scope: &Scope, kloc: &Loc, path: &str) -> Option<Builtin> {
         let is_map = args.as_map().is_some();
         match kind {

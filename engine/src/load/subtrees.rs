@@ -83,15 +83,11 @@ impl<W> Loader<'_, W> {
             scope.insert(p.name.clone(), Binding { lit, loc: p.loc.clone() });
         }
         self.expanding.push(name.to_string());
-        self.node(
-            &tree,
-            &scope,
-            &format!("subtrees/{name}"),
-            &[Hazard::MovesInContact, Hazard::AdvancesCatheter, Hazard::DeliversEnergy],
-        );
+        self.node(&tree, &scope, &format!("subtrees/{name}"), &Hazard::ALL);
         self.expanding.pop();
     }
 
+    /// The subtrees a file defines, under names no keyword or skill has.
     pub(super) fn subtree_defs(&mut self, st: &Node, file: &Path) {
         let Some(defs) = st.as_map() else {
             self.err(&st.loc, "`subtrees:` is a mapping of name: { params, tree }");
@@ -141,6 +137,8 @@ impl<W> Loader<'_, W> {
         }
     }
 
+    /// A use of subtree `name`: its parameters bound from `args` (or their
+    /// defaults), its tree built in place under the guards above the use.
     pub(super) fn subtree_use(
         &mut self,
         name: &str,
