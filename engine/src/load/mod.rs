@@ -67,7 +67,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use crate::diag::{Diagnostic, Diagnostics, Loc, did_you_mean};
-use crate::limits::{Limit, SiteLimits};
+use crate::limits::SiteLimits;
 use crate::skill::{Hazard, Registry};
 use crate::tree::TreeBuilder;
 use crate::units::Quantity;
@@ -129,8 +129,6 @@ struct Loader<'r, W> {
     quantities: Vec<QuantityParam>,
     /// Inside a guard's condition (procedure guard or `guard: { while: }`).
     in_guard: u32,
-    /// The site's sensor noise, for the lint.
-    noise: Vec<Limit>,
 }
 
 /// Load and validate a procedure file.
@@ -294,7 +292,7 @@ pub fn load_str<W>(
         return Err(Diagnostics(vec![Diagnostic::new(&top, "the tree could not be built")]));
     };
     let subtrees = ld.subtree_infos();
-    let warnings = lint::check_procedure(&Seen { quantities: &ld.quantities, noise: &ld.noise, scope: &scope });
+    let warnings = lint::check_procedure(&Seen { quantities: &ld.quantities, noise: &site.noise, scope: &scope });
     Ok(Procedure {
         name,
         title,
@@ -331,7 +329,6 @@ impl<'r, W> Loader<'r, W> {
             library: false,
             quantities: vec![],
             in_guard: 0,
-            noise: site.noise.clone(),
         }
     }
 

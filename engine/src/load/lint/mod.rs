@@ -110,31 +110,26 @@ pub(super) struct QuantityParam {
 
 /// Every rule's reports at one site, in the order of [`RULES`].
 pub(super) fn check(site: &Site) -> Vec<Diagnostic> {
-    let mut out = vec![];
-    for rule in RULES {
-        let from = out.len();
-        rule.check(site, &mut out);
-        tag(rule.name(), &mut out[from..]);
-    }
-    out
+    reports(|rule, out| rule.check(site, out))
 }
 
 /// Every rule's reports on a procedure that loaded, in file order.
 pub(super) fn check_procedure(seen: &Seen) -> Vec<Diagnostic> {
-    let mut out = vec![];
-    for rule in RULES {
-        let from = out.len();
-        rule.check_procedure(seen, &mut out);
-        tag(rule.name(), &mut out[from..]);
-    }
+    let mut out = reports(|rule, out| rule.check_procedure(seen, out));
     out.sort_by_key(|d| (d.loc.line, d.loc.col));
     out.dedup();
     out
 }
 
-/// Name the rule that made the reports.
-fn tag(rule: &'static str, reports: &mut [Diagnostic]) {
-    for d in reports {
-        d.rule = Some(rule);
+/// What `check` has each rule report, each report tagged with its rule.
+fn reports(check: impl Fn(&dyn LintRule, &mut Vec<Diagnostic>)) -> Vec<Diagnostic> {
+    let mut out = vec![];
+    for &rule in RULES {
+        let from = out.len();
+        check(rule, &mut out);
+        for d in &mut out[from..] {
+            d.rule = Some(rule.name());
+        }
     }
+    out
 }
