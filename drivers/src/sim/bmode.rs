@@ -354,8 +354,7 @@ impl<'a> Frame<'a> {
             let septa_row = &maps.col_septa_m[cols.clone()];
             let septa_deep_row = &maps.col_septa_deep_m[cols.clone()];
             let bone_row = &maps.col_bone_m[cols];
-            // The last speckle and fibre cells hashed, and their echoes.
-            let (mut speckle_cell, mut echoes) = ((i64::MIN, 0, 0), [0f32; 4]);
+            // The last fibre cell hashed, and its ends.
             let (mut fibre_cell, mut fibre_ends) = ((i64::MIN, 0, 0), [0f32; 2]);
             for u in 0..row.len() {
                 let n = noise[u];
@@ -378,22 +377,19 @@ impl<'a> Frame<'a> {
                 let shift_q = fixed_shift(shift);
                 let (cx, cy, cz) = cells.at(u0 + u, shift_q);
                 let fy = (cy & 0xffff_ffff) as f32 * FIX_INV;
-                let cell = (cx >> 32, cy >> 32, cz >> 32);
-                // Neighbouring pixels mostly share their cells (a cell spans
-                // several columns): hash only when the cell changes.
-                if cell != speckle_cell {
-                    let (i, j, k) = cell;
-                    let h0 = lattice_hash(i, k, j, self.speckle_key);
-                    let h1 = lattice_hash(i, k, j + 1, self.speckle_key);
-                    let normal = self.normal;
-                    echoes = [
-                        normal[(h0 >> 56) as usize],
-                        normal[(h1 >> 56) as usize],
-                        normal[((h0 >> 48) & 0xff) as usize],
-                        normal[((h1 >> 48) & 0xff) as usize],
-                    ];
-                    speckle_cell = cell;
-                }
+                // Hashed for every pixel: neighbours mostly share their cells,
+                // but a test for a changed cell mispredicts more often than
+                // two hashes cost.
+                let (i, j, k) = (cx >> 32, cy >> 32, cz >> 32);
+                let h0 = lattice_hash(i, k, j, self.speckle_key);
+                let h1 = lattice_hash(i, k, j + 1, self.speckle_key);
+                let normal = self.normal;
+                let echoes = [
+                    normal[(h0 >> 56) as usize],
+                    normal[(h1 >> 56) as usize],
+                    normal[((h0 >> 48) & 0xff) as usize],
+                    normal[((h1 >> 48) & 0xff) as usize],
+                ];
                 let (w0, w1) = (1.0 - fy, fy);
                 let re = w0 * echoes[0] + w1 * echoes[1];
                 let im = w0 * echoes[2] + w1 * echoes[3];

@@ -495,9 +495,9 @@ struct SegmentBox {
     /// How far the segment stays from the sampled surface (0 if it crosses it), m.
     plane_gap: f64,
     /// A pixel whose nearest boundary so far is at most this far (m) cannot
-    /// be nearer this segment's: in the image plane (no shear) the pixel is
-    /// at least `plane_gap` from the segment, so within its lumen boundary
-    /// by no less than `plane_gap - max(ra, rb)`.
+    /// be nearer this segment's: the pixel is at least `plane_gap` shrunk by
+    /// the shear (see [`Raster::segment_boxes`]) from the segment, so outside
+    /// its lumen boundary by no less than that minus `max(ra, rb)`.
     nearer_than: f32,
 }
 
@@ -513,14 +513,12 @@ struct VesselRows<'m> {
 }
 
 impl VesselRows<'_> {
-    /// No vessel anywhere yet.
+    /// No vessel anywhere yet. The other fields are written with `id`
+    /// wherever a vessel is found and mean nothing where `id` is 0, so they
+    /// keep what they held (the maps are reused between frames).
     fn clear(&mut self) {
         self.sd.fill(f32::INFINITY);
-        self.rel.fill(f32::INFINITY);
         self.id.fill(0);
-        self.seg.fill(0);
-        self.wall.fill(0.0);
-        self.facing.fill(0);
     }
 }
 
@@ -617,6 +615,12 @@ impl Raster<'_> {
                 let Some(v) = clamp_range(v0, v1, h) else { continue };
                 let ab = b - a;
                 let plane_gap = if ya * yb <= 0.0 { 0.0 } else { ya.abs().min(yb.abs()) };
+                // A pixel samples (x, z shear, z) and the segment's point at
+                // depth z' lies y_s = y - z' shear off the sheared surface,
+                // |y_s| >= plane_gap; the distance's y and (squeezed) z parts
+                // are (z - z') shear - y_s and (z - z') / vert, whose squares
+                // sum to at least y_s^2 / (1 + (shear vert)^2) over all z - z'.
+                let gap_seen = 1.0 / (1.0 + (shear * vert).powi(2)).sqrt();
                 boxes.push(SegmentBox {
                     id: (k + 1) as u8,
                     seg: s.min(u16::MAX as usize) as u16,
@@ -633,7 +637,7 @@ impl Raster<'_> {
                     u,
                     v,
                     plane_gap,
-                    nearer_than: if shear == 0.0 { (plane_gap - ra.max(rb)) as f32 } else { f32::NEG_INFINITY },
+                    nearer_than: (plane_gap * gap_seen - ra.max(rb)) as f32,
                 });
             }
         }
