@@ -480,7 +480,8 @@ struct SegmentBox {
     seg: u16,
     a: Point3<f64>,
     ab: Vector3<f64>,
-    l2: f64,
+    /// 1 / |ab|^2.
+    inv_l2: f64,
     /// Lumen radius at each end, and the squeeze (lateral, vertical).
     ra: f64,
     rb: f64,
@@ -626,7 +627,7 @@ impl Raster<'_> {
                     seg: s.min(u16::MAX as usize) as u16,
                     a,
                     ab,
-                    l2: ab.norm_squared().max(1e-18),
+                    inv_l2: 1.0 / ab.norm_squared().max(1e-18),
                     ra,
                     rb,
                     inv_lat: 1.0 / lat,
@@ -666,7 +667,7 @@ impl Raster<'_> {
                     let x = (u as f64 + 0.5) * sx - g.width_m / 2.0;
                     let z = z_img - shift_m[v * w + u] as f64;
                     let p = Point3::new(x, z * shear, z);
-                    let t = ((p - b.a).dot(&b.ab) / b.l2).clamp(0.0, 1.0);
+                    let t = ((p - b.a).dot(&b.ab) * b.inv_l2).clamp(0.0, 1.0);
                     let off = p - (b.a + b.ab * t);
                     // The lumen squeezed about its centre: wider, flatter.
                     let (ox, oz) = (off.x * b.inv_lat, off.z * b.inv_vert);
