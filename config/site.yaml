@@ -2,6 +2,10 @@
 # A procedure may tighten these under `limits:`, never loosen them:
 # `max_*` may only be lowered, `min_*` only raised.
 site: default
+# clinical: every guard must name the hazard of hazards.yaml (next to this
+# file) that it controls, or the lint warns (`guard-names-hazard`);
+# development (the default when absent) does not ask.
+profile: clinical
 limits:
   max_force: 10 N          # contact force on the patient
   max_speed: 20 mm/s       # probe speed in contact

@@ -5,6 +5,7 @@ pub mod blackboard;
 pub mod builtins;
 pub mod diag;
 pub mod event;
+pub mod hazards;
 pub mod limits;
 pub mod load;
 pub mod run;

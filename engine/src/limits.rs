@@ -14,11 +14,17 @@
 //! name, e.g. `force: 0.3 N`. The loader warns when a skill's target is held
 //! within three of them (or 10 % of the limit) of a guard's limit of the
 //! same dimension: noise alone would trip that guard.
+//!
+//! `profile:` says how the site uses the procedures: `development` (the
+//! default) or `clinical`, under which a guard that names no hazard is
+//! warned about. The site's hazard register, `hazards.yaml` next to the
+//! site file ([`crate::hazards`]), is read with it.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use crate::diag::{Diagnostic, Diagnostics, Loc};
+use crate::diag::{Diagnostic, Diagnostics, Loc, did_you_mean};
+use crate::hazards::HazardRegister;
 use crate::units::{Quantity, parse_quantity};
 use crate::yaml;
 
@@ -35,7 +41,25 @@ pub struct SiteLimits {
     pub limits: Vec<Limit>,
     /// Sensor noise, one standard deviation, by what the sensor measures.
     pub noise: Vec<Limit>,
+    pub profile: Profile,
+    /// The hazard register next to the site file, when there is one.
+    pub hazards: Option<Arc<HazardRegister>>,
     pub file: Option<PathBuf>,
+}
+
+/// How the site uses its procedures (`profile:` in the site file).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Profile {
+    /// Development and simulation: the lint as it always was.
+    #[default]
+    Development,
+    /// Clinical use: a guard that names no hazard is warned about
+    /// (`guard-names-hazard`).
+    Clinical,
+}
+
+impl Profile {
+    const NAMES: [&str; 2] = ["development", "clinical"];
 }
 
 /// Whether a limit is a ceiling or a floor, from its name.
@@ -79,6 +103,17 @@ impl SiteLimits {
         for (k, v) in map {
             match k.name.as_str() {
                 "site" => out.site = v.scalar_text().unwrap_or_default(),
+                "profile" => match v.as_str() {
+                    Some("development") => out.profile = Profile::Development,
+                    Some("clinical") => out.profile = Profile::Clinical,
+                    other => {
+                        let guess = other.and_then(|o| did_you_mean(o, Profile::NAMES));
+                        diags.push(
+                            Diagnostic::new(&v.loc, format!("`profile:` is {}", Profile::NAMES.join(" or ")))
+                                .maybe_hint(guess.map(|g| format!("did you mean '{g}'?"))),
+                        )
+                    }
+                },
                 "limits" => match v.as_map() {
                     Some(entries) => {
                         for (lk, lv) in entries {
@@ -134,13 +169,14 @@ impl SiteLimits {
                 },
                 other => diags.push(
                     Diagnostic::new(&k.loc, format!("unknown key '{other}' in a site file"))
-                        .hint("a site file has `site:`, `limits:` and `noise:`"),
+                        .hint("a site file has `site:`, `profile:`, `limits:` and `noise:`"),
                 ),
             }
         }
         if diags.is_empty() { Ok(out) } else { Err(diags) }
     }
 
+    /// The site file at `path`, with the hazard register next to it.
     pub fn read(path: &Path) -> Result<SiteLimits, Diagnostics> {
         let name = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|e| {
@@ -149,7 +185,37 @@ impl SiteLimits {
                 format!("cannot read site limits: {e}"),
             )])
         })?;
-        Self::parse(&name, &text)
+        let mut site = Self::parse(&name, &text)?;
+        if let Some(p) = HazardRegister::next_to(path) {
+            let register = HazardRegister::read(&p)?;
+            site.check_register_limits(&register)?;
+            site.hazards = Some(Arc::new(register));
+        }
+        Ok(site)
+    }
+
+    /// Every site limit the register says controls a hazard is one of ours.
+    fn check_register_limits(&self, register: &HazardRegister) -> Result<(), Diagnostics> {
+        let mut diags = Diagnostics::default();
+        for h in &register.hazards {
+            for (name, loc) in h.limits.iter().filter(|(n, _)| self.get(n).is_none()) {
+                let guess = did_you_mean(name, self.limits.iter().map(|l| l.name.as_str()));
+                diags.push(
+                    Diagnostic::new(
+                        loc,
+                        format!("hazard '{}' names the site limit '{name}', which the site file does not set", h.id),
+                    )
+                    .hint(match guess {
+                        Some(g) => format!("did you mean '{g}'?"),
+                        None => format!(
+                            "the site limits are {}",
+                            self.limits.iter().map(|l| l.name.as_str()).collect::<Vec<_>>().join(", ")
+                        ),
+                    }),
+                );
+            }
+        }
+        if diags.is_empty() { Ok(()) } else { Err(diags.sorted()) }
     }
 
     /// `config/site.yaml` in `start` or the nearest directory above it.
