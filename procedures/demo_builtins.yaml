@@ -22,6 +22,7 @@ tree:
                 - wait: { duration: $pause }
                 - log: { message: sweep done }
         - guard:
+            hazard: H-LOOP-01       # config/hazards.yaml: a step running past its planned extent
             while: { check: { key: progress, at_most: 50 mm } }
             do:
               timeout:

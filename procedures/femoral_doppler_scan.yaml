@@ -30,12 +30,15 @@ limits:
 guards:
   - force_below: { max: $max_force }
     name: contact force limit
+    hazard: H-FORCE-01
     on_violation: { retract: { distance: 20 mm } }
   - frames_fresh: { max_gap: 150 ms }       # under four B-mode periods at 25 Hz
     name: fresh frames
+    hazard: H-STALE-01
     on_violation: { retract: { distance: 20 mm } }
   - drivers_alive: {}
     name: drivers alive
+    hazard: H-DRIVER-01
     on_violation: hold
 
 tree:
@@ -54,6 +57,7 @@ tree:
                       do: { wait: 20 ms }
               - guard:                             # the skin falling away from the probe (the patient moves
                   name: contact lost               # the leg): stop at once and lift off, rather than chase it
+                  hazard: H-CONTACT-01
                   while: { in_contact: { min: 50 % of $contact_force } }
                   do:
                     parallel:
@@ -69,6 +73,7 @@ tree:
                             - set: { key: corrective_moves, value: 0 }
                             - guard:
                                 name: artery lost
+                                hazard: H-TRACK-01
                                 while: { tracking_confident: { min: $min_confidence, for_at_most: $vessel_lost_after } }
                                 do:
                                   repeat_until:

@@ -41,12 +41,15 @@ limits:
 guards:
   - fsr_below: { max: $max_force }
     name: FSR force limit
+    hazard: H-FORCE-01
     on_violation: { retract: { distance: 15 mm } }
   - frames_fresh: { max_gap: 300 ms }
     name: fresh frames
+    hazard: H-STALE-01
     on_violation: { retract: { distance: 15 mm } }
   - drivers_alive: {}                      # a dead IMU or a NaN reading lifts the probe
     name: drivers alive
+    hazard: H-DRIVER-01
     on_violation: { retract: { distance: 15 mm } }
 
 tree:
@@ -84,6 +87,7 @@ tree:
                   - set: { key: scanned, value: 0 mm }
                   - guard:
                       name: vessel lost
+                      hazard: H-TRACK-01
                       while: { vessel_visible: { lost_for_at_most: $vessel_lost_after } }
                       do:
                         repeat_until:

@@ -14,12 +14,15 @@ limits:
 guards:
   - force_below: { max: $max_force }
     name: contact force limit
+    hazard: H-FORCE-01
     on_violation: { retract: { distance: 15 mm } }
   - frames_fresh: { max_gap: 200 ms }
     name: fresh B-mode frames
+    hazard: H-STALE-01
     on_violation: hold
   - drivers_alive: {}
     name: drivers alive
+    hazard: H-DRIVER-01
     on_violation: hold
 tree:
   finally:
@@ -29,6 +32,7 @@ tree:
         - approach: { force: $contact_force, speed: 4 mm/s }
         - guard:
             name: contact lost
+            hazard: H-CONTACT-01
             while: { in_contact: { min: 0.5 N } }
             do: { wait: $hold_for }
             on_violation: { log: { message: contact lost } }

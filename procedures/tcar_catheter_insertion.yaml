@@ -41,12 +41,15 @@ limits:
 guards:
   - force_below: { max: $max_force }
     name: contact force limit
+    hazard: H-FORCE-01
     on_violation: { retract: { distance: 20 mm } }
   - frames_fresh: { max_gap: 200 ms }
     name: fresh frames
+    hazard: H-STALE-01
     on_violation: hold
   - drivers_alive: {}
     name: drivers alive
+    hazard: H-DRIVER-01
     on_violation: hold
 
 tree:
@@ -81,6 +84,7 @@ tree:
             - approach: { force: $contact_force }
             - guard:
                 name: catheter lost
+                hazard: H-CATH-01
                 while: { catheter_visible: { lost_for_at_most: $lost_frames } }
                 do:
                   parallel:

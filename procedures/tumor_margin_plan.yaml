@@ -34,12 +34,15 @@ limits:
 guards:
   - fsr_below: { max: $max_force }
     name: FSR force limit
+    hazard: H-FORCE-01
     on_violation: { retract: { distance: 15 mm } }
   - frames_fresh: { max_gap: 300 ms }
     name: fresh frames
+    hazard: H-STALE-01
     on_violation: { retract: { distance: 15 mm } }
   - drivers_alive: {}
     name: drivers alive
+    hazard: H-DRIVER-01
     on_violation: { retract: { distance: 15 mm } }
 
 tree:

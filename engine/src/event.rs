@@ -26,6 +26,8 @@ pub enum EventKind {
         /// Raw SI values for tools.
         measured_si: Option<f64>,
         limit_si: Option<f64>,
+        /// The hazard ids the guard's `hazard:` names (of the site's register).
+        hazards: Vec<String>,
     },
     Timeout {
         after_s: f64,

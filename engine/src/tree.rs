@@ -132,6 +132,8 @@ pub struct NodeMeta {
     pub label: Option<String>,
     /// What the node measures when it is a condition ("contact force").
     pub measures: Option<String>,
+    /// The hazard ids a guard node's `hazard:` names, for its events.
+    pub hazards: Vec<String>,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -866,6 +868,7 @@ fn violation(tick: u64, now: f64, id: u32, meta: &[NodeMeta], m: Option<(u32, Me
             limit: m.map(|m| m.limit.to_string()),
             measured_si: m.map(|m| m.measured.si),
             limit_si: m.map(|m| m.limit.si),
+            hazards: g.hazards.clone(),
         },
     }
 }
@@ -879,6 +882,8 @@ pub struct ProcGuard {
     pub path: String,
     pub condition: u32,
     pub reaction: Option<u32>,
+    /// The hazard ids its `hazard:` names, for its events.
+    pub hazards: Vec<String>,
 }
 
 /// A guard-violation event for a procedure-level guard.
@@ -890,8 +895,8 @@ pub(crate) fn guard_event<W>(
     m: Option<(u32, Measurement)>,
 ) -> Event {
     let mut e = violation(tick, now, g.condition, &tree.meta, m);
-    if let EventKind::GuardViolation { guard, path, .. } = &mut e.kind {
-        (*guard, *path) = (g.name.clone(), g.path.clone());
+    if let EventKind::GuardViolation { guard, path, hazards, .. } = &mut e.kind {
+        (*guard, *path, *hazards) = (g.name.clone(), g.path.clone(), g.hazards.clone());
     }
     e
 }

@@ -4,9 +4,12 @@
 mod common;
 
 use std::path::Path;
+use std::sync::Arc;
 
 use common::*;
 use sonotree_engine::event::EventKind;
+use sonotree_engine::hazards::HazardRegister;
+use sonotree_engine::limits::SiteLimits;
 use sonotree_engine::load_str;
 use sonotree_engine::run::{Clock, MonotonicClock, Outcome, Runner};
 use sonotree_engine::skill::{Hazard, Manifest, ParamSpec, Registry};
@@ -66,6 +69,7 @@ fn overrides_must_keep_the_dimension_and_may_not_loosen_limits() {
     assert_eq!(tightened.limits.get("max_force").map(|q| q.si), Some(6.0));
 }
 
+/// hazard: H-FORCE-01
 #[test]
 fn skill_parameters_are_capped_by_the_effective_limits() {
     let e = load_err(
@@ -74,6 +78,7 @@ fn skill_parameters_are_capped_by_the_effective_limits() {
     assert!(e.contains("'force' of 'press' is 7 N, above the limit max_force 6 N"), "{e}");
 }
 
+/// hazard: H-FORCE-01, H-GUARD-01
 #[test]
 fn a_guard_decorator_covers_contact_motion_and_an_action_cannot_be_a_guard() {
     load(
@@ -91,6 +96,23 @@ fn a_guard_decorator_covers_contact_motion_and_an_action_cannot_be_a_guard() {
     assert!(e.contains("[rule contact-needs-force-guard]"), "{e}");
 }
 
+/// hazard: H-LOOP-01
+#[test]
+fn a_loop_without_a_bound_is_refused() {
+    for (tree, want) in [
+        ("retry: { do: fail }", "'retry' has no bound [rule loop-needs-bound]"),
+        ("repeat: { do: succeed }", "'repeat' has no bound [rule loop-needs-bound]"),
+        (
+            "guard:\n    while: { check: { key: x, at_most: 1 } }\n    do: { set: { key: x, value: 0 } }\n    then: retry",
+            "'guard' with `then: retry` has no bound [rule loop-needs-bound]",
+        ),
+    ] {
+        let e = load_err(&format!("procedure: t\ntree:\n  {tree}\n"));
+        assert!(e.contains(want), "{tree}: {e}");
+    }
+    load("procedure: t\ntree:\n  retry: { times: 3, do: succeed }\n");
+}
+
 #[test]
 fn missing_capabilities_are_named() {
     let e =
@@ -105,6 +127,7 @@ impl Skill<World> for Feed {
     }
 }
 
+/// hazard: H-CATH-01
 #[test]
 fn catheter_advance_needs_a_catheter_visible_guard() {
     let mut reg = registry();
@@ -257,6 +280,7 @@ fn a_range_hint_shows_the_range_left_by_the_site_limits() {
     assert!(e.contains("out of its range 0 N to 6 N") && e.contains("between 0 N and 6 N"), "{e}");
 }
 
+/// hazard: H-NOISE-01
 #[test]
 fn a_target_within_noise_of_its_guards_limit_is_a_warning() {
     let yaml = "procedure: t\nrequires: [arm, force]\nlimits: { max_force: 8 N }\nparams: { f: 5 N }\nguards:\n  - force_below: { max: $max_force }\ntree: { press: { force: $f } }\n";
@@ -296,4 +320,95 @@ fn a_named_guard_in_the_tree_reports_its_name_and_its_path() {
     }
     let e = load_err(&yaml.replace("name: world alive", "name: ''"));
     assert!(e.contains("4:11: a guard's `name:` is a short text"), "{e}");
+}
+
+/// The test site with a register of two hazards, under `profile`.
+fn site_with_register(profile: &str) -> SiteLimits {
+    let mut site =
+        SiteLimits::parse("site.yaml", &format!("site: test\nprofile: {profile}\nlimits:\n  max_force: 10 N\n"))
+            .unwrap();
+    let register = "scale:\n  severity: [minor, serious]\n  probability: [remote, probable]\nhazards:\n  \
+        - { id: H-FORCE-01, hazard: force, harm: bruise, severity: 2, probability: 1, risk_control: a force guard }\n  \
+        - { id: H-DEAD-01, hazard: a dead world, harm: none, severity: 1, probability: 1, risk_control: a guard }\n";
+    site.hazards = Some(Arc::new(HazardRegister::parse("hazards.yaml", register).unwrap()));
+    site
+}
+
+const TRACED: &str = "procedure: t\nrequires: [arm, force]\nguards:\n  - force_below: { max: 8 N }\n    hazard: H-FORCE-01\ntree:\n  guard:\n    name: world alive\n    hazard: [H-DEAD-01, H-FORCE-01]\n    while: { alive: {} }\n    do: { press: { ticks: 100 } }\n";
+
+/// The hazard ids a run's guard events name.
+fn event_hazards(r: &Runner<World>) -> Vec<Vec<String>> {
+    r.guard_events()
+        .map(|e| match &e.kind {
+            EventKind::GuardViolation { hazards, .. } => hazards.clone(),
+            k => panic!("{k:?}"),
+        })
+        .collect()
+}
+
+#[test]
+fn a_guards_hazards_come_from_the_register_and_go_into_its_events() {
+    let site = site_with_register("clinical");
+    let load = || load_str(Path::new("t.yaml"), TRACED, &registry(), &site, &[]).unwrap_or_else(|d| panic!("{d}"));
+    let p = load();
+    assert!(p.warnings.is_empty(), "every guard names its hazards: {:?}", p.warnings);
+    let guards: Vec<_> = p
+        .guard_infos
+        .iter()
+        .map(|g| (g.name.as_str(), g.condition.as_str(), g.hazards.join(" "), g.procedure_level))
+        .collect();
+    assert_eq!(
+        guards,
+        [
+            ("guards[0]/force_below", "force_below", "H-FORCE-01".into(), true),
+            ("world alive", "alive", "H-DEAD-01 H-FORCE-01".into(), false)
+        ]
+    );
+    // The tree's guard trips: its event names its hazards.
+    let mut r = Runner::new(p, 0.01);
+    let mut w = World::default();
+    r.step(&mut w, &mut sonotree_engine::run::SimClock);
+    w.dead = true;
+    assert_eq!(run(&mut r, &mut w, 100).0, Some(Outcome::Failure));
+    assert_eq!(event_hazards(&r), [["H-DEAD-01", "H-FORCE-01"]]);
+    // The procedure guard trips: its own.
+    let mut r = Runner::new(load(), 0.01);
+    let mut w = World { force_n: 9.0, ..World::default() };
+    assert_eq!(run(&mut r, &mut w, 100).0, Some(Outcome::Aborted { guard: "guards[0]/force_below".into() }));
+    assert_eq!(event_hazards(&r), [["H-FORCE-01"]]);
+    // An id the register does not list.
+    let e = match load_str(Path::new("t.yaml"), &TRACED.replace("H-DEAD-01", "H-DAED-01"), &registry(), &site, &[]) {
+        Ok(_) => panic!("an unknown hazard loads"),
+        Err(d) => d.to_string(),
+    };
+    assert!(
+        e.contains("t.yaml:9:14: unknown hazard 'H-DAED-01' (did you mean 'H-DEAD-01'?)\n  hint: the site's hazard register lists H-FORCE-01, H-DEAD-01"),
+        "{e}"
+    );
+    // Without a register, any id loads.
+    load_str(Path::new("t.yaml"), &TRACED.replace("H-DEAD-01", "H-DAED-01"), &registry(), &common::site(), &[])
+        .expect("loads");
+}
+
+#[test]
+fn under_the_clinical_profile_a_guard_that_names_no_hazard_is_a_warning() {
+    let yaml = "procedure: t\nrequires: [arm, force]\nguards:\n  - force_below: { max: 8 N }\ntree: { press: {} }\n";
+    let warnings = |profile: &str| {
+        let p = load_str(Path::new("t.yaml"), yaml, &registry(), &site_with_register(profile), &[]).expect("loads");
+        p.warnings.iter().map(ToString::to_string).collect::<Vec<_>>()
+    };
+    assert!(warnings("development").is_empty(), "{:?}", warnings("development"));
+    let w = warnings("clinical");
+    assert_eq!(w.len(), 1, "{w:?}");
+    assert!(
+        w[0].starts_with("t.yaml:4:5: warning: guard 'guards[0]/force_below' names no hazard, and the site's profile is clinical [rule guard-names-hazard]\n  hint: add `hazard: ID` (or a list of them) to the guard"),
+        "{w:?}"
+    );
+    assert!(w[0].ends_with("an id of the site's hazard register: H-FORCE-01, H-DEAD-01"), "{w:?}");
+    let e =
+        SiteLimits::parse("site.yaml", "site: t\nprofile: clinicall\n").expect_err("a misspelt profile").to_string();
+    assert!(
+        e.contains("site.yaml:2:10: `profile:` is development or clinical\n  hint: did you mean 'clinical'?"),
+        "{e}"
+    );
 }

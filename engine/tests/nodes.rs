@@ -136,6 +136,7 @@ fn parallel_fails_once_its_success_threshold_is_out_of_reach() {
     assert_eq!(w.count("halt", "b"), 1);
 }
 
+/// hazard: H-LOOP-01
 #[test]
 fn retry_reruns_a_failing_child_up_to_its_count() {
     let mut r = runner("retry:\n  times: 3\n  do: { busy: { label: f, ticks: 2, result: failure } }");
@@ -304,6 +305,7 @@ fn finally_runs_its_cleanup_after_success_failure_and_halt() {
     assert!(r.procedure.tree.statuses().all(|s| s != NodeStatus::Running));
 }
 
+/// hazard: H-FORCE-01
 #[test]
 fn procedure_guard_is_checked_before_the_tree_and_aborts_with_its_reaction() {
     let yaml = "procedure: t\nrequires: [arm, force]\nlimits: { max_force: 8 N }\nguards:\n  - force_below: { max: $max_force }\n    on_violation: { busy: { label: retract, ticks: 3 } }\ntree:\n  press: { label: scan, ticks: 1000 }\n";

@@ -13,6 +13,7 @@ limits:
 guards:
   - force_below: { max: $max_force }
     name: contact force limit
+    hazard: H-FORCE-01
     on_violation: hold
 tree:
   retract: { distance: 5 mm, speed: 0.5 mm/s }   # 10 s of servo_twist commands

@@ -67,6 +67,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use crate::diag::{Diagnostic, Diagnostics, Loc, did_you_mean};
+use crate::hazards::HazardRegister;
 use crate::limits::SiteLimits;
 use crate::skill::{Hazard, Registry};
 use crate::tree::TreeBuilder;
@@ -75,7 +76,8 @@ use crate::yaml::{self, Node, Yaml};
 
 pub use crate::skill::RESERVED;
 pub use crate::tree::ProcGuard;
-pub use procedure::{Checked, Library, LoadOptions, Procedure, SubtreeInfo};
+pub use lint::rules as lint_rules;
+pub use procedure::{Checked, GuardInfo, Library, LoadOptions, Procedure, SubtreeInfo};
 
 use files::{canonical, is_library, read_text, site_for};
 use lint::{QuantityParam, Seen, Site};
@@ -129,6 +131,10 @@ struct Loader<'r, W> {
     quantities: Vec<QuantityParam>,
     /// Inside a guard's condition (procedure guard or `guard: { while: }`).
     in_guard: u32,
+    /// The site's hazard register, which a guard's `hazard:` ids are from.
+    register: Option<Arc<HazardRegister>>,
+    /// Every guard built, in the order met.
+    guards: Vec<GuardInfo>,
 }
 
 /// Load and validate a procedure file.
@@ -170,7 +176,7 @@ pub fn check_file<W>(path: &Path, reg: &Registry<W>, opts: &LoadOptions) -> Resu
     if !ld.diags.is_empty() {
         return Err(ld.diags.sorted());
     }
-    Ok(Checked::Library(Library { subtrees: ld.subtree_infos(), own }))
+    Ok(Checked::Library(Library { subtrees: ld.subtree_infos(), own, guard_infos: ld.guards }))
 }
 
 /// Load a procedure from text (`path` names it in messages and anchors includes).
@@ -292,7 +298,14 @@ pub fn load_str<W>(
         return Err(Diagnostics(vec![Diagnostic::new(&top, "the tree could not be built")]));
     };
     let subtrees = ld.subtree_infos();
-    let warnings = lint::check_procedure(&Seen { quantities: &ld.quantities, noise: &site.noise, scope: &scope });
+    let warnings = lint::check_procedure(&Seen {
+        quantities: &ld.quantities,
+        noise: &site.noise,
+        scope: &scope,
+        guards: &ld.guards,
+        profile: site.profile,
+        register: site.hazards.as_deref(),
+    });
     Ok(Procedure {
         name,
         title,
@@ -308,6 +321,7 @@ pub fn load_str<W>(
         files: ld.files,
         source: text.to_string(),
         warnings,
+        guard_infos: ld.guards,
     })
 }
 
@@ -329,6 +343,8 @@ impl<'r, W> Loader<'r, W> {
             library: false,
             quantities: vec![],
             in_guard: 0,
+            register: site.hazards.clone(),
+            guards: vec![],
         }
     }
 

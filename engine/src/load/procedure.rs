@@ -43,6 +43,27 @@ pub struct Procedure<W> {
     /// What loads but deserves a look (a target within noise of a guard's
     /// limit); `check` prints them, and `run` before it starts.
     pub warnings: Vec<Diagnostic>,
+    /// Every guard, procedure guards and `guard:` nodes (those of the
+    /// subtrees it uses included), in the order the loader met them.
+    pub guard_infos: Vec<GuardInfo>,
+}
+
+/// A guard as written, and the hazards it names, for `sonotree hazards`.
+#[derive(Debug, Clone)]
+pub struct GuardInfo {
+    /// Its `name:`, or its path when it has none.
+    pub name: String,
+    /// Its node path: `guards[0]/force_below`, `tree/.../guard`.
+    pub path: String,
+    /// The keyword or skill of its condition (`force_below`).
+    pub condition: String,
+    /// Where it is written: its condition's key under `guards:`, its
+    /// `guard:` key in a tree.
+    pub loc: Loc,
+    /// The hazard ids its `hazard:` names.
+    pub hazards: Vec<String>,
+    /// A procedure guard (under `guards:`), not a `guard:` node.
+    pub procedure_level: bool,
 }
 
 /// A subtree definition, for `check`'s note on included subtrees nothing uses.
@@ -69,6 +90,8 @@ pub struct Library {
     pub subtrees: Vec<SubtreeInfo>,
     /// The number of subtrees the file itself defines.
     pub own: usize,
+    /// The `guard:` nodes of its subtrees, each checked on its own.
+    pub guard_infos: Vec<GuardInfo>,
 }
 
 /// What [`check_file`] found a file to be.

@@ -22,7 +22,14 @@ const MAX_NODES: usize = 100_000;
 impl<W> Loader<'_, W> {
     /// A node's metadata: where it is, in the tree and in the file.
     pub(super) fn meta(&self, path: &str, loc: &Loc, name: &str) -> NodeMeta {
-        NodeMeta { path: path.to_string(), loc: loc.clone(), name: name.to_string(), label: None, measures: None }
+        NodeMeta {
+            path: path.to_string(),
+            loc: loc.clone(),
+            name: name.to_string(),
+            label: None,
+            measures: None,
+            hazards: vec![],
+        }
     }
 
     /// Build one tree node (and its subtree); `cover` are the hazards the

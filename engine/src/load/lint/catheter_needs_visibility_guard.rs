@@ -13,6 +13,10 @@ impl LintRule for CatheterNeedsVisibilityGuard {
         "catheter-needs-visibility-guard"
     }
 
+    fn hazards(&self) -> &'static [&'static str] {
+        &["H-CATH-01"]
+    }
+
     fn check(&self, site: &Site, out: &mut Vec<Diagnostic>) {
         if let Some((skill, at)) = site.uncovered(Hazard::AdvancesCatheter) {
             out.push(

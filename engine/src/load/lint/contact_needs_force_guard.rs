@@ -14,6 +14,10 @@ impl LintRule for ContactNeedsForceGuard {
         "contact-needs-force-guard"
     }
 
+    fn hazards(&self) -> &'static [&'static str] {
+        &["H-FORCE-01"]
+    }
+
     fn check(&self, site: &Site, out: &mut Vec<Diagnostic>) {
         if let Some((skill, at)) = site.uncovered(Hazard::MovesInContact) {
             out.push(

@@ -14,6 +14,10 @@ impl LintRule for EnergyNeedsMarginGuard {
         "energy-needs-margin-guard"
     }
 
+    fn hazards(&self) -> &'static [&'static str] {
+        &["H-ENERGY-01"]
+    }
+
     fn check(&self, site: &Site, out: &mut Vec<Diagnostic>) {
         if let Some((skill, at)) = site.uncovered(Hazard::DeliversEnergy) {
             out.push(

@@ -15,6 +15,10 @@ impl LintRule for GuardNeedsCondition {
         "guard-needs-condition"
     }
 
+    fn hazards(&self) -> &'static [&'static str] {
+        &["H-GUARD-01"]
+    }
+
     fn check(&self, site: &Site, out: &mut Vec<Diagnostic>) {
         if let Site::GuardCondition { condition, skills } = site {
             require_condition(condition, *skills, out);

@@ -12,6 +12,10 @@ impl LintRule for LoopNeedsBound {
         "loop-needs-bound"
     }
 
+    fn hazards(&self) -> &'static [&'static str] {
+        &["H-LOOP-01"]
+    }
+
     fn check(&self, site: &Site, out: &mut Vec<Diagnostic>) {
         let Site::Loop { kind, bound: None, at } = site else { return };
         out.push(match *kind {

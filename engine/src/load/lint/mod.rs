@@ -11,6 +11,10 @@
 //! report with the rule's name. The lint knows nothing of the walk but
 //! these.
 //!
+//! Each rule names the hazards of the site's register whose control it
+//! enforces ([`LintRule::hazards`], ids of the shipped config/hazards.yaml),
+//! so that `sonotree hazards` traces them.
+//!
 //! Adding a rule: a file here with a type that implements [`LintRule`], and
 //! its entry in [`RULES`]. A new kind of hazard also needs its variant of
 //! [`Hazard`] (in skill.rs), which skills declare and guard conditions cover.
@@ -18,13 +22,16 @@
 mod catheter_needs_visibility_guard;
 mod contact_needs_force_guard;
 mod energy_needs_margin_guard;
+mod guard_names_hazard;
 mod guard_needs_condition;
 mod loop_needs_bound;
 mod target_within_noise_of_guard;
 
+use super::GuardInfo;
 use super::params::Scope;
 use crate::diag::{Diagnostic, Loc};
-use crate::limits::Limit;
+use crate::hazards::HazardRegister;
+use crate::limits::{Limit, Profile};
 use crate::skill::{Hazard, Manifest, Registry};
 use crate::units::Quantity;
 use crate::yaml::Node;
@@ -37,12 +44,15 @@ const RULES: &[&dyn LintRule] = &[
     &guard_needs_condition::GuardNeedsCondition,
     &loop_needs_bound::LoopNeedsBound,
     &target_within_noise_of_guard::TargetWithinNoiseOfGuard,
+    &guard_names_hazard::GuardNamesHazard,
 ];
 
 /// A rule of the lint; it implements the checks it needs.
 trait LintRule {
     /// Its name, printed after each of its reports: `[rule NAME]`.
     fn name(&self) -> &'static str;
+    /// The ids of the hazards whose control it enforces (in the register).
+    fn hazards(&self) -> &'static [&'static str];
     /// Report what breaks the rule at one site of the walk.
     fn check(&self, _site: &Site, _out: &mut Vec<Diagnostic>) {}
     /// Report what breaks the rule in a procedure that loaded.
@@ -92,6 +102,11 @@ pub(super) struct Seen<'a> {
     pub(super) noise: &'a [Limit],
     /// Its parameters, and where each is set.
     pub(super) scope: &'a Scope,
+    /// Its guards, as written.
+    pub(super) guards: &'a [GuardInfo],
+    /// The site's profile and hazard register.
+    pub(super) profile: Profile,
+    pub(super) register: Option<&'a HazardRegister>,
 }
 
 /// A quantity parameter of a skill node, and where its value came from.
@@ -106,6 +121,11 @@ pub(super) struct QuantityParam {
     pub(super) under: Option<(&'static str, &'static str)>,
     /// The node is (in) a guard's condition.
     pub(super) in_guard: bool,
+}
+
+/// Every rule's name and the ids of the hazards whose control it enforces.
+pub fn rules() -> impl Iterator<Item = (&'static str, &'static [&'static str])> {
+    RULES.iter().map(|r| (r.name(), r.hazards()))
 }
 
 /// Every rule's reports at one site, in the order of [`RULES`].

@@ -15,6 +15,10 @@ impl LintRule for TargetWithinNoiseOfGuard {
         "target-within-noise-of-guard"
     }
 
+    fn hazards(&self) -> &'static [&'static str] {
+        &["H-NOISE-01"]
+    }
+
     fn check_procedure(&self, seen: &Seen, out: &mut Vec<Diagnostic>) {
         // The limits: the quantity parameters of guard conditions.
         let guard_limits: Vec<_> = seen.quantities.iter().filter(|q| q.in_guard && q.under.is_none()).collect();
