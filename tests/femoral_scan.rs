@@ -95,6 +95,7 @@ fn every_tracker_scans_every_volunteer_or_stops_on_its_named_guard() {
     assert!(mean < 1.05, "fused: mean error {mean:.2} mm over {fused:?}");
 }
 
+/// hazard: H-FORCE-01
 #[test]
 fn a_knock_on_the_probe_fires_the_force_guard_and_the_probe_retracts() {
     let (code, r, err) = scan("knock", &["--scenario", "femoral_force_spike"]);
@@ -108,6 +109,7 @@ fn a_knock_on_the_probe_fires_the_force_guard_and_the_probe_retracts() {
     );
 }
 
+/// hazard: H-STALE-01
 #[test]
 fn frames_dropped_beyond_the_bound_stop_the_scan() {
     let (code, r, err) = scan("dropped", &["--scenario", "femoral_dropped_frames"]);
@@ -116,6 +118,7 @@ fn frames_dropped_beyond_the_bound_stop_the_scan() {
     assert!(metric(&r, "scan_length_mm") < 200.0, "the scan stopped early");
 }
 
+/// hazard: H-FORCE-01
 #[test]
 fn without_its_force_guard_the_procedure_is_rejected_at_load() {
     let text = std::fs::read_to_string(root().join(PROCEDURE)).expect("procedure");
@@ -189,6 +192,7 @@ fn the_contact_wait_that_times_out_says_what_it_waited_for() {
 
 /// Issue 11: 8 N under the 8 N force guard was accepted, then noise (the
 /// sensor's 0.3 N) tripped the guard within 1.4 s.
+/// hazard: H-NOISE-01
 #[test]
 fn an_8_n_target_under_the_8_n_force_guard_is_warned_about_and_5_n_is_not() {
     use sonotree_engine::LoadOptions;
@@ -219,6 +223,7 @@ fn an_8_n_target_under_the_8_n_force_guard_is_warned_about_and_5_n_is_not() {
     );
 }
 
+/// hazard: H-SPEED-01
 #[test]
 fn a_speed_outside_the_site_limit_is_refused_with_the_effective_range() {
     let out = sonotree(&["run", PROCEDURE, "--set", "scan_speed=0mm/s", "-q"]);
@@ -227,6 +232,11 @@ fn a_speed_outside_the_site_limit_is_refused_with_the_effective_range() {
     assert!(err.contains("'speed' of 'advance' is 0 mm/s, out of its range 0.1 mm/s to 20 mm/s"), "{err}");
     assert!(err.contains("($scan_speed is set at --set scan_speed=0mm/s)"), "{err}");
     assert!(err.contains("hint: use a value between 0.1 mm/s and 20 mm/s"), "{err}");
+    // Above the site's max_speed, within the skill's own 50 mm/s: refused too.
+    let out = sonotree(&["run", PROCEDURE, "--set", "scan_speed=25mm/s", "-q"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("'speed' of 'advance' is 25 mm/s, above the limit max_speed 20 mm/s"), "{err}");
 }
 
 /// Legs where the paper's methods went wrong (issue 11): a scan either

@@ -75,6 +75,7 @@ fn a_tilted_start_is_coupled_again_and_the_fsr_threshold_lifts_off() {
     assert_eq!(light["metrics"]["hepatic"]["bifurcation_reached"], true);
 }
 
+/// hazard: H-DRIVER-01
 #[test]
 fn a_dead_or_nan_imu_aborts_the_run_with_the_probe_lifted() {
     for fault in ["imu_silent", "imu_nan"] {
@@ -86,6 +87,7 @@ fn a_dead_or_nan_imu_aborts_the_run_with_the_probe_lifted() {
     }
 }
 
+/// hazard: H-FORCE-01
 #[test]
 fn without_its_force_guard_the_procedure_is_rejected_at_load() {
     let text = std::fs::read_to_string(root().join(PROCEDURE)).expect("procedure");

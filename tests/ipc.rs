@@ -264,6 +264,7 @@ fn a_rig_without_ground_truth_runs_with_empty_metrics() {
 /// SIGKILL the driver mid-scan: the engine notices within its reply
 /// timeout, the guards abort the run (exit 3) with a clear message, and the
 /// recording is complete and replays to the same decisions.
+/// hazard: H-DRIVER-01
 #[test]
 fn killing_the_driver_mid_run_ends_in_a_safe_stop() {
     let _pair = one_pair_at_a_time();
@@ -377,6 +378,7 @@ fn a_rig_mixing_stepped_and_free_running_drivers_is_refused_at_connect() {
 
 /// All free-running, one clock: the force driver dying mid-run makes its
 /// stream silent within its freshness bound and the force guard aborts.
+/// hazard: H-DRIVER-01
 #[test]
 fn a_force_driver_falling_silent_on_a_free_running_rig_ends_in_a_guard_abort() {
     let _pair = one_pair_at_a_time();

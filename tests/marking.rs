@@ -81,6 +81,7 @@ fn a_tool_imu_reading_nan_stops_the_marking_with_the_esu_off_and_the_tool_lifted
     assert_eq!(r["metrics"]["end_lifted_off"], true);
 }
 
+/// hazard: H-ENERGY-01
 #[test]
 fn the_lint_rejects_marking_without_the_energy_guard() {
     let out = sonotree(&["check", "tests/bad_procedures/mark_without_energy_guard.yaml"]);

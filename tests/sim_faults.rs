@@ -74,6 +74,7 @@ fn without_faults_the_procedure_succeeds_with_no_guard_event() {
     assert!(guards.is_empty(), "{guards:?}");
 }
 
+/// hazard: H-FORCE-01
 #[test]
 fn a_force_spike_fires_the_force_guard() {
     let (o, guards, r) =
@@ -84,6 +85,7 @@ fn a_force_spike_fires_the_force_guard() {
     assert!((AFTER_CONTACT_S..AFTER_CONTACT_S + 0.02).contains(&t), "fired at {t} s");
 }
 
+/// hazard: H-STALE-01
 #[test]
 fn dropped_frames_fire_the_fresh_frames_guard() {
     let (o, guards, r) = run(vec![FaultSpec { at_s: AFTER_CONTACT_S, kind: FaultKind::DropFrames { periods: 20 } }]);
@@ -93,6 +95,7 @@ fn dropped_frames_fire_the_fresh_frames_guard() {
     assert!((AFTER_CONTACT_S + 0.15..AFTER_CONTACT_S + 0.3).contains(&t), "fired at {t} s");
 }
 
+/// hazard: H-CONTACT-01
 #[test]
 fn a_lifted_probe_fires_the_contact_guard() {
     let (o, guards, _) = run(vec![FaultSpec {
@@ -103,6 +106,7 @@ fn a_lifted_probe_fires_the_contact_guard() {
     assert!(guards.iter().any(|(g, _)| g.ends_with("/guard")), "{guards:?}");
 }
 
+/// hazard: H-DRIVER-01
 #[test]
 fn a_nan_force_reading_fires_the_force_guard() {
     let (o, guards, r) = run(vec![FaultSpec {
@@ -118,6 +122,7 @@ fn a_nan_force_reading_fires_the_force_guard() {
     assert_eq!(guards.len(), 1);
 }
 
+/// hazard: H-DRIVER-01
 #[test]
 fn a_silent_arm_fires_the_liveness_guard() {
     let (o, guards, r) = run(vec![FaultSpec {

@@ -70,6 +70,7 @@ fn a_stuck_catheter_fails_by_name_with_the_probe_back_at_its_safe_pose_and_lifte
     assert!(err.contains("stuck"), "{err}");
 }
 
+/// hazard: H-CATH-01
 #[test]
 fn the_lint_rejects_an_insertion_without_the_visibility_guard() {
     let out = sonotree(&["check", "tests/bad_procedures/catheter_without_visibility_guard.yaml"]);

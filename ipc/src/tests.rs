@@ -395,6 +395,7 @@ fn a_reading_stamped_in_the_future_is_refused_and_the_stream_goes_silent() {
 /// A driver cannot turn staleness detection off by declaring a huge bound:
 /// above the site's limit it is refused at connect, and a site without a
 /// limit for a device refuses it too.
+/// hazard: H-DRIVER-01
 #[test]
 fn a_freshness_bound_above_the_site_limit_is_refused_at_connect() {
     let rig = rig_name("lax");

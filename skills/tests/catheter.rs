@@ -55,6 +55,7 @@ fn trips_at(seen: &[bool], ticks_per_frame: u64) -> Option<u64> {
     None
 }
 
+/// hazard: H-CATH-01
 #[test]
 fn the_guard_trips_on_the_sixth_lost_frame_in_a_row_and_not_before() {
     // Five lost frames are tolerated, at any frame rate.

@@ -260,6 +260,7 @@ tree:
     - wait: 3 s
 "#;
 
+/// hazard: H-TRACK-01
 #[test]
 fn a_jump_keeps_the_position_and_the_lost_vessel_guard_fires_after_its_bound() {
     let (w, h) = (240, 160);
@@ -280,6 +281,7 @@ fn a_jump_keeps_the_position_and_the_lost_vessel_guard_fires_after_its_bound() {
     assert!(ms.si > 0.0 && ms.si < 0.5, "a measured compute time: {} s", ms.si);
 }
 
+/// hazard: H-TRACK-01
 #[test]
 fn the_confidence_guard_fires_once_no_confident_fix_came_for_its_bound() {
     const CONFIDENT: &str = r#"

@@ -714,6 +714,91 @@ impl Skill<Rig> for ToolOutsideMargin {
 mod tests {
     use super::*;
 
+    /// Writes a 10 mm cube of margin points about the origin, the tool
+    /// arm's base at the origin, and the tool tip from x = -10.25 mm moving
+    /// 0.5 mm along x every tick, into the cube (no tick puts it exactly on a
+    /// face, where the hull's projection is degenerate: it reads 5 mm deep).
+    struct ToolIntoMargin {
+        margin: Slot,
+        toolbase: Slot,
+        tool: Slot,
+        ticks: u32,
+    }
+
+    impl Skill<Rig> for ToolIntoMargin {
+        fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+            let cube: Vec<Point3<f64>> = (0..8)
+                .map(|i| {
+                    Point3::new(
+                        if i & 1 == 0 { -5e-3 } else { 5e-3 },
+                        if i & 2 == 0 { -5e-3 } else { 5e-3 },
+                        if i & 4 == 0 { -5e-3 } else { 5e-3 },
+                    )
+                })
+                .collect();
+            let x = -10.25e-3 + 0.5e-3 * self.ticks as f64;
+            self.ticks += 1;
+            let tip = Isometry3::translation(x, 0.0, 0.0);
+            let written = [
+                cx.bb.set(self.margin, Value::Points(cube.into())),
+                cx.bb.set(self.toolbase, Value::Pose(Isometry3::identity())),
+                cx.bb.set(self.tool, Value::Pose(tip)),
+            ];
+            if written.iter().any(Result::is_err) { Status::Failure } else { Status::Running }
+        }
+    }
+
+    /// hazard: H-ENERGY-01
+    #[test]
+    fn the_energy_guard_trips_once_the_tool_tip_reaches_past_its_tolerance_into_the_margin_volume() {
+        use sonotree_engine::event::EventKind;
+        use sonotree_engine::limits::SiteLimits;
+        use sonotree_engine::run::{Outcome, Runner, SimClock};
+        let mut reg = crate::registry();
+        reg.register(
+            Manifest::new("tool_into_margin", "test: the tool tip moves into a margin cube")
+                .writes(MARGIN_POINTS, ValueType::Points, "a cube")
+                .writes(T_BASE_TOOLBASE, ValueType::Pose, "identity")
+                .writes(T_TOOLBASE_TOOL_FUSED, ValueType::Pose, "the tip"),
+            |_, ports| {
+                Ok(Box::new(ToolIntoMargin {
+                    margin: ports.slot(MARGIN_POINTS)?,
+                    toolbase: ports.slot(T_BASE_TOOLBASE)?,
+                    tool: ports.slot(T_TOOLBASE_TOOL_FUSED)?,
+                    ticks: 0,
+                }))
+            },
+        )
+        .expect("registers");
+        let yaml = "procedure: energy\nguards:\n  - tool_outside_margin: { tolerance: 1 mm }\n    name: tool outside the margin volume\n    hazard: H-ENERGY-01\n    on_violation: { log: { message: energy off } }\ntree: { tool_into_margin: {} }\n";
+        let site = SiteLimits::parse("site.yaml", "site: t\nlimits:\n  max_force: 10 N\n").expect("site");
+        let p = sonotree_engine::load_str(std::path::Path::new("energy.yaml"), yaml, &reg, &site, &[])
+            .unwrap_or_else(|d| panic!("{d}"));
+        let mut r = Runner::new(p, 0.01);
+        let mut rig = crate::NoDevices::rig();
+        let outcome = loop {
+            if let Some(o) = r.step(&mut rig, &mut SimClock) {
+                break o;
+            }
+            assert!(r.tick < 100, "the tip crossed the cube without a trip");
+        };
+        assert_eq!(outcome, Outcome::Aborted { guard: "tool outside the margin volume".into() });
+        let tip = match r.procedure.tree.bb.slot(T_TOOLBASE_TOOL_FUSED).and_then(|s| r.procedure.tree.bb.get(s)) {
+            Some(Value::Pose(p)) => p.translation.x,
+            other => panic!("{other:?}"),
+        };
+        // The guard trips on the tip the tree wrote a tick before, the first
+        // one more than 1 mm inside the face at x = -5 mm: -3.75 mm (-4.25 mm
+        // is 0.75 mm inside, tolerated).
+        assert!((tip + 3.75e-3).abs() < 1e-9, "tripped with the tip at {:.2} mm: {:?}", tip * 1e3, r.events);
+        let events: Vec<_> = r.guard_events().collect();
+        assert_eq!(events.len(), 1, "{events:?}");
+        match &events[0].kind {
+            EventKind::GuardViolation { hazards, .. } => assert_eq!(hazards, &["H-ENERGY-01"]),
+            k => panic!("{k:?}"),
+        }
+    }
+
     #[test]
     fn contact_detection_has_hysteresis() {
         let mut d = ContactDetector::new(0.5, 0.3);
