@@ -29,6 +29,7 @@
 //! within T_cl = 50 px (Appendix A).
 
 use nalgebra::Vector3;
+use rayon::prelude::*;
 
 use super::bmode::Synth;
 use super::flow::{femoral_velocity, venous_velocity};
@@ -90,9 +91,9 @@ pub fn colour_over(
 ) {
     let (w, h) = (maps.width, maps.height);
     out.clear();
-    out.reserve(w * h * 3);
-    for &g in grey {
-        out.extend_from_slice(&[g, g, g]);
+    out.resize(w * h * 3, 0);
+    for (rgb, &g) in out.chunks_exact_mut(3).zip(grey) {
+        rgb.fill(g);
     }
     let d = spec.doppler;
     let blob_key = rng.next_u64();
@@ -124,8 +125,12 @@ pub fn colour_over(
     let [bl, br, bt, bb] = d.box_frac;
     let (u_lo, u_hi) = ((bl.clamp(0.0, 1.0) * w as f64) as usize, (br.clamp(0.0, 1.0) * w as f64) as usize);
     let (v_lo, v_hi) = ((bt.clamp(0.0, 1.0) * h as f64) as usize, (bb.clamp(0.0, 1.0) * h as f64) as usize);
-    let mut cv = v_lo;
-    while cv + cell <= v_hi.max(v_lo) {
+    // Rows of colour cells on rayon's threads: each cell is computed alone,
+    // so the bytes are the same on any number of threads.
+    let cell_rows = (v_hi.max(v_lo) - v_lo) / cell;
+    let first = v_lo * w * 3;
+    out[first..first + cell_rows * cell * w * 3].par_chunks_mut(cell * w * 3).enumerate().for_each(|(row, band)| {
+        let cv = v_lo + row * cell;
         let depth_cm = (cv as f64 + cell as f64 / 2.0) * sy_cm;
         let sensitivity = d.gain * 10f64.powf(-d.attenuation_db_per_cm * depth_cm / 20.0);
         let mut cu = u_lo;
@@ -173,17 +178,15 @@ pub fn colour_over(
                 None
             };
             if let Some(px) = colour {
-                for v in cv..cv + cell {
-                    for u in cu..cu + cell {
-                        let i = v * w + u;
-                        out[3 * i..3 * i + 3].copy_from_slice(&px);
+                for line in band.chunks_exact_mut(w * 3) {
+                    for rgb in line[3 * cu..3 * (cu + cell)].chunks_exact_mut(3) {
+                        rgb.copy_from_slice(&px);
                     }
                 }
             }
             cu += cell;
         }
-        cv += cell;
-    }
+    });
 }
 
 #[cfg(test)]
