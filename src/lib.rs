@@ -7,6 +7,7 @@ pub mod campaign;
 pub mod driver;
 pub mod frames;
 pub mod graph;
+pub mod hazards;
 pub mod mcapfile;
 pub mod metrics;
 pub mod plot;

@@ -1,6 +1,8 @@
-//! The sonotree command line: check, run, skills, schema, graph.
+//! The sonotree command line: check, hazards, run, skills, schema, graph.
 
-use sonotree::{campaign, driver, frames, graph, mcapfile, metrics, plot, recording, replay, report, schema, summary};
+use sonotree::{
+    campaign, driver, frames, graph, hazards, mcapfile, metrics, plot, recording, replay, report, schema, summary,
+};
 
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -58,6 +60,33 @@ enum Command {
         /// Site limits file (default: config/site.yaml above the procedure).
         #[arg(long)]
         site: Option<PathBuf>,
+    },
+    /// Trace the site's hazard register (config/hazards.yaml, next to config/site.yaml) to what
+    /// controls each hazard.
+    ///
+    /// For each hazard: the guards of the procedures and libraries that name it (`hazard:`), the
+    /// lint rules that enforce its control, the site limits the register gives it, and the tests
+    /// tagged with its id (a `/// hazard: ID` line right above a `#[test]`); then the hazards
+    /// nothing controls, those with a control that no test shows, and the guards that name no
+    /// hazard. Exits 0 when every file loads (whatever the trace finds), 1 when one has problems
+    /// (printed as `check` does), 2 without a site file or register.
+    ///
+    /// Example: sonotree hazards procedures/ --json > hazards.json
+    Hazards {
+        /// Procedure and library files, or directories searched for .yaml files.
+        #[arg(default_value = "procedures")]
+        files: Vec<PathBuf>,
+        /// Site limits file, with the register next to it (default: config/site.yaml above the
+        /// first file, else above the current directory).
+        #[arg(long)]
+        site: Option<PathBuf>,
+        /// Where the tagged tests are looked for, in every .rs file under it but target/ and hidden
+        /// directories (default: the directory above the register's config/, else the current one).
+        #[arg(long, value_name = "DIR")]
+        tests: Option<PathBuf>,
+        /// Machine-readable trace (JSON).
+        #[arg(long)]
+        json: bool,
     },
     /// Run a procedure against the simulator (or, with no devices needed, on the simulated clock).
     ///
@@ -224,6 +253,7 @@ fn main() -> ExitCode {
     };
     let code = match command {
         Command::Check { files, site } => check(&files, site.as_deref()),
+        Command::Hazards { files, site, tests, json } => hazards_cmd(&files, site.as_deref(), tests.as_deref(), json),
         Command::Run { file, args } => run(&file, &args),
         Command::Driver { backend: DriverBackend::Sim(args) } => driver::sim(&args),
         Command::Campaign(cmd) => campaign::main(&cmd),
@@ -354,6 +384,36 @@ fn check(files: &[PathBuf], site: Option<&Path>) -> u8 {
         EXIT_FAILED
     } else {
         EXIT_OK
+    }
+}
+
+fn hazards_cmd(files: &[PathBuf], site: Option<&Path>, tests: Option<&Path>, json: bool) -> u8 {
+    let (trace, problems) = match hazards::trace(files, site, tests, &registry()) {
+        Ok(t) => t,
+        Err(e) => {
+            eprintln!("hazards: {e}");
+            return EXIT_INVALID;
+        }
+    };
+    if json {
+        match serde_json::to_string_pretty(&trace.json()) {
+            Ok(s) => println!("{s}"),
+            Err(e) => {
+                eprintln!("cannot encode the trace: {e}");
+                return EXIT_FAILED;
+            }
+        }
+    } else {
+        print!("{}", trace.text());
+    }
+    for d in &problems {
+        eprint!("{d}");
+    }
+    if problems.is_empty() {
+        EXIT_OK
+    } else {
+        eprintln!("{} file(s) have problems: their guards are not traced", problems.len());
+        EXIT_FAILED
     }
 }
 

@@ -308,7 +308,9 @@ fn log_schema() -> Json {
             "message": { "type": "string" },
             "name": { "type": "string" },
             "file": { "type": "string" },
-            "line": { "type": "integer", "minimum": 0 }
+            "line": { "type": "integer", "minimum": 0 },
+            // Not foxglove.Log's: a guard violation's hazard ids (of the site's register).
+            "hazards": { "type": "array", "items": { "type": "string" } }
         }
     })
 }
@@ -999,29 +1001,35 @@ impl Sink {
         self.put(channel, t_s, &msg)
     }
 
+    /// An event on /events; a guard violation on /guard_events too, with
+    /// the hazards its guard names (`hazards`, and in the message).
     fn event(&mut self, e: &Event) -> Result<(), String> {
-        let (level, text, guard) = match &e.kind {
+        let (level, text, guard_hazards) = match &e.kind {
             EventKind::WorkLanded => {
                 let node = e.node.and_then(|id| self.paths.get(id as usize)).map_or("?", String::as_str);
                 let msg = json!({ "tick": e.tick, "node": node });
                 return self.put(self.ch.work_landed, e.t, &msg);
             }
-            EventKind::GuardViolation { guard, measured, limit, .. } => {
+            EventKind::GuardViolation { guard, measured, limit, hazards, .. } => {
                 let m = match (measured, limit) {
                     (Some(m), Some(l)) => format!(": measured {m}, limit {l}"),
                     _ => String::new(),
                 };
-                (3, format!("guard {guard} violated{m}"), true)
+                let h = if hazards.is_empty() { String::new() } else { format!(" (hazards {})", hazards.join(", ")) };
+                (3, format!("guard {guard} violated{m}{h}"), Some(hazards))
             }
-            EventKind::Timeout { waited_for: Some(w), .. } => (3, format!("timeout: {w}"), false),
-            EventKind::Timeout { after_s, .. } => (3, format!("timeout after {after_s} s"), false),
-            EventKind::Overrun { took_s, period_s } => (3, format!("tick overrun: {took_s} s > {period_s} s"), false),
-            EventKind::Log { text } => (2, text.clone(), false),
-            EventKind::Failure { reason } => (4, reason.clone(), false),
+            EventKind::Timeout { waited_for: Some(w), .. } => (3, format!("timeout: {w}"), None),
+            EventKind::Timeout { after_s, .. } => (3, format!("timeout after {after_s} s"), None),
+            EventKind::Overrun { took_s, period_s } => (3, format!("tick overrun: {took_s} s > {period_s} s"), None),
+            EventKind::Log { text } => (2, text.clone(), None),
+            EventKind::Failure { reason } => (4, reason.clone(), None),
         };
-        let msg = json!({ "timestamp": stamp(e.t), "level": level, "message": text, "name": format!("tick {}", e.tick), "file": "", "line": 0 });
+        let mut msg = json!({ "timestamp": stamp(e.t), "level": level, "message": text, "name": format!("tick {}", e.tick), "file": "", "line": 0 });
+        if let Some(hazards) = guard_hazards {
+            msg["hazards"] = json!(hazards);
+        }
         self.put(self.ch.events, e.t, &msg)?;
-        if guard {
+        if guard_hazards.is_some() {
             self.put(self.ch.guard_events, e.t, &msg)?;
         }
         Ok(())

@@ -114,10 +114,14 @@ pub fn procedure_schema(manifests: &[Manifest], subtrees: &[SubtreeInfo]) -> Str
     for k in ["invert", "force_success", "force_failure", "run_once"] {
         alternatives.push(one_key(k, json!({ "anyOf": [node, obj(json!({ "do": node }), &["do"])] })));
     }
+    let hazard = json!({
+        "anyOf": [{ "type": "string" }, { "type": "array", "items": { "type": "string" }, "minItems": 1 }],
+        "description": "The hazards of the site's register (config/hazards.yaml) the guard controls, e.g. H-FORCE-01",
+    });
     alternatives.push(one_key(
         "guard",
         obj(
-            json!({ "name": { "type": "string" }, "while": node, "do": node, "on_violation": node, "then": { "enum": ["retry", "fail"] }, "max_retries": count }),
+            json!({ "name": { "type": "string" }, "while": node, "do": node, "on_violation": node, "then": { "enum": ["retry", "fail"] }, "max_retries": count, "hazard": hazard }),
             &["while", "do"],
         ),
     ));
@@ -199,7 +203,7 @@ pub fn procedure_schema(manifests: &[Manifest], subtrees: &[SubtreeInfo]) -> Str
             "include": { "anyOf": [{ "type": "string" }, { "type": "array", "items": { "type": "string" } }] },
             "params": { "type": "object", "additionalProperties": { "$ref": "#/$defs/value" } },
             "limits": { "type": "object", "additionalProperties": { "$ref": "#/$defs/quantity" }, "description": "May only tighten the site limits" },
-            "guards": { "type": "array", "items": { "type": "object", "properties": { "on_violation": node, "name": { "type": "string" } }, "minProperties": 1 } },
+            "guards": { "type": "array", "items": { "type": "object", "properties": { "on_violation": node, "name": { "type": "string" }, "hazard": hazard }, "minProperties": 1 } },
             "subtrees": { "type": "object", "additionalProperties": { "type": "object", "properties": {
                 "doc": { "type": "string" }, "params": { "type": "object" }, "tree": node }, "required": ["tree"], "additionalProperties": false } },
             "tree": node,

@@ -78,12 +78,122 @@ fn golden_messages_say_what_the_issue_asks_for() {
             "'speed' of 'advance' is 80 mm/s, out of its range 0.1 mm/s to 20 mm/s (the skill's 50 mm/s, capped by max_speed)",
         ),
         ("unknown_parameter_reference", "unknown parameter '$pasue' (did you mean '$pause'?)"),
+        (
+            "unknown_hazard",
+            "5:13: unknown hazard 'H-FORCE-1' (did you mean 'H-FORCE-01'?)\n  hint: the site's hazard register lists H-FORCE-01, H-SPEED-01,",
+        ),
+        ("malformed_hazard", "5:5: a guard has no 'hazards' (did you mean 'hazard'?)"),
+        ("malformed_hazard", "7:13: a guard's `hazard:` is a hazard id or a list of them, found a number"),
+        ("malformed_hazard", "13:9: 'guard' has no 'hazzard' (did you mean 'hazard'?)"),
     ] {
         let text = std::fs::read_to_string(dir.join(format!("{file}.expected"))).expect("golden file");
         assert!(text.contains(phrase), "{file}: expected to contain {phrase:?}, got:\n{text}");
     }
     let many = std::fs::read_to_string(dir.join("many_errors.expected")).expect("golden");
     assert!(many.lines().filter(|l| l.starts_with("tests/")).count() >= 5, "one pass reports all errors:\n{many}");
+}
+
+/// Issue 19: `sonotree hazards` puts every guard of the shipped procedures
+/// under a hazard of config/hazards.yaml, gives every hazard with a control
+/// a test, and names the hazards nothing controls.
+#[test]
+fn hazards_traces_every_shipped_guard_to_the_register_and_names_what_nothing_controls() {
+    let out = sonotree(&["hazards", "--json"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let t: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    assert_eq!(t["register"], "config/hazards.yaml");
+    assert_eq!(t["guards_without_hazard"], serde_json::json!([]), "every shipped guard names a hazard");
+    assert_eq!(t["unknown_ids"], serde_json::json!([]), "every id a lint rule or test names is in the register");
+    assert_eq!(t["untested"], serde_json::json!([]), "every hazard with a control has a test");
+    assert_eq!(t["uncontrolled"], serde_json::json!(["H-COLLIDE-01", "H-REG-01"]));
+    let hazards = t["hazards"].as_array().expect("hazards");
+    let at = |id: &str| hazards.iter().find(|h| h["id"] == id).unwrap_or_else(|| panic!("{id}"));
+    // Each shipped procedure's guards, libraries' included, under their hazards.
+    let mut files: std::collections::BTreeSet<String> = Default::default();
+    let mut traced: std::collections::BTreeSet<String> = Default::default();
+    for h in hazards {
+        for g in h["guards"].as_array().expect("guards") {
+            let loc = g["at"].as_str().expect("at");
+            assert!(loc.starts_with("procedures/"), "{loc}");
+            files.insert(loc.split(':').next().expect("file").to_string());
+            traced.insert(loc.to_string());
+        }
+    }
+    // As many as the files' text has: entries under a top-level `guards:`, and `guard:` nodes.
+    let mut written = 0;
+    for dir in ["procedures", "procedures/common"] {
+        for entry in std::fs::read_dir(root().join(dir)).expect(dir) {
+            let p = entry.expect("entry").path();
+            if p.extension().is_none_or(|e| e != "yaml") {
+                continue;
+            }
+            let mut in_guards = false;
+            for line in std::fs::read_to_string(&p).expect("procedure").lines() {
+                let code = line.split('#').next().unwrap_or_default();
+                if !code.starts_with(' ') && !code.trim().is_empty() {
+                    in_guards = code.starts_with("guards:");
+                } else if (in_guards && code.starts_with("  - "))
+                    || code.trim_start().trim_start_matches("- ").starts_with("guard:")
+                {
+                    written += 1;
+                }
+            }
+        }
+    }
+    assert_eq!(traced.len(), written, "{traced:?}");
+    let shipped_with_guards = [
+        "procedures/demo_builtins.yaml",
+        "procedures/femoral_doppler_scan.yaml",
+        "procedures/hepatic_vessel_following.yaml",
+        "procedures/sim_contact_check.yaml",
+        "procedures/tcar_catheter_insertion.yaml",
+        "procedures/tumor_margin_marking.yaml",
+        "procedures/tumor_margin_plan.yaml",
+    ];
+    assert_eq!(files.iter().map(String::as_str).collect::<Vec<_>>(), shipped_with_guards);
+    let cath = at("H-CATH-01");
+    assert_eq!(cath["guards"][0]["guard"], "catheter lost");
+    assert_eq!(cath["lint_rules"], serde_json::json!(["catheter-needs-visibility-guard"]));
+    assert!(
+        cath["tests"]
+            .as_array()
+            .expect("tests")
+            .iter()
+            .any(|t| t == "skills/tests/catheter.rs::the_guard_trips_on_the_sixth_lost_frame_in_a_row_and_not_before"),
+        "{cath}"
+    );
+    assert_eq!(at("H-SPEED-01")["site_limits"], serde_json::json!(["max_speed 20 mm/s"]));
+
+    // For people: the same, and what nothing controls at the end.
+    let text = String::from_utf8_lossy(&sonotree(&["hazards", "procedures/"]).stdout).into_owned();
+    assert!(
+        text.contains("\nHazards nothing controls (no guard, lint rule or site limit):\n  H-COLLIDE-01  ")
+            && text.contains("\nGuards that name no hazard: none\n"),
+        "{text}"
+    );
+    assert!(text.contains("procedure tcar_catheter_insertion: guard 'catheter lost' (catheter_visible) at procedures/tcar_catheter_insertion.yaml:"), "{text}");
+
+    // A guard that names no hazard is listed; a file that does not load is reported, exit 1.
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR"));
+    let bare = dir.join("bare_guard.yaml");
+    std::fs::write(
+        &bare,
+        "procedure: bare\nguards:\n  - check: { key: level, at_most: 2 }\ntree: { set: { key: level, value: 1 } }\n",
+    )
+    .expect("write");
+    let bare = bare.to_str().expect("utf-8");
+    let out = sonotree(&["hazards", bare, "--site", "config/site.yaml"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains(&format!(
+            "Guards that name no hazard:\n  procedure bare: procedure guard 'guards[0]/check' (check) at {bare}:3:5\n"
+        )),
+        "{text}"
+    );
+    let out = sonotree(&["hazards", "tests/bad_procedures/unknown_hazard.yaml"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("unknown hazard 'H-FORCE-1'"), "{}", stderr(&out));
 }
 
 #[test]
@@ -346,7 +456,7 @@ fn graph_draws_dot_and_mermaid() {
 
 #[test]
 fn help_explains_each_command_with_an_example() {
-    for cmd in ["check", "run", "skills", "schema", "graph", "plot", "summarize"] {
+    for cmd in ["check", "hazards", "run", "skills", "schema", "graph", "plot", "summarize"] {
         let out = sonotree(&[cmd, "--help"]);
         assert!(out.status.success());
         let text = String::from_utf8_lossy(&out.stdout);
@@ -416,14 +526,15 @@ fn two_runs_with_one_seed_give_identical_reports_but_for_wall_time() {
     assert_ne!(reports[0]["events"], reports[2]["events"], "another seed, other noise, other decisions' times");
 }
 
+/// hazard: H-FORCE-01, H-STALE-01, H-DRIVER-01, H-CONTACT-01
 #[test]
 fn each_fault_scenario_ends_in_its_guard() {
-    for (scenario, code, guard) in [
-        ("femoral_force_spike", 3, "contact force limit"),
-        ("femoral_dropped_frames", 3, "fresh B-mode frames"),
-        ("femoral_nan_force", 3, "contact force limit"),
-        ("femoral_arm_silent", 3, "drivers alive"),
-        ("femoral_probe_lifted", 1, "contact lost"),
+    for (scenario, code, guard, hazard) in [
+        ("femoral_force_spike", 3, "contact force limit", "H-FORCE-01"),
+        ("femoral_dropped_frames", 3, "fresh B-mode frames", "H-STALE-01"),
+        ("femoral_nan_force", 3, "contact force limit", "H-FORCE-01"),
+        ("femoral_arm_silent", 3, "drivers alive", "H-DRIVER-01"),
+        ("femoral_probe_lifted", 1, "contact lost", "H-CONTACT-01"),
     ] {
         let path = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("{scenario}.json"));
         let out = sonotree(&[
@@ -440,6 +551,8 @@ fn each_fault_scenario_ends_in_its_guard() {
         assert_eq!(out.status.code(), Some(code), "{scenario}: {}", stderr(&out));
         let r = report_json(&path);
         assert_eq!(r["guard_events"][0]["guard"], guard, "{scenario}");
+        // The hazards the guard names, in the report.
+        assert_eq!(r["guard_events"][0]["hazards"], serde_json::json!([hazard]), "{scenario}");
     }
     let out = sonotree(&["run", "procedures/sim_contact_check.yaml", "--scenario", "femoral_volunter_1"]);
     assert_eq!(out.status.code(), Some(2));

@@ -89,6 +89,46 @@ fn record_then_replay_the_contact_check_is_identical() {
     assert!(text(&o).contains("replay identical"), "{}", text(&o));
 }
 
+/// Issue 19: a guard event in the recording names the hazards its guard
+/// controls (as the report does), and the run replays identically.
+#[test]
+fn a_guard_event_in_the_recording_names_its_hazards_and_replays() {
+    let file = tmp("force_spike.mcap");
+    let f = file.to_str().expect("utf-8 path");
+    let o = sonotree(&[
+        "run",
+        "procedures/sim_contact_check.yaml",
+        "-q",
+        "--scenario",
+        "femoral_force_spike",
+        "--set",
+        "hold_for=14s",
+        "--record",
+        f,
+        "--report",
+        &format!("{f}.json"),
+    ]);
+    assert_eq!(o.status.code(), Some(3), "the force guard aborts: {}", text(&o));
+    let c = sonotree::mcapfile::read(&std::fs::read(&file).expect("recording")).expect("readable");
+    let events: Vec<serde_json::Value> = c
+        .on(sonotree::recording::topic::GUARD_EVENTS)
+        .map(|m| serde_json::from_slice(&m.data).expect("JSON"))
+        .collect();
+    assert_eq!(events.len(), 1, "{events:?}");
+    assert_eq!(events[0]["hazards"], serde_json::json!(["H-FORCE-01"]));
+    let message = events[0]["message"].as_str().expect("message");
+    assert!(
+        message.starts_with("guard contact force limit violated: measured ")
+            && message.ends_with(" (hazards H-FORCE-01)"),
+        "{message}"
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(format!("{f}.json")).expect("report")).expect("JSON");
+    assert_eq!(report["guard_events"][0]["hazards"], serde_json::json!(["H-FORCE-01"]));
+    let o = sonotree(&["replay", f]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+}
+
 #[test]
 fn record_then_replay_the_femoral_scan_is_identical() {
     // The template tracker reads both image streams (B-mode, and colour while
