@@ -18,6 +18,8 @@ pub mod yaml;
 
 pub use load::{LoadOptions, Procedure, load_file, load_str};
 pub use run::{Clock, MonotonicClock, Outcome, Runner, SimClock, TickTiming};
-pub use skill::{Context, Manifest, ParamSpec, Registry, Skill};
+pub use skill::{Context, Declared, Manifest, ParamSpec, Registry, Skill};
+/// The derive of [`Declared`]: a skill's manifest and constructor from its struct.
+pub use sonotree_macros::Declared;
 pub use tree::Status;
 pub use work::{Cancel, Worker, WorkerError};

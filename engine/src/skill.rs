@@ -177,8 +177,21 @@ impl Hazard {
     }
 }
 
-/// Creates a skill instance from checked parameters and bound ports.
-pub type Factory<W> = fn(&Params, &Ports) -> Result<Box<dyn Skill<W>>, String>;
+/// Creates a skill instance from checked parameters and bound ports. A
+/// closure, so a registration may carry configuration of its own (a model
+/// loaded once, a calibration) rather than a parameter for it.
+pub type Factory<W> = Box<dyn Fn(&Params, &Ports) -> Result<Box<dyn Skill<W>>, String> + Send + Sync>;
+
+/// A skill declared once, on its struct: `#[derive(Declared)]`
+/// ([`sonotree_macros`]) writes this from the struct's `#[skill]`,
+/// `#[param]`, `#[read]` and `#[write]` attributes, and
+/// [`Registry::add`] registers it.
+pub trait Declared<W>: Skill<W> + Sized + 'static {
+    fn manifest() -> Manifest;
+    /// The skill with its parameter and port fields set from checked
+    /// values, its other fields at their defaults.
+    fn build(params: &Params, ports: &Ports) -> Result<Self, String>;
+}
 
 /// Everything the engine and the tools know about a skill.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -447,7 +460,12 @@ impl<W> Registry<W> {
 
     /// Register a skill; fails when the name is taken, is a tree keyword, or
     /// the manifest is unsound.
-    pub fn register(&mut self, manifest: Manifest, factory: Factory<W>) -> Result<(), String> {
+    pub fn register(
+        &mut self,
+        manifest: Manifest,
+        factory: impl Fn(&Params, &Ports) -> Result<Box<dyn Skill<W>>, String> + Send + Sync + 'static,
+    ) -> Result<(), String> {
+        let factory: Factory<W> = Box::new(factory);
         manifest.check()?;
         if RESERVED.contains(&manifest.name) {
             return Err(format!("'{}' is a tree keyword, not a skill name", manifest.name));
@@ -457,6 +475,16 @@ impl<W> Registry<W> {
         }
         self.entries.insert(manifest.name, SkillEntry { manifest, factory });
         Ok(())
+    }
+
+    /// Register a skill declared with `#[derive(Declared)]`.
+    pub fn add<S: Declared<W>>(&mut self) -> Result<(), String>
+    where
+        W: 'static,
+    {
+        self.register(S::manifest(), |params: &Params, ports: &Ports| {
+            Ok(Box::new(S::build(params, ports)?) as Box<dyn Skill<W>>)
+        })
     }
 
     pub fn get(&self, name: &str) -> Option<&SkillEntry<W>> {

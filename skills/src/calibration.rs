@@ -24,10 +24,10 @@
 
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use sonotree_engine::blackboard::Slot;
-use sonotree_engine::skill::{Manifest, ParamSpec, Registry};
+use sonotree_engine::skill::Registry;
 use sonotree_engine::units::{Dim, Quantity};
-use sonotree_engine::value::{Value, ValueType};
-use sonotree_engine::{Context, Skill, Status};
+use sonotree_engine::value::Value;
+use sonotree_engine::{Context, Declared, Skill, Status};
 
 use crate::Rig;
 use crate::contact::LATERAL_VELOCITY;
@@ -36,77 +36,8 @@ use crate::navigation::{
 };
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
-    r.register(
-        Manifest::new(
-            "known_calibration",
-            "Publish the image frame in the probe frame as calibrated beforehand and reported by the scanner's geometry (seed 003: a cross-wire phantom)",
-        )
-        .writes(T_PROBE_IMAGE, ValueType::Pose, "Image frame in the probe frame")
-        .needs("probe"),
-        |_, ports| Ok(Box::new(KnownCalibration { calib: ports.slot(T_PROBE_IMAGE)? })),
-    )?;
-    r.register(
-        Manifest::new(
-            "calibrate_probe",
-            "Find the image frame in the probe frame (seed 002 eq. 1-6) with a small transverse move while tracking the vessel",
-        )
-        .param(
-            ParamSpec::quantity("distance", Dim::LENGTH, "Transverse test move")
-                .default("4 mm")
-                .range("0.5 mm", "20 mm"),
-        )
-        .param(
-            // Slow enough that the paper's Doppler tracker, which sees the
-            // artery once a heartbeat, updates during the move and its
-            // settle (at 5 mm/s it often held a stale position: measured).
-            ParamSpec::quantity("speed", Dim::SPEED, "Speed of the test move")
-                .default("2 mm/s")
-                .range("0.1 mm/s", "20 mm/s")
-                .capped_by("max_speed"),
-        )
-        .param(
-            ParamSpec::quantity("settle", Dim::TIME, "Wait after each move so the tracker sees new frames")
-                .default("400 ms")
-                .range("0 s", "5 s"),
-        )
-        .reads(VESSEL_CENTER, ValueType::ImagePoint, "Tracked vessel centre")
-        .writes(T_PROBE_IMAGE, ValueType::Pose, "Image frame (top-left pixel corner) in the probe frame: pT_vol,smp")
-        .writes(
-            IMAGE_X_LOG_ODDS,
-            ValueType::Quantity(Dim::NONE),
-            "Evidence of the test moves' starts and stops for image x along +probe x (log-likelihood ratio)",
-        )
-        .writes(LATERAL_VELOCITY, ValueType::Quantity(Dim::SPEED), "Set-point for the compliant controller")
-        .needs("arm")
-        .needs("probe")
-        .moves_in_contact(),
-        |p, ports| {
-            Ok(Box::new(Calibrate {
-                distance_m: p.si("distance")?,
-                speed_mps: p.si("speed")?,
-                settle_s: p.si("settle")?,
-                center: ports.slot(VESSEL_CENTER)?,
-                out: ports.slot(T_PROBE_IMAGE)?,
-                evidence: ports.slot(IMAGE_X_LOG_ODDS)?,
-                lateral: ports.slot(LATERAL_VELOCITY)?,
-                phase: Phase::Settle { until_s: 0.0, next: Next::Out },
-                u0: 0.0,
-                u1: 0.0,
-                du: 0.0,
-                tests: 0,
-                sum_du: 0.0,
-                x0: Vector3::zeros(),
-                axis: Vector3::x(),
-                since_s: 0.0,
-                last_seen: None,
-                still: Vec::new(),
-                leg: Vec::new(),
-                leg_judged: false,
-                llr: 0.0,
-                kinks: 0,
-            }))
-        },
-    )
+    r.add::<KnownCalibration>()?;
+    r.add::<Calibrate>()
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -129,14 +60,42 @@ enum Phase {
     },
 }
 
+impl Default for Phase {
+    fn default() -> Self {
+        Phase::Settle { until_s: 0.0, next: Next::Out }
+    }
+}
+
+/// Find the image frame in the probe frame (seed 002 eq. 1-6) with a small transverse move while tracking the vessel
+#[derive(Declared)]
+#[skill(name = "calibrate_probe", needs = "arm", needs = "probe", moves_in_contact)]
 struct Calibrate {
-    distance_m: f64,
-    speed_mps: f64,
-    settle_s: f64,
+    /// Transverse test move
+    #[param(unit = LENGTH, default = "4 mm", range("0.5 mm", "20 mm"))]
+    distance: f64,
+    /// Speed of the test move
+    ///
+    /// Slow enough that the paper's Doppler tracker, which sees the artery
+    /// once a heartbeat, updates during the move and its settle (at 5 mm/s
+    /// it often held a stale position: measured).
+    #[param(unit = SPEED, default = "2 mm/s", range("0.1 mm/s", "20 mm/s"), capped_by = "max_speed")]
+    speed: f64,
+    /// Wait after each move so the tracker sees new frames
+    #[param(unit = TIME, default = "400 ms", range("0 s", "5 s"))]
+    settle: f64,
+    /// Tracked vessel centre
+    #[read(name = VESSEL_CENTER, ty = ValueType::ImagePoint)]
     center: Slot,
+    /// Image frame (top-left pixel corner) in the probe frame: pT_vol,smp
+    #[write(name = T_PROBE_IMAGE, ty = ValueType::Pose)]
     out: Slot,
+    /// Evidence of the test moves' starts and stops for image x along +probe x (log-likelihood ratio)
+    #[write(name = IMAGE_X_LOG_ODDS, ty = ValueType::Quantity(Dim::NONE))]
     evidence: Slot,
+    /// Set-point for the compliant controller
+    #[write(name = LATERAL_VELOCITY, ty = ValueType::Quantity(Dim::SPEED))]
     lateral: Slot,
+    /// Set by `start`, as is every field below.
     phase: Phase,
     /// Vessel column before the move, after it, and its change by the move.
     u0: f64,
@@ -279,7 +238,7 @@ impl Skill<Rig> for Calibrate {
             }
             Err(e) => return self.fail(cx, &format!("cannot read the arm pose: {e}")),
         }
-        self.phase = Phase::Settle { until_s: cx.now + self.settle_s, next: Next::Out };
+        self.phase = Phase::Settle { until_s: cx.now + self.settle, next: Next::Out };
         (self.tests, self.sum_du) = (0, 0.0);
         (self.since_s, self.last_seen, self.leg_judged, self.llr, self.kinks) = (cx.now, None, false, 0.0, 0);
         self.still.clear();
@@ -305,7 +264,7 @@ impl Skill<Rig> for Calibrate {
                 match next {
                     Next::Out => {
                         self.u0 = u;
-                        self.phase = Phase::Move { dir: 1.0, target_m: self.distance_m };
+                        self.phase = Phase::Move { dir: 1.0, target_m: self.distance };
                     }
                     Next::Measure => {
                         self.u1 = u;
@@ -331,14 +290,14 @@ impl Skill<Rig> for Calibrate {
                             .world
                             .drivers
                             .probe()
-                            .map_or(0.0, |p| self.distance_m / p.geometry().spacing_m[0].max(1e-9));
+                            .map_or(0.0, |p| self.distance / p.geometry().spacing_m[0].max(1e-9));
                         if self.du.abs() < 0.5 * expected_px && self.tests < MAX_TESTS {
                             cx.log(format!(
                                 "calibrate_probe: the vessel moved {out:.1} px out and {back:.1} px back, \
                                  expected about {expected_px:.0}: the patient moved; testing again"
                             ));
                             self.u0 = u;
-                            self.phase = Phase::Move { dir: 1.0, target_m: self.distance_m };
+                            self.phase = Phase::Move { dir: 1.0, target_m: self.distance };
                             return self.tick(cx);
                         }
                         if self.du.abs() < MIN_SHIFT_PX {
@@ -379,12 +338,12 @@ impl Skill<Rig> for Calibrate {
                 if left <= 1e-5 {
                     self.set_speed(cx, 0.0);
                     let next = if dir > 0.0 { Next::Measure } else { Next::Done };
-                    self.phase = Phase::Settle { until_s: cx.now + self.settle_s, next };
+                    self.phase = Phase::Settle { until_s: cx.now + self.settle, next };
                     self.since_s = cx.now;
                     self.still.clear();
                     return Status::Running;
                 }
-                let v = self.speed_mps.min(left / cx.period.max(1e-6)) * dir;
+                let v = self.speed.min(left / cx.period.max(1e-6)) * dir;
                 self.set_speed(cx, v);
                 Status::Running
             }
@@ -396,11 +355,16 @@ impl Skill<Rig> for Calibrate {
     }
 }
 
-/// `known_calibration`: a rig whose probe mounting was calibrated offline
-/// (seed 003 registers image and end effector with a cross-wire phantom
-/// and ICP) has no need of seed 002's test move; the driver's geometry
-/// carries the result.
+/// Publish the image frame in the probe frame as calibrated beforehand and reported by the scanner's geometry (seed 003: a cross-wire phantom)
+///
+/// A rig whose probe mounting was calibrated offline (seed 003 registers
+/// image and end effector with a cross-wire phantom and ICP) has no need of
+/// seed 002's test move; the driver's geometry carries the result.
+#[derive(Declared)]
+#[skill(name = "known_calibration", needs = "probe")]
 struct KnownCalibration {
+    /// Image frame in the probe frame
+    #[write(name = T_PROBE_IMAGE, ty = ValueType::Pose)]
     calib: Slot,
 }
 

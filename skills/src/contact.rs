@@ -6,52 +6,32 @@
 
 use nalgebra::Vector3;
 use sonotree_drivers::Twist;
-use sonotree_engine::skill::{Manifest, ParamSpec, Registry};
+use sonotree_engine::blackboard::Slot;
+use sonotree_engine::skill::Registry;
 use sonotree_engine::units::Dim;
-use sonotree_engine::{Context, Skill, Status};
+use sonotree_engine::{Context, Declared, Skill, Status};
 
 use crate::Rig;
 use crate::safety::contact_force_n;
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
-    register_couple(r)?;
-    r.register(
-        Manifest::new("approach", "Move the probe along its beam until the contact force reaches `force`, then hold")
-            .param(
-                ParamSpec::quantity("force", Dim::FORCE, "Contact force to reach")
-                    .default("3 N")
-                    .range("0.2 N", "20 N")
-                    .capped_by("max_force")
-                    .held_under("force_below", "max"),
-            )
-            .param(
-                ParamSpec::quantity("speed", Dim::SPEED, "Approach speed")
-                    .default("2 mm/s")
-                    .range("0.1 mm/s", "20 mm/s")
-                    .capped_by("max_speed"),
-            )
-            .param(
-                ParamSpec::quantity("max_travel", Dim::LENGTH, "Give up after moving this far without contact")
-                    .default("30 mm")
-                    .range("1 mm", "200 mm"),
-            )
-            .needs("arm")
-            .moves_in_contact(),
-        |p, _| {
-            Ok(Box::new(Approach {
-                force_n: p.si("force")?,
-                speed_mps: p.si("speed")?,
-                max_travel_m: p.si("max_travel")?,
-                start: None,
-            }))
-        },
-    )
+    r.add::<Couple>()?;
+    r.add::<Approach>()
 }
 
+/// Move the probe along its beam until the contact force reaches `force`, then hold
+#[derive(Declared)]
+#[skill(name = "approach", needs = "arm", moves_in_contact)]
 struct Approach {
-    force_n: f64,
-    speed_mps: f64,
-    max_travel_m: f64,
+    /// Contact force to reach
+    #[param(unit = FORCE, default = "3 N", range("0.2 N", "20 N"), capped_by = "max_force", held_under("force_below", "max"))]
+    force: f64,
+    /// Approach speed
+    #[param(unit = SPEED, default = "2 mm/s", range("0.1 mm/s", "20 mm/s"), capped_by = "max_speed")]
+    speed: f64,
+    /// Give up after moving this far without contact
+    #[param(unit = LENGTH, default = "30 mm", range("1 mm", "200 mm"))]
+    max_travel: f64,
     /// Start position and beam direction, base frame.
     start: Option<(Vector3<f64>, Vector3<f64>)>,
 }
@@ -85,7 +65,7 @@ impl Skill<Rig> for Approach {
             Ok(f) => f,
             Err(e) => return self.fail(cx, e),
         };
-        if force >= self.force_n {
+        if force >= self.force {
             return match cx.world.drivers.arm().map(|a| a.hold()) {
                 Some(Ok(())) => {
                     self.start = None;
@@ -100,13 +80,13 @@ impl Skill<Rig> for Approach {
             Ok(p) => (p.translation.vector - p0).dot(&beam),
             Err(e) => return self.fail(cx, format!("cannot read the arm pose: {e}")),
         };
-        if travelled > self.max_travel_m {
+        if travelled > self.max_travel {
             return self.fail(cx, format!("no contact after {:.1} mm", travelled * 1e3));
         }
         // Slow down as the force builds so as not to overshoot the target:
         // full speed in free space, a fifth of it at the target.
-        let scale = 1.0 - 0.8 * (force / self.force_n).clamp(0.0, 1.0);
-        let twist = Twist { linear: beam * self.speed_mps * scale, angular: Vector3::zeros() };
+        let scale = 1.0 - 0.8 * (force / self.force).clamp(0.0, 1.0);
+        let twist = Twist { linear: beam * self.speed * scale, angular: Vector3::zeros() };
         match arm.servo_twist(twist) {
             Ok(()) => Status::Running,
             Err(e) => self.fail(cx, format!("arm refused the motion: {e}")),
@@ -129,50 +109,8 @@ pub const LATERAL_VELOCITY: &str = "lateral_velocity";
 pub const FORWARD_VELOCITY: &str = "forward_velocity";
 pub const CONTACT_FORCE: &str = "contact_force";
 
-pub fn register_couple(r: &mut Registry<Rig>) -> Result<(), String> {
-    use sonotree_engine::value::ValueType;
-    r.register(
-        Manifest::new(
-            "couple",
-            "Compliant contact (seed 002 eq. 7): hold `force` along the probe axis while following the published velocities",
-        )
-        .param(
-            ParamSpec::quantity("force", Dim::FORCE, "Contact force along the probe's z axis (f_d)")
-                .default("5 N")
-                .range("0.5 N", "20 N")
-                .capped_by("max_force")
-                .held_under("force_below", "max"),
-        )
-        .param(
-            ParamSpec::quantity("damping", Dim::ANGULAR_DAMPING, "Joint damping d_i of the matrix D")
-                .default("5 Nms")
-                .range("0.5 Nms", "100 Nms"),
-        )
-        .param(
-            ParamSpec::quantity("approach_speed", Dim::SPEED, "Largest speed of the force loop (reaching the skin)")
-                .default("10 mm/s")
-                .range("0.5 mm/s", "50 mm/s")
-                .capped_by("max_speed"),
-        )
-        .reads_optional(LATERAL_VELOCITY, ValueType::Quantity(Dim::SPEED), "Velocity along the probe x axis")
-        .reads_optional(FORWARD_VELOCITY, ValueType::Quantity(Dim::SPEED), "Velocity along the probe y axis")
-        .writes(CONTACT_FORCE, ValueType::Quantity(Dim::FORCE), "Measured contact force along the probe axis")
-        .needs("arm")
-        .moves_in_contact(),
-        |p, ports| {
-            Ok(Box::new(Couple {
-                force_n: p.si("force")?,
-                damping: p.si("damping")?,
-                approach_mps: p.si("approach_speed")?,
-                lateral: ports.slot(LATERAL_VELOCITY)?,
-                forward: ports.slot(FORWARD_VELOCITY)?,
-                contact: ports.slot(CONTACT_FORCE)?,
-                hold_orientation: None,
-            }))
-        },
-    )
-}
-
+/// Compliant contact (seed 002 eq. 7): hold `force` along the probe axis while following the published velocities
+///
 /// Seed 002 eq. 7: q_dot = (J^T F_d - tau_ext) D^-1 + J^+ V_d.
 ///
 /// With tau_ext = J^T F_applied (the arm's estimate of the force it applies),
@@ -185,13 +123,27 @@ pub fn register_couple(r: &mut Registry<Rig>) -> Result<(), String> {
 /// bounded near singularities. The force term is scaled so the probe moves
 /// no faster than `approach_speed`, and the whole command so no joint
 /// exceeds its speed limit.
+#[derive(Declared)]
+#[skill(name = "couple", needs = "arm", moves_in_contact)]
 struct Couple {
-    force_n: f64,
+    /// Contact force along the probe's z axis (f_d)
+    #[param(unit = FORCE, default = "5 N", range("0.5 N", "20 N"), capped_by = "max_force", held_under("force_below", "max"))]
+    force: f64,
+    /// Joint damping d_i of the matrix D
+    #[param(unit = ANGULAR_DAMPING, default = "5 Nms", range("0.5 Nms", "100 Nms"))]
     damping: f64,
-    approach_mps: f64,
-    lateral: sonotree_engine::blackboard::Slot,
-    forward: sonotree_engine::blackboard::Slot,
-    contact: sonotree_engine::blackboard::Slot,
+    /// Largest speed of the force loop (reaching the skin)
+    #[param(unit = SPEED, default = "10 mm/s", range("0.5 mm/s", "50 mm/s"), capped_by = "max_speed")]
+    approach_speed: f64,
+    /// Velocity along the probe x axis
+    #[read(name = LATERAL_VELOCITY, ty = ValueType::Quantity(Dim::SPEED), optional)]
+    lateral: Slot,
+    /// Velocity along the probe y axis
+    #[read(name = FORWARD_VELOCITY, ty = ValueType::Quantity(Dim::SPEED), optional)]
+    forward: Slot,
+    /// Measured contact force along the probe axis
+    #[write(name = CONTACT_FORCE, ty = ValueType::Quantity(Dim::FORCE))]
+    contact: Slot,
     hold_orientation: Option<nalgebra::UnitQuaternion<f64>>,
 }
 
@@ -227,12 +179,12 @@ impl Couple {
         let jt = j.transpose();
         // Force term, restricted to the probe axis.
         let mut f_err = Vector6::zeros();
-        let dz = z * (self.force_n - applied_n);
+        let dz = z * (self.force - applied_n);
         f_err.fixed_rows_mut::<3>(0).copy_from(&dz);
         let mut qd_force: DVector<f64> = (&jt * DVector::from_column_slice(f_err.as_slice())) / self.damping;
         let v_force = (&j * &qd_force).fixed_rows::<3>(0).norm();
-        if v_force > self.approach_mps {
-            qd_force *= self.approach_mps / v_force;
+        if v_force > self.approach_speed {
+            qd_force *= self.approach_speed / v_force;
         }
         // Motion term: published velocities and the orientation hold.
         let hold = *self.hold_orientation.get_or_insert(r);

@@ -10,10 +10,9 @@
 use nalgebra::{Isometry3, Vector3};
 use sonotree_drivers::Twist;
 use sonotree_engine::blackboard::Slot;
-use sonotree_engine::skill::{Manifest, ParamSpec, Registry};
-use sonotree_engine::units::Dim;
-use sonotree_engine::value::{Value, ValueType};
-use sonotree_engine::{Context, Skill, Status};
+use sonotree_engine::skill::Registry;
+use sonotree_engine::value::Value;
+use sonotree_engine::{Context, Declared, Skill, Status};
 
 /// The most recent pose a skill declared safe (seed 000: where the catheter
 /// was last seen following the plan); `rollback` returns to it.
@@ -22,57 +21,11 @@ pub const LAST_SAFE_POSE: &str = "last_safe_pose";
 use crate::Rig;
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
-    r.register(
-        Manifest::new("retract", "Lift the probe off the skin along its beam axis")
-            .param(
-                ParamSpec::quantity("distance", Dim::LENGTH, "How far to lift")
-                    .default("20 mm")
-                    .range("1 mm", "200 mm"),
-            )
-            .param(
-                ParamSpec::quantity("speed", Dim::SPEED, "Lift speed")
-                    .default("10 mm/s")
-                    .range("0.1 mm/s", "100 mm/s")
-                    .capped_by("max_speed"),
-            )
-            .needs("arm"),
-        |p, _| Ok(Box::new(Linear::new(p.si("distance")?, p.si("speed")?, -Vector3::z()))),
-    )?;
-    r.register(Manifest::new("hold", "Stop the arm and hold its position").needs("arm"), |_, _| Ok(Box::new(Hold)))?;
-    r.register(
-        Manifest::new(
-            "rollback",
-            "Go back to the last safe pose a skill declared (seed 000: where the catheter was last seen on its path)",
-        )
-        .param(ParamSpec::choice("to", &["last_safe_pose"], "Where to go back to").default("last_safe_pose"))
-        .param(speed_param("Speed of the way back"))
-        .reads(LAST_SAFE_POSE, ValueType::Pose, "The pose to go back to")
-        .needs("arm")
-        .moves_in_contact(),
-        |p, ports| Ok(Box::new(GoTo::new(ports.slot(LAST_SAFE_POSE)?, 0.0, p.si("speed")?, "the last safe pose"))),
-    )?;
-    r.register(
-        Manifest::new(
-            "move_to",
-            "Move the probe in a straight line to a pose on the blackboard, or `lift` above it along its beam",
-        )
-        .param(
-            ParamSpec::quantity("lift", Dim::LENGTH, "Stop this far above the pose, along its beam")
-                .default("0 mm")
-                .range("0 mm", "100 mm"),
-        )
-        .param(speed_param("Speed"))
-        .reads(POSE, ValueType::Pose, "The pose to go to (give its entry: `ports: { pose: insertion_pose }`)")
-        .needs("arm")
-        .moves_in_contact(),
-        |p, ports| Ok(Box::new(GoTo::new(ports.slot(POSE)?, p.si("lift")?, p.si("speed")?, "the pose"))),
-    )?;
-    r.register(
-        Manifest::new("remember_pose", "Store the probe's pose now (`ports: { pose: <entry> }`) for a later move_to")
-            .writes(POSE, ValueType::Pose, "The probe's pose, base frame")
-            .needs("arm"),
-        |_, ports| Ok(Box::new(RememberPose { pose: ports.slot(POSE)? })),
-    )
+    r.add::<Retract>()?;
+    r.add::<Hold>()?;
+    r.add::<Rollback>()?;
+    r.add::<MoveTo>()?;
+    r.add::<RememberPose>()
 }
 
 /// Stop the arm where it is, as a failing or halted motion skill must. A
@@ -94,8 +47,12 @@ pub(crate) fn encoder_pose(cx: &mut Context<Rig>) -> Result<Isometry3<f64>, Stri
 /// The pose `move_to` goes to and `remember_pose` stores (a port to remap).
 pub const POSE: &str = "pose";
 
-/// `remember_pose`: the probe's encoder pose now, into [`POSE`].
+/// Store the probe's pose now (`ports: { pose: <entry> }`) for a later move_to
+#[derive(Declared)]
+#[skill(name = "remember_pose", needs = "arm")]
 struct RememberPose {
+    /// The probe's pose, base frame
+    #[write(name = POSE, ty = ValueType::Pose)]
     pose: Slot,
 }
 
@@ -117,10 +74,6 @@ impl Skill<Rig> for RememberPose {
             }
         }
     }
-}
-
-fn speed_param(doc: &'static str) -> ParamSpec {
-    ParamSpec::quantity("speed", Dim::SPEED, doc).default("5 mm/s").range("0.1 mm/s", "50 mm/s").capped_by("max_speed")
 }
 
 /// Point-to-point probe motion in a straight line at a set speed, as
@@ -185,43 +138,90 @@ impl PoseServo {
     }
 }
 
-/// `rollback` and `move_to`: to the pose in `slot`, `lift_m` above it along its beam.
+/// Go back to the last safe pose a skill declared (seed 000: where the catheter was last seen on its path)
+#[derive(Declared)]
+#[skill(name = "rollback", needs = "arm", moves_in_contact)]
+struct Rollback {
+    /// Where to go back to
+    #[param(choice("last_safe_pose"), default = "last_safe_pose")]
+    to: String,
+    /// Speed of the way back
+    #[param(unit = SPEED, default = "5 mm/s", range("0.1 mm/s", "50 mm/s"), capped_by = "max_speed")]
+    speed: f64,
+    /// The pose to go back to
+    #[read(name = LAST_SAFE_POSE, ty = ValueType::Pose)]
+    pose: Slot,
+    go: GoTo,
+}
+
+impl Skill<Rig> for Rollback {
+    fn start(&mut self, cx: &mut Context<Rig>) -> Status {
+        let what = format!("the {}", self.to.replace('_', " "));
+        self.go.start(cx, self.pose, 0.0, self.speed, &what)
+    }
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        self.go.tick(cx)
+    }
+    fn halt(&mut self, cx: &mut Context<Rig>) {
+        self.go.halt(cx);
+    }
+}
+
+/// Move the probe in a straight line to a pose on the blackboard, or `lift` above it along its beam
+#[derive(Declared)]
+#[skill(name = "move_to", needs = "arm", moves_in_contact)]
+struct MoveTo {
+    /// Stop this far above the pose, along its beam
+    #[param(unit = LENGTH, default = "0 mm", range("0 mm", "100 mm"))]
+    lift: f64,
+    /// Speed
+    #[param(unit = SPEED, default = "5 mm/s", range("0.1 mm/s", "50 mm/s"), capped_by = "max_speed")]
+    speed: f64,
+    /// The pose to go to (give its entry: `ports: { pose: insertion_pose }`)
+    #[read(name = POSE, ty = ValueType::Pose)]
+    pose: Slot,
+    go: GoTo,
+}
+
+impl Skill<Rig> for MoveTo {
+    fn start(&mut self, cx: &mut Context<Rig>) -> Status {
+        self.go.start(cx, self.pose, self.lift, self.speed, "the pose")
+    }
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        self.go.tick(cx)
+    }
+    fn halt(&mut self, cx: &mut Context<Rig>) {
+        self.go.halt(cx);
+    }
+}
+
+/// What `rollback` and `move_to` share: the journey to a pose on the
+/// blackboard, `lift_m` above it along its beam.
+#[derive(Default)]
 struct GoTo {
-    slot: Slot,
-    lift_m: f64,
-    speed_mps: f64,
-    what: &'static str,
     servo: Option<PoseServo>,
 }
 
 impl GoTo {
-    fn new(slot: Slot, lift_m: f64, speed_mps: f64, what: &'static str) -> GoTo {
-        GoTo { slot, lift_m, speed_mps, what, servo: None }
-    }
-
     fn fail(&mut self, cx: &mut Context<Rig>, why: String) -> Status {
         cx.log(why);
         hold_arm(cx);
         self.servo = None;
         Status::Failure
     }
-}
 
-impl Skill<Rig> for GoTo {
-    fn start(&mut self, cx: &mut Context<Rig>) -> Status {
-        let Some(Value::Pose(to)) = cx.bb.get(self.slot).cloned() else {
-            return self.fail(cx, format!("there is no {} to go to yet", self.what));
+    fn start(&mut self, cx: &mut Context<Rig>, slot: Slot, lift_m: f64, speed_mps: f64, what: &str) -> Status {
+        let Some(Value::Pose(to)) = cx.bb.get(slot).cloned() else {
+            return self.fail(cx, format!("there is no {what} to go to yet"));
         };
-        let to = Isometry3::from_parts(
-            (to.translation.vector - to.rotation * Vector3::z() * self.lift_m).into(),
-            to.rotation,
-        );
+        let to =
+            Isometry3::from_parts((to.translation.vector - to.rotation * Vector3::z() * lift_m).into(), to.rotation);
         let Some(arm) = cx.world.drivers.arm() else { return self.fail(cx, "no arm".into()) };
         match arm.t_base_probe() {
             Ok(now) => {
                 let mm = (now.translation.vector - to.translation.vector).norm() * 1e3;
-                cx.log(format!("going {mm:.1} mm to {}", self.what));
-                self.servo = Some(PoseServo::new(now, to, self.speed_mps, cx.now));
+                cx.log(format!("going {mm:.1} mm to {what}"));
+                self.servo = Some(PoseServo::new(now, to, speed_mps, cx.now));
                 self.tick(cx)
             }
             Err(e) => self.fail(cx, format!("cannot read the arm pose: {e}")),
@@ -246,19 +246,21 @@ impl Skill<Rig> for GoTo {
     }
 }
 
-/// Straight-line probe motion along an axis of the probe frame.
-struct Linear {
-    distance_m: f64,
-    speed_mps: f64,
-    axis_probe: Vector3<f64>,
+/// Lift the probe off the skin along its beam axis
+#[derive(Declared)]
+#[skill(name = "retract", needs = "arm")]
+struct Retract {
+    /// How far to lift
+    #[param(unit = LENGTH, default = "20 mm", range("1 mm", "200 mm"))]
+    distance: f64,
+    /// Lift speed
+    #[param(unit = SPEED, default = "10 mm/s", range("0.1 mm/s", "100 mm/s"), capped_by = "max_speed")]
+    speed: f64,
+    /// The pose it started from, the direction of the lift (base frame) and when.
     start: Option<(Isometry3<f64>, Vector3<f64>, f64)>,
 }
 
-impl Linear {
-    fn new(distance_m: f64, speed_mps: f64, axis_probe: Vector3<f64>) -> Self {
-        Linear { distance_m, speed_mps, axis_probe, start: None }
-    }
-
+impl Retract {
     fn progress(&self, pose: &Isometry3<f64>) -> f64 {
         match &self.start {
             Some((p0, dir, _)) => (pose.translation.vector - p0.translation.vector).dot(dir),
@@ -281,12 +283,12 @@ impl Linear {
     }
 }
 
-impl Skill<Rig> for Linear {
+impl Skill<Rig> for Retract {
     fn start(&mut self, cx: &mut Context<Rig>) -> Status {
         let Some(arm) = cx.world.drivers.arm() else { return self.fail(cx, "no arm".into()) };
         match arm.t_base_probe() {
             Ok(p0) => {
-                let dir = p0.rotation * self.axis_probe;
+                let dir = p0.rotation * -Vector3::z();
                 self.start = Some((p0, dir, cx.now));
                 self.tick(cx)
             }
@@ -302,7 +304,7 @@ impl Skill<Rig> for Linear {
             Err(e) => return self.fail(cx, format!("cannot read the arm pose: {e}")),
         };
         let done = self.progress(&pose);
-        if done >= self.distance_m - 1e-5 {
+        if done >= self.distance - 1e-5 {
             return match self.stop(cx) {
                 Ok(_) => {
                     self.start = None;
@@ -313,11 +315,11 @@ impl Skill<Rig> for Linear {
         }
         // Three times the nominal duration (plus a second) without arriving
         // means the arm is blocked: fail rather than push on.
-        if cx.now - t0 > 3.0 * self.distance_m / self.speed_mps + 1.0 {
-            return self.fail(cx, format!("moved {:.1} of {:.1} mm in time", done * 1e3, self.distance_m * 1e3));
+        if cx.now - t0 > 3.0 * self.distance / self.speed + 1.0 {
+            return self.fail(cx, format!("moved {:.1} of {:.1} mm in time", done * 1e3, self.distance * 1e3));
         }
         // Slow down over the last period so as not to overshoot.
-        let speed = self.speed_mps.min((self.distance_m - done) / cx.period.max(1e-6));
+        let speed = self.speed.min((self.distance - done) / cx.period.max(1e-6));
         let twist = Twist { linear: dir * speed, angular: Vector3::zeros() };
         match cx.world.drivers.arm().map(|a| a.servo_twist(twist)) {
             Some(Ok(())) => Status::Running,
@@ -332,6 +334,9 @@ impl Skill<Rig> for Linear {
     }
 }
 
+/// Stop the arm and hold its position
+#[derive(Declared)]
+#[skill(name = "hold", needs = "arm")]
 struct Hold;
 
 impl Skill<Rig> for Hold {

@@ -10,10 +10,10 @@
 use sonotree_drivers::DriverError;
 use sonotree_engine::blackboard::Slot;
 use sonotree_engine::event::Measurement;
-use sonotree_engine::skill::{Hazard, Manifest, ParamSpec, Params, Ports, Registry};
+use sonotree_engine::skill::Registry;
 use sonotree_engine::units::{Dim, Quantity};
-use sonotree_engine::value::{Value, ValueType};
-use sonotree_engine::{Context, Skill, Status};
+use sonotree_engine::value::Value;
+use sonotree_engine::{Context, Declared, Skill, Status};
 
 /// The zeroed FSR reading, written by `fsr_below`.
 pub const FSR_FORCE: &str = "fsr_force";
@@ -23,100 +23,12 @@ pub const FSR_ZERO: &str = "fsr_zero";
 use crate::Rig;
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
-    r.register(
-        Manifest::new("force_below", "Holds while the contact force on the probe stays below `max`")
-            .param(
-                ParamSpec::quantity("max", Dim::FORCE, "Largest allowed contact force")
-                    .range("0 N", "50 N")
-                    .capped_by("max_force"),
-            )
-            .guards_against(Hazard::MovesInContact)
-            .measures("contact force"),
-        ForceBelow::create,
-    )?;
-    r.register(
-        Manifest::new("in_contact", "Holds while the contact force stays at or above `min` (the probe is on the skin)")
-            .param(
-                ParamSpec::quantity("min", Dim::FORCE, "Smallest force that counts as contact")
-                    .default("1 N")
-                    .range("0 N", "20 N"),
-            )
-            .condition()
-            .measures("contact force"),
-        |p, _| Ok(Box::new(InContact { min_n: p.si("min")?, last_n: 0.0 })),
-    )?;
-    r.register(
-        Manifest::new(
-            "frames_fresh",
-            "Holds while the probe delivers new B-mode frames; fails after `max_gap` without one",
-        )
-        .param(
-            ParamSpec::quantity("max_gap", Dim::TIME, "Longest time without a new frame")
-                .default("200 ms")
-                .range("1 ms", "10 s"),
-        )
-        .needs("probe")
-        .condition()
-        .measures("no new frame for"),
-        |p, _| {
-            Ok(Box::new(FramesFresh { max_gap_s: p.si("max_gap")?, last_seq: None, last_new_s: f64::NAN, gap_s: 0.0 }))
-        },
-    )?;
-    r.register(
-        Manifest::new("drivers_alive", "Holds while every device of the rig answers with finite data").condition(),
-        |_, _| Ok(Box::new(DriversAlive)),
-    )?;
-    r.register(
-        Manifest::new(
-            "fsr_below",
-            "Holds while the force-sensitive resistor, less its zero offset, reads below `max` (seed 003's force limit)",
-        )
-        .param(
-            ParamSpec::quantity("max", Dim::FORCE, "Largest allowed FSR force")
-                .range("0 N", "50 N")
-                .capped_by("max_force"),
-        )
-        .reads_optional(FSR_ZERO, ValueType::Quantity(Dim::FORCE), "The offset zero_fsr measured")
-        .writes(FSR_FORCE, ValueType::Quantity(Dim::FORCE), "The zeroed reading")
-        .needs("fsr")
-        .guards_against(Hazard::MovesInContact)
-        .measures("FSR force"),
-        |p, ports| {
-            Ok(Box::new(FsrBelow {
-                max_n: p.si("max")?,
-                zero: ports.slot(FSR_ZERO)?,
-                force: ports.slot(FSR_FORCE)?,
-                last_n: 0.0,
-            }))
-        },
-    )?;
-    r.register(
-        Manifest::new(
-            "zero_fsr",
-            "Measure the FSR's offset with the probe off the tissue (seed 003: FSRs drift; zero before each scan)",
-        )
-        .param(
-            ParamSpec::quantity("duration", Dim::TIME, "Average the readings this long")
-                .default("500 ms")
-                .range("10 ms", "10 s"),
-        )
-        .param(
-            ParamSpec::quantity("max_offset", Dim::FORCE, "Fail above this offset: the probe is touching something")
-                .default("1 N")
-                .range("0 N", "10 N"),
-        )
-        .writes(FSR_ZERO, ValueType::Quantity(Dim::FORCE), "The FSR's offset")
-        .needs("fsr"),
-        |p, ports| {
-            Ok(Box::new(ZeroFsr {
-                duration_s: p.si("duration")?,
-                max_offset_n: p.si("max_offset")?,
-                zero: ports.slot(FSR_ZERO)?,
-                readings: Vec::new(),
-                started_s: 0.0,
-            }))
-        },
-    )
+    r.add::<ForceBelow>()?;
+    r.add::<InContact>()?;
+    r.add::<FramesFresh>()?;
+    r.add::<DriversAlive>()?;
+    r.add::<FsrBelow>()?;
+    r.add::<ZeroFsr>()
 }
 
 /// The FSR's newest reading, N, or why there is none.
@@ -125,10 +37,20 @@ fn fsr_n(rig: &mut Rig) -> Result<f64, String> {
     fsr.force().map(|r| r.force_n).map_err(|e| e.to_string())
 }
 
-/// `fsr_below`: a missing, silent or non-finite reading violates it.
+/// Holds while the force-sensitive resistor, less its zero offset, reads below `max` (seed 003's force limit)
+///
+/// A missing, silent or non-finite reading violates it.
+#[derive(Declared)]
+#[skill(name = "fsr_below", needs = "fsr", guards_against = moves_in_contact, measures = "FSR force")]
 struct FsrBelow {
-    max_n: f64,
+    /// Largest allowed FSR force
+    #[param(unit = FORCE, range("0 N", "50 N"), capped_by = "max_force")]
+    max: f64,
+    /// The offset zero_fsr measured
+    #[read(name = FSR_ZERO, ty = ValueType::Quantity(Dim::FORCE), optional)]
     zero: Slot,
+    /// The zeroed reading
+    #[write(name = FSR_FORCE, ty = ValueType::Quantity(Dim::FORCE))]
     force: Slot,
     last_n: f64,
 }
@@ -141,7 +63,7 @@ impl Skill<Rig> for FsrBelow {
                 self.last_n = f - zero;
                 // Declared as a force: no refusal.
                 let _ = cx.bb.set(self.force, Value::Quantity(Quantity::new(self.last_n, Dim::FORCE)));
-                if self.last_n < self.max_n { Status::Success } else { Status::Failure }
+                if self.last_n < self.max { Status::Success } else { Status::Failure }
             }
             Err(why) => {
                 self.last_n = f64::NAN;
@@ -154,14 +76,23 @@ impl Skill<Rig> for FsrBelow {
     fn measurement(&self) -> Option<Measurement> {
         Some(Measurement {
             measured: Quantity::new(self.last_n, Dim::FORCE),
-            limit: Quantity::new(self.max_n, Dim::FORCE),
+            limit: Quantity::new(self.max, Dim::FORCE),
         })
     }
 }
 
+/// Measure the FSR's offset with the probe off the tissue (seed 003: FSRs drift; zero before each scan)
+#[derive(Declared)]
+#[skill(name = "zero_fsr", needs = "fsr")]
 struct ZeroFsr {
-    duration_s: f64,
-    max_offset_n: f64,
+    /// Average the readings this long
+    #[param(unit = TIME, default = "500 ms", range("10 ms", "10 s"))]
+    duration: f64,
+    /// Fail above this offset: the probe is touching something
+    #[param(unit = FORCE, default = "1 N", range("0 N", "10 N"))]
+    max_offset: f64,
+    /// The FSR's offset
+    #[write(name = FSR_ZERO, ty = ValueType::Quantity(Dim::FORCE))]
     zero: Slot,
     readings: Vec<f64>,
     started_s: f64,
@@ -182,14 +113,14 @@ impl Skill<Rig> for ZeroFsr {
                 return Status::Failure;
             }
         }
-        if cx.now - self.started_s + 1e-9 < self.duration_s {
+        if cx.now - self.started_s + 1e-9 < self.duration {
             return Status::Running;
         }
         let offset = self.readings.iter().sum::<f64>() / self.readings.len() as f64;
-        if offset.abs() > self.max_offset_n {
+        if offset.abs() > self.max_offset {
             cx.log(format!(
                 "zero_fsr: the FSR reads {offset:.2} N off the tissue (limit {:.2} N): is the probe touching?",
-                self.max_offset_n
+                self.max_offset
             ));
             return Status::Failure;
         }
@@ -211,21 +142,20 @@ pub fn contact_force_n(rig: &mut Rig) -> Result<f64, String> {
     wrench.map(|w| w.wrench_base.force.norm()).map_err(|e| e.to_string())
 }
 
-pub struct ForceBelow {
-    max_n: f64,
+/// Holds while the contact force on the probe stays below `max`
+#[derive(Declared)]
+#[skill(name = "force_below", guards_against = moves_in_contact, measures = "contact force")]
+struct ForceBelow {
+    /// Largest allowed contact force
+    #[param(unit = FORCE, range("0 N", "50 N"), capped_by = "max_force")]
+    max: f64,
     last_n: f64,
-}
-
-impl ForceBelow {
-    fn create(p: &Params, _: &Ports) -> Result<Box<dyn Skill<Rig>>, String> {
-        Ok(Box::new(ForceBelow { max_n: p.si("max")?, last_n: 0.0 }))
-    }
 }
 
 impl Skill<Rig> for ForceBelow {
     fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
         match contact_force_n(cx.world) {
-            Ok(f) if f < self.max_n => {
+            Ok(f) if f < self.max => {
                 self.last_n = f;
                 Status::Success
             }
@@ -244,13 +174,18 @@ impl Skill<Rig> for ForceBelow {
     fn measurement(&self) -> Option<Measurement> {
         Some(Measurement {
             measured: Quantity::new(self.last_n, Dim::FORCE),
-            limit: Quantity::new(self.max_n, Dim::FORCE),
+            limit: Quantity::new(self.max, Dim::FORCE),
         })
     }
 }
 
-pub struct InContact {
-    min_n: f64,
+/// Holds while the contact force stays at or above `min` (the probe is on the skin)
+#[derive(Declared)]
+#[skill(name = "in_contact", condition, measures = "contact force")]
+struct InContact {
+    /// Smallest force that counts as contact
+    #[param(unit = FORCE, default = "1 N", range("0 N", "20 N"))]
+    min: f64,
     last_n: f64,
 }
 
@@ -258,24 +193,31 @@ impl Skill<Rig> for InContact {
     fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
         self.last_n = contact_force_n(cx.world).unwrap_or(f64::NAN);
         // NaN compares false: no reading is no contact.
-        if self.last_n >= self.min_n { Status::Success } else { Status::Failure }
+        if self.last_n >= self.min { Status::Success } else { Status::Failure }
     }
 
     fn measurement(&self) -> Option<Measurement> {
         Some(Measurement {
             measured: Quantity::new(self.last_n, Dim::FORCE),
-            limit: Quantity::new(self.min_n, Dim::FORCE),
+            limit: Quantity::new(self.min, Dim::FORCE),
         })
     }
 }
 
+/// Holds while the probe delivers new B-mode frames; fails after `max_gap` without one
+///
 /// Watches the B-mode frame sequence number: a frame is new when its number
 /// changed. Measured: the time since the last new frame (seed 002 scans at
 /// 25 Hz B-mode, so the 200 ms default is five frame periods).
-pub struct FramesFresh {
-    max_gap_s: f64,
+#[derive(Declared)]
+#[skill(name = "frames_fresh", needs = "probe", condition, measures = "no new frame for")]
+struct FramesFresh {
+    /// Longest time without a new frame
+    #[param(unit = TIME, default = "200 ms", range("1 ms", "10 s"))]
+    max_gap: f64,
     last_seq: Option<u64>,
-    last_new_s: f64,
+    /// When the last new frame came (from the first tick when none came yet).
+    last_new_s: Option<f64>,
     gap_s: f64,
 }
 
@@ -284,9 +226,7 @@ impl Skill<Rig> for FramesFresh {
         // The gap counts from the first tick when no frame came yet. The
         // instance keeps its state across ticks: guard conditions are
         // restarted every tick, but `start` is `tick` here.
-        if self.last_new_s.is_nan() {
-            self.last_new_s = cx.now;
-        }
+        let mut last_new_s = *self.last_new_s.get_or_insert(cx.now);
         let stamp = match cx.world.drivers.probe() {
             Some(p) => p.latest_bmode_stamp(),
             None => Err(DriverError::NotAvailable { device: "probe", what: "B-mode" }),
@@ -294,7 +234,8 @@ impl Skill<Rig> for FramesFresh {
         match stamp {
             Ok(s) if self.last_seq != Some(s.seq) => {
                 self.last_seq = Some(s.seq);
-                self.last_new_s = cx.now;
+                last_new_s = cx.now;
+                self.last_new_s = Some(cx.now);
             }
             Ok(_) => {}
             // A silent scanner is the same as no new frame; the gap grows.
@@ -304,21 +245,25 @@ impl Skill<Rig> for FramesFresh {
                 return Status::Failure;
             }
         }
-        self.gap_s = cx.now - self.last_new_s;
-        if self.gap_s <= self.max_gap_s { Status::Success } else { Status::Failure }
+        self.gap_s = cx.now - last_new_s;
+        if self.gap_s <= self.max_gap { Status::Success } else { Status::Failure }
     }
 
     fn measurement(&self) -> Option<Measurement> {
         Some(Measurement {
             measured: Quantity::new(self.gap_s, Dim::TIME),
-            limit: Quantity::new(self.max_gap_s, Dim::TIME),
+            limit: Quantity::new(self.max_gap, Dim::TIME),
         })
     }
 }
 
+/// Holds while every device of the rig answers with finite data
+///
 /// Asks every device of the rig for a reading; any error (silent driver,
 /// non-finite value) fails the condition, with the reason in the log.
-pub struct DriversAlive;
+#[derive(Declared)]
+#[skill(name = "drivers_alive", condition)]
+struct DriversAlive;
 
 impl DriversAlive {
     fn first_problem(rig: &mut Rig) -> Option<DriverError> {

@@ -166,7 +166,7 @@ impl<W> Loader<'_, W> {
             name => {
                 if let Some(entry) = self.reg.get(name) {
                     let manifest = entry.manifest.clone();
-                    let factory = entry.factory;
+                    let factory = &entry.factory;
                     for &hazard in &manifest.hazards {
                         self.lint(&Site::Hazard { skill: name, hazard, cover, at: &kloc });
                     }
