@@ -10,12 +10,17 @@
 //!
 //! ```text
 //! #[skill(name = "retract", needs = "arm", moves_in_contact, condition,
-//!         guards_against = moves_in_contact, measures = "contact force", doc = "..")]
+//!         guards_against = moves_in_contact, measures = "contact force", doc = "..",
+//!         prepare = Self::prepare)]   // fn(&mut Self) -> Result<(), String>, at load
 //! #[param(unit = LENGTH, default = "20 mm", range("1 mm", "200 mm"), capped_by = "max_speed",
 //!         held_under("force_below", "max"), choice("a", "b"), name = "..", doc = "..")]
 //! #[read(ty = ValueType::Pose, name = POSE, optional, doc = "..")]
 //! #[write(ty = ValueType::Pose, name = "pose", doc = "..")]
 //! ```
+//!
+//! `prepare` runs once the fields are set, when the procedure is loaded: a
+//! check across parameters, a worker thread started, a model loaded; its
+//! error is reported at the skill's line in the file.
 //!
 //! A parameter's kind follows its field's type: `f64` (SI) or `Quantity`
 //! with a `unit`, `u64`/`u32`/`usize` a count, `bool` a flag, `String` text
@@ -75,12 +80,14 @@ fn expand(input: &DeriveInput) -> syn::Result<Tokens> {
     let mut name: Option<LitStr> = None;
     let mut doc: Option<LitStr> = None;
     let mut flags: Vec<Tokens> = vec![];
+    let mut prepare: Option<syn::Expr> = None;
     for attr in input.attrs.iter().filter(|a| a.path().is_ident("skill")) {
         attr.parse_nested_meta(|meta| {
             let key = meta.path.get_ident().map(|i| i.to_string()).unwrap_or_default();
             match key.as_str() {
                 "name" => name = Some(meta.value()?.parse()?),
                 "doc" => doc = Some(meta.value()?.parse()?),
+                "prepare" => prepare = Some(meta.value()?.parse()?),
                 "needs" => {
                     let cap: LitStr = meta.value()?.parse()?;
                     flags.push(quote!(.needs(#cap)));
@@ -107,7 +114,7 @@ fn expand(input: &DeriveInput) -> syn::Result<Tokens> {
                     let variant = syn::Ident::new(&camel, hazard.span());
                     flags.push(quote!(.guards_against(#en::skill::Hazard::#variant)));
                 }
-                _ => return Err(meta.error("unknown skill attribute: expected name, doc, needs, measures, moves_in_contact, advances_catheter, delivers_energy, condition or guards_against")),
+                _ => return Err(meta.error("unknown skill attribute: expected name, doc, prepare, needs, measures, moves_in_contact, advances_catheter, delivers_energy, condition or guards_against")),
             }
             Ok(())
         })?;
@@ -116,8 +123,9 @@ fn expand(input: &DeriveInput) -> syn::Result<Tokens> {
     let doc = match doc {
         Some(d) => d,
         None => LitStr::new(
-            &doc_of(&input.attrs)
-                .ok_or_else(|| syn::Error::new(input.span(), "a skill needs a doc comment or #[skill(doc = \"..\")]"))?,
+            &doc_of(&input.attrs).ok_or_else(|| {
+                syn::Error::new(input.span(), "a skill needs a doc comment or #[skill(doc = \"..\")]")
+            })?,
             input.span(),
         ),
     };
@@ -134,7 +142,9 @@ fn expand(input: &DeriveInput) -> syn::Result<Tokens> {
         let param = field.attrs.iter().find(|a| a.path().is_ident("param"));
         let port = field.attrs.iter().find(|a| a.path().is_ident("read") || a.path().is_ident("write"));
         match (param, port) {
-            (Some(_), Some(_)) => return Err(syn::Error::new(field.span(), "a field is a parameter or a port, not both")),
+            (Some(_), Some(_)) => {
+                return Err(syn::Error::new(field.span(), "a field is a parameter or a port, not both"));
+            }
             (Some(attr), None) => {
                 let (spec, init) = param_field(fname, &field.ty, &field.attrs, attr)?;
                 specs.push(spec);
@@ -150,6 +160,7 @@ fn expand(input: &DeriveInput) -> syn::Result<Tokens> {
     }
 
     let construct = if named.is_some() { quote!(#ident { #(#inits),* }) } else { quote!(#ident) };
+    let prepare = prepare.map(|f| quote!(#f(&mut skill)?;));
 
     // Generic over the world: a skill is declared for whatever world it
     // implements `Skill` for.
@@ -172,7 +183,10 @@ fn expand(input: &DeriveInput) -> syn::Result<Tokens> {
             }
             fn build(params: &#en::skill::Params, ports: &#en::skill::Ports) -> ::core::result::Result<Self, ::std::string::String> {
                 let _ = (params, ports);
-                ::core::result::Result::Ok(#construct)
+                #[allow(unused_mut)]
+                let mut skill = #construct;
+                #prepare
+                ::core::result::Result::Ok(skill)
             }
         }
     })
@@ -213,7 +227,9 @@ fn param_field(fname: &syn::Ident, ty: &Type, attrs: &[Attribute], attr: &Attrib
                 let options = content.parse_terminated(|s| s.parse::<LitStr>(), syn::Token![,])?;
                 choice = Some(options.into_iter().collect());
             }
-            _ => return Err(meta.error("unknown param attribute: expected name, doc, unit, default, range, capped_by, held_under or choice")),
+            _ => return Err(meta.error(
+                "unknown param attribute: expected name, doc, unit, default, range, capped_by, held_under or choice",
+            )),
         }
         Ok(())
     })?;
@@ -232,7 +248,10 @@ fn param_field(fname: &syn::Ident, ty: &Type, attrs: &[Attribute], attr: &Attrib
             (quote!(ParamSpec::quantity(#name, Dim::#u, #doc)), quote!(params.quantity(#name)?))
         }
         ("f64" | "Quantity", None, _) => {
-            return Err(syn::Error::new(ty.span(), "a quantity parameter needs its unit: unit = LENGTH, FORCE, SPEED, ..."));
+            return Err(syn::Error::new(
+                ty.span(),
+                "a quantity parameter needs its unit: unit = LENGTH, FORCE, SPEED, ...",
+            ));
         }
         ("u64", None, None) => (quote!(ParamSpec::count(#name, #doc)), quote!(params.count(#name)?)),
         ("u32" | "usize", None, None) => (

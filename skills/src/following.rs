@@ -28,14 +28,14 @@
 use nalgebra::{Point3, Vector3};
 use sonotree_drivers::Twist;
 use sonotree_engine::blackboard::Slot;
-use sonotree_engine::skill::{Manifest, ParamSpec, Params, Ports, Registry};
+use sonotree_engine::skill::Registry;
 use sonotree_engine::units::{Dim, Quantity};
-use sonotree_engine::value::{Value, ValueType};
-use sonotree_engine::{Context, Skill, Status};
+use sonotree_engine::value::Value;
+use sonotree_engine::{Context, Declared, Skill, Status};
 
 use crate::Rig;
 use crate::contact::{FORWARD_VELOCITY, LATERAL_VELOCITY};
-use crate::kinematics::{self, kinematics_param, pose_slot};
+use crate::kinematics;
 use crate::perception::coupling::{COUPLING_COM, COUPLING_MEAN};
 use crate::perception::segmentation::VESSEL_FRAME;
 use crate::perception::{VESSEL_CENTER, VESSEL_VISIBLE};
@@ -60,241 +60,55 @@ fn number(cx: &Context<Rig>, slot: Slot) -> Option<f64> {
 }
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
-    let speed = ValueType::Quantity(Dim::SPEED);
-    let rate = ValueType::Quantity(Dim::ANGULAR_SPEED);
-    let none = ValueType::Quantity(Dim::NONE);
-    r.register(
-        Manifest::new(
-            "servo_probe",
-            "Follow the published probe velocities with the arm, mapped by the chosen kinematics (no force loop)",
-        )
-        .param(kinematics_param())
-        .reads_optional(LATERAL_VELOCITY, speed, "Along probe x")
-        .reads_optional(FORWARD_VELOCITY, speed, "Along probe y (the image normal)")
-        .reads_optional(BEAM_VELOCITY, speed, "Along the beam, into the tissue")
-        .reads_optional(TILT_RATE, rate, "About the image normal")
-        .reads_optional(TURN_RATE, rate, "About the beam")
-        .reads(kinematics::T_BASE_PROBE_FUSED, ValueType::Pose, "From fuse_imu")
-        .reads(kinematics::T_BASE_PROBE_RAW, ValueType::Pose, "From fuse_imu")
-        .needs("arm")
-        .moves_in_contact(),
-        |p, ports| {
-            Ok(Box::new(ServoProbe {
-                pose: pose_slot(p, ports)?,
-                setpoints: [
-                    ports.slot(LATERAL_VELOCITY)?,
-                    ports.slot(FORWARD_VELOCITY)?,
-                    ports.slot(BEAM_VELOCITY)?,
-                    ports.slot(TILT_RATE)?,
-                    ports.slot(TURN_RATE)?,
-                ],
-            }))
-        },
-    )?;
-    r.register(
-        Manifest::new(
-            "coupled",
-            "Holds while the probe is well coupled: |c_COM| and the mean decoupling below their limits (seed 003)",
-        )
-        .param(
-            ParamSpec::quantity("max_com", Dim::NONE, "Largest |c_COM| (seed 003: 0.1)").default("0.1").range("0", "1"),
-        )
-        .param(
-            ParamSpec::quantity("max_mean", Dim::NONE, "Largest mean decoupling of the slices")
-                .default("0.25")
-                .range("0", "1"),
-        )
-        .reads(COUPLING_COM, none, "From coupling_quality")
-        .reads(COUPLING_MEAN, none, "From coupling_quality")
-        .condition()
-        .measures("decoupling"),
-        |p, ports| {
-            Ok(Box::new(Coupled {
-                max_com: p.si("max_com")?,
-                max_mean: p.si("max_mean")?,
-                com: ports.slot(COUPLING_COM)?,
-                mean: ports.slot(COUPLING_MEAN)?,
-                last: 0.0,
-            }))
-        },
-    )?;
-    r.register(
-        Manifest::new(
-            "adjust_coupling",
-            "Restore coupling: tilt toward the decoupled side about the image normal, or press along the beam when the whole face is off (seed 003)",
-        )
-        .param(ParamSpec::quantity("until", Dim::NONE, "Stop below this |c_COM|").default("0.05").range("0", "1"))
-        .param(ParamSpec::quantity("until_mean", Dim::NONE, "and below this mean decoupling").default("0.15").range("0", "1"))
-        .param(
-            ParamSpec::quantity("tilt_speed", Dim::ANGULAR_SPEED, "Largest tilt rate")
-                .default("4 deg/s")
-                .range("0.1 deg/s", "30 deg/s"),
-        )
-        .param(
-            ParamSpec::quantity("press_speed", Dim::SPEED, "Speed along the beam when the whole face is off")
-                .default("2 mm/s")
-                .range("0.1 mm/s", "10 mm/s")
-                .capped_by("max_speed"),
-        )
-        .param(ParamSpec::quantity("max_time", Dim::TIME, "Fail when not coupled after this long").default("20 s").range("0.1 s", "300 s"))
-        .reads(COUPLING_COM, none, "From coupling_quality")
-        .reads(COUPLING_MEAN, none, "From coupling_quality")
-        .reads_optional(COUPLING_CORRECTIONS, none, "Corrections so far")
-        .writes(COUPLING_CORRECTIONS, none, "Corrections so far, plus this one")
-        .writes(TILT_RATE, rate, "Set-point for servo_probe")
-        .writes(BEAM_VELOCITY, speed, "Set-point for servo_probe")
-        .moves_in_contact(),
-        |p, ports| {
-            Ok(Box::new(AdjustCoupling {
-                until: p.si("until")?,
-                until_mean: p.si("until_mean")?,
-                tilt_speed: p.si("tilt_speed")?,
-                press_speed: p.si("press_speed")?,
-                max_time_s: p.si("max_time")?,
-                com: ports.slot(COUPLING_COM)?,
-                mean: ports.slot(COUPLING_MEAN)?,
-                count: ports.slot(COUPLING_CORRECTIONS)?,
-                tilt: ports.slot(TILT_RATE)?,
-                beam: ports.slot(BEAM_VELOCITY)?,
-                started_s: 0.0,
-            }))
-        },
-    )?;
-    r.register(
-        Manifest::new(
-            "fit_centerline",
-            "Fit the vessel's centre line to its last segmented centres in the base frame, when enough of them are valid (seed 003)",
-        )
-        .param(kinematics_param())
-        .param(ParamSpec::count("points", "Centres the line is fitted to (seed 003: 35)").default("35"))
-        .param(ParamSpec::count("window", "Samples the validity rule looks at (seed 003: 30)").default("30"))
-        .param(
-            ParamSpec::quantity("valid_share", Dim::NONE, "Share of the window that must be valid (seed 003: 89 %)")
-                .default("89 %")
-                .range("0 %", "100 %"),
-        )
-        .param(
-            ParamSpec::quantity("min_span", Dim::LENGTH, "The points must span at least this")
-                .default("4 mm")
-                .range("0 mm", "100 mm"),
-        )
-        .param(
-            ParamSpec::quantity("max_com", Dim::NONE, "A sample with |c_COM| above this is not valid (decoupled)")
-                .default("0.1")
-                .range("0", "1"),
-        )
-        .param(
-            ParamSpec::quantity("max_turn", Dim::ANGULAR_SPEED, "A sample taken while the probe turned faster than this is not valid")
-                .default("0.5 deg/s")
-                .range("0 deg/s", "90 deg/s"),
-        )
-        .reads(VESSEL_FRAME, none, "From segment_vessel")
-        .reads(VESSEL_CENTER, ValueType::ImagePoint, "From segment_vessel")
-        .reads(VESSEL_VISIBLE, ValueType::Bool, "From segment_vessel")
-        .reads_optional(COUPLING_COM, none, "From coupling_quality")
-        .reads_optional(TILT_RATE, rate, "Rotation set-points")
-        .reads_optional(TURN_RATE, rate, "Rotation set-points")
-        .reads(kinematics::T_BASE_PROBE_FUSED, ValueType::Pose, "From fuse_imu")
-        .reads(kinematics::T_BASE_PROBE_RAW, ValueType::Pose, "From fuse_imu")
-        .writes(CENTERLINE_DIRECTION, ValueType::Vector3, "Unit direction of the fitted centre line, base frame, along the scan")
-        .writes(CENTERLINE_VALID, ValueType::Bool, "The last fit met the validity rule")
-        .writes(CENTERLINE_POINTS, ValueType::Points, "The centres the line was fitted to, base frame")
-        .needs("probe"),
-        FitCenterline::create,
-    )?;
-    r.register(
-        Manifest::new(
-            "centerline_aligned",
-            "Holds while the image normal is within `tolerance` of the fitted centre line projected onto the probe face (seed 003 eq. 4-7), or no valid line exists",
-        )
-        .param(kinematics_param())
-        .param(ParamSpec::quantity("tolerance", Dim::ANGLE, "Largest misalignment").default("3 deg").range("0 deg", "90 deg"))
-        .reads(CENTERLINE_DIRECTION, ValueType::Vector3, "From fit_centerline")
-        .reads(CENTERLINE_VALID, ValueType::Bool, "From fit_centerline")
-        .reads(kinematics::T_BASE_PROBE_FUSED, ValueType::Pose, "From fuse_imu")
-        .reads(kinematics::T_BASE_PROBE_RAW, ValueType::Pose, "From fuse_imu")
-        .condition()
-        .measures("misalignment"),
-        |p, ports| {
-            Ok(Box::new(CenterlineAligned {
-                tolerance_rad: p.si("tolerance")?,
-                line: LineSlots::new(p, ports)?,
-                last_rad: 0.0,
-            }))
-        },
-    )?;
-    r.register(
-        Manifest::new(
-            "align_centerline",
-            "Turn the probe about its beam until the image normal lies along the fitted centre line projected onto the face (seed 003 eq. 4-7)",
-        )
-        .param(kinematics_param())
-        .param(ParamSpec::quantity("until", Dim::ANGLE, "Stop below this misalignment").default("1 deg").range("0 deg", "90 deg"))
-        .param(
-            ParamSpec::quantity("turn_speed", Dim::ANGULAR_SPEED, "Largest turn rate")
-                .default("5 deg/s")
-                .range("0.1 deg/s", "45 deg/s"),
-        )
-        .param(ParamSpec::quantity("max_time", Dim::TIME, "Fail when not aligned after this long").default("20 s").range("0.1 s", "300 s"))
-        .reads(CENTERLINE_DIRECTION, ValueType::Vector3, "From fit_centerline")
-        .reads(CENTERLINE_VALID, ValueType::Bool, "From fit_centerline")
-        .reads(kinematics::T_BASE_PROBE_FUSED, ValueType::Pose, "From fuse_imu")
-        .reads(kinematics::T_BASE_PROBE_RAW, ValueType::Pose, "From fuse_imu")
-        .writes(TURN_RATE, rate, "Set-point for servo_probe")
-        .moves_in_contact(),
-        |p, ports| {
-            Ok(Box::new(AlignCenterline {
-                until_rad: p.si("until")?,
-                turn_speed: p.si("turn_speed")?,
-                max_time_s: p.si("max_time")?,
-                line: LineSlots::new(p, ports)?,
-                turn: ports.slot(TURN_RATE)?,
-                started_s: 0.0,
-            }))
-        },
-    )?;
-    r.register(
-        Manifest::new("lift_off", "Move back along the beam until the zeroed FSR reads below `until` (seed 003: above 3.5 N the probe lifts off)")
-            .param(
-                ParamSpec::quantity("until", Dim::FORCE, "Stop below this force (below the threshold that starts the lift)")
-                    .default("1 N")
-                    .range("0 N", "20 N"),
-            )
-            .param(
-                ParamSpec::quantity("speed", Dim::SPEED, "Lift speed")
-                    .default("2 mm/s")
-                    .range("0.1 mm/s", "20 mm/s")
-                    .capped_by("max_speed"),
-            )
-            .param(ParamSpec::quantity("max_time", Dim::TIME, "Fail when the force stays after this long").default("5 s").range("0.1 s", "60 s"))
-            .reads(FSR_FORCE, ValueType::Quantity(Dim::FORCE), "The zeroed FSR reading (fsr_below)")
-            .writes(BEAM_VELOCITY, speed, "Set-point for servo_probe")
-            .needs("fsr"),
-        |p, ports| {
-            Ok(Box::new(LiftOff {
-                until_n: p.si("until")?,
-                speed: p.si("speed")?,
-                max_time_s: p.si("max_time")?,
-                force: ports.slot(FSR_FORCE)?,
-                beam: ports.slot(BEAM_VELOCITY)?,
-                started_s: 0.0,
-            }))
-        },
-    )
+    r.add::<ServoProbe>()?;
+    r.add::<Coupled>()?;
+    r.add::<AdjustCoupling>()?;
+    r.add::<FitCenterline>()?;
+    r.add::<CenterlineAligned>()?;
+    r.add::<AlignCenterline>()?;
+    r.add::<LiftOff>()
 }
 
-/// `servo_probe`: runs until halted (then holds); a set-point that is
-/// absent or not finite counts as zero. Fails when the pose or the arm
-/// fails: a controller that cannot see must not move.
+/// Follow the published probe velocities with the arm, mapped by the chosen kinematics (no force loop)
+///
+/// Runs until halted (then holds); a set-point that is absent or not
+/// finite counts as zero. Fails when the pose or the arm fails: a
+/// controller that cannot see must not move.
+#[derive(Declared)]
+#[skill(name = "servo_probe", needs = "arm", moves_in_contact)]
 struct ServoProbe {
-    pose: Slot,
-    setpoints: [Slot; 5],
+    /// fused: encoder kinematics corrected by the IMU's gravity (fuse_imu, seed 003 eq. 2); raw: encoders only
+    #[param(choice("fused", "raw"), default = "fused")]
+    kinematics: String,
+    /// Along probe x
+    #[read(name = LATERAL_VELOCITY, ty = ValueType::Quantity(Dim::SPEED), optional)]
+    lateral: Slot,
+    /// Along probe y (the image normal)
+    #[read(name = FORWARD_VELOCITY, ty = ValueType::Quantity(Dim::SPEED), optional)]
+    forward: Slot,
+    /// Along the beam, into the tissue
+    #[read(name = BEAM_VELOCITY, ty = ValueType::Quantity(Dim::SPEED), optional)]
+    beam: Slot,
+    /// About the image normal
+    #[read(name = TILT_RATE, ty = ValueType::Quantity(Dim::ANGULAR_SPEED), optional)]
+    tilt: Slot,
+    /// About the beam
+    #[read(name = TURN_RATE, ty = ValueType::Quantity(Dim::ANGULAR_SPEED), optional)]
+    turn: Slot,
+    /// From fuse_imu
+    #[read(name = kinematics::T_BASE_PROBE_FUSED, ty = ValueType::Pose)]
+    fused: Slot,
+    /// From fuse_imu
+    #[read(name = kinematics::T_BASE_PROBE_RAW, ty = ValueType::Pose)]
+    raw: Slot,
 }
 
 impl Skill<Rig> for ServoProbe {
     fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
-        let [vx, vy, vz, tilt, turn] = self.setpoints.map(|s| number(cx, s).unwrap_or(0.0));
-        let Some(pose) = kinematics::pose(cx, self.pose) else {
+        let setpoints = [self.lateral, self.forward, self.beam, self.tilt, self.turn];
+        let [vx, vy, vz, tilt, turn] = setpoints.map(|s| number(cx, s).unwrap_or(0.0));
+        let pose = kinematics::chosen(&self.kinematics, self.fused, self.raw);
+        let Some(pose) = kinematics::pose(cx, pose) else {
             cx.log("servo_probe: no probe pose (is fuse_imu running?)");
             return Status::Failure;
         };
@@ -323,10 +137,21 @@ impl Skill<Rig> for ServoProbe {
     }
 }
 
+/// Holds while the probe is well coupled: |c_COM| and the mean decoupling below their limits (seed 003)
+#[derive(Declared)]
+#[skill(name = "coupled", condition, measures = "decoupling")]
 struct Coupled {
+    /// Largest |c_COM| (seed 003: 0.1)
+    #[param(unit = NONE, default = "0.1", range("0", "1"))]
     max_com: f64,
+    /// Largest mean decoupling of the slices
+    #[param(unit = NONE, default = "0.25", range("0", "1"))]
     max_mean: f64,
+    /// From coupling_quality
+    #[read(name = COUPLING_COM, ty = ValueType::Quantity(Dim::NONE))]
     com: Slot,
+    /// From coupling_quality
+    #[read(name = COUPLING_MEAN, ty = ValueType::Quantity(Dim::NONE))]
     mean: Slot,
     last: f64,
 }
@@ -354,16 +179,42 @@ impl Skill<Rig> for Coupled {
 /// c_COM, half the face off, turns at 8.6 deg/s before the limit).
 const TILT_GAIN: f64 = 0.3;
 
+/// Restore coupling: tilt toward the decoupled side about the image normal, or press along the beam when the whole face is off (seed 003)
+#[derive(Declared)]
+#[skill(name = "adjust_coupling", moves_in_contact)]
 struct AdjustCoupling {
+    /// Stop below this |c_COM|
+    #[param(unit = NONE, default = "0.05", range("0", "1"))]
     until: f64,
+    /// and below this mean decoupling
+    #[param(unit = NONE, default = "0.15", range("0", "1"))]
     until_mean: f64,
+    /// Largest tilt rate
+    #[param(unit = ANGULAR_SPEED, default = "4 deg/s", range("0.1 deg/s", "30 deg/s"))]
     tilt_speed: f64,
+    /// Speed along the beam when the whole face is off
+    #[param(unit = SPEED, default = "2 mm/s", range("0.1 mm/s", "10 mm/s"), capped_by = "max_speed")]
     press_speed: f64,
-    max_time_s: f64,
+    /// Fail when not coupled after this long
+    #[param(unit = TIME, default = "20 s", range("0.1 s", "300 s"))]
+    max_time: f64,
+    /// From coupling_quality
+    #[read(name = COUPLING_COM, ty = ValueType::Quantity(Dim::NONE))]
     com: Slot,
+    /// From coupling_quality
+    #[read(name = COUPLING_MEAN, ty = ValueType::Quantity(Dim::NONE))]
     mean: Slot,
+    /// Corrections so far
+    #[read(name = COUPLING_CORRECTIONS, ty = ValueType::Quantity(Dim::NONE), optional)]
+    count_so_far: Slot,
+    /// Corrections so far, plus this one
+    #[write(name = COUPLING_CORRECTIONS, ty = ValueType::Quantity(Dim::NONE))]
     count: Slot,
+    /// Set-point for servo_probe
+    #[write(name = TILT_RATE, ty = ValueType::Quantity(Dim::ANGULAR_SPEED))]
     tilt: Slot,
+    /// Set-point for servo_probe
+    #[write(name = BEAM_VELOCITY, ty = ValueType::Quantity(Dim::SPEED))]
     beam: Slot,
     started_s: f64,
 }
@@ -378,7 +229,7 @@ impl AdjustCoupling {
 impl Skill<Rig> for AdjustCoupling {
     fn start(&mut self, cx: &mut Context<Rig>) -> Status {
         self.started_s = cx.now;
-        let n = number(cx, self.count).unwrap_or(0.0);
+        let n = number(cx, self.count_so_far).unwrap_or(0.0);
         set_number(cx, self.count, n + 1.0, Dim::NONE);
         self.tick(cx)
     }
@@ -393,11 +244,11 @@ impl Skill<Rig> for AdjustCoupling {
             self.stop(cx);
             return Status::Success;
         }
-        if cx.now - self.started_s > self.max_time_s {
+        if cx.now - self.started_s > self.max_time {
             self.stop(cx);
             cx.log(format!(
                 "adjust_coupling: still decoupled after {:.0} s (c_COM {com:.2}, mean {mean:.2})",
-                self.max_time_s
+                self.max_time
             ));
             return Status::Failure;
         }
@@ -454,14 +305,6 @@ struct LineSlots {
 }
 
 impl LineSlots {
-    fn new(p: &Params, ports: &Ports) -> Result<LineSlots, String> {
-        Ok(LineSlots {
-            direction: ports.slot(CENTERLINE_DIRECTION)?,
-            valid: ports.slot(CENTERLINE_VALID)?,
-            pose: pose_slot(p, ports)?,
-        })
-    }
-
     /// The misalignment with the last valid fit; `None` without one.
     fn misalignment(&self, cx: &Context<Rig>) -> Option<f64> {
         let (Some(Value::Bool(true)), Some(Value::Vector3(t))) = (cx.bb.get(self.valid), cx.bb.get(self.direction))
@@ -472,23 +315,52 @@ impl LineSlots {
     }
 }
 
+/// Holds while the image normal is within `tolerance` of the fitted centre line projected onto the probe face (seed 003 eq. 4-7), or no valid line exists
+#[derive(Declared)]
+#[skill(name = "centerline_aligned", condition, measures = "misalignment")]
 struct CenterlineAligned {
-    tolerance_rad: f64,
-    line: LineSlots,
+    /// fused: encoder kinematics corrected by the IMU's gravity (fuse_imu, seed 003 eq. 2); raw: encoders only
+    #[param(choice("fused", "raw"), default = "fused")]
+    kinematics: String,
+    /// Largest misalignment
+    #[param(unit = ANGLE, default = "3 deg", range("0 deg", "90 deg"))]
+    tolerance: f64,
+    /// From fit_centerline
+    #[read(name = CENTERLINE_DIRECTION, ty = ValueType::Vector3)]
+    direction: Slot,
+    /// From fit_centerline
+    #[read(name = CENTERLINE_VALID, ty = ValueType::Bool)]
+    valid: Slot,
+    /// From fuse_imu
+    #[read(name = kinematics::T_BASE_PROBE_FUSED, ty = ValueType::Pose)]
+    fused: Slot,
+    /// From fuse_imu
+    #[read(name = kinematics::T_BASE_PROBE_RAW, ty = ValueType::Pose)]
+    raw: Slot,
     last_rad: f64,
+}
+
+impl CenterlineAligned {
+    fn line(&self) -> LineSlots {
+        LineSlots {
+            direction: self.direction,
+            valid: self.valid,
+            pose: kinematics::chosen(&self.kinematics, self.fused, self.raw),
+        }
+    }
 }
 
 impl Skill<Rig> for CenterlineAligned {
     fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
         // Without a valid line seed 003 keeps the current orientation.
-        self.last_rad = self.line.misalignment(cx).map_or(0.0, f64::abs);
-        if self.last_rad <= self.tolerance_rad { Status::Success } else { Status::Failure }
+        self.last_rad = self.line().misalignment(cx).map_or(0.0, f64::abs);
+        if self.last_rad <= self.tolerance { Status::Success } else { Status::Failure }
     }
 
     fn measurement(&self) -> Option<sonotree_engine::event::Measurement> {
         Some(sonotree_engine::event::Measurement {
             measured: Quantity::new(self.last_rad, Dim::ANGLE),
-            limit: Quantity::new(self.tolerance_rad, Dim::ANGLE),
+            limit: Quantity::new(self.tolerance, Dim::ANGLE),
         })
     }
 }
@@ -496,37 +368,72 @@ impl Skill<Rig> for CenterlineAligned {
 /// Turn rate per radian of misalignment, 1/s.
 const TURN_GAIN: f64 = 1.0;
 
+/// Turn the probe about its beam until the image normal lies along the fitted centre line projected onto the face (seed 003 eq. 4-7)
+#[derive(Declared)]
+#[skill(name = "align_centerline", moves_in_contact)]
 struct AlignCenterline {
-    until_rad: f64,
+    /// fused: encoder kinematics corrected by the IMU's gravity (fuse_imu, seed 003 eq. 2); raw: encoders only
+    #[param(choice("fused", "raw"), default = "fused")]
+    kinematics: String,
+    /// Stop below this misalignment
+    #[param(unit = ANGLE, default = "1 deg", range("0 deg", "90 deg"))]
+    until: f64,
+    /// Largest turn rate
+    #[param(unit = ANGULAR_SPEED, default = "5 deg/s", range("0.1 deg/s", "45 deg/s"))]
     turn_speed: f64,
-    max_time_s: f64,
-    line: LineSlots,
+    /// Fail when not aligned after this long
+    #[param(unit = TIME, default = "20 s", range("0.1 s", "300 s"))]
+    max_time: f64,
+    /// From fit_centerline
+    #[read(name = CENTERLINE_DIRECTION, ty = ValueType::Vector3)]
+    direction: Slot,
+    /// From fit_centerline
+    #[read(name = CENTERLINE_VALID, ty = ValueType::Bool)]
+    valid: Slot,
+    /// From fuse_imu
+    #[read(name = kinematics::T_BASE_PROBE_FUSED, ty = ValueType::Pose)]
+    fused: Slot,
+    /// From fuse_imu
+    #[read(name = kinematics::T_BASE_PROBE_RAW, ty = ValueType::Pose)]
+    raw: Slot,
+    /// Set-point for servo_probe
+    #[write(name = TURN_RATE, ty = ValueType::Quantity(Dim::ANGULAR_SPEED))]
     turn: Slot,
     started_s: f64,
+}
+
+impl AlignCenterline {
+    fn line(&self) -> LineSlots {
+        LineSlots {
+            direction: self.direction,
+            valid: self.valid,
+            pose: kinematics::chosen(&self.kinematics, self.fused, self.raw),
+        }
+    }
 }
 
 impl Skill<Rig> for AlignCenterline {
     fn start(&mut self, cx: &mut Context<Rig>) -> Status {
         self.started_s = cx.now;
-        if let Some(err) = self.line.misalignment(cx) {
+        if let Some(err) = self.line().misalignment(cx) {
             cx.log(format!("align_centerline: turning {:.1} deg about the beam", err.to_degrees()));
         }
         self.tick(cx)
     }
 
     fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
-        let Some(err) = self.line.misalignment(cx) else {
+        let Some(err) = self.line().misalignment(cx) else {
             // The line went invalid: keep the orientation (seed 003).
             set_number(cx, self.turn, 0.0, Dim::ANGULAR_SPEED);
             return Status::Success;
         };
-        if err.abs() <= self.until_rad {
+        if err.abs() <= self.until {
             set_number(cx, self.turn, 0.0, Dim::ANGULAR_SPEED);
             return Status::Success;
         }
-        if cx.now - self.started_s > self.max_time_s {
+        if cx.now - self.started_s > self.max_time {
             set_number(cx, self.turn, 0.0, Dim::ANGULAR_SPEED);
-            cx.log(format!("align_centerline: still {:.1} deg off after {:.0} s", err.to_degrees(), self.max_time_s));
+            cx.log(format!("align_centerline: still {:.1} deg off after {:.0} s", err.to_degrees(), self.max_time));
             return Status::Failure;
         }
         let rate = (TURN_GAIN * err).clamp(-self.turn_speed, self.turn_speed);
@@ -576,27 +483,69 @@ pub fn fit_line(samples: &[Sample], points: usize, window: usize, share: f64, mi
     slope.try_normalize(1e-12)
 }
 
-/// `fit_centerline`: on each newly segmented frame, a sample: the centre
-/// mapped into the base frame with the chosen kinematics, valid when the
-/// vessel was seen, the probe was coupled and was not turning. Runs until
-/// halted; a fit that fails the rule leaves the last direction and says
+/// Fit the vessel's centre line to its last segmented centres in the base frame, when enough of them are valid (seed 003)
+///
+/// On each newly segmented frame, a sample: the centre mapped into the
+/// base frame with the chosen kinematics, valid when the vessel was seen,
+/// the probe was coupled and was not turning. Runs until halted; a fit
+/// that fails the rule leaves the last direction and says
 /// `centerline_valid: no` (seed 003 keeps the orientation then).
+#[derive(Declared)]
+#[skill(name = "fit_centerline", needs = "probe", prepare = Self::check)]
 struct FitCenterline {
+    /// fused: encoder kinematics corrected by the IMU's gravity (fuse_imu, seed 003 eq. 2); raw: encoders only
+    #[param(choice("fused", "raw"), default = "fused")]
+    kinematics: String,
+    /// Centres the line is fitted to (seed 003: 35)
+    #[param(default = "35")]
     points: usize,
+    /// Samples the validity rule looks at (seed 003: 30)
+    #[param(default = "30")]
     window: usize,
-    share: f64,
-    min_span_m: f64,
+    /// Share of the window that must be valid (seed 003: 89 %)
+    #[param(unit = NONE, default = "89 %", range("0 %", "100 %"))]
+    valid_share: f64,
+    /// The points must span at least this
+    #[param(unit = LENGTH, default = "4 mm", range("0 mm", "100 mm"))]
+    min_span: f64,
+    /// A sample with |c_COM| above this is not valid (decoupled)
+    #[param(unit = NONE, default = "0.1", range("0", "1"))]
     max_com: f64,
+    /// A sample taken while the probe turned faster than this is not valid
+    #[param(unit = ANGULAR_SPEED, default = "0.5 deg/s", range("0 deg/s", "90 deg/s"))]
     max_turn: f64,
-    pose: Slot,
+    /// From segment_vessel
+    #[read(name = VESSEL_FRAME, ty = ValueType::Quantity(Dim::NONE))]
     frame: Slot,
+    /// From segment_vessel
+    #[read(name = VESSEL_CENTER, ty = ValueType::ImagePoint)]
     center: Slot,
+    /// From segment_vessel
+    #[read(name = VESSEL_VISIBLE, ty = ValueType::Bool)]
     visible: Slot,
+    /// From coupling_quality
+    #[read(name = COUPLING_COM, ty = ValueType::Quantity(Dim::NONE), optional)]
     com: Slot,
+    /// Rotation set-points
+    #[read(name = TILT_RATE, ty = ValueType::Quantity(Dim::ANGULAR_SPEED), optional)]
     tilt: Slot,
+    /// Rotation set-points
+    #[read(name = TURN_RATE, ty = ValueType::Quantity(Dim::ANGULAR_SPEED), optional)]
     turn: Slot,
+    /// From fuse_imu
+    #[read(name = kinematics::T_BASE_PROBE_FUSED, ty = ValueType::Pose)]
+    fused: Slot,
+    /// From fuse_imu
+    #[read(name = kinematics::T_BASE_PROBE_RAW, ty = ValueType::Pose)]
+    raw: Slot,
+    /// Unit direction of the fitted centre line, base frame, along the scan
+    #[write(name = CENTERLINE_DIRECTION, ty = ValueType::Vector3)]
     direction: Slot,
+    /// The last fit met the validity rule
+    #[write(name = CENTERLINE_VALID, ty = ValueType::Bool)]
     valid: Slot,
+    /// The centres the line was fitted to, base frame
+    #[write(name = CENTERLINE_POINTS, ty = ValueType::Points)]
     cloud: Slot,
     last_frame: Option<f64>,
     /// Largest rotation set-point since the last sample, rad/s.
@@ -605,38 +554,18 @@ struct FitCenterline {
 }
 
 impl FitCenterline {
-    fn create(p: &Params, ports: &Ports) -> Result<Box<dyn Skill<Rig>>, String> {
-        let points = p.count("points")? as usize;
-        let window = p.count("window")? as usize;
-        if points < 2 || window < 1 {
+    /// What the manifest cannot say, refused when the procedure is loaded.
+    fn check(&mut self) -> Result<(), String> {
+        if self.points < 2 || self.window < 1 {
             return Err("fit_centerline needs at least 2 points and a window of 1".into());
         }
-        Ok(Box::new(FitCenterline {
-            points,
-            window,
-            share: p.si("valid_share")?,
-            min_span_m: p.si("min_span")?,
-            max_com: p.si("max_com")?,
-            max_turn: p.si("max_turn")?,
-            pose: pose_slot(p, ports)?,
-            frame: ports.slot(VESSEL_FRAME)?,
-            center: ports.slot(VESSEL_CENTER)?,
-            visible: ports.slot(VESSEL_VISIBLE)?,
-            com: ports.slot(COUPLING_COM)?,
-            tilt: ports.slot(TILT_RATE)?,
-            turn: ports.slot(TURN_RATE)?,
-            direction: ports.slot(CENTERLINE_DIRECTION)?,
-            valid: ports.slot(CENTERLINE_VALID)?,
-            cloud: ports.slot(CENTERLINE_POINTS)?,
-            last_frame: None,
-            turning: 0.0,
-            samples: Vec::new(),
-        }))
+        Ok(())
     }
 
     fn sample(&self, cx: &mut Context<Rig>) -> Sample {
         let seen = matches!(cx.bb.get(self.visible), Some(Value::Bool(true)));
-        let point = match (seen, cx.bb.get(self.center).cloned(), kinematics::pose(cx, self.pose)) {
+        let pose = kinematics::chosen(&self.kinematics, self.fused, self.raw);
+        let point = match (seen, cx.bb.get(self.center).cloned(), kinematics::pose(cx, pose)) {
             (true, Some(Value::ImagePoint([u, v])), Some(pose)) => {
                 cx.world.drivers.probe().map(|p| pose * p.geometry().pixel_to_probe(u, v))
             }
@@ -663,7 +592,7 @@ impl Skill<Rig> for FitCenterline {
         if self.samples.len() > 2 * keep {
             self.samples.drain(..self.samples.len() - keep);
         }
-        let fit = fit_line(&self.samples, self.points, self.window, self.share, self.min_span_m);
+        let fit = fit_line(&self.samples, self.points, self.window, self.valid_share, self.min_span);
         if let Some(d) = fit {
             let _ = cx.bb.set(self.direction, Value::Vector3(d));
         }
@@ -675,11 +604,24 @@ impl Skill<Rig> for FitCenterline {
     }
 }
 
+/// Move back along the beam until the zeroed FSR reads below `until` (seed 003: above 3.5 N the probe lifts off)
+#[derive(Declared)]
+#[skill(name = "lift_off", needs = "fsr")]
 struct LiftOff {
-    until_n: f64,
+    /// Stop below this force (below the threshold that starts the lift)
+    #[param(unit = FORCE, default = "1 N", range("0 N", "20 N"))]
+    until: f64,
+    /// Lift speed
+    #[param(unit = SPEED, default = "2 mm/s", range("0.1 mm/s", "20 mm/s"), capped_by = "max_speed")]
     speed: f64,
-    max_time_s: f64,
+    /// Fail when the force stays after this long
+    #[param(unit = TIME, default = "5 s", range("0.1 s", "60 s"))]
+    max_time: f64,
+    /// The zeroed FSR reading (fsr_below)
+    #[read(name = FSR_FORCE, ty = ValueType::Quantity(Dim::FORCE))]
     force: Slot,
+    /// Set-point for servo_probe
+    #[write(name = BEAM_VELOCITY, ty = ValueType::Quantity(Dim::SPEED))]
     beam: Slot,
     started_s: f64,
 }
@@ -688,7 +630,7 @@ impl Skill<Rig> for LiftOff {
     fn start(&mut self, cx: &mut Context<Rig>) -> Status {
         self.started_s = cx.now;
         if let Some(f) = number(cx, self.force) {
-            cx.log(format!("lift_off: the FSR reads {f:.2} N: lifting off until below {:.2} N", self.until_n));
+            cx.log(format!("lift_off: the FSR reads {f:.2} N: lifting off until below {:.2} N", self.until));
         }
         self.tick(cx)
     }
@@ -699,13 +641,13 @@ impl Skill<Rig> for LiftOff {
             cx.log("lift_off: no FSR reading (is an fsr_below condition watching it?)");
             return Status::Failure;
         };
-        if f < self.until_n {
+        if f < self.until {
             set_number(cx, self.beam, 0.0, Dim::SPEED);
             return Status::Success;
         }
-        if cx.now - self.started_s > self.max_time_s {
+        if cx.now - self.started_s > self.max_time {
             set_number(cx, self.beam, 0.0, Dim::SPEED);
-            cx.log(format!("lift_off: the FSR still reads {f:.2} N after {:.0} s", self.max_time_s));
+            cx.log(format!("lift_off: the FSR still reads {f:.2} N after {:.0} s", self.max_time));
             return Status::Failure;
         }
         set_number(cx, self.beam, -self.speed, Dim::SPEED);

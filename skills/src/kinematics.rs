@@ -6,7 +6,7 @@
 //! kinematics of the encoders, what the arm reports) and
 //! `t_base_probe_fused`; the skills that map images into the base frame or
 //! move the probe in its own frame choose one with their `kinematics`
-//! parameter ([`pose_slot`]).
+//! parameter ([`chosen`]).
 //!
 //! The fusion (eq. 2): the kinematic orientation predicts where gravity
 //! should point in the probe frame; the IMU measures where it does point.
@@ -27,10 +27,9 @@
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use sonotree_engine::blackboard::Slot;
-use sonotree_engine::skill::{Manifest, ParamSpec, Params, Ports, Registry};
-use sonotree_engine::units::Dim;
-use sonotree_engine::value::{Value, ValueType};
-use sonotree_engine::{Context, Skill, Status};
+use sonotree_engine::skill::Registry;
+use sonotree_engine::value::Value;
+use sonotree_engine::{Context, Declared, Skill, Status};
 
 use crate::Rig;
 
@@ -42,24 +41,10 @@ pub const T_TOOLBASE_TOOL_RAW: &str = "t_toolbase_tool_raw";
 /// Gravity's direction in the PSM base frame.
 pub const GRAVITY_BASE: Vector3<f64> = Vector3::new(0.0, 0.0, -1.0);
 
-/// The `kinematics` parameter of the skills that use a pose.
-pub fn kinematics_param() -> ParamSpec {
-    ParamSpec::choice(
-        "kinematics",
-        &["fused", "raw"],
-        "fused: encoder kinematics corrected by the IMU's gravity (fuse_imu, seed 003 eq. 2); raw: encoders only",
-    )
-    .default("fused")
-}
-
-/// The blackboard entry of the pose the `kinematics` parameter chose.
-pub fn pose_key(p: &Params) -> Result<&'static str, String> {
-    Ok(if p.text("kinematics")? == "raw" { T_BASE_PROBE_RAW } else { T_BASE_PROBE_FUSED })
-}
-
-/// Its slot.
-pub fn pose_slot(p: &Params, ports: &Ports) -> Result<Slot, String> {
-    ports.slot(pose_key(p)?)
+/// The pose the `kinematics` parameter of a skill that uses one chose: of
+/// the two it reads, `raw` for "raw", else `fused`.
+pub fn chosen(kinematics: &str, fused: Slot, raw: Slot) -> Slot {
+    if kinematics == "raw" { raw } else { fused }
 }
 
 /// The pose in `slot`, if `fuse_imu` has published one.
@@ -135,49 +120,8 @@ pub fn fused_pose_last_three(
 }
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
-    r.register(
-        Manifest::new(
-            "fuse_tool_imu",
-            "Publish the tool's pose in its arm's base from the encoders and fused with the tool IMU's gravity in the last three joints (seed 004 eq. 1-7), every tick",
-        )
-        .writes(T_TOOLBASE_TOOL_FUSED, ValueType::Pose, "Tool tip pose, tool arm's base frame, wrist corrected by gravity")
-        .writes(T_TOOLBASE_TOOL_RAW, ValueType::Pose, "Tool tip pose, tool arm's base frame, from the encoders")
-        .needs("tool_arm")
-        .needs("tool_imu"),
-        |_, ports| {
-            Ok(Box::new(FuseToolImu {
-                fused: ports.slot(T_TOOLBASE_TOOL_FUSED)?,
-                raw: ports.slot(T_TOOLBASE_TOOL_RAW)?,
-            }))
-        },
-    )?;
-    r.register(
-        Manifest::new(
-            "fuse_imu",
-            "Publish the probe pose from the encoders and from the encoders fused with the IMU's gravity (seed 003 eq. 2), every tick",
-        )
-        .param(
-            ParamSpec::quantity(
-                "wrist_backlash",
-                Dim::ANGLE,
-                "Play of each of the last three joints (the instrument's roll, pitch and yaw), from its calibration; \
-                 0 deg: seed 003's fusion, which ignores it",
-            )
-            .default("0 deg")
-            .range("0 deg", "20 deg"),
-        )
-        .writes(T_BASE_PROBE_FUSED, ValueType::Pose, "Probe pose, base frame, orientation corrected by gravity")
-        .writes(T_BASE_PROBE_RAW, ValueType::Pose, "Probe pose, base frame, from the encoders")
-        .needs("arm")
-        .needs("imu"),
-        |p, ports| {
-            Ok(Box::new(FuseImu {
-                play: WristPlay::new(p.si("wrist_backlash")?),
-                fused: ports.slot(T_BASE_PROBE_FUSED)?,
-                raw: ports.slot(T_BASE_PROBE_RAW)?,
-            }))
-        },
-    )
+    r.add::<FuseToolImu>()?;
+    r.add::<FuseImu>()
 }
 
 /// The wrist's play as a dead band (the standard backlash model): a joint's
@@ -242,10 +186,21 @@ pub fn flange_with_play(
     )
 }
 
+/// Publish the probe pose from the encoders and from the encoders fused with the IMU's gravity (seed 003 eq. 2), every tick
+#[derive(Declared)]
+#[skill(name = "fuse_imu", needs = "arm", needs = "imu")]
 struct FuseImu {
-    play: WristPlay,
+    /// Play of each of the last three joints (the instrument's roll, pitch and yaw), from its calibration; 0 deg: seed 003's fusion, which ignores it
+    #[param(unit = ANGLE, default = "0 deg", range("0 deg", "20 deg"))]
+    wrist_backlash: f64,
+    /// Probe pose, base frame, orientation corrected by gravity
+    #[write(name = T_BASE_PROBE_FUSED, ty = ValueType::Pose)]
     fused: Slot,
+    /// Probe pose, base frame, from the encoders
+    #[write(name = T_BASE_PROBE_RAW, ty = ValueType::Pose)]
     raw: Slot,
+    /// The play model of `wrist_backlash`, from the first tick that uses it.
+    play: Option<WristPlay>,
 }
 
 impl FuseImu {
@@ -253,10 +208,11 @@ impl FuseImu {
         let arm = cx.world.drivers.arm().ok_or("no arm")?;
         let t_base_flange = arm.t_base_flange().map_err(|e| format!("cannot read the arm: {e}"))?;
         let t_flange_probe = arm.t_flange_probe();
-        let modelled = if self.play.band_rad > 0.0 {
+        let modelled = if self.wrist_backlash > 0.0 {
             let q = arm.joint_positions().map_err(|e| format!("cannot read the arm: {e}"))?.q;
             let jacobian = arm.jacobian().map_err(|e| format!("cannot read the arm: {e}"))?;
-            flange_with_play(&t_base_flange, &jacobian, self.play.update(&q))
+            let play = self.play.get_or_insert_with(|| WristPlay::new(self.wrist_backlash));
+            flange_with_play(&t_base_flange, &jacobian, play.update(&q))
         } else {
             t_base_flange
         };
@@ -284,8 +240,15 @@ impl Skill<Rig> for FuseImu {
     }
 }
 
+/// Publish the tool's pose in its arm's base from the encoders and fused with the tool IMU's gravity in the last three joints (seed 004 eq. 1-7), every tick
+#[derive(Declared)]
+#[skill(name = "fuse_tool_imu", needs = "tool_arm", needs = "tool_imu")]
 struct FuseToolImu {
+    /// Tool tip pose, tool arm's base frame, wrist corrected by gravity
+    #[write(name = T_TOOLBASE_TOOL_FUSED, ty = ValueType::Pose)]
     fused: Slot,
+    /// Tool tip pose, tool arm's base frame, from the encoders
+    #[write(name = T_TOOLBASE_TOOL_RAW, ty = ValueType::Pose)]
     raw: Slot,
 }
 

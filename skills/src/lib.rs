@@ -20,7 +20,7 @@ pub mod safety;
 pub struct AddingASkill;
 
 use sonotree_drivers::Drivers;
-use sonotree_engine::{Declared, Registry, Skill};
+use sonotree_engine::Registry;
 
 /// The world skills act on: the rig's drivers.
 pub struct Rig {
@@ -72,22 +72,6 @@ const FAMILIES: [Family; 11] = [
     catheter::register,
     marking::register,
 ];
-
-/// Register a declared skill whose instance, once built from its checked
-/// values, needs work of its own before a tree holds it (its worker thread
-/// started, its parameters checked against each other): `finish` does it
-/// when the procedure is loaded, and its error, as the build's, is reported
-/// at the skill's line.
-pub(crate) fn add_finished<S: Declared<Rig>>(
-    r: &mut Registry<Rig>,
-    finish: fn(&mut S) -> Result<(), String>,
-) -> Result<(), String> {
-    r.register(S::manifest(), move |params, ports| {
-        let mut skill = S::build(params, ports)?;
-        finish(&mut skill)?;
-        Ok(Box::new(skill) as Box<dyn Skill<Rig>>)
-    })
-}
 
 /// Every skill of sonotree.
 pub fn registry() -> Registry<Rig> {

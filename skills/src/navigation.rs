@@ -8,10 +8,10 @@
 
 use nalgebra::{Isometry3, Matrix3, Rotation3, UnitQuaternion, Vector3};
 use sonotree_engine::blackboard::Slot;
-use sonotree_engine::skill::{Manifest, ParamSpec, Registry};
+use sonotree_engine::skill::Registry;
 use sonotree_engine::units::{Dim, Quantity};
-use sonotree_engine::value::{Value, ValueType};
-use sonotree_engine::{Context, Skill, Status};
+use sonotree_engine::value::Value;
+use sonotree_engine::{Context, Declared, Skill, Status};
 
 use crate::Rig;
 use crate::contact::{FORWARD_VELOCITY, LATERAL_VELOCITY};
@@ -27,124 +27,9 @@ pub const CORRECTIVE_MOVES: &str = "corrective_moves";
 pub const IMAGE_X_LOG_ODDS: &str = "image_x_log_odds";
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
-    let speed = ValueType::Quantity(Dim::SPEED);
-    r.register(
-        Manifest::new("advance", "Move the probe out of the image plane by `step` at `speed`, in contact")
-            .param(
-                ParamSpec::quantity("step", Dim::LENGTH, "Distance to advance")
-                    .default("1 mm")
-                    .range("0.01 mm", "100 mm"),
-            )
-            .param(
-                ParamSpec::quantity("speed", Dim::SPEED, "Advance speed")
-                    .default("5 mm/s")
-                    .range("0.1 mm/s", "50 mm/s")
-                    .capped_by("max_speed"),
-            )
-            .param(
-                ParamSpec::choice("direction", &["forward", "backward"], "Along +y or -y of the probe")
-                    .default("forward"),
-            )
-            .reads_optional(SCANNED, ValueType::Quantity(Dim::LENGTH), "Distance advanced so far")
-            .writes(SCANNED, ValueType::Quantity(Dim::LENGTH), "Distance advanced so far, plus this step")
-            .writes(FORWARD_VELOCITY, speed, "Set-point for the compliant controller")
-            .needs("arm")
-            .moves_in_contact(),
-        |p, ports| {
-            let sign = if p.text("direction")? == "forward" { 1.0 } else { -1.0 };
-            Ok(Box::new(Advance {
-                step_m: p.si("step")?,
-                speed_mps: p.si("speed")? * sign,
-                scanned: ports.slot(SCANNED)?,
-                forward: ports.slot(FORWARD_VELOCITY)?,
-                start: None,
-            }))
-        },
-    )?;
-    r.register(
-        Manifest::new(
-            "center_vessel",
-            "Move the probe across the vessel until its centre is within `until` of the image centre (seed 002, with the proposed hysteresis)",
-        )
-        .param(
-            ParamSpec::quantity("until", Dim::PIXELS, "Stop correcting below this offset (e_thr,ad)")
-                .default("20 px")
-                .range("0 px", "500 px"),
-        )
-        .param(
-            ParamSpec::quantity("speed", Dim::SPEED, "Largest lateral speed")
-                .default("3 mm/s")
-                .range("0.1 mm/s", "20 mm/s")
-                .capped_by("max_speed"),
-        )
-        .param(
-            ParamSpec::quantity("max_time", Dim::TIME, "Fail when not centred after this long")
-                .default("10 s")
-                .range("0.1 s", "120 s"),
-        )
-        .param(
-            ParamSpec::quantity(
-                "look",
-                Dim::TIME,
-                "Watch the still vessel this long before a move, to check the calibrated sign (0 s: seed 002's centring, no check)",
-            )
-            .default("400 ms")
-            .range("0 s", "2 s"),
-        )
-        .reads(VESSEL_CENTER, ValueType::ImagePoint, "Tracked vessel centre")
-        .reads(T_PROBE_IMAGE, ValueType::Pose, "Image frame in the probe frame (calibrate_probe)")
-        .reads_optional(CORRECTIVE_MOVES, ValueType::Quantity(Dim::NONE), "Corrective moves so far")
-        .reads_optional(IMAGE_X_LOG_ODDS, ValueType::Quantity(Dim::NONE), "The calibration's evidence for its sign")
-        .writes(CORRECTIVE_MOVES, ValueType::Quantity(Dim::NONE), "Corrective moves so far, plus this one")
-        .writes(LATERAL_VELOCITY, speed, "Set-point for the compliant controller")
-        .writes(T_PROBE_IMAGE, ValueType::Pose, "The calibration with its image-x sign flipped, when the moves contradict it")
-        .needs("probe")
-        .needs("arm")
-        .moves_in_contact(),
-        |p, ports| {
-            Ok(Box::new(CenterVessel {
-                until_px: p.si("until")?,
-                speed_mps: p.si("speed")?,
-                max_time_s: p.si("max_time")?,
-                look_s: p.si("look")?,
-                center: ports.slot(VESSEL_CENTER)?,
-                calib: ports.slot(T_PROBE_IMAGE)?,
-                moves: ports.slot(CORRECTIVE_MOVES)?,
-                calib_evidence: ports.slot(IMAGE_X_LOG_ODDS)?,
-                lateral: ports.slot(LATERAL_VELOCITY)?,
-                started_s: 0.0,
-                phase: Phase::Look { since_s: 0.0 },
-                origin: None,
-                last_seen: None,
-                still: Vec::new(),
-                moving: Vec::new(),
-                before: Vec::new(),
-                sign: SignCheck::default(),
-            }))
-        },
-    )?;
-    r.register(
-        Manifest::new(
-            "vessel_centered",
-            "Holds while the tracked vessel centre is within `tolerance` of the image centre (e_thr)",
-        )
-        .param(
-            ParamSpec::quantity("tolerance", Dim::PIXELS, "Largest offset e_thr")
-                .default("50 px")
-                .range("0 px", "500 px"),
-        )
-        .reads(VESSEL_CENTER, ValueType::ImagePoint, "Tracked vessel centre")
-        .needs("probe")
-        .condition()
-        .measures("vessel off centre by"),
-        |p, ports| {
-            Ok(Box::new(VesselCentered {
-                tolerance_px: p.si("tolerance")?,
-                center: ports.slot(VESSEL_CENTER)?,
-                last_px: 0.0,
-            }))
-        },
-    )
+    r.add::<Advance>()?;
+    r.add::<CenterVessel>()?;
+    r.add::<VesselCentered>()
 }
 
 fn publish(cx: &mut Context<Rig>, slot: Slot, v_mps: f64) {
@@ -159,17 +44,38 @@ fn offset_px(cx: &mut Context<Rig>, center: Slot) -> Option<f64> {
     Some(u - (width - 1.0) / 2.0)
 }
 
+/// Move the probe out of the image plane by `step` at `speed`, in contact
+#[derive(Declared)]
+#[skill(name = "advance", needs = "arm", moves_in_contact)]
 struct Advance {
-    step_m: f64,
-    /// Signed: negative is backward.
-    speed_mps: f64,
+    /// Distance to advance
+    #[param(unit = LENGTH, default = "1 mm", range("0.01 mm", "100 mm"))]
+    step: f64,
+    /// Advance speed
+    #[param(unit = SPEED, default = "5 mm/s", range("0.1 mm/s", "50 mm/s"), capped_by = "max_speed")]
+    speed: f64,
+    /// Along +y or -y of the probe
+    #[param(choice("forward", "backward"), default = "forward")]
+    direction: String,
+    /// Distance advanced so far
+    #[read(name = SCANNED, ty = ValueType::Quantity(Dim::LENGTH), optional)]
+    scanned_so_far: Slot,
+    /// Distance advanced so far, plus this step
+    #[write(name = SCANNED, ty = ValueType::Quantity(Dim::LENGTH))]
     scanned: Slot,
+    /// Set-point for the compliant controller
+    #[write(name = FORWARD_VELOCITY, ty = ValueType::Quantity(Dim::SPEED))]
     forward: Slot,
     /// Start position, direction (base frame) and time.
     start: Option<(Vector3<f64>, Vector3<f64>, f64)>,
 }
 
 impl Advance {
+    /// +1 forward, -1 backward.
+    fn sign(&self) -> f64 {
+        if self.direction == "forward" { 1.0 } else { -1.0 }
+    }
+
     fn progress(&self, pose: &Isometry3<f64>) -> f64 {
         self.start.map(|(p0, dir, _)| (pose.translation.vector - p0).dot(&dir)).unwrap_or(0.0)
     }
@@ -178,7 +84,7 @@ impl Advance {
         publish(cx, self.forward, 0.0);
         if let Ok(pose) = encoder_pose(cx) {
             let done = self.progress(&pose);
-            let so_far = cx.bb.get(self.scanned).and_then(Value::as_quantity).map(|q| q.si).unwrap_or(0.0);
+            let so_far = cx.bb.get(self.scanned_so_far).and_then(Value::as_quantity).map(|q| q.si).unwrap_or(0.0);
             let _ = cx.bb.set(self.scanned, Value::Quantity(Quantity::new(so_far + done, Dim::LENGTH)));
         }
         self.start = None;
@@ -189,7 +95,7 @@ impl Skill<Rig> for Advance {
     fn start(&mut self, cx: &mut Context<Rig>) -> Status {
         match encoder_pose(cx) {
             Ok(p) => {
-                let dir = p.rotation * Vector3::y() * self.speed_mps.signum();
+                let dir = p.rotation * Vector3::y() * self.sign();
                 self.start = Some((p.translation.vector, dir, cx.now));
                 self.tick(cx)
             }
@@ -211,22 +117,22 @@ impl Skill<Rig> for Advance {
             }
         };
         let done = self.progress(&pose);
-        if done >= self.step_m - 1e-5 {
+        if done >= self.step - 1e-5 {
             self.finish(cx);
             return Status::Success;
         }
-        let speed = self.speed_mps.abs();
-        if cx.now - t0 > 3.0 * self.step_m / speed + 1.0 {
+        let speed = self.speed;
+        if cx.now - t0 > 3.0 * self.step / speed + 1.0 {
             cx.log(format!(
                 "advance: moved {:.2} of {:.2} mm in time; is `couple` running to carry out the motion?",
                 done * 1e3,
-                self.step_m * 1e3
+                self.step * 1e3
             ));
             self.finish(cx);
             return Status::Failure;
         }
         // Slow down over the last period so as not to overshoot the step.
-        let v = speed.min((self.step_m - done) / cx.period.max(1e-6)) * self.speed_mps.signum();
+        let v = speed.min((self.step - done) / cx.period.max(1e-6)) * self.sign();
         publish(cx, self.forward, v);
         Status::Running
     }
@@ -236,6 +142,8 @@ impl Skill<Rig> for Advance {
     }
 }
 
+/// Move the probe across the vessel until its centre is within `until` of the image centre (seed 002, with the proposed hysteresis)
+///
 /// Seed 002 "Vessel centering": a corrective move across the vessel. Used
 /// after `vessel_centered { tolerance: e_thr }` fails, it moves until the
 /// offset is below `until` = e_thr,ad; with `until` = e_thr it behaves as
@@ -259,16 +167,43 @@ impl Skill<Rig> for Advance {
 /// image; when the evidence contradicts the calibration clearly, the sign
 /// is flipped, with a log line. `look: 0 s` is the paper's centring as
 /// published (no check, one continuous move).
+#[derive(Declared)]
+#[skill(name = "center_vessel", needs = "probe", needs = "arm", moves_in_contact)]
 struct CenterVessel {
-    until_px: f64,
-    speed_mps: f64,
-    max_time_s: f64,
-    look_s: f64,
+    /// Stop correcting below this offset (e_thr,ad)
+    #[param(unit = PIXELS, default = "20 px", range("0 px", "500 px"))]
+    until: f64,
+    /// Largest lateral speed
+    #[param(unit = SPEED, default = "3 mm/s", range("0.1 mm/s", "20 mm/s"), capped_by = "max_speed")]
+    speed: f64,
+    /// Fail when not centred after this long
+    #[param(unit = TIME, default = "10 s", range("0.1 s", "120 s"))]
+    max_time: f64,
+    /// Watch the still vessel this long before a move, to check the calibrated sign (0 s: seed 002's centring, no check)
+    #[param(unit = TIME, default = "400 ms", range("0 s", "2 s"))]
+    look: f64,
+    /// Tracked vessel centre
+    #[read(name = VESSEL_CENTER, ty = ValueType::ImagePoint)]
     center: Slot,
+    /// Image frame in the probe frame (calibrate_probe)
+    #[read(name = T_PROBE_IMAGE, ty = ValueType::Pose)]
     calib: Slot,
-    moves: Slot,
+    /// Corrective moves so far
+    #[read(name = CORRECTIVE_MOVES, ty = ValueType::Quantity(Dim::NONE), optional)]
+    moves_so_far: Slot,
+    /// The calibration's evidence for its sign
+    #[read(name = IMAGE_X_LOG_ODDS, ty = ValueType::Quantity(Dim::NONE), optional)]
     calib_evidence: Slot,
+    /// Corrective moves so far, plus this one
+    #[write(name = CORRECTIVE_MOVES, ty = ValueType::Quantity(Dim::NONE))]
+    moves: Slot,
+    /// Set-point for the compliant controller
+    #[write(name = LATERAL_VELOCITY, ty = ValueType::Quantity(Dim::SPEED))]
     lateral: Slot,
+    /// The calibration with its image-x sign flipped, when the moves contradict it
+    #[write(name = T_PROBE_IMAGE, ty = ValueType::Pose)]
+    repaired_calib: Slot,
+    /// Set by `start`, as are the fields below but `sign`.
     started_s: f64,
     phase: Phase,
     /// Probe position and transverse axis (base frame) at the start.
@@ -289,6 +224,12 @@ enum Phase {
     Look { since_s: f64 },
     /// Moving since `since_s`; `pulse` ends the move once its start is judged.
     Move { since_s: f64, pulse: bool },
+}
+
+impl Default for Phase {
+    fn default() -> Self {
+        Phase::Look { since_s: 0.0 }
+    }
 }
 
 /// Lateral speed per metre of offset, 1/s (a proportional approach that
@@ -429,7 +370,7 @@ impl CenterVessel {
     }
 
     fn checking(&self) -> bool {
-        self.look_s > 0.0
+        self.look > 0.0
             && self.origin.is_some()
             && self.sign.sparse_looks < SPARSE_LOOKS
             && self.sign.llr.abs() < SETTLED_LLR
@@ -470,7 +411,7 @@ impl CenterVessel {
         }
         let Some(width_m) = cx.world.drivers.probe().map(|p| p.geometry().width_m) else { return };
         let repaired = flipped(&t, width_m);
-        let _ = cx.bb.set(self.calib, Value::Pose(repaired));
+        let _ = cx.bb.set(self.repaired_calib, Value::Pose(repaired));
         self.sign.calib = Some(repaired);
         let along = |s: f64| if s > 0.0 { "+" } else { "-" };
         cx.log(format!(
@@ -494,7 +435,7 @@ impl CenterVessel {
 impl Skill<Rig> for CenterVessel {
     fn start(&mut self, cx: &mut Context<Rig>) -> Status {
         self.started_s = cx.now;
-        let n = cx.bb.get(self.moves).and_then(Value::as_quantity).map(|q| q.si).unwrap_or(0.0);
+        let n = cx.bb.get(self.moves_so_far).and_then(Value::as_quantity).map(|q| q.si).unwrap_or(0.0);
         let _ = cx.bb.set(self.moves, Value::Quantity(Quantity::plain(n + 1.0)));
         // A new calibration starts the evidence afresh.
         let calib = match cx.bb.get(self.calib) {
@@ -532,14 +473,14 @@ impl Skill<Rig> for CenterVessel {
             cx.log("center_vessel: no tracked vessel centre or no probe");
             return self.stop(cx, Status::Failure);
         };
-        if self.look_s > 0.0 {
+        if self.look > 0.0 {
             self.sample(cx);
         }
-        if e_px.abs() <= self.until_px {
+        if e_px.abs() <= self.until {
             return self.stop(cx, Status::Success);
         }
-        if cx.now - self.started_s > self.max_time_s {
-            cx.log(format!("center_vessel: still {e_px:.0} px off centre after {:.1} s", self.max_time_s));
+        if cx.now - self.started_s > self.max_time {
+            cx.log(format!("center_vessel: still {e_px:.0} px off centre after {:.1} s", self.max_time));
             return self.stop(cx, Status::Failure);
         }
         if !matches!(cx.bb.get(self.calib), Some(Value::Pose(_))) {
@@ -551,7 +492,7 @@ impl Skill<Rig> for CenterVessel {
         };
         match self.phase {
             Phase::Look { since_s } => {
-                if cx.now - since_s < self.look_s {
+                if cx.now - since_s < self.look {
                     return self.stop(cx, Status::Running);
                 }
                 // The last pulse's stop, then this pulse's start (below).
@@ -588,7 +529,7 @@ impl Skill<Rig> for CenterVessel {
         };
         // The vessel sits at +e along the image x axis; move the probe there.
         let toward = t_probe_image.rotation * Vector3::x() * (e_px * spacing);
-        let v = (toward.x * CENTERING_GAIN).clamp(-self.speed_mps, self.speed_mps);
+        let v = (toward.x * CENTERING_GAIN).clamp(-self.speed, self.speed);
         publish(cx, self.lateral, v);
         Status::Running
     }
@@ -598,8 +539,15 @@ impl Skill<Rig> for CenterVessel {
     }
 }
 
+/// Holds while the tracked vessel centre is within `tolerance` of the image centre (e_thr)
+#[derive(Declared)]
+#[skill(name = "vessel_centered", needs = "probe", condition, measures = "vessel off centre by")]
 struct VesselCentered {
-    tolerance_px: f64,
+    /// Largest offset e_thr
+    #[param(unit = PIXELS, default = "50 px", range("0 px", "500 px"))]
+    tolerance: f64,
+    /// Tracked vessel centre
+    #[read(name = VESSEL_CENTER, ty = ValueType::ImagePoint)]
     center: Slot,
     last_px: f64,
 }
@@ -609,7 +557,7 @@ impl Skill<Rig> for VesselCentered {
         match offset_px(cx, self.center) {
             Some(e) => {
                 self.last_px = e.abs();
-                if self.last_px <= self.tolerance_px { Status::Success } else { Status::Failure }
+                if self.last_px <= self.tolerance { Status::Success } else { Status::Failure }
             }
             None => {
                 self.last_px = f64::NAN;
@@ -621,7 +569,7 @@ impl Skill<Rig> for VesselCentered {
     fn measurement(&self) -> Option<sonotree_engine::event::Measurement> {
         Some(sonotree_engine::event::Measurement {
             measured: Quantity::new(self.last_px, Dim::PIXELS),
-            limit: Quantity::new(self.tolerance_px, Dim::PIXELS),
+            limit: Quantity::new(self.tolerance, Dim::PIXELS),
         })
     }
 }

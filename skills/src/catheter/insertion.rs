@@ -33,10 +33,10 @@
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use sonotree_engine::blackboard::Slot;
 use sonotree_engine::event::Measurement;
-use sonotree_engine::skill::{Hazard, Manifest, ParamSpec, Registry};
+use sonotree_engine::skill::Registry;
 use sonotree_engine::units::{Dim, Quantity};
-use sonotree_engine::value::{Value, ValueType};
-use sonotree_engine::{Context, Skill, Status};
+use sonotree_engine::value::Value;
+use sonotree_engine::{Context, Declared, Skill, Status};
 
 use super::detection::{TEMPLATE_REACH_BEHIND_M, TIP_LENGTH_M};
 use crate::Rig;
@@ -55,136 +55,8 @@ pub const CATHETER_FRAME: &str = "catheter_frame";
 pub const CATHETER_PROGRESS: &str = "catheter_progress";
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
-    r.register(
-        Manifest::new(
-            "catheter_visible",
-            "Holds while the catheter tracker has not missed the tip in more than `lost_for_at_most` frames in a row",
-        )
-        .param(
-            ParamSpec::quantity(
-                "lost_for_at_most",
-                Dim::FRAMES,
-                "Consecutive frames without the tip that are tolerated (seed 000: n = 5)",
-            )
-            .default("5 frames")
-            .range("1 frames", "100 frames"),
-        )
-        .param(
-            ParamSpec::quantity("max_gap", Dim::TIME, "Longest time without a verdict of the tracker")
-                .default("1 s")
-                .range("10 ms", "10 s"),
-        )
-        .reads(CATHETER_SEEN, ValueType::Bool, "The tracker's verdict")
-        .reads(CATHETER_FRAME, ValueType::Quantity(Dim::FRAMES), "The frame of the verdict")
-        .guards_against(Hazard::AdvancesCatheter)
-        .condition()
-        .measures("catheter unseen for"),
-        |p, ports| {
-            Ok(Box::new(CatheterVisible {
-                max_lost: p.si("lost_for_at_most")?.round() as u64,
-                max_gap_s: p.si("max_gap")?,
-                seen: ports.slot(CATHETER_SEEN)?,
-                frame: ports.slot(CATHETER_FRAME)?,
-                last_frame: None,
-                last_verdict_s: None,
-                last_tick: None,
-                lost: 0,
-                reported: 0,
-            }))
-        },
-    )?;
-    r.register(
-        Manifest::new(
-            "follow_trajectory",
-            "Carry the magnet along the catheter's path, moving on to the next point only when the tracker sees the tip (seed 000)",
-        )
-        .param(
-            ParamSpec::quantity("speed", Dim::SPEED, "Speed between path points")
-                .default("2 mm/s")
-                .range("0.1 mm/s", "20 mm/s")
-                .capped_by("max_speed"),
-        )
-        .param(
-            ParamSpec::quantity("tolerance", Dim::LENGTH, "How close to the target, along the path, the tip must be seen to finish")
-                .default("1.5 mm")
-                .range("0.2 mm", "10 mm"),
-        )
-        .param(
-            ParamSpec::quantity(
-                "max_offset",
-                Dim::LENGTH,
-                "How far off the path's centre line the tip may be seen there (the magnet presses it on the lumen's near wall)",
-            )
-            .default("2.5 mm")
-            .range("0.2 mm", "10 mm"),
-        )
-        .param(
-            ParamSpec::quantity("max_overshoot", Dim::LENGTH, "How far past the path's end the magnet may go to bring the tip to the target")
-                .default("15 mm")
-                .range("0 mm", "40 mm"),
-        )
-        .param(
-            ParamSpec::quantity(
-                "max_trail",
-                Dim::LENGTH,
-                "A tip seen farther behind the magnet's point is not following: hold until it catches up (at most what keeps the whole tip in the image)",
-            )
-            .default("10 mm")
-            .range("1 mm", "30 mm"),
-        )
-        .param(
-            ParamSpec::quantity(
-                "max_lean",
-                Dim::ANGLE,
-                "How far the probe may lean in its image plane, carrying the magnet ahead of a tip that lags (a lumen that descends); 0 deg: never",
-            )
-            .default("6 deg")
-            .range("0 deg", "10 deg"),
-        )
-        .param(
-            ParamSpec::quantity("stall_timeout", Dim::TIME, "Fail when the tip, seen, has not advanced along the path for this long (stuck)")
-                .default("10 s")
-                .range("0.5 s", "120 s"),
-        )
-        .param(
-            ParamSpec::quantity("step", Dim::LENGTH, "Step past the path's end (seed 000: l = 0.25 mm)")
-                .default("0.25 mm")
-                .range("0.05 mm", "5 mm"),
-        )
-        .reads(CATHETER_PATH, ValueType::Points, "The registered path, insertion first")
-        .reads(CATHETER_SEEN, ValueType::Bool, "The tracker's verdict")
-        .reads(CATHETER_FRAME, ValueType::Quantity(Dim::FRAMES), "The frame of the verdict")
-        .reads(CATHETER_TIP_PX, ValueType::ImagePoint, "Where the tracker sees the tip")
-        .writes(LAST_SAFE_POSE, ValueType::Pose, "The last pose where the tip was seen following")
-        .writes(CATHETER_PROGRESS, ValueType::Quantity(Dim::LENGTH), "Path length declared safe")
-        .needs("arm")
-        .needs("probe")
-        .moves_in_contact()
-        .advances_catheter(),
-        |p, ports| {
-            Ok(Box::new(FollowTrajectory {
-                speed_mps: p.si("speed")?,
-                tolerance_m: p.si("tolerance")?,
-                max_offset_m: p.si("max_offset")?,
-                max_overshoot_m: p.si("max_overshoot")?,
-                max_trail_m: p.si("max_trail")?,
-                max_lean_rad: p.si("max_lean")?,
-                stall_timeout_s: p.si("stall_timeout")?,
-                step_m: p.si("step")?,
-                slots: FollowSlots {
-                    path: ports.slot(CATHETER_PATH)?,
-                    seen: ports.slot(CATHETER_SEEN)?,
-                    frame: ports.slot(CATHETER_FRAME)?,
-                    tip_px: ports.slot(CATHETER_TIP_PX)?,
-                    safe: ports.slot(LAST_SAFE_POSE)?,
-                    progress: ports.slot(CATHETER_PROGRESS)?,
-                },
-                height: None,
-                progress: None,
-                run: None,
-            }))
-        },
-    )
+    r.add::<CatheterVisible>()?;
+    r.add::<FollowTrajectory>()
 }
 
 /// The latest verdict: (frame, seen).
@@ -194,12 +66,24 @@ fn verdict(bb: &sonotree_engine::blackboard::Blackboard, frame: Slot, seen: Slot
     (f.is_finite() && f >= 0.0).then_some((f as u64, *s))
 }
 
-/// `catheter_visible`: fails after more than `max_lost` judged frames in a
-/// row without the tip, or `max_gap` without a verdict.
+/// Holds while the catheter tracker has not missed the tip in more than `lost_for_at_most` frames in a row
+///
+/// Fails after more than `lost_for_at_most` (to the nearest whole frame)
+/// judged frames in a row without the tip, or `max_gap` without a verdict.
+#[derive(Declared)]
+#[skill(name = "catheter_visible", guards_against = advances_catheter, measures = "catheter unseen for")]
 struct CatheterVisible {
-    max_lost: u64,
-    max_gap_s: f64,
+    /// Consecutive frames without the tip that are tolerated (seed 000: n = 5)
+    #[param(unit = FRAMES, default = "5 frames", range("1 frames", "100 frames"))]
+    lost_for_at_most: f64,
+    /// Longest time without a verdict of the tracker
+    #[param(unit = TIME, default = "1 s", range("10 ms", "10 s"))]
+    max_gap: f64,
+    /// The tracker's verdict
+    #[read(name = CATHETER_SEEN, ty = ValueType::Bool)]
     seen: Slot,
+    /// The frame of the verdict
+    #[read(name = CATHETER_FRAME, ty = ValueType::Quantity(Dim::FRAMES))]
     frame: Slot,
     last_frame: Option<u64>,
     last_verdict_s: Option<f64>,
@@ -209,6 +93,12 @@ struct CatheterVisible {
     lost: u64,
     /// The count as of the last answer (what a violation reports).
     reported: u64,
+}
+
+impl CatheterVisible {
+    fn max_lost(&self) -> u64 {
+        self.lost_for_at_most.round() as u64
+    }
 }
 
 impl Skill<Rig> for CatheterVisible {
@@ -226,11 +116,11 @@ impl Skill<Rig> for CatheterVisible {
             self.last_verdict_s = Some(cx.now);
             self.lost = if seen { 0 } else { self.lost + 1 };
         }
-        if cx.now - self.last_verdict_s.unwrap_or(since) > self.max_gap_s {
+        if cx.now - self.last_verdict_s.unwrap_or(since) > self.max_gap {
             cx.log(format!("no catheter verdict for {:.2} s", cx.now - since));
             return Status::Failure;
         }
-        if self.lost > self.max_lost {
+        if self.lost > self.max_lost() {
             // The guard reacts (a rollback): when asked again, the count
             // starts over (the frames before the rollback are judged).
             self.reported = self.lost;
@@ -249,18 +139,9 @@ impl Skill<Rig> for CatheterVisible {
     fn measurement(&self) -> Option<Measurement> {
         Some(Measurement {
             measured: Quantity::new(self.reported as f64, Dim::FRAMES),
-            limit: Quantity::new(self.max_lost as f64, Dim::FRAMES),
+            limit: Quantity::new(self.max_lost() as f64, Dim::FRAMES),
         })
     }
-}
-
-struct FollowSlots {
-    path: Slot,
-    seen: Slot,
-    frame: Slot,
-    tip_px: Slot,
-    safe: Slot,
-    progress: Slot,
 }
 
 /// The probe's pose for path point `k`: over the point at `height` above
@@ -371,16 +252,52 @@ struct Run {
     lean_rad: f64,
 }
 
+/// Carry the magnet along the catheter's path, moving on to the next point only when the tracker sees the tip (seed 000)
+#[derive(Declared)]
+#[skill(name = "follow_trajectory", needs = "arm", needs = "probe", moves_in_contact, advances_catheter)]
 struct FollowTrajectory {
-    speed_mps: f64,
-    tolerance_m: f64,
-    max_offset_m: f64,
-    max_overshoot_m: f64,
-    max_trail_m: f64,
-    max_lean_rad: f64,
-    stall_timeout_s: f64,
-    step_m: f64,
-    slots: FollowSlots,
+    /// Speed between path points
+    #[param(unit = SPEED, default = "2 mm/s", range("0.1 mm/s", "20 mm/s"), capped_by = "max_speed")]
+    speed: f64,
+    /// How close to the target, along the path, the tip must be seen to finish
+    #[param(unit = LENGTH, default = "1.5 mm", range("0.2 mm", "10 mm"))]
+    tolerance: f64,
+    /// How far off the path's centre line the tip may be seen there (the magnet presses it on the lumen's near wall)
+    #[param(unit = LENGTH, default = "2.5 mm", range("0.2 mm", "10 mm"))]
+    max_offset: f64,
+    /// How far past the path's end the magnet may go to bring the tip to the target
+    #[param(unit = LENGTH, default = "15 mm", range("0 mm", "40 mm"))]
+    max_overshoot: f64,
+    /// A tip seen farther behind the magnet's point is not following: hold until it catches up (at most what keeps the whole tip in the image)
+    #[param(unit = LENGTH, default = "10 mm", range("1 mm", "30 mm"))]
+    max_trail: f64,
+    /// How far the probe may lean in its image plane, carrying the magnet ahead of a tip that lags (a lumen that descends); 0 deg: never
+    #[param(unit = ANGLE, default = "6 deg", range("0 deg", "10 deg"))]
+    max_lean: f64,
+    /// Fail when the tip, seen, has not advanced along the path for this long (stuck)
+    #[param(unit = TIME, default = "10 s", range("0.5 s", "120 s"))]
+    stall_timeout: f64,
+    /// Step past the path's end (seed 000: l = 0.25 mm)
+    #[param(unit = LENGTH, default = "0.25 mm", range("0.05 mm", "5 mm"))]
+    step: f64,
+    /// The registered path, insertion first
+    #[read(name = CATHETER_PATH, ty = ValueType::Points)]
+    path: Slot,
+    /// The tracker's verdict
+    #[read(name = CATHETER_SEEN, ty = ValueType::Bool)]
+    seen: Slot,
+    /// The frame of the verdict
+    #[read(name = CATHETER_FRAME, ty = ValueType::Quantity(Dim::FRAMES))]
+    frame: Slot,
+    /// Where the tracker sees the tip
+    #[read(name = CATHETER_TIP_PX, ty = ValueType::ImagePoint)]
+    tip_px: Slot,
+    /// The last pose where the tip was seen following
+    #[write(name = LAST_SAFE_POSE, ty = ValueType::Pose)]
+    safe: Slot,
+    /// Path length declared safe
+    #[write(name = CATHETER_PROGRESS, ty = ValueType::Quantity(Dim::LENGTH))]
+    safe_progress: Slot,
     /// The probe's height over the path and its beam, from the first start:
     /// kept across the retries after a rollback so that it cannot creep.
     height: Option<(f64, Vector3<f64>)>,
@@ -399,7 +316,7 @@ impl FollowTrajectory {
     }
 
     fn begin(&mut self, cx: &mut Context<Rig>) -> Result<(), String> {
-        let Some(Value::Points(path)) = cx.bb.get(self.slots.path).cloned() else {
+        let Some(Value::Points(path)) = cx.bb.get(self.path).cloned() else {
             return Err("no catheter path on the blackboard".into());
         };
         if path.len() < 2 {
@@ -413,7 +330,7 @@ impl FollowTrajectory {
         // A tip trailing farther than this leaves the tracker's view, tail first.
         let width_m = cx.world.drivers.probe().ok_or("no probe")?.geometry().width_m;
         let max_trail_m =
-            self.max_trail_m.min(width_m / 2.0 - TEMPLATE_REACH_BEHIND_M - IN_VIEW_MARGIN_M).max(MIN_CHORD_M);
+            self.max_trail.min(width_m / 2.0 - TEMPLATE_REACH_BEHIND_M - IN_VIEW_MARGIN_M).max(MIN_CHORD_M);
         let arc = arc_lengths(&path);
         // Resume at the point the probe images (after a rollback, the last
         // safe one), `height` down its beam, leaning or not.
@@ -444,7 +361,7 @@ impl FollowTrajectory {
     /// Where the tracker sees the tip relative to a point: along the image
     /// columns (m, positive when the tip has not reached it) and in all (m).
     fn tip_relative(&self, cx: &mut Context<Rig>, point: &Point3<f64>) -> Result<Option<(f64, f64)>, String> {
-        let Some(Value::ImagePoint(tip)) = cx.bb.get(self.slots.tip_px).cloned() else { return Ok(None) };
+        let Some(Value::ImagePoint(tip)) = cx.bb.get(self.tip_px).cloned() else { return Ok(None) };
         let pose = encoder_pose(cx)?;
         let g = cx.world.drivers.probe().ok_or("no probe")?.geometry();
         let t = g.probe_to_pixel(&(pose.inverse() * point));
@@ -457,7 +374,7 @@ impl FollowTrajectory {
         let run = self.run.as_mut().ok_or("not started")?;
         let pose = encoder_pose(cx)?;
         if let Some(after) = run.judged_after {
-            let Some((frame, seen)) = verdict(cx.bb, self.slots.frame, self.slots.seen) else {
+            let Some((frame, seen)) = verdict(cx.bb, self.frame, self.seen) else {
                 return Ok(Status::Running);
             };
             if frame <= after {
@@ -473,7 +390,7 @@ impl FollowTrajectory {
             let under = run.path[k];
             let trail = self.tip_relative(cx, &under)?.map(|(behind, _)| behind);
             let run = self.run.as_mut().ok_or("not started")?;
-            let (max_trail_m, stall_timeout_s) = (run.max_trail_m, self.stall_timeout_s);
+            let (max_trail_m, stall_timeout_s) = (run.max_trail_m, self.stall_timeout);
             if let Some(behind) = trail {
                 run.behind_m = behind.clamp(MIN_CHORD_M, MAX_CHORD_M);
                 // The tip's own progress along the path, kept across the
@@ -491,7 +408,7 @@ impl FollowTrajectory {
                         cx.now - progress.1
                     ));
                 }
-                let lean = lean_for_trail(behind, max_trail_m, self.max_lean_rad);
+                let lean = lean_for_trail(behind, max_trail_m, self.max_lean);
                 let relean = (lean - run.lean_rad).abs() >= LEAN_STEP_RAD;
                 if relean {
                     run.lean_rad = lean;
@@ -508,9 +425,9 @@ impl FollowTrajectory {
                     return Ok(Status::Running);
                 }
             }
-            cx.bb.set(self.slots.safe, Value::Pose(at))?;
+            cx.bb.set(self.safe, Value::Pose(at))?;
             let done = run.arc[k.min(end)];
-            cx.bb.set(self.slots.progress, Value::Quantity(Quantity::new(done, Dim::LENGTH)))?;
+            cx.bb.set(self.safe_progress, Value::Quantity(Quantity::new(done, Dim::LENGTH)))?;
             run.judged_after = None;
             // The tip may reach the target before the magnet reaches the
             // path's end (where the lumen rises toward the magnet it runs
@@ -523,7 +440,7 @@ impl FollowTrajectory {
             };
             let tip = if beyond_end >= -max_trail_m { self.tip_relative(cx, &target)? } else { None };
             if let Some((behind, off)) = tip {
-                let (verdict, across) = at_target(behind, off, self.tolerance_m, self.max_offset_m);
+                let (verdict, across) = at_target(behind, off, self.tolerance, self.max_offset);
                 let seen_at = format!(
                     "the tip is seen {:.1} mm {} the target along the path and {:.1} mm off its centre line, the magnet {:.1} mm {} the path's end",
                     behind.abs() * 1e3,
@@ -544,11 +461,11 @@ impl FollowTrajectory {
             }
             if k >= end {
                 let Some((_, off)) = tip else { return Ok(Status::Running) };
-                if beyond_end >= self.max_overshoot_m {
+                if beyond_end >= self.max_overshoot {
                     return Err(format!(
                         "the tip is still {:.1} mm from the target with the magnet {:.0} mm past the path's end",
                         off * 1e3,
-                        self.max_overshoot_m * 1e3
+                        self.max_overshoot * 1e3
                     ));
                 }
                 // One step further along the path's last direction.
@@ -557,9 +474,9 @@ impl FollowTrajectory {
                 let dir = (run.path[n - 1] - run.path[n.saturating_sub(9)])
                     .try_normalize(1e-12)
                     .ok_or("the path has no direction at its end")?;
-                let next = run.path[n - 1] + dir * self.step_m;
+                let next = run.path[n - 1] + dir * self.step;
                 run.path.push(next);
-                let s = run.arc[n - 1] + self.step_m;
+                let s = run.arc[n - 1] + self.step;
                 run.arc.push(s);
             }
             let run = self.run.as_mut().ok_or("not started")?;
@@ -575,12 +492,12 @@ impl FollowTrajectory {
         if run.servo.is_none() {
             let target = probe_pose(&run.path, &run.arc, run.k, &run.beam, height, run.behind_m, run.lean_rad);
             run.at = target;
-            run.servo = Some(PoseServo::new(pose, target, self.speed_mps, cx.now));
+            run.servo = Some(PoseServo::new(pose, target, self.speed, cx.now));
         }
         let servo = run.servo.as_mut().ok_or("not started")?;
         if servo.tick(cx)? {
             run.servo = None;
-            let frame = verdict(cx.bb, self.slots.frame, self.slots.seen).map_or(0, |(f, _)| f);
+            let frame = verdict(cx.bb, self.frame, self.seen).map_or(0, |(f, _)| f);
             run.judged_after = Some(frame);
         }
         Ok(Status::Running)

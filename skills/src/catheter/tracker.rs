@@ -7,10 +7,10 @@
 use nalgebra::Point3;
 use sonotree_drivers::Frame;
 use sonotree_engine::blackboard::Slot;
-use sonotree_engine::skill::{Manifest, ParamSpec, Params, Ports, Registry};
+use sonotree_engine::skill::Registry;
 use sonotree_engine::units::{Dim, Quantity};
-use sonotree_engine::value::{Value, ValueType};
-use sonotree_engine::{Cancel, Context, Skill, Status, Worker};
+use sonotree_engine::value::Value;
+use sonotree_engine::{Cancel, Context, Declared, Skill, Status, Worker};
 
 use super::detection::{CatheterDetector, Detection};
 use super::insertion::{CATHETER_FRAME, CATHETER_PATH, CATHETER_SEEN, CATHETER_TIP_PX};
@@ -22,28 +22,7 @@ use crate::perception::template::GrayImage;
 pub const CATHETER_PROBABILITY: &str = "catheter_probability";
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
-    r.register(
-        Manifest::new(
-            "detect_catheter",
-            "Look for the catheter's tip in every new B-mode frame: template match, then the logistic-regression classifier (seed 000's 2-player tracker)",
-        )
-        .param(
-            ParamSpec::choice(
-                "forward",
-                &["right", "left"],
-                "Which side of the image the catheter advances toward (follow_trajectory lays the array along the path, forward to the right)",
-            )
-            .default("right"),
-        )
-        .reads_optional(CATHETER_PATH, ValueType::Points, "The path: the tip is looked for within 6 mm of its depth under the probe")
-        .writes(CATHETER_SEEN, ValueType::Bool, "The classifier's verdict on the latest frame")
-        .writes(CATHETER_TIP_PX, ValueType::ImagePoint, "The tip's forward end in that frame, when seen")
-        .writes(CATHETER_FRAME, ValueType::Quantity(Dim::FRAMES), "Sequence number of that frame")
-        .writes(CATHETER_PROBABILITY, ValueType::Quantity(Dim::NONE), "The classifier's probability")
-        .needs("arm")
-        .needs("probe"),
-        DetectCatheter::create,
-    )
+    r.add::<DetectCatheter>()
 }
 
 struct Job {
@@ -51,21 +30,42 @@ struct Job {
     depth_m: Option<f64>,
 }
 
+/// The detector's thread: a frame in, its sequence number and verdict out.
+type DetectorThread = Worker<Job, (u64, Result<Detection, String>)>;
+
+/// Look for the catheter's tip in every new B-mode frame: template match, then the logistic-regression classifier (seed 000's 2-player tracker)
+#[derive(Declared)]
+#[skill(name = "detect_catheter", needs = "arm", needs = "probe", prepare = Self::spawn)]
 struct DetectCatheter {
-    pacer: FramePacer,
+    /// Which side of the image the catheter advances toward (follow_trajectory lays the array along the path, forward to the right)
+    #[param(choice("right", "left"), default = "right")]
+    forward: String,
+    /// The path: the tip is looked for within 6 mm of its depth under the probe
+    #[read(name = CATHETER_PATH, ty = ValueType::Points, optional)]
     path: Slot,
+    /// The classifier's verdict on the latest frame
+    #[write(name = CATHETER_SEEN, ty = ValueType::Bool)]
     seen: Slot,
+    /// The tip's forward end in that frame, when seen
+    #[write(name = CATHETER_TIP_PX, ty = ValueType::ImagePoint)]
     tip: Slot,
+    /// Sequence number of that frame
+    #[write(name = CATHETER_FRAME, ty = ValueType::Quantity(Dim::FRAMES))]
     frame: Slot,
+    /// The classifier's probability
+    #[write(name = CATHETER_PROBABILITY, ty = ValueType::Quantity(Dim::NONE))]
     probability: Slot,
-    worker: Worker<Job, (u64, Result<Detection, String>)>,
+    /// Every frame (no period): the tracker's verdicts are what the guard counts.
+    pacer: FramePacer,
+    /// The detector's thread, started when the procedure is loaded.
+    worker: Option<DetectorThread>,
 }
 
 impl DetectCatheter {
-    fn create(p: &Params, ports: &Ports) -> Result<Box<dyn Skill<Rig>>, String> {
-        let forward_right = p.text("forward")? == "right";
+    /// Load the detector, set to the `forward` side, onto its thread.
+    fn spawn(&mut self) -> Result<(), String> {
         let mut detector = CatheterDetector::new();
-        detector.set_forward_right(forward_right);
+        detector.set_forward_right(self.forward == "right");
         let worker = Worker::spawn("detect_catheter", 0.0, move |job: Job, _: &Cancel| {
             let seq = job.frame.stamp.seq;
             let found = GrayImage::from_frame(&job.frame.image).map_err(|e| e.to_string()).map(|image| {
@@ -75,16 +75,12 @@ impl DetectCatheter {
             (seq, found)
         })
         .map_err(|e| format!("detect_catheter: cannot start its thread: {e}"))?;
-        Ok(Box::new(DetectCatheter {
-            // Every frame: the tracker's verdicts are what the guard counts.
-            pacer: FramePacer::new(0.0),
-            path: ports.slot(CATHETER_PATH)?,
-            seen: ports.slot(CATHETER_SEEN)?,
-            tip: ports.slot(CATHETER_TIP_PX)?,
-            frame: ports.slot(CATHETER_FRAME)?,
-            probability: ports.slot(CATHETER_PROBABILITY)?,
-            worker,
-        }))
+        self.worker = Some(worker);
+        Ok(())
+    }
+
+    fn worker(&mut self) -> Result<&mut DetectorThread, String> {
+        self.worker.as_mut().ok_or_else(|| "its thread was not started".to_string())
     }
 
     /// Depth below the face of the path point nearest the probe's axis.
@@ -99,12 +95,12 @@ impl DetectCatheter {
     }
 
     fn step(&mut self, cx: &mut Context<Rig>) -> Result<(), String> {
-        if !self.worker.busy() {
-            let Some(frame) = self.pacer.next(cx)? else { return Ok(()) };
+        if !self.worker()?.busy() {
+            let Some(frame) = self.pacer.next(cx, 0.0)? else { return Ok(()) };
             let depth_m = self.expected_depth(cx);
-            self.worker.submit(cx.now, Job { frame, depth_m }).map_err(|e| e.to_string())?;
+            self.worker()?.submit(cx.now, Job { frame, depth_m }).map_err(|e| e.to_string())?;
         }
-        let Some((seq, found)) = self.worker.take(cx).map_err(|e| e.to_string())? else { return Ok(()) };
+        let Some((seq, found)) = self.worker()?.take(cx).map_err(|e| e.to_string())? else { return Ok(()) };
         let d = found?;
         cx.bb.set(self.seen, Value::Bool(d.seen))?;
         if d.seen {
@@ -128,6 +124,8 @@ impl Skill<Rig> for DetectCatheter {
     }
 
     fn halt(&mut self, _cx: &mut Context<Rig>) {
-        self.worker.cancel();
+        if let Some(worker) = &mut self.worker {
+            worker.cancel();
+        }
     }
 }

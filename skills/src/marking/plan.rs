@@ -16,10 +16,10 @@
 use nalgebra::{Point3, Unit, Vector3};
 use sonotree_drivers::DriverError;
 use sonotree_engine::blackboard::Slot;
-use sonotree_engine::skill::{Manifest, ParamSpec, Params, Ports, Registry};
+use sonotree_engine::skill::Registry;
 use sonotree_engine::units::{Dim, Quantity};
-use sonotree_engine::value::{Value, ValueType};
-use sonotree_engine::{Context, Skill, Status};
+use sonotree_engine::value::Value;
+use sonotree_engine::{Context, Declared, Skill, Status};
 
 use super::margin::{self, Projection};
 use super::scan::TUMOR_POINTS;
@@ -45,63 +45,8 @@ const MIN_TUMOR_POINTS: usize = 50;
 const OFF_SURFACE_M: f64 = 4.5e-3;
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
-    r.register(
-        Manifest::new(
-            "capture_surface",
-            "Take one point cloud of the organ's surface with the stereo camera (seed 004)",
-        )
-        .writes(SURFACE_POINTS, ValueType::Points, "Surface points, base frame")
-        .writes(SURFACE_VIEW, ValueType::Vector3, "From the surface towards the camera, base frame")
-        .needs("camera"),
-        |_, ports| {
-            Ok(Box::new(CaptureSurface { points: ports.slot(SURFACE_POINTS)?, view: ports.slot(SURFACE_VIEW)? }))
-        },
-    )?;
-    r.register(
-        Manifest::new(
-            "plan_margin",
-            "Grow the tumour's convex hull by the margin, project it onto the surface (DPP or CPP) and take its outer edge as the marking trajectory (seed 004 eq. 11-14)",
-        )
-        .param(
-            ParamSpec::quantity("margin", Dim::LENGTH, "Resection margin d_m (seed 004: 7.5 mm)")
-                .default("7.5 mm")
-                .range("0 mm", "30 mm"),
-        )
-        .param(
-            ParamSpec::choice(
-                "projection",
-                &["cpp", "dpp"],
-                "cpp: each point to its closest surface point; dpp: all along the tumour centroid's closest-point direction",
-            )
-            .default("cpp"),
-        )
-        .param(
-            ParamSpec::quantity("normal_radius", Dim::LENGTH, "Surface normals by PCA within this radius (seed 004: 10 mm)")
-                .default("10 mm")
-                .range("3 mm", "30 mm"),
-        )
-        .param(
-            ParamSpec::quantity("step", Dim::LENGTH, "Spacing of the trajectory's points along its length")
-                .default("1 mm")
-                .range("0.1 mm", "10 mm"),
-        )
-        .param(
-            ParamSpec::quantity("min_size", Dim::LENGTH, "Refuse a hull narrower than this in any direction")
-                .default("3 mm")
-                .range("0.5 mm", "50 mm"),
-        )
-        .reads(TUMOR_POINTS, ValueType::Points, "From segment_tumor")
-        .reads(SURFACE_POINTS, ValueType::Points, "From capture_surface")
-        .reads(SURFACE_VIEW, ValueType::Vector3, "From capture_surface")
-        .writes(TUMOR_HULL, ValueType::Points, "Vertices of the tumour's convex hull, base frame")
-        .writes(TUMOR_CENTROID, ValueType::Vector3, "Centroid of the hull, base frame, m")
-        .writes(MARGIN_POINTS, ValueType::Points, "The hull's vertices grown by the margin (eq. 14)")
-        .writes(MARGIN_TRAJECTORY, ValueType::Points, "The marking trajectory on the surface, a closed loop, base frame")
-        .writes(MARGIN_AREA, ValueType::Quantity(Dim::NONE), "Area inside the trajectory in its tangent plane, mm^2")
-        .writes(MARGIN_METHOD, ValueType::Text, "The projection the plan used: cpp or dpp")
-        .writes(MARGIN_DISTANCE, ValueType::Quantity(Dim::LENGTH), "The margin the plan used"),
-        PlanMargin::create,
-    )
+    r.add::<CaptureSurface>()?;
+    r.add::<PlanMargin>()
 }
 
 /// The camera's cloud on the blackboard (`capture_surface`'s entries) with
@@ -120,8 +65,15 @@ pub(crate) fn surface_cloud(
         .map_err(|e| format!("surface cloud: {e}"))
 }
 
+/// Take one point cloud of the organ's surface with the stereo camera (seed 004)
+#[derive(Declared)]
+#[skill(name = "capture_surface", needs = "camera")]
 struct CaptureSurface {
+    /// Surface points, base frame
+    #[write(name = SURFACE_POINTS, ty = ValueType::Points)]
     points: Slot,
+    /// From the surface towards the camera, base frame
+    #[write(name = SURFACE_VIEW, ty = ValueType::Vector3)]
     view: Slot,
 }
 
@@ -152,43 +104,58 @@ impl Skill<Rig> for CaptureSurface {
     }
 }
 
+/// Grow the tumour's convex hull by the margin, project it onto the surface (DPP or CPP) and take its outer edge as the marking trajectory (seed 004 eq. 11-14)
+#[derive(Declared)]
+#[skill(name = "plan_margin")]
 struct PlanMargin {
-    margin_m: f64,
-    projection: Projection,
-    method: String,
-    normal_radius_m: f64,
-    step_m: f64,
-    min_size_m: f64,
+    /// Resection margin d_m (seed 004: 7.5 mm)
+    #[param(unit = LENGTH, default = "7.5 mm", range("0 mm", "30 mm"))]
+    margin: f64,
+    /// cpp: each point to its closest surface point; dpp: all along the tumour centroid's closest-point direction
+    #[param(choice("cpp", "dpp"), default = "cpp")]
+    projection: String,
+    /// Surface normals by PCA within this radius (seed 004: 10 mm)
+    #[param(unit = LENGTH, default = "10 mm", range("3 mm", "30 mm"))]
+    normal_radius: f64,
+    /// Spacing of the trajectory's points along its length
+    #[param(unit = LENGTH, default = "1 mm", range("0.1 mm", "10 mm"))]
+    step: f64,
+    /// Refuse a hull narrower than this in any direction
+    #[param(unit = LENGTH, default = "3 mm", range("0.5 mm", "50 mm"))]
+    min_size: f64,
+    /// From segment_tumor
+    #[read(name = TUMOR_POINTS, ty = ValueType::Points)]
     tumor: Slot,
+    /// From capture_surface
+    #[read(name = SURFACE_POINTS, ty = ValueType::Points)]
     surface: Slot,
+    /// From capture_surface
+    #[read(name = SURFACE_VIEW, ty = ValueType::Vector3)]
     view: Slot,
-    out: [Slot; 7],
+    /// Vertices of the tumour's convex hull, base frame
+    #[write(name = TUMOR_HULL, ty = ValueType::Points)]
+    hull: Slot,
+    /// Centroid of the hull, base frame, m
+    #[write(name = TUMOR_CENTROID, ty = ValueType::Vector3)]
+    centroid: Slot,
+    /// The hull's vertices grown by the margin (eq. 14)
+    #[write(name = MARGIN_POINTS, ty = ValueType::Points)]
+    grown: Slot,
+    /// The marking trajectory on the surface, a closed loop, base frame
+    #[write(name = MARGIN_TRAJECTORY, ty = ValueType::Points)]
+    trajectory: Slot,
+    /// Area inside the trajectory in its tangent plane, mm^2
+    #[write(name = MARGIN_AREA, ty = ValueType::Quantity(Dim::NONE))]
+    area: Slot,
+    /// The projection the plan used: cpp or dpp
+    #[write(name = MARGIN_METHOD, ty = ValueType::Text)]
+    method: Slot,
+    /// The margin the plan used
+    #[write(name = MARGIN_DISTANCE, ty = ValueType::Quantity(Dim::LENGTH))]
+    distance: Slot,
 }
 
 impl PlanMargin {
-    fn create(p: &Params, ports: &Ports) -> Result<Box<dyn Skill<Rig>>, String> {
-        Ok(Box::new(PlanMargin {
-            margin_m: p.si("margin")?,
-            projection: p.text("projection")?.parse().map_err(|e: margin::MarginError| e.to_string())?,
-            method: p.text("projection")?.to_string(),
-            normal_radius_m: p.si("normal_radius")?,
-            step_m: p.si("step")?,
-            min_size_m: p.si("min_size")?,
-            tumor: ports.slot(TUMOR_POINTS)?,
-            surface: ports.slot(SURFACE_POINTS)?,
-            view: ports.slot(SURFACE_VIEW)?,
-            out: [
-                ports.slot(TUMOR_HULL)?,
-                ports.slot(TUMOR_CENTROID)?,
-                ports.slot(MARGIN_POINTS)?,
-                ports.slot(MARGIN_TRAJECTORY)?,
-                ports.slot(MARGIN_AREA)?,
-                ports.slot(MARGIN_METHOD)?,
-                ports.slot(MARGIN_DISTANCE)?,
-            ],
-        }))
-    }
-
     fn plan(&self, cx: &Context<Rig>) -> Result<Plan, String> {
         let Some(Value::Points(tumor)) = cx.bb.get(self.tumor) else {
             return Err("no tumour points (did segment_tumor see the tumour?)".into());
@@ -196,18 +163,20 @@ impl PlanMargin {
         if tumor.len() < MIN_TUMOR_POINTS {
             return Err(format!("only {} tumour boundary points; at least {MIN_TUMOR_POINTS} are needed", tumor.len()));
         }
-        let cloud = surface_cloud(cx, self.surface, self.view, self.normal_radius_m)?;
+        // The manifest's choices parse (cpp, dpp).
+        let projection: Projection = self.projection.parse().map_err(|e: margin::MarginError| e.to_string())?;
+        let cloud = surface_cloud(cx, self.surface, self.view, self.normal_radius)?;
         let hull = margin::convex_hull_with_normals(tumor).map_err(|e| e.to_string())?;
         let width = narrowest_width(&hull.vertices);
-        if width < self.min_size_m {
+        if width < self.min_size {
             return Err(format!(
                 "the tumour's hull is only {:.1} mm across in its narrowest direction (min_size {:.1} mm): the scan did not cover it",
                 width * 1e3,
-                self.min_size_m * 1e3
+                self.min_size * 1e3
             ));
         }
-        let grown = margin::offset(&hull, self.margin_m);
-        let projected = margin::project(&grown, &cloud, self.projection, &hull.centroid).map_err(|e| e.to_string())?;
+        let grown = margin::offset(&hull, self.margin);
+        let projected = margin::project(&grown, &cloud, projection, &hull.centroid).map_err(|e| e.to_string())?;
         let outline = margin::planar_hull_trajectory(&projected, &cloud, &hull.centroid).map_err(|e| e.to_string())?;
         let plane = margin::plane_coordinates(&outline.ccp, &outline.ccp_normal);
         let loop_2d: Vec<[f64; 2]> = outline.points.iter().map(|p| plane.to_plane(p)).collect();
@@ -235,7 +204,7 @@ impl PlanMargin {
         }
         let area = margin::plane_polygon_area(&loop_2d);
         Ok(Plan {
-            trajectory: margin::resample_loop(&outline.points, self.step_m),
+            trajectory: margin::resample_loop(&outline.points, self.step),
             hull: hull.vertices.clone(),
             centroid: hull.centroid,
             grown,
@@ -280,15 +249,14 @@ impl Skill<Rig> for PlanMargin {
                     plan.trajectory.len(),
                     plan.area_m2 * 1e6
                 ));
-                let [hull, centroid, grown, trajectory, area, method, distance] = self.out;
                 // Declared types: no refusal.
-                let _ = cx.bb.set(hull, Value::Points(plan.hull.into()));
-                let _ = cx.bb.set(centroid, Value::Vector3(plan.centroid.coords));
-                let _ = cx.bb.set(grown, Value::Points(plan.grown.into()));
-                let _ = cx.bb.set(trajectory, Value::Points(plan.trajectory.into()));
-                let _ = cx.bb.set(area, Value::Quantity(Quantity::new(plan.area_m2 * 1e6, Dim::NONE)));
-                let _ = cx.bb.set(method, Value::Text(self.method.as_str().into()));
-                let _ = cx.bb.set(distance, Value::Quantity(Quantity::new(self.margin_m, Dim::LENGTH)));
+                let _ = cx.bb.set(self.hull, Value::Points(plan.hull.into()));
+                let _ = cx.bb.set(self.centroid, Value::Vector3(plan.centroid.coords));
+                let _ = cx.bb.set(self.grown, Value::Points(plan.grown.into()));
+                let _ = cx.bb.set(self.trajectory, Value::Points(plan.trajectory.into()));
+                let _ = cx.bb.set(self.area, Value::Quantity(Quantity::new(plan.area_m2 * 1e6, Dim::NONE)));
+                let _ = cx.bb.set(self.method, Value::Text(self.projection.as_str().into()));
+                let _ = cx.bb.set(self.distance, Value::Quantity(Quantity::new(self.margin, Dim::LENGTH)));
                 Status::Success
             }
             Err(e) => {

@@ -20,16 +20,16 @@
 
 use nalgebra::{Point3, Vector3};
 use sonotree_engine::blackboard::Slot;
-use sonotree_engine::skill::{Manifest, ParamSpec, Params, Ports, Registry};
+use sonotree_engine::skill::Registry;
 use sonotree_engine::units::{Dim, Quantity};
-use sonotree_engine::value::{Value, ValueType};
-use sonotree_engine::{Context, Skill, Status};
+use sonotree_engine::value::Value;
+use sonotree_engine::{Context, Declared, Skill, Status};
 
 use super::tumor::segment_tumor;
 use crate::Rig;
 use crate::contact::{FORWARD_VELOCITY, LATERAL_VELOCITY};
 use crate::following::TURN_RATE;
-use crate::kinematics::{self, kinematics_param, pose_slot};
+use crate::kinematics;
 use crate::perception::FramePacer;
 use crate::perception::template::GrayImage;
 
@@ -46,131 +46,48 @@ pub const TUMOR_DIAMETER: &str = "tumor_diameter";
 const TAPER: f64 = 0.75;
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
-    r.register(
-        Manifest::new(
-            "segment_tumor",
-            "Segment the hypoechoic tumour in each new B-mode frame and map its boundary into the base frame (seed 004)",
-        )
-        .param(
-            ParamSpec::quantity("period", Dim::TIME, "Segment a frame this often")
-                .default("100 ms")
-                .range("1 ms", "2 s"),
-        )
-        .param(
-            ParamSpec::quantity("min_diameter", Dim::LENGTH, "Smaller dark regions are not the tumour")
-                .default("3 mm")
-                .range("0.5 mm", "50 mm"),
-        )
-        .param(
-            ParamSpec::quantity(
-                "dark_fraction",
-                Dim::NONE,
-                "A cell is tumour below this fraction of the tissue grey around it (half-way between tissue and a 0.4 bead)",
-            )
-            .default("0.7")
-            .range("0.1", "0.95"),
-        )
-        .param(kinematics_param())
-        .reads(kinematics::T_BASE_PROBE_FUSED, ValueType::Pose, "From fuse_imu")
-        .reads(kinematics::T_BASE_PROBE_RAW, ValueType::Pose, "From fuse_imu")
-        .writes(TUMOR_CENTER, ValueType::ImagePoint, "Centre of the tumour in the last frame that showed it (column, row), px")
-        .writes(TUMOR_VISIBLE, ValueType::Bool, "The last segmented frame showed the tumour")
-        .writes(TUMOR_POINTS, ValueType::Points, "The tumour's boundary points, base frame, each time a run of detections ends")
-        .writes(TUMOR_FRAMES, ValueType::Quantity(Dim::NONE), "Frames that showed the tumour")
-        .writes(TUMOR_DIAMETER, ValueType::Quantity(Dim::LENGTH), "Diameter of the tumour's last section (the circle of its area)")
-        .needs("probe"),
-        SegmentTumor::create,
-    )?;
-    let speed = ValueType::Quantity(Dim::SPEED);
-    r.register(
-        Manifest::new(
-            "scan_tumor",
-            "Cross the tumour along the image normal, centring it, three times: at 0, then turned about its centroid by `turn` and back, then by `turn` again (seed 004)",
-        )
-        .param(
-            ParamSpec::quantity("speed", Dim::SPEED, "Along the image normal")
-                .default("2 mm/s")
-                .range("0.1 mm/s", "10 mm/s")
-                .capped_by("max_speed"),
-        )
-        .param(
-            ParamSpec::quantity("turn", Dim::ANGLE, "Turn between passes (seed 004: 30 deg, so 0, 30 and 60 deg)")
-                .default("30 deg")
-                .range("5 deg", "90 deg"),
-        )
-        .param(
-            ParamSpec::count("passes", "Passes across the tumour (seed 004: 3)").default("3").range("1", "6"),
-        )
-        .param(
-            ParamSpec::quantity("beyond", Dim::LENGTH, "A pass ends this far after the tumour was last seen")
-                .default("3 mm")
-                .range("0.5 mm", "30 mm"),
-        )
-        .param(
-            ParamSpec::count("min_frames", "A pass has crossed the tumour once this many frames of it showed it")
-                .default("5")
-                .range("1", "1000"),
-        )
-        .param(
-            ParamSpec::quantity("max_pass", Dim::LENGTH, "Fail when a pass has not found the tumour after this far")
-                .default("50 mm")
-                .range("5 mm", "200 mm"),
-        )
-        .param(
-            ParamSpec::quantity("turn_rate", Dim::ANGULAR_SPEED, "How fast to turn between passes")
-                .default("6 deg/s")
-                .range("0.5 deg/s", "30 deg/s"),
-        )
-        .param(
-            ParamSpec::quantity("center_gain", Dim::FREQUENCY, "Sideways speed per metre of the tumour's offset from the image centre")
-                .default("1 Hz")
-                .range("0 Hz", "10 Hz"),
-        )
-        .param(kinematics_param())
-        .reads(TUMOR_CENTER, ValueType::ImagePoint, "From segment_tumor")
-        .reads(TUMOR_VISIBLE, ValueType::Bool, "From segment_tumor")
-        .reads(TUMOR_POINTS, ValueType::Points, "From segment_tumor")
-        .reads(TUMOR_FRAMES, ValueType::Quantity(Dim::NONE), "From segment_tumor")
-        .reads(TUMOR_DIAMETER, ValueType::Quantity(Dim::LENGTH), "From segment_tumor")
-        .reads(kinematics::T_BASE_PROBE_FUSED, ValueType::Pose, "From fuse_imu")
-        .reads(kinematics::T_BASE_PROBE_RAW, ValueType::Pose, "From fuse_imu")
-        .writes(LATERAL_VELOCITY, speed, "Along probe x, for servo_probe")
-        .writes(FORWARD_VELOCITY, speed, "Along probe y, the image normal, for servo_probe")
-        .writes(TURN_RATE, ValueType::Quantity(Dim::ANGULAR_SPEED), "About the beam, for servo_probe")
-        .writes(TUMOR_PASSES, ValueType::Quantity(Dim::NONE), "Passes completed")
-        .needs("probe")
-        .moves_in_contact(),
-        ScanTumor::create,
-    )
+    r.add::<SegmentTumor>()?;
+    r.add::<ScanTumor>()
 }
 
-/// The entries `segment_tumor` writes and `scan_tumor` reads.
-struct TumorEntries {
-    center: Slot,
-    visible: Slot,
-    points: Slot,
-    frames: Slot,
-    diameter: Slot,
-}
-
-impl TumorEntries {
-    fn bind(ports: &Ports) -> Result<Self, String> {
-        Ok(TumorEntries {
-            center: ports.slot(TUMOR_CENTER)?,
-            visible: ports.slot(TUMOR_VISIBLE)?,
-            points: ports.slot(TUMOR_POINTS)?,
-            frames: ports.slot(TUMOR_FRAMES)?,
-            diameter: ports.slot(TUMOR_DIAMETER)?,
-        })
-    }
-}
-
+/// Segment the hypoechoic tumour in each new B-mode frame and map its boundary into the base frame (seed 004)
+#[derive(Declared)]
+#[skill(name = "segment_tumor", needs = "probe")]
 struct SegmentTumor {
-    pacer: FramePacer,
-    min_diameter_m: f64,
+    /// Segment a frame this often
+    #[param(unit = TIME, default = "100 ms", range("1 ms", "2 s"))]
+    period: f64,
+    /// Smaller dark regions are not the tumour
+    #[param(unit = LENGTH, default = "3 mm", range("0.5 mm", "50 mm"))]
+    min_diameter: f64,
+    /// A cell is tumour below this fraction of the tissue grey around it (half-way between tissue and a 0.4 bead)
+    #[param(unit = NONE, default = "0.7", range("0.1", "0.95"))]
     dark_fraction: f64,
-    pose: Slot,
-    tumor: TumorEntries,
+    /// fused: encoder kinematics corrected by the IMU's gravity (fuse_imu, seed 003 eq. 2); raw: encoders only
+    #[param(choice("fused", "raw"), default = "fused")]
+    kinematics: String,
+    /// From fuse_imu
+    #[read(name = kinematics::T_BASE_PROBE_FUSED, ty = ValueType::Pose)]
+    fused: Slot,
+    /// From fuse_imu
+    #[read(name = kinematics::T_BASE_PROBE_RAW, ty = ValueType::Pose)]
+    raw: Slot,
+    /// Centre of the tumour in the last frame that showed it (column, row), px
+    #[write(name = TUMOR_CENTER, ty = ValueType::ImagePoint)]
+    center: Slot,
+    /// The last segmented frame showed the tumour
+    #[write(name = TUMOR_VISIBLE, ty = ValueType::Bool)]
+    visible: Slot,
+    /// The tumour's boundary points, base frame, each time a run of detections ends
+    #[write(name = TUMOR_POINTS, ty = ValueType::Points)]
+    points: Slot,
+    /// Frames that showed the tumour
+    #[write(name = TUMOR_FRAMES, ty = ValueType::Quantity(Dim::NONE))]
+    frames: Slot,
+    /// Diameter of the tumour's last section (the circle of its area)
+    #[write(name = TUMOR_DIAMETER, ty = ValueType::Quantity(Dim::LENGTH))]
+    diameter: Slot,
+    pacer: FramePacer,
     cloud: Vec<Point3<f64>>,
     /// Points of the current run of detections, kept once it is long enough.
     pending: Vec<Point3<f64>>,
@@ -188,30 +105,13 @@ const CONFIRM_FRAMES: u32 = 3;
 const MAX_JUMP_M: f64 = 3e-3;
 
 impl SegmentTumor {
-    fn create(p: &Params, ports: &Ports) -> Result<Box<dyn Skill<Rig>>, String> {
-        Ok(Box::new(SegmentTumor {
-            pacer: FramePacer::new(p.si("period")?),
-            min_diameter_m: p.si("min_diameter")?,
-            dark_fraction: p.si("dark_fraction")?,
-            pose: pose_slot(p, ports)?,
-            tumor: TumorEntries::bind(ports)?,
-            cloud: Vec::new(),
-            pending: Vec::new(),
-            run: 0,
-            last_center_px: None,
-            seen_frames: 0,
-        }))
-    }
-}
-
-impl SegmentTumor {
     /// The point set so far onto the blackboard: once per run of
     /// detections, when it ends (and on halt), rather than a copy of the
     /// growing set on every frame. Its readers look once a pass is over,
     /// which is `beyond` after the last run ended.
     fn publish(&self, cx: &mut Context<Rig>) {
         // Declared as points: no refusal.
-        let _ = cx.bb.set(self.tumor.points, Value::Points(self.cloud.clone().into()));
+        let _ = cx.bb.set(self.points, Value::Points(self.cloud.clone().into()));
     }
 }
 
@@ -226,7 +126,7 @@ impl Skill<Rig> for SegmentTumor {
     }
 
     fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
-        let frame = match self.pacer.next(cx) {
+        let frame = match self.pacer.next(cx, self.period) {
             Ok(Some(f)) => f,
             Ok(None) => return Status::Running,
             Err(e) => {
@@ -242,14 +142,14 @@ impl Skill<Rig> for SegmentTumor {
             }
         };
         let spacing = frame.image.spacing_m[0];
-        let found = segment_tumor(&image, self.min_diameter_m / spacing, self.dark_fraction);
+        let found = segment_tumor(&image, self.min_diameter / spacing, self.dark_fraction);
         // A detection continues the run when its centre is near the last one.
         let found = found.filter(|t| {
             let jump_px = self.last_center_px.map_or(0.0, |c| (t.center_px[0] - c[0]).hypot(t.center_px[1] - c[1]));
             self.run == 0 || jump_px * spacing <= MAX_JUMP_M
         });
         let confirmed = found.is_some() && self.run + 1 >= CONFIRM_FRAMES;
-        let was_visible = matches!(cx.bb.get(self.tumor.visible), Some(Value::Bool(true)));
+        let was_visible = matches!(cx.bb.get(self.visible), Some(Value::Bool(true)));
         match (&found, was_visible, confirmed) {
             (Some(t), false, true) => cx.log(format!(
                 "segment_tumor: tumour in view at ({:.0}, {:.0}) px, {:.1} mm across",
@@ -261,7 +161,7 @@ impl Skill<Rig> for SegmentTumor {
             _ => {}
         }
         // Every value set below has its declared type: no refusal.
-        let _ = cx.bb.set(self.tumor.visible, Value::Bool(confirmed));
+        let _ = cx.bb.set(self.visible, Value::Bool(confirmed));
         let Some(t) = found else {
             if self.run >= CONFIRM_FRAMES {
                 self.publish(cx);
@@ -273,18 +173,18 @@ impl Skill<Rig> for SegmentTumor {
         };
         self.run += 1;
         self.last_center_px = Some(t.center_px);
-        if let (Some(pose), Some(probe)) = (kinematics::pose(cx, self.pose), cx.world.drivers.probe()) {
+        let pose = kinematics::chosen(&self.kinematics, self.fused, self.raw);
+        if let (Some(pose), Some(probe)) = (kinematics::pose(cx, pose), cx.world.drivers.probe()) {
             let geometry = probe.geometry();
             // Boundary positions are continuous (a pixel's centre is at
             // +0.5); pixel_to_probe takes pixel indices.
             self.pending.extend(t.boundary_px.iter().map(|b| pose * geometry.pixel_to_probe(b[0] - 0.5, b[1] - 0.5)));
         }
         if confirmed {
-            let _ = cx.bb.set(self.tumor.center, Value::ImagePoint(t.center_px));
-            let _ =
-                cx.bb.set(self.tumor.diameter, Value::Quantity(Quantity::new(t.diameter_px() * spacing, Dim::LENGTH)));
+            let _ = cx.bb.set(self.center, Value::ImagePoint(t.center_px));
+            let _ = cx.bb.set(self.diameter, Value::Quantity(Quantity::new(t.diameter_px() * spacing, Dim::LENGTH)));
             self.seen_frames += 1;
-            let _ = cx.bb.set(self.tumor.frames, Value::Quantity(Quantity::new(self.seen_frames as f64, Dim::NONE)));
+            let _ = cx.bb.set(self.frames, Value::Quantity(Quantity::new(self.seen_frames as f64, Dim::NONE)));
             self.cloud.append(&mut self.pending);
         }
         Status::Running
@@ -307,21 +207,78 @@ enum Phase {
     Turn { left_rad: f64, next_dir: f64 },
 }
 
+impl Default for Phase {
+    /// The first pass, forward.
+    fn default() -> Self {
+        Phase::Pass { dir: 1.0, travel_m: 0.0, last_seen_m: None, frames_before: None, sections: (0.0, 0.0) }
+    }
+}
+
+/// Cross the tumour along the image normal, centring it, three times: at 0, then turned about its centroid by `turn` and back, then by `turn` again (seed 004)
+#[derive(Declared)]
+#[skill(name = "scan_tumor", needs = "probe", moves_in_contact)]
 struct ScanTumor {
+    /// Along the image normal
+    #[param(unit = SPEED, default = "2 mm/s", range("0.1 mm/s", "10 mm/s"), capped_by = "max_speed")]
     speed: f64,
-    turn_rad: f64,
+    /// Turn between passes (seed 004: 30 deg, so 0, 30 and 60 deg)
+    #[param(unit = ANGLE, default = "30 deg", range("5 deg", "90 deg"))]
+    turn: f64,
+    /// Passes across the tumour (seed 004: 3)
+    #[param(default = "3", range("1", "6"))]
     passes: u32,
-    beyond_m: f64,
-    max_pass_m: f64,
-    min_frames: f64,
+    /// A pass ends this far after the tumour was last seen
+    #[param(unit = LENGTH, default = "3 mm", range("0.5 mm", "30 mm"))]
+    beyond: f64,
+    /// A pass has crossed the tumour once this many frames of it showed it
+    #[param(default = "5", range("1", "1000"))]
+    min_frames: u64,
+    /// Fail when a pass has not found the tumour after this far
+    #[param(unit = LENGTH, default = "50 mm", range("5 mm", "200 mm"))]
+    max_pass: f64,
+    /// How fast to turn between passes
+    #[param(unit = ANGULAR_SPEED, default = "6 deg/s", range("0.5 deg/s", "30 deg/s"))]
     turn_rate: f64,
+    /// Sideways speed per metre of the tumour's offset from the image centre
+    #[param(unit = FREQUENCY, default = "1 Hz", range("0 Hz", "10 Hz"))]
     center_gain: f64,
-    pose: Slot,
-    tumor: TumorEntries,
+    /// fused: encoder kinematics corrected by the IMU's gravity (fuse_imu, seed 003 eq. 2); raw: encoders only
+    #[param(choice("fused", "raw"), default = "fused")]
+    kinematics: String,
+    /// From segment_tumor
+    #[read(name = TUMOR_CENTER, ty = ValueType::ImagePoint)]
+    center: Slot,
+    /// From segment_tumor
+    #[read(name = TUMOR_VISIBLE, ty = ValueType::Bool)]
+    visible: Slot,
+    /// From segment_tumor
+    #[read(name = TUMOR_POINTS, ty = ValueType::Points)]
+    points: Slot,
+    /// From segment_tumor
+    #[read(name = TUMOR_FRAMES, ty = ValueType::Quantity(Dim::NONE))]
+    frames: Slot,
+    /// From segment_tumor
+    #[read(name = TUMOR_DIAMETER, ty = ValueType::Quantity(Dim::LENGTH))]
+    diameter: Slot,
+    /// From fuse_imu
+    #[read(name = kinematics::T_BASE_PROBE_FUSED, ty = ValueType::Pose)]
+    fused: Slot,
+    /// From fuse_imu
+    #[read(name = kinematics::T_BASE_PROBE_RAW, ty = ValueType::Pose)]
+    raw: Slot,
+    /// Along probe x, for servo_probe
+    #[write(name = LATERAL_VELOCITY, ty = ValueType::Quantity(Dim::SPEED))]
     lateral: Slot,
+    /// Along probe y, the image normal, for servo_probe
+    #[write(name = FORWARD_VELOCITY, ty = ValueType::Quantity(Dim::SPEED))]
     forward: Slot,
-    turn: Slot,
+    /// About the beam, for servo_probe
+    #[write(name = TURN_RATE, ty = ValueType::Quantity(Dim::ANGULAR_SPEED))]
+    turning: Slot,
+    /// Passes completed
+    #[write(name = TUMOR_PASSES, ty = ValueType::Quantity(Dim::NONE))]
     done: Slot,
+    /// Set by `start`, as are `completed` and `last_s`.
     phase: Phase,
     completed: u32,
     last_s: f64,
@@ -329,46 +286,17 @@ struct ScanTumor {
 }
 
 impl ScanTumor {
-    fn create(p: &Params, ports: &Ports) -> Result<Box<dyn Skill<Rig>>, String> {
-        Ok(Box::new(ScanTumor {
-            speed: p.si("speed")?,
-            turn_rad: p.si("turn")?,
-            passes: p.count("passes")? as u32,
-            beyond_m: p.si("beyond")?,
-            max_pass_m: p.si("max_pass")?,
-            min_frames: p.count("min_frames")? as f64,
-            turn_rate: p.si("turn_rate")?,
-            center_gain: p.si("center_gain")?,
-            pose: pose_slot(p, ports)?,
-            tumor: TumorEntries::bind(ports)?,
-            lateral: ports.slot(LATERAL_VELOCITY)?,
-            forward: ports.slot(FORWARD_VELOCITY)?,
-            turn: ports.slot(TURN_RATE)?,
-            done: ports.slot(TUMOR_PASSES)?,
-            phase: Phase::Pass {
-                dir: 1.0,
-                travel_m: 0.0,
-                last_seen_m: None,
-                frames_before: None,
-                sections: (0.0, 0.0),
-            },
-            completed: 0,
-            last_s: 0.0,
-            centroid: None,
-        }))
-    }
-
     fn command(&self, cx: &mut Context<Rig>, lateral: f64, forward: f64, turn: f64) {
         // Declared with these dimensions: no refusal.
         let _ = cx.bb.set(self.lateral, Value::Quantity(Quantity::new(lateral, Dim::SPEED)));
         let _ = cx.bb.set(self.forward, Value::Quantity(Quantity::new(forward, Dim::SPEED)));
-        let _ = cx.bb.set(self.turn, Value::Quantity(Quantity::new(turn, Dim::ANGULAR_SPEED)));
+        let _ = cx.bb.set(self.turning, Value::Quantity(Quantity::new(turn, Dim::ANGULAR_SPEED)));
     }
 
     /// The sideways speed that centres the tumour, when it is in view.
     fn centring(&self, cx: &mut Context<Rig>) -> f64 {
-        let seen = matches!(cx.bb.get(self.tumor.visible), Some(Value::Bool(true)));
-        let Some(Value::ImagePoint([u, v])) = cx.bb.get(self.tumor.center).cloned() else { return 0.0 };
+        let seen = matches!(cx.bb.get(self.visible), Some(Value::Bool(true)));
+        let Some(Value::ImagePoint([u, v])) = cx.bb.get(self.center).cloned() else { return 0.0 };
         let Some(probe) = cx.world.drivers.probe() else { return 0.0 };
         if !seen {
             return 0.0;
@@ -378,7 +306,7 @@ impl ScanTumor {
     }
 
     fn centroid(&self, cx: &Context<Rig>) -> Option<Point3<f64>> {
-        let Some(Value::Points(points)) = cx.bb.get(self.tumor.points) else { return None };
+        let Some(Value::Points(points)) = cx.bb.get(self.points) else { return None };
         if points.is_empty() {
             return None;
         }
@@ -398,9 +326,9 @@ impl ScanTumor {
         cx.log(format!(
             "scan_tumor: pass {} done; turning {:.0} deg about the tumour",
             self.completed,
-            self.turn_rad.to_degrees()
+            self.turn.to_degrees()
         ));
-        self.phase = Phase::Turn { left_rad: self.turn_rad, next_dir: -dir };
+        self.phase = Phase::Turn { left_rad: self.turn, next_dir: -dir };
         None
     }
 }
@@ -420,24 +348,24 @@ impl Skill<Rig> for ScanTumor {
         match self.phase {
             Phase::Pass { dir, travel_m, last_seen_m, frames_before, sections } => {
                 let travel_m = travel_m + self.speed * dt;
-                let frames = cx.bb.get(self.tumor.frames).and_then(Value::as_quantity).map_or(0.0, |q| q.si);
+                let frames = cx.bb.get(self.frames).and_then(Value::as_quantity).map_or(0.0, |q| q.si);
                 let frames_before = frames_before.unwrap_or(frames);
-                let crossed = frames - frames_before >= self.min_frames;
-                let seen = matches!(cx.bb.get(self.tumor.visible), Some(Value::Bool(true)));
+                let crossed = frames - frames_before >= self.min_frames as f64;
+                let seen = matches!(cx.bb.get(self.visible), Some(Value::Bool(true)));
                 let last_seen_m = if seen { Some(travel_m) } else { last_seen_m };
-                let sections = match cx.bb.get(self.tumor.diameter).and_then(Value::as_quantity) {
+                let sections = match cx.bb.get(self.diameter).and_then(Value::as_quantity) {
                     Some(d) if seen => (sections.0.max(d.si), d.si),
                     _ => sections,
                 };
                 let (largest, last) = sections;
                 match last_seen_m {
-                    Some(at) if crossed && travel_m - at >= self.beyond_m && last <= TAPER * largest => {
+                    Some(at) if crossed && travel_m - at >= self.beyond && last <= TAPER * largest => {
                         if let Some(s) = self.finish_pass(cx, dir) {
                             return s;
                         }
                         return Status::Running;
                     }
-                    Some(at) if crossed && travel_m - at >= self.beyond_m + largest => {
+                    Some(at) if crossed && travel_m - at >= self.beyond + largest => {
                         self.command(cx, 0.0, 0.0, 0.0);
                         cx.log(format!(
                             "scan_tumor: pass {} lost the tumour while it was {:.1} mm across (its largest section {:.1} mm) and did not find it again",
@@ -447,12 +375,12 @@ impl Skill<Rig> for ScanTumor {
                         ));
                         return Status::Failure;
                     }
-                    _ if !crossed && travel_m > self.max_pass_m => {
+                    _ if !crossed && travel_m > self.max_pass => {
                         self.command(cx, 0.0, 0.0, 0.0);
                         cx.log(format!(
                             "scan_tumor: pass {} saw no tumour within {:.0} mm",
                             self.completed + 1,
-                            self.max_pass_m * 1e3
+                            self.max_pass * 1e3
                         ));
                         return Status::Failure;
                     }
@@ -464,7 +392,8 @@ impl Skill<Rig> for ScanTumor {
                 Status::Running
             }
             Phase::Turn { left_rad, next_dir } => {
-                let (Some(c), Some(pose)) = (self.centroid, kinematics::pose(cx, self.pose)) else {
+                let pose = kinematics::chosen(&self.kinematics, self.fused, self.raw);
+                let (Some(c), Some(pose)) = (self.centroid, kinematics::pose(cx, pose)) else {
                     self.command(cx, 0.0, 0.0, 0.0);
                     cx.log("scan_tumor: no tumour points or no pose to turn about");
                     return Status::Failure;

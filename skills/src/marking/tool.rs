@@ -16,10 +16,10 @@
 use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use parry3d_f64::shape::ConvexPolyhedron;
 use sonotree_engine::blackboard::Slot;
-use sonotree_engine::skill::{Hazard, Manifest, ParamSpec, Params, Ports, Registry};
+use sonotree_engine::skill::Registry;
 use sonotree_engine::units::{Dim, Quantity};
-use sonotree_engine::value::{Value, ValueType};
-use sonotree_engine::{Context, Skill, Status};
+use sonotree_engine::value::Value;
+use sonotree_engine::{Context, Declared, Skill, Status};
 
 use super::coregistration::{Axis, coregister, relative};
 use super::plan::{MARGIN_POINTS, MARGIN_TRAJECTORY, SURFACE_POINTS, SURFACE_VIEW, surface_cloud};
@@ -37,7 +37,7 @@ pub const MARK_STAGE: &str = "mark_stage";
 /// r_P with hysteresis: contact above `on`, lost below `off` (seed 004
 /// thresholds the ratio; Fig. 5 separates contact from air by far more than
 /// the readings' noise, so two thresholds keep noise from chattering).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct ContactDetector {
     pub on: f64,
     pub off: f64,
@@ -61,135 +61,24 @@ impl ContactDetector {
 }
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
-    r.register(
-        Manifest::new(
-            "coregister_arms",
-            "Register the tool arm's base to the probe arm's from both tips on the landmark frame (seed 004 eq. 8)",
-        )
-        .param(
-            ParamSpec::quantity(
-                "max_fre",
-                Dim::LENGTH,
-                "Fail when either arm's fiducial registration error is above this",
-            )
-            .default("1.5 mm")
-            .range("0.1 mm", "10 mm"),
-        )
-        .writes(T_BASE_TOOLBASE, ValueType::Pose, "The tool arm's base in the probe arm's base frame")
-        .writes(COREGISTRATION_FRE, ValueType::Quantity(Dim::LENGTH), "The larger of the two arms' FRE")
-        .needs("landmarks"),
-        |p, ports| {
-            Ok(Box::new(CoregisterArms {
-                max_fre_m: p.si("max_fre")?,
-                pose: ports.slot(T_BASE_TOOLBASE)?,
-                fre: ports.slot(COREGISTRATION_FRE)?,
-            }))
-        },
-    )?;
-    r.register(
-        Manifest::new(
-            "mark",
-            "Mark the trajectory with the electrosurgical tool: PI pose control on the fused pose (eq. 15), contact by the ESU's power ratio (eq. 10), a saw-tooth re-contact every `recontact_every` (seed 004)",
-        )
-        .param(ParamSpec::quantity("speed", Dim::SPEED, "Along the trajectory").default("2 mm/s").range("0.1 mm/s", "10 mm/s"))
-        .param(
-            ParamSpec::quantity("approach_speed", Dim::SPEED, "Towards and away from the surface")
-                .default("1 mm/s")
-                .range("0.1 mm/s", "5 mm/s"),
-        )
-        .param(
-            ParamSpec::quantity("recontact_every", Dim::LENGTH, "Re-approach after this much trajectory (seed 004: 3 mm)")
-                .default("3 mm")
-                .range("0.5 mm", "20 mm"),
-        )
-        .param(
-            ParamSpec::quantity("lift", Dim::NONE, "Lift per length along the trajectory while marking")
-                .default("0.05")
-                .range("0", "0.5"),
-        )
-        .param(
-            ParamSpec::quantity("safe_distance", Dim::LENGTH, "Start and end this far off the surface (seed 004: 10 mm)")
-                .default("10 mm")
-                .range("2 mm", "50 mm"),
-        )
-        .param(
-            ParamSpec::quantity("max_depth", Dim::LENGTH, "Fail when no contact shows this far below the expected surface")
-                .default("3 mm")
-                .range("0.5 mm", "10 mm"),
-        )
-        .param(ParamSpec::quantity("kp", Dim::NONE, "Proportional gain of eq. 15").default("0.5").range("0", "2"))
-        .param(ParamSpec::quantity("ki", Dim::FREQUENCY, "Integral gain of eq. 15").default("2 Hz").range("0 Hz", "20 Hz"))
-        .param(
-            ParamSpec::quantity("position_tolerance", Dim::LENGTH, "Held before the approach (seed 004: 0.75 mm)")
-                .default("0.75 mm")
-                .range("0.05 mm", "5 mm"),
-        )
-        .param(
-            ParamSpec::quantity("angle_tolerance", Dim::ANGLE, "Held before the approach (seed 004: 0.25 deg)")
-                .default("0.25 deg")
-                .range("0.01 deg", "5 deg"),
-        )
-        .param(ParamSpec::quantity("contact_on", Dim::NONE, "r_P above this is contact").default("0.5").range("0.05", "1"))
-        .param(ParamSpec::quantity("contact_off", Dim::NONE, "r_P below this is no contact").default("0.3").range("0.01", "1"))
-        .param(
-            ParamSpec::quantity("normal_radius", Dim::LENGTH, "Surface normals by PCA within this radius (seed 004: 10 mm)")
-                .default("10 mm")
-                .range("3 mm", "30 mm"),
-        )
-        .reads(MARGIN_TRAJECTORY, ValueType::Points, "From plan_margin, probe arm's base frame")
-        .reads(SURFACE_POINTS, ValueType::Points, "From capture_surface")
-        .reads(SURFACE_VIEW, ValueType::Vector3, "From capture_surface")
-        .reads(T_BASE_TOOLBASE, ValueType::Pose, "From coregister_arms")
-        .reads(T_TOOLBASE_TOOL_FUSED, ValueType::Pose, "From fuse_tool_imu")
-        .writes(TOOL_TARGET, ValueType::Pose, "The pose the tool should have now, tool arm's base frame")
-        .writes(TOOL_CONTACT, ValueType::Bool, "The ESU shows contact")
-        .writes(MARKED_LENGTH, ValueType::Quantity(Dim::LENGTH), "Trajectory marked so far")
-        .writes(TOOL_CONTACTS, ValueType::Quantity(Dim::NONE), "Contacts made")
-        .writes(MARK_STAGE, ValueType::Text, "settle, approach, trace, release or leave")
-        .needs("tool_arm")
-        .needs("esu")
-        .delivers_energy(),
-        Mark::create,
-    )?;
-    r.register(
-        Manifest::new("retract_tool", "Switch the ESU off and lift the tool back along its axis")
-            .param(
-                ParamSpec::quantity("distance", Dim::LENGTH, "How far to lift")
-                    .default("15 mm")
-                    .range("1 mm", "100 mm"),
-            )
-            .needs("tool_arm"),
-        |p, _| Ok(Box::new(RetractTool { distance_m: p.si("distance")?, target: None, started_s: 0.0 })),
-    )?;
-    r.register(
-        Manifest::new(
-            "tool_outside_margin",
-            "Holds while the tool tip is outside the tumour's margin volume, deeper than `tolerance` (the energy guard)",
-        )
-        .param(
-            ParamSpec::quantity("tolerance", Dim::LENGTH, "How far inside the margin volume the tip may reach")
-                .default("1 mm")
-                .range("0 mm", "10 mm"),
-        )
-        .reads(MARGIN_POINTS, ValueType::Points, "From plan_margin")
-        .reads(T_BASE_TOOLBASE, ValueType::Pose, "From coregister_arms")
-        .reads(T_TOOLBASE_TOOL_FUSED, ValueType::Pose, "From fuse_tool_imu")
-        .guards_against(Hazard::DeliversEnergy),
-        |p, ports| {
-            Ok(Box::new(ToolOutsideMargin {
-                tolerance_m: p.si("tolerance")?,
-                margin: ports.slot(MARGIN_POINTS)?,
-                toolbase: ports.slot(T_BASE_TOOLBASE)?,
-                tool: ports.slot(T_TOOLBASE_TOOL_FUSED)?,
-                hull: None,
-            }))
-        },
-    )
+    r.add::<CoregisterArms>()?;
+    r.add::<Mark>()?;
+    r.add::<RetractTool>()?;
+    r.add::<ToolOutsideMargin>()
 }
 
+/// Register the tool arm's base to the probe arm's from both tips on the landmark frame (seed 004 eq. 8)
+#[derive(Declared)]
+#[skill(name = "coregister_arms", needs = "landmarks")]
 struct CoregisterArms {
-    max_fre_m: f64,
+    /// Fail when either arm's fiducial registration error is above this
+    #[param(unit = LENGTH, default = "1.5 mm", range("0.1 mm", "10 mm"))]
+    max_fre: f64,
+    /// The tool arm's base in the probe arm's base frame
+    #[write(name = T_BASE_TOOLBASE, ty = ValueType::Pose)]
     pose: Slot,
+    /// The larger of the two arms' FRE
+    #[write(name = COREGISTRATION_FRE, ty = ValueType::Quantity(Dim::LENGTH))]
     fre: Slot,
 }
 
@@ -229,13 +118,13 @@ impl CoregisterArms {
             regs.push(reg);
         }
         let fre = regs[0].fre_m.max(regs[1].fre_m);
-        if fre > self.max_fre_m {
+        if fre > self.max_fre {
             return Err(format!(
                 "fiducial registration error {:.2} mm (probe arm {:.2}, tool arm {:.2}) is above max_fre {:.2} mm: touch the landmarks again",
                 fre * 1e3,
                 regs[0].fre_m * 1e3,
                 regs[1].fre_m * 1e3,
-                self.max_fre_m * 1e3
+                self.max_fre * 1e3
             ));
         }
         Ok((relative(&regs[0], &regs[1]), fre))
@@ -261,9 +150,10 @@ impl Skill<Rig> for CoregisterArms {
 }
 
 /// Where `mark` is.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 enum Stage {
     /// Holding the start pose until the controller has settled.
+    #[default]
     Settle,
     /// Down along the normal until contact.
     Approach,
@@ -314,25 +204,81 @@ impl Path {
     }
 }
 
+/// Mark the trajectory with the electrosurgical tool: PI pose control on the fused pose (eq. 15), contact by the ESU's power ratio (eq. 10), a saw-tooth re-contact every `recontact_every` (seed 004)
+#[derive(Declared)]
+#[skill(name = "mark", needs = "tool_arm", needs = "esu", delivers_energy, prepare = Self::check)]
 struct Mark {
+    /// Along the trajectory
+    #[param(unit = SPEED, default = "2 mm/s", range("0.1 mm/s", "10 mm/s"))]
     speed: f64,
+    /// Towards and away from the surface
+    #[param(unit = SPEED, default = "1 mm/s", range("0.1 mm/s", "5 mm/s"))]
     approach_speed: f64,
-    recontact_every_m: f64,
+    /// Re-approach after this much trajectory (seed 004: 3 mm)
+    #[param(unit = LENGTH, default = "3 mm", range("0.5 mm", "20 mm"))]
+    recontact_every: f64,
+    /// Lift per length along the trajectory while marking
+    #[param(unit = NONE, default = "0.05", range("0", "0.5"))]
     lift: f64,
-    safe_m: f64,
-    max_depth_m: f64,
+    /// Start and end this far off the surface (seed 004: 10 mm)
+    #[param(unit = LENGTH, default = "10 mm", range("2 mm", "50 mm"))]
+    safe_distance: f64,
+    /// Fail when no contact shows this far below the expected surface
+    #[param(unit = LENGTH, default = "3 mm", range("0.5 mm", "10 mm"))]
+    max_depth: f64,
+    /// Proportional gain of eq. 15
+    #[param(unit = NONE, default = "0.5", range("0", "2"))]
     kp: f64,
+    /// Integral gain of eq. 15
+    #[param(unit = FREQUENCY, default = "2 Hz", range("0 Hz", "20 Hz"))]
     ki: f64,
-    position_tolerance_m: f64,
-    angle_tolerance_rad: f64,
-    normal_radius_m: f64,
-    contact: ContactDetector,
+    /// Held before the approach (seed 004: 0.75 mm)
+    #[param(unit = LENGTH, default = "0.75 mm", range("0.05 mm", "5 mm"))]
+    position_tolerance: f64,
+    /// Held before the approach (seed 004: 0.25 deg)
+    #[param(unit = ANGLE, default = "0.25 deg", range("0.01 deg", "5 deg"))]
+    angle_tolerance: f64,
+    /// r_P above this is contact
+    #[param(unit = NONE, default = "0.5", range("0.05", "1"))]
+    contact_on: f64,
+    /// r_P below this is no contact
+    #[param(unit = NONE, default = "0.3", range("0.01", "1"))]
+    contact_off: f64,
+    /// Surface normals by PCA within this radius (seed 004: 10 mm)
+    #[param(unit = LENGTH, default = "10 mm", range("3 mm", "30 mm"))]
+    normal_radius: f64,
+    /// From plan_margin, probe arm's base frame
+    #[read(name = MARGIN_TRAJECTORY, ty = ValueType::Points)]
     trajectory: Slot,
+    /// From capture_surface
+    #[read(name = SURFACE_POINTS, ty = ValueType::Points)]
     surface: Slot,
+    /// From capture_surface
+    #[read(name = SURFACE_VIEW, ty = ValueType::Vector3)]
     view: Slot,
+    /// From coregister_arms
+    #[read(name = T_BASE_TOOLBASE, ty = ValueType::Pose)]
     toolbase: Slot,
+    /// From fuse_tool_imu
+    #[read(name = T_TOOLBASE_TOOL_FUSED, ty = ValueType::Pose)]
     tool: Slot,
-    out: [Slot; 5],
+    /// The pose the tool should have now, tool arm's base frame
+    #[write(name = TOOL_TARGET, ty = ValueType::Pose)]
+    target_out: Slot,
+    /// The ESU shows contact
+    #[write(name = TOOL_CONTACT, ty = ValueType::Bool)]
+    contact_out: Slot,
+    /// Trajectory marked so far
+    #[write(name = MARKED_LENGTH, ty = ValueType::Quantity(Dim::LENGTH))]
+    marked_out: Slot,
+    /// Contacts made
+    #[write(name = TOOL_CONTACTS, ty = ValueType::Quantity(Dim::NONE))]
+    contacts_out: Slot,
+    /// settle, approach, trace, release or leave
+    #[write(name = MARK_STAGE, ty = ValueType::Text)]
+    stage_out: Slot,
+    /// Set by `start` from `contact_on` and `contact_off`, as are the fields below.
+    contact: ContactDetector,
     path: Option<Path>,
     stage: Stage,
     /// Along the loop, m; height above the surface, m (the tip's target).
@@ -341,8 +287,9 @@ struct Mark {
     since_contact_m: f64,
     contacts: u32,
     integral: [Vector3<f64>; 2],
-    /// The tool's roll about its axis, kept from the start.
-    heading: Vector3<f64>,
+    /// The tool's roll about its axis, kept from the start (+x until a
+    /// fused tool pose was seen).
+    heading: Option<Vector3<f64>>,
     last_s: f64,
     started_s: f64,
 }
@@ -351,47 +298,13 @@ struct Mark {
 const SETTLE_TIMEOUT_S: f64 = 20.0;
 
 impl Mark {
-    fn create(p: &Params, ports: &Ports) -> Result<Box<dyn Skill<Rig>>, String> {
-        let (on, off) = (p.si("contact_on")?, p.si("contact_off")?);
+    /// The hysteresis needs `contact_off` below `contact_on` (checked at load).
+    fn check(&self) -> Result<(), String> {
+        let (on, off) = (self.contact_on, self.contact_off);
         if off >= on {
             return Err(format!("contact_off ({off}) must be below contact_on ({on}): the hysteresis"));
         }
-        Ok(Box::new(Mark {
-            speed: p.si("speed")?,
-            approach_speed: p.si("approach_speed")?,
-            recontact_every_m: p.si("recontact_every")?,
-            lift: p.si("lift")?,
-            safe_m: p.si("safe_distance")?,
-            max_depth_m: p.si("max_depth")?,
-            kp: p.si("kp")?,
-            ki: p.si("ki")?,
-            position_tolerance_m: p.si("position_tolerance")?,
-            angle_tolerance_rad: p.si("angle_tolerance")?,
-            normal_radius_m: p.si("normal_radius")?,
-            contact: ContactDetector::new(on, off),
-            trajectory: ports.slot(MARGIN_TRAJECTORY)?,
-            surface: ports.slot(SURFACE_POINTS)?,
-            view: ports.slot(SURFACE_VIEW)?,
-            toolbase: ports.slot(T_BASE_TOOLBASE)?,
-            tool: ports.slot(T_TOOLBASE_TOOL_FUSED)?,
-            out: [
-                ports.slot(TOOL_TARGET)?,
-                ports.slot(TOOL_CONTACT)?,
-                ports.slot(MARKED_LENGTH)?,
-                ports.slot(TOOL_CONTACTS)?,
-                ports.slot(MARK_STAGE)?,
-            ],
-            path: None,
-            stage: Stage::Settle,
-            s: 0.0,
-            height: 0.0,
-            since_contact_m: 0.0,
-            contacts: 0,
-            integral: [Vector3::zeros(); 2],
-            heading: Vector3::x(),
-            last_s: 0.0,
-            started_s: 0.0,
-        }))
+        Ok(())
     }
 
     /// The trajectory in the tool arm's base frame, with the surface normals
@@ -406,7 +319,7 @@ impl Mark {
         let Some(Value::Pose(t_base_toolbase)) = cx.bb.get(self.toolbase) else {
             return Err("the arms are not co-registered (coregister_arms first)".into());
         };
-        let surface = surface_cloud(cx, self.surface, self.view, self.normal_radius_m)?;
+        let surface = surface_cloud(cx, self.surface, self.view, self.normal_radius)?;
         let t_toolbase_base = t_base_toolbase.inverse();
         let points: Vec<Point3<f64>> = traj.iter().map(|p| t_toolbase_base * p).collect();
         let normals = traj.iter().map(|p| t_toolbase_base.rotation * surface.closest(p).normal.into_inner()).collect();
@@ -423,9 +336,9 @@ impl Mark {
     fn target(&self, path: &Path) -> Isometry3<f64> {
         let (p, n) = path.at(self.s);
         let z = -n;
-        let x = (self.heading - z * z.dot(&self.heading))
-            .try_normalize(1e-9)
-            .unwrap_or_else(|| z.cross(&Vector3::y()).normalize());
+        let heading = self.heading.unwrap_or_else(Vector3::x);
+        let x =
+            (heading - z * z.dot(&heading)).try_normalize(1e-9).unwrap_or_else(|| z.cross(&Vector3::y()).normalize());
         let y = z.cross(&x);
         let r = Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_columns(&[x, y, z]));
         Isometry3::from_parts(
@@ -457,16 +370,16 @@ impl Skill<Rig> for Mark {
             Err(e) => return self.fail(cx, e),
         };
         if let Some(Value::Pose(tool)) = cx.bb.get(self.tool) {
-            self.heading = tool.rotation * Vector3::x();
+            self.heading = Some(tool.rotation * Vector3::x());
         }
         self.path = Some(path);
         self.stage = Stage::Settle;
         self.s = 0.0;
-        self.height = self.safe_m;
+        self.height = self.safe_distance;
         self.since_contact_m = 0.0;
         self.contacts = 0;
         self.integral = [Vector3::zeros(); 2];
-        self.contact.in_contact = false;
+        self.contact = ContactDetector::new(self.contact_on, self.contact_off);
         self.last_s = cx.now;
         self.started_s = cx.now;
         if let Some(esu) = cx.world.drivers.esu()
@@ -477,7 +390,7 @@ impl Skill<Rig> for Mark {
         cx.log(format!(
             "mark: {:.0} mm of trajectory; settling {:.0} mm above its start",
             self.path.as_ref().map_or(0.0, Path::length) * 1e3,
-            self.safe_m * 1e3
+            self.safe_distance * 1e3
         ));
         self.tick(cx)
     }
@@ -511,7 +424,7 @@ impl Skill<Rig> for Mark {
                         ),
                     );
                 }
-                if dp.norm() < self.position_tolerance_m && da.norm() < self.angle_tolerance_rad {
+                if dp.norm() < self.position_tolerance && da.norm() < self.angle_tolerance {
                     cx.log(format!(
                         "mark: settled within {:.2} mm and {:.2} deg; approaching",
                         dp.norm() * 1e3,
@@ -526,13 +439,13 @@ impl Skill<Rig> for Mark {
                     self.contacts += 1;
                     self.since_contact_m = 0.0;
                     self.stage = Stage::Trace;
-                } else if self.height < -self.max_depth_m {
+                } else if self.height < -self.max_depth {
                     self.path = Some(path);
                     return self.fail(
                         cx,
                         format!(
                             "the ESU showed no contact down to {:.1} mm below the surface (r_P {:.2}): tool lifted, ESU off",
-                            self.max_depth_m * 1e3,
+                            self.max_depth * 1e3,
                             ratio
                         ),
                     );
@@ -550,7 +463,7 @@ impl Skill<Rig> for Mark {
                     if let Some(esu) = cx.world.drivers.esu() {
                         let _ = esu.set_output(false);
                     }
-                } else if self.since_contact_m >= self.recontact_every_m {
+                } else if self.since_contact_m >= self.recontact_every {
                     self.stage = if touching { Stage::Release } else { Stage::Approach };
                 }
             }
@@ -558,20 +471,20 @@ impl Skill<Rig> for Mark {
                 self.height += self.approach_speed * dt;
                 if was && !touching {
                     self.stage = Stage::Approach;
-                } else if self.height > self.max_depth_m {
+                } else if self.height > self.max_depth {
                     self.path = Some(path);
                     return self.fail(
                         cx,
                         format!(
                             "contact did not break {:.1} mm above the surface (r_P {ratio:.2}): the tool may be stuck",
-                            self.max_depth_m * 1e3
+                            self.max_depth * 1e3
                         ),
                     );
                 }
             }
             Stage::Leave => {
                 self.height += self.approach_speed * 4.0 * dt;
-                if self.height >= self.safe_m {
+                if self.height >= self.safe_distance {
                     self.path = Some(path);
                     self.stop(cx);
                     return Status::Success;
@@ -590,7 +503,8 @@ impl Skill<Rig> for Mark {
             Translation3::from(target.translation.vector + cp),
             UnitQuaternion::from_scaled_axis(ca) * target.rotation,
         );
-        let [t_slot, c_slot, l_slot, n_slot, stage_slot] = self.out;
+        let [t_slot, c_slot, l_slot, n_slot, stage_slot] =
+            [self.target_out, self.contact_out, self.marked_out, self.contacts_out, self.stage_out];
         // Declared types: no refusal.
         let _ = cx.bb.set(t_slot, Value::Pose(target));
         let _ = cx.bb.set(c_slot, Value::Bool(touching));
@@ -618,8 +532,13 @@ fn error(target: &Isometry3<f64>, measured: &Isometry3<f64>) -> (Vector3<f64>, V
     )
 }
 
+/// Switch the ESU off and lift the tool back along its axis
+#[derive(Declared)]
+#[skill(name = "retract_tool", needs = "tool_arm")]
 struct RetractTool {
-    distance_m: f64,
+    /// How far to lift
+    #[param(unit = LENGTH, default = "15 mm", range("1 mm", "100 mm"))]
+    distance: f64,
     target: Option<Isometry3<f64>>,
     started_s: f64,
 }
@@ -638,7 +557,7 @@ impl Skill<Rig> for RetractTool {
             return Status::Failure;
         };
         let target = match arm.t_base_probe() {
-            Ok(t) => t * Isometry3::translation(0.0, 0.0, -self.distance_m),
+            Ok(t) => t * Isometry3::translation(0.0, 0.0, -self.distance),
             Err(e) => {
                 cx.log(format!("retract_tool: cannot read the tool arm: {e}"));
                 return Status::Failure;
@@ -675,10 +594,21 @@ impl Skill<Rig> for RetractTool {
     }
 }
 
+/// Holds while the tool tip is outside the tumour's margin volume, deeper than `tolerance` (the energy guard)
+#[derive(Declared)]
+#[skill(name = "tool_outside_margin", guards_against = delivers_energy)]
 struct ToolOutsideMargin {
-    tolerance_m: f64,
+    /// How far inside the margin volume the tip may reach
+    #[param(unit = LENGTH, default = "1 mm", range("0 mm", "10 mm"))]
+    tolerance: f64,
+    /// From plan_margin
+    #[read(name = MARGIN_POINTS, ty = ValueType::Points)]
     margin: Slot,
+    /// From coregister_arms
+    #[read(name = T_BASE_TOOLBASE, ty = ValueType::Pose)]
     toolbase: Slot,
+    /// From fuse_tool_imu
+    #[read(name = T_TOOLBASE_TOOL_FUSED, ty = ValueType::Pose)]
     tool: Slot,
     hull: Option<ConvexPolyhedron>,
 }
@@ -701,7 +631,7 @@ impl Skill<Rig> for ToolOutsideMargin {
         use parry3d_f64::query::PointQuery;
         let projection = hull.project_local_point(&tip, false);
         let depth = if projection.is_inside { (projection.point - tip).norm() } else { 0.0 };
-        if depth > self.tolerance_m {
+        if depth > self.tolerance {
             cx.log(format!("tool_outside_margin: the tool tip is {:.1} mm inside the margin volume", depth * 1e3));
             Status::Failure
         } else {
@@ -714,13 +644,23 @@ impl Skill<Rig> for ToolOutsideMargin {
 mod tests {
     use super::*;
 
+    /// test: the tool tip moves into a margin cube
+    ///
     /// Writes a 10 mm cube of margin points about the origin, the tool
     /// arm's base at the origin, and the tool tip from x = -10.25 mm moving
     /// 0.5 mm along x every tick, into the cube (no tick puts it exactly on a
     /// face, where the hull's projection is degenerate: it reads 5 mm deep).
+    #[derive(Declared)]
+    #[skill(name = "tool_into_margin")]
     struct ToolIntoMargin {
+        /// a cube
+        #[write(name = MARGIN_POINTS, ty = ValueType::Points)]
         margin: Slot,
+        /// identity
+        #[write(name = T_BASE_TOOLBASE, ty = ValueType::Pose)]
         toolbase: Slot,
+        /// the tip
+        #[write(name = T_TOOLBASE_TOOL_FUSED, ty = ValueType::Pose)]
         tool: Slot,
         ticks: u32,
     }
@@ -748,6 +688,18 @@ mod tests {
         }
     }
 
+    #[test]
+    fn a_contact_hysteresis_that_is_not_one_is_refused_at_load() {
+        let yaml = "procedure: m\ntree: { mark: { contact_on: 0.3, contact_off: 0.5 } }\n";
+        let site = sonotree_engine::limits::SiteLimits::parse("site.yaml", "site: t\nlimits:\n  max_force: 10 N\n")
+            .expect("site");
+        let reg = crate::registry();
+        let Err(d) = sonotree_engine::load_str(std::path::Path::new("m.yaml"), yaml, &reg, &site, &[]) else {
+            panic!("loaded");
+        };
+        assert!(d.to_string().contains("contact_off (0.5) must be below contact_on (0.3)"), "{d}");
+    }
+
     /// hazard: H-ENERGY-01
     #[test]
     fn the_energy_guard_trips_once_the_tool_tip_reaches_past_its_tolerance_into_the_margin_volume() {
@@ -755,21 +707,7 @@ mod tests {
         use sonotree_engine::limits::SiteLimits;
         use sonotree_engine::run::{Outcome, Runner, SimClock};
         let mut reg = crate::registry();
-        reg.register(
-            Manifest::new("tool_into_margin", "test: the tool tip moves into a margin cube")
-                .writes(MARGIN_POINTS, ValueType::Points, "a cube")
-                .writes(T_BASE_TOOLBASE, ValueType::Pose, "identity")
-                .writes(T_TOOLBASE_TOOL_FUSED, ValueType::Pose, "the tip"),
-            |_, ports| {
-                Ok(Box::new(ToolIntoMargin {
-                    margin: ports.slot(MARGIN_POINTS)?,
-                    toolbase: ports.slot(T_BASE_TOOLBASE)?,
-                    tool: ports.slot(T_TOOLBASE_TOOL_FUSED)?,
-                    ticks: 0,
-                }))
-            },
-        )
-        .expect("registers");
+        reg.add::<ToolIntoMargin>().expect("registers");
         let yaml = "procedure: energy\nguards:\n  - tool_outside_margin: { tolerance: 1 mm }\n    name: tool outside the margin volume\n    hazard: H-ENERGY-01\n    on_violation: { log: { message: energy off } }\ntree: { tool_into_margin: {} }\n";
         let site = SiteLimits::parse("site.yaml", "site: t\nlimits:\n  max_force: 10 N\n").expect("site");
         let p = sonotree_engine::load_str(std::path::Path::new("energy.yaml"), yaml, &reg, &site, &[])

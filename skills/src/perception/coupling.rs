@@ -16,10 +16,10 @@
 //! coupled slice gives a value between 0 and 1, as the softmax does.
 
 use sonotree_engine::blackboard::Slot;
-use sonotree_engine::skill::{Manifest, ParamSpec, Registry};
+use sonotree_engine::skill::Registry;
 use sonotree_engine::units::{Dim, Quantity};
-use sonotree_engine::value::{Value, ValueType};
-use sonotree_engine::{Context, Skill, Status};
+use sonotree_engine::value::Value;
+use sonotree_engine::{Context, Declared, Skill, Status};
 
 use super::FramePacer;
 use super::template::GrayImage;
@@ -98,40 +98,31 @@ pub const COUPLING_COM: &str = "coupling_com";
 pub const COUPLING_MEAN: &str = "coupling_mean";
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
-    r.register(
-        Manifest::new(
-            "coupling_quality",
-            "Classify 32 overlapping slices of the newest B-mode frame as coupled or not and publish c_COM (seed 003 eq. 3)",
-        )
-        .param(
-            ParamSpec::quantity("period", Dim::TIME, "Classify a frame this often")
-                .default("125 ms")
-                .range("1 ms", "2 s"),
-        )
-        .writes(COUPLING_COM, ValueType::Quantity(Dim::NONE), "c_COM: 0 coupled or evenly off, toward +0.5 when the right side is off")
-        .writes(COUPLING_MEAN, ValueType::Quantity(Dim::NONE), "Mean decoupling of the slices, 0 (coupled) to 1")
-        .needs("probe"),
-        |p, ports| {
-            Ok(Box::new(CouplingQuality {
-                pacer: FramePacer::new(p.si("period")?),
-                com: ports.slot(COUPLING_COM)?,
-                mean: ports.slot(COUPLING_MEAN)?,
-            }))
-        },
-    )
+    r.add::<CouplingQuality>()
 }
 
-/// `coupling_quality`: runs until halted, one classification per `period`
-/// on a new frame; fails on frames it cannot use.
+/// Classify 32 overlapping slices of the newest B-mode frame as coupled or not and publish c_COM (seed 003 eq. 3)
+///
+/// Runs until halted, one classification per `period` on a new frame;
+/// fails on frames it cannot use.
+#[derive(Declared)]
+#[skill(name = "coupling_quality", needs = "probe")]
 struct CouplingQuality {
-    pacer: FramePacer,
+    /// Classify a frame this often
+    #[param(unit = TIME, default = "125 ms", range("1 ms", "2 s"))]
+    period: f64,
+    /// c_COM: 0 coupled or evenly off, toward +0.5 when the right side is off
+    #[write(name = COUPLING_COM, ty = ValueType::Quantity(Dim::NONE))]
     com: Slot,
+    /// Mean decoupling of the slices, 0 (coupled) to 1
+    #[write(name = COUPLING_MEAN, ty = ValueType::Quantity(Dim::NONE))]
     mean: Slot,
+    pacer: FramePacer,
 }
 
 impl Skill<Rig> for CouplingQuality {
     fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
-        let frame = match self.pacer.next(cx) {
+        let frame = match self.pacer.next(cx, self.period) {
             Ok(Some(f)) => f,
             Ok(None) => return Status::Running,
             Err(e) => {

@@ -30,10 +30,10 @@ use std::time::Instant;
 use sonotree_drivers::{DriverError, Frame};
 use sonotree_engine::blackboard::Slot;
 use sonotree_engine::event::Measurement;
-use sonotree_engine::skill::{Manifest, ParamSpec, Params, Ports, Registry};
+use sonotree_engine::skill::Registry;
 use sonotree_engine::units::{Dim, Quantity};
-use sonotree_engine::value::{Value, ValueType};
-use sonotree_engine::{Cancel, Context, Skill, Status, Worker};
+use sonotree_engine::value::Value;
+use sonotree_engine::{Cancel, Context, Declared, Skill, Status, Worker};
 
 use crate::Rig;
 use doppler::{DopplerDetector, RgbImage};
@@ -51,20 +51,23 @@ pub const TRACKING_CONFIDENCE: &str = "tracking_confidence";
 /// The newest B-mode frame, at most once per `period` and only when it is
 /// new: the pacing that `segment_vessel` and `coupling_quality` share.
 pub(crate) struct FramePacer {
-    period_s: f64,
     next_s: f64,
     last_seq: Option<u64>,
 }
 
-impl FramePacer {
-    pub(crate) fn new(period_s: f64) -> Self {
-        FramePacer { period_s, next_s: f64::NEG_INFINITY, last_seq: None }
+impl Default for FramePacer {
+    /// A frame is due at once.
+    fn default() -> Self {
+        FramePacer { next_s: f64::NEG_INFINITY, last_seq: None }
     }
+}
 
-    /// `Ok(None)` when no new frame is due, or the probe is silent (the
-    /// `frames_fresh` guard's to judge); `Err` on a reading that cannot be
-    /// used.
-    pub(crate) fn next(&mut self, cx: &mut Context<Rig>) -> Result<Option<Frame>, String> {
+impl FramePacer {
+    /// The newest frame if it is new and `period_s` has passed since the
+    /// last one. `Ok(None)` when no new frame is due, or the probe is
+    /// silent (the `frames_fresh` guard's to judge); `Err` on a reading
+    /// that cannot be used.
+    pub(crate) fn next(&mut self, cx: &mut Context<Rig>, period_s: f64) -> Result<Option<Frame>, String> {
         if cx.now + 1e-9 < self.next_s {
             return Ok(None);
         }
@@ -78,7 +81,7 @@ impl FramePacer {
             return Ok(None);
         }
         self.last_seq = Some(frame.stamp.seq);
-        self.next_s = cx.now + self.period_s;
+        self.next_s = cx.now + period_s;
         Ok(Some(frame))
     }
 }
@@ -86,111 +89,9 @@ impl FramePacer {
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
     segmentation::register(r)?;
     coupling::register(r)?;
-    r.register(
-        Manifest::new(
-            "track_vessel",
-            "Find the artery's centre in each new frame (Doppler flow or template matching) and keep it plausible",
-        )
-        .param(
-            ParamSpec::choice(
-                "method",
-                &["doppler", "template", "fused"],
-                "doppler: red flow in colour Doppler; template: the start cross-section matched in B-mode \
-                 (both as seed 002 describes them); fused: the dark lumen in every B-mode frame, told apart \
-                 from the vein and confirmed by the red flow",
-            )
-            .default("doppler"),
-        )
-        .param(
-            ParamSpec::quantity("max_jump", Dim::PIXELS, "Largest accepted move of the vessel between frames (T_d)")
-                .default("50 px")
-                .range("1 px", "500 px"),
-        )
-        .param(
-            ParamSpec::quantity(
-                "cluster_distance",
-                Dim::PIXELS,
-                "Doppler: flow areas closer than this to the largest one count as one vessel (T_cl)",
-            )
-            .default("50 px")
-            .range("1 px", "500 px"),
-        )
-        .param(
-            ParamSpec::quantity("template_size", Dim::PIXELS, "Template: side of the square cross-section matched")
-                .default("96 px")
-                .range("8 px", "256 px"),
-        )
-        .param(
-            ParamSpec::quantity(
-                "search_radius",
-                Dim::PIXELS,
-                "Template: how far from the last position the template is searched",
-            )
-            .default("80 px")
-            .range("1 px", "1000 px"),
-        )
-        .param(ParamSpec::count("candidates", "Template: best matches handed to the tracker").default("5"))
-        .param(
-            ParamSpec::choice(
-                "template_center",
-                &["flow", "lumen"],
-                "Template: centre the start cross-section on the colour flow seen there (as an operator \
-                 picks it from the screen, seed 002) or move it onto the dark lumen around the flow",
-            )
-            .default("flow"),
-        )
-        .param(
-            ParamSpec::count("min_cluster_pixels", "Doppler: smaller flow clusters are ignored (flash artefacts)")
-                .default("40"),
-        )
-        .writes(VESSEL_CENTER, ValueType::ImagePoint, "Tracked vessel centre (column, row), px")
-        .writes(VESSEL_VISIBLE, ValueType::Bool, "The last frame showed the vessel (a candidate was accepted)")
-        .writes(
-            TRACKING_CONFIDENCE,
-            ValueType::Quantity(Dim::NONE),
-            "Confidence in the last estimate, 0-1 (doppler: 1 when a candidate was accepted; template: \
-             the contrast of the dark lumen its estimate lies in; fused: colour and lumen agreement, see perception::fused)",
-        )
-        .writes(
-            TRACKING_TIME,
-            ValueType::Quantity(Dim::TIME),
-            "Mean compute time per processed frame (measured, for the report)",
-        )
-        .needs("probe"),
-        TrackVessel::create,
-    )?;
-    r.register(
-        Manifest::new("vessel_visible", "Holds while the tracked vessel was seen within the last `lost_for_at_most`")
-            .param(
-                ParamSpec::quantity("lost_for_at_most", Dim::TIME, "Longest time the vessel may go unseen")
-                    .default("1 s")
-                    .range("0 s", "60 s"),
-            )
-            .reads(VESSEL_VISIBLE, ValueType::Bool, "Written by track_vessel")
-            .condition()
-            .measures("vessel unseen for"),
-        VesselVisible::create,
-    )?;
-    r.register(
-        Manifest::new(
-            "tracking_confident",
-            "Holds while the tracker had a fix of at least `min` confidence within the last `for_at_most`",
-        )
-        .param(
-            ParamSpec::quantity("min", Dim::NONE, "Lowest confidence that counts as a fix")
-                .default("0.5")
-                .range("0", "1"),
-        )
-        .param(
-            ParamSpec::quantity("for_at_most", Dim::TIME, "Longest time without a confident fix")
-                .default("2 s")
-                .range("0 s", "60 s"),
-        )
-        .reads(TRACKING_CONFIDENCE, ValueType::Quantity(Dim::NONE), "Written by track_vessel")
-        .condition()
-        .measures("no confident fix for"),
-        TrackingConfident::create,
-    )
+    r.add::<TrackVessel>()?;
+    r.add::<VesselVisible>()?;
+    r.add::<TrackingConfident>()
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -224,7 +125,9 @@ struct Selection {
     doppler_seq: Option<u64>,
 }
 
-/// `track_vessel`: one leaf per scan that, on every tick, processes the
+/// Find the artery's centre in each new frame (Doppler flow or template matching) and keep it plausible
+///
+/// One leaf per scan that, on every tick, processes the
 /// newest frame of its stream if it is new (its sequence number changed):
 /// candidates by the chosen method, then Algorithm 1.
 ///
@@ -266,17 +169,51 @@ struct Selection {
 /// hands them over, and writes the result on the tick it lands. Under the
 /// simulated clock it lands on the tick of its frame, as if tracked inside
 /// the tick; in real time at the first tick after the worker finished.
+#[derive(Declared)]
+#[skill(name = "track_vessel", needs = "probe", prepare = Self::spawn)]
 pub struct TrackVessel {
-    worker: Worker<TrackJob, Tracked>,
+    /// doppler: red flow in colour Doppler; template: the start cross-section matched in B-mode (both as seed 002 describes them); fused: the dark lumen in every B-mode frame, told apart from the vein and confirmed by the red flow
+    #[param(choice("doppler", "template", "fused"), default = "doppler")]
+    method: String,
+    /// Largest accepted move of the vessel between frames (T_d)
+    #[param(unit = PIXELS, default = "50 px", range("1 px", "500 px"))]
+    max_jump: f64,
+    /// Doppler: flow areas closer than this to the largest one count as one vessel (T_cl)
+    #[param(unit = PIXELS, default = "50 px", range("1 px", "500 px"))]
+    cluster_distance: f64,
+    /// Template: side of the square cross-section matched
+    #[param(unit = PIXELS, default = "96 px", range("8 px", "256 px"))]
+    template_size: f64,
+    /// Template: how far from the last position the template is searched
+    #[param(unit = PIXELS, default = "80 px", range("1 px", "1000 px"))]
+    search_radius: f64,
+    /// Template: best matches handed to the tracker
+    #[param(default = "5")]
+    candidates: u64,
+    /// Template: centre the start cross-section on the colour flow seen there (as an operator picks it from the screen, seed 002) or move it onto the dark lumen around the flow
+    #[param(choice("flow", "lumen"), default = "flow")]
+    template_center: String,
+    /// Doppler: smaller flow clusters are ignored (flash artefacts)
+    #[param(default = "40")]
+    min_cluster_pixels: u64,
+    /// Tracked vessel centre (column, row), px
+    #[write(name = VESSEL_CENTER, ty = ValueType::ImagePoint)]
+    center: Slot,
+    /// The last frame showed the vessel (a candidate was accepted)
+    #[write(name = VESSEL_VISIBLE, ty = ValueType::Bool)]
+    visible: Slot,
+    /// Confidence in the last estimate, 0-1 (doppler: 1 when a candidate was accepted; template: the contrast of the dark lumen its estimate lies in; fused: colour and lumen agreement, see perception::fused)
+    #[write(name = TRACKING_CONFIDENCE, ty = ValueType::Quantity(Dim::NONE))]
+    confidence: Slot,
+    /// Mean compute time per processed frame (measured, for the report)
+    #[write(name = TRACKING_TIME, ty = ValueType::Quantity(Dim::TIME))]
+    time: Slot,
+    /// The tracking thread, started when the procedure is loaded.
+    worker: Option<Worker<TrackJob, Tracked>>,
     /// The method wants the newest colour frame with each B-mode frame.
     wants_colour: bool,
-    method: Method,
     position_px: Option<[f64; 2]>,
     last_seq: Option<u64>,
-    center: Slot,
-    visible: Slot,
-    confidence: Slot,
-    time: Slot,
     frames: u64,
     total_compute_s: f64,
 }
@@ -324,22 +261,26 @@ struct TrackerCore {
 }
 
 impl TrackVessel {
-    fn create(p: &Params, ports: &Ports) -> Result<Box<dyn Skill<Rig>>, String> {
-        let method = match p.text("method")? {
+    fn kind(&self) -> Method {
+        match self.method.as_str() {
             "template" => Method::Template,
             "fused" => Method::Fused,
             _ => Method::Doppler,
-        };
-        let count = |name: &str| p.count(name).map(|n| usize::try_from(n).unwrap_or(usize::MAX));
+        }
+    }
+
+    /// The chosen method's tracker onto its thread.
+    fn spawn(&mut self) -> Result<(), String> {
+        let count = |n: u64| usize::try_from(n).unwrap_or(usize::MAX);
         let mut core = TrackerCore {
-            method,
-            cluster_distance_px: p.si("cluster_distance")?,
-            template_size_px: p.si("template_size")?.round().max(1.0) as usize,
-            search_radius_px: p.si("search_radius")?,
-            candidates: count("candidates")?.max(1),
-            min_cluster_px: count("min_cluster_pixels")?,
-            center_on_lumen: p.text("template_center")? == "lumen",
-            tracker: VesselTracker::new(p.si("max_jump")?),
+            method: self.kind(),
+            cluster_distance_px: self.cluster_distance,
+            template_size_px: self.template_size.round().max(1.0) as usize,
+            search_radius_px: self.search_radius,
+            candidates: count(self.candidates).max(1),
+            min_cluster_px: count(self.min_cluster_pixels),
+            center_on_lumen: self.template_center == "lumen",
+            tracker: VesselTracker::new(self.max_jump),
             doppler: DopplerDetector::new(),
             template: None,
             fused: None,
@@ -349,7 +290,7 @@ impl TrackVessel {
             selection: None,
             scores: ScoreMap::default(),
         };
-        let wants_colour = core.wants_colour();
+        self.wants_colour = core.wants_colour();
         let worker = Worker::spawn("track_vessel", 0.0, move |job: TrackJob, _: &Cancel| {
             let t0 = Instant::now();
             let outcome = core.process(&job.frame, job.colour);
@@ -361,19 +302,19 @@ impl TrackVessel {
             }
         })
         .map_err(|e| format!("track_vessel: cannot start its tracking thread: {e}"))?;
-        Ok(Box::new(TrackVessel {
-            worker,
-            wants_colour,
-            method,
-            position_px: None,
-            last_seq: None,
-            center: ports.slot(VESSEL_CENTER)?,
-            visible: ports.slot(VESSEL_VISIBLE)?,
-            confidence: ports.slot(TRACKING_CONFIDENCE)?,
-            time: ports.slot(TRACKING_TIME)?,
-            frames: 0,
-            total_compute_s: 0.0,
-        }))
+        self.worker = Some(worker);
+        Ok(())
+    }
+
+    /// The tracking thread (`spawn` started it).
+    fn worker(&mut self, cx: &mut Context<Rig>) -> Result<&mut Worker<TrackJob, Tracked>, Status> {
+        match self.worker.as_mut() {
+            Some(worker) => Ok(worker),
+            None => {
+                cx.log("track_vessel: its tracking thread was not started");
+                Err(Status::Failure)
+            }
+        }
     }
 
     fn fail(&self, cx: &mut Context<Rig>, why: impl std::fmt::Display) -> Status {
@@ -388,11 +329,11 @@ impl TrackVessel {
 
     /// Hand the newest frame to the worker when it is new and the worker idle.
     fn hand_over(&mut self, cx: &mut Context<Rig>) -> Result<(), Status> {
-        if self.worker.busy() {
+        if self.worker(cx)?.busy() {
             return Ok(());
         }
         let Some(probe) = cx.world.drivers.probe() else { return Err(self.fail(cx, "the rig has no probe")) };
-        let frame = match self.method {
+        let frame = match self.kind() {
             Method::Doppler => probe.latest_doppler(),
             Method::Template | Method::Fused => probe.latest_bmode(),
         };
@@ -406,7 +347,7 @@ impl TrackVessel {
         }
         self.last_seq = Some(frame.stamp.seq);
         let colour = self.wants_colour.then(|| probe.latest_doppler());
-        if let Err(e) = self.worker.submit(cx.now, TrackJob { frame, colour }) {
+        if let Err(e) = self.worker(cx)?.submit(cx.now, TrackJob { frame, colour }) {
             return Err(self.fail(cx, e));
         }
         Ok(())
@@ -632,7 +573,11 @@ impl Skill<Rig> for TrackVessel {
         if let Err(status) = self.hand_over(cx) {
             return status;
         }
-        let tracked = match self.worker.take(cx) {
+        let taken = match self.worker(cx) {
+            Ok(worker) => worker.take(cx),
+            Err(status) => return status,
+        };
+        let tracked = match taken {
             Ok(Some(t)) => t,
             Ok(None) => return self.settled(),
             Err(e) => return self.fail(cx, e),
@@ -656,7 +601,9 @@ impl Skill<Rig> for TrackVessel {
     /// A frame in flight when the leaf is halted is dropped (its work may
     /// have moved the tracker on; the next frame's result carries that).
     fn halt(&mut self, _cx: &mut Context<Rig>) {
-        self.worker.cancel();
+        if let Some(worker) = &mut self.worker {
+            worker.cancel();
+        }
     }
 }
 
@@ -664,86 +611,89 @@ impl Skill<Rig> for TrackVessel {
 /// time since it last held (counted from the first tick when it never did).
 /// The loss guards `vessel_visible` and `tracking_confident` share it.
 struct MissingFor {
-    bound_s: f64,
     last_held_s: f64,
     missing_s: f64,
 }
 
-impl MissingFor {
-    fn new(bound_s: f64) -> Self {
-        MissingFor { bound_s, last_held_s: f64::NAN, missing_s: 0.0 }
+impl Default for MissingFor {
+    /// Never held yet.
+    fn default() -> Self {
+        MissingFor { last_held_s: f64::NAN, missing_s: 0.0 }
     }
+}
 
-    fn tick(&mut self, now: f64, holds: bool) -> Status {
+impl MissingFor {
+    fn tick(&mut self, now: f64, holds: bool, bound_s: f64) -> Status {
         if self.last_held_s.is_nan() || holds {
             self.last_held_s = now;
         }
         self.missing_s = now - self.last_held_s;
-        if self.missing_s <= self.bound_s { Status::Success } else { Status::Failure }
+        if self.missing_s <= bound_s { Status::Success } else { Status::Failure }
     }
 
-    fn measurement(&self) -> Option<Measurement> {
+    fn measurement(&self, bound_s: f64) -> Option<Measurement> {
         Some(Measurement {
             measured: Quantity::new(self.missing_s, Dim::TIME),
-            limit: Quantity::new(self.bound_s, Dim::TIME),
+            limit: Quantity::new(bound_s, Dim::TIME),
         })
     }
 }
 
-/// `vessel_visible`: the guard "vessel lost for longer than a bound". Reads
+/// Holds while the tracked vessel was seen within the last `lost_for_at_most`
+///
+/// The guard "vessel lost for longer than a bound". Reads
 /// `vessel_visible`; measured is the time since it was last true.
+#[derive(Declared)]
+#[skill(name = "vessel_visible", condition, measures = "vessel unseen for")]
 pub struct VesselVisible {
+    /// Longest time the vessel may go unseen
+    #[param(unit = TIME, default = "1 s", range("0 s", "60 s"))]
+    lost_for_at_most: f64,
+    /// Written by track_vessel
+    #[read(name = VESSEL_VISIBLE, ty = ValueType::Bool)]
     slot: Slot,
     lost: MissingFor,
-}
-
-impl VesselVisible {
-    fn create(p: &Params, ports: &Ports) -> Result<Box<dyn Skill<Rig>>, String> {
-        Ok(Box::new(VesselVisible {
-            slot: ports.slot(VESSEL_VISIBLE)?,
-            lost: MissingFor::new(p.si("lost_for_at_most")?),
-        }))
-    }
 }
 
 impl Skill<Rig> for VesselVisible {
     fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
         let seen = matches!(cx.bb.get(self.slot), Some(Value::Bool(true)));
-        self.lost.tick(cx.now, seen)
+        self.lost.tick(cx.now, seen, self.lost_for_at_most)
     }
 
     fn measurement(&self) -> Option<Measurement> {
-        self.lost.measurement()
+        self.lost.measurement(self.lost_for_at_most)
     }
 }
 
-/// `tracking_confident`: the guard "no confident fix for longer than a
-/// bound" (issue 11): a track that slid off the artery, onto tissue or the
-/// vein, loses its confidence before it loses its candidates. Measured is
-/// the time since the last fix of at least `min`.
+/// Holds while the tracker had a fix of at least `min` confidence within the last `for_at_most`
+///
+/// The guard "no confident fix for longer than a bound" (issue 11): a
+/// track that slid off the artery, onto tissue or the vein, loses its
+/// confidence before it loses its candidates. Measured is the time since
+/// the last fix of at least `min`.
+#[derive(Declared)]
+#[skill(name = "tracking_confident", condition, measures = "no confident fix for")]
 pub struct TrackingConfident {
+    /// Lowest confidence that counts as a fix
+    #[param(unit = NONE, default = "0.5", range("0", "1"))]
     min: f64,
+    /// Longest time without a confident fix
+    #[param(unit = TIME, default = "2 s", range("0 s", "60 s"))]
+    for_at_most: f64,
+    /// Written by track_vessel
+    #[read(name = TRACKING_CONFIDENCE, ty = ValueType::Quantity(Dim::NONE))]
     slot: Slot,
     unsure: MissingFor,
-}
-
-impl TrackingConfident {
-    fn create(p: &Params, ports: &Ports) -> Result<Box<dyn Skill<Rig>>, String> {
-        Ok(Box::new(TrackingConfident {
-            min: p.si("min")?,
-            slot: ports.slot(TRACKING_CONFIDENCE)?,
-            unsure: MissingFor::new(p.si("for_at_most")?),
-        }))
-    }
 }
 
 impl Skill<Rig> for TrackingConfident {
     fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
         let confident = cx.bb.get(self.slot).and_then(Value::as_quantity).is_some_and(|q| q.si >= self.min);
-        self.unsure.tick(cx.now, confident)
+        self.unsure.tick(cx.now, confident, self.for_at_most)
     }
 
     fn measurement(&self) -> Option<Measurement> {
-        self.unsure.measurement()
+        self.unsure.measurement(self.for_at_most)
     }
 }

@@ -23,10 +23,10 @@
 
 use sonotree_drivers::Frame;
 use sonotree_engine::blackboard::Slot;
-use sonotree_engine::skill::{Manifest, ParamSpec, Params, Ports, Registry};
+use sonotree_engine::skill::Registry;
 use sonotree_engine::units::{Dim, Quantity};
-use sonotree_engine::value::{Value, ValueType};
-use sonotree_engine::{Cancel, Context, Skill, Status, Worker};
+use sonotree_engine::value::Value;
+use sonotree_engine::{Cancel, Context, Declared, Skill, Status, Worker};
 
 use super::coupling::DECOUPLED_GREY;
 use super::lumen::{CELL, cell_means};
@@ -279,56 +279,16 @@ const FOLLOWED_FRAMES: u32 = 16;
 const MERGED_FROM_EDGE: f64 = 2.5;
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
-    r.register(
-        Manifest::new(
-            "segment_vessel",
-            "Segment the vessel lumens of the newest B-mode frame, fit their ellipses and follow one of them (seed 003)",
-        )
-        .param(
-            ParamSpec::quantity("period", Dim::TIME, "Segment a frame this often (seed 003's U-Net ran at 7-8 fps)")
-                .default("125 ms")
-                .range("1 ms", "2 s"),
-        )
-        .param(
-            ParamSpec::quantity("min_diameter", Dim::PIXELS, "Smaller instances are ignored (seed 003: 20 px)")
-                .default("20 px")
-                .range("1 px", "500 px"),
-        )
-        .param(
-            ParamSpec::quantity("max_jump", Dim::PIXELS, "Largest move of the followed vessel between segmented frames")
-                .default("80 px")
-                .range("1 px", "1000 px"),
-        )
-        .param(
-            ParamSpec::choice(
-                "follow",
-                &["nearest", "left", "right"],
-                "With two vessels in the image (a branch): stay on the one nearest the last centre, or take the left or right one",
-            )
-            .default("nearest"),
-        )
-        .reads_optional(SCANNED, ValueType::Quantity(Dim::LENGTH), "Distance advanced: the bifurcation is watched for once it is above 0")
-        .writes(VESSEL_CENTER, ValueType::ImagePoint, "Centre of the followed vessel (column, row), px")
-        .writes(VESSEL_VISIBLE, ValueType::Bool, "The last segmented frame showed the followed vessel")
-        .writes(VESSEL_DIAMETER, ValueType::Quantity(Dim::LENGTH), "Diameter of the followed vessel (the circle of its area)")
-        .writes(VESSEL_INSTANCES, ValueType::Quantity(Dim::NONE), "Vessel instances in the last segmented frame (cut ones included)")
-        .writes(VESSEL_FRAME, ValueType::Quantity(Dim::NONE), "Segmented frames so far")
-        .writes(BIFURCATION, ValueType::Bool, "A second vessel was seen and has merged with the followed one")
-        .needs("probe"),
-        SegmentVessel::create,
-    )?;
-    r.register(
-        Manifest::new(
-            "bifurcation_reached",
-            "Holds once segment_vessel has seen the branch merge with the followed vessel",
-        )
-        .reads(BIFURCATION, ValueType::Bool, "From segment_vessel")
-        .condition(),
-        |_, ports| Ok(Box::new(BifurcationReached { seen: ports.slot(BIFURCATION)? })),
-    )
+    r.add::<SegmentVessel>()?;
+    r.add::<BifurcationReached>()
 }
 
+/// Holds once segment_vessel has seen the branch merge with the followed vessel
+#[derive(Declared)]
+#[skill(name = "bifurcation_reached", condition)]
 struct BifurcationReached {
+    /// From segment_vessel
+    #[read(name = BIFURCATION, ty = ValueType::Bool)]
     seen: Slot,
 }
 
@@ -338,6 +298,9 @@ impl Skill<Rig> for BifurcationReached {
     }
 }
 
+/// The segmentation's thread: a frame in, the frame and its instances out.
+type SegmentationThread = Worker<Frame, (Frame, Result<Vec<VesselInstance>, String>)>;
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Follow {
     Nearest,
@@ -345,7 +308,9 @@ enum Follow {
     Right,
 }
 
-/// `segment_vessel`: every `period`, the newest B-mode frame is segmented
+/// Segment the vessel lumens of the newest B-mode frame, fit their ellipses and follow one of them (seed 003)
+///
+/// Every `period`, the newest B-mode frame is segmented
 /// ([`segment`]) and one instance followed: the one nearest the last centre
 /// within `max_jump`, or the largest when there is no last centre (always,
 /// before the scan advances: `scanned` absent or 0); with a
@@ -359,10 +324,43 @@ enum Follow {
 /// image's edge cuts (the parent seen only as it joins). The merge is what a
 /// sonographer sees; the lumens' walls part them until they join, and the
 /// 4 px cells of [`segment`] resolve a wall. Runs until halted; fails on frames it cannot use.
+#[derive(Declared)]
+#[skill(name = "segment_vessel", needs = "probe", prepare = Self::spawn)]
 pub struct SegmentVessel {
+    /// Segment a frame this often (seed 003's U-Net ran at 7-8 fps)
+    #[param(unit = TIME, default = "125 ms", range("1 ms", "2 s"))]
+    period: f64,
+    /// Smaller instances are ignored (seed 003: 20 px)
+    #[param(unit = PIXELS, default = "20 px", range("1 px", "500 px"))]
+    min_diameter: f64,
+    /// Largest move of the followed vessel between segmented frames
+    #[param(unit = PIXELS, default = "80 px", range("1 px", "1000 px"))]
+    max_jump: f64,
+    /// With two vessels in the image (a branch): stay on the one nearest the last centre, or take the left or right one
+    #[param(choice("nearest", "left", "right"), default = "nearest")]
+    follow: String,
+    /// Distance advanced: the bifurcation is watched for once it is above 0
+    #[read(name = SCANNED, ty = ValueType::Quantity(Dim::LENGTH), optional)]
+    scanned: Slot,
+    /// Centre of the followed vessel (column, row), px
+    #[write(name = VESSEL_CENTER, ty = ValueType::ImagePoint)]
+    center: Slot,
+    /// The last segmented frame showed the followed vessel
+    #[write(name = VESSEL_VISIBLE, ty = ValueType::Bool)]
+    visible: Slot,
+    /// Diameter of the followed vessel (the circle of its area)
+    #[write(name = VESSEL_DIAMETER, ty = ValueType::Quantity(Dim::LENGTH))]
+    diameter: Slot,
+    /// Vessel instances in the last segmented frame (cut ones included)
+    #[write(name = VESSEL_INSTANCES, ty = ValueType::Quantity(Dim::NONE))]
+    instances: Slot,
+    /// Segmented frames so far
+    #[write(name = VESSEL_FRAME, ty = ValueType::Quantity(Dim::NONE))]
+    frame: Slot,
+    /// A second vessel was seen and has merged with the followed one
+    #[write(name = BIFURCATION, ty = ValueType::Bool)]
+    merged: Slot,
     pacer: FramePacer,
-    max_jump_px: f64,
-    follow: Follow,
     last: Option<VesselInstance>,
     frames: u64,
     /// Segmented frames since a second lumen was last seen (None: never).
@@ -376,56 +374,38 @@ pub struct SegmentVessel {
     /// Area of the two instances when last seen apart, px^2.
     pair_area_px: f64,
     bifurcation: bool,
-    scanned: Slot,
-    slots: [Slot; 6],
     /// The segmentation itself ([`segment`], pure) runs on a worker, so a
     /// real-time control loop never waits for it (issue 13); what the
     /// result means for the followed vessel is decided on the tick it lands.
-    worker: Worker<Frame, (Frame, Result<Vec<VesselInstance>, String>)>,
+    /// Started when the procedure is loaded.
+    worker: Option<SegmentationThread>,
 }
 
 impl SegmentVessel {
-    fn create(p: &Params, ports: &Ports) -> Result<Box<dyn Skill<Rig>>, String> {
-        let follow = match p.text("follow")? {
-            "left" => Follow::Left,
-            "right" => Follow::Right,
-            _ => Follow::Nearest,
-        };
-        let min_diameter_px = p.si("min_diameter")?;
+    /// Start the segmentation's thread, for instances of `min_diameter` or more.
+    fn spawn(&mut self) -> Result<(), String> {
+        let min_diameter_px = self.min_diameter;
         let worker = Worker::spawn("segment_vessel", 0.0, move |frame: Frame, _: &Cancel| {
             let found = GrayImage::from_frame(&frame.image).map(|image| segment(&image, min_diameter_px));
             (frame, found.map_err(|e| e.to_string()))
         })
         .map_err(|e| format!("segment_vessel: cannot start its thread: {e}"))?;
-        Ok(Box::new(SegmentVessel {
-            pacer: FramePacer::new(p.si("period")?),
-            max_jump_px: p.si("max_jump")?,
-            follow,
-            last: None,
-            frames: 0,
-            since_branch: None,
-            followed_frames: 0,
-            missed_frames: 0,
-            followed_long: false,
-            pair_area_px: 0.0,
-            bifurcation: false,
-            scanned: ports.slot(SCANNED)?,
-            slots: [
-                ports.slot(VESSEL_CENTER)?,
-                ports.slot(VESSEL_VISIBLE)?,
-                ports.slot(VESSEL_DIAMETER)?,
-                ports.slot(VESSEL_INSTANCES)?,
-                ports.slot(VESSEL_FRAME)?,
-                ports.slot(BIFURCATION)?,
-            ],
-            worker,
-        }))
+        self.worker = Some(worker);
+        Ok(())
+    }
+
+    fn side(&self) -> Follow {
+        match self.follow.as_str() {
+            "left" => Follow::Left,
+            "right" => Follow::Right,
+            _ => Follow::Nearest,
+        }
     }
 
     /// The instance to follow among the whole (not cut) ones of `found`
     /// (largest first).
     fn choose(&self, found: &[VesselInstance]) -> Option<VesselInstance> {
-        choose(found, self.follow, self.last, self.max_jump_px)
+        choose(found, self.side(), self.last, self.max_jump)
     }
 
     /// Watch for the branch merging into the followed vessel: cut
@@ -444,7 +424,7 @@ impl SegmentVessel {
         // union a poor outline) a region spanning that place.
         let Some(c) = found
             .iter()
-            .filter(|f| dist(f.center_px, last.center_px) <= self.max_jump_px || f.covers(last.center_px))
+            .filter(|f| dist(f.center_px, last.center_px) <= self.max_jump || f.covers(last.center_px))
             .min_by(|a, b| dist(a.center_px, last.center_px).total_cmp(&dist(b.center_px, last.center_px)))
             .copied()
         else {
@@ -487,10 +467,11 @@ fn fail(cx: &mut Context<Rig>, why: impl std::fmt::Display) -> Status {
 
 impl Skill<Rig> for SegmentVessel {
     fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
-        if !self.worker.busy() {
-            match self.pacer.next(cx) {
+        let Some(worker) = self.worker.as_mut() else { return fail(cx, "its thread was not started") };
+        if !worker.busy() {
+            match self.pacer.next(cx, self.period) {
                 Ok(Some(frame)) => {
-                    if let Err(e) = self.worker.submit(cx.now, frame) {
+                    if let Err(e) = worker.submit(cx.now, frame) {
                         return fail(cx, e);
                     }
                 }
@@ -498,7 +479,7 @@ impl Skill<Rig> for SegmentVessel {
                 Err(e) => return fail(cx, e),
             }
         }
-        let (frame, found) = match self.worker.take(cx) {
+        let (frame, found) = match worker.take(cx) {
             Ok(Some((frame, Ok(found)))) => (frame, found),
             Ok(Some((_, Err(e)))) => return fail(cx, e),
             Ok(None) => return Status::Running,
@@ -526,7 +507,8 @@ impl Skill<Rig> for SegmentVessel {
             ));
         }
         self.frames += 1;
-        let [center, visible, diameter, count, frames, bifurcation] = self.slots;
+        let [center, visible, diameter, count, frames, bifurcation] =
+            [self.center, self.visible, self.diameter, self.instances, self.frame, self.merged];
         // Every value below has the type the manifest declares: no refusal.
         if let Some(c) = chosen {
             let mean_spacing = (frame.image.spacing_m[0] * frame.image.spacing_m[1]).sqrt();
@@ -554,7 +536,9 @@ impl Skill<Rig> for SegmentVessel {
     }
 
     fn halt(&mut self, _cx: &mut Context<Rig>) {
-        self.worker.cancel();
+        if let Some(worker) = &mut self.worker {
+            worker.cancel();
+        }
     }
 }
 

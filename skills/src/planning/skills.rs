@@ -21,10 +21,10 @@ use std::sync::Arc;
 
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use sonotree_engine::blackboard::Slot;
-use sonotree_engine::skill::{Manifest, ParamSpec, Params, Ports, Registry};
+use sonotree_engine::skill::Registry;
 use sonotree_engine::units::{Dim, Quantity};
-use sonotree_engine::value::{PosedImage, Value, ValueType, Volume};
-use sonotree_engine::{Cancel, Context, Skill, Status, Worker};
+use sonotree_engine::value::{PosedImage, Value, Volume};
+use sonotree_engine::{Cancel, Context, Declared, Skill, Status, Worker};
 
 use super::catheter_path::{arc_lengths, densify, plan_catheter_path, stenosis_entrance};
 use super::centerline::{UnionFind, branch_paths, centerline_graph, select_branch, skeleton};
@@ -57,64 +57,70 @@ pub const REGISTRATION: &str = "registration";
 const LEVEL: f32 = 0.5;
 
 /// A computation off the control thread: inputs from the blackboard, a pure
-/// function of them, outputs to the blackboard.
+/// function of them, outputs to the blackboard. Its skill's `start`, `tick`
+/// and `halt` are [`start`], [`tick`] and [`halt`].
 trait Job: 'static {
     type Input: Send + 'static;
     type Output: Send + 'static;
     const NAME: &'static str;
+    /// The worker thread, started when the procedure is loaded ([`spawn`]).
+    fn worker(&mut self) -> &mut Option<JobWorker<Self>>;
     fn gather(&self, cx: &mut Context<Rig>) -> Result<Self::Input, String>;
     fn compute(input: Self::Input) -> Result<Self::Output, String>;
     /// Write the outputs; the line to log.
     fn publish(&self, cx: &mut Context<Rig>, out: Self::Output) -> Result<String, String>;
 }
 
-struct Offline<J: Job> {
-    job: J,
-    worker: Worker<J::Input, Result<J::Output, String>>,
+type JobWorker<J> = Worker<<J as Job>::Input, Result<<J as Job>::Output, String>>;
+
+/// Start a job's worker thread.
+fn spawn<J: Job>(job: &mut J) -> Result<(), String> {
+    let worker = Worker::spawn(J::NAME, 0.0, |input, _: &Cancel| J::compute(input))
+        .map_err(|e| format!("cannot start the {} worker: {e}", J::NAME))?;
+    *job.worker() = Some(worker);
+    Ok(())
 }
 
-impl<J: Job> Offline<J> {
-    fn create(job: J) -> Result<Box<dyn Skill<Rig>>, String> {
-        let worker = Worker::spawn(J::NAME, 0.0, |input, _: &Cancel| J::compute(input))
-            .map_err(|e| format!("cannot start the {} worker: {e}", J::NAME))?;
-        Ok(Box::new(Offline { job, worker }))
-    }
+fn fail<J: Job>(cx: &mut Context<Rig>, why: String) -> Status {
+    cx.log(format!("{}: {why}", J::NAME));
+    Status::Failure
+}
 
-    fn fail(&mut self, cx: &mut Context<Rig>, why: String) -> Status {
-        cx.log(format!("{}: {why}", J::NAME));
-        Status::Failure
+const NOT_STARTED: &str = "its worker was not started";
+
+/// The job's inputs, gathered from the blackboard, handed to its worker.
+fn start<J: Job>(job: &mut J, cx: &mut Context<Rig>) -> Status {
+    let input = match job.gather(cx) {
+        Ok(i) => i,
+        Err(e) => return fail::<J>(cx, e),
+    };
+    let Some(worker) = job.worker().as_mut() else { return fail::<J>(cx, NOT_STARTED.into()) };
+    if let Err(e) = worker.submit(cx.now, input) {
+        return fail::<J>(cx, e.to_string());
+    }
+    tick(job, cx)
+}
+
+/// Running until the worker answers, then its outputs published.
+fn tick<J: Job>(job: &mut J, cx: &mut Context<Rig>) -> Status {
+    let Some(worker) = job.worker().as_mut() else { return fail::<J>(cx, NOT_STARTED.into()) };
+    match worker.take(cx) {
+        Ok(None) => Status::Running,
+        Ok(Some(Ok(out))) => match job.publish(cx, out) {
+            Ok(line) => {
+                cx.log(format!("{}: {line}", J::NAME));
+                Status::Success
+            }
+            Err(e) => fail::<J>(cx, e),
+        },
+        Ok(Some(Err(e))) => fail::<J>(cx, e),
+        Err(e) => fail::<J>(cx, e.to_string()),
     }
 }
 
-impl<J: Job> Skill<Rig> for Offline<J> {
-    fn start(&mut self, cx: &mut Context<Rig>) -> Status {
-        let input = match self.job.gather(cx) {
-            Ok(i) => i,
-            Err(e) => return self.fail(cx, e),
-        };
-        if let Err(e) = self.worker.submit(cx.now, input) {
-            return self.fail(cx, e.to_string());
-        }
-        self.tick(cx)
-    }
-
-    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
-        match self.worker.take(cx) {
-            Ok(None) => Status::Running,
-            Ok(Some(Ok(out))) => match self.job.publish(cx, out) {
-                Ok(line) => {
-                    cx.log(format!("{}: {line}", J::NAME));
-                    Status::Success
-                }
-                Err(e) => self.fail(cx, e),
-            },
-            Ok(Some(Err(e))) => self.fail(cx, e),
-            Err(e) => self.fail(cx, e.to_string()),
-        }
-    }
-
-    fn halt(&mut self, _cx: &mut Context<Rig>) {
-        self.worker.cancel();
+fn halt<J: Job>(job: &mut J) {
+    if let Some(worker) = job.worker() {
+        worker.cancel();
     }
 }
 
@@ -141,159 +147,47 @@ fn scan(cx: &Context<Rig>, slot: Slot) -> Result<Arc<[PosedImage]>, String> {
 }
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
-    r.register(
-        Manifest::new(
-            "reconstruct_volume",
-            "Segment every image of a sweep and stack the lumen masks by pose into a smoothed voxel volume (seed 000 §II.C)",
-        )
-        .param(ParamSpec::quantity("voxel", Dim::LENGTH, "Voxel size").default("0.3 mm").range("0.05 mm", "2 mm"))
-        .param(
-            ParamSpec::quantity("smoothing", Dim::LENGTH, "Standard deviation of the 3D Gaussian")
-                .default("0.4 mm")
-                .range("0 mm", "3 mm"),
-        )
-        .param(
-            ParamSpec::quantity("min_diameter", Dim::LENGTH, "Smallest lumen kept by the segmentation")
-                .default("1.5 mm")
-                .range("0.2 mm", "20 mm"),
-        )
-        .reads(SCAN, ValueType::PosedImages, "The sweep's images and poses")
-        .writes(VOLUME, ValueType::Volume, "Fraction of lumen per voxel")
-        .writes(SURFACE, ValueType::Points, "The lumen's surface (iso-level 0.5), base frame")
-        .needs("probe"),
-        |p: &Params, ports: &Ports| {
-            Offline::create(Reconstruct {
-                voxel_m: p.si("voxel")?,
-                sigma_m: p.si("smoothing")?,
-                min_diameter_m: p.si("min_diameter")?,
-                scan: ports.slot(SCAN)?,
-                volume: ports.slot(VOLUME)?,
-                surface: ports.slot(SURFACE)?,
-            })
-        },
-    )?;
-    r.register(
-        Manifest::new("extract_centerline", "The skeleton of a reconstructed lumen: its centre line (seed 000 §II.D)")
-            .param(
-                ParamSpec::quantity("neighbourhood", Dim::LENGTH, "Radius of the contraction's neighbourhoods")
-                    .default("2.5 mm")
-                    .range("0.3 mm", "10 mm"),
-            )
-            .param(ParamSpec::count("iterations", "Contraction steps").default("12").range("1", "100"))
-            .param(
-                ParamSpec::quantity("spacing", Dim::LENGTH, "Spacing of the centre line's points")
-                    .default("1 mm")
-                    .range("0.1 mm", "5 mm"),
-            )
-            .reads(VOLUME, ValueType::Volume, "The reconstructed lumen")
-            .writes(CENTERLINE, ValueType::Points, "Points of the lumen's centre line, base frame"),
-        |p, ports| {
-            Offline::create(Centerline {
-                neighbourhood_m: p.si("neighbourhood")?,
-                iterations: p.count("iterations")? as usize,
-                spacing_m: p.si("spacing")?,
-                volume: ports.slot(VOLUME)?,
-                centerline: ports.slot(CENTERLINE)?,
-            })
-        },
-    )?;
-    r.register(
-        Manifest::new(
-            "plan_catheter_path",
-            "Algorithm 1 of seed 000: the centre line's branches, the one through insertion and target, walked at step l",
-        )
-        .param(
-            ParamSpec::quantity("insertion_before_bifurcation", Dim::LENGTH, "Where the catheter enters: this far before the bifurcation, on the widest arm")
-                .default("25 mm")
-                .range("2 mm", "150 mm"),
-        )
-        .param(
-            ParamSpec::choice(
-                "target",
-                &["stenosis_entrance"],
-                "The target: the entrance of the stenosis beyond the bifurcation (where its branch has narrowed by a quarter)",
-            )
-            .default("stenosis_entrance"),
-        )
-        .param(ParamSpec::quantity("step", Dim::LENGTH, "Point-to-point step l").default("0.25 mm").range("0.05 mm", "5 mm"))
-        .param(ParamSpec::quantity("xi", Dim::LENGTH, "Stop within ξ of the target").default("0.5 mm").range("0.01 mm", "5 mm"))
-        .reads(CENTERLINE, ValueType::Points, "The centre line")
-        .reads(SURFACE, ValueType::Points, "The lumen's surface (for its radius along the centre line)")
-        .writes(PLANNED_PATH, ValueType::Points, "The tip's path, insertion first, model frame"),
-        |p, ports| {
-            Offline::create(Plan {
-                before_bifurcation_m: p.si("insertion_before_bifurcation")?,
-                step_m: p.si("step")?,
-                xi_m: p.si("xi")?,
-                centerline: ports.slot(CENTERLINE)?,
-                surface: ports.slot(SURFACE)?,
-                path: ports.slot(PLANNED_PATH)?,
-            })
-        },
-    )?;
-    r.register(
-        Manifest::new(
-            "register_to_model",
-            "Register an intra-operative sub-scan to the pre-operative model (ICP), then take the vessel's axis and radius from the sub-volume's inertia tensor (seed 000 eq. 2-7)",
-        )
-        .param(
-            ParamSpec::quantity("max_pair_distance", Dim::LENGTH, "ICP pairs farther apart are outliers")
-                .default("3 mm")
-                .range("0.2 mm", "20 mm"),
-        )
-        .param(
-            ParamSpec::quantity(
-                "trim_ends",
-                Dim::LENGTH,
-                "The sub-scan's surface this close to its first and last image is left out of ICP (more than the patient may have moved along the vessel)",
-            )
-            .default("8 mm")
-            .range("0 mm", "30 mm"),
-        )
-        .param(
-            ParamSpec::quantity("axis_length", Dim::LENGTH, "Length of the path's start whose lumen gives the axis (the common trunk)")
-                .default("20 mm")
-                .range("3 mm", "100 mm"),
-        )
-        .reads(MODEL_SURFACE, ValueType::Points, "The pre-operative lumen surface")
-        .reads(PLANNED_PATH, ValueType::Points, "The path planned on the model")
-        .reads(SURFACE, ValueType::Points, "The sub-scan's lumen surface")
-        .reads(VOLUME, ValueType::Volume, "The sub-scan's volume")
-        .reads(SCAN, ValueType::PosedImages, "The sub-scan's images (where the skin is)")
-        .writes(CATHETER_PATH, ValueType::Points, "The path on the patient")
-        .writes(INSERTION_POSE, ValueType::Pose, "The probe on the skin over the insertion point, along the vessel")
-        .writes(VESSEL_AXIS, ValueType::Vector3, "The vessel's axis (eq. 6, the distinct eigenvalue's eigenvector)")
-        .writes(VESSEL_RADIUS, ValueType::Quantity(Dim::LENGTH), "The vessel's radius (eq. 7)")
-        .writes(REGISTRATION, ValueType::Pose, "The model's pose on the patient (ICP)"),
-        |p, ports| {
-            Offline::create(Register {
-                max_pair_m: p.si("max_pair_distance")?,
-                trim_ends_m: p.si("trim_ends")?,
-                axis_length_m: p.si("axis_length")?,
-                slots: RegisterSlots {
-                    model: ports.slot(MODEL_SURFACE)?,
-                    planned: ports.slot(PLANNED_PATH)?,
-                    surface: ports.slot(SURFACE)?,
-                    volume: ports.slot(VOLUME)?,
-                    scan: ports.slot(SCAN)?,
-                    path: ports.slot(CATHETER_PATH)?,
-                    insertion: ports.slot(INSERTION_POSE)?,
-                    axis: ports.slot(VESSEL_AXIS)?,
-                    radius: ports.slot(VESSEL_RADIUS)?,
-                    registration: ports.slot(REGISTRATION)?,
-                },
-            })
-        },
-    )
+    r.add::<Reconstruct>()?;
+    r.add::<Centerline>()?;
+    r.add::<Plan>()?;
+    r.add::<Register>()
 }
 
+/// Segment every image of a sweep and stack the lumen masks by pose into a smoothed voxel volume (seed 000 §II.C)
+#[derive(Declared)]
+#[skill(name = "reconstruct_volume", needs = "probe", prepare = spawn::<Self>)]
 struct Reconstruct {
-    voxel_m: f64,
-    sigma_m: f64,
-    min_diameter_m: f64,
+    /// Voxel size
+    #[param(unit = LENGTH, default = "0.3 mm", range("0.05 mm", "2 mm"))]
+    voxel: f64,
+    /// Standard deviation of the 3D Gaussian
+    #[param(unit = LENGTH, default = "0.4 mm", range("0 mm", "3 mm"))]
+    smoothing: f64,
+    /// Smallest lumen kept by the segmentation
+    #[param(unit = LENGTH, default = "1.5 mm", range("0.2 mm", "20 mm"))]
+    min_diameter: f64,
+    /// The sweep's images and poses
+    #[read(name = SCAN, ty = ValueType::PosedImages)]
     scan: Slot,
+    /// Fraction of lumen per voxel
+    #[write(name = VOLUME, ty = ValueType::Volume)]
     volume: Slot,
+    /// The lumen's surface (iso-level 0.5), base frame
+    #[write(name = SURFACE, ty = ValueType::Points)]
     surface: Slot,
+    worker: Option<JobWorker<Self>>,
+}
+
+impl Skill<Rig> for Reconstruct {
+    fn start(&mut self, cx: &mut Context<Rig>) -> Status {
+        start(self, cx)
+    }
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        tick(self, cx)
+    }
+    fn halt(&mut self, _cx: &mut Context<Rig>) {
+        halt(self);
+    }
 }
 
 impl Job for Reconstruct {
@@ -301,8 +195,12 @@ impl Job for Reconstruct {
     type Output = (Volume, Vec<Point3<f64>>, usize);
     const NAME: &'static str = "reconstruct_volume";
 
+    fn worker(&mut self) -> &mut Option<JobWorker<Self>> {
+        &mut self.worker
+    }
+
     fn gather(&self, cx: &mut Context<Rig>) -> Result<Self::Input, String> {
-        Ok((scan(cx, self.scan)?, self.voxel_m, self.sigma_m, self.min_diameter_m))
+        Ok((scan(cx, self.scan)?, self.voxel, self.smoothing, self.min_diameter))
     }
 
     fn compute((images, voxel_m, sigma_m, min_diameter_m): Self::Input) -> Result<Self::Output, String> {
@@ -345,12 +243,38 @@ impl Job for Reconstruct {
     }
 }
 
+/// The skeleton of a reconstructed lumen: its centre line (seed 000 §II.D)
+#[derive(Declared)]
+#[skill(name = "extract_centerline", prepare = spawn::<Self>)]
 struct Centerline {
-    neighbourhood_m: f64,
+    /// Radius of the contraction's neighbourhoods
+    #[param(unit = LENGTH, default = "2.5 mm", range("0.3 mm", "10 mm"))]
+    neighbourhood: f64,
+    /// Contraction steps
+    #[param(default = "12", range("1", "100"))]
     iterations: usize,
-    spacing_m: f64,
+    /// Spacing of the centre line's points
+    #[param(unit = LENGTH, default = "1 mm", range("0.1 mm", "5 mm"))]
+    spacing: f64,
+    /// The reconstructed lumen
+    #[read(name = VOLUME, ty = ValueType::Volume)]
     volume: Slot,
+    /// Points of the lumen's centre line, base frame
+    #[write(name = CENTERLINE, ty = ValueType::Points)]
     centerline: Slot,
+    worker: Option<JobWorker<Self>>,
+}
+
+impl Skill<Rig> for Centerline {
+    fn start(&mut self, cx: &mut Context<Rig>) -> Status {
+        start(self, cx)
+    }
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        tick(self, cx)
+    }
+    fn halt(&mut self, _cx: &mut Context<Rig>) {
+        halt(self);
+    }
 }
 
 impl Job for Centerline {
@@ -358,8 +282,12 @@ impl Job for Centerline {
     type Output = Vec<Point3<f64>>;
     const NAME: &'static str = "extract_centerline";
 
+    fn worker(&mut self) -> &mut Option<JobWorker<Self>> {
+        &mut self.worker
+    }
+
     fn gather(&self, cx: &mut Context<Rig>) -> Result<Self::Input, String> {
-        Ok((volume(cx, self.volume)?, self.neighbourhood_m, self.iterations, self.spacing_m))
+        Ok((volume(cx, self.volume)?, self.neighbourhood, self.iterations, self.spacing))
     }
 
     fn compute((v, neighbourhood_m, iterations, spacing_m): Self::Input) -> Result<Self::Output, String> {
@@ -381,13 +309,45 @@ impl Job for Centerline {
     }
 }
 
+/// Algorithm 1 of seed 000: the centre line's branches, the one through insertion and target, walked at step l
+#[derive(Declared)]
+#[skill(name = "plan_catheter_path", prepare = spawn::<Self>)]
 struct Plan {
-    before_bifurcation_m: f64,
-    step_m: f64,
-    xi_m: f64,
+    /// Where the catheter enters: this far before the bifurcation, on the widest arm
+    #[param(unit = LENGTH, default = "25 mm", range("2 mm", "150 mm"))]
+    insertion_before_bifurcation: f64,
+    /// The target: the entrance of the stenosis beyond the bifurcation (where its branch has narrowed by a quarter)
+    #[param(choice("stenosis_entrance"), default = "stenosis_entrance")]
+    #[allow(dead_code)] // Its one choice is what `compute` does.
+    target: String,
+    /// Point-to-point step l
+    #[param(unit = LENGTH, default = "0.25 mm", range("0.05 mm", "5 mm"))]
+    step: f64,
+    /// Stop within ξ of the target
+    #[param(unit = LENGTH, default = "0.5 mm", range("0.01 mm", "5 mm"))]
+    xi: f64,
+    /// The centre line
+    #[read(name = CENTERLINE, ty = ValueType::Points)]
     centerline: Slot,
+    /// The lumen's surface (for its radius along the centre line)
+    #[read(name = SURFACE, ty = ValueType::Points)]
     surface: Slot,
+    /// The tip's path, insertion first, model frame
+    #[write(name = PLANNED_PATH, ty = ValueType::Points)]
     path: Slot,
+    worker: Option<JobWorker<Self>>,
+}
+
+impl Skill<Rig> for Plan {
+    fn start(&mut self, cx: &mut Context<Rig>) -> Status {
+        start(self, cx)
+    }
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        tick(self, cx)
+    }
+    fn halt(&mut self, _cx: &mut Context<Rig>) {
+        halt(self);
+    }
 }
 
 /// What Algorithm 1 produced, for the log.
@@ -448,13 +408,17 @@ impl Job for Plan {
     type Output = Planned;
     const NAME: &'static str = "plan_catheter_path";
 
+    fn worker(&mut self) -> &mut Option<JobWorker<Self>> {
+        &mut self.worker
+    }
+
     fn gather(&self, cx: &mut Context<Rig>) -> Result<Self::Input, String> {
         Ok((
             points(cx, self.centerline, "centre line")?,
             points(cx, self.surface, "lumen surface")?,
-            self.before_bifurcation_m,
-            self.step_m,
-            self.xi_m,
+            self.insertion_before_bifurcation,
+            self.step,
+            self.xi,
         ))
     }
 
@@ -569,24 +533,62 @@ impl Job for Plan {
     }
 }
 
-struct RegisterSlots {
+/// Register an intra-operative sub-scan to the pre-operative model (ICP), then take the vessel's axis and radius from the sub-volume's inertia tensor (seed 000 eq. 2-7)
+#[derive(Declared)]
+#[skill(name = "register_to_model", prepare = spawn::<Self>)]
+struct Register {
+    /// ICP pairs farther apart are outliers
+    #[param(unit = LENGTH, default = "3 mm", range("0.2 mm", "20 mm"))]
+    max_pair_distance: f64,
+    /// The sub-scan's surface this close to its first and last image is left out of ICP (more than the patient may have moved along the vessel)
+    #[param(unit = LENGTH, default = "8 mm", range("0 mm", "30 mm"))]
+    trim_ends: f64,
+    /// Length of the path's start whose lumen gives the axis (the common trunk)
+    #[param(unit = LENGTH, default = "20 mm", range("3 mm", "100 mm"))]
+    axis_length: f64,
+    /// The pre-operative lumen surface
+    #[read(name = MODEL_SURFACE, ty = ValueType::Points)]
     model: Slot,
+    /// The path planned on the model
+    #[read(name = PLANNED_PATH, ty = ValueType::Points)]
     planned: Slot,
+    /// The sub-scan's lumen surface
+    #[read(name = SURFACE, ty = ValueType::Points)]
     surface: Slot,
+    /// The sub-scan's volume
+    #[read(name = VOLUME, ty = ValueType::Volume)]
     volume: Slot,
+    /// The sub-scan's images (where the skin is)
+    #[read(name = SCAN, ty = ValueType::PosedImages)]
     scan: Slot,
+    /// The path on the patient
+    #[write(name = CATHETER_PATH, ty = ValueType::Points)]
     path: Slot,
+    /// The probe on the skin over the insertion point, along the vessel
+    #[write(name = INSERTION_POSE, ty = ValueType::Pose)]
     insertion: Slot,
+    /// The vessel's axis (eq. 6, the distinct eigenvalue's eigenvector)
+    #[write(name = VESSEL_AXIS, ty = ValueType::Vector3)]
     axis: Slot,
+    /// The vessel's radius (eq. 7)
+    #[write(name = VESSEL_RADIUS, ty = ValueType::Quantity(Dim::LENGTH))]
     radius: Slot,
+    /// The model's pose on the patient (ICP)
+    #[write(name = REGISTRATION, ty = ValueType::Pose)]
     registration: Slot,
+    worker: Option<JobWorker<Self>>,
 }
 
-struct Register {
-    max_pair_m: f64,
-    trim_ends_m: f64,
-    axis_length_m: f64,
-    slots: RegisterSlots,
+impl Skill<Rig> for Register {
+    fn start(&mut self, cx: &mut Context<Rig>) -> Status {
+        start(self, cx)
+    }
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        tick(self, cx)
+    }
+    fn halt(&mut self, _cx: &mut Context<Rig>) {
+        halt(self);
+    }
 }
 
 struct RegisterInput {
@@ -650,21 +652,24 @@ impl Job for Register {
     type Output = Registered;
     const NAME: &'static str = "register_to_model";
 
+    fn worker(&mut self) -> &mut Option<JobWorker<Self>> {
+        &mut self.worker
+    }
+
     fn gather(&self, cx: &mut Context<Rig>) -> Result<Self::Input, String> {
-        let s = &self.slots;
-        let faces = scan(cx, s.scan)?
+        let faces = scan(cx, self.scan)?
             .iter()
             .map(|im| (Point3::from(im.t_base_image.translation.vector), im.t_base_image.rotation * Vector3::y()))
             .collect();
         Ok(RegisterInput {
-            model: points(cx, s.model, "pre-operative model surface")?,
-            planned: points(cx, s.planned, "planned path")?,
-            surface: points(cx, s.surface, "sub-scan surface")?,
-            volume: volume(cx, s.volume)?,
+            model: points(cx, self.model, "pre-operative model surface")?,
+            planned: points(cx, self.planned, "planned path")?,
+            surface: points(cx, self.surface, "sub-scan surface")?,
+            volume: volume(cx, self.volume)?,
             faces,
-            max_pair_m: self.max_pair_m,
-            trim_ends_m: self.trim_ends_m,
-            axis_length_m: self.axis_length_m,
+            max_pair_m: self.max_pair_distance,
+            trim_ends_m: self.trim_ends,
+            axis_length_m: self.axis_length,
         })
     }
 
@@ -736,7 +741,6 @@ impl Job for Register {
     }
 
     fn publish(&self, cx: &mut Context<Rig>, r: Self::Output) -> Result<String, String> {
-        let s = &self.slots;
         let (moved, turned) = (r.moved_m, r.t_patient_model.rotation.angle());
         let line = format!(
             "the insertion point moved {:.1} mm, the model turned {:.1} deg (ICP rms {:.2} mm, {:.0} % paired, {} iterations); vessel radius {:.2} mm",
@@ -747,11 +751,11 @@ impl Job for Register {
             r.iterations,
             r.radius_m * 1e3
         );
-        cx.bb.set(s.path, Value::Points(r.path.into()))?;
-        cx.bb.set(s.insertion, Value::Pose(r.insertion))?;
-        cx.bb.set(s.axis, Value::Vector3(r.axis))?;
-        cx.bb.set(s.radius, Value::Quantity(Quantity::new(r.radius_m, Dim::LENGTH)))?;
-        cx.bb.set(s.registration, Value::Pose(r.t_patient_model))?;
+        cx.bb.set(self.path, Value::Points(r.path.into()))?;
+        cx.bb.set(self.insertion, Value::Pose(r.insertion))?;
+        cx.bb.set(self.axis, Value::Vector3(r.axis))?;
+        cx.bb.set(self.radius, Value::Quantity(Quantity::new(r.radius_m, Dim::LENGTH)))?;
+        cx.bb.set(self.registration, Value::Pose(r.t_patient_model))?;
         Ok(line)
     }
 }

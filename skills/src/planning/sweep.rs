@@ -8,10 +8,9 @@
 use nalgebra::{Isometry3, Translation3, Vector3};
 use sonotree_drivers::DriverError;
 use sonotree_engine::blackboard::Slot;
-use sonotree_engine::skill::{Manifest, ParamSpec, Registry};
-use sonotree_engine::units::Dim;
-use sonotree_engine::value::{PosedImage, Value, ValueType};
-use sonotree_engine::{Context, Skill, Status};
+use sonotree_engine::skill::Registry;
+use sonotree_engine::value::{PosedImage, Value};
+use sonotree_engine::{Context, Declared, Skill, Status};
 
 use crate::Rig;
 use crate::motion::{PoseServo, encoder_pose, hold_arm};
@@ -20,58 +19,7 @@ use crate::motion::{PoseServo, encoder_pose, hold_arm};
 pub const SCAN: &str = "scan";
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
-    r.register(
-        Manifest::new(
-            "sweep",
-            "Step the probe through a linear or s-like swipe and store one B-mode image per reached pose (seed 000 eq. 1)",
-        )
-        .param(ParamSpec::quantity("length", Dim::LENGTH, "Length of each swipe").default("60 mm").range("1 mm", "200 mm"))
-        .param(
-            ParamSpec::quantity("step", Dim::LENGTH, "Increment between stored images (|Δ_i|)")
-                .default("0.5 mm")
-                .range("0.05 mm", "10 mm"),
-        )
-        .param(
-            ParamSpec::choice(
-                "along",
-                &["elevation", "array"],
-                "elevation: across the image plane (transverse images of a vessel under the probe's y); \
-                 array: along the image columns",
-            )
-            .default("elevation"),
-        )
-        .param(ParamSpec::count("swipes", "Parallel swipes; more than one is the s-like swipe").default("1").range("1", "9"))
-        .param(
-            ParamSpec::quantity("swipe_spacing", Dim::LENGTH, "Offset between parallel swipes")
-                .default("10 mm")
-                .range("0 mm", "50 mm"),
-        )
-        .param(
-            ParamSpec::quantity("speed", Dim::SPEED, "Speed between poses")
-                .default("5 mm/s")
-                .range("0.1 mm/s", "50 mm/s")
-                .capped_by("max_speed"),
-        )
-        .writes(SCAN, ValueType::PosedImages, "One B-mode image per reached pose, with the image's pose in the base frame")
-        .needs("arm")
-        .needs("probe")
-        .moves_in_contact(),
-        |p, ports| {
-            let along = if p.text("along")? == "array" { Vector3::x() } else { Vector3::y() };
-            Ok(Box::new(Sweep {
-                plan: SweepPlan {
-                    length_m: p.si("length")?,
-                    step_m: p.si("step")?,
-                    along_probe: along,
-                    swipes: p.count("swipes")? as usize,
-                    spacing_m: p.si("swipe_spacing")?,
-                },
-                speed_mps: p.si("speed")?,
-                scan: ports.slot(SCAN)?,
-                run: None,
-            }))
-        },
-    )
+    r.add::<Sweep>()
 }
 
 /// The swipe's shape.
@@ -113,14 +61,46 @@ struct Run {
     images: Vec<PosedImage>,
 }
 
+/// Step the probe through a linear or s-like swipe and store one B-mode image per reached pose (seed 000 eq. 1)
+#[derive(Declared)]
+#[skill(name = "sweep", needs = "arm", needs = "probe", moves_in_contact)]
 struct Sweep {
-    plan: SweepPlan,
-    speed_mps: f64,
+    /// Length of each swipe
+    #[param(unit = LENGTH, default = "60 mm", range("1 mm", "200 mm"))]
+    length: f64,
+    /// Increment between stored images (|Δ_i|)
+    #[param(unit = LENGTH, default = "0.5 mm", range("0.05 mm", "10 mm"))]
+    step: f64,
+    /// elevation: across the image plane (transverse images of a vessel under the probe's y); array: along the image columns
+    #[param(choice("elevation", "array"), default = "elevation")]
+    along: String,
+    /// Parallel swipes; more than one is the s-like swipe
+    #[param(default = "1", range("1", "9"))]
+    swipes: usize,
+    /// Offset between parallel swipes
+    #[param(unit = LENGTH, default = "10 mm", range("0 mm", "50 mm"))]
+    swipe_spacing: f64,
+    /// Speed between poses
+    #[param(unit = SPEED, default = "5 mm/s", range("0.1 mm/s", "50 mm/s"), capped_by = "max_speed")]
+    speed: f64,
+    /// One B-mode image per reached pose, with the image's pose in the base frame
+    #[write(name = SCAN, ty = ValueType::PosedImages)]
     scan: Slot,
     run: Option<Run>,
 }
 
 impl Sweep {
+    /// The swipe the parameters describe.
+    fn plan(&self) -> SweepPlan {
+        SweepPlan {
+            length_m: self.length,
+            step_m: self.step,
+            along_probe: if self.along == "array" { Vector3::x() } else { Vector3::y() },
+            swipes: self.swipes,
+            spacing_m: self.swipe_spacing,
+        }
+    }
+
     fn fail(&mut self, cx: &mut Context<Rig>, why: String) -> Status {
         cx.log(format!("sweep: {why}"));
         hold_arm(cx);
@@ -156,7 +136,7 @@ impl Sweep {
             }
         }
         let target = run.poses[run.next];
-        let servo = run.servo.get_or_insert_with(|| PoseServo::new(pose, target, self.speed_mps, cx.now));
+        let servo = run.servo.get_or_insert_with(|| PoseServo::new(pose, target, self.speed, cx.now));
         if servo.tick(cx)? {
             run.servo = None;
             run.arrived_s = Some(cx.now);
@@ -170,7 +150,7 @@ impl Skill<Rig> for Sweep {
         let Some(arm) = cx.world.drivers.arm() else { return self.fail(cx, "no arm".into()) };
         match arm.t_base_probe() {
             Ok(p0) => {
-                let poses = self.plan.poses(&p0);
+                let poses = self.plan().poses(&p0);
                 self.run = Some(Run { poses, next: 0, servo: None, arrived_s: None, images: Vec::new() });
                 self.tick(cx)
             }
