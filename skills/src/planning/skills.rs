@@ -124,6 +124,26 @@ fn halt<J: Job>(job: &mut J) {
     }
 }
 
+/// A job is a skill through [`start`], [`tick`] and [`halt`] (a blanket
+/// impl over `Job` would break the orphan rule).
+macro_rules! job_skill {
+    ($($job:ty),*) => {$(
+        impl Skill<Rig> for $job {
+            fn start(&mut self, cx: &mut Context<Rig>) -> Status {
+                start(self, cx)
+            }
+            fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+                tick(self, cx)
+            }
+            fn halt(&mut self, _cx: &mut Context<Rig>) {
+                halt(self);
+            }
+        }
+    )*};
+}
+
+job_skill!(Reconstruct, Centerline, Plan, Register);
+
 fn points(cx: &Context<Rig>, slot: Slot, what: &str) -> Result<Arc<[Point3<f64>]>, String> {
     match cx.bb.get(slot) {
         Some(Value::Points(p)) if !p.is_empty() => Ok(p.clone()),
@@ -176,18 +196,6 @@ struct Reconstruct {
     #[write(name = SURFACE, ty = ValueType::Points)]
     surface: Slot,
     worker: Option<JobWorker<Self>>,
-}
-
-impl Skill<Rig> for Reconstruct {
-    fn start(&mut self, cx: &mut Context<Rig>) -> Status {
-        start(self, cx)
-    }
-    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
-        tick(self, cx)
-    }
-    fn halt(&mut self, _cx: &mut Context<Rig>) {
-        halt(self);
-    }
 }
 
 impl Job for Reconstruct {
@@ -265,18 +273,6 @@ struct Centerline {
     worker: Option<JobWorker<Self>>,
 }
 
-impl Skill<Rig> for Centerline {
-    fn start(&mut self, cx: &mut Context<Rig>) -> Status {
-        start(self, cx)
-    }
-    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
-        tick(self, cx)
-    }
-    fn halt(&mut self, _cx: &mut Context<Rig>) {
-        halt(self);
-    }
-}
-
 impl Job for Centerline {
     type Input = (Arc<Volume>, f64, usize, f64);
     type Output = Vec<Point3<f64>>;
@@ -336,18 +332,6 @@ struct Plan {
     #[write(name = PLANNED_PATH, ty = ValueType::Points)]
     path: Slot,
     worker: Option<JobWorker<Self>>,
-}
-
-impl Skill<Rig> for Plan {
-    fn start(&mut self, cx: &mut Context<Rig>) -> Status {
-        start(self, cx)
-    }
-    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
-        tick(self, cx)
-    }
-    fn halt(&mut self, _cx: &mut Context<Rig>) {
-        halt(self);
-    }
 }
 
 /// What Algorithm 1 produced, for the log.
@@ -577,18 +561,6 @@ struct Register {
     #[write(name = REGISTRATION, ty = ValueType::Pose)]
     registration: Slot,
     worker: Option<JobWorker<Self>>,
-}
-
-impl Skill<Rig> for Register {
-    fn start(&mut self, cx: &mut Context<Rig>) -> Status {
-        start(self, cx)
-    }
-    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
-        tick(self, cx)
-    }
-    fn halt(&mut self, _cx: &mut Context<Rig>) {
-        halt(self);
-    }
 }
 
 struct RegisterInput {
