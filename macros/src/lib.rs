@@ -306,3 +306,72 @@ fn port_field(fname: &syn::Ident, attrs: &[Attribute], attr: &Attribute) -> syn:
     };
     Ok((quote!(.#method(#name, #ty, #doc)), quote!(ports.slot(#name)?)))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn expand_str(src: &str) -> Result<String, String> {
+        let input: DeriveInput = syn::parse_str(src).map_err(|e| e.to_string())?;
+        expand(&input).map(|t| t.to_string()).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn a_declaration_becomes_the_manifest_and_the_constructor() {
+        let out = expand_str(
+            r#"
+            /// Lift the probe
+            ///
+            /// More about it.
+            #[skill(name = "lift", needs = "arm", moves_in_contact)]
+            struct Lift {
+                /// How far
+                #[param(unit = LENGTH, default = "20 mm", range("1 mm", "200 mm"), capped_by = "max_speed")]
+                distance: f64,
+                /// Where it ends
+                #[write(ty = ValueType::Pose)]
+                pose: Slot,
+                started_s: f64,
+            }"#,
+        )
+        .expect("expands");
+        for part in [
+            "Manifest :: new (\"lift\" , \"Lift the probe\")",
+            "ParamSpec :: quantity (\"distance\" , Dim :: LENGTH , \"How far\")",
+            ". default (\"20 mm\") . range (\"1 mm\" , \"200 mm\") . capped_by (\"max_speed\")",
+            ". writes (\"pose\" , ValueType :: Pose , \"Where it ends\")",
+            ". needs (\"arm\") . moves_in_contact ()",
+            "distance : params . si (\"distance\") ?",
+            "pose : ports . slot (\"pose\") ?",
+            "started_s : :: core :: default :: Default :: default ()",
+        ] {
+            assert!(out.contains(part), "{part} missing from {out}");
+        }
+    }
+
+    #[test]
+    fn a_bad_declaration_says_what_to_write() {
+        let cases = [
+            ("#[skill(name = \"s\")] struct S;", "a skill needs a doc comment"),
+            ("/// d\nstruct S;", "#[skill(name = \"..\")] is required"),
+            ("/// d\n#[skill(name = \"s\", fast)] struct S;", "unknown skill attribute"),
+            ("/// d\n#[skill(name = \"s\")] struct S { /// x\n #[param(default = \"1\")] x: f64 }", "needs its unit"),
+            ("/// d\n#[skill(name = \"s\")] struct S { #[param(unit = LENGTH)] x: f64 }", "needs a doc comment"),
+            ("/// d\n#[skill(name = \"s\")] struct S { /// x\n #[param(unit = LENGTH)] x: bool }", "takes no unit"),
+            (
+                "/// d\n#[skill(name = \"s\")] struct S { /// x\n #[param(speed = 1)] x: f64 }",
+                "unknown param attribute",
+            ),
+            ("/// d\n#[skill(name = \"s\")] struct S { /// x\n #[read(name = \"p\")] p: Slot }", "needs its type"),
+            (
+                "/// d\n#[skill(name = \"s\")] struct S { /// x\n #[write(ty = T, optional)] p: Slot }",
+                "unknown port attribute",
+            ),
+            ("/// d\n#[skill(name = \"s\")] struct S(f64);", "needs named fields"),
+        ];
+        for (src, says) in cases {
+            let err = expand_str(src).expect_err(src);
+            assert!(err.contains(says), "{src}: {err}");
+        }
+    }
+}
