@@ -182,6 +182,16 @@ impl Hazard {
 /// loaded once, a calibration) rather than a parameter for it.
 pub type Factory<W> = Box<dyn Fn(&Params, &Ports) -> Result<Box<dyn Skill<W>>, String> + Send + Sync>;
 
+/// Parameters and ports several skills declare alike, as one field of a
+/// `#[derive(Declared)]` struct (`#[part]`): its parameters go where the
+/// field is among the struct's, its ports after the struct's own.
+pub trait Part: Sized {
+    fn params(manifest: Manifest) -> Manifest;
+    fn ports(manifest: Manifest) -> Manifest;
+    /// The field from checked values.
+    fn build(params: &Params, ports: &Ports) -> Result<Self, String>;
+}
+
 /// A skill declared once, on its struct: `#[derive(Declared)]`
 /// ([`sonotree_macros`]) writes this from the struct's `#[skill]`,
 /// `#[param]`, `#[read]` and `#[write]` attributes, and

@@ -16,7 +16,12 @@
 //!         held_under("force_below", "max"), choice("a", "b"), name = "..", doc = "..")]
 //! #[read(ty = ValueType::Pose, name = POSE, optional, doc = "..")]
 //! #[write(ty = ValueType::Pose, name = "pose", doc = "..")]
+//! #[part]   // a field whose type implements sonotree_engine::skill::Part
 //! ```
+//!
+//! A `#[part]` field declares what several skills declare alike (a
+//! parameter and the ports it chooses between, say): its parameters go
+//! where the field is, its ports after the struct's own.
 //!
 //! `prepare` runs once the fields are set, when the procedure is loaded: a
 //! check across parameters, a worker thread started, a model loaded; its
@@ -33,7 +38,7 @@ use quote::{format_ident, quote};
 use syn::spanned::Spanned;
 use syn::{Attribute, Data, DeriveInput, Expr, Fields, LitStr, Type, parse_macro_input};
 
-#[proc_macro_derive(Declared, attributes(skill, param, read, write))]
+#[proc_macro_derive(Declared, attributes(skill, param, read, write, part))]
 pub fn derive_declared(input: TokenStream) -> TokenStream {
     let input = parse_macro_input!(input as DeriveInput);
     expand(&input).unwrap_or_else(syn::Error::into_compile_error).into()
@@ -136,9 +141,16 @@ fn expand(input: &DeriveInput) -> syn::Result<Tokens> {
         Fields::Unit => None,
         Fields::Unnamed(_) => return Err(syn::Error::new(input.span(), "#[derive(Declared)] needs named fields")),
     };
-    let (mut specs, mut inits) = (vec![], vec![]);
+    let (mut specs, mut part_ports, mut inits) = (vec![], vec![], vec![]);
     for field in named.into_iter().flatten() {
         let fname = field.ident.as_ref().ok_or_else(|| syn::Error::new(field.span(), "unnamed field"))?;
+        if field.attrs.iter().any(|a| a.path().is_ident("part")) {
+            let ty = &field.ty;
+            specs.push(quote!(let manifest = <#ty as #en::skill::Part>::params(manifest);));
+            part_ports.push(quote!(let manifest = <#ty as #en::skill::Part>::ports(manifest);));
+            inits.push(quote!(#fname: <#ty as #en::skill::Part>::build(params, ports)?));
+            continue;
+        }
         let param = field.attrs.iter().find(|a| a.path().is_ident("param"));
         let port = field.attrs.iter().find(|a| a.path().is_ident("read") || a.path().is_ident("write"));
         match (param, port) {
@@ -179,7 +191,10 @@ fn expand(input: &DeriveInput) -> syn::Result<Tokens> {
                 use #en::units::Dim;
                 #[allow(unused_imports)]
                 use #en::value::ValueType;
-                Manifest::new(#name, #doc) #(#specs)* #(#flags)*
+                let manifest = Manifest::new(#name, #doc);
+                #(#specs)*
+                #(#part_ports)*
+                manifest #(#flags)*
             }
             fn build(params: &#en::skill::Params, ports: &#en::skill::Ports) -> ::core::result::Result<Self, ::std::string::String> {
                 let _ = (params, ports);
@@ -273,7 +288,7 @@ fn param_field(fname: &syn::Ident, ty: &Type, attrs: &[Attribute], attr: &Attrib
             ));
         }
     };
-    Ok((quote!(.param(#spec #(#extra)*)), init))
+    Ok((quote!(let manifest = manifest.param(#spec #(#extra)*);), init))
 }
 
 /// A port field (a `Slot`): its `reads`/`writes` entry and its binding.
@@ -304,7 +319,7 @@ fn port_field(fname: &syn::Ident, attrs: &[Attribute], attr: &Attribute) -> syn:
         (false, true) => quote!(reads_optional),
         (false, false) => quote!(reads),
     };
-    Ok((quote!(.#method(#name, #ty, #doc)), quote!(ports.slot(#name)?)))
+    Ok((quote!(let manifest = manifest.#method(#name, #ty, #doc);), quote!(ports.slot(#name)?)))
 }
 
 #[cfg(test)]
@@ -331,6 +346,8 @@ mod tests {
                 /// Where it ends
                 #[write(ty = ValueType::Pose)]
                 pose: Slot,
+                #[part]
+                choice: Choice,
                 started_s: f64,
             }"#,
         )
@@ -339,8 +356,11 @@ mod tests {
             "Manifest :: new (\"lift\" , \"Lift the probe\")",
             "ParamSpec :: quantity (\"distance\" , Dim :: LENGTH , \"How far\")",
             ". default (\"20 mm\") . range (\"1 mm\" , \"200 mm\") . capped_by (\"max_speed\")",
-            ". writes (\"pose\" , ValueType :: Pose , \"Where it ends\")",
-            ". needs (\"arm\") . moves_in_contact ()",
+            "manifest . writes (\"pose\" , ValueType :: Pose , \"Where it ends\")",
+            "< Choice as :: sonotree_engine :: skill :: Part > :: params (manifest)",
+            "< Choice as :: sonotree_engine :: skill :: Part > :: ports (manifest)",
+            "choice : < Choice as :: sonotree_engine :: skill :: Part > :: build (params , ports) ?",
+            "manifest . needs (\"arm\") . moves_in_contact ()",
             "distance : params . si (\"distance\") ?",
             "pose : ports . slot (\"pose\") ?",
             "started_s : :: core :: default :: Default :: default ()",

@@ -77,9 +77,9 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
 #[derive(Declared)]
 #[skill(name = "servo_probe", needs = "arm", moves_in_contact)]
 struct ServoProbe {
-    /// fused: encoder kinematics corrected by the IMU's gravity (fuse_imu, seed 003 eq. 2); raw: encoders only
-    #[param(choice("fused", "raw"), default = "fused")]
-    kinematics: String,
+    /// The `kinematics` parameter and the pose it chose
+    #[part]
+    pose: kinematics::ChosenPose,
     /// Along probe x
     #[read(name = LATERAL_VELOCITY, ty = ValueType::Quantity(Dim::SPEED), optional)]
     lateral: Slot,
@@ -95,19 +95,13 @@ struct ServoProbe {
     /// About the beam
     #[read(name = TURN_RATE, ty = ValueType::Quantity(Dim::ANGULAR_SPEED), optional)]
     turn: Slot,
-    /// From fuse_imu
-    #[read(name = kinematics::T_BASE_PROBE_FUSED, ty = ValueType::Pose)]
-    fused: Slot,
-    /// From fuse_imu
-    #[read(name = kinematics::T_BASE_PROBE_RAW, ty = ValueType::Pose)]
-    raw: Slot,
 }
 
 impl Skill<Rig> for ServoProbe {
     fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
         let setpoints = [self.lateral, self.forward, self.beam, self.tilt, self.turn];
         let [vx, vy, vz, tilt, turn] = setpoints.map(|s| number(cx, s).unwrap_or(0.0));
-        let pose = kinematics::chosen(&self.kinematics, self.fused, self.raw);
+        let pose = self.pose.0;
         let Some(pose) = kinematics::pose(cx, pose) else {
             cx.log("servo_probe: no probe pose (is fuse_imu running?)");
             return Status::Failure;
@@ -319,9 +313,9 @@ impl LineSlots {
 #[derive(Declared)]
 #[skill(name = "centerline_aligned", condition, measures = "misalignment")]
 struct CenterlineAligned {
-    /// fused: encoder kinematics corrected by the IMU's gravity (fuse_imu, seed 003 eq. 2); raw: encoders only
-    #[param(choice("fused", "raw"), default = "fused")]
-    kinematics: String,
+    /// The `kinematics` parameter and the pose it chose
+    #[part]
+    pose: kinematics::ChosenPose,
     /// Largest misalignment
     #[param(unit = ANGLE, default = "3 deg", range("0 deg", "90 deg"))]
     tolerance: f64,
@@ -331,22 +325,12 @@ struct CenterlineAligned {
     /// From fit_centerline
     #[read(name = CENTERLINE_VALID, ty = ValueType::Bool)]
     valid: Slot,
-    /// From fuse_imu
-    #[read(name = kinematics::T_BASE_PROBE_FUSED, ty = ValueType::Pose)]
-    fused: Slot,
-    /// From fuse_imu
-    #[read(name = kinematics::T_BASE_PROBE_RAW, ty = ValueType::Pose)]
-    raw: Slot,
     last_rad: f64,
 }
 
 impl CenterlineAligned {
     fn line(&self) -> LineSlots {
-        LineSlots {
-            direction: self.direction,
-            valid: self.valid,
-            pose: kinematics::chosen(&self.kinematics, self.fused, self.raw),
-        }
+        LineSlots { direction: self.direction, valid: self.valid, pose: self.pose.0 }
     }
 }
 
@@ -372,9 +356,9 @@ const TURN_GAIN: f64 = 1.0;
 #[derive(Declared)]
 #[skill(name = "align_centerline", moves_in_contact)]
 struct AlignCenterline {
-    /// fused: encoder kinematics corrected by the IMU's gravity (fuse_imu, seed 003 eq. 2); raw: encoders only
-    #[param(choice("fused", "raw"), default = "fused")]
-    kinematics: String,
+    /// The `kinematics` parameter and the pose it chose
+    #[part]
+    pose: kinematics::ChosenPose,
     /// Stop below this misalignment
     #[param(unit = ANGLE, default = "1 deg", range("0 deg", "90 deg"))]
     until: f64,
@@ -390,12 +374,6 @@ struct AlignCenterline {
     /// From fit_centerline
     #[read(name = CENTERLINE_VALID, ty = ValueType::Bool)]
     valid: Slot,
-    /// From fuse_imu
-    #[read(name = kinematics::T_BASE_PROBE_FUSED, ty = ValueType::Pose)]
-    fused: Slot,
-    /// From fuse_imu
-    #[read(name = kinematics::T_BASE_PROBE_RAW, ty = ValueType::Pose)]
-    raw: Slot,
     /// Set-point for servo_probe
     #[write(name = TURN_RATE, ty = ValueType::Quantity(Dim::ANGULAR_SPEED))]
     turn: Slot,
@@ -404,11 +382,7 @@ struct AlignCenterline {
 
 impl AlignCenterline {
     fn line(&self) -> LineSlots {
-        LineSlots {
-            direction: self.direction,
-            valid: self.valid,
-            pose: kinematics::chosen(&self.kinematics, self.fused, self.raw),
-        }
+        LineSlots { direction: self.direction, valid: self.valid, pose: self.pose.0 }
     }
 }
 
@@ -493,9 +467,9 @@ pub fn fit_line(samples: &[Sample], points: usize, window: usize, share: f64, mi
 #[derive(Declared)]
 #[skill(name = "fit_centerline", needs = "probe", prepare = Self::check)]
 struct FitCenterline {
-    /// fused: encoder kinematics corrected by the IMU's gravity (fuse_imu, seed 003 eq. 2); raw: encoders only
-    #[param(choice("fused", "raw"), default = "fused")]
-    kinematics: String,
+    /// The `kinematics` parameter and the pose it chose
+    #[part]
+    pose: kinematics::ChosenPose,
     /// Centres the line is fitted to (seed 003: 35)
     #[param(default = "35")]
     points: usize,
@@ -532,12 +506,6 @@ struct FitCenterline {
     /// Rotation set-points
     #[read(name = TURN_RATE, ty = ValueType::Quantity(Dim::ANGULAR_SPEED), optional)]
     turn: Slot,
-    /// From fuse_imu
-    #[read(name = kinematics::T_BASE_PROBE_FUSED, ty = ValueType::Pose)]
-    fused: Slot,
-    /// From fuse_imu
-    #[read(name = kinematics::T_BASE_PROBE_RAW, ty = ValueType::Pose)]
-    raw: Slot,
     /// Unit direction of the fitted centre line, base frame, along the scan
     #[write(name = CENTERLINE_DIRECTION, ty = ValueType::Vector3)]
     direction: Slot,
@@ -564,7 +532,7 @@ impl FitCenterline {
 
     fn sample(&self, cx: &mut Context<Rig>) -> Sample {
         let seen = matches!(cx.bb.get(self.visible), Some(Value::Bool(true)));
-        let pose = kinematics::chosen(&self.kinematics, self.fused, self.raw);
+        let pose = self.pose.0;
         let point = match (seen, cx.bb.get(self.center).cloned(), kinematics::pose(cx, pose)) {
             (true, Some(Value::ImagePoint([u, v])), Some(pose)) => {
                 cx.world.drivers.probe().map(|p| pose * p.geometry().pixel_to_probe(u, v))

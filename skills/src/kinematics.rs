@@ -6,7 +6,7 @@
 //! kinematics of the encoders, what the arm reports) and
 //! `t_base_probe_fused`; the skills that map images into the base frame or
 //! move the probe in its own frame choose one with their `kinematics`
-//! parameter ([`chosen`]).
+//! parameter ([`ChosenPose`]).
 //!
 //! The fusion (eq. 2): the kinematic orientation predicts where gravity
 //! should point in the probe frame; the IMU measures where it does point.
@@ -27,8 +27,8 @@
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use sonotree_engine::blackboard::Slot;
-use sonotree_engine::skill::Registry;
-use sonotree_engine::value::Value;
+use sonotree_engine::skill::{Manifest, ParamSpec, Params, Part, Ports, Registry};
+use sonotree_engine::value::{Value, ValueType};
 use sonotree_engine::{Context, Declared, Skill, Status};
 
 use crate::Rig;
@@ -41,10 +41,36 @@ pub const T_TOOLBASE_TOOL_RAW: &str = "t_toolbase_tool_raw";
 /// Gravity's direction in the PSM base frame.
 pub const GRAVITY_BASE: Vector3<f64> = Vector3::new(0.0, 0.0, -1.0);
 
-/// The pose the `kinematics` parameter of a skill that uses one chose: of
-/// the two it reads, `raw` for "raw", else `fused`.
-pub fn chosen(kinematics: &str, fused: Slot, raw: Slot) -> Slot {
-    if kinematics == "raw" { raw } else { fused }
+/// The probe pose a skill works with, as a `#[part]` of its declaration:
+/// the `kinematics` parameter (fused or raw) and the two poses `fuse_imu`
+/// publishes, bound to the one it chose.
+#[derive(Debug, Clone, Copy)]
+pub struct ChosenPose(pub Slot);
+
+impl Part for ChosenPose {
+    fn params(manifest: Manifest) -> Manifest {
+        manifest.param(
+            ParamSpec::choice(
+                "kinematics",
+                &["fused", "raw"],
+                "fused: encoder kinematics corrected by the IMU's gravity (fuse_imu, seed 003 eq. 2); raw: encoders only",
+            )
+            .default("fused"),
+        )
+    }
+
+    fn ports(manifest: Manifest) -> Manifest {
+        manifest.reads(T_BASE_PROBE_FUSED, ValueType::Pose, "From fuse_imu").reads(
+            T_BASE_PROBE_RAW,
+            ValueType::Pose,
+            "From fuse_imu",
+        )
+    }
+
+    fn build(params: &Params, ports: &Ports) -> Result<Self, String> {
+        let raw = params.text("kinematics")? == "raw";
+        ports.slot(if raw { T_BASE_PROBE_RAW } else { T_BASE_PROBE_FUSED }).map(ChosenPose)
+    }
 }
 
 /// The pose in `slot`, if `fuse_imu` has published one.

@@ -63,15 +63,9 @@ struct SegmentTumor {
     /// A cell is tumour below this fraction of the tissue grey around it (half-way between tissue and a 0.4 bead)
     #[param(unit = NONE, default = "0.7", range("0.1", "0.95"))]
     dark_fraction: f64,
-    /// fused: encoder kinematics corrected by the IMU's gravity (fuse_imu, seed 003 eq. 2); raw: encoders only
-    #[param(choice("fused", "raw"), default = "fused")]
-    kinematics: String,
-    /// From fuse_imu
-    #[read(name = kinematics::T_BASE_PROBE_FUSED, ty = ValueType::Pose)]
-    fused: Slot,
-    /// From fuse_imu
-    #[read(name = kinematics::T_BASE_PROBE_RAW, ty = ValueType::Pose)]
-    raw: Slot,
+    /// The `kinematics` parameter and the pose it chose
+    #[part]
+    pose: kinematics::ChosenPose,
     /// Centre of the tumour in the last frame that showed it (column, row), px
     #[write(name = TUMOR_CENTER, ty = ValueType::ImagePoint)]
     center: Slot,
@@ -173,7 +167,7 @@ impl Skill<Rig> for SegmentTumor {
         };
         self.run += 1;
         self.last_center_px = Some(t.center_px);
-        let pose = kinematics::chosen(&self.kinematics, self.fused, self.raw);
+        let pose = self.pose.0;
         if let (Some(pose), Some(probe)) = (kinematics::pose(cx, pose), cx.world.drivers.probe()) {
             let geometry = probe.geometry();
             // Boundary positions are continuous (a pixel's centre is at
@@ -242,9 +236,9 @@ struct ScanTumor {
     /// Sideways speed per metre of the tumour's offset from the image centre
     #[param(unit = FREQUENCY, default = "1 Hz", range("0 Hz", "10 Hz"))]
     center_gain: f64,
-    /// fused: encoder kinematics corrected by the IMU's gravity (fuse_imu, seed 003 eq. 2); raw: encoders only
-    #[param(choice("fused", "raw"), default = "fused")]
-    kinematics: String,
+    /// The `kinematics` parameter and the pose it chose
+    #[part]
+    pose: kinematics::ChosenPose,
     /// From segment_tumor
     #[read(name = TUMOR_CENTER, ty = ValueType::ImagePoint)]
     center: Slot,
@@ -260,12 +254,6 @@ struct ScanTumor {
     /// From segment_tumor
     #[read(name = TUMOR_DIAMETER, ty = ValueType::Quantity(Dim::LENGTH))]
     diameter: Slot,
-    /// From fuse_imu
-    #[read(name = kinematics::T_BASE_PROBE_FUSED, ty = ValueType::Pose)]
-    fused: Slot,
-    /// From fuse_imu
-    #[read(name = kinematics::T_BASE_PROBE_RAW, ty = ValueType::Pose)]
-    raw: Slot,
     /// Along probe x, for servo_probe
     #[write(name = LATERAL_VELOCITY, ty = ValueType::Quantity(Dim::SPEED))]
     lateral: Slot,
@@ -392,7 +380,7 @@ impl Skill<Rig> for ScanTumor {
                 Status::Running
             }
             Phase::Turn { left_rad, next_dir } => {
-                let pose = kinematics::chosen(&self.kinematics, self.fused, self.raw);
+                let pose = self.pose.0;
                 let (Some(c), Some(pose)) = (self.centroid, kinematics::pose(cx, pose)) else {
                     self.command(cx, 0.0, 0.0, 0.0);
                     cx.log("scan_tumor: no tumour points or no pose to turn about");
