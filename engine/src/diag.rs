@@ -3,6 +3,7 @@
 //! rule when one was broken.
 
 use std::fmt;
+use std::path::Path;
 use std::sync::Arc;
 
 /// A place in a source file (1-based line and column).
@@ -149,4 +150,17 @@ pub fn did_you_mean<'a>(name: &str, candidates: impl IntoIterator<Item = &'a str
         .filter(|(score, _)| *score > 0.85)
         .max_by(|a, b| a.0.total_cmp(&b.0))
         .map(|(_, c)| c)
+}
+
+/// The text of the file at `path` and its name as diagnostics give it, or
+/// a diagnostic at its first line that `what` cannot be read.
+pub fn read_text(path: &Path, what: &str) -> Result<(String, String), Diagnostics> {
+    let name = path.display().to_string();
+    match std::fs::read_to_string(path) {
+        Ok(text) => Ok((name, text)),
+        Err(e) => {
+            let at = Loc { file: name.as_str().into(), line: 1, col: 1 };
+            Err(Diagnostics(vec![Diagnostic::new(&at, format!("cannot read {what}: {e}"))]))
+        }
+    }
 }

@@ -90,13 +90,7 @@ impl HazardRegister {
     }
 
     pub fn read(path: &Path) -> Result<HazardRegister, Diagnostics> {
-        let name = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| {
-            Diagnostics(vec![Diagnostic::new(
-                &Loc { file: name.as_str().into(), line: 1, col: 1 },
-                format!("cannot read the hazard register: {e}"),
-            )])
-        })?;
+        let (name, text) = crate::diag::read_text(path, "the hazard register")?;
         Self::parse(&name, &text)
     }
 

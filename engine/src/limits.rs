@@ -178,13 +178,7 @@ impl SiteLimits {
 
     /// The site file at `path`, with the hazard register next to it.
     pub fn read(path: &Path) -> Result<SiteLimits, Diagnostics> {
-        let name = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| {
-            Diagnostics(vec![Diagnostic::new(
-                &Loc { file: name.as_str().into(), line: 1, col: 1 },
-                format!("cannot read site limits: {e}"),
-            )])
-        })?;
+        let (name, text) = crate::diag::read_text(path, "site limits")?;
         let mut site = Self::parse(&name, &text)?;
         if let Some(p) = HazardRegister::next_to(path) {
             let register = HazardRegister::read(&p)?;
