@@ -339,3 +339,37 @@ fn a_missing_file_is_a_diagnostic() {
     let d = load_scenario(Path::new("/nonexistent/x.yaml")).unwrap_err();
     assert!(d.0[0].message.starts_with("cannot read scenario file"), "{d}");
 }
+
+#[test]
+fn proximal_joint_errors_take_each_joints_unit_and_reach_both_arms_of_the_marking_rig() {
+    let text = "preset: liver_tumor_peak\n\
+                arm:\n  proximal_offset: [0.2 deg, -0.1 deg, 1 mm]\n  proximal_compliance: [0.04 rad/Nm, 0.03 rad/Nm, 0.5 mm/N]\n\
+                tool_arm:\n  proximal_offset: [-0.3 deg, 0.3 deg, -0.8 mm]\n  encoder_offset: [1 deg, 0 deg, 0 deg]\n";
+    let spec = parse_scenario("t.yaml", text).expect("checks");
+    let close = |a: [f64; 3], b: [f64; 3]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-12);
+    let deg = |d: f64| d.to_radians();
+    assert!(close(spec.arm.proximal_offset, [deg(0.2), deg(-0.1), 1e-3]), "{:?}", spec.arm.proximal_offset);
+    assert!(close(spec.arm.proximal_compliance, [0.04, 0.03, 0.5e-3]), "{:?}", spec.arm.proximal_compliance);
+    let tool = spec.tool.expect("the marking rig has a tool arm");
+    assert!(close(tool.arm.proximal_offset, [deg(-0.3), deg(0.3), -0.8e-3]), "{:?}", tool.arm.proximal_offset);
+    assert!(close(tool.arm.wrist_encoder_offset_rad, [deg(1.0), 0.0, 0.0]));
+    assert!(SimWorld::new(presets::liver_tumor_peak()).is_ok());
+
+    // The PSM's insertion is a length; a serial arm's third joint an angle.
+    assert_eq!(
+        errors("preset: liver_tumor_peak\narm:\n  proximal_offset: [0.2 deg, 0.1 deg, 1 deg]\n"),
+        vec!["3:39: 'proximal_offset, joint 3' is a length, found a angle (1 deg)"]
+    );
+    assert_eq!(
+        errors("preset: femoral_leg_1\narm:\n  proximal_offset: [0.2 deg, 0.1 deg, 1 mm]\n"),
+        vec!["3:39: 'proximal_offset, joint 3' is a angle, found a length (1 mm)"]
+    );
+    assert_eq!(
+        errors("preset: femoral_leg_1\narm:\n  proximal_offset: 1 deg\n"),
+        vec!["3:20: 'proximal_offset' needs 3 values, one per joint"]
+    );
+    assert_eq!(
+        errors("preset: femoral_leg_1\ntool_arm:\n  backlash: 1 deg\n"),
+        vec!["3:3: 'tool_arm' needs a rig with a tool arm"]
+    );
+}

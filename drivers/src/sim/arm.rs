@@ -52,6 +52,11 @@ pub struct SimArm {
     compliance: [f64; 3],
     /// Encoder zero error of the last three joints, rad (true = encoder - offset).
     encoder_offset: [f64; 3],
+    /// The first three joints' zero error, compliance and deflection
+    /// ([`ArmSpec::proximal_offset`]), in each joint's unit.
+    proximal_offset: [f64; 3],
+    proximal_compliance: [f64; 3],
+    proximal_deflection: [f64; 3],
     mode: Mode,
     last_command_s: f64,
     timeout_s: f64,
@@ -75,6 +80,9 @@ impl SimArm {
             backlash: spec.backlash_rad.map(|b| b.max(0.0)),
             compliance: spec.compliance_rad_per_nm.map(|c| c.max(0.0)),
             encoder_offset: spec.wrist_encoder_offset_rad,
+            proximal_offset: spec.proximal_offset,
+            proximal_compliance: spec.proximal_compliance.map(|c| c.max(0.0)),
+            proximal_deflection: [0.0; 3],
             mode: Mode::Hold,
             last_command_s: 0.0,
             timeout_s: spec.command_timeout_s.max(0.0),
@@ -95,6 +103,7 @@ impl SimArm {
         let n = self.q_link.len();
         let mut q = self.q_link.clone();
         for k in 0..3.min(n) {
+            q[k] += self.proximal_deflection[k] - self.proximal_offset[k];
             q[n - 3 + k] += self.deflection[k] - self.encoder_offset[k];
         }
         q
@@ -223,8 +232,9 @@ impl SimArm {
                 self.q_link[i] = self.q_motor[i] + b / 2.0;
             }
         }
-        // Compliance: deflection toward C * tau, tau = J^T w.
-        if self.compliance.iter().any(|&c| c > 0.0) {
+        // Compliance: deflection toward C * tau, tau = J^T w (a force along
+        // a prismatic joint).
+        if self.compliance.iter().chain(&self.proximal_compliance).any(|&c| c > 0.0) {
             let j = self.probe_jacobian_at(&self.q_true());
             let w = Vector6::new(
                 wrench_load.force.x,
@@ -238,6 +248,8 @@ impl SimArm {
             for k in 0..3.min(n) {
                 let target = self.compliance[k] * tau[n - 3 + k];
                 self.deflection[k] += COMPLIANCE_RELAX * (target - self.deflection[k]);
+                let target = self.proximal_compliance[k] * tau[k];
+                self.proximal_deflection[k] += COMPLIANCE_RELAX * (target - self.proximal_deflection[k]);
             }
         }
     }
@@ -406,5 +418,60 @@ impl Arm for SimArm {
     fn hold(&mut self) -> Result<(), DriverError> {
         self.mode = Mode::Hold;
         self.alive()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Vector3;
+
+    use super::*;
+    use crate::sim::scenario::PoseSpec;
+
+    /// A PSM with only the first three joints' errors.
+    fn psm(offset: [f64; 3], compliance: [f64; 3]) -> SimArm {
+        let mut spec = ArmSpec::new(ArmModel::DvrkPsm, PoseSpec::default());
+        spec.backlash_rad = [0.0; 3];
+        spec.compliance_rad_per_nm = [0.0; 3];
+        spec.proximal_offset = offset;
+        spec.proximal_compliance = compliance;
+        SimArm::new(&spec, ArmModel::DvrkPsm.home(), 0.004, 25)
+    }
+
+    /// The flange's true position minus the encoders' FK, m.
+    fn error(arm: &SimArm) -> Vector3<f64> {
+        arm.t_base_flange_true().translation.vector - arm.chain().fk(&arm.q_motor).translation.vector
+    }
+
+    #[test]
+    fn proximal_zero_errors_move_the_true_pose_and_not_the_encoders() {
+        let arm = psm([0.0, 0.0, 1e-3], [0.0; 3]);
+        // The insertion's zero error: the true flange 1 mm short along the shaft.
+        let shaft = arm.chain().fk(&arm.q_motor).rotation * Vector3::z();
+        let e = error(&arm);
+        assert!((e.norm() - 1e-3).abs() < 1e-9 && (e.dot(&shaft).abs() - 1e-3).abs() < 1e-9, "{e:?}");
+        // 0.5 deg about the remote centre, 120 mm in: about 1 mm across it.
+        let arm = psm([0.5f64.to_radians(), 0.0, 0.0], [0.0; 3]);
+        let e = error(&arm);
+        assert!(e.dot(&shaft).abs() < 1e-5 && (e.norm() - 0.12 * 0.5f64.to_radians()).abs() < 0.2e-3, "{e:?}");
+    }
+
+    #[test]
+    fn proximal_compliance_gives_under_a_load_along_the_shaft() {
+        let mut arm = psm([0.0; 3], [0.0, 0.0, 0.5e-3]);
+        let shaft = arm.chain().fk(&arm.q_motor).rotation * Vector3::z();
+        // 2 N pushing the tool back up the shaft: 1 mm of give, settling
+        // with the deflection's time constant.
+        let load = Wrench { force: -shaft * 2.0, torque: Vector3::zeros() };
+        for k in 0..200 {
+            arm.advance(k as f64 * 0.004, 0.004, &load);
+        }
+        let e = error(&arm);
+        assert!((e.dot(&shaft) + 1e-3).abs() < 1e-5 && e.norm() < 1.0e-3 + 1e-5, "{e:?}");
+        // Unloaded, it springs back.
+        for k in 200..400 {
+            arm.advance(k as f64 * 0.004, 0.004, &Wrench::default());
+        }
+        assert!(error(&arm).norm() < 1e-7, "{:?}", error(&arm));
     }
 }

@@ -370,6 +370,18 @@ pub struct ArmSpec {
     /// it ("our probe will create a larger pull on the end-effector") as a
     /// load on the compliant wrist that the encoders do not see.
     pub cable_pull_n: [f64; 3],
+    /// Zero error of the first three joints (rad, or m for a prismatic
+    /// joint such as the PSM's insertion): what homing and a kinematic
+    /// calibration leave. Seed 004 takes these joints as accurate and fuses
+    /// only the wrist with the IMU, and still finds the scanned tumour about
+    /// 3 mm off, "likely caused by the inaccurate kinematics of the PSM, even
+    /// after IMU fusion" (§IV). The encoders read the true value plus this.
+    pub proximal_offset: [f64; 3],
+    /// Load-dependent deflection of the first three joints, per unit of
+    /// their joint load (rad per N m, or m per N for a prismatic joint): the
+    /// cables and the parallelogram of a PSM give under the contact force
+    /// like the wrist does, and neither encoders nor gravity see it.
+    pub proximal_compliance: [f64; 3],
     /// A twist or joint-velocity command not renewed for this long decays to
     /// hold, s (0 disables the watchdog).
     pub command_timeout_s: f64,
@@ -391,6 +403,8 @@ impl ArmSpec {
             probe_mass_kg: if psm { 0.1 } else { 0.2 },
             cable_pull_n: [0.0; 3],
             wrist_encoder_offset_rad: [0.0; 3],
+            proximal_offset: [0.0; 3],
+            proximal_compliance: [0.0; 3],
             command_timeout_s: 0.5,
             magnet: None,
         }

@@ -50,6 +50,8 @@
 //!   probe_mass: 200 g
 //!   cable_pull: [0 N, 0.5 N, 0 N]              # base frame, on the probe (seed 003)
 //!   encoder_offset: [1 deg, 2 deg, -2 deg]     # wrist encoders' zero error (seed 003)
+//!   proximal_offset: [0.2 deg, -0.2 deg, 1 mm] # first three joints' zero error (mm for the PSM's insertion)
+//!   proximal_compliance: [0.03 rad/Nm, 0.03 rad/Nm, 0.5 mm/N]  # and their give under load
 //!   command_timeout: 500 ms
 //! probe:
 //!   width: 38 mm
@@ -108,6 +110,7 @@ use sonotree_engine::yaml::{self, Key, Node, Yaml};
 
 use super::catheter::{CatheterSpec, MagnetSpec};
 use super::imaging::MAX_SEPTA;
+use super::kinematics::JointType;
 use super::presets::{self, surface_z};
 use super::scenario::*;
 use super::world::SimWorld;
@@ -132,6 +135,8 @@ const STIFFNESS: Unit = Unit { dim: Dim::STIFFNESS, example: "N/m" };
 const DAMPING: Unit = Unit { dim: Dim::DAMPING, example: "N*s/m" };
 /// rad per N m: kg^-1 m^-2 s^2 rad.
 const COMPLIANCE: Unit = Unit { dim: Dim([-1, -2, 2, 1, 0, 0]), example: "rad/Nm" };
+/// m per N: kg^-1 s^2.
+const LINEAR_COMPLIANCE: Unit = Unit { dim: Dim([-1, 0, 2, 0, 0, 0]), example: "mm/N" };
 /// N/s: kg m s^-3.
 const FORCE_RATE: Unit = Unit { dim: Dim([1, 1, -3, 0, 0, 0]), example: "N/s" };
 /// m/s^2.
@@ -149,6 +154,7 @@ const TOP_KEYS: &[&str] = &[
     "phantom_pose",
     "phantom",
     "arm",
+    "tool_arm",
     "probe",
     "contact",
     "sensors",
@@ -158,6 +164,9 @@ const TOP_KEYS: &[&str] = &[
     "patient_shift",
     "catheter",
 ];
+/// The keys of `arm:` and `tool_arm:` for what wears or bends in an arm.
+const WORN_ARM_KEYS: &[&str] =
+    &["backlash", "compliance", "cable_pull", "encoder_offset", "proximal_offset", "proximal_compliance"];
 const DEVICE_NAMES: &[&str] =
     &["arm", "probe", "force", "fsr", "imu", "camera", "tool_arm", "tool_imu", "esu", "landmarks"];
 const FAULT_KINDS: &[&str] = &[
@@ -462,6 +471,19 @@ impl Cx {
     }
 
     /// One quantity for all three wrist joints, or three.
+    /// Three quantities, one per joint, each in its joint's unit.
+    fn per_joint(&mut self, v: &Node, name: &str, units: &[Unit]) -> Option<Vec3> {
+        let example = || units.iter().map(|u| format!("1 {}", u.example)).collect::<Vec<_>>().join(", ");
+        let Some(items) = v.as_seq().filter(|i| i.len() == 3 && units.len() == 3) else {
+            self.err(&v.loc, format!("'{name}' needs 3 values, one per joint")).hint =
+                Some(format!("e.g. [{}]", example()));
+            return None;
+        };
+        let xs: Vec<Option<f64>> =
+            (0..3).map(|j| self.quantity(&items[j], &format!("{name}, joint {}", j + 1), units[j])).collect();
+        Some([xs[0]?, xs[1]?, xs[2]?])
+    }
+
     fn triple(&mut self, v: &Node, name: &str, unit: Unit) -> Option<Vec3> {
         if v.as_seq().is_some() { self.vec3(v, name, unit) } else { self.quantity(v, name, unit).map(|x| [x; 3]) }
     }
@@ -538,6 +560,7 @@ impl Cx {
                 "phantom_pose" => spec.t_base_phantom = self.pose(v, "phantom_pose"),
                 "phantom" => self.phantom(v, &mut spec.phantom),
                 "arm" => self.arm(v, &mut spec),
+                "tool_arm" => self.tool_arm(v, &mut spec),
                 "probe" => self.probe(v, &mut spec.probe),
                 "contact" => self.contact(v, &mut spec.contact),
                 "sensors" => self.sensors(v, &mut spec.sensors),
@@ -909,18 +932,9 @@ impl Cx {
     }
 
     fn arm(&mut self, v: &Node, spec: &mut ScenarioSpec) {
-        let keys = &[
-            "model",
-            "start",
-            "flange_probe",
-            "backlash",
-            "compliance",
-            "probe_mass",
-            "cable_pull",
-            "encoder_offset",
-            "command_timeout",
-        ];
-        let fields = self.fields(v, "arm", keys);
+        let mut keys = vec!["model", "start", "flange_probe", "probe_mass", "command_timeout"];
+        keys.extend_from_slice(WORN_ARM_KEYS);
+        let fields = self.fields(v, "arm", &keys);
         // The model first: it resets the arm's defaults the other keys override.
         if let Some((_, m)) = fields.iter().find(|(k, _)| k.name == "model") {
             let model = match self.choice(m, "arm model", &["kuka_iiwa14", "ur5", "dvrk_psm"]) {
@@ -947,29 +961,9 @@ impl Cx {
                         arm.t_flange_probe = p;
                     }
                 }
-                "backlash" => {
-                    if let Some(b) = self.triple(val, "backlash", DEG) {
-                        arm.backlash_rad = b;
-                    }
-                }
-                "compliance" => {
-                    if let Some(c) = self.triple(val, "compliance", COMPLIANCE) {
-                        arm.compliance_rad_per_nm = c;
-                    }
-                }
                 "probe_mass" => {
                     if let Some(m) = self.positive(val, "probe_mass", KG, true) {
                         arm.probe_mass_kg = m;
-                    }
-                }
-                "encoder_offset" => {
-                    if let Some(o) = self.triple(val, "encoder_offset", DEG) {
-                        arm.wrist_encoder_offset_rad = o;
-                    }
-                }
-                "cable_pull" => {
-                    if let Some(f) = self.vec3(val, "cable_pull", N) {
-                        arm.cable_pull_n = f;
                     }
                 }
                 "command_timeout" => {
@@ -977,8 +971,74 @@ impl Cx {
                         arm.command_timeout_s = t;
                     }
                 }
-                _ => {}
+                _ => self.worn_arm_key(&k.name, val, arm),
             }
+        }
+    }
+
+    /// `tool_arm:` (seed 004's marking rig): the tool arm's imperfections,
+    /// with the same keys as the probe arm's.
+    fn tool_arm(&mut self, v: &Node, spec: &mut ScenarioSpec) {
+        let fields = self.fields(v, "tool_arm", WORN_ARM_KEYS);
+        let Some(tool) = spec.tool.as_mut() else {
+            self.err(&v.loc, "'tool_arm' needs a rig with a tool arm".to_string()).hint =
+                Some("start from a marking preset, e.g. preset: liver_tumor_peak".into());
+            return;
+        };
+        for (k, val) in fields {
+            self.worn_arm_key(&k.name, val, &mut tool.arm);
+        }
+    }
+
+    /// One of [`WORN_ARM_KEYS`]: what wears or bends in an arm.
+    fn worn_arm_key(&mut self, key: &str, val: &Node, arm: &mut ArmSpec) {
+        match key {
+            "backlash" => {
+                if let Some(b) = self.triple(val, "backlash", DEG) {
+                    arm.backlash_rad = b;
+                }
+            }
+            "compliance" => {
+                if let Some(c) = self.triple(val, "compliance", COMPLIANCE) {
+                    arm.compliance_rad_per_nm = c;
+                }
+            }
+            "encoder_offset" => {
+                if let Some(o) = self.triple(val, "encoder_offset", DEG) {
+                    arm.wrist_encoder_offset_rad = o;
+                }
+            }
+            "proximal_offset" | "proximal_compliance" => {
+                // Each joint in its own unit: an angle or a length, per
+                // N m or per N.
+                let offset = key == "proximal_offset";
+                let units: Vec<Unit> = arm
+                    .model
+                    .chain()
+                    .joints
+                    .iter()
+                    .take(3)
+                    .map(|j| match (j.kind, offset) {
+                        (JointType::Revolute, true) => DEG,
+                        (JointType::Prismatic, true) => MM,
+                        (JointType::Revolute, false) => COMPLIANCE,
+                        (JointType::Prismatic, false) => LINEAR_COMPLIANCE,
+                    })
+                    .collect();
+                if let Some(x) = self.per_joint(val, key, &units) {
+                    if offset {
+                        arm.proximal_offset = x;
+                    } else {
+                        arm.proximal_compliance = x;
+                    }
+                }
+            }
+            "cable_pull" => {
+                if let Some(f) = self.vec3(val, "cable_pull", N) {
+                    arm.cable_pull_n = f;
+                }
+            }
+            _ => {}
         }
     }
 

@@ -135,16 +135,25 @@ impl SimWorld {
                 return Err(SimError::Invalid(format!("{what} must be zero or a positive number, got {v}")));
             }
         }
-        let finite = s
+        let arms = std::iter::once(&spec.arm).chain(spec.tool.as_ref().map(|t| &t.arm));
+        let finite = arms.into_iter().all(|arm| {
+            arm.cable_pull_n
+                .iter()
+                .chain(&arm.wrist_encoder_offset_rad)
+                .chain(&arm.proximal_offset)
+                .chain(&arm.proximal_compliance)
+                .chain(&arm.backlash_rad)
+                .chain(&arm.compliance_rad_per_nm)
+                .all(|v| v.is_finite())
+        }) && s
             .force_bias_probe_n
             .iter()
-            .chain(spec.arm.cable_pull_n.iter())
-            .chain(spec.arm.wrist_encoder_offset_rad.iter())
             .chain([s.fsr_drift_n_per_s, s.fsr_gain, s.imu_tilt_bias_rad].iter())
             .all(|v| v.is_finite());
         if !finite {
             return Err(SimError::Invalid(
-                "sensor bias, drift and gain, cable pull and encoder offsets must be finite numbers".into(),
+                "sensor bias, drift and gain, and an arm's cable pull, play, give and zero errors must be finite numbers"
+                    .into(),
             ));
         }
         for f in &spec.faults {
