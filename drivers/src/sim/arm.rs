@@ -6,7 +6,7 @@
 //! contact force and the probe's weight). The encoders see the motor side, so
 //! encoder-based kinematics err by millimetres and degrees.
 
-use nalgebra::{DVector, Isometry3, Matrix6xX, Vector6};
+use nalgebra::{DVector, Isometry3, Matrix6xX, Point3, UnitQuaternion, Vector6};
 
 use super::kinematics::{Chain, dls, ik, pose_error, wrench_from_torques};
 use super::scenario::{ArmModel, ArmSpec};
@@ -111,6 +111,25 @@ impl SimArm {
 
     pub fn t_base_flange_true(&self) -> Isometry3<f64> {
         self.chain.fk(&self.q_true())
+    }
+
+    /// Where the encoders put the flange's origin when it truly touches `p`
+    /// (base frame) turned as `rotation`: the joints that take it there,
+    /// read back through the first three joints' zero errors. The arm rests
+    /// on the landmark, so nothing deflects; the wrist is the needle
+    /// driver's that seed 004 touches landmarks with, not the worn
+    /// instrument's, and is taken as exact.
+    pub fn encoder_reading_at(&self, p: &Point3<f64>, rotation: &UnitQuaternion<f64>) -> Point3<f64> {
+        if self.proximal_offset.iter().all(|&o| o == 0.0) {
+            return *p;
+        }
+        let target = Isometry3::from_parts(p.coords.into(), *rotation);
+        let (limits, start) = (&self.limits, self.q_true());
+        let (mut q, _, _) = ik(&self.chain, &Isometry3::identity(), &target, &start, &limits.q_min, &limits.q_max, 100);
+        for (qk, offset) in q.iter_mut().zip(self.proximal_offset) {
+            *qk += offset;
+        }
+        Point3::from(self.chain.fk(&q).translation.vector)
     }
 
     pub fn t_flange_probe_iso(&self) -> Isometry3<f64> {
@@ -454,6 +473,22 @@ mod tests {
         let arm = psm([0.5f64.to_radians(), 0.0, 0.0], [0.0; 3]);
         let e = error(&arm);
         assert!(e.dot(&shaft).abs() < 1e-5 && (e.norm() - 0.12 * 0.5f64.to_radians()).abs() < 0.2e-3, "{e:?}");
+    }
+
+    #[test]
+    fn a_landmark_touch_reads_the_landmark_through_the_joints_zero_errors() {
+        let exact = psm([0.0; 3], [0.0; 3]);
+        let flange = exact.t_base_flange_true();
+        let p = Point3::from(flange.translation.vector + Vector3::new(0.01, -0.005, 0.003));
+        assert_eq!(exact.encoder_reading_at(&p, &flange.rotation), p);
+        // The insertion reads 1 mm long: the encoders place the true touch
+        // 1 mm deeper along the shaft (turned a little from the start's to
+        // reach the landmark).
+        let worn = psm([0.0, 0.0, 1e-3], [0.0; 3]);
+        let read = worn.encoder_reading_at(&p, &flange.rotation);
+        let shaft = flange.rotation * Vector3::z();
+        let e = read - p;
+        assert!((e.norm() - 1e-3).abs() < 1e-7 && e.dot(&shaft) > 0.99e-3, "{e:?}");
     }
 
     #[test]

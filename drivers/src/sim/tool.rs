@@ -86,6 +86,9 @@ pub struct SimTool {
     /// Where marking burnt the surface, base frame of the probe arm.
     pub burnt: Vec<Point3<f64>>,
     pub t_base_phantom: Isometry3<f64>,
+    /// The probe arm as it stood when the world was built: its kinematics
+    /// for its landmark touches.
+    pub probe_arm: Option<SimArm>,
 }
 
 impl SimTool {
@@ -105,6 +108,7 @@ impl SimTool {
             penetration_m: -1.0,
             burnt: Vec::new(),
             t_base_phantom: Isometry3::identity(),
+            probe_arm: None,
             spec,
         }
     }
@@ -215,9 +219,11 @@ impl LandmarkFrame for SimTool {
             detail: format!("no landmark {index} (the frame has {})", self.spec.landmarks_phantom.len()),
         })?;
         let in_base = self.t_base_phantom * p;
-        let true_in_arm = match arm {
-            0 => in_base,
-            1 => self.spec.t_base_toolbase.inverse() * in_base,
+        // What the arm's kinematics read with its tip truly on the landmark.
+        let reading = |a: &SimArm, p: Point3<f64>| a.encoder_reading_at(&p, &a.t_base_flange_true().rotation);
+        let read_in_arm = match arm {
+            0 => self.probe_arm.as_ref().map_or(in_base, |a| reading(a, in_base)),
+            1 => reading(&self.arm, self.spec.t_base_toolbase.inverse() * in_base),
             _ => {
                 return Err(DriverError::InvalidCommand {
                     device: "landmarks",
@@ -226,6 +232,6 @@ impl LandmarkFrame for SimTool {
             }
         };
         let s = self.spec.touch_noise_m;
-        Ok(true_in_arm + Vector3::new(self.rng.gauss(s), self.rng.gauss(s), self.rng.gauss(s)))
+        Ok(read_in_arm + Vector3::new(self.rng.gauss(s), self.rng.gauss(s), self.rng.gauss(s)))
     }
 }

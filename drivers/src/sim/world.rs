@@ -258,6 +258,9 @@ impl SimWorld {
             catheter_inserted,
             shift: ShiftState::default(),
         };
+        if let Some(tool) = world.tool.as_mut() {
+            tool.probe_arm = Some(world.arm.clone());
+        }
         world.update(0.0);
         Ok(world)
     }
