@@ -344,7 +344,8 @@ fn a_missing_file_is_a_diagnostic() {
 fn proximal_joint_errors_take_each_joints_unit_and_reach_both_arms_of_the_marking_rig() {
     let text = "preset: liver_tumor_peak\n\
                 arm:\n  proximal_offset: [0.2 deg, -0.1 deg, 1 mm]\n  proximal_compliance: [0.04 rad/Nm, 0.03 rad/Nm, 0.5 mm/N]\n\
-                tool_arm:\n  proximal_offset: [-0.3 deg, 0.3 deg, -0.8 mm]\n  encoder_offset: [1 deg, 0 deg, 0 deg]\n";
+                tool_arm:\n  proximal_offset: [-0.3 deg, 0.3 deg, -0.8 mm]\n  encoder_offset: [1 deg, 0 deg, 0 deg]\n\
+                \x20 servo_lag: 30 ms\n  servo_deadband: [0.2 deg, 0.1 deg, 0.3 mm]\n";
     let spec = parse_scenario("t.yaml", text).expect("checks");
     let close = |a: [f64; 3], b: [f64; 3]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-12);
     let deg = |d: f64| d.to_radians();
@@ -353,6 +354,8 @@ fn proximal_joint_errors_take_each_joints_unit_and_reach_both_arms_of_the_markin
     let tool = spec.tool.expect("the marking rig has a tool arm");
     assert!(close(tool.arm.proximal_offset, [deg(-0.3), deg(0.3), -0.8e-3]), "{:?}", tool.arm.proximal_offset);
     assert!(close(tool.arm.wrist_encoder_offset_rad, [deg(1.0), 0.0, 0.0]));
+    assert!((tool.arm.servo_lag_s - 0.03).abs() < 1e-12);
+    assert!(close(tool.arm.servo_deadband, [deg(0.2), deg(0.1), 0.3e-3]), "{:?}", tool.arm.servo_deadband);
     assert!(SimWorld::new(presets::liver_tumor_peak()).is_ok());
 
     // The PSM's insertion is a length; a serial arm's third joint an angle.

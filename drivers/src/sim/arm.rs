@@ -42,7 +42,9 @@ pub struct SimArm {
     chain: Chain,
     limits: ArmLimits,
     t_flange_probe: Isometry3<f64>,
-    /// Motor side (what the encoders read).
+    /// The joint controller's setpoint, which commands move.
+    q_set: Vec<f64>,
+    /// Motor side (what the encoders read): the setpoint through the servo.
     pub(crate) q_motor: Vec<f64>,
     /// Link side after the backlash dead band.
     q_link: Vec<f64>,
@@ -57,6 +59,8 @@ pub struct SimArm {
     proximal_offset: [f64; 3],
     proximal_compliance: [f64; 3],
     proximal_deflection: [f64; 3],
+    servo_lag_s: f64,
+    servo_deadband: [f64; 3],
     mode: Mode,
     last_command_s: f64,
     timeout_s: f64,
@@ -75,6 +79,7 @@ impl SimArm {
             limits: spec.model.limits(),
             t_flange_probe: spec.t_flange_probe.to_isometry(),
             q_link: q0.clone(),
+            q_set: q0.clone(),
             q_motor: q0,
             deflection: [0.0; 3],
             backlash: spec.backlash_rad.map(|b| b.max(0.0)),
@@ -83,6 +88,8 @@ impl SimArm {
             proximal_offset: spec.proximal_offset,
             proximal_compliance: spec.proximal_compliance.map(|c| c.max(0.0)),
             proximal_deflection: [0.0; 3],
+            servo_lag_s: spec.servo_lag_s.max(0.0),
+            servo_deadband: spec.servo_deadband.map(|d| d.max(0.0)),
             mode: Mode::Hold,
             last_command_s: 0.0,
             timeout_s: spec.command_timeout_s.max(0.0),
@@ -161,7 +168,7 @@ impl SimArm {
     /// Err when moving the joints along `qd` from here leaves the limits.
     fn check_direction(&self, qd: &[f64]) -> Result<(), DriverError> {
         for (i, &v) in qd.iter().enumerate() {
-            let q = self.q_motor[i];
+            let q = self.q_set[i];
             let eps = 1e-9;
             if (q >= self.limits.q_max[i] - eps && v > 1e-12) || (q <= self.limits.q_min[i] + eps && v < -1e-12) {
                 return Err(DriverError::LimitViolation {
@@ -213,7 +220,8 @@ impl SimArm {
                 Some(self.twist_to_qd(&v))
             }
             Mode::Pose(target) => {
-                let cur = self.chain.fk(&self.q_motor) * self.t_flange_probe;
+                // The trajectory generator runs on the setpoint.
+                let cur = self.chain.fk(&self.q_set) * self.t_flange_probe;
                 let e = pose_error(&cur, target);
                 let (el, ea) = (e.fixed_rows::<3>(0).norm(), e.fixed_rows::<3>(3).norm());
                 if el < 1e-6 && ea < 1e-5 {
@@ -230,16 +238,17 @@ impl SimArm {
         };
         if let Some(qd) = qd {
             let mut hit = false;
-            for i in 0..self.q_motor.len() {
-                let q = self.q_motor[i] + qd[i] * dt;
+            for i in 0..self.q_set.len() {
+                let q = self.q_set[i] + qd[i] * dt;
                 let c = q.clamp(self.limits.q_min[i], self.limits.q_max[i]);
                 hit |= c != q;
-                self.q_motor[i] = c;
+                self.q_set[i] = c;
             }
             if hit {
                 self.mode = Mode::Hold;
             }
         }
+        self.follow_setpoint(dt);
         // Backlash: the link follows the motor only outside the dead band.
         let n = self.q_motor.len();
         for i in 0..n {
@@ -269,6 +278,23 @@ impl SimArm {
                 self.deflection[k] += COMPLIANCE_RELAX * (target - self.deflection[k]);
                 let target = self.proximal_compliance[k] * tau[k];
                 self.proximal_deflection[k] += COMPLIANCE_RELAX * (target - self.proximal_deflection[k]);
+            }
+        }
+    }
+
+    /// The motors after the setpoint: a first-order lag, and the first three
+    /// joints held by friction within their dead band of it.
+    fn follow_setpoint(&mut self, dt: f64) {
+        if self.servo_lag_s == 0.0 && self.servo_deadband.iter().all(|&d| d == 0.0) {
+            self.q_motor.clone_from(&self.q_set);
+            return;
+        }
+        let gain = if self.servo_lag_s > 0.0 { (dt / self.servo_lag_s).min(1.0) } else { 1.0 };
+        for (i, (motor, set)) in self.q_motor.iter_mut().zip(&self.q_set).enumerate() {
+            let band = self.servo_deadband.get(i).copied().unwrap_or(0.0);
+            let e = set - *motor;
+            if e.abs() > band {
+                *motor += (e - band * e.signum()) * gain;
             }
         }
     }
@@ -489,6 +515,31 @@ mod tests {
         let shaft = flange.rotation * Vector3::z();
         let e = read - p;
         assert!((e.norm() - 1e-3).abs() < 1e-7 && e.dot(&shaft) > 0.99e-3, "{e:?}");
+    }
+
+    #[test]
+    fn the_servo_trails_a_moving_setpoint_and_rests_within_its_dead_band() {
+        let mut spec = ArmSpec::new(ArmModel::DvrkPsm, PoseSpec::default());
+        spec.servo_lag_s = 0.02;
+        spec.servo_deadband = [1e-3, 1e-3, 0.2e-3];
+        let mut arm = SimArm::new(&spec, ArmModel::DvrkPsm.home(), 0.001, 25);
+        // 5 mm/s of insertion for 1 s: the motor trails by about v lag plus
+        // the dead band.
+        let mut qd = vec![0.0; 6];
+        qd[2] = 0.005;
+        for k in 0..1000 {
+            arm.servo_joint_velocities(&qd).expect("within the limits");
+            arm.advance(k as f64 * 0.001, 0.001, &Wrench::default());
+        }
+        let trail = arm.q_set[2] - arm.q_motor[2];
+        assert!((trail - (0.005 * 0.02 + 0.2e-3)).abs() < 0.01e-3, "{trail}");
+        // Stopped: it creeps up to the dead band's edge and rests there.
+        arm.hold().expect("alive");
+        for k in 1000..2000 {
+            arm.advance(k as f64 * 0.001, 0.001, &Wrench::default());
+        }
+        let rest = arm.q_set[2] - arm.q_motor[2];
+        assert!((rest - 0.2e-3).abs() < 1e-9, "{rest}");
     }
 
     #[test]

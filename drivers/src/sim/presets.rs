@@ -426,11 +426,32 @@ pub fn liver_tumor() -> ScenarioSpec {
 fn liver_margin_scenario(name: &str, x: f64, y: f64, top: f64, diam: f64, seed: u64) -> ScenarioSpec {
     let phantom = liver_phantom(vec![liver_tumor_inclusion(x, y, top, diam)]);
     let mut s = liver_scenario(name, phantom, probe_down(x + 0.002, y + 0.02, 0.004), seed);
-    s.arm = worn_psm_probe(s.arm.start_probe_in_phantom);
+    s.arm = bench_psm(worn_psm_probe(s.arm.start_probe_in_phantom), [0.3, -0.25], 1.0e-3);
     s.sensors.imu_tilt_bias_rad = IMU_TILT_BIAS_RAD;
     s.devices = Some(MARKING_DEVICES.to_vec());
     s.tool = Some(marking_tool());
     s
+}
+
+/// A PSM on seed 004's bench, beyond its worn wrist (seed 004 §IV: the
+/// scanned tumour lands about 3 mm off "likely caused by the inaccurate
+/// kinematics of the PSM, even after IMU fusion"), with values chosen for
+/// a dVRK before they were measured against the paper:
+/// - the first three joints' zero errors left after homing, `angles_deg`
+///   about the remote centre and `insertion_m` along the shaft; a landmark
+///   touch reads through them, so the coregistration absorbs part of them;
+/// - their give under load: 0.04 rad/Nm about the remote centre (1 mm at
+///   2 N, 120 mm in) and 0.5 mm/N along the insertion; nothing holds the
+///   shaft at the remote centre on the bench, as seed 003's trocar does;
+/// - joint servos that follow their setpoint with a 20 ms lag and rest
+///   within 0.1 deg (0.2 mm along the insertion) of it, held by the
+///   cables' friction.
+fn bench_psm(mut arm: ArmSpec, angles_deg: [f64; 2], insertion_m: f64) -> ArmSpec {
+    arm.proximal_offset = [angles_deg[0].to_radians(), angles_deg[1].to_radians(), insertion_m];
+    arm.proximal_compliance = [0.04, 0.04, 0.5e-3];
+    arm.servo_lag_s = 0.02;
+    arm.servo_deadband = [0.1f64.to_radians(), 0.1f64.to_radians(), 0.2e-3];
+    arm
 }
 
 /// Seed 004's marking rig: the second PSM 7 cm across the table from the
@@ -447,6 +468,7 @@ fn marking_tool() -> ToolSpec {
     arm.t_flange_probe = PoseSpec::new([0.0, 0.0, 0.01], [0.0; 3]);
     arm.cable_pull_n = [0.2, 0.0, 0.0];
     arm.wrist_encoder_offset_rad = [(-2f64).to_radians(), 3f64.to_radians(), 2f64.to_radians()];
+    let arm = bench_psm(arm, [-0.25, 0.3], -0.8e-3);
     let corner = 0.055;
     ToolSpec {
         arm,

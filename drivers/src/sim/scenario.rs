@@ -382,6 +382,15 @@ pub struct ArmSpec {
     /// cables and the parallelogram of a PSM give under the contact force
     /// like the wrist does, and neither encoders nor gravity see it.
     pub proximal_compliance: [f64; 3],
+    /// The joint servos: the motors follow the controller's setpoint with
+    /// this time constant, s (0: at once)...
+    pub servo_lag_s: f64,
+    /// ...and the first three stop this far short of it (rad, or m for a
+    /// prismatic joint): the static friction of a cable-driven arm holds a
+    /// joint whose position error the PID's small integral has not yet
+    /// wound up against it, so a PSM's joints rest a little off their
+    /// setpoints and creep after a moving one.
+    pub servo_deadband: [f64; 3],
     /// A twist or joint-velocity command not renewed for this long decays to
     /// hold, s (0 disables the watchdog).
     pub command_timeout_s: f64,
@@ -405,6 +414,8 @@ impl ArmSpec {
             wrist_encoder_offset_rad: [0.0; 3],
             proximal_offset: [0.0; 3],
             proximal_compliance: [0.0; 3],
+            servo_lag_s: 0.0,
+            servo_deadband: [0.0; 3],
             command_timeout_s: 0.5,
             magnet: None,
         }

@@ -52,6 +52,10 @@
 //!   encoder_offset: [1 deg, 2 deg, -2 deg]     # wrist encoders' zero error (seed 003)
 //!   proximal_offset: [0.2 deg, -0.2 deg, 1 mm] # first three joints' zero error (mm for the PSM's insertion)
 //!   proximal_compliance: [0.03 rad/Nm, 0.03 rad/Nm, 0.5 mm/N]  # and their give under load
+//!   servo_lag: 20 ms                           # the motors after the setpoint
+//!   servo_deadband: [0.1 deg, 0.1 deg, 0.2 mm] # and where friction holds them short of it
+//! tool_arm:                                    # the marking rig's tool arm: the same wear and servo keys
+//!   proximal_offset: [-0.2 deg, 0.3 deg, -1 mm]
 //!   command_timeout: 500 ms
 //! probe:
 //!   width: 38 mm
@@ -165,8 +169,16 @@ const TOP_KEYS: &[&str] = &[
     "catheter",
 ];
 /// The keys of `arm:` and `tool_arm:` for what wears or bends in an arm.
-const WORN_ARM_KEYS: &[&str] =
-    &["backlash", "compliance", "cable_pull", "encoder_offset", "proximal_offset", "proximal_compliance"];
+const WORN_ARM_KEYS: &[&str] = &[
+    "backlash",
+    "compliance",
+    "cable_pull",
+    "encoder_offset",
+    "proximal_offset",
+    "proximal_compliance",
+    "servo_lag",
+    "servo_deadband",
+];
 const DEVICE_NAMES: &[&str] =
     &["arm", "probe", "force", "fsr", "imu", "camera", "tool_arm", "tool_imu", "esu", "landmarks"];
 const FAULT_KINDS: &[&str] = &[
@@ -1008,10 +1020,15 @@ impl Cx {
                     arm.wrist_encoder_offset_rad = o;
                 }
             }
-            "proximal_offset" | "proximal_compliance" => {
+            "servo_lag" => {
+                if let Some(t) = self.positive(val, "servo_lag", S, true) {
+                    arm.servo_lag_s = t;
+                }
+            }
+            "proximal_offset" | "proximal_compliance" | "servo_deadband" => {
                 // Each joint in its own unit: an angle or a length, per
                 // N m or per N.
-                let offset = key == "proximal_offset";
+                let offset = key != "proximal_compliance";
                 let units: Vec<Unit> = arm
                     .model
                     .chain()
@@ -1026,10 +1043,10 @@ impl Cx {
                     })
                     .collect();
                 if let Some(x) = self.per_joint(val, key, &units) {
-                    if offset {
-                        arm.proximal_offset = x;
-                    } else {
-                        arm.proximal_compliance = x;
+                    match key {
+                        "proximal_offset" => arm.proximal_offset = x,
+                        "servo_deadband" => arm.servo_deadband = x,
+                        _ => arm.proximal_compliance = x,
                     }
                 }
             }

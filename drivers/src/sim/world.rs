@@ -144,6 +144,8 @@ impl SimWorld {
                 .chain(&arm.proximal_compliance)
                 .chain(&arm.backlash_rad)
                 .chain(&arm.compliance_rad_per_nm)
+                .chain(&arm.servo_deadband)
+                .chain([arm.servo_lag_s].iter())
                 .all(|v| v.is_finite())
         }) && s
             .force_bias_probe_n
@@ -152,7 +154,7 @@ impl SimWorld {
             .all(|v| v.is_finite());
         if !finite {
             return Err(SimError::Invalid(
-                "sensor bias, drift and gain, and an arm's cable pull, play, give and zero errors must be finite numbers"
+                "sensor bias, drift and gain, and an arm's cable pull, play, give, zero errors and servo must be finite numbers"
                     .into(),
             ));
         }
