@@ -67,24 +67,29 @@ fn an_esu_that_never_shows_contact_fails_by_name_with_the_tool_lifted_and_nothin
     assert_eq!(r["metrics"]["end_lifted_off"], true);
 }
 
-/// The tip skids mid-trace (tests/marking/tool_slip.yaml): the arm gives, the fused kinematics
-/// see the tool leave its track, and `mark` has the ESU off until the controller has it back,
-/// then marks on. The bench arm's first three joints give too (`presets::bench_psm`), which the
-/// fused pose sees only in part: the true tip goes 14 mm off where the fused one shows 2.5 mm,
-/// and the burn's FDR is 0.29 with or without the cut-out (0.141 with no skid), so this test
-/// no longer claims the burn stayed on the track (issue 16).
+/// The tip skids mid-trace (tests/marking/tool_slip.yaml): a 10 N push bends the bench arm,
+/// which the fused pose sees only in part (the true tip goes 14 mm off, the fused one 2.5 mm),
+/// but the tool arm's own joint-torque estimate of the force on its tip does: `mark` has the
+/// ESU off from the push until the tool has been back on its track for a while, then marks on,
+/// and the burn scores as without the skid (FDR 0.141 either way; 0.29 with the fused-pose
+/// cut-out alone).
 #[test]
 fn a_skidding_tool_has_the_esu_off_until_it_is_back_on_its_track() {
     let (code, r, err) = run_report(PROCEDURE, "marking_slip", &["--scenario", "tests/marking/tool_slip.yaml"]);
     assert_eq!(code, Some(0), "{err}");
     let logs = logs(&r);
-    let off = logs.iter().filter(|l| l.contains("off its track; ESU off")).count();
-    let back = logs.iter().filter(|l| l.contains("of the track; ESU on")).count();
+    let off = logs.iter().filter(|l| l.contains("; ESU off until it is back")).count();
+    let back = logs.iter().filter(|l| l.contains("); ESU on")).count();
     assert!(off >= 1 && back == off, "{logs:?}");
     let marked = &r["metrics"]["marking"]["marked"];
-    // The skid took the true tip well off the track; the margin was still burnt.
+    // The push cut it out: the arm felt more than `max_tool_force` (4 N).
+    let felt = |l: &String| l.rsplit_once("deg and ")?.1.strip_suffix(" N); ESU off until it is back")?.parse().ok();
+    let pushed: Option<f64> = logs.iter().filter_map(felt).next();
+    assert!(pushed.is_some_and(|f| f > 4.0), "{logs:?}");
+    // The skid took the true tip well off the track; the burn stayed on it.
     assert!(number(&marked["tracking_vs_true_mm"], "max") > 2.5, "{marked}");
     assert!(number(marked, "tpr") > 0.9, "{marked}");
+    assert!(number(marked, "fdr") < 0.15, "{marked}");
 }
 
 #[test]

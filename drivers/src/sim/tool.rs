@@ -89,6 +89,11 @@ pub struct SimTool {
     /// The probe arm as it stood when the world was built: its kinematics
     /// for its landmark touches.
     pub probe_arm: Option<SimArm>,
+    /// The tissue's push on the tip now (its normal force and a skid), base
+    /// frame of the tool arm: what the arm's joint torques estimate.
+    pub contact_wrench: Wrench,
+    /// The noise of that estimate, drawn apart from the rig's other noise.
+    wrench_rng: SimRng,
 }
 
 impl SimTool {
@@ -109,6 +114,8 @@ impl SimTool {
             burnt: Vec::new(),
             t_base_phantom: Isometry3::identity(),
             probe_arm: None,
+            contact_wrench: Wrench::default(),
+            wrench_rng: SimRng::new(seed ^ 0x7001_F0CE_0000_0004),
             spec,
         }
     }
@@ -116,6 +123,16 @@ impl SimTool {
     /// The tip's true pose in the probe arm's base frame.
     pub fn t_base_tip_true(&self) -> Isometry3<f64> {
         self.spec.t_base_toolbase * self.arm.t_base_flange_true() * self.arm.t_flange_probe_iso()
+    }
+
+    /// The arm's joint-torque estimate of the push on the tip, with noise of
+    /// `noise_n` per axis (the dVRK's estimate from its motor currents,
+    /// gravity compensated).
+    pub fn wrench_estimate(&mut self, noise_n: f64) -> Wrench {
+        let r = &mut self.wrench_rng;
+        let noise = Vector3::new(r.gauss(noise_n), r.gauss(noise_n), r.gauss(noise_n));
+        let measured = Wrench { force: self.contact_wrench.force + noise, torque: Vector3::zeros() };
+        self.arm.estimate_wrench(&measured)
     }
 
     /// Down the surface's slope at the tip (the tool arm's base frame), for
@@ -149,7 +166,9 @@ impl SimTool {
         } else {
             Vector3::zeros()
         };
-        let load = Wrench { force: n_toolbase * force_n + gravity + cable + slip, torque: Vector3::zeros() };
+        let contact = n_toolbase * force_n + slip;
+        self.contact_wrench = Wrench { force: contact, torque: Vector3::zeros() };
+        let load = Wrench { force: contact + gravity + cable, torque: Vector3::zeros() };
         self.arm.advance(t, dt, &load);
         // Gravity in the tool frame (the PSM bases are level: -z).
         let r_toolbase_tip = self.arm.t_base_flange_true().rotation * self.arm.t_flange_probe_iso().rotation;

@@ -409,7 +409,9 @@ impl SimWorld {
                     tool.arm.q_motor.clone()
                 };
                 tool.arm.joints.push(t, q);
-                tool.arm.wrench.push(t, Wrench::default());
+                let w = tool.wrench_estimate(self.spec.sensors.force_noise_n);
+                let nan = Wrench { force: Vector3::repeat(f64::NAN), torque: Vector3::repeat(f64::NAN) };
+                tool.arm.wrench.push(t, if active.nan(Device::ToolArm) { nan } else { w });
             }
         }
 

@@ -247,6 +247,12 @@ struct Mark {
     /// The ESU goes off while the fused tool is farther than this from its track across the surface, and back on within half of it (ours: seed 004 has no such cut-out)
     #[param(unit = LENGTH, default = "2 mm", range("0.5 mm", "10 mm"))]
     max_track_error: f64,
+    /// ...or turned farther than this from its target, back on within half of it (ours)
+    #[param(unit = ANGLE, default = "5 deg", range("1 deg", "30 deg"))]
+    max_track_angle: f64,
+    /// ...or pushed harder than this, by the tool arm's own estimate of the force on its tip, back on below half of it: a skid bends the whole arm, which the fused pose sees only in part, but the arm's joints feel it (ours)
+    #[param(unit = FORCE, default = "4 N", range("0.5 N", "20 N"))]
+    max_tool_force: f64,
     /// Surface normals by PCA within this radius (seed 004: 10 mm)
     #[param(unit = LENGTH, default = "10 mm", range("3 mm", "30 mm"))]
     normal_radius: f64,
@@ -297,6 +303,8 @@ struct Mark {
     started_s: f64,
     /// The ESU is off because the tool left its track ([`Mark::max_track_error`]).
     off_track: bool,
+    /// Since when an off-track tool has been back within the bounds, s.
+    back_since: Option<f64>,
 }
 
 /// Longest the controller may take to settle at the start, s.
@@ -359,22 +367,34 @@ impl Mark {
         if !matches!(self.stage, Stage::Approach | Stage::Trace | Stage::Release) {
             return Ok(());
         }
-        let (dp, _) = error(&self.target(path), measured);
+        let (dp, da) = error(&self.target(path), measured);
         let normal = path.at(self.s).1;
-        let across = (dp - normal * normal.dot(&dp)).norm();
-        let switch = if !self.off_track && across > self.max_track_error {
-            Some(false)
-        } else if self.off_track && across < 0.5 * self.max_track_error {
-            Some(true)
-        } else {
-            None
+        let (across, turned) = ((dp - normal * normal.dot(&dp)).norm(), da.norm());
+        let pushed = match cx.world.drivers.tool_arm().map(|a| a.external_wrench()) {
+            Some(Ok(w)) => w.wrench_base.force.norm(),
+            Some(Err(e)) => return Err(format!("cannot read the tool arm's force estimate: {e}")),
+            None => return Err("the rig has no tool arm".into()),
+        };
+        let off = across > self.max_track_error || turned > self.max_track_angle || pushed > self.max_tool_force;
+        let back = across < 0.5 * self.max_track_error
+            && turned < 0.5 * self.max_track_angle
+            && pushed < 0.5 * self.max_tool_force;
+        // Back on once the tool has stayed back for a while: the arm springs
+        // back from a skid after the push has gone.
+        self.back_since = if self.off_track && back { self.back_since.or(Some(cx.now)) } else { None };
+        let settled = self.back_since.is_some_and(|t| cx.now - t >= BACK_ON_TRACK_S);
+        let switch = match self.off_track {
+            false if off => Some(false),
+            true if settled => Some(true),
+            _ => None,
         };
         let Some(on) = switch else { return Ok(()) };
         self.off_track = !on;
+        let state = format!("{:.2} mm, {:.1} deg and {pushed:.1} N", across * 1e3, turned.to_degrees());
         cx.log(if on {
-            format!("mark: back within {:.2} mm of the track; ESU on", across * 1e3)
+            format!("mark: back on its track ({state}); ESU on")
         } else {
-            format!("mark: the tool is {:.2} mm off its track; ESU off until it is back", across * 1e3)
+            format!("mark: the tool left its track ({state}); ESU off until it is back")
         });
         match cx.world.drivers.esu().map(|e| e.set_output(on)) {
             Some(Ok(())) => Ok(()),
@@ -399,6 +419,10 @@ impl Mark {
     }
 }
 
+/// How long an off-track tool stays back within the bounds before the ESU
+/// is on again, s.
+const BACK_ON_TRACK_S: f64 = 0.3;
+
 impl Skill<Rig> for Mark {
     fn start(&mut self, cx: &mut Context<Rig>) -> Status {
         let path = match self.path(cx) {
@@ -419,6 +443,7 @@ impl Skill<Rig> for Mark {
         self.last_s = cx.now;
         self.started_s = cx.now;
         self.off_track = false;
+        self.back_since = None;
         if let Some(esu) = cx.world.drivers.esu()
             && let Err(e) = esu.set_output(true)
         {
