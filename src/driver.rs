@@ -113,8 +113,10 @@ pub fn sim(a: &SimArgs) -> u8 {
         ..ServeOptions::new(&a.rig)
     };
     use sonotree_drivers::Drivers;
-    let served: Vec<&str> =
+    let wanted: Vec<&str> =
         world.capabilities().into_iter().filter(|c| a.devices.is_empty() || a.devices.iter().any(|d| d == c)).collect();
+    let (served, unserved): (Vec<&str>, Vec<&str>) =
+        wanted.into_iter().partition(|c| sonotree_ipc::SERVED_DEVICES.contains(c));
     eprintln!(
         "serving rig '{}' ({}) from scenario {} (seed {}), {}",
         a.rig,
@@ -123,6 +125,13 @@ pub fn sim(a: &SimArgs) -> u8 {
         world.spec().seed,
         if opts.stepped { "stepped by the engine's ticks" } else { "free-running on the wall clock" }
     );
+    if !unserved.is_empty() {
+        eprintln!(
+            "driver {}: not served (the IPC protocol has no services for them yet): {}",
+            a.rig,
+            unserved.join(", ")
+        );
+    }
     let mut say = |line: &str| eprintln!("driver {}: {line}", a.rig);
     match sonotree_ipc::serve(&mut world, &opts, &stop, &mut say) {
         Ok(ServeEnd::EngineFinished { ticks }) => {

@@ -68,6 +68,10 @@ impl ClientOptions {
 #[derive(Debug, Clone, PartialEq)]
 pub enum ConnectError {
     Ipc(IpcError),
+    /// Required devices the protocol has no services for.
+    Unsupported {
+        devices: Vec<String>,
+    },
     /// Required devices whose drivers never published their info.
     Missing {
         rig: String,
@@ -106,6 +110,13 @@ impl std::fmt::Display for ConnectError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             ConnectError::Ipc(e) => write!(f, "{e}"),
+            ConnectError::Unsupported { devices } => write!(
+                f,
+                "the procedure needs {}, which the IPC protocol has no services for yet (it carries {}): \
+                 run it with --drivers sim",
+                devices.join(", "),
+                crate::SERVED_DEVICES.join(", ")
+            ),
             ConnectError::Missing { rig, missing, present } => write!(
                 f,
                 "no driver serves {} on rig '{rig}' (services sonotree/{rig}/<device>/info); found {}. \
@@ -1060,6 +1071,11 @@ impl IpcDrivers {
     /// by then, and, when a driver is stepped, fetch the first instant.
     pub fn connect(opts: ClientOptions, required: &[&str]) -> Result<IpcDrivers, ConnectError> {
         crate::check_rig_name(&opts.rig).map_err(|e| ConnectError::Ipc(IpcError(e)))?;
+        let unsupported: Vec<String> =
+            required.iter().filter(|r| !crate::SERVED_DEVICES.contains(r)).map(|r| r.to_string()).collect();
+        if !unsupported.is_empty() {
+            return Err(ConnectError::Unsupported { devices: unsupported });
+        }
         let rig = opts.rig.clone();
         let node = crate::node(&format!("sonotree-engine-{rig}"), opts.iceoryx2_config.as_deref())?;
         let infos = Infos {

@@ -101,6 +101,15 @@ use iceoryx2_bb_system_types::file_path::FilePath;
 pub use client::{ClientOptions, ConnectError, DeviceMessages, IpcDrivers};
 pub use server::{ServeOptions, serve};
 
+/// The devices the protocol carries. A backend's others (seed 004's camera,
+/// tool arm, tool IMU, ESU and landmark frame) have no services yet, so a
+/// driver does not serve them and an engine that needs them is refused at
+/// connect.
+pub const SERVED_DEVICES: &[&str] = {
+    use sonotree_drivers::capability::*;
+    &[ARM, PROBE, FORCE, FSR, IMU]
+};
+
 use messages::FrameHeader;
 
 /// iceoryx2 across processes.

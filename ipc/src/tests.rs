@@ -556,3 +556,14 @@ fn a_served_simulator_publishes_the_truth_of_each_step() {
         assert!(server.join().is_ok_and(|r| r.is_ok()), "the driver ends with the engine");
     }
 }
+
+#[test]
+fn a_rig_that_needs_devices_the_protocol_does_not_carry_is_refused_at_once_by_name() {
+    let rig = rig_name("unsupported");
+    // Refused before looking for drivers (which would end in `Missing` after
+    // the connect timeout).
+    let err = IpcDrivers::connect(options(&rig), &["arm", "tool_arm", "esu"]).err().expect("refused");
+    assert_eq!(err, ConnectError::Unsupported { devices: vec!["tool_arm".into(), "esu".into()] });
+    let text = err.to_string();
+    assert!(text.contains("tool_arm, esu") && text.contains("--drivers sim"), "{text}");
+}

@@ -4,7 +4,10 @@
 //! joints: backlash (a dead band between motor and link) and load-dependent
 //! compliance (link deflection proportional to the joint torque of the
 //! contact force and the probe's weight). The encoders see the motor side, so
-//! encoder-based kinematics err by millimetres and degrees.
+//! encoder-based kinematics err by millimetres and degrees. Any arm may also
+//! have zero errors and give in its first three joints, and joint servos
+//! that trail their setpoint and rest within a friction dead band of it
+//! (seed 004's bench PSMs, `presets::bench_psm`).
 
 use nalgebra::{DVector, Isometry3, Matrix6xX, Point3, UnitQuaternion, Vector6};
 
