@@ -2,7 +2,8 @@
 //! co-registers the arms, scans the tumour three times, plans the margin and
 //! marks it, beating the paper's figures on the simulator's ground truth;
 //! an ESU that never shows contact, a silent camera and a tool IMU that
-//! reads NaN end in named failures with the ESU off and both arms lifted; a
+//! reads NaN end in named failures with the ESU off and both arms lifted (a
+//! tool arm that reads NaN with the tool held where it was); a
 //! skidding tip has the ESU off until it is back on its track;
 //! the lint refuses marking without its energy guard.
 
@@ -108,6 +109,20 @@ fn a_tool_imu_reading_nan_stops_the_marking_with_the_esu_off_and_the_tool_lifted
     assert!(err.contains("tool_imu"), "{err}");
     let marked = &r["metrics"]["marking"]["marked"];
     assert!(number(marked, "tool_clearance_end_mm") > 5.0, "{marked}");
+    assert_eq!(r["metrics"]["end_lifted_off"], true);
+}
+
+/// The tool arm's joints (and so its pose and its force estimate) read NaN mid-marking: no
+/// skill can tell where the tool is, so nothing moves it; the marking stops by name with the
+/// ESU off (`mark`'s halt and `retract_tool` switch it off first) and the tool held where it
+/// was, above the surface, and the probe arm lifted.
+#[test]
+fn a_tool_arm_reading_nan_stops_the_marking_by_name_with_the_tool_held_above_the_surface() {
+    let (code, r, err) = run_report(PROCEDURE, "marking_tool_arm", &["--scenario", "tests/marking/tool_arm_nan.yaml"]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("cannot read the tool arm") && err.contains("not a finite number"), "{err}");
+    let marked = &r["metrics"]["marking"]["marked"];
+    assert!(number(marked, "tool_clearance_end_mm") > 0.0, "{marked}");
     assert_eq!(r["metrics"]["end_lifted_off"], true);
 }
 
