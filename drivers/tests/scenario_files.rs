@@ -376,3 +376,11 @@ fn proximal_joint_errors_take_each_joints_unit_and_reach_both_arms_of_the_markin
         vec!["3:3: 'tool_arm' needs a rig with a tool arm"]
     );
 }
+
+#[test]
+fn seed_000s_arm_is_a_model_a_scenario_file_can_choose() {
+    let spec = parse_scenario("t.yaml", "preset: femoral_leg_1\narm:\n  model: mitsubishi_rv3sb\n").expect("checks");
+    assert_eq!(spec.arm.model, sonotree_drivers::sim::scenario::ArmModel::MitsubishiRv3sb);
+    let world = SimWorld::new(spec).expect("the leg is within the RV-3SB's reach");
+    assert_eq!(world.spec().arm.model.name(), "mitsubishi_rv3sb");
+}

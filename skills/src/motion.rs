@@ -212,7 +212,7 @@ impl GoTo {
 
     fn start(&mut self, cx: &mut Context<Rig>, slot: Slot, lift_m: f64, speed_mps: f64, what: &str) -> Status {
         let Some(Value::Pose(to)) = cx.bb.get(slot).cloned() else {
-            return self.fail(cx, format!("there is no {what} to go to yet"));
+            return self.fail(cx, format!("{what} is not known yet: there is nothing to go to"));
         };
         let to =
             Isometry3::from_parts((to.translation.vector - to.rotation * Vector3::z() * lift_m).into(), to.rotation);

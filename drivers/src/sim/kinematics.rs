@@ -211,6 +211,26 @@ mod tests {
         check_fd(ArmModel::KukaIiwa14, &[0.1, 0.5, -0.3, -1.2, 0.4, 0.9, -0.2]);
         check_fd(ArmModel::Ur5, &[0.2, -1.3, 1.4, -1.6, -1.5, 0.3]);
         check_fd(ArmModel::DvrkPsm, &[0.2, -0.3, 0.12, 0.4, 0.3, -0.2]);
+        check_fd(ArmModel::MitsubishiRv3sb, &[0.3, 0.2, 0.9, -0.4, 0.7, 0.5]);
+    }
+
+    #[test]
+    fn rv3sb_fk_matches_its_link_lengths() {
+        let chain = ArmModel::MitsubishiRv3sb.chain();
+        // All joints at zero: the upper arm upright, the forearm level and the
+        // flange along x: shoulder offset, forearm and flange along x; the
+        // column, upper arm and elbow offset up.
+        let t = chain.fk(&[0.0; 6]);
+        let expected = Vector3::new(0.095 + 0.270 + 0.085, 0.0, 0.350 + 0.245 + 0.135);
+        assert!((t.translation.vector - expected).norm() < 1e-9, "{:?}", t.translation.vector);
+        assert!((t.rotation * Vector3::z() - Vector3::x()).norm() < 1e-9);
+        // Home: the flange points straight down, in front of the base, with
+        // the wrist away from its singularity (joint 5 at 45 deg).
+        let home = ArmModel::MitsubishiRv3sb.home();
+        let t = chain.fk(&home);
+        assert!((t.rotation * Vector3::z() + Vector3::z()).norm() < 1e-9, "{:?}", t.rotation * Vector3::z());
+        assert!(t.translation.x > 0.3 && t.translation.y.abs() < 1e-9 && t.translation.z > 0.3, "{t:?}");
+        assert!(home[4].abs() > 0.5);
     }
 
     #[test]

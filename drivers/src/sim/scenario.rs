@@ -230,6 +230,11 @@ pub enum ArmModel {
     /// dVRK patient side manipulator: remote centre of motion at the base
     /// origin, insertion joint, 3-DoF wrist (modified DH from the dVRK manual).
     DvrkPsm,
+    /// 6-DoF Mitsubishi RV-3SB, seed 000's arm (standard DH: a 350 mm base
+    /// column with a 95 mm shoulder offset, 245 mm upper arm, 135 mm elbow
+    /// offset, 270 mm forearm, 85 mm to the flange; the manufacturer's
+    /// joint ranges and speeds, as the ARTE toolbox lists them).
+    MitsubishiRv3sb,
 }
 
 fn deg(v: &[f64]) -> Vec<f64> {
@@ -261,6 +266,17 @@ impl ArmModel {
                     Joint::standard(R, 0.0, H, 0.10915, 0.0),
                     Joint::standard(R, 0.0, -H, 0.09465, 0.0),
                     Joint::standard(R, 0.0, 0.0, 0.0823, 0.0),
+                ],
+                t_last_flange: Isometry3::identity(),
+            },
+            ArmModel::MitsubishiRv3sb => Chain {
+                joints: vec![
+                    Joint::standard(R, 0.095, -H, 0.350, 0.0),
+                    Joint::standard(R, 0.245, 0.0, 0.0, -H),
+                    Joint::standard(R, 0.135, -H, 0.0, 0.0),
+                    Joint::standard(R, 0.0, H, 0.270, 0.0),
+                    Joint::standard(R, 0.0, -H, 0.0, 0.0),
+                    Joint::standard(R, 0.0, 0.0, 0.085, 0.0),
                 ],
                 t_last_flange: Isometry3::identity(),
             },
@@ -305,6 +321,13 @@ impl ArmModel {
                     max_angular_speed: 1.0,
                 }
             }
+            ArmModel::MitsubishiRv3sb => ArmLimits {
+                q_min: deg(&[-170.0, -90.0, -20.0, -160.0, -120.0, -360.0]),
+                q_max: deg(&[170.0, 135.0, 171.0, 160.0, 120.0, 360.0]),
+                qd_max: deg(&[250.0, 187.0, 250.0, 412.0, 412.0, 660.0]),
+                max_linear_speed: 0.25,
+                max_angular_speed: 1.0,
+            },
             ArmModel::DvrkPsm => ArmLimits {
                 q_min: vec![-1.6, -0.93, 0.0, -4.5, -1.57, -1.57],
                 q_max: vec![1.6, 0.93, 0.24, 4.5, 1.57, 1.57],
@@ -321,6 +344,7 @@ impl ArmModel {
         match self {
             ArmModel::KukaIiwa14 => deg(&[0.0, 30.0, 0.0, -80.0, 0.0, 70.0, 0.0]),
             ArmModel::Ur5 => deg(&[0.0, -90.0, 90.0, -90.0, -90.0, 0.0]),
+            ArmModel::MitsubishiRv3sb => deg(&[0.0, 0.0, 45.0, 0.0, 45.0, 0.0]),
             ArmModel::DvrkPsm => vec![0.0, 0.0, 0.12, 0.0, 0.0, 0.0],
         }
     }
@@ -330,7 +354,9 @@ impl ArmModel {
     /// the PSM jaws; beam along flange z.
     pub fn default_t_flange_probe(self) -> PoseSpec {
         match self {
-            ArmModel::KukaIiwa14 | ArmModel::Ur5 => PoseSpec::new([0.0, 0.0, 0.15], [0.0; 3]),
+            ArmModel::KukaIiwa14 | ArmModel::Ur5 | ArmModel::MitsubishiRv3sb => {
+                PoseSpec::new([0.0, 0.0, 0.15], [0.0; 3])
+            }
             // The pick-up interface holds the probe beside the jaws (seed 003),
             // so contact and weight load the wrist joints.
             ArmModel::DvrkPsm => PoseSpec::new([0.0, 0.02, 0.015], [0.0; 3]),
@@ -342,6 +368,7 @@ impl ArmModel {
             ArmModel::KukaIiwa14 => "kuka_iiwa14",
             ArmModel::Ur5 => "ur5",
             ArmModel::DvrkPsm => "dvrk_psm",
+            ArmModel::MitsubishiRv3sb => "mitsubishi_rv3sb",
         }
     }
 }

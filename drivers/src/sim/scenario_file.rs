@@ -39,7 +39,7 @@
 //!       rpy: [0 deg, 0 deg, 17 deg]
 //!       echogenicity: 0.4                      # backscatter relative to tissue
 //! arm:
-//!   model: kuka_iiwa14                         # kuka_iiwa14 | ur5 | dvrk_psm (resets the arm's defaults)
+//!   model: kuka_iiwa14                         # kuka_iiwa14 | ur5 | dvrk_psm | mitsubishi_rv3sb (resets the arm's defaults)
 //!   start: { x: 0 mm, y: -100 mm, above: 5 mm }  # probe pointing down, 5 mm over the surface
 //!   # heading: 10 deg turns the beam-down probe about the vertical, tilt:
 //!   # 10 deg tilts it in its image plane (about the phantom's y)
@@ -949,9 +949,10 @@ impl Cx {
         let fields = self.fields(v, "arm", &keys);
         // The model first: it resets the arm's defaults the other keys override.
         if let Some((_, m)) = fields.iter().find(|(k, _)| k.name == "model") {
-            let model = match self.choice(m, "arm model", &["kuka_iiwa14", "ur5", "dvrk_psm"]) {
+            let model = match self.choice(m, "arm model", &["kuka_iiwa14", "ur5", "dvrk_psm", "mitsubishi_rv3sb"]) {
                 Some("kuka_iiwa14") => Some(ArmModel::KukaIiwa14),
                 Some("ur5") => Some(ArmModel::Ur5),
+                Some("mitsubishi_rv3sb") => Some(ArmModel::MitsubishiRv3sb),
                 Some(_) => Some(ArmModel::DvrkPsm),
                 None => None,
             };

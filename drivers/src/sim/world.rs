@@ -175,7 +175,24 @@ impl SimWorld {
             None => phantom_under(&(chain.fk(&home) * t_flange_probe)),
         };
         let start = t_base_phantom * spec.arm.start_probe_in_phantom.to_isometry();
-        let (q0, ep, ea) = ik(&chain, &t_flange_probe, &start, &home, &limits.q_min, &limits.q_max, 500);
+        let solve = |from: &[f64]| ik(&chain, &t_flange_probe, &start, from, &limits.q_min, &limits.q_max, 500);
+        let missed = |(_, ep, ea): &(Vec<f64>, f64, f64)| *ep > 1e-5 || *ea > 1e-4;
+        let mut best = solve(&home);
+        // A start turned half a turn about the beam from home can stall the
+        // solver: try from home with the last joint turned either way too.
+        for turn in [std::f64::consts::PI, -std::f64::consts::PI] {
+            if missed(&best) {
+                let mut from = home.clone();
+                if let Some(last) = from.last_mut() {
+                    *last += turn;
+                }
+                let other = solve(&from);
+                if other.1 + other.2 < best.1 + best.2 {
+                    best = other;
+                }
+            }
+        }
+        let (q0, ep, ea) = best;
         if ep > 1e-5 || ea > 1e-4 {
             return Err(SimError::StartUnreachable(format!(
                 "best joint solution misses by {:.2} mm and {:.2} deg",
