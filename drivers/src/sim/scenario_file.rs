@@ -54,9 +54,9 @@
 //!   proximal_compliance: [0.03 rad/Nm, 0.03 rad/Nm, 0.5 mm/N]  # and their give under load
 //!   servo_lag: 20 ms                           # the motors after the setpoint
 //!   servo_deadband: [0.1 deg, 0.1 deg, 0.2 mm] # and where friction holds them short of it
+//!   command_timeout: 500 ms
 //! tool_arm:                                    # the marking rig's tool arm: the same wear and servo keys
 //!   proximal_offset: [-0.2 deg, 0.3 deg, -1 mm]
-//!   command_timeout: 500 ms
 //! probe:
 //!   width: 38 mm
 //!   depth: 50 mm
@@ -482,7 +482,6 @@ impl Cx {
         None
     }
 
-    /// One quantity for all three wrist joints, or three.
     /// Three quantities, one per joint, each in its joint's unit.
     fn per_joint(&mut self, v: &Node, name: &str, units: &[Unit]) -> Option<Vec3> {
         let example = || units.iter().map(|u| format!("1 {}", u.example)).collect::<Vec<_>>().join(", ");
@@ -496,6 +495,7 @@ impl Cx {
         Some([xs[0]?, xs[1]?, xs[2]?])
     }
 
+    /// One quantity for all three wrist joints, or three.
     fn triple(&mut self, v: &Node, name: &str, unit: Unit) -> Option<Vec3> {
         if v.as_seq().is_some() { self.vec3(v, name, unit) } else { self.quantity(v, name, unit).map(|x| [x; 3]) }
     }
@@ -1027,16 +1027,16 @@ impl Cx {
                 }
             }
             "proximal_offset" | "proximal_compliance" | "servo_deadband" => {
-                // Each joint in its own unit: an angle or a length, per
-                // N m or per N.
-                let offset = key != "proximal_compliance";
+                // Each joint in its own unit: a position (an angle or a
+                // length), or a give (per N m or per N).
+                let position = key != "proximal_compliance";
                 let units: Vec<Unit> = arm
                     .model
                     .chain()
                     .joints
                     .iter()
                     .take(3)
-                    .map(|j| match (j.kind, offset) {
+                    .map(|j| match (j.kind, position) {
                         (JointType::Revolute, true) => DEG,
                         (JointType::Prismatic, true) => MM,
                         (JointType::Revolute, false) => COMPLIANCE,

@@ -91,7 +91,7 @@ pub struct SimTool {
     pub probe_arm: Option<SimArm>,
     /// The tissue's push on the tip now (its normal force and a skid), base
     /// frame of the tool arm: what the arm's joint torques estimate.
-    pub contact_wrench: Wrench,
+    contact_wrench: Wrench,
     /// The noise of that estimate, drawn apart from the rig's other noise.
     wrench_rng: SimRng,
 }

@@ -12,7 +12,7 @@ use super::catheter::Catheter;
 use super::contact::{ContactState, contact, coupled_columns};
 use super::faults::{self, Active};
 use super::imaging::{FrameState, lumen, pressure_now};
-use super::kinematics::ik;
+use super::kinematics::{Chain, ik};
 use super::motion::Motion;
 use super::phantom::Phantom;
 use super::probe::SimProbe;
@@ -23,8 +23,8 @@ use super::sensors::{SimForce, SimFsr, SimImu, Stream};
 use super::tissue::Deformation;
 use super::tool::SimTool;
 use crate::{
-    Arm, Drivers, Esu, ForceSensor, Fsr, GroundTruth, Imu, LandmarkFrame, Probe, SurfaceCamera, SurfaceShape,
-    TruthFacts, VesselFacts, VesselSection, VesselTruth, Wrench, capability,
+    Arm, ArmLimits, Drivers, Esu, ForceSensor, Fsr, GroundTruth, Imu, LandmarkFrame, Probe, SurfaceCamera,
+    SurfaceShape, TruthFacts, VesselFacts, VesselSection, VesselTruth, Wrench, capability,
 };
 
 /// Keeps the frame-noise seeds apart from other uses of the scenario seed.
@@ -95,6 +95,35 @@ pub fn phantom_under(t_base_probe: &Isometry3<f64>) -> Isometry3<f64> {
     let rot = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z]));
     let origin = t_base_probe.translation.vector - z * 0.01;
     Isometry3::from_parts(Translation3::from(origin), UnitQuaternion::from_rotation_matrix(&rot))
+}
+
+/// The joints that put `t_flange_tool` at `target`, solved from `home`,
+/// and the position and angle they miss it by. A target turned half a turn
+/// about the beam from home can stall the solver: when it misses from home
+/// it tries again from home with the last joint turned either way.
+fn solve_start(
+    chain: &Chain,
+    limits: &ArmLimits,
+    t_flange_tool: &Isometry3<f64>,
+    target: &Isometry3<f64>,
+    home: &[f64],
+) -> (Vec<f64>, f64, f64) {
+    let solve = |from: &[f64]| ik(chain, t_flange_tool, target, from, &limits.q_min, &limits.q_max, 500);
+    let missed = |(_, ep, ea): &(Vec<f64>, f64, f64)| *ep > 1e-5 || *ea > 1e-4;
+    let mut best = solve(home);
+    for turn in [std::f64::consts::PI, -std::f64::consts::PI] {
+        if missed(&best) {
+            let mut from = home.to_vec();
+            if let Some(last) = from.last_mut() {
+                *last += turn;
+            }
+            let other = solve(&from);
+            if other.1 + other.2 < best.1 + best.2 {
+                best = other;
+            }
+        }
+    }
+    best
 }
 
 impl SimWorld {
@@ -175,24 +204,7 @@ impl SimWorld {
             None => phantom_under(&(chain.fk(&home) * t_flange_probe)),
         };
         let start = t_base_phantom * spec.arm.start_probe_in_phantom.to_isometry();
-        let solve = |from: &[f64]| ik(&chain, &t_flange_probe, &start, from, &limits.q_min, &limits.q_max, 500);
-        let missed = |(_, ep, ea): &(Vec<f64>, f64, f64)| *ep > 1e-5 || *ea > 1e-4;
-        let mut best = solve(&home);
-        // A start turned half a turn about the beam from home can stall the
-        // solver: try from home with the last joint turned either way too.
-        for turn in [std::f64::consts::PI, -std::f64::consts::PI] {
-            if missed(&best) {
-                let mut from = home.clone();
-                if let Some(last) = from.last_mut() {
-                    *last += turn;
-                }
-                let other = solve(&from);
-                if other.1 + other.2 < best.1 + best.2 {
-                    best = other;
-                }
-            }
-        }
-        let (q0, ep, ea) = best;
+        let (q0, ep, ea) = solve_start(&chain, &limits, &t_flange_probe, &start, &home);
         if ep > 1e-5 || ea > 1e-4 {
             return Err(SimError::StartUnreachable(format!(
                 "best joint solution misses by {:.2} mm and {:.2} deg",
@@ -232,7 +244,7 @@ impl SimWorld {
                 let target =
                     ts.t_base_toolbase.inverse() * t_base_phantom * ts.arm.start_probe_in_phantom.to_isometry();
                 let t_flange_tip = ts.arm.t_flange_probe.to_isometry();
-                let (q0, ep, ea) = ik(&chain, &t_flange_tip, &target, &home, &limits.q_min, &limits.q_max, 500);
+                let (q0, ep, ea) = solve_start(&chain, &limits, &t_flange_tip, &target, &home);
                 if ep > 1e-5 || ea > 1e-4 {
                     return Err(SimError::StartUnreachable(format!(
                         "the tool arm's best joint solution misses by {:.2} mm and {:.2} deg",
