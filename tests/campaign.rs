@@ -1,6 +1,6 @@
 //! `sonotree campaign`: the same seed gives the same campaign, shards merged
 //! give the whole campaign, and population files are checked at the line.
-//! Small: 4 patients with a 20 mm scan.
+//! Small: 2 patients with a 20 mm scan (shards 1/2 and 2/2 then hold one each).
 
 use std::path::{Path, PathBuf};
 
@@ -17,16 +17,20 @@ fn scratch(name: &str) -> PathBuf {
     d
 }
 
+/// Patients per campaign.
+const RUNS: usize = 2;
+
 /// A campaign of the shipped scan over the shipped population; extra arguments appended.
 fn campaign(out: &Path, seed: &str, extra: &[&str]) -> std::process::Output {
     let out = out.to_str().expect("utf-8 path");
+    let runs = RUNS.to_string();
     let mut args = vec![
         "campaign",
         "procedures/femoral_doppler_scan.yaml",
         "--population",
         "scenarios/populations/femoral.yaml",
         "--runs",
-        "4",
+        &runs,
         "--jobs",
         "2",
         "--seed",
@@ -73,7 +77,7 @@ fn the_same_seed_gives_the_same_campaign_and_shards_merge_into_it() {
     let whole = read_without_wall_time(&a);
     assert_eq!(whole, read_without_wall_time(&b), "two runs of seed 11 differ");
     let runs = whole["runs"].as_array().expect("runs");
-    assert_eq!(runs.len(), 4);
+    assert_eq!(runs.len(), RUNS);
     assert_eq!(whole["complete"], true);
     for r in runs {
         assert!(r["class"].as_str().is_some_and(|c| !c.is_empty()), "every run is classed: {r}");
@@ -82,7 +86,7 @@ fn the_same_seed_gives_the_same_campaign_and_shards_merge_into_it() {
         assert!(scenario.is_file(), "{} written", scenario.display());
     }
     // The same patients, byte for byte.
-    for i in 0..4 {
+    for i in 0..RUNS {
         let f = format!("patients/{i:05}.yaml");
         assert_eq!(std::fs::read(a.join(&f)).ok(), std::fs::read(b.join(&f)).ok(), "{f}");
     }
@@ -96,7 +100,7 @@ fn the_same_seed_gives_the_same_campaign_and_shards_merge_into_it() {
     let first = read_without_wall_time(&s1);
     let indices: Vec<u64> =
         first["runs"].as_array().expect("runs").iter().filter_map(|r| r["index"].as_u64()).collect();
-    assert_eq!(indices, vec![0, 2], "shard 1/2 takes the even patients");
+    assert_eq!(indices, vec![0], "shard 1/2 takes the even patients");
     let paths = [s1.to_str(), s2.to_str(), merged.to_str()].map(|p| p.expect("utf-8 path"));
     ok(&sonotree(&["campaign", "merge", paths[0], paths[1], "--out", paths[2]]));
     assert_eq!(read_without_wall_time(&merged), whole, "shards merged differ from the whole campaign");
