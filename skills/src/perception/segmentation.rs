@@ -34,6 +34,7 @@ use super::template::GrayImage;
 use super::{FramePacer, VESSEL_CENTER, VESSEL_VISIBLE};
 use crate::Rig;
 use crate::navigation::SCANNED;
+use crate::planning::reconstruction::{LUMEN, UNOBSERVED};
 
 /// A cell is lumen below this fraction of the tissue median (the cells are
 /// the lumen finder's, [`CELL`] px square).
@@ -86,7 +87,9 @@ pub fn segment(image: &GrayImage, min_diameter_px: f64) -> Vec<VesselInstance> {
 }
 
 /// [`segment`], and the lumen mask of the instances it keeps into `mask`
-/// (one byte per pixel, 1 in a lumen): the kept cells and their neighbours
+/// (one byte per pixel, [`LUMEN`] in a lumen, [`UNOBSERVED`] in the columns
+/// under a decoupled part of the face and in the dark regions reaching into
+/// them, where nothing can be told apart): the kept cells and their neighbours
 /// refined to the pixel by the cell means interpolated bilinearly against
 /// [`EDGE_FRACTION`] of the tissue level, so that the boundary falls between
 /// cells where the grey crosses it (seed 000 reconstructs the vessel from
@@ -135,13 +138,16 @@ pub fn segment_with_mask(
     let mut out = Vec::new();
     let mut members = Vec::new();
     let mut kept = vec![false; if mask.is_some() { cw * ch } else { 0 }];
+    // Cells that show nothing: the decoupled columns, and the dark regions
+    // reaching into them.
+    let mut unseen: Vec<bool> = if mask.is_some() { (0..cw * ch).map(|i| !coupled[i % cw]).collect() } else { vec![] };
     for start in 0..cw * ch {
         if seen[start] || !dark(start) {
             continue;
         }
         seen[start] = true;
         stack.push(start);
-        let (mut n, mut grey, mut at_edge) = (0usize, 0.0, false);
+        let (mut n, mut grey, mut at_edge, mut in_shadow) = (0usize, 0.0, false, false);
         let (mut bx0, mut by0, mut bx1, mut by1) = (usize::MAX, usize::MAX, 0, 0);
         columns.clear();
         members.clear();
@@ -154,6 +160,7 @@ pub fn segment_with_mask(
             let (x, y) = (cx as f64, cy as f64);
             (sx, sy, sxx, sxy, syy) = (sx + x, sy + y, sxx + x * x, sxy + x * y, syy + y * y);
             at_edge |= cx == 0 || cy == 0 || cx + 1 == cw || cy + 1 == ch;
+            in_shadow |= !coupled[cx];
             (bx0, by0, bx1, by1) = (bx0.min(cx), by0.min(cy), bx1.max(cx), by1.max(cy));
             if extent[cx].0 == usize::MAX {
                 columns.push(cx);
@@ -184,12 +191,24 @@ pub fn segment_with_mask(
         for &cx in &columns {
             extent[cx] = (usize::MAX, 0);
         }
+        // A dark region that reaches into a decoupled column runs into the
+        // shadow of a decoupled part of the face: how far a lumen in it
+        // extends cannot be seen, so the mask holds none of it as observed
+        // (a decoupled edge joined to the lumen beside it was reconstructed
+        // as a wall of lumen 50 mm deep). It may still be an instance: the
+        // vessel is there, and followers take it (dropping it lost the
+        // hepatic vessel beside a lifted edge in 9 of 20 scans).
+        if in_shadow && !unseen.is_empty() {
+            for &i in &members {
+                unseen[i] = true;
+            }
+        }
         if (closed as f64) < CLOSED_SHARE * columns.len() as f64
             || 2.0 * (area_px / std::f64::consts::PI).sqrt() < min_diameter_px
         {
             continue;
         }
-        if !kept.is_empty() {
+        if !kept.is_empty() && !in_shadow {
             for &i in &members {
                 kept[i] = true;
             }
@@ -221,6 +240,12 @@ pub fn segment_with_mask(
     out.sort_by(|a, b| b.area_px.total_cmp(&a.area_px));
     if let Some(m) = mask {
         refine_mask(image.width, (cw, ch), &cells, &kept, (EDGE_FRACTION * level) as f32, m);
+        for i in (0..cw * ch).filter(|&i| unseen[i]) {
+            let (cx, cy) = (i % cw, i / cw);
+            for py in cy * CELL..(cy + 1) * CELL {
+                m[py * image.width + cx * CELL..py * image.width + (cx + 1) * CELL].fill(UNOBSERVED);
+            }
+        }
     }
     out
 }
@@ -249,7 +274,7 @@ fn refine_mask(width: usize, (cw, ch): (usize, usize), cells: &[f32], kept: &[bo
                     let top = at(ix, iy) * (1.0 - ax) + at(ix + 1, iy) * ax;
                     let bottom = at(ix, iy + 1) * (1.0 - ax) + at(ix + 1, iy + 1) * ax;
                     if top * (1.0 - ay) + bottom * ay < threshold {
-                        mask[py * width + px] = 1;
+                        mask[py * width + px] = LUMEN;
                     }
                 }
             }
@@ -630,6 +655,32 @@ mod tests {
         assert!(segment(&GrayImage::new(w, h, &px).unwrap(), 20.0).is_empty());
         let px = frame(w, h, &[([150.0, 150.0], [40.0, 30.0])], 0);
         assert!(segment(&GrayImage::new(w, h, &px).unwrap(), 20.0).is_empty());
+    }
+
+    #[test]
+    fn a_decoupled_edge_joined_to_a_dark_layer_and_a_lumen_is_unobserved_not_lumen() {
+        let (w, h) = (512, 400);
+        // The right 72 columns decoupled. A dark layer under the face (rows
+        // 20-40, tissue above and below it, so its columns are closed) runs
+        // into them, and so does a lumen; another lumen stands free. Before,
+        // the layer's closed columns carried the whole region (layer, edge
+        // and lumen) into the mask: a wall of lumen the image's depth.
+        let mut px = frame(w, h, &[([150.0, 150.0], [30.0, 30.0]), ([430.0, 200.0], [30.0, 30.0])], 440);
+        for y in 20..40 {
+            for x in 250..440 {
+                px[y * w + x] = 3;
+            }
+        }
+        let mut mask = Vec::new();
+        let found = segment_with_mask(&GrayImage::new(w, h, &px).unwrap(), 20.0, Some(&mut mask));
+        assert!(found.iter().any(|f| (f.center_px[0] - 150.0).abs() < 2.0 && !f.cut), "the free lumen: {found:?}");
+        let at = |x: usize, y: usize| mask[y * w + x];
+        assert_eq!(at(150, 150), LUMEN);
+        assert_eq!(at(480, 300), UNOBSERVED, "the decoupled edge shows nothing");
+        assert_eq!(at(420, 200), UNOBSERVED, "nor the lumen it swallowed");
+        assert_eq!(at(300, 30), UNOBSERVED, "nor the layer joined to it");
+        assert_eq!(at(300, 300), 0, "tissue is background");
+        assert!((0..h).all(|y| at(500, y) != LUMEN), "no lumen down the edge");
     }
 
     #[test]

@@ -32,9 +32,15 @@ pub const MAX_VOXELS: usize = 1 << 24;
 /// With one image nearby this is 2.4 σ away from it.
 const WEIGHT_FLOOR_FRACTION: f32 = 0.05;
 
+/// A mask pixel in the lumen.
+pub const LUMEN: u8 = 1;
+/// A mask pixel that shows nothing (under a decoupled part of the probe's
+/// face): it is no observation, of lumen or of background.
+pub const UNOBSERVED: u8 = 2;
+
 /// One segmented B-mode image and where it was taken.
 ///
-/// Row-major, `0` background, nonzero lumen. Image frame: origin at the
+/// Row-major, [`LUMEN`], [`UNOBSERVED`], anything else background. Image frame: origin at the
 /// top-left pixel's corner, x along the columns, y along the rows (depth), z =
 /// x × y (the plane's normal); pixel `(u, v)`'s centre is at `((u + 0.5) sx,
 /// (v + 0.5) sy, 0)`.
@@ -123,7 +129,8 @@ pub fn reconstruct(slices: &[MaskSlice], voxel_m: f64, sigma_m: f64, margin_m: f
     let mut hi = Point3::from(Vector3::repeat(f64::NEG_INFINITY));
     for (s, r) in slices.iter().zip(&rows) {
         for (v, row) in s.mask.chunks_exact(s.width as usize).enumerate() {
-            let (Some(a), Some(b)) = (row.iter().position(|&m| m != 0), row.iter().rposition(|&m| m != 0)) else {
+            let (Some(a), Some(b)) = (row.iter().position(|&m| m == LUMEN), row.iter().rposition(|&m| m == LUMEN))
+            else {
                 continue;
             };
             for u in [a, b] {
@@ -156,8 +163,11 @@ pub fn reconstruct(slices: &[MaskSlice], voxel_m: f64, sigma_m: f64, margin_m: f
             let start = r.origin + r.dv * v as f64;
             let Some((u0, u1)) = clip_row(&start, &r.du, s.width as usize, &lo, &box_hi) else { continue };
             for (u, &m) in row.iter().enumerate().take(u1 + 1).skip(u0) {
+                if m == UNOBSERVED {
+                    continue;
+                }
                 let g = (start + r.du * u as f64 - lo) / voxel_m - Vector3::repeat(0.5);
-                splat(&mut sum, &mut weight, dims, &g, if m != 0 { 1.0 } else { 0.0 });
+                splat(&mut sum, &mut weight, dims, &g, if m == LUMEN { 1.0 } else { 0.0 });
             }
         }
     }
@@ -542,6 +552,23 @@ mod tests {
         // The inside voxels follow the arc: every one within the radius (plus a voxel).
         let worst = inside_points(&v, 0.5).iter().filter(|p| p.x.abs() < 0.010).map(arc_distance).fold(0.0, f64::max);
         assert!(worst < R + 2.5e-4, "{worst}");
+    }
+
+    #[test]
+    fn unobserved_pixels_are_no_observation() {
+        let slices = sweep(0.0, &straight_distance);
+        let v = reconstruct(&slices, 2.5e-4, 4e-4, 1e-3).unwrap();
+        // The middle image again, seen through a decoupled face: all of it
+        // unobserved. It changes nothing.
+        let mid = &slices[slices.len() / 2];
+        let blind = MaskSlice { mask: vec![UNOBSERVED; mid.mask.len()].into(), ..mid.clone() };
+        let mut with_blind = slices.clone();
+        with_blind.push(blind.clone());
+        assert_eq!(reconstruct(&with_blind, 2.5e-4, 4e-4, 1e-3).unwrap(), v);
+        // As background instead, it would have cut the lumen there.
+        let mut with_background = slices.clone();
+        with_background.push(MaskSlice { mask: vec![0; mid.mask.len()].into(), ..blind });
+        assert_ne!(reconstruct(&with_background, 2.5e-4, 4e-4, 1e-3).unwrap(), v);
     }
 
     #[test]

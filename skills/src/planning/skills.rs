@@ -29,7 +29,7 @@ use sonotree_engine::{Cancel, Context, Declared, Skill, Status, Worker};
 use super::catheter_path::{arc_lengths, densify, plan_catheter_path, stenosis_entrance};
 use super::centerline::{UnionFind, branch_paths, centerline_graph, select_branch, skeleton};
 use super::reconstruction::{
-    MaskSlice, inside_points, keep_largest_lumen, reconstruct, surface_points, voxel_centre, voxel_index,
+    LUMEN, MaskSlice, inside_points, keep_largest_lumen, reconstruct, surface_points, voxel_centre, voxel_index,
 };
 use super::registration::{icp, inertia_axes_of_points};
 use super::spatial::{PointGrid, auto_cell};
@@ -220,7 +220,7 @@ impl Job for Reconstruct {
             let gray = GrayImage::from_frame(image).map_err(|e| format!("a sweep image cannot be read: {e}"))?;
             let min_px = min_diameter_m / image.spacing_m[0];
             segment_with_mask(&gray, min_px, Some(&mut mask));
-            with_lumen += usize::from(mask.iter().any(|&m| m > 0));
+            with_lumen += usize::from(mask.iter().any(|&m| m == LUMEN));
             let slice =
                 MaskSlice::new(im.t_base_image, image.width, image.height, image.spacing_m, mask.clone().into())
                     .ok_or("a sweep image has an invalid pose or size")?;
