@@ -1,7 +1,8 @@
 # The carotid phantom of seed 000: the common carotid artery (radius 3.5 mm,
 # 20 mm deep) splitting into the external and internal carotid arteries, with a
 # 60 % diameter stenosis of the ICA 15 mm past the bifurcation. Box phantom
-# (plane top), KUKA iiwa 14. The probe starts transverse over the CCA.
+# (plane top), seed 000's Mitsubishi RV-3SB carrying probe and magnet. The
+# probe starts transverse over the CCA.
 scenario: tcar_carotid
 description: seed 000 carotid bifurcation with a 60 % ICA stenosis
 preset: tcar_carotid

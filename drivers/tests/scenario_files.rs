@@ -384,3 +384,25 @@ fn seed_000s_arm_is_a_model_a_scenario_file_can_choose() {
     let world = SimWorld::new(spec).expect("the leg is within the RV-3SB's reach");
     assert_eq!(world.spec().arm.model.name(), "mitsubishi_rv3sb");
 }
+
+#[test]
+fn the_magnet_stays_beside_the_probe_when_a_scenario_file_changes_the_arm() {
+    use sonotree_drivers::sim::scenario::ArmModel;
+    let preset = sonotree_drivers::sim::presets::tcar_carotid();
+    let t_probe_magnet = |arm: &sonotree_drivers::sim::scenario::ArmSpec| {
+        let magnet = arm.magnet.as_ref().expect("a magnet on the arm");
+        arm.t_flange_probe.to_isometry().inverse() * magnet.t_flange_magnet
+    };
+    let want = t_probe_magnet(&preset.arm);
+    // Another model, then another probe mount as well: the catheter still has its magnet,
+    // where seed 000 mounts it beside the probe.
+    for extra in ["", "\n  flange_probe: { xyz: \"0, 0, 150 mm\", rpy: \"0, 0, 90 deg\" }"] {
+        let text = format!("preset: tcar_carotid\narm:\n  model: kuka_iiwa14{extra}\n");
+        let spec = parse_scenario("t.yaml", &text).expect("checks");
+        assert_eq!(spec.arm.model, ArmModel::KukaIiwa14);
+        let got = t_probe_magnet(&spec.arm);
+        assert!((got.translation.vector - want.translation.vector).norm() < 1e-12, "{extra}");
+        assert!(got.rotation.angle_to(&want.rotation) < 1e-12, "{extra}");
+        assert!(SimWorld::new(spec).is_ok(), "{extra}");
+    }
+}

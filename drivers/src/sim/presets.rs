@@ -7,7 +7,7 @@
 //! - [`hepatic_branched`]: the branched vessel phantom of seed 003 on a convex
 //!   surface, scanned by the dVRK PSM.
 //! - [`tcar_carotid`]: the carotid phantom of seed 000 (CCA into ECA and ICA,
-//!   60 % ICA stenosis).
+//!   60 % ICA stenosis), under seed 000's Mitsubishi RV-3SB with the magnet.
 //! - [`liver_tumor`]: the liver-like tumour phantom of seed 004 (95 x 95 mm
 //!   convex surface, 15-18 mm tumours 5-10 mm deep), dVRK PSM.
 //! - [`liver_tumor_peak`], [`liver_tumor_left`], [`liver_tumor_right`]: seed
@@ -337,7 +337,8 @@ pub fn tcar_carotid() -> ScenarioSpec {
     // Transverse over the CCA 40 mm before the bifurcation, the slice's
     // normal (probe y) toward the head: a sweep along it crosses the bifurcation.
     let start = PoseSpec::new([0.0, bif_y - 0.04, 0.005], [PI, 0.0, PI]);
-    let mut arm = ArmSpec::new(ArmModel::KukaIiwa14, start);
+    // Seed 000's arm: the 6-DoF Mitsubishi RV-3SB.
+    let mut arm = ArmSpec::new(ArmModel::MitsubishiRv3sb, start);
     arm.magnet = Some(MagnetSpec::seed000(&arm.t_flange_probe.to_isometry()));
     let mut s = base("tcar_carotid", phantom, arm, ProbeSpec::default());
     s.seed = 0;

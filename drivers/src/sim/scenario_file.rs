@@ -947,6 +947,12 @@ impl Cx {
         let mut keys = vec!["model", "start", "flange_probe", "probe_mass", "command_timeout"];
         keys.extend_from_slice(WORN_ARM_KEYS);
         let fields = self.fields(v, "arm", &keys);
+        // The magnet is mounted beside the probe (seed 000): it stays there,
+        // in the probe's frame, through a change of model or of flange_probe.
+        let magnet_on_probe = spec.arm.magnet.as_ref().map(|m| {
+            let t_probe_magnet = spec.arm.t_flange_probe.to_isometry().inverse() * m.t_flange_magnet;
+            (t_probe_magnet, m.moment_a_m2)
+        });
         // The model first: it resets the arm's defaults the other keys override.
         if let Some((_, m)) = fields.iter().find(|(k, _)| k.name == "model") {
             let model = match self.choice(m, "arm model", &["kuka_iiwa14", "ur5", "dvrk_psm", "mitsubishi_rv3sb"]) {
@@ -986,6 +992,10 @@ impl Cx {
                 }
                 _ => self.worn_arm_key(&k.name, val, arm),
             }
+        }
+        if let Some((t_probe_magnet, moment_a_m2)) = magnet_on_probe {
+            arm.magnet =
+                Some(MagnetSpec { t_flange_magnet: arm.t_flange_probe.to_isometry() * t_probe_magnet, moment_a_m2 });
         }
     }
 
