@@ -220,7 +220,7 @@ impl Job for Reconstruct {
             let gray = GrayImage::from_frame(image).map_err(|e| format!("a sweep image cannot be read: {e}"))?;
             let min_px = min_diameter_m / image.spacing_m[0];
             segment_with_mask(&gray, min_px, Some(&mut mask));
-            with_lumen += usize::from(mask.iter().any(|&m| m == LUMEN));
+            with_lumen += usize::from(mask.contains(&LUMEN));
             let slice =
                 MaskSlice::new(im.t_base_image, image.width, image.height, image.spacing_m, mask.clone().into())
                     .ok_or("a sweep image has an invalid pose or size")?;
