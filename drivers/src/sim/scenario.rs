@@ -242,6 +242,9 @@ fn deg(v: &[f64]) -> Vec<f64> {
 }
 
 impl ArmModel {
+    /// Every model, as scenario files name them ([`ArmModel::name`]).
+    pub const ALL: [ArmModel; 4] = [ArmModel::KukaIiwa14, ArmModel::Ur5, ArmModel::DvrkPsm, ArmModel::MitsubishiRv3sb];
+
     pub fn chain(self) -> Chain {
         use JointType::{Prismatic as P, Revolute as R};
         use std::f64::consts::FRAC_PI_2 as H;

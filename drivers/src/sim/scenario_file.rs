@@ -955,13 +955,9 @@ impl Cx {
         });
         // The model first: it resets the arm's defaults the other keys override.
         if let Some((_, m)) = fields.iter().find(|(k, _)| k.name == "model") {
-            let model = match self.choice(m, "arm model", &["kuka_iiwa14", "ur5", "dvrk_psm", "mitsubishi_rv3sb"]) {
-                Some("kuka_iiwa14") => Some(ArmModel::KukaIiwa14),
-                Some("ur5") => Some(ArmModel::Ur5),
-                Some("mitsubishi_rv3sb") => Some(ArmModel::MitsubishiRv3sb),
-                Some(_) => Some(ArmModel::DvrkPsm),
-                None => None,
-            };
+            let names = ArmModel::ALL.map(ArmModel::name);
+            let model =
+                self.choice(m, "arm model", &names).and_then(|n| ArmModel::ALL.into_iter().find(|a| a.name() == n));
             if let Some(model) = model.filter(|m| *m != spec.arm.model) {
                 spec.arm = ArmSpec::new(model, spec.arm.start_probe_in_phantom);
             }

@@ -97,8 +97,8 @@ pub fn phantom_under(t_base_probe: &Isometry3<f64>) -> Isometry3<f64> {
     Isometry3::from_parts(Translation3::from(origin), UnitQuaternion::from_rotation_matrix(&rot))
 }
 
-/// The joints that put `t_flange_tool` at `target`, solved from `home`,
-/// and the position and angle they miss it by. A target turned half a turn
+/// The joints that put `t_flange_tool` at `target`, solved from `home`, or
+/// by how much the best solution misses it. A target turned half a turn
 /// about the beam from home can stall the solver: when it misses from home
 /// it tries again from home with the last joint turned either way.
 fn solve_start(
@@ -107,7 +107,7 @@ fn solve_start(
     t_flange_tool: &Isometry3<f64>,
     target: &Isometry3<f64>,
     home: &[f64],
-) -> (Vec<f64>, f64, f64) {
+) -> Result<Vec<f64>, String> {
     let solve = |from: &[f64]| ik(chain, t_flange_tool, target, from, &limits.q_min, &limits.q_max, 500);
     let missed = |(_, ep, ea): &(Vec<f64>, f64, f64)| *ep > 1e-5 || *ea > 1e-4;
     let mut best = solve(home);
@@ -123,7 +123,10 @@ fn solve_start(
             }
         }
     }
-    best
+    if missed(&best) {
+        return Err(format!("misses by {:.2} mm and {:.2} deg", best.1 * 1e3, best.2.to_degrees()));
+    }
+    Ok(best.0)
 }
 
 impl SimWorld {
@@ -204,14 +207,8 @@ impl SimWorld {
             None => phantom_under(&(chain.fk(&home) * t_flange_probe)),
         };
         let start = t_base_phantom * spec.arm.start_probe_in_phantom.to_isometry();
-        let (q0, ep, ea) = solve_start(&chain, &limits, &t_flange_probe, &start, &home);
-        if ep > 1e-5 || ea > 1e-4 {
-            return Err(SimError::StartUnreachable(format!(
-                "best joint solution misses by {:.2} mm and {:.2} deg",
-                ep * 1e3,
-                ea.to_degrees()
-            )));
-        }
+        let q0 = solve_start(&chain, &limits, &t_flange_probe, &start, &home)
+            .map_err(|e| SimError::StartUnreachable(format!("best joint solution {e}")))?;
         let mut rng = SimRng::new(spec.seed);
         let speckle_key = rng.next_u64();
         let p = spec.period_s;
@@ -244,14 +241,8 @@ impl SimWorld {
                 let target =
                     ts.t_base_toolbase.inverse() * t_base_phantom * ts.arm.start_probe_in_phantom.to_isometry();
                 let t_flange_tip = ts.arm.t_flange_probe.to_isometry();
-                let (q0, ep, ea) = solve_start(&chain, &limits, &t_flange_tip, &target, &home);
-                if ep > 1e-5 || ea > 1e-4 {
-                    return Err(SimError::StartUnreachable(format!(
-                        "the tool arm's best joint solution misses by {:.2} mm and {:.2} deg",
-                        ep * 1e3,
-                        ea.to_degrees()
-                    )));
-                }
+                let q0 = solve_start(&chain, &limits, &t_flange_tip, &target, &home)
+                    .map_err(|e| SimError::StartUnreachable(format!("the tool arm's best joint solution {e}")))?;
                 Some(SimTool::new(ts.clone(), q0, p, quiet, spec.seed))
             }
             None => None,
