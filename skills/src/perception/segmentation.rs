@@ -59,6 +59,11 @@ pub struct VesselInstance {
     pub angle_rad: f64,
     /// Area, px^2.
     pub area_px: f64,
+    /// Area seen to be lumen, px^2: in its closed columns (tissue bounds it
+    /// above and below; the shadow a region runs into is open), of the cells
+    /// dark against their own column's tissue too (a dark band down a
+    /// fading edge is no darker than the faded tissue beside it).
+    pub lumen_area_px: f64,
     /// 1 - lumen grey / tissue grey.
     pub contrast: f64,
     /// Touches the image's edge.
@@ -110,14 +115,16 @@ pub fn segment_with_mask(
     let mut cells = Vec::with_capacity(cw * ch);
     cell_means(image, (0, 0), (cw, ch), &mut cells);
 
-    // Coupled cell columns: the median over the upper half of the depth.
-    let coupled: Vec<bool> = (0..cw)
+    // Per cell column the median over the upper half of the depth: coupled
+    // above DECOUPLED_GREY.
+    let column_grey: Vec<f64> = (0..cw)
         .map(|cx| {
             let mut col: Vec<f32> = (0..(ch / 2).max(1)).map(|cy| cells[cy * cw + cx]).collect();
             let mid = col.len() / 2;
-            (*col.select_nth_unstable_by(mid, f32::total_cmp).1 as f64) > DECOUPLED_GREY
+            *col.select_nth_unstable_by(mid, f32::total_cmp).1 as f64
         })
         .collect();
+    let coupled: Vec<bool> = column_grey.iter().map(|&g| g > DECOUPLED_GREY).collect();
     let mut tissue: Vec<f32> = (0..cw * ch).filter(|&i| coupled[i % cw]).map(|i| cells[i]).collect();
     if tissue.is_empty() {
         return vec![];
@@ -128,9 +135,18 @@ pub fn segment_with_mask(
         return vec![];
     }
     let threshold = (DARK_FRACTION * level) as f32;
+    // Lumen seen as lumen: dark against its own column's tissue too. Where
+    // the image fades (a lifting or attenuated edge) the tissue itself falls
+    // below the threshold cell by cell, and a region runs down the edge; a
+    // lumen there stays dark against the faded tissue beside it.
+    let lumen_cell = |i: usize| {
+        let g = column_grey[i % cw];
+        coupled[i % cw] && (cells[i] as f64) < DARK_FRACTION * g
+    };
     let dark = |i: usize| cells[i] < threshold;
-    // Per cell column: the group's top and bottom cell rows.
+    // Per cell column: the group's top and bottom cell rows, and its cells.
     let mut extent: Vec<(usize, usize)> = vec![(usize::MAX, 0); cw];
+    let mut closed_column = vec![false; cw];
     let mut columns: Vec<usize> = Vec::new();
 
     let mut seen = vec![false; cw * ch];
@@ -181,15 +197,17 @@ pub fn segment_with_mask(
             }
         }
         let area_px = (n * CELL * CELL) as f64;
-        let closed = columns
-            .iter()
-            .filter(|&&cx| {
-                let (top, bottom) = extent[cx];
-                top > 0 && bottom + 1 < ch && !dark((top - 1) * cw + cx) && !dark((bottom + 1) * cw + cx)
-            })
-            .count();
+        let mut closed = 0usize;
         for &cx in &columns {
+            let (top, bottom) = extent[cx];
+            closed_column[cx] =
+                top > 0 && bottom + 1 < ch && !dark((top - 1) * cw + cx) && !dark((bottom + 1) * cw + cx);
+            closed += usize::from(closed_column[cx]);
             extent[cx] = (usize::MAX, 0);
+        }
+        let lumen_cells = members.iter().filter(|&&i| closed_column[i % cw] && lumen_cell(i)).count();
+        for &cx in &columns {
+            closed_column[cx] = false;
         }
         // A dark region that reaches into a decoupled column runs into the
         // shadow of a decoupled part of the face: how far a lumen in it
@@ -227,14 +245,10 @@ pub fn segment_with_mask(
             semi_axes_px: [2.0 * l1.sqrt() * cell, 2.0 * l2.sqrt() * cell],
             angle_rad: 0.5 * (2.0 * vxy).atan2(vxx - vyy),
             area_px,
+            lumen_area_px: (lumen_cells * CELL * CELL) as f64,
             contrast: (1.0 - grey / nf / level).clamp(0.0, 1.0),
             cut: at_edge,
-            bounds_px: [
-                (bx0 * CELL) as f64,
-                (by0 * CELL) as f64,
-                ((bx1 + 1) * CELL) as f64 - 1.0,
-                ((by1 + 1) * CELL) as f64 - 1.0,
-            ],
+            bounds_px: cell_bounds_px((bx0, by0, bx1, by1)),
         });
     }
     out.sort_by(|a, b| b.area_px.total_cmp(&a.area_px));
@@ -248,6 +262,11 @@ pub fn segment_with_mask(
         }
     }
     out
+}
+
+/// The pixel box of the cells (left, top, right, bottom).
+fn cell_bounds_px((left, top, right, bottom): (usize, usize, usize, usize)) -> [f64; 4] {
+    [(left * CELL) as f64, (top * CELL) as f64, ((right + 1) * CELL) as f64 - 1.0, ((bottom + 1) * CELL) as f64 - 1.0]
 }
 
 /// Pixels of kept cells and of their neighbours, where the bilinear
@@ -293,15 +312,25 @@ pub const BIFURCATION: &str = "bifurcation";
 /// the followed one merges with it (a branch at the image's fading edge
 /// comes and goes, and comes into view shortly before the junction).
 const BRANCH_MEMORY: u32 = 8;
-/// A second lumen counts as a branch from this share of the followed one's area.
-const BRANCH_AREA: f64 = 0.5;
+/// A second lumen counts as a branch from this share of the followed one's
+/// lumen: the parent, cut by the image's edge as it comes into view, shows
+/// part of its section beside a followed lumen stretched by a heading off
+/// its line (a quarter of it on seed 003's steep branch). The slivers and
+/// streaks down a fading edge show next to none
+/// ([`VesselInstance::lumen_area_px`]).
+const BRANCH_AREA: f64 = 0.25;
 /// Segmented frames in a row (2 s at 8 Hz) a lumen must have been followed
 /// before its merging counts as the bifurcation.
 const FOLLOWED_FRAMES: u32 = 16;
 /// A followed lumen that becomes, from one segmented frame to the next, a
-/// region this many times its size cut by the image's edge has merged with
-/// a vessel coming in from the side.
-const MERGED_FROM_EDGE: f64 = 2.5;
+/// region cut by the image's edge with this many times its lumen
+/// ([`VesselInstance::lumen_area_px`]) has merged with a vessel coming in
+/// from the side. From frame to frame a lumen's area varies by some 5 %, and
+/// one cut by the edge shrinks; the dark band down a fading edge that joins
+/// a lumen adds no lumen, or eats into it (0.84-0.95 of it, where by area
+/// alone the region was 8 times the lumen), while a parent joining in the
+/// fading edge added 16-49 % on seed 003's phantoms.
+const MERGED_FROM_EDGE: f64 = 1.15;
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
     r.add::<SegmentVessel>()?;
@@ -343,10 +372,10 @@ enum Follow {
 /// bifurcation, watched for once the scan advances (`scanned` > 0) and the
 /// lumen has been followed for [`FOLLOWED_FRAMES`]: a second lumen seen within the last [`BRANCH_MEMORY`]
 /// segmented frames, then the two merging into one (one instance where
-/// there were two, covering the followed one's place, holding most of both
-/// and clearly more than the followed one alone); or the followed lumen
-/// becoming at once a region [`MERGED_FROM_EDGE`] times its size that the
-/// image's edge cuts (the parent seen only as it joins). The merge is what a
+/// there were two, covering both places and holding most of both); or the
+/// followed lumen becoming at once a region that the image's edge cuts with
+/// [`MERGED_FROM_EDGE`] times its lumen (the parent seen only as it joins);
+/// sizes in lumen seen as lumen ([`VesselInstance::lumen_area_px`]). The merge is what a
 /// sonographer sees; the lumens' walls part them until they join, and the
 /// 4 px cells of [`segment`] resolve a wall. Runs until halted; fails on frames it cannot use.
 #[derive(Declared)]
@@ -388,17 +417,13 @@ pub struct SegmentVessel {
     pacer: FramePacer,
     last: Option<VesselInstance>,
     frames: u64,
-    /// Segmented frames since a second lumen was last seen (None: never).
-    since_branch: Option<u32>,
     /// Segmented frames in a row in which the followed lumen was found
     /// whole, and in which it was not; whether it has been followed for
     /// [`FOLLOWED_FRAMES`] and not lost for more than [`BRANCH_MEMORY`] since.
     followed_frames: u32,
     missed_frames: u32,
     followed_long: bool,
-    /// Area of the two instances when last seen apart, px^2.
-    pair_area_px: f64,
-    bifurcation: bool,
+    bifurcation: BifurcationWatch,
     /// The segmentation itself ([`segment`], pure) runs on a worker, so a
     /// real-time control loop never waits for it (issue 13); what the
     /// result means for the followed vessel is decided on the tick it lands.
@@ -432,52 +457,70 @@ impl SegmentVessel {
     fn choose(&self, found: &[VesselInstance]) -> Option<VesselInstance> {
         choose(found, self.side(), self.last, self.max_jump)
     }
+}
 
-    /// Watch for the branch merging into the followed vessel: cut
-    /// instances count here (a branch comes in from the image's edge, and
-    /// the merged lumen may reach it).
-    fn watch_bifurcation(&mut self, found: &[VesselInstance]) {
-        let Some(last) = self.last else { return };
-        // Only a lumen followed for a while can merge: one just found may
-        // be joining a shadow's edge. (Followed until it was lost: the
-        // merge itself ends the following.)
-        if !self.followed_long {
-            return;
+/// Watches for the branch merging into the followed vessel (the rule of
+/// [`SegmentVessel`]); cut instances count here (a branch comes in from the
+/// image's edge, and the merged lumen may reach it).
+#[derive(Debug, Clone, Default)]
+struct BifurcationWatch {
+    /// Segmented frames since a second lumen was last seen (None: never).
+    since_branch: Option<u32>,
+    /// Area of the two instances when last seen apart, px^2.
+    pair_area_px: f64,
+    /// Where the second one was then (column, row), px.
+    other_center_px: [f64; 2],
+    seen: bool,
+}
+
+impl BifurcationWatch {
+    /// One segmented frame: `found`, with `last` the followed lumen as it
+    /// was on the frame before; only a lumen followed for a while
+    /// (`followed_long`) can merge: one just found may be joining a shadow's
+    /// edge. Returns whether the bifurcation is seen now.
+    fn watch(&mut self, last: &VesselInstance, followed_long: bool, found: &[VesselInstance], max_jump: f64) -> bool {
+        // (A whole lumen has closed columns; without any, nothing to compare.)
+        if !followed_long || last.lumen_area_px <= 0.0 {
+            return self.seen;
         }
         // The followed lumen: near where it was, or (merged with the branch,
         // its centre moved toward the branch's, and an ellipse fitted to the
         // union a poor outline) a region spanning that place.
         let Some(c) = found
             .iter()
-            .filter(|f| dist(f.center_px, last.center_px) <= self.max_jump || f.covers(last.center_px))
+            .filter(|f| dist(f.center_px, last.center_px) <= max_jump || f.covers(last.center_px))
             .min_by(|a, b| dist(a.center_px, last.center_px).total_cmp(&dist(b.center_px, last.center_px)))
             .copied()
         else {
-            return;
+            return self.seen;
         };
-        // Merged: the lumen covering the followed one's place is clearly
-        // more than the followed one alone, and holds most of both where a
-        // second lumen was seen lately, or is a region several times its
-        // size that the image's edge cuts (the parent seen only as it joins).
+        // Merged: the lumen covering the followed one's place holds most of
+        // both and covers the second one's place too, where a second lumen
+        // was seen lately; or it is a region several times its size that the
+        // image's edge cuts (the parent seen only as it joins). Sizes are of
+        // what is seen to be lumen (`lumen_area_px`): at a fading edge the
+        // dark band down the image joins a lumen beside it, and by its area
+        // alone that was a merge 15-35 mm before the branch's root.
         let recent = self.since_branch.is_some_and(|n| n < BRANCH_MEMORY);
-        let grew = c.area_px > (1.0 + BRANCH_AREA) * last.area_px;
-        let joined_from_edge = c.cut && c.area_px > MERGED_FROM_EDGE * last.area_px;
-        if (recent && grew && c.area_px > 0.8 * self.pair_area_px) || joined_from_edge {
-            self.bifurcation = true;
+        let merged = recent && c.lumen_area_px > 0.8 * self.pair_area_px && c.covers(self.other_center_px);
+        let joined_from_edge = c.cut && c.lumen_area_px > MERGED_FROM_EDGE * last.lumen_area_px;
+        if merged || joined_from_edge {
+            self.seen = true;
         }
-        // A branch is a lumen of at least half the followed one's area (the
-        // slivers at a fading image edge are smaller).
+        // A branch: a lumen of a share of the followed one's.
         let other = found
             .iter()
-            .filter(|f| f.center_px != c.center_px && f.area_px >= BRANCH_AREA * last.area_px)
+            .filter(|f| f.center_px != c.center_px && f.lumen_area_px >= BRANCH_AREA * last.lumen_area_px)
             .min_by(|a, b| dist(a.center_px, c.center_px).total_cmp(&dist(b.center_px, c.center_px)));
         match other {
-            Some(o) if !grew => {
+            Some(o) if !merged => {
                 self.since_branch = Some(0);
-                self.pair_area_px = c.area_px + o.area_px;
+                self.pair_area_px = c.lumen_area_px + o.lumen_area_px;
+                self.other_center_px = o.center_px;
             }
             _ => self.since_branch = self.since_branch.map(|n| n.saturating_add(1)),
         }
+        self.seen
     }
 }
 
@@ -518,16 +561,16 @@ impl Skill<Rig> for SegmentVessel {
             self.last = None;
         }
         let chosen = self.choose(&found);
-        let before = self.bifurcation;
+        let before = self.bifurcation.seen;
         // Before the scan advances lumens join shadows' edges: nothing to
         // watch.
-        if scanning {
-            self.watch_bifurcation(&found);
+        if let (true, Some(last)) = (scanning, self.last) {
+            self.bifurcation.watch(&last, self.followed_long, &found, self.max_jump);
         }
-        if self.bifurcation && !before {
+        if self.bifurcation.seen && !before {
             cx.log(format!(
                 "segment_vessel: bifurcation: the followed lumen has merged with the second one ({:.0} px^2, {} instances)",
-                self.pair_area_px,
+                self.bifurcation.pair_area_px,
                 found.len()
             ));
         }
@@ -556,7 +599,7 @@ impl Skill<Rig> for SegmentVessel {
         let _ = cx.bb.set(visible, Value::Bool(chosen.is_some()));
         let _ = cx.bb.set(count, Value::Quantity(Quantity::new(found.len() as f64, Dim::NONE)));
         let _ = cx.bb.set(frames, Value::Quantity(Quantity::new(self.frames as f64, Dim::NONE)));
-        let _ = cx.bb.set(bifurcation, Value::Bool(self.bifurcation));
+        let _ = cx.bb.set(bifurcation, Value::Bool(self.bifurcation.seen));
         Status::Running
     }
 
@@ -681,6 +724,69 @@ mod tests {
         assert_eq!(at(300, 30), UNOBSERVED, "nor the layer joined to it");
         assert_eq!(at(300, 300), 0, "tissue is background");
         assert!((0..h).all(|y| at(500, y) != LUMEN), "no lumen down the edge");
+    }
+
+    /// Tissue speckle (60-180) with black ellipses, dimming linearly from
+    /// column `fade_from` to 30 % 200 columns on (a face lifting off there,
+    /// or attenuated), where tissue cells fall below the dark threshold one
+    /// by one; the top and bottom 16 rows keep their grey, which closes the
+    /// dark band's columns as the rows of tissue bright under the face and
+    /// at depth do in the simulator's frames.
+    fn fading_frame(w: usize, h: usize, ellipses: &[([f64; 2], [f64; 2])], fade_from: usize) -> Vec<u8> {
+        frame(w, h, ellipses, w)
+            .into_iter()
+            .enumerate()
+            .map(|(i, g)| {
+                let (x, y) = (i % w, i / w);
+                let fading = (16..h - 16).contains(&y);
+                let gain = if fading { 1.0 - 0.7 * (x.saturating_sub(fade_from) as f64 / 200.0).min(1.0) } else { 1.0 };
+                (g as f64 * gain) as u8
+            })
+            .collect()
+    }
+
+    /// The watch, after following `followed` (found alone) for a while,
+    /// then given each of `frames` in turn; whether it saw the bifurcation.
+    fn watched(w: usize, h: usize, followed: &[u8], frames: &[Vec<u8>]) -> bool {
+        let seg = |px: &[u8]| segment(&GrayImage::new(w, h, px).unwrap(), 20.0);
+        let first = seg(followed);
+        let mut last = choose(&first, Follow::Nearest, None, 80.0).expect("the followed lumen");
+        let mut watch = BifurcationWatch::default();
+        for _ in 0..4 {
+            assert!(!watch.watch(&last, true, &first, 80.0), "following alone is no bifurcation");
+        }
+        frames.iter().any(|px| {
+            let found = seg(px);
+            let seen = watch.watch(&last, true, &found, 80.0);
+            last = choose(&found, Follow::Nearest, Some(last), 80.0).unwrap_or(last);
+            seen
+        })
+    }
+
+    #[test]
+    fn the_bifurcation_is_a_merge_of_lumens_not_a_fading_edge_joining_one() {
+        let (w, h) = (512, 400);
+        let lumen = ([300.0, 200.0], [45.0, 30.0]);
+        let followed = frame(w, h, &[lumen], w);
+        // The right edge fades and its dark band comes to join the lumen (by
+        // area alone, a region cut by the edge of several times the lumen,
+        // which was a merge): no bifurcation.
+        let fading: Vec<Vec<u8>> = [320, 260, 200, 150].map(|from| fading_frame(w, h, &[lumen], from)).into();
+        let at_last = segment(&GrayImage::new(w, h, &fading[3]).unwrap(), 20.0);
+        let area = std::f64::consts::PI * 45.0 * 30.0;
+        assert!(
+            at_last.iter().any(|f| f.cut && f.covers(lumen.0) && f.area_px > 2.5 * area),
+            "the band has joined the lumen: {at_last:?}"
+        );
+        assert!(!watched(w, h, &followed, &fading), "a fading edge is no branch");
+        // A second lumen beside it, then the two joined: the bifurcation.
+        let second = ([430.0, 205.0], [40.0, 30.0]);
+        let apart = frame(w, h, &[lumen, second], w);
+        let joined = frame(w, h, &[lumen, second, ([365.0, 202.0], [30.0, 20.0])], w);
+        assert!(watched(w, h, &followed, &[apart.clone(), apart, joined]), "two lumens merged");
+        // The parent seen only as it joins, from the image's edge.
+        let parent = frame(w, h, &[lumen, ([440.0, 205.0], [110.0, 32.0])], w);
+        assert!(watched(w, h, &followed, &[parent]), "the parent came in from the edge");
     }
 
     #[test]
