@@ -63,12 +63,37 @@ def main(args):
           f"| 2.58 +- 1.70 (max 6.45) | {pm('path_error_fused_mean_mm', 'path_error_fused_std_mm', 'path_error_fused_max_mm', 'fused')} |")
     print(f"| orientation error of the image normal, deg | 5.48 +- 4.64 | {pm('orientation_error_raw_mean_deg', 'orientation_error_raw_std_deg', 'orientation_error_raw_max_deg', 'raw')} "
           f"| 2.60 +- 0.82 | {pm('orientation_error_fused_mean_deg', 'orientation_error_fused_std_deg', 'orientation_error_fused_max_deg', 'fused')} |")
+    # Seed 003's own measure: each frame's centre through the kinematics
+    # against the same centre through the true pose (its IR tracking),
+    # pooled over the scans; its quartiles and maximum.
+    def quartiles(recon, control):
+        d = distances(runs, recon, control)
+        if len(d) < 4:
+            return "-"
+        q1, q2, q3 = statistics.quantiles(d, n=4)
+        return f"{q2:.2f} ({q1:.2f} - {q3:.2f}, max {max(d):.2f})"
+
+    print(f"| distance to the true pose's reconstruction, mm: median (quartiles, max) | 6.76 (4.71 - 9.4, max 15.45) | {quartiles('raw_mm', 'raw')} "
+          f"| 2.57 (1.98 - 3.1, max 6.45) | {quartiles('fused_mm', 'fused')} |")
     reached = {c: sum(1 for _, r, m in runs if r["params"].get("kinematics") == c and m.get("bifurcation_reached")) for c in ("raw", "fused")}
     n = {c: sum(1 for _, r, _ in runs if r["params"].get("kinematics") == c) for c in ("raw", "fused")}
     ok = {c: sum(1 for _, r, m in runs if r["params"].get("kinematics") == c and m.get("bifurcation_reached") and outcome(r) == "success") for c in ("raw", "fused")}
     wrong = {c: sum(1 for _, r, m in runs if r["params"].get("kinematics") == c and not m.get("bifurcation_reached") and outcome(r) == "success") for c in ("raw", "fused")}
     print(f"| scans reaching the bifurcation | 4 of 10 | {reached['raw']} of {n['raw']} | 10 of 10 | {reached['fused']} of {n['fused']} |")
     print(f"| runs that succeed and reached it (wrong successes) | | {ok['raw']} ({wrong['raw']}) | | {ok['fused']} ({wrong['fused']}) |")
+
+
+def distances(runs, recon, control):
+    """Per frame, the centre reconstructed with `recon` against the same
+    centre through the true pose, mm, over the runs of `control`."""
+    out = []
+    for _, r, _ in runs:
+        if r["params"].get("kinematics") != control:
+            continue
+        path = (r.get("series") or {}).get("vessel_path") or {}
+        for p, t in zip(path.get(recon, []), path.get("true_pose_mm", [])):
+            out.append(sum((a - b) ** 2 for a, b in zip(p, t)) ** 0.5)
+    return out
 
 
 def outcome(r):

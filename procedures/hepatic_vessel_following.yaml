@@ -20,7 +20,7 @@ scenario: hepatic_branched
 
 params:
   kinematics: fused           # fused: encoders + IMU gravity (eq. 2); raw: encoders only
-  wrist_backlash: 4 deg       # the instrument's play, from its calibration: fused kinematics
+  wrist_backlash: 8 deg       # the instrument's play, from its calibration: fused kinematics
                               # model it before the gravity correction (0 deg: seed 003 as published)
   lift_force: 2 N             # seed 003 lifts off above 3.5 N including the probe's
                               # weight (150 g, 1.5 N); this FSR reads the contact only

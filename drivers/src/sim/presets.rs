@@ -278,7 +278,7 @@ pub fn hepatic_branched() -> ScenarioSpec {
     };
     let last = branch[nb.saturating_sub(6)];
     let start = PoseSpec::new([last[0], last[1], surface_z(surface, last[0], last[1]) + 0.005], [PI, 0.0, 0.0]);
-    let mut s = base("hepatic_branched", phantom, worn_psm_probe(start), ProbeSpec::sized(0.025, 0.04, 512, 512));
+    let mut s = base("hepatic_branched", phantom, hepatic_psm_probe(start), ProbeSpec::sized(0.025, 0.04, 512, 512));
     s.probe.doppler_rate_hz = 0.0;
     s.sensors.imu_tilt_bias_rad = IMU_TILT_BIAS_RAD;
     // The scan follows the branch to where it leaves the main vessel.
@@ -367,6 +367,23 @@ fn worn_psm_probe(start: PoseSpec) -> ArmSpec {
     arm.t_flange_probe = PoseSpec::new([0.0, 0.02, 0.03], [0.0; 3]);
     arm.cable_pull_n = [0.0, 0.5, 0.0];
     arm.wrist_encoder_offset_rad = [1f64.to_radians(), 4f64.to_radians(), -(4f64.to_radians())];
+    arm
+}
+
+/// [`worn_psm_probe`] calibrated to the spread of seed 003's errors as well
+/// as their means: its quartiles of the encoder reconstruction's distance
+/// to the IR-tracked one are 4.71 / 6.76 / 9.4 mm, and those of the fused
+/// one 1.98 / 2.57 / 3.1 mm. With 4 deg of play and the wrist encoders 4
+/// deg off their zero, the means were right but the spreads half seed
+/// 003's (6.66 / 7.20 / 8.56 and 2.15 / 2.48 / 2.75 mm: an error nearly
+/// constant, which a constant offset is); with 8 deg of play and 3 deg off
+/// zero they are 5.30 / 7.95 / 9.44 and 1.97 / 2.27 / 2.55 mm (README,
+/// hepatic study). Seed 004's marking rig keeps [`worn_psm_probe`], on
+/// which its own figures (FRE, controller error) were calibrated.
+fn hepatic_psm_probe(start: PoseSpec) -> ArmSpec {
+    let mut arm = worn_psm_probe(start);
+    arm.backlash_rad = [8f64.to_radians(); 3];
+    arm.wrist_encoder_offset_rad = [1f64.to_radians(), 3f64.to_radians(), -(3f64.to_radians())];
     arm
 }
 
