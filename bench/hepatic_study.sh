@@ -8,6 +8,9 @@
 # sensor noise. Every run reports both reconstructions (fused and raw) of
 # its own scan against the true centre line, as the paper compares them.
 # Usage: bench/hepatic_study.sh [OUT_DIR]   (default out/hepatic_study)
+# SEED_OFFSET=100 runs seeds 101..110 instead (the development set): other
+# noise, other sideways offsets, and the same 6-15 deg headings dealt to
+# the runs in another order, so each lands on the other side in half of them.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:-out/hepatic_study}
@@ -15,9 +18,12 @@ mkdir -p "$out"
 cargo build --release -q
 bin=${CARGO_TARGET_DIR:-target}/release/sonotree
 jobs=()
-for k in 1 2 3 4 5 6 7 8 9 10; do
+offset=${SEED_OFFSET:-0}
+stride=$(( offset == 0 ? 1 : 7 ))
+for j in 1 2 3 4 5 6 7 8 9 10; do
+  k=$(( offset + j ))
   sign=$(( k % 2 == 1 ? 1 : -1 ))
-  heading=$(( sign * (5 + k) ))
+  heading=$(( sign * (6 + (j - 1) * stride % 10) ))
   # x of the preset's start (-3.6 mm) moved by up to 2 mm either way.
   x=$(python3 -c "print(round(-3.6 + 0.4 * ((3 * $k) % 11 - 5), 1))")
   scen="$out/start_$k.yaml"
