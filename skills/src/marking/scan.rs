@@ -35,6 +35,7 @@ use crate::perception::template::GrayImage;
 
 pub const TUMOR_CENTER: &str = "tumor_center";
 pub const TUMOR_VISIBLE: &str = "tumor_visible";
+pub const TUMOR_ASIDE: &str = "tumor_aside";
 pub const TUMOR_POINTS: &str = "tumor_points";
 pub const TUMOR_FRAMES: &str = "tumor_frames";
 pub const TUMOR_PASSES: &str = "tumor_passes";
@@ -72,6 +73,9 @@ struct SegmentTumor {
     /// The last segmented frame showed the tumour
     #[write(name = TUMOR_VISIBLE, ty = ValueType::Bool)]
     visible: Slot,
+    /// The last segmented frame showed a tumour only where the image's side cuts it (its centre in tumor_center, to steer by; no section)
+    #[write(name = TUMOR_ASIDE, ty = ValueType::Bool)]
+    aside: Slot,
     /// The tumour's boundary points, base frame, each time a run of detections ends
     #[write(name = TUMOR_POINTS, ty = ValueType::Points)]
     points: Slot,
@@ -137,6 +141,17 @@ impl Skill<Rig> for SegmentTumor {
         };
         let spacing = frame.image.spacing_m[0];
         let found = segment_tumor(&image, self.min_diameter / spacing, self.dark_fraction);
+        // A tumour cut by the image's side says where to move, but its
+        // section is not the tumour's: no run, no points.
+        let aside = found.as_ref().filter(|t| t.cut).map(|t| t.center_px);
+        let was_aside = matches!(cx.bb.get(self.aside), Some(Value::Bool(true)));
+        if let (Some([u, v]), false) = (aside, was_aside) {
+            cx.log(format!(
+                "segment_tumor: a tumour cut by the image's side at ({u:.0}, {v:.0}) px: steering toward it"
+            ));
+        }
+        let _ = cx.bb.set(self.aside, Value::Bool(aside.is_some()));
+        let found = found.filter(|t| !t.cut);
         // A detection continues the run when its centre is near the last one.
         let found = found.filter(|t| {
             let jump_px = self.last_center_px.map_or(0.0, |c| (t.center_px[0] - c[0]).hypot(t.center_px[1] - c[1]));
@@ -157,6 +172,9 @@ impl Skill<Rig> for SegmentTumor {
         // Every value set below has its declared type: no refusal.
         let _ = cx.bb.set(self.visible, Value::Bool(confirmed));
         let Some(t) = found else {
+            if let Some(c) = aside {
+                let _ = cx.bb.set(self.center, Value::ImagePoint(c));
+            }
             if self.run >= CONFIRM_FRAMES {
                 self.publish(cx);
             }
@@ -246,6 +264,9 @@ struct ScanTumor {
     #[read(name = TUMOR_VISIBLE, ty = ValueType::Bool)]
     visible: Slot,
     /// From segment_tumor
+    #[read(name = TUMOR_ASIDE, ty = ValueType::Bool, optional)]
+    aside: Slot,
+    /// From segment_tumor
     #[read(name = TUMOR_POINTS, ty = ValueType::Points)]
     points: Slot,
     /// From segment_tumor
@@ -281,9 +302,10 @@ impl ScanTumor {
         let _ = cx.bb.set(self.turning, Value::Quantity(Quantity::new(turn, Dim::ANGULAR_SPEED)));
     }
 
-    /// The sideways speed that centres the tumour, when it is in view.
+    /// The sideways speed that centres the tumour, when it is in view or
+    /// cut by the image's side.
     fn centring(&self, cx: &mut Context<Rig>) -> f64 {
-        let seen = matches!(cx.bb.get(self.visible), Some(Value::Bool(true)));
+        let seen = [self.visible, self.aside].iter().any(|&k| matches!(cx.bb.get(k), Some(Value::Bool(true))));
         let Some(Value::ImagePoint([u, v])) = cx.bb.get(self.center).cloned() else { return 0.0 };
         let Some(probe) = cx.world.drivers.probe() else { return 0.0 };
         if !seen {

@@ -14,13 +14,15 @@
 //!    decoupled side);
 //! 3. cells darker than `dark_fraction` of their band's level are tumour
 //!    candidates; their 4-connected groups are the candidates. A group that
-//!    reaches the face is a shadow, and one that reaches the image's side
-//!    is the fading edge of a partly coupled face (a tumour that is cut
-//!    there has no trustworthy boundary either): both are dropped. A group
-//!    that lies mostly beside a decoupled column is the coupling's fading
-//!    edge and is dropped too; a tumour that only reaches that edge is kept,
-//!    without boundary points there. The
-//!    largest remaining group of at least the minimum size is the tumour;
+//!    reaches the face is a shadow and is dropped. A group that lies mostly
+//!    beside a decoupled column is the coupling's fading edge and is dropped
+//!    too; a tumour that only reaches that edge is kept, without boundary
+//!    points there. The largest remaining group of at least the minimum
+//!    size that stays clear of the image's sides is the tumour; without one,
+//!    the largest that reaches a side is returned as `cut`: a tumour the
+//!    probe passes beside, whose centre says where to move but whose
+//!    boundary is not the tumour's (the probe crossing seed 004's two-lobed
+//!    phantom a centimetre aside saw it only so, and passed it by);
 //! 4. its boundary is where the smoothed grey crosses the threshold,
 //!    interpolated between each boundary cell and its outside neighbour (a
 //!    box filter's output crosses the half-way level at a step edge, so the
@@ -55,6 +57,8 @@ pub struct TumorSection {
     pub boundary_px: Vec<[f64; 2]>,
     /// Area, px^2.
     pub area_px: f64,
+    /// It reaches the image's side: only part of it is in view.
+    pub cut: bool,
 }
 
 impl TumorSection {
@@ -115,21 +119,24 @@ pub fn segment_tumor(image: &GrayImage, min_diameter_px: f64, dark_fraction: f64
         (0..cw).map(|c| (c.saturating_sub(EDGE_CELLS)..(c + EDGE_CELLS + 1).min(cw)).any(|k| !coupled[k])).collect();
     let min_cells = std::f64::consts::PI * (min_diameter_px / 2.0).powi(2) / (CELL * CELL) as f64;
     let mut seen = vec![false; cw * ch];
+    // The largest whole group, and the largest that reaches a side.
     let mut best: Option<Vec<usize>> = None;
+    let mut best_cut: Option<Vec<usize>> = None;
     let mut stack = Vec::new();
     for start in 0..cw * ch {
         if seen[start] || !dark(start) {
             continue;
         }
         let mut members = Vec::new();
-        let mut touches_border = false; // the face or a side
+        let (mut touches_face, mut touches_side) = (false, false);
         let mut beside_decoupled = 0;
         seen[start] = true;
         stack.push(start);
         while let Some(i) = stack.pop() {
             members.push(i);
             let (x, y) = (i % cw, i / cw);
-            touches_border |= y <= SMOOTH || x <= SMOOTH || x + SMOOTH + 1 >= cw;
+            touches_face |= y <= SMOOTH;
+            touches_side |= x <= SMOOTH || x + SMOOTH + 1 >= cw;
             beside_decoupled += usize::from(near_decoupled[x]);
             for n in neighbours4(x, y, cw, ch).into_iter().flatten() {
                 if !seen[n] && dark(n) {
@@ -139,15 +146,16 @@ pub fn segment_tumor(image: &GrayImage, min_diameter_px: f64, dark_fraction: f64
             }
         }
         let fading_edge = beside_decoupled as f64 > EDGE_SHARE * members.len() as f64;
-        if !touches_border
-            && !fading_edge
-            && members.len() as f64 >= min_cells
-            && best.as_ref().is_none_or(|b| members.len() > b.len())
-        {
-            best = Some(members);
+        if touches_face || fading_edge || (members.len() as f64) < min_cells {
+            continue;
+        }
+        let slot = if touches_side { &mut best_cut } else { &mut best };
+        if slot.as_ref().is_none_or(|b| members.len() > b.len()) {
+            *slot = Some(members);
         }
     }
-    let members = best?;
+    let cut = best.is_none();
+    let members = best.or(best_cut)?;
     let mut inside = vec![false; cw * ch];
     for &i in &members {
         inside[i] = true;
@@ -172,7 +180,7 @@ pub fn segment_tumor(image: &GrayImage, min_diameter_px: f64, dark_fraction: f64
         let c = centre(i);
         [acc[0] + c[0] / n, acc[1] + c[1] / n]
     });
-    Some(TumorSection { center_px, boundary_px, area_px: n * (CELL * CELL) as f64 })
+    Some(TumorSection { center_px, boundary_px, area_px: n * (CELL * CELL) as f64, cut })
 }
 
 /// The 4-neighbours of cell (x, y) inside a `w` x `h` grid.
@@ -247,6 +255,27 @@ mod tests {
         assert!((mean - 60.0).abs() < 2.0, "mean boundary radius {mean} px");
         assert!(radii.iter().all(|r| (r - 60.0).abs() < 8.0), "{radii:?}");
         assert!((t.diameter_px() - 120.0).abs() < 10.0, "{}", t.diameter_px());
+        assert!(!t.cut);
+    }
+
+    #[test]
+    fn a_disc_cut_by_the_side_is_returned_cut_with_no_boundary_on_the_side() {
+        let (w, h) = (300, 400);
+        let px = phantom_image(w, h, 20.0, 180.0, 60.0);
+        let t = segment_tumor(&GrayImage::new(w, h, &px).unwrap(), 30.0, 0.7).expect("the cut disc");
+        assert!(t.cut && t.center_px[0] < 40.0, "{:?}", t.center_px);
+        // Its boundary is the circle's, none along the side.
+        let off_circle = |p: &&[f64; 2]| (((p[0] - 20.0).powi(2) + (p[1] - 180.0).powi(2)).sqrt() - 60.0).abs() > 8.0;
+        assert!(!t.boundary_px.is_empty() && !t.boundary_px.iter().any(|p| off_circle(&p)), "{:?}", t.boundary_px);
+        // With a whole one in view as well, the whole one is the tumour.
+        let mut both = px.clone();
+        for (i, g) in phantom_image(w, h, 200.0, 180.0, 40.0).into_iter().enumerate() {
+            if i % w > 130 {
+                both[i] = g;
+            }
+        }
+        let t = segment_tumor(&GrayImage::new(w, h, &both).unwrap(), 30.0, 0.7).expect("the whole disc");
+        assert!(!t.cut && (t.center_px[0] - 200.0).abs() < 3.0, "{:?}", t.center_px);
     }
 
     #[test]
