@@ -281,6 +281,7 @@ pub fn hepatic_branched() -> ScenarioSpec {
     let mut s = base("hepatic_branched", phantom, hepatic_psm_probe(start), ProbeSpec::sized(0.025, 0.04, 512, 512));
     s.probe.doppler_rate_hz = 0.0;
     s.sensors.imu_tilt_bias_rad = IMU_TILT_BIAS_RAD;
+    s.sensors.imu_rate_hz = IMU_RATE_HZ;
     // The scan follows the branch to where it leaves the main vessel.
     s.target = Some("branch".into());
     s.seed = 300;
@@ -389,6 +390,9 @@ fn hepatic_psm_probe(start: PoseSpec) -> ArmSpec {
 
 /// The BNO055's gravity output in that probe, good to about a degree.
 const IMU_TILT_BIAS_RAD: f64 = 0.8f64.to_radians();
+/// And its rate: the BNO055 fuses at 100 Hz at most (its datasheet's
+/// fusion output rate), where the world steps at 1 kHz.
+const IMU_RATE_HZ: f64 = 100.0;
 
 /// Seed 004's mould: the 95 x 95 mm convex (spherical, R = 150 mm) liver surface.
 const LIVER_SURFACE: SurfaceSpec = SurfaceSpec::Sphere { radius_m: 0.15 };
@@ -446,6 +450,7 @@ fn liver_margin_scenario(name: &str, x: f64, y: f64, top: f64, diam: f64, seed: 
     let mut s = liver_scenario(name, phantom, probe_down(x + 0.002, y + 0.02, 0.004), seed);
     s.arm = bench_psm(worn_psm_probe(s.arm.start_probe_in_phantom), [0.3, -0.25], 1.0e-3);
     s.sensors.imu_tilt_bias_rad = IMU_TILT_BIAS_RAD;
+    s.sensors.imu_rate_hz = IMU_RATE_HZ;
     s.devices = Some(MARKING_DEVICES.to_vec());
     s.tool = Some(marking_tool());
     s

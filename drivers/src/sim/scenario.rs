@@ -624,6 +624,10 @@ pub struct SensorSpec {
     /// good to about a degree (seed 003 does not give a figure), so fused
     /// kinematics inherit this error where encoder kinematics do not.
     pub imu_tilt_bias_rad: f64,
+    /// Output rate of the IMUs (the probe's and the tool's), Hz; 0: every
+    /// world step. The BNO055 of seed 003's and 004's probes gives its fused
+    /// gravity at 100 Hz at most.
+    pub imu_rate_hz: f64,
     /// A stream with no new reading for this many of its periods is reported
     /// `Silent`.
     pub silent_after_periods: u32,
@@ -651,6 +655,7 @@ impl Default for SensorSpec {
             imu_gravity_noise_mps2: 0.05,
             imu_gyro_noise_rad_per_s: 0.005,
             imu_tilt_bias_rad: 0.0,
+            imu_rate_hz: 0.0,
             silent_after_periods: 5,
             camera_noise_m: 0.9e-3,
             camera_bias_m: 0.16e-3,

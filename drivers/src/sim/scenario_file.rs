@@ -79,6 +79,7 @@
 //!   fsr_gain: 1
 //!   imu_gravity_noise: 0.05 m/s^2
 //!   imu_tilt_bias: 1 deg                       # gravity output tilted about probe x
+//!   imu_rate: 100 Hz                           # IMU output rate (0 Hz: every world step)
 //!   imu_gyro_noise: 0.005 rad/s
 //!   silent_after_periods: 5
 //! faults:                                      # each: `at:` and exactly one kind
@@ -1379,6 +1380,7 @@ impl Cx {
             "imu_gravity_noise",
             "imu_gyro_noise",
             "imu_tilt_bias",
+            "imu_rate",
             "silent_after_periods",
         ];
         for (k, val) in self.fields(v, "sensors", keys) {
@@ -1396,6 +1398,7 @@ impl Cx {
                     set(&mut s.imu_gyro_noise_rad_per_s, self.positive(val, "imu_gyro_noise", ANGULAR_SPEED, true))
                 }
                 "imu_tilt_bias" => set(&mut s.imu_tilt_bias_rad, self.quantity(val, "imu_tilt_bias", DEG)),
+                "imu_rate" => set(&mut s.imu_rate_hz, self.positive(val, "imu_rate", HZ, true)),
                 "silent_after_periods" => match self.count(val, "silent_after_periods", 1_000_000) {
                     Some(n) if n > 0 => s.silent_after_periods = n as u32,
                     Some(_) => {

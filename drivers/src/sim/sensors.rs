@@ -6,6 +6,39 @@ use nalgebra::Vector3;
 use crate::error::check_finite;
 use crate::{DriverError, ForceSensor, Fsr, FsrReading, Imu, ImuReading, Stamp, Wrench, WrenchReading};
 
+/// When a sensor slower than the world's step takes its next sample: at
+/// `period_s` intervals from 0 (a period of 0: every step).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sampler {
+    period_s: f64,
+    next_s: f64,
+}
+
+impl Sampler {
+    /// A sensor at `rate_hz`; 0 Hz: one sample every world step.
+    pub fn new(rate_hz: f64) -> Sampler {
+        Sampler { period_s: if rate_hz > 0.0 { 1.0 / rate_hz } else { 0.0 }, next_s: 0.0 }
+    }
+
+    /// Its period, or `step_s` when it samples every step.
+    pub fn period_s(&self, step_s: f64) -> f64 {
+        if self.period_s > 0.0 { self.period_s } else { step_s }
+    }
+
+    /// Whether a sample falls due at `t_s`.
+    pub fn due(&mut self, t_s: f64) -> bool {
+        if t_s + 1e-9 < self.next_s {
+            return false;
+        }
+        self.next_s += self.period_s;
+        // Catch up past a gap rather than sample on every step after it.
+        if self.next_s + 1e-9 < t_s {
+            self.next_s = t_s + self.period_s;
+        }
+        true
+    }
+}
+
 /// The latest reading of one stream, with its freshness bound.
 #[derive(Debug, Clone)]
 pub struct Stream<T> {
@@ -102,6 +135,16 @@ impl Fsr for SimFsr {
 #[derive(Debug, Clone)]
 pub struct SimImu {
     pub stream: Stream<(Vector3<f64>, Vector3<f64>)>,
+    /// When it takes its next sample.
+    pub sampler: Sampler,
+}
+
+impl SimImu {
+    /// An IMU at `rate_hz` (0 Hz: every `step_s`) in a world stepping at `step_s`.
+    pub fn new(device: &'static str, rate_hz: f64, step_s: f64, silent_after_periods: u32) -> SimImu {
+        let sampler = Sampler::new(rate_hz);
+        SimImu { stream: Stream::new(device, sampler.period_s(step_s), silent_after_periods), sampler }
+    }
 }
 
 impl Imu for SimImu {
@@ -112,5 +155,32 @@ impl Imu for SimImu {
     }
     fn rate_hz(&self) -> f64 {
         1.0 / self.stream.period_s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_100_hz_imu_in_a_1_khz_world_samples_every_tenth_step_and_stays_fresh() {
+        let step = 1e-3;
+        let mut imu = SimImu::new("imu", 100.0, step, 5);
+        let mut samples = 0;
+        for k in 0..1000 {
+            let t = k as f64 * step;
+            imu.stream.set_now(t);
+            if imu.sampler.due(t) {
+                imu.stream.push(t, (Vector3::z(), Vector3::zeros()));
+                samples += 1;
+            }
+            // Between its samples the reading is old, not silent.
+            assert!(imu.stream.get().is_ok(), "at {t} s");
+        }
+        assert_eq!(samples, 100);
+        assert_eq!(imu.rate_hz(), 100.0);
+        // 0 Hz: every step.
+        let mut every = Sampler::new(0.0);
+        assert!((0..10).all(|k| every.due(k as f64 * step)));
     }
 }

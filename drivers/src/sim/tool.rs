@@ -97,10 +97,12 @@ pub struct SimTool {
 }
 
 impl SimTool {
-    pub fn new(spec: ToolSpec, q0: Vec<f64>, period_s: f64, quiet: u32, seed: u64) -> SimTool {
+    /// A tool rig in a world stepping at `period_s`, its IMU at `imu_rate_hz`
+    /// (0 Hz: every step).
+    pub fn new(spec: ToolSpec, q0: Vec<f64>, (period_s, imu_rate_hz): (f64, f64), quiet: u32, seed: u64) -> SimTool {
         SimTool {
             arm: SimArm::new(&spec.arm, q0, period_s, quiet),
-            imu: SimImu { stream: Stream::new("tool_imu", period_s, quiet) },
+            imu: SimImu::new("tool_imu", imu_rate_hz, period_s, quiet),
             esu: Stream::new("esu", period_s, quiet),
             esu_on: false,
             esu_blind: false,
@@ -175,7 +177,7 @@ impl SimTool {
         let g_base = self.spec.t_base_toolbase.rotation.inverse() * Vector3::new(0.0, 0.0, -9.81);
         let noise = Vector3::new(self.rng.gauss(imu_noise), self.rng.gauss(imu_noise), self.rng.gauss(imu_noise));
         self.imu.stream.set_now(t);
-        if !self.imu_silent {
+        if self.imu.sampler.due(t) && !self.imu_silent {
             let g = if self.imu_nan { Vector3::repeat(f64::NAN) } else { r_toolbase_tip.inverse() * g_base + noise };
             self.imu.stream.push(t, (g, Vector3::zeros()));
         }

@@ -243,7 +243,7 @@ impl SimWorld {
                 let t_flange_tip = ts.arm.t_flange_probe.to_isometry();
                 let q0 = solve_start(&chain, &limits, &t_flange_tip, &target, &home)
                     .map_err(|e| SimError::StartUnreachable(format!("the tool arm's best joint solution {e}")))?;
-                Some(SimTool::new(ts.clone(), q0, p, quiet, spec.seed))
+                Some(SimTool::new(ts.clone(), q0, (p, spec.sensors.imu_rate_hz), quiet, spec.seed))
             }
             None => None,
         };
@@ -252,7 +252,7 @@ impl SimWorld {
         let mut world = SimWorld {
             force: SimForce { stream: Stream::new("force", p, quiet) },
             fsr: SimFsr { stream: Stream::new("fsr", p, quiet), drift_n: 0.0 },
-            imu: SimImu { stream: Stream::new("imu", p, quiet) },
+            imu: SimImu::new("imu", spec.sensors.imu_rate_hz, p, quiet),
             camera: SimCamera::new(phantom.clone(), &spec.sensors, spec.seed),
             tool,
             devices: spec
@@ -486,7 +486,7 @@ impl SimWorld {
         let g_probe = imu_tilt * (r_bp.inverse() * g_base) + gnoise;
         let omega = if dt > 0.0 { (self.prev_rotation.inverse() * r_bp).scaled_axis() / dt } else { Vector3::zeros() };
         self.prev_rotation = r_bp;
-        if !self.active.silent(Device::Imu) {
+        if self.imu.sampler.due(t) && !self.active.silent(Device::Imu) {
             let v = if self.active.nan(Device::Imu) {
                 (Vector3::repeat(f64::NAN), Vector3::repeat(f64::NAN))
             } else {
