@@ -144,7 +144,8 @@ pub fn segment_with_mask(
         coupled[i % cw] && (cells[i] as f64) < DARK_FRACTION * g
     };
     let dark = |i: usize| cells[i] < threshold;
-    // Per cell column: the group's top and bottom cell rows, and its cells.
+    // Per cell column: the group's top and bottom cell rows, and whether
+    // tissue closes it there.
     let mut extent: Vec<(usize, usize)> = vec![(usize::MAX, 0); cw];
     let mut closed_column = vec![false; cw];
     let mut columns: Vec<usize> = Vec::new();
@@ -248,7 +249,12 @@ pub fn segment_with_mask(
             lumen_area_px: (lumen_cells * CELL * CELL) as f64,
             contrast: (1.0 - grey / nf / level).clamp(0.0, 1.0),
             cut: at_edge,
-            bounds_px: cell_bounds_px((bx0, by0, bx1, by1)),
+            bounds_px: [
+                (bx0 * CELL) as f64,
+                (by0 * CELL) as f64,
+                ((bx1 + 1) * CELL) as f64 - 1.0,
+                ((by1 + 1) * CELL) as f64 - 1.0,
+            ],
         });
     }
     out.sort_by(|a, b| b.area_px.total_cmp(&a.area_px));
@@ -262,11 +268,6 @@ pub fn segment_with_mask(
         }
     }
     out
-}
-
-/// The pixel box of the cells (left, top, right, bottom).
-fn cell_bounds_px((left, top, right, bottom): (usize, usize, usize, usize)) -> [f64; 4] {
-    [(left * CELL) as f64, (top * CELL) as f64, ((right + 1) * CELL) as f64 - 1.0, ((bottom + 1) * CELL) as f64 - 1.0]
 }
 
 /// Pixels of kept cells and of their neighbours, where the bilinear
@@ -466,7 +467,7 @@ impl SegmentVessel {
 struct BifurcationWatch {
     /// Segmented frames since a second lumen was last seen (None: never).
     since_branch: Option<u32>,
-    /// Area of the two instances when last seen apart, px^2.
+    /// Lumen of the two instances when last seen apart, px^2.
     pair_area_px: f64,
     /// Where the second one was then (column, row), px.
     other_center_px: [f64; 2],
