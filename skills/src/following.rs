@@ -485,7 +485,7 @@ struct FitCenterline {
     /// A sample with |c_COM| above this is not valid (decoupled)
     #[param(unit = NONE, default = "0.1", range("0", "1"))]
     max_com: f64,
-    /// A sample taken while the probe turned faster than this is not valid
+    /// A sample taken while the probe turned faster than this is not valid (seed 003: valid only if "the image normal plane remained constant"; the paper gives no threshold)
     #[param(unit = ANGULAR_SPEED, default = "0.5 deg/s", range("0 deg/s", "90 deg/s"))]
     max_turn: f64,
     /// From segment_vessel
