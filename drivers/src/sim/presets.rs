@@ -378,8 +378,8 @@ fn worn_psm_probe(start: PoseSpec) -> ArmSpec {
 /// deg off their zero, the means were right but the spreads half seed
 /// 003's (6.66 / 7.20 / 8.56 and 2.15 / 2.48 / 2.75 mm: an error nearly
 /// constant, which a constant offset is); with 8 deg of play and 3 deg off
-/// zero they are 5.30 / 7.95 / 9.44 and 1.97 / 2.27 / 2.55 mm (README,
-/// hepatic study). Seed 004's marking rig keeps [`worn_psm_probe`], on
+/// zero (and the IMU at 100 Hz) they are 5.27 / 7.78 / 9.43 and 1.97 / 2.28
+/// / 2.56 mm (README, hepatic study). Seed 004's marking rig keeps [`worn_psm_probe`], on
 /// which its own figures (FRE, controller error) were calibrated.
 fn hepatic_psm_probe(start: PoseSpec) -> ArmSpec {
     let mut arm = worn_psm_probe(start);

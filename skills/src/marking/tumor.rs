@@ -21,8 +21,9 @@
 //!    size that stays clear of the image's sides is the tumour; without one,
 //!    the largest that reaches a side is returned as `cut`: a tumour the
 //!    probe passes beside, whose centre says where to move but whose
-//!    boundary is not the tumour's (the probe crossing seed 004's two-lobed
-//!    phantom a centimetre aside saw it only so, and passed it by);
+//!    boundary is not the tumour's (crossing the two-lobed study phantom,
+//!    one seed 004 did not scan, a centimetre aside, the probe saw it only
+//!    so, and passed it by);
 //! 4. its boundary is where the smoothed grey crosses the threshold,
 //!    interpolated between each boundary cell and its outside neighbour (a
 //!    box filter's output crosses the half-way level at a step edge, so the
