@@ -58,7 +58,8 @@ hazards:
       missing reading is a violation of any guard reading it; a driver in
       another process may not declare its readings fresh for longer than the
       site's max_*_silence.
-    limits: [max_arm_silence, max_probe_silence, max_force_silence, max_fsr_silence, max_imu_silence]
+    limits: [max_arm_silence, max_probe_silence, max_force_silence, max_fsr_silence, max_imu_silence,
+             max_tool_arm_silence, max_tool_imu_silence, max_esu_silence]
 
   - id: H-CONTACT-01
     hazard: The patient moves away from the probe (contact lost mid-scan)

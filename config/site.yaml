@@ -20,6 +20,9 @@ limits:
   max_force_silence: 100 ms
   max_fsr_silence: 100 ms
   max_imu_silence: 100 ms
+  max_tool_arm_silence: 50 ms  # seed 004's marking rig
+  max_tool_imu_silence: 100 ms
+  max_esu_silence: 100 ms
 # Sensor noise, one standard deviation, by what the sensor measures. A skill
 # target held within three of them (or 10 % of the limit, whichever is
 # larger) of a guard's limit is warned about: noise alone would trip it.

@@ -32,7 +32,8 @@ pub struct SimArgs {
     /// Advance on the wall clock instead of the engine's ticks.
     #[arg(long)]
     pub free_running: bool,
-    /// Serve only these devices (comma-separated: arm, probe, force, fsr, imu); default all.
+    /// Serve only these devices (comma-separated: arm, probe, force, fsr, imu, tool_arm,
+    /// tool_imu, esu, landmarks, camera); default all the scenario has.
     #[arg(long, value_delimiter = ',')]
     pub devices: Vec<String>,
     /// Hold the arm when no engine tick has come for this long.
@@ -55,7 +56,8 @@ pub struct SimArgs {
     pub no_truth: bool,
 }
 
-const DEVICES: [&str; 5] = ["arm", "probe", "force", "fsr", "imu"];
+/// Every device the protocol carries (`sonotree_ipc::SERVED_DEVICES`).
+const DEVICES: &[&str] = sonotree_ipc::SERVED_DEVICES;
 
 /// Serve a scenario's simulated devices until the engine finishes (or Ctrl-C).
 pub fn sim(a: &SimArgs) -> u8 {

@@ -8,7 +8,7 @@ use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 mod common;
-use common::{root, sonotree};
+use common::{root, sonotree, sonotree_within};
 use sonotree_record::mcapfile;
 use sonotree_record::recording::topic;
 
@@ -118,6 +118,24 @@ fn read(path: &Path) -> mcapfile::Contents {
     mcapfile::read(&std::fs::read(path).expect("recording")).expect("a readable recording")
 }
 
+/// The recordings `local` (in-process) and `remote` (over IPC) hold the same
+/// messages on each of `topics`, and some.
+fn assert_same_messages(local: &Path, remote: &Path, topics: &[&str]) {
+    let (a, b) = (read(local), read(remote));
+    for &t in topics {
+        let (ma, mb) = (messages(&a, t), messages(&b, t));
+        assert!(!ma.is_empty(), "{t}: nothing recorded");
+        assert_eq!(ma.len(), mb.len(), "{t}: message count");
+        if let Some(i) = (0..ma.len()).find(|&i| ma[i] != mb[i]) {
+            panic!(
+                "{t}: message {i} differs:\nin-process: {}\nover IPC:   {}",
+                String::from_utf8_lossy(&ma[i][..ma[i].len().min(400)]),
+                String::from_utf8_lossy(&mb[i][..mb[i].len().min(400)])
+            );
+        }
+    }
+}
+
 /// The femoral scan, 20 mm of it, recorded to `record` (report beside it), with `extra` arguments.
 fn scan_20mm(record: &Path, extra: &[&str]) -> Output {
     let file = record.to_str().expect("utf-8 path");
@@ -161,8 +179,7 @@ fn a_run_over_ipc_makes_the_same_decisions_as_in_process() {
     assert!(text(&o).contains("in lockstep"), "{}", text(&o));
     assert_eq!(d.wait(Duration::from_secs(10)), Some(0), "the driver exits when the engine finishes: {}", d.stderr());
 
-    let (a, b) = (read(&local), read(&remote));
-    for t in [
+    let topics = [
         topic::STATUS,
         topic::CALLS,
         topic::COMMANDS,
@@ -172,18 +189,55 @@ fn a_run_over_ipc_makes_the_same_decisions_as_in_process() {
         topic::DOPPLER,
         topic::ARM,
         topic::WRENCH,
-    ] {
-        let (ma, mb) = (messages(&a, t), messages(&b, t));
-        assert!(!ma.is_empty(), "{t}: nothing recorded");
-        assert_eq!(ma.len(), mb.len(), "{t}: message count");
-        if let Some(i) = (0..ma.len()).find(|&i| ma[i] != mb[i]) {
-            panic!(
-                "{t}: message {i} differs:\nin-process: {}\nover IPC:   {}",
-                String::from_utf8_lossy(&ma[i][..ma[i].len().min(400)]),
-                String::from_utf8_lossy(&mb[i][..mb[i].len().min(400)])
-            );
-        }
-    }
+    ];
+    assert_same_messages(&local, &remote, &topics);
+}
+
+/// Seed 004's marking (coregistration, the three-pass tumour scan, the plan
+/// and the marking, about 125 s simulated) against the simulator in
+/// another process: the tool arm, its IMU, the ESU, the landmark frame and
+/// the camera over iceoryx2 make the same decisions as in-process, every
+/// status change, driver call and command, and the same metrics, the
+/// burnt track's TPR and the tool's tracking against its true pose among them.
+#[test]
+fn the_marking_over_ipc_makes_the_same_decisions_and_metrics_as_in_process() {
+    let _pair = one_pair_at_a_time();
+    let (local, remote) = (tmp("marking_in_process.mcap"), tmp("marking_over_ipc.mcap"));
+    let run = |record: &Path, extra: &[&str]| {
+        let file = record.to_str().expect("utf-8 path");
+        let report = format!("{file}.json");
+        let args =
+            [&["run", "procedures/tumor_margin_marking.yaml", "-q", "--record", file, "--report", &report], extra]
+                .concat();
+        // A whole marking recorded (frames too): some 40 s in-process on a test build.
+        let o = sonotree_within(&args, Duration::from_secs(300));
+        let rep: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap_or_default())
+            .unwrap_or(serde_json::Value::Null);
+        (o, rep["metrics"].clone())
+    };
+    let (o, local_metrics) = run(&local, &[]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let rig = rig("marking");
+    // Decisions, not liveness: the plan keeps the engine of a test build
+    // longer than the default watchdog's 50 ms between two ticks, which
+    // would rightly hold both arms and switch the ESU off.
+    let mut d = Child::start(
+        &["driver", "sim", "--scenario", "liver_tumor_peak", "--rig", &rig, "--watchdog", "10 s"],
+        tmp("marking.driver.log"),
+    );
+    let (o, remote_metrics) = run(&remote, &["--drivers", "ipc", "--rig", &rig, "--reply-timeout", "2s"]);
+    assert_eq!(o.status.code(), Some(0), "{}\ndriver: {}", text(&o), d.stderr());
+    assert!(text(&o).contains("tool_arm, tool_imu, esu, landmarks, camera"), "{}", text(&o));
+    assert_eq!(d.wait(Duration::from_secs(10)), Some(0), "{}", d.stderr());
+    assert_same_messages(
+        &local,
+        &remote,
+        &[topic::STATUS, topic::CALLS, topic::COMMANDS, topic::BLACKBOARD, topic::EVENTS],
+    );
+    let marked = &local_metrics["marking"]["marked"];
+    assert!(marked["tpr"].as_f64().is_some_and(|t| t > 0.8), "the marking is scored: {marked}");
+    assert!(marked["tracking_vs_true_mm"]["mean"].is_number(), "{marked}");
+    assert_eq!(local_metrics, remote_metrics, "the metrics, to the bit");
 }
 
 /// The report's `metrics` of a run (exit 0) with `args`, written to `report`.

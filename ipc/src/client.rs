@@ -13,11 +13,12 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
-use nalgebra::{Isometry3, Matrix6xX, Vector3};
+use nalgebra::{Isometry3, Matrix6xX, Point3, Vector3};
 use sonotree_drivers::record::{Pose, RecordedError, intern};
 use sonotree_drivers::{
-    Arm, ArmLimits, DriverError, Drivers, ForceSensor, Frame, Fsr, FsrReading, ImageGeometry, Imu, ImuReading,
-    JointReading, Probe, Stamp, Twist, Wrench, WrenchReading, capability,
+    Arm, ArmLimits, DriverError, Drivers, Esu, EsuReading, ForceSensor, Frame, Fsr, FsrReading, ImageGeometry, Imu,
+    ImuReading, JointReading, LandmarkFrame, Probe, Stamp, SurfaceCamera, SurfaceScan, Twist, Wrench, WrenchReading,
+    capability,
 };
 use sonotree_engine::value::Image;
 
@@ -255,6 +256,8 @@ mod range {
     pub const JOINT: f64 = 1e2;
     /// The flange's distance from the base, m.
     pub const REACH_M: f64 = 10.0;
+    /// An ESU's output voltage (V), current (A) or power setting (W).
+    pub const ESU_OUTPUT: f64 = 1e4;
 }
 
 /// Every value finite and within `limit` of zero, else what is wrong.
@@ -411,15 +414,115 @@ struct Kinematics {
     jacobian: Matrix6xX<f64>,
 }
 
+/// Requests of one device that its driver answers one at a time (the arms'
+/// and the ESU's commands, landmark touches, captures): numbered, carrying
+/// the engine's run id, each waited for within the reply timeout; only the
+/// answer with the request's number and run id is taken (others answer an
+/// earlier request that timed out, or another engine's).
+struct Requests<Q: Copy + std::fmt::Debug + ZeroCopySend + 'static> {
+    device: &'static str,
+    publisher: Publisher<Ipc, Q, ()>,
+    next_seq: u64,
+    run_id: u64,
+}
+
+/// Why a request has no answer.
+enum NoAnswer {
+    /// It could not be delivered within the reply timeout.
+    Undelivered(String),
+    /// None came within the reply timeout.
+    Timeout,
+    /// Receiving failed.
+    Receive(String),
+}
+
+/// A request numbered: its `seq` and `run_id` set.
+type Number<Q> = fn(&mut Q, u64, u64);
+/// An answer's (version, the `seq` and `run_id` it answers).
+type AnswerId<A> = fn(&A) -> (u32, u64, u64);
+
+impl<Q: Copy + std::fmt::Debug + ZeroCopySend + 'static> Requests<Q> {
+    fn open(
+        node: &Node<Ipc>,
+        rig: &str,
+        device: &'static str,
+        which: (&str, &str),
+        run_id: u64,
+        bound: Duration,
+    ) -> Result<Requests<Q>, IpcError> {
+        // One publisher at most: no other process can command the device.
+        let publisher = publisher(node, rig, which, Qos::EngineOnly, bound)?;
+        Ok(Requests { device, publisher, next_seq: 1, run_id })
+    }
+
+    /// Send `q`, numbered, without waiting for its answer; its number.
+    fn send(&mut self, mut q: Q, number: Number<Q>) -> Result<u64, NoAnswer> {
+        let seq = self.next_seq;
+        self.next_seq += 1;
+        number(&mut q, seq, self.run_id);
+        self.publisher.send_copy(q).map_err(|e| NoAnswer::Undelivered(format!("{e:?}")))?;
+        Ok(seq)
+    }
+
+    /// Send `q` and wait for its answer from `receive` (the next answer
+    /// queued, if any); answers of another protocol version are rejected.
+    fn call<A>(
+        &mut self,
+        q: Q,
+        number: Number<Q>,
+        link: &LinkState,
+        rejects: &mut Rejects,
+        mut receive: impl FnMut() -> Result<Option<A>, String>,
+        id: AnswerId<A>,
+    ) -> Result<A, NoAnswer> {
+        let seq = self.send(q, number)?;
+        let run_id = self.run_id;
+        let mut garbage = Vec::new();
+        let answer = poll_until(Instant::now() + link.reply_timeout, || {
+            loop {
+                match receive() {
+                    Ok(Some(a)) => match id(&a) {
+                        (v, ..) if v != PROTOCOL_VERSION => garbage.push(format!("an answer of protocol version {v}")),
+                        (_, s, r) if s == seq && r == run_id => return Some(Ok(a)),
+                        _ => {}
+                    },
+                    Ok(None) => return None,
+                    Err(e) => return Some(Err(e)),
+                }
+            }
+        });
+        for reason in garbage {
+            rejects.reject(self.device, reason);
+        }
+        match answer {
+            Some(Ok(a)) => Ok(a),
+            Some(Err(e)) => Err(NoAnswer::Receive(e)),
+            None => Err(NoAnswer::Timeout),
+        }
+    }
+}
+
+/// The next message queued on `sub`, copied out.
+fn next<T: Copy + std::fmt::Debug + ZeroCopySend>(sub: &Subscriber<Ipc, T, ()>) -> Result<Option<T>, String> {
+    sub.receive().map(|s| s.map(|s| *s)).map_err(|e| format!("{e:?}"))
+}
+
+fn ack_id(a: &CommandAck) -> (u32, u64, u64) {
+    (a.version, a.command_seq, a.run_id)
+}
+
+fn number_arm_command(c: &mut ArmCommand, seq: u64, run_id: u64) {
+    (c.seq, c.run_id) = (seq, run_id);
+}
+
 struct ArmLink {
+    device: &'static str,
     dof: usize,
     limits: ArmLimits,
     t_flange_probe: Isometry3<f64>,
     state: Subscriber<Ipc, ArmState, ()>,
-    commands: Publisher<Ipc, ArmCommand, ()>,
+    commands: Requests<ArmCommand>,
     acks: Subscriber<Ipc, CommandAck, ()>,
-    next_seq: u64,
-    run_id: u64,
     kinematics: Latest<Kinematics>,
     wrench: Latest<Wrench>,
     rejects: Rejects,
@@ -432,11 +535,13 @@ impl ArmLink {
     fn connect(
         node: &Node<Ipc>,
         rig: &str,
+        streams: stream::ArmStreams,
         info: &ArmInfo,
         link: &LinkState,
         run_id: u64,
     ) -> Result<ArmLink, ConnectError> {
-        let bad = |reason: String| ConnectError::BadInfo { device: ARM, reason };
+        let device = streams.device;
+        let bad = |reason: String| ConnectError::BadInfo { device, reason };
         check_version(info.version).map_err(bad)?;
         let dof = info.dof as usize;
         if dof == 0 || dof > MAX_JOINTS {
@@ -458,102 +563,72 @@ impl ArmLink {
             return Err(bad(format!("silent_after_s {} (must be positive)", info.silent_after_s)));
         }
         Ok(ArmLink {
+            device,
             dof,
             limits,
             t_flange_probe,
-            state: subscriber(node, rig, stream::ARM_STATE, Qos::Reading)?,
-            commands: publisher(node, rig, stream::ARM_COMMAND, Qos::EngineOnly, link.reply_timeout)?,
-            acks: subscriber(node, rig, stream::ARM_ACK, Qos::Queue)?,
-            next_seq: 1,
-            run_id,
-            kinematics: Latest::new(ARM, info.silent_after_s, link),
-            wrench: Latest::new(ARM, info.silent_after_s, link),
+            state: subscriber(node, rig, streams.state, Qos::Reading)?,
+            commands: Requests::open(node, rig, device, streams.command, run_id, link.reply_timeout)?,
+            acks: subscriber(node, rig, streams.ack, Qos::Queue)?,
+            kinematics: Latest::new(device, info.silent_after_s, link),
+            wrench: Latest::new(device, info.silent_after_s, link),
             rejects: Rejects::default(),
             link: link.clone(),
         })
     }
 
     fn drain(&mut self) {
-        let (dof, link) = (self.dof, &self.link);
+        let (dof, link, device) = (self.dof, &self.link, self.device);
         let (kin, wrench) = (&mut self.kinematics, &mut self.wrench);
-        drain(&self.state, ARM, &mut self.rejects, |m, rejects| {
+        drain(&self.state, device, &mut self.rejects, |m, rejects| {
             if let Err(reason) = accept_arm_state(&m, dof, link, kin, wrench) {
-                rejects.reject(ARM, reason);
+                rejects.reject(device, reason);
             } else {
                 rejects.accept();
             }
         });
     }
 
-    /// Publish a command and wait for its acknowledgement: the one with the
-    /// command's `seq` and this engine's run id (others are not ours).
-    fn command(&mut self, mut cmd: ArmCommand) -> Result<(), DriverError> {
+    /// Publish a command and wait for its acknowledgement.
+    fn command(&mut self, cmd: ArmCommand) -> Result<(), DriverError> {
         if self.link.dead.is_some() {
             return Err(self.silent());
         }
-        cmd.seq = self.next_seq;
-        cmd.run_id = self.run_id;
-        self.next_seq += 1;
-        if let Err(e) = self.commands.send_copy(cmd) {
-            return Err(self.die(format!(
-                "arm command {} could not be delivered within {} ms ({e:?})",
-                cmd.seq,
-                self.link.reply_timeout.as_millis()
-            )));
-        }
-        let deadline = Instant::now() + self.link.reply_timeout;
-        let mut garbage = Vec::new();
-        let ack = poll_until(deadline, || {
-            loop {
-                match self.acks.receive() {
-                    Ok(Some(a)) if a.version != PROTOCOL_VERSION => {
-                        garbage.push(format!("acknowledgement of protocol version {}", a.version))
-                    }
-                    Ok(Some(a)) if a.command_seq == cmd.seq && a.run_id == cmd.run_id => return Some(Ok(*a)),
-                    // An answer to an earlier command that timed out, or to another engine's.
-                    Ok(Some(_)) => {}
-                    Ok(None) => return None,
-                    Err(e) => return Some(Err(format!("{e:?}"))),
-                }
+        let acks = &self.acks;
+        let answer = self.commands.call(cmd, number_arm_command, &self.link, &mut self.rejects, || next(acks), ack_id);
+        let (seq, bound_ms) = (self.commands.next_seq - 1, self.link.reply_timeout.as_millis());
+        match answer {
+            Ok(a) => ack_result(&a, self.device),
+            Err(NoAnswer::Receive(e)) => {
+                eprintln!("ipc: cannot receive the {}'s acknowledgements: {e}", self.device);
+                Err(DriverError::NotAvailable { device: self.device, what: "acknowledgements" })
             }
-        });
-        for reason in garbage {
-            self.rejects.reject(ARM, reason);
-        }
-        match ack {
-            Some(Ok(a)) => ack_result(&a),
-            Some(Err(e)) => {
-                eprintln!("ipc: cannot receive acknowledgements: {e}");
-                Err(DriverError::NotAvailable { device: ARM, what: "acknowledgements" })
+            Err(NoAnswer::Undelivered(e)) => {
+                Err(self
+                    .die(format!("{} command {seq} could not be delivered within {bound_ms} ms ({e})", self.device)))
             }
-            None => Err(self.die(format!(
-                "the arm did not acknowledge command {} within {} ms",
-                cmd.seq,
-                self.link.reply_timeout.as_millis()
-            ))),
+            Err(NoAnswer::Timeout) => {
+                Err(self.die(format!("the {} did not acknowledge command {seq} within {bound_ms} ms", self.device)))
+            }
         }
     }
 
     fn silent(&self) -> DriverError {
         let last_s = self.kinematics.value.as_ref().map_or(self.kinematics.since_s, |(s, _)| s.t_s);
-        DriverError::Silent { device: ARM, last_s, silent_for_s: self.link.now_s - last_s }
+        DriverError::Silent { device: self.device, last_s, silent_for_s: self.link.now_s - last_s }
     }
 
     /// The arm's driver is dead from now on: say why, and send a HOLD that
     /// nobody waits for, in case the driver still reads its commands.
     fn die(&mut self, why: String) -> DriverError {
-        eprintln!("ipc: {why}: the arm's driver is taken as dead; a last HOLD was sent without waiting");
+        eprintln!("ipc: {why}: the {}'s driver is taken as dead; a last HOLD was sent without waiting", self.device);
         self.hold_best_effort();
         self.link.dead = Some(why);
         self.silent()
     }
 
     fn hold_best_effort(&mut self) {
-        let mut hold = empty_command(command_kind::HOLD);
-        hold.seq = self.next_seq;
-        hold.run_id = self.run_id;
-        self.next_seq += 1;
-        let _ = self.commands.send_copy(hold);
+        let _ = self.commands.send(empty_command(command_kind::HOLD), number_arm_command);
     }
 
     fn kinematics(&self) -> Result<(Stamp, Kinematics), DriverError> {
@@ -616,10 +691,10 @@ fn wrench_value(force: &[f64; 3], torque: &[f64; 3], what: &'static str) -> Resu
     Ok(Wrench { force: Vector3::from(*force), torque: Vector3::from(*torque) })
 }
 
-/// The result a driver reported for a command.
-fn ack_result(a: &CommandAck) -> Result<(), DriverError> {
+/// The result a driver reported for a command or request of `device`.
+fn ack_result(a: &CommandAck, device: &'static str) -> Result<(), DriverError> {
     let detail = detail_text(&a.detail);
-    let device = ARM.to_string();
+    let device = device.to_string();
     let e = match a.code {
         ack_code::OK => return Ok(()),
         ack_code::SILENT => RecordedError::Silent { device, last_s: a.silent_last_s, silent_for_s: a.silent_for_s },
@@ -687,7 +762,7 @@ impl Arm for ArmLink {
     fn servo_joint_velocities(&mut self, qd: &[f64]) -> Result<(), DriverError> {
         if qd.len() > MAX_JOINTS {
             return Err(DriverError::InvalidCommand {
-                device: ARM,
+                device: self.device,
                 detail: format!("{} joint velocities; the protocol carries at most {MAX_JOINTS}", qd.len()),
             });
         }
@@ -999,6 +1074,262 @@ impl Imu for ImuLink {
     }
 }
 
+/// An ESU reading: output voltage and current, the power setting, on.
+type EsuValue = (f64, f64, f64, bool);
+
+fn parse_esu(m: &EsuMsg, link: &LinkState) -> Result<(Stamp, Result<EsuValue, Bad>), String> {
+    check_version(m.version)?;
+    let value = check("output", &[m.voltage_v, m.current_a], range::ESU_OUTPUT, "V or A")
+        .and_then(|_| check("power setting", &[m.power_set_w], range::ESU_OUTPUT, "W"))
+        .map(|_| (m.voltage_v, m.current_a, m.power_set_w, m.active != 0));
+    Ok((link.stamp(m.seq, m.stamp_s)?, value))
+}
+
+/// The ESU: its readings, and its output switched by command. Its driver
+/// is dead once a command goes unanswered: every reading is then Silent,
+/// which fails `drivers_alive`.
+struct EsuLink {
+    readings: SensorLink<EsuMsg, EsuValue>,
+    commands: Requests<EsuCommand>,
+    acks: Subscriber<Ipc, CommandAck, ()>,
+    dead: Option<String>,
+}
+
+impl Esu for EsuLink {
+    fn reading(&mut self) -> Result<EsuReading, DriverError> {
+        let (stamp, (voltage_v, current_a, power_set_w, active)) = self.readings.get()?;
+        Ok(EsuReading { stamp, voltage_v, current_a, power_set_w, active })
+    }
+    fn set_output(&mut self, on: bool) -> Result<(), DriverError> {
+        if self.readings.link.dead.is_some() {
+            return Err(silent_device("esu", &self.readings.link));
+        }
+        let q = EsuCommand { version: PROTOCOL_VERSION, on: on as u32, seq: 0, run_id: 0 };
+        let acks = &self.acks;
+        let link = &self.readings.link;
+        let rejects = &mut self.readings.rejects;
+        match self.commands.call(q, |c, seq, run| (c.seq, c.run_id) = (seq, run), link, rejects, || next(acks), ack_id)
+        {
+            Ok(a) => ack_result(&a, "esu"),
+            Err(e) => Err(self.die(e, on)),
+        }
+    }
+    fn rate_hz(&self) -> f64 {
+        self.readings.rate_hz
+    }
+}
+
+impl EsuLink {
+    fn die(&mut self, e: NoAnswer, on: bool) -> DriverError {
+        let why = format!(
+            "the ESU did not answer its command to switch {}: {}",
+            if on { "on" } else { "off" },
+            no_answer(&e)
+        );
+        eprintln!("ipc: {why}: the ESU's driver is taken as dead");
+        self.readings.link.dead = Some(why.clone());
+        self.dead = Some(why);
+        silent_device("esu", &self.readings.link)
+    }
+
+    /// Switch the output off without waiting (the link is dying).
+    fn off_best_effort(&mut self) {
+        let q = EsuCommand { version: PROTOCOL_VERSION, on: 0, seq: 0, run_id: 0 };
+        let _ = self.commands.send(q, |c, seq, run| (c.seq, c.run_id) = (seq, run));
+    }
+}
+
+fn no_answer(e: &NoAnswer) -> String {
+    match e {
+        NoAnswer::Undelivered(e) => format!("it could not be delivered ({e})"),
+        NoAnswer::Timeout => "no answer within the reply timeout".into(),
+        NoAnswer::Receive(e) => format!("receiving failed ({e})"),
+    }
+}
+
+/// A dead device link's error.
+fn silent_device(device: &'static str, link: &LinkState) -> DriverError {
+    DriverError::Silent { device, last_s: link.now_s, silent_for_s: 0.0 }
+}
+
+/// The landmark frame: its design from its info, touches on request.
+struct LandmarkLink {
+    design: Vec<Point3<f64>>,
+    requests: Requests<LandmarkTouch>,
+    replies: Subscriber<Ipc, LandmarkReply, ()>,
+    rejects: Rejects,
+    link: LinkState,
+}
+
+impl LandmarkLink {
+    fn connect(
+        node: &Node<Ipc>,
+        rig: &str,
+        info: &LandmarkInfo,
+        link: &LinkState,
+        run_id: u64,
+    ) -> Result<LandmarkLink, ConnectError> {
+        let bad = |reason: String| ConnectError::BadInfo { device: capability::LANDMARKS, reason };
+        check_version(info.version).map_err(bad)?;
+        let n = info.count as usize;
+        if n > MAX_LANDMARKS {
+            return Err(bad(format!("{n} landmarks (at most {MAX_LANDMARKS})")));
+        }
+        let design = &info.design_m[..n];
+        check("a landmark", design.as_flattened(), range::REACH_M, "m").map_err(|b| bad(b.reason()))?;
+        Ok(LandmarkLink {
+            design: design.iter().map(|p| Point3::from(*p)).collect(),
+            requests: Requests::open(node, rig, "landmarks", stream::LANDMARK_REQUEST, run_id, link.reply_timeout)?,
+            replies: subscriber(node, rig, stream::LANDMARK_REPLY, Qos::Queue)?,
+            rejects: Rejects::default(),
+            link: link.clone(),
+        })
+    }
+}
+
+impl LandmarkFrame for LandmarkLink {
+    fn design(&self) -> Vec<Point3<f64>> {
+        self.design.clone()
+    }
+    fn touch(&mut self, arm: usize, index: usize) -> Result<Point3<f64>, DriverError> {
+        const DEVICE: &str = capability::LANDMARKS;
+        if self.link.dead.is_some() {
+            return Err(silent_device(DEVICE, &self.link));
+        }
+        let (arm, index) = match (u32::try_from(arm), u32::try_from(index)) {
+            (Ok(a), Ok(i)) => (a, i),
+            _ => {
+                return Err(DriverError::InvalidCommand {
+                    device: DEVICE,
+                    detail: format!("arm {arm}, landmark {index}"),
+                });
+            }
+        };
+        let q = LandmarkTouch { version: PROTOCOL_VERSION, arm, seq: 0, run_id: 0, index, _reserved: 0 };
+        let replies = &self.replies;
+        let number: Number<LandmarkTouch> = |t, seq, run| (t.seq, t.run_id) = (seq, run);
+        let id: AnswerId<LandmarkReply> = |r| ack_id(&r.ack);
+        match self.requests.call(q, number, &self.link, &mut self.rejects, || next(replies), id) {
+            Ok(r) => {
+                ack_result(&r.ack, DEVICE)?;
+                match check("a landmark touch", &r.point_m, range::REACH_M, "m") {
+                    Ok(()) => {
+                        self.rejects.accept();
+                        Ok(Point3::from(r.point_m))
+                    }
+                    Err(b) => {
+                        self.rejects.reject(DEVICE, b.reason());
+                        Err(DriverError::Garbled { device: DEVICE, rejected: 1, reason: b.reason() })
+                    }
+                }
+            }
+            Err(e) => {
+                let why = format!("the landmark frame did not answer a touch: {}", no_answer(&e));
+                eprintln!("ipc: {why}: its driver is taken as dead");
+                self.link.dead = Some(why);
+                Err(silent_device(DEVICE, &self.link))
+            }
+        }
+    }
+}
+
+/// A capture as it came: its header and points.
+type Capture = (ScanHeader, Vec<SurfacePoint>);
+
+/// The surface camera: one capture per request.
+struct CameraLink {
+    requests: Requests<CaptureRequest>,
+    scans: Subscriber<Ipc, [SurfacePoint], ScanHeader>,
+    rejects: Rejects,
+    link: LinkState,
+}
+
+impl CameraLink {
+    fn connect(
+        node: &Node<Ipc>,
+        rig: &str,
+        info: &CameraInfo,
+        link: &LinkState,
+        run_id: u64,
+    ) -> Result<CameraLink, ConnectError> {
+        check_version(info.version).map_err(|reason| ConnectError::BadInfo { device: capability::CAMERA, reason })?;
+        let scans = crate::open_slice_service::<SurfacePoint, ScanHeader>(
+            node,
+            rig,
+            stream::CAMERA_SCAN,
+            Qos::Queue.settings(),
+        )?
+        .subscriber_builder()
+        .create()
+        .map_err(crate::ipc_err(format!("subscriber on {}", crate::service_name(rig, stream::CAMERA_SCAN))))?;
+        Ok(CameraLink {
+            requests: Requests::open(node, rig, "camera", stream::CAMERA_REQUEST, run_id, link.reply_timeout)?,
+            scans,
+            rejects: Rejects::default(),
+            link: link.clone(),
+        })
+    }
+
+    /// A capture checked: a stamp not ahead of the engine's clock, finite
+    /// points within reach, a unit view direction.
+    fn accept(&self, (h, points): &Capture) -> Result<SurfaceScan, String> {
+        let stamp = self.link.stamp(h.seq, h.stamp_s)?;
+        if points.len() > MAX_SURFACE_POINTS {
+            return Err(format!("a capture of {} points (at most {MAX_SURFACE_POINTS})", points.len()));
+        }
+        let flat: Vec<f64> = points.iter().flat_map(|p| p.p).collect();
+        check("a surface point", &flat, range::REACH_M, "m").map_err(|b| b.reason())?;
+        let view = Vector3::from(h.view_base);
+        if !(finite(&h.view_base) && (view.norm() - 1.0).abs() < 1e-6) {
+            return Err("the view direction is not a unit vector".into());
+        }
+        Ok(SurfaceScan {
+            stamp,
+            points_base: points.iter().map(|p| Point3::from(p.p)).collect(),
+            view_base: nalgebra::Unit::new_unchecked(view),
+        })
+    }
+}
+
+impl SurfaceCamera for CameraLink {
+    fn capture(&mut self) -> Result<SurfaceScan, DriverError> {
+        const DEVICE: &str = capability::CAMERA;
+        if self.link.dead.is_some() {
+            return Err(silent_device(DEVICE, &self.link));
+        }
+        let q = CaptureRequest { version: PROTOCOL_VERSION, _reserved: 0, seq: 0, run_id: 0 };
+        let scans = &self.scans;
+        let receive = || match scans.receive() {
+            Ok(Some(s)) => Ok(Some((*s.user_header(), s.payload().to_vec()))),
+            Ok(None) => Ok(None),
+            Err(e) => Err(format!("{e:?}")),
+        };
+        let number: Number<CaptureRequest> = |r, seq, run| (r.seq, r.run_id) = (seq, run);
+        let id: AnswerId<Capture> = |(h, _)| ack_id(&h.ack);
+        match self.requests.call(q, number, &self.link, &mut self.rejects, receive, id) {
+            Ok(capture) => {
+                ack_result(&capture.0.ack, DEVICE)?;
+                match self.accept(&capture) {
+                    Ok(scan) => {
+                        self.rejects.accept();
+                        Ok(scan)
+                    }
+                    Err(reason) => {
+                        self.rejects.reject(DEVICE, reason.clone());
+                        Err(DriverError::Garbled { device: DEVICE, rejected: 1, reason })
+                    }
+                }
+            }
+            Err(e) => {
+                let why = format!("the camera did not answer a capture request: {}", no_answer(&e));
+                eprintln!("ipc: {why}: its driver is taken as dead");
+                self.link.dead = Some(why);
+                Err(silent_device(DEVICE, &self.link))
+            }
+        }
+    }
+}
+
 /// The info subscribers, polled until the devices a procedure needs have answered.
 struct Infos {
     arm: Subscriber<Ipc, ArmInfo, ()>,
@@ -1006,6 +1337,11 @@ struct Infos {
     force: Subscriber<Ipc, SensorInfo, ()>,
     fsr: Subscriber<Ipc, SensorInfo, ()>,
     imu: Subscriber<Ipc, SensorInfo, ()>,
+    tool_arm: Subscriber<Ipc, ArmInfo, ()>,
+    tool_imu: Subscriber<Ipc, SensorInfo, ()>,
+    esu: Subscriber<Ipc, SensorInfo, ()>,
+    landmarks: Subscriber<Ipc, LandmarkInfo, ()>,
+    camera: Subscriber<Ipc, CameraInfo, ()>,
 }
 
 fn newest<T: Copy + std::fmt::Debug + ZeroCopySend>(sub: &Subscriber<Ipc, T, ()>, slot: &mut Option<T>) {
@@ -1029,6 +1365,11 @@ impl Stepped for ProbeInfo {
     }
 }
 impl Stepped for SensorInfo {
+    fn stepped(&self) -> bool {
+        self.stepped != 0
+    }
+}
+impl Stepped for CameraInfo {
     fn stepped(&self) -> bool {
         self.stepped != 0
     }
@@ -1063,6 +1404,12 @@ pub struct IpcDrivers {
     force: Option<ForceLink>,
     fsr: Option<FsrLink>,
     imu: Option<ImuLink>,
+    /// Seed 004's marking rig.
+    tool_arm: Option<ArmLink>,
+    tool_imu: Option<ImuLink>,
+    esu: Option<EsuLink>,
+    landmarks: Option<LandmarkLink>,
+    camera: Option<CameraLink>,
 }
 
 impl IpcDrivers {
@@ -1084,20 +1431,36 @@ impl IpcDrivers {
             force: subscriber(&node, &rig, stream::FORCE_INFO, Qos::Info)?,
             fsr: subscriber(&node, &rig, stream::FSR_INFO, Qos::Info)?,
             imu: subscriber(&node, &rig, stream::IMU_INFO, Qos::Info)?,
+            tool_arm: subscriber(&node, &rig, stream::TOOL_ARM_INFO, Qos::Info)?,
+            tool_imu: subscriber(&node, &rig, stream::TOOL_IMU_INFO, Qos::Info)?,
+            esu: subscriber(&node, &rig, stream::ESU_INFO, Qos::Info)?,
+            landmarks: subscriber(&node, &rig, stream::LANDMARK_INFO, Qos::Info)?,
+            camera: subscriber(&node, &rig, stream::CAMERA_INFO, Qos::Info)?,
         };
         let (mut arm, mut probe, mut force, mut fsr, mut imu) = (None, None, None, None, None);
+        let (mut tool_arm, mut tool_imu, mut esu, mut landmarks, mut camera) = (None, None, None, None, None);
         let mut poll = || {
             newest(&infos.arm, &mut arm);
             newest(&infos.probe, &mut probe);
             newest(&infos.force, &mut force);
             newest(&infos.fsr, &mut fsr);
             newest(&infos.imu, &mut imu);
+            newest(&infos.tool_arm, &mut tool_arm);
+            newest(&infos.tool_imu, &mut tool_imu);
+            newest(&infos.esu, &mut esu);
+            newest(&infos.landmarks, &mut landmarks);
+            newest(&infos.camera, &mut camera);
             [
                 (arm.is_some(), capability::ARM),
                 (probe.is_some(), capability::PROBE),
                 (force.is_some(), capability::FORCE),
                 (fsr.is_some(), capability::FSR),
                 (imu.is_some(), capability::IMU),
+                (tool_arm.is_some(), capability::TOOL_ARM),
+                (tool_imu.is_some(), capability::TOOL_IMU),
+                (esu.is_some(), capability::ESU),
+                (landmarks.is_some(), capability::LANDMARKS),
+                (camera.is_some(), capability::CAMERA),
             ]
             .into_iter()
             .filter_map(|(there, c)| there.then_some(c))
@@ -1119,12 +1482,18 @@ impl IpcDrivers {
             let missing = required.iter().filter(|r| !have.contains(r)).map(|r| intern(r)).collect();
             return Err(ConnectError::Missing { rig, missing, present: have });
         }
-        let clocks: Vec<(&'static str, bool, f64)> = [
-            arm.map(|i| (capability::ARM, i.stepped(), i.silent_after_s)),
-            probe.map(|i| (capability::PROBE, i.stepped(), i.silent_after_s)),
-            force.map(|i| (capability::FORCE, i.stepped(), i.silent_after_s)),
-            fsr.map(|i| (capability::FSR, i.stepped(), i.silent_after_s)),
-            imu.map(|i| (capability::IMU, i.stepped(), i.silent_after_s)),
+        // The landmark frame's touches carry no stamp; the camera's captures
+        // do, but come on request, so it declares no freshness bound.
+        let clocks: Vec<(&'static str, bool, Option<f64>)> = [
+            arm.map(|i| (capability::ARM, i.stepped(), Some(i.silent_after_s))),
+            probe.map(|i| (capability::PROBE, i.stepped(), Some(i.silent_after_s))),
+            force.map(|i| (capability::FORCE, i.stepped(), Some(i.silent_after_s))),
+            fsr.map(|i| (capability::FSR, i.stepped(), Some(i.silent_after_s))),
+            imu.map(|i| (capability::IMU, i.stepped(), Some(i.silent_after_s))),
+            tool_arm.map(|i| (capability::TOOL_ARM, i.stepped(), Some(i.silent_after_s))),
+            tool_imu.map(|i| (capability::TOOL_IMU, i.stepped(), Some(i.silent_after_s))),
+            esu.map(|i| (capability::ESU, i.stepped(), Some(i.silent_after_s))),
+            camera.map(|i| (capability::CAMERA, i.stepped(), None)),
         ]
         .into_iter()
         .flatten()
@@ -1137,6 +1506,7 @@ impl IpcDrivers {
         let stepped = !stepped_devices.is_empty();
         // Unusable bounds (not positive, not finite) are each link's to refuse.
         for &(device, _, declared_s) in &clocks {
+            let Some(declared_s) = declared_s else { continue };
             let site_s = opts.site_silence(device);
             if declared_s.is_finite() && declared_s > 0.0 && !site_s.is_some_and(|s| declared_s <= s) {
                 return Err(ConnectError::Freshness { device, declared_s, site_s });
@@ -1166,8 +1536,28 @@ impl IpcDrivers {
             fsr.map(|i| FsrLink::connect(&node, &rig, "fsr", stream::FSR, &i, &link, parse_fsr)).transpose()?;
         let imu_link =
             imu.map(|i| ImuLink::connect(&node, &rig, "imu", stream::IMU, &i, &link, parse_imu)).transpose()?;
+        let tool_imu_link = tool_imu
+            .map(|i| ImuLink::connect(&node, &rig, "tool_imu", stream::TOOL_IMU, &i, &link, parse_imu))
+            .transpose()?;
+        let bound = opts.reply_timeout;
+        let esu_link = match esu {
+            Some(i) => Some(EsuLink {
+                readings: SensorLink::connect(&node, &rig, "esu", stream::ESU, &i, &link, parse_esu)?,
+                commands: Requests::open(&node, &rig, "esu", stream::ESU_COMMAND, run_id, bound)?,
+                acks: subscriber(&node, &rig, stream::ESU_ACK, Qos::Queue)?,
+                dead: None,
+            }),
+            None => None,
+        };
         let mut rig_drivers = IpcDrivers {
-            arm: arm.map(|i| ArmLink::connect(&node, &rig, &i, &link, run_id)).transpose()?,
+            arm: arm.map(|i| ArmLink::connect(&node, &rig, stream::PROBE_ARM, &i, &link, run_id)).transpose()?,
+            tool_arm: tool_arm
+                .map(|i| ArmLink::connect(&node, &rig, stream::TOOL_ARM, &i, &link, run_id))
+                .transpose()?,
+            tool_imu: tool_imu_link,
+            esu: esu_link,
+            landmarks: landmarks.map(|i| LandmarkLink::connect(&node, &rig, &i, &link, run_id)).transpose()?,
+            camera: camera.map(|i| CameraLink::connect(&node, &rig, &i, &link, run_id)).transpose()?,
             probe: probe.map(|i| ProbeLink::connect(&node, &rig, &i, &link)).transpose()?,
             force: force_link,
             fsr: fsr_link,
@@ -1202,7 +1592,13 @@ impl IpcDrivers {
 
     /// Why the link to the drivers is dead, if it is.
     pub fn dead(&self) -> Option<&str> {
-        self.link.dead.as_deref().or_else(|| self.arm.as_ref().and_then(|a| a.link.dead.as_deref()))
+        let arms = [&self.arm, &self.tool_arm].into_iter().flatten().map(|a| a.link.dead.as_deref());
+        let others = [
+            self.esu.as_ref().and_then(|e| e.dead.as_deref()),
+            self.landmarks.as_ref().and_then(|l| l.link.dead.as_deref()),
+            self.camera.as_ref().and_then(|c| c.link.dead.as_deref()),
+        ];
+        self.link.dead.as_deref().or_else(|| arms.chain(others).flatten().next())
     }
 
     /// Messages rejected so far, per device.
@@ -1217,7 +1613,12 @@ impl IpcDrivers {
         let imu = self.imu.as_ref().map(|s| (s.device, &s.rejects));
         let arm = self.arm.as_ref().map(|a| (ARM, &a.rejects));
         let probe = self.probe.as_ref().map(|p| ("probe", &p.rejects));
-        [arm, probe, force, fsr, imu]
+        let tool_arm = self.tool_arm.as_ref().map(|a| (a.device, &a.rejects));
+        let tool_imu = self.tool_imu.as_ref().map(|s| (s.device, &s.rejects));
+        let esu = self.esu.as_ref().map(|e| (e.readings.device, &e.readings.rejects));
+        let landmarks = self.landmarks.as_ref().map(|l| (capability::LANDMARKS, &l.rejects));
+        let camera = self.camera.as_ref().map(|c| (capability::CAMERA, &c.rejects));
+        [arm, probe, force, fsr, imu, tool_arm, tool_imu, esu, landmarks, camera]
             .into_iter()
             .flatten()
             .map(|(device, r)| {
@@ -1272,7 +1673,7 @@ impl IpcDrivers {
         if self.link.dead.is_some() {
             return;
         }
-        if let Some(a) = &mut self.arm {
+        for a in [&mut self.arm, &mut self.tool_arm].into_iter().flatten() {
             a.drain();
         }
         if let Some(p) = &mut self.probe {
@@ -1284,8 +1685,11 @@ impl IpcDrivers {
         if let Some(s) = &mut self.fsr {
             s.drain();
         }
-        if let Some(s) = &mut self.imu {
+        for s in [&mut self.imu, &mut self.tool_imu].into_iter().flatten() {
             s.drain();
+        }
+        if let Some(e) = &mut self.esu {
+            e.readings.drain();
         }
     }
 
@@ -1296,9 +1700,23 @@ impl IpcDrivers {
             self.link.now_s = crate::monotonic_s();
         }
         let link = &self.link;
-        if let Some(a) = &mut self.arm {
-            let dead = a.link.dead.take().or_else(|| link.dead.clone());
-            a.link = LinkState { dead, ..link.clone() };
+        // A device link that died on an unanswered command or request stays dead.
+        let keep_dead = |own: &mut LinkState| {
+            let dead = own.dead.take().or_else(|| link.dead.clone());
+            *own = LinkState { dead, ..link.clone() };
+        };
+        for a in [&mut self.arm, &mut self.tool_arm].into_iter().flatten() {
+            keep_dead(&mut a.link);
+        }
+        if let Some(l) = &mut self.landmarks {
+            keep_dead(&mut l.link);
+        }
+        if let Some(c) = &mut self.camera {
+            keep_dead(&mut c.link);
+        }
+        if let Some(e) = &mut self.esu {
+            let dead = e.dead.clone().or_else(|| link.dead.clone());
+            e.readings.link = LinkState { dead, ..link.clone() };
         }
         if let Some(p) = &mut self.probe {
             p.link = link.clone();
@@ -1307,6 +1725,7 @@ impl IpcDrivers {
             self.force.as_mut().map(|s| &mut s.link),
             self.fsr.as_mut().map(|s| &mut s.link),
             self.imu.as_mut().map(|s| &mut s.link),
+            self.tool_imu.as_mut().map(|s| &mut s.link),
         ]
         .into_iter()
         .flatten()
@@ -1349,7 +1768,10 @@ impl Drivers for IpcDrivers {
             && self.link.dead.is_none()
         {
             eprintln!("ipc: {why}: the rig's devices are taken as dead");
-            if let Some(a) = &mut self.arm {
+            if let Some(e) = &mut self.esu {
+                e.off_best_effort();
+            }
+            for a in [&mut self.arm, &mut self.tool_arm].into_iter().flatten() {
                 a.hold_best_effort();
             }
             self.link.dead = Some(why);
@@ -1390,6 +1812,26 @@ impl Drivers for IpcDrivers {
         self.share_link();
         self.imu.as_mut().map(|i| i as &mut dyn Imu)
     }
+    fn tool_arm(&mut self) -> Option<&mut dyn Arm> {
+        self.share_link();
+        self.tool_arm.as_mut().map(|a| a as &mut dyn Arm)
+    }
+    fn tool_imu(&mut self) -> Option<&mut dyn Imu> {
+        self.share_link();
+        self.tool_imu.as_mut().map(|i| i as &mut dyn Imu)
+    }
+    fn esu(&mut self) -> Option<&mut dyn Esu> {
+        self.share_link();
+        self.esu.as_mut().map(|e| e as &mut dyn Esu)
+    }
+    fn landmarks(&mut self) -> Option<&mut dyn LandmarkFrame> {
+        self.share_link();
+        self.landmarks.as_mut().map(|l| l as &mut dyn LandmarkFrame)
+    }
+    fn camera(&mut self) -> Option<&mut dyn SurfaceCamera> {
+        self.share_link();
+        self.camera.as_mut().map(|c| c as &mut dyn SurfaceCamera)
+    }
 
     fn capabilities(&self) -> Vec<&'static str> {
         let mut v = vec![];
@@ -1408,6 +1850,14 @@ impl Drivers for IpcDrivers {
         if self.imu.is_some() {
             v.push(capability::IMU);
         }
+        let marking = [
+            (self.tool_arm.is_some(), capability::TOOL_ARM),
+            (self.tool_imu.is_some(), capability::TOOL_IMU),
+            (self.esu.is_some(), capability::ESU),
+            (self.landmarks.is_some(), capability::LANDMARKS),
+            (self.camera.is_some(), capability::CAMERA),
+        ];
+        v.extend(marking.into_iter().filter_map(|(there, c)| there.then_some(c)));
         v
     }
 }

@@ -21,17 +21,35 @@
 //! | `probe/bmode`, `probe/doppler`, `probe/xplane` | `[u8]` pixels, user header `FrameHeader` | driver, per frame | 1 |
 //! | `force/info`, `fsr/info`, `imu/info` | `SensorInfo` | driver | 1 |
 //! | `force/wrench`, `fsr/force`, `imu/reading` | `WrenchMsg`, `FsrMsg`, `ImuMsg` | driver | 1 |
+//! | `tool_arm/info`, `/state`, `/command`, `/ack` | as the arm's: seed 004's second arm | as the arm's | as the arm's |
+//! | `tool_imu/info`, `tool_imu/reading` | `SensorInfo`, `ImuMsg` | driver | 1 |
+//! | `esu/info`, `esu/reading` | `SensorInfo`, `EsuMsg` (output voltage, current, setting, on) | driver | 1 |
+//! | `esu/command`, `esu/ack` | `EsuCommand` (one publisher), `CommandAck` | engine, driver | 0 |
+//! | `landmarks/info` | `LandmarkInfo` (the frame's design) | driver | 1 |
+//! | `landmarks/request`, `landmarks/reply` | `LandmarkTouch` (one publisher), `LandmarkReply` | engine, driver | 0 |
+//! | `camera/info` | `CameraInfo` | driver | 1 |
+//! | `camera/request`, `camera/scan` | `CaptureRequest` (one publisher), `[SurfacePoint]` under `ScanHeader` | engine, driver | 0 |
 //! | `engine/tick` | `EngineTick`, every engine tick (the engine's heartbeat; one publisher) | engine | 0 |
 //! | `clock/step_done` | `StepDone` (stepped drivers only) | driver | 0 |
 //! | `truth/facts` | JSON bytes, user header `TruthFactsHeader` (the simulator only) | driver serving the arm | 1 |
 //! | `truth/state` | `[TruthSection]`, user header `TruthState`, after every step and per request | driver serving the arm | 1 |
 //! | `truth/request` | `TruthRequest` (the whole truth now, for the end of a run) | the CLI's metrics | 0 |
+//! | `truth/burnt` | `[SurfacePoint]` under `TruthBurnt`: the tool's burnt track, with each answer to a request | driver serving the arm | 1 |
 //!
 //! The `truth/*` services carry a simulator's ground truth for the CLI's
 //! run metrics ([`truth`]); no device link reads them, so no skill can.
 //!
 //! `probe/xplane` carries the longitudinal plane of a matrix probe's X-plane
 //! pair; its partner is the `probe/doppler` frame with the same `seq`.
+//!
+//! Commands and requests (both arms', the ESU's, landmark touches,
+//! captures) are numbered and carry the engine's run id; the driver answers
+//! each, and the engine waits for the answer with that number within the
+//! reply timeout, else the device is dead from then on (its readings and
+//! calls are `Silent`). Their services take one publisher, the engine's: no
+//! other process can move either arm or switch the ESU on. A driver that
+//! stops serving, or whose engine falls silent, switches the ESU off and
+//! holds both arms.
 //!
 //! iceoryx2 hands a late subscriber a service's history only when the
 //! publisher next sends, so drivers send their info messages again every
@@ -101,13 +119,11 @@ use iceoryx2_bb_system_types::file_path::FilePath;
 pub use client::{ClientOptions, ConnectError, DeviceMessages, IpcDrivers};
 pub use server::{ServeOptions, serve};
 
-/// The devices the protocol carries. A backend's others (seed 004's camera,
-/// tool arm, tool IMU, ESU and landmark frame) have no services yet, so a
-/// driver does not serve them and an engine that needs them is refused at
-/// connect.
+/// The devices the protocol carries: every device a rig of the four
+/// procedures has.
 pub const SERVED_DEVICES: &[&str] = {
     use sonotree_drivers::capability::*;
-    &[ARM, PROBE, FORCE, FSR, IMU]
+    &[ARM, PROBE, FORCE, FSR, IMU, TOOL_ARM, TOOL_IMU, ESU, LANDMARKS, CAMERA]
 };
 
 use messages::FrameHeader;
@@ -131,11 +147,50 @@ pub mod stream {
     pub const FSR: (&str, &str) = ("fsr", "force");
     pub const IMU_INFO: (&str, &str) = ("imu", "info");
     pub const IMU: (&str, &str) = ("imu", "reading");
+    pub const TOOL_ARM_INFO: (&str, &str) = ("tool_arm", "info");
+    pub const TOOL_ARM_STATE: (&str, &str) = ("tool_arm", "state");
+    pub const TOOL_ARM_COMMAND: (&str, &str) = ("tool_arm", "command");
+    pub const TOOL_ARM_ACK: (&str, &str) = ("tool_arm", "ack");
+    pub const TOOL_IMU_INFO: (&str, &str) = ("tool_imu", "info");
+    pub const TOOL_IMU: (&str, &str) = ("tool_imu", "reading");
+    pub const ESU_INFO: (&str, &str) = ("esu", "info");
+    pub const ESU: (&str, &str) = ("esu", "reading");
+    pub const ESU_COMMAND: (&str, &str) = ("esu", "command");
+    pub const ESU_ACK: (&str, &str) = ("esu", "ack");
+    pub const LANDMARK_INFO: (&str, &str) = ("landmarks", "info");
+    pub const LANDMARK_REQUEST: (&str, &str) = ("landmarks", "request");
+    pub const LANDMARK_REPLY: (&str, &str) = ("landmarks", "reply");
+    pub const CAMERA_INFO: (&str, &str) = ("camera", "info");
+    pub const CAMERA_REQUEST: (&str, &str) = ("camera", "request");
+    pub const CAMERA_SCAN: (&str, &str) = ("camera", "scan");
     pub const ENGINE_TICK: (&str, &str) = ("engine", "tick");
     pub const STEP_DONE: (&str, &str) = ("clock", "step_done");
     pub const TRUTH_FACTS: (&str, &str) = ("truth", "facts");
     pub const TRUTH_STATE: (&str, &str) = ("truth", "state");
     pub const TRUTH_REQUEST: (&str, &str) = ("truth", "request");
+    pub const TRUTH_BURNT: (&str, &str) = ("truth", "burnt");
+
+    /// An arm's four streams: info, state, command, ack.
+    #[derive(Debug, Clone, Copy)]
+    pub struct ArmStreams {
+        pub device: &'static str,
+        pub info: (&'static str, &'static str),
+        pub state: (&'static str, &'static str),
+        pub command: (&'static str, &'static str),
+        pub ack: (&'static str, &'static str),
+    }
+
+    /// The probe arm's.
+    pub const PROBE_ARM: ArmStreams =
+        ArmStreams { device: "arm", info: ARM_INFO, state: ARM_STATE, command: ARM_COMMAND, ack: ARM_ACK };
+    /// Seed 004's second arm, the electrosurgical tool's.
+    pub const TOOL_ARM: ArmStreams = ArmStreams {
+        device: "tool_arm",
+        info: TOOL_ARM_INFO,
+        state: TOOL_ARM_STATE,
+        command: TOOL_ARM_COMMAND,
+        ack: TOOL_ARM_ACK,
+    };
 }
 
 /// Frames a subscriber queues (the newest is what counts).

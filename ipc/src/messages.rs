@@ -270,6 +270,142 @@ pub struct StepDone {
     pub run_id: u64,
 }
 
+/// Landmarks a landmark frame's info has room for.
+pub const MAX_LANDMARKS: usize = 16;
+/// Most points one surface capture carries.
+pub const MAX_SURFACE_POINTS: usize = 1 << 16;
+
+/// An electrosurgical unit's output reading (`esu/reading`; its rate and
+/// freshness on `esu/info`, a [`SensorInfo`]).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("sonotree::Esu")]
+pub struct EsuMsg {
+    pub version: u32,
+    /// 1 while the output is on.
+    pub active: u32,
+    pub seq: u64,
+    pub stamp_s: f64,
+    /// Output voltage and current, RMS: V, A.
+    pub voltage_v: f64,
+    pub current_a: f64,
+    /// The power setting, W.
+    pub power_set_w: f64,
+}
+
+/// The engine switching the ESU's output (`esu/command`, one publisher),
+/// answered by a [`CommandAck`] on `esu/ack` with the same `seq` and `run_id`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("sonotree::EsuCommand")]
+pub struct EsuCommand {
+    pub version: u32,
+    /// 1: output on; 0: off.
+    pub on: u32,
+    pub seq: u64,
+    pub run_id: u64,
+}
+
+/// A landmark frame's design (`landmarks/info`, history 1): its landmarks
+/// in the frame's own coordinates, m.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("sonotree::LandmarkInfo")]
+pub struct LandmarkInfo {
+    pub version: u32,
+    /// Landmarks in use (<= MAX_LANDMARKS).
+    pub count: u32,
+    pub design_m: [[f64; 3]; MAX_LANDMARKS],
+}
+
+/// The engine asking where an arm's tip reads on a landmark
+/// (`landmarks/request`, one publisher), answered on `landmarks/reply`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("sonotree::LandmarkTouch")]
+pub struct LandmarkTouch {
+    pub version: u32,
+    /// 0: the probe arm; 1: the tool arm.
+    pub arm: u32,
+    pub seq: u64,
+    pub run_id: u64,
+    pub index: u32,
+    pub _reserved: u32,
+}
+
+/// The answer to a [`LandmarkTouch`]: the tip as that arm's kinematics
+/// read it, its base frame, m (when `ack.code` is OK).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("sonotree::LandmarkReply")]
+pub struct LandmarkReply {
+    pub ack: CommandAck,
+    pub point_m: [f64; 3],
+}
+
+/// A surface camera (`camera/info`, history 1). Captures are on request,
+/// so it declares no rate.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("sonotree::CameraInfo")]
+pub struct CameraInfo {
+    pub version: u32,
+    /// 1 when the camera's clock is the engine's ticks (its stamps are simulated time).
+    pub stepped: u32,
+}
+
+/// The engine asking for one capture (`camera/request`, one publisher),
+/// answered on `camera/scan`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("sonotree::CaptureRequest")]
+pub struct CaptureRequest {
+    pub version: u32,
+    pub _reserved: u32,
+    pub seq: u64,
+    pub run_id: u64,
+}
+
+/// The header of a capture on `camera/scan`; the points are the sample's
+/// payload (`[SurfacePoint]`, at most MAX_SURFACE_POINTS), base frame, m.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("sonotree::ScanHeader")]
+pub struct ScanHeader {
+    pub ack: CommandAck,
+    /// The capture's stamp (when `ack.code` is OK).
+    pub seq: u64,
+    pub stamp_s: f64,
+    /// From the surface towards the camera, base frame (unit).
+    pub view_base: [f64; 3],
+}
+
+/// Room for a loan's header before it is written (iceoryx2 asks for one).
+impl Default for ScanHeader {
+    fn default() -> ScanHeader {
+        let ack = CommandAck {
+            version: PROTOCOL_VERSION,
+            code: ack_code::OK,
+            command_seq: 0,
+            run_id: 0,
+            joint: -1,
+            _reserved: 0,
+            silent_last_s: 0.0,
+            silent_for_s: 0.0,
+            detail: [0; DETAIL_BYTES],
+        };
+        ScanHeader { ack, seq: 0, stamp_s: 0.0, view_base: [0.0; 3] }
+    }
+}
+
+/// One surface point of a capture, m.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("sonotree::SurfacePoint")]
+pub struct SurfacePoint {
+    pub p: [f64; 3],
+}
+
 /// `text` as a NUL-padded detail field (cut at a character boundary).
 pub fn detail_bytes(text: &str) -> [u8; DETAIL_BYTES] {
     let mut out = [0u8; DETAIL_BYTES];
@@ -302,6 +438,12 @@ mod tests {
         assert_eq!(size_of::<FrameHeader>(), 16 + 16 + 16);
         assert_eq!(size_of::<EngineTick>(), 40);
         assert_eq!(size_of::<StepDone>(), 32);
+        assert_eq!(size_of::<EsuMsg>(), 48);
+        assert_eq!(size_of::<EsuCommand>(), 24);
+        assert_eq!(size_of::<LandmarkInfo>(), 8 + 24 * MAX_LANDMARKS);
+        assert_eq!(size_of::<LandmarkTouch>(), 32);
+        assert_eq!(size_of::<LandmarkReply>(), 48 + DETAIL_BYTES + 24);
+        assert_eq!(size_of::<ScanHeader>(), 48 + DETAIL_BYTES + 40);
     }
 
     #[test]

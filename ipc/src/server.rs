@@ -79,7 +79,12 @@ pub enum ServeEnd {
     Stopped,
 }
 
+/// Which of the backend's arms a port serves.
+type ArmOf = for<'a> fn(&'a mut dyn Drivers) -> Option<&'a mut dyn sonotree_drivers::Arm>;
+
 struct ArmPorts {
+    streams: stream::ArmStreams,
+    of: ArmOf,
     state: Publisher<Ipc, ArmState, ()>,
     commands: Subscriber<Ipc, ArmCommand, ()>,
     acks: Publisher<Ipc, CommandAck, ()>,
@@ -102,6 +107,27 @@ struct SensorPorts<M: std::fmt::Debug + ZeroCopySend + 'static> {
     last: u64,
 }
 
+/// The ESU: its readings, and the engine's switching of its output.
+struct EsuPorts {
+    reading: SensorPorts<EsuMsg>,
+    commands: Subscriber<Ipc, EsuCommand, ()>,
+    acks: Publisher<Ipc, CommandAck, ()>,
+}
+
+/// The landmark frame: its design, and the engine's touches.
+struct LandmarkPorts {
+    info: Info<LandmarkInfo>,
+    requests: Subscriber<Ipc, LandmarkTouch, ()>,
+    replies: Publisher<Ipc, LandmarkReply, ()>,
+}
+
+/// The surface camera: captures on the engine's request.
+struct CameraPorts {
+    info: Info<CameraInfo>,
+    requests: Subscriber<Ipc, CaptureRequest, ()>,
+    scans: Publisher<Ipc, [SurfacePoint], ScanHeader>,
+}
+
 /// What the engine can see of the served devices.
 struct Ports {
     arm: Option<ArmPorts>,
@@ -109,6 +135,12 @@ struct Ports {
     force: Option<SensorPorts<WrenchMsg>>,
     fsr: Option<SensorPorts<FsrMsg>>,
     imu: Option<SensorPorts<ImuMsg>>,
+    /// Seed 004's marking rig.
+    tool_arm: Option<ArmPorts>,
+    tool_imu: Option<SensorPorts<ImuMsg>>,
+    esu: Option<EsuPorts>,
+    landmarks: Option<LandmarkPorts>,
+    camera: Option<CameraPorts>,
     ticks: Subscriber<Ipc, EngineTick, ()>,
     step_done: Option<Publisher<Ipc, StepDone, ()>>,
     stepped: bool,
@@ -180,44 +212,15 @@ impl Ports {
             },
             _ => None,
         };
+        let arm_ports = |a: &mut dyn sonotree_drivers::Arm, streams, of| {
+            arm_ports(node, rig, a, streams, of, (o.period_s, quiet, stepped), bound)
+        };
         let arm = match d.arm().filter(|_| serves(capability::ARM)) {
-            Some(a) => {
-                let dof = a.dof();
-                if dof > MAX_JOINTS {
-                    return Err(IpcError(format!(
-                        "the arm has {dof} joints; the protocol carries at most {MAX_JOINTS}"
-                    )));
-                }
-                let l = a.limits().clone();
-                let mut info = ArmInfo {
-                    version: PROTOCOL_VERSION,
-                    dof: dof as u32,
-                    q_min: [0.0; MAX_JOINTS],
-                    q_max: [0.0; MAX_JOINTS],
-                    qd_max: [0.0; MAX_JOINTS],
-                    max_linear_speed: l.max_linear_speed,
-                    max_angular_speed: l.max_angular_speed,
-                    t_flange_probe: pose_array(&a.t_flange_probe()),
-                    state_period_s: o.period_s,
-                    silent_after_s: o.period_s * quiet,
-                    stepped,
-                    _reserved: 0,
-                };
-                if [&l.q_min, &l.q_max, &l.qd_max].iter().any(|v| v.len() < dof) {
-                    return Err(IpcError(format!("the arm's limits do not cover its {dof} joints")));
-                }
-                info.q_min[..dof].copy_from_slice(&l.q_min[..dof]);
-                info.q_max[..dof].copy_from_slice(&l.q_max[..dof]);
-                info.qd_max[..dof].copy_from_slice(&l.qd_max[..dof]);
-                Some(ArmPorts {
-                    info: send_info(node, rig, stream::ARM_INFO, info, bound)?,
-                    state: publisher(node, rig, stream::ARM_STATE, Qos::Reading, bound)?,
-                    commands: subscriber(node, rig, stream::ARM_COMMAND, Qos::EngineOnly)?,
-                    acks: publisher(node, rig, stream::ARM_ACK, Qos::Queue, bound)?,
-                    dof,
-                    last: (0, 0),
-                })
-            }
+            Some(a) => Some(arm_ports(a, stream::PROBE_ARM, |d| d.arm())?),
+            None => None,
+        };
+        let tool_arm = match d.tool_arm().filter(|_| serves(capability::TOOL_ARM)) {
+            Some(a) => Some(arm_ports(a, stream::TOOL_ARM, |d| d.tool_arm())?),
             None => None,
         };
         let probe = match d.probe().filter(|_| serves(capability::PROBE)) {
@@ -280,12 +283,87 @@ impl Ports {
             }),
             None => None,
         };
+        let tool_imu = match d.tool_imu().filter(|_| serves(capability::TOOL_IMU)) {
+            Some(i) => Some(SensorPorts {
+                info: send_info(node, rig, stream::TOOL_IMU_INFO, sensor_info(i.rate_hz()), bound)?,
+                publisher: publisher(node, rig, stream::TOOL_IMU, Qos::Reading, bound)?,
+                last: 0,
+            }),
+            None => None,
+        };
+        let esu = match d.esu().filter(|_| serves(capability::ESU)) {
+            Some(e) => Some(EsuPorts {
+                reading: SensorPorts {
+                    info: send_info(node, rig, stream::ESU_INFO, sensor_info(e.rate_hz()), bound)?,
+                    publisher: publisher(node, rig, stream::ESU, Qos::Reading, bound)?,
+                    last: 0,
+                },
+                commands: subscriber(node, rig, stream::ESU_COMMAND, Qos::EngineOnly)?,
+                acks: publisher(node, rig, stream::ESU_ACK, Qos::Queue, bound)?,
+            }),
+            None => None,
+        };
+        let landmarks = match d.landmarks().filter(|_| serves(capability::LANDMARKS)) {
+            Some(l) => {
+                let design = l.design();
+                if design.len() > MAX_LANDMARKS {
+                    return Err(IpcError(format!(
+                        "the landmark frame has {} landmarks; the protocol carries at most {MAX_LANDMARKS}",
+                        design.len()
+                    )));
+                }
+                let mut info = LandmarkInfo {
+                    version: PROTOCOL_VERSION,
+                    count: design.len() as u32,
+                    design_m: [[0.0; 3]; MAX_LANDMARKS],
+                };
+                for (slot, p) in info.design_m.iter_mut().zip(&design) {
+                    *slot = p.coords.into();
+                }
+                Some(LandmarkPorts {
+                    info: send_info(node, rig, stream::LANDMARK_INFO, info, bound)?,
+                    requests: subscriber(node, rig, stream::LANDMARK_REQUEST, Qos::EngineOnly)?,
+                    replies: publisher(node, rig, stream::LANDMARK_REPLY, Qos::Queue, bound)?,
+                })
+            }
+            None => None,
+        };
+        let camera = match d.camera().filter(|_| serves(capability::CAMERA)) {
+            Some(_) => Some(CameraPorts {
+                info: send_info(
+                    node,
+                    rig,
+                    stream::CAMERA_INFO,
+                    CameraInfo { version: PROTOCOL_VERSION, stepped },
+                    bound,
+                )?,
+                requests: subscriber(node, rig, stream::CAMERA_REQUEST, Qos::EngineOnly)?,
+                scans: crate::open_slice_service::<SurfacePoint, ScanHeader>(
+                    node,
+                    rig,
+                    stream::CAMERA_SCAN,
+                    Qos::Queue.settings(),
+                )?
+                .publisher_builder()
+                .set_backpressure_handler(crate::backpressure(bound))
+                .initial_max_slice_len(MAX_SURFACE_POINTS)
+                .allocation_strategy(AllocationStrategy::Static)
+                .create()
+                .map_err(ipc_err(format!("publisher on {}", crate::service_name(rig, stream::CAMERA_SCAN))))?,
+            }),
+            None => None,
+        };
         Ok(Ports {
             arm,
             probe,
             force,
             fsr,
             imu,
+            tool_arm,
+            tool_imu,
+            esu,
+            landmarks,
+            camera,
             ticks: subscriber(node, rig, stream::ENGINE_TICK, Qos::EngineOnly)?,
             step_done: if o.stepped { Some(publisher(node, rig, stream::STEP_DONE, Qos::Queue, bound)?) } else { None },
             stepped: o.stepped,
@@ -298,7 +376,7 @@ impl Ports {
         if let Some((t, _)) = &self.truth {
             t.send_facts()?;
         }
-        if let Some(a) = &self.arm {
+        for a in [&self.arm, &self.tool_arm].into_iter().flatten() {
             a.info.send()?;
         }
         if let Some(p) = &self.probe {
@@ -308,11 +386,19 @@ impl Ports {
             &self.force.as_ref().map(|s| &s.info),
             &self.fsr.as_ref().map(|s| &s.info),
             &self.imu.as_ref().map(|s| &s.info),
+            &self.tool_imu.as_ref().map(|s| &s.info),
+            &self.esu.as_ref().map(|s| &s.reading.info),
         ]
         .into_iter()
         .flatten()
         {
             info.send()?;
+        }
+        if let Some(l) = &self.landmarks {
+            l.info.send()?;
+        }
+        if let Some(c) = &self.camera {
+            c.info.send()?;
         }
         Ok(())
     }
@@ -329,23 +415,80 @@ impl Ports {
         Ok(ports.answer(truth, stamp)? > 0)
     }
 
-    /// Carry out every queued command of the followed engine and acknowledge it.
+    /// Carry out every queued command and request of the followed engine
+    /// and answer it: both arms', the ESU's, the landmark touches and the
+    /// captures, in that order.
     fn commands(
         &mut self,
         d: &mut dyn Drivers,
         follow: &mut Follow,
         say: &mut dyn FnMut(&str),
     ) -> Result<(), IpcError> {
-        let Some(a) = &mut self.arm else { return Ok(()) };
-        while let Some(c) = a.commands.receive().map_err(ipc_err("receive a command"))? {
-            if !follow.accepts(c.run_id, say) {
-                continue;
+        for a in [&mut self.arm, &mut self.tool_arm].into_iter().flatten() {
+            while let Some(c) = a.commands.receive().map_err(ipc_err("receive a command"))? {
+                if !follow.accepts(c.run_id, say) {
+                    continue;
+                }
+                let result = match (a.of)(d) {
+                    Some(arm) => execute(arm, &c, a.dof, a.streams.device),
+                    None => Err(DriverError::NotAvailable { device: "arm", what: "an arm" }),
+                };
+                a.acks.send_copy(ack(c.seq, c.run_id, result)).map_err(ipc_err("send an acknowledgement"))?;
             }
-            let result = match d.arm() {
-                Some(arm) => execute(arm, &c, a.dof),
-                None => Err(DriverError::NotAvailable { device: "arm", what: "an arm" }),
-            };
-            a.acks.send_copy(ack(&c, result)).map_err(ipc_err("send an acknowledgement"))?;
+        }
+        if let Some(e) = &mut self.esu {
+            while let Some(c) = e.commands.receive().map_err(ipc_err("receive an ESU command"))? {
+                if !follow.accepts(c.run_id, say) {
+                    continue;
+                }
+                let result = match d.esu() {
+                    Some(_) if c.version != PROTOCOL_VERSION => Err(wrong_version("esu", c.version)),
+                    Some(esu) => esu.set_output(c.on != 0),
+                    None => Err(DriverError::NotAvailable { device: "esu", what: "an ESU" }),
+                };
+                e.acks.send_copy(ack(c.seq, c.run_id, result)).map_err(ipc_err("answer an ESU command"))?;
+            }
+        }
+        if let Some(l) = &mut self.landmarks {
+            while let Some(r) = l.requests.receive().map_err(ipc_err("receive a landmark touch"))? {
+                if !follow.accepts(r.run_id, say) {
+                    continue;
+                }
+                let result = match d.landmarks() {
+                    Some(_) if r.version != PROTOCOL_VERSION => Err(wrong_version("landmarks", r.version)),
+                    Some(frame) => frame.touch(r.arm as usize, r.index as usize),
+                    None => Err(DriverError::NotAvailable { device: "landmarks", what: "a landmark frame" }),
+                };
+                let point_m = result.as_ref().map_or([0.0; 3], |p| p.coords.into());
+                let reply = LandmarkReply { ack: ack(r.seq, r.run_id, result.map(|_| ())), point_m };
+                l.replies.send_copy(reply).map_err(ipc_err("answer a landmark touch"))?;
+            }
+        }
+        if let Some(c) = &mut self.camera {
+            while let Some(r) = c.requests.receive().map_err(ipc_err("receive a capture request"))? {
+                if !follow.accepts(r.run_id, say) {
+                    continue;
+                }
+                let result = match d.camera() {
+                    Some(_) if r.version != PROTOCOL_VERSION => Err(wrong_version("camera", r.version)),
+                    Some(camera) => camera.capture().and_then(|scan| {
+                        if scan.points_base.len() > MAX_SURFACE_POINTS {
+                            Err(DriverError::InvalidCommand {
+                                device: "camera",
+                                detail: format!(
+                                    "a capture of {} points; the protocol carries at most {MAX_SURFACE_POINTS}",
+                                    scan.points_base.len()
+                                ),
+                            })
+                        } else {
+                            Ok(scan)
+                        }
+                    }),
+                    None => Err(DriverError::NotAvailable { device: "camera", what: "a camera" }),
+                };
+                let shift = if self.stepped { 0.0 } else { crate::monotonic_s() - d.time_s() };
+                send_scan(&c.scans, r.seq, r.run_id, result, shift)?;
+            }
         }
         Ok(())
     }
@@ -364,61 +507,9 @@ impl Ports {
             }
             ports.send_state(truth, now_s + shift, 0)?;
         }
-        if let (Some(ports), Some(arm)) = (&mut self.arm, d.arm()) {
-            let dof = ports.dof;
-            let mut m = ArmState {
-                version: PROTOCOL_VERSION,
-                dof: dof as u32,
-                joints_seq: 0,
-                joints_stamp_s: 0.0,
-                q: [0.0; MAX_JOINTS],
-                t_base_flange: [0.0; 7],
-                jacobian: [0.0; 6 * MAX_JOINTS],
-                wrench_seq: 0,
-                wrench_stamp_s: 0.0,
-                wrench_force: [0.0; 3],
-                wrench_torque: [0.0; 3],
-                joints_valid: 0,
-                wrench_valid: 0,
-            };
-            match (arm.joint_positions(), arm.t_base_flange(), arm.jacobian()) {
-                (Ok(j), Ok(t), Ok(jac)) if j.q.len() >= dof && jac.ncols() >= dof => {
-                    m.joints_seq = j.stamp.seq;
-                    m.joints_stamp_s = j.stamp.t_s + shift;
-                    m.q[..dof].copy_from_slice(&j.q[..dof]);
-                    m.t_base_flange = pose_array(&t);
-                    m.jacobian[..6 * dof].copy_from_slice(&jac.as_slice()[..6 * dof]);
-                    m.joints_valid = 1;
-                }
-                (Err(DriverError::NonFinite { .. }), ..) => {
-                    // As a broken encoder would send it: the engine refuses it.
-                    m.q = [f64::NAN; MAX_JOINTS];
-                    m.joints_stamp_s = now_s + shift;
-                    m.joints_valid = 1;
-                }
-                _ => {}
-            }
-            let arm = d.arm().ok_or_else(|| IpcError("the arm went away".into()))?;
-            match arm.external_wrench() {
-                Ok(w) => {
-                    m.wrench_seq = w.stamp.seq;
-                    m.wrench_stamp_s = w.stamp.t_s + shift;
-                    m.wrench_force = w.wrench_base.force.into();
-                    m.wrench_torque = w.wrench_base.torque.into();
-                    m.wrench_valid = 1;
-                }
-                Err(DriverError::NonFinite { .. }) => {
-                    m.wrench_force = [f64::NAN; 3];
-                    m.wrench_stamp_s = now_s + shift;
-                    m.wrench_valid = 1;
-                }
-                Err(_) => {}
-            }
-            let seqs = (m.joints_seq, m.wrench_seq);
-            let new = seqs != ports.last || m.joints_valid + m.wrench_valid < 2;
-            if (again || new) && m.joints_valid + m.wrench_valid > 0 {
-                ports.state.send_copy(m).map_err(ipc_err("send the arm state"))?;
-                ports.last = seqs;
+        for ports in [&mut self.arm, &mut self.tool_arm].into_iter().flatten() {
+            if let Some(arm) = (ports.of)(d) {
+                publish_arm(ports, arm, now_s, shift, again)?;
             }
         }
         if let (Some(ports), Some(probe)) = (&mut self.probe, d.probe()) {
@@ -462,26 +553,209 @@ impl Ports {
             }
         }
         if let (Some(ports), Some(i)) = (&mut self.imu, d.imu()) {
-            let (seq, stamp_s, g, w) = match i.reading() {
-                Ok(r) => (r.stamp.seq, r.stamp.t_s, r.gravity_probe.into(), r.angular_rate_probe.into()),
-                Err(DriverError::NonFinite { .. }) => (0, now_s, [f64::NAN; 3], [0.0; 3]),
-                Err(_) => (ports.last, -1.0, [0.0; 3], [0.0; 3]),
+            publish_imu(ports, i, now_s, shift, again)?;
+        }
+        if let (Some(ports), Some(i)) = (&mut self.tool_imu, d.tool_imu()) {
+            publish_imu(ports, i, now_s, shift, again)?;
+        }
+        if let (Some(ports), Some(e)) = (&mut self.esu, d.esu()) {
+            let ports = &mut ports.reading;
+            let (seq, stamp_s, active, u, i, p) = match e.reading() {
+                Ok(r) => (r.stamp.seq, r.stamp.t_s, r.active, r.voltage_v, r.current_a, r.power_set_w),
+                Err(DriverError::NonFinite { .. }) => (0, now_s, false, f64::NAN, f64::NAN, 0.0),
+                Err(_) => (ports.last, -1.0, false, 0.0, 0.0, 0.0),
             };
             if stamp_s >= 0.0 && (again || seq != ports.last || seq == 0) {
-                let m = ImuMsg {
+                let m = EsuMsg {
                     version: PROTOCOL_VERSION,
-                    _reserved: 0,
+                    active: active as u32,
                     seq,
                     stamp_s: stamp_s + shift,
-                    gravity_probe: g,
-                    angular_rate_probe: w,
+                    voltage_v: u,
+                    current_a: i,
+                    power_set_w: p,
                 };
-                ports.publisher.send_copy(m).map_err(ipc_err("send the IMU reading"))?;
+                ports.publisher.send_copy(m).map_err(ipc_err("send the ESU reading"))?;
                 ports.last = seq;
             }
         }
         Ok(())
     }
+}
+
+/// An arm's ports on `streams`, its info sent. `timing`: the state's
+/// period, the periods after which a reading is stale, stepped.
+fn arm_ports(
+    node: &Node<Ipc>,
+    rig: &str,
+    a: &mut dyn sonotree_drivers::Arm,
+    streams: stream::ArmStreams,
+    of: ArmOf,
+    (period_s, quiet, stepped): (f64, f64, u32),
+    bound: Duration,
+) -> Result<ArmPorts, IpcError> {
+    let dof = a.dof();
+    let device = streams.device;
+    if dof > MAX_JOINTS {
+        return Err(IpcError(format!("the {device} has {dof} joints; the protocol carries at most {MAX_JOINTS}")));
+    }
+    let l = a.limits().clone();
+    let mut info = ArmInfo {
+        version: PROTOCOL_VERSION,
+        dof: dof as u32,
+        q_min: [0.0; MAX_JOINTS],
+        q_max: [0.0; MAX_JOINTS],
+        qd_max: [0.0; MAX_JOINTS],
+        max_linear_speed: l.max_linear_speed,
+        max_angular_speed: l.max_angular_speed,
+        t_flange_probe: pose_array(&a.t_flange_probe()),
+        state_period_s: period_s,
+        silent_after_s: period_s * quiet,
+        stepped,
+        _reserved: 0,
+    };
+    if [&l.q_min, &l.q_max, &l.qd_max].iter().any(|v| v.len() < dof) {
+        return Err(IpcError(format!("the {device}'s limits do not cover its {dof} joints")));
+    }
+    info.q_min[..dof].copy_from_slice(&l.q_min[..dof]);
+    info.q_max[..dof].copy_from_slice(&l.q_max[..dof]);
+    info.qd_max[..dof].copy_from_slice(&l.qd_max[..dof]);
+    Ok(ArmPorts {
+        streams,
+        of,
+        info: send_info(node, rig, streams.info, info, bound)?,
+        state: publisher(node, rig, streams.state, Qos::Reading, bound)?,
+        commands: subscriber(node, rig, streams.command, Qos::EngineOnly)?,
+        acks: publisher(node, rig, streams.ack, Qos::Queue, bound)?,
+        dof,
+        last: (0, 0),
+    })
+}
+
+/// Publish an arm's state: when new, or `again`.
+fn publish_arm(
+    ports: &mut ArmPorts,
+    arm: &mut dyn sonotree_drivers::Arm,
+    now_s: f64,
+    shift: f64,
+    again: bool,
+) -> Result<(), IpcError> {
+    let dof = ports.dof;
+    let mut m = ArmState {
+        version: PROTOCOL_VERSION,
+        dof: dof as u32,
+        joints_seq: 0,
+        joints_stamp_s: 0.0,
+        q: [0.0; MAX_JOINTS],
+        t_base_flange: [0.0; 7],
+        jacobian: [0.0; 6 * MAX_JOINTS],
+        wrench_seq: 0,
+        wrench_stamp_s: 0.0,
+        wrench_force: [0.0; 3],
+        wrench_torque: [0.0; 3],
+        joints_valid: 0,
+        wrench_valid: 0,
+    };
+    match (arm.joint_positions(), arm.t_base_flange(), arm.jacobian()) {
+        (Ok(j), Ok(t), Ok(jac)) if j.q.len() >= dof && jac.ncols() >= dof => {
+            m.joints_seq = j.stamp.seq;
+            m.joints_stamp_s = j.stamp.t_s + shift;
+            m.q[..dof].copy_from_slice(&j.q[..dof]);
+            m.t_base_flange = pose_array(&t);
+            m.jacobian[..6 * dof].copy_from_slice(&jac.as_slice()[..6 * dof]);
+            m.joints_valid = 1;
+        }
+        (Err(DriverError::NonFinite { .. }), ..) => {
+            // As a broken encoder would send it: the engine refuses it.
+            m.q = [f64::NAN; MAX_JOINTS];
+            m.joints_stamp_s = now_s + shift;
+            m.joints_valid = 1;
+        }
+        _ => {}
+    }
+    match arm.external_wrench() {
+        Ok(w) => {
+            m.wrench_seq = w.stamp.seq;
+            m.wrench_stamp_s = w.stamp.t_s + shift;
+            m.wrench_force = w.wrench_base.force.into();
+            m.wrench_torque = w.wrench_base.torque.into();
+            m.wrench_valid = 1;
+        }
+        Err(DriverError::NonFinite { .. }) => {
+            m.wrench_force = [f64::NAN; 3];
+            m.wrench_stamp_s = now_s + shift;
+            m.wrench_valid = 1;
+        }
+        Err(_) => {}
+    }
+    let seqs = (m.joints_seq, m.wrench_seq);
+    let new = seqs != ports.last || m.joints_valid + m.wrench_valid < 2;
+    if (again || new) && m.joints_valid + m.wrench_valid > 0 {
+        ports.state.send_copy(m).map_err(ipc_err("send the arm state"))?;
+        ports.last = seqs;
+    }
+    Ok(())
+}
+
+/// Publish an IMU's reading: when new, or `again`.
+fn publish_imu(
+    ports: &mut SensorPorts<ImuMsg>,
+    i: &mut dyn sonotree_drivers::Imu,
+    now_s: f64,
+    shift: f64,
+    again: bool,
+) -> Result<(), IpcError> {
+    let (seq, stamp_s, g, w) = match i.reading() {
+        Ok(r) => (r.stamp.seq, r.stamp.t_s, r.gravity_probe.into(), r.angular_rate_probe.into()),
+        Err(DriverError::NonFinite { .. }) => (0, now_s, [f64::NAN; 3], [0.0; 3]),
+        Err(_) => (ports.last, -1.0, [0.0; 3], [0.0; 3]),
+    };
+    if stamp_s >= 0.0 && (again || seq != ports.last || seq == 0) {
+        let m = ImuMsg {
+            version: PROTOCOL_VERSION,
+            _reserved: 0,
+            seq,
+            stamp_s: stamp_s + shift,
+            gravity_probe: g,
+            angular_rate_probe: w,
+        };
+        ports.publisher.send_copy(m).map_err(ipc_err("send the IMU reading"))?;
+        ports.last = seq;
+    }
+    Ok(())
+}
+
+/// A capture's answer on `camera/scan`: its points in a shared-memory loan,
+/// or none and why.
+fn send_scan(
+    p: &Publisher<Ipc, [SurfacePoint], ScanHeader>,
+    seq: u64,
+    run_id: u64,
+    result: Result<sonotree_drivers::SurfaceScan, DriverError>,
+    shift_s: f64,
+) -> Result<(), IpcError> {
+    let (points, header) = match result {
+        Ok(scan) => {
+            let points: Vec<SurfacePoint> =
+                scan.points_base.iter().map(|q| SurfacePoint { p: q.coords.into() }).collect();
+            let header = ScanHeader {
+                ack: ack(seq, run_id, Ok(())),
+                seq: scan.stamp.seq,
+                stamp_s: scan.stamp.t_s + shift_s,
+                view_base: scan.view_base.into_inner().into(),
+            };
+            (points, header)
+        }
+        Err(e) => (vec![], ScanHeader { ack: ack(seq, run_id, Err(e)), seq: 0, stamp_s: 0.0, view_base: [0.0; 3] }),
+    };
+    let mut sample = p.loan_slice_uninit(points.len()).map_err(ipc_err("loan a capture"))?;
+    *sample.user_header_mut() = header;
+    sample.write_from_slice(&points).send().map_err(ipc_err("send a capture"))?;
+    Ok(())
+}
+
+fn wrong_version(device: &'static str, version: u32) -> DriverError {
+    DriverError::InvalidCommand { device, detail: format!("protocol version {version}, expected {PROTOCOL_VERSION}") }
 }
 
 /// Publish a frame into a shared-memory loan (the one copy: from the
@@ -512,13 +786,15 @@ fn send_frame(
     Ok(())
 }
 
-/// Carry out one command on the backend's arm.
-fn execute(arm: &mut dyn sonotree_drivers::Arm, c: &ArmCommand, dof: usize) -> Result<(), DriverError> {
+/// Carry out one command on one of the backend's arms.
+fn execute(
+    arm: &mut dyn sonotree_drivers::Arm,
+    c: &ArmCommand,
+    dof: usize,
+    device: &'static str,
+) -> Result<(), DriverError> {
     if c.version != PROTOCOL_VERSION {
-        return Err(DriverError::InvalidCommand {
-            device: "arm",
-            detail: format!("protocol version {}, expected {PROTOCOL_VERSION}", c.version),
-        });
+        return Err(wrong_version(device, c.version));
     }
     match c.kind {
         command_kind::MOVE_TO_POSE => {
@@ -537,23 +813,24 @@ fn execute(arm: &mut dyn sonotree_drivers::Arm, c: &ArmCommand, dof: usize) -> R
             let n = (c.n_qd as usize).min(MAX_JOINTS);
             if n != dof {
                 return Err(DriverError::InvalidCommand {
-                    device: "arm",
+                    device,
                     detail: format!("{n} joint velocities for {dof} joints"),
                 });
             }
             arm.servo_joint_velocities(&c.qd[..n])
         }
         command_kind::HOLD => arm.hold(),
-        other => Err(DriverError::InvalidCommand { device: "arm", detail: format!("unknown command kind {other}") }),
+        other => Err(DriverError::InvalidCommand { device, detail: format!("unknown command kind {other}") }),
     }
 }
 
-fn ack(c: &ArmCommand, r: Result<(), DriverError>) -> CommandAck {
+/// The answer to command or request `seq` of engine run `run_id`.
+fn ack(seq: u64, run_id: u64, r: Result<(), DriverError>) -> CommandAck {
     let mut a = CommandAck {
         version: PROTOCOL_VERSION,
         code: ack_code::OK,
-        command_seq: c.seq,
-        run_id: c.run_id,
+        command_seq: seq,
+        run_id,
         joint: -1,
         _reserved: 0,
         silent_last_s: 0.0,
@@ -712,13 +989,28 @@ pub fn serve(
     Ok(ServeEnd::Stopped)
 }
 
-/// Hold the served arm; what happened, for the operator.
+/// Switch the served ESU's output off and hold the served arms; what
+/// happened, for the operator.
 fn hold(backend: &mut dyn Drivers, ports: &Ports) -> String {
-    match backend.arm().filter(|_| ports.arm.is_some()).map(|a| a.hold()) {
-        Some(Ok(())) => "the arm holds its position".to_string(),
-        Some(Err(e)) => format!("holding the arm failed: {e}"),
-        None => "no arm to hold".to_string(),
+    let mut said = vec![];
+    if ports.esu.is_some()
+        && let Some(esu) = backend.esu()
+    {
+        said.push(match esu.set_output(false) {
+            Ok(()) => "the ESU's output is off".to_string(),
+            Err(e) => format!("switching the ESU off failed: {e}"),
+        });
     }
+    for a in [&ports.arm, &ports.tool_arm].into_iter().flatten() {
+        let device = a.streams.device;
+        said.push(match (a.of)(backend).map(|arm| arm.hold()) {
+            Some(Ok(())) if device == "arm" => "the arm holds its position".to_string(),
+            Some(Ok(())) => format!("the {device} holds its position"),
+            Some(Err(e)) => format!("holding the {device} failed: {e}"),
+            None => format!("the {device} went away"),
+        });
+    }
+    if said.is_empty() { "no arm to hold".to_string() } else { said.join("; ") }
 }
 
 #[cfg(test)]

@@ -562,8 +562,95 @@ fn a_rig_that_needs_devices_the_protocol_does_not_carry_is_refused_at_once_by_na
     let rig = rig_name("unsupported");
     // Refused before looking for drivers (which would end in `Missing` after
     // the connect timeout).
-    let err = IpcDrivers::connect(options(&rig), &["arm", "tool_arm", "esu"]).err().expect("refused");
-    assert_eq!(err, ConnectError::Unsupported { devices: vec!["tool_arm".into(), "esu".into()] });
+    let err = IpcDrivers::connect(options(&rig), &["arm", "laser", "esu", "sonar"]).err().expect("refused");
+    assert_eq!(err, ConnectError::Unsupported { devices: vec!["laser".into(), "sonar".into()] });
     let text = err.to_string();
-    assert!(text.contains("tool_arm, esu") && text.contains("--drivers sim"), "{text}");
+    assert!(text.contains("laser, sonar") && text.contains("--drivers sim"), "{text}");
+}
+
+/// Seed 004's marking rig served in lockstep answers as the world does, bit
+/// for bit: the tool arm's state and commands, the tool IMU, the ESU
+/// switched on and read, the landmark touches, a capture of the surface,
+/// and the truth (the tool tip, its arm's base, the burnt track). Nobody
+/// else can command the tool arm or switch the ESU: their command services
+/// take the engine's publisher only.
+#[test]
+fn a_served_marking_rig_answers_as_the_world_does() {
+    use sonotree_drivers::GroundTruth;
+    use sonotree_drivers::sim::{SimWorld, presets};
+    let mut spec = presets::liver_tumor_peak();
+    spec.probe = sonotree_drivers::sim::scenario::ProbeSpec::sized(spec.probe.width_m, spec.probe.depth_m, 32, 32);
+    let mut twin = SimWorld::new(spec.clone()).expect("the preset builds");
+    let rig = rig_name("marking");
+    let mut link = crate::truth::TruthLink::open(&rig, None).expect("a truth link");
+    let stop = Arc::new(AtomicBool::new(false));
+    let opts = ServeOptions { truth: Some(sim_truth as TruthOf), ..ServeOptions::new(&rig) };
+    let world = SimWorld::new(spec).expect("the preset builds");
+    let server = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            let mut world = world;
+            crate::serve(&mut world, &opts, &stop, &mut |_| {})
+        })
+    };
+    let mut opts = options(&rig);
+    opts.site_silence_s.extend(["tool_arm", "tool_imu", "esu"].map(|d| (d.to_string(), 5.0)));
+    let required = ["arm", "tool_arm", "tool_imu", "esu", "landmarks", "camera"];
+    let mut d = IpcDrivers::connect(opts, &required).expect("the marking rig is served");
+    for c in required {
+        assert!(d.capabilities().contains(&c), "{c} in {:?}", d.capabilities());
+    }
+    // The command services have their one publisher: the engine's.
+    let intruder = crate::node("intruder", None).expect("node");
+    for which in [stream::TOOL_ARM_COMMAND, stream::ESU_COMMAND] {
+        let refused = publisher::<ArmCommand>(&intruder, &rig, which, Qos::EngineOnly, BOUND);
+        assert!(refused.is_err(), "a second publisher on {which:?}");
+    }
+    let design = twin.landmarks().expect("landmarks").design();
+    assert_eq!(d.landmarks().expect("landmarks").design(), design);
+    for (arm, index) in [(0, 0), (1, 0), (1, 5)] {
+        let there = d.landmarks().expect("landmarks").touch(arm, index).expect("a touch");
+        assert_eq!(there, twin.landmarks().expect("landmarks").touch(arm, index).expect("a touch"));
+    }
+    assert!(matches!(
+        d.landmarks().expect("landmarks").touch(1, 99),
+        Err(DriverError::InvalidCommand { device: "landmarks", .. })
+    ));
+    let _ = twin.landmarks().expect("landmarks").touch(1, 99);
+    let scan = d.camera().expect("a camera").capture().expect("a capture");
+    assert_eq!(scan, twin.camera().expect("a camera").capture().expect("a capture"));
+    assert!(scan.points_base.len() > 500, "{} points", scan.points_base.len());
+    // Down onto the surface with the ESU on: it reads contact, and burns.
+    let tip = d.tool_arm().expect("a tool arm").t_base_probe().expect("its pose");
+    assert_eq!(tip, twin.tool_arm().expect("a tool arm").t_base_probe().expect("its pose"));
+    let down = tip * nalgebra::Isometry3::translation(0.0, 0.0, 0.03);
+    d.tool_arm().expect("a tool arm").move_to_pose(down).expect("in reach");
+    twin.tool_arm().expect("a tool arm").move_to_pose(down).expect("in reach");
+    d.esu().expect("an ESU").set_output(true).expect("switched on");
+    twin.esu().expect("an ESU").set_output(true).expect("switched on");
+    let mut touched = false;
+    for _ in 0..2000 {
+        d.step(0.001);
+        twin.step(0.001);
+        let r = d.esu().expect("an ESU").reading().expect("a reading");
+        assert_eq!(r, twin.esu().expect("an ESU").reading().expect("a reading"));
+        touched |= r.power_ratio() > 0.5;
+        let g = d.tool_imu().expect("a tool IMU").reading().expect("a reading");
+        assert_eq!(g, twin.tool_imu().expect("a tool IMU").reading().expect("a reading"));
+        let q = d.tool_arm().expect("a tool arm").joint_positions().expect("encoders");
+        assert_eq!(q, twin.tool_arm().expect("a tool arm").joint_positions().expect("encoders"));
+        let m = link.at(d.time_s()).expect("the snapshot of this instant");
+        assert_eq!(m.tool_tip_true(), twin.tool_tip_true());
+    }
+    assert!(touched, "the tip came down onto the surface and the ESU read contact");
+    d.esu().expect("an ESU").set_output(false).expect("switched off");
+    twin.esu().expect("an ESU").set_output(false).expect("switched off");
+    let end = link.complete(Some(d.time_s()), Duration::from_secs(2)).expect("the whole truth");
+    assert!(!twin.burnt_track().is_empty(), "the tip burnt the surface");
+    assert_eq!(end.burnt_track(), twin.burnt_track());
+    assert_eq!(end.t_base_toolbase_true(), twin.t_base_toolbase_true());
+    assert_eq!(link.rejected(), (0, None));
+    assert!(d.rejected().iter().all(|(_, n)| *n == 0), "{:?}", d.rejected());
+    drop(d);
+    assert!(server.join().is_ok_and(|r| r.is_ok()), "the driver ends with the engine");
 }

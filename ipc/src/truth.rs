@@ -123,6 +123,26 @@ pub struct TruthState {
     pub normal_force_n: f64,
     /// Fraction of the array's columns coupled to the tissue, 0..=1 (when `coupled` is 1).
     pub coupled_fraction: f64,
+    /// 1 when the rig has seed 004's tool arm: the two poses below are its.
+    pub tool: u32,
+    pub _reserved: u32,
+    /// The tool tip's true pose in the tool arm's base frame.
+    pub tool_tip: PoseArray,
+    /// The tool arm's true base in the probe arm's base frame.
+    pub t_base_toolbase: PoseArray,
+}
+
+/// The header of the electrosurgical tool's burnt track on `truth/burnt`
+/// (base frame, `[SurfacePoint]`), sent with every answer to a
+/// [`TruthRequest`] of a rig that has a tool, before the answer's state.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("sonotree::TruthBurnt")]
+pub struct TruthBurnt {
+    pub version: u32,
+    pub _reserved: u32,
+    /// The `seq` of the request it answers.
+    pub answers: u64,
 }
 
 /// The CLI's metrics asking the simulator for its whole truth now, on
@@ -359,6 +379,10 @@ struct Snapshot {
     /// In answers to a request only.
     coupled_fraction: Option<f64>,
     sections: Vec<VesselSection>,
+    /// The tool tip in its arm's base, and that base in the probe arm's (seed 004's rig).
+    tool: Option<(Isometry3<f64>, Isometry3<f64>)>,
+    /// The burnt track, base frame (in answers to a request, of a rig with a tool).
+    burnt: Vec<Point3<f64>>,
 }
 
 /// The header and sections of one instant of `truth`, stamped `t_s`;
@@ -376,6 +400,16 @@ pub fn state_message(truth: &dyn GroundTruth, seq: u64, answers: u64, t_s: f64) 
         contact_force_n: truth.contact_force_true().into(),
         normal_force_n: truth.normal_force_true(),
         coupled_fraction: if answers != 0 { truth.coupled_fraction() } else { 0.0 },
+        tool: 0,
+        _reserved: 0,
+        tool_tip: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+        t_base_toolbase: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+    };
+    let header = match (truth.tool_tip_true(), truth.t_base_toolbase_true()) {
+        (Some(tip), Some(base)) => {
+            TruthState { tool: 1, tool_tip: pose_array(&tip), t_base_toolbase: pose_array(&base), ..header }
+        }
+        _ => header,
     };
     let sections = truth
         .vessel_sections()
@@ -418,6 +452,11 @@ fn parse_state(h: &TruthState, sections: &[TruthSection], facts: &TruthFacts) ->
     if !(h.normal_force_n.is_finite() && h.normal_force_n >= 0.0) {
         return Err(format!("normal force {} N", h.normal_force_n));
     }
+    let tool = match h.tool {
+        0 => None,
+        1 => Some((posed("the tool tip", &h.tool_tip)?, posed("t_base_toolbase", &h.t_base_toolbase)?)),
+        other => return Err(format!("tool {other} (0 or 1)")),
+    };
     let coupled_fraction = match h.coupled {
         0 => None,
         1 if (0.0..=1.0).contains(&h.coupled_fraction) => Some(h.coupled_fraction),
@@ -459,7 +498,20 @@ fn parse_state(h: &TruthState, sections: &[TruthSection], facts: &TruthFacts) ->
         normal_force_n: h.normal_force_n,
         coupled_fraction,
         sections: out,
+        tool,
+        burnt: vec![],
     })
+}
+
+/// A `truth/burnt` message checked: finite points within reach.
+fn parse_burnt(h: &TruthBurnt, points: &[SurfacePoint]) -> Result<(u64, Vec<Point3<f64>>), String> {
+    if h.version != PROTOCOL_VERSION {
+        return Err(format!("a burnt track of protocol version {}, expected {PROTOCOL_VERSION}", h.version));
+    }
+    if !points.iter().flat_map(|p| p.p).all(|v| v.is_finite() && v.abs() < 10.0) {
+        return Err("a burnt track with non-finite or far-off points".into());
+    }
+    Ok((h.answers, points.iter().map(|p| Point3::from(p.p)).collect()))
 }
 
 /// The truth of one instant of a world in another process: its facts and
@@ -521,6 +573,15 @@ impl GroundTruth for TruthMirror {
     fn t_base_phantom(&self) -> Isometry3<f64> {
         self.now.t_base_phantom
     }
+    fn tool_tip_true(&self) -> Option<Isometry3<f64>> {
+        self.now.tool.map(|(tip, _)| tip)
+    }
+    fn t_base_toolbase_true(&self) -> Option<Isometry3<f64>> {
+        self.now.tool.map(|(_, base)| base)
+    }
+    fn burnt_track(&self) -> Vec<Point3<f64>> {
+        self.now.burnt.clone()
+    }
 }
 
 /// A driver's side of the `truth/*` services.
@@ -528,6 +589,7 @@ pub(crate) struct TruthPorts {
     facts: Publisher<Ipc, [u8], TruthFactsHeader>,
     json: Vec<u8>,
     state: Publisher<Ipc, [TruthSection], TruthState>,
+    burnt: Publisher<Ipc, [SurfacePoint], TruthBurnt>,
     requests: Subscriber<Ipc, TruthRequest, ()>,
     seq: u64,
 }
@@ -567,8 +629,15 @@ impl TruthPorts {
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .create()
             .map_err(ipc_err(format!("publisher on {}", name(stream::TRUTH_STATE))))?;
+        let burnt = open_slice_service::<SurfacePoint, TruthBurnt>(node, rig, stream::TRUTH_BURNT, STATE_QOS)?
+            .publisher_builder()
+            .set_backpressure_handler(crate::backpressure(bound))
+            .initial_max_slice_len(1024)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .create()
+            .map_err(ipc_err(format!("publisher on {}", name(stream::TRUTH_BURNT))))?;
         let requests = subscriber(node, rig, stream::TRUTH_REQUEST, Qos::Queue)?;
-        let ports = TruthPorts { facts: facts_publisher, json, state, requests, seq: 0 };
+        let ports = TruthPorts { facts: facts_publisher, json, state, burnt, requests, seq: 0 };
         ports.send_facts()?;
         Ok(ports)
     }
@@ -591,6 +660,9 @@ impl TruthPorts {
         let mut answered = 0;
         while let Some(r) = self.requests.receive().map_err(ipc_err("receive a truth request"))? {
             if r.version == PROTOCOL_VERSION && r.seq != 0 {
+                if truth.tool_tip_true().is_some() {
+                    self.send_burnt(truth, r.seq)?;
+                }
                 self.send_state(truth, t_s, r.seq)?;
                 answered += 1;
             }
@@ -600,6 +672,15 @@ impl TruthPorts {
 
     /// Publish the truth of the current instant, stamped `t_s`, answering
     /// request `answers` (0: after a step).
+    fn send_burnt(&mut self, truth: &dyn GroundTruth, answers: u64) -> Result<(), IpcError> {
+        let points: Vec<SurfacePoint> =
+            truth.burnt_track().iter().map(|p| SurfacePoint { p: p.coords.into() }).collect();
+        let mut sample = self.burnt.loan_slice_uninit(points.len()).map_err(ipc_err("loan a burnt track"))?;
+        *sample.user_header_mut() = TruthBurnt { version: PROTOCOL_VERSION, _reserved: 0, answers };
+        sample.write_from_slice(&points).send().map_err(ipc_err("send the burnt track"))?;
+        Ok(())
+    }
+
     pub(crate) fn send_state(&mut self, truth: &dyn GroundTruth, t_s: f64, answers: u64) -> Result<(), IpcError> {
         self.seq += 1;
         let (header, sections) = state_message(truth, self.seq, answers, t_s);
@@ -616,8 +697,11 @@ pub struct TruthLink {
     facts_service: PubSub<[u8], TruthFactsHeader>,
     facts_sub: Subscriber<Ipc, [u8], TruthFactsHeader>,
     state_sub: Subscriber<Ipc, [TruthSection], TruthState>,
+    burnt_sub: Subscriber<Ipc, [SurfacePoint], TruthBurnt>,
     requests: Publisher<Ipc, TruthRequest, ()>,
     request_seq: u64,
+    /// The burnt track that answers the last request, once it came.
+    burnt: Option<Vec<Point3<f64>>>,
     facts: Option<TruthFacts>,
     mirror: Option<TruthMirror>,
     /// The answer to the last request, once it came.
@@ -644,14 +728,20 @@ impl TruthLink {
             .subscriber_builder()
             .create()
             .map_err(ipc_err(format!("subscriber on {}", service_name(rig, stream::TRUTH_STATE))))?;
+        let burnt_sub = open_slice_service::<SurfacePoint, TruthBurnt>(&node, rig, stream::TRUTH_BURNT, STATE_QOS)?
+            .subscriber_builder()
+            .create()
+            .map_err(ipc_err(format!("subscriber on {}", service_name(rig, stream::TRUTH_BURNT))))?;
         let requests = publisher(&node, rig, stream::TRUTH_REQUEST, Qos::Queue, REQUEST_SEND_BOUND)?;
         Ok(TruthLink {
             _node: node,
             facts_service,
             facts_sub,
             state_sub,
+            burnt_sub,
             requests,
             request_seq: 0,
+            burnt: None,
             facts: None,
             mirror: None,
             answer: None,
@@ -723,6 +813,21 @@ impl TruthLink {
                 (Err(why), _) => refused.push(format!("a truth state with {why}")),
             }
         }
+        loop {
+            let parsed = match self.burnt_sub.receive() {
+                Ok(Some(s)) => parse_burnt(s.user_header(), s.payload()),
+                Ok(None) => break,
+                Err(e) => {
+                    refused.push(format!("receiving the burnt track failed: {e:?}"));
+                    break;
+                }
+            };
+            match parsed {
+                Ok((answers, points)) if answers == self.request_seq => self.burnt = Some(points),
+                Ok(_) => {}
+                Err(why) => refused.push(why),
+            }
+        }
         for why in refused {
             self.reject(why);
         }
@@ -747,18 +852,21 @@ impl TruthLink {
     /// the last step's answer). None when no answer came.
     pub fn complete(&mut self, t_s: Option<f64>, timeout: Duration) -> Option<TruthMirror> {
         self.request_seq += 1;
-        self.answer = None;
+        (self.answer, self.burnt) = (None, None);
         let seq = self.request_seq;
         let r = TruthRequest { version: PROTOCOL_VERSION, _reserved: 0, seq };
         if let Err(e) = self.requests.send_copy(r) {
             self.reject(format!("the truth request could not be sent: {e:?}"));
             return None;
         }
+        // A rig with a tool sends its burnt track before the answer's state.
         poll_until(std::time::Instant::now() + timeout, || {
             self.drain();
-            self.answer.is_some().then_some(())
+            let burnt_there = self.burnt.is_some() || self.answer.as_ref().is_some_and(|a| a.tool.is_none());
+            (self.answer.is_some() && burnt_there).then_some(())
         })?;
-        let now = self.answer.take().filter(|a| t_s.is_none_or(|t| a.t_s == t))?;
+        let mut now = self.answer.take().filter(|a| t_s.is_none_or(|t| a.t_s == t))?;
+        now.burnt = self.burnt.take().unwrap_or_default();
         Some(TruthMirror { facts: self.facts.clone()?, now })
     }
 
@@ -816,7 +924,8 @@ mod tests {
     #[test]
     fn sizes_are_fixed() {
         assert_eq!(size_of::<TruthFactsHeader>(), 8);
-        assert_eq!(size_of::<TruthState>(), 32 + 3 * 56 + 24 + 16);
+        assert_eq!(size_of::<TruthState>(), 32 + 3 * 56 + 24 + 16 + 8 + 2 * 56);
+        assert_eq!(size_of::<TruthBurnt>(), 16);
         assert_eq!(size_of::<TruthRequest>(), 16);
         assert_eq!(size_of::<TruthSection>(), 16 + 16 + 24 + 8);
     }

@@ -293,6 +293,23 @@ impl DriversAlive {
         {
             return Some(e);
         }
+        // Seed 004's marking rig (the camera and the landmark frame answer
+        // on request only: a dead one fails the skill that asks).
+        if let Some(a) = d.tool_arm()
+            && let Err(e) = a.joint_positions()
+        {
+            return Some(e);
+        }
+        if let Some(i) = d.tool_imu()
+            && let Err(e) = i.reading()
+        {
+            return Some(e);
+        }
+        if let Some(esu) = d.esu()
+            && let Err(e) = esu.reading()
+        {
+            return Some(e);
+        }
         None
     }
 }

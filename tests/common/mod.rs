@@ -15,6 +15,11 @@ pub fn root() -> PathBuf {
 /// would otherwise wait for a reader forever: `sonotree schema` writes
 /// more than a pipe holds).
 pub fn sonotree(args: &[&str]) -> Output {
+    sonotree_within(args, Duration::from_secs(60))
+}
+
+/// [`sonotree`] for a run that takes longer: a hang after `limit`.
+pub fn sonotree_within(args: &[&str], limit: Duration) -> Output {
     let child = Command::new(env!("CARGO_BIN_EXE_sonotree"))
         .args(args)
         .current_dir(root())
@@ -28,7 +33,7 @@ pub fn sonotree(args: &[&str]) -> Output {
     std::thread::spawn(move || {
         let _ = tx.send(child.wait_with_output());
     });
-    match rx.recv_timeout(Duration::from_secs(60)) {
+    match rx.recv_timeout(limit) {
         Ok(out) => out.expect("output"),
         Err(_) => {
             // The waiting thread owns the child: end it by its pid.

@@ -69,7 +69,8 @@ pub struct SimTool {
     pub spec: ToolSpec,
     pub arm: SimArm,
     pub imu: SimImu,
-    esu: Stream<(f64, f64)>,
+    /// Voltage, current, and whether the output was on when they were sampled.
+    esu: Stream<(f64, f64, bool)>,
     pub esu_on: bool,
     /// ESU output forced to read as no contact (fault).
     pub esu_blind: bool,
@@ -200,7 +201,7 @@ impl SimTool {
         };
         self.esu.set_now(t);
         if !self.esu_silent {
-            self.esu.push(t, if self.esu_nan { (f64::NAN, f64::NAN) } else { (u, i) });
+            self.esu.push(t, if self.esu_nan { (f64::NAN, f64::NAN, self.esu_on) } else { (u, i, self.esu_on) });
         }
         if self.esu_on && self.penetration_m > -ARC_GAP_M {
             let foot = tip_phantom - normal_phantom * pen;
@@ -214,9 +215,11 @@ impl SimTool {
 
 impl Esu for SimTool {
     fn reading(&mut self) -> Result<EsuReading, DriverError> {
-        let (stamp, (u, i)) = self.esu.get()?;
+        // The output's state as sampled with the voltage and current: a
+        // switch takes effect in the next sample, as on the real unit's readout.
+        let (stamp, (u, i, active)) = self.esu.get()?;
         crate::error::check_finite("esu", "voltage / current", [u, i].iter())?;
-        Ok(EsuReading { stamp, voltage_v: u, current_a: i, power_set_w: self.spec.power_w, active: self.esu_on })
+        Ok(EsuReading { stamp, voltage_v: u, current_a: i, power_set_w: self.spec.power_w, active })
     }
     fn set_output(&mut self, on: bool) -> Result<(), DriverError> {
         self.esu_on = on;
