@@ -311,6 +311,15 @@ fn the_python_mirror_matches_the_rust_messages() {
         FrameHeader { version, width_px, height_px, channels, seq, stamp_s, spacing_m },
         EngineTick { version, finished, tick, t_s, dt_s, run_id },
         StepDone { version, ready, tick, t_s, run_id },
+        EsuMsg { version, active, seq, stamp_s, voltage_v, current_a, power_set_w },
+        EsuCommand { version, on, seq, run_id },
+        LandmarkInfo { version, count, design_m },
+        LandmarkTouch { version, arm, seq, run_id, index, _reserved },
+        LandmarkReply { ack, point_m },
+        CameraInfo { version, stepped, max_points },
+        CaptureRequest { version, _reserved, seq, run_id },
+        ScanHeader { ack, seq, stamp_s, view_base },
+        SurfacePoint { p },
     ];
     assert_eq!(
         names.len(),

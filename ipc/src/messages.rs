@@ -352,6 +352,8 @@ pub struct CameraInfo {
     pub version: u32,
     /// 1 when the camera's clock is the engine's ticks (its stamps are simulated time).
     pub stepped: u32,
+    /// Most points one capture of this driver carries (<= MAX_SURFACE_POINTS).
+    pub max_points: u64,
 }
 
 /// The engine asking for one capture (`camera/request`, one publisher),

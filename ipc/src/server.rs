@@ -334,7 +334,7 @@ impl Ports {
                     node,
                     rig,
                     stream::CAMERA_INFO,
-                    CameraInfo { version: PROTOCOL_VERSION, stepped },
+                    CameraInfo { version: PROTOCOL_VERSION, stepped, max_points: MAX_SURFACE_POINTS as u64 },
                     bound,
                 )?,
                 requests: subscriber(node, rig, stream::CAMERA_REQUEST, Qos::EngineOnly)?,

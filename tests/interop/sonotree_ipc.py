@@ -272,6 +272,70 @@ class StepDone(_Message):
     ]
 
 
+# Seed 004's marking rig (ipc/src/messages.rs: the ESU, landmark frame and camera).
+MAX_LANDMARKS = 16
+
+
+@_named("sonotree::Esu")
+class EsuMsg(_Message):
+    _fields_ = [
+        ("version", u32),
+        ("active", u32),
+        ("seq", u64),
+        ("stamp_s", f64),
+        ("voltage_v", f64),
+        ("current_a", f64),
+        ("power_set_w", f64),
+    ]
+
+
+@_named("sonotree::EsuCommand")
+class EsuCommand(_Message):
+    _fields_ = [("version", u32), ("on", u32), ("seq", u64), ("run_id", u64)]
+
+
+@_named("sonotree::LandmarkInfo")
+class LandmarkInfo(_Message):
+    _fields_ = [("version", u32), ("count", u32), ("design_m", (f64 * 3) * MAX_LANDMARKS)]
+
+
+@_named("sonotree::LandmarkTouch")
+class LandmarkTouch(_Message):
+    _fields_ = [
+        ("version", u32),
+        ("arm", u32),
+        ("seq", u64),
+        ("run_id", u64),
+        ("index", u32),
+        ("_reserved", u32),
+    ]
+
+
+@_named("sonotree::LandmarkReply")
+class LandmarkReply(_Message):
+    _fields_ = [("ack", CommandAck), ("point_m", f64 * 3)]
+
+
+@_named("sonotree::CameraInfo")
+class CameraInfo(_Message):
+    _fields_ = [("version", u32), ("stepped", u32), ("max_points", u64)]
+
+
+@_named("sonotree::CaptureRequest")
+class CaptureRequest(_Message):
+    _fields_ = [("version", u32), ("_reserved", u32), ("seq", u64), ("run_id", u64)]
+
+
+@_named("sonotree::ScanHeader")
+class ScanHeader(_Message):
+    _fields_ = [("ack", CommandAck), ("seq", u64), ("stamp_s", f64), ("view_base", f64 * 3)]
+
+
+@_named("sonotree::SurfacePoint")
+class SurfacePoint(_Message):
+    _fields_ = [("p", f64 * 3)]
+
+
 MESSAGES = [
     ArmInfo,
     ArmState,
@@ -285,6 +349,15 @@ MESSAGES = [
     FrameHeader,
     EngineTick,
     StepDone,
+    EsuMsg,
+    EsuCommand,
+    LandmarkInfo,
+    LandmarkTouch,
+    LandmarkReply,
+    CameraInfo,
+    CaptureRequest,
+    ScanHeader,
+    SurfacePoint,
 ]
 
 # The Rust sizes (ipc/src/messages.rs); every message is 8-byte aligned.
@@ -301,6 +374,15 @@ SIZES = {
     FrameHeader: 16 + 16 + 16,
     EngineTick: 40,
     StepDone: 32,
+    EsuMsg: 48,
+    EsuCommand: 24,
+    LandmarkInfo: 8 + 24 * MAX_LANDMARKS,
+    LandmarkTouch: 32,
+    LandmarkReply: 48 + DETAIL_BYTES + 24,
+    CameraInfo: 16,
+    CaptureRequest: 24,
+    ScanHeader: 48 + DETAIL_BYTES + 40,
+    SurfacePoint: 24,
 }
 
 # (history_size, subscriber_max_buffer_size), as ipc/src/lib.rs `Qos`.
