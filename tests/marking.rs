@@ -112,15 +112,21 @@ fn a_tool_imu_reading_nan_stops_the_marking_with_the_esu_off_and_the_tool_lifted
     assert_eq!(r["metrics"]["end_lifted_off"], true);
 }
 
-/// The tool arm's joints (and so its pose and its force estimate) read NaN mid-marking: no
-/// skill can tell where the tool is, so nothing moves it; the marking stops by name with the
-/// ESU off (`mark`'s halt and `retract_tool` switch it off first) and the tool held where it
-/// was, above the surface, and the probe arm lifted.
+/// The tool arm's joints (and so its pose and its force estimate) read NaN mid-marking: the
+/// `drivers alive` guard trips on the tick it happens, naming the tool arm; no skill can tell
+/// where the tool is, so nothing moves it; the marking stops with the ESU off (`mark`'s halt
+/// and `retract_tool` switch it off first) and the tool held where it was, above the surface,
+/// and the probe arm lifted.
 #[test]
 fn a_tool_arm_reading_nan_stops_the_marking_by_name_with_the_tool_held_above_the_surface() {
     let (code, r, err) = run_report(PROCEDURE, "marking_tool_arm", &["--scenario", "tests/marking/tool_arm_nan.yaml"]);
-    assert_eq!(code, Some(1), "{err}");
-    assert!(err.contains("cannot read the tool arm") && err.contains("not a finite number"), "{err}");
+    assert_eq!(code, Some(3), "a guard abort: {err}");
+    assert!(err.contains("guard 'drivers alive' tripped"), "{err}");
+    assert!(
+        logs(&r).iter().any(|l| l.contains("drivers_alive: tool_arm: joint positions is not a finite number")),
+        "{:?}",
+        logs(&r)
+    );
     let marked = &r["metrics"]["marking"]["marked"];
     assert!(number(marked, "tool_clearance_end_mm") > 0.0, "{marked}");
     assert_eq!(r["metrics"]["end_lifted_off"], true);

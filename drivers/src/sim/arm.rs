@@ -18,6 +18,7 @@ use crate::arm::shift_jacobian;
 use crate::error::check_finite;
 use crate::{Arm, ArmLimits, DriverError, JointReading, Twist, Wrench, WrenchReading};
 
+/// The probe arm's device name (the tool arm's is `tool_arm`: [`SimArm::named`]).
 const DEVICE: &str = "arm";
 /// Damping of the Cartesian resolution.
 const DLS_LAMBDA: f64 = 0.01;
@@ -41,6 +42,7 @@ enum Mode {
 
 #[derive(Debug, Clone)]
 pub struct SimArm {
+    device: &'static str,
     pub model: ArmModel,
     chain: Chain,
     limits: ArmLimits,
@@ -76,7 +78,19 @@ pub struct SimArm {
 
 impl SimArm {
     pub fn new(spec: &ArmSpec, q0: Vec<f64>, period_s: f64, silent_after_periods: u32) -> SimArm {
+        SimArm::named(DEVICE, spec, q0, period_s, silent_after_periods)
+    }
+
+    /// An arm whose errors name it `device` (seed 004's second arm: `tool_arm`).
+    pub fn named(
+        device: &'static str,
+        spec: &ArmSpec,
+        q0: Vec<f64>,
+        period_s: f64,
+        silent_after_periods: u32,
+    ) -> SimArm {
         SimArm {
+            device,
             model: spec.model,
             chain: spec.model.chain(),
             limits: spec.model.limits(),
@@ -96,8 +110,8 @@ impl SimArm {
             mode: Mode::Hold,
             last_command_s: 0.0,
             timeout_s: spec.command_timeout_s.max(0.0),
-            joints: Stream::new(DEVICE, period_s, silent_after_periods),
-            wrench: Stream::new(DEVICE, period_s, silent_after_periods),
+            joints: Stream::new(device, period_s, silent_after_periods),
+            wrench: Stream::new(device, period_s, silent_after_periods),
             silent: false,
             now_s: 0.0,
         }
@@ -175,7 +189,7 @@ impl SimArm {
             let eps = 1e-9;
             if (q >= self.limits.q_max[i] - eps && v > 1e-12) || (q <= self.limits.q_min[i] + eps && v < -1e-12) {
                 return Err(DriverError::LimitViolation {
-                    device: DEVICE,
+                    device: self.device,
                     joint: Some(i),
                     detail: format!(
                         "joint {} is at its limit ({:.4} in [{:.4}, {:.4}]) and the command moves it further",
@@ -196,7 +210,7 @@ impl SimArm {
                 DriverError::Silent { last_s, silent_for_s, .. } => (last_s, silent_for_s),
                 _ => (self.now_s, 0.0),
             });
-            return Err(DriverError::Silent { device: DEVICE, last_s, silent_for_s: age });
+            return Err(DriverError::Silent { device: self.device, last_s, silent_for_s: age });
         }
         Ok(())
     }
@@ -336,7 +350,7 @@ impl Arm for SimArm {
 
     fn joint_positions(&mut self) -> Result<JointReading, DriverError> {
         let (stamp, q) = self.joints.get()?;
-        check_finite(DEVICE, "joint positions", q.iter())?;
+        check_finite(self.device, "joint positions", q.iter())?;
         Ok(JointReading { stamp, q })
     }
 
@@ -352,7 +366,7 @@ impl Arm for SimArm {
 
     fn external_wrench(&mut self) -> Result<WrenchReading, DriverError> {
         let (stamp, w) = self.wrench.get()?;
-        check_finite(DEVICE, "external wrench", w.force.iter().chain(w.torque.iter()))?;
+        check_finite(self.device, "external wrench", w.force.iter().chain(w.torque.iter()))?;
         Ok(WrenchReading { stamp, wrench_base: w })
     }
 
@@ -360,8 +374,9 @@ impl Arm for SimArm {
         self.alive()?;
         let v = t_base_probe.translation.vector;
         let r = t_base_probe.rotation.coords;
-        check_finite(DEVICE, "target pose", v.iter().chain(r.iter()))
-            .map_err(|_| DriverError::InvalidCommand { device: DEVICE, detail: "target pose is not finite".into() })?;
+        check_finite(self.device, "target pose", v.iter().chain(r.iter())).map_err(|_| {
+            DriverError::InvalidCommand { device: self.device, detail: "target pose is not finite".into() }
+        })?;
         // Solve without clamping first: a solution outside the limits is a
         // limit violation, no solution at all is unreachable.
         let big = vec![f64::INFINITY; self.dof()];
@@ -369,7 +384,7 @@ impl Arm for SimArm {
         let (q, ep, ea) = ik(&self.chain, &self.t_flange_probe, &t_base_probe, &self.q_motor, &small, &big, 300);
         if ep > 1e-4 || ea > 1e-3 {
             return Err(DriverError::Unreachable {
-                device: DEVICE,
+                device: self.device,
                 detail: format!(
                     "no joint solution within 0.1 mm / 0.06 deg (best {:.1} mm, {:.2} deg)",
                     ep * 1e3,
@@ -380,7 +395,7 @@ impl Arm for SimArm {
         for (i, &qi) in q.iter().enumerate() {
             if qi < self.limits.q_min[i] || qi > self.limits.q_max[i] {
                 return Err(DriverError::LimitViolation {
-                    device: DEVICE,
+                    device: self.device,
                     joint: Some(i),
                     detail: format!(
                         "target pose needs joint {} at {:.4}, outside [{:.4}, {:.4}]",
@@ -399,13 +414,13 @@ impl Arm for SimArm {
 
     fn servo_twist(&mut self, twist: Twist) -> Result<(), DriverError> {
         self.alive()?;
-        check_finite(DEVICE, "twist", twist.linear.iter().chain(twist.angular.iter()))
-            .map_err(|_| DriverError::InvalidCommand { device: DEVICE, detail: "twist is not finite".into() })?;
+        check_finite(self.device, "twist", twist.linear.iter().chain(twist.angular.iter()))
+            .map_err(|_| DriverError::InvalidCommand { device: self.device, detail: "twist is not finite".into() })?;
         if twist.linear.norm() > self.limits.max_linear_speed + 1e-12
             || twist.angular.norm() > self.limits.max_angular_speed + 1e-12
         {
             return Err(DriverError::LimitViolation {
-                device: DEVICE,
+                device: self.device,
                 joint: None,
                 detail: format!(
                     "twist {:.1} mm/s, {:.1} deg/s exceeds the speed limits {:.1} mm/s, {:.1} deg/s",
@@ -435,18 +450,18 @@ impl Arm for SimArm {
         self.alive()?;
         if qd.len() != self.dof() {
             return Err(DriverError::InvalidCommand {
-                device: DEVICE,
+                device: self.device,
                 detail: format!("{} joint velocities given, the arm has {} joints", qd.len(), self.dof()),
             });
         }
-        check_finite(DEVICE, "joint velocities", qd.iter()).map_err(|_| DriverError::InvalidCommand {
-            device: DEVICE,
+        check_finite(self.device, "joint velocities", qd.iter()).map_err(|_| DriverError::InvalidCommand {
+            device: self.device,
             detail: "joint velocities are not finite".into(),
         })?;
         for (i, &v) in qd.iter().enumerate() {
             if v.abs() > self.limits.qd_max[i] {
                 return Err(DriverError::LimitViolation {
-                    device: DEVICE,
+                    device: self.device,
                     joint: Some(i),
                     detail: format!(
                         "joint {} speed {:.3} exceeds its limit {:.3}",

@@ -102,7 +102,7 @@ impl SimTool {
     /// (0 Hz: every step).
     pub fn new(spec: ToolSpec, q0: Vec<f64>, (period_s, imu_rate_hz): (f64, f64), quiet: u32, seed: u64) -> SimTool {
         SimTool {
-            arm: SimArm::new(&spec.arm, q0, period_s, quiet),
+            arm: SimArm::named("tool_arm", &spec.arm, q0, period_s, quiet),
             imu: SimImu::new("tool_imu", imu_rate_hz, period_s, quiet),
             esu: Stream::new("esu", period_s, quiet),
             esu_on: false,
