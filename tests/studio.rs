@@ -227,6 +227,37 @@ fn param(n: &serde_json::Value, name: &str) -> String {
     format!("{} {}", p["value"].as_str().unwrap(), p["unit"].as_str().unwrap()).trim_end().to_string()
 }
 
+/// The form view's rows: each parameter with the line its value is written
+/// at, and locked when a guard or limit uses it (for the clinician role) or
+/// when it is a site limit (for everyone).
+#[test]
+fn the_check_gives_each_parameter_its_line_and_whether_the_form_may_change_it() {
+    let s = Studio::start("form", |t| t);
+    let text = s.femoral();
+    let j = s.post("/api/check", FEMORAL, &text).json();
+    let params = j["params"].as_array().expect("params");
+    let row = |name: &str| params.iter().find(|p| p["name"] == name).unwrap_or_else(|| panic!("{name} in {params:?}"));
+    let line = text.lines().position(|l| l.starts_with("  scan_speed:")).expect("scan_speed's line") + 1;
+    let speed = row("scan_speed");
+    assert_eq!((speed["line"].as_u64(), speed["locked"].as_bool()), (Some(line as u64), Some(false)), "{speed}");
+    let max_force = row("max_force");
+    assert_eq!((max_force["limit"].as_bool(), max_force["locked"].as_bool()), (Some(true), Some(true)));
+    // A parameter that a guard uses is locked for the clinician.
+    let guarded = text
+        .replacen(
+            "on_violation: { retract: { distance: 20 mm } }",
+            "on_violation: { retract: { distance: $back_off } }",
+            1,
+        )
+        .replacen("params:\n", "params:\n  back_off: 20 mm\n", 1);
+    assert!(guarded.contains("$back_off") && guarded.contains("  back_off: 20 mm"), "{guarded}");
+    let j = s.post("/api/check", FEMORAL, &guarded).json();
+    assert_eq!(j["ok"], true, "{j}");
+    let params = j["params"].as_array().expect("params");
+    let back_off = params.iter().find(|p| p["name"] == "back_off").expect("back_off");
+    assert_eq!((back_off["locked"].as_bool(), back_off["line"].as_u64()), (Some(true), Some(16)), "{back_off}");
+}
+
 #[test]
 fn the_check_draws_the_guards_and_the_tree_with_their_parameters() {
     let s = Studio::start("tree", |t| t);

@@ -25,7 +25,11 @@
 //!    nothing in its URL, Referer, other headers or body), and tries to save
 //!    by fetch() (preflighted, then a simple no-cors POST): blocked, 403,
 //!    nothing written. A forged Host header (DNS rebinding) cannot be sent
-//!    by a page; tests/studio.rs sends one over HTTP.
+//!    by a page; tests/studio.rs sends one over HTTP;
+//! 6. the form view of `params:`: 7 typed into scan_speed's row changes the
+//!    text on that line only (its comment intact) and saves, on disk only
+//!    that line changed; 60 there shows the error and the range on the
+//!    row, the site limit's row cannot be typed in, and Save is refused.
 //!
 //! A failed step leaves its screenshot in target/studio-browser/. With
 //! SONOTREE_WRITE_SCREENSHOTS=1 a passing run writes the list and edit pages
@@ -75,8 +79,10 @@ fn missing() -> Option<String> {
 struct Disk<'a> {
     studio: &'a Studio,
     original: String,
-    /// The directory as it must be after the one save.
+    /// The directory as it must be after the last save.
     saved: Option<BTreeMap<PathBuf, Vec<u8>>>,
+    /// Saves made so far (one log line each).
+    saves: usize,
 }
 
 impl Disk<'_> {
@@ -88,7 +94,13 @@ impl Disk<'_> {
 
     fn check(&mut self, name: &str) -> Result<(), String> {
         let now = snapshot(&self.studio.dir());
-        if name == "saved" {
+        // The saves: 6 -> 8 mm/s typed in the text, then 7 mm/s from the form.
+        let saved_speed = match name {
+            "saved" => Some("8 mm/s"),
+            "form-saved" => Some("7 mm/s"),
+            _ => None,
+        };
+        if let Some(speed) = saved_speed {
             let text = self.studio.femoral();
             let (old, new): (Vec<_>, Vec<_>) = (self.original.lines().collect(), text.lines().collect());
             if old.len() != new.len() || self.original.ends_with('\n') != text.ends_with('\n') {
@@ -99,7 +111,7 @@ impl Disk<'_> {
             if changed != [line] {
                 return Err(format!("lines {:?} changed, not only {} (scan_speed)", changed, line + 1));
             }
-            let want = old[line].replacen("6 mm/s", "8 mm/s", 1);
+            let want = old[line].replacen("6 mm/s", speed, 1);
             if new[line] != want || !want.contains("# the paper gives none") {
                 return Err(format!("line {} is '{}', not '{want}'", line + 1, new[line]));
             }
@@ -110,9 +122,10 @@ impl Disk<'_> {
             if others != before {
                 return Err("other files in the directory changed (or a temporary file is left)".into());
             }
+            self.saves += 1;
             let log = self.log_lines();
-            if log.len() != 1 || !log[0].contains(&format!("role=clinician file={FEMORAL}")) {
-                return Err(format!("the log is not one clinician save of {FEMORAL}: {log:?}"));
+            if log.len() != self.saves || !log.iter().all(|l| l.contains(&format!("role=clinician file={FEMORAL}"))) {
+                return Err(format!("the log is not {} clinician save(s) of {FEMORAL}: {log:?}", self.saves));
             }
             self.saved = Some(now);
             return Ok(());
@@ -122,8 +135,8 @@ impl Disk<'_> {
             return Err(format!("{name}: the directory changed after a refused save"));
         }
         let log = self.log_lines();
-        if log.len() != 1 {
-            return Err(format!("{name}: the log has {} lines, not the one save: {log:?}", log.len()));
+        if log.len() != self.saves {
+            return Err(format!("{name}: the log has {} lines, not the {} save(s): {log:?}", log.len(), self.saves));
         }
         Ok(())
     }
@@ -143,7 +156,7 @@ fn a_person_edits_a_procedure_in_chromium_and_is_refused_what_the_studio_refuses
     std::fs::create_dir_all(&shots).unwrap();
 
     let studio = Studio::start("browser", |t| t);
-    let mut disk = Disk { studio: &studio, original: studio.femoral(), saved: Some(snapshot(&studio.dir())) };
+    let mut disk = Disk { studio: &studio, original: studio.femoral(), saved: Some(snapshot(&studio.dir())), saves: 0 };
 
     let mut node = Command::new("node")
         .arg(root().join("tools/browser-tests/studio.js"))
@@ -227,11 +240,12 @@ fn a_person_edits_a_procedure_in_chromium_and_is_refused_what_the_studio_refuses
             "3-out-of-range",
             "4-loosen-a-guard",
             "5-no-token",
-            "5-another-origin"
+            "5-another-origin",
+            "6-form-view"
         ],
         "every step ran"
     );
-    assert_eq!(docs.keys().collect::<Vec<_>>(), ["edit", "list"]);
+    assert_eq!(docs.keys().collect::<Vec<_>>(), ["edit", "form", "list"]);
     // The size matters for docs/ only, and depends on the fonts of the machine: checked when
     // the screenshots are written there, not on every run.
     if std::env::var("SONOTREE_WRITE_SCREENSHOTS").is_ok_and(|v| v == "1") {

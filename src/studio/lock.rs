@@ -36,22 +36,37 @@ pub fn changed(before: &str, after: &str) -> Vec<String> {
             }
         }
     }
-    let mut refs = BTreeSet::new();
-    for key in ["guards", "limits"] {
-        if let Some(n) = a.get(key) {
-            dollar_refs(n, &mut refs);
-        }
-    }
-    for (_, g) in &ga {
-        guard_parts(g).into_iter().for_each(|(_, n)| dollar_refs(n, &mut refs));
-    }
     let param = |doc: &Node, name: &str| doc.get("params").and_then(|p| p.get(name)).cloned();
-    for name in refs {
+    for name in guarded(&a, &ga) {
         if !same_opt(param(&a, &name).as_ref(), param(&b, &name).as_ref()) {
             out.push(format!("the parameter `{name}`, which a guard or limit uses"));
         }
     }
     out
+}
+
+/// The `params:` a guard or limit of `text` refers to as `$name`: locked
+/// for the clinician role (none when the text is not YAML).
+pub fn guarded_params(text: &str) -> BTreeSet<String> {
+    let name: Arc<str> = "".into();
+    match yaml::parse(&name, text) {
+        Ok(doc) => guarded(&doc, &guard_nodes(&doc)),
+        Err(_) => BTreeSet::new(),
+    }
+}
+
+/// The names the guards, limits and `guard:` nodes (`guards`) of `doc` use.
+fn guarded(doc: &Node, guards: &[(String, &Node)]) -> BTreeSet<String> {
+    let mut refs = BTreeSet::new();
+    for key in ["guards", "limits"] {
+        if let Some(n) = doc.get(key) {
+            dollar_refs(n, &mut refs);
+        }
+    }
+    for (_, g) in guards {
+        guard_parts(g).into_iter().for_each(|(_, n)| dollar_refs(n, &mut refs));
+    }
+    refs
 }
 
 /// The `guard:` mappings of `tree:` and `subtrees:`, with where they are.

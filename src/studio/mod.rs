@@ -3,7 +3,9 @@
 //! - `GET /`: each procedure and library, with its title, the devices it
 //!   requires and its check, by the loader `sonotree check` uses.
 //! - `GET /edit?file=REL`: the file's YAML, checked as it is typed (the
-//!   page posts the text to `/api/check`, 300 ms after the last key).
+//!   page posts the text to `/api/check`, 300 ms after the last key), and
+//!   the form view of its `params:` (edit.js), which rewrites a value on
+//!   its line of the text, so that the check and the save are the text's.
 //! - `POST /api/check {file, text}`: the diagnostics, the parameters and
 //!   the procedure's guards and tree ([`tree`]), `null` when it does not check.
 //! - `POST /api/save {file, text}`: saves a text that checks and, unless the
@@ -75,6 +77,12 @@ pub struct Param {
     pub unit: String,
     /// A limit (the site's, tightened by `limits:`), which a file may use as `$name`.
     pub limit: bool,
+    /// Where its value is written in the file (1-based); 0 when the file
+    /// does not write it (a limit from the site).
+    pub line: u32,
+    /// The form may not change it for this role: a guard or limit uses it
+    /// (see [`lock`]), or it is a limit.
+    pub locked: bool,
 }
 
 /// What a check of a text found.
@@ -300,7 +308,7 @@ impl Studio {
                 title: p.title.clone().or(Some(p.name.clone())),
                 requires: p.requires.clone(),
                 diagnostics: p.warnings.iter().map(|d| self.diag(path, d)).collect(),
-                params: params(&p),
+                params: params(&p, text, self.role),
                 tree: Some(tree::drawn(&p)),
             },
             Ok(Loaded::Library(lib)) => Checked {
@@ -464,7 +472,12 @@ fn heading(path: &Path, text: &str) -> (Option<String>, Vec<String>) {
     (title, requires)
 }
 
-fn params(p: &sonotree_engine::Procedure<Rig>) -> Vec<Param> {
+/// The procedure's parameters as the form shows them: with the line of
+/// each value in `file` and whether `role` may change it.
+fn params(p: &sonotree_engine::Procedure<Rig>, file: &str, role: StudioRole) -> Vec<Param> {
+    let doc = yaml::parse(&"".into(), file).ok();
+    let written = doc.as_ref().and_then(|d| d.get("params")).and_then(Node::as_map).unwrap_or(&[]);
+    let guarded = lock::guarded_params(file);
     p.params
         .iter()
         .map(|(name, text)| {
@@ -475,7 +488,10 @@ fn params(p: &sonotree_engine::Procedure<Rig>) -> Vec<Param> {
                 },
                 _ => (text.clone(), String::new()),
             };
-            Param { name: name.clone(), value, unit, limit: p.limits.contains_key(name) }
+            let limit = p.limits.contains_key(name);
+            let line = written.iter().find(|(k, _)| &k.name == name).map_or(0, |(_, v)| v.loc.line);
+            let locked = limit || (role != StudioRole::Engineer && guarded.contains(name));
+            Param { name: name.clone(), value, unit, limit, line, locked }
         })
         .collect()
 }

@@ -132,7 +132,13 @@ pub fn edit(rel: &str, role: &str, token: &str, text: &str, check: &Checked) -> 
 /// The first check's tree for the script to draw, as JSON that cannot end
 /// its `<script>` element (every `<` escaped, which JSON reads back as `<`).
 fn tree_data(check: &Checked) -> String {
-    let data = serde_json::json!({ "ok": check.ok, "kind": check.kind, "tree": check.tree });
+    let data = serde_json::json!({
+        "ok": check.ok,
+        "kind": check.kind,
+        "tree": check.tree,
+        "params": check.params,
+        "diagnostics": check.diagnostics,
+    });
     data.to_string().replace('<', "\\u003c")
 }
 

@@ -204,9 +204,10 @@ async function main() {
     await step("2-change-scan-speed-and-save", async () => {
       await selectInText(page, "scan_speed: 6 mm/s", "6");
       await typeAndCheck(page, "8", "scan_speed: 8 mm/s");
-      await page.waitForFunction(() =>
-        [...document.querySelectorAll("#params tr")].some((tr) => tr.textContent === "scan_speed8mm/s"),
-      );
+      await page.waitForFunction(() => {
+        const row = document.querySelector('#params tr[data-param="scan_speed"]');
+        return row && row.querySelector("input.value").value === "8" && row.querySelector("input.unit").value === "mm/s";
+      });
       const d = await diagnostics(page);
       assert(d.length === 1 && d[0].cls === "ok" && d[0].text === "ok", "diagnostics: " + JSON.stringify(d));
       // The tree beside it is redrawn: the advance node's speed is the new one.
@@ -375,6 +376,42 @@ async function main() {
       } finally {
         site.server.close();
       }
+    });
+    await step("6-form-view", async () => {
+      // The form view of params: a person types a number into scan_speed's row (8 -> 7 mm/s): the
+      // text changes on that line only, its comment intact, and it saves.
+      const row = page.locator('#params tr[data-param="scan_speed"]');
+      const value = row.locator("input.value");
+      assert((await value.inputValue()) === "8", "the form shows the saved 8: " + (await value.inputValue()));
+      const checked = (expect) =>
+        page.waitForResponse((r) => r.url() === studio + "/api/check" && (r.request().postData() || "").includes(expect));
+      let answered = checked("scan_speed: 7 mm/s");
+      await value.fill("7");
+      assert((await answered).status() === 200, "the form's value was checked");
+      const text = await page.locator("#text").inputValue();
+      assert(/\n  scan_speed: 7 mm\/s +# the paper gives none/.test(text), "the line with its comment: " + text.split("\n").find((l) => l.includes("scan_speed:")));
+      await page.waitForFunction(() => document.querySelector("#diags li").className === "ok");
+      const s = await saveAndWait(page, (t) => t === "saved");
+      assert(s.http === 200, JSON.stringify(s));
+      await checkpoint("form-saved");
+      // Out of range from the form: the row says so, with the limits, and Save is refused.
+      answered = checked("scan_speed: 60 mm/s");
+      await value.fill("60");
+      await answered;
+      await page.waitForFunction(() =>
+        document.querySelector('#params tr[data-param="scan_speed"] .note.bad')?.textContent.includes("out of its range"),
+      );
+      const note = await row.locator(".note").textContent();
+      assert(note.includes("0.1 mm/s to 20 mm/s"), "the row gives the range: " + note);
+      // The other rows stay, and a site limit (max_force) cannot be typed in.
+      const limit = page.locator('#params tr[data-param="max_force"] input.value');
+      assert((await limit.count()) === 1 && (await limit.isDisabled()), "the site limit's row is locked");
+      await row.scrollIntoViewIfNeeded();
+      await page.screenshot({ path: path.join(shots, "form.png") });
+      say("SHOT form " + path.join(shots, "form.png"));
+      const r = await saveAndWait(page, (t) => t.startsWith("not saved: the text does not check"));
+      assert(r.http === 409, JSON.stringify(r));
+      await checkpoint("form-refused");
     });
     say("DONE");
   } finally {

@@ -62,7 +62,78 @@
     }
   }
 
-  function showParams(list) {
+  // The form view of `params:`: a number and a unit per parameter (a word
+  // for one without a unit). Typing in it rewrites that parameter's value
+  // on its line of the text, and nothing else (its comment stays), which is
+  // then checked like any edit: a value out of its range or over the site's
+  // cap is diagnosed at that line, shown on its row, and the text will not
+  // save. A parameter that a guard or limit uses is locked for the
+  // clinician role, as a limit is for everyone.
+  let lastParams = [];
+
+  // The line of `name:` under the top-level `params:` (0-based), or -1.
+  function paramLine(lines, name) {
+    let inParams = false;
+    for (let i = 0; i < lines.length; i++) {
+      const l = lines[i];
+      if (/^\S/.test(l)) inParams = /^params:\s*(#.*)?$/.test(l);
+      else if (inParams && new RegExp("^\\s+" + name + ":").test(l)) return i;
+    }
+    return -1;
+  }
+
+  // Write `value` as `name`'s value on its line, keeping the indentation,
+  // the spacing before the comment and the comment.
+  function setParam(name, value) {
+    const lines = text.value.split("\n");
+    const i = paramLine(lines, name);
+    if (i < 0) return false;
+    const m = lines[i].match(/^(\s+[^:]+:\s*)(.*?)(\s*(\s#.*)?)$/);
+    if (!m) return false;
+    lines[i] = m[1] + value + m[3];
+    const caret = text.selectionStart;
+    text.value = lines.join("\n");
+    text.setSelectionRange(caret, caret);
+    return true;
+  }
+
+  function rowNote(tr, p, list) {
+    const note = tr.querySelector(".note");
+    // Its diagnostics: at its line, or at a use of it, which names it
+    // ("$scan_speed is set at FILE:18:15").
+    const here = list.filter((d) => !d.warning && ((!d.file && p.line && d.line === p.line) || d.message.includes("$" + p.name + " ")));
+    if (p.locked) {
+      note.textContent = p.limit ? "a site limit" : "locked: a guard or limit uses it (the engineer role may change it)";
+      note.className = "note locked";
+    } else if (here.length) {
+      note.textContent = here.map((d) => d.line + ":" + d.col + ": " + d.message + (d.hint ? " (" + d.hint + ")" : "")).join("; ");
+      note.className = "note bad";
+    } else {
+      note.textContent = "";
+      note.className = "note";
+    }
+  }
+
+  function input(cls, value, label) {
+    const i = document.createElement("input");
+    i.className = cls;
+    i.value = value;
+    i.setAttribute("aria-label", label);
+    i.spellcheck = false;
+    return i;
+  }
+
+  function showParams(list, diagnostics) {
+    lastParams = list;
+    // While the form is typed in, its rows stay (the caret with them) and
+    // only their notes change.
+    if (document.activeElement && params.contains(document.activeElement)) {
+      for (const tr of params.querySelectorAll("tr[data-param]")) {
+        const p = list.find((q) => q.name === tr.dataset.param);
+        if (p) rowNote(tr, p, diagnostics);
+      }
+      return;
+    }
     params.replaceChildren();
     const head = document.createElement("tr");
     for (const h of ["name", "value", "unit"]) {
@@ -73,12 +144,33 @@
     params.append(head);
     for (const p of list) {
       const tr = document.createElement("tr");
+      tr.dataset.param = p.name;
       if (p.limit) tr.className = "limit";
-      for (const v of [p.name, p.value, p.unit]) {
-        const td = document.createElement("td");
-        td.textContent = v;
-        tr.append(td);
-      }
+      const name = document.createElement("td");
+      name.append(span("pname", p.name));
+      const value = input("value", p.value, p.name + " value");
+      const unit = input("unit", p.unit, p.name + " unit");
+      value.disabled = unit.disabled = p.locked || !p.line;
+      if (!p.unit) unit.hidden = true;
+      const onInput = () => {
+        const v = value.value.trim() + (unit.hidden || !unit.value.trim() ? "" : " " + unit.value.trim());
+        if (setParam(p.name, v)) {
+          status.textContent = "";
+          clearTimeout(timer);
+          timer = setTimeout(check, 300);
+        }
+      };
+      value.addEventListener("input", onInput);
+      unit.addEventListener("input", onInput);
+      // Its note (an error, the lock) under its name: the column is narrow.
+      const note = document.createElement("div");
+      note.className = "note";
+      name.append(note);
+      const cells = [name, document.createElement("td"), document.createElement("td")];
+      cells[1].append(value);
+      cells[2].append(unit);
+      tr.append(...cells);
+      rowNote(tr, p, diagnostics);
       params.append(tr);
     }
   }
@@ -181,7 +273,9 @@
         return;
       }
       showDiagnostics(r.body.diagnostics);
-      if (r.body.ok) showParams(r.body.params);
+      // A text that does not check has no parameters to list: the form
+      // keeps the last ones, with the diagnostics on their rows.
+      showParams(r.body.ok ? r.body.params : lastParams, r.body.diagnostics);
       showTree(r.body);
     });
   }
@@ -202,7 +296,9 @@
     });
   });
 
-  showTree(JSON.parse(document.getElementById("tree-data").textContent));
+  const loaded = JSON.parse(document.getElementById("tree-data").textContent);
+  showTree(loaded);
+  if (loaded.params) showParams(loaded.params, loaded.diagnostics || []);
 
   for (const li of diags.querySelectorAll("li[data-line]")) {
     li.addEventListener("click", () => goTo(Number(li.dataset.line)));
