@@ -46,8 +46,18 @@ impl FrameDump {
 
 /// Write a frame as an 8-bit grey or RGB PNG.
 pub fn write_png(image: &Image, path: &Path) -> std::io::Result<()> {
-    let file = std::fs::File::create(path)?;
-    let mut enc = png::Encoder::new(BufWriter::new(file), image.width, image.height);
+    encode_png(image, BufWriter::new(std::fs::File::create(path)?))
+}
+
+/// A frame as the bytes of an 8-bit grey or RGB PNG (the studio's rehearsal).
+pub fn png_bytes(image: &Image) -> std::io::Result<Vec<u8>> {
+    let mut out = Vec::new();
+    encode_png(image, &mut out)?;
+    Ok(out)
+}
+
+fn encode_png(image: &Image, to: impl std::io::Write) -> std::io::Result<()> {
+    let mut enc = png::Encoder::new(to, image.width, image.height);
     enc.set_color(if image.channels == 3 { png::ColorType::Rgb } else { png::ColorType::Grayscale });
     enc.set_depth(png::BitDepth::Eight);
     enc.set_compression(png::Compression::Fast);

@@ -227,6 +227,71 @@ fn param(n: &serde_json::Value, name: &str) -> String {
     format!("{} {}", p["value"].as_str().unwrap(), p["unit"].as_str().unwrap()).trim_end().to_string()
 }
 
+/// A rehearsal over HTTP: nothing to read before one starts; a text that
+/// does not check, an unknown scenario and a wrong action are refused; a
+/// 1 s rehearsal of the femoral scan runs against the simulator, shows its
+/// running nodes and a B-mode frame (a PNG), pauses (the tick stands),
+/// steps one tick, and times out at 1 s, its cleanups run.
+#[test]
+fn a_rehearsal_runs_the_text_against_the_simulator_pauses_steps_and_ends() {
+    use std::time::{Duration, Instant};
+    let s = Studio::start("rehearse", |t| t);
+    let text = s.femoral();
+    let rehearse = |text: &str, extra: serde_json::Value| {
+        let mut body = serde_json::json!({ "file": FEMORAL, "text": text });
+        body.as_object_mut().unwrap().extend(extra.as_object().unwrap().clone());
+        s.post_json("/api/rehearse", &body)
+    };
+    let control = |action: &str| {
+        s.post_json("/api/rehearsal/control", &serde_json::json!({ "file": FEMORAL, "text": "", "action": action }))
+    };
+    assert_eq!(s.get("/api/rehearsal").status, 404, "nothing before a rehearsal");
+    assert_eq!(control("pause").status, 404);
+    let bad = edit(&text, "scan_speed: 6 mm/s", "scan_speed: 60 mm/s");
+    let r = rehearse(&bad, serde_json::json!({}));
+    assert_eq!(r.status, 409, "{}", r.body);
+    assert!(r.json()["diagnostics"][0]["message"].as_str().unwrap().contains("out of its range"), "{}", r.body);
+    let r = rehearse(&text, serde_json::json!({ "scenario": "no_such_leg" }));
+    assert_eq!(r.status, 400, "{}", r.body);
+    let r = rehearse(&text, serde_json::json!({ "seconds": 1.0 }));
+    assert_eq!(r.status, 200, "{}", r.body);
+    assert_eq!(r.json()["scenario"], "femoral_volunteer_1");
+    assert_eq!(control("sideways").status, 400);
+    let state = || s.get("/api/rehearsal").json();
+    let until = |what: &str, f: &dyn Fn(&serde_json::Value) -> bool| {
+        let start = Instant::now();
+        loop {
+            let st = state();
+            if f(&st) {
+                return st;
+            }
+            assert!(start.elapsed() < Duration::from_secs(60), "{what}: {st}");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    };
+    let st = until("a frame and a running node", &|st| {
+        st["frame_seq"].as_u64() > Some(0) && !st["running"].as_array().unwrap().is_empty()
+    });
+    assert!(st["statuses"].as_array().unwrap().iter().any(|v| v == "running"), "{st}");
+    let png = s.get("/api/rehearsal/frame.png");
+    assert_eq!(png.status, 200);
+    // (Sent chunked: the PNG's signature comes after the first chunk's size.)
+    let signature = png.bytes.windows(4).take(16).any(|w| w == b"\x89PNG");
+    assert!(png.head.contains("image/png") && signature, "{}", png.head);
+    let paused = control("pause").json();
+    assert_eq!(paused["paused"], true);
+    std::thread::sleep(Duration::from_millis(100));
+    let tick = state()["tick"].as_u64().unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    assert_eq!(state()["tick"].as_u64(), Some(tick), "paused, the tick stands");
+    control("step");
+    until("one tick more", &|st| st["tick"].as_u64() == Some(tick + 1));
+    control("resume");
+    let end = until("the end", &|st| !st["outcome"].is_null());
+    assert_eq!(end["outcome"], "timed out", "{end}");
+    assert!(end["t_s"].as_f64().unwrap() >= 1.0, "{end}");
+}
+
 /// The form view's rows: each parameter with the line its value is written
 /// at, and locked when a guard or limit uses it (for the clinician role) or
 /// when it is a site limit (for everyone).

@@ -29,7 +29,11 @@
 //! 6. the form view of `params:`: 7 typed into scan_speed's row changes the
 //!    text on that line only (its comment intact) and saves, on disk only
 //!    that line changed; 60 there shows the error and the range on the
-//!    row, the site limit's row cannot be typed in, and Save is refused.
+//!    row, the site limit's row cannot be typed in, and Save is refused;
+//! 7. a rehearsal of 5 s against the simulator: node statuses appear on the
+//!    drawn tree, the running nodes are listed, a B-mode frame is drawn;
+//!    paused, the tick stands; a step moves it by one; stopped, the run
+//!    ends 'stopped' (the page's update rate is printed).
 //!
 //! A failed step leaves its screenshot in target/studio-browser/. With
 //! SONOTREE_WRITE_SCREENSHOTS=1 a passing run writes the list and edit pages
@@ -53,8 +57,9 @@ use common::studio::{FEMORAL, Studio, snapshot};
 const INSTALL: &str = "apt-get install chromium chromium-driver; npm ci --prefix tools/browser-tests";
 /// The whole browser run; it takes a few seconds.
 const TIMEOUT: Duration = Duration::from_secs(180);
-/// A screenshot for docs/ stays small.
-const MAX_SHOT_BYTES: u64 = 150_000;
+/// A screenshot for docs/ stays small (the rehearsal's holds a B-mode frame,
+/// whose speckle a PNG barely compresses: some 200 KB).
+const MAX_SHOT_BYTES: u64 = 250_000;
 
 fn chromium() -> PathBuf {
     std::env::var_os("SONOTREE_CHROMIUM").map_or_else(|| PathBuf::from("/usr/bin/chromium"), PathBuf::from)
@@ -241,11 +246,12 @@ fn a_person_edits_a_procedure_in_chromium_and_is_refused_what_the_studio_refuses
             "4-loosen-a-guard",
             "5-no-token",
             "5-another-origin",
-            "6-form-view"
+            "6-form-view",
+            "7-rehearse"
         ],
         "every step ran"
     );
-    assert_eq!(docs.keys().collect::<Vec<_>>(), ["edit", "form", "list"]);
+    assert_eq!(docs.keys().collect::<Vec<_>>(), ["edit", "form", "list", "rehearse"]);
     // The size matters for docs/ only, and depends on the fonts of the machine: checked when
     // the screenshots are written there, not on every run.
     if std::env::var("SONOTREE_WRITE_SCREENSHOTS").is_ok_and(|v| v == "1") {

@@ -8,6 +8,10 @@
 //!   its line of the text, so that the check and the save are the text's.
 //! - `POST /api/check {file, text}`: the diagnostics, the parameters and
 //!   the procedure's guards and tree ([`tree`]), `null` when it does not check.
+//! - `POST /api/rehearse {file, text, scenario?, seconds?}`: the text run
+//!   against the simulator ([`rehearse`]); `GET /api/rehearsal` where it is,
+//!   `GET /api/rehearsal/frame.png` its newest B-mode frame, `POST
+//!   /api/rehearsal/control {action}` pause, resume, step or stop.
 //! - `POST /api/save {file, text}`: saves a text that checks and, unless the
 //!   site gives the studio the engineer role, leaves the guards and limits
 //!   as they are ([`lock`]); atomic, logged.
@@ -21,6 +25,7 @@ mod auth;
 mod files;
 mod lock;
 mod pages;
+mod rehearse;
 mod tree;
 
 use std::io::Read;
@@ -113,6 +118,8 @@ struct Studio {
     role: StudioRole,
     log: PathBuf,
     gate: auth::Gate,
+    /// The one rehearsal (a new one replaces it).
+    rehearsal: std::cell::RefCell<Option<rehearse::Rehearsal>>,
 }
 
 /// Serve until killed; the exit code when it cannot start.
@@ -159,6 +166,7 @@ pub fn main(opts: &Options) -> u8 {
         site: opts.site.clone(),
         role,
         log: opts.log.clone(),
+        rehearsal: Default::default(),
     };
     let shown = if bound.ip().is_unspecified() { format!("127.0.0.1:{}", bound.port()) } else { bound.to_string() };
     eprintln!(
@@ -232,6 +240,14 @@ fn percent_decode(s: &str) -> String {
 struct FileText {
     file: String,
     text: String,
+    /// A rehearsal's scenario (default: the procedure's), its length, and
+    /// what the page asks of a rehearsal running (`pause`, `resume`, `step`, `stop`).
+    #[serde(default)]
+    scenario: Option<String>,
+    #[serde(default)]
+    seconds: Option<f64>,
+    #[serde(default)]
+    action: Option<String>,
 }
 
 impl Studio {
@@ -277,12 +293,25 @@ impl Studio {
             (false, "/edit") => self.edit_page(query_value(&url, "file").as_deref().unwrap_or("")),
             (false, "/assets/edit.js") => Reply::new(200, "text/javascript; charset=utf-8", pages::EDIT_JS),
             (false, "/assets/style.css") => Reply::new(200, "text/css; charset=utf-8", pages::STYLE_CSS),
-            (true, "/api/check" | "/api/save") => match read_body(req) {
+            (true, "/api/check" | "/api/save" | "/api/rehearse" | "/api/rehearsal/control") => match read_body(req) {
                 Err(r) => r,
                 Ok(ft) if path == "/api/check" => self.api_check(&ft),
-                Ok(ft) => self.api_save(&ft),
+                Ok(ft) if path == "/api/save" => self.api_save(&ft),
+                Ok(ft) if path == "/api/rehearse" => self.api_rehearse(&ft),
+                Ok(ft) => self.api_control(&ft),
             },
-            (true, _) | (false, "/api/check" | "/api/save") => Reply::error(405, "not a method this path takes"),
+            (false, "/api/rehearsal") => match &*self.rehearsal.borrow() {
+                Some(r) => Reply::json(200, &serde_json::json!(r.state())),
+                None => Reply::error(404, "no rehearsal yet"),
+            },
+            (false, "/api/rehearsal/frame.png") => match self.rehearsal.borrow().as_ref().and_then(|r| r.frame_png()) {
+                Some((_, Ok(png))) => Reply::new(200, "image/png", png),
+                Some((_, Err(e))) => Reply::error(500, &format!("the frame cannot be encoded: {e}")),
+                None => Reply::error(404, "no frame yet"),
+            },
+            (true, _) | (false, "/api/check" | "/api/save" | "/api/rehearse" | "/api/rehearsal/control") => {
+                Reply::error(405, "not a method this path takes")
+            }
             _ => Reply::new(404, "text/plain; charset=utf-8", "not found\n"),
         }
     }
@@ -450,6 +479,80 @@ impl Studio {
         )
     }
 }
+
+impl Studio {
+    /// Rehearse the text against the simulator: its scenario (or the one
+    /// asked for), for `seconds` (default 60 s), replacing any rehearsal
+    /// running. A text that does not check is refused, as a save is.
+    fn api_rehearse(&self, ft: &FileText) -> Reply {
+        let path = match self.resolve(&ft.file) {
+            Ok(p) => p,
+            Err(r) => return r,
+        };
+        let opts = match self.opts() {
+            Ok(o) => o,
+            Err(d) => return Reply::error(500, &d.to_string()),
+        };
+        let procedure = match check_str(&path, &ft.text, &registry(), &opts) {
+            Ok(Loaded::Procedure(p)) => p,
+            Ok(Loaded::Library(_)) => return Reply::error(409, "a library has no tree of its own to rehearse"),
+            Err(_) => {
+                let check = self.check(&path, &ft.text);
+                return Reply::json(
+                    409,
+                    &serde_json::json!({ "error": "not rehearsed: the text does not check", "diagnostics": check.diagnostics }),
+                );
+            }
+        };
+        let Some(scenario) = ft.scenario.clone().filter(|s| !s.trim().is_empty()).or(procedure.scenario.clone()) else {
+            return Reply::error(400, "the procedure names no `scenario:`: give the rehearsal one");
+        };
+        let seconds = ft.seconds.unwrap_or(60.0);
+        if !(seconds.is_finite() && seconds > 0.0) {
+            return Reply::error(400, &format!("a rehearsal of {seconds} s: give a positive length"));
+        }
+        let dir = path.parent().unwrap_or(&self.root).to_path_buf();
+        if let Err(d) = sonotree_drivers::sim::world_from_name(&scenario, &dir, None) {
+            return Reply::error(400, &format!("scenario '{scenario}': {d}"));
+        }
+        // The one running first stops (its cleanups run, unpaced).
+        self.rehearsal.borrow_mut().take();
+        // Built again on the rehearsal's thread, as checked here.
+        let (text, name) = (ft.text.clone(), scenario.clone());
+        let make = move || {
+            let procedure = match check_str(&path, &text, &registry(), &opts) {
+                Ok(Loaded::Procedure(p)) => *p,
+                _ => return Err("the text no longer loads".to_string()),
+            };
+            let world = sonotree_drivers::sim::world_from_name(&name, &dir, None).map_err(|d| d.to_string())?;
+            Ok((procedure, Rig::new(Box::new(world))))
+        };
+        let (nodes, length) = (procedure.tree.len(), (REHEARSAL_PERIOD_S, seconds));
+        match rehearse::Rehearsal::start(make, nodes, length, &ft.file, &scenario) {
+            Ok(r) => {
+                *self.rehearsal.borrow_mut() = Some(r);
+                Reply::json(200, &serde_json::json!({ "started": true, "scenario": scenario, "seconds": seconds }))
+            }
+            Err(e) => Reply::error(500, &format!("the rehearsal's thread did not start: {e}")),
+        }
+    }
+
+    fn api_control(&self, ft: &FileText) -> Reply {
+        let Some(c) = ft.action.as_deref().and_then(rehearse::Control::parse) else {
+            return Reply::error(400, "action: pause, resume, step or stop");
+        };
+        match &*self.rehearsal.borrow() {
+            Some(r) => {
+                r.control(c);
+                Reply::json(200, &serde_json::json!(r.state()))
+            }
+            None => Reply::error(404, "no rehearsal to steer"),
+        }
+    }
+}
+
+/// A rehearsal's tick, s (the CLI's default period).
+const REHEARSAL_PERIOD_S: f64 = 1e-3;
 
 fn read_body(req: &mut Request) -> Result<FileText, Reply> {
     let mut body = vec![];

@@ -112,7 +112,16 @@ pub fn edit(rel: &str, role: &str, token: &str, text: &str, check: &Checked) -> 
     let body = format!(
         "<header><h1><a href=\"{}\">sonotree studio</a> / {}</h1><p class=\"lock\">{lock}</p></header>\n\
          <main class=\"edit\"><section><textarea id=\"text\" spellcheck=\"false\" autocomplete=\"off\">\n{}</textarea>\n\
-         <p><button id=\"save\">Save</button> <span id=\"status\"></span></p></section>\n\
+         <p><button id=\"save\">Save</button> <span id=\"status\"></span></p>\n\
+         <section id=\"rehearse\"><h2>Rehearse against the simulator</h2>\n\
+         <p><label>scenario <input id=\"r-scenario\" placeholder=\"the procedure's\"></label> \
+         <label>for <input id=\"r-seconds\" value=\"60\" size=\"4\"> s</label> \
+         <button id=\"r-start\">Rehearse</button> <button id=\"r-pause\">Pause</button> \
+         <button id=\"r-step\">Step</button> <button id=\"r-resume\">Resume</button> \
+         <button id=\"r-stop\">Stop</button></p>\n\
+         <p id=\"r-state\"></p><img id=\"r-frame\" alt=\"the newest B-mode frame\" hidden>\n\
+         <h3>Running now</h3><ul id=\"r-running\"></ul><h3>Guard events</h3><ul id=\"r-events\"></ul></section>\n\
+         </section>\n\
          <aside><h2>Check</h2><ul id=\"diags\">{}</ul>\n\
          <h2>Tree</h2><p id=\"tree-note\"></p><div id=\"tree\"></div>\n\
          <h2>Parameters</h2><table id=\"params\">{}</table></aside></main>\n\

@@ -29,6 +29,8 @@ pub struct Guard {
 /// parameters as the loader resolved them, and its children.
 #[derive(Debug, Clone, Serialize)]
 pub struct TreeNode {
+    /// The node's id in the loaded tree: a rehearsal's statuses are by it.
+    pub id: u32,
     pub kind: &'static str,
     pub name: String,
     /// What the node is to its parent, where that has a key in the file
@@ -110,6 +112,7 @@ fn node<W>(t: &Tree<W>, id: u32, role: Option<&'static str>) -> TreeNode {
     let roles = roles(kind);
     let children = t.children_of(id).iter().enumerate().map(|(i, &c)| node(t, c, roles.get(i).copied())).collect();
     TreeNode {
+        id,
         kind: kind_name(kind),
         name: meta.label.clone().unwrap_or_else(|| meta.name.clone()),
         role,

@@ -116,11 +116,13 @@ impl Studio {
         }
         req += &format!("Content-Length: {}\r\n\r\n{body}", body.len());
         s.write_all(req.as_bytes()).unwrap();
-        let mut raw = String::new();
-        s.read_to_string(&mut raw).unwrap();
-        let (head, body) = raw.split_once("\r\n\r\n").expect("an HTTP response");
+        let mut raw = Vec::new();
+        s.read_to_end(&mut raw).unwrap();
+        let at = raw.windows(4).position(|w| w == b"\r\n\r\n").expect("an HTTP response");
+        let head = String::from_utf8_lossy(&raw[..at]).into_owned();
+        let bytes = raw[at + 4..].to_vec();
         let status = head.split(' ').nth(1).unwrap().parse().unwrap();
-        Reply { status, head: head.to_string(), body: body.to_string() }
+        Reply { status, head, body: String::from_utf8_lossy(&bytes).into_owned(), bytes }
     }
 
     /// `path` with the token added to its query, as the pages' links carry it.
@@ -146,6 +148,17 @@ impl Studio {
         self.send("POST", path, &self.host(), &headers, &body)
     }
 
+    /// A POST of any JSON body, as the edit page makes it.
+    pub fn post_json(&self, path: &str, body: &serde_json::Value) -> Reply {
+        let origin = self.origin();
+        let headers = [
+            ("X-Studio-Token", self.token.as_str()),
+            ("Origin", origin.as_str()),
+            ("Content-Type", "application/json"),
+        ];
+        self.send("POST", path, &self.host(), &headers, &body.to_string())
+    }
+
     pub fn femoral(&self) -> String {
         std::fs::read_to_string(self.dir().join(FEMORAL)).unwrap()
     }
@@ -161,7 +174,9 @@ impl Drop for Studio {
 pub struct Reply {
     pub status: u16,
     pub head: String,
+    /// The body as text (invalid UTF-8 replaced), and as it came.
     pub body: String,
+    pub bytes: Vec<u8>,
 }
 
 impl Reply {

@@ -413,6 +413,53 @@ async function main() {
       assert(r.http === 409, JSON.stringify(r));
       await checkpoint("form-refused");
     });
+    await step("7-rehearse", async () => {
+      // Back to a text that checks (the form's 60 mm/s does not): a rehearsal refuses what does not.
+      const value = page.locator('#params tr[data-param="scan_speed"] input.value');
+      let answered = page.waitForResponse((r) => r.url() === studio + "/api/check" && (r.request().postData() || "").includes("scan_speed: 7 mm/s"));
+      await value.fill("7");
+      await answered;
+      await page.waitForFunction(() => document.querySelector("#diags li").className === "ok");
+      await page.locator("#r-seconds").fill("5");
+      await page.getByRole("button", { name: "Rehearse" }).click();
+      // Node statuses live on the drawn tree, the running nodes listed, a frame drawn.
+      await page.waitForFunction(() => document.querySelector("#tree li.st-running") !== null, null, { timeout: 30000 });
+      await page.waitForFunction(() => document.getElementById("r-running").children.length > 0);
+      // (Read while drawn: a newer frame's src is set every 40 ms, and loading it the image has no size.)
+      const drawn = await page.waitForFunction(() => {
+        const img = document.getElementById("r-frame");
+        return !img.hidden && img.complete && img.naturalWidth > 0 && img.naturalWidth;
+      }, null, { timeout: 30000 });
+      const width = await drawn.jsonValue();
+      assert(width > 100, "the B-mode frame is " + width + " px wide");
+      const running = await page.locator("#r-running li").allTextContents();
+      // The page's update rate over one second (reported, not asserted: wall-clock time).
+      const u0 = await page.evaluate(() => window.studioRehearsalUpdates());
+      await page.waitForTimeout(1000);
+      const u1 = await page.evaluate(() => window.studioRehearsalUpdates());
+      const lat = (await page.evaluate(() => window.studioFrameLatencies())).sort((a, b) => a - b);
+      const pct = (q) => lat.length ? lat[Math.min(lat.length - 1, Math.floor(q * lat.length))] : NaN;
+      say("NOTE rehearsal: running " + JSON.stringify(running) + "; the page drew " + (u1 - u0) + " states in 1 s; " +
+          lat.length + " frames drawn, latency from the simulator to the page median " + pct(0.5) + " ms, p95 " + pct(0.95) + " ms");
+      // Pause: the tick stands; Step: one tick more; then Stop: the tree halts and its cleanups run.
+      await page.getByRole("button", { name: "Pause" }).click();
+      await page.waitForFunction(() => document.getElementById("r-state").textContent.includes("paused"));
+      const tick = async () => Number(await page.locator("#r-state").getAttribute("data-tick"));
+      // The tick in flight when Pause came ends first.
+      await page.waitForTimeout(200);
+      const paused = await tick();
+      await page.waitForTimeout(300);
+      assert((await tick()) === paused, "the tick moved while paused: " + paused + " -> " + (await tick()));
+      await page.getByRole("button", { name: "Step" }).click();
+      await page.waitForFunction((t) => Number(document.getElementById("r-state").dataset.tick) === t + 1, paused);
+      // The drawn tree with the statuses, beside the rehearsal's panel.
+      await page.evaluate(() => window.scrollTo(0, 0));
+      await page.locator("#rehearse").scrollIntoViewIfNeeded();
+      await page.screenshot({ path: path.join(shots, "rehearse.png") });
+      say("SHOT rehearse " + path.join(shots, "rehearse.png"));
+      await page.getByRole("button", { name: "Stop" }).click();
+      await page.waitForFunction(() => document.getElementById("r-state").dataset.outcome === "stopped", null, { timeout: 30000 });
+    });
     say("DONE");
   } finally {
     await browser.close();

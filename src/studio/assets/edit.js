@@ -203,6 +203,7 @@
     li.className = "node k-" + n.kind;
     li.dataset.kind = n.kind;
     li.dataset.name = n.name;
+    li.dataset.id = n.id;
     const parts = [];
     if (n.role) parts.push(span("role", n.role));
     parts.push(span("kind", n.kind));
@@ -295,6 +296,94 @@
       if (r.status === 409) showDiagnostics(r.body.diagnostics);
     });
   });
+
+  // A rehearsal: the text as it stands, run against the simulator on the
+  // studio's thread at the simulator's pace. The page asks where it is
+  // every 50 ms (20 Hz): the node statuses go onto the drawn tree (by node
+  // id), the running nodes and guard events into their lists, and the
+  // newest B-mode frame is fetched when its number changes.
+  const rState = document.getElementById("r-state");
+  const rFrame = document.getElementById("r-frame");
+  const rRunning = document.getElementById("r-running");
+  const rEvents = document.getElementById("r-events");
+  let polling = null;
+  let frameSeq = 0;
+  let frameLoading = false;
+  let updates = 0;
+  // Each drawn frame's latency, ms: from the run taking it from the simulator to the page drawing it.
+  const latencies = [];
+
+  function showRehearsal(st) {
+    updates++;
+    const over = st.outcome ? " — " + st.outcome : st.paused ? " — paused" : "";
+    rState.textContent = "t = " + st.t_s.toFixed(3) + " s, tick " + st.tick + (st.pace ? ", " + st.pace.toFixed(2) + "x real time" : "") + over;
+    rState.dataset.tick = st.tick;
+    rState.dataset.outcome = st.outcome || "";
+    for (const li of treeBox.querySelectorAll("li[data-id]")) {
+      const s = st.statuses[Number(li.dataset.id)];
+      for (const c of ["st-idle", "st-running", "st-success", "st-failure"]) li.classList.toggle(c, c === "st-" + s);
+    }
+    rRunning.replaceChildren(...st.running.map((n) => Object.assign(document.createElement("li"), { textContent: n })));
+    rEvents.replaceChildren(...st.guard_events.map((e) => Object.assign(document.createElement("li"), { textContent: e })));
+    // A newer frame once the last has been drawn (a new src would abort it).
+    if (st.frame_seq && st.frame_seq !== frameSeq && !frameLoading) {
+      frameSeq = st.frame_seq;
+      frameLoading = true;
+      const taken = st.frame_wall_ms;
+      rFrame.onload = () => {
+        latencies.push(Date.now() - taken);
+        frameLoading = false;
+      };
+      rFrame.onerror = () => (frameLoading = false);
+      rFrame.src = "/api/rehearsal/frame.png?token=" + encodeURIComponent(token) + "&seq=" + st.frame_seq;
+      rFrame.hidden = false;
+      rFrame.dataset.seq = st.frame_seq;
+    }
+    if (st.outcome && polling) {
+      clearInterval(polling);
+      polling = null;
+    }
+  }
+
+  function poll() {
+    fetch("/api/rehearsal?token=" + encodeURIComponent(token))
+      .then((r) => (r.ok ? r.json() : null))
+      .then((st) => st && showRehearsal(st));
+  }
+
+  function rehearsalPost(path, extra) {
+    return fetch(path, {
+      method: "POST",
+      headers: { "Content-Type": "application/json", "X-Studio-Token": token },
+      body: JSON.stringify(Object.assign({ file: file, text: text.value }, extra)),
+    }).then((r) => r.json().then((j) => ({ status: r.status, body: j })));
+  }
+
+  document.getElementById("r-start").addEventListener("click", () => {
+    const seconds = Number(document.getElementById("r-seconds").value) || 60;
+    const scenario = document.getElementById("r-scenario").value.trim() || null;
+    rState.textContent = "starting...";
+    frameSeq = 0;
+    rehearsalPost("/api/rehearse", { scenario: scenario, seconds: seconds }).then((r) => {
+      if (r.status !== 200) {
+        rState.textContent = r.body.error || "not started (" + r.status + ")";
+        if (r.body.diagnostics) showDiagnostics(r.body.diagnostics);
+        return;
+      }
+      if (!polling) polling = setInterval(poll, 50);
+    });
+  });
+  for (const action of ["pause", "step", "resume", "stop"]) {
+    document.getElementById("r-" + action).addEventListener("click", () => {
+      rehearsalPost("/api/rehearsal/control", { action: action }).then((r) => {
+        if (r.status === 200) showRehearsal(r.body);
+        if (r.status === 200 && !polling && !r.body.outcome) polling = setInterval(poll, 50);
+      });
+    });
+  }
+  // For the browser tests and BENCHMARKS.md: how many states the page has drawn.
+  window.studioRehearsalUpdates = () => updates;
+  window.studioFrameLatencies = () => latencies.slice();
 
   const loaded = JSON.parse(document.getElementById("tree-data").textContent);
   showTree(loaded);

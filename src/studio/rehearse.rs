@@ -1,0 +1,273 @@
+//! A rehearsal: the procedure as edited, run against the simulator on a
+//! thread of its own at the simulator's real-time pace, which the edit page
+//! watches (issue 17, item 1, "Rehearse"): node statuses, the nodes running
+//! now, the newest B-mode frame, the guard events, and where the run is.
+//! It can be paused, stepped one tick at a time, and stopped (halting the
+//! tree and letting its cleanups run, as Ctrl-C does on the command line).
+//!
+//! Only the simulator: the rig is the scenario's simulated world, never
+//! driver processes.
+//!
+//! The page polls [`Rehearsal::state`] (a small JSON, every 50 ms) and asks
+//! for the frame ([`Rehearsal::frame_png`]) only when its sequence number
+//! has changed; the PNG is encoded then, on the studio's thread, so the run
+//! never waits for the page.
+
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+use sonotree_engine::Procedure;
+use sonotree_engine::run::{Outcome, Runner, SimClock};
+use sonotree_engine::tree::NodeStatus;
+use sonotree_engine::value::Image;
+use sonotree_skills::Rig;
+
+use crate::report;
+
+/// What the page sends to steer a rehearsal.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Control {
+    Pause,
+    Resume,
+    /// One tick, when paused.
+    Step,
+    Stop,
+}
+
+impl Control {
+    pub fn parse(s: &str) -> Option<Control> {
+        match s {
+            "pause" => Some(Control::Pause),
+            "resume" => Some(Control::Resume),
+            "step" => Some(Control::Step),
+            "stop" => Some(Control::Stop),
+            _ => None,
+        }
+    }
+}
+
+/// Where a rehearsal is, as the page reads it.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct State {
+    pub file: String,
+    pub scenario: String,
+    pub tick: u64,
+    pub t_s: f64,
+    pub paused: bool,
+    /// `success`, `failure`, `aborted by '<guard>'`, `timed out`, `stopped`;
+    /// `None` while it runs.
+    pub outcome: Option<String>,
+    /// Each node's status, by node id (the ids the drawn tree carries).
+    pub statuses: Vec<&'static str>,
+    /// The nodes running now, by name.
+    pub running: Vec<String>,
+    /// The guard events so far, described.
+    pub guard_events: Vec<String>,
+    /// The newest B-mode frame's sequence number (0: none yet), and when the
+    /// run took it from the simulator, ms since the Unix epoch (the page
+    /// measures the frame's latency against its own clock, the same machine's).
+    pub frame_seq: u64,
+    pub frame_wall_ms: f64,
+    /// Simulated seconds per wall second over the last second.
+    pub pace: f64,
+}
+
+struct Shared {
+    state: State,
+    frame: Option<Arc<Image>>,
+    paused: bool,
+    steps: u32,
+    stop: bool,
+    /// The studio is done with it: finish without keeping the pace.
+    quit: bool,
+}
+
+/// A rehearsal running (or over), and its thread.
+pub struct Rehearsal {
+    shared: Arc<Mutex<Shared>>,
+    thread: Option<JoinHandle<()>>,
+}
+
+/// How long a rehearsal may run, simulated seconds, unless asked for less.
+pub const MAX_REHEARSAL_S: f64 = 600.0;
+
+fn lock(m: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
+    // A panic on the run's thread leaves the state as it was: still readable.
+    m.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+impl Rehearsal {
+    /// Start the procedure and rig `make` builds (the scenario's simulated
+    /// world) for at most `seconds` of simulated time, `period` a tick. A
+    /// tree and its skills stay on the thread that runs them, so `make`
+    /// builds them there; the caller has checked that it can (`nodes`: the
+    /// tree's size).
+    pub fn start(
+        make: impl FnOnce() -> Result<(Procedure<Rig>, Rig), String> + Send + 'static,
+        nodes: usize,
+        (period, seconds): (f64, f64),
+        file: &str,
+        scenario: &str,
+    ) -> std::io::Result<Rehearsal> {
+        let shared = Arc::new(Mutex::new(Shared {
+            state: State {
+                file: file.to_string(),
+                scenario: scenario.to_string(),
+                statuses: vec![NodeStatus::Idle.name(); nodes],
+                ..State::default()
+            },
+            frame: None,
+            paused: false,
+            steps: 0,
+            stop: false,
+            quit: false,
+        }));
+        let run = shared.clone();
+        let thread = std::thread::Builder::new().name("rehearsal".into()).spawn(move || match make() {
+            Ok((procedure, rig)) => rehearse(procedure, rig, period, seconds.min(MAX_REHEARSAL_S), &run),
+            Err(e) => lock(&run).state.outcome = Some(format!("not started: {e}")),
+        })?;
+        Ok(Rehearsal { shared, thread: Some(thread) })
+    }
+
+    pub fn state(&self) -> State {
+        lock(&self.shared).state.clone()
+    }
+
+    pub fn control(&self, c: Control) {
+        let mut s = lock(&self.shared);
+        match c {
+            Control::Pause => s.paused = true,
+            Control::Resume => s.paused = false,
+            Control::Step => s.steps += 1,
+            Control::Stop => s.stop = true,
+        }
+        s.state.paused = s.paused;
+    }
+
+    /// The newest B-mode frame as a PNG, and its sequence number.
+    pub fn frame_png(&self) -> Option<(u64, std::io::Result<Vec<u8>>)> {
+        let (seq, frame) = {
+            let s = lock(&self.shared);
+            (s.state.frame_seq, s.frame.clone()?)
+        };
+        Some((seq, crate::frames::png_bytes(&frame)))
+    }
+}
+
+impl Drop for Rehearsal {
+    /// A rehearsal replaced or the studio leaving: stop it and wait for its
+    /// cleanups (a run is never left half-ticked).
+    fn drop(&mut self) {
+        {
+            let mut s = lock(&self.shared);
+            (s.stop, s.quit) = (true, true);
+        }
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn outcome_text(o: &Outcome) -> String {
+    match o {
+        Outcome::Success => "success".into(),
+        Outcome::Failure => "failure".into(),
+        Outcome::Aborted { guard } => format!("aborted by '{guard}'"),
+        Outcome::TimedOut => "timed out".into(),
+        Outcome::Interrupted => "stopped".into(),
+    }
+}
+
+/// The run's loop: tick, publish, advance the world, keep the pace.
+fn rehearse(procedure: Procedure<Rig>, mut rig: Rig, period: f64, seconds: f64, shared: &Mutex<Shared>) {
+    let mut runner = Runner::new(procedure, period);
+    let mut clock = SimClock;
+    let start = Instant::now();
+    // The simulated time at `start` of the pace (it restarts after a pause).
+    let mut paced_from = (Instant::now(), 0.0);
+    let mut pace = (Instant::now(), 0.0);
+    let mut stopping = false;
+    let outcome = loop {
+        let (go, quit) = {
+            let mut s = lock(shared);
+            if s.stop && !stopping {
+                stopping = true;
+                runner.stop(&mut rig, Outcome::Interrupted);
+            }
+            // Paused, the run waits (in its cleanups too), unless it is asked to stop.
+            let go = if s.paused && !s.stop {
+                let step = s.steps > 0;
+                s.steps = s.steps.saturating_sub(1);
+                step
+            } else {
+                true
+            };
+            (go, s.quit)
+        };
+        if !go {
+            std::thread::sleep(Duration::from_millis(5));
+            paced_from = (Instant::now(), runner.now());
+            continue;
+        }
+        if let Some(o) = runner.step(&mut rig, &mut clock) {
+            break o;
+        }
+        if !stopping && runner.now() >= seconds {
+            stopping = true;
+            runner.stop(&mut rig, Outcome::TimedOut);
+        }
+        publish(&runner, &mut rig, shared, &mut pace);
+        rig.drivers.step(period);
+        // The simulator's real-time pace: never ahead of the wall clock.
+        let ahead = (runner.now() - paced_from.1) - paced_from.0.elapsed().as_secs_f64();
+        if ahead > 0.002 && !quit {
+            std::thread::sleep(Duration::from_secs_f64(ahead));
+        }
+        if start.elapsed() > Duration::from_secs_f64(2.0 * MAX_REHEARSAL_S + 60.0) {
+            // A cleanup that never ends: give up on it.
+            runner.abort(&mut rig, Outcome::Interrupted);
+        }
+    };
+    publish(&runner, &mut rig, shared, &mut pace);
+    lock(shared).state.outcome = Some(outcome_text(&outcome));
+}
+
+/// The state after a tick, for the page.
+fn publish(runner: &Runner<Rig>, rig: &mut Rig, shared: &Mutex<Shared>, pace: &mut (Instant, f64)) {
+    let tree = &runner.procedure.tree;
+    let statuses: Vec<&'static str> = tree.statuses().map(|s| s.name()).collect();
+    let running = tree
+        .statuses()
+        .enumerate()
+        .filter(|(id, s)| *s == NodeStatus::Running && tree.children_of(*id as u32).is_empty())
+        .map(|(id, _)| {
+            let meta = &tree.meta[id];
+            meta.label.clone().unwrap_or_else(|| meta.name.clone())
+        })
+        .collect();
+    let frame = rig.drivers.probe().and_then(|p| {
+        let seq = p.latest_bmode_stamp().ok()?.seq;
+        let known = lock(shared).state.frame_seq;
+        if seq == known { None } else { p.latest_bmode().ok().map(|f| (f.stamp.seq, f.image)) }
+    });
+    let mut s = lock(shared);
+    s.state.tick = runner.tick;
+    s.state.t_s = runner.now();
+    s.state.statuses = statuses;
+    s.state.running = running;
+    s.state.guard_events = runner.guard_events().map(report::describe_event).collect();
+    if let Some((seq, image)) = frame {
+        s.state.frame_seq = seq;
+        s.state.frame_wall_ms =
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64() * 1e3);
+        s.frame = Some(image);
+    }
+    let dt = pace.0.elapsed().as_secs_f64();
+    if dt >= 1.0 {
+        s.state.pace = (runner.now() - pace.1) / dt;
+        *pace = (Instant::now(), runner.now());
+    }
+}
