@@ -292,6 +292,54 @@ fn a_rehearsal_runs_the_text_against_the_simulator_pauses_steps_and_ends() {
     assert!(end["t_s"].as_f64().unwrap() >= 1.0, "{end}");
 }
 
+/// Breakpoints are kept beside the file, by node path, read back, and a
+/// rehearsal pauses on the tick the marked node starts running; resumed, it
+/// goes on.
+#[test]
+fn a_rehearsal_pauses_at_a_breakpoint_kept_beside_the_file() {
+    use std::time::{Duration, Instant};
+    let s = Studio::start("breakpoints", |t| t);
+    let text = s.femoral();
+    let check = s.post("/api/check", FEMORAL, &text).json();
+    fn find<'a>(n: &'a serde_json::Value, name: &str) -> Option<&'a serde_json::Value> {
+        if n["name"] == name {
+            return Some(n);
+        }
+        n["children"].as_array()?.iter().find_map(|c| find(c, name))
+    }
+    let node = find(&check["tree"]["root"], "calibrate_probe").expect("calibrate_probe in the tree");
+    let path = node["path"].as_str().expect("a node path").to_string();
+    let r = s.post_json("/api/breakpoints", &serde_json::json!({ "file": FEMORAL, "text": "", "breakpoints": [path] }));
+    assert_eq!(r.status, 200, "{}", r.body);
+    let beside = s.dir().join(format!("{FEMORAL}.breakpoints.json"));
+    let kept: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&beside).expect("kept beside")).unwrap();
+    assert_eq!(kept["breakpoints"][0], path.as_str());
+    assert_eq!(s.get(&format!("/api/breakpoints?file={FEMORAL}")).json()["breakpoints"][0], path.as_str());
+    let r = s.post_json("/api/rehearse", &serde_json::json!({ "file": FEMORAL, "text": text, "seconds": 10.0 }));
+    assert_eq!(r.status, 200, "{}", r.body);
+    let start = Instant::now();
+    let st = loop {
+        let st = s.get("/api/rehearsal").json();
+        if !st["breakpoint"].is_null() || !st["outcome"].is_null() {
+            break st;
+        }
+        assert!(start.elapsed() < Duration::from_secs(60), "{st}");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert_eq!(st["breakpoint"], path.as_str(), "{st}");
+    assert_eq!(st["paused"], true);
+    assert!(st["running"].as_array().unwrap().iter().any(|n| n == "calibrate_probe"), "{st}");
+    let id = node["id"].as_u64().unwrap() as usize;
+    assert_eq!(st["statuses"][id], "running", "{st}");
+    let resumed =
+        s.post_json("/api/rehearsal/control", &serde_json::json!({ "file": FEMORAL, "text": "", "action": "resume" }));
+    assert_eq!(resumed.json()["breakpoint"], serde_json::Value::Null);
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(s.get("/api/rehearsal").json()["tick"].as_u64() > st["tick"].as_u64(), "it goes on");
+    s.post_json("/api/rehearsal/control", &serde_json::json!({ "file": FEMORAL, "text": "", "action": "stop" }));
+}
+
 /// The form view's rows: each parameter with the line its value is written
 /// at, and locked when a guard or limit uses it (for the clinician role) or
 /// when it is a site limit (for everyone).

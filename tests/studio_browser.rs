@@ -33,7 +33,10 @@
 //! 7. a rehearsal of 5 s against the simulator: node statuses appear on the
 //!    drawn tree, the running nodes are listed, a B-mode frame is drawn;
 //!    paused, the tick stands; a step moves it by one; stopped, the run
-//!    ends 'stopped' (the page's update rate is printed).
+//!    ends 'stopped' (the page's update rate is printed);
+//! 8. a breakpoint set on calibrate_probe's node is kept beside the file
+//!    (still marked after a reload), and a rehearsal pauses on the tick that
+//!    node starts running.
 //!
 //! A failed step leaves its screenshot in target/studio-browser/. With
 //! SONOTREE_WRITE_SCREENSHOTS=1 a passing run writes the list and edit pages
@@ -247,7 +250,8 @@ fn a_person_edits_a_procedure_in_chromium_and_is_refused_what_the_studio_refuses
             "5-no-token",
             "5-another-origin",
             "6-form-view",
-            "7-rehearse"
+            "7-rehearse",
+            "8-breakpoint"
         ],
         "every step ran"
     );

@@ -89,6 +89,35 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     result
 }
 
+/// Where the rehearsal's breakpoints of the procedure at `path` are kept:
+/// beside it, `NAME.yaml.breakpoints.json`.
+pub fn breakpoints_path(path: &Path) -> PathBuf {
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(".breakpoints.json");
+    path.with_file_name(name)
+}
+
+/// The breakpoints kept beside the procedure at `path`: node paths (none
+/// when the file is absent; an unreadable one is an error, not none).
+pub fn read_breakpoints(path: &Path) -> Result<Vec<String>, String> {
+    let file = breakpoints_path(path);
+    match std::fs::read(&file) {
+        Ok(bytes) => {
+            let v: Breakpoints = serde_json::from_slice(&bytes)
+                .map_err(|e| format!("{}: not a breakpoints file ({e})", file.display()))?;
+            Ok(v.breakpoints)
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(vec![]),
+        Err(e) => Err(format!("{}: {e}", file.display())),
+    }
+}
+
+/// A breakpoints file: `{"breakpoints": ["tree/sequence[2]/advance", ...]}`.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct Breakpoints {
+    pub breakpoints: Vec<String>,
+}
+
 /// The studio's log, opened to append (and its directory made).
 pub fn open_log(log: &Path) -> std::io::Result<std::fs::File> {
     if let Some(dir) = log.parent().filter(|d| !d.as_os_str().is_empty()) {

@@ -248,6 +248,9 @@ struct FileText {
     seconds: Option<f64>,
     #[serde(default)]
     action: Option<String>,
+    /// The rehearsal's breakpoints to keep beside the file: node paths.
+    #[serde(default)]
+    breakpoints: Option<Vec<String>>,
 }
 
 impl Studio {
@@ -293,12 +296,22 @@ impl Studio {
             (false, "/edit") => self.edit_page(query_value(&url, "file").as_deref().unwrap_or("")),
             (false, "/assets/edit.js") => Reply::new(200, "text/javascript; charset=utf-8", pages::EDIT_JS),
             (false, "/assets/style.css") => Reply::new(200, "text/css; charset=utf-8", pages::STYLE_CSS),
-            (true, "/api/check" | "/api/save" | "/api/rehearse" | "/api/rehearsal/control") => match read_body(req) {
+            (true, "/api/check" | "/api/save" | "/api/rehearse" | "/api/rehearsal/control" | "/api/breakpoints") => {
+                match read_body(req) {
+                    Err(r) => r,
+                    Ok(ft) if path == "/api/check" => self.api_check(&ft),
+                    Ok(ft) if path == "/api/save" => self.api_save(&ft),
+                    Ok(ft) if path == "/api/rehearse" => self.api_rehearse(&ft),
+                    Ok(ft) if path == "/api/breakpoints" => self.api_breakpoints(&ft),
+                    Ok(ft) => self.api_control(&ft),
+                }
+            }
+            (false, "/api/breakpoints") => match self.resolve(query_value(&url, "file").as_deref().unwrap_or("")) {
+                Ok(p) => match files::read_breakpoints(&p) {
+                    Ok(b) => Reply::json(200, &serde_json::json!({ "breakpoints": b })),
+                    Err(e) => Reply::error(500, &e),
+                },
                 Err(r) => r,
-                Ok(ft) if path == "/api/check" => self.api_check(&ft),
-                Ok(ft) if path == "/api/save" => self.api_save(&ft),
-                Ok(ft) if path == "/api/rehearse" => self.api_rehearse(&ft),
-                Ok(ft) => self.api_control(&ft),
             },
             (false, "/api/rehearsal") => match &*self.rehearsal.borrow() {
                 Some(r) => Reply::json(200, &serde_json::json!(r.state())),
@@ -515,6 +528,10 @@ impl Studio {
         if let Err(d) = sonotree_drivers::sim::world_from_name(&scenario, &dir, None) {
             return Reply::error(400, &format!("scenario '{scenario}': {d}"));
         }
+        let breakpoints = match files::read_breakpoints(&path) {
+            Ok(b) => b,
+            Err(e) => return Reply::error(500, &e),
+        };
         // The one running first stops (its cleanups run, unpaced).
         self.rehearsal.borrow_mut().take();
         // Built again on the rehearsal's thread, as checked here.
@@ -528,13 +545,45 @@ impl Studio {
             Ok((procedure, Rig::new(Box::new(world))))
         };
         let (nodes, length) = (procedure.tree.len(), (REHEARSAL_PERIOD_S, seconds));
-        match rehearse::Rehearsal::start(make, nodes, length, &ft.file, &scenario) {
+        match rehearse::Rehearsal::start(make, breakpoints, nodes, length, &ft.file, &scenario) {
             Ok(r) => {
                 *self.rehearsal.borrow_mut() = Some(r);
                 Reply::json(200, &serde_json::json!({ "started": true, "scenario": scenario, "seconds": seconds }))
             }
             Err(e) => Reply::error(500, &format!("the rehearsal's thread did not start: {e}")),
         }
+    }
+
+    /// Keep the rehearsal's breakpoints beside the file (atomic, logged as
+    /// a save of `NAME.yaml.breakpoints.json`): node paths.
+    fn api_breakpoints(&self, ft: &FileText) -> Reply {
+        let path = match self.resolve(&ft.file) {
+            Ok(p) => p,
+            Err(r) => return r,
+        };
+        let Some(list) = &ft.breakpoints else { return Reply::error(400, "breakpoints: a list of node paths") };
+        if list.len() > 10_000 || list.iter().any(|p| p.len() > 1000 || p.contains('\n')) {
+            return Reply::error(400, "breakpoints: node paths, one line each");
+        }
+        let file = files::breakpoints_path(&path);
+        let rel = format!("{}.breakpoints.json", ft.file);
+        let body = match serde_json::to_vec_pretty(&files::Breakpoints { breakpoints: list.clone() }) {
+            Ok(b) => b,
+            Err(e) => return Reply::error(500, &e.to_string()),
+        };
+        let before = std::fs::read(&file).unwrap_or_default();
+        let mut log = match files::open_log(&self.log) {
+            Ok(l) => l,
+            Err(e) => return Reply::error(500, &format!("not kept: cannot open the log {}: {e}", self.log.display())),
+        };
+        if let Err(e) = files::write_atomic(&file, &body) {
+            return Reply::error(500, &format!("not kept: {e}"));
+        }
+        let (sha_before, sha_after) = (report::sha256_hex(&before), report::sha256_hex(&body));
+        if let Err(e) = files::log_save(&mut log, self.role.name(), &rel, &sha_before, &sha_after) {
+            return Reply::error(500, &format!("kept, but the log {} could not be written: {e}", self.log.display()));
+        }
+        Reply::json(200, &serde_json::json!({ "kept": rel, "breakpoints": list }))
     }
 
     fn api_control(&self, ft: &FileText) -> Reply {

@@ -72,6 +72,8 @@ pub struct State {
     pub frame_wall_ms: f64,
     /// Simulated seconds per wall second over the last second.
     pub pace: f64,
+    /// The breakpoint the run is paused at: the node's path.
+    pub breakpoint: Option<String>,
 }
 
 struct Shared {
@@ -106,6 +108,7 @@ impl Rehearsal {
     /// tree's size).
     pub fn start(
         make: impl FnOnce() -> Result<(Procedure<Rig>, Rig), String> + Send + 'static,
+        breakpoints: Vec<String>,
         nodes: usize,
         (period, seconds): (f64, f64),
         file: &str,
@@ -126,7 +129,9 @@ impl Rehearsal {
         }));
         let run = shared.clone();
         let thread = std::thread::Builder::new().name("rehearsal".into()).spawn(move || match make() {
-            Ok((procedure, rig)) => rehearse(procedure, rig, period, seconds.min(MAX_REHEARSAL_S), &run),
+            Ok((procedure, rig)) => {
+                rehearse(procedure, rig, (period, seconds.min(MAX_REHEARSAL_S)), &breakpoints, &run)
+            }
             Err(e) => lock(&run).state.outcome = Some(format!("not started: {e}")),
         })?;
         Ok(Rehearsal { shared, thread: Some(thread) })
@@ -140,7 +145,10 @@ impl Rehearsal {
         let mut s = lock(&self.shared);
         match c {
             Control::Pause => s.paused = true,
-            Control::Resume => s.paused = false,
+            Control::Resume => {
+                s.paused = false;
+                s.state.breakpoint = None;
+            }
             Control::Step => s.steps += 1,
             Control::Stop => s.stop = true,
         }
@@ -181,9 +189,20 @@ fn outcome_text(o: &Outcome) -> String {
     }
 }
 
-/// The run's loop: tick, publish, advance the world, keep the pace.
-fn rehearse(procedure: Procedure<Rig>, mut rig: Rig, period: f64, seconds: f64, shared: &Mutex<Shared>) {
+/// The run's loop: tick, publish, advance the world, keep the pace; pause
+/// on the tick a node of `breakpoints` (paths) starts running.
+fn rehearse(
+    procedure: Procedure<Rig>,
+    mut rig: Rig,
+    (period, seconds): (f64, f64),
+    breakpoints: &[String],
+    shared: &Mutex<Shared>,
+) {
+    let watched: Vec<u32> = (0..procedure.tree.len() as u32)
+        .filter(|&id| breakpoints.contains(&procedure.tree.meta[id as usize].path))
+        .collect();
     let mut runner = Runner::new(procedure, period);
+    let mut was_running = vec![false; watched.len()];
     let mut clock = SimClock;
     let start = Instant::now();
     // The simulated time at `start` of the pace (it restarts after a pause).
@@ -220,6 +239,16 @@ fn rehearse(procedure: Procedure<Rig>, mut rig: Rig, period: f64, seconds: f64, 
             runner.stop(&mut rig, Outcome::TimedOut);
         }
         publish(&runner, &mut rig, shared, &mut pace);
+        let tree = &runner.procedure.tree;
+        for (k, &id) in watched.iter().enumerate() {
+            let running = tree.status(id) == NodeStatus::Running;
+            if running && !was_running[k] && !stopping {
+                let mut s = lock(shared);
+                (s.paused, s.state.paused) = (true, true);
+                s.state.breakpoint = Some(tree.meta[id as usize].path.clone());
+            }
+            was_running[k] = running;
+        }
         rig.drivers.step(period);
         // The simulator's real-time pace: never ahead of the wall clock.
         let ahead = (runner.now() - paced_from.1) - paced_from.0.elapsed().as_secs_f64();

@@ -31,6 +31,8 @@ pub struct Guard {
 pub struct TreeNode {
     /// The node's id in the loaded tree: a rehearsal's statuses are by it.
     pub id: u32,
+    /// Its path (`tree/finally/do/sequence[4]/advance`): what a breakpoint names.
+    pub path: String,
     pub kind: &'static str,
     pub name: String,
     /// What the node is to its parent, where that has a key in the file
@@ -113,6 +115,7 @@ fn node<W>(t: &Tree<W>, id: u32, role: Option<&'static str>) -> TreeNode {
     let children = t.children_of(id).iter().enumerate().map(|(i, &c)| node(t, c, roles.get(i).copied())).collect();
     TreeNode {
         id,
+        path: meta.path.clone(),
         kind: kind_name(kind),
         name: meta.label.clone().unwrap_or_else(|| meta.name.clone()),
         role,

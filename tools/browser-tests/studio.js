@@ -460,6 +460,27 @@ async function main() {
       await page.getByRole("button", { name: "Stop" }).click();
       await page.waitForFunction(() => document.getElementById("r-state").dataset.outcome === "stopped", null, { timeout: 30000 });
     });
+    await step("8-breakpoint", async () => {
+      // A breakpoint on calibrate_probe, kept beside the file: still there after a reload, and the
+      // rehearsal pauses on the tick that node starts running.
+      const node = () => page.locator('#tree li[data-name="calibrate_probe"]').first();
+      const kept = page.waitForResponse((r) => r.url() === studio + "/api/breakpoints" && r.request().method() === "POST");
+      await node().locator(":scope > .line > .bp").click();
+      assert((await kept).status() === 200, "the breakpoint was kept");
+      await page.reload();
+      await page.waitForFunction(() =>
+        document.querySelector('#tree li[data-name="calibrate_probe"] > .line > .bp.on') !== null,
+      );
+      await page.locator("#r-seconds").fill("5");
+      await page.getByRole("button", { name: "Rehearse" }).click();
+      await page.waitForFunction(() => document.getElementById("r-state").textContent.includes("paused at the breakpoint on"), null, { timeout: 30000 });
+      const running = await page.locator("#r-running li").allTextContents();
+      assert(running.includes("calibrate_probe"), "paused with calibrate_probe running: " + JSON.stringify(running));
+      const at = await page.locator("#r-state").textContent();
+      assert(at.includes("calibrate_probe"), at);
+      await page.getByRole("button", { name: "Stop" }).click();
+      await page.waitForFunction(() => document.getElementById("r-state").dataset.outcome === "stopped", null, { timeout: 30000 });
+    });
     say("DONE");
   } finally {
     await browser.close();

@@ -182,6 +182,31 @@
     return s;
   }
 
+  // Breakpoints: a rehearsal pauses on the tick a marked node starts
+  // running. They are kept beside the file (NAME.yaml.breakpoints.json), by
+  // node path, and drawn on every tree.
+  const breakpoints = new Set();
+
+  function breakpointToggle(path) {
+    const b = span(breakpoints.has(path) ? "bp on" : "bp", "\u25cf");
+    b.title = "breakpoint: a rehearsal pauses when this node starts running";
+    b.setAttribute("role", "button");
+    b.addEventListener("click", (e) => {
+      e.stopPropagation();
+      if (breakpoints.has(path)) breakpoints.delete(path);
+      else breakpoints.add(path);
+      b.classList.toggle("on", breakpoints.has(path));
+      fetch("/api/breakpoints", {
+        method: "POST",
+        headers: { "Content-Type": "application/json", "X-Studio-Token": token },
+        body: JSON.stringify({ file: file, text: "", breakpoints: [...breakpoints] }),
+      }).then((r) => {
+        status.textContent = r.ok ? "breakpoints kept beside the file" : "breakpoints not kept (" + r.status + ")";
+      });
+    });
+    return b;
+  }
+
   function lockMark() {
     const s = span("locked", "locked");
     s.title = "locked for the clinician role: changing a guard needs the site's engineer role";
@@ -204,7 +229,8 @@
     li.dataset.kind = n.kind;
     li.dataset.name = n.name;
     li.dataset.id = n.id;
-    const parts = [];
+    li.dataset.path = n.path;
+    const parts = [breakpointToggle(n.path)];
     if (n.role) parts.push(span("role", n.role));
     parts.push(span("kind", n.kind));
     if (n.name !== n.kind) parts.push(span("name", n.name));
@@ -315,7 +341,13 @@
 
   function showRehearsal(st) {
     updates++;
-    const over = st.outcome ? " — " + st.outcome : st.paused ? " — paused" : "";
+    const over = st.outcome
+      ? " — " + st.outcome
+      : st.breakpoint
+        ? " — paused at the breakpoint on " + st.breakpoint
+        : st.paused
+          ? " — paused"
+          : "";
     rState.textContent = "t = " + st.t_s.toFixed(3) + " s, tick " + st.tick + (st.pace ? ", " + st.pace.toFixed(2) + "x real time" : "") + over;
     rState.dataset.tick = st.tick;
     rState.dataset.outcome = st.outcome || "";
@@ -387,6 +419,14 @@
 
   const loaded = JSON.parse(document.getElementById("tree-data").textContent);
   showTree(loaded);
+  fetch("/api/breakpoints?file=" + encodeURIComponent(file) + "&token=" + encodeURIComponent(token))
+    .then((r) => (r.ok ? r.json() : { breakpoints: [] }))
+    .then((j) => {
+      for (const p of j.breakpoints) breakpoints.add(p);
+      for (const li of treeBox.querySelectorAll("li[data-path]")) {
+        li.querySelector(":scope > .line > .bp")?.classList.toggle("on", breakpoints.has(li.dataset.path));
+      }
+    });
   if (loaded.params) showParams(loaded.params, loaded.diagnostics || []);
 
   for (const li of diags.querySelectorAll("li[data-line]")) {
