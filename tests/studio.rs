@@ -273,6 +273,11 @@ fn a_rehearsal_runs_the_text_against_the_simulator_pauses_steps_and_ends() {
         st["frame_seq"].as_u64() > Some(0) && !st["running"].as_array().unwrap().is_empty()
     });
     assert!(st["statuses"].as_array().unwrap().iter().any(|v| v == "running"), "{st}");
+    // The plots: the contact force as the skills read it, every 20 ms of simulated time.
+    let plot = &st["plot"];
+    let (t, force) = (plot["t_s"].as_array().unwrap(), plot["force_n"].as_array().unwrap());
+    assert!(!t.is_empty() && t.len() == force.len(), "{plot}");
+    assert!(force.iter().any(|f| f.as_f64().is_some_and(f64::is_finite)), "{plot}");
     let png = s.get("/api/rehearsal/frame.png");
     assert_eq!(png.status, 200);
     // (Sent chunked: the PNG's signature comes after the first chunk's size.)

@@ -120,6 +120,7 @@ pub fn edit(rel: &str, role: &str, token: &str, text: &str, check: &Checked) -> 
          <button id=\"r-step\">Step</button> <button id=\"r-resume\">Resume</button> \
          <button id=\"r-stop\">Stop</button></p>\n\
          <p id=\"r-state\"></p><img id=\"r-frame\" alt=\"the newest B-mode frame\" hidden>\n\
+         <canvas id=\"r-plot\" width=\"480\" height=\"140\" hidden></canvas>\n\
          <h3>Running now</h3><ul id=\"r-running\"></ul><h3>Guard events</h3><ul id=\"r-events\"></ul></section>\n\
          </section>\n\
          <aside><h2>Check</h2><ul id=\"diags\">{}</ul>\n\

@@ -74,6 +74,37 @@ pub struct State {
     pub pace: f64,
     /// The breakpoint the run is paused at: the node's path.
     pub breakpoint: Option<String>,
+    /// The last [`PLOT_S`] of what the skills see, every [`PLOT_EVERY_S`].
+    pub plot: Plot,
+}
+
+/// The rehearsal's plots: the contact force (the force sensor's, else the
+/// arm's estimate) and the tracker's confidence, as the skills read them
+/// (`null` where there was none).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Plot {
+    pub t_s: Vec<f64>,
+    pub force_n: Vec<Option<f64>>,
+    pub tracking_confidence: Vec<Option<f64>>,
+}
+
+/// How much the plots hold, s, and how often they sample, s (of simulated time).
+pub const PLOT_S: f64 = 10.0;
+pub const PLOT_EVERY_S: f64 = 0.02;
+
+impl Plot {
+    fn push(&mut self, t_s: f64, force_n: Option<f64>, confidence: Option<f64>) {
+        self.t_s.push(t_s);
+        self.force_n.push(force_n);
+        self.tracking_confidence.push(confidence);
+        let keep = (PLOT_S / PLOT_EVERY_S) as usize;
+        if self.t_s.len() > keep {
+            let cut = self.t_s.len() - keep;
+            self.t_s.drain(..cut);
+            self.force_n.drain(..cut);
+            self.tracking_confidence.drain(..cut);
+        }
+    }
 }
 
 struct Shared {
@@ -264,6 +295,11 @@ fn rehearse(
     lock(shared).state.outcome = Some(outcome_text(&outcome));
 }
 
+/// When the plots last sampled (-inf before the first).
+fn last_sample_s(shared: &Mutex<Shared>) -> f64 {
+    lock(shared).state.plot.t_s.last().copied().unwrap_or(f64::NEG_INFINITY)
+}
+
 /// The state after a tick, for the page.
 fn publish(runner: &Runner<Rig>, rig: &mut Rig, shared: &Mutex<Shared>, pace: &mut (Instant, f64)) {
     let tree = &runner.procedure.tree;
@@ -282,7 +318,20 @@ fn publish(runner: &Runner<Rig>, rig: &mut Rig, shared: &Mutex<Shared>, pace: &m
         let known = lock(shared).state.frame_seq;
         if seq == known { None } else { p.latest_bmode().ok().map(|f| (f.stamp.seq, f.image)) }
     });
+    let sample = (runner.now() - last_sample_s(shared) >= PLOT_EVERY_S - 1e-9).then(|| {
+        let force = sonotree_skills::safety::contact_force_n(rig).ok();
+        let bb = &runner.procedure.tree.bb;
+        let confidence = bb
+            .slot(sonotree_skills::perception::TRACKING_CONFIDENCE)
+            .and_then(|slot| bb.get(slot))
+            .and_then(|v| v.as_quantity())
+            .map(|q| q.si);
+        (force, confidence)
+    });
     let mut s = lock(shared);
+    if let Some((force, confidence)) = sample {
+        s.state.plot.push(runner.now(), force, confidence);
+    }
     s.state.tick = runner.tick;
     s.state.t_s = runner.now();
     s.state.statuses = statuses;

@@ -433,6 +433,8 @@ async function main() {
       const width = await drawn.jsonValue();
       assert(width > 100, "the B-mode frame is " + width + " px wide");
       const running = await page.locator("#r-running li").allTextContents();
+      // The force and tracking plot is drawn.
+      await page.waitForFunction(() => window.studioPlotPoints() > 10);
       // The page's update rate over one second (reported, not asserted: wall-clock time).
       const u0 = await page.evaluate(() => window.studioRehearsalUpdates());
       await page.waitForTimeout(1000);

@@ -357,6 +357,7 @@
     }
     rRunning.replaceChildren(...st.running.map((n) => Object.assign(document.createElement("li"), { textContent: n })));
     rEvents.replaceChildren(...st.guard_events.map((e) => Object.assign(document.createElement("li"), { textContent: e })));
+    drawPlot(st.plot);
     // A newer frame once the last has been drawn (a new src would abort it).
     if (st.frame_seq && st.frame_seq !== frameSeq && !frameLoading) {
       frameSeq = st.frame_seq;
@@ -376,6 +377,47 @@
       polling = null;
     }
   }
+
+  // The last 10 s of the contact force (N, left) and the tracker's
+  // confidence (0 to 1, right), as the skills read them.
+  const rPlot = document.getElementById("r-plot");
+  let plotted = 0;
+  function drawPlot(p) {
+    if (!p || p.t_s.length < 2) return;
+    rPlot.hidden = false;
+    const g = rPlot.getContext("2d");
+    const [w, h] = [rPlot.width, rPlot.height];
+    g.clearRect(0, 0, w, h);
+    const t1 = p.t_s[p.t_s.length - 1];
+    const t0 = t1 - 10;
+    const forces = p.force_n.filter((f) => f !== null);
+    const fMax = Math.max(10, ...forces);
+    const x = (t) => ((t - t0) / 10) * (w - 40) + 30;
+    const series = (values, max, color) => {
+      g.strokeStyle = color;
+      g.beginPath();
+      let pen = false;
+      values.forEach((v, i) => {
+        if (v === null) return (pen = false);
+        const y = h - 16 - (v / max) * (h - 26);
+        if (pen) g.lineTo(x(p.t_s[i]), y);
+        else g.moveTo(x(p.t_s[i]), y);
+        pen = true;
+      });
+      g.stroke();
+    };
+    series(p.force_n, fMax, "#b00");
+    series(p.tracking_confidence, 1, "#06c");
+    g.fillStyle = "#333";
+    g.font = "11px sans-serif";
+    g.fillText("force, N (0 to " + fMax.toFixed(0) + ")", 30, 12);
+    g.fillStyle = "#06c";
+    g.fillText("tracking confidence (0 to 1)", 200, 12);
+    g.fillStyle = "#333";
+    g.fillText(t1.toFixed(1) + " s", w - 40, h - 2);
+    plotted = p.t_s.length;
+  }
+  window.studioPlotPoints = () => plotted;
 
   function poll() {
     fetch("/api/rehearsal?token=" + encodeURIComponent(token))
