@@ -36,7 +36,10 @@
 //!    ends 'stopped' (the page's update rate is printed);
 //! 8. a breakpoint set on calibrate_probe's node is kept beside the file
 //!    (still marked after a reload), and a rehearsal pauses on the tick that
-//!    node starts running.
+//!    node starts running;
+//! 9. the diff: 9 mm/s typed into the form (not saved) against the file as
+//!    saved (7 mm/s): both trees drawn, the advance node's speed marked
+//!    changed in each, its unchanged step not.
 //!
 //! A failed step leaves its screenshot in target/studio-browser/. With
 //! SONOTREE_WRITE_SCREENSHOTS=1 a passing run writes the list and edit pages
@@ -251,11 +254,12 @@ fn a_person_edits_a_procedure_in_chromium_and_is_refused_what_the_studio_refuses
             "5-another-origin",
             "6-form-view",
             "7-rehearse",
-            "8-breakpoint"
+            "8-breakpoint",
+            "9-diff"
         ],
         "every step ran"
     );
-    assert_eq!(docs.keys().collect::<Vec<_>>(), ["edit", "form", "list", "rehearse"]);
+    assert_eq!(docs.keys().collect::<Vec<_>>(), ["diff", "edit", "form", "list", "rehearse"]);
     // The size matters for docs/ only, and depends on the fonts of the machine: checked when
     // the screenshots are written there, not on every run.
     if std::env::var("SONOTREE_WRITE_SCREENSHOTS").is_ok_and(|v| v == "1") {

@@ -12,6 +12,9 @@
 //!   against the simulator ([`rehearse`]); `GET /api/rehearsal` where it is,
 //!   `GET /api/rehearsal/frame.png` its newest B-mode frame, `POST
 //!   /api/rehearsal/control {action}` pause, resume, step or stop.
+//! - `GET /api/file?file=REL`: a file's text as on disk, for the diff the
+//!   edit page draws (the text being edited against it, both trees side by
+//!   side, the parameters that differ marked).
 //! - `POST /api/save {file, text}`: saves a text that checks and, unless the
 //!   site gives the studio the engineer role, leaves the guards and limits
 //!   as they are ([`lock`]); atomic, logged.
@@ -306,6 +309,14 @@ impl Studio {
                     Ok(ft) => self.api_control(&ft),
                 }
             }
+            // The text of a file as it is on disk (the diff's other side).
+            (false, "/api/file") => match self.resolve(query_value(&url, "file").as_deref().unwrap_or("")) {
+                Ok(p) => match std::fs::read_to_string(&p) {
+                    Ok(text) => Reply::json(200, &serde_json::json!({ "text": text })),
+                    Err(e) => Reply::error(500, &format!("cannot read it: {e}")),
+                },
+                Err(r) => r,
+            },
             (false, "/api/breakpoints") => match self.resolve(query_value(&url, "file").as_deref().unwrap_or("")) {
                 Ok(p) => match files::read_breakpoints(&p) {
                     Ok(b) => Reply::json(200, &serde_json::json!({ "breakpoints": b })),

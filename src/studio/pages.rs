@@ -125,6 +125,8 @@ pub fn edit(rel: &str, role: &str, token: &str, text: &str, check: &Checked) -> 
          </section>\n\
          <aside><h2>Check</h2><ul id=\"diags\">{}</ul>\n\
          <h2>Tree</h2><p id=\"tree-note\"></p><div id=\"tree\"></div>\n\
+         <h2>Diff</h2><p><label>against <input id=\"diff-file\" value=\"{}\" size=\"28\"></label> \
+         <button id=\"diff\">Compare</button> <span id=\"diff-note\"></span></p><div id=\"tree-other\"></div>\n\
          <h2>Parameters</h2><table id=\"params\">{}</table></aside></main>\n\
          <script type=\"application/json\" id=\"tree-data\">{}</script>\n\
          <script src=\"{}\"></script>\n",
@@ -132,6 +134,7 @@ pub fn edit(rel: &str, role: &str, token: &str, text: &str, check: &Checked) -> 
         esc(rel),
         esc(text),
         diag_items(check),
+        esc(rel),
         param_rows(check),
         tree_data(check),
         with_token("/assets/edit.js", token),

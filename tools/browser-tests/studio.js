@@ -483,6 +483,27 @@ async function main() {
       await page.getByRole("button", { name: "Stop" }).click();
       await page.waitForFunction(() => document.getElementById("r-state").dataset.outcome === "stopped", null, { timeout: 30000 });
     });
+    await step("9-diff", async () => {
+      // The text as edited (scan_speed 9 mm/s from the form, not saved) against the file as saved
+      // (7 mm/s): both trees, the advance node's speed marked changed in each.
+      const value = page.locator('#params tr[data-param="scan_speed"] input.value');
+      const answered = page.waitForResponse((r) => r.url() === studio + "/api/check" && (r.request().postData() || "").includes("scan_speed: 9 mm/s"));
+      await value.fill("9");
+      await answered;
+      await page.getByRole("button", { name: "Compare" }).click();
+      await page.waitForFunction(() => (document.getElementById("diff-note").dataset.changed || "") !== "");
+      const n = Number(await page.locator("#diff-note").getAttribute("data-changed"));
+      assert(n >= 1, "parameters that differ: " + (await page.locator("#diff-note").textContent()));
+      const mine = page.locator('#tree li[data-name="advance"] > .line [data-param="speed"].changed .pvalue');
+      const theirs = page.locator('#tree-other li[data-name="advance"] > .line [data-param="speed"].changed .pvalue');
+      assert((await mine.textContent()) === "9 mm/s", "this text's speed marked: " + (await mine.textContent()));
+      assert((await theirs.textContent()) === "7 mm/s", "the saved speed marked: " + (await theirs.textContent()));
+      const unchanged = await page.locator('#tree li[data-name="advance"] > .line [data-param="step"]').getAttribute("class");
+      assert(!unchanged.includes("changed"), "the step that did not change is not marked");
+      await page.locator('#tree-other li[data-name="advance"]').first().scrollIntoViewIfNeeded();
+      await page.screenshot({ path: path.join(shots, "diff.png") });
+      say("SHOT diff " + path.join(shots, "diff.png"));
+    });
     say("DONE");
   } finally {
     await browser.close();

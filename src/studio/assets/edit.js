@@ -279,6 +279,7 @@
       root.append(span("tree-head", "tree"), list([nodeItem(c.tree.root)]));
       treeBox.replaceChildren(guards, root);
       treeBox.classList.remove("stale");
+      markDiff();
       treeNote.textContent = "";
       drawn = true;
     } else if (c.ok) {
@@ -458,6 +459,71 @@
   // For the browser tests and BENCHMARKS.md: how many states the page has drawn.
   window.studioRehearsalUpdates = () => updates;
   window.studioFrameLatencies = () => latencies.slice();
+
+  // Diff: the text being edited against a file as saved (this one by
+  // default): the other's tree drawn below this one, and in both the
+  // parameters that differ marked, nodes matched by path; a node only one
+  // side has is marked too.
+  const other = document.getElementById("tree-other");
+  const diffNote = document.getElementById("diff-note");
+  let otherTree = null;
+
+  function paramText(li) {
+    const out = {};
+    for (const p of li.querySelectorAll(":scope > .line > [data-param]")) out[p.dataset.param] = p.querySelector(".pvalue").textContent;
+    return out;
+  }
+
+  function markDiff() {
+    if (!otherTree) return 0;
+    const mine = new Map([...treeBox.querySelectorAll("li[data-path]")].map((li) => [li.dataset.path, li]));
+    const theirs = new Map([...other.querySelectorAll("li[data-path]")].map((li) => [li.dataset.path, li]));
+    let changed = 0;
+    for (const [side, map] of [[mine, theirs], [theirs, mine]]) {
+      for (const [path, li] of side) {
+        const twin = map.get(path);
+        li.classList.toggle("only-here", !twin);
+        if (!twin) continue;
+        const [a, b] = [paramText(li), paramText(twin)];
+        for (const p of li.querySelectorAll(":scope > .line > [data-param]")) {
+          const diff = a[p.dataset.param] !== b[p.dataset.param];
+          p.classList.toggle("changed", diff);
+          if (diff && side === mine) changed++;
+        }
+      }
+    }
+    return changed;
+  }
+
+  document.getElementById("diff").addEventListener("click", () => {
+    const against = document.getElementById("diff-file").value.trim() || file;
+    diffNote.textContent = "comparing...";
+    fetch("/api/file?file=" + encodeURIComponent(against) + "&token=" + encodeURIComponent(token))
+      .then((r) => r.json().then((j) => ({ ok: r.ok, body: j })))
+      .then((r) => {
+        if (!r.ok) throw new Error(r.body.error || "cannot read " + against);
+        return fetch("/api/check", {
+          method: "POST",
+          headers: { "Content-Type": "application/json", "X-Studio-Token": token },
+          body: JSON.stringify({ file: against, text: r.body.text }),
+        }).then((c) => c.json());
+      })
+      .then((c) => {
+        if (!c.tree) throw new Error(against + " does not check: no tree to compare");
+        otherTree = c.tree;
+        const root = document.createElement("section");
+        root.className = "tree-root";
+        root.append(span("tree-head", against + " as saved"), list([nodeItem(c.tree.root)]));
+        other.replaceChildren(root);
+        const n = markDiff();
+        diffNote.textContent = n === 0 ? "no parameter differs" : n + " parameter(s) differ";
+        diffNote.dataset.changed = n;
+      })
+      .catch((e) => {
+        diffNote.textContent = e.message;
+        diffNote.dataset.changed = "";
+      });
+  });
 
   const loaded = JSON.parse(document.getElementById("tree-data").textContent);
   showTree(loaded);
