@@ -218,6 +218,9 @@ enum Command {
         /// The log every save appends a line to (time, role, file, SHA-256 before and after).
         #[arg(long, default_value = "out/studio.log")]
         log: PathBuf,
+        /// The recordings to replay (`sonotree run --record`), searched recursively for .mcap.
+        #[arg(long, default_value = "out")]
+        recordings: PathBuf,
     },
     /// Draw a procedure's tree as Graphviz dot or Mermaid.
     ///
@@ -307,7 +310,9 @@ fn main() -> ExitCode {
         Command::Replay { file, procedure, set, site } => {
             replay_cmd(&file, procedure.as_deref(), &set, site.as_deref())
         }
-        Command::Studio { dir, addr, site, log } => studio::main(&studio::Options { dir, addr, site, log }),
+        Command::Studio { dir, addr, site, log, recordings } => {
+            studio::main(&studio::Options { dir, addr, site, log, recordings })
+        }
         Command::Skills { json } => skills(json),
         Command::Schema { subtrees_from, for_files } => {
             let reg = registry();

@@ -345,6 +345,23 @@ fn a_rehearsal_pauses_at_a_breakpoint_kept_beside_the_file() {
     s.post_json("/api/rehearsal/control", &serde_json::json!({ "file": FEMORAL, "text": "", "action": "stop" }));
 }
 
+/// A recording is named inside the recordings directory only, and is a
+/// `.mcap`; a file that is none is refused by name, not a panic.
+#[test]
+fn a_replay_names_a_recording_in_its_directory_only() {
+    let s = Studio::start("replay", |t| t);
+    assert_eq!(s.get("/replay?rec=knock.mcap").status, 404, "no recordings yet");
+    std::fs::create_dir_all(s.root.join("out")).unwrap();
+    std::fs::write(s.root.join("out/junk.mcap"), b"not an mcap file").unwrap();
+    assert_eq!(s.get("/replay?rec=../procedures/x.mcap").status, 403);
+    assert_eq!(s.get("/replay?rec=junk.yaml").status, 400);
+    let junk = s.get("/replay?rec=junk.mcap");
+    assert_eq!(junk.status, 422, "{}", junk.body);
+    assert!(junk.body.contains("junk.mcap"), "{}", junk.body);
+    assert!(s.get("/").body.contains("junk.mcap"), "the list shows the recordings");
+    assert_eq!(s.get("/api/replay/at?rec=junk.mcap&t=1").status, 422);
+}
+
 /// The form view's rows: each parameter with the line its value is written
 /// at, and locked when a guard or limit uses it (for the clinician role) or
 /// when it is a site limit (for everyone).

@@ -39,7 +39,11 @@
 //!    node starts running;
 //! 9. the diff: 9 mm/s typed into the form (not saved) against the file as
 //!    saved (7 mm/s): both trees drawn, the advance node's speed marked
-//!    changed in each, its unchanged step not.
+//!    changed in each, its unchanged step not;
+//! 10. replay: a recording of the knock (femoral_force_spike, recorded
+//!     first) opened from the list; its guard event clicked scrubs to it:
+//!     the force at that moment, a frame, the guard's violation in the
+//!     events and a failed node on the tree.
 //!
 //! A failed step leaves its screenshot in target/studio-browser/. With
 //! SONOTREE_WRITE_SCREENSHOTS=1 a passing run writes the list and edit pages
@@ -57,8 +61,8 @@ use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use common::root;
 use common::studio::{FEMORAL, Studio, snapshot};
+use common::{root, sonotree_within};
 
 const INSTALL: &str = "apt-get install chromium chromium-driver; npm ci --prefix tools/browser-tests";
 /// The whole browser run; it takes a few seconds.
@@ -167,6 +171,23 @@ fn a_person_edits_a_procedure_in_chromium_and_is_refused_what_the_studio_refuses
     std::fs::create_dir_all(&shots).unwrap();
 
     let studio = Studio::start("browser", |t| t);
+    // A recording with a guard event, for the replay step: the knock of femoral_force_spike.
+    let rec = studio.root.join("out/knock.mcap");
+    let o = sonotree_within(
+        &[
+            "run",
+            "procedures/femoral_doppler_scan.yaml",
+            "-q",
+            "--scenario",
+            "femoral_force_spike",
+            "--record",
+            rec.to_str().expect("utf-8 path"),
+            "--report",
+            studio.root.join("out/knock.json").to_str().expect("utf-8 path"),
+        ],
+        Duration::from_secs(120),
+    );
+    assert_eq!(o.status.code(), Some(3), "the knock trips the force guard: {}", String::from_utf8_lossy(&o.stderr));
     let mut disk = Disk { studio: &studio, original: studio.femoral(), saved: Some(snapshot(&studio.dir())), saves: 0 };
 
     let mut node = Command::new("node")
@@ -255,11 +276,12 @@ fn a_person_edits_a_procedure_in_chromium_and_is_refused_what_the_studio_refuses
             "6-form-view",
             "7-rehearse",
             "8-breakpoint",
-            "9-diff"
+            "9-diff",
+            "10-replay"
         ],
         "every step ran"
     );
-    assert_eq!(docs.keys().collect::<Vec<_>>(), ["diff", "edit", "form", "list", "rehearse"]);
+    assert_eq!(docs.keys().collect::<Vec<_>>(), ["diff", "edit", "form", "list", "rehearse", "replay"]);
     // The size matters for docs/ only, and depends on the fonts of the machine: checked when
     // the screenshots are written there, not on every run.
     if std::env::var("SONOTREE_WRITE_SCREENSHOTS").is_ok_and(|v| v == "1") {

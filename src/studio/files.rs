@@ -7,7 +7,12 @@ use std::path::{Component, Path, PathBuf};
 /// The `.yaml` files under `dir`, recursively, as paths relative to it
 /// (with `/`), sorted. Hidden entries and symbolic links are skipped.
 pub fn list(dir: &Path) -> Vec<String> {
-    fn walk(root: &Path, dir: &Path, out: &mut Vec<String>) {
+    list_with(dir, ".yaml")
+}
+
+/// The files under `dir` whose names end with `ext`, as [`list`] finds them.
+pub fn list_with(dir: &Path, ext: &str) -> Vec<String> {
+    fn walk(root: &Path, dir: &Path, ext: &str, out: &mut Vec<String>) {
         let Ok(entries) = std::fs::read_dir(dir) else { return };
         for e in entries.flatten() {
             let name = e.file_name().to_string_lossy().into_owned();
@@ -17,8 +22,8 @@ pub fn list(dir: &Path) -> Vec<String> {
             }
             let path = e.path();
             if kind.is_dir() {
-                walk(root, &path, out);
-            } else if name.ends_with(".yaml")
+                walk(root, &path, ext, out);
+            } else if name.ends_with(ext)
                 && let Ok(rel) = path.strip_prefix(root)
             {
                 let parts: Vec<String> =
@@ -28,7 +33,7 @@ pub fn list(dir: &Path) -> Vec<String> {
         }
     }
     let mut out = vec![];
-    walk(dir, dir, &mut out);
+    walk(dir, dir, ext, &mut out);
     out.sort();
     out
 }
@@ -39,6 +44,11 @@ pub fn list(dir: &Path) -> Vec<String> {
 /// The status says which: 403 outside the directory, 400 not a `.yaml`
 /// name, 404 no such file.
 pub fn resolve(root: &Path, rel: &str) -> Result<PathBuf, (u16, String)> {
+    resolve_with(root, rel, ".yaml", "procedure")
+}
+
+/// [`resolve`] for files ending with `ext` (`what` they are, for the message).
+pub fn resolve_with(root: &Path, rel: &str, ext: &str, what: &str) -> Result<PathBuf, (u16, String)> {
     let p = Path::new(rel);
     if rel.is_empty() || rel.contains('\\') || rel.contains('\0') {
         return Err((400, format!("'{rel}' is not a file name under the studio's directory")));
@@ -51,8 +61,8 @@ pub fn resolve(root: &Path, rel: &str) -> Result<PathBuf, (u16, String)> {
             ),
         ));
     }
-    if !rel.ends_with(".yaml") {
-        return Err((400, format!("'{rel}' is not a .yaml procedure file")));
+    if !rel.ends_with(ext) {
+        return Err((400, format!("'{rel}' is not a {ext} {what} file")));
     }
     let canon = root.join(p).canonicalize().map_err(|e| (404, format!("'{rel}': {e}")))?;
     if !canon.starts_with(root) {

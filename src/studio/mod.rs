@@ -12,6 +12,9 @@
 //!   against the simulator ([`rehearse`]); `GET /api/rehearsal` where it is,
 //!   `GET /api/rehearsal/frame.png` its newest B-mode frame, `POST
 //!   /api/rehearsal/control {action}` pause, resume, step or stop.
+//! - `GET /replay?rec=REL`: a recording under `--recordings` ([`replay`]);
+//!   `GET /api/replay/at?rec=REL&t=T` the run at that moment,
+//!   `GET /api/replay/frame.png?rec=REL&i=N` its frame N.
 //! - `GET /api/file?file=REL`: a file's text as on disk, for the diff the
 //!   edit page draws (the text being edited against it, both trees side by
 //!   side, the parameters that differ marked).
@@ -29,6 +32,7 @@ mod files;
 mod lock;
 mod pages;
 mod rehearse;
+mod replay;
 mod tree;
 
 use std::io::Read;
@@ -61,6 +65,8 @@ pub struct Options {
     pub site: Option<PathBuf>,
     /// The log every save appends a line to.
     pub log: PathBuf,
+    /// Where the recordings to replay are (`.mcap`, searched recursively).
+    pub recordings: PathBuf,
 }
 
 /// A diagnostic as the page shows it.
@@ -123,6 +129,9 @@ struct Studio {
     gate: auth::Gate,
     /// The one rehearsal (a new one replaces it).
     rehearsal: std::cell::RefCell<Option<rehearse::Rehearsal>>,
+    /// The recordings' directory, and the one opened last.
+    recordings: PathBuf,
+    replay: std::cell::RefCell<Option<replay::Replay>>,
 }
 
 /// Serve until killed; the exit code when it cannot start.
@@ -170,6 +179,8 @@ pub fn main(opts: &Options) -> u8 {
         role,
         log: opts.log.clone(),
         rehearsal: Default::default(),
+        recordings: opts.recordings.clone(),
+        replay: Default::default(),
     };
     let shown = if bound.ip().is_unspecified() { format!("127.0.0.1:{}", bound.port()) } else { bound.to_string() };
     eprintln!(
@@ -294,7 +305,39 @@ impl Studio {
         let path = url.split('?').next().unwrap_or("/");
         match (post, path) {
             (false, "/") => {
-                Reply::html(pages::list(&self.root.display().to_string(), self.role.name(), token, &self.entries()))
+                let recordings = self.recordings_dir().map(|r| files::list_with(&r, ".mcap")).unwrap_or_default();
+                Reply::html(pages::list(
+                    &self.root.display().to_string(),
+                    self.role.name(),
+                    token,
+                    &self.entries(),
+                    &recordings,
+                ))
+            }
+            (false, "/replay") => self.replay_page(query_value(&url, "rec").as_deref().unwrap_or("")),
+            (false, "/assets/replay.js") => Reply::new(200, "text/javascript; charset=utf-8", pages::REPLAY_JS),
+            (false, "/api/replay/at") => {
+                let t = query_value(&url, "t").and_then(|t| t.parse::<f64>().ok()).filter(|t| t.is_finite());
+                match (self.opened(query_value(&url, "rec").as_deref().unwrap_or("")), t) {
+                    (Err(r), _) => r,
+                    (Ok(_), None) => Reply::error(400, "t: a time in seconds"),
+                    (Ok(()), Some(t)) => match &*self.replay.borrow() {
+                        Some(r) => Reply::json(200, &serde_json::json!(r.at(t))),
+                        None => Reply::error(500, "the recording went away"),
+                    },
+                }
+            }
+            (false, "/api/replay/frame.png") => {
+                let i = query_value(&url, "i").and_then(|i| i.parse::<usize>().ok());
+                match (self.opened(query_value(&url, "rec").as_deref().unwrap_or("")), i) {
+                    (Err(r), _) => r,
+                    (Ok(_), None) => Reply::error(400, "i: a frame index"),
+                    (Ok(()), Some(i)) => match self.replay.borrow().as_ref().map(|r| r.frame_png(i)) {
+                        Some(Ok(png)) => Reply::new(200, "image/png", png),
+                        Some(Err(e)) => Reply::error(404, &e),
+                        None => Reply::error(500, "the recording went away"),
+                    },
+                }
             }
             (false, "/edit") => self.edit_page(query_value(&url, "file").as_deref().unwrap_or("")),
             (false, "/assets/edit.js") => Reply::new(200, "text/javascript; charset=utf-8", pages::EDIT_JS),
@@ -608,6 +651,50 @@ impl Studio {
             }
             None => Reply::error(404, "no rehearsal to steer"),
         }
+    }
+}
+
+impl Studio {
+    /// The recordings' directory, canonical, once it exists (a run may make it after the studio starts).
+    fn recordings_dir(&self) -> Option<PathBuf> {
+        self.recordings.canonicalize().ok().filter(|d| d.is_dir())
+    }
+
+    /// The recording `rel` opened (kept until another is), or why not.
+    fn opened(&self, rel: &str) -> Result<(), Reply> {
+        if self.replay.borrow().as_ref().is_some_and(|r| r.rel == rel) {
+            return Ok(());
+        }
+        let Some(dir) = self.recordings_dir() else {
+            let shown = self.recordings.display();
+            return Err(Reply::error(404, &format!("no recordings directory {shown} (--recordings DIR)")));
+        };
+        let path = files::resolve_with(&dir, rel, ".mcap", "recording").map_err(|(s, m)| Reply::error(s, &m))?;
+        let r = replay::Replay::open(&path, rel).map_err(|e| Reply::error(422, &e))?;
+        *self.replay.borrow_mut() = Some(r);
+        Ok(())
+    }
+
+    /// The replay page: the outline and the recorded procedure's tree, drawn
+    /// from its text as recorded (checked beside the procedure of that name
+    /// under DIR, for its includes), node paths as the recording's.
+    fn replay_page(&self, rel: &str) -> Reply {
+        if let Err(r) = self.opened(rel) {
+            return r;
+        }
+        let borrowed = self.replay.borrow();
+        let Some(r) = borrowed.as_ref() else { return Reply::error(500, "the recording went away") };
+        let name =
+            Path::new(&r.procedure_file).file_name().map(PathBuf::from).unwrap_or_else(|| "procedure.yaml".into());
+        let tree = match self.opts() {
+            Ok(opts) => match check_str(&self.root.join(name), &r.procedure_text, &registry(), &opts) {
+                Ok(Loaded::Procedure(p)) => Some(tree::drawn(&p)),
+                _ => None,
+            },
+            Err(_) => None,
+        };
+        let data = serde_json::json!({ "outline": r.outline(), "tree": tree });
+        Reply::html(pages::replay(rel, self.gate.token(), &data))
     }
 }
 

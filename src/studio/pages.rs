@@ -13,6 +13,7 @@
 
 use super::{Checked, Entry};
 
+pub const REPLAY_JS: &str = include_str!("assets/replay.js");
 pub const EDIT_JS: &str = include_str!("assets/edit.js");
 pub const STYLE_CSS: &str = include_str!("assets/style.css");
 
@@ -65,7 +66,7 @@ fn page(title: &str, token: &str, body_attrs: &str, body: &str) -> String {
 }
 
 /// GET /: every procedure and library under the directory, with its check.
-pub fn list(dir: &str, role: &str, token: &str, entries: &[Entry]) -> String {
+pub fn list(dir: &str, role: &str, token: &str, entries: &[Entry], recordings: &[String]) -> String {
     let mut rows = String::new();
     for e in entries {
         let (class, result) = match &e.check.diagnostics.iter().find(|d| !d.warning) {
@@ -86,10 +87,25 @@ pub fn list(dir: &str, role: &str, token: &str, entries: &[Entry]) -> String {
             esc(&result),
         );
     }
+    let recs: String = if recordings.is_empty() {
+        "<li>none (<code>sonotree run --record out/NAME.mcap</code> makes one)</li>".into()
+    } else {
+        recordings
+            .iter()
+            .map(|r| {
+                format!(
+                    "<li><a href=\"{}\">{}</a></li>",
+                    with_token(&format!("/replay?rec={}", url_value(r)), token),
+                    esc(r)
+                )
+            })
+            .collect()
+    };
     let body = format!(
         "<header><h1>sonotree studio</h1><p>Procedures under <code>{}</code> · editing as <b>{}</b></p></header>\n\
          <main><table id=\"procedures\"><thead><tr><th>file</th><th>title</th><th>kind</th><th>requires</th>\
-         <th>check</th></tr></thead>\n<tbody>\n{rows}</tbody></table></main>\n",
+         <th>check</th></tr></thead>\n<tbody>\n{rows}</tbody></table>\n\
+         <h2>Recordings</h2><ul id=\"recordings\">{recs}</ul></main>\n",
         esc(dir),
         esc(role),
     );
@@ -140,6 +156,26 @@ pub fn edit(rel: &str, role: &str, token: &str, text: &str, check: &Checked) -> 
         with_token("/assets/edit.js", token),
     );
     page(rel, token, &format!(" data-file=\"{}\" data-role=\"{}\"", esc(rel), esc(role)), &body)
+}
+
+/// GET /replay: a recording's timeline, scrubbed by the page's script
+/// (replay.js) against `/api/replay/at`; `data` the outline and the tree.
+pub fn replay(rel: &str, token: &str, data: &serde_json::Value) -> String {
+    let body = format!(
+        "<header><h1><a href=\"{}\">sonotree studio</a> / {}</h1></header>\n\
+         <main class=\"edit\"><section><p><input id=\"t\" type=\"range\" min=\"0\" max=\"1\" step=\"0.001\" value=\"0\"> \
+         <span id=\"at\"></span></p>\n\
+         <p id=\"force\"></p><img id=\"frame\" alt=\"the B-mode frame at that moment\" hidden>\n\
+         <h2>Guard events</h2><ul id=\"guards\"></ul><h2>Events by then</h2><ul id=\"events\"></ul></section>\n\
+         <aside><h2>Tree at that moment</h2><p id=\"note\"></p><div id=\"tree\"></div></aside></main>\n\
+         <script type=\"application/json\" id=\"replay-data\">{}</script>\n\
+         <script src=\"{}\"></script>\n",
+        with_token("/", token),
+        esc(rel),
+        data.to_string().replace('<', "\\u003c"),
+        with_token("/assets/replay.js", token),
+    );
+    page(rel, token, &format!(" data-rec=\"{}\"", esc(rel)), &body)
 }
 
 /// The first check's tree for the script to draw, as JSON that cannot end

@@ -504,6 +504,38 @@ async function main() {
       await page.screenshot({ path: path.join(shots, "diff.png") });
       say("SHOT diff " + path.join(shots, "diff.png"));
     });
+    await step("10-replay", async () => {
+      // From the list, the recording of the knock; its guard event scrubs the timeline to it.
+      await page.goto(url);
+      await page.getByRole("link", { name: "knock.mcap" }).click();
+      await page.waitForURL((u) => u.pathname === "/replay" && u.searchParams.get("token") === token);
+      await page.locator("#tree li[data-path]").first().waitFor();
+      const jump = page.locator("#guards button.jump").first();
+      const label = await jump.textContent();
+      assert(label.startsWith("t = 5.0"), "the guard event at 5 s: " + label);
+      await jump.click();
+      await page.waitForFunction(() => Math.abs(Number(document.getElementById("at").dataset.t) - 5.0) < 1e-6);
+      await page.waitForFunction(() => document.getElementById("force").textContent.startsWith("contact force"));
+      const force = await page.locator("#force").textContent();
+      assert(Number(force.split(" ")[2]) > 8, "the force over the limit at the guard event: " + force);
+      const events = await page.locator("#events li").allTextContents();
+      assert(events.some((e) => e.includes("guard contact force limit violated")), "the violation in the events: " + JSON.stringify(events));
+      // The force guard's condition (drawn first, with the guard's name) failed then.
+      const guard = '#tree li[data-path="guards[0]/force_below/force_below"]';
+      await page.waitForFunction((g) => document.querySelector(g)?.classList.contains("st-failure"), guard);
+      await page.waitForFunction(() => {
+        const img = document.getElementById("frame");
+        return !img.hidden && img.complete && img.naturalWidth > 0;
+      });
+      // The slider moves it back: before the knock, the guard held.
+      await page.locator("#t").fill("1");
+      await page.waitForFunction(() => Number(document.getElementById("at").dataset.t) === 1);
+      await page.waitForFunction((g) => document.querySelector(g)?.classList.contains("st-success"), guard);
+      await page.locator("#guards button.jump").first().click();
+      await page.waitForFunction((g) => document.querySelector(g)?.classList.contains("st-failure"), guard);
+      await page.screenshot({ path: path.join(shots, "replay.png") });
+      say("SHOT replay " + path.join(shots, "replay.png"));
+    });
     say("DONE");
   } finally {
     await browser.close();
