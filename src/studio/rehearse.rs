@@ -236,7 +236,7 @@ fn rehearse(
     let mut was_running = vec![false; watched.len()];
     let mut clock = SimClock;
     let start = Instant::now();
-    // The simulated time at `start` of the pace (it restarts after a pause).
+    // The wall instant and simulated time the pace is kept from (again after a pause).
     let mut paced_from = (Instant::now(), 0.0);
     let mut pace = (Instant::now(), 0.0);
     let mut stopping = false;
@@ -269,7 +269,7 @@ fn rehearse(
             stopping = true;
             runner.stop(&mut rig, Outcome::TimedOut);
         }
-        publish(&runner, &mut rig, shared, &mut pace);
+        // A breakpoint first: the state of this tick is published paused at it.
         let tree = &runner.procedure.tree;
         for (k, &id) in watched.iter().enumerate() {
             let running = tree.status(id) == NodeStatus::Running;
@@ -280,6 +280,7 @@ fn rehearse(
             }
             was_running[k] = running;
         }
+        publish(&runner, &mut rig, shared, &mut pace);
         rig.drivers.step(period);
         // The simulator's real-time pace: never ahead of the wall clock.
         let ahead = (runner.now() - paced_from.1) - paced_from.0.elapsed().as_secs_f64();

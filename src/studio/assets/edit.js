@@ -340,7 +340,12 @@
   // Each drawn frame's latency, ms: from the run taking it from the simulator to the page drawing it.
   const latencies = [];
 
+  // The newest state drawn: a poll answered late (two in flight) is older.
+  let shownTick = -1;
+
   function showRehearsal(st) {
+    if (st.tick < shownTick) return;
+    shownTick = st.tick;
     updates++;
     const over = st.outcome
       ? " — " + st.outcome
@@ -439,6 +444,7 @@
     const scenario = document.getElementById("r-scenario").value.trim() || null;
     rState.textContent = "starting...";
     frameSeq = 0;
+    shownTick = -1;
     rehearsalPost("/api/rehearse", { scenario: scenario, seconds: seconds }).then((r) => {
       if (r.status !== 200) {
         rState.textContent = r.body.error || "not started (" + r.status + ")";
