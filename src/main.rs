@@ -197,9 +197,12 @@ enum Command {
         output: PathBuf,
     },
     /// Serve a local web app over the procedures under DIR: each with its title, devices and
-    /// check; a page to edit one, checked as it is typed by the loader `check` uses; saving a
-    /// text that checks, atomically, with a line in --log. Guards and limits are locked unless
-    /// the site file says `studio: { role: engineer }`.
+    /// check; a page to edit one (the text, or a form of its parameters), checked as it is
+    /// typed by the loader `check` uses; saving a text that checks, atomically, with a line in
+    /// --log; rehearsing it against the simulator (live statuses, frames, force, pause, step,
+    /// breakpoints kept beside the file); comparing it with a saved file as trees; replaying
+    /// the recordings under --recordings. Guards and limits are locked unless the site file
+    /// says `studio: { role: engineer }`.
     ///
     /// Prints `studio: http://127.0.0.1:PORT/?token=TOKEN` on stderr: only requests with that
     /// token, and with this studio's Host (and Origin, when sent), are served.
