@@ -436,12 +436,45 @@ enum NoAnswer {
     Receive(String),
 }
 
-/// A request numbered: its `seq` and `run_id` set.
-type Number<Q> = fn(&mut Q, u64, u64);
-/// An answer's (version, the `seq` and `run_id` it answers).
-type AnswerId<A> = fn(&A) -> (u32, u64, u64);
+/// A request message: numbered by [`Requests`] before it is sent.
+trait Request {
+    fn number(&mut self, seq: u64, run_id: u64);
+}
 
-impl<Q: Copy + std::fmt::Debug + ZeroCopySend + 'static> Requests<Q> {
+/// An answer to a request: the driver's result, which says which request
+/// (`command_seq`, `run_id`) it answers, and its protocol version.
+trait Answer {
+    fn ack(&self) -> &CommandAck;
+}
+
+macro_rules! request {
+    ($($t:ty),*) => {$(
+        impl Request for $t {
+            fn number(&mut self, seq: u64, run_id: u64) {
+                (self.seq, self.run_id) = (seq, run_id);
+            }
+        }
+    )*};
+}
+request!(ArmCommand, EsuCommand, LandmarkTouch, CaptureRequest);
+
+impl Answer for CommandAck {
+    fn ack(&self) -> &CommandAck {
+        self
+    }
+}
+impl Answer for LandmarkReply {
+    fn ack(&self) -> &CommandAck {
+        &self.ack
+    }
+}
+impl Answer for Capture {
+    fn ack(&self) -> &CommandAck {
+        &self.0.ack
+    }
+}
+
+impl<Q: Request + Copy + std::fmt::Debug + ZeroCopySend + 'static> Requests<Q> {
     fn open(
         node: &Node<Ipc>,
         rig: &str,
@@ -456,34 +489,34 @@ impl<Q: Copy + std::fmt::Debug + ZeroCopySend + 'static> Requests<Q> {
     }
 
     /// Send `q`, numbered, without waiting for its answer; its number.
-    fn send(&mut self, mut q: Q, number: Number<Q>) -> Result<u64, NoAnswer> {
+    fn send(&mut self, mut q: Q) -> Result<u64, NoAnswer> {
         let seq = self.next_seq;
         self.next_seq += 1;
-        number(&mut q, seq, self.run_id);
+        q.number(seq, self.run_id);
         self.publisher.send_copy(q).map_err(|e| NoAnswer::Undelivered(format!("{e:?}")))?;
         Ok(seq)
     }
 
     /// Send `q` and wait for its answer from `receive` (the next answer
     /// queued, if any); answers of another protocol version are rejected.
-    fn call<A>(
+    fn call<A: Answer>(
         &mut self,
         q: Q,
-        number: Number<Q>,
         link: &LinkState,
         rejects: &mut Rejects,
         mut receive: impl FnMut() -> Result<Option<A>, String>,
-        id: AnswerId<A>,
     ) -> Result<A, NoAnswer> {
-        let seq = self.send(q, number)?;
+        let seq = self.send(q)?;
         let run_id = self.run_id;
         let mut garbage = Vec::new();
         let answer = poll_until(Instant::now() + link.reply_timeout, || {
             loop {
                 match receive() {
-                    Ok(Some(a)) => match id(&a) {
-                        (v, ..) if v != PROTOCOL_VERSION => garbage.push(format!("an answer of protocol version {v}")),
-                        (_, s, r) if s == seq && r == run_id => return Some(Ok(a)),
+                    Ok(Some(a)) => match a.ack() {
+                        k if k.version != PROTOCOL_VERSION => {
+                            garbage.push(format!("an answer of protocol version {}", k.version))
+                        }
+                        k if k.command_seq == seq && k.run_id == run_id => return Some(Ok(a)),
                         _ => {}
                     },
                     Ok(None) => return None,
@@ -507,12 +540,37 @@ fn next<T: Copy + std::fmt::Debug + ZeroCopySend>(sub: &Subscriber<Ipc, T, ()>) 
     sub.receive().map(|s| s.map(|s| *s)).map_err(|e| format!("{e:?}"))
 }
 
-fn ack_id(a: &CommandAck) -> (u32, u64, u64) {
-    (a.version, a.command_seq, a.run_id)
-}
-
-fn number_arm_command(c: &mut ArmCommand, seq: u64, run_id: u64) {
-    (c.seq, c.run_id) = (seq, run_id);
+/// What a request to `device` came to: the driver's result and the answer
+/// as `accept` takes it against the link's clock (a refused answer counts
+/// as rejected and reads Garbled), or, unanswered, that device's driver
+/// dead from now on: `unanswered` says what went unanswered.
+fn outcome<A: Answer, T>(
+    answer: Result<A, NoAnswer>,
+    device: &'static str,
+    unanswered: &str,
+    (link, rejects): (&mut LinkState, &mut Rejects),
+    accept: impl FnOnce(&A, &LinkState) -> Result<T, String>,
+) -> Result<T, DriverError> {
+    let a = match answer {
+        Ok(a) => a,
+        Err(e) => {
+            let why = format!("{unanswered}: {}", no_answer(&e));
+            eprintln!("ipc: {why}: its driver is taken as dead");
+            link.dead = Some(why);
+            return Err(silent_device(device, link));
+        }
+    };
+    ack_result(a.ack(), device)?;
+    match accept(&a, link) {
+        Ok(v) => {
+            rejects.accept();
+            Ok(v)
+        }
+        Err(reason) => {
+            rejects.reject(device, reason.clone());
+            Err(DriverError::Garbled { device, rejected: 1, reason })
+        }
+    }
 }
 
 struct ArmLink {
@@ -595,7 +653,7 @@ impl ArmLink {
             return Err(self.silent());
         }
         let acks = &self.acks;
-        let answer = self.commands.call(cmd, number_arm_command, &self.link, &mut self.rejects, || next(acks), ack_id);
+        let answer = self.commands.call(cmd, &self.link, &mut self.rejects, || next(acks));
         let (seq, bound_ms) = (self.commands.next_seq - 1, self.link.reply_timeout.as_millis());
         match answer {
             Ok(a) => ack_result(&a, self.device),
@@ -628,7 +686,7 @@ impl ArmLink {
     }
 
     fn hold_best_effort(&mut self) {
-        let _ = self.commands.send(empty_command(command_kind::HOLD), number_arm_command);
+        let _ = self.commands.send(empty_command(command_kind::HOLD));
     }
 
     fn kinematics(&self) -> Result<(Stamp, Kinematics), DriverError> {
@@ -1086,13 +1144,12 @@ fn parse_esu(m: &EsuMsg, link: &LinkState) -> Result<(Stamp, Result<EsuValue, Ba
 }
 
 /// The ESU: its readings, and its output switched by command. Its driver
-/// is dead once a command goes unanswered: every reading is then Silent,
-/// which fails `drivers_alive`.
+/// is dead once a command goes unanswered (`readings.link.dead`): every
+/// reading is then Silent, which fails `drivers_alive`.
 struct EsuLink {
     readings: SensorLink<EsuMsg, EsuValue>,
     commands: Requests<EsuCommand>,
     acks: Subscriber<Ipc, CommandAck, ()>,
-    dead: Option<String>,
 }
 
 impl Esu for EsuLink {
@@ -1105,14 +1162,10 @@ impl Esu for EsuLink {
             return Err(silent_device("esu", &self.readings.link));
         }
         let q = EsuCommand { version: PROTOCOL_VERSION, on: on as u32, seq: 0, run_id: 0 };
-        let acks = &self.acks;
-        let link = &self.readings.link;
-        let rejects = &mut self.readings.rejects;
-        match self.commands.call(q, |c, seq, run| (c.seq, c.run_id) = (seq, run), link, rejects, || next(acks), ack_id)
-        {
-            Ok(a) => ack_result(&a, "esu"),
-            Err(e) => Err(self.die(e, on)),
-        }
+        let (acks, r) = (&self.acks, &mut self.readings);
+        let answer = self.commands.call(q, &r.link, &mut r.rejects, || next(acks));
+        let unanswered = format!("the ESU did not answer its command to switch {}", if on { "on" } else { "off" });
+        outcome(answer, "esu", &unanswered, (&mut r.link, &mut r.rejects), |_, _| Ok(()))
     }
     fn rate_hz(&self) -> f64 {
         self.readings.rate_hz
@@ -1120,22 +1173,9 @@ impl Esu for EsuLink {
 }
 
 impl EsuLink {
-    fn die(&mut self, e: NoAnswer, on: bool) -> DriverError {
-        let why = format!(
-            "the ESU did not answer its command to switch {}: {}",
-            if on { "on" } else { "off" },
-            no_answer(&e)
-        );
-        eprintln!("ipc: {why}: the ESU's driver is taken as dead");
-        self.readings.link.dead = Some(why.clone());
-        self.dead = Some(why);
-        silent_device("esu", &self.readings.link)
-    }
-
     /// Switch the output off without waiting (the link is dying).
     fn off_best_effort(&mut self) {
-        let q = EsuCommand { version: PROTOCOL_VERSION, on: 0, seq: 0, run_id: 0 };
-        let _ = self.commands.send(q, |c, seq, run| (c.seq, c.run_id) = (seq, run));
+        let _ = self.commands.send(EsuCommand { version: PROTOCOL_VERSION, on: 0, seq: 0, run_id: 0 });
     }
 }
 
@@ -1207,29 +1247,12 @@ impl LandmarkFrame for LandmarkLink {
         };
         let q = LandmarkTouch { version: PROTOCOL_VERSION, arm, seq: 0, run_id: 0, index, _reserved: 0 };
         let replies = &self.replies;
-        let number: Number<LandmarkTouch> = |t, seq, run| (t.seq, t.run_id) = (seq, run);
-        let id: AnswerId<LandmarkReply> = |r| ack_id(&r.ack);
-        match self.requests.call(q, number, &self.link, &mut self.rejects, || next(replies), id) {
-            Ok(r) => {
-                ack_result(&r.ack, DEVICE)?;
-                match check("a landmark touch", &r.point_m, range::REACH_M, "m") {
-                    Ok(()) => {
-                        self.rejects.accept();
-                        Ok(Point3::from(r.point_m))
-                    }
-                    Err(b) => {
-                        self.rejects.reject(DEVICE, b.reason());
-                        Err(DriverError::Garbled { device: DEVICE, rejected: 1, reason: b.reason() })
-                    }
-                }
-            }
-            Err(e) => {
-                let why = format!("the landmark frame did not answer a touch: {}", no_answer(&e));
-                eprintln!("ipc: {why}: its driver is taken as dead");
-                self.link.dead = Some(why);
-                Err(silent_device(DEVICE, &self.link))
-            }
-        }
+        let answer = self.requests.call(q, &self.link, &mut self.rejects, || next(replies));
+        let unanswered = "the landmark frame did not answer a touch";
+        outcome(answer, DEVICE, unanswered, (&mut self.link, &mut self.rejects), |r, _| {
+            check("a landmark touch", &r.point_m, range::REACH_M, "m").map_err(|b| b.reason())?;
+            Ok(Point3::from(r.point_m))
+        })
     }
 }
 
@@ -1269,26 +1292,26 @@ impl CameraLink {
             link: link.clone(),
         })
     }
+}
 
-    /// A capture checked: a stamp not ahead of the engine's clock, finite
-    /// points within reach, a unit view direction.
-    fn accept(&self, (h, points): &Capture) -> Result<SurfaceScan, String> {
-        let stamp = self.link.stamp(h.seq, h.stamp_s)?;
-        if points.len() > MAX_SURFACE_POINTS {
-            return Err(format!("a capture of {} points (at most {MAX_SURFACE_POINTS})", points.len()));
-        }
-        let flat: Vec<f64> = points.iter().flat_map(|p| p.p).collect();
-        check("a surface point", &flat, range::REACH_M, "m").map_err(|b| b.reason())?;
-        let view = Vector3::from(h.view_base);
-        if !(finite(&h.view_base) && (view.norm() - 1.0).abs() < 1e-6) {
-            return Err("the view direction is not a unit vector".into());
-        }
-        Ok(SurfaceScan {
-            stamp,
-            points_base: points.iter().map(|p| Point3::from(p.p)).collect(),
-            view_base: nalgebra::Unit::new_unchecked(view),
-        })
+/// A capture checked: a stamp not ahead of the engine's clock, finite
+/// points within reach, a unit view direction.
+fn accept_capture((h, points): &Capture, link: &LinkState) -> Result<SurfaceScan, String> {
+    let stamp = link.stamp(h.seq, h.stamp_s)?;
+    if points.len() > MAX_SURFACE_POINTS {
+        return Err(format!("a capture of {} points (at most {MAX_SURFACE_POINTS})", points.len()));
     }
+    let flat: Vec<f64> = points.iter().flat_map(|p| p.p).collect();
+    check("a surface point", &flat, range::REACH_M, "m").map_err(|b| b.reason())?;
+    let view = Vector3::from(h.view_base);
+    if !(finite(&h.view_base) && (view.norm() - 1.0).abs() < 1e-6) {
+        return Err("the view direction is not a unit vector".into());
+    }
+    Ok(SurfaceScan {
+        stamp,
+        points_base: points.iter().map(|p| Point3::from(p.p)).collect(),
+        view_base: nalgebra::Unit::new_unchecked(view),
+    })
 }
 
 impl SurfaceCamera for CameraLink {
@@ -1304,29 +1327,9 @@ impl SurfaceCamera for CameraLink {
             Ok(None) => Ok(None),
             Err(e) => Err(format!("{e:?}")),
         };
-        let number: Number<CaptureRequest> = |r, seq, run| (r.seq, r.run_id) = (seq, run);
-        let id: AnswerId<Capture> = |(h, _)| ack_id(&h.ack);
-        match self.requests.call(q, number, &self.link, &mut self.rejects, receive, id) {
-            Ok(capture) => {
-                ack_result(&capture.0.ack, DEVICE)?;
-                match self.accept(&capture) {
-                    Ok(scan) => {
-                        self.rejects.accept();
-                        Ok(scan)
-                    }
-                    Err(reason) => {
-                        self.rejects.reject(DEVICE, reason.clone());
-                        Err(DriverError::Garbled { device: DEVICE, rejected: 1, reason })
-                    }
-                }
-            }
-            Err(e) => {
-                let why = format!("the camera did not answer a capture request: {}", no_answer(&e));
-                eprintln!("ipc: {why}: its driver is taken as dead");
-                self.link.dead = Some(why);
-                Err(silent_device(DEVICE, &self.link))
-            }
-        }
+        let answer = self.requests.call(q, &self.link, &mut self.rejects, receive);
+        let unanswered = "the camera did not answer a capture request";
+        outcome(answer, DEVICE, unanswered, (&mut self.link, &mut self.rejects), accept_capture)
     }
 }
 
@@ -1545,7 +1548,6 @@ impl IpcDrivers {
                 readings: SensorLink::connect(&node, &rig, "esu", stream::ESU, &i, &link, parse_esu)?,
                 commands: Requests::open(&node, &rig, "esu", stream::ESU_COMMAND, run_id, bound)?,
                 acks: subscriber(&node, &rig, stream::ESU_ACK, Qos::Queue)?,
-                dead: None,
             }),
             None => None,
         };
@@ -1594,7 +1596,7 @@ impl IpcDrivers {
     pub fn dead(&self) -> Option<&str> {
         let arms = [&self.arm, &self.tool_arm].into_iter().flatten().map(|a| a.link.dead.as_deref());
         let others = [
-            self.esu.as_ref().and_then(|e| e.dead.as_deref()),
+            self.esu.as_ref().and_then(|e| e.readings.link.dead.as_deref()),
             self.landmarks.as_ref().and_then(|l| l.link.dead.as_deref()),
             self.camera.as_ref().and_then(|c| c.link.dead.as_deref()),
         ];
@@ -1715,8 +1717,7 @@ impl IpcDrivers {
             keep_dead(&mut c.link);
         }
         if let Some(e) = &mut self.esu {
-            let dead = e.dead.clone().or_else(|| link.dead.clone());
-            e.readings.link = LinkState { dead, ..link.clone() };
+            keep_dead(&mut e.readings.link);
         }
         if let Some(p) = &mut self.probe {
             p.link = link.clone();

@@ -424,53 +424,40 @@ impl Ports {
         follow: &mut Follow,
         say: &mut dyn FnMut(&str),
     ) -> Result<(), IpcError> {
+        let stepped = self.stepped;
         for a in [&mut self.arm, &mut self.tool_arm].into_iter().flatten() {
-            while let Some(c) = a.commands.receive().map_err(ipc_err("receive a command"))? {
-                if !follow.accepts(c.run_id, say) {
-                    continue;
-                }
-                let result = match (a.of)(d) {
-                    Some(arm) => execute(arm, &c, a.dof, a.streams.device),
-                    None => Err(DriverError::NotAvailable { device: "arm", what: "an arm" }),
-                };
-                a.acks.send_copy(ack(c.seq, c.run_id, result)).map_err(ipc_err("send an acknowledgement"))?;
-            }
+            let device = a.streams.device;
+            each_request(&a.commands, device, follow, say, |c: &ArmCommand, valid| {
+                let result = valid.and_then(|()| match (a.of)(d) {
+                    Some(arm) => execute(arm, c, a.dof, device),
+                    None => Err(DriverError::NotAvailable { device, what: "an arm" }),
+                });
+                a.acks.send_copy(ack(c.seq, c.run_id, result)).map(drop).map_err(ipc_err("send an acknowledgement"))
+            })?;
         }
         if let Some(e) = &mut self.esu {
-            while let Some(c) = e.commands.receive().map_err(ipc_err("receive an ESU command"))? {
-                if !follow.accepts(c.run_id, say) {
-                    continue;
-                }
-                let result = match d.esu() {
-                    Some(_) if c.version != PROTOCOL_VERSION => Err(wrong_version("esu", c.version)),
+            each_request(&e.commands, "esu", follow, say, |c: &EsuCommand, valid| {
+                let result = valid.and_then(|()| match d.esu() {
                     Some(esu) => esu.set_output(c.on != 0),
                     None => Err(DriverError::NotAvailable { device: "esu", what: "an ESU" }),
-                };
-                e.acks.send_copy(ack(c.seq, c.run_id, result)).map_err(ipc_err("answer an ESU command"))?;
-            }
+                });
+                e.acks.send_copy(ack(c.seq, c.run_id, result)).map(drop).map_err(ipc_err("answer an ESU command"))
+            })?;
         }
         if let Some(l) = &mut self.landmarks {
-            while let Some(r) = l.requests.receive().map_err(ipc_err("receive a landmark touch"))? {
-                if !follow.accepts(r.run_id, say) {
-                    continue;
-                }
-                let result = match d.landmarks() {
-                    Some(_) if r.version != PROTOCOL_VERSION => Err(wrong_version("landmarks", r.version)),
+            each_request(&l.requests, "landmarks", follow, say, |r: &LandmarkTouch, valid| {
+                let result = valid.and_then(|()| match d.landmarks() {
                     Some(frame) => frame.touch(r.arm as usize, r.index as usize),
                     None => Err(DriverError::NotAvailable { device: "landmarks", what: "a landmark frame" }),
-                };
+                });
                 let point_m = result.as_ref().map_or([0.0; 3], |p| p.coords.into());
                 let reply = LandmarkReply { ack: ack(r.seq, r.run_id, result.map(|_| ())), point_m };
-                l.replies.send_copy(reply).map_err(ipc_err("answer a landmark touch"))?;
-            }
+                l.replies.send_copy(reply).map(drop).map_err(ipc_err("answer a landmark touch"))
+            })?;
         }
         if let Some(c) = &mut self.camera {
-            while let Some(r) = c.requests.receive().map_err(ipc_err("receive a capture request"))? {
-                if !follow.accepts(r.run_id, say) {
-                    continue;
-                }
-                let result = match d.camera() {
-                    Some(_) if r.version != PROTOCOL_VERSION => Err(wrong_version("camera", r.version)),
+            each_request(&c.requests, "camera", follow, say, |r: &CaptureRequest, valid| {
+                let result = valid.and_then(|()| match d.camera() {
                     Some(camera) => camera.capture().and_then(|scan| {
                         if scan.points_base.len() > MAX_SURFACE_POINTS {
                             Err(DriverError::InvalidCommand {
@@ -485,10 +472,10 @@ impl Ports {
                         }
                     }),
                     None => Err(DriverError::NotAvailable { device: "camera", what: "a camera" }),
-                };
-                let shift = if self.stepped { 0.0 } else { crate::monotonic_s() - d.time_s() };
-                send_scan(&c.scans, r.seq, r.run_id, result, shift)?;
-            }
+                });
+                let shift = if stepped { 0.0 } else { crate::monotonic_s() - d.time_s() };
+                send_scan(&c.scans, r.seq, r.run_id, result, shift)
+            })?;
         }
         Ok(())
     }
@@ -758,6 +745,47 @@ fn wrong_version(device: &'static str, version: u32) -> DriverError {
     DriverError::InvalidCommand { device, detail: format!("protocol version {version}, expected {PROTOCOL_VERSION}") }
 }
 
+/// What every command and request carries: its protocol version and the
+/// run id of the engine that sent it.
+trait Sent {
+    fn version(&self) -> u32;
+    fn run_id(&self) -> u64;
+}
+
+macro_rules! sent {
+    ($($t:ty),*) => {$(
+        impl Sent for $t {
+            fn version(&self) -> u32 {
+                self.version
+            }
+            fn run_id(&self) -> u64 {
+                self.run_id
+            }
+        }
+    )*};
+}
+sent!(ArmCommand, EsuCommand, LandmarkTouch, CaptureRequest);
+
+/// Hand each command or request queued on `sub` by the followed engine to
+/// `answer`, with `Err` for one of another protocol version (`device`'s
+/// error, which `answer` sends back as its result).
+fn each_request<Q: Sent + Copy + std::fmt::Debug + ZeroCopySend>(
+    sub: &Subscriber<Ipc, Q, ()>,
+    device: &'static str,
+    follow: &mut Follow,
+    say: &mut dyn FnMut(&str),
+    mut answer: impl FnMut(&Q, Result<(), DriverError>) -> Result<(), IpcError>,
+) -> Result<(), IpcError> {
+    while let Some(q) = sub.receive().map_err(ipc_err(format!("receive a command or request of the {device}")))? {
+        if !follow.accepts(q.run_id(), say) {
+            continue;
+        }
+        let valid = if q.version() == PROTOCOL_VERSION { Ok(()) } else { Err(wrong_version(device, q.version())) };
+        answer(&q, valid)?;
+    }
+    Ok(())
+}
+
 /// Publish a frame into a shared-memory loan (the one copy: from the
 /// renderer's buffer); skipped when it was sent already, unless `again`.
 fn send_frame(
@@ -786,16 +814,13 @@ fn send_frame(
     Ok(())
 }
 
-/// Carry out one command on one of the backend's arms.
+/// Carry out one command (of this protocol version) on one of the backend's arms.
 fn execute(
     arm: &mut dyn sonotree_drivers::Arm,
     c: &ArmCommand,
     dof: usize,
     device: &'static str,
 ) -> Result<(), DriverError> {
-    if c.version != PROTOCOL_VERSION {
-        return Err(wrong_version(device, c.version));
-    }
     match c.kind {
         command_kind::MOVE_TO_POSE => {
             let p = &c.t_base_probe;
