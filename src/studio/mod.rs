@@ -372,8 +372,8 @@ impl Studio {
                 None => Reply::error(404, "no rehearsal yet"),
             },
             (false, "/api/rehearsal/frame.png") => match self.rehearsal.borrow().as_ref().and_then(|r| r.frame_png()) {
-                Some((_, Ok(png))) => Reply::new(200, "image/png", png),
-                Some((_, Err(e))) => Reply::error(500, &format!("the frame cannot be encoded: {e}")),
+                Some(Ok(png)) => Reply::new(200, "image/png", png),
+                Some(Err(e)) => Reply::error(500, &format!("the frame cannot be encoded: {e}")),
                 None => Reply::error(404, "no frame yet"),
             },
             (true, _) | (false, "/api/check" | "/api/save" | "/api/rehearse" | "/api/rehearsal/control") => {

@@ -186,13 +186,10 @@ impl Rehearsal {
         s.state.paused = s.paused;
     }
 
-    /// The newest B-mode frame as a PNG, and its sequence number.
-    pub fn frame_png(&self) -> Option<(u64, std::io::Result<Vec<u8>>)> {
-        let (seq, frame) = {
-            let s = lock(&self.shared);
-            (s.state.frame_seq, s.frame.clone()?)
-        };
-        Some((seq, crate::frames::png_bytes(&frame)))
+    /// The newest B-mode frame as a PNG.
+    pub fn frame_png(&self) -> Option<std::io::Result<Vec<u8>>> {
+        let frame = lock(&self.shared).frame.clone()?;
+        Some(crate::frames::png_bytes(&frame))
     }
 }
 
@@ -240,8 +237,9 @@ fn rehearse(
     let mut paced_from = (Instant::now(), 0.0);
     let mut pace = (Instant::now(), 0.0);
     let mut stopping = false;
+    let (mut published, mut shown_paused) = (Instant::now(), false);
     let outcome = loop {
-        let (go, quit) = {
+        let (go, quit, paused) = {
             let mut s = lock(shared);
             if s.stop && !stopping {
                 stopping = true;
@@ -255,13 +253,19 @@ fn rehearse(
             } else {
                 true
             };
-            (go, s.quit)
+            (go, s.quit, s.paused)
         };
         if !go {
+            // Paused between two ticks: the whole state of the last one, once.
+            if !shown_paused {
+                publish(&runner, &mut rig, shared, &mut pace, true);
+                shown_paused = true;
+            }
             std::thread::sleep(Duration::from_millis(5));
             paced_from = (Instant::now(), runner.now());
             continue;
         }
+        shown_paused = false;
         if let Some(o) = runner.step(&mut rig, &mut clock) {
             break o;
         }
@@ -271,16 +275,22 @@ fn rehearse(
         }
         // A breakpoint first: the state of this tick is published paused at it.
         let tree = &runner.procedure.tree;
+        let mut hit = false;
         for (k, &id) in watched.iter().enumerate() {
             let running = tree.status(id) == NodeStatus::Running;
             if running && !was_running[k] && !stopping {
+                hit = true;
                 let mut s = lock(shared);
                 (s.paused, s.state.paused) = (true, true);
                 s.state.breakpoint = Some(tree.meta[id as usize].path.clone());
             }
             was_running[k] = running;
         }
-        publish(&runner, &mut rig, shared, &mut pace);
+        let full = paused || hit || published.elapsed() >= PUBLISH_EVERY;
+        if full {
+            published = Instant::now();
+        }
+        publish(&runner, &mut rig, shared, &mut pace, full);
         rig.drivers.step(period);
         // The simulator's real-time pace: never ahead of the wall clock.
         let ahead = (runner.now() - paced_from.1) - paced_from.0.elapsed().as_secs_f64();
@@ -292,34 +302,23 @@ fn rehearse(
             runner.abort(&mut rig, Outcome::Interrupted);
         }
     };
-    publish(&runner, &mut rig, shared, &mut pace);
+    publish(&runner, &mut rig, shared, &mut pace, true);
     lock(shared).state.outcome = Some(outcome_text(&outcome));
 }
 
-/// When the plots last sampled (-inf before the first).
-fn last_sample_s(shared: &Mutex<Shared>) -> f64 {
-    lock(shared).state.plot.t_s.last().copied().unwrap_or(f64::NEG_INFINITY)
-}
+/// How often the statuses, running nodes, guard events and frame are
+/// published while the run goes on (the page asks every 50 ms); a paused
+/// or stepped run publishes every tick.
+const PUBLISH_EVERY: Duration = Duration::from_millis(20);
 
-/// The state after a tick, for the page.
-fn publish(runner: &Runner<Rig>, rig: &mut Rig, shared: &Mutex<Shared>, pace: &mut (Instant, f64)) {
-    let tree = &runner.procedure.tree;
-    let statuses: Vec<&'static str> = tree.statuses().map(|s| s.name()).collect();
-    let running = tree
-        .statuses()
-        .enumerate()
-        .filter(|(id, s)| *s == NodeStatus::Running && tree.children_of(*id as u32).is_empty())
-        .map(|(id, _)| {
-            let meta = &tree.meta[id];
-            meta.label.clone().unwrap_or_else(|| meta.name.clone())
-        })
-        .collect();
-    let frame = rig.drivers.probe().and_then(|p| {
-        let seq = p.latest_bmode_stamp().ok()?.seq;
-        let known = lock(shared).state.frame_seq;
-        if seq == known { None } else { p.latest_bmode().ok().map(|f| (f.stamp.seq, f.image)) }
-    });
-    let sample = (runner.now() - last_sample_s(shared) >= PLOT_EVERY_S - 1e-9).then(|| {
+/// The state after a tick, for the page: the clock and the plots' samples
+/// every tick, the rest when `full`.
+fn publish(runner: &Runner<Rig>, rig: &mut Rig, shared: &Mutex<Shared>, pace: &mut (Instant, f64), full: bool) {
+    let (known_frame, last_sample_s) = {
+        let s = lock(shared);
+        (s.state.frame_seq, s.state.plot.t_s.last().copied().unwrap_or(f64::NEG_INFINITY))
+    };
+    let sample = (runner.now() - last_sample_s >= PLOT_EVERY_S - 1e-9).then(|| {
         let force = sonotree_skills::safety::contact_force_n(rig).ok();
         let bb = &runner.procedure.tree.bb;
         let confidence = bb
@@ -329,20 +328,41 @@ fn publish(runner: &Runner<Rig>, rig: &mut Rig, shared: &Mutex<Shared>, pace: &m
             .map(|q| q.si);
         (force, confidence)
     });
+    let tree = &runner.procedure.tree;
+    let seen = full.then(|| {
+        let statuses: Vec<&'static str> = tree.statuses().map(|s| s.name()).collect();
+        let running: Vec<String> = tree
+            .statuses()
+            .enumerate()
+            .filter(|(id, s)| *s == NodeStatus::Running && tree.children_of(*id as u32).is_empty())
+            .map(|(id, _)| {
+                let meta = &tree.meta[id];
+                meta.label.clone().unwrap_or_else(|| meta.name.clone())
+            })
+            .collect();
+        let frame = rig.drivers.probe().and_then(|p| {
+            let seq = p.latest_bmode_stamp().ok()?.seq;
+            if seq == known_frame { None } else { p.latest_bmode().ok().map(|f| (f.stamp.seq, f.image)) }
+        });
+        (statuses, running, frame)
+    });
     let mut s = lock(shared);
     if let Some((force, confidence)) = sample {
         s.state.plot.push(runner.now(), force, confidence);
     }
     s.state.tick = runner.tick;
     s.state.t_s = runner.now();
-    s.state.statuses = statuses;
-    s.state.running = running;
-    s.state.guard_events = runner.guard_events().map(report::describe_event).collect();
-    if let Some((seq, image)) = frame {
-        s.state.frame_seq = seq;
-        s.state.frame_wall_ms =
-            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64() * 1e3);
-        s.frame = Some(image);
+    if let Some((statuses, running, frame)) = seen {
+        s.state.statuses = statuses;
+        s.state.running = running;
+        s.state.guard_events = runner.guard_events().map(report::describe_event).collect();
+        if let Some((seq, image)) = frame {
+            s.state.frame_seq = seq;
+            s.state.frame_wall_ms = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0.0, |d| d.as_secs_f64() * 1e3);
+            s.frame = Some(image);
+        }
     }
     let dt = pace.0.elapsed().as_secs_f64();
     if dt >= 1.0 {
