@@ -11,6 +11,8 @@
 # SEED_OFFSET=100 runs seeds 101..110 instead (the development set): other
 # noise, other sideways offsets, and the same 6-15 deg headings dealt to
 # the runs in another order, so each lands on the other side in half of them.
+# SEGMENTATION=models/vessel_unet.onnx segments with that ONNX model instead of
+# the classical method (issue 18), through `--set segmentation_model=...`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:-out/hepatic_study}
@@ -37,10 +39,11 @@ run() {
   local name="$2_$3" code=0
   rm -f "$out/$name.json"
   "$bin" run procedures/hepatic_vessel_following.yaml -q --scenario "$1" --set "kinematics=$2" --seed "$3" \
+    --set "segmentation_model=${SEGMENTATION:-}" \
     --report "$out/$name.json" 2>"$out/$name.log" || code=$?
   [ "$code" = 0 ] || echo "$name: exit $code" >&2
 }
 export RAYON_NUM_THREADS=${RAYON_NUM_THREADS:-1}
-export -f run; export bin out
+export -f run; export bin out SEGMENTATION
 printf '%s\n' "${jobs[@]}" | xargs -P 2 -I{} bash -c 'run "{}"'
 python3 bench/hepatic_table.py "$out"/fused_*.json "$out"/raw_*.json | tee "$out/study.md"

@@ -28,6 +28,8 @@ params:
                               # (8 mm of breathing at 15 /min slides a sphere's
                               # flank up at about 2-3 mm/s)
   follow: nearest             # with two vessels in view: nearest | left | right
+  segmentation_model: ""      # "": the classical segmentation; or an ONNX model (relative to
+                              # this file), e.g. ../models/vessel_unet.onnx (seed 003's U-Net)
   max_scan: 160 mm            # fail when no bifurcation was found after this far
   scan_speed: 3 mm/s
   center_threshold: 40 px     # 2 mm at 0.049 mm/px: centre the vessel above this
@@ -63,7 +65,7 @@ tree:
             children:
               - fuse_imu: { wrist_backlash: $wrist_backlash }   # both poses, every tick
               - servo_probe: { kinematics: $kinematics }
-              - segment_vessel: { follow: $follow }
+              - segment_vessel: { follow: $follow, model: $segmentation_model }
               - coupling_quality: {}
               - fit_centerline: { kinematics: $kinematics }
               - sequence:

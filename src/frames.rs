@@ -1,28 +1,61 @@
 //! `--frames DIR`: every new B-mode and Doppler frame the probe delivered,
-//! as PNG, so a person can look at what the skills saw.
+//! as PNG, so a person can look at what the skills saw; with `--labels`,
+//! the B-mode frames and their true lumen masks from the in-process
+//! simulator, for training and scoring a segmentation (issue 18).
 
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
+use sonotree_drivers::sim::SimWorld;
 use sonotree_engine::value::Image;
 use sonotree_skills::Rig;
 
 pub struct FrameDump {
     dir: PathBuf,
+    /// Write a frame at most this often, s (0: every frame).
+    every_s: f64,
+    next_s: f64,
+    /// B-mode frames with their lumen masks, from the simulator's truth.
+    labels: bool,
     last_bmode: Option<u64>,
     last_doppler: Option<u64>,
     pub written: usize,
 }
 
 impl FrameDump {
-    pub fn new(dir: &Path) -> std::io::Result<FrameDump> {
+    pub fn new(dir: &Path, every_s: f64, labels: bool) -> std::io::Result<FrameDump> {
         std::fs::create_dir_all(dir)?;
-        Ok(FrameDump { dir: dir.to_path_buf(), last_bmode: None, last_doppler: None, written: 0 })
+        Ok(FrameDump {
+            dir: dir.to_path_buf(),
+            every_s,
+            next_s: f64::NEG_INFINITY,
+            labels,
+            last_bmode: None,
+            last_doppler: None,
+            written: 0,
+        })
     }
 
-    /// Write the frames that are new since the last call. Missing or silent
-    /// streams are skipped: the guards, not the dump, deal with them.
+    /// Write the frames that are new since the last call (and due, with
+    /// `every_s`). Missing or silent streams are skipped: the guards, not
+    /// the dump, deal with them. Labels need the simulator in this process.
     pub fn capture(&mut self, rig: &mut Rig, t_s: f64) -> std::io::Result<()> {
+        if t_s + 1e-9 < self.next_s {
+            return Ok(());
+        }
+        let before = self.written;
+        if self.labels {
+            self.capture_labelled(rig, t_s)?;
+        } else {
+            self.capture_frames(rig, t_s)?;
+        }
+        if self.written > before {
+            self.next_s = t_s + self.every_s;
+        }
+        Ok(())
+    }
+
+    fn capture_frames(&mut self, rig: &mut Rig, t_s: f64) -> std::io::Result<()> {
         let Some(probe) = rig.drivers.probe() else { return Ok(()) };
         if let Ok(f) = probe.latest_bmode()
             && self.last_bmode != Some(f.stamp.seq)
@@ -42,8 +75,27 @@ impl FrameDump {
         }
         Ok(())
     }
-}
 
+    fn capture_labelled(&mut self, rig: &mut Rig, t_s: f64) -> std::io::Result<()> {
+        let any: &mut dyn std::any::Any = rig.drivers.as_mut();
+        let Some(world) = any.downcast_mut::<SimWorld>() else {
+            return Err(std::io::Error::other(
+                "--labels needs the simulator in this process (--drivers sim, no --record)",
+            ));
+        };
+        let Ok((f, lumen)) = world.bmode_lumen_labels() else { return Ok(()) };
+        if self.last_bmode == Some(f.stamp.seq) {
+            return Ok(());
+        }
+        self.last_bmode = Some(f.stamp.seq);
+        let stem = format!("bmode_{:06}_t{:08.3}", f.stamp.seq, t_s);
+        write_png(&f.image, &self.dir.join(format!("{stem}.png")))?;
+        let mask = Image { channels: 1, data: lumen.into(), ..(*f.image).clone() };
+        write_png(&mask, &self.dir.join(format!("{stem}_lumen.png")))?;
+        self.written += 1;
+        Ok(())
+    }
+}
 /// Write a frame as an 8-bit grey or RGB PNG.
 pub fn write_png(image: &Image, path: &Path) -> std::io::Result<()> {
     encode_png(image, BufWriter::new(std::fs::File::create(path)?))

@@ -13,6 +13,7 @@ pub mod metrics;
 pub mod plot;
 pub mod report;
 pub mod schema;
+pub mod segmentation_score;
 pub mod studio;
 pub mod summary;
 

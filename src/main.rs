@@ -1,6 +1,8 @@
 //! The sonotree command line: check, hazards, run, skills, schema, graph, studio.
 
-use sonotree::{campaign, driver, frames, graph, hazards, metrics, plot, report, schema, studio, summary};
+use sonotree::{
+    campaign, driver, frames, graph, hazards, metrics, plot, report, schema, segmentation_score, studio, summary,
+};
 
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -225,6 +227,26 @@ enum Command {
         #[arg(long, default_value = "out")]
         recordings: PathBuf,
     },
+    /// Score the lumen segmentation `segment_vessel` runs against true masks: every labelled
+    /// frame under DIR (NAME.png with NAME_lumen.png, as `sonotree run --frames DIR --labels`
+    /// writes them), by the Dice coefficient, per directory (one run) and in all; with --model,
+    /// that ONNX model's segmentation (as `segment_vessel: { model: FILE }` runs it), else the
+    /// classical one. Prints a markdown table; exit 1 when a frame cannot be read or the model
+    /// is refused.
+    ///
+    /// Example: sonotree score-segmentation target/seg_data/test --model models/vessel_unet.onnx
+    ScoreSegmentation {
+        dir: PathBuf,
+        /// An ONNX segmentation model (see skills/src/perception/model.rs for its contract).
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Instances smaller than this are dropped, as the skill drops them (seed 003: 20 px).
+        #[arg(long, default_value = "20 px")]
+        min_diameter: String,
+        /// Also write every frame's score and the summary as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Draw a procedure's tree as Graphviz dot or Mermaid.
     ///
     /// Example: sonotree graph procedures/demo_builtins.yaml --format dot | dot -Tsvg > tree.svg
@@ -340,6 +362,9 @@ fn main() -> ExitCode {
                 EXIT_FAILED
             }
         },
+        Command::ScoreSegmentation { dir, model, min_diameter, json } => {
+            score_segmentation(&dir, model.as_deref(), &min_diameter, json.as_deref())
+        }
         Command::Plot { reports, output } => match plot::plot(&reports, &output) {
             Ok(()) => {
                 eprintln!("plot written to {}", output.display());
@@ -494,6 +519,15 @@ struct RunArgs {
     /// Write every B-mode and Doppler frame the probe produced as PNG into this directory.
     #[arg(long, value_name = "DIR")]
     frames: Option<PathBuf>,
+    /// With --frames: write a frame at most this often (simulated time), e.g. 500 ms.
+    #[arg(long, value_name = "DURATION", requires = "frames")]
+    frames_every: Option<String>,
+    /// With --frames, against the in-process simulator: write the B-mode frames only, each with
+    /// its true lumen mask beside it (`..._lumen.png`: 255 in a vessel's lumen, 128 where nothing
+    /// can be seen, under a decoupled part of the face or in a bone's shadow, 0 elsewhere):
+    /// labelled frames for training and scoring a segmentation (tools/models/), from the truth.
+    #[arg(long, requires = "frames")]
+    labels: bool,
     /// Override a procedure parameter, e.g. --set contact_force=4.5N (repeatable).
     #[arg(long = "set", value_name = "NAME=VALUE")]
     set: Vec<String>,
@@ -660,6 +694,34 @@ impl Recording {
     }
 }
 
+fn score_segmentation(dir: &Path, model: Option<&Path>, min_diameter: &str, json: Option<&Path>) -> u8 {
+    let min_px = match parse_quantity(min_diameter) {
+        Ok(q) if q.dim == Dim::PIXELS && q.si >= 0.0 => q.si,
+        _ => {
+            eprintln!("--min-diameter {min_diameter}: expected pixels, e.g. 20 px");
+            return EXIT_INVALID;
+        }
+    };
+    let frames = match segmentation_score::score(dir, model, min_px) {
+        Ok(f) => f,
+        Err(e) => {
+            eprintln!("score-segmentation: {e}");
+            return EXIT_FAILED;
+        }
+    };
+    let groups = segmentation_score::summarise(&frames);
+    print!("{}", segmentation_score::table(&groups));
+    if let Some(path) = json {
+        let doc =
+            serde_json::json!({ "model": model.map(|m| m.display().to_string()), "groups": groups, "frames": frames });
+        if let Err(e) = std::fs::write(path, format!("{doc:#}\n")) {
+            eprintln!("--json {}: {e}", path.display());
+            return EXIT_FAILED;
+        }
+    }
+    EXIT_OK
+}
+
 fn duration_arg(name: &str, text: &str) -> Result<f64, u8> {
     match parse_quantity(text) {
         Ok(q) if q.dim == Dim::TIME && q.si > 0.0 => Ok(q.si),
@@ -691,6 +753,13 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
     });
     let period = duration_arg("period", &a.period)?;
     let max_time = duration_arg("max-time", &a.max_time)?;
+    if a.labels && (a.drivers != DriverKind::Sim || a.realtime || record_path(a, "").is_some()) {
+        eprintln!(
+            "--labels reads the lumen masks from the simulator in this process: \
+             run it with --drivers sim, without --realtime or --record (or SONOTREE_RECORD_DIR)"
+        );
+        return Err(EXIT_INVALID);
+    }
     let overrides = parse_overrides(&a.set)?;
     let procedure = load(file, a.site.as_deref(), overrides.clone())?;
     procedure.warnings.iter().for_each(|w| eprintln!("{w}"));
@@ -748,6 +817,7 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
             period_s: period,
             max_time_s: max_time,
             overrides: &overrides,
+            data_files: &procedure.data_files,
         };
         let what = match &record_file {
             Some(path) => format!("--record {}", path.display()),
@@ -784,8 +854,9 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
     let wall = Instant::now();
     let mut progress = Progress::new(!a.quiet);
     let mut metrics = metrics::Metrics::new(force_limit);
+    let frames_every_s = a.frames_every.as_deref().map(|d| duration_arg("frames-every", d)).transpose()?.unwrap_or(0.0);
     let mut dump = match &a.frames {
-        Some(dir) => match frames::FrameDump::new(dir) {
+        Some(dir) => match frames::FrameDump::new(dir, frames_every_s, a.labels) {
             Ok(d) => Some(d),
             Err(e) => {
                 eprintln!("--frames {}: {e}", dir.display());
@@ -875,6 +946,7 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
         procedure: name,
         procedure_file: file.display().to_string(),
         procedure_sha256: sha,
+        data_files: runner.procedure.data_files.clone(),
         scenario,
         seed,
         outcome: outcome.clone(),

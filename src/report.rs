@@ -4,7 +4,6 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use serde_json::{Value as Json, json};
-use sha2::{Digest, Sha256};
 use sonotree_engine::event::{Event, EventKind};
 use sonotree_engine::run::{Outcome, TickTiming};
 use sonotree_engine::skill::{Manifest, ParamKind};
@@ -30,6 +29,9 @@ pub struct Report {
     pub procedure: String,
     pub procedure_file: String,
     pub procedure_sha256: String,
+    /// The files skills read (models): which file decided, by its sha256.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub data_files: Vec<sonotree_engine::load::DataFile>,
     pub scenario: Option<String>,
     pub seed: Option<u64>,
     #[serde(flatten)]
@@ -67,9 +69,7 @@ pub struct DriverMessages {
     pub recent: u32,
 }
 
-pub fn sha256_hex(bytes: &[u8]) -> String {
-    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
-}
+pub use sonotree_engine::load::sha256_hex;
 
 /// Write via a temporary file and rename, so a crash never leaves half a report.
 pub fn write(path: &Path, r: &Report) -> std::io::Result<()> {
@@ -176,6 +176,7 @@ fn kind_json(k: &ParamKind) -> Json {
         ParamKind::Bool => json!({ "type": "bool" }),
         ParamKind::Choice(o) => json!({ "type": "choice", "options": o }),
         ParamKind::Text => json!({ "type": "text" }),
+        ParamKind::File => json!({ "type": "file" }),
     }
 }
 
@@ -260,6 +261,7 @@ pub fn manifest_text(ms: &[Manifest]) -> String {
                 ParamKind::Bool => "true/false".into(),
                 ParamKind::Choice(o) => o.join(" | "),
                 ParamKind::Text => "text".into(),
+                ParamKind::File => "file (relative to the procedure)".into(),
             };
             let default = p.default.map(|d| format!(" = {d}")).unwrap_or_default();
             let range = p

@@ -86,6 +86,9 @@ fn param_schema(kind: &ParamKind, doc: &str, default: Option<&str>) -> Json {
         ParamKind::Bool => json!({ "anyOf": [{ "type": "boolean" }, reference] }),
         ParamKind::Choice(o) => json!({ "anyOf": [{ "enum": o }, reference] }),
         ParamKind::Text => json!({ "type": ["string", "number", "boolean"] }),
+        ParamKind::File => {
+            json!({ "anyOf": [{ "type": "string" }, reference], "description": "a file's path, relative to the procedure" })
+        }
     };
     if let Some(obj) = s.as_object_mut() {
         let d =

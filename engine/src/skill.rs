@@ -75,6 +75,12 @@ pub enum ParamKind {
     /// One of a fixed set of words.
     Choice(Vec<&'static str>),
     Text,
+    /// A file the skill reads (a model, a calibration), as a path relative
+    /// to the procedure file that names it; empty for none. The loader
+    /// checks that it exists, hands the skill its resolved path and
+    /// records its sha256 ([`crate::load::DataFile`]), so a report and a
+    /// recording say which file decided.
+    File,
 }
 
 /// One declared parameter of a skill.
@@ -113,6 +119,10 @@ impl ParamSpec {
     }
     pub fn text(name: &'static str, doc: &'static str) -> Self {
         Self::new(name, ParamKind::Text, doc)
+    }
+    /// An optional file ([`ParamKind::File`]): none unless given.
+    pub fn file(name: &'static str, doc: &'static str) -> Self {
+        Self::new(name, ParamKind::File, doc).default("")
     }
     pub fn default(mut self, literal: &'static str) -> Self {
         self.default = Some(literal);
@@ -354,7 +364,7 @@ impl ParamValue {
                     Err(format!("expected one of {}", options.join(", ")))
                 }
             }
-            ParamKind::Text => Ok(ParamValue::Text(text.into())),
+            ParamKind::Text | ParamKind::File => Ok(ParamValue::Text(text.into())),
         }
     }
 
@@ -407,6 +417,11 @@ impl Params {
             ParamValue::Text(t) => Ok(t),
             _ => Err(format!("parameter '{name}' is not text")),
         }
+    }
+    /// A file parameter's resolved path ([`ParamKind::File`]), `None` when not given.
+    pub fn file(&self, name: &str) -> Result<Option<std::path::PathBuf>, String> {
+        let path = self.text(name)?;
+        Ok((!path.is_empty()).then(|| path.into()))
     }
 }
 

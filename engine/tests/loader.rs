@@ -460,3 +460,66 @@ fn the_site_file_gives_the_studio_a_role_clinician_by_default() {
     let e = role("site: t\nstudio: { rol: engineer }\n").expect_err("a misspelt key").to_string();
     assert!(e.contains("site.yaml:2:11: unknown key 'rol' in `studio:`"), "{e}");
 }
+
+/// A file parameter (a model a skill reads) is resolved relative to the
+/// procedure that names it, or to the current directory when `--set` names
+/// it; the load records its sha256; a file that is not there is refused at
+/// the line that names it, saying where the path was looked for.
+#[test]
+fn file_parameters_resolve_relative_to_the_procedure_and_record_their_sha256() {
+    let mut reg = registry();
+    reg.register(
+        Manifest::new("use_model", "Reads a model").param(ParamSpec::file("model", "the model")),
+        |p: &sonotree_engine::skill::Params, _| {
+            let path = p.file("model")?.ok_or("no model")?;
+            std::fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+            Ok(Box::new(Idle) as Box<dyn Skill<World>>)
+        },
+    )
+    .unwrap();
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("file_params");
+    std::fs::create_dir_all(dir.join("models")).unwrap();
+    std::fs::write(dir.join("models/m.onnx"), b"weights").unwrap();
+    let file = dir.join("p.yaml");
+    let yaml = "procedure: t\nparams: { model: models/m.onnx }\ntree: { use_model: { model: $model } }\n";
+    let p = load_str(&file, yaml, &reg, &site(), &[]).expect("loads");
+    assert_eq!(p.data_files.len(), 1);
+    let f = &p.data_files[0];
+    assert_eq!(
+        (f.param.as_str(), f.written.as_str(), f.path.as_path()),
+        ("use_model.model", "models/m.onnx", dir.join("models/m.onnx").as_path())
+    );
+    assert_eq!(f.sha256, sonotree_engine::load::sha256_hex(b"weights"));
+
+    let missing = "procedure: t\ntree:\n  use_model: { model: other.onnx }\n";
+    let e = match load_str(&file, missing, &reg, &site(), &[]) {
+        Ok(_) => panic!("a missing file loads"),
+        Err(d) => d.to_string(),
+    };
+    assert!(e.contains(":3:") && e.contains("'model' of 'use_model': cannot read") && e.contains("other.onnx"), "{e}");
+    assert!(e.contains(&format!("the path is relative to {}", dir.display())), "{e}");
+
+    // `--set` names a file relative to the current directory.
+    let rel = relative_to_cwd(&dir.join("models/m.onnx"));
+    let set = [("model".to_string(), rel.display().to_string())];
+    let p = load_str(&file, yaml, &reg, &site(), &set).expect("loads with --set");
+    assert_eq!(p.data_files[0].path, Path::new(".").join(&rel));
+}
+
+/// `path` (absolute) as seen from the current directory (`..` up to their
+/// common ancestor, then down).
+fn relative_to_cwd(path: &Path) -> std::path::PathBuf {
+    let cwd = std::env::current_dir().unwrap();
+    let common = cwd.components().zip(path.components()).take_while(|(a, b)| a == b).count();
+    let mut rel: std::path::PathBuf = cwd.components().skip(common).map(|_| "..").collect();
+    rel.extend(path.components().skip(common));
+    rel
+}
+
+struct Idle;
+
+impl Skill<World> for Idle {
+    fn tick(&mut self, _: &mut Context<World>) -> Status {
+        Status::Success
+    }
+}

@@ -14,6 +14,7 @@
 //!         prepare = Self::prepare)]   // fn(&mut Self) -> Result<(), String>, at load
 //! #[param(unit = LENGTH, default = "20 mm", range("1 mm", "200 mm"), capped_by = "max_speed",
 //!         held_under("force_below", "max"), choice("a", "b"), name = "..", doc = "..")]
+//! #[param(file)]   // on an Option<PathBuf>: a file the skill reads, none unless given
 //! #[read(ty = ValueType::Pose, name = POSE, optional, doc = "..")]
 //! #[write(ty = ValueType::Pose, name = "pose", doc = "..")]
 //! #[part]   // a field whose type implements sonotree_engine::skill::Part
@@ -29,7 +30,8 @@
 //!
 //! A parameter's kind follows its field's type: `f64` (SI) or `Quantity`
 //! with a `unit`, `u64`/`u32`/`usize` a count, `bool` a flag, `String` text
-//! (or one of `choice(..)`). Docs default to the first paragraph of the doc
+//! (or one of `choice(..)`), `Option<PathBuf>` with `file` a file (resolved
+//! relative to the procedure and hashed by the loader). Docs default to the first paragraph of the doc
 //! comment.
 
 use proc_macro::TokenStream;
@@ -213,6 +215,7 @@ fn param_field(fname: &syn::Ident, ty: &Type, attrs: &[Attribute], attr: &Attrib
     let mut doc: Option<LitStr> = None;
     let mut unit: Option<syn::Ident> = None;
     let mut choice: Option<Vec<LitStr>> = None;
+    let mut file = false;
     let mut extra: Vec<Tokens> = vec![];
     attr.parse_nested_meta(|meta| {
         let key = meta.path.get_ident().map(|i| i.to_string()).unwrap_or_default();
@@ -220,6 +223,7 @@ fn param_field(fname: &syn::Ident, ty: &Type, attrs: &[Attribute], attr: &Attrib
             "name" => name = meta.value()?.parse()?,
             "doc" => doc = Some(meta.value()?.parse()?),
             "unit" => unit = Some(meta.value()?.parse()?),
+            "file" => file = true,
             "default" => {
                 let d: LitStr = meta.value()?.parse()?;
                 extra.push(quote!(.default(#d)));
@@ -243,7 +247,7 @@ fn param_field(fname: &syn::Ident, ty: &Type, attrs: &[Attribute], attr: &Attrib
                 choice = Some(options.into_iter().collect());
             }
             _ => return Err(meta.error(
-                "unknown param attribute: expected name, doc, unit, default, range, capped_by, held_under or choice",
+                "unknown param attribute: expected name, doc, unit, default, range, capped_by, held_under, choice or file",
             )),
         }
         Ok(())
@@ -257,6 +261,13 @@ fn param_field(fname: &syn::Ident, ty: &Type, attrs: &[Attribute], attr: &Attrib
         _ => String::new(),
     };
     let wrong_unit = |what: &str| syn::Error::new(ty.span(), format!("a {what} parameter takes no unit"));
+    if file {
+        if type_name != "Option" || unit.is_some() || choice.is_some() {
+            return Err(syn::Error::new(ty.span(), "a file parameter is an Option<PathBuf> (None when not given)"));
+        }
+        let spec = quote!(ParamSpec::file(#name, #doc));
+        return Ok((quote!(let manifest = manifest.param(#spec #(#extra)*);), quote!(params.file(#name)?)));
+    }
     let (spec, init) = match (type_name.as_str(), &unit, &choice) {
         ("f64", Some(u), None) => (quote!(ParamSpec::quantity(#name, Dim::#u, #doc)), quote!(params.si(#name)?)),
         ("Quantity", Some(u), None) => {

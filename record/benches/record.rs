@@ -95,6 +95,7 @@ fn run_once(root: &Path, scan: &str, mode: Mode) -> Run {
                 period_s: period,
                 max_time_s: 3600.0,
                 overrides: &overrides,
+                data_files: &[],
             };
             let to = recording::Outputs { file: Some(file), live: None };
             let r = recording::Recorder::create(to, &info, recording.description(), &procedure.tree).expect("recorder");

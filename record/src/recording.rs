@@ -97,6 +97,9 @@ pub struct RunInfo<'a> {
     pub period_s: f64,
     pub max_time_s: f64,
     pub overrides: &'a [(String, String)],
+    /// The files skills read (models), with their sha256: a replay with
+    /// another file is a divergence.
+    pub data_files: &'a [sonotree_engine::load::DataFile],
 }
 
 #[derive(Clone, Copy)]
@@ -955,6 +958,7 @@ impl Sink {
         meta.insert("period_s".into(), format!("{:?}", info.period_s));
         meta.insert("max_time_s".into(), format!("{:?}", info.max_time_s));
         meta.insert("overrides".into(), serde_json::to_string(info.overrides).map_err(err_text)?);
+        meta.insert("data_files".into(), serde_json::to_string(info.data_files).map_err(err_text)?);
         // The file's alone: a live client is told of the run by the server's name.
         if let Some(file) = &mut w.file {
             file.write_metadata(&Metadata { name: "sonotree".into(), metadata: meta }).map_err(err_text)?;
@@ -1335,6 +1339,7 @@ mod tests {
             procedure_file: "p.yaml",
             procedure_text: "",
             procedure_sha256: "",
+            data_files: &[],
             scenario: None,
             seed: None,
             period_s: 0.004,

@@ -9,6 +9,7 @@ use std::sync::Arc;
 use serde::Deserialize;
 use sonotree_drivers::record::{Call, DriverEvent, ReplayDrivers, RigDescription};
 use sonotree_engine::limits::SiteLimits;
+use sonotree_engine::load::DataFile;
 use sonotree_engine::run::{Outcome, Runner, SimClock};
 use sonotree_engine::{Procedure, load_str};
 use sonotree_skills::{Rig, registry};
@@ -112,6 +113,32 @@ fn calling_node(expected: &BTreeMap<String, String>, tree: &sonotree_engine::tre
     }
 }
 
+/// How the files the replayed procedure reads differ from the recorded ones,
+/// by parameter and content (not by path: a copy of the same model elsewhere
+/// decides the same).
+fn data_files_differ(recorded: &[DataFile], now: &[DataFile]) -> Option<String> {
+    for r in recorded {
+        match now.iter().find(|n| n.param == r.param) {
+            None => {
+                return Some(format!(
+                    "{} read {} (sha256 {}) in the recording; the replay reads no file",
+                    r.param, r.written, r.sha256
+                ));
+            }
+            Some(n) if n.sha256 != r.sha256 => {
+                return Some(format!(
+                    "{} is another file: {} has sha256 {}, the recording's {} had {}",
+                    r.param, n.written, n.sha256, r.written, r.sha256
+                ));
+            }
+            Some(_) => {}
+        }
+    }
+    now.iter()
+        .find(|n| !recorded.iter().any(|r| r.param == n.param))
+        .map(|n| format!("{} reads {} (sha256 {}); the recording read no file there", n.param, n.written, n.sha256))
+}
+
 /// Replay a recording; Err for input that cannot be replayed at all.
 pub fn replay(buf: &[u8], args: &ReplayArgs) -> Result<Verdict, String> {
     let c = mcapfile::read(buf)?;
@@ -141,6 +168,16 @@ pub fn replay(buf: &[u8], args: &ReplayArgs) -> Result<Verdict, String> {
     let site = site_for(args, &recorded_file)?;
     let procedure: Procedure<Rig> =
         load_str(&name, &text, &registry(), &site, &overrides).map_err(|d| d.to_string())?;
+    // The files the skills read (models) decide too: another one is a
+    // divergence before the first tick. (A recording from before issue 18
+    // has none recorded, and no file parameters to differ in.)
+    if let Some(recorded) = meta.get("data_files") {
+        let recorded: Vec<DataFile> =
+            serde_json::from_str(recorded).map_err(|e| format!("metadata data_files: {e}"))?;
+        if let Some(message) = data_files_differ(&recorded, &procedure.data_files) {
+            return Ok(Verdict::Differs { tick: 0, message });
+        }
+    }
 
     let rig_msg = c.on(topic::RIG).next().ok_or("the file has no /drivers/rig message")?;
     let desc: RigDescription = parse("/drivers/rig", &rig_msg.data)?;

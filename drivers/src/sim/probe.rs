@@ -16,6 +16,13 @@ use super::scenario::ProbeSpec;
 use super::sensors::Stream;
 use crate::{DriverError, Frame, ImageGeometry, Probe, Stamp};
 
+/// The lumen's value in [`SimProbe::bmode_lumen_labels`].
+pub const LUMEN_LABEL: u8 = 255;
+/// What no segmentation can see, in [`SimProbe::bmode_lumen_labels`]: the
+/// columns under a decoupled part of the face (coupling under a half) and
+/// the shadow below a bone, whatever lies there.
+pub const UNSEEN_LABEL: u8 = 128;
+
 /// A frame in a stream: what it will show (the probe pose at its instant),
 /// synthesised only when a consumer first reads it.
 #[derive(Debug, Clone)]
@@ -154,6 +161,42 @@ impl SimProbe {
         let stream = if kind == Kind::Bmode { &mut self.bmode } else { &mut self.doppler };
         stream.replace_latest(Slot::Ready { image: image.clone(), t_phantom_probe, state });
         Ok(Frame { stamp, image })
+    }
+
+    /// Ground truth for a segmentation's training and scoring (never a
+    /// skill's input): the newest B-mode frame and its lumen mask, one byte
+    /// per pixel, [`LUMEN_LABEL`] where the pixel lies inside a vessel's
+    /// lumen as the frame shows it (the tissue deformed under the probe, the
+    /// lumen pulsing and squeezed), [`UNSEEN_LABEL`] where nothing can be
+    /// seen (a decoupled column, a bone's shadow), 0 elsewhere. Not available while frames
+    /// are rendered on a thread of their own (the plane's maps live there).
+    pub fn bmode_lumen_labels(&mut self) -> Result<(Frame, Vec<u8>), DriverError> {
+        if self.ahead.0.is_some() {
+            return Err(DriverError::NotAvailable { device: "probe", what: "labels of frames rendered on a thread" });
+        }
+        let frame = self.frame(Kind::Bmode)?;
+        let (_, slot) = self.bmode.get()?;
+        let (Slot::Ready { t_phantom_probe, state, .. } | Slot::Due { t_phantom_probe, state }) = slot;
+        self.renderer.select_maps(&t_phantom_probe, &state);
+        let maps = &self.renderer.maps;
+        let (w, h) = (maps.width, maps.height);
+        let row_m = self.spec.depth_m / h as f64;
+        let labels = (0..w * h)
+            .map(|i| {
+                let (u, v) = (i % w, i / w);
+                // The pixel's tissue depth along the beam, undeformed (as the
+                // B-mode synthesis places bones and their shadows).
+                let z_tissue = ((v as f64 + 0.5) * row_m) as f32 - maps.shift_m[i];
+                if maps.coupling[u] < 0.5 || z_tissue >= maps.col_bone_m[u] {
+                    UNSEEN_LABEL
+                } else if maps.vessels.sd[i] < 0.0 {
+                    LUMEN_LABEL
+                } else {
+                    0
+                }
+            })
+            .collect();
+        Ok((frame, labels))
     }
 
     /// The X-plane pair for the newest Doppler frame: its cross-section and

@@ -300,6 +300,13 @@ impl SimWorld {
         self.probe.render_on_thread()
     }
 
+    /// The newest B-mode frame and its true lumen mask
+    /// ([`SimProbe::bmode_lumen_labels`]): for training and scoring a
+    /// segmentation, never for a skill.
+    pub fn bmode_lumen_labels(&mut self) -> Result<(crate::Frame, Vec<u8>), crate::DriverError> {
+        self.probe.bmode_lumen_labels()
+    }
+
     pub fn spec(&self) -> &ScenarioSpec {
         &self.spec
     }

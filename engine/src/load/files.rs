@@ -5,6 +5,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+use super::params::Scope;
 use super::{LoadOptions, Loader};
 use crate::diag::{Diagnostic, Diagnostics, Loc};
 use crate::limits::SiteLimits;
@@ -54,12 +55,92 @@ pub(super) fn read_text(name: &str, path: &Path) -> Result<String, Diagnostics> 
         .map_err(|_| Diagnostics(vec![Diagnostic::new(&at, "file is not UTF-8 text").hint("save it as UTF-8 YAML")]))
 }
 
+/// Largest file a skill may read through a file parameter (a model of a few
+/// MB; a few hundred MB is not a file a procedure should name).
+const MAX_DATA_FILE_BYTES: u64 = 512 << 20;
+
+/// A file a skill reads ([`crate::skill::ParamKind::File`]): where it is and
+/// what it held when the procedure loaded.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct DataFile {
+    /// The skill and parameter that name it (`segment_vessel.model`).
+    pub param: String,
+    /// As written in the procedure.
+    pub written: String,
+    /// Resolved: relative to the file that names it.
+    pub path: PathBuf,
+    /// Lower-case hex sha256 of its bytes.
+    pub sha256: String,
+}
+
+/// Lower-case hex sha256 of `bytes`.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
 /// The path with links resolved, so that one file reached two ways is one file.
 pub(super) fn canonical(p: &Path) -> PathBuf {
     p.canonicalize().unwrap_or_else(|_| p.to_path_buf())
 }
 
 impl<W> Loader<'_, W> {
+    /// The file parameter `param` of `skill` written as `written` at `v`:
+    /// resolved relative to the file that names it (a `--set` override:
+    /// relative to the current directory), read and hashed, and recorded
+    /// once in [`Loader::data_files`]. Its resolved path, or `None` when it
+    /// cannot be read (reported). Empty: no file.
+    pub(super) fn data_file(
+        &mut self,
+        skill: &str,
+        param: &str,
+        written: &str,
+        v: &Node,
+        scope: &Scope,
+    ) -> Option<String> {
+        if written.is_empty() {
+            return Some(String::new());
+        }
+        // Where the path was written: the node, or the `$param` it names
+        // (a `--set` override has no file: the current directory).
+        let at = match v.as_str().and_then(|s| s.strip_prefix('$')).and_then(|name| scope.get(name.trim())) {
+            Some(binding) => &binding.loc,
+            None => &v.loc,
+        };
+        let base = if at.line == 0 { Path::new(".") } else { Path::new(&*at.file).parent().unwrap_or(Path::new(".")) };
+        let path = base.join(written);
+        let bytes = match std::fs::metadata(&path) {
+            Ok(m) if !m.is_file() => Err("it is not a file".to_string()),
+            Ok(m) if m.len() > MAX_DATA_FILE_BYTES => Err(format!(
+                "it is {} bytes, above the {} MB a file parameter may be",
+                m.len(),
+                MAX_DATA_FILE_BYTES >> 20
+            )),
+            Ok(_) => std::fs::read(&path).map_err(|e| e.to_string()),
+            Err(e) => Err(e.to_string()),
+        };
+        let bytes = match bytes {
+            Ok(b) => b,
+            Err(e) => {
+                let shown = path.display();
+                self.value_err(v, scope, format!("'{param}' of '{skill}': cannot read {shown}: {e}")).hint =
+                    Some(format!("the path is relative to {}", base.display()));
+                return None;
+            }
+        };
+        let file = DataFile {
+            param: format!("{skill}.{param}"),
+            written: written.to_string(),
+            path,
+            sha256: sha256_hex(&bytes),
+        };
+        let resolved = file.path.display().to_string();
+        if !self.data_files.contains(&file) {
+            self.data_files.push(file);
+        }
+        Some(resolved)
+    }
+
     /// Read the files `inc` names (relative to `from`) and their subtrees;
     /// `chain` is the files including this one, for cycles.
     pub(super) fn includes(&mut self, from: &Path, inc: &Node, chain: &mut Vec<PathBuf>, depth: usize) {

@@ -79,6 +79,7 @@ pub use crate::tree::ProcGuard;
 pub use lint::rules as lint_rules;
 pub use procedure::{Checked, GuardInfo, Library, LoadOptions, Procedure, SubtreeInfo};
 
+pub use files::{DataFile, sha256_hex};
 use files::{canonical, is_library, read_text, site_for};
 use lint::{QuantityParam, Seen, Site};
 use params::params_text;
@@ -135,6 +136,8 @@ struct Loader<'r, W> {
     register: Option<Arc<HazardRegister>>,
     /// Every guard built, in the order met.
     guards: Vec<GuardInfo>,
+    /// The files skills read through file parameters, in the order met.
+    data_files: Vec<DataFile>,
 }
 
 /// Load and validate a procedure file.
@@ -347,6 +350,7 @@ pub fn load_str<W>(
         limits: ld.limits,
         subtrees,
         files: ld.files,
+        data_files: ld.data_files,
         source: text.to_string(),
         warnings,
         guard_infos: ld.guards,
@@ -373,6 +377,7 @@ impl<'r, W> Loader<'r, W> {
             in_guard: 0,
             register: site.hazards.clone(),
             guards: vec![],
+            data_files: vec![],
         }
     }
 

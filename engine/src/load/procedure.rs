@@ -36,6 +36,8 @@ pub struct Procedure<W> {
     pub limits: BTreeMap<String, Quantity>,
     /// Every file read: the procedure first, then includes.
     pub files: Vec<PathBuf>,
+    /// The files skills read (models), with their sha256 at load.
+    pub data_files: Vec<super::DataFile>,
     /// The procedure file's text.
     pub source: String,
     /// Every subtree defined in the procedure and its includes, and whether the tree uses it.

@@ -165,6 +165,9 @@ impl<W> Loader<'_, W> {
                 return None;
             }
             (ParamKind::Text, other) => ParamValue::Text(other.text().into()),
+            (ParamKind::File, Lit::Text(t)) => {
+                ParamValue::Text(self.data_file(m.name, spec.name, &t, v, scope)?.into())
+            }
             (kind, other) => {
                 self.err(
                     &v.loc,
@@ -235,6 +238,7 @@ fn describe_kind(k: &ParamKind) -> String {
         ParamKind::Bool => "true or false".into(),
         ParamKind::Choice(o) => format!("one of {}", o.join(", ")),
         ParamKind::Text => "text".into(),
+        ParamKind::File => "a file's path".into(),
     }
 }
 
@@ -246,5 +250,6 @@ fn example(k: &ParamKind) -> String {
         ParamKind::Bool => "true".into(),
         ParamKind::Choice(o) => o.first().copied().unwrap_or("").into(),
         ParamKind::Text => "text".into(),
+        ParamKind::File => "../models/name.onnx".into(),
     }
 }

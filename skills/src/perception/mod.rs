@@ -21,6 +21,7 @@ pub mod coupling;
 pub mod doppler;
 pub mod fused;
 pub mod lumen;
+pub mod model;
 pub mod segmentation;
 pub mod template;
 pub mod tracker;

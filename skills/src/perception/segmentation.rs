@@ -28,8 +28,11 @@ use sonotree_engine::units::{Dim, Quantity};
 use sonotree_engine::value::Value;
 use sonotree_engine::{Cancel, Context, Declared, Skill, Status, Worker};
 
+use std::path::PathBuf;
+
 use super::coupling::DECOUPLED_GREY;
 use super::lumen::{CELL, cell_means};
+use super::model::SegmentationModel;
 use super::template::GrayImage;
 use super::{FramePacer, VESSEL_CENTER, VESSEL_VISIBLE};
 use crate::Rig;
@@ -394,6 +397,9 @@ pub struct SegmentVessel {
     /// With two vessels in the image (a branch): stay on the one nearest the last centre, or take the left or right one
     #[param(choice("nearest", "left", "right"), default = "nearest")]
     follow: String,
+    /// Segment with this ONNX model (seed 003's U-Net; models/vessel_unet.onnx, tools/models/) instead of the classical method; relative to the procedure
+    #[param(file)]
+    model: Option<PathBuf>,
     /// Distance advanced: the bifurcation is watched for once it is above 0
     #[read(name = SCANNED, ty = ValueType::Quantity(Dim::LENGTH), optional)]
     scanned: Slot,
@@ -436,9 +442,16 @@ impl SegmentVessel {
     /// Start the segmentation's thread, for instances of `min_diameter` or more.
     fn spawn(&mut self) -> Result<(), String> {
         let min_diameter_px = self.min_diameter;
+        // The model is loaded and checked here, when the procedure loads, so
+        // that a wrong one is refused at its line before anything moves.
+        let mut model = self.model.as_deref().map(SegmentationModel::load).transpose()?;
         let worker = Worker::spawn("segment_vessel", 0.0, move |frame: Frame, _: &Cancel| {
-            let found = GrayImage::from_frame(&frame.image).map(|image| segment(&image, min_diameter_px));
-            (frame, found.map_err(|e| e.to_string()))
+            let found =
+                GrayImage::from_frame(&frame.image).map_err(|e| e.to_string()).and_then(|image| match &mut model {
+                    Some(m) => m.segment(&image, min_diameter_px),
+                    None => Ok(segment(&image, min_diameter_px)),
+                });
+            (frame, found)
         })
         .map_err(|e| format!("segment_vessel: cannot start its thread: {e}"))?;
         self.worker = Some(worker);

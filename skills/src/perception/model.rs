@@ -1,0 +1,404 @@
+//! Learned segmentation in-process (issue 18): an ONNX model run by tract
+//! (pure Rust, no native library), behind the same outputs as the classical
+//! segmentation ([`super::segmentation`]): seed 003 segments the lumen with a
+//! U-Net, and a site brings its own trained model as ONNX, the format every
+//! framework exports.
+//!
+//! The contract a model must meet, checked when the procedure loads (so that
+//! `sonotree check` refuses a wrong model at its line):
+//! - one input, float32 `[1, 1, H, W]` with H and W fixed: the grey frame
+//!   resampled to H x W by area averaging ([`resample_area`]), grey / 255;
+//! - one output, float32 `[1, 1, h, w]` with h <= H and w <= W: the
+//!   probability that each cell of an h x w grid over the frame is lumen.
+//!
+//! tools/models/train_segmentation.py trains the shipped model
+//! (models/vessel_unet.onnx) on labelled simulator frames and writes it.
+
+use std::path::Path;
+
+use tract_onnx::prelude::*;
+
+use super::segmentation::VesselInstance;
+use super::template::GrayImage;
+
+/// Smallest input side a segmentation model may take, px.
+const MIN_INPUT_SIDE: usize = 16;
+/// A cell is lumen above this probability.
+const LUMEN_PROBABILITY: f32 = 0.5;
+
+/// A loaded, checked segmentation model and the buffers it runs in.
+pub struct SegmentationModel {
+    /// The optimised plan's state, kept from frame to frame (tract's
+    /// buffers are reused between runs of one state).
+    state: TypedSimpleState,
+    /// Input (H, W) and output (h, w) sizes.
+    input: (usize, usize),
+    output: (usize, usize),
+    /// The frame resampled to the input (H x W, 0..1).
+    pixels: Vec<f32>,
+}
+
+impl std::fmt::Debug for SegmentationModel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SegmentationModel").field("input", &self.input).field("output", &self.output).finish()
+    }
+}
+
+/// The concrete dims of a shape, or None where one is symbolic.
+fn dims(shape: &ShapeFact) -> Vec<Option<usize>> {
+    shape.iter().map(|d| d.as_i64().and_then(|d| usize::try_from(d).ok())).collect()
+}
+
+fn show(dims: &[Option<usize>]) -> String {
+    let d: Vec<String> = dims.iter().map(|d| d.map_or("?".into(), |d| d.to_string())).collect();
+    format!("[{}]", d.join(", "))
+}
+
+impl SegmentationModel {
+    /// Load `path`, check it against the contract above and make it
+    /// runnable. The error says what is wrong and what the skill needs; a
+    /// file tract cannot parse is an error too, never a panic (a panic in
+    /// the parser is caught and reported as a corrupt file).
+    pub fn load(path: &Path) -> Result<SegmentationModel, String> {
+        let shown = path.display();
+        let loaded = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| Self::load_inner(path)));
+        match loaded {
+            Ok(Ok(m)) => Ok(m),
+            Ok(Err(e)) => Err(format!("model {shown}: {e}")),
+            Err(_) => Err(format!("model {shown}: not a model tract can read (its parser failed on the file)")),
+        }
+    }
+
+    fn load_inner(path: &Path) -> Result<SegmentationModel, String> {
+        let model = tract_onnx::onnx()
+            .model_for_path(path)
+            .map_err(|e| format!("not an ONNX model tract can read ({})", root_cause(&e)))?;
+        let (inputs, outputs) = (model.inputs.len(), model.outputs.len());
+        if inputs != 1 || outputs != 1 {
+            return Err(format!("it has {inputs} inputs and {outputs} outputs; a segmentation model has one of each"));
+        }
+        let model = model.into_typed().map_err(|e| format!("its graph does not type-check ({})", root_cause(&e)))?;
+        let input = model.input_fact(0).map_err(|e| e.to_string())?;
+        let input_dims = dims(&input.shape);
+        let wanted = "one grey frame, float32 [1, 1, H, W] with H and W fixed (at least 16)";
+        let (h, w) = match input_dims.as_slice() {
+            [Some(1), Some(1), Some(h), Some(w)] if *h >= MIN_INPUT_SIDE && *w >= MIN_INPUT_SIDE => (*h, *w),
+            _ => return Err(format!("its input is {}; the skill gives it {wanted}", show(&input_dims))),
+        };
+        if input.datum_type != f32::datum_type() {
+            return Err(format!("its input is {:?}; the skill gives it {wanted}", input.datum_type));
+        }
+        let output = model.output_fact(0).map_err(|e| e.to_string())?;
+        let output_dims = dims(&output.shape);
+        let (oh, ow) = match output_dims.as_slice() {
+            [Some(1), Some(1), Some(oh), Some(ow)] if *oh <= h && *ow <= w && *oh > 0 && *ow > 0 => (*oh, *ow),
+            _ => {
+                return Err(format!(
+                    "its output is {}; the skill reads one lumen probability map, float32 [1, 1, h, w] \
+                     with h <= {h} and w <= {w}",
+                    show(&output_dims)
+                ));
+            }
+        };
+        if output.datum_type != f32::datum_type() {
+            return Err(format!("its output is {:?}; the skill reads float32 probabilities", output.datum_type));
+        }
+        let plan = model
+            .into_optimized()
+            .and_then(|m| m.into_runnable())
+            .map_err(|e| format!("tract cannot plan it ({})", root_cause(&e)))?;
+        let state = plan.spawn().map_err(|e| format!("tract cannot run it ({})", root_cause(&e)))?;
+        Ok(SegmentationModel { state, input: (h, w), output: (oh, ow), pixels: Vec::with_capacity(h * w) })
+    }
+
+    /// Output grid (rows, columns).
+    pub fn output_size(&self) -> (usize, usize) {
+        self.output
+    }
+
+    /// The model's input for the last frame given to [`Self::probabilities`]
+    /// ([1, 1, H, W], row-major): for checking tract against another runtime.
+    pub fn last_input(&self) -> &[f32] {
+        &self.pixels
+    }
+
+    /// Input size (rows, columns).
+    pub fn input_size(&self) -> (usize, usize) {
+        self.input
+    }
+
+    /// The lumen probability of each output cell (row-major, `output_size`).
+    pub fn probabilities(&mut self, image: &GrayImage) -> Result<Vec<f32>, String> {
+        let (h, w) = self.input;
+        resample_area(image.pixels, (image.width, image.height), (w, h), &mut self.pixels);
+        self.pixels.iter_mut().for_each(|p| *p /= 255.0);
+        let input = Tensor::from_shape(&[1, 1, h, w], &self.pixels).map_err(|e| e.to_string())?;
+        let out = self.state.run(tvec!(input.into())).map_err(|e| format!("the model failed on a frame: {e}"))?;
+        let view = out[0].to_plain_array_view::<f32>().map_err(|e| e.to_string())?;
+        let p: Vec<f32> = view.iter().copied().collect();
+        if p.iter().any(|x| !x.is_finite()) {
+            return Err("the model gave a non-finite probability".into());
+        }
+        Ok(p)
+    }
+
+    /// The vessel instances of a frame: [`instances`] of its probabilities.
+    pub fn segment(&mut self, image: &GrayImage, min_diameter_px: f64) -> Result<Vec<VesselInstance>, String> {
+        let p = self.probabilities(image)?;
+        Ok(instances(&p, self.output, image, min_diameter_px))
+    }
+}
+
+fn root_cause(e: &TractError) -> String {
+    e.root_cause().to_string()
+}
+
+/// Resample a `from` (width, height) grey image to `to` (width, height) by
+/// area averaging: each output pixel the mean of the input pixels its
+/// footprint covers, with fractional weights at its edges (what the
+/// training script does, tools/models/train_segmentation.py `resample`).
+pub fn resample_area(pixels: &[u8], from: (usize, usize), to: (usize, usize), out: &mut Vec<f32>) {
+    let wx = area_weights(from.0, to.0);
+    let wy = area_weights(from.1, to.1);
+    // Rows first (each input row to the output's columns), then columns.
+    let mut rows = vec![0f32; from.1 * to.0];
+    for y in 0..from.1 {
+        let row = &pixels[y * from.0..(y + 1) * from.0];
+        for (ox, taps) in wx.iter().enumerate() {
+            rows[y * to.0 + ox] = taps.iter().map(|&(i, wt)| wt * row[i] as f32).sum();
+        }
+    }
+    out.clear();
+    out.resize(to.0 * to.1, 0.0);
+    for (oy, taps) in wy.iter().enumerate() {
+        for &(i, wt) in taps {
+            let src = &rows[i * to.0..(i + 1) * to.0];
+            for (o, s) in out[oy * to.0..(oy + 1) * to.0].iter_mut().zip(src) {
+                *o += wt * s;
+            }
+        }
+    }
+}
+
+/// Per output cell, the input indices it covers and their weights (sum 1).
+fn area_weights(n_in: usize, n_out: usize) -> Vec<Vec<(usize, f32)>> {
+    let scale = n_in as f64 / n_out as f64;
+    (0..n_out)
+        .map(|o| {
+            let (lo, hi) = (o as f64 * scale, (o + 1) as f64 * scale);
+            let taps: Vec<(usize, f64)> = (lo.floor() as usize..(hi.ceil() as usize).min(n_in))
+                .map(|i| (i, hi.min(i as f64 + 1.0) - lo.max(i as f64)))
+                .filter(|&(_, w)| w > 0.0)
+                .collect();
+            let total: f64 = taps.iter().map(|t| t.1).sum();
+            taps.into_iter().map(|(i, w)| (i, (w / total) as f32)).collect()
+        })
+        .collect()
+}
+
+/// The 4-connected groups of `lumen` cells on a `grid` (rows, columns) of
+/// cells of `cell_area_px`, those of at least `min_diameter_px` (the
+/// diameter of the circle of their area).
+fn kept_groups(lumen: &[bool], grid: (usize, usize), cell_area_px: f64, min_diameter_px: f64) -> Vec<Vec<usize>> {
+    let (gh, gw) = grid;
+    let mut label = vec![u32::MAX; gw * gh];
+    let mut groups: Vec<Vec<usize>> = vec![];
+    for start in 0..gw * gh {
+        if !lumen[start] || label[start] != u32::MAX {
+            continue;
+        }
+        let id = groups.len() as u32;
+        let mut cells = vec![start];
+        label[start] = id;
+        let mut i = 0;
+        while i < cells.len() {
+            let c = cells[i];
+            i += 1;
+            let (x, y) = (c % gw, c / gw);
+            let mut visit = |n: usize| {
+                if lumen[n] && label[n] == u32::MAX {
+                    label[n] = id;
+                    cells.push(n);
+                }
+            };
+            if x > 0 {
+                visit(c - 1);
+            }
+            if x + 1 < gw {
+                visit(c + 1);
+            }
+            if y > 0 {
+                visit(c - gw);
+            }
+            if y + 1 < gh {
+                visit(c + gw);
+            }
+        }
+        groups.push(cells);
+    }
+    let min_cells = std::f64::consts::PI * (min_diameter_px / 2.0).powi(2) / cell_area_px;
+    groups.retain(|g| g.len() as f64 >= min_cells);
+    groups
+}
+
+/// The lumen mask of a probability map at a frame's pixels (`size`: width,
+/// height; one byte per pixel, `value` in a lumen, 0 elsewhere), of the
+/// groups [`instances`] keeps: each pixel takes its cell's.
+pub fn lumen_mask(
+    p: &[f32],
+    grid: (usize, usize),
+    size: (usize, usize),
+    min_diameter_px: f64,
+    value: u8,
+    mask: &mut Vec<u8>,
+) {
+    let (gh, gw) = grid;
+    let (w, h) = size;
+    let lumen: Vec<bool> = p.iter().map(|&x| x > LUMEN_PROBABILITY).collect();
+    let cell_area = (w as f64 / gw as f64) * (h as f64 / gh as f64);
+    let mut kept = vec![false; gw * gh];
+    for g in kept_groups(&lumen, grid, cell_area, min_diameter_px) {
+        g.into_iter().for_each(|c| kept[c] = true);
+    }
+    mask.clear();
+    mask.resize(w * h, 0);
+    for y in 0..h {
+        let gy = (y * gh / h).min(gh - 1);
+        for x in 0..w {
+            if kept[gy * gw + (x * gw / w).min(gw - 1)] {
+                mask[y * w + x] = value;
+            }
+        }
+    }
+}
+
+/// The vessel instances of a lumen probability map `p` on a `grid` (rows,
+/// columns) over `image`: the 4-connected groups of lumen cells, largest
+/// first, none smaller than `min_diameter_px`, each with its ellipse from
+/// its second moments in frame pixels (as [`super::segmentation`] fits
+/// them), cut when it touches the grid's edge. A network trained on true
+/// lumen marks no fading band as lumen, so its whole area is lumen
+/// (`lumen_area_px`); the contrast is the frame's grey inside against the
+/// median outside.
+pub fn instances(p: &[f32], grid: (usize, usize), image: &GrayImage, min_diameter_px: f64) -> Vec<VesselInstance> {
+    let (gh, gw) = grid;
+    let (sx, sy) = (image.width as f64 / gw as f64, image.height as f64 / gh as f64);
+    let lumen: Vec<bool> = p.iter().map(|&x| x > LUMEN_PROBABILITY).collect();
+    let groups = kept_groups(&lumen, grid, sx * sy, min_diameter_px);
+    let grey_of_cell = |c: usize| -> f64 {
+        let (x0, y0) = (((c % gw) as f64 * sx) as usize, ((c / gw) as f64 * sy) as usize);
+        let (x1, y1) = ((x0 + sx.ceil() as usize).min(image.width), (y0 + sy.ceil() as usize).min(image.height));
+        let (mut sum, mut n) = (0.0, 0usize);
+        for y in y0..y1 {
+            for &g in &image.pixels[y * image.width + x0..y * image.width + x1] {
+                sum += g as f64;
+                n += 1;
+            }
+        }
+        if n == 0 { 0.0 } else { sum / n as f64 }
+    };
+    // The tissue's grey: the median of the cells outside every lumen (a
+    // stride keeps it cheap; the tissue is most of the image).
+    let mut outside: Vec<f64> = (0..gw * gh).step_by(7).filter(|&c| !lumen[c]).map(grey_of_cell).collect();
+    let tissue = if outside.is_empty() {
+        0.0
+    } else {
+        let mid = outside.len() / 2;
+        *outside.select_nth_unstable_by(mid, f64::total_cmp).1
+    };
+    let cell_area = sx * sy;
+    let mut found: Vec<VesselInstance> = groups
+        .iter()
+        .map(|cells| {
+            let area_px = cells.len() as f64 * cell_area;
+            let centre = |c: usize| [((c % gw) as f64 + 0.5) * sx, ((c / gw) as f64 + 0.5) * sy];
+            let n = cells.len() as f64;
+            let (mut mx, mut my) = (0.0, 0.0);
+            for &c in cells {
+                let [x, y] = centre(c);
+                mx += x / n;
+                my += y / n;
+            }
+            // A cell is a square of its own: its variance adds s^2 / 12.
+            let (mut sxx, mut syy, mut sxy) = (sx * sx / 12.0, sy * sy / 12.0, 0.0);
+            let (mut l, mut t, mut r, mut b) = (f64::INFINITY, f64::INFINITY, 0f64, 0f64);
+            let mut cut = false;
+            let mut grey = 0.0;
+            for &c in cells {
+                let [x, y] = centre(c);
+                sxx += (x - mx).powi(2) / n;
+                syy += (y - my).powi(2) / n;
+                sxy += (x - mx) * (y - my) / n;
+                l = l.min(x - sx / 2.0);
+                t = t.min(y - sy / 2.0);
+                r = r.max(x + sx / 2.0);
+                b = b.max(y + sy / 2.0);
+                let (gx, gy) = (c % gw, c / gw);
+                cut |= gx == 0 || gy == 0 || gx + 1 == gw || gy + 1 == gh;
+                grey += grey_of_cell(c) / n;
+            }
+            let half_trace = (sxx + syy) / 2.0;
+            let root = (((sxx - syy) / 2.0).powi(2) + sxy * sxy).sqrt();
+            let (major, minor) = (half_trace + root, (half_trace - root).max(0.0));
+            VesselInstance {
+                center_px: [mx, my],
+                semi_axes_px: [2.0 * major.sqrt(), 2.0 * minor.sqrt()],
+                angle_rad: 0.5 * (2.0 * sxy).atan2(sxx - syy),
+                area_px,
+                lumen_area_px: area_px,
+                contrast: if tissue > 0.0 { (1.0 - grey / tissue).clamp(0.0, 1.0) } else { 0.0 },
+                cut,
+                bounds_px: [l, t, r, b],
+            }
+        })
+        .collect();
+    found.sort_by(|a, b| b.area_px.total_cmp(&a.area_px));
+    found
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn area_resampling_averages_what_each_output_pixel_covers() {
+        // 4 x 2 -> 2 x 1: each output pixel the mean of a 2 x 2 block.
+        let px = [0u8, 10, 20, 30, 40, 50, 60, 70];
+        let mut out = vec![];
+        resample_area(&px, (4, 2), (2, 1), &mut out);
+        assert_eq!(out, vec![25.0, 45.0]);
+        // 3 -> 2: the middle pixel is split half and half.
+        let mut out = vec![];
+        resample_area(&[0, 30, 60], (3, 1), (2, 1), &mut out);
+        assert!((out[0] - 10.0).abs() < 1e-4 && (out[1] - 50.0).abs() < 1e-4, "{out:?}");
+    }
+
+    #[test]
+    fn a_probability_map_gives_its_lumens_largest_first_with_their_ellipses() {
+        // A 32 x 32 grid over a 64 x 128 frame (cells 2 x 4 px): a disc of
+        // radius 6 cells at (12, 16), and a small blob cut by the left edge.
+        let (gw, gh) = (32usize, 32usize);
+        let mut p = vec![0f32; gw * gh];
+        for y in 0..gh {
+            for x in 0..gw {
+                let (dx, dy) = (x as f64 + 0.5 - 12.0, y as f64 + 0.5 - 16.0);
+                if dx * dx + dy * dy <= 36.0 || (x < 2 && (2..5).contains(&y)) {
+                    p[y * gw + x] = 0.9;
+                }
+            }
+        }
+        let pixels: Vec<u8> =
+            (0..64 * 128).map(|i| if p[(i / 64 / 4) * gw + (i % 64) / 2] > 0.5 { 10 } else { 100 }).collect();
+        let image = GrayImage::new(64, 128, &pixels).unwrap();
+        let found = instances(&p, (gh, gw), &image, 1.0);
+        assert_eq!(found.len(), 2);
+        let disc = found[0];
+        assert!((disc.center_px[0] - 24.0).abs() < 0.5 && (disc.center_px[1] - 64.0).abs() < 0.5, "{disc:?}");
+        // Semi-axes: 6 cells across is 12 px; down, 24 px (the major axis).
+        assert!((disc.semi_axes_px[0] - 24.0).abs() < 1.5 && (disc.semi_axes_px[1] - 12.0).abs() < 1.0, "{disc:?}");
+        assert!(!disc.cut && found[1].cut);
+        assert!((disc.contrast - 0.9).abs() < 0.01, "{}", disc.contrast);
+        // The minimum diameter drops the small one.
+        assert_eq!(instances(&p, (gh, gw), &image, 10.0).len(), 1);
+    }
+}

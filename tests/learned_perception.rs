@@ -1,0 +1,223 @@
+//! Learned segmentation in-process (issue 18): `segment_vessel: { model: }`
+//! with an ONNX model run by tract. A model is checked when the procedure
+//! loads (refused at its line when it does not fit), its sha256 goes into the
+//! report and the recording, a replay with another model diverges, and the
+//! shipped model segments held-out frames better than the classical method.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use common::{root, run_report, sonotree, sonotree_within};
+
+const PROCEDURE: &str = "procedures/hepatic_vessel_following.yaml";
+const MODEL: &str = "models/vessel_unet.onnx";
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("learned_perception");
+    std::fs::create_dir_all(&dir).expect("tmp dir");
+    dir.join(name)
+}
+
+/// The hepatic procedure with its segmentation model set to `model` (an
+/// absolute path), written beside the other temporary files; the line of
+/// its `segment_vessel` node.
+fn with_model(name: &str, model: &Path) -> (PathBuf, usize) {
+    let text = std::fs::read_to_string(root().join(PROCEDURE)).expect("procedure");
+    let text = text.replacen("segmentation_model: \"\"", &format!("segmentation_model: \"{}\"", model.display()), 1);
+    let line = text.lines().position(|l| l.contains("- segment_vessel:")).expect("segment_vessel") + 1;
+    let path = tmp(name);
+    std::fs::write(&path, text).expect("write");
+    (path, line)
+}
+
+fn check(path: &Path) -> (Option<i32>, String) {
+    let out = sonotree(&["check", path.to_str().expect("utf-8"), "--site", "config/site.yaml"]);
+    (out.status.code(), String::from_utf8_lossy(&out.stderr).into_owned())
+}
+
+#[test]
+fn the_shipped_model_checks() {
+    let (path, _) = with_model("shipped.yaml", &root().join(MODEL));
+    let (code, err) = check(&path);
+    assert_eq!(code, Some(0), "{err}");
+}
+
+#[test]
+fn a_model_of_the_wrong_shape_is_refused_at_check_time_at_its_line() {
+    let (path, line) = with_model("rgb.yaml", &root().join("tests/data/models/rgb_input.onnx"));
+    let (code, err) = check(&path);
+    assert_eq!(code, Some(1), "{err}");
+    let at = format!("{}:{line}:", path.display());
+    let diag = err.lines().find(|l| l.contains(&at)).unwrap_or_else(|| panic!("no error at {at}: {err}"));
+    assert!(diag.contains("its input is [1, 3, 256, 256]") && diag.contains("[1, 1, H, W]"), "{diag}");
+}
+
+#[test]
+fn a_corrupt_or_missing_model_file_is_a_clear_error_not_a_panic() {
+    let corrupt = tmp("corrupt.onnx");
+    // An ONNX file cut short, then bytes that are no protobuf at all.
+    let good = std::fs::read(root().join(MODEL)).expect("model");
+    for (name, bytes) in
+        [("cut", good[..good.len() / 3].to_vec()), ("garbage", b"\xff\xff\xff\xffnot a model".repeat(50))]
+    {
+        std::fs::write(&corrupt, &bytes).expect("write");
+        let (path, line) = with_model(&format!("{name}.yaml"), &corrupt);
+        let (code, err) = check(&path);
+        assert_eq!(code, Some(1), "{name}: {err}");
+        assert!(!err.contains("panicked"), "{name}: {err}");
+        assert!(
+            err.contains(&format!("{}:{line}:", path.display())) && err.contains("not an ONNX model tract can read"),
+            "{name}: {err}"
+        );
+    }
+    let (path, _) = with_model("missing.yaml", &tmp("no_such_model.onnx"));
+    let (code, err) = check(&path);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("cannot read") && err.contains("no_such_model.onnx"), "{err}");
+}
+
+/// A short run with the model, recorded: the report and the recording name
+/// the model by its sha256; the replay with the same model is identical, and
+/// with another one (same shapes, other weights) it diverges before the
+/// first tick, saying which file differs.
+#[test]
+fn the_report_carries_the_models_sha256_and_a_replay_with_another_model_diverges() {
+    let rec = tmp("with_model.mcap");
+    let set = format!("segmentation_model={MODEL}");
+    let rec_arg = rec.to_str().expect("utf-8");
+    let (code, report, err) =
+        run_report(PROCEDURE, "with_model", &["--set", &set, "--max-time", "3 s", "--record", rec_arg]);
+    assert!(code.is_some(), "{err}");
+    let sha = sonotree::report::sha256_hex(&std::fs::read(root().join(MODEL)).expect("model"));
+    let files = report["data_files"].as_array().expect("data_files in the report");
+    assert_eq!(files.len(), 1, "{files:?}");
+    assert_eq!(files[0]["param"], "segment_vessel.model");
+    assert_eq!(files[0]["sha256"], sha.as_str());
+
+    let same = sonotree_within(&["replay", rec_arg], std::time::Duration::from_secs(120));
+    assert_eq!(same.status.code(), Some(0), "{}", String::from_utf8_lossy(&same.stderr));
+    let other = "segmentation_model=tests/data/models/untrained_unet.onnx";
+    let diverged = sonotree_within(&["replay", rec_arg, "--set", other], std::time::Duration::from_secs(120));
+    let said = format!("{}{}", String::from_utf8_lossy(&diverged.stdout), String::from_utf8_lossy(&diverged.stderr));
+    assert_eq!(diverged.status.code(), Some(1), "{said}");
+    assert!(said.contains("segment_vessel.model is another file") && said.contains(&sha), "{said}");
+    assert!(said.contains("differs from the recording from tick 0"), "{said}");
+}
+
+/// Labelled frames of a scan the model was not trained on (another phantom
+/// variant and seed than tools/models/train_segmentation.py's TRAIN), made
+/// once for the tests below: a frame a second, with its true lumen mask.
+fn held_out_frames() -> &'static Path {
+    static DIR: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = tmp("held_out_frames");
+        let _ = std::fs::remove_dir_all(&dir);
+        let d = dir.to_str().expect("utf-8");
+        let report = tmp("held_out.json");
+        let out = sonotree_within(
+            &[
+                "run",
+                PROCEDURE,
+                "-q",
+                "--scenario",
+                "scenarios/study_hepatic/tight_turn.yaml",
+                "--seed",
+                "91",
+                "--frames",
+                d,
+                "--frames-every",
+                "1 s",
+                "--labels",
+                "--max-time",
+                "60 s",
+                "--report",
+                report.to_str().expect("utf-8"),
+            ],
+            std::time::Duration::from_secs(300),
+        );
+        assert!(out.status.code().is_some(), "{}", String::from_utf8_lossy(&out.stderr));
+        dir
+    })
+}
+
+fn score(model: Option<&str>) -> serde_json::Value {
+    let json = tmp(&format!("score_{}.json", model.is_some()));
+    let dir = held_out_frames().to_str().expect("utf-8").to_string();
+    let mut args = vec!["score-segmentation", &dir, "--json", json.to_str().expect("utf-8")];
+    if let Some(m) = model {
+        args.extend(["--model", m]);
+    }
+    let out = sonotree_within(&args, std::time::Duration::from_secs(300));
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    let doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("JSON");
+    doc["groups"].as_array().and_then(|g| g.last()).cloned().expect("the 'all' group")
+}
+
+/// On held-out frames the shipped model beats seed 003's U-Net (Dice 0.887)
+/// and the classical method, frame by frame (every frame with a lumen
+/// counts, not only those the method was sure of).
+#[test]
+fn the_shipped_model_segments_held_out_frames_better_than_the_classical_method() {
+    let classical = score(None);
+    let learned = score(Some(MODEL));
+    let (c, l) = (classical["dice_mean"].as_f64().expect("dice"), learned["dice_mean"].as_f64().expect("dice"));
+    assert!(learned["with_lumen"].as_u64().expect("count") >= 30, "{learned}");
+    assert!(l > 0.887 && l > c, "learned Dice {l:.3}, classical {c:.3}: {learned} {classical}");
+}
+
+/// tract's outputs equal onnxruntime's (Microsoft's reference runtime) on
+/// the same inputs within 1e-4. Skipped when python3 cannot import
+/// onnxruntime, unless SONOTREE_REQUIRE_ONNXRUNTIME=1 (as in CI).
+#[test]
+fn tract_and_onnxruntime_agree_on_the_shipped_model() {
+    let required = std::env::var("SONOTREE_REQUIRE_ONNXRUNTIME").is_ok_and(|v| v == "1");
+    let can = std::process::Command::new("python3")
+        .args(["-c", "import onnxruntime, numpy"])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !can {
+        assert!(
+            !required,
+            "SONOTREE_REQUIRE_ONNXRUNTIME=1 but python3 cannot import onnxruntime (.ci/run installs it)"
+        );
+        eprintln!("skipped: python3 cannot import onnxruntime (pip install onnxruntime==1.32.0)");
+        return;
+    }
+    use sonotree_skills::perception::model::SegmentationModel;
+    use sonotree_skills::perception::template::GrayImage;
+    let mut model = SegmentationModel::load(&root().join(MODEL)).expect("model");
+    let mut frames: Vec<PathBuf> = std::fs::read_dir(held_out_frames())
+        .expect("frames")
+        .map(|e| e.expect("entry").path())
+        .filter(|p| p.extension().is_some_and(|e| e == "png") && !p.to_string_lossy().ends_with("_lumen.png"))
+        .collect();
+    frames.sort();
+    let (mut inputs, mut outputs) = (vec![], vec![]);
+    let used: Vec<&PathBuf> = frames.iter().step_by(6).take(6).collect();
+    assert!(used.len() >= 5, "{} held-out frames", frames.len());
+    for path in &used {
+        let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).expect("png")));
+        let mut reader = decoder.read_info().expect("png");
+        let mut buf = vec![0; reader.output_buffer_size().expect("size")];
+        let info = reader.next_frame(&mut buf).expect("frame");
+        let image =
+            GrayImage::new(info.width as usize, info.height as usize, &buf[..info.buffer_size()]).expect("grey");
+        outputs.extend(model.probabilities(&image).expect("tract runs"));
+        inputs.extend_from_slice(model.last_input());
+    }
+    let as_bytes = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+    let (input_file, output_file) = (tmp("crosscheck_input.f32"), tmp("crosscheck_tract.f32"));
+    std::fs::write(&input_file, as_bytes(&inputs)).expect("write");
+    std::fs::write(&output_file, as_bytes(&outputs)).expect("write");
+    let (h, w) = model.input_size();
+    let out = std::process::Command::new("python3")
+        .arg(root().join("tests/interop/onnx_crosscheck.py"))
+        .args([root().join(MODEL), input_file, output_file])
+        .args([h.to_string(), w.to_string()])
+        .output()
+        .expect("python3 runs");
+    let said = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{said}");
+    assert!(said.contains(&format!("{} frames", used.len())), "{said}");
+}

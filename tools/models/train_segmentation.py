@@ -1,0 +1,383 @@
+#!/usr/bin/env python3
+"""Train the vessel segmentation that `segment_vessel: { model: ... }` runs (issue 18).
+
+Seed 003 segments the lumen with a U-Net (Dice 0.887). This script makes such a
+network from nothing hand-labelled, reproducibly:
+
+1. `generate`: runs procedures/hepatic_vessel_following.yaml against the simulator
+   (`sonotree run --frames DIR --frames-every 500 ms --labels`) on the training
+   scenarios and seeds; every B-mode frame written comes with its true lumen mask.
+2. `train`: a small U-Net (below), trained with Adam on BCE + soft Dice.
+3. `export`: the trained network as ONNX (opset 13), built node by node with
+   onnx.helper, so the graph is exactly the one written here.
+
+The held-out frames (other scenarios, other seeds: TEST below) are scored by
+`sonotree score-segmentation`, the same code path the skill runs, against the
+classical method on the same frames.
+
+Why JAX and not PyTorch: the CPU build of PyTorch comes from download.pytorch.org,
+which this machine cannot reach, and PyPI's Linux wheel brings CUDA (about 3 GB of
+nvidia packages). jax and jaxlib from PyPI are CPU-only (about 100 MB). The network
+is small enough that writing its ONNX graph by hand is shorter than an exporter.
+
+The model's contract (skills/src/perception/model.rs checks it at load):
+- input `frame`: float32 [1, 1, 256, 256], the B-mode frame resampled to 256 x 256 by
+  area averaging, grey / 255;
+- output `lumen`: float32 [1, 1, 128, 128], the probability that each cell is lumen,
+  each cell covering (frame width / 128) x (frame height / 128) pixels.
+
+Usage (from the repository's root, after `cargo build --release`):
+    python3 tools/models/train_segmentation.py generate --out target/seg_data
+    python3 tools/models/train_segmentation.py train --data target/seg_data --model models/vessel_unet.onnx
+"""
+
+import argparse
+import concurrent.futures
+import json
+import pathlib
+import subprocess
+import sys
+import time
+
+import numpy as np
+from PIL import Image
+
+IN = 256
+OUT = 128
+PROCEDURE = "procedures/hepatic_vessel_following.yaml"
+
+# Training: the hepatic study's phantom variants, seeds 1-2, both kinematics (other
+# probe paths). Held out (TEST): other variants and the preset itself, other seeds.
+TRAIN = [
+    (f"scenarios/study_hepatic/{name}.yaml", seed, kin)
+    for name in [
+        "breathing_3mm",
+        "curved_surface",
+        "deep",
+        "flat_surface",
+        "long_turn",
+        "narrow",
+        "shallow",
+        "steep_branch",
+        "wide",
+    ]
+    for seed in (1, 2)
+    for kin in ("fused", "raw")
+]
+TEST = [
+    (f"scenarios/{name}.yaml", seed, "fused")
+    for name in [
+        "hepatic_branched",
+        "study_hepatic/breathing_8mm",
+        "study_hepatic/shallow_branch",
+        "study_hepatic/steep_deep_breathing",
+        "study_hepatic/tight_turn",
+    ]
+    for seed in (71, 72)
+]
+
+
+def run_one(binary, out, scenario, seed, kin):
+    name = f"{pathlib.Path(scenario).stem}_s{seed}_{kin}"
+    target = out / name
+    if (target / "done").exists():
+        return name, 0
+    target.mkdir(parents=True, exist_ok=True)
+    cmd = [
+        binary, "run", PROCEDURE, "-q", "--scenario", scenario, "--seed", str(seed),
+        "--set", f"kinematics={kin}", "--frames", str(target), "--frames-every", "500 ms",
+        "--labels", "--report", str(target / "report.json"), "--max-time", "240 s",
+    ]
+    code = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL).returncode
+    (target / "done").write_text(str(code))
+    return name, code
+
+
+def generate(args):
+    out = pathlib.Path(args.out)
+    for split, runs in (("train", TRAIN), ("test", TEST)):
+        d = out / split
+        d.mkdir(parents=True, exist_ok=True)
+        with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:
+            jobs = [pool.submit(run_one, args.binary, d, *r) for r in runs]
+            for j in concurrent.futures.as_completed(jobs):
+                name, code = j.result()
+                frames = len(list((d / name).glob("*_lumen.png")))
+                print(f"{split}/{name}: exit {code}, {frames} labelled frames", flush=True)
+
+
+def area_weights(n_in, n_out):
+    """Matrix (n_out x n_in): each output cell the mean of the input pixels its
+    footprint covers, with fractional weights at its edges (what the skill does)."""
+    w = np.zeros((n_out, n_in), np.float64)
+    scale = n_in / n_out
+    for o in range(n_out):
+        lo, hi = o * scale, (o + 1) * scale
+        for i in range(int(np.floor(lo)), min(n_in, int(np.ceil(hi)))):
+            w[o, i] = min(hi, i + 1) - max(lo, i)
+        w[o] /= w[o].sum()
+    return w
+
+
+def resample(img, h, w):
+    wy = area_weights(img.shape[0], h)
+    wx = area_weights(img.shape[1], w)
+    return wy @ img.astype(np.float64) @ wx.T
+
+
+def load_split(root):
+    xs, ys = [], []
+    for mask_path in sorted(pathlib.Path(root).glob("*/*_lumen.png")):
+        frame = np.asarray(Image.open(str(mask_path).replace("_lumen.png", ".png")), np.float64) / 255.0
+        # 255: lumen; 128: nothing can be seen there (decoupled, a bone's shadow),
+        # trained as no lumen (the network must not make one up); 0: tissue.
+        mask = (np.asarray(Image.open(mask_path)) == 255).astype(np.float64)
+        xs.append(resample(frame, IN, IN).astype(np.float32))
+        ys.append(resample(mask, OUT, OUT).astype(np.float32))
+    return np.stack(xs)[:, None], np.stack(ys)[:, None]
+
+
+# The network, written once against an `ops` backend (JAX to train, ONNX to
+# export): a small U-Net whose first two layers are strided (256 -> 128 -> 64),
+# two levels below them, skips by concatenation, about 12 M multiply-adds
+# (under 5 ms a frame in tract on one core here: BENCHMARKS.md).
+# LAYERS: name -> (in channels, out channels, kernel, stride).
+LAYERS = {
+    "s1": (1, 8, 3, 2),     # 256 -> 128
+    "s2": (8, 12, 3, 2),    # 128 -> 64
+    "e3": (12, 16, 3, 1),   # after max-pool: 32
+    "b": (16, 16, 3, 1),    # after max-pool: 16
+    "b2": (16, 16, 3, 1),
+    "d3": (32, 12, 3, 1),   # up to 32, with e3
+    "d2": (24, 8, 1, 1),    # up to 64, with s2
+    "head": (16, 1, 1, 1),  # up to 128, with s1: the lumen's logit
+}
+
+
+def unet(ops, x):
+    s1 = ops.relu(ops.conv("s1", x))
+    s2 = ops.relu(ops.conv("s2", s1))
+    e3 = ops.relu(ops.conv("e3", ops.pool(s2)))
+    b = ops.relu(ops.conv("b2", ops.relu(ops.conv("b", ops.pool(e3)))))
+    d3 = ops.relu(ops.conv("d3", ops.cat(ops.up(b), e3)))
+    d2 = ops.relu(ops.conv("d2", ops.cat(ops.up(d3), s2)))
+    return ops.conv("head", ops.cat(ops.up(d2), s1))
+
+
+def init(seed):
+    import jax
+    import jax.numpy as jnp
+
+    key = jax.random.PRNGKey(seed)
+    params = {}
+    for name, (cin, cout, size, _) in LAYERS.items():
+        key, k = jax.random.split(key)
+        std = np.sqrt(2.0 / (cin * size * size))
+        params[name] = {
+            "w": jax.random.normal(k, (cout, cin, size, size), jnp.float32) * std,
+            "b": jnp.zeros((cout,), jnp.float32),
+        }
+    return params
+
+
+class JaxOps:
+    def __init__(self, params):
+        self.params = params
+
+    def conv(self, name, x):
+        import jax
+
+        p, (_, _, size, stride) = self.params[name], LAYERS[name]
+        pad = (size - 1) // 2
+        y = jax.lax.conv_general_dilated(
+            x, p["w"], (stride, stride), ((pad, pad), (pad, pad)), dimension_numbers=("NCHW", "OIHW", "NCHW")
+        )
+        return y + p["b"][None, :, None, None]
+
+    def relu(self, x):
+        import jax
+
+        return jax.nn.relu(x)
+
+    def pool(self, x):
+        import jax
+        import jax.numpy as jnp
+
+        return jax.lax.reduce_window(x, -jnp.inf, jax.lax.max, (1, 1, 2, 2), (1, 1, 2, 2), "VALID")
+
+    def up(self, x):
+        import jax.numpy as jnp
+
+        return jnp.repeat(jnp.repeat(x, 2, axis=2), 2, axis=3)
+
+    def cat(self, a, b):
+        import jax.numpy as jnp
+
+        return jnp.concatenate([a, b], axis=1)
+
+
+def forward(params, x):
+    return unet(JaxOps(params), x)
+
+
+def train(args):
+    import jax
+    import jax.numpy as jnp
+
+    started = time.time()
+    data = pathlib.Path(args.data)
+    xs, ys = load_split(data / "train")
+    xv, yv = load_split(data / "test")
+    print(f"{len(xs)} training frames, {len(xv)} held-out frames ({time.time() - started:.0f} s to load)", flush=True)
+
+    def loss_fn(params, x, y):
+        logits = forward(params, x)
+        bce = jnp.mean(jnp.maximum(logits, 0) - logits * y + jnp.log1p(jnp.exp(-jnp.abs(logits))))
+        p = jax.nn.sigmoid(logits)
+        dice = 1 - (2 * jnp.sum(p * y) + 1) / (jnp.sum(p) + jnp.sum(y) + 1)
+        return bce + dice
+
+    b1, b2, eps = 0.9, 0.999, 1e-8
+
+    @jax.jit
+    def step(params, m, v, t, lr, x, y):
+        loss, g = jax.value_and_grad(loss_fn)(params, x, y)
+        m = jax.tree.map(lambda m, g: b1 * m + (1 - b1) * g, m, g)
+        v = jax.tree.map(lambda v, g: b2 * v + (1 - b2) * g * g, v, g)
+        mh = jax.tree.map(lambda m: m / (1 - b1**t), m)
+        vh = jax.tree.map(lambda v: v / (1 - b2**t), v)
+        params = jax.tree.map(lambda p, m, v: p - lr * m / (jnp.sqrt(v) + eps), params, mh, vh)
+        return params, m, v, loss
+
+    predict = jax.jit(lambda params, x: jax.nn.sigmoid(forward(params, x)))
+
+    def held_out_dice(params):
+        inter = total = 0.0
+        for i in range(0, len(xv), 32):
+            p = np.asarray(predict(params, xv[i : i + 32])) > 0.5
+            t = yv[i : i + 32] > 0.5
+            inter += np.sum(p & t)
+            total += np.sum(p) + np.sum(t)
+        return 2 * inter / max(total, 1)
+
+    rng = np.random.default_rng(args.seed)
+    params = init(args.seed)
+    m = jax.tree.map(jnp.zeros_like, params)
+    v = jax.tree.map(jnp.zeros_like, params)
+    for t in range(1, args.steps + 1):
+        idx = rng.integers(0, len(xs), args.batch)
+        x, y = xs[idx].copy(), ys[idx].copy()
+        # Augmentation a scanner could show: mirrored left-right, another gain.
+        flip = rng.random(args.batch) < 0.5
+        x[flip], y[flip] = x[flip][..., ::-1], y[flip][..., ::-1]
+        x *= rng.uniform(0.75, 1.25, (args.batch, 1, 1, 1)).astype(np.float32)
+        lr = args.lr * (0.5 * (1 + np.cos(np.pi * t / args.steps)))
+        params, m, v, loss = step(params, m, v, t, lr, jnp.asarray(x), jnp.asarray(y))
+        if t % 250 == 0 or t == args.steps:
+            print(
+                f"step {t}: loss {float(loss):.4f}, held-out Dice (128 grid) {held_out_dice(params):.3f}, "
+                f"{time.time() - started:.0f} s",
+                flush=True,
+            )
+    elapsed = time.time() - started
+    export(params, pathlib.Path(args.model))
+    summary = {
+        "training_frames": int(len(xs)),
+        "held_out_frames": int(len(xv)),
+        "steps": args.steps,
+        "batch": args.batch,
+        "seed": args.seed,
+        "training_s": round(elapsed),
+        "held_out_dice_128_grid": round(float(held_out_dice(params)), 4),
+        "jax": jax.__version__,
+    }
+    pathlib.Path(args.model).with_suffix(".json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(json.dumps(summary), flush=True)
+
+
+class OnnxOps:
+    """The same network as ONNX nodes (opset 13); tensors are names."""
+
+    def __init__(self, params):
+        from onnx import numpy_helper
+
+        self.params, self.nodes, self.n = params, [], 0
+        self.inits = [numpy_helper.from_array(np.array([1, 1, 2, 2], np.float32), "up.scales")]
+
+    def node(self, op, inputs, **attrs):
+        from onnx import helper
+
+        self.n += 1
+        out = f"{op.lower()}{self.n}"
+        self.nodes.append(helper.make_node(op, inputs, [out], **attrs))
+        return out
+
+    def conv(self, name, x):
+        from onnx import numpy_helper
+
+        _, _, size, stride = LAYERS[name]
+        pad = (size - 1) // 2
+        self.inits.append(numpy_helper.from_array(np.asarray(self.params[name]["w"], np.float32), f"{name}.w"))
+        self.inits.append(numpy_helper.from_array(np.asarray(self.params[name]["b"], np.float32), f"{name}.b"))
+        return self.node(
+            "Conv", [x, f"{name}.w", f"{name}.b"], kernel_shape=[size, size], strides=[stride, stride], pads=[pad] * 4
+        )
+
+    def relu(self, x):
+        return self.node("Relu", [x])
+
+    def pool(self, x):
+        return self.node("MaxPool", [x], kernel_shape=[2, 2], strides=[2, 2])
+
+    def up(self, x):
+        return self.node(
+            "Resize", [x, "", "up.scales"], mode="nearest", coordinate_transformation_mode="asymmetric",
+            nearest_mode="floor",
+        )
+
+    def cat(self, a, b):
+        return self.node("Concat", [a, b], axis=1)
+
+
+def export(params, path):
+    import onnx
+    from onnx import TensorProto, helper
+
+    ops = OnnxOps(params)
+    logits = unet(ops, "frame")
+    ops.nodes.append(helper.make_node("Sigmoid", [logits], ["lumen"]))
+    graph = helper.make_graph(
+        ops.nodes,
+        "vessel_unet",
+        [helper.make_tensor_value_info("frame", TensorProto.FLOAT, [1, 1, IN, IN])],
+        [helper.make_tensor_value_info("lumen", TensorProto.FLOAT, [1, 1, OUT, OUT])],
+        ops.inits,
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)], producer_name="sonotree")
+    model.doc_string = "Vessel lumen segmentation of B-mode frames (seed 003's U-Net), tools/models/train_segmentation.py"
+    onnx.checker.check_model(model)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    onnx.save(model, str(path))
+    print(f"wrote {path} ({path.stat().st_size} bytes)", flush=True)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    g = sub.add_parser("generate", help="labelled frames from the simulator")
+    g.add_argument("--out", default="target/seg_data")
+    g.add_argument("--binary", default="target/release/sonotree")
+    g.add_argument("--jobs", type=int, default=2)
+    t = sub.add_parser("train", help="train and export the U-Net")
+    t.add_argument("--data", default="target/seg_data")
+    t.add_argument("--model", default="models/vessel_unet.onnx")
+    t.add_argument("--steps", type=int, default=3000)
+    t.add_argument("--batch", type=int, default=16)
+    t.add_argument("--lr", type=float, default=2e-3)
+    t.add_argument("--seed", type=int, default=18)
+    args = ap.parse_args()
+    {"generate": generate, "train": train}[args.cmd](args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
