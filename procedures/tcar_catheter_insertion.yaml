@@ -34,6 +34,8 @@ params:
   max_rollbacks: 20             # then the insertion fails ('catheter lost')
   target_tolerance: 1.5 mm      # the tip seen this close to the target, along the path, ends the insertion
   lift: 15 mm
+  segmentation_model: ""        # "": the classical segmentation; or an ONNX model (relative to this
+                                # file), e.g. ../models/carotid_unet.onnx (seed 000's VGG-UNet)
 
 limits:
   max_force: 6 N                # the neck: well below the site's 10 N
@@ -62,7 +64,7 @@ tree:
             - approach: { force: $contact_force }
             - sweep: { length: $sweep_length, step: $sweep_step, ports: { scan: model_scan } }
             - retract: { distance: $lift }
-            - reconstruct_volume: { ports: { scan: model_scan, volume: model_volume, surface: model_surface } }
+            - reconstruct_volume: { model: $segmentation_model, ports: { scan: model_scan, volume: model_volume, surface: model_surface } }
             - extract_centerline: { ports: { volume: model_volume, centerline: model_centerline } }
             - plan_catheter_path:
                 insertion_before_bifurcation: $insertion
@@ -75,7 +77,7 @@ tree:
             - approach: { force: $contact_force }
             - sweep: { length: $subscan_length, step: $sweep_step, ports: { scan: subscan } }
             - retract: { distance: $lift }
-            - reconstruct_volume: { ports: { scan: subscan, volume: subscan_volume, surface: subscan_surface } }
+            - reconstruct_volume: { model: $segmentation_model, ports: { scan: subscan, volume: subscan_volume, surface: subscan_surface } }
             - register_to_model:
                 ports: { scan: subscan, volume: subscan_volume, surface: subscan_surface }
         # Intra-operative: the catheter driven to the target.

@@ -1,19 +1,20 @@
 #!/usr/bin/env python3
-"""Train the vessel segmentation that `segment_vessel: { model: ... }` runs (issue 18).
+"""Train the lumen segmentations that `segment_vessel: { model: ... }` and
+`reconstruct_volume: { model: ... }` run (issue 18).
 
-Seed 003 segments the lumen with a U-Net (Dice 0.887). This script makes such a
-network from nothing hand-labelled, reproducibly:
+Seed 003 segments the hepatic vessel with a U-Net (Dice 0.887), seed 000 the carotid with
+a VGG-UNet. This script makes such networks from nothing hand-labelled, reproducibly:
 
-1. `generate`: runs procedures/hepatic_vessel_following.yaml against the simulator
-   (`sonotree run --frames DIR --frames-every 500 ms --labels`) on the training
-   scenarios and seeds; every B-mode frame written comes with its true lumen mask.
+1. `generate --task hepatic|carotid`: runs the task's procedure against the simulator
+   (`sonotree run --frames DIR --frames-every 500 ms --labels`) on the training scans
+   and the held-out ones (TASKS below: other phantom variants, other seeds); every
+   B-mode frame written comes with its true lumen mask (255 lumen, 128 unseen).
 2. `train`: a small U-Net (below), trained with Adam on BCE + soft Dice.
 3. `export`: the trained network as ONNX (opset 13), built node by node with
    onnx.helper, so the graph is exactly the one written here.
 
-The held-out frames (other scenarios, other seeds: TEST below) are scored by
-`sonotree score-segmentation`, the same code path the skill runs, against the
-classical method on the same frames.
+The held-out frames are scored by `sonotree score-segmentation`, the code path the
+skills run, against the classical method on the same frames.
 
 Why JAX and not PyTorch: the CPU build of PyTorch comes from download.pytorch.org,
 which this machine cannot reach, and PyPI's Linux wheel brings CUDA (about 3 GB of
@@ -26,9 +27,11 @@ The model's contract (skills/src/perception/model.rs checks it at load):
 - output `lumen`: float32 [1, 1, 128, 128], the probability that each cell is lumen,
   each cell covering (frame width / 128) x (frame height / 128) pixels.
 
-Usage (from the repository's root, after `cargo build --release`):
-    python3 tools/models/train_segmentation.py generate --out target/seg_data
+Usage (from the repository's root, after `cargo build`):
+    python3 tools/models/train_segmentation.py generate --task hepatic --out target/seg_data
     python3 tools/models/train_segmentation.py train --data target/seg_data --model models/vessel_unet.onnx
+    python3 tools/models/train_segmentation.py generate --task carotid --out target/seg_carotid
+    python3 tools/models/train_segmentation.py train --data target/seg_carotid --model models/carotid_unet.onnx
 """
 
 import argparse
@@ -44,62 +47,69 @@ from PIL import Image
 
 IN = 256
 OUT = 128
-PROCEDURE = "procedures/hepatic_vessel_following.yaml"
 
-# Training: the hepatic study's phantom variants, seeds 1-2, both kinematics (other
-# probe paths). Held out (TEST): other variants and the preset itself, other seeds.
-TRAIN = [
-    (f"scenarios/study_hepatic/{name}.yaml", seed, kin)
-    for name in [
-        "breathing_3mm",
-        "curved_surface",
-        "deep",
-        "flat_surface",
-        "long_turn",
-        "narrow",
-        "shallow",
-        "steep_branch",
-        "wide",
-    ]
-    for seed in (1, 2)
-    for kin in ("fused", "raw")
+# Per task, the procedure whose scans give the frames, and the scans: training
+# (scenario, seed, extra `--set`s) and held out (other scenarios, other seeds).
+HEPATIC = [
+    "breathing_3mm", "curved_surface", "deep", "flat_surface", "long_turn", "narrow", "shallow", "steep_branch",
+    "wide",
 ]
-TEST = [
-    (f"scenarios/{name}.yaml", seed, "fused")
-    for name in [
-        "hepatic_branched",
-        "study_hepatic/breathing_8mm",
-        "study_hepatic/shallow_branch",
-        "study_hepatic/steep_deep_breathing",
-        "study_hepatic/tight_turn",
-    ]
-    for seed in (71, 72)
-]
+CAROTID = ["angle_narrow", "angle_wide", "deep_25mm", "ica_dives_2mm", "ica_left", "shallow_15mm", "stenosis_50",
+           "stenosis_far"]
+TASKS = {
+    # Seed 003's hepatic vessel (models/vessel_unet.onnx): 9 phantom variants x 2 seeds x both kinematics.
+    "hepatic": {
+        "procedure": "procedures/hepatic_vessel_following.yaml",
+        "train": [
+            (f"scenarios/study_hepatic/{name}.yaml", seed, [f"kinematics={kin}"])
+            for name in HEPATIC for seed in (1, 2) for kin in ("fused", "raw")
+        ],
+        "test": [
+            (f"scenarios/{name}.yaml", seed, ["kinematics=fused"])
+            for name in ["hepatic_branched", "study_hepatic/breathing_8mm", "study_hepatic/shallow_branch",
+                         "study_hepatic/steep_deep_breathing", "study_hepatic/tight_turn"]
+            for seed in (71, 72)
+        ],
+    },
+    # Seed 000's carotid (models/carotid_unet.onnx): 8 neck variants x 3 seeds.
+    "carotid": {
+        "procedure": "procedures/tcar_catheter_insertion.yaml",
+        "train": [(f"scenarios/study_tcar/{name}.yaml", seed, []) for name in CAROTID for seed in (1, 2, 3)],
+        "test": [
+            (f"scenarios/{name}.yaml", 71, [])
+            for name in ["tcar_carotid", "study_tcar/combined", "study_tcar/ica_rises_1mm", "study_tcar/stenosis_70",
+                         "study_tcar/stenosis_near"]
+        ],
+    },
+}
 
 
-def run_one(binary, out, scenario, seed, kin):
-    name = f"{pathlib.Path(scenario).stem}_s{seed}_{kin}"
+def run_one(binary, procedure, out, scenario, seed, sets):
+    name = "_".join([pathlib.Path(scenario).stem, f"s{seed}"] + [v.split("=")[1] for v in sets])
     target = out / name
     if (target / "done").exists():
-        return name, 0
+        return name, int((target / "done").read_text() or 0)
     target.mkdir(parents=True, exist_ok=True)
     cmd = [
-        binary, "run", PROCEDURE, "-q", "--scenario", scenario, "--seed", str(seed),
-        "--set", f"kinematics={kin}", "--frames", str(target), "--frames-every", "500 ms",
-        "--labels", "--report", str(target / "report.json"), "--max-time", "240 s",
+        binary, "run", procedure, "-q", "--scenario", scenario, "--seed", str(seed),
+        "--frames", str(target), "--frames-every", "500 ms", "--labels",
+        "--report", str(target / "report.json"), "--max-time", "240 s",
     ]
+    for v in sets:
+        cmd += ["--set", v]
     code = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL).returncode
     (target / "done").write_text(str(code))
     return name, code
 
 
 def generate(args):
+    task = TASKS[args.task]
     out = pathlib.Path(args.out)
-    for split, runs in (("train", TRAIN), ("test", TEST)):
+    for split in ("train", "test"):
         d = out / split
         d.mkdir(parents=True, exist_ok=True)
         with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:
-            jobs = [pool.submit(run_one, args.binary, d, *r) for r in runs]
+            jobs = [pool.submit(run_one, args.binary, task["procedure"], d, *r) for r in task[split]]
             for j in concurrent.futures.as_completed(jobs):
                 name, code = j.result()
                 frames = len(list((d / name).glob("*_lumen.png")))
@@ -290,6 +300,7 @@ def train(args):
         "training_s": round(elapsed),
         "held_out_dice_128_grid": round(float(held_out_dice(params)), 4),
         "jax": jax.__version__,
+        "data": str(args.data),
     }
     pathlib.Path(args.model).with_suffix(".json").write_text(json.dumps(summary, indent=2) + "\n")
     print(json.dumps(summary), flush=True)
@@ -365,8 +376,9 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
     g = sub.add_parser("generate", help="labelled frames from the simulator")
+    g.add_argument("--task", choices=sorted(TASKS), default="hepatic")
     g.add_argument("--out", default="target/seg_data")
-    g.add_argument("--binary", default="target/release/sonotree")
+    g.add_argument("--binary", default="target/debug/sonotree")
     g.add_argument("--jobs", type=int, default=2)
     t = sub.add_parser("train", help="train and export the U-Net")
     t.add_argument("--data", default="target/seg_data")

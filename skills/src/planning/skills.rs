@@ -17,7 +17,8 @@
 //! before the bifurcation on the widest arm (the common carotid), the target
 //! the entrance of the stenosis beyond it (the branch narrowed most).
 
-use std::sync::Arc;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
 
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use sonotree_engine::blackboard::Slot;
@@ -36,6 +37,7 @@ use super::spatial::{PointGrid, auto_cell};
 use super::sweep::SCAN;
 use crate::Rig;
 use crate::catheter::insertion::CATHETER_PATH;
+use crate::perception::model::{SegmentationModel, lumen_mask};
 use crate::perception::segmentation::segment_with_mask;
 use crate::perception::template::GrayImage;
 
@@ -175,7 +177,7 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
 
 /// Segment every image of a sweep and stack the lumen masks by pose into a smoothed voxel volume (seed 000 §II.C)
 #[derive(Declared)]
-#[skill(name = "reconstruct_volume", needs = "probe", prepare = spawn::<Self>)]
+#[skill(name = "reconstruct_volume", needs = "probe", prepare = Self::prepare)]
 struct Reconstruct {
     /// Voxel size
     #[param(unit = LENGTH, default = "0.3 mm", range("0.05 mm", "2 mm"))]
@@ -186,6 +188,9 @@ struct Reconstruct {
     /// Smallest lumen kept by the segmentation
     #[param(unit = LENGTH, default = "1.5 mm", range("0.2 mm", "20 mm"))]
     min_diameter: f64,
+    /// Segment with this ONNX model (seed 000's VGG-UNet; models/carotid_unet.onnx) instead of the classical method; relative to the procedure
+    #[param(file)]
+    model: Option<PathBuf>,
     /// The sweep's images and poses
     #[read(name = SCAN, ty = ValueType::PosedImages)]
     scan: Slot,
@@ -196,10 +201,21 @@ struct Reconstruct {
     #[write(name = SURFACE, ty = ValueType::Points)]
     surface: Slot,
     worker: Option<JobWorker<Self>>,
+    /// The model, loaded when the procedure loads; the worker runs it.
+    segmenter: Option<Arc<Mutex<SegmentationModel>>>,
+}
+
+impl Reconstruct {
+    /// Load and check the model (refused at the skill's line), then start the worker.
+    fn prepare(&mut self) -> Result<(), String> {
+        self.segmenter =
+            self.model.as_deref().map(SegmentationModel::load).transpose()?.map(|m| Arc::new(Mutex::new(m)));
+        spawn(self)
+    }
 }
 
 impl Job for Reconstruct {
-    type Input = (Arc<[PosedImage]>, f64, f64, f64);
+    type Input = (Arc<[PosedImage]>, f64, f64, f64, Option<Arc<Mutex<SegmentationModel>>>);
     type Output = (Volume, Vec<Point3<f64>>, usize);
     const NAME: &'static str = "reconstruct_volume";
 
@@ -208,10 +224,10 @@ impl Job for Reconstruct {
     }
 
     fn gather(&self, cx: &mut Context<Rig>) -> Result<Self::Input, String> {
-        Ok((scan(cx, self.scan)?, self.voxel, self.smoothing, self.min_diameter))
+        Ok((scan(cx, self.scan)?, self.voxel, self.smoothing, self.min_diameter, self.segmenter.clone()))
     }
 
-    fn compute((images, voxel_m, sigma_m, min_diameter_m): Self::Input) -> Result<Self::Output, String> {
+    fn compute((images, voxel_m, sigma_m, min_diameter_m, model): Self::Input) -> Result<Self::Output, String> {
         let mut slices = Vec::with_capacity(images.len());
         let mut mask = Vec::new();
         let mut with_lumen = 0;
@@ -219,7 +235,17 @@ impl Job for Reconstruct {
             let image = &im.image;
             let gray = GrayImage::from_frame(image).map_err(|e| format!("a sweep image cannot be read: {e}"))?;
             let min_px = min_diameter_m / image.spacing_m[0];
-            segment_with_mask(&gray, min_px, Some(&mut mask));
+            match &model {
+                Some(m) => {
+                    // The worker is the model's only user: the lock never waits.
+                    let mut m = m.lock().map_err(|_| "the segmentation model's lock is poisoned")?;
+                    let p = m.probabilities(&gray)?;
+                    lumen_mask(&p, m.output_size(), (gray.width, gray.height), min_px, LUMEN, &mut mask);
+                }
+                None => {
+                    segment_with_mask(&gray, min_px, Some(&mut mask));
+                }
+            }
             with_lumen += usize::from(mask.contains(&LUMEN));
             let slice =
                 MaskSlice::new(im.t_base_image, image.width, image.height, image.spacing_m, mask.clone().into())
