@@ -8,6 +8,8 @@
 # Every figure is measured against the simulator's ground truth.
 # Usage: bench/tcar_study.sh [RUNS] [OUT_DIR]   (default 12 runs, out/tcar_study)
 # SEED_OFFSET=100 runs seeds 101.. instead of 1.. (the development set).
+# SEGMENTATION=models/carotid_unet.onnx segments the sweeps with that ONNX model
+# instead of the classical method (issue 18), through `--set segmentation_model=...`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 runs=${1:-12}
@@ -32,10 +34,11 @@ run() {
   local k=$1 code=0
   rm -f "$out/run_$k.json"
   "$bin" run procedures/tcar_catheter_insertion.yaml -q --scenario "$out/shift_$k.yaml" \
+    --set "segmentation_model=${SEGMENTATION:-}" \
     --report "$out/run_$k.json" 2>"$out/run_$k.log" || code=$?
   [ "$code" = 0 ] || echo "run $k: exit $code" >&2
 }
 export RAYON_NUM_THREADS=${RAYON_NUM_THREADS:-1}
-export -f run; export bin out
+export -f run; export bin out SEGMENTATION
 seq $((offset + 1)) $((offset + runs)) | xargs -P 2 -I{} bash -c 'run {}'
 python3 bench/tcar_table.py "$out"/run_*.json | tee "$out/study.md"
