@@ -236,6 +236,7 @@ enum Command {
     ///
     /// Example: sonotree score-segmentation target/seg_data/test --model models/vessel_unet.onnx
     ScoreSegmentation {
+        /// The labelled frames, searched recursively.
         dir: PathBuf,
         /// An ONNX segmentation model (see skills/src/perception/model.rs for its contract).
         #[arg(long)]

@@ -15,23 +15,16 @@
 use std::hint::black_box;
 use std::path::Path;
 
+mod common;
+
 use criterion::{Criterion, criterion_group, criterion_main};
-use nalgebra::{Isometry3, Vector3};
-use sonotree_drivers::sim::{ProbeSpec, SimWorld, presets};
-use sonotree_drivers::{Drivers, GroundTruth};
+use sonotree_drivers::Drivers;
 use sonotree_skills::perception::model::{SegmentationModel, resample_area};
 use sonotree_skills::perception::segmentation::segment;
 use sonotree_skills::perception::template::GrayImage;
 
 fn frame() -> Vec<u8> {
-    let mut spec = presets::femoral_leg(1);
-    spec.probe = ProbeSpec::sized(spec.probe.width_m, spec.probe.depth_m, 512, 512);
-    let mut w = SimWorld::new(spec).expect("preset builds");
-    let start = w.t_base_probe_true();
-    let down = start.rotation * Vector3::z() * 0.009;
-    let pose = Isometry3::from_parts((start.translation.vector + down).into(), start.rotation);
-    w.arm().expect("arm").move_to_pose(pose).expect("reachable");
-    w.step(0.5);
+    let mut w = common::pressed_femoral_leg();
     w.probe().expect("probe").latest_bmode().expect("B-mode").image.data.to_vec()
 }
 

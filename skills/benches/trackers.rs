@@ -20,11 +20,11 @@ use std::hint::black_box;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+mod common;
+
 use criterion::{Criterion, criterion_group, criterion_main};
-use nalgebra::{Isometry3, Vector3};
+use sonotree_drivers::Drivers;
 use sonotree_drivers::sim::output::write_pnm;
-use sonotree_drivers::sim::{ProbeSpec, SimWorld, presets};
-use sonotree_drivers::{Drivers, GroundTruth};
 use sonotree_engine::value::Image;
 use sonotree_skills::perception::doppler::{DopplerDetector, Labeller, RgbImage, red_mask};
 use sonotree_skills::perception::template::{GrayImage, NccMatcher, Rect, ScoreMap, Template, ranked_candidates};
@@ -41,14 +41,7 @@ struct Frames {
 /// Femoral leg 1 seen through a 512 x 512 probe pressed onto the skin over
 /// the artery; B-mode and Doppler frames 0.1 s apart (a heart cycle).
 fn frames() -> Frames {
-    let mut spec = presets::femoral_leg(1);
-    spec.probe = ProbeSpec::sized(spec.probe.width_m, spec.probe.depth_m, 512, 512);
-    let mut w = SimWorld::new(spec).expect("preset builds");
-    let start = w.t_base_probe_true();
-    let down = start.rotation * Vector3::z() * 0.009;
-    let pose = Isometry3::from_parts((start.translation.vector + down).into(), start.rotation);
-    w.arm().expect("arm").move_to_pose(pose).expect("reachable");
-    w.step(0.5);
+    let mut w = common::pressed_femoral_leg();
     let (mut bmode, mut doppler) = (vec![], vec![]);
     for _ in 0..FRAMES {
         w.step(0.1);

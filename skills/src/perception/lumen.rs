@@ -122,23 +122,11 @@ impl LumenFinder {
                 wx += w * cx as f64;
                 wy += w * cy as f64;
                 grey += v as f64;
-                let mut visit = |j: usize| {
+                for j in neighbours4(i, cw, ch) {
                     if !self.seen[j] && self.cells[j] < threshold {
                         self.seen[j] = true;
                         self.stack.push(j);
                     }
-                };
-                if cx > 0 {
-                    visit(i - 1);
-                }
-                if cx + 1 < cw {
-                    visit(i + 1);
-                }
-                if cy > 0 {
-                    visit(i - cw);
-                }
-                if cy + 1 < ch {
-                    visit(i + cw);
                 }
             }
             if n < MIN_CELLS || w_sum <= 0.0 {
@@ -238,6 +226,15 @@ impl LumenFinder {
         }
         Some(c)
     }
+}
+
+/// The 4-neighbours of cell `i` of a `w` x `h` grid (row-major): left,
+/// right, above, below, those inside the grid.
+pub(crate) fn neighbours4(i: usize, w: usize, h: usize) -> impl Iterator<Item = usize> {
+    let (x, y) = (i % w, i / w);
+    [(x > 0).then(|| i - 1), (x + 1 < w).then(|| i + 1), (y > 0).then(|| i - w), (y + 1 < h).then(|| i + w)]
+        .into_iter()
+        .flatten()
 }
 
 #[cfg(test)]

@@ -18,6 +18,7 @@ use std::path::Path;
 
 use tract_onnx::prelude::*;
 
+use super::lumen::neighbours4;
 use super::segmentation::VesselInstance;
 use super::template::GrayImage;
 
@@ -214,24 +215,11 @@ fn kept_groups(lumen: &[bool], grid: (usize, usize), cell_area_px: f64, min_diam
         while i < cells.len() {
             let c = cells[i];
             i += 1;
-            let (x, y) = (c % gw, c / gw);
-            let mut visit = |n: usize| {
+            for n in neighbours4(c, gw, gh) {
                 if lumen[n] && label[n] == u32::MAX {
                     label[n] = id;
                     cells.push(n);
                 }
-            };
-            if x > 0 {
-                visit(c - 1);
-            }
-            if x + 1 < gw {
-                visit(c + 1);
-            }
-            if y > 0 {
-                visit(c - gw);
-            }
-            if y + 1 < gh {
-                visit(c + gw);
             }
         }
         groups.push(cells);
