@@ -83,7 +83,7 @@ fn labelled_frames(dir: &Path, out: &mut Vec<(PathBuf, PathBuf)>) -> std::io::Re
 }
 
 /// An 8-bit grey PNG: (width, height, pixels).
-fn read_grey_png(path: &Path) -> Result<(usize, usize, Vec<u8>), String> {
+pub fn read_grey_png(path: &Path) -> Result<(usize, usize, Vec<u8>), String> {
     let file = std::fs::File::open(path).map_err(|e| format!("{}: {e}", path.display()))?;
     let mut reader =
         png::Decoder::new(std::io::BufReader::new(file)).read_info().map_err(|e| format!("{}: {e}", path.display()))?;

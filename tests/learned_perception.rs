@@ -197,12 +197,8 @@ fn tract_and_onnxruntime_agree_on_the_shipped_model() {
     let used: Vec<&PathBuf> = frames.iter().step_by(6).take(6).collect();
     assert!(used.len() >= 5, "{} held-out frames", frames.len());
     for path in &used {
-        let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).expect("png")));
-        let mut reader = decoder.read_info().expect("png");
-        let mut buf = vec![0; reader.output_buffer_size().expect("size")];
-        let info = reader.next_frame(&mut buf).expect("frame");
-        let image =
-            GrayImage::new(info.width as usize, info.height as usize, &buf[..info.buffer_size()]).expect("grey");
+        let (w, h, pixels) = sonotree::segmentation_score::read_grey_png(path).expect("grey PNG");
+        let image = GrayImage::new(w, h, &pixels).expect("grey");
         outputs.extend(model.probabilities(&image).expect("tract runs"));
         inputs.extend_from_slice(model.last_input());
     }

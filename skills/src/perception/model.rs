@@ -35,8 +35,9 @@ pub struct SegmentationModel {
     /// Input (H, W) and output (h, w) sizes.
     input: (usize, usize),
     output: (usize, usize),
-    /// The frame resampled to the input (H x W, 0..1).
+    /// The frame resampled to the input (H x W, 0..1), and its resampler.
     pixels: Vec<f32>,
+    resampler: AreaResampler,
 }
 
 impl std::fmt::Debug for SegmentationModel {
@@ -109,7 +110,13 @@ impl SegmentationModel {
             .and_then(|m| m.into_runnable())
             .map_err(|e| format!("tract cannot plan it ({})", root_cause(&e)))?;
         let state = plan.spawn().map_err(|e| format!("tract cannot run it ({})", root_cause(&e)))?;
-        Ok(SegmentationModel { state, input: (h, w), output: (oh, ow), pixels: Vec::with_capacity(h * w) })
+        Ok(SegmentationModel {
+            state,
+            input: (h, w),
+            output: (oh, ow),
+            pixels: Vec::with_capacity(h * w),
+            resampler: AreaResampler::default(),
+        })
     }
 
     /// Output grid (rows, columns).
@@ -131,7 +138,7 @@ impl SegmentationModel {
     /// The lumen probability of each output cell (row-major, `output_size`).
     pub fn probabilities(&mut self, image: &GrayImage) -> Result<Vec<f32>, String> {
         let (h, w) = self.input;
-        resample_area(image.pixels, (image.width, image.height), (w, h), &mut self.pixels);
+        self.resampler.resample(image.pixels, (image.width, image.height), (w, h), &mut self.pixels);
         self.pixels.iter_mut().for_each(|p| *p /= 255.0);
         let input = Tensor::from_shape(&[1, 1, h, w], &self.pixels).map_err(|e| e.to_string())?;
         let out = self.state.run(tvec!(input.into())).map_err(|e| format!("the model failed on a frame: {e}"))?;
@@ -159,23 +166,44 @@ fn root_cause(e: &TractError) -> String {
 /// footprint covers, with fractional weights at its edges (what the
 /// training script does, tools/models/train_segmentation.py `resample`).
 pub fn resample_area(pixels: &[u8], from: (usize, usize), to: (usize, usize), out: &mut Vec<f32>) {
-    let wx = area_weights(from.0, to.0);
-    let wy = area_weights(from.1, to.1);
-    // Rows first (each input row to the output's columns), then columns.
-    let mut rows = vec![0f32; from.1 * to.0];
-    for y in 0..from.1 {
-        let row = &pixels[y * from.0..(y + 1) * from.0];
-        for (ox, taps) in wx.iter().enumerate() {
-            rows[y * to.0 + ox] = taps.iter().map(|&(i, wt)| wt * row[i] as f32).sum();
+    AreaResampler::default().resample(pixels, from, to, out);
+}
+
+/// [`resample_area`] keeping its weights and row buffer between frames of
+/// one size (a run's frames all have the probe's size): no weights
+/// recomputed or buffer allocated per frame.
+#[derive(Debug, Default)]
+pub struct AreaResampler {
+    sizes: Option<((usize, usize), (usize, usize))>,
+    wx: Vec<Vec<(usize, f32)>>,
+    wy: Vec<Vec<(usize, f32)>>,
+    rows: Vec<f32>,
+}
+
+impl AreaResampler {
+    pub fn resample(&mut self, pixels: &[u8], from: (usize, usize), to: (usize, usize), out: &mut Vec<f32>) {
+        if self.sizes != Some((from, to)) {
+            self.wx = area_weights(from.0, to.0);
+            self.wy = area_weights(from.1, to.1);
+            self.sizes = Some((from, to));
         }
-    }
-    out.clear();
-    out.resize(to.0 * to.1, 0.0);
-    for (oy, taps) in wy.iter().enumerate() {
-        for &(i, wt) in taps {
-            let src = &rows[i * to.0..(i + 1) * to.0];
-            for (o, s) in out[oy * to.0..(oy + 1) * to.0].iter_mut().zip(src) {
-                *o += wt * s;
+        // Rows first (each input row to the output's columns), then columns.
+        self.rows.clear();
+        self.rows.resize(from.1 * to.0, 0.0);
+        for y in 0..from.1 {
+            let row = &pixels[y * from.0..(y + 1) * from.0];
+            for (ox, taps) in self.wx.iter().enumerate() {
+                self.rows[y * to.0 + ox] = taps.iter().map(|&(i, wt)| wt * row[i] as f32).sum();
+            }
+        }
+        out.clear();
+        out.resize(to.0 * to.1, 0.0);
+        for (oy, taps) in self.wy.iter().enumerate() {
+            for &(i, wt) in taps {
+                let src = &self.rows[i * to.0..(i + 1) * to.0];
+                for (o, s) in out[oy * to.0..(oy + 1) * to.0].iter_mut().zip(src) {
+                    *o += wt * s;
+                }
             }
         }
     }
