@@ -30,6 +30,8 @@ params:
   follow: nearest             # with two vessels in view: nearest | left | right
   segmentation_model: ""      # "": the classical segmentation; or an ONNX model (relative to
                               # this file), e.g. ../models/vessel_unet.onnx (seed 003's U-Net)
+  coupling_model: ""          # "": the classical slice classifier; or an ONNX model,
+                              # e.g. ../models/coupling_dcnet.onnx (seed 003's DC-Net)
   max_scan: 160 mm            # fail when no bifurcation was found after this far
   scan_speed: 3 mm/s
   center_threshold: 40 px     # 2 mm at 0.049 mm/px: centre the vessel above this
@@ -66,7 +68,7 @@ tree:
               - fuse_imu: { wrist_backlash: $wrist_backlash }   # both poses, every tick
               - servo_probe: { kinematics: $kinematics }
               - segment_vessel: { follow: $follow, model: $segmentation_model }
-              - coupling_quality: {}
+              - coupling_quality: { model: $coupling_model }
               - fit_centerline: { kinematics: $kinematics }
               - sequence:
                   - timeout:               # down onto the surface until the image couples

@@ -1,7 +1,9 @@
 //! `--frames DIR`: every new B-mode and Doppler frame the probe delivered,
 //! as PNG, so a person can look at what the skills saw; with `--labels`,
-//! the B-mode frames and their true lumen masks from the in-process
-//! simulator, for training and scoring a segmentation (issue 18).
+//! the B-mode frames with their true lumen masks (`NAME_lumen.png`) and
+//! their columns' coupling (`NAME_coupling.png`, one row, 255 coupled) from
+//! the in-process simulator, for training and scoring a segmentation and a
+//! coupling classifier (issue 18).
 
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
@@ -83,15 +85,20 @@ impl FrameDump {
                 "--labels needs the simulator in this process (--drivers sim, no --record)",
             ));
         };
-        let Ok((f, lumen)) = world.bmode_lumen_labels() else { return Ok(()) };
+        let Ok(truth) = world.bmode_truth() else { return Ok(()) };
+        let f = &truth.frame;
         if self.last_bmode == Some(f.stamp.seq) {
             return Ok(());
         }
         self.last_bmode = Some(f.stamp.seq);
         let stem = format!("bmode_{:06}_t{:08.3}", f.stamp.seq, t_s);
         write_png(&f.image, &self.dir.join(format!("{stem}.png")))?;
-        let mask = Image { channels: 1, data: lumen.into(), ..(*f.image).clone() };
+        let mask = Image { channels: 1, data: truth.lumen.into(), ..(*f.image).clone() };
         write_png(&mask, &self.dir.join(format!("{stem}_lumen.png")))?;
+        // One row: each column's coupling, 0 (air) to 255 (coupled).
+        let coupling = truth.coupling.iter().map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8).collect::<Vec<u8>>();
+        let row = Image { channels: 1, height: 1, data: coupling.into(), ..(*f.image).clone() };
+        write_png(&row, &self.dir.join(format!("{stem}_coupling.png")))?;
         self.written += 1;
         Ok(())
     }

@@ -5,6 +5,7 @@
 //! `sonotree` itself.
 
 pub mod campaign;
+pub mod coupling_score;
 pub mod driver;
 pub mod frames;
 pub mod graph;

@@ -1,7 +1,8 @@
 //! The sonotree command line: check, hazards, run, skills, schema, graph, studio.
 
 use sonotree::{
-    campaign, driver, frames, graph, hazards, metrics, plot, report, schema, segmentation_score, studio, summary,
+    campaign, coupling_score, driver, frames, graph, hazards, metrics, plot, report, schema, segmentation_score,
+    studio, summary,
 };
 
 use std::io::{IsTerminal, Write};
@@ -248,6 +249,25 @@ enum Command {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// Score the per-slice coupling `coupling_quality` gives against the simulator's true
+    /// coupling: every labelled frame under DIR (NAME.png with NAME_coupling.png, as `sonotree
+    /// run --frames DIR --labels` writes them), slice by slice (32 overlapping slices, seed 003),
+    /// per directory and in all, with c_COM (eq. 3) and its well-coupled decision beside; with
+    /// --model, that ONNX classifier (as `coupling_quality: { model: FILE }` runs it), else the
+    /// classical one. Prints a markdown table; exit 1 when a frame cannot be read or the model
+    /// is refused.
+    ///
+    /// Example: sonotree score-coupling target/coupling_data/test --model models/coupling_dcnet.onnx
+    ScoreCoupling {
+        /// The labelled frames, searched recursively.
+        dir: PathBuf,
+        /// An ONNX coupling classifier (see skills/src/perception/model.rs for its contract).
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Also write every frame's score and the summary as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Draw a procedure's tree as Graphviz dot or Mermaid.
     ///
     /// Example: sonotree graph procedures/demo_builtins.yaml --format dot | dot -Tsvg > tree.svg
@@ -365,6 +385,14 @@ fn main() -> ExitCode {
         },
         Command::ScoreSegmentation { dir, model, min_diameter, json } => {
             score_segmentation(&dir, model.as_deref(), &min_diameter, json.as_deref())
+        }
+        Command::ScoreCoupling { dir, model, json } => {
+            let scored = coupling_score::score(&dir, model.as_deref()).map(|frames| {
+                let groups = coupling_score::summarise(&frames);
+                print!("{}", coupling_score::table(&groups));
+                serde_json::json!({ "model": model.map(|m| m.display().to_string()), "groups": groups, "frames": frames })
+            });
+            write_score("score-coupling", scored, json.as_deref())
         }
         Command::Plot { reports, output } => match plot::plot(&reports, &output) {
             Ok(()) => {
@@ -703,22 +731,28 @@ fn score_segmentation(dir: &Path, model: Option<&Path>, min_diameter: &str, json
             return EXIT_INVALID;
         }
     };
-    let frames = match segmentation_score::score(dir, model, min_px) {
-        Ok(f) => f,
+    let scored = segmentation_score::score(dir, model, min_px).map(|frames| {
+        let groups = segmentation_score::summarise(&frames);
+        print!("{}", segmentation_score::table(&groups));
+        serde_json::json!({ "model": model.map(|m| m.display().to_string()), "groups": groups, "frames": frames })
+    });
+    write_score("score-segmentation", scored, json)
+}
+
+/// A score's exit: its error, or its JSON written where `--json` says.
+fn write_score(command: &str, scored: Result<serde_json::Value, String>, json: Option<&Path>) -> u8 {
+    let doc = match scored {
+        Ok(doc) => doc,
         Err(e) => {
-            eprintln!("score-segmentation: {e}");
+            eprintln!("{command}: {e}");
             return EXIT_FAILED;
         }
     };
-    let groups = segmentation_score::summarise(&frames);
-    print!("{}", segmentation_score::table(&groups));
-    if let Some(path) = json {
-        let doc =
-            serde_json::json!({ "model": model.map(|m| m.display().to_string()), "groups": groups, "frames": frames });
-        if let Err(e) = std::fs::write(path, format!("{doc:#}\n")) {
-            eprintln!("--json {}: {e}", path.display());
-            return EXIT_FAILED;
-        }
+    if let Some(path) = json
+        && let Err(e) = std::fs::write(path, format!("{doc:#}\n"))
+    {
+        eprintln!("--json {}: {e}", path.display());
+        return EXIT_FAILED;
     }
     EXIT_OK
 }

@@ -68,14 +68,15 @@ fn group_score(group: &str, frames: &[&FrameScore]) -> GroupScore {
     }
 }
 
-/// The labelled frames under `dir` (recursively): (frame, mask) paths.
-fn labelled_frames(dir: &Path, out: &mut Vec<(PathBuf, PathBuf)>) -> std::io::Result<()> {
+/// The labelled frames under `dir` (recursively), in name order: (frame,
+/// label) paths, the label being `NAME{suffix}` beside `NAME.png`.
+pub(crate) fn labelled_frames(dir: &Path, suffix: &str, out: &mut Vec<(PathBuf, PathBuf)>) -> std::io::Result<()> {
     let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)?.map(|e| e.map(|e| e.path())).collect::<Result<_, _>>()?;
     entries.sort();
     for p in entries {
         if p.is_dir() {
-            labelled_frames(&p, out)?;
-        } else if let Some(stem) = p.to_str().and_then(|s| s.strip_suffix("_lumen.png")) {
+            labelled_frames(&p, suffix, out)?;
+        } else if let Some(stem) = p.to_str().and_then(|s| s.strip_suffix(suffix)) {
             out.push((PathBuf::from(format!("{stem}.png")), p));
         }
     }
@@ -101,7 +102,7 @@ pub fn read_grey_png(path: &Path) -> Result<(usize, usize, Vec<u8>), String> {
 /// are dropped as the skill drops them.
 pub fn score(dir: &Path, model: Option<&Path>, min_diameter_px: f64) -> Result<Vec<FrameScore>, String> {
     let mut pairs = vec![];
-    labelled_frames(dir, &mut pairs).map_err(|e| format!("{}: {e}", dir.display()))?;
+    labelled_frames(dir, "_lumen.png", &mut pairs).map_err(|e| format!("{}: {e}", dir.display()))?;
     if pairs.is_empty() {
         return Err(format!(
             "{}: no labelled frames (NAME.png with NAME_lumen.png; `sonotree run --frames DIR --labels` writes them)",
@@ -121,8 +122,9 @@ pub fn score(dir: &Path, model: Option<&Path>, min_diameter_px: f64) -> Result<V
             let image = GrayImage::new(w, h, &pixels).map_err(|e| e.to_string())?;
             match &mut model {
                 Some(m) => {
+                    let grid = m.output_size();
                     let p = m.probabilities(&image)?;
-                    lumen_mask(&p, m.output_size(), (w, h), min_diameter_px, LUMEN, &mut mask);
+                    lumen_mask(p, grid, (w, h), min_diameter_px, LUMEN, &mut mask);
                 }
                 None => {
                     segment_with_mask(&image, min_diameter_px, Some(&mut mask));
@@ -145,13 +147,19 @@ pub fn score(dir: &Path, model: Option<&Path>, min_diameter_px: f64) -> Result<V
 
 /// Scores by group (the frame's directory) and the whole set last.
 pub fn summarise(frames: &[FrameScore]) -> Vec<GroupScore> {
-    let mut groups: BTreeMap<String, Vec<&FrameScore>> = BTreeMap::new();
+    by_directory(frames, |f| &f.frame, group_score)
+}
+
+/// `score` of the frames of each directory (named by `frame`: one run), in
+/// name order, and of all of them last.
+pub(crate) fn by_directory<F, G>(frames: &[F], frame: impl Fn(&F) -> &str, score: impl Fn(&str, &[&F]) -> G) -> Vec<G> {
+    let mut groups: BTreeMap<String, Vec<&F>> = BTreeMap::new();
     for f in frames {
-        let group = Path::new(&f.frame).parent().map(|p| p.display().to_string()).unwrap_or_default();
+        let group = Path::new(frame(f)).parent().map(|p| p.display().to_string()).unwrap_or_default();
         groups.entry(group).or_default().push(f);
     }
-    let mut out: Vec<GroupScore> = groups.iter().map(|(g, fs)| group_score(g, fs)).collect();
-    out.push(group_score("all", &frames.iter().collect::<Vec<_>>()));
+    let mut out: Vec<G> = groups.iter().map(|(g, fs)| score(g, fs)).collect();
+    out.push(score("all", &frames.iter().collect::<Vec<_>>()));
     out
 }
 

@@ -1,8 +1,9 @@
-//! Learned segmentation in-process (issue 18): `segment_vessel: { model: }`
-//! with an ONNX model run by tract. A model is checked when the procedure
-//! loads (refused at its line when it does not fit), its sha256 goes into the
-//! report and the recording, a replay with another model diverges, and the
-//! shipped model segments held-out frames better than the classical method.
+//! Learned perception in-process (issue 18): `segment_vessel: { model: }`
+//! and `coupling_quality: { model: }` with ONNX models run by tract. A model
+//! is checked when the procedure loads (refused at its line when it does not
+//! fit), its sha256 goes into the report and the recording, a replay with
+//! another model diverges, and the shipped models segment and classify
+//! held-out frames better than the classical methods.
 
 mod common;
 
@@ -12,6 +13,7 @@ use common::{root, run_report, sonotree, sonotree_within};
 
 const PROCEDURE: &str = "procedures/hepatic_vessel_following.yaml";
 const MODEL: &str = "models/vessel_unet.onnx";
+const COUPLING_MODEL: &str = "models/coupling_dcnet.onnx";
 
 fn tmp(name: &str) -> PathBuf {
     let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("learned_perception");
@@ -141,10 +143,12 @@ fn held_out_frames() -> &'static Path {
     })
 }
 
-fn score(model: Option<&str>) -> serde_json::Value {
-    let json = tmp(&format!("score_{}.json", model.is_some()));
+/// `sonotree COMMAND` (score-segmentation or score-coupling) on the
+/// held-out frames, with `model` or the classical method: its "all" group.
+fn score(command: &str, model: Option<&str>) -> serde_json::Value {
+    let json = tmp(&format!("{command}_{}.json", model.is_some()));
     let dir = held_out_frames().to_str().expect("utf-8").to_string();
-    let mut args = vec!["score-segmentation", &dir, "--json", json.to_str().expect("utf-8")];
+    let mut args = vec![command, &dir, "--json", json.to_str().expect("utf-8")];
     if let Some(m) = model {
         args.extend(["--model", m]);
     }
@@ -159,18 +163,16 @@ fn score(model: Option<&str>) -> serde_json::Value {
 /// counts, not only those the method was sure of).
 #[test]
 fn the_shipped_model_segments_held_out_frames_better_than_the_classical_method() {
-    let classical = score(None);
-    let learned = score(Some(MODEL));
+    let classical = score("score-segmentation", None);
+    let learned = score("score-segmentation", Some(MODEL));
     let (c, l) = (classical["dice_mean"].as_f64().expect("dice"), learned["dice_mean"].as_f64().expect("dice"));
     assert!(learned["with_lumen"].as_u64().expect("count") >= 30, "{learned}");
     assert!(l > 0.887 && l > c, "learned Dice {l:.3}, classical {c:.3}: {learned} {classical}");
 }
 
-/// tract's outputs equal onnxruntime's (Microsoft's reference runtime) on
-/// the same inputs within 1e-4. Skipped when python3 cannot import
-/// onnxruntime, unless SONOTREE_REQUIRE_ONNXRUNTIME=1 (as in CI).
-#[test]
-fn tract_and_onnxruntime_agree_on_the_shipped_model() {
+/// Whether python3 can import onnxruntime; when it cannot, the cross-checks
+/// are skipped, unless SONOTREE_REQUIRE_ONNXRUNTIME=1 (as in CI).
+fn onnxruntime_available() -> bool {
     let required = std::env::var("SONOTREE_REQUIRE_ONNXRUNTIME").is_ok_and(|v| v == "1");
     let can = std::process::Command::new("python3")
         .args(["-c", "import onnxruntime, numpy"])
@@ -182,38 +184,120 @@ fn tract_and_onnxruntime_agree_on_the_shipped_model() {
             "SONOTREE_REQUIRE_ONNXRUNTIME=1 but python3 cannot import onnxruntime (.ci/run installs it)"
         );
         eprintln!("skipped: python3 cannot import onnxruntime (pip install onnxruntime==1.32.0)");
-        return;
     }
-    use sonotree_skills::perception::model::SegmentationModel;
-    use sonotree_skills::perception::template::GrayImage;
-    let mut model = SegmentationModel::load(&root().join(MODEL)).expect("model");
+    can
+}
+
+/// Every sixth held-out frame (six of them), read.
+fn some_held_out_frames() -> Vec<(usize, usize, Vec<u8>)> {
     let mut frames: Vec<PathBuf> = std::fs::read_dir(held_out_frames())
         .expect("frames")
         .map(|e| e.expect("entry").path())
-        .filter(|p| p.extension().is_some_and(|e| e == "png") && !p.to_string_lossy().ends_with("_lumen.png"))
+        .filter(|p| {
+            let name = p.to_string_lossy();
+            name.ends_with(".png") && !name.ends_with("_lumen.png") && !name.ends_with("_coupling.png")
+        })
         .collect();
     frames.sort();
-    let (mut inputs, mut outputs) = (vec![], vec![]);
-    let used: Vec<&PathBuf> = frames.iter().step_by(6).take(6).collect();
+    let used: Vec<_> = frames
+        .iter()
+        .step_by(6)
+        .take(6)
+        .map(|p| sonotree::segmentation_score::read_grey_png(p).expect("grey PNG"))
+        .collect();
     assert!(used.len() >= 5, "{} held-out frames", frames.len());
-    for path in &used {
-        let (w, h, pixels) = sonotree::segmentation_score::read_grey_png(path).expect("grey PNG");
-        let image = GrayImage::new(w, h, &pixels).expect("grey");
-        outputs.extend(model.probabilities(&image).expect("tract runs"));
-        inputs.extend_from_slice(model.last_input());
-    }
+    used
+}
+
+/// onnxruntime on `model` with tract's `inputs`, against tract's `outputs`
+/// (tests/interop/onnx_crosscheck.py): within 1e-4.
+fn crosscheck(model: &str, frames: usize, inputs: &[f32], outputs: &[f32]) {
     let as_bytes = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
-    let (input_file, output_file) = (tmp("crosscheck_input.f32"), tmp("crosscheck_tract.f32"));
-    std::fs::write(&input_file, as_bytes(&inputs)).expect("write");
-    std::fs::write(&output_file, as_bytes(&outputs)).expect("write");
-    let (h, w) = model.input_size();
+    let stem = Path::new(model).file_stem().expect("name").to_string_lossy().into_owned();
+    let (input_file, output_file) = (tmp(&format!("{stem}_input.f32")), tmp(&format!("{stem}_tract.f32")));
+    std::fs::write(&input_file, as_bytes(inputs)).expect("write");
+    std::fs::write(&output_file, as_bytes(outputs)).expect("write");
     let out = std::process::Command::new("python3")
         .arg(root().join("tests/interop/onnx_crosscheck.py"))
-        .args([root().join(MODEL), input_file, output_file])
-        .args([h.to_string(), w.to_string()])
+        .args([root().join(model), input_file, output_file])
         .output()
         .expect("python3 runs");
     let said = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success(), "{said}");
-    assert!(said.contains(&format!("{} frames", used.len())), "{said}");
+    assert!(said.contains(&format!("{frames} frames")), "{said}");
+}
+
+/// tract's outputs equal onnxruntime's (Microsoft's reference runtime) on
+/// the same inputs within 1e-4, for both kinds of model.
+#[test]
+fn tract_and_onnxruntime_agree_on_the_shipped_models() {
+    if !onnxruntime_available() {
+        return;
+    }
+    use sonotree_skills::perception::model::{CouplingModel, SegmentationModel};
+    use sonotree_skills::perception::template::GrayImage;
+    let frames = some_held_out_frames();
+    let mut segmentation = SegmentationModel::load(&root().join(MODEL)).expect("model");
+    let (mut inputs, mut outputs) = (vec![], vec![]);
+    for (w, h, pixels) in &frames {
+        outputs.extend(segmentation.probabilities(&GrayImage::new(*w, *h, pixels).expect("grey")).expect("runs"));
+        inputs.extend_from_slice(segmentation.last_input());
+    }
+    crosscheck(MODEL, frames.len(), &inputs, &outputs);
+
+    let mut coupling = CouplingModel::load(&root().join(COUPLING_MODEL)).expect("model");
+    let (mut inputs, mut outputs) = (vec![], vec![]);
+    for (w, h, pixels) in &frames {
+        let decoupled = coupling.decoupling(&GrayImage::new(*w, *h, pixels).expect("grey")).expect("runs");
+        // The softmax's two columns: coupled, decoupled.
+        outputs.extend(decoupled.iter().flat_map(|&d| [(1.0 - d) as f32, d as f32]));
+        inputs.extend_from_slice(coupling.last_input());
+    }
+    crosscheck(COUPLING_MODEL, frames.len(), &inputs, &outputs);
+}
+
+/// The hepatic procedure with its coupling model set to `model`; the line
+/// of its `coupling_quality` node.
+fn with_coupling_model(name: &str, model: &Path) -> (PathBuf, usize) {
+    let text = std::fs::read_to_string(root().join(PROCEDURE)).expect("procedure");
+    let text = text.replacen("coupling_model: \"\"", &format!("coupling_model: \"{}\"", model.display()), 1);
+    let line = text.lines().position(|l| l.contains("- coupling_quality:")).expect("coupling_quality") + 1;
+    let path = tmp(name);
+    std::fs::write(&path, text).expect("write");
+    (path, line)
+}
+
+/// The shipped DC-Net checks; a segmentation model given as a coupling
+/// classifier is refused at the `coupling_quality` line, saying what the
+/// skill reads.
+#[test]
+fn the_coupling_classifier_is_checked_against_its_contract_at_its_line() {
+    let (path, _) = with_coupling_model("coupling_shipped.yaml", &root().join(COUPLING_MODEL));
+    let (code, err) = check(&path);
+    assert_eq!(code, Some(0), "{err}");
+    let (path, line) = with_coupling_model("coupling_wrong.yaml", &root().join(MODEL));
+    let (code, err) = check(&path);
+    assert_eq!(code, Some(1), "{err}");
+    let at = format!("{}:{line}:", path.display());
+    let diag = err.lines().find(|l| l.contains(&at)).unwrap_or_else(|| panic!("no error at {at}: {err}"));
+    assert!(diag.contains("its output is [1, 1, 128, 128]") && diag.contains("[1, 2]"), "{diag}");
+}
+
+/// On held-out frames the shipped DC-Net classifies the slices better than
+/// the classical classifier, every slice of every frame scored against the
+/// simulator's coupling (seed 003 reports 0.99 validation accuracy), and its
+/// c_COM is nearer the true one.
+#[test]
+fn the_shipped_coupling_classifier_beats_the_classical_one_on_held_out_frames() {
+    let classical = score("score-coupling", None);
+    let learned = score("score-coupling", Some(COUPLING_MODEL));
+    let f = |g: &serde_json::Value, k: &str| g[k].as_f64().unwrap_or_else(|| panic!("{k} in {g}"));
+    let decoupled = f(&learned, "decoupled_fraction") * f(&learned, "slices");
+    assert!(decoupled >= 100.0, "only {decoupled} decoupled slices: {learned}");
+    assert!(
+        f(&learned, "accuracy") > 0.98 && f(&learned, "accuracy") > f(&classical, "accuracy"),
+        "{learned} {classical}"
+    );
+    assert!(f(&learned, "sensitivity") > f(&classical, "sensitivity"), "{learned} {classical}");
+    assert!(f(&learned, "com_error_mean") < f(&classical, "com_error_mean"), "{learned} {classical}");
 }

@@ -6,7 +6,12 @@
 //!   in tract on one 256 x 256 frame, its input size: inference alone;
 //! - `vessel_unet/segment_512x512`: what `segment_vessel { model: }` does per
 //!   512 x 512 frame: the frame resampled to 256 x 256, inference, instances;
-//! - `classical/segment_512x512`: the classical segmentation of the same frame.
+//! - `classical/segment_512x512`: the classical segmentation of the same frame;
+//! - `coupling_dcnet/tract_32_slices`: the shipped coupling classifier
+//!   (models/coupling_dcnet.onnx) on one frame's 32 slices of 64 x 8;
+//! - `coupling_dcnet/classify_512x512`: what `coupling_quality { model: }`
+//!   does per 512 x 512 frame: the slices cut and resampled, inference;
+//! - `coupling_classical/classify_512x512`: the classical slice classifier.
 //!
 //! Frames: femoral leg 1 through a 512 x 512 probe pressed onto the skin (the
 //! cost does not depend on what the frame shows; the model's layers do the
@@ -19,7 +24,8 @@ mod common;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use sonotree_drivers::Drivers;
-use sonotree_skills::perception::model::{SegmentationModel, resample_area};
+use sonotree_skills::perception::coupling::{SLICES, slice_coupling};
+use sonotree_skills::perception::model::{CouplingModel, SegmentationModel, resample_area};
 use sonotree_skills::perception::segmentation::segment;
 use sonotree_skills::perception::template::GrayImage;
 
@@ -29,8 +35,9 @@ fn frame() -> Vec<u8> {
 }
 
 fn bench(c: &mut Criterion) {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/vessel_unet.onnx");
-    let mut model = SegmentationModel::load(&path).expect("the shipped model loads");
+    let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
+    let mut model = SegmentationModel::load(&models.join("vessel_unet.onnx")).expect("the shipped model loads");
+    let mut coupling = CouplingModel::load(&models.join("coupling_dcnet.onnx")).expect("the shipped model loads");
     let full = frame();
     let big = GrayImage::new(512, 512, &full).expect("grey");
     let mut small_px = vec![];
@@ -45,6 +52,15 @@ fn bench(c: &mut Criterion) {
         b.iter(|| black_box(model.segment(&big, 20.0).expect("runs").len()))
     });
     c.bench_function("classical/segment_512x512", |b| b.iter(|| black_box(segment(&big, 20.0).len())));
+    coupling.decoupling(&big).expect("runs");
+    let slices = coupling.last_input().to_vec();
+    c.bench_function("coupling_dcnet/tract_32_slices", |b| {
+        b.iter(|| black_box(coupling.decoupling_of_input(&slices).expect("runs")[0]))
+    });
+    c.bench_function("coupling_dcnet/classify_512x512", |b| {
+        b.iter(|| black_box(coupling.decoupling(&big).expect("runs")[0]))
+    });
+    c.bench_function("coupling_classical/classify_512x512", |b| b.iter(|| black_box(slice_coupling(&big, SLICES)[0])));
 }
 
 criterion_group!(benches, bench);

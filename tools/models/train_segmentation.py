@@ -56,19 +56,28 @@ HEPATIC = [
 ]
 CAROTID = ["angle_narrow", "angle_wide", "deep_25mm", "ica_dives_2mm", "ica_left", "shallow_15mm", "stenosis_50",
            "stenosis_far"]
+HEPATIC_TRAIN = [
+    (f"scenarios/study_hepatic/{name}.yaml", seed, [f"kinematics={kin}"])
+    for name in HEPATIC for seed in (1, 2) for kin in ("fused", "raw")
+]
+HEPATIC_TEST = [
+    (f"scenarios/{name}.yaml", seed, ["kinematics=fused"])
+    for name in ["hepatic_branched", "study_hepatic/breathing_8mm", "study_hepatic/shallow_branch",
+                 "study_hepatic/steep_deep_breathing", "study_hepatic/tight_turn"]
+    for seed in (71, 72)
+]
 TASKS = {
     # Seed 003's hepatic vessel (models/vessel_unet.onnx): 9 phantom variants x 2 seeds x both kinematics.
-    "hepatic": {
+    "hepatic": {"procedure": "procedures/hepatic_vessel_following.yaml", "train": HEPATIC_TRAIN, "test": HEPATIC_TEST},
+    # Seed 003's DC-Net (models/coupling_dcnet.onnx, tools/models/train_coupling.py): the
+    # hepatic scans; held out, the hepatic ones above and the liver-tumour phantom of
+    # seed 004 (another surface, another organ texture) scanned by its planning procedure.
+    "coupling": {
         "procedure": "procedures/hepatic_vessel_following.yaml",
-        "train": [
-            (f"scenarios/study_hepatic/{name}.yaml", seed, [f"kinematics={kin}"])
-            for name in HEPATIC for seed in (1, 2) for kin in ("fused", "raw")
-        ],
-        "test": [
-            (f"scenarios/{name}.yaml", seed, ["kinematics=fused"])
-            for name in ["hepatic_branched", "study_hepatic/breathing_8mm", "study_hepatic/shallow_branch",
-                         "study_hepatic/steep_deep_breathing", "study_hepatic/tight_turn"]
-            for seed in (71, 72)
+        "train": HEPATIC_TRAIN,
+        "test": HEPATIC_TEST + [
+            (f"scenarios/{name}.yaml", 71, [], "procedures/tumor_margin_plan.yaml")
+            for name in ["liver_tumor_left", "liver_tumor_peak", "liver_tumor_right"]
         ],
     },
     # Seed 000's carotid (models/carotid_unet.onnx): 8 neck variants x 3 seeds.
@@ -84,7 +93,9 @@ TASKS = {
 }
 
 
-def run_one(binary, procedure, out, scenario, seed, sets):
+def run_one(binary, procedure, out, scenario, seed, sets, own_procedure=None):
+    """One scan (a scan may name a procedure of its own)."""
+    procedure = own_procedure or procedure
     name = "_".join([pathlib.Path(scenario).stem, f"s{seed}"] + [v.split("=")[1] for v in sets])
     target = out / name
     if (target / "done").exists():
@@ -230,6 +241,27 @@ def forward(params, x):
     return unet(JaxOps(params), x)
 
 
+def adam(loss_fn):
+    """One jitted Adam step on `loss_fn(params, *batch)`:
+    step(params, m, v, t, lr, *batch) -> (params, m, v, loss)."""
+    import jax
+    import jax.numpy as jnp
+
+    b1, b2, eps = 0.9, 0.999, 1e-8
+
+    @jax.jit
+    def step(params, m, v, t, lr, *batch):
+        loss, g = jax.value_and_grad(loss_fn)(params, *batch)
+        m = jax.tree.map(lambda m, g: b1 * m + (1 - b1) * g, m, g)
+        v = jax.tree.map(lambda v, g: b2 * v + (1 - b2) * g * g, v, g)
+        mh = jax.tree.map(lambda m: m / (1 - b1**t), m)
+        vh = jax.tree.map(lambda v: v / (1 - b2**t), v)
+        params = jax.tree.map(lambda p, m, v: p - lr * m / (jnp.sqrt(v) + eps), params, mh, vh)
+        return params, m, v, loss
+
+    return step
+
+
 def train(args):
     import jax
     import jax.numpy as jnp
@@ -247,17 +279,7 @@ def train(args):
         dice = 1 - (2 * jnp.sum(p * y) + 1) / (jnp.sum(p) + jnp.sum(y) + 1)
         return bce + dice
 
-    b1, b2, eps = 0.9, 0.999, 1e-8
-
-    @jax.jit
-    def step(params, m, v, t, lr, x, y):
-        loss, g = jax.value_and_grad(loss_fn)(params, x, y)
-        m = jax.tree.map(lambda m, g: b1 * m + (1 - b1) * g, m, g)
-        v = jax.tree.map(lambda v, g: b2 * v + (1 - b2) * g * g, v, g)
-        mh = jax.tree.map(lambda m: m / (1 - b1**t), m)
-        vh = jax.tree.map(lambda v: v / (1 - b2**t), v)
-        params = jax.tree.map(lambda p, m, v: p - lr * m / (jnp.sqrt(v) + eps), params, mh, vh)
-        return params, m, v, loss
+    step = adam(loss_fn)
 
     predict = jax.jit(lambda params, x: jax.nn.sigmoid(forward(params, x)))
 
@@ -351,21 +373,32 @@ class OnnxOps:
 
 
 def export(params, path):
-    import onnx
-    from onnx import TensorProto, helper
+    from onnx import helper
 
     ops = OnnxOps(params)
     logits = unet(ops, "frame")
     ops.nodes.append(helper.make_node("Sigmoid", [logits], ["lumen"]))
+    save_model(
+        ops.nodes, ops.inits, ("frame", [1, 1, IN, IN]), ("lumen", [1, 1, OUT, OUT]), path, "vessel_unet",
+        "Vessel lumen segmentation of B-mode frames (seed 003's U-Net), tools/models/train_segmentation.py",
+    )
+
+
+def save_model(nodes, inits, frame, output, path, name, doc):
+    """A graph of float32 `frame` -> `output` ((name, shape) each) saved as an ONNX
+    model (opset 13), checked first."""
+    import onnx
+    from onnx import TensorProto, helper
+
     graph = helper.make_graph(
-        ops.nodes,
-        "vessel_unet",
-        [helper.make_tensor_value_info("frame", TensorProto.FLOAT, [1, 1, IN, IN])],
-        [helper.make_tensor_value_info("lumen", TensorProto.FLOAT, [1, 1, OUT, OUT])],
-        ops.inits,
+        nodes,
+        name,
+        [helper.make_tensor_value_info(frame[0], TensorProto.FLOAT, frame[1])],
+        [helper.make_tensor_value_info(output[0], TensorProto.FLOAT, output[1])],
+        inits,
     )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)], producer_name="sonotree")
-    model.doc_string = "Vessel lumen segmentation of B-mode frames (seed 003's U-Net), tools/models/train_segmentation.py"
+    model.doc_string = doc
     onnx.checker.check_model(model)
     path.parent.mkdir(parents=True, exist_ok=True)
     onnx.save(model, str(path))

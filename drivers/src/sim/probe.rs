@@ -16,12 +16,24 @@ use super::scenario::ProbeSpec;
 use super::sensors::Stream;
 use crate::{DriverError, Frame, ImageGeometry, Probe, Stamp};
 
-/// The lumen's value in [`SimProbe::bmode_lumen_labels`].
+/// The lumen's value in [`SimProbe::bmode_truth`].
 pub const LUMEN_LABEL: u8 = 255;
-/// What no segmentation can see, in [`SimProbe::bmode_lumen_labels`]: the
+/// What no segmentation can see, in [`SimProbe::bmode_truth`]: the
 /// columns under a decoupled part of the face (coupling under a half) and
 /// the shadow below a bone, whatever lies there.
 pub const UNSEEN_LABEL: u8 = 128;
+
+/// A B-mode frame and what it truly shows ([`SimProbe::bmode_truth`]).
+#[derive(Debug, Clone)]
+pub struct BmodeTruth {
+    pub frame: Frame,
+    /// One byte per pixel: [`LUMEN_LABEL`], [`UNSEEN_LABEL`] or 0.
+    pub lumen: Vec<u8>,
+    /// Per image column, left to right, the coupling of the face above it:
+    /// 1 in contact through gel, 0 an air gap, graded between (the column's
+    /// grey blends tissue and air by it).
+    pub coupling: Vec<f32>,
+}
 
 /// A frame in a stream: what it will show (the probe pose at its instant),
 /// synthesised only when a consumer first reads it.
@@ -163,14 +175,15 @@ impl SimProbe {
         Ok(Frame { stamp, image })
     }
 
-    /// Ground truth for a segmentation's training and scoring (never a
-    /// skill's input): the newest B-mode frame and its lumen mask, one byte
+    /// Ground truth for a segmentation's or a coupling classifier's training
+    /// and scoring (never a skill's input): the newest B-mode frame, the
+    /// coupling of each of its columns, and its lumen mask, one byte
     /// per pixel, [`LUMEN_LABEL`] where the pixel lies inside a vessel's
     /// lumen as the frame shows it (the tissue deformed under the probe, the
     /// lumen pulsing and squeezed), [`UNSEEN_LABEL`] where nothing can be
     /// seen (a decoupled column, a bone's shadow), 0 elsewhere. Not available while frames
     /// are rendered on a thread of their own (the plane's maps live there).
-    pub fn bmode_lumen_labels(&mut self) -> Result<(Frame, Vec<u8>), DriverError> {
+    pub fn bmode_truth(&mut self) -> Result<BmodeTruth, DriverError> {
         if self.ahead.0.is_some() {
             return Err(DriverError::NotAvailable { device: "probe", what: "labels of frames rendered on a thread" });
         }
@@ -181,7 +194,7 @@ impl SimProbe {
         let maps = &self.renderer.maps;
         let (w, h) = (maps.width, maps.height);
         let row_m = self.spec.depth_m / h as f64;
-        let labels = (0..w * h)
+        let lumen = (0..w * h)
             .map(|i| {
                 let (u, v) = (i % w, i / w);
                 // The pixel's tissue depth along the beam, undeformed (as the
@@ -196,7 +209,7 @@ impl SimProbe {
                 }
             })
             .collect();
-        Ok((frame, labels))
+        Ok(BmodeTruth { frame, lumen, coupling: maps.coupling.clone() })
     }
 
     /// The X-plane pair for the newest Doppler frame: its cross-section and

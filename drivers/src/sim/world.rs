@@ -300,11 +300,11 @@ impl SimWorld {
         self.probe.render_on_thread()
     }
 
-    /// The newest B-mode frame and its true lumen mask
-    /// ([`SimProbe::bmode_lumen_labels`]): for training and scoring a
-    /// segmentation, never for a skill.
-    pub fn bmode_lumen_labels(&mut self) -> Result<(crate::Frame, Vec<u8>), crate::DriverError> {
-        self.probe.bmode_lumen_labels()
+    /// The newest B-mode frame, its true lumen mask and its columns'
+    /// coupling ([`SimProbe::bmode_truth`]): for training and scoring a
+    /// segmentation or a coupling classifier, never for a skill.
+    pub fn bmode_truth(&mut self) -> Result<super::probe::BmodeTruth, crate::DriverError> {
+        self.probe.bmode_truth()
     }
 
     pub fn spec(&self) -> &ScenarioSpec {

@@ -3,8 +3,9 @@
 //! whole image column below it, so the image is cut into 32 overlapping
 //! vertical slices (each with half of each neighbour) and every slice is
 //! classified coupled (0) or decoupled (1). The paper's DC-Net does the
-//! classifying; here a classical classifier stands in for it behind the
-//! same output (a learned model can replace [`slice_coupling`] later).
+//! classifying: `coupling_quality { model: FILE }` runs such a network
+//! ([`CouplingModel`], models/coupling_dcnet.onnx); without one, a classical
+//! classifier ([`slice_coupling`]) gives the same output.
 //!
 //! The classifier: a coupled slice shows tissue speckle down from the face;
 //! a decoupled one is dark apart from the horizontal reverberation lines of
@@ -21,7 +22,10 @@ use sonotree_engine::units::{Dim, Quantity};
 use sonotree_engine::value::Value;
 use sonotree_engine::{Context, Declared, Skill, Status};
 
+use std::path::PathBuf;
+
 use super::FramePacer;
+use super::model::{CouplingModel, slice_windows};
 use super::template::GrayImage;
 use crate::Rig;
 
@@ -36,25 +40,20 @@ pub const DECOUPLED_GREY: f64 = 30.0;
 const LOGISTIC_WIDTH: f64 = 6.0;
 
 /// The coupling of each of `n` overlapping slices, 0 (coupled) to 1
-/// (decoupled), left to right. Slice i spans columns [i s, i s + 2 s) with
-/// s = width / (n + 1): each slice holds half of each neighbour.
+/// (decoupled), left to right, the slices as [`slice_windows`] cuts them
+/// (each holds half of each neighbour; a learned classifier gets the same).
 pub fn slice_coupling(image: &GrayImage, n: usize) -> Vec<f64> {
-    let n = n.max(1);
-    let step = image.width as f64 / (n + 1) as f64;
+    if image.width == 0 || image.height == 0 {
+        return vec![1.0; n.max(1)]; // nothing imaged: nothing coupled
+    }
     let rows = (image.height / 2).max(1);
     let mut row_means = Vec::with_capacity(rows);
-    (0..n)
-        .map(|i| {
-            let x0 = (i as f64 * step) as usize;
-            let x1 = (((i + 2) as f64 * step) as usize).clamp(x0 + 1, image.width.max(x0 + 1));
-            let x1 = x1.min(image.width);
-            if x0 >= x1 {
-                return 1.0;
-            }
+    slice_windows(image.width, n.max(1))
+        .into_iter()
+        .map(|(x0, w)| {
             row_means.clear();
-            for y in 0..rows {
-                let row = &image.pixels[y * image.width + x0..y * image.width + x1];
-                row_means.push(row.iter().map(|&p| p as f64).sum::<f64>() / row.len() as f64);
+            for row in image.pixels.chunks_exact(image.width).take(rows) {
+                row_means.push(row[x0..x0 + w].iter().map(|&p| p as f64).sum::<f64>() / w as f64);
             }
             let mid = row_means.len() / 2;
             let median = *row_means.select_nth_unstable_by(mid, f64::total_cmp).1;
@@ -106,11 +105,14 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
 /// Runs until halted, one classification per `period` on a new frame;
 /// fails on frames it cannot use.
 #[derive(Declared)]
-#[skill(name = "coupling_quality", needs = "probe")]
+#[skill(name = "coupling_quality", needs = "probe", prepare = Self::load_model)]
 struct CouplingQuality {
     /// Classify a frame this often
     #[param(unit = TIME, default = "125 ms", range("1 ms", "2 s"))]
     period: f64,
+    /// Classify the slices with this ONNX model (seed 003's DC-Net; models/coupling_dcnet.onnx, tools/models/) instead of the classical method; relative to the procedure
+    #[param(file)]
+    model: Option<PathBuf>,
     /// c_COM: 0 coupled or evenly off, toward +0.5 when the right side is off
     #[write(name = COUPLING_COM, ty = ValueType::Quantity(Dim::NONE))]
     com: Slot,
@@ -118,6 +120,16 @@ struct CouplingQuality {
     #[write(name = COUPLING_MEAN, ty = ValueType::Quantity(Dim::NONE))]
     mean: Slot,
     pacer: FramePacer,
+    classifier: Option<CouplingModel>,
+}
+
+impl CouplingQuality {
+    /// Loaded and checked when the procedure loads, so that a wrong model is
+    /// refused at its line before anything moves.
+    fn load_model(&mut self) -> Result<(), String> {
+        self.classifier = self.model.as_deref().map(CouplingModel::load).transpose()?;
+        Ok(())
+    }
 }
 
 impl Skill<Rig> for CouplingQuality {
@@ -130,8 +142,14 @@ impl Skill<Rig> for CouplingQuality {
                 return Status::Failure;
             }
         };
-        let slices = match GrayImage::from_frame(&frame.image) {
-            Ok(image) => slice_coupling(&image, SLICES),
+        let slices = GrayImage::from_frame(&frame.image).map_err(|e| e.to_string()).and_then(|image| {
+            match &mut self.classifier {
+                Some(m) => m.decoupling(&image),
+                None => Ok(slice_coupling(&image, SLICES)),
+            }
+        });
+        let slices = match slices {
+            Ok(s) => s,
             Err(e) => {
                 cx.log(format!("coupling_quality: {e}"));
                 return Status::Failure;

@@ -11,8 +11,11 @@
 //! - one output, float32 `[1, 1, h, w]` with h <= H and w <= W: the
 //!   probability that each cell of an h x w grid over the frame is lumen.
 //!
-//! tools/models/train_segmentation.py trains the shipped model
-//! (models/vessel_unet.onnx) on labelled simulator frames and writes it.
+//! tools/models/train_segmentation.py trains the shipped models
+//! (models/vessel_unet.onnx, models/carotid_unet.onnx) on labelled simulator
+//! frames and writes them. The coupling classifier ([`CouplingModel`], seed
+//! 003's DC-Net, models/coupling_dcnet.onnx) has a contract of its own, and
+//! tools/models/train_coupling.py trains it.
 
 use std::path::Path;
 
@@ -38,6 +41,8 @@ pub struct SegmentationModel {
     /// The frame resampled to the input (H x W, 0..1), and its resampler.
     pixels: Vec<f32>,
     resampler: AreaResampler,
+    /// The last frame's output, kept so its buffer is reused.
+    probabilities: Vec<f32>,
 }
 
 impl std::fmt::Debug for SegmentationModel {
@@ -56,65 +61,95 @@ fn show(dims: &[Option<usize>]) -> String {
     format!("[{}]", d.join(", "))
 }
 
-impl SegmentationModel {
-    /// Load `path`, check it against the contract above and make it
-    /// runnable. The error says what is wrong and what the skill needs; a
-    /// file tract cannot parse is an error too, never a panic (a panic in
-    /// the parser is caught and reported as a corrupt file).
-    pub fn load(path: &Path) -> Result<SegmentationModel, String> {
-        let shown = path.display();
-        let loaded = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| Self::load_inner(path)));
-        match loaded {
-            Ok(Ok(m)) => Ok(m),
-            Ok(Err(e)) => Err(format!("model {shown}: {e}")),
-            Err(_) => Err(format!("model {shown}: not a model tract can read (its parser failed on the file)")),
-        }
-    }
+/// A checked ONNX model made runnable, and what its check found.
+struct Planned<T> {
+    state: TypedSimpleState,
+    found: T,
+}
 
-    fn load_inner(path: &Path) -> Result<SegmentationModel, String> {
+/// Parse `path` as an ONNX model with one input and one output, both
+/// float32, let `check` accept their shapes (its error says what the skill
+/// needs), and plan it. An error, never a panic, for a file tract cannot
+/// read: a panic in the parser is caught and reported as a corrupt file.
+fn load_checked<T>(
+    path: &Path,
+    what: &str,
+    check: impl FnOnce(&[Option<usize>], &[Option<usize>]) -> Result<T, String>,
+) -> Result<Planned<T>, String> {
+    let shown = path.display();
+    let inner = || -> Result<Planned<T>, String> {
         let model = tract_onnx::onnx()
             .model_for_path(path)
             .map_err(|e| format!("not an ONNX model tract can read ({})", root_cause(&e)))?;
         let (inputs, outputs) = (model.inputs.len(), model.outputs.len());
         if inputs != 1 || outputs != 1 {
-            return Err(format!("it has {inputs} inputs and {outputs} outputs; a segmentation model has one of each"));
+            return Err(format!("it has {inputs} inputs and {outputs} outputs; {what} has one of each"));
         }
         let model = model.into_typed().map_err(|e| format!("its graph does not type-check ({})", root_cause(&e)))?;
-        let input = model.input_fact(0).map_err(|e| e.to_string())?;
-        let input_dims = dims(&input.shape);
-        let wanted = "one grey frame, float32 [1, 1, H, W] with H and W fixed (at least 16)";
-        let (h, w) = match input_dims.as_slice() {
-            [Some(1), Some(1), Some(h), Some(w)] if *h >= MIN_INPUT_SIDE && *w >= MIN_INPUT_SIDE => (*h, *w),
-            _ => return Err(format!("its input is {}; the skill gives it {wanted}", show(&input_dims))),
-        };
-        if input.datum_type != f32::datum_type() {
-            return Err(format!("its input is {:?}; the skill gives it {wanted}", input.datum_type));
-        }
-        let output = model.output_fact(0).map_err(|e| e.to_string())?;
-        let output_dims = dims(&output.shape);
-        let (oh, ow) = match output_dims.as_slice() {
-            [Some(1), Some(1), Some(oh), Some(ow)] if *oh <= h && *ow <= w && *oh > 0 && *ow > 0 => (*oh, *ow),
-            _ => {
-                return Err(format!(
-                    "its output is {}; the skill reads one lumen probability map, float32 [1, 1, h, w] \
-                     with h <= {h} and w <= {w}",
-                    show(&output_dims)
-                ));
+        let (input, output) =
+            (model.input_fact(0).map_err(|e| e.to_string())?, model.output_fact(0).map_err(|e| e.to_string())?);
+        let found = check(&dims(&input.shape), &dims(&output.shape))?;
+        for (side, dt) in [("input", input.datum_type), ("output", output.datum_type)] {
+            if dt != f32::datum_type() {
+                return Err(format!("its {side} is {dt:?}; the skill exchanges float32 with it"));
             }
-        };
-        if output.datum_type != f32::datum_type() {
-            return Err(format!("its output is {:?}; the skill reads float32 probabilities", output.datum_type));
         }
         let plan = model
             .into_optimized()
             .and_then(|m| m.into_runnable())
             .map_err(|e| format!("tract cannot plan it ({})", root_cause(&e)))?;
         let state = plan.spawn().map_err(|e| format!("tract cannot run it ({})", root_cause(&e)))?;
+        Ok(Planned { state, found })
+    };
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(inner)) {
+        Ok(Ok(m)) => Ok(m),
+        Ok(Err(e)) => Err(format!("model {shown}: {e}")),
+        Err(_) => Err(format!("model {shown}: not a model tract can read (its parser failed on the file)")),
+    }
+}
+
+/// Run `state` on `input` (`shape`) and copy its one output into `out`;
+/// an output that is not finite is an error.
+fn run(state: &mut TypedSimpleState, shape: &[usize], input: &[f32], out: &mut Vec<f32>) -> Result<(), String> {
+    let input = Tensor::from_shape(shape, input).map_err(|e| e.to_string())?;
+    let result = state.run(tvec!(input.into())).map_err(|e| format!("the model failed on a frame: {e}"))?;
+    let view = result[0].to_plain_array_view::<f32>().map_err(|e| e.to_string())?;
+    out.clear();
+    out.extend(view.iter().copied());
+    if out.iter().any(|x| !x.is_finite()) {
+        return Err("the model gave a non-finite output".into());
+    }
+    Ok(())
+}
+
+impl SegmentationModel {
+    /// Load `path`, check it against the contract above and make it
+    /// runnable. The error says what is wrong and what the skill needs.
+    pub fn load(path: &Path) -> Result<SegmentationModel, String> {
+        let Planned { state, found: (input, output) } =
+            load_checked(path, "a segmentation model", |input_dims, output_dims| {
+                let wanted = "one grey frame, float32 [1, 1, H, W] with H and W fixed (at least 16)";
+                let (h, w) = match input_dims {
+                    [Some(1), Some(1), Some(h), Some(w)] if *h >= MIN_INPUT_SIDE && *w >= MIN_INPUT_SIDE => (*h, *w),
+                    _ => return Err(format!("its input is {}; the skill gives it {wanted}", show(input_dims))),
+                };
+                match output_dims {
+                    [Some(1), Some(1), Some(oh), Some(ow)] if *oh <= h && *ow <= w && *oh > 0 && *ow > 0 => {
+                        Ok(((h, w), (*oh, *ow)))
+                    }
+                    _ => Err(format!(
+                        "its output is {}; the skill reads one lumen probability map, float32 [1, 1, h, w] \
+                         with h <= {h} and w <= {w}",
+                        show(output_dims)
+                    )),
+                }
+            })?;
         Ok(SegmentationModel {
             state,
-            input: (h, w),
-            output: (oh, ow),
-            pixels: Vec::with_capacity(h * w),
+            input,
+            output,
+            pixels: Vec::with_capacity(input.0 * input.1),
+            probabilities: Vec::with_capacity(output.0 * output.1),
             resampler: AreaResampler::default(),
         })
     }
@@ -136,24 +171,152 @@ impl SegmentationModel {
     }
 
     /// The lumen probability of each output cell (row-major, `output_size`).
-    pub fn probabilities(&mut self, image: &GrayImage) -> Result<Vec<f32>, String> {
+    pub fn probabilities(&mut self, image: &GrayImage) -> Result<&[f32], String> {
         let (h, w) = self.input;
         self.resampler.resample(image.pixels, (image.width, image.height), (w, h), &mut self.pixels);
         self.pixels.iter_mut().for_each(|p| *p /= 255.0);
-        let input = Tensor::from_shape(&[1, 1, h, w], &self.pixels).map_err(|e| e.to_string())?;
-        let out = self.state.run(tvec!(input.into())).map_err(|e| format!("the model failed on a frame: {e}"))?;
-        let view = out[0].to_plain_array_view::<f32>().map_err(|e| e.to_string())?;
-        let p: Vec<f32> = view.iter().copied().collect();
-        if p.iter().any(|x| !x.is_finite()) {
-            return Err("the model gave a non-finite probability".into());
-        }
-        Ok(p)
+        run(&mut self.state, &[1, 1, h, w], &self.pixels, &mut self.probabilities)?;
+        Ok(&self.probabilities)
     }
 
     /// The vessel instances of a frame: [`instances`] of its probabilities.
     pub fn segment(&mut self, image: &GrayImage, min_diameter_px: f64) -> Result<Vec<VesselInstance>, String> {
+        let grid = self.output;
         let p = self.probabilities(image)?;
-        Ok(instances(&p, self.output, image, min_diameter_px))
+        Ok(instances(p, grid, image, min_diameter_px))
+    }
+}
+
+/// Smallest slice side a coupling model may take, px.
+const MIN_SLICE_SIDE: usize = 4;
+
+/// A loaded, checked coupling classifier (seed 003's DC-Net) and its buffers.
+///
+/// Its contract, checked when the procedure loads:
+/// - one input, float32 `[S, 1, H, W]`, all fixed: the frame cut into S
+///   overlapping slices as [`slice_windows`] cuts it, each resampled to
+///   H x W by area averaging, grey / 255;
+/// - one output, float32 `[S, 2]`: per slice the softmax over (coupled,
+///   decoupled); the second is the slice's decoupling, 0 to 1, as the
+///   paper reads its softmax.
+pub struct CouplingModel {
+    state: TypedSimpleState,
+    /// Slices, and each slice's input (H, W).
+    slices: usize,
+    input: (usize, usize),
+    /// The slices, resampled, one after the other (S x H x W), and the
+    /// window being resampled.
+    pixels: Vec<f32>,
+    window: Vec<u8>,
+    slice: Vec<f32>,
+    resampler: AreaResampler,
+    output: Vec<f32>,
+}
+
+impl std::fmt::Debug for CouplingModel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("CouplingModel").field("slices", &self.slices).field("input", &self.input).finish()
+    }
+}
+
+/// The column windows (first column, width) of `n` overlapping slices over
+/// `width` columns, left to right: slice i starts at floor(i s), s = width /
+/// (n + 1), and all are round(2 s) wide, so each holds half of each
+/// neighbour (seed 003) and all resample alike (the last is moved in, if
+/// rounding would take it past the edge). tools/models/train_coupling.py
+/// cuts its training slices the same way.
+pub fn slice_windows(width: usize, n: usize) -> Vec<(usize, usize)> {
+    let step = width as f64 / (n.max(1) + 1) as f64;
+    let w = ((2.0 * step).round() as usize).clamp(1, width.max(1));
+    (0..n).map(|i| (((i as f64 * step) as usize).min(width.saturating_sub(w)), w)).collect()
+}
+
+impl CouplingModel {
+    /// Load `path`, check it against the contract above and make it runnable.
+    pub fn load(path: &Path) -> Result<CouplingModel, String> {
+        let Planned { state, found: (slices, input) } =
+            load_checked(path, "a coupling classifier", |input_dims, output_dims| {
+                let (s, h, w) = match input_dims {
+                    [Some(s), Some(1), Some(h), Some(w)] if *s > 0 && *h >= MIN_SLICE_SIDE && *w >= MIN_SLICE_SIDE => {
+                        (*s, *h, *w)
+                    }
+                    _ => {
+                        return Err(format!(
+                            "its input is {}; the skill gives it the frame's slices, float32 [S, 1, H, W] \
+                             with S, H and W fixed (H and W at least 4)",
+                            show(input_dims)
+                        ));
+                    }
+                };
+                match output_dims {
+                    [Some(n), Some(2)] if *n == s => Ok((s, (h, w))),
+                    _ => Err(format!(
+                        "its output is {}; the skill reads a softmax over (coupled, decoupled) per slice, \
+                         float32 [{s}, 2]",
+                        show(output_dims)
+                    )),
+                }
+            })?;
+        Ok(CouplingModel {
+            state,
+            slices,
+            input,
+            pixels: Vec::with_capacity(slices * input.0 * input.1),
+            window: vec![],
+            slice: vec![],
+            resampler: AreaResampler::default(),
+            output: Vec::with_capacity(2 * slices),
+        })
+    }
+
+    /// Slices per frame, and each slice's input size (rows, columns).
+    pub fn slices(&self) -> usize {
+        self.slices
+    }
+    pub fn input_size(&self) -> (usize, usize) {
+        self.input
+    }
+
+    /// The model's input for the last frame given to [`Self::decoupling`]
+    /// ([S, 1, H, W], row-major).
+    pub fn last_input(&self) -> &[f32] {
+        &self.pixels
+    }
+
+    /// Each slice's decoupling, 0 (coupled) to 1, left to right (what
+    /// [`super::coupling::slice_coupling`] gives by the classical method).
+    pub fn decoupling(&mut self, image: &GrayImage) -> Result<Vec<f64>, String> {
+        let (h, w) = self.input;
+        if image.width == 0 || image.height == 0 {
+            return Err("the frame is empty".into());
+        }
+        self.pixels.clear();
+        for (x0, width) in slice_windows(image.width, self.slices) {
+            self.window.clear();
+            for row in image.pixels.chunks_exact(image.width) {
+                self.window.extend_from_slice(&row[x0..x0 + width]);
+            }
+            self.resampler.resample(&self.window, (width, image.height), (w, h), &mut self.slice);
+            self.pixels.extend(self.slice.iter().map(|p| p / 255.0));
+        }
+        run(&mut self.state, &[self.slices, 1, h, w], &self.pixels, &mut self.output)?;
+        Ok(self.decoupled())
+    }
+
+    /// [`Self::decoupling`] of slices already cut and resampled
+    /// ([S, 1, H, W], as [`Self::last_input`] gives them): inference alone.
+    pub fn decoupling_of_input(&mut self, slices: &[f32]) -> Result<Vec<f64>, String> {
+        let (h, w) = self.input;
+        if slices.len() != self.slices * h * w {
+            return Err(format!("{} values given; the model takes {} x {h} x {w}", slices.len(), self.slices));
+        }
+        run(&mut self.state, &[self.slices, 1, h, w], slices, &mut self.output)?;
+        Ok(self.decoupled())
+    }
+
+    /// The softmax's decoupled column.
+    fn decoupled(&self) -> Vec<f64> {
+        self.output.chunks_exact(2).map(|p| f64::from(p[1]).clamp(0.0, 1.0)).collect()
     }
 }
 
@@ -387,6 +550,22 @@ mod tests {
         let mut out = vec![];
         resample_area(&[0, 30, 60], (3, 1), (2, 1), &mut out);
         assert!((out[0] - 10.0).abs() < 1e-4 && (out[1] - 50.0).abs() < 1e-4, "{out:?}");
+    }
+
+    #[test]
+    fn slices_are_equal_windows_inside_the_image_each_half_over_its_neighbours() {
+        for width in [64usize, 256, 500, 512, 640, 33] {
+            let windows = slice_windows(width, 32);
+            assert_eq!(windows.len(), 32);
+            let w = windows[0].1;
+            let step = width as f64 / 33.0;
+            assert!(windows.iter().all(|&(x0, sw)| sw == w && x0 + sw <= width), "{width}: {windows:?}");
+            assert!(((w as f64) - 2.0 * step).abs() <= 0.5 + 1e-9, "{width}: {w}");
+            // Starts one step apart (up to a pixel), so a slice overlaps each neighbour by half.
+            for (i, &(x0, _)) in windows.iter().enumerate() {
+                assert!((x0 as f64 - i as f64 * step).abs() <= 1.0, "{width}: slice {i} at {x0}");
+            }
+        }
     }
 
     #[test]

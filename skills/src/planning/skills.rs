@@ -239,8 +239,9 @@ impl Job for Reconstruct {
                 Some(m) => {
                     // The worker is the model's only user: the lock never waits.
                     let mut m = m.lock().map_err(|_| "the segmentation model's lock is poisoned")?;
+                    let grid = m.output_size();
                     let p = m.probabilities(&gray)?;
-                    lumen_mask(&p, m.output_size(), (gray.width, gray.height), min_px, LUMEN, &mut mask);
+                    lumen_mask(p, grid, (gray.width, gray.height), min_px, LUMEN, &mut mask);
                 }
                 None => {
                     segment_with_mask(&gray, min_px, Some(&mut mask));
