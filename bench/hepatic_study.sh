@@ -12,7 +12,9 @@
 # noise, other sideways offsets, and the same 6-15 deg headings dealt to
 # the runs in another order, so each lands on the other side in half of them.
 # SEGMENTATION=models/vessel_unet.onnx segments with that ONNX model instead of
-# the classical method (issue 18), through `--set segmentation_model=...`.
+# the classical method (issue 18), through `--set segmentation_model=...`;
+# COUPLING=models/coupling_dcnet.onnx classifies the coupling with that model
+# (seed 003's DC-Net) through `--set coupling_model=...`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:-out/hepatic_study}
@@ -39,11 +41,11 @@ run() {
   local name="$2_$3" code=0
   rm -f "$out/$name.json"
   "$bin" run procedures/hepatic_vessel_following.yaml -q --scenario "$1" --set "kinematics=$2" --seed "$3" \
-    --set "segmentation_model=${SEGMENTATION:-}" \
+    --set "segmentation_model=${SEGMENTATION:-}" --set "coupling_model=${COUPLING:-}" \
     --report "$out/$name.json" 2>"$out/$name.log" || code=$?
   [ "$code" = 0 ] || echo "$name: exit $code" >&2
 }
 export RAYON_NUM_THREADS=${RAYON_NUM_THREADS:-1}
-export -f run; export bin out SEGMENTATION
+export -f run; export bin out SEGMENTATION COUPLING
 printf '%s\n' "${jobs[@]}" | xargs -P 2 -I{} bash -c 'run "{}"'
 python3 bench/hepatic_table.py "$out"/fused_*.json "$out"/raw_*.json | tee "$out/study.md"

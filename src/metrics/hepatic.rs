@@ -37,6 +37,9 @@ pub const MAX_PATH_POINTS: usize = 2000;
 /// The target's first point lies within another vessel's lumen plus this
 /// much when it is a branch leaving that vessel (m).
 const BRANCH_ROOT_TOLERANCE_M: f64 = 0.5e-3;
+/// A frame whose face is at least this coupled counts as fully coupled
+/// (a column or two at the edge of a curved surface aside).
+const FULLY_COUPLED: f64 = 0.99;
 
 struct Slots {
     fused: Option<Slot>,
@@ -92,11 +95,14 @@ struct Pending {
     at_bifurcation: bool,
     /// The lumen's true diameter at the crossing, as the image shows it, mm.
     true_diameter_mm: Option<f64>,
+    /// The fraction of the face truly coupled to the tissue.
+    coupled_fraction: f64,
 }
 
 /// A frame instant, scored.
 struct Frame {
     t: f64,
+    coupled_fraction: f64,
     orientation_fused_deg: Option<f64>,
     orientation_raw_deg: Option<f64>,
     alignment_deg: Option<f64>,
@@ -380,6 +386,7 @@ impl Hepatic {
             at_bifurcation,
             true_diameter_mm,
             centerline,
+            coupled_fraction: world.coupled_fraction(),
         }
     }
 
@@ -409,6 +416,7 @@ impl Hepatic {
         });
         Frame {
             t: p.t,
+            coupled_fraction: p.coupled_fraction,
             orientation_fused_deg: p.orientation_fused_deg,
             orientation_raw_deg: p.orientation_raw_deg,
             alignment_deg: p.crossing.map(|c| alignment_error_deg(&p.truth, &c.tangent)),
@@ -483,6 +491,15 @@ impl Hepatic {
 
         if let Some(n) = si(bb, self.slots.corrections) {
             m.insert("coupling_corrections".into(), json!(n));
+        }
+        // How well the face stayed coupled, by the truth (whatever the
+        // coupling classifier said): the mean coupled fraction of the face
+        // over the scan's frames, and the share of frames fully coupled.
+        let coupled: Vec<f64> = frames.iter().map(|f| f.coupled_fraction).collect();
+        if let Some((mean, _)) = mean_std(coupled.iter().copied()) {
+            m.insert("coupled_fraction_true_mean".into(), json!(mean));
+            let full = coupled.iter().filter(|&&c| c >= FULLY_COUPLED).count() as f64 / coupled.len() as f64;
+            m.insert("fully_coupled_frames_true".into(), json!(full));
         }
         let com: Vec<f64> = self.com.iter().filter(|c| c.0 <= scan_end).map(|c| c.1).collect();
         if let Some((mean, _)) = mean_std(com.iter().copied()) {
@@ -751,6 +768,10 @@ mod tests {
         assert!((metric(&m, "bifurcation_closest_mm") - start).abs() < 0.5, "breathing only");
         assert!(metric(&m, "scan_progress_fraction") < 0.01);
         assert_eq!(metric(&m, "coupling_corrections"), 2.0);
+        // The probe hangs above the surface: nothing truly coupled, whatever
+        // c_COM the board was fed.
+        assert_eq!(metric(&m, "coupled_fraction_true_mean"), 0.0);
+        assert_eq!(metric(&m, "fully_coupled_frames_true"), 0.0);
         assert!((metric(&m, "coupling_com_mean") - 0.8).abs() < 1e-9);
         assert!((metric(&m, "fsr_force_mean_n") - 1.5).abs() < 1e-12);
         assert_eq!(metric(&m, "true_normal_force_max_n"), 0.0, "5 mm above the surface");
