@@ -82,6 +82,13 @@ impl VesselInstance {
         (l..=r).contains(&p[0]) && (t..=b).contains(&p[1])
     }
 
+    /// Whether its bounding box and `bounds_px` (left, top, right, bottom)
+    /// overlap.
+    pub fn reaches_into(&self, bounds_px: [f64; 4]) -> bool {
+        let [l, t, r, b] = self.bounds_px;
+        l <= bounds_px[2] && bounds_px[0] <= r && t <= bounds_px[3] && bounds_px[1] <= b
+    }
+
     /// Diameter of the circle of the same area, px.
     pub fn diameter_px(&self) -> f64 {
         2.0 * (self.area_px / std::f64::consts::PI).sqrt()
@@ -482,8 +489,10 @@ struct BifurcationWatch {
     since_branch: Option<u32>,
     /// Lumen of the two instances when last seen apart, px^2.
     pair_area_px: f64,
-    /// Where the second one was then (column, row), px.
-    other_center_px: [f64; 2],
+    /// Where the second one was then: its bounding box, px. Not its centre:
+    /// a lumen at a fading edge joins the dark band down the image, and
+    /// the centre of that region is the band's, not the lumen's.
+    other_bounds_px: [f64; 4],
     seen: bool,
 }
 
@@ -509,14 +518,14 @@ impl BifurcationWatch {
             return self.seen;
         };
         // Merged: the lumen covering the followed one's place holds most of
-        // both and covers the second one's place too, where a second lumen
-        // was seen lately; or it is a region several times its size that the
+        // both and reaches into the second one's place too, where a second
+        // lumen was seen lately; or it is a region several times its size that the
         // image's edge cuts (the parent seen only as it joins). Sizes are of
         // what is seen to be lumen (`lumen_area_px`): at a fading edge the
         // dark band down the image joins a lumen beside it, and by its area
         // alone that was a merge 15-35 mm before the branch's root.
         let recent = self.since_branch.is_some_and(|n| n < BRANCH_MEMORY);
-        let merged = recent && c.lumen_area_px > 0.8 * self.pair_area_px && c.covers(self.other_center_px);
+        let merged = recent && c.lumen_area_px > 0.8 * self.pair_area_px && c.reaches_into(self.other_bounds_px);
         let joined_from_edge = c.cut && c.lumen_area_px > MERGED_FROM_EDGE * last.lumen_area_px;
         if merged || joined_from_edge {
             self.seen = true;
@@ -530,7 +539,7 @@ impl BifurcationWatch {
             Some(o) if !merged => {
                 self.since_branch = Some(0);
                 self.pair_area_px = c.lumen_area_px + o.lumen_area_px;
-                self.other_center_px = o.center_px;
+                self.other_bounds_px = o.bounds_px;
             }
             _ => self.since_branch = self.since_branch.map(|n| n.saturating_add(1)),
         }
@@ -801,6 +810,27 @@ mod tests {
         // The parent seen only as it joins, from the image's edge.
         let parent = frame(w, h, &[lumen, ([440.0, 205.0], [110.0, 32.0])], w);
         assert!(watched(w, h, &followed, &[parent]), "the parent came in from the edge");
+        // The second lumen first seen in a decoupled edge, joined to its
+        // dark band (a region down the image's height, whose centre is the
+        // band's), then the face couples and the two are seen merged: the
+        // bifurcation (study run fused_2 missed it by 3 px when the merge
+        // had to cover the region's centre).
+        let high = ([300.0, 110.0], [45.0, 30.0]);
+        let followed_high = frame(w, h, &[high], w);
+        let second_high = ([430.0, 112.0], [40.0, 30.0]);
+        // (The reverberation under the face and the depth's tissue keep
+        // their grey, as in the simulator's frames.)
+        let mut in_the_edge = frame(w, h, &[high, second_high], w);
+        for y in 16..h - 16 {
+            in_the_edge[y * w + 440..(y + 1) * w].fill(3);
+        }
+        let with_band = segment(&GrayImage::new(w, h, &in_the_edge).unwrap(), 20.0);
+        assert!(
+            with_band.iter().any(|f| f.cut && !f.covers([365.0, 150.0]) && f.center_px[1] > 150.0),
+            "the second lumen and the band are one region, centred below the lumens: {with_band:?}"
+        );
+        let merged_high = frame(w, h, &[high, second_high, ([365.0, 111.0], [30.0, 20.0])], w);
+        assert!(watched(w, h, &followed_high, &[in_the_edge, merged_high]), "merged after the edge coupled");
     }
 
     #[test]
