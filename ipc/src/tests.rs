@@ -584,7 +584,14 @@ fn a_served_marking_rig_answers_as_the_world_does() {
     let rig = rig_name("marking");
     let mut link = crate::truth::TruthLink::open(&rig, None).expect("a truth link");
     let stop = Arc::new(AtomicBool::new(false));
-    let opts = ServeOptions { truth: Some(sim_truth as TruthOf), ..ServeOptions::new(&rig) };
+    // The twin's steps take wall time (its camera capture, in a debug build
+    // under a loaded machine, more than the 50 ms default): the watchdog
+    // holding the served arm meanwhile would make the two worlds differ.
+    let opts = ServeOptions {
+        truth: Some(sim_truth as TruthOf),
+        watchdog: Duration::from_secs(30),
+        ..ServeOptions::new(&rig)
+    };
     let world = SimWorld::new(spec).expect("the preset builds");
     let server = {
         let stop = stop.clone();
