@@ -29,6 +29,8 @@ params:
   mark_speed: 2 mm/s          # the tool along the trajectory
   recontact_every: 3 mm       # seed 004: 3 mm on the phantom, 10 mm ex vivo
   lift_force: 2 N
+  segmentation_model: ""      # "": the classical tumour segmentation; or an ONNX model (relative to
+                              # this file), e.g. ../models/tumor_unet.onnx (as seed 004's U-Net)
 
 limits:
   max_force: 3.5 N            # the FSR guard: well above lift_force, a fault if reached
@@ -59,7 +61,11 @@ tree:
         - zero_fsr: {}                     # the probe starts off the tissue: the FSR's offset
         - known_calibration: {}            # image to probe, calibrated offline
         - capture_surface: {}              # the organ's surface, from the stereo camera
-        - tumor_scan: { kinematics: $kinematics, scan_speed: $scan_speed, lift_force: $lift_force }
+        - tumor_scan:
+            kinematics: $kinematics
+            scan_speed: $scan_speed
+            lift_force: $lift_force
+            segmentation_model: $segmentation_model
         - plan_margin: { margin: $margin, projection: $projection }
         - retract: { distance: 25 mm }     # the probe out of the tool's way
         - parallel:

@@ -27,6 +27,8 @@ params:
   turn: 30 deg                # between passes (seed 004: 0, 30 and 60 deg)
   margin: 7.5 mm              # the resection margin d_m around the tumour
   projection: cpp             # cpp: closest point projection; dpp: direct point projection
+  segmentation_model: ""      # "": the classical tumour segmentation; or an ONNX model (relative to
+                              # this file), e.g. ../models/tumor_unet.onnx (as seed 004's U-Net)
 
 limits:
   max_force: 3.5 N            # the FSR guard: well above lift_force, a fault if reached
@@ -59,6 +61,7 @@ tree:
             lift_speed: $lift_speed
             scan_speed: $scan_speed
             turn: $turn
+            segmentation_model: $segmentation_model
         - plan_margin: { margin: $margin, projection: $projection }
     cleanup:
       retract: { distance: 15 mm }

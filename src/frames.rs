@@ -2,8 +2,9 @@
 //! as PNG, so a person can look at what the skills saw; with `--labels`,
 //! the B-mode frames with their true lumen masks (`NAME_lumen.png`) and
 //! their columns' coupling (`NAME_coupling.png`, one row, 255 coupled) from
-//! the in-process simulator, for training and scoring a segmentation and a
-//! coupling classifier (issue 18).
+//! the in-process simulator, and on a phantom with a tumour its mask
+//! (`NAME_tumor.png`, labelled as the lumen's), for training and scoring a
+//! segmentation and a coupling classifier (issue 18).
 
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
@@ -99,6 +100,10 @@ impl FrameDump {
         let coupling = truth.coupling.iter().map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8).collect::<Vec<u8>>();
         let row = Image { channels: 1, height: 1, data: coupling.into(), ..(*f.image).clone() };
         write_png(&row, &self.dir.join(format!("{stem}_coupling.png")))?;
+        if let Some(tumor) = truth.tumor {
+            let mask = Image { channels: 1, data: tumor.into(), ..(*f.image).clone() };
+            write_png(&mask, &self.dir.join(format!("{stem}_tumor.png")))?;
+        }
         self.written += 1;
         Ok(())
     }

@@ -228,23 +228,28 @@ enum Command {
         #[arg(long, default_value = "out")]
         recordings: PathBuf,
     },
-    /// Score the lumen segmentation `segment_vessel` runs against true masks: every labelled
-    /// frame under DIR (NAME.png with NAME_lumen.png, as `sonotree run --frames DIR --labels`
-    /// writes them), by the Dice coefficient, per directory (one run) and in all; with --model,
-    /// that ONNX model's segmentation (as `segment_vessel: { model: FILE }` runs it), else the
-    /// classical one. Prints a markdown table; exit 1 when a frame cannot be read or the model
-    /// is refused.
+    /// Score the lumen segmentation `segment_vessel` runs (or with --target tumor the tumour's
+    /// of `segment_tumor`) against true masks: every labelled frame under DIR (NAME.png with
+    /// NAME_lumen.png or NAME_tumor.png, as `sonotree run --frames DIR --labels` writes them),
+    /// by the Dice coefficient, per directory (one run) and in all; with --model, that ONNX
+    /// model's segmentation (as the skill's `model: FILE` runs it), else the classical one.
+    /// Prints a markdown table; exit 1 when a frame cannot be read or the model is refused.
     ///
     /// Example: sonotree score-segmentation target/seg_data/test --model models/vessel_unet.onnx
     ScoreSegmentation {
         /// The labelled frames, searched recursively.
         dir: PathBuf,
+        /// What to segment and score.
+        #[arg(long, value_enum, default_value = "lumen")]
+        target: segmentation_score::Target,
         /// An ONNX segmentation model (see skills/src/perception/model.rs for its contract).
         #[arg(long)]
         model: Option<PathBuf>,
-        /// Instances smaller than this are dropped, as the skill drops them (seed 003: 20 px).
-        #[arg(long, default_value = "20 px")]
-        min_diameter: String,
+        /// Instances smaller than this are dropped, as the skill drops them [default: 20 px for
+        /// the lumen (seed 003); 60 px for the tumour, segment_tumor's 3 mm at the 0.049 mm/px
+        /// of seed 003's and 004's probe].
+        #[arg(long)]
+        min_diameter: Option<String>,
         /// Also write every frame's score and the summary as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -383,8 +388,15 @@ fn main() -> ExitCode {
                 EXIT_FAILED
             }
         },
-        Command::ScoreSegmentation { dir, model, min_diameter, json } => {
-            score_segmentation(&dir, model.as_deref(), &min_diameter, json.as_deref())
+        Command::ScoreSegmentation { dir, target, model, min_diameter, json } => {
+            let min_diameter = min_diameter.unwrap_or_else(|| {
+                match target {
+                    segmentation_score::Target::Lumen => "20 px",
+                    segmentation_score::Target::Tumor => "60 px",
+                }
+                .to_string()
+            });
+            score_segmentation(&dir, target, model.as_deref(), &min_diameter, json.as_deref())
         }
         Command::ScoreCoupling { dir, model, json } => {
             let scored = coupling_score::score(&dir, model.as_deref()).map(|frames| {
@@ -553,8 +565,10 @@ struct RunArgs {
     frames_every: Option<String>,
     /// With --frames, against the in-process simulator: write the B-mode frames only, each with
     /// its true lumen mask beside it (`..._lumen.png`: 255 in a vessel's lumen, 128 where nothing
-    /// can be seen, under a decoupled part of the face or in a bone's shadow, 0 elsewhere):
-    /// labelled frames for training and scoring a segmentation (tools/models/), from the truth.
+    /// can be seen, under a decoupled part of the face or in a bone's shadow, 0 elsewhere), its
+    /// columns' coupling (`..._coupling.png`, one row, 255 coupled) and, on a phantom with a
+    /// tumour, its mask (`..._tumor.png`, labelled as the lumen's): labelled frames for training
+    /// and scoring a segmentation or a coupling classifier (tools/models/), from the truth.
     #[arg(long, requires = "frames")]
     labels: bool,
     /// Override a procedure parameter, e.g. --set contact_force=4.5N (repeatable).
@@ -723,7 +737,13 @@ impl Recording {
     }
 }
 
-fn score_segmentation(dir: &Path, model: Option<&Path>, min_diameter: &str, json: Option<&Path>) -> u8 {
+fn score_segmentation(
+    dir: &Path,
+    target: segmentation_score::Target,
+    model: Option<&Path>,
+    min_diameter: &str,
+    json: Option<&Path>,
+) -> u8 {
     let min_px = match parse_quantity(min_diameter) {
         Ok(q) if q.dim == Dim::PIXELS && q.si >= 0.0 => q.si,
         _ => {
@@ -731,7 +751,7 @@ fn score_segmentation(dir: &Path, model: Option<&Path>, min_diameter: &str, json
             return EXIT_INVALID;
         }
     };
-    let scored = segmentation_score::score(dir, model, min_px).map(|frames| {
+    let scored = segmentation_score::score(dir, target, model, min_px).map(|frames| {
         let groups = segmentation_score::summarise(&frames);
         print!("{}", segmentation_score::table(&groups));
         serde_json::json!({ "model": model.map(|m| m.display().to_string()), "groups": groups, "frames": frames })

@@ -1,7 +1,8 @@
 //! `sonotree score-segmentation DIR`: the lumen segmentation `segment_vessel`
-//! runs (classical, or a model with `--model`) scored against true masks,
-//! frame by frame, by the Dice coefficient. The frames are those `sonotree
-//! run --frames DIR --labels` writes (`NAME.png` and `NAME_lumen.png`), so a
+//! runs, or with `--target tumor` the tumour's of `segment_tumor` (classical,
+//! or a model with `--model`), scored against true masks, frame by frame, by
+//! the Dice coefficient. The frames are those `sonotree run --frames DIR
+//! --labels` writes (`NAME.png` and `NAME_lumen.png` or `NAME_tumor.png`), so a
 //! trained model and the classical method are compared on the same frames,
 //! through the same code the skill runs (issue 18). Every frame is scored;
 //! what no image shows (a decoupled column, a bone's shadow: the mask's
@@ -12,10 +13,24 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use sonotree_drivers::sim::probe::{LUMEN_LABEL, UNSEEN_LABEL};
+use sonotree_skills::marking::tumor::{section_of_probabilities, segment_tumor};
 use sonotree_skills::perception::model::{SegmentationModel, lumen_mask};
 use sonotree_skills::perception::segmentation::segment_with_mask;
 use sonotree_skills::perception::template::GrayImage;
 use sonotree_skills::planning::reconstruction::LUMEN;
+
+/// What is segmented and scored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Target {
+    /// The vessels' lumen (`segment_vessel`), against `NAME_lumen.png`.
+    Lumen,
+    /// The tumour (`segment_tumor`, its default dark fraction), against `NAME_tumor.png`.
+    Tumor,
+}
+
+/// `segment_tumor`'s default: a cell is tumour below this fraction of the
+/// tissue's grey.
+const TUMOR_DARK_FRACTION: f64 = 0.7;
 
 /// One frame's score.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -97,15 +112,24 @@ pub fn read_grey_png(path: &Path) -> Result<(usize, usize, Vec<u8>), String> {
     Ok((info.width as usize, info.height as usize, buf))
 }
 
-/// Score every labelled frame under `dir`; with `model`, that model's
-/// segmentation, else the classical one; instances under `min_diameter_px`
-/// are dropped as the skill drops them.
-pub fn score(dir: &Path, model: Option<&Path>, min_diameter_px: f64) -> Result<Vec<FrameScore>, String> {
+/// Score every labelled frame under `dir` for `target`; with `model`, that
+/// model's segmentation, else the classical one; instances under
+/// `min_diameter_px` are dropped as the skill drops them.
+pub fn score(
+    dir: &Path,
+    target: Target,
+    model: Option<&Path>,
+    min_diameter_px: f64,
+) -> Result<Vec<FrameScore>, String> {
     let mut pairs = vec![];
-    labelled_frames(dir, "_lumen.png", &mut pairs).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let suffix = match target {
+        Target::Lumen => "_lumen.png",
+        Target::Tumor => "_tumor.png",
+    };
+    labelled_frames(dir, suffix, &mut pairs).map_err(|e| format!("{}: {e}", dir.display()))?;
     if pairs.is_empty() {
         return Err(format!(
-            "{}: no labelled frames (NAME.png with NAME_lumen.png; `sonotree run --frames DIR --labels` writes them)",
+            "{}: no labelled frames (NAME.png with NAME{suffix}; `sonotree run --frames DIR --labels` writes them)",
             dir.display()
         ));
     }
@@ -120,14 +144,31 @@ pub fn score(dir: &Path, model: Option<&Path>, min_diameter_px: f64) -> Result<V
                 return Err(format!("{}: its mask is {tw} x {th}, the frame {w} x {h}", frame.display()));
             }
             let image = GrayImage::new(w, h, &pixels).map_err(|e| e.to_string())?;
-            match &mut model {
-                Some(m) => {
+            match (target, &mut model) {
+                (Target::Lumen, Some(m)) => {
                     let grid = m.output_size();
                     let p = m.probabilities(&image)?;
                     lumen_mask(p, grid, (w, h), min_diameter_px, LUMEN, &mut mask);
                 }
-                None => {
+                (Target::Lumen, None) => {
                     segment_with_mask(&image, min_diameter_px, Some(&mut mask));
+                }
+                (Target::Tumor, m) => {
+                    // The section segment_tumor takes, cut or not.
+                    let section = match m {
+                        Some(m) => {
+                            let grid = m.output_size();
+                            section_of_probabilities(m.probabilities(&image)?, grid, &image, min_diameter_px)
+                        }
+                        None => segment_tumor(&image, min_diameter_px, TUMOR_DARK_FRACTION),
+                    };
+                    match section {
+                        Some(t) => t.paint(w, h, LUMEN, &mut mask),
+                        None => {
+                            mask.clear();
+                            mask.resize(w * h, 0);
+                        }
+                    }
                 }
             }
             let (mut t, mut s, mut o) = (0, 0, 0);

@@ -3,7 +3,8 @@
 //! is checked when the procedure loads (refused at its line when it does not
 //! fit), its sha256 goes into the report and the recording, a replay with
 //! another model diverges, and the shipped models segment and classify
-//! held-out frames better than the classical methods.
+//! held-out frames better than the classical methods; `segment_tumor:
+//! { model: }` the same for seed 004's tumour.
 
 mod common;
 
@@ -14,6 +15,7 @@ use common::{root, run_report, sonotree, sonotree_within};
 const PROCEDURE: &str = "procedures/hepatic_vessel_following.yaml";
 const MODEL: &str = "models/vessel_unet.onnx";
 const COUPLING_MODEL: &str = "models/coupling_dcnet.onnx";
+const TUMOR_MODEL: &str = "models/tumor_unet.onnx";
 
 fn tmp(name: &str) -> PathBuf {
     let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("learned_perception");
@@ -107,48 +109,54 @@ fn the_report_carries_the_models_sha256_and_a_replay_with_another_model_diverges
     assert!(said.contains("differs from the recording from tick 0"), "{said}");
 }
 
-/// Labelled frames of a scan the model was not trained on (another phantom
-/// variant and seed than tools/models/train_segmentation.py's TRAIN), made
-/// once for the tests below: a frame a second, with its true lumen mask.
-fn held_out_frames() -> &'static Path {
-    static DIR: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
-    DIR.get_or_init(|| {
-        let dir = tmp("held_out_frames");
-        let _ = std::fs::remove_dir_all(&dir);
-        let d = dir.to_str().expect("utf-8");
-        let report = tmp("held_out.json");
-        let out = sonotree_within(
-            &[
-                "run",
-                PROCEDURE,
-                "-q",
-                "--scenario",
-                "scenarios/study_hepatic/tight_turn.yaml",
-                "--seed",
-                "91",
-                "--frames",
-                d,
-                "--frames-every",
-                "1 s",
-                "--labels",
-                "--max-time",
-                "60 s",
-                "--report",
-                report.to_str().expect("utf-8"),
-            ],
-            std::time::Duration::from_secs(300),
-        );
-        assert!(out.status.code().is_some(), "{}", String::from_utf8_lossy(&out.stderr));
-        dir
-    })
+/// Labelled frames of a scan of `procedure` on `scenario`, seed 91, a frame a
+/// second with its true masks, into `name` beside the other temporary files.
+fn labelled_scan(name: &str, procedure: &str, scenario: &str) -> PathBuf {
+    let dir = tmp(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    let d = dir.to_str().expect("utf-8");
+    let report = tmp(&format!("{name}.json"));
+    let out = sonotree_within(
+        &[
+            "run",
+            procedure,
+            "-q",
+            "--scenario",
+            scenario,
+            "--seed",
+            "91",
+            "--frames",
+            d,
+            "--frames-every",
+            "1 s",
+            "--labels",
+            "--max-time",
+            "60 s",
+            "--report",
+            report.to_str().expect("utf-8"),
+        ],
+        std::time::Duration::from_secs(300),
+    );
+    assert!(out.status.code().is_some(), "{}", String::from_utf8_lossy(&out.stderr));
+    dir
 }
 
-/// `sonotree COMMAND` (score-segmentation or score-coupling) on the
-/// held-out frames, with `model` or the classical method: its "all" group.
-fn score(command: &str, model: Option<&str>) -> serde_json::Value {
-    let json = tmp(&format!("{command}_{}.json", model.is_some()));
-    let dir = held_out_frames().to_str().expect("utf-8").to_string();
-    let mut args = vec![command, &dir, "--json", json.to_str().expect("utf-8")];
+/// Labelled frames of a scan the hepatic models were not trained on
+/// (another phantom variant and seed than tools/models/train_segmentation.py's
+/// HEPATIC_TRAIN), made once for the tests below.
+fn held_out_frames() -> &'static Path {
+    static DIR: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    DIR.get_or_init(|| labelled_scan("held_out_frames", PROCEDURE, "scenarios/study_hepatic/tight_turn.yaml"))
+}
+
+/// `sonotree COMMAND` (score-segmentation or score-coupling) on the frames
+/// under `dir` with `args`, with `model` or the classical method: its "all"
+/// group.
+fn score_in(command: &str, dir: &Path, args: &[&str], model: Option<&str>) -> serde_json::Value {
+    let json = tmp(&format!("{command}_{}_{}.json", dir.display().to_string().replace('/', "_"), model.is_some()));
+    let dir = dir.to_str().expect("utf-8").to_string();
+    let mut args: Vec<&str> =
+        [command, &dir, "--json", json.to_str().expect("utf-8")].into_iter().chain(args.iter().copied()).collect();
     if let Some(m) = model {
         args.extend(["--model", m]);
     }
@@ -156,6 +164,11 @@ fn score(command: &str, model: Option<&str>) -> serde_json::Value {
     assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
     let doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("JSON");
     doc["groups"].as_array().and_then(|g| g.last()).cloned().expect("the 'all' group")
+}
+
+/// [`score_in`] on the hepatic held-out frames.
+fn score(command: &str, model: Option<&str>) -> serde_json::Value {
+    score_in(command, held_out_frames(), &[], model)
 }
 
 /// On held-out frames the shipped model beats seed 003's U-Net (Dice 0.887)
@@ -228,7 +241,8 @@ fn crosscheck(model: &str, frames: usize, inputs: &[f32], outputs: &[f32]) {
 }
 
 /// tract's outputs equal onnxruntime's (Microsoft's reference runtime) on
-/// the same inputs within 1e-4, for both kinds of model.
+/// the same inputs within 1e-4, for both kinds of model (the segmentations
+/// of the vessel and the tumour, the coupling classifier).
 #[test]
 fn tract_and_onnxruntime_agree_on_the_shipped_models() {
     if !onnxruntime_available() {
@@ -237,13 +251,15 @@ fn tract_and_onnxruntime_agree_on_the_shipped_models() {
     use sonotree_skills::perception::model::{CouplingModel, SegmentationModel};
     use sonotree_skills::perception::template::GrayImage;
     let frames = some_held_out_frames();
-    let mut segmentation = SegmentationModel::load(&root().join(MODEL)).expect("model");
-    let (mut inputs, mut outputs) = (vec![], vec![]);
-    for (w, h, pixels) in &frames {
-        outputs.extend(segmentation.probabilities(&GrayImage::new(*w, *h, pixels).expect("grey")).expect("runs"));
-        inputs.extend_from_slice(segmentation.last_input());
+    for model in [MODEL, TUMOR_MODEL] {
+        let mut segmentation = SegmentationModel::load(&root().join(model)).expect("model");
+        let (mut inputs, mut outputs) = (vec![], vec![]);
+        for (w, h, pixels) in &frames {
+            outputs.extend(segmentation.probabilities(&GrayImage::new(*w, *h, pixels).expect("grey")).expect("runs"));
+            inputs.extend_from_slice(segmentation.last_input());
+        }
+        crosscheck(model, frames.len(), &inputs, &outputs);
     }
-    crosscheck(MODEL, frames.len(), &inputs, &outputs);
 
     let mut coupling = CouplingModel::load(&root().join(COUPLING_MODEL)).expect("model");
     let (mut inputs, mut outputs) = (vec![], vec![]);
@@ -300,4 +316,26 @@ fn the_shipped_coupling_classifier_beats_the_classical_one_on_held_out_frames() 
     );
     assert!(f(&learned, "sensitivity") > f(&classical, "sensitivity"), "{learned} {classical}");
     assert!(f(&learned, "com_error_mean") < f(&classical, "com_error_mean"), "{learned} {classical}");
+}
+
+/// The margin plan runs with the tumour model (passed down into its
+/// included tumour scan, hashed into the report), and on a phantom the
+/// model was not trained on (seed 004's peak position, another seed) it
+/// segments the tumour better than the classical method, every frame with
+/// a tumour in view scored.
+#[test]
+fn the_shipped_tumour_model_runs_and_segments_held_out_frames_better_than_the_classical_method() {
+    let plan = "procedures/tumor_margin_plan.yaml";
+    let set = format!("segmentation_model={TUMOR_MODEL}");
+    let (code, report, err) = run_report(plan, "with_tumor_model", &["--set", &set, "--max-time", "2 s"]);
+    assert!(code.is_some(), "{err}");
+    let sha = sonotree::report::sha256_hex(&std::fs::read(root().join(TUMOR_MODEL)).expect("model"));
+    let files = report["data_files"].as_array().expect("data_files in the report");
+    assert!(files.iter().any(|f| f["param"] == "segment_tumor.model" && f["sha256"] == sha.as_str()), "{files:?}");
+    let frames = labelled_scan("held_out_tumor", plan, "scenarios/liver_tumor_peak.yaml");
+    let classical = score_in("score-segmentation", &frames, &["--target", "tumor"], None);
+    let learned = score_in("score-segmentation", &frames, &["--target", "tumor"], Some(TUMOR_MODEL));
+    let (c, l) = (classical["dice_mean"].as_f64().expect("dice"), learned["dice_mean"].as_f64().expect("dice"));
+    assert!(learned["with_lumen"].as_u64().expect("count") >= 10, "{learned}");
+    assert!(l > 0.9 && l > c, "learned Dice {l:.3}, classical {c:.3}: {learned} {classical}");
 }

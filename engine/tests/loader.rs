@@ -504,6 +504,15 @@ fn file_parameters_resolve_relative_to_the_procedure_and_record_their_sha256() {
     let set = [("model".to_string(), rel.display().to_string())];
     let p = load_str(&file, yaml, &reg, &site(), &set).expect("loads with --set");
     assert_eq!(p.data_files[0].path, Path::new(".").join(&rel));
+
+    // Passed on into a subtree, the path keeps where it was written: the
+    // procedure's params, or --set (as the margin procedures pass their
+    // segmentation model into the included tumour scan).
+    let through = "procedure: t\nparams: { model: models/m.onnx }\nsubtrees:\n  scan:\n    params: { model: \"\" }\n    tree: { use_model: { model: $model } }\ntree: { scan: { model: $model } }\n";
+    let p = load_str(&file, through, &reg, &site(), &[]).expect("loads through a subtree");
+    assert_eq!(p.data_files[0].path, dir.join("models/m.onnx"));
+    let p = load_str(&file, through, &reg, &site(), &set).expect("loads through a subtree with --set");
+    assert_eq!(p.data_files[0].path, Path::new(".").join(&rel));
 }
 
 /// `path` (absolute) as seen from the current directory (`..` up to their

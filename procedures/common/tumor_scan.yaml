@@ -14,6 +14,7 @@ subtrees:
       lift_speed: 6 mm/s
       scan_speed: 2 mm/s        # along the image normal
       turn: 30 deg              # between passes (seed 004: 0, 30 and 60 deg)
+      segmentation_model: ""    # "": the classical tumour segmentation; or an ONNX model
     tree:
       parallel:
         success: 1                       # the scan finishing ends the rest
@@ -21,7 +22,7 @@ subtrees:
           - fuse_imu: { wrist_backlash: $wrist_backlash }
           - servo_probe: { kinematics: $kinematics }
           - coupling_quality: {}
-          - segment_tumor: { kinematics: $kinematics }
+          - segment_tumor: { kinematics: $kinematics, model: $segmentation_model }
           - sequence:
               - timeout:                 # down onto the surface until the image couples
                   after: 30 s

@@ -1,14 +1,16 @@
 #!/usr/bin/env python3
-"""Train the lumen segmentations that `segment_vessel: { model: ... }` and
-`reconstruct_volume: { model: ... }` run (issue 18).
+"""Train the segmentations that `segment_vessel: { model: ... }`,
+`reconstruct_volume: { model: ... }` and `segment_tumor: { model: ... }` run (issue 18).
 
 Seed 003 segments the hepatic vessel with a U-Net (Dice 0.887), seed 000 the carotid with
-a VGG-UNet. This script makes such networks from nothing hand-labelled, reproducibly:
+a VGG-UNet, seed 004 the tumour with a U-Net. This script makes such networks from
+nothing hand-labelled, reproducibly:
 
-1. `generate --task hepatic|carotid`: runs the task's procedure against the simulator
-   (`sonotree run --frames DIR --frames-every 500 ms --labels`) on the training scans
-   and the held-out ones (TASKS below: other phantom variants, other seeds); every
-   B-mode frame written comes with its true lumen mask (255 lumen, 128 unseen).
+1. `generate --task hepatic|carotid|tumor`: runs the task's procedure against the
+   simulator (`sonotree run --frames DIR --frames-every 500 ms --labels`) on the
+   training scans and the held-out ones (TASKS below: other phantom variants, other
+   seeds); every B-mode frame written comes with its true lumen mask (255 lumen, 128
+   unseen), and on the tumour phantoms its tumour mask.
 2. `train`: a small U-Net (below), trained with Adam on BCE + soft Dice.
 3. `export`: the trained network as ONNX (opset 13), built node by node with
    onnx.helper, so the graph is exactly the one written here.
@@ -24,14 +26,16 @@ is small enough that writing its ONNX graph by hand is shorter than an exporter.
 The model's contract (skills/src/perception/model.rs checks it at load):
 - input `frame`: float32 [1, 1, 256, 256], the B-mode frame resampled to 256 x 256 by
   area averaging, grey / 255;
-- output `lumen`: float32 [1, 1, 128, 128], the probability that each cell is lumen,
-  each cell covering (frame width / 128) x (frame height / 128) pixels.
+- output `lumen` (`tumor`): float32 [1, 1, 128, 128], the probability that each cell is
+  lumen (tumour), each cell covering (frame width / 128) x (frame height / 128) pixels.
 
 Usage (from the repository's root, after `cargo build`):
     python3 tools/models/train_segmentation.py generate --task hepatic --out target/seg_data
     python3 tools/models/train_segmentation.py train --data target/seg_data --model models/vessel_unet.onnx
     python3 tools/models/train_segmentation.py generate --task carotid --out target/seg_carotid
     python3 tools/models/train_segmentation.py train --data target/seg_carotid --model models/carotid_unet.onnx
+    python3 tools/models/train_segmentation.py generate --task tumor --out target/seg_tumor
+    python3 tools/models/train_segmentation.py train --data target/seg_tumor --label tumor --model models/tumor_unet.onnx
 """
 
 import argparse
@@ -66,6 +70,13 @@ HEPATIC_TEST = [
                  "study_hepatic/steep_deep_breathing", "study_hepatic/tight_turn"]
     for seed in (71, 72)
 ]
+# Seed 004's margin phantoms (scenarios/study_marking, bench/marking_phantoms.py): each
+# shape held out has a kin in training (three lobes / two, x edge / y edge, 10 mm / 20 mm,
+# 12 mm deep / 4 mm), and the presets are held out whole.
+TUMOR_TRAIN = ["cylinder_100mm", "edge_y-33", "elongated", "flat", "irregular_two_lobes", "large_20mm",
+               "shallow_4mm", "tight_sphere_90mm"]
+TUMOR_TEST = ["study_marking/deep_12mm", "study_marking/edge_x35", "study_marking/irregular_three_lobes",
+              "study_marking/small_10mm", "liver_tumor_left", "liver_tumor_peak", "liver_tumor_right"]
 TASKS = {
     # Seed 003's hepatic vessel (models/vessel_unet.onnx): 9 phantom variants x 2 seeds x both kinematics.
     "hepatic": {"procedure": "procedures/hepatic_vessel_following.yaml", "train": HEPATIC_TRAIN, "test": HEPATIC_TEST},
@@ -90,11 +101,20 @@ TASKS = {
                          "study_tcar/stenosis_near"]
         ],
     },
+    # Seed 004's tumour (models/tumor_unet.onnx): 8 margin phantoms x 2 seeds x both
+    # kinematics, scanned by the margin plan (three passes).
+    "tumor": {
+        "procedure": "procedures/tumor_margin_plan.yaml",
+        "label": "tumor",
+        "train": [(f"scenarios/study_marking/{name}.yaml", seed, [f"kinematics={kin}"])
+                  for name in TUMOR_TRAIN for seed in (1, 2) for kin in ("fused", "raw")],
+        "test": [(f"scenarios/{name}.yaml", 71, ["kinematics=fused"]) for name in TUMOR_TEST],
+    },
 }
 
 
-def run_one(binary, procedure, out, scenario, seed, sets, own_procedure=None):
-    """One scan (a scan may name a procedure of its own)."""
+def run_one(binary, procedure, every, out, scenario, seed, sets, own_procedure=None):
+    """One scan (a scan may name a procedure of its own), a frame every `every`."""
     procedure = own_procedure or procedure
     name = "_".join([pathlib.Path(scenario).stem, f"s{seed}"] + [v.split("=")[1] for v in sets])
     target = out / name
@@ -103,7 +123,7 @@ def run_one(binary, procedure, out, scenario, seed, sets, own_procedure=None):
     target.mkdir(parents=True, exist_ok=True)
     cmd = [
         binary, "run", procedure, "-q", "--scenario", scenario, "--seed", str(seed),
-        "--frames", str(target), "--frames-every", "500 ms", "--labels",
+        "--frames", str(target), "--frames-every", every, "--labels",
         "--report", str(target / "report.json"), "--max-time", "240 s",
     ]
     for v in sets:
@@ -120,10 +140,11 @@ def generate(args):
         d = out / split
         d.mkdir(parents=True, exist_ok=True)
         with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:
-            jobs = [pool.submit(run_one, args.binary, task["procedure"], d, *r) for r in task[split]]
+            every = task.get("every", "500 ms")
+            jobs = [pool.submit(run_one, args.binary, task["procedure"], every, d, *r) for r in task[split]]
             for j in concurrent.futures.as_completed(jobs):
                 name, code = j.result()
-                frames = len(list((d / name).glob("*_lumen.png")))
+                frames = len(list((d / name).glob(f"*_{task.get('label', 'lumen')}.png")))
                 print(f"{split}/{name}: exit {code}, {frames} labelled frames", flush=True)
 
 
@@ -146,12 +167,12 @@ def resample(img, h, w):
     return wy @ img.astype(np.float64) @ wx.T
 
 
-def load_split(root):
+def load_split(root, label="lumen"):
     xs, ys = [], []
-    for mask_path in sorted(pathlib.Path(root).glob("*/*_lumen.png")):
-        frame = np.asarray(Image.open(str(mask_path).replace("_lumen.png", ".png")), np.float64) / 255.0
-        # 255: lumen; 128: nothing can be seen there (decoupled, a bone's shadow),
-        # trained as no lumen (the network must not make one up); 0: tissue.
+    for mask_path in sorted(pathlib.Path(root).glob(f"*/*_{label}.png")):
+        frame = np.asarray(Image.open(str(mask_path).replace(f"_{label}.png", ".png")), np.float64) / 255.0
+        # 255: lumen (tumour); 128: nothing can be seen there (decoupled, a bone's
+        # shadow), trained as none (the network must not make one up); 0: tissue.
         mask = (np.asarray(Image.open(mask_path)) == 255).astype(np.float64)
         xs.append(resample(frame, IN, IN).astype(np.float32))
         ys.append(resample(mask, OUT, OUT).astype(np.float32))
@@ -268,8 +289,8 @@ def train(args):
 
     started = time.time()
     data = pathlib.Path(args.data)
-    xs, ys = load_split(data / "train")
-    xv, yv = load_split(data / "test")
+    xs, ys = load_split(data / "train", args.label)
+    xv, yv = load_split(data / "test", args.label)
     print(f"{len(xs)} training frames, {len(xv)} held-out frames ({time.time() - started:.0f} s to load)", flush=True)
 
     def loss_fn(params, x, y):
@@ -312,8 +333,9 @@ def train(args):
                 flush=True,
             )
     elapsed = time.time() - started
-    export(params, pathlib.Path(args.model))
+    export(params, pathlib.Path(args.model), args.label)
     summary = {
+        "label": args.label,
         "training_frames": int(len(xs)),
         "held_out_frames": int(len(xv)),
         "steps": args.steps,
@@ -372,15 +394,19 @@ class OnnxOps:
         return self.node("Concat", [a, b], axis=1)
 
 
-def export(params, path):
+def export(params, path, label="lumen"):
     from onnx import helper
 
     ops = OnnxOps(params)
     logits = unet(ops, "frame")
-    ops.nodes.append(helper.make_node("Sigmoid", [logits], ["lumen"]))
+    ops.nodes.append(helper.make_node("Sigmoid", [logits], [label]))
+    name, doc = {
+        "lumen": ("vessel_unet", "Vessel lumen segmentation of B-mode frames (seed 003's U-Net)"),
+        "tumor": ("tumor_unet", "Tumour segmentation of B-mode frames (seed 004's U-Net)"),
+    }[label]
     save_model(
-        ops.nodes, ops.inits, ("frame", [1, 1, IN, IN]), ("lumen", [1, 1, OUT, OUT]), path, "vessel_unet",
-        "Vessel lumen segmentation of B-mode frames (seed 003's U-Net), tools/models/train_segmentation.py",
+        ops.nodes, ops.inits, ("frame", [1, 1, IN, IN]), (label, [1, 1, OUT, OUT]), path, name,
+        f"{doc}, tools/models/train_segmentation.py",
     )
 
 
@@ -416,6 +442,7 @@ def main():
     t = sub.add_parser("train", help="train and export the U-Net")
     t.add_argument("--data", default="target/seg_data")
     t.add_argument("--model", default="models/vessel_unet.onnx")
+    t.add_argument("--label", choices=["lumen", "tumor"], default="lumen", help="the masks to train on")
     t.add_argument("--steps", type=int, default=3000)
     t.add_argument("--batch", type=int, default=16)
     t.add_argument("--lr", type=float, default=2e-3)

@@ -11,7 +11,7 @@ use rayon::prelude::*;
 
 use super::catheter::CatheterEcho;
 use super::flow;
-use super::phantom::{Bone, Phantom, Vessel};
+use super::phantom::{Bone, Inclusion, Phantom, Vessel};
 use super::scenario::{ProbeSpec, TissueSpec};
 use super::tissue::{self, Deformation};
 use crate::ImageGeometry;
@@ -309,7 +309,6 @@ impl PlaneMaps {
         let steer = spec.doppler.steer_elevation_rad;
         // The Doppler beam, probe frame, pointing into the tissue.
         let doppler_beam = Vector3::new(0.0, steer.sin(), steer.cos());
-        let to_px = |x: f64, z: f64| ((x + g.width_m / 2.0) / sx - 0.5, z / sy - 0.5);
         let max_shift = def.max_indentation();
         self.flow_cos.resize(phantom.vessels.len(), Vec::new());
         for (k, vessel) in phantom.vessels.iter().enumerate() {
@@ -327,40 +326,28 @@ impl PlaneMaps {
         let raster = Raster { phantom, g: &g, def: &def, pressure: self.pressure, t_probe_phantom: &t_probe_phantom };
         raster.vessels(&self.shift_m, 0.0, &mut self.vessels);
 
-        for inc in &phantom.inclusions {
-            let t_probe_inc = t_probe_phantom * inc.t_phantom_inclusion;
-            let c = t_probe_inc.translation.vector;
-            let m = inc.semi_axes.max();
-            if c.y.abs() > m {
-                continue;
-            }
-            let (u0, v0) = to_px(c.x - m, c.z - m);
-            let (u1, v1) = to_px(c.x + m, c.z + m + max_shift);
-            let (Some((u0, u1)), Some((v0, v1))) = (clamp_range(u0, u1, w), clamp_range(v0, v1, h)) else {
-                continue;
-            };
-            let inv = t_probe_inc.inverse();
-            let a = inc.semi_axes;
-            for v in v0..=v1 {
-                let z = (v as f64 + 0.5) * sy;
-                for u in u0..=u1 {
-                    let i = v * w + u;
-                    let x = (u as f64 + 0.5) * sx - g.width_m / 2.0;
-                    let q = inv * Point3::new(x, 0.0, z - self.shift_m[i] as f64);
-                    let s = (q.x / a.x).powi(2) + (q.y / a.y).powi(2) + (q.z / a.z).powi(2);
-                    if s < 1.0 {
-                        // Soft 10 % rim so the boundary is not a hard step.
-                        let edge = ((1.0 - s) / 0.1).min(1.0);
-                        let e = (1.0 + (inc.echogenicity - 1.0) * edge) as f32;
-                        self.inclusion_echo[i] = self.inclusion_echo[i].min(e);
-                    }
-                }
-            }
-        }
+        let inclusion_echo = &mut self.inclusion_echo;
+        for_inclusion_pixels(phantom, &t_probe_phantom, &g, &self.shift_m, max_shift, |i, inc, s| {
+            // Soft 10 % rim so the boundary is not a hard step.
+            let edge = ((1.0 - s) / 0.1).min(1.0);
+            let e = (1.0 + (inc.echogenicity - 1.0) * edge) as f32;
+            inclusion_echo[i] = inclusion_echo[i].min(e);
+        });
         self.catheter_echo.clear();
         if let Some(c) = &fs.catheter {
             self.rasterise_catheter(c, spec, &g, &t_probe_phantom);
         }
+    }
+
+    /// Per pixel, whether it lies inside one of the phantom's inclusions (a
+    /// tumour) as these maps show it: the same ellipsoids in the same
+    /// deformed tissue as the echo, for the frames' labels.
+    pub fn inclusion_mask(&self, phantom: &Phantom, spec: &ProbeSpec) -> Vec<bool> {
+        let g = geometry(spec);
+        let mut mask = vec![false; self.width * self.height];
+        let max_shift = self.deformation.max_indentation();
+        for_inclusion_pixels(phantom, &self.t_probe_phantom, &g, &self.shift_m, max_shift, |i, _, _| mask[i] = true);
+        mask
     }
 
     /// The catheter in the slab: its magnetic tip a bright solid echo with a
@@ -745,6 +732,51 @@ fn bone_entry(bone: &Bone, origin: &Point3<f64>, dir: &Vector3<f64>, max: f64) -
 }
 
 /// Integer pixel range [ceil(a), floor(b)] clipped to [0, n).
+/// Every pixel of the plane inside one of the phantom's inclusions
+/// (ellipsoids), the tissue displaced by `shift_m` (m, per pixel, at most
+/// `max_shift` deep): `f(pixel index, inclusion, s)`, with s < 1 the
+/// ellipsoid's normalised radius squared at the pixel. The echo and the
+/// labels both come from here.
+fn for_inclusion_pixels(
+    phantom: &Phantom,
+    t_probe_phantom: &Isometry3<f64>,
+    g: &ImageGeometry,
+    shift_m: &[f32],
+    max_shift: f64,
+    mut f: impl FnMut(usize, &Inclusion, f64),
+) {
+    let (w, h) = (g.width_px as usize, g.height_px as usize);
+    let [sx, sy] = g.spacing_m;
+    let to_px = |x: f64, z: f64| ((x + g.width_m / 2.0) / sx - 0.5, z / sy - 0.5);
+    for inc in &phantom.inclusions {
+        let t_probe_inc = t_probe_phantom * inc.t_phantom_inclusion;
+        let c = t_probe_inc.translation.vector;
+        let m = inc.semi_axes.max();
+        if c.y.abs() > m {
+            continue;
+        }
+        let (u0, v0) = to_px(c.x - m, c.z - m);
+        let (u1, v1) = to_px(c.x + m, c.z + m + max_shift);
+        let (Some((u0, u1)), Some((v0, v1))) = (clamp_range(u0, u1, w), clamp_range(v0, v1, h)) else {
+            continue;
+        };
+        let inv = t_probe_inc.inverse();
+        let a = inc.semi_axes;
+        for v in v0..=v1 {
+            let z = (v as f64 + 0.5) * sy;
+            for u in u0..=u1 {
+                let i = v * w + u;
+                let x = (u as f64 + 0.5) * sx - g.width_m / 2.0;
+                let q = inv * Point3::new(x, 0.0, z - shift_m[i] as f64);
+                let s = (q.x / a.x).powi(2) + (q.y / a.y).powi(2) + (q.z / a.z).powi(2);
+                if s < 1.0 {
+                    f(i, inc, s);
+                }
+            }
+        }
+    }
+}
+
 fn clamp_range(a: f64, b: f64, n: usize) -> Option<(usize, usize)> {
     if !(a.is_finite() && b.is_finite()) || n == 0 {
         return None;

@@ -33,6 +33,10 @@ pub struct BmodeTruth {
     /// 1 in contact through gel, 0 an air gap, graded between (the column's
     /// grey blends tissue and air by it).
     pub coupling: Vec<f32>,
+    /// With a phantom that has inclusions (a tumour), one byte per pixel:
+    /// [`LUMEN_LABEL`] inside one, [`UNSEEN_LABEL`] where nothing can be
+    /// seen, 0 elsewhere. None without inclusions.
+    pub tumor: Option<Vec<u8>>,
 }
 
 /// A frame in a stream: what it will show (the probe pose at its instant),
@@ -194,22 +198,25 @@ impl SimProbe {
         let maps = &self.renderer.maps;
         let (w, h) = (maps.width, maps.height);
         let row_m = self.spec.depth_m / h as f64;
-        let lumen = (0..w * h)
-            .map(|i| {
-                let (u, v) = (i % w, i / w);
-                // The pixel's tissue depth along the beam, undeformed (as the
-                // B-mode synthesis places bones and their shadows).
-                let z_tissue = ((v as f64 + 0.5) * row_m) as f32 - maps.shift_m[i];
-                if maps.coupling[u] < 0.5 || z_tissue >= maps.col_bone_m[u] {
-                    UNSEEN_LABEL
-                } else if maps.vessels.sd[i] < 0.0 {
-                    LUMEN_LABEL
-                } else {
-                    0
-                }
-            })
-            .collect();
-        Ok(BmodeTruth { frame, lumen, coupling: maps.coupling.clone() })
+        let unseen = |i: usize| {
+            let (u, v) = (i % w, i / w);
+            // The pixel's tissue depth along the beam, undeformed (as the
+            // B-mode synthesis places bones and their shadows).
+            let z_tissue = ((v as f64 + 0.5) * row_m) as f32 - maps.shift_m[i];
+            maps.coupling[u] < 0.5 || z_tissue >= maps.col_bone_m[u]
+        };
+        let label = |i: usize, inside: bool| match (unseen(i), inside) {
+            (true, _) => UNSEEN_LABEL,
+            (false, true) => LUMEN_LABEL,
+            (false, false) => 0,
+        };
+        let lumen = (0..w * h).map(|i| label(i, maps.vessels.sd[i] < 0.0)).collect();
+        let renderer = &self.renderer;
+        let tumor = (!renderer.phantom.inclusions.is_empty()).then(|| {
+            let inside = maps.inclusion_mask(&renderer.phantom, &renderer.spec);
+            inside.iter().enumerate().map(|(i, &inside)| label(i, inside)).collect()
+        });
+        Ok(BmodeTruth { frame, lumen, coupling: maps.coupling.clone(), tumor })
     }
 
     /// The X-plane pair for the newest Doppler frame: its cross-section and

@@ -504,14 +504,20 @@ fn write_frames_to_tmp() {
     assert!(dir.join("bmode.png").exists());
 }
 
-#[test]
-fn a_tumour_is_hypoechoic_where_the_geometry_says() {
+/// The liver-tumour phantom with the probe pressed 3 mm into its surface
+/// over the tumour (the sphere of radius 150 mm at (-15, 12) mm).
+fn over_the_tumour() -> SimWorld {
     let mut spec = presets::liver_tumor();
     let (x, y) = (-0.015f64, 0.012f64);
     let r = 0.15f64;
     let z = (r * r - x * x - y * y).sqrt() - r;
     spec.arm.start_probe_in_phantom = presets::probe_down(x, y, z + 0.005);
-    let mut w = pressed(spec, 0.003, 0.0);
+    pressed(spec, 0.003, 0.0)
+}
+
+#[test]
+fn a_tumour_is_hypoechoic_where_the_geometry_says() {
+    let mut w = over_the_tumour();
     let img = w.probe().unwrap().latest_bmode().unwrap().image;
     let g = w.probe().unwrap().geometry();
     let (t_base_inc, axes) = w.inclusions()[0];
@@ -532,6 +538,37 @@ fn a_tumour_is_hypoechoic_where_the_geometry_says() {
     let (inside, beside) = (mean(0.0), mean(if cu > img.width as f64 / 2.0 { -2.5 * r_px } else { 2.5 * r_px }));
     assert!(inside < 0.6 * beside, "tumour {inside} vs tissue {beside}");
     assert!(inside > 10.0, "hypoechoic, not anechoic: {inside}");
+}
+
+/// The tumour's label (`bmode_truth`) covers the pixels its section truly
+/// covers, dark in the image, and a phantom without inclusions has none.
+#[test]
+fn the_tumour_label_is_its_true_section_in_the_frame() {
+    let mut w = over_the_tumour();
+    let truth = w.bmode_truth().expect("labels in process");
+    let img = &truth.frame.image;
+    let tumor = truth.tumor.expect("the phantom has a tumour");
+    let g = w.probe().unwrap().geometry();
+    let (t_base_inc, axes) = w.inclusions()[0];
+    let c_probe = w.t_base_probe_true().inverse() * nalgebra::Point3::from(t_base_inc.translation.vector);
+    let [cu, cv] = g.probe_to_pixel(&c_probe);
+    let width = img.width as usize;
+    let at = |u: f64, v: f64| tumor[v.round() as usize * width + u.round() as usize];
+    assert_eq!(at(cu, cv), super::probe::LUMEN_LABEL, "the centre is tumour");
+    let inside = tumor.iter().filter(|&&l| l == super::probe::LUMEN_LABEL).count() as f64;
+    let px_area = g.spacing_m[0] * g.spacing_m[1];
+    // Its section in the plane is at most the ellipsoid's largest one.
+    let largest = std::f64::consts::PI * axes.max() * axes.max() / px_area;
+    assert!(inside > 0.2 * largest && inside < largest, "{inside} px of at most {largest:.0}");
+    let grey = |label: u8| {
+        let (sum, n) = (0..tumor.len())
+            .filter(|&i| tumor[i] == label && (i / width) as f64 > cv - 40.0 && ((i / width) as f64) < cv + 40.0)
+            .fold((0.0, 0), |(s, n), i| (s + img.data[i] as f64, n + 1));
+        sum / n.max(1) as f64
+    };
+    assert!(grey(super::probe::LUMEN_LABEL) < 0.7 * grey(0), "the labelled pixels are the dark ones");
+    let mut hepatic = pressed(presets::hepatic_branched(), 0.002, 0.0);
+    assert!(hepatic.bmode_truth().expect("labels").tumor.is_none(), "no inclusions, no tumour label");
 }
 
 #[test]

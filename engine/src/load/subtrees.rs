@@ -175,7 +175,14 @@ impl<W> Loader<'_, W> {
             }
             let lit = self.resolve(v, scope);
             ok &= lit.is_some();
-            inner.insert(k.name.clone(), Binding { lit, loc: v.loc.clone() });
+            // A `$param` passed on keeps where its value was written: errors
+            // point there, and a file's path in it is relative to that file
+            // (to the current directory when it came from --set).
+            let loc = match v.as_str().and_then(|s| s.strip_prefix('$')).and_then(|n| scope.get(n.trim())) {
+                Some(outer) => outer.loc.clone(),
+                None => v.loc.clone(),
+            };
+            inner.insert(k.name.clone(), Binding { lit, loc });
         }
         for (p, default) in &def_params {
             if inner.contains_key(&p.name) {

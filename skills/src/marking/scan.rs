@@ -18,6 +18,8 @@
 //! 004 lifts the probe slightly as it moves and lets the coupling estimate
 //! bring it back) and the FSR's lift-off run beside them.
 
+use std::path::PathBuf;
+
 use nalgebra::{Point3, Vector3};
 use sonotree_engine::blackboard::Slot;
 use sonotree_engine::skill::Registry;
@@ -25,12 +27,13 @@ use sonotree_engine::units::{Dim, Quantity};
 use sonotree_engine::value::Value;
 use sonotree_engine::{Context, Declared, Skill, Status};
 
-use super::tumor::segment_tumor;
+use super::tumor::{section_of_probabilities, segment_tumor};
 use crate::Rig;
 use crate::contact::{FORWARD_VELOCITY, LATERAL_VELOCITY};
 use crate::following::TURN_RATE;
 use crate::kinematics;
 use crate::perception::FramePacer;
+use crate::perception::model::SegmentationModel;
 use crate::perception::template::GrayImage;
 
 pub const TUMOR_CENTER: &str = "tumor_center";
@@ -53,7 +56,7 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
 
 /// Segment the hypoechoic tumour in each new B-mode frame and map its boundary into the base frame (seed 004)
 #[derive(Declared)]
-#[skill(name = "segment_tumor", needs = "probe")]
+#[skill(name = "segment_tumor", needs = "probe", prepare = Self::load_model)]
 struct SegmentTumor {
     /// Segment a frame this often
     #[param(unit = TIME, default = "100 ms", range("1 ms", "2 s"))]
@@ -64,6 +67,9 @@ struct SegmentTumor {
     /// A cell is tumour below this fraction of the tissue grey around it (half-way between tissue and a 0.4 bead)
     #[param(unit = NONE, default = "0.7", range("0.1", "0.95"))]
     dark_fraction: f64,
+    /// Segment with this ONNX model (as seed 004's U-Net; models/tumor_unet.onnx, tools/models/) instead of the classical method (dark_fraction is then unused); relative to the procedure
+    #[param(file)]
+    model: Option<PathBuf>,
     /// The `kinematics` parameter and the pose it chose
     #[part]
     pose: kinematics::ChosenPose,
@@ -93,6 +99,7 @@ struct SegmentTumor {
     run: u32,
     last_center_px: Option<[f64; 2]>,
     seen_frames: u32,
+    segmentation: Option<SegmentationModel>,
 }
 
 /// Consecutive detections before a run's points join the point set: a dark
@@ -103,6 +110,13 @@ const CONFIRM_FRAMES: u32 = 3;
 const MAX_JUMP_M: f64 = 3e-3;
 
 impl SegmentTumor {
+    /// Loaded and checked when the procedure loads, so that a wrong model is
+    /// refused at its line before anything moves.
+    fn load_model(&mut self) -> Result<(), String> {
+        self.segmentation = self.model.as_deref().map(SegmentationModel::load).transpose()?;
+        Ok(())
+    }
+
     /// The point set so far onto the blackboard: once per run of
     /// detections, when it ends (and on halt), rather than a copy of the
     /// growing set on every frame. Its readers look once a pass is over,
@@ -140,7 +154,20 @@ impl Skill<Rig> for SegmentTumor {
             }
         };
         let spacing = frame.image.spacing_m[0];
-        let found = segment_tumor(&image, self.min_diameter / spacing, self.dark_fraction);
+        let min_diameter_px = self.min_diameter / spacing;
+        let found = match &mut self.segmentation {
+            Some(m) => {
+                let grid = m.output_size();
+                match m.probabilities(&image) {
+                    Ok(p) => section_of_probabilities(p, grid, &image, min_diameter_px),
+                    Err(e) => {
+                        cx.log(format!("segment_tumor: {e}"));
+                        return Status::Failure;
+                    }
+                }
+            }
+            None => segment_tumor(&image, min_diameter_px, self.dark_fraction),
+        };
         // A tumour cut by the image's side says where to move, but its
         // section is not the tumour's: no run, no points.
         let aside = found.as_ref().filter(|t| t.cut).map(|t| t.center_px);

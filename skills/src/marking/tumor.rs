@@ -1,6 +1,7 @@
 //! Tumour segmentation in B-mode (seed 004 §III.F). The paper segments the
-//! hypoechoic PAM bead with a U-Net; a classical segmentation stands in for
-//! it here, behind the same output (issue 18 brings learned models):
+//! hypoechoic PAM bead with a U-Net; `segment_tumor: { model: FILE }` runs
+//! such a network ([`section_of_probabilities`], issue 18), and by default a
+//! classical segmentation stands in for it, behind the same output:
 //!
 //! 1. the image is averaged over the lumen finder's [`CELL`] x [`CELL`]
 //!    cells and then over a [`SMOOTH`]-cell box: a tumour is darker tissue,
@@ -31,7 +32,7 @@
 //!    there is no boundary.
 
 use super::super::perception::coupling::DECOUPLED_GREY;
-use super::super::perception::lumen::{CELL, cell_means};
+use super::super::perception::lumen::{CELL, cell_means, neighbours4};
 use super::super::perception::template::GrayImage;
 
 /// Half-width of the smoothing box, cells (5 x 5 cells: 2 mm at 0.1 mm/px).
@@ -60,12 +61,63 @@ pub struct TumorSection {
     pub area_px: f64,
     /// It reaches the image's side: only part of it is in view.
     pub cut: bool,
+    /// The cells it was found in, for painting its mask ([`Self::paint`]).
+    pub cells: Cells,
+}
+
+/// Cells of a grid over the frame: `grid` (columns, rows) of `cell_px`
+/// (width, height) each, and the indices (row-major) of the members.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Cells {
+    pub grid: (usize, usize),
+    pub cell_px: [f64; 2],
+    pub members: Vec<usize>,
+}
+
+impl Cells {
+    /// Centre of cell `i` (column, row), px.
+    fn centre(&self, i: usize) -> [f64; 2] {
+        let [cw, ch] = self.cell_px;
+        [((i % self.grid.0) as f64 + 0.5) * cw, ((i / self.grid.0) as f64 + 0.5) * ch]
+    }
+
+    /// The section these cells are, with its boundary: centred on the
+    /// mean of their centres, their area.
+    fn section(self, boundary_px: Vec<[f64; 2]>, cut: bool) -> TumorSection {
+        let n = self.members.len() as f64;
+        let center_px = self.members.iter().fold([0.0, 0.0], |acc, &i| {
+            let c = self.centre(i);
+            [acc[0] + c[0] / n, acc[1] + c[1] / n]
+        });
+        let area_px = n * self.cell_px[0] * self.cell_px[1];
+        TumorSection { center_px, boundary_px, area_px, cut, cells: self }
+    }
+}
+
+/// The point a share `s` of the way from `a` to `b`.
+fn between(a: [f64; 2], b: [f64; 2], s: f64) -> [f64; 2] {
+    [a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1])]
 }
 
 impl TumorSection {
     /// Diameter of the circle of the same area, px.
     pub fn diameter_px(&self) -> f64 {
         2.0 * (self.area_px / std::f64::consts::PI).sqrt()
+    }
+
+    /// Its mask over a `width` x `height` frame (one byte per pixel,
+    /// `value` in the tumour, 0 elsewhere): each pixel takes its cell's.
+    pub fn paint(&self, width: usize, height: usize, value: u8, mask: &mut Vec<u8>) {
+        mask.clear();
+        mask.resize(width * height, 0);
+        let Cells { grid: (gw, _), cell_px: [cw, ch], members } = &self.cells;
+        for &c in members {
+            let (x0, y0) = (((c % gw) as f64 * cw) as usize, ((c / gw) as f64 * ch) as usize);
+            let (x1, y1) = ((((c % gw) + 1) as f64 * cw) as usize, (((c / gw) + 1) as f64 * ch) as usize);
+            for y in y0..y1.min(height) {
+                mask[y * width + x0.min(width)..y * width + x1.min(width)].fill(value);
+            }
+        }
     }
 }
 
@@ -139,7 +191,7 @@ pub fn segment_tumor(image: &GrayImage, min_diameter_px: f64, dark_fraction: f64
             touches_face |= y <= SMOOTH;
             touches_side |= x <= SMOOTH || x + SMOOTH + 1 >= cw;
             beside_decoupled += usize::from(near_decoupled[x]);
-            for n in neighbours4(x, y, cw, ch).into_iter().flatten() {
+            for n in neighbours4(i, cw, ch) {
                 if !seen[n] && dark(n) {
                     seen[n] = true;
                     stack.push(n);
@@ -161,33 +213,99 @@ pub fn segment_tumor(image: &GrayImage, min_diameter_px: f64, dark_fraction: f64
     for &i in &members {
         inside[i] = true;
     }
-    let centre = |i: usize| [((i % cw) as f64 + 0.5) * CELL as f64, ((i / cw) as f64 + 0.5) * CELL as f64];
+    let cells = Cells { grid: (cw, ch), cell_px: [CELL as f64; 2], members };
     let mut boundary_px = Vec::new();
-    for &i in &members {
-        let (x, y) = (i % cw, i / cw);
-        for n in neighbours4(x, y, cw, ch).into_iter().flatten() {
+    for &i in &cells.members {
+        for n in neighbours4(i, cw, ch) {
             // Against a decoupled column the boundary is the coupling's, not the tumour's.
             if inside[n] || near_decoupled[n % cw] {
                 continue;
             }
             let (v_in, v_out, thr) = (smooth[i] as f64, smooth[n] as f64, threshold(i) as f64);
             let s = if v_out > v_in { ((thr - v_in) / (v_out - v_in)).clamp(0.0, 1.0) } else { 0.5 };
-            let (a, b) = (centre(i), centre(n));
-            boundary_px.push([a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1])]);
+            boundary_px.push(between(cells.centre(i), cells.centre(n), s));
         }
     }
-    let n = members.len() as f64;
-    let center_px = members.iter().fold([0.0, 0.0], |acc, &i| {
-        let c = centre(i);
-        [acc[0] + c[0] / n, acc[1] + c[1] / n]
-    });
-    Some(TumorSection { center_px, boundary_px, area_px: n * (CELL * CELL) as f64, cut })
+    Some(cells.section(boundary_px, cut))
 }
 
-/// The 4-neighbours of cell (x, y) inside a `w` x `h` grid.
-fn neighbours4(x: usize, y: usize, w: usize, h: usize) -> [Option<usize>; 4] {
-    let i = y * w + x;
-    [(x > 0).then(|| i - 1), (x + 1 < w).then(|| i + 1), (y > 0).then(|| i - w), (y + 1 < h).then(|| i + w)]
+/// A cell is tumour above this probability.
+const TUMOR_PROBABILITY: f32 = 0.5;
+
+/// The tumour of a segmentation model's probability map `p` on a `grid`
+/// (rows, columns) over `image` (the model's contract is the lumen
+/// segmentation's, [`crate::perception::model`]), by the classical
+/// method's rules: the largest 4-connected group of tumour cells of at
+/// least `min_diameter_px` that stays clear of the image's sides, else the
+/// largest that reaches one (`cut`). Its boundary is where the probability
+/// crosses a half, interpolated between each boundary cell's centre and its
+/// outside neighbour's; none where the tumour leaves the image or meets a
+/// decoupled column (the boundary there is the coupling's).
+pub fn section_of_probabilities(
+    p: &[f32],
+    grid: (usize, usize),
+    image: &GrayImage,
+    min_diameter_px: f64,
+) -> Option<TumorSection> {
+    let (gh, gw) = grid;
+    let (sx, sy) = (image.width as f64 / gw as f64, image.height as f64 / gh as f64);
+    let tumour: Vec<bool> = p.iter().map(|&x| x > TUMOR_PROBABILITY).collect();
+    // A grid column is decoupled when the median of its upper half is as
+    // dark as the air gap (the classical rule, on the column's pixels).
+    let decoupled: Vec<bool> = (0..gw)
+        .map(|gx| {
+            let x = (((gx as f64 + 0.5) * sx) as usize).min(image.width - 1);
+            let upper: Vec<f32> =
+                (0..(image.height / 2).max(1)).map(|y| image.pixels[y * image.width + x] as f32).collect();
+            median(upper).is_none_or(|m| m as f64 <= DECOUPLED_GREY)
+        })
+        .collect();
+    let min_cells = std::f64::consts::PI * (min_diameter_px / 2.0).powi(2) / (sx * sy);
+    let mut seen = vec![false; gw * gh];
+    let (mut best, mut best_cut): (Option<Vec<usize>>, Option<Vec<usize>>) = (None, None);
+    for start in 0..gw * gh {
+        if seen[start] || !tumour[start] {
+            continue;
+        }
+        seen[start] = true;
+        let mut members = vec![start];
+        let mut touches_side = false;
+        let mut k = 0;
+        while k < members.len() {
+            let i = members[k];
+            k += 1;
+            touches_side |= i % gw == 0 || i % gw + 1 == gw;
+            for n in neighbours4(i, gw, gh) {
+                if !seen[n] && tumour[n] {
+                    seen[n] = true;
+                    members.push(n);
+                }
+            }
+        }
+        if (members.len() as f64) < min_cells {
+            continue;
+        }
+        let slot = if touches_side { &mut best_cut } else { &mut best };
+        if slot.as_ref().is_none_or(|b| members.len() > b.len()) {
+            *slot = Some(members);
+        }
+    }
+    let cut = best.is_none();
+    let members = best.or(best_cut)?;
+    let cells = Cells { grid: (gw, gh), cell_px: [sx, sy], members };
+    let near_decoupled = |gx: usize| (gx.saturating_sub(1)..(gx + 2).min(gw)).any(|k| decoupled[k]);
+    let mut boundary_px = Vec::new();
+    for &i in &cells.members {
+        for n in neighbours4(i, gw, gh) {
+            if tumour[n] || near_decoupled(n % gw) {
+                continue;
+            }
+            let (p_in, p_out) = (p[i] as f64, p[n] as f64);
+            let s = if p_in > p_out { ((p_in - 0.5) / (p_in - p_out)).clamp(0.0, 1.0) } else { 0.5 };
+            boundary_px.push(between(cells.centre(i), cells.centre(n), s));
+        }
+    }
+    Some(cells.section(boundary_px, cut))
 }
 
 fn median(v: Vec<f32>) -> Option<f32> {
@@ -293,5 +411,51 @@ mod tests {
             }
         }
         assert!(segment_tumor(&GrayImage::new(w, h, &shadow).unwrap(), 30.0, 0.7).is_none());
+    }
+
+    /// A model's probability map: a disc of radius `r` cells at (cx, cy)
+    /// cells on a `gw` x `gh` grid, the probability falling from 1 to 0 over
+    /// one cell across its edge (so it crosses a half on the circle).
+    fn disc_map(gw: usize, gh: usize, cx: f64, cy: f64, r: f64) -> Vec<f32> {
+        (0..gw * gh)
+            .map(|i| {
+                let d = (((i % gw) as f64 + 0.5 - cx).powi(2) + ((i / gw) as f64 + 0.5 - cy).powi(2)).sqrt();
+                (0.5 - (d - r)).clamp(0.0, 1.0) as f32
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_probability_disc_is_the_tumour_with_its_boundary_on_the_circle_and_its_mask() {
+        // 128 x 128 cells over a 512 x 512 frame of tissue grey: 4 px cells.
+        let (w, h, g) = (512, 512, 128);
+        let tissue = vec![100u8; w * h];
+        let img = GrayImage::new(w, h, &tissue).unwrap();
+        let p = disc_map(g, g, 60.0, 50.0, 15.0);
+        let t = section_of_probabilities(&p, (g, g), &img, 30.0).expect("the disc");
+        assert!(!t.cut);
+        assert!((t.center_px[0] - 240.0).abs() < 2.0 && (t.center_px[1] - 200.0).abs() < 2.0, "{:?}", t.center_px);
+        let radii: Vec<f64> =
+            t.boundary_px.iter().map(|b| ((b[0] - 240.0).powi(2) + (b[1] - 200.0).powi(2)).sqrt()).collect();
+        assert!(radii.iter().all(|r| (r - 60.0).abs() < 3.0), "boundary radii (px) {radii:?}");
+        assert!((t.diameter_px() - 120.0).abs() < 4.0, "{}", t.diameter_px());
+        let mut mask = vec![];
+        t.paint(w, h, 255, &mut mask);
+        assert_eq!(mask[200 * w + 240], 255);
+        assert_eq!(mask[200 * w + 320], 0);
+        let painted = mask.iter().filter(|&&m| m == 255).count() as f64;
+        assert!((painted - t.area_px).abs() < 1.0, "{painted} px painted, area {}", t.area_px);
+        // Smaller than the minimum: none; at the image's side: cut.
+        assert!(section_of_probabilities(&p, (g, g), &img, 130.0).is_none());
+        let side = section_of_probabilities(&disc_map(g, g, 5.0, 50.0, 15.0), (g, g), &img, 30.0).expect("cut");
+        assert!(side.cut);
+        // Beside a decoupled (black) band, no boundary along it.
+        let mut half = tissue.clone();
+        for y in 0..h {
+            half[y * w + 300..(y + 1) * w].fill(0);
+        }
+        let beside = section_of_probabilities(&p, (g, g), &GrayImage::new(w, h, &half).unwrap(), 30.0).unwrap();
+        assert!(beside.boundary_px.iter().all(|b| b[0] < 296.0), "no boundary at the coupling's edge");
+        assert!(beside.boundary_px.len() < t.boundary_px.len());
     }
 }
