@@ -33,6 +33,7 @@
 
 use super::super::perception::coupling::DECOUPLED_GREY;
 use super::super::perception::lumen::{CELL, cell_means, neighbours4};
+use super::super::perception::model::kept_groups;
 use super::super::perception::template::GrayImage;
 
 /// Half-width of the smoothing box, cells (5 x 5 cells: 2 mm at 0.1 mm/px).
@@ -260,31 +261,9 @@ pub fn section_of_probabilities(
             median(upper).is_none_or(|m| m as f64 <= DECOUPLED_GREY)
         })
         .collect();
-    let min_cells = std::f64::consts::PI * (min_diameter_px / 2.0).powi(2) / (sx * sy);
-    let mut seen = vec![false; gw * gh];
     let (mut best, mut best_cut): (Option<Vec<usize>>, Option<Vec<usize>>) = (None, None);
-    for start in 0..gw * gh {
-        if seen[start] || !tumour[start] {
-            continue;
-        }
-        seen[start] = true;
-        let mut members = vec![start];
-        let mut touches_side = false;
-        let mut k = 0;
-        while k < members.len() {
-            let i = members[k];
-            k += 1;
-            touches_side |= i % gw == 0 || i % gw + 1 == gw;
-            for n in neighbours4(i, gw, gh) {
-                if !seen[n] && tumour[n] {
-                    seen[n] = true;
-                    members.push(n);
-                }
-            }
-        }
-        if (members.len() as f64) < min_cells {
-            continue;
-        }
+    for members in kept_groups(&tumour, grid, sx * sy, min_diameter_px) {
+        let touches_side = members.iter().any(|&i| i % gw == 0 || i % gw + 1 == gw);
         let slot = if touches_side { &mut best_cut } else { &mut best };
         if slot.as_ref().is_none_or(|b| members.len() > b.len()) {
             *slot = Some(members);

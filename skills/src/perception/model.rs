@@ -391,7 +391,12 @@ fn area_weights(n_in: usize, n_out: usize) -> Vec<Vec<(usize, f32)>> {
 /// The 4-connected groups of `lumen` cells on a `grid` (rows, columns) of
 /// cells of `cell_area_px`, those of at least `min_diameter_px` (the
 /// diameter of the circle of their area).
-fn kept_groups(lumen: &[bool], grid: (usize, usize), cell_area_px: f64, min_diameter_px: f64) -> Vec<Vec<usize>> {
+pub(crate) fn kept_groups(
+    lumen: &[bool],
+    grid: (usize, usize),
+    cell_area_px: f64,
+    min_diameter_px: f64,
+) -> Vec<Vec<usize>> {
     let (gh, gw) = grid;
     let mut label = vec![u32::MAX; gw * gh];
     let mut groups: Vec<Vec<usize>> = vec![];
