@@ -11,6 +11,7 @@
 
 use std::path::Path;
 
+use sonotree_engine::skill::FileParam;
 use sonotree_skills::perception::coupling::{SLICES, c_com, slice_coupling};
 use sonotree_skills::perception::model::{CouplingModel, slice_windows};
 use sonotree_skills::perception::template::GrayImage;
@@ -94,7 +95,7 @@ pub fn score(dir: &Path, model: Option<&Path>) -> Result<Vec<FrameScore>, String
             dir.display()
         ));
     }
-    let mut model = model.map(CouplingModel::load).transpose()?;
+    let mut model = model.map(|p| FileParam::read(p).and_then(|f| CouplingModel::load(&f))).transpose()?;
     pairs
         .iter()
         .map(|(frame, truth)| {
@@ -105,7 +106,7 @@ pub fn score(dir: &Path, model: Option<&Path>) -> Result<Vec<FrameScore>, String
             }
             let image = GrayImage::new(w, h, &pixels).map_err(|e| e.to_string())?;
             let decoupling = match &mut model {
-                Some(m) => m.decoupling(&image)?,
+                Some(m) => m.decoupling(&image)?.to_vec(),
                 None => slice_coupling(&image, SLICES),
             };
             let truly: Vec<bool> = slice_windows(w, decoupling.len())

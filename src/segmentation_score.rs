@@ -13,6 +13,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use sonotree_drivers::sim::probe::{LUMEN_LABEL, UNSEEN_LABEL};
+use sonotree_engine::skill::FileParam;
 use sonotree_skills::marking::tumor::{section_of_probabilities, segment_tumor};
 use sonotree_skills::perception::model::{SegmentationModel, lumen_mask};
 use sonotree_skills::perception::segmentation::segment_with_mask;
@@ -133,7 +134,7 @@ pub fn score(
             dir.display()
         ));
     }
-    let mut model = model.map(SegmentationModel::load).transpose()?;
+    let mut model = model.map(|p| FileParam::read(p).and_then(|f| SegmentationModel::load(&f))).transpose()?;
     let mut mask = vec![];
     pairs
         .iter()

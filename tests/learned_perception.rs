@@ -248,11 +248,13 @@ fn tract_and_onnxruntime_agree_on_the_shipped_models() {
     if !onnxruntime_available() {
         return;
     }
+    use sonotree_engine::skill::FileParam;
     use sonotree_skills::perception::model::{CouplingModel, SegmentationModel};
     use sonotree_skills::perception::template::GrayImage;
     let frames = some_held_out_frames();
     for model in [MODEL, TUMOR_MODEL] {
-        let mut segmentation = SegmentationModel::load(&root().join(model)).expect("model");
+        let mut segmentation =
+            FileParam::read(&root().join(model)).and_then(|f| SegmentationModel::load(&f)).expect("model");
         let (mut inputs, mut outputs) = (vec![], vec![]);
         for (w, h, pixels) in &frames {
             outputs.extend(segmentation.probabilities(&GrayImage::new(*w, *h, pixels).expect("grey")).expect("runs"));
@@ -261,7 +263,8 @@ fn tract_and_onnxruntime_agree_on_the_shipped_models() {
         crosscheck(model, frames.len(), &inputs, &outputs);
     }
 
-    let mut coupling = CouplingModel::load(&root().join(COUPLING_MODEL)).expect("model");
+    let mut coupling =
+        FileParam::read(&root().join(COUPLING_MODEL)).and_then(|f| CouplingModel::load(&f)).expect("model");
     let (mut inputs, mut outputs) = (vec![], vec![]);
     for (w, h, pixels) in &frames {
         let decoupled = coupling.decoupling(&GrayImage::new(*w, *h, pixels).expect("grey")).expect("runs");

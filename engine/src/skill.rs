@@ -77,8 +77,8 @@ pub enum ParamKind {
     Text,
     /// A file the skill reads (a model, a calibration), as a path relative
     /// to the procedure file that names it; empty for none. The loader
-    /// checks that it exists, hands the skill its resolved path and
-    /// records its sha256 ([`crate::load::DataFile`]), so a report and a
+    /// reads it once, hands the skill its bytes ([`FileParam`]) and records
+    /// their sha256 ([`crate::load::DataFile`]), so a report and a
     /// recording say which file decided.
     File,
 }
@@ -336,6 +336,35 @@ pub enum ParamValue {
     Count(u64),
     Bool(bool),
     Text(Arc<str>),
+    /// A file parameter ([`ParamKind::File`]): the file the loader read, or
+    /// none (the default).
+    File(Option<FileParam>),
+}
+
+/// A file a skill reads, as the loader read it: the bytes it hashed for
+/// the report ([`crate::load::DataFile`]) are the bytes the skill gets, so
+/// the file is read once and a file changed after the load cannot decide
+/// in place of the one the report names.
+#[derive(Clone, PartialEq, Eq)]
+pub struct FileParam {
+    /// Resolved: relative to the file that names it, for messages.
+    pub path: std::path::PathBuf,
+    pub bytes: Arc<[u8]>,
+}
+
+impl FileParam {
+    /// Read `path` whole (for a command that names a file itself, such as
+    /// `score-segmentation --model`).
+    pub fn read(path: &std::path::Path) -> Result<FileParam, String> {
+        let bytes = std::fs::read(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+        Ok(FileParam { path: path.to_path_buf(), bytes: bytes.into() })
+    }
+}
+
+impl std::fmt::Debug for FileParam {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "FileParam({}, {} bytes)", self.path.display(), self.bytes.len())
+    }
 }
 
 impl ParamValue {
@@ -364,7 +393,11 @@ impl ParamValue {
                     Err(format!("expected one of {}", options.join(", ")))
                 }
             }
-            ParamKind::Text | ParamKind::File => Ok(ParamValue::Text(text.into())),
+            ParamKind::Text => Ok(ParamValue::Text(text.into())),
+            // Only the loader reads a file (and hashes it); as a literal
+            // (a default) a file parameter is none.
+            ParamKind::File if text.is_empty() => Ok(ParamValue::File(None)),
+            ParamKind::File => Err("a file parameter's default is none (\"\")".into()),
         }
     }
 
@@ -418,10 +451,13 @@ impl Params {
             _ => Err(format!("parameter '{name}' is not text")),
         }
     }
-    /// A file parameter's resolved path ([`ParamKind::File`]), `None` when not given.
-    pub fn file(&self, name: &str) -> Result<Option<std::path::PathBuf>, String> {
-        let path = self.text(name)?;
-        Ok((!path.is_empty()).then(|| path.into()))
+    /// A file parameter ([`ParamKind::File`]) as the loader read it, `None`
+    /// when not given.
+    pub fn file(&self, name: &str) -> Result<Option<FileParam>, String> {
+        match self.get(name)? {
+            ParamValue::File(f) => Ok(f.clone()),
+            _ => Err(format!("parameter '{name}' is not a file")),
+        }
     }
 }
 

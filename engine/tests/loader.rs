@@ -471,8 +471,11 @@ fn file_parameters_resolve_relative_to_the_procedure_and_record_their_sha256() {
     reg.register(
         Manifest::new("use_model", "Reads a model").param(ParamSpec::file("model", "the model")),
         |p: &sonotree_engine::skill::Params, _| {
-            let path = p.file("model")?.ok_or("no model")?;
-            std::fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+            let file = p.file("model")?.ok_or("no model")?;
+            // The skill gets the bytes the loader hashed, not a path to read again.
+            if &*file.bytes != b"weights" {
+                return Err(format!("{} held {} bytes", file.path.display(), file.bytes.len()));
+            }
             Ok(Box::new(Idle) as Box<dyn Skill<World>>)
         },
     )

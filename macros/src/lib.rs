@@ -14,7 +14,7 @@
 //!         prepare = Self::prepare)]   // fn(&mut Self) -> Result<(), String>, at load
 //! #[param(unit = LENGTH, default = "20 mm", range("1 mm", "200 mm"), capped_by = "max_speed",
 //!         held_under("force_below", "max"), choice("a", "b"), name = "..", doc = "..")]
-//! #[param(file)]   // on an Option<PathBuf>: a file the skill reads, none unless given
+//! #[param(file)]   // on an Option<FileParam>: a file the skill reads, none unless given
 //! #[read(ty = ValueType::Pose, name = POSE, optional, doc = "..")]
 //! #[write(ty = ValueType::Pose, name = "pose", doc = "..")]
 //! #[part]   // a field whose type implements sonotree_engine::skill::Part
@@ -30,8 +30,9 @@
 //!
 //! A parameter's kind follows its field's type: `f64` (SI) or `Quantity`
 //! with a `unit`, `u64`/`u32`/`usize` a count, `bool` a flag, `String` text
-//! (or one of `choice(..)`), `Option<PathBuf>` with `file` a file (resolved
-//! relative to the procedure and hashed by the loader). Docs default to the first paragraph of the doc
+//! (or one of `choice(..)`), `Option<FileParam>` with `file` a file (resolved
+//! relative to the procedure, read once and hashed by the loader, which
+//! hands the skill those bytes). Docs default to the first paragraph of the doc
 //! comment.
 
 use proc_macro::TokenStream;
@@ -263,7 +264,7 @@ fn param_field(fname: &syn::Ident, ty: &Type, attrs: &[Attribute], attr: &Attrib
     let wrong_unit = |what: &str| syn::Error::new(ty.span(), format!("a {what} parameter takes no unit"));
     if file {
         if type_name != "Option" || unit.is_some() || choice.is_some() {
-            return Err(syn::Error::new(ty.span(), "a file parameter is an Option<PathBuf> (None when not given)"));
+            return Err(syn::Error::new(ty.span(), "a file parameter is an Option<FileParam> (None when not given)"));
         }
         let spec = quote!(ParamSpec::file(#name, #doc));
         return Ok((quote!(let manifest = manifest.param(#spec #(#extra)*);), quote!(params.file(#name)?)));

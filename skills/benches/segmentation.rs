@@ -24,6 +24,7 @@ mod common;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use sonotree_drivers::Drivers;
+use sonotree_engine::skill::FileParam;
 use sonotree_skills::perception::coupling::{SLICES, slice_coupling};
 use sonotree_skills::perception::model::{CouplingModel, SegmentationModel, resample_area};
 use sonotree_skills::perception::segmentation::segment;
@@ -36,8 +37,12 @@ fn frame() -> Vec<u8> {
 
 fn bench(c: &mut Criterion) {
     let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
-    let mut model = SegmentationModel::load(&models.join("vessel_unet.onnx")).expect("the shipped model loads");
-    let mut coupling = CouplingModel::load(&models.join("coupling_dcnet.onnx")).expect("the shipped model loads");
+    let mut model = FileParam::read(&models.join("vessel_unet.onnx"))
+        .and_then(|f| SegmentationModel::load(&f))
+        .expect("the shipped model loads");
+    let mut coupling = FileParam::read(&models.join("coupling_dcnet.onnx"))
+        .and_then(|f| CouplingModel::load(&f))
+        .expect("the shipped model loads");
     let full = frame();
     let big = GrayImage::new(512, 512, &full).expect("grey");
     let mut small_px = vec![];

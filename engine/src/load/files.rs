@@ -9,6 +9,7 @@ use super::params::Scope;
 use super::{LoadOptions, Loader};
 use crate::diag::{Diagnostic, Diagnostics, Loc};
 use crate::limits::SiteLimits;
+use crate::skill::FileParam;
 use crate::yaml::{self, Node, Yaml};
 
 /// Largest include depth (a chain of files including files).
@@ -84,12 +85,26 @@ pub(super) fn canonical(p: &Path) -> PathBuf {
     p.canonicalize().unwrap_or_else(|_| p.to_path_buf())
 }
 
+/// The bytes of a file a skill reads, or why not: a file, and not above
+/// [`MAX_DATA_FILE_BYTES`].
+fn read_data_file(path: &Path) -> Result<Vec<u8>, String> {
+    match std::fs::metadata(path) {
+        Ok(m) if !m.is_file() => Err("it is not a file".to_string()),
+        Ok(m) if m.len() > MAX_DATA_FILE_BYTES => {
+            Err(format!("it is {} bytes, above the {} MB a file parameter may be", m.len(), MAX_DATA_FILE_BYTES >> 20))
+        }
+        Ok(_) => std::fs::read(path).map_err(|e| e.to_string()),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
 impl<W> Loader<'_, W> {
     /// The file parameter `param` of `skill` written as `written` at `v`:
     /// resolved relative to the file that names it (a `--set` override:
-    /// relative to the current directory), read and hashed, and recorded
-    /// once in [`Loader::data_files`]. Its resolved path, or `None` when it
-    /// cannot be read (reported). Empty: no file.
+    /// relative to the current directory), read once and hashed, and
+    /// recorded in [`Loader::data_files`]. The file as read, `Some(None)`
+    /// when none is named (empty), or `None` when it cannot be read
+    /// (reported).
     pub(super) fn data_file(
         &mut self,
         skill: &str,
@@ -97,9 +112,9 @@ impl<W> Loader<'_, W> {
         written: &str,
         v: &Node,
         scope: &Scope,
-    ) -> Option<String> {
+    ) -> Option<Option<FileParam>> {
         if written.is_empty() {
-            return Some(String::new());
+            return Some(None);
         }
         // Where the path was written: the node, or the `$param` it names
         // (a `--set` override has no file: the current directory).
@@ -109,36 +124,32 @@ impl<W> Loader<'_, W> {
         };
         let base = if at.line == 0 { Path::new(".") } else { Path::new(&*at.file).parent().unwrap_or(Path::new(".")) };
         let path = base.join(written);
-        let bytes = match std::fs::metadata(&path) {
-            Ok(m) if !m.is_file() => Err("it is not a file".to_string()),
-            Ok(m) if m.len() > MAX_DATA_FILE_BYTES => Err(format!(
-                "it is {} bytes, above the {} MB a file parameter may be",
-                m.len(),
-                MAX_DATA_FILE_BYTES >> 20
-            )),
-            Ok(_) => std::fs::read(&path).map_err(|e| e.to_string()),
-            Err(e) => Err(e.to_string()),
-        };
-        let bytes = match bytes {
-            Ok(b) => b,
-            Err(e) => {
-                let shown = path.display();
-                self.value_err(v, scope, format!("'{param}' of '{skill}': cannot read {shown}: {e}")).hint =
-                    Some(format!("the path is relative to {}", base.display()));
-                return None;
-            }
+        let read = match self.read_files.iter().find(|f| f.path == path) {
+            Some(f) => f.clone(),
+            None => match read_data_file(&path) {
+                Ok(bytes) => {
+                    let f = FileParam { path: path.clone(), bytes: bytes.into() };
+                    self.read_files.push(f.clone());
+                    f
+                }
+                Err(e) => {
+                    let shown = path.display();
+                    self.value_err(v, scope, format!("'{param}' of '{skill}': cannot read {shown}: {e}")).hint =
+                        Some(format!("the path is relative to {}", base.display()));
+                    return None;
+                }
+            },
         };
         let file = DataFile {
             param: format!("{skill}.{param}"),
             written: written.to_string(),
             path,
-            sha256: sha256_hex(&bytes),
+            sha256: sha256_hex(&read.bytes),
         };
-        let resolved = file.path.display().to_string();
         if !self.data_files.contains(&file) {
             self.data_files.push(file);
         }
-        Some(resolved)
+        Some(Some(read))
     }
 
     /// Read the files `inc` names (relative to `from`) and their subtrees;

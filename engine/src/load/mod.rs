@@ -69,7 +69,7 @@ use std::sync::Arc;
 use crate::diag::{Diagnostic, Diagnostics, Loc, did_you_mean};
 use crate::hazards::HazardRegister;
 use crate::limits::SiteLimits;
-use crate::skill::{Hazard, Registry};
+use crate::skill::{FileParam, Hazard, Registry};
 use crate::tree::TreeBuilder;
 use crate::units::Quantity;
 use crate::yaml::{self, Node, Yaml};
@@ -138,6 +138,8 @@ struct Loader<'r, W> {
     guards: Vec<GuardInfo>,
     /// The files skills read through file parameters, in the order met.
     data_files: Vec<DataFile>,
+    /// Their bytes, read once however many nodes name one file.
+    read_files: Vec<FileParam>,
 }
 
 /// Load and validate a procedure file.
@@ -378,6 +380,7 @@ impl<'r, W> Loader<'r, W> {
             register: site.hazards.clone(),
             guards: vec![],
             data_files: vec![],
+            read_files: vec![],
         }
     }
 

@@ -165,9 +165,7 @@ impl<W> Loader<'_, W> {
                 return None;
             }
             (ParamKind::Text, other) => ParamValue::Text(other.text().into()),
-            (ParamKind::File, Lit::Text(t)) => {
-                ParamValue::Text(self.data_file(m.name, spec.name, &t, v, scope)?.into())
-            }
+            (ParamKind::File, Lit::Text(t)) => ParamValue::File(self.data_file(m.name, spec.name, &t, v, scope)?),
             (kind, other) => {
                 self.err(
                     &v.loc,

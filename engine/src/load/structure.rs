@@ -388,5 +388,8 @@ fn skill_param(name: &str, v: &ParamValue) -> NodeParam {
         ParamValue::Count(n) => NodeParam::text(name, n),
         ParamValue::Bool(b) => NodeParam::text(name, b),
         ParamValue::Text(t) => NodeParam::text(name, t),
+        ParamValue::File(f) => {
+            NodeParam::text(name, f.as_ref().map(|f| f.path.display().to_string()).unwrap_or_default())
+        }
     }
 }

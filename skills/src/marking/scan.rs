@@ -18,11 +18,9 @@
 //! 004 lifts the probe slightly as it moves and lets the coupling estimate
 //! bring it back) and the FSR's lift-off run beside them.
 
-use std::path::PathBuf;
-
 use nalgebra::{Point3, Vector3};
 use sonotree_engine::blackboard::Slot;
-use sonotree_engine::skill::Registry;
+use sonotree_engine::skill::{FileParam, Registry};
 use sonotree_engine::units::{Dim, Quantity};
 use sonotree_engine::value::Value;
 use sonotree_engine::{Context, Declared, Skill, Status};
@@ -69,7 +67,7 @@ struct SegmentTumor {
     dark_fraction: f64,
     /// Segment with this ONNX model (as seed 004's U-Net; models/tumor_unet.onnx, tools/models/) instead of the classical method (dark_fraction is then unused); relative to the procedure
     #[param(file)]
-    model: Option<PathBuf>,
+    model: Option<FileParam>,
     /// The `kinematics` parameter and the pose it chose
     #[part]
     pose: kinematics::ChosenPose,
@@ -113,7 +111,7 @@ impl SegmentTumor {
     /// Loaded and checked when the procedure loads, so that a wrong model is
     /// refused at its line before anything moves.
     fn load_model(&mut self) -> Result<(), String> {
-        self.segmentation = self.model.as_deref().map(SegmentationModel::load).transpose()?;
+        self.segmentation = self.model.as_ref().map(SegmentationModel::load).transpose()?;
         Ok(())
     }
 

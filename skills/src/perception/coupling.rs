@@ -17,12 +17,10 @@
 //! coupled slice gives a value between 0 and 1, as the softmax does.
 
 use sonotree_engine::blackboard::Slot;
-use sonotree_engine::skill::Registry;
+use sonotree_engine::skill::{FileParam, Registry};
 use sonotree_engine::units::{Dim, Quantity};
 use sonotree_engine::value::Value;
 use sonotree_engine::{Context, Declared, Skill, Status};
-
-use std::path::PathBuf;
 
 use super::FramePacer;
 use super::model::{CouplingModel, slice_windows};
@@ -112,7 +110,7 @@ struct CouplingQuality {
     period: f64,
     /// Classify the slices with this ONNX model (seed 003's DC-Net; models/coupling_dcnet.onnx, tools/models/) instead of the classical method; relative to the procedure
     #[param(file)]
-    model: Option<PathBuf>,
+    model: Option<FileParam>,
     /// c_COM: 0 coupled or evenly off, toward +0.5 when the right side is off
     #[write(name = COUPLING_COM, ty = ValueType::Quantity(Dim::NONE))]
     com: Slot,
@@ -127,7 +125,7 @@ impl CouplingQuality {
     /// Loaded and checked when the procedure loads, so that a wrong model is
     /// refused at its line before anything moves.
     fn load_model(&mut self) -> Result<(), String> {
-        self.classifier = self.model.as_deref().map(CouplingModel::load).transpose()?;
+        self.classifier = self.model.as_ref().map(CouplingModel::load).transpose()?;
         Ok(())
     }
 }
@@ -142,12 +140,17 @@ impl Skill<Rig> for CouplingQuality {
                 return Status::Failure;
             }
         };
-        let slices = GrayImage::from_frame(&frame.image).map_err(|e| e.to_string()).and_then(|image| {
-            match &mut self.classifier {
+        let classical: Vec<f64>;
+        let slices = match GrayImage::from_frame(&frame.image) {
+            Err(e) => Err(e.to_string()),
+            Ok(image) => match &mut self.classifier {
                 Some(m) => m.decoupling(&image),
-                None => Ok(slice_coupling(&image, SLICES)),
-            }
-        });
+                None => {
+                    classical = slice_coupling(&image, SLICES);
+                    Ok(&classical[..])
+                }
+            },
+        };
         let slices = match slices {
             Ok(s) => s,
             Err(e) => {
@@ -155,9 +158,9 @@ impl Skill<Rig> for CouplingQuality {
                 return Status::Failure;
             }
         };
-        let (mean, _) = thirds(&slices);
+        let (mean, _) = thirds(slices);
         // Both declared as plain numbers: no refusal.
-        let _ = cx.bb.set(self.com, Value::Quantity(Quantity::new(c_com(&slices), Dim::NONE)));
+        let _ = cx.bb.set(self.com, Value::Quantity(Quantity::new(c_com(slices), Dim::NONE)));
         let _ = cx.bb.set(self.mean, Value::Quantity(Quantity::new(mean, Dim::NONE)));
         Status::Running
     }

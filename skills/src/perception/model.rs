@@ -17,8 +17,7 @@
 //! 003's DC-Net, models/coupling_dcnet.onnx) has a contract of its own, and
 //! tools/models/train_coupling.py trains it.
 
-use std::path::Path;
-
+use sonotree_engine::skill::FileParam;
 use tract_onnx::prelude::*;
 
 use super::lumen::neighbours4;
@@ -32,14 +31,10 @@ const LUMEN_PROBABILITY: f32 = 0.5;
 
 /// A loaded, checked segmentation model and the buffers it runs in.
 pub struct SegmentationModel {
-    /// The optimised plan's state, kept from frame to frame (tract's
-    /// buffers are reused between runs of one state).
-    state: TypedSimpleState,
+    runner: Runner,
     /// Input (H, W) and output (h, w) sizes.
     input: (usize, usize),
     output: (usize, usize),
-    /// The frame resampled to the input (H x W, 0..1), and its resampler.
-    pixels: Vec<f32>,
     resampler: AreaResampler,
     /// The last frame's output, kept so its buffer is reused.
     probabilities: Vec<f32>,
@@ -67,19 +62,73 @@ struct Planned<T> {
     found: T,
 }
 
-/// Parse `path` as an ONNX model with one input and one output, both
-/// float32, let `check` accept their shapes (its error says what the skill
-/// needs), and plan it. An error, never a panic, for a file tract cannot
-/// read: a panic in the parser is caught and reported as a corrupt file.
+/// A planned model and its input tensor, allocated once and written in
+/// place frame after frame; the output is copied into the caller's buffer.
+/// What still allocates on a frame is tract's own: each node of the plan
+/// returns its outputs in new tensors (tract 0.23 keeps no arena on the
+/// CPU), the same number on every frame and freed within it
+/// (skills/tests/model_allocations.rs counts them).
+struct Runner {
+    state: TypedSimpleState,
+    /// The state holds clones of it only while it runs ([`Runner::run`]
+    /// resets the turn after), so it is ours to write between runs.
+    input: Arc<Tensor>,
+}
+
+impl Runner {
+    fn new(state: TypedSimpleState, shape: &[usize]) -> Result<Runner, String> {
+        let input = Tensor::zero::<f32>(shape).map_err(|e| e.to_string())?;
+        Ok(Runner { state, input: Arc::new(input) })
+    }
+
+    /// The input as last written (row-major).
+    fn input(&self) -> &[f32] {
+        self.input.to_plain_array_view::<f32>().ok().and_then(|v| v.to_slice()).unwrap_or(&[])
+    }
+
+    /// The input, to write the next frame into.
+    fn input_mut(&mut self) -> Result<&mut [f32], String> {
+        let tensor = Arc::get_mut(&mut self.input).ok_or("the model's input is still held by its last run")?;
+        let view = tensor.to_plain_array_view_mut::<f32>().map_err(|e| e.to_string())?;
+        view.into_slice().ok_or_else(|| "the model's input is not contiguous".into())
+    }
+
+    /// Run on the input and copy the one output into `out`; an output that
+    /// is not finite is an error.
+    fn run(&mut self, out: &mut Vec<f32>) -> Result<(), String> {
+        let result = self.state.run(tvec!(TValue::from_const(self.input.clone())));
+        let copied = result.map_err(|e| format!("the model failed on a frame: {e}")).and_then(|outputs| {
+            let view = outputs[0].to_plain_array_view::<f32>().map_err(|e| e.to_string())?;
+            out.clear();
+            out.extend(view.iter().copied());
+            Ok(())
+        });
+        // Drop the state's values (its clones of the input among them).
+        self.state.reset_turn().map_err(|e| e.to_string())?;
+        copied?;
+        if out.iter().any(|x| !x.is_finite()) {
+            return Err("the model gave a non-finite output".into());
+        }
+        Ok(())
+    }
+}
+
+/// Parse `file` (the bytes the loader read and hashed) as an ONNX model
+/// with one input and one output, both float32, let `check` accept their
+/// shapes (its error says what the skill needs), and plan it. The model is
+/// self-contained: weights kept in external data files would not be in the
+/// hash, so they are not read. An error, never a panic, for a file tract
+/// cannot read: a panic in the parser is caught and reported as a corrupt
+/// file.
 fn load_checked<T>(
-    path: &Path,
+    file: &FileParam,
     what: &str,
     check: impl FnOnce(&[Option<usize>], &[Option<usize>]) -> Result<T, String>,
 ) -> Result<Planned<T>, String> {
-    let shown = path.display();
+    let shown = file.path.display();
     let inner = || -> Result<Planned<T>, String> {
         let model = tract_onnx::onnx()
-            .model_for_path(path)
+            .model_for_read(&mut &file.bytes[..])
             .map_err(|e| format!("not an ONNX model tract can read ({})", root_cause(&e)))?;
         let (inputs, outputs) = (model.inputs.len(), model.outputs.len());
         if inputs != 1 || outputs != 1 {
@@ -108,26 +157,12 @@ fn load_checked<T>(
     }
 }
 
-/// Run `state` on `input` (`shape`) and copy its one output into `out`;
-/// an output that is not finite is an error.
-fn run(state: &mut TypedSimpleState, shape: &[usize], input: &[f32], out: &mut Vec<f32>) -> Result<(), String> {
-    let input = Tensor::from_shape(shape, input).map_err(|e| e.to_string())?;
-    let result = state.run(tvec!(input.into())).map_err(|e| format!("the model failed on a frame: {e}"))?;
-    let view = result[0].to_plain_array_view::<f32>().map_err(|e| e.to_string())?;
-    out.clear();
-    out.extend(view.iter().copied());
-    if out.iter().any(|x| !x.is_finite()) {
-        return Err("the model gave a non-finite output".into());
-    }
-    Ok(())
-}
-
 impl SegmentationModel {
-    /// Load `path`, check it against the contract above and make it
+    /// Load `file`, check it against the contract above and make it
     /// runnable. The error says what is wrong and what the skill needs.
-    pub fn load(path: &Path) -> Result<SegmentationModel, String> {
+    pub fn load(file: &FileParam) -> Result<SegmentationModel, String> {
         let Planned { state, found: (input, output) } =
-            load_checked(path, "a segmentation model", |input_dims, output_dims| {
+            load_checked(file, "a segmentation model", |input_dims, output_dims| {
                 let wanted = "one grey frame, float32 [1, 1, H, W] with H and W fixed (at least 16)";
                 let (h, w) = match input_dims {
                     [Some(1), Some(1), Some(h), Some(w)] if *h >= MIN_INPUT_SIDE && *w >= MIN_INPUT_SIDE => (*h, *w),
@@ -145,10 +180,9 @@ impl SegmentationModel {
                 }
             })?;
         Ok(SegmentationModel {
-            state,
+            runner: Runner::new(state, &[1, 1, input.0, input.1])?,
             input,
             output,
-            pixels: Vec::with_capacity(input.0 * input.1),
             probabilities: Vec::with_capacity(output.0 * output.1),
             resampler: AreaResampler::default(),
         })
@@ -162,7 +196,7 @@ impl SegmentationModel {
     /// The model's input for the last frame given to [`Self::probabilities`]
     /// ([1, 1, H, W], row-major): for checking tract against another runtime.
     pub fn last_input(&self) -> &[f32] {
-        &self.pixels
+        self.runner.input()
     }
 
     /// Input size (rows, columns).
@@ -173,9 +207,10 @@ impl SegmentationModel {
     /// The lumen probability of each output cell (row-major, `output_size`).
     pub fn probabilities(&mut self, image: &GrayImage) -> Result<&[f32], String> {
         let (h, w) = self.input;
-        self.resampler.resample(image.pixels, (image.width, image.height), (w, h), &mut self.pixels);
-        self.pixels.iter_mut().for_each(|p| *p /= 255.0);
-        run(&mut self.state, &[1, 1, h, w], &self.pixels, &mut self.probabilities)?;
+        let input = self.runner.input_mut()?;
+        self.resampler.resample(image.pixels, (image.width, image.height), (w, h), input);
+        input.iter_mut().for_each(|p| *p /= 255.0);
+        self.runner.run(&mut self.probabilities)?;
         Ok(&self.probabilities)
     }
 
@@ -200,17 +235,19 @@ const MIN_SLICE_SIDE: usize = 4;
 ///   decoupled); the second is the slice's decoupling, 0 to 1, as the
 ///   paper reads its softmax.
 pub struct CouplingModel {
-    state: TypedSimpleState,
+    /// Its input: the slices, resampled, one after the other (S x H x W).
+    runner: Runner,
     /// Slices, and each slice's input (H, W).
     slices: usize,
     input: (usize, usize),
-    /// The slices, resampled, one after the other (S x H x W), and the
-    /// window being resampled.
-    pixels: Vec<f32>,
+    /// The frame width the windows are for, the windows, and the one
+    /// being resampled.
+    windows: (usize, Vec<(usize, usize)>),
     window: Vec<u8>,
-    slice: Vec<f32>,
     resampler: AreaResampler,
     output: Vec<f32>,
+    /// Each slice's decoupling, for the last frame.
+    decoupling: Vec<f64>,
 }
 
 impl std::fmt::Debug for CouplingModel {
@@ -232,10 +269,10 @@ pub fn slice_windows(width: usize, n: usize) -> Vec<(usize, usize)> {
 }
 
 impl CouplingModel {
-    /// Load `path`, check it against the contract above and make it runnable.
-    pub fn load(path: &Path) -> Result<CouplingModel, String> {
+    /// Load `file`, check it against the contract above and make it runnable.
+    pub fn load(file: &FileParam) -> Result<CouplingModel, String> {
         let Planned { state, found: (slices, input) } =
-            load_checked(path, "a coupling classifier", |input_dims, output_dims| {
+            load_checked(file, "a coupling classifier", |input_dims, output_dims| {
                 let (s, h, w) = match input_dims {
                     [Some(s), Some(1), Some(h), Some(w)] if *s > 0 && *h >= MIN_SLICE_SIDE && *w >= MIN_SLICE_SIDE => {
                         (*s, *h, *w)
@@ -258,14 +295,14 @@ impl CouplingModel {
                 }
             })?;
         Ok(CouplingModel {
-            state,
+            runner: Runner::new(state, &[slices, 1, input.0, input.1])?,
             slices,
             input,
-            pixels: Vec::with_capacity(slices * input.0 * input.1),
+            windows: (0, vec![]),
             window: vec![],
-            slice: vec![],
             resampler: AreaResampler::default(),
             output: Vec::with_capacity(2 * slices),
+            decoupling: Vec::with_capacity(slices),
         })
     }
 
@@ -280,43 +317,50 @@ impl CouplingModel {
     /// The model's input for the last frame given to [`Self::decoupling`]
     /// ([S, 1, H, W], row-major).
     pub fn last_input(&self) -> &[f32] {
-        &self.pixels
+        self.runner.input()
     }
 
     /// Each slice's decoupling, 0 (coupled) to 1, left to right (what
     /// [`super::coupling::slice_coupling`] gives by the classical method).
-    pub fn decoupling(&mut self, image: &GrayImage) -> Result<Vec<f64>, String> {
+    pub fn decoupling(&mut self, image: &GrayImage) -> Result<&[f64], String> {
         let (h, w) = self.input;
         if image.width == 0 || image.height == 0 {
             return Err("the frame is empty".into());
         }
-        self.pixels.clear();
-        for (x0, width) in slice_windows(image.width, self.slices) {
+        if self.windows.0 != image.width {
+            self.windows = (image.width, slice_windows(image.width, self.slices));
+        }
+        let input = self.runner.input_mut()?;
+        for (&(x0, width), slice) in self.windows.1.iter().zip(input.chunks_exact_mut(h * w)) {
             self.window.clear();
             for row in image.pixels.chunks_exact(image.width) {
                 self.window.extend_from_slice(&row[x0..x0 + width]);
             }
-            self.resampler.resample(&self.window, (width, image.height), (w, h), &mut self.slice);
-            self.pixels.extend(self.slice.iter().map(|p| p / 255.0));
+            self.resampler.resample(&self.window, (width, image.height), (w, h), slice);
+            slice.iter_mut().for_each(|p| *p /= 255.0);
         }
-        run(&mut self.state, &[self.slices, 1, h, w], &self.pixels, &mut self.output)?;
+        self.runner.run(&mut self.output)?;
         Ok(self.decoupled())
     }
 
     /// [`Self::decoupling`] of slices already cut and resampled
     /// ([S, 1, H, W], as [`Self::last_input`] gives them): inference alone.
-    pub fn decoupling_of_input(&mut self, slices: &[f32]) -> Result<Vec<f64>, String> {
-        let (h, w) = self.input;
-        if slices.len() != self.slices * h * w {
+    pub fn decoupling_of_input(&mut self, slices: &[f32]) -> Result<&[f64], String> {
+        let input = self.runner.input_mut()?;
+        if slices.len() != input.len() {
+            let (h, w) = self.input;
             return Err(format!("{} values given; the model takes {} x {h} x {w}", slices.len(), self.slices));
         }
-        run(&mut self.state, &[self.slices, 1, h, w], slices, &mut self.output)?;
+        input.copy_from_slice(slices);
+        self.runner.run(&mut self.output)?;
         Ok(self.decoupled())
     }
 
     /// The softmax's decoupled column.
-    fn decoupled(&self) -> Vec<f64> {
-        self.output.chunks_exact(2).map(|p| f64::from(p[1]).clamp(0.0, 1.0)).collect()
+    fn decoupled(&mut self) -> &[f64] {
+        self.decoupling.clear();
+        self.decoupling.extend(self.output.chunks_exact(2).map(|p| f64::from(p[1]).clamp(0.0, 1.0)));
+        &self.decoupling
     }
 }
 
@@ -329,6 +373,8 @@ fn root_cause(e: &TractError) -> String {
 /// footprint covers, with fractional weights at its edges (what the
 /// training script does, tools/models/train_segmentation.py `resample`).
 pub fn resample_area(pixels: &[u8], from: (usize, usize), to: (usize, usize), out: &mut Vec<f32>) {
+    out.clear();
+    out.resize(to.0 * to.1, 0.0);
     AreaResampler::default().resample(pixels, from, to, out);
 }
 
@@ -344,7 +390,8 @@ pub struct AreaResampler {
 }
 
 impl AreaResampler {
-    pub fn resample(&mut self, pixels: &[u8], from: (usize, usize), to: (usize, usize), out: &mut Vec<f32>) {
+    /// Into `out`, which holds `to.0 * to.1` values (a model's input).
+    pub fn resample(&mut self, pixels: &[u8], from: (usize, usize), to: (usize, usize), out: &mut [f32]) {
         if self.sizes != Some((from, to)) {
             self.wx = area_weights(from.0, to.0);
             self.wy = area_weights(from.1, to.1);
@@ -359,8 +406,7 @@ impl AreaResampler {
                 self.rows[y * to.0 + ox] = taps.iter().map(|&(i, wt)| wt * row[i] as f32).sum();
             }
         }
-        out.clear();
-        out.resize(to.0 * to.1, 0.0);
+        out.fill(0.0);
         for (oy, taps) in self.wy.iter().enumerate() {
             for &(i, wt) in taps {
                 let src = &self.rows[i * to.0..(i + 1) * to.0];

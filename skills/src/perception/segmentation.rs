@@ -23,12 +23,10 @@
 
 use sonotree_drivers::Frame;
 use sonotree_engine::blackboard::Slot;
-use sonotree_engine::skill::Registry;
+use sonotree_engine::skill::{FileParam, Registry};
 use sonotree_engine::units::{Dim, Quantity};
 use sonotree_engine::value::Value;
 use sonotree_engine::{Cancel, Context, Declared, Skill, Status, Worker};
-
-use std::path::PathBuf;
 
 use super::coupling::DECOUPLED_GREY;
 use super::lumen::{CELL, cell_means};
@@ -406,7 +404,7 @@ pub struct SegmentVessel {
     follow: String,
     /// Segment with this ONNX model (seed 003's U-Net; models/vessel_unet.onnx, tools/models/) instead of the classical method; relative to the procedure
     #[param(file)]
-    model: Option<PathBuf>,
+    model: Option<FileParam>,
     /// Distance advanced: the bifurcation is watched for once it is above 0
     #[read(name = SCANNED, ty = ValueType::Quantity(Dim::LENGTH), optional)]
     scanned: Slot,
@@ -451,7 +449,7 @@ impl SegmentVessel {
         let min_diameter_px = self.min_diameter;
         // The model is loaded and checked here, when the procedure loads, so
         // that a wrong one is refused at its line before anything moves.
-        let mut model = self.model.as_deref().map(SegmentationModel::load).transpose()?;
+        let mut model = self.model.as_ref().map(SegmentationModel::load).transpose()?;
         let worker = Worker::spawn("segment_vessel", 0.0, move |frame: Frame, _: &Cancel| {
             let found =
                 GrayImage::from_frame(&frame.image).map_err(|e| e.to_string()).and_then(|image| match &mut model {

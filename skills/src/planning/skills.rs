@@ -17,12 +17,11 @@
 //! before the bifurcation on the widest arm (the common carotid), the target
 //! the entrance of the stenosis beyond it (the branch narrowed most).
 
-use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use sonotree_engine::blackboard::Slot;
-use sonotree_engine::skill::Registry;
+use sonotree_engine::skill::{FileParam, Registry};
 use sonotree_engine::units::{Dim, Quantity};
 use sonotree_engine::value::{PosedImage, Value, Volume};
 use sonotree_engine::{Cancel, Context, Declared, Skill, Status, Worker};
@@ -190,7 +189,7 @@ struct Reconstruct {
     min_diameter: f64,
     /// Segment with this ONNX model (seed 000's VGG-UNet; models/carotid_unet.onnx) instead of the classical method; relative to the procedure
     #[param(file)]
-    model: Option<PathBuf>,
+    model: Option<FileParam>,
     /// The sweep's images and poses
     #[read(name = SCAN, ty = ValueType::PosedImages)]
     scan: Slot,
@@ -208,8 +207,7 @@ struct Reconstruct {
 impl Reconstruct {
     /// Load and check the model (refused at the skill's line), then start the worker.
     fn prepare(&mut self) -> Result<(), String> {
-        self.segmenter =
-            self.model.as_deref().map(SegmentationModel::load).transpose()?.map(|m| Arc::new(Mutex::new(m)));
+        self.segmenter = self.model.as_ref().map(SegmentationModel::load).transpose()?.map(|m| Arc::new(Mutex::new(m)));
         spawn(self)
     }
 }
