@@ -41,6 +41,12 @@ pub struct VesselSection {
     pub radius_m: f64,
     /// Inside the image bounds and the tissue.
     pub in_image: bool,
+    /// The vessel, a branch, meets another in the latest B-mode frame, lumen
+    /// and wall, as the frame draws them (deformed, squeezed, pulsing): its
+    /// plane cut where the two join, at the bifurcation's carina. The same
+    /// for every section of one vessel; false for a vessel that branches
+    /// off none.
+    pub meets_another: bool,
 }
 
 /// What stays the same over a run: the probe's imaging, the scenario's

@@ -14,8 +14,9 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
-/// The protocol version every message carries.
-pub const PROTOCOL_VERSION: u32 = 2;
+/// The protocol version every message carries. 3: a `truth/state` section
+/// says whether its vessel meets another in the image.
+pub const PROTOCOL_VERSION: u32 = 3;
 /// Joints an arm message has room for (the 7-DoF iiwa fits; unused entries are 0).
 pub const MAX_JOINTS: usize = 8;
 /// Bytes of text in a command acknowledgement's `detail`.

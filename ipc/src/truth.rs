@@ -170,7 +170,9 @@ pub struct TruthSection {
     pub kind: u32,
     /// 1 when inside the image bounds and the tissue.
     pub in_image: u32,
-    pub _reserved: u32,
+    /// 1 when the vessel's lumen meets another in the image
+    /// ([`VesselSection::meets_another`]).
+    pub meets_another: u32,
     /// (column, row), fractional pixels.
     pub center_px: [f64; 2],
     /// The crossing in the probe frame, m.
@@ -418,7 +420,7 @@ pub fn state_message(truth: &dyn GroundTruth, seq: u64, answers: u64, t_s: f64) 
             vessel: u32::try_from(s.vessel).unwrap_or(u32::MAX),
             kind: kind_code(s.kind),
             in_image: s.in_image as u32,
-            _reserved: 0,
+            meets_another: s.meets_another as u32,
             center_px: s.center_px,
             center_probe: s.center_probe.coords.into(),
             radius_m: s.radius_m,
@@ -472,10 +474,10 @@ fn parse_state(h: &TruthState, sections: &[TruthSection], facts: &TruthFacts) ->
         let kind = kind_of_code(s.kind).ok_or(format!("a section of vessel kind {}", s.kind))?;
         let usable =
             s.center_px.iter().chain(&s.center_probe).chain([&s.radius_m]).all(|v| v.is_finite()) && s.radius_m >= 0.0;
-        if !usable || s.in_image > 1 {
+        if !usable || s.in_image > 1 || s.meets_another > 1 {
             return Err(format!(
-                "a section of vessel {vessel} with non-finite values, a negative radius or in_image {}",
-                s.in_image
+                "a section of vessel {vessel} with non-finite values, a negative radius, in_image {} or meets_another {}",
+                s.in_image, s.meets_another
             ));
         }
         out.push(VesselSection {
@@ -485,6 +487,7 @@ fn parse_state(h: &TruthState, sections: &[TruthSection], facts: &TruthFacts) ->
             center_probe: Point3::from(s.center_probe),
             radius_m: s.radius_m,
             in_image: s.in_image == 1,
+            meets_another: s.meets_another == 1,
         });
     }
     Ok(Snapshot {

@@ -28,9 +28,6 @@ use sonotree_engine::value::Value;
 
 use super::{Target, mean_std, resolve_target, si, stats};
 
-/// Points sampled between two vessels' crossings to tell whether they touch.
-const TOUCH_SAMPLES: usize = 32;
-
 /// The paths kept in the report's series are decimated to at most this many points.
 pub const MAX_PATH_POINTS: usize = 2000;
 
@@ -50,6 +47,8 @@ struct Slots {
     com: Option<Slot>,
     corrections: Option<Slot>,
     fsr: Option<Slot>,
+    /// `segment_vessel`'s claim that the branch has merged.
+    bifurcation: Option<Slot>,
 }
 
 /// The vessel-path observer, alive only for a procedure that publishes a probe pose.
@@ -66,6 +65,8 @@ pub(super) struct Hepatic {
     force: Vec<(f64, Option<f64>, f64)>,
     /// (t, c_COM) every tick of the scan.
     com: Vec<(f64, f64)>,
+    /// When the tracker first claimed the bifurcation, s.
+    claimed_s: Option<f64>,
 }
 
 /// A vessel's true centreline (base frame, m) and its widest lumen radius, m.
@@ -90,11 +91,12 @@ struct Pending {
     crossing: Option<Crossing>,
     /// The nearest of the crossings to the target's first point, along it, mm.
     along_min_mm: Option<f64>,
-    /// The true image plane cuts the bifurcation: the branch and its parent
-    /// touch in it (see [`vessels_touch`]).
+    /// The true image plane cuts the bifurcation: the branch meets another
+    /// vessel in it ([`sonotree_drivers::VesselSection::meets_another`]).
     at_bifurcation: bool,
-    /// The lumen's true diameter at the crossing, as the image shows it, mm.
-    true_diameter_mm: Option<f64>,
+    /// The target lumen's true radius at its crossing in the image (the
+    /// crossing nearest the image's lateral centre), as the image shows it, mm.
+    target_radius_mm: Option<f64>,
     /// The fraction of the face truly coupled to the tissue.
     coupled_fraction: f64,
 }
@@ -124,6 +126,9 @@ struct Detection {
     raw: Option<Mapped>,
     /// Through the true pose (seed 003's IR tracking): the floor.
     truth: Mapped,
+    /// Through the true pose, inside the target's lumen: the tracker is on
+    /// the named vessel, not on another one beside it.
+    on_target: bool,
     /// (estimated, true) lumen diameter, mm.
     diameter_mm: Option<(f64, Option<f64>)>,
 }
@@ -223,38 +228,36 @@ pub fn alignment_error_deg(t_base_probe: &Isometry3<f64>, tangent: &Unit<Vector3
 }
 
 /// Whether the bifurcation was reached: of the frames at which the tracker
-/// saw the vessel, one whose true image plane cut the bifurcation, where the
-/// branch and its parent touch (as a sonographer sees the two lumens meet at
-/// the carina); and the plane's nearest approach to the branch's first
-/// point (along the branch, mm). `tracked` holds (vessel visible, at the
-/// bifurcation, along mm of the plane's crossing).
-pub fn bifurcation(tracked: impl IntoIterator<Item = (bool, bool, Option<f64>)> + Clone) -> (bool, Option<f64>) {
-    let reached = tracked.clone().into_iter().any(|(seen, at, _)| seen && at);
-    let closest = tracked.into_iter().filter_map(|(seen, _, along)| along.filter(|_| seen)).min_by(f64::total_cmp);
+/// was following the target, one whose true image plane cut the
+/// bifurcation, where the branch meets its parent (their walls meet at the
+/// carina, as a sonographer sees the two lumens meet); and the plane's
+/// nearest approach to the branch's first point (along the branch, mm)
+/// over those frames. `tracked` holds, per frame in time order, (t s, the
+/// tracker's centre in the target's lumen, at the bifurcation, along mm of
+/// the plane's crossing). Following: on the target at the frame or within
+/// [`FOLLOWING_WITHIN_S`] before it, because the tracker loses the whole
+/// lumen as the two merge (the union is no lumen's shape, and the image's
+/// edge often cuts it), and the merge is what it reports. A tracker on
+/// another vessel beside the target is not following it.
+pub fn bifurcation(tracked: impl IntoIterator<Item = (f64, bool, bool, Option<f64>)>) -> (bool, Option<f64>) {
+    let (mut reached, mut closest, mut last_seen) = (false, None::<f64>, f64::NEG_INFINITY);
+    for (t, seen, at, along) in tracked {
+        if seen {
+            last_seen = t;
+        }
+        if t - last_seen <= FOLLOWING_WITHIN_S {
+            reached |= at;
+            if let Some(a) = along {
+                closest = Some(closest.map_or(a, |c: f64| c.min(a)));
+            }
+        }
+    }
     (reached, closest)
 }
 
-/// Do two vessels touch in the image plane of `truth`: is every point
-/// between their crossings (probe frame) inside one vessel or the other,
-/// lumen and wall (`outer_m`: each vessel's wall thickness)? Distances are
-/// to the true centrelines in 3D, so an obliquely cut vessel counts with its
-/// elongated section.
-pub fn vessels_touch(
-    truth: &Isometry3<f64>,
-    a: &sonotree_drivers::VesselSection,
-    b: &sonotree_drivers::VesselSection,
-    lines: &[Vec<Point3<f64>>],
-    walls_m: &[f64],
-) -> bool {
-    let (Some(la), Some(lb)) = (lines.get(a.vessel), lines.get(b.vessel)) else { return false };
-    let wall = |k: usize| walls_m.get(k).copied().unwrap_or(0.0);
-    (0..=TOUCH_SAMPLES).all(|k| {
-        let f = k as f64 / TOUCH_SAMPLES as f64;
-        let q = truth * (a.center_probe + (b.center_probe - a.center_probe) * f);
-        let inside = |line: &[Point3<f64>], r: f64| distance_to_polyline(&q, line).is_some_and(|(d, _)| d <= r);
-        inside(la, a.radius_m + wall(a.vessel)) || inside(lb, b.radius_m + wall(b.vessel))
-    })
-}
+/// How long after the tracker last saw the vessel a frame still counts as
+/// followed, for the bifurcation, s.
+pub const FOLLOWING_WITHIN_S: f64 = 1.0;
 
 /// Keep at most `max` of `v`, evenly spaced, the last one included.
 fn decimate<T: Copy>(v: &[T], max: usize) -> Vec<T> {
@@ -290,6 +293,7 @@ impl Hepatic {
             com: bb.slot("coupling_com"),
             corrections: bb.slot("coupling_corrections"),
             fsr: bb.slot("fsr_force"),
+            bifurcation: bb.slot("bifurcation"),
         };
         (slots.fused.is_some() || slots.raw.is_some()).then(|| Hepatic {
             slots,
@@ -300,6 +304,7 @@ impl Hepatic {
             vessels_at_start: None,
             force: Vec::new(),
             com: Vec::new(),
+            claimed_s: None,
         })
     }
 
@@ -308,6 +313,10 @@ impl Hepatic {
         self.force.push((now, si(bb, self.slots.fsr), world.normal_force_true()));
         if let Some(c) = si(bb, self.slots.com) {
             self.com.push((now, c));
+        }
+        if self.claimed_s.is_none() && matches!(self.slots.bifurcation.and_then(|s| bb.get(s)), Some(Value::Bool(true)))
+        {
+            self.claimed_s = Some(now);
         }
         let target = self.target.get_or_insert_with(|| {
             resolve_target(facts).unwrap_or(Target::Unknown("(the phantom has no vessel)".into()))
@@ -357,23 +366,16 @@ impl Hepatic {
         let crossings = plane_crossings(&truth, &centerline, g);
         let crossing = crossings.iter().copied().min_by(|a, b| a.probe.x.abs().total_cmp(&b.probe.x.abs()));
         let along_min_mm = crossings.iter().map(|c| c.along_m * 1e3).min_by(f64::total_cmp);
-        // The branch's crossing in the image; its parent's anywhere in the
-        // plane (its centre may lie past the image's edge while the two
-        // touch inside it).
+        // The branch meeting another vessel in the image, as the frame
+        // draws the deformed tissue, not the undeformed centrelines: under
+        // the probe's press the two differ by millimetres.
         let sections = world.vessel_sections();
-        let lines: Vec<Vec<Point3<f64>>> = world.vessels().into_iter().map(|v| v.centerline_base).collect();
-        let walls: Vec<f64> = facts.vessels.iter().map(|v| v.wall_thickness_m).collect();
-        let at_bifurcation = sections.iter().filter(|a| a.vessel == target && a.in_image).any(|a| {
-            sections.iter().filter(|b| b.vessel != target).any(|b| vessels_touch(&truth, a, b, &lines, &walls))
-        });
-        let true_diameter_mm = self.slots.diameter.and_then(|_| {
-            world
-                .vessel_sections()
-                .into_iter()
-                .filter(|s| s.vessel == target && s.in_image)
-                .min_by(|a, b| a.center_probe.x.abs().total_cmp(&b.center_probe.x.abs()))
-                .map(|s| 2.0 * s.radius_m * 1e3)
-        });
+        let at_bifurcation = sections.iter().any(|a| a.vessel == target && a.in_image && a.meets_another);
+        let target_radius_mm = sections
+            .iter()
+            .filter(|s| s.vessel == target && s.in_image)
+            .min_by(|a, b| a.center_probe.x.abs().total_cmp(&b.center_probe.x.abs()))
+            .map(|s| s.radius_m * 1e3);
         Pending {
             t,
             fused,
@@ -384,7 +386,7 @@ impl Hepatic {
             crossing,
             along_min_mm,
             at_bifurcation,
-            true_diameter_mm,
+            target_radius_mm,
             centerline,
             coupled_fraction: world.coupled_fraction(),
         }
@@ -407,11 +409,13 @@ impl Hepatic {
                 let q = t * in_probe;
                 distance_to_polyline(&q, &p.centerline).map(|(d, _)| (q, d * 1e3))
             };
+            let truth = score(&p.truth)?;
             Some(Detection {
                 fused: p.fused.as_ref().and_then(score),
                 raw: p.raw.as_ref().and_then(score),
-                truth: score(&p.truth)?,
-                diameter_mm: si(bb, self.slots.diameter).map(|d| (d * 1e3, p.true_diameter_mm)),
+                on_target: p.target_radius_mm.is_some_and(|r| truth.1 <= r),
+                truth,
+                diameter_mm: si(bb, self.slots.diameter).map(|d| (d * 1e3, p.target_radius_mm.map(|r| 2.0 * r))),
             })
         });
         Frame {
@@ -451,6 +455,7 @@ impl Hepatic {
         m.insert("frames".into(), json!(frames.len()));
         let detections: Vec<&Detection> = frames.iter().filter_map(|f| f.detection.as_ref()).collect();
         m.insert("detections".into(), json!(detections.len()));
+        m.insert("detections_on_target".into(), json!(detections.iter().filter(|d| d.on_target).count()));
         if !frames.is_empty() {
             m.insert("availability".into(), json!(detections.len() as f64 / frames.len() as f64));
         }
@@ -469,8 +474,14 @@ impl Hepatic {
         let vessels = self.vessels_at_start.as_deref().unwrap_or(&[]);
         if Self::is_branch(vessels, index) {
             let line = &vessels[index].line;
+            // Up to the tracker's claim, which may come after the last
+            // advance (the plane still turns while the vessel is centred),
+            // else over the scan.
+            let end = self.claimed_s.unwrap_or(scan_end);
+            let frames: Vec<&Frame> = self.frames.iter().filter(|f| f.t <= end + 1e-9).collect();
+            let on_target = |f: &Frame| f.detection.as_ref().is_some_and(|d| d.on_target);
             let (reached, closest) =
-                bifurcation(frames.iter().map(|f| (f.detection.is_some(), f.at_bifurcation, f.along_min_mm)));
+                bifurcation(frames.iter().map(|f| (f.t, on_target(f), f.at_bifurcation, f.along_min_mm)));
             m.insert("bifurcation_reached".into(), json!(reached));
             if let Some(c) = closest {
                 m.insert("bifurcation_closest_mm".into(), json!(c));
@@ -613,15 +624,23 @@ mod tests {
     }
 
     #[test]
-    fn the_bifurcation_counts_where_the_vessels_touch_while_tracked() {
-        let reached = [(true, false, Some(12.0)), (true, true, Some(8.9)), (false, true, Some(0.5))];
+    fn the_bifurcation_counts_where_the_vessels_meet_while_followed() {
+        let reached = [(0.0, true, false, Some(12.0)), (0.04, true, true, Some(8.9)), (3.0, false, true, Some(0.5))];
         assert_eq!(bifurcation(reached), (true, Some(8.9)));
-        // At the bifurcation only while the tracker had lost the vessel: not reached.
+        // The lumen lost as it merges: the merge just after still counts.
+        let merging = [(0.0, true, false, Some(9.0)), (0.04, false, true, Some(8.8)), (0.08, false, true, Some(8.6))];
+        assert_eq!(bifurcation(merging), (true, Some(8.6)));
+        // At the bifurcation only long after the tracker had lost the vessel: not reached.
         assert_eq!(
-            bifurcation([(false, true, Some(1.0)), (true, false, Some(9.5)), (true, false, None)]),
+            bifurcation([
+                (0.0, false, true, Some(1.0)),
+                (1.0, true, false, Some(9.5)),
+                (1.04, true, false, None),
+                (2.1, false, true, Some(1.0))
+            ]),
             (false, Some(9.5))
         );
-        assert_eq!(bifurcation([(true, false, None)]), (false, None));
+        assert_eq!(bifurcation([(0.0, true, false, None)]), (false, None));
         // The plane's crossing, along an L-shaped centreline: 10 mm down x, then along y.
         let line = [Point3::new(-0.01, -0.02, -0.02), Point3::new(-0.01, -0.01, -0.02), Point3::new(0.0, -0.01, -0.02)];
         let plane_at = |y: f64| plane_crossings(&probe_down_at(-0.005, y, 0.0), &line, &small_geometry());

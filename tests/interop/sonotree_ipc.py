@@ -52,7 +52,7 @@ try:
 except ImportError:  # the layouts can be checked without the package
     iox2 = None
 
-PROTOCOL_VERSION = 2
+PROTOCOL_VERSION = 3
 MAX_JOINTS = 8
 DETAIL_BYTES = 192
 MAX_FRAME_BYTES = 1024 * 1024 * 3

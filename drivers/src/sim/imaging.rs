@@ -489,6 +489,115 @@ struct SegmentBox {
     nearer_than: f32,
 }
 
+impl SegmentBox {
+    /// Where `p` (probe frame) lies against this segment's lumen, squeezed
+    /// about its centre (wider, flatter): the offset from the segment with
+    /// its lateral and vertical parts scaled by the squeeze, and the lumen
+    /// radius there. Inside the lumen when the offset is shorter.
+    fn squeezed_offset(&self, p: &Point3<f64>) -> (f64, f64, f64, f64) {
+        let t = ((p - self.a).dot(&self.ab) * self.inv_l2).clamp(0.0, 1.0);
+        let off = p - (self.a + self.ab * t);
+        (off.x * self.inv_lat, off.y, off.z * self.inv_vert, self.ra + (self.rb - self.ra) * t)
+    }
+
+    /// The wall's thickness on the side a squeezed offset points to (its
+    /// thick side turns along the vessel), m.
+    fn wall_toward(&self, ox: f64, oz: f64) -> f64 {
+        let per_in_plane = 1.0 / (ox * ox + oz * oz).sqrt().max(1e-9);
+        let toward = (ox * self.ecc_dir.0 + oz * self.ecc_dir.1) * per_in_plane;
+        (self.wall * (1.0 + self.ecc * toward)).max(1e-5)
+    }
+
+    /// Is `p` (probe frame) in the vessel, lumen or wall, as drawn here?
+    fn holds(&self, p: &Point3<f64>) -> bool {
+        let (ox, oy, oz, r) = self.squeezed_offset(p);
+        (ox * ox + oy * oy + oz * oz).sqrt() - r < self.wall_toward(ox, oz)
+    }
+}
+
+/// Whether each vessel meets another in the image plane, lumen and wall, as
+/// the B-mode draws them (deformed by the probe, squeezed and pulsing, on
+/// the pixel grid, as [`PlaneMaps`] draws them): a pixel of its lumen or
+/// wall lies in another vessel too, or next to one that does. Then the
+/// image cuts the bifurcation: the two vessels' walls meet at the carina
+/// before their lumens join, and their lumens are at most the two walls
+/// apart (1.2 mm in seed 003's phantom), a seam the lateral resolution
+/// blurs and the lateral walls' weak specular echo hardly shows. The
+/// tissue's shift is taken exactly at each pixel where the maps interpolate
+/// it from a coarse grid (a difference well under a pixel). Tested for the
+/// vessels `wanted` says; the others, and a vessel with no segment near
+/// the image: false.
+pub(super) fn vessels_meet(
+    phantom: &Phantom,
+    g: &ImageGeometry,
+    def: &Deformation,
+    pressure: f64,
+    t_probe_phantom: &Isometry3<f64>,
+    wanted: impl Fn(usize) -> bool,
+) -> Vec<bool> {
+    let raster = Raster { phantom, g, def, pressure, t_probe_phantom };
+    let boxes = raster.segment_boxes(0.0);
+    (0..phantom.vessels.len()).map(|k| wanted(k) && raster.vessel_meets(&boxes, k)).collect()
+}
+
+impl Raster<'_> {
+    /// [`vessels_meet`] of vessel `k`: its pixels (its segments' boxes and
+    /// a pixel around them) tested against the other vessels' segments
+    /// whose boxes reach there.
+    fn vessel_meets(&self, boxes: &[SegmentBox], k: usize) -> bool {
+        let g = self.g;
+        let (w, h) = (g.width_px as usize, g.height_px as usize);
+        // The boxes hold at most 254 vessels, whose ids fit a u8.
+        let Ok(id) = u8::try_from(k + 1) else { return false };
+        let own: Vec<&SegmentBox> = boxes.iter().filter(|b| b.id == id).collect();
+        let (Some(u0), Some(u1), Some(v0), Some(v1)) = (
+            own.iter().map(|b| b.u.0).min(),
+            own.iter().map(|b| b.u.1).max(),
+            own.iter().map(|b| b.v.0).min(),
+            own.iter().map(|b| b.v.1).max(),
+        ) else {
+            return false;
+        };
+        // A pixel of this vessel next to one of another lies in both boxes,
+        // one of them grown by a pixel: only where they overlap is tested
+        // (and a pixel around it, for the neighbours).
+        let grow = |(a, b): (usize, usize), n: usize| (a.saturating_sub(1), (b + 1).min(n - 1));
+        let ((u0, u1), (v0, v1)) = (grow((u0, u1), w), grow((v0, v1), h));
+        let others: Vec<&SegmentBox> =
+            boxes.iter().filter(|b| b.id != id && b.u.0 <= u1 && b.u.1 >= u0 && b.v.0 <= v1 && b.v.1 >= v0).collect();
+        let overlap = |lo: usize, hi: usize, f: fn(&SegmentBox) -> (usize, usize)| {
+            let a = others.iter().map(|b| f(b).0).min()?.max(lo);
+            let b = others.iter().map(|b| f(b).1).max()?.min(hi);
+            (a <= b).then_some((a, b))
+        };
+        let (Some(us), Some(vs)) = (overlap(u0, u1, |b| b.u), overlap(v0, v1, |b| b.v)) else {
+            return false;
+        };
+        let ((u0, u1), (v0, v1)) = (grow(us, w), grow(vs, h));
+        let [sx, sy] = g.spacing_m;
+        let cols = u1 - u0 + 1;
+        let (mut in_own, mut in_other) = (Vec::new(), Vec::new());
+        for v in v0..=v1 {
+            let z_img = (v as f64 + 0.5) * sy;
+            for u in u0..=u1 {
+                let x = (u as f64 + 0.5) * sx - g.width_m / 2.0;
+                let shift = if self.def.is_loaded() { self.def.shift(x, z_img) } else { 0.0 };
+                let p = Point3::new(x, 0.0, z_img - shift);
+                in_own.push(own.iter().any(|b| b.holds(&p)));
+                in_other.push(others.iter().any(|b| b.holds(&p)));
+            }
+        }
+        (0..in_own.len()).filter(|&i| in_own[i]).any(|i| {
+            let (c, r) = (i % cols, i / cols);
+            in_other[i]
+                || (c > 0 && in_other[i - 1])
+                || (c + 1 < cols && in_other[i + 1])
+                || (r > 0 && in_other[i - cols])
+                || in_other.get(i + cols).copied().unwrap_or(false)
+        })
+    }
+}
+
 /// Rows of a vessel map, as mutable slices of each field.
 struct VesselRows<'m> {
     first_row: usize,
@@ -654,12 +763,8 @@ impl Raster<'_> {
                     let x = (u as f64 + 0.5) * sx - g.width_m / 2.0;
                     let z = z_img - shift_m[v * w + u] as f64;
                     let p = Point3::new(x, z * shear, z);
-                    let t = ((p - b.a).dot(&b.ab) * b.inv_l2).clamp(0.0, 1.0);
-                    let off = p - (b.a + b.ab * t);
-                    // The lumen squeezed about its centre: wider, flatter.
-                    let (ox, oz) = (off.x * b.inv_lat, off.z * b.inv_vert);
-                    let d2 = ox * ox + off.y * off.y + oz * oz;
-                    let r = b.ra + (b.rb - b.ra) * t;
+                    let (ox, oy, oz, r) = b.squeezed_offset(&p);
+                    let d2 = ox * ox + oy * oy + oz * oz;
                     // Farther than the nearest boundary found so far: no sqrt.
                     let best = rows.sd[i] as f64 + r;
                     if best <= 0.0 || d2 >= best * best * (1.0 + 1e-6) {
@@ -674,8 +779,7 @@ impl Raster<'_> {
                         rows.seg[i] = b.seg;
                         let per_in_plane = 1.0 / (ox * ox + oz * oz).sqrt().max(1e-9);
                         rows.facing[i] = (255.0 * (oz * per_in_plane).abs()) as u8;
-                        let toward = (ox * b.ecc_dir.0 + oz * b.ecc_dir.1) * per_in_plane;
-                        rows.wall[i] = (b.wall * (1.0 + b.ecc * toward)).max(1e-5) as f32;
+                        rows.wall[i] = b.wall_toward(ox, oz) as f32;
                     }
                 }
             }

@@ -321,6 +321,19 @@ impl Phantom {
         })
     }
 
+    /// Does vessel `k` branch off another: does its first point lie within
+    /// another vessel, lumen or wall?
+    pub fn is_branch(&self, k: usize) -> bool {
+        let Some(root) = self.vessels.get(k).and_then(|v| v.points.first()) else { return false };
+        self.vessels.iter().enumerate().filter(|(j, _)| *j != k).any(|(_, v)| {
+            v.points.windows(2).zip(v.radii.windows(2)).any(|(ab, r)| {
+                let d = ab[1] - ab[0];
+                let t = ((root - ab[0]).dot(&d) / d.norm_squared().max(1e-18)).clamp(0.0, 1.0);
+                (root - (ab[0] + d * t)).norm() <= r[0].max(r[1]) + v.wall
+            })
+        })
+    }
+
     /// The part [t0, t1] of the ray `origin + t dir` (|dir| = 1, t in [0, max])
     /// that lies inside the tissue (block intersected with the surface solid).
     pub fn ray_interval(&self, origin: &Point3<f64>, dir: &Vector3<f64>, max: f64) -> Option<(f64, f64)> {

@@ -4,7 +4,7 @@
 use nalgebra::{Isometry3, Vector3};
 
 use super::bmode::Synth;
-use super::imaging::{FrameState, PlaneMaps};
+use super::imaging::{FrameState, PlaneMaps, vessels_meet};
 use super::phantom::Phantom;
 use super::presets::{self, probe_down};
 use super::rng::SimRng;
@@ -247,4 +247,70 @@ fn pressing_moves_a_deep_vessel_by_the_elastic_displacement_and_the_truth_agrees
     let def = Deformation::new(w.phantom(), &t_phantom_probe, &w.spec().probe, fs.normal_force_n);
     let rigid_mm = depth_mm - def.displacement(artery.center_probe.x, 0.02) * 1e3;
     assert!((rigid_mm - 16.0).abs() < 0.3, "rigid depth {rigid_mm} mm");
+}
+
+/// Is the region of the maps around pixel `start` that vessels fill
+/// (4-connected pixels of lumen or wall, of any vessel) more than vessel
+/// `k`'s: does the drawn image show `k` meeting another vessel? The maps'
+/// answer, which [`vessels_meet`] must give without drawing them.
+fn meets_in_maps(maps: &PlaneMaps, k: usize, start: usize) -> bool {
+    let (w, h) = (maps.width, maps.height);
+    let vessel = |i: usize| maps.vessels.id[i] > 0 && maps.vessels.sd[i] < maps.vessels.wall[i];
+    if !vessel(start) {
+        return false;
+    }
+    let mut seen = vec![false; w * h];
+    let mut todo = vec![start];
+    seen[start] = true;
+    while let Some(i) = todo.pop() {
+        if maps.vessels.id[i] as usize != k + 1 {
+            return true;
+        }
+        let (u, v) = (i % w, i / w);
+        let near =
+            [(u > 0).then(|| i - 1), (u + 1 < w).then(|| i + 1), (v > 0).then(|| i - w), (v + 1 < h).then(|| i + w)];
+        for j in near.into_iter().flatten() {
+            if !seen[j] && vessel(j) {
+                seen[j] = true;
+                todo.push(j);
+            }
+        }
+    }
+    false
+}
+
+/// Seed 003's branch, cut across at each 0.5 mm of its first 20 mm under a
+/// 2 N press: it meets the main vessel over its first 6.5 mm (its lumen
+/// joins the main one's over 5 mm) and not beyond, and
+/// [`vessels_meet`] says so exactly where the drawn maps do.
+#[test]
+fn a_branch_meets_its_parent_where_the_drawn_image_shows_them_as_one() {
+    let spec = presets::hepatic_branched();
+    let phantom = Phantom::new(&spec.phantom).unwrap();
+    let g = super::imaging::geometry(&spec.probe);
+    let branch = &phantom.vessels[1];
+    let mut maps = PlaneMaps::default();
+    let mut seen = Vec::new();
+    for step in 0..=40 {
+        let along = step as f64 * 0.5e-3;
+        let k = branch.arc_m.iter().rposition(|&a| a <= along).unwrap().min(branch.points.len() - 2);
+        let (a, b) = (branch.points[k], branch.points[k + 1]);
+        let p = a + (b - a) * ((along - branch.arc_m[k]) / (branch.arc_m[k + 1] - branch.arc_m[k]));
+        let heading = (b.x - a.x).atan2(b.y - a.y);
+        // Beam down, the image normal along the branch, the face on the surface.
+        let face = presets::surface_z(spec.phantom.surface, p.x, p.y) - 1e-3;
+        let down = probe_down(0.0, 0.0, 0.0).to_isometry().rotation;
+        let turn = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -heading);
+        let pose = Isometry3::from_parts(Vector3::new(p.x, p.y, face).into(), turn * down);
+        maps.update(&phantom, &spec.probe, &pose, &state(0.3, 2.0));
+        let meets = vessels_meet(&phantom, &g, &maps.deformation, maps.pressure, &pose.inverse(), |v| v == 1)[1];
+        // The branch's centre where the image shows it (moved by the press).
+        let c = pose.inverse() * p;
+        let [u, v] = g.probe_to_pixel(&nalgebra::Point3::new(c.x, c.y, maps.deformation.image_depth(c.x, c.z)));
+        let start = v.round() as usize * maps.width + u.round() as usize;
+        assert_eq!(meets, meets_in_maps(&maps, 1, start), "{:.1} mm along the branch", along * 1e3);
+        seen.push(meets);
+    }
+    let first_apart = seen.iter().position(|j| !j).unwrap_or(seen.len());
+    assert!(first_apart >= 2 && seen[first_apart..].iter().all(|j| !j), "met at the root, then apart: {seen:?}");
 }

@@ -11,7 +11,7 @@ use super::camera::SimCamera;
 use super::catheter::Catheter;
 use super::contact::{ContactState, contact, coupled_columns};
 use super::faults::{self, Active};
-use super::imaging::{FrameState, lumen, pressure_now};
+use super::imaging::{FrameState, lumen, pressure_now, vessels_meet};
 use super::kinematics::{Chain, ik};
 use super::motion::Motion;
 use super::phantom::Phantom;
@@ -58,6 +58,10 @@ pub struct SimWorld {
     /// The last B-mode instants (time, probe over the tissue, frame state),
     /// newest last: a Doppler frame shows the one nearest its latency ago.
     bmode_instants: std::collections::VecDeque<(f64, Isometry3<f64>, FrameState)>,
+    /// Per vessel, whether it meets another as the latest B-mode instant
+    /// draws them (a branch at its bifurcation: [`vessels_meet`]); computed
+    /// once per frame instant, not at every step that asks for the truth.
+    meets_in_frame: Vec<bool>,
     /// How far the probe has slid in contact, m (the gel thins).
     travel_in_contact_m: f64,
     motion: Motion,
@@ -273,6 +277,7 @@ impl SimWorld {
             prev_rotation,
             previous_pose: None,
             bmode_instants: std::collections::VecDeque::new(),
+            meets_in_frame: Vec::new(),
             travel_in_contact_m: 0.0,
             motion: Motion::new(&spec_motion, spec_seed),
             active: Active::default(),
@@ -538,6 +543,13 @@ impl SimWorld {
         // it once for both, [`SimProbe::grey`]).
         let latency = ps.doppler.latency_s.max(0.0);
         if bmode_due {
+            // Only a branch can meet its parent at a bifurcation.
+            let def = Deformation::new(&self.phantom, &t_phantom_probe, &ps, state.normal_force_n);
+            let pressure = pressure_now(&self.phantom, t);
+            let g = self.probe.geometry;
+            let phantom = &self.phantom;
+            self.meets_in_frame =
+                vessels_meet(phantom, &g, &def, pressure, &t_phantom_probe.inverse(), |k| phantom.is_branch(k));
             self.bmode_instants.push_back((t, t_phantom_probe, state));
             let keep_s = latency + 2.0 / ps.bmode_rate_hz;
             while self.bmode_instants.front().is_some_and(|(t0, _, _)| *t0 < t - keep_s - 1e-9) {
@@ -737,6 +749,7 @@ impl GroundTruth for SimWorld {
                     center_probe: c,
                     radius_m: (ra + (rb - ra) * f) * 0.5 * (lat + vert),
                     in_image: in_bounds && in_tissue,
+                    meets_another: self.meets_in_frame.get(k).copied().unwrap_or(false),
                 });
             }
         }
