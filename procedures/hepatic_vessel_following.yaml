@@ -99,21 +99,23 @@ tree:
                             fallback:
                               - bifurcation_reached: {}
                               - check: { key: scanned, at_least: $max_scan }
-                          do:
-                            reactive_sequence:        # the first unmet need acts
-                              - fallback:
-                                  - fsr_below: { max: $lift_force }
-                                  - lift_off: { until: 75 % of $lift_force, speed: $lift_speed }
-                              - fallback:
-                                  - coupled: {}
-                                  - adjust_coupling: {}
-                              - fallback:
-                                  - vessel_centered: { tolerance: $center_threshold }
-                                  - center_vessel: { until: $center_until, look: 0 s }
-                              - fallback:
-                                  - centerline_aligned: { kinematics: $kinematics, tolerance: $align_tolerance }
-                                  - align_centerline: { kinematics: $kinematics }
-                              - advance: { step: 1 mm, speed: $scan_speed }
+                          do:                         # the bifurcation ends the step at once,
+                            reactive_fallback:        # whichever need was acting
+                              - bifurcation_reached: {}
+                              - reactive_sequence:      # the first unmet need acts
+                                  - fallback:
+                                      - fsr_below: { max: $lift_force }
+                                      - lift_off: { until: 75 % of $lift_force, speed: $lift_speed }
+                                  - fallback:
+                                      - coupled: {}
+                                      - adjust_coupling: {}
+                                  - fallback:
+                                      - vessel_centered: { tolerance: $center_threshold }
+                                      - center_vessel: { until: $center_until, look: 0 s }
+                                  - fallback:
+                                      - centerline_aligned: { kinematics: $kinematics, tolerance: $align_tolerance }
+                                      - align_centerline: { kinematics: $kinematics }
+                                  - advance: { step: 1 mm, speed: $scan_speed }
                       on_violation: { log: { message: vessel lost; stopping the scan } }
                   - fallback:
                       - bifurcation_reached: {}

@@ -375,8 +375,10 @@ enum Follow {
 ///
 /// Every `period`, the newest B-mode frame is segmented
 /// ([`segment`]) and one instance followed: the one nearest the last centre
-/// within `max_jump`, or the largest when there is no last centre (always,
-/// before the scan advances: `scanned` absent or 0); with a
+/// within `max_jump`, or the one under the probe when there is no last
+/// centre (always, before the scan advances: `scanned` absent or 0; of the
+/// lumens at least half the largest's size, the one nearest the image's
+/// lateral centre); with a
 /// branch in view, the left or right one if `follow` says so. The
 /// bifurcation, watched for once the scan advances (`scanned` > 0) and the
 /// lumen has been followed for [`FOLLOWED_FRAMES`]: a second lumen seen within the last [`BRANCH_MEMORY`]
@@ -473,8 +475,8 @@ impl SegmentVessel {
 
     /// The instance to follow among the whole (not cut) ones of `found`
     /// (largest first).
-    fn choose(&self, found: &[VesselInstance]) -> Option<VesselInstance> {
-        choose(found, self.side(), self.last, self.max_jump)
+    fn choose(&self, found: &[VesselInstance], width_px: usize) -> Option<VesselInstance> {
+        choose(found, self.side(), self.last, self.max_jump, width_px as f64 / 2.0)
     }
 }
 
@@ -577,11 +579,11 @@ impl Skill<Rig> for SegmentVessel {
         let scanning = cx.bb.get(self.scanned).and_then(Value::as_quantity).is_some_and(|q| q.si > 0.0);
         // Before the scan advances, the probe is still coming down and a
         // half-coupled face shows passing dark blobs: no prior is kept, the
-        // largest whole lumen is the vessel.
+        // vessel under the probe is the one (see [`choose`]).
         if !scanning {
             self.last = None;
         }
-        let chosen = self.choose(&found);
+        let chosen = self.choose(&found, frame.image.width as usize);
         let before = self.bifurcation.seen;
         // Before the scan advances lumens join shadows' edges: nothing to
         // watch.
@@ -633,12 +635,18 @@ impl Skill<Rig> for SegmentVessel {
 
 /// The vessel to follow among the whole (not cut) instances found: with
 /// two in view, the one on the side `follow` names; else the one nearest
-/// `last` within `max_jump_px`; with no prior, the largest.
+/// `last` within `max_jump_px`; with no prior, the vessel under the probe
+/// (where the operator placed it): of the lumens at least
+/// [`UNDER_PROBE_SHARE`] of the largest's area, the one nearest the image's
+/// lateral centre `centre_x_px`. The share keeps a dark blob of a
+/// half-coupled face out; a vessel of about the size of one beside it (a
+/// branch running along its parent) is not the larger one by default.
 fn choose(
     found: &[VesselInstance],
     follow: Follow,
     last: Option<VesselInstance>,
     max_jump_px: f64,
+    centre_x_px: f64,
 ) -> Option<VesselInstance> {
     let whole: Vec<VesselInstance> = found.iter().filter(|f| !f.cut).copied().collect();
     let by_x = |pick_left: bool| {
@@ -657,9 +665,20 @@ fn choose(
             .filter(|(d, _)| *d <= max_jump_px)
             .min_by(|a, b| a.0.total_cmp(&b.0))
             .map(|(_, f)| f),
-        (_, _, None) => whole.first().copied(),
+        (_, _, None) => {
+            let largest = whole.iter().map(|f| f.area_px).fold(0.0, f64::max);
+            whole
+                .iter()
+                .filter(|f| f.area_px >= UNDER_PROBE_SHARE * largest)
+                .min_by(|a, b| (a.center_px[0] - centre_x_px).abs().total_cmp(&(b.center_px[0] - centre_x_px).abs()))
+                .copied()
+        }
     }
 }
+
+/// With no vessel followed yet, lumens of at least this share of the
+/// largest's area may be the one under the probe.
+const UNDER_PROBE_SHARE: f64 = 0.5;
 
 #[cfg(test)]
 mod tests {
@@ -771,7 +790,7 @@ mod tests {
     fn watched(w: usize, h: usize, followed: &[u8], frames: &[Vec<u8>]) -> bool {
         let seg = |px: &[u8]| segment(&GrayImage::new(w, h, px).unwrap(), 20.0);
         let first = seg(followed);
-        let mut last = choose(&first, Follow::Nearest, None, 80.0).expect("the followed lumen");
+        let mut last = choose(&first, Follow::Nearest, None, 80.0, 256.0).expect("the followed lumen");
         let mut watch = BifurcationWatch::default();
         for _ in 0..4 {
             assert!(!watch.watch(&last, true, &first, 80.0), "following alone is no bifurcation");
@@ -779,7 +798,7 @@ mod tests {
         frames.iter().any(|px| {
             let found = seg(px);
             let seen = watch.watch(&last, true, &found, 80.0);
-            last = choose(&found, Follow::Nearest, Some(last), 80.0).unwrap_or(last);
+            last = choose(&found, Follow::Nearest, Some(last), 80.0, 256.0).unwrap_or(last);
             seen
         })
     }
@@ -840,20 +859,25 @@ mod tests {
         assert_eq!(found.len(), 2, "{found:?}");
         let x = |f: Option<VesselInstance>| f.map(|f| f.center_px[0].round());
         let (left, right) = (Some(130.0), Some(380.0));
-        assert_eq!(x(choose(&found, Follow::Left, None, 80.0)), left);
-        assert_eq!(x(choose(&found, Follow::Right, None, 80.0)), right);
+        assert_eq!(x(choose(&found, Follow::Left, None, 80.0, 256.0)), left);
+        assert_eq!(x(choose(&found, Follow::Right, None, 80.0, 256.0)), right);
         // `left` wins over the prior: the branch is chosen, not the track.
-        assert_eq!(x(choose(&found, Follow::Left, Some(found[0]), 80.0)), left);
+        assert_eq!(x(choose(&found, Follow::Left, Some(found[0]), 80.0, 256.0)), left);
         // Nearest: the one within max_jump of where the vessel was, else none;
-        // with no prior the largest.
+        // with no prior the one under the probe: the right one, as the left
+        // is under half its size.
         let near_left = VesselInstance { center_px: [150.0, 190.0], ..found[0] };
-        assert_eq!(x(choose(&found, Follow::Nearest, Some(near_left), 80.0)), left);
-        assert_eq!(x(choose(&found, Follow::Nearest, Some(near_left), 10.0)), None);
-        assert_eq!(x(choose(&found, Follow::Nearest, None, 80.0)), right);
+        assert_eq!(x(choose(&found, Follow::Nearest, Some(near_left), 80.0, 256.0)), left);
+        assert_eq!(x(choose(&found, Follow::Nearest, Some(near_left), 10.0, 256.0)), None);
+        assert_eq!(x(choose(&found, Follow::Nearest, None, 80.0, 256.0)), right);
+        // Two of about one size: the one nearer the image's centre, the smaller.
+        let similar =
+            [found[0], VesselInstance { center_px: [300.0, 200.0], area_px: 0.9 * found[0].area_px, ..found[0] }];
+        assert_eq!(x(choose(&similar, Follow::Nearest, None, 80.0, 256.0)), Some(300.0));
         // One vessel in view (the right one; found[0] is the larger): a
         // side rule does not apply, the prior does.
         let one = [found[0]];
-        assert_eq!(x(choose(&one, Follow::Left, Some(near_left), 80.0)), None);
-        assert_eq!(x(choose(&one, Follow::Left, None, 80.0)), right);
+        assert_eq!(x(choose(&one, Follow::Left, Some(near_left), 80.0, 256.0)), None);
+        assert_eq!(x(choose(&one, Follow::Left, None, 80.0, 256.0)), right);
     }
 }
