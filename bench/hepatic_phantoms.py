@@ -11,11 +11,17 @@ its line by HEADING, 5 mm above the surface. The generator follows
 drivers/src/sim/presets.rs::hepatic_branched, with the figures changed.
 
 Usage: bench/hepatic_phantoms.py   (writes the files; prints their names)
+       bench/hepatic_phantoms.py --held-out   (writes HELD_OUT to
+       scenarios/study_hepatic_held_out/: ten more, each figure set to a value
+       none of the first set has, for checking a change made while looking at
+       the first set)
 """
 import math
 import os
 
-OUT = os.path.join(os.path.dirname(__file__), "..", "scenarios", "study_hepatic")
+import sys
+
+SCENARIOS = os.path.join(os.path.dirname(__file__), "..", "scenarios")
 
 # name: (angle deg, turn mm, depth mm, radius mm, surface mm, dip deg, breathing mm, heading deg, description)
 PHANTOMS = {
@@ -32,6 +38,22 @@ PHANTOMS = {
     "breathing_3mm": (65, 30, 18, 2.8, 140, 15, 3, 8, "3 mm breathing at 15 /min"),
     "breathing_8mm": (65, 30, 18, 2.8, 140, 15, 8, -8, "8 mm breathing at 15 /min"),
     "steep_deep_breathing": (75, 25, 24, 2.4, 120, 15, 5, 12, "75 deg branch, 24 mm deep, 5 mm breathing"),
+}
+
+# Written 2026-12-18 for the bifurcation truth and the reactive stop (issue
+# 14), after the first set had been looked at: angles, turns, depths, radii,
+# surfaces, dips, breathing and headings between and beyond the first set's.
+HELD_OUT = {
+    "angle_55": (55, 26, 16, 2.6, 160, 10, 0, 9, "a branch leaving at 55 deg"),
+    "angle_85": (85, 34, 20, 2.5, 150, 15, 0, -11, "a branch leaving at 85 deg"),
+    "angle_35": (35, 22, 18, 2.8, 140, 15, 0, 7, "a branch leaving at 35 deg"),
+    "turn_24_deep_22": (70, 24, 22, 2.7, 130, 12, 0, -9, "a 70 deg branch turning over 24 mm, 22 mm deep"),
+    "turn_38_shallow_14": (60, 38, 14, 3.0, 170, 18, 0, 10, "a 60 deg branch turning over 38 mm, 14 mm deep"),
+    "small_2_3": (65, 30, 16, 2.3, 140, 15, 0, -7, "4.6 mm vessels"),
+    "large_3_2": (65, 30, 20, 3.2, 140, 15, 0, 8, "6.4 mm vessels"),
+    "surface_110": (65, 30, 18, 2.8, 110, 25, 0, -12, "a curved surface (R 110 mm) and a 25 deg dip"),
+    "breathing_5mm": (70, 28, 18, 2.6, 140, 15, 5, 9, "5 mm breathing at 15 /min"),
+    "breathing_12mm": (60, 30, 20, 2.8, 150, 15, 12, -10, "12 mm breathing at 15 /min"),
 }
 
 
@@ -58,8 +80,11 @@ def mm(p):
 
 
 def main():
-    os.makedirs(OUT, exist_ok=True)
-    for seed, (name, (angle, turn, depth, radius, surface, dip, breathing, heading, desc)) in enumerate(PHANTOMS.items()):
+    held_out = "--held-out" in sys.argv[1:]
+    out = os.path.join(SCENARIOS, "study_hepatic_held_out" if held_out else "study_hepatic")
+    phantoms, first_seed = (HELD_OUT, 600) if held_out else (PHANTOMS, 500)
+    os.makedirs(out, exist_ok=True)
+    for seed, (name, (angle, turn, depth, radius, surface, dip, breathing, heading, desc)) in enumerate(phantoms.items()):
         branch = branch_points(angle, turn, depth, dip)
         main_line = [(-0.02, -0.06 + 0.01 * k, depth / 1e3) for k in range(13)]
         start = branch[max(len(branch) - 6, 0)]
@@ -68,7 +93,7 @@ def main():
             f"scenario: hepatic_{name}",
             f"description: \"branched vessel phantom: {desc}\"",
             "preset: hepatic_branched",
-            f"seed: {500 + seed}",
+            f"seed: {first_seed + seed}",
             "target: branch",
             "arm:",
             f"  start: {{ x: {start[0] * 1e3:.2f} mm, y: {start[1] * 1e3:.2f} mm, above: 5 mm, heading: {heading} deg }}",
@@ -84,7 +109,7 @@ def main():
         ]
         if breathing:
             lines += ["motion:", f"  breathing: {breathing} mm", "  breathing_rate: 0.25 Hz"]
-        path = os.path.join(OUT, f"{name}.yaml")
+        path = os.path.join(out, f"{name}.yaml")
         with open(path, "w") as f:
             f.write("\n".join(lines) + "\n")
         print(path)

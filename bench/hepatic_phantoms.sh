@@ -6,6 +6,8 @@
 # kinematics, procedures/hepatic_vessel_following.yaml at its defaults, two
 # runs at a time; the table of outcome, bifurcation and errors (phantoms.md).
 # Usage: bench/hepatic_phantoms.sh [OUT_DIR]   (default out/hepatic_phantoms)
+# PHANTOMS=scenarios/study_hepatic_held_out runs the held-out set instead
+# (bench/hepatic_phantoms.py --held-out).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:-out/hepatic_phantoms}
@@ -13,7 +15,7 @@ mkdir -p "$out"
 cargo build --release -q
 bin=${CARGO_TARGET_DIR:-target}/release/sonotree
 jobs=()
-for f in scenarios/study_hepatic/*.yaml; do
+for f in "${PHANTOMS:-scenarios/study_hepatic}"/*.yaml; do
   for kin in fused raw; do jobs+=("$f $kin"); done
 done
 run() {
