@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 
 use sonotree_drivers::sim::probe::{LUMEN_LABEL, UNSEEN_LABEL};
 use sonotree_engine::skill::FileParam;
-use sonotree_skills::marking::tumor::{section_of_probabilities, segment_tumor};
+use sonotree_skills::marking::tumor::find_tumor;
 use sonotree_skills::perception::model::{SegmentationModel, lumen_mask};
 use sonotree_skills::perception::segmentation::segment_with_mask;
 use sonotree_skills::perception::template::GrayImage;
@@ -156,14 +156,7 @@ pub fn score(
                 }
                 (Target::Tumor, m) => {
                     // The section segment_tumor takes, cut or not.
-                    let section = match m {
-                        Some(m) => {
-                            let grid = m.output_size();
-                            section_of_probabilities(m.probabilities(&image)?, grid, &image, min_diameter_px)
-                        }
-                        None => segment_tumor(&image, min_diameter_px, TUMOR_DARK_FRACTION),
-                    };
-                    match section {
+                    match find_tumor(m.as_mut(), &image, min_diameter_px, TUMOR_DARK_FRACTION)? {
                         Some(t) => t.paint(w, h, LUMEN, &mut mask),
                         None => {
                             mask.clear();

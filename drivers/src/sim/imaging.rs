@@ -835,7 +835,6 @@ fn bone_entry(bone: &Bone, origin: &Point3<f64>, dir: &Vector3<f64>, max: f64) -
     best
 }
 
-/// Integer pixel range [ceil(a), floor(b)] clipped to [0, n).
 /// Every pixel of the plane inside one of the phantom's inclusions
 /// (ellipsoids), the tissue displaced by `shift_m` (m, per pixel, at most
 /// `max_shift` deep): `f(pixel index, inclusion, s)`, with s < 1 the
@@ -881,6 +880,7 @@ fn for_inclusion_pixels(
     }
 }
 
+/// Integer pixel range [ceil(a), floor(b)] clipped to [0, n).
 fn clamp_range(a: f64, b: f64, n: usize) -> Option<(usize, usize)> {
     if !(a.is_finite() && b.is_finite()) || n == 0 {
         return None;

@@ -25,7 +25,7 @@ use sonotree_engine::units::{Dim, Quantity};
 use sonotree_engine::value::Value;
 use sonotree_engine::{Context, Declared, Skill, Status};
 
-use super::tumor::{section_of_probabilities, segment_tumor};
+use super::tumor::find_tumor;
 use crate::Rig;
 use crate::contact::{FORWARD_VELOCITY, LATERAL_VELOCITY};
 use crate::following::TURN_RATE;
@@ -153,18 +153,12 @@ impl Skill<Rig> for SegmentTumor {
         };
         let spacing = frame.image.spacing_m[0];
         let min_diameter_px = self.min_diameter / spacing;
-        let found = match &mut self.segmentation {
-            Some(m) => {
-                let grid = m.output_size();
-                match m.probabilities(&image) {
-                    Ok(p) => section_of_probabilities(p, grid, &image, min_diameter_px),
-                    Err(e) => {
-                        cx.log(format!("segment_tumor: {e}"));
-                        return Status::Failure;
-                    }
-                }
+        let found = match find_tumor(self.segmentation.as_mut(), &image, min_diameter_px, self.dark_fraction) {
+            Ok(found) => found,
+            Err(e) => {
+                cx.log(format!("segment_tumor: {e}"));
+                return Status::Failure;
             }
-            None => segment_tumor(&image, min_diameter_px, self.dark_fraction),
         };
         // A tumour cut by the image's side says where to move, but its
         // section is not the tumour's: no run, no points.

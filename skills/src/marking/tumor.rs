@@ -33,7 +33,7 @@
 
 use super::super::perception::coupling::DECOUPLED_GREY;
 use super::super::perception::lumen::{CELL, cell_means, neighbours4};
-use super::super::perception::model::kept_groups;
+use super::super::perception::model::{SegmentationModel, kept_groups};
 use super::super::perception::template::GrayImage;
 
 /// Half-width of the smoothing box, cells (5 x 5 cells: 2 mm at 0.1 mm/px).
@@ -228,6 +228,25 @@ pub fn segment_tumor(image: &GrayImage, min_diameter_px: f64, dark_fraction: f64
         }
     }
     Some(cells.section(boundary_px, cut))
+}
+
+/// The tumour in a frame as `segment_tumor` finds it: by `model`'s
+/// probability map ([`section_of_probabilities`]) when there is one, else
+/// by the classical method ([`segment_tumor`], `dark_fraction`). The skill
+/// and `sonotree score-segmentation --target tumor` both run this.
+pub fn find_tumor(
+    model: Option<&mut SegmentationModel>,
+    image: &GrayImage,
+    min_diameter_px: f64,
+    dark_fraction: f64,
+) -> Result<Option<TumorSection>, String> {
+    match model {
+        Some(m) => {
+            let grid = m.output_size();
+            Ok(section_of_probabilities(m.probabilities(image)?, grid, image, min_diameter_px))
+        }
+        None => Ok(segment_tumor(image, min_diameter_px, dark_fraction)),
+    }
 }
 
 /// A cell is tumour above this probability.
