@@ -25,6 +25,7 @@
 use rayon::prelude::*;
 
 use super::imaging::PlaneMaps;
+use super::isa::Isa;
 use super::phantom::Phantom;
 use super::rng::SimRng;
 use super::scenario::ProbeSpec;
@@ -173,6 +174,8 @@ pub struct Synth {
     /// of the position between the cells (a table instead of a division).
     inv_norm: [f32; 256],
     speckle_key: u64,
+    /// What the pixel loop is compiled for.
+    pub isa: Isa,
     /// Per column: gain from fluid crossed so far (posterior enhancement).
     enhancement: Vec<f32>,
     pub(crate) grey: Vec<u8>,
@@ -188,7 +191,14 @@ impl Synth {
             let fy = (i as f32 + 0.5) / 256.0;
             1.0 / (((1.0 - fy) * (1.0 - fy) + fy * fy).sqrt() * RAYLEIGH_MEAN)
         });
-        Synth { normal: normal_lut(), inv_norm, speckle_key, enhancement: Vec::new(), grey: Vec::new() }
+        Synth {
+            normal: normal_lut(),
+            inv_norm,
+            speckle_key,
+            isa: Isa::detect(),
+            enhancement: Vec::new(),
+            grey: Vec::new(),
+        }
     }
 
     /// Render the grey image of `maps` into `out` (row-major, one byte per pixel).
@@ -212,6 +222,7 @@ impl Synth {
         self.enhancement.clear();
         self.enhancement.resize(w, 1.0);
         let frame = Frame::new(&self.normal, &self.inv_norm, self.speckle_key, maps, phantom, spec, rng.next_u64());
+        let isa = self.isa;
         if w == 0 || h == 0 {
             return;
         }
@@ -227,7 +238,7 @@ impl Synth {
             .into_par_iter()
             .zip(self.enhancement.par_chunks_mut(band_w))
             .enumerate()
-            .for_each(|(b, (rows, enhancement))| frame.render_band(b * band_w, rows, enhancement));
+            .for_each(|(b, (rows, enhancement))| frame.render_band(isa, b * band_w, rows, enhancement));
     }
 }
 
@@ -289,8 +300,24 @@ impl<'a> Frame<'a> {
     }
 
     /// Render columns `u0 ..` of every row (`rows[v]` is row v's part of the
-    /// band), with the band's posterior enhancement.
-    fn render_band(&self, u0: usize, rows: Vec<&mut [u8]>, enh: &mut [f32]) {
+    /// band), with the band's posterior enhancement, compiled for `isa`.
+    fn render_band(&self, isa: Isa, u0: usize, rows: Vec<&mut [u8]>, enh: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        if isa.avx2() {
+            // SAFETY: `Isa::avx2` is true only where the CPU has the features.
+            return unsafe { self.render_band_avx2(u0, rows, enh) };
+        }
+        self.render_band_any(u0, rows, enh)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,bmi1,bmi2,lzcnt")]
+    fn render_band_avx2(&self, u0: usize, rows: Vec<&mut [u8]>, enh: &mut [f32]) {
+        self.render_band_any(u0, rows, enh)
+    }
+
+    #[inline(always)]
+    fn render_band_any(&self, u0: usize, rows: Vec<&mut [u8]>, enh: &mut [f32]) {
         let (maps, spec, sy) = (self.maps, self.spec, self.sy);
         let w = maps.width;
         let [c_lat, c_ax, c_el] = spec.speckle_cell_m;

@@ -7,10 +7,12 @@
 //! ([`super::flow`]) and squeezed by the stress under the probe.
 
 use nalgebra::{Isometry3, Point3, Vector3};
+use parry3d_f64::shape::Segment;
 use rayon::prelude::*;
 
 use super::catheter::CatheterEcho;
 use super::flow;
+use super::isa::Isa;
 use super::phantom::{Bone, Inclusion, Phantom, Vessel};
 use super::scenario::{ProbeSpec, TissueSpec};
 use super::tissue::{self, Deformation};
@@ -66,6 +68,8 @@ impl VesselMap {
 /// Per-pixel maps of the current image plane, reused between frames.
 #[derive(Debug, Clone, Default)]
 pub struct PlaneMaps {
+    /// What the vessel maps' pixel loop is compiled for.
+    pub isa: Isa,
     pub width: usize,
     pub height: usize,
     /// Per column: where the tissue starts along the beam before deformation
@@ -324,7 +328,7 @@ impl PlaneMaps {
         self.t_probe_phantom = t_probe_phantom;
         self.doppler_ready = false;
         let raster = Raster { phantom, g: &g, def: &def, pressure: self.pressure, t_probe_phantom: &t_probe_phantom };
-        raster.vessels(&self.shift_m, 0.0, &mut self.vessels);
+        raster.vessels(self.isa, &self.shift_m, 0.0, &mut self.vessels);
 
         let inclusion_echo = &mut self.inclusion_echo;
         for_inclusion_pixels(phantom, &t_probe_phantom, &g, &self.shift_m, max_shift, |i, inc, s| {
@@ -508,6 +512,26 @@ impl SegmentBox {
         (self.wall * (1.0 + self.ecc * toward)).max(1e-5)
     }
 
+    /// The farthest from this segment a point it [`holds`](Self::holds) can
+    /// lie, m: the lumen and the wall's thick side, unsqueezed.
+    fn reach(&self) -> f64 {
+        (self.ra.max(self.rb) + self.wall * (1.0 + self.ecc.abs()) + 1e-5) / self.inv_lat.min(self.inv_vert).min(1.0)
+    }
+
+    /// Whether a point this segment holds can lie within `gap` of one `other` holds.
+    fn may_meet(&self, other: &SegmentBox, gap: f64) -> bool {
+        let segment = |b: &SegmentBox| Segment::new(b.a, b.a + b.ab);
+        let identity = Isometry3::identity();
+        // Segment to segment is always supported; were it not, they might meet.
+        let apart = parry3d_f64::query::distance(&identity, &segment(self), &identity, &segment(other)).unwrap_or(0.0);
+        apart <= self.reach() + other.reach() + gap
+    }
+
+    /// Is pixel (u, v) in the box, where the maps draw this segment?
+    fn covers(&self, u: usize, v: usize) -> bool {
+        (self.u.0..=self.u.1).contains(&u) && (self.v.0..=self.v.1).contains(&v)
+    }
+
     /// Is `p` (probe frame) in the vessel, lumen or wall, as drawn here?
     fn holds(&self, p: &Point3<f64>) -> bool {
         let (ox, oy, oz, r) = self.squeezed_offset(p);
@@ -601,51 +625,68 @@ impl Raster<'_> {
         // The boxes hold at most 254 vessels, whose ids fit a u8.
         let Ok(id) = u8::try_from(k + 1) else { return false };
         let own: Vec<&SegmentBox> = boxes.iter().filter(|b| b.id == id).collect();
-        let (Some(u0), Some(u1), Some(v0), Some(v1)) = (
-            own.iter().map(|b| b.u.0).min(),
-            own.iter().map(|b| b.u.1).max(),
-            own.iter().map(|b| b.v.0).min(),
-            own.iter().map(|b| b.v.1).max(),
-        ) else {
-            return false;
-        };
-        // A pixel of this vessel next to one of another lies in both boxes,
-        // one of them grown by a pixel: only where they overlap is tested
-        // (and a pixel around it, for the neighbours).
+        // A pixel of this vessel next to one of another lies in one of its
+        // segments' boxes and in a box of the other's grown by a pixel:
+        // only where such pairs overlap is tested (and a pixel around it,
+        // for the neighbours).
         let grow = |(a, b): (usize, usize), n: usize| (a.saturating_sub(1), (b + 1).min(n - 1));
-        let ((u0, u1), (v0, v1)) = (grow((u0, u1), w), grow((v0, v1), h));
-        let others: Vec<&SegmentBox> =
-            boxes.iter().filter(|b| b.id != id && b.u.0 <= u1 && b.u.1 >= u0 && b.v.0 <= v1 && b.v.1 >= v0).collect();
-        let overlap = |lo: usize, hi: usize, f: fn(&SegmentBox) -> (usize, usize)| {
-            let a = others.iter().map(|b| f(b).0).min()?.max(lo);
-            let b = others.iter().map(|b| f(b).1).max()?.min(hi);
-            (a <= b).then_some((a, b))
-        };
-        let (Some(us), Some(vs)) = (overlap(u0, u1, |b| b.u), overlap(v0, v1, |b| b.v)) else {
-            return false;
-        };
-        let ((u0, u1), (v0, v1)) = (grow(us, w), grow(vs, h));
+        let meet =
+            |a: (usize, usize), b: (usize, usize)| (a.0.max(b.0) <= a.1.min(b.1)).then(|| (a.0.max(b.0), a.1.min(b.1)));
+        let join = |a: (usize, usize), b: (usize, usize)| (a.0.min(b.0), a.1.max(b.1));
+        // A pixel and its neighbour sample points at most a pixel apart,
+        // plus the difference of their tissue shifts (far under a pixel).
         let [sx, sy] = g.spacing_m;
-        let cols = u1 - u0 + 1;
-        let shift = DrawnShift::new(self.def, g, (u0, u1), (v0, v1));
-        let (mut in_own, mut in_other) = (Vec::new(), Vec::new());
-        for v in v0..=v1 {
-            let z_img = (v as f64 + 0.5) * sy;
-            for u in u0..=u1 {
-                let x = (u as f64 + 0.5) * sx - g.width_m / 2.0;
-                let p = Point3::new(x, 0.0, z_img - shift.at(u, v) as f64);
-                in_own.push(own.iter().any(|b| b.holds(&p)));
-                in_other.push(others.iter().any(|b| b.holds(&p)));
+        let gap = 2.0 * (sx + sy);
+        let mut region: Option<((usize, usize), (usize, usize))> = None;
+        let mut others: Vec<&SegmentBox> = Vec::new();
+        for o in boxes.iter().filter(|b| b.id != id) {
+            let (ou, ov) = (grow(o.u, w), grow(o.v, h));
+            let mut pairs = own
+                .iter()
+                .filter(|b| b.may_meet(o, gap))
+                .filter_map(|b| Some((meet(b.u, ou)?, meet(b.v, ov)?)))
+                .peekable();
+            if pairs.peek().is_some() {
+                others.push(o);
+            }
+            for (us, vs) in pairs {
+                region = Some(region.map_or((us, vs), |(ru, rv)| (join(ru, us), join(rv, vs))));
             }
         }
-        (0..in_own.len()).filter(|&i| in_own[i]).any(|i| {
-            let (c, r) = (i % cols, i / cols);
-            in_other[i]
-                || (c > 0 && in_other[i - 1])
-                || (c + 1 < cols && in_other[i + 1])
-                || (r > 0 && in_other[i - cols])
-                || in_other.get(i + cols).copied().unwrap_or(false)
-        })
+        let Some((us, vs)) = region else { return false };
+        let ((u0, u1), (v0, v1)) = (grow(us, w), grow(vs, h));
+        let cols = u1 - u0 + 1;
+        let shift = DrawnShift::new(self.def, g, (u0, u1), (v0, v1));
+        let point = |u: usize, v: usize| {
+            let x = (u as f64 + 0.5) * sx - g.width_m / 2.0;
+            Point3::new(x, 0.0, (v as f64 + 0.5) * sy - shift.at(u, v) as f64)
+        };
+        // A segment draws only the pixels of its box.
+        let held = |boxes: &[&SegmentBox], u: usize, v: usize| {
+            let p = point(u, v);
+            boxes.iter().any(|b| b.covers(u, v) && b.holds(&p))
+        };
+        // The other vessels are tested only at this one's pixels and their
+        // neighbours, each pixel once.
+        let mut in_other: Vec<Option<bool>> = vec![None; cols * (v1 - v0 + 1)];
+        for v in v0..=v1 {
+            for u in u0..=u1 {
+                if !held(&own, u, v) {
+                    continue;
+                }
+                let around = [(u, v), (u.wrapping_sub(1), v), (u + 1, v), (u, v.wrapping_sub(1)), (u, v + 1)];
+                for (nu, nv) in around {
+                    if !(u0..=u1).contains(&nu) || !(v0..=v1).contains(&nv) {
+                        continue;
+                    }
+                    let seen = &mut in_other[(nv - v0) * cols + (nu - u0)];
+                    if *seen.get_or_insert_with(|| held(&others, nu, nv)) {
+                        return true;
+                    }
+                }
+            }
+        }
+        false
     }
 }
 
@@ -679,7 +720,7 @@ impl Raster<'_> {
     /// found first, then bands of rows are drawn on rayon's threads: each
     /// pixel takes the nearest segment in the same order on any thread, so
     /// the map does not depend on the number of threads.
-    fn vessels(&self, shift_m: &[f32], shear: f64, out: &mut VesselMap) {
+    fn vessels(&self, isa: Isa, shift_m: &[f32], shear: f64, out: &mut VesselMap) {
         let g = self.g;
         let (w, h) = (g.width_px as usize, g.height_px as usize);
         out.resize(w * h);
@@ -707,7 +748,7 @@ impl Raster<'_> {
                 facing,
             })
             .collect();
-        bands.into_par_iter().for_each(|mut rows| self.draw_rows(&boxes, shift_m, shear, &mut rows));
+        bands.into_par_iter().for_each(|mut rows| self.draw_rows(isa, &boxes, shift_m, shear, &mut rows));
     }
 
     /// Each segment clipped to the slab the plane samples, with its pixel box.
@@ -795,8 +836,25 @@ impl Raster<'_> {
         boxes
     }
 
-    /// Draw the boxes' pixels that fall in `rows`, nearest boundary first.
-    fn draw_rows(&self, boxes: &[SegmentBox], shift_m: &[f32], shear: f64, rows: &mut VesselRows) {
+    /// Draw the boxes' pixels that fall in `rows`, nearest boundary first,
+    /// compiled for `isa`.
+    fn draw_rows(&self, isa: Isa, boxes: &[SegmentBox], shift_m: &[f32], shear: f64, rows: &mut VesselRows) {
+        #[cfg(target_arch = "x86_64")]
+        if isa.avx2() {
+            // SAFETY: `Isa::avx2` is true only where the CPU has the features.
+            return unsafe { self.draw_rows_avx2(boxes, shift_m, shear, rows) };
+        }
+        self.draw_rows_any(boxes, shift_m, shear, rows)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,bmi1,bmi2,lzcnt")]
+    fn draw_rows_avx2(&self, boxes: &[SegmentBox], shift_m: &[f32], shear: f64, rows: &mut VesselRows) {
+        self.draw_rows_any(boxes, shift_m, shear, rows)
+    }
+
+    #[inline(always)]
+    fn draw_rows_any(&self, boxes: &[SegmentBox], shift_m: &[f32], shear: f64, rows: &mut VesselRows) {
         rows.clear();
         let g = self.g;
         let w = g.width_px as usize;
@@ -852,7 +910,7 @@ impl PlaneMaps {
             pressure: self.pressure,
             t_probe_phantom: &self.t_probe_phantom,
         };
-        raster.vessels(&self.shift_m, spec.doppler.steer_elevation_rad.tan(), &mut self.doppler_vessels);
+        raster.vessels(self.isa, &self.shift_m, spec.doppler.steer_elevation_rad.tan(), &mut self.doppler_vessels);
         self.doppler_ready = true;
     }
 }

@@ -26,6 +26,7 @@ pub mod doppler;
 pub mod faults;
 pub mod flow;
 pub mod imaging;
+pub mod isa;
 pub mod kinematics;
 pub mod motion;
 pub mod output;

@@ -10,6 +10,7 @@ use sonotree_engine::value::Image;
 use super::bmode::Synth;
 use super::doppler::colour_over;
 use super::imaging::{FrameState, PlaneMaps};
+use super::isa::Isa;
 use super::phantom::Phantom;
 use super::rng::{SimRng, hash3};
 use super::scenario::ProbeSpec;
@@ -136,6 +137,15 @@ impl SimProbe {
         }
         self.ahead.0 = Some(thread);
         Ok(())
+    }
+
+    /// Compile the pixel loops of the frames rendered from now on for `isa`
+    /// (the frames are the same either way; a test compares them).
+    pub fn set_isa(&mut self, isa: Isa) {
+        let r = &mut self.renderer;
+        r.synth.isa = isa;
+        r.maps.isa = isa;
+        r.older_maps.iter_mut().for_each(|(_, maps)| maps.isa = isa);
     }
 
     /// A B-mode frame became due at `t_s`, showing the probe at `t_phantom_probe`.
@@ -367,6 +377,7 @@ impl Renderer {
                     None
                 };
                 let mut maps = recycled.unwrap_or_default();
+                maps.isa = self.synth.isa;
                 maps.update(&self.phantom, &self.spec, t_phantom_probe, state);
                 maps
             }

@@ -110,6 +110,36 @@ fn frames_are_the_same_on_any_number_of_threads_and_in_any_read_order() {
     assert_eq!(frames(2, Reads::DopplerOnly).1, one.1, "colour frames alone");
 }
 
+/// The pixel loops compiled for AVX2 render the very bytes of the
+/// portable ones: B-mode and colour, vessels deformed under the probe.
+#[test]
+fn frames_are_the_same_with_the_avx2_and_the_portable_pixel_loops() {
+    use super::isa::Isa;
+    if !Isa::detect().avx2() {
+        eprintln!("this CPU has no AVX2: only the portable loops run here, nothing to compare");
+        return;
+    }
+    // A leg (vessels, fascia, muscle, femur), a liver with ribs and
+    // branched vessels, and one with a tumour (an inclusion).
+    let frames = |spec: fn() -> ScenarioSpec, isa: Isa| {
+        let mut w = pressed(spec(), 0.004, 3.0);
+        w.set_render_isa(isa);
+        (0..6)
+            .map(|_| {
+                w.step(0.04);
+                let p = w.probe().unwrap();
+                // The liver's probe has no colour mode.
+                (fnv(&p.latest_bmode().unwrap().image.data), p.latest_doppler().ok().map(|d| fnv(&d.image.data)))
+            })
+            .collect::<Vec<_>>()
+    };
+    for spec in [|| presets::femoral_leg(3), presets::hepatic_branched, presets::liver_tumor] {
+        let portable = frames(spec, Isa::portable());
+        assert!(portable.windows(2).all(|f| f[0] != f[1]), "new frames came");
+        assert_eq!(frames(spec, Isa::detect()), portable);
+    }
+}
+
 /// A probe rendering on its own thread (real-time runs) shows the very
 /// frames the inline renderer makes, only later: a read never waits, and
 /// what it returns is the newest frame rendered so far.

@@ -310,6 +310,12 @@ impl SimWorld {
         self.probe.render_on_thread()
     }
 
+    /// Render the frames from now on with their pixel loops compiled for
+    /// `isa` ([`super::isa`]: the same frames on any).
+    pub fn set_render_isa(&mut self, isa: super::isa::Isa) {
+        self.probe.set_isa(isa);
+    }
+
     /// The newest B-mode frame, its true lumen mask and its columns'
     /// coupling ([`SimProbe::bmode_truth`]): for training and scoring a
     /// segmentation or a coupling classifier, never for a skill.

@@ -1,0 +1,45 @@
+//! The instruction set the pixel loops run on: the x86-64 baseline every
+//! build targets, or AVX2 (with BMI and LZCNT) where the CPU has it, picked
+//! at run time so that one binary runs anywhere.
+//!
+//! The two compile the same Rust and give the same bytes: no float
+//! operation changes (Rust never contracts a multiply and an add into an
+//! FMA, and FMA is not enabled), only the encoding, the registers and the
+//! integer instructions do (BENCHMARKS.md has the gain). A test renders
+//! frames both ways and compares them.
+
+/// Which of the two compilations a pixel loop runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Isa {
+    /// Only true where the CPU was found to have AVX2, BMI1, BMI2 and LZCNT.
+    avx2: bool,
+}
+
+impl Isa {
+    /// The best this CPU runs.
+    pub fn detect() -> Isa {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::is_x86_feature_detected as has;
+            Isa { avx2: has!("avx2") && has!("bmi1") && has!("bmi2") && has!("lzcnt") }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        Isa { avx2: false }
+    }
+
+    /// The baseline, on any CPU.
+    pub fn portable() -> Isa {
+        Isa { avx2: false }
+    }
+
+    /// Whether the AVX2 compilation may run.
+    pub fn avx2(self) -> bool {
+        self.avx2
+    }
+}
+
+impl Default for Isa {
+    fn default() -> Isa {
+        Isa::detect()
+    }
+}
