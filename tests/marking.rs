@@ -3,7 +3,8 @@
 //! marks it, beating the paper's figures on the simulator's ground truth;
 //! an ESU that never shows contact, a silent camera and a tool IMU that
 //! reads NaN end in named failures with the ESU off and both arms lifted (a
-//! tool arm that reads NaN with the tool held where it was); a
+//! tool arm that reads NaN with the tool held where it was); a margin past
+//! the organ's edge is refused by the plan, before the tool moves; a
 //! skidding tip has the ESU off until it is back on its track;
 //! the lint refuses marking without its energy guard.
 
@@ -91,6 +92,19 @@ fn a_skidding_tool_has_the_esu_off_until_it_is_back_on_its_track() {
     assert!(number(&marked["tracking_vs_true_mm"], "max") > 2.5, "{marked}");
     assert!(number(marked, "tpr") > 0.9, "{marked}");
     assert!(number(marked, "fdr") < 0.15, "{marked}");
+}
+
+#[test]
+fn a_margin_past_the_organs_edge_is_refused_by_the_plan_with_nothing_burnt() {
+    let (code, r, err) =
+        run_report(PROCEDURE, "marking_off_organ", &["--scenario", "tests/marking/margin_off_organ.yaml"]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("plan_margin: the margin runs off the organ"), "{err}");
+    assert!(err.contains("past the edge of the surface the camera saw"), "{err}");
+    let marked = &r["metrics"]["marking"]["marked"];
+    assert_eq!(marked["burnt_points"], 0, "nothing burnt: {marked}");
+    assert!(marked["contacts"].is_null(), "the tool never went down: {marked}");
+    assert_eq!(r["metrics"]["end_lifted_off"], true);
 }
 
 #[test]

@@ -38,11 +38,14 @@ pub const MARGIN_DISTANCE: &str = "margin_distance";
 
 /// Fewest boundary points for a hull worth planning on.
 const MIN_TUMOR_POINTS: usize = 50;
-/// A trajectory point farther than this from every camera point is off the
-/// organ: on seed 004's 3 mm grid no point of the surface is more than
-/// 2.1 mm from a grid point (half the cell's diagonal), noise aside. A
-/// margin past the organ's edge cannot be marked.
-const OFF_SURFACE_M: f64 = 4.5e-3;
+/// A trajectory point lies on the organ where the camera's points surround
+/// it: within this many of the cloud's spacings, no angle about it wider
+/// than [`MAX_FOOTPRINT_GAP_DEG`] is empty. On the edge of what the camera
+/// saw the empty side is half a turn; half a spacing past it (1.5 mm on seed
+/// 004's 3 mm grid) a little more than the limit. A margin past the
+/// organ's edge cannot be marked: the tool finds no tissue there.
+const FOOTPRINT_SPACINGS: f64 = 2.0;
+const MAX_FOOTPRINT_GAP_DEG: f64 = 200.0;
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
     r.add::<CaptureSurface>()?;
@@ -191,15 +194,26 @@ impl PlanMargin {
                 100.0 * (1.0 - inside / area_tumor.max(1e-12))
             ));
         }
-        let off = outline
+        let radius = FOOTPRINT_SPACINGS * cloud.spacing();
+        let nearest_camera_point =
+            |p: &Point3<f64>| cloud.points().iter().map(|q| (p - q).norm()).fold(f64::INFINITY, f64::min);
+        let off: Vec<(&Point3<f64>, f64)> = outline
             .points
             .iter()
-            .map(|p| cloud.points().iter().map(|q| (p - q).norm()).fold(f64::INFINITY, f64::min))
-            .fold(0.0, f64::max);
-        if off > OFF_SURFACE_M {
+            .filter(|p| cloud.widest_gap(p, radius).to_degrees() > MAX_FOOTPRINT_GAP_DEG)
+            .map(|p| (p, nearest_camera_point(p)))
+            .collect();
+        if let Some((p, distance)) = off.iter().copied().max_by(|a, b| a.1.total_cmp(&b.1)) {
             return Err(format!(
-                "the margin reaches {:.0} mm from the nearest surface point the camera saw: it runs off the organ",
-                off * 1e3
+                "the margin runs off the organ: {} of its {} points lie past the edge of the surface the camera saw, \
+                 the farthest at ({:.1}, {:.1}, {:.1}) mm in the probe arm's base frame, {:.1} mm from the nearest \
+                 camera point; there is no tissue to mark there (a smaller `margin`, or a camera view that covers it)",
+                off.len(),
+                outline.points.len(),
+                p.x * 1e3,
+                p.y * 1e3,
+                p.z * 1e3,
+                distance * 1e3
             ));
         }
         let area = margin::plane_polygon_area(&loop_2d);

@@ -125,6 +125,49 @@ impl SurfaceCloud {
         self.view
     }
 
+    /// The cloud's spacing: the median distance from a point to its nearest
+    /// neighbour (every point has two within the normal radius).
+    pub fn spacing(&self) -> f64 {
+        let mut nearest: Vec<f64> = self
+            .points
+            .iter()
+            .map(|p| {
+                let mut best = f64::INFINITY;
+                self.grid.for_each_within(p, self.grid.cell_m(), |_, _, d2| {
+                    if d2 > 0.0 {
+                        best = best.min(d2);
+                    }
+                });
+                best.sqrt()
+            })
+            .collect();
+        nearest.sort_by(f64::total_cmp);
+        nearest[nearest.len() / 2]
+    }
+
+    /// The widest angle about `p` (rad), in the surface's tangent plane
+    /// there, in which no cloud point lies within `radius_m`: small where
+    /// the cloud surrounds `p`, half a turn on the edge of what the camera
+    /// saw, more past it, a whole turn with no point near.
+    pub fn widest_gap(&self, p: &Point3<f64>, radius_m: f64) -> f64 {
+        let n = self.closest(p).normal;
+        let across = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+        let e1 = n.cross(&across).normalize();
+        let e2 = n.cross(&e1);
+        let mut angles = Vec::new();
+        self.grid.for_each_within(p, radius_m, |_, q, _| {
+            let d = q - p;
+            let (a, b) = (d.dot(&e1), d.dot(&e2));
+            if a.hypot(b) > 1e-9 {
+                angles.push(b.atan2(a));
+            }
+        });
+        angles.sort_by(f64::total_cmp);
+        let (Some(first), Some(last)) = (angles.first(), angles.last()) else { return std::f64::consts::TAU };
+        let around = first + std::f64::consts::TAU - last;
+        angles.windows(2).map(|w| w[1] - w[0]).fold(around, f64::max)
+    }
+
     /// The closest point on the surface, "found by interpolation" (§III.D):
     /// `p` projected onto the tangent planes of its nearest cloud points by
     /// eq. 25 and the projections blended. Eq. 25 as extracted swaps the
@@ -419,6 +462,28 @@ pub(crate) mod tests {
         let hit = plane.project_along(&Point3::new(0.01, 0.01, 0.0), &v).unwrap();
         assert!((hit.point - (Point3::new(0.01, 0.01, 0.0) + v.into_inner() * (0.01 / v.z))).norm() < 1e-12);
         assert!(plane.project_along(&Point3::new(0.01, 0.01, 0.0), &Vector3::x_axis()).is_none());
+    }
+
+    /// The cap seen only up to x = 45 mm (the organ's edge, or the camera's
+    /// view): points inside are surrounded, a point on the last column has
+    /// half a turn empty beside it, points past it more, a far one a whole.
+    #[test]
+    fn the_widest_gap_tells_the_cloud_inside_from_past_its_edge() {
+        let cut: Vec<_> = cap_cloud(0.2e-3, 5).into_iter().filter(|p| p.x <= 0.0451).collect();
+        let cloud = SurfaceCloud::new(cut, up(), 0.010).unwrap();
+        let spacing = cloud.spacing();
+        assert!((spacing - 0.003).abs() < 0.1e-3, "the grid's 3 mm, got {spacing}");
+        let on_cap = |x: f64, y: f64| Point3::new(x, y, cap_centre().z + (CAP_RADIUS_M.powi(2) - x * x - y * y).sqrt());
+        let gap = |x: f64, y: f64| cloud.widest_gap(&on_cap(x, y), 2.0 * spacing).to_degrees();
+        for (x, y) in [(0.0, 0.0), (0.0124, -0.0207), (0.0435, 0.01)] {
+            assert!(gap(x, y) < 100.0, "inside at ({x}, {y}): {:.0} deg", gap(x, y));
+        }
+        let edge = gap(0.045, 0.0015);
+        assert!((165.0..195.0).contains(&edge), "on the last column: {edge:.0} deg");
+        for past in [0.0015, 0.003, 0.005] {
+            assert!(gap(0.045 + past, 0.0) > 205.0, "{past} m past the edge: {:.0} deg", gap(0.045 + past, 0.0));
+        }
+        assert_eq!(gap(0.08, 0.0), 360.0, "nothing near");
     }
 
     #[test]
