@@ -407,6 +407,10 @@ pub struct ArmSpec {
     /// 3 mm off, "likely caused by the inaccurate kinematics of the PSM, even
     /// after IMU fusion" (§IV). The encoders read the true value plus this.
     pub proximal_offset: [f64; 3],
+    /// How far those zeros wander from one homing to the next (standard
+    /// deviation, rad, or m for a prismatic joint): each run homes anew,
+    /// drawing its zero errors about `proximal_offset` from its seed.
+    pub homing_sd: [f64; 3],
     /// Load-dependent deflection of the first three joints, per unit of
     /// their joint load (rad per N m, or m per N for a prismatic joint): the
     /// cables and the parallelogram of a PSM give under the contact force
@@ -443,6 +447,7 @@ impl ArmSpec {
             cable_pull_n: [0.0; 3],
             wrist_encoder_offset_rad: [0.0; 3],
             proximal_offset: [0.0; 3],
+            homing_sd: [0.0; 3],
             proximal_compliance: [0.0; 3],
             servo_lag_s: 0.0,
             servo_deadband: [0.0; 3],

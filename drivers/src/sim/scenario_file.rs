@@ -51,6 +51,7 @@
 //!   cable_pull: [0 N, 0.5 N, 0 N]              # base frame, on the probe (seed 003)
 //!   encoder_offset: [1 deg, 2 deg, -2 deg]     # wrist encoders' zero error (seed 003)
 //!   proximal_offset: [0.2 deg, -0.2 deg, 1 mm] # first three joints' zero error (mm for the PSM's insertion)
+//!   homing_sd: [0.3 deg, 0.3 deg, 1 mm]       # how far it wanders between homings (each run draws its own)
 //!   proximal_compliance: [0.03 rad/Nm, 0.03 rad/Nm, 0.5 mm/N]  # and their give under load
 //!   servo_lag: 20 ms                           # the motors after the setpoint
 //!   servo_deadband: [0.1 deg, 0.1 deg, 0.2 mm] # and where friction holds them short of it
@@ -176,6 +177,7 @@ const WORN_ARM_KEYS: &[&str] = &[
     "cable_pull",
     "encoder_offset",
     "proximal_offset",
+    "homing_sd",
     "proximal_compliance",
     "servo_lag",
     "servo_deadband",
@@ -1033,7 +1035,7 @@ impl Cx {
                     arm.servo_lag_s = t;
                 }
             }
-            "proximal_offset" | "proximal_compliance" | "servo_deadband" => {
+            "proximal_offset" | "homing_sd" | "proximal_compliance" | "servo_deadband" => {
                 // Each joint in its own unit: a position (an angle or a
                 // length), or a give (per N m or per N).
                 let position = key != "proximal_compliance";
@@ -1053,6 +1055,7 @@ impl Cx {
                 if let Some(x) = self.per_joint(val, key, &units) {
                     match key {
                         "proximal_offset" => arm.proximal_offset = x,
+                        "homing_sd" => arm.homing_sd = x,
                         "servo_deadband" => arm.servo_deadband = x,
                         _ => arm.proximal_compliance = x,
                     }

@@ -140,6 +140,30 @@ fn frames_are_the_same_with_the_avx2_and_the_portable_pixel_loops() {
     }
 }
 
+/// Each run homes its arms anew: the first three joints' zero errors are
+/// drawn about `proximal_offset` from the seed with `homing_sd`, the same
+/// for the same seed, other for another; without a spread, none is drawn.
+#[test]
+fn each_run_homes_its_arms_anew_drawing_their_zero_errors_from_its_seed() {
+    let read = |seed: u64, sd: f64| {
+        let mut spec = presets::liver_tumor_peak();
+        spec.seed = seed;
+        spec.arm.homing_sd = [sd, sd, sd * 0.01];
+        // The encoders read the start the scenario asks for; the probe
+        // truly stands off it by what this homing left.
+        SimWorld::new(spec).expect("preset builds").t_base_probe_true().translation.vector
+    };
+    let sd = 0.5f64.to_radians();
+    assert_eq!(read(7, sd), read(7, sd), "the same seed homes the same");
+    // 0.5 deg about the remote centre, some 120 mm above the face: about a millimetre.
+    let moved = (read(7, sd) - read(8, sd)).norm();
+    assert!((0.05e-3..6e-3).contains(&moved), "another seed, another homing: {moved} m");
+    assert_eq!(read(7, 0.0), read(8, 0.0), "no spread, no draw");
+    let mut negative = presets::liver_tumor_peak();
+    negative.arm.homing_sd[0] = -1e-3;
+    assert!(SimWorld::new(negative).is_err(), "a negative spread is refused");
+}
+
 /// A probe rendering on its own thread (real-time runs) shows the very
 /// frames the inline renderer makes, only later: a read never waits, and
 /// what it returns is the newest frame rendered so far.

@@ -18,7 +18,7 @@ use super::phantom::Phantom;
 use super::probe::SimProbe;
 use super::rng::SimRng;
 use super::rng::hash3;
-use super::scenario::{Device, ScenarioSpec, SurfaceSpec};
+use super::scenario::{ArmSpec, Device, ScenarioSpec, SurfaceSpec};
 use super::sensors::{SimForce, SimFsr, SimImu, Stream};
 use super::tissue::Deformation;
 use super::tool::SimTool;
@@ -29,6 +29,7 @@ use crate::{
 
 /// Keeps the frame-noise seeds apart from other uses of the scenario seed.
 const FRAME_KEY_SALT: u64 = 0xF4A3_E5B1_0C6D_2917;
+const HOMING_SALT: u64 = 0x40E1_9A55_D2C7_0B13;
 
 /// Standard gravity, m/s^2, along phantom -z.
 const G: f64 = 9.81;
@@ -103,6 +104,19 @@ pub fn phantom_under(t_base_probe: &Isometry3<f64>) -> Isometry3<f64> {
     let rot = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z]));
     let origin = t_base_probe.translation.vector - z * 0.01;
     Isometry3::from_parts(Translation3::from(origin), UnitQuaternion::from_rotation_matrix(&rot))
+}
+
+/// This run's homing of arm `which`: its first three joints' zeros drawn
+/// about `proximal_offset` with [`ArmSpec::homing_sd`], from a generator of
+/// their own, so that the world's other draws stay where they were.
+fn draw_homing(arm: &mut ArmSpec, seed: u64, which: i64) {
+    if arm.homing_sd == [0.0; 3] {
+        return;
+    }
+    let mut rng = SimRng::new(hash3(which, 0, 0, seed ^ HOMING_SALT));
+    for (zero, sd) in arm.proximal_offset.iter_mut().zip(arm.homing_sd) {
+        *zero += rng.gauss(sd);
+    }
 }
 
 /// The joints that put `t_flange_tool` at `target`, solved from `home`, or
@@ -181,6 +195,7 @@ impl SimWorld {
                 .iter()
                 .chain(&arm.wrist_encoder_offset_rad)
                 .chain(&arm.proximal_offset)
+                .chain(&arm.homing_sd)
                 .chain(&arm.proximal_compliance)
                 .chain(&arm.backlash_rad)
                 .chain(&arm.compliance_rad_per_nm)
@@ -197,6 +212,15 @@ impl SimWorld {
                 "sensor bias, drift and gain, and an arm's cable pull, play, give, zero errors and servo must be finite numbers"
                     .into(),
             ));
+        }
+        let arms = std::iter::once(&spec.arm).chain(spec.tool.as_ref().map(|t| &t.arm));
+        if arms.into_iter().any(|arm| arm.homing_sd.iter().any(|&sd| sd < 0.0)) {
+            return Err(SimError::Invalid("an arm's homing_sd must be zero or positive".into()));
+        }
+        let mut spec = spec;
+        draw_homing(&mut spec.arm, spec.seed, 0);
+        if let Some(tool) = &mut spec.tool {
+            draw_homing(&mut tool.arm, spec.seed, 1);
         }
         for f in &spec.faults {
             if !f.at_s.is_finite() {
