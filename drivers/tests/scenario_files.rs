@@ -344,6 +344,7 @@ fn a_missing_file_is_a_diagnostic() {
 fn proximal_joint_errors_take_each_joints_unit_and_reach_both_arms_of_the_marking_rig() {
     let text = "preset: liver_tumor_peak\n\
                 arm:\n  proximal_offset: [0.2 deg, -0.1 deg, 1 mm]\n  proximal_compliance: [0.04 rad/Nm, 0.03 rad/Nm, 0.5 mm/N]\n\
+                \x20 homing_sd: [0.5 deg, 0.4 deg, 0.2 mm]\n\
                 tool_arm:\n  proximal_offset: [-0.3 deg, 0.3 deg, -0.8 mm]\n  encoder_offset: [1 deg, 0 deg, 0 deg]\n\
                 \x20 servo_lag: 30 ms\n  servo_deadband: [0.2 deg, 0.1 deg, 0.3 mm]\n";
     let spec = parse_scenario("t.yaml", text).expect("checks");
@@ -351,6 +352,7 @@ fn proximal_joint_errors_take_each_joints_unit_and_reach_both_arms_of_the_markin
     let deg = |d: f64| d.to_radians();
     assert!(close(spec.arm.proximal_offset, [deg(0.2), deg(-0.1), 1e-3]), "{:?}", spec.arm.proximal_offset);
     assert!(close(spec.arm.proximal_compliance, [0.04, 0.03, 0.5e-3]), "{:?}", spec.arm.proximal_compliance);
+    assert!(close(spec.arm.homing_sd, [deg(0.5), deg(0.4), 0.2e-3]), "{:?}", spec.arm.homing_sd);
     let tool = spec.tool.expect("the marking rig has a tool arm");
     assert!(close(tool.arm.proximal_offset, [deg(-0.3), deg(0.3), -0.8e-3]), "{:?}", tool.arm.proximal_offset);
     assert!(close(tool.arm.wrist_encoder_offset_rad, [deg(1.0), 0.0, 0.0]));
