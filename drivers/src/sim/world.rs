@@ -29,6 +29,7 @@ use crate::{
 
 /// Keeps the frame-noise seeds apart from other uses of the scenario seed.
 const FRAME_KEY_SALT: u64 = 0xF4A3_E5B1_0C6D_2917;
+/// Keeps the homing draws apart from the other uses of the scenario seed.
 const HOMING_SALT: u64 = 0x40E1_9A55_D2C7_0B13;
 
 /// Standard gravity, m/s^2, along phantom -z.
