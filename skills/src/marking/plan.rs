@@ -38,15 +38,6 @@ pub const MARGIN_DISTANCE: &str = "margin_distance";
 
 /// Fewest boundary points for a hull worth planning on.
 const MIN_TUMOR_POINTS: usize = 50;
-/// A trajectory point lies on the organ where the camera's points surround
-/// it: within this many of the cloud's spacings, no angle about it wider
-/// than [`MAX_FOOTPRINT_GAP_DEG`] is empty. On the edge of what the camera
-/// saw the empty side is half a turn; half a spacing past it (1.5 mm on seed
-/// 004's 3 mm grid) a little more than the limit. A margin past the
-/// organ's edge cannot be marked: the tool finds no tissue there.
-const FOOTPRINT_SPACINGS: f64 = 2.0;
-const MAX_FOOTPRINT_GAP_DEG: f64 = 200.0;
-
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
     r.add::<CaptureSurface>()?;
     r.add::<PlanMargin>()
@@ -194,13 +185,15 @@ impl PlanMargin {
                 100.0 * (1.0 - inside / area_tumor.max(1e-12))
             ));
         }
-        let radius = FOOTPRINT_SPACINGS * cloud.spacing();
+        // A margin past the organ's edge cannot be marked: the tool finds
+        // no tissue there.
+        let spacing = cloud.spacing();
         let nearest_camera_point =
             |p: &Point3<f64>| cloud.points().iter().map(|q| (p - q).norm()).fold(f64::INFINITY, f64::min);
         let off: Vec<(&Point3<f64>, f64)> = outline
             .points
             .iter()
-            .filter(|p| cloud.widest_gap(p, radius).to_degrees() > MAX_FOOTPRINT_GAP_DEG)
+            .filter(|p| cloud.lies_past_edge(p, spacing))
             .map(|p| (p, nearest_camera_point(p)))
             .collect();
         if let Some((p, distance)) = off.iter().copied().max_by(|a, b| a.1.total_cmp(&b.1)) {

@@ -17,6 +17,10 @@ const BLEND_NEIGHBOURS: usize = 8;
 /// foot found so far; on a 150 mm sphere two already agree to a micrometre.
 const CLOSEST_ITERATIONS: usize = 3;
 
+/// How far past the cloud's last row a point may lie and still count as on
+/// the organ, in spacings ([`SurfaceCloud::lies_past_edge`]).
+pub const PAST_EDGE_SPACINGS: f64 = 0.5;
+
 /// Below this |n·v| the line of [`SurfaceCloud::project_along`] is taken as
 /// parallel to the tangent plane.
 const PARALLEL_COS: f64 = 1e-3;
@@ -143,6 +147,18 @@ impl SurfaceCloud {
             .collect();
         nearest.sort_by(f64::total_cmp);
         nearest[nearest.len() / 2]
+    }
+
+    /// Whether `p` (on the surface) lies past the edge of what the camera
+    /// saw, given the cloud's [`spacing`](Self::spacing): more than
+    /// [`PAST_EDGE_SPACINGS`] of a spacing beyond its last row, where the
+    /// organ's edge lies on average (between that row and the next, which
+    /// found no surface). Within two spacings of `p` no angle wider than a
+    /// half turn plus twice atan(PAST_EDGE_SPACINGS) may be empty: on a
+    /// straight row that is where a point stands that far past it.
+    pub fn lies_past_edge(&self, p: &Point3<f64>, spacing: f64) -> bool {
+        let limit = std::f64::consts::PI + 2.0 * PAST_EDGE_SPACINGS.atan();
+        self.widest_gap(p, 2.0 * spacing) > limit
     }
 
     /// The widest angle about `p` (rad), in the surface's tangent plane
@@ -466,22 +482,25 @@ pub(crate) mod tests {
 
     /// The cap seen only up to x = 45 mm (the organ's edge, or the camera's
     /// view): points inside are surrounded, a point on the last column has
-    /// half a turn empty beside it, points past it more, a far one a whole.
+    /// half a turn empty beside it, points past it more; up to half a
+    /// spacing past it a point counts as on the organ, farther not.
     #[test]
-    fn the_widest_gap_tells_the_cloud_inside_from_past_its_edge() {
+    fn points_past_half_a_spacing_beyond_the_clouds_edge_lie_past_it() {
         let cut: Vec<_> = cap_cloud(0.2e-3, 5).into_iter().filter(|p| p.x <= 0.0451).collect();
         let cloud = SurfaceCloud::new(cut, up(), 0.010).unwrap();
         let spacing = cloud.spacing();
         assert!((spacing - 0.003).abs() < 0.1e-3, "the grid's 3 mm, got {spacing}");
         let on_cap = |x: f64, y: f64| Point3::new(x, y, cap_centre().z + (CAP_RADIUS_M.powi(2) - x * x - y * y).sqrt());
         let gap = |x: f64, y: f64| cloud.widest_gap(&on_cap(x, y), 2.0 * spacing).to_degrees();
+        let past = |x: f64, y: f64| cloud.lies_past_edge(&on_cap(x, y), spacing);
         for (x, y) in [(0.0, 0.0), (0.0124, -0.0207), (0.0435, 0.01)] {
-            assert!(gap(x, y) < 100.0, "inside at ({x}, {y}): {:.0} deg", gap(x, y));
+            assert!(gap(x, y) < 100.0 && !past(x, y), "inside at ({x}, {y}): {:.0} deg", gap(x, y));
         }
         let edge = gap(0.045, 0.0015);
-        assert!((165.0..195.0).contains(&edge), "on the last column: {edge:.0} deg");
-        for past in [0.0015, 0.003, 0.005] {
-            assert!(gap(0.045 + past, 0.0) > 205.0, "{past} m past the edge: {:.0} deg", gap(0.045 + past, 0.0));
+        assert!((165.0..195.0).contains(&edge) && !past(0.045, 0.0015), "on the last column: {edge:.0} deg");
+        assert!(!past(0.046, 0.0), "a third of a spacing past: {:.0} deg", gap(0.046, 0.0));
+        for beyond in [0.002, 0.003, 0.005] {
+            assert!(past(0.045 + beyond, 0.0), "{beyond} m past the edge: {:.0} deg", gap(0.045 + beyond, 0.0));
         }
         assert_eq!(gap(0.08, 0.0), 360.0, "nothing near");
     }
