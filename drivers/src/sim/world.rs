@@ -185,7 +185,11 @@ impl SimWorld {
             ("sensors imu_gravity_noise_mps2", s.imu_gravity_noise_mps2),
             ("sensors imu_gyro_noise_rad_per_s", s.imu_gyro_noise_rad_per_s),
             ("arm probe_mass_kg", spec.arm.probe_mass_kg),
-        ] {
+        ]
+        .into_iter()
+        .chain(spec.arm.homing_sd.map(|sd| ("arm homing_sd", sd)))
+        .chain(spec.tool.iter().flat_map(|t| t.arm.homing_sd.map(|sd| ("tool_arm homing_sd", sd))))
+        {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(SimError::Invalid(format!("{what} must be zero or a positive number, got {v}")));
             }
@@ -196,7 +200,6 @@ impl SimWorld {
                 .iter()
                 .chain(&arm.wrist_encoder_offset_rad)
                 .chain(&arm.proximal_offset)
-                .chain(&arm.homing_sd)
                 .chain(&arm.proximal_compliance)
                 .chain(&arm.backlash_rad)
                 .chain(&arm.compliance_rad_per_nm)
@@ -213,10 +216,6 @@ impl SimWorld {
                 "sensor bias, drift and gain, and an arm's cable pull, play, give, zero errors and servo must be finite numbers"
                     .into(),
             ));
-        }
-        let arms = std::iter::once(&spec.arm).chain(spec.tool.as_ref().map(|t| &t.arm));
-        if arms.into_iter().any(|arm| arm.homing_sd.iter().any(|&sd| sd < 0.0)) {
-            return Err(SimError::Invalid("an arm's homing_sd must be zero or positive".into()));
         }
         let mut spec = spec;
         draw_homing(&mut spec.arm, spec.seed, 0);
