@@ -2,19 +2,20 @@
 # System for Autonomous Marking of Tumor Boundaries during Robot-assisted
 # Surgery (seed 004, §III.D-§III.G).
 #
-# A stereo camera takes the organ's surface; a dVRK PSM with an IMU in its
-# probe (no force/torque sensor, an FSR under the holder) crosses the tumour
-# three times along the image normal, at 0, 30 and 60 deg, centring it, while
-# a coupling loop keeps the probe on the surface. The tumour's boundary,
-# mapped into the base frame with IMU-fused kinematics, gives its convex
-# hull; the hull grown by the margin (eq. 11-14) is projected onto the
+# The probe arm touches the landmark frame the camera's ArUco markers are on
+# (eq. 8), which brings the camera's cloud of the organ's surface into its
+# base frame. The probe, with an IMU (no force/torque sensor, an FSR under
+# the holder), crosses the tumour three times along the image normal, at 0,
+# 30 and 60 deg, centring it, while a coupling loop keeps it on the surface.
+# The tumour's boundary, mapped into the base frame with IMU-fused
+# kinematics, gives its convex hull; the hull grown by the margin (eq. 11-14) is projected onto the
 # surface (DPP or CPP) and its outer edge is the trajectory a marking tool
-# would follow. Marking it (the second arm and the electrosurgical unit) is
-# not built yet (issue 16). Whatever happens, the probe is lifted off.
+# would follow (procedures/tumor_margin_marking.yaml marks it with a second
+# arm). Whatever happens, the probe is lifted off.
 procedure: tumor_margin_plan
 title: Tumour scan and margin plan with IMU-fused kinematics on a dVRK PSM
 version: 1
-requires: [arm, probe, fsr, imu, camera]
+requires: [arm, probe, fsr, imu, camera, landmarks]
 scenario: liver_tumor_peak
 include: [common/tumor_scan.yaml]
 
@@ -51,6 +52,7 @@ tree:
   finally:
     do:
       sequence:
+        - register_probe_arm: {}           # its tip on the landmark frame (eq. 8): the camera's reference
         - zero_fsr: {}                     # the probe starts off the tissue: the FSR's offset
         - known_calibration: {}            # image to probe, calibrated offline
         - capture_surface: {}              # the organ's surface, from the stereo camera

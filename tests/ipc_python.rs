@@ -318,7 +318,7 @@ fn the_python_mirror_matches_the_rust_messages() {
         LandmarkReply { ack, point_m },
         CameraInfo { version, stepped, max_points },
         CaptureRequest { version, _reserved, seq, run_id },
-        ScanHeader { ack, seq, stamp_s, view_base },
+        ScanHeader { ack, seq, stamp_s, view_ref },
         SurfacePoint { p },
     ];
     assert_eq!(

@@ -1209,8 +1209,8 @@ impl SurfaceCamera for Tap {
             Call::SurfaceCapture,
             Reply::Surface(map_result(&r, |s| SurfaceRec {
                 stamp: s.stamp.into(),
-                points_m: s.points_base.iter().flat_map(|p| [p.x, p.y, p.z]).collect(),
-                view: [s.view_base.x, s.view_base.y, s.view_base.z],
+                points_m: s.points_ref.iter().flat_map(|p| [p.x, p.y, p.z]).collect(),
+                view: [s.view_ref.x, s.view_ref.y, s.view_ref.z],
             })),
         );
         r
@@ -1645,8 +1645,8 @@ impl SurfaceCamera for ReplayDrivers {
             Some(Reply::Surface(r)) => r
                 .map(|s| SurfaceScan {
                     stamp: s.stamp.into(),
-                    points_base: s.points_m.chunks_exact(3).map(|c| nalgebra::Point3::new(c[0], c[1], c[2])).collect(),
-                    view_base: nalgebra::Unit::new_normalize(Vector3::from(s.view)),
+                    points_ref: s.points_m.chunks_exact(3).map(|c| nalgebra::Point3::new(c[0], c[1], c[2])).collect(),
+                    view_ref: nalgebra::Unit::new_normalize(Vector3::from(s.view)),
                 })
                 .map_err(|e| (&e).into()),
             _ => Err(Self::diverged("camera")),

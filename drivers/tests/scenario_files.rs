@@ -346,7 +346,7 @@ fn proximal_joint_errors_take_each_joints_unit_and_reach_both_arms_of_the_markin
                 arm:\n  proximal_offset: [0.2 deg, -0.1 deg, 1 mm]\n  proximal_compliance: [0.04 rad/Nm, 0.03 rad/Nm, 0.5 mm/N]\n\
                 \x20 homing_sd: [0.5 deg, 0.4 deg, 0.2 mm]\n\
                 tool_arm:\n  proximal_offset: [-0.3 deg, 0.3 deg, -0.8 mm]\n  encoder_offset: [1 deg, 0 deg, 0 deg]\n\
-                \x20 servo_lag: 30 ms\n  servo_deadband: [0.2 deg, 0.1 deg, 0.3 mm]\n";
+                \x20 servo_lag: 30 ms\n  servo_deadband: [0.2 deg, 0.1 deg, 0.3 mm]\n  grasp_sd: [1.5 mm, 2 deg]\n";
     let spec = parse_scenario("t.yaml", text).expect("checks");
     let close = |a: [f64; 3], b: [f64; 3]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-12);
     let deg = |d: f64| d.to_radians();
@@ -358,7 +358,13 @@ fn proximal_joint_errors_take_each_joints_unit_and_reach_both_arms_of_the_markin
     assert!(close(tool.arm.wrist_encoder_offset_rad, [deg(1.0), 0.0, 0.0]));
     assert!((tool.arm.servo_lag_s - 0.03).abs() < 1e-12);
     assert!(close(tool.arm.servo_deadband, [deg(0.2), deg(0.1), 0.3e-3]), "{:?}", tool.arm.servo_deadband);
+    assert!((tool.arm.grasp_sd[0] - 1.5e-3).abs() < 1e-12 && (tool.arm.grasp_sd[1] - deg(2.0)).abs() < 1e-12);
     assert!(SimWorld::new(presets::liver_tumor_peak()).is_ok());
+
+    assert_eq!(
+        errors("preset: liver_tumor_peak\narm:\n  grasp_sd: [1 mm]\n"),
+        vec!["3:13: 'grasp_sd' needs 2 values: the seat's translation and its rotation"]
+    );
 
     // The PSM's insertion is a length; a serial arm's third joint an angle.
     assert_eq!(

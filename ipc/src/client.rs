@@ -1303,14 +1303,14 @@ fn accept_capture((h, points): &Capture, link: &LinkState) -> Result<SurfaceScan
     }
     let flat: Vec<f64> = points.iter().flat_map(|p| p.p).collect();
     check("a surface point", &flat, range::REACH_M, "m").map_err(|b| b.reason())?;
-    let view = Vector3::from(h.view_base);
-    if !(finite(&h.view_base) && (view.norm() - 1.0).abs() < 1e-6) {
+    let view = Vector3::from(h.view_ref);
+    if !(finite(&h.view_ref) && (view.norm() - 1.0).abs() < 1e-6) {
         return Err("the view direction is not a unit vector".into());
     }
     Ok(SurfaceScan {
         stamp,
-        points_base: points.iter().map(|p| Point3::from(p.p)).collect(),
-        view_base: nalgebra::Unit::new_unchecked(view),
+        points_ref: points.iter().map(|p| Point3::from(p.p)).collect(),
+        view_ref: nalgebra::Unit::new_unchecked(view),
     })
 }
 

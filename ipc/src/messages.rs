@@ -15,8 +15,9 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// The protocol version every message carries. 3: a `truth/state` section
-/// says whether its vessel meets another in the image.
-pub const PROTOCOL_VERSION: u32 = 3;
+/// says whether its vessel meets another in the image. 4: a surface capture
+/// is in the landmark frame, no longer in the probe arm's base frame.
+pub const PROTOCOL_VERSION: u32 = 4;
 /// Joints an arm message has room for (the 7-DoF iiwa fits; unused entries are 0).
 pub const MAX_JOINTS: usize = 8;
 /// Bytes of text in a command acknowledgement's `detail`.
@@ -379,8 +380,8 @@ pub struct ScanHeader {
     /// The capture's stamp (when `ack.code` is OK).
     pub seq: u64,
     pub stamp_s: f64,
-    /// From the surface towards the camera, base frame (unit).
-    pub view_base: [f64; 3],
+    /// From the surface towards the camera, landmark frame (unit).
+    pub view_ref: [f64; 3],
 }
 
 /// Room for a loan's header before it is written (iceoryx2 asks for one).
@@ -397,7 +398,7 @@ impl Default for ScanHeader {
             silent_for_s: 0.0,
             detail: [0; DETAIL_BYTES],
         };
-        ScanHeader { ack, seq: 0, stamp_s: 0.0, view_base: [0.0; 3] }
+        ScanHeader { ack, seq: 0, stamp_s: 0.0, view_ref: [0.0; 3] }
     }
 }
 

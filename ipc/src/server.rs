@@ -459,12 +459,12 @@ impl Ports {
             each_request(&c.requests, "camera", follow, say, |r: &CaptureRequest, valid| {
                 let result = valid.and_then(|()| match d.camera() {
                     Some(camera) => camera.capture().and_then(|scan| {
-                        if scan.points_base.len() > MAX_SURFACE_POINTS {
+                        if scan.points_ref.len() > MAX_SURFACE_POINTS {
                             Err(DriverError::InvalidCommand {
                                 device: "camera",
                                 detail: format!(
                                     "a capture of {} points; the protocol carries at most {MAX_SURFACE_POINTS}",
-                                    scan.points_base.len()
+                                    scan.points_ref.len()
                                 ),
                             })
                         } else {
@@ -724,16 +724,16 @@ fn send_scan(
     let (points, header) = match result {
         Ok(scan) => {
             let points: Vec<SurfacePoint> =
-                scan.points_base.iter().map(|q| SurfacePoint { p: q.coords.into() }).collect();
+                scan.points_ref.iter().map(|q| SurfacePoint { p: q.coords.into() }).collect();
             let header = ScanHeader {
                 ack: ack(seq, run_id, Ok(())),
                 seq: scan.stamp.seq,
                 stamp_s: scan.stamp.t_s + shift_s,
-                view_base: scan.view_base.into_inner().into(),
+                view_ref: scan.view_ref.into_inner().into(),
             };
             (points, header)
         }
-        Err(e) => (vec![], ScanHeader { ack: ack(seq, run_id, Err(e)), seq: 0, stamp_s: 0.0, view_base: [0.0; 3] }),
+        Err(e) => (vec![], ScanHeader { ack: ack(seq, run_id, Err(e)), seq: 0, stamp_s: 0.0, view_ref: [0.0; 3] }),
     };
     let mut sample = p.loan_slice_uninit(points.len()).map_err(ipc_err("loan a capture"))?;
     *sample.user_header_mut() = header;

@@ -626,7 +626,7 @@ fn a_served_marking_rig_answers_as_the_world_does() {
     let _ = twin.landmarks().expect("landmarks").touch(1, 99);
     let scan = d.camera().expect("a camera").capture().expect("a capture");
     assert_eq!(scan, twin.camera().expect("a camera").capture().expect("a capture"));
-    assert!(scan.points_base.len() > 500, "{} points", scan.points_base.len());
+    assert!(scan.points_ref.len() > 500, "{} points", scan.points_ref.len());
     // Down onto the surface with the ESU on: it reads contact, and burns.
     let tip = d.tool_arm().expect("a tool arm").t_base_probe().expect("its pose");
     assert_eq!(tip, twin.tool_arm().expect("a tool arm").t_base_probe().expect("its pose"));

@@ -22,13 +22,25 @@
 //!   true centre, in 3D, along the surface normal, and between their closest surface points (seed 004:
 //!   the projected centroids were 3.2 +- 1.4 mm apart).
 //!
-//! - the co-registration: its FRE, and its error at the tumour (the tool
-//!   base it found against the true one, at the truth's tangent point);
-//! - the marking (when the procedure marks): the tool's target against its
-//!   fused pose on every tick from the first contact until the tool leaves (what seed 004 reports, 0.54 +-
-//!   0.30 mm and 0.7 +- 0.53 deg) and against its true pose; and the burnt
-//!   track's outline in the same tangent plane against the true margin:
+//! - the co-registration: its FRE;
+//! - the marking (when the procedure marks), on every tick from the first
+//!   contact until the tool leaves: the tool's target against its fused
+//!   pose (what seed 004 reports, 0.54 +- 0.30 mm and 0.7 +- 0.53 deg);
+//!   and, on the organ, the target and the fused pose against the true tip
+//!   (seed 004's IR-tracked against IMU-inferred trajectories, 3.4 +- 0.7
+//!   mm apart); and the burnt track's outline in the same tangent plane
+//!   against the true margin:
 //!   TPR, FDR and FNR of the executed marking.
+//!
+//! The plan lives in the probe arm's base frame as the arm's encoders read
+//! it, which is the true base frame only as far as the arm is accurate; the
+//! registration to the landmark frame (`t_base_ref`) ties it to the world.
+//! So the truth is brought into that frame through the procedure's own
+//! registration, and the burnt track with it: a plan is scored by where it
+//! would land on the organ, and an error common to the scan, the camera's
+//! cloud and the tool (an arm's homing, which the registration absorbs)
+//! counts only as far as it does there. Without a registration on the
+//! blackboard the two frames are taken to be one.
 //!
 //! The observer exists only when the procedure has a margin trajectory.
 
@@ -50,6 +62,7 @@ struct Slots {
     contacts: Option<Slot>,
     stage: Option<Slot>,
     toolbase: Option<Slot>,
+    reference: Option<Slot>,
     fre: Option<Slot>,
     tumor_points: Option<Slot>,
     centroid: Option<Slot>,
@@ -62,10 +75,16 @@ pub(super) struct Marking {
     plan: Option<Map<String, Json>>,
     /// The truth's margin outline and its plane, kept from the plan's scoring.
     truth: Option<(PlaneFrame, Vec<Vec<[f64; 2]>>)>,
+    /// The true base frame into the plan's (the probe arm's registration to
+    /// the landmark frame against the truth), kept from the plan's scoring.
+    t_plan_base: Isometry3<f64>,
     /// While marking: the target against the fused and the true tool pose,
     /// (position m, angle rad) per tick.
     tracking_fused: Vec<(f64, f64)>,
     tracking_true: Vec<(f64, f64)>,
+    /// The fused tool pose against the true one, both on the organ (the
+    /// plan's frame), per tick.
+    fused_vs_true: Vec<(f64, f64)>,
     execution: Option<Map<String, Json>>,
     /// The phantom's surface shape, kept for the tool's clearance at the end.
     surface: Option<SurfaceShape>,
@@ -154,6 +173,7 @@ impl Marking {
                 contacts: bb.slot("tool_contacts"),
                 stage: bb.slot("mark_stage"),
                 toolbase: bb.slot("t_base_toolbase"),
+                reference: bb.slot("t_base_ref"),
                 fre: bb.slot("coregistration_fre"),
                 tumor_points: bb.slot("tumor_points"),
                 centroid: bb.slot("tumor_centroid"),
@@ -162,8 +182,10 @@ impl Marking {
             },
             plan: None,
             truth: None,
+            t_plan_base: Isometry3::identity(),
             tracking_fused: Vec::new(),
             tracking_true: Vec::new(),
+            fused_vs_true: Vec::new(),
             execution: None,
             surface: None,
             planned: Vec::new(),
@@ -172,7 +194,10 @@ impl Marking {
     }
 
     /// While the tool marks (the trajectory begun): its target against the
-    /// fused pose (what seed 004 reports) and against the truth.
+    /// fused pose (what seed 004 reports), both in the tool arm's base as its
+    /// encoders read it; and, in the plan's frame, where the tool registered
+    /// puts the target and the fused tip on the organ against where the tip
+    /// truly is (seed 004's IR-tracked against IMU trajectories).
     fn observe_tracking(&mut self, bb: &Blackboard, world: &dyn GroundTruth) {
         let get = |s: Option<Slot>| s.and_then(|s| bb.get(s));
         // From the first contact until the tool leaves the surface.
@@ -182,17 +207,25 @@ impl Marking {
             return;
         }
         let Some(Value::Pose(target)) = get(self.slots.target) else { return };
-        let error = |pose: &Isometry3<f64>| {
-            (
-                (target.translation.vector - pose.translation.vector).norm(),
-                (target.rotation * pose.rotation.inverse()).angle(),
-            )
+        let error = |a: &Isometry3<f64>, b: &Isometry3<f64>| {
+            ((a.translation.vector - b.translation.vector).norm(), (a.rotation * b.rotation.inverse()).angle())
         };
-        if let Some(Value::Pose(fused)) = get(self.slots.fused_tool) {
-            self.tracking_fused.push(error(fused));
+        let fused = match get(self.slots.fused_tool) {
+            Some(Value::Pose(fused)) => Some(*fused),
+            _ => None,
+        };
+        if let Some(fused) = &fused {
+            self.tracking_fused.push(error(target, fused));
         }
-        if let Some(truth) = world.tool_tip_true() {
-            self.tracking_true.push(error(&truth));
+        let (Some(Value::Pose(t_plan_toolbase)), Some(tip), Some(t_base_toolbase)) =
+            (get(self.slots.toolbase), world.tool_tip_true(), world.t_base_toolbase_true())
+        else {
+            return;
+        };
+        let tip_in_plan = self.t_plan_base * t_base_toolbase * tip;
+        self.tracking_true.push(error(&(t_plan_toolbase * target), &tip_in_plan));
+        if let Some(fused) = &fused {
+            self.fused_vs_true.push(error(&(t_plan_toolbase * fused), &tip_in_plan));
         }
     }
 
@@ -214,18 +247,14 @@ impl Marking {
             m.insert("tracking_vs_true_mm".into(), stats(&self.tracking_true, 0, 1e3));
             m.insert("tracking_vs_true_deg".into(), stats(&self.tracking_true, 1, 180.0 / std::f64::consts::PI));
         }
+        if !self.fused_vs_true.is_empty() {
+            m.insert("fused_vs_true_mm".into(), stats(&self.fused_vs_true, 0, 1e3));
+            m.insert("fused_vs_true_deg".into(), stats(&self.fused_vs_true, 1, 180.0 / std::f64::consts::PI));
+        }
         let get = |s: Option<Slot>| s.and_then(|s| bb.get(s)).and_then(Value::as_quantity).map(|q| q.si);
-        // The co-registration: its own FRE, and how far its tool base puts
-        // the tumour's centre from where the true one does.
+        // The co-registration's own FRE.
         if let Some(fre) = get(self.slots.fre) {
             m.insert("coregistration_fre_mm".into(), json!(fre * 1e3));
-        }
-        if let (Some(Value::Pose(estimate)), Some(truth), Some((plane, _))) =
-            (self.slots.toolbase.and_then(|s| bb.get(s)), world.t_base_toolbase_true(), &self.truth)
-        {
-            let p = plane.origin;
-            let in_tool = truth.inverse() * p;
-            m.insert("coregistration_error_mm".into(), json!((estimate * in_tool - p).norm() * 1e3));
         }
         if let Some(l) = get(self.slots.marked) {
             m.insert("marked_length_mm".into(), json!(l * 1e3));
@@ -245,12 +274,12 @@ impl Marking {
         let burnt = world.burnt_track();
         m.insert("burnt_points".into(), json!(burnt.len()));
         if let Some((plane, _)) = &self.truth {
-            self.burnt = burnt.iter().map(|p| plane.to_plane(p)).collect();
+            self.burnt = burnt.iter().map(|p| plane.to_plane(&(self.t_plan_base * p))).collect();
         }
-        if let Some((plane, truth)) = &self.truth
+        if let Some((_, truth)) = &self.truth
             && burnt.len() >= 3
         {
-            let marked = plane_convex_hull(&burnt.iter().map(|p| plane.to_plane(p)).collect::<Vec<_>>());
+            let marked = plane_convex_hull(&self.burnt);
             let (a_marked, a_gt, a_tp) = plane_union_area_overlap(&marked, truth);
             if a_gt > 0.0 && a_marked > 0.0 {
                 m.insert("marked_area_mm2".into(), json!(a_marked * 1e6));
@@ -296,7 +325,13 @@ impl Marking {
             self.plan = Some(m);
             return;
         }
-        let surface = TrueSurface { shape: facts.surface, t_base_phantom: world.t_base_phantom() };
+        // The phantom in the plan's frame: the landmark frame is the phantom's.
+        let t_plan_phantom = match get(self.slots.reference) {
+            Some(Value::Pose(t_base_ref)) => *t_base_ref,
+            _ => world.t_base_phantom(),
+        };
+        self.t_plan_base = t_plan_phantom * world.t_base_phantom().inverse();
+        let surface = TrueSurface { shape: facts.surface, t_base_phantom: t_plan_phantom };
         // An irregular tumour is several overlapping inclusions: its centre
         // is their volume-weighted centre, its margin the union of theirs.
         let parts: Vec<(Isometry3<f64>, Vector3<f64>)> =

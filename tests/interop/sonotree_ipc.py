@@ -52,7 +52,7 @@ try:
 except ImportError:  # the layouts can be checked without the package
     iox2 = None
 
-PROTOCOL_VERSION = 3
+PROTOCOL_VERSION = 4
 MAX_JOINTS = 8
 DETAIL_BYTES = 192
 MAX_FRAME_BYTES = 1024 * 1024 * 3
@@ -328,7 +328,7 @@ class CaptureRequest(_Message):
 
 @_named("sonotree::ScanHeader")
 class ScanHeader(_Message):
-    _fields_ = [("ack", CommandAck), ("seq", u64), ("stamp_s", f64), ("view_base", f64 * 3)]
+    _fields_ = [("ack", CommandAck), ("seq", u64), ("stamp_s", f64), ("view_ref", f64 * 3)]
 
 
 @_named("sonotree::SurfacePoint")

@@ -59,7 +59,10 @@ pub struct SimArm {
     pub model: ArmModel,
     chain: Chain,
     limits: ArmLimits,
+    /// The device's nominal mounting, which the driver reports and moves by.
     t_flange_probe: Isometry3<f64>,
+    /// Where it truly sits ([`ArmSpec::grasp`]).
+    t_flange_probe_true: Isometry3<f64>,
     /// The joint controller's setpoint, which commands move.
     q_set: Vec<f64>,
     /// Motor side (what the encoders read): the setpoint through the servo.
@@ -108,6 +111,7 @@ impl SimArm {
             chain: spec.model.chain(),
             limits: spec.model.limits(),
             t_flange_probe: spec.t_flange_probe.to_isometry(),
+            t_flange_probe_true: spec.t_flange_probe.to_isometry() * spec.grasp.to_isometry(),
             q_link: q0.clone(),
             q_set: q0.clone(),
             q_motor: q0,
@@ -169,8 +173,10 @@ impl SimArm {
         Point3::from(self.chain.fk(&q).translation.vector)
     }
 
-    pub fn t_flange_probe_iso(&self) -> Isometry3<f64> {
-        self.t_flange_probe
+    /// Where the held device truly sits on the flange: its nominal mounting
+    /// (what the driver reports) and this run's seat in the jaws.
+    pub fn t_flange_probe_true(&self) -> Isometry3<f64> {
+        self.t_flange_probe_true
     }
 
     /// Probe Jacobian at joint positions q.

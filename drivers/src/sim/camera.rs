@@ -1,5 +1,6 @@
 //! The stereo camera of seed 004 (§III.D): a depth camera 13 cm above the
-//! phantom, registered to the probe arm's base by ArUco markers.
+//! phantom, registered by ArUco markers to the landmark frame, which is
+//! fixed to the mould: a capture is in the phantom's frame.
 //!
 //! A capture casts one ray per grid point (the paper downsampled its cloud
 //! to a 3 mm grid) from the camera centre to the surface and returns the
@@ -29,13 +30,12 @@ pub struct SimCamera {
     bias_m: f64,
     spacing_m: f64,
     seed: u64,
-    /// The registration's error: the true base-to-reported transform.
-    t_reported_base: Isometry3<f64>,
+    /// The registration's error: the true phantom-to-reported transform.
+    t_reported_phantom: Isometry3<f64>,
     seq: u64,
     last_s: f64,
     /// Set by the world every step.
     pub now_s: f64,
-    pub t_base_phantom: Isometry3<f64>,
     pub silent: bool,
     pub nan: bool,
 }
@@ -52,11 +52,10 @@ impl SimCamera {
             bias_m: sensors.camera_bias_m,
             spacing_m: sensors.camera_spacing_m.max(0.5e-3),
             seed,
-            t_reported_base: Isometry3::from_parts(Translation3::from(dt), UnitQuaternion::from_scaled_axis(dr)),
+            t_reported_phantom: Isometry3::from_parts(Translation3::from(dt), UnitQuaternion::from_scaled_axis(dr)),
             seq: 0,
             last_s: 0.0,
             now_s: 0.0,
-            t_base_phantom: Isometry3::identity(),
             silent: false,
             nan: false,
         }
@@ -80,7 +79,7 @@ impl SurfaceCamera for SimCamera {
         let mut rng = SimRng::new(self.seed ^ NOISE_SALT ^ self.seq.wrapping_mul(0x9E37_79B9_7F4A_7C15));
         let size = self.phantom.size;
         let eye = Point3::new(0.0, 0.0, CAMERA_HEIGHT_M);
-        let t_reported_phantom = self.t_reported_base * self.t_base_phantom;
+        let t_reported_phantom = self.t_reported_phantom;
         // The grid's phase moves with every capture, as a camera's
         // downsampling grid does against a surface it did not choose.
         let phase = [rng.uniform() * self.spacing_m, rng.uniform() * self.spacing_m];
@@ -102,8 +101,8 @@ impl SurfaceCamera for SimCamera {
                 points.push(t_reported_phantom * (eye + dir * depth));
             }
         }
-        let view_base = t_reported_phantom.rotation * self.phantom.up();
-        Ok(SurfaceScan { stamp: Stamp { t_s: self.now_s, seq: self.seq }, points_base: points, view_base })
+        let view_ref = t_reported_phantom.rotation * self.phantom.up();
+        Ok(SurfaceScan { stamp: Stamp { t_s: self.now_s, seq: self.seq }, points_ref: points, view_ref })
     }
 }
 
@@ -118,12 +117,12 @@ mod tests {
         let phantom = Arc::new(Phantom::new(&spec.phantom).unwrap());
         let mut cam = SimCamera::new(phantom.clone(), &spec.sensors, 3);
         let scan = cam.capture().unwrap();
-        assert!(scan.points_base.len() > 700, "{} points", scan.points_base.len());
+        assert!(scan.points_ref.len() > 700, "{} points", scan.points_ref.len());
         // Distance along the normal to the true surface (phantom frame; the
         // registration error moves points by under a few mm at most).
-        let t_phantom_reported = (cam.t_reported_base * cam.t_base_phantom).inverse();
+        let t_phantom_reported = cam.t_reported_phantom.inverse();
         let depths: Vec<f64> = scan
-            .points_base
+            .points_ref
             .iter()
             .filter_map(|p| phantom.penetration(&(t_phantom_reported * p)).map(|(d, _)| d))
             .collect();

@@ -449,6 +449,7 @@ fn liver_margin_scenario(name: &str, x: f64, y: f64, top: f64, diam: f64, seed: 
     let phantom = liver_phantom(vec![liver_tumor_inclusion(x, y, top, diam)]);
     let mut s = liver_scenario(name, phantom, probe_down(x + 0.002, y + 0.02, 0.004), seed);
     s.arm = bench_psm(worn_psm_probe(s.arm.start_probe_in_phantom), [0.3, -0.25], 1.0e-3);
+    s.arm.grasp_sd = PICK_UP_SEAT_SD;
     s.sensors.imu_tilt_bias_rad = IMU_TILT_BIAS_RAD;
     s.sensors.imu_rate_hz = IMU_RATE_HZ;
     s.devices = Some(MARKING_DEVICES.to_vec());
@@ -456,13 +457,25 @@ fn liver_margin_scenario(name: &str, x: f64, y: f64, top: f64, diam: f64, seed: 
     s
 }
 
+/// How far a pick-up device's seat in the forceps' jaws wanders from one
+/// pick-up to the next, one SD per axis: 1 mm and 1 deg (chosen before it
+/// was measured against the paper). Seed 004 holds both its probe and its
+/// marking tool this way and knows each only by its nominal mounting; the
+/// IMU inside the device sees its tilt, not its offset.
+const PICK_UP_SEAT_SD: [f64; 2] = [1e-3, PI / 180.0];
+
 /// A PSM on seed 004's bench, beyond its worn wrist (seed 004 §IV: the
 /// scanned tumour lands about 3 mm off "likely caused by the inaccurate
 /// kinematics of the PSM, even after IMU fusion"), with values chosen for
 /// a dVRK before they were measured against the paper:
 /// - the first three joints' zero errors left after homing, `angles_deg`
-///   about the remote centre and `insertion_m` along the shaft; a landmark
-///   touch reads through them, so the coregistration absorbs part of them;
+///   about the remote centre and `insertion_m` along the shaft, as the
+///   mean, and each run's homing wandering about it by 0.6 deg and 0.5 mm
+///   (one SD): the scan, the camera's cloud and the tool all reach the
+///   organ through the arms' registrations on the landmark frame, whose
+///   touches read through the same errors, so most of them cancel (with
+///   the camera's cloud in the true base instead, as it once was, the same
+///   wander cost the plan 0.065 of its TPR: issue 16's notes);
 /// - their give under load: 0.04 rad/Nm about the remote centre (1 mm at
 ///   2 N, 120 mm in) and 0.5 mm/N along the insertion; nothing holds the
 ///   shaft at the remote centre on the bench, as seed 003's trocar does;
@@ -471,6 +484,7 @@ fn liver_margin_scenario(name: &str, x: f64, y: f64, top: f64, diam: f64, seed: 
 ///   cables' friction.
 fn bench_psm(mut arm: ArmSpec, angles_deg: [f64; 2], insertion_m: f64) -> ArmSpec {
     arm.proximal_offset = [angles_deg[0].to_radians(), angles_deg[1].to_radians(), insertion_m];
+    arm.homing_sd = [0.6f64.to_radians(), 0.6f64.to_radians(), 0.5e-3];
     arm.proximal_compliance = [0.04, 0.04, 0.5e-3];
     arm.servo_lag_s = 0.02;
     arm.servo_deadband = [0.1f64.to_radians(), 0.1f64.to_radians(), 0.2e-3];
@@ -491,7 +505,8 @@ fn marking_tool() -> ToolSpec {
     arm.t_flange_probe = PoseSpec::new([0.0, 0.0, 0.01], [0.0; 3]);
     arm.cable_pull_n = [0.2, 0.0, 0.0];
     arm.wrist_encoder_offset_rad = [(-2f64).to_radians(), 3f64.to_radians(), 2f64.to_radians()];
-    let arm = bench_psm(arm, [-0.25, 0.3], -0.8e-3);
+    let mut arm = bench_psm(arm, [-0.25, 0.3], -0.8e-3);
+    arm.grasp_sd = PICK_UP_SEAT_SD;
     let corner = 0.055;
     ToolSpec {
         arm,

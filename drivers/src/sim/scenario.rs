@@ -411,6 +411,16 @@ pub struct ArmSpec {
     /// deviation, rad, or m for a prismatic joint): each run homes anew,
     /// drawing its zero errors about `proximal_offset` from its seed.
     pub homing_sd: [f64; 3],
+    /// The held device (probe or tool) truly sits this far from its nominal
+    /// mounting `t_flange_probe`, which is all the skills know of it: seed
+    /// 004's probe and marking tool are pick-up devices held in the forceps'
+    /// jaws, which seat them a little differently at every pick-up. Zero
+    /// unless drawn with `grasp_sd`.
+    pub grasp: PoseSpec,
+    /// How far that seat wanders from one pick-up to the next (standard
+    /// deviation per axis: translation m, rotation rad): each run picks its
+    /// devices up anew and draws its own `grasp`.
+    pub grasp_sd: [f64; 2],
     /// Load-dependent deflection of the first three joints, per unit of
     /// their joint load (rad per N m, or m per N for a prismatic joint): the
     /// cables and the parallelogram of a PSM give under the contact force
@@ -448,6 +458,8 @@ impl ArmSpec {
             wrist_encoder_offset_rad: [0.0; 3],
             proximal_offset: [0.0; 3],
             homing_sd: [0.0; 3],
+            grasp: PoseSpec::new([0.0; 3], [0.0; 3]),
+            grasp_sd: [0.0; 2],
             proximal_compliance: [0.0; 3],
             servo_lag_s: 0.0,
             servo_deadband: [0.0; 3],
@@ -643,8 +655,8 @@ pub struct SensorSpec {
     pub camera_bias_m: f64,
     /// Its point spacing after downsampling, m (seed 004: 3 mm).
     pub camera_spacing_m: f64,
-    /// Error of its hand-eye registration to the arm base, drawn once per
-    /// seed: translation (m) and rotation (rad), one standard deviation.
+    /// Error of its ArUco registration to the landmark frame, drawn once
+    /// per seed: translation (m) and rotation (rad), one standard deviation.
     pub camera_registration_error: (f64, f64),
 }
 

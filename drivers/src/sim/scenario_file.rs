@@ -52,6 +52,7 @@
 //!   encoder_offset: [1 deg, 2 deg, -2 deg]     # wrist encoders' zero error (seed 003)
 //!   proximal_offset: [0.2 deg, -0.2 deg, 1 mm] # first three joints' zero error (mm for the PSM's insertion)
 //!   homing_sd: [0.3 deg, 0.3 deg, 1 mm]       # how far it wanders between homings (each run draws its own)
+//!   grasp_sd: [1 mm, 1 deg]                    # how far a pick-up device's seat in the jaws wanders (likewise)
 //!   proximal_compliance: [0.03 rad/Nm, 0.03 rad/Nm, 0.5 mm/N]  # and their give under load
 //!   servo_lag: 20 ms                           # the motors after the setpoint
 //!   servo_deadband: [0.1 deg, 0.1 deg, 0.2 mm] # and where friction holds them short of it
@@ -178,6 +179,7 @@ const WORN_ARM_KEYS: &[&str] = &[
     "encoder_offset",
     "proximal_offset",
     "homing_sd",
+    "grasp_sd",
     "proximal_compliance",
     "servo_lag",
     "servo_deadband",
@@ -1059,6 +1061,18 @@ impl Cx {
                         "servo_deadband" => arm.servo_deadband = x,
                         _ => arm.proximal_compliance = x,
                     }
+                }
+            }
+            "grasp_sd" => {
+                let Some([t, r]) = val.as_seq().filter(|i| i.len() == 2).map(|i| [&i[0], &i[1]]) else {
+                    self.err(&val.loc, "'grasp_sd' needs 2 values: the seat's translation and its rotation").hint =
+                        Some("e.g. [1 mm, 1 deg]".into());
+                    return;
+                };
+                if let (Some(t), Some(r)) =
+                    (self.quantity(t, "grasp_sd, translation", MM), self.quantity(r, "grasp_sd, rotation", DEG))
+                {
+                    arm.grasp_sd = [t, r];
                 }
             }
             "cable_pull" => {

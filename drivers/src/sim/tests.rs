@@ -149,6 +149,7 @@ fn each_run_homes_its_arms_anew_drawing_their_zero_errors_from_its_seed() {
         let mut spec = presets::liver_tumor_peak();
         spec.seed = seed;
         spec.arm.homing_sd = [sd, sd, sd * 0.01];
+        spec.arm.grasp_sd = [0.0; 2];
         // The encoders read the start the scenario asks for; the probe
         // truly stands off it by what this homing left.
         SimWorld::new(spec).expect("preset builds").t_base_probe_true().translation.vector
@@ -161,6 +162,36 @@ fn each_run_homes_its_arms_anew_drawing_their_zero_errors_from_its_seed() {
     assert_eq!(read(7, 0.0), read(8, 0.0), "no spread, no draw");
     let mut negative = presets::liver_tumor_peak();
     negative.arm.homing_sd[0] = -1e-3;
+    assert!(SimWorld::new(negative).is_err(), "a negative spread is refused");
+}
+
+/// Each run picks its devices up anew: the probe truly sits off its nominal
+/// mounting by a seat drawn from the seed with `grasp_sd`, which the driver
+/// does not report; the same for the same seed, other for another.
+#[test]
+fn each_run_seats_its_pick_up_devices_anew_off_their_nominal_mounting() {
+    let world = |seed: u64, sd: [f64; 2]| {
+        let mut spec = presets::liver_tumor_peak();
+        spec.seed = seed;
+        spec.arm.grasp_sd = sd;
+        SimWorld::new(spec).expect("preset builds")
+    };
+    let sd = [1e-3, 1f64.to_radians()];
+    let seat = |seed: u64| {
+        let mut w = world(seed, sd);
+        let nominal = w.arm().expect("an arm").t_flange_probe();
+        nominal.inverse() * w.sim_arm().t_flange_probe_true()
+    };
+    assert_eq!(seat(7), seat(7), "the same seed seats the same");
+    let (a, b) = (seat(7), seat(8));
+    let apart = (a.translation.vector - b.translation.vector).norm();
+    assert!((0.05e-3..8e-3).contains(&apart), "another seed, another seat: {apart} m");
+    assert!(a.rotation.angle() > 0.0 && a.rotation.angle() < 6f64.to_radians(), "{a}");
+    let mut unseated = world(7, [0.0; 2]);
+    let nominal = unseated.arm().expect("an arm").t_flange_probe();
+    assert_eq!(nominal, unseated.sim_arm().t_flange_probe_true(), "no spread, no draw");
+    let mut negative = presets::liver_tumor_peak();
+    negative.arm.grasp_sd[1] = -1e-3;
     assert!(SimWorld::new(negative).is_err(), "a negative spread is refused");
 }
 
@@ -274,7 +305,7 @@ fn probe_jacobian_matches_finite_differences_of_the_driver_pose() {
         let q = arm.joint_positions().unwrap().q;
         let j = arm.probe_jacobian().unwrap();
         let chain = super::arm::SimArm::chain(w.sim_arm()).clone();
-        let tfp = w.sim_arm().t_flange_probe_iso();
+        let tfp = w.sim_arm().t_flange_probe_true();
         let h = 1e-6;
         for i in 0..q.len() {
             let (mut qp, mut qm) = (q.clone(), q.clone());

@@ -125,7 +125,7 @@ impl SimTool {
 
     /// The tip's true pose in the probe arm's base frame.
     pub fn t_base_tip_true(&self) -> Isometry3<f64> {
-        self.spec.t_base_toolbase * self.arm.t_base_flange_true() * self.arm.t_flange_probe_iso()
+        self.spec.t_base_toolbase * self.arm.t_base_flange_true() * self.arm.t_flange_probe_true()
     }
 
     /// The arm's joint-torque estimate of the push on the tip, with noise of
@@ -144,7 +144,7 @@ impl SimTool {
         let down = self.spec.t_base_toolbase.rotation.inverse() * -Vector3::z();
         let along = down - n * n.dot(&down);
         along.try_normalize(1e-3).unwrap_or_else(|| {
-            let x = self.arm.t_base_flange_true().rotation * self.arm.t_flange_probe_iso().rotation * Vector3::x();
+            let x = self.arm.t_base_flange_true().rotation * self.arm.t_flange_probe_true().rotation * Vector3::x();
             (x - n * n.dot(&x)).try_normalize(1e-9).unwrap_or_else(Vector3::x)
         })
     }
@@ -174,7 +174,7 @@ impl SimTool {
         let load = Wrench { force: contact + gravity + cable, torque: Vector3::zeros() };
         self.arm.advance(t, dt, &load, None);
         // Gravity in the tool frame (the PSM bases are level: -z).
-        let r_toolbase_tip = self.arm.t_base_flange_true().rotation * self.arm.t_flange_probe_iso().rotation;
+        let r_toolbase_tip = self.arm.t_base_flange_true().rotation * self.arm.t_flange_probe_true().rotation;
         let g_base = self.spec.t_base_toolbase.rotation.inverse() * Vector3::new(0.0, 0.0, -9.81);
         let noise = Vector3::new(self.rng.gauss(imu_noise), self.rng.gauss(imu_noise), self.rng.gauss(imu_noise));
         self.imu.stream.set_now(t);
@@ -232,10 +232,10 @@ impl Esu for SimTool {
 
 impl LandmarkFrame for SimTool {
     fn design(&self) -> Vec<Point3<f64>> {
-        // The frame's own coordinates: the first landmark is its origin and
-        // its axes are the phantom's (the frame is built around the mould).
-        let first = self.spec.landmarks_phantom.first().copied().unwrap_or_else(Point3::origin);
-        self.spec.landmarks_phantom.iter().map(|p| Point3::from(p - first)).collect()
+        // The frame is built around the mould, so its coordinates are the
+        // phantom's (seed 004's T_PH), which is also where the camera's
+        // ArUco markers put its cloud.
+        self.spec.landmarks_phantom.clone()
     }
     fn touch(&mut self, arm: usize, index: usize) -> Result<Point3<f64>, DriverError> {
         let p = self.spec.landmarks_phantom.get(index).ok_or(DriverError::InvalidCommand {

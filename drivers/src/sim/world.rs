@@ -18,7 +18,7 @@ use super::phantom::Phantom;
 use super::probe::SimProbe;
 use super::rng::SimRng;
 use super::rng::hash3;
-use super::scenario::{ArmSpec, Device, ScenarioSpec, SurfaceSpec};
+use super::scenario::{ArmSpec, Device, PoseSpec, ScenarioSpec, SurfaceSpec};
 use super::sensors::{SimForce, SimFsr, SimImu, Stream};
 use super::tissue::Deformation;
 use super::tool::SimTool;
@@ -120,6 +120,21 @@ fn draw_homing(arm: &mut ArmSpec, seed: u64, which: i64) {
     }
 }
 
+/// This run's pick-up of arm `which`'s device: its seat in the jaws drawn
+/// with [`ArmSpec::grasp_sd`] about `grasp`, from a generator of its own.
+fn draw_grasp(arm: &mut ArmSpec, seed: u64, which: i64) {
+    let [sd_m, sd_rad] = arm.grasp_sd;
+    if sd_m == 0.0 && sd_rad == 0.0 {
+        return;
+    }
+    let mut rng = SimRng::new(hash3(which, 1, 0, seed ^ HOMING_SALT));
+    let drawn = |rng: &mut SimRng, sd: f64| Vector3::new(rng.gauss(sd), rng.gauss(sd), rng.gauss(sd));
+    let (dt, dr) = (drawn(&mut rng, sd_m), drawn(&mut rng, sd_rad));
+    let seat = Isometry3::from_parts(Translation3::from(dt), UnitQuaternion::from_scaled_axis(dr));
+    let grasp = arm.grasp.to_isometry() * seat;
+    arm.grasp = PoseSpec::from_isometry(&grasp);
+}
+
 /// The joints that put `t_flange_tool` at `target`, solved from `home`, or
 /// by how much the best solution misses it. A target turned half a turn
 /// about the beam from home can stall the solver: when it misses from home
@@ -189,6 +204,8 @@ impl SimWorld {
         .into_iter()
         .chain(spec.arm.homing_sd.map(|sd| ("arm homing_sd", sd)))
         .chain(spec.tool.iter().flat_map(|t| t.arm.homing_sd.map(|sd| ("tool_arm homing_sd", sd))))
+        .chain(spec.arm.grasp_sd.map(|sd| ("arm grasp_sd", sd)))
+        .chain(spec.tool.iter().flat_map(|t| t.arm.grasp_sd.map(|sd| ("tool_arm grasp_sd", sd))))
         {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(SimError::Invalid(format!("{what} must be zero or a positive number, got {v}")));
@@ -219,8 +236,10 @@ impl SimWorld {
         }
         let mut spec = spec;
         draw_homing(&mut spec.arm, spec.seed, 0);
+        draw_grasp(&mut spec.arm, spec.seed, 0);
         if let Some(tool) = &mut spec.tool {
             draw_homing(&mut tool.arm, spec.seed, 1);
+            draw_grasp(&mut tool.arm, spec.seed, 1);
         }
         for f in &spec.faults {
             if !f.at_s.is_finite() {
@@ -471,7 +490,6 @@ impl SimWorld {
         self.probe.corrupt = self.active.nan(Device::Probe);
         let t_base_phantom_now = self.t_base_phantom_now();
         self.camera.now_s = t;
-        self.camera.t_base_phantom = t_base_phantom_now;
         self.camera.silent = self.active.silent(Device::Camera);
         self.camera.nan = self.active.nan(Device::Camera);
         let imu_noise = self.spec.sensors.imu_gravity_noise_mps2;
@@ -731,7 +749,7 @@ impl GroundTruth for SimWorld {
     }
 
     fn t_base_probe_true(&self) -> Isometry3<f64> {
-        self.arm.t_base_flange_true() * self.arm.t_flange_probe_iso()
+        self.arm.t_base_flange_true() * self.arm.t_flange_probe_true()
     }
 
     fn t_base_flange_true(&self) -> Isometry3<f64> {
@@ -825,7 +843,7 @@ impl GroundTruth for SimWorld {
 
     fn tool_tip_true(&self) -> Option<Isometry3<f64>> {
         let t = self.tool.as_ref()?;
-        Some(t.arm.t_base_flange_true() * t.arm.t_flange_probe_iso())
+        Some(t.arm.t_base_flange_true() * t.arm.t_flange_probe_true())
     }
 
     fn t_base_toolbase_true(&self) -> Option<Isometry3<f64>> {

@@ -1,7 +1,8 @@
 //! The margin plan of seed 004 as skills:
 //!
 //! - `capture_surface`: one point cloud of the organ from the stereo camera
-//!   (§III.D), already in the probe arm's base frame;
+//!   (§III.D), brought from the landmark frame its markers are on into the
+//!   probe arm's base by the arm's registration to that frame;
 //! - `plan_margin`: the tumour's convex hull with outward normals, the hull
 //!   grown by the margin d_m (eq. 11-14), projected onto the surface cloud
 //!   by DPP or CPP (§III.G, eq. 23-25), and the outer edge of the projected
@@ -24,6 +25,7 @@ use sonotree_engine::{Context, Declared, Skill, Status};
 use super::margin::{self, Projection};
 use super::scan::TUMOR_POINTS;
 use super::surface::SurfaceCloud;
+use super::tool::T_BASE_REF;
 use crate::Rig;
 
 pub const SURFACE_POINTS: &str = "surface_points";
@@ -63,6 +65,9 @@ pub(crate) fn surface_cloud(
 #[derive(Declared)]
 #[skill(name = "capture_surface", needs = "camera")]
 struct CaptureSurface {
+    /// The landmark frame in the probe arm's base frame, from coregister_arms or register_probe_arm
+    #[read(name = T_BASE_REF, ty = ValueType::Pose)]
+    reference: Slot,
     /// Surface points, base frame
     #[write(name = SURFACE_POINTS, ty = ValueType::Points)]
     points: Slot,
@@ -73,17 +78,22 @@ struct CaptureSurface {
 
 impl Skill<Rig> for CaptureSurface {
     fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        let Some(&Value::Pose(t_base_ref)) = cx.bb.get(self.reference) else {
+            cx.log("capture_surface: the camera's cloud is in the landmark frame, and the probe arm is not registered to it (coregister_arms or register_probe_arm first)");
+            return Status::Failure;
+        };
         let Some(camera) = cx.world.drivers.camera() else {
             cx.log("capture_surface: the rig has no camera");
             return Status::Failure;
         };
         match camera.capture() {
             Ok(scan) => {
-                let n = scan.points_base.len();
+                let n = scan.points_ref.len();
                 cx.log(format!("capture_surface: {n} surface points"));
+                let points: Vec<Point3<f64>> = scan.points_ref.iter().map(|p| t_base_ref * p).collect();
                 // Declared types: no refusal.
-                let _ = cx.bb.set(self.points, Value::Points(scan.points_base.into()));
-                let _ = cx.bb.set(self.view, Value::Vector3(scan.view_base.into_inner()));
+                let _ = cx.bb.set(self.points, Value::Points(points.into()));
+                let _ = cx.bb.set(self.view, Value::Vector3(t_base_ref.rotation * scan.view_ref.into_inner()));
                 Status::Success
             }
             Err(e @ (DriverError::Silent { .. } | DriverError::NotAvailable { .. })) => {

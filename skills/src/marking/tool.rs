@@ -2,7 +2,9 @@
 //!
 //! - `coregister_arms`: both arms' tips on the landmark frame give each
 //!   arm's pose of the frame (eq. 8), and so the tool arm's base in the
-//!   probe arm's, which carries the plan across;
+//!   probe arm's, which carries the plan across; `register_probe_arm`, the
+//!   probe arm's half alone, for a plan without a tool. The probe arm's
+//!   pose of the frame also brings the camera's cloud into its base;
 //! - `mark`: the PI pose controller of eq. 15 on the tool's IMU-fused pose,
 //!   started 10 mm above the trajectory's first point until it holds within
 //!   0.75 mm and 0.25 deg; then down until the ESU's power ratio r_P (eq.
@@ -21,12 +23,13 @@ use sonotree_engine::units::{Dim, Quantity};
 use sonotree_engine::value::Value;
 use sonotree_engine::{Context, Declared, Skill, Status};
 
-use super::coregistration::{Axis, coregister, relative};
+use super::coregistration::{Axis, Coregistration, coregister, relative};
 use super::plan::{MARGIN_POINTS, MARGIN_TRAJECTORY, SURFACE_POINTS, SURFACE_VIEW, surface_cloud};
 use crate::Rig;
 use crate::kinematics::T_TOOLBASE_TOOL_FUSED;
 
 pub const T_BASE_TOOLBASE: &str = "t_base_toolbase";
+pub const T_BASE_REF: &str = "t_base_ref";
 pub const COREGISTRATION_FRE: &str = "coregistration_fre";
 pub const TOOL_TARGET: &str = "tool_target";
 pub const TOOL_CONTACT: &str = "tool_contact";
@@ -62,6 +65,7 @@ impl ContactDetector {
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
     r.add::<CoregisterArms>()?;
+    r.add::<RegisterProbeArm>()?;
     r.add::<Mark>()?;
     r.add::<RetractTool>()?;
     r.add::<ToolOutsideMargin>()
@@ -77,7 +81,25 @@ struct CoregisterArms {
     /// The tool arm's base in the probe arm's base frame
     #[write(name = T_BASE_TOOLBASE, ty = ValueType::Pose)]
     pose: Slot,
+    /// The landmark frame in the probe arm's base frame (where the camera's cloud is)
+    #[write(name = T_BASE_REF, ty = ValueType::Pose)]
+    reference: Slot,
     /// The larger of the two arms' FRE
+    #[write(name = COREGISTRATION_FRE, ty = ValueType::Quantity(Dim::LENGTH))]
+    fre: Slot,
+}
+
+/// Register the probe arm's base to the landmark frame from its tip on the landmarks (seed 004 eq. 8): what brings the camera's cloud into the probe arm's base when no tool arm is co-registered
+#[derive(Declared)]
+#[skill(name = "register_probe_arm", needs = "landmarks")]
+struct RegisterProbeArm {
+    /// Fail when the fiducial registration error is above this
+    #[param(unit = LENGTH, default = "1.5 mm", range("0.1 mm", "10 mm"))]
+    max_fre: f64,
+    /// The landmark frame in the probe arm's base frame (where the camera's cloud is)
+    #[write(name = T_BASE_REF, ty = ValueType::Pose)]
+    reference: Slot,
+    /// Its FRE
     #[write(name = COREGISTRATION_FRE, ty = ValueType::Quantity(Dim::LENGTH))]
     fre: Slot,
 }
@@ -103,20 +125,26 @@ fn axis_pairs(design: &[Point3<f64>]) -> Vec<(usize, usize, Axis)> {
     pairs
 }
 
+/// Each of `arms` (0: the probe arm, 1: the tool arm) touches every
+/// landmark of the frame; its registration to the frame (eq. 8).
+fn register_arms(cx: &mut Context<Rig>, arms: &[usize]) -> Result<Vec<Coregistration>, String> {
+    let frame = cx.world.drivers.landmarks().ok_or("the rig has no landmark frame")?;
+    let design = frame.design();
+    let pairs = axis_pairs(&design);
+    let mut regs = Vec::new();
+    for &arm in arms {
+        let touched = (0..design.len())
+            .map(|j| frame.touch(arm, j))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| format!("landmark touch: {e}"))?;
+        regs.push(coregister(&design, &touched, &pairs).map_err(|e| format!("arm {arm}: {e}"))?);
+    }
+    Ok(regs)
+}
+
 impl CoregisterArms {
-    fn run(&self, cx: &mut Context<Rig>) -> Result<(Isometry3<f64>, f64), String> {
-        let frame = cx.world.drivers.landmarks().ok_or("the rig has no landmark frame")?;
-        let design = frame.design();
-        let pairs = axis_pairs(&design);
-        let mut regs = Vec::new();
-        for arm in 0..2 {
-            let touched = (0..design.len())
-                .map(|j| frame.touch(arm, j))
-                .collect::<Result<Vec<_>, _>>()
-                .map_err(|e| format!("landmark touch: {e}"))?;
-            let reg = coregister(&design, &touched, &pairs).map_err(|e| format!("arm {arm}: {e}"))?;
-            regs.push(reg);
-        }
+    fn run(&self, cx: &mut Context<Rig>) -> Result<(Coregistration, Isometry3<f64>, f64), String> {
+        let regs = register_arms(cx, &[0, 1])?;
         let fre = regs[0].fre_m.max(regs[1].fre_m);
         if fre > self.max_fre {
             return Err(format!(
@@ -127,22 +155,49 @@ impl CoregisterArms {
                 self.max_fre * 1e3
             ));
         }
-        Ok((relative(&regs[0], &regs[1]), fre))
+        Ok((regs[0], relative(&regs[0], &regs[1]), fre))
     }
 }
 
 impl Skill<Rig> for CoregisterArms {
     fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
         match self.run(cx) {
-            Ok((pose, fre)) => {
+            Ok((probe_arm, pose, fre)) => {
                 cx.log(format!("coregister_arms: FRE {:.2} mm", fre * 1e3));
                 // Declared types: no refusal.
                 let _ = cx.bb.set(self.pose, Value::Pose(pose));
+                let _ = cx.bb.set(self.reference, Value::Pose(probe_arm.t_psm_ref));
                 let _ = cx.bb.set(self.fre, Value::Quantity(Quantity::new(fre, Dim::LENGTH)));
                 Status::Success
             }
             Err(e) => {
                 cx.log(format!("coregister_arms: {e}"));
+                Status::Failure
+            }
+        }
+    }
+}
+
+impl Skill<Rig> for RegisterProbeArm {
+    fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
+        let reg = register_arms(cx, &[0]).and_then(|regs| match regs[0] {
+            r if r.fre_m > self.max_fre => Err(format!(
+                "fiducial registration error {:.2} mm is above max_fre {:.2} mm: touch the landmarks again",
+                r.fre_m * 1e3,
+                self.max_fre * 1e3
+            )),
+            r => Ok(r),
+        });
+        match reg {
+            Ok(r) => {
+                cx.log(format!("register_probe_arm: FRE {:.2} mm", r.fre_m * 1e3));
+                // Declared types: no refusal.
+                let _ = cx.bb.set(self.reference, Value::Pose(r.t_psm_ref));
+                let _ = cx.bb.set(self.fre, Value::Quantity(Quantity::new(r.fre_m, Dim::LENGTH)));
+                Status::Success
+            }
+            Err(e) => {
+                cx.log(format!("register_probe_arm: {e}"));
                 Status::Failure
             }
         }
@@ -223,9 +278,12 @@ struct Mark {
     /// Start and end this far off the surface (seed 004: 10 mm)
     #[param(unit = LENGTH, default = "10 mm", range("2 mm", "50 mm"))]
     safe_distance: f64,
-    /// Fail when no contact shows this far below the expected surface
+    /// Fail when no contact shows this far below the surface (the camera's, then where the last contact found it), or when contact does not break this far above it
     #[param(unit = LENGTH, default = "3 mm", range("0.5 mm", "10 mm"))]
     max_depth: f64,
+    /// The ball electrode's radius: the tool frame is at its centre, so the ball meets the surface with its centre this far above it (a 2 mm ball)
+    #[param(unit = LENGTH, default = "1 mm", range("0 mm", "5 mm"))]
+    tip_radius: f64,
     /// Proportional gain of eq. 15
     #[param(unit = NONE, default = "0.5", range("0", "2"))]
     kp: f64,
@@ -290,9 +348,13 @@ struct Mark {
     contact: ContactDetector,
     path: Option<Path>,
     stage: Stage,
-    /// Along the loop, m; height above the surface, m (the tip's target).
+    /// Along the loop, m; the ball's lowest point above the expected surface, m (the tip's target).
     s: f64,
     height: f64,
+    /// Where the last contact was made, against the expected surface, m:
+    /// the surface as the tool finds it, which the approach and release
+    /// bounds are counted from (0 before the first contact).
+    found_surface: f64,
     since_contact_m: f64,
     contacts: u32,
     integral: [Vector3<f64>; 2],
@@ -318,6 +380,11 @@ impl Mark {
             return Err(format!("contact_off ({off}) must be below contact_on ({on}): the hysteresis"));
         }
         Ok(())
+    }
+
+    /// What the approach's depth is counted from, for a message.
+    fn surface_reference(&self) -> &'static str {
+        if self.contacts == 0 { "the surface the camera saw" } else { "the surface found at the last contact" }
     }
 
     /// The trajectory in the tool arm's base frame, with the surface normals
@@ -355,7 +422,7 @@ impl Mark {
         let y = z.cross(&x);
         let r = Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_columns(&[x, y, z]));
         Isometry3::from_parts(
-            Translation3::from((p + n * self.height).coords),
+            Translation3::from((p + n * (self.height + self.tip_radius)).coords),
             UnitQuaternion::from_rotation_matrix(&r),
         )
     }
@@ -436,6 +503,7 @@ impl Skill<Rig> for Mark {
         self.stage = Stage::Settle;
         self.s = 0.0;
         self.height = self.safe_distance;
+        self.found_surface = 0.0;
         self.since_contact_m = 0.0;
         self.contacts = 0;
         self.integral = [Vector3::zeros(); 2];
@@ -507,15 +575,17 @@ impl Skill<Rig> for Mark {
                 self.height -= self.approach_speed * dt;
                 if touching {
                     self.contacts += 1;
+                    self.found_surface = self.height;
                     self.since_contact_m = 0.0;
                     self.stage = Stage::Trace;
-                } else if self.height < -self.max_depth {
+                } else if self.height < self.found_surface - self.max_depth {
                     self.path = Some(path);
                     return self.fail(
                         cx,
                         format!(
-                            "the ESU showed no contact down to {:.1} mm below the surface (r_P {:.2}): tool lifted, ESU off",
+                            "the ESU showed no contact down to {:.1} mm below {} (r_P {:.2}): tool lifted, ESU off",
                             self.max_depth * 1e3,
+                            self.surface_reference(),
                             ratio
                         ),
                     );
@@ -541,12 +611,12 @@ impl Skill<Rig> for Mark {
                 self.height += self.approach_speed * dt;
                 if was && !touching {
                     self.stage = Stage::Approach;
-                } else if self.height > self.max_depth {
+                } else if self.height > self.found_surface + self.max_depth {
                     self.path = Some(path);
                     return self.fail(
                         cx,
                         format!(
-                            "contact did not break {:.1} mm above the surface (r_P {ratio:.2}): the tool may be stuck",
+                            "contact did not break {:.1} mm above the surface found at the last contact (r_P {ratio:.2}): the tool may be stuck",
                             self.max_depth * 1e3
                         ),
                     );
