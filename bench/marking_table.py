@@ -1,10 +1,12 @@
 #!/usr/bin/env python3
 """The margin study's table (issue 16) from run reports: per projection, the
 plan's TPR, FDR and FNR as mean +- SD beside seed 004's Table I, the
-projected centroid shift, the scan's error, how many runs succeeded and how
-many succeeded with a plan or a mark that misses the truth (TPR < 0.8: a
-wrong success); then the marking itself: the controller's error against the
-fused and the true tool pose, and the burnt track's TPR and FDR.
+projected centroid shift and the scan's error (over every run that made a
+plan), how many runs succeeded and how many succeeded with a plan or a mark
+that misses the truth (TPR < 0.8: a wrong success); then the marking itself, over the runs that marked their
+whole trajectory: the controller's error against the fused tool pose, the
+fused tool against the true one on the organ, and the burnt track's TPR and
+FDR.
 Usage: bench/marking_table.py REPORT.json..."""
 import json
 import statistics
@@ -28,23 +30,27 @@ def main():
         m = r.get("metrics", {}).get("marking", {})
         projection = m.get("projection") or ("dpp" if path.endswith("_dpp.json") else "cpp")
         runs[projection].append((r.get("outcome"), m, path))
-    print("| projection | runs | succeeded | TPR | FDR | FNR | projected centroid shift mm | scan RMS mm | wrong successes |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    # The plan is scored on every run that made one, whether or not the
+    # marking then succeeded.
+    print("| projection | runs | planned | succeeded | TPR | FDR | FNR | projected centroid shift mm | scan RMS mm | wrong successes |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for projection, rs in runs.items():
+        planned = [m for _, m, _ in rs if "tpr" in m]
         ok = [m for outcome, m, _ in rs if outcome == "success" and "tpr" in m]
         wrong = sum(1 for m in ok if m["tpr"] < 0.8 or m.get("marked", {}).get("tpr", 1.0) < 0.8)
-        col = lambda k: [m[k] for m in ok if k in m]
+        col = lambda k: [m[k] for m in planned if k in m]
         p = PAPER[projection]
         print(
-            f"| {projection.upper()} | {len(rs)} | {len(ok)} | {ms(col('tpr'))} | {ms(col('fdr'))} | {ms(col('fnr'))} "
+            f"| {projection.upper()} | {len(rs)} | {len(planned)} | {len(ok)} | {ms(col('tpr'))} | {ms(col('fdr'))} | {ms(col('fnr'))} "
             f"| {ms(col('projected_centroid_shift_mm'))} | {ms(col('scan_rms_mm'))} | {wrong} |"
         )
         print(
-            f"| {projection.upper()}, seed 004 | 15 | 15 | {p[0]:.3f} ± {p[1]:.3f} | {p[2]:.3f} ± {p[3]:.3f} "
+            f"| {projection.upper()}, seed 004 | 15 | 15 | 15 | {p[0]:.3f} ± {p[1]:.3f} | {p[2]:.3f} ± {p[3]:.3f} "
             f"| {p[4]:.3f} ± {p[5]:.3f} | 3.2 ± 1.4 (both) | - | - |"
         )
     print()
-    print("| projection | controller vs fused: mm, deg | vs true: mm, deg | marked TPR | marked FDR | contacts per 10 mm |")
+    # The marking, on the runs that marked the whole trajectory.
+    print("| projection | controller vs fused: mm, deg | fused tool vs true, on the organ: mm | marked TPR | marked FDR | contacts per 10 mm |")
     print("|---|---|---|---|---|---|")
     for projection, rs in runs.items():
         ok = [m.get("marked", {}) for outcome, m, _ in rs if outcome == "success"]
@@ -53,10 +59,10 @@ def main():
         per10 = [10 * x["contacts"] / x["marked_length_mm"] for x in ok if x.get("marked_length_mm")]
         print(
             f"| {projection.upper()} | {ms(sub('tracking_vs_fused_mm', 'mean'))}, {ms(sub('tracking_vs_fused_deg', 'mean'))} "
-            f"| {ms(sub('tracking_vs_true_mm', 'mean'))}, {ms(sub('tracking_vs_true_deg', 'mean'))} "
+            f"| {ms(sub('fused_vs_true_mm', 'mean'))} "
             f"| {ms(flat('tpr'))} | {ms(flat('fdr'))} | {ms(per10)} |"
         )
-    print("| seed 004 (CPP, 15 runs) | 0.540 ± 0.300, 0.700 ± 0.530 | - | 0.875 ± 0.035 | 0.135 ± 0.058 | ~3 |")
+    print("| seed 004 (CPP, 15 runs) | 0.540 ± 0.300, 0.700 ± 0.530 | 3.4 ± 0.7 (IR against IMU) | 0.875 ± 0.035 | 0.135 ± 0.058 | ~3 |")
     print()
     print("| run | outcome | TPR | FDR | centroid shift mm | planned / true area mm² |")
     print("|---|---|---|---|---|---|")
