@@ -5,8 +5,9 @@ projected centroid shift and the scan's error (over every run that made a
 plan), how many runs succeeded and how many succeeded with a plan or a mark
 that misses the truth (TPR < 0.8: a wrong success); then the marking itself, over the runs that marked their
 whole trajectory: the controller's error against the fused tool pose, the
-fused tool against the true one on the organ, and the burnt track's TPR and
-FDR.
+fused tool against the true one on the organ, the outline through the true
+contact points against the one through the fused (seed 004's executed
+marking), and the burnt track's TPR and FDR.
 Usage: bench/marking_table.py REPORT.json..."""
 import json
 import statistics
@@ -50,19 +51,21 @@ def main():
         )
     print()
     # The marking, on the runs that marked the whole trajectory.
-    print("| projection | controller vs fused: mm, deg | fused tool vs true, on the organ: mm | marked TPR | marked FDR | contacts per 10 mm |")
-    print("|---|---|---|---|---|---|")
+    print("| projection | controller vs fused: mm, deg | fused tool vs true, on the organ: mm | executed vs inferred contacts: TPR, FDR, apart mm | burnt TPR | burnt FDR | contacts per 10 mm |")
+    print("|---|---|---|---|---|---|---|")
     for projection, rs in runs.items():
         ok = [m.get("marked", {}) for outcome, m, _ in rs if outcome == "success"]
         sub = lambda k, j: [x[k][j] for x in ok if k in x]
         flat = lambda k: [x[k] for x in ok if k in x]
         per10 = [10 * x["contacts"] / x["marked_length_mm"] for x in ok if x.get("marked_length_mm")]
+        ex = lambda k: [x["executed_vs_inferred"][k] for x in ok if "executed_vs_inferred" in x]
+        apart = [x["executed_vs_inferred"]["apart_mm"]["mean"] for x in ok if "executed_vs_inferred" in x]
         print(
             f"| {projection.upper()} | {ms(sub('tracking_vs_fused_mm', 'mean'))}, {ms(sub('tracking_vs_fused_deg', 'mean'))} "
-            f"| {ms(sub('fused_vs_true_mm', 'mean'))} "
+            f"| {ms(sub('fused_vs_true_mm', 'mean'))} | {ms(ex('tpr'))}, {ms(ex('fdr'))}, {ms(apart)} "
             f"| {ms(flat('tpr'))} | {ms(flat('fdr'))} | {ms(per10)} |"
         )
-    print("| seed 004 (CPP, 15 runs) | 0.540 ± 0.300, 0.700 ± 0.530 | 3.4 ± 0.7 (IR against IMU) | 0.875 ± 0.035 | 0.135 ± 0.058 | ~3 |")
+    print("| seed 004 (CPP, 15 runs) | 0.540 ± 0.300, 0.700 ± 0.530 | - | 0.875 ± 0.035, 0.135 ± 0.058, 3.4 ± 0.7 | - | - | ~3 |")
     print()
     print("| run | outcome | TPR | FDR | centroid shift mm | planned / true area mm² |")
     print("|---|---|---|---|---|---|")

@@ -47,9 +47,16 @@ fn with_no_flags_the_margin_is_planned_and_marked_within_seed_004s_spread() {
     // The fused tool on the organ against the truth: seed 004's IR-tracked
     // and IMU-inferred trajectories were 3.4 +- 0.7 mm apart.
     assert!(number(&marked["fused_vs_true_mm"], "mean") < 3.4 + 0.7, "{marked}");
-    // The burnt track against the true margin (seed 004 scored its executed
-    // marking's contact points against the IMU-inferred ones: 0.875 +- 0.035,
-    // FDR 0.135 +- 0.058; a burnt track is wider, by the ball's contact).
+    // The executed marking as seed 004 scored it: the outline through the
+    // true contact points against the one through the fused, TPR 0.875 +-
+    // 0.035 and FDR 0.135 +- 0.058, the points 3.4 +- 0.7 mm apart.
+    let executed = &marked["executed_vs_inferred"];
+    assert!(number(executed, "tpr") > 0.875 - 0.035, "{executed}");
+    assert!(number(executed, "fdr") < 0.135 + 0.058, "{executed}");
+    assert!(number(&executed["apart_mm"], "mean") < 3.4 + 0.7, "{executed}");
+    assert!(number(executed, "contacts") >= 20.0, "{executed}");
+    // The burnt track against the true margin (wider than that outline by
+    // the ball's contact).
     assert!(number(marked, "tpr") > 0.875 - 0.035, "{marked}");
     assert!(number(marked, "fdr") < 0.25, "{marked}");
     // The saw-tooth: a contact about every 3 mm of the trajectory.

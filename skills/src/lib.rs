@@ -94,6 +94,6 @@ mod tests {
         for f in super::FAMILIES {
             f(&mut r).unwrap();
         }
-        assert_eq!(r.names().count(), 49, "{:?}", r.names().collect::<Vec<_>>());
+        assert_eq!(r.names().count(), 50, "{:?}", r.names().collect::<Vec<_>>());
     }
 }

@@ -28,8 +28,10 @@
 //!   pose (what seed 004 reports, 0.54 +- 0.30 mm and 0.7 +- 0.53 deg);
 //!   and, on the organ, the target and the fused pose against the true tip
 //!   (seed 004's IR-tracked against IMU-inferred trajectories, 3.4 +- 0.7
-//!   mm apart); and the burnt track's outline in the same tangent plane
-//!   against the true margin:
+//!   mm apart), and the outline through the true contact points against
+//!   the one through the fused (seed 004's executed marking: TPR 0.875 +-
+//!   0.035, FDR 0.135 +- 0.058); and the burnt track's outline in the same
+//!   tangent plane against the true margin:
 //!   TPR, FDR and FNR of the executed marking.
 //!
 //! The plan lives in the probe arm's base frame as the arm's encoders read
@@ -85,6 +87,8 @@ pub(super) struct Marking {
     /// The fused tool pose against the true one, both on the organ (the
     /// plan's frame), per tick.
     fused_vs_true: Vec<(f64, f64)>,
+    /// At each contact's start: the fused and the true tip, in the plan's frame.
+    contact_starts: Vec<(Point3<f64>, Point3<f64>)>,
     execution: Option<Map<String, Json>>,
     /// The phantom's surface shape, kept for the tool's clearance at the end.
     surface: Option<SurfaceShape>,
@@ -186,6 +190,7 @@ impl Marking {
             tracking_fused: Vec::new(),
             tracking_true: Vec::new(),
             fused_vs_true: Vec::new(),
+            contact_starts: Vec::new(),
             execution: None,
             surface: None,
             planned: Vec::new(),
@@ -201,7 +206,8 @@ impl Marking {
     fn observe_tracking(&mut self, bb: &Blackboard, world: &dyn GroundTruth) {
         let get = |s: Option<Slot>| s.and_then(|s| bb.get(s));
         // From the first contact until the tool leaves the surface.
-        let contacted = get(self.slots.contacts).and_then(Value::as_quantity).is_some_and(|q| q.si > 0.0);
+        let contacts = get(self.slots.contacts).and_then(Value::as_quantity).map_or(0.0, |q| q.si);
+        let contacted = contacts > 0.0;
         let leaving = matches!(get(self.slots.stage), Some(Value::Text(t)) if &**t == "leave");
         if !contacted || leaving {
             return;
@@ -225,7 +231,13 @@ impl Marking {
         let tip_in_plan = self.t_plan_base * t_base_toolbase * tip;
         self.tracking_true.push(error(&(t_plan_toolbase * target), &tip_in_plan));
         if let Some(fused) = &fused {
-            self.fused_vs_true.push(error(&(t_plan_toolbase * fused), &tip_in_plan));
+            let fused_in_plan = t_plan_toolbase * fused;
+            self.fused_vs_true.push(error(&fused_in_plan, &tip_in_plan));
+            // A new contact: where the tool believes it touched, and where it did.
+            if contacts > self.contact_starts.len() as f64 {
+                let at = |t: &Isometry3<f64>| Point3::from(t.translation.vector);
+                self.contact_starts.push((at(&fused_in_plan), at(&tip_in_plan)));
+            }
         }
     }
 
@@ -255,6 +267,35 @@ impl Marking {
         // The co-registration's own FRE.
         if let Some(fre) = get(self.slots.fre) {
             m.insert("coregistration_fre_mm".into(), json!(fre * 1e3));
+        }
+        // Seed 004's executed marking (§IV.B): the outline through the points
+        // where the tool truly initiated contact against the outline through
+        // where its fused pose put them (IR-tracked against IMU-inferred,
+        // 3.4 +- 0.7 mm apart; TPR 0.875 +- 0.035, FDR 0.135 +- 0.058).
+        if let Some((plane, _)) = &self.truth
+            && self.contact_starts.len() >= 3
+        {
+            let outline = |k: usize| {
+                let points: Vec<[f64; 2]> =
+                    self.contact_starts.iter().map(|c| plane.to_plane(if k == 0 { &c.0 } else { &c.1 })).collect();
+                plane_convex_hull(&points)
+            };
+            let (a_executed, a_inferred, a_tp) = plane_union_area_overlap(&outline(1), &[outline(0)]);
+            let apart: Vec<f64> = self.contact_starts.iter().map(|(f, t)| (f - t).norm() * 1e3).collect();
+            let n = apart.len() as f64;
+            let mean = apart.iter().sum::<f64>() / n;
+            let sd = (apart.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / n).sqrt();
+            if a_inferred > 0.0 && a_executed > 0.0 {
+                m.insert(
+                    "executed_vs_inferred".into(),
+                    json!({
+                        "tpr": a_tp / a_inferred,
+                        "fdr": (a_executed - a_tp) / a_executed,
+                        "apart_mm": { "mean": mean, "sd": sd },
+                        "contacts": self.contact_starts.len(),
+                    }),
+                );
+            }
         }
         if let Some(l) = get(self.slots.marked) {
             m.insert("marked_length_mm".into(), json!(l * 1e3));
