@@ -5,7 +5,8 @@
 //! an ESU that never shows contact, a silent camera and a tool IMU that
 //! reads NaN end in named failures with the ESU off and both arms lifted (a
 //! tool arm that reads NaN with the tool held where it was); a margin past
-//! the organ's edge is refused by the plan, before the tool moves; a probe
+//! the organ's edge is refused by the plan, before the tool moves, and a
+//! tool walking off the edge stops at the camera's surface; a probe
 //! arm homed degrees off still plans on the tumour, its registration to the
 //! camera's landmark frame absorbing the error it shares with its scan; a
 //! skidding tip has the ESU off until it is back on its track;
@@ -110,6 +111,20 @@ fn a_skidding_tool_has_the_esu_off_until_it_is_back_on_its_track() {
     for k in ["tpr", "fdr"] {
         assert!((number(marked, k) - number(unskidded, k)).abs() < 0.02, "{k}: {marked} against {unskidded}");
     }
+}
+
+#[test]
+fn a_tool_walking_off_the_organs_edge_stops_where_the_camera_saw_no_surface_below() {
+    let (code, r, err) =
+        run_report(PROCEDURE, "marking_off_the_edge", &["--scenario", "tests/marking/tool_off_the_edge.yaml"]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("mark: the ESU showed no contact down to 3.0 mm below the surface the camera saw"), "{err}");
+    let marked = &r["metrics"]["marking"]["marked"];
+    // It stopped within a few re-contacts of leaving the edge (the whole
+    // trajectory is about 100 mm), ESU off and the tool lifted.
+    assert!(number(marked, "marked_length_mm") < 30.0, "{marked}");
+    assert!(number(marked, "tool_clearance_end_mm") > 5.0, "{marked}");
+    assert_eq!(r["metrics"]["end_lifted_off"], true);
 }
 
 #[test]

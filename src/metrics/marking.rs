@@ -275,23 +275,19 @@ impl Marking {
         if let Some((plane, _)) = &self.truth
             && self.contact_starts.len() >= 3
         {
-            let outline = |k: usize| {
-                let points: Vec<[f64; 2]> =
-                    self.contact_starts.iter().map(|c| plane.to_plane(if k == 0 { &c.0 } else { &c.1 })).collect();
-                plane_convex_hull(&points)
-            };
-            let (a_executed, a_inferred, a_tp) = plane_union_area_overlap(&outline(1), &[outline(0)]);
-            let apart: Vec<f64> = self.contact_starts.iter().map(|(f, t)| (f - t).norm() * 1e3).collect();
-            let n = apart.len() as f64;
-            let mean = apart.iter().sum::<f64>() / n;
-            let sd = (apart.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / n).sqrt();
+            let inferred: Vec<[f64; 2]> = self.contact_starts.iter().map(|(fused, _)| plane.to_plane(fused)).collect();
+            let executed: Vec<[f64; 2]> = self.contact_starts.iter().map(|(_, tip)| plane.to_plane(tip)).collect();
+            let (a_executed, a_inferred, a_tp) =
+                plane_union_area_overlap(&plane_convex_hull(&executed), &[plane_convex_hull(&inferred)]);
+            let apart: Vec<(f64, f64)> =
+                self.contact_starts.iter().map(|(fused, tip)| ((fused - tip).norm(), 0.0)).collect();
             if a_inferred > 0.0 && a_executed > 0.0 {
                 m.insert(
                     "executed_vs_inferred".into(),
                     json!({
                         "tpr": a_tp / a_inferred,
                         "fdr": (a_executed - a_tp) / a_executed,
-                        "apart_mm": { "mean": mean, "sd": sd },
+                        "apart_mm": stats(&apart, 0, 1e3),
                         "contacts": self.contact_starts.len(),
                     }),
                 );

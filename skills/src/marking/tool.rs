@@ -278,7 +278,7 @@ struct Mark {
     /// Start and end this far off the surface (seed 004: 10 mm)
     #[param(unit = LENGTH, default = "10 mm", range("2 mm", "50 mm"))]
     safe_distance: f64,
-    /// Fail when no contact shows this far below the surface (the camera's, then where the last contact found it), or when contact does not break this far above it
+    /// Fail when no contact shows this far below the surface (where the last contact found it, but never lower than this below the camera's), or when contact does not break this far above where it was made
     #[param(unit = LENGTH, default = "3 mm", range("0.5 mm", "10 mm"))]
     max_depth: f64,
     /// The ball electrode's radius: the tool frame is at its centre, so the ball meets the surface with its centre this far above it (a 2 mm ball)
@@ -352,8 +352,10 @@ struct Mark {
     s: f64,
     height: f64,
     /// Where the last contact was made, against the expected surface, m:
-    /// the surface as the tool finds it, which the approach and release
-    /// bounds are counted from (0 before the first contact).
+    /// the surface as the tool finds it (0 before the first contact). A
+    /// release may lift `max_depth` above it; an approach may go `max_depth`
+    /// below it, but never below the camera's surface by more: contacts
+    /// that keep coming lower are a tool walking off the organ's edge.
     found_surface: f64,
     since_contact_m: f64,
     contacts: u32,
@@ -382,9 +384,14 @@ impl Mark {
         Ok(())
     }
 
+    /// How low an approach may go before it fails, against the expected surface, m.
+    fn approach_floor(&self) -> f64 {
+        self.found_surface.max(0.0) - self.max_depth
+    }
+
     /// What the approach's depth is counted from, for a message.
     fn surface_reference(&self) -> &'static str {
-        if self.contacts == 0 { "the surface the camera saw" } else { "the surface found at the last contact" }
+        if self.found_surface > 0.0 { "the surface found at the last contact" } else { "the surface the camera saw" }
     }
 
     /// The trajectory in the tool arm's base frame, with the surface normals
@@ -578,7 +585,7 @@ impl Skill<Rig> for Mark {
                     self.found_surface = self.height;
                     self.since_contact_m = 0.0;
                     self.stage = Stage::Trace;
-                } else if self.height < self.found_surface - self.max_depth {
+                } else if self.height < self.approach_floor() {
                     self.path = Some(path);
                     return self.fail(
                         cx,
