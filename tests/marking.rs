@@ -26,6 +26,15 @@ fn logs(r: &serde_json::Value) -> Vec<String> {
     events.iter().filter_map(|e| e["text"].as_str().map(String::from)).collect()
 }
 
+/// The marking run on tests/marking/`scenario`.yaml, which must fail (exit
+/// 1): its report and its stderr.
+fn failing_run(scenario: &str) -> (serde_json::Value, String) {
+    let file = format!("tests/marking/{scenario}.yaml");
+    let (code, r, err) = run_report(PROCEDURE, &format!("marking_{scenario}"), &["--scenario", &file]);
+    assert_eq!(code, Some(1), "{err}");
+    (r, err)
+}
+
 /// One run is one of seed 004's 15 scans, not their mean (the study,
 /// bench/marking_study.sh, is that): each figure lands within seed 004's
 /// own spread of its mean or better.
@@ -76,8 +85,7 @@ fn with_no_flags_the_margin_is_planned_and_marked_within_seed_004s_spread() {
 
 #[test]
 fn an_esu_that_never_shows_contact_fails_by_name_with_the_tool_lifted_and_nothing_burnt() {
-    let (code, r, err) = run_report(PROCEDURE, "marking_esu", &["--scenario", "tests/marking/esu_no_contact.yaml"]);
-    assert_eq!(code, Some(1), "{err}");
+    let (r, err) = failing_run("esu_no_contact");
     assert!(err.contains("the ESU showed no contact"), "{err}");
     let marked = &r["metrics"]["marking"]["marked"];
     assert!(number(marked, "tool_clearance_end_mm") > 5.0, "{marked}");
@@ -115,9 +123,7 @@ fn a_skidding_tool_has_the_esu_off_until_it_is_back_on_its_track() {
 
 #[test]
 fn a_tool_walking_off_the_organs_edge_stops_where_the_camera_saw_no_surface_below() {
-    let (code, r, err) =
-        run_report(PROCEDURE, "marking_off_the_edge", &["--scenario", "tests/marking/tool_off_the_edge.yaml"]);
-    assert_eq!(code, Some(1), "{err}");
+    let (r, err) = failing_run("tool_off_the_edge");
     assert!(err.contains("mark: the ESU showed no contact down to 3.0 mm below the surface the camera saw"), "{err}");
     let marked = &r["metrics"]["marking"]["marked"];
     // It stopped within a few re-contacts of leaving the edge (the whole
@@ -129,9 +135,7 @@ fn a_tool_walking_off_the_organs_edge_stops_where_the_camera_saw_no_surface_belo
 
 #[test]
 fn a_margin_past_the_organs_edge_is_refused_by_the_plan_with_nothing_burnt() {
-    let (code, r, err) =
-        run_report(PROCEDURE, "marking_off_organ", &["--scenario", "tests/marking/margin_off_organ.yaml"]);
-    assert_eq!(code, Some(1), "{err}");
+    let (r, err) = failing_run("margin_off_organ");
     assert!(err.contains("plan_margin: the margin runs off the organ"), "{err}");
     assert!(err.contains("past the edge of the surface the camera saw"), "{err}");
     let marked = &r["metrics"]["marking"]["marked"];
@@ -160,8 +164,7 @@ fn a_probe_arm_homed_degrees_off_still_plans_on_the_tumour_through_its_registrat
 
 #[test]
 fn a_silent_camera_fails_before_anything_moves() {
-    let (code, r, err) = run_report(PROCEDURE, "marking_camera", &["--scenario", "tests/marking/camera_silent.yaml"]);
-    assert_eq!(code, Some(1), "{err}");
+    let (r, err) = failing_run("camera_silent");
     assert!(err.contains("capture_surface: no point cloud"), "{err}");
     assert!(r["metrics"]["marking"]["tpr"].is_null(), "no plan was made");
     assert_eq!(r["metrics"]["end_lifted_off"], true);
