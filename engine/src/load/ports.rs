@@ -107,7 +107,14 @@ impl<W> Loader<'_, W> {
                         &u.loc,
                         format!("'{}' reads '{}', but nothing in the procedure writes it", leaf(&u.who), u.key),
                     )
-                    .hint("write it first (e.g. with `set:` or a skill that produces it), or fix the entry name"),
+                    .hint(match self.producers(&u.key).as_slice() {
+                        [] => "write it first (e.g. with `set:` or a skill that produces it), or fix the entry name"
+                            .to_string(),
+                        skills => format!(
+                            "run a skill that writes it before: {} (or `set:` it), or fix the entry name",
+                            skills.iter().map(|s| format!("`{s}`")).collect::<Vec<_>>().join(" or ")
+                        ),
+                    }),
                 ),
                 _ => {}
             }
@@ -115,6 +122,17 @@ impl<W> Loader<'_, W> {
         for d in out {
             self.diags.push(d);
         }
+    }
+
+    /// The registered skills whose own port writes `key` (by its default name), sorted.
+    fn producers(&self, key: &str) -> Vec<&'static str> {
+        let mut skills: Vec<&'static str> = self
+            .reg
+            .names()
+            .filter(|n| self.reg.get(n).is_some_and(|e| e.manifest.writes.iter().any(|p| p.name == key)))
+            .collect();
+        skills.sort_unstable();
+        skills
     }
 }
 
