@@ -6,6 +6,7 @@
 use nalgebra::{Matrix3, Point3, SymmetricEigen, Unit, Vector3};
 use thiserror::Error;
 
+use super::margin::plane_coordinates;
 use crate::planning::spatial::PointGrid;
 
 /// How many of a query's nearest cloud points blend their tangent planes in
@@ -146,6 +147,7 @@ impl SurfaceCloud {
             })
             .collect();
         nearest.sort_by(f64::total_cmp);
+        // `new` refuses an empty cloud: the middle exists.
         nearest[nearest.len() / 2]
     }
 
@@ -166,14 +168,10 @@ impl SurfaceCloud {
     /// the cloud surrounds `p`, half a turn on the edge of what the camera
     /// saw, more past it, a whole turn with no point near.
     pub fn widest_gap(&self, p: &Point3<f64>, radius_m: f64) -> f64 {
-        let n = self.closest(p).normal;
-        let across = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
-        let e1 = n.cross(&across).normalize();
-        let e2 = n.cross(&e1);
+        let tangent = plane_coordinates(p, &self.closest(p).normal);
         let mut angles = Vec::new();
         self.grid.for_each_within(p, radius_m, |_, q, _| {
-            let d = q - p;
-            let (a, b) = (d.dot(&e1), d.dot(&e2));
+            let [a, b] = tangent.to_plane(q);
             if a.hypot(b) > 1e-9 {
                 angles.push(b.atan2(a));
             }
