@@ -29,8 +29,8 @@ use crate::{
 
 /// Keeps the frame-noise seeds apart from other uses of the scenario seed.
 const FRAME_KEY_SALT: u64 = 0xF4A3_E5B1_0C6D_2917;
-/// Keeps the homing draws apart from the other uses of the scenario seed.
-const HOMING_SALT: u64 = 0x40E1_9A55_D2C7_0B13;
+/// Keeps each run's homing and pick-up draws apart from the other uses of the scenario seed.
+const RUN_DRAW_SALT: u64 = 0x40E1_9A55_D2C7_0B13;
 
 /// Standard gravity, m/s^2, along phantom -z.
 const G: f64 = 9.81;
@@ -107,32 +107,26 @@ pub fn phantom_under(t_base_probe: &Isometry3<f64>) -> Isometry3<f64> {
     Isometry3::from_parts(Translation3::from(origin), UnitQuaternion::from_rotation_matrix(&rot))
 }
 
-/// This run's homing of arm `which`: its first three joints' zeros drawn
-/// about `proximal_offset` with [`ArmSpec::homing_sd`], from a generator of
-/// their own, so that the world's other draws stay where they were.
-fn draw_homing(arm: &mut ArmSpec, seed: u64, which: i64) {
-    if arm.homing_sd == [0.0; 3] {
-        return;
+/// What arm `which` brings to this run, each from a generator of its own so
+/// that the world's other draws stay where they were: its homing (the first
+/// three joints' zeros drawn about `proximal_offset` with
+/// [`ArmSpec::homing_sd`]) and its device's seat in the jaws (drawn about
+/// `grasp` with [`ArmSpec::grasp_sd`]).
+fn draw_this_run(arm: &mut ArmSpec, seed: u64, which: i64) {
+    if arm.homing_sd != [0.0; 3] {
+        let mut rng = SimRng::new(hash3(which, 0, 0, seed ^ RUN_DRAW_SALT));
+        for (zero, sd) in arm.proximal_offset.iter_mut().zip(arm.homing_sd) {
+            *zero += rng.gauss(sd);
+        }
     }
-    let mut rng = SimRng::new(hash3(which, 0, 0, seed ^ HOMING_SALT));
-    for (zero, sd) in arm.proximal_offset.iter_mut().zip(arm.homing_sd) {
-        *zero += rng.gauss(sd);
+    if arm.grasp_sd != [0.0; 2] {
+        let mut rng = SimRng::new(hash3(which, 1, 0, seed ^ RUN_DRAW_SALT));
+        let [sd_m, sd_rad] = arm.grasp_sd;
+        let drawn = |rng: &mut SimRng, sd: f64| Vector3::new(rng.gauss(sd), rng.gauss(sd), rng.gauss(sd));
+        let (dt, dr) = (drawn(&mut rng, sd_m), drawn(&mut rng, sd_rad));
+        let seat = Isometry3::from_parts(Translation3::from(dt), UnitQuaternion::from_scaled_axis(dr));
+        arm.grasp = PoseSpec::from_isometry(&(arm.grasp.to_isometry() * seat));
     }
-}
-
-/// This run's pick-up of arm `which`'s device: its seat in the jaws drawn
-/// with [`ArmSpec::grasp_sd`] about `grasp`, from a generator of its own.
-fn draw_grasp(arm: &mut ArmSpec, seed: u64, which: i64) {
-    let [sd_m, sd_rad] = arm.grasp_sd;
-    if sd_m == 0.0 && sd_rad == 0.0 {
-        return;
-    }
-    let mut rng = SimRng::new(hash3(which, 1, 0, seed ^ HOMING_SALT));
-    let drawn = |rng: &mut SimRng, sd: f64| Vector3::new(rng.gauss(sd), rng.gauss(sd), rng.gauss(sd));
-    let (dt, dr) = (drawn(&mut rng, sd_m), drawn(&mut rng, sd_rad));
-    let seat = Isometry3::from_parts(Translation3::from(dt), UnitQuaternion::from_scaled_axis(dr));
-    let grasp = arm.grasp.to_isometry() * seat;
-    arm.grasp = PoseSpec::from_isometry(&grasp);
 }
 
 /// The joints that put `t_flange_tool` at `target`, solved from `home`, or
@@ -235,11 +229,9 @@ impl SimWorld {
             ));
         }
         let mut spec = spec;
-        draw_homing(&mut spec.arm, spec.seed, 0);
-        draw_grasp(&mut spec.arm, spec.seed, 0);
+        draw_this_run(&mut spec.arm, spec.seed, 0);
         if let Some(tool) = &mut spec.tool {
-            draw_homing(&mut tool.arm, spec.seed, 1);
-            draw_grasp(&mut tool.arm, spec.seed, 1);
+            draw_this_run(&mut tool.arm, spec.seed, 1);
         }
         for f in &spec.faults {
             if !f.at_s.is_finite() {
