@@ -25,7 +25,7 @@
 use rayon::prelude::*;
 
 use super::imaging::PlaneMaps;
-use super::isa::Isa;
+use super::isa::{Isa, compiled_for_isa};
 use super::phantom::Phantom;
 use super::rng::SimRng;
 use super::scenario::ProbeSpec;
@@ -299,21 +299,11 @@ impl<'a> Frame<'a> {
         }
     }
 
-    /// Render columns `u0 ..` of every row (`rows[v]` is row v's part of the
-    /// band), with the band's posterior enhancement, compiled for `isa`.
-    fn render_band(&self, isa: Isa, u0: usize, rows: Vec<&mut [u8]>, enh: &mut [f32]) {
-        #[cfg(target_arch = "x86_64")]
-        if isa.avx2() {
-            // SAFETY: `Isa::avx2` is true only where the CPU has the features.
-            return unsafe { self.render_band_avx2(u0, rows, enh) };
-        }
-        self.render_band_any(u0, rows, enh)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,bmi1,bmi2,lzcnt")]
-    fn render_band_avx2(&self, u0: usize, rows: Vec<&mut [u8]>, enh: &mut [f32]) {
-        self.render_band_any(u0, rows, enh)
+    compiled_for_isa! {
+        /// Render columns `u0 ..` of every row (`rows[v]` is row v's part of
+        /// the band), with the band's posterior enhancement, compiled for `isa`.
+        fn render_band / render_band_avx2 =>
+            render_band_any(&self, u0: usize, rows: Vec<&mut [u8]>, enh: &mut [f32])
     }
 
     #[inline(always)]

@@ -12,7 +12,7 @@ use rayon::prelude::*;
 
 use super::catheter::CatheterEcho;
 use super::flow;
-use super::isa::Isa;
+use super::isa::{Isa, compiled_for_isa};
 use super::phantom::{Bone, Inclusion, Phantom, Vessel};
 use super::scenario::{ProbeSpec, TissueSpec};
 use super::tissue::{self, Deformation};
@@ -836,21 +836,12 @@ impl Raster<'_> {
         boxes
     }
 
-    /// Draw the boxes' pixels that fall in `rows`, nearest boundary first,
-    /// compiled for `isa`.
-    fn draw_rows(&self, isa: Isa, boxes: &[SegmentBox], shift_m: &[f32], shear: f64, rows: &mut VesselRows) {
-        #[cfg(target_arch = "x86_64")]
-        if isa.avx2() {
-            // SAFETY: `Isa::avx2` is true only where the CPU has the features.
-            return unsafe { self.draw_rows_avx2(boxes, shift_m, shear, rows) };
-        }
-        self.draw_rows_any(boxes, shift_m, shear, rows)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,bmi1,bmi2,lzcnt")]
-    fn draw_rows_avx2(&self, boxes: &[SegmentBox], shift_m: &[f32], shear: f64, rows: &mut VesselRows) {
-        self.draw_rows_any(boxes, shift_m, shear, rows)
+    compiled_for_isa! {
+        /// Draw the boxes' pixels that fall in `rows`, nearest boundary
+        /// first, compiled for `isa`.
+        fn draw_rows / draw_rows_avx2 => draw_rows_any(
+            &self, boxes: &[SegmentBox], shift_m: &[f32], shear: f64, rows: &mut VesselRows
+        )
     }
 
     #[inline(always)]

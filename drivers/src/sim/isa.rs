@@ -43,3 +43,30 @@ impl Default for Isa {
         Isa::detect()
     }
 }
+
+/// A method `$name(&self, isa: Isa, args..)` that runs `$body` (an
+/// `#[inline(always)]` method of the same arguments) compiled for the
+/// baseline or, where `isa` allows, inlined into a twin `$avx2` compiled
+/// with the features [`Isa::detect`] checks; the one place those features
+/// are named for codegen.
+macro_rules! compiled_for_isa {
+    ($(#[$doc:meta])* fn $name:ident / $avx2:ident => $body:ident (&self $(, $arg:ident: $ty:ty)* $(,)?)) => {
+        $(#[$doc])*
+        fn $name(&self, isa: $crate::sim::isa::Isa $(, $arg: $ty)*) {
+            #[cfg(target_arch = "x86_64")]
+            if isa.avx2() {
+                // SAFETY: `Isa::avx2` is true only where the CPU has the features.
+                return unsafe { self.$avx2($($arg),*) };
+            }
+            let _ = isa;
+            self.$body($($arg),*)
+        }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2,bmi1,bmi2,lzcnt")]
+        fn $avx2(&self $(, $arg: $ty)*) {
+            self.$body($($arg),*)
+        }
+    };
+}
+pub(crate) use compiled_for_isa;
