@@ -5,7 +5,8 @@
 # makes encoder kinematics err by millimetres and degrees: the probe hangs
 # 30 mm below the jaws, its cable pulls sideways and the wrist encoders are
 # off their zero, calibrated to the errors seed 003 measured (their
-# quartiles, not only their means). The PSM has no
+# quartiles, not only their means). The probe's face slides on the wet
+# block with Coulomb friction (mu 0.3), which bends the wrist too. The PSM has no
 # force/torque sensor: an FSR under the probe holder and the arm's joint-torque
 # estimate instead. The scanner has no colour Doppler.
 scenario: hepatic_branched
@@ -20,6 +21,7 @@ arm:
   flange_probe: { xyz: [0 mm, 20 mm, 30 mm], rpy: [0 deg, 0 deg, 0 deg] }
   cable_pull: [0 N, 0.5 N, 0 N]
   encoder_offset: [1 deg, 3 deg, -3 deg]
+contact: { friction: 0.3 }
 probe:
   width: 25 mm
   depth: 40 mm

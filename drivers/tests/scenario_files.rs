@@ -414,3 +414,18 @@ fn the_magnet_stays_beside_the_probe_when_a_scenario_file_changes_the_arm() {
         assert!(SimWorld::new(spec).is_ok(), "{extra}");
     }
 }
+
+#[test]
+fn contact_friction_is_a_plain_non_negative_coefficient_and_the_hepatic_block_has_it() {
+    let hepatic = load_scenario(&scenarios_dir().join("hepatic_branched.yaml")).expect("parses");
+    assert_eq!(hepatic.contact.friction, presets::hepatic_branched().contact.friction);
+    assert!(hepatic.contact.friction > 0.0, "seed 003 names friction among the wrist's loads");
+    assert_eq!(presets::femoral_leg(0).contact.friction, 0.0, "gel on skin: not modelled");
+    let spec = parse_scenario("t.yaml", "preset: femoral_leg_1\ncontact: { friction: 0.45 }\n").expect("parses");
+    assert_eq!(spec.contact.friction, 0.45);
+    assert_eq!(
+        errors("preset: femoral_leg_1\ncontact: { friction: -0.1 }\n"),
+        vec!["2:22: 'friction' must be zero or positive"]
+    );
+    assert_eq!(errors("preset: femoral_leg_1\ncontact: { friction: 0.3 N }\n").len(), 1, "a coefficient has no unit");
+}

@@ -2,8 +2,9 @@
 //! below the surface (parry point projection), and a spring-damper along the
 //! surface normal, F = k * pen * (1 + pen / pen_s) + c * d/dt pen with pen the
 //! mean positive penetration: tissue stiffens as it is indented (the
-//! stiffness doubles at `stiffening_m`). How the indentation moves what the
-//! image shows is [`super::tissue`]; friction is not modelled.
+//! stiffness doubles at `stiffening_m`). Friction in the contact plane is
+//! [`Friction`]. How the indentation moves what the image shows is
+//! [`super::tissue`].
 
 use nalgebra::{Isometry3, Point3, Vector3};
 
@@ -24,6 +25,8 @@ pub struct ContactState {
     pub torque_phantom: Vector3<f64>,
     /// |force| along the surface normal, N.
     pub normal_force_n: f64,
+    /// The friction in the contact plane (included in `force_phantom`), N.
+    pub friction_phantom: Vector3<f64>,
     /// The surface normal the force acts along, and the point it acts at
     /// relative to the probe origin, phantom frame.
     pub normal_phantom: Vector3<f64>,
@@ -84,9 +87,61 @@ pub fn contact(
         force_phantom: force,
         torque_phantom: r.cross(&force),
         normal_force_n: magnitude,
+        friction_phantom: Vector3::zeros(),
         normal_phantom: n,
         lever_phantom: r,
         stiffness_n_per_m: if magnitude > 0.0 { spec.stiffness_n_per_m * slope + rate_stiffness } else { 0.0 },
+    }
+}
+
+/// The tangential stiffness of an elastic half-space's contact against its
+/// normal one, 2 (1 - nu) / (2 - nu) (Mindlin 1949), for incompressible
+/// tissue (nu = 0.5).
+const TANGENTIAL_STIFFNESS_RATIO: f64 = 2.0 / 3.0;
+
+/// Coulomb friction of the face on the tissue, which seed 003 (section 2.2)
+/// names among the loads that bend a PSM's wrist: "friction forces within
+/// the contact plane". Elasto-plastic (Dahl's model in its rate-free
+/// limit): the face's contact point sticks to the surface through a
+/// tangential spring (the tissue's shear) until the spring's pull reaches
+/// mu times the normal force, and slides beyond it. So the face holds on
+/// where the probe stops, and the pull reverses when the probe does.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Friction {
+    /// The spring's stretch in the contact plane, phantom frame, m.
+    stretch_phantom: Vector3<f64>,
+    /// The probe over the tissue at the previous step.
+    previous: Option<Isometry3<f64>>,
+}
+
+impl Friction {
+    /// Add the friction at the contact's point to `state` (force and
+    /// torque), from how that point of the face moved since the last step.
+    pub fn apply(&mut self, state: &mut ContactState, t_phantom_probe: &Isometry3<f64>, spec: &ContactSpec) {
+        let previous = self.previous.replace(*t_phantom_probe);
+        if spec.friction <= 0.0 || state.normal_force_n <= 0.0 {
+            self.stretch_phantom = Vector3::zeros();
+            return;
+        }
+        let n = state.normal_phantom;
+        // The face's point now at the contact, and where it was a step ago:
+        // a face rolling over the surface does not slide.
+        let at = Point3::from(t_phantom_probe.translation.vector + state.lever_phantom);
+        let on_face = t_phantom_probe.inverse() * at;
+        let slide = previous.map_or_else(Vector3::zeros, |p| at - p * on_face);
+        let mut stretch = self.stretch_phantom + slide;
+        stretch -= n * n.dot(&stretch);
+        let k_t = TANGENTIAL_STIFFNESS_RATIO * spec.stiffness_n_per_m;
+        let limit = spec.friction * state.normal_force_n / k_t;
+        let length = stretch.norm();
+        if length > limit {
+            stretch *= limit / length;
+        }
+        self.stretch_phantom = stretch;
+        let f = -k_t * stretch;
+        state.friction_phantom = f;
+        state.force_phantom += f;
+        state.torque_phantom += state.lever_phantom.cross(&f);
     }
 }
 
@@ -104,5 +159,73 @@ pub fn coupled_columns(
     for u in 0..w {
         let p = t_phantom_probe * Point3::new((u as f64 + 0.5) * sx - probe.width_m / 2.0, 0.0, 0.0);
         out.push(phantom.penetration(&p).is_some_and(|(pen, _)| pen > -gap_m));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::UnitQuaternion;
+
+    /// A face pressed with 2 N on a horizontal surface, touching 30 mm below
+    /// the probe origin, moved to `x` along the surface.
+    fn pressed(friction: &mut Friction, x: f64, spec: &ContactSpec) -> Vector3<f64> {
+        let mut state = ContactState {
+            normal_force_n: 2.0,
+            force_phantom: Vector3::new(0.0, 0.0, 2.0),
+            normal_phantom: Vector3::z(),
+            lever_phantom: Vector3::new(0.0, 0.0, -0.03),
+            ..ContactState::default()
+        };
+        friction.apply(&mut state, &Isometry3::translation(x, 0.0, 0.03), spec);
+        assert_eq!(state.force_phantom - Vector3::new(0.0, 0.0, 2.0), state.friction_phantom);
+        state.friction_phantom
+    }
+
+    #[test]
+    fn the_face_sticks_up_to_mu_n_slides_beyond_and_the_pull_reverses_with_the_motion() {
+        let spec = ContactSpec { friction: 0.3, ..ContactSpec::default() };
+        let k_t = TANGENTIAL_STIFFNESS_RATIO * spec.stiffness_n_per_m;
+        let slip_m = 0.3 * 2.0 / k_t;
+        let mut f = Friction::default();
+        assert_eq!(pressed(&mut f, 0.0, &spec), Vector3::zeros());
+        // Stuck: the tissue's shear spring pulls back.
+        let stuck = pressed(&mut f, 0.5 * slip_m, &spec);
+        assert!((stuck.x + 0.3).abs() < 1e-9 && stuck.y.abs() < 1e-12, "{stuck}");
+        // Sliding on: mu N against the motion, however far.
+        for x in [2.0 * slip_m, 0.01, 0.02] {
+            assert!((pressed(&mut f, x, &spec).x + 0.6).abs() < 1e-9);
+        }
+        // Back by less than the spring's travel: still pulling back, less.
+        let eased = pressed(&mut f, 0.02 - slip_m, &spec);
+        assert!(eased.x.abs() < 1e-9, "{eased}");
+        // Back by twice it: sliding the other way.
+        assert!((pressed(&mut f, 0.02 - 3.0 * slip_m, &spec).x - 0.6).abs() < 1e-9);
+        // No friction coefficient, no friction.
+        let mut none = Friction::default();
+        pressed(&mut none, 0.0, &ContactSpec::default());
+        assert_eq!(pressed(&mut none, 0.01, &ContactSpec::default()), Vector3::zeros());
+    }
+
+    #[test]
+    fn a_face_rocking_about_its_contact_does_not_slide_and_lifting_it_off_lets_go() {
+        let spec = ContactSpec { friction: 0.3, ..ContactSpec::default() };
+        let mut f = Friction::default();
+        pressed(&mut f, 0.0, &spec);
+        // Turned 5 deg about the contact point (30 mm below the origin).
+        let at = Vector3::new(0.0, 0.0, 0.0);
+        let turn = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 5f64.to_radians());
+        let origin = at + turn * Vector3::new(0.0, 0.0, 0.03);
+        let mut state = ContactState {
+            normal_force_n: 2.0,
+            normal_phantom: Vector3::z(),
+            lever_phantom: at - origin,
+            ..ContactState::default()
+        };
+        f.apply(&mut state, &Isometry3::from_parts(origin.into(), turn), &spec);
+        assert!(state.friction_phantom.norm() < 1e-9, "{}", state.friction_phantom);
+        // Out of contact the spring lets go: back in contact elsewhere, no pull.
+        f.apply(&mut ContactState::default(), &Isometry3::translation(0.05, 0.0, 0.04), &spec);
+        assert_eq!(pressed(&mut f, 0.05, &spec), Vector3::zeros());
     }
 }

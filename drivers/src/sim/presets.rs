@@ -280,6 +280,7 @@ pub fn hepatic_branched() -> ScenarioSpec {
     let start = PoseSpec::new([last[0], last[1], surface_z(surface, last[0], last[1]) + 0.005], [PI, 0.0, 0.0]);
     let mut s = base("hepatic_branched", phantom, hepatic_psm_probe(start), ProbeSpec::sized(0.025, 0.04, 512, 512));
     s.probe.doppler_rate_hz = 0.0;
+    s.contact.friction = BLOCK_FRICTION;
     s.sensors.imu_tilt_bias_rad = IMU_TILT_BIAS_RAD;
     s.sensors.imu_rate_hz = IMU_RATE_HZ;
     // The scan follows the branch to where it leaves the main vessel.
@@ -387,6 +388,12 @@ fn hepatic_psm_probe(start: PoseSpec) -> ArmSpec {
     arm.wrist_encoder_offset_rad = [1f64.to_radians(), 3f64.to_radians(), -(3f64.to_radians())];
     arm
 }
+
+/// The probe's face on a water-wetted elastomer training block (seed 003
+/// scans a BLUEPHANTOM block with water on it): wet rubber on a smooth
+/// polymer lens slides at mu 0.2-0.5 at the millimetres per second of a
+/// scan (boundary, not hydrodynamic, lubrication); taken mid-range.
+const BLOCK_FRICTION: f64 = 0.3;
 
 /// The BNO055's gravity output in that probe, good to about a degree.
 const IMU_TILT_BIAS_RAD: f64 = 0.8f64.to_radians();

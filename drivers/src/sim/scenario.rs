@@ -602,6 +602,9 @@ pub struct ContactSpec {
     /// The gel film thins as the probe slides: the coupling gap halves over
     /// this much travel in contact, m (0: never).
     pub gel_half_life_m: f64,
+    /// Coulomb friction coefficient of the face on the tissue (0: none;
+    /// [`super::contact::Friction`]).
+    pub friction: f64,
 }
 
 impl Default for ContactSpec {
@@ -612,6 +615,7 @@ impl Default for ContactSpec {
             coupling_gap_m: 0.3e-3,
             stiffening_m: 0.0,
             gel_half_life_m: 0.0,
+            friction: 0.0,
         }
     }
 }

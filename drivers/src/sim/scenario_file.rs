@@ -71,7 +71,7 @@
 //!   gain_grey: 95
 //!   noise_grey: 6
 //!   xplane: true          # matrix probe: Doppler with its longitudinal plane
-//! contact: { stiffness: 1000 N/m, damping: 20 N*s/m, coupling_gap: 0.3 mm }
+//! contact: { stiffness: 1000 N/m, damping: 20 N*s/m, coupling_gap: 0.3 mm, friction: 0.3 }
 //! sensors:
 //!   force_bias: [0 N, 0 N, 0.4 N]              # probe frame
 //!   force_noise: 0.3 N
@@ -1180,7 +1180,7 @@ impl Cx {
     }
 
     fn contact(&mut self, v: &Node, c: &mut ContactSpec) {
-        let keys = &["stiffness", "damping", "coupling_gap", "stiffening", "gel_half_life"];
+        let keys = &["stiffness", "damping", "coupling_gap", "stiffening", "gel_half_life", "friction"];
         for (k, val) in self.fields(v, "contact", keys) {
             match k.name.as_str() {
                 "stiffness" => set(&mut c.stiffness_n_per_m, self.positive(val, "stiffness", STIFFNESS, true)),
@@ -1188,6 +1188,7 @@ impl Cx {
                 "coupling_gap" => set(&mut c.coupling_gap_m, self.positive(val, "coupling_gap", MM, true)),
                 "stiffening" => set(&mut c.stiffening_m, self.positive(val, "stiffening", MM, true)),
                 "gel_half_life" => set(&mut c.gel_half_life_m, self.positive(val, "gel_half_life", MM, true)),
+                "friction" => set(&mut c.friction, self.plain_non_negative(val, "friction")),
                 _ => {}
             }
         }

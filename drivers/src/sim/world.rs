@@ -9,7 +9,7 @@ use super::SimError;
 use super::arm::{ContactStiffness, SimArm};
 use super::camera::SimCamera;
 use super::catheter::Catheter;
-use super::contact::{ContactState, contact, coupled_columns};
+use super::contact::{ContactState, Friction, contact, coupled_columns};
 use super::faults::{self, Active};
 use super::imaging::{FrameState, lumen, pressure_now, vessels_meet};
 use super::kinematics::{Chain, ik};
@@ -52,6 +52,7 @@ pub struct SimWorld {
     camera: SimCamera,
     tool: Option<SimTool>,
     contact: ContactState,
+    friction: Friction,
     load: Wrench,
     wrench_true: Wrench,
     prev_rotation: UnitQuaternion<f64>,
@@ -312,6 +313,7 @@ impl SimWorld {
             arm,
             probe,
             contact: ContactState::default(),
+            friction: Friction::default(),
             load: Wrench::default(),
             wrench_true: Wrench::default(),
             prev_rotation,
@@ -512,6 +514,7 @@ impl SimWorld {
         let t_phantom_probe = self.t_base_phantom_now().inverse() * t_base_probe;
         let prev_pen = self.contact.penetration_m;
         self.contact = contact(&self.phantom, &t_phantom_probe, &self.spec.probe, &self.spec.contact, prev_pen, dt);
+        self.friction.apply(&mut self.contact, &t_phantom_probe, &self.spec.contact);
         let r_bph = self.t_base_phantom.rotation;
         self.wrench_true =
             Wrench { force: r_bph * self.contact.force_phantom, torque: r_bph * self.contact.torque_phantom };

@@ -340,6 +340,14 @@ const FOLLOWED_FRAMES: u32 = 16;
 /// alone the region was 8 times the lumen), while a parent joining in the
 /// fading edge added 16-49 % on seed 003's phantoms.
 const MERGED_FROM_EDGE: f64 = 1.15;
+/// A followed lumen has merged with the second one only when it has taken
+/// in at least this share of the second one's lumen (beyond its own on the
+/// frame before). Without it, a small second lumen (a quarter of the
+/// followed one: [`BRANCH_AREA`]) let the followed lumen alone pass the
+/// pair's 80 %: on a raw-kinematics scan its region joined a fading edge's
+/// dark band (that reached the second one's place) with no lumen gained,
+/// 14 mm before the branch's root, and the run succeeded there.
+const MERGED_SHARE: f64 = 0.5;
 
 pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
     r.add::<SegmentVessel>()?;
@@ -489,6 +497,8 @@ struct BifurcationWatch {
     since_branch: Option<u32>,
     /// Lumen of the two instances when last seen apart, px^2.
     pair_area_px: f64,
+    /// And of the second one alone, px^2.
+    other_area_px: f64,
     /// Where the second one was then: its bounding box, px. Not its centre:
     /// a lumen at a fading edge joins the dark band down the image, and
     /// the centre of that region is the band's, not the lumen's.
@@ -525,7 +535,11 @@ impl BifurcationWatch {
         // dark band down the image joins a lumen beside it, and by its area
         // alone that was a merge 15-35 mm before the branch's root.
         let recent = self.since_branch.is_some_and(|n| n < BRANCH_MEMORY);
-        let merged = recent && c.lumen_area_px > 0.8 * self.pair_area_px && c.reaches_into(self.other_bounds_px);
+        let grown = c.lumen_area_px - last.lumen_area_px;
+        let merged = recent
+            && c.lumen_area_px > 0.8 * self.pair_area_px
+            && grown > MERGED_SHARE * self.other_area_px
+            && c.reaches_into(self.other_bounds_px);
         let joined_from_edge = c.cut && c.lumen_area_px > MERGED_FROM_EDGE * last.lumen_area_px;
         if merged || joined_from_edge {
             self.seen = true;
@@ -539,6 +553,7 @@ impl BifurcationWatch {
             Some(o) if !merged => {
                 self.since_branch = Some(0);
                 self.pair_area_px = c.lumen_area_px + o.lumen_area_px;
+                self.other_area_px = o.lumen_area_px;
                 self.other_bounds_px = o.bounds_px;
             }
             _ => self.since_branch = self.since_branch.map(|n| n.saturating_add(1)),
@@ -848,6 +863,33 @@ mod tests {
         );
         let merged_high = frame(w, h, &[high, second_high, ([365.0, 111.0], [30.0, 20.0])], w);
         assert!(watched(w, h, &followed_high, &[in_the_edge, merged_high]), "merged after the edge coupled");
+    }
+
+    #[test]
+    fn a_followed_lumen_that_joins_a_fading_band_has_not_merged_with_a_small_second_one() {
+        // Raw-kinematics study run 1 with friction, 14 mm before the branch's
+        // root: the parent cut by the image's left edge (a quarter of the
+        // followed lumen), then the followed lumen's region joined the left
+        // edge's dark band, reaching the parent's place, with no lumen gained.
+        let lumen = |center_px: [f64; 2], lumen_area_px: f64, bounds_px: [f64; 4], cut: bool| VesselInstance {
+            center_px,
+            semi_axes_px: [60.0, 30.0],
+            angle_rad: 0.0,
+            area_px: lumen_area_px,
+            lumen_area_px,
+            contrast: 0.9,
+            cut,
+            bounds_px,
+        };
+        let followed = lumen([215.0, 228.0], 6272.0, [148.0, 196.0, 283.0, 259.0], false);
+        let parent = lumen([20.0, 250.0], 1536.0, [0.0, 200.0, 43.0, 303.0], true);
+        let mut watch = BifurcationWatch::default();
+        assert!(!watch.watch(&followed, true, &[followed, parent], 80.0));
+        let joined_band = lumen([160.0, 260.0], 6528.0, [0.0, 24.0, 323.0, 511.0], true);
+        assert!(!watch.watch(&followed, true, &[joined_band], 80.0), "no lumen was gained");
+        // The same region holding most of the parent's lumen too: merged.
+        let merged = lumen([160.0, 250.0], 7500.0, [0.0, 190.0, 323.0, 303.0], true);
+        assert!(watch.watch(&followed, true, &[merged], 80.0));
     }
 
     #[test]
