@@ -428,4 +428,8 @@ fn contact_friction_is_a_plain_non_negative_coefficient_and_the_hepatic_block_ha
         vec!["2:22: 'friction' must be zero or positive"]
     );
     assert_eq!(errors("preset: femoral_leg_1\ncontact: { friction: 0.3 N }\n").len(), 1, "a coefficient has no unit");
+    assert_eq!(
+        errors("preset: femoral_leg_1\ncontact: { friction: 30 }\n"),
+        vec!["2:22: 'friction' is a coefficient of friction, at most 2, found 30"]
+    );
 }

@@ -140,6 +140,7 @@ const PX: Unit = Unit { dim: Dim::PIXELS, example: "px" };
 const SPEED: Unit = Unit { dim: Dim::SPEED, example: "mm/s" };
 const STIFFNESS: Unit = Unit { dim: Dim::STIFFNESS, example: "N/m" };
 const DAMPING: Unit = Unit { dim: Dim::DAMPING, example: "N*s/m" };
+
 /// rad per N m: kg^-1 m^-2 s^2 rad.
 const COMPLIANCE: Unit = Unit { dim: Dim([-1, -2, 2, 1, 0, 0]), example: "rad/Nm" };
 /// m per N: kg^-1 s^2.
@@ -150,6 +151,9 @@ const FORCE_RATE: Unit = Unit { dim: Dim([1, 1, -3, 0, 0, 0]), example: "N/s" };
 const ACCEL: Unit = Unit { dim: Dim([0, 1, -2, 0, 0, 0]), example: "m/s^2" };
 const ANGULAR_SPEED: Unit = Unit { dim: Dim::ANGULAR_SPEED, example: "rad/s" };
 const PRESSURE: Unit = Unit { dim: Dim::PRESSURE, example: "mmHg" };
+
+/// The largest coefficient of friction a scenario may give.
+const MAX_FRICTION: f64 = 2.0;
 
 const TOP_KEYS: &[&str] = &[
     "scenario",
@@ -1188,10 +1192,22 @@ impl Cx {
                 "coupling_gap" => set(&mut c.coupling_gap_m, self.positive(val, "coupling_gap", MM, true)),
                 "stiffening" => set(&mut c.stiffening_m, self.positive(val, "stiffening", MM, true)),
                 "gel_half_life" => set(&mut c.gel_half_life_m, self.positive(val, "gel_half_life", MM, true)),
-                "friction" => set(&mut c.friction, self.plain_non_negative(val, "friction")),
+                "friction" => set(&mut c.friction, self.friction(val)),
                 _ => {}
             }
         }
+    }
+
+    /// A coefficient of friction: a plain number from 0 to 2 (rubber on
+    /// glass reaches about 1; above 2 is a typo, 30 for 0.3).
+    fn friction(&mut self, v: &Node) -> Option<f64> {
+        let x = self.plain_non_negative(v, "friction")?;
+        if x > MAX_FRICTION {
+            self.err(&v.loc, format!("'friction' is a coefficient of friction, at most {MAX_FRICTION}, found {x}"))
+                .hint = Some("e.g. 0.3 for a probe on a wet elastomer, 0 for none".into());
+            return None;
+        }
+        Some(x)
     }
 
     /// A plain number in [0, 1] (or a percentage).
