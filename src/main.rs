@@ -1135,19 +1135,21 @@ impl Progress {
         self.last = Some(Instant::now());
         self.last_sim_print = r.now();
         let speed = r.now() / wall.elapsed().as_secs_f64().max(1e-9);
-        let line = format!(
-            "t={:8.3} s  x{:<7.1} ticks={:<8} {readings}  guard events={}  {}",
+        let head = format!(
+            "t={:8.3} s  x{:<7.1} ticks={:<8} {readings}  guard events={}  ",
             r.now(),
             speed,
             r.tick,
             r.guard_events().count(),
-            r.active_path()
         );
+        let path = r.active_path();
         let mut err = std::io::stderr().lock();
         if self.tty {
-            let _ = write!(err, "\r\x1b[K{}", truncate(&line, 160));
+            // One terminal line: the path's tail, where the running skill is named.
+            let room = TTY_LINE.saturating_sub(head.chars().count());
+            let _ = write!(err, "\r\x1b[K{head}{}", path_tail(path, room));
         } else {
-            let _ = writeln!(err, "{line}");
+            let _ = writeln!(err, "{head}{path}");
         }
     }
 
@@ -1159,9 +1161,41 @@ impl Progress {
     }
 }
 
-fn truncate(s: &str, n: usize) -> &str {
-    match s.char_indices().nth(n) {
-        Some((i, _)) => &s[..i],
-        None => s,
+/// Characters of the progress line on a terminal.
+const TTY_LINE: usize = 160;
+
+/// The end of a node path in at most `room` characters: whole segments,
+/// after an ellipsis when some were left off (the last segment alone, cut,
+/// if even that is too long).
+fn path_tail(path: &str, room: usize) -> String {
+    if path.chars().count() <= room {
+        return path.to_string();
+    }
+    let mut tail = String::new();
+    for segment in path.rsplit('/') {
+        let grown = if tail.is_empty() { segment.to_string() } else { format!("{segment}/{tail}") };
+        if grown.chars().count() + 2 > room {
+            break;
+        }
+        tail = grown;
+    }
+    if tail.is_empty() {
+        return path.chars().rev().take(room).collect::<Vec<_>>().into_iter().rev().collect();
+    }
+    format!("…/{tail}")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::path_tail;
+
+    #[test]
+    fn a_long_node_path_keeps_its_end_where_the_running_skill_is_named() {
+        let path = "tree/finally/do/sequence[2]/parallel[5]/sequence[2]/guard/do/reactive_sequence[3]/align_centerline";
+        assert_eq!(path_tail(path, 200), path);
+        assert_eq!(path_tail(path, 40), "…/reactive_sequence[3]/align_centerline");
+        assert_eq!(path_tail(path, 20), "…/align_centerline");
+        assert_eq!(path_tail(path, 8), "nterline", "the last segment alone, cut");
+        assert_eq!(path_tail("", 8), "");
     }
 }

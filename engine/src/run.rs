@@ -329,23 +329,37 @@ impl<W> Runner<W> {
         self.phase = Phase::Done(outcome);
     }
 
-    /// The path of the deepest Running node (for progress lines).
+    /// The path of the deepest Running node (for progress lines), the first
+    /// in tree order among equally deep ones. Deepest, not the first
+    /// running child all the way down: in a parallel the first children are
+    /// usually watchers that run all along (a pose estimate, a detector),
+    /// and the branch doing the work is deeper.
     pub fn active_path(&self) -> &str {
         let t = &self.procedure.tree;
-        let mut id = match &self.phase {
+        let top = match &self.phase {
             Phase::Reacting(i) => match self.procedure.guards[*i].reaction {
                 Some(r) => r,
                 None => return "",
             },
             _ => self.procedure.root,
         };
-        if t.status(id) != NodeStatus::Running {
+        if t.status(top) != NodeStatus::Running {
             return "";
         }
-        while let Some(&c) = t.children_of(id).iter().find(|&&c| t.status(c) == NodeStatus::Running) {
-            id = c;
+        let (mut deepest, mut deepest_depth) = (top, 0);
+        let mut stack = vec![(top, 0usize)];
+        while let Some((id, depth)) = stack.pop() {
+            if depth > deepest_depth {
+                (deepest, deepest_depth) = (id, depth);
+            }
+            // Reversed, so that the first child is visited first.
+            for &c in t.children_of(id).iter().rev() {
+                if t.status(c) == NodeStatus::Running {
+                    stack.push((c, depth + 1));
+                }
+            }
         }
-        &t.meta[id as usize].path
+        &t.meta[deepest as usize].path
     }
 
     /// Guard violations so far.

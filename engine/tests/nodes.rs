@@ -111,6 +111,26 @@ fn parallel_meets_its_success_threshold_and_halts_the_rest() {
 }
 
 #[test]
+fn the_progress_line_names_the_deepest_running_node_not_a_watcher_beside_it() {
+    // A watcher runs first in the parallel; the work is a sequence deeper down.
+    let mut r = runner(
+        "parallel:\n  children:\n    - busy: { label: watcher, ticks: 50 }\n    - sequence:\n        - busy: { label: first, ticks: 2 }\n        - busy: { label: second, ticks: 50 }",
+    );
+    let mut w = World::default();
+    assert_eq!(r.active_path(), "", "nothing runs before the first tick");
+    r.step(&mut w, &mut SimClock);
+    assert!(r.active_path().ends_with("sequence[0]/busy"), "{}", r.active_path());
+    r.step(&mut w, &mut SimClock);
+    r.step(&mut w, &mut SimClock);
+    assert!(r.active_path().ends_with("sequence[1]/busy"), "{}", r.active_path());
+    // Equally deep: the first in tree order.
+    let mut flat =
+        runner("parallel:\n  children:\n    - busy: { label: a, ticks: 50 }\n    - busy: { label: b, ticks: 50 }");
+    flat.step(&mut w, &mut SimClock);
+    assert!(flat.active_path().ends_with("parallel[0]/busy"), "{}", flat.active_path());
+}
+
+#[test]
 fn parallel_fails_at_its_failure_threshold() {
     let mut r = runner(
         "parallel:\n  success: 1\n  failure: 2\n  children:\n    - busy: { label: a, ticks: 1, result: failure }\n    - busy: { label: b, ticks: 3, result: failure }\n    - busy: { label: c, ticks: 30 }",
