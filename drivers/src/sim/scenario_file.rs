@@ -140,7 +140,6 @@ const PX: Unit = Unit { dim: Dim::PIXELS, example: "px" };
 const SPEED: Unit = Unit { dim: Dim::SPEED, example: "mm/s" };
 const STIFFNESS: Unit = Unit { dim: Dim::STIFFNESS, example: "N/m" };
 const DAMPING: Unit = Unit { dim: Dim::DAMPING, example: "N*s/m" };
-
 /// rad per N m: kg^-1 m^-2 s^2 rad.
 const COMPLIANCE: Unit = Unit { dim: Dim([-1, -2, 2, 1, 0, 0]), example: "rad/Nm" };
 /// m per N: kg^-1 s^2.
