@@ -25,8 +25,6 @@ pub struct ContactState {
     pub torque_phantom: Vector3<f64>,
     /// |force| along the surface normal, N.
     pub normal_force_n: f64,
-    /// The friction in the contact plane (included in `force_phantom`), N.
-    pub friction_phantom: Vector3<f64>,
     /// The surface normal the force acts along, and the point it acts at
     /// relative to the probe origin, phantom frame.
     pub normal_phantom: Vector3<f64>,
@@ -87,7 +85,6 @@ pub fn contact(
         force_phantom: force,
         torque_phantom: r.cross(&force),
         normal_force_n: magnitude,
-        friction_phantom: Vector3::zeros(),
         normal_phantom: n,
         lever_phantom: r,
         stiffness_n_per_m: if magnitude > 0.0 { spec.stiffness_n_per_m * slope + rate_stiffness } else { 0.0 },
@@ -116,12 +113,18 @@ pub struct Friction {
 
 impl Friction {
     /// Add the friction at the contact's point to `state` (force and
-    /// torque), from how that point of the face moved since the last step.
-    pub fn apply(&mut self, state: &mut ContactState, t_phantom_probe: &Isometry3<f64>, spec: &ContactSpec) {
+    /// torque), from how that point of the face moved since the last step;
+    /// returns it (phantom frame, N).
+    pub fn apply(
+        &mut self,
+        state: &mut ContactState,
+        t_phantom_probe: &Isometry3<f64>,
+        spec: &ContactSpec,
+    ) -> Vector3<f64> {
         let previous = self.previous.replace(*t_phantom_probe);
         if spec.friction <= 0.0 || state.normal_force_n <= 0.0 {
             self.stretch_phantom = Vector3::zeros();
-            return;
+            return Vector3::zeros();
         }
         let n = state.normal_phantom;
         // The face's point now at the contact, and where it was a step ago:
@@ -139,9 +142,9 @@ impl Friction {
         }
         self.stretch_phantom = stretch;
         let f = -k_t * stretch;
-        state.friction_phantom = f;
         state.force_phantom += f;
         state.torque_phantom += state.lever_phantom.cross(&f);
+        f
     }
 }
 
@@ -177,9 +180,9 @@ mod tests {
             lever_phantom: Vector3::new(0.0, 0.0, -0.03),
             ..ContactState::default()
         };
-        friction.apply(&mut state, &Isometry3::translation(x, 0.0, 0.03), spec);
-        assert_eq!(state.force_phantom - Vector3::new(0.0, 0.0, 2.0), state.friction_phantom);
-        state.friction_phantom
+        let f = friction.apply(&mut state, &Isometry3::translation(x, 0.0, 0.03), spec);
+        assert_eq!(state.force_phantom - Vector3::new(0.0, 0.0, 2.0), f, "added to the contact's force");
+        f
     }
 
     #[test]
@@ -222,8 +225,8 @@ mod tests {
             lever_phantom: at - origin,
             ..ContactState::default()
         };
-        f.apply(&mut state, &Isometry3::from_parts(origin.into(), turn), &spec);
-        assert!(state.friction_phantom.norm() < 1e-9, "{}", state.friction_phantom);
+        let rocked = f.apply(&mut state, &Isometry3::from_parts(origin.into(), turn), &spec);
+        assert!(rocked.norm() < 1e-9, "{rocked}");
         // Out of contact the spring lets go: back in contact elsewhere, no pull.
         f.apply(&mut ContactState::default(), &Isometry3::translation(0.05, 0.0, 0.04), &spec);
         assert_eq!(pressed(&mut f, 0.05, &spec), Vector3::zeros());
