@@ -1044,8 +1044,12 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
         Ok(()) => eprintln!("report written to {}", path.display()),
         Err(e) => eprintln!("cannot write the report to {}: {e}", path.display()),
     }
-    if let Some(c) = rep.metrics.get("tracking_coverage").and_then(|v| v.as_f64()) {
-        eprintln!("coverage: {:.1} % of the scan's length with a confident fix", 100.0 * c);
+    if let (Some(c), Some(over_mm)) = (
+        rep.metrics.get("tracking_coverage").and_then(|v| v.as_f64()),
+        rep.metrics.get("tracking_coverage_over_mm").and_then(|v| v.as_f64()),
+    ) {
+        // Of the length scanned, which a run that stopped early says is short.
+        eprintln!("coverage: {:.1} % of the {over_mm:.0} mm scanned with a confident fix", 100.0 * c);
     }
     // Last, where a reader looks: how the run ended and why.
     eprintln!("{}", report::outcome_line(&outcome, &runner.events, runner.now(), runner.tick));

@@ -559,6 +559,7 @@ impl Metrics {
         }
         if frames.first().is_some_and(|f| f.confident.is_some()) && covered.1 > 0.0 {
             m.insert("tracking_coverage".into(), json!(covered.0 / covered.1));
+            m.insert("tracking_coverage_over_mm".into(), json!(covered.1));
         }
         if let Some((mean, std)) = mean_std(force.iter().map(|f| f.1)) {
             m.insert("contact_force_mean_n".into(), json!(mean));

@@ -109,6 +109,42 @@ fn a_knock_on_the_probe_fires_the_force_guard_and_the_probe_retracts() {
     );
 }
 
+fn logs(r: &serde_json::Value) -> Vec<&str> {
+    r["events"].as_array().expect("events").iter().filter_map(|e| e["text"].as_str()).collect()
+}
+
+/// An arm whose encoders glitch for 300 ms: the scan stops on the liveness
+/// guard, and the lift waits for the arm rather than giving up at once and
+/// leaving the probe pressed on the leg.
+///
+/// hazard: H-DRIVER-01
+#[test]
+fn an_arm_that_glitches_for_a_moment_stops_the_scan_and_the_probe_is_lifted_when_it_answers() {
+    let (code, r, err) = scan("arm_glitch", &["--scenario", "femoral_arm_glitch"]);
+    assert_eq!(code, Some(3), "{err}");
+    assert_eq!(r["guard_events"][0]["guard"], "drivers alive");
+    let logs = logs(&r);
+    assert!(logs.iter().any(|l| l.starts_with("retract: the arm answers again after 0.30")), "{logs:?}");
+    assert_eq!(r["metrics"]["end_lifted_off"], true, "{logs:?}");
+}
+
+/// An arm that never answers again: the lift gives up after its wait and
+/// says the probe is not lifted.
+///
+/// hazard: H-DRIVER-01
+#[test]
+fn an_arm_that_never_answers_again_ends_the_run_saying_the_probe_is_not_lifted() {
+    let (code, r, err) = scan("arm_silent", &["--scenario", "femoral_arm_silent"]);
+    assert_eq!(code, Some(3), "{err}");
+    assert_eq!(r["guard_events"][0]["guard"], "drivers alive");
+    let logs = logs(&r);
+    assert!(
+        logs.iter().any(|l| l.contains("the arm did not answer for 2.0 s") && l.ends_with("the probe is not lifted")),
+        "{logs:?}"
+    );
+    assert_eq!(r["metrics"]["end_lifted_off"], false);
+}
+
 /// hazard: H-STALE-01
 #[test]
 fn frames_dropped_beyond_the_bound_stop_the_scan() {

@@ -200,6 +200,24 @@ fn a_tool_arm_reading_nan_stops_the_marking_by_name_with_the_tool_held_above_the
     assert_eq!(r["metrics"]["end_lifted_off"], true);
 }
 
+/// The tool arm silent for 0.7 s while it marks: the marking stops on the
+/// liveness guard, and the tool is lifted off the organ once the arm
+/// answers again.
+///
+/// hazard: H-DRIVER-01
+#[test]
+fn a_tool_arm_silent_for_a_moment_stops_the_marking_and_the_tool_is_lifted_when_it_answers() {
+    let (code, r, err) =
+        run_report(PROCEDURE, "marking_tool_arm_brief", &["--scenario", "tests/marking/tool_arm_silent_briefly.yaml"]);
+    assert_eq!(code, Some(3), "a guard abort: {err}");
+    assert!(err.contains("guard 'drivers alive' tripped"), "{err}");
+    let logs = logs(&r);
+    assert!(logs.iter().any(|l| l.starts_with("retract_tool: the arm answers again after 0.70")), "{logs:?}");
+    let marked = &r["metrics"]["marking"]["marked"];
+    assert!(number(marked, "tool_clearance_end_mm") > 5.0, "{marked}");
+    assert_eq!(r["metrics"]["end_lifted_off"], true);
+}
+
 /// hazard: H-ENERGY-01
 #[test]
 fn the_lint_rejects_marking_without_the_energy_guard() {

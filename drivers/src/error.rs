@@ -9,7 +9,7 @@
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum DriverError {
     /// The device produced nothing new for longer than its freshness bound.
-    #[error("{device}: no new data for {silent_for_s:.3} s (last reading at t = {last_s:.3} s)")]
+    #[error("{device}: no new data since t = {last_s:.3} s{}", ago(.silent_for_s))]
     Silent { device: &'static str, last_s: f64, silent_for_s: f64 },
     /// The device delivered a NaN or infinite value.
     #[error("{device}: {what} is not a finite number")]
@@ -31,6 +31,13 @@ pub enum DriverError {
     /// The device does not offer this reading or mode.
     #[error("{device}: {what} is not available")]
     NotAvailable { device: &'static str, what: &'static str },
+}
+
+/// How long ago a silent device's last reading was, for its message: a
+/// device that stops answering commands may still hold a reading younger
+/// than a millisecond, which "0.000 s ago" would only confuse.
+fn ago(silent_for_s: &f64) -> String {
+    if *silent_for_s >= 0.5e-3 { format!(", {silent_for_s:.3} s ago") } else { String::new() }
 }
 
 /// `Err(NonFinite)` unless every value is finite.

@@ -8,7 +8,7 @@
 //! arm's watchdog holds position if they stop (a halted skill also holds).
 
 use nalgebra::{Isometry3, Vector3};
-use sonotree_drivers::Twist;
+use sonotree_drivers::{DriverError, Twist};
 use sonotree_engine::blackboard::Slot;
 use sonotree_engine::skill::Registry;
 use sonotree_engine::value::Value;
@@ -34,6 +34,65 @@ pub fn register(r: &mut Registry<Rig>) -> Result<(), String> {
 pub(crate) fn hold_arm(cx: &mut Context<Rig>) {
     if let Some(arm) = cx.world.drivers.arm() {
         let _ = arm.hold();
+    }
+}
+
+/// An arm that stops answering for a moment, as a lift rides it out.
+///
+/// A reading that does not come (silent) or comes as NaN may be a dropped
+/// packet or a glitch of a joint's encoder, and the arm's own watchdog
+/// holds it where it is meanwhile. A lift that gave up at once would leave
+/// the probe (or the tool) pressed on the patient when the arm answers
+/// again a moment later, so it waits up to its `wait_for_arm` and lifts
+/// then. Any other refusal (a limit, an unreachable pose) ends it at once.
+#[derive(Debug, Default, Clone, Copy)]
+pub(crate) struct ArmOutage {
+    since_s: Option<f64>,
+}
+
+impl ArmOutage {
+    /// After `err`: `Ok` to keep waiting, or why to give up.
+    pub(crate) fn ride_out(
+        &mut self,
+        cx: &mut Context<Rig>,
+        who: &str,
+        err: &DriverError,
+        limit_s: f64,
+    ) -> Result<(), String> {
+        if !matches!(err, DriverError::Silent { .. } | DriverError::NonFinite { .. }) {
+            return Err(err.to_string());
+        }
+        let since = match self.since_s {
+            Some(t) => t,
+            None => {
+                cx.log(format!("{who}: the arm does not answer ({err}); waiting up to {limit_s:.1} s for it"));
+                *self.since_s.insert(cx.now)
+            }
+        };
+        if cx.now - since >= limit_s - 1e-9 {
+            return Err(format!("the arm did not answer for {limit_s:.1} s ({err})"));
+        }
+        Ok(())
+    }
+
+    /// How long the arm has been out so far, s (0 when it is not).
+    pub(crate) fn so_far(&self, now: f64) -> f64 {
+        self.since_s.map_or(0.0, |since| now - since)
+    }
+
+    /// Whether the arm is out now.
+    pub(crate) fn ongoing(&self) -> bool {
+        self.since_s.is_some()
+    }
+
+    /// The arm took a command again: how long it had been out, s (0 when
+    /// it was not). A silent arm may still hand out its last reading while
+    /// it refuses commands, so only an accepted command ends an outage.
+    pub(crate) fn ended(&mut self, cx: &mut Context<Rig>, who: &str) -> f64 {
+        let Some(since) = self.since_s.take() else { return 0.0 };
+        let out = cx.now - since;
+        cx.log(format!("{who}: the arm answers again after {out:.3} s"));
+        out
     }
 }
 
@@ -256,8 +315,13 @@ struct Retract {
     /// Lift speed
     #[param(unit = SPEED, default = "10 mm/s", range("0.1 mm/s", "100 mm/s"), capped_by = "max_speed")]
     speed: f64,
-    /// The pose it started from, the direction of the lift (base frame) and when.
+    /// How long to wait for an arm that stops answering (silent, or NaN readings) before giving up the lift
+    #[param(unit = TIME, default = "2 s", range("0 s", "30 s"))]
+    wait_for_arm: f64,
+    /// The pose it started from, the direction of the lift (base frame) and
+    /// when (later by the time the arm was out).
     start: Option<(Isometry3<f64>, Vector3<f64>, f64)>,
+    outage: ArmOutage,
 }
 
 impl Retract {
@@ -281,28 +345,33 @@ impl Retract {
         self.start = None;
         Status::Failure
     }
+
+    /// The arm refused a read or a command with `err`: wait for it, or give up.
+    fn arm_out(&mut self, cx: &mut Context<Rig>, what: &str, err: &DriverError) -> Status {
+        match self.outage.ride_out(cx, "retract", err, self.wait_for_arm) {
+            Ok(()) => Status::Running,
+            Err(why) => self.fail(cx, format!("{what}: {why}; the probe is not lifted")),
+        }
+    }
 }
 
 impl Skill<Rig> for Retract {
     fn start(&mut self, cx: &mut Context<Rig>) -> Status {
-        let Some(arm) = cx.world.drivers.arm() else { return self.fail(cx, "no arm".into()) };
-        match arm.t_base_probe() {
-            Ok(p0) => {
-                let dir = p0.rotation * -Vector3::z();
-                self.start = Some((p0, dir, cx.now));
-                self.tick(cx)
-            }
-            Err(e) => self.fail(cx, format!("cannot read the arm pose: {e}")),
-        }
+        self.start = None;
+        self.outage = ArmOutage::default();
+        self.tick(cx)
     }
 
     fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
-        let Some((_, dir, t0)) = self.start else { return self.fail(cx, "not started".into()) };
         let Some(arm) = cx.world.drivers.arm() else { return self.fail(cx, "no arm".into()) };
         let pose = match arm.t_base_probe() {
             Ok(p) => p,
-            Err(e) => return self.fail(cx, format!("cannot read the arm pose: {e}")),
+            Err(e) => return self.arm_out(cx, "cannot read the arm pose", &e),
         };
+        // The lift starts where the arm first answers, along the beam; the
+        // time it was out does not count against the lift's own time.
+        let (_, dir, t0) = *self.start.get_or_insert((pose, pose.rotation * -Vector3::z(), cx.now));
+        let t0 = t0 + self.outage.so_far(cx.now);
         let done = self.progress(&pose);
         if done >= self.distance - 1e-5 {
             return match self.stop(cx) {
@@ -322,8 +391,14 @@ impl Skill<Rig> for Retract {
         let speed = self.speed.min((self.distance - done) / cx.period.max(1e-6));
         let twist = Twist { linear: dir * speed, angular: Vector3::zeros() };
         match cx.world.drivers.arm().map(|a| a.servo_twist(twist)) {
-            Some(Ok(())) => Status::Running,
-            Some(Err(e)) => self.fail(cx, format!("arm refused the motion: {e}")),
+            Some(Ok(())) => {
+                let out_s = self.outage.ended(cx, "retract");
+                if let Some(start) = &mut self.start {
+                    start.2 += out_s;
+                }
+                Status::Running
+            }
+            Some(Err(e)) => self.arm_out(cx, "arm refused the motion", &e),
             None => self.fail(cx, "no arm".into()),
         }
     }

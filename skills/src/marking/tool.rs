@@ -17,6 +17,7 @@
 
 use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use parry3d_f64::shape::ConvexPolyhedron;
+use sonotree_drivers::DriverError;
 use sonotree_engine::blackboard::Slot;
 use sonotree_engine::skill::Registry;
 use sonotree_engine::units::{Dim, Quantity};
@@ -27,6 +28,7 @@ use super::coregistration::{Axis, Coregistration, coregister, relative};
 use super::plan::{MARGIN_POINTS, MARGIN_TRAJECTORY, SURFACE_POINTS, SURFACE_VIEW, surface_cloud};
 use crate::Rig;
 use crate::kinematics::T_TOOLBASE_TOOL_FUSED;
+use crate::motion::ArmOutage;
 
 pub const T_BASE_TOOLBASE: &str = "t_base_toolbase";
 pub const T_BASE_REF: &str = "t_base_ref";
@@ -686,12 +688,30 @@ struct RetractTool {
     /// How far to lift
     #[param(unit = LENGTH, default = "15 mm", range("1 mm", "100 mm"))]
     distance: f64,
+    /// How long to wait for a tool arm that stops answering (silent, or NaN readings) before giving up the lift
+    #[param(unit = TIME, default = "2 s", range("0 s", "30 s"))]
+    wait_for_arm: f64,
     target: Option<Isometry3<f64>>,
+    /// When the lift's time began (later by the time the arm was out).
     started_s: f64,
+    outage: ArmOutage,
 }
 
 /// Longest a tool retraction may take, s.
 const RETRACT_TIMEOUT_S: f64 = 20.0;
+
+impl RetractTool {
+    /// The arm refused a read or a command with `err`: wait for it, or give up.
+    fn arm_out(&mut self, cx: &mut Context<Rig>, what: &str, err: &DriverError) -> Status {
+        match self.outage.ride_out(cx, "retract_tool", err, self.wait_for_arm) {
+            Ok(()) => Status::Running,
+            Err(why) => {
+                cx.log(format!("retract_tool: {what}: {why}; the tool is not lifted"));
+                Status::Failure
+            }
+        }
+    }
+}
 
 impl Skill<Rig> for RetractTool {
     fn start(&mut self, cx: &mut Context<Rig>) -> Status {
@@ -699,38 +719,40 @@ impl Skill<Rig> for RetractTool {
             let _ = esu.set_output(false);
         }
         self.started_s = cx.now;
-        let Some(arm) = cx.world.drivers.tool_arm() else {
-            cx.log("retract_tool: the rig has no tool arm");
-            return Status::Failure;
-        };
-        let target = match arm.t_base_probe() {
-            Ok(t) => t * Isometry3::translation(0.0, 0.0, -self.distance),
-            Err(e) => {
-                cx.log(format!("retract_tool: cannot read the tool arm: {e}"));
-                return Status::Failure;
-            }
-        };
-        if let Err(e) = arm.move_to_pose(target) {
-            cx.log(format!("retract_tool: {e}"));
-            return Status::Failure;
-        }
-        self.target = Some(target);
-        Status::Running
+        self.target = None;
+        self.outage = ArmOutage::default();
+        self.tick(cx)
     }
 
     fn tick(&mut self, cx: &mut Context<Rig>) -> Status {
-        let (Some(target), Some(arm)) = (self.target, cx.world.drivers.tool_arm()) else { return Status::Failure };
-        match arm.t_base_probe() {
-            Ok(t) if (t.translation.vector - target.translation.vector).norm() < 0.5e-3 => Status::Success,
-            Ok(_) if cx.now - self.started_s < RETRACT_TIMEOUT_S => Status::Running,
-            Ok(_) => {
-                cx.log("retract_tool: the tool did not reach its retracted pose in time");
-                Status::Failure
+        let Some(read) = cx.world.drivers.tool_arm().map(|arm| arm.t_base_probe()) else {
+            cx.log("retract_tool: the rig has no tool arm");
+            return Status::Failure;
+        };
+        let t = match read {
+            Ok(t) => t,
+            Err(e) => return self.arm_out(cx, "cannot read the tool arm", &e),
+        };
+        // The move is commanded when the lift begins, and again after the
+        // arm was out (its watchdog held it meanwhile).
+        let target = match self.target {
+            Some(target) if !self.outage.ongoing() => target,
+            _ => {
+                let target = *self.target.get_or_insert(t * Isometry3::translation(0.0, 0.0, -self.distance));
+                if let Some(Err(e)) = cx.world.drivers.tool_arm().map(|arm| arm.move_to_pose(target)) {
+                    return self.arm_out(cx, "the tool arm refused the motion", &e);
+                }
+                self.started_s += self.outage.ended(cx, "retract_tool");
+                target
             }
-            Err(e) => {
-                cx.log(format!("retract_tool: cannot read the tool arm: {e}"));
-                Status::Failure
-            }
+        };
+        if (t.translation.vector - target.translation.vector).norm() < 0.5e-3 {
+            Status::Success
+        } else if cx.now - self.started_s < RETRACT_TIMEOUT_S {
+            Status::Running
+        } else {
+            cx.log("retract_tool: the tool did not reach its retracted pose in time");
+            Status::Failure
         }
     }
 
