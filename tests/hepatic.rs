@@ -25,6 +25,18 @@ fn hepatic(r: &serde_json::Value, name: &str) -> f64 {
     m[name].as_f64().unwrap_or_else(|| panic!("metric {name} missing: {m}"))
 }
 
+/// `follow: right` takes the right one of two vessels: a dark region with
+/// next to no lumen beside the followed one is not a vessel. Before, it
+/// took a fading band's speck (48 px^2 of lumen beside 6,400), whose growth
+/// at the image's edge then read as the merge, and the run succeeded
+/// 10.9 mm before the bifurcation.
+#[test]
+fn following_the_right_vessel_does_not_take_a_speck_for_one_and_reaches_the_bifurcation() {
+    let (code, r, err) = follow("right", &["--set", "follow=right"]);
+    assert_eq!(code, Some(0), "{err}");
+    assert_eq!(r["metrics"]["hepatic"]["bifurcation_reached"], true, "{}", r["metrics"]["hepatic"]);
+}
+
 #[test]
 fn with_no_flags_the_scan_follows_the_branch_to_the_bifurcation() {
     let (code, r, err) = follow("default", &[]);

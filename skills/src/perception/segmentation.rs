@@ -599,6 +599,15 @@ impl Skill<Rig> for SegmentVessel {
             self.last = None;
         }
         let chosen = self.choose(&found, frame.image.width as usize);
+        // A side rule may move the track onto another vessel: that one has
+        // not been followed for long, whatever the one before had.
+        if let (Some(c), Some(last)) = (chosen, self.last)
+            && dist(c.center_px, last.center_px) > self.max_jump
+            && !c.covers(last.center_px)
+        {
+            self.followed_frames = 0;
+            self.followed_long = false;
+        }
         let before = self.bifurcation.seen;
         // Before the scan advances lumens join shadows' edges: nothing to
         // watch.
@@ -664,13 +673,21 @@ fn choose(
     centre_x_px: f64,
 ) -> Option<VesselInstance> {
     let whole: Vec<VesselInstance> = found.iter().filter(|f| !f.cut).copied().collect();
+    // A side rule chooses between two vessels: a dark region beside the
+    // followed one with next to no lumen (a fading edge's band, a shadow) is
+    // not a branch, by the bifurcation watch's own rule ([`BRANCH_AREA`]).
+    // Without it `right` took a region of 48 px^2 of lumen beside a lumen of
+    // 6,400, and its growth at the image's edge then read as the merge.
+    let largest_lumen = whole.iter().map(|f| f.lumen_area_px).fold(0.0, f64::max);
+    let vessels: Vec<VesselInstance> =
+        whole.iter().filter(|f| f.lumen_area_px >= BRANCH_AREA * largest_lumen).copied().collect();
     let by_x = |pick_left: bool| {
-        whole.iter().take(2).copied().min_by(|a, b| {
+        vessels.iter().take(2).copied().min_by(|a, b| {
             let o = a.center_px[0].total_cmp(&b.center_px[0]);
             if pick_left { o } else { o.reverse() }
         })
     };
-    match (follow, whole.len() >= 2, last) {
+    match (follow, vessels.len() >= 2, last) {
         (Follow::Left, true, _) => by_x(true),
         (Follow::Right, true, _) => by_x(false),
         (_, _, Some(last)) => whole
@@ -921,5 +938,11 @@ mod tests {
         let one = [found[0]];
         assert_eq!(x(choose(&one, Follow::Left, Some(near_left), 80.0, 256.0)), None);
         assert_eq!(x(choose(&one, Follow::Left, None, 80.0, 256.0)), right);
+        // A dark region with next to no lumen on the right of the followed
+        // vessel (a fading band) is not a second vessel: the prior holds.
+        let band =
+            VesselInstance { center_px: [480.0, 390.0], lumen_area_px: 0.01 * found[1].lumen_area_px, ..found[1] };
+        let with_band = [found[1], band];
+        assert_eq!(x(choose(&with_band, Follow::Right, Some(found[1]), 80.0, 256.0)), left);
     }
 }
