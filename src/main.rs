@@ -1052,7 +1052,16 @@ fn run_inner(file: &Path, a: &RunArgs) -> Result<u8, u8> {
         eprintln!("coverage: {:.1} % of the {over_mm:.0} mm scanned with a confident fix", 100.0 * c);
     }
     // Last, where a reader looks: how the run ended and why.
-    eprintln!("{}", report::outcome_line(&outcome, &runner.events, runner.now(), runner.tick));
+    eprintln!(
+        "{}",
+        report::outcome_line(
+            &outcome,
+            &runner.events,
+            &runner.procedure.tree.cleanup_nodes(),
+            runner.now(),
+            runner.tick
+        )
+    );
     if written.is_err() {
         return Err(EXIT_FAILED);
     }

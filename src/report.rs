@@ -113,8 +113,12 @@ fn violation_text(e: &Event, when: bool) -> String {
 
 /// Why a run ended as it did, from its events: the guard that aborted it,
 /// or for a failure the last guard violation, timeout or skill failure
-/// (what stopped the tree); `None` for a success.
-pub fn stop_reason(outcome: &Outcome, events: &[Event]) -> Option<String> {
+/// (what stopped the tree); `None` for a success. `in_cleanup` marks the
+/// nodes inside a `finally`'s cleanup ([`Tree::cleanup_nodes`]), whose
+/// events come after the cause.
+///
+/// [`Tree::cleanup_nodes`]: sonotree_engine::tree::Tree::cleanup_nodes
+pub fn stop_reason(outcome: &Outcome, events: &[Event], in_cleanup: &[bool]) -> Option<String> {
     match outcome {
         Outcome::Success => None,
         Outcome::Aborted { guard } => {
@@ -128,6 +132,13 @@ pub fn stop_reason(outcome: &Outcome, events: &[Event]) -> Option<String> {
             })
         }
         Outcome::Failure => {
+            // The cause is the failed step's: a `finally`'s cleanup runs
+            // after it and logs on its own (a rollback with nowhere to go),
+            // so its events count only when nothing else says why.
+            let cleanup = |e: &&Event| e.node.is_some_and(|n| in_cleanup.get(n as usize).copied().unwrap_or(false));
+            // Searched from the end: the steps' events, latest first, then the cleanup's.
+            let events: Vec<&Event> =
+                events.iter().filter(cleanup).chain(events.iter().filter(|e| !cleanup(e))).collect();
             let cause = events.iter().rev().find(|e| {
                 matches!(
                     e.kind,
@@ -155,7 +166,7 @@ pub fn stop_reason(outcome: &Outcome, events: &[Event]) -> Option<String> {
 }
 
 /// The last line of `sonotree run`: the outcome, when, and why.
-pub fn outcome_line(outcome: &Outcome, events: &[Event], sim_s: f64, ticks: u64) -> String {
+pub fn outcome_line(outcome: &Outcome, events: &[Event], in_cleanup: &[bool], sim_s: f64, ticks: u64) -> String {
     let what = match outcome {
         Outcome::Success => "succeeded",
         Outcome::Failure => "failed",
@@ -163,7 +174,7 @@ pub fn outcome_line(outcome: &Outcome, events: &[Event], sim_s: f64, ticks: u64)
         Outcome::TimedOut => "stopped at the time limit",
         Outcome::Interrupted => "was interrupted by the operator",
     };
-    let why = stop_reason(outcome, events).map(|w| format!(": {w}")).unwrap_or_default();
+    let why = stop_reason(outcome, events, in_cleanup).map(|w| format!(": {w}")).unwrap_or_default();
     format!("procedure {what} after {sim_s:.3} s simulated, {ticks} ticks{why}")
 }
 

@@ -353,6 +353,28 @@ fn schema_is_json_and_knows_every_skill() {
     assert!(all.iter().any(|p| p.contains("of\\s+\\$")), "a fraction pattern: {all:?}");
 }
 
+/// The last line names the failed step's reason, not what the cleanup
+/// logged after it (a rollback with nowhere to go hid a reconstruction that
+/// found no lumen).
+#[test]
+fn a_failure_is_explained_by_its_step_not_by_the_cleanup_after_it() {
+    let path = Path::new(env!("CARGO_TARGET_TMPDIR")).join("cleanup_after_failure.yaml");
+    std::fs::write(
+        &path,
+        "procedure: cleanup_after_failure\n\
+         tree:\n  finally:\n    do:\n      sequence:\n\
+         \x20       - log: { message: the step's own reason }\n        - fail: {}\n\
+         \x20   cleanup:\n      log: { message: cleaning up }\n",
+    )
+    .expect("write");
+    let report = path.with_extension("json");
+    let (path, report) = (path.to_str().expect("utf-8"), report.to_str().expect("utf-8"));
+    let out = sonotree(&["run", path, "--site", "config/site.yaml", "--report", report, "-q"]);
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    let last = stderr(&out).trim_end().lines().last().unwrap_or_default().to_string();
+    assert!(last.ends_with("the last log line, at 0 s: the step's own reason"), "{last}");
+}
+
 #[test]
 fn run_exit_codes_and_report() {
     let report = Path::new(env!("CARGO_TARGET_TMPDIR")).join("demo_report.json");

@@ -313,6 +313,23 @@ impl<W> Tree<W> {
     pub fn kind(&self, id: u32) -> &Kind {
         &self.nodes[id as usize].kind
     }
+    /// The nodes inside a `finally`'s cleanup: what they log after a step
+    /// failed is the cleanup's, not the failure's cause.
+    pub fn cleanup_nodes(&self) -> Vec<bool> {
+        let mut inside = vec![false; self.nodes.len()];
+        for (id, n) in self.nodes.iter().enumerate() {
+            if matches!(n.kind, Kind::Finally)
+                && let Some(&cleanup) = self.children_of(id as u32).get(1)
+            {
+                let mut stack = vec![cleanup];
+                while let Some(c) = stack.pop() {
+                    inside[c as usize] = true;
+                    stack.extend_from_slice(self.children_of(c));
+                }
+            }
+        }
+        inside
+    }
     /// True while a halted `finally` still runs its cleanup.
     pub fn cleanups_pending(&self) -> bool {
         !self.detached.is_empty()
