@@ -1765,8 +1765,11 @@ impl Drivers for IpcDrivers {
     fn step(&mut self, dt: f64) {
         self.tick += 1;
         self.engine_t_s += dt;
-        if let Err(why) = self.exchange(self.tick, dt)
-            && self.link.dead.is_none()
+        // A dead rig is not asked again: each tick would wait out the reply
+        // timeout, and a lift riding out the outage (`retract`'s
+        // `wait_for_arm`) would take 2,000 of them.
+        if self.link.dead.is_none()
+            && let Err(why) = self.exchange(self.tick, dt)
         {
             eprintln!("ipc: {why}: the rig's devices are taken as dead");
             if let Some(e) = &mut self.esu {
