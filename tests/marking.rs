@@ -50,6 +50,10 @@ fn with_no_flags_the_margin_is_planned_and_marked_within_seed_004s_spread() {
     assert!(number(plan, "tumor_covered") > 0.99, "{plan}");
     // The centroids 3.2 +- 1.4 mm apart.
     assert!(number(plan, "projected_centroid_shift_mm") < 3.2 + 1.4, "{plan}");
+    // The plan's centroid is off by what the fused probe pose alone moves
+    // the tumour's centre (the segmentation adds little to it).
+    let (centroid, pose) = (number(plan, "centroid_error_mm"), number(plan, "scan_pose_shift_mm"));
+    assert!(pose > 0.0 && (centroid - pose).abs() < 1.0, "{plan}");
     let marked = &plan["marked"];
     // The controller: 0.54 +- 0.30 mm and 0.7 +- 0.53 deg against the fused pose.
     assert!(number(&marked["tracking_vs_fused_mm"], "mean") < 0.54, "{marked}");

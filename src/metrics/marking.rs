@@ -70,6 +70,8 @@ struct Slots {
     centroid: Option<Slot>,
     method: Option<Slot>,
     distance: Option<Slot>,
+    probe_fused: Option<Slot>,
+    tumor_visible: Option<Slot>,
 }
 
 pub(super) struct Marking {
@@ -95,6 +97,9 @@ pub(super) struct Marking {
     /// The planned outline and the burnt track in the truth's plane, m.
     planned: Vec<[f64; 2]>,
     burnt: Vec<[f64; 2]>,
+    /// Before the plan, on every tick the tumour was in view: the probe's
+    /// fused pose and its true one, each in its base frame.
+    scan_poses: Vec<(Isometry3<f64>, Isometry3<f64>)>,
 }
 
 /// The true surface of the phantom, in the base frame.
@@ -183,6 +188,8 @@ impl Marking {
                 centroid: bb.slot("tumor_centroid"),
                 method: bb.slot("margin_method"),
                 distance: bb.slot("margin_distance"),
+                probe_fused: bb.slot("t_base_probe_fused"),
+                tumor_visible: bb.slot("tumor_visible"),
             },
             plan: None,
             truth: None,
@@ -195,6 +202,7 @@ impl Marking {
             surface: None,
             planned: Vec::new(),
             burnt: Vec::new(),
+            scan_poses: Vec::new(),
         })
     }
 
@@ -336,11 +344,16 @@ impl Marking {
             self.observe_tracking(bb, world);
             return;
         }
+        let get = |s: Option<Slot>| s.and_then(|s| bb.get(s));
+        if let (Some(Value::Bool(true)), Some(Value::Pose(fused))) =
+            (get(self.slots.tumor_visible), get(self.slots.probe_fused))
+        {
+            self.scan_poses.push((*fused, world.t_base_probe_true()));
+        }
         let Some(Value::Points(trajectory)) = bb.get(self.slots.trajectory) else { return };
         if trajectory.is_empty() {
             return;
         }
-        let get = |s: Option<Slot>| s.and_then(|s| bb.get(s));
         let method = match get(self.slots.method) {
             Some(Value::Text(t)) => t.to_string(),
             _ => "cpp".into(),
@@ -436,6 +449,21 @@ impl Marking {
             m.insert("centroid_error_along_normal_mm".into(), json!((planned_centre - centre).dot(&n_ccp) * 1e3));
             let shift = (surface.closest(&planned_centre).0 - ccp).norm();
             m.insert("projected_centroid_shift_mm".into(), json!(shift * 1e3));
+        }
+        // How far the fused probe pose alone moves the tumour's centre in
+        // the scan: the true centre taken into each frame's true probe pose
+        // and back out through the fused one, on the frames that showed the
+        // tumour. Its mean against `centroid_error_mm` tells the kinematics'
+        // share of a misplaced plan from the segmentation's.
+        if !self.scan_poses.is_empty() {
+            let c_base = self.t_plan_base.inverse() * centre;
+            let shifts: Vec<Vector3<f64>> =
+                self.scan_poses.iter().map(|(fused, truth)| fused * (truth.inverse() * c_base) - centre).collect();
+            let n = shifts.len() as f64;
+            let mean = shifts.iter().sum::<Vector3<f64>>() / n;
+            m.insert("scan_pose_shift_mm".into(), json!(mean.norm() * 1e3));
+            m.insert("scan_pose_shift_along_normal_mm".into(), json!(mean.dot(&n_ccp) * 1e3));
+            m.insert("scan_pose_error_mean_mm".into(), json!(shifts.iter().map(|v| v.norm()).sum::<f64>() / n * 1e3));
         }
         self.plan = Some(m);
     }
