@@ -80,6 +80,13 @@ impl VesselInstance {
         (l..=r).contains(&p[0]) && (t..=b).contains(&p[1])
     }
 
+    /// Whether it may be the lumen `last` was on the frame before: its
+    /// centre within `max_jump_px` of that one's, or (merged with a branch,
+    /// its centre moved toward the branch's) a region spanning that place.
+    pub fn continues(&self, last: &VesselInstance, max_jump_px: f64) -> bool {
+        dist(self.center_px, last.center_px) <= max_jump_px || self.covers(last.center_px)
+    }
+
     /// Whether its bounding box and `bounds_px` (left, top, right, bottom)
     /// overlap.
     pub fn reaches_into(&self, bounds_px: [f64; 4]) -> bool {
@@ -521,7 +528,7 @@ impl BifurcationWatch {
         // union a poor outline) a region spanning that place.
         let Some(c) = found
             .iter()
-            .filter(|f| dist(f.center_px, last.center_px) <= max_jump || f.covers(last.center_px))
+            .filter(|f| f.continues(last, max_jump))
             .min_by(|a, b| dist(a.center_px, last.center_px).total_cmp(&dist(b.center_px, last.center_px)))
             .copied()
         else {
@@ -602,8 +609,7 @@ impl Skill<Rig> for SegmentVessel {
         // A side rule may move the track onto another vessel: that one has
         // not been followed for long, whatever the one before had.
         if let (Some(c), Some(last)) = (chosen, self.last)
-            && dist(c.center_px, last.center_px) > self.max_jump
-            && !c.covers(last.center_px)
+            && !c.continues(&last, self.max_jump)
         {
             self.followed_frames = 0;
             self.followed_long = false;
