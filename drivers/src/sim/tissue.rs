@@ -39,11 +39,11 @@ pub struct Deformation {
     pub pressure_pa: f64,
 }
 
-/// The fraction of a strip's load felt at lateral offset `dx` and depth `d`.
+/// The fraction of a strip's load felt at lateral offset `dx` and depth `d`,
+/// from the angles atan(dx / d) of its two edges.
 #[inline]
-fn strip(dx_lo: f64, dx_hi: f64, d: f64) -> f64 {
-    let d = d.max(1e-5);
-    ((dx_hi / d).atan() - (dx_lo / d).atan()) / std::f64::consts::PI
+fn strip(angle_lo: f64, angle_hi: f64) -> f64 {
+    (angle_hi - angle_lo) / std::f64::consts::PI
 }
 
 impl Default for Deformation {
@@ -102,11 +102,24 @@ impl Deformation {
     /// indentation.
     fn superpose(&self, x: f64, d: f64, weight: impl Fn(f64) -> f64) -> f64 {
         let h = self.half_width_m;
+        let d = d.max(1e-5);
+        // Neighbouring loaded strips share an edge: its angle is taken once
+        // when the two ratios are the same number (the sum is bit for bit
+        // what it was with an atan per edge).
+        let mut last_hi: Option<(f64, f64)> = None;
         let mut sum = 0.0;
         for j in 0..GROUPS {
             if self.delta_m[j] > 0.0 {
                 let c = self.center_m[j] - x;
-                sum += weight(self.delta_m[j]) * strip(c - h, c + h, d);
+                let lo_ratio = (c - h) / d;
+                let lo = match last_hi {
+                    Some((ratio, angle)) if ratio.to_bits() == lo_ratio.to_bits() => angle,
+                    _ => lo_ratio.atan(),
+                };
+                let hi_ratio = (c + h) / d;
+                let hi = hi_ratio.atan();
+                last_hi = Some((hi_ratio, hi));
+                sum += weight(self.delta_m[j]) * strip(lo, hi);
             }
         }
         sum
