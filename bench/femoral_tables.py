@@ -255,10 +255,14 @@ def legs(paths):
         )
 
 
-# Issue 11: a success whose tracked centre is farther than the centring
-# tolerance e_thr (50 px) from the artery on more than 5 % of the frames is
-# a wrong success.
-E_THR_PX = 50.0
+# A wrong success, by the campaign's rule (src/campaign/outcome.rs, `Judge`):
+# a success whose tracked centre was off the named artery (outside its lumen,
+# or the artery out of the plane) for longer than 2 s, or on more than 10 %
+# of the frames. (This table used seed 002's centring tolerance e_thr, 50 px,
+# on over 5 % of the frames, until 2026-12-18: on a narrow artery a tracked
+# centre outside the lumen on a third of the frames stayed inside it.)
+OFF_TARGET_S = 2.0
+OFF_TARGET_FRACTION = 0.10
 
 
 def verdict(r):
@@ -268,7 +272,9 @@ def verdict(r):
     m = r.get("metrics", {})
     err = m.get("tracking_error_mean_mm")
     if r.get("outcome") == "success":
-        if (m.get("tracking_error_p95_px") or 0.0) > E_THR_PX:
+        off_s = m.get("longest_off_target_s") or 0.0
+        off_fraction = m.get("tracking_off_target_fraction") or 0.0
+        if off_s > OFF_TARGET_S or off_fraction > OFF_TARGET_FRACTION:
             return f"WRONG {fmt(err, 1)}"
         return f"ok {fmt(err, 2)}"
     return f"lost {fmt(m.get('scan_length_mm', 0.0), 0)}"
