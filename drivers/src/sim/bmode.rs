@@ -26,6 +26,7 @@ use rayon::prelude::*;
 
 use super::imaging::PlaneMaps;
 use super::isa::{Isa, compiled_for_isa};
+use super::lattice_rows::{LatticeRow, SpeckleTables};
 use super::phantom::Phantom;
 use super::rng::SimRng;
 use super::scenario::ProbeSpec;
@@ -86,15 +87,19 @@ fn wall_layer(x: f32) -> f32 {
 
 /// A cheap lattice hash for the speckle texture (one multiply-xorshift round).
 #[inline(always)]
-fn lattice_hash(i: i64, j: i64, k: i64, key: u64) -> u64 {
-    let mut h = (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        ^ (j as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
-        ^ (k as u64).wrapping_mul(0x1656_67B1_9E37_79F9)
+pub(super) fn lattice_hash(i: i64, j: i64, k: i64, key: u64) -> u64 {
+    let mut h = (i as u64).wrapping_mul(HASH_MUL[0])
+        ^ (j as u64).wrapping_mul(HASH_MUL[1])
+        ^ (k as u64).wrapping_mul(HASH_MUL[2])
         ^ key;
     h ^= h >> 29;
-    h = h.wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    h = h.wrapping_mul(HASH_MUL[3]);
     h ^ (h >> 32)
 }
+
+/// [`lattice_hash`]'s multipliers: one per coordinate, then the mix's.
+pub(super) const HASH_MUL: [u64; 4] =
+    [0x9E37_79B9_7F4A_7C15, 0xC2B2_AE3D_27D4_EB4F, 0x1656_67B1_9E37_79F9, 0xBF58_476D_1CE4_E5B9];
 
 /// Standard normal quantiles indexed by a byte (the real and imaginary part
 /// of a scatterer's echo).
@@ -112,15 +117,15 @@ fn normal_lut() -> [f32; 256] {
 /// column, the cell index a shift and the position inside the cell the low
 /// word, instead of float floors (a library call without SSE4.1).
 const FIX_ONE: f64 = 4_294_967_296.0;
-const FIX_INV: f32 = 1.0 / 4_294_967_296.0;
+pub(super) const FIX_INV: f32 = 1.0 / 4_294_967_296.0;
 
 /// Lattice coordinates along one image row, in 32.32 fixed point, for cells
 /// of `inv` per metre along phantom (x, y, z).
-struct Lattice {
-    base: [i64; 3],
-    per_column: [i64; 3],
+pub(super) struct Lattice {
+    pub base: [i64; 3],
+    pub per_column: [i64; 3],
     /// Per unit of [`fixed_shift`] (the tissue sat that far up the beam).
-    per_shift: [i64; 3],
+    pub per_shift: [i64; 3],
 }
 
 /// A deformation shift in units of 2^-24 m (0.06 um), so that the lattice
@@ -130,7 +135,7 @@ struct Lattice {
 const SHIFT_ONE: f64 = 16_777_216.0;
 
 #[inline(always)]
-fn fixed_shift(shift_m: f32) -> i64 {
+pub(super) fn fixed_shift(shift_m: f32) -> i64 {
     (shift_m as f64 * SHIFT_ONE) as i64
 }
 
@@ -155,7 +160,7 @@ impl Lattice {
     /// The cell coordinates of column `u` with its tissue shifted up by
     /// `shift` ([`fixed_shift`]).
     #[inline(always)]
-    fn at(&self, u: usize, shift: i64) -> (i64, i64, i64) {
+    pub(super) fn at(&self, u: usize, shift: i64) -> (i64, i64, i64) {
         let u = u as i64;
         let c = |k: usize| {
             self.base[k]
@@ -221,8 +226,11 @@ impl Synth {
         out.resize(w * h, 0);
         self.enhancement.clear();
         self.enhancement.resize(w, 1.0);
-        let frame = Frame::new(&self.normal, &self.inv_norm, self.speckle_key, maps, phantom, spec, rng.next_u64());
         let isa = self.isa;
+        let frame = Frame {
+            avx2: isa.avx2(),
+            ..Frame::new(&self.normal, &self.inv_norm, self.speckle_key, maps, phantom, spec, rng.next_u64())
+        };
         if w == 0 || h == 0 {
             return;
         }
@@ -262,6 +270,8 @@ struct Frame<'a> {
     layered: bool,
     fibre_inv: [f64; 3],
     dvn: nalgebra::Vector3<f64>,
+    /// The speckle in AVX2 lanes ([`SpeckleRow`]).
+    avx2: bool,
 }
 
 impl<'a> Frame<'a> {
@@ -296,6 +306,7 @@ impl<'a> Frame<'a> {
             layered: tissue.skin_m > 0.0 || tissue.fat_m > 0.0,
             fibre_inv: [1.0 / FIBRE_WIDTH_M, 1.0 / tissue.fibre_length_m.max(1e-4), 1.0 / FIBRE_DEPTH_M],
             dvn: maps.dv / sy,
+            avx2: false,
         }
     }
 
@@ -316,6 +327,7 @@ impl<'a> Frame<'a> {
         let mut noise = vec![0f32; band_w];
         let mut fibre_buf = vec![0f32; band_w];
         let mut speckle_buf = vec![0f32; band_w];
+        let mut shift_q = vec![0i64; band_w];
         for (v, row) in rows.into_iter().enumerate() {
             let z_img = (v as f64 + 0.5) * sy;
             let depth_cm = z_img * 100.0;
@@ -375,47 +387,32 @@ impl<'a> Frame<'a> {
             let bone_row = &maps.col_bone_m[cols];
             // Speckle and fibres first, each for the whole row in a loop of
             // its own: the pixel loop below then keeps its values in
-            // registers, and the fibre loop vectorises (12 % off a frame).
-            // Both hash every pixel: neighbours mostly share their cells,
-            // but a test for a changed cell mispredicts more often than two
-            // hashes cost (and keeps a loop from vectorising).
+            // registers, and with AVX2 the two run four pixels at a time
+            // (`LatticeRow`; the loops here are the portable path and the
+            // reference). Both hash every pixel: neighbours mostly share
+            // their cells, but a test for a changed cell mispredicts more
+            // often than two hashes cost.
             //
-            // Speckle: the pixel's tissue at its undeformed place, two
-            // scatterer cells either side of it across the slice, weighted
-            // by where it lies between them.
-            let normal = self.normal;
-            for (u, (s_out, &shift)) in speckle_buf.iter_mut().zip(shift_row).enumerate() {
-                let (cx, cy, cz) = cells.at(u0 + u, fixed_shift(shift));
-                let fy = (cy & 0xffff_ffff) as f32 * FIX_INV;
-                let (i, j, k) = (cx >> 32, cy >> 32, cz >> 32);
-                let h0 = lattice_hash(i, k, j, self.speckle_key);
-                let h1 = lattice_hash(i, k, j + 1, self.speckle_key);
-                let echoes = [
-                    normal[(h0 >> 56) as usize],
-                    normal[(h1 >> 56) as usize],
-                    normal[((h0 >> 48) & 0xff) as usize],
-                    normal[((h1 >> 48) & 0xff) as usize],
-                ];
-                let (w0, w1) = (1.0 - fy, fy);
-                let re = w0 * echoes[0] + w1 * echoes[1];
-                let im = w0 * echoes[2] + w1 * echoes[3];
-                *s_out = (re * re + im * im).sqrt() * self.inv_norm[((cy >> 24) & 0xff) as usize];
+            for (q, &shift) in shift_q.iter_mut().zip(shift_row) {
+                *q = fixed_shift(shift);
             }
-            // Fibre bundles: sparse bright dots in a cross-section, long
-            // along the leg (interpolated along it).
+            let shift_q = &shift_q[..shift_row.len()];
+            let tables = SpeckleTables { normal: self.normal, inv_norm: self.inv_norm };
+            LatticeRow { cells: &cells, key: self.speckle_key }.speckle(
+                self.avx2,
+                u0,
+                shift_q,
+                &tables,
+                &mut speckle_buf,
+            );
             if self.layered {
-                for (u, (f_out, &shift)) in fibre_buf.iter_mut().zip(shift_row).enumerate() {
-                    let (bx, by, bz) = fibres.at(u0 + u, fixed_shift(shift));
-                    let fb = (by & 0xffff_ffff) as f32 * FIX_INV;
-                    let (jx, jy, jz) = (bx >> 32, by >> 32, bz >> 32);
-                    let unit = |h: u64| (h >> 40) as f32 * (1.0 / (1u64 << 24) as f32);
-                    let [f0, f1] = [
-                        unit(lattice_hash(jx, jz, jy, self.fibre_key)),
-                        unit(lattice_hash(jx, jz, jy + 1, self.fibre_key)),
-                    ];
-                    let f = f0 + (f1 - f0) * fb;
-                    *f_out = 1.0 + self.striation * (0.55 + 2.25 * f * f * f * f - 1.0);
-                }
+                LatticeRow { cells: &fibres, key: self.fibre_key }.fibres(
+                    self.avx2,
+                    u0,
+                    shift_q,
+                    self.striation,
+                    &mut fibre_buf,
+                );
             }
             for u in 0..row.len() {
                 let n = noise[u];

@@ -493,7 +493,93 @@ struct SegmentBox {
     nearer_than: f32,
 }
 
+/// [`SegmentBox::may_draw_avx2`]'s answer: which pixels the segment may
+/// draw, which of those had numbers (no NaN), and for those the squeezed
+/// offset's lateral and vertical parts, its squared length and the radius.
+#[derive(Default)]
+struct NearLanes {
+    keep: u32,
+    finite: u32,
+    ox: [f64; 4],
+    oz: [f64; 4],
+    d2: [f64; 4],
+    r: [f64; 4],
+}
+
 impl SegmentBox {
+    /// Of pixels `u .. u + 4` of a row at depth `z_img` (their nearest
+    /// boundary so far `sd`, their tissue shift `shift`), which this segment
+    /// may draw (a bit per pixel): the others are skipped by the same tests,
+    /// on the same numbers, as `Raster::draw_rows_any`'s (its nearest-so-far
+    /// bound, then the squared distance against the nearest boundary plus
+    /// the radius), computed in f64 lanes in the same order, so the map is
+    /// the same bytes. A lane whose numbers are not finite is kept: the
+    /// scalar code decides it; a finite one carries the numbers the scalar
+    /// code would compute next.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,bmi1,bmi2,lzcnt")]
+    unsafe fn may_draw_avx2(
+        &self,
+        u: usize,
+        z_img: f64,
+        [sx, half_width]: [f64; 2],
+        shear: f64,
+        sd: &[f32],
+        shift: &[f32],
+    ) -> NearLanes {
+        use std::arch::x86_64::*;
+        let set = _mm256_set1_pd;
+        // SAFETY: both slices hold four values (the caller's).
+        let (sd32, shift32) = unsafe { (_mm_loadu_ps(sd.as_ptr()), _mm_loadu_ps(shift.as_ptr())) };
+        let near = _mm_movemask_ps(_mm_cmp_ps::<_CMP_LE_OQ>(sd32, _mm_set1_ps(self.nearer_than)));
+        if near == 0b1111 {
+            return NearLanes::default();
+        }
+        let column = _mm256_set_pd(u as f64 + 3.0, u as f64 + 2.0, u as f64 + 1.0, u as f64);
+        let x = _mm256_sub_pd(_mm256_mul_pd(_mm256_add_pd(column, set(0.5)), set(sx)), set(half_width));
+        let z = _mm256_sub_pd(set(z_img), _mm256_cvtps_pd(shift32));
+        let y = _mm256_mul_pd(z, set(shear));
+        // squeezed_offset: t = clamp((p - a) . ab / |ab|^2, 0, 1), off = p - (a + ab t).
+        let (a, ab) = (self.a, self.ab);
+        let (dx, dy, dz) = (_mm256_sub_pd(x, set(a.x)), _mm256_sub_pd(y, set(a.y)), _mm256_sub_pd(z, set(a.z)));
+        let dot = _mm256_add_pd(
+            _mm256_add_pd(_mm256_mul_pd(dx, set(ab.x)), _mm256_mul_pd(dy, set(ab.y))),
+            _mm256_mul_pd(dz, set(ab.z)),
+        );
+        let t = _mm256_max_pd(_mm256_min_pd(_mm256_mul_pd(dot, set(self.inv_l2)), set(1.0)), set(0.0));
+        let off = |p: __m256d, a: f64, ab: f64| _mm256_sub_pd(p, _mm256_add_pd(set(a), _mm256_mul_pd(set(ab), t)));
+        let ox = _mm256_mul_pd(off(x, a.x, ab.x), set(self.inv_lat));
+        let oy = off(y, a.y, ab.y);
+        let oz = _mm256_mul_pd(off(z, a.z, ab.z), set(self.inv_vert));
+        let r = _mm256_add_pd(set(self.ra), _mm256_mul_pd(set(self.rb - self.ra), t));
+        let d2 = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(ox, ox), _mm256_mul_pd(oy, oy)), _mm256_mul_pd(oz, oz));
+        let best = _mm256_add_pd(_mm256_cvtps_pd(sd32), r);
+        let far = _mm256_or_pd(
+            _mm256_cmp_pd::<_CMP_LE_OQ>(best, set(0.0)),
+            _mm256_cmp_pd::<_CMP_GE_OQ>(d2, _mm256_mul_pd(_mm256_mul_pd(best, best), set(1.0 + 1e-6))),
+        );
+        // Kept: not near, not far, or with a NaN (unordered compares are false).
+        let finite = _mm256_cmp_pd::<_CMP_ORD_Q>(d2, best);
+        let skipped = _mm256_movemask_pd(_mm256_and_pd(far, finite)) | near;
+        let store = |v: __m256d| {
+            let mut a = [0.0; 4];
+            // SAFETY: `a` holds the 32 bytes stored.
+            unsafe { _mm256_storeu_pd(a.as_mut_ptr(), v) };
+            a
+        };
+        NearLanes {
+            keep: (!skipped & 0b1111) as u32,
+            finite: _mm256_movemask_pd(finite) as u32,
+            ox: store(ox),
+            oz: store(oz),
+            d2: store(d2),
+            r: store(r),
+        }
+    }
+
     /// Where `p` (probe frame) lies against this segment's lumen, squeezed
     /// about its centre (wider, flatter): the offset from the segment with
     /// its lateral and vertical parts scaled by the squeeze, and the lumen
@@ -748,7 +834,7 @@ impl Raster<'_> {
                 facing,
             })
             .collect();
-        bands.into_par_iter().for_each(|mut rows| self.draw_rows(isa, &boxes, shift_m, shear, &mut rows));
+        bands.into_par_iter().for_each(|mut rows| self.draw_rows(isa, &boxes, shift_m, shear, isa.avx2(), &mut rows));
     }
 
     /// Each segment clipped to the slab the plane samples, with its pixel box.
@@ -840,12 +926,14 @@ impl Raster<'_> {
         /// Draw the boxes' pixels that fall in `rows`, nearest boundary
         /// first, compiled for `isa`.
         fn draw_rows / draw_rows_avx2 => draw_rows_any(
-            &self, boxes: &[SegmentBox], shift_m: &[f32], shear: f64, rows: &mut VesselRows
+            &self, boxes: &[SegmentBox], shift_m: &[f32], shear: f64, simd: bool, rows: &mut VesselRows
         )
     }
 
+    /// `simd`: four pixels at a time skip a segment in AVX2 lanes
+    /// ([`SegmentBox::may_draw_avx2`]; the CPU must have it).
     #[inline(always)]
-    fn draw_rows_any(&self, boxes: &[SegmentBox], shift_m: &[f32], shear: f64, rows: &mut VesselRows) {
+    fn draw_rows_any(&self, boxes: &[SegmentBox], shift_m: &[f32], shear: f64, simd: bool, rows: &mut VesselRows) {
         rows.clear();
         let g = self.g;
         let w = g.width_px as usize;
@@ -855,21 +943,8 @@ impl Raster<'_> {
             let (v0, v1) = (b.v.0.max(r0), (b.v.1 + 1).min(r1));
             for v in v0..v1 {
                 let z_img = (v as f64 + 0.5) * sy;
-                for u in b.u.0..=b.u.1 {
-                    let i = (v - r0) * w + u;
-                    if rows.sd[i] <= b.nearer_than {
-                        continue;
-                    }
-                    let x = (u as f64 + 0.5) * sx - g.width_m / 2.0;
-                    let z = z_img - shift_m[v * w + u] as f64;
-                    let p = Point3::new(x, z * shear, z);
-                    let (ox, oy, oz, r) = b.squeezed_offset(&p);
-                    let d2 = ox * ox + oy * oy + oz * oz;
-                    // Farther than the nearest boundary found so far: no sqrt.
-                    let best = rows.sd[i] as f64 + r;
-                    if best <= 0.0 || d2 >= best * best * (1.0 + 1e-6) {
-                        continue;
-                    }
+                // The nearest boundary so far at pixel i, u: the segment's if nearer.
+                let draw = |rows: &mut VesselRows, i: usize, [ox, oz, d2, r]: [f64; 4]| {
                     let d = d2.sqrt();
                     let sd = (d - r) as f32;
                     if sd < rows.sd[i] {
@@ -881,6 +956,46 @@ impl Raster<'_> {
                         rows.facing[i] = (255.0 * (oz * per_in_plane).abs()) as u8;
                         rows.wall[i] = b.wall_toward(ox, oz) as f32;
                     }
+                };
+                let visit = |rows: &mut VesselRows, u: usize| {
+                    let i = (v - r0) * w + u;
+                    if rows.sd[i] <= b.nearer_than {
+                        return;
+                    }
+                    let x = (u as f64 + 0.5) * sx - g.width_m / 2.0;
+                    let z = z_img - shift_m[v * w + u] as f64;
+                    let p = Point3::new(x, z * shear, z);
+                    let (ox, oy, oz, r) = b.squeezed_offset(&p);
+                    let d2 = ox * ox + oy * oy + oz * oz;
+                    // Farther than the nearest boundary found so far: no sqrt.
+                    let best = rows.sd[i] as f64 + r;
+                    if best <= 0.0 || d2 >= best * best * (1.0 + 1e-6) {
+                        return;
+                    }
+                    draw(rows, i, [ox, oz, d2, r]);
+                };
+                let mut u = b.u.0;
+                #[cfg(target_arch = "x86_64")]
+                if simd {
+                    let (row, shift_row) = ((v - r0) * w, &shift_m[v * w..(v + 1) * w]);
+                    while u + 3 <= b.u.1 {
+                        let (sd4, shift4) = (&rows.sd[row + u..row + u + 4], &shift_row[u..u + 4]);
+                        // SAFETY: `simd` is set only where the CPU has AVX2.
+                        let lanes = unsafe { b.may_draw_avx2(u, z_img, [sx, g.width_m / 2.0], shear, sd4, shift4) };
+                        for lane in (0..4).filter(|l| lanes.keep & (1 << l) != 0) {
+                            if lanes.finite & (1 << lane) != 0 {
+                                let numbers = [lanes.ox[lane], lanes.oz[lane], lanes.d2[lane], lanes.r[lane]];
+                                draw(rows, row + u + lane, numbers);
+                            } else {
+                                visit(rows, u + lane);
+                            }
+                        }
+                        u += 4;
+                    }
+                }
+                let _ = simd;
+                for u in u..=b.u.1 {
+                    visit(rows, u);
                 }
             }
         }

@@ -5,8 +5,11 @@
 //! The two compile the same Rust and give the same bytes: no float
 //! operation changes (Rust never contracts a multiply and an add into an
 //! FMA, and FMA is not enabled), only the encoding, the registers and the
-//! integer instructions do (BENCHMARKS.md has the gain). A test renders
-//! frames both ways and compares them.
+//! integer instructions do (BENCHMARKS.md has the gain). With AVX2 a few
+//! loops also run hand-written lanes (the speckle's and fibres' lattice
+//! hash, `lattice_rows.rs`; the vessel maps' skip test,
+//! `SegmentBox::may_draw_avx2`), with the same operations in the same
+//! order. A test renders frames both ways and compares them.
 
 /// Which of the two compilations a pixel loop runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -28,6 +28,7 @@ pub mod flow;
 pub mod imaging;
 pub mod isa;
 pub mod kinematics;
+mod lattice_rows;
 pub mod motion;
 pub mod output;
 pub mod phantom;
