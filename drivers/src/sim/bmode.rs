@@ -26,7 +26,7 @@ use rayon::prelude::*;
 
 use super::imaging::PlaneMaps;
 use super::isa::{Isa, compiled_for_isa};
-use super::lattice_rows::{LatticeRow, SpeckleTables};
+use super::lattice_rows::{LatticeRow, SpeckleTables, fixed_shifts};
 use super::phantom::Phantom;
 use super::rng::SimRng;
 use super::scenario::ProbeSpec;
@@ -132,7 +132,7 @@ pub(super) struct Lattice {
 /// offsets it causes are integer multiplies: |shift| < 0.1 m keeps the
 /// products far inside i64, and the rounding moves a pixel by under 1e-4 of
 /// a cell.
-const SHIFT_ONE: f64 = 16_777_216.0;
+pub(super) const SHIFT_ONE: f64 = 16_777_216.0;
 
 #[inline(always)]
 pub(super) fn fixed_shift(shift_m: f32) -> i64 {
@@ -393,10 +393,9 @@ impl<'a> Frame<'a> {
             // their cells, but a test for a changed cell mispredicts more
             // often than two hashes cost.
             //
-            for (q, &shift) in shift_q.iter_mut().zip(shift_row) {
-                *q = fixed_shift(shift);
-            }
-            let shift_q = &shift_q[..shift_row.len()];
+            let shift_q = &mut shift_q[..shift_row.len()];
+            fixed_shifts(self.avx2, shift_row, shift_q);
+            let shift_q = &*shift_q;
             let tables = SpeckleTables { normal: self.normal, inv_norm: self.inv_norm };
             LatticeRow { cells: &cells, key: self.speckle_key }.speckle(
                 self.avx2,

@@ -592,6 +592,7 @@ impl SegmentBox {
 
     /// The wall's thickness on the side a squeezed offset points to (its
     /// thick side turns along the vessel), m.
+    #[inline(always)]
     fn wall_toward(&self, ox: f64, oz: f64) -> f64 {
         let per_in_plane = 1.0 / (ox * ox + oz * oz).sqrt().max(1e-9);
         let toward = (ox * self.ecc_dir.0 + oz * self.ecc_dir.1) * per_in_plane;
@@ -795,6 +796,24 @@ impl VesselRows<'_> {
         self.sd.fill(f32::INFINITY);
         self.id.fill(0);
     }
+
+    /// Pixel i takes segment `b` if its boundary is nearer than the nearest
+    /// so far: the segment's squeezed offset there (lateral and vertical
+    /// parts), its squared length and the lumen radius.
+    #[inline(always)]
+    fn draw(&mut self, b: &SegmentBox, i: usize, [ox, oz, d2, r]: [f64; 4]) {
+        let d = d2.sqrt();
+        let sd = (d - r) as f32;
+        if sd < self.sd[i] {
+            self.sd[i] = sd;
+            self.rel[i] = (d / r) as f32;
+            self.id[i] = b.id;
+            self.seg[i] = b.seg;
+            let per_in_plane = 1.0 / (ox * ox + oz * oz).sqrt().max(1e-9);
+            self.facing[i] = (255.0 * (oz * per_in_plane).abs()) as u8;
+            self.wall[i] = b.wall_toward(ox, oz) as f32;
+        }
+    }
 }
 
 /// Rows per band of the vessel map drawn on one thread.
@@ -943,20 +962,6 @@ impl Raster<'_> {
             let (v0, v1) = (b.v.0.max(r0), (b.v.1 + 1).min(r1));
             for v in v0..v1 {
                 let z_img = (v as f64 + 0.5) * sy;
-                // The nearest boundary so far at pixel i, u: the segment's if nearer.
-                let draw = |rows: &mut VesselRows, i: usize, [ox, oz, d2, r]: [f64; 4]| {
-                    let d = d2.sqrt();
-                    let sd = (d - r) as f32;
-                    if sd < rows.sd[i] {
-                        rows.sd[i] = sd;
-                        rows.rel[i] = (d / r) as f32;
-                        rows.id[i] = b.id;
-                        rows.seg[i] = b.seg;
-                        let per_in_plane = 1.0 / (ox * ox + oz * oz).sqrt().max(1e-9);
-                        rows.facing[i] = (255.0 * (oz * per_in_plane).abs()) as u8;
-                        rows.wall[i] = b.wall_toward(ox, oz) as f32;
-                    }
-                };
                 let visit = |rows: &mut VesselRows, u: usize| {
                     let i = (v - r0) * w + u;
                     if rows.sd[i] <= b.nearer_than {
@@ -972,7 +977,7 @@ impl Raster<'_> {
                     if best <= 0.0 || d2 >= best * best * (1.0 + 1e-6) {
                         return;
                     }
-                    draw(rows, i, [ox, oz, d2, r]);
+                    rows.draw(b, i, [ox, oz, d2, r]);
                 };
                 let mut u = b.u.0;
                 #[cfg(target_arch = "x86_64")]
@@ -985,7 +990,7 @@ impl Raster<'_> {
                         for lane in (0..4).filter(|l| lanes.keep & (1 << l) != 0) {
                             if lanes.finite & (1 << lane) != 0 {
                                 let numbers = [lanes.ox[lane], lanes.oz[lane], lanes.d2[lane], lanes.r[lane]];
-                                draw(rows, row + u + lane, numbers);
+                                rows.draw(b, row + u + lane, numbers);
                             } else {
                                 visit(rows, u + lane);
                             }

@@ -15,7 +15,52 @@
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
 
-use super::bmode::{FIX_INV, HASH_MUL, Lattice, lattice_hash};
+use super::bmode::{FIX_INV, HASH_MUL, Lattice, SHIFT_ONE, fixed_shift, lattice_hash};
+
+/// Each pixel's tissue shift in the lattices' units ([`fixed_shift`]) into
+/// `out`; with `avx2` (the CPU has it) four at a time, as 32-bit
+/// truncations where they fit (the cast's value there), the scalar cast
+/// where any of four does not.
+pub(super) fn fixed_shifts(avx2: bool, shift_m: &[f32], out: &mut [i64]) {
+    let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // SAFETY: `avx2` only where the CPU has it.
+        done = unsafe { fixed_shifts_avx2(shift_m, out) };
+    }
+    let _ = avx2;
+    for (q, &shift) in out.iter_mut().zip(shift_m).skip(done) {
+        *q = fixed_shift(shift);
+    }
+}
+
+/// [`fixed_shifts`] for the leading multiple of four; the number done.
+///
+/// # Safety
+/// The CPU must have AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,bmi1,bmi2,lzcnt")]
+unsafe fn fixed_shifts_avx2(shift_m: &[f32], out: &mut [i64]) -> usize {
+    let n = shift_m.len().min(out.len()) / 4 * 4;
+    for i in (0..n).step_by(4) {
+        // SAFETY: i + 4 <= n, within both slices.
+        let shift = unsafe { _mm_loadu_ps(shift_m.as_ptr().add(i)) };
+        // (shift as f64 * SHIFT_ONE): the same two exact-then-rounded steps.
+        let scaled = _mm256_mul_pd(_mm256_cvtps_pd(shift), _mm256_set1_pd(SHIFT_ONE));
+        let q = _mm256_cvttpd_epi32(scaled);
+        // i32::MIN is what the truncation gives out of range (and for NaN),
+        // where the cast saturates instead: those four take the cast.
+        if _mm_movemask_epi8(_mm_cmpeq_epi32(q, _mm_set1_epi32(i32::MIN))) != 0 {
+            for k in i..i + 4 {
+                out[k] = fixed_shift(shift_m[k]);
+            }
+            continue;
+        }
+        // SAFETY: i + 4 <= n, within `out`.
+        unsafe { _mm256_storeu_si256(out.as_mut_ptr().add(i).cast(), _mm256_cvtepi32_epi64(q)) };
+    }
+    n
+}
 
 /// The speckle's lookup tables: standard normal quantiles by a byte (a
 /// scatterer's echo, real and imaginary part), and the normalisation by the
@@ -306,5 +351,22 @@ mod tests {
                 assert_eq!(bits(&simd), bits(&portable), "case {case}, fibres {fibres}");
             }
         }
+    }
+
+    /// Shifts of every size, NaN and the edges of i32 included: the lanes
+    /// give the cast's values.
+    #[test]
+    fn the_avx2_fixed_shifts_are_the_casts() {
+        let edge = i32::MIN as f32 / SHIFT_ONE as f32;
+        let mut shifts: Vec<f32> = vec![0.0, -0.0, 1e-9, -1e-9, 0.01, -0.02, 127.9, -127.9, 128.0, edge, -edge];
+        shifts.extend([f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 1e30, -1e30, 3e-3]);
+        let mut rng = SimRng::new(3);
+        shifts.extend((0..203).map(|_| ((rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 0.05));
+        let (mut simd, mut cast) = (vec![0i64; shifts.len()], vec![0i64; shifts.len()]);
+        fixed_shifts(crate::sim::isa::Isa::detect().avx2(), &shifts, &mut simd);
+        fixed_shifts(false, &shifts, &mut cast);
+        assert_eq!(simd, cast);
+        assert_eq!(cast[0], 0);
+        assert_eq!(cast[4], fixed_shift(0.01));
     }
 }
