@@ -270,7 +270,8 @@ struct Frame<'a> {
     layered: bool,
     fibre_inv: [f64; 3],
     dvn: nalgebra::Vector3<f64>,
-    /// The speckle in AVX2 lanes ([`SpeckleRow`]).
+    /// The speckle and fibres in AVX2 lanes ([`LatticeRow`]); set where
+    /// the CPU has it.
     avx2: bool,
 }
 
@@ -388,11 +389,10 @@ impl<'a> Frame<'a> {
             // Speckle and fibres first, each for the whole row in a loop of
             // its own: the pixel loop below then keeps its values in
             // registers, and with AVX2 the two run four pixels at a time
-            // (`LatticeRow`; the loops here are the portable path and the
-            // reference). Both hash every pixel: neighbours mostly share
-            // their cells, but a test for a changed cell mispredicts more
-            // often than two hashes cost.
-            //
+            // (`LatticeRow`, whose portable loops are the reference). Both
+            // hash every pixel: neighbours mostly share their cells, but a
+            // test for a changed cell mispredicts more often than two
+            // hashes cost.
             let shift_q = &mut shift_q[..shift_row.len()];
             fixed_shifts(self.avx2, shift_row, shift_q);
             let shift_q = &*shift_q;

@@ -520,7 +520,7 @@ impl SegmentBox {
     /// # Safety
     /// The CPU must have AVX2.
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,bmi1,bmi2,lzcnt")]
+    #[target_feature(enable = "avx2")]
     unsafe fn may_draw_avx2(
         &self,
         u: usize,

@@ -9,12 +9,15 @@
 //! 2^64 and every float operation the portable loop's in the same order (no
 //! FMA), so the bits are the same; a test compares the two on random
 //! lattices, and `frames_are_the_same_with_the_avx2_and_the_portable_pixel_loops`
-//! whole frames. The B-mode frame went from 6.2 to 5.4 ms with them
-//! (BENCHMARKS.md).
+//! whole frames. The pixels' tissue shifts go to fixed point four at a time
+//! here too. With them the B-mode frame went from 6.2 to 5.2 ms on one
+//! thread (BENCHMARKS.md). The kernels enable AVX2 alone, a subset of what
+//! [`super::isa::Isa::avx2`] checks.
 
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
 
+#[cfg_attr(not(target_arch = "x86_64"), allow(unused_imports))]
 use super::bmode::{FIX_INV, HASH_MUL, Lattice, SHIFT_ONE, fixed_shift, lattice_hash};
 
 /// Each pixel's tissue shift in the lattices' units ([`fixed_shift`]) into
@@ -39,7 +42,7 @@ pub(super) fn fixed_shifts(avx2: bool, shift_m: &[f32], out: &mut [i64]) {
 /// # Safety
 /// The CPU must have AVX2.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,bmi1,bmi2,lzcnt")]
+#[target_feature(enable = "avx2")]
 unsafe fn fixed_shifts_avx2(shift_m: &[f32], out: &mut [i64]) -> usize {
     let n = shift_m.len().min(out.len()) / 4 * 4;
     for i in (0..n).step_by(4) {
@@ -147,7 +150,7 @@ impl LatticeRow<'_> {
     /// The CPU must have AVX2 ([`super::isa::Isa::avx2`]), and
     /// [`Self::fits_avx2`] must hold.
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,bmi1,bmi2,lzcnt")]
+    #[target_feature(enable = "avx2")]
     unsafe fn speckle_avx2(&self, u0: usize, shift_q: &[i64], tables: &SpeckleTables, out: &mut [f32]) -> usize {
         let (normal, inv_norm) = (tables.normal, tables.inv_norm);
         let one = _mm_set1_ps(1.0);
@@ -178,7 +181,7 @@ impl LatticeRow<'_> {
     /// # Safety
     /// As [`Self::speckle_avx2`].
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,bmi1,bmi2,lzcnt")]
+    #[target_feature(enable = "avx2")]
     unsafe fn fibres_avx2(&self, u0: usize, shift_q: &[i64], striation: f32, out: &mut [f32]) -> usize {
         let per_unit = _mm_set1_ps(1.0 / (1u64 << 24) as f32);
         let (one, base, gain, striation) =
@@ -200,7 +203,7 @@ impl LatticeRow<'_> {
     /// (`lattice_hash(i, k, j)` and `(i, k, j + 1)`), and `value(h0, h1, y)`
     /// (y the coordinate across the slice) stored to `out`.
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,bmi1,bmi2,lzcnt")]
+    #[target_feature(enable = "avx2")]
     fn walk(
         &self,
         u0: usize,
