@@ -227,10 +227,8 @@ impl Synth {
         self.enhancement.clear();
         self.enhancement.resize(w, 1.0);
         let isa = self.isa;
-        let frame = Frame {
-            avx2: isa.avx2(),
-            ..Frame::new(&self.normal, &self.inv_norm, self.speckle_key, maps, phantom, spec, rng.next_u64())
-        };
+        let tables = SpeckleTables { normal: &self.normal, inv_norm: &self.inv_norm };
+        let frame = Frame::new(tables, self.speckle_key, maps, phantom, spec, rng.next_u64(), isa);
         if w == 0 || h == 0 {
             return;
         }
@@ -254,8 +252,7 @@ impl Synth {
 struct Frame<'a> {
     maps: &'a PlaneMaps,
     spec: &'a ProbeSpec,
-    normal: &'a [f32; 256],
-    inv_norm: &'a [f32; 256],
+    tables: SpeckleTables<'a>,
     speckle_key: u64,
     fibre_key: u64,
     noise_key: u64,
@@ -270,20 +267,19 @@ struct Frame<'a> {
     layered: bool,
     fibre_inv: [f64; 3],
     dvn: nalgebra::Vector3<f64>,
-    /// The speckle and fibres in AVX2 lanes ([`LatticeRow`]); set where
-    /// the CPU has it.
-    avx2: bool,
+    /// Where the speckle and fibres may run in AVX2 lanes ([`LatticeRow`]).
+    isa: Isa,
 }
 
 impl<'a> Frame<'a> {
     fn new(
-        normal: &'a [f32; 256],
-        inv_norm: &'a [f32; 256],
+        tables: SpeckleTables<'a>,
         speckle_key: u64,
         maps: &'a PlaneMaps,
         phantom: &Phantom,
         spec: &'a ProbeSpec,
         noise_key: u64,
+        isa: Isa,
     ) -> Self {
         let sy = spec.depth_m / maps.height.max(1) as f64;
         let att = phantom.attenuation_db_per_cm;
@@ -291,8 +287,7 @@ impl<'a> Frame<'a> {
         Frame {
             maps,
             spec,
-            normal,
-            inv_norm,
+            tables,
             speckle_key,
             fibre_key: speckle_key ^ 0x5555_AAAA_5555_AAAA,
             noise_key,
@@ -307,7 +302,7 @@ impl<'a> Frame<'a> {
             layered: tissue.skin_m > 0.0 || tissue.fat_m > 0.0,
             fibre_inv: [1.0 / FIBRE_WIDTH_M, 1.0 / tissue.fibre_length_m.max(1e-4), 1.0 / FIBRE_DEPTH_M],
             dvn: maps.dv / sy,
-            avx2: false,
+            isa,
         }
     }
 
@@ -393,22 +388,19 @@ impl<'a> Frame<'a> {
             // hash every pixel: neighbours mostly share their cells, but a
             // test for a changed cell mispredicts more often than two
             // hashes cost.
-            let shift_q = &mut shift_q[..shift_row.len()];
-            fixed_shifts(self.avx2, shift_row, shift_q);
-            let shift_q = &*shift_q;
-            let tables = SpeckleTables { normal: self.normal, inv_norm: self.inv_norm };
+            let shifts = fixed_shifts(self.isa, shift_row, &mut shift_q[..shift_row.len()]);
             LatticeRow { cells: &cells, key: self.speckle_key }.speckle(
-                self.avx2,
+                self.isa,
                 u0,
-                shift_q,
-                &tables,
+                &shifts,
+                &self.tables,
                 &mut speckle_buf,
             );
             if self.layered {
                 LatticeRow { cells: &fibres, key: self.fibre_key }.fibres(
-                    self.avx2,
+                    self.isa,
                     u0,
-                    shift_q,
+                    &shifts,
                     self.striation,
                     &mut fibre_buf,
                 );

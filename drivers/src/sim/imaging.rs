@@ -494,12 +494,12 @@ struct SegmentBox {
 }
 
 /// [`SegmentBox::may_draw_avx2`]'s answer: which pixels the segment may
-/// draw, which of those had numbers (no NaN), and for those the squeezed
-/// offset's lateral and vertical parts, its squared length and the radius.
+/// draw, which of those had no NaN, and for those the squeezed offset's
+/// lateral and vertical parts, its squared length and the radius.
 #[derive(Default)]
 struct NearLanes {
     keep: u32,
-    finite: u32,
+    ordered: u32,
     ox: [f64; 4],
     oz: [f64; 4],
     d2: [f64; 4],
@@ -513,9 +513,8 @@ impl SegmentBox {
     /// on the same numbers, as `Raster::draw_rows_any`'s (its nearest-so-far
     /// bound, then the squared distance against the nearest boundary plus
     /// the radius), computed in f64 lanes in the same order, so the map is
-    /// the same bytes. A lane whose numbers are not finite is kept: the
-    /// scalar code decides it; a finite one carries the numbers the scalar
-    /// code would compute next.
+    /// the same bytes. A lane with a NaN is kept and left to the scalar
+    /// code; the other kept lanes carry the numbers it would compute next.
     ///
     /// # Safety
     /// The CPU must have AVX2.
@@ -562,8 +561,8 @@ impl SegmentBox {
             _mm256_cmp_pd::<_CMP_GE_OQ>(d2, _mm256_mul_pd(_mm256_mul_pd(best, best), set(1.0 + 1e-6))),
         );
         // Kept: not near, not far, or with a NaN (unordered compares are false).
-        let finite = _mm256_cmp_pd::<_CMP_ORD_Q>(d2, best);
-        let skipped = _mm256_movemask_pd(_mm256_and_pd(far, finite)) | near;
+        let ordered = _mm256_cmp_pd::<_CMP_ORD_Q>(d2, best);
+        let skipped = _mm256_movemask_pd(_mm256_and_pd(far, ordered)) | near;
         let store = |v: __m256d| {
             let mut a = [0.0; 4];
             // SAFETY: `a` holds the 32 bytes stored.
@@ -572,7 +571,7 @@ impl SegmentBox {
         };
         NearLanes {
             keep: (!skipped & 0b1111) as u32,
-            finite: _mm256_movemask_pd(finite) as u32,
+            ordered: _mm256_movemask_pd(ordered) as u32,
             ox: store(ox),
             oz: store(oz),
             d2: store(d2),
@@ -988,7 +987,7 @@ impl Raster<'_> {
                         // SAFETY: `simd` is set only where the CPU has AVX2.
                         let lanes = unsafe { b.may_draw_avx2(u, z_img, [sx, g.width_m / 2.0], shear, sd4, shift4) };
                         for lane in (0..4).filter(|l| lanes.keep & (1 << l) != 0) {
-                            if lanes.finite & (1 << lane) != 0 {
+                            if lanes.ordered & (1 << lane) != 0 {
                                 let numbers = [lanes.ox[lane], lanes.oz[lane], lanes.d2[lane], lanes.r[lane]];
                                 rows.draw(b, row + u + lane, numbers);
                             } else {

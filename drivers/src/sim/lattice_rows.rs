@@ -19,25 +19,50 @@ use std::arch::x86_64::*;
 
 #[cfg_attr(not(target_arch = "x86_64"), allow(unused_imports))]
 use super::bmode::{FIX_INV, HASH_MUL, Lattice, SHIFT_ONE, fixed_shift, lattice_hash};
+use super::isa::Isa;
 
-/// Each pixel's tissue shift in the lattices' units ([`fixed_shift`]) into
-/// `out`; with `avx2` (the CPU has it) four at a time, as 32-bit
-/// truncations where they fit (the cast's value there), the scalar cast
-/// where any of four does not.
-pub(super) fn fixed_shifts(avx2: bool, shift_m: &[f32], out: &mut [i64]) {
-    let mut done = 0;
-    #[cfg(target_arch = "x86_64")]
-    if avx2 {
-        // SAFETY: `avx2` only where the CPU has it.
-        done = unsafe { fixed_shifts_avx2(shift_m, out) };
-    }
-    let _ = avx2;
-    for (q, &shift) in out.iter_mut().zip(shift_m).skip(done) {
-        *q = fixed_shift(shift);
+/// A row's tissue shifts in the lattices' units ([`fixed_shift`]), and
+/// whether the AVX2 walks may take them: the CPU has AVX2 and every shift
+/// fits 32 bits (the walks multiply them so).
+pub(super) struct Shifts<'a> {
+    q: &'a [i64],
+    lanes: bool,
+}
+
+fn fits_i32(v: &i64) -> bool {
+    i32::try_from(*v).is_ok()
+}
+
+impl<'a> Shifts<'a> {
+    /// Shifts already in fixed point, checked.
+    #[cfg(test)]
+    fn checked(isa: Isa, q: &'a [i64]) -> Shifts<'a> {
+        Shifts { q, lanes: isa.avx2() && q.iter().all(fits_i32) }
     }
 }
 
-/// [`fixed_shifts`] for the leading multiple of four; the number done.
+/// Each pixel's tissue shift into `out`, in the lattices' units; with AVX2
+/// four at a time, as 32-bit truncations where they fit (the cast's value
+/// there), the scalar cast where any of four does not.
+pub(super) fn fixed_shifts<'a>(isa: Isa, shift_m: &[f32], out: &'a mut [i64]) -> Shifts<'a> {
+    let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
+    if isa.avx2() {
+        // SAFETY: `Isa::avx2` only where the CPU has it.
+        done = unsafe { fixed_shifts_avx2(shift_m, out) };
+    }
+    let _ = isa;
+    for (q, &shift) in out.iter_mut().zip(shift_m).skip(done) {
+        *q = fixed_shift(shift);
+    }
+    let out = &out[..out.len().min(shift_m.len())];
+    // The truncated ones fit by construction; the cast ones are checked.
+    Shifts { q: out, lanes: isa.avx2() && out[done..].iter().all(fits_i32) }
+}
+
+/// [`fixed_shifts`] for the leading multiple of four; the number done:
+/// `n` when every four were truncated, fewer from the first four that were
+/// cast (and the rest are then cast too).
 ///
 /// # Safety
 /// The CPU must have AVX2.
@@ -52,12 +77,9 @@ unsafe fn fixed_shifts_avx2(shift_m: &[f32], out: &mut [i64]) -> usize {
         let scaled = _mm256_mul_pd(_mm256_cvtps_pd(shift), _mm256_set1_pd(SHIFT_ONE));
         let q = _mm256_cvttpd_epi32(scaled);
         // i32::MIN is what the truncation gives out of range (and for NaN),
-        // where the cast saturates instead: those four take the cast.
+        // where the cast saturates instead: from there on the cast.
         if _mm_movemask_epi8(_mm_cmpeq_epi32(q, _mm_set1_epi32(i32::MIN))) != 0 {
-            for k in i..i + 4 {
-                out[k] = fixed_shift(shift_m[k]);
-            }
-            continue;
+            return i;
         }
         // SAFETY: i + 4 <= n, within `out`.
         unsafe { _mm256_storeu_si256(out.as_mut_ptr().add(i).cast(), _mm256_cvtepi32_epi64(q)) };
@@ -81,19 +103,19 @@ pub(super) struct LatticeRow<'a> {
 }
 
 impl LatticeRow<'_> {
-    /// The speckle of columns `u0 ..` into `out` (`shift_q`: each pixel's
-    /// tissue shift, [`super::bmode::fixed_shift`]): the pixel's tissue at
-    /// its undeformed place, two scatterer cells either side of it across
-    /// the slice, weighted by where it lies between them. `avx2`: the CPU
-    /// has it ([`super::isa::Isa::avx2`]).
-    pub fn speckle(&self, avx2: bool, u0: usize, shift_q: &[i64], tables: &SpeckleTables, out: &mut [f32]) {
+    /// The speckle of columns `u0 ..` into `out` (`shifts`: each pixel's
+    /// tissue shift, [`fixed_shifts`]): the pixel's tissue at its undeformed
+    /// place, two scatterer cells either side of it across the slice,
+    /// weighted by where it lies between them.
+    pub fn speckle(&self, isa: Isa, u0: usize, shifts: &Shifts, tables: &SpeckleTables, out: &mut [f32]) {
+        let shift_q = shifts.q;
         let mut done = 0;
         #[cfg(target_arch = "x86_64")]
-        if avx2 && self.fits_avx2(shift_q) {
-            // SAFETY: `avx2` only where the CPU has it, and the lattice fits.
+        if isa.avx2() && self.fits_avx2(shifts) {
+            // SAFETY: `Isa::avx2` only where the CPU has it, and the lattice fits.
             done = unsafe { self.speckle_avx2(u0, shift_q, tables, out) };
         }
-        let _ = avx2;
+        let _ = isa;
         let (normal, inv_norm) = (tables.normal, tables.inv_norm);
         for (u, (s_out, &shift_q)) in out.iter_mut().zip(shift_q).enumerate().skip(done) {
             let (cx, cy, cz) = self.cells.at(u0 + u, shift_q);
@@ -117,14 +139,15 @@ impl LatticeRow<'_> {
     /// The fibre contrast of columns `u0 ..` into `out`, as [`Self::speckle`]:
     /// fibre bundles are sparse bright dots in a cross-section, long along
     /// the leg (interpolated along it); `striation` is the tissue's.
-    pub fn fibres(&self, avx2: bool, u0: usize, shift_q: &[i64], striation: f32, out: &mut [f32]) {
+    pub fn fibres(&self, isa: Isa, u0: usize, shifts: &Shifts, striation: f32, out: &mut [f32]) {
+        let shift_q = shifts.q;
         let mut done = 0;
         #[cfg(target_arch = "x86_64")]
-        if avx2 && self.fits_avx2(shift_q) {
+        if isa.avx2() && self.fits_avx2(shifts) {
             // SAFETY: as the speckle's.
             done = unsafe { self.fibres_avx2(u0, shift_q, striation, out) };
         }
-        let _ = avx2;
+        let _ = isa;
         for (u, (f_out, &shift_q)) in out.iter_mut().zip(shift_q).enumerate().skip(done) {
             let (bx, by, bz) = self.cells.at(u0 + u, shift_q);
             let fb = (by & 0xffff_ffff) as f32 * FIX_INV;
@@ -137,10 +160,9 @@ impl LatticeRow<'_> {
     }
 
     /// Whether the AVX2 walks may run on this lattice and these shifts: the
-    /// shift steps and the shifts must fit 32 bits, for a 32-bit multiply.
-    fn fits_avx2(&self, shift_q: &[i64]) -> bool {
-        let fits = |v: &i64| i32::try_from(*v).is_ok();
-        self.cells.per_shift.iter().all(fits) && shift_q.iter().all(fits)
+    /// shift steps too must fit 32 bits, for a 32-bit multiply.
+    fn fits_avx2(&self, shifts: &Shifts) -> bool {
+        shifts.lanes && self.cells.per_shift.iter().all(fits_i32)
     }
 
     /// [`Self::speckle`] for the leading multiple of four of `shift_q`; the
@@ -322,7 +344,7 @@ mod tests {
     /// walks give the portable loops' bits.
     #[test]
     fn the_avx2_walks_give_the_portable_bits() {
-        if !crate::sim::isa::Isa::detect().avx2() {
+        if !Isa::detect().avx2() {
             return;
         }
         let mut rng = SimRng::new(7);
@@ -344,11 +366,12 @@ mod tests {
             for fibres in [false, true] {
                 let (mut simd, mut portable) = (vec![0f32; n], vec![0f32; n]);
                 if fibres {
-                    row.fibres(true, u0, &shift_q, 0.7, &mut simd);
-                    row.fibres(false, u0, &shift_q, 0.7, &mut portable);
+                    row.fibres(Isa::detect(), u0, &Shifts::checked(Isa::detect(), &shift_q), 0.7, &mut simd);
+                    row.fibres(Isa::portable(), u0, &Shifts::checked(Isa::portable(), &shift_q), 0.7, &mut portable);
                 } else {
-                    row.speckle(true, u0, &shift_q, &tables, &mut simd);
-                    row.speckle(false, u0, &shift_q, &tables, &mut portable);
+                    row.speckle(Isa::detect(), u0, &Shifts::checked(Isa::detect(), &shift_q), &tables, &mut simd);
+                    let portable_shifts = Shifts::checked(Isa::portable(), &shift_q);
+                    row.speckle(Isa::portable(), u0, &portable_shifts, &tables, &mut portable);
                 }
                 let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
                 assert_eq!(bits(&simd), bits(&portable), "case {case}, fibres {fibres}");
@@ -366,10 +389,16 @@ mod tests {
         let mut rng = SimRng::new(3);
         shifts.extend((0..203).map(|_| ((rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 0.05));
         let (mut simd, mut cast) = (vec![0i64; shifts.len()], vec![0i64; shifts.len()]);
-        fixed_shifts(crate::sim::isa::Isa::detect().avx2(), &shifts, &mut simd);
-        fixed_shifts(false, &shifts, &mut cast);
+        let lanes = fixed_shifts(Isa::detect(), &shifts, &mut simd).lanes;
+        assert!(!fixed_shifts(Isa::portable(), &shifts, &mut cast).lanes);
         assert_eq!(simd, cast);
         assert_eq!(cast[0], 0);
         assert_eq!(cast[4], fixed_shift(0.01));
+        // Out of 32 bits (128 m, 1e30, the infinities): not for the lanes.
+        assert!(!lanes);
+        // In range, every one truncated: for the lanes where the CPU has them.
+        let small: Vec<f32> = shifts.iter().copied().filter(|s| s.abs() < 0.05).collect();
+        let mut q = vec![0i64; small.len()];
+        assert_eq!(fixed_shifts(Isa::detect(), &small, &mut q).lanes, Isa::detect().avx2());
     }
 }

@@ -39,8 +39,9 @@ pub struct Deformation {
     pub pressure_pa: f64,
 }
 
-/// The fraction of a strip's load felt at lateral offset `dx` and depth `d`,
-/// from the angles atan(dx / d) of its two edges.
+/// The fraction of a strip's load felt at a point, from the angles
+/// atan(dx / d) of the strip's two edges seen from it (dx the edge's
+/// lateral offset, d the point's depth).
 #[inline]
 fn strip(angle_lo: f64, angle_hi: f64) -> f64 {
     (angle_hi - angle_lo) / std::f64::consts::PI
